@@ -1,1 +1,143 @@
-//! TODO: device
+//! Devices: the stimulator and the angle sensor (SPEC §6).
+//!
+//! The session engine, zeroing and the electrode check talk only to these traits, so
+//! they run unchanged on the simulated subject ([`sim`]) and on real hardware over
+//! FSP/1 ([`fsp`], [`serial`]). Time is a device concern too ([`Clock`]): the
+//! simulated subject advances as fast as the CPU allows, hardware in real time.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+pub mod sim;
+
+/// What a stimulator reports about itself after the handshake (FSP/1 INFO).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DeviceInfo {
+    pub protocol: u8,
+    pub n_channels: u8,
+    pub hard_max_pw_us: u16,
+    pub pulse_hz: u8,
+    pub firmware: String,
+}
+
+/// Output state of a stimulator as the operator sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum OutputState {
+    Idle,
+    Armed,
+    /// Stopped by a fault (watchdog, button, over-limit …) until the next arm.
+    Faulted,
+}
+
+/// Faults a device reports (FSP/1 FAULT codes) or the host detects.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum DeviceFault {
+    Watchdog {
+        detail: u16,
+    },
+    BadFrames {
+        count: u16,
+    },
+    StopButton,
+    OverLimit {
+        requested_us: u16,
+    },
+    /// Too many acknowledgements missing in a row.
+    LostAcks {
+        in_a_row: u32,
+    },
+    /// The port went away (device unplugged, emulator closed).
+    Disconnected(String),
+    Other(String),
+}
+
+impl std::fmt::Display for DeviceFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceFault::Watchdog { detail } => write!(f, "device watchdog expired ({detail} ms)"),
+            DeviceFault::BadFrames { count } => write!(f, "device dropped {count} corrupt frames"),
+            DeviceFault::StopButton => write!(f, "hardware stop button pressed"),
+            DeviceFault::OverLimit { requested_us } => {
+                write!(
+                    f,
+                    "request over the armed limit ({requested_us} µs), clamped"
+                )
+            }
+            DeviceFault::LostAcks { in_a_row } => {
+                write!(f, "{in_a_row} acknowledgements lost in a row")
+            }
+            DeviceFault::Disconnected(why) => write!(f, "device disconnected: {why}"),
+            DeviceFault::Other(why) => write!(f, "device fault: {why}"),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DeviceError {
+    #[error("device I/O: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("{0}")]
+    Fault(DeviceFault),
+    #[error("protocol: {0}")]
+    Protocol(String),
+    #[error("device timed out: {0}")]
+    Timeout(String),
+}
+
+/// Limits the host arms the stimulator with (SPEC §5.4, FSP/1 ARM).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ArmSettings {
+    pub max_pw_us: u16,
+    pub watchdog_ms: u16,
+}
+
+/// A cloneable, thread-safe way to stop stimulation *now*, bypassing the control
+/// loop's queue: the emergency-stop key, signal handlers, the panic hook and drop
+/// guards all hold one. Calling it must never block for long and never panic.
+pub type StopHandle = Arc<dyn Fn() + Send + Sync>;
+
+/// A stimulator (one channel is used: the biceps).
+pub trait Stimulator: Send {
+    /// Handshake (FSP/1 HELLO/INFO).
+    fn connect(&mut self) -> Result<DeviceInfo, DeviceError>;
+    /// Arm with the profile's limits; output stays zero until `set_pulse_width`.
+    fn arm(&mut self, settings: ArmSettings) -> Result<(), DeviceError>;
+    /// Command the pulse width for the next sample period; called every tick while armed.
+    fn set_pulse_width(&mut self, pw_us: u16) -> Result<(), DeviceError>;
+    /// Keep the link alive while idle (FSP/1 PING).
+    fn keep_alive(&mut self) -> Result<(), DeviceError>;
+    /// Stop output and disarm. Always obeyed.
+    fn stop(&mut self) -> Result<(), DeviceError>;
+    /// Pulse width the device reports as applied (last ACK), in µs.
+    fn applied_pw_us(&self) -> u16;
+    fn output_state(&self) -> OutputState;
+    /// A fault reported since the last call, if any.
+    fn take_fault(&mut self) -> Option<DeviceFault>;
+    /// A handle that stops output from any thread.
+    fn stop_handle(&self) -> StopHandle;
+    /// Short human description ("sim:stroke-1", "serial:/dev/ttyUSB0").
+    fn describe(&self) -> String;
+}
+
+/// One goniometer sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AngleSample {
+    /// Sensor's own clock, seconds.
+    pub t_s: f64,
+    /// Raw measured angle, radians, before the profile's zero offset is removed.
+    pub angle_rad: f64,
+}
+
+/// An elbow angle sensor sampled at 100 Hz.
+pub trait AngleSensor: Send {
+    /// All samples that arrived since the last call (oldest first); empty if none.
+    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError>;
+    fn describe(&self) -> String;
+}
+
+/// The session's notion of time: simulated subjects advance instantly, hardware in
+/// real time. `wait_until` returns when time `t` (since session start) has come.
+pub trait Clock: Send {
+    fn now(&self) -> Duration;
+    fn wait_until(&mut self, t: Duration);
+}

@@ -1,1 +1,17 @@
-//! TODO: plant
+//! The simulated subject (SPEC §3, PLANT.md): a Freeman-structure FES arm model.
+//!
+//! The muscle is a Hammerstein chain — [`RecruitmentCurve`] then
+//! [`ActivationDynamics`] — whose torque is scaled by [`MomentScaling`] and
+//! [`Fatigue`] and drives the forearm's vertical-plane mechanics ([`arm`]). The
+//! [`Goniometer`] adds the offset and noise the real sensor has. Parameter values are
+//! engineering estimates (PLANT.md), not the identified values of Freeman et al. 2009.
+
+pub mod arm;
+pub mod goniometer;
+pub mod muscle;
+pub mod subject;
+
+pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
+pub use goniometer::Goniometer;
+pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};
+pub use subject::{BUILTIN_SUBJECTS, SubjectError, SubjectParams};

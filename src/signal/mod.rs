@@ -1,1 +1,14 @@
-//! TODO: signal
+//! Signals: desired trajectories (SPEC §2), basis signals for pretraining (SPEC §4.3)
+//! and tracking metrics (SPEC §4.8).
+
+pub mod basis;
+pub mod metrics;
+pub mod trajectory;
+
+pub use metrics::{IterationMetrics, SessionSummary};
+pub use trajectory::{Trajectory, TrajectoryError};
+
+/// Sample period of the whole system: 10 ms (100 Hz).
+pub const TS_S: f64 = 0.01;
+/// Default trial length: 24 s = 2400 samples. Nothing may assume this value.
+pub const DEFAULT_TRIAL_SAMPLES: usize = 2400;

@@ -1,0 +1,92 @@
+//! Tracking metrics (SPEC §4.8).
+
+use serde::{Deserialize, Serialize};
+
+/// Metrics of one iteration (trial), from e = y_d − y.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    /// 1-based iteration number.
+    pub iteration: usize,
+    pub mse_rad2: f64,
+    pub rmse_rad: f64,
+    pub rmse_deg: f64,
+    pub max_abs_error_rad: f64,
+    pub max_abs_error_deg: f64,
+}
+
+impl IterationMetrics {
+    pub fn from_error(iteration: usize, error_rad: &[f64]) -> Self {
+        let n = error_rad.len().max(1) as f64;
+        let mse = error_rad.iter().map(|e| e * e).sum::<f64>() / n;
+        let max = error_rad.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+        Self {
+            iteration,
+            mse_rad2: mse,
+            rmse_rad: mse.sqrt(),
+            rmse_deg: mse.sqrt().to_degrees(),
+            max_abs_error_rad: max,
+            max_abs_error_deg: max.to_degrees(),
+        }
+    }
+
+    pub fn from_tracking(iteration: usize, desired: &[f64], measured: &[f64]) -> Self {
+        let e: Vec<f64> = desired.iter().zip(measured).map(|(d, y)| d - y).collect();
+        Self::from_error(iteration, &e)
+    }
+}
+
+/// Session summary (paper Tables 3–5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionSummary {
+    pub iterations: usize,
+    /// Mean of per-iteration RMSE over all iterations (Table 3).
+    pub mean_rmse_deg: f64,
+    /// RMSE of the final iteration (Table 4).
+    pub final_rmse_deg: f64,
+    pub best_rmse_deg: f64,
+    pub best_iteration: usize,
+    /// First iteration whose MSE ≤ 20 % of the session's maximum MSE (Table 5).
+    pub convergence_iteration: Option<usize>,
+}
+
+impl SessionSummary {
+    pub fn from_iterations(its: &[IterationMetrics]) -> Option<Self> {
+        let last = its.last()?;
+        let max_mse = its.iter().fold(0.0f64, |m, i| m.max(i.mse_rad2));
+        let best = its
+            .iter()
+            .min_by(|a, b| a.rmse_deg.total_cmp(&b.rmse_deg))?;
+        Some(Self {
+            iterations: its.len(),
+            mean_rmse_deg: its.iter().map(|i| i.rmse_deg).sum::<f64>() / its.len() as f64,
+            final_rmse_deg: last.rmse_deg,
+            best_rmse_deg: best.rmse_deg,
+            best_iteration: best.iteration,
+            convergence_iteration: its
+                .iter()
+                .find(|i| i.mse_rad2 <= 0.2 * max_mse)
+                .map(|i| i.iteration),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_and_convergence() {
+        let m = IterationMetrics::from_error(1, &[0.1, -0.1, 0.2, 0.0]);
+        assert!((m.mse_rad2 - 0.015).abs() < 1e-15);
+        assert!((m.max_abs_error_rad - 0.2).abs() < 1e-15);
+        let its: Vec<_> = [1.0, 0.5, 0.25, 0.15, 0.1]
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| IterationMetrics::from_error(i + 1, &[s, s]))
+            .collect();
+        let s = SessionSummary::from_iterations(&its).unwrap();
+        // MSEs 1, .25, .0625, .0225, .01: first ≤ 0.2 is iteration 3.
+        assert_eq!(s.convergence_iteration, Some(3));
+        assert_eq!(s.best_iteration, 5);
+    }
+}

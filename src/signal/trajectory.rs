@@ -1,0 +1,258 @@
+//! Desired elbow trajectories y_d(t), in radians, sampled at t = 1 … N (y_k = [y(1) … y(N)]).
+
+use serde::{Deserialize, Serialize};
+
+/// A desired trajectory. Textual form (command line, profiles): `bell[:A_DEG[:C_S[:SIGMA_S]]]`,
+/// `sine[:A_DEG]` (raised sine: one smooth rise and fall over the trial), `csv:PATH`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Trajectory {
+    /// Gaussian membership curve A·exp(−(t−c)²/(2σ²)) (the paper's default).
+    Bell {
+        amplitude_deg: f64,
+        center_s: f64,
+        sigma_s: f64,
+    },
+    /// A·(1 − cos(2πt/T))/2 over the trial (T = trial length).
+    RaisedSine { amplitude_deg: f64 },
+    /// Degrees, one value per line (or `t_s,angle_deg` rows), resampled to the trial.
+    Csv { path: String },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrajectoryError {
+    #[error(
+        "bad trajectory '{0}': expected bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG] or csv:PATH"
+    )]
+    Syntax(String),
+    #[error("trajectory amplitude {0}° is outside 0–150°")]
+    Amplitude(f64),
+    #[error("{path}:{line}: {message}")]
+    Csv {
+        path: String,
+        line: usize,
+        message: String,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+}
+
+impl Default for Trajectory {
+    fn default() -> Self {
+        Trajectory::Bell {
+            amplitude_deg: 50.0,
+            center_s: 12.0,
+            sigma_s: 3.5,
+        }
+    }
+}
+
+impl std::str::FromStr for Trajectory {
+    type Err = TrajectoryError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = || TrajectoryError::Syntax(s.to_string());
+        let (kind, rest) = s.split_once(':').unwrap_or((s, ""));
+        let nums = |rest: &str| -> Result<Vec<f64>, TrajectoryError> {
+            if rest.is_empty() {
+                return Ok(vec![]);
+            }
+            rest.split(':')
+                .map(|x| x.trim().parse::<f64>().map_err(|_| bad()))
+                .collect()
+        };
+        let t = match kind {
+            "bell" => {
+                let n = nums(rest)?;
+                if n.len() > 3 {
+                    return Err(bad());
+                }
+                Trajectory::Bell {
+                    amplitude_deg: n.first().copied().unwrap_or(50.0),
+                    center_s: n.get(1).copied().unwrap_or(12.0),
+                    sigma_s: n.get(2).copied().unwrap_or(3.5),
+                }
+            }
+            "sine" | "raised-sine" => {
+                let n = nums(rest)?;
+                if n.len() > 1 {
+                    return Err(bad());
+                }
+                Trajectory::RaisedSine {
+                    amplitude_deg: n.first().copied().unwrap_or(50.0),
+                }
+            }
+            "csv" if !rest.is_empty() => Trajectory::Csv {
+                path: rest.to_string(),
+            },
+            _ => return Err(bad()),
+        };
+        t.check()?;
+        Ok(t)
+    }
+}
+
+impl std::fmt::Display for Trajectory {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Trajectory::Bell {
+                amplitude_deg,
+                center_s,
+                sigma_s,
+            } => {
+                if (*center_s, *sigma_s) == (12.0, 3.5) {
+                    write!(f, "bell:{amplitude_deg}")
+                } else {
+                    write!(f, "bell:{amplitude_deg}:{center_s}:{sigma_s}")
+                }
+            }
+            Trajectory::RaisedSine { amplitude_deg } => write!(f, "sine:{amplitude_deg}"),
+            Trajectory::Csv { path } => write!(f, "csv:{path}"),
+        }
+    }
+}
+
+impl Trajectory {
+    fn check(&self) -> Result<(), TrajectoryError> {
+        match self {
+            Trajectory::Bell {
+                amplitude_deg: a,
+                sigma_s,
+                ..
+            } => {
+                if !(0.0..=150.0).contains(a) {
+                    return Err(TrajectoryError::Amplitude(*a));
+                }
+                if !(*sigma_s > 0.0) {
+                    return Err(TrajectoryError::Syntax(format!(
+                        "sigma {sigma_s} must be > 0"
+                    )));
+                }
+            }
+            Trajectory::RaisedSine { amplitude_deg: a } if !(0.0..=150.0).contains(a) => {
+                return Err(TrajectoryError::Amplitude(*a));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// y_d(1) … y_d(n) in radians for sample period `ts`.
+    pub fn sample(&self, n: usize, ts: f64) -> Result<Vec<f64>, TrajectoryError> {
+        let t_end = n as f64 * ts;
+        Ok(match self {
+            Trajectory::Bell {
+                amplitude_deg,
+                center_s,
+                sigma_s,
+            } => (1..=n)
+                .map(|i| {
+                    let t = i as f64 * ts;
+                    amplitude_deg.to_radians()
+                        * (-(t - center_s).powi(2) / (2.0 * sigma_s * sigma_s)).exp()
+                })
+                .collect(),
+            Trajectory::RaisedSine { amplitude_deg } => (1..=n)
+                .map(|i| {
+                    let t = i as f64 * ts;
+                    amplitude_deg.to_radians()
+                        * 0.5
+                        * (1.0 - (2.0 * std::f64::consts::PI * t / t_end).cos())
+                })
+                .collect(),
+            Trajectory::Csv { path } => {
+                let values = read_csv_degrees(path)?;
+                resample(&values, n)
+                    .into_iter()
+                    .map(f64::to_radians)
+                    .collect()
+            }
+        })
+    }
+}
+
+/// Read one angle (degrees) per row; a row `t,angle` takes its last column.
+fn read_csv_degrees(path: &str) -> Result<Vec<f64>, TrajectoryError> {
+    let text = std::fs::read_to_string(path).map_err(|source| TrajectoryError::Io {
+        path: path.to_string(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let last = line.rsplit(',').next().unwrap_or("").trim();
+        match last.parse::<f64>() {
+            Ok(v) if v.is_finite() && (-10.0..=150.0).contains(&v) => out.push(v),
+            Ok(v) => {
+                return Err(TrajectoryError::Csv {
+                    path: path.into(),
+                    line: i + 1,
+                    message: format!("angle {v}° outside −10…150°"),
+                });
+            }
+            Err(_) if out.is_empty() && i == 0 => continue, // header
+            Err(_) => {
+                return Err(TrajectoryError::Csv {
+                    path: path.into(),
+                    line: i + 1,
+                    message: format!("'{last}' is not a number"),
+                });
+            }
+        }
+    }
+    if out.len() < 2 {
+        return Err(TrajectoryError::Csv {
+            path: path.into(),
+            line: 1,
+            message: "needs at least two samples".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// Linear resampling of `v` to `n` points spanning the same interval.
+fn resample(v: &[f64], n: usize) -> Vec<f64> {
+    if v.len() == n {
+        return v.to_vec();
+    }
+    (0..n)
+        .map(|i| {
+            let x = i as f64 * (v.len() - 1) as f64 / (n.max(2) - 1) as f64;
+            let j = (x.floor() as usize).min(v.len() - 2);
+            let f = x - j as f64;
+            v[j] * (1.0 - f) + v[j + 1] * f
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_and_prints() {
+        for s in ["bell:50", "bell:35", "sine:50", "bell:40:10:3"] {
+            let t: Trajectory = s.parse().unwrap();
+            assert_eq!(t.to_string(), s);
+        }
+        assert!("bell:500".parse::<Trajectory>().is_err());
+        assert!("wave".parse::<Trajectory>().is_err());
+    }
+
+    #[test]
+    fn bell_peaks_at_center() {
+        let y = Trajectory::default().sample(2400, 0.01).unwrap();
+        let (imax, ymax) = y
+            .iter()
+            .enumerate()
+            .fold((0, 0.0), |a, (i, &v)| if v > a.1 { (i, v) } else { a });
+        assert_eq!(imax + 1, 1200);
+        assert!((ymax - 50f64.to_radians()).abs() < 1e-12);
+        assert!(y[0] < 0.01);
+    }
+}
