@@ -1,0 +1,87 @@
+//! Events the session engine emits; front ends (TUI, headless) and the record writer
+//! consume them. The engine never waits for a consumer.
+
+use crate::device::DeviceFault;
+use crate::signal::{IterationMetrics, SessionSummary};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Why stimulation was stopped (SPEC §5.4). Every stop is logged with its cause and time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "cause", rename_all = "snake_case")]
+pub enum StopCause {
+    /// Emergency-stop key (Space/Esc) or an operator command.
+    Operator,
+    /// SIGINT / SIGTERM / SIGHUP (named).
+    Signal { name: String },
+    /// Measured angle left the profile's range of motion.
+    RangeOfMotion { angle_deg: f64, min_deg: f64, max_deg: f64 },
+    /// No goniometer sample for longer than the limit.
+    SensorSilence { silent_ms: f64 },
+    /// The device reported a fault or the link failed.
+    Device { fault: DeviceFault },
+    /// A panic in fes-ilc.
+    Panic { message: String },
+}
+
+impl std::fmt::Display for StopCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopCause::Operator => write!(f, "emergency stop by the operator"),
+            StopCause::Signal { name } => write!(f, "stopped by signal {name}"),
+            StopCause::RangeOfMotion { angle_deg, min_deg, max_deg } => write!(
+                f,
+                "angle {angle_deg:.1}° outside the range of motion {min_deg:.0}…{max_deg:.0}°"
+            ),
+            StopCause::SensorSilence { silent_ms } => {
+                write!(f, "angle sensor silent for {silent_ms:.0} ms")
+            }
+            StopCause::Device { fault } => write!(f, "{fault}"),
+            StopCause::Panic { message } => write!(f, "internal error: {message}"),
+        }
+    }
+}
+
+/// One event of a running session. `t_s` is session time (since start).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum SessionEvent {
+    /// A trial begins. `desired_rad` holds y_d(1) … y_d(N).
+    TrialStarted {
+        iteration: usize,
+        iterations: usize,
+        t_s: f64,
+        samples: usize,
+        desired_rad: Arc<Vec<f64>>,
+    },
+    /// One 10 ms sample of the running trial (k = 1 … N).
+    Sample {
+        iteration: usize,
+        k: usize,
+        t_s: f64,
+        desired_rad: f64,
+        /// Zeroed measured angle.
+        angle_rad: f64,
+        /// Pulse width commanded after the limiter (µs).
+        pulse_width_us: f64,
+        /// The controller's own signal for this sample (e.g. POILC's p(t)), before NN2.
+        control_signal: f64,
+    },
+    /// A trial ended with these metrics.
+    TrialEnded { iteration: usize, t_s: f64, metrics: IterationMetrics },
+    /// The model and controller were updated between trials.
+    ModelUpdated {
+        iteration: usize,
+        t_s: f64,
+        update_ms: f64,
+        /// POILC step size β of the next iteration, if the controller has one.
+        beta: Option<f64>,
+        note: String,
+    },
+    /// Rest between trials: seconds left.
+    Resting { iteration: usize, t_s: f64, remaining_s: f64 },
+    /// Stimulation stopped by the safety supervisor.
+    Stopped { t_s: f64, cause: StopCause },
+    /// The session ended (completed or not).
+    Finished { t_s: f64, completed: bool, summary: Option<SessionSummary> },
+}
