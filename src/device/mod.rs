@@ -10,6 +10,8 @@ use std::time::Duration;
 
 pub mod sim;
 
+pub use sim::{SimAngleSensor, SimClock, SimRig, SimStimulator};
+
 /// What a stimulator reports about itself after the handshake (FSP/1 INFO).
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct DeviceInfo {

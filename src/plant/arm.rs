@@ -248,6 +248,12 @@ impl SimulatedArm {
         self.commanded_us = pw_us.clamp(0.0, 1000.0);
     }
 
+    /// Stop output at once (emergency stop): no waiting for the next pulse.
+    pub fn cut_output(&mut self) {
+        self.commanded_us = 0.0;
+        self.held_us = 0.0;
+    }
+
     /// Advance time by `dt` seconds (any length; integrated in ≤ 1 ms steps).
     pub fn advance(&mut self, dt: f64) {
         let end = self.t + dt;
