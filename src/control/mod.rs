@@ -1,1 +1,68 @@
-//! TODO: control
+//! Iterative learning controllers (SPEC §4.4–§4.7) and the safety limiter (§5.4).
+//!
+//! Every controller implements [`IterativeController`]: a first input, then "given the
+//! last trial's applied input, measured output and the desired trajectory, the next
+//! input". Model-based ones ([`poilc::Poilc`], [`noilc::Noilc`]) learn in the LAD-input
+//! domain and map through an inverse recruitment curve ([`InputMap`]): with NN2 that is
+//! NPOILC, with the 5th-order polynomial PPOILC. The session engine sends every output
+//! through [`limiter::Limiter`].
+
+pub mod lifted;
+pub mod limiter;
+pub mod noilc;
+pub mod pdilc;
+pub mod poilc;
+
+pub use lifted::ArxFilter;
+pub use limiter::Limiter;
+
+/// What the controller learns from after a trial.
+#[derive(Debug, Clone, Copy)]
+pub struct TrialData<'a> {
+    /// y_d(1) … y_d(N), rad.
+    pub desired_rad: &'a [f64],
+    /// u(0) … u(N−1) actually applied (after the limiter), µs.
+    pub applied_us: &'a [f64],
+    /// y(1) … y(N), zeroed, rad.
+    pub measured_rad: &'a [f64],
+}
+
+/// The next trial's input and what the operator should see about it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlUpdate {
+    /// Requested pulse widths u(0) … u(N−1), µs (the limiter still applies).
+    pub u_us: Vec<f64>,
+    /// The controller's own signal (POILC's p(t) in LAD-input units, or u for PDILC).
+    pub control_signal: Vec<f64>,
+    /// Step size β of this update, where the controller has one.
+    pub beta: Option<f64>,
+    /// Short log line (model update, β, filter …).
+    pub note: String,
+}
+
+pub trait IterativeController: Send {
+    /// Name as on the command line (`npoilc`, `pdilc`, …).
+    fn name(&self) -> &str;
+    /// One-line description naming every robustification in use.
+    fn describe(&self) -> String;
+    /// Input of iteration 1.
+    fn first(&mut self, desired_rad: &[f64]) -> ControlUpdate;
+    /// Input of iteration k+1 from trial k.
+    fn next(&mut self, trial: &TrialData<'_>) -> ControlUpdate;
+}
+
+/// The recruitment-curve side of a Hammerstein model as seen by a model-based ILC:
+/// forward u → w and its inverse w → u, optionally re-identified from each trial.
+pub trait InputMap: Send {
+    fn forward(&self, u_us: &[f64]) -> Vec<f64>;
+    fn inverse(&self, p: &[f64]) -> Vec<f64>;
+    /// The LAD the ILC update should use (may change with online updates).
+    fn lad(&self) -> ArxFilter;
+    /// Update from a finished trial (SPEC §4.6); returns a log line.
+    fn update(&mut self, _applied_us: &[f64], _measured_rad: &[f64]) -> Option<String> {
+        None
+    }
+}
+
+/// Names of the controllers on the command line.
+pub const CONTROLLERS: [&str; 5] = ["npoilc", "npoilc-paper", "ppoilc", "pdilc", "noilc"];

@@ -105,3 +105,35 @@ pub enum SessionEvent {
         summary: Option<SessionSummary>,
     },
 }
+
+/// Where the engine sends its events. Implementations must not block.
+pub trait EventSink {
+    fn emit(&mut self, ev: SessionEvent);
+}
+
+impl EventSink for Vec<SessionEvent> {
+    fn emit(&mut self, ev: SessionEvent) {
+        self.push(ev);
+    }
+}
+
+impl EventSink for std::sync::mpsc::Sender<SessionEvent> {
+    fn emit(&mut self, ev: SessionEvent) {
+        // A front end that went away must not stop the session (or its safety checks).
+        let _ = self.send(ev);
+    }
+}
+
+/// Discards events (fast batch comparisons).
+pub struct NullSink;
+impl EventSink for NullSink {
+    fn emit(&mut self, _ev: SessionEvent) {}
+}
+
+/// Fan an event out to several sinks (record writer + front end).
+pub struct FnSink<F: FnMut(SessionEvent)>(pub F);
+impl<F: FnMut(SessionEvent)> EventSink for FnSink<F> {
+    fn emit(&mut self, ev: SessionEvent) {
+        (self.0)(ev)
+    }
+}

@@ -1,6 +1,10 @@
 //! The session: workflow steps (zeroing, electrode check, ILC session), the real-time
 //! loop, the safety supervisor, events and records (SPEC §5).
 
+pub mod engine;
 pub mod events;
+pub mod safety;
 
-pub use events::{SessionEvent, StopCause};
+pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
+pub use events::{EventSink, NullSink, SessionEvent, StopCause};
+pub use safety::EmergencyStop;

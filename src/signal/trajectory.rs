@@ -125,7 +125,7 @@ impl Trajectory {
                 if !(0.0..=150.0).contains(a) {
                     return Err(TrajectoryError::Amplitude(*a));
                 }
-                if !(*sigma_s > 0.0) {
+                if sigma_s.is_nan() || *sigma_s <= 0.0 {
                     return Err(TrajectoryError::Syntax(format!(
                         "sigma {sigma_s} must be > 0"
                     )));

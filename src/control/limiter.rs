@@ -1,0 +1,96 @@
+//! The stimulation limiter: where SPEC §5.4's clamp and rate limit live. Every
+//! controller's output passes through it before it reaches a stimulator.
+
+use serde::{Deserialize, Serialize};
+
+/// Absolute ceiling of any pulse width fes-ilc will command.
+pub const HARD_MAX_PW_US: f64 = 1000.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Limiter {
+    /// Profile maximum pulse width (µs), itself capped at [`HARD_MAX_PW_US`].
+    pub max_pw_us: f64,
+    /// Largest change between two consecutive samples (µs per 10 ms).
+    pub max_step_us: f64,
+}
+
+impl Limiter {
+    pub fn new(max_pw_us: f64, max_step_us: f64) -> Self {
+        Self {
+            max_pw_us: if max_pw_us.is_finite() {
+                max_pw_us.clamp(0.0, HARD_MAX_PW_US)
+            } else {
+                0.0
+            },
+            max_step_us: if max_step_us.is_finite() {
+                max_step_us.max(0.0)
+            } else {
+                0.0
+            },
+        }
+    }
+
+    /// Next safe pulse width given the previous applied one. NaN requests mean zero.
+    pub fn next(&self, previous_us: f64, requested_us: f64) -> f64 {
+        let req = if requested_us.is_finite() {
+            requested_us
+        } else {
+            0.0
+        };
+        let req = req.clamp(0.0, self.max_pw_us);
+        let prev = previous_us.clamp(0.0, self.max_pw_us);
+        req.clamp(prev - self.max_step_us, prev + self.max_step_us)
+    }
+
+    /// A whole trial's input from rest (previous = 0), in place of the controller's request.
+    pub fn limit_trial(&self, requested_us: &[f64]) -> Vec<f64> {
+        let mut prev = 0.0;
+        requested_us
+            .iter()
+            .map(|&r| {
+                prev = self.next(prev, r);
+                prev
+            })
+            .collect()
+    }
+
+    /// Samples a smooth ramp to zero from `from_us` takes (end of trial).
+    pub fn ramp_down(&self, from_us: f64) -> Vec<f64> {
+        let mut out = Vec::new();
+        let mut pw = from_us.clamp(0.0, self.max_pw_us);
+        while pw > 0.0 {
+            pw = self.next(pw, 0.0);
+            out.push(pw);
+            if self.max_step_us == 0.0 {
+                out.push(0.0);
+                break;
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn never_exceeds_max_or_rate(reqs in proptest::collection::vec(prop_oneof![
+            -1e6f64..1e6, Just(f64::NAN), Just(f64::INFINITY), Just(f64::NEG_INFINITY)], 1..300),
+            max in 0.0f64..2000.0, step in 0.0f64..200.0) {
+            let l = Limiter::new(max, step);
+            let out = l.limit_trial(&reqs);
+            let mut prev = 0.0;
+            for &o in &out {
+                prop_assert!((0.0..=HARD_MAX_PW_US).contains(&o));
+                prop_assert!(o <= l.max_pw_us);
+                prop_assert!((o - prev).abs() <= step + 1e-9);
+                prev = o;
+            }
+            let down = l.ramp_down(prev);
+            prop_assert_eq!(down.last().copied().unwrap_or(0.0), 0.0);
+        }
+    }
+}

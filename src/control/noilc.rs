@@ -1,0 +1,173 @@
+//! Norm-optimal ILC on the LAD (the classical reference, SPEC §4.7):
+//! Δp = argmin ‖e − G·Δp‖² + w‖Δp‖², i.e. (GᵀG + w·I)·Δp = Gᵀ·e, solved by conjugate
+//! gradients with the O(N) products of [`super::lifted`] — no N × N matrix.
+
+use super::lifted::{dot, zero_phase_lowpass};
+use super::poilc::first_lad_input;
+use super::{ArxFilter, ControlUpdate, InputMap, IterativeController, TrialData};
+
+pub struct Noilc<M: InputMap> {
+    name: String,
+    map: M,
+    /// Input weight relative to ‖G‖² (dimensionless).
+    pub weight: f64,
+    pub q_cutoff_hz: Option<f64>,
+    pub ts: f64,
+    p: Vec<f64>,
+}
+
+impl<M: InputMap> Noilc<M> {
+    pub fn new(name: &str, map: M, weight: f64, q_cutoff_hz: Option<f64>, ts: f64) -> Self {
+        Self {
+            name: name.into(),
+            map,
+            weight,
+            q_cutoff_hz,
+            ts,
+            p: Vec::new(),
+        }
+    }
+}
+
+/// Solve (GᵀG + w·I)·x = Gᵀ·e by CG (SPD system), `iters` steps at most.
+pub fn solve_regularized(g: &ArxFilter, e: &[f64], w: f64, iters: usize) -> Vec<f64> {
+    let n = e.len();
+    let op = |v: &[f64]| -> Vec<f64> {
+        let gv = g.apply(v);
+        let mut r = g.apply_transpose(&gv);
+        for (ri, vi) in r.iter_mut().zip(v) {
+            *ri += w * vi;
+        }
+        r
+    };
+    let b = g.apply_transpose(e);
+    let mut x = vec![0.0; n];
+    let mut r = b.clone();
+    let mut d = r.clone();
+    let mut rr = dot(&r, &r);
+    let tol = 1e-24 * dot(&b, &b).max(1e-300);
+    for _ in 0..iters {
+        if rr <= tol {
+            break;
+        }
+        let ad = op(&d);
+        let alpha = rr / dot(&d, &ad).max(1e-300);
+        for i in 0..n {
+            x[i] += alpha * d[i];
+            r[i] -= alpha * ad[i];
+        }
+        let rr_new = dot(&r, &r);
+        let beta = rr_new / rr;
+        for i in 0..n {
+            d[i] = r[i] + beta * d[i];
+        }
+        rr = rr_new;
+    }
+    x
+}
+
+impl<M: InputMap> IterativeController for Noilc<M> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn describe(&self) -> String {
+        let q = match self.q_cutoff_hz {
+            Some(f) => format!("zero-phase Q filter {f} Hz"),
+            None => "no Q filter".into(),
+        };
+        format!(
+            "{}: norm-optimal ILC on the identified LAD (CG, O(N) per step), input weight {} ‖G‖², {q}",
+            self.name, self.weight
+        )
+    }
+    fn first(&mut self, desired: &[f64]) -> ControlUpdate {
+        self.p = first_lad_input(&self.map.lad(), desired);
+        ControlUpdate {
+            u_us: self.map.inverse(&self.p),
+            control_signal: self.p.clone(),
+            beta: None,
+            note: String::new(),
+        }
+    }
+    fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
+        let note = self
+            .map
+            .update(t.applied_us, t.measured_rad)
+            .unwrap_or_default();
+        let g = self.map.lad();
+        let e: Vec<f64> = t
+            .desired_rad
+            .iter()
+            .zip(t.measured_rad)
+            .map(|(d, y)| d - y)
+            .collect();
+        let gain2 = g
+            .markov(e.len())
+            .iter()
+            .map(|h| h.abs())
+            .sum::<f64>()
+            .powi(2);
+        let dp = solve_regularized(&g, &e, self.weight * gain2, 60);
+        let mut p: Vec<f64> = self.p.iter().zip(&dp).map(|(p, d)| p + d).collect();
+        if let Some(fc) = self.q_cutoff_hz {
+            p = zero_phase_lowpass(&p, fc, self.ts);
+        }
+        self.p = p;
+        ControlUpdate {
+            u_us: self.map.inverse(&self.p),
+            control_signal: self.p.clone(),
+            beta: None,
+            note,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::poilc::tests::{Linear, lad};
+
+    #[test]
+    fn cg_solves_the_regularized_normal_equations() {
+        let g = lad();
+        let n = 60;
+        let e: Vec<f64> = (0..n).map(|i| (i as f64 / 9.0).sin()).collect();
+        let x = solve_regularized(&g, &e, 0.01, 200);
+        let m = g.matrix(n);
+        let a = m.transpose() * &m + nalgebra::DMatrix::identity(n, n) * 0.01;
+        let b = m.transpose() * nalgebra::DVector::from_vec(e);
+        let exact = a.lu().solve(&b).unwrap();
+        for i in 0..n {
+            assert!(
+                (x[i] - exact[i]).abs() < 1e-6 * exact.amax().max(1.0),
+                "{i}"
+            );
+        }
+    }
+
+    #[test]
+    fn converges_on_a_linear_plant() {
+        let g = lad();
+        let n = 300;
+        let yd: Vec<f64> = (1..=n)
+            .map(|i| 0.8 * (-((i as f64 - 150.0) / 35.0).powi(2) / 2.0).exp())
+            .collect();
+        let mut c = Noilc::new("noilc", Linear(g.clone()), 1e-4, None, 0.01);
+        let mut u = c.first(&yd).u_us;
+        let mut norms = vec![];
+        for _ in 0..5 {
+            let y = g.apply(&Linear(g.clone()).forward(&u));
+            let e: f64 = yd.iter().zip(&y).map(|(d, y)| (d - y).powi(2)).sum();
+            norms.push(e);
+            u = c
+                .next(&TrialData {
+                    desired_rad: &yd,
+                    applied_us: &u.clone(),
+                    measured_rad: &y,
+                })
+                .u_us;
+        }
+        assert!(norms.windows(2).all(|w| w[1] < w[0]), "{norms:?}");
+        assert!(norms[4] < 1e-3 * norms[0], "{norms:?}");
+    }
+}

@@ -1,0 +1,169 @@
+//! Parameter-optimal ILC on the LAD (SPEC §4.4), cascaded with an inverse recruitment
+//! map (NPOILC with NN2, PPOILC with the polynomial; §4.5, §4.7).
+//!
+//! p_{k+1} = Q[p_k + β_{k+1}·e_k],  β_{k+1} = eᵀ·G_e·e / (w_β + eᵀ·G_eᵀ·G_e·e),
+//! u_{k+1} = IRC⁻¹(p_{k+1}). With Q = identity and w_β = 0 this is the paper's update.
+//! Q is a zero-phase low-pass: it stops the slow creep of high-frequency error that a
+//! second-order LAD cannot describe (the real arm is fourth order or more).
+
+use super::lifted::{dot, zero_phase_lowpass};
+use super::{ControlUpdate, InputMap, IterativeController, TrialData};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoilcOptions {
+    /// Weight w_β ≥ 0 on β (0 = the paper).
+    pub w_beta: f64,
+    /// Q-filter cutoff (Hz); `None` = no filter (the paper).
+    pub q_cutoff_hz: Option<f64>,
+    /// Sample period (s).
+    pub ts: f64,
+}
+
+impl PoilcOptions {
+    pub fn paper(ts: f64) -> Self {
+        Self {
+            w_beta: 0.0,
+            q_cutoff_hz: None,
+            ts,
+        }
+    }
+}
+
+pub struct Poilc<M: InputMap> {
+    name: String,
+    map: M,
+    opts: PoilcOptions,
+    p: Vec<f64>,
+}
+
+impl<M: InputMap> Poilc<M> {
+    pub fn new(name: &str, map: M, opts: PoilcOptions) -> Self {
+        Self {
+            name: name.into(),
+            map,
+            opts,
+            p: Vec::new(),
+        }
+    }
+
+    /// β_{k+1} for error e on LAD g (SPEC §4.4), computed with O(N) products.
+    pub fn beta(g: &super::ArxFilter, e: &[f64], w_beta: f64) -> f64 {
+        let ge = g.apply(e);
+        let den = w_beta + dot(&ge, &ge);
+        if den <= 0.0 { 0.0 } else { dot(e, &ge) / den }
+    }
+
+    fn output(&self, beta: Option<f64>, note: String) -> ControlUpdate {
+        ControlUpdate {
+            u_us: self.map.inverse(&self.p),
+            control_signal: self.p.clone(),
+            beta,
+            note,
+        }
+    }
+}
+
+/// First-iteration LAD input: the desired trajectory scaled by the LAD's static gain —
+/// for a bell trajectory a Gaussian membership curve, as the paper's u₁.
+pub fn first_lad_input(g: &super::ArxFilter, desired: &[f64]) -> Vec<f64> {
+    let k = g.dc_gain();
+    let k = if k.abs() > 1e-12 { k } else { 1.0 };
+    desired.iter().map(|y| y / k).collect()
+}
+
+impl<M: InputMap> IterativeController for Poilc<M> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn describe(&self) -> String {
+        let q = match self.opts.q_cutoff_hz {
+            Some(f) => format!("zero-phase Q filter {f} Hz"),
+            None => "no Q filter".into(),
+        };
+        format!(
+            "{}: parameter-optimal ILC on the identified LAD, w_β = {}, {q}, inverse recruitment map",
+            self.name, self.opts.w_beta
+        )
+    }
+    fn first(&mut self, desired: &[f64]) -> ControlUpdate {
+        self.p = first_lad_input(&self.map.lad(), desired);
+        self.output(None, "u₁ from the model's static inverse".into())
+    }
+    fn next(&mut self, trial: &TrialData<'_>) -> ControlUpdate {
+        let note = self
+            .map
+            .update(trial.applied_us, trial.measured_rad)
+            .unwrap_or_default();
+        let e: Vec<f64> = trial
+            .desired_rad
+            .iter()
+            .zip(trial.measured_rad)
+            .map(|(d, y)| d - y)
+            .collect();
+        let g = self.map.lad();
+        let beta = Self::beta(&g, &e, self.opts.w_beta);
+        let mut p: Vec<f64> = self.p.iter().zip(&e).map(|(p, e)| p + beta * e).collect();
+        if let Some(fc) = self.opts.q_cutoff_hz {
+            p = zero_phase_lowpass(&p, fc, self.opts.ts);
+        }
+        self.p = p;
+        self.output(Some(beta), note)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::control::ArxFilter;
+
+    /// A linear "recruitment" w = u/1000: the plant is exactly the LAD.
+    pub struct Linear(pub ArxFilter);
+    impl InputMap for Linear {
+        fn forward(&self, u: &[f64]) -> Vec<f64> {
+            u.iter().map(|u| u / 1000.0).collect()
+        }
+        fn inverse(&self, p: &[f64]) -> Vec<f64> {
+            p.iter().map(|p| p * 1000.0).collect()
+        }
+        fn lad(&self) -> ArxFilter {
+            self.0.clone()
+        }
+    }
+
+    pub fn lad() -> ArxFilter {
+        ArxFilter::new(vec![-1.94, 0.9409], vec![0.02, 0.018])
+    }
+
+    #[test]
+    fn beta_matches_closed_form_and_error_falls_monotonically() {
+        let g = lad();
+        let n = 300;
+        let yd: Vec<f64> = (1..=n)
+            .map(|i| 0.8 * (-((i as f64 - 150.0) / 35.0).powi(2) / 2.0).exp())
+            .collect();
+        let mut c = Poilc::new("poilc", Linear(g.clone()), PoilcOptions::paper(0.01));
+        let mut upd = c.first(&yd);
+        let m = g.matrix(n);
+        let mut last = f64::INFINITY;
+        for _ in 0..8 {
+            let y = g.apply(&Linear(g.clone()).forward(&upd.u_us));
+            let e: Vec<f64> = yd.iter().zip(&y).map(|(d, y)| d - y).collect();
+            let norm = dot(&e, &e);
+            assert!(
+                norm < last,
+                "error must fall monotonically: {norm} ≥ {last}"
+            );
+            last = norm;
+            // Closed form with the explicit matrix.
+            let ev = nalgebra::DVector::from_vec(e.clone());
+            let ge = &m * &ev;
+            let closed = ev.dot(&ge) / ge.dot(&ge);
+            upd = c.next(&TrialData {
+                desired_rad: &yd,
+                applied_us: &upd.u_us.clone(),
+                measured_rad: &y,
+            });
+            assert!((upd.beta.unwrap() - closed).abs() < 1e-9 * closed.abs().max(1.0));
+        }
+    }
+}

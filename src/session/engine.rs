@@ -1,0 +1,541 @@
+//! The session engine: N iterations of trial + rest against any device (SPEC §5.3).
+//!
+//! Each trial runs the 100 Hz loop: limiter → stimulator → wait for the tick → read the
+//! goniometer → safety checks (§5.4) → event. Between trials the controller updates
+//! (model update + next input) while the arm rests. The clock decides whether this runs
+//! as fast as the CPU allows (simulation) or in real time (hardware, demo).
+
+use super::events::{EventSink, SessionEvent, StopCause};
+use super::safety::EmergencyStop;
+use crate::control::{IterativeController, Limiter, TrialData};
+use crate::device::{AngleSensor, ArmSettings, Clock, DeviceFault, Stimulator};
+use crate::signal::{IterationMetrics, SessionSummary, Trajectory};
+use std::time::{Duration, Instant};
+
+/// Everything a session needs besides devices and the controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionConfig {
+    pub iterations: usize,
+    pub trial_samples: usize,
+    pub ts_s: f64,
+    pub rest_s: f64,
+    pub trajectory: Trajectory,
+    pub limiter: Limiter,
+    /// Range of motion (zeroed angle, degrees): outside it stimulation stops.
+    pub rom_min_deg: f64,
+    pub rom_max_deg: f64,
+    /// Goniometer zero offset (rad), subtracted from every raw reading.
+    pub zero_offset_rad: f64,
+    /// Stop when no sample arrived for longer than this.
+    pub sensor_silence_ms: f64,
+    pub watchdog_ms: u16,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 10,
+            trial_samples: crate::signal::DEFAULT_TRIAL_SAMPLES,
+            ts_s: crate::signal::TS_S,
+            rest_s: 15.0,
+            trajectory: Trajectory::default(),
+            limiter: Limiter::new(600.0, 20.0),
+            rom_min_deg: -15.0,
+            rom_max_deg: 120.0,
+            zero_offset_rad: 0.0,
+            sensor_silence_ms: 50.0,
+            watchdog_ms: 100,
+        }
+    }
+}
+
+/// The devices a session drives.
+pub struct Devices {
+    pub stimulator: Box<dyn Stimulator>,
+    pub sensor: Box<dyn AngleSensor>,
+    pub clock: Box<dyn Clock>,
+}
+
+/// Result of a session: per-iteration metrics, the summary, how it ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionOutcome {
+    pub iterations: Vec<IterationMetrics>,
+    pub summary: Option<SessionSummary>,
+    pub stopped: Option<StopCause>,
+    /// Wall-clock time of each between-iteration update (ms).
+    pub update_ms: Vec<f64>,
+}
+
+impl SessionOutcome {
+    pub fn completed(&self) -> bool {
+        self.stopped.is_none()
+    }
+}
+
+/// Stops the stimulator however the engine's scope is left (error, panic, return).
+struct OutputGuard<'a>(&'a mut dyn Stimulator);
+impl Drop for OutputGuard<'_> {
+    fn drop(&mut self) {
+        let _ = self.0.stop();
+    }
+}
+
+enum TrialEnd {
+    Completed,
+    Stopped(StopCause),
+}
+
+pub struct SessionEngine<'a> {
+    cfg: SessionConfig,
+    estop: EmergencyStop,
+    sink: &'a mut dyn EventSink,
+}
+
+impl<'a> SessionEngine<'a> {
+    pub fn new(cfg: SessionConfig, estop: EmergencyStop, sink: &'a mut dyn EventSink) -> Self {
+        Self { cfg, estop, sink }
+    }
+
+    /// Run the whole session. Stimulation is stopped on every way out.
+    pub fn run(
+        &mut self,
+        devices: &mut Devices,
+        controller: &mut dyn IterativeController,
+    ) -> anyhow::Result<SessionOutcome> {
+        let n = self.cfg.trial_samples;
+        let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
+        self.estop.add_handle(devices.stimulator.stop_handle());
+        devices.stimulator.connect()?;
+        let sensor = &mut devices.sensor;
+        let clock = &mut devices.clock;
+        let guard = OutputGuard(devices.stimulator.as_mut());
+        let mut outcome = SessionOutcome {
+            iterations: vec![],
+            summary: None,
+            stopped: None,
+            update_ms: vec![],
+        };
+        let mut update = controller.first(&desired);
+        for it in 1..=self.cfg.iterations {
+            let t0 = clock.now();
+            self.sink.emit(SessionEvent::TrialStarted {
+                iteration: it,
+                iterations: self.cfg.iterations,
+                t_s: t0.as_secs_f64(),
+                samples: n,
+                desired_rad: desired.clone(),
+            });
+            let mut applied = Vec::with_capacity(n);
+            let mut measured = Vec::with_capacity(n);
+            let end = self.trial(
+                it,
+                guard.0,
+                sensor.as_mut(),
+                clock.as_mut(),
+                &desired,
+                &update,
+                &mut applied,
+                &mut measured,
+            );
+            if let TrialEnd::Stopped(cause) = end {
+                let _ = guard.0.stop();
+                self.sink.emit(SessionEvent::Stopped {
+                    t_s: clock.now().as_secs_f64(),
+                    cause: cause.clone(),
+                });
+                outcome.stopped = Some(cause);
+                break;
+            }
+            let m = IterationMetrics::from_tracking(it, &desired, &measured);
+            self.sink.emit(SessionEvent::TrialEnded {
+                iteration: it,
+                t_s: clock.now().as_secs_f64(),
+                metrics: m,
+            });
+            outcome.iterations.push(m);
+            if it == self.cfg.iterations {
+                break;
+            }
+            // Between trials: update the model and the input during the rest.
+            let started = Instant::now();
+            update = controller.next(&TrialData {
+                desired_rad: &desired,
+                applied_us: &applied,
+                measured_rad: &measured,
+            });
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            outcome.update_ms.push(ms);
+            self.sink.emit(SessionEvent::ModelUpdated {
+                iteration: it,
+                t_s: clock.now().as_secs_f64(),
+                update_ms: ms,
+                beta: update.beta,
+                note: update.note.clone(),
+            });
+            if let Some(cause) = self.rest(it, guard.0, sensor.as_mut(), clock.as_mut()) {
+                let _ = guard.0.stop();
+                self.sink.emit(SessionEvent::Stopped {
+                    t_s: clock.now().as_secs_f64(),
+                    cause: cause.clone(),
+                });
+                outcome.stopped = Some(cause);
+                break;
+            }
+        }
+        drop(guard);
+        outcome.summary = SessionSummary::from_iterations(&outcome.iterations);
+        self.sink.emit(SessionEvent::Finished {
+            t_s: clock.now().as_secs_f64(),
+            completed: outcome.completed(),
+            summary: outcome.summary.clone(),
+        });
+        Ok(outcome)
+    }
+
+    fn check_device(&self, stim: &mut dyn Stimulator) -> Option<StopCause> {
+        stim.take_fault().map(|fault| StopCause::Device { fault })
+    }
+
+    /// One trial at 100 Hz. Fills `applied` (u(0..N−1)) and `measured` (zeroed y(1..N)).
+    #[allow(clippy::too_many_arguments)]
+    fn trial(
+        &mut self,
+        it: usize,
+        stim: &mut dyn Stimulator,
+        sensor: &mut dyn AngleSensor,
+        clock: &mut dyn Clock,
+        desired: &[f64],
+        update: &crate::control::ControlUpdate,
+        applied: &mut Vec<f64>,
+        measured: &mut Vec<f64>,
+    ) -> TrialEnd {
+        let cfg = self.cfg.clone();
+        let ts = Duration::from_secs_f64(cfg.ts_s);
+        if self.estop.is_triggered() {
+            return TrialEnd::Stopped(self.estop.cause().unwrap_or(StopCause::Operator));
+        }
+        if let Err(e) = stim.arm(ArmSettings {
+            max_pw_us: cfg.limiter.max_pw_us as u16,
+            watchdog_ms: cfg.watchdog_ms,
+        }) {
+            return TrialEnd::Stopped(StopCause::Device {
+                fault: DeviceFault::Other(e.to_string()),
+            });
+        }
+        // The latest reading before the trial starts the record (the relaxed arm).
+        let mut last_y = match sensor.drain() {
+            Ok(s) => s
+                .last()
+                .map(|s| s.angle_rad - cfg.zero_offset_rad)
+                .unwrap_or(0.0),
+            Err(e) => {
+                return TrialEnd::Stopped(StopCause::Device {
+                    fault: DeviceFault::Other(e.to_string()),
+                });
+            }
+        };
+        let t0 = clock.now();
+        let mut last_sample_t = t0;
+        let mut prev_pw = 0.0;
+        let n = desired.len();
+        #[allow(clippy::needless_range_loop)] // k runs past the trial into the ramp-down
+        for k in 0..n + cfg.limiter.ramp_down(cfg.limiter.max_pw_us).len() {
+            let in_trial = k < n;
+            if self.estop.is_triggered() {
+                return TrialEnd::Stopped(self.estop.cause().unwrap_or(StopCause::Operator));
+            }
+            let request = if in_trial {
+                update.u_us.get(k).copied().unwrap_or(0.0)
+            } else {
+                0.0
+            };
+            let pw = cfg.limiter.next(prev_pw, request);
+            if !in_trial && prev_pw == 0.0 {
+                break; // ramped down
+            }
+            prev_pw = pw;
+            if let Err(e) = stim.set_pulse_width(pw.round() as u16) {
+                return TrialEnd::Stopped(StopCause::Device {
+                    fault: DeviceFault::Other(e.to_string()),
+                });
+            }
+            let tick = t0 + ts * (k as u32 + 1);
+            clock.wait_until(tick);
+            match sensor.drain() {
+                Ok(samples) => {
+                    if let Some(s) = samples.last() {
+                        last_y = s.angle_rad - cfg.zero_offset_rad;
+                        last_sample_t = tick;
+                    }
+                }
+                Err(e) => {
+                    return TrialEnd::Stopped(StopCause::Device {
+                        fault: DeviceFault::Other(e.to_string()),
+                    });
+                }
+            }
+            let silent_ms = (tick - last_sample_t).as_secs_f64() * 1e3;
+            if silent_ms > cfg.sensor_silence_ms {
+                return TrialEnd::Stopped(StopCause::SensorSilence { silent_ms });
+            }
+            if let Some(cause) = self.check_device(stim) {
+                return TrialEnd::Stopped(cause);
+            }
+            let deg = last_y.to_degrees();
+            if deg < cfg.rom_min_deg || deg > cfg.rom_max_deg {
+                return TrialEnd::Stopped(StopCause::RangeOfMotion {
+                    angle_deg: deg,
+                    min_deg: cfg.rom_min_deg,
+                    max_deg: cfg.rom_max_deg,
+                });
+            }
+            if in_trial {
+                applied.push(pw);
+                measured.push(last_y);
+                self.sink.emit(SessionEvent::Sample {
+                    iteration: it,
+                    k: k + 1,
+                    t_s: tick.as_secs_f64(),
+                    desired_rad: desired[k],
+                    angle_rad: last_y,
+                    pulse_width_us: pw,
+                    control_signal: update.control_signal.get(k).copied().unwrap_or(0.0),
+                });
+            }
+        }
+        if let Err(e) = stim.stop() {
+            return TrialEnd::Stopped(StopCause::Device {
+                fault: DeviceFault::Other(e.to_string()),
+            });
+        }
+        TrialEnd::Completed
+    }
+
+    /// Rest between trials: no stimulation, keep the link alive, count down.
+    fn rest(
+        &mut self,
+        it: usize,
+        stim: &mut dyn Stimulator,
+        sensor: &mut dyn AngleSensor,
+        clock: &mut dyn Clock,
+    ) -> Option<StopCause> {
+        let start = clock.now();
+        let total = Duration::from_secs_f64(self.cfg.rest_s.max(0.0));
+        let step = Duration::from_millis(10);
+        let mut next_report = Duration::ZERO;
+        let mut t = Duration::ZERO;
+        while t < total {
+            if self.estop.is_triggered() {
+                return Some(self.estop.cause().unwrap_or(StopCause::Operator));
+            }
+            if t >= next_report {
+                self.sink.emit(SessionEvent::Resting {
+                    iteration: it,
+                    t_s: (start + t).as_secs_f64(),
+                    remaining_s: (total - t).as_secs_f64(),
+                });
+                next_report += Duration::from_secs(1);
+            }
+            if let Err(e) = stim.keep_alive() {
+                return Some(StopCause::Device {
+                    fault: DeviceFault::Other(e.to_string()),
+                });
+            }
+            t = (t + step).min(total);
+            clock.wait_until(start + t);
+            let _ = sensor.drain();
+            if let Some(cause) = self.check_device(stim) {
+                return Some(cause);
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::ControlUpdate;
+    use crate::device::SimRig;
+    use crate::plant::{SimConfig, SubjectParams};
+
+    /// A controller that doubles its input every iteration: diverges on purpose.
+    struct Diverging;
+    impl IterativeController for Diverging {
+        fn name(&self) -> &str {
+            "diverging"
+        }
+        fn describe(&self) -> String {
+            "test".into()
+        }
+        fn first(&mut self, d: &[f64]) -> ControlUpdate {
+            ControlUpdate {
+                u_us: vec![300.0; d.len()],
+                control_signal: vec![0.0; d.len()],
+                beta: None,
+                note: String::new(),
+            }
+        }
+        fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
+            let u: Vec<f64> = t
+                .applied_us
+                .iter()
+                .enumerate()
+                .map(|(i, u)| if i % 2 == 0 { u * 4.0 + 1e4 } else { -1e4 })
+                .collect();
+            ControlUpdate {
+                control_signal: u.clone(),
+                u_us: u,
+                beta: None,
+                note: String::new(),
+            }
+        }
+    }
+
+    fn rig(seed: u64) -> (SimRig, Devices) {
+        let rig = SimRig::new(
+            SubjectParams::builtin("stroke-1").unwrap(),
+            SimConfig {
+                offset_deg: 0.0,
+                ..SimConfig::default()
+            },
+            seed,
+        );
+        let d = Devices {
+            stimulator: Box::new(rig.stimulator()),
+            sensor: Box::new(rig.sensor()),
+            clock: Box::new(rig.clock(None)),
+        };
+        (rig, d)
+    }
+
+    fn cfg() -> SessionConfig {
+        SessionConfig {
+            iterations: 3,
+            trial_samples: 400,
+            rest_s: 2.0,
+            rom_max_deg: 170.0,
+            ..SessionConfig::default()
+        }
+    }
+
+    #[test]
+    fn limiter_holds_under_a_diverging_controller() {
+        let (_rig, mut dev) = rig(1);
+        let mut events = Vec::new();
+        let c = cfg();
+        let out = SessionEngine::new(c.clone(), EmergencyStop::new(), &mut events)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert_eq!(out.iterations.len(), 3);
+        let mut prev: Option<(usize, f64)> = None;
+        let mut samples = 0;
+        for ev in &events {
+            if let SessionEvent::Sample {
+                iteration,
+                pulse_width_us,
+                ..
+            } = ev
+            {
+                samples += 1;
+                assert!(*pulse_width_us <= c.limiter.max_pw_us && *pulse_width_us >= 0.0);
+                let p = match prev {
+                    Some((i, p)) if i == *iteration => p,
+                    _ => 0.0,
+                };
+                assert!((pulse_width_us - p).abs() <= c.limiter.max_step_us + 1e-9);
+                prev = Some((*iteration, *pulse_width_us));
+            }
+        }
+        assert_eq!(samples, 3 * 400);
+    }
+
+    #[test]
+    fn emergency_stop_mid_trial_zeroes_output() {
+        let (rig, mut dev) = rig(2);
+        let estop = EmergencyStop::new();
+        let e2 = estop.clone();
+        let mut seen = 0usize;
+        let mut sink = crate::session::events::FnSink(|ev: SessionEvent| {
+            if let SessionEvent::Sample {
+                iteration: 2,
+                k: 150,
+                ..
+            } = ev
+            {
+                e2.trigger(StopCause::Operator);
+            }
+            seen += 1;
+        });
+        let out = SessionEngine::new(cfg(), estop, &mut sink)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert_eq!(out.stopped, Some(StopCause::Operator));
+        assert_eq!(out.iterations.len(), 1);
+        assert_eq!(rig.applied_pw_us(), 0.0);
+    }
+
+    #[test]
+    fn silent_sensor_stops_the_trial() {
+        let (rig, mut dev) = rig(3);
+        let r2 = rig.clone();
+        let mut sink = crate::session::events::FnSink(move |ev: SessionEvent| {
+            if let SessionEvent::Sample { k: 100, .. } = ev {
+                r2.set_sensor_alive(false);
+            }
+        });
+        let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut sink)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        match out.stopped {
+            Some(StopCause::SensorSilence { silent_ms }) => {
+                assert!(silent_ms > 50.0 && silent_ms <= 70.0, "{silent_ms}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(rig.applied_pw_us(), 0.0);
+    }
+
+    #[test]
+    fn range_of_motion_stops_the_trial() {
+        let (rig, mut dev) = rig(4);
+        let c = SessionConfig {
+            rom_max_deg: 20.0,
+            ..cfg()
+        };
+        let out = SessionEngine::new(c, EmergencyStop::new(), &mut NullSinkForTest)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert!(
+            matches!(out.stopped, Some(StopCause::RangeOfMotion { .. })),
+            "{:?}",
+            out.stopped
+        );
+        assert_eq!(rig.applied_pw_us(), 0.0);
+    }
+
+    #[test]
+    fn device_fault_stops_the_trial() {
+        let (rig, mut dev) = rig(5);
+        let r2 = rig.clone();
+        let mut sink = crate::session::events::FnSink(move |ev: SessionEvent| {
+            if let SessionEvent::Sample { k: 50, .. } = ev {
+                r2.inject_fault(DeviceFault::StopButton);
+            }
+        });
+        let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut sink)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert_eq!(
+            out.stopped,
+            Some(StopCause::Device {
+                fault: DeviceFault::StopButton
+            })
+        );
+    }
+
+    struct NullSinkForTest;
+    impl EventSink for NullSinkForTest {
+        fn emit(&mut self, _: SessionEvent) {}
+    }
+}
