@@ -133,7 +133,7 @@ static uint32_t adc_mv = 1000;
 /* simavr logs to stdout by default; stdout carries the pty path, so log to stderr. */
 static void stderr_logger(struct avr_t *a, const int level, const char *fmt, va_list ap)
 {
-    if (a && level > a->log)
+    if (level > (a ? a->log : LOG_WARNING))
         return;
     vfprintf(stderr, fmt, ap);
 }
@@ -250,7 +250,7 @@ int main(int argc, char **argv)
         return 2;
     }
     avr_init(avr);
-    avr->log = 1; /* errors/warnings only */
+    avr->log = LOG_WARNING;
     avr_load_firmware(avr, &f);
     avr->frequency = (uint32_t)FREQ;
     avr->vcc = avr->avcc = avr->aref = 5000;

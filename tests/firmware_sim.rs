@@ -1,0 +1,834 @@
+//! Firmware-in-the-loop tests for the stimulator firmware in `assets/firmware/`
+//! (issue 5, SPEC §5.4 and §6.1).
+//!
+//! Each test builds the firmware and the simavr harness with `make`, starts the
+//! harness (`assets/firmware/build/fes_sim`), talks FSP/1 to the simulated
+//! ATmega328P over the pseudo-terminal it prints, and checks the replies and the
+//! output-pin edges it records with cycle-accurate timestamps.
+//!
+//! Needs avr-gcc, avr-libc and libsimavr (`.ci/install-firmware-deps.sh`). When they
+//! are missing the tests print a skip message and pass, unless the `CI` environment
+//! variable is set, in which case they fail.
+//!
+//! The frame encoder/decoder here is deliberately local to this file: it is an
+//! independent implementation of SPEC §6.1, checked against the golden frames.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+const CYCLES_PER_US: f64 = 16.0;
+
+// ---------------------------------------------------------------------------
+// FSP/1 frames (local implementation)
+
+const HELLO: u8 = 0x01;
+const ARM: u8 = 0x02;
+const SET: u8 = 0x03;
+const STOP: u8 = 0x04;
+const PING: u8 = 0x05;
+const INFO: u8 = 0x81;
+const ACK: u8 = 0x82;
+const FAULT: u8 = 0x83;
+const ANGLE: u8 = 0x84;
+
+/// CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR).
+const CRC16: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_IBM_3740);
+
+fn cobs_encode(data: &[u8]) -> Vec<u8> {
+    let mut out = vec![0u8];
+    let mut code_pos = 0;
+    let mut code = 1u8;
+    for &b in data {
+        if b == 0 {
+            out[code_pos] = code;
+            code_pos = out.len();
+            out.push(0);
+            code = 1;
+        } else {
+            out.push(b);
+            code += 1;
+            if code == 0xFF {
+                out[code_pos] = code;
+                code_pos = out.len();
+                out.push(0);
+                code = 1;
+            }
+        }
+    }
+    out[code_pos] = code;
+    out.push(0);
+    out
+}
+
+fn cobs_decode(data: &[u8]) -> Option<Vec<u8>> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < data.len() {
+        let code = data[i] as usize;
+        i += 1;
+        if code == 0 || i + code - 1 > data.len() {
+            return None;
+        }
+        out.extend_from_slice(&data[i..i + code - 1]);
+        i += code - 1;
+        if code != 0xFF && i < data.len() {
+            out.push(0);
+        }
+    }
+    Some(out)
+}
+
+/// A whole wire frame: COBS(type, seq, body, crc16 LE) followed by 0x00.
+fn encode(ty: u8, seq: u8, body: &[u8]) -> Vec<u8> {
+    let mut raw = vec![ty, seq];
+    raw.extend_from_slice(body);
+    let crc = CRC16.checksum(&raw);
+    raw.extend_from_slice(&crc.to_le_bytes());
+    cobs_encode(&raw)
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct Frame {
+    ty: u8,
+    seq: u8,
+    body: Vec<u8>,
+    /// The bytes on the wire, with the 0x00 delimiter.
+    wire: Vec<u8>,
+}
+
+impl Frame {
+    fn u16_at(&self, i: usize) -> u16 {
+        u16::from_le_bytes([self.body[i], self.body[i + 1]])
+    }
+}
+
+/// Decode one frame given its wire bytes without the delimiter.
+fn decode(enc: &[u8]) -> Option<Frame> {
+    let raw = cobs_decode(enc)?;
+    if raw.len() < 4 {
+        return None;
+    }
+    let (data, crc) = raw.split_at(raw.len() - 2);
+    if CRC16.checksum(data) != u16::from_le_bytes([crc[0], crc[1]]) {
+        return None;
+    }
+    let mut wire = enc.to_vec();
+    wire.push(0);
+    Some(Frame {
+        ty: data[0],
+        seq: data[1],
+        body: data[2..].to_vec(),
+        wire,
+    })
+}
+
+fn hex(s: &str) -> Vec<u8> {
+    s.split_whitespace()
+        .map(|b| u8::from_str_radix(b, 16).unwrap())
+        .collect()
+}
+
+fn ack_body(seq: u8, state: u8, pw: u16) -> Vec<u8> {
+    let mut b = vec![seq, state];
+    b.extend_from_slice(&pw.to_le_bytes());
+    b
+}
+
+fn arm_body(max_us: u16, watchdog_ms: u16) -> Vec<u8> {
+    let mut b = max_us.to_le_bytes().to_vec();
+    b.extend_from_slice(&watchdog_ms.to_le_bytes());
+    b
+}
+
+// Golden frames of SPEC §6.1.
+const G_HELLO: &str = "02 01 04 01 8D EB 00";
+const G_ARM: &str = "06 02 01 90 01 64 03 40 19 00";
+const G_SET: &str = "07 03 02 2C 01 D6 22 00";
+const G_STOP: &str = "05 04 03 A8 E1 00";
+const G_PING: &str = "05 05 04 7E A2 00";
+const G_ACK: &str = "09 82 02 02 01 2C 01 01 9C 00";
+const G_FAULT: &str = "05 83 09 01 64 03 A7 DE 00";
+const G_ANGLE: &str = "05 84 05 E8 03 01 05 D2 04 1C E1 00";
+const G_INFO: &str = "02 81 0B 01 01 E8 03 28 31 2E 30 F0 AE 00";
+
+// ---------------------------------------------------------------------------
+// Building and running the simulated board
+
+fn firmware_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/firmware")
+}
+
+fn tools_available() -> bool {
+    let gcc = Command::new("avr-gcc")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    gcc && Path::new("/usr/include/simavr/sim_avr.h").exists()
+}
+
+/// Build firmware + harness once per test process. `None` = skip this test.
+fn build() -> Option<PathBuf> {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let res = BUILT.get_or_init(|| {
+        if !tools_available() {
+            return Err("avr-gcc / avr-libc / libsimavr-dev not installed \
+                        (run .ci/install-firmware-deps.sh)"
+                .into());
+        }
+        let out = Command::new("make")
+            .arg("-C")
+            .arg(firmware_dir())
+            .args(["all", "sim"])
+            .output()
+            .map_err(|e| format!("cannot run make: {e}"))?;
+        if !out.status.success() {
+            panic!(
+                "make -C assets/firmware all sim failed:\n{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        Ok(firmware_dir().join("build"))
+    });
+    match res {
+        Ok(p) => Some(p.clone()),
+        Err(msg) => {
+            if std::env::var_os("CI").is_some() {
+                panic!("firmware simulator tests cannot run in CI: {msg}");
+            }
+            eprintln!("SKIPPED firmware simulator test: {msg}");
+            None
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Edge {
+    cycle: u64,
+    pin: String,
+    level: u8,
+}
+
+#[derive(Debug, Clone)]
+struct UartByte {
+    cycle: u64,
+    rx: bool,
+    byte: u8,
+}
+
+struct Sim {
+    child: Child,
+    port: Box<dyn serialport::SerialPort>,
+    _dir: tempfile::TempDir,
+    edges_path: PathBuf,
+    uart_path: PathBuf,
+    buf: Vec<u8>,
+    /// Every non-ANGLE frame received so far.
+    frames: Vec<Frame>,
+    angles: Vec<Frame>,
+    bad: usize,
+}
+
+impl Sim {
+    fn start(extra: &[&str]) -> Option<Sim> {
+        let build = build()?;
+        let dir = tempfile::tempdir().unwrap();
+        let edges_path = dir.path().join("edges.csv");
+        let uart_path = dir.path().join("uart.csv");
+        let mut child = Command::new(build.join("fes_sim"))
+            .arg("--edges")
+            .arg(&edges_path)
+            .arg("--uart-log")
+            .arg(&uart_path)
+            .args(extra)
+            .arg(build.join("fes_stim.elf"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start fes_sim");
+        let mut stdout = child.stdout.take().unwrap();
+        let mut line = Vec::new();
+        let mut b = [0u8; 1];
+        while stdout.read(&mut b).unwrap_or(0) == 1 && b[0] != b'\n' {
+            line.push(b[0]);
+        }
+        let path = String::from_utf8(line).unwrap();
+        assert!(path.starts_with("/dev/"), "fes_sim printed {path:?}");
+        let port = serialport::new(&path, 115_200)
+            .timeout(Duration::from_millis(2))
+            .open()
+            .expect("open the simulator pty");
+        let mut sim = Sim {
+            child,
+            port,
+            _dir: dir,
+            edges_path,
+            uart_path,
+            buf: Vec::new(),
+            frames: Vec::new(),
+            angles: Vec::new(),
+            bad: 0,
+        };
+        // let the firmware boot (and its first 10 ms tick pass)
+        sim.pump(Duration::from_millis(60));
+        Some(sim)
+    }
+
+    fn send(&mut self, wire: &[u8]) {
+        self.port.write_all(wire).unwrap();
+        self.port.flush().unwrap();
+    }
+
+    fn send_frame(&mut self, ty: u8, seq: u8, body: &[u8]) {
+        let w = encode(ty, seq, body);
+        self.send(&w);
+    }
+
+    /// Read whatever arrives for `d`; returns the non-ANGLE frames received.
+    fn pump(&mut self, d: Duration) -> Vec<Frame> {
+        let end = Instant::now() + d;
+        let start_len = self.frames.len();
+        let mut tmp = [0u8; 512];
+        loop {
+            match self.port.read(&mut tmp) {
+                Ok(n) => self.buf.extend_from_slice(&tmp[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => panic!("pty read: {e}"),
+            }
+            while let Some(pos) = self.buf.iter().position(|&b| b == 0) {
+                let enc: Vec<u8> = self.buf.drain(..=pos).collect();
+                let enc = &enc[..enc.len() - 1];
+                if enc.is_empty() {
+                    continue;
+                }
+                match decode(enc) {
+                    Some(f) if f.ty == ANGLE => self.angles.push(f),
+                    Some(f) => self.frames.push(f),
+                    None => self.bad += 1,
+                }
+            }
+            if Instant::now() >= end {
+                break;
+            }
+        }
+        self.frames[start_len..].to_vec()
+    }
+
+    /// Wait until a frame matching `pred` arrives (searching only frames
+    /// received after this call started).
+    fn wait_for(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Frame) -> bool) -> Frame {
+        let start = self.frames.len();
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(f) = self.frames[start..].iter().find(|f| pred(f)) {
+                return f.clone();
+            }
+            assert!(
+                Instant::now() < end,
+                "timed out waiting for {what}; got {:?}",
+                &self.frames[start..]
+            );
+            self.pump(Duration::from_millis(3));
+        }
+    }
+
+    /// Send a request and wait for the ACK echoing `seq`.
+    fn request_ack(&mut self, ty: u8, seq: u8, body: &[u8]) -> Frame {
+        let start = self.frames.len();
+        self.send_frame(ty, seq, body);
+        let end = Instant::now() + Duration::from_millis(500);
+        loop {
+            if let Some(f) = self.frames[start..]
+                .iter()
+                .find(|f| f.ty == ACK && f.seq == seq)
+            {
+                return f.clone();
+            }
+            assert!(Instant::now() < end, "no ACK for seq {seq}");
+            self.pump(Duration::from_millis(2));
+        }
+    }
+
+    /// Send SET(pw) every 10 ms for `d` (as the host does while armed).
+    fn stream_set(&mut self, pw: u16, d: Duration, seq: &mut u8) {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            let next = Instant::now() + Duration::from_millis(10);
+            self.send_frame(SET, *seq, &pw.to_le_bytes());
+            *seq = seq.wrapping_add(1);
+            let left = next.saturating_duration_since(Instant::now());
+            self.pump(left);
+        }
+    }
+
+    fn faults(&self) -> Vec<Frame> {
+        self.frames
+            .iter()
+            .filter(|f| f.ty == FAULT)
+            .cloned()
+            .collect()
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child process id.
+        let r = unsafe { libc::kill(self.child.id() as i32, sig) };
+        assert_eq!(r, 0, "kill failed");
+    }
+
+    /// Stop the harness and return the recorded pin edges and UART bytes.
+    fn finish(mut self) -> (Vec<Edge>, Vec<UartByte>) {
+        self.signal(libc::SIGTERM);
+        let status = self.child.wait().unwrap();
+        assert!(status.success(), "fes_sim exited with {status}");
+        let edges = std::fs::read_to_string(&self.edges_path)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let v: Vec<&str> = l.split(',').collect();
+                Edge {
+                    cycle: v[0].parse().unwrap(),
+                    pin: v[2].to_string(),
+                    level: v[3].parse().unwrap(),
+                }
+            })
+            .collect();
+        let uart = std::fs::read_to_string(&self.uart_path)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let v: Vec<&str> = l.split(',').collect();
+                UartByte {
+                    cycle: v[0].parse().unwrap(),
+                    rx: v[2] == "rx",
+                    byte: v[3].parse().unwrap(),
+                }
+            })
+            .collect();
+        (edges, uart)
+    }
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One biphasic pulse: (rise, fall) cycles of the positive and negative phase.
+#[derive(Debug, Clone, Copy)]
+struct Pulse {
+    pos: (u64, u64),
+    neg: (u64, u64),
+}
+
+fn phases(edges: &[Edge], pin: &str) -> Vec<(u64, u64)> {
+    let mut out = Vec::new();
+    let mut rise = None;
+    for e in edges.iter().filter(|e| e.pin == pin) {
+        match (e.level, rise) {
+            (1, None) => rise = Some(e.cycle),
+            (0, Some(r)) => {
+                out.push((r, e.cycle));
+                rise = None;
+            }
+            _ => panic!("{pin}: unexpected edge {e:?}"),
+        }
+    }
+    assert!(rise.is_none(), "{pin} left high at the end of the run");
+    out
+}
+
+fn pulses(edges: &[Edge]) -> Vec<Pulse> {
+    let pos = phases(edges, "PB1");
+    let neg = phases(edges, "PB2");
+    assert_eq!(pos.len(), neg.len(), "every positive phase needs a negative one");
+    pos.into_iter()
+        .zip(neg)
+        .map(|(p, n)| {
+            assert!(n.0 > p.1, "negative phase overlaps the positive one: {p:?} {n:?}");
+            Pulse { pos: p, neg: n }
+        })
+        .collect()
+}
+
+fn us(cycles: u64) -> f64 {
+    cycles as f64 / CYCLES_PER_US
+}
+
+/// Cycle of the last byte of the last occurrence of `seq` in the rx (host ->
+/// firmware) stream.
+fn rx_time_of(uart: &[UartByte], seq: &[u8]) -> u64 {
+    let rx: Vec<&UartByte> = uart.iter().filter(|b| b.rx).collect();
+    (0..=rx.len().saturating_sub(seq.len()))
+        .rev()
+        .find(|&i| rx[i..i + seq.len()].iter().map(|b| b.byte).eq(seq.iter().copied()))
+        .map(|i| rx[i + seq.len() - 1].cycle)
+        .expect("frame not found in the UART log")
+}
+
+/// Cycle of the first byte of the first occurrence of `seq` in the tx stream.
+fn tx_time_of(uart: &[UartByte], seq: &[u8]) -> u64 {
+    let tx: Vec<&UartByte> = uart.iter().filter(|b| !b.rx).collect();
+    (0..=tx.len().saturating_sub(seq.len()))
+        .find(|&i| tx[i..i + seq.len()].iter().map(|b| b.byte).eq(seq.iter().copied()))
+        .map(|i| tx[i].cycle)
+        .expect("frame not found in the UART log")
+}
+
+// ---------------------------------------------------------------------------
+// Tests
+
+#[test]
+fn local_codec_reproduces_the_spec_golden_frames() {
+    assert_eq!(encode(HELLO, 0, &[1]), hex(G_HELLO));
+    assert_eq!(encode(ARM, 1, &arm_body(400, 100)), hex(G_ARM));
+    assert_eq!(encode(SET, 2, &300u16.to_le_bytes()), hex(G_SET));
+    assert_eq!(encode(STOP, 3, &[]), hex(G_STOP));
+    assert_eq!(encode(PING, 4, &[]), hex(G_PING));
+    assert_eq!(encode(ACK, 2, &ack_body(2, 1, 300)), hex(G_ACK));
+    assert_eq!(encode(FAULT, 9, &[1, 100, 0]), hex(G_FAULT));
+    let mut angle = 1000u32.to_le_bytes().to_vec();
+    angle.extend_from_slice(&1234i16.to_le_bytes());
+    assert_eq!(encode(ANGLE, 5, &angle), hex(G_ANGLE));
+    let mut info = vec![1, 1];
+    info.extend_from_slice(&1000u16.to_le_bytes());
+    info.push(40);
+    info.extend_from_slice(b"1.0");
+    assert_eq!(encode(INFO, 0, &info), hex(G_INFO));
+    assert_eq!(CRC16.checksum(b"123456789"), 0x29B1);
+    let g = hex(G_ACK);
+    let f = decode(&g[..g.len() - 1]).unwrap();
+    assert_eq!((f.ty, f.seq, f.body), (ACK, 2, ack_body(2, 1, 300)));
+}
+
+/// SPEC §6.1 golden frames sent to the firmware give the golden replies, byte for
+/// byte; corrupt frames are dropped (and reported as FAULT 2 when many); ANGLE
+/// frames come at 100 Hz with the calibrated goniometer angle.
+#[test]
+fn firmware_answers_golden_frames_with_golden_replies() {
+    let Some(mut sim) = Sim::start(&["--adc-mv", "2000"]) else {
+        return;
+    };
+
+    // HELLO seq 0 -> INFO golden bytes
+    sim.send(&hex(G_HELLO));
+    let info = sim.wait_for("INFO", Duration::from_millis(500), |f| f.ty == INFO);
+    assert_eq!(info.wire, hex(G_INFO), "INFO reply to the golden HELLO");
+
+    // ARM seq 1 (max 400 us, watchdog 100 ms) -> ACK seq 1, armed, 0 us
+    sim.send(&hex(G_ARM));
+    let ack = sim.wait_for("ACK to ARM", Duration::from_millis(500), |f| f.ty == ACK);
+    assert_eq!(ack.wire, encode(ACK, 1, &ack_body(1, 1, 0)));
+
+    // SET seq 2, 300 us -> ACK golden bytes
+    sim.send(&hex(G_SET));
+    let ack = sim.wait_for("ACK to SET", Duration::from_millis(500), |f| f.ty == ACK);
+    assert_eq!(ack.wire, hex(G_ACK), "ACK reply to the golden SET");
+
+    // PING seq 4 -> ACK seq 4, still armed at 300 us
+    sim.send(&hex(G_PING));
+    let ack = sim.wait_for("ACK to PING", Duration::from_millis(500), |f| f.ty == ACK);
+    assert_eq!(ack.wire, encode(ACK, 4, &ack_body(4, 1, 300)));
+
+    // a corrupt SET (bad CRC) is dropped: no ACK, no change
+    let mut bad = hex(G_SET);
+    bad[4] ^= 0x01; // 300 -> 301 us, CRC no longer matches
+    sim.send(&bad);
+    let got = sim.pump(Duration::from_millis(60));
+    assert!(
+        got.iter().all(|f| f.ty != ACK),
+        "corrupt frame was answered: {got:?}"
+    );
+
+    // STOP seq 3 -> ACK seq 3, idle, 0 us
+    sim.send(&hex(G_STOP));
+    let ack = sim.wait_for("ACK to STOP", Duration::from_millis(500), |f| f.ty == ACK);
+    assert_eq!(ack.wire, encode(ACK, 3, &ack_body(3, 0, 0)));
+
+    // many corrupt frames -> FAULT 2 with the count
+    for _ in 0..6 {
+        sim.send(&bad);
+        sim.send(&[0x03, 0xFF, 0x00]); // too short
+    }
+    let f2 = sim.wait_for("FAULT 2", Duration::from_millis(500), |f| {
+        f.ty == FAULT && f.body[0] == 2
+    });
+    assert!(f2.u16_at(1) >= 5, "FAULT 2 detail {}", f2.u16_at(1));
+
+    // ANGLE: 2000 mV on ADC0 with a 5 V reference
+    sim.pump(Duration::from_millis(100));
+    let angles = sim.angles.clone();
+    assert!(angles.len() >= 10, "only {} ANGLE frames", angles.len());
+    let t: Vec<u32> = angles
+        .iter()
+        .map(|f| u32::from_le_bytes(f.body[0..4].try_into().unwrap()))
+        .collect();
+    for w in t.windows(2).skip(1) {
+        assert_eq!(w[1] - w[0], 10, "ANGLE not at 100 Hz: {t:?}");
+    }
+    let cdeg = i16::from_le_bytes([angles[3].body[4], angles[3].body[5]]);
+    let adc = 2000.0 * 1024.0 / 5000.0;
+    let expect = (adc - 205.0) * 30000.0 / 1023.0;
+    assert!(
+        (f64::from(cdeg) - expect).abs() < 60.0,
+        "angle {cdeg} cdeg, expected about {expect:.0}"
+    );
+    assert_eq!(sim.bad, 0, "the firmware sent corrupt frames");
+    sim.finish();
+}
+
+#[test]
+fn set_300us_gives_charge_balanced_biphasic_pulses_at_40hz() {
+    let Some(mut sim) = Sim::start(&[]) else {
+        return;
+    };
+    let ack = sim.request_ack(ARM, 1, &arm_body(400, 100));
+    assert_eq!(ack.body, ack_body(1, 1, 0));
+    let mut seq = 2;
+    sim.stream_set(300, Duration::from_millis(1100), &mut seq);
+    let ack = sim.request_ack(STOP, seq, &[]);
+    assert_eq!(ack.body, ack_body(seq, 0, 0));
+    sim.pump(Duration::from_millis(80));
+    assert!(sim.faults().is_empty(), "faults: {:?}", sim.faults());
+    let (edges, _) = sim.finish();
+
+    let p = pulses(&edges);
+    assert!(p.len() >= 35, "only {} pulses in 1.1 s", p.len());
+    // the first pulse after ARM may still have been latched at 0: skip none, all are 300
+    let mut max_dev: f64 = 0.0;
+    for q in &p {
+        let wp = us(q.pos.1 - q.pos.0);
+        let wn = us(q.neg.1 - q.neg.0);
+        let gap = us(q.neg.0 - q.pos.1);
+        assert!((wp - 300.0).abs() <= 2.0, "positive phase {wp} us");
+        assert!((wn - 300.0).abs() <= 2.0, "negative phase {wn} us");
+        assert!((gap - 100.0).abs() <= 2.0, "interphase gap {gap} us");
+        // zero net charge: equal phase durations (same current magnitude)
+        assert!((wp - wn).abs() <= 0.5, "unbalanced pulse {wp} vs {wn} us");
+        max_dev = max_dev.max((wp - 300.0).abs()).max((wn - 300.0).abs());
+    }
+    let periods: Vec<f64> = p.windows(2).map(|w| us(w[1].pos.0 - w[0].pos.0)).collect();
+    for &per in &periods {
+        assert!(
+            (per - 25_000.0).abs() <= 125.0,
+            "pulse period {per} us (40 Hz +-0.5 %)"
+        );
+    }
+    let mean_period = periods.iter().sum::<f64>() / periods.len() as f64;
+    let net: f64 = p
+        .iter()
+        .map(|q| us(q.pos.1 - q.pos.0) - us(q.neg.1 - q.neg.0))
+        .sum();
+    // PB0 (output-stage enable) is high around all pulses and low at the end
+    let en: Vec<&Edge> = edges.iter().filter(|e| e.pin == "PB0").collect();
+    assert_eq!(en.last().map(|e| e.level), Some(0), "EN still high after STOP");
+    println!(
+        "pulses: {} pulses, phase width 300 us max deviation {max_dev:.3} us, \
+         mean period {mean_period:.3} us ({:.4} Hz), net charge {net:.3} us*I",
+        p.len(),
+        1e6 / mean_period
+    );
+}
+
+#[test]
+fn set_above_armed_max_is_clamped_with_fault_4() {
+    let Some(mut sim) = Sim::start(&[]) else {
+        return;
+    };
+    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    let ack = sim.request_ack(SET, 2, &600u16.to_le_bytes());
+    assert_eq!(ack.body, ack_body(2, 1, 400), "applied pulse width is the armed max");
+    let f4 = sim.wait_for("FAULT 4", Duration::from_millis(200), |f| f.ty == FAULT);
+    assert_eq!(f4.body[0], 4);
+    assert_eq!(f4.u16_at(1), 600, "FAULT 4 detail = requested pulse width");
+    let mut seq = 3;
+    sim.stream_set(600, Duration::from_millis(250), &mut seq);
+    // above the hard limit (ARM max is clamped to 1000 us too)
+    let ack = sim.request_ack(ARM, seq, &arm_body(5000, 100));
+    assert_eq!(ack.body, ack_body(seq, 1, 0));
+    seq += 1;
+    let ack = sim.request_ack(SET, seq, &2000u16.to_le_bytes());
+    assert_eq!(ack.body, ack_body(seq, 1, 1000));
+    seq += 1;
+    let ack = sim.request_ack(STOP, seq, &[]);
+    assert_eq!(ack.body[1], 0);
+    sim.pump(Duration::from_millis(60));
+    let (edges, _) = sim.finish();
+    let p = pulses(&edges);
+    assert!(p.len() >= 7, "only {} pulses", p.len());
+    for q in &p {
+        let wp = us(q.pos.1 - q.pos.0);
+        let wn = us(q.neg.1 - q.neg.0);
+        assert!(wp <= 1002.0 && wn <= 1002.0, "pulse above 1000 us: {wp} {wn}");
+        let ok400 = (wp - 400.0).abs() <= 2.0 && (wn - 400.0).abs() <= 2.0;
+        let ok1000 = (wp - 1000.0).abs() <= 2.0 && (wn - 1000.0).abs() <= 2.0;
+        assert!(ok400 || ok1000, "pulse not clamped: {wp} / {wn} us");
+    }
+    assert!(
+        p.iter()
+            .filter(|q| (us(q.pos.1 - q.pos.0) - 400.0).abs() <= 2.0)
+            .count()
+            >= 7
+    );
+}
+
+/// Host silent while armed: output stops within watchdog_ms + one pulse period,
+/// FAULT 1 (detail = watchdog_ms), state 2 until the next ARM.
+#[test]
+fn silent_host_trips_the_watchdog_with_fault_1() {
+    let Some(mut sim) = Sim::start(&[]) else {
+        return;
+    };
+    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    let mut seq = 2;
+    sim.stream_set(300, Duration::from_millis(300), &mut seq);
+    // silence
+    let f1 = sim.wait_for("FAULT 1", Duration::from_millis(600), |f| f.ty == FAULT);
+    assert_eq!((f1.body[0], f1.u16_at(1)), (1, 100), "FAULT 1, detail 100 ms");
+    // same bytes as the golden FAULT apart from the device's own seq counter
+    assert_eq!(encode(FAULT, 9, &f1.body), hex(G_FAULT));
+    sim.pump(Duration::from_millis(100));
+    let ack = sim.request_ack(PING, seq, &[]);
+    assert_eq!(ack.body, ack_body(seq, 2, 0), "state 2 after the watchdog");
+    seq += 1;
+    let ack = sim.request_ack(SET, seq, &300u16.to_le_bytes());
+    assert_eq!(ack.body, ack_body(seq, 2, 0), "SET ignored until the next ARM");
+    seq += 1;
+    let fault_wire = f1.wire.clone();
+    let ack = sim.request_ack(ARM, seq, &arm_body(400, 100));
+    assert_eq!(ack.body, ack_body(seq, 1, 0), "ARM clears the watchdog fault");
+    seq += 1;
+    sim.request_ack(STOP, seq, &[]);
+    sim.pump(Duration::from_millis(30));
+    let (edges, uart) = sim.finish();
+
+    // last host byte before the silence: the last SET of the stream
+    let fault_t = tx_time_of(&uart, &fault_wire);
+    let last_host = uart
+        .iter()
+        .filter(|b| b.rx && b.cycle < fault_t)
+        .map(|b| b.cycle)
+        .max()
+        .unwrap();
+    let p = pulses(&edges);
+    let last_pulse = p
+        .iter()
+        .filter(|q| q.pos.0 < fault_t)
+        .last()
+        .expect("pulses before the watchdog");
+    assert!(
+        p.iter().all(|q| q.pos.0 < fault_t || q.pos.0 > fault_t + 50_000 * 16),
+        "pulse after FAULT 1 before re-ARM"
+    );
+    let fault_latency_ms = us(fault_t - last_host) / 1000.0;
+    let stop_latency_ms = us(last_pulse.neg.1.saturating_sub(last_host)) / 1000.0;
+    println!(
+        "watchdog: FAULT 1 {fault_latency_ms:.3} ms after the last host byte; \
+         last pulse ends {stop_latency_ms:.3} ms after it (limit 100 + 25 ms)"
+    );
+    assert!(
+        (100.0..=103.0).contains(&fault_latency_ms),
+        "FAULT 1 after {fault_latency_ms} ms"
+    );
+    assert!(stop_latency_ms <= 125.0, "pulses went on for {stop_latency_ms} ms");
+}
+
+/// STOP is obeyed at once: no pulse starts after it, output-stage enable drops.
+#[test]
+fn stop_command_ends_pulses_immediately() {
+    let Some(mut sim) = Sim::start(&[]) else {
+        return;
+    };
+    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    let mut seq = 2;
+    sim.stream_set(300, Duration::from_millis(300), &mut seq);
+    let stop_seq = seq;
+    let ack = sim.request_ack(STOP, stop_seq, &[]);
+    assert_eq!(ack.body, ack_body(stop_seq, 0, 0));
+    seq += 1;
+    // an idle host keeps pinging; SET while idle does nothing
+    for _ in 0..10 {
+        let a = sim.request_ack(PING, seq, &[]);
+        assert_eq!(a.body, ack_body(seq, 0, 0));
+        seq += 1;
+        let a = sim.request_ack(SET, seq, &300u16.to_le_bytes());
+        assert_eq!(a.body, ack_body(seq, 0, 0), "SET while idle");
+        seq += 1;
+        sim.pump(Duration::from_millis(10));
+    }
+    assert!(sim.faults().is_empty(), "faults: {:?}", sim.faults());
+    let (edges, uart) = sim.finish();
+    let stop_t = rx_time_of(&uart, &encode(STOP, stop_seq, &[]));
+    let p = pulses(&edges);
+    assert!(p.len() >= 8, "only {} pulses before STOP", p.len());
+    // the STOP frame's last byte is in the UART at stop_t; it is decoded one
+    // character time (87 us) later. Allow 0.2 ms.
+    let late: Vec<_> = p.iter().filter(|q| q.pos.0 > stop_t + 200 * 16).collect();
+    assert!(late.is_empty(), "pulse started after STOP: {late:?}");
+    let en_off = edges
+        .iter()
+        .find(|e| e.pin == "PB0" && e.level == 0 && e.cycle > stop_t)
+        .expect("EN dropped");
+    let last_end = p.last().unwrap().neg.1;
+    println!(
+        "STOP: output enable low {:.1} us after the STOP frame; last pulse ended {:.1} ms before",
+        us(en_off.cycle - stop_t),
+        (stop_t as f64 - last_end as f64) / 16_000.0
+    );
+}
+
+/// The hardware stop button (PD2, active low) stops at once and latches FAULT 3
+/// until the next ARM.
+#[test]
+fn stop_button_stops_output_and_latches_fault_3() {
+    let Some(mut sim) = Sim::start(&["--button-hold-ms", "40"]) else {
+        return;
+    };
+    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    let mut seq = 2;
+    sim.stream_set(300, Duration::from_millis(250), &mut seq);
+    sim.signal(libc::SIGUSR1); // press the button
+    let start = sim.frames.len();
+    sim.stream_set(300, Duration::from_millis(150), &mut seq);
+    let f3: Vec<Frame> = sim.frames[start..]
+        .iter()
+        .filter(|f| f.ty == FAULT)
+        .cloned()
+        .collect();
+    assert_eq!(f3.len(), 1, "exactly one FAULT 3: {f3:?}");
+    assert_eq!(f3[0].body, vec![3, 0, 0]);
+    let last_ack = sim.frames.iter().rev().find(|f| f.ty == ACK).unwrap();
+    assert_eq!(&last_ack.body[1..], &[2, 0, 0], "state 2, 0 us after the button");
+    // released after 40 ms: ARM again resumes
+    let ack = sim.request_ack(ARM, seq, &arm_body(400, 100));
+    assert_eq!(ack.body, ack_body(seq, 1, 0));
+    seq += 1;
+    sim.stream_set(300, Duration::from_millis(150), &mut seq);
+    sim.request_ack(STOP, seq, &[]);
+    sim.pump(Duration::from_millis(30));
+    let (edges, _) = sim.finish();
+    let press = edges
+        .iter()
+        .find(|e| e.pin == "BTN" && e.level == 1)
+        .expect("button pressed")
+        .cycle;
+    let p = pulses(&edges);
+    let before = p.iter().filter(|q| q.pos.0 < press).count();
+    let after_press: Vec<&Pulse> = p.iter().filter(|q| q.pos.0 >= press).collect();
+    assert!(before >= 6, "only {before} pulses before the button");
+    assert!(!after_press.is_empty(), "no pulses after re-ARM");
+    // no pulse in the 100 ms after the press (the host kept sending SET 300)
+    assert!(
+        after_press.iter().all(|q| q.pos.0 > press + 100_000 * 16),
+        "pulse started after the stop button"
+    );
+}
