@@ -279,7 +279,7 @@ static void uart_put(uint8_t b)
 {
     uint8_t next = (uint8_t)((tx_head + 1) % TX_SIZE);
     while (next == tx_tail)
-        wdt_reset(); /* buffer full: wait for the UDRE interrupt to drain it */
+        ; /* buffer full: the UDRE interrupt drains it (<= 11 ms; the WDT catches a hang) */
     tx_buf[tx_head] = b;
     tx_head = next;
     UCSR0B |= _BV(UDRIE0);

@@ -17,7 +17,12 @@
  * - the goniometer voltage on ADC0 is --adc-mv MV (fixed), or read from
  *   --adc-file FILE with lines "t_ms mv" (piecewise constant, sorted).
  * - SIGTERM / SIGINT end the run cleanly (files flushed); --run-ms T ends it
- *   after T ms of simulated time.
+ *   after T ms of simulated time; --fast runs unpaced (as fast as possible);
+ *   --verbose shows simavr's own log.
+ *
+ * Known simavr 1.6 limitation: its UART model ignores U2X and counts 11 bits
+ * per character, so the simulated link carries ~5.3 kB/s (187 us per byte)
+ * instead of the real 11.7 kB/s. Timing tests only rely on the board's own clock.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -133,7 +138,7 @@ static uint32_t adc_mv = 1000;
 /* simavr logs to stdout by default; stdout carries the pty path, so log to stderr. */
 static void stderr_logger(struct avr_t *a, const int level, const char *fmt, va_list ap)
 {
-    if (level > (a ? a->log : LOG_WARNING))
+    if (level > (a ? a->log : LOG_ERROR))
         return;
     vfprintf(stderr, fmt, ap);
 }
@@ -142,7 +147,8 @@ static void usage(void)
 {
     fprintf(stderr,
             "usage: fes_sim [--edges FILE] [--uart-log FILE] [--adc-mv MV] [--adc-file FILE]\n"
-            "               [--button-at-ms T] [--button-hold-ms H] [--run-ms T] [--fast] FIRMWARE.elf\n");
+            "               [--button-at-ms T] [--button-hold-ms H] [--run-ms T] [--fast] [--verbose]\n"
+            "               FIRMWARE.elf\n");
     exit(2);
 }
 
@@ -189,7 +195,7 @@ int main(int argc, char **argv)
 {
     const char *fw = NULL, *edges = NULL, *ulog = NULL, *adc_file = NULL;
     double button_at_ms = -1, button_hold_ms = 50, run_ms = -1;
-    int fast = 0;
+    int fast = 0, verbose = 0;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         if (!strcmp(a, "--edges") && i + 1 < argc)
@@ -206,6 +212,8 @@ int main(int argc, char **argv)
             button_hold_ms = atof(argv[++i]);
         else if (!strcmp(a, "--run-ms") && i + 1 < argc)
             run_ms = atof(argv[++i]);
+        else if (!strcmp(a, "--verbose"))
+            verbose = 1;
         else if (!strcmp(a, "--fast"))
             fast = 1;
         else if (a[0] == '-')
@@ -250,7 +258,7 @@ int main(int argc, char **argv)
         return 2;
     }
     avr_init(avr);
-    avr->log = LOG_WARNING;
+    avr->log = verbose ? LOG_TRACE : LOG_ERROR;
     avr_load_firmware(avr, &f);
     avr->frequency = (uint32_t)FREQ;
     avr->vcc = avr->avcc = avr->aref = 5000;
