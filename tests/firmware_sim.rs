@@ -21,6 +21,11 @@ use std::time::{Duration, Instant};
 
 const CYCLES_PER_US: f64 = 16.0;
 
+/// Watchdog used by the tests that are not about the watchdog: on a loaded CI
+/// machine the test thread itself can stall for more than 100 ms, which would be
+/// a (correct) watchdog trip, not the behaviour under test.
+const WD_RELAXED: u16 = 1000;
+
 // ---------------------------------------------------------------------------
 // FSP/1 frames (local implementation)
 
@@ -324,6 +329,17 @@ impl Sim {
     /// received after this call started).
     fn wait_for(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Frame) -> bool) -> Frame {
         let start = self.frames.len();
+        self.wait_for_since(start, what, timeout, pred)
+    }
+
+    /// Wait until a frame matching `pred` is among the frames from index `start`.
+    fn wait_for_since(
+        &mut self,
+        start: usize,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&Frame) -> bool,
+    ) -> Frame {
         let end = Instant::now() + timeout;
         loop {
             if let Some(f) = self.frames[start..].iter().find(|f| pred(f)) {
@@ -342,7 +358,7 @@ impl Sim {
     fn request_ack(&mut self, ty: u8, seq: u8, body: &[u8]) -> Frame {
         let start = self.frames.len();
         self.send_frame(ty, seq, body);
-        let end = Instant::now() + Duration::from_millis(500);
+        let end = Instant::now() + Duration::from_secs(2);
         loop {
             if let Some(f) = self.frames[start..]
                 .iter()
@@ -541,35 +557,42 @@ fn firmware_answers_golden_frames_with_golden_replies() {
     let info = sim.wait_for("INFO", Duration::from_millis(500), |f| f.ty == INFO);
     assert_eq!(info.wire, hex(G_INFO), "INFO reply to the golden HELLO");
 
-    // ARM seq 1 (max 400 us, watchdog 100 ms) -> ACK seq 1, armed, 0 us
-    sim.send(&hex(G_ARM));
-    let ack = sim.wait_for("ACK to ARM", Duration::from_millis(500), |f| f.ty == ACK);
-    assert_eq!(ack.wire, encode(ACK, 1, &ack_body(1, 1, 0)));
-
-    // SET seq 2, 300 us -> ACK golden bytes
-    sim.send(&hex(G_SET));
-    let ack = sim.wait_for("ACK to SET", Duration::from_millis(500), |f| f.ty == ACK);
-    assert_eq!(ack.wire, hex(G_ACK), "ACK reply to the golden SET");
-
-    // PING seq 4 -> ACK seq 4, still armed at 300 us
-    sim.send(&hex(G_PING));
-    let ack = sim.wait_for("ACK to PING", Duration::from_millis(500), |f| f.ty == ACK);
-    assert_eq!(ack.wire, encode(ACK, 4, &ack_body(4, 1, 300)));
-
-    // a corrupt SET (bad CRC) is dropped: no ACK, no change
+    // ARM seq 1 (max 400 us, watchdog 100 ms), SET seq 2 (300 us), PING seq 4, a
+    // corrupt SET and STOP seq 3, written back to back (one write, so that a
+    // stalled test thread cannot trip the 100 ms watchdog between them).
     let mut bad = hex(G_SET);
     bad[4] ^= 0x01; // 300 -> 301 us, CRC no longer matches
-    sim.send(&bad);
-    let got = sim.pump(Duration::from_millis(60));
-    assert!(
-        got.iter().all(|f| f.ty != ACK),
-        "corrupt frame was answered: {got:?}"
+    let mut burst = hex(G_ARM);
+    burst.extend(hex(G_SET));
+    burst.extend(hex(G_PING));
+    burst.extend(&bad);
+    burst.extend(hex(G_STOP));
+    let since = sim.frames.len();
+    sim.send(&burst);
+    let end = Instant::now() + Duration::from_secs(2);
+    while sim.frames[since..].iter().filter(|f| f.ty == ACK).count() < 4 && Instant::now() < end {
+        sim.pump(Duration::from_millis(5));
+    }
+    sim.pump(Duration::from_millis(30));
+    let acks: Vec<Vec<u8>> = sim.frames[since..]
+        .iter()
+        .filter(|f| f.ty == ACK)
+        .map(|f| f.wire.clone())
+        .collect();
+    assert_eq!(
+        acks,
+        vec![
+            encode(ACK, 1, &ack_body(1, 1, 0)),   // ARM: armed, 0 us
+            hex(G_ACK),                           // SET 300: the golden ACK
+            encode(ACK, 4, &ack_body(4, 1, 300)), // PING: still armed at 300 us
+            encode(ACK, 3, &ack_body(3, 0, 0)),   // STOP: idle, 0 us (corrupt SET dropped)
+        ]
     );
-
-    // STOP seq 3 -> ACK seq 3, idle, 0 us
-    sim.send(&hex(G_STOP));
-    let ack = sim.wait_for("ACK to STOP", Duration::from_millis(500), |f| f.ty == ACK);
-    assert_eq!(ack.wire, encode(ACK, 3, &ack_body(3, 0, 0)));
+    assert!(
+        sim.frames[since..].iter().all(|f| f.ty != FAULT),
+        "unexpected FAULT: {:?}",
+        &sim.frames[since..]
+    );
 
     // many corrupt frames -> FAULT 2 with the count
     for _ in 0..6 {
@@ -608,14 +631,14 @@ fn set_300us_gives_charge_balanced_biphasic_pulses_at_40hz() {
     let Some(mut sim) = Sim::start(&[]) else {
         return;
     };
-    let ack = sim.request_ack(ARM, 1, &arm_body(400, 100));
+    let ack = sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     assert_eq!(ack.body, ack_body(1, 1, 0));
     let mut seq = 2;
     sim.stream_set(300, Duration::from_millis(1100), &mut seq);
+    assert!(sim.faults().is_empty(), "faults: {:?}", sim.faults());
     let ack = sim.request_ack(STOP, seq, &[]);
     assert_eq!(ack.body, ack_body(seq, 0, 0));
     sim.pump(Duration::from_millis(80));
-    assert!(sim.faults().is_empty(), "faults: {:?}", sim.faults());
     let (edges, _) = sim.finish();
 
     let p = pulses(&edges);
@@ -645,8 +668,8 @@ fn set_300us_gives_charge_balanced_biphasic_pulses_at_40hz() {
         .iter()
         .map(|q| us(q.pos.1 - q.pos.0) - us(q.neg.1 - q.neg.0))
         .sum();
-    // PB0 (output-stage enable) is high around all pulses and low at the end
-    let en: Vec<&Edge> = edges.iter().filter(|e| e.pin == "PB0").collect();
+    // PD7 (output-stage enable) is high around all pulses and low at the end
+    let en: Vec<&Edge> = edges.iter().filter(|e| e.pin == "PD7").collect();
     assert_eq!(
         en.last().map(|e| e.level),
         Some(0),
@@ -665,20 +688,21 @@ fn set_above_armed_max_is_clamped_with_fault_4() {
     let Some(mut sim) = Sim::start(&[]) else {
         return;
     };
-    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
+    let since = sim.frames.len();
     let ack = sim.request_ack(SET, 2, &600u16.to_le_bytes());
     assert_eq!(
         ack.body,
         ack_body(2, 1, 400),
         "applied pulse width is the armed max"
     );
-    let f4 = sim.wait_for("FAULT 4", Duration::from_millis(200), |f| f.ty == FAULT);
+    let f4 = sim.wait_for_since(since, "FAULT 4", Duration::from_secs(1), |f| f.ty == FAULT);
     assert_eq!(f4.body[0], 4);
     assert_eq!(f4.u16_at(1), 600, "FAULT 4 detail = requested pulse width");
     let mut seq = 3;
     sim.stream_set(600, Duration::from_millis(250), &mut seq);
     // above the hard limit (ARM max is clamped to 1000 us too)
-    let ack = sim.request_ack(ARM, seq, &arm_body(5000, 100));
+    let ack = sim.request_ack(ARM, seq, &arm_body(5000, WD_RELAXED));
     assert_eq!(ack.body, ack_body(seq, 1, 0));
     seq += 1;
     let ack = sim.request_ack(SET, seq, &2000u16.to_le_bytes());
@@ -717,10 +741,12 @@ fn silent_host_trips_the_watchdog_with_fault_1() {
         return;
     };
     sim.request_ack(ARM, 1, &arm_body(400, 100));
+    let since = sim.frames.len();
     let mut seq = 2;
     sim.stream_set(300, Duration::from_millis(300), &mut seq);
-    // silence
-    let f1 = sim.wait_for("FAULT 1", Duration::from_millis(600), |f| f.ty == FAULT);
+    // silence (a FAULT during the stream would mean this thread stalled > 100 ms;
+    // the timing below is measured in simulated time either way)
+    let f1 = sim.wait_for_since(since, "FAULT 1", Duration::from_secs(2), |f| f.ty == FAULT);
     assert_eq!(
         (f1.body[0], f1.u16_at(1)),
         (1, 100),
@@ -792,7 +818,7 @@ fn stop_command_ends_pulses_immediately() {
     let Some(mut sim) = Sim::start(&[]) else {
         return;
     };
-    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     let mut seq = 2;
     sim.stream_set(300, Duration::from_millis(300), &mut seq);
     let stop_seq = seq;
@@ -820,7 +846,7 @@ fn stop_command_ends_pulses_immediately() {
     assert!(late.is_empty(), "pulse started after STOP: {late:?}");
     let en_off = edges
         .iter()
-        .find(|e| e.pin == "PB0" && e.level == 0 && e.cycle > stop_t)
+        .find(|e| e.pin == "PD7" && e.level == 0 && e.cycle > stop_t)
         .expect("EN dropped");
     let last_end = p.last().unwrap().neg.1;
     println!(
@@ -837,7 +863,7 @@ fn stop_button_stops_output_and_latches_fault_3() {
     let Some(mut sim) = Sim::start(&["--button-hold-ms", "40"]) else {
         return;
     };
-    sim.request_ack(ARM, 1, &arm_body(400, 100));
+    sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     let mut seq = 2;
     sim.stream_set(300, Duration::from_millis(250), &mut seq);
     sim.signal(libc::SIGUSR1); // press the button
@@ -857,7 +883,7 @@ fn stop_button_stops_output_and_latches_fault_3() {
         "state 2, 0 us after the button"
     );
     // released after 40 ms: ARM again resumes
-    let ack = sim.request_ack(ARM, seq, &arm_body(400, 100));
+    let ack = sim.request_ack(ARM, seq, &arm_body(400, WD_RELAXED));
     assert_eq!(ack.body, ack_body(seq, 1, 0));
     seq += 1;
     sim.stream_set(300, Duration::from_millis(150), &mut seq);
@@ -870,13 +896,21 @@ fn stop_button_stops_output_and_latches_fault_3() {
         .expect("button pressed")
         .cycle;
     let p = pulses(&edges);
+    // A pulse whose start is already due (within the firmware's 10 us cancel
+    // margin plus interrupt latency) runs to its balanced end; anything later
+    // must not start.
+    let margin = 20 * 16;
     let before = p.iter().filter(|q| q.pos.0 < press).count();
-    let after_press: Vec<&Pulse> = p.iter().filter(|q| q.pos.0 >= press).collect();
+    let after_press: Vec<&Pulse> = p.iter().filter(|q| q.pos.0 > press + margin).collect();
     assert!(before >= 6, "only {before} pulses before the button");
     assert!(!after_press.is_empty(), "no pulses after re-ARM");
     // no pulse in the 100 ms after the press (the host kept sending SET 300)
     assert!(
         after_press.iter().all(|q| q.pos.0 > press + 100_000 * 16),
-        "pulse started after the stop button"
+        "pulse started {:?} ms after the stop button",
+        after_press
+            .iter()
+            .map(|q| us(q.pos.0 - press) / 1000.0)
+            .collect::<Vec<_>>()
     );
 }

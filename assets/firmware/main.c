@@ -6,8 +6,8 @@
  * Pins (see README.md):
  *   PB1 / D9  (OC1A)  phase + (H-bridge side A), active high
  *   PB2 / D10 (OC1B)  phase - (H-bridge side B), active high
- *   PB0 / D8          STIM_EN: high only while armed (output-stage enable)
- *   PB5 / D13         on-board LED, mirrors STIM_EN
+ *   PD7 / D7          STIM_EN: high only while armed (output-stage enable)
+ *   PB5 / D13         on-board LED: driven low, unused (see below)
  *   PD2 / D2  (INT0)  stop button, active low, internal pull-up
  *   ADC0 / A0         goniometer
  *   PD0/PD1           UART RX/TX (USB serial on the Nano)
@@ -16,6 +16,11 @@
  * compare match), not by software, so their timing is exact to one timer tick
  * (0.5 us) independent of interrupt latency. The interrupt handlers only
  * program the next edge.
+ *
+ * PORTB is never written while a pulse may be running (except by the late-edge
+ * guard): the enable output lives on PORTD. (On the AVR a PORTB write cannot
+ * disturb pins owned by the compare unit, but simavr 1.6 re-drives every PORTB
+ * output pin from PORTB on each write, so this keeps the simulation faithful.)
  */
 #include "config.h"
 #include "fsp.h"
@@ -30,9 +35,9 @@
 
 #define PIN_POS PB1
 #define PIN_NEG PB2
-#define PIN_EN PB0
 #define PIN_LED PB5
-#define OUT_MASK (_BV(PIN_POS) | _BV(PIN_NEG) | _BV(PIN_EN) | _BV(PIN_LED))
+#define OUT_MASK (_BV(PIN_POS) | _BV(PIN_NEG) | _BV(PIN_LED)) /* on PORTB */
+#define PIN_EN PD7                                            /* on PORTD */
 #define PIN_BTN PD2
 
 /* Timer1: prescaler 8 -> 2 MHz, one tick = 0.5 us. */
@@ -60,6 +65,8 @@ void early_init(void)
 {
     PORTB &= (uint8_t)~OUT_MASK;
     DDRB |= OUT_MASK;
+    PORTD &= (uint8_t)~_BV(PIN_EN);
+    DDRD |= _BV(PIN_EN);
     mcusr_at_reset = MCUSR;
     MCUSR = 0;
     wdt_disable(); /* a watchdog reset leaves the WDT running: stop it first */
@@ -70,11 +77,14 @@ void early_init(void)
 
 static volatile uint32_t g_ms;
 
+/* All interrupt handlers are kept short (no division, no loops): the Timer1
+ * handlers must run within PW_MIN_US of their compare match. */
 ISR(TIMER2_COMPA_vect)
 {
-    uint32_t ms = g_ms + 1;
-    g_ms = ms;
-    if ((ms % ANGLE_PERIOD_MS) == 0) {
+    static uint8_t adc_div;
+    g_ms++;
+    if (++adc_div >= ANGLE_PERIOD_MS) {
+        adc_div = 0;
         ADCSRA |= _BV(ADSC); /* start a goniometer conversion */
     }
 }
@@ -135,22 +145,50 @@ static void schedule_next_period(void)
     a_phase = PH_WAIT_START;
 }
 
+/* If a handler runs so late that the falling edge it programs is already
+ * (nearly) due, the compare match would be missed and the phase would last a
+ * whole timer wrap (32 ms). Guard: end the phase now. Writing PORTB while the
+ * compare unit drives the pin has no effect on real hardware (it only keeps
+ * simavr's pin model in step); disconnecting the unit then hands the pin to
+ * PORTB = 0. */
+#define LATE_GUARD_TICKS 4u
+
+static inline void force_low(uint8_t pin, uint8_t com_mask)
+{
+    PORTB |= _BV(pin);
+    PORTB &= (uint8_t)~_BV(pin);
+    TCCR1A = (uint8_t)(TCCR1A & ~com_mask);
+}
+
+static uint16_t b_start, b_pw;
+
 ISR(TIMER1_COMPA_vect)
 {
     if (a_phase == PH_WAIT_START && cur_pw) {
         /* The hardware has just raised PB1 at t_start. Program its fall and
          * the negative phase on PB2. */
         uint16_t t0 = t_start;
+        uint16_t pw = cur_pw;
         TCCR1A = (uint8_t)((TCCR1A & ~COM1A_MASK) | COM1A_CLR);
-        OCR1A = t0 + cur_pw;
-        a_phase = PH_POS;
-        uint16_t b_start = t0 + cur_pw + GAP_TICKS;
-        b_end = b_start + cur_pw;
+        OCR1A = t0 + pw;
+        uint16_t late = TCNT1 - t0;
+        bool forced = late + LATE_GUARD_TICKS >= pw;
+        if (forced) {
+            force_low(PIN_POS, COM1A_MASK);
+            pw = late; /* balance the negative phase against what was delivered */
+        }
+        b_pw = pw;
+        b_start = t0 + pw + GAP_TICKS;
+        b_end = b_start + pw;
         OCR1B = b_start; /* COM1B is disconnected here */
         TCCR1A = (uint8_t)((TCCR1A & ~COM1B_MASK) | COM1B_SET);
         TIFR1 = _BV(OCF1B);
         b_phase = 1;
         TIMSK1 |= _BV(OCIE1B);
+        if (forced)
+            schedule_next_period();
+        else
+            a_phase = PH_POS;
     } else {
         /* End of the positive phase, or a period without a pulse. */
         schedule_next_period();
@@ -162,7 +200,14 @@ ISR(TIMER1_COMPB_vect)
     if (b_phase == 1) {
         TCCR1A = (uint8_t)((TCCR1A & ~COM1B_MASK) | COM1B_CLR);
         OCR1B = b_end;
-        b_phase = 2;
+        uint16_t late = TCNT1 - b_start;
+        if (late + LATE_GUARD_TICKS >= b_pw) {
+            force_low(PIN_NEG, COM1B_MASK);
+            TIMSK1 &= (uint8_t)~_BV(OCIE1B);
+            b_phase = 0;
+        } else {
+            b_phase = 2;
+        }
     } else {
         TCCR1A = (uint8_t)(TCCR1A & ~COM1B_MASK); /* pin low: disconnect */
         TIMSK1 &= (uint8_t)~_BV(OCIE1B);
@@ -356,9 +401,9 @@ static void send_info(uint8_t seq)
 static void enable_pin(bool on)
 {
     if (on)
-        PORTB |= _BV(PIN_EN) | _BV(PIN_LED);
+        PORTD |= _BV(PIN_EN);
     else
-        PORTB &= (uint8_t)~(_BV(PIN_EN) | _BV(PIN_LED));
+        PORTD &= (uint8_t)~_BV(PIN_EN);
 }
 
 /* Output zero and leave the armed state (to `new_state`). */
@@ -376,7 +421,7 @@ ISR(INT0_vect)
 {
     /* Stop at once from the interrupt; the main loop reports FAULT 3. */
     cancel_pending_pulse();
-    PORTB &= (uint8_t)~(_BV(PIN_EN) | _BV(PIN_LED));
+    PORTD &= (uint8_t)~_BV(PIN_EN);
     g_button_event = true;
 }
 
@@ -448,7 +493,7 @@ static void handle_frame(const uint8_t *f, uint8_t n, uint32_t now)
         armed_max_us = max;
         watchdog_ms = wd;
         applied_us = 0;
-        pulses_set(0);
+        pulses_stop(); /* also cancels a pulse latched under the previous limit */
         last_valid_ms = now;
         state = FSP_STATE_ARMED;
         enable_pin(true);

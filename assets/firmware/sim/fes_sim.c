@@ -6,8 +6,8 @@
  *   as the first line on stdout ("/dev/pts/N"), so a host can open it like the
  *   USB serial port of a real Nano;
  * - the simulation is paced to wall-clock time (unless --fast);
- * - every level change of the output pins PB0 (EN), PB1 (phase +), PB2
- *   (phase -) is written to the --edges CSV with its exact CPU cycle:
+ * - every level change of the output pins PB1 (phase +), PB2 (phase -) and
+ *   PD7 (EN) is written to the --edges CSV with its exact CPU cycle:
  *       cycle,time_us,pin,level
  *   button presses/releases are logged in the same file as pin "BTN";
  * - --uart-log FILE writes every UART byte: cycle,time_us,dir(rx|tx),byte
@@ -52,7 +52,7 @@ static FILE *edges_f, *uart_f;
 static volatile sig_atomic_t g_quit, g_button_req;
 static int pty_master = -1, pty_slave = -1;
 static int uart_xon = 1;
-static int levels[8] = {0};
+static int levels[16] = {0}; /* 0..7: PORTB pins, 8..15: PORTD pins */
 
 /* host -> AVR bytes waiting for the UART to accept them */
 static uint8_t in_q[4096];
@@ -80,8 +80,8 @@ static void pin_hook(struct avr_irq_t *irq, uint32_t value, void *param)
         return;
     levels[pin] = level;
     if (edges_f)
-        fprintf(edges_f, "%llu,%.4f,PB%d,%d\n", (unsigned long long)avr->cycle,
-                t_us(avr->cycle), pin, level);
+        fprintf(edges_f, "%llu,%.4f,P%c%d,%d\n", (unsigned long long)avr->cycle,
+                t_us(avr->cycle), pin < 8 ? 'B' : 'D', pin & 7, level);
 }
 
 static void uart_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -141,6 +141,14 @@ static void stderr_logger(struct avr_t *a, const int level, const char *fmt, va_
     if (level > (a ? a->log : LOG_ERROR))
         return;
     vfprintf(stderr, fmt, ap);
+}
+
+/* simavr's default sleep callback usleep()s for every AVR sleep; we pace
+ * ourselves (or not, with --fast), so make it a no-op. */
+static void no_sleep(struct avr_t *a, avr_cycle_count_t how_long)
+{
+    (void)a;
+    (void)how_long;
 }
 
 static void usage(void)
@@ -261,6 +269,7 @@ int main(int argc, char **argv)
     avr->log = verbose ? LOG_TRACE : LOG_ERROR;
     avr_load_firmware(avr, &f);
     avr->frequency = (uint32_t)FREQ;
+    avr->sleep = no_sleep;
     avr->vcc = avr->avcc = avr->aref = 5000;
 
     if (edges) {
@@ -281,9 +290,11 @@ int main(int argc, char **argv)
     }
 
     /* output pins: hook the port pin IRQs and the timer compare outputs */
-    for (int pin = 0; pin <= 2; pin++)
+    for (int pin = 1; pin <= 2; pin++)
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), pin), pin_hook,
                                 (void *)(intptr_t)pin);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 7), pin_hook,
+                            (void *)(intptr_t)(8 + 7));
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('1'), TIMER_IRQ_OUT_COMP + 0),
                             pin_hook, (void *)(intptr_t)1);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('1'), TIMER_IRQ_OUT_COMP + 1),
@@ -385,6 +396,11 @@ int main(int argc, char **argv)
             if (sim_ns > wall_el + 200000) { /* more than 0.2 ms ahead: wait */
                 struct timespec d = {0, (long)(sim_ns - wall_el)};
                 nanosleep(&d, NULL);
+            } else if (wall_el > sim_ns + 20000000ull) {
+                /* More than 20 ms behind (this process was descheduled): do not
+                 * race to catch up, which would squeeze simulated time between
+                 * host bytes and fake a silent host. Treat the stall as a pause. */
+                wall0 += wall_el - sim_ns - 20000000ull;
             }
         }
         if (wall - last_flush > 50000000ull) {
