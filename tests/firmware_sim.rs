@@ -788,8 +788,7 @@ fn silent_host_trips_the_watchdog_with_fault_1() {
     let p = pulses(&edges);
     let last_pulse = p
         .iter()
-        .filter(|q| q.pos.0 < fault_t)
-        .last()
+        .rfind(|q| q.pos.0 < fault_t)
         .expect("pulses before the watchdog");
     assert!(
         p.iter()
