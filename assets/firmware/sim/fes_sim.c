@@ -115,10 +115,20 @@ static avr_irq_t *btn_irq, *uart_in_irq, *adc0_irq;
 static int button_down;
 static avr_cycle_count_t button_release_at;
 
+/* The button is a strong external drive on PD2: declare it as the port's
+ * "external" value too, otherwise simavr 1.6 re-applies the internal pull-up
+ * (PORTD2 = 1) on every PORTD write and "releases" the button. */
+static void drive_button_pin(int level)
+{
+    avr_ioport_external_t ext = {.name = 'D', .mask = 1 << 2, .value = (unsigned)(level << 2)};
+    avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &ext);
+    avr_raise_irq(btn_irq, level);
+}
+
 static void set_button(int down)
 {
     button_down = down;
-    avr_raise_irq(btn_irq, down ? 0 : 1);
+    drive_button_pin(down ? 0 : 1);
     if (edges_f)
         fprintf(edges_f, "%llu,%.4f,BTN,%d\n", (unsigned long long)avr->cycle,
                 t_us(avr->cycle), down);
@@ -315,7 +325,7 @@ int main(int argc, char **argv)
 
     /* stop button released (pin high) */
     btn_irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
-    avr_raise_irq(btn_irq, 1);
+    drive_button_pin(1);
 
     adc0_irq = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
     if (adc_n)
