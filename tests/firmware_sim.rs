@@ -243,6 +243,12 @@ struct Sim {
 impl Sim {
     fn start(extra: &[&str]) -> Option<Sim> {
         let build = build()?;
+        Some(Sim::start_elf(&build.join("fes_stim.elf"), extra))
+    }
+
+    /// Start the harness on a given firmware ELF.
+    fn start_elf(elf: &Path, extra: &[&str]) -> Sim {
+        let build = firmware_dir().join("build");
         let dir = tempfile::tempdir().unwrap();
         let edges_path = dir.path().join("edges.csv");
         let uart_path = dir.path().join("uart.csv");
@@ -252,7 +258,7 @@ impl Sim {
             .arg("--uart-log")
             .arg(&uart_path)
             .args(extra)
-            .arg(build.join("fes_stim.elf"))
+            .arg(elf)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -282,7 +288,7 @@ impl Sim {
         };
         // let the firmware boot (and its first 10 ms tick pass)
         sim.pump(Duration::from_millis(60));
-        Some(sim)
+        sim
     }
 
     fn send(&mut self, wire: &[u8]) {
@@ -952,5 +958,94 @@ fn no_output_before_arm_and_arm_refused_while_button_held() {
     assert!(
         outputs.is_empty(),
         "output activity without ARM: {outputs:?}"
+    );
+}
+
+/// Build the firmware with the TEST_SLOW_ISR hook (the UART receive handler
+/// hogs the CPU for `hog_us` per byte), run it with short pulses while the UART
+/// is kept busy, and return the pulses.
+fn pulses_with_slow_isr(hog_us: u32) -> Option<Vec<Pulse>> {
+    build()?;
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new("make")
+        .arg("-C")
+        .arg(firmware_dir())
+        .arg(format!("BUILD={}", dir.path().display()))
+        .arg(format!("CFLAGS_EXTRA=-DTEST_SLOW_ISR={hog_us}"))
+        .arg(dir.path().join("fes_stim.elf"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut sim = Sim::start_elf(&dir.path().join("fes_stim.elf"), &[]);
+    sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
+    let mut seq = 2;
+    // keep the UART busy with empty frames (lone delimiters, ignored by the
+    // firmware) so that pulse edges keep colliding with the slow handler
+    let filler = [0u8; 40];
+    for pw in [20u16, 25, 30, 40, 50, 20, 25, 30] {
+        for _ in 0..8 {
+            let next = Instant::now() + Duration::from_millis(10);
+            sim.send_frame(SET, seq, &pw.to_le_bytes());
+            sim.send(&filler);
+            seq = seq.wrapping_add(1);
+            sim.pump(next.saturating_duration_since(Instant::now()));
+        }
+    }
+    sim.request_ack(STOP, seq, &[]);
+    sim.pump(Duration::from_millis(30));
+    let (edges, _) = sim.finish();
+    let p = pulses(&edges);
+    assert!(p.len() >= 8, "only {} pulses", p.len());
+    Some(p)
+}
+
+const SHORT_WIDTHS: [f64; 5] = [20.0, 25.0, 30.0, 40.0, 50.0];
+
+/// Interrupt latency inside the design envelope (below the 20 us minimum pulse
+/// width): every phase is still exact and balanced, even the 20 us ones.
+#[test]
+fn interrupt_latency_below_min_width_keeps_pulses_exact() {
+    let Some(p) = pulses_with_slow_isr(12) else {
+        return;
+    };
+    for q in &p {
+        let wp = us(q.pos.1 - q.pos.0);
+        let wn = us(q.neg.1 - q.neg.0);
+        assert!(
+            SHORT_WIDTHS.iter().any(|w| (wp - w).abs() <= 0.5),
+            "positive phase {wp} us"
+        );
+        assert!((wp - wn).abs() <= 0.5, "unbalanced pulse: {wp} / {wn} us");
+    }
+}
+
+/// Defence in depth, far outside the design envelope: a handler that hogs the
+/// CPU for 60 us (longer than the phase) must never stretch a phase to a 32 ms
+/// timer wrap; the late-edge guard ends it as soon as the timer handler runs, so
+/// every phase lasts at most its width or the interrupt latency.
+#[test]
+fn late_interrupts_never_stretch_a_phase() {
+    let Some(p) = pulses_with_slow_isr(60) else {
+        return;
+    };
+    let mut forced = 0;
+    for q in &p {
+        let wp = us(q.pos.1 - q.pos.0);
+        let wn = us(q.neg.1 - q.neg.0);
+        assert!(wp <= 75.0 && wn <= 75.0, "stretched phase: {wp} / {wn} us");
+        if !SHORT_WIDTHS
+            .iter()
+            .any(|w| (wp - w).abs() <= 0.5 && (wn - w).abs() <= 0.5)
+        {
+            forced += 1;
+        }
+    }
+    println!(
+        "slow ISR: {} pulses, {forced} ended by the late-edge guard",
+        p.len()
     );
 }

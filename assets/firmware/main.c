@@ -32,6 +32,9 @@
 #include <stdbool.h>
 #include <stdint.h>
 #include <util/atomic.h>
+#ifdef TEST_SLOW_ISR
+#include <util/delay.h>
+#endif
 
 #define PIN_POS PB1
 #define PIN_NEG PB2
@@ -147,15 +150,15 @@ static void schedule_next_period(void)
 
 /* If a handler runs so late that the falling edge it programs is already
  * (nearly) due, the compare match would be missed and the phase would last a
- * whole timer wrap (32 ms). Guard: end the phase now. Writing PORTB while the
- * compare unit drives the pin has no effect on real hardware (it only keeps
- * simavr's pin model in step); disconnecting the unit then hands the pin to
- * PORTB = 0. */
+ * whole timer wrap (32 ms). Guard: end the phase now by disconnecting the
+ * compare unit, which hands the pin to PORTB (= 0). The PORTB write before it
+ * changes nothing on the AVR (the bit is already 0); simavr 1.6 re-drives the
+ * PORTB output pins on every PORTB write, which keeps its pin model in step.
+ * Only called while the other phase pin is low. */
 #define LATE_GUARD_TICKS 4u
 
 static inline void force_low(uint8_t pin, uint8_t com_mask)
 {
-    PORTB |= _BV(pin);
     PORTB &= (uint8_t)~_BV(pin);
     TCCR1A = (uint8_t)(TCCR1A & ~com_mask);
 }
@@ -278,6 +281,11 @@ ISR(USART_RX_vect)
 {
     uint8_t status = UCSR0A;
     uint8_t b = UDR0;
+#ifdef TEST_SLOW_ISR
+    /* test hook only (tests/firmware_sim.rs): a handler that hogs the CPU for
+     * TEST_SLOW_ISR us per received byte, to exercise the late-edge guard */
+    _delay_us(TEST_SLOW_ISR);
+#endif
     uint8_t next = (uint8_t)((rx_head + 1) % RX_SIZE);
     if (status & (_BV(FE0) | _BV(DOR0)))
         rx_overruns++;
