@@ -10,6 +10,7 @@
 pub mod lifted;
 pub mod limiter;
 pub mod noilc;
+pub mod oracle;
 pub mod pdilc;
 pub mod poilc;
 

@@ -3,7 +3,6 @@
 //! gradients with the O(N) products of [`super::lifted`] — no N × N matrix.
 
 use super::lifted::{dot, zero_phase_lowpass};
-use super::poilc::first_lad_input;
 use super::{ArxFilter, ControlUpdate, InputMap, IterativeController, TrialData};
 
 pub struct Noilc<M: InputMap> {
@@ -81,7 +80,7 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         )
     }
     fn first(&mut self, desired: &[f64]) -> ControlUpdate {
-        self.p = first_lad_input(&self.map.lad(), desired);
+        self.p = super::poilc::inverse_lad_input(&self.map.lad(), desired, self.q_cutoff_hz, self.ts);
         ControlUpdate {
             u_us: self.map.inverse(&self.p),
             control_signal: self.p.clone(),
@@ -108,7 +107,9 @@ impl<M: InputMap> IterativeController for Noilc<M> {
             .sum::<f64>()
             .powi(2);
         let dp = solve_regularized(&g, &e, self.weight * gain2, 60);
-        let mut p: Vec<f64> = self.p.iter().zip(&dp).map(|(p, d)| p + d).collect();
+        // Anti-windup: start from what was applied, not from what was asked for.
+        let base = self.map.forward(t.applied_us);
+        let mut p: Vec<f64> = base.iter().zip(&dp).map(|(p, d)| p + d).collect();
         if let Some(fc) = self.q_cutoff_hz {
             p = zero_phase_lowpass(&p, fc, self.ts);
         }

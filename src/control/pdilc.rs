@@ -20,6 +20,15 @@ impl Pdilc {
     }
 }
 
+impl Pdilc {
+    pub fn kp(&self) -> f64 {
+        self.kp_us_per_deg
+    }
+    pub fn kd(&self) -> f64 {
+        self.kd_us_per_deg
+    }
+}
+
 impl IterativeController for Pdilc {
     fn name(&self) -> &str {
         "pdilc"

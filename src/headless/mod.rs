@@ -1,1 +1,6 @@
-//! TODO: headless
+//! Headless front ends: the same session engine as the TUI, driven from the command
+//! line or a script, with readable tables or JSON lines (`--json`, SPEC §8).
+
+
+pub mod output;
+
