@@ -1,1 +1,53 @@
-//! TODO: model
+//! Hammerstein model of the stimulated arm and its identification (SPEC §4.1–§4.3, §4.6).
+//!
+//! * [`lad`]: the linear activation dynamics (2nd-order ARX, relative degree 1), LS fit
+//!   with output-error refinement, lifted Markov parameters, regularized inverse.
+//! * [`mlp`]: the 4-tap, 6-sigmoid networks NN1 (IRC) and NN2 (inverse IRC), trained by
+//!   Levenberg–Marquardt.
+//! * [`poly`]: 5th-order polynomial IRC (PPOILC baseline) and its monotone inverse.
+//! * [`identify`]: the recursive identification of SPEC §4.2 (paper Table 1).
+//! * [`pretrain`]: the pretraining data set of SPEC §4.3 and the full pretraining run.
+//! * [`hammerstein`]: the assembled model used by the controllers.
+
+pub mod hammerstein;
+pub mod identify;
+pub mod lad;
+pub mod mlp;
+pub mod poly;
+pub mod pretrain;
+
+pub use hammerstein::{HammersteinModel, OnlineUpdate};
+pub use lad::Lad;
+pub use mlp::Mlp;
+pub use poly::PolyIrc;
+
+/// Errors of the model layer.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("model file {path}: {msg}")]
+    File { path: String, msg: String },
+    #[error("data file {path}, line {line}: {msg}")]
+    Data {
+        path: String,
+        line: usize,
+        msg: String,
+    },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// One recorded trial: u(0..N−1) in µs and y(1..N) in rad (zeroed).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Trial {
+    pub u_us: Vec<f64>,
+    pub y_rad: Vec<f64>,
+}
+
+/// Mean squared error between two equally long sequences.
+pub fn mse(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    if n == 0 {
+        return 0.0;
+    }
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / n as f64
+}

@@ -1,0 +1,325 @@
+//! The pretraining data set (SPEC §4.3) and the full pretraining run: basis signals
+//! through the simulated subjects, recursive identification of the NN and polynomial
+//! models, and NN2.
+//!
+//! Signal length: 10 s (N = 1000). Long enough for the slowest subject (stroke-2,
+//! ωₙ = 5 rad/s, plus the limb's own ~1 s response) to settle several times within one
+//! signal and for sine/triangle periods of 2–10 s (the band of the 24 s bell
+//! trajectories, σ = 3.5 s); short enough that 1500 signals × 4 subjects simulate in a
+//! few seconds and fatigue (off here anyway) would not matter.
+
+use super::hammerstein::{HammersteinModel, Provenance};
+use super::identify::{
+    IdentifyConfig, Identified, Irc, IrcKind, RecursionReport, identify, split_by_signal,
+};
+use super::mlp::{HIDDEN, LmOptions, Mlp, TAPS};
+use super::{ModelError, Trial};
+use crate::plant::{BUILTIN_SUBJECTS, SimConfig, SimulatedArm, SubjectParams, simulate_trial};
+use crate::signal::basis::basis_signals;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PretrainConfig {
+    pub signals: usize,
+    pub seed: u64,
+    /// Built-in names or subject files.
+    pub subjects: Vec<String>,
+    pub signal_seconds: f64,
+    pub ts_s: f64,
+    pub noise_deg: f64,
+    pub fatigue: bool,
+    /// Length of the Gaussian test input ũ₀ (s).
+    pub test_seconds: f64,
+    pub identify: IdentifyConfig,
+}
+
+impl Default for PretrainConfig {
+    fn default() -> Self {
+        Self {
+            signals: 1500,
+            seed: 1,
+            subjects: BUILTIN_SUBJECTS.iter().map(|s| s.to_string()).collect(),
+            signal_seconds: 10.0,
+            ts_s: 0.01,
+            noise_deg: 0.3,
+            fatigue: false,
+            test_seconds: 24.0,
+            identify: IdentifyConfig::default(),
+        }
+    }
+}
+
+/// One subject's simulated data.
+#[derive(Debug, Clone)]
+pub struct SubjectData {
+    pub name: String,
+    pub max_us: f64,
+    pub trials: Vec<Trial>,
+    /// Gaussian membership test input ũ₀ and its response.
+    pub test: Trial,
+}
+
+/// Progress events (serialised one per line by `pretrain --json`).
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum PretrainEvent {
+    Simulated {
+        subject: String,
+        signals: usize,
+        seconds: f64,
+    },
+    Recursion(RecursionReport),
+    Nn2 {
+        epochs: usize,
+        val_mse_us2: Option<f64>,
+        seconds: f64,
+    },
+}
+
+/// Pulse-width cap used for a subject's pretraining signals: u_sat + 100 µs (PLANT.md).
+pub fn subject_max_us(p: &SubjectParams) -> f64 {
+    (p.u_sat_us + 100.0).min(1000.0)
+}
+
+/// The Gaussian membership test input ũ₀: peak 75 % of `max_us` at mid-trial, σ = N·Ts/7.
+pub fn gaussian_test_input(n: usize, ts: f64, max_us: f64) -> Vec<f64> {
+    let t_end = n as f64 * ts;
+    let (c, s) = (0.5 * t_end, t_end / 7.0);
+    (0..n)
+        .map(|k| {
+            let t = k as f64 * ts;
+            0.75 * max_us * (-(t - c).powi(2) / (2.0 * s * s)).exp()
+        })
+        .collect()
+}
+
+fn sim_config(cfg: &PretrainConfig) -> SimConfig {
+    SimConfig {
+        fatigue: cfg.fatigue,
+        noise_deg: cfg.noise_deg,
+        offset_deg: 0.0,
+        ..SimConfig::default()
+    }
+}
+
+/// Run one input through a fresh, relaxed arm and zero the output at the relaxed angle.
+pub fn run_trial(p: &SubjectParams, sc: &SimConfig, u: &[f64], ts: f64, seed: u64) -> Trial {
+    let mut arm = SimulatedArm::new(p.clone(), sc.clone(), seed);
+    let rest = arm.relaxed_equilibrium();
+    let out = simulate_trial(&mut arm, u, ts);
+    Trial {
+        u_us: u.to_vec(),
+        y_rad: out.measured_rad.iter().map(|y| y - rest).collect(),
+    }
+}
+
+/// Simulate the data set for one subject (signals in parallel; deterministic).
+pub fn simulate_subject(
+    cfg: &PretrainConfig,
+    index: usize,
+    p: &SubjectParams,
+) -> SubjectData {
+    let n = (cfg.signal_seconds / cfg.ts_s).round() as usize;
+    let max_us = subject_max_us(p);
+    let sc = sim_config(cfg);
+    let signals = basis_signals(cfg.signals, n, cfg.ts_s, max_us, cfg.seed);
+    let base = cfg.seed.wrapping_mul(1_000_003).wrapping_add(index as u64 * 7919);
+    let trials: Vec<Trial> = signals
+        .par_iter()
+        .enumerate()
+        .map(|(i, s)| run_trial(p, &sc, &s.u_us, cfg.ts_s, base.wrapping_add(i as u64)))
+        .collect();
+    let nt = (cfg.test_seconds / cfg.ts_s).round() as usize;
+    let test = run_trial(
+        p,
+        &sc,
+        &gaussian_test_input(nt, cfg.ts_s, max_us),
+        cfg.ts_s,
+        base.wrapping_add(0xface),
+    );
+    SubjectData {
+        name: p.name.clone(),
+        max_us,
+        trials,
+        test,
+    }
+}
+
+/// Output of a pretraining run.
+#[derive(Debug, Clone)]
+pub struct PretrainOutput {
+    pub model: HammersteinModel,
+    pub nn: Identified,
+    pub poly: Identified,
+    pub signals: usize,
+    pub samples: usize,
+    pub simulate_seconds: f64,
+    pub seconds: f64,
+}
+
+/// Train NN2 (inverse IRC): inputs NN1(u) taps, targets u, early stopping on `val`.
+pub fn train_nn2(
+    nn1: &Mlp,
+    train: &[&Trial],
+    val: &[&Trial],
+    cfg: &IdentifyConfig,
+) -> (Mlp, super::mlp::LmReport) {
+    let w_tr: Vec<Vec<f64>> = train.par_iter().map(|t| nn1.run(&t.u_us)).collect();
+    let w_va: Vec<Vec<f64>> = val.par_iter().map(|t| nn1.run(&t.u_us)).collect();
+    let (lo, hi) = w_tr
+        .iter()
+        .flatten()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &w| {
+            (a.min(w), b.max(w))
+        });
+    let n: usize = train.iter().map(|t| t.u_us.len()).sum();
+    let mean = train.iter().flat_map(|t| t.u_us.iter()).sum::<f64>() / n.max(1) as f64;
+    let sd = (train
+        .iter()
+        .flat_map(|t| t.u_us.iter())
+        .map(|u| (u - mean).powi(2))
+        .sum::<f64>()
+        / n.max(1) as f64)
+        .sqrt();
+    let mut nn2 = Mlp::new(TAPS, HIDDEN, (lo.min(0.0), hi.max(lo + 1e-3)), (mean, sd), cfg.seed + 2);
+    let tr: Vec<(&[f64], &[f64])> = w_tr
+        .iter()
+        .zip(train)
+        .map(|(w, t)| (&w[..], &t.u_us[..]))
+        .collect();
+    let va: Vec<(&[f64], &[f64])> = w_va
+        .iter()
+        .zip(val)
+        .map(|(w, t)| (&w[..], &t.u_us[..]))
+        .collect();
+    let s_tr = nn2.samples(&tr, cfg.max_train_samples, cfg.seed + 7);
+    let s_va = nn2.samples(&va, cfg.max_train_samples / 4, cfg.seed + 8);
+    let rep = nn2.train_lm(
+        &s_tr,
+        if s_va.is_empty() { None } else { Some(&s_va) },
+        &LmOptions::default(),
+        None,
+    );
+    (nn2, rep)
+}
+
+/// Identify NN and polynomial models and NN2 from trials (split by signal 7:1.5:1.5;
+/// `test` are the ũ₀ trials; if empty, the split's test signals are used).
+pub fn identify_all(
+    trials: &[Trial],
+    test: &[&Trial],
+    cfg: &IdentifyConfig,
+    ts_s: f64,
+    provenance_config: serde_json::Value,
+    subjects: Vec<String>,
+    events: &mut dyn FnMut(PretrainEvent),
+) -> Result<(HammersteinModel, Identified, Identified), ModelError> {
+    let (tr, va, te) = split_by_signal(trials.len(), cfg.seed);
+    let train: Vec<&Trial> = tr.iter().map(|&i| &trials[i]).collect();
+    let val: Vec<&Trial> = va.iter().map(|&i| &trials[i]).collect();
+    let split_test: Vec<&Trial> = te.iter().map(|&i| &trials[i]).collect();
+    let test: Vec<&Trial> = if test.is_empty() {
+        split_test
+    } else {
+        test.to_vec()
+    };
+    let nn = identify(&train, &val, &test, IrcKind::Nn, cfg, &mut |r| {
+        events(PretrainEvent::Recursion(r.clone()))
+    })?;
+    let poly = identify(&train, &val, &test, IrcKind::Poly, cfg, &mut |r| {
+        events(PretrainEvent::Recursion(r.clone()))
+    })?;
+    let (Irc::Nn(nn1), Irc::Poly(p)) = (&nn.irc, &poly.irc) else {
+        return Err(ModelError::Invalid("unexpected IRC kinds".into()));
+    };
+    let t0 = Instant::now();
+    let (nn2, rep) = train_nn2(nn1, &train, &val, cfg);
+    events(PretrainEvent::Nn2 {
+        epochs: rep.epochs,
+        val_mse_us2: rep.val_mse.map(|v| v * nn2.out_scale.powi(2)),
+        seconds: t0.elapsed().as_secs_f64(),
+    });
+    let u_max = trials
+        .iter()
+        .flat_map(|t| t.u_us.iter())
+        .fold(0.0f64, |m, &u| m.max(u));
+    let model = HammersteinModel::from_parts(
+        nn.lad.clone(),
+        nn1.clone(),
+        nn2,
+        p.clone(),
+        poly.lad.clone(),
+        ts_s,
+        u_max,
+        Provenance {
+            config: provenance_config,
+            seed: cfg.seed,
+            subjects,
+            crate_version: env!("CARGO_PKG_VERSION").to_string(),
+            e_mse_rad2: nn.e_mse_rad2,
+            poly_e_mse_rad2: poly.e_mse_rad2,
+            recursions: nn.recursions(),
+            poly_recursions: poly.recursions(),
+        },
+    );
+    Ok((model, nn, poly))
+}
+
+/// The full pretraining of SPEC §4.3.
+pub fn pretrain(
+    cfg: &PretrainConfig,
+    events: &mut dyn FnMut(PretrainEvent),
+) -> Result<PretrainOutput, ModelError> {
+    let t0 = Instant::now();
+    if cfg.signals < 4 {
+        return Err(ModelError::Invalid("need at least 4 signals".into()));
+    }
+    let params: Vec<SubjectParams> = cfg
+        .subjects
+        .iter()
+        .map(|s| SubjectParams::resolve(s).map_err(|e| ModelError::Invalid(e.to_string())))
+        .collect::<Result<_, _>>()?;
+    if params.is_empty() {
+        return Err(ModelError::Invalid("no subjects".into()));
+    }
+    let mut data = Vec::new();
+    for (i, p) in params.iter().enumerate() {
+        let ts = Instant::now();
+        let d = simulate_subject(cfg, i, p);
+        events(PretrainEvent::Simulated {
+            subject: d.name.clone(),
+            signals: d.trials.len(),
+            seconds: ts.elapsed().as_secs_f64(),
+        });
+        data.push(d);
+    }
+    let simulate_seconds = t0.elapsed().as_secs_f64();
+    // Pool subjects; signal i of subject s is its own signal for the split.
+    let tests: Vec<Trial> = data.iter().map(|d| d.test.clone()).collect();
+    let trials: Vec<Trial> = data.into_iter().flat_map(|d| d.trials).collect();
+    let samples: usize = trials.iter().map(|t| t.u_us.len()).sum();
+    let test_refs: Vec<&Trial> = tests.iter().collect();
+    let mut icfg = cfg.identify.clone();
+    icfg.seed = cfg.seed;
+    let (model, nn, poly) = identify_all(
+        &trials,
+        &test_refs,
+        &icfg,
+        cfg.ts_s,
+        serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null),
+        params.iter().map(|p| p.name.clone()).collect(),
+        events,
+    )?;
+    Ok(PretrainOutput {
+        model,
+        nn,
+        poly,
+        signals: trials.len(),
+        samples,
+        simulate_seconds,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
