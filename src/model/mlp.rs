@@ -284,11 +284,12 @@ impl Mlp {
         let n = train.len().max(1) as f64;
         let nv = val.map(|v| v.len().max(1) as f64).unwrap_or(1.0);
         let mut p = self.params.clone();
+        let this = &*self;
         let rep = lm_loop(
             &mut p,
-            |p| self.normal_equations(p, train),
-            |p| self.sse(p, train),
-            val.map(|v| move |p: &[f64]| self.sse(p, v)),
+            |p| this.normal_equations(p, train),
+            |p| this.sse(p, train),
+            val.map(|v| move |p: &[f64]| this.sse(p, v)),
             anchor,
             opts,
         );

@@ -1,0 +1,380 @@
+//! `fes-ilc identify`: repeated identification as in the paper's Table 2, or
+//! identification from a recorded CSV data set.
+
+use crate::model::identify::{IdentifyConfig, IrcKind, identify, split_by_signal};
+use crate::model::pretrain::{PretrainConfig, identify_all, simulate_subject};
+use crate::model::{ModelError, Trial};
+use crate::plant::SubjectParams;
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct IdentifyArgs {
+    /// Number of repeated identifications (each with a fresh data set).
+    #[arg(long, default_value_t = 10)]
+    pub repeats: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulated subject (built-in name or TOML file).
+    #[arg(long, default_value = "unimpaired-1")]
+    pub subject: String,
+    /// Signals per repeat.
+    #[arg(long, default_value_t = 300)]
+    pub signals: usize,
+    /// Length of each signal (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub signal_seconds: f64,
+    /// Identify from a long-format CSV (columns signal,u_us,y_rad[,split]) instead.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// With --data: save the identified model here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// One JSON object per line; the last line is the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Which part of the split a CSV signal belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SplitTag {
+    Train,
+    Test,
+}
+
+/// A loaded data set: trials in order of first appearance, with optional split tags.
+#[derive(Debug, Clone)]
+pub struct CsvData {
+    pub names: Vec<String>,
+    pub trials: Vec<Trial>,
+    pub split: Option<Vec<SplitTag>>,
+}
+
+/// Load a long-format CSV: `signal`, `u_us`, `y_rad`, optional `split` (train/test).
+pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
+    let p = path.display().to_string();
+    let err = |line: usize, msg: String| ModelError::Data {
+        path: p.clone(),
+        line,
+        msg,
+    };
+    let mut rdr = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| err(0, format!("cannot open: {e}")))?;
+    let headers = rdr.headers().map_err(|e| err(1, e.to_string()))?.clone();
+    let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
+    let (Some(cs), Some(cu), Some(cy)) = (col("signal"), col("u_us"), col("y_rad")) else {
+        return Err(err(
+            1,
+            format!("header must have columns signal,u_us,y_rad[,split]; found {headers:?}"),
+        ));
+    };
+    let csplit = col("split");
+    let mut names: Vec<String> = Vec::new();
+    let mut index = std::collections::HashMap::new();
+    let mut trials: Vec<Trial> = Vec::new();
+    let mut tags: Vec<Option<SplitTag>> = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.map_err(|e| {
+            let line = e.position().map(|p| p.line() as usize).unwrap_or(0);
+            err(line, e.to_string())
+        })?;
+        let line = rec.position().map(|p| p.line() as usize).unwrap_or(0);
+        let field = |c: usize, what: &str| {
+            rec.get(c)
+                .ok_or_else(|| err(line, format!("missing {what}")))
+        };
+        let sig = field(cs, "signal")?.to_string();
+        let num = |c: usize, what: &str| -> Result<f64, ModelError> {
+            let s = field(c, what)?;
+            let v: f64 = s
+                .parse()
+                .map_err(|_| err(line, format!("{what} {s:?} is not a number")))?;
+            if !v.is_finite() {
+                return Err(err(line, format!("{what} is not finite")));
+            }
+            Ok(v)
+        };
+        let u = num(cu, "u_us")?;
+        if !(0.0..=1000.0).contains(&u) {
+            return Err(err(line, format!("u_us {u} outside 0…1000 µs")));
+        }
+        let y = num(cy, "y_rad")?;
+        let tag = match csplit {
+            Some(c) => match field(c, "split")?.to_ascii_lowercase().as_str() {
+                "train" => Some(SplitTag::Train),
+                "test" => Some(SplitTag::Test),
+                other => {
+                    return Err(err(
+                        line,
+                        format!("split {other:?} must be \"train\" or \"test\""),
+                    ));
+                }
+            },
+            None => None,
+        };
+        let i = *index.entry(sig.clone()).or_insert_with(|| {
+            names.push(sig.clone());
+            trials.push(Trial {
+                u_us: vec![],
+                y_rad: vec![],
+            });
+            tags.push(tag);
+            trials.len() - 1
+        });
+        if tags[i] != tag {
+            return Err(err(line, format!("signal {sig:?} changes its split")));
+        }
+        trials[i].u_us.push(u);
+        trials[i].y_rad.push(y);
+    }
+    if trials.len() < 3 {
+        return Err(err(0, format!("need at least 3 signals, found {}", trials.len())));
+    }
+    let split = if csplit.is_some() {
+        Some(tags.into_iter().map(|t| t.unwrap_or(SplitTag::Train)).collect())
+    } else {
+        None
+    };
+    Ok(CsvData {
+        names,
+        trials,
+        split,
+    })
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn emit(json: bool, v: serde_json::Value) {
+    if json {
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "{v}");
+        let _ = out.flush();
+    }
+}
+
+/// Identification from a CSV file; returns the summary object.
+pub fn run_data(path: &Path, out: Option<&Path>, seed: u64, json: bool) -> anyhow::Result<serde_json::Value> {
+    let t0 = Instant::now();
+    let data = load_csv(path)?;
+    let samples: usize = data.trials.iter().map(|t| t.u_us.len()).sum();
+    let cfg = IdentifyConfig {
+        seed,
+        ..IdentifyConfig::default()
+    };
+    let ts = crate::signal::TS_S;
+    let (model, nn, poly, n_train, n_test) = match &data.split {
+        None => {
+            let (tr, _va, te) = split_by_signal(data.trials.len(), seed);
+            let (m, nn, poly) = identify_all(
+                &data.trials,
+                &[],
+                &cfg,
+                ts,
+                json!({"data": path.display().to_string()}),
+                vec![],
+                &mut |e| emit(json, serde_json::to_value(&e).unwrap_or_default()),
+            )?;
+            (m, nn, poly, tr.len(), te.len())
+        }
+        Some(tags) => {
+            let train_all: Vec<&Trial> = data
+                .trials
+                .iter()
+                .zip(tags)
+                .filter(|(_, t)| **t == SplitTag::Train)
+                .map(|(t, _)| t)
+                .collect();
+            let test: Vec<&Trial> = data
+                .trials
+                .iter()
+                .zip(tags)
+                .filter(|(_, t)| **t == SplitTag::Test)
+                .map(|(t, _)| t)
+                .collect();
+            if train_all.len() < 2 || test.is_empty() {
+                anyhow::bail!(
+                    "{}: need at least 2 train and 1 test signal",
+                    path.display()
+                );
+            }
+            // Hold out 15/85 of the training signals for early stopping.
+            let owned: Vec<Trial> = train_all.iter().map(|t| (*t).clone()).collect();
+            let (m, nn, poly) = identify_all_with_val(&owned, &test, &cfg, ts, path, json)?;
+            (m, nn, poly, train_all.len(), test.len())
+        }
+    };
+    if let Some(o) = out {
+        model.save(o)?;
+    }
+    Ok(json!({
+        "event": "summary",
+        "data": path.display().to_string(),
+        "signals": data.trials.len(),
+        "train_signals": n_train,
+        "test_signals": n_test,
+        "samples": samples,
+        "recursions": nn.recursions(),
+        "e_mse_rad2": nn.e_mse_rad2,
+        "poly_recursions": poly.recursions(),
+        "poly_e_mse_rad2": poly.e_mse_rad2,
+        "lad_poles": nn.reports.last().map(|r| r.poles.clone()),
+        "seconds": t0.elapsed().as_secs_f64(),
+    }))
+}
+
+fn identify_all_with_val(
+    train: &[Trial],
+    test: &[&Trial],
+    cfg: &IdentifyConfig,
+    ts: f64,
+    path: &Path,
+    json: bool,
+) -> anyhow::Result<(
+    crate::model::HammersteinModel,
+    crate::model::identify::Identified,
+    crate::model::identify::Identified,
+)> {
+    // identify_all splits 7:1.5:1.5 internally; with an explicit test set the split's
+    // own test part is simply unused for e_MSE (the given test trials are).
+    let (m, nn, poly) = identify_all(
+        train,
+        test,
+        cfg,
+        ts,
+        json!({"data": path.display().to_string()}),
+        vec![],
+        &mut |e| emit(json, serde_json::to_value(&e).unwrap_or_default()),
+    )?;
+    Ok((m, nn, poly))
+}
+
+pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
+    if let Some(path) = &args.data {
+        let s = run_data(path, args.out.as_deref(), args.seed, args.json)?;
+        if args.json {
+            println!("{s}");
+        } else {
+            println!(
+                "{}: {} signals, {} samples; NN test e_MSE {:.3e} rad² ({} recursion(s)), poly {:.3e} rad²; {:.1} s",
+                path.display(),
+                s["signals"],
+                s["samples"],
+                s["e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
+                s["recursions"],
+                s["poly_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
+                s["seconds"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        return Ok(());
+    }
+    if args.repeats == 0 {
+        anyhow::bail!("--repeats must be at least 1");
+    }
+    let t0 = Instant::now();
+    let params = SubjectParams::resolve(&args.subject)?;
+    let cfg0 = PretrainConfig {
+        signals: args.signals,
+        signal_seconds: args.signal_seconds,
+        subjects: vec![args.subject.clone()],
+        ..PretrainConfig::default()
+    };
+    if !args.json {
+        println!(
+            "{:>6} | {:>10} {:>14} | {:>10} {:>14}",
+            "repeat", "NN recurs.", "NN e_MSE rad²", "poly rec.", "poly e_MSE"
+        );
+    }
+    let mut nn_mse = Vec::new();
+    let mut poly_mse = Vec::new();
+    let mut max_rec = 0;
+    for r in 0..args.repeats {
+        let tr = Instant::now();
+        let seed = args.seed.wrapping_add(r as u64 * 1009);
+        let cfg = PretrainConfig {
+            seed,
+            identify: IdentifyConfig {
+                seed,
+                ..IdentifyConfig::default()
+            },
+            ..cfg0.clone()
+        };
+        let d = simulate_subject(&cfg, 0, &params);
+        let (a, va, _) = split_by_signal(d.trials.len(), seed);
+        let train: Vec<&Trial> = a.iter().map(|&i| &d.trials[i]).collect();
+        let val: Vec<&Trial> = va.iter().map(|&i| &d.trials[i]).collect();
+        let test = [&d.test];
+        let nn = identify(&train, &val, &test, IrcKind::Nn, &cfg.identify, &mut |_| {})?;
+        let poly = identify(&train, &val, &test, IrcKind::Poly, &cfg.identify, &mut |_| {})?;
+        max_rec = max_rec.max(nn.recursions());
+        nn_mse.push(nn.e_mse_rad2);
+        poly_mse.push(poly.e_mse_rad2);
+        let line = json!({
+            "event": "repeat",
+            "repeat": r + 1,
+            "seed": seed,
+            "recursions": nn.recursions(),
+            "e_mse_rad2": nn.e_mse_rad2,
+            "e_mse_per_recursion_rad2": nn.reports.iter().map(|x| x.e_mse_rad2).collect::<Vec<_>>(),
+            "poly_recursions": poly.recursions(),
+            "poly_e_mse_rad2": poly.e_mse_rad2,
+            "lad_poles": nn.reports.last().map(|x| x.poles.clone()),
+            "seconds": tr.elapsed().as_secs_f64(),
+        });
+        if args.json {
+            emit(true, line);
+        } else {
+            println!(
+                "{:>6} | {:>10} {:>14.3e} | {:>10} {:>14.3e}",
+                r + 1,
+                nn.recursions(),
+                nn.e_mse_rad2,
+                poly.recursions(),
+                poly.e_mse_rad2
+            );
+        }
+    }
+    let eps = IdentifyConfig::default().epsilon_rad2;
+    let max_nn = nn_mse.iter().copied().fold(0.0f64, f64::max);
+    let summary = json!({
+        "event": "summary",
+        "subject": args.subject,
+        "repeats": args.repeats,
+        "signals": args.signals,
+        "max_recursions": max_rec,
+        "median_e_mse_rad2": median(&mut nn_mse.clone()),
+        "max_e_mse_rad2": max_nn,
+        "median_poly_e_mse_rad2": median(&mut poly_mse.clone()),
+        "max_poly_e_mse_rad2": poly_mse.iter().copied().fold(0.0f64, f64::max),
+        "all_within_epsilon": max_nn <= eps,
+        "epsilon_rad2": eps,
+        "seconds": t0.elapsed().as_secs_f64(),
+    });
+    if args.json {
+        println!("{summary}");
+    } else {
+        println!(
+            "median e_MSE: NN {:.3e} rad², poly {:.3e} rad²; max NN {:.3e}; max recursions {}; {:.1} s",
+            summary["median_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
+            summary["median_poly_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
+            max_nn,
+            max_rec,
+            summary["seconds"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    Ok(())
+}
