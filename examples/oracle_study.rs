@@ -19,11 +19,31 @@ fn main() {
                 let map = OracleMap::new(&p, 0.01);
                 let mut c: Box<dyn IterativeController> = match ctl {
                     "poilc-paper" => Box::new(Poilc::new(ctl, map, PoilcOptions::paper(0.01))),
-                    "poilc-q" => Box::new(Poilc::new(ctl, map, PoilcOptions { w_beta: wb, q_cutoff_hz: Some(q), ts: 0.01, invert_first: true })),
+                    "poilc-q" => Box::new(Poilc::new(
+                        ctl,
+                        map,
+                        PoilcOptions {
+                            w_beta: wb,
+                            q_cutoff_hz: Some(q),
+                            ts: 0.01,
+                            invert_first: true,
+                        },
+                    )),
                     _ => Box::new(Noilc::new(ctl, map, nw, Some(q), 0.01)),
                 };
-                let rig = SimRig::new(p.clone(), SimConfig { offset_deg: 0.0, ..SimConfig::default() }, 1);
-                let mut dev = Devices { stimulator: Box::new(rig.stimulator()), sensor: Box::new(rig.sensor()), clock: Box::new(rig.clock(None)) };
+                let rig = SimRig::new(
+                    p.clone(),
+                    SimConfig {
+                        offset_deg: 0.0,
+                        ..SimConfig::default()
+                    },
+                    1,
+                );
+                let mut dev = Devices {
+                    stimulator: Box::new(rig.stimulator()),
+                    sensor: Box::new(rig.sensor()),
+                    clock: Box::new(rig.clock(None)),
+                };
                 let zero = rig.with_arm(|a| a.true_angle());
                 let cfg = SessionConfig {
                     zero_offset_rad: zero,
@@ -32,9 +52,19 @@ fn main() {
                     rom_max_deg: 140.0,
                     ..SessionConfig::default()
                 };
-                let out = SessionEngine::new(cfg, EmergencyStop::new(), &mut NullSink).run(&mut dev, c.as_mut()).unwrap();
-                let r: Vec<String> = out.iterations.iter().map(|m| format!("{:.2}", m.rmse_deg)).collect();
-                println!("{traj:8} {name:13} {ctl:12} conv={:?} {}", out.summary.as_ref().and_then(|s| s.convergence_iteration), r.join(" "));
+                let out = SessionEngine::new(cfg, EmergencyStop::new(), &mut NullSink)
+                    .run(&mut dev, c.as_mut())
+                    .unwrap();
+                let r: Vec<String> = out
+                    .iterations
+                    .iter()
+                    .map(|m| format!("{:.2}", m.rmse_deg))
+                    .collect();
+                println!(
+                    "{traj:8} {name:13} {ctl:12} conv={:?} {}",
+                    out.summary.as_ref().and_then(|s| s.convergence_iteration),
+                    r.join(" ")
+                );
             }
         }
     }

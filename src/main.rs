@@ -1,7 +1,11 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "fes-ilc", version, about = "FES with a Hammerstein model and iterative learning control")]
+#[command(
+    name = "fes-ilc",
+    version,
+    about = "FES with a Hammerstein model and iterative learning control"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Commands>,
@@ -13,13 +17,17 @@ enum Commands {
     Pretrain(fes_ilc::headless::pretrain::PretrainArgs),
     /// Repeat identification as in the paper's Table 2, or identify from a CSV data set.
     Identify(fes_ilc::headless::identify::IdentifyArgs),
+    /// One headless session on the simulated subject.
+    Run(fes_ilc::headless::run::RunArgs),
 }
 
 fn main() {
+    fes_ilc::session::safety::install_panic_hook();
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
+        Some(Commands::Run(args)) => fes_ilc::headless::run::run(args),
         None => {
             println!("fes-ilc: under construction");
             Ok(())

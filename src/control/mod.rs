@@ -7,9 +7,11 @@
 //! NPOILC, with the 5th-order polynomial PPOILC. The session engine sends every output
 //! through [`limiter::Limiter`].
 
+pub mod factory;
 pub mod lifted;
 pub mod limiter;
 pub mod noilc;
+pub mod npoilc;
 pub mod oracle;
 pub mod pdilc;
 pub mod poilc;

@@ -80,7 +80,8 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         )
     }
     fn first(&mut self, desired: &[f64]) -> ControlUpdate {
-        self.p = super::poilc::inverse_lad_input(&self.map.lad(), desired, self.q_cutoff_hz, self.ts);
+        self.p =
+            super::poilc::inverse_lad_input(&self.map.lad(), desired, self.q_cutoff_hz, self.ts);
         ControlUpdate {
             u_us: self.map.inverse(&self.p),
             control_signal: self.p.clone(),

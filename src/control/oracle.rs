@@ -18,7 +18,10 @@ impl OracleMap {
         let u: Vec<f64> = (0..n)
             .map(|i| {
                 let t = i as f64 * ts;
-                params.u_dead_us + 0.6 * (params.u_sat_us - params.u_dead_us) * (-(t - 12.0).powi(2) / (2.0 * 3.5f64.powi(2))).exp()
+                params.u_dead_us
+                    + 0.6
+                        * (params.u_sat_us - params.u_dead_us)
+                        * (-(t - 12.0).powi(2) / (2.0 * 3.5f64.powi(2))).exp()
             })
             .collect();
         let mut arm = SimulatedArm::new(params.clone(), SimConfig::ideal(), 0);
@@ -26,7 +29,9 @@ impl OracleMap {
         let out = simulate_trial(&mut arm, &u, ts);
         let w: Vec<f64> = u.iter().map(|&u| irc.torque(u) / irc.c1).collect();
         let w0 = w[0];
-        let y: Vec<f64> = std::iter::once(0.0).chain(out.true_rad.iter().map(|v| v - y0)).collect();
+        let y: Vec<f64> = std::iter::once(0.0)
+            .chain(out.true_rad.iter().map(|v| v - y0))
+            .collect();
         let w: Vec<f64> = w.iter().map(|v| v - w0).collect();
         let mut ata = nalgebra::Matrix4::<f64>::zeros();
         let mut atb = nalgebra::Vector4::<f64>::zeros();
@@ -35,8 +40,14 @@ impl OracleMap {
             ata += phi * phi.transpose();
             atb += phi * y[t];
         }
-        let th = ata.lu().solve(&atb).unwrap_or_else(|| nalgebra::Vector4::new(-1.9, 0.9, 0.01, 0.01));
-        Self { irc, lad: ArxFilter::new(vec![th[0], th[1]], vec![th[2], th[3]]) }
+        let th = ata
+            .lu()
+            .solve(&atb)
+            .unwrap_or_else(|| nalgebra::Vector4::new(-1.9, 0.9, 0.01, 0.01));
+        Self {
+            irc,
+            lad: ArxFilter::new(vec![th[0], th[1]], vec![th[2], th[3]]),
+        }
     }
 
     fn inverse_one(&self, p: f64) -> f64 {
@@ -57,7 +68,9 @@ impl OracleMap {
 
 impl InputMap for OracleMap {
     fn forward(&self, u_us: &[f64]) -> Vec<f64> {
-        u_us.iter().map(|&u| self.irc.torque(u) / self.irc.c1).collect()
+        u_us.iter()
+            .map(|&u| self.irc.torque(u) / self.irc.c1)
+            .collect()
     }
     fn inverse(&self, p: &[f64]) -> Vec<f64> {
         p.iter().map(|&p| self.inverse_one(p)).collect()

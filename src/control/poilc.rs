@@ -69,8 +69,18 @@ impl<M: InputMap> Poilc<M> {
 
 /// First-iteration LAD input by regularized inversion of the LAD (it accounts for the
 /// arm's lag, which the static gain does not), smoothed by the Q filter.
-pub fn inverse_lad_input(g: &super::ArxFilter, desired: &[f64], q_cutoff_hz: Option<f64>, ts: f64) -> Vec<f64> {
-    let gain2 = g.markov(desired.len()).iter().map(|h| h.abs()).sum::<f64>().powi(2);
+pub fn inverse_lad_input(
+    g: &super::ArxFilter,
+    desired: &[f64],
+    q_cutoff_hz: Option<f64>,
+    ts: f64,
+) -> Vec<f64> {
+    let gain2 = g
+        .markov(desired.len())
+        .iter()
+        .map(|h| h.abs())
+        .sum::<f64>()
+        .powi(2);
     let p = super::noilc::solve_regularized(g, desired, 1e-5 * gain2, 80);
     match q_cutoff_hz {
         Some(fc) => zero_phase_lowpass(&p, fc, ts),
@@ -102,7 +112,12 @@ impl<M: InputMap> IterativeController for Poilc<M> {
     }
     fn first(&mut self, desired: &[f64]) -> ControlUpdate {
         if self.opts.invert_first {
-            self.p = inverse_lad_input(&self.map.lad(), desired, self.opts.q_cutoff_hz, self.opts.ts);
+            self.p = inverse_lad_input(
+                &self.map.lad(),
+                desired,
+                self.opts.q_cutoff_hz,
+                self.opts.ts,
+            );
             self.output(None, "u₁ by regularized inversion of the model".into())
         } else {
             self.p = first_lad_input(&self.map.lad(), desired);
@@ -124,7 +139,11 @@ impl<M: InputMap> IterativeController for Poilc<M> {
         let beta = Self::beta(&g, &e, self.opts.w_beta);
         // Anti-windup: learn from what was applied (after the limiter and saturation), not
         // from what was asked for, so p cannot grow where the arm cannot follow.
-        let base = if self.opts.invert_first { self.map.forward(trial.applied_us) } else { self.p.clone() };
+        let base = if self.opts.invert_first {
+            self.map.forward(trial.applied_us)
+        } else {
+            self.p.clone()
+        };
         let mut p: Vec<f64> = base.iter().zip(&e).map(|(p, e)| p + beta * e).collect();
         if let Some(fc) = self.opts.q_cutoff_hz {
             p = zero_phase_lowpass(&p, fc, self.opts.ts);

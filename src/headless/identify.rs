@@ -132,10 +132,17 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
         trials[i].y_rad.push(y);
     }
     if trials.len() < 3 {
-        return Err(err(0, format!("need at least 3 signals, found {}", trials.len())));
+        return Err(err(
+            0,
+            format!("need at least 3 signals, found {}", trials.len()),
+        ));
     }
     let split = if csplit.is_some() {
-        Some(tags.into_iter().map(|t| t.unwrap_or(SplitTag::Train)).collect())
+        Some(
+            tags.into_iter()
+                .map(|t| t.unwrap_or(SplitTag::Train))
+                .collect(),
+        )
     } else {
         None
     };
@@ -168,7 +175,12 @@ fn emit(json: bool, v: serde_json::Value) {
 }
 
 /// Identification from a CSV file; returns the summary object.
-pub fn run_data(path: &Path, out: Option<&Path>, seed: u64, json: bool) -> anyhow::Result<serde_json::Value> {
+pub fn run_data(
+    path: &Path,
+    out: Option<&Path>,
+    seed: u64,
+    json: bool,
+) -> anyhow::Result<serde_json::Value> {
     let t0 = Instant::now();
     let data = load_csv(path)?;
     let samples: usize = data.trials.iter().map(|t| t.u_us.len()).sum();
@@ -319,7 +331,14 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         let val: Vec<&Trial> = va.iter().map(|&i| &d.trials[i]).collect();
         let test = [&d.test];
         let nn = identify(&train, &val, &test, IrcKind::Nn, &cfg.identify, &mut |_| {})?;
-        let poly = identify(&train, &val, &test, IrcKind::Poly, &cfg.identify, &mut |_| {})?;
+        let poly = identify(
+            &train,
+            &val,
+            &test,
+            IrcKind::Poly,
+            &cfg.identify,
+            &mut |_| {},
+        )?;
         max_rec = max_rec.max(nn.recursions());
         nn_mse.push(nn.e_mse_rad2);
         poly_mse.push(poly.e_mse_rad2);
@@ -370,7 +389,9 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         println!(
             "median e_MSE: NN {:.3e} rad², poly {:.3e} rad²; max NN {:.3e}; max recursions {}; {:.1} s",
             summary["median_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
-            summary["median_poly_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
+            summary["median_poly_e_mse_rad2"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
             max_nn,
             max_rec,
             summary["seconds"].as_f64().unwrap_or(f64::NAN)

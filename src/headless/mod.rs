@@ -2,5 +2,7 @@
 //! line or a script, with readable tables or JSON lines (`--json`, SPEC §8).
 
 pub mod identify;
+pub mod model_cache;
 pub mod output;
 pub mod pretrain;
+pub mod run;

@@ -319,8 +319,7 @@ pub fn identify(
                 c.scale_output(g2);
                 c
             };
-            if test_mse(&l2, &cand_irc, val) <= test_mse(&lad, &new_irc, val) || val.is_empty()
-            {
+            if test_mse(&l2, &cand_irc, val) <= test_mse(&lad, &new_irc, val) || val.is_empty() {
                 lad = l2;
                 new_irc = cand_irc;
                 w_tilde.iter_mut().flatten().for_each(|w| *w *= g2);

@@ -1,0 +1,123 @@
+//! Controllers by name (command line, profiles, scripts).
+
+use super::noilc::Noilc;
+use super::npoilc::{IrcKind, ModelMap};
+use super::pdilc::Pdilc;
+use super::poilc::{Poilc, PoilcOptions, first_lad_input};
+use super::{InputMap, IterativeController};
+use crate::model::hammerstein::HammersteinModel;
+
+/// The controller `run`, the TUI and profiles use unless told otherwise.
+pub const DEFAULT_CONTROLLER: &str = "npoilc";
+
+/// Gains and options a profile may set.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerGains {
+    pub kp_us_per_deg: f64,
+    pub kd_us_per_deg: f64,
+    /// Q-filter cutoff of the robustified model-based controllers (Hz).
+    pub q_cutoff_hz: f64,
+    /// w_β of the robustified POILC, relative to ‖G·e‖² of a 1° error (dimensionless).
+    pub w_beta: f64,
+    /// Input weight of NOILC relative to ‖G‖².
+    pub noilc_weight: f64,
+}
+
+impl Default for ControllerGains {
+    fn default() -> Self {
+        Self {
+            kp_us_per_deg: 12.0,
+            kd_us_per_deg: 550.0,
+            q_cutoff_hz: 1.0,
+            w_beta: 0.0,
+            noilc_weight: 0.01,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("unknown controller '{0}' (choose from: {list})", list = super::CONTROLLERS.join(", "))]
+pub struct UnknownController(pub String);
+
+/// Build controller `name` on `model` for sample period `ts`.
+pub fn build(
+    name: &str,
+    model: &HammersteinModel,
+    gains: &ControllerGains,
+    ts: f64,
+) -> Result<Box<dyn IterativeController>, UnknownController> {
+    let robust = PoilcOptions {
+        w_beta: gains.w_beta,
+        q_cutoff_hz: Some(gains.q_cutoff_hz),
+        ts,
+        invert_first: true,
+    };
+    Ok(match name {
+        "npoilc" => Box::new(Poilc::new(
+            "npoilc",
+            ModelMap::new(model.clone(), IrcKind::Network, true),
+            robust,
+        )),
+        "npoilc-paper" => Box::new(Poilc::new(
+            "npoilc-paper",
+            ModelMap::new(model.clone(), IrcKind::Network, true),
+            PoilcOptions::paper(ts),
+        )),
+        "ppoilc" => Box::new(Poilc::new(
+            "ppoilc",
+            ModelMap::new(model.clone(), IrcKind::Polynomial, false),
+            robust,
+        )),
+        "noilc" => Box::new(Noilc::new(
+            "noilc",
+            ModelMap::new(model.clone(), IrcKind::Network, true),
+            gains.noilc_weight,
+            Some(gains.q_cutoff_hz),
+            ts,
+        )),
+        "pdilc" => {
+            let map = ModelMap::new(model.clone(), IrcKind::Network, false);
+            Box::new(PdilcFromModel {
+                inner: Pdilc::new(gains.kp_us_per_deg, gains.kd_us_per_deg, Vec::new()),
+                map,
+            })
+        }
+        other => return Err(UnknownController(other.to_string())),
+    })
+}
+
+/// PDILC whose first input comes from the model, like the others' (a fair start).
+struct PdilcFromModel {
+    inner: Pdilc,
+    map: ModelMap,
+}
+
+impl IterativeController for PdilcFromModel {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn describe(&self) -> String {
+        format!(
+            "{}; u₁ from the model's static inverse",
+            self.inner.describe()
+        )
+    }
+    fn first(&mut self, desired: &[f64]) -> super::ControlUpdate {
+        let u1 = self.map.inverse(&first_lad_input(&self.map.lad(), desired));
+        self.inner = Pdilc::new(self.inner_kp(), self.inner_kd(), u1);
+        self.inner.first(desired)
+    }
+    fn next(&mut self, t: &super::TrialData<'_>) -> super::ControlUpdate {
+        self.inner.next(t)
+    }
+}
+
+impl PdilcFromModel {
+    fn inner_kp(&self) -> f64 {
+        self.inner.kp()
+    }
+    fn inner_kd(&self) -> f64 {
+        self.inner.kd()
+    }
+}

@@ -1,0 +1,69 @@
+//! Where `run`, `compare`, scripts and the TUI get their pretrained model: a file named
+//! on the command line, or a cache keyed by the pretraining configuration, filled by
+//! pretraining on first use (SPEC §7: "so pretraining is not repeated needlessly").
+
+use crate::model::hammerstein::HammersteinModel;
+use crate::model::pretrain::{PretrainConfig, PretrainEvent, pretrain};
+use anyhow::Context;
+use std::path::{Path, PathBuf};
+
+/// Cache directory: `$FES_ILC_MODELS`, else the user's data directory.
+pub fn cache_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("FES_ILC_MODELS") {
+        return PathBuf::from(d);
+    }
+    dirs::data_dir()
+        .unwrap_or_else(std::env::temp_dir)
+        .join("fes-ilc")
+        .join("models")
+}
+
+/// The cached model file for a pretraining configuration.
+pub fn cache_path(cfg: &PretrainConfig) -> PathBuf {
+    let key = format!(
+        "pretrained-v{}-s{}-n{}-{}.json",
+        crate::model::hammerstein::MODEL_FORMAT_VERSION,
+        cfg.seed,
+        cfg.signals,
+        cfg.subjects.join("+")
+    );
+    cache_dir().join(key)
+}
+
+/// Load `explicit`, or the cached model for `cfg`, pretraining (and caching) if absent.
+/// `progress` receives human-readable lines while pretraining.
+pub fn obtain(
+    explicit: Option<&Path>,
+    cfg: &PretrainConfig,
+    progress: &mut dyn FnMut(String),
+) -> anyhow::Result<HammersteinModel> {
+    if let Some(p) = explicit {
+        return HammersteinModel::load(p).map_err(anyhow::Error::from);
+    }
+    let path = cache_path(cfg);
+    if path.exists() {
+        match HammersteinModel::load(&path) {
+            Ok(m) => return Ok(m),
+            Err(e) => progress(format!("cached model unusable ({e}); pretraining again")),
+        }
+    }
+    progress(format!(
+        "pretraining the model ({} signals × {} subjects), once; cached at {}",
+        cfg.signals,
+        cfg.subjects.len(),
+        path.display()
+    ));
+    let mut on_event = |e: PretrainEvent| {
+        if let PretrainEvent::Recursion(r) = &e {
+            progress(format!(
+                "  {:?} recursion {}: e_MSE {:.2e} rad²",
+                r.irc, r.recursion, r.e_mse_rad2
+            ));
+        }
+    };
+    let out = pretrain(cfg, &mut on_event)?;
+    std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))
+        .with_context(|| format!("creating {}", path.display()))?;
+    out.model.save(&path)?;
+    Ok(out.model)
+}
