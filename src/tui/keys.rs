@@ -1,0 +1,325 @@
+//! The one key table of the TUI. Every binding, its scope and its help text live here;
+//! [`crate::tui::app::App::handle_key`] resolves keys only through [`lookup`], the help
+//! overlay and the footer are generated from [`BINDINGS`].
+//!
+//! The emergency stop comes first in the table and has [`Scope::Always`]: it is matched
+//! before any popup, screen or demo rule (SPEC §5.4).
+
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+
+/// A key as written in the table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Key {
+    Char(char),
+    Ctrl(char),
+    Code(KeyCode),
+}
+
+impl Key {
+    fn matches(self, ev: &KeyEvent) -> bool {
+        let ctrl = ev.modifiers.contains(KeyModifiers::CONTROL);
+        match (self, ev.code) {
+            (Key::Ctrl(c), KeyCode::Char(k)) => ctrl && k.eq_ignore_ascii_case(&c),
+            (Key::Char(c), KeyCode::Char(k)) => !ctrl && k == c,
+            (Key::Code(c), code) => c == code,
+            _ => false,
+        }
+    }
+}
+
+/// Where a binding applies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scope {
+    /// Every screen, every popup, every state.
+    Always,
+    /// While the STOPPED banner waits for acknowledgement.
+    Stopped,
+    /// In the quit confirmation.
+    Confirm,
+    /// In the help overlay.
+    Help,
+    /// On the workflow screens (no popup open).
+    Screens,
+    /// On the subject screen.
+    Subject,
+    /// On the session screen.
+    Session,
+    /// On the summary screen.
+    Summary,
+    /// In the replay view.
+    Replay,
+}
+
+/// What a key asks for. [`crate::tui::app::App::handle_key`] turns actions into state
+/// changes and [`crate::tui::app::UiCommand`]s.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    EmergencyStop,
+    /// Ctrl-C: emergency stop, then offer to quit.
+    StopAndAskQuit,
+    Acknowledge,
+    ToggleHelp,
+    AskQuit,
+    ConfirmYes,
+    ConfirmNo,
+    Up,
+    Down,
+    Start,
+    Redo,
+    Back,
+    PauseAfterTrial,
+    OpenReplay,
+    ReplayPrev,
+    ReplayNext,
+    CloseReplay,
+}
+
+/// One row of the key table.
+#[derive(Debug, Clone, Copy)]
+pub struct Binding {
+    pub keys: &'static [Key],
+    /// How the keys are written in help and footer.
+    pub label: &'static str,
+    pub scope: Scope,
+    pub action: Action,
+    pub help: &'static str,
+    /// Short footer text; `None` keeps the binding out of the footer.
+    pub footer: Option<&'static str>,
+}
+
+/// The key table, in priority order: the first matching binding in scope wins.
+pub const BINDINGS: &[Binding] = &[
+    Binding {
+        keys: &[Key::Char(' '), Key::Code(KeyCode::Esc)],
+        label: "Space/Esc",
+        scope: Scope::Always,
+        action: Action::EmergencyStop,
+        help: "EMERGENCY STOP: stimulation off now (every screen)",
+        footer: Some("EMERGENCY STOP"),
+    },
+    Binding {
+        keys: &[Key::Ctrl('c')],
+        label: "Ctrl-C",
+        scope: Scope::Always,
+        action: Action::StopAndAskQuit,
+        help: "emergency stop, then ask whether to quit",
+        footer: None,
+    },
+    Binding {
+        keys: &[Key::Char('a'), Key::Code(KeyCode::Enter)],
+        label: "a/Enter",
+        scope: Scope::Stopped,
+        action: Action::Acknowledge,
+        help: "acknowledge the stop (nothing restarts before)",
+        footer: Some("acknowledge stop"),
+    },
+    Binding {
+        keys: &[Key::Char('y')],
+        label: "y",
+        scope: Scope::Confirm,
+        action: Action::ConfirmYes,
+        help: "quit (stops stimulation first)",
+        footer: Some("quit"),
+    },
+    Binding {
+        keys: &[Key::Char('n'), Key::Code(KeyCode::Enter), Key::Char('q')],
+        label: "n/Enter",
+        scope: Scope::Confirm,
+        action: Action::ConfirmNo,
+        help: "stay",
+        footer: Some("stay"),
+    },
+    Binding {
+        keys: &[Key::Char('?'), Key::Char('h'), Key::Code(KeyCode::F(1))],
+        label: "?/h/F1",
+        scope: Scope::Screens,
+        action: Action::ToggleHelp,
+        help: "show / hide this help",
+        footer: Some("help"),
+    },
+    Binding {
+        keys: &[
+            Key::Char('?'),
+            Key::Char('h'),
+            Key::Code(KeyCode::F(1)),
+            Key::Code(KeyCode::Enter),
+        ],
+        label: "?/Enter",
+        scope: Scope::Help,
+        action: Action::ToggleHelp,
+        help: "close help",
+        footer: Some("close help"),
+    },
+    Binding {
+        keys: &[Key::Char('q')],
+        label: "q",
+        scope: Scope::Screens,
+        action: Action::AskQuit,
+        help: "quit (asks first; stops stimulation first)",
+        footer: Some("quit"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Up), Key::Char('k')],
+        label: "↑/k",
+        scope: Scope::Subject,
+        action: Action::Up,
+        help: "previous profile",
+        footer: None,
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Down), Key::Char('j')],
+        label: "↓/j",
+        scope: Scope::Subject,
+        action: Action::Down,
+        help: "next profile",
+        footer: Some("choose"),
+    },
+    Binding {
+        keys: &[Key::Char('p')],
+        label: "p",
+        scope: Scope::Session,
+        action: Action::PauseAfterTrial,
+        help: "pause after this trial / resume",
+        footer: Some("pause after trial"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Left), Key::Char('[')],
+        label: "←/[",
+        scope: Scope::Replay,
+        action: Action::ReplayPrev,
+        help: "replay: previous iteration",
+        footer: None,
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Right), Key::Char(']')],
+        label: "→/]",
+        scope: Scope::Replay,
+        action: Action::ReplayNext,
+        help: "replay: next iteration",
+        footer: Some("iteration"),
+    },
+    Binding {
+        keys: &[Key::Char('x'), Key::Code(KeyCode::Backspace)],
+        label: "x",
+        scope: Scope::Replay,
+        action: Action::CloseReplay,
+        help: "close the replay",
+        footer: Some("close"),
+    },
+    Binding {
+        keys: &[Key::Char('v')],
+        label: "v",
+        scope: Scope::Summary,
+        action: Action::OpenReplay,
+        help: "replay the session iteration by iteration",
+        footer: Some("replay"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Enter)],
+        label: "Enter",
+        scope: Scope::Screens,
+        action: Action::Start,
+        help: "start this step / continue when it is done",
+        footer: Some("start/continue"),
+    },
+    Binding {
+        keys: &[Key::Char('r')],
+        label: "r",
+        scope: Scope::Screens,
+        action: Action::Redo,
+        help: "redo this step (zeroing, electrode check, model)",
+        footer: None,
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Backspace)],
+        label: "Backspace",
+        scope: Scope::Screens,
+        action: Action::Back,
+        help: "previous step (not while a step runs)",
+        footer: None,
+    },
+];
+
+/// True for a key that must stop stimulation at once (Space, Esc, Ctrl-C), whatever
+/// the state. The front end calls this before anything else and calls the stop
+/// callback directly.
+pub fn is_emergency_stop(ev: &KeyEvent) -> bool {
+    is_press(ev)
+        && BINDINGS.iter().any(|b| {
+            matches!(b.action, Action::EmergencyStop | Action::StopAndAskQuit)
+                && b.keys.iter().any(|k| k.matches(ev))
+        })
+}
+
+/// Key presses and auto-repeats count; releases do not.
+pub fn is_press(ev: &KeyEvent) -> bool {
+    matches!(ev.kind, KeyEventKind::Press | KeyEventKind::Repeat)
+}
+
+/// The first binding whose scope is in `scopes` (searched in table order, so
+/// [`Scope::Always`] is always tried first when present) and that matches `ev`.
+pub fn lookup(scopes: &[Scope], ev: &KeyEvent) -> Option<Action> {
+    if !is_press(ev) {
+        return None;
+    }
+    BINDINGS
+        .iter()
+        .filter(|b| b.scope == Scope::Always || scopes.contains(&b.scope))
+        .find(|b| b.keys.iter().any(|k| k.matches(ev)))
+        .map(|b| b.action)
+}
+
+/// Footer hints for the scopes in force, emergency stop first.
+pub fn footer_hints(scopes: &[Scope]) -> Vec<(&'static str, &'static str)> {
+    let mut v = Vec::new();
+    for b in BINDINGS {
+        if b.scope == Scope::Always || scopes.contains(&b.scope) {
+            if let Some(f) = b.footer {
+                if !v.iter().any(|(l, _)| *l == b.label) {
+                    v.push((b.label, f));
+                }
+            }
+        }
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key(c: KeyCode) -> KeyEvent {
+        KeyEvent::new(c, KeyModifiers::NONE)
+    }
+
+    #[test]
+    fn emergency_stop_wins_in_every_scope() {
+        for s in [
+            Scope::Stopped,
+            Scope::Confirm,
+            Scope::Help,
+            Scope::Screens,
+            Scope::Subject,
+            Scope::Session,
+            Scope::Summary,
+            Scope::Replay,
+        ] {
+            for k in [KeyCode::Char(' '), KeyCode::Esc] {
+                assert_eq!(lookup(&[s], &key(k)), Some(Action::EmergencyStop));
+            }
+        }
+        assert!(is_emergency_stop(&key(KeyCode::Esc)));
+        assert!(is_emergency_stop(&KeyEvent::new(
+            KeyCode::Char('c'),
+            KeyModifiers::CONTROL
+        )));
+        assert!(!is_emergency_stop(&key(KeyCode::Char('c'))));
+    }
+
+    #[test]
+    fn releases_are_ignored() {
+        let mut ev = key(KeyCode::Char('q'));
+        ev.kind = KeyEventKind::Release;
+        assert_eq!(lookup(&[Scope::Screens], &ev), None);
+    }
+}

@@ -1,0 +1,39 @@
+//! Quit confirmation.
+
+use super::centered;
+use crate::tui::app::App;
+use ratatui::Frame;
+use ratatui::layout::{Alignment, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Clear, Paragraph, Wrap};
+
+pub fn render(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let mut lines = vec![Line::from(Span::styled("Quit fes-ilc?", t.bold()))];
+    if app.stimulation_active() {
+        lines.push(Line::from(Span::styled(
+            "Stimulation is on: it will be STOPPED first.",
+            t.bad(),
+        )));
+    } else {
+        lines.push(Line::from("Stimulation is off."));
+    }
+    lines.push(Line::from(""));
+    lines.push(Line::from(vec![
+        Span::styled("y", t.key()),
+        Span::raw(" quit   "),
+        Span::styled("n/Enter", t.key()),
+        Span::raw(" stay   "),
+        Span::styled("Space/Esc", t.estop_key()),
+        Span::raw(" stop"),
+    ]));
+    let r = centered(area, 52, lines.len() as u16 + 2);
+    frame.render_widget(Clear, r);
+    frame.render_widget(
+        Paragraph::new(lines)
+            .alignment(Alignment::Center)
+            .wrap(Wrap { trim: true })
+            .block(Block::bordered().title(" Quit ").border_style(t.bold())),
+        r,
+    );
+}

@@ -1,0 +1,96 @@
+//! Model screen: pretraining / loading progress, e_MSE per recursion, NN vs polynomial.
+
+use super::hbar;
+use crate::tui::app::App;
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Paragraph, Row, Table, Wrap};
+
+pub const SIDE_W: u16 = 36;
+
+/// ```text
+/// ┌ Model ─────────────────────────┐┌ IRC: NN vs polynomial ┐
+/// │ source, stage, progress        ││ name   e_MSE   chosen │
+/// │ e_MSE per recursion (bars)     ││                       │
+/// └────────────────────────────────┘└───────────────────────┘
+/// ```
+pub fn render(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let m = &app.model;
+    let [left, side] =
+        Layout::horizontal([Constraint::Min(20), Constraint::Length(SIDE_W)]).areas(area);
+    let w = left.width.saturating_sub(24) as usize;
+    let mut lines = vec![
+        Line::from(vec![
+            Span::raw("source: "),
+            Span::styled(
+                if m.source.is_empty() {
+                    "—".to_string()
+                } else {
+                    m.source.clone()
+                },
+                t.bold(),
+            ),
+        ]),
+        Line::from(format!("stage: {}", m.stage)),
+    ];
+    match m.progress {
+        Some(p) => lines.push(Line::from(format!("{} {:.0} %", hbar(p, w), p * 100.0))),
+        None if m.ready => lines.push(Line::from(Span::styled(
+            "✓ model ready — Enter continues to the session",
+            t.ok(),
+        ))),
+        None => lines.push(Line::from(
+            "Enter pretrains or loads the model · r retrains",
+        )),
+    }
+    lines.push(Line::from(""));
+    lines.push(Line::from(Span::styled(
+        "identification e_MSE per recursion",
+        t.bold(),
+    )));
+    let max = m
+        .e_mse_per_recursion
+        .iter()
+        .fold(1e-300f64, |a, b| a.max(*b));
+    let room = (left.height as usize).saturating_sub(lines.len() + 2);
+    let skip = m.e_mse_per_recursion.len().saturating_sub(room);
+    for (i, e) in m.e_mse_per_recursion.iter().enumerate().skip(skip) {
+        lines.push(Line::from(vec![
+            Span::raw(format!("{:>3} ", i + 1)),
+            Span::styled(format!("{:<w$}", hbar(e / max, w)), t.bar()),
+            Span::raw(format!(" {e:.3e}")),
+        ]));
+    }
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(Wrap { trim: false })
+            .block(Block::bordered().title(Span::styled(" Model ", t.title()))),
+        left,
+    );
+    let rows = m.candidates.iter().map(|c| {
+        let style = if c.chosen { t.ok() } else { t.text() };
+        Row::new(vec![
+            c.name.clone(),
+            format!("{:.3e}", c.e_mse),
+            if c.chosen {
+                "✓".into()
+            } else {
+                String::new()
+            },
+        ])
+        .style(style)
+    });
+    let table = Table::new(
+        rows,
+        [
+            Constraint::Fill(1),
+            Constraint::Length(10),
+            Constraint::Length(2),
+        ],
+    )
+    .header(Row::new(vec!["IRC model", "e_MSE", ""]).style(t.bold()))
+    .block(Block::bordered().title(Span::styled(" NN vs polynomial ", t.title())));
+    frame.render_widget(table, side);
+}

@@ -1,0 +1,193 @@
+//! Session screen (SPEC §5.3): live angle vs desired, pulse width, MSE bars, rest
+//! countdown, controller and model update.
+
+use super::bars::{self, BarsData};
+use super::chart::{self, ChartData};
+use super::{bigtext, centered, pulse};
+use crate::tui::app::{App, SessionPhase};
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Clear, Paragraph, Sparkline};
+
+/// Side panel (MSE bars) width below / from 100 columns.
+pub const SIDE_W_NARROW: u16 = 26;
+pub const SIDE_W_WIDE: u16 = 34;
+/// Pulse gauge rows; the pulse-width trace is added from this body height on.
+pub const PULSE_H: u16 = 1;
+pub const TRACE_H: u16 = 5;
+pub const TRACE_FROM_BODY_H: u16 = 30;
+
+/// ```text
+/// ┌ Iteration k/N · trial t / T s · controller β ──┐┌ MSE per iteration ┐
+/// │ chart: desired, measured, previous (faded)      ││ 1 ██████ 71.2     │
+/// │            (rest: big countdown over it)        ││ 2 ██ 24.9         │
+/// └─────────────────────────────────────────────────┘│ RMSE now, best,   │
+///  pulse width ▕█████░░░░░▏ 312 / 600 µs             │ β, model update   │
+/// ┌ pulse width this trial (tall terminals) ────────┐│                   │
+/// └─────────────────────────────────────────────────┘└───────────────────┘
+/// ```
+pub fn render(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let s = &app.session;
+    let side_w = if area.width >= 100 {
+        SIDE_W_WIDE
+    } else {
+        SIDE_W_NARROW
+    };
+    let [left, side] =
+        Layout::horizontal([Constraint::Min(20), Constraint::Length(side_w)]).areas(area);
+    let trace_h = if area.height >= TRACE_FROM_BODY_H {
+        TRACE_H
+    } else {
+        0
+    };
+    let [chart_a, pulse_a, trace_a] = Layout::vertical([
+        Constraint::Min(3),
+        Constraint::Length(PULSE_H),
+        Constraint::Length(trace_h),
+    ])
+    .areas(left);
+
+    let narrow = area.width < 100;
+    let it = if narrow { "It." } else { "Iteration" };
+    let mut title = vec![Span::styled(
+        format!(" {it} {}/{} ", s.iteration, s.iterations),
+        t.title(),
+    )];
+    match s.phase {
+        SessionPhase::NotStarted => {
+            title = vec![Span::styled(" Session — Enter starts ", t.title())]
+        }
+        SessionPhase::Trial => title.push(Span::raw(format!(
+            "· {}{:.1} / {:.1} s ",
+            if narrow { "" } else { "trial " },
+            s.trial_time_s(),
+            s.trial_len_s()
+        ))),
+        SessionPhase::Rest { remaining_s } => {
+            title.push(Span::raw(format!("· rest {remaining_s:.0} s ")))
+        }
+        SessionPhase::Finished { completed } => title.push(Span::raw(if completed {
+            "· finished "
+        } else {
+            "· ended early "
+        })),
+    }
+    if !s.controller.is_empty() {
+        title.push(Span::raw(format!("· {} ", s.controller)));
+    }
+    if let Some(b) = s.beta {
+        title.push(Span::raw(format!("β={b:.2} ")));
+    }
+    if s.pause_requested {
+        title.push(Span::styled("· PAUSE AFTER TRIAL ", t.warn()));
+    }
+    chart::render(
+        frame,
+        chart_a,
+        app,
+        ChartData {
+            title: Line::from(title),
+            desired: &s.current.desired_deg,
+            measured: &s.current.measured_deg,
+            previous: s.previous.as_ref().map(|p| p.measured_deg.as_slice()),
+            previous_name: "previous",
+            x_max: s.trial_len_s(),
+        },
+    );
+    if let SessionPhase::Rest { remaining_s } = s.phase {
+        countdown(frame, chart_a, app, remaining_s);
+    }
+    pulse::render(frame, pulse_a, app, s.pulse_width_us, " pulse width");
+    if trace_h > 0 {
+        let max = app.status.max_pw_us.max(1.0) as u64;
+        let w = trace_a.width.saturating_sub(2) as usize;
+        let data = downsample(&s.current.pw_us, s.samples.max(1), w);
+        frame.render_widget(
+            Sparkline::default()
+                .block(Block::bordered().title(" pulse width this trial (µs) "))
+                .data(&data)
+                .max(max)
+                .style(t.gauge()),
+            trace_a,
+        );
+    }
+
+    let mut extra = Vec::new();
+    if let Some(mse) = s.running_mse() {
+        extra.push(Line::from(format!(
+            "RMSE now {:.1}°",
+            mse.sqrt().to_degrees()
+        )));
+    } else if let Some(m) = s.metrics.last() {
+        extra.push(Line::from(format!("last RMSE {:.1}°", m.rmse_deg)));
+    }
+    if let Some(b) = s
+        .metrics
+        .iter()
+        .min_by(|a, b| a.rmse_deg.total_cmp(&b.rmse_deg))
+    {
+        extra.push(Line::from(format!(
+            "best {:.1}° (it. {})",
+            b.rmse_deg, b.iteration
+        )));
+    }
+    if let Some(ms) = s.update_ms {
+        extra.push(Line::from(format!("model update {ms:.0} ms")));
+    }
+    if !s.update_note.is_empty() {
+        extra.push(Line::from(Span::styled(s.update_note.clone(), t.dim())));
+    }
+    bars::render(
+        frame,
+        side,
+        app,
+        BarsData {
+            metrics: &s.metrics,
+            running: s.running_mse().map(|m| (s.iteration, m)),
+            highlight: None,
+            extra,
+        },
+    );
+}
+
+/// Max pulse width per column: `n` samples of a trial over `w` columns.
+pub fn downsample(pw: &[(f64, f64)], n: usize, w: usize) -> Vec<u64> {
+    if w == 0 {
+        return Vec::new();
+    }
+    let mut out = vec![0u64; w];
+    for (i, &(_, v)) in pw.iter().enumerate() {
+        let c = (i * w / n).min(w - 1);
+        out[c] = out[c].max(v.max(0.0) as u64);
+    }
+    let filled = (pw.len() * w).div_ceil(n).min(w);
+    out.truncate(filled);
+    out
+}
+
+/// The large rest countdown over the chart.
+fn countdown(frame: &mut Frame, chart: Rect, app: &App, remaining_s: f64) {
+    let t = &app.theme;
+    let secs = format!("{:.0}", remaining_s.max(0.0).ceil());
+    let rows = bigtext::big(&secs);
+    let w = (rows[0].chars().count() as u16 + 4).max(24);
+    let r = centered(chart, w, 6);
+    if r.height < 3 {
+        return;
+    }
+    frame.render_widget(Clear, r);
+    let mut lines = vec![Line::from(Span::styled("REST — next trial in", t.bold()))];
+    lines.extend(
+        rows.into_iter()
+            .map(|r| Line::from(Span::styled(r, t.title()))),
+    );
+    lines.push(Line::from("seconds"));
+    frame.render_widget(
+        Paragraph::new(lines)
+            .alignment(ratatui::layout::Alignment::Center)
+            .block(Block::bordered()),
+        r,
+    );
+}

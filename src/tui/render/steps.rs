@@ -1,0 +1,41 @@
+//! Step indicator: Subject ✓ Zero ✓ Electrodes ✓ Model ✓ [Session 4/10] Summary, and the
+//! DEMO banner.
+
+use crate::tui::app::{App, Step};
+use ratatui::Frame;
+use ratatui::layout::{Alignment, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::Paragraph;
+
+pub const DEMO_TEXT: &str = " DEMO — any key takes control ";
+
+pub fn render(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let mut spans = vec![Span::raw(" ")];
+    for step in Step::ALL {
+        let mut label = step.label().to_string();
+        if step == Step::Session && app.session.iterations > 0 {
+            label = format!(
+                "{label} {}/{}",
+                app.session.iteration, app.session.iterations
+            );
+        }
+        if step == app.step() {
+            spans.push(Span::styled(format!("[{label}]"), t.current_step()));
+        } else if app.step_done(step) {
+            spans.push(Span::styled(format!("{label} ✓"), t.ok()));
+        } else {
+            spans.push(Span::styled(label, t.dim()));
+        }
+        spans.push(Span::raw("  "));
+    }
+    frame.render_widget(Paragraph::new(Line::from(spans)), area);
+    if app.demo {
+        let w = (DEMO_TEXT.chars().count() as u16).min(area.width);
+        let r = Rect::new(area.x + area.width - w, area.y, w, area.height);
+        frame.render_widget(
+            Paragraph::new(Span::styled(DEMO_TEXT, t.demo())).alignment(Alignment::Right),
+            r,
+        );
+    }
+}

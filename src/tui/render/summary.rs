@@ -1,0 +1,115 @@
+//! Summary screen (SPEC §4.8, §5.3): per-iteration table, session summary, record path.
+
+use super::bars::MSE_SCALE;
+use crate::tui::app::{App, SessionPhase};
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Paragraph, Row, Table, Wrap};
+
+pub const SIDE_W: u16 = 40;
+
+/// ```text
+/// ┌ Per iteration ──────────────────────┐┌ Session ────────────┐
+/// │ it  MSE ×10⁻⁴  RMSE °  max |e| °    ││ mean / final RMSE   │
+/// │  1    71.2      4.8      9.1        ││ best, convergence   │
+/// └─────────────────────────────────────┘│ record path         │
+///                                        └─────────────────────┘
+/// ```
+pub fn render(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let s = &app.session;
+    let [table_a, side] =
+        Layout::horizontal([Constraint::Min(20), Constraint::Length(SIDE_W)]).areas(area);
+    let conv = s.summary.as_ref().and_then(|x| x.convergence_iteration);
+    let best = s.summary.as_ref().map(|x| x.best_iteration);
+    let rows = s.metrics.iter().map(|m| {
+        let mut note = String::new();
+        if Some(m.iteration) == conv {
+            note.push_str("converged ");
+        }
+        if Some(m.iteration) == best {
+            note.push_str("best");
+        }
+        Row::new(vec![
+            format!("{:>2}", m.iteration),
+            format!("{:>8.1}", m.mse_rad2 * MSE_SCALE),
+            format!("{:>6.2}", m.rmse_deg),
+            format!("{:>7.2}", m.max_abs_error_deg),
+            note,
+        ])
+    });
+    let table = Table::new(
+        rows,
+        [
+            Constraint::Length(3),
+            Constraint::Length(9),
+            Constraint::Length(7),
+            Constraint::Length(8),
+            Constraint::Fill(1),
+        ],
+    )
+    .header(Row::new(vec!["it", "MSE×10⁻⁴", "RMSE°", "max|e|°", ""]).style(t.bold()))
+    .block(Block::bordered().title(Span::styled(" Per iteration (rad², °) ", t.title())));
+    frame.render_widget(table, table_a);
+
+    let mut lines = Vec::new();
+    match s.phase {
+        SessionPhase::Finished { completed: true } => {
+            lines.push(Line::from(Span::styled("session completed", t.ok())))
+        }
+        SessionPhase::Finished { completed: false } => {
+            lines.push(Line::from(Span::styled("session ended early", t.warn())))
+        }
+        _ => lines.push(Line::from(Span::styled("session not finished", t.dim()))),
+    }
+    if !s.controller.is_empty() {
+        lines.push(Line::from(format!("controller {}", s.controller)));
+    }
+    if !s.trajectory.is_empty() {
+        lines.push(Line::from(format!("trajectory {}", s.trajectory)));
+    }
+    if let Some(x) = &s.summary {
+        lines.push(Line::from(""));
+        lines.push(Line::from(format!("iterations      {}", x.iterations)));
+        lines.push(Line::from(format!(
+            "mean RMSE       {:.2}°",
+            x.mean_rmse_deg
+        )));
+        lines.push(Line::from(format!(
+            "final RMSE      {:.2}°",
+            x.final_rmse_deg
+        )));
+        lines.push(Line::from(format!(
+            "best RMSE       {:.2}° (it. {})",
+            x.best_rmse_deg, x.best_iteration
+        )));
+        lines.push(Line::from(match x.convergence_iteration {
+            Some(c) => format!("convergence     iteration {c}"),
+            None => "convergence     not reached".into(),
+        }));
+        lines.push(Line::from(Span::styled(
+            "(first MSE ≤ 20 % of the max)",
+            t.dim(),
+        )));
+    }
+    lines.push(Line::from(""));
+    match &s.record_path {
+        Some(p) => {
+            lines.push(Line::from(Span::styled("record saved in", t.bold())));
+            lines.push(Line::from(p.clone()));
+        }
+        None => lines.push(Line::from(Span::styled("no record written", t.dim()))),
+    }
+    lines.push(Line::from(""));
+    lines.push(Line::from(Span::styled(
+        "v replay · r new session · q quit",
+        t.dim(),
+    )));
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(Wrap { trim: false })
+            .block(Block::bordered().title(Span::styled(" Session summary ", t.title()))),
+        side,
+    );
+}

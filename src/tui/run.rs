@@ -1,0 +1,279 @@
+//! The terminal front end: raw mode + alternate screen, an input thread that calls the
+//! stop callback directly on Space/Esc/Ctrl-C (never queued behind rendering), signal
+//! handling (SIGINT/SIGTERM/SIGHUP stop, then exit), a panic hook that stops first and
+//! restores the terminal second, and a redraw at most every [`FRAME_MIN`] and only when
+//! the state changed.
+
+use super::app::{App, UiCommand};
+use super::keys;
+use super::render;
+use crate::session::SessionEvent;
+use anyhow::Context;
+use ratatui::crossterm::event::{self, Event};
+use ratatui::crossterm::{execute, terminal};
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The stop callback: stops stimulation from any thread, never blocks long, never panics.
+pub type EStop = Arc<dyn Fn() + Send + Sync>;
+
+/// Minimum time between two frames (≤ 30 fps).
+pub const FRAME_MIN: Duration = Duration::from_millis(34);
+/// How often the input thread wakes to check for shutdown.
+pub const INPUT_POLL: Duration = Duration::from_millis(20);
+
+enum Msg {
+    Key(event::KeyEvent),
+    Resize,
+    Session(SessionEvent),
+    SessionClosed,
+    Signal(String),
+}
+
+fn restore_terminal() {
+    let _ = terminal::disable_raw_mode();
+    let mut out = std::io::stdout();
+    let _ = execute!(
+        out,
+        terminal::LeaveAlternateScreen,
+        ratatui::crossterm::cursor::Show
+    );
+    let _ = out.flush();
+}
+
+/// Restores the terminal when dropped (normal exit, error, unwinding).
+struct TerminalGuard;
+impl Drop for TerminalGuard {
+    fn drop(&mut self) {
+        restore_terminal();
+    }
+}
+
+type PanicHook = Box<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send + 'static>;
+
+/// Install a panic hook that calls `estop` FIRST, then restores the terminal, then runs
+/// the previous hook (which prints the message on the restored screen). Returns the
+/// previous hook so [`run_tui`] can put it back.
+fn install_panic_hook(estop: EStop) -> Arc<Mutex<Option<PanicHook>>> {
+    let prev: Arc<Mutex<Option<PanicHook>>> = Arc::new(Mutex::new(Some(std::panic::take_hook())));
+    let p = prev.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        estop();
+        restore_terminal();
+        if let Ok(g) = p.lock() {
+            if let Some(h) = g.as_ref() {
+                h(info);
+            }
+        }
+    }));
+    prev
+}
+
+/// Local wall-clock time "HH:MM:SS" (for the STOPPED banner).
+pub fn wall_clock_now() -> String {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() as libc::time_t)
+        .unwrap_or(0);
+    // SAFETY: localtime_r writes into our zeroed struct; both pointers are valid.
+    let mut tm: libc::tm = unsafe { std::mem::zeroed() };
+    let ok = unsafe { !libc::localtime_r(&now, &mut tm).is_null() };
+    if ok {
+        format!("{:02}:{:02}:{:02}", tm.tm_hour, tm.tm_min, tm.tm_sec)
+    } else {
+        let s = now.rem_euclid(86_400);
+        format!("{:02}:{:02}:{:02} UTC", s / 3600, s / 60 % 60, s % 60)
+    }
+}
+
+fn stamp_stop(app: &mut App) {
+    if let Some(s) = &mut app.stopped {
+        if s.wall_clock.is_none() {
+            s.wall_clock = Some(wall_clock_now());
+        }
+    }
+}
+
+/// Run the TUI until the operator quits, a signal arrives, or the command channel closes.
+///
+/// * `events`: the session engine's events (the engine never waits for the UI).
+/// * `commands`: [`UiCommand`]s to the core; `EmergencyStop` is sent after `estop` has
+///   already been called directly.
+/// * `estop`: stops stimulation now (shared stop flag + STOP to the stimulator).
+/// * `app`: the initial state (theme, demo flag, view models filled so far).
+///
+/// The integration updates view models that do not come as [`SessionEvent`]s by
+/// wrapping them into the event stream on its side, or through [`run_tui_with`].
+pub fn run_tui(
+    events: Receiver<SessionEvent>,
+    commands: Sender<UiCommand>,
+    estop: EStop,
+    app: App,
+) -> anyhow::Result<()> {
+    run_tui_with(events, commands, estop, app, |_app| {})
+}
+
+/// [`run_tui`] with a hook called on every loop turn (≤ every 34 ms) to update view
+/// models (zeroing, electrode check, model, subject) from the integration's own state.
+/// Return quickly; the hook must not block.
+pub fn run_tui_with(
+    events: Receiver<SessionEvent>,
+    commands: Sender<UiCommand>,
+    estop: EStop,
+    mut app: App,
+    mut update: impl FnMut(&mut App),
+) -> anyhow::Result<()> {
+    let prev_hook = install_panic_hook(estop.clone());
+    terminal::enable_raw_mode().context("cannot put the terminal in raw mode")?;
+    let _guard = TerminalGuard;
+    execute!(std::io::stdout(), terminal::EnterAlternateScreen)
+        .context("cannot enter the alternate screen")?;
+    let backend = ratatui::backend::CrosstermBackend::new(std::io::stdout());
+    let mut term = ratatui::Terminal::new(backend).context("terminal")?;
+    term.clear()?;
+
+    let (tx, rx) = mpsc::channel::<Msg>();
+    let shutdown = Arc::new(AtomicBool::new(false));
+
+    // Input thread: the emergency stop is acted on here, before anything is queued.
+    let input = {
+        let tx = tx.clone();
+        let estop = estop.clone();
+        let shutdown = shutdown.clone();
+        std::thread::Builder::new()
+            .name("tui-input".into())
+            .spawn(move || {
+                while !shutdown.load(Ordering::Relaxed) {
+                    match event::poll(INPUT_POLL) {
+                        Ok(true) => match event::read() {
+                            Ok(Event::Key(k)) => {
+                                if keys::is_emergency_stop(&k) {
+                                    estop();
+                                }
+                                if tx.send(Msg::Key(k)).is_err() {
+                                    break;
+                                }
+                            }
+                            Ok(Event::Resize(..)) => {
+                                let _ = tx.send(Msg::Resize);
+                            }
+                            Ok(_) => {}
+                            Err(_) => break,
+                        },
+                        Ok(false) => {}
+                        Err(_) => break,
+                    }
+                }
+            })?
+    };
+    // Session events forwarded into the same queue.
+    {
+        let tx = tx.clone();
+        std::thread::Builder::new()
+            .name("tui-events".into())
+            .spawn(move || {
+                for ev in events {
+                    if tx.send(Msg::Session(ev)).is_err() {
+                        return;
+                    }
+                }
+                let _ = tx.send(Msg::SessionClosed);
+            })?;
+    }
+    // Signals: stop stimulation directly from the signal thread, then exit the loop.
+    let mut signals = signal_hook::iterator::Signals::new([
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+    ])
+    .context("cannot install signal handlers")?;
+    let sig_handle = signals.handle();
+    {
+        let tx = tx.clone();
+        let estop = estop.clone();
+        std::thread::Builder::new()
+            .name("tui-signals".into())
+            .spawn(move || {
+                for s in signals.forever() {
+                    estop();
+                    let name = match s {
+                        signal_hook::consts::SIGINT => "SIGINT",
+                        signal_hook::consts::SIGTERM => "SIGTERM",
+                        _ => "SIGHUP",
+                    };
+                    if tx.send(Msg::Signal(name.into())).is_err() {
+                        return;
+                    }
+                }
+            })?;
+    }
+    drop(tx);
+
+    let result = (|| -> anyhow::Result<()> {
+        let mut dirty = true;
+        let mut last_draw = Instant::now() - FRAME_MIN;
+        loop {
+            let wait = FRAME_MIN.saturating_sub(last_draw.elapsed());
+            let first = match rx.recv_timeout(if dirty { wait } else { FRAME_MIN }) {
+                Ok(m) => Some(m),
+                Err(RecvTimeoutError::Timeout) => None,
+                Err(RecvTimeoutError::Disconnected) => return Ok(()),
+            };
+            let mut batch: Vec<Msg> = first.into_iter().collect();
+            batch.extend(rx.try_iter().take(4096));
+            for m in batch {
+                dirty = true;
+                match m {
+                    Msg::Key(k) => {
+                        for c in app.handle_key(k) {
+                            let quit = c == UiCommand::Quit;
+                            if quit {
+                                // Belt and braces: never leave with output on.
+                                estop();
+                            }
+                            let _ = commands.send(c);
+                            if quit {
+                                return Ok(());
+                            }
+                        }
+                        stamp_stop(&mut app);
+                    }
+                    Msg::Resize => {}
+                    Msg::Session(ev) => {
+                        app.apply(&ev);
+                        stamp_stop(&mut app);
+                    }
+                    Msg::SessionClosed => {}
+                    Msg::Signal(name) => {
+                        let _ = commands.send(UiCommand::StopBySignal(name));
+                        return Ok(());
+                    }
+                }
+            }
+            let before = app.session.t_s;
+            update(&mut app);
+            if app.session.t_s != before {
+                dirty = true;
+            }
+            if dirty && last_draw.elapsed() >= FRAME_MIN {
+                term.draw(|f| render::render(f, &app))?;
+                last_draw = Instant::now();
+                dirty = false;
+            }
+        }
+    })();
+
+    shutdown.store(true, Ordering::Relaxed);
+    sig_handle.close();
+    let _ = input.join();
+    drop(_guard);
+    if let Ok(mut g) = prev_hook.lock() {
+        if let Some(h) = g.take() {
+            std::panic::set_hook(h);
+        }
+    }
+    result
+}

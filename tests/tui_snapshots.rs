@@ -1,0 +1,213 @@
+//! Snapshots of every screen at 80×24 and 120×40 (TestBackend buffer → text), plus the
+//! STOPPED banner, help, quit confirmation, demo banner and NO_COLOR rendering, and
+//! resize safety down to tiny sizes.
+
+use fes_ilc::session::{SessionEvent, StopCause};
+use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
+use fes_ilc::tui::fixtures::{self, session_events};
+use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
+use fes_ilc::tui::{App, Theme};
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::style::Color;
+
+const SIZES: [(u16, u16); 2] = [(80, 24), (120, 40)];
+
+fn snap(name: &str, app: &App) {
+    for (w, h) in SIZES {
+        let text = buffer_to_string(&render_to_buffer(app, w, h));
+        insta::assert_snapshot!(format!("{name}_{w}x{h}"), text);
+    }
+}
+
+fn key(c: KeyCode) -> KeyEvent {
+    KeyEvent::new(c, KeyModifiers::NONE)
+}
+
+/// Every state the snapshots pin, by name.
+fn states() -> Vec<(&'static str, App)> {
+    let c = Theme::colour();
+    let mut v = Vec::new();
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.subject.selected = 1;
+    v.push(("subject", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.subject.chosen = Some("S-017".into());
+    fixtures::fill_zeroing(&mut a, None);
+    a.goto(Step::Zeroing);
+    v.push(("zeroing_recording", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_zeroing(
+        &mut a,
+        Some(ZeroingResult::Rejected {
+            reason: "arm moved (spread 1.30° > 0.50°)".into(),
+        }),
+    );
+    a.zeroing.spread_deg = Some(1.3);
+    a.goto(Step::Zeroing);
+    v.push(("zeroing_rejected", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_electrodes(&mut a, false);
+    a.status.output = fes_ilc::tui::app::Output::Stimulating { pw_us: 180.0 };
+    a.goto(Step::Electrodes);
+    v.push(("electrodes_ramp", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_electrodes(&mut a, true);
+    a.goto(Step::Electrodes);
+    v.push(("electrodes_done", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_model(&mut a, false);
+    a.goto(Step::Model);
+    v.push(("model_pretraining", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_model(&mut a, true);
+    a.goto(Step::Model);
+    v.push(("model_ready", a));
+
+    let a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
+    v.push(("session_trial", a));
+
+    let a = fixtures::session_app(c, &session_events(10, 3, None, Some(12.0), false));
+    v.push(("session_rest", a));
+
+    let mut evs = session_events(10, 3, Some(0.55), None, false);
+    evs.push(SessionEvent::Stopped {
+        t_s: 136.2,
+        cause: StopCause::RangeOfMotion {
+            angle_deg: 124.0,
+            min_deg: 0.0,
+            max_deg: 120.0,
+        },
+    });
+    let mut a = fixtures::session_app(c, &evs);
+    a.stopped.as_mut().unwrap().wall_clock = Some("10:52:07".into());
+    v.push(("session_stopped", a));
+
+    let mut a = fixtures::session_app(c, &session_events(3, 3, None, None, true));
+    a.session.record_path = Some("~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052".into());
+    v.push(("summary", a.clone()));
+
+    a.handle_key(key(KeyCode::Char('v')));
+    a.handle_key(key(KeyCode::Right));
+    v.push(("replay", a));
+
+    let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
+    a.overlay = Some(Overlay::Help);
+    v.push(("help", a));
+
+    let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
+    a.handle_key(key(KeyCode::Char('q')));
+    v.push(("quit_confirm_stimulating", a));
+
+    let mut a = fixtures::session_app(c, &session_events(10, 1, Some(0.3), None, false));
+    a.demo = true;
+    v.push(("demo", a));
+
+    let a = fixtures::session_app(
+        Theme::monochrome(),
+        &session_events(10, 3, Some(0.55), None, false),
+    );
+    v.push(("no_color_session", a));
+    v
+}
+
+#[test]
+fn screens() {
+    for (name, app) in states() {
+        snap(name, &app);
+    }
+}
+
+#[test]
+fn no_color_uses_no_colour() {
+    for (_, mut app) in states() {
+        app.theme = Theme::monochrome();
+        for (w, h) in SIZES {
+            let buf = render_to_buffer(&app, w, h);
+            for c in buf.content() {
+                assert_eq!(c.fg, Color::Reset, "fg colour in NO_COLOR at {w}x{h}");
+                assert_eq!(c.bg, Color::Reset, "bg colour in NO_COLOR at {w}x{h}");
+            }
+        }
+    }
+    assert_eq!(
+        Theme::from_no_color(Some("1".as_ref())),
+        Theme::monochrome()
+    );
+    assert_eq!(Theme::from_no_color(Some("".as_ref())), Theme::colour());
+    assert_eq!(Theme::from_no_color(None), Theme::colour());
+}
+
+#[test]
+fn colour_theme_never_assumes_a_background() {
+    // Light and dark terminals: no black/white/grey backgrounds anywhere (the banner is
+    // white on red; half-block chart cells use the series colour as background).
+    for (name, app) in states() {
+        let buf = render_to_buffer(&app, 120, 40);
+        for c in buf.content() {
+            assert!(
+                !matches!(
+                    c.bg,
+                    Color::Black | Color::White | Color::Gray | Color::DarkGray
+                ),
+                "{name}: background {:?}",
+                c.bg
+            );
+        }
+    }
+}
+
+#[test]
+fn tiny_and_odd_sizes_do_not_panic() {
+    for (_, app) in states() {
+        for (w, h) in [
+            (20, 5),
+            (1, 1),
+            (0, 0),
+            (2, 40),
+            (200, 3),
+            (40, 10),
+            (79, 23),
+        ] {
+            let _ = render_to_buffer(&app, w, h);
+        }
+        for w in (1..=60).step_by(7) {
+            for h in 1..=12 {
+                let _ = render_to_buffer(&app, w, h);
+            }
+        }
+    }
+}
+
+#[test]
+fn stopped_banner_names_cause_and_time_and_zero_output() {
+    let (_, app) = states()
+        .into_iter()
+        .find(|(n, _)| *n == "session_stopped")
+        .unwrap();
+    let text = buffer_to_string(&render_to_buffer(&app, 80, 24));
+    assert!(text.contains("STOPPED"));
+    assert!(text.contains("10:52:07"));
+    assert!(text.contains("range of motion"));
+    assert!(text.contains("0 µs"));
+    assert!(!text.contains("STIMULATING"));
+}
+
+#[test]
+fn help_lists_every_key_of_the_table() {
+    let (_, app) = states().into_iter().find(|(n, _)| *n == "help").unwrap();
+    let text = buffer_to_string(&render_to_buffer(&app, 80, 24));
+    for b in fes_ilc::tui::keys::BINDINGS {
+        if b.scope != fes_ilc::tui::keys::Scope::Help {
+            assert!(text.contains(b.label), "help lacks {}", b.label);
+        }
+    }
+}
