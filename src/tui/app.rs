@@ -794,3 +794,36 @@ impl App {
         self.screen = Screen::Replay;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ratatui::crossterm::event::{KeyCode, KeyModifiers};
+
+    #[test]
+    fn space_stops_even_in_quit_confirmation() {
+        let mut a = App::new(Theme::colour(), false);
+        a.overlay = Some(Overlay::QuitConfirm);
+        let c = a.handle_key(KeyEvent::new(KeyCode::Char(' '), KeyModifiers::NONE));
+        assert_eq!(c, vec![UiCommand::EmergencyStop]);
+        assert!(a.stopped.is_some());
+        assert_eq!(a.overlay, None);
+        assert!(!a.quit);
+    }
+
+    #[test]
+    fn samples_after_a_stop_do_not_show_stimulating() {
+        let mut a = App::new(Theme::colour(), false);
+        a.note_stop(StopCause::Operator, None);
+        a.apply(&SessionEvent::Sample {
+            iteration: 1,
+            k: 1,
+            t_s: 0.01,
+            desired_rad: 0.1,
+            angle_rad: 0.0,
+            pulse_width_us: 200.0,
+            control_signal: 0.0,
+        });
+        assert_eq!(a.status.output, Output::Idle);
+    }
+}

@@ -113,18 +113,19 @@ pub fn run_tui(
     estop: EStop,
     app: App,
 ) -> anyhow::Result<()> {
-    run_tui_with(events, commands, estop, app, |_app| {})
+    run_tui_with(events, commands, estop, app, |_app| false)
 }
 
-/// [`run_tui`] with a hook called on every loop turn (≤ every 34 ms) to update view
-/// models (zeroing, electrode check, model, subject) from the integration's own state.
-/// Return quickly; the hook must not block.
+/// [`run_tui`] with a hook called on every loop turn (about every 34 ms) to update view
+/// models (zeroing, electrode check, model, subject, status bar) from the integration's
+/// own state; it returns true when it changed something (a redraw follows). Return
+/// quickly; the hook must not block.
 pub fn run_tui_with(
     events: Receiver<SessionEvent>,
     commands: Sender<UiCommand>,
     estop: EStop,
     mut app: App,
-    mut update: impl FnMut(&mut App),
+    mut update: impl FnMut(&mut App) -> bool,
 ) -> anyhow::Result<()> {
     let prev_hook = install_panic_hook(estop.clone());
     terminal::enable_raw_mode().context("cannot put the terminal in raw mode")?;
@@ -253,9 +254,7 @@ pub fn run_tui_with(
                     }
                 }
             }
-            let before = app.session.t_s;
-            update(&mut app);
-            if app.session.t_s != before {
+            if update(&mut app) {
                 dirty = true;
             }
             if dirty && last_draw.elapsed() >= FRAME_MIN {
@@ -276,4 +275,15 @@ pub fn run_tui_with(
         }
     }
     result
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn wall_clock_is_hh_mm_ss() {
+        let s = super::wall_clock_now();
+        let b = s.as_bytes();
+        assert!(s.len() >= 8, "{s}");
+        assert_eq!((b[2], b[5]), (b':', b':'), "{s}");
+    }
 }

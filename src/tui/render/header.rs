@@ -9,7 +9,13 @@ use ratatui::widgets::Paragraph;
 /// The output state as text: "● STIMULATING 312 µs", "■ STOPPED 0 µs" …
 pub fn output_text(app: &App) -> String {
     if app.stopped.is_some() {
-        return "■ STOPPED 0 µs".into();
+        // The engine zeroes output on a stop; a sample saying otherwise is shown, not hidden.
+        let pw = app.session.pulse_width_us;
+        return if pw > 0.0 {
+            format!("■ STOPPED but {pw:.0} µs reported!")
+        } else {
+            "■ STOPPED 0 µs".into()
+        };
     }
     match app.status.output {
         Output::Idle => "○ idle".into(),

@@ -124,3 +124,41 @@ pub fn buffer_to_string(buf: &Buffer) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tui::Theme;
+
+    #[test]
+    fn hbar_fills_eighths_and_clamps() {
+        assert_eq!(hbar(0.0, 4), "");
+        assert_eq!(hbar(1.0, 4), "████");
+        assert_eq!(hbar(0.5 + 1.0 / 64.0, 4), "██▏");
+        assert_eq!(hbar(7.0, 2), "██");
+        assert_eq!(hbar(f64::NAN, 3), "");
+    }
+
+    #[test]
+    fn every_screen_survives_20x5() {
+        let mut app = App::new(Theme::colour(), true);
+        for step in Step::ALL {
+            app.goto(step);
+            let text = buffer_to_string(&render_to_buffer(&app, 20, 5));
+            assert_eq!(text.lines().count(), 5);
+        }
+        app.screen = Screen::Replay;
+        let _ = render_to_buffer(&app, 20, 5);
+    }
+
+    #[test]
+    fn footer_starts_with_the_emergency_stop() {
+        let app = App::new(Theme::monochrome(), false);
+        let text = buffer_to_string(&render_to_buffer(&app, 80, 24));
+        let last = text.lines().last().unwrap();
+        assert!(
+            last.trim_start().starts_with("Space/Esc EMERGENCY STOP"),
+            "{last}"
+        );
+    }
+}

@@ -26,7 +26,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let rows = s.metrics.iter().map(|m| {
         let mut note = String::new();
         if Some(m.iteration) == conv {
-            note.push_str("converged ");
+            note.push_str("conv ");
         }
         if Some(m.iteration) == best {
             note.push_str("best");
