@@ -740,18 +740,18 @@ impl App {
                 }
             }
             Action::ReplayNext => {
-                if let Some(r) = &mut self.replay {
-                    if r.index + 1 < r.trials.len() {
-                        r.index += 1;
-                    }
+                if let Some(r) = &mut self.replay
+                    && r.index + 1 < r.trials.len()
+                {
+                    r.index += 1;
                 }
             }
             Action::CloseReplay => self.screen = Screen::Step(Step::Summary),
             Action::Back => {
-                if !self.step_busy() {
-                    if let Some(p) = self.step().prev() {
-                        self.screen = Screen::Step(p);
-                    }
+                if !self.step_busy()
+                    && let Some(p) = self.step().prev()
+                {
+                    self.screen = Screen::Step(p);
                 }
             }
             Action::Start | Action::Redo => {

@@ -273,12 +273,11 @@ pub fn lookup(scopes: &[Scope], ev: &KeyEvent) -> Option<Action> {
 pub fn footer_hints(scopes: &[Scope]) -> Vec<(&'static str, &'static str)> {
     let mut v = Vec::new();
     for b in BINDINGS {
-        if b.scope == Scope::Always || scopes.contains(&b.scope) {
-            if let Some(f) = b.footer {
-                if !v.iter().any(|(l, _)| *l == b.label) {
-                    v.push((b.label, f));
-                }
-            }
+        if (b.scope == Scope::Always || scopes.contains(&b.scope))
+            && let Some(f) = b.footer
+            && !v.iter().any(|(l, _)| *l == b.label)
+        {
+            v.push((b.label, f));
         }
     }
     v

@@ -63,10 +63,10 @@ fn install_panic_hook(estop: EStop) -> Arc<Mutex<Option<PanicHook>>> {
     std::panic::set_hook(Box::new(move |info| {
         estop();
         restore_terminal();
-        if let Ok(g) = p.lock() {
-            if let Some(h) = g.as_ref() {
-                h(info);
-            }
+        if let Ok(g) = p.lock()
+            && let Some(h) = g.as_ref()
+        {
+            h(info);
         }
     }));
     prev
@@ -90,10 +90,10 @@ pub fn wall_clock_now() -> String {
 }
 
 fn stamp_stop(app: &mut App) {
-    if let Some(s) = &mut app.stopped {
-        if s.wall_clock.is_none() {
-            s.wall_clock = Some(wall_clock_now());
-        }
+    if let Some(s) = &mut app.stopped
+        && s.wall_clock.is_none()
+    {
+        s.wall_clock = Some(wall_clock_now());
     }
 }
 
@@ -269,10 +269,10 @@ pub fn run_tui_with(
     sig_handle.close();
     let _ = input.join();
     drop(_guard);
-    if let Ok(mut g) = prev_hook.lock() {
-        if let Some(h) = g.take() {
-            std::panic::set_hook(h);
-        }
+    if let Ok(mut g) = prev_hook.lock()
+        && let Some(h) = g.take()
+    {
+        std::panic::set_hook(h);
     }
     result
 }
