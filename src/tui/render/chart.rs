@@ -41,12 +41,62 @@ fn y_range(d: &ChartData) -> (f64, f64) {
     (lo, if hi - lo < 10.0 { lo + 10.0 } else { hi })
 }
 
+/// Reduce a series to at most two points (min and max, in time order) per x bucket, so
+/// drawing cost follows the screen width, not the trial length (2400 samples).
+pub fn decimate(data: &[(f64, f64)], x_max: f64, buckets: usize) -> Vec<(f64, f64)> {
+    if data.len() <= 2 * buckets || buckets == 0 {
+        return data.to_vec();
+    }
+    let mut out = Vec::with_capacity(2 * buckets + 2);
+    let scale = buckets as f64 / x_max;
+    let mut cur: Option<(usize, (f64, f64), (f64, f64))> = None;
+    let flush = |out: &mut Vec<(f64, f64)>, lo: (f64, f64), hi: (f64, f64)| {
+        if lo.0 <= hi.0 {
+            out.push(lo);
+            if hi != lo {
+                out.push(hi);
+            }
+        } else {
+            out.push(hi);
+            out.push(lo);
+        }
+    };
+    for &p in data {
+        let b = (p.0 * scale).max(0.0) as usize;
+        match &mut cur {
+            Some((cb, lo, hi)) if *cb == b => {
+                if p.1 < lo.1 {
+                    *lo = p;
+                }
+                if p.1 > hi.1 {
+                    *hi = p;
+                }
+            }
+            _ => {
+                if let Some((_, lo, hi)) = cur.take() {
+                    flush(&mut out, lo, hi);
+                }
+                cur = Some((b, p, p));
+            }
+        }
+    }
+    if let Some((_, lo, hi)) = cur {
+        flush(&mut out, lo, hi);
+    }
+    out
+}
+
 pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
     let t = &app.theme;
     let (lo, hi) = y_range(&d);
     let x_max = if d.x_max > 0.0 { d.x_max } else { 1.0 };
+    // Two sub-columns per cell (Braille); buckets per sub-column.
+    let buckets = 2 * area.width as usize;
+    let desired = decimate(d.desired, x_max, buckets);
+    let measured = decimate(d.measured, x_max, buckets);
+    let previous = d.previous.map(|p| decimate(p, x_max, buckets));
     let mut sets = Vec::with_capacity(3);
-    if let Some(p) = d.previous {
+    if let Some(p) = &previous {
         sets.push(
             Dataset::default()
                 .name(d.previous_name.to_string())
@@ -62,7 +112,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
             .marker(t.desired_marker())
             .graph_type(GraphType::Line)
             .style(t.desired())
-            .data(d.desired),
+            .data(&desired),
     );
     sets.push(
         Dataset::default()
@@ -70,7 +120,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
             .marker(t.measured_marker())
             .graph_type(GraphType::Line)
             .style(t.measured())
-            .data(d.measured),
+            .data(&measured),
     );
     let mid = (lo + hi) / 2.0;
     let chart = Chart::new(sets)
@@ -98,4 +148,22 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
         .legend_position(Some(LegendPosition::TopRight))
         .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)));
     frame.render_widget(chart, area);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::decimate;
+
+    #[test]
+    fn decimate_keeps_extremes_and_order() {
+        let data: Vec<(f64, f64)> = (0..2400)
+            .map(|k| (k as f64 * 0.01, (k as f64 * 0.01).sin()))
+            .collect();
+        let d = decimate(&data, 24.0, 100);
+        assert!(d.len() <= 200, "{}", d.len());
+        assert!(d.windows(2).all(|w| w[0].0 <= w[1].0));
+        let max = d.iter().fold(f64::MIN, |m, p| m.max(p.1));
+        assert!((max - 1.0).abs() < 1e-4);
+        assert_eq!(decimate(&data[..10], 24.0, 100).len(), 10);
+    }
 }
