@@ -215,7 +215,9 @@ pub fn run_tui_with(
 
     let result = (|| -> anyhow::Result<()> {
         let mut dirty = true;
-        let mut last_draw = Instant::now() - FRAME_MIN;
+        let mut last_draw = Instant::now()
+            .checked_sub(FRAME_MIN)
+            .unwrap_or_else(Instant::now);
         loop {
             let wait = FRAME_MIN.saturating_sub(last_draw.elapsed());
             let first = match rx.recv_timeout(if dirty { wait } else { FRAME_MIN }) {
