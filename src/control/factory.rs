@@ -22,6 +22,8 @@ pub struct ControllerGains {
     pub w_beta: f64,
     /// Input weight of NOILC relative to ‖G‖².
     pub noilc_weight: f64,
+    /// Update NN1/NN2 from every trial (SPEC §4.6).
+    pub online_update: bool,
 }
 
 impl Default for ControllerGains {
@@ -32,6 +34,7 @@ impl Default for ControllerGains {
             q_cutoff_hz: 1.0,
             w_beta: 0.0,
             noilc_weight: 0.01,
+            online_update: true,
         }
     }
 }
@@ -56,12 +59,12 @@ pub fn build(
     Ok(match name {
         "npoilc" => Box::new(Poilc::new(
             "npoilc",
-            ModelMap::new(model.clone(), IrcKind::Network, true),
+            ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
             robust,
         )),
         "npoilc-paper" => Box::new(Poilc::new(
             "npoilc-paper",
-            ModelMap::new(model.clone(), IrcKind::Network, true),
+            ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
             PoilcOptions::paper(ts),
         )),
         "ppoilc" => Box::new(Poilc::new(
@@ -71,7 +74,7 @@ pub fn build(
         )),
         "noilc" => Box::new(Noilc::new(
             "noilc",
-            ModelMap::new(model.clone(), IrcKind::Network, true),
+            ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
             gains.noilc_weight,
             Some(gains.q_cutoff_hz),
             ts,

@@ -26,7 +26,9 @@ impl Reporter {
     /// The last line of a JSON run.
     pub fn summary(&self, v: Value) {
         if self.json {
-            println!("{v}");
+            let mut out = std::io::stdout().lock();
+            let _ = writeln!(out, "{v}");
+            let _ = out.flush();
         }
     }
 

@@ -50,12 +50,19 @@ pub struct RunArgs {
     /// Turn fatigue off in the simulated subject.
     #[arg(long)]
     pub no_fatigue: bool,
+    /// Keep the pretrained model fixed (no online update of NN1/NN2 between trials).
+    #[arg(long)]
+    pub no_online_update: bool,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
 }
 
 impl RunArgs {
+    pub fn gains(&self) -> ControllerGains {
+        ControllerGains { online_update: !self.no_online_update, ..ControllerGains::default() }
+    }
+
     pub fn pretrain_config(&self) -> PretrainConfig {
         PretrainConfig {
             signals: self.pretrain_signals,
@@ -192,7 +199,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         &a,
         &params,
         &model,
-        &ControllerGains::default(),
+        &a.gains(),
         &mut JsonProgress(rep),
     )?;
     let s = out.summary.clone();
