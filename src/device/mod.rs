@@ -8,6 +8,11 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+pub mod emulator;
+pub mod fsp;
+pub mod goniometer_stream;
+pub mod ports;
+pub mod serial;
 pub mod sim;
 
 /// What a stimulator reports about itself after the handshake (FSP/1 INFO).

@@ -1,1 +1,4 @@
 //! TODO: headless
+
+pub mod emulate;
+pub mod ports;

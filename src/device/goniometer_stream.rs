@@ -1,0 +1,344 @@
+//! A goniometer on its own serial link (SPEC §6.2): text lines `t_ms,angle_deg`
+//! (e.g. a Bluetooth serial module). Spec: `serial:PATH[,BAUD]` (default 115200).
+//!
+//! Malformed lines are counted and skipped; over-long lines (> [`MAX_LINE`] bytes) are
+//! discarded up to the next newline, so the buffer stays bounded. [`StreamStats`]
+//! gives the supervisor the sample rate and the longest gap between arrivals.
+
+use std::collections::VecDeque;
+use std::io::{self, Read};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serialport::SerialPort;
+
+use super::{AngleSample, AngleSensor, DeviceError, DeviceFault};
+
+/// Longest accepted line (bytes, without the newline).
+pub const MAX_LINE: usize = 128;
+
+/// Parse `serial:PATH[,BAUD]` into (path, baud).
+pub fn parse_spec(spec: &str) -> Result<(String, u32), String> {
+    let rest = spec
+        .strip_prefix("serial:")
+        .ok_or_else(|| format!("angle sensor spec '{spec}' must look like serial:PATH[,BAUD]"))?;
+    let (path, baud) = match rest.rsplit_once(',') {
+        Some((p, b)) => (
+            p,
+            b.trim()
+                .parse::<u32>()
+                .ok()
+                .filter(|b| *b > 0)
+                .ok_or_else(|| format!("bad baud rate '{b}' in '{spec}'"))?,
+        ),
+        None => (rest, 115_200),
+    };
+    if path.is_empty() {
+        return Err(format!("no port path in '{spec}'"));
+    }
+    Ok((path.to_string(), baud))
+}
+
+/// Parse one line `t_ms,angle_deg` (whitespace around fields allowed).
+pub fn parse_line(line: &str) -> Option<AngleSample> {
+    let (t, a) = line.trim().split_once(',')?;
+    let t_ms: f64 = t.trim().parse().ok()?;
+    let deg: f64 = a.trim().parse().ok()?;
+    if !t_ms.is_finite() || !deg.is_finite() || t_ms < 0.0 || deg.abs() > 360.0 {
+        return None;
+    }
+    Some(AngleSample {
+        t_s: t_ms / 1000.0,
+        angle_rad: deg.to_radians(),
+    })
+}
+
+/// Sample-rate and gap statistics.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct StreamStats {
+    pub samples: u64,
+    pub malformed_lines: u64,
+    /// Samples received in the last second (host clock).
+    pub samples_per_s: f64,
+    /// Longest time between two consecutive samples' arrival (host clock), ms.
+    pub longest_gap_ms: f64,
+    /// Time since the last sample arrived, ms (`None` before the first).
+    pub since_last_ms: Option<f64>,
+    pub dropped_samples: u64,
+}
+
+/// Line splitter + parser + statistics, with no I/O (fed by the reader thread).
+#[derive(Debug)]
+pub struct LineParser {
+    line: Vec<u8>,
+    overlong: bool,
+    samples: VecDeque<AngleSample>,
+    arrivals: VecDeque<Instant>,
+    last_arrival: Option<Instant>,
+    max_buffered: usize,
+    stats: StreamStats,
+}
+
+impl Default for LineParser {
+    fn default() -> Self {
+        Self::new(10_000)
+    }
+}
+
+impl LineParser {
+    pub fn new(max_buffered: usize) -> Self {
+        Self {
+            line: Vec::with_capacity(MAX_LINE),
+            overlong: false,
+            samples: VecDeque::new(),
+            arrivals: VecDeque::new(),
+            last_arrival: None,
+            max_buffered: max_buffered.max(1),
+            stats: StreamStats::default(),
+        }
+    }
+
+    /// Feed raw bytes that arrived at `now`.
+    pub fn push(&mut self, bytes: &[u8], now: Instant) {
+        for &b in bytes {
+            match b {
+                b'\n' | b'\r' => {
+                    if self.overlong {
+                        self.stats.malformed_lines += 1;
+                        self.overlong = false;
+                    } else if !self.line.is_empty() {
+                        let parsed = std::str::from_utf8(&self.line).ok().and_then(parse_line);
+                        match parsed {
+                            Some(s) => self.accept(s, now),
+                            None => self.stats.malformed_lines += 1,
+                        }
+                    }
+                    self.line.clear();
+                }
+                _ if self.overlong => {}
+                _ if self.line.len() >= MAX_LINE => {
+                    self.overlong = true;
+                    self.line.clear();
+                }
+                _ => self.line.push(b),
+            }
+        }
+    }
+
+    fn accept(&mut self, s: AngleSample, now: Instant) {
+        self.stats.samples += 1;
+        if let Some(prev) = self.last_arrival {
+            let gap = now.duration_since(prev).as_secs_f64() * 1000.0;
+            if gap > self.stats.longest_gap_ms {
+                self.stats.longest_gap_ms = gap;
+            }
+        }
+        self.last_arrival = Some(now);
+        self.arrivals.push_back(now);
+        while self
+            .arrivals
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            self.arrivals.pop_front();
+        }
+        if self.samples.len() >= self.max_buffered {
+            self.samples.pop_front();
+            self.stats.dropped_samples += 1;
+        }
+        self.samples.push_back(s);
+    }
+
+    pub fn drain(&mut self) -> Vec<AngleSample> {
+        self.samples.drain(..).collect()
+    }
+
+    pub fn stats(&self, now: Instant) -> StreamStats {
+        let mut s = self.stats.clone();
+        let recent = self
+            .arrivals
+            .iter()
+            .filter(|t| now.duration_since(**t) <= Duration::from_secs(1))
+            .count();
+        s.samples_per_s = recent as f64;
+        s.since_last_ms = self
+            .last_arrival
+            .map(|t| now.duration_since(t).as_secs_f64() * 1000.0);
+        s
+    }
+}
+
+struct Inner {
+    parser: Mutex<LineParser>,
+    disconnected: Mutex<Option<String>>,
+    quit: AtomicBool,
+}
+
+/// A `t_ms,angle_deg` line stream on a serial port, as an [`AngleSensor`].
+pub struct GoniometerStream {
+    name: String,
+    inner: Arc<Inner>,
+    reader: Option<JoinHandle<()>>,
+}
+
+impl GoniometerStream {
+    /// Open from a spec `serial:PATH[,BAUD]`.
+    pub fn open_spec(spec: &str) -> Result<Self, DeviceError> {
+        let (path, baud) = parse_spec(spec).map_err(DeviceError::Protocol)?;
+        Self::open(&path, baud)
+    }
+
+    pub fn open(path: &str, baud: u32) -> Result<Self, DeviceError> {
+        let port = super::serial::open_port(path, baud)?;
+        Self::from_port(port, format!("serial:{path},{baud}"))
+    }
+
+    pub fn from_port(
+        port: Box<dyn SerialPort>,
+        name: impl Into<String>,
+    ) -> Result<Self, DeviceError> {
+        let name = name.into();
+        let mut port = port;
+        port.set_timeout(Duration::from_millis(5))
+            .map_err(|e| DeviceError::Io(io::Error::other(e)))?;
+        let inner = Arc::new(Inner {
+            parser: Mutex::new(LineParser::default()),
+            disconnected: Mutex::new(None),
+            quit: AtomicBool::new(false),
+        });
+        let i2 = inner.clone();
+        let n2 = name.clone();
+        let reader = std::thread::Builder::new()
+            .name("goniometer".into())
+            .spawn(move || {
+                let mut buf = [0u8; 256];
+                while !i2.quit.load(Ordering::SeqCst) {
+                    match port.read(&mut buf) {
+                        Ok(0) => {
+                            set_disc(&i2, format!("{n2}: goniometer link closed (end of file)"));
+                            return;
+                        }
+                        Ok(n) => {
+                            let now = Instant::now();
+                            let mut p = i2.parser.lock().unwrap_or_else(|p| p.into_inner());
+                            p.push(&buf[..n], now);
+                        }
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                io::ErrorKind::TimedOut
+                                    | io::ErrorKind::Interrupted
+                                    | io::ErrorKind::WouldBlock
+                            ) => {}
+                        Err(e) => {
+                            set_disc(
+                                &i2,
+                                format!("{n2}: goniometer link closed or unplugged ({e})"),
+                            );
+                            return;
+                        }
+                    }
+                }
+            })
+            .map_err(DeviceError::Io)?;
+        Ok(Self {
+            name,
+            inner,
+            reader: Some(reader),
+        })
+    }
+
+    /// Rate and gap statistics now.
+    pub fn stats(&self) -> StreamStats {
+        self.inner
+            .parser
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .stats(Instant::now())
+    }
+}
+
+fn set_disc(i: &Inner, why: String) {
+    let mut d = i.disconnected.lock().unwrap_or_else(|p| p.into_inner());
+    if d.is_none() {
+        *d = Some(why);
+    }
+}
+
+impl AngleSensor for GoniometerStream {
+    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
+        let v = self
+            .inner
+            .parser
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .drain();
+        if v.is_empty()
+            && let Some(why) = self
+                .inner
+                .disconnected
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone()
+        {
+            return Err(DeviceError::Fault(DeviceFault::Disconnected(why)));
+        }
+        Ok(v)
+    }
+
+    fn describe(&self) -> String {
+        self.name.clone()
+    }
+}
+
+impl Drop for GoniometerStream {
+    fn drop(&mut self) {
+        self.inner.quit.store(true, Ordering::SeqCst);
+        if let Some(t) = self.reader.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_and_stats() {
+        let mut p = LineParser::default();
+        let t0 = Instant::now();
+        p.push(b"0,10.0\n10,1", t0);
+        p.push(
+            b"1.5\r\ngarbage\n20,abc\n\n",
+            t0 + Duration::from_millis(10),
+        );
+        let long = vec![b'1'; 500];
+        p.push(&long, t0 + Duration::from_millis(40));
+        p.push(b"\n30,12\n", t0 + Duration::from_millis(40));
+        let s = p.drain();
+        assert_eq!(s.len(), 3);
+        assert!((s[1].angle_rad - 11.5f64.to_radians()).abs() < 1e-12);
+        let st = p.stats(t0 + Duration::from_millis(50));
+        assert_eq!(st.samples, 3);
+        assert_eq!(st.malformed_lines, 3);
+        assert!((st.longest_gap_ms - 30.0).abs() < 1e-6);
+        assert_eq!(st.samples_per_s, 3.0);
+    }
+
+    #[test]
+    fn specs() {
+        assert_eq!(
+            parse_spec("serial:/dev/rfcomm0").unwrap(),
+            ("/dev/rfcomm0".into(), 115200)
+        );
+        assert_eq!(
+            parse_spec("serial:/dev/x,9600").unwrap(),
+            ("/dev/x".into(), 9600)
+        );
+        assert!(parse_spec("serial:/dev/x,fast").is_err());
+        assert!(parse_spec("bt:/dev/x").is_err());
+    }
+}

@@ -1,0 +1,97 @@
+//! `fes-ilc emulate`: an FSP/1 stimulator + goniometer on a pseudo-terminal.
+//!
+//! * stdout, first line: the slave path to open (`serial:PATH`), flushed at once.
+//! * `--status-file PATH`: rewritten atomically (temp file + rename) whenever the applied
+//!   pulse width, state, fault count or connection change, as one line
+//!   `applied_pw_us=N state=idle|armed|faulted max_pw_us=N watchdog_ms=N t_ms=N frames=N
+//!   bad_frames=N faults_sent=N last_fault=NAME connected=0|1 running=0|1`.
+//! * stderr: the same line, prefixed `emulate:`, on every change (human log).
+//! * Exits 0 when the host closes the port after having connected, or on
+//!   SIGTERM/SIGINT/SIGHUP; output is zeroed first and a final status with `running=0`
+//!   written.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use crate::device::emulator::{EmulatorConfig, EmulatorCore, EmulatorPty, EmulatorStatus, serve};
+
+/// Arguments of `fes-ilc emulate`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EmulateArgs {
+    /// Built-in simulated subject behind the board.
+    #[arg(long, default_value = "stroke-1")]
+    pub subject: String,
+    /// Seed of the simulated subject's noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The board's watchdog limit and default (ms); an ARM asking for more gets this.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u16).range(1..))]
+    pub watchdog_ms: u16,
+    /// The board's hard pulse-width limit (µs).
+    #[arg(long, default_value_t = 1000)]
+    pub hard_max_us: u16,
+    /// File rewritten with the applied pulse width and state on every change.
+    #[arg(long)]
+    pub status_file: Option<PathBuf>,
+    /// Do not send ANGLE frames (a board without a goniometer).
+    #[arg(long)]
+    pub no_angle: bool,
+    /// Quiet: no status lines on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+fn write_status(path: &Path, st: &EmulatorStatus) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, format!("{}\n", st.line()))?;
+    std::fs::rename(&tmp, path)
+}
+
+pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
+    let config = EmulatorConfig {
+        watchdog_ms: args.watchdog_ms,
+        hard_max_pw_us: args.hard_max_us,
+        angle_period_ms: if args.no_angle { 0 } else { 10 },
+        ..EmulatorConfig::default()
+    };
+    let mut core =
+        EmulatorCore::with_subject(&args.subject, args.seed, config).map_err(anyhow::Error::msg)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGHUP,
+    ] {
+        signal_hook::flag::register(sig, stop.clone())
+            .map_err(|e| anyhow::anyhow!("cannot install signal handler: {e}"))?;
+    }
+    let pty =
+        EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pseudo-terminal: {e}"))?;
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}", pty.path)?;
+        out.flush()?;
+    }
+    let mut status_err = None;
+    let exit = serve(&mut core, pty, &stop, |st| {
+        if let Some(p) = &args.status_file
+            && let Err(e) = write_status(p, st)
+            && status_err.is_none()
+        {
+            status_err = Some(format!("cannot write status file {}: {e}", p.display()));
+        }
+        if !args.quiet {
+            eprintln!("emulate: {}", st.line());
+        }
+    })
+    .map_err(|e| anyhow::anyhow!("emulator I/O: {e}"))?;
+    if let Some(e) = status_err {
+        anyhow::bail!(e);
+    }
+    if !args.quiet {
+        eprintln!("emulate: exit ({exit:?})");
+    }
+    Ok(())
+}

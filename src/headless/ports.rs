@@ -1,0 +1,34 @@
+//! `fes-ilc ports`: list serial ports.
+
+/// Arguments of `fes-ilc ports`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct PortsArgs {
+    /// One JSON object per port, then a summary line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: PortsArgs) -> anyhow::Result<()> {
+    let ports = crate::device::ports::list()
+        .map_err(|e| anyhow::anyhow!("cannot list serial ports: {e}"))?;
+    if args.json {
+        for p in &ports {
+            println!("{}", serde_json::to_string(p)?);
+        }
+        println!("{}", serde_json::json!({ "ports": ports.len() }));
+        return Ok(());
+    }
+    if ports.is_empty() {
+        println!("no serial ports found (for a test device run `fes-ilc emulate`)");
+        return Ok(());
+    }
+    let w = ports.iter().map(|p| p.name.len()).max().unwrap_or(4).max(4);
+    println!("{:<w$}  type", "port");
+    for p in &ports {
+        match &p.detail {
+            Some(d) => println!("{:<w$}  {} ({d})", p.name, p.kind),
+            None => println!("{:<w$}  {}", p.name, p.kind),
+        }
+    }
+    Ok(())
+}
