@@ -306,11 +306,16 @@ impl EmulatorCore {
 
     fn note_bad_frames(&mut self, n: u64, out: &mut Vec<u8>) {
         let now = self.now;
-        for _ in 0..n.min(16) {
+        for _ in 0..n.min(8) {
             self.bad_window.push(now);
         }
         self.bad_window
             .retain(|t| now.saturating_sub(*t) < Duration::from_secs(1));
+        // Only "at least 5 in the last second" matters: keep the window short.
+        if self.bad_window.len() > 8 {
+            let excess = self.bad_window.len() - 8;
+            self.bad_window.drain(..excess);
+        }
         let recently = self
             .last_bad_fault
             .is_some_and(|t| now.saturating_sub(t) < Duration::from_secs(1));
@@ -324,7 +329,8 @@ impl EmulatorCore {
     fn handle(&mut self, f: Frame, out: &mut Vec<u8>) {
         if !self.connected {
             self.connected = true;
-            self.next_angle = self.now;
+            // ANGLE on a whole-millisecond grid starting at the next board ms.
+            self.next_angle = Duration::from_millis(self.now.as_millis() as u64 + 1);
         }
         match f.msg {
             Msg::Hello { .. } => {
@@ -416,11 +422,12 @@ impl EmulatorCore {
             }
             self.check_watchdog(out);
             if self.connected && self.config.angle_period_ms > 0 && self.now >= self.next_angle {
-                self.next_angle += Duration::from_millis(self.config.angle_period_ms as u64);
-                if self.next_angle < self.now {
-                    self.next_angle = self.now;
+                let period = Duration::from_millis(self.config.angle_period_ms as u64);
+                let stamp = self.next_angle;
+                while self.next_angle <= self.now {
+                    self.next_angle += period;
                 }
-                self.send_angle(out);
+                self.send_angle(stamp, out);
             }
         }
     }
@@ -437,7 +444,7 @@ impl EmulatorCore {
         }
     }
 
-    fn send_angle(&mut self, out: &mut Vec<u8>) {
+    fn send_angle(&mut self, stamp: Duration, out: &mut Vec<u8>) {
         let Some(arm) = self.arm.as_mut() else {
             return;
         };
@@ -447,7 +454,7 @@ impl EmulatorCore {
         let cdeg = (rad.to_degrees() * 100.0)
             .round()
             .clamp(i16::MIN as f64, i16::MAX as f64) as i16;
-        let t_ms = self.board_t0_ms.wrapping_add(self.now.as_millis() as u32);
+        let t_ms = self.board_t0_ms.wrapping_add(stamp.as_millis() as u32);
         let seq = self.next_tx_seq();
         out.extend(
             Frame::new(

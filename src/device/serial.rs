@@ -437,9 +437,7 @@ fn handle_frame(l: &mut LinkState, f: Frame, cfg: &FspConfig) {
             applied_pw_us,
         } => {
             l.stats.acks_received += 1;
-            l.stats.last_ack_seq = Some(seq_acked);
-            l.state = Some(state);
-            l.applied_pw_us = applied_pw_us.first().copied().unwrap_or(0);
+            let applied = applied_pw_us.first().copied().unwrap_or(0);
             if let Some(pos) = l.pending.iter().position(|p| p.seq == seq_acked) {
                 // Everything sent before it and still unanswered was lost.
                 for _ in 0..pos {
@@ -448,13 +446,21 @@ fn handle_frame(l: &mut LinkState, f: Frame, cfg: &FspConfig) {
                     }
                 }
                 l.pending.pop_front();
+                l.stats.last_ack_seq = Some(seq_acked);
+                l.state = Some(state);
+                l.applied_pw_us = applied;
                 l.stats.lost_in_a_row = 0;
                 l.lost_acks_reported = false;
             } else if let Some(pos) = l.recently_lost.iter().position(|s| *s == seq_acked) {
                 l.recently_lost.remove(pos);
                 l.stats.acks_late += 1;
+                // Stale: the state it reports is older than what we know.
             } else {
+                // Not ours to match (e.g. after a seq wrap); trust the device's state.
                 l.stats.acks_unexpected += 1;
+                l.stats.last_ack_seq = Some(seq_acked);
+                l.state = Some(state);
+                l.applied_pw_us = applied;
             }
         }
         Msg::Fault { code, detail } => {
@@ -667,12 +673,22 @@ impl Stimulator for FspStimulator {
 
     fn stop_handle(&self) -> StopHandle {
         let writer = self.writer.clone();
+        let shared = self.shared.clone();
         Arc::new(move || {
             // Never panics: a poisoned lock is taken over, write errors are ignored
             // (the device watchdog is the backstop). Blocks at most one frame write of
             // another thread plus our own, each bounded by the write timeout.
             let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let _ = writer.send(Msg::Stop);
+                let _ = writer.send_with(Msg::Stop, |seq| {
+                    // Track its ACK like any other frame (the reader holds this lock
+                    // only for the handling of one read's frames).
+                    let mut l = shared.lock();
+                    l.stats.frames_sent += 1;
+                    l.pending.push_back(Pending {
+                        seq,
+                        sent: Instant::now(),
+                    });
+                });
             }));
         })
     }
