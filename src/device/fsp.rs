@@ -222,7 +222,7 @@ impl Frame {
             }
         };
         let u16_list = |b: &[u8]| -> Result<Vec<u16>, FrameError> {
-            if b.is_empty() || b.len() % 2 != 0 || b.len() / 2 > MAX_CHANNELS {
+            if b.is_empty() || !b.len().is_multiple_of(2) || b.len() / 2 > MAX_CHANNELS {
                 return Err(FrameError::BodyLength(t));
             }
             Ok(b.chunks_exact(2)
