@@ -19,6 +19,10 @@ enum Commands {
     Identify(fes_ilc::headless::identify::IdentifyArgs),
     /// One headless session on the simulated subject.
     Run(fes_ilc::headless::run::RunArgs),
+    /// An FSP/1 stimulator + goniometer emulator on a pseudo-terminal; prints the port path.
+    Emulate(fes_ilc::headless::emulate::EmulateArgs),
+    /// List serial ports.
+    Ports(fes_ilc::headless::ports::PortsArgs),
 }
 
 fn main() {
@@ -28,6 +32,8 @@ fn main() {
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
         Some(Commands::Run(args)) => fes_ilc::headless::run::run(args),
+        Some(Commands::Emulate(args)) => fes_ilc::headless::emulate::run(args),
+        Some(Commands::Ports(args)) => fes_ilc::headless::ports::run(args),
         None => {
             println!("fes-ilc: under construction");
             Ok(())

@@ -8,6 +8,11 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+pub mod emulator;
+pub mod fsp;
+pub mod goniometer_stream;
+pub mod ports;
+pub mod serial;
 pub mod sim;
 
 pub use sim::{SimAngleSensor, SimClock, SimRig, SimStimulator};
