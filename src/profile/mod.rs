@@ -1,1 +1,750 @@
-//! TODO: profile
+//! Subject profiles (SPEC §7): one TOML file per subject, schema version 1.
+//!
+//! ```toml
+//! schema_version = 1
+//! id = "SIM-S1"                 # pseudonymous: never a name
+//! arm = "left"                  # left | right
+//!
+//! [device]
+//! stimulator = "sim:stroke-1"   # sim[:SUBJECT] or serial:PATH
+//! # angle = "serial:/dev/ttyUSB1"   (optional; default: the stimulator's goniometer)
+//!
+//! [stimulation]
+//! max_pw_us = 600               # ≤ 1000 µs hard limit
+//! rate_limit_us_per_sample = 20 # largest change of the pulse width per 10 ms sample
+//!
+//! [range_of_motion]
+//! min_deg = -5.0
+//! max_deg = 110.0
+//!
+//! [controller]
+//! name = "npoilc"
+//! gains = { }                   # controller-specific, e.g. { kp = 0.5, kd = 0.1 }
+//!
+//! [session]
+//! trajectory = "bell:50"
+//! iterations = 10
+//! trial_s = 24.0
+//! rest_s = 15.0
+//!
+//! [zero]                        # written by the zeroing step (optional)
+//! offset_deg = 7.1
+//! timestamp = "2026-12-13T01:23:45Z"
+//!
+//! [[electrode_checks]]          # one per electrode check, oldest first (optional)
+//! timestamp = "…"
+//! verdict = "good"              # good | weak | no_response
+//! threshold_us = 172.0
+//! gain_deg_per_100us = 31.0
+//!
+//! [model]                       # the subject's model file (optional)
+//! path = "models/SIM-S1.json"
+//! sha256 = "…"
+//!
+//! [last_session]                # the last session record (optional)
+//! path = "…/records/2026-12-13T01-23-45Z_SIM-S1"
+//! ```
+//!
+//! Invalid files are reported as `FILE:LINE: field 'NAME': problem`.
+
+pub mod store;
+
+pub use store::{ProfileStore, atomic_write};
+
+use crate::signal::Trajectory;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The schema version this build writes and reads.
+pub const SCHEMA_VERSION: u32 = 1;
+/// Stimulation hard limit (µs, SPEC §2): no profile may allow more.
+pub const HARD_MAX_PW_US: u16 = 1000;
+
+/// Which arm is stimulated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmSide {
+    Left,
+    Right,
+}
+
+impl std::fmt::Display for ArmSide {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ArmSide::Left => "left",
+            ArmSide::Right => "right",
+        })
+    }
+}
+
+impl std::str::FromStr for ArmSide {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "left" => Ok(ArmSide::Left),
+            "right" => Ok(ArmSide::Right),
+            _ => Err(format!("arm '{s}': expected left or right")),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceSettings {
+    /// `sim[:SUBJECT]` or `serial:PATH` (SPEC §8).
+    pub stimulator: String,
+    /// A separate angle sensor (`serial:PATH`); `None` = the stimulator's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StimulationLimits {
+    /// Pulse-width cap (µs), ≤ 1000.
+    pub max_pw_us: u16,
+    /// Largest pulse-width change per 10 ms sample (µs).
+    pub rate_limit_us_per_sample: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RangeOfMotion {
+    pub min_deg: f64,
+    pub max_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSettings {
+    /// `npoilc`, `ppoilc`, `pdilc`, `poilc`, `noilc` … (checked by the controller factory).
+    pub name: String,
+    #[serde(default)]
+    pub gains: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionDefaults {
+    /// Trajectory spec, e.g. `bell:50`, `sine:40`, `csv:PATH`.
+    pub trajectory: String,
+    pub iterations: usize,
+    pub trial_s: f64,
+    pub rest_s: f64,
+}
+
+impl Default for SessionDefaults {
+    fn default() -> Self {
+        Self {
+            trajectory: "bell:50".into(),
+            iterations: 10,
+            trial_s: 24.0,
+            rest_s: 15.0,
+        }
+    }
+}
+
+/// The stored result of the zeroing step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZeroOffset {
+    /// Raw goniometer reading with the elbow fully extended (°).
+    pub offset_deg: f64,
+    /// RFC 3339 UTC.
+    pub timestamp: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
+}
+
+impl ZeroOffset {
+    pub fn offset_rad(&self) -> f64 {
+        self.offset_deg.to_radians()
+    }
+}
+
+/// Verdict of an electrode check (SPEC §5.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    Good,
+    Weak,
+    NoResponse,
+}
+
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Verdict::Good => "good",
+            Verdict::Weak => "weak",
+            Verdict::NoResponse => "no response",
+        })
+    }
+}
+
+/// One electrode check in the profile's history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ElectrodeCheckEntry {
+    pub timestamp: String,
+    pub verdict: Verdict,
+    /// Motor threshold (µs); absent when there was no response.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threshold_us: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_deg_per_100us: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelRef {
+    pub path: String,
+    /// SHA-256 of the model file (hex); checked on load.
+    pub sha256: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LastSession {
+    pub path: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timestamp: Option<String>,
+}
+
+/// A subject profile (schema version 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Profile {
+    pub schema_version: u32,
+    /// Pseudonymous id (letters, digits, `-`, `_`; also the file name).
+    pub id: String,
+    pub arm: ArmSide,
+    pub device: DeviceSettings,
+    pub stimulation: StimulationLimits,
+    pub range_of_motion: RangeOfMotion,
+    pub controller: ControllerSettings,
+    pub session: SessionDefaults,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zero: Option<ZeroOffset>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub electrode_checks: Vec<ElectrodeCheckEntry>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelRef>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_session: Option<LastSession>,
+}
+
+/// A profile problem, located in its file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProfileError {
+    /// `FILE:LINE: field 'F': message` (line 0 = unknown, left out).
+    #[error("{}", format_invalid(path, *line, field.as_deref(), message))]
+    Invalid {
+        path: String,
+        line: usize,
+        field: Option<String>,
+        message: String,
+    },
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("profile '{id}' not found in {dir}")]
+    NotFound { id: String, dir: String },
+    #[error("profile '{id}' already exists: {path}")]
+    Exists { id: String, path: String },
+    #[error("{0}")]
+    Other(String),
+}
+
+fn format_invalid(path: &str, line: usize, field: Option<&str>, message: &str) -> String {
+    let mut s = path.to_string();
+    if line > 0 {
+        s.push_str(&format!(":{line}"));
+    }
+    s.push_str(": ");
+    if let Some(f) = field {
+        s.push_str(&format!("field '{f}': "));
+    }
+    // One line, always.
+    s.push_str(&message.replace('\n', " "));
+    s
+}
+
+impl Profile {
+    /// A fresh profile for a simulated subject (`sim_subject` = built-in name).
+    pub fn new_sim(id: &str, sim_subject: &str, arm: ArmSide) -> Result<Profile, ProfileError> {
+        let params = crate::plant::SubjectParams::resolve(sim_subject)
+            .map_err(|e| ProfileError::Other(e.to_string()))?;
+        // PLANT.md: cap near u_sat + 100 µs.
+        let max_pw = ((params.u_sat_us + 100.0).round() as u16).min(HARD_MAX_PW_US);
+        let max_deg = (params.theta_max_rad.to_degrees() - 15.0).clamp(60.0, 120.0).round();
+        let p = Profile {
+            schema_version: SCHEMA_VERSION,
+            id: id.to_string(),
+            arm,
+            device: DeviceSettings {
+                stimulator: format!("sim:{sim_subject}"),
+                angle: None,
+            },
+            stimulation: StimulationLimits {
+                max_pw_us: max_pw,
+                rate_limit_us_per_sample: 20.0,
+            },
+            range_of_motion: RangeOfMotion {
+                min_deg: -10.0,
+                max_deg,
+            },
+            controller: ControllerSettings {
+                name: "npoilc".into(),
+                gains: BTreeMap::new(),
+            },
+            session: SessionDefaults::default(),
+            zero: None,
+            electrode_checks: Vec::new(),
+            model: None,
+            last_session: None,
+        };
+        p.validate().map_err(|(f, m)| ProfileError::Invalid {
+            path: "<new>".into(),
+            line: 0,
+            field: Some(f),
+            message: m,
+        })?;
+        Ok(p)
+    }
+
+    /// Semantic checks after parsing: `Err((field path, message))`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
+        if self.schema_version != SCHEMA_VERSION {
+            return bad(
+                "schema_version",
+                format!(
+                    "{} is not supported (this fes-ilc reads {SCHEMA_VERSION})",
+                    self.schema_version
+                ),
+            );
+        }
+        if let Err(m) = check_id(&self.id) {
+            return bad("id", m);
+        }
+        check_device_spec(&self.device.stimulator).or_else(|m| bad("device.stimulator", m))?;
+        if let Some(a) = &self.device.angle {
+            check_device_spec(a).or_else(|m| bad("device.angle", m))?;
+        }
+        let s = &self.stimulation;
+        if s.max_pw_us > HARD_MAX_PW_US {
+            return bad(
+                "stimulation.max_pw_us",
+                format!(
+                    "{} is above the {HARD_MAX_PW_US} µs hard limit",
+                    s.max_pw_us
+                ),
+            );
+        }
+        if s.max_pw_us == 0 {
+            return bad("stimulation.max_pw_us", "must be above 0 µs".into());
+        }
+        if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
+            return bad(
+                "stimulation.rate_limit_us_per_sample",
+                format!(
+                    "{} must be in (0, 1000] µs per sample",
+                    s.rate_limit_us_per_sample
+                ),
+            );
+        }
+        let r = &self.range_of_motion;
+        if !(r.min_deg.is_finite() && (-30.0..=30.0).contains(&r.min_deg)) {
+            return bad(
+                "range_of_motion.min_deg",
+                format!("{} must be within −30…30°", r.min_deg),
+            );
+        }
+        if !(r.max_deg.is_finite() && r.max_deg <= 160.0) {
+            return bad(
+                "range_of_motion.max_deg",
+                format!("{} must be at most 160°", r.max_deg),
+            );
+        }
+        if r.max_deg <= r.min_deg + 5.0 {
+            return bad(
+                "range_of_motion.max_deg",
+                format!(
+                    "{} must be more than 5° above min_deg ({})",
+                    r.max_deg, r.min_deg
+                ),
+            );
+        }
+        if self.controller.name.trim().is_empty() {
+            return bad("controller.name", "must not be empty".into());
+        }
+        for (k, v) in &self.controller.gains {
+            if !v.is_finite() {
+                return bad(&format!("controller.gains.{k}"), format!("{v} is not finite"));
+            }
+        }
+        let se = &self.session;
+        match se.trajectory.parse::<Trajectory>() {
+            Ok(Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg })
+                if amplitude_deg > r.max_deg =>
+            {
+                return bad(
+                    "session.trajectory",
+                    format!(
+                        "amplitude {amplitude_deg}° is above range_of_motion.max_deg ({}°)",
+                        r.max_deg
+                    ),
+                );
+            }
+            Ok(_) => {}
+            Err(e) => return bad("session.trajectory", e.to_string()),
+        }
+        if !(1..=100).contains(&se.iterations) {
+            return bad(
+                "session.iterations",
+                format!("{} must be 1…100", se.iterations),
+            );
+        }
+        if !(se.trial_s >= 1.0 && se.trial_s <= 600.0) {
+            return bad(
+                "session.trial_s",
+                format!("{} must be 1…600 s", se.trial_s),
+            );
+        }
+        if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
+            return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
+        }
+        if let Some(z) = &self.zero
+            && !(z.offset_deg.is_finite() && z.offset_deg.abs() <= 90.0)
+        {
+            return bad(
+                "zero.offset_deg",
+                format!("{} must be within ±90°", z.offset_deg),
+            );
+        }
+        if let Some(m) = &self.model
+            && !(m.sha256.len() == 64 && m.sha256.bytes().all(|b| b.is_ascii_hexdigit()))
+        {
+            return bad("model.sha256", "must be 64 hex digits".into());
+        }
+        Ok(())
+    }
+
+    /// The session trajectory (validated on load).
+    pub fn trajectory(&self) -> Trajectory {
+        self.session.trajectory.parse().unwrap_or_default()
+    }
+
+    /// Zero offset (rad); 0 before the first zeroing.
+    pub fn zero_offset_rad(&self) -> f64 {
+        self.zero.as_ref().map_or(0.0, ZeroOffset::offset_rad)
+    }
+
+    /// The profile as TOML text (what [`ProfileStore::save`] writes).
+    pub fn to_toml(&self) -> String {
+        let body = toml::to_string(self).expect("a profile always serialises");
+        format!(
+            "# fes-ilc subject profile (schema {SCHEMA_VERSION}). Pseudonymous: no names here.\n{body}"
+        )
+    }
+
+    /// Parse and validate profile text; `origin` names the file in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Profile, ProfileError> {
+        // 1. Syntax (and the schema version, for migration).
+        let table: toml::Table = toml::from_str(text).map_err(|e| de_error(text, origin, &e))?;
+        let version = match table.get("schema_version") {
+            Some(toml::Value::Integer(v)) => *v,
+            Some(_) => {
+                return Err(ProfileError::Invalid {
+                    path: origin.into(),
+                    line: locate(text, "schema_version"),
+                    field: Some("schema_version".into()),
+                    message: "must be an integer".into(),
+                });
+            }
+            None => {
+                return Err(ProfileError::Invalid {
+                    path: origin.into(),
+                    line: 1,
+                    field: Some("schema_version".into()),
+                    message: format!("missing (this fes-ilc writes schema_version = {SCHEMA_VERSION})"),
+                });
+            }
+        };
+        // 2. Typed parse: straight from the text when current (exact spans), else migrate.
+        let profile: Profile = if version == SCHEMA_VERSION as i64 {
+            toml::from_str(text).map_err(|e| de_error(text, origin, &e))?
+        } else {
+            let migrated = migrate(table, version).map_err(|m| ProfileError::Invalid {
+                path: origin.into(),
+                line: locate(text, "schema_version"),
+                field: Some("schema_version".into()),
+                message: m,
+            })?;
+            Profile::deserialize(migrated).map_err(|e| ProfileError::Invalid {
+                path: origin.into(),
+                line: 0,
+                field: None,
+                message: e.message().to_string(),
+            })?
+        };
+        // 3. Semantics.
+        profile.validate().map_err(|(field, message)| ProfileError::Invalid {
+            path: origin.into(),
+            line: locate(text, &field),
+            field: Some(field.rsplit('.').next().unwrap_or(&field).to_string()),
+            message,
+        })?;
+        Ok(profile)
+    }
+
+    /// Load and validate a profile file.
+    pub fn load(path: &Path) -> Result<Profile, ProfileError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ProfileError::Io {
+            path: origin.clone(),
+            message: io_message(&e),
+        })?;
+        Profile::parse(&text, &origin)
+    }
+
+    /// Set one value by dotted key (`stimulation.max_pw_us`, `arm`, `controller.gains.kp`).
+    /// `value` is TOML (`500`, `"bell:40"`, `true`) or a bare string (`bell:40`).
+    /// The result is re-validated; on error `self` is unchanged.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), ProfileError> {
+        let err = |m: String| ProfileError::Invalid {
+            path: "--set".into(),
+            line: 0,
+            field: Some(key.to_string()),
+            message: m,
+        };
+        let mut table = toml::Table::try_from(&*self).map_err(|e| err(e.to_string()))?;
+        let parts: Vec<&str> = key.split('.').collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(err("empty key segment".into()));
+        }
+        let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        // Walk to the parent table, creating optional sections on the way.
+        let mut cur = &mut table;
+        for p in &parts[..parts.len() - 1] {
+            let entry = cur
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            cur = match entry {
+                toml::Value::Table(t) => t,
+                _ => return Err(err(format!("'{p}' is not a section"))),
+            };
+        }
+        let last = parts[parts.len() - 1];
+        let new = match (cur.get(last), parsed) {
+            (Some(toml::Value::String(_)), v) if !v.is_str() => toml::Value::String(value.into()),
+            (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => toml::Value::Float(i as f64),
+            (None, toml::Value::Integer(i)) if parts.first() == Some(&"controller") => {
+                toml::Value::Float(i as f64)
+            }
+            (_, v) => v,
+        };
+        cur.insert(last.to_string(), new);
+        let p = Profile::deserialize(table).map_err(|e| err(e.message().to_string()))?;
+        p.validate().map_err(|(f, m)| ProfileError::Invalid {
+            path: "--set".into(),
+            line: 0,
+            field: Some(f),
+            message: m,
+        })?;
+        *self = p;
+        Ok(())
+    }
+
+    /// Append an electrode-check result to the history (oldest first, at most 50 kept).
+    pub fn push_electrode_check(&mut self, entry: ElectrodeCheckEntry) {
+        self.electrode_checks.push(entry);
+        let n = self.electrode_checks.len();
+        if n > 50 {
+            self.electrode_checks.drain(..n - 50);
+        }
+    }
+}
+
+/// Schema migration hook: bring a parsed table from `from` up to [`SCHEMA_VERSION`].
+/// Version 1 is the first schema, so only newer-than-supported files reach here today.
+pub fn migrate(table: toml::Table, from: i64) -> Result<toml::Table, String> {
+    match from {
+        v if v == SCHEMA_VERSION as i64 => Ok(table),
+        v if v > SCHEMA_VERSION as i64 => Err(format!(
+            "{v} is newer than this fes-ilc supports ({SCHEMA_VERSION}): upgrade fes-ilc"
+        )),
+        v => Err(format!(
+            "{v} is not a known schema version (this fes-ilc reads {SCHEMA_VERSION})"
+        )),
+    }
+}
+
+/// A valid profile id: 1–64 of `A–Z a–z 0–9 - _`, not starting with `-` or `.`.
+pub fn check_id(id: &str) -> Result<(), String> {
+    if id.is_empty() || id.len() > 64 {
+        return Err(format!("'{id}' must be 1–64 characters"));
+    }
+    if !id
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        || id.starts_with('-')
+    {
+        return Err(format!(
+            "'{id}' may only use letters, digits, '-' and '_' (and not start with '-')"
+        ));
+    }
+    Ok(())
+}
+
+fn check_device_spec(spec: &str) -> Result<(), String> {
+    if spec == "sim" {
+        return Ok(());
+    }
+    if let Some(name) = spec.strip_prefix("sim:") {
+        return crate::plant::SubjectParams::resolve(name)
+            .map(|_| ())
+            .map_err(|e| e.to_string());
+    }
+    if let Some(path) = spec.strip_prefix("serial:")
+        && !path.is_empty()
+    {
+        return Ok(());
+    }
+    Err(format!("'{spec}': expected sim[:SUBJECT] or serial:PATH"))
+}
+
+fn io_message(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => "no such file".into(),
+        std::io::ErrorKind::PermissionDenied => "permission denied".into(),
+        _ => e.to_string(),
+    }
+}
+
+/// Turn a toml error into `FILE:LINE: field 'F': message`.
+fn de_error(text: &str, origin: &str, e: &toml::de::Error) -> ProfileError {
+    let message = e.message().trim().to_string();
+    let (line, line_field) = match e.span() {
+        Some(span) => {
+            let line = line_of(text, span.start);
+            (line, key_on_line(text, line))
+        }
+        None => (0, None),
+    };
+    // "missing field `x`" / "unknown field `x`, expected …": the quoted name is the field.
+    let quoted = message
+        .split('`')
+        .nth(1)
+        .filter(|_| message.contains("field `"))
+        .map(str::to_string);
+    let field = quoted.or(line_field);
+    ProfileError::Invalid {
+        path: origin.into(),
+        line,
+        field,
+        message,
+    }
+}
+
+/// 1-based line of byte offset `pos`.
+fn line_of(text: &str, pos: usize) -> usize {
+    text[..pos.min(text.len())].matches('\n').count() + 1
+}
+
+/// The key of a `key = value` line (1-based), if it is one.
+fn key_on_line(text: &str, line: usize) -> Option<String> {
+    let l = text.lines().nth(line.checked_sub(1)?)?.trim();
+    if l.starts_with('#') || l.starts_with('[') {
+        return None;
+    }
+    let (k, _) = l.split_once('=')?;
+    let k = k.trim().trim_matches('"');
+    if k.is_empty() { None } else { Some(k.to_string()) }
+}
+
+/// Line (1-based) where dotted `field` is set in `text`: the key's line inside its
+/// section, else the section header, else 1.
+pub fn locate(text: &str, field: &str) -> usize {
+    let (section, key) = match field.rsplit_once('.') {
+        Some((s, k)) => (s, k),
+        None => ("", field),
+    };
+    let mut current = String::new();
+    let mut header_line = None;
+    for (i, raw) in text.lines().enumerate() {
+        let l = raw.trim();
+        if let Some(h) = l.strip_prefix('[') {
+            current = h.trim_start_matches('[').trim_end_matches(']').trim().to_string();
+            if current == section {
+                header_line.get_or_insert(i + 1);
+            }
+            continue;
+        }
+        if let Some((k, _)) = l.split_once('=') {
+            let k = k.trim().trim_matches('"');
+            let full = if current.is_empty() {
+                k.to_string()
+            } else {
+                format!("{current}.{k}")
+            };
+            if full == field || (current == section && k == key) {
+                return i + 1;
+            }
+        }
+    }
+    header_line.unwrap_or(1)
+}
+
+/// Where the repo's example profiles live, for tests and docs.
+pub fn examples_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("profiles")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn new_profile_round_trips() {
+        let p = Profile::new_sim("SIM-S1", "stroke-1", ArmSide::Left).unwrap();
+        assert_eq!(p.stimulation.max_pw_us, 600);
+        let text = p.to_toml();
+        assert_eq!(Profile::parse(&text, "x.toml").unwrap(), p);
+    }
+
+    #[test]
+    fn set_values() {
+        let mut p = Profile::new_sim("SIM-S1", "stroke-1", ArmSide::Left).unwrap();
+        p.set("stimulation.max_pw_us", "550").unwrap();
+        p.set("arm", "right").unwrap();
+        p.set("session.trajectory", "bell:40").unwrap();
+        p.set("controller.gains.kp", "1").unwrap();
+        p.set("range_of_motion.max_deg", "100").unwrap();
+        assert_eq!(p.stimulation.max_pw_us, 550);
+        assert_eq!(p.arm, ArmSide::Right);
+        assert_eq!(p.session.trajectory, "bell:40");
+        assert_eq!(p.controller.gains["kp"], 1.0);
+        assert_eq!(p.range_of_motion.max_deg, 100.0);
+        let before = p.clone();
+        assert!(p.set("stimulation.max_pw_us", "1200").is_err());
+        assert!(p.set("stimulation.bogus", "1").is_err());
+        assert!(p.set("arm", "middle").is_err());
+        assert_eq!(p, before);
+    }
+
+    #[test]
+    fn locate_finds_keys() {
+        let t = "schema_version = 1\n[stimulation]\nrate = 1\nmax_pw_us = 5\n[session]\nx=1\n";
+        assert_eq!(locate(t, "stimulation.max_pw_us"), 4);
+        assert_eq!(locate(t, "session.iterations"), 5);
+        assert_eq!(locate(t, "schema_version"), 1);
+    }
+}

@@ -1,0 +1,224 @@
+//! The profiles directory: one `ID.toml` per subject, private to the user, written
+//! atomically with the previous version kept as `ID.toml.bak`.
+
+use super::{Profile, ProfileError, check_id};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Environment variable that overrides the default profiles directory.
+pub const PROFILES_ENV: &str = "FES_ILC_PROFILES";
+
+/// A profiles directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProfileStore {
+    dir: PathBuf,
+}
+
+/// One file found by [`ProfileStore::list`]: a valid profile or the reason it is not.
+#[derive(Debug)]
+pub struct ProfileListing {
+    pub id: String,
+    pub path: PathBuf,
+    pub profile: Result<Profile, ProfileError>,
+}
+
+impl ProfileStore {
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self { dir: dir.into() }
+    }
+
+    /// `--profiles DIR` if given, else `$FES_ILC_PROFILES`, else
+    /// `<data dir>/fes-ilc/profiles` (e.g. `~/.local/share/fes-ilc/profiles`).
+    pub fn resolve(flag: Option<&Path>) -> Result<Self, ProfileError> {
+        Ok(Self::new(resolve_dir(flag, PROFILES_ENV, "profiles")?))
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Path of profile `id` (which must be a valid id).
+    pub fn path_of(&self, id: &str) -> Result<PathBuf, ProfileError> {
+        check_id(id).map_err(|m| ProfileError::Invalid {
+            path: self.dir.display().to_string(),
+            line: 0,
+            field: Some("id".into()),
+            message: m,
+        })?;
+        Ok(self.dir.join(format!("{id}.toml")))
+    }
+
+    /// Every `*.toml` in the directory, sorted by id. A missing directory is empty.
+    pub fn list(&self) -> Result<Vec<ProfileListing>, ProfileError> {
+        let rd = match std::fs::read_dir(&self.dir) {
+            Ok(rd) => rd,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(io_err(&self.dir, &e)),
+        };
+        let mut out = Vec::new();
+        for entry in rd {
+            let entry = entry.map_err(|e| io_err(&self.dir, &e))?;
+            let path = entry.path();
+            if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+                continue;
+            }
+            let id = path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or_default()
+                .to_string();
+            let profile = Profile::load(&path).and_then(|p| {
+                if p.id == id {
+                    Ok(p)
+                } else {
+                    Err(ProfileError::Invalid {
+                        path: path.display().to_string(),
+                        line: super::locate(&std::fs::read_to_string(&path).unwrap_or_default(), "id"),
+                        field: Some("id".into()),
+                        message: format!("'{}' does not match the file name '{id}.toml'", p.id),
+                    })
+                }
+            });
+            out.push(ProfileListing { id, path, profile });
+        }
+        out.sort_by(|a, b| a.id.cmp(&b.id));
+        Ok(out)
+    }
+
+    /// Load profile `id`.
+    pub fn load(&self, id: &str) -> Result<Profile, ProfileError> {
+        let path = self.path_of(id)?;
+        if !path.exists() {
+            return Err(ProfileError::NotFound {
+                id: id.into(),
+                dir: self.dir.display().to_string(),
+            });
+        }
+        Profile::load(&path)
+    }
+
+    /// Validate and write `profile` atomically (temp file, fsync, rename); the previous
+    /// version, if any, is kept as `ID.toml.bak`. Returns the path written.
+    pub fn save(&self, profile: &Profile) -> Result<PathBuf, ProfileError> {
+        let path = self.path_of(&profile.id)?;
+        profile
+            .validate()
+            .map_err(|(f, m)| ProfileError::Invalid {
+                path: path.display().to_string(),
+                line: 0,
+                field: Some(f),
+                message: m,
+            })?;
+        ensure_private_dir(&self.dir).map_err(|e| io_err(&self.dir, &e))?;
+        atomic_write(&path, profile.to_toml().as_bytes(), true).map_err(|e| io_err(&path, &e))?;
+        Ok(path)
+    }
+
+    /// Like [`save`](Self::save) but refuses to replace an existing profile.
+    pub fn create(&self, profile: &Profile) -> Result<PathBuf, ProfileError> {
+        let path = self.path_of(&profile.id)?;
+        if path.exists() {
+            return Err(ProfileError::Exists {
+                id: profile.id.clone(),
+                path: path.display().to_string(),
+            });
+        }
+        self.save(profile)
+    }
+
+    /// Delete profile `id` and its backup.
+    pub fn delete(&self, id: &str) -> Result<PathBuf, ProfileError> {
+        let path = self.path_of(id)?;
+        if !path.exists() {
+            return Err(ProfileError::NotFound {
+                id: id.into(),
+                dir: self.dir.display().to_string(),
+            });
+        }
+        std::fs::remove_file(&path).map_err(|e| io_err(&path, &e))?;
+        let _ = std::fs::remove_file(backup_path(&path));
+        Ok(path)
+    }
+}
+
+fn io_err(path: &Path, e: &std::io::Error) -> ProfileError {
+    ProfileError::Io {
+        path: path.display().to_string(),
+        message: super::io_message(e),
+    }
+}
+
+/// `flag`, else `$env_var`, else `<data dir>/fes-ilc/<leaf>`.
+pub fn resolve_dir(flag: Option<&Path>, env_var: &str, leaf: &str) -> Result<PathBuf, ProfileError> {
+    if let Some(d) = flag {
+        return Ok(d.to_path_buf());
+    }
+    if let Some(d) = std::env::var_os(env_var).filter(|v| !v.is_empty()) {
+        return Ok(PathBuf::from(d));
+    }
+    dirs::data_dir()
+        .map(|d| d.join("fes-ilc").join(leaf))
+        .ok_or_else(|| {
+            ProfileError::Other(format!(
+                "no user data directory: pass --{leaf} DIR or set {env_var}"
+            ))
+        })
+}
+
+/// `ID.toml` → `ID.toml.bak`.
+pub fn backup_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".bak");
+    PathBuf::from(s)
+}
+
+/// Create `dir` (and parents) if missing; a directory we create is mode 0700.
+pub fn ensure_private_dir(dir: &Path) -> std::io::Result<()> {
+    if dir.is_dir() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir)?;
+    set_mode(dir, 0o700)
+}
+
+#[cfg(unix)]
+pub fn set_mode(path: &Path, mode: u32) -> std::io::Result<()> {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
+}
+
+#[cfg(not(unix))]
+pub fn set_mode(_path: &Path, _mode: u32) -> std::io::Result<()> {
+    Ok(())
+}
+
+/// Write `bytes` to `path` so that readers see the old file or the new one, never a
+/// mix: a temp file in the same directory (mode 0600), fsync, optional backup of the old
+/// file as `PATH.bak`, rename, fsync of the directory.
+pub fn atomic_write(path: &Path, bytes: &[u8], keep_backup: bool) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".fes-ilc-")
+        .suffix(".tmp")
+        .tempfile_in(dir)?;
+    set_mode(tmp.path(), 0o600)?;
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
+    if keep_backup && path.exists() {
+        let bak = backup_path(path);
+        // A hard link keeps the old file in place until the rename replaces it.
+        let _ = std::fs::remove_file(&bak);
+        if std::fs::hard_link(path, &bak).is_err() {
+            std::fs::copy(path, &bak)?;
+            set_mode(&bak, 0o600)?;
+        }
+    }
+    tmp.persist(path).map_err(|e| e.error)?;
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
