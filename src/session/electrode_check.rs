@@ -3,8 +3,11 @@
 //! With the arm relaxed: arm the stimulator, hold 0 µs for a baseline, ramp the pulse
 //! width slowly (default 20 µs/s, a SET every 10 ms) until the zeroed angle, averaged over
 //! 200 ms, rises 3° above the baseline (the motor threshold) or the cap, the angle limit
-//! or the stop flag is reached; then ramp down smoothly to 0 and stop. The verdict and
-//! advice follow from the threshold and the response gain; the profile's history tells
+//! or the stop flag is reached. A short probe above the threshold follows (until the rise
+//! reaches 15° or the pulse width is 150 µs above threshold) to measure the response gain
+//! over the final part of the ramp: a poorly placed electrode recruits the muscle near
+//! threshold but its response saturates low. Then ramp down smoothly to 0 and stop. The
+//! verdict and advice follow from the threshold and the gain; the profile's history tells
 //! whether the electrodes moved since the last check.
 //!
 //! Safety: the stop flag is checked every tick and stops output at once (no ramp down);
@@ -30,6 +33,11 @@ pub struct CheckConfig {
     pub baseline_s: f64,
     /// Angle rise over the baseline that defines the motor threshold (°).
     pub rise_deg: f64,
+    /// After the threshold, keep ramping until the rise reaches this (°) …
+    pub probe_rise_deg: f64,
+    /// … or the pulse width is this far above the threshold (µs). Not reaching
+    /// `probe_rise_deg` within it means a weak response.
+    pub probe_above_us: f64,
     /// Moving average over this many samples (to beat the sensor noise).
     pub average_samples: usize,
     /// Ramp cap (µs): the profile's `max_pw_us`.
@@ -62,12 +70,14 @@ impl Default for CheckConfig {
             tick_ms: 10,
             baseline_s: 1.0,
             rise_deg: 3.0,
+            probe_rise_deg: 15.0,
+            probe_above_us: 150.0,
             average_samples: 20,
             cap_us: 600,
             max_angle_deg: 30.0,
-            gain_window_us: 30.0,
+            gain_window_us: 40.0,
             weak_threshold_us: 300.0,
-            weak_gain_deg_per_100us: 8.0,
+            weak_gain_deg_per_100us: 5.0,
             max_silence_ms: 50.0,
             watchdog_ms: 100,
             history: Vec::new(),
@@ -83,7 +93,11 @@ impl Default for CheckConfig {
 pub enum RampEnd {
     /// The angle rose by `rise_deg`: motor threshold found.
     Threshold,
-    /// The pulse width reached the cap without a response.
+    /// The probe above the threshold reached `probe_rise_deg`.
+    Probed,
+    /// The probe ended `probe_above_us` above threshold without reaching `probe_rise_deg`.
+    ProbeLimit,
+    /// The pulse width reached the cap (before the threshold: no response).
     Cap,
     /// The angle passed `max_angle_deg`.
     AngleLimit,
@@ -100,6 +114,8 @@ pub struct ElectrodeCheckResult {
     pub peak_pw_us: f64,
     /// Largest averaged rise above the baseline (°).
     pub max_rise_deg: f64,
+    /// True when the probe reached `probe_rise_deg`.
+    pub reached_probe_rise: bool,
     pub baseline_deg: f64,
     pub ramp_end: RampEnd,
     /// What to do: reposition, check contact …
@@ -151,9 +167,12 @@ pub enum ElectrodeCheckError {
     Config(String),
 }
 
-/// Compare a threshold with the most recent history entry that has one.
+/// Compare a result with the most recent history entry: a threshold change above
+/// `moved_fraction` or `moved_us`, a response that appeared or vanished, or a verdict
+/// that fell from good to weak means the electrodes probably moved.
 pub fn compare_with_history(
     threshold_us: Option<f64>,
+    verdict: Verdict,
     history: &[ElectrodeCheckEntry],
     moved_fraction: f64,
     moved_us: f64,
@@ -194,6 +213,12 @@ pub fn compare_with_history(
             ));
         }
         (None, None) => {}
+    }
+    if cmp.warning.is_none() && prev.verdict == Verdict::Good && verdict == Verdict::Weak {
+        cmp.warning = Some(format!(
+            "electrode moved? response is weak now, was good on {}",
+            prev.timestamp
+        ));
     }
     Some(cmp)
 }
@@ -338,6 +363,7 @@ fn run_check(
     let mut pw = 0.0f64;
     let mut trace: Vec<(f64, f64)> = Vec::new(); // (pw, averaged rise)
     let mut max_rise = f64::NEG_INFINITY;
+    let mut threshold: Option<f64> = None;
     let end = loop {
         pw = (pw + step).min(cap);
         r.tick(pw)?;
@@ -345,8 +371,11 @@ fn run_check(
             let rise = a - baseline;
             max_rise = max_rise.max(rise);
             trace.push((pw, rise));
-            if rise >= cfg.rise_deg {
-                break RampEnd::Threshold;
+            if threshold.is_none() && rise >= cfg.rise_deg {
+                threshold = Some(pw);
+            }
+            if rise >= cfg.probe_rise_deg {
+                break RampEnd::Probed;
             }
             if a >= cfg.max_angle_deg {
                 break RampEnd::AngleLimit;
@@ -354,6 +383,9 @@ fn run_check(
         }
         if r.last_deg.is_some_and(|d| d >= cfg.max_angle_deg) {
             break RampEnd::AngleLimit;
+        }
+        if threshold.is_some_and(|t| pw >= t + cfg.probe_above_us) {
+            break RampEnd::ProbeLimit;
         }
         if pw >= cap {
             break RampEnd::Cap;
@@ -366,12 +398,14 @@ fn run_check(
         pw = (pw - down).max(0.0);
         r.tick(pw)?;
     }
-    let threshold = (end != RampEnd::Cap).then_some(peak);
+    let max_rise = if max_rise.is_finite() { max_rise } else { 0.0 };
+    let reached = max_rise >= cfg.probe_rise_deg;
     let gain = fit_gain(&trace, peak - cfg.gain_window_us).map(|g| g * 100.0);
     let verdict = match (threshold, gain) {
         (None, _) => Verdict::NoResponse,
         (Some(t), g)
             if t > cfg.weak_threshold_us
+                || (!reached && end != RampEnd::AngleLimit)
                 || g.is_some_and(|g| g < cfg.weak_gain_deg_per_100us) =>
         {
             Verdict::Weak
@@ -385,8 +419,9 @@ fn run_check(
             gain.unwrap_or(0.0)
         ),
         Verdict::Weak => format!(
-            "Weak response (threshold {:.0} µs, {:.1}°/100 µs): move the electrodes toward the \
-             muscle belly of the biceps, check skin contact and gel, then repeat.",
+            "Weak response (threshold {:.0} µs, {:.1}°/100 µs, at most {max_rise:.0}° at \
+             {peak:.0} µs): move the electrodes toward the muscle belly of the biceps, check \
+             skin contact and gel, then repeat.",
             threshold.unwrap_or(0.0),
             gain.unwrap_or(0.0)
         ),
@@ -395,14 +430,20 @@ fn run_check(
              pressed flat), reposition over the biceps muscle belly, then repeat."
         ),
     };
-    let history =
-        compare_with_history(threshold, &cfg.history, cfg.moved_fraction, cfg.moved_us);
+    let history = compare_with_history(
+        threshold,
+        verdict,
+        &cfg.history,
+        cfg.moved_fraction,
+        cfg.moved_us,
+    );
     Ok(ElectrodeCheckResult {
         verdict,
         threshold_us: threshold,
         gain_deg_per_100us: gain,
         peak_pw_us: peak,
-        max_rise_deg: if max_rise.is_finite() { max_rise } else { 0.0 },
+        max_rise_deg: max_rise,
+        reached_probe_rise: reached,
         baseline_deg: baseline,
         ramp_end: end,
         advice,
@@ -442,11 +483,13 @@ mod tests {
     #[test]
     fn history_rules() {
         let h = [entry(Some(160.0))];
-        assert!(compare_with_history(Some(170.0), &h, 0.25, 40.0).unwrap().warning.is_none());
-        assert!(compare_with_history(Some(210.0), &h, 0.25, 40.0).unwrap().warning.is_some());
-        assert!(compare_with_history(Some(115.0), &h, 0.25, 40.0).unwrap().warning.is_some());
-        assert!(compare_with_history(None, &h, 0.25, 40.0).unwrap().warning.is_some());
-        assert!(compare_with_history(Some(170.0), &[], 0.25, 40.0).is_none());
+        assert!(compare_with_history(Some(170.0), Verdict::Good, &h, 0.25, 40.0).unwrap().warning.is_none());
+        assert!(compare_with_history(Some(210.0), Verdict::Good, &h, 0.25, 40.0).unwrap().warning.is_some());
+        assert!(compare_with_history(Some(115.0), Verdict::Good, &h, 0.25, 40.0).unwrap().warning.is_some());
+        assert!(compare_with_history(None, Verdict::NoResponse, &h, 0.25, 40.0).unwrap().warning.is_some());
+        assert!(compare_with_history(Some(170.0), Verdict::Good, &[], 0.25, 40.0).is_none());
+        let w = compare_with_history(Some(165.0), Verdict::Weak, &h, 0.25, 40.0).unwrap();
+        assert!(w.warning.unwrap().contains("weak"));
     }
 
     #[test]
