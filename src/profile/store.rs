@@ -67,40 +67,58 @@ impl ProfileStore {
                 .and_then(|s| s.to_str())
                 .unwrap_or_default()
                 .to_string();
-            let profile = Profile::load(&path).and_then(|p| {
-                if p.id == id {
-                    Ok(p)
-                } else {
-                    Err(ProfileError::Invalid {
-                        path: path.display().to_string(),
-                        line: super::locate(&std::fs::read_to_string(&path).unwrap_or_default(), "id"),
-                        field: Some("id".into()),
-                        message: format!("'{}' does not match the file name '{id}.toml'", p.id),
-                    })
-                }
-            });
+            let profile = Profile::load(&path);
+            let id = profile.as_ref().map_or(id, |p| p.id.clone());
             out.push(ProfileListing { id, path, profile });
         }
         out.sort_by(|a, b| a.id.cmp(&b.id));
         Ok(out)
     }
 
+    /// The file holding profile `id`: `ID.toml`, else any `*.toml` whose `id` is `id`
+    /// (the repo's examples are named after their simulated subject).
+    pub fn find(&self, id: &str) -> Result<Option<PathBuf>, ProfileError> {
+        let direct = self.path_of(id)?;
+        if direct.exists() {
+            return Ok(Some(direct));
+        }
+        let Ok(rd) = std::fs::read_dir(&self.dir) else {
+            return Ok(None);
+        };
+        let mut found: Vec<PathBuf> = rd
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("toml"))
+            .filter(|p| {
+                std::fs::read_to_string(p)
+                    .ok()
+                    .and_then(|t| t.parse::<toml::Table>().ok())
+                    .and_then(|t| t.get("id").and_then(|v| v.as_str().map(str::to_string)))
+                    .is_some_and(|v| v == id)
+            })
+            .collect();
+        found.sort();
+        Ok(found.into_iter().next())
+    }
+
+    fn require(&self, id: &str) -> Result<PathBuf, ProfileError> {
+        self.find(id)?.ok_or_else(|| ProfileError::NotFound {
+            id: id.into(),
+            dir: self.dir.display().to_string(),
+        })
+    }
+
     /// Load profile `id`.
     pub fn load(&self, id: &str) -> Result<Profile, ProfileError> {
-        let path = self.path_of(id)?;
-        if !path.exists() {
-            return Err(ProfileError::NotFound {
-                id: id.into(),
-                dir: self.dir.display().to_string(),
-            });
-        }
-        Profile::load(&path)
+        Profile::load(&self.require(id)?)
     }
 
     /// Validate and write `profile` atomically (temp file, fsync, rename); the previous
     /// version, if any, is kept as `ID.toml.bak`. Returns the path written.
     pub fn save(&self, profile: &Profile) -> Result<PathBuf, ProfileError> {
-        let path = self.path_of(&profile.id)?;
+        let path = match self.find(&profile.id)? {
+            Some(p) => p,
+            None => self.path_of(&profile.id)?,
+        };
         profile
             .validate()
             .map_err(|(f, m)| ProfileError::Invalid {
@@ -116,8 +134,7 @@ impl ProfileStore {
 
     /// Like [`save`](Self::save) but refuses to replace an existing profile.
     pub fn create(&self, profile: &Profile) -> Result<PathBuf, ProfileError> {
-        let path = self.path_of(&profile.id)?;
-        if path.exists() {
+        if let Some(path) = self.find(&profile.id)? {
             return Err(ProfileError::Exists {
                 id: profile.id.clone(),
                 path: path.display().to_string(),
@@ -128,13 +145,7 @@ impl ProfileStore {
 
     /// Delete profile `id` and its backup.
     pub fn delete(&self, id: &str) -> Result<PathBuf, ProfileError> {
-        let path = self.path_of(id)?;
-        if !path.exists() {
-            return Err(ProfileError::NotFound {
-                id: id.into(),
-                dir: self.dir.display().to_string(),
-            });
-        }
+        let path = self.require(id)?;
         std::fs::remove_file(&path).map_err(|e| io_err(&path, &e))?;
         let _ = std::fs::remove_file(backup_path(&path));
         Ok(path)

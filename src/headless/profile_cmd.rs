@@ -1,0 +1,121 @@
+//! `fes-ilc profile list|new|show|edit|delete` (SPEC §7, §8).
+
+use crate::profile::{ArmSide, Profile, ProfileStore};
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use std::io::IsTerminal;
+use std::path::Path;
+
+#[derive(Debug, Args)]
+pub struct ProfileArgs {
+    #[command(subcommand)]
+    pub command: ProfileCommand,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ProfileCommand {
+    /// List the profiles in the profiles directory (invalid files are shown with the error).
+    List,
+    /// Create a profile for a simulated subject (edit `device.stimulator` for hardware).
+    New {
+        /// Pseudonymous id, e.g. S-017 (letters, digits, '-', '_').
+        id: String,
+        /// Built-in simulated subject (unimpaired-1, unimpaired-2, stroke-1, stroke-2) or a subject TOML file.
+        #[arg(long, default_value = "stroke-1")]
+        subject: String,
+        #[arg(long, default_value = "left")]
+        arm: ArmSide,
+    },
+    /// Print a profile.
+    Show { id: String },
+    /// Change values: `--set stimulation.max_pw_us=500 --set arm=right`.
+    Edit {
+        id: String,
+        /// KEY=VALUE, KEY dotted (e.g. session.trajectory=bell:40, controller.gains.kp=0.5).
+        #[arg(long = "set", value_name = "KEY=VALUE", required = true)]
+        set: Vec<String>,
+    },
+    /// Delete a profile (and its backup).
+    Delete {
+        id: String,
+        /// Do not ask.
+        #[arg(long)]
+        yes: bool,
+    },
+}
+
+/// Run a `profile` subcommand. `profiles_dir` is the global `--profiles DIR`.
+pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()> {
+    let store = ProfileStore::resolve(profiles_dir)?;
+    match &args.command {
+        ProfileCommand::List => {
+            let list = store.list()?;
+            if list.is_empty() {
+                println!("no profiles in {}", store.dir().display());
+                return Ok(());
+            }
+            println!("{:<16} {:<6} {:<24} {:<10} zeroed", "id", "arm", "device", "electrodes");
+            for l in list {
+                match l.profile {
+                    Ok(p) => println!(
+                        "{:<16} {:<6} {:<24} {:<10} {}",
+                        p.id,
+                        p.arm.to_string(),
+                        p.device.stimulator,
+                        p.electrode_checks
+                            .last()
+                            .map_or("-".to_string(), |c| c.verdict.to_string()),
+                        p.zero.as_ref().map_or("-", |z| z.timestamp.as_str())
+                    ),
+                    Err(e) => println!("{:<16} INVALID: {e}", l.id),
+                }
+            }
+        }
+        ProfileCommand::New { id, subject, arm } => {
+            let p = Profile::new_sim(id, subject, *arm)?;
+            let path = store.create(&p)?;
+            println!("created {}", path.display());
+        }
+        ProfileCommand::Show { id } => {
+            let p = store.load(id)?;
+            if let Some(path) = store.find(id)? {
+                println!("# {}", path.display());
+            }
+            print!("{}", p.to_toml());
+        }
+        ProfileCommand::Edit { id, set } => {
+            let mut p = store.load(id)?;
+            for kv in set {
+                let (k, v) = kv
+                    .split_once('=')
+                    .with_context(|| format!("--set '{kv}': expected KEY=VALUE"))?;
+                p.set(k.trim(), v.trim())?;
+            }
+            if p.id != *id {
+                bail!("--set id: renaming a profile is not supported (create a new one)");
+            }
+            let path = store.save(&p)?;
+            println!("saved {} (previous version: {}.bak)", path.display(), path.display());
+        }
+        ProfileCommand::Delete { id, yes } => {
+            let path = store.find(id)?.ok_or_else(|| crate::profile::ProfileError::NotFound {
+                id: id.clone(),
+                dir: store.dir().display().to_string(),
+            })?;
+            if !yes {
+                if !std::io::stdin().is_terminal() {
+                    bail!("refusing to delete {} without --yes", path.display());
+                }
+                eprint!("delete profile {id} ({})? [y/N] ", path.display());
+                let mut answer = String::new();
+                std::io::stdin().read_line(&mut answer)?;
+                if !matches!(answer.trim(), "y" | "Y" | "yes") {
+                    bail!("not deleted");
+                }
+            }
+            store.delete(id)?;
+            println!("deleted {}", path.display());
+        }
+    }
+    Ok(())
+}

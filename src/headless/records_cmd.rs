@@ -1,0 +1,156 @@
+//! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv` (SPEC §7).
+
+use crate::profile::atomic_write;
+use crate::session::record::{SessionRecord, list_records, records_dir};
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Args)]
+pub struct RecordsArgs {
+    #[command(subcommand)]
+    pub command: RecordsCommand,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RecordsCommand {
+    /// List session records (default: the records directory).
+    List { dir: Option<PathBuf> },
+    /// Show one record: configuration, status, per-iteration metrics, stops.
+    Show { dir: PathBuf },
+    /// Export one record as a single tidy CSV (every sample with its iteration's metrics).
+    Export {
+        dir: PathBuf,
+        #[arg(long, value_name = "FILE.csv")]
+        out: PathBuf,
+    },
+    /// Write report.svg into the record folder.
+    Report { dir: PathBuf },
+}
+
+/// Run a `records` subcommand. `records_flag` is the global `--records DIR`.
+pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()> {
+    match &args.command {
+        RecordsCommand::List { dir } => {
+            let root = match dir {
+                Some(d) => d.clone(),
+                None => records_dir(records_flag)?,
+            };
+            let recs = list_records(&root).with_context(|| root.display().to_string())?;
+            if recs.is_empty() {
+                println!("no session records in {}", root.display());
+                return Ok(());
+            }
+            println!(
+                "{:<40} {:<12} {:<10} {:>5} {:>10}",
+                "record", "status", "controller", "iter", "final °"
+            );
+            for d in recs {
+                let name = d.file_name().unwrap_or_default().to_string_lossy().to_string();
+                match SessionRecord::load(&d) {
+                    Ok(r) => println!(
+                        "{:<40} {:<12} {:<10} {:>5} {:>10}",
+                        name,
+                        r.status.to_string(),
+                        r.config.controller,
+                        format!("{}/{}", r.iterations.len(), r.config.iterations),
+                        r.session_summary()
+                            .map_or("-".into(), |s| format!("{:.2}", s.final_rmse_deg))
+                    ),
+                    Err(e) => println!("{name:<40} UNREADABLE: {e}"),
+                }
+            }
+        }
+        RecordsCommand::Show { dir } => {
+            let r = SessionRecord::load(dir)?;
+            let c = &r.config;
+            println!("record      {}", r.dir.display());
+            println!("status      {}", r.status);
+            println!("subject     {}   device {}", c.subject_id, c.device);
+            println!(
+                "controller  {}   trajectory {}   iterations {}/{}   trial {} s   rest {} s",
+                c.controller,
+                c.trajectory,
+                r.iterations.len(),
+                c.iterations,
+                c.trial_s,
+                c.rest_s
+            );
+            println!(
+                "started     {}   software {}   seed {}",
+                c.started,
+                c.software_version,
+                c.seed.map_or("-".into(), |s| s.to_string())
+            );
+            println!("samples     {}", r.samples.len());
+            println!();
+            println!("{:>4} {:>12} {:>10} {:>12}", "it.", "MSE rad²", "RMSE °", "max |e| °");
+            for i in &r.iterations {
+                println!(
+                    "{:>4} {:>12.6} {:>10.3} {:>12.3}",
+                    i.iteration, i.mse_rad2, i.rmse_deg, i.max_abs_error_deg
+                );
+            }
+            if let Some(s) = r.session_summary() {
+                println!();
+                println!(
+                    "mean RMSE {:.3}°   final RMSE {:.3}°   best {:.3}° (it. {})   convergence {}",
+                    s.mean_rmse_deg,
+                    s.final_rmse_deg,
+                    s.best_rmse_deg,
+                    s.best_iteration,
+                    s.convergence_iteration
+                        .map_or("not reached".into(), |i| format!("it. {i}"))
+                );
+            }
+            for s in &r.summary.stops {
+                println!("STOP at {:.2} s: {}", s.t_s, s.message);
+            }
+        }
+        RecordsCommand::Export { dir, out } => {
+            let r = SessionRecord::load(dir)?;
+            let n = export_csv(&r, out)?;
+            println!("wrote {} ({n} rows)", out.display());
+        }
+        RecordsCommand::Report { dir } => {
+            let p = crate::report::write_svg_report(dir)?;
+            println!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+/// Header of the tidy export.
+pub const EXPORT_HEADER: &str = "subject_id,controller,trajectory,iteration,k,t_s,desired_deg,angle_deg,error_deg,pulse_width_us,control_signal,iteration_mse_rad2,iteration_rmse_deg,iteration_max_abs_error_deg";
+
+/// One tidy CSV: a row per sample, with its iteration's metrics repeated (empty for an
+/// unfinished iteration). Written atomically, mode 0600. Returns the number of rows.
+pub fn export_csv(r: &SessionRecord, out: &Path) -> anyhow::Result<usize> {
+    let metrics: HashMap<usize, _> = r.iterations.iter().map(|i| (i.iteration, *i)).collect();
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(EXPORT_HEADER.split(','))?;
+    let f = |x: f64| if x.is_finite() { format!("{x}") } else { String::new() };
+    for s in &r.samples {
+        let m = metrics.get(&s.iteration);
+        w.write_record([
+            r.config.subject_id.clone(),
+            r.config.controller.clone(),
+            r.config.trajectory.clone(),
+            s.iteration.to_string(),
+            s.k.to_string(),
+            f(s.t_s),
+            f(s.desired_deg),
+            f(s.angle_deg),
+            f(s.desired_deg - s.angle_deg),
+            f(s.pulse_width_us),
+            f(s.control_signal),
+            m.map_or(String::new(), |m| f(m.mse_rad2)),
+            m.map_or(String::new(), |m| f(m.rmse_deg)),
+            m.map_or(String::new(), |m| f(m.max_abs_error_deg)),
+        ])?;
+    }
+    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+    atomic_write(out, &bytes, false).with_context(|| out.display().to_string())?;
+    Ok(r.samples.len())
+}

@@ -1,0 +1,232 @@
+//! Profiles: the examples validate; bad files give one-line errors naming file, line and
+//! field, a non-zero exit, and stay untouched.
+
+use fes_ilc::profile::{Profile, ProfileStore};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const BIN: &str = env!("CARGO_BIN_EXE_fes-ilc");
+
+fn run(dir: &Path, args: &[&str]) -> Output {
+    Command::new(BIN)
+        .arg("--profiles")
+        .arg(dir)
+        .args(args)
+        .env_remove("FES_ILC_PROFILES")
+        .output()
+        .unwrap()
+}
+
+fn examples() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("profiles")
+}
+
+#[test]
+fn profile_examples_validate() {
+    let ids = [
+        ("unimpaired-1", "SIM-U1"),
+        ("unimpaired-2", "SIM-U2"),
+        ("stroke-1", "SIM-S1"),
+        ("stroke-2", "SIM-S2"),
+    ];
+    for (file, id) in ids {
+        let p = Profile::load(&examples().join(format!("{file}.toml"))).unwrap();
+        assert_eq!(p.id, id);
+        assert_eq!(p.device.stimulator, format!("sim:{file}"));
+        assert_eq!(p.session.iterations, 10);
+        assert!(p.stimulation.max_pw_us <= 1000);
+        // The store finds them by id although the files are named after the subject.
+        assert_eq!(ProfileStore::new(examples()).load(id).unwrap(), p);
+    }
+}
+
+const GOOD: &str = r#"schema_version = 1
+id = "S-017"
+arm = "left"
+
+[device]
+stimulator = "sim:stroke-1"
+
+[stimulation]
+max_pw_us = 600
+rate_limit_us_per_sample = 20.0
+
+[range_of_motion]
+min_deg = -10.0
+max_deg = 110.0
+
+[controller]
+name = "npoilc"
+
+[session]
+trajectory = "bell:50"
+iterations = 10
+trial_s = 24.0
+rest_s = 15.0
+"#;
+
+/// Write `text` as S-017.toml, run `profile show`, check the error and that the file is
+/// unchanged.
+fn expect_error(text: &str, line: usize, field: &str, words: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("S-017.toml");
+    std::fs::write(&path, text).unwrap();
+    let mtime = std::fs::metadata(&path).unwrap().modified().unwrap();
+    for args in [
+        &["profile", "show", "S-017"][..],
+        &["profile", "edit", "S-017", "--set", "arm=right"][..],
+    ] {
+        let out = run(dir.path(), args);
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+        let want = format!("{}:{line}: field '{field}'", path.display());
+        assert!(err.contains(&want), "want '{want}' in: {err}");
+        assert!(err.contains(words), "want '{words}' in: {err}");
+    }
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+    assert_eq!(std::fs::metadata(&path).unwrap().modified().unwrap(), mtime);
+    assert!(!dir.path().join("S-017.toml.bak").exists());
+}
+
+#[test]
+fn profile_good_text_parses() {
+    Profile::parse(GOOD, "S-017.toml").unwrap();
+}
+
+#[test]
+fn profile_wrong_type_names_line_and_field() {
+    let text = GOOD.replace("max_pw_us = 600", "max_pw_us = \"lots\"");
+    expect_error(&text, 9, "max_pw_us", "invalid type");
+}
+
+#[test]
+fn profile_unknown_field_names_line_and_field() {
+    let text = GOOD.replace("[range_of_motion]\n", "[range_of_motion]\nmax_speed = 3\n");
+    expect_error(&text, 13, "max_speed", "unknown field");
+}
+
+#[test]
+fn profile_above_hard_limit_names_line_and_field() {
+    let text = GOOD.replace("max_pw_us = 600", "max_pw_us = 1200");
+    expect_error(&text, 9, "max_pw_us", "1200 is above the 1000 µs hard limit");
+}
+
+#[test]
+fn profile_missing_field_names_section() {
+    let text = GOOD.replace("rest_s = 15.0\n", "");
+    expect_error(&text, 19, "rest_s", "missing field");
+}
+
+#[test]
+fn profile_bad_value_in_section() {
+    let text = GOOD.replace("arm = \"left\"", "arm = \"middle\"");
+    expect_error(&text, 3, "arm", "unknown variant");
+}
+
+#[test]
+fn profile_missing_file_is_one_line_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = run(dir.path(), &["profile", "show", "S-404"]);
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(err.trim_end().lines().count(), 1);
+    assert!(err.contains("S-404") && err.contains("not found"), "{err}");
+    // A missing file is never created with defaults.
+    assert!(!dir.path().join("S-404.toml").exists());
+}
+
+#[test]
+fn profile_syntax_error_names_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("S-017.toml");
+    let text = GOOD.replace("iterations = 10", "iterations = = 10");
+    std::fs::write(&path, &text).unwrap();
+    let out = run(dir.path(), &["profile", "show", "S-017"]);
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains(&format!("{}:21:", path.display())), "{err}");
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+}
+
+#[test]
+fn profile_lifecycle_new_edit_show_delete() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("profiles");
+    let out = run(&d, &["profile", "new", "S-001", "--subject", "stroke-2", "--arm", "right"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let path = d.join("S-001.toml");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
+        assert_eq!(std::fs::metadata(&d).unwrap().permissions().mode() & 0o777, 0o700);
+    }
+    // Creating it again fails and leaves it alone.
+    let before = std::fs::read(&path).unwrap();
+    let out = run(&d, &["profile", "new", "S-001"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(std::fs::read(&path).unwrap(), before);
+
+    let out = run(
+        &d,
+        &[
+            "profile", "edit", "S-001", "--set", "stimulation.max_pw_us=650", "--set",
+            "session.trajectory=bell:40", "--set", "controller.gains.kp=0.5",
+        ],
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let p = Profile::load(&path).unwrap();
+    assert_eq!(p.stimulation.max_pw_us, 650);
+    assert_eq!(p.session.trajectory, "bell:40");
+    assert_eq!(p.controller.gains["kp"], 0.5);
+    assert_eq!(std::fs::read(d.join("S-001.toml.bak")).unwrap(), before);
+
+    // A bad edit changes nothing.
+    let good = std::fs::read(&path).unwrap();
+    let out = run(&d, &["profile", "edit", "S-001", "--set", "stimulation.max_pw_us=1001"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("max_pw_us") && err.contains("1000 µs hard limit"), "{err}");
+    assert_eq!(std::fs::read(&path).unwrap(), good);
+
+    let out = run(&d, &["profile", "show", "S-001"]);
+    assert!(String::from_utf8(out.stdout).unwrap().contains("max_pw_us = 650"));
+    let out = run(&d, &["profile", "list"]);
+    assert!(String::from_utf8(out.stdout).unwrap().contains("S-001"));
+
+    // Delete needs --yes when not interactive.
+    let out = Command::new(BIN)
+        .arg("--profiles")
+        .arg(&d)
+        .args(["profile", "delete", "S-001"])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(path.exists());
+    let out = run(&d, &["profile", "delete", "S-001", "--yes"]);
+    assert!(out.status.success());
+    assert!(!path.exists());
+}
+
+#[test]
+fn profile_newer_schema_is_refused() {
+    let text = GOOD.replace("schema_version = 1", "schema_version = 2");
+    let e = Profile::parse(&text, "S-017.toml").unwrap_err().to_string();
+    assert!(e.starts_with("S-017.toml:1: field 'schema_version'"), "{e}");
+    assert!(e.contains("newer"), "{e}");
+}
+
+#[test]
+fn profile_env_var_sets_the_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(BIN)
+        .args(["profile", "new", "S-002"])
+        .env("FES_ILC_PROFILES", dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(dir.path().join("S-002.toml").exists());
+}
