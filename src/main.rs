@@ -3,7 +3,11 @@ use fes_ilc::headless::{profile_cmd, records_cmd};
 use std::path::PathBuf;
 
 #[derive(Debug, Parser)]
-#[command(name = "fes-ilc", version, about = "FES of the biceps with iterative learning control")]
+#[command(
+    name = "fes-ilc",
+    version,
+    about = "FES of the biceps with iterative learning control"
+)]
 struct Cli {
     /// Profiles directory (default: $FES_ILC_PROFILES, else the user data directory).
     #[arg(long, global = true, value_name = "DIR")]

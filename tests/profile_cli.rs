@@ -109,7 +109,12 @@ fn profile_unknown_field_names_line_and_field() {
 #[test]
 fn profile_above_hard_limit_names_line_and_field() {
     let text = GOOD.replace("max_pw_us = 600", "max_pw_us = 1200");
-    expect_error(&text, 9, "max_pw_us", "1200 is above the 1000 µs hard limit");
+    expect_error(
+        &text,
+        9,
+        "max_pw_us",
+        "1200 is above the 1000 µs hard limit",
+    );
 }
 
 #[test]
@@ -154,14 +159,35 @@ fn profile_syntax_error_names_line() {
 fn profile_lifecycle_new_edit_show_delete() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("profiles");
-    let out = run(&d, &["profile", "new", "S-001", "--subject", "stroke-2", "--arm", "right"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run(
+        &d,
+        &[
+            "profile",
+            "new",
+            "S-001",
+            "--subject",
+            "stroke-2",
+            "--arm",
+            "right",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let path = d.join("S-001.toml");
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o777, 0o600);
-        assert_eq!(std::fs::metadata(&d).unwrap().permissions().mode() & 0o777, 0o700);
+        assert_eq!(
+            std::fs::metadata(&path).unwrap().permissions().mode() & 0o777,
+            0o600
+        );
+        assert_eq!(
+            std::fs::metadata(&d).unwrap().permissions().mode() & 0o777,
+            0o700
+        );
     }
     // Creating it again fails and leaves it alone.
     let before = std::fs::read(&path).unwrap();
@@ -172,11 +198,22 @@ fn profile_lifecycle_new_edit_show_delete() {
     let out = run(
         &d,
         &[
-            "profile", "edit", "S-001", "--set", "stimulation.max_pw_us=650", "--set",
-            "session.trajectory=bell:40", "--set", "controller.gains.kp=0.5",
+            "profile",
+            "edit",
+            "S-001",
+            "--set",
+            "stimulation.max_pw_us=650",
+            "--set",
+            "session.trajectory=bell:40",
+            "--set",
+            "controller.gains.kp=0.5",
         ],
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let p = Profile::load(&path).unwrap();
     assert_eq!(p.stimulation.max_pw_us, 650);
     assert_eq!(p.session.trajectory, "bell:40");
@@ -185,14 +222,30 @@ fn profile_lifecycle_new_edit_show_delete() {
 
     // A bad edit changes nothing.
     let good = std::fs::read(&path).unwrap();
-    let out = run(&d, &["profile", "edit", "S-001", "--set", "stimulation.max_pw_us=1001"]);
+    let out = run(
+        &d,
+        &[
+            "profile",
+            "edit",
+            "S-001",
+            "--set",
+            "stimulation.max_pw_us=1001",
+        ],
+    );
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("max_pw_us") && err.contains("1000 µs hard limit"), "{err}");
+    assert!(
+        err.contains("max_pw_us") && err.contains("1000 µs hard limit"),
+        "{err}"
+    );
     assert_eq!(std::fs::read(&path).unwrap(), good);
 
     let out = run(&d, &["profile", "show", "S-001"]);
-    assert!(String::from_utf8(out.stdout).unwrap().contains("max_pw_us = 650"));
+    assert!(
+        String::from_utf8(out.stdout)
+            .unwrap()
+            .contains("max_pw_us = 650")
+    );
     let out = run(&d, &["profile", "list"]);
     assert!(String::from_utf8(out.stdout).unwrap().contains("S-001"));
 

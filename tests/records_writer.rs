@@ -107,21 +107,37 @@ fn records_complete_session_files() {
     let name = dir.file_name().unwrap().to_str().unwrap();
     assert!(name.ends_with("Z_SIM-U1"), "{name}");
     assert_eq!(name.len(), "2026-12-13T01-23-45Z_SIM-U1".len());
-    for f in ["config.toml", "samples.csv", "iterations.csv", "events.jsonl", "summary.json"] {
+    for f in [
+        "config.toml",
+        "samples.csv",
+        "iterations.csv",
+        "events.jsonl",
+        "summary.json",
+    ] {
         let p = dir.join(f);
         assert!(p.is_file(), "{f}");
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
-            assert_eq!(std::fs::metadata(&p).unwrap().permissions().mode() & 0o777, 0o600, "{f}");
+            assert_eq!(
+                std::fs::metadata(&p).unwrap().permissions().mode() & 0o777,
+                0o600,
+                "{f}"
+            );
         }
     }
     let samples = std::fs::read_to_string(dir.join("samples.csv")).unwrap();
     assert_eq!(samples.lines().next().unwrap(), SAMPLES_HEADER);
     assert_eq!(samples.lines().count(), 1 + 4 * N);
     let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
-    assert!(cfg.contains(&format!("software_version = \"{}\"", env!("CARGO_PKG_VERSION"))));
-    assert!(cfg.contains("seed = 7") && cfg.contains("[profile]"), "{cfg}");
+    assert!(cfg.contains(&format!(
+        "software_version = \"{}\"",
+        env!("CARGO_PKG_VERSION")
+    )));
+    assert!(
+        cfg.contains("seed = 7") && cfg.contains("[profile]"),
+        "{cfg}"
+    );
     // events.jsonl: one JSON object per line, no 2400-number vectors.
     let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
     for l in events.lines() {
@@ -212,7 +228,14 @@ fn records_running_writer_and_crash() {
     // now to a folder no writer holds.
     let crashed = root.path().join("crashed");
     std::fs::create_dir(&crashed).unwrap();
-    for f in ["config.toml", "samples.csv", "iterations.csv", "events.jsonl", "summary.json", ".writer.lock"] {
+    for f in [
+        "config.toml",
+        "samples.csv",
+        "iterations.csv",
+        "events.jsonl",
+        "summary.json",
+        ".writer.lock",
+    ] {
         std::fs::copy(dir.join(f), crashed.join(f)).unwrap();
     }
     let r = SessionRecord::load(&crashed).unwrap();
@@ -255,9 +278,16 @@ fn records_cli_list_show_export_report() {
         .unwrap();
     let s = String::from_utf8(out.stdout).unwrap();
     assert!(out.status.success());
-    assert!(s.contains("SIM-U1") && s.contains("completed") && s.contains("4/4"), "{s}");
+    assert!(
+        s.contains("SIM-U1") && s.contains("completed") && s.contains("4/4"),
+        "{s}"
+    );
 
-    let out = Command::new(BIN).args(["records", "show"]).arg(&dir).output().unwrap();
+    let out = Command::new(BIN)
+        .args(["records", "show"])
+        .arg(&dir)
+        .output()
+        .unwrap();
     let s = String::from_utf8(out.stdout).unwrap();
     assert!(out.status.success());
     assert!(s.contains("final RMSE") && s.contains("convergence"), "{s}");
@@ -270,7 +300,11 @@ fn records_cli_list_show_export_report() {
         .arg(&csv_path)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let mut rdr = csv::Reader::from_path(&csv_path).unwrap();
     let headers = rdr.headers().unwrap().clone();
     assert_eq!(headers.len(), 14);
@@ -284,20 +318,43 @@ fn records_cli_list_show_export_report() {
     let want = r.samples[150].desired_deg - r.samples[150].angle_deg;
     assert!((e - want).abs() < 1e-9);
 
-    let out = Command::new(BIN).args(["records", "report"]).arg(&dir).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(BIN)
+        .args(["records", "report"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let svg = std::fs::read_to_string(dir.join("report.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("MSE per iteration"));
     assert!(svg.contains("final RMSE") && svg.contains("SIM-U1"));
 
     // Bad input: one line, exit 2.
-    let out = Command::new(BIN).args(["records", "show"]).arg(root.path().join("nope")).output().unwrap();
+    let out = Command::new(BIN)
+        .args(["records", "show"])
+        .arg(root.path().join("nope"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert_eq!(String::from_utf8(out.stderr).unwrap().trim_end().lines().count(), 1);
+    assert_eq!(
+        String::from_utf8(out.stderr)
+            .unwrap()
+            .trim_end()
+            .lines()
+            .count(),
+        1
+    );
 }
 
 #[test]
 fn records_report_for_a_partial_record() {
+    if let Ok(d) = std::env::var("FES_ILC_KEEP_REPORT") {
+        let dir = complete_record(Path::new(&d));
+        fes_ilc::report::write_svg_report(&dir).unwrap();
+    }
     let root = tempfile::tempdir().unwrap();
     let mut w = RecordWriter::create(root.path(), &config()).unwrap();
     feed(&mut w, 1, 4);

@@ -83,7 +83,10 @@ fn check_on(
     q: f64,
     seed: u64,
     cfg: &CheckConfig,
-) -> (fes_ilc::session::electrode_check::ElectrodeCheckResult, SimRig) {
+) -> (
+    fes_ilc::session::electrode_check::ElectrodeCheckResult,
+    SimRig,
+) {
     let rig = rig(subject, seed);
     rig.with_arm(|a| a.set_electrode_quality(q));
     let mut clock = rig.clock(None);
@@ -114,7 +117,10 @@ fn good_placement_is_good_with_the_plant_threshold() {
     let t = r.threshold_us.unwrap();
     eprintln!("{r:#?} plant {plant}");
     assert_eq!(r.verdict, Verdict::Good, "{r:#?}");
-    assert!((t - plant).abs() < 0.15 * plant, "threshold {t} vs plant {plant}");
+    assert!(
+        (t - plant).abs() < 0.15 * plant,
+        "threshold {t} vs plant {plant}"
+    );
     assert!(r.gain_deg_per_100us.unwrap() > 8.0);
     assert_eq!(rig.applied_pw_us(), 0.0);
     assert!(r.history.is_none());
@@ -164,7 +170,10 @@ fn history_flags_a_moved_electrode() {
     // Moved off the muscle belly: the response turns weak.
     let (moved, _) = check_on("stroke-1", 0.3, 9, &cfg);
     let h = moved.history.clone().unwrap();
-    assert!(h.warning.unwrap().contains("electrode moved?"), "{moved:#?}");
+    assert!(
+        h.warning.unwrap().contains("electrode moved?"),
+        "{moved:#?}"
+    );
     // Far-off history entry.
     let cfg = CheckConfig {
         history: vec![ElectrodeCheckEntry {
@@ -246,6 +255,9 @@ fn silent_sensor_stops_the_check() {
         &flag,
     )
     .unwrap_err();
-    assert!(matches!(e, ElectrodeCheckError::SensorSilence { .. }), "{e}");
+    assert!(
+        matches!(e, ElectrodeCheckError::SensorSilence { .. }),
+        "{e}"
+    );
     assert_eq!(rig.applied_pw_us(), 0.0);
 }

@@ -54,7 +54,10 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
                 println!("no profiles in {}", store.dir().display());
                 return Ok(());
             }
-            println!("{:<16} {:<6} {:<24} {:<10} zeroed", "id", "arm", "device", "electrodes");
+            println!(
+                "{:<16} {:<6} {:<24} {:<10} zeroed",
+                "id", "arm", "device", "electrodes"
+            );
             for l in list {
                 match l.profile {
                     Ok(p) => println!(
@@ -95,13 +98,19 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
                 bail!("--set id: renaming a profile is not supported (create a new one)");
             }
             let path = store.save(&p)?;
-            println!("saved {} (previous version: {}.bak)", path.display(), path.display());
+            println!(
+                "saved {} (previous version: {}.bak)",
+                path.display(),
+                path.display()
+            );
         }
         ProfileCommand::Delete { id, yes } => {
-            let path = store.find(id)?.ok_or_else(|| crate::profile::ProfileError::NotFound {
-                id: id.clone(),
-                dir: store.dir().display().to_string(),
-            })?;
+            let path = store
+                .find(id)?
+                .ok_or_else(|| crate::profile::ProfileError::NotFound {
+                    id: id.clone(),
+                    dir: store.dir().display().to_string(),
+                })?;
             if !yes {
                 if !std::io::stdin().is_terminal() {
                     bail!("refusing to delete {} without --yes", path.display());

@@ -47,7 +47,11 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 "record", "status", "controller", "iter", "final °"
             );
             for d in recs {
-                let name = d.file_name().unwrap_or_default().to_string_lossy().to_string();
+                let name = d
+                    .file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .to_string();
                 match SessionRecord::load(&d) {
                     Ok(r) => println!(
                         "{:<40} {:<12} {:<10} {:>5} {:>10}",
@@ -85,7 +89,10 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             );
             println!("samples     {}", r.samples.len());
             println!();
-            println!("{:>4} {:>12} {:>10} {:>12}", "it.", "MSE rad²", "RMSE °", "max |e| °");
+            println!(
+                "{:>4} {:>12} {:>10} {:>12}",
+                "it.", "MSE rad²", "RMSE °", "max |e| °"
+            );
             for i in &r.iterations {
                 println!(
                     "{:>4} {:>12.6} {:>10.3} {:>12.3}",
@@ -130,7 +137,13 @@ pub fn export_csv(r: &SessionRecord, out: &Path) -> anyhow::Result<usize> {
     let metrics: HashMap<usize, _> = r.iterations.iter().map(|i| (i.iteration, *i)).collect();
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record(EXPORT_HEADER.split(','))?;
-    let f = |x: f64| if x.is_finite() { format!("{x}") } else { String::new() };
+    let f = |x: f64| {
+        if x.is_finite() {
+            format!("{x}")
+        } else {
+            String::new()
+        }
+    };
     for s in &r.samples {
         let m = metrics.get(&s.iteration);
         w.write_record([

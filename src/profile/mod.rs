@@ -280,7 +280,9 @@ impl Profile {
             .map_err(|e| ProfileError::Other(e.to_string()))?;
         // PLANT.md: cap near u_sat + 100 µs.
         let max_pw = ((params.u_sat_us + 100.0).round() as u16).min(HARD_MAX_PW_US);
-        let max_deg = (params.theta_max_rad.to_degrees() - 15.0).clamp(60.0, 120.0).round();
+        let max_deg = (params.theta_max_rad.to_degrees() - 15.0)
+            .clamp(60.0, 120.0)
+            .round();
         let p = Profile {
             schema_version: SCHEMA_VERSION,
             id: id.to_string(),
@@ -384,14 +386,17 @@ impl Profile {
         }
         for (k, v) in &self.controller.gains {
             if !v.is_finite() {
-                return bad(&format!("controller.gains.{k}"), format!("{v} is not finite"));
+                return bad(
+                    &format!("controller.gains.{k}"),
+                    format!("{v} is not finite"),
+                );
             }
         }
         let se = &self.session;
         match se.trajectory.parse::<Trajectory>() {
-            Ok(Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg })
-                if amplitude_deg > r.max_deg =>
-            {
+            Ok(
+                Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg },
+            ) if amplitude_deg > r.max_deg => {
                 return bad(
                     "session.trajectory",
                     format!(
@@ -410,10 +415,7 @@ impl Profile {
             );
         }
         if !(se.trial_s >= 1.0 && se.trial_s <= 600.0) {
-            return bad(
-                "session.trial_s",
-                format!("{} must be 1…600 s", se.trial_s),
-            );
+            return bad("session.trial_s", format!("{} must be 1…600 s", se.trial_s));
         }
         if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
             return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
@@ -471,7 +473,9 @@ impl Profile {
                     path: origin.into(),
                     line: 1,
                     field: Some("schema_version".into()),
-                    message: format!("missing (this fes-ilc writes schema_version = {SCHEMA_VERSION})"),
+                    message: format!(
+                        "missing (this fes-ilc writes schema_version = {SCHEMA_VERSION})"
+                    ),
                 });
             }
         };
@@ -493,12 +497,14 @@ impl Profile {
             })?
         };
         // 3. Semantics.
-        profile.validate().map_err(|(field, message)| ProfileError::Invalid {
-            path: origin.into(),
-            line: locate(text, &field),
-            field: Some(field.rsplit('.').next().unwrap_or(&field).to_string()),
-            message,
-        })?;
+        profile
+            .validate()
+            .map_err(|(field, message)| ProfileError::Invalid {
+                path: origin.into(),
+                line: locate(text, &field),
+                field: Some(field.rsplit('.').next().unwrap_or(&field).to_string()),
+                message,
+            })?;
         Ok(profile)
     }
 
@@ -667,7 +673,11 @@ fn key_on_line(text: &str, line: usize) -> Option<String> {
     }
     let (k, _) = l.split_once('=')?;
     let k = k.trim().trim_matches('"');
-    if k.is_empty() { None } else { Some(k.to_string()) }
+    if k.is_empty() {
+        None
+    } else {
+        Some(k.to_string())
+    }
 }
 
 /// Line (1-based) where dotted `field` is set in `text`: the key's line inside its
@@ -682,7 +692,11 @@ pub fn locate(text: &str, field: &str) -> usize {
     for (i, raw) in text.lines().enumerate() {
         let l = raw.trim();
         if let Some(h) = l.strip_prefix('[') {
-            current = h.trim_start_matches('[').trim_end_matches(']').trim().to_string();
+            current = h
+                .trim_start_matches('[')
+                .trim_end_matches(']')
+                .trim()
+                .to_string();
             if current == section {
                 header_line.get_or_insert(i + 1);
             }

@@ -119,14 +119,12 @@ impl ProfileStore {
             Some(p) => p,
             None => self.path_of(&profile.id)?,
         };
-        profile
-            .validate()
-            .map_err(|(f, m)| ProfileError::Invalid {
-                path: path.display().to_string(),
-                line: 0,
-                field: Some(f),
-                message: m,
-            })?;
+        profile.validate().map_err(|(f, m)| ProfileError::Invalid {
+            path: path.display().to_string(),
+            line: 0,
+            field: Some(f),
+            message: m,
+        })?;
         ensure_private_dir(&self.dir).map_err(|e| io_err(&self.dir, &e))?;
         atomic_write(&path, profile.to_toml().as_bytes(), true).map_err(|e| io_err(&path, &e))?;
         Ok(path)
@@ -160,7 +158,11 @@ fn io_err(path: &Path, e: &std::io::Error) -> ProfileError {
 }
 
 /// `flag`, else `$env_var`, else `<data dir>/fes-ilc/<leaf>`.
-pub fn resolve_dir(flag: Option<&Path>, env_var: &str, leaf: &str) -> Result<PathBuf, ProfileError> {
+pub fn resolve_dir(
+    flag: Option<&Path>,
+    env_var: &str,
+    leaf: &str,
+) -> Result<PathBuf, ProfileError> {
     if let Some(d) = flag {
         return Ok(d.to_path_buf());
     }

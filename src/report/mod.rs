@@ -48,7 +48,10 @@ pub fn write_svg_report(record_dir: &Path) -> anyhow::Result<PathBuf> {
 
 type DrawResult<T> = Result<T, Box<dyn std::error::Error>>;
 
-fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, plotters::coord::Shift>, rec: &SessionRecord) -> DrawResult<()>
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    rec: &SessionRecord,
+) -> DrawResult<()>
 where
     DB::ErrorType: 'static,
 {
@@ -94,20 +97,27 @@ where
             .fold(0.0, f64::max),
     );
     // Per-iteration series against trial time t = k·Ts.
-    let series = |it: usize, f: &dyn Fn(&crate::session::record::SampleRow) -> f64| -> Vec<(f64, f64)> {
-        rec.samples
-            .iter()
-            .filter(|s| s.iteration == it)
-            .map(|s| (s.k as f64 * crate::signal::TS_S, f(s)))
-            .collect()
-    };
+    let series =
+        |it: usize, f: &dyn Fn(&crate::session::record::SampleRow) -> f64| -> Vec<(f64, f64)> {
+            rec.samples
+                .iter()
+                .filter(|s| s.iteration == it)
+                .map(|s| (s.k as f64 * crate::signal::TS_S, f(s)))
+                .collect()
+        };
 
     // Angle vs desired.
     let (a_lo, a_hi) = rec.samples.iter().fold((0.0f64, 10.0f64), |(lo, hi), s| {
-        (lo.min(s.angle_deg).min(s.desired_deg), hi.max(s.angle_deg).max(s.desired_deg))
+        (
+            lo.min(s.angle_deg).min(s.desired_deg),
+            hi.max(s.angle_deg).max(s.desired_deg),
+        )
     });
     let mut ch = ChartBuilder::on(&angle_area)
-        .caption("Elbow angle vs desired (°), every iteration: light = first, dark = last", ("sans-serif", 18))
+        .caption(
+            "Elbow angle vs desired (°), every iteration: light = first, dark = last",
+            ("sans-serif", 18),
+        )
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(50)
@@ -120,7 +130,10 @@ where
         .draw()?;
     for it in 1..=n_it {
         let col = ramp(it, n_it);
-        let s = ch.draw_series(LineSeries::new(series(it, &|s| s.angle_deg), col.stroke_width(2)))?;
+        let s = ch.draw_series(LineSeries::new(
+            series(it, &|s| s.angle_deg),
+            col.stroke_width(2),
+        ))?;
         if it == 1 || it == n_it {
             s.label(format!("iteration {it}")).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(3))
@@ -133,7 +146,12 @@ where
             RGBColor(200, 30, 30).stroke_width(2),
         ))?
         .label("desired")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(200, 30, 30).stroke_width(3)));
+        .legend(|(x, y)| {
+            PathElement::new(
+                vec![(x, y), (x + 20, y)],
+                RGBColor(200, 30, 30).stroke_width(3),
+            )
+        });
     }
     ch.configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -143,11 +161,12 @@ where
         .draw()?;
 
     // Pulse width.
-    let pw_max = rec.samples.iter().map(|s| s.pulse_width_us).fold(50.0, f64::max);
-    let pw_cap = c
-        .profile
-        .as_ref()
-        .map(|p| p.stimulation.max_pw_us as f64);
+    let pw_max = rec
+        .samples
+        .iter()
+        .map(|s| s.pulse_width_us)
+        .fold(50.0, f64::max);
+    let pw_cap = c.profile.as_ref().map(|p| p.stimulation.max_pw_us as f64);
     let y_top = pw_cap.unwrap_or(pw_max).max(pw_max) * 1.08;
     let mut ch = ChartBuilder::on(&pw_area)
         .caption("Stimulation pulse width (µs)", ("sans-serif", 18))
@@ -162,7 +181,10 @@ where
         .label_style(("sans-serif", 14))
         .draw()?;
     for it in 1..=n_it {
-        ch.draw_series(LineSeries::new(series(it, &|s| s.pulse_width_us), ramp(it, n_it).stroke_width(1)))?;
+        ch.draw_series(LineSeries::new(
+            series(it, &|s| s.pulse_width_us),
+            ramp(it, n_it).stroke_width(1),
+        ))?;
     }
     if let Some(cap) = pw_cap {
         ch.draw_series(LineSeries::new(
@@ -179,7 +201,11 @@ where
     }
 
     // MSE bars.
-    let mse: Vec<(usize, f64)> = rec.iterations.iter().map(|i| (i.iteration, i.mse_rad2 * 1e4)).collect();
+    let mse: Vec<(usize, f64)> = rec
+        .iterations
+        .iter()
+        .map(|i| (i.iteration, i.mse_rad2 * 1e4))
+        .collect();
     let m_max = mse.iter().map(|m| m.1).fold(1e-3, f64::max) * 1.15;
     let n_bars = mse.len().max(c.iterations).max(1);
     let mut ch = ChartBuilder::on(&bars_area)
@@ -196,7 +222,10 @@ where
     ch.draw_series(mse.iter().map(|&(it, v)| {
         let col = ramp(it, n_it.max(1));
         let mut r = Rectangle::new(
-            [(SegmentValue::Exact(it), 0.0), (SegmentValue::Exact(it + 1), v)],
+            [
+                (SegmentValue::Exact(it), 0.0),
+                (SegmentValue::Exact(it + 1), v),
+            ],
             col.filled(),
         );
         r.set_margin(0, 0, 4, 4);
@@ -205,8 +234,13 @@ where
     ch.draw_series(mse.iter().map(|&(it, v)| {
         Text::new(
             format!("{v:.1}"),
-            (SegmentValue::CenterOf(it), v),
-            ("sans-serif", 12).into_font().color(&BLACK),
+            (SegmentValue::CenterOf(it), v + 0.01 * m_max),
+            ("sans-serif", 13).into_font().color(&BLACK).pos(
+                plotters::style::text_anchor::Pos::new(
+                    plotters::style::text_anchor::HPos::Center,
+                    plotters::style::text_anchor::VPos::Bottom,
+                ),
+            ),
         )
     }))?;
 
@@ -217,14 +251,14 @@ where
     lines.push(head("Summary (SPEC §4.8)"));
     match rec.session_summary() {
         Some(s) => {
-            lines.push(row(format!("mean RMSE         {:.2}°", s.mean_rmse_deg)));
-            lines.push(row(format!("final RMSE        {:.2}°", s.final_rmse_deg)));
+            lines.push(row(format!("mean RMSE: {:.2}°", s.mean_rmse_deg)));
+            lines.push(row(format!("final RMSE: {:.2}°", s.final_rmse_deg)));
             lines.push(row(format!(
-                "best RMSE         {:.2}° (iteration {})",
+                "best RMSE: {:.2}° (iteration {})",
                 s.best_rmse_deg, s.best_iteration
             )));
             lines.push(row(format!(
-                "convergence       {}",
+                "convergence: {}",
                 s.convergence_iteration
                     .map_or("not reached".into(), |i| format!("iteration {i}"))
             )));
@@ -232,17 +266,24 @@ where
         None => lines.push(row("no completed iteration".into())),
     }
     if let Some(last) = rec.iterations.last() {
-        lines.push(row(format!("final max |e|     {:.2}°", last.max_abs_error_deg)));
+        lines.push(row(format!(
+            "final max |e|: {:.2}°",
+            last.max_abs_error_deg
+        )));
     }
     for s in &rec.summary.stops {
-        lines.push((format!("STOP {:.1} s: {}", s.t_s, s.message), 15, RGBColor(190, 20, 20)));
+        lines.push((
+            format!("STOP {:.1} s: {}", s.t_s, s.message),
+            15,
+            RGBColor(190, 20, 20),
+        ));
     }
     lines.push(("".into(), 10, BLACK));
     lines.push(head("Profile and device"));
-    lines.push(row(format!("subject           {}", c.subject_id)));
-    lines.push(row(format!("device            {}", c.device)));
+    lines.push(row(format!("subject: {}", c.subject_id)));
+    lines.push(row(format!("device: {}", c.device)));
     if let Some(p) = &c.profile {
-        lines.push(row(format!("arm               {}", p.arm)));
+        lines.push(row(format!("arm: {}", p.arm)));
         lines.push(row(format!(
             "max pulse width   {} µs (rate {} µs/sample)",
             p.stimulation.max_pw_us, p.stimulation.rate_limit_us_per_sample
@@ -252,7 +293,10 @@ where
             p.range_of_motion.min_deg, p.range_of_motion.max_deg
         )));
         if let Some(z) = &p.zero {
-            lines.push(row(format!("zero offset       {:.2}° ({})", z.offset_deg, z.timestamp)));
+            lines.push(row(format!(
+                "zero offset: {:.2}° ({})",
+                z.offset_deg, z.timestamp
+            )));
         }
         if let Some(e) = p.electrode_checks.last() {
             lines.push(row(format!(
@@ -273,7 +317,7 @@ where
         c.seed.map_or("-".into(), |s| s.to_string())
     )));
     if let Some(h) = &c.model_sha256 {
-        lines.push(row(format!("model sha256      {}…", &h[..h.len().min(16)])));
+        lines.push(row(format!("model sha256: {}…", &h[..h.len().min(16)])));
     }
     let mut y = 16;
     for (text, size, col) in lines {

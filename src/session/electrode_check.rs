@@ -134,10 +134,7 @@ impl ElectrodeCheckResult {
             verdict: self.verdict,
             threshold_us: self.threshold_us.map(|t| (t * 10.0).round() / 10.0),
             gain_deg_per_100us: self.gain_deg_per_100us.map(|g| (g * 100.0).round() / 100.0),
-            note: self
-                .history
-                .as_ref()
-                .and_then(|h| h.warning.clone()),
+            note: self.history.as_ref().and_then(|h| h.warning.clone()),
         }
     }
 }
@@ -483,10 +480,30 @@ mod tests {
     #[test]
     fn history_rules() {
         let h = [entry(Some(160.0))];
-        assert!(compare_with_history(Some(170.0), Verdict::Good, &h, 0.25, 40.0).unwrap().warning.is_none());
-        assert!(compare_with_history(Some(210.0), Verdict::Good, &h, 0.25, 40.0).unwrap().warning.is_some());
-        assert!(compare_with_history(Some(115.0), Verdict::Good, &h, 0.25, 40.0).unwrap().warning.is_some());
-        assert!(compare_with_history(None, Verdict::NoResponse, &h, 0.25, 40.0).unwrap().warning.is_some());
+        assert!(
+            compare_with_history(Some(170.0), Verdict::Good, &h, 0.25, 40.0)
+                .unwrap()
+                .warning
+                .is_none()
+        );
+        assert!(
+            compare_with_history(Some(210.0), Verdict::Good, &h, 0.25, 40.0)
+                .unwrap()
+                .warning
+                .is_some()
+        );
+        assert!(
+            compare_with_history(Some(115.0), Verdict::Good, &h, 0.25, 40.0)
+                .unwrap()
+                .warning
+                .is_some()
+        );
+        assert!(
+            compare_with_history(None, Verdict::NoResponse, &h, 0.25, 40.0)
+                .unwrap()
+                .warning
+                .is_some()
+        );
         assert!(compare_with_history(Some(170.0), Verdict::Good, &[], 0.25, 40.0).is_none());
         let w = compare_with_history(Some(165.0), Verdict::Weak, &h, 0.25, 40.0).unwrap();
         assert!(w.warning.unwrap().contains("weak"));

@@ -397,10 +397,7 @@ impl RecordWriter {
             if let SessionEvent::Stopped { cause, .. } = ev {
                 m.insert("message".into(), cause.to_string().into());
             }
-            m.insert(
-                "wall_time".into(),
-                rfc3339_utc(SystemTime::now()).into(),
-            );
+            m.insert("wall_time".into(), rfc3339_utc(SystemTime::now()).into());
         }
         self.write_json_line(&v)
     }
@@ -423,7 +420,11 @@ impl RecordWriter {
 
     fn write_summary(&mut self) -> io::Result<()> {
         let text = serde_json::to_string_pretty(&self.summary).map_err(io::Error::other)?;
-        atomic_write(&self.dir.join("summary.json"), format!("{text}\n").as_bytes(), false)
+        atomic_write(
+            &self.dir.join("summary.json"),
+            format!("{text}\n").as_bytes(),
+            false,
+        )
     }
 
     /// The summary as it stands.
@@ -553,13 +554,12 @@ impl SessionRecord {
         }
         let summary: RecordSummary = read_json(&summary_path)?;
         let config_path = dir.join("config.toml");
-        let config: RecordConfig = toml::from_str(&read_text(&config_path)?).map_err(|e| {
-            RecordError::Parse {
+        let config: RecordConfig =
+            toml::from_str(&read_text(&config_path)?).map_err(|e| RecordError::Parse {
                 path: config_path.display().to_string(),
                 line: 0,
                 message: e.message().to_string(),
-            }
-        })?;
+            })?;
         let status = if summary.status == RecordStatus::Running && !writer_alive(dir) {
             RecordStatus::Interrupted
         } else {
@@ -634,7 +634,10 @@ fn complete_lines(text: &str) -> impl Iterator<Item = &str> {
     text[..end].lines()
 }
 
-fn read_csv<T: serde::de::DeserializeOwned>(path: &Path, header: &str) -> Result<Vec<T>, RecordError> {
+fn read_csv<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    header: &str,
+) -> Result<Vec<T>, RecordError> {
     let text = read_text(path)?;
     let body: String = complete_lines(&text).flat_map(|l| [l, "\n"]).collect();
     let perr = |line: usize, message: String| RecordError::Parse {

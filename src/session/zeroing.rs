@@ -93,7 +93,7 @@ pub fn zero_sensor(
     clock: &mut dyn Clock,
     config: &ZeroingConfig,
 ) -> Result<ZeroingResult, ZeroingError> {
-    if !(config.duration_s >= 2.0) || !config.duration_s.is_finite() {
+    if config.duration_s.is_nan() || config.duration_s < 2.0 || !config.duration_s.is_finite() {
         return Err(ZeroingError::Config(format!(
             "duration {} s: zeroing needs at least 2 s",
             config.duration_s
@@ -122,7 +122,7 @@ pub fn zero_sensor(
             samples.extend(batch);
         } else {
             // Silence measured on the host clock.
-            let since = last_arrival.or(Some(start)).unwrap();
+            let since = last_arrival.unwrap_or(start);
             let silent = (clock.now().saturating_sub(since)).as_secs_f64() * 1e3;
             max_gap_ms = max_gap_ms.max(silent);
         }
