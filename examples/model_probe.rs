@@ -3,7 +3,12 @@ use fes_ilc::model::hammerstein::HammersteinModel;
 fn main() {
     let path = std::env::args().nth(1).expect("model file");
     let m = HammersteinModel::load(&path).unwrap();
-    println!("u_max {} lad {:?} dc {}", m.u_max_us, m.lad(), m.lad().dc_gain());
+    println!(
+        "u_max {} lad {:?} dc {}",
+        m.u_max_us,
+        m.lad(),
+        m.lad().dc_gain()
+    );
     for u in (0..=800).step_by(50) {
         let seq = vec![u as f64; 10];
         let w = m.irc(&seq)[9];

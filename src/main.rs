@@ -1,28 +1,42 @@
-use clap::{Parser, Subcommand};
+//! `fes-ilc`: parse the command line, pick a front end, map errors to exit codes.
 
-#[derive(Parser)]
+use clap::{Parser, Subcommand};
+use fes_ilc::headless::{profile_cmd, records_cmd};
+use std::path::PathBuf;
+
+#[derive(Debug, Parser)]
 #[command(
     name = "fes-ilc",
     version,
-    about = "FES with a Hammerstein model and iterative learning control"
+    about = "FES of the biceps with a Hammerstein model and iterative learning control (NPOILC)"
 )]
 struct Cli {
+    /// Profiles directory (default: $FES_ILC_PROFILES, else the user data directory).
+    #[arg(long, global = true, value_name = "DIR")]
+    profiles: Option<PathBuf>,
+    /// Session records directory (default: $FES_ILC_RECORDS, else the user data directory).
+    #[arg(long, global = true, value_name = "DIR")]
+    records: Option<PathBuf>,
     #[command(subcommand)]
     command: Option<Commands>,
 }
 
-#[derive(Subcommand)]
+#[derive(Debug, Subcommand)]
 enum Commands {
     /// Build the pretraining set (SPEC §4.3), identify the model, train NN2 and save it.
     Pretrain(fes_ilc::headless::pretrain::PretrainArgs),
     /// Repeat identification as in the paper's Table 2, or identify from a CSV data set.
     Identify(fes_ilc::headless::identify::IdentifyArgs),
-    /// One headless session on the simulated subject.
+    /// One headless session on the simulated subject or a serial device.
     Run(fes_ilc::headless::run::RunArgs),
     /// An FSP/1 stimulator + goniometer emulator on a pseudo-terminal; prints the port path.
     Emulate(fes_ilc::headless::emulate::EmulateArgs),
     /// List serial ports.
     Ports(fes_ilc::headless::ports::PortsArgs),
+    /// Subject profiles: list | new | show | edit | delete.
+    Profile(profile_cmd::ProfileArgs),
+    /// Session records: list | show | export | report.
+    Records(records_cmd::RecordsArgs),
 }
 
 fn main() {
@@ -31,16 +45,20 @@ fn main() {
     let result = match cli.command {
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
-        Some(Commands::Run(args)) => fes_ilc::headless::run::run(args),
+        Some(Commands::Run(args)) => fes_ilc::headless::run::run(args, cli.records.as_deref()),
         Some(Commands::Emulate(args)) => fes_ilc::headless::emulate::run(args),
         Some(Commands::Ports(args)) => fes_ilc::headless::ports::run(args),
+        Some(Commands::Profile(a)) => profile_cmd::run(&a, cli.profiles.as_deref()),
+        Some(Commands::Records(a)) => records_cmd::run(&a, cli.records.as_deref()),
         None => {
             println!("fes-ilc: under construction");
             Ok(())
         }
     };
     if let Err(e) = result {
-        eprintln!("fes-ilc: {}", format!("{e:#}").replace('\n', " "));
+        // One line on stderr.
+        let msg = format!("{e:#}").replace('\n', " ");
+        eprintln!("fes-ilc: {msg}");
         std::process::exit(2);
     }
 }

@@ -8,6 +8,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+pub mod clock;
 pub mod emulator;
 pub mod fsp;
 pub mod goniometer_stream;

@@ -1,5 +1,6 @@
 //! Headless front ends: the same session engine as the TUI, driven from the command
-//! line or a script, with readable tables or JSON lines (`--json`, SPEC §8).
+//! line or a script, with readable tables or JSON lines (`--json`, SPEC §8), and the
+//! file-management subcommands.
 
 pub mod emulate;
 pub mod identify;
@@ -7,4 +8,6 @@ pub mod model_cache;
 pub mod output;
 pub mod ports;
 pub mod pretrain;
+pub mod profile_cmd;
+pub mod records_cmd;
 pub mod run;

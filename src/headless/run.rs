@@ -8,6 +8,8 @@ use crate::device::SimRig;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::{SimConfig, SubjectParams};
+use crate::session::record::{RecordConfig, RecordWriter};
+use crate::session::zeroing::{ZeroingConfig, zero_sensor};
 use crate::session::{
     Devices, EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
 };
@@ -50,6 +52,19 @@ pub struct RunArgs {
     /// Turn fatigue off in the simulated subject.
     #[arg(long)]
     pub no_fatigue: bool,
+    /// Device: `sim[:SUBJECT]` (the simulated subject, default) or `serial:PATH` (an
+    /// FSP/1 stimulator, e.g. the fes-ilc firmware or `fes-ilc emulate`).
+    #[arg(long, default_value = "sim")]
+    pub device: String,
+    /// Separate goniometer stream `serial:PATH[,BAUD]` (default: ANGLE frames of the device).
+    #[arg(long)]
+    pub angle: Option<String>,
+    /// Write the session record (samples, metrics, events, summary) under this folder.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Pseudonymous subject id in the record (default: SIM-<subject>).
+    #[arg(long)]
+    pub subject_id: Option<String>,
     /// Keep the pretrained model fixed (no online update of NN1/NN2 between trials).
     #[arg(long)]
     pub no_online_update: bool,
@@ -60,7 +75,10 @@ pub struct RunArgs {
 
 impl RunArgs {
     pub fn gains(&self) -> ControllerGains {
-        ControllerGains { online_update: !self.no_online_update, ..ControllerGains::default() }
+        ControllerGains {
+            online_update: !self.no_online_update,
+            ..ControllerGains::default()
+        }
     }
 
     pub fn pretrain_config(&self) -> PretrainConfig {
@@ -108,45 +126,153 @@ pub fn session_config(
     })
 }
 
-/// Zero the simulated goniometer: 2 s at rest, no stimulation, mean reading.
-fn zero_offset(rig: &SimRig) -> f64 {
-    use crate::device::{AngleSensor, Clock};
-    let mut clock = rig.clock(None);
-    let mut sensor = rig.sensor();
-    let _ = sensor.drain();
-    let t0 = clock.now();
-    clock.wait_until(t0 + std::time::Duration::from_secs(2));
-    let s = sensor.drain().unwrap_or_default();
-    if s.is_empty() {
-        return 0.0;
-    }
-    s.iter().map(|s| s.angle_rad).sum::<f64>() / s.len() as f64
+/// Where a session runs (SPEC §8 device SPEC).
+#[derive(Debug, Clone, PartialEq)]
+pub enum DeviceSpec {
+    Sim(Option<String>),
+    Serial(String),
 }
 
-/// One whole simulated session; `sink` sees every event.
-pub fn simulate_session(
+impl std::str::FromStr for DeviceSpec {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        match s.split_once(':') {
+            None if s == "sim" => Ok(DeviceSpec::Sim(None)),
+            Some(("sim", name)) if !name.is_empty() => Ok(DeviceSpec::Sim(Some(name.to_string()))),
+            Some(("serial", path)) if !path.is_empty() => Ok(DeviceSpec::Serial(path.to_string())),
+            _ => anyhow::bail!("bad device '{s}': expected sim, sim:SUBJECT or serial:PATH"),
+        }
+    }
+}
+
+/// Open the devices for a spec; the simulated subject is paced by `speed` (None = fast).
+pub fn open_devices(
+    spec: &DeviceSpec,
+    params: &SubjectParams,
+    angle: Option<&str>,
+    seed: u64,
+    fatigue: bool,
+) -> anyhow::Result<(Devices, String)> {
+    Ok(match spec {
+        DeviceSpec::Sim(_) => {
+            let sim = SimConfig {
+                fatigue,
+                ..SimConfig::default()
+            };
+            let rig = SimRig::new(params.clone(), sim, seed);
+            (
+                Devices {
+                    stimulator: Box::new(rig.stimulator()),
+                    sensor: Box::new(rig.sensor()),
+                    clock: Box::new(rig.clock(None)),
+                },
+                format!("sim:{}", params.name),
+            )
+        }
+        DeviceSpec::Serial(path) => {
+            let stim = crate::device::serial::FspStimulator::open(path)?;
+            let sensor: Box<dyn crate::device::AngleSensor> = match angle {
+                Some(a) => {
+                    Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(a)?)
+                }
+                None => Box::new(stim.angle_sensor()),
+            };
+            (
+                Devices {
+                    stimulator: Box::new(stim),
+                    sensor,
+                    clock: Box::new(crate::device::clock::WallClock::new()),
+                },
+                format!("serial:{path}"),
+            )
+        }
+    })
+}
+
+/// One whole session: zeroing (no stimulation), then the ILC session; `sink` sees
+/// every event and `estop` can stop it from any thread.
+pub fn run_session(
     a: &RunArgs,
     params: &SubjectParams,
     model: &HammersteinModel,
     gains: &ControllerGains,
     sink: &mut dyn EventSink,
-) -> anyhow::Result<(SessionOutcome, String)> {
+    estop: &EmergencyStop,
+) -> anyhow::Result<(SessionOutcome, String, Option<PathBuf>)> {
     let mut controller = factory::build(&a.controller, model, gains, TS_S)?;
-    let sim = SimConfig {
-        fatigue: !a.no_fatigue,
-        ..SimConfig::default()
+    let spec: DeviceSpec = a.device.parse()?;
+    let (mut devices, device_name) =
+        open_devices(&spec, params, a.angle.as_deref(), a.seed, !a.no_fatigue)?;
+    estop.add_handle(devices.stimulator.stop_handle());
+    devices.stimulator.connect()?;
+    let zero = zero_sensor(
+        devices.sensor.as_mut(),
+        devices.clock.as_mut(),
+        &ZeroingConfig::default(),
+    )
+    .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
+    let cfg = session_config(a, params, zero.offset_rad)?;
+    let mut writer = match &a.record {
+        Some(root) => {
+            let rc = RecordConfig {
+                subject_id: a
+                    .subject_id
+                    .clone()
+                    .unwrap_or_else(|| format!("SIM-{}", params.name)),
+                device: device_name.clone(),
+                controller: a.controller.clone(),
+                trajectory: a.trajectory.to_string(),
+                iterations: a.iterations,
+                trial_s: a.trial_s,
+                rest_s: a.rest_s,
+                seed: Some(a.seed),
+                model_sha256: Some(model.content_hash()),
+                software_version: String::new(),
+                started: String::new(),
+                extra: toml::Table::new(),
+                profile: None,
+            };
+            let mut w = RecordWriter::create(root, &rc)
+                .map_err(|e| anyhow::anyhow!("record {}: {e}", root.display()))?;
+            w.log("zeroed", 0.0, json!({"offset_deg": zero.offset_deg, "spread_deg": zero.spread_deg, "rate_hz": zero.rate_hz}))?;
+            Some(w)
+        }
+        None => None,
     };
-    let rig = SimRig::new(params.clone(), sim, a.seed);
-    let offset = zero_offset(&rig);
-    let cfg = session_config(a, params, offset)?;
-    let mut devices = Devices {
-        stimulator: Box::new(rig.stimulator()),
-        sensor: Box::new(rig.sensor()),
-        clock: Box::new(rig.clock(None)),
+    let mut tee = Tee {
+        first: sink,
+        record: writer.as_mut(),
+        error: None,
     };
-    let outcome = SessionEngine::new(cfg, EmergencyStop::new(), sink)
-        .run(&mut devices, controller.as_mut())?;
-    Ok((outcome, controller.describe()))
+    let outcome =
+        SessionEngine::new(cfg, estop.clone(), &mut tee).run(&mut devices, controller.as_mut())?;
+    if let Some(e) = tee.error.take() {
+        anyhow::bail!("writing the record failed: {e}");
+    }
+    let dir = match writer {
+        Some(w) => Some(w.finish()?),
+        None => None,
+    };
+    Ok((outcome, controller.describe(), dir))
+}
+
+/// Fan events out to the front end and the record writer.
+struct Tee<'a> {
+    first: &'a mut dyn EventSink,
+    record: Option<&'a mut RecordWriter>,
+    error: Option<std::io::Error>,
+}
+
+impl EventSink for Tee<'_> {
+    fn emit(&mut self, ev: SessionEvent) {
+        if let Some(w) = self.record.as_deref_mut()
+            && self.error.is_none()
+            && let Err(e) = w.on_event(&ev)
+        {
+            self.error = Some(e);
+        }
+        self.first.emit(ev);
+    }
 }
 
 /// JSON lines for the iteration-level events; samples are left out (they go to records).
@@ -181,7 +307,10 @@ impl EventSink for JsonProgress {
     }
 }
 
-pub fn run(a: RunArgs) -> anyhow::Result<()> {
+pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Result<()> {
+    if a.record.is_none() {
+        a.record = records_flag.map(PathBuf::from);
+    }
     let rep = Reporter::new(a.json);
     let params = SubjectParams::resolve(&a.subject)?;
     let model = model_cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
@@ -195,12 +324,24 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         );
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)");
     }
-    let (out, description) = simulate_session(
+    // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
+    // from the signal thread); the engine then ends the session and the record says why.
+    let estop = EmergencyStop::new();
+    let in_session = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = in_session.clone();
+    estop.install_signal_handlers(move |_| {
+        if !flag.load(std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })?;
+    in_session.store(true, std::sync::atomic::Ordering::SeqCst);
+    let (out, description, record_dir) = run_session(
         &a,
         &params,
         &model,
         &a.gains(),
         &mut JsonProgress(rep),
+        &estop,
     )?;
     let s = out.summary.clone();
     let summary = json!({
@@ -220,6 +361,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "model_hash": model.content_hash(),
+        "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "seconds": started.elapsed().as_secs_f64(),
     });
     if a.json {

@@ -1,9 +1,12 @@
 //! The session: workflow steps (zeroing, electrode check, ILC session), the real-time
 //! loop, the safety supervisor, events and records (SPEC §5).
 
+pub mod electrode_check;
 pub mod engine;
 pub mod events;
+pub mod record;
 pub mod safety;
+pub mod zeroing;
 
 pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
 pub use events::{EventSink, NullSink, SessionEvent, StopCause};
