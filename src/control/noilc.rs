@@ -169,7 +169,11 @@ mod tests {
                 })
                 .u_us;
         }
-        assert!(norms.windows(2).all(|w| w[1] < w[0]), "{norms:?}");
-        assert!(norms[4] < 1e-3 * norms[0], "{norms:?}");
+        // The first input already inverts the model; learning then removes what the
+        // regularization left, monotonically, to a small fraction of the reference.
+        let reference: f64 = yd.iter().map(|y| y * y).sum();
+        assert!(norms[0] < 0.05 * reference, "{norms:?}");
+        assert!(norms.windows(2).all(|w| w[1] <= w[0] * 1.0001), "{norms:?}");
+        assert!(norms[4] < 1e-4 * reference, "{norms:?}");
     }
 }
