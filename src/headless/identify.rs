@@ -21,7 +21,7 @@ pub struct IdentifyArgs {
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
     /// Signals per repeat.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 200)]
     pub signals: usize,
     /// Length of each signal (s).
     #[arg(long, default_value_t = 10.0)]

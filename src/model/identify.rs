@@ -41,6 +41,9 @@ pub struct IdentifyConfig {
     pub lm: LmOptions,
     /// Epoch cap of the joint output-error pass.
     pub oe_epochs: usize,
+    /// Training signals used by steps 1–3 (evenly spaced subset of the training split;
+    /// validation gets a fifth of it): bounds the cost for large pretraining sets.
+    pub max_fit_trials: usize,
     pub seed: u64,
 }
 
@@ -49,13 +52,17 @@ impl Default for IdentifyConfig {
         Self {
             alpha: 0.003,
             epsilon_rad2: 1e-3,
-            max_recursions: 5,
+            max_recursions: 4,
             lambda: 0.3,
             inverse_iterations: 150,
-            max_train_samples: 40_000,
-            oe_trials: 120,
-            lm: LmOptions::default(),
-            oe_epochs: 25,
+            max_train_samples: 30_000,
+            oe_trials: 100,
+            lm: LmOptions {
+                max_epochs: 60,
+                ..LmOptions::default()
+            },
+            oe_epochs: 30,
+            max_fit_trials: 300,
             seed: 1,
         }
     }
@@ -190,6 +197,9 @@ pub fn identify(
             "identification needs training and test signals".into(),
         ));
     }
+    let train_sub = subset(train, cfg.max_fit_trials.max(1));
+    let val_sub = subset(val, (cfg.max_fit_trials / 5).max(1));
+    let (train, val) = (&train_sub[..], &val_sub[..]);
     let u_max = train
         .iter()
         .flat_map(|t| t.u_us.iter())

@@ -200,7 +200,10 @@ pub fn train_nn2(
     let rep = nn2.train_lm(
         &s_tr,
         if s_va.is_empty() { None } else { Some(&s_va) },
-        &LmOptions::default(),
+        &LmOptions {
+            max_epochs: 40,
+            ..LmOptions::default()
+        },
         None,
     );
     (nn2, rep)
