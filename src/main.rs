@@ -1,7 +1,11 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "fes-ilc", version, about = "FES with a Hammerstein model and iterative learning control")]
+#[command(
+    name = "fes-ilc",
+    version,
+    about = "FES with a Hammerstein model and iterative learning control"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Commands>,

@@ -72,7 +72,11 @@ fn save_load_roundtrip_and_corrupt_file_error() {
     let e = HammersteinModel::load(&bad).unwrap_err().to_string();
     assert!(e.contains("corrupt.json"), "{e}");
     let old = dir.path().join("old.json");
-    std::fs::write(&old, text.replace("\"format_version\": 1", "\"format_version\": 99")).unwrap();
+    std::fs::write(
+        &old,
+        text.replace("\"format_version\": 1", "\"format_version\": 99"),
+    )
+    .unwrap();
     let e = HammersteinModel::load(&old).unwrap_err().to_string();
     assert!(e.contains("old.json") && e.contains("version 99"), "{e}");
 }

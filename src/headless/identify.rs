@@ -32,6 +32,9 @@ pub struct IdentifyArgs {
     /// With --data: save the identified model here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Accuracy ε of the recursion (rad²): stop once the test e_MSE is at or below it.
+    #[arg(long, default_value_t = 1e-3)]
+    pub epsilon: f64,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -132,10 +135,17 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
         trials[i].y_rad.push(y);
     }
     if trials.len() < 3 {
-        return Err(err(0, format!("need at least 3 signals, found {}", trials.len())));
+        return Err(err(
+            0,
+            format!("need at least 3 signals, found {}", trials.len()),
+        ));
     }
     let split = if csplit.is_some() {
-        Some(tags.into_iter().map(|t| t.unwrap_or(SplitTag::Train)).collect())
+        Some(
+            tags.into_iter()
+                .map(|t| t.unwrap_or(SplitTag::Train))
+                .collect(),
+        )
     } else {
         None
     };
@@ -168,12 +178,19 @@ fn emit(json: bool, v: serde_json::Value) {
 }
 
 /// Identification from a CSV file; returns the summary object.
-pub fn run_data(path: &Path, out: Option<&Path>, seed: u64, json: bool) -> anyhow::Result<serde_json::Value> {
+pub fn run_data(
+    path: &Path,
+    out: Option<&Path>,
+    seed: u64,
+    epsilon_rad2: f64,
+    json: bool,
+) -> anyhow::Result<serde_json::Value> {
     let t0 = Instant::now();
     let data = load_csv(path)?;
     let samples: usize = data.trials.iter().map(|t| t.u_us.len()).sum();
     let cfg = IdentifyConfig {
         seed,
+        epsilon_rad2,
         ..IdentifyConfig::default()
     };
     let ts = crate::signal::TS_S;
@@ -265,7 +282,13 @@ fn identify_all_with_val(
 
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.data {
-        let s = run_data(path, args.out.as_deref(), args.seed, args.json)?;
+        let s = run_data(
+            path,
+            args.out.as_deref(),
+            args.seed,
+            args.epsilon,
+            args.json,
+        )?;
         if args.json {
             println!("{s}");
         } else {
@@ -309,6 +332,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             seed,
             identify: IdentifyConfig {
                 seed,
+                epsilon_rad2: args.epsilon,
                 ..IdentifyConfig::default()
             },
             ..cfg0.clone()
@@ -319,7 +343,14 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         let val: Vec<&Trial> = va.iter().map(|&i| &d.trials[i]).collect();
         let test = [&d.test];
         let nn = identify(&train, &val, &test, IrcKind::Nn, &cfg.identify, &mut |_| {})?;
-        let poly = identify(&train, &val, &test, IrcKind::Poly, &cfg.identify, &mut |_| {})?;
+        let poly = identify(
+            &train,
+            &val,
+            &test,
+            IrcKind::Poly,
+            &cfg.identify,
+            &mut |_| {},
+        )?;
         max_rec = max_rec.max(nn.recursions());
         nn_mse.push(nn.e_mse_rad2);
         poly_mse.push(poly.e_mse_rad2);
@@ -348,7 +379,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             );
         }
     }
-    let eps = IdentifyConfig::default().epsilon_rad2;
+    let eps = args.epsilon;
     let max_nn = nn_mse.iter().copied().fold(0.0f64, f64::max);
     let summary = json!({
         "event": "summary",
@@ -370,7 +401,9 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         println!(
             "median e_MSE: NN {:.3e} rad², poly {:.3e} rad²; max NN {:.3e}; max recursions {}; {:.1} s",
             summary["median_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
-            summary["median_poly_e_mse_rad2"].as_f64().unwrap_or(f64::NAN),
+            summary["median_poly_e_mse_rad2"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
             max_nn,
             max_rec,
             summary["seconds"].as_f64().unwrap_or(f64::NAN)

@@ -239,8 +239,8 @@ impl HammersteinModel {
             }
             None => return Err(err("not a model file (no format_version)".into())),
         }
-        let m: HammersteinModel = serde_json::from_value(v)
-            .map_err(|e| err(format!("corrupt model file: {e}")))?;
+        let m: HammersteinModel =
+            serde_json::from_value(v).map_err(|e| err(format!("corrupt model file: {e}")))?;
         m.validate().map_err(err)?;
         Ok(m)
     }

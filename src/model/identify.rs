@@ -53,15 +53,15 @@ impl Default for IdentifyConfig {
             alpha: 0.003,
             epsilon_rad2: 1e-3,
             max_recursions: 4,
-            lambda: 0.3,
-            inverse_iterations: 150,
+            lambda: 0.05,
+            inverse_iterations: 400,
             max_train_samples: 30_000,
             oe_trials: 100,
             lm: LmOptions {
                 max_epochs: 60,
                 ..LmOptions::default()
             },
-            oe_epochs: 30,
+            oe_epochs: 60,
             max_fit_trials: 300,
             seed: 1,
         }
@@ -292,6 +292,7 @@ pub fn identify(
                         &va,
                         &LmOptions {
                             max_epochs: cfg.oe_epochs,
+                            max_fail: 10,
                             ..cfg.lm.clone()
                         },
                         None,
@@ -329,8 +330,7 @@ pub fn identify(
                 c.scale_output(g2);
                 c
             };
-            if test_mse(&l2, &cand_irc, val) <= test_mse(&lad, &new_irc, val) || val.is_empty()
-            {
+            if test_mse(&l2, &cand_irc, val) <= test_mse(&lad, &new_irc, val) || val.is_empty() {
                 lad = l2;
                 new_irc = cand_irc;
                 w_tilde.iter_mut().flatten().for_each(|w| *w *= g2);

@@ -301,7 +301,11 @@ impl Lad {
             });
         }
         let crit = |t: &[f64]| Lad::new(vec![-2.0 * t[0], t[0] * t[0]], vec![t[1], t[2]]);
-        let p0 = start.poles().iter().map(|p| p.norm()).fold(0.0f64, f64::max);
+        let p0 = start
+            .poles()
+            .iter()
+            .map(|p| p.norm())
+            .fold(0.0f64, f64::max);
         let p0 = p0.clamp(0.8, 0.99);
         let g = start.dc_gain() * (1.0 - p0).powi(2);
         let (c, it2) = oe_lm(data, vec![p0, 0.5 * g, 0.5 * g], &crit, 40);
@@ -453,7 +457,9 @@ fn oe_lm(
             for i in 0..p {
                 m[(i, i)] += mu * jtj[i * p + i].max(1e-300);
             }
-            let Some(d) = m.cholesky().map(|ch| ch.solve(&DVector::from_column_slice(&jte)))
+            let Some(d) = m
+                .cholesky()
+                .map(|ch| ch.solve(&DVector::from_column_slice(&jte)))
             else {
                 mu *= 10.0;
                 continue;
@@ -502,7 +508,12 @@ mod tests {
         let data: Vec<(&[f64], &[f64])> =
             ws.iter().zip(&ys).map(|(w, y)| (&w[..], &y[..])).collect();
         let est = Lad::fit_ls(&data).unwrap();
-        for (e, t) in est.a.iter().chain(&est.b).zip(truth.a.iter().chain(&truth.b)) {
+        for (e, t) in est
+            .a
+            .iter()
+            .chain(&est.b)
+            .zip(truth.a.iter().chain(&truth.b))
+        {
             assert!((e - t).abs() < 1e-8, "{est:?}");
         }
     }
@@ -530,7 +541,9 @@ mod tests {
         let ls_poles = fit.ls.poles();
         // The trap: LS is visibly biased away from the double pole.
         assert!(
-            ls_poles.iter().any(|p| (p - Complex::new(0.97, 0.0)).norm() > 0.05),
+            ls_poles
+                .iter()
+                .any(|p| (p - Complex::new(0.97, 0.0)).norm() > 0.05),
             "LS unexpectedly unbiased: {ls_poles:?}"
         );
         assert!(fit.plausible, "{fit:?}");
@@ -538,7 +551,11 @@ mod tests {
             assert!((p - Complex::new(0.97, 0.0)).norm() < 0.02, "{p}");
         }
         assert!((fit.lad.dc_gain() - 1.0).abs() < 0.02);
-        assert!(fit.oe_mse < 1.2 * 0.3f64.to_radians().powi(2), "{}", fit.oe_mse);
+        assert!(
+            fit.oe_mse < 1.2 * 0.3f64.to_radians().powi(2),
+            "{}",
+            fit.oe_mse
+        );
     }
 
     #[test]

@@ -189,12 +189,7 @@ impl Mlp {
 
     /// Training samples from (input, target) sequences; at most `max_samples` drawn
     /// uniformly without replacement (deterministic from `seed`).
-    pub fn samples(
-        &self,
-        seqs: &[(&[f64], &[f64])],
-        max_samples: usize,
-        seed: u64,
-    ) -> Samples {
+    pub fn samples(&self, seqs: &[(&[f64], &[f64])], max_samples: usize, seed: u64) -> Samples {
         let total: usize = seqs.iter().map(|(x, _)| x.len()).sum();
         let keep_prob = if total <= max_samples {
             1.0
@@ -238,31 +233,30 @@ impl Mlp {
     fn normal_equations(&self, p: &[f64], s: &Samples) -> (Vec<f64>, Vec<f64>, f64) {
         let np = p.len();
         let ni = self.n_in;
-        let (mut jtj, jte, sse) = s
-            .x
-            .par_chunks(ni * 2048)
-            .zip(s.t.par_chunks(2048))
-            .fold(
-                || (vec![0.0; np * np], vec![0.0; np], 0.0),
-                |(mut jtj, mut jte, mut sse), (xs, ts)| {
-                    let mut g = vec![0.0; np];
-                    for (i, t) in ts.iter().enumerate() {
-                        let o = self.forward_grad(p, &xs[i * ni..(i + 1) * ni], &mut g);
-                        let e = t - o;
-                        sse += e * e;
-                        accumulate(&mut jtj, &mut jte, &g, e);
-                    }
-                    (jtj, jte, sse)
-                },
-            )
-            .reduce(
-                || (vec![0.0; np * np], vec![0.0; np], 0.0),
-                |(mut a, mut b, s1), (c, d, s2)| {
-                    a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
-                    b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
-                    (a, b, s1 + s2)
-                },
-            );
+        let (mut jtj, jte, sse) =
+            s.x.par_chunks(ni * 2048)
+                .zip(s.t.par_chunks(2048))
+                .fold(
+                    || (vec![0.0; np * np], vec![0.0; np], 0.0),
+                    |(mut jtj, mut jte, mut sse), (xs, ts)| {
+                        let mut g = vec![0.0; np];
+                        for (i, t) in ts.iter().enumerate() {
+                            let o = self.forward_grad(p, &xs[i * ni..(i + 1) * ni], &mut g);
+                            let e = t - o;
+                            sse += e * e;
+                            accumulate(&mut jtj, &mut jte, &g, e);
+                        }
+                        (jtj, jte, sse)
+                    },
+                )
+                .reduce(
+                    || (vec![0.0; np * np], vec![0.0; np], 0.0),
+                    |(mut a, mut b, s1), (c, d, s2)| {
+                        a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
+                        b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
+                        (a, b, s1 + s2)
+                    },
+                );
         mirror(&mut jtj, np);
         (jtj, jte, sse)
     }
@@ -353,7 +347,10 @@ impl Mlp {
             .par_iter()
             .map(|(u, y)| {
                 let yh = lad.simulate(&m.run(u));
-                yh.iter().zip(y.iter()).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
+                yh.iter()
+                    .zip(y.iter())
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum::<f64>()
             })
             .sum()
     }

@@ -10,7 +10,7 @@
 
 use super::hammerstein::{HammersteinModel, Provenance};
 use super::identify::{
-    IdentifyConfig, Identified, Irc, IrcKind, RecursionReport, identify, split_by_signal,
+    Identified, IdentifyConfig, Irc, IrcKind, RecursionReport, identify, split_by_signal,
 };
 use super::mlp::{HIDDEN, LmOptions, Mlp, TAPS};
 use super::{ModelError, Trial};
@@ -117,16 +117,15 @@ pub fn run_trial(p: &SubjectParams, sc: &SimConfig, u: &[f64], ts: f64, seed: u6
 }
 
 /// Simulate the data set for one subject (signals in parallel; deterministic).
-pub fn simulate_subject(
-    cfg: &PretrainConfig,
-    index: usize,
-    p: &SubjectParams,
-) -> SubjectData {
+pub fn simulate_subject(cfg: &PretrainConfig, index: usize, p: &SubjectParams) -> SubjectData {
     let n = (cfg.signal_seconds / cfg.ts_s).round() as usize;
     let max_us = subject_max_us(p);
     let sc = sim_config(cfg);
     let signals = basis_signals(cfg.signals, n, cfg.ts_s, max_us, cfg.seed);
-    let base = cfg.seed.wrapping_mul(1_000_003).wrapping_add(index as u64 * 7919);
+    let base = cfg
+        .seed
+        .wrapping_mul(1_000_003)
+        .wrapping_add(index as u64 * 7919);
     let trials: Vec<Trial> = signals
         .par_iter()
         .enumerate()
@@ -184,7 +183,13 @@ pub fn train_nn2(
         .sum::<f64>()
         / n.max(1) as f64)
         .sqrt();
-    let mut nn2 = Mlp::new(TAPS, HIDDEN, (lo.min(0.0), hi.max(lo + 1e-3)), (mean, sd), cfg.seed + 2);
+    let mut nn2 = Mlp::new(
+        TAPS,
+        HIDDEN,
+        (lo.min(0.0), hi.max(lo + 1e-3)),
+        (mean, sd),
+        cfg.seed + 2,
+    );
     let tr: Vec<(&[f64], &[f64])> = w_tr
         .iter()
         .zip(train)

@@ -15,7 +15,11 @@ pub enum StopCause {
     /// SIGINT / SIGTERM / SIGHUP (named).
     Signal { name: String },
     /// Measured angle left the profile's range of motion.
-    RangeOfMotion { angle_deg: f64, min_deg: f64, max_deg: f64 },
+    RangeOfMotion {
+        angle_deg: f64,
+        min_deg: f64,
+        max_deg: f64,
+    },
     /// No goniometer sample for longer than the limit.
     SensorSilence { silent_ms: f64 },
     /// The device reported a fault or the link failed.
@@ -29,7 +33,11 @@ impl std::fmt::Display for StopCause {
         match self {
             StopCause::Operator => write!(f, "emergency stop by the operator"),
             StopCause::Signal { name } => write!(f, "stopped by signal {name}"),
-            StopCause::RangeOfMotion { angle_deg, min_deg, max_deg } => write!(
+            StopCause::RangeOfMotion {
+                angle_deg,
+                min_deg,
+                max_deg,
+            } => write!(
                 f,
                 "angle {angle_deg:.1}° outside the range of motion {min_deg:.0}…{max_deg:.0}°"
             ),
@@ -68,7 +76,11 @@ pub enum SessionEvent {
         control_signal: f64,
     },
     /// A trial ended with these metrics.
-    TrialEnded { iteration: usize, t_s: f64, metrics: IterationMetrics },
+    TrialEnded {
+        iteration: usize,
+        t_s: f64,
+        metrics: IterationMetrics,
+    },
     /// The model and controller were updated between trials.
     ModelUpdated {
         iteration: usize,
@@ -79,9 +91,17 @@ pub enum SessionEvent {
         note: String,
     },
     /// Rest between trials: seconds left.
-    Resting { iteration: usize, t_s: f64, remaining_s: f64 },
+    Resting {
+        iteration: usize,
+        t_s: f64,
+        remaining_s: f64,
+    },
     /// Stimulation stopped by the safety supervisor.
     Stopped { t_s: f64, cause: StopCause },
     /// The session ended (completed or not).
-    Finished { t_s: f64, completed: bool, summary: Option<SessionSummary> },
+    Finished {
+        t_s: f64,
+        completed: bool,
+        summary: Option<SessionSummary>,
+    },
 }
