@@ -392,8 +392,10 @@ fn poly_oe(lad: &Lad, trials: &[&Trial], u_max: f64) -> Option<PolyIrc> {
             }
             (ata, atb)
         })
-        .reduce(
-            || (vec![0.0; p * p], vec![0.0; p]),
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(
+            (vec![0.0; p * p], vec![0.0; p]),
             |(mut a, mut b), (c, d)| {
                 a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
                 b.iter_mut().zip(d).for_each(|(x, y)| *x += y);

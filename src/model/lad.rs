@@ -192,38 +192,35 @@ impl Lad {
         const P: usize = 4;
         let (ata, atb) = data
             .par_iter()
-            .fold(
-                || ([0.0f64; P * P], [0.0f64; P]),
-                |(mut ata, mut atb), (w, y)| {
-                    let n = w.len().min(y.len());
-                    let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
-                    for k in 0..n {
-                        let phi = [-y1, -y2, w[k], w1];
-                        for i in 0..P {
-                            for j in i..P {
-                                ata[i * P + j] += phi[i] * phi[j];
-                            }
-                            atb[i] += phi[i] * y[k];
-                        }
-                        y2 = y1;
-                        y1 = y[k];
-                        w1 = w[k];
-                    }
-                    (ata, atb)
-                },
-            )
-            .reduce(
-                || ([0.0; P * P], [0.0; P]),
-                |(mut a, mut b), (c, d)| {
-                    for i in 0..P * P {
-                        a[i] += c[i];
-                    }
+            .map(|(w, y)| {
+                let (mut ata, mut atb) = ([0.0f64; P * P], [0.0f64; P]);
+                let n = w.len().min(y.len());
+                let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
+                for k in 0..n {
+                    let phi = [-y1, -y2, w[k], w1];
                     for i in 0..P {
-                        b[i] += d[i];
+                        for j in i..P {
+                            ata[i * P + j] += phi[i] * phi[j];
+                        }
+                        atb[i] += phi[i] * y[k];
                     }
-                    (a, b)
-                },
-            );
+                    y2 = y1;
+                    y1 = y[k];
+                    w1 = w[k];
+                }
+                (ata, atb)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold(([0.0; P * P], [0.0; P]), |(mut a, mut b), (c, d)| {
+                for i in 0..P * P {
+                    a[i] += c[i];
+                }
+                for i in 0..P {
+                    b[i] += d[i];
+                }
+                (a, b)
+            });
         let m = DMatrix::from_fn(P, P, |i, j| {
             if i <= j {
                 ata[i * P + j]
@@ -247,7 +244,9 @@ impl Lad {
                 let s: f64 = yh.iter().zip(y.iter()).map(|(a, b)| (a - b).powi(2)).sum();
                 (s, yh.len().min(y.len()))
             })
-            .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         if n == 0 { 0.0 } else { s / n as f64 }
     }
 
@@ -422,29 +421,29 @@ fn oe_lm(
             .collect();
         let (jtj, jte) = data
             .par_iter()
-            .fold(
-                || (vec![0.0; p * p], vec![0.0; p]),
-                |(mut jtj, mut jte), (w, y)| {
-                    let yb = base.simulate(w);
-                    let sims: Vec<Vec<f64>> = perturbed.iter().map(|l| l.simulate(w)).collect();
-                    let mut jrow = vec![0.0; p];
-                    for k in 0..yb.len().min(y.len()) {
-                        let e = y[k] - yb[k];
-                        for i in 0..p {
-                            jrow[i] = (sims[i][k] - yb[k]) / hs[i];
-                        }
-                        for i in 0..p {
-                            for j in 0..p {
-                                jtj[i * p + j] += jrow[i] * jrow[j];
-                            }
-                            jte[i] += jrow[i] * e;
-                        }
+            .map(|(w, y)| {
+                let (mut jtj, mut jte) = (vec![0.0; p * p], vec![0.0; p]);
+                let yb = base.simulate(w);
+                let sims: Vec<Vec<f64>> = perturbed.iter().map(|l| l.simulate(w)).collect();
+                let mut jrow = vec![0.0; p];
+                for k in 0..yb.len().min(y.len()) {
+                    let e = y[k] - yb[k];
+                    for i in 0..p {
+                        jrow[i] = (sims[i][k] - yb[k]) / hs[i];
                     }
-                    (jtj, jte)
-                },
-            )
-            .reduce(
-                || (vec![0.0; p * p], vec![0.0; p]),
+                    for i in 0..p {
+                        for j in 0..p {
+                            jtj[i * p + j] += jrow[i] * jrow[j];
+                        }
+                        jte[i] += jrow[i] * e;
+                    }
+                }
+                (jtj, jte)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold(
+                (vec![0.0; p * p], vec![0.0; p]),
                 |(mut a, mut b), (c, d)| {
                     a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
                     b.iter_mut().zip(d).for_each(|(x, y)| *x += y);

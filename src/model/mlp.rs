@@ -226,6 +226,8 @@ impl Mlp {
                     .map(|(i, t)| (t - self.forward(p, &xs[i * ni..(i + 1) * ni])).powi(2))
                     .sum::<f64>()
             })
+            .collect::<Vec<f64>>()
+            .iter()
             .sum()
     }
 
@@ -236,21 +238,21 @@ impl Mlp {
         let (mut jtj, jte, sse) =
             s.x.par_chunks(ni * 2048)
                 .zip(s.t.par_chunks(2048))
+                .map(|(xs, ts)| {
+                    let (mut jtj, mut jte, mut sse) = (vec![0.0; np * np], vec![0.0; np], 0.0);
+                    let mut g = vec![0.0; np];
+                    for (i, t) in ts.iter().enumerate() {
+                        let o = self.forward_grad(p, &xs[i * ni..(i + 1) * ni], &mut g);
+                        let e = t - o;
+                        sse += e * e;
+                        accumulate(&mut jtj, &mut jte, &g, e);
+                    }
+                    (jtj, jte, sse)
+                })
+                .collect::<Vec<_>>()
+                .into_iter()
                 .fold(
-                    || (vec![0.0; np * np], vec![0.0; np], 0.0),
-                    |(mut jtj, mut jte, mut sse), (xs, ts)| {
-                        let mut g = vec![0.0; np];
-                        for (i, t) in ts.iter().enumerate() {
-                            let o = self.forward_grad(p, &xs[i * ni..(i + 1) * ni], &mut g);
-                            let e = t - o;
-                            sse += e * e;
-                            accumulate(&mut jtj, &mut jte, &g, e);
-                        }
-                        (jtj, jte, sse)
-                    },
-                )
-                .reduce(
-                    || (vec![0.0; np * np], vec![0.0; np], 0.0),
+                    (vec![0.0; np * np], vec![0.0; np], 0.0),
                     |(mut a, mut b, s1), (c, d, s2)| {
                         a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
                         b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
@@ -352,6 +354,8 @@ impl Mlp {
                     .map(|(a, b)| (a - b).powi(2))
                     .sum::<f64>()
             })
+            .collect::<Vec<f64>>()
+            .iter()
             .sum()
     }
 
@@ -368,42 +372,42 @@ impl Mlp {
         let b2 = lad.b.get(1).copied().unwrap_or(0.0);
         let (mut jtj, jte, sse) = trials
             .par_iter()
-            .fold(
-                || (vec![0.0; np * np], vec![0.0; np], 0.0),
-                |(mut jtj, mut jte, mut sse), (u, y)| {
-                    let mut x = vec![0.0; self.n_in];
-                    let mut g = vec![0.0; np];
-                    // Sensitivity filter states: s(t), s(t−1), d(t−1) per parameter.
-                    let mut s1 = vec![0.0; np];
-                    let mut s2 = vec![0.0; np];
-                    let mut d1 = vec![0.0; np];
-                    let mut row = vec![0.0; np];
-                    let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
-                    for k in 0..u.len().min(y.len()) {
-                        self.taps(u, k, &mut x);
-                        let o = self.forward_grad(p, &x, &mut g);
-                        let w = self.out_offset + self.out_scale * o;
-                        let yh = -a1 * y1 - a2 * y2 + b1 * w + b2 * w1;
-                        y2 = y1;
-                        y1 = yh;
-                        w1 = w;
-                        for i in 0..np {
-                            let d = self.out_scale * g[i];
-                            let s = -a1 * s1[i] - a2 * s2[i] + b1 * d + b2 * d1[i];
-                            s2[i] = s1[i];
-                            s1[i] = s;
-                            d1[i] = d;
-                            row[i] = s;
-                        }
-                        let e = y[k] - yh;
-                        sse += e * e;
-                        accumulate(&mut jtj, &mut jte, &row, e);
+            .map(|(u, y)| {
+                let (mut jtj, mut jte, mut sse) = (vec![0.0; np * np], vec![0.0; np], 0.0);
+                let mut x = vec![0.0; self.n_in];
+                let mut g = vec![0.0; np];
+                // Sensitivity filter states: s(t), s(t−1), d(t−1) per parameter.
+                let mut s1 = vec![0.0; np];
+                let mut s2 = vec![0.0; np];
+                let mut d1 = vec![0.0; np];
+                let mut row = vec![0.0; np];
+                let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
+                for k in 0..u.len().min(y.len()) {
+                    self.taps(u, k, &mut x);
+                    let o = self.forward_grad(p, &x, &mut g);
+                    let w = self.out_offset + self.out_scale * o;
+                    let yh = -a1 * y1 - a2 * y2 + b1 * w + b2 * w1;
+                    y2 = y1;
+                    y1 = yh;
+                    w1 = w;
+                    for i in 0..np {
+                        let d = self.out_scale * g[i];
+                        let s = -a1 * s1[i] - a2 * s2[i] + b1 * d + b2 * d1[i];
+                        s2[i] = s1[i];
+                        s1[i] = s;
+                        d1[i] = d;
+                        row[i] = s;
                     }
-                    (jtj, jte, sse)
-                },
-            )
-            .reduce(
-                || (vec![0.0; np * np], vec![0.0; np], 0.0),
+                    let e = y[k] - yh;
+                    sse += e * e;
+                    accumulate(&mut jtj, &mut jte, &row, e);
+                }
+                (jtj, jte, sse)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold(
+                (vec![0.0; np * np], vec![0.0; np], 0.0),
                 |(mut a, mut b, s1), (c, d, s2)| {
                     a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
                     b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
