@@ -21,7 +21,7 @@ pub struct IdentifyArgs {
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
     /// Signals per repeat.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 200)]
     pub signals: usize,
     /// Length of each signal (s).
     #[arg(long, default_value_t = 10.0)]
@@ -32,6 +32,9 @@ pub struct IdentifyArgs {
     /// With --data: save the identified model here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Accuracy ε of the recursion (rad²): stop once the test e_MSE is at or below it.
+    #[arg(long, default_value_t = 1e-3)]
+    pub epsilon: f64,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -179,6 +182,7 @@ pub fn run_data(
     path: &Path,
     out: Option<&Path>,
     seed: u64,
+    epsilon_rad2: f64,
     json: bool,
 ) -> anyhow::Result<serde_json::Value> {
     let t0 = Instant::now();
@@ -186,6 +190,7 @@ pub fn run_data(
     let samples: usize = data.trials.iter().map(|t| t.u_us.len()).sum();
     let cfg = IdentifyConfig {
         seed,
+        epsilon_rad2,
         ..IdentifyConfig::default()
     };
     let ts = crate::signal::TS_S;
@@ -277,7 +282,13 @@ fn identify_all_with_val(
 
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.data {
-        let s = run_data(path, args.out.as_deref(), args.seed, args.json)?;
+        let s = run_data(
+            path,
+            args.out.as_deref(),
+            args.seed,
+            args.epsilon,
+            args.json,
+        )?;
         if args.json {
             println!("{s}");
         } else {
@@ -321,6 +332,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             seed,
             identify: IdentifyConfig {
                 seed,
+                epsilon_rad2: args.epsilon,
                 ..IdentifyConfig::default()
             },
             ..cfg0.clone()
@@ -367,7 +379,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             );
         }
     }
-    let eps = IdentifyConfig::default().epsilon_rad2;
+    let eps = args.epsilon;
     let max_nn = nn_mse.iter().copied().fold(0.0f64, f64::max);
     let summary = json!({
         "event": "summary",
