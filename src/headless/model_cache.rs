@@ -37,6 +37,17 @@ pub fn obtain(
     cfg: &PretrainConfig,
     progress: &mut dyn FnMut(String),
 ) -> anyhow::Result<HammersteinModel> {
+    obtain_with_events(explicit, cfg, progress, &mut |_| {})
+}
+
+/// [`obtain`], also handing every [`PretrainEvent`] to `events` (the TUI's Model screen
+/// shows the stage and e_MSE per recursion from them).
+pub fn obtain_with_events(
+    explicit: Option<&Path>,
+    cfg: &PretrainConfig,
+    progress: &mut dyn FnMut(String),
+    events: &mut dyn FnMut(&PretrainEvent),
+) -> anyhow::Result<HammersteinModel> {
     if let Some(p) = explicit {
         return HammersteinModel::load(p).map_err(anyhow::Error::from);
     }
@@ -54,6 +65,7 @@ pub fn obtain(
         path.display()
     ));
     let mut on_event = |e: PretrainEvent| {
+        events(&e);
         if let PretrainEvent::Recursion(r) = &e {
             progress(format!(
                 "  {:?} recursion {}: e_MSE {:.2e} rad²",

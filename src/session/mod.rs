@@ -4,6 +4,7 @@
 pub mod engine;
 pub mod events;
 pub mod safety;
+pub mod workflow;
 
 pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
 pub use events::{EventSink, NullSink, SessionEvent, StopCause};

@@ -49,7 +49,9 @@ pub fn decimate(data: &[(f64, f64)], x_max: f64, buckets: usize) -> Vec<(f64, f6
     }
     let mut out = Vec::with_capacity(2 * buckets + 2);
     let scale = buckets as f64 / x_max;
-    let mut cur: Option<(usize, (f64, f64), (f64, f64))> = None;
+    // (bucket, lowest point, highest point)
+    type Bucket = (usize, (f64, f64), (f64, f64));
+    let mut cur: Option<Bucket> = None;
     let flush = |out: &mut Vec<(f64, f64)>, lo: (f64, f64), hi: (f64, f64)| {
         if lo.0 <= hi.0 {
             out.push(lo);
