@@ -9,6 +9,9 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Option<Commands>,
+    /// Options of the TUI (no subcommand).
+    #[command(flatten)]
+    tui: fes_ilc::tui::glue::TuiArgs,
 }
 
 #[derive(Subcommand)]
@@ -19,6 +22,9 @@ enum Commands {
     Identify(fes_ilc::headless::identify::IdentifyArgs),
     /// One headless session on the simulated subject.
     Run(fes_ilc::headless::run::RunArgs),
+    /// The TUI running the whole workflow by itself on a simulated subject, X times
+    /// faster than real time; any key except Space/Esc (emergency stop) takes control.
+    Demo(fes_ilc::tui::glue::DemoArgs),
 }
 
 fn main() {
@@ -28,10 +34,8 @@ fn main() {
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
         Some(Commands::Run(args)) => fes_ilc::headless::run::run(args),
-        None => {
-            println!("fes-ilc: under construction");
-            Ok(())
-        }
+        Some(Commands::Demo(args)) => fes_ilc::tui::glue::run_demo(args),
+        None => fes_ilc::tui::glue::run_interactive(cli.tui),
     };
     if let Err(e) = result {
         eprintln!("fes-ilc: {}", format!("{e:#}").replace('\n', " "));

@@ -22,6 +22,7 @@
 pub mod app;
 #[doc(hidden)]
 pub mod fixtures;
+pub mod glue;
 pub mod keys;
 pub mod render;
 pub mod run;

@@ -23,6 +23,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         Layout::horizontal([Constraint::Min(20), Constraint::Length(SIDE_W)]).areas(area);
     let conv = s.summary.as_ref().and_then(|x| x.convergence_iteration);
     let best = s.summary.as_ref().map(|x| x.best_iteration);
+    let max_mse = s.metrics.iter().fold(1e-12f64, |a, m| a.max(m.mse_rad2));
+    // Bar width: what is left of the table after the fixed columns and "conv best".
+    let bar_w = (table_a.width as usize).saturating_sub(3 + 9 + 7 + 8 + 10 + 2 + 6);
     let rows = s.metrics.iter().map(|m| {
         let mut note = String::new();
         if Some(m.iteration) == conv {
@@ -36,7 +39,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             format!("{:>8.1}", m.mse_rad2 * MSE_SCALE),
             format!("{:>6.2}", m.rmse_deg),
             format!("{:>7.2}", m.max_abs_error_deg),
-            note,
+            format!("{:<10}{}", note, super::hbar(m.mse_rad2 / max_mse, bar_w)),
         ])
     });
     let table = Table::new(
