@@ -727,18 +727,23 @@ impl Control {
         let Some(model) = self.model.as_ref() else {
             anyhow::bail!("load or pretrain the model first");
         };
-        let mut controller =
-            factory::build(&self.cfg.controller, model, &ControllerGains::default(), TS_S)?;
+        let mut controller = factory::build(
+            &self.cfg.controller,
+            model,
+            &ControllerGains::default(),
+            TS_S,
+        )?;
         let scfg = self.cfg.session_config(self.zero_offset_rad);
         let mut record = match &self.cfg.records {
-            Some(root) => match RecordWriter::create(root, &self.cfg, &scfg, &controller.describe())
-            {
-                Ok(r) => Some(r),
-                Err(e) => {
-                    self.emit(WorkflowEvent::Error(format!("record not written: {e:#}")));
-                    None
+            Some(root) => {
+                match RecordWriter::create(root, &self.cfg, &scfg, &controller.describe()) {
+                    Ok(r) => Some(r),
+                    Err(e) => {
+                        self.emit(WorkflowEvent::Error(format!("record not written: {e:#}")));
+                        None
+                    }
                 }
-            },
+            }
             None => None,
         };
         self.emit(WorkflowEvent::SessionStarted {

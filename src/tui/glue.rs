@@ -10,8 +10,8 @@
 //! a confirmation.
 
 use super::app::{
-    App, ElectrodeResult, ModelCandidate, Output, ProfileItem, RampPhase, Step, UiCommand,
-    Verdict, ZeroingResult,
+    App, ElectrodeResult, ModelCandidate, Output, ProfileItem, RampPhase, Step, UiCommand, Verdict,
+    ZeroingResult,
 };
 use super::run::{EStop, run_tui_with, wall_clock_now};
 use super::theme::Theme;

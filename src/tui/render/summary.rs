@@ -39,7 +39,14 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             format!("{:>8.1}", m.mse_rad2 * MSE_SCALE),
             format!("{:>6.2}", m.rmse_deg),
             format!("{:>7.2}", m.max_abs_error_deg),
-            format!("{:<10}{}", note, super::hbar(m.mse_rad2 / max_mse, bar_w)),
+            format!("{:<10}{}", note, {
+                let b = super::hbar(m.mse_rad2 / max_mse, bar_w);
+                if b.is_empty() && m.mse_rad2 > 0.0 {
+                    "▏".to_string()
+                } else {
+                    b
+                }
+            }),
         ])
     });
     let table = Table::new(

@@ -1,0 +1,394 @@
+//! End-to-end tests of the real `fes-ilc` binary in tmux (issue 6): the demo is started
+//! in a detached 120×40 tmux session, the screen is read with `capture-pane`, keys are
+//! sent with `send-keys`. Skipped (with a message) when tmux is missing and `CI` is
+//! unset; `.ci/run` installs tmux.
+//!
+//! The model cache is an isolated temp dir, pre-seeded once with
+//! `fes-ilc pretrain --subjects unimpaired-1 --signals 100 --out DIR/<cache name>` so the
+//! demo loads instead of pretraining.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_fes-ilc");
+const SIGNALS: usize = 100;
+
+/// One demo at a time: the machine is small and shared.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn tmux_available() -> bool {
+    let ok = Command::new("tmux")
+        .arg("-V")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        if std::env::var_os("CI").is_some() {
+            panic!("tmux is required in CI (.ci/run installs it)");
+        }
+        eprintln!("SKIPPED: tmux is not installed (set CI=1 to make this a failure)");
+    }
+    ok
+}
+
+/// The pre-seeded model cache directory (shared by the tests of this file).
+fn models_dir() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = fes_ilc::model::pretrain::PretrainConfig {
+            signals: SIGNALS,
+            subjects: vec!["unimpaired-1".into()],
+            ..Default::default()
+        };
+        let name = fes_ilc::headless::model_cache::cache_path(&cfg)
+            .file_name()
+            .unwrap()
+            .to_owned();
+        let st = Command::new(BIN)
+            .args(["pretrain", "--subjects", "unimpaired-1", "--signals"])
+            .arg(SIGNALS.to_string())
+            .arg("--json")
+            .arg("--out")
+            .arg(dir.path().join(name))
+            .output()
+            .expect("fes-ilc pretrain");
+        assert!(
+            st.status.success(),
+            "pretrain failed: {}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        dir
+    })
+    .path()
+}
+
+/// A tmux server of our own (its own socket) running one demo.
+struct Tmux {
+    socket: String,
+}
+
+impl Tmux {
+    fn start(records: &Path, extra: &[&str]) -> Tmux {
+        let socket = format!(
+            "fes-ilc-e2e-{}-{}",
+            std::process::id(),
+            Instant::now().elapsed().as_nanos() ^ rand_suffix()
+        );
+        let mut cmd = format!(
+            "env FES_ILC_MODELS='{}' TERM=xterm-256color '{}' demo --pretrain-signals {} --records '{}'",
+            models_dir().display(),
+            BIN,
+            SIGNALS,
+            records.display()
+        );
+        for e in extra {
+            cmd.push(' ');
+            cmd.push_str(e);
+        }
+        let shell = format!("{cmd}; echo \"fes-ilc exited $?\"; sleep 600");
+        let st = Command::new("tmux")
+            .args(["-L", &socket, "-f", "/dev/null", "new-session", "-d"])
+            .args(["-x", "120", "-y", "40", "-s", "e2e", "sh", "-c", &shell])
+            .status()
+            .expect("tmux new-session");
+        assert!(st.success());
+        Tmux { socket }
+    }
+
+    fn capture(&self) -> String {
+        let o = Command::new("tmux")
+            .args(["-L", &self.socket, "capture-pane", "-p", "-t", "e2e"])
+            .output()
+            .expect("capture-pane");
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    }
+
+    fn send(&self, key: &str) {
+        let st = Command::new("tmux")
+            .args(["-L", &self.socket, "send-keys", "-t", "e2e", key])
+            .status()
+            .expect("send-keys");
+        assert!(st.success());
+    }
+
+    /// Poll the screen until `pred` holds; panics with the last screen on timeout.
+    fn wait_for(&self, what: &str, timeout: Duration, pred: impl Fn(&str) -> bool) -> String {
+        let t0 = Instant::now();
+        loop {
+            let s = self.capture();
+            if pred(&s) {
+                return s;
+            }
+            if t0.elapsed() > timeout {
+                panic!("timed out after {timeout:?} waiting for {what}; screen:\n{s}");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .status();
+    }
+}
+
+fn rand_suffix() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0)
+}
+
+/// "Iteration K/10 · trial" → K.
+fn running_iteration(screen: &str) -> Option<usize> {
+    let i = screen.find("Iteration ")?;
+    let rest = &screen[i + "Iteration ".len()..];
+    let (num, tail) = rest.split_once('/')?;
+    if !tail.starts_with("10 · trial") {
+        return None;
+    }
+    num.trim().parse().ok()
+}
+
+fn record_dir(root: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(root)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .find(|p| p.is_dir())
+}
+
+fn wait_record(root: &Path, timeout: Duration, status: &str) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        if let Some(d) = record_dir(root)
+            && let Ok(s) = std::fs::read_to_string(d.join("summary.json"))
+            && let Ok(v) = serde_json::from_str::<serde_json::Value>(&s)
+            && v["status"] == status
+        {
+            return v;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "no record with status {status} under {}",
+            root.display()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn quit(t: &Tmux) {
+    t.send("q");
+    t.wait_for("the quit question", Duration::from_secs(30), |s| {
+        s.contains("y quit") || s.contains("Quit") || s.contains("quit?")
+    });
+    t.send("y");
+    let s = t.wait_for("the program to exit", Duration::from_secs(30), |s| {
+        s.contains("fes-ilc exited")
+    });
+    assert!(s.contains("fes-ilc exited 0"), "{s}");
+    // The terminal is restored: the alternate screen is gone.
+    assert!(!s.contains("EMERGENCY STOP"), "{s}");
+}
+
+#[test]
+fn space_during_iteration_3_stops_with_the_operator_cause() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "50"]);
+    let s = t.wait_for("iteration 3 running", Duration::from_secs(300), |s| {
+        running_iteration(s).is_some_and(|k| k >= 3)
+    });
+    let it = running_iteration(&s).unwrap();
+    t.send("Space");
+    let s = t.wait_for("the STOPPED banner", Duration::from_secs(30), |s| {
+        s.contains("STOPPED") && s.contains("emergency stop by the operator")
+    });
+    assert!(s.contains("STOPPED 0 µs"), "status bar: {s}");
+    assert!(s.contains("output 0 µs"), "banner: {s}");
+    assert!(!s.contains("STIMULATING"), "{s}");
+    // The record says: stopped by the operator, during the iteration we saw running.
+    let v = wait_record(rec.path(), Duration::from_secs(30), "stopped");
+    assert_eq!(v["stop_cause"]["cause"], "operator", "{v}");
+    let done = v["iterations"].as_array().unwrap().len();
+    assert!(
+        done + 1 >= it && done < 10,
+        "{done} iterations done, saw {it}"
+    );
+    let dir = record_dir(rec.path()).unwrap();
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    assert!(
+        events
+            .lines()
+            .any(|l| l.contains("\"event\":\"stopped\"") && l.contains("\"cause\":\"operator\"")),
+        "{events}"
+    );
+    assert!(
+        events
+            .lines()
+            .last()
+            .unwrap()
+            .contains("\"completed\":false"),
+        "{events}"
+    );
+    // Still stopped a moment later: nothing restarted by itself.
+    std::thread::sleep(Duration::from_millis(500));
+    let s = t.capture();
+    assert!(s.contains("STOPPED 0 µs"), "{s}");
+    quit(&t);
+}
+
+#[test]
+fn demo_runs_through_to_the_summary() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "50"]);
+    let s = t.wait_for("the summary", Duration::from_secs(400), |s| {
+        s.contains("[Summary]") && s.contains("session completed")
+    });
+    // Ten rows with an MSE bar each.
+    let bars = (1..=10)
+        .filter(|k| {
+            s.lines().any(|l| {
+                l.trim_start_matches('│').starts_with(&format!("{k:>2} "))
+                    && l.chars().any(|c| "█▉▊▋▌▍▎▏".contains(c))
+            })
+        })
+        .count();
+    assert_eq!(bars, 10, "{s}");
+    assert!(s.contains("iterations      10"), "{s}");
+    let final_line = s
+        .lines()
+        .find(|l| l.contains("final RMSE"))
+        .unwrap_or_else(|| panic!("no final RMSE: {s}"));
+    assert!(final_line.contains('°'), "{final_line}");
+    assert!(s.contains("record saved in"), "{s}");
+    let v = wait_record(rec.path(), Duration::from_secs(30), "completed");
+    assert_eq!(v["iterations"].as_array().unwrap().len(), 10, "{v}");
+    assert!(v["summary"]["final_rmse_deg"].as_f64().is_some(), "{v}");
+    quit(&t);
+}
+
+/// Bytes written to the terminal per second during a running trial (target ≤ 20 KB/s).
+/// `cargo test --release --test tui_e2e -- --ignored --nocapture terminal_bytes`
+/// (`FES_ILC_E2E_SPEED` sets the demo speed, default 1).
+#[test]
+#[ignore = "measurement: prints bytes/s through a pty"]
+fn terminal_bytes_per_second_during_a_trial() {
+    use std::io::Read;
+    use std::os::fd::{FromRawFd, OwnedFd};
+    use std::os::unix::process::CommandExt;
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let speed = std::env::var("FES_ILC_E2E_SPEED").unwrap_or_else(|_| "1".into());
+    let rec = tempfile::tempdir().unwrap();
+    let ws = libc::winsize {
+        ws_row: 40,
+        ws_col: 120,
+        ws_xpixel: 0,
+        ws_ypixel: 0,
+    };
+    let (mut master, mut slave): (libc::c_int, libc::c_int) = (0, 0);
+    // SAFETY: openpty writes two fds through valid pointers.
+    let r = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            &ws,
+        )
+    };
+    assert_eq!(r, 0, "openpty");
+    // SAFETY: both fds were just opened by openpty and are owned here.
+    let slave_fd = unsafe { OwnedFd::from_raw_fd(slave) };
+    let mut child = unsafe {
+        Command::new(BIN)
+            .args(["demo", "--speed", &speed, "--pretrain-signals"])
+            .arg(SIGNALS.to_string())
+            .arg("--records")
+            .arg(rec.path())
+            .env("FES_ILC_MODELS", models_dir())
+            .env("TERM", "xterm-256color")
+            .stdin(slave_fd.try_clone().unwrap())
+            .stdout(slave_fd.try_clone().unwrap())
+            .stderr(slave_fd)
+            .pre_exec(|| {
+                libc::setsid();
+                libc::ioctl(0, libc::TIOCSCTTY, 0);
+                Ok(())
+            })
+            .spawn()
+            .expect("spawn fes-ilc")
+    };
+    let mut f = unsafe { std::fs::File::from_raw_fd(master) };
+    let mut wf = f.try_clone().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<(Instant, Vec<u8>)>();
+    std::thread::spawn(move || {
+        let mut buf = vec![0u8; 65536];
+        loop {
+            match f.read(&mut buf) {
+                Ok(0) | Err(_) => return,
+                Ok(n) => {
+                    if tx.send((Instant::now(), buf[..n].to_vec())).is_err() {
+                        return;
+                    }
+                }
+            }
+        }
+    });
+    // Wait until a trial runs ("· trial " appears in the session title).
+    let t0 = Instant::now();
+    let mut tail: Vec<u8> = Vec::new();
+    let start = loop {
+        let (t, chunk) = rx.recv_timeout(Duration::from_secs(300)).expect("output");
+        tail.extend_from_slice(&chunk);
+        if tail.windows(8).any(|w| w == "· trial ".as_bytes()) {
+            break t;
+        }
+        if tail.len() > 1 << 16 {
+            tail.drain(..tail.len() - 64);
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "no trial started");
+    };
+    let window = Duration::from_secs(10);
+    let mut bytes = 0usize;
+    while let Ok((t, chunk)) = rx.recv_timeout(Duration::from_secs(5)) {
+        if t.duration_since(start) > window {
+            break;
+        }
+        bytes += chunk.len();
+    }
+    let per_s = bytes as f64 / window.as_secs_f64();
+    println!(
+        "terminal output during a trial at speed {speed}: {bytes} bytes in {window:?} = {:.1} KB/s",
+        per_s / 1000.0
+    );
+    // Stop and quit.
+    use std::io::Write;
+    let _ = wf.write_all(b" ");
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = wf.write_all(b"q");
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = wf.write_all(b"y");
+    let t1 = Instant::now();
+    while t1.elapsed() < Duration::from_secs(10) {
+        if child.try_wait().ok().flatten().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(per_s <= 20_000.0, "{per_s:.0} B/s > 20 KB/s");
+}
