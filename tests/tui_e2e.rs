@@ -334,12 +334,18 @@ fn terminal_bytes_per_second_during_a_trial() {
     let mut f = unsafe { std::fs::File::from_raw_fd(master) };
     let mut wf = f.try_clone().unwrap();
     let (tx, rx) = std::sync::mpsc::channel::<(Instant, Vec<u8>)>();
+    let mut answer = f.try_clone().unwrap();
     std::thread::spawn(move || {
+        use std::io::Write;
         let mut buf = vec![0u8; 65536];
         loop {
             match f.read(&mut buf) {
                 Ok(0) | Err(_) => return,
                 Ok(n) => {
+                    // Answer cursor-position queries as a terminal would.
+                    if buf[..n].windows(4).any(|w| w == b"\x1b[6n") {
+                        let _ = answer.write_all(b"\x1b[1;1R");
+                    }
                     if tx.send((Instant::now(), buf[..n].to_vec())).is_err() {
                         return;
                     }
@@ -351,13 +357,21 @@ fn terminal_bytes_per_second_during_a_trial() {
     let t0 = Instant::now();
     let mut tail: Vec<u8> = Vec::new();
     let start = loop {
-        let (t, chunk) = rx.recv_timeout(Duration::from_secs(300)).expect("output");
+        let (t, chunk) = rx
+            .recv_timeout(Duration::from_secs(300))
+            .unwrap_or_else(|e| {
+                panic!(
+                    "no trial seen ({e}); last output: {}",
+                    String::from_utf8_lossy(&tail[tail.len().saturating_sub(2000)..])
+                )
+            });
         tail.extend_from_slice(&chunk);
-        if tail.windows(8).any(|w| w == "· trial ".as_bytes()) {
+        let needle = "· trial ".as_bytes();
+        if tail.windows(needle.len()).any(|w| w == needle) {
             break t;
         }
         if tail.len() > 1 << 16 {
-            tail.drain(..tail.len() - 64);
+            tail.drain(..tail.len() - 4096);
         }
         assert!(t0.elapsed() < Duration::from_secs(300), "no trial started");
     };
