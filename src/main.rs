@@ -19,10 +19,16 @@ struct Cli {
     records: Option<PathBuf>,
     #[command(subcommand)]
     command: Option<Commands>,
+    /// Options of the TUI (no subcommand).
+    #[command(flatten)]
+    tui: fes_ilc::tui::glue::TuiArgs,
 }
 
 #[derive(Debug, Subcommand)]
 enum Commands {
+    /// The TUI running the whole workflow by itself on a simulated subject, X times
+    /// faster than real time; any key except Space/Esc (emergency stop) takes control.
+    Demo(fes_ilc::tui::glue::DemoArgs),
     /// Build the pretraining set (SPEC §4.3), identify the model, train NN2 and save it.
     Pretrain(fes_ilc::headless::pretrain::PretrainArgs),
     /// Repeat identification as in the paper's Table 2, or identify from a CSV data set.
@@ -42,18 +48,17 @@ enum Commands {
 fn main() {
     fes_ilc::session::safety::install_panic_hook();
     let cli = Cli::parse();
+    let records = cli.records.as_deref();
     let result = match cli.command {
+        Some(Commands::Demo(a)) => fes_ilc::tui::glue::run_demo(a, records),
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
-        Some(Commands::Run(args)) => fes_ilc::headless::run::run(args, cli.records.as_deref()),
+        Some(Commands::Run(args)) => fes_ilc::headless::run::run(args, records),
         Some(Commands::Emulate(args)) => fes_ilc::headless::emulate::run(args),
         Some(Commands::Ports(args)) => fes_ilc::headless::ports::run(args),
         Some(Commands::Profile(a)) => profile_cmd::run(&a, cli.profiles.as_deref()),
-        Some(Commands::Records(a)) => records_cmd::run(&a, cli.records.as_deref()),
-        None => {
-            println!("fes-ilc: under construction");
-            Ok(())
-        }
+        Some(Commands::Records(a)) => records_cmd::run(&a, records),
+        None => fes_ilc::tui::glue::run_interactive(cli.tui, records),
     };
     if let Err(e) = result {
         // One line on stderr.

@@ -43,8 +43,10 @@ pub struct RunArgs {
     /// Pretrained model file (default: the cached model, pretrained on first use).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Signals per subject when the cached model has to be pretrained.
-    #[arg(long, default_value_t = 1500)]
+    /// Signals when the cached model has to be pretrained: on the built-in subject
+    /// itself, or on all four built-in subjects for a subject file (which the model has
+    /// then never seen).
+    #[arg(long, default_value_t = 300)]
     pub pretrain_signals: usize,
     /// Maximum pulse width (µs, ≤ 1000). Default: the subject's saturation + 100 µs.
     #[arg(long)]
@@ -82,8 +84,17 @@ impl RunArgs {
     }
 
     pub fn pretrain_config(&self) -> PretrainConfig {
+        let subjects = if SubjectParams::builtin(&self.subject).is_some() {
+            vec![self.subject.clone()]
+        } else {
+            crate::plant::BUILTIN_SUBJECTS
+                .iter()
+                .map(|s| s.to_string())
+                .collect()
+        };
         PretrainConfig {
             signals: self.pretrain_signals,
+            subjects,
             ..PretrainConfig::default()
         }
     }

@@ -6,6 +6,7 @@ pub mod engine;
 pub mod events;
 pub mod record;
 pub mod safety;
+pub mod workflow;
 pub mod zeroing;
 
 pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
