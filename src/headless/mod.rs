@@ -2,6 +2,7 @@
 //! line or a script, with readable tables or JSON lines (`--json`, SPEC §8), and the
 //! file-management subcommands.
 
+pub mod compare;
 pub mod emulate;
 pub mod identify;
 pub mod model_cache;

@@ -1,0 +1,380 @@
+//! `fes-ilc compare` (issue 7): every controller on every simulated subject for several
+//! trajectories, fatigue and sensor noise on, in parallel; the paper's Tables 3–5 for
+//! this simulation next to the paper's human figures.
+
+use super::model_cache;
+use super::output::Reporter;
+use super::run::{RunArgs, run_session};
+use crate::control::CONTROLLERS;
+use crate::control::factory::{self, ControllerGains};
+use crate::model::hammerstein::HammersteinModel;
+use crate::model::pretrain::PretrainConfig;
+use crate::plant::{BUILTIN_SUBJECTS, SubjectParams};
+use crate::session::{EmergencyStop, NullSink};
+use crate::signal::Trajectory;
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::json;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct CompareArgs {
+    /// Subjects (comma-separated built-in names or subject files).
+    #[arg(long, value_delimiter = ',', default_values_t = BUILTIN_SUBJECTS.map(String::from))]
+    pub subjects: Vec<String>,
+    /// Controllers (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = CONTROLLERS.map(String::from))]
+    pub controllers: Vec<String>,
+    /// Desired trajectories (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "bell:50,bell:35,sine:50")]
+    pub trajectories: Vec<Trajectory>,
+    #[arg(long, default_value_t = 10)]
+    pub iterations: usize,
+    /// Trial length (s).
+    #[arg(long, default_value_t = 24.0)]
+    pub trial_s: f64,
+    /// Seed of the simulated subjects' noise (the same for every controller).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Pretrained model file (default: the cached model, pretrained on first use).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Signals per subject when the cached model has to be pretrained.
+    #[arg(long, default_value_t = 1500)]
+    pub pretrain_signals: usize,
+    /// One JSON object per line (one per finished case); the last line is the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One controller × subject × trajectory session.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseResult {
+    pub controller: String,
+    pub subject: String,
+    pub trajectory: String,
+    pub iterations: usize,
+    pub completed: bool,
+    /// Why the session stopped early (range of motion, …) or failed to start.
+    pub stopped: Option<String>,
+    pub final_rmse_deg: Option<f64>,
+    pub mean_rmse_deg: Option<f64>,
+    pub best_rmse_deg: Option<f64>,
+    pub convergence_iteration: Option<usize>,
+    pub rmse_deg: Vec<f64>,
+    pub update_ms_max: f64,
+    pub seconds: f64,
+}
+
+/// The paper's human results (5 healthy subjects): final RMSE (°), convergence iteration.
+pub fn paper_figures(controller: &str) -> Option<(f64, f64)> {
+    match controller {
+        "pdilc" => Some((8.02, 5.0)),
+        "ppoilc" => Some((9.74, 4.3)),
+        "npoilc" | "npoilc-paper" => Some((4.87, 3.4)),
+        _ => None,
+    }
+}
+
+/// Run one case (never panics the whole comparison: errors become a stopped case).
+pub fn run_case(
+    a: &CompareArgs,
+    controller: &str,
+    subject: &SubjectParams,
+    trajectory: &Trajectory,
+    model: &HammersteinModel,
+    gains: &ControllerGains,
+) -> CaseResult {
+    let started = std::time::Instant::now();
+    let ra = RunArgs {
+        subject: subject.name.clone(),
+        controller: controller.to_string(),
+        trajectory: trajectory.clone(),
+        iterations: a.iterations,
+        trial_s: a.trial_s,
+        rest_s: 15.0,
+        seed: a.seed,
+        model: None,
+        pretrain_signals: a.pretrain_signals,
+        max_pw_us: None,
+        no_fatigue: false,
+        device: "sim".into(),
+        angle: None,
+        record: None,
+        subject_id: None,
+        no_online_update: !gains.online_update,
+        json: true,
+    };
+    let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_session(
+            &ra,
+            subject,
+            model,
+            gains,
+            &mut NullSink,
+            &EmergencyStop::new(),
+        )
+    }));
+    let mut c = CaseResult {
+        controller: controller.to_string(),
+        subject: subject.name.clone(),
+        trajectory: trajectory.to_string(),
+        iterations: 0,
+        completed: false,
+        stopped: None,
+        final_rmse_deg: None,
+        mean_rmse_deg: None,
+        best_rmse_deg: None,
+        convergence_iteration: None,
+        rmse_deg: vec![],
+        update_ms_max: 0.0,
+        seconds: 0.0,
+    };
+    match res {
+        Ok(Ok((out, _, _))) => {
+            c.iterations = out.iterations.len();
+            c.completed = out.completed();
+            c.stopped = out.stopped.as_ref().map(|s| s.to_string());
+            c.rmse_deg = out.iterations.iter().map(|m| m.rmse_deg).collect();
+            c.update_ms_max = out.update_ms.iter().cloned().fold(0.0, f64::max);
+            if let Some(s) = out.summary {
+                c.final_rmse_deg = Some(s.final_rmse_deg);
+                c.mean_rmse_deg = Some(s.mean_rmse_deg);
+                c.best_rmse_deg = Some(s.best_rmse_deg);
+                c.convergence_iteration = s.convergence_iteration;
+            }
+        }
+        Ok(Err(e)) => c.stopped = Some(format!("error: {e:#}")),
+        Err(_) => c.stopped = Some("error: panic in the session".into()),
+    }
+    c.seconds = started.elapsed().as_secs_f64();
+    c
+}
+
+/// Run every case in parallel; `on_case` sees each finished case (any order).
+pub fn compare(
+    a: &CompareArgs,
+    model: &HammersteinModel,
+    gains: &ControllerGains,
+    on_case: &(dyn Fn(&CaseResult) + Sync),
+) -> anyhow::Result<Vec<CaseResult>> {
+    for c in &a.controllers {
+        anyhow::ensure!(
+            CONTROLLERS.contains(&c.as_str()),
+            "unknown controller '{c}' (choose from: {})",
+            CONTROLLERS.join(", ")
+        );
+    }
+    let subjects: Vec<SubjectParams> = a
+        .subjects
+        .iter()
+        .map(|s| SubjectParams::resolve(s))
+        .collect::<Result<_, _>>()?;
+    let mut jobs = vec![];
+    for c in &a.controllers {
+        for s in &subjects {
+            for t in &a.trajectories {
+                jobs.push((c.clone(), s, t));
+            }
+        }
+    }
+    let mut out: Vec<(usize, CaseResult)> = jobs
+        .par_iter()
+        .enumerate()
+        .map(|(i, (c, s, t))| {
+            let r = run_case(a, c, s, t, model, gains);
+            on_case(&r);
+            (i, r)
+        })
+        .collect();
+    out.sort_by_key(|(i, _)| *i);
+    Ok(out.into_iter().map(|(_, r)| r).collect())
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| s / n as f64)
+}
+
+fn cell(v: Option<f64>, prec: usize) -> String {
+    v.map(|x| format!("{x:.prec$}"))
+        .unwrap_or_else(|| "—".into())
+}
+
+/// The three tables as text.
+pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let subjects: Vec<String> = {
+        let mut v: Vec<String> = vec![];
+        for c in cases {
+            if !v.contains(&c.subject) {
+                v.push(c.subject.clone());
+            }
+        }
+        v
+    };
+    let traj: Vec<String> = a.trajectories.iter().map(|t| t.to_string()).collect();
+    type Pick = fn(&CaseResult) -> Option<f64>;
+    let tabs: [(&str, Pick, usize, usize); 3] = [
+        (
+            "Table 3 — mean RMSE over all iterations (°)",
+            |c| c.mean_rmse_deg,
+            2,
+            0,
+        ),
+        (
+            "Table 4 — final-iteration RMSE (°)",
+            |c| c.final_rmse_deg,
+            2,
+            1,
+        ),
+        (
+            "Table 5 — convergence iteration (MSE ≤ 20 % of the session maximum; — = not reached)",
+            |c| c.convergence_iteration.map(|i| i as f64),
+            1,
+            2,
+        ),
+    ];
+    for (title, pick, prec, paper_col) in tabs {
+        let _ = writeln!(s, "\n{title}");
+        let _ = write!(s, "{:<13}", "controller");
+        for sub in &subjects {
+            for t in &traj {
+                let short: String = sub.replace("unimpaired-", "u").replace("stroke-", "s");
+                let _ = write!(s, " {:>10}", format!("{short} {t}"));
+            }
+        }
+        let _ = writeln!(s, " {:>7} {:>24}", "mean", "paper, 5 healthy humans");
+        for ctl in &a.controllers {
+            let _ = write!(s, "{ctl:<13}");
+            let mut vals = vec![];
+            for sub in &subjects {
+                for t in &traj {
+                    let c = cases
+                        .iter()
+                        .find(|c| &c.controller == ctl && &c.subject == sub && &c.trajectory == t);
+                    let v = c.and_then(pick);
+                    let stopped = c.map(|c| !c.completed).unwrap_or(false);
+                    if let Some(v) = v {
+                        vals.push(v);
+                    }
+                    let txt = format!("{}{}", cell(v, prec), if stopped { "*" } else { "" });
+                    let _ = write!(s, " {txt:>10}");
+                }
+            }
+            let paper = match (paper_col, paper_figures(ctl)) {
+                (1, Some((f, _))) => format!("{f:.2}"),
+                (2, Some((_, k))) => format!("{k:.1}"),
+                _ => "—".into(),
+            };
+            let _ = writeln!(
+                s,
+                " {:>7} {:>24}",
+                cell(mean(vals.into_iter()), prec),
+                paper
+            );
+        }
+    }
+    let stopped: Vec<&CaseResult> = cases.iter().filter(|c| !c.completed).collect();
+    if !stopped.is_empty() {
+        let _ = writeln!(s, "\n* stopped early:");
+        for c in stopped {
+            let _ = writeln!(
+                s,
+                "  {} {} {} after {} iterations: {}",
+                c.controller,
+                c.subject,
+                c.trajectory,
+                c.iterations,
+                c.stopped.as_deref().unwrap_or("?")
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\nsimulation: fatigue and 0.3° sensor noise on, {} iterations, seed {}; paper: 5 healthy humans (Tables 3–5)",
+        a.iterations, a.seed
+    );
+    s
+}
+
+pub fn run(a: CompareArgs) -> anyhow::Result<()> {
+    let rep = Reporter::new(a.json);
+    anyhow::ensure!(
+        (1..=100).contains(&a.iterations),
+        "--iterations must be 1–100"
+    );
+    let cfg = PretrainConfig {
+        signals: a.pretrain_signals,
+        ..PretrainConfig::default()
+    };
+    let model = model_cache::obtain(a.model.as_deref(), &cfg, &mut |s| rep.note(&s))?;
+    let gains = ControllerGains::default();
+    let started = std::time::Instant::now();
+    let total = a.controllers.len() * a.subjects.len() * a.trajectories.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let on_case = |c: &CaseResult| {
+        let k = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+        if a.json {
+            rep.progress(json!({
+                "event": "case", "done": k, "total": total,
+                "controller": c.controller, "subject": c.subject, "trajectory": c.trajectory,
+                "final_rmse_deg": c.final_rmse_deg, "completed": c.completed, "stopped": c.stopped,
+            }));
+        } else {
+            eprintln!(
+                "[{k}/{total}] {} {} {}: final {}°{}",
+                c.controller,
+                c.subject,
+                c.trajectory,
+                cell(c.final_rmse_deg, 2),
+                c.stopped
+                    .as_ref()
+                    .map(|s| format!(" (stopped: {s})"))
+                    .unwrap_or_default()
+            );
+        }
+    };
+    let cases = compare(&a, &model, &gains, &on_case)?;
+    let descriptions: serde_json::Map<String, serde_json::Value> = a
+        .controllers
+        .iter()
+        .filter_map(|c| {
+            factory::build(c, &model, &gains, crate::signal::TS_S)
+                .ok()
+                .map(|b| (c.clone(), json!(b.describe())))
+        })
+        .collect();
+    if a.json {
+        let paper: serde_json::Map<String, serde_json::Value> = ["pdilc", "ppoilc", "npoilc"]
+            .iter()
+            .filter_map(|c| {
+                paper_figures(c).map(|(f, k)| {
+                    (
+                        c.to_string(),
+                        json!({"final_rmse_deg": f, "convergence_iteration": k}),
+                    )
+                })
+            })
+            .collect();
+        rep.summary(json!({
+            "event": "summary",
+            "default_controller": factory::DEFAULT_CONTROLLER,
+            "iterations": a.iterations,
+            "seed": a.seed,
+            "model_hash": model.content_hash(),
+            "controllers": descriptions,
+            "paper_5_healthy_humans": paper,
+            "cases": cases,
+            "seconds": started.elapsed().as_secs_f64(),
+        }));
+    } else {
+        print!("{}", tables(&a, &cases));
+        println!("default controller: {}", factory::DEFAULT_CONTROLLER);
+        for (c, d) in &descriptions {
+            println!("  {c}: {}", d.as_str().unwrap_or(""));
+        }
+    }
+    Ok(())
+}
