@@ -1,7 +1,7 @@
 //! Controllers by name (command line, profiles, scripts).
 
 use super::noilc::Noilc;
-use super::npoilc::{IrcKind, ModelMap};
+use super::npoilc::{IrcKind, ModelMap, Robust, RobustMap};
 use super::pdilc::Pdilc;
 use super::poilc::{Poilc, PoilcOptions, first_lad_input};
 use super::{InputMap, IterativeController};
@@ -57,11 +57,7 @@ pub fn build(
         invert_first: true,
     };
     Ok(match name {
-        "npoilc" => Box::new(Poilc::new(
-            "npoilc",
-            ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
-            robust,
-        )),
+        "npoilc" => Box::new(Poilc::new("npoilc", robust_map(model, gains), robust)),
         "npoilc-paper" => Box::new(Poilc::new(
             "npoilc-paper",
             ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
@@ -74,7 +70,7 @@ pub fn build(
         )),
         "noilc" => Box::new(Noilc::new(
             "noilc",
-            ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
+            robust_map(model, gains),
             gains.noilc_weight,
             Some(gains.q_cutoff_hz),
             ts,
@@ -88,6 +84,19 @@ pub fn build(
         }
         other => return Err(UnknownController(other.to_string())),
     })
+}
+
+/// NN1/NN2 with every robustification of [`Robust`] on.
+fn robust_map(model: &HammersteinModel, gains: &ControllerGains) -> RobustMap {
+    RobustMap::new(
+        ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
+        Robust {
+            static_inverse: true,
+            refit_lad: true,
+            explore_limit: true,
+        },
+        super::limiter::HARD_MAX_PW_US,
+    )
 }
 
 /// PDILC whose first input comes from the model, like the others' (a fair start).

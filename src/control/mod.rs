@@ -61,6 +61,10 @@ pub trait InputMap: Send {
     fn inverse(&self, p: &[f64]) -> Vec<f64>;
     /// The LAD the ILC update should use (may change with online updates).
     fn lad(&self) -> ArxFilter;
+    /// Robustifications of the map, for the controller's description ("" = none).
+    fn describe(&self) -> String {
+        String::new()
+    }
     /// Update from a finished trial (SPEC §4.6); returns a log line.
     fn update(&mut self, _applied_us: &[f64], _measured_rad: &[f64]) -> Option<String> {
         None

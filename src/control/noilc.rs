@@ -74,9 +74,12 @@ impl<M: InputMap> IterativeController for Noilc<M> {
             Some(f) => format!("zero-phase Q filter {f} Hz"),
             None => "no Q filter".into(),
         };
+        let m = self.map.describe();
         format!(
-            "{}: norm-optimal ILC on the identified LAD (CG, O(N) per step), input weight {} ‖G‖², {q}",
-            self.name, self.weight
+            "{}: norm-optimal ILC on the identified LAD (CG, O(N) per step), input weight {} ‖G‖², {q}, anti-windup (p from the applied input){}{m}",
+            self.name,
+            self.weight,
+            if m.is_empty() { "" } else { ", " }
         )
     }
     fn first(&mut self, desired: &[f64]) -> ControlUpdate {

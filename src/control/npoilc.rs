@@ -69,3 +69,240 @@ impl InputMap for ModelMap {
         ))
     }
 }
+
+/// Robustifications of the NN map (all optional, named in the controller's description).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Robust {
+    /// Replace NN2 by the monotone numerical inverse of NN1's static curve wherever
+    /// NN1(NN2(p)) misses p (NN2's sigmoids cannot extrapolate), with a linear extension
+    /// past the top of NN1's monotone range so the ILC can still push; the forward map is
+    /// the same monotone curve, so anti-windup (p from the applied input) is exact.
+    pub static_inverse: bool,
+    /// Refit the LAD after every trial from this session's (f(u), y) with the
+    /// output-error fit, kept only if CB > 0, the poles are a plausible pair and the fit
+    /// beats the current LAD on the same data.
+    pub refit_lad: bool,
+    /// Exploration limit: never ask for more than [`EXPLORE_US`] above the largest
+    /// pulse width applied so far in the session (the model is only trusted on the
+    /// range it has seen data from).
+    pub explore_limit: bool,
+}
+
+/// How far past the largest pulse width seen so far an input may go (µs per trial).
+pub const EXPLORE_US: f64 = 50.0;
+
+/// NN1's static curve made strictly monotone on a grid, with a linear extension.
+#[derive(Debug, Clone)]
+struct StaticCurve {
+    step_us: f64,
+    w: Vec<f64>,
+    slope_ext: f64,
+}
+
+impl StaticCurve {
+    fn new(model: &HammersteinModel, u_top: f64) -> Self {
+        let step_us = 2.0;
+        let n = (u_top / step_us).ceil() as usize + 1;
+        let s: Vec<f64> = (0..n)
+            .map(|i| model.irc(&[i as f64 * step_us; 4])[3])
+            .collect();
+        // Mean slope over the range; flat (dead-zone, saturated) or falling parts get a
+        // floor of a quarter of it so the curve is strictly increasing, and the
+        // extension past the range continues at half of it.
+        let span = (s.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - s[0]).max(1e-6);
+        let mean_slope = span / (step_us * (n - 1).max(1) as f64);
+        let floor = 0.25 * mean_slope * step_us;
+        let mut w = Vec::with_capacity(n);
+        w.push(s[0]);
+        for i in 1..n {
+            let prev = w[i - 1];
+            w.push(prev + (s[i] - s[i - 1]).max(floor));
+        }
+        Self {
+            step_us,
+            w,
+            slope_ext: 0.5 * mean_slope,
+        }
+    }
+    fn forward(&self, u: f64) -> f64 {
+        let n = self.w.len();
+        let x = (u.max(0.0)) / self.step_us;
+        let i = x.floor() as usize;
+        if i + 1 >= n {
+            return self.w[n - 1] + self.slope_ext * (u - (n - 1) as f64 * self.step_us);
+        }
+        let f = x - i as f64;
+        self.w[i] * (1.0 - f) + self.w[i + 1] * f
+    }
+    fn inverse(&self, p: f64) -> f64 {
+        let n = self.w.len();
+        if p <= self.w[0] {
+            return 0.0;
+        }
+        if p >= self.w[n - 1] {
+            return (n - 1) as f64 * self.step_us + (p - self.w[n - 1]) / self.slope_ext;
+        }
+        let i = self.w.partition_point(|&v| v <= p).saturating_sub(1);
+        let f = (p - self.w[i]) / (self.w[i + 1] - self.w[i]).max(1e-300);
+        (i as f64 + f) * self.step_us
+    }
+}
+
+/// [`ModelMap`] with the robustifications of [`Robust`].
+pub struct RobustMap {
+    pub inner: ModelMap,
+    pub robust: Robust,
+    /// Upper end of the curve and of every inverse (µs).
+    u_top: f64,
+    curve: StaticCurve,
+    history: Vec<(Vec<f64>, Vec<f64>)>,
+    pub lad_refits: usize,
+    u_seen_max: Option<f64>,
+}
+
+impl RobustMap {
+    pub fn new(inner: ModelMap, robust: Robust, u_top: f64) -> Self {
+        let curve = StaticCurve::new(&inner.model, inner.model.u_max_us);
+        Self {
+            inner,
+            robust,
+            u_top,
+            curve,
+            history: Vec::new(),
+            lad_refits: 0,
+            u_seen_max: None,
+        }
+    }
+
+    fn describe_map(&self) -> String {
+        let mut v = vec![];
+        if self.robust.static_inverse {
+            v.push("NN2 checked against NN1's monotone static inverse (linear extension past NN1's range)");
+        }
+        if self.robust.refit_lad {
+            v.push(
+                "LAD refitted per trial (output-error fit, CB > 0 and plausible poles required)",
+            );
+        }
+        if self.robust.explore_limit {
+            v.push("exploration limit +50 µs past the largest input seen");
+        }
+        if self.inner.online {
+            v.push("NN1/NN2 online update");
+        }
+        v.join(", ")
+    }
+
+    fn refit(&mut self) -> Option<String> {
+        let data: Vec<(Vec<f64>, Vec<f64>)> = self
+            .history
+            .iter()
+            .map(|(u, y)| (self.forward(u), y.clone()))
+            .collect();
+        let refs: Vec<(&[f64], &[f64])> = data
+            .iter()
+            .map(|(w, y)| (w.as_slice(), y.as_slice()))
+            .collect();
+        let fit = Lad::fit(&refs)?;
+        let cur = self.inner.model.lad().clone();
+        let cur_mse = if cur.is_stable() {
+            cur.oe_mse(&refs)
+        } else {
+            f64::INFINITY
+        };
+        let l = &fit.lad;
+        let ok = fit.plausible
+            && l.b.first().is_some_and(|b| *b > 0.0)
+            && l.dc_gain() > 0.0
+            && fit.oe_mse < cur_mse;
+        if !ok {
+            return Some(format!(
+                "LAD refit rejected (plausible {}, CB {:.2e}, MSE {:.2e} vs {:.2e})",
+                fit.plausible,
+                l.b.first().copied().unwrap_or(0.0),
+                fit.oe_mse,
+                cur_mse
+            ));
+        }
+        let m = &self.inner.model;
+        let mut nm = HammersteinModel::from_parts(
+            fit.lad.clone(),
+            m.nn1().clone(),
+            m.nn2().clone(),
+            m.poly().clone(),
+            m.poly_lad().clone(),
+            m.ts_s,
+            m.u_max_us,
+            m.provenance.clone(),
+        );
+        nm.online_updates = m.online_updates;
+        self.inner.model = nm;
+        self.lad_refits += 1;
+        Some(format!(
+            "LAD refit: MSE {:.2e} → {:.2e} rad², dc {:.3}",
+            cur_mse,
+            fit.oe_mse,
+            fit.lad.dc_gain()
+        ))
+    }
+}
+
+impl InputMap for RobustMap {
+    fn describe(&self) -> String {
+        self.describe_map()
+    }
+    fn forward(&self, u_us: &[f64]) -> Vec<f64> {
+        if self.robust.static_inverse {
+            u_us.iter().map(|&u| self.curve.forward(u)).collect()
+        } else {
+            self.inner.forward(u_us)
+        }
+    }
+    fn inverse(&self, p: &[f64]) -> Vec<f64> {
+        if !self.robust.static_inverse {
+            return self.inner.inverse(p);
+        }
+        let nn2 = self.inner.inverse(p);
+        let cap = match (self.robust.explore_limit, self.u_seen_max) {
+            (true, Some(m)) => (m + EXPLORE_US).min(self.u_top),
+            _ => self.u_top,
+        };
+        p.iter()
+            .zip(nn2)
+            .map(|(&p, u2)| {
+                // Keep NN2's answer where NN1 maps it back onto p (within 2 % of the
+                // curve's span), else the monotone numerical inverse.
+                let span = self.curve.w[self.curve.w.len() - 1] - self.curve.w[0];
+                if (self.curve.forward(u2) - p).abs() <= 0.02 * span.abs() {
+                    u2
+                } else {
+                    self.curve.inverse(p)
+                }
+                .clamp(0.0, cap)
+            })
+            .collect()
+    }
+    fn lad(&self) -> ArxFilter {
+        self.inner.lad()
+    }
+    fn update(&mut self, applied_us: &[f64], measured_rad: &[f64]) -> Option<String> {
+        let mut notes = vec![];
+        let m = applied_us.iter().cloned().fold(0.0, f64::max);
+        self.u_seen_max = Some(self.u_seen_max.unwrap_or(0.0).max(m));
+        self.history
+            .push((applied_us.to_vec(), measured_rad.to_vec()));
+        if self.history.len() > 3 {
+            self.history.remove(0);
+        }
+        if self.robust.refit_lad
+            && let Some(n) = self.refit()
+        {
+            notes.push(n);
+        }
+        if let Some(n) = self.inner.update(applied_us, measured_rad) {
+            notes.push(n);
+            self.curve = StaticCurve::new(&self.inner.model, self.inner.model.u_max_us);
+        }
+        (!notes.is_empty()).then(|| notes.join("; "))
+    }
+}

@@ -105,10 +105,19 @@ impl<M: InputMap> IterativeController for Poilc<M> {
             Some(f) => format!("zero-phase Q filter {f} Hz"),
             None => "no Q filter".into(),
         };
-        format!(
+        let mut d = format!(
             "{}: parameter-optimal ILC on the identified LAD, w_β = {}, {q}, inverse recruitment map",
             self.name, self.opts.w_beta
-        )
+        );
+        if self.opts.invert_first {
+            d.push_str(", u₁ by regularized LAD inversion, anti-windup (p from the applied input)");
+        }
+        let m = self.map.describe();
+        if !m.is_empty() {
+            d.push_str(", ");
+            d.push_str(&m);
+        }
+        d
     }
     fn first(&mut self, desired: &[f64]) -> ControlUpdate {
         if self.opts.invert_first {
