@@ -1,0 +1,74 @@
+//! A headless session is reproducible from its seed: the same JSON twice (timings aside).
+
+use serde_json::Value;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+}
+
+/// The session's JSON lines without the wall-clock fields.
+fn session(model: &std::path::Path, controller: &str, seed: &str) -> Vec<Value> {
+    let out = bin()
+        .args(["run", "--json", "--iterations", "3", "--trial-s", "4"])
+        .args([
+            "--subject",
+            "stroke-1",
+            "--controller",
+            controller,
+            "--seed",
+            seed,
+        ])
+        .arg("--model")
+        .arg(model)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            if let Some(o) = v.as_object_mut() {
+                for k in ["seconds", "update_ms_max", "update_ms", "note"] {
+                    o.remove(k);
+                }
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn session_is_reproducible_from_its_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.json");
+    let st = bin()
+        .env("FES_ILC_MODELS", dir.path())
+        .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
+        .args(["--subjects", "unimpaired-1", "--out"])
+        .arg(&model)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    for c in ["npoilc", "noilc"] {
+        let a = session(&model, c, "7");
+        let b = session(&model, c, "7");
+        assert_eq!(a, b, "{c}: same seed, same session");
+        assert_eq!(a.last().unwrap()["event"], "summary");
+        let other = session(&model, c, "8");
+        assert_ne!(
+            a.last().unwrap()["mse_rad2"],
+            other.last().unwrap()["mse_rad2"],
+            "{c}: the seed matters"
+        );
+    }
+}
