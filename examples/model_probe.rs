@@ -12,9 +12,9 @@ fn main() {
     for u in (0..=800).step_by(50) {
         let seq = vec![u as f64; 10];
         let w = m.irc(&seq)[9];
-        let back = m.inverse_irc(&vec![w; 10])[9];
+        let back = m.inverse_irc(&[w; 10])[9];
         let pw = m.poly_irc(&seq)[9];
-        let pback = m.poly_inverse(&vec![pw; 10])[9];
+        let pback = m.poly_inverse(&[pw; 10])[9];
         println!("u {u:4} nn1 {w:8.4} nn2(nn1) {back:8.1}  poly {pw:8.4} inv {pback:8.1}");
     }
 }

@@ -8,7 +8,7 @@ use super::{InputMap, IterativeController};
 use crate::model::hammerstein::HammersteinModel;
 
 /// The controller `run`, the TUI and profiles use unless told otherwise.
-pub const DEFAULT_CONTROLLER: &str = "npoilc";
+pub const DEFAULT_CONTROLLER: &str = "noilc";
 
 /// Gains and options a profile may set.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

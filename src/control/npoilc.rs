@@ -89,7 +89,7 @@ pub struct Robust {
 }
 
 /// How far past the largest pulse width seen so far an input may go (µs per trial).
-pub const EXPLORE_US: f64 = 50.0;
+pub const EXPLORE_US: f64 = 100.0;
 
 /// NN1's static curve made strictly monotone on a grid, with a linear extension.
 #[derive(Debug, Clone)]
@@ -185,7 +185,7 @@ impl RobustMap {
             );
         }
         if self.robust.explore_limit {
-            v.push("exploration limit +50 µs past the largest input seen");
+            v.push("exploration limit +100 µs past the largest input seen");
         }
         if self.inner.online {
             v.push("NN1/NN2 online update");

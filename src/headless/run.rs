@@ -23,7 +23,7 @@ pub struct RunArgs {
     /// or a subject TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: npoilc (default, robustified), npoilc-paper, ppoilc, pdilc, noilc.
+    /// Controller: noilc (default, robustified), npoilc, npoilc-paper, ppoilc, pdilc.
     #[arg(long, default_value = factory::DEFAULT_CONTROLLER)]
     pub controller: String,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
