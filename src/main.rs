@@ -29,6 +29,8 @@ enum Commands {
     Identify(fes_ilc::headless::identify::IdentifyArgs),
     /// One headless session on the simulated subject or a serial device.
     Run(fes_ilc::headless::run::RunArgs),
+    /// A headless workflow from a TOML script: zeroing, electrode check, model, sessions.
+    Script(fes_ilc::headless::script::ScriptArgs),
     /// An FSP/1 stimulator + goniometer emulator on a pseudo-terminal; prints the port path.
     Emulate(fes_ilc::headless::emulate::EmulateArgs),
     /// List serial ports.
@@ -46,6 +48,9 @@ fn main() {
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
         Some(Commands::Run(args)) => fes_ilc::headless::run::run(args, cli.records.as_deref()),
+        Some(Commands::Script(args)) => {
+            fes_ilc::headless::script::run(args, cli.profiles.as_deref(), cli.records.as_deref())
+        }
         Some(Commands::Emulate(args)) => fes_ilc::headless::emulate::run(args),
         Some(Commands::Ports(args)) => fes_ilc::headless::ports::run(args),
         Some(Commands::Profile(a)) => profile_cmd::run(&a, cli.profiles.as_deref()),

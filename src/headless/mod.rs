@@ -11,3 +11,4 @@ pub mod pretrain;
 pub mod profile_cmd;
 pub mod records_cmd;
 pub mod run;
+pub mod script;
