@@ -176,6 +176,8 @@ pub struct SessionStep {
     pub seed: Option<u64>,
     pub online_update: bool,
     pub report: bool,
+    /// Line of `trajectory` in the script, for errors found against the profile.
+    pub trajectory_line: Option<usize>,
 }
 
 impl Step {
@@ -339,7 +341,7 @@ impl Script {
                     {
                         return Err(invalid(
                             &self.origin,
-                            *line,
+                            s.trajectory_line.unwrap_or(*line),
                             Some("trajectory"),
                             format!(
                                 "amplitude {amplitude_deg}° is above the profile's range_of_motion.max_deg ({}°)",
@@ -572,6 +574,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 seed: s.seed.as_ref().map(|c| *c.get_ref()),
                 online_update: s.online_update.as_ref().is_none_or(|b| *b.get_ref()),
                 report: s.report.as_ref().is_none_or(|b| *b.get_ref()),
+                trajectory_line: s.trajectory.as_ref().map(|t| at(t.span())),
             })
         }
     })
