@@ -1,0 +1,291 @@
+//! `fes-ilc run --device serial:PATH` against `fes-ilc emulate` (FSP/1 on a pty), in real
+//! time: a whole recorded session, SIGINT / SIGTERM / SIGHUP putting a STOP on the wire,
+//! and the emulator going away mid-session.
+
+use fes_ilc::device::emulator::EmulatorStatus;
+use fes_ilc::headless::model_cache::cache_path;
+use fes_ilc::model::hammerstein::HammersteinModel;
+use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
+use fes_ilc::session::events::StopCause;
+use fes_ilc::session::record::{RecordStatus, SessionRecord};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+/// The small model the example script asks for (60 signals, unimpaired-1), pretrained
+/// once into `CARGO_TARGET_TMPDIR/models` (the `$FES_ILC_MODELS` the processes get).
+fn models_dir() -> PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models");
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = PretrainConfig {
+            signals: 60,
+            subjects: vec!["unimpaired-1".into()],
+            ..PretrainConfig::default()
+        };
+        let name = cache_path(&cfg).file_name().unwrap().to_owned();
+        let path = dir.join(name);
+        if HammersteinModel::load(&path).is_err() {
+            let m = pretrain(&cfg, &mut |_| {}).unwrap().model;
+            let tmp = dir.join(format!(".tmp-{}", std::process::id()));
+            m.save(&tmp).unwrap();
+            std::fs::rename(&tmp, &path).unwrap();
+        }
+        dir
+    })
+    .clone()
+}
+
+fn small_model() -> PathBuf {
+    let dir = models_dir();
+    std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.to_string_lossy().ends_with("-n60-unimpaired-1.json"))
+        .unwrap()
+}
+/// Real-time tests share two cores: run them one at a time.
+fn serial_lock() -> MutexGuard<'static, ()> {
+    static L: Mutex<()> = Mutex::new(());
+    L.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+struct Emu {
+    child: Child,
+    path: String,
+    status: PathBuf,
+}
+
+impl Drop for Emu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn spawn_emulator(dir: &Path) -> Emu {
+    let status = dir.join("emulator.status");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .args(["emulate", "--subject", "stroke-1", "--seed", "3", "-q"])
+        .arg("--status-file")
+        .arg(&status)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let path = line.trim().to_string();
+    assert!(path.starts_with("/dev/"), "pty path: {path:?}");
+    Emu {
+        child,
+        path,
+        status,
+    }
+}
+
+/// `(applied_pw_us, state, whole line)` of the emulator's status file.
+fn read_status(p: &Path) -> Option<(u16, String, String)> {
+    let s = std::fs::read_to_string(p).ok()?;
+    let (pw, st) = EmulatorStatus::parse_applied_state(&s)?;
+    Some((pw, st, s.trim().to_string()))
+}
+
+fn wait_status(p: &Path, timeout: Duration, pred: impl Fn(u16, &str) -> bool) -> Option<String> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some((pw, st, line)) = read_status(p)
+            && pred(pw, &st)
+        {
+            return Some(line);
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    None
+}
+
+fn wait_exit(child: &mut Child, timeout: Duration) -> Option<std::process::ExitStatus> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some(s) = child.try_wait().unwrap() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let _ = child.kill();
+    None
+}
+
+/// `fes-ilc run` on the emulator's port with 2 s trials of a bell that stimulates at once.
+fn spawn_run(port: &str, record: &Path, iterations: &str, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .args(["run", "--subject", "stroke-1", "--controller", "npoilc"])
+        .args([
+            "--trajectory",
+            "bell:30:1:0.4",
+            "--trial-s",
+            "2",
+            "--rest-s",
+            "0.5",
+        ])
+        .args(["--iterations", iterations])
+        .arg("--device")
+        .arg(format!("serial:{port}"))
+        .arg("--model")
+        .arg(small_model())
+        .arg("--record")
+        .arg(record)
+        .arg("--json")
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn only_record(root: &Path) -> PathBuf {
+    let v = fes_ilc::session::record::list_records(root).unwrap();
+    assert_eq!(v.len(), 1, "{v:?}");
+    v[0].clone()
+}
+
+fn output_of(mut child: Child) -> (String, String) {
+    use std::io::Read;
+    let (mut o, mut e) = (String::new(), String::new());
+    child.stdout.take().unwrap().read_to_string(&mut o).unwrap();
+    child.stderr.take().unwrap().read_to_string(&mut e).unwrap();
+    let _ = child.wait();
+    (o, e)
+}
+
+#[test]
+fn ten_iterations_over_serial_complete_and_are_recorded() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    let records = tmp.path().join("records");
+    let t0 = Instant::now();
+    let mut run = spawn_run(&emu.path, &records, "10", &[]);
+    let st = wait_exit(&mut run, Duration::from_secs(55)).expect("session ends in time");
+    let (out, err) = output_of(run);
+    assert!(st.success(), "{err}");
+    let secs = t0.elapsed().as_secs_f64();
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["completed"], true);
+    assert_eq!(summary["iterations"], 10);
+    let rec = SessionRecord::load(&only_record(&records)).unwrap();
+    assert_eq!(rec.status, RecordStatus::Completed);
+    assert_eq!(rec.config.device, format!("serial:{}", emu.path));
+    assert_eq!(rec.iterations.len(), 10);
+    assert_eq!(rec.samples.len(), 10 * 200);
+    assert!(rec.summary.stops.is_empty());
+    let peak = rec
+        .samples
+        .iter()
+        .map(|s| s.pulse_width_us)
+        .fold(0.0, f64::max);
+    assert!(peak > 100.0, "the session stimulated: peak {peak} µs");
+    // (Tracking quality is not the point here: the small model is of another subject.)
+    let final_rmse = rec.iterations[9].rmse_deg;
+    assert!(final_rmse.is_finite());
+    // The board ends at zero output, disarmed.
+    let (pw, state, line) = read_status(&emu.status).unwrap();
+    assert_eq!((pw, state.as_str()), (0, "idle"), "{line}");
+    eprintln!(
+        "serial session: 10 × 200 samples in {secs:.1} s, peak {peak:.0} µs, RMSE {:.2}° → {final_rmse:.2}°",
+        rec.iterations[0].rmse_deg
+    );
+}
+
+#[test]
+fn signals_put_a_stop_on_the_wire_and_leave_the_board_at_zero() {
+    let _g = serial_lock();
+    for (sig, name) in [
+        (libc::SIGINT, "SIGINT"),
+        (libc::SIGTERM, "SIGTERM"),
+        (libc::SIGHUP, "SIGHUP"),
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let emu = spawn_emulator(tmp.path());
+        // Hold the slave open: the host's exit must not look like a hang-up, so only a
+        // STOP frame (state idle) or the watchdog (state faulted) can zero the output.
+        let _keep = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(&emu.path)
+            .unwrap();
+        let records = tmp.path().join("records");
+        let mut run = spawn_run(&emu.path, &records, "3", &[]);
+        wait_status(&emu.status, Duration::from_secs(20), |pw, st| {
+            st == "armed" && pw > 20
+        })
+        .unwrap_or_else(|| panic!("{name}: the trial stimulates"));
+        unsafe { libc::kill(run.id() as i32, sig) };
+        let t_sig = Instant::now();
+        let line = wait_status(&emu.status, Duration::from_secs(2), |pw, _| pw == 0)
+            .unwrap_or_else(|| panic!("{name}: output zero"));
+        let dt = t_sig.elapsed();
+        assert!(line.contains("state=idle"), "{name}: STOP disarms: {line}");
+        assert!(
+            line.contains("last_fault=none"),
+            "{name}: not the watchdog: {line}"
+        );
+        assert!(dt < Duration::from_millis(100), "{name}: zero after {dt:?}");
+        let st = wait_exit(&mut run, Duration::from_secs(10)).expect("run exits");
+        let (out, err) = output_of(run);
+        assert_eq!(st.code(), Some(2), "{name}: {err}");
+        assert!(err.contains(&format!("stopped by signal {name}")), "{err}");
+        let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+        assert_eq!(summary["completed"], false);
+        assert_eq!(summary["stopped"], format!("stopped by signal {name}"));
+        let rec = SessionRecord::load(&only_record(&records)).unwrap();
+        assert_eq!(rec.status, RecordStatus::Stopped, "{name}");
+        assert_eq!(
+            rec.summary.stops[0].cause,
+            StopCause::Signal { name: name.into() }
+        );
+        let (pw, state, line) = read_status(&emu.status).unwrap();
+        assert_eq!(pw, 0, "{line}");
+        assert_ne!(state, "armed", "{line}");
+        eprintln!("{name}: board at 0 µs, idle, {dt:?} after the signal");
+    }
+}
+
+#[test]
+fn closing_the_emulator_mid_session_stops_the_host() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    let records = tmp.path().join("records");
+    let mut run = spawn_run(&emu.path, &records, "3", &[]);
+    wait_status(&emu.status, Duration::from_secs(20), |pw, st| {
+        st == "armed" && pw > 20
+    })
+    .expect("the trial stimulates");
+    unsafe { libc::kill(emu.child.id() as i32, libc::SIGTERM) };
+    let t = Instant::now();
+    let st = wait_exit(&mut run, Duration::from_secs(10)).expect("the host stops by itself");
+    let dt = t.elapsed();
+    let (out, err) = output_of(run);
+    assert_eq!(st.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("session stopped:"), "{err}");
+    assert!(
+        err.contains("disconnected") || err.contains("silent"),
+        "a clear cause: {err}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["completed"], false);
+    let rec = SessionRecord::load(&only_record(&records)).unwrap();
+    assert_eq!(rec.status, RecordStatus::Stopped);
+    assert_eq!(rec.summary.stops.len(), 1);
+    let (pw, _, line) = read_status(&emu.status).unwrap();
+    assert_eq!(pw, 0, "{line}");
+    assert!(line.contains("running=0"), "{line}");
+    eprintln!("emulator closed: host stopped after {dt:?}: {}", err.trim());
+}
