@@ -35,15 +35,6 @@ fn models_dir() -> PathBuf {
     .clone()
 }
 
-fn small_model() -> PathBuf {
-    let dir = models_dir();
-    std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| p.to_string_lossy().ends_with("-n60-unimpaired-1.json"))
-        .unwrap()
-}
-
 fn scripts_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/scripts")
 }
