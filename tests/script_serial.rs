@@ -193,3 +193,85 @@ fn script_over_serial_zeroes_checks_and_runs_a_session() {
         rec.iterations[2].rmse_deg
     );
 }
+
+#[test]
+fn sigterm_during_a_script_session_stops_on_the_wire_and_keeps_the_results() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    // Only STOP (idle) or the watchdog (faulted) may zero the board: hold the slave open.
+    let _keep = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&emu.path)
+        .unwrap();
+    let (profiles, records) = (tmp.path().join("profiles"), tmp.path().join("records"));
+    let mut p = Profile::new_sim("S-018", "stroke-1", ArmSide::Left).unwrap();
+    p.set("device.stimulator", &format!("serial:{}", emu.path))
+        .unwrap();
+    ProfileStore::new(&profiles).create(&p).unwrap();
+    let file = tmp.path().join("stop.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "profile = \"S-018\"\n[[step]]\nkind = \"zero\"\n\
+             [[step]]\nkind = \"model\"\npath = {:?}\n\
+             [[step]]\nkind = \"session\"\ntrajectory = \"bell:30:1:0.4\"\n\
+             iterations = 3\ntrial_s = 2\nrest_s = 0.5\n\
+             [[step]]\nkind = \"zero\"\n",
+            small_model().display().to_string()
+        ),
+    )
+    .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .arg("--profiles")
+        .arg(&profiles)
+        .arg("--records")
+        .arg(&records)
+        .args(["script", file.to_str().unwrap(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_status(&emu.status, Duration::from_secs(20), |pw, st| {
+        st == "armed" && pw > 20
+    })
+    .expect("the session stimulates");
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let t = Instant::now();
+    let line = wait_status(&emu.status, Duration::from_secs(2), |pw, _| pw == 0).unwrap();
+    let dt = t.elapsed();
+    assert!(
+        line.contains("state=idle") && line.contains("last_fault=none"),
+        "{line}"
+    );
+    assert!(dt < Duration::from_millis(100), "{dt:?}");
+    let st = wait_exit(&mut child, Duration::from_secs(10)).expect("script ends");
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(st.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("step 3 (session)"), "{err}");
+    assert!(err.contains("stopped by signal SIGTERM"), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(summary["completed"], false);
+    assert_eq!(
+        summary["steps_completed"], 2,
+        "the last zero step never ran"
+    );
+    let p = ProfileStore::new(&profiles).load("S-018").unwrap();
+    assert!(p.zero.is_some() && p.model.is_some());
+    let rec = SessionRecord::load(Path::new(&p.last_session.as_ref().unwrap().path)).unwrap();
+    assert_eq!(rec.status, RecordStatus::Stopped);
+    assert_eq!(
+        rec.summary.stops[0].cause,
+        fes_ilc::session::events::StopCause::Signal {
+            name: "SIGTERM".into()
+        }
+    );
+    eprintln!(
+        "script SIGTERM: board idle at 0 µs after {dt:?}; {}",
+        err.trim()
+    );
+}

@@ -723,11 +723,7 @@ impl Runner<'_> {
                     "gain_deg_per_100us": r.gain_deg_per_100us, "advice": r.advice,
                     "warning": warning, "timestamp": r.timestamp});
                 if r.verdict == crate::profile::Verdict::NoResponse && !allow_no_response {
-                    anyhow::bail!(
-                        "electrode check (step {}): no response — {}",
-                        i + 1,
-                        r.advice
-                    );
+                    anyhow::bail!("no response — {}", r.advice);
                 }
                 Ok(v)
             }
@@ -897,11 +893,7 @@ impl Runner<'_> {
             );
         }
         if let Some(c) = &out.stopped {
-            anyhow::bail!(
-                "session (step {}) stopped: {c}; record {}",
-                i + 1,
-                dir.display()
-            );
+            anyhow::bail!("session stopped: {c}; record {}", dir.display());
         }
         Ok(json!({
             "controller": controller_name,
