@@ -83,7 +83,7 @@ fn save_load_roundtrip_and_corrupt_file_error() {
 }
 
 #[test]
-fn online_update_is_fast_and_does_not_forget() {
+fn online_update_follows_the_subject_and_does_not_forget() {
     let anchor = model().clone();
     let mut m = anchor.clone();
     let p = SubjectParams::builtin("unimpaired-1").unwrap();
@@ -104,7 +104,8 @@ fn online_update_is_fast_and_does_not_forget() {
         last = Some(up);
     }
     let up = last.unwrap();
-    assert!(up.millis < 50.0, "online update took {:.1} ms", up.millis);
+    // Speed is measured in `benches/control.rs`, not asserted here (tests must not
+    // depend on machine speed).
     let first = anchor.predict(&trial.u_us);
     let e0 = fes_ilc::model::mse(&first, &trial.y_rad);
     assert!(up.mse_after_rad2 < e0, "{up:?} vs {e0}");
