@@ -4,124 +4,14 @@
 
 #![allow(dead_code)] // helpers shared (by copy) with run_serial_session.rs
 
-use fes_ilc::device::emulator::EmulatorStatus;
-use fes_ilc::headless::model_cache::cache_path;
-use fes_ilc::model::hammerstein::HammersteinModel;
-use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
 use fes_ilc::profile::{ArmSide, Profile, ProfileStore, Verdict};
 use fes_ilc::session::record::{RecordStatus, SessionRecord};
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// The small model the example script asks for (60 signals, unimpaired-1), pretrained
-/// once into `CARGO_TARGET_TMPDIR/models` (the `$FES_ILC_MODELS` the processes get).
-fn models_dir() -> PathBuf {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models");
-        std::fs::create_dir_all(&dir).unwrap();
-        let cfg = PretrainConfig {
-            signals: 60,
-            subjects: vec!["unimpaired-1".into()],
-            ..PretrainConfig::default()
-        };
-        let name = cache_path(&cfg).file_name().unwrap().to_owned();
-        let path = dir.join(name);
-        if HammersteinModel::load(&path).is_err() {
-            let m = pretrain(&cfg, &mut |_| {}).unwrap().model;
-            let tmp = dir.join(format!(".tmp-{}", std::process::id()));
-            m.save(&tmp).unwrap();
-            std::fs::rename(&tmp, &path).unwrap();
-        }
-        dir
-    })
-    .clone()
-}
-
-fn small_model() -> PathBuf {
-    let dir = models_dir();
-    std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| p.to_string_lossy().ends_with("-n60-unimpaired-1.json"))
-        .unwrap()
-}
-/// Real-time tests share two cores: run them one at a time.
-fn serial_lock() -> MutexGuard<'static, ()> {
-    static L: Mutex<()> = Mutex::new(());
-    L.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-struct Emu {
-    child: Child,
-    path: String,
-    status: PathBuf,
-}
-
-impl Drop for Emu {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn spawn_emulator(dir: &Path) -> Emu {
-    let status = dir.join("emulator.status");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
-        .args(["emulate", "--subject", "stroke-1", "--seed", "3", "-q"])
-        .arg("--status-file")
-        .arg(&status)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let path = line.trim().to_string();
-    assert!(path.starts_with("/dev/"), "pty path: {path:?}");
-    Emu {
-        child,
-        path,
-        status,
-    }
-}
-
-/// `(applied_pw_us, state, whole line)` of the emulator's status file.
-fn read_status(p: &Path) -> Option<(u16, String, String)> {
-    let s = std::fs::read_to_string(p).ok()?;
-    let (pw, st) = EmulatorStatus::parse_applied_state(&s)?;
-    Some((pw, st, s.trim().to_string()))
-}
-
-fn wait_status(p: &Path, timeout: Duration, pred: impl Fn(u16, &str) -> bool) -> Option<String> {
-    let t0 = Instant::now();
-    while t0.elapsed() < timeout {
-        if let Some((pw, st, line)) = read_status(p)
-            && pred(pw, &st)
-        {
-            return Some(line);
-        }
-        std::thread::sleep(Duration::from_micros(500));
-    }
-    None
-}
-
-fn wait_exit(child: &mut Child, timeout: Duration) -> Option<std::process::ExitStatus> {
-    let t0 = Instant::now();
-    while t0.elapsed() < timeout {
-        if let Some(s) = child.try_wait().unwrap() {
-            return Some(s);
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let _ = child.kill();
-    None
-}
+mod common;
+use common::*;
 
 #[test]
 fn script_over_serial_zeroes_checks_and_runs_a_session() {

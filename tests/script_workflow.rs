@@ -1,39 +1,14 @@
 //! `fes-ilc script`: the example scripts end to end on the simulated subject, and bad
 //! scripts rejected with one line naming file, line and field before anything is written.
 
-use fes_ilc::headless::model_cache::cache_path;
 use fes_ilc::model::hammerstein::HammersteinModel;
-use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
 use fes_ilc::profile::{Profile, Verdict};
 use fes_ilc::session::record::{RecordStatus, SessionRecord};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
-/// The small model the example script asks for (60 signals, unimpaired-1), pretrained
-/// once into `CARGO_TARGET_TMPDIR/models` (the `$FES_ILC_MODELS` the processes get).
-fn models_dir() -> PathBuf {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models");
-        std::fs::create_dir_all(&dir).unwrap();
-        let cfg = PretrainConfig {
-            signals: 60,
-            subjects: vec!["unimpaired-1".into()],
-            ..PretrainConfig::default()
-        };
-        let name = cache_path(&cfg).file_name().unwrap().to_owned();
-        let path = dir.join(name);
-        if HammersteinModel::load(&path).is_err() {
-            let m = pretrain(&cfg, &mut |_| {}).unwrap().model;
-            let tmp = dir.join(format!(".tmp-{}", std::process::id()));
-            m.save(&tmp).unwrap();
-            std::fs::rename(&tmp, &path).unwrap();
-        }
-        dir
-    })
-    .clone()
-}
+mod common;
+use common::*;
 
 fn scripts_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/scripts")

@@ -1,0 +1,167 @@
+//! Helpers shared by the integration tests that drive the real binary against the
+//! board emulator: a small cached model, the emulator process and its status file,
+//! `fes-ilc run` children, records.
+#![allow(dead_code)]
+
+use fes_ilc::device::emulator::EmulatorStatus;
+use fes_ilc::headless::model_cache::cache_path;
+use fes_ilc::model::hammerstein::HammersteinModel;
+use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+/// The small model the example script asks for (60 signals, unimpaired-1), pretrained
+/// once into `CARGO_TARGET_TMPDIR/models` (the `$FES_ILC_MODELS` the processes get).
+pub fn models_dir() -> PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models");
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = PretrainConfig {
+            signals: 60,
+            subjects: vec!["unimpaired-1".into()],
+            ..PretrainConfig::default()
+        };
+        let name = cache_path(&cfg).file_name().unwrap().to_owned();
+        let path = dir.join(name);
+        if HammersteinModel::load(&path).is_err() {
+            let m = pretrain(&cfg, &mut |_| {}).unwrap().model;
+            let tmp = dir.join(format!(".tmp-{}", std::process::id()));
+            m.save(&tmp).unwrap();
+            std::fs::rename(&tmp, &path).unwrap();
+        }
+        dir
+    })
+    .clone()
+}
+
+pub fn small_model() -> PathBuf {
+    let dir = models_dir();
+    std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.to_string_lossy().ends_with("-n60-unimpaired-1.json"))
+        .unwrap()
+}
+/// Real-time tests share two cores: run them one at a time.
+pub fn serial_lock() -> MutexGuard<'static, ()> {
+    static L: Mutex<()> = Mutex::new(());
+    L.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+pub struct Emu {
+    pub child: Child,
+    pub path: String,
+    pub status: PathBuf,
+}
+
+impl Drop for Emu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn spawn_emulator(dir: &Path) -> Emu {
+    let status = dir.join("emulator.status");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .args(["emulate", "--subject", "stroke-1", "--seed", "3", "-q"])
+        .arg("--status-file")
+        .arg(&status)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let path = line.trim().to_string();
+    assert!(path.starts_with("/dev/"), "pty path: {path:?}");
+    Emu {
+        child,
+        path,
+        status,
+    }
+}
+
+/// `(applied_pw_us, state, whole line)` of the emulator's status file.
+pub fn read_status(p: &Path) -> Option<(u16, String, String)> {
+    let s = std::fs::read_to_string(p).ok()?;
+    let (pw, st) = EmulatorStatus::parse_applied_state(&s)?;
+    Some((pw, st, s.trim().to_string()))
+}
+
+pub fn wait_status(
+    p: &Path,
+    timeout: Duration,
+    pred: impl Fn(u16, &str) -> bool,
+) -> Option<String> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some((pw, st, line)) = read_status(p)
+            && pred(pw, &st)
+        {
+            return Some(line);
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    None
+}
+
+pub fn wait_exit(child: &mut Child, timeout: Duration) -> Option<std::process::ExitStatus> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some(s) = child.try_wait().unwrap() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let _ = child.kill();
+    None
+}
+
+/// `fes-ilc run` on the emulator's port with 2 s trials of a bell that stimulates at once.
+pub fn spawn_run(port: &str, record: &Path, iterations: &str, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .args(["run", "--subject", "stroke-1", "--controller", "npoilc"])
+        .args([
+            "--trajectory",
+            "bell:30:1:0.4",
+            "--trial-s",
+            "2",
+            "--rest-s",
+            "0.5",
+        ])
+        .args(["--iterations", iterations])
+        .arg("--device")
+        .arg(format!("serial:{port}"))
+        .arg("--model")
+        .arg(small_model())
+        .arg("--record")
+        .arg(record)
+        .arg("--json")
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+pub fn only_record(root: &Path) -> PathBuf {
+    let v = fes_ilc::session::record::list_records(root).unwrap();
+    assert_eq!(v.len(), 1, "{v:?}");
+    v[0].clone()
+}
+
+pub fn output_of(mut child: Child) -> (String, String) {
+    use std::io::Read;
+    let (mut o, mut e) = (String::new(), String::new());
+    child.stdout.take().unwrap().read_to_string(&mut o).unwrap();
+    child.stderr.take().unwrap().read_to_string(&mut e).unwrap();
+    let _ = child.wait();
+    (o, e)
+}
