@@ -269,7 +269,10 @@ pub fn run_tui_with(
 
     shutdown.store(true, Ordering::Relaxed);
     sig_handle.close();
-    let _ = input.join();
+    // Don't join the input thread: once the terminal hangs up (SSH drop, tmux killed)
+    // crossterm's read can spin inside without returning, and joining it kept the process
+    // alive at 100 % CPU. The thread ends with the process.
+    drop(input);
     drop(_guard);
     if let Ok(mut g) = prev_hook.lock()
         && let Some(h) = g.take()
