@@ -117,19 +117,10 @@ impl IterativeController for PdilcFromModel {
     }
     fn first(&mut self, desired: &[f64]) -> super::ControlUpdate {
         let u1 = self.map.inverse(&first_lad_input(&self.map.lad(), desired));
-        self.inner = Pdilc::new(self.inner_kp(), self.inner_kd(), u1);
+        self.inner.set_first_input(u1);
         self.inner.first(desired)
     }
     fn next(&mut self, t: &super::TrialData<'_>) -> super::ControlUpdate {
         self.inner.next(t)
-    }
-}
-
-impl PdilcFromModel {
-    fn inner_kp(&self) -> f64 {
-        self.inner.kp()
-    }
-    fn inner_kd(&self) -> f64 {
-        self.inner.kd()
     }
 }

@@ -21,11 +21,9 @@ impl Pdilc {
 }
 
 impl Pdilc {
-    pub fn kp(&self) -> f64 {
-        self.kp_us_per_deg
-    }
-    pub fn kd(&self) -> f64 {
-        self.kd_us_per_deg
+    /// Replace the input of iteration 1 (known only once the trajectory is).
+    pub fn set_first_input(&mut self, first_u: Vec<f64>) {
+        self.first_u = first_u;
     }
 }
 
