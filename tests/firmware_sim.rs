@@ -16,7 +16,6 @@
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 const CYCLES_PER_US: f64 = 16.0;
@@ -162,56 +161,9 @@ const G_INFO: &str = "02 81 0B 01 01 E8 03 28 31 2E 30 F0 AE 00";
 // ---------------------------------------------------------------------------
 // Building and running the simulated board
 
-fn firmware_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/firmware")
-}
-
-fn tools_available() -> bool {
-    let gcc = Command::new("avr-gcc")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    gcc && Path::new("/usr/include/simavr/sim_avr.h").exists()
-}
-
-/// Build firmware + harness once per test process. `None` = skip this test.
-fn build() -> Option<PathBuf> {
-    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    let res = BUILT.get_or_init(|| {
-        if !tools_available() {
-            return Err("avr-gcc / avr-libc / libsimavr-dev not installed \
-                        (run .ci/install-firmware-deps.sh)"
-                .into());
-        }
-        let out = Command::new("make")
-            .arg("-C")
-            .arg(firmware_dir())
-            .args(["all", "sim"])
-            .output()
-            .map_err(|e| format!("cannot run make: {e}"))?;
-        if !out.status.success() {
-            panic!(
-                "make -C assets/firmware all sim failed:\n{}{}",
-                String::from_utf8_lossy(&out.stdout),
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        Ok(firmware_dir().join("build"))
-    });
-    match res {
-        Ok(p) => Some(p.clone()),
-        Err(msg) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("firmware simulator tests cannot run in CI: {msg}");
-            }
-            eprintln!("SKIPPED firmware simulator test: {msg}");
-            None
-        }
-    }
-}
+#[path = "common/avr.rs"]
+mod avr;
+use avr::{build, firmware_dir};
 
 #[derive(Debug, Clone)]
 struct Edge {
@@ -252,7 +204,7 @@ impl Sim {
         let dir = tempfile::tempdir().unwrap();
         let edges_path = dir.path().join("edges.csv");
         let uart_path = dir.path().join("uart.csv");
-        let mut child = Command::new(build.join("fes_sim"))
+        let child = Command::new(build.join("fes_sim"))
             .arg("--edges")
             .arg(&edges_path)
             .arg("--uart-log")
@@ -263,6 +215,31 @@ impl Sim {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("start fes_sim");
+        let mut sim = Sim::attach(child, dir, edges_path, uart_path);
+        // let the firmware boot (and its first 10 ms tick pass)
+        sim.pump(Duration::from_millis(60));
+        sim
+    }
+
+    /// `fes-ilc emulate` (the real binary) with `args`, driven like the simulated
+    /// firmware (it has no pin or UART logs: do not call [`finish`](Self::finish)).
+    fn start_emulator(args: &[&str]) -> Sim {
+        let dir = tempfile::tempdir().unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+            .arg("emulate")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start fes-ilc emulate");
+        let (e, u) = (dir.path().join("none"), dir.path().join("none"));
+        let mut sim = Sim::attach(child, dir, e, u);
+        sim.pump(Duration::from_millis(60));
+        sim
+    }
+
+    /// Open the pty whose path `child` prints as its first stdout line.
+    fn attach(mut child: Child, dir: tempfile::TempDir, edges_path: PathBuf, uart_path: PathBuf) -> Sim {
         let mut stdout = child.stdout.take().unwrap();
         let mut line = Vec::new();
         let mut b = [0u8; 1];
@@ -270,12 +247,12 @@ impl Sim {
             line.push(b[0]);
         }
         let path = String::from_utf8(line).unwrap();
-        assert!(path.starts_with("/dev/"), "fes_sim printed {path:?}");
+        assert!(path.starts_with("/dev/"), "the child printed {path:?}");
         let port = serialport::new(&path, 115_200)
             .timeout(Duration::from_millis(2))
             .open()
-            .expect("open the simulator pty");
-        let mut sim = Sim {
+            .expect("open the pty");
+        Sim {
             child,
             port,
             _dir: dir,
@@ -285,10 +262,7 @@ impl Sim {
             frames: Vec::new(),
             angles: Vec::new(),
             bad: 0,
-        };
-        // let the firmware boot (and its first 10 ms tick pass)
-        sim.pump(Duration::from_millis(60));
-        sim
+        }
     }
 
     fn send(&mut self, wire: &[u8]) {
@@ -567,7 +541,7 @@ fn firmware_answers_golden_frames_with_golden_replies() {
     // corrupt SET and STOP seq 3, written back to back (one write, so that a
     // stalled test thread cannot trip the 100 ms watchdog between them).
     let mut bad = hex(G_SET);
-    bad[4] ^= 0x01; // 300 -> 301 us, CRC no longer matches
+    bad[3] ^= 0x01; // 300 -> 301 us (2C -> 2D), CRC no longer matches
     let mut burst = hex(G_ARM);
     burst.extend(hex(G_SET));
     burst.extend(hex(G_PING));
@@ -1047,5 +1021,306 @@ fn late_interrupts_never_stretch_a_phase() {
     println!(
         "slow ISR: {} pulses, {forced} ended by the late-edge guard",
         p.len()
+    );
+}
+
+// ---------------------------------------------------------------------------
+// Firmware versus `fes-ilc emulate`
+
+/// One step of the conversation: what the host writes (in one write) and how long it
+/// then listens.
+struct Step {
+    what: &'static str,
+    send: Vec<u8>,
+    listen_ms: u64,
+    /// The normalised replies SPEC §6.1 asks for.
+    expect: Vec<Reply>,
+}
+
+/// A reply with what legitimately differs between two boards taken out: the firmware
+/// version string of INFO, and the header seq of FAULT (the board's own counter,
+/// shared with the ANGLE frames, whose number depends on timing). Everything else —
+/// the INFO fields, the seq, seq_acked, state and applied pulse width of every ACK,
+/// the code and detail of every FAULT, the order of the frames and their count — is
+/// compared.
+#[derive(Debug, Clone, PartialEq)]
+enum Reply {
+    Info {
+        seq: u8,
+        proto: u8,
+        n_channels: u8,
+        hard_max_us: u16,
+        pulse_hz: u8,
+    },
+    Ack {
+        seq: u8,
+        seq_acked: u8,
+        state: u8,
+        applied_us: Vec<u16>,
+    },
+    Fault {
+        code: u8,
+        detail: u16,
+    },
+    Other(Frame),
+}
+
+fn normalise(f: &Frame) -> Reply {
+    match f.ty {
+        INFO if f.body.len() >= 5 => Reply::Info {
+            seq: f.seq,
+            proto: f.body[0],
+            n_channels: f.body[1],
+            hard_max_us: f.u16_at(2),
+            pulse_hz: f.body[4],
+        },
+        ACK if f.body.len() >= 2 && f.body.len() % 2 == 0 => Reply::Ack {
+            seq: f.seq,
+            seq_acked: f.body[0],
+            state: f.body[1],
+            applied_us: f.body[2..]
+                .chunks(2)
+                .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                .collect(),
+        },
+        FAULT if f.body.len() == 3 => Reply::Fault {
+            code: f.body[0],
+            detail: f.u16_at(1),
+        },
+        _ => Reply::Other(f.clone()),
+    }
+}
+
+fn ack(seq: u8, state: u8, pw: u16) -> Reply {
+    Reply::Ack {
+        seq,
+        seq_acked: seq,
+        state,
+        applied_us: vec![pw],
+    }
+}
+
+fn info(seq: u8) -> Reply {
+    Reply::Info {
+        seq,
+        proto: 1,
+        n_channels: 1,
+        hard_max_us: 1000,
+        pulse_hz: 40,
+    }
+}
+
+fn fault(code: u8, detail: u16) -> Reply {
+    Reply::Fault { code, detail }
+}
+
+/// A frame with a correct CRC around any bytes (for wrong-length / unknown frames).
+fn raw_frame(ty: u8, seq: u8, body: &[u8]) -> Vec<u8> {
+    encode(ty, seq, body)
+}
+
+/// The conversation sent to both boards: every golden request, the states and their
+/// transitions, clamping, the watchdog, and each kind of corrupt frame.
+///
+/// Kept inside what both boards define the same way: watchdog_ms in 20…5000 (the
+/// emulator runs with `--watchdog-ms 5000`, the firmware's limit; they differ for
+/// ARM watchdog 0 — firmware 100 ms, emulator its limit — and below 20 ms, where the
+/// firmware raises it to 20) and no SET of 1…19 µs (the firmware applies those as
+/// 0 µs and says so in the ACK: it cannot time such short phases; the emulator applies
+/// them). The stop button (FAULT 3) exists only on the firmware.
+fn comparison_script() -> Vec<Step> {
+    let s = |what, send, listen_ms, expect| Step {
+        what,
+        send,
+        listen_ms,
+        expect,
+    };
+    let mut bad_crc = hex(G_SET);
+    bad_crc[3] ^= 0x01; // 300 -> 301 us: CRC mismatch
+    // golden ARM/SET/PING, a corrupt SET and the golden STOP in one write: the golden
+    // ARM's 100 ms watchdog must not trip on a stalled test thread between them
+    let mut golden_burst = hex(G_ARM);
+    golden_burst.extend(hex(G_SET));
+    golden_burst.extend(hex(G_PING));
+    golden_burst.extend(&bad_crc);
+    golden_burst.extend(hex(G_STOP));
+    // five corrupt frames of five kinds, more than 1 s after the earlier ones
+    let mut corrupt_burst = bad_crc.clone(); // CRC mismatch
+    corrupt_burst.extend([0x03, 0xFF, 0x00]); // decodes to 2 bytes: too short
+    corrupt_burst.extend([0x05, 0x03, 0x00]); // COBS code runs past the delimiter
+    corrupt_burst.extend(raw_frame(STOP, 60, &[1])); // STOP with a body
+    corrupt_burst.extend(std::iter::repeat_n(0x11u8, 80).chain([0])); // oversize
+    vec![
+        s("golden HELLO", hex(G_HELLO), 60, vec![info(0)]),
+        s(
+            "HELLO seq 7",
+            encode(HELLO, 7, &[1]),
+            60,
+            vec![info(7)],
+        ),
+        s("PING idle", encode(PING, 10, &[]), 60, vec![ack(10, 0, 0)]),
+        s(
+            "SET idle",
+            encode(SET, 11, &300u16.to_le_bytes()),
+            60,
+            vec![ack(11, 0, 0)],
+        ),
+        s("STOP idle", encode(STOP, 12, &[]), 60, vec![ack(12, 0, 0)]),
+        s(
+            "golden ARM, SET, PING, corrupt SET, STOP",
+            golden_burst,
+            80,
+            vec![ack(1, 1, 0), ack(2, 1, 300), ack(4, 1, 300), ack(3, 0, 0)],
+        ),
+        s(
+            "ARM 400 us / 1000 ms",
+            encode(ARM, 20, &arm_body(400, WD_RELAXED)),
+            60,
+            vec![ack(20, 1, 0)],
+        ),
+        s(
+            "SET 250",
+            encode(SET, 21, &250u16.to_le_bytes()),
+            60,
+            vec![ack(21, 1, 250)],
+        ),
+        s(
+            "SET 600 above the armed max",
+            encode(SET, 22, &600u16.to_le_bytes()),
+            60,
+            vec![ack(22, 1, 400), fault(4, 600)],
+        ),
+        s("PING armed", encode(PING, 23, &[]), 60, vec![ack(23, 1, 400)]),
+        s(
+            "SET 0",
+            encode(SET, 24, &0u16.to_le_bytes()),
+            60,
+            vec![ack(24, 1, 0)],
+        ),
+        s(
+            "SET for two channels (wrong length)",
+            raw_frame(SET, 25, &[0x2C, 0x01, 0x2C, 0x01]),
+            60,
+            vec![],
+        ),
+        s("unknown type 0x06", raw_frame(0x06, 26, &[]), 60, vec![]),
+        s(
+            "a device frame (ACK) sent to the device",
+            hex(G_ACK),
+            60,
+            vec![],
+        ),
+        s(
+            "SET 20 (the firmware's shortest pulse)",
+            encode(SET, 27, &20u16.to_le_bytes()),
+            60,
+            vec![ack(27, 1, 20)],
+        ),
+        s(
+            "ARM 5000 us (clamped to the hard max) / 1000 ms",
+            encode(ARM, 28, &arm_body(5000, WD_RELAXED)),
+            60,
+            vec![ack(28, 1, 0)],
+        ),
+        s(
+            "SET 2000",
+            encode(SET, 29, &2000u16.to_le_bytes()),
+            60,
+            vec![ack(29, 1, 1000), fault(4, 2000)],
+        ),
+        s("STOP armed", encode(STOP, 30, &[]), 60, vec![ack(30, 0, 0)]),
+        s(
+            "ARM 400 us / 100 ms, then silence",
+            encode(ARM, 31, &arm_body(400, 100)),
+            300,
+            vec![ack(31, 1, 0), fault(1, 100)],
+        ),
+        s("PING faulted", encode(PING, 32, &[]), 60, vec![ack(32, 2, 0)]),
+        s(
+            "SET faulted",
+            encode(SET, 33, &300u16.to_le_bytes()),
+            60,
+            vec![ack(33, 2, 0)],
+        ),
+        s(
+            "STOP faulted (stays 2)",
+            encode(STOP, 34, &[]),
+            60,
+            vec![ack(34, 2, 0)],
+        ),
+        s(
+            "ARM clears the fault",
+            encode(ARM, 35, &arm_body(400, WD_RELAXED)),
+            60,
+            vec![ack(35, 1, 0)],
+        ),
+        s("STOP", encode(STOP, 36, &[]), 1100, vec![ack(36, 0, 0)]),
+        // 4 corrupt frames so far (one in the golden burst, three above) + these 5
+        s(
+            "five corrupt frames",
+            corrupt_burst,
+            150,
+            vec![fault(2, 9)],
+        ),
+        s("PING after all", encode(PING, 37, &[]), 60, vec![ack(37, 0, 0)]),
+    ]
+}
+
+/// Run the script on a board; the normalised non-ANGLE replies of every step.
+fn run_script(board: &mut Sim, script: &[Step]) -> Vec<Vec<Reply>> {
+    script
+        .iter()
+        .map(|st| {
+            board.send(&st.send);
+            board
+                .pump(Duration::from_millis(st.listen_ms))
+                .iter()
+                .map(normalise)
+                .collect()
+        })
+        .collect()
+}
+
+/// The same requests — the golden frames of docs/PROTOCOL.md and more — give the same
+/// replies from the firmware in simavr as from `fes-ilc emulate`, and both are the
+/// replies SPEC §6.1 asks for (see [`Reply`] for what is compared).
+#[test]
+fn firmware_and_emulator_give_the_same_replies() {
+    let Some(mut fw) = Sim::start(&[]) else {
+        return;
+    };
+    let script = comparison_script();
+    let t0 = Instant::now();
+    let fw_replies = run_script(&mut fw, &script);
+    assert_eq!(fw.bad, 0, "the firmware sent corrupt frames");
+    let fw_angles = fw.angles.len();
+    fw.finish();
+    let mut emu = Sim::start_emulator(&["--subject", "stroke-1", "--seed", "3", "-q", "--watchdog-ms", "5000"]);
+    let emu_replies = run_script(&mut emu, &script);
+    assert_eq!(emu.bad, 0, "the emulator sent corrupt frames");
+    let secs = t0.elapsed().as_secs_f64();
+    let mut report = String::new();
+    for ((st, f), e) in script.iter().zip(&fw_replies).zip(&emu_replies) {
+        let mark = match (f == e, *f == st.expect) {
+            (true, true) => "ok",
+            (true, false) => "BOTH DEVIATE FROM SPEC",
+            (false, true) => "EMULATOR DEVIATES",
+            (false, false) => "FIRMWARE DEVIATES",
+        };
+        report.push_str(&format!(
+            "{mark:>22}  {}\n{:>24}firmware {f:?}\n{:>24}emulator {e:?}\n",
+            st.what, "", ""
+        ));
+    }
+    let n_replies: usize = fw_replies.iter().map(Vec::len).sum();
+    eprintln!(
+        "firmware vs emulator: {} steps, {n_replies} replies compared ({fw_angles} firmware \
+         ANGLE frames, {} emulator ANGLE frames ignored), {secs:.1} s",
+        script.len(),
+        emu.angles.len()
+    );
+    assert!(
+        fw_replies == emu_replies && script.iter().zip(&fw_replies).all(|(s, f)| *f == s.expect),
+        "firmware and emulator replies differ:\n{report}"
     );
 }

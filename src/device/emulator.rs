@@ -156,6 +156,9 @@ pub struct EmulatorCore {
     last_fault: &'static str,
     bad_window: Vec<Duration>,
     last_bad_fault: Option<Duration>,
+    /// Frames the decoder accepted but the board rejects (a SET for another channel
+    /// count): corrupt frames too, counted with the decoder's.
+    rejected_frames: u64,
     board_t0_ms: u32,
 }
 
@@ -180,6 +183,7 @@ impl EmulatorCore {
             last_fault: "none",
             bad_window: Vec::new(),
             last_bad_fault: None,
+            rejected_frames: 0,
             board_t0_ms: 0,
         }
     }
@@ -211,8 +215,9 @@ impl EmulatorCore {
     pub fn now(&self) -> Duration {
         self.now
     }
+    /// Corrupt frames since reset: dropped by the decoder or rejected by the board.
     pub fn bad_frames(&self) -> u64 {
-        self.decoder.stats().bad_frames
+        self.decoder.stats().bad_frames + self.rejected_frames
     }
     pub fn decoder_stats(&self) -> super::fsp::DecoderStats {
         self.decoder.stats()
@@ -231,8 +236,8 @@ impl EmulatorCore {
             state: self.state,
             max_pw_us: self.max_pw_us,
             watchdog_ms: self.watchdog_ms,
-            frames: self.decoder.stats().frames,
-            bad_frames: self.decoder.stats().bad_frames,
+            frames: self.decoder.stats().frames - self.rejected_frames,
+            bad_frames: self.bad_frames(),
             faults_sent: self.faults_sent,
             last_fault: self.last_fault,
             connected: self.connected,
@@ -321,7 +326,7 @@ impl EmulatorCore {
             .is_some_and(|t| now.saturating_sub(t) < Duration::from_secs(1));
         if self.bad_window.len() >= 5 && !recently {
             self.last_bad_fault = Some(now);
-            let total = self.decoder.stats().bad_frames.min(u16::MAX as u64) as u16;
+            let total = self.bad_frames().min(u16::MAX as u64) as u16;
             self.fault(fault_code::BAD_FRAMES, total, out);
         }
     }
@@ -365,7 +370,9 @@ impl EmulatorCore {
             }
             Msg::Set { pw_us } => {
                 if pw_us.len() != self.config.n_channels as usize {
-                    // Valid CRC but the wrong channel count: treat as corrupt.
+                    // Valid CRC but the wrong channel count: corrupt, dropped and
+                    // counted like the decoder's (FAULT 2 detail = all of them).
+                    self.rejected_frames += 1;
                     self.note_bad_frames(1, out);
                     return;
                 }
@@ -799,5 +806,32 @@ mod tests {
                 code: 4,
                 detail: 900
             }));
+    }
+
+    #[test]
+    fn set_for_another_channel_count_is_counted_as_corrupt() {
+        let g = golden_frames();
+        let mut c = core();
+        c.feed(&g[1].2);
+        // Valid CRC, two channels on a one-channel board: no reply, counted.
+        let two = Frame::new(5, Msg::Set { pw_us: vec![300, 300] }).encode();
+        assert!(c.feed(&two).is_empty());
+        assert_eq!(c.applied_pw_us(), 0);
+        assert_eq!(c.bad_frames(), 1);
+        assert_eq!(c.status().bad_frames, 1);
+        // FAULT 2 reports every corrupt frame, these included (as the firmware does).
+        let mut bad = g[2].2.clone();
+        bad[3] ^= 1;
+        let mut out = Vec::new();
+        for _ in 0..4 {
+            out.extend(c.feed(&bad));
+        }
+        assert_eq!(
+            frames(&out).last().map(|f| f.msg.clone()),
+            Some(Msg::Fault {
+                code: 2,
+                detail: 5
+            })
+        );
     }
 }
