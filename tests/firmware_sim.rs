@@ -239,7 +239,12 @@ impl Sim {
     }
 
     /// Open the pty whose path `child` prints as its first stdout line.
-    fn attach(mut child: Child, dir: tempfile::TempDir, edges_path: PathBuf, uart_path: PathBuf) -> Sim {
+    fn attach(
+        mut child: Child,
+        dir: tempfile::TempDir,
+        edges_path: PathBuf,
+        uart_path: PathBuf,
+    ) -> Sim {
         let mut stdout = child.stdout.take().unwrap();
         let mut line = Vec::new();
         let mut b = [0u8; 1];
@@ -1152,12 +1157,7 @@ fn comparison_script() -> Vec<Step> {
     corrupt_burst.extend(std::iter::repeat_n(0x11u8, 80).chain([0])); // oversize
     vec![
         s("golden HELLO", hex(G_HELLO), 60, vec![info(0)]),
-        s(
-            "HELLO seq 7",
-            encode(HELLO, 7, &[1]),
-            60,
-            vec![info(7)],
-        ),
+        s("HELLO seq 7", encode(HELLO, 7, &[1]), 60, vec![info(7)]),
         s("PING idle", encode(PING, 10, &[]), 60, vec![ack(10, 0, 0)]),
         s(
             "SET idle",
@@ -1190,7 +1190,12 @@ fn comparison_script() -> Vec<Step> {
             60,
             vec![ack(22, 1, 400), fault(4, 600)],
         ),
-        s("PING armed", encode(PING, 23, &[]), 60, vec![ack(23, 1, 400)]),
+        s(
+            "PING armed",
+            encode(PING, 23, &[]),
+            60,
+            vec![ack(23, 1, 400)],
+        ),
         s(
             "SET 0",
             encode(SET, 24, &0u16.to_le_bytes()),
@@ -1235,7 +1240,12 @@ fn comparison_script() -> Vec<Step> {
             300,
             vec![ack(31, 1, 0), fault(1, 100)],
         ),
-        s("PING faulted", encode(PING, 32, &[]), 60, vec![ack(32, 2, 0)]),
+        s(
+            "PING faulted",
+            encode(PING, 32, &[]),
+            60,
+            vec![ack(32, 2, 0)],
+        ),
         s(
             "SET faulted",
             encode(SET, 33, &300u16.to_le_bytes()),
@@ -1256,13 +1266,13 @@ fn comparison_script() -> Vec<Step> {
         ),
         s("STOP", encode(STOP, 36, &[]), 1100, vec![ack(36, 0, 0)]),
         // 4 corrupt frames so far (one in the golden burst, three above) + these 5
+        s("five corrupt frames", corrupt_burst, 150, vec![fault(2, 9)]),
         s(
-            "five corrupt frames",
-            corrupt_burst,
-            150,
-            vec![fault(2, 9)],
+            "PING after all",
+            encode(PING, 37, &[]),
+            60,
+            vec![ack(37, 0, 0)],
         ),
-        s("PING after all", encode(PING, 37, &[]), 60, vec![ack(37, 0, 0)]),
     ]
 }
 
@@ -1295,7 +1305,15 @@ fn firmware_and_emulator_give_the_same_replies() {
     assert_eq!(fw.bad, 0, "the firmware sent corrupt frames");
     let fw_angles = fw.angles.len();
     fw.finish();
-    let mut emu = Sim::start_emulator(&["--subject", "stroke-1", "--seed", "3", "-q", "--watchdog-ms", "5000"]);
+    let mut emu = Sim::start_emulator(&[
+        "--subject",
+        "stroke-1",
+        "--seed",
+        "3",
+        "-q",
+        "--watchdog-ms",
+        "5000",
+    ]);
     let emu_replies = run_script(&mut emu, &script);
     assert_eq!(emu.bad, 0, "the emulator sent corrupt frames");
     let secs = t0.elapsed().as_secs_f64();

@@ -15,7 +15,15 @@
  * - the stop button (PD2, active low) is pressed for --button-hold-ms (50) on
  *   SIGUSR1, or at simulated time --button-at-ms T;
  * - the goniometer voltage on ADC0 is --adc-mv MV (fixed), or read from
- *   --adc-file FILE with lines "t_ms mv" (piecewise constant, sorted).
+ *   --adc-file FILE with lines "t_ms mv" (piecewise constant, sorted);
+ * - or, with --arm SUBJECT, it comes from a simulated forearm driven by the
+ *   pulses the firmware actually produces (see "Simulated forearm" below):
+ *   every PB1 phase that starts while STIM_EN (PD7) is high sets the pulse width
+ *   held by the muscle model until the next pulse; without a pulse for 1.5
+ *   periods the input is 0. The model's goniometer angle is converted to the
+ *   ADC0 voltage with the inverse of the firmware's calibration (config.h), so
+ *   the firmware's ANGLE frames carry it. --arm-log FILE writes
+ *   t_ms,pw_us,theta_deg,meas_deg,adc_mv every 10 ms.
  * - SIGTERM / SIGINT end the run cleanly (files flushed); --run-ms T ends it
  *   after T ms of simulated time; --fast runs unpaced (as fast as possible);
  *   --verbose shows simavr's own log.
@@ -26,6 +34,7 @@
  */
 #define _GNU_SOURCE
 #include <errno.h>
+#include <math.h>
 #include <stdarg.h>
 #include <fcntl.h>
 #include <signal.h>
@@ -71,6 +80,213 @@ static void on_sig(int s)
         g_quit = 1;
 }
 
+/* ------------------------------------------------------------------------ */
+/* Simulated forearm (--arm): the structure of PLANT.md (recruitment curve,
+ * critically damped activation dynamics, moment scaling, fatigue, vertical-plane
+ * mechanics with gravity, passive stiffness/damping, joint-limit springs and
+ * spasticity) with its built-in parameter sets. A plain C port of
+ * src/plant/arm.rs (RK4, 1 ms step), without disturbance and dropouts. */
+
+struct arm_params {
+    const char *name;
+    double m, lc, J, Ke, Kf, th0, B, k1, k2, k3, k4, th_max, u_dead, u_sat, c1, wn, th_opt, wl, cv,
+        Gs, vth, Tfat, Trec, phi_min;
+};
+
+static const struct arm_params ARM_SUBJECTS[] = {
+    {"unimpaired-1", 1.89, 0.173, 0.088, 1.0, 1.0, 0.35, 0.30, 2, 10, 2, 10, 2.44, 120, 450, 9.0,
+     10, 1.57, 2.2, 0.10, 0.0, 0.0, 60, 60, 0.4},
+    {"unimpaired-2", 1.24, 0.158, 0.048, 0.6, 0.6, 0.35, 0.25, 2, 10, 2, 10, 2.44, 100, 400, 6.0,
+     11, 1.57, 2.2, 0.10, 0.0, 0.0, 60, 60, 0.4},
+    {"stroke-1", 2.02, 0.170, 0.090, 3.0, 1.0, 0.52, 0.35, 2, 10, 2, 10, 2.2, 150, 500, 6.0, 6,
+     1.57, 2.2, 0.15, 0.3, 0.5, 40, 80, 0.3},
+    {"stroke-2", 1.41, 0.153, 0.051, 4.0, 0.8, 0.61, 0.45, 2, 10, 2, 10, 2.1, 180, 600, 5.0, 5,
+     1.57, 2.2, 0.15, 0.6, 0.3, 30, 90, 0.3},
+};
+
+struct arm_state {
+    double th, om, z, zd, phi;
+};
+
+static const struct arm_params *arm_p;
+static struct arm_state arm_s;
+static double arm_c2, arm_c3;
+static double arm_noise_deg = 0.3, arm_offset_deg = 2.5;
+static int arm_fatigue = 1;
+static FILE *arm_f;
+static uint64_t arm_rng = 0x2545F4914F6CDD1DULL;
+/* pulses seen on the pins */
+static avr_cycle_count_t pos_rise_cycle;
+static int pos_rise_enabled;
+static double held_pw_us;
+static avr_cycle_count_t held_since_cycle;
+static int have_pulse;
+static double arm_peak_pw_us;
+static unsigned long arm_pulses;
+
+static double irc(double u)
+{
+    if (u <= 0)
+        return 0;
+    double e = exp(arm_c2 * u);
+    return arm_p->c1 * (e - 1.0) / (e + arm_c3);
+}
+
+static void irc_init(void)
+{
+    /* h(u_dead) = 5 %, h(u_sat) = 95 % of c1: solve for c3 by bisection in log c3 */
+    double ratio = arm_p->u_sat / arm_p->u_dead, lo = log(1e-9), hi = log(1e9);
+    for (int i = 0; i < 200; i++) {
+        double mid = 0.5 * (lo + hi), c3 = exp(mid);
+        double f = log(19.0 * c3 + 20.0) / log(c3 / 19.0 + 20.0 / 19.0) - ratio;
+        if (f > 0)
+            lo = mid;
+        else
+            hi = mid;
+    }
+    arm_c3 = exp(0.5 * (lo + hi));
+    arm_c2 = log(19.0 * arm_c3 + 20.0) / arm_p->u_sat;
+}
+
+static struct arm_state arm_deriv(const struct arm_state *s, double demand)
+{
+    const struct arm_params *p = arm_p;
+    double k = s->th < p->th0 ? p->Ke : p->Kf;
+    double sp = p->Gs * fmax(0.0, -s->om - p->vth);
+    double passive = -p->m * 9.81 * p->lc * sin(s->th) - p->B * s->om - k * (s->th - p->th0) +
+                     p->k1 * exp(-p->k2 * s->th) - p->k3 * exp(-p->k4 * (p->th_max - s->th)) + sp;
+    double a = (s->th - p->th_opt) / p->wl;
+    double fm = exp(-a * a) * fmax(0.0, 1.0 - p->cv * s->om);
+    double phi = arm_fatigue ? s->phi : 1.0;
+    double muscle = phi * fm * fmax(0.0, s->z);
+    double r = fmin(1.0, fmax(0.0, s->z / p->c1));
+    struct arm_state d = {
+        .th = s->om,
+        .om = (muscle + passive) / p->J,
+        .z = s->zd,
+        .zd = p->wn * p->wn * (demand - s->z) - 2.0 * p->wn * s->zd,
+        .phi = arm_fatigue ? (p->phi_min - s->phi) * r / p->Tfat + (1.0 - s->phi) * (1.0 - r) / p->Trec
+                           : 0.0,
+    };
+    return d;
+}
+
+static struct arm_state arm_add(const struct arm_state *a, const struct arm_state *b, double k)
+{
+    struct arm_state r = {a->th + k * b->th, a->om + k * b->om, a->z + k * b->z, a->zd + k * b->zd,
+                          a->phi + k * b->phi};
+    return r;
+}
+
+static void arm_step(double h, double pw_us)
+{
+    double demand = irc(pw_us);
+    struct arm_state s = arm_s;
+    struct arm_state k1 = arm_deriv(&s, demand);
+    struct arm_state t = arm_add(&s, &k1, h / 2);
+    struct arm_state k2 = arm_deriv(&t, demand);
+    t = arm_add(&s, &k2, h / 2);
+    struct arm_state k3 = arm_deriv(&t, demand);
+    t = arm_add(&s, &k3, h);
+    struct arm_state k4 = arm_deriv(&t, demand);
+    arm_s.th += h / 6 * (k1.th + 2 * k2.th + 2 * k3.th + k4.th);
+    arm_s.om += h / 6 * (k1.om + 2 * k2.om + 2 * k3.om + k4.om);
+    arm_s.z += h / 6 * (k1.z + 2 * k2.z + 2 * k3.z + k4.z);
+    arm_s.zd += h / 6 * (k1.zd + 2 * k2.zd + 2 * k3.zd + k4.zd);
+    arm_s.phi += h / 6 * (k1.phi + 2 * k2.phi + 2 * k3.phi + k4.phi);
+    arm_s.phi = fmin(1.0, fmax(arm_p->phi_min, arm_s.phi));
+}
+
+static double gauss(void)
+{
+    /* xorshift64* + Box-Muller: deterministic goniometer noise */
+    double u[2];
+    for (int i = 0; i < 2; i++) {
+        arm_rng ^= arm_rng >> 12;
+        arm_rng ^= arm_rng << 25;
+        arm_rng ^= arm_rng >> 27;
+        u[i] = ((double)((arm_rng * 0x2545F4914F6CDD1DULL) >> 11) + 0.5) / 9007199254740992.0;
+    }
+    return sqrt(-2.0 * log(u[0])) * cos(2.0 * M_PI * u[1]);
+}
+
+/* Firmware calibration (config.h defaults; override with --adc-zero etc.):
+ *   angle_cdeg = (adc - ADC_ZERO) * GAIN_NUM / GAIN_DEN
+ * simavr converts the ADC0 input as adc = mv * 1023 / AVCC (AVCC = 5000 mV). */
+static double cal_zero = 205, cal_num = 30000, cal_den = 1023;
+
+static uint32_t angle_to_mv(double deg)
+{
+    double adc = cal_zero + deg * 100.0 * cal_den / cal_num;
+    double mv = (adc + 0.5) * 5000.0 / 1023.0; /* middle of the ADC code */
+    if (mv < 0)
+        mv = 0;
+    if (mv > 5000)
+        mv = 5000;
+    return (uint32_t)mv;
+}
+
+static double arm_meas_deg;
+
+/* Input to the muscle now: the width of the latest pulse, held until the next
+ * one; 0 when no pulse came for 1.5 periods (stimulation stopped). */
+static double arm_input_us(avr_cycle_count_t now)
+{
+    if (!have_pulse || now - held_since_cycle > (avr_cycle_count_t)(FREQ * 0.0375))
+        return 0.0;
+    return held_pw_us;
+}
+
+/* The goniometer voltage on ADC0 (updated every millisecond). */
+static void arm_update_adc(avr_irq_t *adc_irq)
+{
+    arm_meas_deg = arm_s.th * 180.0 / M_PI + arm_offset_deg + arm_noise_deg * gauss();
+    avr_raise_irq(adc_irq, angle_to_mv(arm_meas_deg));
+}
+
+/* One millisecond of the forearm. */
+static void arm_tick_1ms(avr_irq_t *adc_irq, double t_ms)
+{
+    static unsigned n;
+    double u = arm_input_us(avr->cycle);
+    arm_step(0.001, u);
+    arm_update_adc(adc_irq);
+    if (arm_f && ++n % 10 == 0)
+        fprintf(arm_f, "%.0f,%.1f,%.4f,%.4f,%u\n", t_ms, u, arm_s.th * 180.0 / M_PI,
+                arm_meas_deg, angle_to_mv(arm_meas_deg));
+}
+
+static int arm_init(const char *name)
+{
+    for (size_t i = 0; i < sizeof ARM_SUBJECTS / sizeof ARM_SUBJECTS[0]; i++)
+        if (!strcmp(ARM_SUBJECTS[i].name, name))
+            arm_p = &ARM_SUBJECTS[i];
+    if (!arm_p)
+        return -1;
+    irc_init();
+    /* start at the relaxed equilibrium: let the arm settle for 20 s unstimulated */
+    arm_s = (struct arm_state){0.0, 0.0, 0.0, 0.0, 1.0};
+    for (int i = 0; i < 20000; i++)
+        arm_step(0.001, 0.0);
+    return 0;
+}
+
+/* PB1 edges -> pulses delivered to the (simulated) output stage. */
+static void arm_on_pos_edge(int level)
+{
+    if (level) {
+        pos_rise_cycle = avr->cycle;
+        pos_rise_enabled = levels[8 + 7]; /* the output stage ANDs each phase with STIM_EN */
+    } else if (pos_rise_enabled) {
+        held_pw_us = (double)(avr->cycle - pos_rise_cycle) * 1e6 / (double)FREQ;
+        held_since_cycle = pos_rise_cycle;
+        have_pulse = 1;
+        arm_pulses++;
+        if (held_pw_us > arm_peak_pw_us)
+            arm_peak_pw_us = held_pw_us;
+    }
+}
+
 static void pin_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
@@ -79,6 +295,8 @@ static void pin_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     if (levels[pin] == level)
         return;
     levels[pin] = level;
+    if (pin == 1 && arm_p)
+        arm_on_pos_edge(level);
     if (edges_f)
         fprintf(edges_f, "%llu,%.4f,P%c%d,%d\n", (unsigned long long)avr->cycle,
                 t_us(avr->cycle), pin < 8 ? 'B' : 'D', pin & 7, level);
@@ -166,6 +384,8 @@ static void usage(void)
     fprintf(stderr,
             "usage: fes_sim [--edges FILE] [--uart-log FILE] [--adc-mv MV] [--adc-file FILE]\n"
             "               [--button-at-ms T] [--button-hold-ms H] [--run-ms T] [--fast] [--verbose]\n"
+            "               [--arm SUBJECT [--arm-log FILE] [--arm-noise-deg D] [--arm-offset-deg D]\n"
+            "                [--arm-no-fatigue] [--adc-zero N] [--adc-gain-num N] [--adc-gain-den N]]\n"
             "               FIRMWARE.elf\n");
     exit(2);
 }
@@ -212,6 +432,7 @@ static void feed_uart(void)
 int main(int argc, char **argv)
 {
     const char *fw = NULL, *edges = NULL, *ulog = NULL, *adc_file = NULL;
+    const char *arm_name = NULL, *arm_log = NULL;
     double button_at_ms = -1, button_hold_ms = 50, run_ms = -1;
     int fast = 0, verbose = 0;
     for (int i = 1; i < argc; i++) {
@@ -230,6 +451,22 @@ int main(int argc, char **argv)
             button_hold_ms = atof(argv[++i]);
         else if (!strcmp(a, "--run-ms") && i + 1 < argc)
             run_ms = atof(argv[++i]);
+        else if (!strcmp(a, "--arm") && i + 1 < argc)
+            arm_name = argv[++i];
+        else if (!strcmp(a, "--arm-log") && i + 1 < argc)
+            arm_log = argv[++i];
+        else if (!strcmp(a, "--arm-noise-deg") && i + 1 < argc)
+            arm_noise_deg = atof(argv[++i]);
+        else if (!strcmp(a, "--arm-offset-deg") && i + 1 < argc)
+            arm_offset_deg = atof(argv[++i]);
+        else if (!strcmp(a, "--arm-no-fatigue"))
+            arm_fatigue = 0;
+        else if (!strcmp(a, "--adc-zero") && i + 1 < argc)
+            cal_zero = atof(argv[++i]);
+        else if (!strcmp(a, "--adc-gain-num") && i + 1 < argc)
+            cal_num = atof(argv[++i]);
+        else if (!strcmp(a, "--adc-gain-den") && i + 1 < argc)
+            cal_den = atof(argv[++i]);
         else if (!strcmp(a, "--verbose"))
             verbose = 1;
         else if (!strcmp(a, "--fast"))
@@ -241,6 +478,19 @@ int main(int argc, char **argv)
     }
     if (!fw)
         usage();
+    if (arm_name && arm_init(arm_name) != 0) {
+        fprintf(stderr, "fes_sim: unknown --arm subject '%s' (unimpaired-1, unimpaired-2, "
+                        "stroke-1, stroke-2)\n", arm_name);
+        return 2;
+    }
+    if (arm_log) {
+        arm_f = fopen(arm_log, "w");
+        if (!arm_f) {
+            perror(arm_log);
+            return 2;
+        }
+        fprintf(arm_f, "t_ms,pw_us,theta_deg,meas_deg,adc_mv\n");
+    }
 
     if (adc_file) {
         FILE *f = fopen(adc_file, "r");
@@ -331,6 +581,8 @@ int main(int argc, char **argv)
     if (adc_n)
         adc_mv = adc_pts[0].mv;
     avr_raise_irq(adc0_irq, adc_mv);
+    if (arm_p)
+        arm_update_adc(adc0_irq);
 
     pty_master = posix_openpt(O_RDWR | O_NOCTTY);
     if (pty_master < 0 || grantpt(pty_master) || unlockpt(pty_master)) {
@@ -363,6 +615,7 @@ int main(int argc, char **argv)
     avr_cycle_count_t cyc0 = avr->cycle;
     int rc = 0;
     uint64_t last_flush = wall0;
+    double arm_next_ms = 1.0;
     while (!g_quit) {
         avr_cycle_count_t until = avr->cycle + chunk;
         while (avr->cycle < until) {
@@ -388,6 +641,12 @@ int main(int argc, char **argv)
         }
         if (button_down && avr->cycle >= button_release_at)
             set_button(0);
+        if (arm_p) {
+            while (arm_next_ms <= sim_ms) {
+                arm_tick_1ms(adc0_irq, arm_next_ms);
+                arm_next_ms += 1.0;
+            }
+        }
         while (adc_i + 1 < adc_n && adc_pts[adc_i + 1].t_ms <= sim_ms) {
             adc_i++;
             avr_raise_irq(adc0_irq, adc_pts[adc_i].mv);
@@ -419,6 +678,8 @@ int main(int argc, char **argv)
                 fflush(edges_f);
             if (uart_f)
                 fflush(uart_f);
+            if (arm_f)
+                fflush(arm_f);
         }
     }
 out:
@@ -427,6 +688,11 @@ out:
         fclose(edges_f);
     if (uart_f)
         fclose(uart_f);
+    if (arm_f)
+        fclose(arm_f);
+    if (arm_p)
+        fprintf(stderr, "fes_sim: arm %s: %lu pulses delivered, widest %.3f us, final angle %.2f deg\n",
+                arm_p->name, arm_pulses, arm_peak_pw_us, arm_s.th * 180.0 / M_PI);
     fprintf(stderr, "fes_sim: exit at %.3f ms simulated\n", t_us(avr->cycle) / 1000.0);
     return rc;
 }
