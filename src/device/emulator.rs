@@ -814,7 +814,13 @@ mod tests {
         let mut c = core();
         c.feed(&g[1].2);
         // Valid CRC, two channels on a one-channel board: no reply, counted.
-        let two = Frame::new(5, Msg::Set { pw_us: vec![300, 300] }).encode();
+        let two = Frame::new(
+            5,
+            Msg::Set {
+                pw_us: vec![300, 300],
+            },
+        )
+        .encode();
         assert!(c.feed(&two).is_empty());
         assert_eq!(c.applied_pw_us(), 0);
         assert_eq!(c.bad_frames(), 1);
@@ -828,10 +834,7 @@ mod tests {
         }
         assert_eq!(
             frames(&out).last().map(|f| f.msg.clone()),
-            Some(Msg::Fault {
-                code: 2,
-                detail: 5
-            })
+            Some(Msg::Fault { code: 2, detail: 5 })
         );
     }
 }

@@ -60,4 +60,3 @@ pub fn build() -> Option<PathBuf> {
         }
     }
 }
-
