@@ -1079,7 +1079,7 @@ fn normalise(f: &Frame) -> Reply {
             hard_max_us: f.u16_at(2),
             pulse_hz: f.body[4],
         },
-        ACK if f.body.len() >= 2 && f.body.len() % 2 == 0 => Reply::Ack {
+        ACK if f.body.len() >= 2 && f.body.len().is_multiple_of(2) => Reply::Ack {
             seq: f.seq,
             seq_acked: f.body[0],
             state: f.body[1],
