@@ -24,7 +24,7 @@ pub struct IdentifyArgs {
     #[arg(long, default_value_t = 200)]
     pub signals: usize,
     /// Length of each signal (s).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = crate::signal::DEFAULT_TRIAL_SECONDS)]
     pub signal_seconds: f64,
     /// Identify from a long-format CSV (columns signal,u_us,y_rad[,split]) instead.
     #[arg(long)]

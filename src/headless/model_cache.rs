@@ -18,10 +18,22 @@ pub fn cache_dir() -> PathBuf {
         .join("models")
 }
 
-/// The cached model file for a pretraining configuration.
+/// The cached model file for a pretraining configuration. The name carries a digest
+/// of the whole configuration and of the data-set generator's version, so a change to
+/// either (signal length, identification settings, basis signals) never reuses a model
+/// trained on other data.
 pub fn cache_path(cfg: &PretrainConfig) -> PathBuf {
+    use sha2::{Digest, Sha256};
+    let cfg_json = serde_json::to_vec(cfg).unwrap_or_default();
+    let mut h = Sha256::new();
+    h.update(crate::model::pretrain::DATASET_VERSION.to_le_bytes());
+    h.update(&cfg_json);
+    let digest: String = h.finalize()[..6]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
     let key = format!(
-        "pretrained-v{}-s{}-n{}-{}.json",
+        "pretrained-v{}-s{}-n{}-{}-{digest}.json",
         crate::model::hammerstein::MODEL_FORMAT_VERSION,
         cfg.seed,
         cfg.signals,

@@ -17,7 +17,7 @@ pub struct PretrainArgs {
     #[arg(long, value_delimiter = ',')]
     pub subjects: Option<Vec<String>>,
     /// Length of each pretraining signal (s).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = crate::signal::DEFAULT_TRIAL_SECONDS)]
     pub signal_seconds: f64,
     /// Where to save the model (JSON).
     #[arg(long, default_value = "pretrained-model.json")]

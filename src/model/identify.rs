@@ -117,6 +117,19 @@ pub struct RecursionReport {
     pub lm_epochs: usize,
     pub oe_epochs: usize,
     pub seconds: f64,
+    /// Where the recursion's time went (s): LAD fit, inverse G⁻¹, IRC fit (LM),
+    /// output-error pass and LAD refit.
+    pub stage_seconds: StageSeconds,
+}
+
+/// Wall time of each step of one recursion (s).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageSeconds {
+    pub lad_fit: f64,
+    pub inverse: f64,
+    pub irc_fit: f64,
+    pub output_error: f64,
+    pub lad_refit: f64,
 }
 
 /// Result of a recursive identification.
@@ -218,11 +231,18 @@ pub fn identify(
     let oe_val = subset(val, (cfg.oe_trials / 4).max(1));
     for r in 1..=cfg.max_recursions.max(1) {
         let t0 = Instant::now();
+        let mut stages = StageSeconds::default();
+        let mut lap = Instant::now();
+        let mut split = |slot: &mut f64| {
+            *slot = lap.elapsed().as_secs_f64();
+            lap = Instant::now();
+        };
         // Step 1: LS + output-error refinement of the LAD on (w̃, ỹ).
         let fit = Lad::fit(&pairs(train, &w_tilde))
             .ok_or_else(|| ModelError::Invalid("LAD least squares is singular".into()))?;
         let (l, g) = fit.lad.with_unit_dc_gain();
         lad = l;
+        split(&mut stages.lad_fit);
         // Step 2: ŵ = G⁻¹(ỹ), warm-started at g·w̃.
         let invert = |t: &Trial, w0: Option<&[f64]>| -> Vec<f64> {
             let warm: Option<Vec<f64>> = w0.map(|w| w.iter().map(|v| v * g).collect());
@@ -248,6 +268,7 @@ pub fn identify(
                 invert(t, Some(&w0))
             })
             .collect();
+        split(&mut stages.inverse);
         // Step 3: fit the IRC ũ → ŵ.
         let mut lm_epochs = 0;
         let mut oe_epochs = 0;
@@ -279,6 +300,7 @@ pub fn identify(
                     None,
                 );
                 lm_epochs = rep.epochs;
+                split(&mut stages.irc_fit);
                 if cfg.oe_trials > 0 && cfg.oe_epochs > 0 {
                     let tr: Vec<(&[f64], &[f64])> = oe_train
                         .iter()
@@ -299,6 +321,7 @@ pub fn identify(
                     );
                     oe_epochs = rep.epochs;
                 }
+                split(&mut stages.output_error);
                 Irc::Nn(nn)
             }
             IrcKind::Poly => {
@@ -309,12 +332,14 @@ pub fn identify(
                     .collect();
                 let mut p = PolyIrc::fit(&pr, u_max)
                     .ok_or_else(|| ModelError::Invalid("polynomial IRC fit failed".into()))?;
+                split(&mut stages.irc_fit);
                 if cfg.oe_trials > 0 {
                     if let Some(q) = poly_oe(&lad, &oe_train, u_max) {
                         p = q;
                     }
                     oe_epochs = 1;
                 }
+                split(&mut stages.output_error);
                 Irc::Poly(p)
             }
         };
@@ -336,6 +361,7 @@ pub fn identify(
                 w_tilde.iter_mut().flatten().for_each(|w| *w *= g2);
             }
         }
+        split(&mut stages.lad_refit);
         // Step 4: test e_MSE by free-run simulation on ũ₀.
         e_mse = test_mse(&lad, &new_irc, test);
         let rep = RecursionReport {
@@ -348,6 +374,7 @@ pub fn identify(
             lm_epochs,
             oe_epochs,
             seconds: t0.elapsed().as_secs_f64(),
+            stage_seconds: stages,
         };
         progress(&rep);
         reports.push(rep);

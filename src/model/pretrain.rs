@@ -20,6 +20,11 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
+/// Version of the data-set generator (basis signals + simulated subject integration).
+/// Bump it when either changes what a configuration produces, so cached models are
+/// retrained. 2: slower basis signals, 24 s signals, 5 ms RK4 bound.
+pub const DATASET_VERSION: u32 = 2;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PretrainConfig {
@@ -42,7 +47,7 @@ impl Default for PretrainConfig {
             signals: 1500,
             seed: 1,
             subjects: BUILTIN_SUBJECTS.iter().map(|s| s.to_string()).collect(),
-            signal_seconds: 10.0,
+            signal_seconds: crate::signal::DEFAULT_TRIAL_SECONDS,
             ts_s: 0.01,
             noise_deg: 0.3,
             fatigue: false,

@@ -11,8 +11,11 @@ use serde::{Deserialize, Serialize};
 const G: f64 = 9.81;
 /// Stimulator pulse period: 40 Hz (the pulse width is held between pulses).
 pub const PULSE_PERIOD_S: f64 = 1.0 / 40.0;
-/// Internal integration step.
-pub const RK4_STEP_S: f64 = 0.001;
+/// Internal integration step (upper bound: steps also break at every pulse and sample
+/// time). 5 ms keeps ω·h ≤ 0.1 for the fastest mode (joint-limit spring near extension,
+/// ~20 rad/s); against 1 ms it moved the angle by at most 1.6e-4° over 30 basis signals
+/// per built-in subject (`cargo run --release --example rk4_probe`) and runs 4.5× faster.
+pub const RK4_STEP_S: f64 = 0.005;
 
 /// How the simulated subject is run: everything that is not a property of the arm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -23,6 +23,11 @@ pub struct BasisSignal {
 /// `count` signals of `n` samples with peak pulse widths up to `max_us`, deterministic
 /// from `seed`. Signals cycle through the three kinds; each is non-negative and starts
 /// near zero so a trial begins from the relaxed arm.
+///
+/// Periods run from 2 s to twice the signal length and Gaussian widths up to 0.4 of it,
+/// so the set holds the slow sweeps through the steep part of the recruitment curve
+/// that a session's bell trajectory makes: with only fast content (periods ≤ T, widths
+/// ≤ 0.2 T) the identified model missed the Gaussian test input by 2e-3 rad².
 pub fn basis_signals(count: usize, n: usize, ts: f64, max_us: f64, seed: u64) -> Vec<BasisSignal> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let t_end = n as f64 * ts;
@@ -32,7 +37,7 @@ pub fn basis_signals(count: usize, n: usize, ts: f64, max_us: f64, seed: u64) ->
             let amp = max_us * rng.random_range(0.25..1.0);
             let u_us = match kind {
                 BasisKind::Sine => {
-                    let period = rng.random_range(2.0..t_end.max(2.5));
+                    let period = rng.random_range(2.0..(2.0 * t_end).max(2.5));
                     let phase = rng.random_range(0.0..std::f64::consts::TAU);
                     (0..n)
                         .map(|k| {
@@ -42,7 +47,7 @@ pub fn basis_signals(count: usize, n: usize, ts: f64, max_us: f64, seed: u64) ->
                         .collect()
                 }
                 BasisKind::Triangle => {
-                    let period = rng.random_range(2.0..t_end.max(2.5));
+                    let period = rng.random_range(2.0..(2.0 * t_end).max(2.5));
                     let phase = rng.random_range(0.0..1.0);
                     (0..n)
                         .map(|k| {
@@ -53,7 +58,7 @@ pub fn basis_signals(count: usize, n: usize, ts: f64, max_us: f64, seed: u64) ->
                 }
                 BasisKind::Gaussian => {
                     let c = rng.random_range(0.2..0.8) * t_end;
-                    let sigma = rng.random_range(0.04..0.2) * t_end;
+                    let sigma = rng.random_range(0.04..0.4) * t_end;
                     (0..n)
                         .map(|k| {
                             let t = k as f64 * ts;

@@ -12,3 +12,6 @@ pub use trajectory::{Trajectory, TrajectoryError};
 pub const TS_S: f64 = 0.01;
 /// Default trial length: 24 s = 2400 samples. Nothing may assume this value.
 pub const DEFAULT_TRIAL_SAMPLES: usize = 2400;
+/// The same in seconds; also the default length of a pretraining / identification
+/// signal, so the model is fitted on inputs as long and as slow as a session's.
+pub const DEFAULT_TRIAL_SECONDS: f64 = DEFAULT_TRIAL_SAMPLES as f64 * TS_S;
