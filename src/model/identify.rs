@@ -44,6 +44,9 @@ pub struct IdentifyConfig {
     /// Training signals used by steps 1–3 (evenly spaced subset of the training split;
     /// validation gets a fifth of it): bounds the cost for large pretraining sets.
     pub max_fit_trials: usize,
+    /// Stop the recursion early when one improved the test e_MSE by less than this
+    /// fraction (it has stagnated short of ε).
+    pub min_gain: f64,
     pub seed: u64,
 }
 
@@ -63,6 +66,7 @@ impl Default for IdentifyConfig {
             },
             oe_epochs: 60,
             max_fit_trials: 300,
+            min_gain: 0.01,
             seed: 1,
         }
     }
@@ -227,6 +231,7 @@ pub fn identify(
     let mut reports = Vec::new();
     let mut converged = false;
     let mut e_mse = f64::INFINITY;
+    let mut best_before = f64::INFINITY;
     let oe_train = subset(train, cfg.oe_trials);
     let oe_val = subset(val, (cfg.oe_trials / 4).max(1));
     for r in 1..=cfg.max_recursions.max(1) {
@@ -383,6 +388,12 @@ pub fn identify(
             converged = true;
             break;
         }
+        // Stagnation: another recursion repeats the same fits on the same data; when the
+        // last one gained less than `min_gain` of e_MSE, more will not reach ε either.
+        if e_mse > (1.0 - cfg.min_gain) * best_before {
+            break;
+        }
+        best_before = best_before.min(e_mse);
     }
     Ok(Identified {
         lad,
