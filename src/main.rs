@@ -66,7 +66,7 @@ fn main() {
         Some(Commands::Ports(args)) => fes_ilc::headless::ports::run(args),
         Some(Commands::Profile(a)) => profile_cmd::run(&a, cli.profiles.as_deref()),
         Some(Commands::Records(a)) => records_cmd::run(&a, records),
-        None => fes_ilc::tui::glue::run_interactive(cli.tui, records),
+        None => fes_ilc::tui::glue::run_interactive(cli.tui, cli.profiles.as_deref(), records),
     };
     if let Err(e) = result {
         // One line on stderr.

@@ -2,7 +2,9 @@
 //! safety, acknowledgement, and a synthetic 3-iteration session.
 
 use fes_ilc::session::{SessionEvent, StopCause};
-use fes_ilc::tui::app::{Output, Overlay, Screen, SessionPhase, Step, UiCommand};
+use fes_ilc::tui::app::{
+    Output, Overlay, PickerKind, PromptKind, Screen, SessionPhase, Step, UiCommand,
+};
 use fes_ilc::tui::fixtures::{self, session_events};
 use fes_ilc::tui::{App, Theme};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
@@ -37,6 +39,33 @@ fn every_state() -> Vec<App> {
             }
         }
     }
+    // Subject popups: search, new-profile prompt, field and device lists, record list.
+    for keys in [
+        &['/'][..],
+        &['n', 'S'],
+        &['e'],
+        &['e', '\n'],
+        &['d'],
+        &['o'],
+    ] {
+        let mut a = fixtures::app(Theme::colour());
+        fixtures::fill_subject(&mut a);
+        for &k in keys {
+            a.handle_key(if k == '\n' {
+                key(KeyCode::Enter)
+            } else {
+                ch(k)
+            });
+        }
+        assert!(a.overlay.is_some(), "{keys:?}");
+        out.push(a);
+    }
+    let mut p = base.clone();
+    p.apply(&SessionEvent::Paused {
+        iteration: 2,
+        t_s: 60.0,
+    });
+    out.push(p);
     let mut r = fixtures::session_app(Theme::colour(), &session_events(3, 3, None, None, true));
     r.handle_key(ch('v'));
     assert_eq!(r.screen, Screen::Replay);
@@ -260,5 +289,295 @@ fn workflow_navigation() {
     assert_eq!(
         a.handle_key(ch('r')),
         vec![UiCommand::StartStep(Step::Zeroing)]
+    );
+}
+
+fn subject_app() -> App {
+    let mut a = fixtures::app(Theme::colour());
+    fixtures::fill_subject(&mut a);
+    a
+}
+
+#[test]
+fn search_filters_as_you_type_and_enter_keeps_the_filter() {
+    let mut a = subject_app();
+    a.handle_key(ch('/'));
+    assert_eq!(a.overlay, Some(Overlay::Prompt));
+    for c in "h-0".chars() {
+        assert!(a.handle_key(ch(c)).is_empty());
+    }
+    assert_eq!(a.subject.visible().len(), 1);
+    assert_eq!(a.subject.current().unwrap().id, "H-001");
+    a.handle_key(key(KeyCode::Enter));
+    assert_eq!(a.overlay, None);
+    assert_eq!(a.subject.filter, "h-0");
+    // Enter now uses the filtered profile.
+    assert_eq!(
+        a.handle_key(key(KeyCode::Enter)),
+        vec![UiCommand::SelectProfile("H-001".into())]
+    );
+    // Backspace to empty clears the filter and closes the search.
+    let mut a = subject_app();
+    a.handle_key(ch('/'));
+    a.handle_key(ch('x'));
+    assert!(a.subject.visible().is_empty());
+    a.handle_key(key(KeyCode::Backspace));
+    assert_eq!(a.subject.visible().len(), 4);
+    a.handle_key(key(KeyCode::Backspace));
+    assert_eq!(a.overlay, None);
+}
+
+#[test]
+fn typing_q_or_h_in_a_prompt_is_text_and_space_still_stops() {
+    let mut a = subject_app();
+    a.handle_key(ch('n'));
+    for c in "qh?".chars() {
+        assert!(a.handle_key(ch(c)).is_empty());
+    }
+    assert_eq!(a.prompt.as_ref().unwrap().input, "qh?");
+    assert!(!a.quit);
+    let cmds = a.handle_key(ch(' '));
+    assert_eq!(cmds, vec![UiCommand::EmergencyStop]);
+    assert!(a.prompt.is_none() && a.overlay.is_none());
+    assert!(a.stopped.is_some());
+}
+
+#[test]
+fn new_profile_prompt_creates_on_the_first_device() {
+    let mut a = subject_app();
+    a.handle_key(ch('n'));
+    assert_eq!(a.prompt.as_ref().unwrap().kind, PromptKind::NewProfile);
+    for c in "S-019".chars() {
+        a.handle_key(ch(c));
+    }
+    assert_eq!(
+        a.handle_key(key(KeyCode::Enter)),
+        vec![UiCommand::CreateProfile {
+            id: "S-019".into(),
+            device: "sim:unimpaired-1".into()
+        }]
+    );
+    // Tab cancels; an empty Enter does nothing.
+    a.handle_key(ch('n'));
+    a.handle_key(key(KeyCode::Tab));
+    assert_eq!(a.overlay, None);
+    a.handle_key(ch('n'));
+    assert!(a.handle_key(key(KeyCode::Enter)).is_empty());
+    // Without a profiles directory there is nothing to create.
+    let mut a = subject_app();
+    a.subject.store_dir = None;
+    a.handle_key(ch('n'));
+    assert_eq!(a.overlay, None);
+    assert!(a.subject.error.is_some());
+}
+
+#[test]
+fn edit_a_field_and_pick_a_device() {
+    let mut a = subject_app();
+    a.handle_key(ch('e'));
+    assert!(matches!(
+        a.picker.as_ref().unwrap().kind,
+        PickerKind::Field { .. }
+    ));
+    a.handle_key(key(KeyCode::Enter));
+    assert_eq!(a.prompt.as_ref().unwrap().input, "600");
+    for _ in 0..3 {
+        a.handle_key(key(KeyCode::Backspace));
+    }
+    for c in "550".chars() {
+        a.handle_key(ch(c));
+    }
+    assert_eq!(
+        a.handle_key(key(KeyCode::Enter)),
+        vec![UiCommand::EditProfile {
+            id: "S-017".into(),
+            key: "stimulation.max_pw_us".into(),
+            value: "550".into()
+        }]
+    );
+    a.handle_key(ch('d'));
+    assert_eq!(
+        a.picker.as_ref().unwrap().selected,
+        2,
+        "current device highlighted"
+    );
+    a.handle_key(key(KeyCode::Down));
+    a.handle_key(key(KeyCode::Down));
+    assert_eq!(
+        a.handle_key(key(KeyCode::Enter)),
+        vec![UiCommand::EditProfile {
+            id: "S-017".into(),
+            key: "device.stimulator".into(),
+            value: "serial:/dev/ttyUSB0".into()
+        }]
+    );
+    // An invalid file cannot be edited or used.
+    a.subject.selected = 3;
+    a.handle_key(ch('e'));
+    assert_eq!(a.overlay, None);
+    assert!(a.handle_key(key(KeyCode::Enter)).is_empty());
+    assert!(a.subject.error.as_deref().unwrap().contains("broken"));
+}
+
+#[test]
+fn record_list_opens_a_record_and_the_replay_returns_to_its_screen() {
+    let mut a = subject_app();
+    assert_eq!(a.handle_key(ch('o')), vec![UiCommand::ListRecords]);
+    let (labels, values) = fixtures::record_list();
+    a.show_records(labels, values.clone());
+    a.handle_key(key(KeyCode::Down));
+    assert_eq!(
+        a.handle_key(key(KeyCode::Enter)),
+        vec![UiCommand::OpenRecord(values[1].clone())]
+    );
+    let s = fixtures::session_app(Theme::colour(), &session_events(3, 3, None, None, true));
+    a.open_replay(fes_ilc::tui::app::ReplayView {
+        source: "x".into(),
+        trials: s.session.history.clone(),
+        index: 0,
+    });
+    assert_eq!(a.screen, Screen::Replay);
+    a.handle_key(ch('x'));
+    assert_eq!(a.screen, Screen::Step(Step::Subject));
+    // Not while a session runs.
+    let mut b = fixtures::session_app(
+        Theme::colour(),
+        &session_events(10, 2, Some(0.5), None, false),
+    );
+    assert!(b.handle_key(ch('o')).is_empty());
+}
+
+#[test]
+fn pause_during_rest_holds_and_counts_as_running() {
+    let mut a = fixtures::session_app(
+        Theme::colour(),
+        &session_events(10, 2, None, Some(9.0), false),
+    );
+    assert!(matches!(a.session.phase, SessionPhase::Rest { .. }));
+    assert_eq!(a.handle_key(ch('p')), vec![UiCommand::PauseAfterTrial]);
+    a.apply(&SessionEvent::Paused {
+        iteration: 2,
+        t_s: 80.0,
+    });
+    assert_eq!(a.session.phase, SessionPhase::Paused);
+    assert!(a.stimulation_active(), "q must ask and stop while paused");
+    a.handle_key(ch('q'));
+    assert_eq!(
+        a.handle_key(ch('y')),
+        vec![UiCommand::EmergencyStop, UiCommand::Quit]
+    );
+    let mut a = fixtures::session_app(
+        Theme::colour(),
+        &session_events(10, 2, None, Some(9.0), false),
+    );
+    a.handle_key(ch('p'));
+    a.apply(&SessionEvent::Paused {
+        iteration: 2,
+        t_s: 80.0,
+    });
+    assert_eq!(a.handle_key(ch('p')), vec![UiCommand::Resume]);
+    a.apply(&SessionEvent::Resumed {
+        iteration: 2,
+        t_s: 90.0,
+    });
+    assert!(!a.session.pause_requested);
+}
+
+#[test]
+fn record_round_trip_replays_every_iteration() {
+    use fes_ilc::session::record::{RecordConfig, RecordWriter, SessionRecord};
+    let root = tempfile::tempdir().unwrap();
+    let rc = RecordConfig {
+        subject_id: "S-017".into(),
+        device: "sim:stroke-1".into(),
+        controller: "npoilc".into(),
+        trajectory: "bell:50".into(),
+        iterations: 3,
+        trial_s: 24.0,
+        rest_s: 15.0,
+        seed: None,
+        model_sha256: None,
+        software_version: String::new(),
+        started: String::new(),
+        extra: Default::default(),
+        profile: None,
+    };
+    let mut w = RecordWriter::create(root.path(), &rc).unwrap();
+    for e in &session_events(3, 3, None, None, true) {
+        w.on_event(e).unwrap();
+    }
+    let dir = w.finish().unwrap();
+    let rec = SessionRecord::load(&dir).unwrap();
+    let r = fes_ilc::tui::glue::replay_from_record(&rec);
+    assert_eq!(r.trials.len(), 3);
+    assert!(r.source.contains("completed"), "{}", r.source);
+    for (i, t) in r.trials.iter().enumerate() {
+        assert_eq!(t.iteration, i + 1);
+        assert_eq!(t.measured_deg.len(), fixtures::N);
+        assert_eq!(t.desired_deg.len(), fixtures::N);
+        let m = t.metrics.expect("metrics from iterations.csv");
+        assert_eq!(m.iteration, i + 1);
+    }
+    assert!(fes_ilc::tui::glue::record_label(&dir).contains("completed · 3/3 it."));
+}
+
+#[test]
+fn workflow_profile_events_fill_the_subject_screen() {
+    use fes_ilc::profile::{ArmSide, ElectrodeCheckEntry, Profile, Verdict};
+    use fes_ilc::session::workflow::{ProfileEntry, WorkflowEvent};
+    let mut a = fixtures::app(Theme::colour());
+    let mut p = Profile::new_sim("T-1", "stroke-1", ArmSide::Right).unwrap();
+    p.push_electrode_check(ElectrodeCheckEntry {
+        timestamp: "2026-01-01T00:00:00Z".into(),
+        verdict: Verdict::Good,
+        threshold_us: Some(150.0),
+        gain_deg_per_100us: Some(5.0),
+        note: None,
+    });
+    fes_ilc::tui::glue::apply_workflow(
+        &mut a,
+        &WorkflowEvent::Profiles {
+            dir: Some("/tmp/p".into()),
+            profiles: vec![
+                ProfileEntry {
+                    id: "T-1".into(),
+                    path: None,
+                    profile: Ok(p.clone()),
+                },
+                ProfileEntry {
+                    id: "bad".into(),
+                    path: None,
+                    profile: Err("bad.toml:1: oops".into()),
+                },
+            ],
+        },
+    );
+    assert_eq!(a.subject.profiles.len(), 2);
+    assert_eq!(a.subject.profiles[0].checks.len(), 1);
+    assert!(a.subject.profiles[1].invalid.is_some());
+    p.last_session = Some(fes_ilc::profile::LastSession {
+        path: "/r/x".into(),
+        timestamp: None,
+    });
+    fes_ilc::tui::glue::apply_workflow(
+        &mut a,
+        &WorkflowEvent::Profile {
+            profile: p,
+            saved: Some("/tmp/p/T-1.toml".into()),
+        },
+    );
+    assert_eq!(a.status.subject_id.as_deref(), Some("T-1"));
+    assert_eq!(a.status.arm.as_deref(), Some("right arm"));
+    assert_eq!(a.subject.profiles[0].last_session.as_deref(), Some("/r/x"));
+    assert!(!a.subject.profiles[0].unsaved);
+    // The UI commands reach the workflow.
+    use fes_ilc::session::workflow::WorkflowCommand;
+    assert_eq!(
+        fes_ilc::tui::glue::to_workflow(&UiCommand::SelectProfile("T-1".into())),
+        Some(WorkflowCommand::SelectProfile("T-1".into()))
+    );
+    assert_eq!(
+        fes_ilc::tui::glue::to_workflow(&UiCommand::ListRecords),
+        None
     );
 }

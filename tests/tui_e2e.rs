@@ -129,6 +129,63 @@ impl Tmux {
     }
 }
 
+impl Tmux {
+    /// Pid of the `fes-ilc` process running in the pane (a child of the pane's shell).
+    fn fes_ilc_pid(&self) -> Option<i32> {
+        let o = Command::new("tmux")
+            .args([
+                "-L",
+                &self.socket,
+                "list-panes",
+                "-t",
+                "e2e",
+                "-F",
+                "#{pane_pid}",
+            ])
+            .output()
+            .ok()?;
+        let shell: i32 = String::from_utf8_lossy(&o.stdout).trim().parse().ok()?;
+        std::fs::read_dir("/proc").ok()?.find_map(|e| {
+            let pid: i32 = e.ok()?.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            // pid (comm) state ppid …
+            let (comm, rest) = stat.split_once(") ")?;
+            let ppid: i32 = rest.split_whitespace().nth(1)?.parse().ok()?;
+            (ppid == shell && comm.ends_with("(fes-ilc")).then_some(pid)
+        })
+    }
+
+    fn kill_server(&self) {
+        let _ = Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .status();
+    }
+}
+
+/// Running (not exited, not a zombie waiting to be reaped).
+fn alive(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            s.split_once(") ")
+                .map(|(_, r)| !r.starts_with('Z') && !r.starts_with('X'))
+        })
+        .unwrap_or(false)
+}
+
+/// Kills the process with SIGKILL when dropped (so a failing test leaves no orphan).
+struct KillOnDrop(i32);
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if alive(self.0) {
+            // SAFETY: kill(2) on a pid this test found as its own fes-ilc child.
+            unsafe {
+                libc::kill(self.0, libc::SIGKILL);
+            }
+        }
+    }
+}
+
 impl Drop for Tmux {
     fn drop(&mut self) {
         let _ = Command::new("tmux")
@@ -217,8 +274,8 @@ fn space_during_iteration_3_stops_with_the_operator_cause() {
     assert!(!s.contains("STIMULATING"), "{s}");
     // The record says: stopped by the operator, during the iteration we saw running.
     let v = wait_record(rec.path(), Duration::from_secs(30), "stopped");
-    assert_eq!(v["stop_cause"]["cause"], "operator", "{v}");
-    let done = v["iterations"].as_array().unwrap().len();
+    assert_eq!(v["stops"][0]["cause"]["cause"], "operator", "{v}");
+    let done = v["iterations_completed"].as_u64().unwrap() as usize;
     assert!(
         done + 1 >= it && done < 10,
         "{done} iterations done, saw {it}"
@@ -275,7 +332,7 @@ fn demo_runs_through_to_the_summary() {
     assert!(final_line.contains('°'), "{final_line}");
     assert!(s.contains("record saved in"), "{s}");
     let v = wait_record(rec.path(), Duration::from_secs(30), "completed");
-    assert_eq!(v["iterations"].as_array().unwrap().len(), 10, "{v}");
+    assert_eq!(v["iterations_completed"], 10, "{v}");
     assert!(v["summary"]["final_rmse_deg"].as_f64().is_some(), "{v}");
     quit(&t);
 }
@@ -405,4 +462,36 @@ fn terminal_bytes_per_second_during_a_trial() {
     let _ = child.kill();
     let _ = child.wait();
     assert!(per_s <= 20_000.0, "{per_s:.0} B/s > 20 KB/s");
+}
+
+/// An SSH session that drops (here: the tmux server killed under the demo) hangs up the
+/// terminal: fes-ilc must stop stimulation, record the signal as the cause and exit
+/// within a few seconds instead of spinning on a dead terminal.
+#[test]
+fn terminal_hang_up_stops_records_the_signal_and_exits() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "20"]);
+    t.wait_for("a trial running", Duration::from_secs(300), |s| {
+        running_iteration(s).is_some()
+    });
+    let pid = t.fes_ilc_pid().expect("fes-ilc pid in the tmux pane");
+    let _kill = KillOnDrop(pid);
+    assert!(alive(pid));
+    t.kill_server();
+    let t0 = Instant::now();
+    while alive(pid) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "fes-ilc (pid {pid}) still running 5 s after the terminal hung up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Output was stopped by the signal, and the record says so.
+    let v = wait_record(rec.path(), Duration::from_secs(10), "stopped");
+    assert_eq!(v["stops"][0]["cause"]["cause"], "signal", "{v}");
+    assert_eq!(v["stops"][0]["cause"]["name"], "SIGHUP", "{v}");
 }

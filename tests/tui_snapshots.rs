@@ -5,6 +5,7 @@
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
 use fes_ilc::tui::fixtures::{self, session_events};
+use fes_ilc::tui::glue::replay_from_record;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
@@ -23,6 +24,43 @@ fn key(c: KeyCode) -> KeyEvent {
     KeyEvent::new(c, KeyModifiers::NONE)
 }
 
+fn ch(c: char) -> KeyEvent {
+    key(KeyCode::Char(c))
+}
+
+/// Fixture events through the real record writer and back.
+fn recorded_session() -> fes_ilc::session::record::SessionRecord {
+    use fes_ilc::session::record::{RecordConfig, RecordWriter, SessionRecord};
+    let root = tempfile::tempdir().unwrap();
+    let rc = RecordConfig {
+        subject_id: "S-018".into(),
+        device: "sim:stroke-2".into(),
+        controller: "npoilc".into(),
+        trajectory: "bell:50".into(),
+        iterations: 10,
+        trial_s: 24.0,
+        rest_s: 15.0,
+        seed: Some(1),
+        model_sha256: None,
+        software_version: String::new(),
+        started: String::new(),
+        extra: Default::default(),
+        profile: None,
+    };
+    let mut w = RecordWriter::create(root.path(), &rc).unwrap();
+    let mut evs = session_events(10, 2, Some(0.4), None, false);
+    evs.push(SessionEvent::Stopped {
+        t_s: 88.0,
+        cause: StopCause::Operator,
+    });
+    for e in &evs {
+        w.on_event(e).unwrap();
+    }
+    let dir = w.finish().unwrap();
+    // Loaded into memory: the temp dir may go.
+    SessionRecord::load(&dir).unwrap()
+}
+
 /// Every state the snapshots pin, by name.
 fn states() -> Vec<(&'static str, App)> {
     let c = Theme::colour();
@@ -32,6 +70,49 @@ fn states() -> Vec<(&'static str, App)> {
     fixtures::fill_subject(&mut a);
     a.subject.selected = 1;
     v.push(("subject", a));
+
+    // Search: typing filters the list (shown in the list's title).
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.handle_key(ch('/'));
+    for c in "s-01".chars() {
+        a.handle_key(ch(c));
+    }
+    v.push(("subject_search", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.handle_key(ch('n'));
+    for c in "S-019".chars() {
+        a.handle_key(ch(c));
+    }
+    v.push(("subject_new_profile", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.handle_key(ch('e'));
+    v.push(("subject_edit_fields", a.clone()));
+    a.handle_key(key(KeyCode::Enter));
+    for _ in 0..3 {
+        a.handle_key(key(KeyCode::Backspace));
+    }
+    for c in "550".chars() {
+        a.handle_key(ch(c));
+    }
+    v.push(("subject_edit_value", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.handle_key(ch('d'));
+    a.handle_key(key(KeyCode::Down));
+    v.push(("subject_device_picker", a));
+
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    a.handle_key(ch('o'));
+    let (labels, values) = fixtures::record_list();
+    a.show_records(labels, values);
+    v.push(("record_picker", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
@@ -78,6 +159,14 @@ fn states() -> Vec<(&'static str, App)> {
     let a = fixtures::session_app(c, &session_events(10, 3, None, Some(12.0), false));
     v.push(("session_rest", a));
 
+    let mut evs = session_events(10, 3, None, Some(0.0), false);
+    evs.push(SessionEvent::Paused {
+        iteration: 3,
+        t_s: 118.0,
+    });
+    let a = fixtures::session_app(c, &evs);
+    v.push(("session_paused", a));
+
     let mut evs = session_events(10, 3, Some(0.55), None, false);
     evs.push(SessionEvent::Stopped {
         t_s: 136.2,
@@ -98,6 +187,16 @@ fn states() -> Vec<(&'static str, App)> {
     a.handle_key(key(KeyCode::Char('v')));
     a.handle_key(key(KeyCode::Right));
     v.push(("replay", a));
+
+    // A record written to disk and read back (stopped during iteration 3).
+    let mut a = fixtures::app(c);
+    fixtures::fill_subject(&mut a);
+    let mut r = replay_from_record(&recorded_session());
+    r.source = "2026-03-08T15-22-03Z_S-018 (stopped)".into();
+    a.open_replay(r);
+    a.handle_key(key(KeyCode::Right));
+    a.handle_key(key(KeyCode::Right));
+    v.push(("replay_record", a));
 
     let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
     a.overlay = Some(Overlay::Help);

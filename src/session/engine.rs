@@ -10,6 +10,8 @@ use super::safety::EmergencyStop;
 use crate::control::{IterativeController, Limiter, TrialData};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceFault, Stimulator};
 use crate::signal::{IterationMetrics, SessionSummary, Trajectory};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Everything a session needs besides devices and the controller.
@@ -89,11 +91,31 @@ pub struct SessionEngine<'a> {
     cfg: SessionConfig,
     estop: EmergencyStop,
     sink: &'a mut dyn EventSink,
+    pause: Option<Arc<AtomicBool>>,
 }
 
 impl<'a> SessionEngine<'a> {
     pub fn new(cfg: SessionConfig, estop: EmergencyStop, sink: &'a mut dyn EventSink) -> Self {
-        Self { cfg, estop, sink }
+        Self {
+            cfg,
+            estop,
+            sink,
+            pause: None,
+        }
+    }
+
+    /// Pause after trial: while `flag` is set when a rest ends, the session holds (no
+    /// stimulation, link kept alive, stop flag checked) until it is cleared. Front ends
+    /// set it directly from their key handler; the engine never waits for them.
+    pub fn with_pause(mut self, flag: Arc<AtomicBool>) -> Self {
+        self.pause = Some(flag);
+        self
+    }
+
+    fn pause_requested(&self) -> bool {
+        self.pause
+            .as_ref()
+            .is_some_and(|p| p.load(Ordering::SeqCst))
     }
 
     /// Run the whole session. Stimulation is stopped on every way out.
@@ -348,6 +370,33 @@ impl<'a> SessionEngine<'a> {
                 return Some(cause);
             }
         }
+        if self.pause_requested() {
+            self.sink.emit(SessionEvent::Paused {
+                iteration: it,
+                t_s: clock.now().as_secs_f64(),
+            });
+            let mut t = clock.now();
+            while self.pause_requested() {
+                if self.estop.is_triggered() {
+                    return Some(self.estop.cause().unwrap_or(StopCause::Operator));
+                }
+                if let Err(e) = stim.keep_alive() {
+                    return Some(StopCause::Device {
+                        fault: DeviceFault::Other(e.to_string()),
+                    });
+                }
+                t += step;
+                clock.wait_until(t);
+                let _ = sensor.drain();
+                if let Some(cause) = self.check_device(stim) {
+                    return Some(cause);
+                }
+            }
+            self.sink.emit(SessionEvent::Resumed {
+                iteration: it,
+                t_s: clock.now().as_secs_f64(),
+            });
+        }
         None
     }
 }
@@ -532,6 +581,35 @@ mod tests {
                 fault: DeviceFault::StopButton
             })
         );
+    }
+
+    #[test]
+    fn pause_holds_after_the_rest_until_cleared() {
+        let (rig, mut dev) = rig(6);
+        let pause = Arc::new(AtomicBool::new(true));
+        let p2 = pause.clone();
+        let mut kinds = Vec::new();
+        let mut sink = crate::session::events::FnSink(|ev: SessionEvent| match ev {
+            SessionEvent::Paused { iteration, .. } => {
+                kinds.push(format!("paused {iteration}"));
+                p2.store(false, Ordering::SeqCst);
+            }
+            SessionEvent::Resumed { iteration, .. } => kinds.push(format!("resumed {iteration}")),
+            SessionEvent::TrialStarted { iteration, .. } => {
+                kinds.push(format!("trial {iteration}"))
+            }
+            _ => {}
+        });
+        let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut sink)
+            .with_pause(pause)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert!(out.completed());
+        assert_eq!(
+            kinds,
+            ["trial 1", "paused 1", "resumed 1", "trial 2", "trial 3"]
+        );
+        assert_eq!(rig.applied_pw_us(), 0.0);
     }
 
     struct NullSinkForTest;

@@ -96,6 +96,11 @@ pub enum SessionEvent {
         t_s: f64,
         remaining_s: f64,
     },
+    /// The operator paused after the trial: the session holds after the rest of
+    /// `iteration` (no stimulation) until resumed.
+    Paused { iteration: usize, t_s: f64 },
+    /// The held session continues with the next trial.
+    Resumed { iteration: usize, t_s: f64 },
     /// Stimulation stopped by the safety supervisor.
     Stopped { t_s: f64, cause: StopCause },
     /// The session ended (completed or not).

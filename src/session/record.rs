@@ -341,7 +341,9 @@ impl RecordWriter {
                 self.samples.sync_data()?;
                 self.iterations.sync_data()?;
             }
-            SessionEvent::ModelUpdated { t_s, .. } => self.summary.last_t_s = *t_s,
+            SessionEvent::ModelUpdated { t_s, .. }
+            | SessionEvent::Paused { t_s, .. }
+            | SessionEvent::Resumed { t_s, .. } => self.summary.last_t_s = *t_s,
             SessionEvent::Stopped { t_s, cause } => {
                 self.flush_samples()?;
                 self.summary.stops.push(RecordedStop {

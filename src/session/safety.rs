@@ -60,6 +60,12 @@ impl EmergencyStop {
         }
     }
 
+    /// The shared stop flag itself (for steps that take an `&AtomicBool`, e.g. the
+    /// electrode check).
+    pub fn flag(&self) -> &AtomicBool {
+        &self.flag
+    }
+
     pub fn is_triggered(&self) -> bool {
         self.flag.load(Ordering::SeqCst)
     }

@@ -1,46 +1,49 @@
 //! The guided workflow without a UI (SPEC §1, §5): a control thread that owns the
-//! devices and runs one step at a time on command — sensor zeroing (§5.1), electrode
-//! check (§5.2), model (pretrain or load, §4.3), session (§5.3) — and reports
-//! [`WorkflowEvent`]s on a channel. It never waits for a consumer.
+//! devices and the subject profile and runs one step at a time on command — sensor
+//! zeroing (§5.1, [`super::zeroing`]), electrode check (§5.2, [`super::electrode_check`]),
+//! model (pretrain or load, §4.3), session (§5.3, [`super::engine`] with a
+//! [`super::record`] writer) — and reports [`WorkflowEvent`]s on a channel. It never waits
+//! for a consumer.
+//!
+//! Profiles (SPEC §7): the thread works on one [`Profile`]. With a [`ProfileStore`] it
+//! lists, creates, edits and selects profiles on command, and writes every result into
+//! the selected profile as it happens: the zero offset after zeroing, an electrode-check
+//! history entry after the check, the last session after a session. Without a store
+//! (the demo) the profile lives in memory only.
 //!
 //! Safety (§5.4): the emergency stop is the shared [`EmergencyStop`] (flag + device stop
 //! handles). Front ends call [`EmergencyStop::trigger`] themselves, directly from their
 //! key/signal handlers, so STOP reaches the stimulator without going through this
 //! thread's queue; the running step sees the flag on its next tick and ends. After a stop
-//! no step starts until [`WorkflowCommand::AcknowledgeStop`].
+//! no step starts until [`WorkflowCommand::AcknowledgeStop`]. Pause after trial is the
+//! shared flag [`Workflow::pause`], set directly by the front end as well.
 //!
 //! In `auto` mode (the demo) the thread runs the steps in order by itself until
 //! [`WorkflowCommand::TakeControl`] arrives or a stop happens.
 
+use super::electrode_check::{CheckConfig, ElectrodeCheckError, check_electrodes};
 use super::engine::{Devices, SessionConfig, SessionEngine};
-use super::events::{EventSink, SessionEvent, StopCause};
+use super::events::{SessionEvent, StopCause};
+use super::record::{RecordConfig, RecordWriter};
 use super::safety::EmergencyStop;
+use super::zeroing::{ZeroingConfig, ZeroingError, rfc3339_utc, zero_sensor};
 use crate::control::factory::{self, ControllerGains};
-use crate::device::{AngleSensor, ArmSettings, Clock, SimRig, Stimulator};
+use crate::device::{AngleSample, AngleSensor, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::headless::model_cache;
+use crate::headless::run::{DeviceSpec, open_devices};
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::identify::IrcKind;
 use crate::model::pretrain::{PretrainConfig, PretrainEvent};
 use crate::plant::{SimConfig, SubjectParams};
+use crate::profile::{
+    ArmSide, LastSession, Profile, ProfileStore, RangeOfMotion, Verdict, ZeroOffset,
+};
 use crate::signal::{TS_S, Trajectory};
-use serde_json::json;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-/// Zeroing: seconds recorded (≥ 2, SPEC §5.1).
-pub const ZERO_CAPTURE_S: f64 = 2.0;
-/// Zeroing: the capture is rejected when the (50 ms smoothed) angle spread exceeds this.
-pub const ZERO_SPREAD_LIMIT_DEG: f64 = 1.5;
-/// Zeroing: minimum sensor rate.
-pub const ZERO_MIN_RATE_HZ: f64 = 95.0;
-/// Electrode check ramp (µs/s) and the rise that ends it.
-pub const RAMP_US_PER_S: f64 = 20.0;
-pub const RAMP_DOWN_US_PER_S: f64 = 40.0;
-pub const RAMP_STOP_RISE_DEG: f64 = 3.0;
-/// The rise that marks the motor threshold.
-pub const THRESHOLD_RISE_DEG: f64 = 1.0;
 
 /// The steps this thread runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,9 +73,25 @@ pub enum WorkflowCommand {
     AcknowledgeStop,
     /// Auto mode ends: steps run only on `Start`.
     TakeControl,
-    /// Not supported by the engine yet: acknowledged with an `Error` event.
+    /// Hold the session after the running trial's rest (sets [`Workflow::pause`]).
     PauseAfterTrial,
+    /// Continue a held session (clears [`Workflow::pause`]).
     Resume,
+    /// Report the store's profiles ([`WorkflowEvent::Profiles`]).
+    ListProfiles,
+    /// Work on this profile (by id) from now on; opens its device.
+    SelectProfile(String),
+    /// Create and save a new profile; `device` is `sim:SUBJECT` or `serial:PATH`.
+    CreateProfile {
+        id: String,
+        device: String,
+    },
+    /// Set one field of a stored profile (`stimulation.max_pw_us`, `device.stimulator` …).
+    EditProfile {
+        id: String,
+        key: String,
+        value: String,
+    },
     Quit,
 }
 
@@ -90,17 +109,11 @@ pub enum ZeroingEvent {
         offset_deg: f64,
         spread_deg: f64,
         rate_hz: f64,
+        timestamp: String,
     },
     Rejected {
         reason: String,
     },
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ElectrodeVerdict {
-    Good,
-    Weak,
-    NoResponse,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -109,7 +122,7 @@ pub enum ElectrodeEvent {
         ramp_us_per_s: f64,
         cap_us: f64,
     },
-    /// One sample of the ramp (zeroed angle).
+    /// One sample of the ramp (zeroed angle), every 50 ms.
     Sample {
         t_s: f64,
         angle_deg: f64,
@@ -119,10 +132,12 @@ pub enum ElectrodeEvent {
     Done {
         threshold_us: Option<f64>,
         gain_deg_per_100us: Option<f64>,
-        verdict: ElectrodeVerdict,
-        advice: Vec<String>,
+        verdict: Verdict,
+        advice: String,
+        /// Comparison with the profile's previous check, if there was one.
+        history: Option<String>,
     },
-    /// The check was cut short (emergency stop, range of motion).
+    /// The check was cut short (emergency stop, sensor silence, device fault).
     Stopped {
         cause: StopCause,
     },
@@ -146,6 +161,15 @@ pub enum ModelEvent {
     },
 }
 
+/// One file of the profiles directory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProfileEntry {
+    pub id: String,
+    pub path: Option<PathBuf>,
+    /// The profile, or why the file is not valid.
+    pub profile: Result<Profile, String>,
+}
+
 /// What the control thread reports.
 #[derive(Debug, Clone, PartialEq)]
 pub enum WorkflowEvent {
@@ -160,9 +184,27 @@ pub enum WorkflowEvent {
         record_dir: Option<PathBuf>,
     },
     Session(SessionEvent),
+    /// The session's record is closed (after `Session(Finished)`).
+    RecordSaved(PathBuf),
     StepFinished {
         step: WorkflowStep,
         ok: bool,
+    },
+    /// The profiles directory (with a store), sorted by id.
+    Profiles {
+        dir: Option<PathBuf>,
+        profiles: Vec<ProfileEntry>,
+    },
+    /// The profile in use: after selection and after every change (`saved`: the file
+    /// written, `None` when it lives in memory only).
+    Profile {
+        profile: Profile,
+        saved: Option<PathBuf>,
+    },
+    /// The device of the profile in use: its name and whether it is connected.
+    Device {
+        name: String,
+        connected: Result<String, String>,
     },
     /// Auto mode ran every step (or was taken over).
     AutoFinished,
@@ -172,6 +214,7 @@ pub enum WorkflowEvent {
 /// What the workflow runs on.
 #[derive(Debug, Clone)]
 pub struct WorkflowConfig {
+    /// The simulated subject behind `sim` devices (and of the default profile).
     pub subject: SubjectParams,
     pub controller: String,
     pub trajectory: Trajectory,
@@ -179,7 +222,7 @@ pub struct WorkflowConfig {
     pub trial_s: f64,
     pub rest_s: f64,
     pub seed: u64,
-    /// x times real time; `None` = as fast as possible.
+    /// x times real time for simulated devices; `None` = as fast as possible.
     pub speed: Option<f64>,
     pub pretrain: PretrainConfig,
     /// An explicit model file instead of the cache.
@@ -187,6 +230,9 @@ pub struct WorkflowConfig {
     /// Root of the session records; `None` writes none.
     pub records: Option<PathBuf>,
     pub max_pw_us: Option<f64>,
+    /// Profiles directory: list/create/edit/select, results written back. `None`: the
+    /// default profile in memory only.
+    pub profiles: Option<ProfileStore>,
     /// Run every step by itself (demo).
     pub auto: bool,
 }
@@ -206,6 +252,7 @@ impl WorkflowConfig {
             model_path: None,
             records: None,
             max_pw_us: None,
+            profiles: None,
             auto: false,
         }
     }
@@ -216,80 +263,98 @@ impl WorkflowConfig {
             .clamp(0.0, 1000.0)
     }
 
-    fn session_config(&self, zero_offset_rad: f64) -> SessionConfig {
-        SessionConfig {
-            iterations: self.iterations,
-            trial_samples: (self.trial_s / TS_S).round() as usize,
-            ts_s: TS_S,
-            rest_s: self.rest_s,
-            trajectory: self.trajectory.clone(),
-            limiter: crate::control::Limiter::new(self.max_pw_us(), 20.0),
-            rom_min_deg: -15.0,
-            rom_max_deg: self.subject.theta_max_rad.to_degrees() - 5.0,
-            zero_offset_rad,
-            ..SessionConfig::default()
+    /// The in-memory profile of the simulated subject, with this configuration's
+    /// controller, trajectory, session lengths and limits (id = subject name).
+    pub fn default_profile(&self) -> Profile {
+        let mut p = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)
+            .expect("the built-in subject makes a valid profile");
+        let id: String = self
+            .subject
+            .name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .take(64)
+            .collect();
+        if crate::profile::check_id(&id).is_ok() {
+            p.id = id;
         }
+        // `sim`: the configured subject (which may come from a subject file).
+        p.device.stimulator = "sim".into();
+        p.stimulation.max_pw_us = self.max_pw_us().round() as u16;
+        p.range_of_motion = RangeOfMotion {
+            min_deg: -15.0,
+            max_deg: self.subject.theta_max_rad.to_degrees() - 5.0,
+        };
+        p.controller.name = self.controller.clone();
+        p.session.trajectory = self.trajectory.to_string();
+        p.session.iterations = self.iterations;
+        p.session.trial_s = self.trial_s;
+        p.session.rest_s = self.rest_s;
+        p
     }
 }
 
-/// Default folder of session records: the user's data directory.
+/// Default folder of session records: `$FES_ILC_RECORDS`, else the user's data
+/// directory (`…/fes-ilc/records`, as `fes-ilc run` and `fes-ilc records`).
 pub fn default_records_dir() -> PathBuf {
-    dirs::data_dir()
-        .unwrap_or_else(std::env::temp_dir)
-        .join("fes-ilc")
-        .join("sessions")
+    super::record::records_dir(None)
+        .unwrap_or_else(|_| std::env::temp_dir().join("fes-ilc").join("records"))
 }
 
 /// The handle of a running control thread.
 pub struct Workflow {
     pub commands: Sender<WorkflowCommand>,
     pub events: Receiver<WorkflowEvent>,
+    /// Pause after trial: set/cleared directly by the front end (a running session does
+    /// not read `commands`).
+    pub pause: Arc<AtomicBool>,
     /// Closed (disconnected) when the control thread has ended.
     pub done: Receiver<()>,
 }
 
-/// Start the control thread on the simulated subject.
+/// Start the control thread (devices of the default profile: the simulated subject).
 pub fn spawn(cfg: WorkflowConfig, estop: EmergencyStop) -> anyhow::Result<Workflow> {
     let (ctx, crx) = mpsc::channel();
     let (etx, erx) = mpsc::channel();
     let (dtx, drx) = mpsc::channel::<()>();
+    let pause = Arc::new(AtomicBool::new(false));
+    let p2 = pause.clone();
     std::thread::Builder::new()
         .name("fes-ilc-control".into())
         .spawn(move || {
             let _done = dtx;
-            let mut w = Control::new(cfg, estop.clone(), etx);
+            let mut w = Control::new(cfg, estop.clone(), etx, p2);
             w.run(crx);
             // Whatever happened: no output when the control thread ends.
             estop.call_handles();
-            let _ = w.rig.stimulator().stop();
+            if let Some(d) = w.devices.as_mut() {
+                let _ = d.stimulator.stop();
+            }
         })?;
     Ok(Workflow {
         commands: ctx,
         events: erx,
+        pause,
         done: drx,
     })
 }
 
-/// A simulated clock paced to the wall clock from the moment it is made (so time spent
-/// between steps, e.g. pretraining, is not caught up in a burst).
-struct PacedClock {
-    inner: crate::device::SimClock,
-    speed: Option<f64>,
-    wall0: Instant,
-    t0: Duration,
-}
+/// Wall-clock anchor of a [`PacedClock`]; `None` re-anchors on the next wait.
+type PaceAnchor = Arc<Mutex<Option<(Instant, Duration)>>>;
 
-impl PacedClock {
-    fn new(rig: &SimRig, speed: Option<f64>) -> Self {
-        let inner = rig.clock(None);
-        let t0 = inner.now();
-        Self {
-            inner,
-            speed,
-            wall0: Instant::now(),
-            t0,
-        }
-    }
+/// A simulated clock paced to the wall clock `speed` times real time from the moment it
+/// is (re-)anchored at the start of each step (so time spent between steps, e.g.
+/// pretraining, is not caught up in a burst). Hardware clocks run with `speed: None`.
+struct PacedClock {
+    inner: Box<dyn Clock>,
+    speed: Option<f64>,
+    anchor: PaceAnchor,
 }
 
 impl Clock for PacedClock {
@@ -298,7 +363,12 @@ impl Clock for PacedClock {
     }
     fn wait_until(&mut self, t: Duration) {
         if let Some(speed) = self.speed {
-            let wall = self.wall0 + t.saturating_sub(self.t0).div_f64(speed.max(1e-3));
+            let (wall0, t0) = *self
+                .anchor
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .get_or_insert_with(|| (Instant::now(), self.inner.now()));
+            let wall = wall0 + t.saturating_sub(t0).div_f64(speed.max(1e-3));
             let now = Instant::now();
             if wall > now {
                 std::thread::sleep(wall - now);
@@ -308,52 +378,413 @@ impl Clock for PacedClock {
     }
 }
 
+/// Zeroing progress: passes the samples on to [`zero_sensor`] and reports the live angle,
+/// spread and rate on the way (the first drain, stale samples, is not counted).
+struct ZeroTap<'a> {
+    inner: &'a mut dyn AngleSensor,
+    tx: &'a Sender<WorkflowEvent>,
+    prev_offset_deg: f64,
+    duration_s: f64,
+    drains: usize,
+    samples: Vec<AngleSample>,
+    next_report: usize,
+}
+
+impl AngleSensor for ZeroTap<'_> {
+    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
+        let batch = self.inner.drain()?;
+        self.drains += 1;
+        if self.drains == 1 {
+            return Ok(batch);
+        }
+        self.samples.extend_from_slice(&batch);
+        let n = self.samples.len();
+        if n >= self.next_report && n > 1 {
+            self.next_report = n + 10;
+            let span = self.samples[n - 1].t_s - self.samples[0].t_s;
+            let deg: Vec<f64> = self
+                .samples
+                .iter()
+                .map(|s| s.angle_rad.to_degrees())
+                .collect();
+            let _ = self.tx.send(WorkflowEvent::Zeroing(ZeroingEvent::Progress {
+                live_angle_deg: deg[n - 1] - self.prev_offset_deg,
+                spread_deg: super::zeroing::moving_average_spread(&deg, 10),
+                rate_hz: (n - 1) as f64 / span.max(1e-9),
+                fraction: (span / self.duration_s).clamp(0.0, 1.0),
+            }));
+        }
+        Ok(batch)
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+/// Electrode-check progress: the pulse width last commanded (shared with [`RampTap`]).
+#[derive(Default)]
+struct RampState {
+    pw_us: f64,
+    peak_us: f64,
+    t0: Option<f64>,
+    drains: usize,
+}
+
+struct StimTap<'a> {
+    inner: &'a mut dyn Stimulator,
+    state: Arc<Mutex<RampState>>,
+}
+
+impl Stimulator for StimTap<'_> {
+    fn connect(&mut self) -> Result<crate::device::DeviceInfo, DeviceError> {
+        self.inner.connect()
+    }
+    fn arm(&mut self, settings: crate::device::ArmSettings) -> Result<(), DeviceError> {
+        self.inner.arm(settings)
+    }
+    fn set_pulse_width(&mut self, pw_us: u16) -> Result<(), DeviceError> {
+        {
+            let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
+            s.pw_us = pw_us as f64;
+            s.peak_us = s.peak_us.max(pw_us as f64);
+        }
+        self.inner.set_pulse_width(pw_us)
+    }
+    fn keep_alive(&mut self) -> Result<(), DeviceError> {
+        self.inner.keep_alive()
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner()).pw_us = 0.0;
+        self.inner.stop()
+    }
+    fn applied_pw_us(&self) -> u16 {
+        self.inner.applied_pw_us()
+    }
+    fn output_state(&self) -> crate::device::OutputState {
+        self.inner.output_state()
+    }
+    fn take_fault(&mut self) -> Option<DeviceFault> {
+        self.inner.take_fault()
+    }
+    fn stop_handle(&self) -> crate::device::StopHandle {
+        self.inner.stop_handle()
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+struct RampTap<'a> {
+    inner: &'a mut dyn AngleSensor,
+    tx: &'a Sender<WorkflowEvent>,
+    state: Arc<Mutex<RampState>>,
+    zero_rad: f64,
+}
+
+impl AngleSensor for RampTap<'_> {
+    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
+        let batch = self.inner.drain()?;
+        let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        s.drains += 1;
+        if let Some(last) = batch.last()
+            && s.drains > 1
+        {
+            let t0 = *s.t0.get_or_insert(last.t_s);
+            if s.drains.is_multiple_of(5) {
+                let _ = self
+                    .tx
+                    .send(WorkflowEvent::Electrodes(ElectrodeEvent::Sample {
+                        t_s: last.t_s - t0,
+                        angle_deg: (last.angle_rad - self.zero_rad).to_degrees(),
+                        pw_us: s.pw_us,
+                        ramping_up: s.pw_us >= s.peak_us,
+                    }));
+            }
+        }
+        Ok(batch)
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+/// Controller gains from a profile's `[controller] gains` table.
+fn profile_gains(p: &Profile) -> anyhow::Result<ControllerGains> {
+    use serde::Deserialize;
+    if p.controller.gains.is_empty() {
+        return Ok(ControllerGains::default());
+    }
+    let t: toml::Table = p
+        .controller
+        .gains
+        .iter()
+        .map(|(k, v)| (k.clone(), toml::Value::Float(*v)))
+        .collect();
+    ControllerGains::deserialize(t)
+        .map_err(|e| anyhow::anyhow!("profile controller.gains: {}", e.message()))
+}
+
 struct Control {
     cfg: WorkflowConfig,
     estop: EmergencyStop,
     tx: Sender<WorkflowEvent>,
-    rig: SimRig,
-    zero_offset_rad: f64,
-    zeroed: bool,
+    pause: Arc<AtomicBool>,
+    /// The profile in use and whether it lives in the store.
+    profile: Profile,
+    stored: bool,
+    devices: Option<Devices>,
+    device_name: String,
+    anchor: PaceAnchor,
+    /// Zero offset of this run's accepted zeroing.
+    zero_offset_rad: Option<f64>,
     model: Option<HammersteinModel>,
     auto: bool,
 }
 
 impl Control {
-    fn new(cfg: WorkflowConfig, estop: EmergencyStop, tx: Sender<WorkflowEvent>) -> Self {
-        let rig = SimRig::new(cfg.subject.clone(), SimConfig::default(), cfg.seed);
-        estop.add_handle(rig.stimulator().stop_handle());
+    fn new(
+        cfg: WorkflowConfig,
+        estop: EmergencyStop,
+        tx: Sender<WorkflowEvent>,
+        pause: Arc<AtomicBool>,
+    ) -> Self {
         let auto = cfg.auto;
-        Self {
+        let profile = cfg.default_profile();
+        let mut me = Self {
             cfg,
             estop,
             tx,
-            rig,
-            zero_offset_rad: 0.0,
-            zeroed: false,
+            pause,
+            profile: profile.clone(),
+            stored: false,
+            devices: None,
+            device_name: String::new(),
+            anchor: Arc::new(Mutex::new(None)),
+            zero_offset_rad: None,
             model: None,
             auto,
+        };
+        if me.cfg.profiles.is_some() {
+            me.list_profiles();
         }
+        me.use_profile(profile, false);
+        me
     }
 
     fn emit(&self, ev: WorkflowEvent) {
         let _ = self.tx.send(ev);
     }
 
+    fn list_profiles(&self) {
+        let Some(store) = &self.cfg.profiles else {
+            return;
+        };
+        match store.list() {
+            Ok(list) => self.emit(WorkflowEvent::Profiles {
+                dir: Some(store.dir().to_path_buf()),
+                profiles: list
+                    .into_iter()
+                    .map(|l| ProfileEntry {
+                        id: l.id,
+                        path: Some(l.path),
+                        profile: l.profile.map_err(|e| e.to_string()),
+                    })
+                    .collect(),
+            }),
+            Err(e) => self.emit(WorkflowEvent::Error(e.to_string())),
+        }
+    }
+
+    /// Make `profile` the one in use and open its device.
+    fn use_profile(&mut self, profile: Profile, stored: bool) {
+        if let Some(d) = self.devices.as_mut() {
+            let _ = d.stimulator.stop();
+        }
+        self.devices = None;
+        self.zero_offset_rad = None;
+        self.profile = profile;
+        self.stored = stored;
+        let saved = if stored {
+            self.cfg
+                .profiles
+                .as_ref()
+                .and_then(|s| s.find(&self.profile.id).ok().flatten())
+        } else {
+            None
+        };
+        self.emit(WorkflowEvent::Profile {
+            profile: self.profile.clone(),
+            saved,
+        });
+        let spec = self.profile.device.stimulator.clone();
+        match self.open(&spec) {
+            Ok(info) => self.emit(WorkflowEvent::Device {
+                name: self.device_name.clone(),
+                connected: Ok(info),
+            }),
+            Err(e) => {
+                self.device_name = spec.clone();
+                self.emit(WorkflowEvent::Device {
+                    name: spec,
+                    connected: Err(format!("{e:#}")),
+                });
+            }
+        }
+    }
+
+    fn open(&mut self, spec: &str) -> anyhow::Result<String> {
+        let spec: DeviceSpec = spec.parse()?;
+        let (params, sim) = match &spec {
+            DeviceSpec::Sim(Some(name)) => (SubjectParams::resolve(name)?, true),
+            DeviceSpec::Sim(None) => (self.cfg.subject.clone(), true),
+            DeviceSpec::Serial(_) => (self.cfg.subject.clone(), false),
+        };
+        let angle = self.profile.device.angle.clone();
+        let (mut d, name) = open_devices(
+            &spec,
+            &params,
+            angle.as_deref(),
+            self.cfg.seed,
+            SimConfig::default().fatigue,
+        )?;
+        let info = d.stimulator.connect()?;
+        self.estop.add_handle(d.stimulator.stop_handle());
+        d.clock = Box::new(PacedClock {
+            inner: d.clock,
+            speed: if sim { self.cfg.speed } else { None },
+            anchor: self.anchor.clone(),
+        });
+        self.devices = Some(d);
+        self.device_name = name;
+        Ok(format!(
+            "{} ({} ch, max {} µs, {} Hz, firmware {})",
+            self.device_name, info.n_channels, info.hard_max_pw_us, info.pulse_hz, info.firmware
+        ))
+    }
+
+    /// Write the profile in use back to the store (if it lives there) and report it.
+    fn save_profile(&mut self) {
+        let saved = if self.stored
+            && let Some(store) = &self.cfg.profiles
+        {
+            match store.save(&self.profile) {
+                Ok(p) => Some(p),
+                Err(e) => {
+                    self.emit(WorkflowEvent::Error(format!("profile not saved: {e}")));
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        self.emit(WorkflowEvent::Profile {
+            profile: self.profile.clone(),
+            saved,
+        });
+        if self.stored {
+            self.list_profiles();
+        }
+    }
+
+    fn store(&self) -> anyhow::Result<&ProfileStore> {
+        self.cfg
+            .profiles
+            .as_ref()
+            .ok_or_else(|| anyhow::anyhow!("no profiles directory (pass --profiles DIR)"))
+    }
+
+    fn select_profile(&mut self, id: &str) -> anyhow::Result<()> {
+        if !self.stored && id == self.profile.id && self.store()?.find(id)?.is_none() {
+            let p = self.profile.clone();
+            self.use_profile(p, false);
+            return Ok(());
+        }
+        let p = self.store()?.load(id)?;
+        self.use_profile(p, true);
+        Ok(())
+    }
+
+    fn create_profile(&mut self, id: &str, device: &str) -> anyhow::Result<()> {
+        let sim = match device.parse::<DeviceSpec>()? {
+            DeviceSpec::Sim(Some(n)) => n,
+            _ => self.cfg.subject.name.clone(),
+        };
+        let sim = if crate::plant::BUILTIN_SUBJECTS.contains(&sim.as_str()) {
+            sim
+        } else {
+            "unimpaired-1".to_string()
+        };
+        let mut p = Profile::new_sim(id, &sim, ArmSide::Left)?;
+        p.device.stimulator = device.to_string();
+        self.store()?.create(&p)?;
+        self.list_profiles();
+        Ok(())
+    }
+
+    fn edit_profile(&mut self, id: &str, key: &str, value: &str) -> anyhow::Result<()> {
+        let store = self.store()?;
+        let mut p = store.load(id)?;
+        p.set(key, value)?;
+        store.save(&p)?;
+        self.list_profiles();
+        if self.stored && self.profile.id == id {
+            let reopen = p.device != self.profile.device;
+            if reopen {
+                self.use_profile(p, true);
+            } else {
+                self.profile = p;
+                self.emit(WorkflowEvent::Profile {
+                    profile: self.profile.clone(),
+                    saved: self
+                        .cfg
+                        .profiles
+                        .as_ref()
+                        .and_then(|s| s.find(id).ok().flatten()),
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// Handle one command; false = quit.
     fn command(&mut self, c: WorkflowCommand) -> bool {
-        match c {
+        let r = match c {
             WorkflowCommand::Start(step) => {
                 self.auto = false;
                 self.start(step);
+                Ok(())
             }
-            WorkflowCommand::EmergencyStop => self.estop.trigger(StopCause::Operator),
-            WorkflowCommand::AcknowledgeStop => self.estop.acknowledge(),
-            WorkflowCommand::TakeControl => self.auto = false,
-            WorkflowCommand::PauseAfterTrial | WorkflowCommand::Resume => self.emit(
-                WorkflowEvent::Error("pause after trial is not supported yet".into()),
-            ),
+            WorkflowCommand::EmergencyStop => {
+                self.estop.trigger(StopCause::Operator);
+                Ok(())
+            }
+            WorkflowCommand::AcknowledgeStop => {
+                self.estop.acknowledge();
+                Ok(())
+            }
+            WorkflowCommand::TakeControl => {
+                self.auto = false;
+                Ok(())
+            }
+            WorkflowCommand::PauseAfterTrial => {
+                self.pause.store(true, Ordering::SeqCst);
+                Ok(())
+            }
+            WorkflowCommand::Resume => {
+                self.pause.store(false, Ordering::SeqCst);
+                Ok(())
+            }
+            WorkflowCommand::ListProfiles => {
+                self.list_profiles();
+                Ok(())
+            }
+            WorkflowCommand::SelectProfile(id) => self.select_profile(&id),
+            WorkflowCommand::CreateProfile { id, device } => self.create_profile(&id, &device),
+            WorkflowCommand::EditProfile { id, key, value } => self.edit_profile(&id, &key, &value),
             WorkflowCommand::Quit => return false,
+        };
+        if let Err(e) = r {
+            self.emit(WorkflowEvent::Error(format!("{e:#}")));
         }
         true
     }
@@ -411,6 +842,7 @@ impl Control {
             return false;
         }
         self.emit(WorkflowEvent::StepStarted(step));
+        *self.anchor.lock().unwrap_or_else(|p| p.into_inner()) = None;
         let r = match step {
             WorkflowStep::Zeroing => self.zeroing(),
             WorkflowStep::Electrodes => self.electrodes(),
@@ -428,207 +860,135 @@ impl Control {
         ok
     }
 
-    /// SPEC §5.1: no stimulation; ≥ 2 s at rest; mean = offset; reject on movement or rate.
+    fn devices(&mut self) -> anyhow::Result<&mut Devices> {
+        let name = self.device_name.clone();
+        self.devices
+            .as_mut()
+            .ok_or_else(|| anyhow::anyhow!("device {name} is not connected"))
+    }
+
+    /// SPEC §5.1 through [`zero_sensor`]: no stimulation; the offset is stored in the
+    /// profile with its timestamp.
     fn zeroing(&mut self) -> anyhow::Result<bool> {
-        let _ = self.rig.stimulator().stop();
-        let mut sensor = self.rig.sensor();
-        let mut clock = PacedClock::new(&self.rig, self.cfg.speed);
-        let _ = sensor.drain()?;
-        let t0 = clock.now();
-        let total = Duration::from_secs_f64(ZERO_CAPTURE_S);
-        let step = Duration::from_millis(100);
-        let mut samples: Vec<(f64, f64)> = Vec::new();
-        let mut t = Duration::ZERO;
-        while t < total {
-            t = (t + step).min(total);
-            clock.wait_until(t0 + t);
-            samples.extend(
-                sensor
-                    .drain()?
-                    .into_iter()
-                    .map(|s| (s.t_s, s.angle_rad.to_degrees())),
-            );
-            let (spread, rate) = spread_and_rate(&samples, t.as_secs_f64());
-            if let Some(&(_, last)) = samples.last() {
-                self.emit(WorkflowEvent::Zeroing(ZeroingEvent::Progress {
-                    live_angle_deg: last - self.zero_offset_rad.to_degrees(),
-                    spread_deg: spread,
-                    rate_hz: rate,
-                    fraction: t.as_secs_f64() / total.as_secs_f64(),
-                }));
-            }
-        }
-        let (spread, rate) = spread_and_rate(&samples, total.as_secs_f64());
-        let max_gap = samples
-            .windows(2)
-            .map(|w| w[1].0 - w[0].0)
-            .fold(0.0, f64::max);
-        let reason = if samples.is_empty() {
-            Some("no samples from the angle sensor".to_string())
-        } else if rate < ZERO_MIN_RATE_HZ {
-            Some(format!(
-                "sensor rate {rate:.0} Hz is below {ZERO_MIN_RATE_HZ:.0} Hz"
-            ))
-        } else if max_gap > 0.03 {
-            Some(format!("sensor gap of {:.0} ms", max_gap * 1e3))
-        } else if spread > ZERO_SPREAD_LIMIT_DEG {
-            Some(format!(
-                "the arm moved: spread {spread:.2}° > {ZERO_SPREAD_LIMIT_DEG}° — keep the elbow still, fully extended"
-            ))
-        } else {
-            None
+        let prev_offset_deg = self.zero_offset_rad.map(f64::to_degrees).unwrap_or(0.0);
+        let tx = self.tx.clone();
+        let zc = ZeroingConfig::default();
+        let d = self.devices()?;
+        let _ = d.stimulator.stop();
+        let mut tap = ZeroTap {
+            inner: d.sensor.as_mut(),
+            tx: &tx,
+            prev_offset_deg,
+            duration_s: zc.duration_s,
+            drains: 0,
+            samples: Vec::new(),
+            next_report: 0,
         };
-        if let Some(reason) = reason {
-            self.emit(WorkflowEvent::Zeroing(ZeroingEvent::Rejected { reason }));
-            return Ok(false);
-        }
-        let mean = samples.iter().map(|s| s.1).sum::<f64>() / samples.len() as f64;
-        self.zero_offset_rad = mean.to_radians();
-        self.zeroed = true;
+        let z = match zero_sensor(&mut tap, d.clock.as_mut(), &zc) {
+            Ok(z) => z,
+            Err(ZeroingError::Device(e)) => return Err(e.into()),
+            Err(e) => {
+                self.emit(WorkflowEvent::Zeroing(ZeroingEvent::Rejected {
+                    reason: e
+                        .to_string()
+                        .trim_start_matches("zeroing rejected: ")
+                        .to_string(),
+                }));
+                return Ok(false);
+            }
+        };
+        self.zero_offset_rad = Some(z.offset_rad);
         self.emit(WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
-            offset_deg: mean,
-            spread_deg: spread,
-            rate_hz: rate,
+            offset_deg: z.offset_deg,
+            spread_deg: z.spread_deg,
+            rate_hz: z.rate_hz,
+            timestamp: z.timestamp.clone(),
         }));
+        self.profile.zero = Some(ZeroOffset {
+            offset_deg: (z.offset_deg * 1000.0).round() / 1000.0,
+            timestamp: z.timestamp,
+            spread_deg: Some((z.spread_deg * 1000.0).round() / 1000.0),
+            rate_hz: Some((z.rate_hz * 10.0).round() / 10.0),
+        });
+        self.save_profile();
         Ok(true)
     }
 
-    /// SPEC §5.2: ramp slowly from 0 until the angle rises a few degrees or the cap, then
-    /// ramp down; threshold, gain, verdict.
+    /// SPEC §5.2 through [`check_electrodes`], compared with and appended to the
+    /// profile's electrode-check history.
     fn electrodes(&mut self) -> anyhow::Result<bool> {
-        if !self.zeroed {
+        let Some(zero) = self.zero_offset_rad else {
             anyhow::bail!("zero the sensor first");
-        }
-        let cap = self.cfg.max_pw_us().min(self.cfg.subject.u_sat_us + 100.0);
+        };
+        let cc = CheckConfig {
+            cap_us: self.profile.stimulation.max_pw_us,
+            max_angle_deg: 30.0f64.min(self.profile.range_of_motion.max_deg),
+            history: self.profile.electrode_checks.clone(),
+            ..CheckConfig::default()
+        };
         self.emit(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
-            ramp_us_per_s: RAMP_US_PER_S,
-            cap_us: cap,
+            ramp_us_per_s: cc.ramp_us_per_s,
+            cap_us: cc.cap_us as f64,
         }));
-        let mut stim = self.rig.stimulator();
-        let mut sensor = self.rig.sensor();
-        let mut clock = PacedClock::new(&self.rig, self.cfg.speed);
-        struct Guard(crate::device::StopHandle);
-        impl Drop for Guard {
-            fn drop(&mut self) {
-                (self.0)();
-            }
-        }
-        let _guard = Guard(stim.stop_handle());
-        stim.connect()?;
-        stim.arm(ArmSettings {
-            max_pw_us: cap.round() as u16,
-            watchdog_ms: 100,
-        })?;
-        let _ = sensor.drain()?;
-        let off = self.zero_offset_rad.to_degrees();
-        let rom_max = self.cfg.subject.theta_max_rad.to_degrees() - 5.0;
-        let ts = Duration::from_secs_f64(TS_S);
-        let t0 = clock.now();
-        let mut k: u32 = 0;
-        let mut pw = 0.0f64;
-        let mut up = true;
-        let mut window: std::collections::VecDeque<f64> = Default::default();
-        let mut baseline: Option<f64> = None;
-        let mut base_acc = Vec::new();
-        let mut threshold: Option<f64> = None;
-        let mut at_stop: Option<(f64, f64)> = None; // (pw, rise)
-        let mut last = 0.0;
-        loop {
-            if self.estop.is_triggered() {
-                let cause = self.estop.cause().unwrap_or(StopCause::Operator);
-                let _ = stim.stop();
+        let tx = self.tx.clone();
+        let estop = self.estop.clone();
+        let state = Arc::new(Mutex::new(RampState::default()));
+        let d = self.devices()?;
+        let mut stim = StimTap {
+            inner: d.stimulator.as_mut(),
+            state: state.clone(),
+        };
+        let mut sensor = RampTap {
+            inner: d.sensor.as_mut(),
+            tx: &tx,
+            state,
+            zero_rad: zero,
+        };
+        let r = check_electrodes(
+            &mut stim,
+            &mut sensor,
+            d.clock.as_mut(),
+            &cc,
+            zero,
+            estop.flag(),
+        );
+        let _ = d.stimulator.stop();
+        let r = match r {
+            Ok(r) => r,
+            Err(e) => {
+                let cause = match e {
+                    ElectrodeCheckError::Stopped { .. } => {
+                        self.estop.cause().unwrap_or(StopCause::Operator)
+                    }
+                    ElectrodeCheckError::SensorSilence { silent_ms } => {
+                        StopCause::SensorSilence { silent_ms }
+                    }
+                    ElectrodeCheckError::Fault(fault) => StopCause::Device { fault },
+                    other => return Err(other.into()),
+                };
                 self.emit(WorkflowEvent::Electrodes(ElectrodeEvent::Stopped { cause }));
                 return Ok(false);
             }
-            stim.set_pulse_width(pw.round() as u16)?;
-            k += 1;
-            clock.wait_until(t0 + ts * k);
-            if let Some(s) = sensor.drain()?.last() {
-                last = s.angle_rad.to_degrees() - off;
-            }
-            if last > rom_max || last < -15.0 {
-                let _ = stim.stop();
-                self.emit(WorkflowEvent::Electrodes(ElectrodeEvent::Stopped {
-                    cause: StopCause::RangeOfMotion {
-                        angle_deg: last,
-                        min_deg: -15.0,
-                        max_deg: rom_max,
-                    },
-                }));
-                return Ok(false);
-            }
-            let t_s = k as f64 * TS_S;
-            window.push_back(last);
-            if window.len() > 10 {
-                window.pop_front();
-            }
-            let smooth = window.iter().sum::<f64>() / window.len() as f64;
-            if t_s <= 0.5 {
-                base_acc.push(last);
-            } else if baseline.is_none() {
-                baseline = Some(base_acc.iter().sum::<f64>() / base_acc.len().max(1) as f64);
-            }
-            if k.is_multiple_of(5) {
-                self.emit(WorkflowEvent::Electrodes(ElectrodeEvent::Sample {
-                    t_s,
-                    angle_deg: last,
-                    pw_us: pw,
-                    ramping_up: up,
-                }));
-            }
-            if up {
-                if let Some(b) = baseline {
-                    let rise = smooth - b;
-                    if threshold.is_none() && rise >= THRESHOLD_RISE_DEG {
-                        threshold = Some(pw);
-                    }
-                    if rise >= RAMP_STOP_RISE_DEG || pw >= cap {
-                        at_stop = Some((pw, rise));
-                        up = false;
-                    }
-                    pw = (pw + RAMP_US_PER_S * TS_S).min(cap);
-                }
-            } else {
-                pw -= RAMP_DOWN_US_PER_S * TS_S;
-                if pw <= 0.0 {
-                    break;
-                }
-            }
-        }
-        stim.set_pulse_width(0)?;
-        stim.stop()?;
-        let (pw_stop, rise) = at_stop.unwrap_or((cap, 0.0));
-        let gain = threshold.and_then(|th| {
-            (pw_stop > th + 1.0).then(|| (rise - THRESHOLD_RISE_DEG) / (pw_stop - th) * 100.0)
-        });
-        let (verdict, advice) = match threshold {
-            None => (
-                ElectrodeVerdict::NoResponse,
-                vec![
-                    "no visible response up to the cap".to_string(),
-                    "check electrode contact and the cable".into(),
-                    "reposition toward the muscle belly".into(),
-                ],
-            ),
-            Some(th) if th > 0.75 * cap || gain.is_some_and(|g| g < 1.0) => (
-                ElectrodeVerdict::Weak,
-                vec![
-                    "weak response: reposition toward the muscle belly".to_string(),
-                    "check contact (gel, skin)".into(),
-                ],
-            ),
-            Some(_) => (
-                ElectrodeVerdict::Good,
-                vec!["placement good: continue".to_string()],
-            ),
         };
+        let history = r.history.as_ref().map(|h| {
+            h.warning.clone().unwrap_or_else(|| match h.change_us {
+                Some(c) => format!(
+                    "threshold {c:+.0} µs vs last check ({})",
+                    h.previous_timestamp
+                ),
+                None => format!("no response, as on {}", h.previous_timestamp),
+            })
+        });
         self.emit(WorkflowEvent::Electrodes(ElectrodeEvent::Done {
-            threshold_us: threshold,
-            gain_deg_per_100us: gain,
-            verdict,
-            advice,
+            threshold_us: r.threshold_us,
+            gain_deg_per_100us: r.gain_deg_per_100us,
+            verdict: r.verdict,
+            advice: r.advice.clone(),
+            history,
         }));
-        Ok(verdict != ElectrodeVerdict::NoResponse)
+        self.profile.push_electrode_check(r.to_entry());
+        self.save_profile();
+        Ok(r.verdict != Verdict::NoResponse)
     }
 
     fn obtain_model(&mut self) -> anyhow::Result<bool> {
@@ -721,25 +1081,59 @@ impl Control {
     }
 
     fn session(&mut self) -> anyhow::Result<bool> {
-        if !self.zeroed {
+        let Some(zero) = self.zero_offset_rad else {
             anyhow::bail!("zero the sensor first");
-        }
+        };
         let Some(model) = self.model.as_ref() else {
             anyhow::bail!("load or pretrain the model first");
         };
-        let mut controller = factory::build(
-            &self.cfg.controller,
-            model,
-            &ControllerGains::default(),
-            TS_S,
-        )?;
-        let scfg = self.cfg.session_config(self.zero_offset_rad);
+        let p = self.profile.clone();
+        let trajectory: Trajectory = p.session.trajectory.parse()?;
+        let mut controller = factory::build(&p.controller.name, model, &profile_gains(&p)?, TS_S)?;
+        let scfg = SessionConfig {
+            iterations: p.session.iterations,
+            trial_samples: (p.session.trial_s / TS_S).round() as usize,
+            ts_s: TS_S,
+            rest_s: p.session.rest_s,
+            trajectory: trajectory.clone(),
+            limiter: crate::control::Limiter::new(
+                p.stimulation.max_pw_us as f64,
+                p.stimulation.rate_limit_us_per_sample,
+            ),
+            rom_min_deg: p.range_of_motion.min_deg,
+            rom_max_deg: p.range_of_motion.max_deg,
+            zero_offset_rad: zero,
+            ..SessionConfig::default()
+        };
         let mut record = match &self.cfg.records {
             Some(root) => {
-                match RecordWriter::create(root, &self.cfg, &scfg, &controller.describe()) {
-                    Ok(r) => Some(r),
+                let mut rc = RecordConfig::from_profile(&p);
+                rc.device = self.device_name.clone();
+                rc.trajectory = trajectory.to_string();
+                rc.seed = Some(self.cfg.seed);
+                rc.model_sha256 = Some(model.content_hash());
+                rc.extra.insert(
+                    "front_end".into(),
+                    toml::Value::String(if self.cfg.auto { "demo" } else { "tui" }.into()),
+                );
+                rc.extra.insert(
+                    "controller_description".into(),
+                    toml::Value::String(controller.describe()),
+                );
+                match RecordWriter::create(root, &rc) {
+                    Ok(mut w) => {
+                        let _ = w.log(
+                            "zero_offset",
+                            0.0,
+                            serde_json::json!({"offset_deg": zero.to_degrees()}),
+                        );
+                        Some(w)
+                    }
                     Err(e) => {
-                        self.emit(WorkflowEvent::Error(format!("record not written: {e:#}")));
+                        self.emit(WorkflowEvent::Error(format!(
+                            "record not written ({}): {e}",
+                            root.display()
+                        )));
                         None
                     }
                 }
@@ -748,227 +1142,50 @@ impl Control {
         };
         self.emit(WorkflowEvent::SessionStarted {
             controller: controller.name().to_string(),
-            trajectory: self.cfg.trajectory.to_string(),
-            record_dir: record.as_ref().map(|r| r.dir.clone()),
+            trajectory: trajectory.to_string(),
+            record_dir: record.as_ref().map(|r| r.dir().to_path_buf()),
         });
-        let mut devices = Devices {
-            stimulator: Box::new(self.rig.stimulator()),
-            sensor: Box::new(self.rig.sensor()),
-            clock: Box::new(PacedClock::new(&self.rig, self.cfg.speed)),
-        };
+        self.pause.store(false, Ordering::SeqCst);
         let tx = self.tx.clone();
+        let mut write_error: Option<std::io::Error> = None;
         let mut sink = super::events::FnSink(|ev: SessionEvent| {
-            if let Some(r) = record.as_mut() {
-                r.on_event(&ev);
+            // A record that cannot be written must not stop the session (or its checks).
+            if let Some(r) = record.as_mut()
+                && write_error.is_none()
+                && let Err(e) = r.on_event(&ev)
+            {
+                write_error = Some(e);
             }
             let _ = tx.send(WorkflowEvent::Session(ev));
         });
-        let out = SessionEngine::new(scfg, self.estop.clone(), &mut sink)
-            .run(&mut devices, controller.as_mut())?;
-        Ok(out.completed())
-    }
-}
-
-/// Spread (max − min of the 50 ms moving average, °) and rate (Hz) of a capture.
-fn spread_and_rate(samples: &[(f64, f64)], seconds: f64) -> (f64, f64) {
-    let rate = if seconds > 0.0 {
-        samples.len() as f64 / seconds
-    } else {
-        0.0
-    };
-    let vals: Vec<f64> = samples.iter().map(|s| s.1).collect();
-    if vals.len() < 5 {
-        return (0.0, rate);
-    }
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for w in vals.windows(5) {
-        let m = w.iter().sum::<f64>() / 5.0;
-        lo = lo.min(m);
-        hi = hi.max(m);
-    }
-    (hi - lo, rate)
-}
-
-/// A minimal session record (SPEC §7) until the full record module lands: one folder per
-/// session with `config.json`, `samples.csv`, `events.jsonl` (everything but samples)
-/// and `summary.json` (status `running` → `completed` / `stopped`, stop cause). Written
-/// as the session runs; files are private to the user.
-pub struct RecordWriter {
-    pub dir: PathBuf,
-    events: std::io::BufWriter<std::fs::File>,
-    samples: std::io::BufWriter<std::fs::File>,
-    stop: Option<StopCause>,
-    stop_t_s: Option<f64>,
-    iterations: Vec<crate::signal::IterationMetrics>,
-}
-
-fn private_file(path: &Path) -> std::io::Result<std::fs::File> {
-    use std::os::unix::fs::OpenOptionsExt;
-    std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .mode(0o600)
-        .open(path)
-}
-
-fn write_json_atomic(path: &Path, v: &serde_json::Value) -> std::io::Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    {
-        let mut f = private_file(&tmp)?;
-        f.write_all(serde_json::to_string_pretty(v)?.as_bytes())?;
-        f.write_all(b"\n")?;
-        f.sync_all()?;
-    }
-    std::fs::rename(tmp, path)
-}
-
-impl RecordWriter {
-    pub fn create(
-        root: &Path,
-        cfg: &WorkflowConfig,
-        scfg: &SessionConfig,
-        controller: &str,
-    ) -> anyhow::Result<Self> {
-        use anyhow::Context;
-        let stamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_millis())
-            .unwrap_or(0);
-        let dir = root.join(format!("{}-{stamp}", cfg.subject.name));
-        {
-            use std::os::unix::fs::DirBuilderExt;
-            std::fs::DirBuilder::new()
-                .recursive(true)
-                .mode(0o700)
-                .create(&dir)
-                .with_context(|| format!("creating {}", dir.display()))?;
-        }
-        write_json_atomic(
-            &dir.join("config.json"),
-            &json!({
-                "subject": cfg.subject.name,
-                "controller": cfg.controller,
-                "controller_description": controller,
-                "trajectory": cfg.trajectory.to_string(),
-                "iterations": scfg.iterations,
-                "trial_samples": scfg.trial_samples,
-                "ts_s": scfg.ts_s,
-                "rest_s": scfg.rest_s,
-                "max_pw_us": scfg.limiter.max_pw_us,
-                "zero_offset_rad": scfg.zero_offset_rad,
-                "seed": cfg.seed,
-                "speed": cfg.speed,
-            }),
-        )?;
-        let mut samples = std::io::BufWriter::new(private_file(&dir.join("samples.csv"))?);
-        writeln!(
-            samples,
-            "iteration,k,t_s,desired_rad,angle_rad,pulse_width_us,control_signal"
-        )?;
-        let events = std::io::BufWriter::new(private_file(&dir.join("events.jsonl"))?);
-        let me = Self {
-            dir,
-            events,
-            samples,
-            stop: None,
-            stop_t_s: None,
-            iterations: vec![],
+        let estop = self.estop.clone();
+        let pause = self.pause.clone();
+        let out = {
+            let d = self.devices()?;
+            SessionEngine::new(scfg, estop, &mut sink)
+                .with_pause(pause)
+                .run(d, controller.as_mut())
         };
-        me.write_summary("running", None)?;
-        Ok(me)
-    }
-
-    fn write_summary(
-        &self,
-        status: &str,
-        summary: Option<&crate::signal::SessionSummary>,
-    ) -> std::io::Result<()> {
-        write_json_atomic(
-            &self.dir.join("summary.json"),
-            &json!({
-                "status": status,
-                "stop_cause": self.stop,
-                "stop_message": self.stop.as_ref().map(|c| c.to_string()),
-                "stop_t_s": self.stop_t_s,
-                "iterations": self.iterations,
-                "summary": summary,
-            }),
-        )
-    }
-
-    pub fn on_event(&mut self, ev: &SessionEvent) {
-        // A record that cannot be written must not stop the session (or its safety checks).
-        let _ = self.try_event(ev);
-    }
-
-    fn try_event(&mut self, ev: &SessionEvent) -> std::io::Result<()> {
-        match ev {
-            SessionEvent::Sample {
-                iteration,
-                k,
-                t_s,
-                desired_rad,
-                angle_rad,
-                pulse_width_us,
-                control_signal,
-            } => {
-                writeln!(
-                    self.samples,
-                    "{iteration},{k},{t_s:.3},{desired_rad:.6},{angle_rad:.6},{pulse_width_us:.1},{control_signal:.6}"
-                )?;
-                if k.is_multiple_of(25) {
-                    self.samples.flush()?;
+        self.pause.store(false, Ordering::SeqCst);
+        if let Some(e) = write_error {
+            self.emit(WorkflowEvent::Error(format!(
+                "writing the record failed: {e}"
+            )));
+        }
+        if let Some(w) = record {
+            match w.finish() {
+                Ok(dir) => {
+                    self.emit(WorkflowEvent::RecordSaved(dir.clone()));
+                    self.profile.last_session = Some(LastSession {
+                        path: dir.display().to_string(),
+                        timestamp: Some(rfc3339_utc(std::time::SystemTime::now())),
+                    });
+                    self.save_profile();
                 }
-                return Ok(());
-            }
-            SessionEvent::TrialStarted {
-                iteration,
-                iterations,
-                t_s,
-                samples,
-                ..
-            } => {
-                // The desired trajectory is in the samples; keep the event line short.
-                writeln!(
-                    self.events,
-                    "{}",
-                    json!({"event": "trial_started", "iteration": iteration,
-                           "iterations": iterations, "t_s": t_s, "samples": samples})
-                )?;
-            }
-            other => {
-                writeln!(self.events, "{}", serde_json::to_string(other)?)?;
+                Err(e) => self.emit(WorkflowEvent::Error(format!("record not closed: {e}"))),
             }
         }
-        self.events.flush()?;
-        match ev {
-            SessionEvent::TrialEnded { metrics, .. } => {
-                self.iterations.push(*metrics);
-                self.write_summary("running", None)?;
-            }
-            SessionEvent::Stopped { t_s, cause } => {
-                self.stop = Some(cause.clone());
-                self.stop_t_s = Some(*t_s);
-                self.samples.flush()?;
-                self.write_summary("stopped", None)?;
-            }
-            SessionEvent::Finished {
-                completed, summary, ..
-            } => {
-                self.samples.flush()?;
-                let status = if *completed { "completed" } else { "stopped" };
-                self.write_summary(status, summary.as_ref())?;
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-}
-
-impl EventSink for RecordWriter {
-    fn emit(&mut self, ev: SessionEvent) {
-        self.on_event(&ev);
+        Ok(out?.completed())
     }
 }
 
@@ -980,6 +1197,21 @@ mod tests {
         let mut c = WorkflowConfig::new(SubjectParams::builtin("unimpaired-1").unwrap());
         c.speed = None;
         c
+    }
+
+    /// The next event that is not about the profile or the device.
+    fn next_step_event(w: &Workflow) -> WorkflowEvent {
+        loop {
+            let ev = w.events.recv_timeout(Duration::from_secs(30)).unwrap();
+            if !matches!(
+                ev,
+                WorkflowEvent::Profile { .. }
+                    | WorkflowEvent::Device { .. }
+                    | WorkflowEvent::Profiles { .. }
+            ) {
+                return ev;
+            }
+        }
     }
 
     fn collect_until(w: &Workflow, stop: impl Fn(&WorkflowEvent) -> bool) -> Vec<WorkflowEvent> {
@@ -1046,7 +1278,7 @@ mod tests {
         });
         let (th, verdict) = done.expect("electrode result");
         assert!(th.is_some_and(|t| t > 0.0), "{th:?}");
-        assert_ne!(verdict, ElectrodeVerdict::NoResponse);
+        assert_ne!(verdict, Verdict::NoResponse);
         w.commands.send(WorkflowCommand::Quit).unwrap();
     }
 
@@ -1058,14 +1290,61 @@ mod tests {
         w.commands
             .send(WorkflowCommand::Start(WorkflowStep::Zeroing))
             .unwrap();
-        let ev = w.events.recv_timeout(Duration::from_secs(30)).unwrap();
+        let ev = next_step_event(&w);
         assert!(matches!(ev, WorkflowEvent::Error(_)), "{ev:?}");
         w.commands.send(WorkflowCommand::AcknowledgeStop).unwrap();
         w.commands
             .send(WorkflowCommand::Start(WorkflowStep::Zeroing))
             .unwrap();
-        let ev = w.events.recv_timeout(Duration::from_secs(30)).unwrap();
+        let ev = next_step_event(&w);
         assert_eq!(ev, WorkflowEvent::StepStarted(WorkflowStep::Zeroing));
+        w.commands.send(WorkflowCommand::Quit).unwrap();
+    }
+
+    #[test]
+    fn zeroing_and_electrode_check_are_written_into_the_stored_profile() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = cfg();
+        c.profiles = Some(ProfileStore::new(dir.path()));
+        let w = spawn(c, EmergencyStop::new()).unwrap();
+        w.commands
+            .send(WorkflowCommand::CreateProfile {
+                id: "T-001".into(),
+                device: "sim:unimpaired-1".into(),
+            })
+            .unwrap();
+        w.commands
+            .send(WorkflowCommand::SelectProfile("T-001".into()))
+            .unwrap();
+        for step in [WorkflowStep::Zeroing, WorkflowStep::Electrodes] {
+            w.commands.send(WorkflowCommand::Start(step)).unwrap();
+        }
+        let evs = collect_until(&w, |e| {
+            matches!(
+                e,
+                WorkflowEvent::StepFinished {
+                    step: WorkflowStep::Electrodes,
+                    ..
+                }
+            )
+        });
+        assert!(
+            evs.iter()
+                .any(|e| matches!(e, WorkflowEvent::Profiles { profiles, .. }
+                if profiles.iter().any(|p| p.id == "T-001"))),
+            "{evs:?}"
+        );
+        // Saved before the step finished.
+        assert!(
+            evs.iter().any(
+                |e| matches!(e, WorkflowEvent::Profile { saved: Some(_), profile }
+                    if profile.electrode_checks.len() == 1)
+            ),
+            "{evs:?}"
+        );
+        let p = ProfileStore::new(dir.path()).load("T-001").unwrap();
+        assert!(p.zero.is_some(), "{p:?}");
+        assert_eq!(p.electrode_checks.len(), 1, "{p:?}");
         w.commands.send(WorkflowCommand::Quit).unwrap();
     }
 }

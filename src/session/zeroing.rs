@@ -181,7 +181,7 @@ pub fn zero_sensor(
 }
 
 /// Peak-to-peak of the `w`-sample moving average (all of `x` if shorter).
-fn moving_average_spread(x: &[f64], w: usize) -> f64 {
+pub fn moving_average_spread(x: &[f64], w: usize) -> f64 {
     let w = w.clamp(1, x.len().max(1));
     let mut lo = f64::INFINITY;
     let mut hi = f64::NEG_INFINITY;

@@ -67,6 +67,55 @@ pub enum Screen {
 pub enum Overlay {
     Help,
     QuitConfirm,
+    /// A one-line text input ([`App::prompt`]): new profile id, a field value, search.
+    Prompt,
+    /// A list to choose from ([`App::picker`]): device, profile field, session record.
+    Picker,
+}
+
+/// What a [`Prompt`] is for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PromptKind {
+    /// Filter the profile list as you type (shown in the list's title).
+    Search,
+    /// The id of a new profile.
+    NewProfile,
+    /// A new value for `key` of profile `id`.
+    Edit { id: String, key: String },
+}
+
+/// A one-line text input. Space and Esc stay the emergency stop: Enter confirms,
+/// Backspace on an empty input (or Tab) cancels.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Prompt {
+    pub kind: PromptKind,
+    pub title: String,
+    pub input: String,
+    /// One line of help under the input.
+    pub hint: String,
+}
+
+/// What a [`Picker`] chooses.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PickerKind {
+    /// The device of profile `id` (`sim:SUBJECT` or `serial:PATH`).
+    Device { id: String },
+    /// The field of profile `id` to edit.
+    Field { id: String },
+    /// A saved session record to replay.
+    Record,
+}
+
+/// A list popup: `labels` shown, `values` returned.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Picker {
+    pub kind: PickerKind,
+    pub title: String,
+    pub labels: Vec<String>,
+    pub values: Vec<String>,
+    pub selected: usize,
+    /// Shown when the list is empty (or loading).
+    pub empty: String,
 }
 
 /// Commands the front end forwards to the core. The UI never acts on devices itself,
@@ -81,6 +130,18 @@ pub enum UiCommand {
     AcknowledgeStop,
     /// The operator chose this subject profile (Subject screen).
     SelectProfile(String),
+    /// Create and save a profile with this id and device.
+    CreateProfile { id: String, device: String },
+    /// Set `key` of profile `id` to `value` (TOML or a bare string) and save it.
+    EditProfile {
+        id: String,
+        key: String,
+        value: String,
+    },
+    /// List the saved session records (answered by [`App::show_records`]).
+    ListRecords,
+    /// Load this record folder for the replay (answered by [`App::open_replay`]).
+    OpenRecord(String),
     /// Start (or redo) the step: zeroing capture, electrode ramp, pretrain/load, session.
     StartStep(Step),
     /// Finish the running trial, then hold the session before the next one.
@@ -146,19 +207,64 @@ pub struct ProfileItem {
     pub arm: String,
     /// One line of detail: limits, last session …
     pub detail: String,
+    /// Device spec (`sim:stroke-1`, `serial:/dev/ttyUSB0`).
+    pub device: String,
+    /// Editable fields and their values (`stimulation.max_pw_us` = `600` …).
+    pub fields: Vec<(String, String)>,
+    /// "3.21° on 2026-03-09T10:41:00Z".
+    pub zero: Option<String>,
+    /// "2026-03-09T10:52:07Z · …/records/2026-03-09T10-41-00Z_S-017".
+    pub last_session: Option<String>,
+    /// Electrode-check history, newest first, one line each.
+    pub checks: Vec<String>,
+    /// Lives in memory only (no profiles directory, or the built-in default).
+    pub unsaved: bool,
+    /// The file is not a valid profile: why.
+    pub invalid: Option<String>,
 }
 
 /// Subject screen: the profiles and the devices.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SubjectView {
     pub profiles: Vec<ProfileItem>,
+    /// Index into [`SubjectView::visible`] (the filtered list).
     pub selected: usize,
+    /// Search text: only profiles whose id or device contains it are listed.
+    pub filter: String,
+    /// The profiles directory (`None`: profiles cannot be created or edited).
+    pub store_dir: Option<String>,
+    /// Devices to pick from: `sim:…` subjects, then serial ports.
+    pub device_choices: Vec<String>,
     /// Device lines, e.g. ["stimulator sim:stroke-1 (FSP/1, 4 ch, max 1000 µs)", "goniometer sim 100 Hz"].
     pub devices: Vec<String>,
     /// An error to show (bad profile file, device not found …).
     pub error: Option<String>,
     /// Set once the operator has chosen (Enter).
     pub chosen: Option<String>,
+}
+
+impl SubjectView {
+    /// Indices into `profiles` of the profiles the filter lets through.
+    pub fn visible(&self) -> Vec<usize> {
+        let f = self.filter.to_lowercase();
+        self.profiles
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| {
+                f.is_empty()
+                    || p.id.to_lowercase().contains(&f)
+                    || p.device.to_lowercase().contains(&f)
+            })
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// The highlighted profile.
+    pub fn current(&self) -> Option<&ProfileItem> {
+        self.visible()
+            .get(self.selected)
+            .and_then(|&i| self.profiles.get(i))
+    }
 }
 
 /// Result of a zeroing capture (SPEC §5.1).
@@ -268,6 +374,8 @@ pub enum SessionPhase {
     Rest {
         remaining_s: f64,
     },
+    /// Held after a rest by "pause after trial" (no stimulation) until resumed.
+    Paused,
     Finished {
         completed: bool,
     },
@@ -352,7 +460,10 @@ impl SessionView {
         (self.k > 0 && self.phase == SessionPhase::Trial).then(|| self.sq_err_sum / self.k as f64)
     }
     pub fn running(&self) -> bool {
-        matches!(self.phase, SessionPhase::Trial | SessionPhase::Rest { .. })
+        matches!(
+            self.phase,
+            SessionPhase::Trial | SessionPhase::Rest { .. } | SessionPhase::Paused
+        )
     }
 }
 
@@ -381,6 +492,13 @@ pub struct App {
     pub model: ModelView,
     pub session: SessionView,
     pub replay: Option<ReplayView>,
+    pub prompt: Option<Prompt>,
+    pub picker: Option<Picker>,
+    /// The screen the replay returns to.
+    pub replay_back: Step,
+    /// A short notice on the footer line's left (e.g. "profile saved"); errors go to the
+    /// screen that caused them.
+    pub notice: Option<String>,
     /// Set when the operator confirmed quitting.
     pub quit: bool,
 }
@@ -412,6 +530,10 @@ impl App {
             model: ModelView::default(),
             session: SessionView::default(),
             replay: None,
+            prompt: None,
+            picker: None,
+            replay_back: Step::Summary,
+            notice: None,
             quit: false,
         }
     }
@@ -468,6 +590,148 @@ impl App {
         self.session.pulse_width_us = 0.0;
         // The banner must be seen: close popups over it.
         self.overlay = None;
+        self.prompt = None;
+        self.picker = None;
+    }
+
+    /// Replace the profile list (from the profiles directory), keeping the highlighted
+    /// profile highlighted when it is still listed.
+    pub fn set_profiles(&mut self, items: Vec<ProfileItem>) {
+        let keep = self.subject.current().map(|p| p.id.clone());
+        self.subject.profiles = items;
+        let vis = self.subject.visible();
+        self.subject.selected = keep
+            .and_then(|id| vis.iter().position(|&i| self.subject.profiles[i].id == id))
+            .unwrap_or(0)
+            .min(vis.len().saturating_sub(1));
+    }
+
+    /// The saved session records, for the record picker (if it is still open).
+    pub fn show_records(&mut self, labels: Vec<String>, values: Vec<String>) {
+        if let Some(p) = &mut self.picker
+            && p.kind == PickerKind::Record
+        {
+            p.empty = "no session records yet".into();
+            p.labels = labels;
+            p.values = values;
+            p.selected = 0;
+        }
+    }
+
+    fn open_prompt(&mut self, kind: PromptKind, title: &str, input: String, hint: &str) {
+        self.prompt = Some(Prompt {
+            kind,
+            title: title.into(),
+            input,
+            hint: hint.into(),
+        });
+        self.overlay = Some(Overlay::Prompt);
+    }
+
+    fn open_picker(&mut self, picker: Picker) {
+        self.picker = Some(picker);
+        self.overlay = Some(Overlay::Picker);
+    }
+
+    fn close_popup(&mut self) {
+        self.overlay = None;
+        self.prompt = None;
+        self.picker = None;
+    }
+
+    /// The highlighted profile if it can be edited (saved, valid), else a reason.
+    fn editable_profile(&self) -> Result<&ProfileItem, String> {
+        if self.subject.store_dir.is_none() {
+            return Err("profiles cannot be edited here: no profiles directory".into());
+        }
+        let p = self.subject.current().ok_or("no profile selected")?;
+        if let Some(e) = &p.invalid {
+            return Err(format!("{} is not a valid profile: {e}", p.id));
+        }
+        if p.unsaved {
+            return Err(format!(
+                "{} is the built-in simulated subject: press n to create a profile",
+                p.id
+            ));
+        }
+        Ok(p)
+    }
+
+    fn prompt_confirm(&mut self, out: &mut Vec<UiCommand>) {
+        let Some(p) = self.prompt.take() else {
+            return;
+        };
+        self.overlay = None;
+        let input = p.input.trim().to_string();
+        match p.kind {
+            PromptKind::Search => {
+                self.subject.filter = input;
+                self.subject.selected = 0;
+            }
+            PromptKind::NewProfile if !input.is_empty() => {
+                let device = self
+                    .subject
+                    .device_choices
+                    .first()
+                    .cloned()
+                    .unwrap_or_else(|| "sim".into());
+                self.notice = Some(format!("creating profile {input} on {device}"));
+                self.subject.filter.clear();
+                out.push(UiCommand::CreateProfile { id: input, device });
+            }
+            PromptKind::Edit { id, key } if !input.is_empty() => {
+                self.notice = Some(format!("{id}: {key} = {input}"));
+                out.push(UiCommand::EditProfile {
+                    id,
+                    key,
+                    value: input,
+                });
+            }
+            _ => {}
+        }
+    }
+
+    fn picker_pick(&mut self, out: &mut Vec<UiCommand>) {
+        let Some(p) = self.picker.take() else {
+            return;
+        };
+        self.overlay = None;
+        let Some(value) = p.values.get(p.selected).cloned() else {
+            return;
+        };
+        match p.kind {
+            PickerKind::Device { id } => {
+                self.notice = Some(format!("{id}: device {value}"));
+                out.push(UiCommand::EditProfile {
+                    id,
+                    key: "device.stimulator".into(),
+                    value,
+                });
+            }
+            PickerKind::Field { id } => {
+                let current = self
+                    .subject
+                    .profiles
+                    .iter()
+                    .find(|x| x.id == id)
+                    .and_then(|x| x.fields.iter().find(|(k, _)| *k == value))
+                    .map(|(_, v)| v.clone())
+                    .unwrap_or_default();
+                self.open_prompt(
+                    PromptKind::Edit {
+                        id: id.clone(),
+                        key: value.clone(),
+                    },
+                    &format!(" {id}: {value} "),
+                    current,
+                    "Enter saves · Backspace on empty/Tab cancels",
+                );
+            }
+            PickerKind::Record => {
+                self.notice = Some("loading the record…".into());
+                out.push(UiCommand::OpenRecord(value));
+            }
+        }
     }
 
     /// Fold one engine event into the state.
@@ -579,6 +843,16 @@ impl App {
                 };
                 s.t_s = *t_s;
             }
+            SessionEvent::Paused { t_s, .. } => {
+                s.phase = SessionPhase::Paused;
+                s.pause_requested = true;
+                s.t_s = *t_s;
+            }
+            SessionEvent::Resumed { t_s, .. } => {
+                s.phase = SessionPhase::Rest { remaining_s: 0.0 };
+                s.pause_requested = false;
+                s.t_s = *t_s;
+            }
             SessionEvent::Stopped { t_s, cause } => {
                 s.t_s = *t_s;
                 let t = Some(*t_s);
@@ -622,6 +896,12 @@ impl App {
         }
         if self.overlay == Some(Overlay::Help) {
             return vec![Scope::Help];
+        }
+        if self.overlay == Some(Overlay::Prompt) && self.prompt.is_some() {
+            return vec![Scope::Prompt];
+        }
+        if self.overlay == Some(Overlay::Picker) && self.picker.is_some() {
+            return vec![Scope::Picker];
         }
         let mut v = Vec::new();
         if self.stopped.is_some() {
@@ -675,10 +955,106 @@ impl App {
             return out;
         }
         let Some(action) = action else {
+            // Typed text goes to the open prompt.
+            if let Some(p) = &mut self.prompt
+                && self.overlay == Some(Overlay::Prompt)
+                && let ratatui::crossterm::event::KeyCode::Char(c) = key.code
+                && !key
+                    .modifiers
+                    .contains(ratatui::crossterm::event::KeyModifiers::CONTROL)
+                && keys::is_press(&key)
+                && p.input.chars().count() < 64
+            {
+                p.input.push(c);
+                if p.kind == PromptKind::Search {
+                    self.subject.filter = p.input.clone();
+                    self.subject.selected = 0;
+                }
+            }
             return out;
         };
+        self.notice = None;
         match action {
             Action::EmergencyStop | Action::StopAndAskQuit => unreachable!("handled above"),
+            Action::InputConfirm => self.prompt_confirm(&mut out),
+            Action::InputBackspace => {
+                if let Some(p) = &mut self.prompt {
+                    if p.input.pop().is_none() {
+                        self.close_popup();
+                    } else if p.kind == PromptKind::Search {
+                        self.subject.filter = p.input.clone();
+                        self.subject.selected = 0;
+                    }
+                }
+            }
+            Action::ClosePopup => self.close_popup(),
+            Action::Pick => self.picker_pick(&mut out),
+            Action::Search => {
+                let f = self.subject.filter.clone();
+                self.open_prompt(
+                    PromptKind::Search,
+                    " search ",
+                    f,
+                    "type to filter · Enter keeps the filter · Backspace on empty clears",
+                );
+            }
+            Action::NewProfile => {
+                if self.subject.store_dir.is_none() {
+                    self.subject.error =
+                        Some("profiles cannot be created here: no profiles directory".into());
+                } else {
+                    self.open_prompt(
+                        PromptKind::NewProfile,
+                        " New profile ",
+                        String::new(),
+                        "pseudonymous id (letters, digits, - _) · Enter creates · Tab cancels",
+                    );
+                }
+            }
+            Action::EditProfile => match self.editable_profile() {
+                Ok(p) => {
+                    let id = p.id.clone();
+                    let picker = Picker {
+                        kind: PickerKind::Field { id: id.clone() },
+                        title: format!(" Edit {id} "),
+                        labels: p.fields.iter().map(|(k, v)| format!("{k} = {v}")).collect(),
+                        values: p.fields.iter().map(|(k, _)| k.clone()).collect(),
+                        selected: 0,
+                        empty: "nothing to edit".into(),
+                    };
+                    self.open_picker(picker);
+                }
+                Err(e) => self.subject.error = Some(e),
+            },
+            Action::PickDevice => match self.editable_profile() {
+                Ok(p) => {
+                    let id = p.id.clone();
+                    let choices = self.subject.device_choices.clone();
+                    let selected = choices.iter().position(|c| *c == p.device).unwrap_or(0);
+                    self.open_picker(Picker {
+                        kind: PickerKind::Device { id: id.clone() },
+                        title: format!(" Device of {id} "),
+                        labels: choices.clone(),
+                        values: choices,
+                        selected,
+                        empty: "no devices found".into(),
+                    });
+                }
+                Err(e) => self.subject.error = Some(e),
+            },
+            Action::OpenRecords => {
+                if !self.step_busy() && !self.session.running() {
+                    self.open_picker(Picker {
+                        kind: PickerKind::Record,
+                        title: " Open a session record ".into(),
+                        labels: vec![],
+                        values: vec![],
+                        selected: 0,
+                        empty: "loading records…".into(),
+                    });
+                    out.push(UiCommand::ListRecords);
+                }
+            }
             Action::Acknowledge => {
                 self.stopped = None;
                 out.push(UiCommand::AcknowledgeStop);
@@ -705,12 +1081,22 @@ impl App {
                 out.push(UiCommand::Quit);
             }
             Action::Up => {
-                self.subject.selected = self.subject.selected.saturating_sub(1);
+                if let Some(p) = &mut self.picker {
+                    p.selected = p.selected.saturating_sub(1);
+                } else {
+                    self.subject.selected = self.subject.selected.saturating_sub(1);
+                }
             }
             Action::Down => {
-                let n = self.subject.profiles.len();
-                if self.subject.selected + 1 < n {
-                    self.subject.selected += 1;
+                if let Some(p) = &mut self.picker {
+                    if p.selected + 1 < p.values.len() {
+                        p.selected += 1;
+                    }
+                } else {
+                    let n = self.subject.visible().len();
+                    if self.subject.selected + 1 < n {
+                        self.subject.selected += 1;
+                    }
                 }
             }
             Action::PauseAfterTrial => {
@@ -726,12 +1112,11 @@ impl App {
             }
             Action::OpenReplay => {
                 if !self.session.history.is_empty() {
-                    self.replay = Some(ReplayView {
+                    self.open_replay(ReplayView {
                         source: "this session".into(),
                         trials: self.session.history.clone(),
                         index: 0,
                     });
-                    self.screen = Screen::Replay;
                 }
             }
             Action::ReplayPrev => {
@@ -746,7 +1131,7 @@ impl App {
                     r.index += 1;
                 }
             }
-            Action::CloseReplay => self.screen = Screen::Step(Step::Summary),
+            Action::CloseReplay => self.screen = Screen::Step(self.replay_back),
             Action::Back => {
                 if !self.step_busy()
                     && let Some(p) = self.step().prev()
@@ -762,14 +1147,21 @@ impl App {
                 let step = self.step();
                 let redo = action == Action::Redo;
                 match step {
-                    Step::Subject => {
-                        if let Some(p) = self.subject.profiles.get(self.subject.selected) {
+                    Step::Subject => match self.subject.current() {
+                        Some(ProfileItem {
+                            invalid: Some(e),
+                            id,
+                            ..
+                        }) => self.subject.error = Some(format!("{id}: {e}")),
+                        Some(p) => {
                             let id = p.id.clone();
                             self.subject.chosen = Some(id.clone());
+                            self.subject.error = None;
                             out.push(UiCommand::SelectProfile(id));
                             self.screen = Screen::Step(Step::Zeroing);
                         }
-                    }
+                        None => {}
+                    },
                     Step::Summary => {
                         if redo {
                             self.screen = Screen::Step(Step::Session);
@@ -790,6 +1182,10 @@ impl App {
 
     /// Open a replay of a loaded record.
     pub fn open_replay(&mut self, replay: ReplayView) {
+        if let Screen::Step(s) = self.screen {
+            self.replay_back = s;
+        }
+        self.notice = None;
         self.replay = Some(replay);
         self.screen = Screen::Replay;
     }

@@ -132,33 +132,112 @@ pub fn app(theme: Theme) -> App {
     a
 }
 
+fn fields(max_pw: u16, arm: &str) -> Vec<(String, String)> {
+    vec![
+        ("stimulation.max_pw_us".into(), max_pw.to_string()),
+        ("arm".into(), arm.into()),
+        ("range_of_motion.max_deg".into(), "110".into()),
+        ("session.trajectory".into(), "bell:50".into()),
+        ("session.iterations".into(), "10".into()),
+        ("session.rest_s".into(), "15".into()),
+        ("controller.name".into(), "npoilc".into()),
+    ]
+}
+
 pub fn fill_subject(a: &mut App) {
     a.subject = SubjectView {
         profiles: vec![
             ProfileItem {
                 id: "S-017".into(),
                 arm: "left".into(),
-                detail: "max 600 µs · ROM 0…120° · 3 sessions, last 2026-03-02".into(),
+                detail: "sim:stroke-1 · max 600 µs · ROM -10…110° · npoilc · 10 × 24 s".into(),
+                device: "sim:stroke-1".into(),
+                fields: fields(600, "left"),
+                zero: Some("3.21° on 2026-03-09T10:41:02Z".into()),
+                last_session: Some(
+                    "2026-03-09T10:58:40Z · records/2026-03-09T10-42-11Z_S-017".into(),
+                ),
+                checks: vec![
+                    "2026-03-09T10:41:40Z good · 128 µs · 4.6°/100 µs".into(),
+                    "2026-03-02T09:12:05Z good · 122 µs · 4.9°/100 µs".into(),
+                ],
+                ..ProfileItem::default()
             },
             ProfileItem {
                 id: "S-018".into(),
                 arm: "right".into(),
-                detail: "max 500 µs · ROM 0…110° · new".into(),
+                detail: "sim:stroke-2 · max 500 µs · ROM -10…105° · npoilc · 10 × 24 s".into(),
+                device: "sim:stroke-2".into(),
+                fields: fields(500, "right"),
+                zero: Some("-1.04° on 2026-03-08T15:20:44Z".into()),
+                last_session: None,
+                checks: vec![
+                    "2026-03-08T15:21:30Z weak · 260 µs · 3.1°/100 µs · electrode moved? threshold 260 µs vs 180 µs on 2026-03-01T14:02:10Z (+44 %)".into(),
+                    "2026-03-01T14:02:10Z good · 180 µs · 5.2°/100 µs".into(),
+                ],
+                ..ProfileItem::default()
             },
             ProfileItem {
                 id: "H-001".into(),
                 arm: "left".into(),
-                detail: "healthy volunteer".into(),
+                detail: "serial:/dev/ttyUSB0 · max 400 µs · ROM -10…120° · pdilc · 10 × 24 s"
+                    .into(),
+                device: "serial:/dev/ttyUSB0".into(),
+                fields: fields(400, "left"),
+                ..ProfileItem::default()
+            },
+            ProfileItem {
+                id: "broken".into(),
+                arm: "?".into(),
+                invalid: Some(
+                    "profiles/broken.toml:7: field 'stimulation.max_pw_us': 1500 is above the 1000 µs hard limit"
+                        .into(),
+                ),
+                ..ProfileItem::default()
             },
         ],
         selected: 0,
+        filter: String::new(),
+        store_dir: Some("~/.local/share/fes-ilc/profiles".into()),
+        device_choices: vec![
+            "sim:unimpaired-1".into(),
+            "sim:unimpaired-2".into(),
+            "sim:stroke-1".into(),
+            "sim:stroke-2".into(),
+            "serial:/dev/ttyUSB0".into(),
+            "serial:/dev/ttyACM0".into(),
+        ],
         devices: vec![
-            "stimulator sim:stroke-1 (FSP/1, 4 ch, max 1000 µs, 40 Hz)".into(),
-            "goniometer sim, 100 Hz".into(),
+            "stimulator sim:stroke-1 (1 ch, max 1000 µs, 40 Hz, firmware sim)".into(),
+            "goniometer of sim:stroke-1, 100 Hz".into(),
         ],
         error: None,
         chosen: None,
     };
+}
+
+/// Labels and folders of saved records, as the record list shows them.
+pub fn record_list() -> (Vec<String>, Vec<String>) {
+    let rows = [
+        (
+            "2026-03-09T10:42:11Z · S-017 · completed · 10/10 it.",
+            "2026-03-09T10-42-11Z_S-017",
+        ),
+        (
+            "2026-03-08T15:22:03Z · S-018 · stopped · 3/10 it.",
+            "2026-03-08T15-22-03Z_S-018",
+        ),
+        (
+            "2026-03-02T09:13:40Z · S-017 · interrupted · 6/10 it.",
+            "2026-03-02T09-13-40Z_S-017",
+        ),
+    ];
+    (
+        rows.iter().map(|r| r.0.to_string()).collect(),
+        rows.iter()
+            .map(|r| format!("~/.local/share/fes-ilc/records/{}", r.1))
+            .collect(),
+    )
 }
 
 pub fn fill_zeroing(a: &mut App, result: Option<ZeroingResult>) {

@@ -10,17 +10,23 @@
 //! a confirmation.
 
 use super::app::{
-    App, ElectrodeResult, ModelCandidate, Output, ProfileItem, RampPhase, Step, UiCommand, Verdict,
-    ZeroingResult,
+    App, Connection, ElectrodeResult, ModelCandidate, Output, ProfileItem, RampPhase, ReplayView,
+    Step, TrialTrace, UiCommand, Verdict, ZeroingResult,
 };
 use super::run::{EStop, run_tui_with, wall_clock_now};
 use super::theme::Theme;
+use crate::profile::{Profile, ProfileStore};
+use crate::session::electrode_check::CheckConfig;
+use crate::session::record::{RecordSummary, SessionRecord, list_records};
 use crate::session::workflow::{
-    self, ElectrodeEvent, ElectrodeVerdict, ModelEvent, WorkflowCommand, WorkflowConfig,
-    WorkflowEvent, WorkflowStep, ZeroingEvent,
+    self, ElectrodeEvent, ModelEvent, ProfileEntry, WorkflowCommand, WorkflowConfig, WorkflowEvent,
+    WorkflowStep, ZeroingEvent,
 };
-use crate::session::{EmergencyStop, SessionEvent, StopCause};
+use crate::session::zeroing::ZeroingConfig;
+use crate::session::{EmergencyStop, SessionEvent};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -38,7 +44,17 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
     Some(match c {
         UiCommand::EmergencyStop | UiCommand::StopBySignal(_) => WorkflowCommand::EmergencyStop,
         UiCommand::AcknowledgeStop => WorkflowCommand::AcknowledgeStop,
-        UiCommand::SelectProfile(_) => return None,
+        UiCommand::SelectProfile(id) => WorkflowCommand::SelectProfile(id.clone()),
+        UiCommand::CreateProfile { id, device } => WorkflowCommand::CreateProfile {
+            id: id.clone(),
+            device: device.clone(),
+        },
+        UiCommand::EditProfile { id, key, value } => WorkflowCommand::EditProfile {
+            id: id.clone(),
+            key: key.clone(),
+            value: value.clone(),
+        },
+        UiCommand::ListRecords | UiCommand::OpenRecord(_) => return None,
         UiCommand::StartStep(s) => WorkflowCommand::Start(match s {
             Step::Zeroing => WorkflowStep::Zeroing,
             Step::Electrodes => WorkflowStep::Electrodes,
@@ -53,36 +69,189 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
     })
 }
 
+/// The simulated subjects offered in the device list (before the serial ports).
+pub fn sim_devices() -> Vec<String> {
+    crate::plant::BUILTIN_SUBJECTS
+        .iter()
+        .map(|s| format!("sim:{s}"))
+        .collect()
+}
+
+/// The Subject list entry of a profile.
+pub fn profile_item(p: &Profile, unsaved: bool) -> ProfileItem {
+    let checks = p
+        .electrode_checks
+        .iter()
+        .rev()
+        .map(|c| {
+            let mut s = format!("{} {}", c.timestamp, c.verdict);
+            if let Some(t) = c.threshold_us {
+                s.push_str(&format!(" · {t:.0} µs"));
+            }
+            if let Some(g) = c.gain_deg_per_100us {
+                s.push_str(&format!(" · {g:.1}°/100 µs"));
+            }
+            if let Some(n) = &c.note {
+                s.push_str(&format!(" · {n}"));
+            }
+            s
+        })
+        .collect();
+    ProfileItem {
+        id: p.id.clone(),
+        arm: p.arm.to_string(),
+        detail: format!(
+            "{} · max {} µs · ROM {:.0}…{:.0}° · {} · {} × {:.0} s",
+            p.device.stimulator,
+            p.stimulation.max_pw_us,
+            p.range_of_motion.min_deg,
+            p.range_of_motion.max_deg,
+            p.controller.name,
+            p.session.iterations,
+            p.session.trial_s
+        ),
+        device: p.device.stimulator.clone(),
+        fields: vec![
+            (
+                "stimulation.max_pw_us".into(),
+                p.stimulation.max_pw_us.to_string(),
+            ),
+            ("arm".into(), p.arm.to_string()),
+            (
+                "range_of_motion.max_deg".into(),
+                format!("{}", p.range_of_motion.max_deg),
+            ),
+            ("session.trajectory".into(), p.session.trajectory.clone()),
+            (
+                "session.iterations".into(),
+                p.session.iterations.to_string(),
+            ),
+            ("session.rest_s".into(), format!("{}", p.session.rest_s)),
+            ("controller.name".into(), p.controller.name.clone()),
+        ],
+        zero: p
+            .zero
+            .as_ref()
+            .map(|z| format!("{:.2}° on {}", z.offset_deg, z.timestamp)),
+        last_session: p.last_session.as_ref().map(|l| match &l.timestamp {
+            Some(t) => format!("{t} · {}", l.path),
+            None => l.path.clone(),
+        }),
+        checks,
+        unsaved,
+        invalid: None,
+    }
+}
+
+fn entry_item(e: &ProfileEntry) -> ProfileItem {
+    match &e.profile {
+        Ok(p) => profile_item(p, false),
+        Err(msg) => ProfileItem {
+            id: e.id.clone(),
+            arm: "?".into(),
+            invalid: Some(msg.clone()),
+            ..ProfileItem::default()
+        },
+    }
+}
+
 /// Fill the app from the workflow's configuration (status bar, subject, session names).
 pub fn prepare_app(app: &mut App, cfg: &WorkflowConfig) {
-    let name = cfg.subject.name.clone();
-    app.status.subject_id = Some(name.clone());
+    let p = cfg.default_profile();
+    app.status.subject_id = Some(p.id.clone());
     app.status.arm = Some("simulated".into());
-    app.status.device = Some(format!("sim:{name}"));
-    app.status.connection = super::app::Connection::Connected;
+    app.status.device = Some(format!("sim:{}", cfg.subject.name));
+    app.status.connection = Connection::Connecting;
     app.status.max_pw_us = cfg.max_pw_us();
-    app.subject.profiles = vec![ProfileItem {
-        id: name.clone(),
-        arm: "sim".into(),
-        detail: format!(
-            "simulated subject · max {:.0} µs · {}",
-            cfg.max_pw_us(),
-            cfg.controller
-        ),
-    }];
-    app.subject.devices = vec![
-        format!("stimulator sim:{name} (1 ch, max 1000 µs, 40 Hz)"),
-        format!("goniometer sim:{name} 100 Hz"),
-    ];
-    app.zeroing.spread_limit_deg = workflow::ZERO_SPREAD_LIMIT_DEG;
-    app.zeroing.capture_s = workflow::ZERO_CAPTURE_S;
-    app.electrodes.ramp_us_per_s = workflow::RAMP_US_PER_S;
+    let mut item = profile_item(&p, true);
+    item.detail = format!(
+        "simulated subject {} · max {:.0} µs · {}",
+        cfg.subject.name,
+        cfg.max_pw_us(),
+        cfg.controller
+    );
+    app.subject.profiles = vec![item];
+    app.subject.store_dir = cfg.profiles.as_ref().map(|s| s.dir().display().to_string());
+    let mut choices = sim_devices();
+    choices.extend(
+        crate::device::ports::list()
+            .unwrap_or_default()
+            .into_iter()
+            .map(|p| format!("serial:{}", p.name)),
+    );
+    app.subject.device_choices = choices;
+    let z = ZeroingConfig::default();
+    app.zeroing.spread_limit_deg = z.max_spread_deg;
+    app.zeroing.capture_s = z.duration_s;
+    app.electrodes.ramp_us_per_s = CheckConfig::default().ramp_us_per_s;
     app.session.controller = cfg.controller.to_uppercase();
     app.session.trajectory = cfg.trajectory.to_string();
     app.session.sample_period_s = crate::signal::TS_S;
     if app.demo {
-        app.subject.chosen = Some(name);
+        app.subject.chosen = Some(p.id);
         app.goto(Step::Zeroing);
+    }
+}
+
+/// A record read back from disk as a replay: one trace per iteration (a trial cut short
+/// by a stop included, without metrics).
+pub fn replay_from_record(rec: &SessionRecord) -> ReplayView {
+    let ts = crate::signal::TS_S;
+    let mut trials: Vec<TrialTrace> = Vec::new();
+    let mut desired: Vec<(f64, f64)> = Vec::new();
+    for s in &rec.samples {
+        if trials.last().map(|t| t.iteration) != Some(s.iteration) {
+            if let Some(t) = trials.last_mut() {
+                t.desired_deg = Arc::new(std::mem::take(&mut desired));
+            }
+            trials.push(TrialTrace {
+                iteration: s.iteration,
+                ..TrialTrace::default()
+            });
+        }
+        let t = s.k as f64 * ts;
+        let cur = trials.last_mut().expect("pushed above");
+        desired.push((t, s.desired_deg));
+        cur.measured_deg.push((t, s.angle_deg));
+        cur.pw_us.push((t, s.pulse_width_us));
+    }
+    if let Some(t) = trials.last_mut() {
+        t.desired_deg = Arc::new(desired);
+    }
+    for t in &mut trials {
+        t.metrics = rec
+            .iterations
+            .iter()
+            .find(|r| r.iteration == t.iteration)
+            .map(|r| r.metrics());
+    }
+    let name = rec
+        .dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| rec.dir.display().to_string());
+    ReplayView {
+        source: format!("{name} ({})", rec.status),
+        trials,
+        index: 0,
+    }
+}
+
+/// One line per record folder for the record list: start, subject, status, iterations.
+pub fn record_label(dir: &Path) -> String {
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    match std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<RecordSummary>(&t).ok())
+    {
+        Some(s) => format!(
+            "{} · {} · {} · {}/{} it.",
+            s.started, s.subject_id, s.status, s.iterations_completed, s.iterations_planned
+        ),
+        None => format!("{name} (unreadable summary)"),
     }
 }
 
@@ -144,6 +313,7 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
                 offset_deg,
                 spread_deg,
                 rate_hz,
+                ..
             } => {
                 let v = &mut app.zeroing;
                 let prev = match &v.result {
@@ -202,18 +372,19 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
                 gain_deg_per_100us,
                 verdict,
                 advice,
+                history,
             } => {
                 app.electrodes.phase = RampPhase::Done;
                 app.electrodes.result = Some(ElectrodeResult {
                     threshold_us: *threshold_us,
                     gain_deg_per_100us: *gain_deg_per_100us,
                     verdict: match verdict {
-                        ElectrodeVerdict::Good => Verdict::Good,
-                        ElectrodeVerdict::Weak => Verdict::Weak,
-                        ElectrodeVerdict::NoResponse => Verdict::NoResponse,
+                        crate::profile::Verdict::Good => Verdict::Good,
+                        crate::profile::Verdict::Weak => Verdict::Weak,
+                        crate::profile::Verdict::NoResponse => Verdict::NoResponse,
                     },
-                    advice: advice.clone(),
-                    history: None,
+                    advice: vec![advice.clone()],
+                    history: history.clone(),
                 });
                 app.status.output = Output::Idle;
             }
@@ -290,9 +461,98 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
                 app.goto(Step::Summary);
             }
         }
+        WorkflowEvent::RecordSaved(dir) => {
+            app.session.record_path = Some(dir.display().to_string());
+        }
+        WorkflowEvent::Profiles { dir, profiles } => {
+            let mut items: Vec<ProfileItem> = profiles.iter().map(entry_item).collect();
+            if !items.iter().any(|i| i.invalid.is_none()) {
+                // Nothing usable on disk yet: keep the built-in simulated subject.
+                items.extend(app.subject.profiles.iter().filter(|p| p.unsaved).cloned());
+            }
+            if let Some(d) = dir {
+                app.subject.store_dir = Some(d.display().to_string());
+            }
+            app.set_profiles(items);
+        }
+        WorkflowEvent::Profile { profile, saved } => {
+            app.status.subject_id = Some(profile.id.clone());
+            app.status.arm = Some(format!("{} arm", profile.arm));
+            app.status.max_pw_us = profile.stimulation.max_pw_us as f64;
+            let unsaved = saved.is_none()
+                && app
+                    .subject
+                    .profiles
+                    .iter()
+                    .find(|p| p.id == profile.id)
+                    .is_none_or(|p| p.unsaved);
+            let item = profile_item(profile, unsaved);
+            let mut items = app.subject.profiles.clone();
+            match items.iter_mut().find(|p| p.id == profile.id) {
+                Some(p) => *p = item,
+                None => items.push(item),
+            }
+            app.set_profiles(items);
+        }
+        WorkflowEvent::Device { name, connected } => {
+            app.status.device = Some(name.clone());
+            match connected {
+                Ok(info) => {
+                    app.status.connection = Connection::Connected;
+                    app.subject.devices = vec![
+                        format!("stimulator {info}"),
+                        format!("goniometer of {name}, 100 Hz"),
+                    ];
+                }
+                Err(e) => {
+                    app.status.connection = Connection::Lost(e.clone());
+                    app.subject.devices = vec![format!("{name}: not connected ({e})")];
+                }
+            }
+        }
         WorkflowEvent::StepFinished { .. } => {}
         WorkflowEvent::AutoFinished => app.demo = false,
         WorkflowEvent::Error(msg) => error_text(app, msg),
+    }
+}
+
+/// What the glue's own command thread answers (record list and replay loading).
+enum GlueEvent {
+    Records(Vec<String>, Vec<String>),
+    Replay(ReplayView),
+    Error(String),
+}
+
+/// The record list and replay of [`UiCommand::ListRecords`] / [`UiCommand::OpenRecord`].
+fn answer_records(c: &UiCommand, root: Option<&Path>) -> Option<GlueEvent> {
+    match c {
+        UiCommand::ListRecords => {
+            let Some(root) = root else {
+                return Some(GlueEvent::Records(vec![], vec![]));
+            };
+            Some(match list_records(root) {
+                Ok(dirs) => {
+                    let dirs: Vec<PathBuf> = dirs.into_iter().take(100).collect();
+                    GlueEvent::Records(
+                        dirs.iter().map(|d| record_label(d)).collect(),
+                        dirs.iter().map(|d| d.display().to_string()).collect(),
+                    )
+                }
+                Err(e) => GlueEvent::Error(format!("{}: {e}", root.display())),
+            })
+        }
+        UiCommand::OpenRecord(path) => Some(match SessionRecord::load(Path::new(path)) {
+            Ok(rec) => {
+                let r = replay_from_record(&rec);
+                if r.trials.is_empty() {
+                    GlueEvent::Error(format!("{path}: no samples to replay"))
+                } else {
+                    GlueEvent::Replay(r)
+                }
+            }
+            Err(e) => GlueEvent::Error(e.to_string()),
+        }),
+        _ => None,
     }
 }
 
@@ -311,11 +571,23 @@ pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
     prepare_app(&mut app, &cfg);
 
     let (ui_tx, ui_rx) = mpsc::channel::<UiCommand>();
+    let (glue_tx, glue_rx) = mpsc::channel::<GlueEvent>();
     let wcmd = wf.commands.clone();
+    let pause = wf.pause.clone();
+    let records = cfg.records.clone();
     std::thread::Builder::new()
         .name("tui-commands".into())
         .spawn(move || {
             for c in ui_rx {
+                // A running session does not read commands: pause is a shared flag.
+                match c {
+                    UiCommand::PauseAfterTrial => pause.store(true, Ordering::SeqCst),
+                    UiCommand::Resume => pause.store(false, Ordering::SeqCst),
+                    _ => {}
+                }
+                if let Some(ev) = answer_records(&c, records.as_deref()) {
+                    let _ = glue_tx.send(ev);
+                }
                 if let Some(w) = to_workflow(&c) {
                     let _ = wcmd.send(w);
                 }
@@ -324,12 +596,25 @@ pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
     // Session events arrive wrapped in workflow events (drained by the hook below).
     let (_session_tx, session_rx) = mpsc::channel::<SessionEvent>();
     let es = estop.clone();
-    let stop: EStop = Arc::new(move || es.trigger(StopCause::Operator));
+    // Keys stop as the operator, signals as themselves, a panic as a panic: the first
+    // cause is the one recorded.
+    let stop: EStop = Arc::new(move |cause| es.trigger(cause));
     let events = wf.events;
     let result = run_tui_with(session_rx, ui_tx, stop, app, move |app| {
         let mut changed = false;
         for ev in events.try_iter().take(50_000) {
             apply_workflow(app, &ev);
+            changed = true;
+        }
+        for ev in glue_rx.try_iter() {
+            match ev {
+                GlueEvent::Records(labels, values) => app.show_records(labels, values),
+                GlueEvent::Replay(r) => app.open_replay(r),
+                GlueEvent::Error(e) => {
+                    app.notice = None;
+                    app.subject.error = Some(e);
+                }
+            }
             changed = true;
         }
         changed
@@ -393,19 +678,26 @@ fn base_config(subject: &str) -> anyhow::Result<WorkflowConfig> {
     )?))
 }
 
-/// `fes-ilc`.
-pub fn run_interactive(a: TuiArgs, records: Option<&std::path::Path>) -> anyhow::Result<()> {
+fn records_root(flag: Option<&Path>) -> PathBuf {
+    flag.map(PathBuf::from)
+        .unwrap_or_else(workflow::default_records_dir)
+}
+
+/// `fes-ilc`: profiles from `--profiles DIR` (else `$FES_ILC_PROFILES`, else the user
+/// data directory); the simulated subject of `--subject` until a profile is chosen.
+pub fn run_interactive(
+    a: TuiArgs,
+    profiles: Option<&Path>,
+    records: Option<&Path>,
+) -> anyhow::Result<()> {
     let mut cfg = base_config(&a.subject)?;
     cfg.controller = a.controller;
     cfg.trajectory = a.trajectory;
     cfg.model_path = a.model;
     cfg.pretrain.signals = a.pretrain_signals;
     cfg.pretrain.subjects = vec![a.subject.clone()];
-    cfg.records = Some(
-        records
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(workflow::default_records_dir),
-    );
+    cfg.records = Some(records_root(records));
+    cfg.profiles = Some(ProfileStore::resolve(profiles)?);
     cfg.seed = a.seed;
     cfg.speed = Some(1.0);
     run(cfg, false)
@@ -422,11 +714,7 @@ pub fn run_demo(a: DemoArgs, records: Option<&std::path::Path>) -> anyhow::Resul
     cfg.model_path = a.model;
     cfg.pretrain.signals = a.pretrain_signals;
     cfg.pretrain.subjects = vec![a.subject.clone()];
-    cfg.records = Some(
-        records
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(workflow::default_records_dir),
-    );
+    cfg.records = Some(records_root(records));
     cfg.seed = a.seed;
     cfg.speed = Some(a.speed);
     run(cfg, true)

@@ -38,6 +38,11 @@ pub enum Scope {
     Confirm,
     /// In the help overlay.
     Help,
+    /// In a text input (new profile id, field value, search): typed characters go to
+    /// the input, except Space (the emergency stop).
+    Prompt,
+    /// In a list popup (device, profile field, session record).
+    Picker,
     /// On the workflow screens (no popup open).
     Screens,
     /// On the subject screen.
@@ -72,6 +77,21 @@ pub enum Action {
     ReplayPrev,
     ReplayNext,
     CloseReplay,
+    /// Prompt: confirm the input.
+    InputConfirm,
+    /// Prompt: delete a character; on an empty input, cancel.
+    InputBackspace,
+    /// Close the prompt or list without choosing.
+    ClosePopup,
+    /// List popup: choose the highlighted entry.
+    Pick,
+    /// Subject: filter the profile list.
+    Search,
+    NewProfile,
+    EditProfile,
+    PickDevice,
+    /// Open a saved session record for the replay.
+    OpenRecords,
 }
 
 /// One row of the key table.
@@ -94,7 +114,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Space/Esc",
         scope: Scope::Always,
         action: Action::EmergencyStop,
-        help: "EMERGENCY STOP: stimulation off now (every screen)",
+        help: "EMERGENCY STOP, every screen",
         footer: Some("EMERGENCY STOP"),
     },
     Binding {
@@ -102,7 +122,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Ctrl-C",
         scope: Scope::Always,
         action: Action::StopAndAskQuit,
-        help: "emergency stop, then ask whether to quit",
+        help: "emergency stop, then ask to quit",
         footer: None,
     },
     Binding {
@@ -110,7 +130,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "a/Enter",
         scope: Scope::Stopped,
         action: Action::Acknowledge,
-        help: "acknowledge the stop (nothing restarts before)",
+        help: "acknowledge the STOPPED banner",
         footer: Some("acknowledge stop"),
     },
     Binding {
@@ -118,7 +138,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "y",
         scope: Scope::Confirm,
         action: Action::ConfirmYes,
-        help: "quit (stops stimulation first)",
+        help: "quit (stops output first)",
         footer: Some("quit"),
     },
     Binding {
@@ -128,6 +148,67 @@ pub const BINDINGS: &[Binding] = &[
         action: Action::ConfirmNo,
         help: "stay",
         footer: Some("stay"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Enter)],
+        label: "Enter",
+        scope: Scope::Prompt,
+        action: Action::InputConfirm,
+        help: "confirm the input",
+        footer: Some("ok"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Backspace)],
+        label: "Backspace",
+        scope: Scope::Prompt,
+        action: Action::InputBackspace,
+        help: "delete; on empty input cancel",
+        footer: Some("delete"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Tab)],
+        label: "Tab",
+        scope: Scope::Prompt,
+        action: Action::ClosePopup,
+        help: "cancel the input",
+        footer: Some("cancel"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Up), Key::Char('k')],
+        label: "↑/k",
+        scope: Scope::Picker,
+        action: Action::Up,
+        help: "previous entry",
+        footer: None,
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Down), Key::Char('j')],
+        label: "↓/j",
+        scope: Scope::Picker,
+        action: Action::Down,
+        help: "next entry",
+        footer: Some("move"),
+    },
+    Binding {
+        keys: &[Key::Code(KeyCode::Enter)],
+        label: "Enter",
+        scope: Scope::Picker,
+        action: Action::Pick,
+        help: "choose this entry",
+        footer: Some("choose"),
+    },
+    Binding {
+        keys: &[
+            Key::Char('x'),
+            Key::Code(KeyCode::Backspace),
+            Key::Code(KeyCode::Tab),
+            Key::Char('q'),
+        ],
+        label: "x/Tab",
+        scope: Scope::Picker,
+        action: Action::ClosePopup,
+        help: "close the list",
+        footer: Some("close"),
     },
     Binding {
         keys: &[Key::Char('?'), Key::Char('h'), Key::Code(KeyCode::F(1))],
@@ -155,7 +236,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "q",
         scope: Scope::Screens,
         action: Action::AskQuit,
-        help: "quit (asks first; stops stimulation first)",
+        help: "quit (asks; stops output first)",
         footer: Some("quit"),
     },
     Binding {
@@ -175,11 +256,51 @@ pub const BINDINGS: &[Binding] = &[
         footer: Some("choose"),
     },
     Binding {
+        keys: &[Key::Char('/')],
+        label: "/",
+        scope: Scope::Subject,
+        action: Action::Search,
+        help: "search profiles (type to filter)",
+        footer: Some("search"),
+    },
+    Binding {
+        keys: &[Key::Char('n')],
+        label: "n",
+        scope: Scope::Subject,
+        action: Action::NewProfile,
+        help: "new profile (asks for its id)",
+        footer: Some("new"),
+    },
+    Binding {
+        keys: &[Key::Char('e')],
+        label: "e",
+        scope: Scope::Subject,
+        action: Action::EditProfile,
+        help: "edit the profile (max pulse width …)",
+        footer: Some("edit"),
+    },
+    Binding {
+        keys: &[Key::Char('d')],
+        label: "d",
+        scope: Scope::Subject,
+        action: Action::PickDevice,
+        help: "pick the device (sim, serial ports)",
+        footer: Some("device"),
+    },
+    Binding {
+        keys: &[Key::Char('o')],
+        label: "o",
+        scope: Scope::Screens,
+        action: Action::OpenRecords,
+        help: "open a saved session record (replay)",
+        footer: None,
+    },
+    Binding {
         keys: &[Key::Char('p')],
         label: "p",
         scope: Scope::Session,
         action: Action::PauseAfterTrial,
-        help: "pause after this trial / resume",
+        help: "pause after trial (also in rest) / resume",
         footer: Some("pause after trial"),
     },
     Binding {
@@ -211,7 +332,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "v",
         scope: Scope::Summary,
         action: Action::OpenReplay,
-        help: "replay the session iteration by iteration",
+        help: "replay this session",
         footer: Some("replay"),
     },
     Binding {
@@ -219,7 +340,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Enter",
         scope: Scope::Screens,
         action: Action::Start,
-        help: "start this step / continue when it is done",
+        help: "start / continue the step",
         footer: Some("start/continue"),
     },
     Binding {
@@ -227,7 +348,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "r",
         scope: Scope::Screens,
         action: Action::Redo,
-        help: "redo this step (zeroing, electrode check, model)",
+        help: "redo this step",
         footer: None,
     },
     Binding {
@@ -235,7 +356,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Backspace",
         scope: Scope::Screens,
         action: Action::Back,
-        help: "previous step (not while a step runs)",
+        help: "previous step (when idle)",
         footer: None,
     },
 ];
@@ -302,6 +423,8 @@ mod tests {
             Scope::Session,
             Scope::Summary,
             Scope::Replay,
+            Scope::Prompt,
+            Scope::Picker,
         ] {
             for k in [KeyCode::Char(' '), KeyCode::Esc] {
                 assert_eq!(lookup(&[s], &key(k)), Some(Action::EmergencyStop));

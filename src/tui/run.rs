@@ -7,7 +7,7 @@
 use super::app::{App, UiCommand};
 use super::keys;
 use super::render;
-use crate::session::SessionEvent;
+use crate::session::{SessionEvent, StopCause};
 use anyhow::Context;
 use ratatui::crossterm::event::{self, Event};
 use ratatui::crossterm::{execute, terminal};
@@ -18,7 +18,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// The stop callback: stops stimulation from any thread, never blocks long, never panics.
-pub type EStop = Arc<dyn Fn() + Send + Sync>;
+/// It gets the cause (operator key, signal, panic) so the record names the real one.
+pub type EStop = Arc<dyn Fn(StopCause) + Send + Sync>;
 
 /// Minimum time between two frames (≤ 30 fps).
 pub const FRAME_MIN: Duration = Duration::from_millis(34);
@@ -61,7 +62,9 @@ fn install_panic_hook(estop: EStop) -> Arc<Mutex<Option<PanicHook>>> {
     let prev: Arc<Mutex<Option<PanicHook>>> = Arc::new(Mutex::new(Some(std::panic::take_hook())));
     let p = prev.clone();
     std::panic::set_hook(Box::new(move |info| {
-        estop();
+        estop(StopCause::Panic {
+            message: info.to_string(),
+        });
         restore_terminal();
         if let Ok(g) = p.lock()
             && let Some(h) = g.as_ref()
@@ -152,7 +155,7 @@ pub fn run_tui_with(
                         Ok(true) => match event::read() {
                             Ok(Event::Key(k)) => {
                                 if keys::is_emergency_stop(&k) {
-                                    estop();
+                                    estop(StopCause::Operator);
                                 }
                                 if tx.send(Msg::Key(k)).is_err() {
                                     break;
@@ -199,12 +202,12 @@ pub fn run_tui_with(
             .name("tui-signals".into())
             .spawn(move || {
                 for s in signals.forever() {
-                    estop();
                     let name = match s {
                         signal_hook::consts::SIGINT => "SIGINT",
                         signal_hook::consts::SIGTERM => "SIGTERM",
                         _ => "SIGHUP",
                     };
+                    estop(StopCause::Signal { name: name.into() });
                     if tx.send(Msg::Signal(name.into())).is_err() {
                         return;
                     }
@@ -235,7 +238,7 @@ pub fn run_tui_with(
                             let quit = c == UiCommand::Quit;
                             if quit {
                                 // Belt and braces: never leave with output on.
-                                estop();
+                                estop(StopCause::Operator);
                             }
                             let _ = commands.send(c);
                             if quit {

@@ -21,32 +21,86 @@ fn scope_note(s: Scope) -> &'static str {
         Scope::Session => " [session]",
         Scope::Summary => " [summary]",
         Scope::Replay => " [replay]",
+        Scope::Prompt => " [input]",
+        Scope::Picker => " [list]",
     }
 }
 
+/// `s` cut to `w` characters (with "…" when cut).
+fn fit(s: &str, w: usize) -> String {
+    if s.chars().count() <= w {
+        s.to_string()
+    } else {
+        let mut t: String = s.chars().take(w.saturating_sub(1)).collect();
+        t.push('…');
+        t
+    }
+}
+
+/// One column of [`HELP_W`] when every key fits in the height, else two columns
+/// (help texts cut to the column), so every key is listed at 80×24.
+///
+/// ```text
+/// ┌ Keys — ? or Enter closes ─────────────────────────────┐
+/// │ Space/Esc  EMERGENCY STOP…   │ p     pause after trial… │
+/// │ …                            │ …                        │
+/// └────────────────────────────────────────────────────────┘
+/// ```
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
-    let mut lines: Vec<Line> = BINDINGS
+    let entries: Vec<(&str, String, bool)> = BINDINGS
         .iter()
         .filter(|b| b.scope != Scope::Help)
         .map(|b| {
-            let key_style = if b.scope == Scope::Always {
-                t.estop_key()
+            (
+                b.label,
+                format!("{}{}", b.help, scope_note(b.scope)),
+                b.scope == Scope::Always,
+            )
+        })
+        .collect();
+    let demo = " demo: any key takes control; Space/Esc still stops first";
+    let one_column = entries.len() as u16 + 3 <= area.height;
+    let (w, rows) = if one_column {
+        (HELP_W, entries.len())
+    } else {
+        (area.width.min(120), entries.len().div_ceil(2))
+    };
+    let col_w = if one_column {
+        w.saturating_sub(2) as usize
+    } else {
+        (w.saturating_sub(2) / 2) as usize
+    };
+    let cell = |i: usize| -> Vec<Span> {
+        let Some((label, help, estop)) = entries.get(i) else {
+            return vec![Span::raw(" ".repeat(col_w))];
+        };
+        let key_style = if *estop { t.estop_key() } else { t.key() };
+        let text = fit(&format!(" {help}"), col_w.saturating_sub(11));
+        let pad = col_w.saturating_sub(11 + text.chars().count());
+        vec![
+            Span::styled(format!(" {label:<10}"), key_style),
+            Span::raw(text),
+            Span::raw(" ".repeat(pad)),
+        ]
+    };
+    let mut lines: Vec<Line> = (0..rows)
+        .map(|r| {
+            if one_column {
+                Line::from(cell(r))
             } else {
-                t.key()
-            };
-            Line::from(vec![
-                Span::styled(format!(" {:<10}", b.label), key_style),
-                Span::raw(format!(" {}{}", b.help, scope_note(b.scope))),
-            ])
+                let mut v = cell(r);
+                v.extend(cell(r + rows));
+                Line::from(v)
+            }
         })
         .collect();
     lines.push(Line::from(Span::styled(
-        " demo: any key takes control; Space/Esc still stops first",
+        fit(demo, w.saturating_sub(2) as usize),
         t.dim(),
     )));
     let h = lines.len() as u16 + 2;
-    let r = centered(area, HELP_W, h);
+    let r = centered(area, w, h);
     frame.render_widget(Clear, r);
     frame.render_widget(
         Paragraph::new(lines).block(

@@ -15,6 +15,7 @@ pub mod footer;
 pub mod header;
 pub mod help;
 pub mod model;
+pub mod popup;
 pub mod pulse;
 pub mod replay;
 pub mod session;
@@ -45,7 +46,7 @@ pub const FOOTER_H: u16 = 1;
 /// │ footer: Space/Esc EMERGENCY STOP · hints of this screen      │ FOOTER_H
 /// └──────────────────────────────────────────────────────────────┘
 /// overlays, drawn last: STOPPED banner (top of the body),
-/// help (centred), quit confirmation (centred, topmost)
+/// help, prompt and list popups (centred), quit confirmation (centred)
 /// ```
 pub fn render(frame: &mut Frame, app: &App) {
     let area = frame.area();
@@ -75,6 +76,8 @@ pub fn render(frame: &mut Frame, app: &App) {
     match app.overlay {
         Some(Overlay::Help) => help::render(frame, area, app),
         Some(Overlay::QuitConfirm) => confirm::render(frame, area, app),
+        Some(Overlay::Prompt) => popup::prompt(frame, body_a, app),
+        Some(Overlay::Picker) => popup::picker(frame, body_a, app),
         None => {}
     }
 }

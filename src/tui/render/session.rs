@@ -68,6 +68,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         SessionPhase::Rest { remaining_s } => {
             title.push(Span::raw(format!("· rest {remaining_s:.0} s ")))
         }
+        SessionPhase::Paused => title.push(Span::styled("· PAUSED, p resumes ", t.warn())),
         SessionPhase::Finished { completed } => title.push(Span::raw(if completed {
             "· finished "
         } else {
@@ -80,7 +81,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if let Some(b) = s.beta {
         title.push(Span::raw(format!("β={b:.2} ")));
     }
-    if s.pause_requested {
+    if s.pause_requested && s.phase != SessionPhase::Paused {
         title.push(Span::styled("· PAUSE AFTER TRIAL ", t.warn()));
     }
     chart::render(
@@ -98,6 +99,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     );
     if let SessionPhase::Rest { remaining_s } = s.phase {
         countdown(frame, chart_a, app, remaining_s);
+    }
+    if s.phase == SessionPhase::Paused {
+        paused(frame, chart_a, app, s.iteration);
     }
     pulse::render(frame, pulse_a, app, s.pulse_width_us, " pulse width");
     if trace_h > 0 {
@@ -184,6 +188,33 @@ fn countdown(frame: &mut Frame, chart: Rect, app: &App, remaining_s: f64) {
             .map(|r| Line::from(Span::styled(r, t.title()))),
     );
     lines.push(Line::from("seconds"));
+    frame.render_widget(
+        Paragraph::new(lines)
+            .alignment(ratatui::layout::Alignment::Center)
+            .block(Block::bordered()),
+        r,
+    );
+}
+
+/// "Paused after trial k": nothing is stimulated until the operator resumes.
+fn paused(frame: &mut Frame, chart: Rect, app: &App, iteration: usize) {
+    let t = &app.theme;
+    let r = centered(chart, 36, 5);
+    if r.height < 3 {
+        return;
+    }
+    frame.render_widget(Clear, r);
+    let lines = vec![
+        Line::from(Span::styled(
+            format!("PAUSED after trial {iteration}"),
+            t.warn(),
+        )),
+        Line::from("output 0 µs · arm resting"),
+        Line::from(vec![
+            Span::styled("p", t.key()),
+            Span::raw(" resumes with the next trial"),
+        ]),
+    ];
     frame.render_widget(
         Paragraph::new(lines)
             .alignment(ratatui::layout::Alignment::Center)
