@@ -232,8 +232,9 @@ fn wait_record(root: &Path, timeout: Duration, status: &str) -> serde_json::Valu
         }
         assert!(
             t0.elapsed() < timeout,
-            "no record with status {status} under {}",
-            root.display()
+            "no record with status {status} under {}: {:?}",
+            root.display(),
+            record_dir(root).map(|d| std::fs::read_to_string(d.join("summary.json")))
         );
         std::thread::sleep(Duration::from_millis(100));
     }

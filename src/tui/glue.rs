@@ -600,7 +600,7 @@ pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
     // cause is the one recorded.
     let stop: EStop = Arc::new(move |cause| es.trigger(cause));
     let events = wf.events;
-    let result = run_tui_with(session_rx, ui_tx, stop, app, move |app| {
+    let hook = move |app: &mut App| {
         let mut changed = false;
         for ev in events.try_iter().take(50_000) {
             apply_workflow(app, &ev);
@@ -618,12 +618,20 @@ pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
             changed = true;
         }
         changed
-    });
+    };
+    // Whatever happens in the front end (quit, signal, error, panic), the control
+    // thread gets to stop the output and close the record before the process ends.
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_tui_with(session_rx, ui_tx, stop, app, hook)
+    }));
     // Leaving: output off, then let the control thread close the record.
     estop.call_handles();
     let _ = wf.commands.send(WorkflowCommand::Quit);
     let _ = wf.done.recv_timeout(Duration::from_secs(3));
-    result
+    match result {
+        Ok(r) => r,
+        Err(p) => std::panic::resume_unwind(p),
+    }
 }
 
 /// `fes-ilc` (no subcommand): the TUI on the simulated subject.

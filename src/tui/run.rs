@@ -272,6 +272,14 @@ pub fn run_tui_with(
 
     shutdown.store(true, Ordering::Relaxed);
     sig_handle.close();
+    // After a hang-up the terminal is gone: ratatui's drop would report the failed
+    // cursor restore with `eprintln!`, which panics on a dead terminal (EIO) and would
+    // take the process down before the record is closed. Restore it here, quietly.
+    if term.show_cursor().is_err() {
+        std::mem::forget(term);
+    } else {
+        drop(term);
+    }
     // Don't join the input thread: once the terminal hangs up (SSH drop, tmux killed)
     // crossterm's read can spin inside without returning, and joining it kept the process
     // alive at 100 % CPU. The thread ends with the process.
