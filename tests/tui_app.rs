@@ -562,7 +562,7 @@ fn workflow_profile_events_fill_the_subject_screen() {
     fes_ilc::tui::glue::apply_workflow(
         &mut a,
         &WorkflowEvent::Profile {
-            profile: p,
+            profile: Box::new(p),
             saved: Some("/tmp/p/T-1.toml".into()),
         },
     );

@@ -198,7 +198,7 @@ pub enum WorkflowEvent {
     /// The profile in use: after selection and after every change (`saved`: the file
     /// written, `None` when it lives in memory only).
     Profile {
-        profile: Profile,
+        profile: Box<Profile>,
         saved: Option<PathBuf>,
     },
     /// The device of the profile in use: its name and whether it is connected.
@@ -613,7 +613,7 @@ impl Control {
             None
         };
         self.emit(WorkflowEvent::Profile {
-            profile: self.profile.clone(),
+            profile: Box::new(self.profile.clone()),
             saved,
         });
         let spec = self.profile.device.stimulator.clone();
@@ -678,7 +678,7 @@ impl Control {
             None
         };
         self.emit(WorkflowEvent::Profile {
-            profile: self.profile.clone(),
+            profile: Box::new(self.profile.clone()),
             saved,
         });
         if self.stored {
@@ -734,7 +734,7 @@ impl Control {
             } else {
                 self.profile = p;
                 self.emit(WorkflowEvent::Profile {
-                    profile: self.profile.clone(),
+                    profile: Box::new(self.profile.clone()),
                     saved: self
                         .cfg
                         .profiles

@@ -459,6 +459,9 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
                 && app.stopped.is_none()
             {
                 app.goto(Step::Summary);
+                // The session is the demo's last step: from the summary on, keys act
+                // as keys (no race with the AutoFinished that follows the record).
+                app.demo = false;
             }
         }
         WorkflowEvent::RecordSaved(dir) => {
