@@ -92,8 +92,11 @@ fn robust_map(model: &HammersteinModel, gains: &ControllerGains) -> RobustMap {
         ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
         Robust {
             static_inverse: true,
-            refit_lad: true,
+            // Off: refitted per trial the LAD traded DC gain with the online-updated NN1
+            // (0.78 → 0.51 over a session) and made the unimpaired subjects creep.
+            refit_lad: false,
             explore_limit: true,
+            fatigue_drift: true,
         },
         super::limiter::HARD_MAX_PW_US,
     )

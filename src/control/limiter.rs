@@ -6,6 +6,31 @@ use serde::{Deserialize, Serialize};
 /// Absolute ceiling of any pulse width fes-ilc will command.
 pub const HARD_MAX_PW_US: f64 = 1000.0;
 
+/// Whole-µs commands with sub-µs average resolution: the stimulator takes integer
+/// pulse widths (FSP/1 SET is a u16), so each command carries the previous rounding
+/// residual forward (error diffusion). The arm low-passes at about 1 Hz, so what it
+/// feels is the average; on the steep part of a recruitment curve (≈ 1.6° per µs on
+/// unimpaired-1 near 50°) plain rounding alone would leave a degree of error no ILC
+/// can learn away. Never above the limiter's maximum, and 0 stays exactly 0.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PulseQuantizer {
+    residual: f64,
+}
+
+impl PulseQuantizer {
+    /// The whole-µs pulse width to send for the (already limited) width `pw_us`.
+    pub fn quantize(&mut self, pw_us: f64, max_pw_us: f64) -> u16 {
+        if pw_us.is_nan() || pw_us <= 0.0 {
+            self.residual = 0.0;
+            return 0;
+        }
+        let top = max_pw_us.clamp(0.0, HARD_MAX_PW_US).floor();
+        let cmd = (pw_us + self.residual).round().clamp(0.0, top);
+        self.residual = (pw_us + self.residual - cmd).clamp(-1.0, 1.0);
+        cmd as u16
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Limiter {
     /// Profile maximum pulse width (µs), itself capped at [`HARD_MAX_PW_US`].
@@ -73,6 +98,24 @@ impl Limiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn quantizer_keeps_the_average_and_the_limits() {
+        let mut q = PulseQuantizer::default();
+        let cmds: Vec<u16> = (0..1000).map(|_| q.quantize(250.3, 600.0)).collect();
+        let mean = cmds.iter().map(|&c| c as f64).sum::<f64>() / cmds.len() as f64;
+        assert!((mean - 250.3).abs() < 0.01, "mean {mean}");
+        assert!(cmds.iter().all(|&c| c == 250 || c == 251));
+        // Plain rounding would send 250 every time: a 0.3 µs bias.
+        assert!(cmds.contains(&251));
+        // Never above the maximum, even with a residual pushing up.
+        let mut q = PulseQuantizer::default();
+        q.quantize(599.6, 599.7);
+        assert!((0..50).all(|_| q.quantize(599.7, 599.7) <= 599));
+        // Zero is zero, whatever the residual.
+        assert_eq!(q.quantize(0.0, 600.0), 0);
+        assert_eq!(q.quantize(f64::NAN, 600.0), 0);
+    }
     use proptest::prelude::*;
 
     proptest! {

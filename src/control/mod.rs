@@ -69,6 +69,10 @@ pub trait InputMap: Send {
     fn update(&mut self, _applied_us: &[f64], _measured_rad: &[f64]) -> Option<String> {
         None
     }
+    /// Learn from a whole trial (maps that also use the desired trajectory override it).
+    fn learn(&mut self, t: &TrialData<'_>) -> Option<String> {
+        self.update(t.applied_us, t.measured_rad)
+    }
 }
 
 /// Names of the controllers on the command line.

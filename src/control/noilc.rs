@@ -93,10 +93,7 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         }
     }
     fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
-        let note = self
-            .map
-            .update(t.applied_us, t.measured_rad)
-            .unwrap_or_default();
+        let note = self.map.learn(t).unwrap_or_default();
         let g = self.map.lad();
         let e: Vec<f64> = t
             .desired_rad

@@ -86,7 +86,18 @@ pub struct Robust {
     /// pulse width applied so far in the session (the model is only trusted on the
     /// range it has seen data from).
     pub explore_limit: bool,
+    /// Fatigue drift: the muscle's gain falls from trial to trial when the rest is too
+    /// short for full recovery, so an ILC that corrects the last trial's error falls
+    /// short again on the next one (a ramp in the iteration domain). A second
+    /// iteration-domain (leaky) integrator on the tracking gain s = ⟨y, y_d⟩/⟨y_d, y_d⟩
+    /// removes most of that lag: from trial 2 on the expected muscle gain becomes
+    /// √(previous · s) and the next input asks for correspondingly more (within
+    /// [`DRIFT_RANGE`]); samples where the input sat at its maximum are left out.
+    pub fatigue_drift: bool,
 }
+
+/// Range of the expected muscle gain the drift compensation may assume.
+pub const DRIFT_RANGE: (f64, f64) = (0.7, 1.1);
 
 /// How far past the largest pulse width seen so far an input may go (µs per trial).
 pub const EXPLORE_US: f64 = 100.0;
@@ -158,6 +169,9 @@ pub struct RobustMap {
     history: Vec<(Vec<f64>, Vec<f64>)>,
     pub lad_refits: usize,
     u_seen_max: Option<f64>,
+    /// Expected muscle gain of the next trial relative to the model (1 = no drift).
+    pub drift: f64,
+    trials_seen: usize,
 }
 
 impl RobustMap {
@@ -171,6 +185,8 @@ impl RobustMap {
             history: Vec::new(),
             lad_refits: 0,
             u_seen_max: None,
+            drift: 1.0,
+            trials_seen: 0,
         }
     }
 
@@ -186,6 +202,9 @@ impl RobustMap {
         }
         if self.robust.explore_limit {
             v.push("exploration limit +100 µs past the largest input seen");
+        }
+        if self.robust.fatigue_drift {
+            v.push("fatigue drift compensation (leaky integrator on the tracking gain, 0.7–1.1)");
         }
         if self.inner.online {
             v.push("NN1/NN2 online update");
@@ -247,7 +266,65 @@ impl RobustMap {
     }
 }
 
+impl RobustMap {
+    /// The drift integrator of [`Robust::fatigue_drift`].
+    fn track_drift(
+        &mut self,
+        desired: &[f64],
+        applied: &[f64],
+        measured: &[f64],
+    ) -> Option<String> {
+        self.trials_seen += 1;
+        if !self.robust.fatigue_drift || self.trials_seen < 2 {
+            return None;
+        }
+        // Where the input sat on a plateau at its maximum the limiter clamped it: no more
+        // can be asked there, so those samples (and the 0.5 s the arm lags behind them)
+        // say nothing about the gain the next input should assume.
+        let top = applied.iter().cloned().fold(0.0f64, f64::max);
+        let at_top: Vec<usize> = (0..applied.len())
+            .filter(|&k| top > 0.0 && applied[k] >= top - 1.0)
+            .collect();
+        let mut usable = vec![true; desired.len().min(measured.len())];
+        if at_top.len() * 100 >= applied.len().max(1) {
+            const LAG: usize = 50;
+            for &k in &at_top {
+                let lo = k.saturating_sub(LAG);
+                let hi = (k + LAG + 1).min(usable.len());
+                usable[lo.min(hi)..hi].iter_mut().for_each(|u| *u = false);
+            }
+        }
+        let (mut dd, mut yd) = (0.0, 0.0);
+        for (k, ok) in usable.iter().enumerate() {
+            if *ok {
+                dd += desired[k] * desired[k];
+                yd += desired[k] * measured[k];
+            }
+        }
+        if dd <= 1e-9 || !yd.is_finite() {
+            return None;
+        }
+        let s = (yd / dd).clamp(0.5, 1.5);
+        // Leaky: half of the old estimate is forgotten every trial, so a shortfall that
+        // stops (fatigue reaching its steady state) lets the estimate return to 1
+        // instead of compounding.
+        self.drift = (self.drift.sqrt() * s.sqrt()).clamp(DRIFT_RANGE.0, DRIFT_RANGE.1);
+        Some(format!(
+            "fatigue drift: tracking gain {s:.3}, expected muscle gain {:.3}",
+            self.drift
+        ))
+    }
+}
+
 impl InputMap for RobustMap {
+    fn learn(&mut self, t: &super::TrialData<'_>) -> Option<String> {
+        let drift = self.track_drift(t.desired_rad, t.applied_us, t.measured_rad);
+        let rest = self.update(t.applied_us, t.measured_rad);
+        match (drift, rest) {
+            (Some(a), Some(b)) => Some(format!("{b}; {a}")),
+            (a, b) => a.or(b),
+        }
+    }
     fn describe(&self) -> String {
         self.describe_map()
     }
@@ -262,6 +339,15 @@ impl InputMap for RobustMap {
         if !self.robust.static_inverse {
             return self.inner.inverse(p);
         }
+        let scaled: Vec<f64>;
+        let p = if self.drift != 1.0 {
+            // Ask for what the weaker (or stronger) muscle needs to deliver p.
+            let base = self.curve.w[0];
+            scaled = p.iter().map(|&v| base + (v - base) / self.drift).collect();
+            &scaled[..]
+        } else {
+            p
+        };
         let nn2 = self.inner.inverse(p);
         let cap = match (self.robust.explore_limit, self.u_seen_max) {
             (true, Some(m)) => (m + EXPLORE_US).min(self.u_top),

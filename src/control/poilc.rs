@@ -134,10 +134,7 @@ impl<M: InputMap> IterativeController for Poilc<M> {
         }
     }
     fn next(&mut self, trial: &TrialData<'_>) -> ControlUpdate {
-        let note = self
-            .map
-            .update(trial.applied_us, trial.measured_rad)
-            .unwrap_or_default();
+        let note = self.map.learn(trial).unwrap_or_default();
         let e: Vec<f64> = trial
             .desired_rad
             .iter()

@@ -36,11 +36,13 @@ pub struct CompareArgs {
     /// Seed of the simulated subjects' noise (the same for every controller).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Pretrained model file (default: the cached model, pretrained on first use).
+    /// One pretrained model file for every subject. Default: each case uses the model
+    /// `fes-ilc run --subject S` would (pretrained on that built-in subject, on all four
+    /// for a subject file; cached, pretrained on first use).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Signals per subject when the cached model has to be pretrained.
-    #[arg(long, default_value_t = 1500)]
+    /// Signals per subject when a cached model has to be pretrained (as `run`).
+    #[arg(long, default_value_t = 300)]
     pub pretrain_signals: usize,
     /// One JSON object per line (one per finished case); the last line is the summary.
     #[arg(long)]
@@ -152,9 +154,10 @@ pub fn run_case(
 }
 
 /// Run every case in parallel; `on_case` sees each finished case (any order).
+/// `models[i]` is the model of subject `a.subjects[i]`.
 pub fn compare(
     a: &CompareArgs,
-    model: &HammersteinModel,
+    models: &[HammersteinModel],
     gains: &ControllerGains,
     on_case: &(dyn Fn(&CaseResult) + Sync),
 ) -> anyhow::Result<Vec<CaseResult>> {
@@ -170,19 +173,25 @@ pub fn compare(
         .iter()
         .map(|s| SubjectParams::resolve(s))
         .collect::<Result<_, _>>()?;
+    anyhow::ensure!(
+        models.len() == subjects.len(),
+        "one model per subject needed ({} for {})",
+        models.len(),
+        subjects.len()
+    );
     let mut jobs = vec![];
     for c in &a.controllers {
-        for s in &subjects {
+        for (s, m) in subjects.iter().zip(models) {
             for t in &a.trajectories {
-                jobs.push((c.clone(), s, t));
+                jobs.push((c.clone(), s, m, t));
             }
         }
     }
     let mut out: Vec<(usize, CaseResult)> = jobs
         .par_iter()
         .enumerate()
-        .map(|(i, (c, s, t))| {
-            let r = run_case(a, c, s, t, model, gains);
+        .map(|(i, (c, s, m, t))| {
+            let r = run_case(a, c, s, t, m, gains);
             on_case(&r);
             (i, r)
         })
@@ -305,11 +314,21 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         (1..=100).contains(&a.iterations),
         "--iterations must be 1–100"
     );
-    let cfg = PretrainConfig {
-        signals: a.pretrain_signals,
-        ..PretrainConfig::default()
+    let models: Vec<HammersteinModel> = match a.model.as_deref() {
+        Some(path) => {
+            let m = model_cache::obtain(Some(path), &PretrainConfig::default(), &mut |_| {})?;
+            vec![m; a.subjects.len()]
+        }
+        None => a
+            .subjects
+            .iter()
+            .map(|s| {
+                let cfg = RunArgs::model_config_for(s, a.pretrain_signals);
+                model_cache::obtain(None, &cfg, &mut |l| rep.note(&l))
+            })
+            .collect::<anyhow::Result<_>>()?,
     };
-    let model = model_cache::obtain(a.model.as_deref(), &cfg, &mut |s| rep.note(&s))?;
+    let model = &models[0];
     let gains = ControllerGains::default();
     let started = std::time::Instant::now();
     let total = a.controllers.len() * a.subjects.len() * a.trajectories.len();
@@ -336,12 +355,12 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
             );
         }
     };
-    let cases = compare(&a, &model, &gains, &on_case)?;
+    let cases = compare(&a, &models, &gains, &on_case)?;
     let descriptions: serde_json::Map<String, serde_json::Value> = a
         .controllers
         .iter()
         .filter_map(|c| {
-            factory::build(c, &model, &gains, crate::signal::TS_S)
+            factory::build(c, model, &gains, crate::signal::TS_S)
                 .ok()
                 .map(|b| (c.clone(), json!(b.describe())))
         })
@@ -364,6 +383,12 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
             "iterations": a.iterations,
             "seed": a.seed,
             "model_hash": model.content_hash(),
+            "models": a.subjects.iter().zip(&models).map(|(s, m)| json!({
+                "subject": s,
+                "content_hash": m.content_hash(),
+                "trained_on": m.provenance.subjects,
+                "e_mse_rad2": m.provenance.e_mse_rad2,
+            })).collect::<Vec<_>>(),
             "controllers": descriptions,
             "paper_5_healthy_humans": paper,
             "cases": cases,

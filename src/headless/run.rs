@@ -84,8 +84,13 @@ impl RunArgs {
     }
 
     pub fn pretrain_config(&self) -> PretrainConfig {
-        let subjects = if SubjectParams::builtin(&self.subject).is_some() {
-            vec![self.subject.clone()]
+        Self::model_config_for(&self.subject, self.pretrain_signals)
+    }
+
+    /// The pretraining `run --subject SUBJECT` uses when no `--model` is given.
+    pub fn model_config_for(subject: &str, pretrain_signals: usize) -> PretrainConfig {
+        let subjects = if SubjectParams::builtin(subject).is_some() {
+            vec![subject.to_string()]
         } else {
             crate::plant::BUILTIN_SUBJECTS
                 .iter()
@@ -93,7 +98,7 @@ impl RunArgs {
                 .collect()
         };
         PretrainConfig {
-            signals: self.pretrain_signals,
+            signals: pretrain_signals,
             subjects,
             ..PretrainConfig::default()
         }

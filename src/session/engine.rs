@@ -259,6 +259,7 @@ impl<'a> SessionEngine<'a> {
         let t0 = clock.now();
         let mut last_sample_t = t0;
         let mut prev_pw = 0.0;
+        let mut quantizer = crate::control::limiter::PulseQuantizer::default();
         let n = desired.len();
         #[allow(clippy::needless_range_loop)] // k runs past the trial into the ramp-down
         for k in 0..n + cfg.limiter.ramp_down(cfg.limiter.max_pw_us).len() {
@@ -276,7 +277,8 @@ impl<'a> SessionEngine<'a> {
                 break; // ramped down
             }
             prev_pw = pw;
-            if let Err(e) = stim.set_pulse_width(pw.round() as u16) {
+            let sent = quantizer.quantize(pw, cfg.limiter.max_pw_us);
+            if let Err(e) = stim.set_pulse_width(sent) {
                 return TrialEnd::Stopped(StopCause::Device {
                     fault: DeviceFault::Other(e.to_string()),
                 });
@@ -312,7 +314,8 @@ impl<'a> SessionEngine<'a> {
                 });
             }
             if in_trial {
-                applied.push(pw);
+                // What the stimulator was told, so the ILC learns from the real input.
+                applied.push(sent as f64);
                 measured.push(last_y);
                 self.sink.emit(SessionEvent::Sample {
                     iteration: it,
