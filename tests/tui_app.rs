@@ -581,3 +581,41 @@ fn workflow_profile_events_fill_the_subject_screen() {
         None
     );
 }
+
+#[test]
+fn the_model_screen_says_why_the_profile_model_was_not_used() {
+    use fes_ilc::session::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
+    use fes_ilc::tui::glue::apply_workflow;
+    let mut a = fixtures::app(Theme::monochrome());
+    fixtures::fill_model(&mut a, true);
+    a.goto(Step::Model);
+    apply_workflow(&mut a, &WorkflowEvent::StepStarted(WorkflowStep::Model));
+    apply_workflow(
+        &mut a,
+        &WorkflowEvent::Model(ModelEvent::Warning {
+            message: "the profile's model /m/x.json is missing: pretraining again".into(),
+        }),
+    );
+    let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+        &a, 120, 40,
+    ));
+    assert!(
+        screen.contains("model /m/x.json is missing"),
+        "warning on the Model screen:\n{screen}"
+    );
+    // A new run of the step clears it.
+    apply_workflow(&mut a, &WorkflowEvent::StepStarted(WorkflowStep::Model));
+    assert_eq!(a.model.warning, None);
+    // A (re)opened device starts the workflow over: the model must be obtained again.
+    fixtures::fill_model(&mut a, true);
+    fixtures::fill_zeroing(&mut a, None);
+    apply_workflow(
+        &mut a,
+        &WorkflowEvent::Device {
+            name: "sim:stroke-1".into(),
+            connected: Ok("sim".into()),
+        },
+    );
+    assert!(!a.model.ready);
+    assert!(a.zeroing.result.is_none());
+}

@@ -23,6 +23,11 @@ pub fn cache_dir() -> PathBuf {
 /// either (signal length, identification settings, basis signals) never reuses a model
 /// trained on other data.
 pub fn cache_path(cfg: &PretrainConfig) -> PathBuf {
+    cache_path_in(&cache_dir(), cfg)
+}
+
+/// [`cache_path`] in another directory.
+pub fn cache_path_in(dir: &Path, cfg: &PretrainConfig) -> PathBuf {
     use sha2::{Digest, Sha256};
     let cfg_json = serde_json::to_vec(cfg).unwrap_or_default();
     let mut h = Sha256::new();
@@ -39,7 +44,7 @@ pub fn cache_path(cfg: &PretrainConfig) -> PathBuf {
         cfg.signals,
         cfg.subjects.join("+")
     );
-    cache_dir().join(key)
+    dir.join(key)
 }
 
 /// Load `explicit`, or the cached model for `cfg`, pretraining (and caching) if absent.
@@ -70,6 +75,16 @@ pub fn obtain_with_events(
             Err(e) => progress(format!("cached model unusable ({e}); pretraining again")),
         }
     }
+    pretrain_into(&path, cfg, progress, events)
+}
+
+/// Pretrain for `cfg` whatever is at `path` and save the model there (atomically).
+pub fn pretrain_into(
+    path: &Path,
+    cfg: &PretrainConfig,
+    progress: &mut dyn FnMut(String),
+    events: &mut dyn FnMut(&PretrainEvent),
+) -> anyhow::Result<HammersteinModel> {
     progress(format!(
         "pretraining the model ({} signals × {} subjects), once; cached at {}",
         cfg.signals,
@@ -88,6 +103,6 @@ pub fn obtain_with_events(
     let out = pretrain(cfg, &mut on_event)?;
     std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))
         .with_context(|| format!("creating {}", path.display()))?;
-    out.model.save(&path)?;
+    out.model.save(path)?;
     Ok(out.model)
 }

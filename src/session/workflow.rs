@@ -36,7 +36,7 @@ use crate::model::identify::IrcKind;
 use crate::model::pretrain::{PretrainConfig, PretrainEvent};
 use crate::plant::{SimConfig, SubjectParams};
 use crate::profile::{
-    ArmSide, LastSession, Profile, ProfileStore, RangeOfMotion, Verdict, ZeroOffset,
+    ArmSide, LastSession, ModelRef, Profile, ProfileStore, RangeOfMotion, Verdict, ZeroOffset,
 };
 use crate::signal::{TS_S, Trajectory};
 use std::path::PathBuf;
@@ -154,6 +154,11 @@ pub enum ModelEvent {
         /// e_MSE of a finished NN identification recursion (rad²).
         e_mse_rad2: Option<f64>,
     },
+    /// The profile's model could not be used (file missing, unreadable, or its content
+    /// hash differs from the profile's): the workflow pretrains again.
+    Warning {
+        message: String,
+    },
     Ready {
         source: String,
         nn_e_mse_rad2: Option<f64>,
@@ -225,8 +230,10 @@ pub struct WorkflowConfig {
     /// x times real time for simulated devices; `None` = as fast as possible.
     pub speed: Option<f64>,
     pub pretrain: PretrainConfig,
-    /// An explicit model file instead of the cache.
+    /// An explicit model file instead of the profile's model or the cache.
     pub model_path: Option<PathBuf>,
+    /// Model cache directory; `None`: [`model_cache::cache_dir`].
+    pub models_dir: Option<PathBuf>,
     /// Root of the session records; `None` writes none.
     pub records: Option<PathBuf>,
     pub max_pw_us: Option<f64>,
@@ -250,6 +257,7 @@ impl WorkflowConfig {
             speed: Some(1.0),
             pretrain: PretrainConfig::default(),
             model_path: None,
+            models_dir: None,
             records: None,
             max_pw_us: None,
             profiles: None,
@@ -601,7 +609,9 @@ impl Control {
             let _ = d.stimulator.stop();
         }
         self.devices = None;
+        // A new profile (or device) starts the workflow over: zeroing and model too.
         self.zero_offset_rad = None;
+        self.model = None;
         self.profile = profile;
         self.stored = stored;
         let saved = if stored {
@@ -991,89 +1001,188 @@ impl Control {
         Ok(r.verdict != Verdict::NoResponse)
     }
 
-    fn obtain_model(&mut self) -> anyhow::Result<bool> {
-        let pc = self.cfg.pretrain.clone();
-        let path = self
-            .cfg
-            .model_path
-            .clone()
-            .unwrap_or_else(|| model_cache::cache_path(&pc));
-        let cached = path.exists();
-        let source = if cached {
-            format!("loading {}", path.display())
-        } else {
-            format!(
-                "pretraining {} signals × {} subject(s)",
-                pc.signals,
-                pc.subjects.len()
-            )
+    /// The pretraining configuration for the profile in use: its simulated subject
+    /// (`sim:NAME`), the configured subject for a bare `sim`, and all built-in subjects
+    /// for real hardware (whose subject the model has then never seen).
+    fn profile_pretrain_config(&self) -> PretrainConfig {
+        let mut pc = self.cfg.pretrain.clone();
+        match self.profile.device.stimulator.parse::<DeviceSpec>() {
+            Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
+            Ok(DeviceSpec::Sim(None)) => {}
+            Ok(DeviceSpec::Serial(_)) | Err(_) => {
+                pc.subjects = crate::plant::BUILTIN_SUBJECTS
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect();
+            }
+        }
+        pc
+    }
+
+    /// The profile's own model, if its file is there and its content hash matches;
+    /// `Err(why)` otherwise, `Ok(None)` when the profile names none.
+    fn profile_model(&self) -> Result<Option<(HammersteinModel, PathBuf)>, String> {
+        let Some(r) = &self.profile.model else {
+            return Ok(None);
         };
-        self.emit(WorkflowEvent::Model(ModelEvent::Started {
-            source: source.clone(),
-        }));
-        let tx = self.tx.clone();
-        let max_r = pc.identify.max_recursions.max(1) as f64;
+        let path = PathBuf::from(&r.path);
+        if !path.exists() {
+            return Err(format!("the profile's model {} is missing", r.path));
+        }
+        let m = HammersteinModel::load(&path)
+            .map_err(|e| format!("the profile's model is unreadable ({e})"))?;
+        let hash = m.content_hash();
+        if hash != r.sha256 {
+            return Err(format!(
+                "the profile's model {} has changed (sha256 {}… ≠ {}… in the profile)",
+                r.path,
+                &hash[..12],
+                &r.sha256[..12.min(r.sha256.len())]
+            ));
+        }
+        Ok(Some((m, path)))
+    }
+
+    /// SPEC §7 models: an explicit `--model` file, else the profile's model (path and
+    /// content hash in the profile), else the cache for the profile's pretraining
+    /// configuration, pretrained on first use. The model used is written into the
+    /// profile as its model reference.
+    fn obtain_model(&mut self) -> anyhow::Result<bool> {
+        let pc = self.profile_pretrain_config();
+        let models_dir = self
+            .cfg
+            .models_dir
+            .clone()
+            .unwrap_or_else(model_cache::cache_dir);
+        let cache = model_cache::cache_path_in(&models_dir, &pc);
+        let mut warning = None;
+        let mut found: Option<(HammersteinModel, PathBuf, String)> = None;
+        if let Some(p) = self.cfg.model_path.clone() {
+            self.emit(WorkflowEvent::Model(ModelEvent::Started {
+                source: format!("loading {}", p.display()),
+            }));
+            let m = HammersteinModel::load(&p)?;
+            found = Some((m, p.clone(), format!("loaded {}", p.display())));
+        } else {
+            match self.profile_model() {
+                Ok(Some((m, p))) => {
+                    self.emit(WorkflowEvent::Model(ModelEvent::Started {
+                        source: format!("loading the profile's model {}", p.display()),
+                    }));
+                    let src = format!("profile model {} (sha256 ok)", p.display());
+                    found = Some((m, p, src));
+                }
+                Ok(None) => {}
+                Err(why) => {
+                    let message = format!("{why}: pretraining again");
+                    self.emit(WorkflowEvent::Model(ModelEvent::Warning {
+                        message: message.clone(),
+                    }));
+                    warning = Some(message);
+                }
+            }
+        }
+        // From the cache (unless the profile's model was unusable: then afresh).
+        if found.is_none() && warning.is_none() && cache.exists() {
+            self.emit(WorkflowEvent::Model(ModelEvent::Started {
+                source: format!("loading {}", cache.display()),
+            }));
+            match HammersteinModel::load(&cache) {
+                Ok(m) => {
+                    let src = format!("loaded {}", cache.display());
+                    found = Some((m, cache.clone(), src));
+                }
+                Err(e) => {
+                    let message = format!("cached model unusable ({e}): pretraining again");
+                    self.emit(WorkflowEvent::Model(ModelEvent::Warning {
+                        message: message.clone(),
+                    }));
+                }
+            }
+        }
         let mut nn_e = None;
         let mut poly_e = None;
-        let mut events = |e: &PretrainEvent| {
-            let (stage, fraction, e_mse) = match e {
-                PretrainEvent::Simulated {
-                    subject, signals, ..
-                } => (
-                    format!("simulated {signals} signals on {subject}"),
-                    0.1,
-                    None,
-                ),
-                PretrainEvent::Recursion(r) => {
-                    let (base, name) = match r.irc {
-                        IrcKind::Nn => {
-                            nn_e = Some(r.e_mse_rad2);
-                            (0.1, "NN1")
+        let (model, path, source) = match found {
+            Some(f) => f,
+            None => {
+                self.emit(WorkflowEvent::Model(ModelEvent::Started {
+                    source: format!(
+                        "pretraining {} signals on {}",
+                        pc.signals,
+                        pc.subjects.join(", ")
+                    ),
+                }));
+                let tx = self.tx.clone();
+                let max_r = pc.identify.max_recursions.max(1) as f64;
+                let mut events = |e: &PretrainEvent| {
+                    let (stage, fraction, e_mse) = match e {
+                        PretrainEvent::Simulated {
+                            subject, signals, ..
+                        } => (
+                            format!("simulated {signals} signals on {subject}"),
+                            0.1,
+                            None,
+                        ),
+                        PretrainEvent::Recursion(r) => {
+                            let (base, name) = match r.irc {
+                                IrcKind::Nn => {
+                                    nn_e = Some(r.e_mse_rad2);
+                                    (0.1, "NN1")
+                                }
+                                IrcKind::Poly => {
+                                    poly_e = Some(r.e_mse_rad2);
+                                    (0.5, "polynomial")
+                                }
+                            };
+                            (
+                                format!(
+                                    "{name} identification, recursion {} (e_MSE {:.2e} rad²)",
+                                    r.recursion, r.e_mse_rad2
+                                ),
+                                (base + 0.4 * r.recursion as f64 / max_r).min(0.9),
+                                matches!(r.irc, IrcKind::Nn).then_some(r.e_mse_rad2),
+                            )
                         }
-                        IrcKind::Poly => {
-                            poly_e = Some(r.e_mse_rad2);
-                            (0.5, "polynomial")
+                        PretrainEvent::Nn2 { epochs, .. } => {
+                            (format!("NN2 inverse trained ({epochs} epochs)"), 1.0, None)
                         }
                     };
-                    (
-                        format!(
-                            "{name} identification, recursion {} (e_MSE {:.2e} rad²)",
-                            r.recursion, r.e_mse_rad2
-                        ),
-                        (base + 0.4 * r.recursion as f64 / max_r).min(0.9),
-                        matches!(r.irc, IrcKind::Nn).then_some(r.e_mse_rad2),
-                    )
-                }
-                PretrainEvent::Nn2 { epochs, .. } => {
-                    (format!("NN2 inverse trained ({epochs} epochs)"), 1.0, None)
-                }
-            };
-            let _ = tx.send(WorkflowEvent::Model(ModelEvent::Progress {
-                stage,
-                fraction: Some(fraction),
-                e_mse_rad2: e_mse,
-            }));
+                    let _ = tx.send(WorkflowEvent::Model(ModelEvent::Progress {
+                        stage,
+                        fraction: Some(fraction),
+                        e_mse_rad2: e_mse,
+                    }));
+                };
+                let tx2 = self.tx.clone();
+                let m = model_cache::pretrain_into(
+                    &cache,
+                    &pc,
+                    &mut |line: String| {
+                        let _ = tx2.send(WorkflowEvent::Model(ModelEvent::Progress {
+                            stage: line.trim().to_string(),
+                            fraction: None,
+                            e_mse_rad2: None,
+                        }));
+                    },
+                    &mut events,
+                )?;
+                let src = format!("pretrained, cached at {}", cache.display());
+                (m, cache.clone(), src)
+            }
         };
-        let tx2 = self.tx.clone();
-        let model = model_cache::obtain_with_events(
-            self.cfg.model_path.as_deref(),
-            &pc,
-            &mut |line: String| {
-                let _ = tx2.send(WorkflowEvent::Model(ModelEvent::Progress {
-                    stage: line.trim().to_string(),
-                    fraction: None,
-                    e_mse_rad2: None,
-                }));
-            },
-            &mut events,
-        )?;
+        // The profile remembers the model it used (path + content hash).
+        let path = std::fs::canonicalize(&path).unwrap_or(path);
+        let r = ModelRef {
+            path: path.display().to_string(),
+            sha256: model.content_hash(),
+        };
+        if self.profile.model.as_ref() != Some(&r) {
+            self.profile.model = Some(r);
+            self.save_profile();
+        }
         self.model = Some(model);
         self.emit(WorkflowEvent::Model(ModelEvent::Ready {
-            source: if cached {
-                format!("loaded {}", path.display())
-            } else {
-                format!("pretrained, cached at {}", path.display())
-            },
+            source,
             nn_e_mse_rad2: nn_e,
             poly_e_mse_rad2: poly_e,
         }));
@@ -1346,5 +1455,143 @@ mod tests {
         assert!(p.zero.is_some(), "{p:?}");
         assert_eq!(p.electrode_checks.len(), 1, "{p:?}");
         w.commands.send(WorkflowCommand::Quit).unwrap();
+    }
+
+    /// A model small enough to pretrain in a test (a few seconds).
+    fn tiny_pretrain() -> PretrainConfig {
+        let mut pc = PretrainConfig {
+            signals: 8,
+            signal_seconds: 6.0,
+            test_seconds: 6.0,
+            // The CLI's `--subject`: must not be what a profile's model is trained on.
+            subjects: vec!["stroke-2".into()],
+            ..PretrainConfig::default()
+        };
+        pc.identify.max_recursions = 1;
+        pc.identify.max_train_samples = 2000;
+        pc.identify.oe_trials = 0;
+        pc.identify.max_fit_trials = 8;
+        pc.identify.lm.max_epochs = 5;
+        pc
+    }
+
+    /// Run the model step on profile `id` and return its events up to the step's end.
+    fn model_step(w: &Workflow, id: &str) -> Vec<WorkflowEvent> {
+        w.commands
+            .send(WorkflowCommand::SelectProfile(id.into()))
+            .unwrap();
+        w.commands
+            .send(WorkflowCommand::Start(WorkflowStep::Model))
+            .unwrap();
+        collect_until(&w, |e| {
+            matches!(
+                e,
+                WorkflowEvent::StepFinished {
+                    step: WorkflowStep::Model,
+                    ..
+                }
+            )
+        })
+    }
+
+    fn pretrained(evs: &[WorkflowEvent]) -> bool {
+        evs.iter().any(|e| {
+            matches!(e, WorkflowEvent::Model(ModelEvent::Started { source })
+                if source.starts_with("pretraining"))
+        })
+    }
+
+    fn warning(evs: &[WorkflowEvent]) -> Option<String> {
+        evs.iter().find_map(|e| match e {
+            WorkflowEvent::Model(ModelEvent::Warning { message }) => Some(message.clone()),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn the_model_step_writes_the_model_into_the_profile_and_prefers_it_next_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let models = dir.path().join("models");
+        let mut c = cfg();
+        c.profiles = Some(ProfileStore::new(dir.path().join("profiles")));
+        c.models_dir = Some(models.clone());
+        c.pretrain = tiny_pretrain();
+        let store = c.profiles.clone().unwrap();
+        let w = spawn(c, EmergencyStop::new()).unwrap();
+        w.commands
+            .send(WorkflowCommand::CreateProfile {
+                id: "M-001".into(),
+                device: "sim:unimpaired-2".into(),
+            })
+            .unwrap();
+
+        // 1. No model yet: pretrained on the profile's simulated subject, not --subject.
+        let evs = model_step(&w, "M-001");
+        assert!(pretrained(&evs), "{evs:?}");
+        assert!(
+            evs.iter().any(|e| matches!(e, WorkflowEvent::Model(ModelEvent::Started { source })
+                if source.contains("unimpaired-2") && !source.contains("stroke-2"))),
+            "{evs:?}"
+        );
+        assert!(
+            matches!(evs.last(), Some(WorkflowEvent::StepFinished { ok: true, .. })),
+            "{evs:?}"
+        );
+        let p = store.load("M-001").unwrap();
+        let r = p.model.clone().expect("model reference written into the profile");
+        assert!(r.path.contains("unimpaired-2"), "{r:?}");
+        assert!(!r.path.contains("stroke-2"), "{r:?}");
+        let m = HammersteinModel::load(&r.path).unwrap();
+        assert_eq!(m.content_hash(), r.sha256);
+
+        // 2. Next time: the profile's model, loaded, not pretrained.
+        let evs = model_step(&w, "M-001");
+        assert!(!pretrained(&evs), "{evs:?}");
+        assert_eq!(warning(&evs), None);
+        assert!(
+            evs.iter().any(|e| matches!(e, WorkflowEvent::Model(ModelEvent::Ready { source, .. })
+                if source.starts_with("profile model"))),
+            "{evs:?}"
+        );
+
+        // 3. The file changed: said so, pretrained again, the reference follows.
+        let mut changed = m.clone();
+        changed.online_updates += 1;
+        changed.save(&r.path).unwrap();
+        let evs = model_step(&w, "M-001");
+        let msg = warning(&evs).expect("warning about the changed model");
+        assert!(msg.contains("changed") && msg.contains("pretraining again"), "{msg}");
+        assert!(pretrained(&evs), "{evs:?}");
+        let r2 = store.load("M-001").unwrap().model.unwrap();
+        assert_eq!(
+            HammersteinModel::load(&r2.path).unwrap().content_hash(),
+            r2.sha256
+        );
+
+        // 4. The file is gone: said so, pretrained again.
+        std::fs::remove_file(&r2.path).unwrap();
+        let evs = model_step(&w, "M-001");
+        let msg = warning(&evs).expect("warning about the missing model");
+        assert!(msg.contains("missing"), "{msg}");
+        assert!(pretrained(&evs), "{evs:?}");
+        assert!(std::path::Path::new(&r2.path).exists());
+        w.commands.send(WorkflowCommand::Quit).unwrap();
+    }
+
+    #[test]
+    fn serial_profiles_pretrain_on_every_builtin_subject() {
+        let mut c = cfg();
+        c.pretrain = tiny_pretrain();
+        let (tx, _rx) = mpsc::channel();
+        let mut ctl = Control::new(c, EmergencyStop::new(), tx, Arc::default());
+        ctl.profile.device.stimulator = "serial:/dev/null-port".into();
+        assert_eq!(
+            ctl.profile_pretrain_config().subjects,
+            crate::plant::BUILTIN_SUBJECTS.to_vec()
+        );
+        ctl.profile.device.stimulator = "sim:stroke-1".into();
+        assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-1"]);
+        ctl.profile.device.stimulator = "sim".into();
+        assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-2"]);
     }
 }

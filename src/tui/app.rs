@@ -363,6 +363,8 @@ pub struct ModelView {
     pub e_mse_per_recursion: Vec<f64>,
     pub candidates: Vec<ModelCandidate>,
     pub ready: bool,
+    /// Why the profile's model was not used ("… is missing: pretraining again").
+    pub warning: Option<String>,
 }
 
 /// Session phase as the screen shows it.

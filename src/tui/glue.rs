@@ -288,6 +288,7 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
                     app.electrodes.result = None;
                 }
                 WorkflowStep::Model => {
+                    app.model.warning = None;
                     app.model.ready = false;
                     app.model.progress = Some(0.0);
                     app.model.e_mse_per_recursion.clear();
@@ -415,6 +416,9 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
                     app.model.e_mse_per_recursion.push(*e);
                 }
             }
+            ModelEvent::Warning { message } => {
+                app.model.warning = Some(message.clone());
+            }
             ModelEvent::Ready {
                 source,
                 nn_e_mse_rad2,
@@ -498,6 +502,13 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
             app.set_profiles(items);
         }
         WorkflowEvent::Device { name, connected } => {
+            // The workflow starts over on a (re)opened device: zero, check and model
+            // again (the control thread has dropped its zero offset and model).
+            app.zeroing.result = None;
+            app.zeroing.progress = None;
+            app.electrodes.result = None;
+            app.electrodes.phase = RampPhase::Ready;
+            app.model = Default::default();
             app.status.device = Some(name.clone());
             match connected {
                 Ok(info) => {

@@ -35,6 +35,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         ]),
         Line::from(format!("stage: {}", m.stage)),
     ];
+    if let Some(w) = &m.warning {
+        lines.push(Line::from(Span::styled(format!("⚠ {w}"), t.warn())));
+    }
     match m.progress {
         Some(p) => lines.push(Line::from(format!("{} {:.0} %", hbar(p, w), p * 100.0))),
         None if m.ready => lines.push(Line::from(Span::styled(
