@@ -1,0 +1,184 @@
+//! The TUI on a serial profile against `fes-ilc emulate` (FSP/1 on a pty), in real time:
+//! the operator's keys go through [`App::handle_key`] and the glue's command mapping to
+//! the real workflow thread, whose events come back through the glue into the view
+//! models, exactly as in `fes-ilc` (only the terminal is left out). A profile whose
+//! device is `serial:<pty>` is created with `n`, chosen with Enter, zeroed over the
+//! wire (nothing stimulated), then the electrode check ramps the board's output and
+//! Space stops it.
+
+use fes_ilc::plant::SubjectParams;
+use fes_ilc::profile::ProfileStore;
+use fes_ilc::session::workflow::{self, WorkflowConfig, WorkflowEvent};
+use fes_ilc::session::{EmergencyStop, StopCause};
+use fes_ilc::tui::app::{Connection, Output, UiCommand, ZeroingResult};
+use fes_ilc::tui::glue::{apply_workflow, prepare_app, to_workflow};
+use fes_ilc::tui::{App, Screen, Step, Theme};
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::*;
+
+struct Rig {
+    app: App,
+    wf: workflow::Workflow,
+    estop: EmergencyStop,
+    events: Vec<WorkflowEvent>,
+}
+
+impl Rig {
+    /// A key as the terminal loop handles it: the stop callback first for the
+    /// emergency-stop keys, then the app, then its commands to the workflow.
+    fn key(&mut self, code: KeyCode) {
+        let ev = KeyEvent::new(code, KeyModifiers::NONE);
+        if fes_ilc::tui::keys::is_emergency_stop(&ev) {
+            self.estop.trigger(StopCause::Operator);
+        }
+        for c in self.app.handle_key(ev) {
+            if let Some(w) = to_workflow(&c) {
+                self.wf.commands.send(w).unwrap();
+            }
+            assert_ne!(c, UiCommand::Quit);
+        }
+    }
+
+    fn chars(&mut self, s: &str) {
+        for c in s.chars() {
+            self.key(KeyCode::Char(c));
+        }
+    }
+
+    /// Fold workflow events into the app until `pred` holds.
+    fn pump_until(&mut self, what: &str, timeout: Duration, pred: impl Fn(&App) -> bool) {
+        let t0 = Instant::now();
+        loop {
+            while let Ok(ev) = self.wf.events.try_recv() {
+                apply_workflow(&mut self.app, &ev);
+                self.events.push(ev);
+            }
+            if pred(&self.app) {
+                return;
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "timed out waiting for {what}; last events: {:?}\nscreen:\n{}",
+                &self.events[self.events.len().saturating_sub(8)..],
+                self.screen()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn screen(&self) -> String {
+        use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
+        buffer_to_string(&render_to_buffer(&self.app, 120, 40))
+    }
+}
+
+#[test]
+fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    let device = format!("serial:{}", emu.path);
+
+    let mut cfg = WorkflowConfig::new(SubjectParams::resolve("unimpaired-1").unwrap());
+    cfg.profiles = Some(ProfileStore::new(tmp.path().join("profiles")));
+    cfg.records = Some(tmp.path().join("records"));
+    cfg.models_dir = Some(tmp.path().join("models"));
+    cfg.speed = Some(1.0);
+    let store = cfg.profiles.clone().unwrap();
+    let estop = EmergencyStop::new();
+    let wf = workflow::spawn(cfg.clone(), estop.clone()).unwrap();
+    let mut app = App::new(Theme::monochrome(), false);
+    prepare_app(&mut app, &cfg);
+    // A pty is not a port the OS lists: put it where the device list shows a USB port.
+    app.subject.device_choices.insert(0, device.clone());
+    let mut r = Rig {
+        app,
+        wf,
+        estop,
+        events: Vec::new(),
+    };
+    r.pump_until("the profiles directory", Duration::from_secs(5), |a| {
+        a.subject.store_dir.is_some()
+    });
+
+    // n, the id, Enter: a profile on the serial device, saved.
+    r.key(KeyCode::Char('n'));
+    r.chars("SER-1");
+    r.key(KeyCode::Enter);
+    r.pump_until("the new profile in the list", Duration::from_secs(5), |a| {
+        a.subject.profiles.iter().any(|p| p.id == "SER-1")
+    });
+    assert_eq!(store.load("SER-1").unwrap().device.stimulator, device);
+    let idx = r
+        .app
+        .subject
+        .visible()
+        .iter()
+        .position(|&i| r.app.subject.profiles[i].id == "SER-1")
+        .unwrap();
+    r.app.subject.selected = idx;
+
+    // Enter: chosen; the workflow opens the board over the pty.
+    r.key(KeyCode::Enter);
+    assert_eq!(r.app.screen, Screen::Step(Step::Zeroing));
+    r.pump_until("the board connected", Duration::from_secs(10), |a| {
+        a.status.device.as_deref() == Some(device.as_str())
+            && a.status.connection == Connection::Connected
+    });
+    assert_eq!(r.app.status.subject_id.as_deref(), Some("SER-1"));
+
+    // Enter: zeroing over the wire, nothing stimulated.
+    r.key(KeyCode::Enter);
+    r.pump_until("the zeroing result", Duration::from_secs(15), |a| {
+        a.zeroing.result.is_some()
+    });
+    assert!(
+        matches!(r.app.zeroing.result, Some(ZeroingResult::Accepted { .. })),
+        "{:?}\n{}",
+        r.app.zeroing.result,
+        r.screen()
+    );
+    assert!(
+        r.app.zeroing.rate_hz.is_some_and(|hz| hz >= 95.0),
+        "{:?}",
+        r.app.zeroing.rate_hz
+    );
+    let (pw, _, line) = read_status(&emu.status).unwrap();
+    assert_eq!(pw, 0, "zeroing stimulates nothing: {line}");
+    let z = store.load("SER-1").unwrap().zero;
+    assert!(z.is_some(), "zero offset written into the profile");
+    assert!(r.screen().contains("SER-1"));
+
+    // Enter, Enter: the electrode check ramps the board's output …
+    r.key(KeyCode::Enter);
+    assert_eq!(r.app.screen, Screen::Step(Step::Electrodes));
+    r.key(KeyCode::Enter);
+    wait_status(&emu.status, Duration::from_secs(20), |pw, st| {
+        st == "armed" && pw >= 20
+    })
+    .expect("the electrode check stimulates through the board");
+    r.pump_until("STIMULATING in the status bar", Duration::from_secs(5), |a| {
+        matches!(a.status.output, Output::Stimulating { .. })
+    });
+
+    // … and Space stops it at the board.
+    let t = Instant::now();
+    r.key(KeyCode::Char(' '));
+    let line = wait_status(&emu.status, Duration::from_secs(1), |pw, _| pw == 0)
+        .expect("output zero after Space");
+    let dt = t.elapsed();
+    assert!(dt < Duration::from_millis(500), "{dt:?}: {line}");
+    r.pump_until("the check cut short", Duration::from_secs(5), |a| {
+        a.stopped.is_some() && a.status.output == Output::Idle
+    });
+    let screen = r.screen();
+    assert!(screen.contains("STOPPED"), "{screen}");
+    eprintln!("serial profile: Space → board output 0 in {dt:?} ({line})");
+    r.wf.commands
+        .send(fes_ilc::session::workflow::WorkflowCommand::Quit)
+        .unwrap();
+    let _ = r.wf.done.recv_timeout(Duration::from_secs(3));
+}
