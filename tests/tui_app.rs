@@ -619,3 +619,40 @@ fn the_model_screen_says_why_the_profile_model_was_not_used() {
     assert!(!a.model.ready);
     assert!(a.zeroing.result.is_none());
 }
+
+#[test]
+fn r_in_the_device_list_looks_for_serial_ports_again() {
+    let mut a = subject_app();
+    a.handle_key(ch('d'));
+    let before = a.picker.clone().unwrap();
+    let current = before.values[before.selected].clone();
+    assert_eq!(a.handle_key(ch('r')), vec![UiCommand::ListDevices]);
+    assert_eq!(a.overlay, Some(Overlay::Picker), "the list stays open");
+    // A port plugged in since startup appears; the highlighted device stays highlighted.
+    let mut now = vec!["serial:/dev/ttyACM0".to_string()];
+    now.extend(before.values.iter().cloned());
+    a.show_devices(now.clone());
+    let p = a.picker.as_ref().unwrap();
+    assert_eq!(p.values, now);
+    assert_eq!(p.values[p.selected], current);
+    assert_eq!(a.subject.device_choices, now);
+    // Space still stops first in the refreshed list.
+    assert_eq!(a.handle_key(ch(' ')).first(), Some(&UiCommand::EmergencyStop));
+    // In the record list r lists the records again; in a field list it does nothing.
+    let mut a = subject_app();
+    a.handle_key(ch('o'));
+    assert_eq!(a.handle_key(ch('r')), vec![UiCommand::ListRecords]);
+    let mut a = subject_app();
+    a.handle_key(ch('e'));
+    assert!(a.handle_key(ch('r')).is_empty());
+    assert_eq!(a.overlay, Some(Overlay::Picker));
+    // The help overlay lists the key, at both sizes.
+    for (w, h) in [(80, 24), (120, 40)] {
+        let mut a = subject_app();
+        a.overlay = Some(Overlay::Help);
+        let s = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+            &a, w, h,
+        ));
+        assert!(s.contains("refresh the list"), "{w}x{h}:\n{s}");
+    }
+}

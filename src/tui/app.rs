@@ -140,6 +140,9 @@ pub enum UiCommand {
     },
     /// List the saved session records (answered by [`App::show_records`]).
     ListRecords,
+    /// Look for devices again: simulated subjects and the serial ports the OS lists now
+    /// (answered by [`App::show_devices`]).
+    ListDevices,
     /// Load this record folder for the replay (answered by [`App::open_replay`]).
     OpenRecord(String),
     /// Start (or redo) the step: zeroing capture, electrode ramp, pretrain/load, session.
@@ -620,6 +623,23 @@ impl App {
         }
     }
 
+    /// The device list after a refresh: the choices, and the device picker if it is
+    /// open (the highlighted device stays highlighted if it is still there).
+    pub fn show_devices(&mut self, choices: Vec<String>) {
+        self.subject.device_choices = choices.clone();
+        if let Some(p) = &mut self.picker
+            && matches!(p.kind, PickerKind::Device { .. })
+        {
+            let keep = p.values.get(p.selected).cloned();
+            p.selected = keep
+                .and_then(|k| choices.iter().position(|c| *c == k))
+                .unwrap_or(0);
+            p.empty = "no devices found".into();
+            p.labels = choices.clone();
+            p.values = choices;
+        }
+    }
+
     fn open_prompt(&mut self, kind: PromptKind, title: &str, input: String, hint: &str) {
         self.prompt = Some(Prompt {
             kind,
@@ -991,6 +1011,19 @@ impl App {
             }
             Action::ClosePopup => self.close_popup(),
             Action::Pick => self.picker_pick(&mut out),
+            Action::RefreshList => match self.picker.as_mut().map(|p| &p.kind) {
+                Some(PickerKind::Device { .. }) => {
+                    self.notice = Some("looking for serial ports…".into());
+                    out.push(UiCommand::ListDevices);
+                }
+                Some(PickerKind::Record) => {
+                    if let Some(p) = &mut self.picker {
+                        p.empty = "loading records…".into();
+                    }
+                    out.push(UiCommand::ListRecords);
+                }
+                _ => {}
+            },
             Action::Search => {
                 let f = self.subject.filter.clone();
                 self.open_prompt(

@@ -54,7 +54,9 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
             key: key.clone(),
             value: value.clone(),
         },
-        UiCommand::ListRecords | UiCommand::OpenRecord(_) => return None,
+        UiCommand::ListRecords | UiCommand::ListDevices | UiCommand::OpenRecord(_) => {
+            return None;
+        }
         UiCommand::StartStep(s) => WorkflowCommand::Start(match s {
             Step::Zeroing => WorkflowStep::Zeroing,
             Step::Electrodes => WorkflowStep::Electrodes,
@@ -75,6 +77,18 @@ pub fn sim_devices() -> Vec<String> {
         .iter()
         .map(|s| format!("sim:{s}"))
         .collect()
+}
+
+/// The device list: the simulated subjects, then the serial ports the OS lists now.
+pub fn device_choices() -> Vec<String> {
+    let mut choices = sim_devices();
+    choices.extend(
+        crate::device::ports::list()
+            .unwrap_or_default()
+            .into_iter()
+            .map(|p| format!("serial:{}", p.name)),
+    );
+    choices
 }
 
 /// The Subject list entry of a profile.
@@ -172,14 +186,7 @@ pub fn prepare_app(app: &mut App, cfg: &WorkflowConfig) {
     );
     app.subject.profiles = vec![item];
     app.subject.store_dir = cfg.profiles.as_ref().map(|s| s.dir().display().to_string());
-    let mut choices = sim_devices();
-    choices.extend(
-        crate::device::ports::list()
-            .unwrap_or_default()
-            .into_iter()
-            .map(|p| format!("serial:{}", p.name)),
-    );
-    app.subject.device_choices = choices;
+    app.subject.device_choices = device_choices();
     let z = ZeroingConfig::default();
     app.zeroing.spread_limit_deg = z.max_spread_deg;
     app.zeroing.capture_s = z.duration_s;
@@ -534,12 +541,15 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
 enum GlueEvent {
     Records(Vec<String>, Vec<String>),
     Replay(ReplayView),
+    Devices(Vec<String>),
     Error(String),
 }
 
-/// The record list and replay of [`UiCommand::ListRecords`] / [`UiCommand::OpenRecord`].
+/// The record list and replay of [`UiCommand::ListRecords`] / [`UiCommand::OpenRecord`],
+/// the device list of [`UiCommand::ListDevices`].
 fn answer_records(c: &UiCommand, root: Option<&Path>) -> Option<GlueEvent> {
     match c {
+        UiCommand::ListDevices => Some(GlueEvent::Devices(device_choices())),
         UiCommand::ListRecords => {
             let Some(root) = root else {
                 return Some(GlueEvent::Records(vec![], vec![]));
@@ -624,6 +634,10 @@ pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
             match ev {
                 GlueEvent::Records(labels, values) => app.show_records(labels, values),
                 GlueEvent::Replay(r) => app.open_replay(r),
+                GlueEvent::Devices(d) => {
+                    app.notice = None;
+                    app.show_devices(d);
+                }
                 GlueEvent::Error(e) => {
                     app.notice = None;
                     app.subject.error = Some(e);

@@ -85,6 +85,8 @@ pub enum Action {
     ClosePopup,
     /// List popup: choose the highlighted entry.
     Pick,
+    /// List popup: look again (serial ports in the device list, saved records).
+    RefreshList,
     /// Subject: filter the profile list.
     Search,
     NewProfile,
@@ -209,6 +211,14 @@ pub const BINDINGS: &[Binding] = &[
         action: Action::ClosePopup,
         help: "close the list",
         footer: Some("close"),
+    },
+    Binding {
+        keys: &[Key::Char('r')],
+        label: "r",
+        scope: Scope::Picker,
+        action: Action::RefreshList,
+        help: "refresh the list (serial ports, records)",
+        footer: None,
     },
     Binding {
         keys: &[Key::Char('?'), Key::Char('h'), Key::Code(KeyCode::F(1))],
