@@ -637,7 +637,10 @@ fn r_in_the_device_list_looks_for_serial_ports_again() {
     assert_eq!(p.values[p.selected], current);
     assert_eq!(a.subject.device_choices, now);
     // Space still stops first in the refreshed list.
-    assert_eq!(a.handle_key(ch(' ')).first(), Some(&UiCommand::EmergencyStop));
+    assert_eq!(
+        a.handle_key(ch(' ')).first(),
+        Some(&UiCommand::EmergencyStop)
+    );
     // In the record list r lists the records again; in a field list it does nothing.
     let mut a = subject_app();
     a.handle_key(ch('o'));

@@ -160,9 +160,11 @@ fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
         st == "armed" && pw >= 20
     })
     .expect("the electrode check stimulates through the board");
-    r.pump_until("STIMULATING in the status bar", Duration::from_secs(5), |a| {
-        matches!(a.status.output, Output::Stimulating { .. })
-    });
+    r.pump_until(
+        "STIMULATING in the status bar",
+        Duration::from_secs(5),
+        |a| matches!(a.status.output, Output::Stimulating { .. }),
+    );
 
     // … and Space stops it at the board.
     let t = Instant::now();

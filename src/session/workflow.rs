@@ -8,8 +8,15 @@
 //! Profiles (SPEC §7): the thread works on one [`Profile`]. With a [`ProfileStore`] it
 //! lists, creates, edits and selects profiles on command, and writes every result into
 //! the selected profile as it happens: the zero offset after zeroing, an electrode-check
-//! history entry after the check, the last session after a session. Without a store
-//! (the demo) the profile lives in memory only.
+//! history entry after the check, the model reference (path + content hash) after the
+//! model step, the last session after a session. Without a store (the demo) the profile
+//! lives in memory only.
+//!
+//! Model step: an explicit `--model` file, else the profile's own model (used when its
+//! file is there and its content hash matches; otherwise [`ModelEvent::Warning`] says why
+//! and it is pretrained again), else the cache for the profile's pretraining
+//! configuration: its simulated subject (`sim:NAME`), or all built-in subjects for a
+//! serial device.
 //!
 //! Safety (§5.4): the emergency stop is the shared [`EmergencyStop`] (flag + device stop
 //! handles). Front ends call [`EmergencyStop::trigger`] themselves, directly from their
@@ -1483,7 +1490,7 @@ mod tests {
         w.commands
             .send(WorkflowCommand::Start(WorkflowStep::Model))
             .unwrap();
-        collect_until(&w, |e| {
+        collect_until(w, |e| {
             matches!(
                 e,
                 WorkflowEvent::StepFinished {
@@ -1529,16 +1536,24 @@ mod tests {
         let evs = model_step(&w, "M-001");
         assert!(pretrained(&evs), "{evs:?}");
         assert!(
-            evs.iter().any(|e| matches!(e, WorkflowEvent::Model(ModelEvent::Started { source })
-                if source.contains("unimpaired-2") && !source.contains("stroke-2"))),
+            evs.iter().any(
+                |e| matches!(e, WorkflowEvent::Model(ModelEvent::Started { source })
+                if source.contains("unimpaired-2") && !source.contains("stroke-2"))
+            ),
             "{evs:?}"
         );
         assert!(
-            matches!(evs.last(), Some(WorkflowEvent::StepFinished { ok: true, .. })),
+            matches!(
+                evs.last(),
+                Some(WorkflowEvent::StepFinished { ok: true, .. })
+            ),
             "{evs:?}"
         );
         let p = store.load("M-001").unwrap();
-        let r = p.model.clone().expect("model reference written into the profile");
+        let r = p
+            .model
+            .clone()
+            .expect("model reference written into the profile");
         assert!(r.path.contains("unimpaired-2"), "{r:?}");
         assert!(!r.path.contains("stroke-2"), "{r:?}");
         let m = HammersteinModel::load(&r.path).unwrap();
@@ -1549,8 +1564,10 @@ mod tests {
         assert!(!pretrained(&evs), "{evs:?}");
         assert_eq!(warning(&evs), None);
         assert!(
-            evs.iter().any(|e| matches!(e, WorkflowEvent::Model(ModelEvent::Ready { source, .. })
-                if source.starts_with("profile model"))),
+            evs.iter().any(
+                |e| matches!(e, WorkflowEvent::Model(ModelEvent::Ready { source, .. })
+                if source.starts_with("profile model"))
+            ),
             "{evs:?}"
         );
 
@@ -1560,7 +1577,10 @@ mod tests {
         changed.save(&r.path).unwrap();
         let evs = model_step(&w, "M-001");
         let msg = warning(&evs).expect("warning about the changed model");
-        assert!(msg.contains("changed") && msg.contains("pretraining again"), "{msg}");
+        assert!(
+            msg.contains("changed") && msg.contains("pretraining again"),
+            "{msg}"
+        );
         assert!(pretrained(&evs), "{evs:?}");
         let r2 = store.load("M-001").unwrap().model.unwrap();
         assert_eq!(
