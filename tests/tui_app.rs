@@ -581,3 +581,81 @@ fn workflow_profile_events_fill_the_subject_screen() {
         None
     );
 }
+
+#[test]
+fn the_model_screen_says_why_the_profile_model_was_not_used() {
+    use fes_ilc::session::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
+    use fes_ilc::tui::glue::apply_workflow;
+    let mut a = fixtures::app(Theme::monochrome());
+    fixtures::fill_model(&mut a, true);
+    a.goto(Step::Model);
+    apply_workflow(&mut a, &WorkflowEvent::StepStarted(WorkflowStep::Model));
+    apply_workflow(
+        &mut a,
+        &WorkflowEvent::Model(ModelEvent::Warning {
+            message: "the profile's model /m/x.json is missing: pretraining again".into(),
+        }),
+    );
+    let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+        &a, 120, 40,
+    ));
+    assert!(
+        screen.contains("model /m/x.json is missing"),
+        "warning on the Model screen:\n{screen}"
+    );
+    // A new run of the step clears it.
+    apply_workflow(&mut a, &WorkflowEvent::StepStarted(WorkflowStep::Model));
+    assert_eq!(a.model.warning, None);
+    // A (re)opened device starts the workflow over: the model must be obtained again.
+    fixtures::fill_model(&mut a, true);
+    fixtures::fill_zeroing(&mut a, None);
+    apply_workflow(
+        &mut a,
+        &WorkflowEvent::Device {
+            name: "sim:stroke-1".into(),
+            connected: Ok("sim".into()),
+        },
+    );
+    assert!(!a.model.ready);
+    assert!(a.zeroing.result.is_none());
+}
+
+#[test]
+fn r_in_the_device_list_looks_for_serial_ports_again() {
+    let mut a = subject_app();
+    a.handle_key(ch('d'));
+    let before = a.picker.clone().unwrap();
+    let current = before.values[before.selected].clone();
+    assert_eq!(a.handle_key(ch('r')), vec![UiCommand::ListDevices]);
+    assert_eq!(a.overlay, Some(Overlay::Picker), "the list stays open");
+    // A port plugged in since startup appears; the highlighted device stays highlighted.
+    let mut now = vec!["serial:/dev/ttyACM0".to_string()];
+    now.extend(before.values.iter().cloned());
+    a.show_devices(now.clone());
+    let p = a.picker.as_ref().unwrap();
+    assert_eq!(p.values, now);
+    assert_eq!(p.values[p.selected], current);
+    assert_eq!(a.subject.device_choices, now);
+    // Space still stops first in the refreshed list.
+    assert_eq!(
+        a.handle_key(ch(' ')).first(),
+        Some(&UiCommand::EmergencyStop)
+    );
+    // In the record list r lists the records again; in a field list it does nothing.
+    let mut a = subject_app();
+    a.handle_key(ch('o'));
+    assert_eq!(a.handle_key(ch('r')), vec![UiCommand::ListRecords]);
+    let mut a = subject_app();
+    a.handle_key(ch('e'));
+    assert!(a.handle_key(ch('r')).is_empty());
+    assert_eq!(a.overlay, Some(Overlay::Picker));
+    // The help overlay lists the key, at both sizes.
+    for (w, h) in [(80, 24), (120, 40)] {
+        let mut a = subject_app();
+        a.overlay = Some(Overlay::Help);
+        let s = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+            &a, w, h,
+        ));
+        assert!(s.contains("refresh the list"), "{w}x{h}:\n{s}");
+    }
+}
