@@ -92,8 +92,8 @@ fn robust_map(model: &HammersteinModel, gains: &ControllerGains) -> RobustMap {
         ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
         Robust {
             static_inverse: true,
-            // Off: refitted per trial the LAD traded DC gain with the online-updated NN1
-            // (0.78 → 0.51 over a session) and made the unimpaired subjects creep.
+            // Off: refitted per trial (even with unit DC gain) the LAD made the unimpaired
+            // subjects creep; the online NN1 update and the drift compensation suffice.
             refit_lad: false,
             explore_limit: true,
             fatigue_drift: true,

@@ -244,8 +244,12 @@ impl RobustMap {
             ));
         }
         let m = &self.inner.model;
+        // Only the LAD's shape is taken: with unit DC gain it cannot trade gain with the
+        // online-updated NN1 (refitted freely, its DC gain drifted 0.78 → 0.51 over a
+        // session while NN1 grew to match, and the unimpaired subjects crept).
+        let (shape, _) = fit.lad.with_unit_dc_gain();
         let mut nm = HammersteinModel::from_parts(
-            fit.lad.clone(),
+            shape,
             m.nn1().clone(),
             m.nn2().clone(),
             m.poly().clone(),
