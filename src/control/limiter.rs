@@ -11,22 +11,30 @@ pub const HARD_MAX_PW_US: f64 = 1000.0;
 /// residual forward (error diffusion). The arm low-passes at about 1 Hz, so what it
 /// feels is the average; on the steep part of a recruitment curve (≈ 1.6° per µs on
 /// unimpaired-1 near 50°) plain rounding alone would leave a degree of error no ILC
-/// can learn away. Never above the limiter's maximum, and 0 stays exactly 0.
+/// can learn away. Never above the limiter's maximum, never a step larger than its
+/// rate limit (whole µs), and 0 stays exactly 0.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PulseQuantizer {
     residual: f64,
+    last: f64,
 }
 
 impl PulseQuantizer {
-    /// The whole-µs pulse width to send for the (already limited) width `pw_us`.
-    pub fn quantize(&mut self, pw_us: f64, max_pw_us: f64) -> u16 {
+    /// The whole-µs pulse width to send for the width `pw_us` the limiter allowed.
+    pub fn quantize(&mut self, pw_us: f64, limiter: &Limiter) -> u16 {
         if pw_us.is_nan() || pw_us <= 0.0 {
             self.residual = 0.0;
+            self.last = 0.0;
             return 0;
         }
-        let top = max_pw_us.clamp(0.0, HARD_MAX_PW_US).floor();
-        let cmd = (pw_us + self.residual).round().clamp(0.0, top);
+        let top = limiter.max_pw_us.floor();
+        let mut cmd = (pw_us + self.residual).round().clamp(0.0, top);
+        let step = limiter.max_step_us.floor();
+        if step >= 1.0 {
+            cmd = cmd.clamp(self.last - step, self.last + step);
+        }
         self.residual = (pw_us + self.residual - cmd).clamp(-1.0, 1.0);
+        self.last = cmd;
         cmd as u16
     }
 }
@@ -101,20 +109,34 @@ mod tests {
 
     #[test]
     fn quantizer_keeps_the_average_and_the_limits() {
+        let lim = Limiter::new(600.0, 20.0);
         let mut q = PulseQuantizer::default();
-        let cmds: Vec<u16> = (0..1000).map(|_| q.quantize(250.3, 600.0)).collect();
+        let mut pw = 0.0;
+        let cmds: Vec<u16> = (0..1000)
+            .map(|_| {
+                pw = lim.next(pw, 250.3);
+                q.quantize(pw, &lim)
+            })
+            .collect();
+        // The rate limit holds for what is sent, too.
+        assert!(
+            cmds.windows(2).all(|w| w[0].abs_diff(w[1]) <= 20),
+            "{cmds:?}"
+        );
+        let cmds = &cmds[100..];
         let mean = cmds.iter().map(|&c| c as f64).sum::<f64>() / cmds.len() as f64;
         assert!((mean - 250.3).abs() < 0.01, "mean {mean}");
         assert!(cmds.iter().all(|&c| c == 250 || c == 251));
         // Plain rounding would send 250 every time: a 0.3 µs bias.
         assert!(cmds.contains(&251));
         // Never above the maximum, even with a residual pushing up.
+        let top = Limiter::new(599.7, 1000.0);
         let mut q = PulseQuantizer::default();
-        q.quantize(599.6, 599.7);
-        assert!((0..50).all(|_| q.quantize(599.7, 599.7) <= 599));
+        q.quantize(599.6, &top);
+        assert!((0..50).all(|_| q.quantize(599.7, &top) <= 599));
         // Zero is zero, whatever the residual.
-        assert_eq!(q.quantize(0.0, 600.0), 0);
-        assert_eq!(q.quantize(f64::NAN, 600.0), 0);
+        assert_eq!(q.quantize(0.0, &lim), 0);
+        assert_eq!(q.quantize(f64::NAN, &lim), 0);
     }
     use proptest::prelude::*;
 

@@ -785,18 +785,10 @@ impl Runner<'_> {
         let iterations = s.iterations.unwrap_or(p.session.iterations);
         let trial_s = s.trial_s.unwrap_or(p.session.trial_s);
         let rest_s = s.rest_s.unwrap_or(p.session.rest_s);
-        let mut gains: ControllerGains = if p.controller.gains.is_empty() {
-            ControllerGains::default()
-        } else {
-            let t: toml::Table = p
-                .controller
-                .gains
-                .iter()
-                .map(|(k, v)| (k.clone(), toml::Value::Float(*v)))
-                .collect();
-            ControllerGains::deserialize(t)
-                .map_err(|e| anyhow::anyhow!("profile controller.gains: {}", e.message()))?
-        };
+        let mut gains: ControllerGains = p
+            .controller
+            .controller_gains()
+            .map_err(anyhow::Error::msg)?;
         gains.online_update = s.online_update;
         let mut controller = factory::build(&controller_name, model, &gains, TS_S)?;
         let cfg = SessionConfig {

@@ -124,6 +124,24 @@ pub struct ControllerSettings {
     pub gains: BTreeMap<String, f64>,
 }
 
+impl ControllerSettings {
+    /// The gains table as controller gains (defaults for keys it does not set); an
+    /// unknown key is an error naming it.
+    pub fn controller_gains(&self) -> Result<crate::control::factory::ControllerGains, String> {
+        use crate::control::factory::ControllerGains;
+        if self.gains.is_empty() {
+            return Ok(ControllerGains::default());
+        }
+        let t: toml::Table = self
+            .gains
+            .iter()
+            .map(|(k, v)| (k.clone(), toml::Value::Float(*v)))
+            .collect();
+        ControllerGains::deserialize(t)
+            .map_err(|e| format!("profile controller.gains: {}", e.message()))
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SessionDefaults {

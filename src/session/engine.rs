@@ -277,7 +277,7 @@ impl<'a> SessionEngine<'a> {
                 break; // ramped down
             }
             prev_pw = pw;
-            let sent = quantizer.quantize(pw, cfg.limiter.max_pw_us);
+            let sent = quantizer.quantize(pw, &cfg.limiter);
             if let Err(e) = stim.set_pulse_width(sent) {
                 return TrialEnd::Stopped(StopCause::Device {
                     fault: DeviceFault::Other(e.to_string()),
@@ -323,7 +323,7 @@ impl<'a> SessionEngine<'a> {
                     t_s: tick.as_secs_f64(),
                     desired_rad: desired[k],
                     angle_rad: last_y,
-                    pulse_width_us: pw,
+                    pulse_width_us: f64::from(sent),
                     control_signal: update.control_signal.get(k).copied().unwrap_or(0.0),
                 });
             }

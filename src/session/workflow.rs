@@ -525,18 +525,7 @@ impl AngleSensor for RampTap<'_> {
 
 /// Controller gains from a profile's `[controller] gains` table.
 fn profile_gains(p: &Profile) -> anyhow::Result<ControllerGains> {
-    use serde::Deserialize;
-    if p.controller.gains.is_empty() {
-        return Ok(ControllerGains::default());
-    }
-    let t: toml::Table = p
-        .controller
-        .gains
-        .iter()
-        .map(|(k, v)| (k.clone(), toml::Value::Float(*v)))
-        .collect();
-    ControllerGains::deserialize(t)
-        .map_err(|e| anyhow::anyhow!("profile controller.gains: {}", e.message()))
+    p.controller.controller_gains().map_err(anyhow::Error::msg)
 }
 
 struct Control {
