@@ -235,7 +235,7 @@ impl Mlp {
     fn normal_equations(&self, p: &[f64], s: &Samples) -> (Vec<f64>, Vec<f64>, f64) {
         let np = p.len();
         let ni = self.n_in;
-        let (mut jtj, jte, sse) =
+        let parts =
             s.x.par_chunks(ni * 2048)
                 .zip(s.t.par_chunks(2048))
                 .map(|(xs, ts)| {
@@ -249,18 +249,8 @@ impl Mlp {
                     }
                     (jtj, jte, sse)
                 })
-                .collect::<Vec<_>>()
-                .into_iter()
-                .fold(
-                    (vec![0.0; np * np], vec![0.0; np], 0.0),
-                    |(mut a, mut b, s1), (c, d, s2)| {
-                        a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
-                        b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
-                        (a, b, s1 + s2)
-                    },
-                );
-        mirror(&mut jtj, np);
-        (jtj, jte, sse)
+                .collect::<Vec<_>>();
+        sum_normal_equations(parts, np)
     }
 
     /// One LM epoch's normal equations on `s` (exposed for benchmarks).
@@ -370,7 +360,7 @@ impl Mlp {
         let a2 = lad.a.get(1).copied().unwrap_or(0.0);
         let b1 = lad.b.first().copied().unwrap_or(0.0);
         let b2 = lad.b.get(1).copied().unwrap_or(0.0);
-        let (mut jtj, jte, sse) = trials
+        let parts = trials
             .par_iter()
             .map(|(u, y)| {
                 let (mut jtj, mut jte, mut sse) = (vec![0.0; np * np], vec![0.0; np], 0.0);
@@ -404,19 +394,26 @@ impl Mlp {
                 }
                 (jtj, jte, sse)
             })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .fold(
-                (vec![0.0; np * np], vec![0.0; np], 0.0),
-                |(mut a, mut b, s1), (c, d, s2)| {
-                    a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
-                    b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
-                    (a, b, s1 + s2)
-                },
-            );
-        mirror(&mut jtj, np);
-        (jtj, jte, sse)
+            .collect::<Vec<_>>();
+        sum_normal_equations(parts, np)
     }
+}
+
+/// Sum per-chunk (JᵀJ upper triangle, Jᵀe, SSE) and mirror JᵀJ to full.
+fn sum_normal_equations(
+    parts: Vec<(Vec<f64>, Vec<f64>, f64)>,
+    np: usize,
+) -> (Vec<f64>, Vec<f64>, f64) {
+    let (mut jtj, jte, sse) = parts.into_iter().fold(
+        (vec![0.0; np * np], vec![0.0; np], 0.0),
+        |(mut a, mut b, s1), (c, d, s2)| {
+            a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
+            b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
+            (a, b, s1 + s2)
+        },
+    );
+    mirror(&mut jtj, np);
+    (jtj, jte, sse)
 }
 
 /// Upper-triangle rank-1 update of JᵀJ and Jᵀe.
