@@ -121,14 +121,35 @@ pub fn install_panic_hook() {
         global().trigger(StopCause::Panic {
             message: info.to_string(),
         });
+        // `fes-ilc … --json | head`: the reader went away. Stimulation is stopped
+        // (above); end quietly like any Unix filter instead of printing a backtrace.
+        if is_broken_stdout(&info.to_string()) {
+            std::process::exit(141);
+        }
         prev(info);
     }));
+}
+
+/// Whether a panic message is Rust's "failed printing to stdout: Broken pipe".
+fn is_broken_stdout(message: &str) -> bool {
+    message.contains("failed printing to stdout") && message.contains("Broken pipe")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::sync::atomic::AtomicUsize;
+
+    #[test]
+    fn only_a_broken_stdout_pipe_counts_as_a_closed_reader() {
+        assert!(is_broken_stdout(
+            "panicked at library/std/src/io/stdio.rs:1165:9:\nfailed printing to stdout: Broken pipe (os error 32)"
+        ));
+        assert!(!is_broken_stdout("index out of bounds"));
+        assert!(!is_broken_stdout(
+            "failed printing to stdout: No space left on device"
+        ));
+    }
 
     #[test]
     fn trigger_calls_handles_and_keeps_first_cause() {
