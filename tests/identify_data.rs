@@ -47,6 +47,7 @@ fn synthetic_hammerstein_csv_reaches_noise_floor() {
     // ε at the noise variance: recurse until the model explains all but the noise.
     let s = run_data(&path, None, 3, NOISE * NOISE, false).unwrap();
     let e = s["e_mse_rad2"].as_f64().unwrap();
+    eprintln!("synthetic identify --data summary: {s}");
     assert_eq!(s["signals"].as_u64().unwrap(), 240);
     assert_eq!(s["samples"].as_u64().unwrap(), 240_000);
     assert!(
