@@ -45,7 +45,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             t.ok(),
         ))),
         None => lines.push(Line::from(
-            "Enter pretrains or loads the model · r retrains",
+            "Enter loads the subject's model (pretrains if it has none)",
         )),
     }
     lines.push(Line::from(""));
