@@ -72,3 +72,63 @@ fn session_is_reproducible_from_its_seed() {
         );
     }
 }
+
+#[test]
+fn the_adapted_model_is_saved_and_starts_the_next_session() {
+    use fes_ilc::model::HammersteinModel;
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.json");
+    let st = bin()
+        .env("FES_ILC_MODELS", dir.path())
+        .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
+        .args(["--subjects", "stroke-1", "--out"])
+        .arg(&model)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let adapted = dir.path().join("adapted.json");
+    let records = dir.path().join("records");
+    let out = bin()
+        .args(["run", "--json", "--iterations", "2", "--trial-s", "4"])
+        .args(["--subject", "stroke-1", "--controller", "noilc", "--model"])
+        .arg(&model)
+        .arg("--save-model")
+        .arg(&adapted)
+        .arg("--record")
+        .arg(&records)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let before = HammersteinModel::load(&model).unwrap();
+    let after = HammersteinModel::load(&adapted).unwrap();
+    assert!(
+        after.online_updates > before.online_updates,
+        "the session updated it"
+    );
+    assert_ne!(after.content_hash(), before.content_hash());
+    // The record keeps the same model, so nothing learned is lost with the file.
+    let rec = fes_ilc::session::record::list_records(&records).unwrap();
+    assert_eq!(rec.len(), 1);
+    let kept = HammersteinModel::load(&rec[0].join("model.json")).unwrap();
+    assert_eq!(kept.content_hash(), after.content_hash());
+    // And it loads as the model of the next session.
+    let next = bin()
+        .args(["run", "--json", "--iterations", "1", "--trial-s", "4"])
+        .args(["--subject", "stroke-1", "--model"])
+        .arg(&adapted)
+        .output()
+        .unwrap();
+    assert!(
+        next.status.success(),
+        "{}",
+        String::from_utf8_lossy(&next.stderr)
+    );
+}

@@ -52,6 +52,11 @@ pub trait IterativeController: Send {
     fn first(&mut self, desired_rad: &[f64]) -> ControlUpdate;
     /// Input of iteration k+1 from trial k.
     fn next(&mut self, trial: &TrialData<'_>) -> ControlUpdate;
+    /// The model as the online updates have left it (model-based controllers only), so
+    /// the next session can start from what this one learned.
+    fn adapted_model(&self) -> Option<crate::model::HammersteinModel> {
+        None
+    }
 }
 
 /// The recruitment-curve side of a Hammerstein model as seen by a model-based ILC:
@@ -67,6 +72,10 @@ pub trait InputMap: Send {
     }
     /// Update from a finished trial (SPEC §4.6); returns a log line.
     fn update(&mut self, _applied_us: &[f64], _measured_rad: &[f64]) -> Option<String> {
+        None
+    }
+    /// The Hammerstein model behind the map, if it has one.
+    fn model(&self) -> Option<&crate::model::HammersteinModel> {
         None
     }
     /// Learn from a whole trial (maps that also use the desired trajectory override it).

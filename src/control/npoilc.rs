@@ -38,6 +38,9 @@ pub fn arx_of(lad: &Lad) -> ArxFilter {
 }
 
 impl InputMap for ModelMap {
+    fn model(&self) -> Option<&HammersteinModel> {
+        Some(&self.model)
+    }
     fn forward(&self, u_us: &[f64]) -> Vec<f64> {
         match self.kind {
             IrcKind::Network => self.model.irc(u_us),
@@ -321,6 +324,9 @@ impl RobustMap {
 }
 
 impl InputMap for RobustMap {
+    fn model(&self) -> Option<&HammersteinModel> {
+        self.inner.model()
+    }
     fn learn(&mut self, t: &super::TrialData<'_>) -> Option<String> {
         let drift = self.track_drift(t.desired_rad, t.applied_us, t.measured_rad);
         let rest = self.update(t.applied_us, t.measured_rad);

@@ -100,6 +100,9 @@ impl<M: InputMap> IterativeController for Poilc<M> {
     fn name(&self) -> &str {
         &self.name
     }
+    fn adapted_model(&self) -> Option<crate::model::HammersteinModel> {
+        self.map.model().cloned()
+    }
     fn describe(&self) -> String {
         let q = match self.opts.q_cutoff_hz {
             Some(f) => format!("zero-phase Q filter {f} Hz"),

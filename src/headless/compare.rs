@@ -105,6 +105,7 @@ pub fn run_case(
         record: None,
         subject_id: None,
         no_online_update: !gains.online_update,
+        save_model: None,
         json: true,
     };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

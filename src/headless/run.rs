@@ -70,6 +70,10 @@ pub struct RunArgs {
     /// Keep the pretrained model fixed (no online update of NN1/NN2 between trials).
     #[arg(long)]
     pub no_online_update: bool,
+    /// After the session, save the model as the online updates left it (start the next
+    /// session from it with `--model`). With `--record` it is also kept in the record.
+    #[arg(long)]
+    pub save_model: Option<PathBuf>,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -264,6 +268,21 @@ pub fn run_session(
         SessionEngine::new(cfg, estop.clone(), &mut tee).run(&mut devices, controller.as_mut())?;
     if let Some(e) = tee.error.take() {
         anyhow::bail!("writing the record failed: {e}");
+    }
+    // What the session learned is not thrown away: the adapted model goes to
+    // `--save-model` and into the record, whatever way the session ended.
+    if let Some(m) = controller
+        .adapted_model()
+        .filter(|_| !outcome.iterations.is_empty())
+    {
+        if let Some(p) = &a.save_model {
+            m.save(p)
+                .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
+        }
+        if let Some(w) = writer.as_ref() {
+            m.save(&w.dir().join("model.json"))
+                .map_err(|e| anyhow::anyhow!("saving the adapted model in the record: {e}"))?;
+        }
     }
     let dir = match writer {
         Some(w) => Some(w.finish()?),

@@ -1185,6 +1185,56 @@ impl Control {
         Ok(true)
     }
 
+    /// The model as this session's online updates left it becomes the profile's model
+    /// (a file of its own in the models folder, and a copy in the record), so the next
+    /// session starts from what this one learned (SPEC §4.6).
+    fn keep_adapted_model(&mut self, m: HammersteinModel, record_dir: Option<PathBuf>) {
+        let models_dir = self
+            .cfg
+            .models_dir
+            .clone()
+            .unwrap_or_else(model_cache::cache_dir);
+        let hash = m.content_hash();
+        let file: String = self
+            .profile
+            .id
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let path = models_dir.join(format!("profile-{file}-{}.json", &hash[..12]));
+        if let Some(d) = record_dir
+            && let Err(e) = m.save(&d.join("model.json"))
+        {
+            self.emit(WorkflowEvent::Error(format!(
+                "adapted model not kept in the record: {e}"
+            )));
+        }
+        let saved = std::fs::create_dir_all(&models_dir)
+            .map_err(|e| e.to_string())
+            .and_then(|_| m.save(&path).map_err(|e| e.to_string()));
+        match saved {
+            Ok(()) => {
+                let path = std::fs::canonicalize(&path).unwrap_or(path);
+                self.profile.model = Some(ModelRef {
+                    path: path.display().to_string(),
+                    sha256: hash,
+                });
+                self.save_profile();
+                self.model = Some(m);
+            }
+            Err(e) => self.emit(WorkflowEvent::Error(format!(
+                "adapted model not saved ({}): {e}",
+                path.display()
+            ))),
+        }
+    }
+
     fn session(&mut self) -> anyhow::Result<bool> {
         let Some(zero) = self.zero_offset_rad else {
             anyhow::bail!("zero the sensor first");
@@ -1276,6 +1326,10 @@ impl Control {
             self.emit(WorkflowEvent::Error(format!(
                 "writing the record failed: {e}"
             )));
+        }
+        let learned = out.as_ref().is_ok_and(|o| !o.iterations.is_empty());
+        if let Some(m) = controller.adapted_model().filter(|_| learned) {
+            self.keep_adapted_model(m, record.as_ref().map(|r| r.dir().to_path_buf()));
         }
         if let Some(w) = record {
             match w.finish() {
@@ -1585,6 +1639,65 @@ mod tests {
         assert!(pretrained(&evs), "{evs:?}");
         assert!(std::path::Path::new(&r2.path).exists());
         w.commands.send(WorkflowCommand::Quit).unwrap();
+    }
+
+    #[test]
+    fn a_session_leaves_its_adapted_model_in_the_profile_and_the_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = cfg();
+        c.profiles = Some(ProfileStore::new(dir.path().join("profiles")));
+        c.models_dir = Some(dir.path().join("models"));
+        c.records = Some(dir.path().join("records"));
+        c.pretrain = tiny_pretrain();
+        let store = c.profiles.clone().unwrap();
+        let w = spawn(c, EmergencyStop::new()).unwrap();
+        w.commands
+            .send(WorkflowCommand::CreateProfile {
+                id: "A-001".into(),
+                device: "sim:stroke-1".into(),
+            })
+            .unwrap();
+        for (key, value) in [
+            ("session.iterations", "2"),
+            ("session.trial_s", "4"),
+            ("session.rest_s", "0"),
+            ("controller.name", "noilc"),
+        ] {
+            w.commands
+                .send(WorkflowCommand::EditProfile {
+                    id: "A-001".into(),
+                    key: key.into(),
+                    value: value.into(),
+                })
+                .unwrap();
+        }
+        model_step(&w, "A-001");
+        let pretrained = store.load("A-001").unwrap().model.unwrap();
+        for step in [WorkflowStep::Zeroing, WorkflowStep::Session] {
+            w.commands.send(WorkflowCommand::Start(step)).unwrap();
+            let evs = collect_until(
+                &w,
+                |e| matches!(e, WorkflowEvent::StepFinished { step: s, .. } if *s == step),
+            );
+            assert!(
+                matches!(
+                    evs.last(),
+                    Some(WorkflowEvent::StepFinished { ok: true, .. })
+                ),
+                "{step:?}: {evs:?}"
+            );
+        }
+        let p = store.load("A-001").unwrap();
+        let r = p.model.clone().unwrap();
+        assert_ne!(r, pretrained, "the profile now names the adapted model");
+        assert!(r.path.contains("profile-A-001-"), "{r:?}");
+        let adapted = HammersteinModel::load(&r.path).unwrap();
+        assert_eq!(adapted.content_hash(), r.sha256);
+        let before = HammersteinModel::load(&pretrained.path).unwrap();
+        assert!(adapted.online_updates > before.online_updates);
+        let rec = std::path::PathBuf::from(p.last_session.unwrap().path);
+        let kept = HammersteinModel::load(rec.join("model.json")).unwrap();
+        assert_eq!(kept.content_hash(), r.sha256);
     }
 
     #[test]

@@ -15,16 +15,20 @@ use std::time::{Duration, Instant};
 
 /// The small model the example script asks for (60 signals, unimpaired-1), pretrained
 /// once into `CARGO_TARGET_TMPDIR/models` (the `$FES_ILC_MODELS` the processes get).
+fn small_model_config() -> PretrainConfig {
+    PretrainConfig {
+        signals: 60,
+        subjects: vec!["unimpaired-1".into()],
+        ..PretrainConfig::default()
+    }
+}
+
 pub fn models_dir() -> PathBuf {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models");
         std::fs::create_dir_all(&dir).unwrap();
-        let cfg = PretrainConfig {
-            signals: 60,
-            subjects: vec!["unimpaired-1".into()],
-            ..PretrainConfig::default()
-        };
+        let cfg = small_model_config();
         let name = cache_path(&cfg).file_name().unwrap().to_owned();
         let path = dir.join(name);
         if HammersteinModel::load(&path).is_err() {
@@ -38,13 +42,9 @@ pub fn models_dir() -> PathBuf {
     .clone()
 }
 
+/// The small model's file (the cache name `run` would look for).
 pub fn small_model() -> PathBuf {
-    let dir = models_dir();
-    std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| p.to_string_lossy().ends_with("-n60-unimpaired-1.json"))
-        .unwrap()
+    models_dir().join(cache_path(&small_model_config()).file_name().unwrap())
 }
 /// Real-time tests share two cores: run them one at a time.
 pub fn serial_lock() -> MutexGuard<'static, ()> {
