@@ -280,7 +280,7 @@ pub fn run_session(
                 .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
         }
         if let Some(w) = writer.as_ref() {
-            m.save(&w.dir().join("model.json"))
+            m.save(w.dir().join("model.json"))
                 .map_err(|e| anyhow::anyhow!("saving the adapted model in the record: {e}"))?;
         }
     }

@@ -1209,7 +1209,7 @@ impl Control {
             .collect();
         let path = models_dir.join(format!("profile-{file}-{}.json", &hash[..12]));
         if let Some(d) = record_dir
-            && let Err(e) = m.save(&d.join("model.json"))
+            && let Err(e) = m.save(d.join("model.json"))
         {
             self.emit(WorkflowEvent::Error(format!(
                 "adapted model not kept in the record: {e}"
