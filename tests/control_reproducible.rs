@@ -117,7 +117,7 @@ fn the_adapted_model_is_saved_and_starts_the_next_session() {
     // The record keeps the same model, so nothing learned is lost with the file.
     let rec = fes_ilc::session::record::list_records(&records).unwrap();
     assert_eq!(rec.len(), 1);
-    let kept = HammersteinModel::load(&rec[0].join("model.json")).unwrap();
+    let kept = HammersteinModel::load(rec[0].join("model.json")).unwrap();
     assert_eq!(kept.content_hash(), after.content_hash());
     // And it loads as the model of the next session.
     let next = bin()
