@@ -1215,6 +1215,12 @@ impl Control {
                 "adapted model not kept in the record: {e}"
             )));
         }
+        if !self.stored {
+            // A profile that lives in memory only (the demo): keep the model for the
+            // next session of this run, leave no files behind.
+            self.model = Some(m);
+            return;
+        }
         let saved = std::fs::create_dir_all(&models_dir)
             .map_err(|e| e.to_string())
             .and_then(|_| m.save(&path).map_err(|e| e.to_string()));
