@@ -49,7 +49,7 @@ fn iterations() -> usize {
 const DROPOUT_CYCLES: u64 = 16;
 
 /// Phases (start cycle, width µs) of `pin`, and the dropouts inside them: the recorded
-/// pin can fall for under a µs in the middle of a phase (seen once in a session, 12
+/// pin can fall for under a µs in the middle of a phase (seen in some sessions, 12
 /// cycles, on PB2 just after the COMPB handler switches to clear-on-match; not yet
 /// explained: see the note in assets/firmware/README.md). Such a phase is measured
 /// from its first rise to its last fall.
