@@ -43,14 +43,13 @@ fn session(model: &std::path::Path, controller: &str, seed: &str) -> Vec<Value> 
         .collect()
 }
 
-#[test]
-fn session_is_reproducible_from_its_seed() {
-    let dir = tempfile::tempdir().unwrap();
-    let model = dir.path().join("model.json");
+/// A 20-signal pretraining on one subject, saved in `dir`.
+fn small_model(dir: &std::path::Path, subject: &str) -> std::path::PathBuf {
+    let model = dir.join("model.json");
     let st = bin()
-        .env("FES_ILC_MODELS", dir.path())
+        .env("FES_ILC_MODELS", dir)
         .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
-        .args(["--subjects", "unimpaired-1", "--out"])
+        .args(["--subjects", subject, "--out"])
         .arg(&model)
         .output()
         .unwrap();
@@ -59,6 +58,13 @@ fn session_is_reproducible_from_its_seed() {
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
+    model
+}
+
+#[test]
+fn session_is_reproducible_from_its_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = small_model(dir.path(), "unimpaired-1");
     for c in ["npoilc", "noilc"] {
         let a = session(&model, c, "7");
         let b = session(&model, c, "7");
@@ -77,19 +83,7 @@ fn session_is_reproducible_from_its_seed() {
 fn the_adapted_model_is_saved_and_starts_the_next_session() {
     use fes_ilc::model::HammersteinModel;
     let dir = tempfile::tempdir().unwrap();
-    let model = dir.path().join("model.json");
-    let st = bin()
-        .env("FES_ILC_MODELS", dir.path())
-        .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
-        .args(["--subjects", "stroke-1", "--out"])
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    let model = small_model(dir.path(), "stroke-1");
     let adapted = dir.path().join("adapted.json");
     let records = dir.path().join("records");
     let out = bin()
