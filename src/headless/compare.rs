@@ -397,6 +397,14 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         }));
     } else {
         print!("{}", tables(&a, &cases));
+        for (s, m) in a.subjects.iter().zip(&models) {
+            println!(
+                "model for {s}: pretrained on {} (e_MSE {:.2e} rad², sha256 {}…)",
+                m.provenance.subjects.join(", "),
+                m.provenance.e_mse_rad2,
+                &m.content_hash()[..12]
+            );
+        }
         println!("default controller: {}", factory::DEFAULT_CONTROLLER);
         for (c, d) in &descriptions {
             println!("  {c}: {}", d.as_str().unwrap_or(""));
