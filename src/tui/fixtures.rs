@@ -141,6 +141,7 @@ fn fields(max_pw: u16, arm: &str) -> Vec<(String, String)> {
         ("session.iterations".into(), "10".into()),
         ("session.rest_s".into(), "15".into()),
         ("controller.name".into(), "npoilc".into()),
+        ("device.stimulator".into(), "sim:stroke-1".into()),
     ]
 }
 

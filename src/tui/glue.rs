@@ -142,6 +142,9 @@ pub fn profile_item(p: &Profile, unsaved: bool) -> ProfileItem {
             ),
             ("session.rest_s".into(), format!("{}", p.session.rest_s)),
             ("controller.name".into(), p.controller.name.clone()),
+            // Typed by hand: a port the listing does not show (a /dev/serial/by-id
+            // link, an emulator's pseudo-terminal).
+            ("device.stimulator".into(), p.device.stimulator.clone()),
         ],
         zero: p
             .zero
