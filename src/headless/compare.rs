@@ -8,7 +8,6 @@ use super::run::{RunArgs, run_session};
 use crate::control::CONTROLLERS;
 use crate::control::factory::{self, ControllerGains};
 use crate::model::hammerstein::HammersteinModel;
-use crate::model::pretrain::PretrainConfig;
 use crate::plant::{BUILTIN_SUBJECTS, SubjectParams};
 use crate::session::{EmergencyStop, NullSink};
 use crate::signal::Trajectory;
@@ -316,10 +315,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         "--iterations must be 1–100"
     );
     let models: Vec<HammersteinModel> = match a.model.as_deref() {
-        Some(path) => {
-            let m = model_cache::obtain(Some(path), &PretrainConfig::default(), &mut |_| {})?;
-            vec![m; a.subjects.len()]
-        }
+        Some(path) => vec![HammersteinModel::load(path)?; a.subjects.len()],
         None => a
             .subjects
             .iter()

@@ -8,7 +8,7 @@ use crate::device::SimRig;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::{SimConfig, SubjectParams};
-use crate::session::record::{RecordConfig, RecordWriter};
+use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::{ZeroingConfig, zero_sensor};
 use crate::session::{
     Devices, EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
@@ -269,25 +269,22 @@ pub fn run_session(
     if let Some(e) = tee.error.take() {
         anyhow::bail!("writing the record failed: {e}");
     }
-    // What the session learned is not thrown away: the adapted model goes to
-    // `--save-model` and into the record, whatever way the session ended.
+    let dir = writer.map(RecordWriter::finish).transpose()?;
+    // What the session learned is not thrown away: the adapted model goes into the
+    // (already closed, so never lost) record and to `--save-model`.
     if let Some(m) = controller
         .adapted_model()
         .filter(|_| !outcome.iterations.is_empty())
     {
+        if let Some(d) = &dir {
+            m.save(d.join(MODEL_FILE))
+                .map_err(|e| anyhow::anyhow!("saving the adapted model in the record: {e}"))?;
+        }
         if let Some(p) = &a.save_model {
             m.save(p)
                 .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
         }
-        if let Some(w) = writer.as_ref() {
-            m.save(w.dir().join("model.json"))
-                .map_err(|e| anyhow::anyhow!("saving the adapted model in the record: {e}"))?;
-        }
     }
-    let dir = match writer {
-        Some(w) => Some(w.finish()?),
-        None => None,
-    };
     Ok((outcome, controller.describe(), dir))
 }
 

@@ -28,6 +28,8 @@ use std::time::SystemTime;
 
 /// Environment variable that overrides the default records directory.
 pub const RECORDS_ENV: &str = "FES_ILC_RECORDS";
+/// The model as the session's online updates left it, kept in the record.
+pub const MODEL_FILE: &str = "model.json";
 pub const SAMPLES_HEADER: &str =
     "iteration,k,t_s,desired_deg,angle_deg,pulse_width_us,control_signal";
 pub const ITERATIONS_HEADER: &str =

@@ -31,7 +31,7 @@
 use super::electrode_check::{CheckConfig, ElectrodeCheckError, check_electrodes};
 use super::engine::{Devices, SessionConfig, SessionEngine};
 use super::events::{SessionEvent, StopCause};
-use super::record::{RecordConfig, RecordWriter};
+use super::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use super::safety::EmergencyStop;
 use super::zeroing::{ZeroingConfig, ZeroingError, rfc3339_utc, zero_sensor};
 use crate::control::factory::{self, ControllerGains};
@@ -46,7 +46,7 @@ use crate::profile::{
     ArmSide, LastSession, ModelRef, Profile, ProfileStore, RangeOfMotion, Verdict, ZeroOffset,
 };
 use crate::signal::{TS_S, Trajectory};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
@@ -1045,12 +1045,7 @@ impl Control {
     /// profile as its model reference.
     fn obtain_model(&mut self) -> anyhow::Result<bool> {
         let pc = self.profile_pretrain_config();
-        let models_dir = self
-            .cfg
-            .models_dir
-            .clone()
-            .unwrap_or_else(model_cache::cache_dir);
-        let cache = model_cache::cache_path_in(&models_dir, &pc);
+        let cache = model_cache::cache_path_in(&self.models_dir(), &pc);
         let mut warning = None;
         let mut found: Option<(HammersteinModel, PathBuf, String)> = None;
         if let Some(p) = self.cfg.model_path.clone() {
@@ -1185,60 +1180,53 @@ impl Control {
         Ok(true)
     }
 
-    /// The model as this session's online updates left it becomes the profile's model
-    /// (a file of its own in the models folder, and a copy in the record), so the next
-    /// session starts from what this one learned (SPEC §4.6).
-    fn keep_adapted_model(&mut self, m: HammersteinModel, record_dir: Option<PathBuf>) {
-        let models_dir = self
-            .cfg
+    /// The models folder: the configured one, else the shared model cache.
+    fn models_dir(&self) -> PathBuf {
+        self.cfg
             .models_dir
             .clone()
-            .unwrap_or_else(model_cache::cache_dir);
-        let hash = m.content_hash();
-        let file: String = self
-            .profile
-            .id
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || c == '-' {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
-        let path = models_dir.join(format!("profile-{file}-{}.json", &hash[..12]));
+            .unwrap_or_else(model_cache::cache_dir)
+    }
+
+    /// The model as this session's online updates left it becomes the profile's model
+    /// (a file of its own in the models folder, and a copy in the record), so the next
+    /// session starts from what this one learned (SPEC §4.6). The caller saves the
+    /// profile.
+    fn keep_adapted_model(&mut self, m: HammersteinModel, record_dir: Option<&Path>) {
         if let Some(d) = record_dir
-            && let Err(e) = m.save(d.join("model.json"))
+            && let Err(e) = m.save(d.join(MODEL_FILE))
         {
             self.emit(WorkflowEvent::Error(format!(
                 "adapted model not kept in the record: {e}"
             )));
         }
-        if !self.stored {
-            // A profile that lives in memory only (the demo): keep the model for the
-            // next session of this run, leave no files behind.
-            self.model = Some(m);
-            return;
-        }
-        let saved = std::fs::create_dir_all(&models_dir)
-            .map_err(|e| e.to_string())
-            .and_then(|_| m.save(&path).map_err(|e| e.to_string()));
-        match saved {
-            Ok(()) => {
-                let path = std::fs::canonicalize(&path).unwrap_or(path);
-                self.profile.model = Some(ModelRef {
-                    path: path.display().to_string(),
-                    sha256: hash,
-                });
-                self.save_profile();
-                self.model = Some(m);
+        if self.stored {
+            // Profile ids are file-name safe (profile::check_id).
+            let hash = m.content_hash();
+            let dir = self.models_dir();
+            let path = dir.join(format!("profile-{}-{}.json", self.profile.id, &hash[..12]));
+            let saved = std::fs::create_dir_all(&dir)
+                .map_err(|e| e.to_string())
+                .and_then(|_| m.save(&path).map_err(|e| e.to_string()));
+            match saved {
+                Ok(()) => {
+                    let path = std::fs::canonicalize(&path).unwrap_or(path);
+                    self.profile.model = Some(ModelRef {
+                        path: path.display().to_string(),
+                        sha256: hash,
+                    });
+                }
+                Err(e) => {
+                    self.emit(WorkflowEvent::Error(format!(
+                        "adapted model not saved ({}): {e}",
+                        path.display()
+                    )));
+                    return;
+                }
             }
-            Err(e) => self.emit(WorkflowEvent::Error(format!(
-                "adapted model not saved ({}): {e}",
-                path.display()
-            ))),
         }
+        // An in-memory profile (the demo) keeps it for this run only, leaving no files.
+        self.model = Some(m);
     }
 
     fn session(&mut self) -> anyhow::Result<bool> {
@@ -1333,22 +1321,27 @@ impl Control {
                 "writing the record failed: {e}"
             )));
         }
+        let record_dir = match record.map(RecordWriter::finish) {
+            Some(Ok(dir)) => {
+                self.emit(WorkflowEvent::RecordSaved(dir.clone()));
+                self.profile.last_session = Some(LastSession {
+                    path: dir.display().to_string(),
+                    timestamp: Some(rfc3339_utc(std::time::SystemTime::now())),
+                });
+                Some(dir)
+            }
+            Some(Err(e)) => {
+                self.emit(WorkflowEvent::Error(format!("record not closed: {e}")));
+                None
+            }
+            None => None,
+        };
         let learned = out.as_ref().is_ok_and(|o| !o.iterations.is_empty());
         if let Some(m) = controller.adapted_model().filter(|_| learned) {
-            self.keep_adapted_model(m, record.as_ref().map(|r| r.dir().to_path_buf()));
+            self.keep_adapted_model(m, record_dir.as_deref());
         }
-        if let Some(w) = record {
-            match w.finish() {
-                Ok(dir) => {
-                    self.emit(WorkflowEvent::RecordSaved(dir.clone()));
-                    self.profile.last_session = Some(LastSession {
-                        path: dir.display().to_string(),
-                        timestamp: Some(rfc3339_utc(std::time::SystemTime::now())),
-                    });
-                    self.save_profile();
-                }
-                Err(e) => self.emit(WorkflowEvent::Error(format!("record not closed: {e}"))),
-            }
+        if record_dir.is_some() || learned {
+            self.save_profile();
         }
         Ok(out?.completed())
     }
