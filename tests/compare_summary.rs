@@ -2,51 +2,26 @@
 //! with the issue-7 fields (small model, short trials, so it stays fast).
 
 use serde_json::Value;
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
-}
-
-fn small_model(dir: &std::path::Path) -> std::path::PathBuf {
-    let out = dir.join("model.json");
-    let st = bin()
-        .env("FES_ILC_MODELS", dir)
-        .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
-        .args(["--subjects", "unimpaired-1", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
-    out
-}
+mod common;
+use common::{bin, run_ok, tiny_model};
 
 #[test]
 fn compare_summary_has_all_60_cases() {
     let dir = tempfile::tempdir().unwrap();
-    let model = small_model(dir.path());
-    let out = bin()
-        .env("FES_ILC_MODELS", dir.path())
-        .args([
-            "compare",
-            "--json",
-            "--iterations",
-            "3",
-            "--trial-s",
-            "4",
-            "--model",
-        ])
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let model = tiny_model(dir.path(), "unimpaired-1");
+    let out = run_ok(
+        bin()
+            .env("FES_ILC_MODELS", dir.path())
+            .args([
+                "compare",
+                "--json",
+                "--iterations",
+                "3",
+                "--trial-s",
+                "4",
+                "--model",
+            ])
+            .arg(&model),
     );
     let text = String::from_utf8(out.stdout).unwrap();
     let lines: Vec<Value> = text

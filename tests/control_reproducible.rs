@@ -1,32 +1,24 @@
 //! A headless session is reproducible from its seed: the same JSON twice (timings aside).
 
 use serde_json::Value;
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
-}
+mod common;
+use common::{bin, run_ok, tiny_model};
 
 /// The session's JSON lines without the wall-clock fields.
 fn session(model: &std::path::Path, controller: &str, seed: &str) -> Vec<Value> {
-    let out = bin()
-        .args(["run", "--json", "--iterations", "3", "--trial-s", "4"])
-        .args([
-            "--subject",
-            "stroke-1",
-            "--controller",
-            controller,
-            "--seed",
-            seed,
-        ])
-        .arg("--model")
-        .arg(model)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        bin()
+            .args(["run", "--json", "--iterations", "3", "--trial-s", "4"])
+            .args([
+                "--subject",
+                "stroke-1",
+                "--controller",
+                controller,
+                "--seed",
+                seed,
+            ])
+            .arg("--model")
+            .arg(model),
     );
     String::from_utf8(out.stdout)
         .unwrap()
@@ -43,28 +35,10 @@ fn session(model: &std::path::Path, controller: &str, seed: &str) -> Vec<Value> 
         .collect()
 }
 
-/// A 20-signal pretraining on one subject, saved in `dir`.
-fn small_model(dir: &std::path::Path, subject: &str) -> std::path::PathBuf {
-    let model = dir.join("model.json");
-    let st = bin()
-        .env("FES_ILC_MODELS", dir)
-        .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
-        .args(["--subjects", subject, "--out"])
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
-    model
-}
-
 #[test]
 fn session_is_reproducible_from_its_seed() {
     let dir = tempfile::tempdir().unwrap();
-    let model = small_model(dir.path(), "unimpaired-1");
+    let model = tiny_model(dir.path(), "unimpaired-1");
     for c in ["npoilc", "noilc"] {
         let a = session(&model, c, "7");
         let b = session(&model, c, "7");
@@ -83,23 +57,18 @@ fn session_is_reproducible_from_its_seed() {
 fn the_adapted_model_is_saved_and_starts_the_next_session() {
     use fes_ilc::model::HammersteinModel;
     let dir = tempfile::tempdir().unwrap();
-    let model = small_model(dir.path(), "stroke-1");
+    let model = tiny_model(dir.path(), "stroke-1");
     let adapted = dir.path().join("adapted.json");
     let records = dir.path().join("records");
-    let out = bin()
-        .args(["run", "--json", "--iterations", "2", "--trial-s", "4"])
-        .args(["--subject", "stroke-1", "--controller", "noilc", "--model"])
-        .arg(&model)
-        .arg("--save-model")
-        .arg(&adapted)
-        .arg("--record")
-        .arg(&records)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        bin()
+            .args(["run", "--json", "--iterations", "2", "--trial-s", "4"])
+            .args(["--subject", "stroke-1", "--controller", "noilc", "--model"])
+            .arg(&model)
+            .arg("--save-model")
+            .arg(&adapted)
+            .arg("--record")
+            .arg(&records),
     );
     let before = HammersteinModel::load(&model).unwrap();
     let after = HammersteinModel::load(&adapted).unwrap();
@@ -114,15 +83,10 @@ fn the_adapted_model_is_saved_and_starts_the_next_session() {
     let kept = HammersteinModel::load(rec[0].join("model.json")).unwrap();
     assert_eq!(kept.content_hash(), after.content_hash());
     // And it loads as the model of the next session.
-    let next = bin()
-        .args(["run", "--json", "--iterations", "1", "--trial-s", "4"])
-        .args(["--subject", "stroke-1", "--model"])
-        .arg(&adapted)
-        .output()
-        .unwrap();
-    assert!(
-        next.status.success(),
-        "{}",
-        String::from_utf8_lossy(&next.stderr)
+    run_ok(
+        bin()
+            .args(["run", "--json", "--iterations", "1", "--trial-s", "4"])
+            .args(["--subject", "stroke-1", "--model"])
+            .arg(&adapted),
     );
 }

@@ -112,15 +112,10 @@ fn kill9_mid_trial_leaves_a_readable_interrupted_record() {
         worst = worst.max(missing_s);
 
         // `records show` says interrupted.
-        let out = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
-            .args(["records", "show"])
-            .arg(&dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let out = run_ok(
+            Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+                .args(["records", "show"])
+                .arg(&dir),
         );
         let s = String::from_utf8_lossy(&out.stdout);
         assert!(s.contains("interrupted"), "{s}");

@@ -8,6 +8,9 @@ use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::signal::{IterationMetrics, SessionSummary};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+mod common;
+use common::run_ok;
 use std::sync::Arc;
 
 const N: usize = 300;
@@ -293,17 +296,12 @@ fn records_cli_list_show_export_report() {
     assert!(s.contains("final RMSE") && s.contains("convergence"), "{s}");
 
     let csv_path = root.path().join("export.csv");
-    let out = Command::new(BIN)
-        .args(["records", "export"])
-        .arg(&dir)
-        .arg("--out")
-        .arg(&csv_path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    run_ok(
+        Command::new(BIN)
+            .args(["records", "export"])
+            .arg(&dir)
+            .arg("--out")
+            .arg(&csv_path),
     );
     let mut rdr = csv::Reader::from_path(&csv_path).unwrap();
     let headers = rdr.headers().unwrap().clone();
@@ -318,16 +316,7 @@ fn records_cli_list_show_export_report() {
     let want = r.samples[150].desired_deg - r.samples[150].angle_deg;
     assert!((e - want).abs() < 1e-9);
 
-    let out = Command::new(BIN)
-        .args(["records", "report"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(Command::new(BIN).args(["records", "report"]).arg(&dir));
     let svg = std::fs::read_to_string(dir.join("report.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("MSE per iteration"));
     assert!(svg.contains("final RMSE") && svg.contains("SIM-U1"));

@@ -13,6 +13,36 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
+/// The fes-ilc binary under test.
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+}
+
+/// Run `cmd` to completion; fails the test with its stderr unless it succeeded.
+pub fn run_ok(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A 20-signal, 5 s pretraining on one subject through the CLI, saved as
+/// `dir/model.json` (fast; for tests that only need some model).
+pub fn tiny_model(dir: &Path, subject: &str) -> PathBuf {
+    let model = dir.join("model.json");
+    run_ok(
+        bin()
+            .env("FES_ILC_MODELS", dir)
+            .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
+            .args(["--subjects", subject, "--out"])
+            .arg(&model),
+    );
+    model
+}
+
 /// The small model the example script asks for (60 signals, unimpaired-1), pretrained
 /// once into `CARGO_TARGET_TMPDIR/models` (the `$FES_ILC_MODELS` the processes get).
 fn small_model_config() -> PretrainConfig {
