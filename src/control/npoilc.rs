@@ -174,7 +174,6 @@ pub struct RobustMap {
     u_seen_max: Option<f64>,
     /// Expected muscle gain of the next trial relative to the model (1 = no drift).
     pub drift: f64,
-    trials_seen: usize,
 }
 
 impl RobustMap {
@@ -189,7 +188,6 @@ impl RobustMap {
             lad_refits: 0,
             u_seen_max: None,
             drift: 1.0,
-            trials_seen: 0,
         }
     }
 
@@ -271,9 +269,7 @@ impl RobustMap {
             fit.lad.dc_gain()
         ))
     }
-}
 
-impl RobustMap {
     /// The drift integrator of [`Robust::fatigue_drift`].
     fn track_drift(
         &mut self,
@@ -281,8 +277,9 @@ impl RobustMap {
         applied: &[f64],
         measured: &[f64],
     ) -> Option<String> {
-        self.trials_seen += 1;
-        if !self.robust.fatigue_drift || self.trials_seen < 2 {
+        // From trial 2 on: the first trial's shortfall is the model's, which the ILC
+        // step itself corrects (`history` holds the trials before this one).
+        if !self.robust.fatigue_drift || self.history.is_empty() {
             return None;
         }
         // Where the input sat on a plateau at its maximum the limiter clamped it: no more
