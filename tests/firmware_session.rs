@@ -248,9 +248,23 @@ fn headless_session_on_the_simulated_firmware_completes_and_is_recorded() {
         peak_cmd > 100.0,
         "the session stimulated: peak {peak_cmd} µs"
     );
+    // The board latches the command in force at each 25 ms pulse, the host commands
+    // every 10 ms: of any four consecutive commands (40 ms, room for the link's delay)
+    // at least one is latched, so the widest pulse is at least the best "lowest of
+    // four" and never more than the widest command.
+    let latched_at_least = rec
+        .samples
+        .windows(4)
+        .map(|w| {
+            w.iter()
+                .map(|s| s.pulse_width_us)
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(0.0, f64::max);
     assert!(
-        (widest - peak_cmd).abs() <= 2.0,
-        "widest pulse on the pins {widest} µs, widest commanded {peak_cmd} µs"
+        widest <= peak_cmd + 0.5 && widest >= latched_at_least - 0.5,
+        "widest pulse on the pins {widest} µs; commands: widest {peak_cmd} µs, \
+         widest held for 4 samples {latched_at_least} µs"
     );
 
     // The angle the host recorded came from the stimulated forearm: it flexed.
