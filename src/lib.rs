@@ -14,6 +14,7 @@
 //! * [`profile`] subject profiles on disk (SPEC §7)
 //! * [`report`]  SVG session reports
 
+pub mod cli;
 pub mod control;
 pub mod device;
 pub mod headless;

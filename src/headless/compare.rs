@@ -27,6 +27,7 @@ pub struct CompareArgs {
     /// Desired trajectories (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "bell:50,bell:35,sine:50")]
     pub trajectories: Vec<Trajectory>,
+    /// Iterations (trials) per session, 1–100.
     #[arg(long, default_value_t = 10)]
     pub iterations: usize,
     /// Trial length (s).

@@ -15,6 +15,7 @@ pub struct IdentifyArgs {
     /// Number of repeated identifications (each with a fresh data set).
     #[arg(long, default_value_t = 10)]
     pub repeats: usize,
+    /// Seed of the simulated data and the training (results are reproducible from it).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Simulated subject (built-in name or TOML file).

@@ -7,9 +7,22 @@ use crate::model::pretrain::{PretrainConfig, PretrainEvent, pretrain};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
-/// Cache directory: `$FES_ILC_MODELS`, else the user's data directory.
+/// Environment variable naming the model folder (`--models DIR` wins over it).
+pub const MODELS_ENV: &str = "FES_ILC_MODELS";
+
+static MODELS_FLAG: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+
+/// The global `--models DIR`: set once at start-up, before any model is looked up.
+pub fn set_models_dir(dir: &Path) {
+    let _ = MODELS_FLAG.set(dir.to_path_buf());
+}
+
+/// Model folder: `--models DIR`, else `$FES_ILC_MODELS`, else the user's data directory.
 pub fn cache_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("FES_ILC_MODELS") {
+    if let Some(d) = MODELS_FLAG.get() {
+        return d.clone();
+    }
+    if let Some(d) = std::env::var_os(MODELS_ENV).filter(|v| !v.is_empty()) {
         return PathBuf::from(d);
     }
     dirs::data_dir()
@@ -101,7 +114,7 @@ pub fn pretrain_into(
         }
     };
     let out = pretrain(cfg, &mut on_event)?;
-    std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))
+    crate::profile::store::ensure_private_dir(path.parent().unwrap_or(Path::new(".")))
         .with_context(|| format!("creating {}", path.display()))?;
     out.model.save(path)?;
     Ok(out.model)

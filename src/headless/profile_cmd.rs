@@ -23,13 +23,18 @@ pub enum ProfileCommand {
         /// Built-in simulated subject (unimpaired-1, unimpaired-2, stroke-1, stroke-2) or a subject TOML file.
         #[arg(long, default_value = "stroke-1")]
         subject: String,
+        /// The arm to stimulate: left or right.
         #[arg(long, default_value = "left")]
         arm: ArmSide,
     },
     /// Print a profile.
-    Show { id: String },
+    Show {
+        /// Profile id, as `profile list` shows it.
+        id: String,
+    },
     /// Change values: `--set stimulation.max_pw_us=500 --set arm=right`.
     Edit {
+        /// Profile id, as `profile list` shows it.
         id: String,
         /// KEY=VALUE, KEY dotted (e.g. session.trajectory=bell:40, controller.gains.kp=0.5).
         #[arg(long = "set", value_name = "KEY=VALUE", required = true)]
@@ -37,6 +42,7 @@ pub enum ProfileCommand {
     },
     /// Delete a profile (and its backup).
     Delete {
+        /// Profile id, as `profile list` shows it.
         id: String,
         /// Do not ask.
         #[arg(long)]

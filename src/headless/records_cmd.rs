@@ -16,17 +16,32 @@ pub struct RecordsArgs {
 #[derive(Debug, Subcommand)]
 pub enum RecordsCommand {
     /// List session records (default: the records directory).
-    List { dir: Option<PathBuf> },
+    List {
+        /// Records directory to list instead of the default one.
+        #[arg(value_name = "DIR")]
+        dir: Option<PathBuf>,
+    },
     /// Show one record: configuration, status, per-iteration metrics, stops.
-    Show { dir: PathBuf },
+    Show {
+        /// A record name as `records list` prints it, or a record folder.
+        #[arg(value_name = "RECORD")]
+        dir: PathBuf,
+    },
     /// Export one record as a single tidy CSV (every sample with its iteration's metrics).
     Export {
+        /// A record name as `records list` prints it, or a record folder.
+        #[arg(value_name = "RECORD")]
         dir: PathBuf,
+        /// The CSV file to write.
         #[arg(long, value_name = "FILE.csv")]
         out: PathBuf,
     },
-    /// Write report.svg into the record folder.
-    Report { dir: PathBuf },
+    /// Write report.svg into the record folder (sessions write it when they end).
+    Report {
+        /// A record name as `records list` prints it, or a record folder.
+        #[arg(value_name = "RECORD")]
+        dir: PathBuf,
+    },
 }
 
 /// Run a `records` subcommand. `records_flag` is the global `--records DIR`.
@@ -42,6 +57,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 println!("no session records in {}", root.display());
                 return Ok(());
             }
+            println!("session records in {}", root.display());
             println!(
                 "{:<40} {:<12} {:<10} {:>5} {:>10}",
                 "record", "status", "controller", "iter", "final °"
@@ -67,7 +83,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             }
         }
         RecordsCommand::Show { dir } => {
-            let r = SessionRecord::load(dir)?;
+            let r = SessionRecord::load(&find_record(dir, records_flag)?)?;
             let c = &r.config;
             println!("record      {}", r.dir.display());
             println!("status      {}", r.status);
@@ -90,13 +106,21 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             println!("samples     {}", r.samples.len());
             println!();
             println!(
-                "{:>4} {:>12} {:>10} {:>12}",
-                "it.", "MSE rad²", "RMSE °", "max |e| °"
+                "{:>4} {:>12} {:>10} {:>12} {:>11}",
+                "it.", "MSE rad²", "RMSE °", "max |e| °", "‖e‖/‖y_d‖"
             );
             for i in &r.iterations {
                 println!(
-                    "{:>4} {:>12.6} {:>10.3} {:>12.3}",
-                    i.iteration, i.mse_rad2, i.rmse_deg, i.max_abs_error_deg
+                    "{:>4} {:>12.6} {:>10.3} {:>12.3} {:>11}",
+                    i.iteration,
+                    i.mse_rad2,
+                    i.rmse_deg,
+                    i.max_abs_error_deg,
+                    if i.normalised_error.is_finite() {
+                        format!("{:.4}", i.normalised_error)
+                    } else {
+                        "-".into()
+                    }
                 );
             }
             if let Some(s) = r.session_summary() {
@@ -108,7 +132,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                     s.best_rmse_deg,
                     s.best_iteration,
                     s.convergence_iteration
-                        .map_or("not reached".into(), |i| format!("it. {i}"))
+                        .map_or("not converged".into(), |i| format!("it. {i}"))
                 );
             }
             for s in &r.summary.stops {
@@ -116,20 +140,47 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             }
         }
         RecordsCommand::Export { dir, out } => {
-            let r = SessionRecord::load(dir)?;
+            let r = SessionRecord::load(&find_record(dir, records_flag)?)?;
             let n = export_csv(&r, out)?;
             println!("wrote {} ({n} rows)", out.display());
         }
         RecordsCommand::Report { dir } => {
-            let p = crate::report::write_svg_report(dir)?;
+            let p = crate::report::write_svg_report(&find_record(dir, records_flag)?)?;
             println!("wrote {}", p.display());
         }
     }
     Ok(())
 }
 
+/// A record folder from what the operator typed: a path to a record, or a name as
+/// `records list` prints it (looked up in the records directory).
+pub fn find_record(given: &Path, records_flag: Option<&Path>) -> anyhow::Result<PathBuf> {
+    if given.join("summary.json").is_file() {
+        return Ok(given.to_path_buf());
+    }
+    let is_name = given.components().count() == 1 && !given.is_absolute();
+    if is_name {
+        let root = records_dir(records_flag)?;
+        let p = root.join(given);
+        if p.join("summary.json").is_file() {
+            return Ok(p);
+        }
+        anyhow::bail!(
+            "no session record '{}' in {} (`fes-ilc records list` shows the names)",
+            given.display(),
+            root.display()
+        );
+    }
+    anyhow::bail!(
+        "{}: not a fes-ilc session record (no summary.json)",
+        given.display()
+    )
+}
+
 /// Header of the tidy export.
-pub const EXPORT_HEADER: &str = "subject_id,controller,trajectory,iteration,k,t_s,desired_deg,angle_deg,error_deg,pulse_width_us,control_signal,iteration_mse_rad2,iteration_rmse_deg,iteration_max_abs_error_deg";
+/// `t_s` is session time; `trial_t_s` = k·Ts is the time within the trial (0 at each
+/// trial's start), the axis to overlay iterations on.
+pub const EXPORT_HEADER: &str = "subject_id,controller,trajectory,iteration,k,t_s,trial_t_s,desired_deg,angle_deg,error_deg,pulse_width_us,control_signal,iteration_mse_rad2,iteration_rmse_deg,iteration_max_abs_error_deg,iteration_normalised_error";
 
 /// One tidy CSV: a row per sample, with its iteration's metrics repeated (empty for an
 /// unfinished iteration). Written atomically, mode 0600. Returns the number of rows.
@@ -153,6 +204,7 @@ pub fn export_csv(r: &SessionRecord, out: &Path) -> anyhow::Result<usize> {
             s.iteration.to_string(),
             s.k.to_string(),
             f(s.t_s),
+            f(s.k as f64 * crate::signal::TS_S),
             f(s.desired_deg),
             f(s.angle_deg),
             f(s.desired_deg - s.angle_deg),
@@ -161,6 +213,7 @@ pub fn export_csv(r: &SessionRecord, out: &Path) -> anyhow::Result<usize> {
             m.map_or(String::new(), |m| f(m.mse_rad2)),
             m.map_or(String::new(), |m| f(m.rmse_deg)),
             m.map_or(String::new(), |m| f(m.max_abs_error_deg)),
+            m.map_or(String::new(), |m| f(m.normalised_error)),
         ])?;
     }
     let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -23,12 +23,13 @@ pub struct RunArgs {
     /// or a subject TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: noilc (default, robustified), npoilc, npoilc-paper, ppoilc, pdilc.
+    /// Controller: noilc (robustified NOILC), npoilc, npoilc-paper, ppoilc or pdilc.
     #[arg(long, default_value = factory::DEFAULT_CONTROLLER)]
     pub controller: String,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
     pub trajectory: Trajectory,
+    /// Iterations (trials) of the session, 1–100.
     #[arg(long, default_value_t = 10)]
     pub iterations: usize,
     /// Trial length (s).
@@ -109,29 +110,60 @@ impl RunArgs {
     }
 }
 
+/// Every argument check that needs no model: done before pretraining (which can take
+/// a minute), so a typo is reported at once.
+impl RunArgs {
+    pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
+        anyhow::ensure!(
+            crate::control::CONTROLLERS.contains(&self.controller.as_str()),
+            "{}",
+            factory::UnknownController(self.controller.clone())
+        );
+        let params = SubjectParams::resolve(&self.subject)?;
+        let spec: DeviceSpec = self.device.parse()?;
+        if let DeviceSpec::Sim(Some(name)) = &spec {
+            SubjectParams::resolve(name)?;
+        }
+        self.check_numbers(&params)?;
+        Ok((params, spec))
+    }
+
+    fn check_numbers(&self, p: &SubjectParams) -> anyhow::Result<f64> {
+        let max = self.max_pw_us.unwrap_or((p.u_sat_us + 100.0).min(1000.0));
+        anyhow::ensure!(
+            (0.0..=1000.0).contains(&max),
+            "--max-pw-us {max} is outside 0–1000 µs"
+        );
+        anyhow::ensure!(
+            (1..=100).contains(&self.iterations),
+            "--iterations {} is outside 1–100",
+            self.iterations
+        );
+        anyhow::ensure!(
+            (1.0..=600.0).contains(&self.trial_s),
+            "--trial-s {} is outside 1–600 s",
+            self.trial_s
+        );
+        anyhow::ensure!(
+            (0.0..=600.0).contains(&self.rest_s),
+            "--rest-s {} is outside 0–600 s",
+            self.rest_s
+        );
+        anyhow::ensure!(
+            self.pretrain_signals >= 1,
+            "--pretrain-signals must be at least 1"
+        );
+        Ok(max)
+    }
+}
+
 /// Build the session configuration for a simulated subject.
 pub fn session_config(
     a: &RunArgs,
     p: &SubjectParams,
     zero_offset_rad: f64,
 ) -> anyhow::Result<SessionConfig> {
-    let max = a.max_pw_us.unwrap_or((p.u_sat_us + 100.0).min(1000.0));
-    anyhow::ensure!(
-        (0.0..=1000.0).contains(&max),
-        "--max-pw-us {max} is outside 0–1000 µs"
-    );
-    anyhow::ensure!(
-        (1..=100).contains(&a.iterations),
-        "--iterations must be 1–100"
-    );
-    anyhow::ensure!(
-        (1.0..=600.0).contains(&a.trial_s),
-        "--trial-s must be 1–600 s"
-    );
-    anyhow::ensure!(
-        (0.0..=600.0).contains(&a.rest_s),
-        "--rest-s must be 0–600 s"
-    );
+    let max = a.check_numbers(p)?;
     Ok(SessionConfig {
         iterations: a.iterations,
         trial_samples: (a.trial_s / TS_S).round() as usize,
@@ -270,6 +302,10 @@ pub fn run_session(
         anyhow::bail!("writing the record failed: {e}");
     }
     let dir = writer.map(RecordWriter::finish).transpose()?;
+    if let Some(d) = &dir {
+        crate::report::write_svg_report(d)
+            .map_err(|e| anyhow::anyhow!("report.svg in {}: {e:#}", d.display()))?;
+    }
     // What the session learned is not thrown away: the adapted model goes into the
     // (already closed, so never lost) record and to `--save-model`.
     if let Some(m) = controller
@@ -307,6 +343,11 @@ impl EventSink for Tee<'_> {
     }
 }
 
+/// A number for JSON (`null` when not finite).
+pub(crate) fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
 /// JSON lines for the iteration-level events; samples are left out (they go to records).
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
@@ -319,6 +360,7 @@ impl EventSink for JsonProgress {
                 "rmse_rad": metrics.rmse_rad,
                 "rmse_deg": metrics.rmse_deg,
                 "max_abs_error_deg": metrics.max_abs_error_deg,
+                "normalised_error": finite(metrics.normalised_error),
             })),
             SessionEvent::ModelUpdated { iteration, update_ms, beta, note, .. } => self.0.progress(json!({
                 "event": "model_updated", "iteration": iteration, "update_ms": update_ms, "beta": beta, "note": note,
@@ -332,8 +374,8 @@ impl EventSink for JsonProgress {
             && let SessionEvent::TrialEnded { metrics: m, .. } = &ev
         {
             println!(
-                "{:>9} {:>12.3e} {:>9.2} {:>11.2}",
-                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg
+                "{:>9} {:>12.3e} {:>9.2} {:>11.2} {:>9.3}",
+                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg, m.normalised_error
             );
         }
     }
@@ -344,17 +386,27 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         a.record = records_flag.map(PathBuf::from);
     }
     let rep = Reporter::new(a.json);
-    let params = SubjectParams::resolve(&a.subject)?;
-    let model = model_cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
-        rep.note(&s)
-    })?;
+    let (params, _) = a.validate()?;
+    let cfg = a.pretrain_config();
+    if a.model.is_none() && !model_cache::cache_path(&cfg).exists() {
+        rep.progress(json!({
+            "event": "pretrain", "stage": "started", "signals": cfg.signals,
+            "subjects": cfg.subjects, "cache": model_cache::cache_path(&cfg).display().to_string(),
+        }));
+    }
+    let model = model_cache::obtain_with_events(
+        a.model.as_deref(),
+        &cfg,
+        &mut |s| rep.note(&s),
+        &mut |e| rep.progress(pretrain_progress(e)),
+    )?;
     let started = std::time::Instant::now();
     if !a.json {
         println!(
             "subject {} · controller {} · trajectory {} · {} iterations · seed {}",
             params.name, a.controller, a.trajectory, a.iterations, a.seed
         );
-        println!("iteration     MSE rad²  RMSE (°)  max |e| (°)");
+        println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
     // from the signal thread); the engine then ends the session and the record says why.
@@ -391,9 +443,12 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "best_rmse_deg": s.as_ref().map(|s| s.best_rmse_deg),
         "convergence_iteration": s.as_ref().and_then(|s| s.convergence_iteration),
         "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
+        "rmse_deg": out.iterations.iter().map(|m| m.rmse_deg).collect::<Vec<_>>(),
+        "normalised_error": out.iterations.iter().map(|m| finite(m.normalised_error)).collect::<Vec<_>>(),
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "model_hash": model.content_hash(),
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
+        "report": record_dir.as_ref().map(|d| d.join("report.svg").display().to_string()),
         "seconds": started.elapsed().as_secs_f64(),
     });
     if a.json {
@@ -408,11 +463,29 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             s.best_iteration,
             s.convergence_iteration
                 .map(|i| format!("iteration {i}"))
-                .unwrap_or_else(|| "not reached".into())
+                .unwrap_or_else(|| "not converged".into())
+        );
+    }
+    if let Some(d) = &record_dir {
+        println!(
+            "record {} · report {}",
+            d.display(),
+            d.join("report.svg").display()
         );
     }
     if let Some(c) = out.stopped {
         anyhow::bail!("session stopped: {c}");
     }
     Ok(())
+}
+
+/// A pretraining event as a `--json` progress line: `{"event": "pretrain", "stage": …}`.
+pub fn pretrain_progress(e: &crate::model::pretrain::PretrainEvent) -> serde_json::Value {
+    let mut v = serde_json::to_value(e).unwrap_or_default();
+    if let serde_json::Value::Object(m) = &mut v {
+        let stage = m.remove("event").unwrap_or_default();
+        m.insert("stage".into(), stage);
+        m.insert("event".into(), "pretrain".into());
+    }
+    v
 }

@@ -603,6 +603,7 @@ impl EventSink for Tee<'_> {
                     "event": "iteration", "step": self.step, "iteration": m.iteration,
                     "mse_rad2": m.mse_rad2, "rmse_rad": m.rmse_rad, "rmse_deg": m.rmse_deg,
                     "max_abs_error_deg": m.max_abs_error_deg,
+                    "normalised_error": super::run::finite(m.normalised_error),
                 }));
                 if !self.rep.json {
                     println!(
@@ -880,7 +881,7 @@ impl Runner<'_> {
                 s.final_rmse_deg,
                 s.convergence_iteration
                     .map(|i| format!("iteration {i}"))
-                    .unwrap_or_else(|| "not reached".into()),
+                    .unwrap_or_else(|| "not converged".into()),
                 dir.display()
             );
         }
@@ -897,6 +898,7 @@ impl Runner<'_> {
             "mean_rmse_deg": sum.as_ref().map(|s| s.mean_rmse_deg),
             "convergence_iteration": sum.as_ref().and_then(|s| s.convergence_iteration),
             "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
+            "normalised_error": out.iterations.iter().map(|m| super::run::finite(m.normalised_error)).collect::<Vec<_>>(),
             "record": dir.display().to_string(),
             "report": report,
             "seconds": started.elapsed().as_secs_f64(),

@@ -318,7 +318,7 @@ impl Profile {
                 max_deg,
             },
             controller: ControllerSettings {
-                name: "npoilc".into(),
+                name: crate::control::factory::DEFAULT_CONTROLLER.into(),
                 gains: BTreeMap::new(),
             },
             session: SessionDefaults::default(),

@@ -18,6 +18,8 @@ const WIDTH: u32 = 1400;
 const HEIGHT: u32 = 1000;
 const TITLE_H: u32 = 70;
 const LEFT_W: u32 = 920;
+/// Width of the pulse-width axis' label area: "1000" at 14 px plus the axis name.
+const PW_LABEL_AREA: u32 = 72;
 
 /// Colour of iteration `i` (1-based) of `n`: light blue (first) to dark blue (last).
 fn ramp(i: usize, n: usize) -> RGBColor {
@@ -172,11 +174,12 @@ where
         .caption("Stimulation pulse width (µs)", ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(36)
-        .y_label_area_size(50)
+        // Room for four-digit ticks ("1000") beside the rotated axis name.
+        .y_label_area_size(PW_LABEL_AREA)
         .build_cartesian_2d(0.0..t_max, 0.0..y_top)?;
     ch.configure_mesh()
         .x_desc("trial time (s)")
-        .y_desc("µs")
+        .y_desc("pulse width (µs)")
         .light_line_style(RGBColor(235, 235, 235))
         .label_style(("sans-serif", 14))
         .draw()?;
@@ -260,7 +263,7 @@ where
             lines.push(row(format!(
                 "convergence: {}",
                 s.convergence_iteration
-                    .map_or("not reached".into(), |i| format!("iteration {i}"))
+                    .map_or("not converged".into(), |i| format!("iteration {i}"))
             )));
         }
         None => lines.push(row("no completed iteration".into())),
@@ -271,6 +274,27 @@ where
             last.max_abs_error_deg
         )));
     }
+    let norms: Vec<String> = rec
+        .iterations
+        .iter()
+        .filter(|i| i.normalised_error.is_finite())
+        .map(|i| format!("{}:{:.3}", i.iteration, i.normalised_error))
+        .collect();
+    if !norms.is_empty() {
+        lines.push(row("‖e‖/‖y_d‖ per iteration:".into()));
+        for chunk in norms.chunks(5) {
+            lines.push(row(format!("  {}", chunk.join(" "))));
+        }
+    }
+    let (duration_s, stim_s) = session_times(rec);
+    lines.push(row(format!(
+        "session duration: {}",
+        crate::report::clock(duration_s)
+    )));
+    lines.push(row(format!(
+        "stimulation time: {} (pulse width > 0)",
+        crate::report::clock(stim_s)
+    )));
     for s in &rec.summary.stops {
         lines.push((
             format!("STOP {:.1} s: {}", s.t_s, s.message),
@@ -329,4 +353,23 @@ where
         y += size as i32 + 9;
     }
     Ok(())
+}
+
+/// Session duration (session clock at the last recorded event) and the total time the
+/// stimulator was delivering pulses (samples with a pulse width > 0), in seconds.
+pub fn session_times(rec: &SessionRecord) -> (f64, f64) {
+    let last_sample = rec.samples.iter().map(|s| s.t_s).fold(0.0, f64::max);
+    let stim = rec
+        .samples
+        .iter()
+        .filter(|s| s.pulse_width_us > 0.0)
+        .count() as f64
+        * crate::signal::TS_S;
+    (rec.summary.last_t_s.max(last_sample), stim)
+}
+
+/// `m:ss` (and the seconds) for a report line: "7:05 (425.0 s)".
+pub fn clock(s: f64) -> String {
+    let whole = s.max(0.0).round() as u64;
+    format!("{}:{:02} ({s:.1} s)", whole / 60, whole % 60)
 }

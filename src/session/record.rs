@@ -33,6 +33,10 @@ pub const MODEL_FILE: &str = "model.json";
 pub const SAMPLES_HEADER: &str =
     "iteration,k,t_s,desired_deg,angle_deg,pulse_width_us,control_signal";
 pub const ITERATIONS_HEADER: &str =
+    "iteration,t_s,mse_rad2,rmse_rad,rmse_deg,max_abs_error_rad,max_abs_error_deg,normalised_error";
+/// The columns every version of `iterations.csv` starts with (older records lack
+/// `normalised_error`; it reads as NaN).
+const ITERATIONS_HEADER_V1: &str =
     "iteration,t_s,mse_rad2,rmse_rad,rmse_deg,max_abs_error_rad,max_abs_error_deg";
 /// Samples are written at least this often (10 samples = 100 ms of session time).
 pub const FLUSH_EVERY_SAMPLES: usize = 10;
@@ -325,14 +329,15 @@ impl RecordWriter {
                 let m = metrics;
                 self.iterations.write_all(
                     format!(
-                        "{},{},{},{},{},{},{}\n",
+                        "{},{},{},{},{},{},{},{}\n",
                         m.iteration,
                         num(*t_s),
                         num(m.mse_rad2),
                         num(m.rmse_rad),
                         num(m.rmse_deg),
                         num(m.max_abs_error_rad),
-                        num(m.max_abs_error_deg)
+                        num(m.max_abs_error_deg),
+                        num(m.normalised_error)
                     )
                     .as_bytes(),
                 )?;
@@ -506,6 +511,12 @@ pub struct IterationRow {
     pub rmse_deg: f64,
     pub max_abs_error_rad: f64,
     pub max_abs_error_deg: f64,
+    /// ‖e‖/‖y_d‖; NaN (empty) in records written before the column existed.
+    #[serde(
+        default = "crate::signal::metrics::nan",
+        with = "crate::signal::metrics::nan_as_null"
+    )]
+    pub normalised_error: f64,
 }
 
 impl IterationRow {
@@ -517,6 +528,7 @@ impl IterationRow {
             rmse_deg: self.rmse_deg,
             max_abs_error_rad: self.max_abs_error_rad,
             max_abs_error_deg: self.max_abs_error_deg,
+            normalised_error: self.normalised_error,
         }
     }
 }
@@ -570,7 +582,7 @@ impl SessionRecord {
             summary.status
         };
         let samples = read_csv(&dir.join("samples.csv"), SAMPLES_HEADER)?;
-        let iterations = read_csv(&dir.join("iterations.csv"), ITERATIONS_HEADER)?;
+        let iterations = read_csv(&dir.join("iterations.csv"), ITERATIONS_HEADER_V1)?;
         let events_path = dir.join("events.jsonl");
         let text = read_text(&events_path)?;
         let mut events = Vec::new();

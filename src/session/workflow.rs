@@ -1324,6 +1324,12 @@ impl Control {
         let record_dir = match record.map(RecordWriter::finish) {
             Some(Ok(dir)) => {
                 self.emit(WorkflowEvent::RecordSaved(dir.clone()));
+                // Every session that leaves a record leaves its report beside it.
+                if let Err(e) = crate::report::write_svg_report(&dir) {
+                    self.emit(WorkflowEvent::Error(format!(
+                        "report.svg not written: {e:#}"
+                    )));
+                }
                 self.profile.last_session = Some(LastSession {
                     path: dir.display().to_string(),
                     timestamp: Some(rfc3339_utc(std::time::SystemTime::now())),

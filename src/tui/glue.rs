@@ -671,7 +671,8 @@ pub struct TuiArgs {
     /// Simulated subject: unimpaired-1, unimpaired-2, stroke-1, stroke-2 or a TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: npoilc (default), npoilc-paper, ppoilc, pdilc, noilc.
+    /// Controller: noilc, npoilc, npoilc-paper, ppoilc or pdilc (a profile's own
+    /// controller, set in the profile, is what its sessions run).
     #[arg(long, default_value = crate::control::factory::DEFAULT_CONTROLLER)]
     pub controller: String,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
@@ -698,7 +699,7 @@ pub struct DemoArgs {
     /// Simulated subject.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller.
+    /// Controller: noilc, npoilc, npoilc-paper, ppoilc or pdilc.
     #[arg(long, default_value = crate::control::factory::DEFAULT_CONTROLLER)]
     pub controller: String,
     /// Pretraining signals (one subject: the demo subject), cached after the first run.
@@ -707,6 +708,7 @@ pub struct DemoArgs {
     /// Pretrained model file instead of the cache.
     #[arg(long)]
     pub model: Option<std::path::PathBuf>,
+    /// Seed of the simulated subject (noise): the same seed, the same demo.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
 }

@@ -96,7 +96,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         )));
         lines.push(Line::from(match x.convergence_iteration {
             Some(c) => format!("convergence     iteration {c}"),
-            None => "convergence     not reached".into(),
+            None => "convergence     not converged".into(),
         }));
         lines.push(Line::from(Span::styled(
             "(first MSE ≤ 20 % of the max)",
