@@ -47,6 +47,9 @@ pub struct CompareArgs {
     /// One JSON object per line (one per finished case); the last line is the summary.
     #[arg(long)]
     pub json: bool,
+    /// Also print what each controller does and each model's hash (long lines).
+    #[arg(long)]
+    pub verbose: bool,
 }
 
 /// One controller × subject × trajectory session.
@@ -211,7 +214,31 @@ fn cell(v: Option<f64>, prec: usize) -> String {
         .unwrap_or_else(|| "—".into())
 }
 
-/// The three tables as text.
+/// Width the text report keeps to (a terminal beside the app, a printed page).
+pub const TEXT_WIDTH: usize = 100;
+
+/// `text` wrapped at word boundaries to [`TEXT_WIDTH`], continuation lines indented.
+fn wrap(text: &str, indent: &str) -> String {
+    let mut out = String::new();
+    let lead = &text[..text.len() - text.trim_start().len()];
+    let mut line = lead.to_string();
+    for w in text.split_whitespace() {
+        if !line.trim().is_empty() && line.chars().count() + 1 + w.chars().count() > TEXT_WIDTH {
+            out.push_str(&line);
+            out.push('\n');
+            line = indent.to_string();
+        } else if !line.trim().is_empty() {
+            line.push(' ');
+        }
+        line.push_str(w);
+    }
+    out.push_str(&line);
+    out.push('\n');
+    out
+}
+
+/// The three tables as text, [`TEXT_WIDTH`] columns wide: a row per controller and
+/// trajectory, a column per subject, then the mean and the paper's human figure.
 pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
     use std::fmt::Write;
     let mut s = String::new();
@@ -225,11 +252,17 @@ pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
         v
     };
     let traj: Vec<String> = a.trajectories.iter().map(|t| t.to_string()).collect();
+    let short = |sub: &str| -> String {
+        let s = sub.replace("unimpaired-", "u").replace("stroke-", "s");
+        s.chars().take(8).collect()
+    };
     type Pick = fn(&CaseResult) -> Option<f64>;
-    let tabs: [(&str, Pick, usize, usize); 3] = [
+    // (title, value, decimals of a case, decimals of the mean, paper column)
+    let tabs: [(&str, Pick, usize, usize, usize); 3] = [
         (
             "Table 3 — mean RMSE over all iterations (°)",
             |c| c.mean_rmse_deg,
+            2,
             2,
             0,
         ),
@@ -237,30 +270,29 @@ pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
             "Table 4 — final-iteration RMSE (°)",
             |c| c.final_rmse_deg,
             2,
+            2,
             1,
         ),
         (
-            "Table 5 — convergence iteration (MSE ≤ 20 % of the session maximum; — = not reached)",
+            "Table 5 — convergence iteration (MSE ≤ 20 % of the peak, after it; — = not converged)",
             |c| c.convergence_iteration.map(|i| i as f64),
+            0,
             1,
             2,
         ),
     ];
-    for (title, pick, prec, paper_col) in tabs {
-        let _ = writeln!(s, "\n{title}");
-        let _ = write!(s, "{:<13}", "controller");
+    for (title, pick, prec, mean_prec, paper_col) in tabs {
+        let _ = write!(s, "\n{}", wrap(title, "  "));
+        let _ = write!(s, "{:<13}{:<13}", "controller", "trajectory");
         for sub in &subjects {
-            for t in &traj {
-                let short: String = sub.replace("unimpaired-", "u").replace("stroke-", "s");
-                let _ = write!(s, " {:>10}", format!("{short} {t}"));
-            }
+            let _ = write!(s, " {:>8}", short(sub));
         }
-        let _ = writeln!(s, " {:>7} {:>24}", "mean", "paper, 5 healthy humans");
+        let _ = writeln!(s, " {:>8} {:>8}", "mean", "paper¹");
         for ctl in &a.controllers {
-            let _ = write!(s, "{ctl:<13}");
-            let mut vals = vec![];
-            for sub in &subjects {
-                for t in &traj {
+            for t in &traj {
+                let _ = write!(s, "{ctl:<13}{t:<13}");
+                let mut vals = vec![];
+                for sub in &subjects {
                     let c = cases
                         .iter()
                         .find(|c| &c.controller == ctl && &c.subject == sub && &c.trajectory == t);
@@ -270,41 +302,59 @@ pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
                         vals.push(v);
                     }
                     let txt = format!("{}{}", cell(v, prec), if stopped { "*" } else { "" });
-                    let _ = write!(s, " {txt:>10}");
+                    let _ = write!(s, " {txt:>8}");
                 }
+                let paper = match (paper_col, paper_figures(ctl)) {
+                    (1, Some((f, _))) => format!("{f:.2}"),
+                    (2, Some((_, k))) => format!("{k:.1}"),
+                    _ => "—".into(),
+                };
+                let _ = writeln!(
+                    s,
+                    " {:>8} {:>8}",
+                    cell(mean(vals.into_iter()), mean_prec),
+                    paper
+                );
             }
-            let paper = match (paper_col, paper_figures(ctl)) {
-                (1, Some((f, _))) => format!("{f:.2}"),
-                (2, Some((_, k))) => format!("{k:.1}"),
-                _ => "—".into(),
-            };
-            let _ = writeln!(
-                s,
-                " {:>7} {:>24}",
-                cell(mean(vals.into_iter()), prec),
-                paper
-            );
         }
     }
     let stopped: Vec<&CaseResult> = cases.iter().filter(|c| !c.completed).collect();
     if !stopped.is_empty() {
         let _ = writeln!(s, "\n* stopped early:");
         for c in stopped {
-            let _ = writeln!(
+            let _ = write!(
                 s,
-                "  {} {} {} after {} iterations: {}",
-                c.controller,
-                c.subject,
-                c.trajectory,
-                c.iterations,
-                c.stopped.as_deref().unwrap_or("?")
+                "{}",
+                wrap(
+                    &format!(
+                        "  {} {} {} after {} iterations: {}",
+                        c.controller,
+                        c.subject,
+                        c.trajectory,
+                        c.iterations,
+                        c.stopped.as_deref().unwrap_or("?")
+                    ),
+                    "      "
+                )
             );
         }
     }
-    let _ = writeln!(
+    let legend: Vec<String> = subjects
+        .iter()
+        .map(|sub| format!("{} = {sub}", short(sub)))
+        .collect();
+    let _ = write!(s, "\n{}", wrap(&legend.join(", "), ""));
+    let _ = write!(
         s,
-        "\nsimulation: fatigue and 0.3° sensor noise on, {} iterations, seed {}; paper: 5 healthy humans (Tables 3–5)",
-        a.iterations, a.seed
+        "{}",
+        wrap(
+            &format!(
+                "simulation: fatigue and 0.3° sensor noise on, {} iterations, seed {}. \
+                 ¹ paper: 5 healthy humans (Tables 3–5).",
+                a.iterations, a.seed
+            ),
+            ""
+        )
     );
     s
 }
@@ -395,16 +445,33 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     } else {
         print!("{}", tables(&a, &cases));
         for (s, m) in a.subjects.iter().zip(&models) {
-            println!(
-                "model for {s}: pretrained on {} (e_MSE {:.2e} rad², sha256 {}…)",
-                m.provenance.subjects.join(", "),
-                m.provenance.e_mse_rad2,
-                &m.content_hash()[..12]
+            let hash = if a.verbose {
+                format!(", sha256 {}", m.content_hash())
+            } else {
+                String::new()
+            };
+            print!(
+                "{}",
+                wrap(
+                    &format!(
+                        "model for {s}: pretrained on {} (e_MSE {:.2e} rad²{hash})",
+                        m.provenance.subjects.join(", "),
+                        m.provenance.e_mse_rad2,
+                    ),
+                    "  "
+                )
             );
         }
         println!("default controller: {}", factory::DEFAULT_CONTROLLER);
-        for (c, d) in &descriptions {
-            println!("  {c}: {}", d.as_str().unwrap_or(""));
+        if a.verbose {
+            for (c, d) in &descriptions {
+                print!(
+                    "{}",
+                    wrap(&format!("  {c}: {}", d.as_str().unwrap_or("")), "    ")
+                );
+            }
+        } else {
+            println!("what each controller does: --verbose (or the summary of --json)");
         }
     }
     Ok(())

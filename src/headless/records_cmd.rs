@@ -178,8 +178,8 @@ pub fn find_record(given: &Path, records_flag: Option<&Path>) -> anyhow::Result<
 }
 
 /// Header of the tidy export.
-/// `t_s` is session time; `trial_t_s` = k·Ts is the time within the trial (0 at each
-/// trial's start), the axis to overlay iterations on.
+/// `t_s` is session time; `trial_t_s` = (k − 1)·Ts is the time within the trial (0 at
+/// each trial's first sample, the time of its y_d value), the axis to overlay iterations on.
 pub const EXPORT_HEADER: &str = "subject_id,controller,trajectory,iteration,k,t_s,trial_t_s,desired_deg,angle_deg,error_deg,pulse_width_us,control_signal,iteration_mse_rad2,iteration_rmse_deg,iteration_max_abs_error_deg,iteration_normalised_error";
 
 /// One tidy CSV: a row per sample, with its iteration's metrics repeated (empty for an
@@ -204,7 +204,7 @@ pub fn export_csv(r: &SessionRecord, out: &Path) -> anyhow::Result<usize> {
             s.iteration.to_string(),
             s.k.to_string(),
             f(s.t_s),
-            f(s.k as f64 * crate::signal::TS_S),
+            f(s.k.saturating_sub(1) as f64 * crate::signal::TS_S),
             f(s.desired_deg),
             f(s.angle_deg),
             f(s.desired_deg - s.angle_deg),

@@ -466,7 +466,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
                 .unwrap_or_else(|| "not converged".into())
         );
     }
-    if let Some(d) = &record_dir {
+    if let Some(d) = record_dir.as_ref().filter(|_| !a.json) {
         println!(
             "record {} · report {}",
             d.display(),
