@@ -1,4 +1,4 @@
-//! Emergency-stop latency over a real pty against the emulator core (SPEC §5.4).
+//! Emergency-stop latency over a real pty against the emulator core (docs/SAFETY.md).
 //!
 //! 1000 trials: arm, set 300 µs (wait for its ACK), then call the stop handle and time
 //! (a) until the STOP frame has been written to the port (the handle returns after the

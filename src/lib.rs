@@ -5,18 +5,19 @@
 //! (the ratatui TUI in [`tui`] and the scripted/JSON front end in [`headless`]).
 //!
 //! Layers, bottom up:
-//! * [`signal`]  trajectories, basis signals, metrics (SPEC §2, §4.8)
-//! * [`plant`]   the simulated subject (SPEC §3, PLANT.md)
-//! * [`model`]   Hammerstein model and its identification (SPEC §4.1–§4.3)
-//! * [`control`] iterative learning controllers and the safety limiter (SPEC §4.4–§4.7, §5.4)
-//! * [`device`]  stimulator and angle-sensor traits, the sim and FSP/1 serial devices (SPEC §6)
-//! * [`session`] workflow steps and the real-time session engine (SPEC §5)
-//! * [`profile`] subject profiles on disk (SPEC §7)
+//! * [`signal`]  trajectories, basis signals, metrics (docs/METHOD.md)
+//! * [`plant`]   the simulated subject (docs/SUBJECT.md)
+//! * [`model`]   Hammerstein model and its identification (docs/METHOD.md)
+//! * [`control`] iterative learning controllers and the safety limiter (docs/METHOD.md, docs/SAFETY.md)
+//! * [`device`]  stimulator and angle-sensor traits, the sim and FSP/1 serial devices (docs/DESIGN.md)
+//! * [`session`] workflow steps and the real-time session engine (docs/DESIGN.md)
+//! * [`profile`] subject profiles on disk (docs/FORMATS.md)
 //! * [`report`]  SVG session reports
 
 pub mod control;
 pub mod device;
 pub mod headless;
+pub mod limits;
 pub mod model;
 pub mod plant;
 pub mod profile;

@@ -29,7 +29,7 @@ enum Commands {
     /// The TUI running the whole workflow by itself on a simulated subject, X times
     /// faster than real time; any key except Space/Esc (emergency stop) takes control.
     Demo(fes_ilc::tui::glue::DemoArgs),
-    /// Build the pretraining set (SPEC §4.3), identify the model, train NN2 and save it.
+    /// Build the pretraining set (docs/METHOD.md), identify the model, train NN2 and save it.
     Pretrain(fes_ilc::headless::pretrain::PretrainArgs),
     /// Repeat identification as in the paper's Table 2, or identify from a CSV data set.
     Identify(fes_ilc::headless::identify::IdentifyArgs),

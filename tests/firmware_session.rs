@@ -5,7 +5,7 @@
 //! The harness is started with `--arm stroke-1`: it watches the PHASE+ pin and the
 //! output-stage enable, and every pulse the firmware actually delivers (PB1 phase
 //! started while STIM_EN is high) sets the pulse width held by a C port of the
-//! simulated forearm (PLANT.md structure, stroke-1 parameters, goniometer offset 2.5°,
+//! simulated forearm (docs/SUBJECT.md structure, stroke-1 parameters, goniometer offset 2.5°,
 //! noise 0.3°). The forearm's angle drives the ADC0 input with the inverse of the
 //! firmware's goniometer calibration, and the firmware's own 100 Hz ANGLE frames carry
 //! it to the host — the host has no other angle source (no `--angle`). A pulse width

@@ -1,5 +1,5 @@
 //! Firmware-in-the-loop tests for the stimulator firmware in `assets/firmware/`
-//! (issue 5, SPEC §5.4 and §6.1).
+//! (issue 5, docs/SAFETY.md, docs/PROTOCOL.md).
 //!
 //! Each test builds the firmware and the simavr harness with `make`, starts the
 //! harness (`assets/firmware/build/fes_sim`), talks FSP/1 to the simulated
@@ -11,7 +11,7 @@
 //! variable is set, in which case they fail.
 //!
 //! The frame encoder/decoder here is deliberately local to this file: it is an
-//! independent implementation of SPEC §6.1, checked against the golden frames.
+//! independent implementation of docs/PROTOCOL.md, checked against the golden frames.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -147,7 +147,7 @@ fn arm_body(max_us: u16, watchdog_ms: u16) -> Vec<u8> {
     b
 }
 
-// Golden frames of SPEC §6.1.
+// Golden frames of docs/PROTOCOL.md.
 const G_HELLO: &str = "02 01 04 01 8D EB 00";
 const G_ARM: &str = "06 02 01 90 01 64 03 40 19 00";
 const G_SET: &str = "07 03 02 2C 01 D6 22 00";
@@ -528,7 +528,7 @@ fn local_codec_reproduces_the_spec_golden_frames() {
     assert_eq!((f.ty, f.seq, f.body), (ACK, 2, ack_body(2, 1, 300)));
 }
 
-/// SPEC §6.1 golden frames sent to the firmware give the golden replies, byte for
+/// docs/PROTOCOL.md golden frames sent to the firmware give the golden replies, byte for
 /// byte; corrupt frames are dropped (and reported as FAULT 2 when many); ANGLE
 /// frames come at 100 Hz with the calibrated goniometer angle.
 #[test]
@@ -1038,7 +1038,7 @@ struct Step {
     what: &'static str,
     send: Vec<u8>,
     listen_ms: u64,
-    /// The normalised replies SPEC §6.1 asks for.
+    /// The normalised replies docs/PROTOCOL.md asks for.
     expect: Vec<Reply>,
 }
 
@@ -1293,7 +1293,7 @@ fn run_script(board: &mut Sim, script: &[Step]) -> Vec<Vec<Reply>> {
 
 /// The same requests — the golden frames of docs/PROTOCOL.md and more — give the same
 /// replies from the firmware in simavr as from `fes-ilc emulate`, and both are the
-/// replies SPEC §6.1 asks for (see [`Reply`] for what is compared).
+/// replies docs/PROTOCOL.md asks for (see [`Reply`] for what is compared).
 #[test]
 fn firmware_and_emulator_give_the_same_replies() {
     let Some(mut fw) = Sim::start(&[]) else {
@@ -1321,7 +1321,7 @@ fn firmware_and_emulator_give_the_same_replies() {
     for ((st, f), e) in script.iter().zip(&fw_replies).zip(&emu_replies) {
         let mark = match (f == e, *f == st.expect) {
             (true, true) => "ok",
-            (true, false) => "BOTH DEVIATE FROM SPEC",
+            (true, false) => "BOTH DEVIATE FROM THE PROTOCOL",
             (false, true) => "EMULATOR DEVIATES",
             (false, false) => "FIRMWARE DEVIATES",
         };

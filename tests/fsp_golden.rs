@@ -1,4 +1,4 @@
-//! Golden frames (SPEC §6.1) both ways through a real pty pair, and a fuzz of the host's
+//! Golden frames (docs/PROTOCOL.md) both ways through a real pty pair, and a fuzz of the host's
 //! and the board's decoders with random and mutated byte streams.
 //!
 //! Fuzz size: `FSP_FUZZ_STREAMS` (default 200 000 per decoder); the `#[ignore]`d

@@ -1,4 +1,4 @@
-//! Crash safety of session records (SPEC §7): `kill -9` a real-time `fes-ilc run` (over
+//! Crash safety of session records (docs/FORMATS.md): `kill -9` a real-time `fes-ilc run` (over
 //! serial, against `fes-ilc emulate`) in the middle of a trial; the record left behind
 //! parses, reads as interrupted, and lacks at most 100 ms of samples before the kill.
 

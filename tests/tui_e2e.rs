@@ -42,7 +42,7 @@ fn models_dir() -> &'static Path {
             subjects: vec!["unimpaired-1".into()],
             ..Default::default()
         };
-        let name = fes_ilc::headless::model_cache::cache_path(&cfg)
+        let name = fes_ilc::model::cache::cache_path(&cfg)
             .file_name()
             .unwrap()
             .to_owned();

@@ -1,4 +1,4 @@
-/* FSP/1 frame layer (SPEC §6.1): COBS framing with a 0x00 delimiter,
+/* FSP/1 frame layer (docs/PROTOCOL.md): COBS framing with a 0x00 delimiter,
  * CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR)
  * over type, seq and body, appended little-endian.
  *

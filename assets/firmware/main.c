@@ -1,6 +1,6 @@
 /* fes-ilc stimulator firmware for the Arduino Nano (ATmega328P @ 16 MHz).
  *
- * Speaks FSP/1 (SPEC §6.1, docs/PROTOCOL.md) over the UART at 115200 8N1 and
+ * Speaks FSP/1 (docs/PROTOCOL.md) over the UART at 115200 8N1 and
  * generates charge-balanced biphasic pulses at 40 Hz from Timer1.
  *
  * Pins (see README.md):

@@ -1,10 +1,11 @@
 //! Controllers by name (command line, profiles, scripts).
 
+use super::IterativeController;
+use super::input_map::{InputMap, ModelMap, Robust, RobustMap};
 use super::noilc::Noilc;
-use super::npoilc::{IrcKind, ModelMap, Robust, RobustMap};
 use super::pdilc::Pdilc;
-use super::poilc::{Poilc, PoilcOptions, first_lad_input};
-use super::{InputMap, IterativeController};
+use super::poilc::{Npoilc, Poilc, PoilcOptions, first_lad_input};
+use crate::model::IrcKind;
 use crate::model::hammerstein::HammersteinModel;
 
 /// The controller `run`, the TUI and profiles use unless told otherwise.
@@ -22,7 +23,7 @@ pub struct ControllerGains {
     pub w_beta: f64,
     /// Input weight of NOILC relative to ‖G‖².
     pub noilc_weight: f64,
-    /// Update NN1/NN2 from every trial (SPEC §4.6).
+    /// Update NN1/NN2 from every trial (docs/METHOD.md).
     pub online_update: bool,
 }
 
@@ -57,15 +58,15 @@ pub fn build(
         invert_first: true,
     };
     Ok(match name {
-        "npoilc" => Box::new(Poilc::new("npoilc", robust_map(model, gains), robust)),
+        "npoilc" => Box::new(Npoilc::new("npoilc", robust_map(model, gains), robust)),
         "npoilc-paper" => Box::new(Poilc::new(
             "npoilc-paper",
-            ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
+            ModelMap::new(model.clone(), IrcKind::Nn, gains.online_update),
             PoilcOptions::paper(ts),
         )),
         "ppoilc" => Box::new(Poilc::new(
             "ppoilc",
-            ModelMap::new(model.clone(), IrcKind::Polynomial, false),
+            ModelMap::new(model.clone(), IrcKind::Poly, false),
             robust,
         )),
         "noilc" => Box::new(Noilc::new(
@@ -76,7 +77,7 @@ pub fn build(
             ts,
         )),
         "pdilc" => {
-            let map = ModelMap::new(model.clone(), IrcKind::Network, false);
+            let map = ModelMap::new(model.clone(), IrcKind::Nn, false);
             Box::new(PdilcFromModel {
                 inner: Pdilc::new(gains.kp_us_per_deg, gains.kd_us_per_deg, Vec::new()),
                 map,
@@ -89,7 +90,7 @@ pub fn build(
 /// NN1/NN2 with every robustification of [`Robust`] on.
 fn robust_map(model: &HammersteinModel, gains: &ControllerGains) -> RobustMap {
     RobustMap::new(
-        ModelMap::new(model.clone(), IrcKind::Network, gains.online_update),
+        ModelMap::new(model.clone(), IrcKind::Nn, gains.online_update),
         Robust {
             static_inverse: true,
             // Off: refitted per trial (even with unit DC gain) the LAD made the unimpaired
@@ -98,7 +99,7 @@ fn robust_map(model: &HammersteinModel, gains: &ControllerGains) -> RobustMap {
             explore_limit: true,
             fatigue_drift: true,
         },
-        super::limiter::HARD_MAX_PW_US,
+        crate::limits::hard_max_pw_us(),
     )
 }
 

@@ -1,4 +1,4 @@
-//! Lifted-system products for the LAD (SPEC §4.4) in O(N).
+//! Lifted-system products for the LAD (docs/METHOD.md) in O(N).
 //!
 //! y_k = G_e·w_k with G_e the lower-triangular Toeplitz matrix of Markov parameters
 //! CB, CAB, …  G_e·v is the ARX filter run forward (causal); G_eᵀ·v is the same filter
@@ -98,6 +98,65 @@ pub fn zero_phase_lowpass(v: &[f64], cutoff_hz: f64, ts: f64) -> Vec<f64> {
 
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Solve the norm-optimal step (GᵀG + w·I)·x = Gᵀ·e by conjugate gradients (the system
+/// is symmetric positive definite), `iters` steps at most, with O(N) products only.
+pub fn solve_regularized(g: &ArxFilter, e: &[f64], w: f64, iters: usize) -> Vec<f64> {
+    let n = e.len();
+    let op = |v: &[f64]| -> Vec<f64> {
+        let gv = g.apply(v);
+        let mut r = g.apply_transpose(&gv);
+        for (ri, vi) in r.iter_mut().zip(v) {
+            *ri += w * vi;
+        }
+        r
+    };
+    let b = g.apply_transpose(e);
+    let mut x = vec![0.0; n];
+    let mut r = b.clone();
+    let mut d = r.clone();
+    let mut rr = dot(&r, &r);
+    let tol = 1e-24 * dot(&b, &b).max(1e-300);
+    for _ in 0..iters {
+        if rr <= tol {
+            break;
+        }
+        let ad = op(&d);
+        let alpha = rr / dot(&d, &ad).max(1e-300);
+        for i in 0..n {
+            x[i] += alpha * d[i];
+            r[i] -= alpha * ad[i];
+        }
+        let rr_new = dot(&r, &r);
+        let beta = rr_new / rr;
+        for i in 0..n {
+            d[i] = r[i] + beta * d[i];
+        }
+        rr = rr_new;
+    }
+    x
+}
+
+/// First-iteration LAD input by regularized inversion of the LAD (it accounts for the
+/// arm's lag, which the static gain does not), smoothed by the Q filter.
+pub fn inverse_lad_input(
+    g: &ArxFilter,
+    desired: &[f64],
+    q_cutoff_hz: Option<f64>,
+    ts: f64,
+) -> Vec<f64> {
+    let gain2 = g
+        .markov(desired.len())
+        .iter()
+        .map(|h| h.abs())
+        .sum::<f64>()
+        .powi(2);
+    let p = solve_regularized(g, desired, 1e-5 * gain2, 80);
+    match q_cutoff_hz {
+        Some(fc) => zero_phase_lowpass(&p, fc, ts),
+        None => p,
+    }
 }
 
 #[cfg(test)]

@@ -1,10 +1,9 @@
-//! The stimulation limiter: where SPEC §5.4's clamp and rate limit live. Every
+//! The stimulation limiter: where docs/SAFETY.md's clamp and rate limit live. Every
 //! controller's output passes through it before it reaches a stimulator.
 
 use serde::{Deserialize, Serialize};
 
-/// Absolute ceiling of any pulse width fes-ilc will command.
-pub const HARD_MAX_PW_US: f64 = 1000.0;
+use crate::limits::hard_max_pw_us;
 
 /// Whole-µs commands with sub-µs average resolution: the stimulator takes integer
 /// pulse widths (FSP/1 SET is a u16), so each command carries the previous rounding
@@ -41,7 +40,7 @@ impl PulseQuantizer {
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Limiter {
-    /// Profile maximum pulse width (µs), itself capped at [`HARD_MAX_PW_US`].
+    /// Profile maximum pulse width (µs), itself capped at [`crate::limits::HARD_MAX_PW_US`].
     pub max_pw_us: f64,
     /// Largest change between two consecutive samples (µs per 10 ms).
     pub max_step_us: f64,
@@ -51,7 +50,7 @@ impl Limiter {
     pub fn new(max_pw_us: f64, max_step_us: f64) -> Self {
         Self {
             max_pw_us: if max_pw_us.is_finite() {
-                max_pw_us.clamp(0.0, HARD_MAX_PW_US)
+                max_pw_us.clamp(0.0, hard_max_pw_us())
             } else {
                 0.0
             },
@@ -149,7 +148,7 @@ mod tests {
             let out = l.limit_trial(&reqs);
             let mut prev = 0.0;
             for &o in &out {
-                prop_assert!((0.0..=HARD_MAX_PW_US).contains(&o));
+                prop_assert!((0.0..=hard_max_pw_us()).contains(&o));
                 prop_assert!(o <= l.max_pw_us);
                 prop_assert!((o - prev).abs() <= step + 1e-9);
                 prev = o;

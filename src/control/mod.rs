@@ -1,4 +1,4 @@
-//! Iterative learning controllers (SPEC §4.4–§4.7) and the safety limiter (§5.4).
+//! Iterative learning controllers (docs/METHOD.md) and the safety limiter (docs/SAFETY.md).
 //!
 //! Every controller implements [`IterativeController`]: a first input, then "given the
 //! last trial's applied input, measured output and the desired trajectory, the next
@@ -8,16 +8,19 @@
 //! through [`limiter::Limiter`].
 
 pub mod factory;
+pub mod input_map;
 pub mod lifted;
 pub mod limiter;
 pub mod noilc;
-pub mod npoilc;
 pub mod oracle;
 pub mod pdilc;
 pub mod poilc;
 
+pub use input_map::{InputMap, ModelMap, Robust, RobustMap};
 pub use lifted::ArxFilter;
 pub use limiter::Limiter;
+pub use noilc::Noilc;
+pub use poilc::{Npoilc, Poilc};
 
 /// What the controller learns from after a trial.
 #[derive(Debug, Clone, Copy)]
@@ -56,31 +59,6 @@ pub trait IterativeController: Send {
     /// the next session can start from what this one learned.
     fn adapted_model(&self) -> Option<crate::model::HammersteinModel> {
         None
-    }
-}
-
-/// The recruitment-curve side of a Hammerstein model as seen by a model-based ILC:
-/// forward u → w and its inverse w → u, optionally re-identified from each trial.
-pub trait InputMap: Send {
-    fn forward(&self, u_us: &[f64]) -> Vec<f64>;
-    fn inverse(&self, p: &[f64]) -> Vec<f64>;
-    /// The LAD the ILC update should use (may change with online updates).
-    fn lad(&self) -> ArxFilter;
-    /// Robustifications of the map, for the controller's description ("" = none).
-    fn describe(&self) -> String {
-        String::new()
-    }
-    /// Update from a finished trial (SPEC §4.6); returns a log line.
-    fn update(&mut self, _applied_us: &[f64], _measured_rad: &[f64]) -> Option<String> {
-        None
-    }
-    /// The Hammerstein model behind the map, if it has one.
-    fn model(&self) -> Option<&crate::model::HammersteinModel> {
-        None
-    }
-    /// Learn from a whole trial (maps that also use the desired trajectory override it).
-    fn learn(&mut self, t: &TrialData<'_>) -> Option<String> {
-        self.update(t.applied_us, t.measured_rad)
     }
 }
 

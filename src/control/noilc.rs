@@ -1,9 +1,9 @@
-//! Norm-optimal ILC on the LAD (the classical reference, SPEC §4.7):
+//! Norm-optimal ILC on the LAD (the classical reference, docs/METHOD.md):
 //! Δp = argmin ‖e − G·Δp‖² + w‖Δp‖², i.e. (GᵀG + w·I)·Δp = Gᵀ·e, solved by conjugate
 //! gradients with the O(N) products of [`super::lifted`] — no N × N matrix.
 
-use super::lifted::{dot, zero_phase_lowpass};
-use super::{ArxFilter, ControlUpdate, InputMap, IterativeController, TrialData};
+use super::lifted::{inverse_lad_input, solve_regularized, zero_phase_lowpass};
+use super::{ControlUpdate, InputMap, IterativeController, TrialData};
 
 pub struct Noilc<M: InputMap> {
     name: String,
@@ -28,43 +28,6 @@ impl<M: InputMap> Noilc<M> {
     }
 }
 
-/// Solve (GᵀG + w·I)·x = Gᵀ·e by CG (SPD system), `iters` steps at most.
-pub fn solve_regularized(g: &ArxFilter, e: &[f64], w: f64, iters: usize) -> Vec<f64> {
-    let n = e.len();
-    let op = |v: &[f64]| -> Vec<f64> {
-        let gv = g.apply(v);
-        let mut r = g.apply_transpose(&gv);
-        for (ri, vi) in r.iter_mut().zip(v) {
-            *ri += w * vi;
-        }
-        r
-    };
-    let b = g.apply_transpose(e);
-    let mut x = vec![0.0; n];
-    let mut r = b.clone();
-    let mut d = r.clone();
-    let mut rr = dot(&r, &r);
-    let tol = 1e-24 * dot(&b, &b).max(1e-300);
-    for _ in 0..iters {
-        if rr <= tol {
-            break;
-        }
-        let ad = op(&d);
-        let alpha = rr / dot(&d, &ad).max(1e-300);
-        for i in 0..n {
-            x[i] += alpha * d[i];
-            r[i] -= alpha * ad[i];
-        }
-        let rr_new = dot(&r, &r);
-        let beta = rr_new / rr;
-        for i in 0..n {
-            d[i] = r[i] + beta * d[i];
-        }
-        rr = rr_new;
-    }
-    x
-}
-
 impl<M: InputMap> IterativeController for Noilc<M> {
     fn name(&self) -> &str {
         &self.name
@@ -86,8 +49,7 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         )
     }
     fn first(&mut self, desired: &[f64]) -> ControlUpdate {
-        self.p =
-            super::poilc::inverse_lad_input(&self.map.lad(), desired, self.q_cutoff_hz, self.ts);
+        self.p = inverse_lad_input(&self.map.lad(), desired, self.q_cutoff_hz, self.ts);
         ControlUpdate {
             u_us: self.map.inverse(&self.p),
             control_signal: self.p.clone(),

@@ -2,7 +2,8 @@
 //! noise-free simulated data. It shows what a model-based ILC can do with a perfect IRC,
 //! so the identified model's share of the remaining error can be seen.
 
-use super::{ArxFilter, InputMap};
+use super::ArxFilter;
+use super::input_map::InputMap;
 use crate::plant::{RecruitmentCurve, SimConfig, SimulatedArm, SubjectParams, simulate_trial};
 
 pub struct OracleMap {
@@ -51,9 +52,9 @@ impl OracleMap {
     }
 
     fn inverse_one(&self, p: f64) -> f64 {
-        // h(u)/c1 = p, monotone: bisection on [0, 1000].
+        // h(u)/c1 = p, monotone: bisection on [0, hard limit].
         let target = p.clamp(0.0, 0.999) * self.irc.c1;
-        let (mut lo, mut hi) = (0.0, 1000.0);
+        let (mut lo, mut hi) = (0.0, crate::limits::hard_max_pw_us());
         for _ in 0..50 {
             let mid = 0.5 * (lo + hi);
             if self.irc.torque(mid) < target {

@@ -1,4 +1,4 @@
-//! Model-free PD-type ILC (the paper's baseline, SPEC §4.7):
+//! Model-free PD-type ILC (the paper's baseline, docs/METHOD.md):
 //! u_{k+1}(t) = u_k(t) + k_p·e_k(t+1) + k_d·(e_k(t+1) − e_k(t)), gains in µs per degree.
 
 use super::{ControlUpdate, IterativeController, TrialData};

@@ -1,12 +1,13 @@
-//! Parameter-optimal ILC on the LAD (SPEC §4.4), cascaded with an inverse recruitment
-//! map (NPOILC with NN2, PPOILC with the polynomial; §4.5, §4.7).
+//! Parameter-optimal ILC on the LAD (docs/METHOD.md), cascaded with an inverse recruitment
+//! map (NPOILC with NN2, PPOILC with the polynomial; docs/METHOD.md).
 //!
 //! p_{k+1} = Q[p_k + β_{k+1}·e_k],  β_{k+1} = eᵀ·G_e·e / (w_β + eᵀ·G_eᵀ·G_e·e),
 //! u_{k+1} = IRC⁻¹(p_{k+1}). With Q = identity and w_β = 0 this is the paper's update.
 //! Q is a zero-phase low-pass: it stops the slow creep of high-frequency error that a
 //! second-order LAD cannot describe (the real arm is fourth order or more).
 
-use super::lifted::{dot, zero_phase_lowpass};
+use super::input_map::RobustMap;
+use super::lifted::{dot, inverse_lad_input, zero_phase_lowpass};
 use super::{ControlUpdate, InputMap, IterativeController, TrialData};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,6 +34,12 @@ impl PoilcOptions {
     }
 }
 
+/// NPOILC as fes-ilc runs it (`--controller npoilc`): POILC on NN2's inverse with the
+/// robustifications of [`RobustMap`]. `npoilc-paper` is `Poilc<ModelMap>` with
+/// [`PoilcOptions::paper`]; PPOILC is `Poilc<ModelMap>` on the polynomial.
+pub type Npoilc = Poilc<RobustMap>;
+
+/// Parameter-optimal ILC on the LAD over any input map.
 pub struct Poilc<M: InputMap> {
     name: String,
     map: M,
@@ -50,7 +57,7 @@ impl<M: InputMap> Poilc<M> {
         }
     }
 
-    /// β_{k+1} for error e on LAD g (SPEC §4.4), computed with O(N) products.
+    /// β_{k+1} for error e on LAD g (docs/METHOD.md), computed with O(N) products.
     pub fn beta(g: &super::ArxFilter, e: &[f64], w_beta: f64) -> f64 {
         let ge = g.apply(e);
         let den = w_beta + dot(&ge, &ge);
@@ -64,27 +71,6 @@ impl<M: InputMap> Poilc<M> {
             beta,
             note,
         }
-    }
-}
-
-/// First-iteration LAD input by regularized inversion of the LAD (it accounts for the
-/// arm's lag, which the static gain does not), smoothed by the Q filter.
-pub fn inverse_lad_input(
-    g: &super::ArxFilter,
-    desired: &[f64],
-    q_cutoff_hz: Option<f64>,
-    ts: f64,
-) -> Vec<f64> {
-    let gain2 = g
-        .markov(desired.len())
-        .iter()
-        .map(|h| h.abs())
-        .sum::<f64>()
-        .powi(2);
-    let p = super::noilc::solve_regularized(g, desired, 1e-5 * gain2, 80);
-    match q_cutoff_hz {
-        Some(fc) => zero_phase_lowpass(&p, fc, ts),
-        None => p,
     }
 }
 

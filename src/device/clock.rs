@@ -1,5 +1,5 @@
 //! Real time for hardware: absolute deadlines from a monotonic start, so sleep jitter
-//! never accumulates over a 24 s trial (SPEC §5.4, issue: real-time loop).
+//! never accumulates over a 24 s trial (docs/SAFETY.md, issue: real-time loop).
 
 use super::Clock;
 use std::time::{Duration, Instant};

@@ -1,12 +1,12 @@
 //! The FSP/1 board emulator: a stimulator + goniometer with a simulated subject behind
-//! it, behaving like the firmware per SPEC §6.1.
+//! it, behaving like the firmware per docs/PROTOCOL.md.
 //!
 //! [`EmulatorCore`] is the board's logic with no I/O: feed it host bytes, advance its
 //! clock, collect the bytes it would send. [`serve`] runs a core on a pseudo-terminal
 //! master in real time (used by `fes-ilc emulate` and by [`PtyEmulator`], which runs one
 //! in a thread for tests and benchmarks).
 //!
-//! Board rules implemented (SPEC §6.1):
+//! Board rules implemented (docs/PROTOCOL.md):
 //! * output is zero unless armed;
 //! * ARM sets the limit (clamped to the hard max) and the watchdog (0 or above the
 //!   board's limit → the board's limit, `--watchdog-ms`, default 100 ms); state 1;

@@ -1,4 +1,4 @@
-//! FSP/1 — the fes-ilc stimulator protocol (SPEC §6.1): typed frames, the wire
+//! FSP/1 — the fes-ilc stimulator protocol (docs/PROTOCOL.md): typed frames, the wire
 //! encoding and a streaming decoder.
 //!
 //! Wire format: each frame is `type:u8, seq:u8, body…, crc:u16` (CRC-16/CCITT-FALSE over
@@ -460,7 +460,7 @@ impl FrameDecoder {
     }
 }
 
-/// The golden frames of SPEC §6.1: (name, frame, wire bytes).
+/// The golden frames of docs/PROTOCOL.md: (name, frame, wire bytes).
 pub fn golden_frames() -> Vec<(&'static str, Frame, Vec<u8>)> {
     let f = Frame::new;
     vec![

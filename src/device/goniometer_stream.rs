@@ -1,4 +1,4 @@
-//! A goniometer on its own serial link (SPEC §6.2): text lines `t_ms,angle_deg`
+//! A goniometer on its own serial link (docs/FORMATS.md): text lines `t_ms,angle_deg`
 //! (e.g. a Bluetooth serial module). Spec: `serial:PATH[,BAUD]` (default 115200).
 //!
 //! Malformed lines are counted and skipped; over-long lines (> [`MAX_LINE`] bytes) are

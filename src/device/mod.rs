@@ -1,4 +1,4 @@
-//! Devices: the stimulator and the angle sensor (SPEC §6).
+//! Devices: the stimulator and the angle sensor (docs/DESIGN.md).
 //!
 //! The session engine, zeroing and the electrode check talk only to these traits, so
 //! they run unchanged on the simulated subject ([`sim`]) and on real hardware over
@@ -15,8 +15,10 @@ pub mod goniometer_stream;
 pub mod ports;
 pub mod serial;
 pub mod sim;
+pub mod spec;
 
 pub use sim::{SimAngleSensor, SimClock, SimRig, SimStimulator};
+pub use spec::{DeviceSpec, Devices, open_devices};
 
 /// What a stimulator reports about itself after the handshake (FSP/1 INFO).
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -92,7 +94,7 @@ pub enum DeviceError {
     Timeout(String),
 }
 
-/// Limits the host arms the stimulator with (SPEC §5.4, FSP/1 ARM).
+/// Limits the host arms the stimulator with (docs/SAFETY.md, FSP/1 ARM).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ArmSettings {
     pub max_pw_us: u16,

@@ -1,4 +1,4 @@
-//! Serial port listing for the operator (SPEC §6).
+//! Serial port listing for the operator (docs/DESIGN.md).
 
 use serialport::SerialPortType;
 

@@ -1,4 +1,4 @@
-//! The simulated subject as a device (SPEC §6: `sim[:SUBJECT]`, the default).
+//! The simulated subject as a device (docs/DESIGN.md: `sim[:SUBJECT]`, the default).
 //!
 //! One [`SimRig`] owns the simulated arm; it hands out a stimulator, an angle sensor
 //! and a clock that share it. The clock advances the arm: as fast as the CPU allows,
@@ -123,7 +123,7 @@ impl Stimulator for SimStimulator {
     }
     fn arm(&mut self, settings: ArmSettings) -> Result<(), DeviceError> {
         let mut g = lock(&self.rig.inner);
-        g.max_pw_us = settings.max_pw_us.min(1000);
+        g.max_pw_us = settings.max_pw_us.min(crate::limits::HARD_MAX_PW_US);
         g.state = OutputState::Armed;
         g.fault = None;
         g.arm.command(0.0);

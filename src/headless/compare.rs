@@ -2,11 +2,11 @@
 //! trajectories, fatigue and sensor noise on, in parallel; the paper's Tables 3–5 for
 //! this simulation next to the paper's human figures.
 
-use super::model_cache;
 use super::output::Reporter;
 use super::run::{RunArgs, run_session};
 use crate::control::CONTROLLERS;
 use crate::control::factory::{self, ControllerGains};
+use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::plant::{BUILTIN_SUBJECTS, SubjectParams};
 use crate::session::{EmergencyStop, NullSink};
@@ -321,9 +321,9 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
             .iter()
             .map(|s| {
                 let cfg = RunArgs::model_config_for(s, a.pretrain_signals);
-                model_cache::obtain(None, &cfg, &mut |l| rep.note(&l))
+                cache::obtain(None, &cfg, &mut |l| rep.note(&l))
             })
-            .collect::<anyhow::Result<_>>()?,
+            .collect::<Result<_, _>>()?,
     };
     let model = &models[0];
     let gains = ControllerGains::default();

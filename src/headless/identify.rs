@@ -102,8 +102,11 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
             Ok(v)
         };
         let u = num(cu, "u_us")?;
-        if !(0.0..=1000.0).contains(&u) {
-            return Err(err(line, format!("u_us {u} outside 0…1000 µs")));
+        if !(0.0..=crate::limits::hard_max_pw_us()).contains(&u) {
+            return Err(err(
+                line,
+                format!("u_us {u} outside 0…{} µs", crate::limits::HARD_MAX_PW_US),
+            ));
         }
         let y = num(cy, "y_rad")?;
         let tag = match csplit {

@@ -1,11 +1,10 @@
 //! Headless front ends: the same session engine as the TUI, driven from the command
-//! line or a script, with readable tables or JSON lines (`--json`, SPEC §8), and the
+//! line or a script, with readable tables or JSON lines (`--json`, docs/FORMATS.md), and the
 //! file-management subcommands.
 
 pub mod compare;
 pub mod emulate;
 pub mod identify;
-pub mod model_cache;
 pub mod output;
 pub mod ports;
 pub mod pretrain;

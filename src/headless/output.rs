@@ -1,5 +1,5 @@
 //! Output of the computing subcommands: a readable table, or with `--json` one JSON
-//! object per line as work progresses, the last line a summary (SPEC §8).
+//! object per line as work progresses, the last line a summary (docs/FORMATS.md).
 
 use serde_json::Value;
 use std::io::Write;

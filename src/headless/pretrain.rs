@@ -1,4 +1,4 @@
-//! `fes-ilc pretrain`: build the pretraining set (SPEC §4.3), identify, train NN2, save.
+//! `fes-ilc pretrain`: build the pretraining set (docs/METHOD.md), identify, train NN2, save.
 
 use crate::model::pretrain::{PretrainConfig, PretrainEvent, pretrain};
 use serde_json::json;

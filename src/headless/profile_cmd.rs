@@ -1,4 +1,4 @@
-//! `fes-ilc profile list|new|show|edit|delete` (SPEC §7, §8).
+//! `fes-ilc profile list|new|show|edit|delete` (docs/FORMATS.md).
 
 use crate::profile::{ArmSide, Profile, ProfileStore};
 use anyhow::{Context, bail};

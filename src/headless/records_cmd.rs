@@ -1,4 +1,4 @@
-//! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv` (SPEC §7).
+//! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv` (docs/FORMATS.md).
 
 use crate::profile::atomic_write;
 use crate::session::record::{SessionRecord, list_records, records_dir};

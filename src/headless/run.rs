@@ -1,17 +1,17 @@
-//! `fes-ilc run`: one headless session (SPEC §8) on the simulated subject.
+//! `fes-ilc run`: one headless session (docs/FORMATS.md) on the simulated subject.
 
-use super::model_cache;
 use super::output::Reporter;
 use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
-use crate::device::SimRig;
+use crate::device::{DeviceSpec, open_devices};
+use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
-use crate::plant::{SimConfig, SubjectParams};
+use crate::plant::SubjectParams;
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::{ZeroingConfig, zero_sensor};
 use crate::session::{
-    Devices, EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
+    EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
 };
 use crate::signal::{TS_S, Trajectory};
 use serde_json::json;
@@ -115,9 +115,11 @@ pub fn session_config(
     p: &SubjectParams,
     zero_offset_rad: f64,
 ) -> anyhow::Result<SessionConfig> {
-    let max = a.max_pw_us.unwrap_or((p.u_sat_us + 100.0).min(1000.0));
+    let max = a
+        .max_pw_us
+        .unwrap_or_else(|| crate::limits::default_max_pw_us(p.u_sat_us));
     anyhow::ensure!(
-        (0.0..=1000.0).contains(&max),
+        (0.0..=crate::limits::hard_max_pw_us()).contains(&max),
         "--max-pw-us {max} is outside 0–1000 µs"
     );
     anyhow::ensure!(
@@ -138,74 +140,11 @@ pub fn session_config(
         ts_s: TS_S,
         rest_s: a.rest_s,
         trajectory: a.trajectory.clone(),
-        limiter: Limiter::new(max, 20.0),
+        limiter: Limiter::new(max, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
         rom_min_deg: -15.0,
         rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
         zero_offset_rad,
         ..SessionConfig::default()
-    })
-}
-
-/// Where a session runs (SPEC §8 device SPEC).
-#[derive(Debug, Clone, PartialEq)]
-pub enum DeviceSpec {
-    Sim(Option<String>),
-    Serial(String),
-}
-
-impl std::str::FromStr for DeviceSpec {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        match s.split_once(':') {
-            None if s == "sim" => Ok(DeviceSpec::Sim(None)),
-            Some(("sim", name)) if !name.is_empty() => Ok(DeviceSpec::Sim(Some(name.to_string()))),
-            Some(("serial", path)) if !path.is_empty() => Ok(DeviceSpec::Serial(path.to_string())),
-            _ => anyhow::bail!("bad device '{s}': expected sim, sim:SUBJECT or serial:PATH"),
-        }
-    }
-}
-
-/// Open the devices for a spec; the simulated subject is paced by `speed` (None = fast).
-pub fn open_devices(
-    spec: &DeviceSpec,
-    params: &SubjectParams,
-    angle: Option<&str>,
-    seed: u64,
-    fatigue: bool,
-) -> anyhow::Result<(Devices, String)> {
-    Ok(match spec {
-        DeviceSpec::Sim(_) => {
-            let sim = SimConfig {
-                fatigue,
-                ..SimConfig::default()
-            };
-            let rig = SimRig::new(params.clone(), sim, seed);
-            (
-                Devices {
-                    stimulator: Box::new(rig.stimulator()),
-                    sensor: Box::new(rig.sensor()),
-                    clock: Box::new(rig.clock(None)),
-                },
-                format!("sim:{}", params.name),
-            )
-        }
-        DeviceSpec::Serial(path) => {
-            let stim = crate::device::serial::FspStimulator::open(path)?;
-            let sensor: Box<dyn crate::device::AngleSensor> = match angle {
-                Some(a) => {
-                    Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(a)?)
-                }
-                None => Box::new(stim.angle_sensor()),
-            };
-            (
-                Devices {
-                    stimulator: Box::new(stim),
-                    sensor,
-                    clock: Box::new(crate::device::clock::WallClock::new()),
-                },
-                format!("serial:{path}"),
-            )
-        }
     })
 }
 
@@ -345,7 +284,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let rep = Reporter::new(a.json);
     let params = SubjectParams::resolve(&a.subject)?;
-    let model = model_cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
+    let model = cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
         rep.note(&s)
     })?;
     let started = std::time::Instant::now();

@@ -1,4 +1,4 @@
-//! `fes-ilc script FILE.toml`: a headless workflow for one subject profile (SPEC §1, §5, §8)
+//! `fes-ilc script FILE.toml`: a headless workflow for one subject profile (docs/DESIGN.md, docs/FORMATS.md)
 //! — zeroing, electrode check, model, sessions — on the same engine the TUI uses.
 //!
 //! ```toml
@@ -9,10 +9,10 @@
 //! seed = 1                      # optional: seed of the simulated subject's noise
 //!
 //! [[step]]
-//! kind = "zero"                 # SPEC §5.1, no stimulation; duration_s = 2.0
+//! kind = "zero"                 # docs/DESIGN.md, no stimulation; duration_s = 2.0
 //!
 //! [[step]]
-//! kind = "electrode_check"      # SPEC §5.2; ramp_us_per_s = 20, cap_us = profile max,
+//! kind = "electrode_check"      # docs/DESIGN.md; ramp_us_per_s = 20, cap_us = profile max,
 //!                               # allow_no_response = false
 //!
 //! [[step]]
@@ -21,7 +21,7 @@
 //! subjects = ["unimpaired-1"]   # subjects (default all four built-in) and seed
 //!
 //! [[step]]
-//! kind = "session"              # SPEC §5.3; every field defaults from the profile:
+//! kind = "session"              # docs/DESIGN.md; every field defaults from the profile:
 //! controller = "npoilc"         # controller, trajectory, iterations, trial_s, rest_s;
 //! iterations = 10               # also online_update = true, report = true (SVG)
 //! ```
@@ -43,11 +43,11 @@
 //! * `--json`: one object per line (`step_started`, `step_done`, `iteration`, `stopped`,
 //!   …); the last line is `{"event":"summary", …}`.
 
-use super::model_cache;
 use super::output::Reporter;
-use super::run::{DeviceSpec, open_devices};
 use crate::control::factory::{self, ControllerGains};
 use crate::control::{CONTROLLERS, Limiter};
+use crate::device::{DeviceSpec, open_devices};
+use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
@@ -437,7 +437,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
         },
         "electrode_check" => {
             if let Some(c) = &s.cap_us
-                && !(1..=crate::profile::HARD_MAX_PW_US).contains(c.get_ref())
+                && !(1..=crate::limits::HARD_MAX_PW_US).contains(c.get_ref())
             {
                 return Err(invalid(
                     origin,
@@ -734,8 +734,8 @@ impl Runner<'_> {
             }
             Step::ModelPretrain { config } => {
                 let rep = self.rep;
-                let m = model_cache::obtain(None, config, &mut |s| rep.note(&s))?;
-                self.set_model(m, model_cache::cache_path(config))
+                let m = cache::obtain(None, config, &mut |s| rep.note(&s))?;
+                self.set_model(m, cache::cache_path(config))
             }
             Step::Session(s) => self.session(i, s),
         }

@@ -1,4 +1,4 @@
-//! The assembled Hammerstein model used by the controllers (SPEC §4.1, §4.5, §4.6, §7).
+//! The assembled Hammerstein model used by the controllers (docs/METHOD.md, docs/FORMATS.md).
 //!
 //! Units: u in µs; w (the NN1 output, "LAD input units") is defined by a unit-DC-gain
 //! LAD, so w is the static angle (rad) the input would hold and
@@ -140,7 +140,7 @@ impl HammersteinModel {
         self.poly_lad.simulate(&self.poly_irc(u_us))
     }
 
-    /// SPEC §4.6: update NN1 by output-error LM on this trial through the LAD, with a
+    /// docs/METHOD.md: update NN1 by output-error LM on this trial through the LAD, with a
     /// penalty ρ‖θ − θ_anchor‖² toward `anchor`'s NN1 so pretraining is not forgotten;
     /// then refit NN2 on (NN1(u) → u) of this trial, anchored the same way.
     pub fn update_online(

@@ -1,4 +1,4 @@
-//! Recursive identification of the Hammerstein model (SPEC §4.2, paper Table 1).
+//! Recursive identification of the Hammerstein model (docs/METHOD.md, paper Table 1).
 //!
 //! 1. w̃ = α·ũ, LAD by least squares, then output-error refinement (the known LS bias).
 //! 2. ŵ = G⁻¹(ỹ) by the regularized inverse (Tikhonov on Δw, warm-started at w̃).
@@ -200,7 +200,7 @@ fn subset<'a, T>(v: &[&'a T], k: usize) -> Vec<&'a T> {
     (0..k).map(|i| v[i * v.len() / k]).collect()
 }
 
-/// The recursion of SPEC §4.2 for the chosen IRC kind. `progress` sees every recursion.
+/// The recursion of docs/METHOD.md for the chosen IRC kind. `progress` sees every recursion.
 pub fn identify(
     train: &[&Trial],
     val: &[&Trial],

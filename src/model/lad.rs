@@ -1,7 +1,7 @@
-//! Linear activation dynamics (LAD): SISO ARX of SPEC §4.1,
+//! Linear activation dynamics (LAD): SISO ARX of docs/METHOD.md,
 //! y(t) = −Σ a_i·y(t−i) + Σ_{j≥1} b_j·w(t−j) (relative degree 1, zero initial state).
 //!
-//! Sequences follow SPEC §2: `w[k]` is w(k) for k = 0..N−1 and `y[k]` is y(k+1).
+//! Sequences follow docs/METHOD.md: `w[k]` is w(k) for k = 0..N−1 and `y[k]` is y(k+1).
 
 use nalgebra::{Complex, DMatrix, DVector};
 use rayon::prelude::*;

@@ -1,4 +1,4 @@
-//! The IRC networks of SPEC §4.1/§4.5: a tapped delay line of `n_in` inputs
+//! The IRC networks of docs/METHOD.md: a tapped delay line of `n_in` inputs
 //! x(t), x(t−1), …, `n_hidden` sigmoid (tanh) units, one linear output, trained by
 //! Levenberg–Marquardt as MATLAB's `trainlm` (μ adaptation, early stopping on a
 //! validation set). JᵀJ and Jᵀe are accumulated per sample in parallel chunks; the

@@ -1,14 +1,15 @@
-//! Hammerstein model of the stimulated arm and its identification (SPEC §4.1–§4.3, §4.6).
+//! Hammerstein model of the stimulated arm and its identification (docs/METHOD.md).
 //!
 //! * [`lad`]: the linear activation dynamics (2nd-order ARX, relative degree 1), LS fit
 //!   with output-error refinement, lifted Markov parameters, regularized inverse.
 //! * [`mlp`]: the 4-tap, 6-sigmoid networks NN1 (IRC) and NN2 (inverse IRC), trained by
 //!   Levenberg–Marquardt.
 //! * [`poly`]: 5th-order polynomial IRC (PPOILC baseline) and its monotone inverse.
-//! * [`identify`]: the recursive identification of SPEC §4.2 (paper Table 1).
-//! * [`pretrain`]: the pretraining data set of SPEC §4.3 and the full pretraining run.
+//! * [`identify`]: the recursive identification of docs/METHOD.md (paper Table 1).
+//! * [`pretrain`]: the pretraining data set of docs/METHOD.md and the full pretraining run.
 //! * [`hammerstein`]: the assembled model used by the controllers.
 
+pub mod cache;
 pub mod hammerstein;
 pub mod identify;
 pub mod lad;
@@ -17,6 +18,7 @@ pub mod poly;
 pub mod pretrain;
 
 pub use hammerstein::{HammersteinModel, OnlineUpdate};
+pub use identify::IrcKind;
 pub use lad::Lad;
 pub use mlp::Mlp;
 pub use poly::PolyIrc;

@@ -1,4 +1,4 @@
-//! 5th-order polynomial IRC (the PPOILC baseline of SPEC §4.7) and its numerical
+//! 5th-order polynomial IRC (the PPOILC baseline of docs/METHOD.md) and its numerical
 //! inverse on the monotone branch.
 
 use nalgebra::{DMatrix, DVector};

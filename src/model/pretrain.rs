@@ -1,4 +1,4 @@
-//! The pretraining data set (SPEC §4.3) and the full pretraining run: basis signals
+//! The pretraining data set (docs/METHOD.md) and the full pretraining run: basis signals
 //! through the simulated subjects, recursive identification of the NN and polynomial
 //! models, and NN2.
 //!
@@ -84,9 +84,10 @@ pub enum PretrainEvent {
     },
 }
 
-/// Pulse-width cap used for a subject's pretraining signals: u_sat + 100 µs (PLANT.md).
+/// Pulse-width cap used for a subject's pretraining signals: the subject's default
+/// ceiling ([`crate::limits::default_max_pw_us`]).
 pub fn subject_max_us(p: &SubjectParams) -> f64 {
-    (p.u_sat_us + 100.0).min(1000.0)
+    crate::limits::default_max_pw_us(p.u_sat_us)
 }
 
 /// The Gaussian membership test input ũ₀: peak 75 % of `max_us` at mid-trial, σ = N·Ts/7.
@@ -281,7 +282,7 @@ pub fn identify_all(
     Ok((model, nn, poly))
 }
 
-/// The full pretraining of SPEC §4.3.
+/// The full pretraining of docs/METHOD.md.
 pub fn pretrain(
     cfg: &PretrainConfig,
     events: &mut dyn FnMut(PretrainEvent),

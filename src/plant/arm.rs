@@ -140,7 +140,7 @@ impl SimulatedArm {
 
     /// Static angle where gravity, passive springs and the given muscle torque balance.
     pub fn static_angle(&self, muscle_torque: f64) -> f64 {
-        // Net torque is strictly decreasing in θ for the PLANT.md parameter ranges: bisect.
+        // Net torque is strictly decreasing in θ for the docs/SUBJECT.md parameter ranges: bisect.
         let (mut lo, mut hi) = (-0.5, self.params.theta_max_rad + 0.3);
         for _ in 0..100 {
             let mid = 0.5 * (lo + hi);
@@ -248,7 +248,7 @@ impl SimulatedArm {
 
     /// Set the pulse width the stimulator will use from its next pulse on (µs).
     pub fn command(&mut self, pw_us: f64) {
-        self.commanded_us = pw_us.clamp(0.0, 1000.0);
+        self.commanded_us = pw_us.clamp(0.0, crate::limits::hard_max_pw_us());
     }
 
     /// Stop output at once (emergency stop): no waiting for the next pulse.
@@ -327,7 +327,7 @@ pub struct TrialOutput {
 }
 
 /// Run one trial: u(t) is applied during [t·Ts, (t+1)·Ts) and y(t+1) read at its end
-/// (relative degree 1, SPEC §2).
+/// (relative degree 1, docs/METHOD.md).
 pub fn simulate_trial(arm: &mut SimulatedArm, u_us: &[f64], ts: f64) -> TrialOutput {
     let mut measured = Vec::with_capacity(u_us.len());
     let mut truth = Vec::with_capacity(u_us.len());

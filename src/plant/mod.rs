@@ -1,10 +1,10 @@
-//! The simulated subject (SPEC §3, PLANT.md): a Freeman-structure FES arm model.
+//! The simulated subject (docs/SUBJECT.md): a Freeman-structure FES arm model.
 //!
 //! The muscle is a Hammerstein chain — [`RecruitmentCurve`] then
 //! [`ActivationDynamics`] — whose torque is scaled by [`MomentScaling`] and
 //! [`Fatigue`] and drives the forearm's vertical-plane mechanics ([`arm`]). The
 //! [`Goniometer`] adds the offset and noise the real sensor has. Parameter values are
-//! engineering estimates (PLANT.md), not the identified values of Freeman et al. 2009.
+//! engineering estimates (docs/SUBJECT.md), not the identified values of Freeman et al. 2009.
 
 pub mod arm;
 pub mod goniometer;

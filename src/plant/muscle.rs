@@ -2,7 +2,7 @@
 
 use super::SubjectParams;
 
-/// Isometric recruitment curve h(u) = c1·(e^(c2·u) − 1)/(e^(c2·u) + c3) (PLANT.md),
+/// Isometric recruitment curve h(u) = c1·(e^(c2·u) − 1)/(e^(c2·u) + c3) (docs/SUBJECT.md),
 /// parameterised by its 5 % and 95 % points so the numbers mean something to a clinician.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RecruitmentCurve {

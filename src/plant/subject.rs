@@ -1,12 +1,12 @@
-//! Subject parameter sets: the four built-in subjects of PLANT.md and TOML subject files.
+//! Subject parameter sets: the four built-in subjects of docs/SUBJECT.md and TOML subject files.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Names of the built-in subjects, in PLANT.md order.
+/// Names of the built-in subjects, in docs/SUBJECT.md order.
 pub const BUILTIN_SUBJECTS: [&str; 4] = ["unimpaired-1", "unimpaired-2", "stroke-1", "stroke-2"];
 
-/// Every parameter of the simulated arm (PLANT.md table). Units are in the field names.
+/// Every parameter of the simulated arm (docs/SUBJECT.md table). Units are in the field names.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SubjectParams {
@@ -251,8 +251,11 @@ impl SubjectParams {
                 "must be above u_dead_us (and below 50× it)".into(),
             ));
         }
-        if self.u_sat_us > 1000.0 {
-            return Err(("u_sat_us".into(), "must be at most 1000 µs".into()));
+        if self.u_sat_us > crate::limits::hard_max_pw_us() {
+            return Err((
+                "u_sat_us".into(),
+                format!("must be at most {} µs", crate::limits::HARD_MAX_PW_US),
+            ));
         }
         if !(0.0..1.0).contains(&self.phi_min) {
             return Err(("phi_min".into(), "must be in [0, 1)".into()));

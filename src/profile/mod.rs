@@ -1,4 +1,4 @@
-//! Subject profiles (SPEC §7): one TOML file per subject, schema version 1.
+//! Subject profiles (docs/FORMATS.md): one TOML file per subject, schema version 1.
 //!
 //! ```toml
 //! schema_version = 1
@@ -58,8 +58,7 @@ use std::path::{Path, PathBuf};
 
 /// The schema version this build writes and reads.
 pub const SCHEMA_VERSION: u32 = 1;
-/// Stimulation hard limit (µs, SPEC §2): no profile may allow more.
-pub const HARD_MAX_PW_US: u16 = 1000;
+use crate::limits::HARD_MAX_PW_US;
 
 /// Which arm is stimulated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,7 +91,7 @@ impl std::str::FromStr for ArmSide {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceSettings {
-    /// `sim[:SUBJECT]` or `serial:PATH` (SPEC §8).
+    /// `sim[:SUBJECT]` or `serial:PATH` (docs/FORMATS.md).
     pub stimulator: String,
     /// A separate angle sensor (`serial:PATH`); `None` = the stimulator's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -183,7 +182,7 @@ impl ZeroOffset {
     }
 }
 
-/// Verdict of an electrode check (SPEC §5.2).
+/// Verdict of an electrode check (docs/DESIGN.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
@@ -296,8 +295,7 @@ impl Profile {
     pub fn new_sim(id: &str, sim_subject: &str, arm: ArmSide) -> Result<Profile, ProfileError> {
         let params = crate::plant::SubjectParams::resolve(sim_subject)
             .map_err(|e| ProfileError::Other(e.to_string()))?;
-        // PLANT.md: cap near u_sat + 100 µs.
-        let max_pw = ((params.u_sat_us + 100.0).round() as u16).min(HARD_MAX_PW_US);
+        let max_pw = crate::limits::default_max_pw_us(params.u_sat_us).round() as u16;
         let max_deg = (params.theta_max_rad.to_degrees() - 15.0)
             .clamp(60.0, 120.0)
             .round();
@@ -311,7 +309,7 @@ impl Profile {
             },
             stimulation: StimulationLimits {
                 max_pw_us: max_pw,
-                rate_limit_us_per_sample: 20.0,
+                rate_limit_us_per_sample: crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE,
             },
             range_of_motion: RangeOfMotion {
                 min_deg: -10.0,

@@ -4,7 +4,7 @@
 //! ```text
 //! ┌ title: subject · device · controller · trajectory · status ─────────────────┐
 //! ├ angle vs desired, every iteration (light → dark) ─┬ MSE per iteration (bars) ┤
-//! ├ pulse width, every iteration ─────────────────────┼ §4.8 summary table       │
+//! ├ pulse width, every iteration ─────────────────────┼ summary table            │
 //! │                                                   │ profile & device details │
 //! └───────────────────────────────────────────────────┴──────────────────────────┘
 //! ```
@@ -248,7 +248,7 @@ where
     let mut lines: Vec<(String, u32, RGBColor)> = Vec::new();
     let head = |s: &str| (s.to_string(), 18u32, BLACK);
     let row = |s: String| (s, 15u32, RGBColor(40, 40, 40));
-    lines.push(head("Summary (SPEC §4.8)"));
+    lines.push(head("Summary (metrics: docs/METHOD.md)"));
     match rec.session_summary() {
         Some(s) => {
             lines.push(row(format!("mean RMSE: {:.2}°", s.mean_rmse_deg)));

@@ -1,4 +1,4 @@
-//! Electrode placement check (SPEC §5.2).
+//! Electrode placement check (docs/DESIGN.md).
 //!
 //! With the arm relaxed: arm the stimulator, hold 0 µs for a baseline, ramp the pulse
 //! width slowly (default 20 µs/s, a SET every 10 ms) until the zeroed angle, averaged over
@@ -292,7 +292,7 @@ pub fn check_electrodes(
             config.ramp_us_per_s
         )));
     }
-    if config.cap_us == 0 || config.cap_us > crate::profile::HARD_MAX_PW_US {
+    if config.cap_us == 0 || config.cap_us > crate::limits::HARD_MAX_PW_US {
         return Err(ElectrodeCheckError::Config(format!(
             "cap {} µs must be 1…1000",
             config.cap_us

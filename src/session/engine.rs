@@ -1,7 +1,7 @@
-//! The session engine: N iterations of trial + rest against any device (SPEC §5.3).
+//! The session engine: N iterations of trial + rest against any device (docs/DESIGN.md).
 //!
 //! Each trial runs the 100 Hz loop: limiter → stimulator → wait for the tick → read the
-//! goniometer → safety checks (§5.4) → event. Between trials the controller updates
+//! goniometer → safety checks (docs/SAFETY.md) → event. Between trials the controller updates
 //! (model update + next input) while the arm rests. The clock decides whether this runs
 //! as fast as the CPU allows (simulation) or in real time (hardware, demo).
 
@@ -41,22 +41,17 @@ impl Default for SessionConfig {
             ts_s: crate::signal::TS_S,
             rest_s: 15.0,
             trajectory: Trajectory::default(),
-            limiter: Limiter::new(600.0, 20.0),
+            limiter: Limiter::new(600.0, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
             rom_min_deg: -15.0,
             rom_max_deg: 120.0,
             zero_offset_rad: 0.0,
-            sensor_silence_ms: 50.0,
-            watchdog_ms: 100,
+            sensor_silence_ms: crate::limits::SENSOR_SILENCE_MS,
+            watchdog_ms: crate::limits::WATCHDOG_MS,
         }
     }
 }
 
-/// The devices a session drives.
-pub struct Devices {
-    pub stimulator: Box<dyn Stimulator>,
-    pub sensor: Box<dyn AngleSensor>,
-    pub clock: Box<dyn Clock>,
-}
+pub use crate::device::Devices;
 
 /// Result of a session: per-iteration metrics, the summary, how it ended.
 #[derive(Debug, Clone, PartialEq)]

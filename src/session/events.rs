@@ -6,7 +6,7 @@ use crate::signal::{IterationMetrics, SessionSummary};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
-/// Why stimulation was stopped (SPEC §5.4). Every stop is logged with its cause and time.
+/// Why stimulation was stopped (docs/SAFETY.md). Every stop is logged with its cause and time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "cause", rename_all = "snake_case")]
 pub enum StopCause {

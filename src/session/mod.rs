@@ -1,5 +1,5 @@
 //! The session: workflow steps (zeroing, electrode check, ILC session), the real-time
-//! loop, the safety supervisor, events and records (SPEC §5).
+//! loop, the safety supervisor, events and records (docs/DESIGN.md).
 
 pub mod electrode_check;
 pub mod engine;

@@ -1,12 +1,12 @@
-//! Session records (SPEC §7): one folder per session, written as the session runs.
+//! Session records (docs/FORMATS.md): one folder per session, written as the session runs.
 //!
 //! ```text
 //! 2026-12-13T01-23-45Z_SIM-U1/
 //!   config.toml      profile snapshot, software version, seed, controller, trajectory, device
 //!   samples.csv      iteration,k,t_s,desired_deg,angle_deg,pulse_width_us,control_signal
-//!   iterations.csv   per-iteration metrics (SPEC §4.8)
+//!   iterations.csv   per-iteration metrics (docs/METHOD.md)
 //!   events.jsonl     one JSON object per line: trials, stops, faults, model updates
-//!   summary.json     status running → completed | stopped | interrupted, and the §4.8 summary
+//!   summary.json     status running → completed | stopped | interrupted, and the session summary (docs/METHOD.md, metrics)
 //!   .writer.lock     held (flock) while a writer is alive
 //! ```
 //!
@@ -138,7 +138,7 @@ pub struct RecordSummary {
     /// Every stimulation stop, with its session time.
     #[serde(default)]
     pub stops: Vec<RecordedStop>,
-    /// SPEC §4.8 summary (so far, while running).
+    /// The session summary of docs/METHOD.md (so far, while running).
     #[serde(default)]
     pub summary: Option<SessionSummary>,
     /// Process id of the writer (informational; liveness uses the lock).
@@ -600,7 +600,7 @@ impl SessionRecord {
         self.iterations.iter().map(IterationRow::metrics).collect()
     }
 
-    /// The §4.8 summary (from `summary.json`, else recomputed from the iterations).
+    /// The session summary (from `summary.json`, else recomputed from the iterations).
     pub fn session_summary(&self) -> Option<SessionSummary> {
         self.summary
             .summary

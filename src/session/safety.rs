@@ -1,4 +1,4 @@
-//! The emergency stop and the process-wide stop paths (SPEC §5.4).
+//! The emergency stop and the process-wide stop paths (docs/SAFETY.md).
 //!
 //! An [`EmergencyStop`] is a shared flag plus the devices' [`StopHandle`]s. Triggering
 //! it calls every handle at once — from the key handler, a signal thread or the panic

@@ -1,11 +1,11 @@
-//! The guided workflow without a UI (SPEC §1, §5): a control thread that owns the
+//! The guided workflow without a UI (docs/DESIGN.md): a control thread that owns the
 //! devices and the subject profile and runs one step at a time on command — sensor
-//! zeroing (§5.1, [`super::zeroing`]), electrode check (§5.2, [`super::electrode_check`]),
-//! model (pretrain or load, §4.3), session (§5.3, [`super::engine`] with a
+//! zeroing ([`super::zeroing`]), electrode check ([`super::electrode_check`]),
+//! model (pretrain or load), session ([`super::engine`] with a
 //! [`super::record`] writer) — and reports [`WorkflowEvent`]s on a channel. It never waits
 //! for a consumer.
 //!
-//! Profiles (SPEC §7): the thread works on one [`Profile`]. With a [`ProfileStore`] it
+//! Profiles (docs/FORMATS.md): the thread works on one [`Profile`]. With a [`ProfileStore`] it
 //! lists, creates, edits and selects profiles on command, and writes every result into
 //! the selected profile as it happens: the zero offset after zeroing, an electrode-check
 //! history entry after the check, the model reference (path + content hash) after the
@@ -18,7 +18,7 @@
 //! configuration: its simulated subject (`sim:NAME`), or all built-in subjects for a
 //! serial device.
 //!
-//! Safety (§5.4): the emergency stop is the shared [`EmergencyStop`] (flag + device stop
+//! Safety (docs/SAFETY.md): the emergency stop is the shared [`EmergencyStop`] (flag + device stop
 //! handles). Front ends call [`EmergencyStop::trigger`] themselves, directly from their
 //! key/signal handlers, so STOP reaches the stimulator without going through this
 //! thread's queue; the running step sees the flag on its next tick and ends. After a stop
@@ -36,8 +36,8 @@ use super::safety::EmergencyStop;
 use super::zeroing::{ZeroingConfig, ZeroingError, rfc3339_utc, zero_sensor};
 use crate::control::factory::{self, ControllerGains};
 use crate::device::{AngleSample, AngleSensor, Clock, DeviceError, DeviceFault, Stimulator};
-use crate::headless::model_cache;
-use crate::headless::run::{DeviceSpec, open_devices};
+use crate::device::{DeviceSpec, open_devices};
+use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::identify::IrcKind;
 use crate::model::pretrain::{PretrainConfig, PretrainEvent};
@@ -239,7 +239,7 @@ pub struct WorkflowConfig {
     pub pretrain: PretrainConfig,
     /// An explicit model file instead of the profile's model or the cache.
     pub model_path: Option<PathBuf>,
-    /// Model cache directory; `None`: [`model_cache::cache_dir`].
+    /// Model cache directory; `None`: [`cache::cache_dir`].
     pub models_dir: Option<PathBuf>,
     /// Root of the session records; `None` writes none.
     pub records: Option<PathBuf>,
@@ -274,8 +274,8 @@ impl WorkflowConfig {
 
     pub fn max_pw_us(&self) -> f64 {
         self.max_pw_us
-            .unwrap_or(self.subject.u_sat_us + 100.0)
-            .clamp(0.0, 1000.0)
+            .unwrap_or_else(|| crate::limits::default_max_pw_us(self.subject.u_sat_us))
+            .clamp(0.0, crate::limits::hard_max_pw_us())
     }
 
     /// The in-memory profile of the simulated subject, with this configuration's
@@ -873,7 +873,7 @@ impl Control {
             .ok_or_else(|| anyhow::anyhow!("device {name} is not connected"))
     }
 
-    /// SPEC §5.1 through [`zero_sensor`]: no stimulation; the offset is stored in the
+    /// docs/DESIGN.md through [`zero_sensor`]: no stimulation; the offset is stored in the
     /// profile with its timestamp.
     fn zeroing(&mut self) -> anyhow::Result<bool> {
         let prev_offset_deg = self.zero_offset_rad.map(f64::to_degrees).unwrap_or(0.0);
@@ -920,7 +920,7 @@ impl Control {
         Ok(true)
     }
 
-    /// SPEC §5.2 through [`check_electrodes`], compared with and appended to the
+    /// docs/DESIGN.md through [`check_electrodes`], compared with and appended to the
     /// profile's electrode-check history.
     fn electrodes(&mut self) -> anyhow::Result<bool> {
         let Some(zero) = self.zero_offset_rad else {
@@ -1039,13 +1039,13 @@ impl Control {
         Ok(Some((m, path)))
     }
 
-    /// SPEC §7 models: an explicit `--model` file, else the profile's model (path and
+    /// docs/FORMATS.md models: an explicit `--model` file, else the profile's model (path and
     /// content hash in the profile), else the cache for the profile's pretraining
     /// configuration, pretrained on first use. The model used is written into the
     /// profile as its model reference.
     fn obtain_model(&mut self) -> anyhow::Result<bool> {
         let pc = self.profile_pretrain_config();
-        let cache = model_cache::cache_path_in(&self.models_dir(), &pc);
+        let cache = cache::cache_path_in(&self.models_dir(), &pc);
         let mut warning = None;
         let mut found: Option<(HammersteinModel, PathBuf, String)> = None;
         if let Some(p) = self.cfg.model_path.clone() {
@@ -1145,7 +1145,7 @@ impl Control {
                     }));
                 };
                 let tx2 = self.tx.clone();
-                let m = model_cache::pretrain_into(
+                let m = cache::pretrain_into(
                     &cache,
                     &pc,
                     &mut |line: String| {
@@ -1182,15 +1182,12 @@ impl Control {
 
     /// The models folder: the configured one, else the shared model cache.
     fn models_dir(&self) -> PathBuf {
-        self.cfg
-            .models_dir
-            .clone()
-            .unwrap_or_else(model_cache::cache_dir)
+        self.cfg.models_dir.clone().unwrap_or_else(cache::cache_dir)
     }
 
     /// The model as this session's online updates left it becomes the profile's model
     /// (a file of its own in the models folder, and a copy in the record), so the next
-    /// session starts from what this one learned (SPEC §4.6). The caller saves the
+    /// session starts from what this one learned (docs/METHOD.md). The caller saves the
     /// profile.
     fn keep_adapted_model(&mut self, m: HammersteinModel, record_dir: Option<&Path>) {
         if let Some(d) = record_dir

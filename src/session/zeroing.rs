@@ -1,8 +1,8 @@
-//! Sensor zeroing (SPEC §5.1): with the elbow fully extended and **no stimulation**, record
+//! Sensor zeroing (docs/DESIGN.md): with the elbow fully extended and **no stimulation**, record
 //! the goniometer for ≥ 2 s, reject the capture if the arm moved or the sensor rate is off,
 //! and return the offset to subtract from every later reading.
 //!
-//! Zeroing takes no stimulator at all: nothing can be stimulated in this step (SPEC §5.4).
+//! Zeroing takes no stimulator at all: nothing can be stimulated in this step (docs/SAFETY.md).
 
 use crate::device::{AngleSample, AngleSensor, Clock, DeviceError};
 use serde::{Deserialize, Serialize};

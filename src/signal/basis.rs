@@ -1,4 +1,4 @@
-//! Basis input signals for the pretraining data set (SPEC §4.3): sines, triangle waves
+//! Basis input signals for the pretraining data set (docs/METHOD.md): sines, triangle waves
 //! and Gaussian membership curves of varied amplitude, phase and period/width.
 
 use rand::{RngExt, SeedableRng};

@@ -1,4 +1,4 @@
-//! Tracking metrics (SPEC §4.8).
+//! Tracking metrics (docs/METHOD.md).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,5 +1,5 @@
-//! Signals: desired trajectories (SPEC §2), basis signals for pretraining (SPEC §4.3)
-//! and tracking metrics (SPEC §4.8).
+//! Signals: desired trajectories (docs/METHOD.md), basis signals for pretraining (docs/METHOD.md)
+//! and tracking metrics (docs/METHOD.md).
 
 pub mod basis;
 pub mod metrics;

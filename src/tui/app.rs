@@ -14,7 +14,7 @@ use crate::signal::{IterationMetrics, SessionSummary};
 use ratatui::crossterm::event::KeyEvent;
 use std::sync::Arc;
 
-/// The guided workflow (SPEC §1), in order.
+/// The guided workflow (docs/DESIGN.md), in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Step {
     Subject,
@@ -270,14 +270,14 @@ impl SubjectView {
     }
 }
 
-/// Result of a zeroing capture (SPEC §5.1).
+/// Result of a zeroing capture (docs/DESIGN.md).
 #[derive(Debug, Clone, PartialEq)]
 pub enum ZeroingResult {
     Accepted { offset_deg: f64, at: String },
     Rejected { reason: String },
 }
 
-/// Zeroing screen (SPEC §5.1).
+/// Zeroing screen (docs/DESIGN.md).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ZeroingView {
     /// Zeroed live angle (with the current offset).
@@ -294,7 +294,7 @@ pub struct ZeroingView {
     pub result: Option<ZeroingResult>,
 }
 
-/// Phase of the electrode check ramp (SPEC §5.2).
+/// Phase of the electrode check ramp (docs/DESIGN.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum RampPhase {
     #[default]
@@ -332,7 +332,7 @@ pub struct ElectrodeResult {
     pub history: Option<String>,
 }
 
-/// Electrode-check screen (SPEC §5.2).
+/// Electrode-check screen (docs/DESIGN.md).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ElectrodeView {
     pub phase: RampPhase,
@@ -353,7 +353,7 @@ pub struct ModelCandidate {
     pub chosen: bool,
 }
 
-/// Model screen (SPEC §4.2, §4.3).
+/// Model screen (docs/METHOD.md).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ModelView {
     /// "pretraining 1500 signals" / "loaded ~/.local/share/fes-ilc/models/S-017.json".
@@ -403,7 +403,7 @@ pub struct TrialTrace {
 pub struct SessionView {
     pub controller: String,
     pub trajectory: String,
-    /// Sample period (s); 0.01 by default (SPEC §2).
+    /// Sample period (s); 0.01 by default (docs/METHOD.md).
     pub sample_period_s: f64,
     pub iteration: usize,
     pub iterations: usize,
@@ -517,7 +517,7 @@ impl App {
             overlay: None,
             demo,
             status: StatusBar {
-                max_pw_us: 1000.0,
+                max_pw_us: crate::limits::hard_max_pw_us(),
                 ..StatusBar::default()
             },
             stopped: None,

@@ -7,11 +7,11 @@ use crate::session::SessionEvent;
 use crate::signal::{IterationMetrics, SessionSummary};
 use std::sync::Arc;
 
-/// Samples per trial in the fixtures (24 s at 100 Hz, as in SPEC §1).
+/// Samples per trial in the fixtures (24 s at 100 Hz, as in docs/DESIGN.md).
 pub const N: usize = 2400;
 pub const TS: f64 = 0.01;
 
-/// The bell trajectory of SPEC §2 (A = 50°, c = 12 s, σ = 3.5 s), radians.
+/// The bell trajectory of docs/METHOD.md (A = 50°, c = 12 s, σ = 3.5 s), radians.
 pub fn desired(n: usize) -> Arc<Vec<f64>> {
     Arc::new(
         (1..=n)

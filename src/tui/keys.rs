@@ -3,7 +3,7 @@
 //! overlay and the footer are generated from [`BINDINGS`].
 //!
 //! The emergency stop comes first in the table and has [`Scope::Always`]: it is matched
-//! before any popup, screen or demo rule (SPEC §5.4).
+//! before any popup, screen or demo rule (docs/SAFETY.md).
 
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 

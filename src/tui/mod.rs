@@ -1,4 +1,4 @@
-//! The ratatui front end (SPEC §5): guided workflow screens, the live session screen,
+//! The ratatui front end (docs/DESIGN.md): guided workflow screens, the live session screen,
 //! summary and replay, over the UI-free core.
 //!
 //! * [`app`]   the state ([`App`]), [`App::apply`] for engine events, [`App::handle_key`]

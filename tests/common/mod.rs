@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 use fes_ilc::device::emulator::EmulatorStatus;
-use fes_ilc::headless::model_cache::cache_path;
+use fes_ilc::model::cache::cache_path;
 use fes_ilc::model::hammerstein::HammersteinModel;
 use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
 use std::io::{BufRead, BufReader};

@@ -81,7 +81,7 @@ static void on_sig(int s)
 }
 
 /* ------------------------------------------------------------------------ */
-/* Simulated forearm (--arm): the structure of PLANT.md (recruitment curve,
+/* Simulated forearm (--arm): the structure of docs/SUBJECT.md (recruitment curve,
  * critically damped activation dynamics, moment scaling, fatigue, vertical-plane
  * mechanics with gravity, passive stiffness/damping, joint-limit springs and
  * spasticity) with its built-in parameter sets. A plain C port of

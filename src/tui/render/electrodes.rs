@@ -1,4 +1,4 @@
-//! Electrode check (SPEC §5.2): angle and pulse width during the ramp, threshold,
+//! Electrode check (docs/DESIGN.md): angle and pulse width during the ramp, threshold,
 //! response gain, verdict and advice.
 
 use super::pulse;

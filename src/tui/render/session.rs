@@ -1,4 +1,4 @@
-//! Session screen (SPEC §5.3): live angle vs desired, pulse width, MSE bars, rest
+//! Session screen (docs/DESIGN.md): live angle vs desired, pulse width, MSE bars, rest
 //! countdown, controller and model update.
 
 use super::bars::{self, BarsData};

@@ -1,4 +1,4 @@
-//! Summary screen (SPEC §4.8, §5.3): per-iteration table, session summary, record path.
+//! Summary screen (docs/METHOD.md, docs/DESIGN.md): per-iteration table, session summary, record path.
 
 use super::bars::MSE_SCALE;
 use crate::tui::app::{App, SessionPhase};

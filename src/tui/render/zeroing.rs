@@ -1,4 +1,4 @@
-//! Zeroing screen (SPEC §5.1): live zeroed angle, stillness, capture progress, result.
+//! Zeroing screen (docs/DESIGN.md): live zeroed angle, stillness, capture progress, result.
 
 use super::{bigtext, hbar};
 use crate::tui::app::{App, ZeroingResult};

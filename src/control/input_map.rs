@@ -1,17 +1,33 @@
-//! NPOILC and PPOILC: POILC cascaded with an inverse recruitment map taken from the
-//! identified Hammerstein model (SPEC §4.5, §4.7), with the online model update (§4.6).
+//! Input maps: the recruitment-curve side of the Hammerstein model as a model-based ILC
+//! sees it (docs/METHOD.md). The ILC learns a LAD input p; the map turns it into pulse
+//! widths u = f⁻¹(p). [`ModelMap`] takes NN1/NN2 (NPOILC) or the polynomial (PPOILC)
+//! from the identified model and runs the online update; [`RobustMap`] adds the
+//! robustifications fes-ilc uses by default.
 
-use super::{ArxFilter, InputMap};
-use crate::model::Lad;
+use super::{ArxFilter, TrialData};
 use crate::model::hammerstein::HammersteinModel;
+use crate::model::{IrcKind, Lad};
 
-/// Which recruitment curve of the model the controller inverts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum IrcKind {
-    /// NN1 / NN2 (NPOILC).
-    Network,
-    /// 5th-order polynomial and its monotone inverse (PPOILC).
-    Polynomial,
+/// The recruitment-curve side of a Hammerstein model as seen by a model-based ILC:
+/// forward u → w and its inverse w → u, optionally re-identified from each trial.
+pub trait InputMap: Send {
+    fn forward(&self, u_us: &[f64]) -> Vec<f64>;
+    fn inverse(&self, p: &[f64]) -> Vec<f64>;
+    /// The LAD the ILC update should use (may change with online updates).
+    fn lad(&self) -> ArxFilter;
+    /// Robustifications of the map, for the controller's description ("" = none).
+    fn describe(&self) -> String {
+        String::new()
+    }
+    /// The Hammerstein model behind the map, if it has one.
+    fn model(&self) -> Option<&crate::model::HammersteinModel> {
+        None
+    }
+    /// Learn from a finished trial (the online model update, docs/METHOD.md); returns a
+    /// log line. Fixed maps learn nothing.
+    fn learn(&mut self, _trial: &TrialData<'_>) -> Option<String> {
+        None
+    }
 }
 
 /// The model as an [`InputMap`], updated online from every trial.
@@ -43,29 +59,29 @@ impl InputMap for ModelMap {
     }
     fn forward(&self, u_us: &[f64]) -> Vec<f64> {
         match self.kind {
-            IrcKind::Network => self.model.irc(u_us),
-            IrcKind::Polynomial => self.model.poly_irc(u_us),
+            IrcKind::Nn => self.model.irc(u_us),
+            IrcKind::Poly => self.model.poly_irc(u_us),
         }
     }
     fn inverse(&self, p: &[f64]) -> Vec<f64> {
         match self.kind {
-            IrcKind::Network => self.model.inverse_irc(p),
-            IrcKind::Polynomial => self.model.poly_inverse(p),
+            IrcKind::Nn => self.model.inverse_irc(p),
+            IrcKind::Poly => self.model.poly_inverse(p),
         }
     }
     fn lad(&self) -> ArxFilter {
         match self.kind {
-            IrcKind::Network => arx_of(self.model.lad()),
-            IrcKind::Polynomial => arx_of(self.model.poly_lad()),
+            IrcKind::Nn => arx_of(self.model.lad()),
+            IrcKind::Poly => arx_of(self.model.poly_lad()),
         }
     }
-    fn update(&mut self, applied_us: &[f64], measured_rad: &[f64]) -> Option<String> {
-        if !self.online || self.kind != IrcKind::Network {
+    fn learn(&mut self, t: &TrialData<'_>) -> Option<String> {
+        if !self.online || self.kind != IrcKind::Nn {
             return None;
         }
         let r = self
             .model
-            .update_online(applied_us, measured_rad, &self.anchor);
+            .update_online(t.applied_us, t.measured_rad, &self.anchor);
         Some(format!(
             "NN1/NN2 online update {:.1} ms: prediction MSE {:.2e} → {:.2e} rad²",
             r.millis, r.mse_before_rad2, r.mse_after_rad2
@@ -270,6 +286,30 @@ impl RobustMap {
         ))
     }
 
+    /// The model side of [`InputMap::learn`]: remember the trial, refit the LAD if
+    /// enabled, run the inner map's online update and rebuild the static curve from it.
+    fn learn_model(&mut self, t: &TrialData<'_>) -> Option<String> {
+        let (applied_us, measured_rad) = (t.applied_us, t.measured_rad);
+        let mut notes = vec![];
+        let m = applied_us.iter().cloned().fold(0.0, f64::max);
+        self.u_seen_max = Some(self.u_seen_max.unwrap_or(0.0).max(m));
+        self.history
+            .push((applied_us.to_vec(), measured_rad.to_vec()));
+        if self.history.len() > 3 {
+            self.history.remove(0);
+        }
+        if self.robust.refit_lad
+            && let Some(n) = self.refit()
+        {
+            notes.push(n);
+        }
+        if let Some(n) = self.inner.learn(t) {
+            notes.push(n);
+            self.curve = StaticCurve::new(&self.inner.model, self.inner.model.u_max_us);
+        }
+        (!notes.is_empty()).then(|| notes.join("; "))
+    }
+
     /// The drift integrator of [`Robust::fatigue_drift`].
     fn track_drift(
         &mut self,
@@ -324,9 +364,9 @@ impl InputMap for RobustMap {
     fn model(&self) -> Option<&HammersteinModel> {
         self.inner.model()
     }
-    fn learn(&mut self, t: &super::TrialData<'_>) -> Option<String> {
+    fn learn(&mut self, t: &TrialData<'_>) -> Option<String> {
         let drift = self.track_drift(t.desired_rad, t.applied_us, t.measured_rad);
-        let rest = self.update(t.applied_us, t.measured_rad);
+        let rest = self.learn_model(t);
         match (drift, rest) {
             (Some(a), Some(b)) => Some(format!("{b}; {a}")),
             (a, b) => a.or(b),
@@ -377,25 +417,5 @@ impl InputMap for RobustMap {
     }
     fn lad(&self) -> ArxFilter {
         self.inner.lad()
-    }
-    fn update(&mut self, applied_us: &[f64], measured_rad: &[f64]) -> Option<String> {
-        let mut notes = vec![];
-        let m = applied_us.iter().cloned().fold(0.0, f64::max);
-        self.u_seen_max = Some(self.u_seen_max.unwrap_or(0.0).max(m));
-        self.history
-            .push((applied_us.to_vec(), measured_rad.to_vec()));
-        if self.history.len() > 3 {
-            self.history.remove(0);
-        }
-        if self.robust.refit_lad
-            && let Some(n) = self.refit()
-        {
-            notes.push(n);
-        }
-        if let Some(n) = self.inner.update(applied_us, measured_rad) {
-            notes.push(n);
-            self.curve = StaticCurve::new(&self.inner.model, self.inner.model.u_max_us);
-        }
-        (!notes.is_empty()).then(|| notes.join("; "))
     }
 }

@@ -1,10 +1,11 @@
 //! Where `run`, `compare`, scripts and the TUI get their pretrained model: a file named
 //! on the command line, or a cache keyed by the pretraining configuration, filled by
-//! pretraining on first use (SPEC §7: "so pretraining is not repeated needlessly").
+//! pretraining on first use, so pretraining is never repeated needlessly
+//! (docs/FORMATS.md, "Models").
 
-use crate::model::hammerstein::HammersteinModel;
-use crate::model::pretrain::{PretrainConfig, PretrainEvent, pretrain};
-use anyhow::Context;
+use super::ModelError;
+use super::hammerstein::HammersteinModel;
+use super::pretrain::{PretrainConfig, PretrainEvent, pretrain};
 use std::path::{Path, PathBuf};
 
 /// Cache directory: `$FES_ILC_MODELS`, else the user's data directory.
@@ -31,7 +32,7 @@ pub fn cache_path_in(dir: &Path, cfg: &PretrainConfig) -> PathBuf {
     use sha2::{Digest, Sha256};
     let cfg_json = serde_json::to_vec(cfg).unwrap_or_default();
     let mut h = Sha256::new();
-    h.update(crate::model::pretrain::DATASET_VERSION.to_le_bytes());
+    h.update(super::pretrain::DATASET_VERSION.to_le_bytes());
     h.update(&cfg_json);
     let digest: String = h.finalize()[..6]
         .iter()
@@ -39,7 +40,7 @@ pub fn cache_path_in(dir: &Path, cfg: &PretrainConfig) -> PathBuf {
         .collect();
     let key = format!(
         "pretrained-v{}-s{}-n{}-{}-{digest}.json",
-        crate::model::hammerstein::MODEL_FORMAT_VERSION,
+        super::hammerstein::MODEL_FORMAT_VERSION,
         cfg.seed,
         cfg.signals,
         cfg.subjects.join("+")
@@ -53,7 +54,7 @@ pub fn obtain(
     explicit: Option<&Path>,
     cfg: &PretrainConfig,
     progress: &mut dyn FnMut(String),
-) -> anyhow::Result<HammersteinModel> {
+) -> Result<HammersteinModel, ModelError> {
     obtain_with_events(explicit, cfg, progress, &mut |_| {})
 }
 
@@ -64,9 +65,9 @@ pub fn obtain_with_events(
     cfg: &PretrainConfig,
     progress: &mut dyn FnMut(String),
     events: &mut dyn FnMut(&PretrainEvent),
-) -> anyhow::Result<HammersteinModel> {
+) -> Result<HammersteinModel, ModelError> {
     if let Some(p) = explicit {
-        return HammersteinModel::load(p).map_err(anyhow::Error::from);
+        return HammersteinModel::load(p);
     }
     let path = cache_path(cfg);
     if path.exists() {
@@ -84,7 +85,7 @@ pub fn pretrain_into(
     cfg: &PretrainConfig,
     progress: &mut dyn FnMut(String),
     events: &mut dyn FnMut(&PretrainEvent),
-) -> anyhow::Result<HammersteinModel> {
+) -> Result<HammersteinModel, ModelError> {
     progress(format!(
         "pretraining the model ({} signals × {} subjects), once; cached at {}",
         cfg.signals,
@@ -101,8 +102,11 @@ pub fn pretrain_into(
         }
     };
     let out = pretrain(cfg, &mut on_event)?;
-    std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))
-        .with_context(|| format!("creating {}", path.display()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| ModelError::File {
+        path: dir.display().to_string(),
+        msg: format!("creating the folder: {e}"),
+    })?;
     out.model.save(path)?;
     Ok(out.model)
 }

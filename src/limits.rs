@@ -1,0 +1,43 @@
+//! The stimulation limits every path obeys, in one place (docs/SAFETY.md). Whatever
+//! computes or checks a pulse-width ceiling uses these, never its own literal.
+
+/// Absolute ceiling of any pulse width fes-ilc commands, µs: no profile, flag, script
+/// or controller may allow more (the stimulator hardware is built for 0–1000 µs).
+pub const HARD_MAX_PW_US: u16 = 1000;
+
+/// How far above the recruitment curve's saturation the default ceiling sits, µs:
+/// beyond u_sat more pulse width adds almost no torque, only discomfort.
+pub const DEFAULT_MAX_ABOVE_SAT_US: f64 = 100.0;
+
+/// The default pulse-width ceiling for a subject whose recruitment curve saturates at
+/// `u_sat_us`: u_sat + 100 µs, never above [`HARD_MAX_PW_US`] (nor below 0).
+pub fn default_max_pw_us(u_sat_us: f64) -> f64 {
+    (u_sat_us + DEFAULT_MAX_ABOVE_SAT_US).clamp(0.0, f64::from(HARD_MAX_PW_US))
+}
+
+/// [`HARD_MAX_PW_US`] as a float, for the limiter and the controllers.
+pub fn hard_max_pw_us() -> f64 {
+    f64::from(HARD_MAX_PW_US)
+}
+
+/// Default largest change of the commanded pulse width between two samples, µs.
+pub const DEFAULT_RATE_LIMIT_US_PER_SAMPLE: f64 = 20.0;
+
+/// Stop when the angle sensor has been silent longer than this, ms.
+pub const SENSOR_SILENCE_MS: f64 = 50.0;
+
+/// The stimulator stops by itself when the host is silent longer than this, ms.
+pub const WATCHDOG_MS: u16 = 100;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_max_is_saturation_plus_100_capped_at_the_hard_limit() {
+        assert_eq!(default_max_pw_us(450.0), 550.0);
+        assert_eq!(default_max_pw_us(950.0), 1000.0);
+        assert_eq!(default_max_pw_us(f64::INFINITY), 1000.0);
+        assert_eq!(default_max_pw_us(-200.0), 0.0);
+    }
+}
