@@ -33,12 +33,21 @@ pub struct IdentifyArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Accuracy ε of the recursion (rad²): stop once the test e_MSE is at or below it.
-    #[arg(long, default_value_t = 1e-3)]
-    pub epsilon: f64,
+    /// Default: 1e-3 for the repeated identification (Table 2); none with --data, which
+    /// recurses while a recursion still improves the test e_MSE.
+    #[arg(long)]
+    pub epsilon: Option<f64>,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
 }
+
+/// Accuracy ε of the repeated identification (rad², the Table 2 criterion).
+pub const TABLE2_EPSILON_RAD2: f64 = 1e-3;
+
+/// Recursion cap of `identify --data`: it stops earlier once a recursion gains less
+/// than `IdentifyConfig::min_gain`.
+pub const DATA_MAX_RECURSIONS: usize = 8;
 
 /// Which part of the split a CSV signal belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -191,6 +200,7 @@ pub fn run_data(
     let cfg = IdentifyConfig {
         seed,
         epsilon_rad2,
+        max_recursions: DATA_MAX_RECURSIONS,
         ..IdentifyConfig::default()
     };
     let ts = crate::signal::TS_S;
@@ -286,7 +296,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             path,
             args.out.as_deref(),
             args.seed,
-            args.epsilon,
+            args.epsilon.unwrap_or(0.0),
             args.json,
         )?;
         if args.json {
@@ -309,6 +319,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         anyhow::bail!("--repeats must be at least 1");
     }
     let t0 = Instant::now();
+    let epsilon = args.epsilon.unwrap_or(TABLE2_EPSILON_RAD2);
     let params = SubjectParams::resolve(&args.subject)?;
     let cfg0 = PretrainConfig {
         signals: args.signals,
@@ -332,7 +343,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             seed,
             identify: IdentifyConfig {
                 seed,
-                epsilon_rad2: args.epsilon,
+                epsilon_rad2: epsilon,
                 ..IdentifyConfig::default()
             },
             ..cfg0.clone()
@@ -379,7 +390,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             );
         }
     }
-    let eps = args.epsilon;
+    let eps = epsilon;
     let max_nn = nn_mse.iter().copied().fold(0.0f64, f64::max);
     let summary = json!({
         "event": "summary",

@@ -41,6 +41,9 @@ pub struct IdentifyConfig {
     pub lm: LmOptions,
     /// Epoch cap of the joint output-error pass.
     pub oe_epochs: usize,
+    /// Refine the LAD together with NN1 in the output-error pass (exact sensitivities,
+    /// unit DC gain kept), instead of NN1 through a fixed LAD followed by a LAD refit.
+    pub joint_oe: bool,
     /// Training signals used by steps 1–3 (evenly spaced subset of the training split;
     /// validation gets a fifth of it): bounds the cost for large pretraining sets.
     pub max_fit_trials: usize,
@@ -65,6 +68,7 @@ impl Default for IdentifyConfig {
                 ..LmOptions::default()
             },
             oe_epochs: 60,
+            joint_oe: true,
             max_fit_trials: 300,
             min_gain: 0.01,
             seed: 1,
@@ -313,17 +317,19 @@ pub fn identify(
                         .collect();
                     let va: Vec<(&[f64], &[f64])> =
                         oe_val.iter().map(|t| (&t.u_us[..], &t.y_rad[..])).collect();
-                    let rep = nn.train_oe(
-                        &lad,
-                        &tr,
-                        &va,
-                        &LmOptions {
-                            max_epochs: cfg.oe_epochs,
-                            max_fail: 10,
-                            ..cfg.lm.clone()
-                        },
-                        None,
-                    );
+                    let opts = LmOptions {
+                        max_epochs: cfg.oe_epochs,
+                        max_fail: 10,
+                        ..cfg.lm.clone()
+                    };
+                    let rep = if cfg.joint_oe {
+                        let mut joint = lad.clone();
+                        let rep = nn.train_oe_joint(&mut joint, &tr, &va, &opts);
+                        lad = joint;
+                        rep
+                    } else {
+                        nn.train_oe(&lad, &tr, &va, &opts, None)
+                    };
                     oe_epochs = rep.epochs;
                 }
                 split(&mut stages.output_error);
@@ -351,7 +357,9 @@ pub fn identify(
         // Re-fit the LAD (OE) on the new w̃ and keep unit DC gain, folding the gain
         // into the IRC so the model's output is unchanged.
         w_tilde = train.par_iter().map(|t| new_irc.run(&t.u_us)).collect();
-        if let Some(f2) = Lad::fit(&pairs(train, &w_tilde))
+        let jointly_fitted = cfg.joint_oe && kind == IrcKind::Nn && oe_epochs > 0;
+        if !jointly_fitted
+            && let Some(f2) = Lad::fit(&pairs(train, &w_tilde))
             && f2.plausible
         {
             let (l2, g2) = f2.lad.with_unit_dc_gain();

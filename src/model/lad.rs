@@ -57,8 +57,32 @@ impl Lad {
 
     /// Free-run response y(1..N) to w(0..N−1) from zero initial state.
     pub fn simulate(&self, w: &[f64]) -> Vec<f64> {
-        let n = w.len();
-        let mut y = vec![0.0; n];
+        let mut y = vec![0.0; w.len()];
+        self.simulate_into(w, &mut y);
+        y
+    }
+
+    /// Gᵀ·v into `out` without allocating: the 2nd-order filter run backwards in time.
+    pub fn simulate_adjoint_into(&self, v: &[f64], out: &mut [f64]) {
+        let n = v.len().min(out.len());
+        if self.a.len() == 2 && self.b.len() == 2 {
+            let (a1, a2, b1, b2) = (self.a[0], self.a[1], self.b[0], self.b[1]);
+            let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
+            for k in (0..n).rev() {
+                let o = -a1 * y1 - a2 * y2 + b1 * v[k] + b2 * w1;
+                out[k] = o;
+                y2 = y1;
+                y1 = o;
+                w1 = v[k];
+            }
+            return;
+        }
+        out[..n].copy_from_slice(&self.simulate_adjoint(&v[..n]));
+    }
+
+    /// [`Lad::simulate`] into `y` (same length as `w`).
+    pub fn simulate_into(&self, w: &[f64], y: &mut [f64]) {
+        let n = w.len().min(y.len());
         if self.a.len() == 2 && self.b.len() == 2 {
             let (a1, a2, b1, b2) = (self.a[0], self.a[1], self.b[0], self.b[1]);
             let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
@@ -70,7 +94,7 @@ impl Lad {
                 y1 = v;
                 w1 = w[k];
             }
-            return y;
+            return;
         }
         for k in 0..n {
             let mut v = 0.0;
@@ -87,7 +111,6 @@ impl Lad {
             }
             y[k] = v;
         }
-        y
     }
 
     /// Gᵀ·v: the anti-causal (time-reversed) filter of the lifted model.
@@ -336,9 +359,11 @@ impl Lad {
         max_iter: usize,
     ) -> Vec<f64> {
         let n = y.len();
-        let op = |v: &[f64]| -> Vec<f64> {
-            let gv = self.simulate(v);
-            let mut out = self.simulate_adjoint(&gv);
+        // Buffers reused by every CG iteration (the operator is two O(N) filters).
+        let mut gv = vec![0.0; n];
+        let op = |v: &[f64], gv: &mut [f64], out: &mut [f64]| {
+            self.simulate_into(v, gv);
+            self.simulate_adjoint_into(gv, out);
             for j in 0..n {
                 let mut d = 0.0;
                 if j >= 1 {
@@ -349,15 +374,16 @@ impl Lad {
                 }
                 out[j] += lambda * d + 1e-12 * v[j];
             }
-            out
         };
-        let rhs = self.simulate_adjoint(y);
+        let mut rhs = vec![0.0; n];
+        self.simulate_adjoint_into(y, &mut rhs);
         let mut x = match w0 {
             Some(w) if w.len() == n => w.to_vec(),
             _ => vec![0.0; n],
         };
-        let ax = op(&x);
-        let mut r: Vec<f64> = rhs.iter().zip(&ax).map(|(b, a)| b - a).collect();
+        let mut ap = vec![0.0; n];
+        op(&x, &mut gv, &mut ap);
+        let mut r: Vec<f64> = rhs.iter().zip(&ap).map(|(b, a)| b - a).collect();
         let mut p = r.clone();
         let mut rr: f64 = r.iter().map(|v| v * v).sum();
         let bnorm: f64 = rhs.iter().map(|v| v * v).sum::<f64>().max(1e-300);
@@ -365,7 +391,7 @@ impl Lad {
             if rr <= 1e-16 * bnorm {
                 break;
             }
-            let ap = op(&p);
+            op(&p, &mut gv, &mut ap);
             let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
             if pap <= 0.0 {
                 break;
@@ -386,9 +412,76 @@ impl Lad {
     }
 }
 
-/// Levenberg–Marquardt on the free-run simulation error for a parametrised LAD,
-/// finite-difference Jacobian accumulated per signal (never stored). Returns the
-/// parameters and the number of accepted steps.
+/// Free-run SSE of a 2nd-order LAD `[a1, a2, b1, b2]` over the data, without allocating
+/// (pairs summed in order).
+fn sse2(c: [f64; 4], data: &[(&[f64], &[f64])]) -> f64 {
+    let [a1, a2, b1, b2] = c;
+    data.par_iter()
+        .map(|(w, y)| {
+            let (mut y1, mut y2, mut w1, mut s) = (0.0, 0.0, 0.0, 0.0);
+            for k in 0..w.len().min(y.len()) {
+                let v = -a1 * y1 - a2 * y2 + b1 * w[k] + b2 * w1;
+                let e = y[k] - v;
+                s += e * e;
+                y2 = y1;
+                y1 = v;
+                w1 = w[k];
+            }
+            s
+        })
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum()
+}
+
+/// Normal equations in the coefficients `[a1, a2, b1, b2]` of the free-run error, with
+/// the exact output sensitivities (four filters run alongside the simulation).
+fn normal2(c: [f64; 4], data: &[(&[f64], &[f64])]) -> ([f64; 16], [f64; 4]) {
+    let [a1, a2, b1, b2] = c;
+    data.par_iter()
+        .map(|(w, y)| {
+            let (mut jtj, mut jte) = ([0.0f64; 16], [0.0f64; 4]);
+            let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
+            let (mut s1, mut s2) = ([0.0f64; 4], [0.0f64; 4]);
+            for k in 0..w.len().min(y.len()) {
+                let v = -a1 * y1 - a2 * y2 + b1 * w[k] + b2 * w1;
+                let direct = [-y1, -y2, w[k], w1];
+                let mut row = [0.0; 4];
+                for i in 0..4 {
+                    row[i] = direct[i] - a1 * s1[i] - a2 * s2[i];
+                }
+                s2 = s1;
+                s1 = row;
+                let e = y[k] - v;
+                for i in 0..4 {
+                    jte[i] += row[i] * e;
+                    for j in 0..4 {
+                        jtj[i * 4 + j] += row[i] * row[j];
+                    }
+                }
+                y2 = y1;
+                y1 = v;
+                w1 = w[k];
+            }
+            (jtj, jte)
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(([0.0; 16], [0.0; 4]), |(mut a, mut b), (c, d)| {
+            a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
+            b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
+            (a, b)
+        })
+}
+
+fn coefficients(l: &Lad) -> [f64; 4] {
+    [l.a[0], l.a[1], l.b[0], l.b[1]]
+}
+
+/// Levenberg–Marquardt on the free-run simulation error for a parametrised 2nd-order
+/// LAD: exact sensitivities in the coefficients, chained through the (numerically
+/// differentiated, four-number) map θ → coefficients. Returns the parameters and the
+/// number of accepted steps.
 fn oe_lm(
     data: &[(&[f64], &[f64])],
     mut theta: Vec<f64>,
@@ -401,7 +494,7 @@ fn oe_lm(
         if !l.is_stable() {
             return f64::INFINITY;
         }
-        l.oe_mse(data)
+        sse2(coefficients(&l), data)
     };
     let mut c = cost(&theta);
     if !c.is_finite() {
@@ -410,46 +503,35 @@ fn oe_lm(
     let mut mu = 1e-3;
     let mut accepted = 0;
     for _ in 0..max_iter {
-        let base = to_lad(&theta);
-        let hs: Vec<f64> = theta.iter().map(|t| 1e-6 * t.abs().max(1e-3)).collect();
-        let perturbed: Vec<Lad> = (0..p)
-            .map(|i| {
-                let mut t = theta.clone();
-                t[i] += hs[i];
-                to_lad(&t)
-            })
-            .collect();
-        let (jtj, jte) = data
-            .par_iter()
-            .map(|(w, y)| {
-                let (mut jtj, mut jte) = (vec![0.0; p * p], vec![0.0; p]);
-                let yb = base.simulate(w);
-                let sims: Vec<Vec<f64>> = perturbed.iter().map(|l| l.simulate(w)).collect();
-                let mut jrow = vec![0.0; p];
-                for k in 0..yb.len().min(y.len()) {
-                    let e = y[k] - yb[k];
-                    for i in 0..p {
-                        jrow[i] = (sims[i][k] - yb[k]) / hs[i];
-                    }
-                    for i in 0..p {
-                        for j in 0..p {
-                            jtj[i * p + j] += jrow[i] * jrow[j];
-                        }
-                        jte[i] += jrow[i] * e;
+        let base = coefficients(&to_lad(&theta));
+        // D = ∂(a1, a2, b1, b2)/∂θ (4 × p, row-major).
+        let mut dmap = vec![0.0; 4 * p];
+        for i in 0..p {
+            let h = 1e-7 * theta[i].abs().max(1e-3);
+            let mut t = theta.clone();
+            t[i] += h;
+            let ci = coefficients(&to_lad(&t));
+            for r in 0..4 {
+                dmap[r * p + i] = (ci[r] - base[r]) / h;
+            }
+        }
+        let (sts, ste) = normal2(base, data);
+        let mut jtj = vec![0.0; p * p];
+        let mut jte = vec![0.0; p];
+        for i in 0..p {
+            for r in 0..4 {
+                jte[i] += dmap[r * p + i] * ste[r];
+            }
+            for j in 0..p {
+                let mut v = 0.0;
+                for r in 0..4 {
+                    for q in 0..4 {
+                        v += dmap[r * p + i] * sts[r * 4 + q] * dmap[q * p + j];
                     }
                 }
-                (jtj, jte)
-            })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .fold(
-                (vec![0.0; p * p], vec![0.0; p]),
-                |(mut a, mut b), (c, d)| {
-                    a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
-                    b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
-                    (a, b)
-                },
-            );
+                jtj[i * p + j] = v;
+            }
+        }
         let mut improved = false;
         for _ in 0..12 {
             let mut m = DMatrix::from_row_slice(p, p, &jtj);

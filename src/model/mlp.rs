@@ -136,7 +136,7 @@ impl Mlp {
             for l in 0..ni {
                 z += row[l] * x[l];
             }
-            o += p[wo + m] * z.tanh();
+            o += p[wo + m] * tanh(z);
         }
         o
     }
@@ -153,7 +153,7 @@ impl Mlp {
             for l in 0..ni {
                 z += p[base + l] * x[l];
             }
-            let h = z.tanh();
+            let h = tanh(z);
             let om = p[wo + m];
             o += om * h;
             let d = om * (1.0 - h * h);
@@ -218,8 +218,8 @@ impl Mlp {
 
     fn sse(&self, p: &[f64], s: &Samples) -> f64 {
         let ni = self.n_in;
-        s.x.par_chunks(ni * 4096)
-            .zip(s.t.par_chunks(4096))
+        s.x.par_chunks(ni * SAMPLE_CHUNK)
+            .zip(s.t.par_chunks(SAMPLE_CHUNK))
             .map(|(xs, ts)| {
                 ts.iter()
                     .enumerate()
@@ -231,23 +231,21 @@ impl Mlp {
             .sum()
     }
 
-    /// JᵀJ (full), Jᵀe and SSE over the samples.
+    /// JᵀJ (full), Jᵀe and SSE over the samples (fixed chunks, summed in order, so
+    /// the result does not depend on the thread count).
     fn normal_equations(&self, p: &[f64], s: &Samples) -> (Vec<f64>, Vec<f64>, f64) {
         let np = p.len();
         let ni = self.n_in;
         let parts =
-            s.x.par_chunks(ni * 2048)
-                .zip(s.t.par_chunks(2048))
+            s.x.par_chunks(ni * SAMPLE_CHUNK)
+                .zip(s.t.par_chunks(SAMPLE_CHUNK))
                 .map(|(xs, ts)| {
-                    let (mut jtj, mut jte, mut sse) = (vec![0.0; np * np], vec![0.0; np], 0.0);
-                    let mut g = vec![0.0; np];
+                    let mut acc = NormalAccumulator::new(np);
                     for (i, t) in ts.iter().enumerate() {
-                        let o = self.forward_grad(p, &xs[i * ni..(i + 1) * ni], &mut g);
-                        let e = t - o;
-                        sse += e * e;
-                        accumulate(&mut jtj, &mut jte, &g, e);
+                        let o = self.forward_grad(p, &xs[i * ni..(i + 1) * ni], acc.row());
+                        acc.commit(t - o);
                     }
-                    (jtj, jte, sse)
+                    acc.finish()
                 })
                 .collect::<Vec<_>>();
         sum_normal_equations(parts, np)
@@ -304,9 +302,10 @@ impl Mlp {
         let nv: usize = val.iter().map(|(u, _)| u.len()).sum();
         let mut p = self.params.clone();
         let this = self.clone();
+        let l2 = Lad2::leading(lad);
         let rep = lm_loop(
             &mut p,
-            |p| this.oe_normal_equations(lad, p, train),
+            |p| this.oe_normal_equations(&l2, p, train, false),
             |p| this.oe_sse(lad, p, train),
             if val.is_empty() {
                 None
@@ -326,61 +325,87 @@ impl Mlp {
         }
     }
 
-    fn with_params(&self, p: &[f64]) -> Mlp {
-        Mlp {
-            params: p.to_vec(),
-            ..self.clone()
+    /// Network output (raw units) at time k of a raw input sequence.
+    #[inline]
+    fn output_at(&self, p: &[f64], u: &[f64], k: usize, x: &mut [f64]) -> f64 {
+        self.taps(u, k, x);
+        self.out_offset + self.out_scale * self.forward(p, x)
+    }
+
+    /// Free-run SSE of one trial through a 2nd-order LAD, without allocating.
+    fn oe_trial_sse(&self, lad: &Lad2, p: &[f64], u: &[f64], y: &[f64]) -> f64 {
+        let mut x = [0.0; MAX_TAPS];
+        let x = &mut x[..self.n_in];
+        let (mut y1, mut y2, mut w1, mut sse) = (0.0, 0.0, 0.0, 0.0);
+        for k in 0..u.len().min(y.len()) {
+            let w = self.output_at(p, u, k, x);
+            let yh = -lad.a1 * y1 - lad.a2 * y2 + lad.b1 * w + lad.b2 * w1;
+            y2 = y1;
+            y1 = yh;
+            w1 = w;
+            let e = y[k] - yh;
+            sse += e * e;
         }
+        sse
     }
 
     fn oe_sse(&self, lad: &Lad, p: &[f64], trials: &[(&[f64], &[f64])]) -> f64 {
-        let m = self.with_params(p);
-        trials
-            .par_iter()
-            .map(|(u, y)| {
-                let yh = lad.simulate(&m.run(u));
-                yh.iter()
-                    .zip(y.iter())
-                    .map(|(a, b)| (a - b).powi(2))
-                    .sum::<f64>()
-            })
-            .collect::<Vec<f64>>()
-            .iter()
-            .sum()
+        match Lad2::of(lad) {
+            Some(l) => trials
+                .par_iter()
+                .map(|(u, y)| self.oe_trial_sse(&l, p, u, y))
+                .collect::<Vec<f64>>()
+                .iter()
+                .sum(),
+            None => {
+                let m = Mlp {
+                    params: p.to_vec(),
+                    ..self.clone()
+                };
+                trials
+                    .par_iter()
+                    .map(|(u, y)| crate::model::mse(&lad.simulate(&m.run(u)), y) * u.len() as f64)
+                    .collect::<Vec<f64>>()
+                    .iter()
+                    .sum()
+            }
+        }
     }
 
+    /// Normal equations of the output error through the LAD. With `joint`, three LAD
+    /// parameters (a1, a2, b1) follow the network's, with b2 = 1 + a1 + a2 − b1 so the
+    /// DC gain stays 1 (the network carries the gain: no redundant direction).
+    /// Sensitivities are exact: each parameter's ∂w/∂θ filtered through the LAD, plus
+    /// the LAD's own regressors for (a1, a2, b1).
     fn oe_normal_equations(
         &self,
-        lad: &Lad,
+        lad: &Lad2,
         p: &[f64],
         trials: &[(&[f64], &[f64])],
+        joint: bool,
     ) -> (Vec<f64>, Vec<f64>, f64) {
-        let np = p.len();
-        let a1 = lad.a.first().copied().unwrap_or(0.0);
-        let a2 = lad.a.get(1).copied().unwrap_or(0.0);
-        let b1 = lad.b.first().copied().unwrap_or(0.0);
-        let b2 = lad.b.get(1).copied().unwrap_or(0.0);
+        let nn = self.n_params();
+        let np = if joint { nn + 3 } else { nn };
+        let Lad2 { a1, a2, b1, b2 } = *lad;
         let parts = trials
             .par_iter()
             .map(|(u, y)| {
-                let (mut jtj, mut jte, mut sse) = (vec![0.0; np * np], vec![0.0; np], 0.0);
-                let mut x = vec![0.0; self.n_in];
-                let mut g = vec![0.0; np];
-                // Sensitivity filter states: s(t), s(t−1), d(t−1) per parameter.
+                let mut acc = NormalAccumulator::new(np);
+                let mut x = [0.0; MAX_TAPS];
+                let x = &mut x[..self.n_in];
+                let mut g = vec![0.0; nn];
+                // Sensitivity filter states: s(t−1), s(t−2), d(t−1) per parameter.
                 let mut s1 = vec![0.0; np];
                 let mut s2 = vec![0.0; np];
-                let mut d1 = vec![0.0; np];
-                let mut row = vec![0.0; np];
+                let mut d1 = vec![0.0; nn];
                 let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
                 for k in 0..u.len().min(y.len()) {
-                    self.taps(u, k, &mut x);
-                    let o = self.forward_grad(p, &x, &mut g);
+                    self.taps(u, k, x);
+                    let o = self.forward_grad(p, x, &mut g);
                     let w = self.out_offset + self.out_scale * o;
                     let yh = -a1 * y1 - a2 * y2 + b1 * w + b2 * w1;
-                    y2 = y1;
-                    y1 = yh;
-                    w1 = w;
-                    for i in 0..np {
+                    let row = acc.row();
+                    for i in 0..nn {
                         let d = self.out_scale * g[i];
                         let s = -a1 * s1[i] - a2 * s2[i] + b1 * d + b2 * d1[i];
                         s2[i] = s1[i];
@@ -388,54 +413,259 @@ impl Mlp {
                         d1[i] = d;
                         row[i] = s;
                     }
-                    let e = y[k] - yh;
-                    sse += e * e;
-                    accumulate(&mut jtj, &mut jte, &row, e);
+                    if joint {
+                        let direct = [w1 - y1, w1 - y2, w - w1];
+                        for (j, r) in direct.iter().enumerate() {
+                            let i = nn + j;
+                            let s = r - a1 * s1[i] - a2 * s2[i];
+                            s2[i] = s1[i];
+                            s1[i] = s;
+                            row[i] = s;
+                        }
+                    }
+                    y2 = y1;
+                    y1 = yh;
+                    w1 = w;
+                    acc.commit(y[k] - yh);
                 }
-                (jtj, jte, sse)
+                acc.finish()
             })
             .collect::<Vec<_>>();
         sum_normal_equations(parts, np)
     }
+
+    /// Joint output-error refinement of the network and a 2nd-order LAD (kept at unit
+    /// DC gain): Levenberg–Marquardt on the free-run error Σ(y − G·NN(u))² with exact
+    /// sensitivities, early stopping on `val`. Removes the bias the inverse-based fit
+    /// leaves in the poles. Other LAD orders fall back to [`Self::train_oe`].
+    pub fn train_oe_joint(
+        &mut self,
+        lad: &mut Lad,
+        train: &[(&[f64], &[f64])],
+        val: &[(&[f64], &[f64])],
+        opts: &LmOptions,
+    ) -> LmReport {
+        let (unit, g) = lad.with_unit_dc_gain();
+        if Lad2::of(&unit).is_none() || !g.is_finite() || g <= 0.0 {
+            return self.train_oe(lad, train, val, opts, None);
+        }
+        // Fold the DC gain into the network's output map; the model output is unchanged.
+        self.out_offset *= g;
+        self.out_scale *= g;
+        *lad = unit;
+        let nn = self.n_params();
+        let n: usize = train.iter().map(|(u, _)| u.len()).sum();
+        let nv: usize = val.iter().map(|(u, _)| u.len()).sum();
+        let mut p = self.params.clone();
+        p.extend([lad.a[0], lad.a[1], lad.b[0]]);
+        let this = self.clone();
+        let split = |p: &[f64]| -> Option<Lad2> {
+            let (a1, a2, b1) = (p[nn], p[nn + 1], p[nn + 2]);
+            let l = Lad2 {
+                a1,
+                a2,
+                b1,
+                b2: 1.0 + a1 + a2 - b1,
+            };
+            l.is_stable().then_some(l)
+        };
+        let cost = |p: &[f64], set: &[(&[f64], &[f64])]| -> f64 {
+            match split(p) {
+                Some(l) => set
+                    .par_iter()
+                    .map(|(u, y)| this.oe_trial_sse(&l, &p[..nn], u, y))
+                    .collect::<Vec<f64>>()
+                    .iter()
+                    .sum(),
+                None => f64::INFINITY,
+            }
+        };
+        let rep = lm_loop(
+            &mut p,
+            |p| match split(p) {
+                Some(l) => this.oe_normal_equations(&l, &p[..nn], train, true),
+                None => (
+                    vec![0.0; (nn + 3) * (nn + 3)],
+                    vec![0.0; nn + 3],
+                    f64::INFINITY,
+                ),
+            },
+            |p| cost(p, train),
+            if val.is_empty() {
+                None
+            } else {
+                Some(|p: &[f64]| cost(p, val))
+            },
+            None,
+            opts,
+        );
+        if let Some(l) = split(&p) {
+            *lad = l.to_lad();
+            self.params = p[..nn].to_vec();
+        }
+        LmReport {
+            train_mse: rep.0 / n.max(1) as f64,
+            val_mse: rep.1.map(|v| v / nv.max(1) as f64),
+            epochs: rep.2,
+            best_epoch: rep.3,
+            stop: rep.4,
+        }
+    }
 }
 
-/// Sum per-chunk (JᵀJ upper triangle, Jᵀe, SSE) and mirror JᵀJ to full.
+/// tanh from one `exp`: about three times faster than libm's `tanh` (which goes through
+/// `expm1`) and within a few ulp of it in absolute terms, which is what the hidden units
+/// need; the hot path of every network evaluation.
+#[inline]
+pub fn tanh(z: f64) -> f64 {
+    if z.abs() > 19.0 {
+        return z.signum();
+    }
+    let e = (2.0 * z).exp();
+    (e - 1.0) / (e + 1.0)
+}
+
+/// Largest tapped-delay length the allocation-free paths support.
+const MAX_TAPS: usize = 16;
+
+/// Samples per parallel chunk of the sample-based LM: fixed, so sums are reproducible.
+const SAMPLE_CHUNK: usize = 2048;
+
+/// Rows per block of the JᵀJ product.
+const BLOCK_ROWS: usize = 64;
+
+/// A 2nd-order LAD's coefficients, for the allocation-free inner loops.
+#[derive(Debug, Clone, Copy)]
+struct Lad2 {
+    a1: f64,
+    a2: f64,
+    b1: f64,
+    b2: f64,
+}
+
+impl Lad2 {
+    fn of(l: &Lad) -> Option<Self> {
+        (l.a.len() == 2 && l.b.len() == 2).then(|| Self {
+            a1: l.a[0],
+            a2: l.a[1],
+            b1: l.b[0],
+            b2: l.b[1],
+        })
+    }
+    /// The first two coefficients of any LAD (zeros if missing): the sensitivity
+    /// filter of [`Mlp::train_oe`].
+    fn leading(l: &Lad) -> Self {
+        let c = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(0.0);
+        Self {
+            a1: c(&l.a, 0),
+            a2: c(&l.a, 1),
+            b1: c(&l.b, 0),
+            b2: c(&l.b, 1),
+        }
+    }
+    fn to_lad(self) -> Lad {
+        Lad::new(vec![self.a1, self.a2], vec![self.b1, self.b2])
+    }
+    /// Schur–Cohn (Jury) test for z² + a1 z + a2.
+    fn is_stable(&self) -> bool {
+        self.a2.abs() < 1.0 && self.a1.abs() < 1.0 + self.a2
+    }
+}
+
+/// Accumulates JᵀJ, Jᵀe and the SSE row by row. JᵀJ is formed per block of
+/// [`BLOCK_ROWS`] rows by one matrix product instead of a rank-1 update per row (the
+/// hot path of every LM epoch); the order of operations is fixed by the row order.
+struct NormalAccumulator {
+    np: usize,
+    block: Vec<f64>,
+    rows: usize,
+    jtj: Vec<f64>,
+    jte: Vec<f64>,
+    sse: f64,
+}
+
+impl NormalAccumulator {
+    fn new(np: usize) -> Self {
+        Self {
+            np,
+            block: vec![0.0; np * BLOCK_ROWS],
+            rows: 0,
+            jtj: vec![0.0; np * np],
+            jte: vec![0.0; np],
+            sse: 0.0,
+        }
+    }
+
+    /// The slot for the next row of J (overwrite every entry, then [`Self::commit`]).
+    #[inline]
+    fn row(&mut self) -> &mut [f64] {
+        let np = self.np;
+        &mut self.block[self.rows * np..(self.rows + 1) * np]
+    }
+
+    /// Take the row just written with its residual e.
+    #[inline]
+    fn commit(&mut self, e: f64) {
+        let np = self.np;
+        let row = &self.block[self.rows * np..(self.rows + 1) * np];
+        for (j, r) in self.jte.iter_mut().zip(row) {
+            *j += r * e;
+        }
+        self.sse += e * e;
+        self.rows += 1;
+        if self.rows == BLOCK_ROWS {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.rows == 0 {
+            return;
+        }
+        let np = self.np;
+        // jtj (np × np, row-major) += Bᵀ·B with B the rows × np block (row-major).
+        // SAFETY: the pointers and strides describe the two live, correctly sized
+        // buffers; `block` is only read and `jtj` is a distinct allocation.
+        unsafe {
+            matrixmultiply::dgemm(
+                np,
+                self.rows,
+                np,
+                1.0,
+                self.block.as_ptr(),
+                1,
+                np as isize,
+                self.block.as_ptr(),
+                np as isize,
+                1,
+                1.0,
+                self.jtj.as_mut_ptr(),
+                np as isize,
+                1,
+            );
+        }
+        self.rows = 0;
+    }
+
+    fn finish(mut self) -> (Vec<f64>, Vec<f64>, f64) {
+        self.flush();
+        (self.jtj, self.jte, self.sse)
+    }
+}
+
+/// Sum per-chunk (JᵀJ, Jᵀe, SSE) in chunk order.
 fn sum_normal_equations(
     parts: Vec<(Vec<f64>, Vec<f64>, f64)>,
     np: usize,
 ) -> (Vec<f64>, Vec<f64>, f64) {
-    let (mut jtj, jte, sse) = parts.into_iter().fold(
+    parts.into_iter().fold(
         (vec![0.0; np * np], vec![0.0; np], 0.0),
         |(mut a, mut b, s1), (c, d, s2)| {
             a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
             b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
             (a, b, s1 + s2)
         },
-    );
-    mirror(&mut jtj, np);
-    (jtj, jte, sse)
-}
-
-/// Upper-triangle rank-1 update of JᵀJ and Jᵀe.
-#[inline]
-fn accumulate(jtj: &mut [f64], jte: &mut [f64], g: &[f64], e: f64) {
-    let np = g.len();
-    for i in 0..np {
-        let gi = g[i];
-        jte[i] += gi * e;
-        let row = &mut jtj[i * np..(i + 1) * np];
-        for j in i..np {
-            row[j] += gi * g[j];
-        }
-    }
-}
-
-fn mirror(jtj: &mut [f64], np: usize) {
-    for i in 0..np {
-        for j in 0..i {
-            jtj[i * np + j] = jtj[j * np + i];
-        }
-    }
+    )
 }
 
 /// Generic LM loop (trainlm): returns (train SSE, val SSE, epochs, best epoch, reason).
@@ -542,6 +772,78 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_tanh_matches_libm() {
+        for i in -4000..=4000 {
+            let z = i as f64 * 0.01;
+            assert!((tanh(z) - z.tanh()).abs() < 4e-16, "{z}");
+        }
+        assert_eq!(tanh(50.0), 1.0);
+        assert_eq!(tanh(-50.0), -1.0);
+    }
+
+    /// The joint output-error normal equations use exact sensitivities: Jᵀe equals
+    /// −½ ∂SSE/∂θ by central differences, for the network and the LAD parameters.
+    #[test]
+    fn joint_oe_gradient_matches_finite_differences() {
+        let nn = Mlp::new(TAPS, HIDDEN, (0.0, 500.0), (0.3, 0.2), 3);
+        let u: Vec<f64> = (0..400)
+            .map(|k| 250.0 * (1.0 + (k as f64 * 0.02).sin()))
+            .collect();
+        let truth = Lad::critically_damped(0.96);
+        let y: Vec<f64> = truth
+            .simulate(&u.iter().map(|v| (v / 300.0).tanh()).collect::<Vec<_>>())
+            .iter()
+            .map(|v| v + 0.01)
+            .collect();
+        let trials = [(&u[..], &y[..])];
+        let (a1, a2, b1) = (-1.9, 0.905, 0.004);
+        let mut theta = nn.params.clone();
+        theta.extend([a1, a2, b1]);
+        let nn_n = nn.n_params();
+        let sse = |t: &[f64]| {
+            let l = Lad2 {
+                a1: t[nn_n],
+                a2: t[nn_n + 1],
+                b1: t[nn_n + 2],
+                b2: 1.0 + t[nn_n] + t[nn_n + 1] - t[nn_n + 2],
+            };
+            nn.oe_trial_sse(&l, &t[..nn_n], &u, &y)
+        };
+        let l = Lad2 {
+            a1,
+            a2,
+            b1,
+            b2: 1.0 + a1 + a2 - b1,
+        };
+        let (jtj, jte, s) = nn.oe_normal_equations(&l, &theta[..nn_n], &trials, true);
+        assert!((s - sse(&theta)).abs() < 1e-9 * s.max(1.0));
+        let np = theta.len();
+        assert_eq!(jtj.len(), np * np);
+        for i in 0..np {
+            let h = 1e-6 * theta[i].abs().max(1e-3);
+            let mut tp = theta.clone();
+            tp[i] += h;
+            let mut tm = theta.clone();
+            tm[i] -= h;
+            let fd = -(sse(&tp) - sse(&tm)) / (4.0 * h);
+            assert!(
+                (fd - jte[i]).abs() <= 1e-4 * fd.abs().max(1e-3),
+                "parameter {i}: finite difference {fd} vs {}",
+                jte[i]
+            );
+        }
+        // JᵀJ symmetric.
+        for i in 0..np {
+            for j in 0..i {
+                assert!(
+                    (jtj[i * np + j] - jtj[j * np + i]).abs()
+                        <= 1e-9 * jtj[i * np + i].abs().max(1e-12)
+                );
+            }
+        }
+    }
 
     #[test]
     fn lm_fits_a_known_small_network() {

@@ -15,6 +15,7 @@ pub mod lad;
 pub mod mlp;
 pub mod poly;
 pub mod pretrain;
+pub mod synthetic;
 
 pub use hammerstein::{HammersteinModel, OnlineUpdate};
 pub use lad::Lad;
