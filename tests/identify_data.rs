@@ -90,3 +90,56 @@ fn malformed_row_names_the_line() {
     let e = load_csv(&path2).unwrap_err().to_string();
     assert!(e.contains("signal,u_us,y_rad"), "{e}");
 }
+
+/// Issue-sized reference set (300 × 1000 at 100 Hz, 240/60 by signal, sigmoid IRC,
+/// double pole 0.9704, σ = 5 mrad): the default `identify --data` (no ε: recurse while
+/// it gains, joint output-error refinement) reaches 1.4 σ² on the test signals and
+/// unbiased poles, and reports the fitted LAD and recruitment curve.
+#[test]
+fn default_identify_reaches_noise_floor_with_unbiased_poles() {
+    use fes_ilc::model::synthetic::{SyntheticSet, sigmoid_irc};
+    let set = SyntheticSet::default();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("reference.csv");
+    set.write_csv(&path).unwrap();
+    let s = run_data(&path, None, 1, 0.0, false).unwrap();
+    eprintln!("reference identify --data summary: {s}");
+    assert_eq!(s["train_signals"].as_u64().unwrap(), 240);
+    assert_eq!(s["test_signals"].as_u64().unwrap(), 60);
+    let floor = set.noise_rad * set.noise_rad;
+    let e = s["e_mse_rad2"].as_f64().unwrap();
+    assert!(
+        e <= 1.4 * floor,
+        "test MSE {e:.3e} > 1.4 σ² = {:.3e}",
+        1.4 * floor
+    );
+    let lad = &s["lad"];
+    let poles = lad["poles"].as_array().unwrap();
+    assert_eq!(poles.len(), 2);
+    for p in poles {
+        let (re, im) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+        let d = ((re - set.pole).powi(2) + im * im).sqrt();
+        assert!(d <= 0.002, "pole {re}+{im}i is {d:.4} from {}", set.pole);
+    }
+    assert!((lad["dc_gain"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    let (a1, a2) = (lad["a1"].as_f64().unwrap(), lad["a2"].as_f64().unwrap());
+    assert!((a1 + 2.0 * set.pole).abs() < 0.004 && (a2 - set.pole.powi(2)).abs() < 0.004);
+    // The recruitment curve: on a grid from 0 to the largest pulse width, within 0.02 rad
+    // of the true sigmoid where the data cover it.
+    let c = &s["recruitment_curve"];
+    let u = c["u_us"].as_array().unwrap();
+    let w = c["w_rad"].as_array().unwrap();
+    assert_eq!(u.len(), w.len());
+    assert!(u.len() >= 20);
+    for (u, w) in u.iter().zip(w) {
+        let (u, w) = (u.as_f64().unwrap(), w.as_f64().unwrap());
+        if u <= 0.95 * set.max_us {
+            assert!(
+                (w - sigmoid_irc(u)).abs() < 0.02,
+                "IRC({u}) = {w} vs {}",
+                sigmoid_irc(u)
+            );
+        }
+    }
+    assert!(s["stage_seconds"]["output_error"].as_f64().unwrap() > 0.0);
+}

@@ -1,7 +1,8 @@
 //! `fes-ilc identify`: repeated identification as in the paper's Table 2, or
 //! identification from a recorded CSV data set.
 
-use crate::model::identify::{IdentifyConfig, IrcKind, identify, split_by_signal};
+use crate::model::Lad;
+use crate::model::identify::{Identified, IdentifyConfig, Irc, IrcKind, identify, split_by_signal};
 use crate::model::pretrain::{PretrainConfig, identify_all, simulate_subject};
 use crate::model::{ModelError, Trial};
 use crate::plant::SubjectParams;
@@ -196,6 +197,7 @@ pub fn run_data(
 ) -> anyhow::Result<serde_json::Value> {
     let t0 = Instant::now();
     let data = load_csv(path)?;
+    let load_seconds = t0.elapsed().as_secs_f64();
     let samples: usize = data.trials.iter().map(|t| t.u_us.len()).sum();
     let cfg = IdentifyConfig {
         seed,
@@ -260,8 +262,58 @@ pub fn run_data(
         "poly_recursions": poly.recursions(),
         "poly_e_mse_rad2": poly.e_mse_rad2,
         "lad_poles": nn.reports.last().map(|r| r.poles.clone()),
+        "lad": lad_json(&nn.lad),
+        "recruitment_curve": curve_json(&nn.irc, model.u_max_us),
+        "poly_lad": lad_json(&poly.lad),
+        "poly_recruitment_curve": curve_json(&poly.irc, model.u_max_us),
+        "load_seconds": load_seconds,
+        "stage_seconds": stage_totals(&nn, &poly),
         "seconds": t0.elapsed().as_secs_f64(),
     }))
+}
+
+/// Points of the recruitment curve in the summary (0 … u_max inclusive).
+pub const CURVE_POINTS: usize = 51;
+
+/// The fitted LAD as the summary reports it: coefficients, poles, DC gain.
+pub fn lad_json(l: &Lad) -> serde_json::Value {
+    let c = |v: &[f64], i: usize| v.get(i).copied();
+    json!({
+        "a1": c(&l.a, 0),
+        "a2": c(&l.a, 1),
+        "b1": c(&l.b, 0),
+        "b2": c(&l.b, 1),
+        "poles": l.poles().iter().map(|p| [p.re, p.im]).collect::<Vec<_>>(),
+        "dc_gain": l.dc_gain(),
+    })
+}
+
+/// The static recruitment curve on an even grid of pulse widths (µs → rad of static
+/// angle), for plotting the fit.
+pub fn curve_json(irc: &Irc, u_max_us: f64) -> serde_json::Value {
+    let u: Vec<f64> = (0..CURVE_POINTS)
+        .map(|i| u_max_us * i as f64 / (CURVE_POINTS - 1) as f64)
+        .collect();
+    let w = irc.static_curve(&u);
+    json!({"u_us": u, "w_rad": w})
+}
+
+/// Where the time of both identifications went, summed over recursions (s).
+fn stage_totals(nn: &Identified, poly: &Identified) -> serde_json::Value {
+    let sum = |f: fn(&crate::model::identify::StageSeconds) -> f64| -> f64 {
+        nn.reports
+            .iter()
+            .chain(&poly.reports)
+            .map(|r| f(&r.stage_seconds))
+            .sum()
+    };
+    json!({
+        "lad_fit": sum(|s| s.lad_fit),
+        "inverse": sum(|s| s.inverse),
+        "irc_fit": sum(|s| s.irc_fit),
+        "output_error": sum(|s| s.output_error),
+        "lad_refit": sum(|s| s.lad_refit),
+    })
 }
 
 fn identify_all_with_val(

@@ -98,6 +98,13 @@ impl Irc {
             Irc::Poly(p) => p.run(u_us),
         }
     }
+    /// The static recruitment curve: the IRC's output for an input held at each pulse
+    /// width of `u_us` long enough to fill the tapped delay line.
+    pub fn static_curve(&self, u_us: &[f64]) -> Vec<f64> {
+        u_us.iter()
+            .map(|&u| *self.run(&[u; TAPS]).last().unwrap_or(&f64::NAN))
+            .collect()
+    }
     fn scale_output(&mut self, g: f64) {
         match self {
             Irc::Nn(m) => {
