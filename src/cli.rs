@@ -55,7 +55,7 @@ pub enum Commands {
     /// The app running the whole workflow by itself on a simulated subject, X times
     /// faster than real time; any key except Space/Esc (emergency stop) takes control.
     Demo(crate::tui::glue::DemoArgs),
-    /// Build the pretraining set, identify the model, train NN2 and save it.
+    /// Build the pretraining set (docs/METHOD.md), identify the model, train NN2 and save it.
     Pretrain(crate::headless::pretrain::PretrainArgs),
     /// Repeat identification as in the paper's Table 2, or identify from a CSV data set.
     Identify(crate::headless::identify::IdentifyArgs),

@@ -7,7 +7,7 @@ fn main() {
     fes_ilc::session::safety::install_panic_hook();
     let cli = fes_ilc::cli::parse();
     if let Some(d) = &cli.models {
-        fes_ilc::headless::model_cache::set_models_dir(d);
+        fes_ilc::model::cache::set_models_dir(d);
     }
     let records = cli.records.as_deref();
     let result = match cli.command {
