@@ -178,7 +178,18 @@ fn states() -> Vec<(&'static str, App)> {
     });
     let mut a = fixtures::session_app(c, &evs);
     a.stopped.as_mut().unwrap().wall_clock = Some("10:52:07".into());
-    v.push(("session_stopped", a));
+    v.push(("session_stopped", a.clone()));
+
+    // The same stop after acknowledging, on the Summary: shown as stopped, with why.
+    let mut a = a;
+    a.apply(&SessionEvent::Finished {
+        t_s: 136.3,
+        completed: false,
+        summary: None,
+    });
+    a.stopped = None;
+    a.goto(Step::Summary);
+    v.push(("summary_stopped", a));
 
     let mut a = fixtures::session_app(c, &session_events(3, 3, None, None, true));
     a.session.record_path = Some("~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052".into());

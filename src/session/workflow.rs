@@ -978,10 +978,7 @@ impl Control {
         };
         let history = r.history.as_ref().map(|h| {
             h.warning.clone().unwrap_or_else(|| match h.change_us {
-                Some(c) => format!(
-                    "threshold {c:+.0} µs vs last check ({})",
-                    h.previous_timestamp
-                ),
+                Some(c) => threshold_change_text(c, &h.previous_timestamp),
                 None => format!("no response, as on {}", h.previous_timestamp),
             })
         });
@@ -1350,9 +1347,36 @@ impl Control {
     }
 }
 
+/// "threshold +12 µs vs last check (…)"; rounded first, so a change of −0.3 µs reads
+/// "unchanged", never "-0 µs".
+pub fn threshold_change_text(change_us: f64, previous: &str) -> String {
+    let c = change_us.round();
+    if c == 0.0 {
+        format!("threshold unchanged vs last check ({previous})")
+    } else {
+        format!("threshold {c:+.0} µs vs last check ({previous})")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn threshold_change_never_reads_minus_zero() {
+        assert_eq!(
+            threshold_change_text(-0.3, "t"),
+            "threshold unchanged vs last check (t)"
+        );
+        assert_eq!(
+            threshold_change_text(11.6, "t"),
+            "threshold +12 µs vs last check (t)"
+        );
+        assert_eq!(
+            threshold_change_text(-8.0, "t"),
+            "threshold -8 µs vs last check (t)"
+        );
+    }
 
     fn cfg() -> WorkflowConfig {
         let mut c = WorkflowConfig::new(SubjectParams::builtin("unimpaired-1").unwrap());

@@ -423,6 +423,12 @@ pub struct SessionView {
     pub summary: Option<SessionSummary>,
     pub record_path: Option<String>,
     pub t_s: f64,
+    /// Device clock at this session's first trial start: session time is `t_s − t0_s`
+    /// (the clock runs on across sessions of one app run).
+    pub t0_s: f64,
+    /// Why and when this session stopped early (kept after the banner is acknowledged,
+    /// for the Summary).
+    pub stop: Option<StopInfo>,
 }
 
 impl Default for SessionView {
@@ -449,6 +455,8 @@ impl Default for SessionView {
             summary: None,
             record_path: None,
             t_s: 0.0,
+            t0_s: 0.0,
+            stop: None,
         }
     }
 }
@@ -456,6 +464,10 @@ impl Default for SessionView {
 impl SessionView {
     pub fn trial_len_s(&self) -> f64 {
         self.samples as f64 * self.sample_period_s
+    }
+    /// Time since this session's first trial started (s).
+    pub fn session_time_s(&self) -> f64 {
+        (self.t_s - self.t0_s).max(0.0)
     }
     pub fn trial_time_s(&self) -> f64 {
         self.k as f64 * self.sample_period_s
@@ -784,6 +796,8 @@ impl App {
                     s.beta = None;
                     s.update_ms = None;
                     s.pause_requested = false;
+                    s.t0_s = *t_s;
+                    s.stop = None;
                 } else if !old.measured_deg.is_empty() && old.iteration != *iteration {
                     s.previous = Some(old);
                 }
@@ -877,12 +891,13 @@ impl App {
             }
             SessionEvent::Stopped { t_s, cause } => {
                 s.t_s = *t_s;
-                let t = Some(*t_s);
+                let t = Some(s.session_time_s());
                 let wall = self.stopped.as_ref().and_then(|x| x.wall_clock.clone());
                 self.note_stop(cause.clone(), t);
                 if let Some(st) = &mut self.stopped {
                     st.wall_clock = wall;
                 }
+                self.session.stop = self.stopped.clone();
             }
             SessionEvent::Finished {
                 t_s,
@@ -948,7 +963,10 @@ impl App {
         match action {
             Some(Action::EmergencyStop) | Some(Action::StopAndAskQuit) => {
                 out.push(UiCommand::EmergencyStop);
-                let t = self.session.running().then_some(self.session.t_s);
+                let t = self
+                    .session
+                    .running()
+                    .then_some(self.session.session_time_s());
                 let keep = self
                     .stopped
                     .as_ref()

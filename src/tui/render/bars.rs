@@ -1,12 +1,12 @@
-//! MSE per iteration: hand-drawn horizontal bars (×10⁻⁴ rad²), the running trial, then
-//! RMSE now / best / β / model update time.
+//! Tracking error per trial: hand-drawn horizontal bars of the finished trials' RMSE (°),
+//! the running trial's value so far, then best / learning step / model update lines.
 
 use crate::signal::IterationMetrics;
 use crate::tui::app::App;
 use ratatui::Frame;
 use ratatui::layout::Rect;
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Block, Paragraph};
+use ratatui::widgets::{Block, Paragraph, Wrap};
 
 /// MSE display scale: values shown ×10⁻⁴ rad².
 pub const MSE_SCALE: f64 = 1e4;
@@ -24,41 +24,44 @@ pub struct BarsData<'a> {
 
 pub fn render(frame: &mut Frame, area: Rect, app: &App, data: BarsData) {
     let t = &app.theme;
-    let block = Block::bordered().title(Span::styled(" MSE per iteration ", t.title()));
+    let block = Block::bordered().title(Span::styled(" RMSE per trial (°) ", t.title()));
     let inner = block.inner(area);
     frame.render_widget(block, area);
     let w = inner.width as usize;
-    let mut rows: Vec<(usize, f64, bool)> = data
+    // Finished trials only set the scale: RMSE (square root of the MSE) keeps later,
+    // smaller trials visible, and the live trial is a number "so far", not a bar.
+    let max = data
         .metrics
         .iter()
-        .map(|m| (m.iteration, m.mse_rad2, false))
-        .collect();
-    if let Some((it, mse)) = data.running {
-        rows.push((it, mse, true));
-    }
-    let max = rows.iter().fold(0.0f64, |m, r| m.max(r.1)).max(1e-12);
-    let extra_h = data.extra.len() + 1;
+        .fold(0.0f64, |m, r| m.max(r.rmse_deg))
+        .max(1e-9);
+    let extra_h = data.extra.len() + 1 + usize::from(data.running.is_some());
     let room = (inner.height as usize).saturating_sub(extra_h).max(1);
-    let skip = rows.len().saturating_sub(room);
+    let skip = data.metrics.len().saturating_sub(room);
     let mut lines = Vec::new();
-    for &(it, mse, running) in &rows[skip..] {
-        let value = format!(" {:.1}{}", mse * MSE_SCALE, if running { " …" } else { "" });
+    for m in &data.metrics[skip..] {
+        let value = format!(" {:.1}", m.rmse_deg);
         let bar_w = w.saturating_sub(3 + value.chars().count());
-        let style = if running || data.highlight == Some(it) {
+        let style = if data.highlight == Some(m.iteration) {
             t.bar_current()
         } else {
             t.bar()
         };
         lines.push(Line::from(vec![
-            Span::raw(format!("{it:>2} ")),
-            Span::styled(super::hbar(mse / max, bar_w), style),
+            Span::raw(format!("{:>2} ", m.iteration)),
+            Span::styled(super::hbar(m.rmse_deg / max, bar_w), style),
             Span::raw(value),
         ]));
     }
-    if rows.is_empty() {
+    if let Some((it, mse)) = data.running {
+        lines.push(Line::from(Span::styled(
+            format!("{it:>2} so far {:.1}°", mse.sqrt().to_degrees()),
+            t.bar_current(),
+        )));
+    } else if data.metrics.is_empty() {
         lines.push(Line::from(Span::styled("no trial yet", t.dim())));
     }
-    lines.push(Line::from(Span::styled("×10⁻⁴ rad²", t.dim())));
+    lines.push(Line::from(Span::styled("° RMSE, lower = better", t.dim())));
     lines.extend(data.extra);
-    frame.render_widget(Paragraph::new(lines), inner);
+    frame.render_widget(Paragraph::new(lines).wrap(Wrap { trim: false }), inner);
 }

@@ -10,10 +10,16 @@ use ratatui::widgets::{Block, Clear, Paragraph, Wrap};
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
     let mut lines = vec![Line::from(Span::styled("Quit fes-ilc?", t.bold()))];
-    if app.stimulation_active() {
+    if let crate::tui::app::Output::Stimulating { pw_us } = app.status.output {
         lines.push(Line::from(Span::styled(
-            "Stimulation is on: it will be STOPPED first.",
+            format!("Stimulating ({pw_us:.0} µs): it will be STOPPED first."),
             t.bad(),
+        )));
+    } else if app.stimulation_active() {
+        // Paused or resting: nothing is delivered now, but the session would go on.
+        lines.push(Line::from(Span::styled(
+            "Output 0 µs, session open: it will be STOPPED first.",
+            t.warn(),
         )));
     } else {
         lines.push(Line::from("Stimulation is off."));

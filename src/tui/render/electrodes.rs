@@ -54,7 +54,14 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         t.gauge(),
         app,
     );
-    let pw_now = e.pw_us.last().map(|p| p.1).unwrap_or(0.0);
+    // The gauge shows what is delivered now: the ramp's width while it ramps, 0 once it
+    // is done or stopped (the last sample must not outlive the output).
+    let ramping = matches!(e.phase, RampPhase::RampUp | RampPhase::RampDown);
+    let pw_now = if ramping && app.stopped.is_none() {
+        e.pw_us.last().map(|p| p.1).unwrap_or(0.0)
+    } else {
+        0.0
+    };
     pulse::render(frame, gauge_a, app, pw_now, " pulse width");
 
     let phase = match e.phase {

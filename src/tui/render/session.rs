@@ -19,11 +19,12 @@ pub const TRACE_H: u16 = 5;
 pub const TRACE_FROM_BODY_H: u16 = 30;
 
 /// ```text
-/// ┌ Iteration k/N · trial t / T s · controller β ──┐┌ MSE per iteration ┐
-/// │ chart: desired, measured, previous (faded)      ││ 1 ██████ 71.2     │
-/// │            (rest: big countdown over it)        ││ 2 ██ 24.9         │
-/// └─────────────────────────────────────────────────┘│ RMSE now, best,   │
-///  pulse width ▕█████░░░░░▏ 312 / 600 µs             │ β, model update   │
+/// ┌ Iteration k/N · trial t / T s · controller ────┐┌ RMSE per trial (°) ┐
+/// │ chart: desired, measured, previous (faded)      ││ 1 ██████ 14.0      │
+/// │            (rest: big countdown over it)        ││ 2 ██ 7.7           │
+/// └─────────────────────────────────────────────────┘│ 3 so far 2.7°      │
+///  pulse width ▕█████░░░░░▏ 312 / 600 µs             │ session, best, β,  │
+///                                                    │ model update       │
 /// ┌ pulse width this trial (tall terminals) ────────┐│                   │
 /// └─────────────────────────────────────────────────┘└───────────────────┘
 /// ```
@@ -78,9 +79,6 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if !s.controller.is_empty() {
         title.push(Span::raw(format!("· {} ", s.controller)));
     }
-    if let Some(b) = s.beta {
-        title.push(Span::raw(format!("β={b:.2} ")));
-    }
     if s.pause_requested && s.phase != SessionPhase::Paused {
         title.push(Span::styled("· PAUSE AFTER TRIAL ", t.warn()));
     }
@@ -119,13 +117,17 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
 
     let mut extra = Vec::new();
-    if let Some(mse) = s.running_mse() {
-        extra.push(Line::from(format!(
-            "RMSE now {:.1}°",
-            mse.sqrt().to_degrees()
-        )));
-    } else if let Some(m) = s.metrics.last() {
+    if s.running_mse().is_none()
+        && let Some(m) = s.metrics.last()
+    {
         extra.push(Line::from(format!("last RMSE {:.1}°", m.rmse_deg)));
+    }
+    if let Some(p) = session_progress(s) {
+        extra.push(Line::from(p));
+    }
+    if let Some(b) = s.beta {
+        // β scales the model-based update (1 = the full step the model suggests).
+        extra.push(Line::from(format!("learning step β {b:.2}")));
     }
     if let Some(b) = s
         .metrics
@@ -149,11 +151,42 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         app,
         BarsData {
             metrics: &s.metrics,
-            running: s.running_mse().map(|m| (s.iteration, m)),
+            running: s
+                .running_mse()
+                .filter(|_| s.stop.is_none())
+                .map(|m| (s.iteration, m)),
             highlight: None,
             extra,
         },
     );
+}
+
+/// "session 3:05, ~9:40 left": elapsed session time and a remaining estimate
+/// from the pace so far (trials and rests alike).
+pub fn session_progress(s: &crate::tui::app::SessionView) -> Option<String> {
+    if s.iterations == 0 || s.phase == SessionPhase::NotStarted {
+        return None;
+    }
+    let elapsed = s.session_time_s();
+    let mm = |x: f64| {
+        let w = x.max(0.0).round() as u64;
+        format!("{}:{:02}", w / 60, w % 60)
+    };
+    if s.stop.is_some() || matches!(s.phase, SessionPhase::Finished { .. }) {
+        return Some(format!("session {}", mm(elapsed)));
+    }
+    let trial_frac = if s.samples > 0 {
+        s.k as f64 / s.samples as f64
+    } else {
+        0.0
+    };
+    let done = (s.iteration.saturating_sub(1) as f64 + trial_frac) / s.iterations as f64;
+    let left = if done > 0.02 {
+        format!("~{} left", mm(elapsed * (1.0 - done) / done))
+    } else {
+        format!("{} trials to go", s.iterations)
+    };
+    Some(format!("session {}, {left}", mm(elapsed)))
 }
 
 /// Max pulse width per column: `n` samples of a trial over `w` columns.

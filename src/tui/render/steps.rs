@@ -20,8 +20,16 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
                 app.session.iteration, app.session.iterations
             );
         }
+        let stopped = step == Step::Session
+            && matches!(
+                app.session.phase,
+                crate::tui::app::SessionPhase::Finished { completed: false }
+            );
         if step == app.step() {
             spans.push(Span::styled(format!("[{label}]"), t.current_step()));
+        } else if stopped {
+            // A stopped session is not a done step: never a ✓.
+            spans.push(Span::styled(format!("{label} ■ stopped"), t.bad()));
         } else if app.step_done(step) {
             spans.push(Span::styled(format!("{label} ✓"), t.ok()));
         } else {

@@ -69,7 +69,8 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             lines.push(Line::from(Span::styled("session completed", t.ok())))
         }
         SessionPhase::Finished { completed: false } => {
-            lines.push(Line::from(Span::styled("session ended early", t.warn())))
+            lines.push(Line::from(Span::styled("■ session STOPPED early", t.bad())));
+            lines.extend(stopped_lines(app));
         }
         _ => lines.push(Line::from(Span::styled("session not finished", t.dim()))),
     }
@@ -99,7 +100,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             None => "convergence     not converged".into(),
         }));
         lines.push(Line::from(Span::styled(
-            "(first MSE ≤ 20 % of the max)",
+            "(MSE ≤ 20 % of peak, after it)",
             t.dim(),
         )));
     }
@@ -108,6 +109,8 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         Some(p) => {
             lines.push(Line::from(Span::styled("record saved in", t.bold())));
             lines.push(Line::from(p.clone()));
+            // Written by the workflow when the record is closed.
+            lines.push(Line::from("with report.svg (the session report)"));
         }
         None => lines.push(Line::from(Span::styled("no record written", t.dim()))),
     }
@@ -122,4 +125,36 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             .block(Block::bordered().title(Span::styled(" Session summary ", t.title()))),
         side,
     );
+}
+
+/// What a stopped session did: cause, time, completed trials, duration, peak pulse
+/// width and total stimulation time (from the traces the app kept).
+fn stopped_lines(app: &App) -> Vec<Line<'static>> {
+    let s = &app.session;
+    let mut v = Vec::new();
+    if let Some(st) = &s.stop {
+        v.push(Line::from(format!("cause: {}", st.cause)));
+        let when = super::banner::stop_time(st);
+        if !when.is_empty() {
+            v.push(Line::from(when));
+        }
+    }
+    v.push(Line::from(format!(
+        "completed {} of {} trials",
+        s.metrics.len(),
+        s.iterations
+    )));
+    let pw = s.history.iter().flat_map(|h| h.pw_us.iter().map(|p| p.1));
+    let (peak, on) = pw.fold((0.0f64, 0usize), |(m, n), x| {
+        (m.max(x), n + usize::from(x > 0.0))
+    });
+    v.push(Line::from(format!(
+        "duration {:.1} s · peak {peak:.0} µs",
+        s.session_time_s()
+    )));
+    v.push(Line::from(format!(
+        "stimulation time {:.1} s",
+        on as f64 * s.sample_period_s
+    )));
+    v
 }

@@ -28,7 +28,13 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
                     .into_iter()
                     .map(|r| Line::from(Span::styled(r, t.bold()))),
             );
-            live.push(Line::from(format!("{a:.1}° (zeroed)")));
+            // Only a capture accepted in this step makes the angle "zeroed".
+            let label = if matches!(z.result, Some(ZeroingResult::Accepted { .. })) {
+                "zeroed"
+            } else {
+                "not zeroed yet"
+            };
+            live.push(Line::from(format!("{a:.1}° ({label})")));
         }
         None => live.push(Line::from(Span::styled("no sensor data", t.warn()))),
     }

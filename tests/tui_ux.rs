@@ -1,0 +1,155 @@
+//! What the app shows an operator must be true (issue 14, items 3–7): output 0 when
+//! output is 0, no "zeroed" before zeroing, no "stimulation is on" at 0 µs, a session
+//! clock per session, stopped sessions shown as stopped.
+
+use fes_ilc::session::{SessionEvent, StopCause};
+use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
+use fes_ilc::tui::fixtures::{self, session_events};
+use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
+use fes_ilc::tui::{App, Theme};
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+
+fn screen(app: &App) -> String {
+    buffer_to_string(&render_to_buffer(app, 120, 40))
+}
+
+fn space() -> KeyEvent {
+    KeyEvent::new(KeyCode::Char(' '), KeyModifiers::NONE)
+}
+
+#[test]
+fn electrode_gauge_shows_zero_after_an_emergency_stop() {
+    let mut a = fixtures::app(Theme::monochrome());
+    fixtures::fill_electrodes(&mut a, false);
+    a.goto(Step::Electrodes);
+    let last = a.electrodes.pw_us.last().unwrap().1;
+    assert!(last > 100.0);
+    assert!(screen(&a).contains(&format!(" {last:.0} / ")));
+    a.handle_key(space());
+    let s = screen(&a);
+    assert!(s.contains("STOPPED 0 µs"), "{s}");
+    assert!(!s.contains(&format!(" {last:.0} / ")), "{s}");
+    assert!(s.contains(" 0 / "), "{s}");
+}
+
+#[test]
+fn the_live_angle_says_zeroed_only_after_zeroing() {
+    let mut a = fixtures::app(Theme::monochrome());
+    fixtures::fill_zeroing(&mut a, None);
+    a.goto(Step::Zeroing);
+    let s = screen(&a);
+    assert!(s.contains("0.3° (not zeroed yet)"), "{s}");
+    fixtures::fill_zeroing(
+        &mut a,
+        Some(ZeroingResult::Accepted {
+            offset_deg: 3.2,
+            at: "10:41".into(),
+        }),
+    );
+    assert!(screen(&a).contains("0.3° (zeroed)"));
+}
+
+#[test]
+fn quitting_while_paused_does_not_claim_stimulation_is_on() {
+    let mut evs = session_events(10, 3, None, Some(8.0), false);
+    evs.push(SessionEvent::Paused {
+        iteration: 3,
+        t_s: 80.0,
+    });
+    let mut a = fixtures::session_app(Theme::monochrome(), &evs);
+    a.overlay = Some(Overlay::QuitConfirm);
+    let s = screen(&a);
+    assert!(!s.contains("Stimulati"), "{s}");
+    assert!(s.contains("Output 0 µs, session open"), "{s}");
+}
+
+#[test]
+fn the_session_clock_starts_at_each_session() {
+    let mut a = fixtures::session_app(Theme::monochrome(), &session_events(3, 3, None, None, true));
+    let t_end = a.session.t_s;
+    assert!(t_end > 60.0);
+    // A second session on the same device clock, stopped 3.4 s after its start.
+    for ev in session_events(10, 0, Some(0.1), None, false) {
+        let ev = match ev {
+            SessionEvent::TrialStarted {
+                iteration,
+                iterations,
+                t_s,
+                samples,
+                desired_rad,
+            } => SessionEvent::TrialStarted {
+                iteration,
+                iterations,
+                t_s: t_s + t_end,
+                samples,
+                desired_rad,
+            },
+            SessionEvent::Sample {
+                iteration,
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+                control_signal,
+            } => SessionEvent::Sample {
+                iteration,
+                k,
+                t_s: t_s + t_end,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+                control_signal,
+            },
+            other => other,
+        };
+        a.apply(&ev);
+    }
+    a.apply(&SessionEvent::Stopped {
+        t_s: t_end + 3.4,
+        cause: StopCause::Operator,
+    });
+    let t = a.stopped.as_ref().unwrap().t_s.unwrap();
+    assert!((t - 3.4).abs() < 1e-9, "stop at session time {t}");
+    assert!(screen(&a).contains("session 3.4 s") || screen(&a).contains("session time 3.4 s"));
+}
+
+#[test]
+fn a_stopped_session_is_shown_stopped_on_the_summary() {
+    let mut evs = session_events(10, 3, Some(0.5), None, false);
+    evs.push(SessionEvent::Stopped {
+        t_s: 130.0,
+        cause: StopCause::Operator,
+    });
+    evs.push(SessionEvent::Finished {
+        t_s: 130.1,
+        completed: false,
+        summary: None,
+    });
+    let mut a = fixtures::session_app(Theme::monochrome(), &evs);
+    a.stopped = None; // acknowledged
+    a.goto(Step::Summary);
+    let s = screen(&a);
+    assert!(!s.contains("Session 3/10 ✓"), "{s}");
+    assert!(s.contains("■ stopped"), "{s}");
+    assert!(s.contains("session STOPPED early"), "{s}");
+    assert!(s.contains("cause: "), "{s}");
+    assert!(s.contains("completed 3 of 10 trials"), "{s}");
+    assert!(s.contains("peak "), "{s}");
+    assert!(s.contains("stimulation time "), "{s}");
+}
+
+#[test]
+fn session_screen_shows_whole_session_progress_and_labels_the_live_trial() {
+    let a = fixtures::session_app(
+        Theme::monochrome(),
+        &session_events(10, 3, Some(0.5), None, false),
+    );
+    let s = screen(&a);
+    assert!(s.contains("session "), "{s}");
+    assert!(s.contains(" left"), "{s}");
+    assert!(s.contains(" 4 so far "), "{s}");
+    assert!(!s.contains("RMSE now"), "{s}");
+    assert!(!s.contains('…'), "{s}");
+    assert!(s.contains("learning step β"), "{s}");
+}
