@@ -13,6 +13,7 @@ pub mod emulator;
 pub mod fsp;
 pub mod goniometer_stream;
 pub mod ports;
+pub mod sciencemode;
 pub mod serial;
 pub mod sim;
 
