@@ -41,6 +41,15 @@ pub struct EmulateArgs {
     /// Quiet: no status lines on stderr.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Protocol: fsp1 (the fes-ilc board, default), sciencemode2 (a RehaStim2) or
+    /// sciencemode4 (a RehaMove3). The ScienceMode devices print a second line, the
+    /// goniometer stream's pty (`t_ms,angle_deg` lines, for `--angle serial:PATH`).
+    #[arg(long, default_value = "fsp1")]
+    pub protocol: String,
+    /// ScienceMode devices: raise a device error once stimulation has run S seconds,
+    /// `KIND@S` with KIND kill-switch, electrode, module, timeout, low-current or mute.
+    #[arg(long)]
+    pub inject: Option<String>,
 }
 
 fn write_status(path: &Path, st: &EmulatorStatus) -> std::io::Result<()> {
@@ -50,6 +59,13 @@ fn write_status(path: &Path, st: &EmulatorStatus) -> std::io::Result<()> {
 }
 
 pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
+    match args.protocol.as_str() {
+        "fsp1" => {}
+        "sciencemode2" | "sciencemode4" => {
+            return crate::device::sciencemode::emu_cli::run(&args);
+        }
+        p => anyhow::bail!("unknown protocol '{p}': expected fsp1, sciencemode2 or sciencemode4"),
+    }
     let config = EmulatorConfig {
         watchdog_ms: args.watchdog_ms,
         hard_max_pw_us: args.hard_max_us,

@@ -106,6 +106,19 @@ pub struct StimulationLimits {
     pub max_pw_us: u16,
     /// Largest pulse-width change per 10 ms sample (µs).
     pub rate_limit_us_per_sample: f64,
+    /// Pulse amplitude (mA) on current-set stimulators (`rehastim2:`, `rehamove:`;
+    /// docs/STIMULATORS.md); the pulse width stays the ILC's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub current_ma: Option<f64>,
+    /// Highest current allowed for this subject (mA), below the device's own maximum.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_current_ma: Option<f64>,
+    /// Pulse frequency (Hz) on those stimulators (default 40).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frequency_hz: Option<f64>,
+    /// Stimulator channel, 1-based (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel: Option<u8>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -312,6 +325,10 @@ impl Profile {
             stimulation: StimulationLimits {
                 max_pw_us: max_pw,
                 rate_limit_us_per_sample: 20.0,
+                current_ma: None,
+                max_current_ma: None,
+                frequency_hz: None,
+                channel: None,
             },
             range_of_motion: RangeOfMotion {
                 min_deg: -10.0,
@@ -368,6 +385,8 @@ impl Profile {
         if s.max_pw_us == 0 {
             return bad("stimulation.max_pw_us", "must be above 0 µs".into());
         }
+        crate::device::sciencemode::profile::validate(s, &self.device.stimulator)
+            .or_else(|(f, m)| bad(&format!("stimulation.{f}"), m))?;
         if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
             return bad(
                 "stimulation.rate_limit_us_per_sample",
@@ -642,7 +661,12 @@ fn check_device_spec(spec: &str) -> Result<(), String> {
     {
         return Ok(());
     }
-    Err(format!("'{spec}': expected sim[:SUBJECT] or serial:PATH"))
+    if crate::device::sciencemode::profile::protocol_of(spec).is_some() {
+        return Ok(());
+    }
+    Err(format!(
+        "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
+    ))
 }
 
 fn io_message(e: &std::io::Error) -> String {

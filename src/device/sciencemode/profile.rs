@@ -1,0 +1,107 @@
+//! The profile's stimulation parameters for current-set stimulators: validation, and
+//! resolving the session's [`StimParams`] from profile + command line.
+
+use super::{Protocol, StimParams};
+use crate::profile::StimulationLimits;
+
+/// The protocol a device spec names (`rehastim2:PATH`, `rehamove:PATH`), if any.
+pub fn protocol_of(spec: &str) -> Option<(Protocol, &str)> {
+    let (kind, path) = spec.split_once(':')?;
+    if path.is_empty() {
+        return None;
+    }
+    match kind {
+        "rehastim2" => Some((Protocol::ScienceMode2, path)),
+        "rehamove" => Some((Protocol::ScienceMode4, path)),
+        _ => None,
+    }
+}
+
+/// Check the current / frequency / channel fields: `Err((field, message))`. The device
+/// limits apply when `device` names one of these stimulators, the widest otherwise.
+pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, String)> {
+    let protocol = protocol_of(device).map(|p| p.0);
+    let hard = protocol.map_or(super::SM4_MAX_CURRENT_MA, Protocol::max_current_ma);
+    let what = protocol.map_or("any supported stimulator", Protocol::device_name);
+    let in_range = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
+    if let Some(m) = s.max_current_ma
+        && !in_range(m, 0.0, hard)
+    {
+        return Err((
+            "max_current_ma".into(),
+            format!("{m} mA is outside 0–{hard} mA ({what})"),
+        ));
+    }
+    if let Some(c) = s.current_ma {
+        let cap = s.max_current_ma.unwrap_or(hard).min(hard);
+        if !in_range(c, 0.0, cap) {
+            return Err((
+                "current_ma".into(),
+                format!(
+                    "{c} mA is outside 0–{cap} mA ({})",
+                    if s.max_current_ma.is_some_and(|m| m < hard) {
+                        "the profile's max_current_ma"
+                    } else {
+                        what
+                    }
+                ),
+            ));
+        }
+    }
+    if let Some(f) = s.frequency_hz {
+        let (lo, hi) = super::FREQUENCY_RANGE_HZ;
+        if !in_range(f, lo, hi) {
+            return Err((
+                "frequency_hz".into(),
+                format!("{f} Hz is outside {lo}–{hi} Hz"),
+            ));
+        }
+    }
+    if let Some(ch) = s.channel
+        && !(1..=super::MAX_CHANNEL).contains(&ch)
+    {
+        return Err((
+            "channel".into(),
+            format!("channel {ch} is outside 1–{}", super::MAX_CHANNEL),
+        ));
+    }
+    Ok(())
+}
+
+/// The session's parameters: `--current-ma` over the profile's `current_ma`, both
+/// capped by the profile's `max_current_ma` and the device maximum.
+pub fn resolve(
+    protocol: Protocol,
+    limits: Option<&StimulationLimits>,
+    current_ma: Option<f64>,
+    frequency_hz: Option<f64>,
+    channel: Option<u8>,
+) -> Result<StimParams, String> {
+    let d = StimParams::default();
+    let current = current_ma
+        .or(limits.and_then(|l| l.current_ma))
+        .ok_or_else(|| {
+            format!(
+                "a {} needs a current: give --current-ma MA or the profile's stimulation.current_ma",
+                protocol.device_name()
+            )
+        })?;
+    if let Some(max) = limits.and_then(|l| l.max_current_ma)
+        && current > max
+    {
+        return Err(format!(
+            "current {current} mA is above the profile's max_current_ma {max} mA"
+        ));
+    }
+    let p = StimParams {
+        current_ma: current,
+        frequency_hz: frequency_hz
+            .or(limits.and_then(|l| l.frequency_hz))
+            .unwrap_or(d.frequency_hz),
+        channel: channel
+            .or(limits.and_then(|l| l.channel))
+            .unwrap_or(d.channel),
+    };
+    p.validate(protocol).map_err(|(f, m)| format!("{f}: {m}"))?;
+    Ok(p)
+}
