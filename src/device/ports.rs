@@ -43,3 +43,12 @@ pub fn list() -> Result<Vec<PortEntry>, serialport::Error> {
     v.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(v)
 }
+
+/// The `--device` spellings for a port: the FSP/1 board, a RehaStim2, a RehaMove3/P24.
+pub fn device_specs(port: &str) -> [String; 3] {
+    [
+        format!("serial:{port}"),
+        format!("rehastim2:{port}"),
+        format!("rehamove:{port}"),
+    ]
+}

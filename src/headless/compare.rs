@@ -106,6 +106,9 @@ pub fn run_case(
         no_online_update: !gains.online_update,
         save_model: None,
         json: true,
+        current_ma: None,
+        frequency_hz: None,
+        channel: None,
     };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         run_session(

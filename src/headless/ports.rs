@@ -13,7 +13,9 @@ pub fn run(args: PortsArgs) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("cannot list serial ports: {e}"))?;
     if args.json {
         for p in &ports {
-            println!("{}", serde_json::to_string(p)?);
+            let mut v = serde_json::to_value(p)?;
+            v["devices"] = serde_json::json!(crate::device::ports::device_specs(&p.name));
+            println!("{v}");
         }
         println!("{}", serde_json::json!({ "ports": ports.len() }));
         return Ok(());
@@ -30,5 +32,8 @@ pub fn run(args: PortsArgs) -> anyhow::Result<()> {
             None => println!("{:<w$}  {}", p.name, p.kind),
         }
     }
+    println!(
+        "use a port as --device serial:PORT (fes-ilc FSP/1 board), rehastim2:PORT (RehaStim2, ScienceMode 2) or rehamove:PORT (RehaMove3/P24, ScienceMode 4)"
+    );
     Ok(())
 }

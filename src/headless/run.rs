@@ -74,6 +74,15 @@ pub struct RunArgs {
     /// session from it with `--model`). With `--record` it is also kept in the record.
     #[arg(long)]
     pub save_model: Option<PathBuf>,
+    /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
+    #[arg(long)]
+    pub current_ma: Option<f64>,
+    /// Pulse frequency (Hz, 1–50) on those devices (default 40).
+    #[arg(long)]
+    pub frequency_hz: Option<f64>,
+    /// Stimulator channel (1–8) on those devices (default 1).
+    #[arg(long)]
+    pub channel: Option<u8>,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -151,6 +160,8 @@ pub fn session_config(
 pub enum DeviceSpec {
     Sim(Option<String>),
     Serial(String),
+    /// `rehastim2:PATH` or `rehamove:PATH` (docs/STIMULATORS.md).
+    ScienceMode(crate::device::sciencemode::profile::ScienceModeSpec),
 }
 
 impl std::str::FromStr for DeviceSpec {
@@ -160,7 +171,12 @@ impl std::str::FromStr for DeviceSpec {
             None if s == "sim" => Ok(DeviceSpec::Sim(None)),
             Some(("sim", name)) if !name.is_empty() => Ok(DeviceSpec::Sim(Some(name.to_string()))),
             Some(("serial", path)) if !path.is_empty() => Ok(DeviceSpec::Serial(path.to_string())),
-            _ => anyhow::bail!("bad device '{s}': expected sim, sim:SUBJECT or serial:PATH"),
+            _ => match crate::device::sciencemode::profile::ScienceModeSpec::parse(s) {
+                Some(sm) => Ok(DeviceSpec::ScienceMode(sm)),
+                None => anyhow::bail!(
+                    "bad device '{s}': expected sim, sim:SUBJECT, serial:PATH, rehastim2:PATH or rehamove:PATH"
+                ),
+            },
         }
     }
 }
@@ -206,6 +222,17 @@ pub fn open_devices(
                 format!("serial:{path}"),
             )
         }
+        DeviceSpec::ScienceMode(sm) => {
+            let (stimulator, sensor) = sm.open(angle)?;
+            (
+                Devices {
+                    stimulator,
+                    sensor,
+                    clock: Box::new(crate::device::clock::WallClock::new()),
+                },
+                sm.name(),
+            )
+        }
     })
 }
 
@@ -220,18 +247,38 @@ pub fn run_session(
     estop: &EmergencyStop,
 ) -> anyhow::Result<(SessionOutcome, String, Option<PathBuf>)> {
     let mut controller = factory::build(&a.controller, model, gains, TS_S)?;
-    let spec: DeviceSpec = a.device.parse()?;
+    let mut spec: DeviceSpec = a.device.parse()?;
+    let mut extra = toml::Table::new();
+    if let DeviceSpec::ScienceMode(sm) = &mut spec {
+        sm.stim = Some(
+            crate::device::sciencemode::profile::resolve(
+                sm.protocol,
+                None,
+                a.current_ma,
+                a.frequency_hz,
+                a.channel,
+            )
+            .map_err(anyhow::Error::msg)?,
+        );
+        extra.insert("stimulation".into(), sm.record_table().into());
+    } else if a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some() {
+        anyhow::bail!(
+            "--current-ma, --frequency-hz and --channel apply to rehastim2:/rehamove: devices only"
+        );
+    }
     let (mut devices, device_name) =
         open_devices(&spec, params, a.angle.as_deref(), a.seed, !a.no_fatigue)?;
     estop.add_handle(devices.stimulator.stop_handle());
-    devices.stimulator.connect()?;
+    let info = devices.stimulator.connect()?;
     let zero = zero_sensor(
         devices.sensor.as_mut(),
         devices.clock.as_mut(),
         &ZeroingConfig::default(),
     )
     .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
-    let cfg = session_config(a, params, zero.offset_rad)?;
+    let mut cfg = session_config(a, params, zero.offset_rad)?;
+    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
+    cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(info.hard_max_pw_us));
     let mut writer = match &a.record {
         Some(root) => {
             let rc = RecordConfig {
@@ -249,7 +296,7 @@ pub fn run_session(
                 model_sha256: Some(model.content_hash()),
                 software_version: String::new(),
                 started: String::new(),
-                extra: toml::Table::new(),
+                extra,
                 profile: None,
             };
             let mut w = RecordWriter::create(root, &rc)

@@ -964,7 +964,19 @@ pub fn run(
             }
         })?;
     }
-    let spec: DeviceSpec = profile.device.stimulator.parse()?;
+    let mut spec: DeviceSpec = profile.device.stimulator.parse()?;
+    if let DeviceSpec::ScienceMode(sm) = &mut spec {
+        sm.stim = Some(
+            crate::device::sciencemode::profile::resolve(
+                sm.protocol,
+                Some(&profile.stimulation),
+                None,
+                None,
+                None,
+            )
+            .map_err(anyhow::Error::msg)?,
+        );
+    }
     let params = match &spec {
         DeviceSpec::Sim(Some(name)) => SubjectParams::resolve(name)?,
         _ => SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?,

@@ -639,11 +639,23 @@ impl Control {
     }
 
     fn open(&mut self, spec: &str) -> anyhow::Result<String> {
-        let spec: DeviceSpec = spec.parse()?;
+        let mut spec: DeviceSpec = spec.parse()?;
+        if let DeviceSpec::ScienceMode(sm) = &mut spec {
+            sm.stim = Some(
+                crate::device::sciencemode::profile::resolve(
+                    sm.protocol,
+                    Some(&self.profile.stimulation),
+                    None,
+                    None,
+                    None,
+                )
+                .map_err(anyhow::Error::msg)?,
+            );
+        }
         let (params, sim) = match &spec {
             DeviceSpec::Sim(Some(name)) => (SubjectParams::resolve(name)?, true),
             DeviceSpec::Sim(None) => (self.cfg.subject.clone(), true),
-            DeviceSpec::Serial(_) => (self.cfg.subject.clone(), false),
+            DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_) => (self.cfg.subject.clone(), false),
         };
         let angle = self.profile.device.angle.clone();
         let (mut d, name) = open_devices(
@@ -1005,7 +1017,7 @@ impl Control {
         match self.profile.device.stimulator.parse::<DeviceSpec>() {
             Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
             Ok(DeviceSpec::Sim(None)) => {}
-            Ok(DeviceSpec::Serial(_)) | Err(_) => {
+            Ok(DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_)) | Err(_) => {
                 pc.subjects = crate::plant::BUILTIN_SUBJECTS
                     .iter()
                     .map(|s| s.to_string())

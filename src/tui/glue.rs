@@ -79,14 +79,15 @@ pub fn sim_devices() -> Vec<String> {
         .collect()
 }
 
-/// The device list: the simulated subjects, then the serial ports the OS lists now.
+/// The device list: the simulated subjects, then each serial port the OS lists now
+/// as every stimulator that can sit behind it (FSP/1, RehaStim2, RehaMove3).
 pub fn device_choices() -> Vec<String> {
     let mut choices = sim_devices();
     choices.extend(
         crate::device::ports::list()
             .unwrap_or_default()
             .into_iter()
-            .map(|p| format!("serial:{}", p.name)),
+            .flat_map(|p| crate::device::ports::device_specs(&p.name)),
     );
     choices
 }

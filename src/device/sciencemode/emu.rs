@@ -234,6 +234,8 @@ pub enum ServeExit {
 pub struct Control {
     pub stop: AtomicBool,
     pub inject: Mutex<Vec<Injection>>,
+    /// The goniometer stream stops (a sensor unplugged); the device goes on.
+    pub angle_silent: AtomicBool,
 }
 
 /// Run `rig` in real time on `stim` (the protocol) and `angle` (the goniometer text
@@ -312,7 +314,7 @@ pub fn serve(
         if !out.is_empty() {
             write_or_drop(&stim.master, &out);
         }
-        if !angle_out.is_empty() {
+        if !angle_out.is_empty() && !control.angle_silent.load(Ordering::SeqCst) {
             write_or_drop(&angle.master, &angle_out);
         }
         let mut st = rig.core.status();
@@ -390,6 +392,11 @@ impl ThreadedEmulator {
         if let Ok(mut v) = self.control.inject.lock() {
             v.push(what);
         }
+    }
+
+    /// The goniometer stops sending (the device keeps going).
+    pub fn silence_angle(&self) {
+        self.control.angle_silent.store(true, Ordering::SeqCst);
     }
 
     /// Poll until `pred` holds or `timeout` passes.

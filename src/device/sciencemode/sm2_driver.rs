@@ -11,7 +11,7 @@
 
 use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::{Duration, Instant};
 
 use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, PortWriter, WireDecoder};
@@ -114,6 +114,58 @@ pub struct RehaStim2 {
     disconnect_reported: bool,
     device_version: Vec<u8>,
     stats: Sm2Stats,
+    idle: IdleKeepAlive,
+}
+
+/// Watchdogs while no channel list is initialised (zeroing, rests, menus): the device
+/// then stays linked, and there is nothing a stalled host could leave running. It never
+/// sends while stimulating — then only the control loop's own updates keep the device
+/// alive.
+struct IdleKeepAlive {
+    stimulating: Arc<AtomicBool>,
+    quit: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl IdleKeepAlive {
+    fn spawn(writer: PortWriter, seq: Arc<AtomicU8>, every: Duration) -> Self {
+        let stimulating = Arc::new(AtomicBool::new(false));
+        let quit = Arc::new(AtomicBool::new(false));
+        let (s, q) = (stimulating.clone(), quit.clone());
+        let thread = std::thread::Builder::new()
+            .name("rehastim2-idle".into())
+            .spawn(move || {
+                let mut last = Instant::now();
+                while !q.load(Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_millis(20));
+                    if s.load(Ordering::SeqCst) {
+                        last = Instant::now();
+                    } else if last.elapsed() >= every {
+                        last = Instant::now();
+                        let n = seq.fetch_add(1, Ordering::SeqCst);
+                        let _ = super::link::write_frame(
+                            &writer,
+                            &Packet::new(n, cmd::WATCHDOG, vec![]).encode(),
+                        );
+                    }
+                }
+            })
+            .ok();
+        Self {
+            stimulating,
+            quit,
+            thread,
+        }
+    }
+}
+
+impl Drop for IdleKeepAlive {
+    fn drop(&mut self) {
+        self.quit.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 impl RehaStim2 {
@@ -132,12 +184,15 @@ impl RehaStim2 {
             name.clone(),
             Sm2Wire(Decoder::new()),
         )?;
+        let seq = Arc::new(AtomicU8::new(0));
+        let idle = IdleKeepAlive::spawn(link.writer(), seq.clone(), cfg.watchdog_every);
         Ok(Self {
+            idle,
             link,
             name,
             cfg,
             params,
-            seq: Arc::new(AtomicU8::new(0)),
+            seq,
             acks: AckTracker::default(),
             info: None,
             stimulating: false,
@@ -159,6 +214,11 @@ impl RehaStim2 {
         s.acked = self.acks.acked;
         s.lost = self.acks.lost_total;
         s
+    }
+
+    fn set_stimulating(&mut self, on: bool) {
+        self.stimulating = on;
+        self.idle.stimulating.store(on, Ordering::SeqCst);
     }
 
     fn next_number(&self) -> u8 {
@@ -208,7 +268,7 @@ impl RehaStim2 {
                         .link
                         .send(&Packet::new(p.number, cmd::INIT_ACK, vec![0]).encode());
                     if self.stimulating {
-                        self.stimulating = false;
+                        self.set_stimulating(false);
                         self.applied = 0;
                         self.state = OutputState::Faulted;
                         self.fault(DeviceFault::Watchdog { detail: 1200 });
@@ -217,7 +277,7 @@ impl RehaStim2 {
                 cmd::STIMULATION_ERROR => {
                     self.stats.stimulation_errors += 1;
                     let code = p.data.first().map(|b| *b as i8).unwrap_or(0);
-                    self.stimulating = false;
+                    self.set_stimulating(false);
                     self.applied = 0;
                     self.state = OutputState::Faulted;
                     self.fault(DeviceFault::Other(format!(
@@ -276,7 +336,7 @@ impl RehaStim2 {
                     -8 => "busy",
                     _ => "unexpected result",
                 };
-                self.stimulating = false;
+                self.set_stimulating(false);
                 self.applied = 0;
                 self.state = OutputState::Faulted;
                 self.fault(DeviceFault::Other(format!(
@@ -485,7 +545,7 @@ impl Stimulator for RehaStim2 {
                 )));
             }
         }
-        self.stimulating = true;
+        self.set_stimulating(true);
         self.armed_max_us = settings.max_pw_us.min(MAX_PW_US);
         self.state = OutputState::Armed;
         Ok(())
@@ -523,7 +583,7 @@ impl Stimulator for RehaStim2 {
     }
 
     fn stop(&mut self) -> Result<(), DeviceError> {
-        self.stimulating = false;
+        self.set_stimulating(false);
         self.applied = 0;
         if self.state == OutputState::Armed {
             self.state = OutputState::Idle;
@@ -555,7 +615,7 @@ impl Stimulator for RehaStim2 {
             && !self.disconnect_reported
         {
             self.disconnect_reported = true;
-            self.stimulating = false;
+            self.set_stimulating(false);
             self.applied = 0;
             return Some(DeviceFault::Disconnected(why));
         }
