@@ -1,7 +1,8 @@
 //! `fes-ilc identify`: repeated identification as in the paper's Table 2, or
 //! identification from a recorded CSV data set.
 
-use crate::model::identify::{IdentifyConfig, IrcKind, identify, split_by_signal};
+use crate::model::Lad;
+use crate::model::identify::{Identified, IdentifyConfig, Irc, IrcKind, identify, split_by_signal};
 use crate::model::pretrain::{PretrainConfig, identify_all, simulate_subject};
 use crate::model::{ModelError, Trial};
 use crate::plant::SubjectParams;
@@ -33,12 +34,21 @@ pub struct IdentifyArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Accuracy ε of the recursion (rad²): stop once the test e_MSE is at or below it.
-    #[arg(long, default_value_t = 1e-3)]
-    pub epsilon: f64,
+    /// Default: 1e-3 for the repeated identification (Table 2); none with --data, which
+    /// recurses while a recursion still improves the test e_MSE.
+    #[arg(long)]
+    pub epsilon: Option<f64>,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
 }
+
+/// Accuracy ε of the repeated identification (rad², the Table 2 criterion).
+pub const TABLE2_EPSILON_RAD2: f64 = 1e-3;
+
+/// Recursion cap of `identify --data`: it stops earlier once a recursion gains less
+/// than `IdentifyConfig::min_gain`.
+pub const DATA_MAX_RECURSIONS: usize = 8;
 
 /// Which part of the split a CSV signal belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -102,8 +112,11 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
             Ok(v)
         };
         let u = num(cu, "u_us")?;
-        if !(0.0..=1000.0).contains(&u) {
-            return Err(err(line, format!("u_us {u} outside 0…1000 µs")));
+        if !(0.0..=crate::limits::hard_max_pw_us()).contains(&u) {
+            return Err(err(
+                line,
+                format!("u_us {u} outside 0…{} µs", crate::limits::HARD_MAX_PW_US),
+            ));
         }
         let y = num(cy, "y_rad")?;
         let tag = match csplit {
@@ -187,10 +200,12 @@ pub fn run_data(
 ) -> anyhow::Result<serde_json::Value> {
     let t0 = Instant::now();
     let data = load_csv(path)?;
+    let load_seconds = t0.elapsed().as_secs_f64();
     let samples: usize = data.trials.iter().map(|t| t.u_us.len()).sum();
     let cfg = IdentifyConfig {
         seed,
         epsilon_rad2,
+        max_recursions: DATA_MAX_RECURSIONS,
         ..IdentifyConfig::default()
     };
     let ts = crate::signal::TS_S;
@@ -250,8 +265,58 @@ pub fn run_data(
         "poly_recursions": poly.recursions(),
         "poly_e_mse_rad2": poly.e_mse_rad2,
         "lad_poles": nn.reports.last().map(|r| r.poles.clone()),
+        "lad": lad_json(&nn.lad),
+        "recruitment_curve": curve_json(&nn.irc, model.u_max_us),
+        "poly_lad": lad_json(&poly.lad),
+        "poly_recruitment_curve": curve_json(&poly.irc, model.u_max_us),
+        "load_seconds": load_seconds,
+        "stage_seconds": stage_totals(&nn, &poly),
         "seconds": t0.elapsed().as_secs_f64(),
     }))
+}
+
+/// Points of the recruitment curve in the summary (0 … u_max inclusive).
+pub const CURVE_POINTS: usize = 51;
+
+/// The fitted LAD as the summary reports it: coefficients, poles, DC gain.
+pub fn lad_json(l: &Lad) -> serde_json::Value {
+    let c = |v: &[f64], i: usize| v.get(i).copied();
+    json!({
+        "a1": c(&l.a, 0),
+        "a2": c(&l.a, 1),
+        "b1": c(&l.b, 0),
+        "b2": c(&l.b, 1),
+        "poles": l.poles().iter().map(|p| [p.re, p.im]).collect::<Vec<_>>(),
+        "dc_gain": l.dc_gain(),
+    })
+}
+
+/// The static recruitment curve on an even grid of pulse widths (µs → rad of static
+/// angle), for plotting the fit.
+pub fn curve_json(irc: &Irc, u_max_us: f64) -> serde_json::Value {
+    let u: Vec<f64> = (0..CURVE_POINTS)
+        .map(|i| u_max_us * i as f64 / (CURVE_POINTS - 1) as f64)
+        .collect();
+    let w = irc.static_curve(&u);
+    json!({"u_us": u, "w_rad": w})
+}
+
+/// Where the time of both identifications went, summed over recursions (s).
+fn stage_totals(nn: &Identified, poly: &Identified) -> serde_json::Value {
+    let sum = |f: fn(&crate::model::identify::StageSeconds) -> f64| -> f64 {
+        nn.reports
+            .iter()
+            .chain(&poly.reports)
+            .map(|r| f(&r.stage_seconds))
+            .sum()
+    };
+    json!({
+        "lad_fit": sum(|s| s.lad_fit),
+        "inverse": sum(|s| s.inverse),
+        "irc_fit": sum(|s| s.irc_fit),
+        "output_error": sum(|s| s.output_error),
+        "lad_refit": sum(|s| s.lad_refit),
+    })
 }
 
 fn identify_all_with_val(
@@ -286,7 +351,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             path,
             args.out.as_deref(),
             args.seed,
-            args.epsilon,
+            args.epsilon.unwrap_or(0.0),
             args.json,
         )?;
         if args.json {
@@ -309,6 +374,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         anyhow::bail!("--repeats must be at least 1");
     }
     let t0 = Instant::now();
+    let epsilon = args.epsilon.unwrap_or(TABLE2_EPSILON_RAD2);
     let params = SubjectParams::resolve(&args.subject)?;
     let cfg0 = PretrainConfig {
         signals: args.signals,
@@ -332,7 +398,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             seed,
             identify: IdentifyConfig {
                 seed,
-                epsilon_rad2: args.epsilon,
+                epsilon_rad2: epsilon,
                 ..IdentifyConfig::default()
             },
             ..cfg0.clone()
@@ -379,7 +445,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
             );
         }
     }
-    let eps = args.epsilon;
+    let eps = epsilon;
     let max_nn = nn_mse.iter().copied().fold(0.0f64, f64::max);
     let summary = json!({
         "event": "summary",

@@ -136,21 +136,24 @@ impl ScienceModeSpec {
     pub fn open(
         &self,
         angle: Option<&str>,
-    ) -> anyhow::Result<(
-        Box<dyn crate::device::Stimulator>,
-        Box<dyn crate::device::AngleSensor>,
-    )> {
+    ) -> Result<
+        (
+            Box<dyn crate::device::Stimulator>,
+            Box<dyn crate::device::AngleSensor>,
+        ),
+        crate::device::DeviceError,
+    > {
         let stim = self.stim.ok_or_else(|| {
-            anyhow::anyhow!(
+            crate::device::DeviceError::Protocol(format!(
                 "{} needs a current (--current-ma MA or the profile's stimulation.current_ma)",
                 self.name()
-            )
+            ))
         })?;
         let angle = angle.ok_or_else(|| {
-            anyhow::anyhow!(
+            crate::device::DeviceError::Protocol(format!(
                 "{} has no goniometer: give the angle stream with --angle serial:PATH (profile: device.angle)",
                 self.name()
-            )
+            ))
         })?;
         let sensor =
             Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(angle)?);
