@@ -56,6 +56,14 @@ pub enum DeviceFault {
     },
     /// The port went away (device unplugged, emulator closed).
     Disconnected(String),
+    /// An ACK reports a pulse width other than the one commanded (after the board's
+    /// clamping and latching rules, docs/PROTOCOL.md).
+    AppliedMismatch { commanded_us: u16, applied_us: u16 },
+    /// An ACK reports a board state other than the one the host expects.
+    StateMismatch { state: u8, expected: String },
+    /// The host sent nothing for longer than the board's watchdog while armed (it was
+    /// suspended or starved): only STOP is sent after such a stall.
+    HostStalled { stalled_ms: u32, watchdog_ms: u16 },
     Other(String),
 }
 
@@ -75,6 +83,32 @@ impl std::fmt::Display for DeviceFault {
                 write!(f, "{in_a_row} acknowledgements lost in a row")
             }
             DeviceFault::Disconnected(why) => write!(f, "device disconnected: {why}"),
+            DeviceFault::AppliedMismatch {
+                commanded_us,
+                applied_us,
+            } => write!(
+                f,
+                "board reports {applied_us} µs applied but {commanded_us} µs was commanded"
+            ),
+            DeviceFault::StateMismatch { state, expected } => {
+                let name = match *state {
+                    0 => "idle",
+                    1 => "armed",
+                    2 => "stopped by a fault",
+                    _ => "unknown",
+                };
+                write!(
+                    f,
+                    "board reports state {state} ({name}) but the host expects it {expected}"
+                )
+            }
+            DeviceFault::HostStalled {
+                stalled_ms,
+                watchdog_ms,
+            } => write!(
+                f,
+                "host stalled for {stalled_ms} ms while armed (board watchdog {watchdog_ms} ms): only STOP sent"
+            ),
             DeviceFault::Other(why) => write!(f, "device fault: {why}"),
         }
     }
@@ -148,4 +182,9 @@ pub trait AngleSensor: Send {
 pub trait Clock: Send {
     fn now(&self) -> Duration;
     fn wait_until(&mut self, t: Duration);
+    /// How far the loop is behind `deadline` in real time (zero when on time). A clock
+    /// that is not paced by real time (the fast simulation) is never late.
+    fn late_by(&self, deadline: Duration) -> Duration {
+        self.now().saturating_sub(deadline)
+    }
 }

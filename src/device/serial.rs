@@ -81,6 +81,30 @@ pub struct LinkStats {
 struct Pending {
     seq: u8,
     sent: Instant,
+    expect: Expect,
+}
+
+/// What the ACK of a frame must report, fixed when the frame is sent (docs/SAFETY.md,
+/// "ACK checks").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Expect {
+    /// SET while armed: state armed, this width applied (latching rules below).
+    Armed { expected_us: u16 },
+    /// Any frame while not armed: nothing applied. `stopped`: a STOP, so not armed.
+    Off { stopped: bool },
+    /// ARM: nothing applied yet (its state is checked by `arm`).
+    Arm,
+    /// PING while armed (not sent by this host): not checked.
+    Unchecked,
+}
+
+/// Widths below this may be applied as 0 µs by a board that cannot produce them
+/// (docs/PROTOCOL.md, "Where boards may differ").
+pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
+
+/// Whether a board may report `applied` for an expected width `expected`.
+pub fn applied_matches(expected: u16, applied: u16) -> bool {
+    applied == expected || (expected < MIN_PRODUCIBLE_PW_US && applied == 0)
 }
 
 #[derive(Default)]
@@ -98,6 +122,90 @@ struct LinkState {
     angle_epoch: u64,
     last_angle_ms: Option<u32>,
     stats: LinkStats,
+    /// The host's view: armed with this effective maximum (µs), or not armed.
+    armed_max: Option<u16>,
+    /// When the last SET or ARM went out while armed (host stall detection).
+    last_alive_sent: Option<Instant>,
+    /// The board reported a watchdog or stop-button fault since the last ARM.
+    board_fault_latched: bool,
+    /// An ACK check failed: the reader sends STOP as soon as it releases the lock.
+    stop_requested: bool,
+}
+
+impl LinkState {
+    /// Register a frame about to go out (under the writer lock, in wire order).
+    fn register(&mut self, seq: u8, msg: &Msg) {
+        let expect = match msg {
+            Msg::Set { pw_us } => match self.armed_max {
+                Some(max) => Expect::Armed {
+                    expected_us: pw_us.first().copied().unwrap_or(0).min(max),
+                },
+                None => Expect::Off { stopped: false },
+            },
+            Msg::Stop => {
+                self.armed_max = None;
+                Expect::Off { stopped: true }
+            }
+            Msg::Arm { .. } => Expect::Arm,
+            _ if self.armed_max.is_some() => Expect::Unchecked,
+            _ => Expect::Off { stopped: false },
+        };
+        if matches!(msg, Msg::Set { .. } | Msg::Arm { .. }) && self.armed_max.is_some() {
+            self.last_alive_sent = Some(Instant::now());
+        }
+        self.stats.frames_sent += 1;
+        self.pending.push_back(Pending {
+            seq,
+            sent: Instant::now(),
+            expect,
+        });
+    }
+
+    /// Check an ACK against what its frame expected; a failure stops stimulation.
+    fn check_ack(&mut self, expect: Expect, state: u8, applied: &[u16]) {
+        let first = applied.first().copied().unwrap_or(0);
+        let others_on = applied.iter().skip(1).any(|&p| p != 0);
+        let fault = match expect {
+            Expect::Armed { expected_us } => {
+                if state != state_code::ARMED {
+                    // After a board fault (already reported) the board is not armed.
+                    (!self.board_fault_latched).then(|| DeviceFault::StateMismatch {
+                        state,
+                        expected: "armed".into(),
+                    })
+                } else if !applied_matches(expected_us, first) || others_on {
+                    Some(DeviceFault::AppliedMismatch {
+                        commanded_us: expected_us,
+                        applied_us: if others_on {
+                            applied.iter().copied().max().unwrap_or(0)
+                        } else {
+                            first
+                        },
+                    })
+                } else {
+                    None
+                }
+            }
+            Expect::Off { .. } | Expect::Arm if first != 0 || others_on => {
+                Some(DeviceFault::AppliedMismatch {
+                    commanded_us: 0,
+                    applied_us: applied.iter().copied().max().unwrap_or(0),
+                })
+            }
+            Expect::Off { stopped: true } if state == state_code::ARMED => {
+                Some(DeviceFault::StateMismatch {
+                    state,
+                    expected: "stopped".into(),
+                })
+            }
+            _ => None,
+        };
+        if let Some(f) = fault {
+            self.armed_max = None;
+            self.stop_requested = true;
+            push_fault(self, f);
+        }
+    }
 }
 
 struct Shared {
@@ -185,9 +293,10 @@ impl FspStimulator {
         let sh = shared.clone();
         let cfg = config.clone();
         let pname = name.clone();
+        let w2 = writer.clone();
         let reader = std::thread::Builder::new()
             .name("fsp-reader".into())
-            .spawn(move || reader_loop(reader_port, sh, cfg, pname))
+            .spawn(move || reader_loop(reader_port, sh, w2, cfg, pname))
             .map_err(DeviceError::Io)?;
         Ok(Self {
             name,
@@ -255,14 +364,8 @@ impl FspStimulator {
     fn send_tracked(&self, msg: Msg) -> Result<u8, DeviceError> {
         self.check_link()?;
         let shared = &self.shared;
-        let r = self.writer.send_with(msg, |seq| {
-            let mut l = shared.lock();
-            l.stats.frames_sent += 1;
-            l.pending.push_back(Pending {
-                seq,
-                sent: Instant::now(),
-            });
-        });
+        let registered = msg.clone();
+        let r = self.writer.send_with(msg, |seq| shared.lock().register(seq, &registered));
         let seq = match r {
             Ok(s) => s,
             Err(e) => return Err(self.write_failed(e)),
@@ -367,7 +470,13 @@ pub fn open_port(path: &str, baud: u32) -> Result<Box<dyn SerialPort>, DeviceErr
     }
 }
 
-fn reader_loop(mut port: Box<dyn SerialPort>, shared: Arc<Shared>, cfg: FspConfig, name: String) {
+fn reader_loop(
+    mut port: Box<dyn SerialPort>,
+    shared: Arc<Shared>,
+    writer: Arc<Writer>,
+    cfg: FspConfig,
+    name: String,
+) {
     let mut dec = FrameDecoder::new(Accept::FromDevice);
     let mut buf = [0u8; 512];
     let mut frames = Vec::new();
@@ -406,8 +515,13 @@ fn reader_loop(mut port: Box<dyn SerialPort>, shared: Arc<Shared>, cfg: FspConfi
             shared.cond.notify_all();
             return;
         }
+        let stop_now = std::mem::take(&mut l.stop_requested);
         drop(l);
         shared.cond.notify_all();
+        if stop_now {
+            // A failed ACK check: STOP from here, without waiting for the control loop.
+            let _ = writer.send_with(Msg::Stop, |seq| shared.lock().register(seq, &Msg::Stop));
+        }
     }
 }
 
@@ -445,12 +559,15 @@ fn handle_frame(l: &mut LinkState, f: Frame, cfg: &FspConfig) {
                         note_lost(l, p.seq, cfg);
                     }
                 }
-                l.pending.pop_front();
+                let p = l.pending.pop_front();
                 l.stats.last_ack_seq = Some(seq_acked);
                 l.state = Some(state);
                 l.applied_pw_us = applied;
                 l.stats.lost_in_a_row = 0;
                 l.lost_acks_reported = false;
+                if let Some(p) = p {
+                    l.check_ack(p.expect, state, &applied_pw_us);
+                }
             } else if let Some(pos) = l.recently_lost.iter().position(|s| *s == seq_acked) {
                 l.recently_lost.remove(pos);
                 l.stats.acks_late += 1;
@@ -469,12 +586,14 @@ fn handle_frame(l: &mut LinkState, f: Frame, cfg: &FspConfig) {
                 fault_code::WATCHDOG => {
                     l.applied_pw_us = 0;
                     l.state = Some(state_code::FAULTED);
+                    l.board_fault_latched = true;
                     DeviceFault::Watchdog { detail }
                 }
                 fault_code::BAD_FRAMES => DeviceFault::BadFrames { count: detail },
                 fault_code::STOP_BUTTON => {
                     l.applied_pw_us = 0;
                     l.state = Some(state_code::FAULTED);
+                    l.board_fault_latched = true;
                     DeviceFault::StopButton
                 }
                 fault_code::OVER_LIMIT => DeviceFault::OverLimit {
@@ -598,11 +717,20 @@ impl Stimulator for FspStimulator {
                 self.name
             )));
         }
+        let hard_max = self.info.as_ref().map_or(0, |i| i.hard_max_pw_us);
+        if settings.max_pw_us > hard_max {
+            return Err(DeviceError::Protocol(format!(
+                "{} allows at most {hard_max} µs; refusing to arm at {} µs",
+                self.name, settings.max_pw_us
+            )));
+        }
         {
             // A new arm clears a previous fault streak.
             let mut l = self.shared.lock();
             l.stats.lost_in_a_row = 0;
             l.lost_acks_reported = false;
+            l.board_fault_latched = false;
+            l.armed_max = None;
         }
         let seq = self.send_tracked(Msg::Arm {
             max_pw_us: settings.max_pw_us,
@@ -615,6 +743,11 @@ impl Stimulator for FspStimulator {
                 self.name
             )));
         }
+        {
+            let mut l = self.shared.lock();
+            l.armed_max = Some(settings.max_pw_us.min(hard_max));
+            l.last_alive_sent = Some(Instant::now());
+        }
         self.armed = Some(settings);
         Ok(())
     }
@@ -623,6 +756,28 @@ impl Stimulator for FspStimulator {
         let n = self.info.as_ref().map(|i| i.n_channels.max(1)).unwrap_or(1) as usize;
         let mut pw = vec![0u16; n];
         pw[0] = pw_us;
+        if let Some(settings) = self.armed {
+            // After a stall longer than the watchdog the command is stale and the board
+            // has cut the output: send STOP instead, never the SET.
+            let watchdog_ms = match settings.watchdog_ms {
+                0 => 100,
+                ms => ms,
+            };
+            let since = {
+                let l = self.shared.lock();
+                l.armed_max.and(l.last_alive_sent).map(|t| t.elapsed())
+            };
+            if let Some(since) = since
+                && since > Duration::from_millis(u64::from(watchdog_ms))
+            {
+                self.armed = None;
+                let _ = self.send_tracked(Msg::Stop);
+                return Err(DeviceError::Fault(DeviceFault::HostStalled {
+                    stalled_ms: since.as_millis().min(u32::MAX as u128) as u32,
+                    watchdog_ms,
+                }));
+            }
+        }
         self.send_tracked(Msg::Set { pw_us: pw }).map(|_| ())
     }
 
@@ -679,16 +834,9 @@ impl Stimulator for FspStimulator {
             // (the device watchdog is the backstop). Blocks at most one frame write of
             // another thread plus our own, each bounded by the write timeout.
             let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let _ = writer.send_with(Msg::Stop, |seq| {
-                    // Track its ACK like any other frame (the reader holds this lock
-                    // only for the handling of one read's frames).
-                    let mut l = shared.lock();
-                    l.stats.frames_sent += 1;
-                    l.pending.push_back(Pending {
-                        seq,
-                        sent: Instant::now(),
-                    });
-                });
+                // Track its ACK like any other frame (the reader holds this lock only
+                // for the handling of one read's frames); from now on not armed.
+                let _ = writer.send_with(Msg::Stop, |seq| shared.lock().register(seq, &Msg::Stop));
             }));
         })
     }

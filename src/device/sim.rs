@@ -213,6 +213,17 @@ impl Clock for SimClock {
         }
         self.rig.advance_to(t);
     }
+    fn late_by(&self, deadline: Duration) -> Duration {
+        match self.speed {
+            // Paced: how far the wall clock (in session time) is past the deadline.
+            Some(speed) => self
+                .start
+                .elapsed()
+                .mul_f64(speed.max(1e-3))
+                .saturating_sub(deadline),
+            None => Duration::ZERO,
+        }
+    }
 }
 
 #[cfg(test)]

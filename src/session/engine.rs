@@ -6,9 +6,9 @@
 //! as fast as the CPU allows (simulation) or in real time (hardware, demo).
 
 use super::events::{EventSink, SessionEvent, StopCause};
-use super::safety::EmergencyStop;
+use super::safety::{EmergencyStop, FrozenRule, SensorWatch};
 use crate::control::{IterativeController, Limiter, TrialData};
-use crate::device::{AngleSensor, ArmSettings, Clock, DeviceFault, Stimulator};
+use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::signal::{IterationMetrics, SessionSummary, Trajectory};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -31,6 +31,8 @@ pub struct SessionConfig {
     /// Stop when no sample arrived for longer than this.
     pub sensor_silence_ms: f64,
     pub watchdog_ms: u16,
+    /// When the angle counts as frozen (docs/SAFETY.md).
+    pub frozen: FrozenRule,
 }
 
 impl Default for SessionConfig {
@@ -47,6 +49,7 @@ impl Default for SessionConfig {
             zero_offset_rad: 0.0,
             sensor_silence_ms: 50.0,
             watchdog_ms: 100,
+            frozen: FrozenRule::default(),
         }
     }
 }
@@ -66,6 +69,22 @@ pub struct SessionOutcome {
     pub stopped: Option<StopCause>,
     /// Wall-clock time of each between-iteration update (ms).
     pub update_ms: Vec<f64>,
+}
+
+/// The stop cause for a failed device call (a host stall keeps its own cause).
+fn device_cause(e: DeviceError) -> StopCause {
+    match e {
+        DeviceError::Fault(DeviceFault::HostStalled {
+            stalled_ms,
+            watchdog_ms,
+        }) => StopCause::Stalled {
+            stalled_ms: f64::from(stalled_ms),
+            limit_ms: f64::from(watchdog_ms),
+        },
+        e => StopCause::Device {
+            fault: DeviceFault::Other(e.to_string()),
+        },
+    }
 }
 
 impl SessionOutcome {
@@ -127,7 +146,16 @@ impl<'a> SessionEngine<'a> {
         let n = self.cfg.trial_samples;
         let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
         self.estop.add_handle(devices.stimulator.stop_handle());
-        devices.stimulator.connect()?;
+        let info = devices.stimulator.connect()?;
+        anyhow::ensure!(
+            f64::from(info.hard_max_pw_us) >= self.cfg.limiter.max_pw_us,
+            "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
+             lower the profile's max_pw_us to {} µs or less (nothing was stimulated)",
+            devices.stimulator.describe(),
+            info.hard_max_pw_us,
+            self.cfg.limiter.max_pw_us,
+            info.hard_max_pw_us
+        );
         let sensor = &mut devices.sensor;
         let clock = &mut devices.clock;
         let guard = OutputGuard(devices.stimulator.as_mut());
@@ -218,6 +246,32 @@ impl<'a> SessionEngine<'a> {
         stim.take_fault().map(|fault| StopCause::Device { fault })
     }
 
+    /// The longest the loop may fall behind its schedule: the board's watchdog (after
+    /// that the board has cut the output and anything but STOP would be stale).
+    fn stall_limit(&self) -> Duration {
+        Duration::from_millis(match self.cfg.watchdog_ms {
+            0 => 100,
+            ms => u64::from(ms),
+        })
+    }
+
+    /// A stall: the loop is more than the limit later for `deadline` than it was at the
+    /// start of the step (`backlog`, e.g. a paced simulation catching up after a long
+    /// model update, is not a stall).
+    fn check_stall(
+        &self,
+        clock: &dyn Clock,
+        deadline: Duration,
+        backlog: Duration,
+    ) -> Option<StopCause> {
+        let late = clock.late_by(deadline).saturating_sub(backlog);
+        let limit = self.stall_limit();
+        (late > limit).then(|| StopCause::Stalled {
+            stalled_ms: late.as_secs_f64() * 1e3,
+            limit_ms: limit.as_secs_f64() * 1e3,
+        })
+    }
+
     /// One trial at 100 Hz. Fills `applied` (u(0..N−1)) and `measured` (zeroed y(1..N)).
     #[allow(clippy::too_many_arguments)]
     fn trial(
@@ -240,23 +294,32 @@ impl<'a> SessionEngine<'a> {
             max_pw_us: cfg.limiter.max_pw_us as u16,
             watchdog_ms: cfg.watchdog_ms,
         }) {
-            return TrialEnd::Stopped(StopCause::Device {
-                fault: DeviceFault::Other(e.to_string()),
-            });
+            return TrialEnd::Stopped(device_cause(e));
         }
+        let mut watch = SensorWatch::new(cfg.frozen, cfg.ts_s);
         // The latest reading before the trial starts the record (the relaxed arm).
         let mut last_y = match sensor.drain() {
-            Ok(s) => s
-                .last()
-                .map(|s| s.angle_rad - cfg.zero_offset_rad)
-                .unwrap_or(0.0),
-            Err(e) => {
-                return TrialEnd::Stopped(StopCause::Device {
-                    fault: DeviceFault::Other(e.to_string()),
-                });
+            Ok(s) => {
+                for x in &s {
+                    if let Err(fault) = watch.sample(x) {
+                        return TrialEnd::Stopped(StopCause::Sensor { fault });
+                    }
+                }
+                s.last()
+                    .map(|s| s.angle_rad - cfg.zero_offset_rad)
+                    .unwrap_or(0.0)
             }
+            Err(e) => return TrialEnd::Stopped(device_cause(e)),
         };
+        if !last_y.is_finite() {
+            return TrialEnd::Stopped(StopCause::Sensor {
+                fault: super::safety::SensorFault::NotFinite {
+                    what: "zeroed angle (check the zero offset)".into(),
+                },
+            });
+        }
         let t0 = clock.now();
+        let backlog = clock.late_by(t0);
         let mut last_sample_t = t0;
         let mut prev_pw = 0.0;
         let mut quantizer = crate::control::limiter::PulseQuantizer::default();
@@ -266,6 +329,10 @@ impl<'a> SessionEngine<'a> {
             let in_trial = k < n;
             if self.estop.is_triggered() {
                 return TrialEnd::Stopped(self.estop.cause().unwrap_or(StopCause::Operator));
+            }
+            // A loop that fell behind by more than the watchdog sends nothing but STOP.
+            if let Some(cause) = self.check_stall(clock, t0 + ts * k as u32, backlog) {
+                return TrialEnd::Stopped(cause);
             }
             let request = if in_trial {
                 update.u_us.get(k).copied().unwrap_or(0.0)
@@ -279,24 +346,26 @@ impl<'a> SessionEngine<'a> {
             prev_pw = pw;
             let sent = quantizer.quantize(pw, &cfg.limiter);
             if let Err(e) = stim.set_pulse_width(sent) {
-                return TrialEnd::Stopped(StopCause::Device {
-                    fault: DeviceFault::Other(e.to_string()),
-                });
+                return TrialEnd::Stopped(device_cause(e));
             }
             let tick = t0 + ts * (k as u32 + 1);
             clock.wait_until(tick);
+            if let Some(cause) = self.check_stall(clock, tick, backlog) {
+                return TrialEnd::Stopped(cause);
+            }
             match sensor.drain() {
                 Ok(samples) => {
+                    for x in &samples {
+                        if let Err(fault) = watch.sample(x) {
+                            return TrialEnd::Stopped(StopCause::Sensor { fault });
+                        }
+                    }
                     if let Some(s) = samples.last() {
                         last_y = s.angle_rad - cfg.zero_offset_rad;
                         last_sample_t = tick;
                     }
                 }
-                Err(e) => {
-                    return TrialEnd::Stopped(StopCause::Device {
-                        fault: DeviceFault::Other(e.to_string()),
-                    });
-                }
+                Err(e) => return TrialEnd::Stopped(device_cause(e)),
             }
             let silent_ms = (tick - last_sample_t).as_secs_f64() * 1e3;
             if silent_ms > cfg.sensor_silence_ms {
@@ -304,6 +373,9 @@ impl<'a> SessionEngine<'a> {
             }
             if let Some(cause) = self.check_device(stim) {
                 return TrialEnd::Stopped(cause);
+            }
+            if let Err(fault) = watch.tick(last_y, f64::from(sent)) {
+                return TrialEnd::Stopped(StopCause::Sensor { fault });
             }
             let deg = last_y.to_degrees();
             if deg < cfg.rom_min_deg || deg > cfg.rom_max_deg {
@@ -329,9 +401,7 @@ impl<'a> SessionEngine<'a> {
             }
         }
         if let Err(e) = stim.stop() {
-            return TrialEnd::Stopped(StopCause::Device {
-                fault: DeviceFault::Other(e.to_string()),
-            });
+            return TrialEnd::Stopped(device_cause(e));
         }
         TrialEnd::Completed
     }
@@ -345,6 +415,7 @@ impl<'a> SessionEngine<'a> {
         clock: &mut dyn Clock,
     ) -> Option<StopCause> {
         let start = clock.now();
+        let backlog = clock.late_by(start);
         let total = Duration::from_secs_f64(self.cfg.rest_s.max(0.0));
         let step = Duration::from_millis(10);
         let mut next_report = Duration::ZERO;
@@ -362,12 +433,13 @@ impl<'a> SessionEngine<'a> {
                 next_report += Duration::from_secs(1);
             }
             if let Err(e) = stim.keep_alive() {
-                return Some(StopCause::Device {
-                    fault: DeviceFault::Other(e.to_string()),
-                });
+                return Some(device_cause(e));
             }
             t = (t + step).min(total);
             clock.wait_until(start + t);
+            if let Some(cause) = self.check_stall(clock, start + t, backlog) {
+                return Some(cause);
+            }
             let _ = sensor.drain();
             if let Some(cause) = self.check_device(stim) {
                 return Some(cause);
@@ -379,17 +451,19 @@ impl<'a> SessionEngine<'a> {
                 t_s: clock.now().as_secs_f64(),
             });
             let mut t = clock.now();
+            let backlog = clock.late_by(t);
             while self.pause_requested() {
                 if self.estop.is_triggered() {
                     return Some(self.estop.cause().unwrap_or(StopCause::Operator));
                 }
                 if let Err(e) = stim.keep_alive() {
-                    return Some(StopCause::Device {
-                        fault: DeviceFault::Other(e.to_string()),
-                    });
+                    return Some(device_cause(e));
                 }
                 t += step;
                 clock.wait_until(t);
+                if let Some(cause) = self.check_stall(clock, t, backlog) {
+                    return Some(cause);
+                }
                 let _ = sensor.drain();
                 if let Some(cause) = self.check_device(stim) {
                     return Some(cause);
@@ -613,6 +687,116 @@ mod tests {
             ["trial 1", "paused 1", "resumed 1", "trial 2", "trial 3"]
         );
         assert_eq!(rig.applied_pw_us(), 0.0);
+    }
+
+    /// A simulated clock whose wall time jumps `stall` ahead at `at` (a suspended host).
+    struct StallingClock {
+        inner: Box<dyn Clock>,
+        at: Duration,
+        stall: Duration,
+    }
+    impl Clock for StallingClock {
+        fn now(&self) -> Duration {
+            self.inner.now()
+        }
+        fn wait_until(&mut self, t: Duration) {
+            self.inner.wait_until(t)
+        }
+        fn late_by(&self, deadline: Duration) -> Duration {
+            if self.inner.now() >= self.at {
+                (self.at + self.stall).saturating_sub(deadline)
+            } else {
+                Duration::ZERO
+            }
+        }
+    }
+
+    #[test]
+    fn a_loop_that_missed_its_deadline_by_more_than_the_watchdog_stops() {
+        let (rig, mut dev) = rig(7);
+        dev.clock = Box::new(StallingClock {
+            inner: dev.clock,
+            at: Duration::from_millis(1500),
+            stall: Duration::from_secs(1),
+        });
+        let mut events = Vec::new();
+        let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut events)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        match out.stopped {
+            Some(StopCause::Stalled {
+                stalled_ms,
+                limit_ms,
+            }) => {
+                assert!(stalled_ms > 900.0 && stalled_ms <= 1000.0, "{stalled_ms}");
+                assert_eq!(limit_ms, 100.0);
+            }
+            other => panic!("{other:?}"),
+        }
+        // No sample after the stall: the last one is at the stall itself.
+        let last_t = events
+            .iter()
+            .filter_map(|e| match e {
+                SessionEvent::Sample { t_s, .. } => Some(*t_s),
+                _ => None,
+            })
+            .fold(0.0, f64::max);
+        assert!(last_t < 1.5, "{last_t}");
+        assert_eq!(rig.applied_pw_us(), 0.0);
+    }
+
+    #[test]
+    fn a_nan_angle_stops_before_the_range_of_motion_check() {
+        let params = SubjectParams {
+            neutral_rad: f64::NAN,
+            ..SubjectParams::builtin("stroke-1").unwrap()
+        };
+        let rig = SimRig::new(params, SimConfig::ideal(), 1);
+        let mut dev = Devices {
+            stimulator: Box::new(rig.stimulator()),
+            sensor: Box::new(rig.sensor()),
+            clock: Box::new(rig.clock(None)),
+        };
+        let mut events = Vec::new();
+        let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut events)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert!(
+            matches!(
+                out.stopped,
+                Some(StopCause::Sensor {
+                    fault: crate::session::safety::SensorFault::NotFinite { .. }
+                })
+            ),
+            "{:?}",
+            out.stopped
+        );
+        assert!(
+            !events
+                .iter()
+                .any(|e| matches!(e, SessionEvent::Sample { .. })),
+            "no sample recorded"
+        );
+    }
+
+    #[test]
+    fn a_noiseless_healthy_arm_is_not_taken_for_a_frozen_sensor() {
+        // Ideal sensor (no noise): the arm sits still at trial start while the pulse
+        // width rises to the motor threshold; the session must complete.
+        let rig = SimRig::new(
+            SubjectParams::builtin("stroke-2").unwrap(),
+            SimConfig::ideal(),
+            1,
+        );
+        let mut dev = Devices {
+            stimulator: Box::new(rig.stimulator()),
+            sensor: Box::new(rig.sensor()),
+            clock: Box::new(rig.clock(None)),
+        };
+        let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut NullSinkForTest)
+            .run(&mut dev, &mut Diverging)
+            .unwrap();
+        assert!(out.completed(), "{:?}", out.stopped);
     }
 
     struct NullSinkForTest;

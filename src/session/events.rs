@@ -26,6 +26,14 @@ pub enum StopCause {
     Device { fault: DeviceFault },
     /// A panic in fes-ilc.
     Panic { message: String },
+    /// The angle sensor's data cannot be trusted (not finite, clock stuck or running
+    /// backwards, frozen while stimulation changes): see docs/SAFETY.md.
+    Sensor {
+        fault: crate::session::safety::SensorFault,
+    },
+    /// The control loop missed its deadline by more than the board's watchdog (a
+    /// suspended or starved host): nothing but STOP is sent after it.
+    Stalled { stalled_ms: f64, limit_ms: f64 },
 }
 
 impl std::fmt::Display for StopCause {
@@ -46,6 +54,14 @@ impl std::fmt::Display for StopCause {
             }
             StopCause::Device { fault } => write!(f, "{fault}"),
             StopCause::Panic { message } => write!(f, "internal error: {message}"),
+            StopCause::Sensor { fault } => write!(f, "angle sensor: {fault}"),
+            StopCause::Stalled {
+                stalled_ms,
+                limit_ms,
+            } => write!(
+                f,
+                "control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms, the board watchdog): only STOP was sent after it"
+            ),
         }
     }
 }

@@ -107,6 +107,166 @@ impl EmergencyStop {
     }
 }
 
+/// Why the angle sensor's data cannot be trusted (docs/SAFETY.md, "Sensor checks").
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SensorFault {
+    /// A reading (angle or time) that is NaN or infinite.
+    NotFinite { what: String },
+    /// A sample with the same timestamp as the one before (a stuck sensor clock).
+    ClockStuck { t_s: f64 },
+    /// A sample older than the one before (the sensor clock ran backwards or reset).
+    ClockBackwards { previous_t_s: f64, t_s: f64 },
+    /// The angle did not move while stimulation above the motor threshold changed.
+    Frozen {
+        range_deg: f64,
+        pw_change_us: f64,
+        window_s: f64,
+    },
+}
+
+impl std::fmt::Display for SensorFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SensorFault::NotFinite { what } => write!(f, "{what} is not a finite number"),
+            SensorFault::ClockStuck { t_s } => {
+                write!(f, "sensor clock stuck (timestamp {t_s:.3} s repeated)")
+            }
+            SensorFault::ClockBackwards { previous_t_s, t_s } => write!(
+                f,
+                "sensor clock ran backwards ({previous_t_s:.3} s → {t_s:.3} s)"
+            ),
+            SensorFault::Frozen {
+                range_deg,
+                pw_change_us,
+                window_s,
+            } => write!(
+                f,
+                "angle frozen: moved {range_deg:.2}° in {window_s:.1} s while the pulse width changed by {pw_change_us:.0} µs above the motor threshold"
+            ),
+        }
+    }
+}
+
+/// The frozen-sensor rule: within any `window_s`, if the commanded pulse width changed
+/// by more than `min_pw_change_us` *above* `motor_threshold_us` and the measured angle
+/// spanned less than `max_range_deg`, the sensor is not following the arm.
+///
+/// Only the part of the change above the threshold counts, so a healthy arm that does
+/// not move while the pulse width rises to its threshold (trial start) never triggers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrozenRule {
+    pub window_s: f64,
+    pub max_range_deg: f64,
+    pub min_pw_change_us: f64,
+    pub motor_threshold_us: f64,
+}
+
+impl Default for FrozenRule {
+    fn default() -> Self {
+        Self {
+            window_s: 1.0,
+            max_range_deg: 0.1,
+            min_pw_change_us: 100.0,
+            motor_threshold_us: DEFAULT_MOTOR_THRESHOLD_US,
+        }
+    }
+}
+
+/// Motor threshold assumed by the frozen-sensor rule when the profile has no electrode
+/// check (µs): above every built-in subject's dead zone (100–180 µs).
+pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;
+
+/// Checks every angle sample and every control tick of a trial (docs/SAFETY.md):
+/// finite values, a strictly increasing sensor clock, and the [`FrozenRule`].
+#[derive(Debug, Clone)]
+pub struct SensorWatch {
+    rule: FrozenRule,
+    ts_s: f64,
+    last_t_s: Option<f64>,
+    /// (zeroed angle rad, commanded pulse width µs) of the last ticks, oldest first.
+    ticks: std::collections::VecDeque<(f64, f64)>,
+}
+
+impl SensorWatch {
+    pub fn new(rule: FrozenRule, ts_s: f64) -> Self {
+        Self {
+            rule,
+            ts_s,
+            last_t_s: None,
+            ticks: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// Check one raw sample before anything uses it.
+    pub fn sample(&mut self, s: &crate::device::AngleSample) -> Result<(), SensorFault> {
+        check_sample(self.last_t_s, s)?;
+        self.last_t_s = Some(s.t_s);
+        Ok(())
+    }
+
+    /// Check one control tick: the angle the loop uses and the pulse width commanded.
+    pub fn tick(&mut self, angle_rad: f64, pw_us: f64) -> Result<(), SensorFault> {
+        if !angle_rad.is_finite() {
+            return Err(SensorFault::NotFinite {
+                what: "zeroed angle".into(),
+            });
+        }
+        let n = ((self.rule.window_s / self.ts_s).round() as usize).max(2);
+        self.ticks.push_back((angle_rad, pw_us));
+        while self.ticks.len() > n {
+            self.ticks.pop_front();
+        }
+        if self.ticks.len() < n {
+            return Ok(());
+        }
+        let (mut amin, mut amax) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
+        for &(a, p) in &self.ticks {
+            amin = amin.min(a);
+            amax = amax.max(a);
+            pmin = pmin.min(p);
+            pmax = pmax.max(p);
+        }
+        let range_deg = (amax - amin).to_degrees();
+        let change_above = pmax - pmin.max(self.rule.motor_threshold_us);
+        if change_above > self.rule.min_pw_change_us && range_deg < self.rule.max_range_deg {
+            return Err(SensorFault::Frozen {
+                range_deg,
+                pw_change_us: change_above,
+                window_s: self.rule.window_s,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A sample is usable if its time and angle are finite and its time is later than the
+/// previous sample's.
+pub fn check_sample(
+    previous_t_s: Option<f64>,
+    s: &crate::device::AngleSample,
+) -> Result<(), SensorFault> {
+    if !s.angle_rad.is_finite() {
+        return Err(SensorFault::NotFinite {
+            what: format!("angle at t = {:.3} s", s.t_s),
+        });
+    }
+    if !s.t_s.is_finite() {
+        return Err(SensorFault::NotFinite {
+            what: "sample time".into(),
+        });
+    }
+    match previous_t_s {
+        Some(p) if s.t_s == p => Err(SensorFault::ClockStuck { t_s: s.t_s }),
+        Some(p) if s.t_s < p => Err(SensorFault::ClockBackwards {
+            previous_t_s: p,
+            t_s: s.t_s,
+        }),
+        _ => Ok(()),
+    }
+}
+
 static GLOBAL: OnceLock<EmergencyStop> = OnceLock::new();
 
 /// The process-wide emergency stop the panic hook uses.
@@ -149,6 +309,80 @@ mod tests {
         assert!(!is_broken_stdout(
             "failed printing to stdout: No space left on device"
         ));
+    }
+
+    use crate::device::AngleSample;
+
+    fn sample(t_s: f64, angle_rad: f64) -> AngleSample {
+        AngleSample { t_s, angle_rad }
+    }
+
+    #[test]
+    fn samples_must_be_finite_and_strictly_later() {
+        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
+        w.sample(&sample(0.01, 0.1)).unwrap();
+        w.sample(&sample(0.02, 0.1)).unwrap();
+        assert!(matches!(
+            w.sample(&sample(0.03, f64::NAN)),
+            Err(SensorFault::NotFinite { .. })
+        ));
+        assert!(matches!(
+            w.sample(&sample(f64::INFINITY, 0.0)),
+            Err(SensorFault::NotFinite { .. })
+        ));
+        assert_eq!(
+            w.sample(&sample(0.02, 0.1)),
+            Err(SensorFault::ClockStuck { t_s: 0.02 })
+        );
+        assert_eq!(
+            w.sample(&sample(0.015, 0.1)),
+            Err(SensorFault::ClockBackwards {
+                previous_t_s: 0.02,
+                t_s: 0.015
+            })
+        );
+        w.sample(&sample(0.03, 0.1)).unwrap();
+    }
+
+    #[test]
+    fn frozen_angle_under_rising_stimulation_is_caught() {
+        // Constant angle while the pulse width ramps 100 → 400 µs in 1.5 s.
+        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
+        let first = (0..150).find(|&k| w.tick(0.2, 100.0 + 2.0 * k as f64).is_err());
+        // Stops at the first tick whose 1 s window holds a change of more than 100 µs
+        // above the 200 µs threshold: pw = 302 µs at k = 101.
+        assert_eq!(first, Some(101), "{first:?}");
+    }
+
+    #[test]
+    fn healthy_arm_below_threshold_is_not_frozen() {
+        // Trial start: a still (noiseless) arm while the pulse width rises 0 → 199 µs,
+        // then a steady stimulation above threshold with the arm at rest: no stop.
+        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
+        for k in 0..200 {
+            w.tick(0.0, (k as f64).min(199.0)).unwrap();
+        }
+        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
+        for _ in 0..300 {
+            w.tick(0.5, 450.0).unwrap();
+        }
+        // A moving arm under a large change is fine too.
+        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
+        for k in 0..300 {
+            let pw = 200.0 + (k % 100) as f64 * 3.0;
+            w.tick(0.5 + 0.002 * k as f64, pw).unwrap();
+        }
+        // A profile threshold of 350 µs: a ramp 200 → 440 µs changes only 90 µs above it.
+        let mut w = SensorWatch::new(
+            FrozenRule {
+                motor_threshold_us: 350.0,
+                ..FrozenRule::default()
+            },
+            0.01,
+        );
+        for k in 0..120 {
+            w.tick(0.0, 200.0 + 2.0 * k as f64).unwrap();
+        }
     }
 
     #[test]

@@ -391,6 +391,20 @@ impl Clock for PacedClock {
         }
         self.inner.wait_until(t);
     }
+    fn late_by(&self, deadline: Duration) -> Duration {
+        let anchor = *self.anchor.lock().unwrap_or_else(|p| p.into_inner());
+        match (self.speed, anchor) {
+            // Session time the wall clock is past the deadline: a frozen TUI (Ctrl-Z,
+            // SIGSTOP, a starved machine) shows up here, the engine then stops.
+            (Some(speed), Some((wall0, t0))) => {
+                let due = wall0 + deadline.saturating_sub(t0).div_f64(speed.max(1e-3));
+                Instant::now()
+                    .saturating_duration_since(due)
+                    .mul_f64(speed.max(1e-3))
+            }
+            _ => self.inner.late_by(deadline),
+        }
+    }
 }
 
 /// Zeroing progress: passes the samples on to [`zero_sensor`] and reports the live angle,
