@@ -58,12 +58,21 @@ pub enum DeviceFault {
     Disconnected(String),
     /// An ACK reports a pulse width other than the one commanded (after the board's
     /// clamping and latching rules, docs/PROTOCOL.md).
-    AppliedMismatch { commanded_us: u16, applied_us: u16 },
+    AppliedMismatch {
+        commanded_us: u16,
+        applied_us: u16,
+    },
     /// An ACK reports a board state other than the one the host expects.
-    StateMismatch { state: u8, expected: String },
+    StateMismatch {
+        state: u8,
+        expected: String,
+    },
     /// The host sent nothing for longer than the board's watchdog while armed (it was
     /// suspended or starved): only STOP is sent after such a stall.
-    HostStalled { stalled_ms: u32, watchdog_ms: u16 },
+    HostStalled {
+        stalled_ms: u32,
+        watchdog_ms: u16,
+    },
     Other(String),
 }
 

@@ -365,7 +365,9 @@ impl FspStimulator {
         self.check_link()?;
         let shared = &self.shared;
         let registered = msg.clone();
-        let r = self.writer.send_with(msg, |seq| shared.lock().register(seq, &registered));
+        let r = self
+            .writer
+            .send_with(msg, |seq| shared.lock().register(seq, &registered));
         let seq = match r {
             Ok(s) => s,
             Err(e) => return Err(self.write_failed(e)),

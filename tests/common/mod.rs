@@ -3,6 +3,8 @@
 //! `fes-ilc run` children, records.
 #![allow(dead_code)]
 
+pub mod proxy;
+
 use fes_ilc::device::emulator::EmulatorStatus;
 use fes_ilc::headless::model_cache::cache_path;
 use fes_ilc::model::hammerstein::HammersteinModel;
@@ -96,9 +98,15 @@ impl Drop for Emu {
 }
 
 pub fn spawn_emulator(dir: &Path) -> Emu {
+    spawn_emulator_with(dir, &[])
+}
+
+/// `fes-ilc emulate` (stroke-1, seed 3) with extra arguments, e.g. `--hard-max-us 100`.
+pub fn spawn_emulator_with(dir: &Path, extra: &[&str]) -> Emu {
     let status = dir.join("emulator.status");
     let mut child = Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
         .args(["emulate", "--subject", "stroke-1", "--seed", "3", "-q"])
+        .args(extra)
         .arg("--status-file")
         .arg(&status)
         .stdout(Stdio::piped())
