@@ -110,8 +110,18 @@ fn watchdog_when_host_goes_silent() {
     assert_eq!(s.take_fault(), Some(DeviceFault::Watchdog { detail: 100 }));
     assert_eq!(s.output_state(), OutputState::Faulted);
     assert_eq!(s.applied_pw_us(), 0);
-    // SET does not re-arm a faulted board; ARM does.
-    s.set_pulse_width(300).unwrap();
+    // After a silence longer than the watchdog the host sends STOP, never the SET.
+    let err = s.set_pulse_width(300).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            DeviceError::Fault(DeviceFault::HostStalled {
+                watchdog_ms: 100,
+                ..
+            })
+        ),
+        "{err}"
+    );
     std::thread::sleep(Duration::from_millis(30));
     assert_eq!(emu.status().applied_pw_us, 0);
     assert_eq!(s.output_state(), OutputState::Faulted);

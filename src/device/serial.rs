@@ -758,6 +758,7 @@ impl Stimulator for FspStimulator {
         let n = self.info.as_ref().map(|i| i.n_channels.max(1)).unwrap_or(1) as usize;
         let mut pw = vec![0u16; n];
         pw[0] = pw_us;
+        self.check_link()?;
         if let Some(settings) = self.armed {
             // After a stall longer than the watchdog the command is stale and the board
             // has cut the output: send STOP instead, never the SET.
