@@ -51,6 +51,23 @@ fn zeroing_rejects_a_silent_sensor() {
 }
 
 #[test]
+fn zeroing_rejects_a_nan_angle() {
+    let params = SubjectParams {
+        neutral_rad: f64::NAN,
+        ..SubjectParams::builtin("stroke-1").unwrap()
+    };
+    let rig = SimRig::new(params, SimConfig::ideal(), 1);
+    let e = zero_sensor(
+        &mut rig.sensor(),
+        &mut rig.clock(None),
+        &ZeroingConfig::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, ZeroingError::Sensor(_)), "{e}");
+    assert!(e.to_string().contains("not a finite number"), "{e}");
+}
+
+#[test]
 fn zeroing_rejects_a_moving_arm() {
     let rig = rig("unimpaired-1", 3);
     // Stimulate the arm behind the zeroing's back: it flexes during the capture.

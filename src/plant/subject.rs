@@ -227,6 +227,39 @@ impl SubjectParams {
 
     /// Physical plausibility checks; returns (field, message) of the first failure.
     pub fn validate(&self) -> Result<(), (String, String)> {
+        // Every number must be finite: a NaN (e.g. `neutral_rad = nan`) would pass the
+        // range checks below and give NaN angles.
+        let all = [
+            ("mass_kg", self.mass_kg),
+            ("com_m", self.com_m),
+            ("inertia_kgm2", self.inertia_kgm2),
+            ("stiffness_ext_nm_per_rad", self.stiffness_ext_nm_per_rad),
+            ("stiffness_flex_nm_per_rad", self.stiffness_flex_nm_per_rad),
+            ("neutral_rad", self.neutral_rad),
+            ("damping_nms_per_rad", self.damping_nms_per_rad),
+            ("ext_limit_k1_nm", self.ext_limit_k1_nm),
+            ("ext_limit_k2_per_rad", self.ext_limit_k2_per_rad),
+            ("flex_limit_k3_nm", self.flex_limit_k3_nm),
+            ("flex_limit_k4_per_rad", self.flex_limit_k4_per_rad),
+            ("theta_max_rad", self.theta_max_rad),
+            ("u_dead_us", self.u_dead_us),
+            ("u_sat_us", self.u_sat_us),
+            ("c1_nm", self.c1_nm),
+            ("lad_wn_rad_s", self.lad_wn_rad_s),
+            ("theta_opt_rad", self.theta_opt_rad),
+            ("width_rad", self.width_rad),
+            ("c_v_s_per_rad", self.c_v_s_per_rad),
+            ("spasticity_nms_per_rad", self.spasticity_nms_per_rad),
+            ("spasticity_vth_rad_s", self.spasticity_vth_rad_s),
+            ("t_fat_s", self.t_fat_s),
+            ("t_rec_s", self.t_rec_s),
+            ("phi_min", self.phi_min),
+        ];
+        for (f, v) in all {
+            if !v.is_finite() {
+                return Err((f.into(), format!("must be a finite number, got {v}")));
+            }
+        }
         let positive = [
             ("mass_kg", self.mass_kg),
             ("com_m", self.com_m),
@@ -292,6 +325,20 @@ mod tests {
             .unwrap();
         assert_eq!(p.c1_nm, 7.5);
         assert_eq!(p.lad_wn_rad_s, 6.0);
+    }
+
+    #[test]
+    fn non_finite_values_are_refused_with_their_field() {
+        for (field, v) in [
+            ("neutral_rad", "nan"),
+            ("theta_opt_rad", "inf"),
+            ("ext_limit_k1_nm", "-inf"),
+        ] {
+            let e = SubjectParams::parse(&format!("base = \"stroke-1\"\n{field} = {v}\n"), "x.toml")
+                .unwrap_err();
+            let msg = e.to_string();
+            assert!(msg.contains(field) && msg.contains("finite"), "{msg}");
+        }
     }
 
     #[test]

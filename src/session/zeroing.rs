@@ -82,6 +82,8 @@ pub enum ZeroingError {
     },
     #[error("zeroing: bad configuration: {0}")]
     Config(String),
+    #[error("zeroing rejected: angle sensor: {0}: check the goniometer")]
+    Sensor(crate::session::safety::SensorFault),
 }
 
 /// Record the sensor with stimulation off and compute the zero offset.
@@ -119,7 +121,11 @@ pub fn zero_sensor(
                 first_arrival = Some(now);
             }
             last_arrival = Some(now);
-            samples.extend(batch);
+            for x in &batch {
+                crate::session::safety::check_sample(samples.last().map(|p| p.t_s), x)
+                    .map_err(ZeroingError::Sensor)?;
+                samples.push(*x);
+            }
         } else {
             // Silence measured on the host clock.
             let since = last_arrival.unwrap_or(start);
