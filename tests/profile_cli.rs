@@ -283,3 +283,38 @@ fn profile_env_var_sets_the_directory() {
     assert!(out.status.success());
     assert!(dir.path().join("S-002.toml").exists());
 }
+
+#[test]
+fn duplicate_profile_ids_are_refused_everywhere() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = std::fs::read_to_string(examples().join("stroke-1.toml")).unwrap();
+    std::fs::write(
+        d.join("low.toml"),
+        text.replace("max_pw_us = 600", "max_pw_us = 300"),
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("high.toml"),
+        text.replace("max_pw_us = 600", "max_pw_us = 900"),
+    )
+    .unwrap();
+    let out = run(d, &["profile", "show", "SIM-S1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("used by 2 files"), "{err}");
+    assert!(
+        err.contains("high.toml") && err.contains("low.toml"),
+        "{err}"
+    );
+    // The listing shows both, each with the error; the store refuses to load either.
+    let store = ProfileStore::new(d);
+    let listed = store.list().unwrap();
+    assert_eq!(listed.len(), 2);
+    assert!(listed.iter().all(|l| l.profile.is_err()), "{listed:?}");
+    assert!(store.load("SIM-S1").is_err());
+    let out = run(d, &["profile", "list"]);
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("used by 2 files"), "{text}");
+}

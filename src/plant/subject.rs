@@ -334,8 +334,9 @@ mod tests {
             ("theta_opt_rad", "inf"),
             ("ext_limit_k1_nm", "-inf"),
         ] {
-            let e = SubjectParams::parse(&format!("base = \"stroke-1\"\n{field} = {v}\n"), "x.toml")
-                .unwrap_err();
+            let e =
+                SubjectParams::parse(&format!("base = \"stroke-1\"\n{field} = {v}\n"), "x.toml")
+                    .unwrap_err();
             let msg = e.to_string();
             assert!(msg.contains(field) && msg.contains("finite"), "{msg}");
         }

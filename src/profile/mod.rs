@@ -273,6 +273,9 @@ pub enum ProfileError {
     NotFound { id: String, dir: String },
     #[error("profile '{id}' already exists: {path}")]
     Exists { id: String, path: String },
+    /// Two or more files claim the same id: none is used until the operator resolves it.
+    #[error("profile id '{id}' is used by {} files ({}): rename or remove all but one", paths.len(), paths.join(", "))]
+    Duplicate { id: String, paths: Vec<String> },
     #[error("{0}")]
     Other(String),
 }

@@ -22,6 +22,14 @@ pub struct ProfileListing {
     pub profile: Result<Profile, ProfileError>,
 }
 
+/// The `id` a profile file declares, if it can be read.
+fn file_id(path: &Path) -> Option<String> {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("id").and_then(|v| v.as_str().map(str::to_string)))
+}
+
 impl ProfileStore {
     pub fn new(dir: impl Into<PathBuf>) -> Self {
         Self { dir: dir.into() }
@@ -71,33 +79,55 @@ impl ProfileStore {
             let id = profile.as_ref().map_or(id, |p| p.id.clone());
             out.push(ProfileListing { id, path, profile });
         }
-        out.sort_by(|a, b| a.id.cmp(&b.id));
+        out.sort_by(|a, b| a.id.cmp(&b.id).then_with(|| a.path.cmp(&b.path)));
+        // Files sharing an id are listed, but none of them can be picked.
+        let mut i = 0;
+        while i < out.len() {
+            let j = (i..out.len())
+                .find(|&j| out[j].id != out[i].id)
+                .unwrap_or(out.len());
+            if j - i > 1 {
+                let paths: Vec<String> = out[i..j]
+                    .iter()
+                    .map(|l| l.path.display().to_string())
+                    .collect();
+                for l in &mut out[i..j] {
+                    l.profile = Err(ProfileError::Duplicate {
+                        id: l.id.clone(),
+                        paths: paths.clone(),
+                    });
+                }
+            }
+            i = j;
+        }
         Ok(out)
     }
 
-    /// The file holding profile `id`: `ID.toml`, else any `*.toml` whose `id` is `id`
-    /// (the repo's examples are named after their simulated subject).
+    /// The file holding profile `id`: the one `*.toml` whose `id` is `id` (the repo's
+    /// examples are named after their simulated subject; `ID.toml` without a readable id
+    /// counts as `id`). Two files claiming the same id are an error
+    /// ([`ProfileError::Duplicate`]): the limits of the wrong one could be used.
     pub fn find(&self, id: &str) -> Result<Option<PathBuf>, ProfileError> {
         let direct = self.path_of(id)?;
-        if direct.exists() {
-            return Ok(Some(direct));
-        }
         let Ok(rd) = std::fs::read_dir(&self.dir) else {
-            return Ok(None);
+            return Ok(direct.exists().then_some(direct));
         };
         let mut found: Vec<PathBuf> = rd
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("toml"))
-            .filter(|p| {
-                std::fs::read_to_string(p)
-                    .ok()
-                    .and_then(|t| t.parse::<toml::Table>().ok())
-                    .and_then(|t| t.get("id").and_then(|v| v.as_str().map(str::to_string)))
-                    .is_some_and(|v| v == id)
+            .filter(|p| match file_id(p) {
+                Some(v) => v == id,
+                None => *p == direct,
             })
             .collect();
         found.sort();
-        Ok(found.into_iter().next())
+        match found.len() {
+            0 | 1 => Ok(found.pop()),
+            _ => Err(ProfileError::Duplicate {
+                id: id.into(),
+                paths: found.iter().map(|p| p.display().to_string()).collect(),
+            }),
+        }
     }
 
     fn require(&self, id: &str) -> Result<PathBuf, ProfileError> {
