@@ -1,17 +1,17 @@
-//! `fes-ilc run`: one headless session (SPEC §8) on the simulated subject.
+//! `fes-ilc run`: one headless session (docs/FORMATS.md) on the simulated subject.
 
-use super::model_cache;
 use super::output::Reporter;
 use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
-use crate::device::SimRig;
+use crate::device::{DeviceSpec, open_devices};
+use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
-use crate::plant::{SimConfig, SubjectParams};
+use crate::plant::SubjectParams;
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::{ZeroingConfig, zero_sensor};
 use crate::session::{
-    Devices, EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
+    EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
 };
 use crate::signal::{TS_S, Trajectory};
 use serde_json::json;
@@ -74,6 +74,15 @@ pub struct RunArgs {
     /// session from it with `--model`). With `--record` it is also kept in the record.
     #[arg(long)]
     pub save_model: Option<PathBuf>,
+    /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
+    #[arg(long)]
+    pub current_ma: Option<f64>,
+    /// Pulse frequency (Hz, 1–50) on those devices (default 40).
+    #[arg(long)]
+    pub frequency_hz: Option<f64>,
+    /// Stimulator channel (1–8) on those devices (default 1).
+    #[arg(long)]
+    pub channel: Option<u8>,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -115,9 +124,11 @@ pub fn session_config(
     p: &SubjectParams,
     zero_offset_rad: f64,
 ) -> anyhow::Result<SessionConfig> {
-    let max = a.max_pw_us.unwrap_or((p.u_sat_us + 100.0).min(1000.0));
+    let max = a
+        .max_pw_us
+        .unwrap_or_else(|| crate::limits::default_max_pw_us(p.u_sat_us));
     anyhow::ensure!(
-        (0.0..=1000.0).contains(&max),
+        (0.0..=crate::limits::hard_max_pw_us()).contains(&max),
         "--max-pw-us {max} is outside 0–1000 µs"
     );
     anyhow::ensure!(
@@ -138,74 +149,11 @@ pub fn session_config(
         ts_s: TS_S,
         rest_s: a.rest_s,
         trajectory: a.trajectory.clone(),
-        limiter: Limiter::new(max, 20.0),
+        limiter: Limiter::new(max, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
         rom_min_deg: -15.0,
         rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
         zero_offset_rad,
         ..SessionConfig::default()
-    })
-}
-
-/// Where a session runs (SPEC §8 device SPEC).
-#[derive(Debug, Clone, PartialEq)]
-pub enum DeviceSpec {
-    Sim(Option<String>),
-    Serial(String),
-}
-
-impl std::str::FromStr for DeviceSpec {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        match s.split_once(':') {
-            None if s == "sim" => Ok(DeviceSpec::Sim(None)),
-            Some(("sim", name)) if !name.is_empty() => Ok(DeviceSpec::Sim(Some(name.to_string()))),
-            Some(("serial", path)) if !path.is_empty() => Ok(DeviceSpec::Serial(path.to_string())),
-            _ => anyhow::bail!("bad device '{s}': expected sim, sim:SUBJECT or serial:PATH"),
-        }
-    }
-}
-
-/// Open the devices for a spec; the simulated subject is paced by `speed` (None = fast).
-pub fn open_devices(
-    spec: &DeviceSpec,
-    params: &SubjectParams,
-    angle: Option<&str>,
-    seed: u64,
-    fatigue: bool,
-) -> anyhow::Result<(Devices, String)> {
-    Ok(match spec {
-        DeviceSpec::Sim(_) => {
-            let sim = SimConfig {
-                fatigue,
-                ..SimConfig::default()
-            };
-            let rig = SimRig::new(params.clone(), sim, seed);
-            (
-                Devices {
-                    stimulator: Box::new(rig.stimulator()),
-                    sensor: Box::new(rig.sensor()),
-                    clock: Box::new(rig.clock(None)),
-                },
-                format!("sim:{}", params.name),
-            )
-        }
-        DeviceSpec::Serial(path) => {
-            let stim = crate::device::serial::FspStimulator::open(path)?;
-            let sensor: Box<dyn crate::device::AngleSensor> = match angle {
-                Some(a) => {
-                    Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(a)?)
-                }
-                None => Box::new(stim.angle_sensor()),
-            };
-            (
-                Devices {
-                    stimulator: Box::new(stim),
-                    sensor,
-                    clock: Box::new(crate::device::clock::WallClock::new()),
-                },
-                format!("serial:{path}"),
-            )
-        }
     })
 }
 
@@ -220,18 +168,38 @@ pub fn run_session(
     estop: &EmergencyStop,
 ) -> anyhow::Result<(SessionOutcome, String, Option<PathBuf>)> {
     let mut controller = factory::build(&a.controller, model, gains, TS_S)?;
-    let spec: DeviceSpec = a.device.parse()?;
+    let mut spec: DeviceSpec = a.device.parse()?;
+    let mut extra = toml::Table::new();
+    if let DeviceSpec::ScienceMode(sm) = &mut spec {
+        sm.stim = Some(
+            crate::device::sciencemode::profile::resolve(
+                sm.protocol,
+                None,
+                a.current_ma,
+                a.frequency_hz,
+                a.channel,
+            )
+            .map_err(anyhow::Error::msg)?,
+        );
+        extra.insert("stimulation".into(), sm.record_table().into());
+    } else if a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some() {
+        anyhow::bail!(
+            "--current-ma, --frequency-hz and --channel apply to rehastim2:/rehamove: devices only"
+        );
+    }
     let (mut devices, device_name) =
         open_devices(&spec, params, a.angle.as_deref(), a.seed, !a.no_fatigue)?;
     estop.add_handle(devices.stimulator.stop_handle());
-    devices.stimulator.connect()?;
+    let info = devices.stimulator.connect()?;
     let zero = zero_sensor(
         devices.sensor.as_mut(),
         devices.clock.as_mut(),
         &ZeroingConfig::default(),
     )
     .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
-    let cfg = session_config(a, params, zero.offset_rad)?;
+    let mut cfg = session_config(a, params, zero.offset_rad)?;
+    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
+    cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(info.hard_max_pw_us));
     let mut writer = match &a.record {
         Some(root) => {
             let rc = RecordConfig {
@@ -249,7 +217,7 @@ pub fn run_session(
                 model_sha256: Some(model.content_hash()),
                 software_version: String::new(),
                 started: String::new(),
-                extra: toml::Table::new(),
+                extra,
                 profile: None,
             };
             let mut w = RecordWriter::create(root, &rc)
@@ -345,7 +313,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let rep = Reporter::new(a.json);
     let params = SubjectParams::resolve(&a.subject)?;
-    let model = model_cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
+    let model = cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
         rep.note(&s)
     })?;
     let started = std::time::Instant::now();
