@@ -106,6 +106,12 @@ pub fn resolve(
     Ok(p)
 }
 
+/// An opened stimulator and the goniometer stream it needs.
+pub type OpenedDevice = (
+    Box<dyn crate::device::Stimulator>,
+    Box<dyn crate::device::AngleSensor>,
+);
+
 /// A ScienceMode stimulator to open: which protocol, its port, its parameters (set
 /// by the caller from the command line or the profile before opening).
 #[derive(Debug, Clone, PartialEq)]
@@ -136,13 +142,7 @@ impl ScienceModeSpec {
     pub fn open(
         &self,
         angle: Option<&str>,
-    ) -> Result<
-        (
-            Box<dyn crate::device::Stimulator>,
-            Box<dyn crate::device::AngleSensor>,
-        ),
-        crate::device::DeviceError,
-    > {
+    ) -> Result<OpenedDevice, crate::device::DeviceError> {
         let stim = self.stim.ok_or_else(|| {
             crate::device::DeviceError::Protocol(format!(
                 "{} needs a current (--current-ma MA or the profile's stimulation.current_ma)",
@@ -178,5 +178,101 @@ impl ScienceModeSpec {
             t.insert("channel".into(), i64::from(s.channel).into());
         }
         t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::profile::Profile;
+
+    fn profile_text(device: &str, extra: &str) -> String {
+        let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
+        p.device.stimulator = device.into();
+        p.device.angle = Some("serial:/dev/ttyUSB1".into());
+        let text = toml::to_string(&p).unwrap();
+        text.replace("[stimulation]\n", &format!("[stimulation]\n{extra}"))
+    }
+
+    #[test]
+    fn profile_fields_are_validated_with_file_line_and_field() {
+        let ok = profile_text("rehastim2:/dev/ttyUSB0", "current_ma = 40.0\nchannel = 2\n");
+        let p = Profile::parse(&ok, "s.toml").unwrap();
+        assert_eq!(p.stimulation.current_ma, Some(40.0));
+        for (extra, field, what) in [
+            ("current_ma = 140.0\n", "stimulation.current_ma", "130"),
+            (
+                "max_current_ma = 30.0\ncurrent_ma = 40.0\n",
+                "stimulation.current_ma",
+                "max_current_ma",
+            ),
+            ("frequency_hz = 80.0\n", "stimulation.frequency_hz", "1–50"),
+            ("channel = 9\n", "stimulation.channel", "1–8"),
+        ] {
+            let text = profile_text("rehastim2:/dev/ttyUSB0", extra);
+            let e = Profile::parse(&text, "s.toml").unwrap_err().to_string();
+            assert!(e.starts_with("s.toml:"), "{e}");
+            assert!(e.contains(&format!("field '{field}'")), "{e}");
+            assert!(e.contains(what), "{e}");
+            let line: usize = e.split(':').nth(1).unwrap().parse().unwrap_or(0);
+            assert!(line > 0, "a line number: {e}");
+        }
+        // 140 mA is fine for a RehaMove3 (150 mA), not for a RehaStim2 (130 mA).
+        let text = profile_text("rehamove:/dev/ttyUSB0", "current_ma = 140.0\n");
+        assert!(Profile::parse(&text, "s.toml").is_ok());
+    }
+
+    #[test]
+    fn command_line_current_over_profile_capped_by_profile_max() {
+        let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
+        p.stimulation.current_ma = Some(30.0);
+        p.stimulation.max_current_ma = Some(45.0);
+        let s = resolve(
+            Protocol::ScienceMode2,
+            Some(&p.stimulation),
+            None,
+            None,
+            None,
+        )
+        .unwrap();
+        assert_eq!((s.current_ma, s.frequency_hz, s.channel), (30.0, 40.0, 1));
+        let s = resolve(
+            Protocol::ScienceMode2,
+            Some(&p.stimulation),
+            Some(40.0),
+            None,
+            Some(3),
+        );
+        assert_eq!(s.unwrap().channel, 3);
+        assert!(
+            resolve(
+                Protocol::ScienceMode2,
+                Some(&p.stimulation),
+                Some(50.0),
+                None,
+                None
+            )
+            .is_err()
+        );
+        assert!(
+            resolve(Protocol::ScienceMode2, None, None, None, None).is_err(),
+            "a current is required"
+        );
+        assert!(resolve(Protocol::ScienceMode2, None, Some(131.0), None, None).is_err());
+        assert!(resolve(Protocol::ScienceMode4, None, Some(131.0), None, None).is_ok());
+    }
+
+    #[test]
+    fn device_specs() {
+        assert_eq!(
+            protocol_of("rehastim2:/dev/x"),
+            Some((Protocol::ScienceMode2, "/dev/x"))
+        );
+        assert_eq!(
+            protocol_of("rehamove:/dev/x"),
+            Some((Protocol::ScienceMode4, "/dev/x"))
+        );
+        assert_eq!(protocol_of("rehamove:"), None);
+        assert_eq!(protocol_of("rehastim:/dev/x"), None);
     }
 }

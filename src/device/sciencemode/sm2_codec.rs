@@ -235,7 +235,7 @@ pub fn start_data(channels: &[ChannelPulse]) -> Vec<u8> {
 }
 
 pub fn parse_start_data(data: &[u8]) -> Option<Vec<ChannelPulse>> {
-    if data.is_empty() || data.len() % 4 != 0 {
+    if data.is_empty() || !data.len().is_multiple_of(4) {
         return None;
     }
     Some(
