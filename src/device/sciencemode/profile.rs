@@ -139,10 +139,7 @@ impl ScienceModeSpec {
     }
 
     /// Open the stimulator and the separate goniometer stream it needs.
-    pub fn open(
-        &self,
-        angle: Option<&str>,
-    ) -> Result<OpenedDevice, crate::device::DeviceError> {
+    pub fn open(&self, angle: Option<&str>) -> Result<OpenedDevice, crate::device::DeviceError> {
         let stim = self.stim.ok_or_else(|| {
             crate::device::DeviceError::Protocol(format!(
                 "{} needs a current (--current-ma MA or the profile's stimulation.current_ma)",
@@ -200,14 +197,14 @@ mod tests {
         let p = Profile::parse(&ok, "s.toml").unwrap();
         assert_eq!(p.stimulation.current_ma, Some(40.0));
         for (extra, field, what) in [
-            ("current_ma = 140.0\n", "stimulation.current_ma", "130"),
+            ("current_ma = 140.0\n", "current_ma", "130"),
             (
                 "max_current_ma = 30.0\ncurrent_ma = 40.0\n",
-                "stimulation.current_ma",
+                "current_ma",
                 "max_current_ma",
             ),
-            ("frequency_hz = 80.0\n", "stimulation.frequency_hz", "1–50"),
-            ("channel = 9\n", "stimulation.channel", "1–8"),
+            ("frequency_hz = 80.0\n", "frequency_hz", "1–50"),
+            ("channel = 9\n", "channel", "1–8"),
         ] {
             let text = profile_text("rehastim2:/dev/ttyUSB0", extra);
             let e = Profile::parse(&text, "s.toml").unwrap_err().to_string();
