@@ -131,6 +131,10 @@ pub struct RecursionReport {
     pub lad_plausible: bool,
     pub lm_epochs: usize,
     pub oe_epochs: usize,
+    /// Why the output-error pass stopped ("validation", "mu_max", "min_grad",
+    /// "max_epochs"; empty for the polynomial's linear pass).
+    #[serde(default)]
+    pub oe_stop: String,
     pub seconds: f64,
     /// Where the recursion's time went (s): LAD fit, inverse G⁻¹, IRC fit (LM),
     /// output-error pass and LAD refit.
@@ -220,23 +224,119 @@ pub fn identify(
     cfg: &IdentifyConfig,
     progress: &mut dyn FnMut(&RecursionReport),
 ) -> Result<Identified, ModelError> {
+    identify_from(train, val, test, kind, cfg, None, progress)
+}
+
+/// Steps 1–2 of a recursion: the LAD fitted on (w̃, ỹ) (LS, then output error) and the
+/// regularized inverse ŵ = G⁻¹(ỹ) of the training and validation outputs.
+#[derive(Debug, Clone)]
+pub struct FirstSteps {
+    fit: super::lad::LadFit,
+    lad: Lad,
+    w_hat: Vec<Vec<f64>>,
+    w_hat_val: Vec<Vec<f64>>,
+    lad_fit_seconds: f64,
+    inverse_seconds: f64,
+}
+
+/// The fitting subsets of the training and validation signals.
+fn fit_subsets<'a>(
+    train: &[&'a Trial],
+    val: &[&'a Trial],
+    cfg: &IdentifyConfig,
+) -> (Vec<&'a Trial>, Vec<&'a Trial>) {
+    (
+        subset(train, cfg.max_fit_trials.max(1)),
+        subset(val, (cfg.max_fit_trials / 5).max(1)),
+    )
+}
+
+/// The first recursion's steps 1–2, which do not depend on the IRC kind (w̃ = α·ũ):
+/// compute them once for [`identify_from`] of both kinds.
+pub fn first_steps(
+    train: &[&Trial],
+    val: &[&Trial],
+    cfg: &IdentifyConfig,
+) -> Result<FirstSteps, ModelError> {
+    let (train, val) = fit_subsets(train, val, cfg);
+    steps_1_2(&train, &val, &initial_w(&train, cfg), None, cfg)
+}
+
+fn initial_w(train: &[&Trial], cfg: &IdentifyConfig) -> Vec<Vec<f64>> {
+    train
+        .iter()
+        .map(|t| t.u_us.iter().map(|u| cfg.alpha * u).collect())
+        .collect()
+}
+
+fn steps_1_2(
+    train: &[&Trial],
+    val: &[&Trial],
+    w_tilde: &[Vec<f64>],
+    irc: Option<&Irc>,
+    cfg: &IdentifyConfig,
+) -> Result<FirstSteps, ModelError> {
+    let t0 = Instant::now();
+    // Step 1: LS + output-error refinement of the LAD on (w̃, ỹ).
+    let fit = Lad::fit(&pairs(train, w_tilde))
+        .ok_or_else(|| ModelError::Invalid("LAD least squares is singular".into()))?;
+    let (lad, g) = fit.lad.with_unit_dc_gain();
+    let lad_fit_seconds = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    // Step 2: ŵ = G⁻¹(ỹ), warm-started at g·w̃.
+    let invert = |t: &Trial, w0: &[f64]| -> Vec<f64> {
+        let warm: Vec<f64> = w0.iter().map(|v| v * g).collect();
+        lad.inverse_with(&t.y_rad, cfg.lambda, Some(&warm), cfg.inverse_iterations)
+    };
+    let w_hat: Vec<Vec<f64>> = train
+        .par_iter()
+        .zip(w_tilde.par_iter())
+        .map(|(t, w)| invert(t, w))
+        .collect();
+    let w_hat_val: Vec<Vec<f64>> = val
+        .par_iter()
+        .map(|t| {
+            let w0: Vec<f64> = match irc {
+                Some(i) => i.run(&t.u_us),
+                None => t.u_us.iter().map(|u| cfg.alpha * u).collect(),
+            };
+            invert(t, &w0)
+        })
+        .collect();
+    Ok(FirstSteps {
+        fit,
+        lad,
+        w_hat,
+        w_hat_val,
+        lad_fit_seconds,
+        inverse_seconds: t1.elapsed().as_secs_f64(),
+    })
+}
+
+/// [`identify`] with the first recursion's steps 1–2 optionally precomputed by
+/// [`first_steps`] (same signals and configuration).
+pub fn identify_from(
+    train: &[&Trial],
+    val: &[&Trial],
+    test: &[&Trial],
+    kind: IrcKind,
+    cfg: &IdentifyConfig,
+    first: Option<&FirstSteps>,
+    progress: &mut dyn FnMut(&RecursionReport),
+) -> Result<Identified, ModelError> {
     if train.is_empty() || test.is_empty() {
         return Err(ModelError::Invalid(
             "identification needs training and test signals".into(),
         ));
     }
-    let train_sub = subset(train, cfg.max_fit_trials.max(1));
-    let val_sub = subset(val, (cfg.max_fit_trials / 5).max(1));
+    let (train_sub, val_sub) = fit_subsets(train, val, cfg);
     let (train, val) = (&train_sub[..], &val_sub[..]);
     let u_max = train
         .iter()
         .flat_map(|t| t.u_us.iter())
         .fold(0.0f64, |m, &u| m.max(u))
         .max(1.0);
-    let mut w_tilde: Vec<Vec<f64>> = train
-        .iter()
-        .map(|t| t.u_us.iter().map(|u| cfg.alpha * u).collect())
-        .collect();
+    let mut w_tilde = initial_w(train, cfg);
     let mut irc: Option<Irc> = None;
     let mut lad = Lad::critically_damped(0.95);
     let mut reports = Vec::new();
@@ -248,46 +348,35 @@ pub fn identify(
     for r in 1..=cfg.max_recursions.max(1) {
         let t0 = Instant::now();
         let mut stages = StageSeconds::default();
+        // Steps 1–2 (LAD fit, inverse); the first recursion's are the same for both IRC
+        // kinds and may come precomputed.
+        let st = match (r, first) {
+            (1, Some(f)) => f.clone(),
+            _ => steps_1_2(train, val, &w_tilde, irc.as_ref(), cfg)?,
+        };
+        let FirstSteps {
+            fit,
+            w_hat,
+            w_hat_val,
+            ..
+        } = st;
+        lad = st.lad;
+        stages.lad_fit = st.lad_fit_seconds;
+        stages.inverse = st.inverse_seconds;
+        if r == 1 && first.is_some() && kind == IrcKind::Poly {
+            // Counted once, in the NN identification.
+            stages.lad_fit = 0.0;
+            stages.inverse = 0.0;
+        }
         let mut lap = Instant::now();
         let mut split = |slot: &mut f64| {
             *slot = lap.elapsed().as_secs_f64();
             lap = Instant::now();
         };
-        // Step 1: LS + output-error refinement of the LAD on (w̃, ỹ).
-        let fit = Lad::fit(&pairs(train, &w_tilde))
-            .ok_or_else(|| ModelError::Invalid("LAD least squares is singular".into()))?;
-        let (l, g) = fit.lad.with_unit_dc_gain();
-        lad = l;
-        split(&mut stages.lad_fit);
-        // Step 2: ŵ = G⁻¹(ỹ), warm-started at g·w̃.
-        let invert = |t: &Trial, w0: Option<&[f64]>| -> Vec<f64> {
-            let warm: Option<Vec<f64>> = w0.map(|w| w.iter().map(|v| v * g).collect());
-            lad.inverse_with(
-                &t.y_rad,
-                cfg.lambda,
-                warm.as_deref(),
-                cfg.inverse_iterations,
-            )
-        };
-        let w_hat: Vec<Vec<f64>> = train
-            .par_iter()
-            .zip(w_tilde.par_iter())
-            .map(|(t, w)| invert(t, Some(w)))
-            .collect();
-        let w_hat_val: Vec<Vec<f64>> = val
-            .par_iter()
-            .map(|t| {
-                let w0: Vec<f64> = match &irc {
-                    Some(i) => i.run(&t.u_us),
-                    None => t.u_us.iter().map(|u| cfg.alpha * u).collect(),
-                };
-                invert(t, Some(&w0))
-            })
-            .collect();
-        split(&mut stages.inverse);
         // Step 3: fit the IRC ũ → ŵ.
         let mut lm_epochs = 0;
         let mut oe_epochs = 0;
+        let mut oe_stop = String::new();
         let mut new_irc = match kind {
             IrcKind::Nn => {
                 let mut nn = match irc.take() {
@@ -338,6 +427,7 @@ pub fn identify(
                         nn.train_oe(&lad, &tr, &va, &opts, None)
                     };
                     oe_epochs = rep.epochs;
+                    oe_stop = rep.stop;
                 }
                 split(&mut stages.output_error);
                 Irc::Nn(nn)
@@ -393,6 +483,7 @@ pub fn identify(
             lad_plausible: lad.is_plausible(),
             lm_epochs,
             oe_epochs,
+            oe_stop: oe_stop.clone(),
             seconds: t0.elapsed().as_secs_f64(),
             stage_seconds: stages,
         };
@@ -406,6 +497,13 @@ pub fn identify(
         // Stagnation: another recursion repeats the same fits on the same data; when the
         // last one gained less than `min_gain` of e_MSE, more will not reach ε either.
         if e_mse > (1.0 - cfg.min_gain) * best_before {
+            break;
+        }
+        // A joint output-error pass that stopped on its own (not on its epoch cap) is the
+        // recursion's fixed point: the next recursion would invert through the same LAD
+        // and refine back to the same optimum.
+        // Only without a target ε: with one, recursing until it is met is the criterion.
+        if cfg.epsilon_rad2 <= 0.0 && jointly_fitted && oe_stop != "max_epochs" {
             break;
         }
         best_before = best_before.min(e_mse);

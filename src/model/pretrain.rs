@@ -10,7 +10,8 @@
 
 use super::hammerstein::{HammersteinModel, Provenance};
 use super::identify::{
-    Identified, IdentifyConfig, Irc, IrcKind, RecursionReport, identify, split_by_signal,
+    Identified, IdentifyConfig, Irc, IrcKind, RecursionReport, first_steps, identify_from,
+    split_by_signal,
 };
 use super::mlp::{HIDDEN, LmOptions, Mlp, TAPS};
 use super::{ModelError, Trial};
@@ -239,12 +240,22 @@ pub fn identify_all(
     } else {
         test.to_vec()
     };
-    let nn = identify(&train, &val, &test, IrcKind::Nn, cfg, &mut |r| {
-        events(PretrainEvent::Recursion(r.clone()))
-    })?;
-    let poly = identify(&train, &val, &test, IrcKind::Poly, cfg, &mut |r| {
-        events(PretrainEvent::Recursion(r.clone()))
-    })?;
+    // The first recursion's LAD fit and inverse are shared; the two kinds then run
+    // side by side (each deterministic on its own), their reports emitted in order.
+    let first = first_steps(&train, &val, cfg)?;
+    let run = |kind: IrcKind| {
+        let mut reports = Vec::new();
+        let r = identify_from(&train, &val, &test, kind, cfg, Some(&first), &mut |r| {
+            reports.push(r.clone())
+        });
+        (r, reports)
+    };
+    let ((nn, nn_reports), (poly, poly_reports)) =
+        rayon::join(|| run(IrcKind::Nn), || run(IrcKind::Poly));
+    for r in nn_reports.into_iter().chain(poly_reports) {
+        events(PretrainEvent::Recursion(r));
+    }
+    let (nn, poly) = (nn?, poly?);
     let (Irc::Nn(nn1), Irc::Poly(p)) = (&nn.irc, &poly.irc) else {
         return Err(ModelError::Invalid("unexpected IRC kinds".into()));
     };
