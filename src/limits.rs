@@ -29,6 +29,21 @@ pub const SENSOR_SILENCE_MS: f64 = 50.0;
 /// The stimulator stops by itself when the host is silent longer than this, ms.
 pub const WATCHDOG_MS: u16 = 100;
 
+/// Frozen-sensor rule (docs/SAFETY.md): within any window of this length (s) …
+pub const FROZEN_WINDOW_S: f64 = 1.0;
+/// … the angle moving less than this (°) …
+pub const FROZEN_MAX_RANGE_DEG: f64 = 0.1;
+/// … while the commanded pulse width changed by more than this (µs) above the motor
+/// threshold means the sensor is not following the arm.
+pub const FROZEN_MIN_PW_CHANGE_US: f64 = 100.0;
+/// Motor threshold the frozen-sensor rule assumes, µs: above every built-in subject's
+/// dead zone (100–180 µs).
+pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;
+
+/// Widths below this may be applied (and ACKed) as 0 µs by a board that cannot produce
+/// them (docs/PROTOCOL.md, "Where boards may differ").
+pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
+
 #[cfg(test)]
 mod tests {
     use super::*;

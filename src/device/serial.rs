@@ -98,9 +98,7 @@ enum Expect {
     Unchecked,
 }
 
-/// Widths below this may be applied as 0 µs by a board that cannot produce them
-/// (docs/PROTOCOL.md, "Where boards may differ").
-pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
+use crate::limits::MIN_PRODUCIBLE_PW_US;
 
 /// Whether a board may report `applied` for an expected width `expected`.
 pub fn applied_matches(expected: u16, applied: u16) -> bool {
@@ -763,7 +761,7 @@ impl Stimulator for FspStimulator {
             // After a stall longer than the watchdog the command is stale and the board
             // has cut the output: send STOP instead, never the SET.
             let watchdog_ms = match settings.watchdog_ms {
-                0 => 100,
+                0 => crate::limits::WATCHDOG_MS,
                 ms => ms,
             };
             let since = {

@@ -804,6 +804,7 @@ impl Runner<'_> {
             rom_min_deg: p.range_of_motion.min_deg,
             rom_max_deg: p.range_of_motion.max_deg,
             zero_offset_rad: p.zero_offset_rad(),
+            frozen: crate::session::safety::FrozenRule::for_profile(p),
             ..SessionConfig::default()
         };
         let mut rc = RecordConfig::from_profile(p);

@@ -245,7 +245,7 @@ impl<'a> SessionEngine<'a> {
     /// that the board has cut the output and anything but STOP would be stale).
     fn stall_limit(&self) -> Duration {
         Duration::from_millis(match self.cfg.watchdog_ms {
-            0 => 100,
+            0 => u64::from(crate::limits::WATCHDOG_MS),
             ms => u64::from(ms),
         })
     }

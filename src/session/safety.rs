@@ -164,18 +164,32 @@ pub struct FrozenRule {
 
 impl Default for FrozenRule {
     fn default() -> Self {
+        use crate::limits::*;
         Self {
-            window_s: 1.0,
-            max_range_deg: 0.1,
-            min_pw_change_us: 100.0,
+            window_s: FROZEN_WINDOW_S,
+            max_range_deg: FROZEN_MAX_RANGE_DEG,
+            min_pw_change_us: FROZEN_MIN_PW_CHANGE_US,
             motor_threshold_us: DEFAULT_MOTOR_THRESHOLD_US,
         }
     }
 }
 
-/// Motor threshold assumed by the frozen-sensor rule when the profile has no electrode
-/// check (µs): above every built-in subject's dead zone (100–180 µs).
-pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;
+impl FrozenRule {
+    /// The rule with the motor threshold of the profile's latest electrode check (the
+    /// default threshold when it has none or found no response).
+    pub fn for_profile(p: &crate::profile::Profile) -> Self {
+        let threshold = p
+            .electrode_checks
+            .iter()
+            .rev()
+            .find_map(|c| c.threshold_us)
+            .filter(|t| t.is_finite() && *t > 0.0);
+        Self {
+            motor_threshold_us: threshold.unwrap_or(crate::limits::DEFAULT_MOTOR_THRESHOLD_US),
+            ..Self::default()
+        }
+    }
+}
 
 /// Checks every angle sample and every control tick of a trial (docs/SAFETY.md):
 /// finite values, a strictly increasing sensor clock, and the [`FrozenRule`].

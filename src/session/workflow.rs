@@ -1275,6 +1275,7 @@ impl Control {
             rom_min_deg: p.range_of_motion.min_deg,
             rom_max_deg: p.range_of_motion.max_deg,
             zero_offset_rad: zero,
+            frozen: crate::session::safety::FrozenRule::for_profile(&p),
             ..SessionConfig::default()
         };
         let mut record = match &self.cfg.records {
