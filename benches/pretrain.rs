@@ -1,7 +1,8 @@
 //! Pretraining wall time and one LM epoch.
 //!
-//! The full default pretraining (1500 signals × 4 subjects) is timed once per run by
-//! `fes-ilc pretrain --json` (summary `seconds`); here a scaled-down pretraining
+//! `full_default`: the whole default pretraining (the default prior: every signal and
+//! subject of `PretrainConfig::default()`), the figure that must stay ≤ 10 s on 2 cores
+//! (also reported by `fes-ilc pretrain --json`, summary `seconds`). Here also a scaled-down pretraining
 //! (150 signals × 1 subject, ~1/40 of the data; identification cost is dominated by
 //! the capped sample counts, so it does not scale linearly) and one LM epoch on the
 //! default 40 000-sample training subset are benchmarked.
@@ -13,6 +14,11 @@ use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("pretrain");
     g.sample_size(10);
+    g.measurement_time(std::time::Duration::from_secs(60));
+    g.bench_function("full_default", |b| {
+        b.iter(|| pretrain(&PretrainConfig::default(), &mut |_| {}).unwrap())
+    });
+    g.measurement_time(std::time::Duration::from_secs(5));
     g.bench_function("scaled_150_signals_1_subject", |b| {
         b.iter(|| {
             let cfg = PretrainConfig {
