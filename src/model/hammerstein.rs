@@ -1,4 +1,4 @@
-//! The assembled Hammerstein model used by the controllers (SPEC §4.1, §4.5, §4.6, §7).
+//! The assembled Hammerstein model used by the controllers (docs/METHOD.md, docs/FORMATS.md).
 //!
 //! Units: u in µs; w (the NN1 output, "LAD input units") is defined by a unit-DC-gain
 //! LAD, so w is the static angle (rad) the input would hold and
@@ -140,7 +140,7 @@ impl HammersteinModel {
         self.poly_lad.simulate(&self.poly_irc(u_us))
     }
 
-    /// SPEC §4.6: update NN1 by output-error LM on this trial through the LAD, with a
+    /// docs/METHOD.md: update NN1 by output-error LM on this trial through the LAD, with a
     /// penalty ρ‖θ − θ_anchor‖² toward `anchor`'s NN1 so pretraining is not forgotten;
     /// then refit NN2 on (NN1(u) → u) of this trial, anchored the same way.
     pub fn update_online(
@@ -212,10 +212,9 @@ impl HammersteinModel {
             msg,
         };
         let json = serde_json::to_vec_pretty(self).map_err(|e| err(e.to_string()))?;
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, &json).map_err(|e| err(format!("cannot write: {e}")))?;
-        std::fs::rename(&tmp, path).map_err(|e| err(format!("cannot rename: {e}")))?;
-        Ok(())
+        // A model is fitted to a person's arm: health data, private (0600) like records.
+        crate::profile::atomic_write(path, &json, false)
+            .map_err(|e| err(format!("cannot write: {e}")))
     }
 
     /// Load a model saved by [`Self::save`]; corrupt or incompatible files are errors

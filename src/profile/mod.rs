@@ -1,4 +1,4 @@
-//! Subject profiles (SPEC §7): one TOML file per subject, schema version 1.
+//! Subject profiles (docs/FORMATS.md): one TOML file per subject, schema version 1.
 //!
 //! ```toml
 //! schema_version = 1
@@ -58,8 +58,7 @@ use std::path::{Path, PathBuf};
 
 /// The schema version this build writes and reads.
 pub const SCHEMA_VERSION: u32 = 1;
-/// Stimulation hard limit (µs, SPEC §2): no profile may allow more.
-pub const HARD_MAX_PW_US: u16 = 1000;
+use crate::limits::HARD_MAX_PW_US;
 
 /// Which arm is stimulated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,7 +91,7 @@ impl std::str::FromStr for ArmSide {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceSettings {
-    /// `sim[:SUBJECT]` or `serial:PATH` (SPEC §8).
+    /// `sim[:SUBJECT]` or `serial:PATH` (docs/FORMATS.md).
     pub stimulator: String,
     /// A separate angle sensor (`serial:PATH`); `None` = the stimulator's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -106,6 +105,19 @@ pub struct StimulationLimits {
     pub max_pw_us: u16,
     /// Largest pulse-width change per 10 ms sample (µs).
     pub rate_limit_us_per_sample: f64,
+    /// Pulse amplitude (mA) on current-set stimulators (`rehastim2:`, `rehamove:`;
+    /// docs/STIMULATORS.md); the pulse width stays the ILC's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub current_ma: Option<f64>,
+    /// Highest current allowed for this subject (mA), below the device's own maximum.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_current_ma: Option<f64>,
+    /// Pulse frequency (Hz) on those stimulators (default 40).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frequency_hz: Option<f64>,
+    /// Stimulator channel, 1-based (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel: Option<u8>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -183,7 +195,7 @@ impl ZeroOffset {
     }
 }
 
-/// Verdict of an electrode check (SPEC §5.2).
+/// Verdict of an electrode check (docs/DESIGN.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
@@ -273,6 +285,9 @@ pub enum ProfileError {
     NotFound { id: String, dir: String },
     #[error("profile '{id}' already exists: {path}")]
     Exists { id: String, path: String },
+    /// Two or more files claim the same id: none is used until the operator resolves it.
+    #[error("profile id '{id}' is used by {} files ({}): rename or remove all but one", paths.len(), paths.join(", "))]
+    Duplicate { id: String, paths: Vec<String> },
     #[error("{0}")]
     Other(String),
 }
@@ -296,8 +311,7 @@ impl Profile {
     pub fn new_sim(id: &str, sim_subject: &str, arm: ArmSide) -> Result<Profile, ProfileError> {
         let params = crate::plant::SubjectParams::resolve(sim_subject)
             .map_err(|e| ProfileError::Other(e.to_string()))?;
-        // PLANT.md: cap near u_sat + 100 µs.
-        let max_pw = ((params.u_sat_us + 100.0).round() as u16).min(HARD_MAX_PW_US);
+        let max_pw = crate::limits::default_max_pw_us(params.u_sat_us).round() as u16;
         let max_deg = (params.theta_max_rad.to_degrees() - 15.0)
             .clamp(60.0, 120.0)
             .round();
@@ -311,14 +325,18 @@ impl Profile {
             },
             stimulation: StimulationLimits {
                 max_pw_us: max_pw,
-                rate_limit_us_per_sample: 20.0,
+                rate_limit_us_per_sample: crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE,
+                current_ma: None,
+                max_current_ma: None,
+                frequency_hz: None,
+                channel: None,
             },
             range_of_motion: RangeOfMotion {
                 min_deg: -10.0,
                 max_deg,
             },
             controller: ControllerSettings {
-                name: "npoilc".into(),
+                name: crate::control::factory::DEFAULT_CONTROLLER.into(),
                 gains: BTreeMap::new(),
             },
             session: SessionDefaults::default(),
@@ -368,6 +386,8 @@ impl Profile {
         if s.max_pw_us == 0 {
             return bad("stimulation.max_pw_us", "must be above 0 µs".into());
         }
+        crate::device::sciencemode::profile::validate(s, &self.device.stimulator)
+            .or_else(|(f, m)| bad(&format!("stimulation.{f}"), m))?;
         if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
             return bad(
                 "stimulation.rate_limit_us_per_sample",
@@ -642,7 +662,12 @@ fn check_device_spec(spec: &str) -> Result<(), String> {
     {
         return Ok(());
     }
-    Err(format!("'{spec}': expected sim[:SUBJECT] or serial:PATH"))
+    if crate::device::sciencemode::profile::protocol_of(spec).is_some() {
+        return Ok(());
+    }
+    Err(format!(
+        "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
+    ))
 }
 
 fn io_message(e: &std::io::Error) -> String {

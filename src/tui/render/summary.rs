@@ -1,4 +1,4 @@
-//! Summary screen (SPEC §4.8, §5.3): per-iteration table, session summary, record path.
+//! Summary screen (docs/METHOD.md, docs/DESIGN.md): per-iteration table, session summary, record path.
 
 use super::bars::MSE_SCALE;
 use crate::tui::app::{App, SessionPhase};
@@ -96,7 +96,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         )));
         lines.push(Line::from(match x.convergence_iteration {
             Some(c) => format!("convergence     iteration {c}"),
-            None => "convergence     not reached".into(),
+            None => "convergence     not converged".into(),
         }));
         lines.push(Line::from(Span::styled(
             "(first MSE ≤ 20 % of the max)",
