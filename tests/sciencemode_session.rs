@@ -30,7 +30,8 @@ impl Proto {
     }
     fn emulator(self) -> ThreadedEmulator {
         let core: Box<dyn fes_ilc::device::sciencemode::emu::DeviceCore> = match self {
-            Proto::Sm2 => Box::new(Sm2Device::new()),
+            // The slowest replies the protocol description allows (10–24 ms).
+            Proto::Sm2 => Box::new(Sm2Device::new().with_latency(Duration::from_millis(24))),
             Proto::Sm4 => Box::new(Sm4Device::new()),
         };
         ThreadedEmulator::spawn(EmulatedRig::new(core, "stroke-1", 3).unwrap()).unwrap()

@@ -50,6 +50,9 @@ pub struct EmulateArgs {
     /// `KIND@S` with KIND kill-switch, electrode, module, timeout, low-current or mute.
     #[arg(long)]
     pub inject: Option<String>,
+    /// ScienceMode 2: reply latency of the emulated RehaStim2 (ms; the device's 10–24).
+    #[arg(long, default_value_t = 10)]
+    pub latency_ms: u64,
 }
 
 fn write_status(path: &Path, st: &EmulatorStatus) -> std::io::Result<()> {

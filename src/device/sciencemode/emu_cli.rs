@@ -31,7 +31,9 @@ pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
 
 pub fn run(args: &EmulateArgs) -> anyhow::Result<()> {
     let core: Box<dyn super::emu::DeviceCore> = match args.protocol.as_str() {
-        "sciencemode2" => Box::new(Sm2Device::new()),
+        "sciencemode2" => {
+            Box::new(Sm2Device::new().with_latency(Duration::from_millis(args.latency_ms)))
+        }
         _ => Box::new(Sm4Device::new()),
     };
     let mut rig = EmulatedRig::new(core, &args.subject, args.seed).map_err(anyhow::Error::msg)?;

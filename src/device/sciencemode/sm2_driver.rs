@@ -115,6 +115,8 @@ pub struct RehaStim2 {
     device_version: Vec<u8>,
     stats: Sm2Stats,
     idle: IdleKeepAlive,
+    /// When the last StartChannelListMode went out and its pulse width (None: resend).
+    last_update: Option<(Instant, u16)>,
 }
 
 /// Watchdogs while no channel list is initialised (zeroing, rests, menus): the device
@@ -206,6 +208,7 @@ impl RehaStim2 {
             disconnect_reported: false,
             device_version: vec![],
             stats: Sm2Stats::default(),
+            last_update: None,
         })
     }
 
@@ -318,8 +321,9 @@ impl RehaStim2 {
                     self.applied = pend.pw_us.unwrap_or(0);
                 }
             }
-            Some(-1) => {
-                // Transfer error: the next tick's update carries the value again.
+            Some(-1) | Some(-8) => {
+                // Transfer error or busy: the next tick's update carries the value again.
+                self.last_update = None;
                 self.stats.transfer_errors += 1;
                 self.transfer_in_a_row += 1;
                 if self.transfer_in_a_row == self.cfg.max_lost_in_a_row {
@@ -333,7 +337,6 @@ impl RehaStim2 {
                 let why = match r {
                     -2 => "parameter error",
                     -3 => "wrong mode (channel list mode not initialised)",
-                    -8 => "busy",
                     _ => "unexpected result",
                 };
                 self.set_stimulating(false);
@@ -546,6 +549,7 @@ impl Stimulator for RehaStim2 {
             }
         }
         self.set_stimulating(true);
+        self.last_update = None;
         self.armed_max_us = settings.max_pw_us.min(MAX_PW_US);
         self.state = OutputState::Armed;
         Ok(())
@@ -559,6 +563,22 @@ impl Stimulator for RehaStim2 {
             return Ok(());
         }
         let pw = pw_us.min(self.armed_max_us);
+        // One update per main interval (at least 25 ms: the device's command latency is
+        // up to 24 ms, and updates faster than t1 are skipped anyway) — except a drop to
+        // zero, which goes out at once; an unchanged value is repeated every 500 ms.
+        let every = Duration::from_secs_f64((1.0 / self.params.frequency_hz).max(0.025));
+        let due = match self.last_update {
+            None => true,
+            Some((t, sent)) => {
+                (pw == 0 && sent != 0)
+                    || (pw != sent && t.elapsed() >= every)
+                    || t.elapsed() >= self.cfg.watchdog_every
+            }
+        };
+        if !due {
+            return Ok(());
+        }
+        self.last_update = Some((Instant::now(), pw));
         // Zero output is 0 mA (the device stretches short pulses to 20 µs).
         let pulse = if pw == 0 {
             ChannelPulse::single(0, 0)
@@ -584,6 +604,7 @@ impl Stimulator for RehaStim2 {
 
     fn stop(&mut self) -> Result<(), DeviceError> {
         self.set_stimulating(false);
+        self.last_update = None;
         self.applied = 0;
         if self.state == OutputState::Armed {
             self.state = OutputState::Idle;

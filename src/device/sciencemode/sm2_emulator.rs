@@ -17,6 +17,8 @@ pub const WATCHDOG: Duration = Duration::from_millis(1200);
 pub const INIT_EVERY: Duration = Duration::from_millis(500);
 /// The version byte the emulated device announces in Init.
 pub const VERSION: u8 = 1;
+/// Reply latency of the emulated device (the real one: 10–24 ms per command).
+pub const DEFAULT_LATENCY: Duration = Duration::from_millis(10);
 
 pub struct Sm2Device {
     decoder: Decoder,
@@ -38,6 +40,9 @@ pub struct Sm2Device {
     pending_error: Option<i8>,
     muted: bool,
     now: Duration,
+    latency: Duration,
+    /// Replies waiting for their latency to pass.
+    outbox: std::collections::VecDeque<(Duration, Vec<u8>)>,
 }
 
 impl Default for Sm2Device {
@@ -66,12 +71,36 @@ impl Sm2Device {
             pending_error: None,
             muted: false,
             now: Duration::ZERO,
+            latency: DEFAULT_LATENCY,
+            outbox: Default::default(),
+        }
+    }
+
+    /// Reply after `latency` (0: at once, as the unit tests use).
+    pub fn with_latency(mut self, latency: Duration) -> Self {
+        self.latency = latency;
+        self
+    }
+
+    fn flush_due(&mut self, out: &mut Vec<u8>) {
+        while let Some((due, _)) = self.outbox.front() {
+            if *due > self.now {
+                break;
+            }
+            if let Some((_, bytes)) = self.outbox.pop_front() {
+                out.extend(bytes);
+            }
         }
     }
 
     fn send(&mut self, p: Packet, out: &mut Vec<u8>) {
-        if !self.muted {
+        if self.muted {
+            return;
+        }
+        if self.latency.is_zero() {
             out.extend(p.encode());
+        } else if self.outbox.len() < 1024 {
+            self.outbox.push_back((self.now + self.latency, p.encode()));
         }
     }
 
@@ -210,6 +239,7 @@ impl DeviceCore for Sm2Device {
                 Err(_) => {}
             }
         }
+        self.flush_due(out);
     }
 
     fn tick(&mut self, now: Duration, out: &mut Vec<u8>) {
@@ -229,6 +259,7 @@ impl DeviceCore for Sm2Device {
             self.own(cmd::INIT, vec![VERSION], out);
         }
         self.raise_pending(out);
+        self.flush_due(out);
     }
 
     fn inject(&mut self, what: Injection, _now: Duration, out: &mut Vec<u8>) {
@@ -306,7 +337,7 @@ mod tests {
 
     #[test]
     fn handshake_update_watchdog_and_reinit() {
-        let mut dev = Sm2Device::new();
+        let mut dev = Sm2Device::new().with_latency(Duration::ZERO);
         session_start(&mut dev);
         let mut out = vec![];
         let data =
@@ -332,7 +363,7 @@ mod tests {
 
     #[test]
     fn corrupt_frame_is_acked_with_transfer_error_and_wrong_mode_refused() {
-        let mut dev = Sm2Device::new();
+        let mut dev = Sm2Device::new().with_latency(Duration::ZERO);
         let mut out = vec![];
         let mut f = Packet::new(3, cmd::STOP_CHANNEL_LIST_MODE, vec![]).encode();
         f[2] ^= 1;
@@ -357,7 +388,7 @@ mod tests {
 
     #[test]
     fn injected_electrode_error_stops_and_reports() {
-        let mut dev = Sm2Device::new();
+        let mut dev = Sm2Device::new().with_latency(Duration::ZERO);
         session_start(&mut dev);
         let mut out = vec![];
         let data =

@@ -116,8 +116,8 @@ pub struct RehaMove3 {
     info: Option<DeviceInfo>,
     initialised: bool,
     armed_max_us: u16,
-    /// Last pulse width sent in an Ml_Update (None: resend).
-    last_update: Option<u16>,
+    /// When the last Ml_Update went out and its pulse width (None: resend).
+    last_update: Option<(Instant, u16)>,
     last_current_data: Instant,
     applied: u16,
     state: OutputState,
@@ -403,7 +403,14 @@ impl Stimulator for RehaMove3 {
             return Ok(());
         }
         let pw = pw_us.min(self.armed_max_us);
-        if self.last_update != Some(pw) {
+        // A changed pulse width at most once per pulse period (≥ 25 ms), a drop to
+        // zero at once; the channel-state reads keep the device alive meanwhile.
+        let every = Duration::from_secs_f64((1.0 / self.params.frequency_hz).max(0.025));
+        let due = match self.last_update {
+            None => true,
+            Some((t, sent)) => (pw == 0 && sent != 0) || (pw != sent && t.elapsed() >= every),
+        };
+        if due {
             let pulse = self.pulse(pw);
             debug_assert!(pulse.net_charge().abs() < 1e-9);
             let ch = self.params.channel - 1;
@@ -413,7 +420,7 @@ impl Stimulator for RehaMove3 {
                 Some((cmd::ML_UPDATE_ACK, Some(pw))),
             )?;
             self.stats.updates += 1;
-            self.last_update = Some(pw);
+            self.last_update = Some((Instant::now(), pw));
         }
         if self.last_current_data.elapsed() >= self.cfg.current_data_every {
             self.send_current_data()?;
