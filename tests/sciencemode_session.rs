@@ -265,8 +265,10 @@ fn a_stopped_host_lets_the_device_watchdog_stop_stimulation() {
             st.stop_frames, before.stop_frames,
             "no stop from a stopped host"
         );
+        // From the host's last packet (a healthy host sends at least every 500 ms) to
+        // the device's documented limit, plus scheduling slack.
         assert!(
-            dt >= p.watchdog() - Duration::from_millis(50)
+            dt >= p.watchdog() - Duration::from_millis(500)
                 && dt < p.watchdog() + Duration::from_millis(300),
             "{p:?}: watchdog after {dt:?}"
         );
