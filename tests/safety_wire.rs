@@ -188,7 +188,7 @@ fn goniometer(
                 first2.lock().unwrap().get_or_insert_with(Instant::now);
             }
             let deg = 0.2 * (k as f64 * 0.7).sin();
-            let _ = write!(pty.master, "{t_ms},{deg:.3}\n");
+            let _ = writeln!(pty.master, "{t_ms},{deg:.3}");
             if k > 2 {
                 drop(pty.slave.take());
             }
