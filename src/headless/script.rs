@@ -805,6 +805,7 @@ impl Runner<'_> {
             rom_min_deg: p.range_of_motion.min_deg,
             rom_max_deg: p.range_of_motion.max_deg,
             zero_offset_rad: p.zero_offset_rad(),
+            frozen: crate::session::safety::FrozenRule::for_profile(p),
             ..SessionConfig::default()
         };
         let mut rc = RecordConfig::from_profile(p);
@@ -966,7 +967,19 @@ pub fn run(
             }
         })?;
     }
-    let spec: DeviceSpec = profile.device.stimulator.parse()?;
+    let mut spec: DeviceSpec = profile.device.stimulator.parse()?;
+    if let DeviceSpec::ScienceMode(sm) = &mut spec {
+        sm.stim = Some(
+            crate::device::sciencemode::profile::resolve(
+                sm.protocol,
+                Some(&profile.stimulation),
+                None,
+                None,
+                None,
+            )
+            .map_err(anyhow::Error::msg)?,
+        );
+    }
     let params = match &spec {
         DeviceSpec::Sim(Some(name)) => SubjectParams::resolve(name)?,
         _ => SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?,

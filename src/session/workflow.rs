@@ -391,6 +391,20 @@ impl Clock for PacedClock {
         }
         self.inner.wait_until(t);
     }
+    fn late_by(&self, deadline: Duration) -> Duration {
+        let anchor = *self.anchor.lock().unwrap_or_else(|p| p.into_inner());
+        match (self.speed, anchor) {
+            // Session time the wall clock is past the deadline: a frozen TUI (Ctrl-Z,
+            // SIGSTOP, a starved machine) shows up here, the engine then stops.
+            (Some(speed), Some((wall0, t0))) => {
+                let due = wall0 + deadline.saturating_sub(t0).div_f64(speed.max(1e-3));
+                Instant::now()
+                    .saturating_duration_since(due)
+                    .mul_f64(speed.max(1e-3))
+            }
+            _ => self.inner.late_by(deadline),
+        }
+    }
 }
 
 /// Zeroing progress: passes the samples on to [`zero_sensor`] and reports the live angle,
@@ -639,11 +653,23 @@ impl Control {
     }
 
     fn open(&mut self, spec: &str) -> anyhow::Result<String> {
-        let spec: DeviceSpec = spec.parse()?;
+        let mut spec: DeviceSpec = spec.parse()?;
+        if let DeviceSpec::ScienceMode(sm) = &mut spec {
+            sm.stim = Some(
+                crate::device::sciencemode::profile::resolve(
+                    sm.protocol,
+                    Some(&self.profile.stimulation),
+                    None,
+                    None,
+                    None,
+                )
+                .map_err(anyhow::Error::msg)?,
+            );
+        }
         let (params, sim) = match &spec {
             DeviceSpec::Sim(Some(name)) => (SubjectParams::resolve(name)?, true),
             DeviceSpec::Sim(None) => (self.cfg.subject.clone(), true),
-            DeviceSpec::Serial(_) => (self.cfg.subject.clone(), false),
+            DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_) => (self.cfg.subject.clone(), false),
         };
         let angle = self.profile.device.angle.clone();
         let (mut d, name) = open_devices(
@@ -1002,7 +1028,7 @@ impl Control {
         match self.profile.device.stimulator.parse::<DeviceSpec>() {
             Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
             Ok(DeviceSpec::Sim(None)) => {}
-            Ok(DeviceSpec::Serial(_)) | Err(_) => {
+            Ok(DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_)) | Err(_) => {
                 pc.subjects = crate::plant::BUILTIN_SUBJECTS
                     .iter()
                     .map(|s| s.to_string())
@@ -1246,6 +1272,7 @@ impl Control {
             rom_min_deg: p.range_of_motion.min_deg,
             rom_max_deg: p.range_of_motion.max_deg,
             zero_offset_rad: zero,
+            frozen: crate::session::safety::FrozenRule::for_profile(&p),
             ..SessionConfig::default()
         };
         let mut record = match &self.cfg.records {
