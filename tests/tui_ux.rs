@@ -153,3 +153,21 @@ fn session_screen_shows_whole_session_progress_and_labels_the_live_trial() {
     assert!(!s.contains('…'), "{s}");
     assert!(s.contains("learning step β"), "{s}");
 }
+
+#[test]
+fn new_session_from_the_summary_waits_on_the_start_screen() {
+    let mut a = fixtures::session_app(Theme::monochrome(), &session_events(3, 3, None, None, true));
+    a.goto(Step::Summary);
+    let key = |c: KeyCode| KeyEvent::new(c, KeyModifiers::NONE);
+    let cmds = a.handle_key(key(KeyCode::Char('r')));
+    assert!(cmds.is_empty(), "r started something: {cmds:?}");
+    assert_eq!(a.step(), Step::Session);
+    assert!(screen(&a).contains("Session — Enter starts"));
+    // A second r does not start either; Enter does.
+    assert!(a.handle_key(key(KeyCode::Char('r'))).is_empty());
+    let cmds = a.handle_key(key(KeyCode::Enter));
+    assert_eq!(
+        cmds,
+        vec![fes_ilc::tui::app::UiCommand::StartStep(Step::Session)]
+    );
+}

@@ -1215,12 +1215,15 @@ impl App {
                         }
                         None => {}
                     },
-                    Step::Summary => {
-                        if redo {
-                            self.screen = Screen::Step(Step::Session);
-                            out.push(UiCommand::StartStep(Step::Session));
-                        }
+                    // A new session goes through the start screen: `r` only opens it,
+                    // Enter on it starts stimulating (one deliberate key).
+                    Step::Summary | Step::Session
+                        if redo && self.session.phase != SessionPhase::NotStarted =>
+                    {
+                        self.screen = Screen::Step(Step::Session);
+                        self.session.phase = SessionPhase::NotStarted;
                     }
+                    Step::Summary | Step::Session if redo => {}
                     _ if self.step_done(step) && !redo => {
                         if let Some(n) = step.next() {
                             self.screen = Screen::Step(n);
