@@ -338,6 +338,53 @@ fn demo_runs_through_to_the_summary() {
     quit(&t);
 }
 
+/// Issue 14, item 2: `r` on the Summary opens the session start screen; nothing is
+/// stimulated and no new record is begun until Enter confirms it there.
+#[test]
+fn new_session_from_the_summary_waits_for_enter() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "50"]);
+    t.wait_for("the summary", Duration::from_secs(400), |s| {
+        s.contains("[Summary]") && s.contains("session completed")
+    });
+    wait_record(rec.path(), Duration::from_secs(30), "completed");
+    let records = || std::fs::read_dir(rec.path()).unwrap().count();
+    assert_eq!(records(), 1);
+    // The first key takes control of the demo; `r` then asks for a new session.
+    t.send("r");
+    let s = t.wait_for("control taken", Duration::from_secs(30), |s| {
+        !s.contains("DEMO — any key")
+    });
+    if s.contains("[Summary]") {
+        t.send("r");
+    }
+    let s = t.wait_for("the session start screen", Duration::from_secs(30), |s| {
+        s.contains("Session — Enter starts")
+    });
+    assert!(!s.contains("STIMULATING"), "{s}");
+    // Still waiting a moment later: nothing started by itself.
+    std::thread::sleep(Duration::from_millis(1500));
+    let s = t.capture();
+    assert!(s.contains("Session — Enter starts"), "{s}");
+    assert!(!s.contains("STIMULATING"), "{s}");
+    assert_eq!(records(), 1, "a new session record was begun without Enter");
+    // Enter is the deliberate key: the session starts.
+    t.send("Enter");
+    t.wait_for("the new session running", Duration::from_secs(60), |s| {
+        running_iteration(s).is_some()
+    });
+    assert_eq!(records(), 2);
+    t.send("Space");
+    t.wait_for("the STOPPED banner", Duration::from_secs(30), |s| {
+        s.contains("STOPPED 0 µs")
+    });
+    quit(&t);
+}
+
 /// Bytes written to the terminal per second during a running trial (target ≤ 20 KB/s).
 /// `cargo test --release --test tui_e2e -- --ignored --nocapture terminal_bytes`
 /// (`FES_ILC_E2E_SPEED` sets the demo speed, default 1).
