@@ -181,7 +181,6 @@ fn states() -> Vec<(&'static str, App)> {
     v.push(("session_stopped", a.clone()));
 
     // The same stop after acknowledging, on the Summary: shown as stopped, with why.
-    let mut a = a;
     a.apply(&SessionEvent::Finished {
         t_s: 136.3,
         completed: false,
