@@ -305,14 +305,15 @@ fn records_cli_list_show_export_report() {
     );
     let mut rdr = csv::Reader::from_path(&csv_path).unwrap();
     let headers = rdr.headers().unwrap().clone();
-    assert_eq!(headers.len(), 14);
+    // 16 columns: trial_t_s and iteration_normalised_error joined in issue 14.
+    assert_eq!(headers.len(), 16);
     assert_eq!(&headers[3], "iteration");
     let rows: Vec<csv::StringRecord> = rdr.records().map(Result::unwrap).collect();
     assert_eq!(rows.len(), 4 * N);
     let r = SessionRecord::load(&dir).unwrap();
-    let mse: f64 = rows[0][11].parse().unwrap();
+    let mse: f64 = rows[0][12].parse().unwrap();
     assert!((mse - r.iterations[0].mse_rad2).abs() < 1e-15);
-    let e: f64 = rows[150][8].parse().unwrap();
+    let e: f64 = rows[150][9].parse().unwrap();
     let want = r.samples[150].desired_deg - r.samples[150].angle_deg;
     assert!((e - want).abs() < 1e-9);
 
