@@ -289,7 +289,7 @@ fn suspended_host_sends_only_stop_after_resume_and_records_the_stall() {
 }
 
 #[test]
-fn a_board_whose_hard_maximum_is_below_the_profile_limit_is_refused() {
+fn a_board_whose_hard_maximum_is_below_the_profile_limit_is_honoured_up_front() {
     let _g = serial_lock();
     let tmp = tempfile::tempdir().unwrap();
     let emu = spawn_emulator_with(tmp.path(), &["--hard-max-us", "100"]);
@@ -298,13 +298,22 @@ fn a_board_whose_hard_maximum_is_below_the_profile_limit_is_refused() {
     let mut run = spawn_run(&proxy.path, &records, "1", &[]);
     let st = wait_exit(&mut run, Duration::from_secs(30)).expect("run ends");
     let (_out, err) = output_of(run);
-    assert!(!st.success(), "{err}");
-    assert!(err.contains("allows at most 100 µs"), "{err}");
-    let log = proxy.log.lock().unwrap();
+    assert!(st.success(), "{err}");
     assert!(
-        !log.host_frames
-            .iter()
-            .any(|(_, f)| matches!(f.msg, Msg::Arm { .. } | Msg::Set { .. })),
-        "never armed, never set"
+        err.contains("allows at most 100 µs") && err.contains("lowered from"),
+        "said up front: {err}"
+    );
+    let log = proxy.log.lock().unwrap();
+    for (_, f) in &log.host_frames {
+        match &f.msg {
+            Msg::Arm { max_pw_us, .. } => assert!(*max_pw_us <= 100, "{f:?}"),
+            Msg::Set { pw_us } => assert!(pw_us[0] <= 100, "{f:?}"),
+            _ => {}
+        }
+    }
+    let (_, _, line) = read_status(&emu.status).unwrap();
+    assert!(
+        line.contains("last_fault=none"),
+        "no over-limit fault: {line}"
     );
 }

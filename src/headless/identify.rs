@@ -33,6 +33,9 @@ pub struct IdentifyArgs {
     /// With --data: save the identified model here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Overwrite `--out` if it exists (never the `--data` file).
+    #[arg(long)]
+    pub force: bool,
     /// Accuracy ε of the recursion (rad²): stop once the test e_MSE is at or below it.
     /// Default: 1e-3 for the repeated identification (Table 2); none with --data, which
     /// recurses while a recursion still improves the test e_MSE.
@@ -347,6 +350,9 @@ fn identify_all_with_val(
 
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.data {
+        if let Some(o) = &args.out {
+            super::overwrite::check_output(o, &[path], &[], args.force)?;
+        }
         let s = run_data(
             path,
             args.out.as_deref(),

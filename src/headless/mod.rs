@@ -6,6 +6,7 @@ pub mod compare;
 pub mod emulate;
 pub mod identify;
 pub mod output;
+pub mod overwrite;
 pub mod ports;
 pub mod pretrain;
 pub mod profile_cmd;

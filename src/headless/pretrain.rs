@@ -22,12 +22,16 @@ pub struct PretrainArgs {
     /// Where to save the model (JSON).
     #[arg(long, default_value = "pretrained-model.json")]
     pub out: PathBuf,
+    /// Overwrite `--out` if it exists.
+    #[arg(long)]
+    pub force: bool,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
+    super::overwrite::check_output(&args.out, &[], &[], args.force)?;
     let mut cfg = PretrainConfig {
         signals: args.signals,
         seed: args.seed,

@@ -24,6 +24,9 @@ pub enum RecordsCommand {
         dir: PathBuf,
         #[arg(long, value_name = "FILE.csv")]
         out: PathBuf,
+        /// Overwrite FILE.csv if it exists (never a file inside the record).
+        #[arg(long)]
+        force: bool,
     },
     /// Write report.svg into the record folder.
     Report { dir: PathBuf },
@@ -115,7 +118,8 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 println!("STOP at {:.2} s: {}", s.t_s, s.message);
             }
         }
-        RecordsCommand::Export { dir, out } => {
+        RecordsCommand::Export { dir, out, force } => {
+            super::overwrite::check_output(out, &[], &[dir], *force)?;
             let r = SessionRecord::load(dir)?;
             let n = export_csv(&r, out)?;
             println!("wrote {} ({n} rows)", out.display());

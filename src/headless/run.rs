@@ -198,8 +198,15 @@ pub fn run_session(
     )
     .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
     let mut cfg = session_config(a, params, zero.offset_rad)?;
-    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
-    cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(info.hard_max_pw_us));
+    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs), said up front.
+    let device_max = f64::from(info.hard_max_pw_us);
+    if cfg.limiter.max_pw_us > device_max {
+        eprintln!(
+            "fes-ilc: note: {device_name} allows at most {device_max} µs: the session's maximum pulse width is lowered from {} µs to {device_max} µs",
+            cfg.limiter.max_pw_us
+        );
+        cfg.limiter.max_pw_us = device_max;
+    }
     let mut writer = match &a.record {
         Some(root) => {
             let rc = RecordConfig {

@@ -212,10 +212,10 @@ impl HammersteinModel {
             msg,
         };
         let json = serde_json::to_vec_pretty(self).map_err(|e| err(e.to_string()))?;
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, &json).map_err(|e| err(format!("cannot write: {e}")))?;
-        std::fs::rename(&tmp, path).map_err(|e| err(format!("cannot rename: {e}")))?;
-        Ok(())
+        // Identified from subject data: private (0600) like profiles and records, written
+        // atomically through a unique temp file that never outlives a failure.
+        crate::profile::atomic_write(path, &json, false)
+            .map_err(|e| err(format!("cannot write: {e}")))
     }
 
     /// Load a model saved by [`Self::save`]; corrupt or incompatible files are errors

@@ -261,7 +261,7 @@ impl<'a> SessionEngine<'a> {
     ) -> Option<StopCause> {
         let late = clock.late_by(deadline).saturating_sub(backlog);
         let limit = self.stall_limit();
-        (late > limit).then(|| StopCause::Stalled {
+        (late > limit).then_some(StopCause::Stalled {
             stalled_ms: late.as_secs_f64() * 1e3,
             limit_ms: limit.as_secs_f64() * 1e3,
         })
