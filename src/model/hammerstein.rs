@@ -212,8 +212,7 @@ impl HammersteinModel {
             msg,
         };
         let json = serde_json::to_vec_pretty(self).map_err(|e| err(e.to_string()))?;
-        // Identified from subject data: private (0600) like profiles and records, written
-        // atomically through a unique temp file that never outlives a failure.
+        // A model is fitted to a person's arm: health data, private (0600) like records.
         crate::profile::atomic_write(path, &json, false)
             .map_err(|e| err(format!("cannot write: {e}")))
     }
