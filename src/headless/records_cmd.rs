@@ -35,6 +35,9 @@ pub enum RecordsCommand {
         /// The CSV file to write.
         #[arg(long, value_name = "FILE.csv")]
         out: PathBuf,
+        /// Overwrite FILE.csv if it exists (never a file inside the record).
+        #[arg(long)]
+        force: bool,
     },
     /// Write report.svg into the record folder (sessions write it when they end).
     Report {
@@ -139,8 +142,10 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 println!("STOP at {:.2} s: {}", s.t_s, s.message);
             }
         }
-        RecordsCommand::Export { dir, out } => {
-            let r = SessionRecord::load(&find_record(dir, records_flag)?)?;
+        RecordsCommand::Export { dir, out, force } => {
+            let dir = find_record(dir, records_flag)?;
+            super::overwrite::check_output(out, &[], &[&dir], *force)?;
+            let r = SessionRecord::load(&dir)?;
             let n = export_csv(&r, out)?;
             println!("wrote {} ({n} rows)", out.display());
         }
