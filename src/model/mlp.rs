@@ -337,13 +337,13 @@ impl Mlp {
         let mut x = [0.0; MAX_TAPS];
         let x = &mut x[..self.n_in];
         let (mut y1, mut y2, mut w1, mut sse) = (0.0, 0.0, 0.0, 0.0);
-        for k in 0..u.len().min(y.len()) {
+        for (k, yk) in y.iter().enumerate().take(u.len()) {
             let w = self.output_at(p, u, k, x);
             let yh = -lad.a1 * y1 - lad.a2 * y2 + lad.b1 * w + lad.b2 * w1;
             y2 = y1;
             y1 = yh;
             w1 = w;
-            let e = y[k] - yh;
+            let e = yk - yh;
             sse += e * e;
         }
         sse
