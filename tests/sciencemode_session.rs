@@ -30,7 +30,8 @@ impl Proto {
     }
     fn emulator(self) -> ThreadedEmulator {
         let core: Box<dyn fes_ilc::device::sciencemode::emu::DeviceCore> = match self {
-            Proto::Sm2 => Box::new(Sm2Device::new()),
+            // The slowest replies the protocol description allows (10–24 ms).
+            Proto::Sm2 => Box::new(Sm2Device::new().with_latency(Duration::from_millis(24))),
             Proto::Sm4 => Box::new(Sm4Device::new()),
         };
         ThreadedEmulator::spawn(EmulatedRig::new(core, "stroke-1", 3).unwrap()).unwrap()
@@ -264,8 +265,10 @@ fn a_stopped_host_lets_the_device_watchdog_stop_stimulation() {
             st.stop_frames, before.stop_frames,
             "no stop from a stopped host"
         );
+        // From the host's last packet (a healthy host sends at least every 500 ms) to
+        // the device's documented limit, plus scheduling slack.
         assert!(
-            dt >= p.watchdog() - Duration::from_millis(50)
+            dt >= p.watchdog() - Duration::from_millis(500)
                 && dt < p.watchdog() + Duration::from_millis(300),
             "{p:?}: watchdog after {dt:?}"
         );

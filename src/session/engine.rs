@@ -245,7 +245,7 @@ impl<'a> SessionEngine<'a> {
     /// that the board has cut the output and anything but STOP would be stale).
     fn stall_limit(&self) -> Duration {
         Duration::from_millis(match self.cfg.watchdog_ms {
-            0 => 100,
+            0 => u64::from(crate::limits::WATCHDOG_MS),
             ms => u64::from(ms),
         })
     }
@@ -261,7 +261,7 @@ impl<'a> SessionEngine<'a> {
     ) -> Option<StopCause> {
         let late = clock.late_by(deadline).saturating_sub(backlog);
         let limit = self.stall_limit();
-        (late > limit).then(|| StopCause::Stalled {
+        (late > limit).then_some(StopCause::Stalled {
             stalled_ms: late.as_secs_f64() * 1e3,
             limit_ms: limit.as_secs_f64() * 1e3,
         })
