@@ -30,6 +30,9 @@ pub struct Sm2Config {
     pub ack_timeout: Duration,
     /// This many lost (or transfer-error) replies in a row raise a fault.
     pub max_lost_in_a_row: u32,
+    /// A reply this late counts as lost (longer than `ack_timeout`, the wait before a
+    /// resend, so a late reply to a first attempt still counts).
+    pub lost_after: Duration,
     /// How often a command that needs its ack is sent before giving up.
     pub attempts: u32,
     /// How long `connect` waits for the device's Init (sent every 500 ms; a device
@@ -45,6 +48,7 @@ impl Default for Sm2Config {
         Self {
             ack_timeout: Duration::from_millis(100),
             max_lost_in_a_row: 5,
+            lost_after: Duration::from_millis(250),
             attempts: 3,
             init_timeout: Duration::from_millis(2500),
             watchdog_every: Duration::from_millis(500),
@@ -304,7 +308,7 @@ impl RehaStim2 {
                 }
             }
         }
-        self.acks.sweep(Instant::now(), self.cfg.ack_timeout);
+        self.acks.sweep(Instant::now(), self.cfg.lost_after);
         if self.acks.lost_in_a_row >= self.cfg.max_lost_in_a_row && !self.lost_reported {
             self.lost_reported = true;
             let n = self.acks.lost_in_a_row;
@@ -364,11 +368,13 @@ impl RehaStim2 {
         ack: u8,
         what: &str,
     ) -> Result<Vec<u8>, DeviceError> {
+        let mut sent = Vec::new();
         for attempt in 0..self.cfg.attempts.max(1) {
             if attempt > 0 {
                 self.stats.retries += 1;
             }
             let n = self.send(command, data.clone(), Some((ack, None)))?;
+            sent.push(n);
             let deadline = Instant::now() + self.cfg.ack_timeout;
             let mut reply = None;
             while reply.is_none() && Instant::now() < deadline {
@@ -379,7 +385,7 @@ impl RehaStim2 {
                 reply = self
                     .process(got)
                     .into_iter()
-                    .find(|(num, c, _)| *num == n && *c == ack)
+                    .find(|(num, c, _)| sent.contains(num) && *c == ack)
                     .map(|(_, _, d)| d);
             }
             match reply {

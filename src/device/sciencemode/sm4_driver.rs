@@ -31,6 +31,9 @@ pub const INTER_PHASE_US: u16 = 100;
 pub struct Sm4Config {
     pub ack_timeout: Duration,
     pub max_lost_in_a_row: u32,
+    /// A reply this late counts as lost (longer than `ack_timeout`, the wait before a
+    /// resend, so a late reply to a first attempt still counts).
+    pub lost_after: Duration,
     pub attempts: u32,
     /// Channel-state read / keep-alive period while stimulating (device limit 2 s).
     pub current_data_every: Duration,
@@ -42,6 +45,7 @@ impl Default for Sm4Config {
         Self {
             ack_timeout: Duration::from_millis(100),
             max_lost_in_a_row: 5,
+            lost_after: Duration::from_millis(250),
             attempts: 3,
             current_data_every: Duration::from_millis(100),
             write_timeout: Duration::from_millis(20),
@@ -286,7 +290,7 @@ impl RehaMove3 {
             }
             matched.push((p.number, p.command, p.data));
         }
-        self.acks.sweep(Instant::now(), self.cfg.ack_timeout);
+        self.acks.sweep(Instant::now(), self.cfg.lost_after);
         if self.acks.lost_in_a_row >= self.cfg.max_lost_in_a_row && !self.lost_reported {
             self.lost_reported = true;
             let n = self.acks.lost_in_a_row;
@@ -302,11 +306,13 @@ impl RehaMove3 {
 
     fn request(&mut self, command: u16, payload: Vec<u8>, what: &str) -> Result<u8, DeviceError> {
         let ack = command + 1;
+        let mut sent = Vec::new();
         for attempt in 0..self.cfg.attempts.max(1) {
             if attempt > 0 {
                 self.stats.retries += 1;
             }
             let n = self.send(command, payload.clone(), Some((ack, None)))?;
+            sent.push(n);
             let deadline = Instant::now() + self.cfg.ack_timeout;
             let mut reply = None;
             while reply.is_none() && Instant::now() < deadline {
@@ -317,7 +323,7 @@ impl RehaMove3 {
                 reply = self
                     .process(got)
                     .into_iter()
-                    .find(|(num, c, _)| *num == n && *c == ack)
+                    .find(|(num, c, _)| sent.contains(num) && *c == ack)
                     .map(|(_, _, d)| d.first().copied().unwrap_or(result::OK));
             }
             match reply {
