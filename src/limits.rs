@@ -29,6 +29,11 @@ pub const SENSOR_SILENCE_MS: f64 = 50.0;
 /// The stimulator stops by itself when the host is silent longer than this, ms.
 pub const WATCHDOG_MS: u16 = 100;
 
+/// With a simulated subject (no device watchdog) the control loop stops when it falls
+/// this far behind its schedule, ms: a suspended host (e.g. a 1 s SIGSTOP) is caught,
+/// a scheduler hiccup on a loaded machine is not taken for one.
+pub const SIM_STALL_LIMIT_MS: u16 = 500;
+
 /// Frozen-sensor rule (docs/SAFETY.md): within any window of this length (s) …
 pub const FROZEN_WINDOW_S: f64 = 1.0;
 /// … the angle moving less than this (°) …

@@ -171,6 +171,13 @@ pub trait Stimulator: Send {
     fn stop_handle(&self) -> StopHandle;
     /// Short human description ("sim:stroke-1", "serial:/dev/ttyUSB0").
     fn describe(&self) -> String;
+    /// Whether a device watchdog cuts the output when the host falls silent. A real
+    /// board's commands go stale after its watchdog, so the control loop stops when it
+    /// falls that far behind; a simulated subject has none, so the loop allows the
+    /// longer `limits::SIM_STALL_LIMIT_MS` (docs/SAFETY.md).
+    fn has_watchdog(&self) -> bool {
+        true
+    }
 }
 
 /// One goniometer sample.

@@ -175,6 +175,9 @@ impl Stimulator for SimStimulator {
             }
         })
     }
+    fn has_watchdog(&self) -> bool {
+        false
+    }
     fn describe(&self) -> String {
         format!("sim:{}", self.rig.name)
     }

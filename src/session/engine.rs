@@ -106,6 +106,8 @@ pub struct SessionEngine<'a> {
     estop: EmergencyStop,
     sink: &'a mut dyn EventSink,
     pause: Option<Arc<AtomicBool>>,
+    /// Whether the stimulator has its own watchdog (sets the stall limit).
+    device_watchdog: bool,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -115,6 +117,7 @@ impl<'a> SessionEngine<'a> {
             estop,
             sink,
             pause: None,
+            device_watchdog: true,
         }
     }
 
@@ -142,6 +145,7 @@ impl<'a> SessionEngine<'a> {
         let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
         self.estop.add_handle(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
+        self.device_watchdog = devices.stimulator.has_watchdog();
         anyhow::ensure!(
             f64::from(info.hard_max_pw_us) >= self.cfg.limiter.max_pw_us,
             "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
@@ -244,6 +248,9 @@ impl<'a> SessionEngine<'a> {
     /// The longest the loop may fall behind its schedule: the board's watchdog (after
     /// that the board has cut the output and anything but STOP would be stale).
     fn stall_limit(&self) -> Duration {
+        if !self.device_watchdog {
+            return Duration::from_millis(u64::from(crate::limits::SIM_STALL_LIMIT_MS));
+        }
         Duration::from_millis(match self.cfg.watchdog_ms {
             0 => u64::from(crate::limits::WATCHDOG_MS),
             ms => u64::from(ms),

@@ -498,6 +498,9 @@ impl Stimulator for StimTap<'_> {
     fn stop_handle(&self) -> crate::device::StopHandle {
         self.inner.stop_handle()
     }
+    fn has_watchdog(&self) -> bool {
+        self.inner.has_watchdog()
+    }
     fn describe(&self) -> String {
         self.inner.describe()
     }
