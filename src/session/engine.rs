@@ -714,7 +714,7 @@ mod tests {
     }
 
     #[test]
-    fn a_loop_that_missed_its_deadline_by_more_than_the_watchdog_stops() {
+    fn a_loop_that_missed_its_deadline_by_more_than_the_stall_limit_stops() {
         let (rig, mut dev) = rig(7);
         dev.clock = Box::new(StallingClock {
             inner: dev.clock,
@@ -731,7 +731,8 @@ mod tests {
                 limit_ms,
             }) => {
                 assert!(stalled_ms > 900.0 && stalled_ms <= 1000.0, "{stalled_ms}");
-                assert_eq!(limit_ms, 100.0);
+                // The simulated stimulator has no watchdog: the simulation's own limit.
+                assert_eq!(limit_ms, f64::from(crate::limits::SIM_STALL_LIMIT_MS));
             }
             other => panic!("{other:?}"),
         }
