@@ -53,7 +53,13 @@ impl Default for PretrainConfig {
             noise_deg: 0.3,
             fatigue: false,
             test_seconds: 24.0,
-            identify: IdentifyConfig::default(),
+            // The joint NN1 + LAD output-error fit is for a lab's recordings
+            // (`identify --data`); with it the pretrained per-subject models made the
+            // built-in subjects' sessions worse (`compare`: noilc 0.84° vs 0.57° mean final).
+            identify: IdentifyConfig {
+                joint_oe: false,
+                ..IdentifyConfig::default()
+            },
         }
     }
 }
