@@ -62,6 +62,20 @@ impl Shared {
 /// The write side, cloneable into stop handles.
 pub type PortWriter = Arc<Mutex<Box<dyn SerialPort>>>;
 
+/// A stop handle that writes the protocol's stop frame straight to the port, bypassing
+/// the control loop (emergency stop, signals, panic hook); it never panics.
+pub fn stop_handle(
+    writer: PortWriter,
+    seq: Arc<std::sync::atomic::AtomicU8>,
+    stop_frame: fn(&std::sync::atomic::AtomicU8) -> Vec<u8>,
+) -> crate::device::StopHandle {
+    Arc::new(move || {
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let _ = write_frame(&writer, &stop_frame(&seq));
+        }));
+    })
+}
+
 /// Write one frame; errors are returned, never panics.
 pub fn write_frame(port: &PortWriter, bytes: &[u8]) -> io::Result<()> {
     let mut p = port.lock().unwrap_or_else(|e| e.into_inner());

@@ -650,13 +650,7 @@ impl Stimulator for RehaStim2 {
     }
 
     fn stop_handle(&self) -> StopHandle {
-        let writer: PortWriter = self.link.writer();
-        let seq = self.seq.clone();
-        Arc::new(move || {
-            let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let _ = super::link::write_frame(&writer, &stop_frame(&seq));
-            }));
-        })
+        super::link::stop_handle(self.link.writer(), self.seq.clone(), stop_frame)
     }
 
     fn describe(&self) -> String {

@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::{Duration, Instant};
 
-use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, PortWriter, WireDecoder};
+use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, WireDecoder};
 use super::sm4_codec::{
     self as codec, ChannelConfig, ChannelState, ChannelStates, Decoder, Packet, cmd, result,
 };
@@ -479,13 +479,7 @@ impl Stimulator for RehaMove3 {
     }
 
     fn stop_handle(&self) -> StopHandle {
-        let writer: PortWriter = self.link.writer();
-        let seq = self.seq.clone();
-        Arc::new(move || {
-            let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let _ = super::link::write_frame(&writer, &stop_frame(&seq));
-            }));
-        })
+        super::link::stop_handle(self.link.writer(), self.seq.clone(), stop_frame)
     }
 
     fn describe(&self) -> String {
