@@ -20,6 +20,7 @@ pub mod device;
 pub mod headless;
 pub mod limits;
 pub mod model;
+pub mod numfmt;
 pub mod plant;
 pub mod profile;
 pub mod report;

@@ -18,6 +18,7 @@ pub const MODEL_FORMAT_VERSION: u32 = 1;
 
 /// Where a model came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Provenance {
     /// The pretraining configuration (JSON of [`super::pretrain::PretrainConfig`]).
     pub config: serde_json::Value,
@@ -32,7 +33,9 @@ pub struct Provenance {
 }
 
 /// LAD + NN1 (IRC) + NN2 (inverse IRC) + the polynomial baseline with its own LAD.
+/// Unknown fields are refused: a misspelt or foreign field must not be silently ignored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct HammersteinModel {
     pub format_version: u32,
     /// Sample period (s) the model was identified at.
@@ -244,27 +247,11 @@ impl HammersteinModel {
         Ok(m)
     }
 
+    /// Every field a controller relies on, checked on load (docs/FORMATS.md, "Models"):
+    /// an edited or damaged file is refused naming the field instead of panicking or
+    /// stimulating with nonsense later.
     fn validate(&self) -> Result<(), String> {
-        let all = self
-            .lad
-            .a
-            .iter()
-            .chain(&self.lad.b)
-            .chain(&self.nn1.params)
-            .chain(&self.nn2.params)
-            .chain(&self.poly.coef);
-        if all.clone().any(|v| !v.is_finite()) {
-            return Err("corrupt model file: non-finite parameter".into());
-        }
-        let expect = |m: &Mlp| m.n_hidden * (m.n_in + 2) + 1;
-        if self.nn1.params.len() != expect(&self.nn1) || self.nn2.params.len() != expect(&self.nn2)
-        {
-            return Err("corrupt model file: network size mismatch".into());
-        }
-        if self.lad.a.is_empty() || self.lad.b.is_empty() {
-            return Err("corrupt model file: empty LAD".into());
-        }
-        Ok(())
+        super::validate::model(self)
     }
 
     /// sha256 (hex) of the serialized model.

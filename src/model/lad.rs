@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 /// ARX coefficients: `a = [a1, a2, …]`, `b = [b1, b2, …]` (b1 multiplies w(t−1)).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Lad {
     pub a: Vec<f64>,
     pub b: Vec<f64>,

@@ -20,6 +20,7 @@ pub const HIDDEN: usize = 6;
 /// for each hidden unit m: η_{0..n_in, m} then β_m; then ω_0..ω_{H−1}; then β_o.
 /// Inputs are mapped by (x − in_offset)/in_scale, the output by out_offset + out_scale·o.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Mlp {
     pub n_in: usize,
     pub n_hidden: usize,

@@ -17,6 +17,7 @@ pub mod mlp;
 pub mod poly;
 pub mod pretrain;
 pub mod synthetic;
+mod validate;
 
 pub use hammerstein::{HammersteinModel, OnlineUpdate};
 pub use identify::IrcKind;

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 /// w = Σ_k c_k·x^k with x = u/u_scale, fitted on [0, u_scale]. The monotone branch
 /// [branch_lo_us, branch_hi_us] runs from the minimum below the maximum to the maximum.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PolyIrc {
     pub coef: Vec<f64>,
     pub u_scale: f64,

@@ -1,5 +1,6 @@
 //! Desired elbow trajectories y_d(t), in radians, sampled at t = 1 … N (y_k = [y(1) … y(N)]).
 
+use crate::numfmt::Num;
 use serde::{Deserialize, Serialize};
 
 /// A desired trajectory. Textual form (command line, profiles): `bell[:A_DEG[:C_S[:SIGMA_S]]]`,
@@ -25,8 +26,15 @@ pub enum TrajectoryError {
         "bad trajectory '{0}': expected bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG] or csv:PATH"
     )]
     Syntax(String),
-    #[error("trajectory amplitude {0}° is outside 0–150°")]
+    #[error("trajectory amplitude {}° is outside 0–150°", Num(*.0))]
     Amplitude(f64),
+    /// A bell's centre or width that is not a finite number in its range.
+    #[error("trajectory {name} {} s is outside {range} s", Num(*value))]
+    Parameter {
+        name: &'static str,
+        value: f64,
+        range: &'static str,
+    },
     #[error("{path}:{line}: {message}")]
     Csv {
         path: String,
@@ -115,32 +123,49 @@ impl std::fmt::Display for Trajectory {
 }
 
 impl Trajectory {
-    fn check(&self) -> Result<(), TrajectoryError> {
+    /// Every parameter finite and in range: a NaN centre or width would give a
+    /// trajectory of NaN that no metric or stop could make sense of.
+    pub fn check(&self) -> Result<(), TrajectoryError> {
+        let amplitude = |a: f64| {
+            if (0.0..=150.0).contains(&a) {
+                Ok(())
+            } else {
+                Err(TrajectoryError::Amplitude(a))
+            }
+        };
         match self {
             Trajectory::Bell {
-                amplitude_deg: a,
+                amplitude_deg,
+                center_s,
                 sigma_s,
-                ..
             } => {
-                if !(0.0..=150.0).contains(a) {
-                    return Err(TrajectoryError::Amplitude(*a));
+                amplitude(*amplitude_deg)?;
+                // The longest trial is 600 s: the peak lies within it.
+                if !(0.0..=600.0).contains(center_s) {
+                    return Err(TrajectoryError::Parameter {
+                        name: "centre",
+                        value: *center_s,
+                        range: "0–600",
+                    });
                 }
-                if sigma_s.is_nan() || *sigma_s <= 0.0 {
-                    return Err(TrajectoryError::Syntax(format!(
-                        "sigma {sigma_s} must be > 0"
-                    )));
+                if !(*sigma_s > 0.0 && *sigma_s <= 600.0) {
+                    return Err(TrajectoryError::Parameter {
+                        name: "width (sigma)",
+                        value: *sigma_s,
+                        range: "(0, 600]",
+                    });
                 }
             }
-            Trajectory::RaisedSine { amplitude_deg: a } if !(0.0..=150.0).contains(a) => {
-                return Err(TrajectoryError::Amplitude(*a));
-            }
-            _ => {}
+            Trajectory::RaisedSine { amplitude_deg } => amplitude(*amplitude_deg)?,
+            Trajectory::Csv { .. } => {}
         }
         Ok(())
     }
 
     /// y_d(1) … y_d(n) in radians for sample period `ts`.
     pub fn sample(&self, n: usize, ts: f64) -> Result<Vec<f64>, TrajectoryError> {
+        // Also for trajectories that did not come through `parse` (records, serde).
+        self.check()?;
         let t_end = n as f64 * ts;
         Ok(match self {
             Trajectory::Bell {
@@ -242,6 +267,35 @@ mod tests {
         }
         assert!("bell:500".parse::<Trajectory>().is_err());
         assert!("wave".parse::<Trajectory>().is_err());
+    }
+
+    #[test]
+    fn non_finite_or_out_of_range_parameters_are_refused() {
+        for s in [
+            "bell:50:nan",
+            "bell:50:inf",
+            "bell:50:-3",
+            "bell:50:12:nan",
+            "bell:50:12:0",
+            "bell:50:12:1e300",
+            "bell:nan",
+            "sine:nan",
+            "sine:-1",
+        ] {
+            let e = s.parse::<Trajectory>().expect_err(s).to_string();
+            assert!(!e.contains("bad trajectory '"), "{s}: {e}");
+        }
+        let e = "bell:50:nan".parse::<Trajectory>().unwrap_err().to_string();
+        assert_eq!(e, "trajectory centre NaN s is outside 0–600 s");
+        let e = "bell:1e300".parse::<Trajectory>().unwrap_err().to_string();
+        assert_eq!(e, "trajectory amplitude 1e300° is outside 0–150°");
+        // A trajectory built without parsing (a record, a profile through serde).
+        let t = Trajectory::Bell {
+            amplitude_deg: 50.0,
+            center_s: f64::NAN,
+            sigma_s: 3.5,
+        };
+        assert!(t.sample(10, 0.01).is_err());
     }
 
     #[test]
