@@ -93,7 +93,14 @@ fn bad_network_and_polynomial_fields_are_refused() {
     refused(|v| v["nn2"]["n_in"] = json!(3), "nn2.n_in");
     refused(|v| v["poly"]["u_scale"] = json!(-5.0), "poly.u_scale");
     refused(
-        |v| v["poly"]["coef"].as_array_mut().unwrap().pop().map(|_| ()).unwrap(),
+        |v| {
+            v["poly"]["coef"]
+                .as_array_mut()
+                .unwrap()
+                .pop()
+                .map(|_| ())
+                .unwrap()
+        },
         "poly.coef",
     );
     // JSON has no NaN; an overflowing literal is how a non-finite weight arrives.
@@ -110,4 +117,32 @@ fn bad_network_and_polynomial_fields_are_refused() {
     std::fs::write(&p, edited).unwrap();
     let err = HammersteinModel::load(&p).unwrap_err().to_string();
     assert!(err.contains("m.json"), "{err}");
+}
+
+#[test]
+fn a_model_changed_after_saving_fails_its_hash() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = load_edited(dir.path(), |v| {
+        let w = v["nn1"]["params"][0].as_f64().unwrap();
+        v["nn1"]["params"][0] = json!(w + 1e-6);
+    })
+    .expect_err("an edited model file was loaded");
+    assert!(err.contains("m.json") && err.contains("sha256"), "{err}");
+    assert!(err.contains("changed after it was saved"), "{err}");
+}
+
+#[test]
+fn the_saved_hash_is_the_content_hash_and_files_without_one_still_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.json");
+    let m = model();
+    m.save(&p).unwrap();
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    assert_eq!(v["sha256"], json!(m.content_hash()));
+    // Files saved before the field existed: loaded, nothing to compare.
+    let loaded = load_edited(dir.path(), |v| {
+        v.as_object_mut().unwrap().remove("sha256");
+    })
+    .unwrap();
+    assert_eq!(loaded.content_hash(), m.content_hash());
 }

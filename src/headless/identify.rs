@@ -349,7 +349,21 @@ fn identify_all_with_val(
     Ok((m, nn, poly))
 }
 
+/// Argument checks made before any data is read or simulated.
+pub fn check_args(args: &IdentifyArgs) -> anyhow::Result<()> {
+    if let Some(e) = args.epsilon {
+        // A NaN ε would never be reached (every comparison false) and ε ≤ 0 cannot be.
+        anyhow::ensure!(
+            e.is_finite() && e > 0.0,
+            "--epsilon {} must be a positive number (rad²), e.g. 1e-3",
+            crate::numfmt::Num(e)
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
+    check_args(&args)?;
     if let Some(path) = &args.data {
         if let Some(o) = &args.out {
             super::overwrite::check_output(o, &[path], &[], args.force)?;

@@ -16,6 +16,9 @@ use std::time::Instant;
 /// Version of the model file format; bump on incompatible changes.
 pub const MODEL_FORMAT_VERSION: u32 = 1;
 
+/// The field of a model file holding the sha256 of the rest ([`HammersteinModel::content_hash`]).
+pub const HASH_FIELD: &str = "sha256";
+
 /// Where a model came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -207,14 +210,20 @@ impl HammersteinModel {
         }
     }
 
-    /// Save as JSON (written to a temporary file, then renamed).
+    /// Save as JSON (written to a temporary file, then renamed), with its
+    /// [`Self::content_hash`] in a `sha256` field so [`Self::load`] can tell a file
+    /// that was changed after it was saved.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), ModelError> {
         let path = path.as_ref();
         let err = |msg: String| ModelError::File {
             path: path.display().to_string(),
             msg,
         };
-        let json = serde_json::to_vec_pretty(self).map_err(|e| err(e.to_string()))?;
+        let mut v = serde_json::to_value(self).map_err(|e| err(e.to_string()))?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert(HASH_FIELD.into(), self.content_hash().into());
+        }
+        let json = serde_json::to_vec_pretty(&v).map_err(|e| err(e.to_string()))?;
         // A model is fitted to a person's arm: health data, private (0600) like records.
         crate::profile::atomic_write(path, &json, false)
             .map_err(|e| err(format!("cannot write: {e}")))
@@ -241,9 +250,22 @@ impl HammersteinModel {
             }
             None => return Err(err("not a model file (no format_version)".into())),
         }
+        let mut v = v;
+        let recorded = v.as_object_mut().and_then(|o| o.remove(HASH_FIELD));
         let m: HammersteinModel =
             serde_json::from_value(v).map_err(|e| err(format!("corrupt model file: {e}")))?;
         m.validate().map_err(err)?;
+        // Files written before the field existed carry no hash: nothing to compare.
+        if let Some(r) = recorded {
+            let actual = m.content_hash();
+            if r.as_str() != Some(actual.as_str()) {
+                return Err(err(format!(
+                    "its content (sha256 {}…) does not match the sha256 recorded in it ({}…): the file was changed after it was saved; re-create it with `fes-ilc pretrain` or `identify --out`",
+                    &actual[..12],
+                    r.as_str().map_or("not a string", |h| &h[..h.len().min(12)])
+                )));
+            }
+        }
         Ok(m)
     }
 

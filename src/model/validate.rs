@@ -51,7 +51,9 @@ fn finite(field: &str, x: f64) -> Result<(), String> {
 /// invert it into runaway pulse widths.
 fn lad(field: &str, l: &Lad) -> Result<(), String> {
     if l.a.is_empty() || l.b.is_empty() {
-        return Err(format!("{field}: empty coefficients (a and b must not be empty)"));
+        return Err(format!(
+            "{field}: empty coefficients (a and b must not be empty)"
+        ));
     }
     finite_all(&format!("{field}.a"), &l.a)?;
     finite_all(&format!("{field}.b"), &l.b)?;
@@ -84,7 +86,10 @@ fn mlp(field: &str, n: &Mlp) -> Result<(), String> {
     finite(&format!("{field}.out_offset"), n.out_offset)?;
     for (name, x) in [("in_scale", n.in_scale), ("out_scale", n.out_scale)] {
         if !(x.is_finite() && x != 0.0) {
-            return Err(format!("{field}.{name} = {} must be finite and non-zero", Num(x)));
+            return Err(format!(
+                "{field}.{name} = {} must be finite and non-zero",
+                Num(x)
+            ));
         }
     }
     Ok(())
