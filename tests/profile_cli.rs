@@ -318,3 +318,59 @@ fn duplicate_profile_ids_are_refused_everywhere() {
         String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
     assert!(text.contains("used by 2 files"), "{text}");
 }
+
+/// A profile whose file name differs from its id (a file renamed by hand, the repo's
+/// examples named after their subject) can be edited in place: by its id, including a
+/// new id; by its file name the error says which id to use.
+#[test]
+fn a_profile_named_otherwise_than_its_id_is_edited_in_place() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("profiles");
+    assert!(run(&d, &["profile", "new", "S-1"]).status.success());
+    std::fs::rename(d.join("S-1.toml"), d.join("arm-left.toml")).unwrap();
+
+    let out = run(&d, &["profile", "edit", "S-1", "--set", "arm=right"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(d.join("arm-left.toml")).unwrap();
+    assert!(text.contains("arm = \"right\""), "{text}");
+
+    // By the file name: refused, naming the file and the id to use.
+    let out = run(&d, &["profile", "edit", "arm-left", "--set", "arm=left"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("arm-left.toml holds profile 'S-1'"), "{err}");
+    assert!(err.contains("use 'S-1'"), "{err}");
+
+    // A new id goes into the same file; the name is kept, nothing else is created.
+    let out = run(&d, &["profile", "edit", "S-1", "--set", "id=S-2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(d.join("arm-left.toml")).unwrap();
+    assert!(text.contains("id = \"S-2\""), "{text}");
+    assert!(!d.join("S-2.toml").exists() && !d.join("S-1.toml").exists());
+    let out = run(&d, &["profile", "show", "S-2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // An id another file already uses is refused, both files unchanged.
+    assert!(run(&d, &["profile", "new", "S-3"]).status.success());
+    let before = std::fs::read(d.join("arm-left.toml")).unwrap();
+    let out = run(&d, &["profile", "edit", "S-2", "--set", "id=S-3"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("S-3") && err.contains("already exists"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(d.join("arm-left.toml")).unwrap(), before);
+}

@@ -93,6 +93,7 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
             print!("{}", p.to_toml());
         }
         ProfileCommand::Edit { id, set } => {
+            let file = store.require(id)?;
             let mut p = store.load(id)?;
             for kv in set {
                 let (k, v) = kv
@@ -100,10 +101,18 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
                     .with_context(|| format!("--set '{kv}': expected KEY=VALUE"))?;
                 p.set(k.trim(), v.trim())?;
             }
-            if p.id != *id {
-                bail!("--set id: renaming a profile is not supported (create a new one)");
-            }
-            let path = store.save(&p)?;
+            // A new id is written into the same file (its name is kept): records made
+            // under the old id keep it.
+            let path = if p.id != *id {
+                let new_id = std::mem::replace(&mut p.id, id.clone());
+                let path = store.change_id(&mut p, &file, &new_id)?;
+                println!(
+                    "profile '{id}' is now '{new_id}' (file name kept; records made as '{id}' keep that id)"
+                );
+                path
+            } else {
+                store.save(&p)?
+            };
             println!(
                 "saved {} (previous version: {}.bak)",
                 path.display(),

@@ -283,6 +283,15 @@ pub enum ProfileError {
     Io { path: String, message: String },
     #[error("profile '{id}' not found in {dir}")]
     NotFound { id: String, dir: String },
+    /// Looked up by a file name whose file declares another id.
+    #[error(
+        "profile '{id}' not found: {path} holds profile '{holds}' (profiles are named by the id inside the file): use '{holds}'"
+    )]
+    NamedOtherwise {
+        id: String,
+        path: String,
+        holds: String,
+    },
     #[error("profile '{id}' already exists: {path}")]
     Exists { id: String, path: String },
     /// Two or more files claim the same id: none is used until the operator resolves it.

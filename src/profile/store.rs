@@ -130,8 +130,21 @@ impl ProfileStore {
         }
     }
 
-    fn require(&self, id: &str) -> Result<PathBuf, ProfileError> {
-        self.find(id)?.ok_or_else(|| ProfileError::NotFound {
+    /// The file of profile `id`, or why there is none. A file named `ID.toml` that
+    /// declares another id is named in the error with the id to use instead.
+    pub fn require(&self, id: &str) -> Result<PathBuf, ProfileError> {
+        if let Some(p) = self.find(id)? {
+            return Ok(p);
+        }
+        let direct = self.path_of(id)?;
+        if let Some(holds) = file_id(&direct) {
+            return Err(ProfileError::NamedOtherwise {
+                id: id.into(),
+                path: direct.display().to_string(),
+                holds,
+            });
+        }
+        Err(ProfileError::NotFound {
             id: id.into(),
             dir: self.dir.display().to_string(),
         })
@@ -149,6 +162,31 @@ impl ProfileStore {
             Some(p) => p,
             None => self.path_of(&profile.id)?,
         };
+        self.save_at(profile, path)
+    }
+
+    /// Give the profile stored in `path` (a file of this store) the id `new_id`, in
+    /// place: the file keeps its name. Refused if another file already uses `new_id`.
+    pub fn change_id(
+        &self,
+        profile: &mut Profile,
+        path: &Path,
+        new_id: &str,
+    ) -> Result<PathBuf, ProfileError> {
+        self.path_of(new_id)?;
+        if let Some(other) = self.find(new_id)?
+            && other != path
+        {
+            return Err(ProfileError::Exists {
+                id: new_id.into(),
+                path: other.display().to_string(),
+            });
+        }
+        profile.id = new_id.into();
+        self.save_at(profile, path.to_path_buf())
+    }
+
+    fn save_at(&self, profile: &Profile, path: PathBuf) -> Result<PathBuf, ProfileError> {
         profile.validate().map_err(|(f, m)| ProfileError::Invalid {
             path: path.display().to_string(),
             line: 0,
