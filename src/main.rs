@@ -26,9 +26,8 @@ fn main() {
         None => fes_ilc::tui::glue::run_interactive(cli.tui, cli.profiles.as_deref(), records),
     };
     if let Err(e) = result {
-        // One line on stderr.
-        let msg = format!("{e:#}").replace('\n', " ");
-        eprintln!("fes-ilc: {msg}");
+        // One line on stderr, no cause repeated.
+        eprintln!("fes-ilc: {}", fes_ilc::headless::output::one_line(&e));
         std::process::exit(2);
     }
 }

@@ -352,3 +352,70 @@ fn records_report_for_a_partial_record() {
     let p = fes_ilc::report::write_svg_report(&dir).unwrap();
     assert!(p.ends_with("report.svg"));
 }
+
+/// A closed record has no lock file; a crashed writer's lock (its pid gone) and its
+/// unfinished temporary files are taken over by the next reader, which says so and
+/// marks the record interrupted.
+#[test]
+fn a_stale_writer_lock_is_taken_over_and_reported() {
+    let root = tempfile::tempdir().unwrap();
+    let done = complete_record(root.path());
+    assert!(
+        !done.join(".writer.lock").exists(),
+        "a finished record keeps its lock file"
+    );
+
+    let mut w = RecordWriter::create(root.path(), &config()).unwrap();
+    feed(&mut w, 1, 4);
+    let dir = w.dir().to_path_buf();
+    let crashed = root.path().join("crashed");
+    std::fs::create_dir(&crashed).unwrap();
+    for f in [
+        "config.toml",
+        "samples.csv",
+        "iterations.csv",
+        "events.jsonl",
+        "summary.json",
+        ".writer.lock",
+    ] {
+        std::fs::copy(dir.join(f), crashed.join(f)).unwrap();
+    }
+    std::fs::write(crashed.join(".fes-ilc-Ab12.tmp"), b"{\"sta").unwrap();
+    // The writer's pid: a process that has exited.
+    let mut child = Command::new("true").spawn().unwrap();
+    let dead = child.id();
+    child.wait().unwrap();
+    let sp = crashed.join("summary.json");
+    let mut s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&sp).unwrap()).unwrap();
+    s["writer_pid"] = dead.into();
+    std::fs::write(&sp, s.to_string()).unwrap();
+
+    let out = run_ok(
+        Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+            .args(["records", "show"])
+            .arg(&crashed),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!(
+            "its writer (pid {dead}) is gone: took over its stale lock"
+        )) && err.contains("marked the record interrupted")
+            && err.contains("removed 1 unfinished temporary file"),
+        "{err}"
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("status      interrupted"));
+    assert!(!crashed.join(".writer.lock").exists());
+    assert!(!crashed.join(".fes-ilc-Ab12.tmp").exists());
+    let r = SessionRecord::load(&crashed).unwrap();
+    assert_eq!(r.summary.status, RecordStatus::Interrupted);
+    // The live writer's own record is left alone.
+    let out = run_ok(
+        Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+            .args(["records", "show"])
+            .arg(&dir),
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).is_empty());
+    assert!(dir.join(".writer.lock").exists());
+    drop(w);
+}

@@ -81,12 +81,18 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
         .trim(csv::Trim::All)
         .from_path(path)
         .map_err(|e| err(0, format!("cannot open: {e}")))?;
-    let headers = rdr.headers().map_err(|e| err(1, e.to_string()))?.clone();
+    let headers = rdr
+        .headers()
+        .map_err(|e| err(1, crate::model::csv_message(&e, &[])))?
+        .clone();
     let col = |name: &str| headers.iter().position(|h| h.eq_ignore_ascii_case(name));
     let (Some(cs), Some(cu), Some(cy)) = (col("signal"), col("u_us"), col("y_rad")) else {
         return Err(err(
             1,
-            format!("header must have columns signal,u_us,y_rad[,split]; found {headers:?}"),
+            format!(
+                "header must have columns signal,u_us,y_rad[,split]; found '{}'",
+                headers.iter().collect::<Vec<_>>().join(",")
+            ),
         ));
     };
     let csplit = col("split");
@@ -97,7 +103,7 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
     for rec in rdr.records() {
         let rec = rec.map_err(|e| {
             let line = e.position().map(|p| p.line() as usize).unwrap_or(0);
-            err(line, e.to_string())
+            err(line, crate::model::csv_message(&e, &[]))
         })?;
         let line = rec.position().map(|p| p.line() as usize).unwrap_or(0);
         let field = |c: usize, what: &str| {
@@ -119,7 +125,11 @@ pub fn load_csv(path: &Path) -> Result<CsvData, ModelError> {
         if !(0.0..=crate::limits::hard_max_pw_us()).contains(&u) {
             return Err(err(
                 line,
-                format!("u_us {u} outside 0…{} µs", crate::limits::HARD_MAX_PW_US),
+                format!(
+                    "u_us {} outside 0…{} µs",
+                    crate::numfmt::Num(u),
+                    crate::limits::HARD_MAX_PW_US
+                ),
             ));
         }
         let y = num(cy, "y_rad")?;

@@ -71,7 +71,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                     .unwrap_or_default()
                     .to_string_lossy()
                     .to_string();
-                match SessionRecord::load(&d) {
+                match load(&d) {
                     Ok(r) => println!(
                         "{:<40} {:<12} {:<10} {:>5} {:>10}",
                         name,
@@ -86,7 +86,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             }
         }
         RecordsCommand::Show { dir } => {
-            let r = SessionRecord::load(&find_record(dir, records_flag)?)?;
+            let r = load(&find_record(dir, records_flag)?)?;
             let c = &r.config;
             println!("record      {}", r.dir.display());
             println!("status      {}", r.status);
@@ -145,16 +145,32 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         RecordsCommand::Export { dir, out, force } => {
             let dir = find_record(dir, records_flag)?;
             super::overwrite::check_output(out, &[], &[&dir], *force)?;
-            let r = SessionRecord::load(&dir)?;
+            let r = load(&dir)?;
             let n = export_csv(&r, out)?;
             println!("wrote {} ({n} rows)", out.display());
         }
         RecordsCommand::Report { dir } => {
-            let p = crate::report::write_svg_report(&find_record(dir, records_flag)?)?;
+            let dir = find_record(dir, records_flag)?;
+            load(&dir)?;
+            let p = crate::report::write_svg_report(&dir)?;
             println!("wrote {}", p.display());
         }
     }
     Ok(())
+}
+
+/// Read a record, first taking over the stale lock of a writer that died (saying so on
+/// stderr), so a crashed session's folder reads as interrupted and is left clean.
+fn load(dir: &Path) -> Result<SessionRecord, crate::session::record::RecordError> {
+    match crate::session::record_lock::take_over_stale(dir) {
+        Ok(Some(t)) => eprintln!("fes-ilc: note: {}: {t}", dir.display()),
+        Ok(None) => {}
+        Err(e) => eprintln!(
+            "fes-ilc: note: {}: a stale writer lock could not be taken over: {e}",
+            dir.display()
+        ),
+    }
+    SessionRecord::load(dir)
 }
 
 /// A record folder from what the operator typed: a path to a record, or a name as

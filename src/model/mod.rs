@@ -30,7 +30,8 @@ pub use poly::PolyIrc;
 pub enum ModelError {
     #[error("model file {path}: {msg}")]
     File { path: String, msg: String },
-    #[error("data file {path}, line {line}: {msg}")]
+    /// `line` 0: the whole file (it could not be opened).
+    #[error("data file {path}{}: {msg}", at_line(*line))]
     Data {
         path: String,
         line: usize,
@@ -38,6 +39,35 @@ pub enum ModelError {
     },
     #[error("{0}")]
     Invalid(String),
+}
+
+/// ", line N", or nothing for line 0 (no particular line).
+fn at_line(line: usize) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(", line {line}")
+    }
+}
+
+/// A CSV reader's error in words, without the reader's own position prefix (the caller
+/// names the file and line) or the Debug form of a record; `columns` names the fields.
+pub fn csv_message(e: &csv::Error, columns: &[&str]) -> String {
+    match e.kind() {
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => format!("{len} fields where the header has {expected_len}"),
+        csv::ErrorKind::Deserialize { err, .. } => {
+            let kind = err.kind().to_string();
+            match err.field().and_then(|f| columns.get(f as usize)) {
+                Some(c) => format!("column '{c}': {kind}"),
+                None => kind,
+            }
+        }
+        csv::ErrorKind::Utf8 { .. } => "not valid UTF-8 text".into(),
+        csv::ErrorKind::Io(io) => io.to_string(),
+        _ => e.to_string(),
+    }
 }
 
 /// One recorded trial: u(0..N−1) in µs and y(1..N) in rad (zeroed).

@@ -58,7 +58,7 @@ fn lad(field: &str, l: &Lad) -> Result<(), String> {
     finite_all(&format!("{field}.a"), &l.a)?;
     finite_all(&format!("{field}.b"), &l.b)?;
     let r = l.poles().iter().map(|p| p.norm()).fold(0.0, f64::max);
-    if !(r < 1.0) {
+    if r.is_nan() || r >= 1.0 {
         return Err(format!(
             "{field} is unstable: a pole of magnitude {:.4} is not inside the unit circle",
             r

@@ -5,6 +5,7 @@ pub mod electrode_check;
 pub mod engine;
 pub mod events;
 pub mod record;
+pub mod record_lock;
 pub mod safety;
 pub mod workflow;
 pub mod zeroing;

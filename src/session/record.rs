@@ -191,7 +191,7 @@ fn private_file(path: &Path, append: bool) -> io::Result<File> {
 }
 
 #[cfg(unix)]
-fn try_lock(file: &File, exclusive_wait: bool) -> bool {
+pub(crate) fn try_lock(file: &File, exclusive_wait: bool) -> bool {
     use std::os::unix::io::AsRawFd;
     let op = if exclusive_wait {
         libc::LOCK_EX
@@ -203,7 +203,7 @@ fn try_lock(file: &File, exclusive_wait: bool) -> bool {
 }
 
 #[cfg(not(unix))]
-fn try_lock(_file: &File, _exclusive_wait: bool) -> bool {
+pub(crate) fn try_lock(_file: &File, _exclusive_wait: bool) -> bool {
     true
 }
 
@@ -466,7 +466,10 @@ impl RecordWriter {
         }
         self.summary.status = status;
         self.summary.ended = Some(rfc3339_utc(SystemTime::now()));
-        self.write_summary()
+        self.write_summary()?;
+        // A closed record has no lock file: one left in a folder means its writer died.
+        let _ = std::fs::remove_file(self.dir.join(super::record_lock::LOCK_FILE));
+        Ok(())
     }
 }
 
@@ -537,7 +540,8 @@ impl IterationRow {
 pub enum RecordError {
     #[error("{path}: {message}")]
     Io { path: String, message: String },
-    #[error("{path}:{line}: {message}")]
+    /// `line` 0: no particular line.
+    #[error("{path}{}: {message}", if *line == 0 { String::new() } else { format!(":{line}") })]
     Parse {
         path: String,
         line: usize,
@@ -570,12 +574,16 @@ impl SessionRecord {
         }
         let summary: RecordSummary = read_json(&summary_path)?;
         let config_path = dir.join("config.toml");
-        let config: RecordConfig =
-            toml::from_str(&read_text(&config_path)?).map_err(|e| RecordError::Parse {
+        let config: RecordConfig = {
+            let text = read_text(&config_path)?;
+            toml::from_str(&text).map_err(|e: toml::de::Error| RecordError::Parse {
                 path: config_path.display().to_string(),
-                line: 0,
+                line: e.span().map_or(0, |s| {
+                    text[..s.start.min(text.len())].matches('\n').count() + 1
+                }),
                 message: e.message().to_string(),
-            })?;
+            })?
+        };
         let status = if summary.status == RecordStatus::Running && !writer_alive(dir) {
             RecordStatus::Interrupted
         } else {
@@ -664,10 +672,13 @@ fn read_csv<T: serde::de::DeserializeOwned>(
     if !body.starts_with(header) {
         return Err(perr(1, format!("expected header '{header}'")));
     }
+    let columns: Vec<&str> = header.split(',').collect();
     let mut rdr = csv::Reader::from_reader(body.as_bytes());
     let mut out = Vec::new();
     for (i, row) in rdr.deserialize().enumerate() {
-        out.push(row.map_err(|e: csv::Error| perr(i + 2, e.to_string()))?);
+        out.push(
+            row.map_err(|e: csv::Error| perr(i + 2, crate::model::csv_message(&e, &columns)))?,
+        );
     }
     Ok(out)
 }

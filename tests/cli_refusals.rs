@@ -1,0 +1,140 @@
+//! Bad input refused up front with one clear line (docs/SAFETY.md, docs/FORMATS.md):
+//! non-finite trajectory parameters and ε, damaged model files, CSV errors in words, no
+//! message printed twice, no "line 0".
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn fes(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .args(args)
+        .current_dir(dir)
+        .env("FES_ILC_MODELS", dir.join("models"))
+        .env("FES_ILC_PROFILES", dir.join("profiles"))
+        .env("FES_ILC_RECORDS", dir.join("records"))
+        .output()
+        .unwrap()
+}
+
+/// Exit 2 with a one-line error containing every one of `words`; returns it.
+fn refused(args: &[&str], dir: &Path, words: &[&str]) -> String {
+    let out = fes(args, dir);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    for w in words {
+        assert!(err.contains(w), "{args:?}: '{w}' missing in: {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!err.contains("line 0"), "{err}");
+    err
+}
+
+#[test]
+fn non_finite_or_out_of_range_trajectories_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    for (t, w) in [
+        ("bell:50:nan", "centre NaN s"),
+        ("bell:50:-3", "centre -3 s"),
+        ("bell:50:12:inf", "width (sigma) inf s"),
+        ("bell:1e300", "amplitude 1e300°"),
+    ] {
+        let err = refused(&["run", "--trajectory", t], d.path(), &[w]);
+        assert!(err.len() < 300, "{err}");
+    }
+}
+
+#[test]
+fn identify_refuses_a_non_finite_or_non_positive_epsilon() {
+    let d = tempfile::tempdir().unwrap();
+    for e in ["nan", "0", "-1e-3", "inf"] {
+        refused(
+            &["identify", "--signals", "4", &format!("--epsilon={e}")],
+            d.path(),
+            &["--epsilon", "must be a positive number"],
+        );
+    }
+}
+
+#[test]
+fn a_damaged_model_file_is_refused_before_the_session() {
+    let d = tempfile::tempdir().unwrap();
+    // A model edited to u_max_us = -1 used to load and panic in the controller (exit 101).
+    use fes_ilc::model::hammerstein::{HammersteinModel, Provenance};
+    use fes_ilc::model::{Lad, Mlp, PolyIrc};
+    let m = HammersteinModel::from_parts(
+        Lad::critically_damped(0.97),
+        Mlp::new(4, 6, (0.0, 500.0), (0.3, 0.2), 1),
+        Mlp::new(4, 6, (0.0, 1.0), (200.0, 100.0), 2),
+        PolyIrc::linear(0.002, 500.0),
+        Lad::critically_damped(0.97),
+        0.01,
+        500.0,
+        Provenance {
+            config: serde_json::json!({}),
+            seed: 1,
+            subjects: vec![],
+            crate_version: "test".into(),
+            e_mse_rad2: 1e-3,
+            poly_e_mse_rad2: 1e-2,
+            recursions: 1,
+            poly_recursions: 1,
+        },
+    );
+    let p = d.path().join("m.json");
+    m.save(&p).unwrap();
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    v["u_max_us"] = (-1.0).into();
+    v.as_object_mut().unwrap().remove("sha256");
+    std::fs::write(&p, v.to_string()).unwrap();
+    let err = refused(
+        &[
+            "run",
+            "--model",
+            "m.json",
+            "--iterations",
+            "1",
+            "--trial-s",
+            "1",
+        ],
+        d.path(),
+        &["model file m.json", "u_max_us = -1"],
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+}
+
+#[test]
+fn csv_errors_are_in_words_without_debug_forms() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    std::fs::write(p.join("h.csv"), "signal,u_us\n").unwrap();
+    let err = refused(
+        &["identify", "--data", "h.csv"],
+        p,
+        &["h.csv, line 1", "found 'signal,u_us'"],
+    );
+    assert!(!err.contains("StringRecord"), "{err}");
+    std::fs::write(p.join("u.csv"), "signal,u_us,y_rad\na,1,2,3\n").unwrap();
+    let err = refused(
+        &["identify", "--data", "u.csv"],
+        p,
+        &["u.csv, line 2", "4 fields where the header has 3"],
+    );
+    assert!(!err.contains("CSV error: record"), "{err}");
+    refused(
+        &["identify", "--data", "missing.csv"],
+        p,
+        &["data file missing.csv: cannot open"],
+    );
+}
+
+#[test]
+fn an_error_that_shows_its_cause_is_not_printed_twice() {
+    let d = tempfile::tempdir().unwrap();
+    let err = refused(
+        &["run", "--subject", "missing.toml"],
+        d.path(),
+        &["missing.toml"],
+    );
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+}
