@@ -162,6 +162,39 @@ fn board_clock_running_backwards_stops() {
     eprintln!("board clock running backwards → STOP on the wire after {dt:?}");
 }
 
+/// The board clock keeps running but the angle stays where it was while the host
+/// raises the pulse width: a sensor no longer following the arm (docs/SAFETY.md,
+/// "Frozen angle"). The fault → STOP time includes the detection window: the pulse
+/// width has to rise 60 µs above the motor threshold first (this trial peaks at 292 µs,
+/// which the earlier rule, 100 µs above the threshold, never caught).
+#[test]
+fn frozen_angle_with_a_running_board_clock_stops() {
+    let _g = serial_lock();
+    let mut frozen: Option<i16> = None;
+    let (cause, err, dt) = session_with(rewrite_angles_while_stimulating(move |_, a, _| {
+        *a = *frozen.get_or_insert(*a);
+    }));
+    match &cause {
+        StopCause::Sensor {
+            fault:
+                SensorFault::Frozen {
+                    range_deg,
+                    pw_change_us,
+                    ..
+                },
+        } => {
+            assert!(*range_deg < 0.1, "{cause:?}");
+            assert!(*pw_change_us > 60.0, "{cause:?}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(err.contains("angle frozen"), "{err}");
+    // The window must fill (1 s) and the width rise 60 µs into the band: within the
+    // first 2 s trial.
+    assert!(dt < Duration::from_secs(2), "{dt:?}");
+    eprintln!("frozen angle (board clock running) → STOP on the wire after {dt:?}");
+}
+
 /// A `t_ms,angle_deg` goniometer on its own pty at 100 Hz; after `repeat` is set every
 /// line carries the same timestamp. Returns the path and when the first repeat went out.
 fn goniometer(
