@@ -38,14 +38,9 @@ pub const SIM_STALL_LIMIT_MS: u16 = 500;
 pub const FROZEN_WINDOW_S: f64 = 1.0;
 /// … the angle moving less than this (°) …
 pub const FROZEN_MAX_RANGE_DEG: f64 = 0.1;
-/// … while the commanded pulse width changed by more than this (µs) within the band
-/// above the motor threshold means the sensor is not following the arm.
-pub const FROZEN_MIN_PW_CHANGE_US: f64 = 60.0;
-/// Width of that band (µs): from the motor threshold to 150 µs above it, where every
-/// arm's torque rises steeply. Above it an arm may be saturated and rightly not move
-/// (the default maximum is saturation + 100 µs); the built-in subjects saturate at
-/// 400–600 µs, above the band of the default threshold (200–350 µs).
-pub const FROZEN_BAND_US: f64 = 150.0;
+/// … while the commanded pulse width changed by more than this (µs) above the motor
+/// threshold means the sensor is not following the arm.
+pub const FROZEN_MIN_PW_CHANGE_US: f64 = 100.0;
 /// Motor threshold the frozen-sensor rule assumes, µs: above every built-in subject's
 /// dead zone (100–180 µs).
 pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;

@@ -20,11 +20,16 @@ use common::*;
 /// Run one 2-iteration session through a proxy with `rewrite`; returns the stop cause,
 /// stderr and the fault → STOP time.
 fn session_with(rewrite: Rewrite) -> (StopCause, String, Duration) {
+    session_with_args(rewrite, &[])
+}
+
+/// [`session_with`], with `extra` arguments for `fes-ilc run`.
+fn session_with_args(rewrite: Rewrite, extra: &[&str]) -> (StopCause, String, Duration) {
     let tmp = tempfile::tempdir().unwrap();
     let emu = spawn_emulator(tmp.path());
     let proxy = Proxy::spawn(&emu.path, rewrite);
     let records = tmp.path().join("records");
-    let mut run = spawn_run(&proxy.path, &records, "2", &[]);
+    let mut run = spawn_run(&proxy.path, &records, "2", extra);
     let st = wait_exit(&mut run, Duration::from_secs(40)).expect("run ends");
     let (out, err) = output_of(run);
     assert_eq!(st.code(), Some(2), "stopped, not completed: {err}\n{out}");
@@ -165,15 +170,19 @@ fn board_clock_running_backwards_stops() {
 /// The board clock keeps running but the angle stays where it was while the host
 /// raises the pulse width: a sensor no longer following the arm (docs/SAFETY.md,
 /// "Frozen angle"). The fault → STOP time includes the detection window: the pulse
-/// width has to rise 60 µs above the motor threshold first (this trial peaks at 292 µs,
-/// which the earlier rule, 100 µs above the threshold, never caught).
+/// width has to rise more than 100 µs above the 200 µs motor threshold first, so the
+/// trial is a 50° bell (the 30° bell of the other tests peaks at 292 µs on stroke-1
+/// and is not caught: see docs/SAFETY.md).
 #[test]
 fn frozen_angle_with_a_running_board_clock_stops() {
     let _g = serial_lock();
     let mut frozen: Option<i16> = None;
-    let (cause, err, dt) = session_with(rewrite_angles_while_stimulating(move |_, a, _| {
-        *a = *frozen.get_or_insert(*a);
-    }));
+    let (cause, err, dt) = session_with_args(
+        rewrite_angles_while_stimulating(move |_, a, _| {
+            *a = *frozen.get_or_insert(*a);
+        }),
+        &["--trajectory", "bell:50:1:0.4"],
+    );
     match &cause {
         StopCause::Sensor {
             fault:
@@ -184,13 +193,13 @@ fn frozen_angle_with_a_running_board_clock_stops() {
                 },
         } => {
             assert!(*range_deg < 0.1, "{cause:?}");
-            assert!(*pw_change_us > 60.0, "{cause:?}");
+            assert!(*pw_change_us > 100.0, "{cause:?}");
         }
         other => panic!("{other:?}"),
     }
     assert!(err.contains("angle frozen"), "{err}");
-    // The window must fill (1 s) and the width rise 60 µs into the band: within the
-    // first 2 s trial.
+    // The window must fill (1 s) and the width rise 100 µs above the threshold: within
+    // the first 2 s trial.
     assert!(dt < Duration::from_secs(2), "{dt:?}");
     eprintln!("frozen angle (board clock running) → STOP on the wire after {dt:?}");
 }

@@ -142,27 +142,24 @@ impl std::fmt::Display for SensorFault {
                 window_s,
             } => write!(
                 f,
-                "angle frozen: moved {range_deg:.2}° in {window_s:.1} s while the pulse width changed by {pw_change_us:.0} µs just above the motor threshold"
+                "angle frozen: moved {range_deg:.2}° in {window_s:.1} s while the pulse width changed by {pw_change_us:.0} µs above the motor threshold"
             ),
         }
     }
 }
 
 /// The frozen-sensor rule: within any `window_s`, if the commanded pulse width changed
-/// by more than `min_pw_change_us` within the band `motor_threshold_us` …
-/// `motor_threshold_us + band_us` and the measured angle spanned less than
-/// `max_range_deg`, the sensor is not following the arm.
+/// by more than `min_pw_change_us` *above* `motor_threshold_us` and the measured angle
+/// spanned less than `max_range_deg`, the sensor is not following the arm.
 ///
-/// Only the part of the change inside the band counts: a healthy arm that does not
-/// move while the pulse width rises to its threshold (trial start), or that is
-/// saturated far above it, never triggers.
+/// Only the part of the change above the threshold counts, so a healthy arm that does
+/// not move while the pulse width rises to its threshold (trial start) never triggers.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrozenRule {
     pub window_s: f64,
     pub max_range_deg: f64,
     pub min_pw_change_us: f64,
     pub motor_threshold_us: f64,
-    pub band_us: f64,
 }
 
 impl Default for FrozenRule {
@@ -173,7 +170,6 @@ impl Default for FrozenRule {
             max_range_deg: FROZEN_MAX_RANGE_DEG,
             min_pw_change_us: FROZEN_MIN_PW_CHANGE_US,
             motor_threshold_us: DEFAULT_MOTOR_THRESHOLD_US,
-            band_us: FROZEN_BAND_US,
         }
     }
 }
@@ -247,11 +243,7 @@ impl SensorWatch {
             pmax = pmax.max(p);
         }
         let range_deg = (amax - amin).to_degrees();
-        let (lo, hi) = (
-            self.rule.motor_threshold_us,
-            self.rule.motor_threshold_us + self.rule.band_us,
-        );
-        let change_above = pmax.clamp(lo, hi) - pmin.clamp(lo, hi);
+        let change_above = pmax - pmin.max(self.rule.motor_threshold_us);
         if change_above > self.rule.min_pw_change_us && range_deg < self.rule.max_range_deg {
             return Err(SensorFault::Frozen {
                 range_deg,
@@ -371,18 +363,9 @@ mod tests {
         // Constant angle while the pulse width ramps 100 → 400 µs in 1.5 s.
         let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
         let first = (0..150).find(|&k| w.tick(0.2, 100.0 + 2.0 * k as f64).is_err());
-        // Checked once the 1 s window is full (k = 99, pw 298 µs): 98 µs above the
-        // 200 µs threshold, more than 60.
-        assert_eq!(first, Some(99), "{first:?}");
-        // A slower ramp (100 µs/s): stops at the first window with more than 60 µs in
-        // the band, pw = 261 µs at k = 111.
-        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
-        let first = (0..400).find(|&k| w.tick(0.2, 150.0 + k as f64).is_err());
-        assert_eq!(first, Some(111), "{first:?}");
-        // The wire test's trial (bell:30 on stroke-1): pw rising to 292 µs is caught.
-        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
-        let ramp = |k: usize| 50.0 + 242.0 * (k as f64 / 100.0).min(1.0);
-        assert!((0..200).any(|k| w.tick(0.0, ramp(k)).is_err()));
+        // Stops at the first tick whose 1 s window holds a change of more than 100 µs
+        // above the 200 µs threshold: pw = 302 µs at k = 101.
+        assert_eq!(first, Some(101), "{first:?}");
     }
 
     #[test]
@@ -403,7 +386,7 @@ mod tests {
             let pw = 200.0 + (k % 100) as f64 * 3.0;
             w.tick(0.5 + 0.002 * k as f64, pw).unwrap();
         }
-        // A profile threshold of 350 µs: a ramp 200 → 398 µs changes only 48 µs above it.
+        // A profile threshold of 350 µs: a ramp 200 → 440 µs changes only 90 µs above it.
         let mut w = SensorWatch::new(
             FrozenRule {
                 motor_threshold_us: 350.0,
@@ -411,13 +394,8 @@ mod tests {
             },
             0.01,
         );
-        for k in 0..100 {
+        for k in 0..120 {
             w.tick(0.0, 200.0 + 2.0 * k as f64).unwrap();
-        }
-        // A saturated, still arm under a large change far above the band: no stop.
-        let mut w = SensorWatch::new(FrozenRule::default(), 0.01);
-        for k in 0..300 {
-            w.tick(0.9, 450.0 + (k % 100) as f64).unwrap();
         }
     }
 

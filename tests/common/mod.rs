@@ -164,16 +164,16 @@ pub fn wait_exit(child: &mut Child, timeout: Duration) -> Option<std::process::E
 
 /// `fes-ilc run` on the emulator's port with 2 s trials of a bell that stimulates at once.
 pub fn spawn_run(port: &str, record: &Path, iterations: &str, extra: &[&str]) -> Child {
+    // `extra` may name its own trajectory (an option given twice is an error).
+    let trajectory: &[&str] = if extra.contains(&"--trajectory") {
+        &[]
+    } else {
+        &["--trajectory", "bell:30:1:0.4"]
+    };
     Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
         .args(["run", "--subject", "stroke-1", "--controller", "npoilc"])
-        .args([
-            "--trajectory",
-            "bell:30:1:0.4",
-            "--trial-s",
-            "2",
-            "--rest-s",
-            "0.5",
-        ])
+        .args(trajectory)
+        .args(["--trial-s", "2", "--rest-s", "0.5"])
         .args(["--iterations", iterations])
         .arg("--device")
         .arg(format!("serial:{port}"))
