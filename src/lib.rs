@@ -25,3 +25,4 @@ pub mod report;
 pub mod session;
 pub mod signal;
 pub mod tui;
+pub mod workflow;

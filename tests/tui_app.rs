@@ -524,7 +524,7 @@ fn record_round_trip_replays_every_iteration() {
 #[test]
 fn workflow_profile_events_fill_the_subject_screen() {
     use fes_ilc::profile::{ArmSide, ElectrodeCheckEntry, Profile, Verdict};
-    use fes_ilc::session::workflow::{ProfileEntry, WorkflowEvent};
+    use fes_ilc::workflow::{ProfileEntry, WorkflowEvent};
     let mut a = fixtures::app(Theme::colour());
     let mut p = Profile::new_sim("T-1", "stroke-1", ArmSide::Right).unwrap();
     p.push_electrode_check(ElectrodeCheckEntry {
@@ -571,7 +571,7 @@ fn workflow_profile_events_fill_the_subject_screen() {
     assert_eq!(a.subject.profiles[0].last_session.as_deref(), Some("/r/x"));
     assert!(!a.subject.profiles[0].unsaved);
     // The UI commands reach the workflow.
-    use fes_ilc::session::workflow::WorkflowCommand;
+    use fes_ilc::workflow::WorkflowCommand;
     assert_eq!(
         fes_ilc::tui::glue::to_workflow(&UiCommand::SelectProfile("T-1".into())),
         Some(WorkflowCommand::SelectProfile("T-1".into()))
@@ -584,8 +584,8 @@ fn workflow_profile_events_fill_the_subject_screen() {
 
 #[test]
 fn the_model_screen_says_why_the_profile_model_was_not_used() {
-    use fes_ilc::session::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
     use fes_ilc::tui::glue::apply_workflow;
+    use fes_ilc::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
     let mut a = fixtures::app(Theme::monochrome());
     fixtures::fill_model(&mut a, true);
     a.goto(Step::Model);

@@ -8,11 +8,11 @@
 
 use fes_ilc::plant::SubjectParams;
 use fes_ilc::profile::ProfileStore;
-use fes_ilc::session::workflow::{self, WorkflowConfig, WorkflowEvent};
 use fes_ilc::session::{EmergencyStop, StopCause};
 use fes_ilc::tui::app::{Connection, Output, UiCommand, ZeroingResult};
 use fes_ilc::tui::glue::{apply_workflow, prepare_app, to_workflow};
 use fes_ilc::tui::{App, Screen, Step, Theme};
+use fes_ilc::workflow::{self, WorkflowConfig, WorkflowEvent};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use std::time::{Duration, Instant};
 
@@ -180,7 +180,7 @@ fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
     assert!(screen.contains("STOPPED"), "{screen}");
     eprintln!("serial profile: Space → board output 0 in {dt:?} ({line})");
     r.wf.commands
-        .send(fes_ilc::session::workflow::WorkflowCommand::Quit)
+        .send(fes_ilc::workflow::WorkflowCommand::Quit)
         .unwrap();
     let _ = r.wf.done.recv_timeout(Duration::from_secs(3));
 }

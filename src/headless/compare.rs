@@ -3,13 +3,13 @@
 //! this simulation next to the paper's human figures.
 
 use super::output::Reporter;
-use super::run::{RunArgs, run_session};
+use super::run::{RunArgs, run_session_with};
 use crate::control::CONTROLLERS;
 use crate::control::factory::{self, ControllerGains};
 use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::plant::{BUILTIN_SUBJECTS, SubjectParams};
-use crate::session::{EmergencyStop, NullSink};
+use crate::session::EmergencyStop;
 use crate::signal::Trajectory;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -108,12 +108,12 @@ pub fn run_case(
         json: true,
     };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run_session(
+        run_session_with(
             &ra,
             subject,
             model,
             gains,
-            &mut NullSink,
+            &mut |_| {},
             &EmergencyStop::new(),
         )
     }));
@@ -133,7 +133,8 @@ pub fn run_case(
         seconds: 0.0,
     };
     match res {
-        Ok(Ok((out, _, _))) => {
+        Ok(Ok(done)) => {
+            let out = done.outcome;
             c.iterations = out.iterations.len();
             c.completed = out.completed();
             c.stopped = out.stopped.as_ref().map(|s| s.to_string());

@@ -1,19 +1,20 @@
 //! `fes-ilc run`: one headless session (docs/FORMATS.md) on the simulated subject.
 
 use super::output::Reporter;
-use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
-use crate::device::{DeviceSpec, open_devices};
-use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
-use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
-use crate::session::zeroing::{ZeroingConfig, zero_sensor};
-use crate::session::{
-    EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
+use crate::profile::{ArmSide, Profile, RangeOfMotion};
+use crate::session::zeroing::ZeroingConfig;
+use crate::session::{EmergencyStop, EventSink, SessionEvent};
+use crate::signal::Trajectory;
+use crate::workflow::model::{ModelSource, obtain_model};
+use crate::workflow::session::{SessionDone, SessionPlan, run_session};
+use crate::workflow::zero::zero_sensor_step;
+use crate::workflow::{
+    Bench, BenchSettings, ModelEvent, Sink, WorkflowEvent, open_profile_devices,
 };
-use crate::signal::{TS_S, Trajectory};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -109,12 +110,10 @@ impl RunArgs {
     }
 }
 
-/// Build the session configuration for a simulated subject.
-pub fn session_config(
-    a: &RunArgs,
-    p: &SubjectParams,
-    zero_offset_rad: f64,
-) -> anyhow::Result<SessionConfig> {
+/// The in-memory profile `run` works on: the subject's default limits (maximum pulse
+/// width u_sat + 100 µs unless `--max-pw-us`, range of motion −15° … θ_max − 5°), the
+/// device, controller and session lengths of the flags.
+pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
     let max = a
         .max_pw_us
         .unwrap_or_else(|| crate::limits::default_max_pw_us(p.u_sat_us));
@@ -134,116 +133,82 @@ pub fn session_config(
         (0.0..=600.0).contains(&a.rest_s),
         "--rest-s must be 0–600 s"
     );
-    Ok(SessionConfig {
-        iterations: a.iterations,
-        trial_samples: (a.trial_s / TS_S).round() as usize,
-        ts_s: TS_S,
-        rest_s: a.rest_s,
-        trajectory: a.trajectory.clone(),
-        limiter: Limiter::new(max, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
-        rom_min_deg: -15.0,
-        rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
-        zero_offset_rad,
-        ..SessionConfig::default()
-    })
+    let mut prof = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)?;
+    prof.id = a
+        .subject_id
+        .clone()
+        .unwrap_or_else(|| format!("SIM-{}", p.name));
+    prof.device.stimulator = a.device.clone();
+    prof.device.angle = a.angle.clone();
+    prof.stimulation.max_pw_us = max.round() as u16;
+    prof.stimulation.rate_limit_us_per_sample = crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE;
+    prof.range_of_motion = RangeOfMotion {
+        min_deg: -15.0,
+        max_deg: p.theta_max_rad.to_degrees() - 5.0,
+    };
+    prof.controller.name = a.controller.clone();
+    prof.session.trajectory = a.trajectory.to_string();
+    prof.session.iterations = a.iterations;
+    prof.session.trial_s = a.trial_s;
+    prof.session.rest_s = a.rest_s;
+    Ok(prof)
 }
 
-/// One whole session: zeroing (no stimulation), then the ILC session; `sink` sees
-/// every event and `estop` can stop it from any thread.
-pub fn run_session(
+/// The session `run` asks for on its profile.
+pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
+    SessionPlan {
+        controller: a.controller.clone(),
+        trajectory: a.trajectory.clone(),
+        iterations: a.iterations,
+        trial_s: a.trial_s,
+        rest_s: a.rest_s,
+        gains: *gains,
+        report: true,
+    }
+}
+
+/// The bench of `run`: its profile on the opened, connected devices; records under
+/// `--record`.
+pub fn run_bench(
+    a: &RunArgs,
+    params: &SubjectParams,
+    estop: &EmergencyStop,
+) -> anyhow::Result<Bench> {
+    let mut settings = BenchSettings::new("run", a.seed);
+    settings.records = a.record.clone();
+    let mut bench = Bench::new(run_profile(a, params)?, None, estop.clone(), settings);
+    let (d, name, _, _) =
+        open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, estop)?;
+    bench.attach(d, name);
+    Ok(bench)
+}
+
+/// Zeroing (no stimulation), then the ILC session on the bench's model; `sink` sees
+/// every event. The adapted model stays in the bench (and the record).
+pub fn zero_and_run(
+    bench: &mut Bench,
+    a: &RunArgs,
+    gains: &ControllerGains,
+    sink: Sink<'_>,
+) -> anyhow::Result<SessionDone> {
+    zero_sensor_step(bench, &ZeroingConfig::default(), &mut *sink)
+        .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
+    Ok(run_session(bench, &session_plan(a, gains), sink)?)
+}
+
+/// One whole session on a model the caller already has (`compare`): the bench, zeroing,
+/// then the session; `estop` can stop it from any thread.
+pub fn run_session_with(
     a: &RunArgs,
     params: &SubjectParams,
     model: &HammersteinModel,
     gains: &ControllerGains,
-    sink: &mut dyn EventSink,
+    sink: Sink<'_>,
     estop: &EmergencyStop,
-) -> anyhow::Result<(SessionOutcome, String, Option<PathBuf>)> {
-    let mut controller = factory::build(&a.controller, model, gains, TS_S)?;
-    let spec: DeviceSpec = a.device.parse()?;
-    let (mut devices, device_name) =
-        open_devices(&spec, params, a.angle.as_deref(), a.seed, !a.no_fatigue)?;
-    estop.add_handle(devices.stimulator.stop_handle());
-    devices.stimulator.connect()?;
-    let zero = zero_sensor(
-        devices.sensor.as_mut(),
-        devices.clock.as_mut(),
-        &ZeroingConfig::default(),
-    )
-    .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
-    let cfg = session_config(a, params, zero.offset_rad)?;
-    let mut writer = match &a.record {
-        Some(root) => {
-            let rc = RecordConfig {
-                subject_id: a
-                    .subject_id
-                    .clone()
-                    .unwrap_or_else(|| format!("SIM-{}", params.name)),
-                device: device_name.clone(),
-                controller: a.controller.clone(),
-                trajectory: a.trajectory.to_string(),
-                iterations: a.iterations,
-                trial_s: a.trial_s,
-                rest_s: a.rest_s,
-                seed: Some(a.seed),
-                model_sha256: Some(model.content_hash()),
-                software_version: String::new(),
-                started: String::new(),
-                extra: toml::Table::new(),
-                profile: None,
-            };
-            let mut w = RecordWriter::create(root, &rc)
-                .map_err(|e| anyhow::anyhow!("record {}: {e}", root.display()))?;
-            w.log("zeroed", 0.0, json!({"offset_deg": zero.offset_deg, "spread_deg": zero.spread_deg, "rate_hz": zero.rate_hz}))?;
-            Some(w)
-        }
-        None => None,
-    };
-    let mut tee = Tee {
-        first: sink,
-        record: writer.as_mut(),
-        error: None,
-    };
-    let outcome =
-        SessionEngine::new(cfg, estop.clone(), &mut tee).run(&mut devices, controller.as_mut())?;
-    if let Some(e) = tee.error.take() {
-        anyhow::bail!("writing the record failed: {e}");
-    }
-    let dir = writer.map(RecordWriter::finish).transpose()?;
-    // What the session learned is not thrown away: the adapted model goes into the
-    // (already closed, so never lost) record and to `--save-model`.
-    if let Some(m) = controller
-        .adapted_model()
-        .filter(|_| !outcome.iterations.is_empty())
-    {
-        if let Some(d) = &dir {
-            m.save(d.join(MODEL_FILE))
-                .map_err(|e| anyhow::anyhow!("saving the adapted model in the record: {e}"))?;
-        }
-        if let Some(p) = &a.save_model {
-            m.save(p)
-                .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
-        }
-    }
-    Ok((outcome, controller.describe(), dir))
-}
-
-/// Fan events out to the front end and the record writer.
-struct Tee<'a> {
-    first: &'a mut dyn EventSink,
-    record: Option<&'a mut RecordWriter>,
-    error: Option<std::io::Error>,
-}
-
-impl EventSink for Tee<'_> {
-    fn emit(&mut self, ev: SessionEvent) {
-        if let Some(w) = self.record.as_deref_mut()
-            && self.error.is_none()
-            && let Err(e) = w.on_event(&ev)
-        {
-            self.error = Some(e);
-        }
-        self.first.emit(ev);
-    }
+) -> anyhow::Result<SessionDone> {
+    let mut bench = run_bench(a, params, estop)?;
+    bench.use_model(model.clone());
+    zero_and_run(&mut bench, a, gains, sink)
 }
 
 /// JSON lines for the iteration-level events; samples are left out (they go to records).
@@ -284,9 +249,17 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let rep = Reporter::new(a.json);
     let params = SubjectParams::resolve(&a.subject)?;
-    let model = cache::obtain(a.model.as_deref(), &a.pretrain_config(), &mut |s| {
-        rep.note(&s)
-    })?;
+    // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
+    // from the signal thread); the engine then ends the session and the record says why.
+    let estop = EmergencyStop::new();
+    crate::session::safety::install_headless_stop_paths(&estop)?;
+    let mut bench = run_bench(&a, &params, &estop)?;
+    let source = match &a.model {
+        Some(p) => ModelSource::File(p.clone()),
+        None => ModelSource::Pretrain(a.pretrain_config()),
+    };
+    obtain_model(&mut bench, &source, &mut |ev| print_model_notes(rep, &ev))?;
+    let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {
         println!(
@@ -295,25 +268,20 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         );
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)");
     }
-    // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
-    // from the signal thread); the engine then ends the session and the record says why.
-    let estop = EmergencyStop::new();
-    let in_session = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flag = in_session.clone();
-    estop.install_signal_handlers(move |_| {
-        if !flag.load(std::sync::atomic::Ordering::SeqCst) {
-            std::process::exit(130);
+    let mut progress = JsonProgress(rep);
+    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
+        if let WorkflowEvent::Session(e) = ev {
+            progress.emit(e);
         }
     })?;
-    in_session.store(true, std::sync::atomic::Ordering::SeqCst);
-    let (out, description, record_dir) = run_session(
-        &a,
-        &params,
-        &model,
-        &a.gains(),
-        &mut JsonProgress(rep),
-        &estop,
-    )?;
+    if let (Some(p), true) = (&a.save_model, done.adapted)
+        && let Some(m) = bench.model()
+    {
+        m.save(p)
+            .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
+    }
+    let (out, description, record_dir) =
+        (done.outcome, done.controller_description, done.record_dir);
     let s = out.summary.clone();
     let summary = json!({
         "event": "summary",
@@ -331,8 +299,9 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "convergence_iteration": s.as_ref().and_then(|s| s.convergence_iteration),
         "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
-        "model_hash": model.content_hash(),
+        "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
+        "report": done.report.as_ref().map(|d| d.display().to_string()),
         "seconds": started.elapsed().as_secs_f64(),
     });
     if a.json {
@@ -354,4 +323,17 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         anyhow::bail!("session stopped: {c}");
     }
     Ok(())
+}
+
+/// The model step's human-readable lines and warnings as notes (stderr, or JSON lines).
+pub fn print_model_notes(rep: Reporter, ev: &WorkflowEvent) {
+    match ev {
+        WorkflowEvent::Model(ModelEvent::Progress {
+            stage,
+            fraction: None,
+            ..
+        }) => rep.note(stage),
+        WorkflowEvent::Model(ModelEvent::Warning { message }) => rep.note(message),
+        _ => {}
+    }
 }

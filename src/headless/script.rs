@@ -44,29 +44,24 @@
 //!   …); the last line is `{"event":"summary", …}`.
 
 use super::output::Reporter;
-use crate::control::factory::{self, ControllerGains};
-use crate::control::{CONTROLLERS, Limiter};
-use crate::device::{DeviceSpec, open_devices};
-use crate::model::cache;
-use crate::model::hammerstein::HammersteinModel;
+use super::run::print_model_notes;
+use crate::control::CONTROLLERS;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
-use crate::profile::{
-    ArmSide, LastSession, ModelRef, Profile, ProfileError, ProfileStore, ZeroOffset,
-};
-use crate::session::electrode_check::{CheckConfig, check_electrodes};
-use crate::session::record::{RecordConfig, RecordWriter, records_dir};
-use crate::session::zeroing::{ZeroingConfig, rfc3339_utc, zero_sensor};
-use crate::session::{
-    Devices, EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent,
-};
-use crate::signal::{TS_S, Trajectory};
+use crate::profile::{ArmSide, Profile, ProfileError, ProfileStore};
+use crate::session::record::records_dir;
+use crate::session::zeroing::ZeroingConfig;
+use crate::session::{EmergencyStop, SessionEvent};
+use crate::signal::Trajectory;
+use crate::workflow::electrodes::{CheckPlan, electrode_check_step};
+use crate::workflow::model::{ModelSource, obtain_model, profile_pretrain_config};
+use crate::workflow::session::{SessionPlan, run_session};
+use crate::workflow::zero::zero_sensor_step;
+use crate::workflow::{Bench, BenchSettings, Sink, WorkflowEvent, open_profile_devices};
 use anyhow::Context;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use toml::Spanned;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -582,90 +577,54 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
 
 // ------------------------------------------------------------------ running
 
-/// Fan events out to the progress printer and the record writer.
-struct Tee<'a> {
-    rep: Reporter,
-    step: usize,
-    record: &'a mut RecordWriter,
-    error: Option<std::io::Error>,
-}
-
-impl EventSink for Tee<'_> {
-    fn emit(&mut self, ev: SessionEvent) {
-        if self.error.is_none()
-            && let Err(e) = self.record.on_event(&ev)
-        {
-            self.error = Some(e);
-        }
-        match &ev {
-            SessionEvent::TrialEnded { metrics: m, .. } => {
-                self.rep.progress(json!({
-                    "event": "iteration", "step": self.step, "iteration": m.iteration,
-                    "mse_rad2": m.mse_rad2, "rmse_rad": m.rmse_rad, "rmse_deg": m.rmse_deg,
-                    "max_abs_error_deg": m.max_abs_error_deg,
-                }));
-                if !self.rep.json {
-                    println!(
-                        "  {:>9} {:>12.3e} {:>9.2} {:>11.2}",
-                        m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg
-                    );
-                }
+/// What `script` shows of the engine's events: iteration lines (or JSON lines), stops,
+/// and the model step's notes.
+fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
+    move |ev| match &ev {
+        WorkflowEvent::Session(SessionEvent::TrialEnded { metrics: m, .. }) => {
+            rep.progress(json!({
+                "event": "iteration", "step": step, "iteration": m.iteration,
+                "mse_rad2": m.mse_rad2, "rmse_rad": m.rmse_rad, "rmse_deg": m.rmse_deg,
+                "max_abs_error_deg": m.max_abs_error_deg,
+            }));
+            if !rep.json {
+                println!(
+                    "  {:>9} {:>12.3e} {:>9.2} {:>11.2}",
+                    m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg
+                );
             }
-            SessionEvent::Stopped { t_s, cause } => self.rep.progress(json!({
-                "event": "stopped", "step": self.step, "t_s": t_s, "cause": cause,
-                "message": cause.to_string(),
-            })),
-            _ => {}
         }
+        WorkflowEvent::Session(SessionEvent::Stopped { t_s, cause }) => rep.progress(json!({
+            "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
+            "message": cause.to_string(),
+        })),
+        other => print_model_notes(rep, other),
     }
 }
 
 struct Runner<'a> {
     script: &'a Script,
     rep: Reporter,
-    store: ProfileStore,
-    records: PathBuf,
-    profile: Profile,
-    profile_path: Option<PathBuf>,
-    devices: Devices,
-    device_name: String,
-    model: Option<HammersteinModel>,
-    estop: EmergencyStop,
-    stop_flag: Arc<AtomicBool>,
-    stimulating: Arc<AtomicBool>,
+    bench: Bench,
 }
 
 impl Runner<'_> {
-    fn save(&mut self) -> anyhow::Result<()> {
-        self.profile_path = Some(self.store.save(&self.profile)?);
-        Ok(())
-    }
-
     fn check_stop(&self) -> anyhow::Result<()> {
-        if let Some(c) = self.estop.cause() {
+        if let Some(c) = self.bench.estop.cause() {
             anyhow::bail!("script stopped: {c}");
         }
         Ok(())
     }
 
     fn run_step(&mut self, i: usize, step: &Step) -> anyhow::Result<Value> {
+        let mut sink = script_sink(self.rep, i + 1);
         match step {
             Step::Zero { duration_s } => {
-                let z = zero_sensor(
-                    self.devices.sensor.as_mut(),
-                    self.devices.clock.as_mut(),
-                    &ZeroingConfig {
-                        duration_s: *duration_s,
-                        ..ZeroingConfig::default()
-                    },
-                )?;
-                self.profile.zero = Some(ZeroOffset {
-                    offset_deg: (z.offset_deg * 1000.0).round() / 1000.0,
-                    timestamp: z.timestamp.clone(),
-                    spread_deg: Some((z.spread_deg * 1000.0).round() / 1000.0),
-                    rate_hz: Some((z.rate_hz * 10.0).round() / 10.0),
-                });
-                self.save()?;
+                let cfg = ZeroingConfig {
+                    duration_s: *duration_s,
+                    ..ZeroingConfig::default()
+                };
+                let z = zero_sensor_step(&mut self.bench, &cfg, &mut sink)?;
                 if !self.rep.json {
                     println!(
                         "  offset {:.2}° · spread {:.2}° · {:.1} Hz",
@@ -682,29 +641,11 @@ impl Runner<'_> {
                 cap_us,
                 allow_no_response,
             } => {
-                let cfg = CheckConfig {
+                let plan = CheckPlan {
                     ramp_us_per_s: *ramp_us_per_s,
-                    cap_us: cap_us
-                        .unwrap_or(self.profile.stimulation.max_pw_us)
-                        .min(self.profile.stimulation.max_pw_us),
-                    max_angle_deg: 30.0f64.min(self.profile.range_of_motion.max_deg),
-                    history: self.profile.electrode_checks.clone(),
-                    ..CheckConfig::default()
+                    cap_us: *cap_us,
                 };
-                self.stimulating.store(true, Ordering::SeqCst);
-                let r = check_electrodes(
-                    self.devices.stimulator.as_mut(),
-                    self.devices.sensor.as_mut(),
-                    self.devices.clock.as_mut(),
-                    &cfg,
-                    self.profile.zero_offset_rad(),
-                    &self.stop_flag,
-                );
-                self.stimulating.store(false, Ordering::SeqCst);
-                let _ = self.devices.stimulator.stop();
-                let r = r?;
-                self.profile.push_electrode_check(r.to_entry());
-                self.save()?;
+                let r = electrode_check_step(&mut self.bench, &plan, &mut sink)?;
                 let warning = r.history.as_ref().and_then(|h| h.warning.clone());
                 if !self.rep.json {
                     println!(
@@ -727,149 +668,65 @@ impl Runner<'_> {
                 }
                 Ok(v)
             }
-            Step::ModelFile { path } => {
-                let m = HammersteinModel::load(path)
-                    .with_context(|| format!("model {}", path.display()))?;
-                self.set_model(m, path.clone())
-            }
+            Step::ModelFile { path } => self.model(&ModelSource::File(path.clone()), &mut sink),
             Step::ModelPretrain { config } => {
-                let rep = self.rep;
-                let m = cache::obtain(None, config, &mut |s| rep.note(&s))?;
-                self.set_model(m, cache::cache_path(config))
+                self.model(&ModelSource::Pretrain(config.clone()), &mut sink)
             }
-            Step::Session(s) => self.session(i, s),
+            Step::Session(s) => self.session(i, s, &mut sink),
         }
     }
 
-    fn set_model(&mut self, m: HammersteinModel, path: PathBuf) -> anyhow::Result<Value> {
-        let path = std::fs::canonicalize(&path).unwrap_or(path);
-        let hash = m.content_hash();
-        self.profile.model = Some(ModelRef {
-            path: path.display().to_string(),
-            sha256: hash.clone(),
-        });
-        self.save()?;
-        self.model = Some(m);
+    fn model(&mut self, source: &ModelSource, sink: Sink<'_>) -> anyhow::Result<Value> {
+        let m = obtain_model(&mut self.bench, source, sink)?;
         if !self.rep.json {
-            println!("  {} (sha256 {}…)", path.display(), &hash[..12]);
+            println!("  {} (sha256 {}…)", m.path.display(), &m.sha256[..12]);
         }
-        Ok(json!({"path": path.display().to_string(), "sha256": hash}))
+        Ok(json!({"path": m.path.display().to_string(), "sha256": m.sha256}))
     }
 
-    /// The profile's own model, its hash checked.
-    fn profile_model(&self) -> anyhow::Result<HammersteinModel> {
-        let r = self
-            .profile
-            .model
-            .as_ref()
-            .context("the profile has no model")?;
-        let m =
-            HammersteinModel::load(&r.path).with_context(|| format!("profile model {}", r.path))?;
-        anyhow::ensure!(
-            m.content_hash() == r.sha256,
-            "profile model {}: sha256 does not match the profile (the file changed): run a model step",
-            r.path
-        );
-        Ok(m)
-    }
-
-    fn session(&mut self, i: usize, s: &SessionStep) -> anyhow::Result<Value> {
-        if self.model.is_none() {
-            self.model = Some(self.profile_model()?);
+    fn session(&mut self, i: usize, s: &SessionStep, sink: Sink<'_>) -> anyhow::Result<Value> {
+        if self.bench.model().is_none() {
+            // No model step before: the profile's model, by the engine's rules.
+            let fallback = profile_pretrain_config(&self.bench.profile, &PretrainConfig::default());
+            obtain_model(
+                &mut self.bench,
+                &ModelSource::Profile { fallback },
+                &mut *sink,
+            )?;
         }
-        let model = self.model.as_ref().expect("set above");
-        let p = &self.profile;
-        let controller_name = s.controller.clone().unwrap_or(p.controller.name.clone());
-        let traj_spec = s.trajectory.clone().unwrap_or(p.session.trajectory.clone());
-        let trajectory: Trajectory = traj_spec.parse()?;
-        let iterations = s.iterations.unwrap_or(p.session.iterations);
-        let trial_s = s.trial_s.unwrap_or(p.session.trial_s);
-        let rest_s = s.rest_s.unwrap_or(p.session.rest_s);
-        let mut gains: ControllerGains = p
-            .controller
-            .controller_gains()
-            .map_err(anyhow::Error::msg)?;
-        gains.online_update = s.online_update;
-        let mut controller = factory::build(&controller_name, model, &gains, TS_S)?;
-        let cfg = SessionConfig {
-            iterations,
-            trial_samples: (trial_s / TS_S).round() as usize,
-            ts_s: TS_S,
-            rest_s,
-            trajectory: trajectory.clone(),
-            limiter: Limiter::new(
-                p.stimulation.max_pw_us as f64,
-                p.stimulation.rate_limit_us_per_sample,
-            ),
-            rom_min_deg: p.range_of_motion.min_deg,
-            rom_max_deg: p.range_of_motion.max_deg,
-            zero_offset_rad: p.zero_offset_rad(),
-            ..SessionConfig::default()
-        };
-        let mut rc = RecordConfig::from_profile(p);
-        rc.device = self.device_name.clone();
-        rc.controller = controller_name.clone();
-        rc.trajectory = trajectory.to_string();
-        rc.iterations = iterations;
-        rc.trial_s = trial_s;
-        rc.rest_s = rest_s;
-        rc.seed = Some(s.seed.unwrap_or(self.script.seed));
-        rc.model_sha256 = Some(model.content_hash());
-        rc.extra.insert(
+        let mut plan = SessionPlan::from_profile(&self.bench.profile)?;
+        if let Some(c) = &s.controller {
+            plan.controller = c.clone();
+        }
+        if let Some(t) = &s.trajectory {
+            plan.trajectory = t.parse()?;
+        }
+        plan.iterations = s.iterations.unwrap_or(plan.iterations);
+        plan.trial_s = s.trial_s.unwrap_or(plan.trial_s);
+        plan.rest_s = s.rest_s.unwrap_or(plan.rest_s);
+        plan.gains.online_update = s.online_update;
+        plan.report = s.report;
+        self.bench.settings.seed = s.seed.unwrap_or(self.script.seed);
+        let extra = &mut self.bench.settings.record_extra;
+        extra.insert(
             "script".into(),
             toml::Value::String(self.script.origin.clone()),
         );
-        rc.extra
-            .insert("script_step".into(), toml::Value::Integer(i as i64 + 1));
-        let mut writer = RecordWriter::create(&self.records, &rc)
-            .map_err(|e| anyhow::anyhow!("record {}: {e}", self.records.display()))?;
-        if let Some(z) = &p.zero {
-            writer.log(
-                "zero_offset",
-                0.0,
-                json!({"offset_deg": z.offset_deg, "timestamp": z.timestamp}),
-            )?;
-        }
+        extra.insert("script_step".into(), toml::Value::Integer(i as i64 + 1));
         let started = std::time::Instant::now();
-        let mut tee = Tee {
-            rep: self.rep,
-            step: i + 1,
-            record: &mut writer,
-            error: None,
-        };
         if !self.rep.json {
             println!(
                 "  {} · {} · {} iterations × {:.1} s · rest {:.1} s",
-                controller_name, trajectory, iterations, trial_s, rest_s
+                plan.controller, plan.trajectory, plan.iterations, plan.trial_s, plan.rest_s
             );
             println!("  iteration     MSE rad²  RMSE (°)  max |e| (°)");
         }
-        self.stimulating.store(true, Ordering::SeqCst);
-        let out = SessionEngine::new(cfg, self.estop.clone(), &mut tee)
-            .run(&mut self.devices, controller.as_mut());
-        self.stimulating.store(false, Ordering::SeqCst);
-        let write_error = tee.error.take();
-        let out = out?;
-        if let Some(e) = write_error {
-            anyhow::bail!("writing the record failed: {e}");
-        }
-        let dir = writer.finish()?;
-        let report = if s.report {
-            match crate::report::write_svg_report(&dir) {
-                Ok(p) => Some(p.display().to_string()),
-                Err(e) => {
-                    self.rep.note(&format!("  report failed: {e:#}"));
-                    None
-                }
-            }
-        } else {
-            None
-        };
-        self.profile.last_session = Some(LastSession {
-            path: dir.display().to_string(),
-            timestamp: Some(rfc3339_utc(std::time::SystemTime::now())),
-        });
-        self.save()?;
+        let done = run_session(&mut self.bench, &plan, sink)?;
+        let out = &done.outcome;
+        let dir = done
+            .record_dir
+            .clone()
+            .context("the session wrote no record")?;
         let sum = out.summary.clone();
         if !self.rep.json
             && let Some(s) = &sum
@@ -888,9 +745,9 @@ impl Runner<'_> {
             anyhow::bail!("session stopped: {c}; record {}", dir.display());
         }
         Ok(json!({
-            "controller": controller_name,
-            "controller_description": controller.describe(),
-            "trajectory": trajectory.to_string(),
+            "controller": plan.controller,
+            "controller_description": done.controller_description,
+            "trajectory": plan.trajectory.to_string(),
             "iterations": out.iterations.len(),
             "completed": out.completed(),
             "final_rmse_deg": sum.as_ref().map(|s| s.final_rmse_deg),
@@ -898,7 +755,8 @@ impl Runner<'_> {
             "convergence_iteration": sum.as_ref().and_then(|s| s.convergence_iteration),
             "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
             "record": dir.display().to_string(),
-            "report": report,
+            "report": done.report.as_ref().map(|p| p.display().to_string()),
+            "adapted_model": done.adapted,
             "seconds": started.elapsed().as_secs_f64(),
         }))
     }
@@ -953,54 +811,27 @@ pub fn run(
     // Signals stop stimulation at once (from the signal thread); outside a stimulating
     // step they end the process (files are only ever replaced atomically).
     let estop = EmergencyStop::new();
-    let stop_flag = Arc::new(AtomicBool::new(false));
-    let stimulating = Arc::new(AtomicBool::new(false));
-    {
-        let (f, s) = (stop_flag.clone(), stimulating.clone());
-        estop.install_signal_handlers(move |_| {
-            f.store(true, Ordering::SeqCst);
-            if !s.load(Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        })?;
-    }
-    let spec: DeviceSpec = profile.device.stimulator.parse()?;
-    let params = match &spec {
-        DeviceSpec::Sim(Some(name)) => SubjectParams::resolve(name)?,
-        _ => SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?,
-    };
-    let (mut devices, device_name) = open_devices(
-        &spec,
-        &params,
-        profile.device.angle.as_deref(),
-        script.seed,
-        true,
-    )?;
-    estop.add_handle(devices.stimulator.stop_handle());
-    devices
-        .stimulator
-        .connect()
-        .with_context(|| format!("connecting {device_name}"))?;
+    crate::session::safety::install_headless_stop_paths(&estop)?;
+    let fallback =
+        SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?;
+    let (devices, device_name, _, _) =
+        open_profile_devices(&profile, &fallback, script.seed, true, &estop)
+            .with_context(|| format!("connecting {}", profile.device.stimulator))?;
+    let mut settings = BenchSettings::new("script", script.seed);
+    settings.records = Some(records);
+    let mut bench = Bench::new(profile, Some(store), estop, settings);
+    bench.attach(devices, device_name.clone());
     let started = std::time::Instant::now();
     if !args.json {
         println!(
             "script {} · profile {} · device {}",
-            script.origin, profile.id, device_name
+            script.origin, bench.profile.id, device_name
         );
     }
     let mut runner = Runner {
         script: &script,
         rep,
-        store,
-        records,
-        profile,
-        profile_path: existing,
-        devices,
-        device_name: device_name.clone(),
-        model: None,
-        estop,
-        stop_flag,
-        stimulating,
+        bench,
     };
     let mut results = Vec::new();
     let mut failure = None;
@@ -1038,19 +869,26 @@ pub fn run(
             }
         }
     }
-    let _ = runner.devices.stimulator.stop();
+    runner.bench.detach();
+    let profile = &runner.bench.profile;
+    let profile_path = runner
+        .bench
+        .store
+        .as_ref()
+        .and_then(|s| s.find(&profile.id).ok().flatten())
+        .or(existing);
     let summary = json!({
         "event": "summary",
         "script": script.origin,
-        "profile": runner.profile.id,
-        "profile_path": runner.profile_path.as_ref().map(|p| p.display().to_string()),
+        "profile": profile.id,
+        "profile_path": profile_path.as_ref().map(|p| p.display().to_string()),
         "device": device_name,
         "steps_planned": script.steps.len(),
         "steps_completed": results.len(),
         "completed": failure.is_none(),
         "error": failure.as_ref().map(|e| format!("{e:#}").replace('\n', " ")),
-        "zero_offset_deg": runner.profile.zero.as_ref().map(|z| z.offset_deg),
-        "last_session": runner.profile.last_session.as_ref().map(|l| l.path.clone()),
+        "zero_offset_deg": profile.zero.as_ref().map(|z| z.offset_deg),
+        "last_session": profile.last_session.as_ref().map(|l| l.path.clone()),
         "steps": results,
         "seconds": started.elapsed().as_secs_f64(),
     });
@@ -1062,8 +900,7 @@ pub fn run(
             results.len(),
             script.steps.len(),
             started.elapsed().as_secs_f64(),
-            runner
-                .profile_path
+            profile_path
                 .as_ref()
                 .map_or("(not saved)".into(), |p| p.display().to_string())
         );

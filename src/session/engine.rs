@@ -53,6 +53,15 @@ impl Default for SessionConfig {
 
 pub use crate::device::Devices;
 
+/// Why a session could not run at all (a stop during it is an outcome, not an error).
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("trajectory: {0}")]
+    Trajectory(#[from] crate::signal::TrajectoryError),
+    #[error("{0}")]
+    Device(#[from] crate::device::DeviceError),
+}
+
 /// Result of a session: per-iteration metrics, the summary, how it ended.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionOutcome {
@@ -118,7 +127,7 @@ impl<'a> SessionEngine<'a> {
         &mut self,
         devices: &mut Devices,
         controller: &mut dyn IterativeController,
-    ) -> anyhow::Result<SessionOutcome> {
+    ) -> Result<SessionOutcome, SessionError> {
         let n = self.cfg.trial_samples;
         let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
         self.estop.add_handle(devices.stimulator.stop_handle());

@@ -6,9 +6,8 @@ pub mod engine;
 pub mod events;
 pub mod record;
 pub mod safety;
-pub mod workflow;
 pub mod zeroing;
 
-pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
+pub use engine::{Devices, SessionConfig, SessionEngine, SessionError, SessionOutcome};
 pub use events::{EventSink, NullSink, SessionEvent, StopCause};
 pub use safety::EmergencyStop;

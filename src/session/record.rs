@@ -38,8 +38,8 @@ pub const ITERATIONS_HEADER: &str =
 pub const FLUSH_EVERY_SAMPLES: usize = 10;
 
 /// `--records DIR` if given, else `$FES_ILC_RECORDS`, else `<data dir>/fes-ilc/records`.
-pub fn records_dir(flag: Option<&Path>) -> anyhow::Result<PathBuf> {
-    resolve_dir(flag, RECORDS_ENV, "records").map_err(|e| anyhow::anyhow!("{e}"))
+pub fn records_dir(flag: Option<&Path>) -> Result<PathBuf, crate::profile::ProfileError> {
+    resolve_dir(flag, RECORDS_ENV, "records")
 }
 
 /// What a session was run with: `config.toml` of the record.

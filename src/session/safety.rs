@@ -15,6 +15,16 @@ pub struct EmergencyStop {
     flag: Arc<AtomicBool>,
     cause: Arc<Mutex<Option<StopCause>>>,
     handles: Arc<Mutex<Vec<StopHandle>>>,
+    /// Set while a step that may stimulate runs (see [`EmergencyStop::stimulating`]).
+    stimulating: Arc<AtomicBool>,
+}
+
+/// Marks a stimulating step for as long as it lives (see [`EmergencyStop::stimulating`]).
+pub struct Stimulating(Arc<AtomicBool>);
+impl Drop for Stimulating {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::SeqCst);
+    }
 }
 
 impl std::fmt::Debug for EmergencyStop {
@@ -60,6 +70,18 @@ impl EmergencyStop {
         }
     }
 
+    /// Mark a step that may stimulate (electrode check, session) until the guard drops.
+    /// A signal outside such a step may end the process at once; inside it the step
+    /// ends first, so its record says why (see [`install_stop_paths`]).
+    pub fn stimulating(&self) -> Stimulating {
+        self.stimulating.store(true, Ordering::SeqCst);
+        Stimulating(self.stimulating.clone())
+    }
+
+    pub fn is_stimulating(&self) -> bool {
+        self.stimulating.load(Ordering::SeqCst)
+    }
+
     /// The shared stop flag itself (for steps that take an `&AtomicBool`, e.g. the
     /// electrode check).
     pub fn flag(&self) -> &AtomicBool {
@@ -79,32 +101,72 @@ impl EmergencyStop {
         *self.cause.lock().unwrap_or_else(|p| p.into_inner()) = None;
         self.flag.store(false, Ordering::SeqCst);
     }
+}
 
-    /// SIGINT, SIGTERM and SIGHUP (an SSH session that drops) trigger this stop from a
-    /// dedicated thread; `after` runs next (e.g. to restore the terminal and exit).
-    pub fn install_signal_handlers(
-        &self,
-        after: impl Fn(i32) + Send + 'static,
-    ) -> std::io::Result<()> {
-        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
-        let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])?;
-        let me = self.clone();
-        std::thread::Builder::new()
-            .name("fes-ilc-signals".into())
-            .spawn(move || {
-                for sig in signals.forever() {
-                    let name = match sig {
-                        SIGINT => "SIGINT",
-                        SIGTERM => "SIGTERM",
-                        SIGHUP => "SIGHUP",
-                        _ => "signal",
-                    };
-                    me.trigger(StopCause::Signal { name: name.into() });
-                    after(sig);
-                }
-            })?;
-        Ok(())
+/// The signals that stop stimulation: Ctrl-C, `kill`, and an SSH session that drops.
+pub const STOP_SIGNALS: [i32; 3] = [
+    signal_hook::consts::SIGINT,
+    signal_hook::consts::SIGTERM,
+    signal_hook::consts::SIGHUP,
+];
+
+fn signal_name(sig: i32) -> &'static str {
+    match sig {
+        signal_hook::consts::SIGINT => "SIGINT",
+        signal_hook::consts::SIGTERM => "SIGTERM",
+        signal_hook::consts::SIGHUP => "SIGHUP",
+        _ => "signal",
     }
+}
+
+/// Closes the signal thread when dropped (the TUI on exit); headless front ends keep
+/// theirs for the life of the process.
+pub struct SignalGuard(signal_hook::iterator::Handle);
+impl Drop for SignalGuard {
+    fn drop(&mut self) {
+        self.0.close();
+    }
+}
+
+/// The one place signal handlers are installed: SIGINT, SIGTERM and SIGHUP call `stop`
+/// with the signal's cause from a dedicated thread — STOP reaches the stimulator from
+/// there, never through a UI or the control loop's queue — and then `after(name)` (the
+/// TUI leaves its loop, a headless front end may exit).
+pub fn install_stop_paths(
+    stop: impl Fn(StopCause) + Send + 'static,
+    after: impl Fn(&str) + Send + 'static,
+) -> std::io::Result<SignalGuard> {
+    let mut signals = signal_hook::iterator::Signals::new(STOP_SIGNALS)?;
+    let handle = signals.handle();
+    std::thread::Builder::new()
+        .name("fes-ilc-signals".into())
+        .spawn(move || {
+            for sig in signals.forever() {
+                let name = signal_name(sig);
+                stop(StopCause::Signal { name: name.into() });
+                after(name);
+            }
+        })?;
+    Ok(SignalGuard(handle))
+}
+
+/// [`install_stop_paths`] for `run` and `script`: a signal always stops stimulation; one
+/// outside a stimulating step (see [`EmergencyStop::stimulating`]) also ends the process
+/// with status 130 at once — files are only ever replaced atomically — while inside one
+/// the step ends by itself and its record names the signal.
+pub fn install_headless_stop_paths(estop: &EmergencyStop) -> std::io::Result<()> {
+    let (e, f) = (estop.clone(), estop.clone());
+    let guard = install_stop_paths(
+        move |c| e.trigger(c),
+        move |_| {
+            if !f.is_stimulating() {
+                std::process::exit(130);
+            }
+        },
+    )?;
+    // For the life of the process.
+    std::mem::forget(guard);
+    Ok(())
 }
 
 static GLOBAL: OnceLock<EmergencyStop> = OnceLock::new();
@@ -114,20 +176,52 @@ pub fn global() -> &'static EmergencyStop {
     GLOBAL.get_or_init(EmergencyStop::new)
 }
 
-/// Install a panic hook that stops stimulation first, then runs the previous hook.
+type PanicHook = Box<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send + 'static>;
+
+/// The process-wide panic hook (the binary's `main` installs it first):
+/// stops stimulation through [`global`], then runs the previous hook.
 pub fn install_panic_hook() {
-    let prev = std::panic::take_hook();
+    // Kept for the life of the process.
+    std::mem::forget(install_panic_hook_with(|c| global().trigger(c), || {}));
+}
+
+/// Puts the previous panic hook back when dropped.
+pub struct PanicHookGuard(Arc<Mutex<Option<PanicHook>>>);
+impl Drop for PanicHookGuard {
+    fn drop(&mut self) {
+        if let Ok(mut g) = self.0.lock()
+            && let Some(h) = g.take()
+        {
+            std::panic::set_hook(h);
+        }
+    }
+}
+
+/// The one panic hook: a panic anywhere calls `stop` FIRST, then `restore` (the TUI
+/// passes its terminal restore, so the message prints on a usable screen), then the
+/// previous hook. A panic from a closed stdout pipe (`fes-ilc … --json | head`) ends the
+/// process quietly with status 141, like any Unix filter, after the stop.
+pub fn install_panic_hook_with(
+    stop: impl Fn(StopCause) + Send + Sync + 'static,
+    restore: impl Fn() + Send + Sync + 'static,
+) -> PanicHookGuard {
+    let prev: Arc<Mutex<Option<PanicHook>>> = Arc::new(Mutex::new(Some(std::panic::take_hook())));
+    let p = prev.clone();
     std::panic::set_hook(Box::new(move |info| {
-        global().trigger(StopCause::Panic {
+        stop(StopCause::Panic {
             message: info.to_string(),
         });
-        // `fes-ilc … --json | head`: the reader went away. Stimulation is stopped
-        // (above); end quietly like any Unix filter instead of printing a backtrace.
+        restore();
         if is_broken_stdout(&info.to_string()) {
             std::process::exit(141);
         }
-        prev(info);
+        if let Ok(g) = p.try_lock()
+            && let Some(h) = g.as_ref()
+        {
+            h(info);
+        }
     }));
+    PanicHookGuard(prev)
 }
 
 /// Whether a panic message is Rust's "failed printing to stdout: Broken pipe".

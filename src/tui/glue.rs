@@ -1,4 +1,4 @@
-//! Wiring of the TUI to the UI-free workflow ([`crate::session::workflow`]):
+//! Wiring of the TUI to the UI-free workflow ([`crate::workflow`]):
 //! [`apply_workflow`] folds [`WorkflowEvent`]s into the view models, [`to_workflow`]
 //! maps [`UiCommand`]s to [`WorkflowCommand`]s, [`run`] starts both.
 //!
@@ -18,12 +18,12 @@ use super::theme::Theme;
 use crate::profile::{Profile, ProfileStore};
 use crate::session::electrode_check::CheckConfig;
 use crate::session::record::{RecordSummary, SessionRecord, list_records};
-use crate::session::workflow::{
+use crate::session::zeroing::ZeroingConfig;
+use crate::session::{EmergencyStop, SessionEvent};
+use crate::workflow::{
     self, ElectrodeEvent, ModelEvent, ProfileEntry, WorkflowCommand, WorkflowConfig, WorkflowEvent,
     WorkflowStep, ZeroingEvent,
 };
-use crate::session::zeroing::ZeroingConfig;
-use crate::session::{EmergencyStop, SessionEvent};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -481,6 +481,8 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
         WorkflowEvent::RecordSaved(dir) => {
             app.session.record_path = Some(dir.display().to_string());
         }
+        // The report lies in the record folder the summary already names.
+        WorkflowEvent::ReportSaved(_) => {}
         WorkflowEvent::Profiles { dir, profiles } => {
             let mut items: Vec<ProfileItem> = profiles.iter().map(entry_item).collect();
             if !items.iter().any(|i| i.invalid.is_none()) {

@@ -12,9 +12,9 @@ use anyhow::Context;
 use ratatui::crossterm::event::{self, Event};
 use ratatui::crossterm::{execute, terminal};
 use std::io::Write;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// The stop callback: stops stimulation from any thread, never blocks long, never panics.
@@ -51,28 +51,6 @@ impl Drop for TerminalGuard {
     fn drop(&mut self) {
         restore_terminal();
     }
-}
-
-type PanicHook = Box<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send + 'static>;
-
-/// Install a panic hook that calls `estop` FIRST, then restores the terminal, then runs
-/// the previous hook (which prints the message on the restored screen). Returns the
-/// previous hook so [`run_tui`] can put it back.
-fn install_panic_hook(estop: EStop) -> Arc<Mutex<Option<PanicHook>>> {
-    let prev: Arc<Mutex<Option<PanicHook>>> = Arc::new(Mutex::new(Some(std::panic::take_hook())));
-    let p = prev.clone();
-    std::panic::set_hook(Box::new(move |info| {
-        estop(StopCause::Panic {
-            message: info.to_string(),
-        });
-        restore_terminal();
-        if let Ok(g) = p.lock()
-            && let Some(h) = g.as_ref()
-        {
-            h(info);
-        }
-    }));
-    prev
 }
 
 /// Local wall-clock time "HH:MM:SS" (for the STOPPED banner).
@@ -130,7 +108,11 @@ pub fn run_tui_with(
     mut app: App,
     mut update: impl FnMut(&mut App) -> bool,
 ) -> anyhow::Result<()> {
-    let prev_hook = install_panic_hook(estop.clone());
+    // A panic stops stimulation first, then restores the terminal (docs/SAFETY.md).
+    let panic_hook = {
+        let estop = estop.clone();
+        crate::session::safety::install_panic_hook_with(move |c| estop(c), restore_terminal)
+    };
     terminal::enable_raw_mode().context("cannot put the terminal in raw mode")?;
     let _guard = TerminalGuard;
     execute!(std::io::stdout(), terminal::EnterAlternateScreen)
@@ -187,33 +169,20 @@ pub fn run_tui_with(
                 let _ = tx.send(Msg::SessionClosed);
             })?;
     }
-    // Signals: stop stimulation directly from the signal thread, then exit the loop.
-    let mut signals = signal_hook::iterator::Signals::new([
-        signal_hook::consts::SIGINT,
-        signal_hook::consts::SIGTERM,
-        signal_hook::consts::SIGHUP,
-    ])
-    .context("cannot install signal handlers")?;
-    let sig_handle = signals.handle();
-    {
-        let tx = tx.clone();
+    // Signals: stop stimulation directly from the signal thread, then leave the loop.
+    let signals = {
+        let tx = std::sync::Mutex::new(tx.clone());
         let estop = estop.clone();
-        std::thread::Builder::new()
-            .name("tui-signals".into())
-            .spawn(move || {
-                for s in signals.forever() {
-                    let name = match s {
-                        signal_hook::consts::SIGINT => "SIGINT",
-                        signal_hook::consts::SIGTERM => "SIGTERM",
-                        _ => "SIGHUP",
-                    };
-                    estop(StopCause::Signal { name: name.into() });
-                    if tx.send(Msg::Signal(name.into())).is_err() {
-                        return;
-                    }
+        crate::session::safety::install_stop_paths(
+            move |c| estop(c),
+            move |name| {
+                if let Ok(tx) = tx.lock() {
+                    let _ = tx.send(Msg::Signal(name.into()));
                 }
-            })?;
-    }
+            },
+        )
+        .context("cannot install signal handlers")?
+    };
     drop(tx);
 
     let result = (|| -> anyhow::Result<()> {
@@ -271,7 +240,7 @@ pub fn run_tui_with(
     })();
 
     shutdown.store(true, Ordering::Relaxed);
-    sig_handle.close();
+    drop(signals);
     // After a hang-up the terminal is gone: ratatui's drop would report the failed
     // cursor restore with `eprintln!`, which panics on a dead terminal (EIO) and would
     // take the process down before the record is closed. Restore it here, quietly.
@@ -285,11 +254,7 @@ pub fn run_tui_with(
     // alive at 100 % CPU. The thread ends with the process.
     drop(input);
     drop(_guard);
-    if let Ok(mut g) = prev_hook.lock()
-        && let Some(h) = g.take()
-    {
-        std::panic::set_hook(h);
-    }
+    drop(panic_hook);
     result
 }
 

@@ -1,0 +1,204 @@
+//! The electrode check step: the threshold ramp of [`check_electrodes`] on the bench's
+//! devices, stopped by the bench's emergency stop, compared with and appended to the
+//! profile's electrode-check history.
+
+use super::{Bench, ElectrodeEvent, Sink, WorkflowError, WorkflowEvent};
+use crate::device::{
+    AngleSample, AngleSensor, ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState,
+    Stimulator, StopHandle,
+};
+use crate::session::StopCause;
+use crate::session::electrode_check::{
+    CheckConfig, ElectrodeCheckError, ElectrodeCheckResult, check_electrodes,
+};
+use std::sync::{Arc, Mutex};
+
+/// What a front end may choose about the check; the rest comes from the profile.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CheckPlan {
+    pub ramp_us_per_s: f64,
+    /// Ramp cap (µs); never above the profile's maximum. `None`: the profile's maximum.
+    pub cap_us: Option<u16>,
+}
+
+impl Default for CheckPlan {
+    fn default() -> Self {
+        Self {
+            ramp_us_per_s: CheckConfig::default().ramp_us_per_s,
+            cap_us: None,
+        }
+    }
+}
+
+/// Run the check. A check cut short (emergency stop, sensor silence, device fault) is
+/// reported as [`ElectrodeEvent::Stopped`] and returned as [`WorkflowError::Stopped`];
+/// a finished check (any verdict, "no response" included) is written into the profile.
+pub fn electrode_check_step(
+    bench: &mut Bench,
+    plan: &CheckPlan,
+    sink: Sink<'_>,
+) -> Result<ElectrodeCheckResult, WorkflowError> {
+    let Some(zero) = bench.zero() else {
+        return Err(WorkflowError::Order("zero the sensor first"));
+    };
+    let max = bench.profile.stimulation.max_pw_us;
+    let cc = CheckConfig {
+        ramp_us_per_s: plan.ramp_us_per_s,
+        cap_us: plan.cap_us.unwrap_or(max).min(max),
+        max_angle_deg: 30.0f64.min(bench.profile.range_of_motion.max_deg),
+        history: bench.profile.electrode_checks.clone(),
+        ..CheckConfig::default()
+    };
+    sink(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
+        ramp_us_per_s: cc.ramp_us_per_s,
+        cap_us: cc.cap_us as f64,
+    }));
+    let estop = bench.estop.clone();
+    let state = Arc::new(Mutex::new(RampState::default()));
+    let d = bench.devices()?;
+    let r = {
+        let _stimulating = estop.stimulating();
+        let mut stim = StimTap {
+            inner: d.stimulator.as_mut(),
+            state: state.clone(),
+        };
+        let mut sensor = RampTap {
+            inner: d.sensor.as_mut(),
+            sink: &mut *sink,
+            state,
+            zero_rad: zero.offset_rad,
+        };
+        check_electrodes(
+            &mut stim,
+            &mut sensor,
+            d.clock.as_mut(),
+            &cc,
+            zero.offset_rad,
+            estop.flag(),
+        )
+    };
+    let _ = d.stimulator.stop();
+    let r = match r {
+        Ok(r) => r,
+        Err(e) => {
+            let cause = match e {
+                ElectrodeCheckError::Stopped { .. } => estop.cause().unwrap_or(StopCause::Operator),
+                ElectrodeCheckError::SensorSilence { silent_ms } => {
+                    StopCause::SensorSilence { silent_ms }
+                }
+                ElectrodeCheckError::Fault(fault) => StopCause::Device { fault },
+                other => return Err(other.into()),
+            };
+            sink(WorkflowEvent::Electrodes(ElectrodeEvent::Stopped {
+                cause: cause.clone(),
+            }));
+            return Err(WorkflowError::Stopped(cause));
+        }
+    };
+    let history = r.history.as_ref().map(|h| {
+        h.warning.clone().unwrap_or_else(|| match h.change_us {
+            Some(c) => format!(
+                "threshold {c:+.0} µs vs last check ({})",
+                h.previous_timestamp
+            ),
+            None => format!("no response, as on {}", h.previous_timestamp),
+        })
+    });
+    sink(WorkflowEvent::Electrodes(ElectrodeEvent::Done {
+        threshold_us: r.threshold_us,
+        gain_deg_per_100us: r.gain_deg_per_100us,
+        verdict: r.verdict,
+        advice: r.advice.clone(),
+        history,
+    }));
+    bench.profile.push_electrode_check(r.to_entry());
+    bench.save_profile(sink)?;
+    Ok(r)
+}
+
+/// The pulse width last commanded (shared by [`StimTap`] and [`RampTap`]).
+#[derive(Default)]
+struct RampState {
+    pw_us: f64,
+    peak_us: f64,
+    t0: Option<f64>,
+    drains: usize,
+}
+
+/// Notes every commanded pulse width for the progress events; passes everything on.
+struct StimTap<'a> {
+    inner: &'a mut dyn Stimulator,
+    state: Arc<Mutex<RampState>>,
+}
+
+impl Stimulator for StimTap<'_> {
+    fn connect(&mut self) -> Result<DeviceInfo, DeviceError> {
+        self.inner.connect()
+    }
+    fn arm(&mut self, settings: ArmSettings) -> Result<(), DeviceError> {
+        self.inner.arm(settings)
+    }
+    fn set_pulse_width(&mut self, pw_us: u16) -> Result<(), DeviceError> {
+        {
+            let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
+            s.pw_us = pw_us as f64;
+            s.peak_us = s.peak_us.max(pw_us as f64);
+        }
+        self.inner.set_pulse_width(pw_us)
+    }
+    fn keep_alive(&mut self) -> Result<(), DeviceError> {
+        self.inner.keep_alive()
+    }
+    fn stop(&mut self) -> Result<(), DeviceError> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner()).pw_us = 0.0;
+        self.inner.stop()
+    }
+    fn applied_pw_us(&self) -> u16 {
+        self.inner.applied_pw_us()
+    }
+    fn output_state(&self) -> OutputState {
+        self.inner.output_state()
+    }
+    fn take_fault(&mut self) -> Option<DeviceFault> {
+        self.inner.take_fault()
+    }
+    fn stop_handle(&self) -> StopHandle {
+        self.inner.stop_handle()
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+/// Reports a sample of the ramp (zeroed angle, pulse width) every fifth drain (50 ms).
+struct RampTap<'a, 's> {
+    inner: &'a mut dyn AngleSensor,
+    sink: &'a mut (dyn FnMut(WorkflowEvent) + Send + 's),
+    state: Arc<Mutex<RampState>>,
+    zero_rad: f64,
+}
+
+impl AngleSensor for RampTap<'_, '_> {
+    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
+        let batch = self.inner.drain()?;
+        let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        s.drains += 1;
+        if let Some(last) = batch.last()
+            && s.drains > 1
+        {
+            let t0 = *s.t0.get_or_insert(last.t_s);
+            if s.drains.is_multiple_of(5) {
+                (self.sink)(WorkflowEvent::Electrodes(ElectrodeEvent::Sample {
+                    t_s: last.t_s - t0,
+                    angle_deg: (last.angle_rad - self.zero_rad).to_degrees(),
+                    pw_us: s.pw_us,
+                    ramping_up: s.pw_us >= s.peak_us,
+                }));
+            }
+        }
+        Ok(batch)
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}

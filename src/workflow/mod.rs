@@ -1,0 +1,272 @@
+//! The workflow engine: the one implementation of every workflow step (docs/DESIGN.md).
+//!
+//! A [`Bench`] is what the steps work on — the subject's profile, the opened devices,
+//! the emergency stop, the zero offset and model of this run. Each step is one function
+//! over a bench and an event sink, writes its result into the profile (saved at once
+//! when the profile lives in a store) and, for the session, into the record:
+//!
+//! 1. [`zero::zero_sensor_step`] — no stimulation; the offset goes into the profile.
+//! 2. [`electrodes::electrode_check_step`] — threshold ramp, appended to the history.
+//! 3. [`model::obtain_model`] — a named file, the profile's model, or the cache
+//!    (pretrained on first use).
+//! 4. *Calibration hook*: a step that adapts the model to a new subject runs here, as a
+//!    function over the bench that replaces the model through [`Bench::use_model`]
+//!    before the session (nothing else needs to change: the session uses whatever model
+//!    the bench holds).
+//! 5. [`session::run_session`] — the ILC session with its record, `report.svg` and the
+//!    adapted model kept.
+//!
+//! The front ends choose the steps and show the events: the TUI through the
+//! command-driven [`driver`] thread, `fes-ilc run` and `fes-ilc script` directly. None of
+//! them runs a step by other means, so they keep the same record layout and the same
+//! model rules.
+
+pub mod driver;
+pub mod electrodes;
+pub mod events;
+pub mod model;
+pub mod session;
+pub mod zero;
+
+pub use driver::{Workflow, WorkflowCommand, WorkflowConfig, default_records_dir, spawn};
+pub use events::{
+    ElectrodeEvent, ModelEvent, ProfileEntry, WorkflowEvent, WorkflowStep, ZeroingEvent,
+};
+
+use crate::device::spec::BadDeviceSpec;
+use crate::device::{DeviceError, DeviceSpec, Devices, open_devices};
+use crate::model::ModelError;
+use crate::model::hammerstein::HammersteinModel;
+use crate::plant::SubjectParams;
+use crate::profile::{Profile, ProfileError, ProfileStore};
+use crate::session::{EmergencyStop, SessionError, StopCause};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+/// Where the engine's events go. `Send`, because the steps hand it to device wrappers.
+pub type Sink<'a> = &'a mut (dyn FnMut(WorkflowEvent) + Send);
+
+/// Why a step did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkflowError {
+    /// The step ran and said no (zeroing rejected); the reason was also an event.
+    #[error("{0}")]
+    Rejected(String),
+    /// Stimulation was stopped during the step (emergency stop, safety stop).
+    #[error("stopped: {0}")]
+    Stopped(StopCause),
+    /// A step that needs an earlier one ("zero the sensor first").
+    #[error("{0}")]
+    Order(&'static str),
+    #[error("device {0} is not connected")]
+    NotConnected(String),
+    #[error(transparent)]
+    DeviceSpec(#[from] BadDeviceSpec),
+    #[error("{0}")]
+    Device(#[from] DeviceError),
+    #[error("{0}")]
+    Subject(#[from] crate::plant::SubjectError),
+    #[error("{0}")]
+    Profile(#[from] ProfileError),
+    #[error("{0}")]
+    Model(#[from] ModelError),
+    #[error("{0}")]
+    Controller(#[from] crate::control::factory::UnknownController),
+    #[error("{0}")]
+    Trajectory(#[from] crate::signal::TrajectoryError),
+    #[error("{0}")]
+    Session(#[from] SessionError),
+    #[error("{0}")]
+    Electrodes(#[from] crate::session::electrode_check::ElectrodeCheckError),
+    #[error("{0}")]
+    Zeroing(#[from] crate::session::zeroing::ZeroingError),
+    #[error("record {path}: {source}")]
+    Record {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("report {path}: {message}")]
+    Report { path: PathBuf, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Settings of a bench that come from the front end, not from the profile.
+#[derive(Debug, Clone)]
+pub struct BenchSettings {
+    /// Root of the session records; `None` writes none (`compare`, tests).
+    pub records: Option<PathBuf>,
+    /// The model cache and the home of adapted per-profile models.
+    pub models_dir: PathBuf,
+    /// Seed of the simulated subject's noise (recorded with the session).
+    pub seed: u64,
+    /// `tui`, `demo`, `run`, `script`: recorded as `front_end` in `config.toml`.
+    pub front_end: String,
+    /// More entries for the record's `config.toml` (e.g. the script and its step).
+    pub record_extra: toml::Table,
+}
+
+impl BenchSettings {
+    pub fn new(front_end: &str, seed: u64) -> Self {
+        Self {
+            records: None,
+            models_dir: crate::model::cache::cache_dir(),
+            seed,
+            front_end: front_end.to_string(),
+            record_extra: toml::Table::new(),
+        }
+    }
+}
+
+/// The zero offset a session uses: exact from this run's zeroing, else the profile's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Zero {
+    pub offset_rad: f64,
+    /// What the profile stores about it (rounded offset, timestamp, spread, rate).
+    pub entry: crate::profile::ZeroOffset,
+}
+
+/// Everything the steps work on.
+pub struct Bench {
+    pub profile: Profile,
+    /// `Some`: the profile lives in this store and every result is saved at once.
+    pub store: Option<ProfileStore>,
+    devices: Option<Devices>,
+    device_name: String,
+    pub estop: EmergencyStop,
+    /// Pause after trial, set by the front end while a session runs.
+    pub pause: Arc<AtomicBool>,
+    pub settings: BenchSettings,
+    zero: Option<Zero>,
+    model: Option<HammersteinModel>,
+}
+
+impl Bench {
+    /// A bench for `profile` without devices yet ([`Bench::attach`] adds them).
+    pub fn new(
+        profile: Profile,
+        store: Option<ProfileStore>,
+        estop: EmergencyStop,
+        settings: BenchSettings,
+    ) -> Self {
+        Self {
+            device_name: profile.device.stimulator.clone(),
+            profile,
+            store,
+            devices: None,
+            estop,
+            pause: Arc::new(AtomicBool::new(false)),
+            settings,
+            zero: None,
+            model: None,
+        }
+    }
+
+    /// Use these (connected) devices from now on.
+    pub fn attach(&mut self, devices: Devices, name: String) {
+        self.devices = Some(devices);
+        self.device_name = name;
+    }
+
+    /// Stop and drop the devices (a new profile or device starts over).
+    pub fn detach(&mut self) {
+        if let Some(d) = self.devices.as_mut() {
+            let _ = d.stimulator.stop();
+        }
+        self.devices = None;
+    }
+
+    pub fn devices(&mut self) -> Result<&mut Devices, WorkflowError> {
+        let name = self.device_name.clone();
+        self.devices
+            .as_mut()
+            .ok_or(WorkflowError::NotConnected(name))
+    }
+
+    pub fn device_name(&self) -> &str {
+        &self.device_name
+    }
+
+    /// The zero offset the next step uses: this run's zeroing, else the profile's.
+    pub fn zero(&self) -> Option<Zero> {
+        self.zero.clone().or_else(|| {
+            self.profile.zero.clone().map(|entry| Zero {
+                offset_rad: entry.offset_rad(),
+                entry,
+            })
+        })
+    }
+
+    /// Whether this run zeroed the sensor (the TUI asks for zeroing in every run).
+    pub fn zeroed_in_this_run(&self) -> bool {
+        self.zero.is_some()
+    }
+
+    fn set_zero(&mut self, z: Zero) {
+        self.zero = Some(z);
+    }
+
+    /// Forget this run's zeroing and model (a new profile or device).
+    pub fn start_over(&mut self) {
+        self.zero = None;
+        self.model = None;
+    }
+
+    pub fn model(&self) -> Option<&HammersteinModel> {
+        self.model.as_ref()
+    }
+
+    /// The model the next session starts from. The model step sets it; a calibration
+    /// step replaces it here; the session leaves the adapted model here.
+    pub fn use_model(&mut self, m: HammersteinModel) {
+        self.model = Some(m);
+    }
+
+    /// Save the profile (when it lives in a store) and report it.
+    pub fn save_profile(&mut self, sink: Sink<'_>) -> Result<(), WorkflowError> {
+        let saved = match &self.store {
+            Some(store) => Some(store.save(&self.profile)?),
+            None => None,
+        };
+        sink(WorkflowEvent::Profile {
+            profile: Box::new(self.profile.clone()),
+            saved,
+        });
+        Ok(())
+    }
+}
+
+/// Open and connect the devices a profile names: `sim:NAME` is that simulated subject,
+/// a bare `sim` is `fallback`, `serial:PATH` the stimulator there (with the profile's
+/// angle stream, if any). Registers the stimulator's stop path with `estop` before the
+/// handshake. Returns the devices, their name, the device's description line and
+/// whether they are simulated.
+pub fn open_profile_devices(
+    profile: &Profile,
+    fallback: &SubjectParams,
+    seed: u64,
+    fatigue: bool,
+    estop: &EmergencyStop,
+) -> Result<(Devices, String, String, bool), WorkflowError> {
+    let spec: DeviceSpec = profile.device.stimulator.parse()?;
+    let (params, sim) = match &spec {
+        DeviceSpec::Sim(Some(name)) => (SubjectParams::resolve(name)?, true),
+        DeviceSpec::Sim(None) => (fallback.clone(), true),
+        DeviceSpec::Serial(_) => (fallback.clone(), false),
+    };
+    let (mut d, name) = open_devices(
+        &spec,
+        &params,
+        profile.device.angle.as_deref(),
+        seed,
+        fatigue,
+    )?;
+    estop.add_handle(d.stimulator.stop_handle());
+    let info = d.stimulator.connect()?;
+    let line = format!(
+        "{name} ({} ch, max {} µs, {} Hz, firmware {})",
+        info.n_channels, info.hard_max_pw_us, info.pulse_hz, info.firmware
+    );
+    Ok((d, name, line, sim))
+}

@@ -1,0 +1,248 @@
+//! The session step: the ILC session on the bench's devices and model, limited by the
+//! profile, with its record (`zero_offset` entry, every sample, metrics, events,
+//! summary), `report.svg`, and the adapted model kept for the next session.
+
+use super::{Bench, Sink, WorkflowError, WorkflowEvent};
+use crate::control::Limiter;
+use crate::control::factory::{self, ControllerGains};
+use crate::profile::{LastSession, ModelRef, Profile};
+use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
+use crate::session::zeroing::rfc3339_utc;
+use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome};
+use crate::signal::{TS_S, Trajectory};
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+
+/// What to run; the limits (maximum pulse width, rate limit, range of motion) always
+/// come from the profile.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionPlan {
+    pub controller: String,
+    pub trajectory: Trajectory,
+    pub iterations: usize,
+    pub trial_s: f64,
+    pub rest_s: f64,
+    pub gains: ControllerGains,
+    /// Write `report.svg` into the record.
+    pub report: bool,
+}
+
+impl SessionPlan {
+    /// The profile's session defaults, controller and gains.
+    pub fn from_profile(p: &Profile) -> Result<Self, WorkflowError> {
+        Ok(Self {
+            controller: p.controller.name.clone(),
+            trajectory: p.session.trajectory.parse()?,
+            iterations: p.session.iterations,
+            trial_s: p.session.trial_s,
+            rest_s: p.session.rest_s,
+            gains: p
+                .controller
+                .controller_gains()
+                .map_err(WorkflowError::Invalid)?,
+            report: true,
+        })
+    }
+
+    /// The engine's configuration for this plan on `profile`'s limits.
+    pub fn session_config(&self, profile: &Profile, zero_offset_rad: f64) -> SessionConfig {
+        SessionConfig {
+            iterations: self.iterations,
+            trial_samples: (self.trial_s / TS_S).round() as usize,
+            ts_s: TS_S,
+            rest_s: self.rest_s,
+            trajectory: self.trajectory.clone(),
+            limiter: Limiter::new(
+                f64::from(profile.stimulation.max_pw_us),
+                profile.stimulation.rate_limit_us_per_sample,
+            ),
+            rom_min_deg: profile.range_of_motion.min_deg,
+            rom_max_deg: profile.range_of_motion.max_deg,
+            zero_offset_rad,
+            ..SessionConfig::default()
+        }
+    }
+}
+
+/// A finished (or stopped) session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionDone {
+    pub outcome: SessionOutcome,
+    pub controller_description: String,
+    pub record_dir: Option<PathBuf>,
+    pub report: Option<PathBuf>,
+    /// Whether the bench now holds the model as this session's online updates left it.
+    pub adapted: bool,
+}
+
+/// Run the session. A safety or emergency stop is part of the outcome
+/// (`outcome.stopped`), not an error; the record, report and adapted model are kept
+/// either way.
+pub fn run_session(
+    bench: &mut Bench,
+    plan: &SessionPlan,
+    sink: Sink<'_>,
+) -> Result<SessionDone, WorkflowError> {
+    let Some(zero) = bench.zero() else {
+        return Err(WorkflowError::Order("zero the sensor first"));
+    };
+    let Some(model) = bench.model() else {
+        return Err(WorkflowError::Order("load or pretrain the model first"));
+    };
+    let mut controller = factory::build(&plan.controller, model, &plan.gains, TS_S)?;
+    let model_sha256 = model.content_hash();
+    let cfg = plan.session_config(&bench.profile, zero.offset_rad);
+    let mut record = match &bench.settings.records {
+        Some(root) => {
+            let mut rc = RecordConfig::from_profile(&bench.profile);
+            rc.device = bench.device_name().to_string();
+            rc.controller = plan.controller.clone();
+            rc.trajectory = plan.trajectory.to_string();
+            rc.iterations = plan.iterations;
+            rc.trial_s = plan.trial_s;
+            rc.rest_s = plan.rest_s;
+            rc.seed = Some(bench.settings.seed);
+            rc.model_sha256 = Some(model_sha256);
+            rc.extra.insert(
+                "front_end".into(),
+                toml::Value::String(bench.settings.front_end.clone()),
+            );
+            rc.extra.insert(
+                "controller_description".into(),
+                toml::Value::String(controller.describe()),
+            );
+            for (k, v) in &bench.settings.record_extra {
+                rc.extra.insert(k.clone(), v.clone());
+            }
+            let record_err = |source| WorkflowError::Record {
+                path: root.clone(),
+                source,
+            };
+            let mut w = RecordWriter::create(root, &rc).map_err(record_err)?;
+            let z = &zero.entry;
+            w.log(
+                "zero_offset",
+                0.0,
+                serde_json::json!({
+                    "offset_deg": zero.offset_rad.to_degrees(),
+                    "timestamp": z.timestamp,
+                    "spread_deg": z.spread_deg,
+                    "rate_hz": z.rate_hz,
+                }),
+            )
+            .map_err(record_err)?;
+            Some(w)
+        }
+        None => None,
+    };
+    sink(WorkflowEvent::SessionStarted {
+        controller: controller.name().to_string(),
+        trajectory: plan.trajectory.to_string(),
+        record_dir: record.as_ref().map(|r| r.dir().to_path_buf()),
+    });
+    bench.pause.store(false, Ordering::SeqCst);
+    let mut write_error: Option<std::io::Error> = None;
+    let estop = bench.estop.clone();
+    let pause = bench.pause.clone();
+    let out = {
+        let mut tee = crate::session::events::FnSink(|ev: SessionEvent| {
+            // A record that cannot be written must not stop the session (or its checks).
+            if let Some(r) = record.as_mut()
+                && write_error.is_none()
+                && let Err(e) = r.on_event(&ev)
+            {
+                write_error = Some(e);
+            }
+            sink(WorkflowEvent::Session(ev));
+        });
+        let d = bench.devices()?;
+        let _stimulating = estop.stimulating();
+        SessionEngine::new(cfg, estop.clone(), &mut tee)
+            .with_pause(pause)
+            .run(d, controller.as_mut())
+    };
+    bench.pause.store(false, Ordering::SeqCst);
+    let outcome = out?;
+    let record_dir = match record {
+        Some(w) => {
+            let path = w.dir().to_path_buf();
+            if let Some(source) = write_error {
+                return Err(WorkflowError::Record { path, source });
+            }
+            let dir = w
+                .finish()
+                .map_err(|source| WorkflowError::Record { path, source })?;
+            sink(WorkflowEvent::RecordSaved(dir.clone()));
+            bench.profile.last_session = Some(LastSession {
+                path: dir.display().to_string(),
+                timestamp: Some(rfc3339_utc(std::time::SystemTime::now())),
+            });
+            Some(dir)
+        }
+        None => None,
+    };
+    let report = match (&record_dir, plan.report) {
+        (Some(dir), true) => {
+            let p = crate::report::write_svg_report(dir).map_err(|e| WorkflowError::Report {
+                path: dir.clone(),
+                message: format!("{e:#}"),
+            })?;
+            sink(WorkflowEvent::ReportSaved(p.clone()));
+            Some(p)
+        }
+        _ => None,
+    };
+    let adapted = match controller
+        .adapted_model()
+        .filter(|_| !outcome.iterations.is_empty())
+    {
+        Some(m) => {
+            keep_adapted_model(bench, m, record_dir.as_deref())?;
+            true
+        }
+        None => false,
+    };
+    if record_dir.is_some() || adapted {
+        bench.save_profile(sink)?;
+    }
+    Ok(SessionDone {
+        outcome,
+        controller_description: controller.describe(),
+        record_dir,
+        report,
+        adapted,
+    })
+}
+
+/// The model as this session's online updates left it becomes the bench's model (the
+/// next session of this run starts from it), is copied into the (already closed, so
+/// never lost) record, and — for a stored profile — saved as a file of its own in the
+/// models folder that the profile then refers to. An in-memory profile (the demo,
+/// `run`) leaves no model file besides the record's.
+fn keep_adapted_model(
+    bench: &mut Bench,
+    m: crate::model::HammersteinModel,
+    record_dir: Option<&std::path::Path>,
+) -> Result<(), WorkflowError> {
+    if let Some(d) = record_dir {
+        m.save(d.join(MODEL_FILE))?;
+    }
+    if bench.store.is_some() {
+        // Profile ids are file-name safe (profile::check_id).
+        let hash = m.content_hash();
+        let dir = bench.settings.models_dir.clone();
+        let path = dir.join(format!("profile-{}-{}.json", bench.profile.id, &hash[..12]));
+        std::fs::create_dir_all(&dir).map_err(|source| WorkflowError::Record {
+            path: dir.clone(),
+            source,
+        })?;
+        m.save(&path)?;
+        let path = std::fs::canonicalize(&path).unwrap_or(path);
+        bench.profile.model = Some(ModelRef {
+            path: path.display().to_string(),
+            sha256: hash,
+        });
+    }
+    bench.use_model(m);
+    Ok(())
+}
