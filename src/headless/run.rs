@@ -2,6 +2,7 @@
 
 use super::output::Reporter;
 use crate::control::factory::{self, ControllerGains};
+use crate::device::DeviceSpec;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
@@ -75,6 +76,15 @@ pub struct RunArgs {
     /// session from it with `--model`). With `--record` it is also kept in the record.
     #[arg(long)]
     pub save_model: Option<PathBuf>,
+    /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
+    #[arg(long)]
+    pub current_ma: Option<f64>,
+    /// Pulse frequency (Hz, 1–50) on those devices (default 40).
+    #[arg(long)]
+    pub frequency_hz: Option<f64>,
+    /// Stimulator channel (1–8) on those devices (default 1).
+    #[arg(long)]
+    pub channel: Option<u8>,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -146,6 +156,18 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
         min_deg: -15.0,
         max_deg: p.theta_max_rad.to_degrees() - 5.0,
     };
+    let current_set = a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some();
+    match a.device.parse::<DeviceSpec>()? {
+        DeviceSpec::ScienceMode(_) => {
+            prof.stimulation.current_ma = a.current_ma;
+            prof.stimulation.frequency_hz = a.frequency_hz;
+            prof.stimulation.channel = a.channel;
+        }
+        _ if current_set => anyhow::bail!(
+            "--current-ma, --frequency-hz and --channel apply to rehastim2:/rehamove: devices only"
+        ),
+        _ => {}
+    }
     prof.controller.name = a.controller.clone();
     prof.session.trajectory = a.trajectory.to_string();
     prof.session.iterations = a.iterations;
@@ -167,8 +189,7 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
     }
 }
 
-/// The bench of `run`: its profile on the opened, connected devices; records under
-/// `--record`.
+/// The bench of `run`: its profile, records under `--record`, no devices yet.
 pub fn run_bench(
     a: &RunArgs,
     params: &SubjectParams,
@@ -176,11 +197,23 @@ pub fn run_bench(
 ) -> anyhow::Result<Bench> {
     let mut settings = BenchSettings::new("run", a.seed);
     settings.records = a.record.clone();
-    let mut bench = Bench::new(run_profile(a, params)?, None, estop.clone(), settings);
-    let (d, name, _, _) =
-        open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, estop)?;
-    bench.attach(d, name);
-    Ok(bench)
+    Ok(Bench::new(
+        run_profile(a, params)?,
+        None,
+        estop.clone(),
+        settings,
+    ))
+}
+
+/// Open and connect the profile's devices (the simulated subject behind `sim`).
+pub fn attach_devices(
+    bench: &mut Bench,
+    a: &RunArgs,
+    params: &SubjectParams,
+) -> anyhow::Result<()> {
+    let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    bench.attach(opened);
+    Ok(())
 }
 
 /// Zeroing (no stimulation), then the ILC session on the bench's model; `sink` sees
@@ -208,6 +241,7 @@ pub fn run_session_with(
 ) -> anyhow::Result<SessionDone> {
     let mut bench = run_bench(a, params, estop)?;
     bench.use_model(model.clone());
+    attach_devices(&mut bench, a, params)?;
     zero_and_run(&mut bench, a, gains, sink)
 }
 
@@ -258,7 +292,10 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         Some(p) => ModelSource::File(p.clone()),
         None => ModelSource::Pretrain(a.pretrain_config()),
     };
+    // The model first: a stimulator is connected only when the session is about to run
+    // (an idle link during a long pretraining would only trip the board's watchdog).
     obtain_model(&mut bench, &source, &mut |ev| print_model_notes(rep, &ev))?;
+    attach_devices(&mut bench, &a, &params)?;
     let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {

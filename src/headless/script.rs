@@ -814,13 +814,13 @@ pub fn run(
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let fallback =
         SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?;
-    let (devices, device_name, _, _) =
-        open_profile_devices(&profile, &fallback, script.seed, true, &estop)
-            .with_context(|| format!("connecting {}", profile.device.stimulator))?;
+    let opened = open_profile_devices(&profile, &fallback, script.seed, true, &estop)
+        .with_context(|| format!("connecting {}", profile.device.stimulator))?;
+    let device_name = opened.name.clone();
     let mut settings = BenchSettings::new("script", script.seed);
     settings.records = Some(records);
     let mut bench = Bench::new(profile, Some(store), estop, settings);
-    bench.attach(devices, device_name.clone());
+    bench.attach(opened);
     let started = std::time::Instant::now();
     if !args.json {
         println!(

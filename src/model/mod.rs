@@ -16,6 +16,7 @@ pub mod lad;
 pub mod mlp;
 pub mod poly;
 pub mod pretrain;
+pub mod synthetic;
 
 pub use hammerstein::{HammersteinModel, OnlineUpdate};
 pub use identify::IrcKind;

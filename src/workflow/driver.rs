@@ -247,6 +247,20 @@ impl Clock for PacedClock {
         }
         self.inner.wait_until(t);
     }
+    fn late_by(&self, deadline: Duration) -> Duration {
+        let anchor = *self.anchor.lock().unwrap_or_else(|p| p.into_inner());
+        match (self.speed, anchor) {
+            // Session time the wall clock is past the deadline: a frozen TUI (Ctrl-Z,
+            // SIGSTOP, a starved machine) shows up here, the engine then stops.
+            (Some(speed), Some((wall0, t0))) => {
+                let due = wall0 + deadline.saturating_sub(t0).div_f64(speed.max(1e-3));
+                Instant::now()
+                    .saturating_duration_since(due)
+                    .mul_f64(speed.max(1e-3))
+            }
+            _ => self.inner.late_by(deadline),
+        }
+    }
 }
 
 struct Control {
@@ -357,19 +371,28 @@ impl Control {
     }
 
     fn open(&mut self) -> Result<String, WorkflowError> {
-        let (mut d, name, info, sim) = open_profile_devices(
+        let mut opened = open_profile_devices(
             &self.bench.profile,
             &self.cfg.subject,
             self.cfg.seed,
             SimConfig::default().fatigue,
             &self.bench.estop,
         )?;
-        d.clock = Box::new(PacedClock {
-            inner: d.clock,
-            speed: if sim { self.cfg.speed } else { None },
+        let inner = std::mem::replace(
+            &mut opened.devices.clock,
+            Box::new(crate::device::clock::WallClock::new()),
+        );
+        opened.devices.clock = Box::new(PacedClock {
+            inner,
+            speed: if opened.simulated {
+                self.cfg.speed
+            } else {
+                None
+            },
             anchor: self.anchor.clone(),
         });
-        self.bench.attach(d, name);
+        let info = opened.info.clone();
+        self.bench.attach(opened);
         Ok(info)
     }
 

@@ -134,6 +134,8 @@ pub struct Bench {
     pub store: Option<ProfileStore>,
     devices: Option<Devices>,
     device_name: String,
+    device_max_pw_us: Option<u16>,
+    device_record: toml::Table,
     pub estop: EmergencyStop,
     /// Pause after trial, set by the front end while a session runs.
     pub pause: Arc<AtomicBool>,
@@ -155,6 +157,8 @@ impl Bench {
             profile,
             store,
             devices: None,
+            device_max_pw_us: None,
+            device_record: toml::Table::new(),
             estop,
             pause: Arc::new(AtomicBool::new(false)),
             settings,
@@ -164,9 +168,21 @@ impl Bench {
     }
 
     /// Use these (connected) devices from now on.
-    pub fn attach(&mut self, devices: Devices, name: String) {
-        self.devices = Some(devices);
-        self.device_name = name;
+    pub fn attach(&mut self, opened: Opened) {
+        self.devices = Some(opened.devices);
+        self.device_name = opened.name;
+        self.device_max_pw_us = opened.device_max_pw_us;
+        self.device_record = opened.record_extra;
+    }
+
+    /// The stimulator's own pulse-width ceiling, once connected.
+    pub fn device_max_pw_us(&self) -> Option<u16> {
+        self.device_max_pw_us
+    }
+
+    /// What the record keeps about the connected device.
+    pub fn device_record(&self) -> &toml::Table {
+        &self.device_record
     }
 
     /// Stop and drop the devices (a new profile or device starts over).
@@ -175,6 +191,8 @@ impl Bench {
             let _ = d.stimulator.stop();
         }
         self.devices = None;
+        self.device_max_pw_us = None;
+        self.device_record = toml::Table::new();
     }
 
     pub fn devices(&mut self) -> Result<&mut Devices, WorkflowError> {
@@ -240,20 +258,34 @@ impl Bench {
 /// Open and connect the devices a profile names: `sim:NAME` is that simulated subject,
 /// a bare `sim` is `fallback`, `serial:PATH` the stimulator there (with the profile's
 /// angle stream, if any). Registers the stimulator's stop path with `estop` before the
-/// handshake. Returns the devices, their name, the device's description line and
-/// whether they are simulated.
+/// handshake.
 pub fn open_profile_devices(
     profile: &Profile,
     fallback: &SubjectParams,
     seed: u64,
     fatigue: bool,
     estop: &EmergencyStop,
-) -> Result<(Devices, String, String, bool), WorkflowError> {
-    let spec: DeviceSpec = profile.device.stimulator.parse()?;
+) -> Result<Opened, WorkflowError> {
+    let mut spec: DeviceSpec = profile.device.stimulator.parse()?;
+    let mut record_extra = toml::Table::new();
+    if let DeviceSpec::ScienceMode(sm) = &mut spec {
+        // Current, frequency and channel come from the profile (docs/STIMULATORS.md).
+        sm.stim = Some(
+            crate::device::sciencemode::profile::resolve(
+                sm.protocol,
+                Some(&profile.stimulation),
+                None,
+                None,
+                None,
+            )
+            .map_err(WorkflowError::Invalid)?,
+        );
+        record_extra.insert("stimulation".into(), sm.record_table().into());
+    }
     let (params, sim) = match &spec {
         DeviceSpec::Sim(Some(name)) => (SubjectParams::resolve(name)?, true),
         DeviceSpec::Sim(None) => (fallback.clone(), true),
-        DeviceSpec::Serial(_) => (fallback.clone(), false),
+        DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_) => (fallback.clone(), false),
     };
     let (mut d, name) = open_devices(
         &spec,
@@ -268,5 +300,30 @@ pub fn open_profile_devices(
         "{name} ({} ch, max {} µs, {} Hz, firmware {})",
         info.n_channels, info.hard_max_pw_us, info.pulse_hz, info.firmware
     );
-    Ok((d, name, line, sim))
+    Ok(Opened {
+        devices: d,
+        name,
+        info: line,
+        simulated: sim,
+        // A ScienceMode stimulator's pulse-width range is a property of the device
+        // (RehaStim2: 500 µs) and caps the session; an FSP/1 board below the profile's
+        // maximum is refused by the session engine instead (docs/SAFETY.md).
+        device_max_pw_us: matches!(spec, DeviceSpec::ScienceMode(_)).then_some(info.hard_max_pw_us),
+        record_extra,
+    })
+}
+
+/// Devices [`open_profile_devices`] opened and connected.
+pub struct Opened {
+    pub devices: Devices,
+    /// "sim:stroke-1", "serial:/dev/ttyUSB0" …
+    pub name: String,
+    /// The device's description line (channels, pulse-width range, firmware).
+    pub info: String,
+    pub simulated: bool,
+    /// The stimulator's own pulse-width ceiling where it caps the limiter (ScienceMode
+    /// devices; RehaStim2: 500 µs).
+    pub device_max_pw_us: Option<u16>,
+    /// What the record keeps about the device (current, frequency, channel).
+    pub record_extra: toml::Table,
 }

@@ -49,7 +49,7 @@ pub fn profile_pretrain_config(profile: &Profile, base: &PretrainConfig) -> Pret
     match profile.device.stimulator.parse::<DeviceSpec>() {
         Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
         Ok(DeviceSpec::Sim(None)) => {}
-        Ok(DeviceSpec::Serial(_)) | Err(_) => {
+        Ok(DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_)) | Err(_) => {
             pc.subjects = crate::plant::BUILTIN_SUBJECTS
                 .iter()
                 .map(|s| s.to_string())

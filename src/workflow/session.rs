@@ -91,7 +91,11 @@ pub fn run_session(
     };
     let mut controller = factory::build(&plan.controller, model, &plan.gains, TS_S)?;
     let model_sha256 = model.content_hash();
-    let cfg = plan.session_config(&bench.profile, zero.offset_rad);
+    let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
+    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
+    if let Some(dmax) = bench.device_max_pw_us() {
+        cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(dmax));
+    }
     let mut record = match &bench.settings.records {
         Some(root) => {
             let mut rc = RecordConfig::from_profile(&bench.profile);
@@ -111,7 +115,11 @@ pub fn run_session(
                 "controller_description".into(),
                 toml::Value::String(controller.describe()),
             );
-            for (k, v) in &bench.settings.record_extra {
+            for (k, v) in bench
+                .device_record()
+                .iter()
+                .chain(&bench.settings.record_extra)
+            {
                 rc.extra.insert(k.clone(), v.clone());
             }
             let record_err = |source| WorkflowError::Record {
