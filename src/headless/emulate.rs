@@ -62,7 +62,7 @@ pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
     match args.protocol.as_str() {
         "fsp1" => {}
         "sciencemode2" | "sciencemode4" => {
-            return crate::device::sciencemode::emu_cli::run(&args);
+            return super::emulate_sciencemode::run(&args);
         }
         p => anyhow::bail!("unknown protocol '{p}': expected fsp1, sciencemode2 or sciencemode4"),
     }

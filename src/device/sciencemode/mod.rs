@@ -7,7 +7,6 @@
 //! so the angle comes from a separate stream (`--angle serial:PATH`).
 
 pub mod emu;
-pub mod emu_cli;
 pub mod link;
 pub mod profile;
 pub mod sm2_codec;

@@ -10,11 +10,11 @@ use std::io::Write;
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::emu::{Control, EmuStatus, EmulatedRig, Injection, serve};
-use super::sm2_emulator::Sm2Device;
-use super::sm4_emulator::Sm4Device;
+use super::emulate::EmulateArgs;
 use crate::device::emulator::EmulatorPty;
-use crate::headless::emulate::EmulateArgs;
+use crate::device::sciencemode::emu::{Control, EmuStatus, EmulatedRig, Injection, serve};
+use crate::device::sciencemode::sm2_emulator::Sm2Device;
+use crate::device::sciencemode::sm4_emulator::Sm4Device;
 
 /// Parse `KIND@SECONDS`.
 pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
@@ -30,7 +30,7 @@ pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
 }
 
 pub fn run(args: &EmulateArgs) -> anyhow::Result<()> {
-    let core: Box<dyn super::emu::DeviceCore> = match args.protocol.as_str() {
+    let core: Box<dyn crate::device::sciencemode::emu::DeviceCore> = match args.protocol.as_str() {
         "sciencemode2" => Box::new(Sm2Device::new()),
         _ => Box::new(Sm4Device::new()),
     };
