@@ -10,11 +10,11 @@ use std::io::Write;
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::emulate::EmulateArgs;
 use crate::device::emulator::EmulatorPty;
 use crate::device::sciencemode::emu::{Control, EmuStatus, EmulatedRig, Injection, serve};
 use crate::device::sciencemode::sm2_emulator::Sm2Device;
 use crate::device::sciencemode::sm4_emulator::Sm4Device;
+use crate::headless::emulate::EmulateArgs;
 
 /// Parse `KIND@SECONDS`.
 pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
@@ -31,7 +31,9 @@ pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
 
 pub fn run(args: &EmulateArgs) -> anyhow::Result<()> {
     let core: Box<dyn crate::device::sciencemode::emu::DeviceCore> = match args.protocol.as_str() {
-        "sciencemode2" => Box::new(Sm2Device::new()),
+        "sciencemode2" => {
+            Box::new(Sm2Device::new().with_latency(Duration::from_millis(args.latency_ms)))
+        }
         _ => Box::new(Sm4Device::new()),
     };
     let mut rig = EmulatedRig::new(core, &args.subject, args.seed).map_err(anyhow::Error::msg)?;

@@ -16,6 +16,7 @@ pub struct IdentifyArgs {
     /// Number of repeated identifications (each with a fresh data set).
     #[arg(long, default_value_t = 10)]
     pub repeats: usize,
+    /// Seed of the simulated data and the training (results are reproducible from it).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Simulated subject (built-in name or TOML file).
@@ -33,6 +34,9 @@ pub struct IdentifyArgs {
     /// With --data: save the identified model here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Overwrite `--out` if it exists (never the `--data` file).
+    #[arg(long)]
+    pub force: bool,
     /// Accuracy ε of the recursion (rad²): stop once the test e_MSE is at or below it.
     /// Default: 1e-3 for the repeated identification (Table 2); none with --data, which
     /// recurses while a recursion still improves the test e_MSE.
@@ -347,6 +351,9 @@ fn identify_all_with_val(
 
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.data {
+        if let Some(o) = &args.out {
+            super::overwrite::check_output(o, &[path], &[], args.force)?;
+        }
         let s = run_data(
             path,
             args.out.as_deref(),

@@ -7,6 +7,7 @@ pub mod emulate;
 pub mod emulate_sciencemode;
 pub mod identify;
 pub mod output;
+pub mod overwrite;
 pub mod ports;
 pub mod pretrain;
 pub mod profile_cmd;

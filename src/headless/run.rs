@@ -25,12 +25,13 @@ pub struct RunArgs {
     /// or a subject TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: noilc (default, robustified), npoilc, npoilc-paper, ppoilc, pdilc.
+    /// Controller: noilc (robustified NOILC), npoilc, npoilc-paper, ppoilc or pdilc.
     #[arg(long, default_value = factory::DEFAULT_CONTROLLER)]
     pub controller: String,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
     pub trajectory: Trajectory,
+    /// Iterations (trials) of the session, 1–100.
     #[arg(long, default_value_t = 10)]
     pub iterations: usize,
     /// Trial length (s).
@@ -120,29 +121,60 @@ impl RunArgs {
     }
 }
 
+/// Every argument check that needs no model: done before pretraining (which can take
+/// a minute), so a typo is reported at once.
+impl RunArgs {
+    pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
+        anyhow::ensure!(
+            crate::control::CONTROLLERS.contains(&self.controller.as_str()),
+            "{}",
+            factory::UnknownController(self.controller.clone())
+        );
+        let params = SubjectParams::resolve(&self.subject)?;
+        let spec: DeviceSpec = self.device.parse()?;
+        if let DeviceSpec::Sim(Some(name)) = &spec {
+            SubjectParams::resolve(name)?;
+        }
+        self.check_numbers(&params)?;
+        Ok((params, spec))
+    }
+
+    fn check_numbers(&self, p: &SubjectParams) -> anyhow::Result<f64> {
+        let max = self
+            .max_pw_us
+            .unwrap_or_else(|| crate::limits::default_max_pw_us(p.u_sat_us));
+        anyhow::ensure!(
+            (0.0..=crate::limits::hard_max_pw_us()).contains(&max),
+            "--max-pw-us {max} is outside 0–1000 µs"
+        );
+        anyhow::ensure!(
+            (1..=100).contains(&self.iterations),
+            "--iterations {} is outside 1–100",
+            self.iterations
+        );
+        anyhow::ensure!(
+            (1.0..=600.0).contains(&self.trial_s),
+            "--trial-s {} is outside 1–600 s",
+            self.trial_s
+        );
+        anyhow::ensure!(
+            (0.0..=600.0).contains(&self.rest_s),
+            "--rest-s {} is outside 0–600 s",
+            self.rest_s
+        );
+        anyhow::ensure!(
+            self.pretrain_signals >= 1,
+            "--pretrain-signals must be at least 1"
+        );
+        Ok(max)
+    }
+}
+
 /// The in-memory profile `run` works on: the subject's default limits (maximum pulse
 /// width u_sat + 100 µs unless `--max-pw-us`, range of motion −15° … θ_max − 5°), the
 /// device, controller and session lengths of the flags.
 pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
-    let max = a
-        .max_pw_us
-        .unwrap_or_else(|| crate::limits::default_max_pw_us(p.u_sat_us));
-    anyhow::ensure!(
-        (0.0..=crate::limits::hard_max_pw_us()).contains(&max),
-        "--max-pw-us {max} is outside 0–1000 µs"
-    );
-    anyhow::ensure!(
-        (1..=100).contains(&a.iterations),
-        "--iterations must be 1–100"
-    );
-    anyhow::ensure!(
-        (1.0..=600.0).contains(&a.trial_s),
-        "--trial-s must be 1–600 s"
-    );
-    anyhow::ensure!(
-        (0.0..=600.0).contains(&a.rest_s),
-        "--rest-s must be 0–600 s"
-    );
+    let max = a.check_numbers(p)?;
     let mut prof = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)?;
     prof.id = a
         .subject_id
@@ -212,6 +244,16 @@ pub fn attach_devices(
     params: &SubjectParams,
 ) -> anyhow::Result<()> {
     let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    // `run`'s limit comes from its flags, not from a clinician's profile: a board that
+    // allows less lowers it, said up front (a profile is refused instead, docs/SAFETY.md).
+    let device_max = opened.hard_max_pw_us;
+    if bench.profile.stimulation.max_pw_us > device_max {
+        eprintln!(
+            "fes-ilc: note: {} allows at most {device_max} µs: the session's maximum pulse width is lowered from {} µs to {device_max} µs",
+            opened.name, bench.profile.stimulation.max_pw_us
+        );
+        bench.profile.stimulation.max_pw_us = device_max;
+    }
     bench.attach(opened);
     Ok(())
 }
@@ -245,6 +287,11 @@ pub fn run_session_with(
     zero_and_run(&mut bench, a, gains, sink)
 }
 
+/// A number for JSON (`null` when not finite).
+pub(crate) fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
 /// JSON lines for the iteration-level events; samples are left out (they go to records).
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
@@ -257,6 +304,7 @@ impl EventSink for JsonProgress {
                 "rmse_rad": metrics.rmse_rad,
                 "rmse_deg": metrics.rmse_deg,
                 "max_abs_error_deg": metrics.max_abs_error_deg,
+                "normalised_error": finite(metrics.normalised_error),
             })),
             SessionEvent::ModelUpdated { iteration, update_ms, beta, note, .. } => self.0.progress(json!({
                 "event": "model_updated", "iteration": iteration, "update_ms": update_ms, "beta": beta, "note": note,
@@ -270,8 +318,8 @@ impl EventSink for JsonProgress {
             && let SessionEvent::TrialEnded { metrics: m, .. } = &ev
         {
             println!(
-                "{:>9} {:>12.3e} {:>9.2} {:>11.2}",
-                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg
+                "{:>9} {:>12.3e} {:>9.2} {:>11.2} {:>9.3}",
+                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg, m.normalised_error
             );
         }
     }
@@ -282,7 +330,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         a.record = records_flag.map(PathBuf::from);
     }
     let rep = Reporter::new(a.json);
-    let params = SubjectParams::resolve(&a.subject)?;
+    let (params, _) = a.validate()?;
     // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
     // from the signal thread); the engine then ends the session and the record says why.
     let estop = EmergencyStop::new();
@@ -290,7 +338,17 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     let mut bench = run_bench(&a, &params, &estop)?;
     let source = match &a.model {
         Some(p) => ModelSource::File(p.clone()),
-        None => ModelSource::Pretrain(a.pretrain_config()),
+        None => {
+            let cfg = a.pretrain_config();
+            let cache = crate::model::cache::cache_path_in(&bench.settings.models_dir, &cfg);
+            if !cache.exists() {
+                rep.progress(json!({
+                    "event": "pretrain", "stage": "started", "signals": cfg.signals,
+                    "subjects": cfg.subjects, "cache": cache.display().to_string(),
+                }));
+            }
+            ModelSource::Pretrain(cfg)
+        }
     };
     // The model first: a stimulator is connected only when the session is about to run
     // (an idle link during a long pretraining would only trip the board's watchdog).
@@ -303,7 +361,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             "subject {} · controller {} · trajectory {} · {} iterations · seed {}",
             params.name, a.controller, a.trajectory, a.iterations, a.seed
         );
-        println!("iteration     MSE rad²  RMSE (°)  max |e| (°)");
+        println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     let mut progress = JsonProgress(rep);
     let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
@@ -335,6 +393,8 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "best_rmse_deg": s.as_ref().map(|s| s.best_rmse_deg),
         "convergence_iteration": s.as_ref().and_then(|s| s.convergence_iteration),
         "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
+        "rmse_deg": out.iterations.iter().map(|m| m.rmse_deg).collect::<Vec<_>>(),
+        "normalised_error": out.iterations.iter().map(|m| finite(m.normalised_error)).collect::<Vec<_>>(),
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
@@ -353,8 +413,14 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             s.best_iteration,
             s.convergence_iteration
                 .map(|i| format!("iteration {i}"))
-                .unwrap_or_else(|| "not reached".into())
+                .unwrap_or_else(|| "not converged".into())
         );
+    }
+    if let (Some(d), Some(r)) = (
+        record_dir.as_ref().filter(|_| !a.json),
+        done.report.as_ref(),
+    ) {
+        println!("record {} · report {}", d.display(), r.display());
     }
     if let Some(c) = out.stopped {
         anyhow::bail!("session stopped: {c}");
@@ -371,6 +437,18 @@ pub fn print_model_notes(rep: Reporter, ev: &WorkflowEvent) {
             ..
         }) => rep.note(stage),
         WorkflowEvent::Model(ModelEvent::Warning { message }) => rep.note(message),
+        WorkflowEvent::Model(ModelEvent::Pretrain(e)) => rep.progress(pretrain_progress(e)),
         _ => {}
     }
+}
+
+/// A pretraining event as a `--json` progress line: `{"event": "pretrain", "stage": …}`.
+pub fn pretrain_progress(e: &crate::model::pretrain::PretrainEvent) -> serde_json::Value {
+    let mut v = serde_json::to_value(e).unwrap_or_default();
+    if let serde_json::Value::Object(m) = &mut v {
+        let stage = m.remove("event").unwrap_or_default();
+        m.insert("stage".into(), stage);
+        m.insert("event".into(), "pretrain".into());
+    }
+    v
 }

@@ -10,7 +10,8 @@
 
 use super::hammerstein::{HammersteinModel, Provenance};
 use super::identify::{
-    Identified, IdentifyConfig, Irc, IrcKind, RecursionReport, identify, split_by_signal,
+    Identified, IdentifyConfig, Irc, IrcKind, RecursionReport, first_steps, identify_from,
+    split_by_signal,
 };
 use super::mlp::{HIDDEN, LmOptions, Mlp, TAPS};
 use super::{ModelError, Trial};
@@ -52,7 +53,13 @@ impl Default for PretrainConfig {
             noise_deg: 0.3,
             fatigue: false,
             test_seconds: 24.0,
-            identify: IdentifyConfig::default(),
+            // The joint NN1 + LAD output-error fit is for a lab's recordings
+            // (`identify --data`); with it the pretrained per-subject models made the
+            // built-in subjects' sessions worse (`compare`: noilc 0.84° vs 0.57° mean final).
+            identify: IdentifyConfig {
+                joint_oe: false,
+                ..IdentifyConfig::default()
+            },
         }
     }
 }
@@ -68,7 +75,7 @@ pub struct SubjectData {
 }
 
 /// Progress events (serialised one per line by `pretrain --json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum PretrainEvent {
     Simulated {
@@ -240,12 +247,22 @@ pub fn identify_all(
     } else {
         test.to_vec()
     };
-    let nn = identify(&train, &val, &test, IrcKind::Nn, cfg, &mut |r| {
-        events(PretrainEvent::Recursion(r.clone()))
-    })?;
-    let poly = identify(&train, &val, &test, IrcKind::Poly, cfg, &mut |r| {
-        events(PretrainEvent::Recursion(r.clone()))
-    })?;
+    // The first recursion's LAD fit and inverse are shared; the two kinds then run
+    // side by side (each deterministic on its own), their reports emitted in order.
+    let first = first_steps(&train, &val, cfg)?;
+    let run = |kind: IrcKind| {
+        let mut reports = Vec::new();
+        let r = identify_from(&train, &val, &test, kind, cfg, Some(&first), &mut |r| {
+            reports.push(r.clone())
+        });
+        (r, reports)
+    };
+    let ((nn, nn_reports), (poly, poly_reports)) =
+        rayon::join(|| run(IrcKind::Nn), || run(IrcKind::Poly));
+    for r in nn_reports.into_iter().chain(poly_reports) {
+        events(PretrainEvent::Recursion(r));
+    }
+    let (nn, poly) = (nn?, poly?);
     let (Irc::Nn(nn1), Irc::Poly(p)) = (&nn.irc, &poly.irc) else {
         return Err(ModelError::Invalid("unexpected IRC kinds".into()));
     };

@@ -118,6 +118,8 @@ pub struct SessionEngine<'a> {
     estop: EmergencyStop,
     sink: &'a mut dyn EventSink,
     pause: Option<Arc<AtomicBool>>,
+    /// Whether the stimulator has its own watchdog (sets the stall limit).
+    device_watchdog: bool,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -127,6 +129,7 @@ impl<'a> SessionEngine<'a> {
             estop,
             sink,
             pause: None,
+            device_watchdog: true,
         }
     }
 
@@ -154,6 +157,7 @@ impl<'a> SessionEngine<'a> {
         let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
         self.estop.add_handle(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
+        self.device_watchdog = devices.stimulator.has_watchdog();
         if f64::from(info.hard_max_pw_us) < self.cfg.limiter.max_pw_us {
             return Err(SessionError::DeviceLimit(format!(
                 "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
@@ -257,8 +261,11 @@ impl<'a> SessionEngine<'a> {
     /// The longest the loop may fall behind its schedule: the board's watchdog (after
     /// that the board has cut the output and anything but STOP would be stale).
     fn stall_limit(&self) -> Duration {
+        if !self.device_watchdog {
+            return Duration::from_millis(u64::from(crate::limits::SIM_STALL_LIMIT_MS));
+        }
         Duration::from_millis(match self.cfg.watchdog_ms {
-            0 => 100,
+            0 => u64::from(crate::limits::WATCHDOG_MS),
             ms => u64::from(ms),
         })
     }
@@ -274,7 +281,7 @@ impl<'a> SessionEngine<'a> {
     ) -> Option<StopCause> {
         let late = clock.late_by(deadline).saturating_sub(backlog);
         let limit = self.stall_limit();
-        (late > limit).then(|| StopCause::Stalled {
+        (late > limit).then_some(StopCause::Stalled {
             stalled_ms: late.as_secs_f64() * 1e3,
             limit_ms: limit.as_secs_f64() * 1e3,
         })
@@ -720,7 +727,7 @@ mod tests {
     }
 
     #[test]
-    fn a_loop_that_missed_its_deadline_by_more_than_the_watchdog_stops() {
+    fn a_loop_that_missed_its_deadline_by_more_than_the_stall_limit_stops() {
         let (rig, mut dev) = rig(7);
         dev.clock = Box::new(StallingClock {
             inner: dev.clock,
@@ -737,7 +744,8 @@ mod tests {
                 limit_ms,
             }) => {
                 assert!(stalled_ms > 900.0 && stalled_ms <= 1000.0, "{stalled_ms}");
-                assert_eq!(limit_ms, 100.0);
+                // The simulated stimulator has no watchdog: the simulation's own limit.
+                assert_eq!(limit_ms, f64::from(crate::limits::SIM_STALL_LIMIT_MS));
             }
             other => panic!("{other:?}"),
         }

@@ -97,10 +97,7 @@ pub fn electrode_check_step(
     };
     let history = r.history.as_ref().map(|h| {
         h.warning.clone().unwrap_or_else(|| match h.change_us {
-            Some(c) => format!(
-                "threshold {c:+.0} µs vs last check ({})",
-                h.previous_timestamp
-            ),
+            Some(c) => threshold_change_text(c, &h.previous_timestamp),
             None => format!("no response, as on {}", h.previous_timestamp),
         })
     });
@@ -114,6 +111,17 @@ pub fn electrode_check_step(
     bench.profile.push_electrode_check(r.to_entry());
     bench.save_profile(sink)?;
     Ok(r)
+}
+
+/// "threshold +12 µs vs last check (…)"; rounded first, so a change of −0.3 µs reads
+/// "unchanged", never "-0 µs".
+pub fn threshold_change_text(change_us: f64, previous: &str) -> String {
+    let c = change_us.round();
+    if c == 0.0 {
+        format!("threshold unchanged vs last check ({previous})")
+    } else {
+        format!("threshold {c:+.0} µs vs last check ({previous})")
+    }
 }
 
 /// The pulse width last commanded (shared by [`StimTap`] and [`RampTap`]).
@@ -165,6 +173,9 @@ impl Stimulator for StimTap<'_> {
     fn stop_handle(&self) -> StopHandle {
         self.inner.stop_handle()
     }
+    fn has_watchdog(&self) -> bool {
+        self.inner.has_watchdog()
+    }
     fn describe(&self) -> String {
         self.inner.describe()
     }
@@ -200,5 +211,26 @@ impl AngleSensor for RampTap<'_, '_> {
     }
     fn describe(&self) -> String {
         self.inner.describe()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::threshold_change_text;
+
+    #[test]
+    fn threshold_change_never_reads_minus_zero() {
+        assert_eq!(
+            threshold_change_text(-0.3, "t"),
+            "threshold unchanged vs last check (t)"
+        );
+        assert_eq!(
+            threshold_change_text(11.6, "t"),
+            "threshold +12 µs vs last check (t)"
+        );
+        assert_eq!(
+            threshold_change_text(-8.0, "t"),
+            "threshold -8 µs vs last check (t)"
+        );
     }
 }

@@ -87,6 +87,8 @@ pub enum ModelEvent {
     Warning {
         message: String,
     },
+    /// A structured pretraining stage (what `--json` front ends stream).
+    Pretrain(crate::model::pretrain::PretrainEvent),
     Ready {
         source: String,
         nn_e_mse_rad2: Option<f64>,

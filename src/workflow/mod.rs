@@ -309,6 +309,7 @@ pub fn open_profile_devices(
         // (RehaStim2: 500 µs) and caps the session; an FSP/1 board below the profile's
         // maximum is refused by the session engine instead (docs/SAFETY.md).
         device_max_pw_us: matches!(spec, DeviceSpec::ScienceMode(_)).then_some(info.hard_max_pw_us),
+        hard_max_pw_us: info.hard_max_pw_us,
         record_extra,
     })
 }
@@ -324,6 +325,8 @@ pub struct Opened {
     /// The stimulator's own pulse-width ceiling where it caps the limiter (ScienceMode
     /// devices; RehaStim2: 500 µs).
     pub device_max_pw_us: Option<u16>,
+    /// The device's reported hard maximum (any device; FSP/1: its INFO).
+    pub hard_max_pw_us: u16,
     /// What the record keeps about the device (current, frequency, channel).
     pub record_extra: toml::Table,
 }

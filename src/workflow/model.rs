@@ -166,6 +166,7 @@ fn pretrain_with_progress(
         (*s)(WorkflowEvent::Model(ev));
     };
     let mut on_event = |e: &PretrainEvent| {
+        send(ModelEvent::Pretrain(e.clone()));
         let (stage, fraction, e_mse) = match e {
             PretrainEvent::Simulated {
                 subject, signals, ..

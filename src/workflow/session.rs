@@ -59,6 +59,7 @@ impl SessionPlan {
             rom_min_deg: profile.range_of_motion.min_deg,
             rom_max_deg: profile.range_of_motion.max_deg,
             zero_offset_rad,
+            frozen: crate::session::safety::FrozenRule::for_profile(profile),
             ..SessionConfig::default()
         }
     }

@@ -30,6 +30,9 @@ pub struct Sm2Config {
     pub ack_timeout: Duration,
     /// This many lost (or transfer-error) replies in a row raise a fault.
     pub max_lost_in_a_row: u32,
+    /// A reply this late counts as lost (longer than `ack_timeout`, the wait before a
+    /// resend, so a late reply to a first attempt still counts).
+    pub lost_after: Duration,
     /// How often a command that needs its ack is sent before giving up.
     pub attempts: u32,
     /// How long `connect` waits for the device's Init (sent every 500 ms; a device
@@ -45,6 +48,7 @@ impl Default for Sm2Config {
         Self {
             ack_timeout: Duration::from_millis(100),
             max_lost_in_a_row: 5,
+            lost_after: Duration::from_millis(250),
             attempts: 3,
             init_timeout: Duration::from_millis(2500),
             watchdog_every: Duration::from_millis(500),
@@ -115,6 +119,8 @@ pub struct RehaStim2 {
     device_version: Vec<u8>,
     stats: Sm2Stats,
     idle: IdleKeepAlive,
+    /// When the last StartChannelListMode went out and its pulse width (None: resend).
+    last_update: Option<(Instant, u16)>,
 }
 
 /// Watchdogs while no channel list is initialised (zeroing, rests, menus): the device
@@ -206,6 +212,7 @@ impl RehaStim2 {
             disconnect_reported: false,
             device_version: vec![],
             stats: Sm2Stats::default(),
+            last_update: None,
         })
     }
 
@@ -301,7 +308,7 @@ impl RehaStim2 {
                 }
             }
         }
-        self.acks.sweep(Instant::now(), self.cfg.ack_timeout);
+        self.acks.sweep(Instant::now(), self.cfg.lost_after);
         if self.acks.lost_in_a_row >= self.cfg.max_lost_in_a_row && !self.lost_reported {
             self.lost_reported = true;
             let n = self.acks.lost_in_a_row;
@@ -318,8 +325,9 @@ impl RehaStim2 {
                     self.applied = pend.pw_us.unwrap_or(0);
                 }
             }
-            Some(-1) => {
-                // Transfer error: the next tick's update carries the value again.
+            Some(-1) | Some(-8) => {
+                // Transfer error or busy: the next tick's update carries the value again.
+                self.last_update = None;
                 self.stats.transfer_errors += 1;
                 self.transfer_in_a_row += 1;
                 if self.transfer_in_a_row == self.cfg.max_lost_in_a_row {
@@ -333,7 +341,6 @@ impl RehaStim2 {
                 let why = match r {
                     -2 => "parameter error",
                     -3 => "wrong mode (channel list mode not initialised)",
-                    -8 => "busy",
                     _ => "unexpected result",
                 };
                 self.set_stimulating(false);
@@ -361,11 +368,13 @@ impl RehaStim2 {
         ack: u8,
         what: &str,
     ) -> Result<Vec<u8>, DeviceError> {
+        let mut sent = Vec::new();
         for attempt in 0..self.cfg.attempts.max(1) {
             if attempt > 0 {
                 self.stats.retries += 1;
             }
             let n = self.send(command, data.clone(), Some((ack, None)))?;
+            sent.push(n);
             let deadline = Instant::now() + self.cfg.ack_timeout;
             let mut reply = None;
             while reply.is_none() && Instant::now() < deadline {
@@ -376,7 +385,7 @@ impl RehaStim2 {
                 reply = self
                     .process(got)
                     .into_iter()
-                    .find(|(num, c, _)| *num == n && *c == ack)
+                    .find(|(num, c, _)| sent.contains(num) && *c == ack)
                     .map(|(_, _, d)| d);
             }
             match reply {
@@ -546,6 +555,7 @@ impl Stimulator for RehaStim2 {
             }
         }
         self.set_stimulating(true);
+        self.last_update = None;
         self.armed_max_us = settings.max_pw_us.min(MAX_PW_US);
         self.state = OutputState::Armed;
         Ok(())
@@ -559,6 +569,22 @@ impl Stimulator for RehaStim2 {
             return Ok(());
         }
         let pw = pw_us.min(self.armed_max_us);
+        // One update per main interval (at least 25 ms: the device's command latency is
+        // up to 24 ms, and updates faster than t1 are skipped anyway) — except a drop to
+        // zero, which goes out at once; an unchanged value is repeated every 500 ms.
+        let every = Duration::from_secs_f64((1.0 / self.params.frequency_hz).max(0.025));
+        let due = match self.last_update {
+            None => true,
+            Some((t, sent)) => {
+                (pw == 0 && sent != 0)
+                    || (pw != sent && t.elapsed() >= every)
+                    || t.elapsed() >= self.cfg.watchdog_every
+            }
+        };
+        if !due {
+            return Ok(());
+        }
+        self.last_update = Some((Instant::now(), pw));
         // Zero output is 0 mA (the device stretches short pulses to 20 µs).
         let pulse = if pw == 0 {
             ChannelPulse::single(0, 0)
@@ -584,6 +610,7 @@ impl Stimulator for RehaStim2 {
 
     fn stop(&mut self) -> Result<(), DeviceError> {
         self.set_stimulating(false);
+        self.last_update = None;
         self.applied = 0;
         if self.state == OutputState::Armed {
             self.state = OutputState::Idle;
@@ -623,13 +650,7 @@ impl Stimulator for RehaStim2 {
     }
 
     fn stop_handle(&self) -> StopHandle {
-        let writer: PortWriter = self.link.writer();
-        let seq = self.seq.clone();
-        Arc::new(move || {
-            let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let _ = super::link::write_frame(&writer, &stop_frame(&seq));
-            }));
-        })
+        super::link::stop_handle(self.link.writer(), self.seq.clone(), stop_frame)
     }
 
     fn describe(&self) -> String {

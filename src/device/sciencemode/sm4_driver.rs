@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::{Duration, Instant};
 
-use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, PortWriter, WireDecoder};
+use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, WireDecoder};
 use super::sm4_codec::{
     self as codec, ChannelConfig, ChannelState, ChannelStates, Decoder, Packet, cmd, result,
 };
@@ -31,6 +31,9 @@ pub const INTER_PHASE_US: u16 = 100;
 pub struct Sm4Config {
     pub ack_timeout: Duration,
     pub max_lost_in_a_row: u32,
+    /// A reply this late counts as lost (longer than `ack_timeout`, the wait before a
+    /// resend, so a late reply to a first attempt still counts).
+    pub lost_after: Duration,
     pub attempts: u32,
     /// Channel-state read / keep-alive period while stimulating (device limit 2 s).
     pub current_data_every: Duration,
@@ -42,6 +45,7 @@ impl Default for Sm4Config {
         Self {
             ack_timeout: Duration::from_millis(100),
             max_lost_in_a_row: 5,
+            lost_after: Duration::from_millis(250),
             attempts: 3,
             current_data_every: Duration::from_millis(100),
             write_timeout: Duration::from_millis(20),
@@ -116,8 +120,8 @@ pub struct RehaMove3 {
     info: Option<DeviceInfo>,
     initialised: bool,
     armed_max_us: u16,
-    /// Last pulse width sent in an Ml_Update (None: resend).
-    last_update: Option<u16>,
+    /// When the last Ml_Update went out and its pulse width (None: resend).
+    last_update: Option<(Instant, u16)>,
     last_current_data: Instant,
     applied: u16,
     state: OutputState,
@@ -286,7 +290,7 @@ impl RehaMove3 {
             }
             matched.push((p.number, p.command, p.data));
         }
-        self.acks.sweep(Instant::now(), self.cfg.ack_timeout);
+        self.acks.sweep(Instant::now(), self.cfg.lost_after);
         if self.acks.lost_in_a_row >= self.cfg.max_lost_in_a_row && !self.lost_reported {
             self.lost_reported = true;
             let n = self.acks.lost_in_a_row;
@@ -302,11 +306,13 @@ impl RehaMove3 {
 
     fn request(&mut self, command: u16, payload: Vec<u8>, what: &str) -> Result<u8, DeviceError> {
         let ack = command + 1;
+        let mut sent = Vec::new();
         for attempt in 0..self.cfg.attempts.max(1) {
             if attempt > 0 {
                 self.stats.retries += 1;
             }
             let n = self.send(command, payload.clone(), Some((ack, None)))?;
+            sent.push(n);
             let deadline = Instant::now() + self.cfg.ack_timeout;
             let mut reply = None;
             while reply.is_none() && Instant::now() < deadline {
@@ -317,7 +323,7 @@ impl RehaMove3 {
                 reply = self
                     .process(got)
                     .into_iter()
-                    .find(|(num, c, _)| *num == n && *c == ack)
+                    .find(|(num, c, _)| sent.contains(num) && *c == ack)
                     .map(|(_, _, d)| d.first().copied().unwrap_or(result::OK));
             }
             match reply {
@@ -403,7 +409,14 @@ impl Stimulator for RehaMove3 {
             return Ok(());
         }
         let pw = pw_us.min(self.armed_max_us);
-        if self.last_update != Some(pw) {
+        // A changed pulse width at most once per pulse period (≥ 25 ms), a drop to
+        // zero at once; the channel-state reads keep the device alive meanwhile.
+        let every = Duration::from_secs_f64((1.0 / self.params.frequency_hz).max(0.025));
+        let due = match self.last_update {
+            None => true,
+            Some((t, sent)) => (pw == 0 && sent != 0) || (pw != sent && t.elapsed() >= every),
+        };
+        if due {
             let pulse = self.pulse(pw);
             debug_assert!(pulse.net_charge().abs() < 1e-9);
             let ch = self.params.channel - 1;
@@ -413,7 +426,7 @@ impl Stimulator for RehaMove3 {
                 Some((cmd::ML_UPDATE_ACK, Some(pw))),
             )?;
             self.stats.updates += 1;
-            self.last_update = Some(pw);
+            self.last_update = Some((Instant::now(), pw));
         }
         if self.last_current_data.elapsed() >= self.cfg.current_data_every {
             self.send_current_data()?;
@@ -466,13 +479,7 @@ impl Stimulator for RehaMove3 {
     }
 
     fn stop_handle(&self) -> StopHandle {
-        let writer: PortWriter = self.link.writer();
-        let seq = self.seq.clone();
-        Arc::new(move || {
-            let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let _ = super::link::write_frame(&writer, &stop_frame(&seq));
-            }));
-        })
+        super::link::stop_handle(self.link.writer(), self.seq.clone(), stop_frame)
     }
 
     fn describe(&self) -> String {
