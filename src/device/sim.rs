@@ -218,12 +218,12 @@ impl Clock for SimClock {
     }
     fn late_by(&self, deadline: Duration) -> Duration {
         match self.speed {
-            // Paced: how far the wall clock (in session time) is past the deadline.
+            // Paced: how far the wall clock is past the deadline, in real time (a
+            // 10 ms hiccup at 50× speed is 10 ms late, not 500 ms of session time).
             Some(speed) => self
                 .start
                 .elapsed()
-                .mul_f64(speed.max(1e-3))
-                .saturating_sub(deadline),
+                .saturating_sub(deadline.div_f64(speed.max(1e-3))),
             None => Duration::ZERO,
         }
     }

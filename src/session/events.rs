@@ -60,7 +60,7 @@ impl std::fmt::Display for StopCause {
                 limit_ms,
             } => write!(
                 f,
-                "control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms, the board watchdog): only STOP was sent after it"
+                "control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms): only STOP was sent after it"
             ),
         }
     }

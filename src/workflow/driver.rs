@@ -250,13 +250,13 @@ impl Clock for PacedClock {
     fn late_by(&self, deadline: Duration) -> Duration {
         let anchor = *self.anchor.lock().unwrap_or_else(|p| p.into_inner());
         match (self.speed, anchor) {
-            // Session time the wall clock is past the deadline: a frozen TUI (Ctrl-Z,
+            // How far the wall clock is past the deadline: a frozen TUI (Ctrl-Z,
             // SIGSTOP, a starved machine) shows up here, the engine then stops.
             (Some(speed), Some((wall0, t0))) => {
                 let due = wall0 + deadline.saturating_sub(t0).div_f64(speed.max(1e-3));
-                Instant::now()
-                    .saturating_duration_since(due)
-                    .mul_f64(speed.max(1e-3))
+                // In real time, as the trait says: the watchdog and a frozen host are
+                // wall-clock matters whatever the simulation's speed.
+                Instant::now().saturating_duration_since(due)
             }
             _ => self.inner.late_by(deadline),
         }
