@@ -56,6 +56,18 @@ impl Default for SessionConfig {
 
 pub use crate::device::Devices;
 
+/// Why a session could not run at all (a stop during it is an outcome, not an error).
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("trajectory: {0}")]
+    Trajectory(#[from] crate::signal::TrajectoryError),
+    #[error("{0}")]
+    Device(#[from] crate::device::DeviceError),
+    /// The session's maximum pulse width is above what the stimulator allows.
+    #[error("{0}")]
+    DeviceLimit(String),
+}
+
 /// Result of a session: per-iteration metrics, the summary, how it ended.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionOutcome {
@@ -140,21 +152,22 @@ impl<'a> SessionEngine<'a> {
         &mut self,
         devices: &mut Devices,
         controller: &mut dyn IterativeController,
-    ) -> anyhow::Result<SessionOutcome> {
+    ) -> Result<SessionOutcome, SessionError> {
         let n = self.cfg.trial_samples;
         let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
         self.estop.add_handle(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
         self.device_watchdog = devices.stimulator.has_watchdog();
-        anyhow::ensure!(
-            f64::from(info.hard_max_pw_us) >= self.cfg.limiter.max_pw_us,
-            "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
-             lower the profile's max_pw_us to {} µs or less (nothing was stimulated)",
-            devices.stimulator.describe(),
-            info.hard_max_pw_us,
-            self.cfg.limiter.max_pw_us,
-            info.hard_max_pw_us
-        );
+        if f64::from(info.hard_max_pw_us) < self.cfg.limiter.max_pw_us {
+            return Err(SessionError::DeviceLimit(format!(
+                "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
+                 lower the profile's max_pw_us to {} µs or less (nothing was stimulated)",
+                devices.stimulator.describe(),
+                info.hard_max_pw_us,
+                self.cfg.limiter.max_pw_us,
+                info.hard_max_pw_us
+            )));
+        }
         let sensor = &mut devices.sensor;
         let clock = &mut devices.clock;
         let guard = OutputGuard(devices.stimulator.as_mut());

@@ -7,9 +7,8 @@ pub mod events;
 pub mod record;
 pub mod record_lock;
 pub mod safety;
-pub mod workflow;
 pub mod zeroing;
 
-pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
+pub use engine::{Devices, SessionConfig, SessionEngine, SessionError, SessionOutcome};
 pub use events::{EventSink, NullSink, SessionEvent, StopCause};
 pub use safety::EmergencyStop;
