@@ -138,3 +138,34 @@ fn an_error_that_shows_its_cause_is_not_printed_twice() {
     );
     assert_eq!(err.matches("No such file").count(), 1, "{err}");
 }
+
+#[test]
+fn a_separate_angle_sensor_is_refused_with_the_simulated_device() {
+    let d = tempfile::tempdir().unwrap();
+    for angle in ["bogus", "serial:/dev/ttyUSB1"] {
+        refused(
+            &["run", "--angle", angle],
+            d.path(),
+            &["--angle", "has its own angle sensor"],
+        );
+    }
+    refused(
+        &["run", "--device", "serial:/dev/null", "--angle", "bogus"],
+        d.path(),
+        &["--angle 'bogus': expected serial:PATH[,BAUD]"],
+    );
+    // The same rule for a profile.
+    let out = fes(&["profile", "new", "S-1"], d.path());
+    assert!(out.status.success());
+    refused(
+        &[
+            "profile",
+            "edit",
+            "S-1",
+            "--set",
+            "device.angle=serial:/dev/ttyUSB1",
+        ],
+        d.path(),
+        &["device.angle", "has its own angle sensor"],
+    );
+}

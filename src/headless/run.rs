@@ -135,6 +135,10 @@ impl RunArgs {
         if let DeviceSpec::Sim(Some(name)) = &spec {
             SubjectParams::resolve(name)?;
         }
+        if let Some(a) = &self.angle {
+            crate::profile::check_angle_spec(&self.device, a)
+                .map_err(|m| anyhow::anyhow!("--angle {m}"))?;
+        }
         self.check_numbers(&params)?;
         Ok((params, spec))
     }

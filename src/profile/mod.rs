@@ -380,7 +380,7 @@ impl Profile {
         }
         check_device_spec(&self.device.stimulator).or_else(|m| bad("device.stimulator", m))?;
         if let Some(a) = &self.device.angle {
-            check_device_spec(a).or_else(|m| bad("device.angle", m))?;
+            check_angle_spec(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
         }
         let s = &self.stimulation;
         if s.max_pw_us > HARD_MAX_PW_US {
@@ -677,6 +677,23 @@ fn check_device_spec(spec: &str) -> Result<(), String> {
     Err(format!(
         "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
     ))
+}
+
+/// A separate goniometer stream: `serial:PATH[,BAUD]`, and only with a device that is
+/// not the simulated subject (which measures its own arm: another sensor would be
+/// silently ignored).
+pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
+    if stimulator == "sim" || stimulator.starts_with("sim:") {
+        return Err(format!(
+            "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
+        ));
+    }
+    match angle.strip_prefix("serial:") {
+        Some(rest) if !rest.split(',').next().unwrap_or("").is_empty() => Ok(()),
+        _ => Err(format!(
+            "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream)"
+        )),
+    }
 }
 
 fn io_message(e: &std::io::Error) -> String {
