@@ -25,6 +25,12 @@ fn main() {
         Some(Commands::Records(a)) => records_cmd::run(&a, records),
         None => fes_ilc::tui::glue::run_interactive(cli.tui, cli.profiles.as_deref(), records),
     };
+    if fes_ilc::session::safety::panicked() {
+        // A worker thread panicked (its message is above): stimulation was stopped by
+        // the panic hook and the record names the panic; never report success.
+        eprintln!("fes-ilc: stopped by an internal error (panic); stimulation was stopped first");
+        std::process::exit(101);
+    }
     if let Err(e) = result {
         // One line on stderr, no cause repeated.
         eprintln!("fes-ilc: {}", fes_ilc::headless::output::one_line(&e));

@@ -297,6 +297,31 @@ pub(crate) fn finite(x: f64) -> Option<f64> {
 }
 
 /// JSON lines for the iteration-level events; samples are left out (they go to records).
+/// Hidden fault injection for the tests of the panic path (docs/SAFETY.md, "Panics"):
+/// `engine` panics in the control loop's thread, `thread` in a thread of its own, at
+/// the 50th sample of the first trial. Harmless by construction: a panic only stops.
+const TEST_PANIC_ENV: &str = "FES_ILC_TEST_PANIC";
+
+fn test_panic(where_: &str, ev: &SessionEvent) {
+    if let SessionEvent::Sample {
+        iteration: 1,
+        k: 50,
+        ..
+    } = ev
+    {
+        match where_ {
+            "engine" => panic!("test panic in the control loop ({TEST_PANIC_ENV})"),
+            "thread" => {
+                let _ = std::thread::spawn(|| {
+                    panic!("test panic in a worker thread ({TEST_PANIC_ENV})")
+                })
+                .join();
+            }
+            _ => {}
+        }
+    }
+}
+
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
     fn emit(&mut self, ev: SessionEvent) {
@@ -337,7 +362,9 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     let (params, _) = a.validate()?;
     // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
     // from the signal thread); the engine then ends the session and the record says why.
-    let estop = EmergencyStop::new();
+    // The process-wide stop: the panic hook triggers it too, so a panic in any thread
+    // reaches this session's devices and the engine records it as the stop cause.
+    let estop = crate::session::safety::global().clone();
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let mut bench = run_bench(&a, &params, &estop)?;
     let source = match &a.model {
@@ -368,8 +395,12 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     let mut progress = JsonProgress(rep);
+    let inject = std::env::var(TEST_PANIC_ENV).ok();
     let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
         if let WorkflowEvent::Session(e) = ev {
+            if let Some(where_) = inject.as_deref() {
+                test_panic(where_, &e);
+            }
             progress.emit(e);
         }
     })?;

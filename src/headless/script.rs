@@ -49,9 +49,9 @@ use crate::control::CONTROLLERS;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
 use crate::profile::{ArmSide, Profile, ProfileError, ProfileStore};
+use crate::session::SessionEvent;
 use crate::session::record::records_dir;
 use crate::session::zeroing::ZeroingConfig;
-use crate::session::{EmergencyStop, SessionEvent};
 use crate::signal::Trajectory;
 use crate::workflow::electrodes::{CheckPlan, electrode_check_step};
 use crate::workflow::model::{ModelSource, obtain_model, profile_pretrain_config};
@@ -812,7 +812,9 @@ pub fn run(
 
     // Signals stop stimulation at once (from the signal thread); outside a stimulating
     // step they end the process (files are only ever replaced atomically).
-    let estop = EmergencyStop::new();
+    // The process-wide stop: the panic hook triggers it too, so a panic in any thread
+    // reaches this session's devices and the engine records it as the stop cause.
+    let estop = crate::session::safety::global().clone();
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let fallback =
         SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?;

@@ -34,6 +34,9 @@ pub enum StopCause {
     /// The control loop missed its deadline by more than the board's watchdog (a
     /// suspended or starved host): nothing but STOP is sent after it.
     Stalled { stalled_ms: f64, limit_ms: f64 },
+    /// The session record could not be written (disk full, folder made read-only): a
+    /// session that cannot be recorded does not go on stimulating.
+    RecordFailed { message: String },
 }
 
 impl std::fmt::Display for StopCause {
@@ -62,6 +65,9 @@ impl std::fmt::Display for StopCause {
                 f,
                 "control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms): only STOP was sent after it"
             ),
+            StopCause::RecordFailed { message } => {
+                write!(f, "the session record cannot be written: {message}")
+            }
         }
     }
 }

@@ -473,9 +473,61 @@ impl RecordWriter {
     }
 }
 
+impl RecordWriter {
+    /// Close a record whose writing failed (disk full, folder read-only): record the
+    /// stop `cause` and status `stopped`, as far as the file system still allows. The
+    /// summary is written atomically, else (a folder made read-only) in place; data
+    /// already written stays, a torn last line is skipped by [`SessionRecord::load`].
+    pub fn close_failed(mut self, t_s: f64, cause: StopCause) -> io::Result<PathBuf> {
+        self.done = true;
+        let _ = self.flush_samples();
+        let _ = self.write_event_line(&SessionEvent::Stopped {
+            t_s,
+            cause: cause.clone(),
+        });
+        self.summary.stops.push(RecordedStop {
+            t_s,
+            message: cause.to_string(),
+            cause,
+        });
+        self.summary.last_t_s = self.summary.last_t_s.max(t_s);
+        if self.summary.summary.is_none() {
+            self.summary.summary = SessionSummary::from_iterations(&self.metrics);
+        }
+        self.summary.status = RecordStatus::Stopped;
+        self.summary.ended = Some(rfc3339_utc(SystemTime::now()));
+        let text = serde_json::to_string_pretty(&self.summary).map_err(io::Error::other)?;
+        let path = self.dir.join("summary.json");
+        let text = format!("{text}\n");
+        if let Err(e) = atomic_write(&path, text.as_bytes(), false) {
+            if e.kind() != io::ErrorKind::PermissionDenied {
+                return Err(e);
+            }
+            // The folder is read-only, the file itself may still be writable.
+            let mut f = OpenOptions::new().write(true).truncate(true).open(&path)?;
+            f.write_all(text.as_bytes())?;
+            f.sync_all()?;
+        }
+        let _ = self.events.sync_all();
+        let _ = self.samples.sync_all();
+        let _ = std::fs::remove_file(self.dir.join(super::record_lock::LOCK_FILE));
+        Ok(self.dir.clone())
+    }
+}
+
 impl Drop for RecordWriter {
     fn drop(&mut self) {
         if !self.done {
+            // Unwinding from a panic (the hook has already stopped stimulation): the
+            // record says so, with the message, as its stop cause.
+            if std::thread::panicking()
+                && let Some(cause @ StopCause::Panic { .. }) = super::safety::global().cause()
+            {
+                let t_s = self.summary.last_t_s;
+                let _ = self.on_event(&SessionEvent::Stopped { t_s, cause });
+                let _ = self.close(RecordStatus::Stopped);
+                return;
+            }
             // Best effort: keep what we have and say it was interrupted.
             let _ = self.close(RecordStatus::Interrupted);
         }

@@ -352,6 +352,14 @@ pub fn global() -> &'static EmergencyStop {
 
 type PanicHook = Box<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send + 'static>;
 
+static PANICKED: AtomicBool = AtomicBool::new(false);
+
+/// Whether any thread of this process has panicked: a front end whose worker thread
+/// died must not report success (the binary exits non-zero).
+pub fn panicked() -> bool {
+    PANICKED.load(Ordering::SeqCst)
+}
+
 /// The process-wide panic hook (the binary's `main` installs it first):
 /// stops stimulation through [`global`], then runs the previous hook.
 pub fn install_panic_hook() {
@@ -382,6 +390,7 @@ pub fn install_panic_hook_with(
     let prev: Arc<Mutex<Option<PanicHook>>> = Arc::new(Mutex::new(Some(std::panic::take_hook())));
     let p = prev.clone();
     std::panic::set_hook(Box::new(move |info| {
+        PANICKED.store(true, Ordering::SeqCst);
         stop(StopCause::Panic {
             message: info.to_string(),
         });

@@ -8,7 +8,7 @@ use crate::control::factory::{self, ControllerGains};
 use crate::profile::{LastSession, ModelRef, Profile};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::rfc3339_utc;
-use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome};
+use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome, StopCause};
 use crate::signal::{TS_S, Trajectory};
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -151,15 +151,25 @@ pub fn run_session(
     });
     bench.pause.store(false, Ordering::SeqCst);
     let mut write_error: Option<std::io::Error> = None;
+    let mut stopped_t: Option<f64> = None;
     let estop = bench.estop.clone();
     let pause = bench.pause.clone();
     let out = {
+        let stop = estop.clone();
         let mut tee = crate::session::events::FnSink(|ev: SessionEvent| {
-            // A record that cannot be written must not stop the session (or its checks).
+            if let SessionEvent::Stopped { t_s, .. } = &ev {
+                stopped_t = Some(*t_s);
+            }
+            // A session that cannot be recorded stops at once, stimulation first (from
+            // this thread, like any emergency stop); the engine ends the trial on its
+            // next tick and its Stopped event names the cause.
             if let Some(r) = record.as_mut()
                 && write_error.is_none()
                 && let Err(e) = r.on_event(&ev)
             {
+                stop.trigger(StopCause::RecordFailed {
+                    message: format!("{}: {e}", r.dir().display()),
+                });
                 write_error = Some(e);
             }
             sink(WorkflowEvent::Session(ev));
@@ -176,6 +186,14 @@ pub fn run_session(
         Some(w) => {
             let path = w.dir().to_path_buf();
             if let Some(source) = write_error {
+                // Stimulation is already off (the engine stopped on the trigger): leave
+                // the record parseable with the reason, then fail the step.
+                let cause = estop.cause().unwrap_or(StopCause::RecordFailed {
+                    message: source.to_string(),
+                });
+                // Best effort: the file system may refuse this too (the data already
+                // written stays readable, the record then reads as interrupted).
+                let _ = w.close_failed(stopped_t.unwrap_or(0.0), cause);
                 return Err(WorkflowError::Record { path, source });
             }
             let dir = w
