@@ -206,7 +206,7 @@ fn profile_lifecycle_new_edit_show_delete() {
             "--set",
             "session.trajectory=bell:40",
             "--set",
-            "controller.gains.kp=0.5",
+            "controller.gains.kp_us_per_deg=0.5",
         ],
     );
     assert!(
@@ -217,7 +217,7 @@ fn profile_lifecycle_new_edit_show_delete() {
     let p = Profile::load(&path).unwrap();
     assert_eq!(p.stimulation.max_pw_us, 650);
     assert_eq!(p.session.trajectory, "bell:40");
-    assert_eq!(p.controller.gains["kp"], 0.5);
+    assert_eq!(p.controller.gains["kp_us_per_deg"], 0.5);
     assert_eq!(std::fs::read(d.join("S-001.toml.bak")).unwrap(), before);
 
     // A bad edit changes nothing.
@@ -373,4 +373,78 @@ fn a_profile_named_otherwise_than_its_id_is_edited_in_place() {
         "{err}"
     );
     assert_eq!(std::fs::read(d.join("arm-left.toml")).unwrap(), before);
+}
+
+#[test]
+fn profile_unknown_controller_names_line_and_field() {
+    let text = GOOD.replace("name = \"npoilc\"", "name = \"magic\"");
+    expect_error(&text, 17, "name", "unknown controller 'magic'");
+}
+
+#[test]
+fn profile_unknown_gain_key_names_line_and_field() {
+    let text = GOOD.replace(
+        "name = \"npoilc\"\n",
+        "name = \"npoilc\"\ngains = { kp = 0.5 }\n",
+    );
+    expect_error(&text, 18, "kp", "unknown gain 'kp'");
+}
+
+/// A `csv:` trajectory whose file is missing is reported by `show`, refused by `edit`
+/// (nothing saved) and by `script --check`, before any step writes into the profile.
+#[test]
+fn a_missing_csv_trajectory_is_refused_up_front() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = GOOD.replace("bell:50", "csv:/nonexistent/traj.csv");
+    let path = d.join("S-017.toml");
+    std::fs::write(&path, &text).unwrap();
+    for args in [
+        &["profile", "show", "S-017"][..],
+        &["profile", "edit", "S-017", "--set", "arm=right"][..],
+    ] {
+        let out = run(d, args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("session.trajectory") && err.contains("/nonexistent/traj.csv"),
+            "{err}"
+        );
+    }
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+    // Fixing it with edit works (the file can still be loaded).
+    let out = run(
+        d,
+        &[
+            "profile",
+            "edit",
+            "S-017",
+            "--set",
+            "session.trajectory=bell:40",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(&path, &text).unwrap();
+    let script = d.join("s.toml");
+    std::fs::write(
+        &script,
+        "profile = \"S-017\"\n[[step]]\nkind = \"zero\"\n[[step]]\nkind = \"model\"\nsignals = 4\n[[step]]\nkind = \"session\"\n",
+    )
+    .unwrap();
+    let out = Command::new(BIN)
+        .arg("--profiles")
+        .arg(d)
+        .arg("--records")
+        .arg(d.join("records"))
+        .args(["script", script.to_str().unwrap(), "--check"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("/nonexistent/traj.csv"), "{err}");
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
 }

@@ -40,6 +40,15 @@ impl Default for ControllerGains {
     }
 }
 
+/// The keys of [`ControllerGains`] a profile's `controller.gains` may set.
+pub const GAIN_KEYS: [&str; 5] = [
+    "kp_us_per_deg",
+    "kd_us_per_deg",
+    "q_cutoff_hz",
+    "w_beta",
+    "noilc_weight",
+];
+
 #[derive(Debug, thiserror::Error)]
 #[error("unknown controller '{0}' (choose from: {list})", list = super::CONTROLLERS.join(", "))]
 pub struct UnknownController(pub String);

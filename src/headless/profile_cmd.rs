@@ -36,7 +36,7 @@ pub enum ProfileCommand {
     Edit {
         /// Profile id, as `profile list` shows it.
         id: String,
-        /// KEY=VALUE, KEY dotted (e.g. session.trajectory=bell:40, controller.gains.kp=0.5).
+        /// KEY=VALUE, KEY dotted (e.g. session.trajectory=bell:40, controller.gains.kp_us_per_deg=12).
         #[arg(long = "set", value_name = "KEY=VALUE", required = true)]
         set: Vec<String>,
     },
@@ -91,6 +91,8 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
                 println!("# {}", path.display());
             }
             print!("{}", p.to_toml());
+            // Shown, but a profile naming a missing file is reported (exit 2).
+            p.check_files()?;
         }
         ProfileCommand::Edit { id, set } => {
             let file = store.require(id)?;
@@ -101,6 +103,8 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
                     .with_context(|| format!("--set '{kv}': expected KEY=VALUE"))?;
                 p.set(k.trim(), v.trim())?;
             }
+            // Nothing is saved that could not run (a `csv:` trajectory that is missing).
+            p.check_files()?;
             // A new id is written into the same file (its name is kept): records made
             // under the old id keep it.
             let path = if p.id != *id {

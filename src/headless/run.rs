@@ -139,6 +139,9 @@ impl RunArgs {
             crate::profile::check_angle_spec(&self.device, a)
                 .map_err(|m| anyhow::anyhow!("--angle {m}"))?;
         }
+        self.trajectory
+            .check_readable()
+            .map_err(|e| anyhow::anyhow!("--trajectory {}: {e}", self.trajectory))?;
         self.check_numbers(&params)?;
         Ok((params, spec))
     }

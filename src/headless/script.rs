@@ -328,6 +328,17 @@ impl Script {
                         .trajectory
                         .clone()
                         .unwrap_or_else(|| profile.session.trajectory.clone());
+                    if s.trajectory.is_some()
+                        && let Ok(t) = traj.parse::<Trajectory>()
+                        && let Err(e) = t.check_readable()
+                    {
+                        return Err(invalid(
+                            &self.origin,
+                            s.trajectory_line.unwrap_or(*line),
+                            Some("trajectory"),
+                            e.to_string(),
+                        ));
+                    }
                     if let Ok(
                         Trajectory::Bell { amplitude_deg, .. }
                         | Trajectory::RaisedSine { amplitude_deg },
@@ -792,6 +803,14 @@ pub fn run(
         },
     };
     script.check_against(&profile)?;
+    // Before `--check` says ok and before any step writes into the profile.
+    if script
+        .steps
+        .iter()
+        .any(|(s, _)| matches!(s, Step::Session(x) if x.trajectory.is_none()))
+    {
+        profile.check_files()?;
+    }
     let records = records_dir(records_flag)?;
     if args.check {
         let v = json!({"event": "summary", "script": script.origin, "profile": profile.id,

@@ -19,7 +19,7 @@
 //!
 //! [controller]
 //! name = "npoilc"
-//! gains = { }                   # controller-specific, e.g. { kp = 0.5, kd = 0.1 }
+//! gains = { }                   # e.g. { kp_us_per_deg = 12.0 } (pdilc), { noilc_weight = 0.01 }
 //!
 //! [session]
 //! trajectory = "bell:50"
@@ -431,6 +431,24 @@ impl Profile {
         if self.controller.name.trim().is_empty() {
             return bad("controller.name", "must not be empty".into());
         }
+        if !crate::control::CONTROLLERS.contains(&self.controller.name.as_str()) {
+            return bad(
+                "controller.name",
+                crate::control::factory::UnknownController(self.controller.name.clone())
+                    .to_string(),
+            );
+        }
+        for k in self.controller.gains.keys() {
+            if !crate::control::factory::GAIN_KEYS.contains(&k.as_str()) {
+                return bad(
+                    &format!("controller.gains.{k}"),
+                    format!(
+                        "unknown gain '{k}' (known: {})",
+                        crate::control::factory::GAIN_KEYS.join(", ")
+                    ),
+                );
+            }
+        }
         for (k, v) in &self.controller.gains {
             if !v.is_finite() {
                 return bad(
@@ -555,6 +573,20 @@ impl Profile {
         Ok(profile)
     }
 
+    /// What [`Self::validate`] does not read: the files the profile names (a `csv:`
+    /// trajectory must exist and hold a usable trajectory). Separate so a profile whose
+    /// file went missing can still be loaded and edited; every front end calls it
+    /// before anything runs or is saved.
+    pub fn check_files(&self) -> Result<(), ProfileError> {
+        let t: Trajectory = self.trajectory();
+        t.check_readable().map_err(|e| ProfileError::Invalid {
+            path: format!("profile '{}'", self.id),
+            line: 0,
+            field: Some("session.trajectory".into()),
+            message: e.to_string(),
+        })
+    }
+
     /// Load and validate a profile file.
     pub fn load(path: &Path) -> Result<Profile, ProfileError> {
         let origin = path.display().to_string();
@@ -565,7 +597,7 @@ impl Profile {
         Profile::parse(&text, &origin)
     }
 
-    /// Set one value by dotted key (`stimulation.max_pw_us`, `arm`, `controller.gains.kp`).
+    /// Set one value by dotted key (`stimulation.max_pw_us`, `arm`, `controller.gains.kp_us_per_deg`).
     /// `value` is TOML (`500`, `"bell:40"`, `true`) or a bare string (`bell:40`).
     /// The result is re-validated; on error `self` is unchanged.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), ProfileError> {
@@ -783,7 +815,12 @@ pub fn locate(text: &str, field: &str) -> usize {
             }
         }
     }
-    header_line.unwrap_or(1)
+    // A key inside an inline table (`gains = { kp = 1 }`): the line of the table.
+    match header_line {
+        Some(l) => l,
+        None if section.contains('.') => locate(text, section),
+        None => 1,
+    }
 }
 
 /// Where the repo's example profiles live, for tests and docs.
@@ -809,12 +846,12 @@ mod tests {
         p.set("stimulation.max_pw_us", "550").unwrap();
         p.set("arm", "right").unwrap();
         p.set("session.trajectory", "bell:40").unwrap();
-        p.set("controller.gains.kp", "1").unwrap();
+        p.set("controller.gains.kp_us_per_deg", "1").unwrap();
         p.set("range_of_motion.max_deg", "100").unwrap();
         assert_eq!(p.stimulation.max_pw_us, 550);
         assert_eq!(p.arm, ArmSide::Right);
         assert_eq!(p.session.trajectory, "bell:40");
-        assert_eq!(p.controller.gains["kp"], 1.0);
+        assert_eq!(p.controller.gains["kp_us_per_deg"], 1.0);
         assert_eq!(p.range_of_motion.max_deg, 100.0);
         let before = p.clone();
         assert!(p.set("stimulation.max_pw_us", "1200").is_err());

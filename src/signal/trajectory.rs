@@ -162,6 +162,16 @@ impl Trajectory {
         Ok(())
     }
 
+    /// The trajectory can be sampled: for `csv:` the file exists and holds a usable
+    /// trajectory (checked up front, before anything runs or is saved).
+    pub fn check_readable(&self) -> Result<(), TrajectoryError> {
+        self.check()?;
+        if let Trajectory::Csv { .. } = self {
+            self.sample(2, 0.01)?;
+        }
+        Ok(())
+    }
+
     /// y_d(1) … y_d(n) in radians for sample period `ts`.
     pub fn sample(&self, n: usize, ts: f64) -> Result<Vec<f64>, TrajectoryError> {
         // Also for trajectories that did not come through `parse` (records, serde).
