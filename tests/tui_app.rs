@@ -659,3 +659,30 @@ fn r_in_the_device_list_looks_for_serial_ports_again() {
         assert!(s.contains("refresh the list"), "{w}x{h}:\n{s}");
     }
 }
+
+/// Ctrl-Z does not suspend (a stopped process could not stop stimulation): on every
+/// screen and popup it is refused with the reason on screen, nothing else happens —
+/// output carries on under the running checks, no command reaches the core.
+#[test]
+fn ctrl_z_is_refused_with_the_reason_on_screen() {
+    use fes_ilc::tui::app::SUSPEND_REFUSED;
+    use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
+    for app in every_state() {
+        let mut a = app.clone();
+        let cmds = a.handle_key(KeyEvent::new(KeyCode::Char('z'), KeyModifiers::CONTROL));
+        assert!(cmds.is_empty(), "{:?}: {cmds:?}", app.screen);
+        assert_eq!(a.notice.as_deref(), Some(SUSPEND_REFUSED));
+        assert_eq!(a.overlay, app.overlay, "popups stay");
+        assert_eq!(a.demo, app.demo);
+        assert!(!a.quit);
+    }
+    let mut a = fixtures::session_app(
+        Theme::colour(),
+        &session_events(10, 2, Some(0.5), None, false),
+    );
+    a.handle_key(KeyEvent::new(KeyCode::Char('z'), KeyModifiers::CONTROL));
+    for (w, h) in [(80, 24), (120, 40)] {
+        let text = buffer_to_string(&render_to_buffer(&a, w, h));
+        assert!(text.contains("Ctrl-Z refused"), "{w}x{h}:\n{text}");
+    }
+}

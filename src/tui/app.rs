@@ -106,6 +106,10 @@ pub enum PickerKind {
     Record,
 }
 
+/// The notice Ctrl-Z shows: fes-ilc does not suspend (docs/SAFETY.md).
+pub const SUSPEND_REFUSED: &str =
+    "Ctrl-Z refused: a suspended fes-ilc could not stop stimulation. Space stops, q quits";
+
 /// A list popup: `labels` shown, `values` returned.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Picker {
@@ -988,6 +992,13 @@ impl App {
             }
             _ => {}
         }
+        if action == Some(Action::RefuseSuspend) {
+            // A stopped process cannot send STOP, run its checks or answer the board's
+            // watchdog: suspending is refused, and the operator is told why and how to
+            // leave. Output, if any, carries on under the running safety checks.
+            self.notice = Some(SUSPEND_REFUSED.into());
+            return out;
+        }
         if self.demo && keys::is_press(&key) {
             // Any key takes control; the key itself does nothing else.
             self.demo = false;
@@ -1015,7 +1026,9 @@ impl App {
         };
         self.notice = None;
         match action {
-            Action::EmergencyStop | Action::StopAndAskQuit => unreachable!("handled above"),
+            Action::EmergencyStop | Action::StopAndAskQuit | Action::RefuseSuspend => {
+                unreachable!("handled above")
+            }
             Action::InputConfirm => self.prompt_confirm(&mut out),
             Action::InputBackspace => {
                 if let Some(p) = &mut self.prompt {

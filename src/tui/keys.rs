@@ -62,6 +62,8 @@ pub enum Action {
     EmergencyStop,
     /// Ctrl-C: emergency stop, then offer to quit.
     StopAndAskQuit,
+    /// Ctrl-Z: suspending is refused, with the reason on screen.
+    RefuseSuspend,
     Acknowledge,
     ToggleHelp,
     AskQuit,
@@ -125,6 +127,14 @@ pub const BINDINGS: &[Binding] = &[
         scope: Scope::Always,
         action: Action::StopAndAskQuit,
         help: "emergency stop, then ask to quit",
+        footer: None,
+    },
+    Binding {
+        keys: &[Key::Ctrl('z')],
+        label: "Ctrl-Z",
+        scope: Scope::Always,
+        action: Action::RefuseSuspend,
+        help: "suspend is refused: a suspended program cannot stop output",
         footer: None,
     },
     Binding {
