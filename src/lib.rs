@@ -5,18 +5,22 @@
 //! (the ratatui TUI in [`tui`] and the scripted/JSON front end in [`headless`]).
 //!
 //! Layers, bottom up:
+//! * [`limits`], [`files`]  the safety constants; private, atomic health-data files
 //! * [`signal`]  trajectories, basis signals, metrics (docs/METHOD.md)
 //! * [`plant`]   the simulated subject (docs/SUBJECT.md)
 //! * [`model`]   Hammerstein model and its identification (docs/METHOD.md)
 //! * [`control`] iterative learning controllers and the safety limiter (docs/METHOD.md, docs/SAFETY.md)
 //! * [`device`]  stimulator and angle-sensor traits, the sim and FSP/1 serial devices (docs/DESIGN.md)
-//! * [`session`] workflow steps and the real-time session engine (docs/DESIGN.md)
 //! * [`profile`] subject profiles on disk (docs/FORMATS.md)
+//! * [`session`] measurements (zeroing, electrode check), the real-time session engine,
+//!   stop paths and records (docs/DESIGN.md, docs/SAFETY.md)
 //! * [`report`]  SVG session reports
+//! * [`workflow`] the workflow engine: one implementation of each step for every front end
 
 pub mod cli;
 pub mod control;
 pub mod device;
+pub mod files;
 pub mod headless;
 pub mod limits;
 pub mod model;

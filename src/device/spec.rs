@@ -24,7 +24,7 @@ pub enum DeviceSpec {
     Serial(String),
     /// `rehastim2:PATH` or `rehamove:PATH` (docs/STIMULATORS.md); the caller sets its
     /// current, frequency and channel before opening.
-    ScienceMode(super::sciencemode::profile::ScienceModeSpec),
+    ScienceMode(super::sciencemode::spec::ScienceModeSpec),
 }
 
 /// A device spec that is neither `sim`, `sim:SUBJECT` nor `serial:PATH`.
@@ -41,7 +41,7 @@ impl std::str::FromStr for DeviceSpec {
             None if s == "sim" => Ok(DeviceSpec::Sim(None)),
             Some(("sim", name)) if !name.is_empty() => Ok(DeviceSpec::Sim(Some(name.to_string()))),
             Some(("serial", path)) if !path.is_empty() => Ok(DeviceSpec::Serial(path.to_string())),
-            _ => super::sciencemode::profile::ScienceModeSpec::parse(s)
+            _ => super::sciencemode::spec::ScienceModeSpec::parse(s)
                 .map(DeviceSpec::ScienceMode)
                 .ok_or_else(|| BadDeviceSpec(s.to_string())),
         }

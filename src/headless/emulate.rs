@@ -1,4 +1,5 @@
-//! `fes-ilc emulate`: an FSP/1 stimulator + goniometer on a pseudo-terminal.
+//! `fes-ilc emulate`: an FSP/1 stimulator + goniometer on a pseudo-terminal, or (with
+//! `--protocol sciencemode2|sciencemode4`) a RehaStim2 / RehaMove3 and a goniometer stream.
 //!
 //! * stdout, first line: the slave path to open (`serial:PATH`), flushed at once.
 //! * `--status-file PATH`: rewritten atomically (temp file + rename) whenever the applied
@@ -15,7 +16,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
+use std::time::Duration;
+
 use crate::device::emulator::{EmulatorConfig, EmulatorCore, EmulatorPty, EmulatorStatus, serve};
+use crate::device::sciencemode::emu::{self as sm_emu, Control, EmuStatus, EmulatedRig, Injection};
+use crate::device::sciencemode::sm2_emulator::Sm2Device;
+use crate::device::sciencemode::sm4_emulator::Sm4Device;
 
 /// Arguments of `fes-ilc emulate`.
 #[derive(Debug, Clone, clap::Args)]
@@ -65,7 +71,7 @@ pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
     match args.protocol.as_str() {
         "fsp1" => {}
         "sciencemode2" | "sciencemode4" => {
-            return super::emulate_sciencemode::run(&args);
+            return run_sciencemode(&args);
         }
         p => anyhow::bail!("unknown protocol '{p}': expected fsp1, sciencemode2 or sciencemode4"),
     }
@@ -100,6 +106,83 @@ pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
             && status_err.is_none()
         {
             status_err = Some(format!("cannot write status file {}: {e}", p.display()));
+        }
+        if !args.quiet {
+            eprintln!("emulate: {}", st.line());
+        }
+    })
+    .map_err(|e| anyhow::anyhow!("emulator I/O: {e}"))?;
+    if let Some(e) = status_err {
+        anyhow::bail!(e);
+    }
+    if !args.quiet {
+        eprintln!("emulate: exit ({exit:?})");
+    }
+    Ok(())
+}
+
+/// Parse `KIND@SECONDS`.
+pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
+    let (kind, at) = s
+        .split_once('@')
+        .ok_or_else(|| format!("--inject '{s}': expected KIND@SECONDS, e.g. electrode@3"))?;
+    let secs: f64 = at
+        .parse()
+        .ok()
+        .filter(|v: &f64| v.is_finite() && *v >= 0.0)
+        .ok_or_else(|| format!("--inject '{s}': bad seconds '{at}'"))?;
+    Ok((kind.parse()?, Duration::from_secs_f64(secs)))
+}
+
+/// `--protocol sciencemode2|sciencemode4`: a RehaStim2 or RehaMove3 with a simulated
+/// subject on a pty, the goniometer on a second pty (stdout: the device's pty, then the
+/// goniometer's; exits like the FSP/1 board).
+fn run_sciencemode(args: &EmulateArgs) -> anyhow::Result<()> {
+    let core: Box<dyn crate::device::sciencemode::emu::DeviceCore> = match args.protocol.as_str() {
+        "sciencemode2" => {
+            Box::new(Sm2Device::new().with_latency(Duration::from_millis(args.latency_ms)))
+        }
+        _ => Box::new(Sm4Device::new()),
+    };
+    let mut rig = EmulatedRig::new(core, &args.subject, args.seed).map_err(anyhow::Error::msg)?;
+    if let Some(spec) = &args.inject {
+        let (what, after) = parse_inject(spec).map_err(anyhow::Error::msg)?;
+        rig.schedule(what, after);
+    }
+    let control = Arc::new(Control::default());
+    for sig in [
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGHUP,
+    ] {
+        // SAFETY: the handler only stores an atomic flag (async-signal-safe).
+        let c = control.clone();
+        unsafe {
+            signal_hook::low_level::register(sig, move || {
+                c.stop.store(true, std::sync::atomic::Ordering::SeqCst)
+            })
+        }
+        .map_err(|e| anyhow::anyhow!("cannot install signal handler: {e}"))?;
+    }
+    let stim = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
+    let angle = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}", stim.path)?;
+        writeln!(out, "{}", angle.path)?;
+        out.flush()?;
+    }
+    let mut status_err = None;
+    let exit = sm_emu::serve(&mut rig, stim, angle, &control, |st: &EmuStatus| {
+        if let Some(p) = &args.status_file {
+            let tmp = p.with_extension("tmp");
+            let r = std::fs::write(&tmp, format!("{}\n", st.line()))
+                .and_then(|_| std::fs::rename(&tmp, p));
+            if let Err(e) = r
+                && status_err.is_none()
+            {
+                status_err = Some(format!("cannot write status file {}: {e}", p.display()));
+            }
         }
         if !args.quiet {
             eprintln!("emulate: {}", st.line());

@@ -4,7 +4,6 @@
 
 pub mod compare;
 pub mod emulate;
-pub mod emulate_sciencemode;
 pub mod identify;
 pub mod output;
 pub mod overwrite;

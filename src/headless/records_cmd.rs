@@ -1,6 +1,6 @@
 //! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv` (docs/FORMATS.md).
 
-use crate::profile::atomic_write;
+use crate::files::atomic_write;
 use crate::session::record::{SessionRecord, list_records, records_dir};
 use anyhow::Context;
 use clap::{Args, Subcommand};

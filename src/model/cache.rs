@@ -117,7 +117,7 @@ pub fn pretrain_into(
     let out = pretrain(cfg, &mut on_event)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     // Models are fitted to people's arms: a private folder, like records.
-    crate::profile::store::ensure_private_dir(dir).map_err(|e| ModelError::File {
+    crate::files::ensure_private_dir(dir).map_err(|e| ModelError::File {
         path: dir.display().to_string(),
         msg: format!("creating the folder: {e}"),
     })?;

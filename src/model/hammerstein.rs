@@ -213,7 +213,7 @@ impl HammersteinModel {
         };
         let json = serde_json::to_vec_pretty(self).map_err(|e| err(e.to_string()))?;
         // A model is fitted to a person's arm: health data, private (0600) like records.
-        crate::profile::atomic_write(path, &json, false)
+        crate::files::atomic_write(path, &json, false)
             .map_err(|e| err(format!("cannot write: {e}")))
     }
 

@@ -47,9 +47,10 @@
 //!
 //! Invalid files are reported as `FILE:LINE: field 'NAME': problem`.
 
+pub mod stimulation;
 pub mod store;
 
-pub use store::{ProfileStore, atomic_write};
+pub use store::ProfileStore;
 
 use crate::signal::Trajectory;
 use serde::{Deserialize, Serialize};
@@ -386,7 +387,7 @@ impl Profile {
         if s.max_pw_us == 0 {
             return bad("stimulation.max_pw_us", "must be above 0 µs".into());
         }
-        crate::device::sciencemode::profile::validate(s, &self.device.stimulator)
+        stimulation::validate(s, &self.device.stimulator)
             .or_else(|(f, m)| bad(&format!("stimulation.{f}"), m))?;
         if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
             return bad(
@@ -662,7 +663,7 @@ fn check_device_spec(spec: &str) -> Result<(), String> {
     {
         return Ok(());
     }
-    if crate::device::sciencemode::profile::protocol_of(spec).is_some() {
+    if crate::device::sciencemode::spec::protocol_of(spec).is_some() {
         return Ok(());
     }
     Err(format!(

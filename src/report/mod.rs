@@ -43,7 +43,7 @@ pub fn write_svg_report(record_dir: &Path) -> anyhow::Result<PathBuf> {
         root.present()
             .map_err(|e| anyhow::anyhow!("drawing the report: {e}"))?;
     }
-    crate::profile::atomic_write(&out, svg.as_bytes(), false)
+    crate::files::atomic_write(&out, svg.as_bytes(), false)
         .with_context(|| out.display().to_string())?;
     Ok(out)
 }

@@ -17,8 +17,9 @@
 
 use super::events::{SessionEvent, StopCause};
 use super::zeroing::{file_timestamp_utc, rfc3339_utc};
+use crate::files::{atomic_write, ensure_private_dir};
 use crate::profile::Profile;
-use crate::profile::store::{atomic_write, ensure_private_dir, resolve_dir};
+use crate::profile::store::resolve_dir;
 use crate::signal::{IterationMetrics, SessionSummary};
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
@@ -228,7 +229,7 @@ impl RecordWriter {
                 Err(e) => return Err(e),
             }
         }
-        crate::profile::store::set_mode(&dir, 0o700)?;
+        crate::files::set_mode(&dir, 0o700)?;
         let lock = private_file(&dir.join(".writer.lock"), false)?;
         try_lock(&lock, true);
 

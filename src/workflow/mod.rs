@@ -271,7 +271,7 @@ pub fn open_profile_devices(
     if let DeviceSpec::ScienceMode(sm) = &mut spec {
         // Current, frequency and channel come from the profile (docs/STIMULATORS.md).
         sm.stim = Some(
-            crate::device::sciencemode::profile::resolve(
+            crate::profile::stimulation::resolve(
                 sm.protocol,
                 Some(&profile.stimulation),
                 None,

@@ -8,13 +8,13 @@
 
 pub mod emu;
 pub mod link;
-pub mod profile;
 pub mod sm2_codec;
 pub mod sm2_driver;
 pub mod sm2_emulator;
 pub mod sm4_codec;
 pub mod sm4_driver;
 pub mod sm4_emulator;
+pub mod spec;
 
 /// Longest pulse (phase) width either driver commands (RehaStim2: protocol maximum).
 pub const MAX_PW_US: u16 = 500;

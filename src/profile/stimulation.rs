@@ -1,27 +1,16 @@
-//! The profile's stimulation parameters for current-set stimulators: validation, and
-//! resolving the session's [`StimParams`] from profile + command line.
+//! The profile's stimulation parameters for current-set stimulators (RehaStim2,
+//! RehaMove3; docs/STIMULATORS.md): validation with the device's limits, and resolving the
+//! session's [`StimParams`] from profile + command line.
 
-use super::{Protocol, StimParams};
-use crate::profile::StimulationLimits;
-
-/// The protocol a device spec names (`rehastim2:PATH`, `rehamove:PATH`), if any.
-pub fn protocol_of(spec: &str) -> Option<(Protocol, &str)> {
-    let (kind, path) = spec.split_once(':')?;
-    if path.is_empty() {
-        return None;
-    }
-    match kind {
-        "rehastim2" => Some((Protocol::ScienceMode2, path)),
-        "rehamove" => Some((Protocol::ScienceMode4, path)),
-        _ => None,
-    }
-}
+use super::StimulationLimits;
+use crate::device::sciencemode::spec::protocol_of;
+use crate::device::sciencemode::{self as sm, Protocol, StimParams};
 
 /// Check the current / frequency / channel fields: `Err((field, message))`. The device
 /// limits apply when `device` names one of these stimulators, the widest otherwise.
 pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, String)> {
     let protocol = protocol_of(device).map(|p| p.0);
-    let hard = protocol.map_or(super::SM4_MAX_CURRENT_MA, Protocol::max_current_ma);
+    let hard = protocol.map_or(sm::SM4_MAX_CURRENT_MA, Protocol::max_current_ma);
     let what = protocol.map_or("any supported stimulator", Protocol::device_name);
     let in_range = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
     if let Some(m) = s.max_current_ma
@@ -49,7 +38,7 @@ pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, Stri
         }
     }
     if let Some(f) = s.frequency_hz {
-        let (lo, hi) = super::FREQUENCY_RANGE_HZ;
+        let (lo, hi) = sm::FREQUENCY_RANGE_HZ;
         if !in_range(f, lo, hi) {
             return Err((
                 "frequency_hz".into(),
@@ -58,11 +47,11 @@ pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, Stri
         }
     }
     if let Some(ch) = s.channel
-        && !(1..=super::MAX_CHANNEL).contains(&ch)
+        && !(1..=sm::MAX_CHANNEL).contains(&ch)
     {
         return Err((
             "channel".into(),
-            format!("channel {ch} is outside 1–{}", super::MAX_CHANNEL),
+            format!("channel {ch} is outside 1–{}", sm::MAX_CHANNEL),
         ));
     }
     Ok(())
@@ -106,81 +95,10 @@ pub fn resolve(
     Ok(p)
 }
 
-/// An opened stimulator and the goniometer stream it needs.
-pub type OpenedDevice = (
-    Box<dyn crate::device::Stimulator>,
-    Box<dyn crate::device::AngleSensor>,
-);
-
-/// A ScienceMode stimulator to open: which protocol, its port, its parameters (set
-/// by the caller from the command line or the profile before opening).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScienceModeSpec {
-    pub protocol: Protocol,
-    pub path: String,
-    pub stim: Option<StimParams>,
-}
-
-impl ScienceModeSpec {
-    pub fn parse(spec: &str) -> Option<Self> {
-        protocol_of(spec).map(|(protocol, path)| Self {
-            protocol,
-            path: path.to_string(),
-            stim: None,
-        })
-    }
-
-    /// `rehastim2:PATH` / `rehamove:PATH`.
-    pub fn name(&self) -> String {
-        match self.protocol {
-            Protocol::ScienceMode2 => format!("rehastim2:{}", self.path),
-            Protocol::ScienceMode4 => format!("rehamove:{}", self.path),
-        }
-    }
-
-    /// Open the stimulator and the separate goniometer stream it needs.
-    pub fn open(&self, angle: Option<&str>) -> Result<OpenedDevice, crate::device::DeviceError> {
-        let stim = self.stim.ok_or_else(|| {
-            crate::device::DeviceError::Protocol(format!(
-                "{} needs a current (--current-ma MA or the profile's stimulation.current_ma)",
-                self.name()
-            ))
-        })?;
-        let angle = angle.ok_or_else(|| {
-            crate::device::DeviceError::Protocol(format!(
-                "{} has no goniometer: give the angle stream with --angle serial:PATH (profile: device.angle)",
-                self.name()
-            ))
-        })?;
-        let sensor =
-            Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(angle)?);
-        let s: Box<dyn crate::device::Stimulator> = match self.protocol {
-            Protocol::ScienceMode2 => {
-                Box::new(super::sm2_driver::RehaStim2::open(&self.path, stim)?)
-            }
-            Protocol::ScienceMode4 => {
-                Box::new(super::sm4_driver::RehaMove3::open(&self.path, stim)?)
-            }
-        };
-        Ok((s, sensor))
-    }
-
-    /// The parameters as record metadata.
-    pub fn record_table(&self) -> toml::Table {
-        let mut t = toml::Table::new();
-        t.insert("device".into(), self.protocol.device_name().into());
-        if let Some(s) = self.stim {
-            t.insert("current_ma".into(), s.current_ma.into());
-            t.insert("frequency_hz".into(), s.frequency_hz.into());
-            t.insert("channel".into(), i64::from(s.channel).into());
-        }
-        t
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::device::sciencemode::Protocol;
     use crate::profile::Profile;
 
     fn profile_text(device: &str, extra: &str) -> String {
@@ -257,19 +175,5 @@ mod tests {
         );
         assert!(resolve(Protocol::ScienceMode2, None, Some(131.0), None, None).is_err());
         assert!(resolve(Protocol::ScienceMode4, None, Some(131.0), None, None).is_ok());
-    }
-
-    #[test]
-    fn device_specs() {
-        assert_eq!(
-            protocol_of("rehastim2:/dev/x"),
-            Some((Protocol::ScienceMode2, "/dev/x"))
-        );
-        assert_eq!(
-            protocol_of("rehamove:/dev/x"),
-            Some((Protocol::ScienceMode4, "/dev/x"))
-        );
-        assert_eq!(protocol_of("rehamove:"), None);
-        assert_eq!(protocol_of("rehastim:/dev/x"), None);
     }
 }
