@@ -4,7 +4,7 @@
 //! lock over, marks the record interrupted and says so (docs/FORMATS.md, "Records").
 
 use super::record::{RecordStatus, RecordSummary, try_lock};
-use crate::profile::atomic_write;
+use crate::files::atomic_write;
 use std::fs::File;
 use std::io;
 use std::path::Path;
