@@ -119,11 +119,20 @@ fn session_pulse_widths_match_the_recorded_ones_on_one_and_two_threads() {
         assert_eq!(w.len(), g.len(), "{c}: number of trials");
         for (k, (w, g)) in w.iter().zip(g).enumerate() {
             let t = k + 1;
-            assert!(close(w.sum, g.sum), "{c} trial {t}: Σu {} vs {}", g.sum, w.sum);
+            assert!(
+                close(w.sum, g.sum),
+                "{c} trial {t}: Σu {} vs {}",
+                g.sum,
+                w.sum
+            );
             assert!(close(w.sum_sq, g.sum_sq), "{c} trial {t}: Σu²");
             assert_eq!(w.samples.len(), g.samples.len());
             for (i, (a, b)) in w.samples.iter().zip(&g.samples).enumerate() {
-                assert!(close(*a, *b), "{c} trial {t} sample {}: {b} vs {a}", i * STRIDE);
+                assert!(
+                    close(*a, *b),
+                    "{c} trial {t} sample {}: {b} vs {a}",
+                    i * STRIDE
+                );
             }
         }
     }

@@ -20,35 +20,71 @@ impl ArxFilter {
 
     /// G_e·v: outputs y(1) … y(N) for inputs w(0) … w(N−1), zero initial state.
     pub fn apply(&self, v: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; v.len()];
+        self.apply_into(v, &mut y);
+        y
+    }
+
+    /// [`Self::apply`] into `y` (as long as `v`), without allocating. The terms are added
+    /// in the same order for every model order, so the values do not depend on which
+    /// loop runs; the 2nd-order loop (the LAD's) has no branches.
+    pub fn apply_into(&self, v: &[f64], y: &mut [f64]) {
         let n = v.len();
-        let mut y = vec![0.0; n];
-        // y index i holds y(i+1); w(t−j) = v[t−j].
-        for i in 0..n {
-            let t = i + 1;
+        assert_eq!(y.len(), n, "output length");
+        let (a, b) = (&self.a[..], &self.b[..]);
+        // y index i holds y(i+1); w(t−j) = v[t−j]. From `head` on every lag is inside.
+        let head = b.len().saturating_sub(1).max(a.len()).min(n);
+        for i in 0..head {
             let mut acc = 0.0;
-            for (j, bj) in self.b.iter().enumerate() {
-                let lag = j + 1;
-                if t >= lag {
-                    acc += bj * v[t - lag];
-                }
+            for (j, bj) in b.iter().enumerate().take(i + 1) {
+                acc += bj * v[i - j];
             }
-            for (k, ak) in self.a.iter().enumerate() {
-                let lag = k + 1;
-                if t > lag {
-                    acc -= ak * y[i - lag];
-                }
+            for (k, ak) in a.iter().enumerate().take(i) {
+                acc -= ak * y[i - 1 - k];
             }
             y[i] = acc;
         }
-        y
+        if let ([a0, a1], [b0, b1]) = (a, b) {
+            if head < 2 {
+                return;
+            }
+            let (mut y1, mut y2, mut v1) = (y[head - 1], y[head - 2], v[head - 1]);
+            for (vi, yi) in v[head..].iter().zip(&mut y[head..]) {
+                let mut acc = 0.0;
+                acc += b0 * vi;
+                acc += b1 * v1;
+                acc -= a0 * y1;
+                acc -= a1 * y2;
+                *yi = acc;
+                (y2, y1, v1) = (y1, acc, *vi);
+            }
+            return;
+        }
+        for i in head..n {
+            let mut acc = 0.0;
+            for (j, bj) in b.iter().enumerate() {
+                acc += bj * v[i - j];
+            }
+            for (k, ak) in a.iter().enumerate() {
+                acc -= ak * y[i - 1 - k];
+            }
+            y[i] = acc;
+        }
     }
 
     /// G_eᵀ·v in O(N): reverse, filter, reverse (G_e is Toeplitz, so G_eᵀ = J·G_e·J).
     pub fn apply_transpose(&self, v: &[f64]) -> Vec<f64> {
-        let rev: Vec<f64> = v.iter().rev().copied().collect();
-        let mut out = self.apply(&rev);
-        out.reverse();
+        let mut out = vec![0.0; v.len()];
+        self.apply_transpose_into(v, &mut out, &mut Vec::new());
         out
+    }
+
+    /// [`Self::apply_transpose`] into `out`, with `scratch` for the reversed input.
+    pub fn apply_transpose_into(&self, v: &[f64], out: &mut [f64], scratch: &mut Vec<f64>) {
+        scratch.clear();
+        scratch.extend(v.iter().rev());
+        self.apply_into(scratch, out);
+        out.reverse();
     }
 
     /// The first `n` Markov parameters (impulse response) CB, CAB, …
@@ -104,25 +140,25 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// is symmetric positive definite), `iters` steps at most, with O(N) products only.
 pub fn solve_regularized(g: &ArxFilter, e: &[f64], w: f64, iters: usize) -> Vec<f64> {
     let n = e.len();
-    let op = |v: &[f64]| -> Vec<f64> {
-        let gv = g.apply(v);
-        let mut r = g.apply_transpose(&gv);
-        for (ri, vi) in r.iter_mut().zip(v) {
-            *ri += w * vi;
-        }
-        r
-    };
-    let b = g.apply_transpose(e);
+    let (mut gv, mut scratch) = (vec![0.0; n], Vec::with_capacity(n));
+    let mut b = vec![0.0; n];
+    g.apply_transpose_into(e, &mut b, &mut scratch);
     let mut x = vec![0.0; n];
     let mut r = b.clone();
     let mut d = r.clone();
+    let mut ad = vec![0.0; n];
     let mut rr = dot(&r, &r);
     let tol = 1e-24 * dot(&b, &b).max(1e-300);
     for _ in 0..iters {
         if rr <= tol {
             break;
         }
-        let ad = op(&d);
+        // ad = (GᵀG + w·I)·d
+        g.apply_into(&d, &mut gv);
+        g.apply_transpose_into(&gv, &mut ad, &mut scratch);
+        for (ai, di) in ad.iter_mut().zip(&d) {
+            *ai += w * di;
+        }
         let alpha = rr / dot(&d, &ad).max(1e-300);
         for i in 0..n {
             x[i] += alpha * d[i];
@@ -186,6 +222,57 @@ mod tests {
             (g.markov(n)[0] - 0.0005).abs() < 1e-15,
             "CB = b1: relative degree 1"
         );
+    }
+
+    /// The filter as first written (bounds checked per term): the fast loops must add the
+    /// same terms in the same order, to the bit.
+    fn reference_apply(g: &ArxFilter, v: &[f64]) -> Vec<f64> {
+        let n = v.len();
+        let mut y = vec![0.0; n];
+        for i in 0..n {
+            let t = i + 1;
+            let mut acc = 0.0;
+            for (j, bj) in g.b.iter().enumerate() {
+                if t > j {
+                    acc += bj * v[t - j - 1];
+                }
+            }
+            for (k, ak) in g.a.iter().enumerate() {
+                if t > k + 1 {
+                    acc -= ak * y[i - k - 1];
+                }
+            }
+            y[i] = acc;
+        }
+        y
+    }
+
+    #[test]
+    fn fast_filter_loops_give_the_reference_bits() {
+        let v: Vec<f64> = (0..700)
+            .map(|i| ((i * 7919) % 101) as f64 / 7.0 - 6.0)
+            .collect();
+        let orders = [
+            lad(),
+            ArxFilter::new(vec![-1.2, 0.5, -0.1], vec![0.3]),
+            ArxFilter::new(vec![-0.9], vec![0.1, 0.2, 0.05]),
+            ArxFilter::new(vec![], vec![1.0]),
+        ];
+        for g in &orders {
+            for len in [0, 1, 2, 3, 700] {
+                let v = &v[..len];
+                let bits = |x: Vec<f64>| x.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(g.apply(v)),
+                    bits(reference_apply(g, v)),
+                    "{g:?} n={len}"
+                );
+                let rev: Vec<f64> = v.iter().rev().copied().collect();
+                let mut t = reference_apply(g, &rev);
+                t.reverse();
+                assert_eq!(bits(g.apply_transpose(v)), bits(t), "{g:?} n={len}");
+            }
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! gradients with the O(N) products of [`super::lifted`] — no N × N matrix.
 
 use super::lifted::{inverse_lad_input, solve_regularized, zero_phase_lowpass};
-use super::{ControlUpdate, InputMap, IterativeController, TrialData};
+use super::{ArxFilter, ControlUpdate, InputMap, IterativeController, TrialData};
 
 pub struct Noilc<M: InputMap> {
     name: String,
@@ -58,21 +58,31 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         }
     }
     fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
-        let note = self.map.learn(t).unwrap_or_default();
-        let g = self.map.lad();
         let e: Vec<f64> = t
             .desired_rad
             .iter()
             .zip(t.measured_rad)
             .map(|(d, y)| d - y)
             .collect();
-        let gain2 = g
-            .markov(e.len())
-            .iter()
-            .map(|h| h.abs())
-            .sum::<f64>()
-            .powi(2);
-        let dp = solve_regularized(&g, &e, self.weight * gain2, 60);
+        let weight = self.weight;
+        let step = |g: &ArxFilter| {
+            let gain2 = g
+                .markov(e.len())
+                .iter()
+                .map(|h| h.abs())
+                .sum::<f64>()
+                .powi(2);
+            solve_regularized(g, &e, weight * gain2, 60)
+        };
+        // The step needs the LAD after the model update, which leaves it as it is unless
+        // the map refits it: solve with the current LAD while the update runs, and again
+        // only if the LAD did change.
+        let lad_before = self.map.lad();
+        let map = &mut self.map;
+        let (note, dp) = rayon::join(|| map.learn(t), || step(&lad_before));
+        let note = note.unwrap_or_default();
+        let g = self.map.lad();
+        let dp = if g == lad_before { dp } else { step(&g) };
         // Anti-windup: start from what was applied, not from what was asked for.
         let base = self.map.forward(t.applied_us);
         let mut p: Vec<f64> = base.iter().zip(&dp).map(|(p, d)| p + d).collect();

@@ -149,10 +149,17 @@ impl HammersteinModel {
         y_rad: &[f64],
         anchor: &HammersteinModel,
     ) -> OnlineUpdate {
+        if rayon::current_thread_index().is_none() {
+            // One hop into the thread pool for the whole update: its parallel steps then
+            // split work from a worker instead of each one blocking the caller.
+            return rayon::scope(|_| self.update_online(u_us, y_rad, anchor));
+        }
         let t0 = Instant::now();
         let n = u_us.len().min(y_rad.len());
         let (u, y) = (&u_us[..n], &y_rad[..n]);
         let before = mse(&self.predict(u), y);
+        // The model changes only if NN1's update is kept; until then it predicts as before.
+        let mut after = before;
         let mut nn1_epochs = 0;
         let mut nn2_epochs = 0;
         if n >= 8 && before.is_finite() {
@@ -170,10 +177,11 @@ impl HammersteinModel {
             };
             let rep = nn1.train_oe(&self.lad, &[(u, y)], &[], &opts, Some((&anchor_p, rho)));
             nn1_epochs = rep.epochs;
-            let after = mse(&self.lad.simulate(&nn1.run(u)), y);
-            if after.is_finite() && after <= before {
+            let w = nn1.run(u);
+            let with_nn1 = mse(&self.lad.simulate(&w), y);
+            if with_nn1.is_finite() && with_nn1 <= before {
                 self.nn1 = nn1;
-                let w = self.nn1.run(u);
+                after = with_nn1;
                 let s = self.nn2.samples(&[(&w, u)], n, 0);
                 let anchor2 = if anchor.nn2.params.len() == self.nn2.params.len() {
                     anchor.nn2.params.clone()
@@ -194,7 +202,6 @@ impl HammersteinModel {
             }
         }
         self.online_updates += 1;
-        let after = mse(&self.predict(u), y);
         OnlineUpdate {
             millis: t0.elapsed().as_secs_f64() * 1e3,
             mse_before_rad2: before,

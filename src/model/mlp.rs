@@ -1,11 +1,12 @@
 //! The IRC networks of docs/METHOD.md: a tapped delay line of `n_in` inputs
 //! x(t), x(t−1), …, `n_hidden` sigmoid (tanh) units, one linear output, trained by
 //! Levenberg–Marquardt as MATLAB's `trainlm` (μ adaptation, early stopping on a
-//! validation set). JᵀJ and Jᵀe are accumulated per sample in parallel chunks; the
-//! Jacobian is never stored.
+//! validation set). JᵀJ and Jᵀe are accumulated per sample in parallel chunks
+//! ([`super::lm`]); the output-error training through a LAD is in [`oe`].
 
-use super::lad::Lad;
-use nalgebra::{DMatrix, DVector};
+mod oe;
+
+use super::lm::{NormalAccumulator, lm_loop, sum_normal_equations};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -178,13 +179,28 @@ impl Mlp {
 
     /// Run the network over a raw sequence (tapped delay line, zero initial taps).
     pub fn run(&self, seq: &[f64]) -> Vec<f64> {
-        let mut x = vec![0.0; self.n_in];
-        (0..seq.len())
-            .map(|k| {
-                self.taps(seq, k, &mut x);
-                self.out_offset + self.out_scale * self.forward(&self.params, &x)
-            })
-            .collect()
+        self.run_params(&self.params, seq, RUN_PARALLEL_FROM)
+    }
+
+    /// [`Self::run`] with parameters `p`; a sequence of at least `parallel_from` samples
+    /// is split over the threads (every sample is computed alike, so the values are too).
+    fn run_params(&self, p: &[f64], seq: &[f64], parallel_from: usize) -> Vec<f64> {
+        let mut out = vec![0.0; seq.len()];
+        let run_chunk = |c: usize, o: &mut [f64]| {
+            let mut x = vec![0.0; self.n_in];
+            for (i, v) in o.iter_mut().enumerate() {
+                self.taps(seq, c * RUN_CHUNK + i, &mut x);
+                *v = self.out_offset + self.out_scale * self.forward(p, &x);
+            }
+        };
+        if seq.len() >= parallel_from {
+            out.par_chunks_mut(RUN_CHUNK)
+                .enumerate()
+                .for_each(|(c, o)| run_chunk(c, o));
+        } else {
+            run_chunk(0, &mut out);
+        }
+        out
     }
 
     /// Training samples from (input, target) sequences; at most `max_samples` drawn
@@ -286,231 +302,6 @@ impl Mlp {
             stop: rep.4,
         }
     }
-
-    /// Output-error training through a fixed LAD: minimise the free-run simulation
-    /// error Σ(y − G·NN(u))² over whole trials (sensitivities filtered through G).
-    /// Early stopping on `val` trials. Used for the joint refinement and the online update.
-    pub fn train_oe(
-        &mut self,
-        lad: &Lad,
-        train: &[(&[f64], &[f64])],
-        val: &[(&[f64], &[f64])],
-        opts: &LmOptions,
-        anchor: Option<(&[f64], f64)>,
-    ) -> LmReport {
-        let n: usize = train.iter().map(|(u, _)| u.len()).sum();
-        let nv: usize = val.iter().map(|(u, _)| u.len()).sum();
-        let mut p = self.params.clone();
-        let this = self.clone();
-        let l2 = Lad2::leading(lad);
-        let rep = lm_loop(
-            &mut p,
-            |p| this.oe_normal_equations(&l2, p, train, false),
-            |p| this.oe_sse(lad, p, train),
-            if val.is_empty() {
-                None
-            } else {
-                Some(|p: &[f64]| this.oe_sse(lad, p, val))
-            },
-            anchor,
-            opts,
-        );
-        self.params = p;
-        LmReport {
-            train_mse: rep.0 / n.max(1) as f64,
-            val_mse: rep.1.map(|v| v / nv.max(1) as f64),
-            epochs: rep.2,
-            best_epoch: rep.3,
-            stop: rep.4,
-        }
-    }
-
-    /// Network output (raw units) at time k of a raw input sequence.
-    #[inline]
-    fn output_at(&self, p: &[f64], u: &[f64], k: usize, x: &mut [f64]) -> f64 {
-        self.taps(u, k, x);
-        self.out_offset + self.out_scale * self.forward(p, x)
-    }
-
-    /// Free-run SSE of one trial through a 2nd-order LAD, without allocating.
-    fn oe_trial_sse(&self, lad: &Lad2, p: &[f64], u: &[f64], y: &[f64]) -> f64 {
-        let mut x = [0.0; MAX_TAPS];
-        let x = &mut x[..self.n_in];
-        let (mut y1, mut y2, mut w1, mut sse) = (0.0, 0.0, 0.0, 0.0);
-        for (k, &y_k) in y.iter().enumerate().take(u.len()) {
-            let w = self.output_at(p, u, k, x);
-            let yh = -lad.a1 * y1 - lad.a2 * y2 + lad.b1 * w + lad.b2 * w1;
-            y2 = y1;
-            y1 = yh;
-            w1 = w;
-            let e = y_k - yh;
-            sse += e * e;
-        }
-        sse
-    }
-
-    fn oe_sse(&self, lad: &Lad, p: &[f64], trials: &[(&[f64], &[f64])]) -> f64 {
-        match Lad2::of(lad) {
-            Some(l) => trials
-                .par_iter()
-                .map(|(u, y)| self.oe_trial_sse(&l, p, u, y))
-                .collect::<Vec<f64>>()
-                .iter()
-                .sum(),
-            None => {
-                let m = Mlp {
-                    params: p.to_vec(),
-                    ..self.clone()
-                };
-                trials
-                    .par_iter()
-                    .map(|(u, y)| crate::model::mse(&lad.simulate(&m.run(u)), y) * u.len() as f64)
-                    .collect::<Vec<f64>>()
-                    .iter()
-                    .sum()
-            }
-        }
-    }
-
-    /// Normal equations of the output error through the LAD. With `joint`, three LAD
-    /// parameters (a1, a2, b1) follow the network's, with b2 = 1 + a1 + a2 − b1 so the
-    /// DC gain stays 1 (the network carries the gain: no redundant direction).
-    /// Sensitivities are exact: each parameter's ∂w/∂θ filtered through the LAD, plus
-    /// the LAD's own regressors for (a1, a2, b1).
-    fn oe_normal_equations(
-        &self,
-        lad: &Lad2,
-        p: &[f64],
-        trials: &[(&[f64], &[f64])],
-        joint: bool,
-    ) -> (Vec<f64>, Vec<f64>, f64) {
-        let nn = self.n_params();
-        let np = if joint { nn + 3 } else { nn };
-        let Lad2 { a1, a2, b1, b2 } = *lad;
-        let parts = trials
-            .par_iter()
-            .map(|(u, y)| {
-                let mut acc = NormalAccumulator::new(np);
-                let mut x = [0.0; MAX_TAPS];
-                let x = &mut x[..self.n_in];
-                let mut g = vec![0.0; nn];
-                // Sensitivity filter states: s(t−1), s(t−2), d(t−1) per parameter.
-                let mut s1 = vec![0.0; np];
-                let mut s2 = vec![0.0; np];
-                let mut d1 = vec![0.0; nn];
-                let (mut y1, mut y2, mut w1) = (0.0, 0.0, 0.0);
-                for k in 0..u.len().min(y.len()) {
-                    self.taps(u, k, x);
-                    let o = self.forward_grad(p, x, &mut g);
-                    let w = self.out_offset + self.out_scale * o;
-                    let yh = -a1 * y1 - a2 * y2 + b1 * w + b2 * w1;
-                    let row = acc.row();
-                    for i in 0..nn {
-                        let d = self.out_scale * g[i];
-                        let s = -a1 * s1[i] - a2 * s2[i] + b1 * d + b2 * d1[i];
-                        s2[i] = s1[i];
-                        s1[i] = s;
-                        d1[i] = d;
-                        row[i] = s;
-                    }
-                    if joint {
-                        let direct = [w1 - y1, w1 - y2, w - w1];
-                        for (j, r) in direct.iter().enumerate() {
-                            let i = nn + j;
-                            let s = r - a1 * s1[i] - a2 * s2[i];
-                            s2[i] = s1[i];
-                            s1[i] = s;
-                            row[i] = s;
-                        }
-                    }
-                    y2 = y1;
-                    y1 = yh;
-                    w1 = w;
-                    acc.commit(y[k] - yh);
-                }
-                acc.finish()
-            })
-            .collect::<Vec<_>>();
-        sum_normal_equations(parts, np)
-    }
-
-    /// Joint output-error refinement of the network and a 2nd-order LAD (kept at unit
-    /// DC gain): Levenberg–Marquardt on the free-run error Σ(y − G·NN(u))² with exact
-    /// sensitivities, early stopping on `val`. Removes the bias the inverse-based fit
-    /// leaves in the poles. Other LAD orders fall back to [`Self::train_oe`].
-    pub fn train_oe_joint(
-        &mut self,
-        lad: &mut Lad,
-        train: &[(&[f64], &[f64])],
-        val: &[(&[f64], &[f64])],
-        opts: &LmOptions,
-    ) -> LmReport {
-        let (unit, g) = lad.with_unit_dc_gain();
-        if Lad2::of(&unit).is_none() || !g.is_finite() || g <= 0.0 {
-            return self.train_oe(lad, train, val, opts, None);
-        }
-        // Fold the DC gain into the network's output map; the model output is unchanged.
-        self.out_offset *= g;
-        self.out_scale *= g;
-        *lad = unit;
-        let nn = self.n_params();
-        let n: usize = train.iter().map(|(u, _)| u.len()).sum();
-        let nv: usize = val.iter().map(|(u, _)| u.len()).sum();
-        let mut p = self.params.clone();
-        p.extend([lad.a[0], lad.a[1], lad.b[0]]);
-        let this = self.clone();
-        let split = |p: &[f64]| -> Option<Lad2> {
-            let (a1, a2, b1) = (p[nn], p[nn + 1], p[nn + 2]);
-            let l = Lad2 {
-                a1,
-                a2,
-                b1,
-                b2: 1.0 + a1 + a2 - b1,
-            };
-            l.is_stable().then_some(l)
-        };
-        let cost = |p: &[f64], set: &[(&[f64], &[f64])]| -> f64 {
-            match split(p) {
-                Some(l) => set
-                    .par_iter()
-                    .map(|(u, y)| this.oe_trial_sse(&l, &p[..nn], u, y))
-                    .collect::<Vec<f64>>()
-                    .iter()
-                    .sum(),
-                None => f64::INFINITY,
-            }
-        };
-        let rep = lm_loop(
-            &mut p,
-            |p| match split(p) {
-                Some(l) => this.oe_normal_equations(&l, &p[..nn], train, true),
-                None => (
-                    vec![0.0; (nn + 3) * (nn + 3)],
-                    vec![0.0; nn + 3],
-                    f64::INFINITY,
-                ),
-            },
-            |p| cost(p, train),
-            if val.is_empty() {
-                None
-            } else {
-                Some(|p: &[f64]| cost(p, val))
-            },
-            None,
-            opts,
-        );
-        if let Some(l) = split(&p) {
-            *lad = l.to_lad();
-            self.params = p[..nn].to_vec();
-        }
-        LmReport {
-            train_mse: rep.0 / n.max(1) as f64,
-            val_mse: rep.1.map(|v| v / nv.max(1) as f64),
-            epochs: rep.2,
-            best_epoch: rep.3,
-            stop: rep.4,
-        }
-    }
 }
 
 /// tanh from one `exp`: about three times faster than libm's `tanh` (which goes through
@@ -531,243 +322,12 @@ const MAX_TAPS: usize = 16;
 /// Samples per parallel chunk of the sample-based LM: fixed, so sums are reproducible.
 const SAMPLE_CHUNK: usize = 2048;
 
-/// Rows per block of the JᵀJ product.
-const BLOCK_ROWS: usize = 64;
+/// Samples per parallel chunk of [`Mlp::run`] on a long sequence.
+const RUN_CHUNK: usize = 512;
 
-/// A 2nd-order LAD's coefficients, for the allocation-free inner loops.
-#[derive(Debug, Clone, Copy)]
-struct Lad2 {
-    a1: f64,
-    a2: f64,
-    b1: f64,
-    b2: f64,
-}
-
-impl Lad2 {
-    fn of(l: &Lad) -> Option<Self> {
-        (l.a.len() == 2 && l.b.len() == 2).then(|| Self {
-            a1: l.a[0],
-            a2: l.a[1],
-            b1: l.b[0],
-            b2: l.b[1],
-        })
-    }
-    /// The first two coefficients of any LAD (zeros if missing): the sensitivity
-    /// filter of [`Mlp::train_oe`].
-    fn leading(l: &Lad) -> Self {
-        let c = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(0.0);
-        Self {
-            a1: c(&l.a, 0),
-            a2: c(&l.a, 1),
-            b1: c(&l.b, 0),
-            b2: c(&l.b, 1),
-        }
-    }
-    fn to_lad(self) -> Lad {
-        Lad::new(vec![self.a1, self.a2], vec![self.b1, self.b2])
-    }
-    /// Schur–Cohn (Jury) test for z² + a1 z + a2.
-    fn is_stable(&self) -> bool {
-        self.a2.abs() < 1.0 && self.a1.abs() < 1.0 + self.a2
-    }
-}
-
-/// Accumulates JᵀJ, Jᵀe and the SSE row by row. JᵀJ is formed per block of
-/// [`BLOCK_ROWS`] rows by one matrix product instead of a rank-1 update per row (the
-/// hot path of every LM epoch); the order of operations is fixed by the row order.
-struct NormalAccumulator {
-    np: usize,
-    block: Vec<f64>,
-    rows: usize,
-    jtj: Vec<f64>,
-    jte: Vec<f64>,
-    sse: f64,
-}
-
-impl NormalAccumulator {
-    fn new(np: usize) -> Self {
-        Self {
-            np,
-            block: vec![0.0; np * BLOCK_ROWS],
-            rows: 0,
-            jtj: vec![0.0; np * np],
-            jte: vec![0.0; np],
-            sse: 0.0,
-        }
-    }
-
-    /// The slot for the next row of J (overwrite every entry, then [`Self::commit`]).
-    #[inline]
-    fn row(&mut self) -> &mut [f64] {
-        let np = self.np;
-        &mut self.block[self.rows * np..(self.rows + 1) * np]
-    }
-
-    /// Take the row just written with its residual e.
-    #[inline]
-    fn commit(&mut self, e: f64) {
-        let np = self.np;
-        let row = &self.block[self.rows * np..(self.rows + 1) * np];
-        for (j, r) in self.jte.iter_mut().zip(row) {
-            *j += r * e;
-        }
-        self.sse += e * e;
-        self.rows += 1;
-        if self.rows == BLOCK_ROWS {
-            self.flush();
-        }
-    }
-
-    fn flush(&mut self) {
-        if self.rows == 0 {
-            return;
-        }
-        let np = self.np;
-        // jtj (np × np, row-major) += Bᵀ·B with B the rows × np block (row-major).
-        // SAFETY: the pointers and strides describe the two live, correctly sized
-        // buffers; `block` is only read and `jtj` is a distinct allocation.
-        unsafe {
-            matrixmultiply::dgemm(
-                np,
-                self.rows,
-                np,
-                1.0,
-                self.block.as_ptr(),
-                1,
-                np as isize,
-                self.block.as_ptr(),
-                np as isize,
-                1,
-                1.0,
-                self.jtj.as_mut_ptr(),
-                np as isize,
-                1,
-            );
-        }
-        self.rows = 0;
-    }
-
-    fn finish(mut self) -> (Vec<f64>, Vec<f64>, f64) {
-        self.flush();
-        (self.jtj, self.jte, self.sse)
-    }
-}
-
-/// Sum per-chunk (JᵀJ, Jᵀe, SSE) in chunk order.
-fn sum_normal_equations(
-    parts: Vec<(Vec<f64>, Vec<f64>, f64)>,
-    np: usize,
-) -> (Vec<f64>, Vec<f64>, f64) {
-    parts.into_iter().fold(
-        (vec![0.0; np * np], vec![0.0; np], 0.0),
-        |(mut a, mut b, s1), (c, d, s2)| {
-            a.iter_mut().zip(c).for_each(|(x, y)| *x += y);
-            b.iter_mut().zip(d).for_each(|(x, y)| *x += y);
-            (a, b, s1 + s2)
-        },
-    )
-}
-
-/// Generic LM loop (trainlm): returns (train SSE, val SSE, epochs, best epoch, reason).
-fn lm_loop<N, C, V>(
-    p: &mut Vec<f64>,
-    normal: N,
-    cost: C,
-    val_cost: Option<V>,
-    anchor: Option<(&[f64], f64)>,
-    opts: &LmOptions,
-) -> (f64, Option<f64>, usize, usize, String)
-where
-    N: Fn(&[f64]) -> (Vec<f64>, Vec<f64>, f64),
-    C: Fn(&[f64]) -> f64,
-    V: Fn(&[f64]) -> f64,
-{
-    let np = p.len();
-    let reg = |p: &[f64]| -> f64 {
-        match anchor {
-            Some((a, rho)) => rho * p.iter().zip(a).map(|(x, y)| (x - y).powi(2)).sum::<f64>(),
-            None => 0.0,
-        }
-    };
-    let mut mu = opts.mu;
-    let mut best_p = p.clone();
-    let mut best_val = val_cost.as_ref().map(|v| v(p));
-    let mut best_epoch = 0;
-    let mut fails = 0;
-    let mut epochs = 0;
-    let mut stop = "max_epochs".to_string();
-    let mut cur = f64::NAN;
-    for epoch in 1..=opts.max_epochs {
-        epochs = epoch;
-        let (mut jtj, mut jte, sse) = normal(p);
-        if let Some((a, rho)) = anchor {
-            for i in 0..np {
-                jtj[i * np + i] += rho;
-                jte[i] -= rho * (p[i] - a[i]);
-            }
-        }
-        cur = sse + reg(p);
-        let grad = jte.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if grad < opts.min_grad {
-            stop = "min_grad".into();
-            break;
-        }
-        let mut accepted = false;
-        while mu <= opts.mu_max {
-            let mut m = DMatrix::from_row_slice(np, np, &jtj);
-            for i in 0..np {
-                m[(i, i)] += mu;
-            }
-            if let Some(ch) = m.cholesky() {
-                let d = ch.solve(&DVector::from_column_slice(&jte));
-                let trial: Vec<f64> = p.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
-                let c = cost(&trial) + reg(&trial);
-                if c.is_finite() && c < cur {
-                    *p = trial;
-                    cur = c;
-                    mu *= opts.mu_dec;
-                    accepted = true;
-                    break;
-                }
-            }
-            mu *= opts.mu_inc;
-        }
-        if !accepted {
-            stop = "mu_max".into();
-            break;
-        }
-        match (&val_cost, best_val) {
-            (Some(v), Some(bv)) => {
-                let vc = v(p);
-                if vc < bv {
-                    best_val = Some(vc);
-                    best_p = p.clone();
-                    best_epoch = epoch;
-                    fails = 0;
-                } else {
-                    fails += 1;
-                    if fails >= opts.max_fail {
-                        stop = "validation".into();
-                        break;
-                    }
-                }
-            }
-            _ => {
-                best_p = p.clone();
-                best_epoch = epoch;
-            }
-        }
-    }
-    if val_cost.is_some() {
-        *p = best_p;
-        cur = cost(p);
-    } else if cur.is_nan() {
-        cur = cost(p);
-    } else {
-        cur -= reg(p);
-    }
-    (cur, best_val, epochs, best_epoch, stop)
-}
+/// Shortest sequence [`Mlp::run`] splits over the threads (a trial of the session;
+/// identification's shorter signals already run one per thread).
+const RUN_PARALLEL_FROM: usize = 2048;
 
 #[cfg(test)]
 mod tests {
@@ -781,68 +341,6 @@ mod tests {
         }
         assert_eq!(tanh(50.0), 1.0);
         assert_eq!(tanh(-50.0), -1.0);
-    }
-
-    /// The joint output-error normal equations use exact sensitivities: Jᵀe equals
-    /// −½ ∂SSE/∂θ by central differences, for the network and the LAD parameters.
-    #[test]
-    fn joint_oe_gradient_matches_finite_differences() {
-        let nn = Mlp::new(TAPS, HIDDEN, (0.0, 500.0), (0.3, 0.2), 3);
-        let u: Vec<f64> = (0..400)
-            .map(|k| 250.0 * (1.0 + (k as f64 * 0.02).sin()))
-            .collect();
-        let truth = Lad::critically_damped(0.96);
-        let y: Vec<f64> = truth
-            .simulate(&u.iter().map(|v| (v / 300.0).tanh()).collect::<Vec<_>>())
-            .iter()
-            .map(|v| v + 0.01)
-            .collect();
-        let trials = [(&u[..], &y[..])];
-        let (a1, a2, b1) = (-1.9, 0.905, 0.004);
-        let mut theta = nn.params.clone();
-        theta.extend([a1, a2, b1]);
-        let nn_n = nn.n_params();
-        let sse = |t: &[f64]| {
-            let l = Lad2 {
-                a1: t[nn_n],
-                a2: t[nn_n + 1],
-                b1: t[nn_n + 2],
-                b2: 1.0 + t[nn_n] + t[nn_n + 1] - t[nn_n + 2],
-            };
-            nn.oe_trial_sse(&l, &t[..nn_n], &u, &y)
-        };
-        let l = Lad2 {
-            a1,
-            a2,
-            b1,
-            b2: 1.0 + a1 + a2 - b1,
-        };
-        let (jtj, jte, s) = nn.oe_normal_equations(&l, &theta[..nn_n], &trials, true);
-        assert!((s - sse(&theta)).abs() < 1e-9 * s.max(1.0));
-        let np = theta.len();
-        assert_eq!(jtj.len(), np * np);
-        for i in 0..np {
-            let h = 1e-6 * theta[i].abs().max(1e-3);
-            let mut tp = theta.clone();
-            tp[i] += h;
-            let mut tm = theta.clone();
-            tm[i] -= h;
-            let fd = -(sse(&tp) - sse(&tm)) / (4.0 * h);
-            assert!(
-                (fd - jte[i]).abs() <= 1e-4 * fd.abs().max(1e-3),
-                "parameter {i}: finite difference {fd} vs {}",
-                jte[i]
-            );
-        }
-        // JᵀJ symmetric.
-        for i in 0..np {
-            for j in 0..i {
-                assert!(
-                    (jtj[i * np + j] - jtj[j * np + i]).abs()
-                        <= 1e-9 * jtj[i * np + i].abs().max(1e-12)
-                );
-            }
-        }
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod cache;
 pub mod hammerstein;
 pub mod identify;
 pub mod lad;
+pub(crate) mod lm;
 pub mod mlp;
 pub mod poly;
 pub mod pretrain;
