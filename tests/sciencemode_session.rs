@@ -73,9 +73,83 @@ fn spawn_sm_run(p: Proto, emu: &ThreadedEmulator, record: &Path, iterations: &st
         .unwrap()
 }
 
-fn wait_stimulating(emu: &ThreadedEmulator, what: &str) -> EmuStatus {
-    emu.wait_for(Duration::from_secs(20), |s| s.stimulating && s.pw_us > 20)
-        .unwrap_or_else(|| panic!("{what}: the trial stimulates ({})", emu.status().line()))
+/// Wait until the host's trial stimulates. A host that exits first, or never gets
+/// there, is an error carrying its own output (not just a timeout).
+fn wait_stimulating(emu: &ThreadedEmulator, run: &mut Child) -> Result<EmuStatus, String> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = emu.wait_for(Duration::from_millis(50), |s| s.stimulating && s.pw_us > 20)
+        {
+            return Ok(st);
+        }
+        let exited = run.try_wait().unwrap();
+        if exited.is_some() || t0.elapsed() > Duration::from_secs(30) {
+            let _ = run.kill();
+            let _ = run.wait();
+            let mut err = String::new();
+            if let Some(mut e) = run.stderr.take() {
+                use std::io::Read;
+                let _ = e.read_to_string(&mut err);
+            }
+            let host = match exited {
+                Some(s) => format!("exited with {s}"),
+                None => format!("still running after {:?}", t0.elapsed()),
+            };
+            return Err(format!(
+                "the trial never stimulated (host {host}; emulator {}); host stderr:\n{err}",
+                emu.status().line()
+            ));
+        }
+    }
+}
+
+/// Sessions tried before a setup failure fails the test (see [`start_stimulating`]).
+const SETUP_ATTEMPTS: usize = 5;
+
+/// Whether a session ended before its first trial because zeroing saw the goniometer
+/// stream late: on a loaded machine the emulator (a thread of this test) or the host
+/// is descheduled for hundreds of milliseconds, and zeroing rightly refuses a sensor
+/// that falls silent. That is the precondition of the tests below, not their subject.
+fn zeroing_refused_under_load(stderr: &str) -> bool {
+    stderr.contains("sensor zeroing failed")
+        && (stderr.contains("without a sensor sample") || stderr.contains("sensor rate"))
+}
+
+/// A session against a fresh emulator that reached stimulation in its first trial.
+struct Stimulating {
+    _tmp: tempfile::TempDir,
+    emu: ThreadedEmulator,
+    run: Child,
+    records: std::path::PathBuf,
+    before: EmuStatus,
+}
+
+/// Start a 3-iteration session and wait for its first stimulation. Only a session that
+/// zeroing refused under load is started again (at most [`SETUP_ATTEMPTS`] times, each
+/// retry logged); anything else that keeps the trial from stimulating fails at once.
+fn start_stimulating(p: Proto, what: &str) -> Stimulating {
+    for attempt in 1..=SETUP_ATTEMPTS {
+        let tmp = tempfile::tempdir().unwrap();
+        let emu = p.emulator();
+        let records = tmp.path().join("records");
+        let mut run = spawn_sm_run(p, &emu, &records, "3");
+        match wait_stimulating(&emu, &mut run) {
+            Ok(before) => {
+                return Stimulating {
+                    _tmp: tmp,
+                    emu,
+                    run,
+                    records,
+                    before,
+                };
+            }
+            Err(why) if attempt < SETUP_ATTEMPTS && zeroing_refused_under_load(&why) => {
+                eprintln!("{p:?} {what}: attempt {attempt} not started, zeroing refused: {why}");
+            }
+            Err(why) => panic!("{p:?} {what}: {why}"),
+        }
+    }
+    unreachable!("the last attempt returns or panics")
 }
 
 /// Wait for a stop frame after `before` and the output to be off; the trigger→stop time.
@@ -95,10 +169,13 @@ fn stop_after(emu: &ThreadedEmulator, before: &EmuStatus, t0: Instant, what: &st
 
 fn completes_and_is_recorded(p: Proto) {
     let _g = serial_lock();
-    let tmp = tempfile::tempdir().unwrap();
-    let emu = p.emulator();
-    let records = tmp.path().join("records");
-    let mut run = spawn_sm_run(p, &emu, &records, "3");
+    let Stimulating {
+        _tmp: _dir,
+        emu,
+        mut run,
+        records,
+        ..
+    } = start_stimulating(p, "complete");
     let st = wait_exit(&mut run, Duration::from_secs(40)).expect("session ends in time");
     let (out, err) = output_of(run);
     assert!(st.success(), "{p:?}: {err}");
@@ -153,10 +230,14 @@ fn signals_put_the_stop_command_on_the_wire() {
             (libc::SIGTERM, "SIGTERM"),
             (libc::SIGHUP, "SIGHUP"),
         ] {
-            let tmp = tempfile::tempdir().unwrap();
-            let emu = p.emulator();
-            let mut run = spawn_sm_run(p, &emu, &tmp.path().join("records"), "3");
-            let before = wait_stimulating(&emu, name);
+            let Stimulating {
+                emu,
+                mut run,
+                records,
+                before,
+                _tmp: _dir,
+                ..
+            } = start_stimulating(p, name);
             unsafe { libc::kill(run.id() as i32, sig) };
             let t0 = Instant::now();
             let dt = stop_after(&emu, &before, t0, name);
@@ -166,7 +247,7 @@ fn signals_put_the_stop_command_on_the_wire() {
                 dt.as_secs_f64() * 1e3
             );
             wait_exit(&mut run, Duration::from_secs(10)).expect("the host exits");
-            let rec = SessionRecord::load(&only_record(&tmp.path().join("records"))).unwrap();
+            let rec = SessionRecord::load(&only_record(&records)).unwrap();
             assert_eq!(rec.status, RecordStatus::Stopped, "{p:?} {name}");
             assert!(
                 rec.summary.stops.iter().any(|s| s.message.contains(name)),
@@ -182,11 +263,14 @@ fn sensor_silence_and_a_mute_device_put_the_stop_command_on_the_wire() {
     let _g = serial_lock();
     for p in [Proto::Sm2, Proto::Sm4] {
         for what in ["sensor silence", "device mute"] {
-            let tmp = tempfile::tempdir().unwrap();
-            let emu = p.emulator();
-            let records = tmp.path().join("records");
-            let mut run = spawn_sm_run(p, &emu, &records, "3");
-            let before = wait_stimulating(&emu, what);
+            let Stimulating {
+                emu,
+                mut run,
+                records,
+                before,
+                _tmp: _dir,
+                ..
+            } = start_stimulating(p, what);
             let t0 = Instant::now();
             if what == "sensor silence" {
                 emu.silence_angle();
@@ -218,11 +302,13 @@ fn sensor_silence_and_a_mute_device_put_the_stop_command_on_the_wire() {
 fn unplugged_device_stops_the_session() {
     let _g = serial_lock();
     for p in [Proto::Sm2, Proto::Sm4] {
-        let tmp = tempfile::tempdir().unwrap();
-        let emu = p.emulator();
-        let records = tmp.path().join("records");
-        let mut run = spawn_sm_run(p, &emu, &records, "3");
-        wait_stimulating(&emu, "unplug");
+        let Stimulating {
+            emu,
+            mut run,
+            records,
+            _tmp: _dir,
+            ..
+        } = start_stimulating(p, "unplug");
         let t0 = Instant::now();
         emu.shutdown().unwrap();
         let st = wait_exit(&mut run, Duration::from_secs(10)).expect("the host exits");
@@ -246,10 +332,13 @@ fn unplugged_device_stops_the_session() {
 fn a_stopped_host_lets_the_device_watchdog_stop_stimulation() {
     let _g = serial_lock();
     for p in [Proto::Sm2, Proto::Sm4] {
-        let tmp = tempfile::tempdir().unwrap();
-        let emu = p.emulator();
-        let mut run = spawn_sm_run(p, &emu, &tmp.path().join("records"), "3");
-        let before = wait_stimulating(&emu, "SIGSTOP");
+        let Stimulating {
+            emu,
+            mut run,
+            before,
+            _tmp: _dir,
+            ..
+        } = start_stimulating(p, "SIGSTOP");
         unsafe { libc::kill(run.id() as i32, libc::SIGSTOP) };
         let t0 = Instant::now();
         let st = emu
@@ -297,11 +386,14 @@ fn injected_device_errors_stop_the_session_with_the_device_reason() {
         ),
         (Proto::Sm4, Injection::Electrode, "electrode error"),
     ] {
-        let tmp = tempfile::tempdir().unwrap();
-        let emu = p.emulator();
-        let records = tmp.path().join("records");
-        let mut run = spawn_sm_run(p, &emu, &records, "3");
-        let before = wait_stimulating(&emu, want);
+        let Stimulating {
+            emu,
+            mut run,
+            records,
+            before,
+            _tmp: _dir,
+            ..
+        } = start_stimulating(p, want);
         emu.inject(what);
         let t0 = Instant::now();
         let dt = stop_after(&emu, &before, t0, want);

@@ -659,3 +659,28 @@ fn r_in_the_device_list_looks_for_serial_ports_again() {
         assert!(s.contains("refresh the list"), "{w}x{h}:\n{s}");
     }
 }
+
+#[test]
+fn the_electrode_screen_shows_what_the_device_cannot_detect() {
+    use fes_ilc::tui::glue::apply_workflow;
+    use fes_ilc::workflow::{ElectrodeEvent, WorkflowEvent};
+    let mut a = fixtures::app(Theme::monochrome());
+    a.goto(Step::Electrodes);
+    let warning = "at 12 mA the RehaMove3 cannot detect electrode errors (it needs at least 15 mA)";
+    apply_workflow(
+        &mut a,
+        &WorkflowEvent::Electrodes(ElectrodeEvent::Started {
+            ramp_us_per_s: 20.0,
+            cap_us: 300.0,
+            warning: Some(warning.into()),
+        }),
+    );
+    let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+        &a, 160, 50,
+    ));
+    assert!(
+        screen.contains("⚠ at 12 mA the RehaMove3 cannot")
+            && screen.contains("detect electrode errors"),
+        "warning on the electrode screen:\n{screen}"
+    );
+}

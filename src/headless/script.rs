@@ -53,7 +53,7 @@ use crate::session::record::records_dir;
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, SessionEvent};
 use crate::signal::Trajectory;
-use crate::workflow::electrodes::{CheckPlan, electrode_check_step};
+use crate::workflow::electrodes::{CheckPlan, detection_warning, electrode_check_step};
 use crate::workflow::model::{ModelSource, obtain_model, profile_pretrain_config};
 use crate::workflow::session::{SessionPlan, run_session};
 use crate::workflow::zero::zero_sensor_step;
@@ -646,6 +646,10 @@ impl Runner<'_> {
                     ramp_us_per_s: *ramp_us_per_s,
                     cap_us: *cap_us,
                 };
+                let device_warning = detection_warning(&self.bench.profile);
+                if let Some(w) = &device_warning {
+                    eprintln!("fes-ilc: warning: {w}");
+                }
                 let r = electrode_check_step(&mut self.bench, &plan, &mut sink)?;
                 let warning = r.history.as_ref().and_then(|h| h.warning.clone());
                 if !self.rep.json {
@@ -663,7 +667,8 @@ impl Runner<'_> {
                 }
                 let v = json!({"verdict": r.verdict, "threshold_us": r.threshold_us,
                     "gain_deg_per_100us": r.gain_deg_per_100us, "advice": r.advice,
-                    "warning": warning, "timestamp": r.timestamp});
+                    "warning": warning, "device_warning": device_warning,
+                    "timestamp": r.timestamp});
                 if r.verdict == crate::profile::Verdict::NoResponse && !allow_no_response {
                     anyhow::bail!("no response — {}", r.advice);
                 }

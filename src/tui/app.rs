@@ -342,6 +342,8 @@ pub struct ElectrodeView {
     pub pw_us: Vec<(f64, f64)>,
     pub ramp_us_per_s: f64,
     pub cap_us: f64,
+    /// What the stimulator cannot detect at the profile's current (shown in the panel).
+    pub device_warning: Option<String>,
     pub result: Option<ElectrodeResult>,
 }
 

@@ -352,9 +352,11 @@ pub fn apply_workflow(app: &mut App, ev: &WorkflowEvent) {
             ElectrodeEvent::Started {
                 ramp_us_per_s,
                 cap_us,
+                warning,
             } => {
                 app.electrodes.ramp_us_per_s = *ramp_us_per_s;
                 app.electrodes.cap_us = *cap_us;
+                app.electrodes.device_warning = warning.clone();
                 app.electrodes.phase = RampPhase::RampUp;
             }
             ElectrodeEvent::Sample {

@@ -3,10 +3,12 @@
 //! profile's electrode-check history.
 
 use super::{Bench, ElectrodeEvent, Sink, WorkflowError, WorkflowEvent};
+use crate::device::sciencemode::SM4_ELECTRODE_DETECT_MIN_MA;
 use crate::device::{
     AngleSample, AngleSensor, ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState,
     Stimulator, StopHandle,
 };
+use crate::profile::Profile;
 use crate::session::StopCause;
 use crate::session::electrode_check::{
     CheckConfig, ElectrodeCheckError, ElectrodeCheckResult, check_electrodes,
@@ -52,6 +54,7 @@ pub fn electrode_check_step(
     sink(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
         ramp_us_per_s: cc.ramp_us_per_s,
         cap_us: cc.cap_us as f64,
+        warning: detection_warning(&bench.profile),
     }));
     let estop = bench.estop.clone();
     let state = Arc::new(Mutex::new(RampState::default()));
@@ -111,6 +114,20 @@ pub fn electrode_check_step(
     bench.profile.push_electrode_check(r.to_entry());
     bench.save_profile(sink)?;
     Ok(r)
+}
+
+/// What the profile's stimulator cannot report during the check at the profile's
+/// current: a RehaMove3 (ScienceMode 4) detects electrode errors only from
+/// [`SM4_ELECTRODE_DETECT_MIN_MA`] up (docs/STIMULATORS.md), so below it a detached
+/// electrode shows only as a missing angle response.
+pub fn detection_warning(profile: &Profile) -> Option<String> {
+    let current = profile.stimulation.current_ma?;
+    (profile.device.stimulator.starts_with("rehamove:") && current < SM4_ELECTRODE_DETECT_MIN_MA)
+        .then(|| {
+            format!(
+                "at {current} mA the RehaMove3 cannot detect electrode errors (it needs at least {SM4_ELECTRODE_DETECT_MIN_MA} mA): a loose or detached electrode shows only as a weak or missing angle response"
+            )
+        })
 }
 
 /// "threshold +12 µs vs last check (…)"; rounded first, so a change of −0.3 µs reads
@@ -216,7 +233,32 @@ impl AngleSensor for RampTap<'_, '_> {
 
 #[cfg(test)]
 mod tests {
-    use super::threshold_change_text;
+    use super::{detection_warning, threshold_change_text};
+    use crate::profile::Profile;
+
+    fn profile(stimulator: &str, current_ma: Option<f64>) -> Profile {
+        let mut p = Profile::new_sim("P-1", "stroke-1", crate::profile::ArmSide::Right).unwrap();
+        p.device.stimulator = stimulator.into();
+        p.stimulation.current_ma = current_ma;
+        p
+    }
+
+    #[test]
+    fn a_rehamove_below_15_ma_warns_that_it_cannot_detect_electrode_errors() {
+        let w = detection_warning(&profile("rehamove:/dev/ttyUSB0", Some(12.0)))
+            .expect("a warning below 15 mA");
+        assert!(w.contains("12 mA"), "{w}");
+        assert!(w.contains("cannot detect electrode errors"), "{w}");
+        assert!(w.contains("15 mA"), "{w}");
+        for (dev, ma) in [
+            ("rehamove:/dev/ttyUSB0", Some(15.0)),
+            ("rehamove:/dev/ttyUSB0", Some(40.0)),
+            ("rehastim2:/dev/ttyUSB0", Some(12.0)),
+            ("serial:/dev/ttyUSB0", None),
+        ] {
+            assert_eq!(detection_warning(&profile(dev, ma)), None, "{dev} {ma:?}");
+        }
+    }
 
     #[test]
     fn threshold_change_never_reads_minus_zero() {

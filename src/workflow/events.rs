@@ -49,6 +49,9 @@ pub enum ElectrodeEvent {
     Started {
         ramp_us_per_s: f64,
         cap_us: f64,
+        /// What the device cannot report at this profile's settings (shown with the
+        /// check; e.g. a RehaMove3 below 15 mA detects no electrode error).
+        warning: Option<String>,
     },
     /// One sample of the ramp (zeroed angle), every 50 ms.
     Sample {
@@ -66,9 +69,7 @@ pub enum ElectrodeEvent {
         history: Option<String>,
     },
     /// The check was cut short (emergency stop, sensor silence, device fault).
-    Stopped {
-        cause: StopCause,
-    },
+    Stopped { cause: StopCause },
 }
 
 #[derive(Debug, Clone, PartialEq)]

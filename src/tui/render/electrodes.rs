@@ -79,6 +79,10 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         )),
         Line::from(""),
     ];
+    if let Some(w) = &e.device_warning {
+        lines.push(Line::from(Span::styled(format!("⚠ {w}"), t.warn())));
+        lines.push(Line::from(""));
+    }
     if let Some(r) = &e.result {
         lines.push(Line::from(match r.threshold_us {
             Some(th) => format!("motor threshold {th:.0} µs"),
