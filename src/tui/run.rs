@@ -228,6 +228,11 @@ pub fn run_tui_with(
                     }
                 }
             }
+            // A panic in a worker thread (the hook has stopped stimulation and printed
+            // it): leave instead of showing a screen nothing drives any more.
+            if crate::session::safety::panicked() {
+                anyhow::bail!("an internal error (panic) stopped stimulation");
+            }
             if update(&mut app) {
                 dirty = true;
             }
