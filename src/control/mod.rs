@@ -8,6 +8,7 @@
 //! through [`limiter::Limiter`].
 
 pub mod factory;
+pub mod from_below;
 pub mod lifted;
 pub mod limiter;
 pub mod noilc;

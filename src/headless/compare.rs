@@ -105,6 +105,9 @@ pub fn run_case(
         subject_id: None,
         no_online_update: !gains.online_update,
         save_model: None,
+        calibrate: super::run::CalibrateMode::Auto,
+        new_subject: false,
+        overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
         json: true,
     };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

@@ -4,10 +4,12 @@ use super::model_cache;
 use super::output::Reporter;
 use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
+use crate::control::from_below::FromBelow;
 use crate::device::SimRig;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::{SimConfig, SubjectParams};
+use crate::session::calibration::{CalibrationConfig, calibrate};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::{ZeroingConfig, zero_sensor};
 use crate::session::{
@@ -74,9 +76,48 @@ pub struct RunArgs {
     /// session from it with `--model`). With `--record` it is also kept in the record.
     #[arg(long)]
     pub save_model: Option<PathBuf>,
+    /// Calibration to the person before the first trial (docs/METHOD.md): `auto` runs it
+    /// for a subject the model has not seen (subject files, serial devices,
+    /// `--new-subject`) unless the model is already calibrated; `always`; `never`.
+    #[arg(long, default_value = "auto")]
+    pub calibrate: CalibrateMode,
+    /// Treat a built-in subject as a new person: start from the population prior and
+    /// calibrate, instead of its own pretrained model.
+    #[arg(long)]
+    pub new_subject: bool,
+    /// Overshoot guard: cut the pulse width when the angle is more than this above
+    /// the desired angle (°, docs/SAFETY.md).
+    #[arg(long, default_value_t = crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG)]
+    pub overshoot_margin_deg: f64,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
+}
+
+/// When `run` calibrates the model to the person.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CalibrateMode {
+    Auto,
+    Always,
+    Never,
+}
+
+impl RunArgs {
+    /// Whether this session is for a person the model was not pretrained on.
+    pub fn is_new_subject(&self) -> bool {
+        self.new_subject
+            || SubjectParams::builtin(&self.subject).is_none()
+            || !matches!(self.device.parse(), Ok(DeviceSpec::Sim(_)))
+    }
+
+    /// Whether to calibrate before the first trial with `model`.
+    pub fn calibrates(&self, model: &HammersteinModel) -> bool {
+        match self.calibrate {
+            CalibrateMode::Always => true,
+            CalibrateMode::Never => false,
+            CalibrateMode::Auto => self.is_new_subject() && model.calibration.is_none(),
+        }
+    }
 }
 
 impl RunArgs {
@@ -88,6 +129,9 @@ impl RunArgs {
     }
 
     pub fn pretrain_config(&self) -> PretrainConfig {
+        if self.new_subject {
+            return Self::model_config_for("", self.pretrain_signals);
+        }
         Self::model_config_for(&self.subject, self.pretrain_signals)
     }
 
@@ -121,6 +165,10 @@ pub fn session_config(
         "--max-pw-us {max} is outside 0–1000 µs"
     );
     anyhow::ensure!(
+        a.overshoot_margin_deg.is_finite() && (0.0..=45.0).contains(&a.overshoot_margin_deg),
+        "--overshoot-margin-deg must be 0–45°"
+    );
+    anyhow::ensure!(
         (1..=100).contains(&a.iterations),
         "--iterations must be 1–100"
     );
@@ -142,6 +190,7 @@ pub fn session_config(
         rom_min_deg: -15.0,
         rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
         zero_offset_rad,
+        overshoot_margin_deg: a.overshoot_margin_deg,
         ..SessionConfig::default()
     })
 }
@@ -219,7 +268,8 @@ pub fn run_session(
     sink: &mut dyn EventSink,
     estop: &EmergencyStop,
 ) -> anyhow::Result<(SessionOutcome, String, Option<PathBuf>)> {
-    let mut controller = factory::build(&a.controller, model, gains, TS_S)?;
+    // Fail on a bad controller name before anything stimulates.
+    factory::build(&a.controller, model, gains, TS_S)?;
     let spec: DeviceSpec = a.device.parse()?;
     let (mut devices, device_name) =
         open_devices(&spec, params, a.angle.as_deref(), a.seed, !a.no_fatigue)?;
@@ -264,8 +314,38 @@ pub fn run_session(
         record: writer.as_mut(),
         error: None,
     };
-    let outcome =
-        SessionEngine::new(cfg, estop.clone(), &mut tee).run(&mut devices, controller.as_mut())?;
+    let peak = cfg
+        .trajectory
+        .sample(cfg.trial_samples, cfg.ts_s)?
+        .iter()
+        .cloned()
+        .fold(0.0f64, f64::max);
+    let limiter = cfg.limiter;
+    let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee);
+    let mut calibration = None;
+    let start_model = if a.calibrates(model) {
+        let (m, report) = calibrate(
+            &mut engine,
+            &mut devices,
+            model,
+            peak,
+            &CalibrationConfig::default(),
+        )
+        .map_err(|c| anyhow::anyhow!("calibration stopped: {c}"))?;
+        calibration = Some(report);
+        m
+    } else {
+        model.clone()
+    };
+    let inner = factory::build(&a.controller, &start_model, gains, TS_S)?;
+    let mut controller: Box<dyn crate::control::IterativeController> =
+        if start_model.calibration.is_some() {
+            Box::new(FromBelow::new(inner, start_model.clone(), limiter))
+        } else {
+            inner
+        };
+    let mut outcome = engine.run(&mut devices, controller.as_mut())?;
+    outcome.calibration = calibration;
     if let Some(e) = tee.error.take() {
         anyhow::bail!("writing the record failed: {e}");
     }
@@ -392,6 +472,8 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "convergence_iteration": s.as_ref().and_then(|s| s.convergence_iteration),
         "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
+        "overshoot_guard_episodes": out.overshoot_guard_episodes,
+        "calibration": out.calibration,
         "model_hash": model.content_hash(),
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "seconds": started.elapsed().as_secs_f64(),
@@ -400,6 +482,21 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         rep.summary(summary);
     } else if let Some(s) = s {
         println!("{description}");
+        if let Some(c) = &out.calibration {
+            println!(
+                "calibration: {:.1} s of stimulation, threshold {:.0} µs, top {:.0} µs, peak {:.1}° · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
+                c.fit.stimulation_s,
+                c.fit.threshold_us,
+                c.fit.top_us,
+                c.fit.peak_angle_deg,
+                c.fit.prior_e_mse_rad2,
+                c.fit.e_mse_rad2
+            );
+        }
+        println!(
+            "overshoot guard: {} episode(s)",
+            out.overshoot_guard_episodes
+        );
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · convergence {}",
             s.mean_rmse_deg,

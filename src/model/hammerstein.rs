@@ -6,7 +6,7 @@
 
 use super::identify::Irc;
 use super::lad::Lad;
-use super::mlp::{LmOptions, Mlp};
+use super::mlp::Mlp;
 use super::poly::PolyIrc;
 use super::{ModelError, mse};
 use serde::{Deserialize, Serialize};
@@ -47,7 +47,19 @@ pub struct HammersteinModel {
     pub provenance: Provenance,
     /// Number of online updates applied since pretraining.
     pub online_updates: u64,
+    /// Set once the model was fitted to one person by a calibration trial: a session
+    /// starting from it skips calibration (docs/METHOD.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<super::calibrate::CalibrationFit>,
 }
+
+/// The between-trial update: few epochs, anchored firmly to the session's start model.
+pub const ONLINE_REFINE: super::calibrate::RefineOptions = super::calibrate::RefineOptions {
+    nn1_epochs: 4,
+    nn2_epochs: 3,
+    nn1_rho_per_sample: 1e-4,
+    nn2_rho_per_sample: 1e-3,
+};
 
 /// What [`HammersteinModel::update_online`] did.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -83,7 +95,81 @@ impl HammersteinModel {
             poly_lad,
             provenance,
             online_updates: 0,
+            calibration: None,
         }
+    }
+
+    /// Steady-state angle (rad) a constant pulse width `u_us` would hold (the LAD has
+    /// unit DC gain, so this is NN1's static curve).
+    pub fn static_angle(&self, u_us: f64) -> f64 {
+        self.nn1
+            .run(&[u_us; super::mlp::TAPS + 1])
+            .last()
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// The same model in another arm's pulse-width coordinates: NN1 sees
+    /// u_ref = (u − b)/a and NN2's output is mapped back by u = a·u_ref + b.
+    pub fn warped_input(&self, a: f64, b_us: f64) -> Self {
+        let mut m = self.clone();
+        m.nn1.in_offset = a * self.nn1.in_offset + b_us;
+        m.nn1.in_scale = a * self.nn1.in_scale;
+        m.nn2.out_offset = a * self.nn2.out_offset + b_us;
+        m.nn2.out_scale = a * self.nn2.out_scale;
+        m.u_max_us = (a * self.u_max_us + b_us).clamp(1.0, crate::control::limiter::HARD_MAX_PW_US);
+        m
+    }
+
+    /// Refine NN1 (output error through the LAD) and then NN2 on one trial, anchored to
+    /// `anchor`'s parameters; NN1 is kept only if the prediction error did not grow.
+    /// Returns the NN1 and NN2 epochs run.
+    pub fn refine_on_trial(
+        &mut self,
+        u: &[f64],
+        y: &[f64],
+        anchor: &HammersteinModel,
+        o: &super::calibrate::RefineOptions,
+    ) -> (usize, usize) {
+        let n = u.len().min(y.len());
+        let (u, y) = (&u[..n], &y[..n]);
+        let before = mse(&self.predict(u), y);
+        if n < 8 || !before.is_finite() {
+            return (0, 0);
+        }
+        let rho = o.nn1_rho_per_sample * n as f64;
+        let mut nn1 = self.nn1.clone();
+        let anchor_p = if anchor.nn1.params.len() == nn1.params.len() {
+            anchor.nn1.params.clone()
+        } else {
+            nn1.params.clone()
+        };
+        let rep = nn1.train_oe(
+            &self.lad,
+            &[(u, y)],
+            &[],
+            &super::calibrate::lm(o.nn1_epochs),
+            Some((&anchor_p, rho)),
+        );
+        let after = mse(&self.lad.simulate(&nn1.run(u)), y);
+        if !(after.is_finite() && after <= before) {
+            return (rep.epochs, 0);
+        }
+        self.nn1 = nn1;
+        let w = self.nn1.run(u);
+        let s = self.nn2.samples(&[(&w, u)], n, 0);
+        let anchor2 = if anchor.nn2.params.len() == self.nn2.params.len() {
+            anchor.nn2.params.clone()
+        } else {
+            self.nn2.params.clone()
+        };
+        let rep2 = self.nn2.train_lm(
+            &s,
+            None,
+            &super::calibrate::lm(o.nn2_epochs),
+            Some((&anchor2, o.nn2_rho_per_sample * n as f64)),
+        );
+        (rep.epochs, rep2.epochs)
     }
 
     /// NN1 over a sequence: w(t) from u(t), …, u(t−3) (zero before the start).
@@ -153,46 +239,8 @@ impl HammersteinModel {
         let n = u_us.len().min(y_rad.len());
         let (u, y) = (&u_us[..n], &y_rad[..n]);
         let before = mse(&self.predict(u), y);
-        let mut nn1_epochs = 0;
-        let mut nn2_epochs = 0;
-        if n >= 8 && before.is_finite() {
-            // ρ scaled with N: a parameter change of 1 costs as much as 1e-4 rad² MSE.
-            let rho = 1e-4 * n as f64;
-            let opts = LmOptions {
-                max_epochs: 4,
-                ..LmOptions::default()
-            };
-            let mut nn1 = self.nn1.clone();
-            let anchor_p = if anchor.nn1.params.len() == nn1.params.len() {
-                anchor.nn1.params.clone()
-            } else {
-                nn1.params.clone()
-            };
-            let rep = nn1.train_oe(&self.lad, &[(u, y)], &[], &opts, Some((&anchor_p, rho)));
-            nn1_epochs = rep.epochs;
-            let after = mse(&self.lad.simulate(&nn1.run(u)), y);
-            if after.is_finite() && after <= before {
-                self.nn1 = nn1;
-                let w = self.nn1.run(u);
-                let s = self.nn2.samples(&[(&w, u)], n, 0);
-                let anchor2 = if anchor.nn2.params.len() == self.nn2.params.len() {
-                    anchor.nn2.params.clone()
-                } else {
-                    self.nn2.params.clone()
-                };
-                let rho2 = 1e-3 * n as f64;
-                let rep2 = self.nn2.train_lm(
-                    &s,
-                    None,
-                    &LmOptions {
-                        max_epochs: 3,
-                        ..LmOptions::default()
-                    },
-                    Some((&anchor2, rho2)),
-                );
-                nn2_epochs = rep2.epochs;
-            }
-        }
+        // ρ scaled with N: a parameter change of 1 costs as much as 1e-4 rad² MSE.
+        let (nn1_epochs, nn2_epochs) = self.refine_on_trial(u, y, anchor, &ONLINE_REFINE);
         self.online_updates += 1;
         let after = mse(&self.predict(u), y);
         OnlineUpdate {

@@ -9,6 +9,7 @@
 //! * [`pretrain`]: the pretraining data set of SPEC §4.3 and the full pretraining run.
 //! * [`hammerstein`]: the assembled model used by the controllers.
 
+pub mod calibrate;
 pub mod hammerstein;
 pub mod identify;
 pub mod lad;

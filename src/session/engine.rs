@@ -6,6 +6,7 @@
 //! as fast as the CPU allows (simulation) or in real time (hardware, demo).
 
 use super::events::{EventSink, SessionEvent, StopCause};
+use super::overshoot::OvershootGuard;
 use super::safety::EmergencyStop;
 use crate::control::{IterativeController, Limiter, TrialData};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceFault, Stimulator};
@@ -13,6 +14,9 @@ use crate::signal::{IterationMetrics, SessionSummary, Trajectory};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// Default overshoot-guard margin (°) above the desired angle.
+pub const DEFAULT_OVERSHOOT_MARGIN_DEG: f64 = 10.0;
 
 /// Everything a session needs besides devices and the controller.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,6 +35,9 @@ pub struct SessionConfig {
     /// Stop when no sample arrived for longer than this.
     pub sensor_silence_ms: f64,
     pub watchdog_ms: u16,
+    /// Overshoot guard: when the measured angle is more than this above the desired
+    /// angle (°), the pulse width is cut back from the next sample on (docs/SAFETY.md).
+    pub overshoot_margin_deg: f64,
 }
 
 impl Default for SessionConfig {
@@ -47,6 +54,7 @@ impl Default for SessionConfig {
             zero_offset_rad: 0.0,
             sensor_silence_ms: 50.0,
             watchdog_ms: 100,
+            overshoot_margin_deg: DEFAULT_OVERSHOOT_MARGIN_DEG,
         }
     }
 }
@@ -66,6 +74,11 @@ pub struct SessionOutcome {
     pub stopped: Option<StopCause>,
     /// Wall-clock time of each between-iteration update (ms).
     pub update_ms: Vec<f64>,
+    /// How often the overshoot guard cut the pulse width (episodes, this engine,
+    /// calibration included).
+    pub overshoot_guard_episodes: usize,
+    /// The calibration to the person that preceded the session, if any.
+    pub calibration: Option<super::calibration::CalibrationReport>,
 }
 
 impl SessionOutcome {
@@ -82,7 +95,39 @@ impl Drop for OutputGuard<'_> {
     }
 }
 
-enum TrialEnd {
+/// Where a trial's pulse widths come from: a precomputed input (the ILC's), or a
+/// closed-loop excitation (calibration) that sees every measured angle.
+pub trait TrialInput {
+    /// Requested width (µs) for sample `k` (0-based), given the latest zeroed angle.
+    fn request(&mut self, k: usize, last_angle_rad: f64) -> f64;
+    /// The controller's own signal for sample `k` (recorded next to the width).
+    fn control_signal(&self, _k: usize) -> f64 {
+        0.0
+    }
+    /// An input that ends before `desired` does (the calibration) says so here; the
+    /// trial then ramps down and ends.
+    fn finished(&self) -> bool {
+        false
+    }
+}
+
+impl TrialInput for crate::control::ControlUpdate {
+    fn request(&mut self, k: usize, _: f64) -> f64 {
+        self.u_us.get(k).copied().unwrap_or(0.0)
+    }
+    fn control_signal(&self, k: usize) -> f64 {
+        self.control_signal.get(k).copied().unwrap_or(0.0)
+    }
+}
+
+/// What one guarded trial left: the applied input and the zeroed response.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrialRecord {
+    pub applied_us: Vec<f64>,
+    pub measured_rad: Vec<f64>,
+}
+
+pub(crate) enum TrialEnd {
     Completed,
     Stopped(StopCause),
 }
@@ -92,16 +137,70 @@ pub struct SessionEngine<'a> {
     estop: EmergencyStop,
     sink: &'a mut dyn EventSink,
     pause: Option<Arc<AtomicBool>>,
+    guard: OvershootGuard,
 }
 
 impl<'a> SessionEngine<'a> {
     pub fn new(cfg: SessionConfig, estop: EmergencyStop, sink: &'a mut dyn EventSink) -> Self {
+        let guard = OvershootGuard::new(cfg.overshoot_margin_deg);
         Self {
             cfg,
             estop,
             sink,
             pause: None,
+            guard,
         }
+    }
+
+    /// The session configuration.
+    pub fn config(&self) -> &SessionConfig {
+        &self.cfg
+    }
+
+    /// Overshoot-guard episodes so far (calibration and every trial of this engine).
+    pub fn guard_episodes(&self) -> usize {
+        self.guard.episodes
+    }
+
+    /// Run one guarded trial (every stop path of [`Self::run`] in force) with iteration
+    /// number `it` (0 = calibration) against `desired`; stimulation is stopped after it
+    /// however it ends. The caller has connected the stimulator.
+    pub fn guarded_trial(
+        &mut self,
+        it: usize,
+        devices: &mut Devices,
+        desired: &[f64],
+        input: &mut dyn TrialInput,
+    ) -> Result<TrialRecord, StopCause> {
+        self.estop.add_handle(devices.stimulator.stop_handle());
+        let guard = OutputGuard(devices.stimulator.as_mut());
+        let mut rec = TrialRecord::default();
+        let end = self.trial(
+            it,
+            guard.0,
+            devices.sensor.as_mut(),
+            devices.clock.as_mut(),
+            desired,
+            input,
+            &mut rec.applied_us,
+            &mut rec.measured_rad,
+        );
+        match end {
+            TrialEnd::Completed => Ok(rec),
+            TrialEnd::Stopped(cause) => {
+                let _ = guard.0.stop();
+                self.sink.emit(SessionEvent::Stopped {
+                    t_s: devices.clock.now().as_secs_f64(),
+                    cause: cause.clone(),
+                });
+                Err(cause)
+            }
+        }
+    }
+
+    /// The event sink (the calibration step reports through it too).
+    pub fn sink(&mut self) -> &mut dyn EventSink {
+        self.sink
     }
 
     /// Pause after trial: while `flag` is set when a rest ends, the session holds (no
@@ -136,6 +235,8 @@ impl<'a> SessionEngine<'a> {
             summary: None,
             stopped: None,
             update_ms: vec![],
+            overshoot_guard_episodes: 0,
+            calibration: None,
         };
         let mut update = controller.first(&desired);
         for it in 1..=self.cfg.iterations {
@@ -155,7 +256,7 @@ impl<'a> SessionEngine<'a> {
                 sensor.as_mut(),
                 clock.as_mut(),
                 &desired,
-                &update,
+                &mut update,
                 &mut applied,
                 &mut measured,
             );
@@ -205,6 +306,7 @@ impl<'a> SessionEngine<'a> {
             }
         }
         drop(guard);
+        outcome.overshoot_guard_episodes = self.guard.episodes;
         outcome.summary = SessionSummary::from_iterations(&outcome.iterations);
         self.sink.emit(SessionEvent::Finished {
             t_s: clock.now().as_secs_f64(),
@@ -227,7 +329,7 @@ impl<'a> SessionEngine<'a> {
         sensor: &mut dyn AngleSensor,
         clock: &mut dyn Clock,
         desired: &[f64],
-        update: &crate::control::ControlUpdate,
+        input: &mut dyn TrialInput,
         applied: &mut Vec<f64>,
         measured: &mut Vec<f64>,
     ) -> TrialEnd {
@@ -260,15 +362,19 @@ impl<'a> SessionEngine<'a> {
         let mut last_sample_t = t0;
         let mut prev_pw = 0.0;
         let mut quantizer = crate::control::limiter::PulseQuantizer::default();
-        let n = desired.len();
+        self.guard.new_trial();
+        let mut n = desired.len();
         #[allow(clippy::needless_range_loop)] // k runs past the trial into the ramp-down
         for k in 0..n + cfg.limiter.ramp_down(cfg.limiter.max_pw_us).len() {
+            if k < n && input.finished() {
+                n = k;
+            }
             let in_trial = k < n;
             if self.estop.is_triggered() {
                 return TrialEnd::Stopped(self.estop.cause().unwrap_or(StopCause::Operator));
             }
             let request = if in_trial {
-                update.u_us.get(k).copied().unwrap_or(0.0)
+                self.guard.limit(input.request(k, last_y))
             } else {
                 0.0
             };
@@ -314,6 +420,17 @@ impl<'a> SessionEngine<'a> {
                 });
             }
             if in_trial {
+                self.guard.release_above(cfg.limiter.max_pw_us);
+                if let Some(cap) = self.guard.observe(last_y, desired[k], f64::from(sent)) {
+                    self.sink.emit(SessionEvent::OvershootGuard {
+                        iteration: it,
+                        k: k + 1,
+                        t_s: tick.as_secs_f64(),
+                        angle_rad: last_y,
+                        desired_rad: desired[k],
+                        cut_to_us: cap,
+                    });
+                }
                 // What the stimulator was told, so the ILC learns from the real input.
                 applied.push(sent as f64);
                 measured.push(last_y);
@@ -324,7 +441,7 @@ impl<'a> SessionEngine<'a> {
                     desired_rad: desired[k],
                     angle_rad: last_y,
                     pulse_width_us: f64::from(sent),
-                    control_signal: update.control_signal.get(k).copied().unwrap_or(0.0),
+                    control_signal: input.control_signal(k),
                 });
             }
         }

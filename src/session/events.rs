@@ -75,6 +75,22 @@ pub enum SessionEvent {
         /// The controller's own signal for this sample (e.g. POILC's p(t)), before NN2.
         control_signal: f64,
     },
+    /// The overshoot guard cut the pulse width: the angle was more than the margin above
+    /// the desired angle (docs/SAFETY.md). One event per episode.
+    OvershootGuard {
+        iteration: usize,
+        k: usize,
+        t_s: f64,
+        angle_rad: f64,
+        desired_rad: f64,
+        /// The cap put on the next pulse widths (µs).
+        cut_to_us: f64,
+    },
+    /// The calibration trial ended and the model was fitted to it (iteration 0).
+    Calibrated {
+        t_s: f64,
+        report: crate::session::calibration::CalibrationReport,
+    },
     /// A trial ended with these metrics.
     TrialEnded {
         iteration: usize,

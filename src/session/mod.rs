@@ -1,9 +1,11 @@
 //! The session: workflow steps (zeroing, electrode check, ILC session), the real-time
 //! loop, the safety supervisor, events and records (SPEC §5).
 
+pub mod calibration;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;
+pub mod overshoot;
 pub mod record;
 pub mod safety;
 pub mod workflow;

@@ -4,6 +4,7 @@
 //! 2026-12-13T01-23-45Z_SIM-U1/
 //!   config.toml      profile snapshot, software version, seed, controller, trajectory, device
 //!   samples.csv      iteration,k,t_s,desired_deg,angle_deg,pulse_width_us,control_signal
+//!   calibration.csv  the calibration trial (iteration 0), same columns (only if one ran)
 //!   iterations.csv   per-iteration metrics (SPEC §4.8)
 //!   events.jsonl     one JSON object per line: trials, stops, faults, model updates
 //!   summary.json     status running → completed | stopped | interrupted, and the §4.8 summary
@@ -34,6 +35,10 @@ pub const SAMPLES_HEADER: &str =
     "iteration,k,t_s,desired_deg,angle_deg,pulse_width_us,control_signal";
 pub const ITERATIONS_HEADER: &str =
     "iteration,t_s,mse_rad2,rmse_rad,rmse_deg,max_abs_error_rad,max_abs_error_deg";
+/// The calibration trial's samples (iteration 0), same columns as `samples.csv`.
+pub const CALIBRATION_FILE: &str = "calibration.csv";
+/// Iteration number of the calibration trial in events and `calibration.csv`.
+pub const CALIBRATION_ITERATION: usize = 0;
 /// Samples are written at least this often (10 samples = 100 ms of session time).
 pub const FLUSH_EVERY_SAMPLES: usize = 10;
 
@@ -144,6 +149,12 @@ pub struct RecordSummary {
     /// Process id of the writer (informational; liveness uses the lock).
     #[serde(default)]
     pub writer_pid: u32,
+    /// The calibration to the person, if the session ran one (docs/METHOD.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<super::calibration::CalibrationReport>,
+    /// How often the overshoot guard cut the pulse width (calibration included).
+    #[serde(default)]
+    pub overshoot_guard_episodes: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -160,6 +171,8 @@ pub struct RecordWriter {
     samples: File,
     iterations: File,
     events: File,
+    /// `calibration.csv`, opened with the first calibration sample.
+    calibration: Option<File>,
     /// Complete sample lines not yet written.
     pending: String,
     pending_rows: usize,
@@ -259,12 +272,15 @@ impl RecordWriter {
             stops: Vec::new(),
             summary: None,
             writer_pid: std::process::id(),
+            calibration: None,
+            overshoot_guard_episodes: 0,
         };
         let mut w = Self {
             dir,
             samples,
             iterations,
             events,
+            calibration: None,
             pending: String::with_capacity(1024),
             pending_rows: 0,
             summary,
@@ -285,6 +301,35 @@ impl RecordWriter {
     /// Consume one engine event.
     pub fn on_event(&mut self, ev: &SessionEvent) -> io::Result<()> {
         match ev {
+            SessionEvent::Sample {
+                iteration,
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+                control_signal,
+            } if *iteration == CALIBRATION_ITERATION => {
+                let line = format!(
+                    "{iteration},{k},{},{},{},{},{}\n",
+                    num(*t_s),
+                    num(desired_rad.to_degrees()),
+                    num(angle_rad.to_degrees()),
+                    num(*pulse_width_us),
+                    num(*control_signal)
+                );
+                let file = match &mut self.calibration {
+                    Some(f) => f,
+                    None => {
+                        let mut f = private_file(&self.dir.join(CALIBRATION_FILE), true)?;
+                        f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                        self.calibration.insert(f)
+                    }
+                };
+                file.write_all(line.as_bytes())?;
+                self.summary.last_t_s = *t_s;
+                return Ok(());
+            }
             SessionEvent::Sample {
                 iteration,
                 k,
@@ -342,6 +387,19 @@ impl RecordWriter {
                 self.summary.last_t_s = *t_s;
                 self.samples.sync_data()?;
                 self.iterations.sync_data()?;
+            }
+            SessionEvent::OvershootGuard { t_s, .. } => {
+                self.summary.overshoot_guard_episodes += 1;
+                self.summary.last_t_s = *t_s;
+            }
+            SessionEvent::Calibrated { t_s, report } => {
+                if let Some(f) = &mut self.calibration {
+                    f.sync_data()?;
+                }
+                self.summary.calibration = Some(report.clone());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
             }
             SessionEvent::ModelUpdated { t_s, .. }
             | SessionEvent::Paused { t_s, .. }

@@ -811,6 +811,28 @@ impl App {
                 }
             }
             SessionEvent::Sample {
+                iteration: crate::session::record::CALIBRATION_ITERATION,
+                t_s,
+                pulse_width_us,
+                ..
+            } => {
+                // The calibration trial: live output, not a trial trace.
+                s.pulse_width_us = *pulse_width_us;
+                s.t_s = *t_s;
+                if self.stopped.is_none() {
+                    self.status.output = if *pulse_width_us > 0.0 {
+                        Output::Stimulating {
+                            pw_us: *pulse_width_us,
+                        }
+                    } else {
+                        Output::Armed
+                    };
+                }
+            }
+            SessionEvent::OvershootGuard { t_s, .. } | SessionEvent::Calibrated { t_s, .. } => {
+                s.t_s = *t_s;
+            }
+            SessionEvent::Sample {
                 k,
                 t_s,
                 desired_rad,

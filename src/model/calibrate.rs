@@ -1,0 +1,165 @@
+//! Fit a prior Hammerstein model to one person from a short calibration trial
+//! (docs/METHOD.md, "Calibration to the person").
+//!
+//! 1. **Input warp.** Arms differ most in where their recruitment starts and how fast it
+//!    rises. The prior is moved to this arm's pulse-width coordinates by an affine map
+//!    u_ref = (u − b)/a (folded into NN1's input and NN2's output normalisation), with
+//!    (a, b) chosen on a grid around the threshold the calibration measured, by the
+//!    free-run prediction error on the calibration data.
+//! 2. **Output-error refinement.** NN1 is refined by LM through the LAD on the
+//!    calibration trial, anchored to the warped prior (the prior keeps the shape where
+//!    the calibration did not go); NN2 is refitted on (NN1(u) → u) of the same trial.
+//!
+//! Deterministic; a few hundred milliseconds for a 40 s trial.
+
+use super::hammerstein::HammersteinModel;
+use super::mlp::LmOptions;
+use super::mse;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// The fit's result, kept in the model, the record and the profile.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationFit {
+    /// Free-run prediction MSE on the calibration data (rad²): the prior as it came, after
+    /// the input warp, and after the refinement (the model the session starts from).
+    pub prior_e_mse_rad2: f64,
+    pub warped_e_mse_rad2: f64,
+    pub e_mse_rad2: f64,
+    /// The input warp u_ref = (u − b)/a.
+    pub warp_a: f64,
+    pub warp_b_us: f64,
+    /// Samples of the calibration trial and its time with a non-zero pulse width (s).
+    pub samples: usize,
+    pub stimulation_s: f64,
+    /// Motor threshold measured on the calibration ramp (µs).
+    pub threshold_us: f64,
+    /// Widest pulse of the calibration (µs) and the highest angle it reached (°).
+    pub top_us: f64,
+    pub peak_angle_deg: f64,
+    /// Wall time of the fit (ms).
+    pub fit_ms: f64,
+}
+
+/// What the calibration trial measured, besides its samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationHint {
+    /// Pulse width where the angle first rose clearly (µs); None if it never did.
+    pub threshold_us: Option<f64>,
+    pub ts_s: f64,
+}
+
+/// Angle (rad) that defines the threshold on the prior's static curve, as on the ramp.
+pub const THRESHOLD_RISE_RAD: f64 = 3.0 * std::f64::consts::PI / 180.0;
+
+/// Lowest pulse width where the model's static curve rises `rise` above its value at 0.
+pub fn static_threshold_us(model: &HammersteinModel, rise: f64, u_max: f64) -> Option<f64> {
+    let w0 = model.static_angle(0.0);
+    let steps = 400;
+    (1..=steps)
+        .map(|i| u_max * i as f64 / steps as f64)
+        .find(|&u| model.static_angle(u) - w0 >= rise)
+}
+
+/// Fit `prior` to the calibration trial (u(0..N−1) µs, zeroed y(1..N) rad).
+pub fn fit_to_trial(
+    prior: &HammersteinModel,
+    u: &[f64],
+    y: &[f64],
+    hint: CalibrationHint,
+) -> (HammersteinModel, CalibrationFit) {
+    let t0 = Instant::now();
+    let n = u.len().min(y.len());
+    let (u, y) = (&u[..n], &y[..n]);
+    let err = |m: &HammersteinModel| {
+        let e = mse(&m.predict(u), y);
+        if e.is_finite() { e } else { f64::INFINITY }
+    };
+    let prior_e = err(prior);
+    let top = u.iter().cloned().fold(0.0f64, f64::max);
+    let ref_thr = static_threshold_us(prior, THRESHOLD_RISE_RAD, prior.u_max_us.max(1.0))
+        .unwrap_or(0.5 * prior.u_max_us);
+    let meas_thr = hint.threshold_us.unwrap_or(0.6 * top).max(1.0);
+    // Coarse grid: threshold ±40 % around the measured one, gain a = 0.25 … 4 (log).
+    let coarse: Vec<(f64, f64)> = (0..17)
+        .flat_map(|i| {
+            let thr = meas_thr * (0.6 + 0.8 * i as f64 / 16.0);
+            (0..25).map(move |j| (thr, (0.25f64.ln() + (16f64.ln()) * j as f64 / 24.0).exp()))
+        })
+        .collect();
+    let eval = |&(thr, a): &(f64, f64)| {
+        let b = thr - a * ref_thr;
+        (err(&prior.warped_input(a, b)), thr, a)
+    };
+    let best = |grid: &[(f64, f64)]| {
+        grid.par_iter()
+            .map(eval)
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+            .expect("grid is not empty")
+    };
+    let (_, thr0, a0) = best(&coarse);
+    let fine: Vec<(f64, f64)> = (0..9)
+        .flat_map(|i| {
+            let thr = thr0 * (0.95 + 0.1 * i as f64 / 8.0);
+            (0..9).map(move |j| (thr, a0 * (0.85 + 0.3 * j as f64 / 8.0)))
+        })
+        .collect();
+    let (mut warped_e, thr1, a1) = best(&fine);
+    let (mut a, mut b) = (a1, thr1 - a1 * ref_thr);
+    if !(warped_e < prior_e) {
+        // The warp did not help (the prior already fits): keep the prior's coordinates.
+        (a, b, warped_e) = (1.0, 0.0, prior_e);
+    }
+    let warped = prior.warped_input(a, b);
+    let mut model = warped.clone();
+    model.refine_on_trial(u, y, &warped, &CALIBRATION_REFINE);
+    let mut e = err(&model);
+    if !(e <= warped_e) {
+        model = warped;
+        e = warped_e;
+    }
+    let stimulation_s = u.iter().filter(|&&v| v > 0.0).count() as f64 * hint.ts_s;
+    let peak = y.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let fit = CalibrationFit {
+        prior_e_mse_rad2: prior_e,
+        warped_e_mse_rad2: warped_e,
+        e_mse_rad2: e,
+        warp_a: a,
+        warp_b_us: b,
+        samples: n,
+        stimulation_s,
+        threshold_us: meas_thr,
+        top_us: top,
+        peak_angle_deg: peak.to_degrees(),
+        fit_ms: t0.elapsed().as_secs_f64() * 1e3,
+    };
+    model.calibration = Some(fit.clone());
+    (model, fit)
+}
+
+/// Refinement settings of the calibration: more epochs and a looser anchor than the
+/// between-trial update (the calibration is the first data of this arm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineOptions {
+    pub nn1_epochs: usize,
+    pub nn2_epochs: usize,
+    /// Anchor weights per sample: a parameter change of 1 costs as much as this MSE.
+    pub nn1_rho_per_sample: f64,
+    pub nn2_rho_per_sample: f64,
+}
+
+pub const CALIBRATION_REFINE: RefineOptions = RefineOptions {
+    nn1_epochs: 12,
+    nn2_epochs: 10,
+    nn1_rho_per_sample: 1e-5,
+    nn2_rho_per_sample: 1e-4,
+};
+
+/// Default LM options with `epochs` epochs.
+pub fn lm(epochs: usize) -> LmOptions {
+    LmOptions {
+        max_epochs: epochs,
+        ..LmOptions::default()
+    }
+}

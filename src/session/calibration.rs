@@ -1,0 +1,281 @@
+//! Calibration to the person, before the first ILC trial (docs/METHOD.md, docs/SAFETY.md).
+//!
+//! One short guarded identification trial, run by the session engine (every stop path
+//! and the overshoot guard in force), then a fit of the prior Hammerstein model to it
+//! ([`crate::model::calibrate`]). The excitation is closed-loop and slow:
+//!
+//! 1. **Ramp** from 0 µs, fast below any visible response and slower as the predicted
+//!    angle (smoothed angle + lead × its slope) nears the session's desired peak; the
+//!    pulse width where the angle first rises 3° is the motor threshold, the width
+//!    where the predicted angle reaches the peak is the top.
+//! 2. **Bumps**: raised-cosine pulses between a base below the threshold and fractions
+//!    of the top, of different lengths, so the fit sees the recruitment curve and the
+//!    dynamics across the range the session will use.
+//!
+//! Throughout, while the angle is above the desired peak (plus a small allowance) the
+//! amplitude shrinks every sample, and the top is lowered to what was sent: the
+//! excitation adapts to the arm and never aims past the peak. The engine's guard,
+//! [`super::overshoot`], fires above the peak plus its margin and the range of motion
+//! stops the trial as in every session.
+
+use super::engine::{Devices, SessionEngine, TrialInput};
+use super::events::{SessionEvent, StopCause};
+use crate::model::HammersteinModel;
+use crate::model::calibrate::{CalibrationFit, CalibrationHint, fit_to_trial};
+use serde::{Deserialize, Serialize};
+
+/// Settings of the calibration trial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Ramp speed below any visible response (µs/s).
+    pub fast_ramp_us_per_s: f64,
+    /// Ramp speed once the angle moves, and near the peak (µs/s).
+    pub mid_ramp_us_per_s: f64,
+    pub slow_ramp_us_per_s: f64,
+    /// Lead (s) of the angle prediction that ends the ramp (the arm lags the input).
+    pub lead_s: f64,
+    /// Longest ramp (s): a weak arm that does not reach the peak ends here.
+    pub max_ramp_s: f64,
+    /// Allowance above the desired peak before the amplitude is cut (°).
+    pub allowance_deg: f64,
+    /// Rise that defines the motor threshold (°).
+    pub threshold_rise_deg: f64,
+    /// Bumps after the ramp: (length s, fraction of the range base → top).
+    pub bumps: Vec<(f64, f64)>,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        Self {
+            fast_ramp_us_per_s: 40.0,
+            mid_ramp_us_per_s: 15.0,
+            slow_ramp_us_per_s: 6.0,
+            lead_s: 0.6,
+            max_ramp_s: 40.0,
+            allowance_deg: 2.0,
+            threshold_rise_deg: 3.0,
+            bumps: vec![
+                (4.0, 0.55),
+                (6.0, 1.0),
+                (2.5, 0.4),
+                (4.0, 0.8),
+                (3.0, 0.65),
+                (6.0, 0.95),
+            ],
+        }
+    }
+}
+
+impl CalibrationConfig {
+    /// Most samples the trial can take at `ts_s`.
+    pub fn max_samples(&self, ts_s: f64) -> usize {
+        let gaps = self.bumps.len() as f64 * BUMP_GAP_S + 2.0 * BUMP_GAP_S;
+        let bumps: f64 = self.bumps.iter().map(|b| b.0).sum();
+        ((self.max_ramp_s + bumps + gaps) / ts_s).ceil() as usize
+    }
+}
+
+/// Time at the base between bumps (s).
+const BUMP_GAP_S: f64 = 0.5;
+/// Samples of the moving average of the angle.
+const SMOOTH: usize = 10;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Ramp,
+    /// Bump `i` started at sample `start`.
+    Bump {
+        i: usize,
+        start: usize,
+    },
+    Done,
+}
+
+/// The closed-loop calibration excitation (a [`TrialInput`]).
+pub struct Excitation {
+    cfg: CalibrationConfig,
+    ts: f64,
+    peak_rad: f64,
+    max_us: f64,
+    phase: Phase,
+    u: f64,
+    history: Vec<f64>,
+    /// Motor threshold seen on the ramp (µs).
+    pub threshold_us: Option<f64>,
+    /// Width where the ramp ended (µs).
+    pub top_us: f64,
+    base_us: f64,
+    scale: f64,
+    done_at: Option<usize>,
+}
+
+impl Excitation {
+    pub fn new(cfg: CalibrationConfig, ts_s: f64, peak_rad: f64, max_us: f64) -> Self {
+        Self {
+            cfg,
+            ts: ts_s,
+            peak_rad,
+            max_us,
+            phase: Phase::Ramp,
+            u: 0.0,
+            history: Vec::new(),
+            threshold_us: None,
+            top_us: 0.0,
+            base_us: 0.0,
+            scale: 1.0,
+            done_at: None,
+        }
+    }
+
+    fn smoothed(&self, back: usize) -> Option<f64> {
+        let n = self.history.len();
+        if n < SMOOTH + back {
+            return None;
+        }
+        let w = &self.history[n - SMOOTH - back..n - back];
+        Some(w.iter().sum::<f64>() / SMOOTH as f64)
+    }
+
+    /// Sample at which the excitation finished, if it has.
+    pub fn finished_at(&self) -> Option<usize> {
+        self.done_at
+    }
+
+    fn start_bumps(&mut self, k: usize) {
+        self.top_us = self.u.max(1.0);
+        let thr = self.threshold_us.unwrap_or(0.6 * self.top_us);
+        self.base_us = (0.7 * thr).min(0.7 * self.top_us);
+        self.phase = Phase::Bump { i: 0, start: k };
+    }
+}
+
+impl TrialInput for Excitation {
+    fn request(&mut self, k: usize, y: f64) -> f64 {
+        self.history.push(y);
+        let rise = self.cfg.threshold_rise_deg.to_radians();
+        let baseline = self.history.first().copied().unwrap_or(0.0);
+        let ys = self.smoothed(0).unwrap_or(y);
+        let slope = match (self.smoothed(0), self.smoothed(SMOOTH)) {
+            (Some(a), Some(b)) => (a - b) / (SMOOTH as f64 * self.ts),
+            _ => 0.0,
+        };
+        let predicted = ys + self.cfg.lead_s * slope.max(0.0);
+        let over = y - (self.peak_rad + self.cfg.allowance_deg.to_radians());
+        if over > 0.0 {
+            // Adapt: shrink the amplitude while the arm is above the peak.
+            self.scale *= 0.97;
+        }
+        match self.phase {
+            Phase::Ramp => {
+                if self.threshold_us.is_none() && ys - baseline >= rise {
+                    // The smoothed angle lags by half its window plus the arm's lag.
+                    let lag_s = 0.5 * SMOOTH as f64 * self.ts + 0.2;
+                    let rate = self.cfg.mid_ramp_us_per_s;
+                    self.threshold_us = Some((self.u - rate * lag_s).max(1.0));
+                }
+                let frac = predicted / self.peak_rad.max(1e-3);
+                let rate = if self.threshold_us.is_none() && frac < 0.3 {
+                    self.cfg.fast_ramp_us_per_s
+                } else if frac < 0.7 {
+                    self.cfg.mid_ramp_us_per_s
+                } else {
+                    self.cfg.slow_ramp_us_per_s
+                };
+                let ramp_over = k as f64 * self.ts >= self.cfg.max_ramp_s;
+                if predicted >= self.peak_rad || over > 0.0 || self.u >= self.max_us || ramp_over {
+                    self.start_bumps(k);
+                } else {
+                    self.u = (self.u + rate * self.ts).min(self.max_us);
+                }
+                if over > 0.0 {
+                    self.u *= self.scale;
+                }
+                self.u
+            }
+            Phase::Bump { i, start } => {
+                if over > 0.0 {
+                    self.top_us = self.top_us.min(self.u);
+                }
+                let Some(&(len_s, frac)) = self.cfg.bumps.get(i) else {
+                    self.phase = Phase::Done;
+                    self.done_at = Some(k);
+                    return 0.0;
+                };
+                let t = (k - start) as f64 * self.ts;
+                let u = if t < BUMP_GAP_S {
+                    self.base_us
+                } else if t < BUMP_GAP_S + len_s {
+                    let x = (t - BUMP_GAP_S) / len_s;
+                    let shape = 0.5 * (1.0 - (2.0 * std::f64::consts::PI * x).cos());
+                    let amp = frac * self.scale * (self.top_us - self.base_us).max(0.0);
+                    self.base_us + amp * shape
+                } else {
+                    self.phase = Phase::Bump { i: i + 1, start: k };
+                    self.base_us
+                };
+                self.u = u.min(self.max_us);
+                self.u
+            }
+            Phase::Done => {
+                self.done_at.get_or_insert(k);
+                0.0
+            }
+        }
+    }
+
+    fn finished(&self) -> bool {
+        self.phase == Phase::Done
+    }
+}
+
+/// What a calibration did (events.jsonl, summary.json, the profile, the TUI).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationReport {
+    #[serde(flatten)]
+    pub fit: CalibrationFit,
+    /// Desired peak the excitation aimed at and the guard margin (°).
+    pub desired_peak_deg: f64,
+    pub margin_deg: f64,
+    /// Overshoot-guard episodes during the calibration trial.
+    pub guard_episodes: usize,
+}
+
+/// Run the calibration trial on `devices` and fit `prior` to it. `desired_peak_rad` is
+/// the session's desired peak. The stimulator must be connected; the trial is
+/// iteration 0 of the engine's events (its samples go to `calibration.csv`).
+pub fn calibrate(
+    engine: &mut SessionEngine<'_>,
+    devices: &mut Devices,
+    prior: &HammersteinModel,
+    desired_peak_rad: f64,
+    cfg: &CalibrationConfig,
+) -> Result<(HammersteinModel, CalibrationReport), StopCause> {
+    let sc = engine.config().clone();
+    let n = cfg.max_samples(sc.ts_s);
+    let ceiling = vec![desired_peak_rad; n];
+    let mut ex = Excitation::new(cfg.clone(), sc.ts_s, desired_peak_rad, sc.limiter.max_pw_us);
+    let before = engine.guard_episodes();
+    let rec = engine.guarded_trial(0, devices, &ceiling, &mut ex)?;
+    let guard_episodes = engine.guard_episodes() - before;
+    let (model, fit) = fit_to_trial(
+        prior,
+        &rec.applied_us,
+        &rec.measured_rad,
+        CalibrationHint {
+            threshold_us: ex.threshold_us,
+            ts_s: sc.ts_s,
+        },
+    );
+    let report = CalibrationReport {
+        fit,
+        desired_peak_deg: desired_peak_rad.to_degrees(),
+        margin_deg: sc.overshoot_margin_deg,
+        guard_episodes,
+    };
+    engine.sink().emit(SessionEvent::Calibrated {
+        t_s: devices.clock.now().as_secs_f64(),
+        report: report.clone(),
+    });
+    Ok((model, report))
+}
