@@ -1,0 +1,222 @@
+//! New subjects (docs/METHOD.md, docs/SAFETY.md): the overshoot guard under a controller
+//! that overshoots on purpose, calibration on a very-low-threshold arm, and a second
+//! session that starts from the calibrated model without calibrating again.
+
+mod common;
+
+use common::{bin, run_ok, small_model};
+use fes_ilc::control::{ControlUpdate, IterativeController, Limiter, TrialData};
+use fes_ilc::device::SimRig;
+use fes_ilc::model::hammerstein::HammersteinModel;
+use fes_ilc::plant::{SimConfig, SubjectParams};
+use fes_ilc::session::calibration::{CalibrationConfig, calibrate};
+use fes_ilc::session::{Devices, EmergencyStop, SessionConfig, SessionEngine, SessionEvent};
+use fes_ilc::signal::Trajectory;
+
+const VERY_LOW: &str = include_str!("../assets/subjects/very-low-threshold-light.toml");
+
+fn devices(p: &SubjectParams, seed: u64) -> Devices {
+    let rig = SimRig::new(
+        p.clone(),
+        SimConfig {
+            offset_deg: 0.0,
+            ..SimConfig::default()
+        },
+        seed,
+    );
+    Devices {
+        stimulator: Box::new(rig.stimulator()),
+        sensor: Box::new(rig.sensor()),
+        clock: Box::new(rig.clock(None)),
+    }
+}
+
+/// Asks for the saturation width the whole trial: far above a 20° bell on any arm.
+struct Overshooting(f64);
+impl IterativeController for Overshooting {
+    fn name(&self) -> &str {
+        "overshooting"
+    }
+    fn describe(&self) -> String {
+        "test".into()
+    }
+    fn first(&mut self, d: &[f64]) -> ControlUpdate {
+        ControlUpdate {
+            u_us: vec![self.0; d.len()],
+            control_signal: vec![0.0; d.len()],
+            beta: None,
+            note: String::new(),
+        }
+    }
+    fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
+        self.first(t.desired_rad)
+    }
+}
+
+fn overshoot_session(margin_deg: f64) -> (Vec<SessionEvent>, usize) {
+    let p = SubjectParams::builtin("unimpaired-1").unwrap();
+    let mut dev = devices(&p, 3);
+    let cfg = SessionConfig {
+        iterations: 2,
+        trial_samples: 1200,
+        rest_s: 1.0,
+        trajectory: "bell:20:6:1.5".parse::<Trajectory>().unwrap(),
+        limiter: Limiter::new(550.0, 20.0),
+        rom_max_deg: 175.0,
+        overshoot_margin_deg: margin_deg,
+        ..SessionConfig::default()
+    };
+    let mut events = Vec::new();
+    let out = SessionEngine::new(cfg, EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut Overshooting(450.0))
+        .unwrap();
+    assert!(out.completed(), "{:?}", out.stopped);
+    (events, out.overshoot_guard_episodes)
+}
+
+/// (iteration, desired, angle, width) of every trial sample.
+fn samples(events: &[SessionEvent]) -> Vec<(usize, f64, f64, f64)> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            SessionEvent::Sample {
+                iteration,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+                ..
+            } => Some((
+                *iteration,
+                desired_rad.to_degrees(),
+                angle_rad.to_degrees(),
+                *pulse_width_us,
+            )),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn overshoot_guard_cuts_an_overshooting_controller_back() {
+    let (guarded, episodes) = overshoot_session(10.0);
+    let (unguarded, _) = overshoot_session(45.0);
+    let worst = |s: &[(usize, f64, f64, f64)]| {
+        s.iter()
+            .map(|(_, d, y, _)| y - d)
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let g = samples(&guarded);
+    let u = samples(&unguarded);
+    assert!(episodes >= 2, "the guard fired {episodes} times");
+    let logged = guarded
+        .iter()
+        .filter(|e| matches!(e, SessionEvent::OvershootGuard { .. }))
+        .count();
+    assert_eq!(logged, episodes, "every episode is an event");
+    assert!(worst(&u) > 60.0, "the controller overshoots: {}", worst(&u));
+    assert!(worst(&g) < 25.0, "guarded excess {}", worst(&g));
+    // While over the margin the width never increases from one sample to the next.
+    for w in g.windows(2) {
+        let ((i0, d0, y0, u0), (i1, _, _, u1)) = (w[0], w[1]);
+        if i0 == i1 && y0 - d0 > 10.0 {
+            assert!(
+                u1 <= u0,
+                "width rose from {u0} to {u1} while {:.1}° over",
+                y0 - d0
+            );
+        }
+    }
+}
+
+fn prior() -> HammersteinModel {
+    HammersteinModel::load(small_model()).unwrap()
+}
+
+#[test]
+fn calibration_on_a_very_low_threshold_arm_stays_within_the_margin() {
+    let p = SubjectParams::parse(VERY_LOW, "very-low-threshold-light.toml").unwrap();
+    let prior = prior();
+    for (seed, peak_deg) in [(1, 50.0), (2, 30.0)] {
+        let mut dev = devices(&p, seed);
+        let cfg = SessionConfig {
+            limiter: Limiter::new(p.u_sat_us + 100.0, 20.0),
+            rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
+            ..SessionConfig::default()
+        };
+        let margin = cfg.overshoot_margin_deg;
+        let mut events = Vec::new();
+        let mut engine = SessionEngine::new(cfg, EmergencyStop::new(), &mut events);
+        dev.stimulator.connect().unwrap();
+        let (model, report) = calibrate(
+            &mut engine,
+            &mut dev,
+            &prior,
+            f64::to_radians(peak_deg),
+            &CalibrationConfig::default(),
+        )
+        .unwrap();
+        drop(engine);
+        let s = samples(&events);
+        assert!(s.len() > 1000 && s.iter().all(|x| x.0 == 0));
+        let top = s.iter().map(|x| x.2).fold(f64::NEG_INFINITY, f64::max);
+        assert!(top <= peak_deg + margin, "calibration reached {top:.1}°");
+        assert!(top >= 0.6 * peak_deg, "calibration explored only {top:.1}°");
+        assert!(report.fit.e_mse_rad2 < report.fit.prior_e_mse_rad2);
+        assert!(report.fit.stimulation_s > 10.0);
+        assert_eq!(model.calibration.as_ref(), Some(&report.fit));
+    }
+}
+
+#[test]
+fn a_second_session_starts_from_the_saved_model_without_calibrating() {
+    let dir = tempfile::tempdir().unwrap();
+    let subject = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/subjects/moderate-stroke.toml"
+    );
+    let saved = dir.path().join("person.json");
+    let run = |records: &str, model: &std::path::Path, save: bool| {
+        let mut c = bin();
+        c.env("FES_ILC_MODELS", dir.path())
+            .args([
+                "run",
+                "--subject",
+                subject,
+                "--iterations",
+                "1",
+                "--trial-s",
+                "8",
+            ])
+            .args(["--rest-s", "0", "--json", "--model"])
+            .arg(model)
+            .arg("--record")
+            .arg(dir.path().join(records));
+        if save {
+            c.arg("--save-model").arg(&saved);
+        }
+        let out = run_ok(&mut c);
+        let last = String::from_utf8(out.stdout).unwrap();
+        let v: serde_json::Value = serde_json::from_str(last.lines().last().unwrap()).unwrap();
+        let rec = std::path::PathBuf::from(v["record"].as_str().unwrap());
+        (v, rec)
+    };
+    let (first, rec1) = run("r1", &small_model(), true);
+    assert!(first["calibration"]["e_mse_rad2"].as_f64().unwrap() > 0.0);
+    let cal = std::fs::read_to_string(rec1.join("calibration.csv")).unwrap();
+    let samples = std::fs::read_to_string(rec1.join("samples.csv")).unwrap();
+    assert_eq!(cal.lines().next(), samples.lines().next(), "same columns");
+    assert!(cal.lines().count() > 1000);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec1.join("summary.json")).unwrap()).unwrap();
+    assert!(summary["calibration"]["stimulation_s"].as_f64().unwrap() > 0.0);
+    let m = HammersteinModel::load(&saved).unwrap();
+    assert!(
+        m.calibration.is_some(),
+        "the saved model remembers its calibration"
+    );
+
+    let (second, rec2) = run("r2", &saved, false);
+    assert!(second["calibration"].is_null(), "{second}");
+    assert!(!rec2.join("calibration.csv").exists());
+    assert!(second["final_rmse_deg"].as_f64().is_some());
+}
