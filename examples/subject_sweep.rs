@@ -10,8 +10,8 @@
 //! angle (calibration included) minus the desired peak.
 
 use clap::Parser;
-use fes_ilc::headless::model_cache;
 use fes_ilc::headless::run::{RunArgs, run_session};
+use fes_ilc::model::cache as model_cache;
 use fes_ilc::plant::SubjectParams;
 use fes_ilc::session::{EmergencyStop, EventSink, SessionEvent};
 use rayon::prelude::*;
