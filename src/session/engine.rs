@@ -663,8 +663,10 @@ mod tests {
     #[test]
     fn range_of_motion_stops_the_trial() {
         let (rig, mut dev) = rig(4);
+        // The guard would hold the arm below 20° here; this test is about the ROM stop.
         let c = SessionConfig {
             rom_max_deg: 20.0,
+            overshoot_margin_deg: 45.0,
             ..cfg()
         };
         let out = SessionEngine::new(c, EmergencyStop::new(), &mut NullSinkForTest)

@@ -131,8 +131,9 @@ mod tests {
         g.observe(d + 7f64.to_radians(), d, held);
         assert!(g.limit(400.0) <= held);
         // Back well within: released slowly.
-        g.observe(d, d, held);
-        assert!(g.limit(400.0) > held && g.limit(400.0) <= held + 1.0 + 1e-9);
+        let capped = g.limit(400.0);
+        g.observe(d, d, capped);
+        assert!(g.limit(400.0) > capped && g.limit(400.0) <= capped + 1.0 + 1e-9);
         assert_eq!(g.episodes, 1);
     }
 }
