@@ -189,12 +189,9 @@ impl EmulatorCore {
     }
 
     /// A board with the built-in subject `name` (SimConfig::default(), `seed`).
+    /// `name` is a built-in subject or a subject TOML file (docs/SUBJECT.md).
     pub fn with_subject(name: &str, seed: u64, config: EmulatorConfig) -> Result<Self, String> {
-        let params = SubjectParams::builtin(name).ok_or_else(|| {
-            format!(
-                "unknown subject '{name}' (built-in: unimpaired-1, unimpaired-2, stroke-1, stroke-2)"
-            )
-        })?;
+        let params = SubjectParams::resolve(name).map_err(|e| e.to_string())?;
         Ok(Self::new(
             Some(SimulatedArm::new(params, SimConfig::default(), seed)),
             config,

@@ -20,7 +20,7 @@ use crate::device::emulator::{EmulatorConfig, EmulatorCore, EmulatorPty, Emulato
 /// Arguments of `fes-ilc emulate`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EmulateArgs {
-    /// Built-in simulated subject behind the board.
+    /// Simulated subject behind the board: a built-in name or a subject TOML file.
     #[arg(long, default_value = "stroke-1")]
     pub subject: String,
     /// Seed of the simulated subject's noise.

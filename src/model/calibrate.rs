@@ -107,7 +107,7 @@ pub fn fit_to_trial(
         .collect();
     let (mut warped_e, thr1, a1) = best(&fine);
     let (mut a, mut b) = (a1, thr1 - a1 * ref_thr);
-    if !(warped_e < prior_e) {
+    if warped_e >= prior_e {
         // The warp did not help (the prior already fits): keep the prior's coordinates.
         (a, b, warped_e) = (1.0, 0.0, prior_e);
     }
@@ -115,7 +115,7 @@ pub fn fit_to_trial(
     let mut model = warped.clone();
     model.refine_on_trial(u, y, &warped, &CALIBRATION_REFINE);
     let mut e = err(&model);
-    if !(e <= warped_e) {
+    if e.is_nan() || e > warped_e {
         model = warped;
         e = warped_e;
     }

@@ -2,15 +2,19 @@
 //! controller and device, not the way a controller converges.
 //!
 //! When the measured angle is more than `margin` above the desired angle, the next
-//! pulse width is capped below the width that was just sent: multiplied by
-//! [`BACKOFF`] every sample while the arm is still rising, held while it is over but
-//! no longer rising, never increased while over. Once the angle is back within half
-//! the margin the cap is released slowly ([`RELEASE_US_PER_SAMPLE`]), so the arm
-//! returns to the trajectory without a second jerk. The engine sends what the guard
-//! allowed, records it as the applied input, and the ILC learns from that.
+//! pulse width is capped at [`BACKOFF`] × the width just sent, and cut by the same
+//! factor again every [`LAG_SAMPLES`] while the arm is still over and still rising
+//! (the arm answers a cut only after its activation lag, so cutting every sample would
+//! drop it far below the trajectory); the cap is held while the arm is over but no
+//! longer rising, and never raised while over. Once the angle is back within half the
+//! margin the cap is released slowly ([`RELEASE_US_PER_SAMPLE`]), so the arm returns
+//! to the trajectory without a second jerk. The engine sends what the guard allowed,
+//! records it as the applied input, and the ILC learns from that.
 
-/// Cap factor per sample while the arm is over the margin and still rising.
-pub const BACKOFF: f64 = 0.85;
+/// Cap factor at the start of an episode and per [`LAG_SAMPLES`] while still rising.
+pub const BACKOFF: f64 = 0.9;
+/// Samples between two cuts of one episode (0.25 s at 100 Hz: the arm's lag).
+pub const LAG_SAMPLES: usize = 25;
 /// Cap growth per sample once the angle is back within half the margin (µs).
 pub const RELEASE_US_PER_SAMPLE: f64 = 1.0;
 /// Samples over which "still rising" is judged (noise-robust slope).
@@ -21,6 +25,7 @@ pub struct OvershootGuard {
     margin_rad: f64,
     cap_us: Option<f64>,
     over: bool,
+    since_cut: usize,
     recent: std::collections::VecDeque<f64>,
     /// Guard episodes so far (one per crossing of the margin).
     pub episodes: usize,
@@ -41,6 +46,7 @@ impl OvershootGuard {
             margin_rad: m.to_radians(),
             cap_us: None,
             over: false,
+            since_cut: 0,
             recent: Default::default(),
             episodes: 0,
             samples_over: 0,
@@ -51,6 +57,7 @@ impl OvershootGuard {
     pub fn new_trial(&mut self) {
         self.cap_us = None;
         self.over = false;
+        self.since_cut = 0;
         self.recent.clear();
     }
 
@@ -80,9 +87,17 @@ impl OvershootGuard {
         if excess > self.margin_rad {
             self.samples_over += 1;
             let hold = sent_us.max(0.0);
-            let c = if rising { BACKOFF * hold } else { hold };
+            let starts = !self.over;
+            self.since_cut += 1;
+            let cut = starts || (rising && self.since_cut >= LAG_SAMPLES);
+            let c = if cut {
+                self.since_cut = 0;
+                BACKOFF * hold
+            } else {
+                hold
+            };
             self.cap_us = Some(self.cap_us.map_or(c, |old| old.min(c)));
-            if !self.over {
+            if starts {
                 self.over = true;
                 self.episodes += 1;
                 return self.cap_us;
@@ -117,11 +132,15 @@ mod tests {
         assert_eq!(g.observe(d + 0.05, d, 300.0), None);
         assert_eq!(g.limit(400.0), 400.0);
         let cap = g.observe(d + 11f64.to_radians(), d, 300.0).unwrap();
-        assert!((cap - 255.0).abs() < 1e-9);
-        assert_eq!(g.limit(400.0), 255.0);
-        // Still over, still rising: cut again below what was sent.
-        g.observe(d + 12f64.to_radians(), d, 255.0);
-        assert!(g.limit(400.0) < 255.0);
+        assert!((cap - 270.0).abs() < 1e-9);
+        assert_eq!(g.limit(400.0), 270.0);
+        // Still over and rising: held until the arm had time to answer, then cut again.
+        for i in 0..LAG_SAMPLES - 1 {
+            g.observe(d + (11.0 + 0.1 * i as f64).to_radians(), d, 270.0);
+            assert_eq!(g.limit(400.0), 270.0);
+        }
+        g.observe(d + 14f64.to_radians(), d, 270.0);
+        assert!((g.limit(400.0) - 243.0).abs() < 1e-9);
         let held = g.limit(400.0);
         // Over but falling: hold, no increase.
         g.observe(d + 11.5f64.to_radians(), d, held);
