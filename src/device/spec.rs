@@ -22,11 +22,16 @@ pub enum DeviceSpec {
     Sim(Option<String>),
     /// An FSP/1 stimulator on this serial port.
     Serial(String),
+    /// `rehastim2:PATH` or `rehamove:PATH` (docs/STIMULATORS.md); the caller sets its
+    /// current, frequency and channel before opening.
+    ScienceMode(super::sciencemode::profile::ScienceModeSpec),
 }
 
 /// A device spec that is neither `sim`, `sim:SUBJECT` nor `serial:PATH`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("bad device '{0}': expected sim, sim:SUBJECT or serial:PATH")]
+#[error(
+    "bad device '{0}': expected sim, sim:SUBJECT, serial:PATH, rehastim2:PATH or rehamove:PATH"
+)]
 pub struct BadDeviceSpec(pub String);
 
 impl std::str::FromStr for DeviceSpec {
@@ -36,7 +41,9 @@ impl std::str::FromStr for DeviceSpec {
             None if s == "sim" => Ok(DeviceSpec::Sim(None)),
             Some(("sim", name)) if !name.is_empty() => Ok(DeviceSpec::Sim(Some(name.to_string()))),
             Some(("serial", path)) if !path.is_empty() => Ok(DeviceSpec::Serial(path.to_string())),
-            _ => Err(BadDeviceSpec(s.to_string())),
+            _ => super::sciencemode::profile::ScienceModeSpec::parse(s)
+                .map(DeviceSpec::ScienceMode)
+                .ok_or_else(|| BadDeviceSpec(s.to_string())),
         }
     }
 }
@@ -81,6 +88,17 @@ pub fn open_devices(
                     clock: Box::new(WallClock::new()),
                 },
                 format!("serial:{path}"),
+            )
+        }
+        DeviceSpec::ScienceMode(sm) => {
+            let (stimulator, sensor) = sm.open(angle)?;
+            (
+                Devices {
+                    stimulator,
+                    sensor,
+                    clock: Box::new(WallClock::new()),
+                },
+                sm.name(),
             )
         }
     })

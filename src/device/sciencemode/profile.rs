@@ -1,0 +1,275 @@
+//! The profile's stimulation parameters for current-set stimulators: validation, and
+//! resolving the session's [`StimParams`] from profile + command line.
+
+use super::{Protocol, StimParams};
+use crate::profile::StimulationLimits;
+
+/// The protocol a device spec names (`rehastim2:PATH`, `rehamove:PATH`), if any.
+pub fn protocol_of(spec: &str) -> Option<(Protocol, &str)> {
+    let (kind, path) = spec.split_once(':')?;
+    if path.is_empty() {
+        return None;
+    }
+    match kind {
+        "rehastim2" => Some((Protocol::ScienceMode2, path)),
+        "rehamove" => Some((Protocol::ScienceMode4, path)),
+        _ => None,
+    }
+}
+
+/// Check the current / frequency / channel fields: `Err((field, message))`. The device
+/// limits apply when `device` names one of these stimulators, the widest otherwise.
+pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, String)> {
+    let protocol = protocol_of(device).map(|p| p.0);
+    let hard = protocol.map_or(super::SM4_MAX_CURRENT_MA, Protocol::max_current_ma);
+    let what = protocol.map_or("any supported stimulator", Protocol::device_name);
+    let in_range = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
+    if let Some(m) = s.max_current_ma
+        && !in_range(m, 0.0, hard)
+    {
+        return Err((
+            "max_current_ma".into(),
+            format!("{m} mA is outside 0–{hard} mA ({what})"),
+        ));
+    }
+    if let Some(c) = s.current_ma {
+        let cap = s.max_current_ma.unwrap_or(hard).min(hard);
+        if !in_range(c, 0.0, cap) {
+            return Err((
+                "current_ma".into(),
+                format!(
+                    "{c} mA is outside 0–{cap} mA ({})",
+                    if s.max_current_ma.is_some_and(|m| m < hard) {
+                        "the profile's max_current_ma"
+                    } else {
+                        what
+                    }
+                ),
+            ));
+        }
+    }
+    if let Some(f) = s.frequency_hz {
+        let (lo, hi) = super::FREQUENCY_RANGE_HZ;
+        if !in_range(f, lo, hi) {
+            return Err((
+                "frequency_hz".into(),
+                format!("{f} Hz is outside {lo}–{hi} Hz"),
+            ));
+        }
+    }
+    if let Some(ch) = s.channel
+        && !(1..=super::MAX_CHANNEL).contains(&ch)
+    {
+        return Err((
+            "channel".into(),
+            format!("channel {ch} is outside 1–{}", super::MAX_CHANNEL),
+        ));
+    }
+    Ok(())
+}
+
+/// The session's parameters: `--current-ma` over the profile's `current_ma`, both
+/// capped by the profile's `max_current_ma` and the device maximum.
+pub fn resolve(
+    protocol: Protocol,
+    limits: Option<&StimulationLimits>,
+    current_ma: Option<f64>,
+    frequency_hz: Option<f64>,
+    channel: Option<u8>,
+) -> Result<StimParams, String> {
+    let d = StimParams::default();
+    let current = current_ma
+        .or(limits.and_then(|l| l.current_ma))
+        .ok_or_else(|| {
+            format!(
+                "a {} needs a current: give --current-ma MA or the profile's stimulation.current_ma",
+                protocol.device_name()
+            )
+        })?;
+    if let Some(max) = limits.and_then(|l| l.max_current_ma)
+        && current > max
+    {
+        return Err(format!(
+            "current {current} mA is above the profile's max_current_ma {max} mA"
+        ));
+    }
+    let p = StimParams {
+        current_ma: current,
+        frequency_hz: frequency_hz
+            .or(limits.and_then(|l| l.frequency_hz))
+            .unwrap_or(d.frequency_hz),
+        channel: channel
+            .or(limits.and_then(|l| l.channel))
+            .unwrap_or(d.channel),
+    };
+    p.validate(protocol).map_err(|(f, m)| format!("{f}: {m}"))?;
+    Ok(p)
+}
+
+/// An opened stimulator and the goniometer stream it needs.
+pub type OpenedDevice = (
+    Box<dyn crate::device::Stimulator>,
+    Box<dyn crate::device::AngleSensor>,
+);
+
+/// A ScienceMode stimulator to open: which protocol, its port, its parameters (set
+/// by the caller from the command line or the profile before opening).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScienceModeSpec {
+    pub protocol: Protocol,
+    pub path: String,
+    pub stim: Option<StimParams>,
+}
+
+impl ScienceModeSpec {
+    pub fn parse(spec: &str) -> Option<Self> {
+        protocol_of(spec).map(|(protocol, path)| Self {
+            protocol,
+            path: path.to_string(),
+            stim: None,
+        })
+    }
+
+    /// `rehastim2:PATH` / `rehamove:PATH`.
+    pub fn name(&self) -> String {
+        match self.protocol {
+            Protocol::ScienceMode2 => format!("rehastim2:{}", self.path),
+            Protocol::ScienceMode4 => format!("rehamove:{}", self.path),
+        }
+    }
+
+    /// Open the stimulator and the separate goniometer stream it needs.
+    pub fn open(&self, angle: Option<&str>) -> Result<OpenedDevice, crate::device::DeviceError> {
+        let stim = self.stim.ok_or_else(|| {
+            crate::device::DeviceError::Protocol(format!(
+                "{} needs a current (--current-ma MA or the profile's stimulation.current_ma)",
+                self.name()
+            ))
+        })?;
+        let angle = angle.ok_or_else(|| {
+            crate::device::DeviceError::Protocol(format!(
+                "{} has no goniometer: give the angle stream with --angle serial:PATH (profile: device.angle)",
+                self.name()
+            ))
+        })?;
+        let sensor =
+            Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(angle)?);
+        let s: Box<dyn crate::device::Stimulator> = match self.protocol {
+            Protocol::ScienceMode2 => {
+                Box::new(super::sm2_driver::RehaStim2::open(&self.path, stim)?)
+            }
+            Protocol::ScienceMode4 => {
+                Box::new(super::sm4_driver::RehaMove3::open(&self.path, stim)?)
+            }
+        };
+        Ok((s, sensor))
+    }
+
+    /// The parameters as record metadata.
+    pub fn record_table(&self) -> toml::Table {
+        let mut t = toml::Table::new();
+        t.insert("device".into(), self.protocol.device_name().into());
+        if let Some(s) = self.stim {
+            t.insert("current_ma".into(), s.current_ma.into());
+            t.insert("frequency_hz".into(), s.frequency_hz.into());
+            t.insert("channel".into(), i64::from(s.channel).into());
+        }
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::profile::Profile;
+
+    fn profile_text(device: &str, extra: &str) -> String {
+        let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
+        p.device.stimulator = device.into();
+        p.device.angle = Some("serial:/dev/ttyUSB1".into());
+        let text = toml::to_string(&p).unwrap();
+        text.replace("[stimulation]\n", &format!("[stimulation]\n{extra}"))
+    }
+
+    #[test]
+    fn profile_fields_are_validated_with_file_line_and_field() {
+        let ok = profile_text("rehastim2:/dev/ttyUSB0", "current_ma = 40.0\nchannel = 2\n");
+        let p = Profile::parse(&ok, "s.toml").unwrap();
+        assert_eq!(p.stimulation.current_ma, Some(40.0));
+        for (extra, field, what) in [
+            ("current_ma = 140.0\n", "current_ma", "130"),
+            (
+                "max_current_ma = 30.0\ncurrent_ma = 40.0\n",
+                "current_ma",
+                "max_current_ma",
+            ),
+            ("frequency_hz = 80.0\n", "frequency_hz", "1–50"),
+            ("channel = 9\n", "channel", "1–8"),
+        ] {
+            let text = profile_text("rehastim2:/dev/ttyUSB0", extra);
+            let e = Profile::parse(&text, "s.toml").unwrap_err().to_string();
+            assert!(e.starts_with("s.toml:"), "{e}");
+            assert!(e.contains(&format!("field '{field}'")), "{e}");
+            assert!(e.contains(what), "{e}");
+            let line: usize = e.split(':').nth(1).unwrap().parse().unwrap_or(0);
+            assert!(line > 0, "a line number: {e}");
+        }
+        // 140 mA is fine for a RehaMove3 (150 mA), not for a RehaStim2 (130 mA).
+        let text = profile_text("rehamove:/dev/ttyUSB0", "current_ma = 140.0\n");
+        assert!(Profile::parse(&text, "s.toml").is_ok());
+    }
+
+    #[test]
+    fn command_line_current_over_profile_capped_by_profile_max() {
+        let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
+        p.stimulation.current_ma = Some(30.0);
+        p.stimulation.max_current_ma = Some(45.0);
+        let s = resolve(
+            Protocol::ScienceMode2,
+            Some(&p.stimulation),
+            None,
+            None,
+            None,
+        )
+        .unwrap();
+        assert_eq!((s.current_ma, s.frequency_hz, s.channel), (30.0, 40.0, 1));
+        let s = resolve(
+            Protocol::ScienceMode2,
+            Some(&p.stimulation),
+            Some(40.0),
+            None,
+            Some(3),
+        );
+        assert_eq!(s.unwrap().channel, 3);
+        assert!(
+            resolve(
+                Protocol::ScienceMode2,
+                Some(&p.stimulation),
+                Some(50.0),
+                None,
+                None
+            )
+            .is_err()
+        );
+        assert!(
+            resolve(Protocol::ScienceMode2, None, None, None, None).is_err(),
+            "a current is required"
+        );
+        assert!(resolve(Protocol::ScienceMode2, None, Some(131.0), None, None).is_err());
+        assert!(resolve(Protocol::ScienceMode4, None, Some(131.0), None, None).is_ok());
+    }
+
+    #[test]
+    fn device_specs() {
+        assert_eq!(
+            protocol_of("rehastim2:/dev/x"),
+            Some((Protocol::ScienceMode2, "/dev/x"))
+        );
+        assert_eq!(
+            protocol_of("rehamove:/dev/x"),
+            Some((Protocol::ScienceMode4, "/dev/x"))
+        );
+        assert_eq!(protocol_of("rehamove:"), None);
+        assert_eq!(protocol_of("rehastim:/dev/x"), None);
+    }
+}
