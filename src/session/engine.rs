@@ -152,6 +152,8 @@ pub struct SessionEngine<'a> {
     sink: &'a mut dyn EventSink,
     pause: Option<Arc<AtomicBool>>,
     guard: OvershootGuard,
+    /// Whether the stimulator has its own watchdog (sets the stall limit).
+    device_watchdog: bool,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -163,6 +165,7 @@ impl<'a> SessionEngine<'a> {
             sink,
             pause: None,
             guard,
+            device_watchdog: true,
         }
     }
 
@@ -187,6 +190,7 @@ impl<'a> SessionEngine<'a> {
         input: &mut dyn TrialInput,
     ) -> Result<TrialRecord, StopCause> {
         self.estop.add_handle(devices.stimulator.stop_handle());
+        self.device_watchdog = devices.stimulator.has_watchdog();
         let guard = OutputGuard(devices.stimulator.as_mut());
         let mut rec = TrialRecord::default();
         let end = self.trial(
@@ -241,6 +245,7 @@ impl<'a> SessionEngine<'a> {
         let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
         self.estop.add_handle(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
+        self.device_watchdog = devices.stimulator.has_watchdog();
         anyhow::ensure!(
             f64::from(info.hard_max_pw_us) >= self.cfg.limiter.max_pw_us,
             "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
@@ -346,6 +351,9 @@ impl<'a> SessionEngine<'a> {
     /// The longest the loop may fall behind its schedule: the board's watchdog (after
     /// that the board has cut the output and anything but STOP would be stale).
     fn stall_limit(&self) -> Duration {
+        if !self.device_watchdog {
+            return Duration::from_millis(u64::from(crate::limits::SIM_STALL_LIMIT_MS));
+        }
         Duration::from_millis(match self.cfg.watchdog_ms {
             0 => u64::from(crate::limits::WATCHDOG_MS),
             ms => u64::from(ms),
