@@ -135,3 +135,43 @@ fn closing_the_emulator_mid_session_stops_the_host() {
     assert!(line.contains("running=0"), "{line}");
     eprintln!("emulator closed: host stopped after {dt:?}: {}", err.trim());
 }
+
+#[test]
+fn a_signal_during_the_calibration_stops_it_and_the_record_says_so() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    let records = tmp.path().join("records");
+    let mut run = spawn_run(&emu.path, &records, "3", &["--calibrate", "always"]);
+    // The calibration ramp starts from 0 µs; stop it once it stimulates.
+    wait_status(&emu.status, Duration::from_secs(20), |pw, st| {
+        st == "armed" && pw > 20
+    })
+    .expect("the calibration stimulates");
+    unsafe { libc::kill(run.id() as i32, libc::SIGTERM) };
+    let line =
+        wait_status(&emu.status, Duration::from_secs(2), |pw, _| pw == 0).expect("output zero");
+    assert!(line.contains("state=idle"), "STOP disarms: {line}");
+    let st = wait_exit(&mut run, Duration::from_secs(10)).expect("run exits");
+    let (out, err) = output_of(run);
+    assert_eq!(st.code(), Some(2), "{err}");
+    assert!(err.contains("stopped by signal SIGTERM"), "{err}");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["completed"], false, "{out}");
+    assert_eq!(summary["iterations"], 0);
+    let dir = only_record(&records);
+    let rec = SessionRecord::load(&dir).unwrap();
+    assert_eq!(rec.status, RecordStatus::Stopped);
+    assert_eq!(
+        rec.summary.stops[0].cause,
+        StopCause::Signal {
+            name: "SIGTERM".into()
+        }
+    );
+    assert!(rec.samples.is_empty(), "no ILC trial ran");
+    let cal = std::fs::read_to_string(dir.join("calibration.csv")).unwrap();
+    assert!(
+        cal.lines().count() > 10,
+        "the calibration's samples are kept"
+    );
+}

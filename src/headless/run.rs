@@ -333,16 +333,28 @@ pub fn run_session(
     let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee);
     let mut calibration = None;
     let start_model = if a.calibrates(model) {
-        let (m, report) = calibrate(
+        match calibrate(
             &mut engine,
             &mut devices,
             model,
             peak,
             &CalibrationConfig::default(),
-        )
-        .map_err(|c| anyhow::anyhow!("calibration stopped: {c}"))?;
-        calibration = Some(report);
-        m
+        ) {
+            Ok((m, report)) => {
+                calibration = Some(report);
+                m
+            }
+            // A stop during the calibration ends the session like a stop in a trial:
+            // the record says why and the summary is written (no ILC trial ran).
+            Err(cause) => {
+                let outcome = engine.stopped_before_trials(&devices, cause);
+                if let Some(e) = tee.error.take() {
+                    anyhow::bail!("writing the record failed: {e}");
+                }
+                let dir = writer.map(RecordWriter::finish).transpose()?;
+                return Ok((outcome, format!("{} (calibration)", a.controller), dir));
+            }
+        }
     } else {
         model.clone()
     };

@@ -216,6 +216,26 @@ impl<'a> SessionEngine<'a> {
         }
     }
 
+    /// The outcome of a session stopped by `cause` before its first ILC trial (during
+    /// the calibration): the stop was reported by [`Self::guarded_trial`]; this ends the
+    /// session's events as [`Self::run`] does.
+    pub fn stopped_before_trials(&mut self, devices: &Devices, cause: StopCause) -> SessionOutcome {
+        let outcome = SessionOutcome {
+            iterations: vec![],
+            summary: None,
+            stopped: Some(cause),
+            update_ms: vec![],
+            overshoot_guard_episodes: self.guard.episodes,
+            calibration: None,
+        };
+        self.sink.emit(SessionEvent::Finished {
+            t_s: devices.clock.now().as_secs_f64(),
+            completed: false,
+            summary: None,
+        });
+        outcome
+    }
+
     /// The event sink (the calibration step reports through it too).
     pub fn sink(&mut self) -> &mut dyn EventSink {
         self.sink

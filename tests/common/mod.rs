@@ -183,6 +183,15 @@ pub fn spawn_run(port: &str, record: &Path, iterations: &str, extra: &[&str]) ->
         .arg(record)
         .arg("--json")
         .args(extra)
+        // A serial device is a new subject, calibrated first (~45 s of stimulation);
+        // these tests are about the link and the record, so unless they ask for it the
+        // session starts at once.
+        .args(
+            (!extra.contains(&"--calibrate"))
+                .then_some(["--calibrate", "never"])
+                .into_iter()
+                .flatten(),
+        )
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
