@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct PretrainArgs {
-    /// Number of basis input signals per subject.
+    /// Number of basis input signals per subject (with `--population`, in all).
     #[arg(long, default_value_t = 1500)]
     pub signals: usize,
     /// Seed of the signals, the simulation noise and the training.
@@ -16,6 +16,10 @@ pub struct PretrainArgs {
     /// Comma-separated subjects (built-in names or TOML files); default all four built-in.
     #[arg(long, value_delimiter = ',')]
     pub subjects: Option<Vec<String>>,
+    /// Pretrain the population prior instead: this many arms drawn across the range of
+    /// real arms, in reference pulse-width coordinates (docs/METHOD.md).
+    #[arg(long, conflicts_with = "subjects")]
+    pub population: Option<usize>,
     /// Length of each pretraining signal (s).
     #[arg(long, default_value_t = crate::signal::DEFAULT_TRIAL_SECONDS)]
     pub signal_seconds: f64,
@@ -41,12 +45,23 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
     if let Some(s) = args.subjects.clone() {
         cfg.subjects = s.into_iter().filter(|s| !s.trim().is_empty()).collect();
     }
+    if let Some(arms) = args.population {
+        if !(2..=1000).contains(&arms) {
+            anyhow::bail!("--population takes 2–1000 arms");
+        }
+        cfg.subjects.clear();
+        cfg.population = Some(crate::model::population::Population { arms });
+    }
+    let units = cfg
+        .population
+        .as_ref()
+        .map_or(cfg.subjects.len(), |p| p.arms);
     if !(args.signal_seconds > 0.5 && args.signal_seconds <= 600.0) {
         anyhow::bail!("--signal-seconds must be in (0.5, 600]");
     }
     let bar = (!args.json).then(|| {
         let b = indicatif::ProgressBar::with_draw_target(
-            Some(cfg.subjects.len() as u64),
+            Some(units as u64),
             indicatif::ProgressDrawTarget::stderr(),
         );
         b.set_style(
@@ -105,7 +120,7 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
             "pretrained on {} signals ({} samples) from {}",
             out.signals,
             out.samples,
-            cfg.subjects.join(", ")
+            cfg.subjects_label()
         );
         println!(
             "  NN IRC:   {} recursion(s), test e_MSE {:.3e} rad²",

@@ -139,27 +139,24 @@ impl RunArgs {
     }
 
     pub fn pretrain_config(&self) -> PretrainConfig {
-        if self.new_subject {
+        if self.is_new_subject() {
             return Self::model_config_for("", self.pretrain_signals);
         }
         Self::model_config_for(&self.subject, self.pretrain_signals)
     }
 
-    /// The pretraining `run --subject SUBJECT` uses when no `--model` is given.
+    /// The pretraining `run --subject SUBJECT` uses when no `--model` is given: the
+    /// built-in subject's own model, else (a person the model has not seen) the
+    /// population prior, with as many signals in all as four subjects would have.
     pub fn model_config_for(subject: &str, pretrain_signals: usize) -> PretrainConfig {
-        let subjects = if SubjectParams::builtin(subject).is_some() {
-            vec![subject.to_string()]
-        } else {
-            crate::plant::BUILTIN_SUBJECTS
-                .iter()
-                .map(|s| s.to_string())
-                .collect()
-        };
-        PretrainConfig {
-            signals: pretrain_signals,
-            subjects,
-            ..PretrainConfig::default()
+        if SubjectParams::builtin(subject).is_some() {
+            return PretrainConfig {
+                signals: pretrain_signals,
+                subjects: vec![subject.to_string()],
+                ..PretrainConfig::default()
+            };
         }
+        PretrainConfig::population_prior(4 * pretrain_signals)
     }
 }
 

@@ -56,7 +56,7 @@ pub fn cache_path_in(dir: &Path, cfg: &PretrainConfig) -> PathBuf {
         super::hammerstein::MODEL_FORMAT_VERSION,
         cfg.seed,
         cfg.signals,
-        cfg.subjects.join("+")
+        cfg.subjects_label()
     );
     dir.join(key)
 }
@@ -100,9 +100,9 @@ pub fn pretrain_into(
     events: &mut dyn FnMut(&PretrainEvent),
 ) -> Result<HammersteinModel, ModelError> {
     progress(format!(
-        "pretraining the model ({} signals × {} subjects), once; cached at {}",
+        "pretraining the model ({} signals, {}), once; cached at {}",
         cfg.signals,
-        cfg.subjects.len(),
+        cfg.subjects_label(),
         path.display()
     ));
     let mut on_event = |e: PretrainEvent| {

@@ -6,7 +6,10 @@
 //!    u_ref = (u − b)/a (folded into NN1's input and NN2's output normalisation), with
 //!    (a, b) chosen on a grid around the threshold the calibration measured, by the
 //!    free-run prediction error on the calibration data.
-//! 2. **Output-error refinement.** NN1 is refined by LM through the LAD on the
+//! 2. **Dynamics.** The LAD is refitted (least squares, then output error) on the
+//!    warped NN1's output and the measured angle, and kept if plausible and better: arms
+//!    differ in activation speed and damping as much as in recruitment.
+//! 3. **Output-error refinement.** NN1 is refined by LM through the LAD on the
 //!    calibration trial, anchored to the warped prior (the prior keeps the shape where
 //!    the calibration did not go); NN2 is refitted on (NN1(u) → u) of the same trial.
 //!
@@ -30,6 +33,9 @@ pub struct CalibrationFit {
     /// The input warp u_ref = (u − b)/a.
     pub warp_a: f64,
     pub warp_b_us: f64,
+    /// Whether the LAD was refitted to this arm (step 2).
+    #[serde(default)]
+    pub dynamics_refit: bool,
     /// Samples of the calibration trial and its time with a non-zero pulse width (s).
     pub samples: usize,
     pub stimulation_s: f64,
@@ -111,7 +117,17 @@ pub fn fit_to_trial(
         // The warp did not help (the prior already fits): keep the prior's coordinates.
         (a, b, warped_e) = (1.0, 0.0, prior_e);
     }
-    let warped = prior.warped_input(a, b);
+    let mut warped = prior.warped_input(a, b);
+    let w = warped.irc(u);
+    let refit = super::lad::Lad::fit(&[(&w, y)])
+        .filter(|f| f.plausible)
+        .and_then(|f| warped.with_dynamics(&f.lad))
+        .map(|m| (err(&m), m))
+        .filter(|(e, _)| *e < warped_e);
+    let dynamics_refit = refit.is_some();
+    if let Some((e, m)) = refit {
+        (warped, warped_e) = (m, e);
+    }
     let mut model = warped.clone();
     model.refine_on_trial(u, y, &warped, &CALIBRATION_REFINE);
     let mut e = err(&model);
@@ -127,6 +143,7 @@ pub fn fit_to_trial(
         e_mse_rad2: e,
         warp_a: a,
         warp_b_us: b,
+        dynamics_refit,
         samples: n,
         stimulation_s,
         threshold_us: meas_thr,

@@ -121,6 +121,23 @@ impl HammersteinModel {
         m
     }
 
+    /// The same static curve with the dynamics of `lad` (any DC gain g): the LAD is kept
+    /// at unit DC gain and g moves into NN1's output (and NN2's input) scale. None if
+    /// g is not a finite positive number.
+    pub fn with_dynamics(&self, lad: &Lad) -> Option<Self> {
+        let (unit, g) = lad.with_unit_dc_gain();
+        if !(g.is_finite() && g > 0.0) {
+            return None;
+        }
+        let mut m = self.clone();
+        m.lad = unit;
+        m.nn1.out_offset *= g;
+        m.nn1.out_scale *= g;
+        m.nn2.in_offset *= g;
+        m.nn2.in_scale *= g;
+        Some(m)
+    }
+
     /// Refine NN1 (output error through the LAD) and then NN2 on one trial, anchored to
     /// `anchor`'s parameters; NN1 is kept only if the prediction error did not grow.
     /// Returns the NN1 and NN2 epochs run.

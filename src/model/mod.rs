@@ -7,6 +7,8 @@
 //! * [`poly`]: 5th-order polynomial IRC (PPOILC baseline) and its monotone inverse.
 //! * [`identify`]: the recursive identification of docs/METHOD.md (paper Table 1).
 //! * [`pretrain`]: the pretraining data set of docs/METHOD.md and the full pretraining run.
+//! * [`population`]: the arms the population prior is pretrained on, and its reference
+//!   pulse-width coordinates.
 //! * [`hammerstein`]: the assembled model used by the controllers.
 
 pub mod cache;
@@ -16,6 +18,7 @@ pub mod identify;
 pub mod lad;
 pub mod mlp;
 pub mod poly;
+pub mod population;
 pub mod pretrain;
 pub mod synthetic;
 

@@ -14,6 +14,7 @@ use super::identify::{
     split_by_signal,
 };
 use super::mlp::{HIDDEN, LmOptions, Mlp, TAPS};
+use super::population::{Population, draw_arms, from_reference, to_reference};
 use super::{ModelError, Trial};
 use crate::plant::{BUILTIN_SUBJECTS, SimConfig, SimulatedArm, SubjectParams, simulate_trial};
 use crate::signal::basis::basis_signals;
@@ -29,10 +30,15 @@ pub const DATASET_VERSION: u32 = 2;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PretrainConfig {
+    /// Basis signals per subject; with `population`, in all (shared among the arms).
     pub signals: usize,
     pub seed: u64,
-    /// Built-in names or subject files.
+    /// Built-in names or subject files (empty with `population`).
     pub subjects: Vec<String>,
+    /// Pretrain on arms drawn across the population instead of `subjects`, in reference
+    /// pulse-width coordinates (the population prior, [`super::population`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub population: Option<Population>,
     pub signal_seconds: f64,
     pub ts_s: f64,
     pub noise_deg: f64,
@@ -48,6 +54,7 @@ impl Default for PretrainConfig {
             signals: 1500,
             seed: 1,
             subjects: BUILTIN_SUBJECTS.iter().map(|s| s.to_string()).collect(),
+            population: None,
             signal_seconds: crate::signal::DEFAULT_TRIAL_SECONDS,
             ts_s: 0.01,
             noise_deg: 0.3,
@@ -60,6 +67,29 @@ impl Default for PretrainConfig {
                 joint_oe: false,
                 ..IdentifyConfig::default()
             },
+        }
+    }
+}
+
+impl PretrainConfig {
+    /// The population prior with `signals` basis signals in all over
+    /// [`super::population::DEFAULT_ARMS`] arms.
+    pub fn population_prior(signals: usize) -> Self {
+        Self {
+            signals,
+            subjects: vec![],
+            population: Some(Population {
+                arms: super::population::DEFAULT_ARMS,
+            }),
+            ..Self::default()
+        }
+    }
+
+    /// Short name of what the configuration trains on (cache file names, messages).
+    pub fn subjects_label(&self) -> String {
+        match &self.population {
+            Some(p) => format!("population{}", p.arms),
+            None => self.subjects.join("+"),
         }
     }
 }
@@ -131,30 +161,68 @@ pub fn run_trial(p: &SubjectParams, sc: &SimConfig, u: &[f64], ts: f64, seed: u6
 
 /// Simulate the data set for one subject (signals in parallel; deterministic).
 pub fn simulate_subject(cfg: &PretrainConfig, index: usize, p: &SubjectParams) -> SubjectData {
+    simulate_arm(cfg, index, p, cfg.signals, false)
+}
+
+/// Simulate `signals` basis signals on arm `index`. With `reference`, the signals are
+/// drawn in reference pulse-width coordinates (different ones per arm), sent to the arm
+/// in its own, and recorded in reference coordinates ([`super::population`]).
+pub fn simulate_arm(
+    cfg: &PretrainConfig,
+    index: usize,
+    p: &SubjectParams,
+    signals: usize,
+    reference: bool,
+) -> SubjectData {
     let n = (cfg.signal_seconds / cfg.ts_s).round() as usize;
     let max_us = subject_max_us(p);
     let sc = sim_config(cfg);
-    let signals = basis_signals(cfg.signals, n, cfg.ts_s, max_us, cfg.seed);
     let base = cfg
         .seed
         .wrapping_mul(1_000_003)
         .wrapping_add(index as u64 * 7919);
-    let trials: Vec<Trial> = signals
+    let (gen_max, gen_seed) = if reference {
+        let ref_max = crate::limits::default_max_pw_us(super::population::REF_SAT_US);
+        (ref_max, base.wrapping_add(0xa2a5))
+    } else {
+        (max_us, cfg.seed)
+    };
+    // In reference mode: generated u_ref → the arm's width (capped) → recorded u_ref.
+    let to_arm = |u: &[f64]| -> Vec<f64> {
+        if reference {
+            u.iter()
+                .map(|&r| from_reference(p, r).min(max_us))
+                .collect()
+        } else {
+            u.to_vec()
+        }
+    };
+    let recorded = |mut t: Trial| {
+        if reference {
+            t.u_us.iter_mut().for_each(|u| *u = to_reference(p, *u));
+        }
+        t
+    };
+    let generated = basis_signals(signals, n, cfg.ts_s, gen_max, gen_seed);
+    let trials: Vec<Trial> = generated
         .par_iter()
         .enumerate()
-        .map(|(i, s)| run_trial(p, &sc, &s.u_us, cfg.ts_s, base.wrapping_add(i as u64)))
+        .map(|(i, s)| {
+            let u = to_arm(&s.u_us);
+            recorded(run_trial(p, &sc, &u, cfg.ts_s, base.wrapping_add(i as u64)))
+        })
         .collect();
     let nt = (cfg.test_seconds / cfg.ts_s).round() as usize;
-    let test = run_trial(
+    let test = recorded(run_trial(
         p,
         &sc,
-        &gaussian_test_input(nt, cfg.ts_s, max_us),
+        &to_arm(&gaussian_test_input(nt, cfg.ts_s, gen_max)),
         cfg.ts_s,
         base.wrapping_add(0xface),
-    );
+    ));
     SubjectData {
         name: p.name.clone(),
-        max_us,
+        max_us: if reference { gen_max } else { max_us },
         trials,
         test,
     }
@@ -308,18 +376,27 @@ pub fn pretrain(
     if cfg.signals < 4 {
         return Err(ModelError::Invalid("need at least 4 signals".into()));
     }
-    let params: Vec<SubjectParams> = cfg
-        .subjects
-        .iter()
-        .map(|s| SubjectParams::resolve(s).map_err(|e| ModelError::Invalid(e.to_string())))
-        .collect::<Result<_, _>>()?;
+    let params: Vec<SubjectParams> = match &cfg.population {
+        Some(pop) => draw_arms(pop.arms, cfg.seed),
+        None => cfg
+            .subjects
+            .iter()
+            .map(|s| SubjectParams::resolve(s).map_err(|e| ModelError::Invalid(e.to_string())))
+            .collect::<Result<_, _>>()?,
+    };
     if params.is_empty() {
         return Err(ModelError::Invalid("no subjects".into()));
     }
+    let reference = cfg.population.is_some();
+    let per_arm = if reference {
+        cfg.signals.div_ceil(params.len()).max(2)
+    } else {
+        cfg.signals
+    };
     let mut data = Vec::new();
     for (i, p) in params.iter().enumerate() {
         let ts = Instant::now();
-        let d = simulate_subject(cfg, i, p);
+        let d = simulate_arm(cfg, i, p, per_arm, reference);
         events(PretrainEvent::Simulated {
             subject: d.name.clone(),
             signals: d.trials.len(),

@@ -80,7 +80,7 @@ pub struct SessionOutcome {
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
-fn device_cause(e: DeviceError) -> StopCause {
+pub(crate) fn device_cause(e: DeviceError) -> StopCause {
     match e {
         DeviceError::Fault(DeviceFault::HostStalled {
             stalled_ms,

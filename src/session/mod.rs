@@ -6,6 +6,7 @@ pub mod electrode_check;
 pub mod engine;
 pub mod events;
 pub mod overshoot;
+pub mod prior_check;
 pub mod record;
 pub mod safety;
 pub mod workflow;
