@@ -10,10 +10,11 @@
 //! angle (calibration included) minus the desired peak.
 
 use clap::Parser;
-use fes_ilc::headless::run::{RunArgs, run_session};
+use fes_ilc::headless::run::{RunArgs, run_session_with};
 use fes_ilc::model::cache as model_cache;
 use fes_ilc::plant::SubjectParams;
 use fes_ilc::session::{EmergencyStop, EventSink, SessionEvent};
+use fes_ilc::workflow::WorkflowEvent;
 use rayon::prelude::*;
 
 #[derive(Parser)]
@@ -88,16 +89,21 @@ fn main() -> anyhow::Result<()> {
             let a = base(f, t, c);
             let p = SubjectParams::resolve(f).expect("subject file");
             let mut peaks = Peaks::default();
-            let res = run_session(
+            let res = run_session_with(
                 &a,
                 &p,
                 &model,
                 &a.gains(),
-                &mut peaks,
+                &mut |ev| {
+                    if let WorkflowEvent::Session(e) = ev {
+                        peaks.emit(e);
+                    }
+                },
                 &EmergencyStop::new(),
             );
             match res {
-                Ok((out, _, _)) => {
+                Ok(done) => {
+                    let out = done.outcome;
                     let s = out.summary.clone().expect("iterations ran");
                     let cal = out.calibration.as_ref();
                     format!(

@@ -1,21 +1,22 @@
 //! `fes-ilc run`: one headless session (docs/FORMATS.md) on the simulated subject.
 
 use super::output::Reporter;
-use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
-use crate::control::from_below::FromBelow;
-use crate::device::{DeviceSpec, open_devices};
-use crate::model::cache;
+use crate::device::DeviceSpec;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
-use crate::session::calibration::{CalibrationConfig, calibrate};
-use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
-use crate::session::zeroing::{ZeroingConfig, zero_sensor};
-use crate::session::{
-    EmergencyStop, EventSink, SessionConfig, SessionEngine, SessionEvent, SessionOutcome,
+use crate::profile::{ArmSide, Profile, RangeOfMotion};
+use crate::session::zeroing::ZeroingConfig;
+use crate::session::{EmergencyStop, EventSink, SessionEvent};
+use crate::signal::Trajectory;
+use crate::workflow::calibrate::CalibratePolicy;
+use crate::workflow::model::{ModelSource, obtain_model};
+use crate::workflow::session::{SessionDone, SessionPlan, run_session};
+use crate::workflow::zero::zero_sensor_step;
+use crate::workflow::{
+    Bench, BenchSettings, ModelEvent, Sink, WorkflowEvent, open_profile_devices,
 };
-use crate::signal::{TS_S, Trajectory};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -47,8 +48,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Signals when the cached model has to be pretrained: on the built-in subject
-    /// itself, or on all four built-in subjects for a subject file (which the model has
-    /// then never seen).
+    /// itself, or (four times as many in all) the population prior for a person the
+    /// model has never seen (a subject file, a serial device, `--new-subject`).
     #[arg(long, default_value_t = 300)]
     pub pretrain_signals: usize,
     /// Maximum pulse width (µs, ≤ 1000). Default: the subject's saturation + 100 µs.
@@ -78,7 +79,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub save_model: Option<PathBuf>,
     /// Calibration to the person before the first trial (docs/METHOD.md): `auto` runs it
-    /// for a subject the model has not seen (subject files, serial devices,
+    /// for a person the model was not pretrained on (subject files, serial devices,
     /// `--new-subject`) unless the model is already calibrated; `always`; `never`.
     #[arg(long, default_value = "auto")]
     pub calibrate: CalibrateMode,
@@ -112,6 +113,16 @@ pub enum CalibrateMode {
     Never,
 }
 
+impl From<CalibrateMode> for CalibratePolicy {
+    fn from(m: CalibrateMode) -> Self {
+        match m {
+            CalibrateMode::Auto => CalibratePolicy::Auto,
+            CalibrateMode::Always => CalibratePolicy::Always,
+            CalibrateMode::Never => CalibratePolicy::Never,
+        }
+    }
+}
+
 impl RunArgs {
     /// Whether this session is for a person the model was not pretrained on.
     pub fn is_new_subject(&self) -> bool {
@@ -120,17 +131,6 @@ impl RunArgs {
             || !matches!(self.device.parse(), Ok(DeviceSpec::Sim(_)))
     }
 
-    /// Whether to calibrate before the first trial with `model`.
-    pub fn calibrates(&self, model: &HammersteinModel) -> bool {
-        match self.calibrate {
-            CalibrateMode::Always => true,
-            CalibrateMode::Never => false,
-            CalibrateMode::Auto => self.is_new_subject() && model.calibration.is_none(),
-        }
-    }
-}
-
-impl RunArgs {
     pub fn gains(&self) -> ControllerGains {
         ControllerGains {
             online_update: !self.no_online_update,
@@ -205,208 +205,130 @@ impl RunArgs {
             self.pretrain_signals >= 1,
             "--pretrain-signals must be at least 1"
         );
-        anyhow::ensure!(
-            self.overshoot_margin_deg.is_finite()
-                && (0.0..=45.0).contains(&self.overshoot_margin_deg),
-            "--overshoot-margin-deg {} is outside 0–45°",
-            self.overshoot_margin_deg
-        );
         Ok(max)
     }
 }
 
-/// Build the session configuration for a simulated subject.
-pub fn session_config(
-    a: &RunArgs,
-    p: &SubjectParams,
-    zero_offset_rad: f64,
-) -> anyhow::Result<SessionConfig> {
+/// The in-memory profile `run` works on: the subject's default limits (maximum pulse
+/// width u_sat + 100 µs unless `--max-pw-us`, range of motion −15° … θ_max − 5°), the
+/// device, controller and session lengths of the flags.
+pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
     let max = a.check_numbers(p)?;
-    Ok(SessionConfig {
-        iterations: a.iterations,
-        trial_samples: (a.trial_s / TS_S).round() as usize,
-        ts_s: TS_S,
-        rest_s: a.rest_s,
-        trajectory: a.trajectory.clone(),
-        limiter: Limiter::new(max, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
-        rom_min_deg: -15.0,
-        rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
-        zero_offset_rad,
-        overshoot_margin_deg: a.overshoot_margin_deg,
-        ..SessionConfig::default()
-    })
+    let mut prof = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)?;
+    prof.id = a
+        .subject_id
+        .clone()
+        .unwrap_or_else(|| format!("SIM-{}", p.name));
+    prof.device.stimulator = a.device.clone();
+    prof.device.angle = a.angle.clone();
+    prof.stimulation.max_pw_us = max.round() as u16;
+    prof.stimulation.rate_limit_us_per_sample = crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE;
+    prof.range_of_motion = RangeOfMotion {
+        min_deg: -15.0,
+        max_deg: p.theta_max_rad.to_degrees() - 5.0,
+    };
+    let current_set = a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some();
+    match a.device.parse::<DeviceSpec>()? {
+        DeviceSpec::ScienceMode(_) => {
+            prof.stimulation.current_ma = a.current_ma;
+            prof.stimulation.frequency_hz = a.frequency_hz;
+            prof.stimulation.channel = a.channel;
+        }
+        _ if current_set => anyhow::bail!(
+            "--current-ma, --frequency-hz and --channel apply to rehastim2:/rehamove: devices only"
+        ),
+        _ => {}
+    }
+    prof.controller.name = a.controller.clone();
+    prof.session.trajectory = a.trajectory.to_string();
+    prof.session.iterations = a.iterations;
+    prof.session.trial_s = a.trial_s;
+    prof.session.rest_s = a.rest_s;
+    Ok(prof)
 }
 
-/// One whole session: zeroing (no stimulation), then the ILC session; `sink` sees
-/// every event and `estop` can stop it from any thread.
-pub fn run_session(
+/// The session `run` asks for on its profile.
+pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
+    SessionPlan {
+        controller: a.controller.clone(),
+        trajectory: a.trajectory.clone(),
+        iterations: a.iterations,
+        trial_s: a.trial_s,
+        rest_s: a.rest_s,
+        gains: *gains,
+        report: true,
+        calibrate: a.calibrate.into(),
+        // A built-in subject on the simulator is no new person (unless `--new-subject`):
+        // `auto` leaves its own pretrained model as it is.
+        simulated_subject: (!a.is_new_subject()).then(|| a.subject.clone()),
+        overshoot_margin_deg: a.overshoot_margin_deg,
+    }
+}
+
+/// The bench of `run`: its profile, records under `--record`, no devices yet.
+pub fn run_bench(
+    a: &RunArgs,
+    params: &SubjectParams,
+    estop: &EmergencyStop,
+) -> anyhow::Result<Bench> {
+    let mut settings = BenchSettings::new("run", a.seed);
+    settings.records = a.record.clone();
+    Ok(Bench::new(
+        run_profile(a, params)?,
+        None,
+        estop.clone(),
+        settings,
+    ))
+}
+
+/// Open and connect the profile's devices (the simulated subject behind `sim`).
+pub fn attach_devices(
+    bench: &mut Bench,
+    a: &RunArgs,
+    params: &SubjectParams,
+) -> anyhow::Result<()> {
+    let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    // `run`'s limit comes from its flags, not from a clinician's profile: a board that
+    // allows less lowers it, said up front (a profile is refused instead, docs/SAFETY.md).
+    let device_max = opened.hard_max_pw_us;
+    if bench.profile.stimulation.max_pw_us > device_max {
+        eprintln!(
+            "fes-ilc: note: {} allows at most {device_max} µs: the session's maximum pulse width is lowered from {} µs to {device_max} µs",
+            opened.name, bench.profile.stimulation.max_pw_us
+        );
+        bench.profile.stimulation.max_pw_us = device_max;
+    }
+    bench.attach(opened);
+    Ok(())
+}
+
+/// Zeroing (no stimulation), then the ILC session on the bench's model; `sink` sees
+/// every event. The adapted model stays in the bench (and the record).
+pub fn zero_and_run(
+    bench: &mut Bench,
+    a: &RunArgs,
+    gains: &ControllerGains,
+    sink: Sink<'_>,
+) -> anyhow::Result<SessionDone> {
+    zero_sensor_step(bench, &ZeroingConfig::default(), &mut *sink)
+        .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
+    Ok(run_session(bench, &session_plan(a, gains), sink)?)
+}
+
+/// One whole session on a model the caller already has (`compare`): the bench, zeroing,
+/// then the session; `estop` can stop it from any thread.
+pub fn run_session_with(
     a: &RunArgs,
     params: &SubjectParams,
     model: &HammersteinModel,
     gains: &ControllerGains,
-    sink: &mut dyn EventSink,
+    sink: Sink<'_>,
     estop: &EmergencyStop,
-) -> anyhow::Result<(SessionOutcome, String, Option<PathBuf>)> {
-    // Fail on a bad controller name before anything stimulates.
-    factory::build(&a.controller, model, gains, TS_S)?;
-    let mut spec: DeviceSpec = a.device.parse()?;
-    let mut extra = toml::Table::new();
-    if let DeviceSpec::ScienceMode(sm) = &mut spec {
-        sm.stim = Some(
-            crate::device::sciencemode::profile::resolve(
-                sm.protocol,
-                None,
-                a.current_ma,
-                a.frequency_hz,
-                a.channel,
-            )
-            .map_err(anyhow::Error::msg)?,
-        );
-        extra.insert("stimulation".into(), sm.record_table().into());
-    } else if a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some() {
-        anyhow::bail!(
-            "--current-ma, --frequency-hz and --channel apply to rehastim2:/rehamove: devices only"
-        );
-    }
-    let (mut devices, device_name) =
-        open_devices(&spec, params, a.angle.as_deref(), a.seed, !a.no_fatigue)?;
-    estop.add_handle(devices.stimulator.stop_handle());
-    let info = devices.stimulator.connect()?;
-    let zero = zero_sensor(
-        devices.sensor.as_mut(),
-        devices.clock.as_mut(),
-        &ZeroingConfig::default(),
-    )
-    .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
-    let mut cfg = session_config(a, params, zero.offset_rad)?;
-    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs), said up front.
-    let device_max = f64::from(info.hard_max_pw_us);
-    if cfg.limiter.max_pw_us > device_max {
-        eprintln!(
-            "fes-ilc: note: {device_name} allows at most {device_max} µs: the session's maximum pulse width is lowered from {} µs to {device_max} µs",
-            cfg.limiter.max_pw_us
-        );
-        cfg.limiter.max_pw_us = device_max;
-    }
-    let mut writer = match &a.record {
-        Some(root) => {
-            let rc = RecordConfig {
-                subject_id: a
-                    .subject_id
-                    .clone()
-                    .unwrap_or_else(|| format!("SIM-{}", params.name)),
-                device: device_name.clone(),
-                controller: a.controller.clone(),
-                trajectory: a.trajectory.to_string(),
-                iterations: a.iterations,
-                trial_s: a.trial_s,
-                rest_s: a.rest_s,
-                seed: Some(a.seed),
-                model_sha256: Some(model.content_hash()),
-                software_version: String::new(),
-                started: String::new(),
-                extra,
-                profile: None,
-            };
-            let mut w = RecordWriter::create(root, &rc)
-                .map_err(|e| anyhow::anyhow!("record {}: {e}", root.display()))?;
-            w.log("zeroed", 0.0, json!({"offset_deg": zero.offset_deg, "spread_deg": zero.spread_deg, "rate_hz": zero.rate_hz}))?;
-            Some(w)
-        }
-        None => None,
-    };
-    let mut tee = Tee {
-        first: sink,
-        record: writer.as_mut(),
-        error: None,
-    };
-    let peak = cfg
-        .trajectory
-        .sample(cfg.trial_samples, cfg.ts_s)?
-        .iter()
-        .cloned()
-        .fold(0.0f64, f64::max);
-    let limiter = cfg.limiter;
-    let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee);
-    let mut calibration = None;
-    let start_model = if a.calibrates(model) {
-        match calibrate(
-            &mut engine,
-            &mut devices,
-            model,
-            peak,
-            &CalibrationConfig::default(),
-        ) {
-            Ok((m, report)) => {
-                calibration = Some(report);
-                m
-            }
-            // A stop during the calibration ends the session like a stop in a trial:
-            // the record says why and the summary is written (no ILC trial ran).
-            Err(cause) => {
-                let outcome = engine.stopped_before_trials(&devices, cause);
-                if let Some(e) = tee.error.take() {
-                    anyhow::bail!("writing the record failed: {e}");
-                }
-                let dir = writer.map(RecordWriter::finish).transpose()?;
-                return Ok((outcome, format!("{} (calibration)", a.controller), dir));
-            }
-        }
-    } else {
-        model.clone()
-    };
-    let inner = factory::build(&a.controller, &start_model, gains, TS_S)?;
-    let mut controller: Box<dyn crate::control::IterativeController> =
-        if start_model.calibration.is_some() {
-            Box::new(FromBelow::new(inner, start_model.clone(), limiter))
-        } else {
-            inner
-        };
-    let mut outcome = engine.run(&mut devices, controller.as_mut())?;
-    outcome.calibration = calibration;
-    if let Some(e) = tee.error.take() {
-        anyhow::bail!("writing the record failed: {e}");
-    }
-    let dir = writer.map(RecordWriter::finish).transpose()?;
-    if let Some(d) = &dir {
-        crate::report::write_svg_report(d)
-            .map_err(|e| anyhow::anyhow!("report.svg in {}: {e:#}", d.display()))?;
-    }
-    // What the session learned is not thrown away: the adapted model goes into the
-    // (already closed, so never lost) record and to `--save-model`.
-    if let Some(m) = controller
-        .adapted_model()
-        .filter(|_| !outcome.iterations.is_empty())
-    {
-        if let Some(d) = &dir {
-            m.save(d.join(MODEL_FILE))
-                .map_err(|e| anyhow::anyhow!("saving the adapted model in the record: {e}"))?;
-        }
-        if let Some(p) = &a.save_model {
-            m.save(p)
-                .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
-        }
-    }
-    Ok((outcome, controller.describe(), dir))
-}
-
-/// Fan events out to the front end and the record writer.
-struct Tee<'a> {
-    first: &'a mut dyn EventSink,
-    record: Option<&'a mut RecordWriter>,
-    error: Option<std::io::Error>,
-}
-
-impl EventSink for Tee<'_> {
-    fn emit(&mut self, ev: SessionEvent) {
-        if let Some(w) = self.record.as_deref_mut()
-            && self.error.is_none()
-            && let Err(e) = w.on_event(&ev)
-        {
-            self.error = Some(e);
-        }
-        self.first.emit(ev);
-    }
+) -> anyhow::Result<SessionDone> {
+    let mut bench = run_bench(a, params, estop)?;
+    bench.use_model(model.clone());
+    attach_devices(&mut bench, a, params)?;
+    zero_and_run(&mut bench, a, gains, sink)
 }
 
 /// A number for JSON (`null` when not finite).
@@ -453,17 +375,30 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let rep = Reporter::new(a.json);
     let (params, _) = a.validate()?;
-    let cfg = a.pretrain_config();
-    if a.model.is_none() && !cache::cache_path(&cfg).exists() {
-        rep.progress(json!({
-            "event": "pretrain", "stage": "started", "signals": cfg.signals,
-            "subjects": cfg.subjects, "cache": cache::cache_path(&cfg).display().to_string(),
-        }));
-    }
-    let model =
-        cache::obtain_with_events(a.model.as_deref(), &cfg, &mut |s| rep.note(&s), &mut |e| {
-            rep.progress(pretrain_progress(e))
-        })?;
+    // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
+    // from the signal thread); the engine then ends the session and the record says why.
+    let estop = EmergencyStop::new();
+    crate::session::safety::install_headless_stop_paths(&estop)?;
+    let mut bench = run_bench(&a, &params, &estop)?;
+    let source = match &a.model {
+        Some(p) => ModelSource::File(p.clone()),
+        None => {
+            let cfg = a.pretrain_config();
+            let cache = crate::model::cache::cache_path_in(&bench.settings.models_dir, &cfg);
+            if !cache.exists() {
+                rep.progress(json!({
+                    "event": "pretrain", "stage": "started", "signals": cfg.signals,
+                    "subjects": cfg.subjects, "cache": cache.display().to_string(),
+                }));
+            }
+            ModelSource::Pretrain(cfg)
+        }
+    };
+    // The model first: a stimulator is connected only when the session is about to run
+    // (an idle link during a long pretraining would only trip the board's watchdog).
+    obtain_model(&mut bench, &source, &mut |ev| print_model_notes(rep, &ev))?;
+    attach_devices(&mut bench, &a, &params)?;
+    let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {
         println!(
@@ -472,25 +407,20 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         );
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
-    // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
-    // from the signal thread); the engine then ends the session and the record says why.
-    let estop = EmergencyStop::new();
-    let in_session = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flag = in_session.clone();
-    estop.install_signal_handlers(move |_| {
-        if !flag.load(std::sync::atomic::Ordering::SeqCst) {
-            std::process::exit(130);
+    let mut progress = JsonProgress(rep);
+    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
+        if let WorkflowEvent::Session(e) = ev {
+            progress.emit(e);
         }
     })?;
-    in_session.store(true, std::sync::atomic::Ordering::SeqCst);
-    let (out, description, record_dir) = run_session(
-        &a,
-        &params,
-        &model,
-        &a.gains(),
-        &mut JsonProgress(rep),
-        &estop,
-    )?;
+    if let (Some(p), true) = (&a.save_model, done.adapted)
+        && let Some(m) = bench.model()
+    {
+        m.save(p)
+            .map_err(|e| anyhow::anyhow!("saving the adapted model: {e}"))?;
+    }
+    let (out, description, record_dir) =
+        (done.outcome, done.controller_description, done.record_dir);
     let s = out.summary.clone();
     let summary = json!({
         "event": "summary",
@@ -512,9 +442,9 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "overshoot_guard_episodes": out.overshoot_guard_episodes,
         "calibration": out.calibration,
-        "model_hash": model.content_hash(),
+        "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
-        "report": record_dir.as_ref().map(|d| d.join("report.svg").display().to_string()),
+        "report": done.report.as_ref().map(|d| d.display().to_string()),
         "seconds": started.elapsed().as_secs_f64(),
     });
     if a.json {
@@ -547,17 +477,30 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
                 .unwrap_or_else(|| "not converged".into())
         );
     }
-    if let Some(d) = record_dir.as_ref().filter(|_| !a.json) {
-        println!(
-            "record {} · report {}",
-            d.display(),
-            d.join("report.svg").display()
-        );
+    if let (Some(d), Some(r)) = (
+        record_dir.as_ref().filter(|_| !a.json),
+        done.report.as_ref(),
+    ) {
+        println!("record {} · report {}", d.display(), r.display());
     }
     if let Some(c) = out.stopped {
         anyhow::bail!("session stopped: {c}");
     }
     Ok(())
+}
+
+/// The model step's human-readable lines and warnings as notes (stderr, or JSON lines).
+pub fn print_model_notes(rep: Reporter, ev: &WorkflowEvent) {
+    match ev {
+        WorkflowEvent::Model(ModelEvent::Progress {
+            stage,
+            fraction: None,
+            ..
+        }) => rep.note(stage),
+        WorkflowEvent::Model(ModelEvent::Warning { message }) => rep.note(message),
+        WorkflowEvent::Model(ModelEvent::Pretrain(e)) => rep.progress(pretrain_progress(e)),
+        _ => {}
+    }
 }
 
 /// A pretraining event as a `--json` progress line: `{"event": "pretrain", "stage": …}`.

@@ -105,7 +105,7 @@ pub struct SubjectData {
 }
 
 /// Progress events (serialised one per line by `pretrain --json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum PretrainEvent {
     Simulated {

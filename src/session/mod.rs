@@ -9,9 +9,8 @@ pub mod overshoot;
 pub mod prior_check;
 pub mod record;
 pub mod safety;
-pub mod workflow;
 pub mod zeroing;
 
-pub use engine::{Devices, SessionConfig, SessionEngine, SessionOutcome};
+pub use engine::{Devices, SessionConfig, SessionEngine, SessionError, SessionOutcome};
 pub use events::{EventSink, NullSink, SessionEvent, StopCause};
 pub use safety::EmergencyStop;
