@@ -10,7 +10,7 @@ use crate::profile::{ArmSide, Profile, RangeOfMotion};
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, EventSink, SessionEvent};
 use crate::signal::Trajectory;
-use crate::workflow::calibrate::CalibratePolicy;
+use crate::workflow::calibrate::{CalibratePolicy, Person};
 use crate::workflow::model::{ModelSource, obtain_model};
 use crate::workflow::session::{SessionDone, SessionPlan, run_session};
 use crate::workflow::zero::zero_sensor_step;
@@ -260,7 +260,11 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         calibrate: a.calibrate.into(),
         // A built-in subject on the simulator is no new person (unless `--new-subject`):
         // `auto` leaves its own pretrained model as it is.
-        simulated_subject: (!a.is_new_subject()).then(|| a.subject.clone()),
+        person: if a.is_new_subject() {
+            Person::New
+        } else {
+            Person::Builtin(a.subject.clone())
+        },
         overshoot_margin_deg: a.overshoot_margin_deg,
     }
 }

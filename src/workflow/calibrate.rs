@@ -19,32 +19,50 @@ pub enum CalibratePolicy {
     Never,
 }
 
-/// Whether a session on `model` calibrates first. `simulated_subject` names the
-/// simulated built-in subject behind the device, if any (a person on real hardware or a
-/// subject file is always new to a pretrained model).
-pub fn calibrates(
-    policy: CalibratePolicy,
-    model: &HammersteinModel,
-    simulated_subject: Option<&str>,
-) -> bool {
-    match policy {
-        CalibratePolicy::Always => true,
-        CalibratePolicy::Never => false,
-        CalibratePolicy::Auto => {
-            let own_model = simulated_subject.is_some_and(|s| model.provenance.subjects == [s]);
-            model.calibration.is_none() && !own_model
+/// Who is behind the session's device, as far as calibration is concerned.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum Person {
+    /// A person on real hardware, a subject file, or `--new-subject`: new to any
+    /// pretrained model.
+    #[default]
+    New,
+    /// The simulated built-in subject of this name.
+    Builtin(String),
+    /// A simulated built-in subject the profile does not name (bare `sim`; the front
+    /// end picked it and pretrained its model on it).
+    SomeBuiltin,
+}
+
+impl Person {
+    /// The person behind a profile's stimulator (`sim:NAME`, `sim`, anything else).
+    pub fn of_stimulator(stimulator: &str) -> Self {
+        match stimulator.parse() {
+            Ok(crate::device::DeviceSpec::Sim(Some(name)))
+                if crate::plant::SubjectParams::builtin(&name).is_some() =>
+            {
+                Person::Builtin(name)
+            }
+            Ok(crate::device::DeviceSpec::Sim(None)) => Person::SomeBuiltin,
+            _ => Person::New,
         }
     }
 }
 
-/// The simulated built-in subject of a profile's stimulator (`sim:NAME`).
-pub fn simulated_subject_of(stimulator: &str) -> Option<String> {
-    match stimulator.parse() {
-        Ok(crate::device::DeviceSpec::Sim(Some(name)))
-            if crate::plant::SubjectParams::builtin(&name).is_some() =>
-        {
-            Some(name)
+/// Whether a session on `model` for `person` calibrates first. `Auto` leaves a model
+/// alone that is already calibrated or was pretrained on exactly this simulated
+/// built-in subject (the paper's per-subject simulation).
+pub fn calibrates(policy: CalibratePolicy, model: &HammersteinModel, person: &Person) -> bool {
+    let subjects = &model.provenance.subjects;
+    let own_model = match person {
+        Person::New => false,
+        Person::Builtin(name) => subjects.len() == 1 && &subjects[0] == name,
+        Person::SomeBuiltin => {
+            subjects.len() == 1 && crate::plant::SubjectParams::builtin(&subjects[0]).is_some()
         }
-        _ => None,
+    };
+    match policy {
+        CalibratePolicy::Always => true,
+        CalibratePolicy::Never => false,
+        CalibratePolicy::Auto => model.calibration.is_none() && !own_model,
     }
 }

@@ -965,16 +965,15 @@ mod tests {
     }
 
     #[test]
-    fn serial_profiles_pretrain_on_every_builtin_subject() {
+    fn serial_profiles_pretrain_the_population_prior() {
         let mut c = cfg();
         c.pretrain = tiny_pretrain();
         let (tx, _rx) = mpsc::channel();
         let mut ctl = Control::new(c, EmergencyStop::new(), tx, Arc::default());
         ctl.bench.profile.device.stimulator = "serial:/dev/null-port".into();
-        assert_eq!(
-            ctl.profile_pretrain_config().subjects,
-            crate::plant::BUILTIN_SUBJECTS.to_vec()
-        );
+        let pc = ctl.profile_pretrain_config();
+        assert!(pc.population.is_some() && pc.subjects.is_empty(), "{pc:?}");
+        assert_eq!(pc.signals, 4 * tiny_pretrain().signals);
         ctl.bench.profile.device.stimulator = "sim:stroke-1".into();
         assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-1"]);
         ctl.bench.profile.device.stimulator = "sim".into();

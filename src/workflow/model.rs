@@ -42,18 +42,20 @@ pub struct ModelReady {
 }
 
 /// The pretraining configuration for a profile: its simulated subject (`sim:NAME`),
-/// `base`'s subjects for a bare `sim`, all built-in subjects for real hardware (whose
-/// subject the model has then never seen).
+/// `base`'s subjects for a bare `sim`, the population prior for real hardware (whose
+/// person the model has then never seen).
 pub fn profile_pretrain_config(profile: &Profile, base: &PretrainConfig) -> PretrainConfig {
     let mut pc = base.clone();
     match profile.device.stimulator.parse::<DeviceSpec>() {
         Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
         Ok(DeviceSpec::Sim(None)) => {}
+        // A person on real hardware is new to every pretrained arm: the population
+        // prior (as many signals in all as four subjects), calibrated in the session.
         Ok(DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_)) | Err(_) => {
-            pc.subjects = crate::plant::BUILTIN_SUBJECTS
-                .iter()
-                .map(|s| s.to_string())
-                .collect();
+            let population = PretrainConfig::population_prior(4 * base.signals);
+            pc.signals = population.signals;
+            pc.subjects = population.subjects;
+            pc.population = population.population;
         }
     }
     pc

@@ -2,7 +2,7 @@
 //! profile, with its record (`zero_offset` entry, every sample, metrics, events,
 //! summary), `report.svg`, and the adapted model kept for the next session.
 
-use super::calibrate::{CalibratePolicy, calibrates};
+use super::calibrate::{CalibratePolicy, Person, calibrates};
 use super::{Bench, Sink, WorkflowError, WorkflowEvent};
 use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
@@ -30,9 +30,8 @@ pub struct SessionPlan {
     pub report: bool,
     /// Calibration to the person before the first trial ([`super::calibrate`]).
     pub calibrate: CalibratePolicy,
-    /// The simulated built-in subject behind the device, if any (see
-    /// [`super::calibrate::calibrates`]).
-    pub simulated_subject: Option<String>,
+    /// Who is behind the device (see [`super::calibrate::calibrates`]).
+    pub person: Person,
     /// Overshoot guard margin above the desired angle (°, docs/SAFETY.md).
     pub overshoot_margin_deg: f64,
 }
@@ -52,7 +51,7 @@ impl SessionPlan {
                 .map_err(WorkflowError::Invalid)?,
             report: true,
             calibrate: CalibratePolicy::Auto,
-            simulated_subject: super::calibrate::simulated_subject_of(&p.device.stimulator),
+            person: Person::of_stimulator(&p.device.stimulator),
             overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
         })
     }
@@ -105,7 +104,7 @@ pub fn run_session(
         return Err(WorkflowError::Order("load or pretrain the model first"));
     };
     let model = model.clone();
-    let calibrating = calibrates(plan.calibrate, &model, plan.simulated_subject.as_deref());
+    let calibrating = calibrates(plan.calibrate, &model, &plan.person);
     let model_sha256 = model.content_hash();
     let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
     // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
