@@ -29,6 +29,10 @@ fn session(model: &std::path::Path, controller: &str, seed: &str) -> Vec<Value> 
                 for k in ["seconds", "update_ms_max", "update_ms", "note"] {
                     o.remove(k);
                 }
+                // The calibration's fit time is wall clock too.
+                if let Some(c) = o.get_mut("calibration").and_then(Value::as_object_mut) {
+                    c.remove("fit_ms");
+                }
             }
             v
         })

@@ -67,6 +67,9 @@ fn spawn_sm_run(p: Proto, emu: &ThreadedEmulator, record: &Path, iterations: &st
         .arg("--record")
         .arg(record)
         .arg("--json")
+        // A real stimulator is a new person, calibrated first (~45 s); these tests are
+        // about the link.
+        .args(["--calibrate", "never"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -23,7 +23,8 @@
 //! [[step]]
 //! kind = "session"              # docs/DESIGN.md; every field defaults from the profile:
 //! controller = "npoilc"         # controller, trajectory, iterations, trial_s, rest_s;
-//! iterations = 10               # also online_update = true, report = true (SVG)
+//! iterations = 10               # also online_update = true, report = true (SVG),
+//!                                # calibrate = "auto" | "always" | "never"
 //! ```
 //!
 //! Rules:
@@ -53,6 +54,7 @@ use crate::session::record::records_dir;
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, SessionEvent};
 use crate::signal::Trajectory;
+use crate::workflow::calibrate::CalibratePolicy;
 use crate::workflow::electrodes::{CheckPlan, electrode_check_step};
 use crate::workflow::model::{ModelSource, obtain_model, profile_pretrain_config};
 use crate::workflow::session::{SessionPlan, run_session};
@@ -116,6 +118,7 @@ struct RawStep {
     rest_s: Option<Spanned<f64>>,
     online_update: Option<Spanned<bool>>,
     report: Option<Spanned<bool>>,
+    calibrate: Option<Spanned<String>>,
 }
 
 /// Step kinds and the fields each accepts (besides `kind`).
@@ -137,6 +140,7 @@ const KINDS: [(&str, &[&str]); 4] = [
             "seed",
             "online_update",
             "report",
+            "calibrate",
         ],
     ),
 ];
@@ -171,6 +175,8 @@ pub struct SessionStep {
     pub seed: Option<u64>,
     pub online_update: bool,
     pub report: bool,
+    /// Calibration to the person first (`auto` unless the script says `always`/`never`).
+    pub calibrate: CalibratePolicy,
     /// Line of `trajectory` in the script, for errors found against the profile.
     pub trajectory_line: Option<usize>,
 }
@@ -396,7 +402,8 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
         trial_s,
         rest_s,
         online_update,
-        report
+        report,
+        calibrate
     );
     for (f, line) in &present {
         if !allowed.contains(f) {
@@ -560,7 +567,25 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     format!("{} must be 1…100", n.get_ref()),
                 ));
             }
+            let calibrate = match s
+                .calibrate
+                .as_ref()
+                .map(|c| (c.get_ref().as_str(), c.span()))
+            {
+                None | Some(("auto", _)) => CalibratePolicy::Auto,
+                Some(("always", _)) => CalibratePolicy::Always,
+                Some(("never", _)) => CalibratePolicy::Never,
+                Some((other, span)) => {
+                    return Err(invalid(
+                        origin,
+                        at(span),
+                        Some("calibrate"),
+                        format!("'{other}' is not auto, always or never"),
+                    ));
+                }
+            };
             Step::Session(SessionStep {
+                calibrate,
                 controller: s.controller.as_ref().map(|c| c.get_ref().clone()),
                 trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),
                 iterations: s.iterations.as_ref().map(|c| *c.get_ref()),
@@ -707,6 +732,7 @@ impl Runner<'_> {
         plan.rest_s = s.rest_s.unwrap_or(plan.rest_s);
         plan.gains.online_update = s.online_update;
         plan.report = s.report;
+        plan.calibrate = s.calibrate;
         self.bench.settings.seed = s.seed.unwrap_or(self.script.seed);
         let extra = &mut self.bench.settings.record_extra;
         extra.insert(
