@@ -26,7 +26,7 @@ use crate::device::sciencemode::sm4_emulator::Sm4Device;
 /// Arguments of `fes-ilc emulate`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EmulateArgs {
-    /// Built-in simulated subject behind the board.
+    /// Simulated subject behind the board: a built-in name or a subject TOML file.
     #[arg(long, default_value = "stroke-1")]
     pub subject: String,
     /// Seed of the simulated subject's noise.

@@ -10,6 +10,7 @@ use crate::profile::{ArmSide, Profile, RangeOfMotion};
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, EventSink, SessionEvent};
 use crate::signal::Trajectory;
+use crate::workflow::calibrate::{CalibratePolicy, Person};
 use crate::workflow::model::{ModelSource, obtain_model};
 use crate::workflow::session::{SessionDone, SessionPlan, run_session};
 use crate::workflow::zero::zero_sensor_step;
@@ -47,8 +48,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Signals when the cached model has to be pretrained: on the built-in subject
-    /// itself, or on all four built-in subjects for a subject file (which the model has
-    /// then never seen).
+    /// itself, or (four times as many in all) the population prior for a person the
+    /// model has never seen (a subject file, a serial device, `--new-subject`).
     #[arg(long, default_value_t = 300)]
     pub pretrain_signals: usize,
     /// Maximum pulse width (µs, ≤ 1000). Default: the subject's saturation + 100 µs.
@@ -77,6 +78,19 @@ pub struct RunArgs {
     /// session from it with `--model`). With `--record` it is also kept in the record.
     #[arg(long)]
     pub save_model: Option<PathBuf>,
+    /// Calibration to the person before the first trial (docs/METHOD.md): `auto` runs it
+    /// for a person the model was not pretrained on (subject files, serial devices,
+    /// `--new-subject`) unless the model is already calibrated; `always`; `never`.
+    #[arg(long, default_value = "auto")]
+    pub calibrate: CalibrateMode,
+    /// Treat a built-in subject as a new person: start from the population prior and
+    /// calibrate, instead of its own pretrained model.
+    #[arg(long)]
+    pub new_subject: bool,
+    /// Overshoot guard: cut the pulse width when the angle is more than this above
+    /// the desired angle (°, docs/SAFETY.md).
+    #[arg(long, default_value_t = crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG)]
+    pub overshoot_margin_deg: f64,
     /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
     #[arg(long)]
     pub current_ma: Option<f64>,
@@ -91,7 +105,32 @@ pub struct RunArgs {
     pub json: bool,
 }
 
+/// When `run` calibrates the model to the person.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CalibrateMode {
+    Auto,
+    Always,
+    Never,
+}
+
+impl From<CalibrateMode> for CalibratePolicy {
+    fn from(m: CalibrateMode) -> Self {
+        match m {
+            CalibrateMode::Auto => CalibratePolicy::Auto,
+            CalibrateMode::Always => CalibratePolicy::Always,
+            CalibrateMode::Never => CalibratePolicy::Never,
+        }
+    }
+}
+
 impl RunArgs {
+    /// Whether this session is for a person the model was not pretrained on.
+    pub fn is_new_subject(&self) -> bool {
+        self.new_subject
+            || SubjectParams::builtin(&self.subject).is_none()
+            || !matches!(self.device.parse(), Ok(DeviceSpec::Sim(_)))
+    }
+
     pub fn gains(&self) -> ControllerGains {
         ControllerGains {
             online_update: !self.no_online_update,
@@ -100,24 +139,24 @@ impl RunArgs {
     }
 
     pub fn pretrain_config(&self) -> PretrainConfig {
+        if self.is_new_subject() {
+            return Self::model_config_for("", self.pretrain_signals);
+        }
         Self::model_config_for(&self.subject, self.pretrain_signals)
     }
 
-    /// The pretraining `run --subject SUBJECT` uses when no `--model` is given.
+    /// The pretraining `run --subject SUBJECT` uses when no `--model` is given: the
+    /// built-in subject's own model, else (a person the model has not seen) the
+    /// population prior, with as many signals in all as four subjects would have.
     pub fn model_config_for(subject: &str, pretrain_signals: usize) -> PretrainConfig {
-        let subjects = if SubjectParams::builtin(subject).is_some() {
-            vec![subject.to_string()]
-        } else {
-            crate::plant::BUILTIN_SUBJECTS
-                .iter()
-                .map(|s| s.to_string())
-                .collect()
-        };
-        PretrainConfig {
-            signals: pretrain_signals,
-            subjects,
-            ..PretrainConfig::default()
+        if SubjectParams::builtin(subject).is_some() {
+            return PretrainConfig {
+                signals: pretrain_signals,
+                subjects: vec![subject.to_string()],
+                ..PretrainConfig::default()
+            };
         }
+        PretrainConfig::population_prior(4 * pretrain_signals)
     }
 }
 
@@ -225,6 +264,15 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         rest_s: a.rest_s,
         gains: *gains,
         report: true,
+        calibrate: a.calibrate.into(),
+        // A built-in subject on the simulator is no new person (unless `--new-subject`):
+        // `auto` leaves its own pretrained model as it is.
+        person: if a.is_new_subject() {
+            Person::New
+        } else {
+            Person::Builtin(a.subject.clone())
+        },
+        overshoot_margin_deg: a.overshoot_margin_deg,
     }
 }
 
@@ -434,6 +482,8 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "rmse_deg": out.iterations.iter().map(|m| m.rmse_deg).collect::<Vec<_>>(),
         "normalised_error": out.iterations.iter().map(|m| finite(m.normalised_error)).collect::<Vec<_>>(),
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
+        "overshoot_guard_episodes": out.overshoot_guard_episodes,
+        "calibration": out.calibration,
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
@@ -443,6 +493,21 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         rep.summary(summary);
     } else if let Some(s) = s {
         println!("{description}");
+        if let Some(c) = &out.calibration {
+            println!(
+                "calibration: {:.1} s of stimulation, threshold {:.0} µs, top {:.0} µs, peak {:.1}° · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
+                c.fit.stimulation_s,
+                c.fit.threshold_us,
+                c.fit.top_us,
+                c.fit.peak_angle_deg,
+                c.fit.prior_e_mse_rad2,
+                c.fit.e_mse_rad2
+            );
+        }
+        println!(
+            "overshoot guard: {} episode(s)",
+            out.overshoot_guard_episodes
+        );
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · convergence {}",
             s.mean_rmse_deg,

@@ -6,7 +6,7 @@
 
 use super::identify::Irc;
 use super::lad::Lad;
-use super::mlp::{LmOptions, Mlp};
+use super::mlp::Mlp;
 use super::poly::PolyIrc;
 use super::{ModelError, mse};
 use serde::{Deserialize, Serialize};
@@ -53,6 +53,28 @@ pub struct HammersteinModel {
     pub provenance: Provenance,
     /// Number of online updates applied since pretraining.
     pub online_updates: u64,
+    /// Set once the model was fitted to one person by a calibration trial: a session
+    /// starting from it skips calibration (docs/METHOD.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<super::calibrate::CalibrationFit>,
+}
+
+/// The between-trial update: few epochs, anchored firmly to the session's start model.
+pub const ONLINE_REFINE: super::calibrate::RefineOptions = super::calibrate::RefineOptions {
+    nn1_epochs: 4,
+    nn2_epochs: 3,
+    nn1_rho_per_sample: 1e-4,
+    nn2_rho_per_sample: 1e-3,
+};
+
+/// What [`HammersteinModel::refine_on_trial`] did: epochs run and the trial's
+/// prediction MSE (rad²) before and after.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refined {
+    pub nn1_epochs: usize,
+    pub nn2_epochs: usize,
+    pub mse_before: f64,
+    pub mse_after: f64,
 }
 
 /// What [`HammersteinModel::update_online`] did.
@@ -89,6 +111,110 @@ impl HammersteinModel {
             poly_lad,
             provenance,
             online_updates: 0,
+            calibration: None,
+        }
+    }
+
+    /// Steady-state angle (rad) a constant pulse width `u_us` would hold (the LAD has
+    /// unit DC gain, so this is NN1's static curve).
+    pub fn static_angle(&self, u_us: f64) -> f64 {
+        self.nn1
+            .run(&[u_us; super::mlp::TAPS + 1])
+            .last()
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// The same model in another arm's pulse-width coordinates: NN1 sees
+    /// u_ref = (u − b)/a and NN2's output is mapped back by u = a·u_ref + b.
+    pub fn warped_input(&self, a: f64, b_us: f64) -> Self {
+        let mut m = self.clone();
+        m.nn1.in_offset = a * self.nn1.in_offset + b_us;
+        m.nn1.in_scale = a * self.nn1.in_scale;
+        m.nn2.out_offset = a * self.nn2.out_offset + b_us;
+        m.nn2.out_scale = a * self.nn2.out_scale;
+        m.u_max_us = (a * self.u_max_us + b_us).clamp(1.0, crate::limits::hard_max_pw_us());
+        m
+    }
+
+    /// The same static curve with the dynamics of `lad` (any DC gain g): the LAD is kept
+    /// at unit DC gain and g moves into NN1's output (and NN2's input) scale. None if
+    /// g is not a finite positive number.
+    pub fn with_dynamics(&self, lad: &Lad) -> Option<Self> {
+        let (unit, g) = lad.with_unit_dc_gain();
+        if !(g.is_finite() && g > 0.0) {
+            return None;
+        }
+        let mut m = self.clone();
+        m.lad = unit;
+        m.nn1.out_offset *= g;
+        m.nn1.out_scale *= g;
+        m.nn2.in_offset *= g;
+        m.nn2.in_scale *= g;
+        Some(m)
+    }
+
+    /// Refine NN1 (output error through the LAD) and then NN2 on one trial, anchored to
+    /// `anchor`'s parameters; NN1 is kept only if the prediction error did not grow.
+    /// Returns the epochs run and the prediction error before and after.
+    pub fn refine_on_trial(
+        &mut self,
+        u: &[f64],
+        y: &[f64],
+        anchor: &HammersteinModel,
+        o: &super::calibrate::RefineOptions,
+    ) -> Refined {
+        let n = u.len().min(y.len());
+        let (u, y) = (&u[..n], &y[..n]);
+        let before = mse(&self.predict(u), y);
+        let unchanged = |nn1_epochs| Refined {
+            nn1_epochs,
+            nn2_epochs: 0,
+            mse_before: before,
+            mse_after: before,
+        };
+        if n < 8 || !before.is_finite() {
+            return unchanged(0);
+        }
+        let rho = o.nn1_rho_per_sample * n as f64;
+        let mut nn1 = self.nn1.clone();
+        let anchor_p = if anchor.nn1.params.len() == nn1.params.len() {
+            anchor.nn1.params.clone()
+        } else {
+            nn1.params.clone()
+        };
+        let rep = nn1.train_oe(
+            &self.lad,
+            &[(u, y)],
+            &[],
+            &super::calibrate::lm(o.nn1_epochs),
+            Some((&anchor_p, rho)),
+        );
+        // NN1 runs once: its output gives the new prediction error and NN2's samples.
+        let w = nn1.run(u);
+        let after = mse(&self.lad.simulate(&w), y);
+        if !(after.is_finite() && after <= before) {
+            // Not kept: the model predicts as before.
+            return unchanged(rep.epochs);
+        }
+        self.nn1 = nn1;
+        let s = self.nn2.samples(&[(&w, u)], n, 0);
+        let anchor2 = if anchor.nn2.params.len() == self.nn2.params.len() {
+            anchor.nn2.params.clone()
+        } else {
+            self.nn2.params.clone()
+        };
+        let rep2 = self.nn2.train_lm(
+            &s,
+            None,
+            &super::calibrate::lm(o.nn2_epochs),
+            Some((&anchor2, o.nn2_rho_per_sample * n as f64)),
+        );
+        Refined {
+            nn1_epochs: rep.epochs,
+            nn2_epochs: rep2.epochs,
+            mse_before: before,
+            mse_after: after,
         }
     }
 
@@ -161,59 +287,14 @@ impl HammersteinModel {
             return rayon::scope(|_| self.update_online(u_us, y_rad, anchor));
         }
         let t0 = Instant::now();
-        let n = u_us.len().min(y_rad.len());
-        let (u, y) = (&u_us[..n], &y_rad[..n]);
-        let before = mse(&self.predict(u), y);
-        // The model changes only if NN1's update is kept; until then it predicts as before.
-        let mut after = before;
-        let mut nn1_epochs = 0;
-        let mut nn2_epochs = 0;
-        if n >= 8 && before.is_finite() {
-            // ρ scaled with N: a parameter change of 1 costs as much as 1e-4 rad² MSE.
-            let rho = 1e-4 * n as f64;
-            let opts = LmOptions {
-                max_epochs: 4,
-                ..LmOptions::default()
-            };
-            let mut nn1 = self.nn1.clone();
-            let anchor_p = if anchor.nn1.params.len() == nn1.params.len() {
-                anchor.nn1.params.clone()
-            } else {
-                nn1.params.clone()
-            };
-            let rep = nn1.train_oe(&self.lad, &[(u, y)], &[], &opts, Some((&anchor_p, rho)));
-            nn1_epochs = rep.epochs;
-            let w = nn1.run(u);
-            let with_nn1 = mse(&self.lad.simulate(&w), y);
-            if with_nn1.is_finite() && with_nn1 <= before {
-                self.nn1 = nn1;
-                after = with_nn1;
-                let s = self.nn2.samples(&[(&w, u)], n, 0);
-                let anchor2 = if anchor.nn2.params.len() == self.nn2.params.len() {
-                    anchor.nn2.params.clone()
-                } else {
-                    self.nn2.params.clone()
-                };
-                let rho2 = 1e-3 * n as f64;
-                let rep2 = self.nn2.train_lm(
-                    &s,
-                    None,
-                    &LmOptions {
-                        max_epochs: 3,
-                        ..LmOptions::default()
-                    },
-                    Some((&anchor2, rho2)),
-                );
-                nn2_epochs = rep2.epochs;
-            }
-        }
+        let r = self.refine_on_trial(u_us, y_rad, anchor, &ONLINE_REFINE);
         self.online_updates += 1;
         OnlineUpdate {
             millis: t0.elapsed().as_secs_f64() * 1e3,
-            mse_before_rad2: before,
-            mse_after_rad2: after,
-            nn1_epochs,
-            nn2_epochs,
+            mse_before_rad2: r.mse_before,
+            mse_after_rad2: r.mse_after,
+            nn1_epochs: r.nn1_epochs,
+            nn2_epochs: r.nn2_epochs,
         }
     }
 

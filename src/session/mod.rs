@@ -1,9 +1,12 @@
 //! The session: workflow steps (zeroing, electrode check, ILC session), the real-time
 //! loop, the safety supervisor, events and records (docs/DESIGN.md).
 
+pub mod calibration;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;
+pub mod overshoot;
+pub mod prior_check;
 pub mod record;
 pub mod record_lock;
 pub mod safety;

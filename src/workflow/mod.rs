@@ -21,6 +21,7 @@
 //! them runs a step by other means, so they keep the same record layout and the same
 //! model rules.
 
+pub mod calibrate;
 pub mod driver;
 pub mod electrodes;
 pub mod events;

@@ -2,10 +2,13 @@
 //! profile, with its record (`zero_offset` entry, every sample, metrics, events,
 //! summary), `report.svg`, and the adapted model kept for the next session.
 
+use super::calibrate::{CalibratePolicy, Person, calibrates};
 use super::{Bench, Sink, WorkflowError, WorkflowEvent};
 use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
+use crate::control::from_below::FromBelow;
 use crate::profile::{LastSession, ModelRef, Profile};
+use crate::session::calibration::{CalibrationConfig, calibrate};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::rfc3339_utc;
 use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome, StopCause};
@@ -25,6 +28,12 @@ pub struct SessionPlan {
     pub gains: ControllerGains,
     /// Write `report.svg` into the record.
     pub report: bool,
+    /// Calibration to the person before the first trial ([`super::calibrate`]).
+    pub calibrate: CalibratePolicy,
+    /// Who is behind the device (see [`super::calibrate::calibrates`]).
+    pub person: Person,
+    /// Overshoot guard margin above the desired angle (°, docs/SAFETY.md).
+    pub overshoot_margin_deg: f64,
 }
 
 impl SessionPlan {
@@ -41,6 +50,9 @@ impl SessionPlan {
                 .controller_gains()
                 .map_err(WorkflowError::Invalid)?,
             report: true,
+            calibrate: CalibratePolicy::Auto,
+            person: Person::of_stimulator(&p.device.stimulator),
+            overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
         })
     }
 
@@ -60,6 +72,7 @@ impl SessionPlan {
             rom_max_deg: profile.range_of_motion.max_deg,
             zero_offset_rad,
             frozen: crate::session::safety::FrozenRule::for_profile(profile),
+            overshoot_margin_deg: self.overshoot_margin_deg,
             ..SessionConfig::default()
         }
     }
@@ -90,13 +103,32 @@ pub fn run_session(
     let Some(model) = bench.model() else {
         return Err(WorkflowError::Order("load or pretrain the model first"));
     };
-    let mut controller = factory::build(&plan.controller, model, &plan.gains, TS_S)?;
+    let model = model.clone();
+    let calibrating = calibrates(plan.calibrate, &model, &plan.person);
     let model_sha256 = model.content_hash();
     let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
     // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
     if let Some(dmax) = bench.device_max_pw_us() {
         cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(dmax));
     }
+    let limiter = cfg.limiter;
+    // A model fitted to this person (now or in an earlier session) starts from below.
+    let build = |m: &crate::model::HammersteinModel| -> Result<_, WorkflowError> {
+        let inner = factory::build(&plan.controller, m, &plan.gains, TS_S)?;
+        Ok(if calibrating || m.calibration.is_some() {
+            Box::new(FromBelow::new(inner, m.clone(), limiter))
+                as Box<dyn crate::control::IterativeController>
+        } else {
+            inner
+        })
+    };
+    let mut controller = build(&model)?;
+    let peak_rad = cfg
+        .trajectory
+        .sample(cfg.trial_samples, cfg.ts_s)?
+        .iter()
+        .cloned()
+        .fold(0.0f64, f64::max);
     let mut record = match &bench.settings.records {
         Some(root) => {
             let mut rc = RecordConfig::from_profile(&bench.profile);
@@ -154,6 +186,7 @@ pub fn run_session(
     let mut stopped_t: Option<f64> = None;
     let estop = bench.estop.clone();
     let pause = bench.pause.clone();
+    let mut calibrated = None;
     let out = {
         let stop = estop.clone();
         let mut tee = crate::session::events::FnSink(|ev: SessionEvent| {
@@ -176,9 +209,39 @@ pub fn run_session(
         });
         let d = bench.devices()?;
         let _stimulating = estop.stimulating();
-        SessionEngine::new(cfg, estop.clone(), &mut tee)
-            .with_pause(pause)
-            .run(d, controller.as_mut())
+        let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee).with_pause(pause);
+        // The calibration trial runs on the session's engine: every stop path, the
+        // overshoot guard and the record are the session's own.
+        let cal = if calibrating {
+            let r = d
+                .stimulator
+                .connect()
+                .map_err(crate::session::engine::device_cause)
+                .and_then(|_| {
+                    calibrate(
+                        &mut engine,
+                        d,
+                        &model,
+                        peak_rad,
+                        &CalibrationConfig::default(),
+                    )
+                });
+            Some(r)
+        } else {
+            None
+        };
+        match cal {
+            Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
+            Some(Ok((m, report))) => {
+                controller = build(&m)?;
+                calibrated = Some((m, report.clone()));
+                engine.run(d, controller.as_mut()).map(|mut o| {
+                    o.calibration = Some(report);
+                    o
+                })
+            }
+            None => engine.run(d, controller.as_mut()),
+        }
     };
     bench.pause.store(false, Ordering::SeqCst);
     let outcome = out?;
@@ -219,9 +282,11 @@ pub fn run_session(
         }
         _ => None,
     };
+    // What the session learned, else (stopped before its first trial) the calibration.
     let adapted = match controller
         .adapted_model()
         .filter(|_| !outcome.iterations.is_empty())
+        .or(calibrated.map(|c| c.0))
     {
         Some(m) => {
             keep_adapted_model(bench, m, record_dir.as_deref())?;

@@ -1,0 +1,68 @@
+//! Calibration to the person, the first part of the session step for every front end
+//! (`run`, `run --device serial:…`, `script`, the TUI): when the model was not fitted to
+//! this person yet, one guarded calibration trial ([`crate::session::calibration`]) runs
+//! on the session's engine and record (`calibration.csv`) before the first ILC trial,
+//! and the session starts from the calibrated model with a first trial from below. The
+//! calibrated model is what the session keeps (record, profile), so the next session of
+//! the same person starts from it and skips the calibration.
+
+use crate::model::HammersteinModel;
+
+/// When the session step calibrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CalibratePolicy {
+    /// Unless the model is already calibrated, or it was pretrained on exactly the
+    /// simulated built-in subject the session runs on.
+    #[default]
+    Auto,
+    Always,
+    Never,
+}
+
+/// Who is behind the session's device, as far as calibration is concerned.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum Person {
+    /// A person on real hardware, a subject file, or `--new-subject`: new to any
+    /// pretrained model.
+    #[default]
+    New,
+    /// The simulated built-in subject of this name.
+    Builtin(String),
+    /// A simulated built-in subject the profile does not name (bare `sim`; the front
+    /// end picked it and pretrained its model on it).
+    SomeBuiltin,
+}
+
+impl Person {
+    /// The person behind a profile's stimulator (`sim:NAME`, `sim`, anything else).
+    pub fn of_stimulator(stimulator: &str) -> Self {
+        match stimulator.parse() {
+            Ok(crate::device::DeviceSpec::Sim(Some(name)))
+                if crate::plant::SubjectParams::builtin(&name).is_some() =>
+            {
+                Person::Builtin(name)
+            }
+            Ok(crate::device::DeviceSpec::Sim(None)) => Person::SomeBuiltin,
+            _ => Person::New,
+        }
+    }
+}
+
+/// Whether a session on `model` for `person` calibrates first. `Auto` leaves a model
+/// alone that is already calibrated or was pretrained on exactly this simulated
+/// built-in subject (the paper's per-subject simulation).
+pub fn calibrates(policy: CalibratePolicy, model: &HammersteinModel, person: &Person) -> bool {
+    let subjects = &model.provenance.subjects;
+    let own_model = match person {
+        Person::New => false,
+        Person::Builtin(name) => subjects.len() == 1 && &subjects[0] == name,
+        Person::SomeBuiltin => {
+            subjects.len() == 1 && crate::plant::SubjectParams::builtin(&subjects[0]).is_some()
+        }
+    };
+    match policy {
+        CalibratePolicy::Always => true,
+        CalibratePolicy::Never => false,
+        CalibratePolicy::Auto => model.calibration.is_none() && !own_model,
+    }
+}
