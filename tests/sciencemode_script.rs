@@ -67,7 +67,7 @@ fn script_with_a_rehastim2_profile_zeroes_checks_runs_and_stops_the_device() {
              [[step]]\nkind = \"electrode_check\"\nramp_us_per_s = 100\n\
              [[step]]\nkind = \"model\"\npath = {:?}\n\
              [[step]]\nkind = \"session\"\ntrajectory = \"bell:30:1:0.4\"\n\
-             iterations = 3\ntrial_s = 2\nrest_s = 0.5\n",
+             iterations = 3\ntrial_s = 2\nrest_s = 0.5\ncalibrate = \"never\"\n",
             small_model().display().to_string()
         ),
     );
