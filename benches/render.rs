@@ -3,8 +3,10 @@
 //! series of 2400 points each, MSE bars, pulse-width trace.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use fes_ilc::tui::fixtures::{self, session_events};
+#[path = "../tests/common/fixtures.rs"]
+mod fixtures;
 use fes_ilc::tui::{Theme, render};
+use fixtures::session_events;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use std::hint::black_box;

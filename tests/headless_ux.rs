@@ -221,3 +221,31 @@ fn records_written_before_the_normalised_error_still_load() {
     assert!(r.iterations[0].normalised_error.is_nan());
     assert!(r.iterations[0].rmse_deg > 0.0);
 }
+
+#[test]
+fn a_text_run_states_its_convergence_as_a_sentence() {
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tiny_model(tmp.path(), "unimpaired-1");
+    let out = run_ok(
+        bin()
+            .args([
+                "run",
+                "--iterations",
+                "2",
+                "--trial-s",
+                "3",
+                "--rest-s",
+                "0",
+            ])
+            .arg("--model")
+            .arg(&model)
+            .arg("--records")
+            .arg(tmp.path().join("records")),
+    );
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        s.contains("converged at iteration") || s.contains("did not converge"),
+        "{s}"
+    );
+    assert!(!s.contains("convergence not converged"), "{s}");
+}

@@ -293,7 +293,8 @@ fn records_cli_list_show_export_report() {
         .unwrap();
     let s = String::from_utf8(out.stdout).unwrap();
     assert!(out.status.success());
-    assert!(s.contains("final RMSE") && s.contains("convergence"), "{s}");
+    assert!(s.contains("final RMSE") && s.contains("converge"), "{s}");
+    assert!(!s.contains("convergence not"), "reads as a sentence: {s}");
 
     let csv_path = root.path().join("export.csv");
     run_ok(

@@ -1,12 +1,15 @@
-//! `App::apply` and `App::handle_key`: emergency stop from every screen and popup, quit
+//! `update` with keys and events: emergency stop from every screen and popup, quit
 //! safety, acknowledgement, and a synthetic 3-iteration session.
 
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{
     Output, Overlay, PickerKind, PromptKind, Screen, SessionPhase, Step, UiCommand,
 };
-use fes_ilc::tui::fixtures::{self, session_events};
+#[path = "common/fixtures.rs"]
+mod fixtures;
 use fes_ilc::tui::{App, Theme};
+use fes_ilc::tui::{Msg, update};
+use fixtures::session_events;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
 fn key(c: KeyCode) -> KeyEvent {
@@ -51,23 +54,29 @@ fn every_state() -> Vec<App> {
         let mut a = fixtures::app(Theme::colour());
         fixtures::fill_subject(&mut a);
         for &k in keys {
-            a.handle_key(if k == '\n' {
-                key(KeyCode::Enter)
-            } else {
-                ch(k)
-            });
+            update(
+                &mut a,
+                Msg::Key(if k == '\n' {
+                    key(KeyCode::Enter)
+                } else {
+                    ch(k)
+                }),
+            );
         }
         assert!(a.overlay.is_some(), "{keys:?}");
         out.push(a);
     }
     let mut p = base.clone();
-    p.apply(&SessionEvent::Paused {
-        iteration: 2,
-        t_s: 60.0,
-    });
+    update(
+        &mut p,
+        Msg::Session(SessionEvent::Paused {
+            iteration: 2,
+            t_s: 60.0,
+        }),
+    );
     out.push(p);
     let mut r = fixtures::session_app(Theme::colour(), &session_events(3, 3, None, None, true));
-    r.handle_key(ch('v'));
+    update(&mut r, Msg::Key(ch('v')));
     assert_eq!(r.screen, Screen::Replay);
     out.push(r.clone());
     r.overlay = Some(Overlay::Help);
@@ -80,7 +89,7 @@ fn space_and_esc_stop_first_on_every_screen_and_popup() {
     for app in every_state() {
         for k in [ch(' '), key(KeyCode::Esc)] {
             let mut a = app.clone();
-            let cmds = a.handle_key(k);
+            let cmds = update(&mut a, Msg::Key(k));
             assert_eq!(
                 cmds.first(),
                 Some(&UiCommand::EmergencyStop),
@@ -97,7 +106,10 @@ fn space_and_esc_stop_first_on_every_screen_and_popup() {
             assert!(a.overlay.is_none(), "popups closed so the banner is seen");
         }
         let mut a = app.clone();
-        let cmds = a.handle_key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));
+        let cmds = update(
+            &mut a,
+            Msg::Key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL)),
+        );
         assert_eq!(cmds.first(), Some(&UiCommand::EmergencyStop));
         assert_eq!(a.overlay, Some(Overlay::QuitConfirm));
     }
@@ -108,7 +120,7 @@ fn key_release_does_nothing() {
     let mut a = fixtures::app(Theme::colour());
     let mut k = ch(' ');
     k.kind = KeyEventKind::Release;
-    assert!(a.handle_key(k).is_empty());
+    assert!(update(&mut a, Msg::Key(k)).is_empty());
 }
 
 #[test]
@@ -118,16 +130,19 @@ fn q_while_stimulating_asks_and_stops_before_quitting() {
         &session_events(10, 2, Some(0.5), None, false),
     );
     assert!(matches!(a.status.output, Output::Stimulating { .. }));
-    assert!(a.handle_key(ch('q')).is_empty(), "q alone never quits");
+    assert!(
+        update(&mut a, Msg::Key(ch('q'))).is_empty(),
+        "q alone never quits"
+    );
     assert_eq!(a.overlay, Some(Overlay::QuitConfirm));
     assert!(!a.quit);
     // n stays.
-    assert!(a.handle_key(ch('n')).is_empty());
+    assert!(update(&mut a, Msg::Key(ch('n'))).is_empty());
     assert_eq!(a.overlay, None);
     assert!(matches!(a.status.output, Output::Stimulating { .. }));
     // y: stop first, then quit.
-    a.handle_key(ch('q'));
-    let cmds = a.handle_key(ch('y'));
+    update(&mut a, Msg::Key(ch('q')));
+    let cmds = update(&mut a, Msg::Key(ch('y')));
     assert_eq!(cmds, vec![UiCommand::EmergencyStop, UiCommand::Quit]);
     assert!(a.quit);
 }
@@ -135,25 +150,28 @@ fn q_while_stimulating_asks_and_stops_before_quitting() {
 #[test]
 fn q_when_idle_quits_after_confirmation_only() {
     let mut a = fixtures::app(Theme::colour());
-    assert!(a.handle_key(ch('q')).is_empty());
-    assert_eq!(a.handle_key(ch('y')), vec![UiCommand::Quit]);
+    assert!(update(&mut a, Msg::Key(ch('q'))).is_empty());
+    assert_eq!(update(&mut a, Msg::Key(ch('y'))), vec![UiCommand::Quit]);
 }
 
 #[test]
 fn acknowledge_clears_the_banner_and_nothing_starts_before() {
     let mut a = fixtures::session_app(Theme::colour(), &[]);
-    a.apply(&SessionEvent::Stopped {
-        t_s: 3.0,
-        cause: StopCause::SensorSilence { silent_ms: 60.0 },
-    });
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Stopped {
+            t_s: 3.0,
+            cause: StopCause::SensorSilence { silent_ms: 60.0 },
+        }),
+    );
     assert!(a.stopped.is_some());
     // Enter while stopped acknowledges; it does not start the session.
-    let cmds = a.handle_key(key(KeyCode::Enter));
+    let cmds = update(&mut a, Msg::Key(key(KeyCode::Enter)));
     assert_eq!(cmds, vec![UiCommand::AcknowledgeStop]);
     assert!(a.stopped.is_none());
     // Now Enter starts.
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::StartStep(Step::Session)]
     );
 }
@@ -161,11 +179,14 @@ fn acknowledge_clears_the_banner_and_nothing_starts_before() {
 #[test]
 fn start_and_redo_blocked_while_stopped() {
     let mut a = fixtures::session_app(Theme::colour(), &[]);
-    a.handle_key(ch(' '));
+    update(&mut a, Msg::Key(ch(' ')));
     for k in [ch('r'), ch('p')] {
-        assert!(a.handle_key(k).is_empty());
+        assert!(update(&mut a, Msg::Key(k)).is_empty());
     }
-    assert_eq!(a.handle_key(ch('a')), vec![UiCommand::AcknowledgeStop]);
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('a'))),
+        vec![UiCommand::AcknowledgeStop]
+    );
 }
 
 #[test]
@@ -174,21 +195,27 @@ fn engine_stop_cause_replaces_operator_stop_and_keeps_wall_clock() {
         Theme::colour(),
         &session_events(10, 1, Some(0.2), None, false),
     );
-    a.handle_key(ch(' '));
+    update(&mut a, Msg::Key(ch(' ')));
     a.stopped.as_mut().unwrap().wall_clock = Some("10:00:00".into());
-    a.apply(&SessionEvent::Stopped {
-        t_s: 44.0,
-        cause: StopCause::Operator,
-    });
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Stopped {
+            t_s: 44.0,
+            cause: StopCause::Operator,
+        }),
+    );
     let s = a.stopped.clone().unwrap();
     assert_eq!(s.t_s, Some(44.0));
     assert_eq!(s.wall_clock.as_deref(), Some("10:00:00"));
     // A second Space does not replace a device fault with "operator".
-    a.apply(&SessionEvent::Stopped {
-        t_s: 45.0,
-        cause: StopCause::SensorSilence { silent_ms: 80.0 },
-    });
-    a.handle_key(ch(' '));
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Stopped {
+            t_s: 45.0,
+            cause: StopCause::SensorSilence { silent_ms: 80.0 },
+        }),
+    );
+    update(&mut a, Msg::Key(ch(' ')));
     assert!(matches!(
         a.stopped.unwrap().cause,
         StopCause::SensorSilence { .. }
@@ -201,7 +228,7 @@ fn three_iteration_session_fills_the_view() {
     let evs = session_events(3, 3, None, None, false);
     let mut saw_rest = false;
     for e in &evs {
-        a.apply(e);
+        update(&mut a, Msg::Session(e.clone()));
         if let SessionPhase::Rest { .. } = a.session.phase {
             saw_rest = true;
             assert!(a.session.previous.is_none() || a.session.iteration >= 2);
@@ -219,11 +246,15 @@ fn three_iteration_session_fills_the_view() {
     assert_eq!(s.update_ms, Some(18.0));
     assert!((s.trial_len_s() - 24.0).abs() < 1e-9);
     // Finishing completed moves to the summary.
-    a.apply(&SessionEvent::Finished {
-        t_s: 120.0,
-        completed: true,
-        summary: fes_ilc::signal::SessionSummary::from_iterations(&a.session.metrics),
-    });
+    let summary = fes_ilc::signal::SessionSummary::from_iterations(&a.session.metrics);
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Finished {
+            t_s: 120.0,
+            completed: true,
+            summary,
+        }),
+    );
     assert_eq!(a.screen, Screen::Step(Step::Summary));
     assert_eq!(a.status.output, Output::Idle);
     assert!(a.step_done(Step::Session));
@@ -246,20 +277,26 @@ fn pause_after_trial_toggles() {
         Theme::colour(),
         &session_events(10, 2, Some(0.5), None, false),
     );
-    assert_eq!(a.handle_key(ch('p')), vec![UiCommand::PauseAfterTrial]);
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('p'))),
+        vec![UiCommand::PauseAfterTrial]
+    );
     assert!(a.session.pause_requested);
-    assert_eq!(a.handle_key(ch('p')), vec![UiCommand::Resume]);
+    assert_eq!(update(&mut a, Msg::Key(ch('p'))), vec![UiCommand::Resume]);
 }
 
 #[test]
 fn demo_any_key_takes_control_but_space_stops_first() {
     let mut a = fixtures::app(Theme::colour());
     a.demo = true;
-    assert_eq!(a.handle_key(ch('x')), vec![UiCommand::TakeControl]);
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('x'))),
+        vec![UiCommand::TakeControl]
+    );
     assert!(!a.demo);
     a.demo = true;
     assert_eq!(
-        a.handle_key(ch(' ')),
+        update(&mut a, Msg::Key(ch(' '))),
         vec![UiCommand::EmergencyStop, UiCommand::TakeControl]
     );
 }
@@ -268,26 +305,26 @@ fn demo_any_key_takes_control_but_space_stops_first() {
 fn workflow_navigation() {
     let mut a = fixtures::app(Theme::colour());
     fixtures::fill_subject(&mut a);
-    a.handle_key(key(KeyCode::Down));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::SelectProfile("S-018".into())]
     );
     assert_eq!(a.screen, Screen::Step(Step::Zeroing));
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::StartStep(Step::Zeroing)]
     );
     a.zeroing.result = Some(fes_ilc::tui::app::ZeroingResult::Accepted {
         offset_deg: 1.0,
         at: "now".into(),
     });
-    assert!(a.handle_key(key(KeyCode::Enter)).is_empty());
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Enter))).is_empty());
     assert_eq!(a.screen, Screen::Step(Step::Electrodes));
-    a.handle_key(key(KeyCode::Backspace));
+    update(&mut a, Msg::Key(key(KeyCode::Backspace)));
     assert_eq!(a.screen, Screen::Step(Step::Zeroing));
     assert_eq!(
-        a.handle_key(ch('r')),
+        update(&mut a, Msg::Key(ch('r'))),
         vec![UiCommand::StartStep(Step::Zeroing)]
     );
 }
@@ -301,42 +338,42 @@ fn subject_app() -> App {
 #[test]
 fn search_filters_as_you_type_and_enter_keeps_the_filter() {
     let mut a = subject_app();
-    a.handle_key(ch('/'));
+    update(&mut a, Msg::Key(ch('/')));
     assert_eq!(a.overlay, Some(Overlay::Prompt));
     for c in "h-0".chars() {
-        assert!(a.handle_key(ch(c)).is_empty());
+        assert!(update(&mut a, Msg::Key(ch(c))).is_empty());
     }
     assert_eq!(a.subject.visible().len(), 1);
     assert_eq!(a.subject.current().unwrap().id, "H-001");
-    a.handle_key(key(KeyCode::Enter));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
     assert_eq!(a.overlay, None);
     assert_eq!(a.subject.filter, "h-0");
     // Enter now uses the filtered profile.
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::SelectProfile("H-001".into())]
     );
     // Backspace to empty clears the filter and closes the search.
     let mut a = subject_app();
-    a.handle_key(ch('/'));
-    a.handle_key(ch('x'));
+    update(&mut a, Msg::Key(ch('/')));
+    update(&mut a, Msg::Key(ch('x')));
     assert!(a.subject.visible().is_empty());
-    a.handle_key(key(KeyCode::Backspace));
+    update(&mut a, Msg::Key(key(KeyCode::Backspace)));
     assert_eq!(a.subject.visible().len(), 4);
-    a.handle_key(key(KeyCode::Backspace));
+    update(&mut a, Msg::Key(key(KeyCode::Backspace)));
     assert_eq!(a.overlay, None);
 }
 
 #[test]
 fn typing_q_or_h_in_a_prompt_is_text_and_space_still_stops() {
     let mut a = subject_app();
-    a.handle_key(ch('n'));
+    update(&mut a, Msg::Key(ch('n')));
     for c in "qh?".chars() {
-        assert!(a.handle_key(ch(c)).is_empty());
+        assert!(update(&mut a, Msg::Key(ch(c))).is_empty());
     }
     assert_eq!(a.prompt.as_ref().unwrap().input, "qh?");
     assert!(!a.quit);
-    let cmds = a.handle_key(ch(' '));
+    let cmds = update(&mut a, Msg::Key(ch(' ')));
     assert_eq!(cmds, vec![UiCommand::EmergencyStop]);
     assert!(a.prompt.is_none() && a.overlay.is_none());
     assert!(a.stopped.is_some());
@@ -345,28 +382,28 @@ fn typing_q_or_h_in_a_prompt_is_text_and_space_still_stops() {
 #[test]
 fn new_profile_prompt_creates_on_the_first_device() {
     let mut a = subject_app();
-    a.handle_key(ch('n'));
+    update(&mut a, Msg::Key(ch('n')));
     assert_eq!(a.prompt.as_ref().unwrap().kind, PromptKind::NewProfile);
     for c in "S-019".chars() {
-        a.handle_key(ch(c));
+        update(&mut a, Msg::Key(ch(c)));
     }
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::CreateProfile {
             id: "S-019".into(),
             device: "sim:unimpaired-1".into()
         }]
     );
     // Tab cancels; an empty Enter does nothing.
-    a.handle_key(ch('n'));
-    a.handle_key(key(KeyCode::Tab));
+    update(&mut a, Msg::Key(ch('n')));
+    update(&mut a, Msg::Key(key(KeyCode::Tab)));
     assert_eq!(a.overlay, None);
-    a.handle_key(ch('n'));
-    assert!(a.handle_key(key(KeyCode::Enter)).is_empty());
+    update(&mut a, Msg::Key(ch('n')));
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Enter))).is_empty());
     // Without a profiles directory there is nothing to create.
     let mut a = subject_app();
     a.subject.store_dir = None;
-    a.handle_key(ch('n'));
+    update(&mut a, Msg::Key(ch('n')));
     assert_eq!(a.overlay, None);
     assert!(a.subject.error.is_some());
 }
@@ -374,37 +411,37 @@ fn new_profile_prompt_creates_on_the_first_device() {
 #[test]
 fn edit_a_field_and_pick_a_device() {
     let mut a = subject_app();
-    a.handle_key(ch('e'));
+    update(&mut a, Msg::Key(ch('e')));
     assert!(matches!(
         a.picker.as_ref().unwrap().kind,
         PickerKind::Field { .. }
     ));
-    a.handle_key(key(KeyCode::Enter));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
     assert_eq!(a.prompt.as_ref().unwrap().input, "600");
     for _ in 0..3 {
-        a.handle_key(key(KeyCode::Backspace));
+        update(&mut a, Msg::Key(key(KeyCode::Backspace)));
     }
     for c in "550".chars() {
-        a.handle_key(ch(c));
+        update(&mut a, Msg::Key(ch(c)));
     }
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::EditProfile {
             id: "S-017".into(),
             key: "stimulation.max_pw_us".into(),
             value: "550".into()
         }]
     );
-    a.handle_key(ch('d'));
+    update(&mut a, Msg::Key(ch('d')));
     assert_eq!(
         a.picker.as_ref().unwrap().selected,
         2,
         "current device highlighted"
     );
-    a.handle_key(key(KeyCode::Down));
-    a.handle_key(key(KeyCode::Down));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::EditProfile {
             id: "S-017".into(),
             key: "device.stimulator".into(),
@@ -413,21 +450,24 @@ fn edit_a_field_and_pick_a_device() {
     );
     // An invalid file cannot be edited or used.
     a.subject.selected = 3;
-    a.handle_key(ch('e'));
+    update(&mut a, Msg::Key(ch('e')));
     assert_eq!(a.overlay, None);
-    assert!(a.handle_key(key(KeyCode::Enter)).is_empty());
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Enter))).is_empty());
     assert!(a.subject.error.as_deref().unwrap().contains("broken"));
 }
 
 #[test]
 fn record_list_opens_a_record_and_the_replay_returns_to_its_screen() {
     let mut a = subject_app();
-    assert_eq!(a.handle_key(ch('o')), vec![UiCommand::ListRecords]);
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('o'))),
+        vec![UiCommand::ListRecords]
+    );
     let (labels, values) = fixtures::record_list();
     a.show_records(labels, values.clone());
-    a.handle_key(key(KeyCode::Down));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
     assert_eq!(
-        a.handle_key(key(KeyCode::Enter)),
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::OpenRecord(values[1].clone())]
     );
     let s = fixtures::session_app(Theme::colour(), &session_events(3, 3, None, None, true));
@@ -437,14 +477,14 @@ fn record_list_opens_a_record_and_the_replay_returns_to_its_screen() {
         index: 0,
     });
     assert_eq!(a.screen, Screen::Replay);
-    a.handle_key(ch('x'));
+    update(&mut a, Msg::Key(ch('x')));
     assert_eq!(a.screen, Screen::Step(Step::Subject));
     // Not while a session runs.
     let mut b = fixtures::session_app(
         Theme::colour(),
         &session_events(10, 2, Some(0.5), None, false),
     );
-    assert!(b.handle_key(ch('o')).is_empty());
+    assert!(update(&mut b, Msg::Key(ch('o'))).is_empty());
 }
 
 #[test]
@@ -454,32 +494,44 @@ fn pause_during_rest_holds_and_counts_as_running() {
         &session_events(10, 2, None, Some(9.0), false),
     );
     assert!(matches!(a.session.phase, SessionPhase::Rest { .. }));
-    assert_eq!(a.handle_key(ch('p')), vec![UiCommand::PauseAfterTrial]);
-    a.apply(&SessionEvent::Paused {
-        iteration: 2,
-        t_s: 80.0,
-    });
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('p'))),
+        vec![UiCommand::PauseAfterTrial]
+    );
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Paused {
+            iteration: 2,
+            t_s: 80.0,
+        }),
+    );
     assert_eq!(a.session.phase, SessionPhase::Paused);
     assert!(a.stimulation_active(), "q must ask and stop while paused");
-    a.handle_key(ch('q'));
+    update(&mut a, Msg::Key(ch('q')));
     assert_eq!(
-        a.handle_key(ch('y')),
+        update(&mut a, Msg::Key(ch('y'))),
         vec![UiCommand::EmergencyStop, UiCommand::Quit]
     );
     let mut a = fixtures::session_app(
         Theme::colour(),
         &session_events(10, 2, None, Some(9.0), false),
     );
-    a.handle_key(ch('p'));
-    a.apply(&SessionEvent::Paused {
-        iteration: 2,
-        t_s: 80.0,
-    });
-    assert_eq!(a.handle_key(ch('p')), vec![UiCommand::Resume]);
-    a.apply(&SessionEvent::Resumed {
-        iteration: 2,
-        t_s: 90.0,
-    });
+    update(&mut a, Msg::Key(ch('p')));
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Paused {
+            iteration: 2,
+            t_s: 80.0,
+        }),
+    );
+    assert_eq!(update(&mut a, Msg::Key(ch('p'))), vec![UiCommand::Resume]);
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Resumed {
+            iteration: 2,
+            t_s: 90.0,
+        }),
+    );
     assert!(!a.session.pause_requested);
 }
 
@@ -519,6 +571,30 @@ fn record_round_trip_replays_every_iteration() {
         assert_eq!(m.iteration, i + 1);
     }
     assert!(fes_ilc::tui::glue::record_label(&dir).contains("completed · 3/3 it."));
+
+    // Export from the Summary: `c` asks for the CSV of this record; the command thread's
+    // answer names the file, which the Summary then shows.
+    let mut a = fixtures::session_app(Theme::monochrome(), &session_events(3, 3, None, None, true));
+    assert_eq!(a.screen, Screen::Step(Step::Summary));
+    a.session.record_path = Some(dir.display().to_string());
+    let cmds = update(&mut a, Msg::Key(ch('c')));
+    assert_eq!(cmds, vec![UiCommand::ExportCsv(dir.display().to_string())]);
+    let answer = fes_ilc::tui::glue::answer(&cmds[0], None).expect("answered");
+    update(&mut a, answer);
+    let csv = dir.join(fes_ilc::tui::glue::EXPORT_FILE);
+    assert_eq!(a.session.export_path.as_deref(), csv.to_str());
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 1 + 3 * fixtures::N);
+    assert!(text.starts_with("subject_id,controller,trajectory,iteration,k,t_s,trial_t_s"));
+    let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+        &a, 120, 40,
+    ));
+    assert!(screen.contains("CSV written: export.csv"), "{screen}");
+    assert!(screen.contains("export.csv"), "{screen}");
+    // Without a record there is nothing to export: a notice, no command.
+    a.session.record_path = None;
+    assert!(update(&mut a, Msg::Key(ch('c'))).is_empty());
+    assert!(a.notice.as_deref().unwrap().contains("no record"));
 }
 
 #[test]
@@ -534,9 +610,9 @@ fn workflow_profile_events_fill_the_subject_screen() {
         gain_deg_per_100us: Some(5.0),
         note: None,
     });
-    fes_ilc::tui::glue::apply_workflow(
+    update(
         &mut a,
-        &WorkflowEvent::Profiles {
+        Msg::Workflow(WorkflowEvent::Profiles {
             dir: Some("/tmp/p".into()),
             profiles: vec![
                 ProfileEntry {
@@ -550,7 +626,7 @@ fn workflow_profile_events_fill_the_subject_screen() {
                     profile: Err("bad.toml:1: oops".into()),
                 },
             ],
-        },
+        }),
     );
     assert_eq!(a.subject.profiles.len(), 2);
     assert_eq!(a.subject.profiles[0].checks.len(), 1);
@@ -559,12 +635,12 @@ fn workflow_profile_events_fill_the_subject_screen() {
         path: "/r/x".into(),
         timestamp: None,
     });
-    fes_ilc::tui::glue::apply_workflow(
+    update(
         &mut a,
-        &WorkflowEvent::Profile {
+        Msg::Workflow(WorkflowEvent::Profile {
             profile: Box::new(p),
             saved: Some("/tmp/p/T-1.toml".into()),
-        },
+        }),
     );
     assert_eq!(a.status.subject_id.as_deref(), Some("T-1"));
     assert_eq!(a.status.arm.as_deref(), Some("right arm"));
@@ -584,17 +660,19 @@ fn workflow_profile_events_fill_the_subject_screen() {
 
 #[test]
 fn the_model_screen_says_why_the_profile_model_was_not_used() {
-    use fes_ilc::tui::glue::apply_workflow;
     use fes_ilc::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
     let mut a = fixtures::app(Theme::monochrome());
     fixtures::fill_model(&mut a, true);
     a.goto(Step::Model);
-    apply_workflow(&mut a, &WorkflowEvent::StepStarted(WorkflowStep::Model));
-    apply_workflow(
+    update(
         &mut a,
-        &WorkflowEvent::Model(ModelEvent::Warning {
+        Msg::Workflow(WorkflowEvent::StepStarted(WorkflowStep::Model)),
+    );
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Model(ModelEvent::Warning {
             message: "the profile's model /m/x.json is missing: pretraining again".into(),
-        }),
+        })),
     );
     let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
         &a, 120, 40,
@@ -604,17 +682,20 @@ fn the_model_screen_says_why_the_profile_model_was_not_used() {
         "warning on the Model screen:\n{screen}"
     );
     // A new run of the step clears it.
-    apply_workflow(&mut a, &WorkflowEvent::StepStarted(WorkflowStep::Model));
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::StepStarted(WorkflowStep::Model)),
+    );
     assert_eq!(a.model.warning, None);
     // A (re)opened device starts the workflow over: the model must be obtained again.
     fixtures::fill_model(&mut a, true);
     fixtures::fill_zeroing(&mut a, None);
-    apply_workflow(
+    update(
         &mut a,
-        &WorkflowEvent::Device {
+        Msg::Workflow(WorkflowEvent::Device {
             name: "sim:stroke-1".into(),
             connected: Ok("sim".into()),
-        },
+        }),
     );
     assert!(!a.model.ready);
     assert!(a.zeroing.result.is_none());
@@ -623,10 +704,13 @@ fn the_model_screen_says_why_the_profile_model_was_not_used() {
 #[test]
 fn r_in_the_device_list_looks_for_serial_ports_again() {
     let mut a = subject_app();
-    a.handle_key(ch('d'));
+    update(&mut a, Msg::Key(ch('d')));
     let before = a.picker.clone().unwrap();
     let current = before.values[before.selected].clone();
-    assert_eq!(a.handle_key(ch('r')), vec![UiCommand::ListDevices]);
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('r'))),
+        vec![UiCommand::ListDevices]
+    );
     assert_eq!(a.overlay, Some(Overlay::Picker), "the list stays open");
     // A port plugged in since startup appears; the highlighted device stays highlighted.
     let mut now = vec!["serial:/dev/ttyACM0".to_string()];
@@ -638,16 +722,19 @@ fn r_in_the_device_list_looks_for_serial_ports_again() {
     assert_eq!(a.subject.device_choices, now);
     // Space still stops first in the refreshed list.
     assert_eq!(
-        a.handle_key(ch(' ')).first(),
+        update(&mut a, Msg::Key(ch(' '))).first(),
         Some(&UiCommand::EmergencyStop)
     );
     // In the record list r lists the records again; in a field list it does nothing.
     let mut a = subject_app();
-    a.handle_key(ch('o'));
-    assert_eq!(a.handle_key(ch('r')), vec![UiCommand::ListRecords]);
+    update(&mut a, Msg::Key(ch('o')));
+    assert_eq!(
+        update(&mut a, Msg::Key(ch('r'))),
+        vec![UiCommand::ListRecords]
+    );
     let mut a = subject_app();
-    a.handle_key(ch('e'));
-    assert!(a.handle_key(ch('r')).is_empty());
+    update(&mut a, Msg::Key(ch('e')));
+    assert!(update(&mut a, Msg::Key(ch('r'))).is_empty());
     assert_eq!(a.overlay, Some(Overlay::Picker));
     // The help overlay lists the key, at both sizes.
     for (w, h) in [(80, 24), (120, 40)] {

@@ -1,5 +1,5 @@
 //! The TUI on a serial profile against `fes-ilc emulate` (FSP/1 on a pty), in real time:
-//! the operator's keys go through [`App::handle_key`] and the glue's command mapping to
+//! the operator's keys go through [`update`] and the glue's command mapping to
 //! the real workflow thread, whose events come back through the glue into the view
 //! models, exactly as in `fes-ilc` (only the terminal is left out). A profile whose
 //! device is `serial:<pty>` is created with `n`, chosen with Enter, zeroed over the
@@ -10,8 +10,9 @@ use fes_ilc::plant::SubjectParams;
 use fes_ilc::profile::ProfileStore;
 use fes_ilc::session::{EmergencyStop, StopCause};
 use fes_ilc::tui::app::{Connection, Output, UiCommand, ZeroingResult};
-use fes_ilc::tui::glue::{apply_workflow, prepare_app, to_workflow};
+use fes_ilc::tui::glue::{prepare_app, to_workflow};
 use fes_ilc::tui::{App, Screen, Step, Theme};
+use fes_ilc::tui::{Msg, update};
 use fes_ilc::workflow::{self, WorkflowConfig, WorkflowEvent};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use std::time::{Duration, Instant};
@@ -34,7 +35,7 @@ impl Rig {
         if fes_ilc::tui::keys::is_emergency_stop(&ev) {
             self.estop.trigger(StopCause::Operator);
         }
-        for c in self.app.handle_key(ev) {
+        for c in update(&mut self.app, Msg::Key(ev)) {
             if let Some(w) = to_workflow(&c) {
                 self.wf.commands.send(w).unwrap();
             }
@@ -53,7 +54,7 @@ impl Rig {
         let t0 = Instant::now();
         loop {
             while let Ok(ev) = self.wf.events.try_recv() {
-                apply_workflow(&mut self.app, &ev);
+                update(&mut self.app, Msg::Workflow((ev).clone()));
                 self.events.push(ev);
             }
             if pred(&self.app) {

@@ -4,10 +4,13 @@
 
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
-use fes_ilc::tui::fixtures::{self, session_events};
+#[path = "common/fixtures.rs"]
+mod fixtures;
 use fes_ilc::tui::glue::replay_from_record;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};
+use fes_ilc::tui::{Msg, update};
+use fixtures::session_events;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::style::Color;
 
@@ -74,42 +77,42 @@ fn states() -> Vec<(&'static str, App)> {
     // Search: typing filters the list (shown in the list's title).
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
-    a.handle_key(ch('/'));
+    update(&mut a, Msg::Key(ch('/')));
     for c in "s-01".chars() {
-        a.handle_key(ch(c));
+        update(&mut a, Msg::Key(ch(c)));
     }
     v.push(("subject_search", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
-    a.handle_key(ch('n'));
+    update(&mut a, Msg::Key(ch('n')));
     for c in "S-019".chars() {
-        a.handle_key(ch(c));
+        update(&mut a, Msg::Key(ch(c)));
     }
     v.push(("subject_new_profile", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
-    a.handle_key(ch('e'));
+    update(&mut a, Msg::Key(ch('e')));
     v.push(("subject_edit_fields", a.clone()));
-    a.handle_key(key(KeyCode::Enter));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
     for _ in 0..3 {
-        a.handle_key(key(KeyCode::Backspace));
+        update(&mut a, Msg::Key(key(KeyCode::Backspace)));
     }
     for c in "550".chars() {
-        a.handle_key(ch(c));
+        update(&mut a, Msg::Key(ch(c)));
     }
     v.push(("subject_edit_value", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
-    a.handle_key(ch('d'));
-    a.handle_key(key(KeyCode::Down));
+    update(&mut a, Msg::Key(ch('d')));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
     v.push(("subject_device_picker", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
-    a.handle_key(ch('o'));
+    update(&mut a, Msg::Key(ch('o')));
     let (labels, values) = fixtures::record_list();
     a.show_records(labels, values);
     v.push(("record_picker", a));
@@ -181,11 +184,14 @@ fn states() -> Vec<(&'static str, App)> {
     v.push(("session_stopped", a.clone()));
 
     // The same stop after acknowledging, on the Summary: shown as stopped, with why.
-    a.apply(&SessionEvent::Finished {
-        t_s: 136.3,
-        completed: false,
-        summary: None,
-    });
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Finished {
+            t_s: 136.3,
+            completed: false,
+            summary: None,
+        }),
+    );
     a.stopped = None;
     a.goto(Step::Summary);
     v.push(("summary_stopped", a));
@@ -193,9 +199,17 @@ fn states() -> Vec<(&'static str, App)> {
     let mut a = fixtures::session_app(c, &session_events(3, 3, None, None, true));
     a.session.record_path = Some("~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052".into());
     v.push(("summary", a.clone()));
+    let mut e = a.clone();
+    update(
+        &mut e,
+        Msg::Exported(Ok(
+            "~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052/export.csv".into(),
+        )),
+    );
+    v.push(("summary_exported", e));
 
-    a.handle_key(key(KeyCode::Char('v')));
-    a.handle_key(key(KeyCode::Right));
+    update(&mut a, Msg::Key(key(KeyCode::Char('v'))));
+    update(&mut a, Msg::Key(key(KeyCode::Right)));
     v.push(("replay", a));
 
     // A record written to disk and read back (stopped during iteration 3).
@@ -204,8 +218,8 @@ fn states() -> Vec<(&'static str, App)> {
     let mut r = replay_from_record(&recorded_session());
     r.source = "2026-03-08T15-22-03Z_S-018 (stopped)".into();
     a.open_replay(r);
-    a.handle_key(key(KeyCode::Right));
-    a.handle_key(key(KeyCode::Right));
+    update(&mut a, Msg::Key(key(KeyCode::Right)));
+    update(&mut a, Msg::Key(key(KeyCode::Right)));
     v.push(("replay_record", a));
 
     let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
@@ -213,7 +227,7 @@ fn states() -> Vec<(&'static str, App)> {
     v.push(("help", a));
 
     let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
-    a.handle_key(key(KeyCode::Char('q')));
+    update(&mut a, Msg::Key(key(KeyCode::Char('q'))));
     v.push(("quit_confirm_stimulating", a));
 
     let mut a = fixtures::session_app(c, &session_events(10, 1, Some(0.3), None, false));

@@ -4,9 +4,12 @@
 
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
-use fes_ilc::tui::fixtures::{self, session_events};
+#[path = "common/fixtures.rs"]
+mod fixtures;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};
+use fes_ilc::tui::{Msg, update};
+use fixtures::session_events;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 fn screen(app: &App) -> String {
@@ -25,7 +28,7 @@ fn electrode_gauge_shows_zero_after_an_emergency_stop() {
     let last = a.electrodes.pw_us.last().unwrap().1;
     assert!(last > 100.0);
     assert!(screen(&a).contains(&format!(" {last:.0} / ")));
-    a.handle_key(space());
+    update(&mut a, Msg::Key(space()));
     let s = screen(&a);
     assert!(s.contains("STOPPED 0 µs"), "{s}");
     assert!(!s.contains(&format!(" {last:.0} / ")), "{s}");
@@ -103,12 +106,15 @@ fn the_session_clock_starts_at_each_session() {
             },
             other => other,
         };
-        a.apply(&ev);
+        update(&mut a, Msg::Session((ev).clone()));
     }
-    a.apply(&SessionEvent::Stopped {
-        t_s: t_end + 3.4,
-        cause: StopCause::Operator,
-    });
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Stopped {
+            t_s: t_end + 3.4,
+            cause: StopCause::Operator,
+        }),
+    );
     let t = a.stopped.as_ref().unwrap().t_s.unwrap();
     assert!((t - 3.4).abs() < 1e-9, "stop at session time {t}");
     assert!(screen(&a).contains("session 3.4 s") || screen(&a).contains("session time 3.4 s"));
@@ -159,13 +165,13 @@ fn new_session_from_the_summary_waits_on_the_start_screen() {
     let mut a = fixtures::session_app(Theme::monochrome(), &session_events(3, 3, None, None, true));
     a.goto(Step::Summary);
     let key = |c: KeyCode| KeyEvent::new(c, KeyModifiers::NONE);
-    let cmds = a.handle_key(key(KeyCode::Char('r')));
+    let cmds = update(&mut a, Msg::Key(key(KeyCode::Char('r'))));
     assert!(cmds.is_empty(), "r started something: {cmds:?}");
     assert_eq!(a.step(), Step::Session);
     assert!(screen(&a).contains("Session — Enter starts"));
     // A second r does not start either; Enter does.
-    assert!(a.handle_key(key(KeyCode::Char('r'))).is_empty());
-    let cmds = a.handle_key(key(KeyCode::Enter));
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Char('r')))).is_empty());
+    let cmds = update(&mut a, Msg::Key(key(KeyCode::Enter)));
     assert_eq!(
         cmds,
         vec![fes_ilc::tui::app::UiCommand::StartStep(Step::Session)]

@@ -129,13 +129,12 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             if let Some(s) = r.session_summary() {
                 println!();
                 println!(
-                    "mean RMSE {:.3}°   final RMSE {:.3}°   best {:.3}° (it. {})   convergence {}",
+                    "mean RMSE {:.3}°   final RMSE {:.3}°   best {:.3}° (it. {})   {}",
                     s.mean_rmse_deg,
                     s.final_rmse_deg,
                     s.best_rmse_deg,
                     s.best_iteration,
-                    s.convergence_iteration
-                        .map_or("not converged".into(), |i| format!("it. {i}"))
+                    s.convergence_text()
                 );
             }
             for s in &r.summary.stops {

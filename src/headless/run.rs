@@ -406,14 +406,12 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     } else if let Some(s) = s {
         println!("{description}");
         println!(
-            "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · convergence {}",
+            "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · {}",
             s.mean_rmse_deg,
             s.final_rmse_deg,
             s.best_rmse_deg,
             s.best_iteration,
-            s.convergence_iteration
-                .map(|i| format!("iteration {i}"))
-                .unwrap_or_else(|| "not converged".into())
+            s.convergence_text()
         );
     }
     if let (Some(d), Some(r)) = (

@@ -733,12 +733,10 @@ impl Runner<'_> {
             && let Some(s) = &sum
         {
             println!(
-                "  mean RMSE {:.2}° · final RMSE {:.2}° · convergence {} · record {}",
+                "  mean RMSE {:.2}° · final RMSE {:.2}° · {} · record {}",
                 s.mean_rmse_deg,
                 s.final_rmse_deg,
-                s.convergence_iteration
-                    .map(|i| format!("iteration {i}"))
-                    .unwrap_or_else(|| "not converged".into()),
+                s.convergence_text(),
                 dir.display()
             );
         }

@@ -110,6 +110,15 @@ impl SessionSummary {
                 .map(|i| i.iteration),
         })
     }
+
+    /// The convergence as a phrase every front end prints the same way:
+    /// "converged at iteration 4" or "did not converge".
+    pub fn convergence_text(&self) -> String {
+        match self.convergence_iteration {
+            Some(i) => format!("converged at iteration {i}"),
+            None => "did not converge".into(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -129,6 +138,7 @@ mod tests {
         let s = SessionSummary::from_iterations(&its).unwrap();
         // MSEs 1, .25, .0625, .0225, .01: first ≤ 0.2 is iteration 3.
         assert_eq!(s.convergence_iteration, Some(3));
+        assert_eq!(s.convergence_text(), "converged at iteration 3");
         assert_eq!(s.best_iteration, 5);
     }
 
@@ -143,6 +153,7 @@ mod tests {
             .collect();
         let s = SessionSummary::from_iterations(&its).unwrap();
         assert_eq!(s.convergence_iteration, None);
+        assert_eq!(s.convergence_text(), "did not converge");
         // Up first, then down: converged after the peak.
         let its: Vec<_> = [0.5, 1.0, 0.6, 0.3]
             .iter()

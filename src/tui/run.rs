@@ -7,14 +7,15 @@
 use super::app::{App, UiCommand};
 use super::keys;
 use super::render;
-use crate::session::{SessionEvent, StopCause};
+use super::update::{Msg, update};
+use crate::session::StopCause;
 use anyhow::Context;
 use ratatui::crossterm::event::{self, Event};
 use ratatui::crossterm::{execute, terminal};
 use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
 
 /// The stop callback: stops stimulation from any thread, never blocks long, never panics.
@@ -25,14 +26,6 @@ pub type EStop = Arc<dyn Fn(StopCause) + Send + Sync>;
 pub const FRAME_MIN: Duration = Duration::from_millis(34);
 /// How often the input thread wakes to check for shutdown.
 pub const INPUT_POLL: Duration = Duration::from_millis(20);
-
-enum Msg {
-    Key(event::KeyEvent),
-    Resize,
-    Session(SessionEvent),
-    SessionClosed,
-    Signal(String),
-}
 
 fn restore_terminal() {
     let _ = terminal::disable_raw_mode();
@@ -78,35 +71,25 @@ fn stamp_stop(app: &mut App) {
     }
 }
 
-/// Run the TUI until the operator quits, a signal arrives, or the command channel closes.
+/// How often time passes for the screen when nothing else happens.
+pub const TICK: Duration = Duration::from_millis(250);
+
+/// Run the TUI until the operator quits, a signal arrives, or every sender of `rx` is gone.
 ///
-/// * `events`: the session engine's events (the engine never waits for the UI).
+/// * `rx`/`tx`: the loop's one channel. The integration sends workflow events and its
+///   command thread's answers on clones of `tx`; the loop adds keys (from its input
+///   thread, which calls `estop` first for Space/Esc/Ctrl-C), ticks and signals. Every
+///   message goes through [`update`], in order.
 /// * `commands`: [`UiCommand`]s to the core; `EmergencyStop` is sent after `estop` has
 ///   already been called directly.
 /// * `estop`: stops stimulation now (shared stop flag + STOP to the stimulator).
 /// * `app`: the initial state (theme, demo flag, view models filled so far).
-///
-/// The integration updates view models that do not come as [`SessionEvent`]s by
-/// wrapping them into the event stream on its side, or through [`run_tui_with`].
 pub fn run_tui(
-    events: Receiver<SessionEvent>,
-    commands: Sender<UiCommand>,
-    estop: EStop,
-    app: App,
-) -> anyhow::Result<()> {
-    run_tui_with(events, commands, estop, app, |_app| false)
-}
-
-/// [`run_tui`] with a hook called on every loop turn (about every 34 ms) to update view
-/// models (zeroing, electrode check, model, subject, status bar) from the integration's
-/// own state; it returns true when it changed something (a redraw follows). Return
-/// quickly; the hook must not block.
-pub fn run_tui_with(
-    events: Receiver<SessionEvent>,
+    rx: Receiver<Msg>,
+    tx: Sender<Msg>,
     commands: Sender<UiCommand>,
     estop: EStop,
     mut app: App,
-    mut update: impl FnMut(&mut App) -> bool,
 ) -> anyhow::Result<()> {
     // A panic stops stimulation first, then restores the terminal (docs/SAFETY.md).
     let panic_hook = {
@@ -121,7 +104,6 @@ pub fn run_tui_with(
     let mut term = ratatui::Terminal::new(backend).context("terminal")?;
     term.clear()?;
 
-    let (tx, rx) = mpsc::channel::<Msg>();
     let shutdown = Arc::new(AtomicBool::new(false));
 
     // Input thread: the emergency stop is acted on here, before anything is queued.
@@ -155,18 +137,16 @@ pub fn run_tui_with(
                 }
             })?
     };
-    // Session events forwarded into the same queue.
+    // Ticks: the clocks move while nothing else happens.
     {
         let tx = tx.clone();
+        let shutdown = shutdown.clone();
         std::thread::Builder::new()
-            .name("tui-events".into())
+            .name("tui-tick".into())
             .spawn(move || {
-                for ev in events {
-                    if tx.send(Msg::Session(ev)).is_err() {
-                        return;
-                    }
+                while !shutdown.load(Ordering::Relaxed) && tx.send(Msg::Tick).is_ok() {
+                    std::thread::sleep(TICK);
                 }
-                let _ = tx.send(Msg::SessionClosed);
             })?;
     }
     // Signals: stop stimulation directly from the signal thread, then leave the loop.
@@ -201,35 +181,18 @@ pub fn run_tui_with(
             batch.extend(rx.try_iter().take(4096));
             for m in batch {
                 dirty = true;
-                match m {
-                    Msg::Key(k) => {
-                        for c in app.handle_key(k) {
-                            let quit = c == UiCommand::Quit;
-                            if quit {
-                                // Belt and braces: never leave with output on.
-                                estop(StopCause::Operator);
-                            }
-                            let _ = commands.send(c);
-                            if quit {
-                                return Ok(());
-                            }
-                        }
-                        stamp_stop(&mut app);
+                for c in update(&mut app, m) {
+                    let quit = matches!(c, UiCommand::Quit | UiCommand::StopBySignal(_));
+                    if c == UiCommand::Quit {
+                        // Belt and braces: never leave with output on.
+                        estop(StopCause::Operator);
                     }
-                    Msg::Resize => {}
-                    Msg::Session(ev) => {
-                        app.apply(&ev);
-                        stamp_stop(&mut app);
-                    }
-                    Msg::SessionClosed => {}
-                    Msg::Signal(name) => {
-                        let _ = commands.send(UiCommand::StopBySignal(name));
+                    let _ = commands.send(c);
+                    if quit {
                         return Ok(());
                     }
                 }
-            }
-            if update(&mut app) {
-                dirty = true;
+                stamp_stop(&mut app);
             }
             if dirty && last_draw.elapsed() >= FRAME_MIN {
                 term.draw(|f| render::render(f, &app))?;

@@ -95,10 +95,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             "best RMSE       {:.2}° (it. {})",
             x.best_rmse_deg, x.best_iteration
         )));
-        lines.push(Line::from(match x.convergence_iteration {
-            Some(c) => format!("convergence     iteration {c}"),
-            None => "convergence     not converged".into(),
-        }));
+        lines.push(Line::from(x.convergence_text()));
         lines.push(Line::from(Span::styled(
             "(MSE ≤ 20 % of peak, after it)",
             t.dim(),
@@ -111,12 +108,30 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             lines.push(Line::from(p.clone()));
             // Written by the workflow when the record is closed.
             lines.push(Line::from("with report.svg (the session report)"));
+            match (&s.export_path, &s.export_error) {
+                (Some(csv), _) => {
+                    // Beside the record (the usual case): the file name is enough.
+                    let name = csv
+                        .strip_prefix(p.as_str())
+                        .map(|n| n.trim_start_matches('/'))
+                        .unwrap_or(csv);
+                    lines.push(Line::from(Span::styled(
+                        format!("CSV written: {name}"),
+                        t.ok(),
+                    )))
+                }
+                (None, Some(e)) => lines.push(Line::from(Span::styled(
+                    format!("CSV export: {e}"),
+                    t.bad(),
+                ))),
+                (None, None) => lines.push(Line::from("c exports it as one CSV")),
+            }
         }
         None => lines.push(Line::from(Span::styled("no record written", t.dim()))),
     }
     lines.push(Line::from(""));
     lines.push(Line::from(Span::styled(
-        "v replay · r new session · q quit",
+        "v replay · c CSV · r new session · q quit",
         t.dim(),
     )));
     frame.render_widget(

@@ -1,10 +1,13 @@
-//! Synthetic data for tests, snapshots and the render benchmark: a fake session as a
-//! [`SessionEvent`] stream and filled view models. Not used by the product.
+//! Synthetic data for the TUI tests, snapshots and the render benchmark: a fake session as
+//! a [`SessionEvent`] stream and filled view models. Not part of the library: included by
+//! path (`#[path = "common/fixtures.rs"] mod fixtures;`).
+#![allow(dead_code)]
 
-use super::app::*;
-use super::theme::Theme;
-use crate::session::SessionEvent;
-use crate::signal::{IterationMetrics, SessionSummary};
+use fes_ilc::session::SessionEvent;
+use fes_ilc::signal::{IterationMetrics, SessionSummary};
+use fes_ilc::tui::Theme;
+use fes_ilc::tui::app::*;
+use fes_ilc::tui::{Msg, update};
 use std::sync::Arc;
 
 /// Samples per trial in the fixtures (24 s at 100 Hz, as in docs/DESIGN.md).
@@ -322,7 +325,7 @@ pub fn session_app(theme: Theme, events: &[SessionEvent]) -> App {
     fill_model(&mut a, true);
     a.goto(Step::Session);
     for e in events {
-        a.apply(e);
+        update(&mut a, Msg::Session(e.clone()));
     }
     a
 }

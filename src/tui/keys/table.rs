@@ -1,11 +1,11 @@
 //! The one key table of the TUI. Every binding, its scope and its help text live here;
-//! [`crate::tui::app::App::handle_key`] resolves keys only through [`lookup`], the help
-//! overlay and the footer are generated from [`BINDINGS`].
+//! keys are resolved only through [`super::lookup`], the help overlay and the footer are
+//! generated from [`BINDINGS`].
 //!
 //! The emergency stop comes first in the table and has [`Scope::Always`]: it is matched
 //! before any popup, screen or demo rule (docs/SAFETY.md).
 
-use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 /// A key as written in the table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -16,7 +16,7 @@ pub enum Key {
 }
 
 impl Key {
-    fn matches(self, ev: &KeyEvent) -> bool {
+    pub fn matches(self, ev: &KeyEvent) -> bool {
         let ctrl = ev.modifiers.contains(KeyModifiers::CONTROL);
         match (self, ev.code) {
             (Key::Ctrl(c), KeyCode::Char(k)) => ctrl && k.eq_ignore_ascii_case(&c),
@@ -55,7 +55,7 @@ pub enum Scope {
     Replay,
 }
 
-/// What a key asks for. [`crate::tui::app::App::handle_key`] turns actions into state
+/// What a key asks for. [`super::handle_key`] turns actions into state
 /// changes and [`crate::tui::app::UiCommand`]s.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
@@ -94,6 +94,8 @@ pub enum Action {
     PickDevice,
     /// Open a saved session record for the replay.
     OpenRecords,
+    /// Summary: write the session's record as one CSV.
+    Export,
 }
 
 /// One row of the key table.
@@ -346,6 +348,14 @@ pub const BINDINGS: &[Binding] = &[
         footer: Some("replay"),
     },
     Binding {
+        keys: &[Key::Char('c')],
+        label: "c",
+        scope: Scope::Summary,
+        action: Action::Export,
+        help: "export this session as CSV (into its record folder)",
+        footer: Some("CSV"),
+    },
+    Binding {
         keys: &[Key::Code(KeyCode::Enter)],
         label: "Enter",
         scope: Scope::Screens,
@@ -370,88 +380,3 @@ pub const BINDINGS: &[Binding] = &[
         footer: None,
     },
 ];
-
-/// True for a key that must stop stimulation at once (Space, Esc, Ctrl-C), whatever
-/// the state. The front end calls this before anything else and calls the stop
-/// callback directly.
-pub fn is_emergency_stop(ev: &KeyEvent) -> bool {
-    is_press(ev)
-        && BINDINGS.iter().any(|b| {
-            matches!(b.action, Action::EmergencyStop | Action::StopAndAskQuit)
-                && b.keys.iter().any(|k| k.matches(ev))
-        })
-}
-
-/// Key presses and auto-repeats count; releases do not.
-pub fn is_press(ev: &KeyEvent) -> bool {
-    matches!(ev.kind, KeyEventKind::Press | KeyEventKind::Repeat)
-}
-
-/// The first binding whose scope is in `scopes` (searched in table order, so
-/// [`Scope::Always`] is always tried first when present) and that matches `ev`.
-pub fn lookup(scopes: &[Scope], ev: &KeyEvent) -> Option<Action> {
-    if !is_press(ev) {
-        return None;
-    }
-    BINDINGS
-        .iter()
-        .filter(|b| b.scope == Scope::Always || scopes.contains(&b.scope))
-        .find(|b| b.keys.iter().any(|k| k.matches(ev)))
-        .map(|b| b.action)
-}
-
-/// Footer hints for the scopes in force, emergency stop first.
-pub fn footer_hints(scopes: &[Scope]) -> Vec<(&'static str, &'static str)> {
-    let mut v = Vec::new();
-    for b in BINDINGS {
-        if (b.scope == Scope::Always || scopes.contains(&b.scope))
-            && let Some(f) = b.footer
-            && !v.iter().any(|(l, _)| *l == b.label)
-        {
-            v.push((b.label, f));
-        }
-    }
-    v
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn key(c: KeyCode) -> KeyEvent {
-        KeyEvent::new(c, KeyModifiers::NONE)
-    }
-
-    #[test]
-    fn emergency_stop_wins_in_every_scope() {
-        for s in [
-            Scope::Stopped,
-            Scope::Confirm,
-            Scope::Help,
-            Scope::Screens,
-            Scope::Subject,
-            Scope::Session,
-            Scope::Summary,
-            Scope::Replay,
-            Scope::Prompt,
-            Scope::Picker,
-        ] {
-            for k in [KeyCode::Char(' '), KeyCode::Esc] {
-                assert_eq!(lookup(&[s], &key(k)), Some(Action::EmergencyStop));
-            }
-        }
-        assert!(is_emergency_stop(&key(KeyCode::Esc)));
-        assert!(is_emergency_stop(&KeyEvent::new(
-            KeyCode::Char('c'),
-            KeyModifiers::CONTROL
-        )));
-        assert!(!is_emergency_stop(&key(KeyCode::Char('c'))));
-    }
-
-    #[test]
-    fn releases_are_ignored() {
-        let mut ev = key(KeyCode::Char('q'));
-        ev.kind = KeyEventKind::Release;
-        assert_eq!(lookup(&[Scope::Screens], &ev), None);
-    }
-}

@@ -1,0 +1,346 @@
+//! The view models of the screens: what each screen shows, filled by
+//! [`crate::tui::update`] from keys and workflow events.
+
+use super::StopInfo;
+use crate::signal::{IterationMetrics, SessionSummary};
+use std::sync::Arc;
+
+/// What a [`Prompt`] is for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PromptKind {
+    /// Filter the profile list as you type (shown in the list's title).
+    Search,
+    /// The id of a new profile.
+    NewProfile,
+    /// A new value for `key` of profile `id`.
+    Edit { id: String, key: String },
+}
+
+/// A one-line text input. Space and Esc stay the emergency stop: Enter confirms,
+/// Backspace on an empty input (or Tab) cancels.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Prompt {
+    pub kind: PromptKind,
+    pub title: String,
+    pub input: String,
+    /// One line of help under the input.
+    pub hint: String,
+}
+
+/// What a [`Picker`] chooses.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PickerKind {
+    /// The device of profile `id` (`sim:SUBJECT` or `serial:PATH`).
+    Device { id: String },
+    /// The field of profile `id` to edit.
+    Field { id: String },
+    /// A saved session record to replay.
+    Record,
+}
+
+/// A list popup: `labels` shown, `values` returned.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Picker {
+    pub kind: PickerKind,
+    pub title: String,
+    pub labels: Vec<String>,
+    pub values: Vec<String>,
+    pub selected: usize,
+    /// Shown when the list is empty (or loading).
+    pub empty: String,
+}
+
+/// One profile in the Subject list.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ProfileItem {
+    pub id: String,
+    pub arm: String,
+    /// One line of detail: limits, last session …
+    pub detail: String,
+    /// Device spec (`sim:stroke-1`, `serial:/dev/ttyUSB0`).
+    pub device: String,
+    /// Editable fields and their values (`stimulation.max_pw_us` = `600` …).
+    pub fields: Vec<(String, String)>,
+    /// "3.21° on 2026-03-09T10:41:00Z".
+    pub zero: Option<String>,
+    /// "2026-03-09T10:52:07Z · …/records/2026-03-09T10-41-00Z_S-017".
+    pub last_session: Option<String>,
+    /// Electrode-check history, newest first, one line each.
+    pub checks: Vec<String>,
+    /// Lives in memory only (no profiles directory, or the built-in default).
+    pub unsaved: bool,
+    /// The file is not a valid profile: why.
+    pub invalid: Option<String>,
+}
+
+/// Subject screen: the profiles and the devices.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SubjectView {
+    pub profiles: Vec<ProfileItem>,
+    /// Index into [`SubjectView::visible`] (the filtered list).
+    pub selected: usize,
+    /// Search text: only profiles whose id or device contains it are listed.
+    pub filter: String,
+    /// The profiles directory (`None`: profiles cannot be created or edited).
+    pub store_dir: Option<String>,
+    /// Devices to pick from: `sim:…` subjects, then serial ports.
+    pub device_choices: Vec<String>,
+    /// Device lines, e.g. ["stimulator sim:stroke-1 (FSP/1, 4 ch, max 1000 µs)", "goniometer sim 100 Hz"].
+    pub devices: Vec<String>,
+    /// An error to show (bad profile file, device not found …).
+    pub error: Option<String>,
+    /// Set once the operator has chosen (Enter).
+    pub chosen: Option<String>,
+}
+
+impl SubjectView {
+    /// Indices into `profiles` of the profiles the filter lets through.
+    pub fn visible(&self) -> Vec<usize> {
+        let f = self.filter.to_lowercase();
+        self.profiles
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| {
+                f.is_empty()
+                    || p.id.to_lowercase().contains(&f)
+                    || p.device.to_lowercase().contains(&f)
+            })
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// The highlighted profile.
+    pub fn current(&self) -> Option<&ProfileItem> {
+        self.visible()
+            .get(self.selected)
+            .and_then(|&i| self.profiles.get(i))
+    }
+}
+
+/// Result of a zeroing capture (docs/DESIGN.md).
+#[derive(Debug, Clone, PartialEq)]
+pub enum ZeroingResult {
+    Accepted { offset_deg: f64, at: String },
+    Rejected { reason: String },
+}
+
+/// Zeroing screen (docs/DESIGN.md).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ZeroingView {
+    /// Zeroed live angle (with the current offset).
+    pub live_angle_deg: Option<f64>,
+    /// Spread of the capture so far and its limit.
+    pub spread_deg: Option<f64>,
+    pub spread_limit_deg: f64,
+    /// Sensor rate (Hz).
+    pub rate_hz: Option<f64>,
+    /// 0…1 while recording; `None` when not recording.
+    pub progress: Option<f64>,
+    /// Seconds to record (≥ 2).
+    pub capture_s: f64,
+    pub result: Option<ZeroingResult>,
+}
+
+/// Phase of the electrode check ramp (docs/DESIGN.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RampPhase {
+    #[default]
+    Ready,
+    RampUp,
+    RampDown,
+    Done,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Good,
+    Weak,
+    NoResponse,
+}
+
+impl Verdict {
+    pub fn label(self) -> &'static str {
+        match self {
+            Verdict::Good => "GOOD",
+            Verdict::Weak => "WEAK",
+            Verdict::NoResponse => "NO RESPONSE",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ElectrodeResult {
+    pub threshold_us: Option<f64>,
+    /// Response gain, degrees per 100 µs above threshold.
+    pub gain_deg_per_100us: Option<f64>,
+    pub verdict: Verdict,
+    pub advice: Vec<String>,
+    /// Comparison with the profile's history, e.g. "threshold +85 µs vs last: electrode moved?".
+    pub history: Option<String>,
+}
+
+/// Electrode-check screen (docs/DESIGN.md).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ElectrodeView {
+    pub phase: RampPhase,
+    /// (t s, angle °) during the ramp.
+    pub angle_deg: Vec<(f64, f64)>,
+    /// (t s, pulse width µs) during the ramp.
+    pub pw_us: Vec<(f64, f64)>,
+    pub ramp_us_per_s: f64,
+    pub cap_us: f64,
+    pub result: Option<ElectrodeResult>,
+}
+
+/// One candidate model in the NN vs polynomial comparison.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelCandidate {
+    pub name: String,
+    pub e_mse: f64,
+    pub chosen: bool,
+}
+
+/// Model screen (docs/METHOD.md).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ModelView {
+    /// "pretraining 1500 signals" / "loaded ~/.local/share/fes-ilc/models/S-017.json".
+    pub source: String,
+    /// Current stage, e.g. "identification, recursion 4".
+    pub stage: String,
+    /// 0…1 while working.
+    pub progress: Option<f64>,
+    /// Identification error e_MSE per recursion.
+    pub e_mse_per_recursion: Vec<f64>,
+    pub candidates: Vec<ModelCandidate>,
+    pub ready: bool,
+    /// Why the profile's model was not used ("… is missing: pretraining again").
+    pub warning: Option<String>,
+}
+
+/// Session phase as the screen shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum SessionPhase {
+    #[default]
+    NotStarted,
+    Trial,
+    Rest {
+        remaining_s: f64,
+    },
+    /// Held after a rest by "pause after trial" (no stimulation) until resumed.
+    Paused,
+    Finished {
+        completed: bool,
+    },
+}
+
+/// One finished (or cut-off) trial, kept for the previous-trial trace and the replay.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TrialTrace {
+    pub iteration: usize,
+    /// (t s, °) for each.
+    pub desired_deg: Arc<Vec<(f64, f64)>>,
+    pub measured_deg: Vec<(f64, f64)>,
+    pub pw_us: Vec<(f64, f64)>,
+    pub metrics: Option<IterationMetrics>,
+}
+
+/// Session screen, filled by [`App::apply`] (plus controller/trajectory names and the
+/// record path from the integration).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionView {
+    pub controller: String,
+    pub trajectory: String,
+    /// Sample period (s); 0.01 by default (docs/METHOD.md).
+    pub sample_period_s: f64,
+    pub iteration: usize,
+    pub iterations: usize,
+    pub samples: usize,
+    pub k: usize,
+    pub phase: SessionPhase,
+    pub current: TrialTrace,
+    pub previous: Option<TrialTrace>,
+    pub history: Vec<TrialTrace>,
+    pub pulse_width_us: f64,
+    pub sq_err_sum: f64,
+    pub metrics: Vec<IterationMetrics>,
+    pub beta: Option<f64>,
+    pub update_ms: Option<f64>,
+    pub update_note: String,
+    pub pause_requested: bool,
+    pub summary: Option<SessionSummary>,
+    pub record_path: Option<String>,
+    /// The CSV written by the Summary's export (`x`), or why it failed.
+    pub export_path: Option<String>,
+    pub export_error: Option<String>,
+    pub t_s: f64,
+    /// Device clock at this session's first trial start: session time is `t_s − t0_s`
+    /// (the clock runs on across sessions of one app run).
+    pub t0_s: f64,
+    /// Why and when this session stopped early (kept after the banner is acknowledged,
+    /// for the Summary).
+    pub stop: Option<StopInfo>,
+}
+
+impl Default for SessionView {
+    fn default() -> Self {
+        Self {
+            controller: String::new(),
+            trajectory: String::new(),
+            sample_period_s: 0.01,
+            iteration: 0,
+            iterations: 0,
+            samples: 0,
+            k: 0,
+            phase: SessionPhase::NotStarted,
+            current: TrialTrace::default(),
+            previous: None,
+            history: Vec::new(),
+            pulse_width_us: 0.0,
+            sq_err_sum: 0.0,
+            metrics: Vec::new(),
+            beta: None,
+            update_ms: None,
+            update_note: String::new(),
+            pause_requested: false,
+            summary: None,
+            record_path: None,
+            export_path: None,
+            export_error: None,
+            t_s: 0.0,
+            t0_s: 0.0,
+            stop: None,
+        }
+    }
+}
+
+impl SessionView {
+    pub fn trial_len_s(&self) -> f64 {
+        self.samples as f64 * self.sample_period_s
+    }
+    /// Time since this session's first trial started (s).
+    pub fn session_time_s(&self) -> f64 {
+        (self.t_s - self.t0_s).max(0.0)
+    }
+    pub fn trial_time_s(&self) -> f64 {
+        self.k as f64 * self.sample_period_s
+    }
+    /// MSE of the running trial so far (rad²).
+    pub fn running_mse(&self) -> Option<f64> {
+        (self.k > 0 && self.phase == SessionPhase::Trial).then(|| self.sq_err_sum / self.k as f64)
+    }
+    pub fn running(&self) -> bool {
+        matches!(
+            self.phase,
+            SessionPhase::Trial | SessionPhase::Rest { .. } | SessionPhase::Paused
+        )
+    }
+}
+
+/// Replay of a loaded record (or of the session just run).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReplayView {
+    /// Where it came from ("this session" or a record folder).
+    pub source: String,
+    pub trials: Vec<TrialTrace>,
+    pub index: usize,
+}

@@ -1,0 +1,58 @@
+//! Enter / `r` / Backspace on the workflow screens: start or redo a step, continue to the
+//! next one when it is done, go back when nothing runs.
+
+use crate::tui::app::{App, ProfileItem, Screen, SessionPhase, Step, UiCommand};
+
+/// Backspace: the previous step, only while no step runs.
+pub(super) fn back(app: &mut App) {
+    if !app.step_busy()
+        && let Some(p) = app.step().prev()
+    {
+        app.screen = Screen::Step(p);
+    }
+}
+
+/// Enter (`redo` false) or `r` (`redo` true).
+pub(super) fn start(app: &mut App, redo: bool, out: &mut Vec<UiCommand>) {
+    // Nothing starts while the STOPPED banner waits for acknowledgement.
+    if app.stopped.is_some() || app.screen == Screen::Replay || app.step_busy() {
+        return;
+    }
+    let step = app.step();
+    match step {
+        Step::Subject => choose_profile(app, out),
+        // A new session goes through the start screen: `r` only opens it, Enter on it
+        // starts stimulating (one deliberate key).
+        Step::Summary | Step::Session if redo => {
+            if app.session.phase != SessionPhase::NotStarted {
+                app.screen = Screen::Step(Step::Session);
+                app.session.phase = SessionPhase::NotStarted;
+            }
+        }
+        _ if app.step_done(step) && !redo => {
+            if let Some(n) = step.next() {
+                app.screen = Screen::Step(n);
+            }
+        }
+        _ => out.push(UiCommand::StartStep(step)),
+    }
+}
+
+/// Enter on the Subject screen: choose the highlighted profile (unless it is invalid).
+fn choose_profile(app: &mut App, out: &mut Vec<UiCommand>) {
+    match app.subject.current() {
+        Some(ProfileItem {
+            invalid: Some(e),
+            id,
+            ..
+        }) => app.subject.error = Some(format!("{id}: {e}")),
+        Some(p) => {
+            let id = p.id.clone();
+            app.subject.chosen = Some(id.clone());
+            app.subject.error = None;
+            out.push(UiCommand::SelectProfile(id));
+            app.screen = Screen::Step(Step::Zeroing);
+        }
+        None => {}
+    }
+}

@@ -1,0 +1,167 @@
+//! Session events → the Session screen (trial traces, metrics, phase, output state).
+
+use crate::session::SessionEvent;
+use crate::tui::app::{App, Output, Screen, SessionPhase, Step, TrialTrace};
+use std::sync::Arc;
+
+impl App {
+    /// Fold one session event into the state.
+    pub(super) fn fold_session(&mut self, ev: &SessionEvent) {
+        let s = &mut self.session;
+        match ev {
+            SessionEvent::TrialStarted {
+                iteration,
+                iterations,
+                t_s,
+                samples,
+                desired_rad,
+            } => {
+                let ts = s.sample_period_s;
+                let desired: Vec<(f64, f64)> = desired_rad
+                    .iter()
+                    .enumerate()
+                    .map(|(i, y)| ((i + 1) as f64 * ts, y.to_degrees()))
+                    .collect();
+                let old = std::mem::take(&mut s.current);
+                let new_session =
+                    *iteration <= 1 || matches!(s.phase, SessionPhase::Finished { .. });
+                if new_session {
+                    s.previous = None;
+                    s.history.clear();
+                    s.metrics.clear();
+                    s.summary = None;
+                    s.beta = None;
+                    s.update_ms = None;
+                    s.pause_requested = false;
+                    s.t0_s = *t_s;
+                    s.stop = None;
+                    s.export_path = None;
+                    s.export_error = None;
+                } else if !old.measured_deg.is_empty() && old.iteration != *iteration {
+                    s.previous = Some(old);
+                }
+                s.current = TrialTrace {
+                    iteration: *iteration,
+                    desired_deg: Arc::new(desired),
+                    measured_deg: Vec::with_capacity(*samples),
+                    pw_us: Vec::with_capacity(*samples),
+                    metrics: None,
+                };
+                s.iteration = *iteration;
+                s.iterations = *iterations;
+                s.samples = *samples;
+                s.k = 0;
+                s.sq_err_sum = 0.0;
+                s.phase = SessionPhase::Trial;
+                s.t_s = *t_s;
+                if self.screen == Screen::Step(Step::Model)
+                    || self.screen == Screen::Step(Step::Summary)
+                {
+                    self.screen = Screen::Step(Step::Session);
+                }
+                if self.status.output == Output::Idle && self.stopped.is_none() {
+                    self.status.output = Output::Armed;
+                }
+            }
+            SessionEvent::Sample {
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+                ..
+            } => {
+                let t = *k as f64 * s.sample_period_s;
+                s.current.measured_deg.push((t, angle_rad.to_degrees()));
+                s.current.pw_us.push((t, *pulse_width_us));
+                s.k = *k;
+                s.sq_err_sum += (desired_rad - angle_rad).powi(2);
+                s.pulse_width_us = *pulse_width_us;
+                s.t_s = *t_s;
+                if self.stopped.is_none() {
+                    self.status.output = if *pulse_width_us > 0.0 {
+                        Output::Stimulating {
+                            pw_us: *pulse_width_us,
+                        }
+                    } else {
+                        Output::Armed
+                    };
+                }
+            }
+            SessionEvent::TrialEnded { t_s, metrics, .. } => {
+                s.current.metrics = Some(*metrics);
+                s.history.push(s.current.clone());
+                s.metrics.push(*metrics);
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
+                if self.stopped.is_none() {
+                    self.status.output = Output::Armed;
+                }
+            }
+            SessionEvent::ModelUpdated {
+                t_s,
+                update_ms,
+                beta,
+                note,
+                ..
+            } => {
+                s.update_ms = Some(*update_ms);
+                s.beta = *beta;
+                s.update_note = note.clone();
+                s.t_s = *t_s;
+            }
+            SessionEvent::Resting {
+                t_s, remaining_s, ..
+            } => {
+                s.phase = SessionPhase::Rest {
+                    remaining_s: *remaining_s,
+                };
+                s.t_s = *t_s;
+            }
+            SessionEvent::Paused { t_s, .. } => {
+                s.phase = SessionPhase::Paused;
+                s.pause_requested = true;
+                s.t_s = *t_s;
+            }
+            SessionEvent::Resumed { t_s, .. } => {
+                s.phase = SessionPhase::Rest { remaining_s: 0.0 };
+                s.pause_requested = false;
+                s.t_s = *t_s;
+            }
+            SessionEvent::Stopped { t_s, cause } => {
+                s.t_s = *t_s;
+                let t = Some(s.session_time_s());
+                let wall = self.stopped.as_ref().and_then(|x| x.wall_clock.clone());
+                self.note_stop(cause.clone(), t);
+                if let Some(st) = &mut self.stopped {
+                    st.wall_clock = wall;
+                }
+                self.session.stop = self.stopped.clone();
+            }
+            SessionEvent::Finished {
+                t_s,
+                completed,
+                summary,
+            } => {
+                s.phase = SessionPhase::Finished {
+                    completed: *completed,
+                };
+                s.summary = summary.clone();
+                s.t_s = *t_s;
+                s.pulse_width_us = 0.0;
+                // A trial cut short by a stop is kept for the replay too.
+                if !s.current.measured_deg.is_empty()
+                    && s.history.last().map(|h| h.iteration) != Some(s.current.iteration)
+                {
+                    s.history.push(s.current.clone());
+                }
+                if self.stopped.is_none() {
+                    self.status.output = Output::Idle;
+                    if *completed && self.screen == Screen::Step(Step::Session) {
+                        self.screen = Screen::Step(Step::Summary);
+                    }
+                }
+            }
+        }
+    }
+}

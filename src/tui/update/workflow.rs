@@ -1,0 +1,117 @@
+//! Workflow events that are not a step's own: session start and records, profiles,
+//! the device, errors. The step events go to [`super::steps`].
+
+use super::steps;
+use crate::session::SessionEvent;
+use crate::tui::app::{App, Connection, ProfileItem, RampPhase, Step, ZeroingResult};
+use crate::tui::glue::{entry_item, profile_item};
+use crate::workflow::WorkflowEvent;
+
+/// Fold one workflow event into the view models.
+pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
+    match ev {
+        WorkflowEvent::StepStarted(s) => steps::started(app, s),
+        WorkflowEvent::Zeroing(z) => steps::zeroing(app, z),
+        WorkflowEvent::Electrodes(e) => steps::electrodes(app, e),
+        WorkflowEvent::Model(m) => steps::model(app, m),
+        WorkflowEvent::SessionStarted {
+            controller,
+            trajectory,
+            record_dir,
+        } => {
+            app.session.controller = controller.clone();
+            app.session.trajectory = trajectory.clone();
+            app.session.record_path = record_dir.as_ref().map(|p| p.display().to_string());
+            if app.demo {
+                app.goto(Step::Session);
+            }
+        }
+        WorkflowEvent::Session(ev) => {
+            app.fold_session(ev);
+            if let SessionEvent::Finished { .. } = ev
+                && app.demo
+                && app.stopped.is_none()
+            {
+                app.goto(Step::Summary);
+                // The session is the demo's last step: from the summary on, keys act
+                // as keys (no race with the AutoFinished that follows the record).
+                app.demo = false;
+            }
+        }
+        WorkflowEvent::RecordSaved(dir) => {
+            app.session.record_path = Some(dir.display().to_string());
+        }
+        // The report lies in the record folder the summary already names.
+        WorkflowEvent::ReportSaved(_) => {}
+        WorkflowEvent::Profiles { dir, profiles } => {
+            let mut items: Vec<ProfileItem> = profiles.iter().map(entry_item).collect();
+            if !items.iter().any(|i| i.invalid.is_none()) {
+                // Nothing usable on disk yet: keep the built-in simulated subject.
+                items.extend(app.subject.profiles.iter().filter(|p| p.unsaved).cloned());
+            }
+            if let Some(d) = dir {
+                app.subject.store_dir = Some(d.display().to_string());
+            }
+            app.set_profiles(items);
+        }
+        WorkflowEvent::Profile { profile, saved } => {
+            app.status.subject_id = Some(profile.id.clone());
+            app.status.arm = Some(format!("{} arm", profile.arm));
+            app.status.max_pw_us = profile.stimulation.max_pw_us as f64;
+            let unsaved = saved.is_none()
+                && app
+                    .subject
+                    .profiles
+                    .iter()
+                    .find(|p| p.id == profile.id)
+                    .is_none_or(|p| p.unsaved);
+            let item = profile_item(profile, unsaved);
+            let mut items = app.subject.profiles.clone();
+            match items.iter_mut().find(|p| p.id == profile.id) {
+                Some(p) => *p = item,
+                None => items.push(item),
+            }
+            app.set_profiles(items);
+        }
+        WorkflowEvent::Device { name, connected } => {
+            // The workflow starts over on a (re)opened device: zero, check and model
+            // again (the control thread has dropped its zero offset and model).
+            app.zeroing.result = None;
+            app.zeroing.progress = None;
+            app.electrodes.result = None;
+            app.electrodes.phase = RampPhase::Ready;
+            app.model = Default::default();
+            app.status.device = Some(name.clone());
+            match connected {
+                Ok(info) => {
+                    app.status.connection = Connection::Connected;
+                    app.subject.devices = vec![
+                        format!("stimulator {info}"),
+                        format!("goniometer of {name}, 100 Hz"),
+                    ];
+                }
+                Err(e) => {
+                    app.status.connection = Connection::Lost(e.clone());
+                    app.subject.devices = vec![format!("{name}: not connected ({e})")];
+                }
+            }
+        }
+        WorkflowEvent::StepFinished { .. } => {}
+        WorkflowEvent::AutoFinished => app.demo = false,
+        WorkflowEvent::Error(msg) => error_text(app, msg),
+    }
+}
+
+fn error_text(app: &mut App, msg: &str) {
+    match app.step() {
+        Step::Zeroing => {
+            app.zeroing.progress = None;
+            app.zeroing.result = Some(ZeroingResult::Rejected { reason: msg.into() });
+        }
+        Step::Model => {
+            app.model.progress = None;
+            app.model.stage = format!("error: {msg}");
+        }
+        _ => app.subject.error = Some(msg.into()),
+    }
+}
