@@ -97,5 +97,10 @@ fn negative_numbers(cmd: clap::Command) -> clap::Command {
 /// Parse the process's arguments (exits with clap's message on an error).
 pub fn parse() -> Cli {
     let m = command().get_matches();
-    Cli::from_arg_matches(&m).unwrap_or_else(|e| e.exit())
+    let mut cli = Cli::from_arg_matches(&m).unwrap_or_else(|e| e.exit());
+    // The app's start screen says whether a typed --controller applies (it does not
+    // override a saved profile's own controller).
+    cli.tui.controller_given =
+        m.value_source("controller") == Some(clap::parser::ValueSource::CommandLine);
+    cli
 }

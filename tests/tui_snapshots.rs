@@ -199,6 +199,15 @@ fn states() -> Vec<(&'static str, App)> {
     let mut a = fixtures::session_app(c, &session_events(3, 3, None, None, true));
     a.session.record_path = Some("~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052".into());
     v.push(("summary", a.clone()));
+    // `r`: the start screen of the next session, with what it will run.
+    let mut n = a.clone();
+    n.session.plan = Some(fes_ilc::tui::app::SessionPlan::of(
+        &fes_ilc::profile::Profile::new_sim("S-017", "stroke-1", fes_ilc::profile::ArmSide::Left)
+            .unwrap(),
+        Some("ppoilc"),
+    ));
+    update(&mut n, Msg::Key(key(KeyCode::Char('r'))));
+    v.push(("session_start", n));
     let mut e = a.clone();
     update(
         &mut e,

@@ -177,3 +177,61 @@ fn new_session_from_the_summary_waits_on_the_start_screen() {
         vec![fes_ilc::tui::app::UiCommand::StartStep(Step::Session)]
     );
 }
+
+/// Issue 14 item 1: the start screen shows what will run — the profile's controller (a
+/// typed `--controller` it does not run is refused with a message), trajectory, trials,
+/// duration, max pulse width, and current/frequency on stimulators that have them.
+#[test]
+fn the_start_screen_shows_what_will_run() {
+    use fes_ilc::profile::{ArmSide, Profile};
+    use fes_ilc::workflow::WorkflowEvent;
+    let mut a = fixtures::app(Theme::monochrome());
+    a.session.typed_controller = Some("ppoilc".into());
+    a.session.controller = "PPOILC".into();
+    let mut p = Profile::new_sim("S-017", "stroke-1", ArmSide::Left).unwrap();
+    p.controller.name = "npoilc".into();
+    p.session.iterations = 6;
+    p.session.trial_s = 20.0;
+    p.session.rest_s = 10.0;
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Profile {
+            profile: Box::new(p.clone()),
+            saved: None,
+        }),
+    );
+    a.goto(Step::Session);
+    let s = screen(&a);
+    assert!(s.contains("controller  NPOILC"), "{s}");
+    assert!(
+        !s.contains("PPOILC"),
+        "the typed controller is not shown as running:\n{s}"
+    );
+    assert!(s.contains("--controller ppoilc not applied"), "{s}");
+    assert!(s.contains("6 × 20 s, rest 10 s"), "{s}");
+    // 6 × 20 s + 5 × 10 s = 170 s.
+    assert!(s.contains("about 2:50 min"), "{s}");
+    assert!(
+        s.contains(&format!("{} µs", p.stimulation.max_pw_us)),
+        "{s}"
+    );
+    assert!(!s.contains(" mA"), "no current on a sim device:\n{s}");
+    // A current-set stimulator: its current and frequency; the same controller typed:
+    // nothing refused.
+    p.device.stimulator = "rehastim2:/dev/ttyUSB0".into();
+    p.stimulation.current_ma = Some(22.0);
+    a.session.typed_controller = Some("npoilc".into());
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Profile {
+            profile: Box::new(p),
+            saved: None,
+        }),
+    );
+    let s = screen(&a);
+    assert!(s.contains("22 mA · 40 Hz"), "{s}");
+    assert!(!s.contains("not applied"), "{s}");
+    // At 80×24 the panel fits with its start key.
+    let small = buffer_to_string(&render_to_buffer(&a, 80, 24));
+    assert!(small.contains("Enter starts stimulating"), "{small}");
+}

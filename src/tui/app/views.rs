@@ -244,6 +244,58 @@ pub struct TrialTrace {
     pub metrics: Option<IterationMetrics>,
 }
 
+/// What the next session will run, shown on the start screen before Enter: the
+/// profile's settings, which are what the workflow runs.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SessionPlan {
+    pub profile_id: String,
+    pub controller: String,
+    pub trajectory: String,
+    pub iterations: usize,
+    pub trial_s: f64,
+    pub rest_s: f64,
+    pub max_pw_us: f64,
+    /// Pulse amplitude and frequency on stimulators that take them (`rehastim2:`, `rehamove:`).
+    pub current_ma: Option<f64>,
+    pub frequency_hz: Option<f64>,
+    /// A typed `--controller` this profile does not run, and why.
+    pub refused: Option<String>,
+}
+
+impl SessionPlan {
+    /// The plan of `p`; `typed` is a `--controller` from the command line, refused with a
+    /// message when the profile runs another one.
+    pub fn of(p: &crate::profile::Profile, typed: Option<&str>) -> Self {
+        let current = p.device.stimulator.starts_with("rehastim2:")
+            || p.device.stimulator.starts_with("rehamove:");
+        Self {
+            profile_id: p.id.clone(),
+            controller: p.controller.name.clone(),
+            trajectory: p.session.trajectory.clone(),
+            iterations: p.session.iterations,
+            trial_s: p.session.trial_s,
+            rest_s: p.session.rest_s,
+            max_pw_us: p.stimulation.max_pw_us as f64,
+            current_ma: p.stimulation.current_ma.filter(|_| current),
+            frequency_hz: current.then(|| p.stimulation.frequency_hz.unwrap_or(40.0)),
+            refused: typed
+                .filter(|c| !c.eq_ignore_ascii_case(&p.controller.name))
+                .map(|c| {
+                    format!(
+                        "--controller {c} not applied: profile {} runs {} (e on the Subject screen edits controller.name)",
+                        p.id, p.controller.name
+                    )
+                }),
+        }
+    }
+
+    /// Trials and the rests between them (s).
+    pub fn duration_s(&self) -> f64 {
+        self.iterations as f64 * self.trial_s
+            + self.iterations.saturating_sub(1) as f64 * self.rest_s
+    }
+}
+
 /// Session screen, filled by [`App::apply`] (plus controller/trajectory names and the
 /// record path from the integration).
 #[derive(Debug, Clone, PartialEq)]
@@ -271,6 +323,10 @@ pub struct SessionView {
     pub record_path: Option<String>,
     /// The CSV written by the Summary's export (`x`), or why it failed.
     pub export_path: Option<String>,
+    /// What the next session runs (the start screen).
+    pub plan: Option<SessionPlan>,
+    /// `--controller` as typed on the command line (`None`: not typed).
+    pub typed_controller: Option<String>,
     pub export_error: Option<String>,
     pub t_s: f64,
     /// Device clock at this session's first trial start: session time is `t_s − t0_s`
@@ -305,6 +361,8 @@ impl Default for SessionView {
             summary: None,
             record_path: None,
             export_path: None,
+            plan: None,
+            typed_controller: None,
             export_error: None,
             t_s: 0.0,
             t0_s: 0.0,

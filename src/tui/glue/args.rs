@@ -15,6 +15,9 @@ pub struct TuiArgs {
     /// controller, set in the profile, is what its sessions run).
     #[arg(long, default_value = crate::control::factory::DEFAULT_CONTROLLER)]
     pub controller: String,
+    /// Set by the parser: `--controller` was typed (not its default).
+    #[arg(skip)]
+    pub controller_given: bool,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
     pub trajectory: crate::signal::Trajectory,
@@ -72,6 +75,7 @@ pub fn run_interactive(
     records: Option<&Path>,
 ) -> anyhow::Result<()> {
     let mut cfg = base_config(&a.subject)?;
+    let typed = a.controller_given.then(|| a.controller.clone());
     cfg.controller = a.controller;
     cfg.trajectory = a.trajectory;
     cfg.model_path = a.model;
@@ -81,7 +85,7 @@ pub fn run_interactive(
     cfg.profiles = Some(ProfileStore::resolve(profiles)?);
     cfg.seed = a.seed;
     cfg.speed = Some(1.0);
-    run(cfg, false)
+    run(cfg, false, typed)
 }
 
 /// `fes-ilc demo`.
@@ -98,5 +102,5 @@ pub fn run_demo(a: DemoArgs, records: Option<&std::path::Path>) -> anyhow::Resul
     cfg.records = Some(records_root(records));
     cfg.seed = a.seed;
     cfg.speed = Some(a.speed);
-    run(cfg, true)
+    run(cfg, true, None)
 }

@@ -66,7 +66,14 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
 }
 
 /// Run the TUI over the workflow until the operator quits (or a signal).
-pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
+/// `typed_controller`: a `--controller` the operator typed, which applies to the built-in
+/// simulated subject and is refused, on the start screen, for a saved profile with
+/// another controller.
+pub fn run(
+    cfg: WorkflowConfig,
+    demo: bool,
+    typed_controller: Option<String>,
+) -> anyhow::Result<()> {
     // The process-wide stop: the panic hook of `main` triggers it too.
     let estop: EmergencyStop = crate::session::safety::global().clone();
     let wf = workflow::spawn(
@@ -77,6 +84,7 @@ pub fn run(cfg: WorkflowConfig, demo: bool) -> anyhow::Result<()> {
         estop.clone(),
     )?;
     let mut app = App::new(Theme::from_env(), demo);
+    app.session.typed_controller = typed_controller;
     prepare_app(&mut app, &cfg);
 
     // The terminal loop's one channel: keys, ticks, signals (from run_tui's threads),

@@ -4,7 +4,7 @@
 use crate::profile::Profile;
 use crate::session::electrode_check::CheckConfig;
 use crate::session::zeroing::ZeroingConfig;
-use crate::tui::app::{App, Connection, ProfileItem, Step};
+use crate::tui::app::{App, Connection, ProfileItem, SessionPlan, Step};
 use crate::workflow::{ProfileEntry, WorkflowConfig};
 
 /// The simulated subjects offered in the device list (before the serial ports).
@@ -132,6 +132,7 @@ pub fn prepare_app(app: &mut App, cfg: &WorkflowConfig) {
     app.zeroing.capture_s = z.duration_s;
     app.electrodes.ramp_us_per_s = CheckConfig::default().ramp_us_per_s;
     app.session.controller = cfg.controller.to_uppercase();
+    app.session.plan = Some(SessionPlan::of(&p, app.session.typed_controller.as_deref()));
     app.session.trajectory = cfg.trajectory.to_string();
     app.session.sample_period_s = crate::signal::TS_S;
     if app.demo {

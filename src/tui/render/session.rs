@@ -4,7 +4,7 @@
 use super::bars::{self, BarsData};
 use super::chart::{self, ChartData};
 use super::{bigtext, centered, pulse};
-use crate::tui::app::{App, SessionPhase};
+use crate::tui::app::{App, SessionPhase, SessionPlan};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::text::{Line, Span};
@@ -76,7 +76,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             "· ended early "
         })),
     }
-    if !s.controller.is_empty() {
+    // Before the start the panel names the controller (the profile's); after it, the
+    // title names what runs.
+    if !s.controller.is_empty() && !(s.phase == SessionPhase::NotStarted && s.plan.is_some()) {
         title.push(Span::raw(format!("· {} ", s.controller)));
     }
     if s.pause_requested && s.phase != SessionPhase::Paused {
@@ -100,6 +102,11 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
     if s.phase == SessionPhase::Paused {
         paused(frame, chart_a, app, s.iteration);
+    }
+    if s.phase == SessionPhase::NotStarted
+        && let Some(plan) = &s.plan
+    {
+        start_panel(frame, chart_a, app, plan);
     }
     pulse::render(frame, pulse_a, app, s.pulse_width_us, " pulse width");
     if trace_h > 0 {
@@ -227,6 +234,81 @@ fn countdown(frame: &mut Frame, chart: Rect, app: &App, remaining_s: f64) {
             .block(Block::bordered()),
         r,
     );
+}
+
+/// The start screen: what Enter will run, from the profile the workflow runs.
+fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &SessionPlan) {
+    let t = &app.theme;
+    let mut lines = vec![
+        Line::from(vec![
+            Span::styled("controller  ", t.dim()),
+            Span::styled(p.controller.to_uppercase(), t.bold()),
+            Span::raw(format!("  (profile {})", p.profile_id)),
+        ]),
+        Line::from(vec![
+            Span::styled("trajectory  ", t.dim()),
+            Span::raw(p.trajectory.clone()),
+        ]),
+        Line::from(vec![
+            Span::styled("trials      ", t.dim()),
+            Span::raw(format!(
+                "{} × {:.0} s, rest {:.0} s",
+                p.iterations, p.trial_s, p.rest_s
+            )),
+        ]),
+        Line::from(vec![
+            Span::styled("duration    ", t.dim()),
+            Span::raw(format!("about {}", mm_ss(p.duration_s()))),
+        ]),
+        Line::from(vec![
+            Span::styled("max pulse   ", t.dim()),
+            Span::raw(format!("{:.0} µs", p.max_pw_us)),
+        ]),
+    ];
+    if p.current_ma.is_some() || p.frequency_hz.is_some() {
+        let mut v = Vec::new();
+        if let Some(ma) = p.current_ma {
+            v.push(format!("{ma:.0} mA"));
+        }
+        if let Some(hz) = p.frequency_hz {
+            v.push(format!("{hz:.0} Hz"));
+        }
+        lines.push(Line::from(vec![
+            Span::styled("current     ", t.dim()),
+            Span::raw(v.join(" · ")),
+        ]));
+    }
+    if let Some(r) = &p.refused {
+        lines.push(Line::from(Span::styled(r.clone(), t.warn())));
+    }
+    lines.push(Line::from(vec![
+        Span::styled("Enter", t.key()),
+        Span::raw(" starts stimulating · "),
+        Span::styled("Space", t.key()),
+        Span::raw(" stops"),
+    ]));
+    let w = chart.width.saturating_sub(4).min(64);
+    // The refusal is the one long line: count the rows it wraps to.
+    let wrapped = p.refused.as_ref().map_or(0, |r| {
+        (r.chars().count() as u16).saturating_sub(1) / w.saturating_sub(2).max(1)
+    });
+    let h = lines.len() as u16 + 2 + wrapped;
+    let r = centered(chart, w, h.min(chart.height));
+    if r.height < 3 {
+        return;
+    }
+    frame.render_widget(Clear, r);
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: true })
+            .block(Block::bordered().title(Span::styled(" Next session ", t.title()))),
+        r,
+    );
+}
+
+fn mm_ss(x: f64) -> String {
+    let w = x.max(0.0).round() as u64;
+    format!("{}:{:02} min", w / 60, w % 60)
 }
 
 /// "Paused after trial k": nothing is stimulated until the operator resumes.

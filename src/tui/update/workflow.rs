@@ -3,7 +3,7 @@
 
 use super::steps;
 use crate::session::SessionEvent;
-use crate::tui::app::{App, Connection, ProfileItem, RampPhase, Step, ZeroingResult};
+use crate::tui::app::{App, Connection, ProfileItem, RampPhase, SessionPlan, Step, ZeroingResult};
 use crate::tui::glue::{entry_item, profile_item};
 use crate::workflow::WorkflowEvent;
 
@@ -55,6 +55,12 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             app.set_profiles(items);
         }
         WorkflowEvent::Profile { profile, saved } => {
+            // The start screen shows what this profile runs (the workflow runs it).
+            app.session.plan = Some(SessionPlan::of(
+                profile,
+                app.session.typed_controller.as_deref(),
+            ));
+            app.session.controller = profile.controller.name.to_uppercase();
             app.status.subject_id = Some(profile.id.clone());
             app.status.arm = Some(format!("{} arm", profile.arm));
             app.status.max_pw_us = profile.stimulation.max_pw_us as f64;
