@@ -235,3 +235,43 @@ fn the_start_screen_shows_what_will_run() {
     let small = buffer_to_string(&render_to_buffer(&a, 80, 24));
     assert!(small.contains("Enter starts stimulating"), "{small}");
 }
+
+/// Issue 14 item 10: the electrode check says what to watch for and when the ramp stops,
+/// and its cap is the profile's maximum before the start and after it.
+#[test]
+fn the_electrode_check_says_what_to_watch_and_keeps_its_cap() {
+    use fes_ilc::profile::{ArmSide, Profile};
+    use fes_ilc::workflow::{ElectrodeEvent, WorkflowEvent, WorkflowStep};
+    let mut a = App::new(Theme::monochrome(), false);
+    let mut p = Profile::new_sim("S-017", "unimpaired-1", ArmSide::Left).unwrap();
+    p.stimulation.max_pw_us = 550;
+    p.range_of_motion.max_deg = 25.0;
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Profile {
+            profile: Box::new(p),
+            saved: None,
+        }),
+    );
+    a.goto(Step::Electrodes);
+    let before = screen(&a);
+    assert!(before.contains("cap 550 µs"), "{before}");
+    assert!(before.contains("watch for"), "{before}");
+    assert!(before.contains("twitch"), "{before}");
+    // 25° from the ROM (below the check's own 30°).
+    assert!(before.contains("at 25°, or at the cap"), "{before}");
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::StepStarted(WorkflowStep::Electrodes)),
+    );
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
+            ramp_us_per_s: 20.0,
+            cap_us: 550.0,
+        })),
+    );
+    let during = screen(&a);
+    assert!(during.contains("cap 550 µs"), "{during}");
+    assert!(during.contains("Space stops at once"), "{during}");
+}

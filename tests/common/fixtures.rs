@@ -130,6 +130,8 @@ pub fn app(theme: Theme) -> App {
         output: Output::Idle,
         max_pw_us: 600.0,
     };
+    // The electrode check's cap is the profile's maximum.
+    a.electrodes.cap_us = 600.0;
     a.session.controller = "NPOILC".into();
     a.session.trajectory = "bell 50° c=12 s σ=3.5 s".into();
     a

@@ -205,7 +205,9 @@ impl App {
             },
             electrodes: ElectrodeView {
                 ramp_us_per_s: 20.0,
-                cap_us: 400.0,
+                cap_us: crate::limits::hard_max_pw_us(),
+                max_angle_deg: crate::session::electrode_check::CheckConfig::default()
+                    .max_angle_deg,
                 ..ElectrodeView::default()
             },
             model: ModelView::default(),

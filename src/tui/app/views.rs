@@ -188,7 +188,12 @@ pub struct ElectrodeView {
     /// (t s, pulse width µs) during the ramp.
     pub pw_us: Vec<(f64, f64)>,
     pub ramp_us_per_s: f64,
+    /// The ramp's cap: the profile's maximum pulse width (the check never goes above it),
+    /// the same number before and during the check.
     pub cap_us: f64,
+    /// The ramp also stops when the zeroed angle passes this (°): 30° or the profile's
+    /// range of motion, whichever is lower.
+    pub max_angle_deg: f64,
     pub result: Option<ElectrodeResult>,
 }
 

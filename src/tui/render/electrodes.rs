@@ -2,6 +2,7 @@
 //! response gain, verdict and advice.
 
 use super::pulse;
+use crate::session::electrode_check::CheckConfig;
 use crate::tui::app::{App, RampPhase, Verdict};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -79,6 +80,22 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         )),
         Line::from(""),
     ];
+    if e.result.is_none() {
+        // What the operator watches and when the ramp ends by itself.
+        let c = CheckConfig::default();
+        lines.push(Line::from(Span::styled("watch for", t.bold())));
+        lines.push(Line::from(
+            "a twitch under the electrodes, then the forearm lifting",
+        ));
+        lines.push(Line::from(format!(
+            "the ramp stops by itself at a {:.0}° rise or {:.0} µs past the twitch, at {:.0}°, or at the cap",
+            c.probe_rise_deg, c.probe_above_us, e.max_angle_deg
+        )));
+        lines.push(Line::from(Span::styled(
+            "Space stops at once: pain, discomfort, the arm moving too far",
+            t.warn(),
+        )));
+    }
     if let Some(r) = &e.result {
         lines.push(Line::from(match r.threshold_us {
             Some(th) => format!("motor threshold {th:.0} µs"),

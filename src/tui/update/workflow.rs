@@ -3,6 +3,7 @@
 
 use super::steps;
 use crate::session::SessionEvent;
+use crate::session::electrode_check::CheckConfig;
 use crate::tui::app::{App, Connection, ProfileItem, RampPhase, SessionPlan, Step, ZeroingResult};
 use crate::tui::glue::{entry_item, profile_item};
 use crate::workflow::WorkflowEvent;
@@ -61,6 +62,11 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                 app.session.typed_controller.as_deref(),
             ));
             app.session.controller = profile.controller.name.to_uppercase();
+            // The electrode check ramps up to the profile's maximum, within 30° or the ROM.
+            app.electrodes.cap_us = profile.stimulation.max_pw_us as f64;
+            app.electrodes.max_angle_deg = CheckConfig::default()
+                .max_angle_deg
+                .min(profile.range_of_motion.max_deg);
             app.status.subject_id = Some(profile.id.clone());
             app.status.arm = Some(format!("{} arm", profile.arm));
             app.status.max_pw_us = profile.stimulation.max_pw_us as f64;
