@@ -275,3 +275,38 @@ fn the_electrode_check_says_what_to_watch_and_keeps_its_cap() {
     assert!(during.contains("cap 550 µs"), "{during}");
     assert!(during.contains("Space stops at once"), "{during}");
 }
+
+/// Issue 14 item 9: a loaded model shows its fit quality and where it came from.
+#[test]
+fn a_loaded_model_shows_its_fit_and_origin() {
+    use fes_ilc::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
+    let mut a = fixtures::app(Theme::monochrome());
+    a.goto(Step::Model);
+    for ev in [
+        WorkflowEvent::StepStarted(WorkflowStep::Model),
+        WorkflowEvent::Model(ModelEvent::Started {
+            source: "loading the profile's model /m/S-017.json".into(),
+        }),
+        WorkflowEvent::Model(ModelEvent::Ready {
+            source: "profile model /m/S-017.json (sha256 ok)".into(),
+            nn_e_mse_rad2: Some(1.2e-4),
+            poly_e_mse_rad2: Some(3.4e-4),
+            provenance:
+                "pretrained on stroke-1 · 300 signals · seed 1 · fes-ilc 0.4.0 · 2 online updates"
+                    .into(),
+        }),
+    ] {
+        update(&mut a, Msg::Workflow(ev));
+    }
+    let s = screen(&a);
+    assert!(s.contains("pretrained on stroke-1 · 300 signals"), "{s}");
+    assert!(s.contains("fit: test e_MSE 1.20e-4 rad²"), "{s}");
+    assert!(
+        s.contains("1.200e-4") && s.contains("3.400e-4"),
+        "NN and polynomial rows:\n{s}"
+    );
+    assert!(
+        s.contains("a loaded model keeps its final test e_MSE"),
+        "{s}"
+    );
+}

@@ -877,6 +877,13 @@ mod tests {
             ),
             "{evs:?}"
         );
+        // A loaded model brings its fit quality and origin from its provenance.
+        assert!(
+            evs.iter().any(|e| matches!(e, WorkflowEvent::Model(ModelEvent::Ready {
+                nn_e_mse_rad2: Some(nn), poly_e_mse_rad2: Some(_), provenance, ..
+            }) if *nn == m.provenance.e_mse_rad2 && provenance.contains("pretrained on unimpaired-2"))),
+            "{evs:?}"
+        );
 
         // 3. The file changed: said so, pretrained again, the reference follows.
         let mut changed = m.clone();

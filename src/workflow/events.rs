@@ -91,8 +91,12 @@ pub enum ModelEvent {
     Pretrain(crate::model::pretrain::PretrainEvent),
     Ready {
         source: String,
+        /// Test e_MSE (rad²) of the NN and polynomial IRC: from this pretraining, or
+        /// from a loaded model's provenance.
         nn_e_mse_rad2: Option<f64>,
         poly_e_mse_rad2: Option<f64>,
+        /// Where the model came from: subjects, signals, seed, version, online updates.
+        provenance: String,
     },
 }
 

@@ -235,12 +235,17 @@ fn adopt(
         bench.profile.model = Some(r.clone());
         bench.save_profile(&mut *sink)?;
     }
+    // A loaded model brings its fit quality in its provenance.
+    let pv = &m.provenance;
+    let finite = |x: f64| x.is_finite().then_some(x);
+    let (nn, poly) = e_mse.unwrap_or((finite(pv.e_mse_rad2), finite(pv.poly_e_mse_rad2)));
+    let provenance = provenance_text(&m);
     bench.use_model(m);
-    let (nn, poly) = e_mse.unwrap_or((None, None));
     sink(WorkflowEvent::Model(ModelEvent::Ready {
         source: source.clone(),
         nn_e_mse_rad2: nn,
         poly_e_mse_rad2: poly,
+        provenance,
     }));
     Ok(ModelReady {
         path,
@@ -248,4 +253,28 @@ fn adopt(
         source,
         pretrained,
     })
+}
+
+/// One line on where a model came from, for the Model step:
+/// "pretrained on unimpaired-1 · 300 signals · seed 1 · fes-ilc 0.4.0 · 2 online updates".
+pub fn provenance_text(m: &HammersteinModel) -> String {
+    let pv = &m.provenance;
+    let mut parts = vec![if pv.subjects.is_empty() {
+        "pretrained".to_string()
+    } else {
+        format!("pretrained on {}", pv.subjects.join(", "))
+    }];
+    if let Some(n) = pv.config.get("signals").and_then(|v| v.as_u64()) {
+        parts.push(format!("{n} signals"));
+    }
+    parts.push(format!("seed {}", pv.seed));
+    if !pv.crate_version.is_empty() {
+        parts.push(format!("fes-ilc {}", pv.crate_version));
+    }
+    parts.push(match m.online_updates {
+        0 => "no online updates yet".into(),
+        1 => "1 online update".into(),
+        n => format!("{n} online updates"),
+    });
+    parts.join(" · ")
 }

@@ -217,6 +217,8 @@ pub struct ModelView {
     /// Identification error e_MSE per recursion.
     pub e_mse_per_recursion: Vec<f64>,
     pub candidates: Vec<ModelCandidate>,
+    /// Where the ready model came from (subjects, signals, seed, version, online updates).
+    pub provenance: String,
     pub ready: bool,
     /// Why the profile's model was not used ("… is missing: pretraining again").
     pub warning: Option<String>,

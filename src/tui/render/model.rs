@@ -48,11 +48,29 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             "Enter loads the subject's model (pretrains if it has none)",
         )),
     }
+    if m.ready && !m.provenance.is_empty() {
+        lines.push(Line::from(Span::styled(m.provenance.clone(), t.dim())));
+    }
+    if let Some(c) = m.candidates.iter().find(|c| c.chosen) {
+        // Fit quality of the model the session will use, in degrees as well.
+        lines.push(Line::from(format!(
+            "fit: test e_MSE {:.2e} rad² (RMSE {:.2}°) · {}",
+            c.e_mse,
+            c.e_mse.max(0.0).sqrt().to_degrees(),
+            c.name
+        )));
+    }
     lines.push(Line::from(""));
     lines.push(Line::from(Span::styled(
         "identification e_MSE per recursion",
         t.bold(),
     )));
+    if m.ready && m.e_mse_per_recursion.is_empty() {
+        lines.push(Line::from(Span::styled(
+            "(shown while pretraining; a loaded model keeps its final test e_MSE)",
+            t.dim(),
+        )));
+    }
     let max = m
         .e_mse_per_recursion
         .iter()

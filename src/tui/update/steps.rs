@@ -177,7 +177,9 @@ pub(super) fn model(app: &mut App, m: &ModelEvent) {
             source,
             nn_e_mse_rad2,
             poly_e_mse_rad2,
+            provenance,
         } => {
+            app.model.provenance = provenance.clone();
             app.model.source = source.clone();
             app.model.stage = "ready".into();
             app.model.progress = None;
