@@ -78,7 +78,8 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
     // Before the start the panel names the controller (the profile's); after it, the
     // title names what runs.
-    if !s.controller.is_empty() && !(s.phase == SessionPhase::NotStarted && s.plan.is_some()) {
+    let panel_names_it = s.phase == SessionPhase::NotStarted && s.plan.is_some();
+    if !s.controller.is_empty() && !panel_names_it {
         title.push(Span::raw(format!("· {} ", s.controller)));
     }
     if s.pause_requested && s.phase != SessionPhase::Paused {
