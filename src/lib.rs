@@ -24,6 +24,7 @@ pub mod files;
 pub mod headless;
 pub mod limits;
 pub mod model;
+pub mod numfmt;
 pub mod plant;
 pub mod profile;
 pub mod report;

@@ -269,6 +269,7 @@ fn the_electrode_check_says_what_to_watch_and_keeps_its_cap() {
         Msg::Workflow(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
             ramp_us_per_s: 20.0,
             cap_us: 550.0,
+            warning: None,
         })),
     );
     let during = screen(&a);

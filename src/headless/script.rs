@@ -49,11 +49,11 @@ use crate::control::CONTROLLERS;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
 use crate::profile::{ArmSide, Profile, ProfileError, ProfileStore};
+use crate::session::SessionEvent;
 use crate::session::record::records_dir;
 use crate::session::zeroing::ZeroingConfig;
-use crate::session::{EmergencyStop, SessionEvent};
 use crate::signal::Trajectory;
-use crate::workflow::electrodes::{CheckPlan, electrode_check_step};
+use crate::workflow::electrodes::{CheckPlan, detection_warning, electrode_check_step};
 use crate::workflow::model::{ModelSource, obtain_model, profile_pretrain_config};
 use crate::workflow::session::{SessionPlan, run_session};
 use crate::workflow::zero::zero_sensor_step;
@@ -328,6 +328,17 @@ impl Script {
                         .trajectory
                         .clone()
                         .unwrap_or_else(|| profile.session.trajectory.clone());
+                    if s.trajectory.is_some()
+                        && let Ok(t) = traj.parse::<Trajectory>()
+                        && let Err(e) = t.check_readable()
+                    {
+                        return Err(invalid(
+                            &self.origin,
+                            s.trajectory_line.unwrap_or(*line),
+                            Some("trajectory"),
+                            e.to_string(),
+                        ));
+                    }
                     if let Ok(
                         Trajectory::Bell { amplitude_deg, .. }
                         | Trajectory::RaisedSine { amplitude_deg },
@@ -646,6 +657,10 @@ impl Runner<'_> {
                     ramp_us_per_s: *ramp_us_per_s,
                     cap_us: *cap_us,
                 };
+                let device_warning = detection_warning(&self.bench.profile);
+                if let Some(w) = &device_warning {
+                    eprintln!("fes-ilc: warning: {w}");
+                }
                 let r = electrode_check_step(&mut self.bench, &plan, &mut sink)?;
                 let warning = r.history.as_ref().and_then(|h| h.warning.clone());
                 if !self.rep.json {
@@ -663,7 +678,8 @@ impl Runner<'_> {
                 }
                 let v = json!({"verdict": r.verdict, "threshold_us": r.threshold_us,
                     "gain_deg_per_100us": r.gain_deg_per_100us, "advice": r.advice,
-                    "warning": warning, "timestamp": r.timestamp});
+                    "warning": warning, "device_warning": device_warning,
+                    "timestamp": r.timestamp});
                 if r.verdict == crate::profile::Verdict::NoResponse && !allow_no_response {
                     anyhow::bail!("no response — {}", r.advice);
                 }
@@ -790,6 +806,14 @@ pub fn run(
         },
     };
     script.check_against(&profile)?;
+    // Before `--check` says ok and before any step writes into the profile.
+    if script
+        .steps
+        .iter()
+        .any(|(s, _)| matches!(s, Step::Session(x) if x.trajectory.is_none()))
+    {
+        profile.check_files()?;
+    }
     let records = records_dir(records_flag)?;
     if args.check {
         let v = json!({"event": "summary", "script": script.origin, "profile": profile.id,
@@ -810,7 +834,9 @@ pub fn run(
 
     // Signals stop stimulation at once (from the signal thread); outside a stimulating
     // step they end the process (files are only ever replaced atomically).
-    let estop = EmergencyStop::new();
+    // The process-wide stop: the panic hook triggers it too, so a panic in any thread
+    // reaches this session's devices and the engine records it as the stop cause.
+    let estop = crate::session::safety::global().clone();
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let fallback =
         SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?;

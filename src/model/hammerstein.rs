@@ -16,8 +16,12 @@ use std::time::Instant;
 /// Version of the model file format; bump on incompatible changes.
 pub const MODEL_FORMAT_VERSION: u32 = 1;
 
+/// The field of a model file holding the sha256 of the rest ([`HammersteinModel::content_hash`]).
+pub const HASH_FIELD: &str = "sha256";
+
 /// Where a model came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Provenance {
     /// The pretraining configuration (JSON of [`super::pretrain::PretrainConfig`]).
     pub config: serde_json::Value,
@@ -32,7 +36,9 @@ pub struct Provenance {
 }
 
 /// LAD + NN1 (IRC) + NN2 (inverse IRC) + the polynomial baseline with its own LAD.
+/// Unknown fields are refused: a misspelt or foreign field must not be silently ignored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct HammersteinModel {
     pub format_version: u32,
     /// Sample period (s) the model was identified at.
@@ -149,10 +155,17 @@ impl HammersteinModel {
         y_rad: &[f64],
         anchor: &HammersteinModel,
     ) -> OnlineUpdate {
+        if rayon::current_thread_index().is_none() {
+            // One hop into the thread pool for the whole update: its parallel steps then
+            // split work from a worker instead of each one blocking the caller.
+            return rayon::scope(|_| self.update_online(u_us, y_rad, anchor));
+        }
         let t0 = Instant::now();
         let n = u_us.len().min(y_rad.len());
         let (u, y) = (&u_us[..n], &y_rad[..n]);
         let before = mse(&self.predict(u), y);
+        // The model changes only if NN1's update is kept; until then it predicts as before.
+        let mut after = before;
         let mut nn1_epochs = 0;
         let mut nn2_epochs = 0;
         if n >= 8 && before.is_finite() {
@@ -170,10 +183,11 @@ impl HammersteinModel {
             };
             let rep = nn1.train_oe(&self.lad, &[(u, y)], &[], &opts, Some((&anchor_p, rho)));
             nn1_epochs = rep.epochs;
-            let after = mse(&self.lad.simulate(&nn1.run(u)), y);
-            if after.is_finite() && after <= before {
+            let w = nn1.run(u);
+            let with_nn1 = mse(&self.lad.simulate(&w), y);
+            if with_nn1.is_finite() && with_nn1 <= before {
                 self.nn1 = nn1;
-                let w = self.nn1.run(u);
+                after = with_nn1;
                 let s = self.nn2.samples(&[(&w, u)], n, 0);
                 let anchor2 = if anchor.nn2.params.len() == self.nn2.params.len() {
                     anchor.nn2.params.clone()
@@ -194,7 +208,6 @@ impl HammersteinModel {
             }
         }
         self.online_updates += 1;
-        let after = mse(&self.predict(u), y);
         OnlineUpdate {
             millis: t0.elapsed().as_secs_f64() * 1e3,
             mse_before_rad2: before,
@@ -204,14 +217,20 @@ impl HammersteinModel {
         }
     }
 
-    /// Save as JSON (written to a temporary file, then renamed).
+    /// Save as JSON (written to a temporary file, then renamed), with its
+    /// [`Self::content_hash`] in a `sha256` field so [`Self::load`] can tell a file
+    /// that was changed after it was saved.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), ModelError> {
         let path = path.as_ref();
         let err = |msg: String| ModelError::File {
             path: path.display().to_string(),
             msg,
         };
-        let json = serde_json::to_vec_pretty(self).map_err(|e| err(e.to_string()))?;
+        let mut v = serde_json::to_value(self).map_err(|e| err(e.to_string()))?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert(HASH_FIELD.into(), self.content_hash().into());
+        }
+        let json = serde_json::to_vec_pretty(&v).map_err(|e| err(e.to_string()))?;
         // A model is fitted to a person's arm: health data, private (0600) like records.
         crate::files::atomic_write(path, &json, false)
             .map_err(|e| err(format!("cannot write: {e}")))
@@ -238,33 +257,30 @@ impl HammersteinModel {
             }
             None => return Err(err("not a model file (no format_version)".into())),
         }
+        let mut v = v;
+        let recorded = v.as_object_mut().and_then(|o| o.remove(HASH_FIELD));
         let m: HammersteinModel =
             serde_json::from_value(v).map_err(|e| err(format!("corrupt model file: {e}")))?;
         m.validate().map_err(err)?;
+        // Files written before the field existed carry no hash: nothing to compare.
+        if let Some(r) = recorded {
+            let actual = m.content_hash();
+            if r.as_str() != Some(actual.as_str()) {
+                return Err(err(format!(
+                    "its content (sha256 {}…) does not match the sha256 recorded in it ({}…): the file was changed after it was saved; re-create it with `fes-ilc pretrain` or `identify --out`",
+                    &actual[..12],
+                    r.as_str().map_or("not a string", |h| &h[..h.len().min(12)])
+                )));
+            }
+        }
         Ok(m)
     }
 
+    /// Every field a controller relies on, checked on load (docs/FORMATS.md, "Models"):
+    /// an edited or damaged file is refused naming the field instead of panicking or
+    /// stimulating with nonsense later.
     fn validate(&self) -> Result<(), String> {
-        let all = self
-            .lad
-            .a
-            .iter()
-            .chain(&self.lad.b)
-            .chain(&self.nn1.params)
-            .chain(&self.nn2.params)
-            .chain(&self.poly.coef);
-        if all.clone().any(|v| !v.is_finite()) {
-            return Err("corrupt model file: non-finite parameter".into());
-        }
-        let expect = |m: &Mlp| m.n_hidden * (m.n_in + 2) + 1;
-        if self.nn1.params.len() != expect(&self.nn1) || self.nn2.params.len() != expect(&self.nn2)
-        {
-            return Err("corrupt model file: network size mismatch".into());
-        }
-        if self.lad.a.is_empty() || self.lad.b.is_empty() {
-            return Err("corrupt model file: empty LAD".into());
-        }
-        Ok(())
+        super::validate::model(self)
     }
 
     /// sha256 (hex) of the serialized model.

@@ -192,7 +192,7 @@ fn private_file(path: &Path, append: bool) -> io::Result<File> {
 }
 
 #[cfg(unix)]
-fn try_lock(file: &File, exclusive_wait: bool) -> bool {
+pub(crate) fn try_lock(file: &File, exclusive_wait: bool) -> bool {
     use std::os::unix::io::AsRawFd;
     let op = if exclusive_wait {
         libc::LOCK_EX
@@ -204,7 +204,7 @@ fn try_lock(file: &File, exclusive_wait: bool) -> bool {
 }
 
 #[cfg(not(unix))]
-fn try_lock(_file: &File, _exclusive_wait: bool) -> bool {
+pub(crate) fn try_lock(_file: &File, _exclusive_wait: bool) -> bool {
     true
 }
 
@@ -467,13 +467,68 @@ impl RecordWriter {
         }
         self.summary.status = status;
         self.summary.ended = Some(rfc3339_utc(SystemTime::now()));
-        self.write_summary()
+        self.write_summary()?;
+        // A closed record has no lock file: one left in a folder means its writer died.
+        let _ = std::fs::remove_file(self.dir.join(super::record_lock::LOCK_FILE));
+        Ok(())
+    }
+}
+
+impl RecordWriter {
+    /// Close a record whose writing failed (disk full, folder read-only): record the
+    /// stop `cause` and status `stopped`, as far as the file system still allows. The
+    /// summary is written atomically, else (a folder made read-only) in place; data
+    /// already written stays, a torn last line is skipped by [`SessionRecord::load`].
+    pub fn close_failed(mut self, t_s: f64, cause: StopCause) -> io::Result<PathBuf> {
+        self.done = true;
+        let _ = self.flush_samples();
+        let _ = self.write_event_line(&SessionEvent::Stopped {
+            t_s,
+            cause: cause.clone(),
+        });
+        self.summary.stops.push(RecordedStop {
+            t_s,
+            message: cause.to_string(),
+            cause,
+        });
+        self.summary.last_t_s = self.summary.last_t_s.max(t_s);
+        if self.summary.summary.is_none() {
+            self.summary.summary = SessionSummary::from_iterations(&self.metrics);
+        }
+        self.summary.status = RecordStatus::Stopped;
+        self.summary.ended = Some(rfc3339_utc(SystemTime::now()));
+        let text = serde_json::to_string_pretty(&self.summary).map_err(io::Error::other)?;
+        let path = self.dir.join("summary.json");
+        let text = format!("{text}\n");
+        if let Err(e) = atomic_write(&path, text.as_bytes(), false) {
+            if e.kind() != io::ErrorKind::PermissionDenied {
+                return Err(e);
+            }
+            // The folder is read-only, the file itself may still be writable.
+            let mut f = OpenOptions::new().write(true).truncate(true).open(&path)?;
+            f.write_all(text.as_bytes())?;
+            f.sync_all()?;
+        }
+        let _ = self.events.sync_all();
+        let _ = self.samples.sync_all();
+        let _ = std::fs::remove_file(self.dir.join(super::record_lock::LOCK_FILE));
+        Ok(self.dir.clone())
     }
 }
 
 impl Drop for RecordWriter {
     fn drop(&mut self) {
         if !self.done {
+            // Unwinding from a panic (the hook has already stopped stimulation): the
+            // record says so, with the message, as its stop cause.
+            if std::thread::panicking()
+                && let Some(cause @ StopCause::Panic { .. }) = super::safety::global().cause()
+            {
+                let t_s = self.summary.last_t_s;
+                let _ = self.on_event(&SessionEvent::Stopped { t_s, cause });
+                let _ = self.close(RecordStatus::Stopped);
+                return;
+            }
             // Best effort: keep what we have and say it was interrupted.
             let _ = self.close(RecordStatus::Interrupted);
         }
@@ -538,7 +593,8 @@ impl IterationRow {
 pub enum RecordError {
     #[error("{path}: {message}")]
     Io { path: String, message: String },
-    #[error("{path}:{line}: {message}")]
+    /// `line` 0: no particular line.
+    #[error("{path}{}: {message}", if *line == 0 { String::new() } else { format!(":{line}") })]
     Parse {
         path: String,
         line: usize,
@@ -571,12 +627,16 @@ impl SessionRecord {
         }
         let summary: RecordSummary = read_json(&summary_path)?;
         let config_path = dir.join("config.toml");
-        let config: RecordConfig =
-            toml::from_str(&read_text(&config_path)?).map_err(|e| RecordError::Parse {
+        let config: RecordConfig = {
+            let text = read_text(&config_path)?;
+            toml::from_str(&text).map_err(|e: toml::de::Error| RecordError::Parse {
                 path: config_path.display().to_string(),
-                line: 0,
+                line: e.span().map_or(0, |s| {
+                    text[..s.start.min(text.len())].matches('\n').count() + 1
+                }),
                 message: e.message().to_string(),
-            })?;
+            })?
+        };
         let status = if summary.status == RecordStatus::Running && !writer_alive(dir) {
             RecordStatus::Interrupted
         } else {
@@ -665,10 +725,13 @@ fn read_csv<T: serde::de::DeserializeOwned>(
     if !body.starts_with(header) {
         return Err(perr(1, format!("expected header '{header}'")));
     }
+    let columns: Vec<&str> = header.split(',').collect();
     let mut rdr = csv::Reader::from_reader(body.as_bytes());
     let mut out = Vec::new();
     for (i, row) in rdr.deserialize().enumerate() {
-        out.push(row.map_err(|e: csv::Error| perr(i + 2, e.to_string()))?);
+        out.push(
+            row.map_err(|e: csv::Error| perr(i + 2, crate::model::csv_message(&e, &columns)))?,
+        );
     }
     Ok(out)
 }

@@ -38,6 +38,10 @@ pub enum PickerKind {
     Record,
 }
 
+/// The notice Ctrl-Z shows: fes-ilc does not suspend (docs/SAFETY.md).
+pub const SUSPEND_REFUSED: &str =
+    "Ctrl-Z refused: a suspended fes-ilc could not stop stimulation. Space stops, q quits";
+
 /// A list popup: `labels` shown, `values` returned.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Picker {
@@ -194,6 +198,8 @@ pub struct ElectrodeView {
     /// The ramp also stops when the zeroed angle passes this (°): 30° or the profile's
     /// range of motion, whichever is lower.
     pub max_angle_deg: f64,
+    /// What the stimulator cannot detect at the profile's current (shown in the panel).
+    pub device_warning: Option<String>,
     pub result: Option<ElectrodeResult>,
 }
 

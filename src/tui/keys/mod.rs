@@ -62,6 +62,13 @@ pub(crate) fn handle_key(app: &mut App, key: KeyEvent) -> Vec<UiCommand> {
         stop::emergency(app, a, &mut out);
         return out;
     }
+    if action == Some(Action::RefuseSuspend) {
+        // A stopped process cannot send STOP, run its checks or answer the board's
+        // watchdog: suspending is refused, and the operator is told why and how to
+        // leave. Output, if any, carries on under the running safety checks.
+        app.notice = Some(super::app::SUSPEND_REFUSED.into());
+        return out;
+    }
     if app.demo && is_press(&key) {
         // Any key takes control; the key itself does nothing else.
         app.demo = false;
@@ -75,7 +82,9 @@ pub(crate) fn handle_key(app: &mut App, key: KeyEvent) -> Vec<UiCommand> {
     app.notice = None;
     use Action as A;
     match action {
-        A::EmergencyStop | A::StopAndAskQuit => unreachable!("handled above"),
+        A::EmergencyStop | A::StopAndAskQuit | A::RefuseSuspend => {
+            unreachable!("handled above")
+        }
         A::Acknowledge | A::ToggleHelp | A::AskQuit | A::ConfirmNo | A::ConfirmYes => {
             stop::action(app, action, &mut out)
         }

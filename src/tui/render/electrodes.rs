@@ -80,6 +80,10 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         )),
         Line::from(""),
     ];
+    if let Some(w) = &e.device_warning {
+        lines.push(Line::from(Span::styled(format!("⚠ {w}"), t.warn())));
+        lines.push(Line::from(""));
+    }
     if e.result.is_none() {
         // What the operator watches and when the ramp ends by itself.
         let c = CheckConfig::default();

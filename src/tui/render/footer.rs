@@ -3,7 +3,7 @@
 //! `?/h/F1`), then whole hints are left out — quit first, then from the end, the step's
 //! Enter hint last — since help (`?`) lists them all.
 
-use crate::tui::app::App;
+use crate::tui::app::{App, Screen, Step};
 use crate::tui::keys;
 use ratatui::Frame;
 use ratatui::layout::Rect;
@@ -47,14 +47,27 @@ pub fn fitting_hints(
     v
 }
 
+/// The hints, or a notice (e.g. why Ctrl-Z was refused) in place of all but the stop.
+/// The subject screen shows its notices in its own body.
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
     let hints = keys::footer_hints(&app.scopes());
     let mut spans = vec![Span::raw(" ")];
+    let notice = app
+        .notice
+        .as_deref()
+        .filter(|_| app.screen != Screen::Step(Step::Subject));
     for (i, (label, text)) in fitting_hints(&hints, area.width as usize)
         .into_iter()
         .enumerate()
     {
+        if i > 0
+            && let Some(n) = notice
+        {
+            spans.push(Span::styled(" · ", t.dim()));
+            spans.push(Span::raw(n.to_string()));
+            break;
+        }
         if i > 0 {
             spans.push(Span::styled(" · ", t.dim()));
         }

@@ -90,9 +90,11 @@ pub(super) fn electrodes(app: &mut App, e: &ElectrodeEvent) {
         ElectrodeEvent::Started {
             ramp_us_per_s,
             cap_us,
+            warning,
         } => {
             app.electrodes.ramp_us_per_s = *ramp_us_per_s;
             app.electrodes.cap_us = *cap_us;
+            app.electrodes.device_warning = warning.clone();
             app.electrodes.phase = RampPhase::RampUp;
         }
         ElectrodeEvent::Sample {
