@@ -1,5 +1,5 @@
 //! The TUI on a RehaStim2 and a RehaMove3 profile against the ScienceMode emulators, in
-//! real time (as `tests/tui_serial.rs` does for FSP/1: keys through [`App::handle_key`],
+//! real time (as `tests/tui_serial.rs` does for FSP/1: keys through [`update`],
 //! the real workflow thread, only the terminal left out): during the electrode check's
 //! ramp, Space and a panic each put the protocol's stop command on the wire. Each case
 //! prints the time from the key (or the panic) to the stop frame (`--nocapture`).
@@ -11,8 +11,9 @@ use fes_ilc::plant::SubjectParams;
 use fes_ilc::profile::{ArmSide, Profile, ProfileStore};
 use fes_ilc::session::{EmergencyStop, StopCause};
 use fes_ilc::tui::app::{Connection, Output, UiCommand, ZeroingResult};
-use fes_ilc::tui::glue::{apply_workflow, prepare_app, to_workflow};
+use fes_ilc::tui::glue::{prepare_app, to_workflow};
 use fes_ilc::tui::{App, Screen, Step, Theme};
+use fes_ilc::tui::{Msg, update};
 use fes_ilc::workflow::{self, WorkflowCommand, WorkflowConfig, WorkflowEvent};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use std::time::{Duration, Instant};
@@ -41,7 +42,7 @@ impl Rig {
         if fes_ilc::tui::keys::is_emergency_stop(&ev) {
             self.estop.trigger(StopCause::Operator);
         }
-        for c in self.app.handle_key(ev) {
+        for c in update(&mut self.app, Msg::Key(ev)) {
             if let Some(w) = to_workflow(&c) {
                 self.wf.commands.send(w).unwrap();
             }
@@ -54,7 +55,7 @@ impl Rig {
         let t0 = Instant::now();
         loop {
             while let Ok(ev) = self.wf.events.try_recv() {
-                apply_workflow(&mut self.app, &ev);
+                update(&mut self.app, Msg::Workflow(ev.clone()));
                 self.events.push(ev);
             }
             if pred(&self.app) {

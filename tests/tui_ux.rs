@@ -4,9 +4,12 @@
 
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
-use fes_ilc::tui::fixtures::{self, session_events};
+#[path = "common/fixtures.rs"]
+mod fixtures;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};
+use fes_ilc::tui::{Msg, update};
+use fixtures::session_events;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
 fn screen(app: &App) -> String {
@@ -25,7 +28,7 @@ fn electrode_gauge_shows_zero_after_an_emergency_stop() {
     let last = a.electrodes.pw_us.last().unwrap().1;
     assert!(last > 100.0);
     assert!(screen(&a).contains(&format!(" {last:.0} / ")));
-    a.handle_key(space());
+    update(&mut a, Msg::Key(space()));
     let s = screen(&a);
     assert!(s.contains("STOPPED 0 µs"), "{s}");
     assert!(!s.contains(&format!(" {last:.0} / ")), "{s}");
@@ -103,12 +106,15 @@ fn the_session_clock_starts_at_each_session() {
             },
             other => other,
         };
-        a.apply(&ev);
+        update(&mut a, Msg::Session((ev).clone()));
     }
-    a.apply(&SessionEvent::Stopped {
-        t_s: t_end + 3.4,
-        cause: StopCause::Operator,
-    });
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Stopped {
+            t_s: t_end + 3.4,
+            cause: StopCause::Operator,
+        }),
+    );
     let t = a.stopped.as_ref().unwrap().t_s.unwrap();
     assert!((t - 3.4).abs() < 1e-9, "stop at session time {t}");
     assert!(screen(&a).contains("session 3.4 s") || screen(&a).contains("session time 3.4 s"));
@@ -159,15 +165,149 @@ fn new_session_from_the_summary_waits_on_the_start_screen() {
     let mut a = fixtures::session_app(Theme::monochrome(), &session_events(3, 3, None, None, true));
     a.goto(Step::Summary);
     let key = |c: KeyCode| KeyEvent::new(c, KeyModifiers::NONE);
-    let cmds = a.handle_key(key(KeyCode::Char('r')));
+    let cmds = update(&mut a, Msg::Key(key(KeyCode::Char('r'))));
     assert!(cmds.is_empty(), "r started something: {cmds:?}");
     assert_eq!(a.step(), Step::Session);
     assert!(screen(&a).contains("Session — Enter starts"));
     // A second r does not start either; Enter does.
-    assert!(a.handle_key(key(KeyCode::Char('r'))).is_empty());
-    let cmds = a.handle_key(key(KeyCode::Enter));
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Char('r')))).is_empty());
+    let cmds = update(&mut a, Msg::Key(key(KeyCode::Enter)));
     assert_eq!(
         cmds,
         vec![fes_ilc::tui::app::UiCommand::StartStep(Step::Session)]
+    );
+}
+
+/// Issue 14 item 1: the start screen shows what will run — the profile's controller (a
+/// typed `--controller` it does not run is refused with a message), trajectory, trials,
+/// duration, max pulse width, and current/frequency on stimulators that have them.
+#[test]
+fn the_start_screen_shows_what_will_run() {
+    use fes_ilc::profile::{ArmSide, Profile};
+    use fes_ilc::workflow::WorkflowEvent;
+    let mut a = fixtures::app(Theme::monochrome());
+    a.session.typed_controller = Some("ppoilc".into());
+    a.session.controller = "PPOILC".into();
+    let mut p = Profile::new_sim("S-017", "stroke-1", ArmSide::Left).unwrap();
+    p.controller.name = "npoilc".into();
+    p.session.iterations = 6;
+    p.session.trial_s = 20.0;
+    p.session.rest_s = 10.0;
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Profile {
+            profile: Box::new(p.clone()),
+            saved: None,
+        }),
+    );
+    a.goto(Step::Session);
+    let s = screen(&a);
+    assert!(s.contains("controller  NPOILC"), "{s}");
+    assert!(
+        !s.contains("PPOILC"),
+        "the typed controller is not shown as running:\n{s}"
+    );
+    assert!(s.contains("--controller ppoilc not applied"), "{s}");
+    assert!(s.contains("6 × 20 s, rest 10 s"), "{s}");
+    // 6 × 20 s + 5 × 10 s = 170 s.
+    assert!(s.contains("about 2:50 min"), "{s}");
+    assert!(
+        s.contains(&format!("{} µs", p.stimulation.max_pw_us)),
+        "{s}"
+    );
+    assert!(!s.contains(" mA"), "no current on a sim device:\n{s}");
+    // A current-set stimulator: its current and frequency; the same controller typed:
+    // nothing refused.
+    p.device.stimulator = "rehastim2:/dev/ttyUSB0".into();
+    p.stimulation.current_ma = Some(22.0);
+    a.session.typed_controller = Some("npoilc".into());
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Profile {
+            profile: Box::new(p),
+            saved: None,
+        }),
+    );
+    let s = screen(&a);
+    assert!(s.contains("22 mA · 40 Hz"), "{s}");
+    assert!(!s.contains("not applied"), "{s}");
+    // At 80×24 the panel fits with its start key.
+    let small = buffer_to_string(&render_to_buffer(&a, 80, 24));
+    assert!(small.contains("Enter starts stimulating"), "{small}");
+}
+
+/// Issue 14 item 10: the electrode check says what to watch for and when the ramp stops,
+/// and its cap is the profile's maximum before the start and after it.
+#[test]
+fn the_electrode_check_says_what_to_watch_and_keeps_its_cap() {
+    use fes_ilc::profile::{ArmSide, Profile};
+    use fes_ilc::workflow::{ElectrodeEvent, WorkflowEvent, WorkflowStep};
+    let mut a = App::new(Theme::monochrome(), false);
+    let mut p = Profile::new_sim("S-017", "unimpaired-1", ArmSide::Left).unwrap();
+    p.stimulation.max_pw_us = 550;
+    p.range_of_motion.max_deg = 25.0;
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Profile {
+            profile: Box::new(p),
+            saved: None,
+        }),
+    );
+    a.goto(Step::Electrodes);
+    let before = screen(&a);
+    assert!(before.contains("cap 550 µs"), "{before}");
+    assert!(before.contains("watch for"), "{before}");
+    assert!(before.contains("twitch"), "{before}");
+    // 25° from the ROM (below the check's own 30°).
+    assert!(before.contains("at 25°, or at the cap"), "{before}");
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::StepStarted(WorkflowStep::Electrodes)),
+    );
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
+            ramp_us_per_s: 20.0,
+            cap_us: 550.0,
+            warning: None,
+        })),
+    );
+    let during = screen(&a);
+    assert!(during.contains("cap 550 µs"), "{during}");
+    assert!(during.contains("Space stops at once"), "{during}");
+}
+
+/// Issue 14 item 9: a loaded model shows its fit quality and where it came from.
+#[test]
+fn a_loaded_model_shows_its_fit_and_origin() {
+    use fes_ilc::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
+    let mut a = fixtures::app(Theme::monochrome());
+    a.goto(Step::Model);
+    for ev in [
+        WorkflowEvent::StepStarted(WorkflowStep::Model),
+        WorkflowEvent::Model(ModelEvent::Started {
+            source: "loading the profile's model /m/S-017.json".into(),
+        }),
+        WorkflowEvent::Model(ModelEvent::Ready {
+            source: "profile model /m/S-017.json (sha256 ok)".into(),
+            nn_e_mse_rad2: Some(1.2e-4),
+            poly_e_mse_rad2: Some(3.4e-4),
+            provenance:
+                "pretrained on stroke-1 · 300 signals · seed 1 · fes-ilc 0.4.0 · 2 online updates"
+                    .into(),
+        }),
+    ] {
+        update(&mut a, Msg::Workflow(ev));
+    }
+    let s = screen(&a);
+    assert!(s.contains("pretrained on stroke-1 · 300 signals"), "{s}");
+    assert!(s.contains("fit: test e_MSE 1.20e-4 rad²"), "{s}");
+    assert!(
+        s.contains("1.200e-4") && s.contains("3.400e-4"),
+        "NN and polynomial rows:\n{s}"
+    );
+    assert!(
+        s.contains("a loaded model keeps its final test e_MSE"),
+        "{s}"
     );
 }
