@@ -49,6 +49,9 @@ pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;
 /// them (docs/PROTOCOL.md, "Where boards may differ").
 pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
 
+/// Default overshoot-guard margin (°) above the desired angle.
+pub const DEFAULT_OVERSHOOT_MARGIN_DEG: f64 = 10.0;
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,9 +7,36 @@
 //! between-iteration update). Both form JᵀJ per block of [`BLOCK_ROWS`] rows with the
 //! same product and add the blocks, Jᵀe and the SSE in row order.
 
-use super::mlp::LmOptions;
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Levenberg–Marquardt options (defaults as MATLAB `trainlm`, fewer epochs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LmOptions {
+    pub max_epochs: usize,
+    /// Stop after this many epochs without validation improvement.
+    pub max_fail: usize,
+    pub mu: f64,
+    pub mu_dec: f64,
+    pub mu_inc: f64,
+    pub mu_max: f64,
+    pub min_grad: f64,
+}
+
+impl Default for LmOptions {
+    fn default() -> Self {
+        Self {
+            max_epochs: 100,
+            max_fail: 6,
+            mu: 1e-3,
+            mu_dec: 0.1,
+            mu_inc: 10.0,
+            mu_max: 1e10,
+            min_grad: 1e-9,
+        }
+    }
+}
 
 /// Rows per block of the JᵀJ product.
 pub(crate) const BLOCK_ROWS: usize = 64;

@@ -49,32 +49,7 @@ impl Samples {
     }
 }
 
-/// Levenberg–Marquardt options (defaults as MATLAB `trainlm`, fewer epochs).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LmOptions {
-    pub max_epochs: usize,
-    /// Stop after this many epochs without validation improvement.
-    pub max_fail: usize,
-    pub mu: f64,
-    pub mu_dec: f64,
-    pub mu_inc: f64,
-    pub mu_max: f64,
-    pub min_grad: f64,
-}
-
-impl Default for LmOptions {
-    fn default() -> Self {
-        Self {
-            max_epochs: 100,
-            max_fail: 6,
-            mu: 1e-3,
-            mu_dec: 0.1,
-            mu_inc: 10.0,
-            mu_max: 1e10,
-            min_grad: 1e-9,
-        }
-    }
-}
+pub use super::lm::LmOptions;
 
 /// What a training run did.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -15,8 +15,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// Default overshoot-guard margin (°) above the desired angle.
-pub const DEFAULT_OVERSHOOT_MARGIN_DEG: f64 = 10.0;
+pub use crate::limits::DEFAULT_OVERSHOOT_MARGIN_DEG;
 
 /// Everything a session needs besides devices and the controller.
 #[derive(Debug, Clone, PartialEq)]

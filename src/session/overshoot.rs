@@ -40,7 +40,7 @@ impl OvershootGuard {
         let m = if margin_deg.is_finite() && margin_deg >= 0.0 {
             margin_deg
         } else {
-            super::engine::DEFAULT_OVERSHOOT_MARGIN_DEG
+            crate::limits::DEFAULT_OVERSHOOT_MARGIN_DEG
         };
         Self {
             margin_rad: m.to_radians(),
