@@ -61,10 +61,24 @@ pub struct EmulateArgs {
     pub latency_ms: u64,
 }
 
-fn write_status(path: &Path, st: &EmulatorStatus) -> std::io::Result<()> {
+fn write_status(path: &Path, line: &str) -> std::io::Result<()> {
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, format!("{}\n", st.line()))?;
+    std::fs::write(&tmp, format!("{line}\n"))?;
     std::fs::rename(&tmp, path)
+}
+
+/// One status change, for either emulator: the status file (the first write error is
+/// kept for the exit) and, unless `--quiet`, stderr.
+fn report_status(args: &EmulateArgs, line: &str, status_err: &mut Option<String>) {
+    if let Some(p) = &args.status_file
+        && let Err(e) = write_status(p, line)
+        && status_err.is_none()
+    {
+        *status_err = Some(format!("cannot write status file {}: {e}", p.display()));
+    }
+    if !args.quiet {
+        eprintln!("emulate: {line}");
+    }
 }
 
 pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
@@ -100,16 +114,8 @@ pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
         out.flush()?;
     }
     let mut status_err = None;
-    let exit = serve(&mut core, pty, &stop, |st| {
-        if let Some(p) = &args.status_file
-            && let Err(e) = write_status(p, st)
-            && status_err.is_none()
-        {
-            status_err = Some(format!("cannot write status file {}: {e}", p.display()));
-        }
-        if !args.quiet {
-            eprintln!("emulate: {}", st.line());
-        }
+    let exit = serve(&mut core, pty, &stop, |st: &EmulatorStatus| {
+        report_status(&args, &st.line(), &mut status_err)
     })
     .map_err(|e| anyhow::anyhow!("emulator I/O: {e}"))?;
     if let Some(e) = status_err {
@@ -174,19 +180,7 @@ fn run_sciencemode(args: &EmulateArgs) -> anyhow::Result<()> {
     }
     let mut status_err = None;
     let exit = sm_emu::serve(&mut rig, stim, angle, &control, |st: &EmuStatus| {
-        if let Some(p) = &args.status_file {
-            let tmp = p.with_extension("tmp");
-            let r = std::fs::write(&tmp, format!("{}\n", st.line()))
-                .and_then(|_| std::fs::rename(&tmp, p));
-            if let Err(e) = r
-                && status_err.is_none()
-            {
-                status_err = Some(format!("cannot write status file {}: {e}", p.display()));
-            }
-        }
-        if !args.quiet {
-            eprintln!("emulate: {}", st.line());
-        }
+        report_status(args, &st.line(), &mut status_err)
     })
     .map_err(|e| anyhow::anyhow!("emulator I/O: {e}"))?;
     if let Some(e) = status_err {
