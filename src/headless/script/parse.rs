@@ -1,0 +1,397 @@
+//! The script's TOML form and its parser: every field is checked against its step kind
+//! and its range, and an error names the file, the line and the field.
+
+use super::format::{Script, SessionStep, Step, invalid};
+use crate::control::CONTROLLERS;
+use crate::model::pretrain::PretrainConfig;
+use crate::plant::SubjectParams;
+use crate::profile::ArmSide;
+use crate::signal::Trajectory;
+use crate::workflow::calibrate::CalibratePolicy;
+use serde::Deserialize;
+use std::path::Path;
+use toml::Spanned;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScript {
+    profile: Spanned<String>,
+    #[serde(default)]
+    subject: Option<Spanned<String>>,
+    #[serde(default)]
+    arm: Option<Spanned<String>>,
+    #[serde(default)]
+    seed: Option<Spanned<u64>>,
+    #[serde(default)]
+    step: Vec<Spanned<RawStep>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStep {
+    kind: Spanned<String>,
+    // zero
+    duration_s: Option<Spanned<f64>>,
+    // electrode_check
+    ramp_us_per_s: Option<Spanned<f64>>,
+    cap_us: Option<Spanned<u16>>,
+    allow_no_response: Option<Spanned<bool>>,
+    // model
+    path: Option<Spanned<String>>,
+    signals: Option<Spanned<usize>>,
+    subjects: Option<Spanned<Vec<String>>>,
+    // model and session
+    seed: Option<Spanned<u64>>,
+    // session
+    controller: Option<Spanned<String>>,
+    trajectory: Option<Spanned<String>>,
+    iterations: Option<Spanned<usize>>,
+    trial_s: Option<Spanned<f64>>,
+    rest_s: Option<Spanned<f64>>,
+    online_update: Option<Spanned<bool>>,
+    report: Option<Spanned<bool>>,
+    calibrate: Option<Spanned<String>>,
+}
+
+/// Step kinds and the fields each accepts (besides `kind`).
+const KINDS: [(&str, &[&str]); 4] = [
+    ("zero", &["duration_s"]),
+    (
+        "electrode_check",
+        &["ramp_us_per_s", "cap_us", "allow_no_response"],
+    ),
+    ("model", &["path", "signals", "subjects", "seed"]),
+    (
+        "session",
+        &[
+            "controller",
+            "trajectory",
+            "iterations",
+            "trial_s",
+            "rest_s",
+            "seed",
+            "online_update",
+            "report",
+            "calibrate",
+        ],
+    ),
+];
+fn line_of(text: &str, pos: usize) -> usize {
+    text[..pos.min(text.len())].matches('\n').count() + 1
+}
+
+/// The key of a `key = value` line (1-based), if it is one.
+fn key_on_line(text: &str, line: usize) -> Option<String> {
+    let l = text.lines().nth(line.checked_sub(1)?)?.trim();
+    if l.starts_with('#') || l.starts_with('[') {
+        return None;
+    }
+    let (k, _) = l.split_once('=')?;
+    let k = k.trim().trim_matches('"');
+    (!k.is_empty()).then(|| k.to_string())
+}
+
+impl Script {
+    /// Parse and check a script text; `origin` names the file in errors and `base` is the
+    /// directory relative model paths start from.
+    pub fn parse(text: &str, origin: &str, base: &Path) -> anyhow::Result<Script> {
+        let raw: RawScript = toml::from_str(text).map_err(|e| {
+            let message = e.message().trim().to_string();
+            let line = e.span().map_or(0, |s| line_of(text, s.start));
+            let quoted = message
+                .split('`')
+                .nth(1)
+                .filter(|_| message.contains("field `"))
+                .map(str::to_string);
+            let field = quoted.or_else(|| key_on_line(text, line));
+            invalid(origin, line, field.as_deref(), message)
+        })?;
+        let at = |s: std::ops::Range<usize>| line_of(text, s.start);
+        crate::profile::check_id(raw.profile.get_ref())
+            .map_err(|m| invalid(origin, at(raw.profile.span()), Some("profile"), m))?;
+        if let Some(s) = &raw.subject {
+            SubjectParams::resolve(s.get_ref())
+                .map_err(|e| invalid(origin, at(s.span()), Some("subject"), e.to_string()))?;
+        }
+        let arm = match &raw.arm {
+            Some(a) => a
+                .get_ref()
+                .parse::<ArmSide>()
+                .map_err(|m| invalid(origin, at(a.span()), Some("arm"), m))?,
+            None => ArmSide::Right,
+        };
+        if raw.step.is_empty() {
+            return Err(invalid(
+                origin,
+                0,
+                Some("step"),
+                "no steps: add [[step]] tables (kind = zero | electrode_check | model | session)",
+            ));
+        }
+        let mut steps = Vec::new();
+        for s in &raw.step {
+            let line = at(s.get_ref().kind.span());
+            steps.push((check_step(s.get_ref(), text, origin, base)?, line));
+        }
+        Ok(Script {
+            origin: origin.to_string(),
+            profile: raw.profile.get_ref().clone(),
+            create_subject: raw.subject.map(|s| s.into_inner()),
+            arm,
+            seed: raw.seed.map_or(1, |s| s.into_inner()),
+            steps,
+            profile_line: at(raw.profile.span()),
+        })
+    }
+
+    /// Read and check a script file.
+    pub fn load(path: &Path) -> anyhow::Result<Script> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("{origin}: {}", io_message(&e)))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Script::parse(&text, &origin, base)
+    }
+}
+
+fn io_message(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => "no such file".into(),
+        std::io::ErrorKind::PermissionDenied => "permission denied".into(),
+        _ => e.to_string(),
+    }
+}
+
+fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Result<Step> {
+    let at = |sp: std::ops::Range<usize>| line_of(text, sp.start);
+    let kind = s.kind.get_ref().as_str();
+    let Some((_, allowed)) = KINDS.iter().find(|(k, _)| *k == kind) else {
+        return Err(invalid(
+            origin,
+            at(s.kind.span()),
+            Some("kind"),
+            format!(
+                "unknown step kind '{kind}' (choose from: {})",
+                KINDS.map(|(k, _)| k).join(", ")
+            ),
+        ));
+    };
+    // Which fields are set, with their lines.
+    let mut present: Vec<(&str, usize)> = Vec::new();
+    macro_rules! seen {
+        ($($f:ident),*) => {$(
+            if let Some(v) = &s.$f { present.push((stringify!($f), at(v.span()))); }
+        )*};
+    }
+    seen!(
+        duration_s,
+        ramp_us_per_s,
+        cap_us,
+        allow_no_response,
+        path,
+        signals,
+        subjects,
+        seed,
+        controller,
+        trajectory,
+        iterations,
+        trial_s,
+        rest_s,
+        online_update,
+        report,
+        calibrate
+    );
+    for (f, line) in &present {
+        if !allowed.contains(f) {
+            return Err(invalid(
+                origin,
+                *line,
+                Some(f),
+                format!(
+                    "does not apply to a '{kind}' step (it takes: {})",
+                    allowed.join(", ")
+                ),
+            ));
+        }
+    }
+    let range =
+        |v: &Option<Spanned<f64>>, f: &str, lo: f64, hi: f64| -> anyhow::Result<Option<f64>> {
+            match v {
+                Some(x) if !(x.get_ref().is_finite() && (lo..=hi).contains(x.get_ref())) => {
+                    Err(invalid(
+                        origin,
+                        at(x.span()),
+                        Some(f),
+                        format!("{} must be {lo}…{hi}", x.get_ref()),
+                    ))
+                }
+                Some(x) => Ok(Some(*x.get_ref())),
+                None => Ok(None),
+            }
+        };
+    Ok(match kind {
+        "zero" => Step::Zero {
+            duration_s: range(&s.duration_s, "duration_s", 2.0, 60.0)?.unwrap_or(2.0),
+        },
+        "electrode_check" => {
+            if let Some(c) = &s.cap_us
+                && !(1..=crate::limits::HARD_MAX_PW_US).contains(c.get_ref())
+            {
+                return Err(invalid(
+                    origin,
+                    at(c.span()),
+                    Some("cap_us"),
+                    format!("{} must be 1…1000 µs", c.get_ref()),
+                ));
+            }
+            Step::ElectrodeCheck {
+                ramp_us_per_s: range(&s.ramp_us_per_s, "ramp_us_per_s", 1.0, 200.0)?
+                    .unwrap_or(20.0),
+                cap_us: s.cap_us.as_ref().map(|c| *c.get_ref()),
+                allow_no_response: s.allow_no_response.as_ref().is_some_and(|b| *b.get_ref()),
+            }
+        }
+        "model" => match (&s.path, &s.signals) {
+            (Some(p), None) => {
+                if s.subjects.is_some() || s.seed.is_some() {
+                    let (f, l) = present
+                        .iter()
+                        .find(|(f, _)| *f == "subjects" || *f == "seed")
+                        .copied()
+                        .unwrap_or(("subjects", 0));
+                    return Err(invalid(
+                        origin,
+                        l,
+                        Some(f),
+                        "applies only when pretraining (signals = N), not with path",
+                    ));
+                }
+                let path = base.join(p.get_ref());
+                if !path.is_file() {
+                    return Err(invalid(
+                        origin,
+                        at(p.span()),
+                        Some("path"),
+                        format!("model file {} not found", path.display()),
+                    ));
+                }
+                Step::ModelFile { path }
+            }
+            (None, Some(n)) => {
+                if !(1..=100_000).contains(n.get_ref()) {
+                    return Err(invalid(
+                        origin,
+                        at(n.span()),
+                        Some("signals"),
+                        format!("{} must be 1…100000", n.get_ref()),
+                    ));
+                }
+                let mut config = PretrainConfig {
+                    signals: *n.get_ref(),
+                    ..PretrainConfig::default()
+                };
+                if let Some(subj) = &s.subjects {
+                    if subj.get_ref().is_empty() {
+                        return Err(invalid(
+                            origin,
+                            at(subj.span()),
+                            Some("subjects"),
+                            "must name at least one subject",
+                        ));
+                    }
+                    for name in subj.get_ref() {
+                        SubjectParams::resolve(name).map_err(|e| {
+                            invalid(origin, at(subj.span()), Some("subjects"), e.to_string())
+                        })?;
+                    }
+                    config.subjects = subj.get_ref().clone();
+                }
+                if let Some(seed) = &s.seed {
+                    config.seed = *seed.get_ref();
+                }
+                Step::ModelPretrain { config }
+            }
+            (Some(p), Some(_)) => {
+                return Err(invalid(
+                    origin,
+                    at(p.span()),
+                    Some("path"),
+                    "give either path (load) or signals (pretrain), not both",
+                ));
+            }
+            (None, None) => {
+                return Err(invalid(
+                    origin,
+                    at(s.kind.span()),
+                    Some("path"),
+                    "a model step needs path = \"FILE\" (load) or signals = N (pretrain)",
+                ));
+            }
+        },
+        _ => {
+            if let Some(c) = &s.controller
+                && !CONTROLLERS.contains(&c.get_ref().as_str())
+            {
+                return Err(invalid(
+                    origin,
+                    at(c.span()),
+                    Some("controller"),
+                    format!(
+                        "unknown controller '{}' (choose from: {})",
+                        c.get_ref(),
+                        CONTROLLERS.join(", ")
+                    ),
+                ));
+            }
+            if let Some(t) = &s.trajectory
+                && let Err(e) = t.get_ref().parse::<Trajectory>()
+            {
+                return Err(invalid(
+                    origin,
+                    at(t.span()),
+                    Some("trajectory"),
+                    e.to_string(),
+                ));
+            }
+            if let Some(n) = &s.iterations
+                && !(1..=100).contains(n.get_ref())
+            {
+                return Err(invalid(
+                    origin,
+                    at(n.span()),
+                    Some("iterations"),
+                    format!("{} must be 1…100", n.get_ref()),
+                ));
+            }
+            let calibrate = match s
+                .calibrate
+                .as_ref()
+                .map(|c| (c.get_ref().as_str(), c.span()))
+            {
+                None | Some(("auto", _)) => CalibratePolicy::Auto,
+                Some(("always", _)) => CalibratePolicy::Always,
+                Some(("never", _)) => CalibratePolicy::Never,
+                Some((other, span)) => {
+                    return Err(invalid(
+                        origin,
+                        at(span),
+                        Some("calibrate"),
+                        format!("'{other}' is not auto, always or never"),
+                    ));
+                }
+            };
+            Step::Session(SessionStep {
+                calibrate,
+                controller: s.controller.as_ref().map(|c| c.get_ref().clone()),
+                trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),
+                iterations: s.iterations.as_ref().map(|c| *c.get_ref()),
+                trial_s: range(&s.trial_s, "trial_s", 1.0, 600.0)?,
+                rest_s: range(&s.rest_s, "rest_s", 0.0, 600.0)?,
+                seed: s.seed.as_ref().map(|c| *c.get_ref()),
+                online_update: s.online_update.as_ref().is_none_or(|b| *b.get_ref()),
+                report: s.report.as_ref().is_none_or(|b| *b.get_ref()),
+                trajectory_line: s.trajectory.as_ref().map(|t| at(t.span())),
+            })
+        }
+    })
+}
