@@ -8,10 +8,11 @@ pub mod events;
 pub mod overshoot;
 pub mod prior_check;
 pub mod record;
-pub mod record_lock;
 pub mod safety;
 pub mod zeroing;
 
 pub use engine::{Devices, SessionConfig, SessionEngine, SessionError, SessionOutcome};
 pub use events::{EventSink, NullSink, SessionEvent, StopCause};
+/// The writer lock and the take-over of a dead writer's record (its old path).
+pub use record::lock as record_lock;
 pub use safety::EmergencyStop;

@@ -1,9 +1,10 @@
-//! A record left behind by a writer that died (crash, kill -9, power loss): its
+//! The writer lock of a record (`.writer.lock`, held with flock while a writer lives),
+//! and what is left behind by a writer that died (crash, kill -9, power loss): its
 //! `.writer.lock` and any half-written temporary files stay in the folder and its
 //! `summary.json` still says `running`. Whoever reads the record next takes the stale
 //! lock over, marks the record interrupted and says so (docs/FORMATS.md, "Records").
 
-use super::record::{RecordStatus, RecordSummary, try_lock};
+use super::format::{RecordStatus, RecordSummary};
 use crate::files::atomic_write;
 use std::fs::File;
 use std::io;
@@ -11,6 +12,23 @@ use std::path::Path;
 
 /// The lock file a live writer holds (flock) for the whole session.
 pub const LOCK_FILE: &str = ".writer.lock";
+
+#[cfg(unix)]
+pub(crate) fn try_lock(file: &File, exclusive_wait: bool) -> bool {
+    use std::os::unix::io::AsRawFd;
+    let op = if exclusive_wait {
+        libc::LOCK_EX
+    } else {
+        libc::LOCK_EX | libc::LOCK_NB
+    };
+    // SAFETY: flock on a file descriptor we own; no memory is touched.
+    unsafe { libc::flock(file.as_raw_fd(), op) == 0 }
+}
+
+#[cfg(not(unix))]
+pub(crate) fn try_lock(_file: &File, _exclusive_wait: bool) -> bool {
+    true
+}
 
 /// What [`take_over_stale`] repaired.
 #[derive(Debug, Clone, PartialEq)]
