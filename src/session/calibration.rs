@@ -19,9 +19,10 @@
 //! stops the trial as in every session.
 
 use super::engine::{Devices, SessionEngine, TrialInput};
+pub use super::events::CalibrationReport;
 use super::events::{SessionEvent, StopCause};
 use crate::model::HammersteinModel;
-use crate::model::calibrate::{CalibrationFit, CalibrationHint, fit_to_trial};
+use crate::model::calibrate::{CalibrationHint, fit_to_trial};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the calibration trial.
@@ -227,18 +228,6 @@ impl TrialInput for Excitation {
     fn finished(&self) -> bool {
         self.phase == Phase::Done
     }
-}
-
-/// What a calibration did (events.jsonl, summary.json, the profile, the TUI).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CalibrationReport {
-    #[serde(flatten)]
-    pub fit: CalibrationFit,
-    /// Desired peak the excitation aimed at and the guard margin (°).
-    pub desired_peak_deg: f64,
-    pub margin_deg: f64,
-    /// Overshoot-guard episodes during the calibration trial.
-    pub guard_episodes: usize,
 }
 
 /// Run the calibration trial on `devices` and fit `prior` to it. `desired_peak_rad` is

@@ -87,7 +87,7 @@ pub struct SessionOutcome {
     /// calibration included).
     pub overshoot_guard_episodes: usize,
     /// The calibration to the person that preceded the session, if any.
-    pub calibration: Option<super::calibration::CalibrationReport>,
+    pub calibration: Option<super::events::CalibrationReport>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).

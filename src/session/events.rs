@@ -2,6 +2,7 @@
 //! consume them. The engine never waits for a consumer.
 
 use crate::device::DeviceFault;
+use crate::model::calibrate::CalibrationFit;
 use crate::signal::{IterationMetrics, SessionSummary};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -111,7 +112,7 @@ pub enum SessionEvent {
     /// The calibration trial ended and the model was fitted to it (iteration 0).
     Calibrated {
         t_s: f64,
-        report: crate::session::calibration::CalibrationReport,
+        report: CalibrationReport,
     },
     /// A trial ended with these metrics.
     TrialEnded {
@@ -147,6 +148,18 @@ pub enum SessionEvent {
         completed: bool,
         summary: Option<SessionSummary>,
     },
+}
+
+/// What a calibration did (events.jsonl, summary.json, the profile, the TUI).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationReport {
+    #[serde(flatten)]
+    pub fit: CalibrationFit,
+    /// Desired peak the excitation aimed at and the guard margin (°).
+    pub desired_peak_deg: f64,
+    pub margin_deg: f64,
+    /// Overshoot-guard episodes during the calibration trial.
+    pub guard_episodes: usize,
 }
 
 /// Where the engine sends its events. Implementations must not block.

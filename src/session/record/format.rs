@@ -136,7 +136,7 @@ pub struct RecordSummary {
     pub writer_pid: u32,
     /// The calibration to the person, if the session ran one (docs/METHOD.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub calibration: Option<crate::session::calibration::CalibrationReport>,
+    pub calibration: Option<crate::session::events::CalibrationReport>,
     /// How often the overshoot guard cut the pulse width (calibration included).
     #[serde(default)]
     pub overshoot_guard_episodes: usize,
