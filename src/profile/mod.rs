@@ -47,10 +47,15 @@
 //!
 //! Invalid files are reported as `FILE:LINE: field 'NAME': problem`.
 
+mod error;
 pub mod stimulation;
 pub mod store;
+mod validate;
 
+pub use error::{ProfileError, locate};
+use error::{de_error, io_message};
 pub use store::ProfileStore;
+pub use validate::{check_angle_spec, check_id};
 
 use crate::signal::Trajectory;
 use serde::{Deserialize, Serialize};
@@ -59,7 +64,6 @@ use std::path::{Path, PathBuf};
 
 /// The schema version this build writes and reads.
 pub const SCHEMA_VERSION: u32 = 1;
-use crate::limits::HARD_MAX_PW_US;
 
 /// Which arm is stimulated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -269,53 +273,6 @@ pub struct Profile {
     pub last_session: Option<LastSession>,
 }
 
-/// A profile problem, located in its file.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ProfileError {
-    /// `FILE:LINE: field 'F': message` (line 0 = unknown, left out).
-    #[error("{}", format_invalid(path, *line, field.as_deref(), message))]
-    Invalid {
-        path: String,
-        line: usize,
-        field: Option<String>,
-        message: String,
-    },
-    #[error("{path}: {message}")]
-    Io { path: String, message: String },
-    #[error("profile '{id}' not found in {dir}")]
-    NotFound { id: String, dir: String },
-    /// Looked up by a file name whose file declares another id.
-    #[error(
-        "profile '{id}' not found: {path} holds profile '{holds}' (profiles are named by the id inside the file): use '{holds}'"
-    )]
-    NamedOtherwise {
-        id: String,
-        path: String,
-        holds: String,
-    },
-    #[error("profile '{id}' already exists: {path}")]
-    Exists { id: String, path: String },
-    /// Two or more files claim the same id: none is used until the operator resolves it.
-    #[error("profile id '{id}' is used by {} files ({}): rename or remove all but one", paths.len(), paths.join(", "))]
-    Duplicate { id: String, paths: Vec<String> },
-    #[error("{0}")]
-    Other(String),
-}
-
-fn format_invalid(path: &str, line: usize, field: Option<&str>, message: &str) -> String {
-    let mut s = path.to_string();
-    if line > 0 {
-        s.push_str(&format!(":{line}"));
-    }
-    s.push_str(": ");
-    if let Some(f) = field {
-        s.push_str(&format!("field '{f}': "));
-    }
-    // One line, always.
-    s.push_str(&message.replace('\n', " "));
-    s
-}
-
 impl Profile {
     /// A fresh profile for a simulated subject (`sim_subject` = built-in name).
     pub fn new_sim(id: &str, sim_subject: &str, arm: ArmSide) -> Result<Profile, ProfileError> {
@@ -362,144 +319,6 @@ impl Profile {
             message: m,
         })?;
         Ok(p)
-    }
-
-    /// Semantic checks after parsing: `Err((field path, message))`.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |f: &str, m: String| Err((f.to_string(), m));
-        if self.schema_version != SCHEMA_VERSION {
-            return bad(
-                "schema_version",
-                format!(
-                    "{} is not supported (this fes-ilc reads {SCHEMA_VERSION})",
-                    self.schema_version
-                ),
-            );
-        }
-        if let Err(m) = check_id(&self.id) {
-            return bad("id", m);
-        }
-        check_device_spec(&self.device.stimulator).or_else(|m| bad("device.stimulator", m))?;
-        if let Some(a) = &self.device.angle {
-            check_angle_spec(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
-        }
-        let s = &self.stimulation;
-        if s.max_pw_us > HARD_MAX_PW_US {
-            return bad(
-                "stimulation.max_pw_us",
-                format!(
-                    "{} is above the {HARD_MAX_PW_US} µs hard limit",
-                    s.max_pw_us
-                ),
-            );
-        }
-        if s.max_pw_us == 0 {
-            return bad("stimulation.max_pw_us", "must be above 0 µs".into());
-        }
-        stimulation::validate(s, &self.device.stimulator)
-            .or_else(|(f, m)| bad(&format!("stimulation.{f}"), m))?;
-        if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
-            return bad(
-                "stimulation.rate_limit_us_per_sample",
-                format!(
-                    "{} must be in (0, 1000] µs per sample",
-                    s.rate_limit_us_per_sample
-                ),
-            );
-        }
-        let r = &self.range_of_motion;
-        if !(r.min_deg.is_finite() && (-30.0..=30.0).contains(&r.min_deg)) {
-            return bad(
-                "range_of_motion.min_deg",
-                format!("{} must be within −30…30°", r.min_deg),
-            );
-        }
-        if !(r.max_deg.is_finite() && r.max_deg <= 160.0) {
-            return bad(
-                "range_of_motion.max_deg",
-                format!("{} must be at most 160°", r.max_deg),
-            );
-        }
-        if r.max_deg <= r.min_deg + 5.0 {
-            return bad(
-                "range_of_motion.max_deg",
-                format!(
-                    "{} must be more than 5° above min_deg ({})",
-                    r.max_deg, r.min_deg
-                ),
-            );
-        }
-        if self.controller.name.trim().is_empty() {
-            return bad("controller.name", "must not be empty".into());
-        }
-        if !crate::control::CONTROLLERS.contains(&self.controller.name.as_str()) {
-            return bad(
-                "controller.name",
-                crate::control::factory::UnknownController(self.controller.name.clone())
-                    .to_string(),
-            );
-        }
-        for k in self.controller.gains.keys() {
-            if !crate::control::factory::GAIN_KEYS.contains(&k.as_str()) {
-                return bad(
-                    &format!("controller.gains.{k}"),
-                    format!(
-                        "unknown gain '{k}' (known: {})",
-                        crate::control::factory::GAIN_KEYS.join(", ")
-                    ),
-                );
-            }
-        }
-        for (k, v) in &self.controller.gains {
-            if !v.is_finite() {
-                return bad(
-                    &format!("controller.gains.{k}"),
-                    format!("{v} is not finite"),
-                );
-            }
-        }
-        let se = &self.session;
-        match se.trajectory.parse::<Trajectory>() {
-            Ok(
-                Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg },
-            ) if amplitude_deg > r.max_deg => {
-                return bad(
-                    "session.trajectory",
-                    format!(
-                        "amplitude {amplitude_deg}° is above range_of_motion.max_deg ({}°)",
-                        r.max_deg
-                    ),
-                );
-            }
-            Ok(_) => {}
-            Err(e) => return bad("session.trajectory", e.to_string()),
-        }
-        if !(1..=100).contains(&se.iterations) {
-            return bad(
-                "session.iterations",
-                format!("{} must be 1…100", se.iterations),
-            );
-        }
-        if !(se.trial_s >= 1.0 && se.trial_s <= 600.0) {
-            return bad("session.trial_s", format!("{} must be 1…600 s", se.trial_s));
-        }
-        if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
-            return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
-        }
-        if let Some(z) = &self.zero
-            && !(z.offset_deg.is_finite() && z.offset_deg.abs() <= 90.0)
-        {
-            return bad(
-                "zero.offset_deg",
-                format!("{} must be within ±90°", z.offset_deg),
-            );
-        }
-        if let Some(m) = &self.model
-            && !(m.sha256.len() == 64 && m.sha256.bytes().all(|b| b.is_ascii_hexdigit()))
-        {
-            return bad("model.sha256", "must be 64 hex digits".into());
-        }
-        Ok(())
     }
 
     /// The session trajectory (validated on load).
@@ -670,157 +489,6 @@ pub fn migrate(table: toml::Table, from: i64) -> Result<toml::Table, String> {
         v => Err(format!(
             "{v} is not a known schema version (this fes-ilc reads {SCHEMA_VERSION})"
         )),
-    }
-}
-
-/// A valid profile id: 1–64 of `A–Z a–z 0–9 - _`, not starting with `-` or `.`.
-pub fn check_id(id: &str) -> Result<(), String> {
-    if id.is_empty() || id.len() > 64 {
-        return Err(format!("'{id}' must be 1–64 characters"));
-    }
-    if !id
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
-        || id.starts_with('-')
-    {
-        return Err(format!(
-            "'{id}' may only use letters, digits, '-' and '_' (and not start with '-')"
-        ));
-    }
-    Ok(())
-}
-
-fn check_device_spec(spec: &str) -> Result<(), String> {
-    if spec == "sim" {
-        return Ok(());
-    }
-    if let Some(name) = spec.strip_prefix("sim:") {
-        return crate::plant::SubjectParams::resolve(name)
-            .map(|_| ())
-            .map_err(|e| e.to_string());
-    }
-    if let Some(path) = spec.strip_prefix("serial:")
-        && !path.is_empty()
-    {
-        return Ok(());
-    }
-    if crate::device::sciencemode::spec::protocol_of(spec).is_some() {
-        return Ok(());
-    }
-    Err(format!(
-        "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
-    ))
-}
-
-/// A separate goniometer stream: `serial:PATH[,BAUD]`, and only with a device that is
-/// not the simulated subject (which measures its own arm: another sensor would be
-/// silently ignored).
-pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
-    if stimulator == "sim" || stimulator.starts_with("sim:") {
-        return Err(format!(
-            "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
-        ));
-    }
-    match angle.strip_prefix("serial:") {
-        Some(rest) if !rest.split(',').next().unwrap_or("").is_empty() => Ok(()),
-        _ => Err(format!(
-            "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream)"
-        )),
-    }
-}
-
-fn io_message(e: &std::io::Error) -> String {
-    match e.kind() {
-        std::io::ErrorKind::NotFound => "no such file".into(),
-        std::io::ErrorKind::PermissionDenied => "permission denied".into(),
-        _ => e.to_string(),
-    }
-}
-
-/// Turn a toml error into `FILE:LINE: field 'F': message`.
-fn de_error(text: &str, origin: &str, e: &toml::de::Error) -> ProfileError {
-    let message = e.message().trim().to_string();
-    let (line, line_field) = match e.span() {
-        Some(span) => {
-            let line = line_of(text, span.start);
-            (line, key_on_line(text, line))
-        }
-        None => (0, None),
-    };
-    // "missing field `x`" / "unknown field `x`, expected …": the quoted name is the field.
-    let quoted = message
-        .split('`')
-        .nth(1)
-        .filter(|_| message.contains("field `"))
-        .map(str::to_string);
-    let field = quoted.or(line_field);
-    ProfileError::Invalid {
-        path: origin.into(),
-        line,
-        field,
-        message,
-    }
-}
-
-/// 1-based line of byte offset `pos`.
-fn line_of(text: &str, pos: usize) -> usize {
-    text[..pos.min(text.len())].matches('\n').count() + 1
-}
-
-/// The key of a `key = value` line (1-based), if it is one.
-fn key_on_line(text: &str, line: usize) -> Option<String> {
-    let l = text.lines().nth(line.checked_sub(1)?)?.trim();
-    if l.starts_with('#') || l.starts_with('[') {
-        return None;
-    }
-    let (k, _) = l.split_once('=')?;
-    let k = k.trim().trim_matches('"');
-    if k.is_empty() {
-        None
-    } else {
-        Some(k.to_string())
-    }
-}
-
-/// Line (1-based) where dotted `field` is set in `text`: the key's line inside its
-/// section, else the section header, else 1.
-pub fn locate(text: &str, field: &str) -> usize {
-    let (section, key) = match field.rsplit_once('.') {
-        Some((s, k)) => (s, k),
-        None => ("", field),
-    };
-    let mut current = String::new();
-    let mut header_line = None;
-    for (i, raw) in text.lines().enumerate() {
-        let l = raw.trim();
-        if let Some(h) = l.strip_prefix('[') {
-            current = h
-                .trim_start_matches('[')
-                .trim_end_matches(']')
-                .trim()
-                .to_string();
-            if current == section {
-                header_line.get_or_insert(i + 1);
-            }
-            continue;
-        }
-        if let Some((k, _)) = l.split_once('=') {
-            let k = k.trim().trim_matches('"');
-            let full = if current.is_empty() {
-                k.to_string()
-            } else {
-                format!("{current}.{k}")
-            };
-            if full == field || (current == section && k == key) {
-                return i + 1;
-            }
-        }
-    }
-    // A key inside an inline table (`gains = { kp = 1 }`): the line of the table.
-    match header_line {
-        Some(l) => l,
-        None if section.contains('.') => locate(text, section),
-        None => 1,
     }
 }
 

@@ -110,10 +110,7 @@ pub enum SessionEvent {
         cut_to_us: f64,
     },
     /// The calibration trial ended and the model was fitted to it (iteration 0).
-    Calibrated {
-        t_s: f64,
-        report: CalibrationReport,
-    },
+    Calibrated { t_s: f64, report: CalibrationReport },
     /// A trial ended with these metrics.
     TrialEnded {
         iteration: usize,

@@ -1,0 +1,202 @@
+//! The semantic checks of a parsed profile (docs/FORMATS.md): ids, device specs, limits
+//! within the hard limit, a readable trajectory, known controller gains.
+
+use super::{Profile, SCHEMA_VERSION, stimulation};
+use crate::limits::HARD_MAX_PW_US;
+use crate::signal::Trajectory;
+
+impl Profile {
+    /// Semantic checks after parsing: `Err((field path, message))`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
+        if self.schema_version != SCHEMA_VERSION {
+            return bad(
+                "schema_version",
+                format!(
+                    "{} is not supported (this fes-ilc reads {SCHEMA_VERSION})",
+                    self.schema_version
+                ),
+            );
+        }
+        if let Err(m) = check_id(&self.id) {
+            return bad("id", m);
+        }
+        check_device_spec(&self.device.stimulator).or_else(|m| bad("device.stimulator", m))?;
+        if let Some(a) = &self.device.angle {
+            check_angle_spec(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
+        }
+        let s = &self.stimulation;
+        if s.max_pw_us > HARD_MAX_PW_US {
+            return bad(
+                "stimulation.max_pw_us",
+                format!(
+                    "{} is above the {HARD_MAX_PW_US} µs hard limit",
+                    s.max_pw_us
+                ),
+            );
+        }
+        if s.max_pw_us == 0 {
+            return bad("stimulation.max_pw_us", "must be above 0 µs".into());
+        }
+        stimulation::validate(s, &self.device.stimulator)
+            .or_else(|(f, m)| bad(&format!("stimulation.{f}"), m))?;
+        if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
+            return bad(
+                "stimulation.rate_limit_us_per_sample",
+                format!(
+                    "{} must be in (0, 1000] µs per sample",
+                    s.rate_limit_us_per_sample
+                ),
+            );
+        }
+        let r = &self.range_of_motion;
+        if !(r.min_deg.is_finite() && (-30.0..=30.0).contains(&r.min_deg)) {
+            return bad(
+                "range_of_motion.min_deg",
+                format!("{} must be within −30…30°", r.min_deg),
+            );
+        }
+        if !(r.max_deg.is_finite() && r.max_deg <= 160.0) {
+            return bad(
+                "range_of_motion.max_deg",
+                format!("{} must be at most 160°", r.max_deg),
+            );
+        }
+        if r.max_deg <= r.min_deg + 5.0 {
+            return bad(
+                "range_of_motion.max_deg",
+                format!(
+                    "{} must be more than 5° above min_deg ({})",
+                    r.max_deg, r.min_deg
+                ),
+            );
+        }
+        if self.controller.name.trim().is_empty() {
+            return bad("controller.name", "must not be empty".into());
+        }
+        if !crate::control::CONTROLLERS.contains(&self.controller.name.as_str()) {
+            return bad(
+                "controller.name",
+                crate::control::factory::UnknownController(self.controller.name.clone())
+                    .to_string(),
+            );
+        }
+        for k in self.controller.gains.keys() {
+            if !crate::control::factory::GAIN_KEYS.contains(&k.as_str()) {
+                return bad(
+                    &format!("controller.gains.{k}"),
+                    format!(
+                        "unknown gain '{k}' (known: {})",
+                        crate::control::factory::GAIN_KEYS.join(", ")
+                    ),
+                );
+            }
+        }
+        for (k, v) in &self.controller.gains {
+            if !v.is_finite() {
+                return bad(
+                    &format!("controller.gains.{k}"),
+                    format!("{v} is not finite"),
+                );
+            }
+        }
+        let se = &self.session;
+        match se.trajectory.parse::<Trajectory>() {
+            Ok(
+                Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg },
+            ) if amplitude_deg > r.max_deg => {
+                return bad(
+                    "session.trajectory",
+                    format!(
+                        "amplitude {amplitude_deg}° is above range_of_motion.max_deg ({}°)",
+                        r.max_deg
+                    ),
+                );
+            }
+            Ok(_) => {}
+            Err(e) => return bad("session.trajectory", e.to_string()),
+        }
+        if !(1..=100).contains(&se.iterations) {
+            return bad(
+                "session.iterations",
+                format!("{} must be 1…100", se.iterations),
+            );
+        }
+        if !(se.trial_s >= 1.0 && se.trial_s <= 600.0) {
+            return bad("session.trial_s", format!("{} must be 1…600 s", se.trial_s));
+        }
+        if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
+            return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
+        }
+        if let Some(z) = &self.zero
+            && !(z.offset_deg.is_finite() && z.offset_deg.abs() <= 90.0)
+        {
+            return bad(
+                "zero.offset_deg",
+                format!("{} must be within ±90°", z.offset_deg),
+            );
+        }
+        if let Some(m) = &self.model
+            && !(m.sha256.len() == 64 && m.sha256.bytes().all(|b| b.is_ascii_hexdigit()))
+        {
+            return bad("model.sha256", "must be 64 hex digits".into());
+        }
+        Ok(())
+    }
+}
+
+/// A valid profile id: 1–64 of `A–Z a–z 0–9 - _`, not starting with `-` or `.`.
+pub fn check_id(id: &str) -> Result<(), String> {
+    if id.is_empty() || id.len() > 64 {
+        return Err(format!("'{id}' must be 1–64 characters"));
+    }
+    if !id
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        || id.starts_with('-')
+    {
+        return Err(format!(
+            "'{id}' may only use letters, digits, '-' and '_' (and not start with '-')"
+        ));
+    }
+    Ok(())
+}
+
+fn check_device_spec(spec: &str) -> Result<(), String> {
+    if spec == "sim" {
+        return Ok(());
+    }
+    if let Some(name) = spec.strip_prefix("sim:") {
+        return crate::plant::SubjectParams::resolve(name)
+            .map(|_| ())
+            .map_err(|e| e.to_string());
+    }
+    if let Some(path) = spec.strip_prefix("serial:")
+        && !path.is_empty()
+    {
+        return Ok(());
+    }
+    if crate::device::sciencemode::spec::protocol_of(spec).is_some() {
+        return Ok(());
+    }
+    Err(format!(
+        "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
+    ))
+}
+
+/// A separate goniometer stream: `serial:PATH[,BAUD]`, and only with a device that is
+/// not the simulated subject (which measures its own arm: another sensor would be
+/// silently ignored).
+pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
+    if stimulator == "sim" || stimulator.starts_with("sim:") {
+        return Err(format!(
+            "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
+        ));
+    }
+    match angle.strip_prefix("serial:") {
+        Some(rest) if !rest.split(',').next().unwrap_or("").is_empty() => Ok(()),
+        _ => Err(format!(
+            "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream)"
+        )),
+    }
+}

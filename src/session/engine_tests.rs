@@ -1,0 +1,324 @@
+use super::*;
+use crate::control::ControlUpdate;
+use crate::device::SimRig;
+use crate::plant::{SimConfig, SubjectParams};
+
+/// A controller that doubles its input every iteration: diverges on purpose.
+struct Diverging;
+impl IterativeController for Diverging {
+    fn name(&self) -> &str {
+        "diverging"
+    }
+    fn describe(&self) -> String {
+        "test".into()
+    }
+    fn first(&mut self, d: &[f64]) -> ControlUpdate {
+        ControlUpdate {
+            u_us: vec![300.0; d.len()],
+            control_signal: vec![0.0; d.len()],
+            beta: None,
+            note: String::new(),
+        }
+    }
+    fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
+        let u: Vec<f64> = t
+            .applied_us
+            .iter()
+            .enumerate()
+            .map(|(i, u)| if i % 2 == 0 { u * 4.0 + 1e4 } else { -1e4 })
+            .collect();
+        ControlUpdate {
+            control_signal: u.clone(),
+            u_us: u,
+            beta: None,
+            note: String::new(),
+        }
+    }
+}
+
+fn rig(seed: u64) -> (SimRig, Devices) {
+    let rig = SimRig::new(
+        SubjectParams::builtin("stroke-1").unwrap(),
+        SimConfig {
+            offset_deg: 0.0,
+            ..SimConfig::default()
+        },
+        seed,
+    );
+    let d = Devices {
+        stimulator: Box::new(rig.stimulator()),
+        sensor: Box::new(rig.sensor()),
+        clock: Box::new(rig.clock(None)),
+    };
+    (rig, d)
+}
+
+fn cfg() -> SessionConfig {
+    SessionConfig {
+        iterations: 3,
+        trial_samples: 400,
+        rest_s: 2.0,
+        rom_max_deg: 170.0,
+        ..SessionConfig::default()
+    }
+}
+
+#[test]
+fn limiter_holds_under_a_diverging_controller() {
+    let (_rig, mut dev) = rig(1);
+    let mut events = Vec::new();
+    let c = cfg();
+    let out = SessionEngine::new(c.clone(), EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert_eq!(out.iterations.len(), 3);
+    let mut prev: Option<(usize, f64)> = None;
+    let mut samples = 0;
+    for ev in &events {
+        if let SessionEvent::Sample {
+            iteration,
+            pulse_width_us,
+            ..
+        } = ev
+        {
+            samples += 1;
+            assert!(*pulse_width_us <= c.limiter.max_pw_us && *pulse_width_us >= 0.0);
+            let p = match prev {
+                Some((i, p)) if i == *iteration => p,
+                _ => 0.0,
+            };
+            assert!((pulse_width_us - p).abs() <= c.limiter.max_step_us + 1e-9);
+            prev = Some((*iteration, *pulse_width_us));
+        }
+    }
+    assert_eq!(samples, 3 * 400);
+}
+
+#[test]
+fn emergency_stop_mid_trial_zeroes_output() {
+    let (rig, mut dev) = rig(2);
+    let estop = EmergencyStop::new();
+    let e2 = estop.clone();
+    let mut seen = 0usize;
+    let mut sink = crate::session::events::FnSink(|ev: SessionEvent| {
+        if let SessionEvent::Sample {
+            iteration: 2,
+            k: 150,
+            ..
+        } = ev
+        {
+            e2.trigger(StopCause::Operator);
+        }
+        seen += 1;
+    });
+    let out = SessionEngine::new(cfg(), estop, &mut sink)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert_eq!(out.stopped, Some(StopCause::Operator));
+    assert_eq!(out.iterations.len(), 1);
+    assert_eq!(rig.applied_pw_us(), 0.0);
+}
+
+#[test]
+fn silent_sensor_stops_the_trial() {
+    let (rig, mut dev) = rig(3);
+    let r2 = rig.clone();
+    let mut sink = crate::session::events::FnSink(move |ev: SessionEvent| {
+        if let SessionEvent::Sample { k: 100, .. } = ev {
+            r2.set_sensor_alive(false);
+        }
+    });
+    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut sink)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    match out.stopped {
+        Some(StopCause::SensorSilence { silent_ms }) => {
+            assert!(silent_ms > 50.0 && silent_ms <= 70.0, "{silent_ms}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(rig.applied_pw_us(), 0.0);
+}
+
+#[test]
+fn range_of_motion_stops_the_trial() {
+    let (rig, mut dev) = rig(4);
+    // The guard would hold the arm below 20° here; this test is about the ROM stop.
+    let c = SessionConfig {
+        rom_max_deg: 20.0,
+        overshoot_margin_deg: 45.0,
+        ..cfg()
+    };
+    let out = SessionEngine::new(c, EmergencyStop::new(), &mut NullSinkForTest)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert!(
+        matches!(out.stopped, Some(StopCause::RangeOfMotion { .. })),
+        "{:?}",
+        out.stopped
+    );
+    assert_eq!(rig.applied_pw_us(), 0.0);
+}
+
+#[test]
+fn device_fault_stops_the_trial() {
+    let (rig, mut dev) = rig(5);
+    let r2 = rig.clone();
+    let mut sink = crate::session::events::FnSink(move |ev: SessionEvent| {
+        if let SessionEvent::Sample { k: 50, .. } = ev {
+            r2.inject_fault(DeviceFault::StopButton);
+        }
+    });
+    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut sink)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert_eq!(
+        out.stopped,
+        Some(StopCause::Device {
+            fault: DeviceFault::StopButton
+        })
+    );
+}
+
+#[test]
+fn pause_holds_after_the_rest_until_cleared() {
+    let (rig, mut dev) = rig(6);
+    let pause = Arc::new(AtomicBool::new(true));
+    let p2 = pause.clone();
+    let mut kinds = Vec::new();
+    let mut sink = crate::session::events::FnSink(|ev: SessionEvent| match ev {
+        SessionEvent::Paused { iteration, .. } => {
+            kinds.push(format!("paused {iteration}"));
+            p2.store(false, Ordering::SeqCst);
+        }
+        SessionEvent::Resumed { iteration, .. } => kinds.push(format!("resumed {iteration}")),
+        SessionEvent::TrialStarted { iteration, .. } => kinds.push(format!("trial {iteration}")),
+        _ => {}
+    });
+    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut sink)
+        .with_pause(pause)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert!(out.completed());
+    assert_eq!(
+        kinds,
+        ["trial 1", "paused 1", "resumed 1", "trial 2", "trial 3"]
+    );
+    assert_eq!(rig.applied_pw_us(), 0.0);
+}
+
+/// A simulated clock whose wall time jumps `stall` ahead at `at` (a suspended host).
+struct StallingClock {
+    inner: Box<dyn Clock>,
+    at: Duration,
+    stall: Duration,
+}
+impl Clock for StallingClock {
+    fn now(&self) -> Duration {
+        self.inner.now()
+    }
+    fn wait_until(&mut self, t: Duration) {
+        self.inner.wait_until(t)
+    }
+    fn late_by(&self, deadline: Duration) -> Duration {
+        if self.inner.now() >= self.at {
+            (self.at + self.stall).saturating_sub(deadline)
+        } else {
+            Duration::ZERO
+        }
+    }
+}
+
+#[test]
+fn a_loop_that_missed_its_deadline_by_more_than_the_stall_limit_stops() {
+    let (rig, mut dev) = rig(7);
+    dev.clock = Box::new(StallingClock {
+        inner: dev.clock,
+        at: Duration::from_millis(1500),
+        stall: Duration::from_secs(1),
+    });
+    let mut events = Vec::new();
+    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    match out.stopped {
+        Some(StopCause::Stalled {
+            stalled_ms,
+            limit_ms,
+        }) => {
+            assert!(stalled_ms > 900.0 && stalled_ms <= 1000.0, "{stalled_ms}");
+            // The simulated stimulator has no watchdog: the simulation's own limit.
+            assert_eq!(limit_ms, f64::from(crate::limits::SIM_STALL_LIMIT_MS));
+        }
+        other => panic!("{other:?}"),
+    }
+    // No sample after the stall: the last one is at the stall itself.
+    let last_t = events
+        .iter()
+        .filter_map(|e| match e {
+            SessionEvent::Sample { t_s, .. } => Some(*t_s),
+            _ => None,
+        })
+        .fold(0.0, f64::max);
+    assert!(last_t < 1.5, "{last_t}");
+    assert_eq!(rig.applied_pw_us(), 0.0);
+}
+
+#[test]
+fn a_nan_angle_stops_before_the_range_of_motion_check() {
+    let params = SubjectParams {
+        neutral_rad: f64::NAN,
+        ..SubjectParams::builtin("stroke-1").unwrap()
+    };
+    let rig = SimRig::new(params, SimConfig::ideal(), 1);
+    let mut dev = Devices {
+        stimulator: Box::new(rig.stimulator()),
+        sensor: Box::new(rig.sensor()),
+        clock: Box::new(rig.clock(None)),
+    };
+    let mut events = Vec::new();
+    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert!(
+        matches!(
+            out.stopped,
+            Some(StopCause::Sensor {
+                fault: crate::session::safety::SensorFault::NotFinite { .. }
+            })
+        ),
+        "{:?}",
+        out.stopped
+    );
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, SessionEvent::Sample { .. })),
+        "no sample recorded"
+    );
+}
+
+#[test]
+fn a_noiseless_healthy_arm_is_not_taken_for_a_frozen_sensor() {
+    // Ideal sensor (no noise): the arm sits still at trial start while the pulse
+    // width rises to the motor threshold; the session must complete.
+    let rig = SimRig::new(
+        SubjectParams::builtin("stroke-2").unwrap(),
+        SimConfig::ideal(),
+        1,
+    );
+    let mut dev = Devices {
+        stimulator: Box::new(rig.stimulator()),
+        sensor: Box::new(rig.sensor()),
+        clock: Box::new(rig.clock(None)),
+    };
+    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut NullSinkForTest)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert!(out.completed(), "{:?}", out.stopped);
+}
+
+struct NullSinkForTest;
+impl EventSink for NullSinkForTest {
+    fn emit(&mut self, _: SessionEvent) {}
+}

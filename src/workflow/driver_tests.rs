@@ -1,0 +1,375 @@
+use super::*;
+use crate::model::hammerstein::HammersteinModel;
+use crate::workflow::{ElectrodeEvent, ModelEvent, ZeroingEvent};
+
+fn cfg() -> WorkflowConfig {
+    let mut c = WorkflowConfig::new(SubjectParams::builtin("unimpaired-1").unwrap());
+    c.speed = None;
+    c
+}
+
+/// The next event that is not about the profile or the device.
+fn next_step_event(w: &Workflow) -> WorkflowEvent {
+    loop {
+        let ev = w.events.recv_timeout(Duration::from_secs(30)).unwrap();
+        if !matches!(
+            ev,
+            WorkflowEvent::Profile { .. }
+                | WorkflowEvent::Device { .. }
+                | WorkflowEvent::Profiles { .. }
+        ) {
+            return ev;
+        }
+    }
+}
+
+fn collect_until(w: &Workflow, stop: impl Fn(&WorkflowEvent) -> bool) -> Vec<WorkflowEvent> {
+    let mut v = Vec::new();
+    loop {
+        let ev = w
+            .events
+            .recv_timeout(Duration::from_secs(120))
+            .expect("workflow event");
+        let s = stop(&ev);
+        v.push(ev);
+        if s {
+            return v;
+        }
+    }
+}
+
+#[test]
+fn zeroing_accepts_a_still_arm_and_stimulates_nothing() {
+    let w = spawn(cfg(), EmergencyStop::new()).unwrap();
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Zeroing))
+        .unwrap();
+    let evs = collect_until(&w, |e| matches!(e, WorkflowEvent::StepFinished { .. }));
+    assert!(
+        evs.iter().any(|e| matches!(
+            e,
+            WorkflowEvent::Zeroing(ZeroingEvent::Accepted { rate_hz, .. }) if *rate_hz >= 95.0
+        )),
+        "{evs:?}"
+    );
+    assert!(matches!(
+        evs.last(),
+        Some(WorkflowEvent::StepFinished { ok: true, .. })
+    ));
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+#[test]
+fn electrode_check_finds_a_threshold_and_ends_at_zero() {
+    let w = spawn(cfg(), EmergencyStop::new()).unwrap();
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Zeroing))
+        .unwrap();
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Electrodes))
+        .unwrap();
+    let evs = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::StepFinished {
+                step: WorkflowStep::Electrodes,
+                ..
+            }
+        )
+    });
+    let done = evs.iter().find_map(|e| match e {
+        WorkflowEvent::Electrodes(ElectrodeEvent::Done {
+            threshold_us,
+            verdict,
+            ..
+        }) => Some((*threshold_us, *verdict)),
+        _ => None,
+    });
+    let (th, verdict) = done.expect("electrode result");
+    assert!(th.is_some_and(|t| t > 0.0), "{th:?}");
+    assert_ne!(verdict, Verdict::NoResponse);
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+#[test]
+fn nothing_starts_after_a_stop_until_acknowledged() {
+    let estop = EmergencyStop::new();
+    let w = spawn(cfg(), estop.clone()).unwrap();
+    estop.trigger(StopCause::Operator);
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Zeroing))
+        .unwrap();
+    let ev = next_step_event(&w);
+    assert!(matches!(ev, WorkflowEvent::Error(_)), "{ev:?}");
+    w.commands.send(WorkflowCommand::AcknowledgeStop).unwrap();
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Zeroing))
+        .unwrap();
+    let ev = next_step_event(&w);
+    assert_eq!(ev, WorkflowEvent::StepStarted(WorkflowStep::Zeroing));
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+#[test]
+fn zeroing_and_electrode_check_are_written_into_the_stored_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = cfg();
+    c.profiles = Some(ProfileStore::new(dir.path()));
+    let w = spawn(c, EmergencyStop::new()).unwrap();
+    w.commands
+        .send(WorkflowCommand::CreateProfile {
+            id: "T-001".into(),
+            device: "sim:unimpaired-1".into(),
+        })
+        .unwrap();
+    w.commands
+        .send(WorkflowCommand::SelectProfile("T-001".into()))
+        .unwrap();
+    for step in [WorkflowStep::Zeroing, WorkflowStep::Electrodes] {
+        w.commands.send(WorkflowCommand::Start(step)).unwrap();
+    }
+    let evs = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::StepFinished {
+                step: WorkflowStep::Electrodes,
+                ..
+            }
+        )
+    });
+    assert!(
+        evs.iter()
+            .any(|e| matches!(e, WorkflowEvent::Profiles { profiles, .. }
+            if profiles.iter().any(|p| p.id == "T-001"))),
+        "{evs:?}"
+    );
+    // Saved before the step finished.
+    assert!(
+        evs.iter().any(
+            |e| matches!(e, WorkflowEvent::Profile { saved: Some(_), profile }
+                if profile.electrode_checks.len() == 1)
+        ),
+        "{evs:?}"
+    );
+    let p = ProfileStore::new(dir.path()).load("T-001").unwrap();
+    assert!(p.zero.is_some(), "{p:?}");
+    assert_eq!(p.electrode_checks.len(), 1, "{p:?}");
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+/// A model small enough to pretrain in a test (a few seconds).
+fn tiny_pretrain() -> PretrainConfig {
+    let mut pc = PretrainConfig {
+        signals: 8,
+        signal_seconds: 6.0,
+        test_seconds: 6.0,
+        // The CLI's `--subject`: must not be what a profile's model is trained on.
+        subjects: vec!["stroke-2".into()],
+        ..PretrainConfig::default()
+    };
+    pc.identify.max_recursions = 1;
+    pc.identify.max_train_samples = 2000;
+    pc.identify.oe_trials = 0;
+    pc.identify.max_fit_trials = 8;
+    pc.identify.lm.max_epochs = 5;
+    pc
+}
+
+/// Run the model step on profile `id` and return its events up to the step's end.
+fn model_step(w: &Workflow, id: &str) -> Vec<WorkflowEvent> {
+    w.commands
+        .send(WorkflowCommand::SelectProfile(id.into()))
+        .unwrap();
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Model))
+        .unwrap();
+    collect_until(w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::StepFinished {
+                step: WorkflowStep::Model,
+                ..
+            }
+        )
+    })
+}
+
+fn pretrained(evs: &[WorkflowEvent]) -> bool {
+    evs.iter().any(|e| {
+        matches!(e, WorkflowEvent::Model(ModelEvent::Started { source })
+            if source.starts_with("pretraining"))
+    })
+}
+
+fn warning(evs: &[WorkflowEvent]) -> Option<String> {
+    evs.iter().find_map(|e| match e {
+        WorkflowEvent::Model(ModelEvent::Warning { message }) => Some(message.clone()),
+        _ => None,
+    })
+}
+
+#[test]
+fn the_model_step_writes_the_model_into_the_profile_and_prefers_it_next_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    let mut c = cfg();
+    c.profiles = Some(ProfileStore::new(dir.path().join("profiles")));
+    c.models_dir = Some(models.clone());
+    c.pretrain = tiny_pretrain();
+    let store = c.profiles.clone().unwrap();
+    let w = spawn(c, EmergencyStop::new()).unwrap();
+    w.commands
+        .send(WorkflowCommand::CreateProfile {
+            id: "M-001".into(),
+            device: "sim:unimpaired-2".into(),
+        })
+        .unwrap();
+
+    // 1. No model yet: pretrained on the profile's simulated subject, not --subject.
+    let evs = model_step(&w, "M-001");
+    assert!(pretrained(&evs), "{evs:?}");
+    assert!(
+        evs.iter().any(
+            |e| matches!(e, WorkflowEvent::Model(ModelEvent::Started { source })
+            if source.contains("unimpaired-2") && !source.contains("stroke-2"))
+        ),
+        "{evs:?}"
+    );
+    assert!(
+        matches!(
+            evs.last(),
+            Some(WorkflowEvent::StepFinished { ok: true, .. })
+        ),
+        "{evs:?}"
+    );
+    let p = store.load("M-001").unwrap();
+    let r = p
+        .model
+        .clone()
+        .expect("model reference written into the profile");
+    assert!(r.path.contains("unimpaired-2"), "{r:?}");
+    assert!(!r.path.contains("stroke-2"), "{r:?}");
+    let m = HammersteinModel::load(&r.path).unwrap();
+    assert_eq!(m.content_hash(), r.sha256);
+
+    // 2. Next time: the profile's model, loaded, not pretrained.
+    let evs = model_step(&w, "M-001");
+    assert!(!pretrained(&evs), "{evs:?}");
+    assert_eq!(warning(&evs), None);
+    assert!(
+        evs.iter().any(
+            |e| matches!(e, WorkflowEvent::Model(ModelEvent::Ready { source, .. })
+            if source.starts_with("profile model"))
+        ),
+        "{evs:?}"
+    );
+    // A loaded model brings its fit quality and origin from its provenance.
+    assert!(
+        evs.iter()
+            .any(|e| matches!(e, WorkflowEvent::Model(ModelEvent::Ready {
+            nn_e_mse_rad2: Some(nn), poly_e_mse_rad2: Some(_), provenance, ..
+        }) if *nn == m.provenance.e_mse_rad2 && provenance.contains("pretrained on unimpaired-2"))),
+        "{evs:?}"
+    );
+
+    // 3. The file changed: said so, pretrained again, the reference follows.
+    let mut changed = m.clone();
+    changed.online_updates += 1;
+    changed.save(&r.path).unwrap();
+    let evs = model_step(&w, "M-001");
+    let msg = warning(&evs).expect("warning about the changed model");
+    assert!(
+        msg.contains("changed") && msg.contains("pretraining again"),
+        "{msg}"
+    );
+    assert!(pretrained(&evs), "{evs:?}");
+    let r2 = store.load("M-001").unwrap().model.unwrap();
+    assert_eq!(
+        HammersteinModel::load(&r2.path).unwrap().content_hash(),
+        r2.sha256
+    );
+
+    // 4. The file is gone: said so, pretrained again.
+    std::fs::remove_file(&r2.path).unwrap();
+    let evs = model_step(&w, "M-001");
+    let msg = warning(&evs).expect("warning about the missing model");
+    assert!(msg.contains("missing"), "{msg}");
+    assert!(pretrained(&evs), "{evs:?}");
+    assert!(std::path::Path::new(&r2.path).exists());
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+#[test]
+fn a_session_leaves_its_adapted_model_in_the_profile_and_the_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = cfg();
+    c.profiles = Some(ProfileStore::new(dir.path().join("profiles")));
+    c.models_dir = Some(dir.path().join("models"));
+    c.records = Some(dir.path().join("records"));
+    c.pretrain = tiny_pretrain();
+    let store = c.profiles.clone().unwrap();
+    let w = spawn(c, EmergencyStop::new()).unwrap();
+    w.commands
+        .send(WorkflowCommand::CreateProfile {
+            id: "A-001".into(),
+            device: "sim:stroke-1".into(),
+        })
+        .unwrap();
+    for (key, value) in [
+        ("session.iterations", "2"),
+        ("session.trial_s", "4"),
+        ("session.rest_s", "0"),
+        ("controller.name", "noilc"),
+    ] {
+        w.commands
+            .send(WorkflowCommand::EditProfile {
+                id: "A-001".into(),
+                key: key.into(),
+                value: value.into(),
+            })
+            .unwrap();
+    }
+    model_step(&w, "A-001");
+    let pretrained = store.load("A-001").unwrap().model.unwrap();
+    for step in [WorkflowStep::Zeroing, WorkflowStep::Session] {
+        w.commands.send(WorkflowCommand::Start(step)).unwrap();
+        let evs = collect_until(
+            &w,
+            |e| matches!(e, WorkflowEvent::StepFinished { step: s, .. } if *s == step),
+        );
+        assert!(
+            matches!(
+                evs.last(),
+                Some(WorkflowEvent::StepFinished { ok: true, .. })
+            ),
+            "{step:?}: {evs:?}"
+        );
+    }
+    let p = store.load("A-001").unwrap();
+    let r = p.model.clone().unwrap();
+    assert_ne!(r, pretrained, "the profile now names the adapted model");
+    assert!(r.path.contains("profile-A-001-"), "{r:?}");
+    let adapted = HammersteinModel::load(&r.path).unwrap();
+    assert_eq!(adapted.content_hash(), r.sha256);
+    let before = HammersteinModel::load(&pretrained.path).unwrap();
+    assert!(adapted.online_updates > before.online_updates);
+    let rec = std::path::PathBuf::from(p.last_session.unwrap().path);
+    let kept = HammersteinModel::load(rec.join("model.json")).unwrap();
+    assert_eq!(kept.content_hash(), r.sha256);
+}
+
+#[test]
+fn serial_profiles_pretrain_the_population_prior() {
+    let mut c = cfg();
+    c.pretrain = tiny_pretrain();
+    let (tx, _rx) = mpsc::channel();
+    let mut ctl = Control::new(c, EmergencyStop::new(), tx, Arc::default());
+    ctl.bench.profile.device.stimulator = "serial:/dev/null-port".into();
+    let pc = ctl.profile_pretrain_config();
+    assert!(pc.population.is_some() && pc.subjects.is_empty(), "{pc:?}");
+    assert_eq!(pc.signals, 4 * tiny_pretrain().signals);
+    ctl.bench.profile.device.stimulator = "sim:stroke-1".into();
+    assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-1"]);
+    ctl.bench.profile.device.stimulator = "sim".into();
+    assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-2"]);
+}
