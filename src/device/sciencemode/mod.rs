@@ -11,6 +11,7 @@ pub mod link;
 pub mod sm2_codec;
 pub mod sm2_driver;
 pub mod sm2_emulator;
+mod sm2_idle;
 pub mod sm4_codec;
 pub mod sm4_driver;
 pub mod sm4_emulator;

@@ -11,13 +11,14 @@
 
 use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::{Duration, Instant};
 
-use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, PortWriter, WireDecoder};
+use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, WireDecoder};
 use super::sm2_codec::{
     self as codec, ChannelListInit, ChannelPulse, Decoder, Packet, cmd, stimulation_error_reason,
 };
+use super::sm2_idle::IdleKeepAlive;
 use super::{MAX_PW_US, Protocol, StimParams};
 use crate::device::{
     ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState, Stimulator, StopHandle,
@@ -121,57 +122,6 @@ pub struct RehaStim2 {
     idle: IdleKeepAlive,
     /// When the last StartChannelListMode went out and its pulse width (None: resend).
     last_update: Option<(Instant, u16)>,
-}
-
-/// Watchdogs while no channel list is initialised (zeroing, rests, menus): the device
-/// then stays linked, and there is nothing a stalled host could leave running. It never
-/// sends while stimulating — then only the control loop's own updates keep the device
-/// alive.
-struct IdleKeepAlive {
-    stimulating: Arc<AtomicBool>,
-    quit: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl IdleKeepAlive {
-    fn spawn(writer: PortWriter, seq: Arc<AtomicU8>, every: Duration) -> Self {
-        let stimulating = Arc::new(AtomicBool::new(false));
-        let quit = Arc::new(AtomicBool::new(false));
-        let (s, q) = (stimulating.clone(), quit.clone());
-        let thread = std::thread::Builder::new()
-            .name("rehastim2-idle".into())
-            .spawn(move || {
-                let mut last = Instant::now();
-                while !q.load(Ordering::SeqCst) {
-                    std::thread::sleep(Duration::from_millis(20));
-                    if s.load(Ordering::SeqCst) {
-                        last = Instant::now();
-                    } else if last.elapsed() >= every {
-                        last = Instant::now();
-                        let n = seq.fetch_add(1, Ordering::SeqCst);
-                        let _ = super::link::write_frame(
-                            &writer,
-                            &Packet::new(n, cmd::WATCHDOG, vec![]).encode(),
-                        );
-                    }
-                }
-            })
-            .ok();
-        Self {
-            stimulating,
-            quit,
-            thread,
-        }
-    }
-}
-
-impl Drop for IdleKeepAlive {
-    fn drop(&mut self) {
-        self.quit.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
 }
 
 impl RehaStim2 {
