@@ -16,6 +16,8 @@ pub mod noilc;
 pub mod oracle;
 pub mod pdilc;
 pub mod poilc;
+#[cfg(test)]
+pub(crate) mod test_support;
 
 pub use input_map::{InputMap, ModelMap, Robust, RobustMap};
 pub use lifted::ArxFilter;

@@ -102,7 +102,7 @@ impl<M: InputMap> IterativeController for Noilc<M> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::poilc::tests::{Linear, lad};
+    use crate::control::test_support::{Linear, lad};
 
     #[test]
     fn cg_solves_the_regularized_normal_equations() {
