@@ -4,6 +4,7 @@
 //! restores the terminal second, and a redraw at most every [`FRAME_MIN`] and only when
 //! the state changed.
 
+pub use super::app::wall_clock_now;
 use super::app::{App, UiCommand};
 use super::keys;
 use super::render;
@@ -43,23 +44,6 @@ struct TerminalGuard;
 impl Drop for TerminalGuard {
     fn drop(&mut self) {
         restore_terminal();
-    }
-}
-
-/// Local wall-clock time "HH:MM:SS" (for the STOPPED banner).
-pub fn wall_clock_now() -> String {
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs() as libc::time_t)
-        .unwrap_or(0);
-    // SAFETY: localtime_r writes into our zeroed struct; both pointers are valid.
-    let mut tm: libc::tm = unsafe { std::mem::zeroed() };
-    let ok = unsafe { !libc::localtime_r(&now, &mut tm).is_null() };
-    if ok {
-        format!("{:02}:{:02}:{:02}", tm.tm_hour, tm.tm_min, tm.tm_sec)
-    } else {
-        let s = now.rem_euclid(86_400);
-        format!("{:02}:{:02}:{:02} UTC", s / 3600, s / 60 % 60, s % 60)
     }
 }
 

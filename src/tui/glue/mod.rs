@@ -15,14 +15,14 @@ mod profiles;
 mod records;
 
 pub use args::{DemoArgs, TuiArgs, run_demo, run_interactive};
-pub(crate) use profiles::entry_item;
-pub use profiles::{device_choices, prepare_app, profile_item, sim_devices};
+pub use profiles::{device_choices, prepare_app, sim_devices};
 pub use records::{EXPORT_FILE, answer, export_record, record_label, replay_from_record};
 
 use super::app::{App, Step, UiCommand};
 use super::run::{EStop, run_tui};
 use super::theme::Theme;
 use super::update::Msg;
+pub use super::update::profiles::profile_item;
 use crate::session::EmergencyStop;
 use crate::workflow::{self, WorkflowCommand, WorkflowConfig, WorkflowStep};
 use std::sync::Arc;

@@ -8,6 +8,7 @@
 //! before it queues the key (docs/SAFETY.md); [`update`] then shows the stop and sends
 //! the confirming command.
 
+pub(crate) mod profiles;
 mod session;
 mod steps;
 mod workflow;

@@ -1,9 +1,9 @@
 //! Workflow events of the steps before the session: zeroing, electrode check, model.
 
+use crate::tui::app::wall_clock_now;
 use crate::tui::app::{
     App, ElectrodeResult, ModelCandidate, Output, RampPhase, Step, Verdict, ZeroingResult,
 };
-use crate::tui::run::wall_clock_now;
 use crate::workflow::{ElectrodeEvent, ModelEvent, WorkflowStep, ZeroingEvent};
 
 pub(super) fn ui_step(s: WorkflowStep) -> Step {

@@ -1,11 +1,11 @@
 //! Workflow events that are not a step's own: session start and records, profiles,
 //! the device, errors. The step events go to [`super::steps`].
 
+use super::profiles::{entry_item, profile_item};
 use super::steps;
 use crate::session::SessionEvent;
 use crate::session::electrode_check::CheckConfig;
 use crate::tui::app::{App, Connection, ProfileItem, RampPhase, SessionPlan, Step, ZeroingResult};
-use crate::tui::glue::{entry_item, profile_item};
 use crate::workflow::WorkflowEvent;
 
 /// Fold one workflow event into the view models.
