@@ -1,5 +1,6 @@
 use super::*;
 use crate::model::hammerstein::HammersteinModel;
+use crate::plant::SubjectParams;
 use crate::workflow::{ElectrodeEvent, ModelEvent, ZeroingEvent};
 
 fn cfg() -> WorkflowConfig {

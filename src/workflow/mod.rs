@@ -22,6 +22,7 @@
 //! model rules.
 
 pub mod calibrate;
+pub mod config;
 pub mod driver;
 pub mod electrodes;
 pub mod events;
