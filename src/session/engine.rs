@@ -7,59 +7,16 @@
 
 use super::events::{EventSink, SessionEvent, StopCause};
 use super::overshoot::OvershootGuard;
-use super::safety::{EmergencyStop, FrozenRule, SensorWatch};
-use crate::control::{IterativeController, Limiter, TrialData};
+use super::safety::{EmergencyStop, SensorWatch};
+use crate::control::{IterativeController, TrialData};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
-use crate::signal::{IterationMetrics, SessionSummary, Trajectory};
+use crate::signal::{IterationMetrics, SessionSummary};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+pub use super::config::SessionConfig;
 pub use crate::limits::DEFAULT_OVERSHOOT_MARGIN_DEG;
-
-/// Everything a session needs besides devices and the controller.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SessionConfig {
-    pub iterations: usize,
-    pub trial_samples: usize,
-    pub ts_s: f64,
-    pub rest_s: f64,
-    pub trajectory: Trajectory,
-    pub limiter: Limiter,
-    /// Range of motion (zeroed angle, degrees): outside it stimulation stops.
-    pub rom_min_deg: f64,
-    pub rom_max_deg: f64,
-    /// Goniometer zero offset (rad), subtracted from every raw reading.
-    pub zero_offset_rad: f64,
-    /// Stop when no sample arrived for longer than this.
-    pub sensor_silence_ms: f64,
-    pub watchdog_ms: u16,
-    /// Overshoot guard: when the measured angle is more than this above the desired
-    /// angle (°), the pulse width is cut back from the next sample on (docs/SAFETY.md).
-    pub overshoot_margin_deg: f64,
-    /// When the angle counts as frozen (docs/SAFETY.md).
-    pub frozen: FrozenRule,
-}
-
-impl Default for SessionConfig {
-    fn default() -> Self {
-        Self {
-            iterations: 10,
-            trial_samples: crate::signal::DEFAULT_TRIAL_SAMPLES,
-            ts_s: crate::signal::TS_S,
-            rest_s: 15.0,
-            trajectory: Trajectory::default(),
-            limiter: Limiter::new(600.0, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
-            rom_min_deg: -15.0,
-            rom_max_deg: 120.0,
-            zero_offset_rad: 0.0,
-            sensor_silence_ms: crate::limits::SENSOR_SILENCE_MS,
-            watchdog_ms: crate::limits::WATCHDOG_MS,
-            overshoot_margin_deg: DEFAULT_OVERSHOOT_MARGIN_DEG,
-            frozen: FrozenRule::default(),
-        }
-    }
-}
 
 pub use crate::device::Devices;
 

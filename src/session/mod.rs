@@ -2,6 +2,7 @@
 //! loop, the safety supervisor, events and records (docs/DESIGN.md).
 
 pub mod calibration;
+pub mod config;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;
