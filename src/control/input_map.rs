@@ -92,10 +92,13 @@ impl InputMap for ModelMap {
 /// Robustifications of the NN map (all optional, named in the controller's description).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Robust {
-    /// Replace NN2 by the monotone numerical inverse of NN1's static curve wherever
-    /// NN1(NN2(p)) misses p (NN2's sigmoids cannot extrapolate), with a linear extension
-    /// past the top of NN1's monotone range so the ILC can still push; the forward map is
-    /// the same monotone curve, so anti-windup (p from the applied input) is exact.
+    /// Invert with the monotone numerical inverse of NN1's static curve (with a linear
+    /// extension past the top of NN1's monotone range so the ILC can still push) instead
+    /// of NN2. The forward map is the same curve, so forward(inverse(p)) = p exactly and
+    /// anti-windup (p from the applied input) loses nothing. NN2 is only an
+    /// approximation of that inverse: any gap d(p) = f(NN2(p)) − p is re-created every
+    /// trial after the anti-windup and the ILC settles with the error that offsets it
+    /// (accepting NN2 within 2 % of the curve's span left 1.2–1.5° on steep arms).
     pub static_inverse: bool,
     /// Refit the LAD after every trial from this session's (f(u), y) with the
     /// output-error fit, kept only if CB > 0, the poles are a plausible pair and the fit
@@ -210,7 +213,9 @@ impl RobustMap {
     fn describe_map(&self) -> String {
         let mut v = vec![];
         if self.robust.static_inverse {
-            v.push("NN2 checked against NN1's monotone static inverse (linear extension past NN1's range)");
+            v.push(
+                "exact inverse of NN1's monotone static curve (linear extension past NN1's range)",
+            );
         }
         if self.robust.refit_lad {
             v.push(
@@ -395,27 +400,91 @@ impl InputMap for RobustMap {
         } else {
             p
         };
-        let nn2 = self.inner.inverse(p);
         let cap = match (self.robust.explore_limit, self.u_seen_max) {
             (true, Some(m)) => (m + EXPLORE_US).min(self.u_top),
             _ => self.u_top,
         };
         p.iter()
-            .zip(nn2)
-            .map(|(&p, u2)| {
-                // Keep NN2's answer where NN1 maps it back onto p (within 2 % of the
-                // curve's span), else the monotone numerical inverse.
-                let span = self.curve.w[self.curve.w.len() - 1] - self.curve.w[0];
-                if (self.curve.forward(u2) - p).abs() <= 0.02 * span.abs() {
-                    u2
-                } else {
-                    self.curve.inverse(p)
-                }
-                .clamp(0.0, cap)
-            })
+            .map(|&p| self.curve.inverse(p).clamp(0.0, cap))
             .collect()
     }
     fn lad(&self) -> ArxFilter {
         self.inner.lad()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::hammerstein::Provenance;
+    use crate::model::lad::Lad;
+    use crate::model::mlp::Mlp;
+    use crate::model::poly::PolyIrc;
+
+    /// NN1 a monotone sigmoid w = 0.9 + 0.8·tanh((ū − 250)/250) over its four taps; NN2
+    /// a network that answers 240 µs whatever it is asked (a poor inverse).
+    fn model() -> HammersteinModel {
+        let mut nn1 = Mlp::new(4, 1, (0.0, 500.0), (0.9, 0.8), 1);
+        nn1.params = vec![0.25, 0.25, 0.25, 0.25, 0.0, 1.0, 0.0];
+        let mut nn2 = Mlp::new(4, 1, (0.0, 1.8), (240.0, 100.0), 2);
+        nn2.params.iter_mut().for_each(|v| *v = 0.0);
+        let prov = Provenance {
+            config: serde_json::json!({}),
+            seed: 1,
+            subjects: vec![],
+            crate_version: "test".into(),
+            e_mse_rad2: 1e-3,
+            poly_e_mse_rad2: 1e-2,
+            recursions: 1,
+            poly_recursions: 1,
+        };
+        HammersteinModel::from_parts(
+            Lad::critically_damped(0.97),
+            nn1,
+            nn2,
+            PolyIrc::linear(0.002, 500.0),
+            Lad::critically_damped(0.97),
+            0.01,
+            500.0,
+            prov,
+        )
+    }
+
+    fn map() -> RobustMap {
+        let robust = Robust {
+            static_inverse: true,
+            ..Robust::default()
+        };
+        RobustMap::new(ModelMap::new(model(), IrcKind::Nn, false), robust, 1000.0)
+    }
+
+    #[test]
+    fn the_inverse_is_exact_on_the_forward_curve() {
+        // The anti-windup maps the applied input forward and the next input back: any gap
+        // between the two is an error the ILC settles with. 1 % of the curve's span next
+        // to NN2's constant answer was accepted from NN2 before.
+        let m = map();
+        let span = m.curve.w[m.curve.w.len() - 1] - m.curve.w[0];
+        let near_nn2 = m.forward(&[240.0])[0] + 0.01 * span;
+        let mut ps: Vec<f64> = (1..100)
+            .map(|i| m.curve.w[0] + span * i as f64 / 100.0)
+            .collect();
+        ps.push(near_nn2);
+        let back = m.forward(&m.inverse(&ps));
+        for (p, b) in ps.iter().zip(&back) {
+            assert!((p - b).abs() <= 1e-9 * span, "p {p} → {b}");
+        }
+    }
+
+    #[test]
+    fn inputs_round_trip_through_the_map() {
+        // Every pulse width on the monotone part comes back as itself: the ILC's next
+        // input for a zero step is the input it applied.
+        let m = map();
+        let u: Vec<f64> = (0..=40).map(|i| 5.0 + 12.0 * i as f64).collect();
+        let back = m.inverse(&m.forward(&u));
+        for (a, b) in u.iter().zip(&back) {
+            assert!((a - b).abs() < 1e-6, "{a} µs → {b} µs");
+        }
     }
 }
