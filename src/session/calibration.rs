@@ -7,10 +7,14 @@
 //! 1. **Ramp** from 0 µs, fast below any visible response and slower as the predicted
 //!    angle (smoothed angle + lead × its slope) nears the session's desired peak; the
 //!    pulse width where the angle first rises 3° is the motor threshold, the width
-//!    where the predicted angle reaches the peak is the top.
-//! 2. **Bumps**: raised-cosine pulses between a base below the threshold and fractions
-//!    of the top, of different lengths, so the fit sees the recruitment curve and the
-//!    dynamics across the range the session will use.
+//!    where the predicted angle reaches the peak is the top. An arm too weak for the
+//!    peak ends the ramp where its angle stops rising.
+//! 2. **Bumps**: four raised-cosine pulses between a base below the threshold and
+//!    fractions of the top, of different lengths, so the fit sees the recruitment curve
+//!    and the dynamics across the range the session will use.
+//!
+//! Every second of it stimulates and tires the arm before the first trial, so it is
+//! kept short (about 20–35 s of stimulation).
 //!
 //! Throughout, while the angle is above the desired peak (plus a small allowance) the
 //! amplitude shrinks every sample, and the top is lowered to what was sent: the
@@ -43,26 +47,28 @@ pub struct CalibrationConfig {
     pub threshold_rise_deg: f64,
     /// Bumps after the ramp: (length s, fraction of the range base → top).
     pub bumps: Vec<(f64, f64)>,
+    /// The ramp also ends when the smoothed angle has not risen by `stall_rise_deg`
+    /// for `stall_s` once the arm moved: a weak arm saturates (or fatigues) below the
+    /// peak, and ramping on to the maximum pulse width only tires it.
+    pub stall_s: f64,
+    pub stall_rise_deg: f64,
 }
 
 impl Default for CalibrationConfig {
     fn default() -> Self {
         Self {
             fast_ramp_us_per_s: 40.0,
-            mid_ramp_us_per_s: 15.0,
-            slow_ramp_us_per_s: 6.0,
+            mid_ramp_us_per_s: 25.0,
+            slow_ramp_us_per_s: 10.0,
             lead_s: 0.6,
             max_ramp_s: 40.0,
             allowance_deg: 2.0,
             threshold_rise_deg: 3.0,
-            bumps: vec![
-                (4.0, 0.55),
-                (6.0, 1.0),
-                (2.5, 0.4),
-                (4.0, 0.8),
-                (3.0, 0.65),
-                (6.0, 0.95),
-            ],
+            stall_s: 3.0,
+            stall_rise_deg: 1.0,
+            // Four bumps (14 s): the top, two levels between and one short one for the
+            // fast dynamics. Six (25.5 s) fitted no better and tired the arm more.
+            bumps: vec![(3.0, 0.55), (5.0, 1.0), (2.0, 0.4), (4.0, 0.8)],
         }
     }
 }
@@ -108,6 +114,8 @@ pub struct Excitation {
     base_us: f64,
     scale: f64,
     done_at: Option<usize>,
+    /// Highest smoothed angle of the ramp so far and the sample it was reached.
+    ramp_best: (f64, usize),
 }
 
 impl Excitation {
@@ -125,6 +133,7 @@ impl Excitation {
             base_us: 0.0,
             scale: 1.0,
             done_at: None,
+            ramp_best: (f64::NEG_INFINITY, 0),
         }
     }
 
@@ -182,7 +191,12 @@ impl TrialInput for Excitation {
                 } else {
                     self.cfg.slow_ramp_us_per_s
                 };
-                let ramp_over = k as f64 * self.ts >= self.cfg.max_ramp_s;
+                if ys >= self.ramp_best.0 + self.cfg.stall_rise_deg.to_radians() {
+                    self.ramp_best = (ys, k);
+                }
+                let stalled = self.threshold_us.is_some()
+                    && (k - self.ramp_best.1) as f64 * self.ts >= self.cfg.stall_s;
+                let ramp_over = k as f64 * self.ts >= self.cfg.max_ramp_s || stalled;
                 if predicted >= self.peak_rad || over > 0.0 || self.u >= self.max_us || ramp_over {
                     self.start_bumps(k);
                 } else {
@@ -278,4 +292,59 @@ pub fn calibrate(
         report: report.clone(),
     });
     Ok((model, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Run the excitation on a toy arm: a first-order lag (τ 0.2 s) behind a static
+    /// curve that rises from 100 µs and saturates at `sat_rad` from 300 µs on.
+    fn run_toy(sat_rad: f64) -> (Excitation, Vec<f64>) {
+        let ts = 0.01;
+        let cfg = CalibrationConfig::default();
+        let n = cfg.max_samples(ts);
+        let mut ex = Excitation::new(cfg, ts, 50f64.to_radians(), 800.0);
+        let (mut y, mut us) = (0.0, vec![]);
+        for k in 0..n {
+            let u = ex.request(k, y);
+            us.push(u);
+            let target = sat_rad * ((u - 100.0) / 200.0).clamp(0.0, 1.0);
+            y += (target - y) * ts / 0.2;
+            if ex.finished() {
+                break;
+            }
+        }
+        (ex, us)
+    }
+
+    #[test]
+    fn a_weak_arm_ends_the_ramp_where_it_stops_rising() {
+        // Saturates at 30°, well below the 50° peak: the ramp must not go on to the
+        // 800 µs maximum (it only tires the arm), but end soon after 300 µs.
+        let (ex, us) = run_toy(30f64.to_radians());
+        assert!(ex.finished());
+        assert!(ex.threshold_us.is_some());
+        assert!(
+            ex.top_us > 300.0 && ex.top_us < 420.0,
+            "top {} µs",
+            ex.top_us
+        );
+        let stim_s = us.iter().filter(|&&u| u > 0.0).count() as f64 * 0.01;
+        assert!(stim_s < 35.0, "{stim_s} s of stimulation");
+    }
+
+    #[test]
+    fn an_arm_that_reaches_the_peak_ends_the_ramp_there() {
+        // Saturates at 80°: the ramp ends where the predicted angle reaches 50°
+        // (≈ 225 µs on the static curve), not at a stall.
+        let (ex, us) = run_toy(80f64.to_radians());
+        assert!(
+            ex.top_us > 190.0 && ex.top_us < 240.0,
+            "top {} µs",
+            ex.top_us
+        );
+        let top = us.iter().cloned().fold(0.0, f64::max);
+        assert!(top <= ex.top_us + 1e-9, "{top} µs sent above the top");
+    }
 }
