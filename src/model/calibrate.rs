@@ -16,37 +16,10 @@
 //! Deterministic; a few hundred milliseconds for a 40 s trial.
 
 use super::hammerstein::HammersteinModel;
-use super::mlp::LmOptions;
 use super::mse;
+pub use super::refine::{CALIBRATION_REFINE, CalibrationFit, RefineOptions};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::time::Instant;
-
-/// The fit's result, kept in the model, the record and the profile.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CalibrationFit {
-    /// Free-run prediction MSE on the calibration data (rad²): the prior as it came, after
-    /// the input warp, and after the refinement (the model the session starts from).
-    pub prior_e_mse_rad2: f64,
-    pub warped_e_mse_rad2: f64,
-    pub e_mse_rad2: f64,
-    /// The input warp u_ref = (u − b)/a.
-    pub warp_a: f64,
-    pub warp_b_us: f64,
-    /// Whether the LAD was refitted to this arm (step 2).
-    #[serde(default)]
-    pub dynamics_refit: bool,
-    /// Samples of the calibration trial and its time with a non-zero pulse width (s).
-    pub samples: usize,
-    pub stimulation_s: f64,
-    /// Motor threshold measured on the calibration ramp (µs).
-    pub threshold_us: f64,
-    /// Widest pulse of the calibration (µs) and the highest angle it reached (°).
-    pub top_us: f64,
-    pub peak_angle_deg: f64,
-    /// Wall time of the fit (ms).
-    pub fit_ms: f64,
-}
 
 /// What the calibration trial measured, besides its samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -153,30 +126,4 @@ pub fn fit_to_trial(
     };
     model.calibration = Some(fit.clone());
     (model, fit)
-}
-
-/// Refinement settings of the calibration: more epochs and a looser anchor than the
-/// between-trial update (the calibration is the first data of this arm).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RefineOptions {
-    pub nn1_epochs: usize,
-    pub nn2_epochs: usize,
-    /// Anchor weights per sample: a parameter change of 1 costs as much as this MSE.
-    pub nn1_rho_per_sample: f64,
-    pub nn2_rho_per_sample: f64,
-}
-
-pub const CALIBRATION_REFINE: RefineOptions = RefineOptions {
-    nn1_epochs: 12,
-    nn2_epochs: 10,
-    nn1_rho_per_sample: 1e-5,
-    nn2_rho_per_sample: 1e-4,
-};
-
-/// Default LM options with `epochs` epochs.
-pub fn lm(epochs: usize) -> LmOptions {
-    LmOptions {
-        max_epochs: epochs,
-        ..LmOptions::default()
-    }
 }

@@ -56,16 +56,10 @@ pub struct HammersteinModel {
     /// Set once the model was fitted to one person by a calibration trial: a session
     /// starting from it skips calibration (docs/METHOD.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub calibration: Option<super::calibrate::CalibrationFit>,
+    pub calibration: Option<super::refine::CalibrationFit>,
 }
 
-/// The between-trial update: few epochs, anchored firmly to the session's start model.
-pub const ONLINE_REFINE: super::calibrate::RefineOptions = super::calibrate::RefineOptions {
-    nn1_epochs: 4,
-    nn2_epochs: 3,
-    nn1_rho_per_sample: 1e-4,
-    nn2_rho_per_sample: 1e-3,
-};
+pub use super::refine::ONLINE_REFINE;
 
 /// What [`HammersteinModel::refine_on_trial`] did: epochs run and the trial's
 /// prediction MSE (rad²) before and after.
@@ -162,7 +156,7 @@ impl HammersteinModel {
         u: &[f64],
         y: &[f64],
         anchor: &HammersteinModel,
-        o: &super::calibrate::RefineOptions,
+        o: &super::refine::RefineOptions,
     ) -> Refined {
         let n = u.len().min(y.len());
         let (u, y) = (&u[..n], &y[..n]);
@@ -187,7 +181,7 @@ impl HammersteinModel {
             &self.lad,
             &[(u, y)],
             &[],
-            &super::calibrate::lm(o.nn1_epochs),
+            &super::refine::lm(o.nn1_epochs),
             Some((&anchor_p, rho)),
         );
         // NN1 runs once: its output gives the new prediction error and NN2's samples.
@@ -207,7 +201,7 @@ impl HammersteinModel {
         let rep2 = self.nn2.train_lm(
             &s,
             None,
-            &super::calibrate::lm(o.nn2_epochs),
+            &super::refine::lm(o.nn2_epochs),
             Some((&anchor2, o.nn2_rho_per_sample * n as f64)),
         );
         Refined {
@@ -361,7 +355,15 @@ impl HammersteinModel {
     /// an edited or damaged file is refused naming the field instead of panicking or
     /// stimulating with nonsense later.
     fn validate(&self) -> Result<(), String> {
-        super::validate::model(self)
+        super::validate::model(&super::validate::ModelParts {
+            ts_s: self.ts_s,
+            u_max_us: self.u_max_us,
+            lad: &self.lad,
+            poly_lad: &self.poly_lad,
+            nn1: &self.nn1,
+            nn2: &self.nn2,
+            poly: &self.poly,
+        })
     }
 
     /// sha256 (hex) of the serialized model.

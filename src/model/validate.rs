@@ -1,15 +1,27 @@
 //! Checks of a loaded model file, field by field (docs/FORMATS.md, "Models"). Every
-//! error names the field, so an operator can see what was edited or damaged.
+//! error names the field, so an operator can see what was edited or damaged. The checks
+//! take the model's parts, not the model, so the model can call them without the two
+//! modules using each other.
 
-use super::hammerstein::HammersteinModel;
 use super::lad::Lad;
 use super::mlp::{Mlp, TAPS};
 use super::poly::{POLY_DEGREE, PolyIrc};
 use crate::numfmt::Num;
 
+/// The fields of a model file the checks read (field names as in the file).
+pub struct ModelParts<'a> {
+    pub ts_s: f64,
+    pub u_max_us: f64,
+    pub lad: &'a Lad,
+    pub poly_lad: &'a Lad,
+    pub nn1: &'a Mlp,
+    pub nn2: &'a Mlp,
+    pub poly: &'a PolyIrc,
+}
+
 /// The whole model: sample period, operating range, both LADs, both networks, the
 /// polynomial IRC.
-pub fn model(m: &HammersteinModel) -> Result<(), String> {
+pub fn model(m: &ModelParts<'_>) -> Result<(), String> {
     let ts = crate::signal::TS_S;
     if !m.ts_s.is_finite() || (m.ts_s - ts).abs() > 1e-9 {
         return Err(format!(
@@ -24,11 +36,11 @@ pub fn model(m: &HammersteinModel) -> Result<(), String> {
             Num(m.u_max_us)
         ));
     }
-    lad("lad", m.lad())?;
-    lad("poly_lad", m.poly_lad())?;
-    mlp("nn1", m.nn1())?;
-    mlp("nn2", m.nn2())?;
-    poly("poly", m.poly())
+    lad("lad", m.lad)?;
+    lad("poly_lad", m.poly_lad)?;
+    mlp("nn1", m.nn1)?;
+    mlp("nn2", m.nn2)?;
+    poly("poly", m.poly)
 }
 
 fn finite_all(field: &str, v: &[f64]) -> Result<(), String> {
