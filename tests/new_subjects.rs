@@ -220,3 +220,41 @@ fn a_second_session_starts_from_the_saved_model_without_calibrating() {
     assert!(!rec2.join("calibration.csv").exists());
     assert!(second["final_rmse_deg"].as_f64().is_some());
 }
+
+#[test]
+fn sensitive_new_arms_settle_within_a_degree_through_run() {
+    // Steep recruitment curves (low threshold, strong or stiff): the ILC used to settle
+    // 1–1.6° off there, against the gap between NN2 and the curve the anti-windup maps
+    // the applied input through. Through the real `run` path: calibration, first trial
+    // from below, fatigue and noise on, seed fixed.
+    let dir = tempfile::tempdir().unwrap();
+    for (name, trajectory) in [
+        ("low-threshold-strong", "bell:50"),
+        ("heavy-stiff", "sine:50"),
+    ] {
+        let subject = format!("{}/assets/subjects/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let out = run_ok(
+            bin()
+                .env("FES_ILC_MODELS", dir.path())
+                .args(["run", "--subject", &subject, "--trajectory", trajectory])
+                .args(["--iterations", "6", "--seed", "3", "--json", "--model"])
+                .arg(small_model()),
+        );
+        let text = String::from_utf8(out.stdout).unwrap();
+        let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        assert!(v["calibration"].is_object(), "{name}: not calibrated");
+        let rmse: Vec<f64> = v["rmse_deg"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let last = rmse[rmse.len() - 1];
+        assert!(last <= 0.6, "{name} {trajectory}: {rmse:?}");
+        // Settled, not drifting: the last three trials are all as good.
+        assert!(
+            rmse[3..].iter().all(|r| *r <= 0.6),
+            "{name} {trajectory}: {rmse:?}"
+        );
+    }
+}
