@@ -164,6 +164,28 @@ fn calibration_on_a_very_low_threshold_arm_stays_within_the_margin() {
         assert!(report.fit.e_mse_rad2 < report.fit.prior_e_mse_rad2);
         assert!(report.fit.stimulation_s > 10.0);
         assert_eq!(model.calibration.as_ref(), Some(&report.fit));
+        // Then the arm rests as between trials before the first one.
+        let calibrated_t = events
+            .iter()
+            .find_map(|e| match e {
+                SessionEvent::Calibrated { t_s, .. } => Some(*t_s),
+                _ => None,
+            })
+            .expect("a calibrated event");
+        let rest_end = events
+            .iter()
+            .filter_map(|e| match e {
+                SessionEvent::Resting {
+                    iteration: 0, t_s, ..
+                } => Some(*t_s),
+                _ => None,
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            rest_end - calibrated_t >= SessionConfig::default().rest_s - 1.0 - 1e-9,
+            "rested {:.1} s after the calibration",
+            rest_end - calibrated_t
+        );
     }
 }
 

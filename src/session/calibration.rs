@@ -255,9 +255,10 @@ pub struct CalibrationReport {
     pub guard_episodes: usize,
 }
 
-/// Run the calibration trial on `devices` and fit `prior` to it. `desired_peak_rad` is
-/// the session's desired peak. The stimulator must be connected; the trial is
-/// iteration 0 of the engine's events (its samples go to `calibration.csv`).
+/// Run the calibration trial on `devices`, fit `prior` to it and rest as between
+/// trials (the session's `rest_s`). `desired_peak_rad` is the session's desired peak.
+/// The stimulator must be connected; the trial is iteration 0 of the engine's events
+/// (its samples go to `calibration.csv`).
 pub fn calibrate(
     engine: &mut SessionEngine<'_>,
     devices: &mut Devices,
@@ -291,6 +292,7 @@ pub fn calibrate(
         t_s: devices.clock.now().as_secs_f64(),
         report: report.clone(),
     });
+    engine.guarded_rest(0, devices)?;
     Ok((model, report))
 }
 

@@ -227,6 +227,23 @@ impl<'a> SessionEngine<'a> {
         }
     }
 
+    /// The rest between trials after a guarded trial (no stimulation, link kept alive,
+    /// every stop path checked), so the calibration tires the arm no more before the
+    /// first trial than a trial does before the next; a stop meanwhile is reported.
+    pub fn guarded_rest(&mut self, it: usize, devices: &mut Devices) -> Result<(), StopCause> {
+        let guard = OutputGuard(devices.stimulator.as_mut());
+        let Some(cause) = self.rest(it, guard.0, devices.sensor.as_mut(), devices.clock.as_mut())
+        else {
+            return Ok(());
+        };
+        let _ = guard.0.stop();
+        self.sink.emit(SessionEvent::Stopped {
+            t_s: devices.clock.now().as_secs_f64(),
+            cause: cause.clone(),
+        });
+        Err(cause)
+    }
+
     /// The outcome of a session stopped by `cause` before its first ILC trial (during
     /// the calibration): the stop was reported by [`Self::guarded_trial`]; this ends the
     /// session's events as [`Self::run`] does.
