@@ -9,8 +9,7 @@
 //! └───────────────────────────────────────────────────┴──────────────────────────┘
 //! ```
 
-use crate::session::record::SessionRecord;
-use anyhow::Context;
+use crate::session::record::{RecordError, SessionRecord};
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -32,19 +31,37 @@ fn ramp(i: usize, n: usize) -> RGBColor {
     RGBColor(lerp(160.0, 8.0), lerp(200.0, 48.0), lerp(240.0, 140.0))
 }
 
+/// Why a report could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error("drawing the report: {0}")]
+    Draw(String),
+    #[error("{path}: {source}")]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
 /// Render the report of the record in `record_dir` to `record_dir/report.svg`.
-pub fn write_svg_report(record_dir: &Path) -> anyhow::Result<PathBuf> {
+pub fn write_svg_report(record_dir: &Path) -> Result<PathBuf, ReportError> {
     let rec = SessionRecord::load(record_dir)?;
     let out = record_dir.join("report.svg");
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
-        draw(&root, &rec).map_err(|e| anyhow::anyhow!("drawing the report: {e}"))?;
+        draw(&root, &rec).map_err(|e| ReportError::Draw(e.to_string()))?;
         root.present()
-            .map_err(|e| anyhow::anyhow!("drawing the report: {e}"))?;
+            .map_err(|e| ReportError::Draw(e.to_string()))?;
     }
-    crate::files::atomic_write(&out, svg.as_bytes(), false)
-        .with_context(|| out.display().to_string())?;
+    crate::files::atomic_write(&out, svg.as_bytes(), false).map_err(|source| {
+        ReportError::Write {
+            path: out.clone(),
+            source,
+        }
+    })?;
     Ok(out)
 }
 
