@@ -64,6 +64,23 @@ fn recorded_session() -> fes_ilc::session::record::SessionRecord {
     SessionRecord::load(&dir).unwrap()
 }
 
+/// The stroke-1 sine finding: the input sat at the maximum while the arm fell short.
+fn fatigue_event() -> SessionEvent {
+    use fes_ilc::session::fatigue::{FatigueFinding, FatigueSign};
+    SessionEvent::FatigueSuspected {
+        t_s: 117.0,
+        finding: FatigueFinding {
+            iteration: 3,
+            sign: FatigueSign::AtLimit {
+                share: 0.24,
+                shortfall_deg: 5.4,
+            },
+            peak_us: 599.0,
+            max_pw_us: 600.0,
+        },
+    }
+}
+
 /// Every state the snapshots pin, by name.
 fn states() -> Vec<(&'static str, App)> {
     let c = Theme::colour();
@@ -161,6 +178,23 @@ fn states() -> Vec<(&'static str, App)> {
 
     let a = fixtures::session_app(c, &session_events(10, 3, None, Some(12.0), false));
     v.push(("session_rest", a));
+
+    // Issue 14 item 8: the fatigue finding with its advice, live and in the Summary.
+    let mut evs = session_events(3, 3, None, None, false);
+    evs.push(fatigue_event());
+    let mut a = fixtures::session_app(c, &evs);
+    v.push(("session_fatigue", a.clone()));
+    let summary = fes_ilc::signal::SessionSummary::from_iterations(&a.session.metrics);
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Finished {
+            t_s: 120.0,
+            completed: true,
+            summary,
+        }),
+    );
+    a.session.record_path = Some("~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052".into());
+    v.push(("summary_fatigue", a));
 
     let mut evs = session_events(10, 3, None, Some(0.0), false);
     evs.push(SessionEvent::Paused {

@@ -295,6 +295,8 @@ fn a_loaded_model_shows_its_fit_and_origin() {
             provenance:
                 "pretrained on stroke-1 · 300 signals · seed 1 · fes-ilc 0.4.0 · 2 online updates"
                     .into(),
+            calibration: None,
+            calibrates: false,
         }),
     ] {
         update(&mut a, Msg::Workflow(ev));

@@ -373,6 +373,23 @@ fn test_panic(where_: &str, ev: &SessionEvent) {
     }
 }
 
+/// The fatigue finding as a `fatigue_suspected` JSON line, or in text with its advice.
+pub(crate) fn fatigue_line(
+    rep: Reporter,
+    step: Option<usize>,
+    f: &crate::session::fatigue::FatigueFinding,
+) {
+    let mut v = json!(crate::session::fatigue::FatigueNote::from(*f));
+    v["event"] = json!("fatigue_suspected");
+    if let Some(s) = step {
+        v["step"] = json!(s);
+    }
+    rep.progress(v);
+    if !rep.json {
+        println!("  ⚠ {} — {}", f.message(), f.advice());
+    }
+}
+
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
     fn emit(&mut self, ev: SessionEvent) {
@@ -392,6 +409,7 @@ impl EventSink for JsonProgress {
             SessionEvent::Stopped { t_s, cause } => self.0.progress(json!({
                 "event": "stopped", "t_s": t_s, "cause": cause, "message": cause.to_string(),
             })),
+            SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
             _ => {}
         }
         if !self.0.json
@@ -484,6 +502,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "overshoot_guard_episodes": out.overshoot_guard_episodes,
         "calibration": out.calibration,
+        "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
@@ -508,6 +527,9 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             "overshoot guard: {} episode(s)",
             out.overshoot_guard_episodes
         );
+        if let Some(f) = &out.fatigue {
+            println!("{} — {}", f.message(), f.advice());
+        }
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · {}",
             s.mean_rmse_deg,

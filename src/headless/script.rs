@@ -631,6 +631,9 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
                 );
             }
         }
+        WorkflowEvent::Session(SessionEvent::FatigueSuspected { finding, .. }) => {
+            super::run::fatigue_line(rep, Some(step), finding)
+        }
         WorkflowEvent::Session(SessionEvent::Stopped { t_s, cause }) => rep.progress(json!({
             "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
             "message": cause.to_string(),
@@ -799,6 +802,7 @@ impl Runner<'_> {
             "record": dir.display().to_string(),
             "report": done.report.as_ref().map(|p| p.display().to_string()),
             "adapted_model": done.adapted,
+            "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
             "seconds": started.elapsed().as_secs_f64(),
         }))
     }

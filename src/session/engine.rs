@@ -88,6 +88,8 @@ pub struct SessionOutcome {
     pub overshoot_guard_episodes: usize,
     /// The calibration to the person that preceded the session, if any.
     pub calibration: Option<super::calibration::CalibrationReport>,
+    /// The session's fatigue finding, if it showed one.
+    pub fatigue: Option<super::fatigue::FatigueFinding>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -238,6 +240,7 @@ impl<'a> SessionEngine<'a> {
             update_ms: vec![],
             overshoot_guard_episodes: self.guard.episodes,
             calibration: None,
+            fatigue: None,
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -297,7 +300,10 @@ impl<'a> SessionEngine<'a> {
             update_ms: vec![],
             overshoot_guard_episodes: 0,
             calibration: None,
+            fatigue: None,
         };
+        let max_pw = self.cfg.limiter.max_pw_us;
+        let mut fatigue = super::fatigue::FatigueWatch::new(max_pw);
         let mut update = controller.first(&desired);
         for it in 1..=self.cfg.iterations {
             let t0 = clock.now();
@@ -336,6 +342,15 @@ impl<'a> SessionEngine<'a> {
                 metrics: m,
             });
             outcome.iterations.push(m);
+            let load = super::fatigue::TrialLoad::of_trial(
+                it, &desired, &applied, &measured, max_pw, m.rmse_deg,
+            );
+            if let Some(finding) = fatigue.observe(load) {
+                let t_s = clock.now().as_secs_f64();
+                self.sink
+                    .emit(SessionEvent::FatigueSuspected { t_s, finding });
+                outcome.fatigue = Some(finding);
+            }
             if it == self.cfg.iterations {
                 break;
             }

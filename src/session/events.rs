@@ -119,6 +119,12 @@ pub enum SessionEvent {
         t_s: f64,
         metrics: IterationMetrics,
     },
+    /// The session shows fatigue (docs/METHOD.md): reported once, after the trial
+    /// `finding.iteration`, with advice for the operator.
+    FatigueSuspected {
+        t_s: f64,
+        finding: crate::session::fatigue::FatigueFinding,
+    },
     /// The model and controller were updated between trials.
     ModelUpdated {
         iteration: usize,

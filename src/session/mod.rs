@@ -5,6 +5,7 @@ pub mod calibration;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;
+pub mod fatigue;
 pub mod overshoot;
 pub mod prior_check;
 pub mod record;

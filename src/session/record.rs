@@ -160,6 +160,9 @@ pub struct RecordSummary {
     /// How often the overshoot guard cut the pulse width (calibration included).
     #[serde(default)]
     pub overshoot_guard_episodes: usize,
+    /// The session's fatigue finding with its advice, if it showed one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fatigue: Option<super::fatigue::FatigueNote>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -279,6 +282,7 @@ impl RecordWriter {
             writer_pid: std::process::id(),
             calibration: None,
             overshoot_guard_episodes: 0,
+            fatigue: None,
         };
         let mut w = Self {
             dir,
@@ -403,6 +407,12 @@ impl RecordWriter {
                     f.sync_data()?;
                 }
                 self.summary.calibration = Some(report.clone());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
+            SessionEvent::FatigueSuspected { t_s, finding } => {
+                self.summary.fatigue = Some((*finding).into());
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();

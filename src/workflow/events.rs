@@ -98,6 +98,10 @@ pub enum ModelEvent {
         poly_e_mse_rad2: Option<f64>,
         /// Where the model came from: subjects, signals, seed, version, online updates.
         provenance: String,
+        /// The model's fit to this person, if a calibration trial fitted it.
+        calibration: Option<crate::model::calibrate::CalibrationFit>,
+        /// Whether a session of this profile on it starts with a calibration trial.
+        calibrates: bool,
     },
 }
 

@@ -242,12 +242,17 @@ fn adopt(
     let finite = |x: f64| x.is_finite().then_some(x);
     let (nn, poly) = e_mse.unwrap_or((finite(pv.e_mse_rad2), finite(pv.poly_e_mse_rad2)));
     let provenance = provenance_text(&m);
+    let calibration = m.calibration.clone();
+    let person = super::calibrate::Person::of_stimulator(&bench.profile.device.stimulator);
+    let calibrates = super::calibrate::calibrates(Default::default(), &m, &person);
     bench.use_model(m);
     sink(WorkflowEvent::Model(ModelEvent::Ready {
         source: source.clone(),
         nn_e_mse_rad2: nn,
         poly_e_mse_rad2: poly,
         provenance,
+        calibration,
+        calibrates,
     }));
     Ok(ModelReady {
         path,

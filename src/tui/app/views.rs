@@ -228,6 +228,10 @@ pub struct ModelView {
     pub ready: bool,
     /// Why the profile's model was not used ("… is missing: pretraining again").
     pub warning: Option<String>,
+    /// The model's fit to this person (loaded with it, or from this run's calibration).
+    pub calibration: Option<crate::model::calibrate::CalibrationFit>,
+    /// Whether the next session starts with a calibration trial.
+    pub calibrates: bool,
 }
 
 /// Session phase as the screen shows it.
@@ -348,6 +352,30 @@ pub struct SessionView {
     /// Why and when this session stopped early (kept after the banner is acknowledged,
     /// for the Summary).
     pub stop: Option<StopInfo>,
+    /// The session's fatigue finding (docs/METHOD.md), shown with its advice.
+    pub fatigue: Option<crate::session::fatigue::FatigueFinding>,
+    /// The calibration trial before the first ILC trial: live, then its fit.
+    pub calibration: CalibrationView,
+}
+
+/// The calibration to the person (docs/METHOD.md) as the Session screen shows it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CalibrationView {
+    /// Samples of the calibration trial so far, and those with a non-zero pulse width.
+    pub samples: usize,
+    pub stimulating_samples: usize,
+    /// Latest zeroed angle (°) and its highest so far.
+    pub angle_deg: f64,
+    pub peak_angle_deg: f64,
+    /// The fit, once the trial ended.
+    pub report: Option<crate::session::calibration::CalibrationReport>,
+}
+
+impl CalibrationView {
+    /// Whether the calibration trial is running (samples came, no fit yet).
+    pub fn running(&self) -> bool {
+        self.samples > 0 && self.report.is_none()
+    }
 }
 
 impl Default for SessionView {
@@ -380,6 +408,8 @@ impl Default for SessionView {
             t_s: 0.0,
             t0_s: 0.0,
             stop: None,
+            fatigue: None,
+            calibration: CalibrationView::default(),
         }
     }
 }

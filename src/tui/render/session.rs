@@ -4,6 +4,7 @@
 use super::bars::{self, BarsData};
 use super::chart::{self, ChartData};
 use super::{bigtext, centered, pulse};
+use crate::session::fatigue::{FatigueFinding, FatigueSign};
 use crate::tui::app::{App, SessionPhase, SessionPlan};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -17,6 +18,8 @@ pub const SIDE_W_WIDE: u16 = 34;
 pub const PULSE_H: u16 = 1;
 pub const TRACE_H: u16 = 5;
 pub const TRACE_FROM_BODY_H: u16 = 30;
+/// Most rows the fatigue note under the chart takes (finding and advice).
+pub const FATIGUE_MAX_H: u16 = 4;
 
 /// ```text
 /// ┌ Iteration k/N · trial t / T s · controller ────┐┌ RMSE per trial (°) ┐
@@ -43,12 +46,20 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     } else {
         0
     };
-    let [chart_a, pulse_a, trace_a] = Layout::vertical([
+    let note_h = s
+        .fatigue
+        .as_ref()
+        .map_or(0, |f| fatigue_rows(f, left.width));
+    let [chart_a, note_a, pulse_a, trace_a] = Layout::vertical([
         Constraint::Min(3),
+        Constraint::Length(note_h),
         Constraint::Length(PULSE_H),
         Constraint::Length(trace_h),
     ])
     .areas(left);
+    if let Some(f) = &s.fatigue {
+        fatigue_note(frame, note_a, app, f);
+    }
 
     let narrow = area.width < 100;
     let it = if narrow { "It." } else { "Iteration" };
@@ -195,6 +206,68 @@ pub fn session_progress(s: &crate::tui::app::SessionView) -> Option<String> {
         format!("{} trials to go", s.iterations)
     };
     Some(format!("session {}, {left}", mm(elapsed)))
+}
+
+/// The fatigue finding in short, and what to do (Session screen and Summary).
+pub fn fatigue_lines(f: &FatigueFinding) -> [String; 2] {
+    let what = match f.sign {
+        FatigueSign::AtLimit { shortfall_deg, .. } => format!(
+            "trial {}: pulse width at the {:.0} µs maximum, arm {shortfall_deg:.1}° short",
+            f.iteration, f.max_pw_us
+        ),
+        FatigueSign::Climbing {
+            climb_us_per_trial, ..
+        } => format!(
+            "trial {}: pulse width +{climb_us_per_trial:.0} µs a trial, {:.0} of {:.0} µs, error no longer falls",
+            f.iteration, f.peak_us, f.max_pw_us
+        ),
+    };
+    [
+        format!("⚠ FATIGUE {what}"),
+        "→ rest longer, raise the limit if the electrode check allows, or stop for today"
+            .to_string(),
+    ]
+}
+
+/// Rows `text` takes when word-wrapped at `width` columns.
+pub fn wrapped_rows(text: &str, width: usize) -> usize {
+    let (mut rows, mut col) = (1, 0);
+    for word in text.split(' ') {
+        let n = word.chars().count();
+        if col > 0 && col + 1 + n > width {
+            rows += 1;
+            col = 0;
+        }
+        col += if col > 0 { 1 + n } else { n };
+        while col > width {
+            rows += 1;
+            col -= width;
+        }
+    }
+    rows
+}
+
+/// Rows the fatigue note needs at `width` columns.
+fn fatigue_rows(f: &FatigueFinding, width: u16) -> u16 {
+    let w = usize::from(width.max(1));
+    (fatigue_lines(f)
+        .iter()
+        .map(|l| wrapped_rows(l, w))
+        .sum::<usize>() as u16)
+        .min(FATIGUE_MAX_H)
+}
+
+fn fatigue_note(frame: &mut Frame, area: Rect, app: &App, f: &FatigueFinding) {
+    let t = &app.theme;
+    let [what, advice] = fatigue_lines(f);
+    let lines = vec![
+        Line::from(Span::styled(what, t.warn())),
+        Line::from(Span::styled(advice, t.bold())),
+    ];
+    frame.render_widget(
+        Paragraph::new(lines).wrap(ratatui::widgets::Wrap { trim: true }),
+        area,
+    );
 }
 
 /// Max pulse width per column: `n` samples of a trial over `w` columns.

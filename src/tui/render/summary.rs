@@ -80,6 +80,11 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if !s.trajectory.is_empty() {
         lines.push(Line::from(format!("trajectory {}", s.trajectory)));
     }
+    if let Some(f) = &s.fatigue {
+        let [what, advice] = super::session::fatigue_lines(f);
+        lines.push(Line::from(Span::styled(what, t.warn())));
+        lines.push(Line::from(Span::styled(advice, t.bold())));
+    }
     if let Some(x) = &s.summary {
         lines.push(Line::from(""));
         lines.push(Line::from(format!("iterations      {}", x.iterations)));

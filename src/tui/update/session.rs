@@ -35,6 +35,7 @@ impl App {
                     s.pause_requested = false;
                     s.t0_s = *t_s;
                     s.stop = None;
+                    s.fatigue = None;
                     s.export_path = None;
                     s.export_error = None;
                 } else if !old.measured_deg.is_empty() && old.iteration != *iteration {
@@ -67,9 +68,18 @@ impl App {
                 iteration: crate::session::record::CALIBRATION_ITERATION,
                 t_s,
                 pulse_width_us,
+                angle_rad,
                 ..
             } => {
-                // The calibration trial: live output, not a trial trace.
+                // The calibration trial: live output and its own panel, not a trial trace.
+                let c = &mut s.calibration;
+                if c.report.is_some() {
+                    *c = Default::default();
+                }
+                c.samples += 1;
+                c.stimulating_samples += usize::from(*pulse_width_us > 0.0);
+                c.angle_deg = angle_rad.to_degrees();
+                c.peak_angle_deg = c.peak_angle_deg.max(c.angle_deg);
                 s.pulse_width_us = *pulse_width_us;
                 s.t_s = *t_s;
                 if self.stopped.is_none() {
@@ -82,7 +92,17 @@ impl App {
                     };
                 }
             }
-            SessionEvent::OvershootGuard { t_s, .. } | SessionEvent::Calibrated { t_s, .. } => {
+            SessionEvent::OvershootGuard { t_s, .. } => s.t_s = *t_s,
+            SessionEvent::Calibrated { t_s, report } => {
+                s.calibration.report = Some(report.clone());
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
+                // The Model step shows the model the session now starts from.
+                self.model.calibration = Some(report.fit.clone());
+                self.model.calibrates = false;
+            }
+            SessionEvent::FatigueSuspected { t_s, finding } => {
+                s.fatigue = Some(*finding);
                 s.t_s = *t_s;
             }
             SessionEvent::Sample {

@@ -180,7 +180,11 @@ pub(super) fn model(app: &mut App, m: &ModelEvent) {
             nn_e_mse_rad2,
             poly_e_mse_rad2,
             provenance,
+            calibration,
+            calibrates,
         } => {
+            app.model.calibration = calibration.clone();
+            app.model.calibrates = *calibrates;
             app.model.provenance = provenance.clone();
             app.model.source = source.clone();
             app.model.stage = "ready".into();
