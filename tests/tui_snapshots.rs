@@ -81,6 +81,36 @@ fn fatigue_event() -> SessionEvent {
     }
 }
 
+/// A calibration like `run --subject assets/subjects/moderate-stroke.toml` reports.
+fn calibration_report() -> fes_ilc::session::calibration::CalibrationReport {
+    serde_json::from_value(serde_json::json!({
+        "prior_e_mse_rad2": 1.67, "warped_e_mse_rad2": 2.1e-2, "e_mse_rad2": 1.67e-3,
+        "warp_a": 1.3, "warp_b_us": 40.0, "dynamics_refit": true, "samples": 6200,
+        "stimulation_s": 57.0, "threshold_us": 262.0, "top_us": 508.0,
+        "peak_angle_deg": 48.9, "fit_ms": 800.0, "desired_peak_deg": 50.0,
+        "margin_deg": 10.0, "guard_episodes": 0
+    }))
+    .unwrap()
+}
+
+/// `n` samples of the calibration trial (iteration 0): a ramp to 300 µs.
+fn calibration_samples(n: usize) -> Vec<SessionEvent> {
+    (1..=n)
+        .map(|k| {
+            let pw = (k as f64 * 0.4).min(300.0);
+            SessionEvent::Sample {
+                iteration: 0,
+                k,
+                t_s: k as f64 * 0.01,
+                desired_rad: 0.0,
+                angle_rad: ((pw - 200.0).max(0.0) * 0.3).to_radians(),
+                pulse_width_us: pw,
+                control_signal: 0.0,
+            }
+        })
+        .collect()
+}
+
 /// Every state the snapshots pin, by name.
 fn states() -> Vec<(&'static str, App)> {
     let c = Theme::colour();
@@ -171,7 +201,45 @@ fn states() -> Vec<(&'static str, App)> {
     let mut a = fixtures::app(c);
     fixtures::fill_model(&mut a, true);
     a.goto(Step::Model);
-    v.push(("model_ready", a));
+    v.push(("model_ready", a.clone()));
+
+    // Issue 13 item 4: the Model step says the session calibrates first, then (after
+    // the calibration) shows its fit and its cost in stimulation time.
+    a.model.calibrates = true;
+    v.push(("model_calibrates", a.clone()));
+    a.model.calibrates = false;
+    a.model.calibration = Some(calibration_report().fit);
+    v.push(("model_calibrated", a));
+
+    // The calibration trial live on the Session screen, then its result beside trial 1.
+    let mut a = fixtures::session_app(c, &calibration_samples(1800));
+    a.session.plan = Some(fes_ilc::tui::app::SessionPlan::of(
+        &fes_ilc::profile::Profile::new_sim("S-017", "stroke-1", fes_ilc::profile::ArmSide::Left)
+            .unwrap(),
+        None,
+    ));
+    v.push(("session_calibrating", a.clone()));
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Calibrated {
+            t_s: 62.0,
+            report: calibration_report(),
+        }),
+    );
+    for e in session_events(10, 0, Some(0.3), None, false) {
+        update(&mut a, Msg::Session(e));
+    }
+    v.push(("session_calibrated", a.clone()));
+    let mut a = fixtures::session_app(c, &session_events(3, 3, None, None, true));
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Calibrated {
+            t_s: 62.0,
+            report: calibration_report(),
+        }),
+    );
+    a.goto(Step::Summary);
+    v.push(("summary_calibrated", a));
 
     let a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
     v.push(("session_trial", a));

@@ -15,6 +15,45 @@ pub const SIDE_W: u16 = 36;
 /// │ e_MSE per recursion (bars)     ││                       │
 /// └────────────────────────────────┘└───────────────────────┘
 /// ```
+/// The calibration to the person (docs/METHOD.md): the fit and its cost in stimulation
+/// time once done, else whether the session will run one.
+fn calibration_lines(app: &App) -> Vec<Line<'static>> {
+    let t = &app.theme;
+    let m = &app.model;
+    let mut v = Vec::new();
+    if let Some(c) = &m.calibration {
+        v.push(Line::from(""));
+        v.push(Line::from(Span::styled(
+            "calibrated to this person",
+            t.bold(),
+        )));
+        // The fit on the calibration data: the prior as it came → the fitted model.
+        v.push(Line::from(format!(
+            "e_MSE {:.2e} → {:.2e} rad²",
+            c.prior_e_mse_rad2, c.e_mse_rad2
+        )));
+        v.push(Line::from(format!(
+            "cost {:.1} s of stimulation",
+            c.stimulation_s
+        )));
+        v.push(Line::from(Span::styled(
+            "next session skips calibration",
+            t.ok(),
+        )));
+    } else if m.ready && m.calibrates {
+        v.push(Line::from(""));
+        v.push(Line::from(Span::styled(
+            "the session calibrates first",
+            t.bold(),
+        )));
+        v.push(Line::from(Span::styled(
+            "(a slow guarded ramp fits the model to this arm)",
+            t.dim(),
+        )));
+    }
+    v
+}
+
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
     let m = &app.model;
@@ -60,6 +99,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             c.name
         )));
     }
+    lines.extend(calibration_lines(app));
     lines.push(Line::from(""));
     lines.push(Line::from(Span::styled(
         "identification e_MSE per recursion",

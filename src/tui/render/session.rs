@@ -68,6 +68,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         t.title(),
     )];
     match s.phase {
+        SessionPhase::NotStarted if s.calibration.running() => {
+            title = vec![Span::styled(" Calibration — trial 1 follows ", t.title())]
+        }
         SessionPhase::NotStarted => {
             title = vec![Span::styled(" Session — Enter starts ", t.title())]
         }
@@ -115,7 +118,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if s.phase == SessionPhase::Paused {
         paused(frame, chart_a, app, s.iteration);
     }
-    if s.phase == SessionPhase::NotStarted
+    if s.phase == SessionPhase::NotStarted && s.calibration.running() {
+        calibration_panel(frame, chart_a, app);
+    } else if s.phase == SessionPhase::NotStarted
         && let Some(plan) = &s.plan
     {
         start_panel(frame, chart_a, app, plan);
@@ -160,6 +165,18 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
     if let Some(ms) = s.update_ms {
         extra.push(Line::from(format!("model update {ms:.0} ms")));
+    }
+    if let Some(r) = &s.calibration.report {
+        // The calibration before trial 1: its fit and what it cost in stimulation.
+        extra.push(Line::from(Span::styled(
+            format!(
+                "calibrated {:.0} s stim, e_MSE {} → {}",
+                r.fit.stimulation_s,
+                sci(r.fit.prior_e_mse_rad2),
+                sci(r.fit.e_mse_rad2)
+            ),
+            t.dim(),
+        )));
     }
     if !s.update_note.is_empty() {
         extra.push(Line::from(Span::styled(s.update_note.clone(), t.dim())));
@@ -376,6 +393,60 @@ fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &SessionPlan) {
         Paragraph::new(lines)
             .wrap(ratatui::widgets::Wrap { trim: true })
             .block(Block::bordered().title(Span::styled(" Next session ", t.title()))),
+        r,
+    );
+}
+
+/// "1.2e-3": e_MSE values in few columns.
+pub fn sci(x: f64) -> String {
+    format!("{x:.1e}")
+}
+
+/// The calibration trial while it runs: what it does, how long it has stimulated, the
+/// live output and angle, and why it is safe (docs/METHOD.md, docs/SAFETY.md).
+fn calibration_panel(frame: &mut Frame, chart: Rect, app: &App) {
+    let t = &app.theme;
+    let s = &app.session;
+    let c = &s.calibration;
+    let ts = s.sample_period_s;
+    let text = [
+        "fits the model to this arm before trial 1:".to_string(),
+        "a slow ramp, then short pulses".to_string(),
+        format!(
+            "time {:.1} s · stimulating {:.1} s",
+            c.samples as f64 * ts,
+            c.stimulating_samples as f64 * ts
+        ),
+        format!(
+            "now {:.0} µs · {:.1}° (highest {:.1}°)",
+            s.pulse_width_us, c.angle_deg, c.peak_angle_deg
+        ),
+        "never above the desired peak + margin".to_string(),
+    ];
+    let w = chart.width.saturating_sub(4).min(52);
+    let inner = usize::from(w.saturating_sub(2)).max(1);
+    let rows: usize = text.iter().map(|l| wrapped_rows(l, inner)).sum();
+    let mut lines: Vec<Line> = text
+        .into_iter()
+        .enumerate()
+        .map(|(i, l)| match i {
+            2 | 3 => Line::from(l),
+            _ => Line::from(Span::styled(l, t.dim())),
+        })
+        .collect();
+    lines.push(Line::from(vec![
+        Span::styled("Space", t.key()),
+        Span::raw(" stops"),
+    ]));
+    let r = centered(chart, w, (rows as u16 + 3).min(chart.height));
+    if r.height < 3 {
+        return;
+    }
+    frame.render_widget(Clear, r);
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(ratatui::widgets::Wrap { trim: true })
+            .block(Block::bordered().title(Span::styled(" Calibration ", t.title()))),
         r,
     );
 }

@@ -80,6 +80,14 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if !s.trajectory.is_empty() {
         lines.push(Line::from(format!("trajectory {}", s.trajectory)));
     }
+    if let Some(r) = &s.calibration.report {
+        lines.push(Line::from(format!(
+            "calibrated first: {:.0} s stim, e_MSE {} → {} rad²; the next session skips it",
+            r.fit.stimulation_s,
+            super::session::sci(r.fit.prior_e_mse_rad2),
+            super::session::sci(r.fit.e_mse_rad2)
+        )));
+    }
     if let Some(f) = &s.fatigue {
         let [what, advice] = super::session::fatigue_lines(f);
         lines.push(Line::from(Span::styled(what, t.warn())));

@@ -23,6 +23,9 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             app.session.controller = controller.clone();
             app.session.trajectory = trajectory.clone();
             app.session.record_path = record_dir.as_ref().map(|p| p.display().to_string());
+            // A new session: its calibration (if any) and findings come with it.
+            app.session.calibration = Default::default();
+            app.session.fatigue = None;
             if app.demo {
                 app.goto(Step::Session);
             }
