@@ -15,6 +15,14 @@ pub fn default_max_pw_us(u_sat_us: f64) -> f64 {
     (u_sat_us + DEFAULT_MAX_ABOVE_SAT_US).clamp(0.0, f64::from(HARD_MAX_PW_US))
 }
 
+/// A new profile for a person on real hardware starts at this pulse-width ceiling, µs:
+/// the person's saturation is not known yet (real arms saturate at 250–800 µs), so the
+/// clinician raises it when the electrode check shows there is room (docs/SAFETY.md).
+pub const NEW_PERSON_MAX_PW_US: u16 = 400;
+/// … and within this range of motion (zeroed angle, °), narrowed or widened by hand.
+pub const NEW_PERSON_ROM_MIN_DEG: f64 = -10.0;
+pub const NEW_PERSON_ROM_MAX_DEG: f64 = 90.0;
+
 /// [`HARD_MAX_PW_US`] as a float, for the limiter and the controllers.
 pub fn hard_max_pw_us() -> f64 {
     f64::from(HARD_MAX_PW_US)

@@ -380,13 +380,23 @@ fn typing_q_or_h_in_a_prompt_is_text_and_space_still_stops() {
 }
 
 #[test]
-fn new_profile_prompt_creates_on_the_first_device() {
+fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
     let mut a = subject_app();
     update(&mut a, Msg::Key(ch('n')));
     assert_eq!(a.prompt.as_ref().unwrap().kind, PromptKind::NewProfile);
     for c in "S-019".chars() {
         update(&mut a, Msg::Key(ch(c)));
     }
+    // The subject or device next (with the limits it brings), then the arm.
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Enter))).is_empty());
+    let p = a.picker.as_ref().unwrap();
+    assert_eq!(p.kind, PickerKind::NewDevice { id: "S-019".into() });
+    assert!(p.labels[0].contains("max 550 µs"), "{:?}", p.labels);
+    assert!(update(&mut a, Msg::Key(key(KeyCode::Enter))).is_empty());
+    assert!(matches!(
+        a.picker.as_ref().unwrap().kind,
+        PickerKind::NewArm { .. }
+    ));
     assert_eq!(
         update(&mut a, Msg::Key(key(KeyCode::Enter))),
         vec![UiCommand::CreateProfile {
@@ -394,6 +404,43 @@ fn new_profile_prompt_creates_on_the_first_device() {
             device: "sim:unimpaired-1".into()
         }]
     );
+    // The header names it at once.
+    assert_eq!(a.status.subject_id.as_deref(), Some("S-019"));
+    assert_eq!(a.status.max_pw_us, 550.0);
+    // A subject file, right arm.
+    update(&mut a, Msg::Key(ch('n')));
+    for c in "S-020".chars() {
+        update(&mut a, Msg::Key(ch(c)));
+    }
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    for _ in 0..a.picker.as_ref().unwrap().values.len() {
+        update(&mut a, Msg::Key(key(KeyCode::Down)));
+    }
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    assert_eq!(
+        a.prompt.as_ref().unwrap().kind,
+        PromptKind::SubjectFile { id: "S-020".into() }
+    );
+    for c in "arm.toml".chars() {
+        update(&mut a, Msg::Key(ch(c)));
+    }
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    assert_eq!(
+        update(&mut a, Msg::Key(key(KeyCode::Enter))),
+        vec![
+            UiCommand::CreateProfile {
+                id: "S-020".into(),
+                device: "sim:arm.toml".into()
+            },
+            UiCommand::EditProfile {
+                id: "S-020".into(),
+                key: "arm".into(),
+                value: "right".into()
+            }
+        ]
+    );
+    assert_eq!(a.status.arm.as_deref(), Some("right arm"));
     // Tab cancels; an empty Enter does nothing.
     update(&mut a, Msg::Key(ch('n')));
     update(&mut a, Msg::Key(key(KeyCode::Tab)));

@@ -136,7 +136,18 @@ fn states() -> Vec<(&'static str, App)> {
     for c in "S-019".chars() {
         update(&mut a, Msg::Key(ch(c)));
     }
-    v.push(("subject_new_profile", a));
+    v.push(("subject_new_profile", a.clone()));
+    // Issue 14 item 11: the subject or device next, each with the limits it brings; then
+    // the arm; then the header names the new profile at once.
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    v.push(("subject_new_device", a.clone()));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    v.push(("subject_new_arm", a.clone()));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    v.push(("subject_new_created", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);

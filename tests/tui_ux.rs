@@ -313,3 +313,161 @@ fn a_loaded_model_shows_its_fit_and_origin() {
         "{s}"
     );
 }
+
+/// A tmux server of its own (its own socket) running the app at 80×24.
+struct Tmux {
+    socket: String,
+}
+
+impl Tmux {
+    /// `None` (with a message) when tmux is missing outside CI.
+    fn start(args: &str) -> Option<Tmux> {
+        let ok = std::process::Command::new("tmux")
+            .arg("-V")
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !ok {
+            assert!(std::env::var_os("CI").is_none(), "tmux is required in CI");
+            eprintln!("SKIPPED: tmux is not installed");
+            return None;
+        }
+        let socket = format!("fes-ilc-ux-{}", std::process::id());
+        let shell = format!(
+            "env TERM=xterm-256color '{}' {args}; sleep 600",
+            env!("CARGO_BIN_EXE_fes-ilc")
+        );
+        let st = std::process::Command::new("tmux")
+            .args(["-L", &socket, "-f", "/dev/null", "new-session", "-d"])
+            .args(["-x", "80", "-y", "24", "-s", "ux", "sh", "-c", &shell])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        Some(Tmux { socket })
+    }
+
+    fn capture(&self) -> String {
+        let o = std::process::Command::new("tmux")
+            .args(["-L", &self.socket, "capture-pane", "-p", "-t", "ux"])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    }
+
+    fn send(&self, keys: &[&str]) {
+        for k in keys {
+            let st = std::process::Command::new("tmux")
+                .args(["-L", &self.socket, "send-keys", "-t", "ux", k])
+                .status()
+                .unwrap();
+            assert!(st.success());
+        }
+    }
+
+    /// Poll until `pred` holds on the screen (a generous bound, not a speed check).
+    fn wait_for(&self, what: &str, pred: impl Fn(&str) -> bool) -> String {
+        let t0 = std::time::Instant::now();
+        loop {
+            let s = self.capture();
+            if pred(&s) {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < std::time::Duration::from_secs(60),
+                "waiting for {what}; screen:\n{s}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("tmux")
+            .args(["-L", &self.socket, "kill-server"])
+            .status();
+    }
+}
+
+fn profile_toml(dir: &std::path::Path, id: &str) -> fes_ilc::profile::Profile {
+    fes_ilc::profile::Profile::load(&dir.join(format!("{id}.toml"))).unwrap()
+}
+
+/// Issue 14 item 11 in the real binary: a new profile chooses its subject and arm, its
+/// limits follow the subject, the header shows it at once, and switching its device to
+/// stroke-1 does not keep unimpaired-1's 550 µs and range of motion.
+#[test]
+fn a_new_profile_chooses_subject_and_arm_and_its_limits_follow_the_device() {
+    let profiles = tempfile::tempdir().unwrap();
+    let records = tempfile::tempdir().unwrap();
+    let Some(t) = Tmux::start(&format!(
+        "--profiles '{}' --records '{}'",
+        profiles.path().display(),
+        records.path().display()
+    )) else {
+        return;
+    };
+    t.wait_for("the Subject screen", |s| s.contains("Subject"));
+    t.send(&["n"]);
+    t.wait_for("the id prompt", |s| s.contains("New profile"));
+    t.send(&["S-019", "Enter"]);
+    let s = t.wait_for("the subject list with limits", |s| {
+        s.contains("subject or device") && s.contains("max 550 µs")
+    });
+    assert!(s.contains("sim:stroke-1 · max 600 µs"), "{s}");
+    assert!(s.contains("subject file"), "{s}");
+    // unimpaired-1 (the first), right arm.
+    t.send(&["Enter"]);
+    t.wait_for("the arm list", |s| s.contains("right arm"));
+    t.send(&["Down", "Enter"]);
+    let s = t.wait_for("the header naming the new profile", |s| {
+        s.lines()
+            .next()
+            .is_some_and(|h| h.contains("S-019 (right arm)"))
+    });
+    assert!(
+        s.lines().next().unwrap().contains("sim:unimpaired-1"),
+        "{s}"
+    );
+    let p = t_wait_profile(profiles.path(), "S-019", |p| {
+        p.arm == fes_ilc::profile::ArmSide::Right
+    });
+    let u1 = fes_ilc::profile::Profile::new_sim("x", "unimpaired-1", p.arm).unwrap();
+    assert_eq!(p.stimulation.max_pw_us, 550);
+    assert_eq!(p.range_of_motion, u1.range_of_motion);
+    // Now its device: stroke-1. Its limits come along.
+    t.send(&["d"]);
+    t.wait_for("the device list", |s| s.contains("Device of S-019"));
+    t.send(&["Down", "Down", "Enter"]);
+    let p = t_wait_profile(profiles.path(), "S-019", |p| {
+        p.device.stimulator == "sim:stroke-1"
+    });
+    let s1 = fes_ilc::profile::Profile::new_sim("x", "stroke-1", p.arm).unwrap();
+    assert_eq!(p.stimulation.max_pw_us, s1.stimulation.max_pw_us);
+    assert_ne!(p.stimulation.max_pw_us, 550);
+    assert_eq!(p.range_of_motion, s1.range_of_motion);
+    t.wait_for("the header with stroke-1", |s| {
+        s.lines().next().is_some_and(|h| h.contains("sim:stroke-1"))
+    });
+}
+
+/// The profile file once `pred` holds (the control thread writes it).
+fn t_wait_profile(
+    dir: &std::path::Path,
+    id: &str,
+    pred: impl Fn(&fes_ilc::profile::Profile) -> bool,
+) -> fes_ilc::profile::Profile {
+    let t0 = std::time::Instant::now();
+    loop {
+        if dir.join(format!("{id}.toml")).exists() {
+            let p = profile_toml(dir, id);
+            if pred(&p) {
+                return p;
+            }
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(60),
+            "profile {id} never matched"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}

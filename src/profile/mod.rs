@@ -47,6 +47,7 @@
 //!
 //! Invalid files are reported as `FILE:LINE: field 'NAME': problem`.
 
+pub mod device_defaults;
 pub mod stimulation;
 pub mod store;
 

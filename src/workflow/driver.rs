@@ -36,7 +36,7 @@ use super::{
     open_profile_devices,
 };
 use crate::control::factory;
-use crate::device::{Clock, DeviceSpec};
+use crate::device::Clock;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::{SimConfig, SubjectParams};
 use crate::profile::{ArmSide, Profile, ProfileStore, RangeOfMotion, Verdict};
@@ -413,27 +413,36 @@ impl Control {
         Ok(())
     }
 
+    /// A new stored profile on `device`, its limits from the device
+    /// ([`Profile::for_device`]), selected at once (the header shows it).
     fn create_profile(&mut self, id: &str, device: &str) -> Result<(), WorkflowError> {
-        let sim = match device.parse::<DeviceSpec>()? {
-            DeviceSpec::Sim(Some(n)) => n,
-            _ => self.cfg.subject.name.clone(),
-        };
-        let sim = if crate::plant::BUILTIN_SUBJECTS.contains(&sim.as_str()) {
-            sim
-        } else {
-            "unimpaired-1".to_string()
-        };
-        let mut p = Profile::new_sim(id, &sim, ArmSide::Left)?;
-        p.device.stimulator = device.to_string();
+        let fallback = self.builtin_fallback();
+        let p = Profile::for_device(id, device, ArmSide::Left, &fallback)?;
         self.store()?.create(&p)?;
         self.list_profiles();
+        self.use_profile(p, true);
         Ok(())
+    }
+
+    /// The built-in subject a bare `sim` stands for in a new profile.
+    fn builtin_fallback(&self) -> String {
+        let name = &self.cfg.subject.name;
+        if crate::plant::BUILTIN_SUBJECTS.contains(&name.as_str()) {
+            name.clone()
+        } else {
+            "unimpaired-1".to_string()
+        }
     }
 
     fn edit_profile(&mut self, id: &str, key: &str, value: &str) -> Result<(), WorkflowError> {
         let store = self.store()?;
         let mut p = store.load(id)?;
-        p.set(key, value)?;
+        if key == "device.stimulator" {
+            // The limits that were the old device's defaults follow the new device.
+            p.change_device(value, &self.builtin_fallback())?;
+        } else {
+            p.set(key, value)?;
+        }
         store.save(&p)?;
         self.list_profiles();
         if self.stored() && self.bench.profile.id == id {

@@ -219,6 +219,7 @@ pub fn fill_subject(a: &mut App) {
         ],
         error: None,
         chosen: None,
+        created: None,
     };
 }
 

@@ -281,6 +281,11 @@ impl App {
     /// profile highlighted when it is still listed.
     pub fn set_profiles(&mut self, items: Vec<ProfileItem>) {
         let keep = self.subject.current().map(|p| p.id.clone());
+        let created = self
+            .subject
+            .created
+            .take_if(|id| items.iter().any(|p| p.id == *id));
+        let keep = created.or(keep);
         self.subject.profiles = items;
         let vis = self.subject.visible();
         self.subject.selected = keep

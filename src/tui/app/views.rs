@@ -14,6 +14,8 @@ pub enum PromptKind {
     NewProfile,
     /// A new value for `key` of profile `id`.
     Edit { id: String, key: String },
+    /// The subject file of new profile `id` (its device becomes `sim:PATH`).
+    SubjectFile { id: String },
 }
 
 /// A one-line text input. Space and Esc stay the emergency stop: Enter confirms,
@@ -36,7 +38,14 @@ pub enum PickerKind {
     Field { id: String },
     /// A saved session record to replay.
     Record,
+    /// The subject or device of new profile `id` (its limits follow it).
+    NewDevice { id: String },
+    /// The arm of new profile `id` on `device`.
+    NewArm { id: String, device: String },
 }
+
+/// The device-list entry that asks for a subject file instead.
+pub const SUBJECT_FILE_CHOICE: &str = "file:";
 
 /// The notice Ctrl-Z shows: fes-ilc does not suspend (docs/SAFETY.md).
 pub const SUSPEND_REFUSED: &str =
@@ -95,6 +104,8 @@ pub struct SubjectView {
     pub error: Option<String>,
     /// Set once the operator has chosen (Enter).
     pub chosen: Option<String>,
+    /// A profile just created here: highlighted when the list next brings it.
+    pub created: Option<String>,
 }
 
 impl SubjectView {

@@ -2,8 +2,10 @@
 //! device list, and the prompts and pickers they open.
 
 use super::Action;
+use crate::profile::device_defaults::limits_for;
 use crate::tui::app::{
-    App, Overlay, Picker, PickerKind, ProfileItem, Prompt, PromptKind, UiCommand,
+    App, Overlay, Picker, PickerKind, ProfileItem, Prompt, PromptKind, SUBJECT_FILE_CHOICE,
+    UiCommand,
 };
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 
@@ -70,7 +72,7 @@ pub(super) fn action(app: &mut App, action: Action, out: &mut Vec<UiCommand>) {
                     PromptKind::NewProfile,
                     " New profile ",
                     String::new(),
-                    "pseudonymous id (letters, digits, - _) · Enter creates · Tab cancels",
+                    "pseudonymous id (letters, digits, - _) · Enter: subject or device next · Tab cancels",
                 );
             }
         }
@@ -179,16 +181,9 @@ impl App {
                 self.subject.filter = input;
                 self.subject.selected = 0;
             }
-            PromptKind::NewProfile if !input.is_empty() => {
-                let device = self
-                    .subject
-                    .device_choices
-                    .first()
-                    .cloned()
-                    .unwrap_or_else(|| "sim".into());
-                self.notice = Some(format!("creating profile {input} on {device}"));
-                self.subject.filter.clear();
-                out.push(UiCommand::CreateProfile { id: input, device });
+            PromptKind::NewProfile if !input.is_empty() => self.pick_new_device(input),
+            PromptKind::SubjectFile { id } if !input.is_empty() => {
+                self.pick_new_arm(id, format!("sim:{input}"))
             }
             PromptKind::Edit { id, key } if !input.is_empty() => {
                 self.notice = Some(format!("{id}: {key} = {input}"));
@@ -242,6 +237,84 @@ impl App {
                 self.notice = Some("loading the record…".into());
                 out.push(UiCommand::OpenRecord(value));
             }
+            PickerKind::NewDevice { id } if value == SUBJECT_FILE_CHOICE => self.open_prompt(
+                PromptKind::SubjectFile { id },
+                " Subject file ",
+                String::new(),
+                "path of a subject TOML file (docs/SUBJECT.md) · Enter continues · Tab cancels",
+            ),
+            PickerKind::NewDevice { id } => self.pick_new_arm(id, value),
+            PickerKind::NewArm { id, device } => self.create_profile(id, device, &value, out),
+        }
+    }
+
+    /// New profile, step 2: the subject (simulated, a subject file) or the device,
+    /// each with the limits the profile will start with.
+    fn pick_new_device(&mut self, id: String) {
+        let fallback = crate::plant::BUILTIN_SUBJECTS[0];
+        let mut values = self.subject.device_choices.clone();
+        let mut labels: Vec<String> = values
+            .iter()
+            .map(|d| match limits_for(d, fallback) {
+                Ok(l) => format!("{d} · {}", l.describe()),
+                Err(_) => d.clone(),
+            })
+            .collect();
+        labels.push("a subject file… (simulated arm)".into());
+        values.push(SUBJECT_FILE_CHOICE.into());
+        self.open_picker(Picker {
+            kind: PickerKind::NewDevice { id: id.clone() },
+            title: format!(" {id}: subject or device "),
+            labels,
+            values,
+            selected: 0,
+            empty: "no devices found".into(),
+        });
+    }
+
+    /// New profile, step 3: the arm.
+    fn pick_new_arm(&mut self, id: String, device: String) {
+        self.open_picker(Picker {
+            kind: PickerKind::NewArm {
+                id: id.clone(),
+                device: device.clone(),
+            },
+            title: format!(" {id} on {device}: arm "),
+            labels: vec!["left arm".into(), "right arm".into()],
+            values: vec!["left".into(), "right".into()],
+            selected: 0,
+            empty: String::new(),
+        });
+    }
+
+    /// Create the profile; the header names it at once (the workflow selects it).
+    fn create_profile(&mut self, id: String, device: String, arm: &str, out: &mut Vec<UiCommand>) {
+        let limits = limits_for(&device, crate::plant::BUILTIN_SUBJECTS[0]);
+        match &limits {
+            Ok(l) => {
+                self.notice = Some(format!(
+                    "creating {id} ({arm} arm) on {device}: {}",
+                    l.describe()
+                ));
+                self.status.max_pw_us = f64::from(l.max_pw_us);
+            }
+            Err(e) => self.notice = Some(format!("creating {id} on {device}: {e}")),
+        }
+        self.status.subject_id = Some(id.clone());
+        self.status.arm = Some(format!("{arm} arm"));
+        self.status.device = Some(device.clone());
+        self.subject.filter.clear();
+        self.subject.created = Some(id.clone());
+        out.push(UiCommand::CreateProfile {
+            id: id.clone(),
+            device,
+        });
+        if arm != "left" {
+            out.push(UiCommand::EditProfile {
+                id,
+                key: "arm".into(),
+                value: arm.into(),
+            });
         }
     }
 }

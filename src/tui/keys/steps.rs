@@ -48,6 +48,20 @@ fn choose_profile(app: &mut App, out: &mut Vec<UiCommand>) {
         }) => app.subject.error = Some(format!("{id}: {e}")),
         Some(p) => {
             let id = p.id.clone();
+            // The header names the chosen profile at once (the workflow confirms it).
+            app.status.subject_id = Some(id.clone());
+            app.status.arm = Some(format!("{} arm", p.arm));
+            if !p.device.is_empty() {
+                app.status.device = Some(p.device.clone());
+            }
+            if let Some(max) = p
+                .fields
+                .iter()
+                .find(|(k, _)| k == "stimulation.max_pw_us")
+                .and_then(|(_, v)| v.parse::<f64>().ok())
+            {
+                app.status.max_pw_us = max;
+            }
             app.subject.chosen = Some(id.clone());
             app.subject.error = None;
             out.push(UiCommand::SelectProfile(id));

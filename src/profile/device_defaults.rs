@@ -1,0 +1,173 @@
+//! A new profile's limits follow its device (docs/SAFETY.md, "Pulse-width limits"): a
+//! simulated subject (built-in or subject file) brings its own saturation and range of
+//! motion; a person on real hardware starts from cautious limits the clinician raises
+//! after the electrode check. Changing a profile's device moves the limits that were
+//! still the old device's defaults and keeps those set by hand (within the new device's
+//! pulse-width range).
+
+use super::{ArmSide, Profile, ProfileError, RangeOfMotion};
+use crate::device::DeviceSpec;
+use crate::limits::{NEW_PERSON_MAX_PW_US, NEW_PERSON_ROM_MAX_DEG, NEW_PERSON_ROM_MIN_DEG};
+
+/// The limits a new profile on `device` starts with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeviceLimits {
+    pub max_pw_us: u16,
+    pub range_of_motion: RangeOfMotion,
+}
+
+impl DeviceLimits {
+    /// One line for pickers: "max 550 µs · ROM −10…105°".
+    pub fn describe(&self) -> String {
+        format!(
+            "max {} µs · ROM {:.0}…{:.0}°",
+            self.max_pw_us, self.range_of_motion.min_deg, self.range_of_motion.max_deg
+        )
+    }
+}
+
+/// The simulated subject behind `device` (`sim:NAME`, `sim:FILE.toml`), if any; a bare
+/// `sim` is `fallback`.
+fn sim_subject<'a>(device: &'a DeviceSpec, fallback: &'a str) -> Option<&'a str> {
+    match device {
+        DeviceSpec::Sim(Some(name)) => Some(name),
+        DeviceSpec::Sim(None) => Some(fallback),
+        _ => None,
+    }
+}
+
+fn parse(device: &str) -> Result<DeviceSpec, ProfileError> {
+    device
+        .parse()
+        .map_err(|e| ProfileError::Other(format!("{e}")))
+}
+
+/// The device's own pulse-width ceiling (ScienceMode stimulators: 500 µs).
+fn device_cap_us(device: &DeviceSpec) -> u16 {
+    match device {
+        DeviceSpec::ScienceMode(_) => crate::device::sciencemode::MAX_PW_US,
+        _ => crate::limits::HARD_MAX_PW_US,
+    }
+}
+
+/// The starting limits for `device` (a bare `sim` stands for `fallback_subject`).
+pub fn limits_for(device: &str, fallback_subject: &str) -> Result<DeviceLimits, ProfileError> {
+    let spec = parse(device)?;
+    Ok(match sim_subject(&spec, fallback_subject) {
+        Some(subject) => {
+            let p = Profile::new_sim("x", subject, ArmSide::Left)?;
+            DeviceLimits {
+                max_pw_us: p.stimulation.max_pw_us,
+                range_of_motion: p.range_of_motion.clone(),
+            }
+        }
+        None => DeviceLimits {
+            max_pw_us: NEW_PERSON_MAX_PW_US.min(device_cap_us(&spec)),
+            range_of_motion: RangeOfMotion {
+                min_deg: NEW_PERSON_ROM_MIN_DEG,
+                max_deg: NEW_PERSON_ROM_MAX_DEG,
+            },
+        },
+    })
+}
+
+impl Profile {
+    /// A new profile `id` on `device` for the `arm`, its limits from the device.
+    pub fn for_device(
+        id: &str,
+        device: &str,
+        arm: ArmSide,
+        fallback_subject: &str,
+    ) -> Result<Profile, ProfileError> {
+        let limits = limits_for(device, fallback_subject)?;
+        let mut p = Profile::new_sim(id, "unimpaired-1", arm)?;
+        p.device.stimulator = device.to_string();
+        p.stimulation.max_pw_us = limits.max_pw_us;
+        p.range_of_motion = limits.range_of_motion.clone();
+        p.validate().map_err(|(f, m)| ProfileError::Invalid {
+            path: id.into(),
+            line: 0,
+            field: Some(f),
+            message: m,
+        })?;
+        Ok(p)
+    }
+
+    /// Move the profile to `device`. A limit still at the old device's default takes the
+    /// new device's; one set by hand stays, capped to the new device's pulse-width
+    /// range. Returns what changed, e.g. ["max_pw_us 550 → 600 µs"].
+    pub fn change_device(
+        &mut self,
+        device: &str,
+        fallback_subject: &str,
+    ) -> Result<Vec<String>, ProfileError> {
+        let old = limits_for(&self.device.stimulator, fallback_subject).ok();
+        let new = limits_for(device, fallback_subject)?;
+        self.set("device.stimulator", device)?;
+        let mut changed = Vec::new();
+        let cap = device_cap_us(&parse(device)?);
+        let pw = self.stimulation.max_pw_us;
+        let next_pw = match &old {
+            Some(o) if o.max_pw_us == pw => new.max_pw_us,
+            _ => pw.min(cap),
+        };
+        if next_pw != pw {
+            changed.push(format!("max_pw_us {pw} → {next_pw} µs"));
+            self.stimulation.max_pw_us = next_pw;
+        }
+        if old
+            .as_ref()
+            .is_some_and(|o| o.range_of_motion == self.range_of_motion)
+            && self.range_of_motion != new.range_of_motion
+        {
+            let r = &self.range_of_motion;
+            changed.push(format!(
+                "ROM {:.0}…{:.0}° → {:.0}…{:.0}°",
+                r.min_deg, r.max_deg, new.range_of_motion.min_deg, new.range_of_motion.max_deg
+            ));
+            self.range_of_motion = new.range_of_motion.clone();
+        }
+        Ok(changed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_follow_the_subject_and_hardware_starts_cautious() {
+        let u1 = limits_for("sim:unimpaired-1", "unimpaired-1").unwrap();
+        let s1 = limits_for("sim:stroke-1", "unimpaired-1").unwrap();
+        assert_eq!(u1.max_pw_us, 550);
+        assert_eq!(s1.max_pw_us, 600);
+        assert_ne!(u1.range_of_motion, s1.range_of_motion);
+        let hw = limits_for("serial:/dev/ttyUSB0", "unimpaired-1").unwrap();
+        assert_eq!(hw.max_pw_us, NEW_PERSON_MAX_PW_US);
+        let sm = limits_for("rehastim2:/dev/ttyUSB0", "unimpaired-1").unwrap();
+        assert!(sm.max_pw_us <= crate::device::sciencemode::MAX_PW_US);
+        assert_eq!(
+            limits_for("sim", "stroke-1").unwrap(),
+            limits_for("sim:stroke-1", "x").unwrap()
+        );
+    }
+
+    #[test]
+    fn a_device_change_moves_default_limits_and_keeps_hand_set_ones() {
+        let mut p = Profile::for_device("S-1", "sim:unimpaired-1", ArmSide::Right, "x").unwrap();
+        assert_eq!(p.arm, ArmSide::Right);
+        let changed = p.change_device("sim:stroke-1", "x").unwrap();
+        let s1 = limits_for("sim:stroke-1", "x").unwrap();
+        assert_eq!(p.device.stimulator, "sim:stroke-1");
+        assert_eq!(p.stimulation.max_pw_us, s1.max_pw_us, "{changed:?}");
+        assert_eq!(p.range_of_motion, s1.range_of_motion);
+        assert_eq!(changed.len(), 2, "{changed:?}");
+        // A hand-set maximum stays, but never above what the new device can do.
+        p.stimulation.max_pw_us = 700;
+        p.change_device("rehastim2:/dev/ttyUSB0", "x").unwrap();
+        assert_eq!(p.stimulation.max_pw_us, 500);
+        p.stimulation.max_pw_us = 450;
+        p.change_device("sim:stroke-2", "x").unwrap();
+        assert_eq!(p.stimulation.max_pw_us, 450);
+    }
+}
