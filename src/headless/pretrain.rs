@@ -89,6 +89,7 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
                     r.irc, r.recursion, r.e_mse_rad2
                 )),
                 PretrainEvent::Nn2 { .. } => b.set_message("NN2 trained"),
+                PretrainEvent::Progress { .. } => {}
             }
         }
     };

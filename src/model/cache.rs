@@ -99,6 +99,18 @@ pub fn pretrain_into(
     progress: &mut dyn FnMut(String),
     events: &mut dyn FnMut(&PretrainEvent),
 ) -> Result<HammersteinModel, ModelError> {
+    pretrain_into_tracked(path, cfg, progress, events, None)
+}
+
+/// [`pretrain_into`], with `PretrainEvent::Progress` through `report` as the work moves
+/// ([`super::pretrain::pretrain_tracked`]).
+pub fn pretrain_into_tracked(
+    path: &Path,
+    cfg: &PretrainConfig,
+    progress: &mut dyn FnMut(String),
+    events: &mut dyn FnMut(&PretrainEvent),
+    report: Option<&(dyn Fn(PretrainEvent) + Sync)>,
+) -> Result<HammersteinModel, ModelError> {
     progress(format!(
         "pretraining the model ({} signals, {}), once; cached at {}",
         cfg.signals,
@@ -114,7 +126,10 @@ pub fn pretrain_into(
             ));
         }
     };
-    let out = pretrain(cfg, &mut on_event)?;
+    let out = match report {
+        Some(r) => super::pretrain::pretrain_tracked(cfg, &mut on_event, r)?,
+        None => pretrain(cfg, &mut on_event)?,
+    };
     let dir = path.parent().unwrap_or(Path::new("."));
     // Models are fitted to people's arms: a private folder, like records.
     crate::files::ensure_private_dir(dir).map_err(|e| ModelError::File {

@@ -11,6 +11,28 @@ use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// Counts the work of a pretraining as it happens (LM epochs here, the rest in
+/// [`crate::model::pretrain_progress`]). Not part of a configuration (never serialised,
+/// always equal), so cached models keep their names.
+#[derive(Clone, Default)]
+pub struct EpochHook(pub Option<std::sync::Arc<crate::model::pretrain_progress::Counters>>);
+
+impl std::fmt::Debug for EpochHook {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "EpochHook(set)"
+        } else {
+            "EpochHook(none)"
+        })
+    }
+}
+
+impl PartialEq for EpochHook {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
 /// Levenberg–Marquardt options (defaults as MATLAB `trainlm`, fewer epochs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LmOptions {
@@ -22,6 +44,8 @@ pub struct LmOptions {
     pub mu_inc: f64,
     pub mu_max: f64,
     pub min_grad: f64,
+    #[serde(skip)]
+    pub on_epoch: EpochHook,
 }
 
 impl Default for LmOptions {
@@ -34,6 +58,7 @@ impl Default for LmOptions {
             mu_inc: 10.0,
             mu_max: 1e10,
             min_grad: 1e-9,
+            on_epoch: EpochHook::default(),
         }
     }
 }
@@ -248,6 +273,9 @@ where
     let mut cur = f64::NAN;
     for epoch in 1..=opts.max_epochs {
         epochs = epoch;
+        if let Some(c) = &opts.on_epoch.0 {
+            c.epoch();
+        }
         let (mut jtj, mut jte, sse) = normal(p);
         if let Some((a, rho)) = anchor {
             for i in 0..np {

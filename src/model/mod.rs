@@ -21,6 +21,7 @@ pub mod mlp;
 pub mod poly;
 pub mod population;
 pub mod pretrain;
+pub mod pretrain_progress;
 pub mod synthetic;
 mod validate;
 

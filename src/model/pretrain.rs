@@ -119,7 +119,16 @@ pub enum PretrainEvent {
         val_mse_us2: Option<f64>,
         seconds: f64,
     },
+    /// How far the whole pretraining is (0…1, forward only) and what it is doing
+    /// ([`pretrain_tracked`]).
+    Progress {
+        fraction: f64,
+        work: String,
+    },
 }
+
+/// Epochs NN2's training may take.
+pub const NN2_EPOCHS: usize = 40;
 
 /// Pulse-width cap used for a subject's pretraining signals: the subject's default
 /// ceiling ([`crate::limits::default_max_pw_us`]).
@@ -247,6 +256,9 @@ pub fn train_nn2(
     val: &[&Trial],
     cfg: &IdentifyConfig,
 ) -> (Mlp, super::mlp::LmReport) {
+    if let Some(c) = &cfg.lm.on_epoch.0 {
+        c.nn2_started();
+    }
     let w_tr: Vec<Vec<f64>> = train.par_iter().map(|t| nn1.run(&t.u_us)).collect();
     let w_va: Vec<Vec<f64>> = val.par_iter().map(|t| nn1.run(&t.u_us)).collect();
     let (lo, hi) = w_tr
@@ -287,7 +299,8 @@ pub fn train_nn2(
         &s_tr,
         if s_va.is_empty() { None } else { Some(&s_va) },
         &LmOptions {
-            max_epochs: 40,
+            max_epochs: NN2_EPOCHS,
+            on_epoch: cfg.lm.on_epoch.clone(),
             ..LmOptions::default()
         },
         None,
@@ -321,6 +334,9 @@ pub fn identify_all(
     let run = |kind: IrcKind| {
         let mut reports = Vec::new();
         let r = identify_from(&train, &val, &test, kind, cfg, Some(&first), &mut |r| {
+            if let (IrcKind::Nn, Some(c)) = (kind, &cfg.lm.on_epoch.0) {
+                c.nn_recursion_done();
+            }
             reports.push(r.clone())
         });
         (r, reports)
@@ -372,6 +388,54 @@ pub fn pretrain(
     cfg: &PretrainConfig,
     events: &mut dyn FnMut(PretrainEvent),
 ) -> Result<PretrainOutput, ModelError> {
+    pretrain_counted(cfg, events, None)
+}
+
+/// [`pretrain`], also reporting [`PretrainEvent::Progress`] through `report` as the work
+/// moves (epoch by epoch, from a reporter thread of its own; the model is the same).
+pub fn pretrain_tracked(
+    cfg: &PretrainConfig,
+    events: &mut dyn FnMut(PretrainEvent),
+    report: &(dyn Fn(PretrainEvent) + Sync),
+) -> Result<PretrainOutput, ModelError> {
+    use super::pretrain_progress::{Counters, Plan, Reporter};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let counters = std::sync::Arc::new(Counters::default());
+    let reporter = Reporter::new(
+        Plan {
+            arms: cfg
+                .population
+                .as_ref()
+                .map_or(cfg.subjects.len(), |p| p.arms),
+            recursions: cfg.identify.max_recursions,
+            epochs_per_recursion: cfg.identify.lm.max_epochs + cfg.identify.oe_epochs,
+            nn2_epochs: NN2_EPOCHS,
+        },
+        report,
+    );
+    let done = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            while !done.load(Ordering::SeqCst) {
+                reporter.poll(&counters);
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        });
+        let out = pretrain_counted(cfg, events, Some(counters.clone()));
+        done.store(true, Ordering::SeqCst);
+        if out.is_ok() {
+            counters.finish();
+        }
+        reporter.poll(&counters);
+        out
+    })
+}
+
+fn pretrain_counted(
+    cfg: &PretrainConfig,
+    events: &mut dyn FnMut(PretrainEvent),
+    counters: Option<std::sync::Arc<super::pretrain_progress::Counters>>,
+) -> Result<PretrainOutput, ModelError> {
     let t0 = Instant::now();
     if cfg.signals < 4 {
         return Err(ModelError::Invalid("need at least 4 signals".into()));
@@ -397,6 +461,9 @@ pub fn pretrain(
     for (i, p) in params.iter().enumerate() {
         let ts = Instant::now();
         let d = simulate_arm(cfg, i, p, per_arm, reference);
+        if let Some(c) = &counters {
+            c.arm_simulated();
+        }
         events(PretrainEvent::Simulated {
             subject: d.name.clone(),
             signals: d.trials.len(),
@@ -412,6 +479,7 @@ pub fn pretrain(
     let test_refs: Vec<&Trial> = tests.iter().collect();
     let mut icfg = cfg.identify.clone();
     icfg.seed = cfg.seed;
+    icfg.lm.on_epoch = super::lm::EpochHook(counters);
     let (model, nn, poly) = identify_all(
         &trials,
         &test_refs,

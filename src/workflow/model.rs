@@ -161,11 +161,37 @@ fn pretrain_with_progress(
 ) -> Result<(HammersteinModel, EMse), WorkflowError> {
     let (mut nn_e, mut poly_e) = (None, None);
     let max_r = config.identify.max_recursions.max(1) as f64;
-    // Both callbacks report through the one sink (pretraining calls them in turn).
-    let out = std::cell::RefCell::new(&mut **sink);
+    // The callbacks report through the one sink, the progress from a reporter thread;
+    // the bar only moves forward whoever reports.
+    let out = std::sync::Mutex::new((&mut **sink, 0.0f64));
     let send = |ev: ModelEvent| {
-        let mut s = out.borrow_mut();
-        (*s)(WorkflowEvent::Model(ev));
+        let mut s = out.lock().unwrap_or_else(|p| p.into_inner());
+        let ev = match ev {
+            ModelEvent::Progress {
+                stage,
+                fraction: Some(f),
+                e_mse_rad2,
+            } => {
+                s.1 = s.1.max(f);
+                ModelEvent::Progress {
+                    stage,
+                    fraction: Some(s.1),
+                    e_mse_rad2,
+                }
+            }
+            ev => ev,
+        };
+        (s.0)(WorkflowEvent::Model(ev));
+    };
+    let report = |e: PretrainEvent| {
+        if let PretrainEvent::Progress { fraction, work } = &e {
+            send(ModelEvent::Pretrain(e.clone()));
+            send(ModelEvent::Progress {
+                stage: work.clone(),
+                fraction: Some(*fraction),
+                e_mse_rad2: None,
+            });
+        }
     };
     let mut on_event = |e: &PretrainEvent| {
         send(ModelEvent::Pretrain(e.clone()));
@@ -200,6 +226,8 @@ fn pretrain_with_progress(
             PretrainEvent::Nn2 { epochs, .. } => {
                 (format!("NN2 inverse trained ({epochs} epochs)"), 1.0, None)
             }
+            // Sent by `report` above.
+            PretrainEvent::Progress { .. } => return,
         };
         send(ModelEvent::Progress {
             stage,
@@ -214,7 +242,8 @@ fn pretrain_with_progress(
             e_mse_rad2: None,
         });
     };
-    let m = cache::pretrain_into(cache, config, &mut on_line, &mut on_event)?;
+    let m =
+        cache::pretrain_into_tracked(cache, config, &mut on_line, &mut on_event, Some(&report))?;
     Ok((m, (nn_e, poly_e)))
 }
 
