@@ -64,6 +64,53 @@ fn recorded_session() -> fes_ilc::session::record::SessionRecord {
     SessionRecord::load(&dir).unwrap()
 }
 
+/// The stroke-1 sine finding: the input sat at the maximum while the arm fell short.
+fn fatigue_event() -> SessionEvent {
+    use fes_ilc::session::fatigue::{FatigueFinding, FatigueSign};
+    SessionEvent::FatigueSuspected {
+        t_s: 117.0,
+        finding: FatigueFinding {
+            iteration: 3,
+            sign: FatigueSign::AtLimit {
+                share: 0.24,
+                shortfall_deg: 5.4,
+            },
+            peak_us: 599.0,
+            max_pw_us: 600.0,
+        },
+    }
+}
+
+/// A calibration like `run --subject assets/subjects/moderate-stroke.toml` reports.
+fn calibration_report() -> fes_ilc::session::calibration::CalibrationReport {
+    serde_json::from_value(serde_json::json!({
+        "prior_e_mse_rad2": 1.67, "warped_e_mse_rad2": 2.1e-2, "e_mse_rad2": 1.67e-3,
+        "warp_a": 1.3, "warp_b_us": 40.0, "dynamics_refit": true, "samples": 6200,
+        "stimulation_s": 57.0, "threshold_us": 262.0, "top_us": 508.0,
+        "peak_angle_deg": 48.9, "fit_ms": 800.0, "desired_peak_deg": 50.0,
+        "margin_deg": 10.0, "guard_episodes": 0
+    }))
+    .unwrap()
+}
+
+/// `n` samples of the calibration trial (iteration 0): a ramp to 300 µs.
+fn calibration_samples(n: usize) -> Vec<SessionEvent> {
+    (1..=n)
+        .map(|k| {
+            let pw = (k as f64 * 0.4).min(300.0);
+            SessionEvent::Sample {
+                iteration: 0,
+                k,
+                t_s: k as f64 * 0.01,
+                desired_rad: 0.0,
+                angle_rad: ((pw - 200.0).max(0.0) * 0.3).to_radians(),
+                pulse_width_us: pw,
+                control_signal: 0.0,
+            }
+        })
+        .collect()
+}
+
 /// Every state the snapshots pin, by name.
 fn states() -> Vec<(&'static str, App)> {
     let c = Theme::colour();
@@ -89,7 +136,18 @@ fn states() -> Vec<(&'static str, App)> {
     for c in "S-019".chars() {
         update(&mut a, Msg::Key(ch(c)));
     }
-    v.push(("subject_new_profile", a));
+    v.push(("subject_new_profile", a.clone()));
+    // Issue 14 item 11: the subject or device next, each with the limits it brings; then
+    // the arm; then the header names the new profile at once.
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    v.push(("subject_new_device", a.clone()));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    update(&mut a, Msg::Key(key(KeyCode::Down)));
+    v.push(("subject_new_arm", a.clone()));
+    update(&mut a, Msg::Key(key(KeyCode::Enter)));
+    v.push(("subject_new_created", a));
 
     let mut a = fixtures::app(c);
     fixtures::fill_subject(&mut a);
@@ -154,13 +212,68 @@ fn states() -> Vec<(&'static str, App)> {
     let mut a = fixtures::app(c);
     fixtures::fill_model(&mut a, true);
     a.goto(Step::Model);
-    v.push(("model_ready", a));
+    v.push(("model_ready", a.clone()));
+
+    // Issue 13 item 4: the Model step says the session calibrates first, then (after
+    // the calibration) shows its fit and its cost in stimulation time.
+    a.model.calibrates = true;
+    v.push(("model_calibrates", a.clone()));
+    a.model.calibrates = false;
+    a.model.calibration = Some(calibration_report().fit);
+    v.push(("model_calibrated", a));
+
+    // The calibration trial live on the Session screen, then its result beside trial 1.
+    let mut a = fixtures::session_app(c, &calibration_samples(1800));
+    a.session.plan = Some(fes_ilc::tui::app::SessionPlan::of(
+        &fes_ilc::profile::Profile::new_sim("S-017", "stroke-1", fes_ilc::profile::ArmSide::Left)
+            .unwrap(),
+        None,
+    ));
+    v.push(("session_calibrating", a.clone()));
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Calibrated {
+            t_s: 62.0,
+            report: calibration_report(),
+        }),
+    );
+    for e in session_events(10, 0, Some(0.3), None, false) {
+        update(&mut a, Msg::Session(e));
+    }
+    v.push(("session_calibrated", a.clone()));
+    let mut a = fixtures::session_app(c, &session_events(3, 3, None, None, true));
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Calibrated {
+            t_s: 62.0,
+            report: calibration_report(),
+        }),
+    );
+    a.goto(Step::Summary);
+    v.push(("summary_calibrated", a));
 
     let a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
     v.push(("session_trial", a));
 
     let a = fixtures::session_app(c, &session_events(10, 3, None, Some(12.0), false));
     v.push(("session_rest", a));
+
+    // Issue 14 item 8: the fatigue finding with its advice, live and in the Summary.
+    let mut evs = session_events(3, 3, None, None, false);
+    evs.push(fatigue_event());
+    let mut a = fixtures::session_app(c, &evs);
+    v.push(("session_fatigue", a.clone()));
+    let summary = fes_ilc::signal::SessionSummary::from_iterations(&a.session.metrics);
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Finished {
+            t_s: 120.0,
+            completed: true,
+            summary,
+        }),
+    );
+    a.session.record_path = Some("~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052".into());
+    v.push(("summary_fatigue", a));
 
     let mut evs = session_events(10, 3, None, Some(0.0), false);
     evs.push(SessionEvent::Paused {

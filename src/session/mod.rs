@@ -6,6 +6,7 @@ pub mod config;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;
+pub mod fatigue;
 pub mod overshoot;
 pub mod prior_check;
 pub mod record;

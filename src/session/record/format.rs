@@ -140,6 +140,9 @@ pub struct RecordSummary {
     /// How often the overshoot guard cut the pulse width (calibration included).
     #[serde(default)]
     pub overshoot_guard_episodes: usize,
+    /// The session's fatigue finding with its advice, if it showed one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fatigue: Option<crate::session::fatigue::FatigueNote>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

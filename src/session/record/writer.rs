@@ -108,6 +108,7 @@ impl RecordWriter {
             writer_pid: std::process::id(),
             calibration: None,
             overshoot_guard_episodes: 0,
+            fatigue: None,
         };
         let mut w = Self {
             dir,
@@ -232,6 +233,12 @@ impl RecordWriter {
                     f.sync_data()?;
                 }
                 self.summary.calibration = Some(report.clone());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
+            SessionEvent::FatigueSuspected { t_s, finding } => {
+                self.summary.fatigue = Some((*finding).into());
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();

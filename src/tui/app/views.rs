@@ -14,6 +14,8 @@ pub enum PromptKind {
     NewProfile,
     /// A new value for `key` of profile `id`.
     Edit { id: String, key: String },
+    /// The subject file of new profile `id` (its device becomes `sim:PATH`).
+    SubjectFile { id: String },
 }
 
 /// A one-line text input. Space and Esc stay the emergency stop: Enter confirms,
@@ -36,7 +38,14 @@ pub enum PickerKind {
     Field { id: String },
     /// A saved session record to replay.
     Record,
+    /// The subject or device of new profile `id` (its limits follow it).
+    NewDevice { id: String },
+    /// The arm of new profile `id` on `device`.
+    NewArm { id: String, device: String },
 }
+
+/// The device-list entry that asks for a subject file instead.
+pub const SUBJECT_FILE_CHOICE: &str = "file:";
 
 /// The notice Ctrl-Z shows: fes-ilc does not suspend (docs/SAFETY.md).
 pub const SUSPEND_REFUSED: &str =
@@ -95,6 +104,8 @@ pub struct SubjectView {
     pub error: Option<String>,
     /// Set once the operator has chosen (Enter).
     pub chosen: Option<String>,
+    /// A profile just created here: highlighted when the list next brings it.
+    pub created: Option<String>,
 }
 
 impl SubjectView {
@@ -228,6 +239,10 @@ pub struct ModelView {
     pub ready: bool,
     /// Why the profile's model was not used ("… is missing: pretraining again").
     pub warning: Option<String>,
+    /// The model's fit to this person (loaded with it, or from this run's calibration).
+    pub calibration: Option<crate::model::calibrate::CalibrationFit>,
+    /// Whether the next session starts with a calibration trial.
+    pub calibrates: bool,
 }
 
 /// Session phase as the screen shows it.
@@ -348,6 +363,30 @@ pub struct SessionView {
     /// Why and when this session stopped early (kept after the banner is acknowledged,
     /// for the Summary).
     pub stop: Option<StopInfo>,
+    /// The session's fatigue finding (docs/METHOD.md), shown with its advice.
+    pub fatigue: Option<crate::session::fatigue::FatigueFinding>,
+    /// The calibration trial before the first ILC trial: live, then its fit.
+    pub calibration: CalibrationView,
+}
+
+/// The calibration to the person (docs/METHOD.md) as the Session screen shows it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CalibrationView {
+    /// Samples of the calibration trial so far, and those with a non-zero pulse width.
+    pub samples: usize,
+    pub stimulating_samples: usize,
+    /// Latest zeroed angle (°) and its highest so far.
+    pub angle_deg: f64,
+    pub peak_angle_deg: f64,
+    /// The fit, once the trial ended.
+    pub report: Option<crate::session::calibration::CalibrationReport>,
+}
+
+impl CalibrationView {
+    /// Whether the calibration trial is running (samples came, no fit yet).
+    pub fn running(&self) -> bool {
+        self.samples > 0 && self.report.is_none()
+    }
 }
 
 impl Default for SessionView {
@@ -380,6 +419,8 @@ impl Default for SessionView {
             t_s: 0.0,
             t0_s: 0.0,
             stop: None,
+            fatigue: None,
+            calibration: CalibrationView::default(),
         }
     }
 }
