@@ -258,6 +258,11 @@ fn states() -> Vec<(&'static str, App)> {
     let a = fixtures::session_app(c, &session_events(10, 3, None, Some(12.0), false));
     v.push(("session_rest", a));
 
+    // Issue 14 item 12: "pause after trial" requested mid-trial, its title whole at 80×24.
+    let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
+    update(&mut a, Msg::Key(ch('p')));
+    v.push(("session_pause_requested", a));
+
     // Issue 14 item 8: the fatigue finding with its advice, live and in the Summary.
     let mut evs = session_events(3, 3, None, None, false);
     evs.push(fatigue_event());
@@ -444,6 +449,56 @@ fn stopped_banner_names_cause_and_time_and_zero_output() {
     assert!(text.contains("range of motion"));
     assert!(text.contains("0 µs"));
     assert!(!text.contains("STIMULATING"));
+}
+
+/// Issue 14 item 12: at 80×24 titles, tabs, the pulse strip and the Summary's record
+/// and keys are whole on every screen that has them.
+#[test]
+fn the_80x24_screens_keep_what_an_operator_needs() {
+    let at_80 = |name: &str| {
+        let (_, app) = states().into_iter().find(|(n, _)| *n == name).unwrap();
+        buffer_to_string(&render_to_buffer(&app, 80, 24))
+    };
+    let s = at_80("session_pause_requested");
+    assert!(s.contains("PAUSE AFTER TRIAL ─"), "{s}");
+    let s = at_80("demo");
+    assert!(s.contains("[Session 2/10]") && s.contains("DEMO"), "{s}");
+    for name in [
+        "summary_fatigue",
+        "summary_calibrated",
+        "summary",
+        "summary_stopped",
+    ] {
+        let s = at_80(name);
+        assert!(s.contains("q quit"), "{name}:\n{s}");
+    }
+    let s = at_80("summary_fatigue");
+    assert!(
+        s.contains("record saved in") && s.contains("stop for today"),
+        "{s}"
+    );
+    assert!(s.contains("conv best"), "{s}");
+    for (name, app) in states() {
+        if matches!(app.screen, fes_ilc::tui::app::Screen::Step(Step::Session))
+            && app.overlay.is_none()
+        {
+            let s = buffer_to_string(&render_to_buffer(&app, 80, 24));
+            assert!(s.contains("pulse width ▕"), "{name}: no pulse strip\n{s}");
+        }
+    }
+}
+
+/// Issue 14 item 12: at 80×24 the help shows every entry whole (no "…").
+#[test]
+fn help_fits_80x24_uncut() {
+    let (_, app) = states().into_iter().find(|(n, _)| *n == "help").unwrap();
+    let text = buffer_to_string(&render_to_buffer(&app, 80, 24));
+    assert!(!text.contains('…'), "{text}");
+    for b in fes_ilc::tui::keys::BINDINGS {
+        if b.scope != fes_ilc::tui::keys::Scope::Help {
+            assert!(text.contains(b.help), "help cuts {:?}:\n{text}", b.help);
+        }
+    }
 }
 
 #[test]

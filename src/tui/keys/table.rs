@@ -120,7 +120,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Space/Esc",
         scope: Scope::Always,
         action: Action::EmergencyStop,
-        help: "EMERGENCY STOP, every screen",
+        help: "EMERGENCY STOP, anywhere",
         footer: Some("EMERGENCY STOP"),
     },
     Binding {
@@ -128,7 +128,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Ctrl-C",
         scope: Scope::Always,
         action: Action::StopAndAskQuit,
-        help: "emergency stop, then ask to quit",
+        help: "stop, then ask to quit",
         footer: None,
     },
     Binding {
@@ -136,7 +136,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Ctrl-Z",
         scope: Scope::Always,
         action: Action::RefuseSuspend,
-        help: "suspend is refused: a suspended program cannot stop output",
+        help: "refused (could not stop)",
         footer: None,
     },
     Binding {
@@ -144,7 +144,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "a/Enter",
         scope: Scope::Stopped,
         action: Action::Acknowledge,
-        help: "acknowledge the STOPPED banner",
+        help: "acknowledge STOP",
         footer: Some("acknowledge stop"),
     },
     Binding {
@@ -152,7 +152,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "y",
         scope: Scope::Confirm,
         action: Action::ConfirmYes,
-        help: "quit (stops output first)",
+        help: "quit, output off",
         footer: Some("quit"),
     },
     Binding {
@@ -176,7 +176,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "Backspace",
         scope: Scope::Prompt,
         action: Action::InputBackspace,
-        help: "delete; on empty input cancel",
+        help: "delete / cancel",
         footer: Some("delete"),
     },
     Binding {
@@ -229,7 +229,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "r",
         scope: Scope::Picker,
         action: Action::RefreshList,
-        help: "refresh the list (serial ports, records)",
+        help: "refresh the list",
         footer: None,
     },
     Binding {
@@ -258,7 +258,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "q",
         scope: Scope::Screens,
         action: Action::AskQuit,
-        help: "quit (asks; stops output first)",
+        help: "quit (asks; output off)",
         footer: Some("quit"),
     },
     Binding {
@@ -282,7 +282,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "/",
         scope: Scope::Subject,
         action: Action::Search,
-        help: "search profiles (type to filter)",
+        help: "search profiles",
         footer: Some("search"),
     },
     Binding {
@@ -290,7 +290,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "n",
         scope: Scope::Subject,
         action: Action::NewProfile,
-        help: "new profile (asks for its id)",
+        help: "new profile",
         footer: Some("new"),
     },
     Binding {
@@ -298,7 +298,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "e",
         scope: Scope::Subject,
         action: Action::EditProfile,
-        help: "edit the profile (max pulse width …)",
+        help: "edit profile",
         footer: Some("edit"),
     },
     Binding {
@@ -306,7 +306,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "d",
         scope: Scope::Subject,
         action: Action::PickDevice,
-        help: "pick the device (sim, serial ports)",
+        help: "device of profile",
         footer: Some("device"),
     },
     Binding {
@@ -314,7 +314,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "o",
         scope: Scope::Screens,
         action: Action::OpenRecords,
-        help: "open a saved session record (replay)",
+        help: "replay a saved record",
         footer: None,
     },
     Binding {
@@ -322,7 +322,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "p",
         scope: Scope::Session,
         action: Action::PauseAfterTrial,
-        help: "pause after trial (also in rest) / resume",
+        help: "pause/resume",
         footer: Some("pause after trial"),
     },
     Binding {
@@ -330,7 +330,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "←/[",
         scope: Scope::Replay,
         action: Action::ReplayPrev,
-        help: "replay: previous iteration",
+        help: "previous trial",
         footer: None,
     },
     Binding {
@@ -338,7 +338,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "→/]",
         scope: Scope::Replay,
         action: Action::ReplayNext,
-        help: "replay: next iteration",
+        help: "next trial",
         footer: Some("iteration"),
     },
     Binding {
@@ -354,7 +354,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "v",
         scope: Scope::Summary,
         action: Action::OpenReplay,
-        help: "replay this session",
+        help: "replay session",
         footer: Some("replay"),
     },
     Binding {
@@ -362,7 +362,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "c",
         scope: Scope::Summary,
         action: Action::Export,
-        help: "export this session as CSV (into its record folder)",
+        help: "export as CSV",
         footer: Some("CSV"),
     },
     Binding {

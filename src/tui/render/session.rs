@@ -93,10 +93,13 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     // Before the start the panel names the controller (the profile's); after it, the
     // title names what runs.
     let panel_names_it = s.phase == SessionPhase::NotStarted && s.plan.is_some();
-    if !s.controller.is_empty() && !panel_names_it {
+    let pausing = s.pause_requested && s.phase != SessionPhase::Paused;
+    // At 80 columns the pause note takes the controller's place (the start screen and
+    // the Summary name it): the title is never cut.
+    if !(s.controller.is_empty() || panel_names_it || pausing && narrow) {
         title.push(Span::raw(format!("· {} ", s.controller)));
     }
-    if s.pause_requested && s.phase != SessionPhase::Paused {
+    if pausing {
         title.push(Span::styled("· PAUSE AFTER TRIAL ", t.warn()));
     }
     chart::render(

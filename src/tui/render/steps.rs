@@ -8,6 +8,8 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::Paragraph;
 
 pub const DEMO_TEXT: &str = " DEMO — any key takes control ";
+/// The banner where the full one would cover the step tabs (80 columns).
+pub const DEMO_SHORT: &str = " DEMO ";
 
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
@@ -37,12 +39,19 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         }
         spans.push(Span::raw("  "));
     }
+    let tabs_w = Line::from(spans.clone()).width() as u16;
     frame.render_widget(Paragraph::new(Line::from(spans)), area);
     if app.demo {
-        let w = (DEMO_TEXT.chars().count() as u16).min(area.width);
+        let full = DEMO_TEXT.chars().count() as u16;
+        let text = if tabs_w + full <= area.width {
+            DEMO_TEXT
+        } else {
+            DEMO_SHORT
+        };
+        let w = (text.chars().count() as u16).min(area.width);
         let r = Rect::new(area.x + area.width - w, area.y, w, area.height);
         frame.render_widget(
-            Paragraph::new(Span::styled(DEMO_TEXT, t.demo())).alignment(Alignment::Right),
+            Paragraph::new(Span::styled(text, t.demo())).alignment(Alignment::Right),
             r,
         );
     }

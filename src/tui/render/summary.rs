@@ -8,6 +8,8 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Paragraph, Row, Table, Wrap};
 
 pub const SIDE_W: u16 = 40;
+/// Below 100 columns: the table keeps room for its "conv best" notes.
+pub const SIDE_W_NARROW: u16 = 36;
 
 /// ```text
 /// ┌ Per iteration ──────────────────────┐┌ Session ────────────┐
@@ -19,8 +21,13 @@ pub const SIDE_W: u16 = 40;
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
     let s = &app.session;
+    let side_w = if area.width >= 100 {
+        SIDE_W
+    } else {
+        SIDE_W_NARROW
+    };
     let [table_a, side] =
-        Layout::horizontal([Constraint::Min(20), Constraint::Length(SIDE_W)]).areas(area);
+        Layout::horizontal([Constraint::Min(20), Constraint::Length(side_w)]).areas(area);
     let conv = s.summary.as_ref().and_then(|x| x.convergence_iteration);
     let best = s.summary.as_ref().map(|x| x.best_iteration);
     let max_mse = s.metrics.iter().fold(1e-12f64, |a, m| a.max(m.mse_rad2));
@@ -109,10 +116,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             x.best_rmse_deg, x.best_iteration
         )));
         lines.push(Line::from(x.convergence_text()));
-        lines.push(Line::from(Span::styled(
-            "(MSE ≤ 20 % of peak, after it)",
-            t.dim(),
-        )));
+        lines.push(Line::from(Span::styled(CONVERGENCE_NOTE, t.dim())));
     }
     lines.push(Line::from(""));
     match &s.record_path {
@@ -120,7 +124,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             lines.push(Line::from(Span::styled("record saved in", t.bold())));
             lines.push(Line::from(p.clone()));
             // Written by the workflow when the record is closed.
-            lines.push(Line::from("with report.svg (the session report)"));
+            lines.push(Line::from("with report.svg, the session report"));
             match (&s.export_path, &s.export_error) {
                 (Some(csv), _) => {
                     // Beside the record (the usual case): the file name is enough.
@@ -144,9 +148,29 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
     lines.push(Line::from(""));
     lines.push(Line::from(Span::styled(
-        "v replay · c CSV · r new session · q quit",
+        "v replay · c CSV · r new · q quit",
         t.dim(),
     )));
+    // A short terminal (80×24) drops the blank lines and the convergence note before
+    // anything an operator needs (record, keys) is cut.
+    let inner_w = usize::from(side.width.saturating_sub(2)).max(1);
+    let rows = |ls: &[Line]| -> usize {
+        ls.iter()
+            .map(|l| super::session::wrapped_rows(&l.to_string(), inner_w))
+            .sum()
+    };
+    if rows(&lines) > usize::from(side.height.saturating_sub(2)) {
+        lines.retain(|l| {
+            let s = l.to_string();
+            !s.is_empty() && s != CONVERGENCE_NOTE
+        });
+    }
+    if rows(&lines) > usize::from(side.height.saturating_sub(2)) {
+        lines.retain(|l| {
+            let s = l.to_string();
+            !s.starts_with("trajectory ") && !s.starts_with("with report.svg")
+        });
+    }
     frame.render_widget(
         Paragraph::new(lines)
             .wrap(Wrap { trim: false })
@@ -154,6 +178,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         side,
     );
 }
+
+/// What "converged" means, under the convergence line (dropped first when short of room).
+const CONVERGENCE_NOTE: &str = "(MSE ≤ 20 % of peak, after it)";
 
 /// What a stopped session did: cause, time, completed trials, duration, peak pulse
 /// width and total stimulation time (from the traces the app kept).
