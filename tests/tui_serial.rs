@@ -2,7 +2,7 @@
 //! the operator's keys go through [`update`] and the glue's command mapping to
 //! the real workflow thread, whose events come back through the glue into the view
 //! models, exactly as in `fes-ilc` (only the terminal is left out). A profile whose
-//! device is `serial:<pty>` is created with `n`, chosen with Enter, zeroed over the
+//! device is `serial:<pty>` is created with `n` (id, device, arm), chosen with Enter, zeroed over the
 //! wire (nothing stimulated), then the electrode check ramps the board's output and
 //! Space stops it.
 
@@ -105,9 +105,12 @@ fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
         a.subject.store_dir.is_some()
     });
 
-    // n, the id, Enter: a profile on the serial device, saved.
+    // n, the id, Enter, then the device (the serial board, first) and the arm (left):
+    // a profile on the serial device, saved.
     r.key(KeyCode::Char('n'));
     r.chars("SER-1");
+    r.key(KeyCode::Enter);
+    r.key(KeyCode::Enter);
     r.key(KeyCode::Enter);
     r.pump_until("the new profile in the list", Duration::from_secs(5), |a| {
         a.subject.profiles.iter().any(|p| p.id == "SER-1")

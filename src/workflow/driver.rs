@@ -409,6 +409,15 @@ impl Control {
             return Ok(());
         }
         let p = self.store()?.load(id)?;
+        if self.stored() && p == self.bench.profile && self.bench.attached() {
+            // Already in use with its link up (e.g. just created): keep the link and
+            // the steps done; the front end hears the profile again.
+            self.emit(WorkflowEvent::Profile {
+                profile: Box::new(p),
+                saved: self.store()?.find(id)?,
+            });
+            return Ok(());
+        }
         self.use_profile(p, true);
         Ok(())
     }

@@ -196,6 +196,11 @@ impl Bench {
         self.device_record = toml::Table::new();
     }
 
+    /// Whether devices are open (a profile in use with its link up).
+    pub fn attached(&self) -> bool {
+        self.devices.is_some()
+    }
+
     pub fn devices(&mut self) -> Result<&mut Devices, WorkflowError> {
         let name = self.device_name.clone();
         self.devices
