@@ -401,6 +401,7 @@ pub fn pretrain_tracked(
     use super::pretrain_progress::{Counters, Plan, Reporter};
     use std::sync::atomic::{AtomicBool, Ordering};
     let counters = std::sync::Arc::new(Counters::default());
+    let progress = |fraction: f64, work: String| report(PretrainEvent::Progress { fraction, work });
     let reporter = Reporter::new(
         Plan {
             arms: cfg
@@ -411,7 +412,7 @@ pub fn pretrain_tracked(
             epochs_per_recursion: cfg.identify.lm.max_epochs + cfg.identify.oe_epochs,
             nn2_epochs: NN2_EPOCHS,
         },
-        report,
+        &progress,
     );
     let done = AtomicBool::new(false);
     std::thread::scope(|s| {

@@ -4,7 +4,6 @@
 //! bumps [`Counters`]; a reporter turns them into a fraction 0…1 that never goes back
 //! and ends at 1.
 
-use super::pretrain::PretrainEvent;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Share of the bar for simulating the signals, and where NN2's training starts.
@@ -108,16 +107,20 @@ impl Plan {
     }
 }
 
-/// Turns [`Counters`] into `PretrainEvent::Progress` through `report`: forward only, in
-/// steps of at least 1 %, and 1 at the end.
+/// Where a [`Reporter`] sends the fraction done and what is being done (pretraining turns
+/// it into `PretrainEvent::Progress`).
+pub type ReportFn<'a> = &'a (dyn Fn(f64, String) + Sync);
+
+/// Turns [`Counters`] into progress through `report`: forward only, in steps of at least
+/// 1 %, and 1 at the end.
 pub struct Reporter<'a> {
     plan: Plan,
-    report: &'a (dyn Fn(PretrainEvent) + Sync),
+    report: ReportFn<'a>,
     last: std::sync::Mutex<f64>,
 }
 
 impl<'a> Reporter<'a> {
-    pub fn new(plan: Plan, report: &'a (dyn Fn(PretrainEvent) + Sync)) -> Self {
+    pub fn new(plan: Plan, report: ReportFn<'a>) -> Self {
         Self {
             plan,
             report,
@@ -131,7 +134,7 @@ impl<'a> Reporter<'a> {
         let mut last = self.last.lock().unwrap_or_else(|p| p.into_inner());
         if f >= *last + MIN_STEP || (f == 1.0 && *last < 1.0) {
             *last = f;
-            (self.report)(PretrainEvent::Progress { fraction: f, work });
+            (self.report)(f, work);
         }
     }
 }
@@ -144,11 +147,7 @@ mod tests {
     #[test]
     fn the_fraction_only_moves_forward_with_the_epochs_and_ends_at_one() {
         let seen = Mutex::new(Vec::new());
-        let report = |e: PretrainEvent| {
-            if let PretrainEvent::Progress { fraction, .. } = e {
-                seen.lock().unwrap().push(fraction);
-            }
-        };
+        let report = |fraction: f64, _work: String| seen.lock().unwrap().push(fraction);
         let plan = Plan {
             arms: 2,
             recursions: 4,
