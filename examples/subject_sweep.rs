@@ -3,9 +3,10 @@
 //! table. Usage:
 //!
 //! ```text
-//! nice cargo run --release --example subject_sweep -- [DIR] [ITERATIONS] [CONTROLLERS]
+//! nice cargo run --release --example subject_sweep -- [DIR] [ITERATIONS] [CONTROLLERS] [SEED]
 //! ```
-//! DIR defaults to assets/subjects, ITERATIONS to 10, CONTROLLERS to noilc,npoilc.
+//! DIR defaults to assets/subjects, ITERATIONS to 10, CONTROLLERS to noilc,npoilc, SEED
+//! (the subjects' noise) to `run`'s default 1.
 //! Fatigue and noise are on (the `run` defaults). "above peak" is the highest recorded
 //! angle (calibration included) minus the desired peak.
 
@@ -62,6 +63,7 @@ fn main() -> anyhow::Result<()> {
         .split(',')
         .map(String::from)
         .collect();
+    let seed = args.get(4).cloned().unwrap_or("1".into());
     let mut files: Vec<_> = std::fs::read_dir(&dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
@@ -76,7 +78,15 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let base = |subject: &str, traj: &str, ctl: &str| {
-        let mut w = Wrap::parse_from(["x", "--subject", subject, "--trajectory", traj]);
+        let mut w = Wrap::parse_from([
+            "x",
+            "--subject",
+            subject,
+            "--trajectory",
+            traj,
+            "--seed",
+            &seed,
+        ]);
         w.run.controller = ctl.to_string();
         w.run.iterations = iterations;
         w.run
