@@ -43,3 +43,23 @@ impl Clock for WallClock {
         }
     }
 }
+
+/// Poll `status` every 200 µs until `pred` holds (that status) or `timeout` passes
+/// (`None`): how tests and front ends wait on an emulator's state.
+pub fn poll_until<S>(
+    timeout: Duration,
+    mut status: impl FnMut() -> S,
+    pred: &mut impl FnMut(&S) -> bool,
+) -> Option<S> {
+    let t0 = Instant::now();
+    loop {
+        let st = status();
+        if pred(&st) {
+            return Some(st);
+        }
+        if t0.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}

@@ -223,17 +223,7 @@ impl PtyEmulator {
         timeout: Duration,
         mut pred: impl FnMut(&EmulatorStatus) -> bool,
     ) -> Option<EmulatorStatus> {
-        let t0 = Instant::now();
-        loop {
-            let st = self.status();
-            if pred(&st) {
-                return Some(st);
-            }
-            if t0.elapsed() > timeout {
-                return None;
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+        super::super::clock::poll_until(timeout, || self.status(), &mut pred)
     }
 
     /// Stop serving and close the pty master (the host sees a hang-up).

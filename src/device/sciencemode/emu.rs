@@ -405,17 +405,7 @@ impl ThreadedEmulator {
         timeout: Duration,
         mut pred: impl FnMut(&EmuStatus) -> bool,
     ) -> Option<EmuStatus> {
-        let t0 = Instant::now();
-        loop {
-            let st = self.status();
-            if pred(&st) {
-                return Some(st);
-            }
-            if t0.elapsed() > timeout {
-                return None;
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+        crate::device::clock::poll_until(timeout, || self.status(), &mut pred)
     }
 
     /// Stop serving and close both ptys (the host sees the device unplugged).

@@ -71,17 +71,8 @@ impl Mlp {
     fn oe_trial_sse(&self, lad: &Lad2, p: &[f64], u: &[f64], y: &[f64]) -> f64 {
         let mut x = [0.0; MAX_TAPS];
         let x = &mut x[..self.n_in];
-        let (mut y1, mut y2, mut w1, mut sse) = (0.0, 0.0, 0.0, 0.0);
-        for (k, &y_k) in y.iter().enumerate().take(u.len()) {
-            let w = self.output_at(p, u, k, x);
-            let yh = -lad.a1 * y1 - lad.a2 * y2 + lad.b1 * w + lad.b2 * w1;
-            y2 = y1;
-            y1 = yh;
-            w1 = w;
-            let e = y_k - yh;
-            sse += e * e;
-        }
-        sse
+        let n = u.len().min(y.len());
+        lad.free_run_sse((0..n).map(|k| self.output_at(p, u, k, x)), y)
     }
 
     fn oe_sse(&self, lad: &Lad, p: &[f64], trials: &[(&[f64], &[f64])]) -> f64 {
@@ -361,16 +352,7 @@ impl Mlp {
     fn oe_trial_sse_wide(&self, lad: &Lad2, p: &[f64], u: &[f64], y: &[f64]) -> f64 {
         let n = u.len().min(y.len());
         let w = self.run_params(p, &u[..n], 0);
-        let (mut y1, mut y2, mut w1, mut sse) = (0.0, 0.0, 0.0, 0.0);
-        for (&y_k, &w) in y.iter().zip(&w) {
-            let yh = -lad.a1 * y1 - lad.a2 * y2 + lad.b1 * w + lad.b2 * w1;
-            y2 = y1;
-            y1 = yh;
-            w1 = w;
-            let e = y_k - yh;
-            sse += e * e;
-        }
-        sse
+        lad.free_run_sse(w.into_iter(), y)
     }
 }
 
@@ -384,6 +366,21 @@ pub(super) struct Lad2 {
 }
 
 impl Lad2 {
+    /// Sum of squared errors of `y` against the LAD run free on the NN1 outputs `w`
+    /// (zero initial state; stops at the shorter of the two).
+    fn free_run_sse(&self, w: impl Iterator<Item = f64>, y: &[f64]) -> f64 {
+        let (mut y1, mut y2, mut w1, mut sse) = (0.0, 0.0, 0.0, 0.0);
+        for (&y_k, w) in y.iter().zip(w) {
+            let yh = -self.a1 * y1 - self.a2 * y2 + self.b1 * w + self.b2 * w1;
+            y2 = y1;
+            y1 = yh;
+            w1 = w;
+            let e = y_k - yh;
+            sse += e * e;
+        }
+        sse
+    }
+
     fn of(l: &Lad) -> Option<Self> {
         (l.a.len() == 2 && l.b.len() == 2).then(|| Self {
             a1: l.a[0],
