@@ -9,71 +9,22 @@ use fes_ilc::device::sciencemode::sm2_emulator::Sm2Device;
 use fes_ilc::device::sciencemode::sm4_emulator::Sm4Device;
 use fes_ilc::plant::SubjectParams;
 use fes_ilc::profile::{ArmSide, Profile, ProfileStore};
-use fes_ilc::session::{EmergencyStop, StopCause};
-use fes_ilc::tui::app::{Connection, Output, UiCommand, ZeroingResult};
-use fes_ilc::tui::glue::{prepare_app, to_workflow};
+use fes_ilc::session::EmergencyStop;
+use fes_ilc::tui::app::{Connection, Output, ZeroingResult};
+use fes_ilc::tui::glue::prepare_app;
 use fes_ilc::tui::{App, Screen, Step, Theme};
-use fes_ilc::tui::{Msg, update};
-use fes_ilc::workflow::{self, WorkflowCommand, WorkflowConfig, WorkflowEvent};
-use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use fes_ilc::workflow::{self, WorkflowCommand, WorkflowConfig};
+use ratatui::crossterm::event::KeyCode;
 use std::time::{Duration, Instant};
 
 mod common;
+use common::tui_rig::Rig;
 use common::*;
 
 #[derive(Clone, Copy, Debug)]
 enum Trigger {
     Space,
     Panic,
-}
-
-struct Rig {
-    app: App,
-    wf: workflow::Workflow,
-    estop: EmergencyStop,
-    events: Vec<WorkflowEvent>,
-}
-
-impl Rig {
-    /// A key as the terminal loop handles it: the stop callback first for the
-    /// emergency-stop keys, then the app, then its commands to the workflow.
-    fn key(&mut self, code: KeyCode) {
-        let ev = KeyEvent::new(code, KeyModifiers::NONE);
-        if fes_ilc::tui::keys::is_emergency_stop(&ev) {
-            self.estop.trigger(StopCause::Operator);
-        }
-        for c in update(&mut self.app, Msg::Key(ev)) {
-            if let Some(w) = to_workflow(&c) {
-                self.wf.commands.send(w).unwrap();
-            }
-            assert_ne!(c, UiCommand::Quit);
-        }
-    }
-
-    /// Fold workflow events into the app until `pred` holds.
-    fn pump_until(&mut self, what: &str, timeout: Duration, pred: impl Fn(&App) -> bool) {
-        let t0 = Instant::now();
-        loop {
-            while let Ok(ev) = self.wf.events.try_recv() {
-                update(&mut self.app, Msg::Workflow(ev.clone()));
-                self.events.push(ev);
-            }
-            if pred(&self.app) {
-                return;
-            }
-            assert!(
-                t0.elapsed() < timeout,
-                "timed out waiting for {what}; last events: {:?}",
-                &self.events[self.events.len().saturating_sub(8)..],
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    fn screen(&self) -> String {
-        use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
-        buffer_to_string(&render_to_buffer(&self.app, 120, 40))
-    }
 }
 
 /// Select a ScienceMode profile in the TUI, zero, start the electrode ramp, stop it with

@@ -8,73 +8,17 @@
 
 use fes_ilc::plant::SubjectParams;
 use fes_ilc::profile::ProfileStore;
-use fes_ilc::session::{EmergencyStop, StopCause};
-use fes_ilc::tui::app::{Connection, Output, UiCommand, ZeroingResult};
-use fes_ilc::tui::glue::{prepare_app, to_workflow};
+use fes_ilc::session::EmergencyStop;
+use fes_ilc::tui::app::{Connection, Output, ZeroingResult};
+use fes_ilc::tui::glue::prepare_app;
 use fes_ilc::tui::{App, Screen, Step, Theme};
-use fes_ilc::tui::{Msg, update};
-use fes_ilc::workflow::{self, WorkflowConfig, WorkflowEvent};
-use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use fes_ilc::workflow::{self, WorkflowConfig};
+use ratatui::crossterm::event::KeyCode;
 use std::time::{Duration, Instant};
 
 mod common;
+use common::tui_rig::Rig;
 use common::*;
-
-struct Rig {
-    app: App,
-    wf: workflow::Workflow,
-    estop: EmergencyStop,
-    events: Vec<WorkflowEvent>,
-}
-
-impl Rig {
-    /// A key as the terminal loop handles it: the stop callback first for the
-    /// emergency-stop keys, then the app, then its commands to the workflow.
-    fn key(&mut self, code: KeyCode) {
-        let ev = KeyEvent::new(code, KeyModifiers::NONE);
-        if fes_ilc::tui::keys::is_emergency_stop(&ev) {
-            self.estop.trigger(StopCause::Operator);
-        }
-        for c in update(&mut self.app, Msg::Key(ev)) {
-            if let Some(w) = to_workflow(&c) {
-                self.wf.commands.send(w).unwrap();
-            }
-            assert_ne!(c, UiCommand::Quit);
-        }
-    }
-
-    fn chars(&mut self, s: &str) {
-        for c in s.chars() {
-            self.key(KeyCode::Char(c));
-        }
-    }
-
-    /// Fold workflow events into the app until `pred` holds.
-    fn pump_until(&mut self, what: &str, timeout: Duration, pred: impl Fn(&App) -> bool) {
-        let t0 = Instant::now();
-        loop {
-            while let Ok(ev) = self.wf.events.try_recv() {
-                update(&mut self.app, Msg::Workflow((ev).clone()));
-                self.events.push(ev);
-            }
-            if pred(&self.app) {
-                return;
-            }
-            assert!(
-                t0.elapsed() < timeout,
-                "timed out waiting for {what}; last events: {:?}\nscreen:\n{}",
-                &self.events[self.events.len().saturating_sub(8)..],
-                self.screen()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn screen(&self) -> String {
-        use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
-        buffer_to_string(&render_to_buffer(&self.app, 120, 40))
-    }
-}
 
 #[test]
 fn a_serial_profile_zeroes_and_stops_through_the_emulator() {

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 pub mod proxy;
+pub mod tui_rig;
 
 use fes_ilc::device::emulator::EmulatorStatus;
 use fes_ilc::model::cache::cache_path;
