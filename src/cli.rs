@@ -61,7 +61,7 @@ pub enum Commands {
     Identify(crate::headless::identify::IdentifyArgs),
     /// One headless session on the simulated subject or a serial device.
     #[command(after_help = RUN_EXAMPLES)]
-    Run(crate::headless::run::RunArgs),
+    Run(Box<crate::headless::run::RunArgs>),
     /// Every controller on every simulated subject: the paper's Tables 3–5 in simulation.
     Compare(crate::headless::compare::CompareArgs),
     /// A headless workflow from a TOML script: zeroing, electrode check, model, sessions.

@@ -14,7 +14,7 @@ fn main() {
         Some(Commands::Demo(a)) => fes_ilc::tui::glue::run_demo(a, records),
         Some(Commands::Pretrain(args)) => fes_ilc::headless::pretrain::run(args),
         Some(Commands::Identify(args)) => fes_ilc::headless::identify::run(args),
-        Some(Commands::Run(args)) => fes_ilc::headless::run::run(args, records),
+        Some(Commands::Run(args)) => fes_ilc::headless::run::run(*args, records),
         Some(Commands::Compare(args)) => fes_ilc::headless::compare::run(args),
         Some(Commands::Script(args)) => {
             fes_ilc::headless::script::run(args, cli.profiles.as_deref(), records)

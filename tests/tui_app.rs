@@ -594,6 +594,7 @@ fn record_round_trip_replays_every_iteration() {
         iterations: 3,
         trial_s: 24.0,
         rest_s: 15.0,
+        max_rest_s: None,
         seed: None,
         model_sha256: None,
         software_version: String::new(),

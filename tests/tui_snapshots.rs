@@ -43,6 +43,7 @@ fn recorded_session() -> fes_ilc::session::record::SessionRecord {
         iterations: 10,
         trial_s: 24.0,
         rest_s: 15.0,
+        max_rest_s: None,
         seed: Some(1),
         model_sha256: None,
         software_version: String::new(),

@@ -98,6 +98,8 @@ pub fn run_case(
         iterations: a.iterations,
         trial_s: a.trial_s,
         rest_s: 15.0,
+        // The paper's protocol: fixed 15 s rests.
+        max_rest_s: Some(15.0),
         seed: a.seed,
         model: None,
         pretrain_signals: a.pretrain_signals,

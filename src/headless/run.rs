@@ -41,6 +41,11 @@ pub struct RunArgs {
     /// Rest between trials (s).
     #[arg(long, default_value_t = 15.0)]
     pub rest_s: f64,
+    /// Longest rest (s) the session may lengthen its rests to when the pulse width nears
+    /// its maximum (docs/METHOD.md, "Rest adaptation"). Default: 3 × --rest-s; equal to
+    /// --rest-s keeps every rest fixed.
+    #[arg(long)]
+    pub max_rest_s: Option<f64>,
     /// Seed of the simulated subject (noise) — the session is reproducible from it.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -208,6 +213,13 @@ impl RunArgs {
             "--rest-s {} is outside 0–600 s",
             self.rest_s
         );
+        if let Some(m) = self.max_rest_s {
+            anyhow::ensure!(
+                m >= self.rest_s && m <= 3600.0,
+                "--max-rest-s {m} must be from --rest-s ({} s) to 3600 s",
+                self.rest_s
+            );
+        }
         anyhow::ensure!(
             self.pretrain_signals >= 1,
             "--pretrain-signals must be at least 1"
@@ -251,6 +263,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
     prof.session.iterations = a.iterations;
     prof.session.trial_s = a.trial_s;
     prof.session.rest_s = a.rest_s;
+    prof.session.max_rest_s = a.max_rest_s;
     Ok(prof)
 }
 
@@ -262,6 +275,9 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         iterations: a.iterations,
         trial_s: a.trial_s,
         rest_s: a.rest_s,
+        max_rest_s: a
+            .max_rest_s
+            .unwrap_or(a.rest_s * crate::session::rest::DEFAULT_MAX_FACTOR),
         gains: *gains,
         report: true,
         calibrate: a.calibrate.into(),
@@ -390,6 +406,32 @@ pub(crate) fn fatigue_line(
     }
 }
 
+/// A lengthened rest as a `rest_lengthened` JSON line, or one line of text.
+pub(crate) fn rest_line(rep: Reporter, step: Option<usize>, c: &crate::session::rest::RestChange) {
+    let mut v = json!(c);
+    v["event"] = json!("rest_lengthened");
+    v["message"] = json!(c.message());
+    if let Some(s) = step {
+        v["step"] = json!(s);
+    }
+    rep.progress(v);
+    if !rep.json {
+        println!("  ⏱ {c}");
+    }
+}
+
+/// The rests of a session in one phrase, when it lengthened them.
+pub(crate) fn rests_text(changes: &[crate::session::rest::RestChange]) -> Option<String> {
+    let (first, last) = (changes.first()?, changes.last()?);
+    let after: Vec<String> = changes.iter().map(|c| c.iteration.to_string()).collect();
+    Some(format!(
+        "rests lengthened {:.0} → {:.0} s (after trial {}): the pulse width neared its maximum",
+        first.from_s,
+        last.to_s,
+        after.join(", ")
+    ))
+}
+
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
     fn emit(&mut self, ev: SessionEvent) {
@@ -410,6 +452,7 @@ impl EventSink for JsonProgress {
                 "event": "stopped", "t_s": t_s, "cause": cause, "message": cause.to_string(),
             })),
             SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
+            SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
             _ => {}
         }
         if !self.0.json
@@ -503,6 +546,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "overshoot_guard_episodes": out.overshoot_guard_episodes,
         "calibration": out.calibration,
         "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
+        "rest_changes": out.rest_changes,
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
@@ -529,6 +573,9 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         );
         if let Some(f) = &out.fatigue {
             println!("{} — {}", f.message(), f.advice());
+        }
+        if let Some(r) = rests_text(&out.rest_changes) {
+            println!("{r}");
         }
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · {}",

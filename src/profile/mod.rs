@@ -26,6 +26,7 @@
 //! iterations = 10
 //! trial_s = 24.0
 //! rest_s = 15.0
+//! max_rest_s = 45.0             # optional: rests lengthen up to this when the muscle tires
 //!
 //! [zero]                        # written by the zeroing step (optional)
 //! offset_deg = 7.1
@@ -168,6 +169,20 @@ pub struct SessionDefaults {
     pub iterations: usize,
     pub trial_s: f64,
     pub rest_s: f64,
+    /// The longest the session may lengthen its rests to when the muscle tires
+    /// (docs/METHOD.md, "Rest adaptation"); unset: three times `rest_s`; equal to
+    /// `rest_s`: fixed rests.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_rest_s: Option<f64>,
+}
+
+impl SessionDefaults {
+    /// The longest rest of a session on these defaults (s).
+    pub fn longest_rest_s(&self) -> f64 {
+        self.max_rest_s
+            .unwrap_or(self.rest_s * crate::session::rest::DEFAULT_MAX_FACTOR)
+            .max(self.rest_s)
+    }
 }
 
 impl Default for SessionDefaults {
@@ -177,6 +192,7 @@ impl Default for SessionDefaults {
             iterations: 10,
             trial_s: 24.0,
             rest_s: 15.0,
+            max_rest_s: None,
         }
     }
 }

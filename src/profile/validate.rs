@@ -128,6 +128,14 @@ impl Profile {
         if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
             return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
         }
+        if let Some(m) = se.max_rest_s
+            && !(m >= se.rest_s && m <= 3600.0)
+        {
+            return bad(
+                "session.max_rest_s",
+                format!("{m} must be from rest_s ({} s) to 3600 s", se.rest_s),
+            );
+        }
         if let Some(z) = &self.zero
             && !(z.offset_deg.is_finite() && z.offset_deg.abs() <= 90.0)
         {

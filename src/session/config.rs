@@ -13,6 +13,10 @@ pub struct SessionConfig {
     pub trial_samples: usize,
     pub ts_s: f64,
     pub rest_s: f64,
+    /// The longest rest the session may lengthen its rests to when the input nears its
+    /// maximum ([`super::rest::RestPlan`]); `rest_s` or less (the default here; the
+    /// workflow's plans default to three times `rest_s`) keeps every rest fixed.
+    pub max_rest_s: f64,
     pub trajectory: Trajectory,
     pub limiter: Limiter,
     /// Range of motion (zeroed angle, degrees): outside it stimulation stops.
@@ -37,6 +41,7 @@ impl Default for SessionConfig {
             trial_samples: crate::signal::DEFAULT_TRIAL_SAMPLES,
             ts_s: crate::signal::TS_S,
             rest_s: 15.0,
+            max_rest_s: 0.0,
             trajectory: Trajectory::default(),
             limiter: Limiter::new(600.0, crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE),
             rom_min_deg: -15.0,

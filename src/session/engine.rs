@@ -47,6 +47,8 @@ pub struct SessionOutcome {
     pub calibration: Option<super::events::CalibrationReport>,
     /// The session's fatigue finding, if it showed one.
     pub fatigue: Option<super::fatigue::FatigueFinding>,
+    /// Every lengthening of the rest, in order ([`super::rest::RestPlan`]).
+    pub rest_changes: Vec<super::rest::RestChange>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -191,8 +193,14 @@ impl<'a> SessionEngine<'a> {
     /// first trial than a trial does before the next; a stop meanwhile is reported.
     pub fn guarded_rest(&mut self, it: usize, devices: &mut Devices) -> Result<(), StopCause> {
         let guard = OutputGuard(devices.stimulator.as_mut());
-        let Some(cause) = self.rest(it, guard.0, devices.sensor.as_mut(), devices.clock.as_mut())
-        else {
+        let rest_s = self.cfg.rest_s;
+        let Some(cause) = self.rest(
+            it,
+            rest_s,
+            guard.0,
+            devices.sensor.as_mut(),
+            devices.clock.as_mut(),
+        ) else {
             return Ok(());
         };
         let _ = guard.0.stop();
@@ -215,6 +223,7 @@ impl<'a> SessionEngine<'a> {
             overshoot_guard_episodes: self.guard.episodes,
             calibration: None,
             fatigue: None,
+            rest_changes: vec![],
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -275,9 +284,11 @@ impl<'a> SessionEngine<'a> {
             overshoot_guard_episodes: 0,
             calibration: None,
             fatigue: None,
+            rest_changes: vec![],
         };
         let max_pw = self.cfg.limiter.max_pw_us;
         let mut fatigue = super::fatigue::FatigueWatch::new(max_pw);
+        let mut rests = super::rest::RestPlan::new(self.cfg.rest_s, self.cfg.max_rest_s);
         let mut update = controller.first(&desired);
         for it in 1..=self.cfg.iterations {
             let t0 = clock.now();
@@ -328,6 +339,13 @@ impl<'a> SessionEngine<'a> {
             if it == self.cfg.iterations {
                 break;
             }
+            if let Some(change) = rests.after_trial(fatigue.loads(), max_pw) {
+                self.sink.emit(SessionEvent::RestLengthened {
+                    t_s: clock.now().as_secs_f64(),
+                    change,
+                });
+                outcome.rest_changes.push(change);
+            }
             // Between trials: update the model and the input during the rest.
             let started = Instant::now();
             update = controller.next(&TrialData {
@@ -344,7 +362,8 @@ impl<'a> SessionEngine<'a> {
                 beta: update.beta,
                 note: update.note.clone(),
             });
-            if let Some(cause) = self.rest(it, guard.0, sensor.as_mut(), clock.as_mut()) {
+            let rest_s = rests.current_s();
+            if let Some(cause) = self.rest(it, rest_s, guard.0, sensor.as_mut(), clock.as_mut()) {
                 let _ = guard.0.stop();
                 self.sink.emit(SessionEvent::Stopped {
                     t_s: clock.now().as_secs_f64(),
@@ -551,13 +570,14 @@ impl<'a> SessionEngine<'a> {
     fn rest(
         &mut self,
         it: usize,
+        rest_s: f64,
         stim: &mut dyn Stimulator,
         sensor: &mut dyn AngleSensor,
         clock: &mut dyn Clock,
     ) -> Option<StopCause> {
         let start = clock.now();
         let backlog = clock.late_by(start);
-        let total = Duration::from_secs_f64(self.cfg.rest_s.max(0.0));
+        let total = Duration::from_secs_f64(rest_s.max(0.0));
         let step = Duration::from_millis(10);
         let mut next_report = Duration::ZERO;
         let mut t = Duration::ZERO;

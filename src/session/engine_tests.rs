@@ -322,3 +322,75 @@ struct NullSinkForTest;
 impl EventSink for NullSinkForTest {
     fn emit(&mut self, _: SessionEvent) {}
 }
+
+/// Asks for the session's maximum over the whole trial: a muscle that needs all of it.
+struct AtTheLimit;
+impl IterativeController for AtTheLimit {
+    fn name(&self) -> &str {
+        "at-the-limit"
+    }
+    fn describe(&self) -> String {
+        "test".into()
+    }
+    fn first(&mut self, d: &[f64]) -> ControlUpdate {
+        ControlUpdate {
+            u_us: vec![1e4; d.len()],
+            control_signal: vec![0.0; d.len()],
+            beta: None,
+            note: String::new(),
+        }
+    }
+    fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
+        self.first(t.desired_rad)
+    }
+}
+
+/// (rest after trial i, measured between its end and the next start, s) and the changes.
+fn rests_of(c: SessionConfig) -> (Vec<f64>, Vec<crate::session::rest::RestChange>) {
+    let (_rig, mut dev) = rig(9);
+    let mut events = Vec::new();
+    let out = SessionEngine::new(c, EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut AtTheLimit)
+        .unwrap();
+    assert!(out.completed());
+    let (mut ends, mut starts) = (vec![], vec![]);
+    for ev in &events {
+        match ev {
+            SessionEvent::TrialEnded { t_s, .. } => ends.push(*t_s),
+            SessionEvent::TrialStarted { t_s, .. } => starts.push(*t_s),
+            _ => {}
+        }
+    }
+    let rests = ends.iter().zip(&starts[1..]).map(|(e, s)| s - e).collect();
+    (rests, out.rest_changes)
+}
+
+#[test]
+fn a_trial_at_the_limit_lengthens_the_following_rests_up_to_the_longest() {
+    // A 50° desired peak the stroke-1 arm cannot follow at 120 µs: every trial sits at
+    // the maximum with the arm short.
+    let c = SessionConfig {
+        iterations: 5,
+        trial_samples: 2400,
+        rest_s: 10.0,
+        max_rest_s: 25.0,
+        limiter: crate::control::Limiter::new(120.0, 40.0),
+        ..cfg()
+    };
+    let (rests, changes) = rests_of(c.clone());
+    let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 0.05);
+    // +5 s (half the rest, at least 5 s) after every trial at the limit, capped at 25 s.
+    assert!(close(&rests, &[15.0, 20.0, 25.0, 25.0]), "{rests:?}");
+    assert_eq!(changes.len(), 3, "{changes:?}");
+    assert!(matches!(
+        changes[0].reason,
+        crate::session::rest::RestReason::AtLimit { .. }
+    ));
+    // Fixed rests when the longest is the rest itself (as `compare` runs the paper).
+    let (fixed, none) = rests_of(SessionConfig {
+        max_rest_s: 10.0,
+        ..c
+    });
+    assert!(close(&fixed, &[10.0; 4]), "{fixed:?}");
+    assert!(none.is_empty());
+}

@@ -123,6 +123,12 @@ pub enum SessionEvent {
         t_s: f64,
         finding: crate::session::fatigue::FatigueFinding,
     },
+    /// The rests from now on are longer: the input nears its maximum (docs/METHOD.md,
+    /// "Rest adaptation").
+    RestLengthened {
+        t_s: f64,
+        change: crate::session::rest::RestChange,
+    },
     /// The model and controller were updated between trials.
     ModelUpdated {
         iteration: usize,

@@ -210,6 +210,11 @@ impl FatigueWatch {
         }
     }
 
+    /// The session's trials so far, oldest first.
+    pub fn loads(&self) -> &[TrialLoad] {
+        &self.loads
+    }
+
     /// Add a completed trial; `Some` the first time the session shows fatigue.
     pub fn observe(&mut self, load: TrialLoad) -> Option<FatigueFinding> {
         self.loads.push(load);

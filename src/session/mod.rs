@@ -10,6 +10,7 @@ pub mod fatigue;
 pub mod overshoot;
 pub mod prior_check;
 pub mod record;
+pub mod rest;
 pub mod safety;
 pub mod zeroing;
 

@@ -25,6 +25,9 @@ pub struct SessionPlan {
     pub iterations: usize,
     pub trial_s: f64,
     pub rest_s: f64,
+    /// The longest rest the session may lengthen to (docs/METHOD.md, "Rest
+    /// adaptation"); `rest_s` keeps the rests fixed.
+    pub max_rest_s: f64,
     pub gains: ControllerGains,
     /// Write `report.svg` into the record.
     pub report: bool,
@@ -45,6 +48,7 @@ impl SessionPlan {
             iterations: p.session.iterations,
             trial_s: p.session.trial_s,
             rest_s: p.session.rest_s,
+            max_rest_s: p.session.longest_rest_s(),
             gains: p
                 .controller
                 .controller_gains()
@@ -63,6 +67,7 @@ impl SessionPlan {
             trial_samples: (self.trial_s / TS_S).round() as usize,
             ts_s: TS_S,
             rest_s: self.rest_s,
+            max_rest_s: self.max_rest_s.max(self.rest_s),
             trajectory: self.trajectory.clone(),
             limiter: Limiter::new(
                 f64::from(profile.stimulation.max_pw_us),
@@ -138,6 +143,7 @@ pub fn run_session(
             rc.iterations = plan.iterations;
             rc.trial_s = plan.trial_s;
             rc.rest_s = plan.rest_s;
+            rc.max_rest_s = Some(plan.max_rest_s);
             rc.seed = Some(bench.settings.seed);
             rc.model_sha256 = Some(model_sha256);
             rc.extra.insert(

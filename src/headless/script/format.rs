@@ -32,6 +32,8 @@ pub struct SessionStep {
     pub iterations: Option<usize>,
     pub trial_s: Option<f64>,
     pub rest_s: Option<f64>,
+    /// Longest rest the session may lengthen to (docs/METHOD.md, "Rest adaptation").
+    pub max_rest_s: Option<f64>,
     pub seed: Option<u64>,
     pub online_update: bool,
     pub report: bool,

@@ -22,7 +22,8 @@
 //!
 //! [[step]]
 //! kind = "session"              # docs/DESIGN.md; every field defaults from the profile:
-//! controller = "npoilc"         # controller, trajectory, iterations, trial_s, rest_s;
+//! controller = "npoilc"         # controller, trajectory, iterations, trial_s, rest_s,
+//!                               # max_rest_s (longest lengthened rest, docs/METHOD.md);
 //! iterations = 10               # also online_update = true, report = true (SVG),
 //!                                # calibrate = "auto" | "always" | "never"
 //! ```

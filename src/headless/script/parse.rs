@@ -48,6 +48,7 @@ struct RawStep {
     iterations: Option<Spanned<usize>>,
     trial_s: Option<Spanned<f64>>,
     rest_s: Option<Spanned<f64>>,
+    max_rest_s: Option<Spanned<f64>>,
     online_update: Option<Spanned<bool>>,
     report: Option<Spanned<bool>>,
     calibrate: Option<Spanned<String>>,
@@ -69,6 +70,7 @@ const KINDS: [(&str, &[&str]); 4] = [
             "iterations",
             "trial_s",
             "rest_s",
+            "max_rest_s",
             "seed",
             "online_update",
             "report",
@@ -197,6 +199,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
         iterations,
         trial_s,
         rest_s,
+        max_rest_s,
         online_update,
         report,
         calibrate
@@ -380,6 +383,16 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     ));
                 }
             };
+            if let (Some(m), Some(r)) = (&s.max_rest_s, &s.rest_s)
+                && m.get_ref() < r.get_ref()
+            {
+                return Err(invalid(
+                    origin,
+                    at(m.span()),
+                    Some("max_rest_s"),
+                    format!("{} must not be below rest_s ({})", m.get_ref(), r.get_ref()),
+                ));
+            }
             Step::Session(SessionStep {
                 calibrate,
                 controller: s.controller.as_ref().map(|c| c.get_ref().clone()),
@@ -387,6 +400,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 iterations: s.iterations.as_ref().map(|c| *c.get_ref()),
                 trial_s: range(&s.trial_s, "trial_s", 1.0, 600.0)?,
                 rest_s: range(&s.rest_s, "rest_s", 0.0, 600.0)?,
+                max_rest_s: range(&s.max_rest_s, "max_rest_s", 0.0, 3600.0)?,
                 seed: s.seed.as_ref().map(|c| *c.get_ref()),
                 online_update: s.online_update.as_ref().is_none_or(|b| *b.get_ref()),
                 report: s.report.as_ref().is_none_or(|b| *b.get_ref()),

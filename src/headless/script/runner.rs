@@ -52,6 +52,9 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
         WorkflowEvent::Session(SessionEvent::FatigueSuspected { finding, .. }) => {
             crate::headless::run::fatigue_line(rep, Some(step), finding)
         }
+        WorkflowEvent::Session(SessionEvent::RestLengthened { change, .. }) => {
+            crate::headless::run::rest_line(rep, Some(step), change)
+        }
         WorkflowEvent::Session(SessionEvent::Stopped { t_s, cause }) => rep.progress(json!({
             "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
             "message": cause.to_string(),
@@ -167,6 +170,15 @@ impl Runner<'_> {
         plan.iterations = s.iterations.unwrap_or(plan.iterations);
         plan.trial_s = s.trial_s.unwrap_or(plan.trial_s);
         plan.rest_s = s.rest_s.unwrap_or(plan.rest_s);
+        // A script's own rest brings its own longest rest unless the profile set one.
+        plan.max_rest_s = match (s.max_rest_s, s.rest_s) {
+            (Some(m), _) => m,
+            (None, Some(r)) if self.bench.profile.session.max_rest_s.is_none() => {
+                r * crate::session::rest::DEFAULT_MAX_FACTOR
+            }
+            _ => plan.max_rest_s,
+        }
+        .max(plan.rest_s);
         plan.gains.online_update = s.online_update;
         plan.report = s.report;
         plan.calibrate = s.calibrate;
@@ -202,6 +214,9 @@ impl Runner<'_> {
                 s.convergence_text(),
                 dir.display()
             );
+            if let Some(r) = crate::headless::run::rests_text(&out.rest_changes) {
+                println!("  {r}");
+            }
         }
         if let Some(c) = &out.stopped {
             anyhow::bail!("session stopped: {c}; record {}", dir.display());
@@ -221,6 +236,7 @@ impl Runner<'_> {
             "report": done.report.as_ref().map(|p| p.display().to_string()),
             "adapted_model": done.adapted,
             "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
+            "rest_changes": out.rest_changes,
             "seconds": started.elapsed().as_secs_f64(),
         }))
     }

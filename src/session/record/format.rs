@@ -46,6 +46,10 @@ pub struct RecordConfig {
     pub iterations: usize,
     pub trial_s: f64,
     pub rest_s: f64,
+    /// The longest rest the session could lengthen to (docs/METHOD.md, "Rest
+    /// adaptation"); older records have none (fixed rests).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_rest_s: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
     /// SHA-256 of the model the session started from.
@@ -76,6 +80,7 @@ impl RecordConfig {
             iterations: profile.session.iterations,
             trial_s: profile.session.trial_s,
             rest_s: profile.session.rest_s,
+            max_rest_s: Some(profile.session.longest_rest_s()),
             seed: None,
             model_sha256: profile.model.as_ref().map(|m| m.sha256.clone()),
             software_version: String::new(),
@@ -143,6 +148,9 @@ pub struct RecordSummary {
     /// The session's fatigue finding with its advice, if it showed one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fatigue: Option<crate::session::fatigue::FatigueNote>,
+    /// Every lengthening of the rest (docs/METHOD.md, "Rest adaptation"), in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rest_changes: Vec<crate::session::rest::RestChange>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

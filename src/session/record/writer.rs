@@ -109,6 +109,7 @@ impl RecordWriter {
             calibration: None,
             overshoot_guard_episodes: 0,
             fatigue: None,
+            rest_changes: vec![],
         };
         let mut w = Self {
             dir,
@@ -239,6 +240,12 @@ impl RecordWriter {
             }
             SessionEvent::FatigueSuspected { t_s, finding } => {
                 self.summary.fatigue = Some((*finding).into());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
+            SessionEvent::RestLengthened { t_s, change } => {
+                self.summary.rest_changes.push(*change);
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();

@@ -365,6 +365,8 @@ pub struct SessionView {
     pub stop: Option<StopInfo>,
     /// The session's fatigue finding (docs/METHOD.md), shown with its advice.
     pub fatigue: Option<crate::session::fatigue::FatigueFinding>,
+    /// The latest lengthening of the rest, if the session lengthened it.
+    pub rest_change: Option<crate::session::rest::RestChange>,
     /// The calibration trial before the first ILC trial: live, then its fit.
     pub calibration: CalibrationView,
 }
@@ -420,6 +422,7 @@ impl Default for SessionView {
             t0_s: 0.0,
             stop: None,
             fatigue: None,
+            rest_change: None,
             calibration: CalibrationView::default(),
         }
     }

@@ -181,6 +181,13 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             t.dim(),
         )));
     }
+    if let Some(c) = &s.rest_change {
+        // The rests follow the muscle (docs/METHOD.md, "Rest adaptation").
+        extra.push(Line::from(Span::styled(
+            format!("rests now {:.0} s (tiring)", c.to_s),
+            t.warn(),
+        )));
+    }
     if !s.update_note.is_empty() {
         extra.push(Line::from(Span::styled(s.update_note.clone(), t.dim())));
     }

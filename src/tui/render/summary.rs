@@ -95,6 +95,12 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             super::session::sci(r.fit.e_mse_rad2)
         )));
     }
+    if let Some(c) = &s.rest_change {
+        lines.push(Line::from(Span::styled(
+            format!("rests lengthened to {:.0} s: the muscle tired", c.to_s),
+            t.warn(),
+        )));
+    }
     if let Some(f) = &s.fatigue {
         let [what, advice] = super::session::fatigue_lines(f);
         lines.push(Line::from(Span::styled(what, t.warn())));

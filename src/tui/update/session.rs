@@ -36,6 +36,7 @@ impl App {
                     s.t0_s = *t_s;
                     s.stop = None;
                     s.fatigue = None;
+                    s.rest_change = None;
                     s.export_path = None;
                     s.export_error = None;
                 } else if !old.measured_deg.is_empty() && old.iteration != *iteration {
@@ -103,6 +104,10 @@ impl App {
             }
             SessionEvent::FatigueSuspected { t_s, finding } => {
                 s.fatigue = Some(*finding);
+                s.t_s = *t_s;
+            }
+            SessionEvent::RestLengthened { t_s, change } => {
+                s.rest_change = Some(*change);
                 s.t_s = *t_s;
             }
             SessionEvent::Sample {

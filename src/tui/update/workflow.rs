@@ -26,6 +26,7 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             // A new session: its calibration (if any) and findings come with it.
             app.session.calibration = Default::default();
             app.session.fatigue = None;
+            app.session.rest_change = None;
             if app.demo {
                 app.goto(Step::Session);
             }
