@@ -7,8 +7,9 @@
 //! ```
 //! DIR defaults to assets/subjects, ITERATIONS to 10, CONTROLLERS to noilc,npoilc, SEED
 //! (the subjects' noise) to `run`'s default 1.
-//! Fatigue and noise are on (the `run` defaults). "above peak" is the highest recorded
-//! angle (calibration included) minus the desired peak.
+//! Fatigue and noise are on (the `run` defaults, rests lengthened up to 3× when the
+//! muscle tires). "above peak" is the highest recorded angle (calibration included)
+//! minus the desired peak; "last rest" the rest the session ended with.
 
 use clap::Parser;
 use fes_ilc::headless::run::{RunArgs, run_session_with};
@@ -117,7 +118,7 @@ fn main() -> anyhow::Result<()> {
                     let s = out.summary.clone().expect("iterations ran");
                     let cal = out.calibration.as_ref();
                     format!(
-                        "| {} | {t} | {c} | {:.1} | {:+.1} | {:+.1} | {:.2} | {:.2} | {} | {:.0} % | {} | {:.1e} | {} |",
+                        "| {} | {t} | {c} | {:.1} | {:+.1} | {:+.1} | {:.2} | {:.2} | {} | {:.0} % | {} | {} | {:.1e} | {} |",
                         p.name,
                         cal.map_or(0.0, |c| c.fit.stimulation_s),
                         peaks.calibration_deg - 50.0,
@@ -128,6 +129,7 @@ fn main() -> anyhow::Result<()> {
                             .map_or("–".into(), |i| i.to_string()),
                         100.0 * (s.final_rmse_deg / s.best_rmse_deg - 1.0),
                         out.overshoot_guard_episodes,
+                        out.rest_changes.last().map_or(a.rest_s, |r| r.to_s),
                         cal.map_or(f64::NAN, |c| c.fit.e_mse_rad2),
                         if out.completed() { "yes" } else { "STOPPED" },
                     )
@@ -137,9 +139,9 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     println!(
-        "| subject | trajectory | controller | calib. stim (s) | calib. max − peak (°) | trials max − peak (°) | trial 1 RMSE (°) | final RMSE (°) | conv. | final vs best | guard | calib. e_MSE (rad²) | completed |"
+        "| subject | trajectory | controller | calib. stim (s) | calib. max − peak (°) | trials max − peak (°) | trial 1 RMSE (°) | final RMSE (°) | conv. | final vs best | guard | last rest (s) | calib. e_MSE (rad²) | completed |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         println!("{r}");
     }
