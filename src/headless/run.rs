@@ -500,9 +500,15 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {
+        // Behind a serial device is a person: `--subject` only gave the default limits.
+        let who = match a.device.as_str() {
+            "sim" => format!("subject {}", params.name),
+            d if d.starts_with("sim:") => format!("subject {}", &d[4..]),
+            d => format!("device {d} (limits of {})", params.name),
+        };
         println!(
-            "subject {} · controller {} · trajectory {} · {} iterations · seed {}",
-            params.name, a.controller, a.trajectory, a.iterations, a.seed
+            "{who} · controller {} · trajectory {} · {} iterations · seed {}",
+            a.controller, a.trajectory, a.iterations, a.seed
         );
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }

@@ -282,6 +282,9 @@ pub struct SessionPlan {
     pub iterations: usize,
     pub trial_s: f64,
     pub rest_s: f64,
+    /// The longest the session may lengthen its rests to (docs/METHOD.md, "Rest
+    /// adaptation").
+    pub max_rest_s: f64,
     pub max_pw_us: f64,
     /// Pulse amplitude and frequency on stimulators that take them (`rehastim2:`, `rehamove:`).
     pub current_ma: Option<f64>,
@@ -303,6 +306,7 @@ impl SessionPlan {
             iterations: p.session.iterations,
             trial_s: p.session.trial_s,
             rest_s: p.session.rest_s,
+            max_rest_s: p.session.longest_rest_s(),
             max_pw_us: p.stimulation.max_pw_us as f64,
             current_ma: p.stimulation.current_ma.filter(|_| current),
             frequency_hz: current.then(|| p.stimulation.frequency_hz.unwrap_or(40.0)),

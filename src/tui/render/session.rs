@@ -352,10 +352,18 @@ fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &SessionPlan) {
         ]),
         Line::from(vec![
             Span::styled("trials      ", t.dim()),
-            Span::raw(format!(
-                "{} × {:.0} s, rest {:.0} s",
-                p.iterations, p.trial_s, p.rest_s
-            )),
+            Span::raw(if p.max_rest_s > p.rest_s {
+                // Rests lengthen up to the longest when the muscle tires.
+                format!(
+                    "{} × {:.0} s, rest {:.0}–{:.0} s",
+                    p.iterations, p.trial_s, p.rest_s, p.max_rest_s
+                )
+            } else {
+                format!(
+                    "{} × {:.0} s, rest {:.0} s",
+                    p.iterations, p.trial_s, p.rest_s
+                )
+            }),
         ]),
         Line::from(vec![
             Span::styled("duration    ", t.dim()),
