@@ -93,7 +93,8 @@ fn calibration_report() -> fes_ilc::session::calibration::CalibrationReport {
     .unwrap()
 }
 
-/// `n` samples of the calibration trial (iteration 0): a ramp to 300 µs.
+/// `n` samples of the calibration trial (iteration 0): a ramp to 300 µs, its desired
+/// angle the session's desired peak (50°) as the engine sends it.
 fn calibration_samples(n: usize) -> Vec<SessionEvent> {
     (1..=n)
         .map(|k| {
@@ -102,7 +103,7 @@ fn calibration_samples(n: usize) -> Vec<SessionEvent> {
                 iteration: 0,
                 k,
                 t_s: k as f64 * 0.01,
-                desired_rad: 0.0,
+                desired_rad: 50f64.to_radians(),
                 angle_rad: ((pw - 200.0).max(0.0) * 0.3).to_radians(),
                 pulse_width_us: pw,
                 control_signal: 0.0,
@@ -510,4 +511,71 @@ fn help_lists_every_key_of_the_table() {
             assert!(text.contains(b.label), "help lacks {}", b.label);
         }
     }
+}
+
+/// The calibration trial on the Session screen: its angle over time with the desired
+/// peak and the guard's ceiling (peak + margin) on the chart, its text in the side
+/// panel; the trace stays bounded over a long calibration and is kept for the rest
+/// after it.
+#[test]
+fn calibration_shows_its_trace_the_peak_and_the_guard() {
+    let (_, app) = states()
+        .into_iter()
+        .find(|(n, _)| *n == "session_calibrating")
+        .unwrap();
+    let c = &app.session.calibration;
+    // 18 s at 100 Hz: every other sample (the trace halves past its cap).
+    assert_eq!(c.trace.samples(), 1800);
+    assert_eq!(c.trace.angle_deg.len(), 900);
+    assert_eq!(c.trace.pw_us.last().map(|p| p.1), Some(300.0));
+    assert!((c.desired_peak_deg.unwrap() - 50.0).abs() < 1e-9);
+    for (w, h) in SIZES {
+        let s = buffer_to_string(&render_to_buffer(&app, w, h));
+        for want in [
+            "desired peak",
+            "guard",
+            "measured",
+            "guard cuts at 60°",
+            "fits the model",
+            "Space stops",
+            "20 s",
+            "70°",
+        ] {
+            assert!(s.contains(want), "{w}x{h} lacks {want:?}:\n{s}");
+        }
+        // The trace is drawn: the chart is not empty axes.
+        assert!(s.matches('█').count() > 10, "{w}x{h}:\n{s}");
+    }
+    // Tall terminals: the pulse strip shows the calibration's pulse width.
+    let s = buffer_to_string(&render_to_buffer(&app, 120, 40));
+    assert!(s.contains("pulse width, calibration"), "{s}");
+
+    // The rest after the calibration keeps its trace under the countdown.
+    let mut a = app.clone();
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Calibrated {
+            t_s: 18.5,
+            report: calibration_report(),
+        }),
+    );
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Resting {
+            iteration: 0,
+            t_s: 19.0,
+            remaining_s: 12.0,
+        }),
+    );
+    let s = buffer_to_string(&render_to_buffer(&a, 80, 24));
+    assert!(s.contains("REST") && s.contains("desired peak"), "{s}");
+
+    // A calibration longer than any (90 s at 100 Hz): the trace stays bounded.
+    let a = fixtures::session_app(Theme::colour(), &calibration_samples(9000));
+    let tr = &a.session.calibration.trace;
+    assert_eq!(tr.samples(), 9000);
+    assert!(tr.angle_deg.len() <= fes_ilc::tui::app::trace::CalibrationTrace::CAP);
+    assert!(tr.angle_deg.last().unwrap().0 > 89.0);
+    let s = buffer_to_string(&render_to_buffer(&a, 80, 24));
+    assert!(s.contains("90 s"), "{s}");
 }

@@ -174,4 +174,8 @@ impl Theme {
     pub fn previous_marker(&self) -> Marker {
         Marker::Dot
     }
+    /// The overshoot guard's ceiling (shown with the calibration, never with `previous`).
+    pub fn guard_marker(&self) -> Marker {
+        Marker::Dot
+    }
 }

@@ -4,6 +4,7 @@
 //! The screens are plain view-model structs ([`views`]): [`SubjectView`], [`ZeroingView`],
 //! [`ElectrodeView`], [`ModelView`], [`SessionView`], [`ReplayView`].
 
+pub mod trace;
 pub mod views;
 
 pub use views::*;

@@ -288,6 +288,8 @@ pub struct SessionPlan {
     pub frequency_hz: Option<f64>,
     /// A typed `--controller` this profile does not run, and why.
     pub refused: Option<String>,
+    /// The overshoot guard's margin above the desired angle (°, docs/SAFETY.md).
+    pub overshoot_margin_deg: f64,
 }
 
 impl SessionPlan {
@@ -313,6 +315,11 @@ impl SessionPlan {
                         "--controller {c} not applied: profile {} runs {} (e on the Subject screen edits controller.name)",
                         p.id, p.controller.name
                     )
+                }),
+            // The margin the workflow's plan of this profile runs with.
+            overshoot_margin_deg: crate::workflow::session::SessionPlan::from_profile(p)
+                .map_or(crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG, |w| {
+                    w.overshoot_margin_deg
                 }),
         }
     }
@@ -378,6 +385,10 @@ pub struct CalibrationView {
     /// Latest zeroed angle (°) and its highest so far.
     pub angle_deg: f64,
     pub peak_angle_deg: f64,
+    /// The desired peak the excitation aims at (the trial's desired angle, °).
+    pub desired_peak_deg: Option<f64>,
+    /// Angle and pulse width so far (bounded), for the chart and the pulse strip.
+    pub trace: super::trace::CalibrationTrace,
     /// The fit, once the trial ended.
     pub report: Option<crate::session::calibration::CalibrationReport>,
 }

@@ -13,18 +13,27 @@ pub struct ChartData<'a> {
     pub measured: &'a [(f64, f64)],
     pub previous: Option<&'a [(f64, f64)]>,
     pub previous_name: &'a str,
+    /// Legend name of `desired` ("desired", "desired peak").
+    pub desired_name: &'a str,
+    /// The overshoot guard's ceiling (°): a line across the chart, if shown.
+    pub guard: Option<f64>,
     /// Trial length (s): the x axis.
     pub x_max: f64,
+    /// Where the legend goes (top right unless the data lies there).
+    pub legend: LegendPosition,
 }
 
 fn y_range(d: &ChartData) -> (f64, f64) {
     let mut lo = 0.0f64;
     let mut hi = 10.0f64;
+    // Room above the guard line, so it is not drawn on the chart's border.
+    let guard_top = d.guard.map(|g| (0.0, g + 1.0));
     let all = d
         .desired
         .iter()
         .chain(d.measured)
-        .chain(d.previous.unwrap_or(&[]));
+        .chain(d.previous.unwrap_or(&[]))
+        .chain(&guard_top);
     for &(_, y) in all {
         if y.is_finite() {
             lo = lo.min(y);
@@ -97,7 +106,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
     let desired = decimate(d.desired, x_max, buckets);
     let measured = decimate(d.measured, x_max, buckets);
     let previous = d.previous.map(|p| decimate(p, x_max, buckets));
-    let mut sets = Vec::with_capacity(3);
+    let mut sets = Vec::with_capacity(4);
     if let Some(p) = &previous {
         sets.push(
             Dataset::default()
@@ -108,9 +117,20 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
                 .data(p),
         );
     }
+    let guard = d.guard.map(|g| [(0.0, g), (x_max, g)]);
+    if let Some(g) = &guard {
+        sets.push(
+            Dataset::default()
+                .name("guard")
+                .marker(t.guard_marker())
+                .graph_type(GraphType::Line)
+                .style(t.warn())
+                .data(g),
+        );
+    }
     sets.push(
         Dataset::default()
-            .name("desired")
+            .name(d.desired_name.to_string())
             .marker(t.desired_marker())
             .graph_type(GraphType::Line)
             .style(t.desired())
@@ -147,7 +167,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App, d: ChartData) {
                 ])
                 .style(t.dim()),
         )
-        .legend_position(Some(LegendPosition::TopRight))
+        .legend_position(Some(d.legend))
         .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)));
     frame.render_widget(chart, area);
 }

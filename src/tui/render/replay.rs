@@ -59,7 +59,10 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             measured: &cur.measured_deg,
             previous: prev.map(|p| p.measured_deg.as_slice()),
             previous_name: "it. before",
+            desired_name: "desired",
+            guard: None,
             x_max,
+            legend: ratatui::widgets::LegendPosition::TopRight,
         },
     );
     let peak = cur.pw_us.iter().fold(0.0f64, |m, p| m.max(p.1));

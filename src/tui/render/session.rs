@@ -1,5 +1,6 @@
 //! Session screen (docs/DESIGN.md): live angle vs desired, pulse width, MSE bars, rest
-//! countdown, controller and model update.
+//! countdown, controller and model update; before trial 1 the calibration trial's angle
+//! against its desired peak and the guard's ceiling, its text in the side panel.
 
 use super::bars::{self, BarsData};
 use super::chart::{self, ChartData};
@@ -9,7 +10,7 @@ use crate::tui::app::{App, SessionPhase, SessionPlan};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Block, Clear, Paragraph, Sparkline};
+use ratatui::widgets::{Block, Clear, LegendPosition, Paragraph, Sparkline};
 
 /// Side panel (MSE bars) width below / from 100 columns.
 pub const SIDE_W_NARROW: u16 = 26;
@@ -102,17 +103,35 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if pausing {
         title.push(Span::styled("· PAUSE AFTER TRIAL ", t.warn()));
     }
+    let cal = calibration_chart(s);
     chart::render(
         frame,
         chart_a,
         app,
-        ChartData {
-            title: Line::from(title),
-            desired: &s.current.desired_deg,
-            measured: &s.current.measured_deg,
-            previous: s.previous.as_ref().map(|p| p.measured_deg.as_slice()),
-            previous_name: "previous",
-            x_max: s.trial_len_s(),
+        match &cal {
+            Some(c) => ChartData {
+                title: Line::from(title),
+                desired: &c.peak,
+                measured: &s.calibration.trace.angle_deg,
+                previous: None,
+                previous_name: "",
+                desired_name: "desired peak",
+                guard: c.guard_deg,
+                x_max: c.x_max,
+                // The ramp starts at rest (bottom left) and ends near the peak.
+                legend: LegendPosition::TopLeft,
+            },
+            None => ChartData {
+                title: Line::from(title),
+                desired: &s.current.desired_deg,
+                measured: &s.current.measured_deg,
+                previous: s.previous.as_ref().map(|p| p.measured_deg.as_slice()),
+                previous_name: "previous",
+                desired_name: "desired",
+                guard: None,
+                x_max: s.trial_len_s(),
+                legend: LegendPosition::TopRight,
+            },
         },
     );
     if let SessionPhase::Rest { remaining_s } = s.phase {
@@ -121,9 +140,10 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if s.phase == SessionPhase::Paused {
         paused(frame, chart_a, app, s.iteration);
     }
-    if s.phase == SessionPhase::NotStarted && s.calibration.running() {
-        calibration_panel(frame, chart_a, app);
-    } else if s.phase == SessionPhase::NotStarted
+    // While the calibration runs its panel takes the side (below), not the chart.
+    let calibrating = s.phase == SessionPhase::NotStarted && s.calibration.running();
+    if s.phase == SessionPhase::NotStarted
+        && !calibrating
         && let Some(plan) = &s.plan
     {
         start_panel(frame, chart_a, app, plan);
@@ -132,10 +152,19 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     if trace_h > 0 {
         let max = app.status.max_pw_us.max(1.0) as u64;
         let w = trace_a.width.saturating_sub(2) as usize;
-        let data = downsample(&s.current.pw_us, s.samples.max(1), w);
+        let (data, name) = match &cal {
+            Some(c) => (
+                downsample_t(&s.calibration.trace.pw_us, c.x_max, w),
+                " pulse width, calibration (µs) ",
+            ),
+            None => (
+                downsample(&s.current.pw_us, s.samples.max(1), w),
+                " pulse width this trial (µs) ",
+            ),
+        };
         frame.render_widget(
             Sparkline::default()
-                .block(Block::bordered().title(" pulse width this trial (µs) "))
+                .block(Block::bordered().title(name))
                 .data(&data)
                 .max(max)
                 .style(t.gauge()),
@@ -198,6 +227,40 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             extra,
         },
     );
+    if calibrating {
+        calibration_panel(frame, side, app, cal.as_ref().and_then(|c| c.guard_deg));
+    }
+}
+
+/// The calibration trial on the chart: its desired peak as a line, and the guard's
+/// ceiling above it (desired peak + overshoot margin).
+struct CalibrationChart {
+    peak: Vec<(f64, f64)>,
+    guard_deg: Option<f64>,
+    x_max: f64,
+}
+
+/// The calibration's chart while it runs and in the rest after it (before trial 1).
+fn calibration_chart(s: &crate::tui::app::SessionView) -> Option<CalibrationChart> {
+    let c = &s.calibration;
+    if c.trace.is_empty() || !(c.running() || s.iteration == 0) {
+        return None;
+    }
+    // The axis grows in 10 s steps (the calibration's length is not known ahead).
+    let t = c.trace.samples() as f64 * s.sample_period_s;
+    let x_max = ((t / 10.0).ceil() * 10.0).max(10.0);
+    let (peak, margin) = match &c.report {
+        Some(r) => (Some(r.desired_peak_deg), Some(r.margin_deg)),
+        None => (
+            c.desired_peak_deg,
+            s.plan.as_ref().map(|p| p.overshoot_margin_deg),
+        ),
+    };
+    Some(CalibrationChart {
+        peak: peak.map_or(Vec::new(), |p| vec![(0.0, p), (x_max, p)]),
+        guard_deg: peak.zip(margin).map(|(p, m)| p + m),
+        x_max,
+    })
 }
 
 /// "session 3:05, ~9:40 left": elapsed session time and a remaining estimate
@@ -305,6 +368,22 @@ pub fn downsample(pw: &[(f64, f64)], n: usize, w: usize) -> Vec<u64> {
     out
 }
 
+/// Max pulse width per column: (t s, µs) points over `w` columns spanning `x_max` s.
+pub fn downsample_t(pw: &[(f64, f64)], x_max: f64, w: usize) -> Vec<u64> {
+    if w == 0 || x_max <= 0.0 {
+        return Vec::new();
+    }
+    let mut out = vec![0u64; w];
+    let mut filled = 0;
+    for &(t, v) in pw {
+        let c = ((t / x_max * w as f64).max(0.0) as usize).min(w - 1);
+        out[c] = out[c].max(v.max(0.0) as u64);
+        filled = filled.max(c + 1);
+    }
+    out.truncate(filled);
+    out
+}
+
 /// The large rest countdown over the chart.
 fn countdown(frame: &mut Frame, chart: Rect, app: &App, remaining_s: f64) {
     let t = &app.theme;
@@ -405,14 +484,15 @@ pub fn sci(x: f64) -> String {
     format!("{x:.1e}")
 }
 
-/// The calibration trial while it runs: what it does, how long it has stimulated, the
-/// live output and angle, and why it is safe (docs/METHOD.md, docs/SAFETY.md).
-fn calibration_panel(frame: &mut Frame, chart: Rect, app: &App) {
+/// The calibration trial while it runs (in the side panel, beside its trace): what it
+/// does, how long it has stimulated, the live output and angle, and why it is safe
+/// (docs/METHOD.md, docs/SAFETY.md).
+fn calibration_panel(frame: &mut Frame, side: Rect, app: &App, guard_deg: Option<f64>) {
     let t = &app.theme;
     let s = &app.session;
     let c = &s.calibration;
     let ts = s.sample_period_s;
-    let text = [
+    let mut text = vec![
         "fits the model to this arm before trial 1:".to_string(),
         "a slow ramp, then short pulses".to_string(),
         format!(
@@ -426,14 +506,15 @@ fn calibration_panel(frame: &mut Frame, chart: Rect, app: &App) {
         ),
         "never above the desired peak + margin".to_string(),
     ];
-    let w = chart.width.saturating_sub(4).min(52);
-    let inner = usize::from(w.saturating_sub(2)).max(1);
-    let rows: usize = text.iter().map(|l| wrapped_rows(l, inner)).sum();
+    if let Some(g) = guard_deg {
+        text.push(format!("guard cuts at {g:.0}°"));
+    }
     let mut lines: Vec<Line> = text
         .into_iter()
         .enumerate()
         .map(|(i, l)| match i {
             2 | 3 => Line::from(l),
+            5 => Line::from(Span::styled(l, t.warn())),
             _ => Line::from(Span::styled(l, t.dim())),
         })
         .collect();
@@ -441,7 +522,7 @@ fn calibration_panel(frame: &mut Frame, chart: Rect, app: &App) {
         Span::styled("Space", t.key()),
         Span::raw(" stops"),
     ]));
-    let r = centered(chart, w, (rows as u16 + 3).min(chart.height));
+    let r = side;
     if r.height < 3 {
         return;
     }

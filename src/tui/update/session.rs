@@ -66,7 +66,9 @@ impl App {
             }
             SessionEvent::Sample {
                 iteration: crate::session::record::CALIBRATION_ITERATION,
+                k,
                 t_s,
+                desired_rad,
                 pulse_width_us,
                 angle_rad,
                 ..
@@ -80,6 +82,10 @@ impl App {
                 c.stimulating_samples += usize::from(*pulse_width_us > 0.0);
                 c.angle_deg = angle_rad.to_degrees();
                 c.peak_angle_deg = c.peak_angle_deg.max(c.angle_deg);
+                // The calibration's desired angle is its desired peak throughout.
+                c.desired_peak_deg = Some(desired_rad.to_degrees()).filter(|d| *d > 0.0);
+                let t = *k as f64 * s.sample_period_s;
+                c.trace.push(t, c.angle_deg, *pulse_width_us);
                 s.pulse_width_us = *pulse_width_us;
                 s.t_s = *t_s;
                 if self.stopped.is_none() {
