@@ -579,3 +579,27 @@ fn calibration_shows_its_trace_the_peak_and_the_guard() {
     let s = buffer_to_string(&render_to_buffer(&a, 80, 24));
     assert!(s.contains("90 s"), "{s}");
 }
+
+/// The Summary's per-trial bars are readable at 80 columns (the numbers take short
+/// columns, each note follows its bar) and keep their wide layout at 120.
+#[test]
+fn summary_bars_are_readable_at_80_columns() {
+    let (_, app) = states()
+        .into_iter()
+        .find(|(n, _)| *n == "summary_fatigue")
+        .unwrap();
+    let bar_cells = |s: &str, row: &str| {
+        s.lines()
+            .find(|l| l.starts_with(row))
+            .map_or(0, |l| l.chars().filter(|c| *c == '█').count())
+    };
+    let s = buffer_to_string(&render_to_buffer(&app, 80, 24));
+    assert!(bar_cells(&s, "│ 1 ") >= 15, "{s}");
+    assert!(bar_cells(&s, "│ 2 ") >= 4, "{s}");
+    assert!(s.contains("conv best") && s.contains("×10⁻⁴"), "{s}");
+    assert!(s.contains("MSE  RMSE max|e|"), "{s}");
+    let s = buffer_to_string(&render_to_buffer(&app, 120, 40));
+    assert!(bar_cells(&s, "│ 1 ") >= 40, "{s}");
+    assert!(s.contains("MSE×10⁻⁴  RMSE°   max|e|°"), "{s}");
+    assert!(s.contains("conv best"), "{s}");
+}

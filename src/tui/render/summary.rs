@@ -10,11 +10,13 @@ use ratatui::widgets::{Block, Paragraph, Row, Table, Wrap};
 pub const SIDE_W: u16 = 40;
 /// Below 100 columns: the table keeps room for its "conv best" notes.
 pub const SIDE_W_NARROW: u16 = 36;
+/// Tables narrower than this take the short headers and number columns.
+pub const NARROW_TABLE_W: u16 = 60;
 
 /// ```text
 /// ┌ Per iteration ──────────────────────┐┌ Session ────────────┐
 /// │ it  MSE ×10⁻⁴  RMSE °  max |e| °    ││ mean / final RMSE   │
-/// │  1    71.2      4.8      9.1        ││ best, convergence   │
+/// │  1    71.2      4.8      9.1 ██▍ best│ best, convergence   │
 /// └─────────────────────────────────────┘│ record path         │
 ///                                        └─────────────────────┘
 /// ```
@@ -31,43 +33,103 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let conv = s.summary.as_ref().and_then(|x| x.convergence_iteration);
     let best = s.summary.as_ref().map(|x| x.best_iteration);
     let max_mse = s.metrics.iter().fold(1e-12f64, |a, m| a.max(m.mse_rad2));
-    // Bar width: what is left of the table after the fixed columns and "conv best".
-    let bar_w = (table_a.width as usize).saturating_sub(3 + 9 + 7 + 8 + 10 + 2 + 6);
+    // Narrow tables (80 columns) shorten the headers and the number columns, so the
+    // bars keep most of the table; the unit moves to the title.
+    let narrow = table_a.width < NARROW_TABLE_W;
+    let (heads, widths, title) = if narrow {
+        (
+            ["it", "MSE", "RMSE", "max|e|"],
+            [2u16, 7, 5, 6],
+            " Per iteration (MSE ×10⁻⁴ rad², °) ",
+        )
+    } else {
+        (
+            ["it", "MSE×10⁻⁴", "RMSE°", "max|e|°"],
+            [3, 9, 7, 8],
+            " Per iteration (rad², °) ",
+        )
+    };
+    let note = |it: usize| {
+        let mut n = Vec::new();
+        if Some(it) == conv {
+            n.push("conv");
+        }
+        if Some(it) == best {
+            n.push("best");
+        }
+        n.join(" ")
+    };
+    // The bar column: what the numbers leave (borders, 4 column gaps). Each row's note
+    // follows its bar; the scale is the largest at which every bar and note fit.
+    let col_w = usize::from(
+        table_a
+            .width
+            .saturating_sub(2 + 4 + widths.iter().sum::<u16>()),
+    );
+    let fits = |bar_w: usize| {
+        s.metrics.iter().all(|m| {
+            let n = note(m.iteration).chars().count();
+            let b = super::hbar(m.mse_rad2 / max_mse, bar_w)
+                .chars()
+                .count()
+                .max(1);
+            b + if n > 0 { 1 + n } else { 0 } <= col_w
+        })
+    };
+    let bar_w = (0..=col_w).rev().find(|&w| fits(w)).unwrap_or(0);
     let rows = s.metrics.iter().map(|m| {
-        let mut note = String::new();
-        if Some(m.iteration) == conv {
-            note.push_str("conv ");
+        let mut bar = super::hbar(m.mse_rad2 / max_mse, bar_w);
+        if bar.is_empty() && m.mse_rad2 > 0.0 {
+            bar = "▏".to_string();
         }
-        if Some(m.iteration) == best {
-            note.push_str("best");
+        let n = note(m.iteration);
+        if !n.is_empty() {
+            bar = format!("{bar} {n}");
         }
-        Row::new(vec![
-            format!("{:>2}", m.iteration),
-            format!("{:>8.1}", m.mse_rad2 * MSE_SCALE),
-            format!("{:>6.2}", m.rmse_deg),
-            format!("{:>7.2}", m.max_abs_error_deg),
-            format!("{:<10}{}", note, {
-                let b = super::hbar(m.mse_rad2 / max_mse, bar_w);
-                if b.is_empty() && m.mse_rad2 > 0.0 {
-                    "▏".to_string()
-                } else {
-                    b
-                }
-            }),
-        ])
+        let (mse, rmse, max_e) = if narrow {
+            (
+                format!("{:>7.1}", m.mse_rad2 * MSE_SCALE),
+                format!("{:>5.2}", m.rmse_deg),
+                format!("{:>6.2}", m.max_abs_error_deg),
+            )
+        } else {
+            (
+                format!("{:>8.1}", m.mse_rad2 * MSE_SCALE),
+                format!("{:>6.2}", m.rmse_deg),
+                format!("{:>7.2}", m.max_abs_error_deg),
+            )
+        };
+        Row::new(vec![format!("{:>2}", m.iteration), mse, rmse, max_e, bar])
     });
     let table = Table::new(
         rows,
         [
-            Constraint::Length(3),
-            Constraint::Length(9),
-            Constraint::Length(7),
-            Constraint::Length(8),
+            Constraint::Length(widths[0]),
+            Constraint::Length(widths[1]),
+            Constraint::Length(widths[2]),
+            Constraint::Length(widths[3]),
             Constraint::Fill(1),
         ],
     )
-    .header(Row::new(vec!["it", "MSE×10⁻⁴", "RMSE°", "max|e|°", ""]).style(t.bold()))
-    .block(Block::bordered().title(Span::styled(" Per iteration (rad², °) ", t.title())));
+    .header(
+        Row::new(
+            heads
+                .iter()
+                .zip(widths)
+                // Narrow headers sit over their right-aligned numbers.
+                .map(|(h, w)| {
+                    if narrow {
+                        format!("{h:>w$}", w = usize::from(w))
+                    } else {
+                        h.to_string()
+                    }
+                })
+                .chain([String::new()])
+                .collect::<Vec<_>>(),
+        )
+        .style(t.bold()),
+    )
+    .block(Block::bordered().title(Span::styled(title, t.title())));
     frame.render_widget(table, table_a);
 
     let mut lines = Vec::new();
