@@ -53,3 +53,61 @@ fn json_progress_moves_through_the_identification_and_reaches_one() {
                 .is_some_and(|w| w.contains("identification"))
     }));
 }
+
+/// `fes-ilc pretrain` shows its progress too: plain lines on stderr when stderr is not a
+/// terminal (a pipe here), ending at 100 %, with stdout keeping only the results; with
+/// `--json`, progress lines like `run`'s on stdout, ending at 1, before the summary.
+#[test]
+fn pretrain_shows_progress_on_stderr_and_in_json() {
+    let d = tempfile::tempdir().unwrap();
+    let pretrain = |json: bool, out: &str| {
+        let mut cmd = bin();
+        cmd.env("FES_ILC_MODELS", d.path())
+            .args(["pretrain", "--signals", "20", "--signal-seconds", "5"])
+            .args(["--subjects", "stroke-1", "--out"])
+            .arg(d.path().join(out));
+        if json {
+            cmd.arg("--json");
+        }
+        let o = run_ok(&mut cmd);
+        (
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+
+    let (stdout, stderr) = pretrain(false, "a.json");
+    let pct: Vec<u32> = stderr
+        .lines()
+        .filter_map(|l| l.strip_prefix("pretraining "))
+        .map(|l| l.split('%').next().unwrap().trim().parse().unwrap())
+        .collect();
+    assert!(!pct.is_empty(), "no progress on stderr:\n{stderr}");
+    assert!(pct.windows(2).all(|w| w[1] > w[0]), "{pct:?}\n{stderr}");
+    assert_eq!(pct.last(), Some(&100), "{stderr}");
+    // No terminal: no redrawn line (carriage returns, escapes).
+    assert!(
+        !stderr.contains('\r') && !stderr.contains('\x1b'),
+        "{stderr:?}"
+    );
+    assert!(stdout.starts_with("pretrained on "), "{stdout}");
+    assert!(!stdout.contains('%'), "progress on stdout:\n{stdout}");
+
+    let (stdout, stderr) = pretrain(true, "b.json");
+    let lines: Vec<Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let f: Vec<f64> = lines
+        .iter()
+        .filter(|l| l["event"] == "pretrain" && l["stage"] == "progress")
+        .map(|l| {
+            assert!(l["work"].is_string(), "{l}");
+            l["fraction"].as_f64().unwrap()
+        })
+        .collect();
+    assert!(f.windows(2).all(|w| w[1] > w[0]), "{f:?}");
+    assert_eq!(f.last(), Some(&1.0), "{stdout}");
+    assert_eq!(lines.last().unwrap()["event"], "summary", "{stdout}");
+    assert!(!stderr.contains("pretraining"), "{stderr}");
+}

@@ -1,9 +1,11 @@
 //! `fes-ilc pretrain`: build the pretraining set (docs/METHOD.md), identify, train NN2, save.
 
-use crate::model::pretrain::{PretrainConfig, PretrainEvent, pretrain};
+use crate::model::pretrain::{PretrainConfig, PretrainEvent, pretrain_tracked};
 use serde_json::json;
+use std::io::IsTerminal;
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::Mutex;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct PretrainArgs {
@@ -52,51 +54,24 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
         cfg.subjects.clear();
         cfg.population = Some(crate::model::population::Population { arms });
     }
-    let units = cfg
-        .population
-        .as_ref()
-        .map_or(cfg.subjects.len(), |p| p.arms);
     if !(args.signal_seconds > 0.5 && args.signal_seconds <= 600.0) {
         anyhow::bail!("--signal-seconds must be in (0.5, 600]");
     }
-    let bar = (!args.json).then(|| {
-        let b = indicatif::ProgressBar::with_draw_target(
-            Some(units as u64),
-            indicatif::ProgressDrawTarget::stderr(),
-        );
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b.enable_steady_tick(std::time::Duration::from_millis(120));
-        b.set_message("simulating subjects");
-        b
-    });
+    let shown = Progress::new(args.json);
     let stdout = std::io::stdout();
     let mut on_event = |e: PretrainEvent| {
         if args.json {
             let mut out = stdout.lock();
             let _ = writeln!(out, "{}", serde_json::to_string(&e).unwrap_or_default());
             let _ = out.flush();
-        } else if let Some(b) = &bar {
-            match &e {
-                PretrainEvent::Simulated { subject, .. } => {
-                    b.inc(1);
-                    b.set_message(format!("simulated {subject}"));
-                }
-                PretrainEvent::Recursion(r) => b.set_message(format!(
-                    "{:?} recursion {}: e_MSE {:.3e} rad²",
-                    r.irc, r.recursion, r.e_mse_rad2
-                )),
-                PretrainEvent::Nn2 { .. } => b.set_message("NN2 trained"),
-                PretrainEvent::Progress { .. } => {}
-            }
+        } else {
+            shown.event(&e);
         }
     };
-    let out = pretrain(&cfg, &mut on_event)?;
-    if let Some(b) = &bar {
-        b.finish_and_clear();
-    }
+    let report = |e: PretrainEvent| shown.report(&e);
+    let out = pretrain_tracked(&cfg, &mut on_event, &report);
+    shown.finish();
+    let out = out?;
     out.model.save(&args.out)?;
     let summary = json!({
         "event": "summary",
@@ -141,4 +116,145 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// How `pretrain` shows how far it is (stdout keeps the results): with `--json`, progress
+/// lines like `run --json`'s on stdout; otherwise on stderr, one redrawn line on a
+/// terminal, or a plain line at every tenth of the work when stderr is a pipe or a file.
+enum Progress {
+    Json,
+    Bar {
+        bar: indicatif::ProgressBar,
+        /// What is being done (progress) and the last result (events).
+        text: Mutex<(String, String)>,
+    },
+    Lines {
+        next_tenth: Mutex<u32>,
+    },
+}
+
+impl Progress {
+    fn new(json: bool) -> Self {
+        if json {
+            return Self::Json;
+        }
+        if !std::io::stderr().is_terminal() {
+            return Self::Lines {
+                next_tenth: Mutex::new(0),
+            };
+        }
+        let bar = indicatif::ProgressBar::with_draw_target(
+            Some(100),
+            indicatif::ProgressDrawTarget::stderr(),
+        );
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos:>3} % {wide_msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.enable_steady_tick(std::time::Duration::from_millis(120));
+        bar.set_message("simulating the signals");
+        Self::Bar {
+            bar,
+            text: Mutex::new(("simulating the signals".into(), String::new())),
+        }
+    }
+
+    /// A result of the pretraining (subject simulated, recursion, NN2).
+    fn event(&self, e: &PretrainEvent) {
+        let Self::Bar { bar, text } = self else {
+            return;
+        };
+        let detail = match e {
+            PretrainEvent::Simulated { subject, .. } => format!("simulated {subject}"),
+            PretrainEvent::Recursion(r) => format!(
+                "{:?} recursion {}: e_MSE {:.3e} rad²",
+                r.irc, r.recursion, r.e_mse_rad2
+            ),
+            PretrainEvent::Nn2 { .. } => "NN2 trained".into(),
+            PretrainEvent::Progress { .. } => return,
+        };
+        let mut t = text.lock().unwrap_or_else(|p| p.into_inner());
+        t.1 = detail;
+        bar.set_message(format!("{} · {}", t.0, t.1));
+    }
+
+    /// A progress report (from the pretraining's reporter thread).
+    fn report(&self, e: &PretrainEvent) {
+        let PretrainEvent::Progress { fraction, work } = e else {
+            return;
+        };
+        match self {
+            Self::Json => {
+                let mut out = std::io::stdout().lock();
+                let _ = writeln!(out, "{}", super::run::pretrain_progress(e));
+                let _ = out.flush();
+            }
+            Self::Bar { bar, text } => {
+                let mut t = text.lock().unwrap_or_else(|p| p.into_inner());
+                t.0 = work.clone();
+                bar.set_position(percent(*fraction));
+                bar.set_message(if t.1.is_empty() {
+                    t.0.clone()
+                } else {
+                    format!("{} · {}", t.0, t.1)
+                });
+            }
+            Self::Lines { next_tenth } => {
+                let mut next = next_tenth.lock().unwrap_or_else(|p| p.into_inner());
+                if let Some(line) = plain_line(*fraction, work, &mut next) {
+                    let mut err = std::io::stderr().lock();
+                    let _ = writeln!(err, "{line}");
+                }
+            }
+        }
+    }
+
+    /// The pretraining returned: the terminal line goes (the results follow on stdout).
+    fn finish(&self) {
+        if let Self::Bar { bar, .. } = self {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+/// Whole per cent done (0…100).
+fn percent(fraction: f64) -> u64 {
+    (fraction.clamp(0.0, 1.0) * 100.0).floor() as u64
+}
+
+/// "pretraining  40 % · identification, recursion 2": a line when the progress reaches
+/// the tenth `next` (or passes it), then `next` moves past it; 100 % is always a line.
+fn plain_line(fraction: f64, work: &str, next: &mut u32) -> Option<String> {
+    let tenth = (percent(fraction) / 10) as u32;
+    if tenth < *next {
+        return None;
+    }
+    *next = tenth + 1;
+    Some(format!("pretraining {:>3} % · {work}", percent(fraction)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::plain_line;
+
+    #[test]
+    fn plain_lines_come_once_a_tenth_and_at_the_end() {
+        let mut next = 0;
+        let lines: Vec<String> = [0.0, 0.01, 0.05, 0.1, 0.12, 0.35, 0.36, 0.99, 1.0]
+            .iter()
+            .filter_map(|&f| plain_line(f, "work", &mut next))
+            .collect();
+        assert_eq!(
+            lines,
+            [
+                "pretraining   0 % · work",
+                "pretraining  10 % · work",
+                "pretraining  35 % · work",
+                "pretraining  99 % · work",
+                "pretraining 100 % · work",
+            ]
+        );
+    }
 }
