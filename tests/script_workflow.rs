@@ -197,6 +197,12 @@ const BAD: &[(&str, usize, &str, &str)] = &[
         "must be 1…100",
     ),
     (
+        "profile = \"SIM-U1\"\n[[step]]\nkind = \"session\"\nrest_s = 20.0\nmax_rest_s = 10.0\n",
+        5,
+        "max_rest_s",
+        "must not be below rest_s",
+    ),
+    (
         "profile = \"SIM-U1\"\n[[step]]\nkind = \"model\"\npath = \"no-such-model.json\"\n",
         4,
         "path",

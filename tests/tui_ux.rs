@@ -208,8 +208,9 @@ fn the_start_screen_shows_what_will_run() {
         "the typed controller is not shown as running:\n{s}"
     );
     assert!(s.contains("--controller ppoilc not applied"), "{s}");
-    assert!(s.contains("6 × 20 s, rest 10 s"), "{s}");
-    // 6 × 20 s + 5 × 10 s = 170 s.
+    // Rests lengthen up to three times the rest when the muscle tires.
+    assert!(s.contains("6 × 20 s, rest 10–30 s"), "{s}");
+    // 6 × 20 s + 5 × 10 s = 170 s (at the profile's rest).
     assert!(s.contains("about 2:50 min"), "{s}");
     assert!(
         s.contains(&format!("{} µs", p.stimulation.max_pw_us)),

@@ -35,3 +35,23 @@ fn locate_finds_keys() {
     assert_eq!(locate(t, "session.iterations"), 5);
     assert_eq!(locate(t, "schema_version"), 1);
 }
+
+#[test]
+fn the_longest_rest_defaults_to_three_rests_and_is_checked() {
+    let mut p = Profile::new_sim("SIM-S1", "stroke-1", ArmSide::Left).unwrap();
+    assert_eq!(p.session.max_rest_s, None);
+    assert_eq!(p.session.longest_rest_s(), 45.0);
+    p.set("session.max_rest_s", "30").unwrap();
+    assert_eq!(p.session.longest_rest_s(), 30.0);
+    // Written only when set, and read back.
+    let text = p.to_toml();
+    assert!(text.contains("max_rest_s = 30.0"), "{text}");
+    assert_eq!(Profile::parse(&text, "x.toml").unwrap(), p);
+    let before = p.clone();
+    let e = p.set("session.max_rest_s", "10").unwrap_err().to_string();
+    assert!(
+        e.contains("max_rest_s") && e.contains("rest_s (15 s)"),
+        "{e}"
+    );
+    assert_eq!(p, before);
+}
