@@ -60,6 +60,10 @@ pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
 /// Default overshoot-guard margin (°) above the desired angle.
 pub const DEFAULT_OVERSHOOT_MARGIN_DEG: f64 = 10.0;
 
+/// The longest rest a session may lengthen its rests to when the muscle tires, as a
+/// multiple of its rest, unless the operator set it (docs/METHOD.md, "Rest adaptation").
+pub const DEFAULT_MAX_REST_FACTOR: f64 = 3.0;
+
 #[cfg(test)]
 mod tests {
     use super::*;

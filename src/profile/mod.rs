@@ -180,7 +180,7 @@ impl SessionDefaults {
     /// The longest rest of a session on these defaults (s).
     pub fn longest_rest_s(&self) -> f64 {
         self.max_rest_s
-            .unwrap_or(self.rest_s * crate::session::rest::DEFAULT_MAX_FACTOR)
+            .unwrap_or(self.rest_s * crate::limits::DEFAULT_MAX_REST_FACTOR)
             .max(self.rest_s)
     }
 }

@@ -23,7 +23,7 @@ pub const STEP_FRACTION: f64 = 0.5;
 pub const MIN_STEP_S: f64 = 5.0;
 /// The longest rest a session may reach, as a multiple of its nominal rest, unless the
 /// operator set it.
-pub const DEFAULT_MAX_FACTOR: f64 = 3.0;
+pub use crate::limits::DEFAULT_MAX_REST_FACTOR as DEFAULT_MAX_FACTOR;
 
 /// Why the rest was lengthened.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
