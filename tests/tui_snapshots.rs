@@ -604,3 +604,39 @@ fn summary_bars_are_readable_at_80_columns() {
     assert!(s.contains("MSE×10⁻⁴  RMSE°   max|e|°"), "{s}");
     assert!(s.contains("conv best"), "{s}");
 }
+
+/// Rest adaptation (docs/METHOD.md): the rest the session lengthened to is shown beside
+/// the bars while it runs and in the Summary, at both sizes.
+#[test]
+fn a_lengthened_rest_is_shown_live_and_in_the_summary() {
+    use fes_ilc::session::rest::{RestChange, RestReason};
+    let c = Theme::colour();
+    let mut evs = session_events(10, 3, None, Some(12.0), false);
+    evs.push(SessionEvent::RestLengthened {
+        t_s: 117.0,
+        change: RestChange {
+            iteration: 3,
+            from_s: 15.0,
+            to_s: 23.0,
+            reason: RestReason::AtLimit { share: 0.12 },
+        },
+    });
+    let mut a = fixtures::session_app(c, &evs);
+    for (w, h) in [(80, 24), (120, 40)] {
+        let s = buffer_to_string(&render_to_buffer(&a, w, h));
+        assert!(s.contains("rests now 23 s (tiring)"), "{w}×{h}:\n{s}");
+    }
+    let summary = fes_ilc::signal::SessionSummary::from_iterations(&a.session.metrics);
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::Finished {
+            t_s: 300.0,
+            completed: true,
+            summary,
+        }),
+    );
+    for (w, h) in [(80, 24), (120, 40)] {
+        let s = buffer_to_string(&render_to_buffer(&a, w, h));
+        assert!(s.contains("rests lengthened to 23 s"), "{w}×{h}:\n{s}");
+    }
+}
