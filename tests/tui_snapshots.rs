@@ -571,6 +571,30 @@ fn calibration_shows_its_trace_the_peak_and_the_guard() {
     let s = buffer_to_string(&render_to_buffer(&a, 80, 24));
     assert!(s.contains("REST") && s.contains("desired peak"), "{s}");
 
+    // The rest between the calibration and trial 1 is named for what it is.
+    let mut a = fixtures::session_app(Theme::colour(), &calibration_samples(1800));
+    for e in [
+        SessionEvent::Calibrated {
+            t_s: 62.0,
+            report: calibration_report(),
+        },
+        SessionEvent::Resting {
+            iteration: 0,
+            t_s: 63.0,
+            remaining_s: 14.0,
+        },
+    ] {
+        update(&mut a, Msg::Session(e));
+    }
+    for (w, h) in [(80, 24), (120, 40)] {
+        let s = buffer_to_string(&render_to_buffer(&a, w, h));
+        assert!(
+            s.contains("Calibrated — trial 1 follows") && s.contains("rest 14 s"),
+            "{w}×{h}:\n{s}"
+        );
+        assert!(!s.contains("0/0"), "{w}×{h}:\n{s}");
+    }
+
     // A calibration longer than any (90 s at 100 Hz): the trace stays bounded.
     let a = fixtures::session_app(Theme::colour(), &calibration_samples(9000));
     let tr = &a.session.calibration.trace;

@@ -81,6 +81,13 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             s.trial_time_s(),
             s.trial_len_s()
         ))),
+        // The rest after the calibration: no trial has run yet (no "It. 0/0").
+        SessionPhase::Rest { remaining_s } if s.iteration == 0 => {
+            title = vec![
+                Span::styled(" Calibrated — trial 1 follows ", t.title()),
+                Span::raw(format!("· rest {remaining_s:.0} s ")),
+            ]
+        }
         SessionPhase::Rest { remaining_s } => {
             title.push(Span::raw(format!("· rest {remaining_s:.0} s ")))
         }
