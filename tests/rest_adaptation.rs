@@ -123,6 +123,13 @@ fn a_tiring_new_arm_gets_longer_rests_and_tracks_to_the_end() {
     );
     let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(config.contains("max_rest_s = 45.0"), "{config}");
+    // `records show` tells a later reader why the session took longer.
+    let show = run_ok(bin().args(["records", "show"]).arg(&dir));
+    let show = String::from_utf8(show.stdout).unwrap();
+    assert!(
+        show.contains("rest 15–45 s") && show.contains("rests lengthened 15 → "),
+        "{show}"
+    );
 
     // Held at 15 s the same arm ends the session short at the maximum.
     let (fixed, _, _) = moderate_stroke_sine(&["--max-rest-s", "15"]);

@@ -92,13 +92,16 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             println!("status      {}", r.status);
             println!("subject     {}   device {}", c.subject_id, c.device);
             println!(
-                "controller  {}   trajectory {}   iterations {}/{}   trial {} s   rest {} s",
+                "controller  {}   trajectory {}   iterations {}/{}   trial {} s   rest {}",
                 c.controller,
                 c.trajectory,
                 r.iterations.len(),
                 c.iterations,
                 c.trial_s,
-                c.rest_s
+                match c.max_rest_s {
+                    Some(m) if m > c.rest_s => format!("{}–{m} s", c.rest_s),
+                    _ => format!("{} s", c.rest_s),
+                }
             );
             println!(
                 "started     {}   software {}   seed {}",
@@ -136,6 +139,12 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                     s.best_iteration,
                     s.convergence_text()
                 );
+            }
+            if let Some(f) = &r.summary.fatigue {
+                println!("{} — {}", f.message, f.advice);
+            }
+            if let Some(t) = super::run::rests_text(&r.summary.rest_changes) {
+                println!("{t}");
             }
             for s in &r.summary.stops {
                 println!("STOP at {:.2} s: {}", s.t_s, s.message);
