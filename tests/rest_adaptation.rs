@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{bin, run_ok};
+use common::{bin, only_record, run_ok};
 use std::path::PathBuf;
 
 /// The population prior `run` uses for a person it has never seen (pretrained by the
@@ -52,12 +52,7 @@ fn rmse(summary: &Value) -> Vec<f64> {
 
 /// Highest recorded angle above the desired peak (°), calibration included.
 fn highest_above_peak(records: &tempfile::TempDir) -> f64 {
-    let dir = std::fs::read_dir(records.path())
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let dir = only_record(records.path());
     let mut peak: f64 = 0.0;
     let mut highest = f64::NEG_INFINITY;
     for file in ["samples.csv", "calibration.csv"] {
@@ -109,12 +104,7 @@ fn a_tiring_new_arm_gets_longer_rests_and_tracks_to_the_end() {
     let above = highest_above_peak(&records);
     assert!(above <= 10.0, "{above:.1}° above the desired peak");
     // The record keeps the changes and the longest rest the session could reach.
-    let dir = std::fs::read_dir(records.path())
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let dir = only_record(records.path());
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(

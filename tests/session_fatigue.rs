@@ -4,7 +4,7 @@
 //! session (unimpaired-1 bell:50) or the same arm without fatigue does not.
 
 mod common;
-use common::{bin, run_ok};
+use common::{bin, only_record, run_ok};
 use serde_json::Value;
 use std::path::PathBuf;
 use tempfile::TempDir;
@@ -40,12 +40,7 @@ fn run_json(subject: &str, trajectory: &str, extra: &[&str]) -> (Vec<Value>, Tem
 }
 
 fn summary_json(records: &TempDir) -> Value {
-    let dir = std::fs::read_dir(records.path())
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let dir = only_record(records.path());
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
