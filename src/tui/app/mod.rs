@@ -141,6 +141,10 @@ pub struct StopInfo {
     pub t_s: Option<f64>,
     /// Wall-clock time "HH:MM:SS", filled by the front end.
     pub wall_clock: Option<String>,
+    /// The core has reported the stop. Until then, samples still in the channel were
+    /// sent before the stop handle zeroed the output: they are drawn but do not set the
+    /// output shown. After it, a sample with output on is an anomaly and is shown as one.
+    pub confirmed: bool,
 }
 
 /// Local wall-clock time "HH:MM:SS" (for the STOPPED banner).
@@ -270,6 +274,12 @@ impl App {
             || self.model.progress.is_some()
     }
 
+    /// A sample's output may set the output shown: no stop, or one the core confirmed
+    /// (samples queued before the stop handle acted are history, not the output now).
+    pub fn sample_sets_output(&self) -> bool {
+        self.stopped.as_ref().is_none_or(|s| s.confirmed)
+    }
+
     /// Output could be on: stimulating, armed, or a session between trials.
     pub fn stimulation_active(&self) -> bool {
         !matches!(self.status.output, Output::Idle) || self.session.running()
@@ -286,6 +296,7 @@ impl App {
             cause,
             t_s,
             wall_clock: None,
+            confirmed: false,
         });
         self.status.output = Output::Idle;
         self.session.pulse_width_us = 0.0;

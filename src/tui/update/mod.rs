@@ -123,6 +123,52 @@ mod tests {
         assert_eq!(a.status.output, Output::Idle);
     }
 
+    /// The stop key zeroes the output at once; samples already queued were sent before
+    /// it and must not raise a false "STOPPED but N µs reported!" alarm. After the core
+    /// confirms the stop, a sample with output on is an anomaly and is shown.
+    #[test]
+    fn samples_queued_before_the_stop_do_not_raise_the_output_alarm() {
+        let sample = |pw: f64| SessionEvent::Sample {
+            iteration: 3,
+            k: 40,
+            t_s: 50.0,
+            desired_rad: 0.5,
+            angle_rad: 0.4,
+            pulse_width_us: pw,
+            control_signal: 0.0,
+        };
+        let mut a = App::new(Theme::colour(), false);
+        update(&mut a, Msg::Session(sample(189.0)));
+        assert_eq!(a.session.pulse_width_us, 189.0);
+        update(
+            &mut a,
+            Msg::Key(KeyEvent::new(KeyCode::Char(' '), KeyModifiers::NONE)),
+        );
+        update(&mut a, Msg::Session(sample(189.0)));
+        assert_eq!(
+            crate::tui::render::header::output_text(&a),
+            "■ STOPPED 0 µs"
+        );
+        // The queued sample is still drawn: it happened.
+        assert_eq!(a.session.current.pw_us.last().map(|p| p.1), Some(189.0));
+        update(
+            &mut a,
+            Msg::Session(SessionEvent::Stopped {
+                t_s: 50.01,
+                cause: StopCause::Operator,
+            }),
+        );
+        assert_eq!(
+            crate::tui::render::header::output_text(&a),
+            "■ STOPPED 0 µs"
+        );
+        update(&mut a, Msg::Session(sample(120.0)));
+        assert_eq!(
+            crate::tui::render::header::output_text(&a),
+            "■ STOPPED but 120 µs reported!"
+        );
+    }
+
     #[test]
     fn a_signal_leaves_with_its_name() {
         let mut a = App::new(Theme::colour(), false);

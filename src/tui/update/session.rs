@@ -7,6 +7,7 @@ use std::sync::Arc;
 impl App {
     /// Fold one session event into the state.
     pub(super) fn fold_session(&mut self, ev: &SessionEvent) {
+        let sets_output = self.sample_sets_output();
         let s = &mut self.session;
         match ev {
             SessionEvent::TrialStarted {
@@ -87,7 +88,9 @@ impl App {
                 c.desired_peak_deg = Some(desired_rad.to_degrees()).filter(|d| *d > 0.0);
                 let t = *k as f64 * s.sample_period_s;
                 c.trace.push(t, c.angle_deg, *pulse_width_us);
-                s.pulse_width_us = *pulse_width_us;
+                if sets_output {
+                    s.pulse_width_us = *pulse_width_us;
+                }
                 s.t_s = *t_s;
                 if self.stopped.is_none() {
                     self.status.output = if *pulse_width_us > 0.0 {
@@ -129,7 +132,9 @@ impl App {
                 s.current.pw_us.push((t, *pulse_width_us));
                 s.k = *k;
                 s.sq_err_sum += (desired_rad - angle_rad).powi(2);
-                s.pulse_width_us = *pulse_width_us;
+                if sets_output {
+                    s.pulse_width_us = *pulse_width_us;
+                }
                 s.t_s = *t_s;
                 if self.stopped.is_none() {
                     self.status.output = if *pulse_width_us > 0.0 {
@@ -188,6 +193,7 @@ impl App {
                 self.note_stop(cause.clone(), t);
                 if let Some(st) = &mut self.stopped {
                     st.wall_clock = wall;
+                    st.confirmed = true;
                 }
                 self.session.stop = self.stopped.clone();
             }

@@ -145,6 +145,9 @@ pub(super) fn electrodes(app: &mut App, e: &ElectrodeEvent) {
             if app.stopped.is_none() {
                 app.note_stop(cause.clone(), None);
             }
+            if let Some(st) = &mut app.stopped {
+                st.confirmed = true;
+            }
             app.status.output = Output::Idle;
         }
     }
