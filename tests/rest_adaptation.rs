@@ -134,6 +134,44 @@ fn a_tiring_new_arm_gets_longer_rests_and_tracks_to_the_end() {
     );
 }
 
+/// `run --json` on the built-in stroke-1 arm with its own pretrained model, sine:50.
+fn stroke_1_sine(extra: &[&str]) -> Value {
+    let out = run_ok(
+        bin()
+            .env(
+                "FES_ILC_MODELS",
+                PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models-stroke-1"),
+            )
+            .args(["run", "--subject", "stroke-1", "--trajectory", "sine:50"])
+            .args(["--json", "--seed", "2"])
+            .args(extra),
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    serde_json::from_str(text.lines().last().unwrap()).unwrap()
+}
+
+/// Past the muscle's saturation (stroke-1: 500 µs, session maximum 600 µs) more pulse
+/// width buys no force: the input climbs far below the maximum while the arm stays
+/// short at the peak. The session must read that as a spent muscle and rest it.
+#[test]
+fn a_muscle_that_no_longer_answers_more_input_gets_a_longer_rest() {
+    let adaptive = stroke_1_sine(&[]);
+    let changes = adaptive["rest_changes"].as_array().unwrap();
+    assert!(
+        changes.iter().any(|c| c["reason"] == "unanswered"),
+        "{adaptive}"
+    );
+    let r = rmse(&adaptive);
+    let last = r[r.len() - 1];
+    assert!(last <= 1.0, "final {last:.2}° {r:?}");
+    let fixed = stroke_1_sine(&["--max-rest-s", "15"]);
+    let rf = rmse(&fixed);
+    assert!(
+        rf[rf.len() - 1] > last + 0.5,
+        "fixed rests {rf:?} vs lengthened {r:?}"
+    );
+}
+
 #[test]
 fn a_longest_rest_below_the_rest_is_refused() {
     let out = bin()

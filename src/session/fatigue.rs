@@ -35,8 +35,17 @@ pub struct TrialLoad {
     pub limit_share: f64,
     /// Mean shortfall (°) over those samples (0 when there are none).
     pub shortfall_deg: f64,
+    /// Mean shortfall (°) around the desired peak (desired at or above
+    /// [`PEAK_REGION`] of its peak; negative when the arm went past it): what the
+    /// muscle could not deliver where the most force is needed.
+    #[serde(default)]
+    pub peak_shortfall_deg: f64,
     pub rmse_deg: f64,
 }
+
+/// The samples whose desired angle is at or above this fraction of its peak are the
+/// peak region of a trial.
+pub const PEAK_REGION: f64 = 0.8;
 
 impl TrialLoad {
     /// From the trial's desired y_d(k+1), applied u(k) and measured y(k+1) (rad, µs).
@@ -52,9 +61,15 @@ impl TrialLoad {
             .len()
             .min(applied_us.len())
             .min(measured_rad.len());
-        let half = 0.5 * desired_rad[..n].iter().cloned().fold(0.0f64, f64::max);
+        let peak = desired_rad[..n].iter().cloned().fold(0.0f64, f64::max);
+        let half = 0.5 * peak;
         let (mut movement, mut short, mut gap) = (0usize, 0usize, 0.0f64);
+        let (mut at_peak, mut peak_gap) = (0usize, 0.0f64);
         for k in 0..n {
+            if peak > 0.0 && desired_rad[k] >= PEAK_REGION * peak {
+                at_peak += 1;
+                peak_gap += (desired_rad[k] - measured_rad[k]).to_degrees();
+            }
             if half <= 0.0 || desired_rad[k] <= half {
                 continue;
             }
@@ -74,6 +89,11 @@ impl TrialLoad {
                 0.0
             },
             shortfall_deg: if short > 0 { gap / short as f64 } else { 0.0 },
+            peak_shortfall_deg: if at_peak > 0 {
+                peak_gap / at_peak as f64
+            } else {
+                0.0
+            },
             rmse_deg,
         }
     }
@@ -247,6 +267,7 @@ mod tests {
             peak_us,
             limit_share: 0.0,
             shortfall_deg: 0.0,
+            peak_shortfall_deg: 0.0,
             rmse_deg,
         }
     }

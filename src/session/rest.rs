@@ -2,12 +2,14 @@
 //! does not recover between trials needs more pulse width every trial until the input
 //! sits at the session's maximum and the arm falls short: no learning fixes that, a
 //! longer rest does. After each trial the plan lengthens the following rests by a step
-//! when the input is at the limit, or climbs towards it fast enough to reach it within
-//! two trials, up to the session's longest rest. It never shortens them: the muscle
+//! when the input is at the limit, climbs towards it fast enough to reach it within
+//! two trials, or climbs while the arm stays short at the peak (past the muscle's
+//! saturation more pulse width buys no force, whatever the session's maximum), up to
+//! the session's longest rest. It never shortens them: the muscle
 //! that needed the rest still needs it. Pure: the engine asks, sends the event and
 //! rests the answer.
 
-use super::fatigue::{MIN_CLIMB_FRACTION, TrialLoad};
+use super::fatigue::{MIN_CLIMB_FRACTION, SHORT_DEG, TrialLoad};
 use serde::{Deserialize, Serialize};
 
 /// Share of the movement at the limit and short that lengthens the rest: a few samples
@@ -17,6 +19,14 @@ pub const AT_LIMIT_SHARE: f64 = 0.02;
 pub const CLIMB_RISES: usize = 2;
 /// At the present climb the maximum is reached within this many trials.
 pub const HEADROOM_TRIALS: f64 = 2.0;
+/// The arm at least this short (°, mean) around the desired peak: beyond the error of a
+/// tracked trial. An arm that reached its peak was given the force it needed, whatever
+/// the input did on the way; a longer rest would only make the next trial overshoot
+/// (the rested muscle meets the input learned on the tired one).
+pub const PEAK_SHORT_DEG: f64 = 1.0;
+/// An input climbing over [`CLIMB_RISES`] trials while the shortfall at the peak fell
+/// by less than this fraction is not answered by the muscle.
+pub const UNANSWERED_FALL: f64 = 0.25;
 /// One lengthening adds this fraction of the session's nominal rest (whole seconds) ...
 pub const STEP_FRACTION: f64 = 0.5;
 /// ... but at least this much (s).
@@ -36,6 +46,12 @@ pub enum RestReason {
     Approaching {
         climb_us_per_trial: f64,
         headroom_us: f64,
+    },
+    /// The peak input climbed `climb_us_per_trial` a trial while the arm stayed
+    /// `shortfall_deg` short at the desired peak: the muscle does not answer more input.
+    Unanswered {
+        climb_us_per_trial: f64,
+        shortfall_deg: f64,
     },
 }
 
@@ -62,6 +78,12 @@ impl RestChange {
                 headroom_us,
             } => format!(
                 "the pulse width climbs {climb_us_per_trial:.0} µs a trial, {headroom_us:.0} µs below its maximum"
+            ),
+            RestReason::Unanswered {
+                climb_us_per_trial,
+                shortfall_deg,
+            } => format!(
+                "the pulse width climbs {climb_us_per_trial:.0} µs a trial while the arm stays {shortfall_deg:.1}° short at the peak"
             ),
         };
         format!(
@@ -125,6 +147,9 @@ impl RestPlan {
 /// Whether the latest trial asks for a longer rest, and why.
 fn why_lengthen(loads: &[TrialLoad], max_pw_us: f64) -> Option<RestReason> {
     let last = loads.last()?;
+    if last.peak_shortfall_deg <= PEAK_SHORT_DEG {
+        return None;
+    }
     if last.limit_share >= AT_LIMIT_SHARE {
         return Some(RestReason::AtLimit {
             share: last.limit_share,
@@ -134,12 +159,22 @@ fn why_lengthen(loads: &[TrialLoad], max_pw_us: f64) -> Option<RestReason> {
     let rises: Vec<f64> = w.windows(2).map(|p| p[1].peak_us - p[0].peak_us).collect();
     let climb = rises.iter().sum::<f64>() / rises.len() as f64;
     let headroom = (max_pw_us - last.peak_us).max(0.0);
-    (rises.iter().all(|r| *r >= MIN_CLIMB_FRACTION * max_pw_us)
-        && headroom < HEADROOM_TRIALS * climb)
-        .then_some(RestReason::Approaching {
+    if !rises.iter().all(|r| *r >= MIN_CLIMB_FRACTION * max_pw_us) {
+        return None;
+    }
+    if headroom < HEADROOM_TRIALS * climb {
+        return Some(RestReason::Approaching {
             climb_us_per_trial: climb,
             headroom_us: headroom,
-        })
+        });
+    }
+    let short = last.peak_shortfall_deg;
+    (short > SHORT_DEG && short > (1.0 - UNANSWERED_FALL) * w[0].peak_shortfall_deg).then_some(
+        RestReason::Unanswered {
+            climb_us_per_trial: climb,
+            shortfall_deg: short,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -152,6 +187,7 @@ mod tests {
             peak_us,
             limit_share,
             shortfall_deg: if limit_share > 0.0 { 3.0 } else { 0.0 },
+            peak_shortfall_deg: 3.0,
             rmse_deg: 1.0,
         }
     }
@@ -162,22 +198,26 @@ mod tests {
         let mut plan = RestPlan::new(15.0, 45.0);
         let mut loads = vec![];
         let mut changes = vec![];
-        for (it, (peak, share)) in [
-            (483.0, 0.0),
-            (509.0, 0.0),
-            (561.0, 0.0),
-            (602.0, 0.0),
-            (656.0, 0.0),
-            (718.0, 0.0),
-            (750.0, 0.15),
-            (750.0, 0.2),
-            (750.0, 0.2),
-            (750.0, 0.2),
+        // (peak µs, share at the limit, shortfall at the desired peak °)
+        for (it, (peak, share, short)) in [
+            (483.0, 0.0, 9.1),
+            (509.0, 0.0, 7.8),
+            (561.0, 0.0, 2.7),
+            (602.0, 0.0, 2.2),
+            (656.0, 0.0, 1.5),
+            (718.0, 0.0, 2.0),
+            (750.0, 0.15, 3.0),
+            (750.0, 0.2, 3.0),
+            (750.0, 0.2, 3.0),
+            (750.0, 0.2, 3.0),
         ]
         .into_iter()
         .enumerate()
         {
-            loads.push(load(it + 1, peak, share));
+            loads.push(TrialLoad {
+                peak_shortfall_deg: short,
+                ..load(it + 1, peak, share)
+            });
             if let Some(c) = plan.after_trial(&loads, 750.0) {
                 changes.push(c);
             }
@@ -204,9 +244,9 @@ mod tests {
         let mut plan = RestPlan::new(15.0, 45.0);
         // Learning from below: +60 µs a trial but 300 µs of headroom.
         let far = [
-            load(1, 300.0, 0.0),
-            load(2, 360.0, 0.0),
-            load(3, 420.0, 0.0),
+            at_peak(1, 300.0, 9.0),
+            at_peak(2, 360.0, 6.0),
+            at_peak(3, 420.0, 3.0),
         ];
         assert_eq!(plan.after_trial(&far, 750.0), None);
         // Close to the limit but steady: what this arm needs, and it has it.
@@ -219,6 +259,93 @@ mod tests {
         // One sample in a hundred at the limit is the rate limiter, not the muscle.
         assert_eq!(plan.after_trial(&[load(7, 750.0, 0.01)], 750.0), None);
         assert_eq!(plan.current_s(), 15.0);
+    }
+
+    fn at_peak(it: usize, peak_us: f64, peak_shortfall_deg: f64) -> TrialLoad {
+        TrialLoad {
+            peak_shortfall_deg,
+            ..load(it, peak_us, 0.0)
+        }
+    }
+
+    #[test]
+    fn an_input_the_muscle_no_longer_answers_lengthens_the_rest() {
+        // The built-in stroke-1 arm on sine:50 (saturation 500 µs, maximum 600 µs): the
+        // input climbs ~30 µs a trial past the saturation, far from the maximum, while
+        // the arm stays 3° short at the peak.
+        let mut plan = RestPlan::new(15.0, 45.0);
+        let mut loads = vec![];
+        let mut changes = vec![];
+        for (it, (peak, short)) in [
+            (348.0, 11.6),
+            (367.0, 10.1),
+            (395.0, 6.0),
+            (420.0, 4.7),
+            (445.0, 4.3),
+            (475.0, 3.2),
+            (507.0, 3.0),
+            (536.0, 3.2),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            loads.push(at_peak(it + 1, peak, short));
+            changes.extend(plan.after_trial(&loads, 600.0));
+        }
+        // While the shortfall still fell by a quarter in two trials, learning was
+        // answering; from trial 8 on it is not.
+        assert_eq!(changes.len(), 1, "{changes:?}");
+        assert_eq!(changes[0].iteration, 8);
+        let RestReason::Unanswered {
+            climb_us_per_trial,
+            shortfall_deg,
+        } = changes[0].reason
+        else {
+            panic!("{changes:?}")
+        };
+        assert!((climb_us_per_trial - 30.5).abs() < 1e-9 && shortfall_deg == 3.2);
+        assert!(
+            changes[0].message().contains("3.2° short at the peak"),
+            "{}",
+            changes[0].message()
+        );
+        // A climb with the shortfall within the noise is learning that is done.
+        let mut plan = RestPlan::new(15.0, 45.0);
+        let small = [
+            at_peak(1, 475.0, 1.5),
+            at_peak(2, 507.0, 1.5),
+            at_peak(3, 536.0, 1.5),
+        ];
+        assert_eq!(plan.after_trial(&small, 600.0), None);
+    }
+
+    #[test]
+    fn an_arm_that_reached_its_peak_keeps_its_rest() {
+        // A few flank samples at the limit, or an input racing towards it, while the arm
+        // reached the desired peak: a longer rest would only make the next trial
+        // overshoot.
+        let mut plan = RestPlan::new(15.0, 45.0);
+        let flank = TrialLoad {
+            limit_share: 0.022,
+            ..at_peak(9, 700.0, 0.45)
+        };
+        assert_eq!(plan.after_trial(&[flank], 700.0), None);
+        let racing = [
+            at_peak(5, 587.0, 1.9),
+            at_peak(6, 640.0, 2.3),
+            at_peak(7, 690.0, -0.6),
+        ];
+        assert_eq!(plan.after_trial(&racing, 700.0), None);
+        // The same climb with the arm still short does lengthen it.
+        let short = [
+            at_peak(5, 587.0, 1.9),
+            at_peak(6, 640.0, 2.3),
+            at_peak(7, 690.0, 1.6),
+        ];
+        assert!(matches!(
+            plan.after_trial(&short, 700.0).map(|c| c.reason),
+            Some(RestReason::Approaching { .. })
+        ));
     }
 
     #[test]
@@ -241,5 +368,16 @@ mod tests {
         let j = serde_json::to_value(c).unwrap();
         assert_eq!(j["reason"], "at_limit");
         assert_eq!(serde_json::from_value::<RestChange>(j).unwrap(), c);
+        let u = RestChange {
+            reason: RestReason::Unanswered {
+                climb_us_per_trial: 30.0,
+                shortfall_deg: 3.2,
+            },
+            ..c
+        };
+        let j = serde_json::to_value(u).unwrap();
+        assert_eq!(j["reason"], "unanswered");
+        assert_eq!(j["shortfall_deg"], 3.2);
+        assert_eq!(serde_json::from_value::<RestChange>(j).unwrap(), u);
     }
 }
