@@ -19,10 +19,11 @@ pub const AT_LIMIT_SHARE: f64 = 0.02;
 pub const CLIMB_RISES: usize = 2;
 /// At the present climb the maximum is reached within this many trials.
 pub const HEADROOM_TRIALS: f64 = 2.0;
-/// The arm at least this short (°, mean) around the desired peak: beyond the error of a
-/// tracked trial. An arm that reached its peak was given the force it needed, whatever
-/// the input did on the way; a longer rest would only make the next trial overshoot
-/// (the rested muscle meets the input learned on the tired one).
+/// An input at the limit lengthens the rest only with the arm more than this short (°,
+/// mean) around the desired peak: beyond the error of a tracked trial. Reaching the peak
+/// with a few flank samples at the limit is a muscle that has what it needs; a longer
+/// rest would only make the next trial overshoot (the rested muscle meets the input
+/// learned on the tired one).
 pub const PEAK_SHORT_DEG: f64 = 1.0;
 /// An input climbing over [`CLIMB_RISES`] trials while the shortfall at the peak fell
 /// by less than this fraction is not answered by the muscle.
@@ -147,10 +148,11 @@ impl RestPlan {
 /// Whether the latest trial asks for a longer rest, and why.
 fn why_lengthen(loads: &[TrialLoad], max_pw_us: f64) -> Option<RestReason> {
     let last = loads.last()?;
-    if last.peak_shortfall_deg <= PEAK_SHORT_DEG {
+    // An arm past its peak will be given less input next trial: the climb ends there.
+    if last.peak_shortfall_deg <= 0.0 {
         return None;
     }
-    if last.limit_share >= AT_LIMIT_SHARE {
+    if last.limit_share >= AT_LIMIT_SHARE && last.peak_shortfall_deg > PEAK_SHORT_DEG {
         return Some(RestReason::AtLimit {
             share: last.limit_share,
         });
@@ -321,26 +323,26 @@ mod tests {
 
     #[test]
     fn an_arm_that_reached_its_peak_keeps_its_rest() {
-        // A few flank samples at the limit, or an input racing towards it, while the arm
-        // reached the desired peak: a longer rest would only make the next trial
-        // overshoot.
+        // A few flank samples at the limit with the climb over and the arm at its peak,
+        // or an input racing towards the limit with the arm already past the peak: a
+        // longer rest would only make the next trial overshoot.
         let mut plan = RestPlan::new(15.0, 45.0);
         let flank = TrialLoad {
             limit_share: 0.022,
             ..at_peak(9, 700.0, 0.45)
         };
         assert_eq!(plan.after_trial(&[flank], 700.0), None);
-        let racing = [
+        let past = [
             at_peak(5, 587.0, 1.9),
             at_peak(6, 640.0, 2.3),
             at_peak(7, 690.0, -0.6),
         ];
-        assert_eq!(plan.after_trial(&racing, 700.0), None);
-        // The same climb with the arm still short does lengthen it.
+        assert_eq!(plan.after_trial(&past, 700.0), None);
+        // The same climb with the arm just reaching its peak will fall short next trial.
         let short = [
             at_peak(5, 587.0, 1.9),
             at_peak(6, 640.0, 2.3),
-            at_peak(7, 690.0, 1.6),
+            at_peak(7, 690.0, 0.6),
         ];
         assert!(matches!(
             plan.after_trial(&short, 700.0).map(|c| c.reason),
