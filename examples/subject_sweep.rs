@@ -3,10 +3,10 @@
 //! table. Usage:
 //!
 //! ```text
-//! nice cargo run --release --example subject_sweep -- [DIR] [ITERATIONS] [CONTROLLERS] [SEED]
+//! nice cargo run --release --example subject_sweep -- [DIR] [ITERATIONS] [CONTROLLERS] [SEED] [TRAJECTORIES]
 //! ```
 //! DIR defaults to assets/subjects, ITERATIONS to 10, CONTROLLERS to noilc,npoilc, SEED
-//! (the subjects' noise) to `run`'s default 1.
+//! (the subjects' noise) to `run`'s default 1, TRAJECTORIES to bell:50,sine:50.
 //! Fatigue and noise are on (the `run` defaults, rests lengthened up to 3× when the
 //! muscle tires). "above peak" is the highest recorded angle (calibration included)
 //! minus the desired peak; "last rest" the rest the session ended with.
@@ -65,6 +65,13 @@ fn main() -> anyhow::Result<()> {
         .map(String::from)
         .collect();
     let seed = args.get(4).cloned().unwrap_or("1".into());
+    let trajectories: Vec<String> = args
+        .get(5)
+        .cloned()
+        .unwrap_or("bell:50,sine:50".into())
+        .split(',')
+        .map(String::from)
+        .collect();
     let mut files: Vec<_> = std::fs::read_dir(&dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
@@ -72,9 +79,9 @@ fn main() -> anyhow::Result<()> {
     files.sort();
     let mut cases = vec![];
     for f in &files {
-        for t in ["bell:50", "sine:50"] {
+        for t in &trajectories {
             for c in &controllers {
-                cases.push((f.display().to_string(), t.to_string(), c.clone()));
+                cases.push((f.display().to_string(), t.clone(), c.clone()));
             }
         }
     }
@@ -92,7 +99,7 @@ fn main() -> anyhow::Result<()> {
         w.run.iterations = iterations;
         w.run
     };
-    let first = base(&cases[0].0, "bell:50", "noilc");
+    let first = base(&cases[0].0, &trajectories[0], "noilc");
     let model = model_cache::obtain(None, &first.pretrain_config(), &mut |s| eprintln!("{s}"))?;
     let rows: Vec<String> = cases
         .par_iter()
@@ -121,7 +128,7 @@ fn main() -> anyhow::Result<()> {
                         "| {} | {t} | {c} | {:.1} | {:+.1} | {:+.1} | {:.2} | {:.2} | {} | {:.0} % | {} | {} | {:.1e} | {} |",
                         p.name,
                         cal.map_or(0.0, |c| c.fit.stimulation_s),
-                        peaks.calibration_deg - 50.0,
+                        peaks.calibration_deg - peaks.desired_peak_deg,
                         peaks.trials_deg - peaks.desired_peak_deg,
                         out.iterations[0].rmse_deg,
                         s.final_rmse_deg,
