@@ -122,6 +122,9 @@ pub struct RehaStim2 {
     idle: IdleKeepAlive,
     /// When the last StartChannelListMode went out and its pulse width (None: resend).
     last_update: Option<(Instant, u16)>,
+    /// Acks matched while waiting for another reply (a late StopChannelListModeAck
+    /// arriving while GetStimulationMode is asked), kept for the request they answer.
+    replies: VecDeque<(u8, u8, Vec<u8>)>,
 }
 
 impl RehaStim2 {
@@ -163,6 +166,7 @@ impl RehaStim2 {
             device_version: vec![],
             stats: Sm2Stats::default(),
             last_update: None,
+            replies: VecDeque::new(),
         })
     }
 
@@ -309,8 +313,33 @@ impl RehaStim2 {
         self.process(got);
     }
 
+    /// Wait until `deadline` for an ack `ack` to one of the packet numbers `sent`; acks
+    /// matched meanwhile that answer something else are kept in `replies`.
+    fn await_reply(&mut self, sent: &[u8], ack: u8, deadline: Instant) -> Option<Vec<u8>> {
+        loop {
+            if let Some(i) = self
+                .replies
+                .iter()
+                .position(|(num, c, _)| sent.contains(num) && *c == ack)
+            {
+                return self.replies.remove(i).map(|(_, _, d)| d);
+            }
+            let now = Instant::now();
+            if now >= deadline || self.link.disconnected().is_some() {
+                return None;
+            }
+            let got = self.link.wait(deadline - now);
+            let matched = self.process(got);
+            self.replies.extend(matched);
+            while self.replies.len() > 32 {
+                self.replies.pop_front();
+            }
+        }
+    }
+
     /// Send `command` and wait for its ack `ack`; retried on transfer errors and
-    /// missing replies. Returns the ack's data.
+    /// missing replies. Returns the ack's data. A reply is the device's answer to any
+    /// attempt, however late it arrives within the attempts.
     fn request(
         &mut self,
         command: u8,
@@ -318,6 +347,7 @@ impl RehaStim2 {
         ack: u8,
         what: &str,
     ) -> Result<Vec<u8>, DeviceError> {
+        self.replies.clear();
         let mut sent = Vec::new();
         for attempt in 0..self.cfg.attempts.max(1) {
             if attempt > 0 {
@@ -326,17 +356,17 @@ impl RehaStim2 {
             let n = self.send(command, data.clone(), Some((ack, None)))?;
             sent.push(n);
             let deadline = Instant::now() + self.cfg.ack_timeout;
-            let mut reply = None;
-            while reply.is_none() && Instant::now() < deadline {
-                let got = self
-                    .link
-                    .wait(deadline.saturating_duration_since(Instant::now()));
-                self.link.check()?;
-                reply = self
-                    .process(got)
-                    .into_iter()
-                    .find(|(num, c, _)| sent.contains(num) && *c == ack)
-                    .map(|(_, _, d)| d);
+            let mut reply = self.await_reply(&sent, ack, deadline);
+            self.link.check()?;
+            if reply.is_none() && command == cmd::STOP_CHANNEL_LIST_MODE {
+                // No reply within 100 ms: ask the mode; a stop already in effect needs no
+                // resend. The stop's own ack may arrive meanwhile (a device at its
+                // maximum response time): it counts.
+                let mode = self.mode();
+                reply = self.await_reply(&sent, ack, Instant::now());
+                if reply.is_none() && mode.is_some_and(|m| m != codec::mode::STARTED) {
+                    return Ok(vec![0]);
+                }
             }
             match reply {
                 Some(d) if d.first().map(|b| *b as i8) == Some(-1) => {
@@ -347,15 +377,7 @@ impl RehaStim2 {
                     self.lost_reported = false;
                     return Ok(d);
                 }
-                None => {
-                    // No reply within 100 ms: ask the mode; a stop already in effect
-                    // needs no resend.
-                    if command == cmd::STOP_CHANNEL_LIST_MODE
-                        && self.mode().is_some_and(|m| m != codec::mode::STARTED)
-                    {
-                        return Ok(vec![0]);
-                    }
-                }
+                None => {}
             }
         }
         Err(DeviceError::Timeout(format!(
@@ -374,21 +396,10 @@ impl RehaStim2 {
             )
             .ok()?;
         let deadline = Instant::now() + self.cfg.ack_timeout;
-        while Instant::now() < deadline {
-            let got = self
-                .link
-                .wait(deadline.saturating_duration_since(Instant::now()));
-            if let Some((_, _, d)) = self
-                .process(got)
-                .into_iter()
-                .find(|(num, c, _)| *num == n && *c == cmd::GET_STIMULATION_MODE_ACK)
-            {
-                return (d.first().map(|b| *b as i8) == Some(0))
-                    .then(|| d.get(1).copied())
-                    .flatten();
-            }
-        }
-        None
+        let d = self.await_reply(&[n], cmd::GET_STIMULATION_MODE_ACK, deadline)?;
+        (d.first().map(|b| *b as i8) == Some(0))
+            .then(|| d.get(1).copied())
+            .flatten()
     }
 
     fn info_for(&self) -> DeviceInfo {
