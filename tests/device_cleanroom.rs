@@ -405,6 +405,8 @@ struct Sm2Options {
     double_init: bool,
     /// Send an unsolicited MOTOmed ActualValues packet (command 60) every 100 ms.
     motomed_values: bool,
+    /// Answer the first InitChannelListMode with −8 (busy).
+    busy_once: bool,
 }
 
 impl Default for Sm2Options {
@@ -415,6 +417,7 @@ impl Default for Sm2Options {
             already_initialised: false,
             double_init: false,
             motomed_values: false,
+            busy_once: false,
         }
     }
 }
@@ -525,6 +528,10 @@ impl Sm2Dev {
                 }
                 if self.mode == Sm2Mode::Started {
                     return ack(-3, &[]);
+                }
+                if self.o.busy_once {
+                    self.o.busy_once = false;
+                    return ack(-8, &[]);
                 }
                 self.active = d[1];
                 self.mode = Sm2Mode::Initialised;
@@ -740,6 +747,16 @@ fn sm2_unsolicited_motomed_packets_and_a_double_init() {
         ..Sm2Options::default()
     };
     sm2_session(o, Style::default(), 1);
+}
+
+#[test]
+fn sm2_busy_answer_to_the_first_init_channel_list_mode_is_retried() {
+    let o = Sm2Options {
+        busy_once: true,
+        ..Sm2Options::default()
+    };
+    let dev = sm2_session(o, Style::default(), 1);
+    dev.with(|d| assert_eq!(d.count(30), 2, "InitChannelListMode asked again"));
 }
 
 #[test]

@@ -372,6 +372,16 @@ impl RehaStim2 {
                 Some(d) if d.first().map(|b| *b as i8) == Some(-1) => {
                     self.stats.transfer_errors += 1;
                 }
+                Some(d)
+                    if d.first().map(|b| *b as i8) == Some(-8)
+                        && attempt + 1 < self.cfg.attempts.max(1) =>
+                {
+                    // Busy (InitChannelListMode): transient; ask again after a command
+                    // latency, like the transfer errors the updates already retry. Busy
+                    // to the last attempt is the answer (the caller names it).
+                    self.stats.transfer_errors += 1;
+                    std::thread::sleep(Duration::from_millis(25));
+                }
                 Some(d) => {
                     self.acks.lost_in_a_row = 0;
                     self.lost_reported = false;
