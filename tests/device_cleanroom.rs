@@ -26,6 +26,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+mod common;
+
 // ---------------------------------------------------------------------------------
 // Hand-written framing (from the description only)
 // ---------------------------------------------------------------------------------
@@ -1512,4 +1514,99 @@ fn fsp_stop_handle_puts_the_stop_on_the_wire() {
         d.count(0x04) > stops && d.applied == [0, 0] && d.state == 0
     });
     drop(stim);
+}
+
+// ---------------------------------------------------------------------------------
+// `fes-ilc run` end to end against the clean-room RehaStim2
+// ---------------------------------------------------------------------------------
+
+/// A goniometer stream on its own pty (`t_ms,angle_deg` lines at 100 Hz) whose angle
+/// follows the clean-room device's output (pulse width × current / 40 mA, 0.1 °/µs).
+fn spawn_angle(dev: Arc<Mutex<Sm2Dev>>, quit: Arc<AtomicBool>) -> (String, JoinHandle<()>) {
+    let mut pty = EmulatorPty::open().unwrap();
+    let path = pty.path.clone();
+    let t = std::thread::spawn(move || {
+        let _slave = pty.slave.take();
+        let t0 = Instant::now();
+        let mut angle = 0.0f64;
+        let mut k = 0u64;
+        while !quit.load(Ordering::SeqCst) {
+            let (pw, ma) = dev.lock().unwrap().out;
+            let target = pw as f64 * ma as f64 / 40.0 * 0.1;
+            angle += (target - angle) * 0.1;
+            let line = format!("{},{:.3}\n", t0.elapsed().as_millis(), angle);
+            let _ = pty.master.write_all(line.as_bytes());
+            let _ = pty.master.flush();
+            k += 1;
+            let next = t0 + Duration::from_millis(10 * k);
+            if let Some(d) = next.checked_duration_since(Instant::now()) {
+                std::thread::sleep(d);
+            }
+        }
+    });
+    (path, t)
+}
+
+#[test]
+fn run_against_the_cleanroom_rehastim2_completes_and_ends_off() {
+    let _g = common::serial_lock();
+    for attempt in 1..=3 {
+        let dev = Device::spawn(Sm2Dev::new(Sm2Options::default()), Style::default());
+        let quit = Arc::new(AtomicBool::new(false));
+        let (angle_path, angle_thread) = spawn_angle(dev.model.clone(), quit.clone());
+        let tmp = tempfile::tempdir().unwrap();
+        let mut run = std::process::Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+            .args(["run", "--subject", "stroke-1", "--controller", "npoilc"])
+            .args(["--trajectory", "bell:30:1:0.4", "--trial-s", "2"])
+            .args(["--rest-s", "0.5", "--iterations", "2"])
+            .arg("--device")
+            .arg(format!("rehastim2:{}", dev.path))
+            .arg("--angle")
+            .arg(format!("serial:{angle_path}"))
+            .args(["--current-ma", "24"])
+            .arg("--model")
+            .arg(common::small_model())
+            .arg("--record")
+            .arg(tmp.path().join("records"))
+            .arg("--json")
+            .args(["--calibrate", "never"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let st = common::wait_exit(&mut run, Duration::from_secs(60)).expect("run ends in time");
+        let (out, err) = common::output_of(run);
+        quit.store(true, Ordering::SeqCst);
+        let _ = angle_thread.join();
+        if !st.success() && attempt < 3 && err.contains("sensor zeroing failed") {
+            eprintln!("attempt {attempt}: zeroing refused under load: {err}");
+            continue;
+        }
+        assert!(st.success(), "fes-ilc run failed: {err}");
+        let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+        assert_eq!(summary["completed"], true, "{out}");
+        dev.with(|d| {
+            assert!(d.count(30) >= 2, "InitChannelListMode per trial");
+            assert!(d.count(34) >= 2, "StopChannelListMode per trial");
+            assert!(!d.widths.is_empty(), "the trials stimulated");
+            assert!(
+                d.widths.iter().all(|&w| (20..=500).contains(&w)),
+                "{:?}",
+                d.widths
+            );
+            assert_eq!(d.mode, Sm2Mode::Start, "channel list stopped at the end");
+            assert_eq!(d.out, (0, 0), "output off at the end");
+            assert!(d.rejected.is_empty(), "device rejected: {:?}", d.rejected);
+            assert_eq!(d.watchdog_expired, 0, "device watchdog expired");
+            assert_eq!(d.rx.bad, 0, "corrupt frames from the host");
+            // The profile's current on every stimulating update.
+            assert!(
+                d.got
+                    .iter()
+                    .filter(|p| p.1 == 32 && p.2.len() == 4 && p.2[3] != 0)
+                    .all(|p| p.2[3] == 24)
+            );
+        });
+        return;
+    }
 }
