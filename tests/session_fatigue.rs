@@ -59,7 +59,15 @@ fn a_fatiguing_session_says_so_once_with_advice_in_json_and_the_record() {
         f["message"].as_str().unwrap().contains("fatigue suspected"),
         "{f}"
     );
-    assert!(f["advice"].as_str().unwrap().contains("rest longer"), "{f}");
+    // The session lengthens its own rests (up to 3 × 15 s): the advice says so rather
+    // than telling the operator to do what is already being done.
+    let advice = f["advice"].as_str().unwrap();
+    assert!(
+        advice.contains("lengthens its rests itself (up to 45 s)")
+            && !advice.contains("rest longer"),
+        "{f}"
+    );
+    assert_eq!(f["longest_rest_s"], 45.0, "{f}");
     assert_eq!(f["max_pw_us"], 600.0, "{f}");
     // Reported after its trial's iteration line.
     let pos = |p: &dyn Fn(&Value) -> bool| lines.iter().position(p).unwrap();
@@ -72,6 +80,20 @@ fn a_fatiguing_session_says_so_once_with_advice_in_json_and_the_record() {
     let rec = summary_json(&records);
     assert_eq!(rec["fatigue"]["iteration"], it, "{rec}");
     assert_eq!(rec["fatigue"]["advice"], f["advice"], "{rec}");
+}
+
+#[test]
+fn with_fixed_rests_the_advice_is_to_rest_longer() {
+    let (lines, _records) = run_json("stroke-1", "sine:50", &["--max-rest-s", "15"]);
+    let f = lines
+        .iter()
+        .find(|l| l["event"] == "fatigue_suspected")
+        .unwrap_or_else(|| panic!("{lines:?}"));
+    assert!(
+        f["advice"].as_str().unwrap().starts_with("rest longer"),
+        "{f}"
+    );
+    assert!(f.get("longest_rest_s").is_none(), "{f}");
 }
 
 #[test]

@@ -78,6 +78,7 @@ fn fatigue_event() -> SessionEvent {
             },
             peak_us: 599.0,
             max_pw_us: 600.0,
+            longest_rest_s: Some(45.0),
         },
     }
 }

@@ -287,7 +287,9 @@ impl<'a> SessionEngine<'a> {
             rest_changes: vec![],
         };
         let max_pw = self.cfg.limiter.max_pw_us;
-        let mut fatigue = super::fatigue::FatigueWatch::new(max_pw);
+        let mut fatigue = super::fatigue::FatigueWatch::new(max_pw).with_adaptive_rest(
+            (self.cfg.max_rest_s > self.cfg.rest_s).then_some(self.cfg.max_rest_s),
+        );
         let mut rests = super::rest::RestPlan::new(self.cfg.rest_s, self.cfg.max_rest_s);
         let mut update = controller.first(&desired);
         for it in 1..=self.cfg.iterations {

@@ -122,10 +122,17 @@ pub struct FatigueFinding {
     pub sign: FatigueSign,
     pub peak_us: f64,
     pub max_pw_us: f64,
+    /// The longest rest (s) the session lengthens its own rests to (docs/METHOD.md,
+    /// "Rest adaptation"); `None` when its rests are fixed. The advice depends on it:
+    /// "rest longer" is no advice to an operator whose session already does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub longest_rest_s: Option<f64>,
 }
 
 /// What an operator can do about it, in the order a therapist would try it.
 pub const ADVICE: &str = "rest longer between trials, raise the maximum pulse width if the electrode check allows it, or stop for today";
+/// The same when the session lengthens its rests itself (`{}`: the longest rest, s).
+pub const ADVICE_ADAPTIVE_REST: &str = "the session lengthens its rests itself (up to {} s); raise the maximum pulse width if the electrode check allows it, or stop for today";
 
 impl FatigueFinding {
     /// The finding in one sentence (without the advice).
@@ -152,8 +159,11 @@ impl FatigueFinding {
     }
 
     /// What to do about it.
-    pub fn advice(&self) -> &'static str {
-        ADVICE
+    pub fn advice(&self) -> String {
+        match self.longest_rest_s {
+            Some(l) => ADVICE_ADAPTIVE_REST.replace("{}", &format!("{l:.0}")),
+            None => ADVICE.to_string(),
+        }
     }
 }
 
@@ -177,7 +187,7 @@ impl From<FatigueFinding> for FatigueNote {
         Self {
             finding: f,
             message: f.message(),
-            advice: f.advice().to_string(),
+            advice: f.advice(),
         }
     }
 }
@@ -190,6 +200,7 @@ pub fn assess(loads: &[TrialLoad], max_pw_us: f64) -> Option<FatigueFinding> {
         sign,
         peak_us: last.peak_us,
         max_pw_us,
+        longest_rest_s: None,
     };
     if last.limit_share >= AT_LIMIT_SHARE {
         return Some(finding(FatigueSign::AtLimit {
@@ -217,6 +228,7 @@ pub fn assess(loads: &[TrialLoad], max_pw_us: f64) -> Option<FatigueFinding> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct FatigueWatch {
     max_pw_us: f64,
+    longest_rest_s: Option<f64>,
     loads: Vec<TrialLoad>,
     reported: bool,
 }
@@ -225,9 +237,16 @@ impl FatigueWatch {
     pub fn new(max_pw_us: f64) -> Self {
         Self {
             max_pw_us,
+            longest_rest_s: None,
             loads: Vec::new(),
             reported: false,
         }
+    }
+
+    /// A session whose rests lengthen up to `longest_rest_s` (its findings say so).
+    pub fn with_adaptive_rest(mut self, longest_rest_s: Option<f64>) -> Self {
+        self.longest_rest_s = longest_rest_s;
+        self
     }
 
     /// The session's trials so far, oldest first.
@@ -243,7 +262,10 @@ impl FatigueWatch {
         }
         let f = assess(&self.loads, self.max_pw_us)?;
         self.reported = true;
-        Some(f)
+        Some(FatigueFinding {
+            longest_rest_s: self.longest_rest_s,
+            ..f
+        })
     }
 }
 
@@ -374,9 +396,29 @@ mod tests {
             },
             peak_us: 599.0,
             max_pw_us: 600.0,
+            longest_rest_s: None,
         };
         let j = serde_json::to_value(f).unwrap();
         assert_eq!(j["sign"], "at_limit");
+        assert!(j.get("longest_rest_s").is_none());
         assert_eq!(serde_json::from_value::<FatigueFinding>(j).unwrap(), f);
+        assert!(f.advice().starts_with("rest longer"));
+        // A session that lengthens its own rests says so instead.
+        let adaptive = FatigueFinding {
+            longest_rest_s: Some(45.0),
+            ..f
+        };
+        let j = serde_json::to_value(adaptive).unwrap();
+        assert_eq!(j["longest_rest_s"], 45.0);
+        assert_eq!(
+            serde_json::from_value::<FatigueFinding>(j).unwrap(),
+            adaptive
+        );
+        let advice = adaptive.advice();
+        assert!(
+            advice.contains("lengthens its rests itself (up to 45 s)")
+                && !advice.contains("rest longer"),
+            "{advice}"
+        );
     }
 }

@@ -319,11 +319,14 @@ pub fn fatigue_lines(f: &FatigueFinding) -> [String; 2] {
             f.iteration, f.peak_us, f.max_pw_us
         ),
     };
-    [
-        format!("⚠ FATIGUE {what}"),
-        "→ rest longer, raise the limit if the electrode check allows, or stop for today"
+    let todo = match f.longest_rest_s {
+        Some(l) => format!(
+            "→ rests lengthen (to {l:.0} s); raise the limit if the electrode check allows, or stop for today"
+        ),
+        None => "→ rest longer, raise the limit if the electrode check allows, or stop for today"
             .to_string(),
-    ]
+    };
+    [format!("⚠ FATIGUE {what}"), todo]
 }
 
 /// Rows `text` takes when word-wrapped at `width` columns.
