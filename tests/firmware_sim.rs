@@ -10,8 +10,10 @@
 //! are missing the tests print a skip message and pass, unless the `CI` environment
 //! variable is set, in which case they fail.
 //!
-//! The frame encoder/decoder here is deliberately local to this file: it is an
+//! The framing (`tests/common/fsp_wire.rs`) is deliberately not the crate's: an
 //! independent implementation of docs/PROTOCOL.md, checked against the golden frames.
+
+mod common;
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -38,61 +40,7 @@ const ACK: u8 = 0x82;
 const FAULT: u8 = 0x83;
 const ANGLE: u8 = 0x84;
 
-/// CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR).
-const CRC16: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_IBM_3740);
-
-fn cobs_encode(data: &[u8]) -> Vec<u8> {
-    let mut out = vec![0u8];
-    let mut code_pos = 0;
-    let mut code = 1u8;
-    for &b in data {
-        if b == 0 {
-            out[code_pos] = code;
-            code_pos = out.len();
-            out.push(0);
-            code = 1;
-        } else {
-            out.push(b);
-            code += 1;
-            if code == 0xFF {
-                out[code_pos] = code;
-                code_pos = out.len();
-                out.push(0);
-                code = 1;
-            }
-        }
-    }
-    out[code_pos] = code;
-    out.push(0);
-    out
-}
-
-fn cobs_decode(data: &[u8]) -> Option<Vec<u8>> {
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < data.len() {
-        let code = data[i] as usize;
-        i += 1;
-        if code == 0 || i + code - 1 > data.len() {
-            return None;
-        }
-        out.extend_from_slice(&data[i..i + code - 1]);
-        i += code - 1;
-        if code != 0xFF && i < data.len() {
-            out.push(0);
-        }
-    }
-    Some(out)
-}
-
-/// A whole wire frame: COBS(type, seq, body, crc16 LE) followed by 0x00.
-fn encode(ty: u8, seq: u8, body: &[u8]) -> Vec<u8> {
-    let mut raw = vec![ty, seq];
-    raw.extend_from_slice(body);
-    let crc = CRC16.checksum(&raw);
-    raw.extend_from_slice(&crc.to_le_bytes());
-    cobs_encode(&raw)
-}
+use common::fsp_wire::{cobs_decode, crc16, frame as encode};
 
 #[derive(Debug, Clone, PartialEq)]
 struct Frame {
@@ -116,7 +64,7 @@ fn decode(enc: &[u8]) -> Option<Frame> {
         return None;
     }
     let (data, crc) = raw.split_at(raw.len() - 2);
-    if CRC16.checksum(data) != u16::from_le_bytes([crc[0], crc[1]]) {
+    if crc16(data) != u16::from_le_bytes([crc[0], crc[1]]) {
         return None;
     }
     let mut wire = enc.to_vec();
@@ -522,7 +470,7 @@ fn local_codec_reproduces_the_spec_golden_frames() {
     info.push(40);
     info.extend_from_slice(b"1.0");
     assert_eq!(encode(INFO, 0, &info), hex(G_INFO));
-    assert_eq!(CRC16.checksum(b"123456789"), 0x29B1);
+    assert_eq!(crc16(b"123456789"), 0x29B1);
     let g = hex(G_ACK);
     let f = decode(&g[..g.len() - 1]).unwrap();
     assert_eq!((f.ty, f.seq, f.body), (ACK, 2, ack_body(2, 1, 300)));

@@ -3,6 +3,7 @@
 //! `fes-ilc run` children, records.
 #![allow(dead_code)]
 
+pub mod fsp_wire;
 pub mod proxy;
 pub mod tui_rig;
 
