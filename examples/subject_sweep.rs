@@ -57,21 +57,14 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let dir = args.get(1).cloned().unwrap_or("assets/subjects".into());
     let iterations: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
-    let controllers: Vec<String> = args
-        .get(3)
-        .cloned()
-        .unwrap_or("noilc,npoilc".into())
-        .split(',')
-        .map(String::from)
-        .collect();
+    // A comma-separated argument, or its default.
+    let list = |i: usize, default: &str| -> Vec<String> {
+        let a = args.get(i).map_or(default, String::as_str);
+        a.split(',').map(String::from).collect()
+    };
+    let controllers = list(3, "noilc,npoilc");
     let seed = args.get(4).cloned().unwrap_or("1".into());
-    let trajectories: Vec<String> = args
-        .get(5)
-        .cloned()
-        .unwrap_or("bell:50,sine:50".into())
-        .split(',')
-        .map(String::from)
-        .collect();
+    let trajectories = list(5, "bell:50,sine:50");
     let mut files: Vec<_> = std::fs::read_dir(&dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))

@@ -131,8 +131,6 @@ pub struct FatigueFinding {
 
 /// What an operator can do about it, in the order a therapist would try it.
 pub const ADVICE: &str = "rest longer between trials, raise the maximum pulse width if the electrode check allows it, or stop for today";
-/// The same when the session lengthens its rests itself (`{}`: the longest rest, s).
-pub const ADVICE_ADAPTIVE_REST: &str = "the session lengthens its rests itself (up to {} s); raise the maximum pulse width if the electrode check allows it, or stop for today";
 
 impl FatigueFinding {
     /// The finding in one sentence (without the advice).
@@ -161,7 +159,9 @@ impl FatigueFinding {
     /// What to do about it.
     pub fn advice(&self) -> String {
         match self.longest_rest_s {
-            Some(l) => ADVICE_ADAPTIVE_REST.replace("{}", &format!("{l:.0}")),
+            Some(l) => format!(
+                "the session lengthens its rests itself (up to {l:.0} s); raise the maximum pulse width if the electrode check allows it, or stop for today"
+            ),
             None => ADVICE.to_string(),
         }
     }
