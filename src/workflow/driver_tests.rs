@@ -152,6 +152,20 @@ fn zeroing_and_electrode_check_are_written_into_the_stored_profile() {
         ),
         "{evs:?}"
     );
+    // … and before it was announced: whoever reads "accepted" or "done" (the TUI, a
+    // script) finds the result in the profile file already.
+    let pos = |f: &dyn Fn(&WorkflowEvent) -> bool| evs.iter().position(f).expect("event");
+    let zero_saved = pos(
+        &|e| matches!(e, WorkflowEvent::Profile { saved: Some(_), profile } if profile.zero.is_some()),
+    );
+    let accepted = pos(&|e| matches!(e, WorkflowEvent::Zeroing(ZeroingEvent::Accepted { .. })));
+    assert!(zero_saved < accepted, "{evs:?}");
+    let check_saved = pos(&|e| {
+        matches!(e, WorkflowEvent::Profile { saved: Some(_), profile }
+            if profile.electrode_checks.len() == 1)
+    });
+    let done = pos(&|e| matches!(e, WorkflowEvent::Electrodes(ElectrodeEvent::Done { .. })));
+    assert!(check_saved < done, "{evs:?}");
     let p = ProfileStore::new(dir.path()).load("T-001").unwrap();
     assert!(p.zero.is_some(), "{p:?}");
     assert_eq!(p.electrode_checks.len(), 1, "{p:?}");

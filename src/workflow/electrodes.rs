@@ -104,6 +104,9 @@ pub fn electrode_check_step(
             None => format!("no response, as on {}", h.previous_timestamp),
         })
     });
+    // Stored before it is announced, as the zero offset is.
+    bench.profile.push_electrode_check(r.to_entry());
+    let saved = bench.save_profile(sink);
     sink(WorkflowEvent::Electrodes(ElectrodeEvent::Done {
         threshold_us: r.threshold_us,
         gain_deg_per_100us: r.gain_deg_per_100us,
@@ -111,8 +114,7 @@ pub fn electrode_check_step(
         advice: r.advice.clone(),
         history,
     }));
-    bench.profile.push_electrode_check(r.to_entry());
-    bench.save_profile(sink)?;
+    saved?;
     Ok(r)
 }
 

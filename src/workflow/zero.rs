@@ -54,19 +54,22 @@ pub fn zero_sensor_step(
             )));
         }
     };
-    sink(WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
-        offset_deg: z.offset_deg,
-        spread_deg: z.spread_deg,
-        rate_hz: z.rate_hz,
-        timestamp: z.timestamp.clone(),
-    }));
     let entry = profile_entry(&z);
     bench.profile.zero = Some(entry.clone());
     bench.set_zero(Zero {
         offset_rad: z.offset_rad,
         entry,
     });
-    bench.save_profile(sink)?;
+    // Stored before it is announced: whoever reads "accepted" finds the offset in the
+    // profile (a failed save is its own error event; the offset still holds for this run).
+    let saved = bench.save_profile(sink);
+    sink(WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
+        offset_deg: z.offset_deg,
+        spread_deg: z.spread_deg,
+        rate_hz: z.rate_hz,
+        timestamp: z.timestamp.clone(),
+    }));
+    saved?;
     Ok(z)
 }
 
