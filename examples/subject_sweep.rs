@@ -115,7 +115,9 @@ fn main() -> anyhow::Result<()> {
             match res {
                 Ok(done) => {
                     let out = done.outcome;
-                    let s = out.summary.clone().expect("iterations ran");
+                    let Some(s) = out.summary.clone() else {
+                        return format!("| {} | {t} | {c} | stopped: {:?} |", p.name, out.stopped);
+                    };
                     let cal = out.calibration.as_ref();
                     format!(
                         "| {} | {t} | {c} | {:.1} | {:+.1} | {:+.1} | {:.2} | {:.2} | {} | {:.0} % | {} | {} | {:.1e} | {} |",

@@ -6,15 +6,18 @@
 //!
 //! 1. **Ramp** from 0 µs, fast below any visible response and slower as the predicted
 //!    angle (smoothed angle + lead × its slope) nears the session's desired peak; the
-//!    pulse width where the angle first rises 3° is the motor threshold, the width
-//!    where the predicted angle reaches the peak is the top. An arm too weak for the
-//!    peak ends the ramp where its angle stops rising.
-//! 2. **Bumps**: four raised-cosine pulses between a base below the threshold and
+//!    pulse width where the angle first rises 3° is the motor threshold. Where the
+//!    predicted angle reaches the peak the ramp holds until the arm settles and then
+//!    creeps on; the width where the angle comes within a few degrees of the peak is
+//!    the top. An arm too weak for the peak ends the ramp where its angle stops rising.
+//! 2. **Descent** to the base in 1.5 s (not a step: a lightly damped arm dropped from a
+//!    high peak swings past full extension).
+//! 3. **Bumps**: four raised-cosine pulses between a base below the threshold and
 //!    fractions of the top, of different lengths, so the fit sees the recruitment curve
 //!    and the dynamics across the range the session will use.
 //!
 //! Every second of it stimulates and tires the arm before the first trial, so it is
-//! kept short (about 20–35 s of stimulation).
+//! kept short (about 20–40 s of stimulation).
 //!
 //! Throughout, while the angle is above the desired peak (plus a small allowance) the
 //! amplitude shrinks every sample, and the top is lowered to what was sent: the
@@ -53,6 +56,14 @@ pub struct CalibrationConfig {
     /// peak, and ramping on to the maximum pulse width only tires it.
     pub stall_s: f64,
     pub stall_rise_deg: f64,
+    /// The predicted angle reaching the peak only pauses the ramp: it holds the width
+    /// until the arm settles (smoothed slope below `settled_deg_per_s`) and then creeps
+    /// on, until the smoothed angle is within `reach_deg` of the peak. A steep arm
+    /// whose angle was still rising fast when the prediction crossed the peak would
+    /// otherwise leave the fit without data near the peak (the first trial then
+    /// extrapolates and overshoots).
+    pub reach_deg: f64,
+    pub settled_deg_per_s: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -67,6 +78,8 @@ impl Default for CalibrationConfig {
             threshold_rise_deg: 3.0,
             stall_s: 3.0,
             stall_rise_deg: 1.0,
+            reach_deg: 3.0,
+            settled_deg_per_s: 2.0,
             // Four bumps (14 s): the top, two levels between and one short one for the
             // fast dynamics. Six (25.5 s) fitted no better and tired the arm more.
             bumps: vec![(3.0, 0.55), (5.0, 1.0), (2.0, 0.4), (4.0, 0.8)],
@@ -77,7 +90,7 @@ impl Default for CalibrationConfig {
 impl CalibrationConfig {
     /// Most samples the trial can take at `ts_s`.
     pub fn max_samples(&self, ts_s: f64) -> usize {
-        let gaps = self.bumps.len() as f64 * BUMP_GAP_S + 2.0 * BUMP_GAP_S;
+        let gaps = self.bumps.len() as f64 * BUMP_GAP_S + 2.0 * BUMP_GAP_S + DESCENT_S;
         let bumps: f64 = self.bumps.iter().map(|b| b.0).sum();
         ((self.max_ramp_s + bumps + gaps) / ts_s).ceil() as usize
     }
@@ -88,9 +101,18 @@ const BUMP_GAP_S: f64 = 0.5;
 /// Samples of the moving average of the angle.
 const SMOOTH: usize = 10;
 
+/// Time from the top of the ramp down to the base of the bumps (s): stepping down at
+/// once drops a lightly damped arm from near the peak into extension (past the range
+/// of motion on a high peak).
+const DESCENT_S: f64 = 1.5;
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     Ramp,
+    /// From the top down to the base, started at sample `start`.
+    Descent {
+        start: usize,
+    },
     /// Bump `i` started at sample `start`.
     Bump {
         i: usize,
@@ -156,7 +178,7 @@ impl Excitation {
         self.top_us = self.u.max(1.0);
         let thr = self.threshold_us.unwrap_or(0.6 * self.top_us);
         self.base_us = (0.7 * thr).min(0.7 * self.top_us);
-        self.phase = Phase::Bump { i: 0, start: k };
+        self.phase = Phase::Descent { start: k };
     }
 }
 
@@ -198,14 +220,36 @@ impl TrialInput for Excitation {
                 let stalled = self.threshold_us.is_some()
                     && (k - self.ramp_best.1) as f64 * self.ts >= self.cfg.stall_s;
                 let ramp_over = k as f64 * self.ts >= self.cfg.max_ramp_s || stalled;
-                if predicted >= self.peak_rad || over > 0.0 || self.u >= self.max_us || ramp_over {
+                let reached = ys >= self.peak_rad - self.cfg.reach_deg.to_radians();
+                let settled = slope < self.cfg.settled_deg_per_s.to_radians();
+                if over > 0.0 || self.u >= self.max_us || ramp_over || reached {
                     self.start_bumps(k);
+                } else if predicted >= self.peak_rad && !settled {
+                    // Hold: the arm is still on its way to what this width gives; back
+                    // off slowly where it is heading past the allowance.
+                    if predicted > self.peak_rad + self.cfg.allowance_deg.to_radians() {
+                        self.u = (self.u - self.cfg.mid_ramp_us_per_s * self.ts).max(0.0);
+                    }
                 } else {
                     self.u = (self.u + rate * self.ts).min(self.max_us);
                 }
                 if over > 0.0 {
                     self.u *= self.scale;
                 }
+                self.u
+            }
+            Phase::Descent { start } => {
+                if over > 0.0 {
+                    self.top_us = self.top_us.min(self.u);
+                }
+                let x = ((k - start) as f64 * self.ts / DESCENT_S).min(1.0);
+                let shape = 0.5 * (1.0 + (std::f64::consts::PI * x).cos());
+                let u = self.base_us + shape * (self.top_us - self.base_us).max(0.0);
+                if x >= 1.0 {
+                    self.phase = Phase::Bump { i: 0, start: k };
+                }
+                // Never above what was sent: a cut while over holds.
+                self.u = u.min(self.u).min(self.max_us);
                 self.u
             }
             Phase::Bump { i, start } => {
@@ -292,21 +336,48 @@ mod tests {
     /// Run the excitation on a toy arm: a first-order lag (τ 0.2 s) behind a static
     /// curve that rises from 100 µs and saturates at `sat_rad` from 300 µs on.
     fn run_toy(sat_rad: f64) -> (Excitation, Vec<f64>) {
+        let (ex, us, _) = run_toy_lagging(sat_rad, 0.2, 1.0);
+        (ex, us)
+    }
+
+    /// [`run_toy`] with the lag `tau_s` and the static curve raised to `power` (steep
+    /// near the top); also returns the angles.
+    fn run_toy_lagging(sat_rad: f64, tau_s: f64, power: f64) -> (Excitation, Vec<f64>, Vec<f64>) {
         let ts = 0.01;
         let cfg = CalibrationConfig::default();
         let n = cfg.max_samples(ts);
         let mut ex = Excitation::new(cfg, ts, 50f64.to_radians(), 800.0);
-        let (mut y, mut us) = (0.0, vec![]);
+        let (mut y, mut us, mut ys) = (0.0, vec![], vec![]);
         for k in 0..n {
             let u = ex.request(k, y);
             us.push(u);
-            let target = sat_rad * ((u - 100.0) / 200.0).clamp(0.0, 1.0);
-            y += (target - y) * ts / 0.2;
+            let target = sat_rad * ((u - 100.0) / 200.0).clamp(0.0, 1.0).powf(power);
+            y += (target - y) * ts / tau_s;
+            ys.push(y);
             if ex.finished() {
                 break;
             }
         }
-        (ex, us)
+        (ex, us, ys)
+    }
+
+    #[test]
+    fn a_slow_arm_steep_near_the_peak_is_calibrated_up_to_it_without_passing_it() {
+        // Lags 1 s behind a curve that steepens towards the top (120° at 300 µs, x⁴):
+        // when the predicted angle crosses the 50° peak the arm is still 8° below it.
+        // The ramp holds until the arm settles and creeps on, so the fit has data near
+        // the peak (the first trial does not extrapolate), within the allowance.
+        let (ex, _, ys) = run_toy_lagging(120f64.to_radians(), 1.0, 4.0);
+        assert!(ex.finished());
+        let highest = ys.iter().cloned().fold(f64::MIN, f64::max).to_degrees();
+        assert!(
+            highest >= 46.5,
+            "highest angle {highest:.1}° for a 50° peak"
+        );
+        assert!(
+            highest <= 52.0,
+            "highest angle {highest:.1}° for a 50° peak"
+        );
     }
 
     #[test]

@@ -341,7 +341,8 @@ impl<'a> SessionEngine<'a> {
             if it == self.cfg.iterations {
                 break;
             }
-            if let Some(change) = rests.after_trial(fatigue.loads(), max_pw) {
+            let trials_left = self.cfg.iterations - it;
+            if let Some(change) = rests.after_trial(fatigue.loads(), max_pw, trials_left) {
                 self.sink.emit(SessionEvent::RestLengthened {
                     t_s: clock.now().as_secs_f64(),
                     change,

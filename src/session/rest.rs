@@ -125,10 +125,19 @@ impl RestPlan {
         self.current_s
     }
 
-    /// After a completed trial (`loads` oldest first, the latest included): `Some` when
-    /// the following rests become longer.
-    pub fn after_trial(&mut self, loads: &[TrialLoad], max_pw_us: f64) -> Option<RestChange> {
-        if self.current_s >= self.max_s {
+    /// After a completed trial (`loads` oldest first, the latest included), with
+    /// `trials_left` trials still to come: `Some` when the following rests become longer.
+    ///
+    /// Never before the last trial: a longer rest pays off over the trials after it,
+    /// while the one right after it meets a rested muscle with the input learned on the
+    /// tired one (1–3° past the peak). Before the last trial that is all cost.
+    pub fn after_trial(
+        &mut self,
+        loads: &[TrialLoad],
+        max_pw_us: f64,
+        trials_left: usize,
+    ) -> Option<RestChange> {
+        if self.current_s >= self.max_s || trials_left < 2 {
             return None;
         }
         let last = loads.last()?;
@@ -220,7 +229,7 @@ mod tests {
                 peak_shortfall_deg: short,
                 ..load(it + 1, peak, share)
             });
-            if let Some(c) = plan.after_trial(&loads, 750.0) {
+            if let Some(c) = plan.after_trial(&loads, 750.0, 5) {
                 changes.push(c);
             }
         }
@@ -250,16 +259,16 @@ mod tests {
             at_peak(2, 360.0, 6.0),
             at_peak(3, 420.0, 3.0),
         ];
-        assert_eq!(plan.after_trial(&far, 750.0), None);
+        assert_eq!(plan.after_trial(&far, 750.0, 5), None);
         // Close to the limit but steady: what this arm needs, and it has it.
         let steady = [
             load(4, 700.0, 0.0),
             load(5, 705.0, 0.0),
             load(6, 706.0, 0.0),
         ];
-        assert_eq!(plan.after_trial(&steady, 750.0), None);
+        assert_eq!(plan.after_trial(&steady, 750.0, 5), None);
         // One sample in a hundred at the limit is the rate limiter, not the muscle.
-        assert_eq!(plan.after_trial(&[load(7, 750.0, 0.01)], 750.0), None);
+        assert_eq!(plan.after_trial(&[load(7, 750.0, 0.01)], 750.0, 5), None);
         assert_eq!(plan.current_s(), 15.0);
     }
 
@@ -292,7 +301,7 @@ mod tests {
         .enumerate()
         {
             loads.push(at_peak(it + 1, peak, short));
-            changes.extend(plan.after_trial(&loads, 600.0));
+            changes.extend(plan.after_trial(&loads, 600.0, 5));
         }
         // While the shortfall still fell by a quarter in two trials, learning was
         // answering; from trial 8 on it is not.
@@ -318,7 +327,7 @@ mod tests {
             at_peak(2, 507.0, 1.5),
             at_peak(3, 536.0, 1.5),
         ];
-        assert_eq!(plan.after_trial(&small, 600.0), None);
+        assert_eq!(plan.after_trial(&small, 600.0, 5), None);
     }
 
     #[test]
@@ -331,13 +340,13 @@ mod tests {
             limit_share: 0.022,
             ..at_peak(9, 700.0, 0.45)
         };
-        assert_eq!(plan.after_trial(&[flank], 700.0), None);
+        assert_eq!(plan.after_trial(&[flank], 700.0, 5), None);
         let past = [
             at_peak(5, 587.0, 1.9),
             at_peak(6, 640.0, 2.3),
             at_peak(7, 690.0, -0.6),
         ];
-        assert_eq!(plan.after_trial(&past, 700.0), None);
+        assert_eq!(plan.after_trial(&past, 700.0, 5), None);
         // The same climb with the arm just reaching its peak will fall short next trial.
         let short = [
             at_peak(5, 587.0, 1.9),
@@ -345,17 +354,31 @@ mod tests {
             at_peak(7, 690.0, 0.6),
         ];
         assert!(matches!(
-            plan.after_trial(&short, 700.0).map(|c| c.reason),
+            plan.after_trial(&short, 700.0, 5).map(|c| c.reason),
             Some(RestReason::Approaching { .. })
         ));
     }
 
     #[test]
+    fn the_rest_before_the_last_trial_never_changes() {
+        // At the limit and short of the peak: lengthened while trials follow, but not
+        // before the last one (its rested muscle would meet the tired muscle's input).
+        let at_limit = [TrialLoad {
+            peak_shortfall_deg: 4.0,
+            ..load(9, 750.0, 0.5)
+        }];
+        let mut plan = RestPlan::new(15.0, 45.0);
+        assert_eq!(plan.after_trial(&at_limit, 750.0, 1), None);
+        assert_eq!(plan.current_s(), 15.0);
+        assert!(plan.after_trial(&at_limit, 750.0, 2).is_some());
+    }
+
+    #[test]
     fn a_fixed_rest_never_changes() {
         let mut plan = RestPlan::new(15.0, 15.0);
-        assert_eq!(plan.after_trial(&[load(1, 750.0, 0.5)], 750.0), None);
+        assert_eq!(plan.after_trial(&[load(1, 750.0, 0.5)], 750.0, 5), None);
         let mut zero = RestPlan::new(0.0, 0.0);
-        assert_eq!(zero.after_trial(&[load(1, 750.0, 0.5)], 750.0), None);
+        assert_eq!(zero.after_trial(&[load(1, 750.0, 0.5)], 750.0, 5), None);
         assert_eq!(zero.current_s(), 0.0);
     }
 
