@@ -280,3 +280,48 @@ fn sensitive_new_arms_settle_within_a_degree_through_run() {
         );
     }
 }
+
+#[test]
+fn a_steep_arm_is_calibrated_up_to_its_peak_and_the_first_trials_stay_near_it() {
+    // A strong biceps on a slack elbow: near 50° a few µs move the arm by degrees, and
+    // its angle still rises fast when the calibration ramp's prediction first reaches
+    // the peak. Ending the ramp there left the fit 7° short of the peak, and the first
+    // trial, extrapolating, went 9–10° past it with the guard firing. Through `run` with
+    // the population prior, as for any new person.
+    let records = tempfile::tempdir().unwrap();
+    let subject = format!(
+        "{}/assets/subjects/steep-slack.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let models = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models-prior");
+    let out = run_ok(
+        bin()
+            .env("FES_ILC_MODELS", &models)
+            .args(["run", "--subject", &subject, "--trajectory", "sine:50"])
+            .args(["--iterations", "3", "--seed", "1", "--json", "--record"])
+            .arg(records.path()),
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert!(v["calibration"].is_object(), "not calibrated: {v}");
+    let dir = common::only_record(records.path());
+    let highest = |file: &str| {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(4).unwrap().parse::<f64>().unwrap())
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let calibration = highest("calibration.csv");
+    let trials = highest("samples.csv");
+    assert!(
+        (46.5..=52.0).contains(&calibration),
+        "calibration reached {calibration:.1}° for a 50° peak"
+    );
+    assert!(trials <= 55.0, "trials reached {trials:.1}° for a 50° peak");
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    assert!(
+        !events.contains("\"overshoot_guard\""),
+        "the guard fired:\n{events}"
+    );
+}

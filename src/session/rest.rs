@@ -128,20 +128,25 @@ impl RestPlan {
     /// After a completed trial (`loads` oldest first, the latest included), with
     /// `trials_left` trials still to come: `Some` when the following rests become longer.
     ///
-    /// Never before the last trial: a longer rest pays off over the trials after it,
-    /// while the one right after it meets a rested muscle with the input learned on the
-    /// tired one (1–3° past the peak). Before the last trial that is all cost.
+    /// Before the last trial only for an input at the limit: a longer rest for an input
+    /// still climbing pays off over the trials after it, while the one right after it
+    /// meets a rested muscle with the input learned on the tired one (1–3° past the
+    /// peak), all cost before the last trial. An input at the limit cannot climb, and
+    /// the rested muscle makes up some of what the limit withholds.
     pub fn after_trial(
         &mut self,
         loads: &[TrialLoad],
         max_pw_us: f64,
         trials_left: usize,
     ) -> Option<RestChange> {
-        if self.current_s >= self.max_s || trials_left < 2 {
+        if self.current_s >= self.max_s {
             return None;
         }
         let last = loads.last()?;
         let reason = why_lengthen(loads, max_pw_us)?;
+        if trials_left < 2 && !matches!(reason, RestReason::AtLimit { .. }) {
+            return None;
+        }
         let step = (STEP_FRACTION * self.nominal_s).round().max(MIN_STEP_S);
         let from_s = self.current_s;
         self.current_s = (self.current_s + step).min(self.max_s);
@@ -360,17 +365,34 @@ mod tests {
     }
 
     #[test]
-    fn the_rest_before_the_last_trial_never_changes() {
-        // At the limit and short of the peak: lengthened while trials follow, but not
-        // before the last one (its rested muscle would meet the tired muscle's input).
+    fn before_the_last_trial_only_an_input_at_the_limit_lengthens_the_rest() {
+        // Climbing towards the limit: lengthened while trials follow, but not before
+        // the last one (its rested muscle would meet the tired muscle's input) …
+        let climbing: Vec<TrialLoad> = [540.0, 600.0, 660.0]
+            .into_iter()
+            .enumerate()
+            .map(|(i, pw)| TrialLoad {
+                peak_shortfall_deg: 1.5,
+                ..load(i + 7, pw, 0.0)
+            })
+            .collect();
+        let mut plan = RestPlan::new(15.0, 45.0);
+        assert_eq!(plan.after_trial(&climbing, 750.0, 1), None);
+        assert_eq!(plan.current_s(), 15.0);
+        assert!(matches!(
+            plan.after_trial(&climbing, 750.0, 2).map(|c| c.reason),
+            Some(RestReason::Approaching { .. })
+        ));
+        // … while an input at the limit with the arm short still gets more rest.
         let at_limit = [TrialLoad {
             peak_shortfall_deg: 4.0,
             ..load(9, 750.0, 0.5)
         }];
         let mut plan = RestPlan::new(15.0, 45.0);
-        assert_eq!(plan.after_trial(&at_limit, 750.0, 1), None);
-        assert_eq!(plan.current_s(), 15.0);
-        assert!(plan.after_trial(&at_limit, 750.0, 2).is_some());
+        assert!(matches!(
+            plan.after_trial(&at_limit, 750.0, 1).map(|c| c.reason),
+            Some(RestReason::AtLimit { .. })
+        ));
     }
 
     #[test]
