@@ -90,6 +90,13 @@ fn main() -> anyhow::Result<()> {
         ]);
         w.run.controller = ctl.to_string();
         w.run.iterations = iterations;
+        // The pty must-show's setting (10 s) or any other: `SWEEP_REST_S=10`.
+        if let Some(r) = std::env::var("SWEEP_REST_S")
+            .ok()
+            .and_then(|s| s.parse().ok())
+        {
+            w.run.rest_s = r;
+        }
         w.run
     };
     let first = base(&cases[0].0, &trajectories[0], "noilc");

@@ -341,8 +341,7 @@ impl<'a> SessionEngine<'a> {
             if it == self.cfg.iterations {
                 break;
             }
-            let trials_left = self.cfg.iterations - it;
-            if let Some(change) = rests.after_trial(fatigue.loads(), max_pw, trials_left) {
+            if let Some(change) = rests.after_trial(fatigue.loads(), max_pw) {
                 self.sink.emit(SessionEvent::RestLengthened {
                     t_s: clock.now().as_secs_f64(),
                     change,

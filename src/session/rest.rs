@@ -125,28 +125,14 @@ impl RestPlan {
         self.current_s
     }
 
-    /// After a completed trial (`loads` oldest first, the latest included), with
-    /// `trials_left` trials still to come: `Some` when the following rests become longer.
-    ///
-    /// Before the last trial only for an input at the limit: a longer rest for an input
-    /// still climbing pays off over the trials after it, while the one right after it
-    /// meets a rested muscle with the input learned on the tired one (1–3° past the
-    /// peak), all cost before the last trial. An input at the limit cannot climb, and
-    /// the rested muscle makes up some of what the limit withholds.
-    pub fn after_trial(
-        &mut self,
-        loads: &[TrialLoad],
-        max_pw_us: f64,
-        trials_left: usize,
-    ) -> Option<RestChange> {
+    /// After a completed trial (`loads` oldest first, the latest included): `Some` when
+    /// the following rests become longer.
+    pub fn after_trial(&mut self, loads: &[TrialLoad], max_pw_us: f64) -> Option<RestChange> {
         if self.current_s >= self.max_s {
             return None;
         }
         let last = loads.last()?;
         let reason = why_lengthen(loads, max_pw_us)?;
-        if trials_left < 2 && !matches!(reason, RestReason::AtLimit { .. }) {
-            return None;
-        }
         let step = (STEP_FRACTION * self.nominal_s).round().max(MIN_STEP_S);
         let from_s = self.current_s;
         self.current_s = (self.current_s + step).min(self.max_s);
@@ -234,7 +220,7 @@ mod tests {
                 peak_shortfall_deg: short,
                 ..load(it + 1, peak, share)
             });
-            if let Some(c) = plan.after_trial(&loads, 750.0, 5) {
+            if let Some(c) = plan.after_trial(&loads, 750.0) {
                 changes.push(c);
             }
         }
@@ -264,16 +250,16 @@ mod tests {
             at_peak(2, 360.0, 6.0),
             at_peak(3, 420.0, 3.0),
         ];
-        assert_eq!(plan.after_trial(&far, 750.0, 5), None);
+        assert_eq!(plan.after_trial(&far, 750.0), None);
         // Close to the limit but steady: what this arm needs, and it has it.
         let steady = [
             load(4, 700.0, 0.0),
             load(5, 705.0, 0.0),
             load(6, 706.0, 0.0),
         ];
-        assert_eq!(plan.after_trial(&steady, 750.0, 5), None);
+        assert_eq!(plan.after_trial(&steady, 750.0), None);
         // One sample in a hundred at the limit is the rate limiter, not the muscle.
-        assert_eq!(plan.after_trial(&[load(7, 750.0, 0.01)], 750.0, 5), None);
+        assert_eq!(plan.after_trial(&[load(7, 750.0, 0.01)], 750.0), None);
         assert_eq!(plan.current_s(), 15.0);
     }
 
@@ -306,7 +292,7 @@ mod tests {
         .enumerate()
         {
             loads.push(at_peak(it + 1, peak, short));
-            changes.extend(plan.after_trial(&loads, 600.0, 5));
+            changes.extend(plan.after_trial(&loads, 600.0));
         }
         // While the shortfall still fell by a quarter in two trials, learning was
         // answering; from trial 8 on it is not.
@@ -332,7 +318,7 @@ mod tests {
             at_peak(2, 507.0, 1.5),
             at_peak(3, 536.0, 1.5),
         ];
-        assert_eq!(plan.after_trial(&small, 600.0, 5), None);
+        assert_eq!(plan.after_trial(&small, 600.0), None);
     }
 
     #[test]
@@ -345,13 +331,13 @@ mod tests {
             limit_share: 0.022,
             ..at_peak(9, 700.0, 0.45)
         };
-        assert_eq!(plan.after_trial(&[flank], 700.0, 5), None);
+        assert_eq!(plan.after_trial(&[flank], 700.0), None);
         let past = [
             at_peak(5, 587.0, 1.9),
             at_peak(6, 640.0, 2.3),
             at_peak(7, 690.0, -0.6),
         ];
-        assert_eq!(plan.after_trial(&past, 700.0, 5), None);
+        assert_eq!(plan.after_trial(&past, 700.0), None);
         // The same climb with the arm just reaching its peak will fall short next trial.
         let short = [
             at_peak(5, 587.0, 1.9),
@@ -359,48 +345,17 @@ mod tests {
             at_peak(7, 690.0, 0.6),
         ];
         assert!(matches!(
-            plan.after_trial(&short, 700.0, 5).map(|c| c.reason),
+            plan.after_trial(&short, 700.0).map(|c| c.reason),
             Some(RestReason::Approaching { .. })
-        ));
-    }
-
-    #[test]
-    fn before_the_last_trial_only_an_input_at_the_limit_lengthens_the_rest() {
-        // Climbing towards the limit: lengthened while trials follow, but not before
-        // the last one (its rested muscle would meet the tired muscle's input) …
-        let climbing: Vec<TrialLoad> = [540.0, 600.0, 660.0]
-            .into_iter()
-            .enumerate()
-            .map(|(i, pw)| TrialLoad {
-                peak_shortfall_deg: 1.5,
-                ..load(i + 7, pw, 0.0)
-            })
-            .collect();
-        let mut plan = RestPlan::new(15.0, 45.0);
-        assert_eq!(plan.after_trial(&climbing, 750.0, 1), None);
-        assert_eq!(plan.current_s(), 15.0);
-        assert!(matches!(
-            plan.after_trial(&climbing, 750.0, 2).map(|c| c.reason),
-            Some(RestReason::Approaching { .. })
-        ));
-        // … while an input at the limit with the arm short still gets more rest.
-        let at_limit = [TrialLoad {
-            peak_shortfall_deg: 4.0,
-            ..load(9, 750.0, 0.5)
-        }];
-        let mut plan = RestPlan::new(15.0, 45.0);
-        assert!(matches!(
-            plan.after_trial(&at_limit, 750.0, 1).map(|c| c.reason),
-            Some(RestReason::AtLimit { .. })
         ));
     }
 
     #[test]
     fn a_fixed_rest_never_changes() {
         let mut plan = RestPlan::new(15.0, 15.0);
-        assert_eq!(plan.after_trial(&[load(1, 750.0, 0.5)], 750.0, 5), None);
+        assert_eq!(plan.after_trial(&[load(1, 750.0, 0.5)], 750.0), None);
         let mut zero = RestPlan::new(0.0, 0.0);
-        assert_eq!(zero.after_trial(&[load(1, 750.0, 0.5)], 750.0, 5), None);
+        assert_eq!(zero.after_trial(&[load(1, 750.0, 0.5)], 750.0), None);
         assert_eq!(zero.current_s(), 0.0);
     }
 
