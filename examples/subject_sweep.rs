@@ -8,8 +8,10 @@
 //! DIR defaults to assets/subjects, ITERATIONS to 10, CONTROLLERS to noilc,npoilc, SEED
 //! (the subjects' noise) to `run`'s default 1, TRAJECTORIES to bell:50,sine:50.
 //! Fatigue and noise are on (the `run` defaults, rests lengthened up to 3× when the
-//! muscle tires). "above peak" is the highest recorded angle (calibration included)
-//! minus the desired peak; "last rest" the rest the session ended with.
+//! muscle tires); `SWEEP_REST_S=10` sets the rest (default 15 s). "above peak" is the
+//! highest recorded angle (calibration included) minus the desired peak; "last rest"
+//! the rest the session ended with; a session stopped before its first trial is a row
+//! with its stop cause.
 
 use clap::Parser;
 use fes_ilc::headless::run::{RunArgs, run_session_with};
@@ -90,7 +92,6 @@ fn main() -> anyhow::Result<()> {
         ]);
         w.run.controller = ctl.to_string();
         w.run.iterations = iterations;
-        // The pty must-show's setting (10 s) or any other: `SWEEP_REST_S=10`.
         if let Some(r) = std::env::var("SWEEP_REST_S")
             .ok()
             .and_then(|s| s.parse().ok())
