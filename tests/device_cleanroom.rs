@@ -84,20 +84,9 @@ fn sm2_crc(bytes: &[u8]) -> u8 {
     r
 }
 
-/// CRC-16 poly 0x1021, init 0, MSB first (bitwise, written out).
+/// CRC-16 poly 0x1021, init 0, MSB first (the shared bitwise one, not the crate's).
 fn sm4_crc(bytes: &[u8]) -> u16 {
-    let mut r: u16 = 0;
-    for &b in bytes {
-        for bit in (0..8).rev() {
-            let top = (r >> 15) & 1;
-            let inb = ((b >> bit) & 1) as u16;
-            r <<= 1;
-            if top ^ inb == 1 {
-                r ^= 0x1021;
-            }
-        }
-    }
-    r
+    common::fsp_wire::crc16_1021(0, bytes)
 }
 
 fn sm2_frame(number: u8, command: u8, data: &[u8]) -> Vec<u8> {

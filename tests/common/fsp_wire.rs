@@ -5,7 +5,13 @@
 
 /// CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR), bitwise.
 pub fn crc16(bytes: &[u8]) -> u16 {
-    let mut r: u16 = 0xFFFF;
+    crc16_1021(0xFFFF, bytes)
+}
+
+/// CRC-16 with poly 0x1021 from `init`, MSB first, no reflection, no final XOR, bitwise
+/// (written out; ScienceMode 4 uses it from 0).
+pub fn crc16_1021(init: u16, bytes: &[u8]) -> u16 {
+    let mut r: u16 = init;
     for &b in bytes {
         for bit in (0..8).rev() {
             let top = (r >> 15) & 1;
