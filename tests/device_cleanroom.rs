@@ -114,6 +114,20 @@ fn sm4_frame(number: u8, command: u16, payload: &[u8]) -> Vec<u8> {
     out
 }
 
+/// Drop everything before the next start byte; true when `header` bytes from it are in.
+fn at_start_byte(buf: &mut Vec<u8>, header: usize) -> bool {
+    match buf.iter().position(|&b| b == F0) {
+        Some(s) => {
+            buf.drain(..s);
+            buf.len() >= header
+        }
+        None => {
+            buf.clear();
+            false
+        }
+    }
+}
+
 /// A received host frame, unstuffed: (packet number, command, data).
 type Sm2Pkt = (u8, u8, Vec<u8>);
 type Sm4Pkt = (u8, u16, Vec<u8>);
@@ -130,12 +144,7 @@ impl Sm2Rx {
         let mut out = vec![];
         self.buf.extend_from_slice(bytes);
         loop {
-            let Some(s) = self.buf.iter().position(|&b| b == F0) else {
-                self.buf.clear();
-                return out;
-            };
-            self.buf.drain(..s);
-            if self.buf.len() < 5 {
+            if !at_start_byte(&mut self.buf, 5) {
                 return out;
             }
             if self.buf[1] != ESC || self.buf[3] != ESC {
@@ -173,12 +182,7 @@ impl Sm4Rx {
         let mut out = vec![];
         self.buf.extend_from_slice(bytes);
         loop {
-            let Some(s) = self.buf.iter().position(|&b| b == F0) else {
-                self.buf.clear();
-                return out;
-            };
-            self.buf.drain(..s);
-            if self.buf.len() < 9 {
+            if !at_start_byte(&mut self.buf, 9) {
                 return out;
             }
             if [1, 3, 5, 7].iter().any(|&i| self.buf[i] != ESC) {
@@ -652,6 +656,25 @@ fn run_ramp(stim: &mut dyn Stimulator, widths: &[u16], on_device: &dyn Fn(u16) -
     }
 }
 
+/// Go on sending `pw` (one call every 10 ms, as the control loop) until the driver
+/// reports a fault; it must be the device's electrode error.
+fn assert_electrode_fault(stim: &mut dyn Stimulator, pw: u16) {
+    let t0 = Instant::now();
+    let fault = loop {
+        stim.set_pulse_width(pw).unwrap();
+        stim.keep_alive().unwrap();
+        if let Some(f) = stim.take_fault() {
+            break f;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no fault reported");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    match fault {
+        DeviceFault::Other(s) => assert!(s.contains("electrode"), "{s}"),
+        f => panic!("unexpected fault {f:?}"),
+    }
+}
+
 const RAMP: [u16; 6] = [60, 120, 240, 255, 256, 500];
 
 fn sm2_session(o: Sm2Options, style: Style, channel: u8) -> Device<Sm2Dev> {
@@ -788,20 +811,7 @@ fn sm2_stimulation_error_ends_with_the_reason_and_the_stop_still_goes_out() {
     stim.arm(arm()).unwrap();
     run_ramp(&mut stim, &[200], &|pw| dev.with(|d| d.out == (pw, 24)));
     dev.with(|d| d.inject_error = Some(-2));
-    let t0 = Instant::now();
-    let fault = loop {
-        stim.set_pulse_width(200).unwrap();
-        stim.keep_alive().unwrap();
-        if let Some(f) = stim.take_fault() {
-            break f;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(10), "no fault reported");
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    match fault {
-        DeviceFault::Other(s) => assert!(s.contains("electrode"), "{s}"),
-        f => panic!("unexpected fault {f:?}"),
-    }
+    assert_electrode_fault(&mut stim, 200);
     assert_eq!(stim.applied_pw_us(), 0);
     let updates_before = dev.with(|d| d.count(32));
     // Nothing is restarted behind the operator's back.
@@ -1104,20 +1114,7 @@ fn sm4_channel_error_ends_with_the_reason_and_the_stop_still_goes_out() {
     stim.arm(arm()).unwrap();
     run_ramp(&mut stim, &[200], &|pw| dev.with(|d| d.out == (pw, 24.0)));
     dev.with(|d| d.channel_error = 1);
-    let t0 = Instant::now();
-    let fault = loop {
-        stim.set_pulse_width(200).unwrap();
-        stim.keep_alive().unwrap();
-        if let Some(f) = stim.take_fault() {
-            break f;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(10), "no fault reported");
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    match fault {
-        DeviceFault::Other(s) => assert!(s.contains("electrode"), "{s}"),
-        f => panic!("unexpected fault {f:?}"),
-    }
+    assert_electrode_fault(&mut stim, 200);
     assert_eq!(stim.applied_pw_us(), 0);
     let stops = dev.with(|d| d.count(34));
     stim.stop().unwrap();
