@@ -57,6 +57,16 @@ pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;
 /// them (docs/PROTOCOL.md, "Where boards may differ").
 pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
 
+/// Before the calibration and every trial the arm must be relaxed (docs/SAFETY.md,
+/// "Starting from rest"): within this angle of its zero (°) …
+pub const RELAXED_MAX_DEG: f64 = 5.0;
+/// … and still: the mean angles of the two halves of the last [`RELAXED_WINDOW_S`] less
+/// than this apart (°; 0.5° in 0.25 s is 2°/s, far above a goniometer's averaged noise) …
+pub const RELAXED_STILL_DEG: f64 = 0.5;
+pub const RELAXED_WINDOW_S: f64 = 0.5;
+/// … else the step waits (nothing is stimulated) and stops after this long (s).
+pub const RELAX_TIMEOUT_S: f64 = 30.0;
+
 /// Default overshoot-guard margin (°) above the desired angle.
 pub const DEFAULT_OVERSHOOT_MARGIN_DEG: f64 = 10.0;
 

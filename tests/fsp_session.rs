@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use fes_ilc::control::pdilc::Pdilc;
 use fes_ilc::device::emulator::{BoardState, EmulatorConfig, EmulatorCore, PtyEmulator};
 use fes_ilc::device::serial::FspStimulator;
-use fes_ilc::device::{AngleSensor, Clock};
+use fes_ilc::device::{AngleSensor, Clock, Stimulator};
 use fes_ilc::session::engine::{Devices, SessionConfig, SessionEngine};
 use fes_ilc::session::events::SessionEvent;
 use fes_ilc::session::safety::EmergencyStop;
@@ -28,9 +28,15 @@ impl Clock for WallClock {
 fn ten_iteration_session_through_the_emulator() {
     let core = EmulatorCore::with_subject("stroke-1", 11, EmulatorConfig::default()).unwrap();
     let emu = PtyEmulator::spawn(core).unwrap();
-    let stim = FspStimulator::open(emu.path()).unwrap();
+    let mut stim = FspStimulator::open(emu.path()).unwrap();
     let mut sensor = stim.angle_sensor();
+    stim.connect().unwrap();
     let _ = sensor.drain();
+    // Zero on the relaxed arm, as the zeroing step does: a trial starts only from rest.
+    std::thread::sleep(Duration::from_millis(300));
+    let rest = sensor.drain().unwrap();
+    assert!(!rest.is_empty(), "the board streams angles");
+    let zero_offset_rad = rest.iter().map(|s| s.angle_rad).sum::<f64>() / rest.len() as f64;
     let mut devices = Devices {
         stimulator: Box::new(stim),
         sensor: Box::new(sensor),
@@ -41,6 +47,7 @@ fn ten_iteration_session_through_the_emulator() {
         iterations: 10,
         trial_samples: n,
         rest_s: 0.2,
+        zero_offset_rad,
         ..SessionConfig::default()
     };
     let mut events: Vec<SessionEvent> = Vec::new();

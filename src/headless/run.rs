@@ -420,6 +420,23 @@ pub(crate) fn rest_line(rep: Reporter, step: Option<usize>, c: &crate::session::
     }
 }
 
+/// A trial waiting for the arm to relax as a `waiting_for_relax` JSON line, or one
+/// line of text.
+pub(crate) fn relax_line(rep: Reporter, step: Option<usize>, iteration: usize, angle_rad: f64) {
+    let deg = angle_rad.to_degrees();
+    let mut v = json!({
+        "event": "waiting_for_relax", "iteration": iteration, "angle_deg": finite(deg),
+        "message": format!("waiting for the arm to relax: {deg:.0}°"),
+    });
+    if let Some(s) = step {
+        v["step"] = json!(s);
+    }
+    rep.progress(v);
+    if !rep.json {
+        println!("  … waiting for the arm to relax: {deg:.0}°");
+    }
+}
+
 /// The rests of a session in one phrase, when it lengthened them.
 pub(crate) fn rests_text(changes: &[crate::session::rest::RestChange]) -> Option<String> {
     let (first, last) = (changes.first()?, changes.last()?);
@@ -453,6 +470,9 @@ impl EventSink for JsonProgress {
             })),
             SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
             SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
+            SessionEvent::WaitingForRelax { iteration, angle_rad, .. } => {
+                relax_line(self.0, None, *iteration, *angle_rad)
+            }
             _ => {}
         }
         if !self.0.json

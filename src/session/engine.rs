@@ -126,6 +126,9 @@ pub struct SessionEngine<'a> {
     guard: OvershootGuard,
     /// Whether the stimulator has its own watchdog (sets the stall limit).
     device_watchdog: bool,
+    /// The angle samples of the last [`crate::limits::RELAXED_WINDOW_S`] of the rest,
+    /// so a trial after a rest knows at once whether the arm is at rest.
+    rest_samples: std::collections::VecDeque<crate::device::AngleSample>,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -138,6 +141,7 @@ impl<'a> SessionEngine<'a> {
             pause: None,
             guard,
             device_watchdog: true,
+            rest_samples: Default::default(),
         }
     }
 
@@ -444,19 +448,10 @@ impl<'a> SessionEngine<'a> {
             return TrialEnd::Stopped(device_cause(e));
         }
         let mut watch = SensorWatch::new(cfg.frozen, cfg.ts_s);
-        // The latest reading before the trial starts the record (the relaxed arm).
-        let mut last_y = match sensor.drain() {
-            Ok(s) => {
-                for x in &s {
-                    if let Err(fault) = watch.sample(x) {
-                        return TrialEnd::Stopped(StopCause::Sensor { fault });
-                    }
-                }
-                s.last()
-                    .map(|s| s.angle_rad - cfg.zero_offset_rad)
-                    .unwrap_or(0.0)
-            }
-            Err(e) => return TrialEnd::Stopped(device_cause(e)),
+        // The latest reading of the relaxed arm starts the record.
+        let mut last_y = match self.wait_relaxed(it, stim, sensor, clock, &mut watch) {
+            Ok(y) => y,
+            Err(cause) => return TrialEnd::Stopped(cause),
         };
         if !last_y.is_finite() {
             return TrialEnd::Stopped(StopCause::Sensor {
@@ -568,6 +563,92 @@ impl<'a> SessionEngine<'a> {
         TrialEnd::Completed
     }
 
+    /// The rest's samples of the last [`crate::limits::RELAXED_WINDOW_S`] (the rest only
+    /// looks at them to know whether the arm is at rest when the next trial starts).
+    fn keep_rest_samples(&mut self, sensor: &mut dyn AngleSensor) {
+        let Ok(samples) = sensor.drain() else { return };
+        let usable = samples
+            .into_iter()
+            .filter(|s| s.angle_rad.is_finite() && s.t_s.is_finite());
+        self.rest_samples.extend(usable);
+        keep_window(&mut self.rest_samples);
+    }
+
+    /// Before anything stimulates, the arm must be at rest near its zero: a trial started
+    /// with the arm in mid-air (after a stop, or a restless arm) would begin far above
+    /// the desired angle and teach the controller an error the arm did not make. Waits
+    /// with no stimulation, the link kept alive and every stop path checked, saying so
+    /// about once a second, and stops after [`crate::limits::RELAX_TIMEOUT_S`]. Returns
+    /// the latest zeroed angle. Every sample passes the sensor checks.
+    fn wait_relaxed(
+        &mut self,
+        it: usize,
+        stim: &mut dyn Stimulator,
+        sensor: &mut dyn AngleSensor,
+        clock: &mut dyn Clock,
+        watch: &mut SensorWatch,
+    ) -> Result<f64, StopCause> {
+        use crate::limits::RELAX_TIMEOUT_S;
+        let zero = self.cfg.zero_offset_rad;
+        let mut recent = std::mem::take(&mut self.rest_samples);
+        let step = Duration::from_millis(10);
+        let start = clock.now();
+        let backlog = clock.late_by(start);
+        let (mut t, mut last_sample_t) = (start, start);
+        let mut next_report = Duration::ZERO;
+        loop {
+            let samples = sensor.drain().map_err(device_cause)?;
+            for x in &samples {
+                watch
+                    .sample(x)
+                    .map_err(|fault| StopCause::Sensor { fault })?;
+            }
+            if !samples.is_empty() {
+                last_sample_t = t;
+            }
+            recent.extend(samples);
+            keep_window(&mut recent);
+            let waited = t - start;
+            if let Some(last) = recent.back() {
+                let y = last.angle_rad - zero;
+                if at_rest(&recent, zero) {
+                    return Ok(y);
+                }
+                if waited.as_secs_f64() >= RELAX_TIMEOUT_S {
+                    return Err(StopCause::NotRelaxed {
+                        angle_deg: y.to_degrees(),
+                        waited_s: waited.as_secs_f64(),
+                    });
+                }
+                if waited >= next_report {
+                    self.sink.emit(SessionEvent::WaitingForRelax {
+                        iteration: it,
+                        t_s: t.as_secs_f64(),
+                        angle_rad: y,
+                        waited_s: waited.as_secs_f64(),
+                    });
+                    next_report += Duration::from_secs(1);
+                }
+            }
+            let silent_ms = (t - last_sample_t).as_secs_f64() * 1e3;
+            if silent_ms > self.cfg.sensor_silence_ms {
+                return Err(StopCause::SensorSilence { silent_ms });
+            }
+            if self.estop.is_triggered() {
+                return Err(self.estop.cause().unwrap_or(StopCause::Operator));
+            }
+            stim.keep_alive().map_err(device_cause)?;
+            t += step;
+            clock.wait_until(t);
+            if let Some(cause) = self.check_stall(clock, t, backlog) {
+                return Err(cause);
+            }
+            if let Some(cause) = self.check_device(stim) {
+                return Err(cause);
+            }
+        }
+    }
+
     /// Rest between trials: no stimulation, keep the link alive, count down.
     fn rest(
         &mut self,
@@ -603,7 +684,7 @@ impl<'a> SessionEngine<'a> {
             if let Some(cause) = self.check_stall(clock, start + t, backlog) {
                 return Some(cause);
             }
-            let _ = sensor.drain();
+            self.keep_rest_samples(sensor);
             if let Some(cause) = self.check_device(stim) {
                 return Some(cause);
             }
@@ -627,7 +708,7 @@ impl<'a> SessionEngine<'a> {
                 if let Some(cause) = self.check_stall(clock, t, backlog) {
                     return Some(cause);
                 }
-                let _ = sensor.drain();
+                self.keep_rest_samples(sensor);
                 if let Some(cause) = self.check_device(stim) {
                     return Some(cause);
                 }
@@ -638,6 +719,48 @@ impl<'a> SessionEngine<'a> {
             });
         }
         None
+    }
+}
+
+/// Whether the samples of the last [`crate::limits::RELAXED_WINDOW_S`] show an arm at
+/// rest: the mean of the latest 0.1 s within [`crate::limits::RELAXED_MAX_DEG`] of the
+/// zero, and the means of the window's two halves less than
+/// [`crate::limits::RELAXED_STILL_DEG`] apart (means, so a goniometer's noise is not
+/// taken for movement). With less than 0.1 s of samples only the angle is judged.
+fn at_rest(samples: &std::collections::VecDeque<crate::device::AngleSample>, zero: f64) -> bool {
+    use crate::limits::{RELAXED_MAX_DEG, RELAXED_STILL_DEG};
+    let mean = |xs: &[&crate::device::AngleSample]| {
+        xs.iter().map(|s| s.angle_rad).sum::<f64>() / xs.len().max(1) as f64
+    };
+    let all: Vec<_> = samples.iter().collect();
+    let Some(last_t) = all.last().map(|s| s.t_s) else {
+        return false;
+    };
+    let latest: Vec<_> = all
+        .iter()
+        .copied()
+        .filter(|s| last_t - s.t_s < 0.1)
+        .collect();
+    if (mean(&latest) - zero).to_degrees().abs() > RELAXED_MAX_DEG {
+        return false;
+    }
+    if all.len() < 2 * latest.len() {
+        return true;
+    }
+    let (a, b) = all.split_at(all.len() / 2);
+    (mean(b) - mean(a)).to_degrees().abs() <= RELAXED_STILL_DEG
+}
+
+/// Keep only the samples of the last [`crate::limits::RELAXED_WINDOW_S`] (sensor time).
+fn keep_window(samples: &mut std::collections::VecDeque<crate::device::AngleSample>) {
+    let Some(last_t) = samples.back().map(|s| s.t_s) else {
+        return;
+    };
+    while samples
+        .front()
+        .is_some_and(|s| last_t - s.t_s > crate::limits::RELAXED_WINDOW_S)
+    {
+        samples.pop_front();
     }
 }
 

@@ -53,8 +53,23 @@ fn rig(seed: u64) -> (SimRig, Devices) {
     (rig, d)
 }
 
+/// The zero a zeroing would find: stroke-1's relaxed arm (offset-free goniometer).
+fn relaxed_zero() -> f64 {
+    relaxed_zero_of("stroke-1")
+}
+
+fn relaxed_zero_of(subject: &str) -> f64 {
+    let arm = crate::plant::SimulatedArm::new(
+        SubjectParams::builtin(subject).unwrap(),
+        SimConfig::ideal(),
+        1,
+    );
+    arm.true_angle()
+}
+
 fn cfg() -> SessionConfig {
     SessionConfig {
+        zero_offset_rad: relaxed_zero(),
         iterations: 3,
         trial_samples: 400,
         rest_s: 2.0,
@@ -71,7 +86,7 @@ fn limiter_holds_under_a_diverging_controller() {
     let out = SessionEngine::new(c.clone(), EmergencyStop::new(), &mut events)
         .run(&mut dev, &mut Diverging)
         .unwrap();
-    assert_eq!(out.iterations.len(), 3);
+    assert_eq!(out.iterations.len(), 3, "{:?}", out.stopped);
     let mut prev: Option<(usize, f64)> = None;
     let mut samples = 0;
     for ev in &events {
@@ -144,8 +159,9 @@ fn silent_sensor_stops_the_trial() {
 fn range_of_motion_stops_the_trial() {
     let (rig, mut dev) = rig(4);
     // The guard would hold the arm below 20° here; this test is about the ROM stop.
+    // 5° above the relaxed arm: the first trial's 300 µs lifts it past that.
     let c = SessionConfig {
-        rom_max_deg: 20.0,
+        rom_max_deg: 5.0,
         overshoot_margin_deg: 45.0,
         ..cfg()
     };
@@ -312,7 +328,11 @@ fn a_noiseless_healthy_arm_is_not_taken_for_a_frozen_sensor() {
         sensor: Box::new(rig.sensor()),
         clock: Box::new(rig.clock(None)),
     };
-    let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut NullSinkForTest)
+    let c = SessionConfig {
+        zero_offset_rad: relaxed_zero_of("stroke-2"),
+        ..cfg()
+    };
+    let out = SessionEngine::new(c, EmergencyStop::new(), &mut NullSinkForTest)
         .run(&mut dev, &mut Diverging)
         .unwrap();
     assert!(out.completed(), "{:?}", out.stopped);
@@ -393,4 +413,79 @@ fn a_trial_at_the_limit_lengthens_the_following_rests_up_to_the_longest() {
     });
     assert!(close(&fixed, &[10.0; 4]), "{fixed:?}");
     assert!(none.is_empty());
+}
+
+/// The arm left in mid-air (stimulation just cut at ~40°): the next trial waits, with
+/// nothing stimulated, until the arm is back at rest near its zero, and says so.
+#[test]
+fn a_trial_waits_for_the_arm_to_relax_before_it_stimulates() {
+    let (rig, mut dev) = rig(3);
+    dev.stimulator
+        .arm(ArmSettings {
+            max_pw_us: 600,
+            watchdog_ms: 100,
+        })
+        .unwrap();
+    dev.stimulator.set_pulse_width(400).unwrap();
+    dev.clock.wait_until(Duration::from_secs(3));
+    dev.stimulator.stop().unwrap();
+    let lifted = rig.with_arm(|a| a.true_angle()).to_degrees();
+    assert!(lifted > 20.0, "the arm was lifted ({lifted:.1}°)");
+    let mut events = Vec::new();
+    let c = SessionConfig {
+        iterations: 1,
+        ..cfg()
+    };
+    let out = SessionEngine::new(c, EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert!(out.completed(), "{:?}", out.stopped);
+    let waits: Vec<f64> = events
+        .iter()
+        .filter_map(|e| match e {
+            SessionEvent::WaitingForRelax { angle_rad, .. } => Some(angle_rad.to_degrees()),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        waits.first().is_some_and(|a| *a > 15.0),
+        "the wait was announced with the arm's angle: {waits:?}"
+    );
+    let first = events.iter().find_map(|e| match e {
+        SessionEvent::Sample { angle_rad, .. } => Some(angle_rad.to_degrees()),
+        _ => None,
+    });
+    let first = first.expect("the trial ran");
+    assert!(
+        first.abs() < crate::limits::RELAXED_MAX_DEG + 1.0,
+        "the trial started from rest, not from mid-air: first sample {first:.1}°"
+    );
+}
+
+/// An arm that never comes down (held up, contracture, a wrong zero) stops the step
+/// after the timeout instead of stimulating from mid-air.
+#[test]
+fn an_arm_that_does_not_relax_stops_the_trial_without_stimulating() {
+    let (_rig, mut dev) = rig(4);
+    let mut events = Vec::new();
+    let c = SessionConfig {
+        iterations: 1,
+        // The relaxed arm reads 20° with this zero: it never reaches "near its zero".
+        zero_offset_rad: relaxed_zero() - 20f64.to_radians(),
+        ..cfg()
+    };
+    let out = SessionEngine::new(c, EmergencyStop::new(), &mut events)
+        .run(&mut dev, &mut Diverging)
+        .unwrap();
+    assert!(
+        matches!(out.stopped, Some(StopCause::NotRelaxed { angle_deg, .. }) if angle_deg > 15.0),
+        "{:?}",
+        out.stopped
+    );
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, SessionEvent::Sample { .. })),
+        "nothing was stimulated"
+    );
 }

@@ -38,6 +38,9 @@ pub enum StopCause {
     /// The session record could not be written (disk full, folder made read-only): a
     /// session that cannot be recorded does not go on stimulating.
     RecordFailed { message: String },
+    /// The arm did not come to rest near its zero before a trial could start (nothing
+    /// was stimulated while waiting).
+    NotRelaxed { angle_deg: f64, waited_s: f64 },
 }
 
 impl std::fmt::Display for StopCause {
@@ -69,6 +72,14 @@ impl std::fmt::Display for StopCause {
             StopCause::RecordFailed { message } => {
                 write!(f, "the session record cannot be written: {message}")
             }
+            StopCause::NotRelaxed {
+                angle_deg,
+                waited_s,
+            } => write!(
+                f,
+                "the arm did not relax: still at {angle_deg:.1}° after {waited_s:.0} s (a trial starts only from rest, within {:.0}° of the zero)",
+                crate::limits::RELAXED_MAX_DEG
+            ),
         }
     }
 }
@@ -77,6 +88,15 @@ impl std::fmt::Display for StopCause {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum SessionEvent {
+    /// Before trial `iteration` (0 = calibration) the arm is not yet at rest near its
+    /// zero: nothing is stimulated until it is (about once a second while waiting).
+    WaitingForRelax {
+        iteration: usize,
+        t_s: f64,
+        /// Zeroed angle now.
+        angle_rad: f64,
+        waited_s: f64,
+    },
     /// A trial begins. `desired_rad` holds y_d(1) … y_d(N).
     TrialStarted {
         iteration: usize,

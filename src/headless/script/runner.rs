@@ -55,6 +55,11 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
         WorkflowEvent::Session(SessionEvent::RestLengthened { change, .. }) => {
             crate::headless::run::rest_line(rep, Some(step), change)
         }
+        WorkflowEvent::Session(SessionEvent::WaitingForRelax {
+            iteration,
+            angle_rad,
+            ..
+        }) => crate::headless::run::relax_line(rep, Some(step), *iteration, *angle_rad),
         WorkflowEvent::Session(SessionEvent::Stopped { t_s, cause }) => rep.progress(json!({
             "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
             "message": cause.to_string(),

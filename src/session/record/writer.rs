@@ -251,6 +251,7 @@ impl RecordWriter {
                 return self.write_summary();
             }
             SessionEvent::ModelUpdated { t_s, .. }
+            | SessionEvent::WaitingForRelax { t_s, .. }
             | SessionEvent::Paused { t_s, .. }
             | SessionEvent::Resumed { t_s, .. } => self.summary.last_t_s = *t_s,
             SessionEvent::Stopped { t_s, cause } => {

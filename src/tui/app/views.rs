@@ -376,6 +376,8 @@ pub struct SessionView {
     pub stop: Option<StopInfo>,
     /// The session's fatigue finding (docs/METHOD.md), shown with its advice.
     pub fatigue: Option<crate::session::fatigue::FatigueFinding>,
+    /// While the next trial waits for the arm to relax: its zeroed angle now (°).
+    pub waiting_for_relax_deg: Option<f64>,
     /// The latest lengthening of the rest, if the session lengthened it.
     pub rest_change: Option<crate::session::rest::RestChange>,
     /// The calibration trial before the first ILC trial: live, then its fit.
@@ -437,6 +439,7 @@ impl Default for SessionView {
             t0_s: 0.0,
             stop: None,
             fatigue: None,
+            waiting_for_relax_deg: None,
             rest_change: None,
             calibration: CalibrationView::default(),
         }

@@ -98,6 +98,12 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             "· ended early "
         })),
     }
+    if let Some(deg) = s.waiting_for_relax_deg {
+        title.push(Span::styled(
+            format!("· waiting for the arm to relax: {deg:.0}° "),
+            t.warn(),
+        ));
+    }
     // Before the start the panel names the controller (the profile's); after it, the
     // title names what runs.
     let panel_names_it = s.phase == SessionPhase::NotStarted && s.plan.is_some();

@@ -9,7 +9,14 @@ impl App {
     pub(super) fn fold_session(&mut self, ev: &SessionEvent) {
         let sets_output = self.sample_sets_output();
         let s = &mut self.session;
+        if !matches!(ev, SessionEvent::WaitingForRelax { .. }) {
+            s.waiting_for_relax_deg = None;
+        }
         match ev {
+            SessionEvent::WaitingForRelax { t_s, angle_rad, .. } => {
+                s.waiting_for_relax_deg = Some(angle_rad.to_degrees());
+                s.t_s = *t_s;
+            }
             SessionEvent::TrialStarted {
                 iteration,
                 iterations,
