@@ -59,6 +59,22 @@ pub const MIN_PRODUCIBLE_PW_US: u16 = 20;
 
 /// Default overshoot-guard margin (°) above the desired angle.
 pub const DEFAULT_OVERSHOOT_MARGIN_DEG: f64 = 10.0;
+/// The overshoot-guard margins an operator may choose (°, docs/SAFETY.md): below 2° the
+/// guard would cut on sensor noise, above 30° it would no longer guard anything.
+pub const OVERSHOOT_MARGIN_RANGE_DEG: (f64, f64) = (2.0, 30.0);
+
+/// Refuse an overshoot-guard margin outside [`OVERSHOOT_MARGIN_RANGE_DEG`] (NaN and ∞
+/// included): the guard can be narrowed or widened, never switched off.
+pub fn check_overshoot_margin_deg(margin_deg: f64) -> Result<(), String> {
+    let (lo, hi) = OVERSHOOT_MARGIN_RANGE_DEG;
+    if margin_deg.is_finite() && (lo..=hi).contains(&margin_deg) {
+        Ok(())
+    } else {
+        Err(format!(
+            "overshoot margin {margin_deg}° is outside {lo}–{hi}° (the guard cannot be switched off)"
+        ))
+    }
+}
 
 /// The longest rest a session may lengthen its rests to when the muscle tires, as a
 /// multiple of its rest, unless the operator set it (docs/METHOD.md, "Rest adaptation").
@@ -74,5 +90,15 @@ mod tests {
         assert_eq!(default_max_pw_us(950.0), 1000.0);
         assert_eq!(default_max_pw_us(f64::INFINITY), 1000.0);
         assert_eq!(default_max_pw_us(-200.0), 0.0);
+    }
+
+    #[test]
+    fn the_overshoot_margin_has_a_range() {
+        for ok in [2.0, 10.0, 30.0] {
+            assert!(check_overshoot_margin_deg(ok).is_ok());
+        }
+        for bad in [1e9, -5.0, f64::NAN, f64::INFINITY, 1.9, 30.1] {
+            assert!(check_overshoot_margin_deg(bad).is_err(), "{bad}");
+        }
     }
 }

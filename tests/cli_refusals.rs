@@ -169,3 +169,152 @@ fn a_separate_angle_sensor_is_refused_with_the_simulated_device() {
         &["device.angle", "has its own angle sensor"],
     );
 }
+
+#[test]
+fn run_refuses_out_of_range_numbers_before_anything_stimulates() {
+    let d = tempfile::tempdir().unwrap();
+    // (arguments, words of the one-line error)
+    let cases: &[(&[&str], &[&str])] = &[
+        // The overshoot guard cannot be switched off nor made meaningless.
+        (
+            &["--overshoot-margin-deg", "1e9"],
+            &["--overshoot-margin-deg", "outside 2–30°"],
+        ),
+        (
+            &["--overshoot-margin-deg=-5"],
+            &["--overshoot-margin-deg", "outside 2–30°"],
+        ),
+        (
+            &["--overshoot-margin-deg", "nan"],
+            &["--overshoot-margin-deg", "NaN°"],
+        ),
+        (
+            &["--overshoot-margin-deg", "inf"],
+            &["--overshoot-margin-deg", "outside 2–30°"],
+        ),
+        (
+            &["--overshoot-margin-deg", "1"],
+            &["--overshoot-margin-deg", "outside 2–30°"],
+        ),
+        // 0 µs used to give a "completed" session without stimulation.
+        (
+            &["--max-pw-us", "0"],
+            &["--max-pw-us 0", "outside 1–1000 µs"],
+        ),
+        (
+            &["--max-pw-us", "0.4"],
+            &["--max-pw-us 0.4", "outside 1–1000 µs"],
+        ),
+        // Beyond the range of motion: refused, not ended by a range stop.
+        (
+            &["--trajectory", "bell:150"],
+            &[
+                "--trajectory bell:150 reaches 150°",
+                "range_of_motion.max_deg (134.8°)",
+            ],
+        ),
+        // A real stimulator without a profile gets the new-person limits (−10…90°).
+        (
+            &[
+                "--device",
+                "serial:/dev/fes-ilc-no-such-port",
+                "--trajectory",
+                "bell:100",
+            ],
+            &["reaches 100°", "range_of_motion.max_deg (90°)"],
+        ),
+        (
+            &[
+                "--device",
+                "rehastim2:/dev/fes-ilc-no-such-port",
+                "--current-ma",
+                "20",
+                "--trajectory",
+                "sine:95",
+            ],
+            &["reaches 95°", "range_of_motion.max_deg (90°)"],
+        ),
+    ];
+    for (args, words) in cases {
+        let mut a = vec!["run"];
+        a.extend_from_slice(args);
+        let err = refused(&a, d.path(), words);
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+    // No pretraining was started for any of them (refused before the model step).
+    assert!(!d.path().join("models").exists());
+}
+
+#[test]
+fn a_csv_trajectory_beyond_the_range_of_motion_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::write(d.path().join("t.csv"), "0\n60\n140\n20\n").unwrap();
+    refused(
+        &["run", "--trajectory", "csv:t.csv"],
+        d.path(),
+        &["csv:t.csv reaches 140°", "(134.8°)"],
+    );
+    // … and on a profile: the edit is refused and the file kept.
+    assert!(fes(&["profile", "new", "S-1"], d.path()).status.success());
+    refused(
+        &[
+            "profile",
+            "edit",
+            "S-1",
+            "--set",
+            "session.trajectory=csv:t.csv",
+        ],
+        d.path(),
+        &[
+            "session.trajectory",
+            "reaches 140°",
+            "range_of_motion.max_deg (111°)",
+        ],
+    );
+}
+
+/// `run` on a real stimulator without a profile: the new-person limits and a person's
+/// id, not the simulated healthy arm's 550 µs, −15…134.8° and `SIM-unimpaired-1`.
+#[test]
+fn run_on_hardware_uses_the_new_person_limits() {
+    use clap::Parser;
+    use fes_ilc::headless::run::{RunArgs, run_profile};
+    use fes_ilc::limits::{NEW_PERSON_MAX_PW_US, NEW_PERSON_ROM_MAX_DEG, NEW_PERSON_ROM_MIN_DEG};
+    #[derive(Parser)]
+    struct W {
+        #[command(flatten)]
+        a: RunArgs,
+    }
+    let profile = |args: &[&str]| {
+        let a = W::parse_from(std::iter::once("run").chain(args.iter().copied())).a;
+        let (params, _) = a.validate().unwrap();
+        run_profile(&a, &params).unwrap()
+    };
+    for (dev, max) in [
+        ("serial:/dev/ttyUSB0", NEW_PERSON_MAX_PW_US),
+        ("rehastim2:/dev/ttyUSB0", NEW_PERSON_MAX_PW_US.min(500)),
+        ("rehamove:/dev/ttyUSB0", NEW_PERSON_MAX_PW_US.min(500)),
+    ] {
+        let p = profile(&["--device", dev]);
+        assert_eq!(p.stimulation.max_pw_us, max, "{dev}");
+        assert_eq!(p.range_of_motion.min_deg, NEW_PERSON_ROM_MIN_DEG, "{dev}");
+        assert_eq!(p.range_of_motion.max_deg, NEW_PERSON_ROM_MAX_DEG, "{dev}");
+        assert!(!p.id.starts_with("SIM"), "{dev}: {}", p.id);
+    }
+    // An explicit maximum and id are the operator's.
+    let p = profile(&[
+        "--device",
+        "serial:/dev/ttyUSB0",
+        "--max-pw-us",
+        "300",
+        "--subject-id",
+        "P-7",
+    ]);
+    assert_eq!((p.stimulation.max_pw_us, p.id.as_str()), (300, "P-7"));
+    // The simulated subject keeps its own limits.
+    let p = profile(&[]);
+    assert_eq!(
+        (p.stimulation.max_pw_us, p.id.as_str()),
+        (550, "SIM-unimpaired-1")
+    );
+}

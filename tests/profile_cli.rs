@@ -448,3 +448,146 @@ fn a_missing_csv_trajectory_is_refused_up_front() {
     assert!(err.contains("/nonexistent/traj.csv"), "{err}");
     assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
 }
+
+/// `profile edit --set device.stimulator=…` applies the same device-change rule as the
+/// TUI: a simulated arm's limits never follow the profile onto a person.
+#[test]
+fn a_device_edit_moves_the_limits_like_the_tui() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let ok = |args: &[&str]| {
+        let out = run(dir, args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let refused = |args: &[&str], words: &[&str]| {
+        let out = run(dir, args);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        for w in words {
+            assert!(err.contains(w), "'{w}' missing in: {err}");
+        }
+    };
+    let load = |id: &str| ProfileStore::new(dir).load(id).unwrap();
+    ok(&["profile", "new", "S-1", "--subject", "stroke-1"]);
+    assert_eq!(load("S-1").stimulation.max_pw_us, 600);
+    let said = ok(&[
+        "profile",
+        "edit",
+        "S-1",
+        "--set",
+        "device.stimulator=serial:/dev/ttyUSB0",
+    ]);
+    let p = load("S-1");
+    assert_eq!(p.stimulation.max_pw_us, 400, "{said}");
+    assert_eq!(
+        (p.range_of_motion.min_deg, p.range_of_motion.max_deg),
+        (-10.0, 90.0)
+    );
+    assert!(said.contains("max_pw_us 600 → 400 µs"), "{said}");
+    // Hand-set limits of a simulated arm do not follow either.
+    ok(&["profile", "new", "S-2", "--subject", "stroke-1"]);
+    ok(&[
+        "profile",
+        "edit",
+        "S-2",
+        "--set",
+        "stimulation.max_pw_us=700",
+        "--set",
+        "range_of_motion.max_deg=125",
+    ]);
+    ok(&[
+        "profile",
+        "edit",
+        "S-2",
+        "--set",
+        "device.stimulator=serial:/dev/ttyUSB0",
+    ]);
+    let p = load("S-2");
+    assert_eq!(
+        (p.stimulation.max_pw_us, p.range_of_motion.max_deg),
+        (400, 90.0)
+    );
+    // A RehaStim2 needs a current, and its 500 µs maximum holds.
+    ok(&["profile", "new", "S-3", "--subject", "stroke-1"]);
+    let before = std::fs::read(dir.join("S-3.toml")).unwrap();
+    refused(
+        &[
+            "profile",
+            "edit",
+            "S-3",
+            "--set",
+            "device.stimulator=rehastim2:/dev/ttyUSB0",
+        ],
+        &["stimulation.current_ma", "RehaStim2 needs a current"],
+    );
+    assert_eq!(
+        std::fs::read(dir.join("S-3.toml")).unwrap(),
+        before,
+        "nothing saved"
+    );
+    ok(&[
+        "profile",
+        "edit",
+        "S-3",
+        "--set",
+        "device.stimulator=rehastim2:/dev/ttyUSB0",
+        "--set",
+        "stimulation.current_ma=30",
+    ]);
+    let p = load("S-3");
+    assert!(
+        p.stimulation.max_pw_us <= 500,
+        "{}",
+        p.stimulation.max_pw_us
+    );
+    assert_eq!(p.stimulation.current_ma, Some(30.0));
+    ok(&[
+        "profile",
+        "edit",
+        "S-3",
+        "--set",
+        "stimulation.max_pw_us=480",
+    ]);
+    ok(&[
+        "profile",
+        "edit",
+        "S-3",
+        "--set",
+        "device.stimulator=rehamove:/dev/ttyUSB1",
+    ]);
+    assert_eq!(
+        load("S-3").stimulation.max_pw_us,
+        480,
+        "hand-set on hardware stays"
+    );
+    // A trajectory that no longer fits the new range refuses the move.
+    ok(&["profile", "new", "S-4", "--subject", "stroke-1"]);
+    ok(&[
+        "profile",
+        "edit",
+        "S-4",
+        "--set",
+        "session.trajectory=bell:100",
+    ]);
+    refused(
+        &[
+            "profile",
+            "edit",
+            "S-4",
+            "--set",
+            "device.stimulator=serial:/dev/ttyUSB0",
+        ],
+        &[
+            "session.trajectory",
+            "reaches 100°",
+            "(90°)",
+            "after moving to serial:/dev/ttyUSB0",
+        ],
+    );
+}

@@ -232,6 +232,20 @@ const BAD: &[(&str, usize, &str, &str)] = &[
         "trajectory",
         "above the profile's range_of_motion",
     ),
+    (
+        // A csv trajectory is checked against the range of motion like a bell.
+        "profile = \"SIM-U1\"\n[[step]]\nkind = \"zero\"\n[[step]]\nkind = \"model\"\nsignals = 60\n[[step]]\nkind = \"session\"\ntrajectory = \"csv:tests/fixtures/beyond-rom.csv\"\n",
+        9,
+        "trajectory",
+        "reaches 130°, above the profile's range_of_motion.max_deg (120°)",
+    ),
+    (
+        // A longest rest below the profile's rest used to become the rest silently.
+        "profile = \"SIM-U1\"\n[[step]]\nkind = \"zero\"\n[[step]]\nkind = \"model\"\nsignals = 60\n[[step]]\nkind = \"session\"\nmax_rest_s = 1\n",
+        9,
+        "max_rest_s",
+        "1 must be from rest_s (15 s, the profile's) to 3600 s",
+    ),
 ];
 
 #[test]

@@ -97,11 +97,16 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
         ProfileCommand::Edit { id, set } => {
             let file = store.require(id)?;
             let mut p = store.load(id)?;
+            let mut sets = Vec::new();
             for kv in set {
                 let (k, v) = kv
                     .split_once('=')
                     .with_context(|| format!("--set '{kv}': expected KEY=VALUE"))?;
-                p.set(k.trim(), v.trim())?;
+                sets.push((k.trim(), v.trim()));
+            }
+            // The same rules as the TUI's edits: a device change moves the limits.
+            for c in p.edit(&sets, crate::plant::BUILTIN_SUBJECTS[0])? {
+                println!("device change: {c}");
             }
             // Nothing is saved that could not run (a `csv:` trajectory that is missing).
             p.check_files()?;

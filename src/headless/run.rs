@@ -57,7 +57,8 @@ pub struct RunArgs {
     /// model has never seen (a subject file, a serial device, `--new-subject`).
     #[arg(long, default_value_t = 300)]
     pub pretrain_signals: usize,
-    /// Maximum pulse width (µs, ≤ 1000). Default: the subject's saturation + 100 µs.
+    /// Maximum pulse width (µs, above 0, ≤ 1000). Default: the simulated subject's
+    /// saturation + 100 µs; on a real stimulator the new-person 400 µs (docs/SAFETY.md).
     #[arg(long)]
     pub max_pw_us: Option<f64>,
     /// Turn fatigue off in the simulated subject.
@@ -73,7 +74,8 @@ pub struct RunArgs {
     /// Write the session record (samples, metrics, events, summary) under this folder.
     #[arg(long)]
     pub record: Option<PathBuf>,
-    /// Pseudonymous subject id in the record (default: SIM-<subject>).
+    /// Pseudonymous subject id in the record (default: SIM-<subject>; on a real
+    /// stimulator `new-person`).
     #[arg(long)]
     pub subject_id: Option<String>,
     /// Keep the pretrained model fixed (no online update of NN1/NN2 between trials).
@@ -93,7 +95,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub new_subject: bool,
     /// Overshoot guard: cut the pulse width when the angle is more than this above
-    /// the desired angle (°, docs/SAFETY.md).
+    /// the desired angle (°, 2–30, docs/SAFETY.md).
     #[arg(long, default_value_t = crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG)]
     pub overshoot_margin_deg: f64,
     /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
@@ -187,6 +189,13 @@ impl RunArgs {
             .check_readable()
             .map_err(|e| anyhow::anyhow!("--trajectory {}: {e}", self.trajectory))?;
         self.check_numbers(&params)?;
+        // The limits the session will run within, so a trajectory beyond them is
+        // refused now, not by a range stop.
+        let prof = run_profile(self, &params)?;
+        let r = &prof.range_of_motion;
+        self.trajectory
+            .check_within(r.min_deg, r.max_deg)
+            .map_err(|m| anyhow::anyhow!("--{m}"))?;
         Ok((params, spec))
     }
 
@@ -194,9 +203,10 @@ impl RunArgs {
         let max = self
             .max_pw_us
             .unwrap_or_else(|| crate::limits::default_max_pw_us(p.u_sat_us));
+        // 0 µs would be a "completed" session without any stimulation.
         anyhow::ensure!(
-            (0.0..=crate::limits::hard_max_pw_us()).contains(&max),
-            "--max-pw-us {max} is outside 0–1000 µs"
+            max >= 1.0 && max <= crate::limits::hard_max_pw_us(),
+            "--max-pw-us {max} is outside 1–1000 µs"
         );
         anyhow::ensure!(
             (1..=100).contains(&self.iterations),
@@ -220,6 +230,8 @@ impl RunArgs {
                 self.rest_s
             );
         }
+        crate::limits::check_overshoot_margin_deg(self.overshoot_margin_deg)
+            .map_err(|m| anyhow::anyhow!("--overshoot-margin-deg: {m}"))?;
         anyhow::ensure!(
             self.pretrain_signals >= 1,
             "--pretrain-signals must be at least 1"
@@ -228,24 +240,47 @@ impl RunArgs {
     }
 }
 
-/// The in-memory profile `run` works on: the subject's default limits (maximum pulse
-/// width u_sat + 100 µs unless `--max-pw-us`, range of motion −15° … θ_max − 5°), the
-/// device, controller and session lengths of the flags.
+/// The subject id `run` records on real hardware without `--subject-id`: a person, not
+/// a simulated subject (no `SIM-` prefix).
+pub const HARDWARE_SUBJECT_ID: &str = "new-person";
+
+/// The in-memory profile `run` works on. On the simulated subject: its default limits
+/// (maximum pulse width u_sat + 100 µs unless `--max-pw-us`, range of motion −15° …
+/// θ_max − 5°), subject id `SIM-<subject>`. On a real stimulator (`serial:`,
+/// `rehastim2:`, `rehamove:`) a person is behind it, whom `--subject` does not describe:
+/// the new-person limits (docs/SAFETY.md: 400 µs capped to the device's range unless
+/// `--max-pw-us`, −10…90°), subject id [`HARDWARE_SUBJECT_ID`]. Then the device,
+/// controller and session lengths of the flags.
 pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
-    let max = a.check_numbers(p)?;
+    let hardware = !matches!(a.device.parse::<DeviceSpec>()?, DeviceSpec::Sim(_));
     let mut prof = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)?;
-    prof.id = a
-        .subject_id
-        .clone()
-        .unwrap_or_else(|| format!("SIM-{}", p.name));
+    let max = if hardware {
+        let person = crate::profile::device_defaults::limits_for(&a.device, &p.name)?;
+        prof.range_of_motion = person.range_of_motion;
+        let flag = a.check_numbers(p)?;
+        if a.max_pw_us.is_some() {
+            flag
+        } else {
+            f64::from(person.max_pw_us)
+        }
+    } else {
+        prof.range_of_motion = RangeOfMotion {
+            min_deg: -15.0,
+            max_deg: p.theta_max_rad.to_degrees() - 5.0,
+        };
+        a.check_numbers(p)?
+    };
+    prof.id = a.subject_id.clone().unwrap_or_else(|| {
+        if hardware {
+            HARDWARE_SUBJECT_ID.to_string()
+        } else {
+            format!("SIM-{}", p.name)
+        }
+    });
     prof.device.stimulator = a.device.clone();
     prof.device.angle = a.angle.clone();
     prof.stimulation.max_pw_us = max.round() as u16;
     prof.stimulation.rate_limit_us_per_sample = crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE;
-    prof.range_of_motion = RangeOfMotion {
-        min_deg: -15.0,
-        max_deg: p.theta_max_rad.to_degrees() - 5.0,
-    };
     let current_set = a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some();
     match a.device.parse::<DeviceSpec>()? {
         DeviceSpec::ScienceMode(_) => {
@@ -500,11 +535,16 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {
-        // Behind a serial device is a person: `--subject` only gave the default limits.
+        // Behind a real device is a person: the new-person limits, not `--subject`'s.
         let who = match a.device.as_str() {
             "sim" => format!("subject {}", params.name),
             d if d.starts_with("sim:") => format!("subject {}", &d[4..]),
-            d => format!("device {d} (limits of {})", params.name),
+            d => format!(
+                "device {d} (new-person limits: max {} µs, ROM {:.0}…{:.0}°)",
+                bench.profile.stimulation.max_pw_us,
+                bench.profile.range_of_motion.min_deg,
+                bench.profile.range_of_motion.max_deg
+            ),
         };
         println!(
             "{who} · controller {} · trajectory {} · {} iterations · seed {}",

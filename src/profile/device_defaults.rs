@@ -96,14 +96,28 @@ impl Profile {
     /// Move the profile to `device`. A limit still at the old device's default takes the
     /// new device's; one set by hand stays, capped to the new device's pulse-width
     /// range. Returns what changed, e.g. ["max_pw_us 550 → 600 µs"].
+    ///
+    /// From a simulated subject to real hardware every limit takes the new-person
+    /// limits: a simulated arm's limits, defaults or set by hand, never describe a person.
     pub fn change_device(
         &mut self,
         device: &str,
         fallback_subject: &str,
     ) -> Result<Vec<String>, ProfileError> {
-        let old = limits_for(&self.device.stimulator, fallback_subject).ok();
+        let was_sim = matches!(parse(&self.device.stimulator), Ok(DeviceSpec::Sim(_)));
+        let to_hardware = !matches!(parse(device)?, DeviceSpec::Sim(_));
+        let old = if was_sim && to_hardware {
+            // Every limit counts as the old device's default: all of them move.
+            Some(DeviceLimits {
+                max_pw_us: self.stimulation.max_pw_us,
+                range_of_motion: self.range_of_motion.clone(),
+            })
+        } else {
+            limits_for(&self.device.stimulator, fallback_subject).ok()
+        };
         let new = limits_for(device, fallback_subject)?;
-        self.set("device.stimulator", device)?;
+        let before = self.clone();
+        self.set_value("device.stimulator", device)?;
         let mut changed = Vec::new();
         let cap = device_cap_us(&parse(device)?);
         let pw = self.stimulation.max_pw_us;
@@ -127,7 +141,61 @@ impl Profile {
             ));
             self.range_of_motion = new.range_of_motion.clone();
         }
+        // The session's trajectory must still fit the (possibly narrower) range.
+        if let Err((field, message)) = self.validate() {
+            *self = before;
+            return Err(ProfileError::Invalid {
+                path: "--set".into(),
+                line: 0,
+                field: Some(field),
+                message: format!("{message} (after moving to {device})"),
+            });
+        }
         Ok(changed)
+    }
+
+    /// Apply `KEY=VALUE` edits in order (each as [`Self::set`]), then refuse a move to a
+    /// device the profile could not stimulate with: a current-set stimulator
+    /// (`rehastim2:`, `rehamove:`) needs `stimulation.current_ma`. All or nothing: on error `self` is unchanged. Returns
+    /// what the device-change rule moved.
+    pub fn edit(
+        &mut self,
+        sets: &[(&str, &str)],
+        fallback_subject: &str,
+    ) -> Result<Vec<String>, ProfileError> {
+        let mut p = self.clone();
+        let mut changed = Vec::new();
+        for (k, v) in sets {
+            if *k == "device.stimulator" {
+                changed.extend(p.change_device(v, fallback_subject)?);
+            } else {
+                p.set(k, v)?;
+            }
+        }
+        if p.device.stimulator != self.device.stimulator {
+            p.check_current()?;
+        }
+        *self = p;
+        Ok(changed)
+    }
+
+    /// A current-set stimulator needs a current in the profile.
+    pub fn check_current(&self) -> Result<(), ProfileError> {
+        if let Ok(DeviceSpec::ScienceMode(sm)) = parse(&self.device.stimulator)
+            && self.stimulation.current_ma.is_none()
+        {
+            return Err(ProfileError::Invalid {
+                path: "--set".into(),
+                line: 0,
+                field: Some("stimulation.current_ma".into()),
+                message: format!(
+                    "a {} needs a current: set stimulation.current_ma (mA, at most {} mA) in the same edit or before",
+                    sm.protocol.device_name(),
+                    sm.protocol.max_current_ma()
+                ),
+            });
+        }
+        Ok(())
     }
 }
 
@@ -162,12 +230,43 @@ mod tests {
         assert_eq!(p.stimulation.max_pw_us, s1.max_pw_us, "{changed:?}");
         assert_eq!(p.range_of_motion, s1.range_of_motion);
         assert_eq!(changed.len(), 2, "{changed:?}");
-        // A hand-set maximum stays, but never above what the new device can do.
+        // From a simulated arm to a person every limit is the new person's, set by
+        // hand or not.
         p.stimulation.max_pw_us = 700;
         p.change_device("rehastim2:/dev/ttyUSB0", "x").unwrap();
+        assert_eq!(p.stimulation.max_pw_us, NEW_PERSON_MAX_PW_US.min(500));
+        assert_eq!(p.range_of_motion.max_deg, NEW_PERSON_ROM_MAX_DEG);
+        // On hardware a hand-set maximum stays, but never above what the device can do.
+        p.stimulation.max_pw_us = 700;
+        p.change_device("serial:/dev/ttyUSB1", "x").unwrap();
+        assert_eq!(p.stimulation.max_pw_us, 700);
+        p.change_device("rehamove:/dev/ttyUSB1", "x").unwrap();
         assert_eq!(p.stimulation.max_pw_us, 500);
         p.stimulation.max_pw_us = 450;
         p.change_device("sim:stroke-2", "x").unwrap();
         assert_eq!(p.stimulation.max_pw_us, 450);
+    }
+
+    #[test]
+    fn set_applies_the_device_rule_and_edit_requires_a_current() {
+        let mut p = Profile::new_sim("S-1", "stroke-1", ArmSide::Left).unwrap();
+        p.set("device.stimulator", "serial:/dev/ttyUSB0").unwrap();
+        assert_eq!(p.stimulation.max_pw_us, NEW_PERSON_MAX_PW_US);
+        let mut q = Profile::new_sim("S-2", "stroke-1", ArmSide::Left).unwrap();
+        let before = q.clone();
+        assert!(
+            q.edit(&[("device.stimulator", "rehastim2:/dev/x")], "x")
+                .is_err()
+        );
+        assert_eq!(q, before);
+        q.edit(
+            &[
+                ("device.stimulator", "rehastim2:/dev/x"),
+                ("stimulation.current_ma", "25"),
+            ],
+            "x",
+        )
+        .unwrap();
+        assert_eq!(q.stimulation.current_ma, Some(25.0));
     }
 }

@@ -416,12 +416,16 @@ impl Profile {
     /// before anything runs or is saved.
     pub fn check_files(&self) -> Result<(), ProfileError> {
         let t: Trajectory = self.trajectory();
-        t.check_readable().map_err(|e| ProfileError::Invalid {
-            path: format!("profile '{}'", self.id),
-            line: 0,
-            field: Some("session.trajectory".into()),
-            message: e.to_string(),
-        })
+        let r = &self.range_of_motion;
+        t.check_readable()
+            .map_err(|e| e.to_string())
+            .and_then(|_| t.check_within(r.min_deg, r.max_deg))
+            .map_err(|message| ProfileError::Invalid {
+                path: format!("profile '{}'", self.id),
+                line: 0,
+                field: Some("session.trajectory".into()),
+                message,
+            })
     }
 
     /// Load and validate a profile file.
@@ -437,7 +441,20 @@ impl Profile {
     /// Set one value by dotted key (`stimulation.max_pw_us`, `arm`, `controller.gains.kp_us_per_deg`).
     /// `value` is TOML (`500`, `"bell:40"`, `true`) or a bare string (`bell:40`).
     /// The result is re-validated; on error `self` is unchanged.
+    ///
+    /// `device.stimulator` goes through the device-change rule ([`Self::change_device`]),
+    /// so every front end moves the limits the same way.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), ProfileError> {
+        if key == "device.stimulator" {
+            return self
+                .change_device(value, crate::plant::BUILTIN_SUBJECTS[0])
+                .map(|_| ());
+        }
+        self.set_value(key, value)
+    }
+
+    /// [`Self::set`] without the device-change rule (the rule itself uses it).
+    fn set_value(&mut self, key: &str, value: &str) -> Result<(), ProfileError> {
         let err = |m: String| ProfileError::Invalid {
             path: "--set".into(),
             line: 0,

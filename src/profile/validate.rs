@@ -102,18 +102,11 @@ impl Profile {
         }
         let se = &self.session;
         match se.trajectory.parse::<Trajectory>() {
-            Ok(
-                Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg },
-            ) if amplitude_deg > r.max_deg => {
-                return bad(
-                    "session.trajectory",
-                    format!(
-                        "amplitude {amplitude_deg}° is above range_of_motion.max_deg ({}°)",
-                        r.max_deg
-                    ),
-                );
-            }
-            Ok(_) => {}
+            // A `csv:` file is read by `check_files` (which checks it the same way).
+            Ok(Trajectory::Csv { .. }) => {}
+            Ok(t) => t
+                .check_within(r.min_deg, r.max_deg)
+                .or_else(|m| bad("session.trajectory", m))?,
             Err(e) => return bad("session.trajectory", e.to_string()),
         }
         if !(1..=100).contains(&se.iterations) {

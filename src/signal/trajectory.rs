@@ -172,6 +172,50 @@ impl Trajectory {
         Ok(())
     }
 
+    /// The lowest and highest angle the trajectory asks for (°): 0 and the amplitude
+    /// for a bell or raised sine, the file's extremes for `csv:` (resampling only
+    /// interpolates between its values).
+    pub fn extent_deg(&self) -> Result<(f64, f64), TrajectoryError> {
+        self.check()?;
+        Ok(match self {
+            Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg } => {
+                (0.0, *amplitude_deg)
+            }
+            Trajectory::Csv { path } => {
+                let v = read_csv_degrees(path)?;
+                v.iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+                        (lo.min(x), hi.max(x))
+                    })
+            }
+        })
+    }
+
+    /// Refuse a trajectory that leaves the range of motion `min_deg`…`max_deg` (°): the
+    /// one check every front end and the session step use, before anything stimulates
+    /// (docs/SAFETY.md, "Range of motion"). The message names the trajectory.
+    pub fn check_within(&self, min_deg: f64, max_deg: f64) -> Result<(), String> {
+        let (lo, hi) = self
+            .extent_deg()
+            .map_err(|e| format!("trajectory {self}: {e}"))?;
+        let deg = |x: f64| Num((x * 10.0).round() / 10.0);
+        if hi > max_deg {
+            return Err(format!(
+                "trajectory {self} reaches {}°, above the profile's range_of_motion.max_deg ({}°)",
+                Num(hi),
+                deg(max_deg)
+            ));
+        }
+        if lo < min_deg {
+            return Err(format!(
+                "trajectory {self} goes down to {}°, below the profile's range_of_motion.min_deg ({}°)",
+                Num(lo),
+                deg(min_deg)
+            ));
+        }
+        Ok(())
+    }
+
     /// y_d(1) … y_d(n) in radians for sample period `ts`.
     pub fn sample(&self, n: usize, ts: f64) -> Result<Vec<f64>, TrajectoryError> {
         // Also for trajectories that did not come through `parse` (records, serde).

@@ -345,12 +345,8 @@ impl Control {
     fn edit_profile(&mut self, id: &str, key: &str, value: &str) -> Result<(), WorkflowError> {
         let store = self.store()?;
         let mut p = store.load(id)?;
-        if key == "device.stimulator" {
-            // The limits that were the old device's defaults follow the new device.
-            p.change_device(value, &self.builtin_fallback())?;
-        } else {
-            p.set(key, value)?;
-        }
+        // The one edit rule of every front end: the limits follow a new device.
+        p.edit(&[(key, value)], &self.builtin_fallback())?;
         store.save(&p)?;
         self.list_profiles();
         if self.stored() && self.bench.profile.id == id {

@@ -111,7 +111,20 @@ pub fn run_session(
     let model = model.clone();
     let calibrating = calibrates(plan.calibrate, &model, &plan.person);
     let model_sha256 = model.content_hash();
+    crate::limits::check_overshoot_margin_deg(plan.overshoot_margin_deg)
+        .map_err(WorkflowError::Invalid)?;
+    if plan.max_rest_s.is_nan() || plan.max_rest_s < plan.rest_s {
+        return Err(WorkflowError::Invalid(format!(
+            "longest rest {} s is below the rest ({} s)",
+            plan.max_rest_s, plan.rest_s
+        )));
+    }
     let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
+    // A trajectory beyond the range of motion would only end in a range stop: refused
+    // before anything stimulates (the front ends make the same check up front).
+    plan.trajectory
+        .check_within(cfg.rom_min_deg, cfg.rom_max_deg)
+        .map_err(WorkflowError::Invalid)?;
     // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
     if let Some(dmax) = bench.device_max_pw_us() {
         cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(dmax));

@@ -1,5 +1,6 @@
 //! The checks that need the profile, made before `--check` says ok and before any step
-//! runs: every session has a model and a zero offset, and its trajectory fits the profile.
+//! runs: every session has a model and a zero offset, its trajectory fits the profile's
+//! range of motion and its longest rest is not below its rest.
 
 use super::format::{Script, Step, invalid};
 use crate::profile::Profile;
@@ -52,20 +53,35 @@ impl Script {
                             e.to_string(),
                         ));
                     }
-                    if let Ok(
-                        Trajectory::Bell { amplitude_deg, .. }
-                        | Trajectory::RaisedSine { amplitude_deg },
-                    ) = traj.parse::<Trajectory>()
-                        && amplitude_deg > profile.range_of_motion.max_deg
+                    // A longest rest below the session's rest would silently become
+                    // the rest: refused with the range instead.
+                    let rest_s = s.rest_s.unwrap_or(profile.session.rest_s);
+                    if let Some(m) = s.max_rest_s
+                        && m < rest_s
+                    {
+                        return Err(invalid(
+                            &self.origin,
+                            s.max_rest_line.unwrap_or(*line),
+                            Some("max_rest_s"),
+                            format!(
+                                "{m} must be from rest_s ({rest_s} s{}) to 3600 s",
+                                if s.rest_s.is_none() {
+                                    ", the profile's"
+                                } else {
+                                    ""
+                                }
+                            ),
+                        ));
+                    }
+                    let r = &profile.range_of_motion;
+                    if let Ok(t) = traj.parse::<Trajectory>()
+                        && let Err(m) = t.check_within(r.min_deg, r.max_deg)
                     {
                         return Err(invalid(
                             &self.origin,
                             s.trajectory_line.unwrap_or(*line),
                             Some("trajectory"),
-                            format!(
-                                "amplitude {amplitude_deg}° is above the profile's range_of_motion.max_deg ({}°)",
-                                profile.range_of_motion.max_deg
-                            ),
+                            m,
                         ));
                     }
                 }

@@ -41,6 +41,8 @@ pub struct SessionStep {
     pub calibrate: CalibratePolicy,
     /// Line of `trajectory` in the script, for errors found against the profile.
     pub trajectory_line: Option<usize>,
+    /// Line of `max_rest_s`, likewise.
+    pub max_rest_line: Option<usize>,
 }
 
 impl Step {

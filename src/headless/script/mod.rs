@@ -23,7 +23,9 @@
 //! [[step]]
 //! kind = "session"              # docs/DESIGN.md; every field defaults from the profile:
 //! controller = "npoilc"         # controller, trajectory, iterations, trial_s, rest_s,
-//!                               # max_rest_s (longest lengthened rest, docs/METHOD.md);
+//!                               # max_rest_s (longest lengthened rest, rest_s…3600 s,
+//!                               # docs/METHOD.md); the trajectory must fit the
+//!                               # profile's range of motion;
 //! iterations = 10               # also online_update = true, report = true (SVG),
 //!                                # calibrate = "auto" | "always" | "never"
 //! ```

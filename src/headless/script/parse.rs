@@ -405,6 +405,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 online_update: s.online_update.as_ref().is_none_or(|b| *b.get_ref()),
                 report: s.report.as_ref().is_none_or(|b| *b.get_ref()),
                 trajectory_line: s.trajectory.as_ref().map(|t| at(t.span())),
+                max_rest_line: s.max_rest_s.as_ref().map(|t| at(t.span())),
             })
         }
     })
