@@ -56,9 +56,66 @@ pub fn cache_path_in(dir: &Path, cfg: &PretrainConfig) -> PathBuf {
         super::hammerstein::MODEL_FORMAT_VERSION,
         cfg.seed,
         cfg.signals,
-        cfg.subjects_label()
+        subjects_file_label(cfg)
     );
     dir.join(key)
+}
+
+/// The subjects part of a cache file name, always one flat file-name-safe component: a
+/// built-in subject by its name, a subject file by its stem and a digest of its
+/// canonical path and content (a path such as `../../a/b/arm.toml` never becomes folders
+/// under the models directory nor leaves it, and an edited file is a new model).
+fn subjects_file_label(cfg: &PretrainConfig) -> String {
+    use sha2::{Digest, Sha256};
+    if cfg.population.is_some() {
+        return cfg.subjects_label();
+    }
+    let safe = |s: &str| -> String {
+        s.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .take(40)
+            .collect()
+    };
+    let label = cfg
+        .subjects
+        .iter()
+        .map(|name| {
+            if crate::plant::SubjectParams::builtin(name).is_some() {
+                return safe(name);
+            }
+            let path = Path::new(name);
+            let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+            let mut h = Sha256::new();
+            h.update(canonical.to_string_lossy().as_bytes());
+            h.update([0u8]);
+            h.update(std::fs::read(path).unwrap_or_default());
+            let d: String = h.finalize()[..4]
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default();
+            format!("{}-{d}", safe(&stem))
+        })
+        .collect::<Vec<_>>()
+        .join("+");
+    if label.len() <= 120 {
+        return label;
+    }
+    // Many subjects: their count and a digest of the labels keep the name short.
+    let d: String = Sha256::digest(label.as_bytes())[..6]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    format!("{}subjects-{d}", cfg.subjects.len())
 }
 
 /// Load `explicit`, or the cached model for `cfg`, pretraining (and caching) if absent.
@@ -138,4 +195,47 @@ pub fn pretrain_into_tracked(
     })?;
     out.model.save(path)?;
     Ok(out.model)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cache_names_are_flat_and_follow_the_subject_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let models = tmp.path().join("models");
+        let nested = tmp.path().join("a/b");
+        std::fs::create_dir_all(&nested).unwrap();
+        let file = nested.join("arm.toml");
+        std::fs::write(&file, "# one arm\n").unwrap();
+        // A relative path that climbs out of any models folder.
+        let climbing = format!("{}/../b/arm.toml", nested.display());
+        let cfg = |subject: &str| PretrainConfig {
+            subjects: vec![subject.to_string(), "stroke-1".into()],
+            ..PretrainConfig::default()
+        };
+        let p = cache_path_in(&models, &cfg(&climbing));
+        assert_eq!(p.parent(), Some(models.as_path()), "{}", p.display());
+        let name = p.file_name().unwrap().to_string_lossy().to_string();
+        assert!(!name.contains('/') && !name.contains(".."), "{name}");
+        assert!(
+            name.contains("-arm-") && name.contains("+stroke-1-"),
+            "{name}"
+        );
+        // The same file by another path is the same model; edited, another one.
+        let direct = cache_path_in(&models, &cfg(&file.display().to_string()));
+        let label = |p: &Path| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .split('+')
+                .next()
+                .unwrap()
+                .to_string()
+        };
+        assert_eq!(label(&direct), label(&p));
+        std::fs::write(&file, "# the arm, edited\n").unwrap();
+        assert_ne!(label(&cache_path_in(&models, &cfg(&climbing))), label(&p));
+    }
 }
