@@ -96,6 +96,8 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
         }
         ProfileCommand::Edit { id, set } => {
             let file = store.require(id)?;
+            // Not while another process works on it (its next save would drop this).
+            let _lock = store.lock(&store.load(id)?.id)?;
             let mut p = store.load(id)?;
             let mut sets = Vec::new();
             for kv in set {
@@ -135,6 +137,7 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
                     id: id.clone(),
                     dir: store.dir().display().to_string(),
                 })?;
+            let _lock = store.lock(id)?;
             if !yes {
                 if !std::io::stdin().is_terminal() {
                     bail!("refusing to delete {} without --yes", path.display());

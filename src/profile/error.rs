@@ -30,6 +30,9 @@ pub enum ProfileError {
     /// Two or more files claim the same id: none is used until the operator resolves it.
     #[error("profile id '{id}' is used by {} files ({}): rename or remove all but one", paths.len(), paths.join(", "))]
     Duplicate { id: String, paths: Vec<String> },
+    /// Another process holds the profile's lock ([`super::lock::ProfileLock`]).
+    #[error("profile '{id}' is in use by another process{}: close it there first (a process that died releases it by itself)", pid.map(|p| format!(" (pid {p})")).unwrap_or_default())]
+    InUse { id: String, pid: Option<u32> },
     #[error("{0}")]
     Other(String),
 }

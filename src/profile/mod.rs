@@ -50,12 +50,14 @@
 
 pub mod device_defaults;
 mod error;
+pub mod lock;
 pub mod stimulation;
 pub mod store;
 mod validate;
 
 pub use error::{ProfileError, locate};
 use error::{de_error, io_message};
+pub use lock::ProfileLock;
 pub use store::ProfileStore;
 pub use validate::{check_angle_spec, check_id};
 

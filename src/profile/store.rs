@@ -150,6 +150,12 @@ impl ProfileStore {
         })
     }
 
+    /// Take the lock of profile `id` (held while the profile is in use), or say which
+    /// process holds it ([`ProfileError::InUse`]).
+    pub fn lock(&self, id: &str) -> Result<super::ProfileLock, ProfileError> {
+        super::ProfileLock::acquire(&self.dir, id)
+    }
+
     /// Load profile `id`.
     pub fn load(&self, id: &str) -> Result<Profile, ProfileError> {
         Profile::load(&self.require(id)?)

@@ -39,7 +39,7 @@ use super::{
 use crate::device::Clock;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SimConfig;
-use crate::profile::{ArmSide, Profile, ProfileStore, Verdict};
+use crate::profile::{ArmSide, Profile, ProfileLock, ProfileStore, Verdict};
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, StopCause};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -196,7 +196,7 @@ impl Control {
         if me.cfg.profiles.is_some() {
             me.list_profiles();
         }
-        me.use_profile(profile, false);
+        me.use_profile(profile, None);
         me
     }
 
@@ -238,15 +238,19 @@ impl Control {
 
     /// Make `profile` the one in use and open its device. A new profile (or device)
     /// starts the workflow over: zeroing and model too.
-    fn use_profile(&mut self, profile: Profile, stored: bool) {
+    ///
+    /// A stored profile comes with its lock (held while it is in use; the previous
+    /// profile's lock is released here).
+    fn use_profile(&mut self, profile: Profile, lock: Option<ProfileLock>) {
         self.bench.detach();
         self.bench.start_over();
         self.bench.profile = profile;
-        self.bench.store = if stored {
+        self.bench.store = if lock.is_some() {
             self.cfg.profiles.clone()
         } else {
             None
         };
+        self.bench.lock = lock;
         let saved = self
             .bench
             .store
@@ -304,21 +308,46 @@ impl Control {
     fn select_profile(&mut self, id: &str) -> Result<(), WorkflowError> {
         if !self.stored() && id == self.bench.profile.id && self.store()?.find(id)?.is_none() {
             let p = self.bench.profile.clone();
-            self.use_profile(p, false);
+            self.use_profile(p, None);
             return Ok(());
         }
-        let p = self.store()?.load(id)?;
+        // Not while another process works on it; read under the lock.
+        let lock = self.lock_profile(id)?;
+        let p = match self.store()?.load(id) {
+            Ok(p) => p,
+            Err(e) => {
+                self.keep_lock(lock);
+                return Err(e.into());
+            }
+        };
         if self.stored() && p == self.bench.profile && self.bench.attached() {
             // Already in use with its link up (e.g. just created): keep the link and
             // the steps done; the front end hears the profile again.
+            self.bench.lock = Some(lock);
             self.emit(WorkflowEvent::Profile {
                 profile: Box::new(p),
                 saved: self.store()?.find(id)?,
             });
             return Ok(());
         }
-        self.use_profile(p, true);
+        self.use_profile(p, Some(lock));
         Ok(())
+    }
+
+    /// The lock of stored profile `id`: the one this bench holds, else taken now
+    /// ([`ProfileError::InUse`] names the process that holds it).
+    fn lock_profile(&mut self, id: &str) -> Result<ProfileLock, WorkflowError> {
+        if self.bench.lock.as_ref().is_some_and(|l| l.id() == id) {
+            return Ok(self.bench.lock.take().expect("checked"));
+        }
+        Ok(self.store()?.lock(id)?)
+    }
+
+    /// Give back a lock [`Self::lock_profile`] took, if it is the bench's profile's.
+    fn keep_lock(&mut self, lock: ProfileLock) {
+        if self.stored() && lock.id() == self.bench.profile.id {
+            self.bench.lock = Some(lock);
+        }
     }
 
     /// A new stored profile on `device`, its limits from the device
@@ -326,9 +355,13 @@ impl Control {
     fn create_profile(&mut self, id: &str, device: &str) -> Result<(), WorkflowError> {
         let fallback = self.builtin_fallback();
         let p = Profile::for_device(id, device, ArmSide::Left, &fallback)?;
-        self.store()?.create(&p)?;
+        let lock = self.lock_profile(id)?;
+        if let Err(e) = self.store()?.create(&p) {
+            self.keep_lock(lock);
+            return Err(e.into());
+        }
         self.list_profiles();
-        self.use_profile(p, true);
+        self.use_profile(p, Some(lock));
         Ok(())
     }
 
@@ -343,16 +376,32 @@ impl Control {
     }
 
     fn edit_profile(&mut self, id: &str, key: &str, value: &str) -> Result<(), WorkflowError> {
+        // The profile in use is this bench's (its lock held); another one only while
+        // no other process works on it.
+        let lock = self.lock_profile(id)?;
+        let fallback = self.builtin_fallback();
         let store = self.store()?;
-        let mut p = store.load(id)?;
-        // The one edit rule of every front end: the limits follow a new device.
-        p.edit(&[(key, value)], &self.builtin_fallback())?;
-        store.save(&p)?;
+        let edited = store
+            .load(id)
+            .map_err(WorkflowError::from)
+            .and_then(|mut p| {
+                p.edit(&[(key, value)], &fallback)?;
+                store.save(&p)?;
+                Ok(p)
+            });
+        let p = match edited {
+            Ok(p) => p,
+            Err(e) => {
+                self.keep_lock(lock);
+                return Err(e);
+            }
+        };
         self.list_profiles();
         if self.stored() && self.bench.profile.id == id {
             if p.device != self.bench.profile.device {
-                self.use_profile(p, true);
+                self.use_profile(p, Some(lock));
             } else {
+                self.bench.lock = Some(lock);
                 self.bench.profile = p;
                 self.emit(WorkflowEvent::Profile {
                     profile: Box::new(self.bench.profile.clone()),

@@ -388,3 +388,80 @@ fn serial_profiles_pretrain_the_population_prior() {
     ctl.bench.profile.device.stimulator = "sim".into();
     assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-2"]);
 }
+
+/// Two TUIs on one profiles folder: the second cannot take the profile the first has
+/// in use (nor edit it) and is told by whom; once the first lets it go it can.
+#[test]
+fn a_profile_in_use_is_locked_against_a_second_workflow() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = cfg();
+    c.profiles = Some(ProfileStore::new(dir.path()));
+    let store = c.profiles.clone().unwrap();
+    let first = spawn(c.clone(), EmergencyStop::new()).unwrap();
+    first
+        .commands
+        .send(WorkflowCommand::CreateProfile {
+            id: "L-001".into(),
+            device: "sim:unimpaired-1".into(),
+        })
+        .unwrap();
+    collect_until(&first, |e| matches!(e, WorkflowEvent::Device { .. }));
+    collect_until(&first, |e| matches!(e, WorkflowEvent::Device { .. }));
+    let pid = format!("pid {}", std::process::id());
+    let in_use = store.lock("L-001").unwrap_err().to_string();
+    assert!(
+        in_use.contains("in use by another process") && in_use.contains(&pid),
+        "{in_use}"
+    );
+
+    let second = spawn(c, EmergencyStop::new()).unwrap();
+    for cmd in [
+        WorkflowCommand::SelectProfile("L-001".into()),
+        WorkflowCommand::EditProfile {
+            id: "L-001".into(),
+            key: "session.iterations".into(),
+            value: "3".into(),
+        },
+    ] {
+        second.commands.send(cmd).unwrap();
+        let evs = collect_until(&second, |e| matches!(e, WorkflowEvent::Error(_)));
+        let Some(WorkflowEvent::Error(m)) = evs.last() else {
+            unreachable!()
+        };
+        assert!(m.contains("'L-001' is in use") && m.contains(&pid), "{m}");
+    }
+    assert_eq!(
+        store.load("L-001").unwrap().session.iterations,
+        10,
+        "not edited"
+    );
+
+    // The first edits its own profile (it holds the lock) …
+    first
+        .commands
+        .send(WorkflowCommand::EditProfile {
+            id: "L-001".into(),
+            key: "session.iterations".into(),
+            value: "4".into(),
+        })
+        .unwrap();
+    collect_until(&first, |e| matches!(e, WorkflowEvent::Profile { .. }));
+    assert_eq!(store.load("L-001").unwrap().session.iterations, 4);
+    // … and once it is gone, the profile is free.
+    first.commands.send(WorkflowCommand::Quit).unwrap();
+    let _ = first.done.recv_timeout(Duration::from_secs(30));
+    second
+        .commands
+        .send(WorkflowCommand::SelectProfile("L-001".into()))
+        .unwrap();
+    let evs = collect_until(&second, |e| {
+        matches!(e, WorkflowEvent::Profile { profile, .. } if profile.id == "L-001")
+            || matches!(e, WorkflowEvent::Error(_))
+    });
+    assert!(
+        matches!(evs.last(), Some(WorkflowEvent::Profile { .. })),
+        "{evs:?}"
+    );
+    assert!(store.lock("L-001").is_err(), "now the second holds it");
+    second.commands.send(WorkflowCommand::Quit).unwrap();
+}

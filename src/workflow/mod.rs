@@ -139,6 +139,9 @@ pub struct Bench {
     device_max_pw_us: Option<u16>,
     device_record: toml::Table,
     pub estop: EmergencyStop,
+    /// The lock of the stored profile in use (held while this bench works on it, so no
+    /// other process writes the same profile; docs/FORMATS.md, "Profiles").
+    pub lock: Option<crate::profile::ProfileLock>,
     /// Pause after trial, set by the front end while a session runs.
     pub pause: Arc<AtomicBool>,
     pub settings: BenchSettings,
@@ -162,6 +165,7 @@ impl Bench {
             device_max_pw_us: None,
             device_record: toml::Table::new(),
             estop,
+            lock: None,
             pause: Arc::new(AtomicBool::new(false)),
             settings,
             zero: None,

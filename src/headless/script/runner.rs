@@ -300,6 +300,17 @@ pub fn run(
     // step they end the process (files are only ever replaced atomically).
     // The process-wide stop: the panic hook triggers it too, so a panic in any thread
     // reaches this session's devices and the engine records it as the stop cause.
+    // The profile is ours until the script ends: no other process (a TUI, another
+    // script, `profile edit`) writes it meanwhile. Read again under the lock.
+    let lock = store.lock(&script.profile)?;
+    let profile = match &existing {
+        Some(path) => {
+            let p = Profile::load(path)?;
+            script.check_against(&p)?;
+            p
+        }
+        None => profile,
+    };
     let estop = crate::session::safety::global().clone();
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let fallback =
@@ -310,6 +321,7 @@ pub fn run(
     let mut settings = BenchSettings::new("script", script.seed);
     settings.records = Some(records);
     let mut bench = Bench::new(profile, Some(store), estop, settings);
+    bench.lock = Some(lock);
     bench.attach(opened);
     let started = std::time::Instant::now();
     if !args.json {
