@@ -31,7 +31,8 @@ pub fn hard_max_pw_us() -> f64 {
 /// Default largest change of the commanded pulse width between two samples, µs.
 pub const DEFAULT_RATE_LIMIT_US_PER_SAMPLE: f64 = 20.0;
 
-/// Stop when the angle sensor has been silent longer than this, ms.
+/// Stop when the angle sensor has been silent longer than this, ms; also the longest
+/// its clock may go without advancing (repeated timestamps within it are accepted).
 pub const SENSOR_SILENCE_MS: f64 = 50.0;
 
 /// The stimulator stops by itself when the host is silent longer than this, ms.
@@ -52,6 +53,45 @@ pub const FROZEN_MIN_PW_CHANGE_US: f64 = 100.0;
 /// Motor threshold the frozen-sensor rule assumes, µs: above every built-in subject's
 /// dead zone (100–180 µs).
 pub const DEFAULT_MOTOR_THRESHOLD_US: f64 = 200.0;
+
+/// … and the angle not changing at all (every tick's angle identical: no live sensor
+/// reads exactly the same value for a second) while the width changed by more than
+/// this (µs) above the no-response level (the threshold plus its margin, below) means
+/// the same, however little above the threshold the width is.
+pub const FROZEN_EXACT_MIN_PW_CHANGE_US: f64 = 10.0;
+
+/// No-response rule (docs/SAFETY.md, "Frozen angle"): the stimulation counts once the
+/// width is at least the motor threshold plus this margin (µs) when the threshold was
+/// measured on the person (the electrode check's threshold is where the arm rose 3°) …
+pub const RESPONSE_MARGIN_MEASURED_US: f64 = 20.0;
+/// … or plus this margin (µs) when it is only assumed ([`DEFAULT_MOTOR_THRESHOLD_US`]).
+pub const RESPONSE_MARGIN_ASSUMED_US: f64 = 100.0;
+/// The arm must have moved from where it was at low stimulation (width at most this
+/// fraction of the threshold) …
+pub const RESPONSE_REST_FRACTION: f64 = 0.5;
+/// … by at least this much (°, the angle averaged over [`RESPONSE_SMOOTH_S`] so a live
+/// sensor's noise does not count as movement) …
+pub const RESPONSE_MIN_MOVE_DEG: f64 = 0.5;
+pub const RESPONSE_SMOOTH_S: f64 = 0.2;
+/// … once it has been stimulated at or above that level for this long (s) and with at
+/// least this much width above the threshold over time (µs·s: 2 s at 20 µs above, 1 s
+/// at 40 µs above); else the sensor is not following the arm (or the arm does not
+/// respond at all) and the step stops.
+pub const RESPONSE_MIN_S: f64 = 1.0;
+pub const RESPONSE_DOSE_US_S: f64 = 40.0;
+
+/// The fastest an elbow moves, °/s. Fast voluntary elbow flexion peaks near
+/// 600–1000 °/s; electrically stimulated biceps in this setting stay far below it.
+/// A sample further from the last accepted one than this speed allows (plus
+/// [`GLITCH_ALLOWANCE_DEG`] for noise and quantization), over at least
+/// [`GLITCH_MIN_DT_S`], is a sensor glitch: dropped and counted, never used.
+pub const MAX_ELBOW_DEG_PER_S: f64 = 1500.0;
+pub const GLITCH_ALLOWANCE_DEG: f64 = 5.0;
+pub const GLITCH_MIN_DT_S: f64 = 0.01;
+/// This many glitches within [`GLITCH_WINDOW_S`] stop the step: the readings are not
+/// the arm's.
+pub const GLITCH_STOP_COUNT: usize = 3;
+pub const GLITCH_WINDOW_S: f64 = 1.0;
 
 /// Widths below this may be applied (and ACKed) as 0 µs by a board that cannot produce
 /// them (docs/PROTOCOL.md, "Where boards may differ").

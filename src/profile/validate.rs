@@ -144,6 +144,24 @@ impl Profile {
                 format!("{} must be within ±90°", z.offset_deg),
             );
         }
+        for (i, c) in self.electrode_checks.iter().enumerate() {
+            if let Some(t) = c.threshold_us
+                && !(t.is_finite() && t > 0.0 && t <= f64::from(HARD_MAX_PW_US))
+            {
+                return bad(
+                    &format!("electrode_checks[{i}].threshold_us"),
+                    format!("{t} must be above 0 and at most {HARD_MAX_PW_US} µs"),
+                );
+            }
+            if let Some(g) = c.gain_deg_per_100us
+                && !g.is_finite()
+            {
+                return bad(
+                    &format!("electrode_checks[{i}].gain_deg_per_100us"),
+                    format!("{g} is not finite"),
+                );
+            }
+        }
         if let Some(m) = &self.model
             && !(m.sha256.len() == 64 && m.sha256.bytes().all(|b| b.is_ascii_hexdigit()))
         {
@@ -206,5 +224,39 @@ pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
         _ => Err(format!(
             "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream)"
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::profile::{ArmSide, ElectrodeCheckEntry, Profile, Verdict};
+
+    #[test]
+    fn an_electrode_check_threshold_must_be_a_pulse_width() {
+        let mut p = Profile::new_sim("P-1", "stroke-1", ArmSide::Right).unwrap();
+        for (t, ok) in [
+            (1e9, false),
+            (f64::NAN, false),
+            (-50.0, false),
+            (0.0, false),
+            (f64::INFINITY, false),
+            (310.0, true),
+            (1000.0, true),
+        ] {
+            p.electrode_checks = vec![ElectrodeCheckEntry {
+                timestamp: "2026-01-01T00:00:00Z".into(),
+                verdict: Verdict::Good,
+                threshold_us: Some(t),
+                gain_deg_per_100us: None,
+                note: None,
+            }];
+            match p.validate() {
+                Ok(()) => assert!(ok, "{t} accepted"),
+                Err((f, m)) => {
+                    assert!(!ok, "{t} refused: {m}");
+                    assert_eq!(f, "electrode_checks[0].threshold_us");
+                }
+            }
+        }
     }
 }

@@ -11,8 +11,11 @@
 //! whether the electrodes moved since the last check.
 //!
 //! Safety: the stop flag is checked every tick and stops output at once (no ramp down);
-//! sensor silence > 50 ms and device faults stop at once too.
+//! sensor silence > 50 ms, device faults, a stalled loop and the session's sensor
+//! checks ([`SensorWatch`]: finite samples, a clock that advances, no impossible jumps,
+//! the frozen-angle rules) stop at once too.
 
+use super::safety::{FrozenRule, SampleCheck, SensorFault, SensorWatch};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::profile::{ElectrodeCheckEntry, Verdict};
 use serde::{Deserialize, Serialize};
@@ -60,6 +63,9 @@ pub struct CheckConfig {
     pub moved_fraction: f64,
     /// … or above this many µs means the electrodes moved.
     pub moved_us: f64,
+    /// When the angle counts as frozen ([`FrozenRule::for_electrode_check`]).
+    #[serde(skip)]
+    pub frozen: FrozenRule,
 }
 
 impl Default for CheckConfig {
@@ -83,6 +89,7 @@ impl Default for CheckConfig {
             history: Vec::new(),
             moved_fraction: 0.25,
             moved_us: 40.0,
+            frozen: FrozenRule::default(),
         }
     }
 }
@@ -160,6 +167,12 @@ pub enum ElectrodeCheckError {
     SensorSilence { silent_ms: f64 },
     #[error("electrode check stopped: {0}; output is 0")]
     Fault(DeviceFault),
+    #[error("electrode check stopped: angle sensor: {0}; output is 0")]
+    Sensor(SensorFault),
+    #[error(
+        "electrode check stopped: control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms); output is 0"
+    )]
+    Stalled { stalled_ms: f64, limit_ms: f64 },
     #[error("electrode check: bad configuration: {0}")]
     Config(String),
 }
@@ -234,6 +247,10 @@ struct Ramp<'a> {
     avg_deg: Option<f64>,
     /// Latest zeroed angle (°).
     last_deg: Option<f64>,
+    watch: SensorWatch,
+    /// Lateness at the start (not a stall) and the longest the loop may fall behind.
+    backlog: Duration,
+    stall_limit: Duration,
 }
 
 impl Ramp<'_> {
@@ -246,25 +263,40 @@ impl Ramp<'_> {
         self.stim.set_pulse_width(pw_cmd)?;
         self.t += Duration::from_millis(self.cfg.tick_ms);
         self.clock.wait_until(self.t);
+        let late = self.clock.late_by(self.t).saturating_sub(self.backlog);
+        if late > self.stall_limit {
+            return Err(ElectrodeCheckError::Stalled {
+                stalled_ms: late.as_secs_f64() * 1e3,
+                limit_ms: self.stall_limit.as_secs_f64() * 1e3,
+            });
+        }
         if let Some(f) = self.stim.take_fault() {
             return Err(ElectrodeCheckError::Fault(f));
         }
         let batch = self.sensor.drain()?;
-        if batch.is_empty() {
-            let silent_ms = (self.clock.now().saturating_sub(self.last_sample)).as_secs_f64() * 1e3;
-            if silent_ms > self.cfg.max_silence_ms {
-                return Err(ElectrodeCheckError::SensorSilence { silent_ms });
-            }
-        } else {
-            self.last_sample = self.clock.now();
-        }
+        let now = self.clock.now();
         for s in batch {
+            match self.watch.sample(&s, now) {
+                Ok(SampleCheck::Accepted) => {}
+                Ok(SampleCheck::Glitch { .. }) => continue,
+                Err(f) => return Err(ElectrodeCheckError::Sensor(f)),
+            }
+            self.last_sample = now;
             let deg = (s.angle_rad - self.zero).to_degrees();
             self.last_deg = Some(deg);
             self.window.push_back(deg);
             if self.window.len() > self.cfg.average_samples.max(1) {
                 self.window.pop_front();
             }
+        }
+        let silent_ms = (now.saturating_sub(self.last_sample)).as_secs_f64() * 1e3;
+        if silent_ms > self.cfg.max_silence_ms {
+            return Err(ElectrodeCheckError::SensorSilence { silent_ms });
+        }
+        if let Some(d) = self.last_deg {
+            self.watch
+                .tick(d.to_radians(), f64::from(pw_cmd))
+                .map_err(ElectrodeCheckError::Sensor)?;
         }
         if self.window.len() >= self.cfg.average_samples.max(1) {
             self.avg_deg = Some(self.window.iter().sum::<f64>() / self.window.len() as f64);
@@ -326,6 +358,12 @@ fn run_check(
         watchdog_ms: cfg.watchdog_ms,
     })?;
     let now = clock.now();
+    let backlog = clock.late_by(now);
+    let stall_limit = Duration::from_millis(u64::from(if stim.has_watchdog() {
+        cfg.watchdog_ms
+    } else {
+        crate::limits::SIM_STALL_LIMIT_MS
+    }));
     let mut r = Ramp {
         stim,
         sensor,
@@ -338,6 +376,9 @@ fn run_check(
         window: VecDeque::new(),
         avg_deg: None,
         last_deg: None,
+        watch: SensorWatch::new(cfg.frozen, cfg.tick_ms as f64 / 1000.0),
+        backlog,
+        stall_limit,
     };
     let dt = cfg.tick_ms as f64 / 1000.0;
     // Baseline at 0 µs.

@@ -7,7 +7,7 @@
 
 use super::events::{EventSink, SessionEvent, StopCause};
 use super::overshoot::OvershootGuard;
-use super::safety::{EmergencyStop, SensorWatch};
+use super::safety::{EmergencyStop, SampleCheck, SensorWatch};
 use crate::control::{IterativeController, TrialData};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::signal::{IterationMetrics, SessionSummary};
@@ -447,14 +447,15 @@ impl<'a> SessionEngine<'a> {
         // The latest reading before the trial starts the record (the relaxed arm).
         let mut last_y = match sensor.drain() {
             Ok(s) => {
+                let mut last = None;
                 for x in &s {
-                    if let Err(fault) = watch.sample(x) {
-                        return TrialEnd::Stopped(StopCause::Sensor { fault });
+                    match watch.sample(x, clock.now()) {
+                        Ok(SampleCheck::Accepted) => last = Some(x.angle_rad),
+                        Ok(SampleCheck::Glitch { .. }) => {}
+                        Err(fault) => return TrialEnd::Stopped(StopCause::Sensor { fault }),
                     }
                 }
-                s.last()
-                    .map(|s| s.angle_rad - cfg.zero_offset_rad)
-                    .unwrap_or(0.0)
+                last.map(|a| a - cfg.zero_offset_rad).unwrap_or(0.0)
             }
             Err(e) => return TrialEnd::Stopped(device_cause(e)),
         };
@@ -507,13 +508,22 @@ impl<'a> SessionEngine<'a> {
             match sensor.drain() {
                 Ok(samples) => {
                     for x in &samples {
-                        if let Err(fault) = watch.sample(x) {
-                            return TrialEnd::Stopped(StopCause::Sensor { fault });
+                        match watch.sample(x, tick) {
+                            Ok(SampleCheck::Accepted) => {
+                                last_y = x.angle_rad - cfg.zero_offset_rad;
+                                last_sample_t = tick;
+                            }
+                            Ok(SampleCheck::Glitch { jump_deg, dt_s }) => {
+                                self.sink.emit(SessionEvent::SensorGlitch {
+                                    iteration: it,
+                                    t_s: tick.as_secs_f64(),
+                                    jump_deg,
+                                    dt_s,
+                                    count: watch.glitches,
+                                });
+                            }
+                            Err(fault) => return TrialEnd::Stopped(StopCause::Sensor { fault }),
                         }
-                    }
-                    if let Some(s) = samples.last() {
-                        last_y = s.angle_rad - cfg.zero_offset_rad;
-                        last_sample_t = tick;
                     }
                 }
                 Err(e) => return TrialEnd::Stopped(device_cause(e)),

@@ -109,6 +109,16 @@ pub enum SessionEvent {
         /// The cap put on the next pulse widths (µs).
         cut_to_us: f64,
     },
+    /// An angle sample further from the last one than an elbow can move in the time
+    /// between them was dropped (docs/SAFETY.md, "Sensor checks"); `count` is the
+    /// step's total so far. Glitches that repeat stop the step.
+    SensorGlitch {
+        iteration: usize,
+        t_s: f64,
+        jump_deg: f64,
+        dt_s: f64,
+        count: usize,
+    },
     /// The calibration trial ended and the model was fitted to it (iteration 0).
     Calibrated { t_s: f64, report: CalibrationReport },
     /// A trial ended with these metrics.

@@ -111,6 +111,7 @@ pub fn zero_sensor(
     let mut last_arrival: Option<Duration> = None;
     let mut max_gap_ms = 0.0f64;
     let mut t = start;
+    let mut watch = crate::session::safety::SensorWatch::new(Default::default(), 0.01);
     while t < start + total {
         t += tick;
         clock.wait_until(t);
@@ -122,9 +123,10 @@ pub fn zero_sensor(
             }
             last_arrival = Some(now);
             for x in &batch {
-                crate::session::safety::check_sample(samples.last().map(|p| p.t_s), x)
-                    .map_err(ZeroingError::Sensor)?;
-                samples.push(*x);
+                let check = watch.sample(x, now).map_err(ZeroingError::Sensor)?;
+                if check == crate::session::safety::SampleCheck::Accepted {
+                    samples.push(*x);
+                }
             }
         } else {
             // Silence measured on the host clock.

@@ -49,6 +49,7 @@ pub fn electrode_check_step(
         cap_us: plan.cap_us.unwrap_or(max).min(max),
         max_angle_deg: 30.0f64.min(bench.profile.range_of_motion.max_deg),
         history: bench.profile.electrode_checks.clone(),
+        frozen: crate::session::safety::FrozenRule::for_electrode_check(&bench.profile),
         ..CheckConfig::default()
     };
     sink(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
@@ -90,6 +91,14 @@ pub fn electrode_check_step(
                     StopCause::SensorSilence { silent_ms }
                 }
                 ElectrodeCheckError::Fault(fault) => StopCause::Device { fault },
+                ElectrodeCheckError::Sensor(fault) => StopCause::Sensor { fault },
+                ElectrodeCheckError::Stalled {
+                    stalled_ms,
+                    limit_ms,
+                } => StopCause::Stalled {
+                    stalled_ms,
+                    limit_ms,
+                },
                 other => return Err(other.into()),
             };
             sink(WorkflowEvent::Electrodes(ElectrodeEvent::Stopped {

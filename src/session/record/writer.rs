@@ -229,6 +229,10 @@ impl RecordWriter {
                 self.summary.overshoot_guard_episodes += 1;
                 self.summary.last_t_s = *t_s;
             }
+            SessionEvent::SensorGlitch { t_s, .. } => {
+                self.summary.last_t_s = *t_s;
+                return self.write_event_line(ev);
+            }
             SessionEvent::Calibrated { t_s, report } => {
                 if let Some(f) = &mut self.calibration {
                     f.sync_data()?;
