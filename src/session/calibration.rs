@@ -305,6 +305,7 @@ pub fn calibrate(
     let mut ex = Excitation::new(cfg.clone(), sc.ts_s, desired_peak_rad, sc.limiter.max_pw_us);
     let before = engine.guard_episodes();
     let rec = engine.guarded_trial(0, devices, &ceiling, &mut ex)?;
+    engine.calibrated_motor_threshold(ex.threshold_us);
     let guard_episodes = engine.guard_episodes() - before;
     let (model, fit) = fit_to_trial(
         prior,

@@ -146,6 +146,18 @@ impl<'a> SessionEngine<'a> {
         &self.cfg
     }
 
+    /// The calibration found the arm's motor threshold today: the frozen-sensor rules
+    /// of the following trials use it (docs/SAFETY.md, "Frozen angle") unless the
+    /// profile's electrode check measured one.
+    pub fn calibrated_motor_threshold(&mut self, threshold_us: Option<f64>) {
+        if let Some(t) = threshold_us.filter(|t| t.is_finite() && *t > 0.0)
+            && !self.cfg.frozen.threshold_measured
+        {
+            self.cfg.frozen.motor_threshold_us = t;
+            self.cfg.frozen.threshold_measured = true;
+        }
+    }
+
     /// Overshoot-guard episodes so far (calibration and every trial of this engine).
     pub fn guard_episodes(&self) -> usize {
         self.guard.episodes

@@ -236,6 +236,9 @@ pub struct Control {
     pub inject: Mutex<Vec<Injection>>,
     /// The goniometer stream stops (a sensor unplugged); the device goes on.
     pub angle_silent: AtomicBool,
+    /// The goniometer keeps sending with its clock running, but the angle stays at the
+    /// value it had (a sensor no longer following the arm).
+    pub angle_frozen: AtomicBool,
 }
 
 /// Run `rig` in real time on `stim` (the protocol) and `angle` (the goniometer text
@@ -257,6 +260,7 @@ pub fn serve(
     let mut last_tick = Instant::now();
     let mut host_seen = false;
     let mut stop_at = None;
+    let mut frozen_deg: Option<String> = None;
     let mut off_at = None;
     // Keep the angle slave open: lines queue (up to the pty buffer) until a host reads.
     let _angle_slave = angle.slave;
@@ -315,6 +319,9 @@ pub fn serve(
             write_or_drop(&stim.master, &out);
         }
         if !angle_out.is_empty() && !control.angle_silent.load(Ordering::SeqCst) {
+            if control.angle_frozen.load(Ordering::SeqCst) {
+                angle_out = freeze_lines(&angle_out, &mut frozen_deg);
+            }
             write_or_drop(&angle.master, &angle_out);
         }
         let mut st = rig.core.status();
@@ -399,6 +406,11 @@ impl ThreadedEmulator {
         self.control.angle_silent.store(true, Ordering::SeqCst);
     }
 
+    /// The goniometer's angle freezes at its current value; its clock keeps running.
+    pub fn freeze_angle(&self) {
+        self.control.angle_frozen.store(true, Ordering::SeqCst);
+    }
+
     /// Poll until `pred` holds or `timeout` passes.
     pub fn wait_for(
         &self,
@@ -427,4 +439,16 @@ impl Drop for ThreadedEmulator {
             let _ = t.join();
         }
     }
+}
+
+/// `t_ms,angle_deg` lines with every angle replaced by the first one seen frozen.
+fn freeze_lines(lines: &[u8], frozen_deg: &mut Option<String>) -> Vec<u8> {
+    let mut out = Vec::with_capacity(lines.len());
+    for line in String::from_utf8_lossy(lines).lines() {
+        if let Some((t, a)) = line.split_once(',') {
+            let a = frozen_deg.get_or_insert_with(|| a.to_string());
+            out.extend(format!("{t},{a}\n").as_bytes());
+        }
+    }
+    out
 }
