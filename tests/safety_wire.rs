@@ -210,6 +210,16 @@ fn goniometer(
     repeat: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
 ) -> (String, Arc<std::sync::Mutex<Option<Instant>>>) {
+    goniometer_with_clock(repeat, stop, 10)
+}
+
+/// [`goniometer`] whose clock ticks every `tick_ms` (lines still go out every 10 ms, so
+/// with 16 ms about every other timestamp repeats).
+fn goniometer_with_clock(
+    repeat: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    tick_ms: u64,
+) -> (String, Arc<std::sync::Mutex<Option<Instant>>>) {
     let mut pty = fes_ilc::device::emulator::EmulatorPty::open().unwrap();
     let path = pty.path.clone();
     let first = Arc::new(std::sync::Mutex::new(None));
@@ -224,7 +234,7 @@ fn goniometer(
             if let Some(d) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(d);
             }
-            let mut t_ms = 10 * k;
+            let mut t_ms = 10 * k / tick_ms * tick_ms;
             if repeat.load(Ordering::SeqCst) {
                 t_ms = *stuck.get_or_insert(t_ms - 10);
                 first2.lock().unwrap().get_or_insert_with(Instant::now);
@@ -284,8 +294,75 @@ fn repeated_goniometer_timestamps_stop() {
         .first_stop_after(fault_at)
         .unwrap();
     let dt = stop_at.duration_since(fault_at);
-    assert!(dt < Duration::from_millis(40), "{dt:?}");
-    eprintln!("repeated goniometer timestamp → STOP on the wire after {dt:?}");
+    // Stuck once the clock has not advanced for more than the 50 ms silence limit.
+    assert!(dt < Duration::from_millis(100), "{dt:?}");
+    eprintln!("goniometer clock stopped → STOP on the wire after {dt:?}");
+}
+
+/// A goniometer whose clock ticks every 16 ms repeats about every other timestamp:
+/// that is a coarse clock, not a stuck one (docs/FORMATS.md), and the session completes.
+#[test]
+fn a_goniometer_clock_ticking_every_16_ms_is_not_stuck() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    let (repeat, stop) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    );
+    let (gonio, _) = goniometer_with_clock(repeat, stop.clone(), 16);
+    let records = tmp.path().join("records");
+    let angle = format!("serial:{gonio}");
+    let mut run = spawn_run(&emu.path, &records, "2", &["--angle", &angle]);
+    let st = wait_exit(&mut run, Duration::from_secs(40)).expect("run ends");
+    stop.store(true, Ordering::SeqCst);
+    let (_out, err) = output_of(run);
+    assert!(st.success(), "{err}");
+    let rec = SessionRecord::load(&only_record(&records)).unwrap();
+    assert_eq!(rec.status, RecordStatus::Completed, "{err}");
+}
+
+/// One ANGLE frame 100° off mid-trial is a glitch: dropped (never recorded, the guard
+/// never sees it), reported, and the session completes.
+#[test]
+fn one_impossible_angle_is_dropped_as_a_glitch() {
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = spawn_emulator(tmp.path());
+    let mut done = false;
+    let proxy = Proxy::spawn(
+        &emu.path,
+        Box::new(move |frame: &mut Frame, log: &ProxyLog| {
+            if let Msg::Angle { angle_cdeg, .. } = &mut frame.msg
+                && !done
+                && log.widest_set_us > 150
+            {
+                done = true;
+                *angle_cdeg = angle_cdeg.saturating_add(10_000);
+                return true;
+            }
+            false
+        }),
+    );
+    let records = tmp.path().join("records");
+    let mut run = spawn_run(&proxy.path, &records, "2", &[]);
+    let st = wait_exit(&mut run, Duration::from_secs(40)).expect("run ends");
+    let (out, err) = output_of(run);
+    assert!(st.success(), "{err}");
+    assert!(
+        proxy.log.lock().unwrap().fault_at.is_some(),
+        "the spike was sent"
+    );
+    let rec = SessionRecord::load(&only_record(&records)).unwrap();
+    assert_eq!(rec.status, RecordStatus::Completed);
+    let top = rec
+        .samples
+        .iter()
+        .map(|s| s.angle_deg)
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(top < 60.0, "the spike was recorded: {top:.1}°");
+    assert_eq!(rec.summary.overshoot_guard_episodes, 0);
+    assert!(out.contains("\"sensor_glitch\""), "reported: {out}");
 }
 
 #[test]

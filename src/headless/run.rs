@@ -453,6 +453,19 @@ impl EventSink for JsonProgress {
             })),
             SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
             SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
+            SessionEvent::SensorGlitch { iteration, t_s, jump_deg, dt_s, count } => {
+                let message = format!(
+                    "angle sample dropped: a jump of {jump_deg:.1}° in {:.0} ms is faster than an elbow moves (glitch {count} of this trial)",
+                    dt_s * 1e3
+                );
+                self.0.progress(json!({
+                    "event": "sensor_glitch", "iteration": iteration, "t_s": t_s,
+                    "jump_deg": jump_deg, "dt_s": dt_s, "count": count, "message": message,
+                }));
+                if !self.0.json {
+                    println!("  ⚠ {message}");
+                }
+            }
             _ => {}
         }
         if !self.0.json
