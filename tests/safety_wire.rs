@@ -142,7 +142,8 @@ fn stuck_board_clock_with_a_constant_angle_stops() {
         ),
         "{cause:?}"
     );
-    assert!(dt < Duration::from_millis(40), "{dt:?}");
+    // Stuck once the clock has not advanced for more than the 50 ms silence limit.
+    assert!(dt < Duration::from_millis(100), "{dt:?}");
     eprintln!("stuck board clock → STOP on the wire after {dt:?}");
 }
 
