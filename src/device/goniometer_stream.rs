@@ -2,7 +2,9 @@
 //! (e.g. a Bluetooth serial module). Spec: `serial:PATH[,BAUD]` (default 115200).
 //!
 //! Malformed lines are counted and skipped; over-long lines (> [`MAX_LINE`] bytes) are
-//! discarded up to the next newline, so the buffer stays bounded. [`StreamStats`]
+//! discarded up to the next newline, so the buffer stays bounded. Lines that keep
+//! arriving unusable ([`UNUSABLE_LINES_STOP`] in a row, no sample since) are an error
+//! that says what was wrong with them, not a silent sensor. [`StreamStats`]
 //! gives the supervisor the sample rate and the longest gap between arrivals.
 
 use std::collections::VecDeque;
@@ -18,6 +20,10 @@ use super::{AngleSample, AngleSensor, DeviceError, DeviceFault};
 
 /// Longest accepted line (bytes, without the newline).
 pub const MAX_LINE: usize = 128;
+
+/// This many unusable lines in a row (30 ms at 100 Hz, within the 50 ms silence limit)
+/// with no sample since make [`AngleSensor::drain`] fail with their reason.
+pub const UNUSABLE_LINES_STOP: u64 = 3;
 
 /// Parse `serial:PATH[,BAUD]` into (path, baud).
 pub fn parse_spec(spec: &str) -> Result<(String, u32), String> {
@@ -43,13 +49,34 @@ pub fn parse_spec(spec: &str) -> Result<(String, u32), String> {
 
 /// Parse one line `t_ms,angle_deg` (whitespace around fields allowed).
 pub fn parse_line(line: &str) -> Option<AngleSample> {
-    let (t, a) = line.trim().split_once(',')?;
-    let t_ms: f64 = t.trim().parse().ok()?;
-    let deg: f64 = a.trim().parse().ok()?;
-    if !t_ms.is_finite() || !deg.is_finite() || t_ms < 0.0 || deg.abs() > 360.0 {
-        return None;
+    check_line(line).ok()
+}
+
+/// [`parse_line`], saying what is wrong with a line that is not a sample.
+pub fn check_line(line: &str) -> Result<AngleSample, String> {
+    let shown: String = line.trim().chars().take(40).collect();
+    let (t, a) = line
+        .trim()
+        .split_once(',')
+        .ok_or_else(|| format!("'{shown}' is not `t_ms,angle_deg`"))?;
+    let t_ms: f64 = t
+        .trim()
+        .parse()
+        .map_err(|_| format!("time '{}' is not a number", t.trim()))?;
+    let deg: f64 = a
+        .trim()
+        .parse()
+        .map_err(|_| format!("angle '{}' is not a number", a.trim()))?;
+    if !t_ms.is_finite() || t_ms < 0.0 {
+        return Err(format!("time '{}' is not a finite time ≥ 0", t.trim()));
     }
-    Some(AngleSample {
+    if !deg.is_finite() {
+        return Err(format!("angle '{}' is not a finite number", a.trim()));
+    }
+    if deg.abs() > 360.0 {
+        return Err(format!("angle {deg}° is beyond ±360°"));
+    }
+    Ok(AngleSample {
         t_s: t_ms / 1000.0,
         angle_rad: deg.to_radians(),
     })
@@ -79,6 +106,9 @@ pub struct LineParser {
     last_arrival: Option<Instant>,
     max_buffered: usize,
     stats: StreamStats,
+    /// Unusable lines since the last sample, and what was wrong with the last one.
+    unusable_in_a_row: u64,
+    last_unusable: Option<String>,
 }
 
 impl Default for LineParser {
@@ -97,6 +127,8 @@ impl LineParser {
             last_arrival: None,
             max_buffered: max_buffered.max(1),
             stats: StreamStats::default(),
+            unusable_in_a_row: 0,
+            last_unusable: None,
         }
     }
 
@@ -106,13 +138,15 @@ impl LineParser {
             match b {
                 b'\n' | b'\r' => {
                     if self.overlong {
-                        self.stats.malformed_lines += 1;
+                        self.unusable(format!("a line longer than {MAX_LINE} bytes"));
                         self.overlong = false;
                     } else if !self.line.is_empty() {
-                        let parsed = std::str::from_utf8(&self.line).ok().and_then(parse_line);
+                        let parsed = std::str::from_utf8(&self.line)
+                            .map_err(|_| "a line that is not text".to_string())
+                            .and_then(check_line);
                         match parsed {
-                            Some(s) => self.accept(s, now),
-                            None => self.stats.malformed_lines += 1,
+                            Ok(s) => self.accept(s, now),
+                            Err(why) => self.unusable(why),
                         }
                     }
                     self.line.clear();
@@ -127,7 +161,25 @@ impl LineParser {
         }
     }
 
+    fn unusable(&mut self, why: String) {
+        self.stats.malformed_lines += 1;
+        self.unusable_in_a_row += 1;
+        self.last_unusable = Some(why);
+    }
+
+    /// Unusable lines since the last sample and what was wrong with the last, once
+    /// there were at least [`UNUSABLE_LINES_STOP`].
+    pub fn unusable_run(&self) -> Option<(u64, &str)> {
+        (self.unusable_in_a_row >= UNUSABLE_LINES_STOP).then(|| {
+            (
+                self.unusable_in_a_row,
+                self.last_unusable.as_deref().unwrap_or(""),
+            )
+        })
+    }
+
     fn accept(&mut self, s: AngleSample, now: Instant) {
+        self.unusable_in_a_row = 0;
         self.stats.samples += 1;
         if let Some(prev) = self.last_arrival {
             let gap = now.duration_since(prev).as_secs_f64() * 1000.0;
@@ -269,12 +321,17 @@ fn set_disc(i: &Inner, why: String) {
 
 impl AngleSensor for GoniometerStream {
     fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
-        let v = self
-            .inner
-            .parser
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .drain();
+        let mut p = self.inner.parser.lock().unwrap_or_else(|p| p.into_inner());
+        let v = p.drain();
+        if v.is_empty()
+            && let Some((n, why)) = p.unusable_run()
+        {
+            return Err(DeviceError::Protocol(format!(
+                "{}: {n} unusable goniometer lines in a row and no sample since (last: {why})",
+                self.name
+            )));
+        }
+        drop(p);
         if v.is_empty()
             && let Some(why) = self
                 .inner
@@ -326,6 +383,37 @@ mod tests {
         assert_eq!(st.malformed_lines, 3);
         assert!((st.longest_gap_ms - 30.0).abs() < 1e-6);
         assert_eq!(st.samples_per_s, 3.0);
+    }
+
+    #[test]
+    fn unusable_lines_in_a_row_say_what_was_wrong() {
+        let mut p = LineParser::default();
+        let t0 = Instant::now();
+        p.push(b"0,10.0\ngarbage\n10,nan\n", t0);
+        assert!(p.unusable_run().is_none(), "two are not yet a run");
+        p.push(b"20,NaN\n", t0);
+        assert_eq!(
+            p.unusable_run(),
+            Some((3, "angle 'NaN' is not a finite number"))
+        );
+        p.push(b"30,1.0\n", t0);
+        assert!(p.unusable_run().is_none(), "a sample ends the run");
+        p.push(&[b'7'; 300], t0);
+        p.push(b"\n\xff\xfe\n,\n", t0);
+        let (n, why) = p.unusable_run().unwrap();
+        assert_eq!(n, 3);
+        assert!(
+            why.contains("not `t_ms,angle_deg`") || why.contains("not a number"),
+            "{why}"
+        );
+        let mut q = LineParser::default();
+        q.push(&[b'7'; 300], t0);
+        q.push(b"\n", t0);
+        q.push(&[b'7'; 300], t0);
+        q.push(b"\n", t0);
+        q.push(&[b'7'; 300], t0);
+        q.push(b"\n", t0);
+        assert_eq!(q.unusable_run(), Some((3, "a line longer than 128 bytes")));
     }
 
     #[test]
