@@ -46,6 +46,17 @@ impl Proto {
 }
 
 fn spawn_sm_run(p: Proto, emu: &ThreadedEmulator, record: &Path, iterations: &str) -> Child {
+    spawn_sm_run_calibrating(p, emu, record, iterations, "never")
+}
+
+/// [`spawn_sm_run`] with `--calibrate calibrate`.
+fn spawn_sm_run_calibrating(
+    p: Proto,
+    emu: &ThreadedEmulator,
+    record: &Path,
+    iterations: &str,
+    calibrate: &str,
+) -> Child {
     Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
         .args(["run", "--subject", "stroke-1", "--controller", "npoilc"])
         .args([
@@ -67,9 +78,9 @@ fn spawn_sm_run(p: Proto, emu: &ThreadedEmulator, record: &Path, iterations: &st
         .arg("--record")
         .arg(record)
         .arg("--json")
-        // A real stimulator is a new person, calibrated first (~45 s); these tests are
-        // about the link.
-        .args(["--calibrate", "never"])
+        // A real stimulator is a new person, calibrated first (~45 s); most tests here
+        // are about the link.
+        .args(["--calibrate", calibrate])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -422,4 +433,54 @@ fn injected_device_errors_stop_the_session_with_the_device_reason() {
             rec.summary.stops[0].message
         );
     }
+}
+
+/// The goniometer stream freezes (its clock keeps running) while the calibration ramps
+/// past 121 µs: the calibration stops (it used to ramp on to the device's 500 µs).
+/// Prints the time from the freeze to the stop command and the widest output after it.
+#[test]
+fn a_frozen_goniometer_in_the_calibration_stops_the_ramp_on_a_rehastim2() {
+    let _g = serial_lock();
+    let p = Proto::Sm2;
+    let tmp = tempfile::tempdir().unwrap();
+    let emu = p.emulator();
+    let records = tmp.path().join("records");
+    let mut run = spawn_sm_run_calibrating(p, &emu, &records, "1", "always");
+    let before = emu
+        .wait_for(Duration::from_secs(60), |s| s.stimulating && s.pw_us > 121)
+        .unwrap_or_else(|| panic!("the calibration ramps past 121 µs: {}", emu.status().line()));
+    emu.freeze_angle();
+    let frozen_at = Instant::now();
+    let mut top = 0u16;
+    let st = loop {
+        let s = emu.status();
+        if s.stimulating {
+            top = top.max(s.pw_us);
+        }
+        if let Some(st) = run.try_wait().unwrap() {
+            break st;
+        }
+        assert!(frozen_at.elapsed() < Duration::from_secs(60), "run ends");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let (_out, err) = output_of(run);
+    assert_eq!(st.code(), Some(2), "stopped: {err}");
+    let dt = stop_after(&emu, &before, frozen_at, "frozen goniometer");
+    let rec = SessionRecord::load(&only_record(&records)).unwrap();
+    let cause = &rec.summary.stops[0].cause;
+    assert!(
+        matches!(
+            cause,
+            fes_ilc::session::events::StopCause::Sensor {
+                fault: fes_ilc::session::safety::SensorFault::Frozen { .. }
+                    | fes_ilc::session::safety::SensorFault::NoResponse { .. }
+            }
+        ),
+        "{cause:?}"
+    );
+    assert!(top <= 360, "{top} µs after the freeze");
+    eprintln!(
+        "RehaStim2 calibration, goniometer frozen at {} µs → stop command after {dt:.2?}, widest output after the freeze {top} µs: {}",
+        before.pw_us, rec.summary.stops[0].message
+    );
 }
