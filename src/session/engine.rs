@@ -7,7 +7,7 @@
 
 use super::events::{EventSink, SessionEvent, StopCause};
 use super::overshoot::OvershootGuard;
-use super::safety::{EmergencyStop, SensorWatch};
+use super::safety::{EmergencyStop, SampleCheck, SensorWatch};
 use crate::control::{IterativeController, TrialData};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::signal::{IterationMetrics, SessionSummary};
@@ -148,6 +148,18 @@ impl<'a> SessionEngine<'a> {
     /// The session configuration.
     pub fn config(&self) -> &SessionConfig {
         &self.cfg
+    }
+
+    /// The calibration found the arm's motor threshold today: the frozen-sensor rules
+    /// of the following trials use it (docs/SAFETY.md, "Frozen angle") unless the
+    /// profile's electrode check measured one.
+    pub fn calibrated_motor_threshold(&mut self, threshold_us: Option<f64>) {
+        if let Some(t) = threshold_us.filter(|t| t.is_finite() && *t > 0.0)
+            && !self.cfg.frozen.threshold_measured
+        {
+            self.cfg.frozen.motor_threshold_us = t;
+            self.cfg.frozen.threshold_measured = true;
+        }
     }
 
     /// Overshoot-guard episodes so far (calibration and every trial of this engine).
@@ -502,13 +514,22 @@ impl<'a> SessionEngine<'a> {
             match sensor.drain() {
                 Ok(samples) => {
                     for x in &samples {
-                        if let Err(fault) = watch.sample(x) {
-                            return TrialEnd::Stopped(StopCause::Sensor { fault });
+                        match watch.sample(x, tick) {
+                            Ok(SampleCheck::Accepted) => {
+                                last_y = x.angle_rad - cfg.zero_offset_rad;
+                                last_sample_t = tick;
+                            }
+                            Ok(SampleCheck::Glitch { jump_deg, dt_s }) => {
+                                self.sink.emit(SessionEvent::SensorGlitch {
+                                    iteration: it,
+                                    t_s: tick.as_secs_f64(),
+                                    jump_deg,
+                                    dt_s,
+                                    count: watch.glitches,
+                                });
+                            }
+                            Err(fault) => return TrialEnd::Stopped(StopCause::Sensor { fault }),
                         }
-                    }
-                    if let Some(s) = samples.last() {
-                        last_y = s.angle_rad - cfg.zero_offset_rad;
-                        last_sample_t = tick;
                     }
                 }
                 Err(e) => return TrialEnd::Stopped(device_cause(e)),
@@ -598,15 +619,17 @@ impl<'a> SessionEngine<'a> {
         let mut next_report = Duration::ZERO;
         loop {
             let samples = sensor.drain().map_err(device_cause)?;
-            for x in &samples {
-                watch
-                    .sample(x)
-                    .map_err(|fault| StopCause::Sensor { fault })?;
+            for x in samples {
+                match watch.sample(&x, t) {
+                    Ok(SampleCheck::Accepted) => {
+                        last_sample_t = t;
+                        recent.push_back(x);
+                    }
+                    // An impossible jump is dropped (repeated ones are a fault).
+                    Ok(SampleCheck::Glitch { .. }) => {}
+                    Err(fault) => return Err(StopCause::Sensor { fault }),
+                }
             }
-            if !samples.is_empty() {
-                last_sample_t = t;
-            }
-            recent.extend(samples);
             keep_window(&mut recent);
             let waited = t - start;
             if let Some(last) = recent.back() {
