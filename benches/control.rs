@@ -56,6 +56,7 @@ fn bench(c: &mut Criterion) {
                         desired_rad: &desired,
                         applied_us: &applied,
                         measured_rad: &trial.y_rad,
+                        guarded: &[],
                     })
                 },
                 BatchSize::LargeInput,

@@ -67,6 +67,7 @@ fn between_iteration_update(c: &mut Criterion) {
             desired_rad: &desired,
             applied_us: &u,
             measured_rad: &y,
+            guarded: &[],
         });
         trials.push((u, y));
         u = limiter.limit_trial(&next.u_us);
@@ -87,6 +88,7 @@ fn between_iteration_update(c: &mut Criterion) {
                             desired_rad: &desired,
                             applied_us: u,
                             measured_rad: y,
+                            guarded: &[],
                         });
                     }
                     c
@@ -97,6 +99,7 @@ fn between_iteration_update(c: &mut Criterion) {
                         desired_rad: &desired,
                         applied_us: u,
                         measured_rad: y,
+                        guarded: &[],
                     })
                 },
                 BatchSize::LargeInput,

@@ -33,6 +33,8 @@ struct Peaks {
     calibration_deg: f64,
     trials_deg: f64,
     desired_peak_deg: f64,
+    /// Highest angle above the desired angle at the same sample (all phases).
+    above_desired_deg: f64,
 }
 
 impl EventSink for Peaks {
@@ -45,6 +47,7 @@ impl EventSink for Peaks {
         } = ev
         {
             let a = angle_rad.to_degrees();
+            self.above_desired_deg = self.above_desired_deg.max(a - desired_rad.to_degrees());
             if iteration == 0 {
                 self.calibration_deg = self.calibration_deg.max(a);
             } else {
@@ -107,7 +110,10 @@ fn main() -> anyhow::Result<()> {
         .map(|(f, t, c)| {
             let a = base(f, t, c);
             let p = SubjectParams::resolve(f).expect("subject file");
-            let mut peaks = Peaks::default();
+            let mut peaks = Peaks {
+                above_desired_deg: f64::NEG_INFINITY,
+                ..Peaks::default()
+            };
             let res = run_session_with(
                 &a,
                 &p,
@@ -128,17 +134,19 @@ fn main() -> anyhow::Result<()> {
                     };
                     let cal = out.calibration.as_ref();
                     format!(
-                        "| {} | {t} | {c} | {:.1} | {:+.1} | {:+.1} | {:.2} | {:.2} | {} | {:.0} % | {} | {} | {:.1e} | {} |",
+                        "| {} | {t} | {c} | {:.1} | {:+.1} | {:+.1} | {:+.1} | {:.2} | {:.2} | {} | {:.0} % | {} | {} | {} | {:.1e} | {} |",
                         p.name,
                         cal.map_or(0.0, |c| c.fit.stimulation_s),
                         peaks.calibration_deg - peaks.desired_peak_deg,
                         peaks.trials_deg - peaks.desired_peak_deg,
+                        peaks.above_desired_deg,
                         out.iterations[0].rmse_deg,
                         s.final_rmse_deg,
                         s.convergence_iteration
                             .map_or("–".into(), |i| i.to_string()),
                         100.0 * (s.final_rmse_deg / s.best_rmse_deg - 1.0),
                         out.overshoot_guard_episodes,
+                        out.guard_ended_trials.len(),
                         out.rest_changes.last().map_or(a.rest_s, |r| r.to_s),
                         cal.map_or(f64::NAN, |c| c.fit.e_mse_rad2),
                         if out.completed() { "yes" } else { "STOPPED" },
@@ -149,9 +157,9 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     println!(
-        "| subject | trajectory | controller | calib. stim (s) | calib. max − peak (°) | trials max − peak (°) | trial 1 RMSE (°) | final RMSE (°) | conv. | final vs best | guard | last rest (s) | calib. e_MSE (rad²) | completed |"
+        "| subject | trajectory | controller | calib. stim (s) | calib. max − peak (°) | trials max − peak (°) | max above desired (°) | trial 1 RMSE (°) | final RMSE (°) | conv. | final vs best | guard | guard-ended trials | last rest (s) | calib. e_MSE (rad²) | completed |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         println!("{r}");
     }

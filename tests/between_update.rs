@@ -46,6 +46,7 @@ fn session(model: &HammersteinModel, controller: &str) -> Vec<Vec<f64>> {
             desired_rad: &desired,
             applied_us: &u,
             measured_rad: &y,
+            guarded: &[],
         });
         trials.push(u);
         u = limiter.limit_trial(&next.u_us);

@@ -34,6 +34,42 @@ pub struct TrialData<'a> {
     pub applied_us: &'a [f64],
     /// y(1) … y(N), zeroed, rad.
     pub measured_rad: &'a [f64],
+    /// Samples the overshoot guard shaped (cut, switched off, or within the arm's lag
+    /// after); empty when none was. There the input was not the controller's choice:
+    /// a controller keeps its own input as the base and learns only the overshoot
+    /// (y above desired), not the undershoot the cut caused ([`guarded_error`]).
+    pub guarded: &'a [bool],
+}
+
+/// The tracking error d − y for an ILC update: on guarded samples only the overshoot
+/// (d − y < 0) is kept, so a guard cut never teaches the controller to push harder.
+pub fn guarded_error(t: &TrialData<'_>) -> Vec<f64> {
+    t.desired_rad
+        .iter()
+        .zip(t.measured_rad)
+        .enumerate()
+        .map(|(i, (d, y))| {
+            let e = d - y;
+            if t.guarded.get(i).copied().unwrap_or(false) {
+                e.min(0.0)
+            } else {
+                e
+            }
+        })
+        .collect()
+}
+
+/// The anti-windup base: p from the applied input, except where the guard shaped the
+/// input, where the controller's own previous `p` is kept.
+pub fn guarded_base(t: &TrialData<'_>, from_applied: Vec<f64>, own: &[f64]) -> Vec<f64> {
+    from_applied
+        .into_iter()
+        .enumerate()
+        .map(|(i, b)| match (t.guarded.get(i), own.get(i)) {
+            (Some(true), Some(p)) => *p,
+            _ => b,
+        })
+        .collect()
 }
 
 /// The next trial's input and what the operator should see about it.

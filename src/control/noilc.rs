@@ -58,12 +58,7 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         }
     }
     fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
-        let e: Vec<f64> = t
-            .desired_rad
-            .iter()
-            .zip(t.measured_rad)
-            .map(|(d, y)| d - y)
-            .collect();
+        let e = super::guarded_error(t);
         let weight = self.weight;
         let step = |g: &ArxFilter| {
             let gain2 = g
@@ -84,7 +79,8 @@ impl<M: InputMap> IterativeController for Noilc<M> {
         let g = self.map.lad();
         let dp = if g == lad_before { dp } else { step(&g) };
         // Anti-windup: start from what was applied, not from what was asked for.
-        let base = self.map.forward(t.applied_us);
+        // Where the overshoot guard shaped the input it was not this controller's choice.
+        let base = super::guarded_base(t, self.map.forward(t.applied_us), &self.p);
         let mut p: Vec<f64> = base.iter().zip(&dp).map(|(p, d)| p + d).collect();
         if let Some(fc) = self.q_cutoff_hz {
             p = zero_phase_lowpass(&p, fc, self.ts);
@@ -141,6 +137,7 @@ mod tests {
                     desired_rad: &yd,
                     applied_us: &u.clone(),
                     measured_rad: &y,
+                    guarded: &[],
                 })
                 .u_us;
         }

@@ -124,18 +124,14 @@ impl<M: InputMap> IterativeController for Poilc<M> {
     }
     fn next(&mut self, trial: &TrialData<'_>) -> ControlUpdate {
         let note = self.map.learn(trial).unwrap_or_default();
-        let e: Vec<f64> = trial
-            .desired_rad
-            .iter()
-            .zip(trial.measured_rad)
-            .map(|(d, y)| d - y)
-            .collect();
+        let e = super::guarded_error(trial);
         let g = self.map.lad();
         let beta = Self::beta(&g, &e, self.opts.w_beta);
         // Anti-windup: learn from what was applied (after the limiter and saturation), not
         // from what was asked for, so p cannot grow where the arm cannot follow.
         let base = if self.opts.invert_first {
-            self.map.forward(trial.applied_us)
+            // Where the overshoot guard shaped the input it was not this controller's choice.
+            super::guarded_base(trial, self.map.forward(trial.applied_us), &self.p)
         } else {
             self.p.clone()
         };
@@ -181,6 +177,7 @@ mod tests {
                 desired_rad: &yd,
                 applied_us: &upd.u_us.clone(),
                 measured_rad: &y,
+                guarded: &[],
             });
             assert!((upd.beta.unwrap() - closed).abs() < 1e-9 * closed.abs().max(1.0));
         }

@@ -286,6 +286,16 @@ impl TrialInput for Excitation {
     fn finished(&self) -> bool {
         self.phase == Phase::Done
     }
+
+    fn recruitment_hint(&self) -> Option<super::overshoot::Recruitment> {
+        let thr = self.threshold_us?;
+        let top = if self.top_us > 0.0 {
+            self.top_us
+        } else {
+            self.u
+        };
+        super::overshoot::Recruitment::from_calibration(thr, top)
+    }
 }
 
 /// Run the calibration trial on `devices`, fit `prior` to it and rest as between
@@ -315,6 +325,11 @@ pub fn calibrate(
             ts_s: sc.ts_s,
         },
     );
+    // From now on the guard cuts and limits the rise in this person's coordinates.
+    engine.set_recruitment(super::overshoot::Recruitment::from_calibration(
+        fit.threshold_us,
+        fit.top_us,
+    ));
     let report = CalibrationReport {
         fit,
         desired_peak_deg: desired_peak_rad.to_degrees(),

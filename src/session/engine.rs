@@ -49,6 +49,8 @@ pub struct SessionOutcome {
     pub fatigue: Option<super::fatigue::FatigueFinding>,
     /// Every lengthening of the rest, in order ([`super::rest::RestPlan`]).
     pub rest_changes: Vec<super::rest::RestChange>,
+    /// Trials the overshoot guard ended (iteration numbers; the session went on).
+    pub guard_ended_trials: Vec<usize>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -95,6 +97,11 @@ pub trait TrialInput {
     fn finished(&self) -> bool {
         false
     }
+    /// What the input knows of the person's recruitment curve while it runs (the
+    /// calibration ramp's threshold), for the overshoot guard where no calibration is set.
+    fn recruitment_hint(&self) -> Option<super::overshoot::Recruitment> {
+        None
+    }
 }
 
 impl TrialInput for crate::control::ControlUpdate {
@@ -111,6 +118,8 @@ impl TrialInput for crate::control::ControlUpdate {
 pub struct TrialRecord {
     pub applied_us: Vec<f64>,
     pub measured_rad: Vec<f64>,
+    /// Samples the overshoot guard shaped (see [`TrialData::guarded`]).
+    pub guarded: Vec<bool>,
 }
 
 pub(crate) enum TrialEnd {
@@ -151,6 +160,12 @@ impl<'a> SessionEngine<'a> {
         self.guard.episodes
     }
 
+    /// Give the overshoot guard what calibration found of the person's recruitment
+    /// curve (threshold and span): it cuts and limits the rise in those coordinates.
+    pub fn set_recruitment(&mut self, r: Option<super::overshoot::Recruitment>) {
+        self.guard.set_recruitment(r);
+    }
+
     /// Run one guarded trial (every stop path of [`Self::run`] in force) with iteration
     /// number `it` (0 = calibration) against `desired`; stimulation is stopped after it
     /// however it ends. The caller has connected the stimulator.
@@ -174,6 +189,7 @@ impl<'a> SessionEngine<'a> {
             input,
             &mut rec.applied_us,
             &mut rec.measured_rad,
+            &mut rec.guarded,
         );
         match end {
             TrialEnd::Completed => Ok(rec),
@@ -224,6 +240,7 @@ impl<'a> SessionEngine<'a> {
             calibration: None,
             fatigue: None,
             rest_changes: vec![],
+            guard_ended_trials: vec![],
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -285,6 +302,7 @@ impl<'a> SessionEngine<'a> {
             calibration: None,
             fatigue: None,
             rest_changes: vec![],
+            guard_ended_trials: vec![],
         };
         let max_pw = self.cfg.limiter.max_pw_us;
         let mut fatigue = super::fatigue::FatigueWatch::new(max_pw).with_adaptive_rest(
@@ -303,6 +321,8 @@ impl<'a> SessionEngine<'a> {
             });
             let mut applied = Vec::with_capacity(n);
             let mut measured = Vec::with_capacity(n);
+            let mut guarded = Vec::with_capacity(n);
+            let ended_before = self.guard.trials_ended;
             let end = self.trial(
                 it,
                 guard.0,
@@ -312,7 +332,11 @@ impl<'a> SessionEngine<'a> {
                 &mut update,
                 &mut applied,
                 &mut measured,
+                &mut guarded,
             );
+            if self.guard.trials_ended > ended_before {
+                outcome.guard_ended_trials.push(it);
+            }
             if let TrialEnd::Stopped(cause) = end {
                 let _ = guard.0.stop();
                 self.sink.emit(SessionEvent::Stopped {
@@ -354,6 +378,7 @@ impl<'a> SessionEngine<'a> {
                 desired_rad: &desired,
                 applied_us: &applied,
                 measured_rad: &measured,
+                guarded: &guarded,
             });
             let ms = started.elapsed().as_secs_f64() * 1e3;
             outcome.update_ms.push(ms);
@@ -431,6 +456,7 @@ impl<'a> SessionEngine<'a> {
         input: &mut dyn TrialInput,
         applied: &mut Vec<f64>,
         measured: &mut Vec<f64>,
+        guarded: &mut Vec<bool>,
     ) -> TrialEnd {
         let cfg = self.cfg.clone();
         let ts = Duration::from_secs_f64(cfg.ts_s);
@@ -485,10 +511,15 @@ impl<'a> SessionEngine<'a> {
             if let Some(cause) = self.check_stall(clock, t0 + ts * k as u32, backlog) {
                 return TrialEnd::Stopped(cause);
             }
-            let request = if in_trial {
-                self.guard.limit(input.request(k, last_y))
+            let (request, shaped) = if in_trial {
+                let asked = input.request(k, last_y);
+                self.guard.set_hint(input.recruitment_hint());
+                let allowed = self.guard.limit(asked, prev_pw);
+                // The guard's cap (not its rise limit, which is a limiter) shaped it.
+                let capped = self.guard.ended() || (self.guard.capping() && allowed < asked - 0.5);
+                (allowed, capped)
             } else {
-                0.0
+                (0.0, false)
             };
             let pw = cfg.limiter.next(prev_pw, request);
             if !in_trial && prev_pw == 0.0 {
@@ -538,7 +569,12 @@ impl<'a> SessionEngine<'a> {
             }
             if in_trial {
                 self.guard.release_above(cfg.limiter.max_pw_us);
-                if let Some(cap) = self.guard.observe(last_y, desired[k], f64::from(sent)) {
+                let ahead = desired[(k + super::overshoot::LOOKAHEAD_SAMPLES).min(n - 1)];
+                let was_ended = self.guard.ended();
+                if let Some(cap) = self
+                    .guard
+                    .observe(last_y, desired[k], ahead, f64::from(sent))
+                {
                     self.sink.emit(SessionEvent::OvershootGuard {
                         iteration: it,
                         k: k + 1,
@@ -548,6 +584,16 @@ impl<'a> SessionEngine<'a> {
                         cut_to_us: cap,
                     });
                 }
+                if self.guard.ended() && !was_ended {
+                    self.sink.emit(SessionEvent::GuardEndedTrial {
+                        iteration: it,
+                        k: k + 1,
+                        t_s: tick.as_secs_f64(),
+                        angle_rad: last_y,
+                        desired_rad: desired[k],
+                    });
+                }
+                guarded.push(shaped);
                 // What the stimulator was told, so the ILC learns from the real input.
                 applied.push(sent as f64);
                 measured.push(last_y);
@@ -560,6 +606,16 @@ impl<'a> SessionEngine<'a> {
                     pulse_width_us: f64::from(sent),
                     control_signal: input.control_signal(k),
                 });
+            }
+        }
+        // The arm answers a cut only after its lag: the samples after one are shaped too.
+        let lag = super::overshoot::LAG_SAMPLES;
+        let mut last_cut: Option<usize> = None;
+        for (i, g) in guarded.iter_mut().enumerate() {
+            if *g {
+                last_cut = Some(i);
+            } else if last_cut.is_some_and(|c| i - c <= lag) {
+                *g = true;
             }
         }
         if let Err(e) = stim.stop() {

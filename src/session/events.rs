@@ -109,6 +109,15 @@ pub enum SessionEvent {
         /// The cap put on the next pulse widths (µs).
         cut_to_us: f64,
     },
+    /// The angle stayed more than the margin above the desired angle with the output
+    /// off: the guard ended the trial (no output for the rest of it); the session goes on.
+    GuardEndedTrial {
+        iteration: usize,
+        k: usize,
+        t_s: f64,
+        angle_rad: f64,
+        desired_rad: f64,
+    },
     /// The calibration trial ended and the model was fitted to it (iteration 0).
     Calibrated { t_s: f64, report: CalibrationReport },
     /// A trial ended with these metrics.

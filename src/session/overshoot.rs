@@ -1,36 +1,113 @@
 //! The real-time overshoot guard (docs/SAFETY.md): a safety layer under every
 //! controller and device, not the way a controller converges.
 //!
-//! When the measured angle is more than `margin` above the desired angle, the next
-//! pulse width is capped at [`BACKOFF`] × the width just sent, and cut by the same
-//! factor again every [`LAG_SAMPLES`] while the arm is still over and still rising
-//! (the arm answers a cut only after its activation lag, so cutting every sample would
-//! drop it far below the trajectory); the cap is held while the arm is over but no
-//! longer rising, and never raised while over. Once the angle is back within half the
-//! margin the cap is released slowly ([`RELEASE_US_PER_SAMPLE`]), so the arm returns
-//! to the trajectory without a second jerk. The engine sends what the guard allowed,
-//! records it as the applied input, and the ILC learns from that.
+//! The arm answers a change of the pulse width only after its activation lag (≈ 0.25 s),
+//! so a guard that waits for the angle to pass the margin acts too late: a steep, strong
+//! arm driven hard still swings tens of degrees further. The guard therefore predicts:
+//! `predicted = angle + max(0, velocity) × LOOKAHEAD_S` (velocity from a least-squares
+//! slope over the last [`SLOPE_SAMPLES`], robust to the goniometer's noise), against
+//! the higher of the desired angle now and [`LOOKAHEAD_S`] ahead. Two levels:
+//!
+//! * **Cut** when the predicted angle is more than [`CUT_FRACTION`] × margin above
+//!   desired: the width is capped half-way down to the motor threshold the calibration
+//!   measured (on a steep recruitment curve a 10 % cut is still nearly full force), and
+//!   cut the same way again every [`LAG_SAMPLES`] while the prediction stays over and
+//!   the arm still rises.
+//! * **Off** when the predicted angle is more than the margin above desired, or the
+//!   angle itself is: the output is switched off (0 µs) until the arm is back.
+//!
+//! While the angle stays more than the margin above desired for [`END_SAMPLES`] the
+//! guard **ends the trial**: no output for the rest of it (the session goes on; the
+//! next trial starts from the controller's next input, which learns the overshoot but
+//! not the cut, see [`crate::control::TrialData::guarded`]). Once the angle and its
+//! prediction are back within half the margin the cap is released: at once to just
+//! below the threshold, then by [`RELEASE_SPANS_PER_S`] recruitment spans a second.
+//!
+//! The guard also limits how fast the width may rise above the threshold, in the
+//! person's recruitment coordinates ([`RISE_SPANS_PER_S`] spans a second): a fixed
+//! 20 µs a sample crosses a 70 µs twitch-to-full-force span in 35 ms, faster than any
+//! look-ahead can stop.
 
-/// Cap factor at the start of an episode and per [`LAG_SAMPLES`] while still rising.
-pub const BACKOFF: f64 = 0.9;
+/// Look-ahead of the prediction (s): the activation lag plus a little.
+pub const LOOKAHEAD_S: f64 = 0.3;
+/// Samples of the look-ahead at 100 Hz.
+pub const LOOKAHEAD_SAMPLES: usize = 30;
+/// The cut level, as a fraction of the margin.
+pub const CUT_FRACTION: f64 = 0.8;
+/// The "off" level above the margin (°), for the prediction (the angle itself: the margin).
+pub const OFF_ABOVE_MARGIN_DEG: f64 = 1.0;
+/// Depth of one cut, in recruitment spans (never below the threshold).
+pub const CUT_SPANS: f64 = 0.25;
 /// Samples between two cuts of one episode (0.25 s at 100 Hz: the arm's lag).
 pub const LAG_SAMPLES: usize = 25;
-/// Cap growth per sample once the angle is back within half the margin (µs).
+/// Samples the angle may stay over the margin before the guard ends the trial.
+pub const END_SAMPLES: usize = 30;
+/// Cap growth once back, in recruitment spans per second.
+pub const RELEASE_SPANS_PER_S: f64 = 0.5;
+/// Largest rise of the width above the threshold, in recruitment spans per second.
+pub const RISE_SPANS_PER_S: f64 = 4.0;
+/// Cap growth per sample once back, without a calibration (µs).
 pub const RELEASE_US_PER_SAMPLE: f64 = 1.0;
-/// Samples over which "still rising" is judged (noise-robust slope).
-const SLOPE_SAMPLES: usize = 5;
+/// Samples of the least-squares slope.
+const SLOPE_SAMPLES: usize = 10;
+/// Smallest recruitment span the guard works with (µs).
+const MIN_SPAN_US: f64 = 20.0;
+/// Sample period the rates are defined for (s).
+const TS_S: f64 = 0.01;
+
+/// What calibration knows of the person's recruitment curve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Recruitment {
+    /// Motor threshold (µs).
+    pub threshold_us: f64,
+    /// Width from the threshold to where the arm reached its peak (µs).
+    pub span_us: f64,
+}
+
+impl Recruitment {
+    /// From a calibration's threshold and top width; `None` when they say nothing.
+    pub fn from_calibration(threshold_us: f64, top_us: f64) -> Option<Self> {
+        (threshold_us.is_finite() && top_us.is_finite() && threshold_us > 0.0).then(|| Self {
+            threshold_us,
+            span_us: (top_us - threshold_us).max(MIN_SPAN_US),
+        })
+    }
+    fn floor_us(&self) -> f64 {
+        (self.threshold_us - 0.2 * self.span_us).max(0.0)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Level {
+    Free,
+    Cut,
+    Off,
+}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct OvershootGuard {
     margin_rad: f64,
+    recruitment: Option<Recruitment>,
+    /// What the running trial's input knows, where no calibration is set (the
+    /// calibration ramp's threshold).
+    hint: Option<Recruitment>,
     cap_us: Option<f64>,
-    over: bool,
+    level: Level,
     since_cut: usize,
+    over_run: usize,
+    ended: bool,
+    /// Width sent when the episode began (release floor without a calibration).
+    episode_start_us: f64,
+    /// Width the output returns to once the arm is back under the margin after an
+    /// "off": lowered at every new "off" of the episode.
+    catch_us: f64,
     recent: std::collections::VecDeque<f64>,
-    /// Guard episodes so far (one per crossing of the margin).
+    /// Guard episodes so far (one per crossing of the cut level).
     pub episodes: usize,
     /// Samples spent over the margin so far.
     pub samples_over: usize,
+    /// Trials the guard ended so far.
+    pub trials_ended: usize,
 }
 
 impl OvershootGuard {
@@ -44,29 +121,66 @@ impl OvershootGuard {
         };
         Self {
             margin_rad: m.to_radians(),
+            recruitment: None,
+            hint: None,
             cap_us: None,
-            over: false,
+            level: Level::Free,
             since_cut: 0,
+            over_run: 0,
+            ended: false,
+            episode_start_us: 0.0,
+            catch_us: 0.0,
             recent: Default::default(),
             episodes: 0,
             samples_over: 0,
+            trials_ended: 0,
         }
+    }
+
+    /// Use what calibration found (threshold and span) from now on.
+    pub fn set_recruitment(&mut self, r: Option<Recruitment>) {
+        self.recruitment = r;
+    }
+
+    /// The calibration's curve, else the running trial's hint.
+    pub fn recruitment(&self) -> Option<Recruitment> {
+        self.recruitment.or(self.hint)
+    }
+
+    /// What the running trial's input knows of the curve (used without a calibration).
+    pub fn set_hint(&mut self, h: Option<Recruitment>) {
+        self.hint = h;
     }
 
     /// Forget the cap (a new trial starts from rest); the counters stay.
     pub fn new_trial(&mut self) {
         self.cap_us = None;
-        self.over = false;
+        self.level = Level::Free;
         self.since_cut = 0;
+        self.over_run = 0;
+        self.ended = false;
+        self.hint = None;
         self.recent.clear();
     }
 
-    /// The request allowed at this sample.
-    pub fn limit(&self, request_us: f64) -> f64 {
-        match self.cap_us {
+    /// The request allowed at this sample, `prev_us` the width sent before: the cap,
+    /// and the rise limit in recruitment coordinates.
+    pub fn limit(&self, request_us: f64, prev_us: f64) -> f64 {
+        if self.ended {
+            return 0.0;
+        }
+        let mut r = match self.cap_us {
             Some(c) => request_us.min(c),
             None => request_us,
+        };
+        if let Some(rc) = self.recruitment() {
+            let from = prev_us.max(rc.floor_us());
+            let step = (RISE_SPANS_PER_S * rc.span_us * TS_S).max(1.0);
+            if r > from + step {
+                r = from + step;
+            }
         }
+        r
     }
 
     /// Whether the guard holds a cap now.
@@ -74,41 +188,119 @@ impl OvershootGuard {
         self.cap_us.is_some()
     }
 
-    /// After the angle `y_rad` measured for the desired `desired_rad`, with `sent_us`
+    /// Whether the guard ended this trial (no output for the rest of it).
+    pub fn ended(&self) -> bool {
+        self.ended
+    }
+
+    fn slope(&self) -> f64 {
+        let n = self.recent.len();
+        if n < 4 {
+            return 0.0;
+        }
+        let mx = (n - 1) as f64 / 2.0;
+        let my = self.recent.iter().sum::<f64>() / n as f64;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for (i, y) in self.recent.iter().enumerate() {
+            let dx = i as f64 - mx;
+            sxy += dx * (y - my);
+            sxx += dx * dx;
+        }
+        sxy / sxx / TS_S
+    }
+
+    /// The width a cut leaves from `sent_us`.
+    fn cut_from(&self, sent_us: f64) -> f64 {
+        match self.recruitment() {
+            Some(rc) if sent_us > rc.threshold_us => {
+                (sent_us - CUT_SPANS * rc.span_us).max(rc.threshold_us)
+            }
+            Some(_) => sent_us,
+            None => 0.7 * sent_us,
+        }
+    }
+
+    /// After the angle `y_rad` measured for the desired `desired_rad` (and
+    /// `desired_ahead_rad`, the desired angle [`LOOKAHEAD_S`] later), with `sent_us`
     /// the width that produced it. Returns the new cap when an episode begins.
-    pub fn observe(&mut self, y_rad: f64, desired_rad: f64, sent_us: f64) -> Option<f64> {
+    pub fn observe(
+        &mut self,
+        y_rad: f64,
+        desired_rad: f64,
+        desired_ahead_rad: f64,
+        sent_us: f64,
+    ) -> Option<f64> {
         self.recent.push_back(y_rad);
         if self.recent.len() > SLOPE_SAMPLES {
             self.recent.pop_front();
         }
-        let rising =
-            self.recent.len() < 2 || y_rad > self.recent.front().copied().unwrap_or(y_rad) + 1e-4;
-        let excess = y_rad - desired_rad;
-        if excess > self.margin_rad {
+        let v = self.slope();
+        let predicted = y_rad + v.max(0.0) * LOOKAHEAD_S;
+        let reference = desired_rad.max(desired_ahead_rad);
+        let excess_now = y_rad - desired_rad;
+        let excess_pred = predicted - reference;
+        if excess_now > self.margin_rad {
             self.samples_over += 1;
-            let hold = sent_us.max(0.0);
-            let starts = !self.over;
+            self.over_run += 1;
+            if self.over_run >= END_SAMPLES && !self.ended {
+                self.ended = true;
+                self.trials_ended += 1;
+            }
+        } else {
+            self.over_run = 0;
+        }
+        let starts = self.level == Level::Free;
+        let hold = sent_us.max(0.0);
+        if starts && excess_pred > CUT_FRACTION * self.margin_rad {
+            self.episode_start_us = hold;
+            self.catch_us = self.cut_from(hold);
+            self.episodes += 1;
+        }
+        let off_pred = self.margin_rad + OFF_ABOVE_MARGIN_DEG.to_radians();
+        if excess_now > self.margin_rad || excess_pred > off_pred {
+            // Off: the activation still rising would carry the arm past the margin.
+            // Back from an "off" at the threshold only: returning near the width that
+            // drove the arm over makes it rebound and the guard chatter.
+            self.catch_us = match self.recruitment() {
+                Some(rc) => rc.threshold_us.min(self.catch_us),
+                None => self.cut_from(self.catch_us.min(hold)),
+            };
+            self.level = Level::Off;
+            self.cap_us = Some(0.0);
+            self.since_cut = 0;
+            return starts.then_some(0.0);
+        }
+        if self.level == Level::Off {
+            // Back under the margin and no longer heading over it: catch the falling
+            // arm (a lightly damped arm dropped from high swings into extension).
+            self.level = Level::Cut;
+            self.cap_us = Some(self.catch_us);
+            self.since_cut = 0;
+        }
+        if excess_pred > CUT_FRACTION * self.margin_rad {
             self.since_cut += 1;
+            let rising = v > 0.0;
             let cut = starts || (rising && self.since_cut >= LAG_SAMPLES);
+            self.level = Level::Cut;
             let c = if cut {
                 self.since_cut = 0;
-                BACKOFF * hold
+                self.cut_from(hold)
             } else {
                 hold
             };
             self.cap_us = Some(self.cap_us.map_or(c, |old| old.min(c)));
-            if starts {
-                self.over = true;
-                self.episodes += 1;
-                return self.cap_us;
-            }
-            return None;
+            return starts.then_some(self.cap_us.unwrap_or(c));
         }
-        self.over = false;
-        if excess < 0.5 * self.margin_rad
+        if excess_now < 0.5 * self.margin_rad
+            && excess_pred < 0.5 * self.margin_rad
             && let Some(c) = self.cap_us
         {
-            self.cap_us = Some(c + RELEASE_US_PER_SAMPLE);
+            self.level = Level::Free;
+            let (floor, step) = match self.recruitment() {
+                Some(rc) => (rc.floor_us(), RELEASE_SPANS_PER_S * rc.span_us * TS_S),
+                None => (0.5 * self.episode_start_us, RELEASE_US_PER_SAMPLE),
+            };
+            self.cap_us = Some(c.max(floor) + step);
         }
         None
     }
@@ -126,33 +318,67 @@ mod tests {
     use super::*;
 
     #[test]
-    fn cuts_while_over_and_never_raises_until_back() {
+    fn cuts_on_the_prediction_switches_off_and_never_raises_until_back() {
+        let mut g = OvershootGuard::new(10.0);
+        g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
+        let d = 0.5;
+        let deg = |x: f64| x.to_radians();
+        // Settled near desired: nothing.
+        for _ in 0..12 {
+            assert_eq!(g.observe(d + deg(1.0), d, d, 250.0), None);
+        }
+        assert_eq!(g.limit(250.0, 250.0), 250.0);
+        // Rising at 25°/s from 2° over: predicted 9.5° over → cut half-way to threshold.
+        let mut y = d + deg(2.0);
+        let mut cap = None;
+        for _ in 0..3 {
+            y += deg(0.25);
+            cap = cap.or(g.observe(y, d, d, 260.0));
+        }
+        assert_eq!(cap, Some(230.0));
+        assert_eq!(g.episodes, 1);
+        assert!(g.limit(400.0, 230.0) <= 230.0);
+        // Faster still: predicted past the margin → off.
+        for _ in 0..5 {
+            y += deg(0.6);
+            g.observe(y, d, d, 230.0);
+        }
+        assert_eq!(g.limit(400.0, 0.0), 0.0);
+        assert_eq!(g.episodes, 1);
+        // Falling back, still above half the margin: stays off.
+        g.observe(d + deg(7.0), d, d, 0.0);
+        assert_eq!(g.limit(400.0, 0.0), 0.0);
+        // Back well within (and not rising): released to just below the threshold.
+        for _ in 0..SLOPE_SAMPLES {
+            g.observe(d, d, d, 0.0);
+        }
+        let c = g.limit(400.0, 0.0);
+        assert!(c > 180.0 && c < 200.0, "{c}");
+    }
+
+    #[test]
+    fn ends_the_trial_when_the_arm_stays_over() {
         let mut g = OvershootGuard::new(10.0);
         let d = 0.5;
-        assert_eq!(g.observe(d + 0.05, d, 300.0), None);
-        assert_eq!(g.limit(400.0), 400.0);
-        let cap = g.observe(d + 11f64.to_radians(), d, 300.0).unwrap();
-        assert!((cap - 270.0).abs() < 1e-9);
-        assert_eq!(g.limit(400.0), 270.0);
-        // Still over and rising: held until the arm had time to answer, then cut again.
-        for i in 0..LAG_SAMPLES - 1 {
-            g.observe(d + (11.0 + 0.1 * i as f64).to_radians(), d, 270.0);
-            assert_eq!(g.limit(400.0), 270.0);
+        for _ in 0..END_SAMPLES + 1 {
+            g.observe(d + 12f64.to_radians(), d, d, 0.0);
         }
-        g.observe(d + 14f64.to_radians(), d, 270.0);
-        assert!((g.limit(400.0) - 243.0).abs() < 1e-9);
-        let held = g.limit(400.0);
-        // Over but falling: hold, no increase.
-        g.observe(d + 11.5f64.to_radians(), d, held);
-        g.observe(d + 11.0f64.to_radians(), d, held);
-        assert!(g.limit(400.0) <= held);
-        // Between half the margin and the margin: still no increase.
-        g.observe(d + 7f64.to_radians(), d, held);
-        assert!(g.limit(400.0) <= held);
-        // Back well within: released slowly.
-        let capped = g.limit(400.0);
-        g.observe(d, d, capped);
-        assert!(g.limit(400.0) > capped && g.limit(400.0) <= capped + 1.0 + 1e-9);
-        assert_eq!(g.episodes, 1);
+        assert!(g.ended());
+        assert_eq!(g.trials_ended, 1);
+        assert_eq!(g.limit(300.0, 0.0), 0.0);
+        g.new_trial();
+        assert!(!g.ended());
+        assert_eq!(g.limit(300.0, 0.0), 300.0);
+    }
+
+    #[test]
+    fn the_rise_is_limited_in_recruitment_spans() {
+        let mut g = OvershootGuard::new(10.0);
+        // Below the threshold anything goes; above it 4 spans a second.
+        assert_eq!(g.limit(500.0, 100.0), 500.0);
+        g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
+        assert!((g.limit(500.0, 100.0) - (186.0 + 2.8)).abs() < 1e-9);
+        assert!((g.limit(500.0, 230.0) - 232.8).abs() < 1e-9);
+        assert_eq!(g.limit(150.0, 230.0), 150.0);
     }
 }

@@ -246,7 +246,16 @@ pub fn run_session(
                     o
                 })
             }
-            None => engine.run(d, controller.as_mut()),
+            None => {
+                // A model calibrated in an earlier session: the guard uses its curve.
+                engine.set_recruitment(model.calibration.as_ref().and_then(|f| {
+                    crate::session::overshoot::Recruitment::from_calibration(
+                        f.threshold_us,
+                        f.top_us,
+                    )
+                }));
+                engine.run(d, controller.as_mut())
+            }
         }
     };
     bench.pause.store(false, Ordering::SeqCst);

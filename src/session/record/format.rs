@@ -145,6 +145,9 @@ pub struct RecordSummary {
     /// How often the overshoot guard cut the pulse width (calibration included).
     #[serde(default)]
     pub overshoot_guard_episodes: usize,
+    /// Trials the overshoot guard ended (iteration numbers; the session went on).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub guard_ended_trials: Vec<usize>,
     /// The session's fatigue finding with its advice, if it showed one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fatigue: Option<crate::session::fatigue::FatigueNote>,

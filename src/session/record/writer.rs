@@ -108,6 +108,7 @@ impl RecordWriter {
             writer_pid: std::process::id(),
             calibration: None,
             overshoot_guard_episodes: 0,
+            guard_ended_trials: vec![],
             fatigue: None,
             rest_changes: vec![],
         };
@@ -243,6 +244,10 @@ impl RecordWriter {
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();
+            }
+            SessionEvent::GuardEndedTrial { iteration, t_s, .. } => {
+                self.summary.guard_ended_trials.push(*iteration);
+                self.summary.last_t_s = *t_s;
             }
             SessionEvent::RestLengthened { t_s, change } => {
                 self.summary.rest_changes.push(*change);
