@@ -325,3 +325,62 @@ fn a_steep_arm_is_calibrated_up_to_its_peak_and_the_first_trials_stay_near_it() 
         "the guard fired:\n{events}"
     );
 }
+
+/// A switch-like arm: 200 µs twitch to 270 µs full force, strong (not shipped).
+const SWITCH_LIKE: &str = r#"
+name = "switch-like"
+base = "unimpaired-1"
+u_dead_us = 200.0
+u_sat_us = 270.0
+c1_nm = 9.0
+"#;
+
+/// Highest (angle − desired angle) of every recorded sample, calibration included.
+fn highest_above_desired(dir: &std::path::Path) -> f64 {
+    ["calibration.csv", "samples.csv"]
+        .iter()
+        .filter_map(|f| std::fs::read_to_string(dir.join(f)).ok())
+        .flat_map(|text| {
+            text.lines()
+                .skip(1)
+                .map(|l| {
+                    let c: Vec<f64> = l.split(',').map(|x| x.parse().unwrap_or(0.0)).collect();
+                    c[4] - c[3]
+                })
+                .collect::<Vec<_>>()
+        })
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+#[test]
+fn a_switch_like_arm_at_70_degrees_never_goes_past_the_guard() {
+    // The guard used to wait for the angle to pass the margin and then cut 10 % of the
+    // width every 0.25 s: on this arm 90 % of the width is still nearly full force, and
+    // the arm swung to 132° for a 70° target (sine, NOILC) and 102° (bell, NPOILC).
+    let tmp = tempfile::tempdir().unwrap();
+    let subject = tmp.path().join("switch-like.toml");
+    std::fs::write(&subject, SWITCH_LIKE).unwrap();
+    let models = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models-prior");
+    let margin = fes_ilc::limits::DEFAULT_OVERSHOOT_MARGIN_DEG;
+    for (trajectory, controller) in [("sine:70", "noilc"), ("bell:70", "npoilc")] {
+        let records = tmp.path().join(format!("{controller}-records"));
+        let out = run_ok(
+            bin()
+                .env("FES_ILC_MODELS", &models)
+                .args(["run", "--subject"])
+                .arg(&subject)
+                .args(["--trajectory", trajectory, "--controller", controller])
+                .args(["--iterations", "10", "--seed", "1", "--json", "--record"])
+                .arg(&records),
+        );
+        let text = String::from_utf8(out.stdout).unwrap();
+        let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        assert_eq!(v["completed"], true, "{trajectory} {controller}: {v}");
+        let dir = common::only_record(&records);
+        let above = highest_above_desired(&dir);
+        assert!(
+            above <= margin + 3.0,
+            "{trajectory} {controller}: {above:.1}° above the desired angle"
+        );
+    }
+}
