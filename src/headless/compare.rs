@@ -92,6 +92,7 @@ pub fn run_case(
 ) -> CaseResult {
     let started = std::time::Instant::now();
     let ra = RunArgs {
+        unreachable: crate::session::events::UnreachableAction::Keep,
         subject: subject.name.clone(),
         controller: controller.to_string(),
         trajectory: trajectory.clone(),

@@ -96,6 +96,11 @@ pub struct RunArgs {
     /// the desired angle (°, docs/SAFETY.md).
     #[arg(long, default_value_t = crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG)]
     pub overshoot_margin_deg: f64,
+    /// When the calibration finds the desired peak out of the arm's reach: `stop`
+    /// before trial 1 (exit 2; the calibration is kept), `scale` the trajectory to what
+    /// the arm reached, or `keep` the target (never reported as fatigue).
+    #[arg(long, value_enum, default_value_t = crate::session::events::UnreachableAction::Stop)]
+    pub unreachable: crate::session::events::UnreachableAction,
     /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
     #[arg(long)]
     pub current_ma: Option<f64>,
@@ -289,6 +294,7 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
             Person::Builtin(a.subject.clone())
         },
         overshoot_margin_deg: a.overshoot_margin_deg,
+        unreachable: a.unreachable,
     }
 }
 
@@ -453,6 +459,14 @@ impl EventSink for JsonProgress {
             })),
             SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
             SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
+            SessionEvent::TargetChecked { target, .. } if !target.reachable => {
+                self.0.progress(json!({
+                    "event": "target_unreachable", "target": target, "message": target.message(),
+                }));
+                if !self.0.json {
+                    println!("  ⚠ {}", target.message());
+                }
+            }
             _ => {}
         }
         if !self.0.json
@@ -551,6 +565,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "overshoot_guard_episodes": out.overshoot_guard_episodes,
         "calibration": out.calibration,
+        "target": out.target,
         "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
         "rest_changes": out.rest_changes,
         "model_hash": model_hash,

@@ -139,6 +139,8 @@ pub struct Excitation {
     done_at: Option<usize>,
     /// Highest smoothed angle of the ramp so far and the sample it was reached.
     ramp_best: (f64, usize),
+    /// Whether the ramp ended near the desired peak (or above it).
+    pub reached_peak: bool,
 }
 
 impl Excitation {
@@ -157,6 +159,7 @@ impl Excitation {
             scale: 1.0,
             done_at: None,
             ramp_best: (f64::NEG_INFINITY, 0),
+            reached_peak: false,
         }
     }
 
@@ -223,6 +226,7 @@ impl TrialInput for Excitation {
                 let reached = ys >= self.peak_rad - self.cfg.reach_deg.to_radians();
                 let settled = slope < self.cfg.settled_deg_per_s.to_radians();
                 if over > 0.0 || self.u >= self.max_us || ramp_over || reached {
+                    self.reached_peak = over > 0.0 || reached;
                     self.start_bumps(k);
                 } else if predicted >= self.peak_rad && !settled {
                     // Hold: the arm is still on its way to what this width gives; back
@@ -335,6 +339,7 @@ pub fn calibrate(
         desired_peak_deg: desired_peak_rad.to_degrees(),
         margin_deg: sc.overshoot_margin_deg,
         guard_episodes,
+        reached_peak: ex.reached_peak,
     };
     engine.sink().emit(SessionEvent::Calibrated {
         t_s: devices.clock.now().as_secs_f64(),

@@ -51,6 +51,8 @@ pub struct SessionOutcome {
     pub rest_changes: Vec<super::rest::RestChange>,
     /// Trials the overshoot guard ended (iteration numbers; the session went on).
     pub guard_ended_trials: Vec<usize>,
+    /// The desired peak checked against the calibration, where one ran.
+    pub target: Option<super::events::TargetCheck>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -135,6 +137,10 @@ pub struct SessionEngine<'a> {
     guard: OvershootGuard,
     /// Whether the stimulator has its own watchdog (sets the stall limit).
     device_watchdog: bool,
+    /// Factor on the desired trajectory (a target scaled to the arm's reach).
+    trajectory_scale: f64,
+    /// The target is known to be out of reach: falling short is no fatigue.
+    target_unreachable: bool,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -147,6 +153,8 @@ impl<'a> SessionEngine<'a> {
             pause: None,
             guard,
             device_watchdog: true,
+            trajectory_scale: 1.0,
+            target_unreachable: false,
         }
     }
 
@@ -158,6 +166,20 @@ impl<'a> SessionEngine<'a> {
     /// Overshoot-guard episodes so far (calibration and every trial of this engine).
     pub fn guard_episodes(&self) -> usize {
         self.guard.episodes
+    }
+
+    /// Scale the desired trajectory of [`Self::run`] by `f` (a target out of reach,
+    /// scaled to what the calibration reached).
+    pub fn scale_trajectory(&mut self, f: f64) {
+        if f.is_finite() && f > 0.0 {
+            self.trajectory_scale = f;
+        }
+    }
+
+    /// The target is out of the arm's reach (and kept): the session never reports the
+    /// shortfall as fatigue.
+    pub fn target_unreachable(&mut self) {
+        self.target_unreachable = true;
     }
 
     /// Give the overshoot guard what calibration found of the person's recruitment
@@ -241,6 +263,7 @@ impl<'a> SessionEngine<'a> {
             fatigue: None,
             rest_changes: vec![],
             guard_ended_trials: vec![],
+            target: None,
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -276,7 +299,15 @@ impl<'a> SessionEngine<'a> {
         controller: &mut dyn IterativeController,
     ) -> Result<SessionOutcome, SessionError> {
         let n = self.cfg.trial_samples;
-        let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
+        let scale = self.trajectory_scale;
+        let desired = std::sync::Arc::new(
+            self.cfg
+                .trajectory
+                .sample(n, self.cfg.ts_s)?
+                .into_iter()
+                .map(|d| d * scale)
+                .collect::<Vec<f64>>(),
+        );
         self.estop.add_handle(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
         self.device_watchdog = devices.stimulator.has_watchdog();
@@ -303,6 +334,7 @@ impl<'a> SessionEngine<'a> {
             fatigue: None,
             rest_changes: vec![],
             guard_ended_trials: vec![],
+            target: None,
         };
         let max_pw = self.cfg.limiter.max_pw_us;
         let mut fatigue = super::fatigue::FatigueWatch::new(max_pw).with_adaptive_rest(
@@ -356,7 +388,7 @@ impl<'a> SessionEngine<'a> {
             let load = super::fatigue::TrialLoad::of_trial(
                 it, &desired, &applied, &measured, max_pw, m.rmse_deg,
             );
-            if let Some(finding) = fatigue.observe(load) {
+            if let Some(finding) = fatigue.observe(load).filter(|_| !self.target_unreachable) {
                 let t_s = clock.now().as_secs_f64();
                 self.sink
                     .emit(SessionEvent::FatigueSuspected { t_s, finding });

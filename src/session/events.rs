@@ -38,6 +38,13 @@ pub enum StopCause {
     /// The session record could not be written (disk full, folder made read-only): a
     /// session that cannot be recorded does not go on stimulating.
     RecordFailed { message: String },
+    /// The calibration found the desired peak out of the arm's reach and the operator
+    /// chose (or left the default) to stop before trial 1 ([`TargetCheck`]).
+    TargetUnreachable {
+        desired_peak_deg: f64,
+        reachable_deg: f64,
+        top_us: f64,
+    },
 }
 
 impl std::fmt::Display for StopCause {
@@ -65,6 +72,14 @@ impl std::fmt::Display for StopCause {
             } => write!(
                 f,
                 "control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms): only STOP was sent after it"
+            ),
+            StopCause::TargetUnreachable {
+                desired_peak_deg,
+                reachable_deg,
+                top_us,
+            } => write!(
+                f,
+                "target out of reach: reached {reachable_deg:.1}° at {top_us:.0} µs; target {desired_peak_deg:.0}° (nothing more was stimulated; lower the target, or choose --unreachable scale|keep)"
             ),
             StopCause::RecordFailed { message } => {
                 write!(f, "the session record cannot be written: {message}")
@@ -118,6 +133,8 @@ pub enum SessionEvent {
         angle_rad: f64,
         desired_rad: f64,
     },
+    /// The desired peak checked against the calibration, before trial 1.
+    TargetChecked { t_s: f64, target: TargetCheck },
     /// The calibration trial ended and the model was fitted to it (iteration 0).
     Calibrated { t_s: f64, report: CalibrationReport },
     /// A trial ended with these metrics.
@@ -178,6 +195,101 @@ pub struct CalibrationReport {
     pub margin_deg: f64,
     /// Overshoot-guard episodes during the calibration trial.
     pub guard_episodes: usize,
+    /// Whether the calibration ramp came within its tolerance of the desired peak
+    /// (else it ended at the maximum pulse width, where the arm stalled, or its time).
+    #[serde(default = "yes")]
+    pub reached_peak: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// What to do when the desired peak is out of the arm's reach (`--unreachable`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum UnreachableAction {
+    /// Scale the trajectory to what the arm reaches (minus the tolerance).
+    Scale,
+    /// Keep the target (the trials will fall short; never called fatigue).
+    Keep,
+    /// Stop before trial 1 (the calibration is kept).
+    #[default]
+    Stop,
+}
+
+impl std::fmt::Display for UnreachableAction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            UnreachableAction::Scale => "scale",
+            UnreachableAction::Keep => "keep",
+            UnreachableAction::Stop => "stop",
+        })
+    }
+}
+
+/// The desired peak against what the calibration reached (summary `target`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetCheck {
+    pub desired_peak_deg: f64,
+    /// Highest angle the calibration reached (°), at `top_us`.
+    pub reachable_deg: f64,
+    pub top_us: f64,
+    pub reachable: bool,
+    /// `none` when reachable, else the action taken.
+    pub action: String,
+    /// The trajectory's scale when the action is `scale` (1 otherwise).
+    pub scale: f64,
+}
+
+impl TargetCheck {
+    /// Tolerance below the desired peak that still counts as reached (°).
+    pub const TOLERANCE_DEG: f64 = 3.0;
+
+    /// From a calibration and the action for an unreachable target.
+    pub fn of(report: &CalibrationReport, action: UnreachableAction) -> Self {
+        let desired = report.desired_peak_deg;
+        let reached = report.fit.peak_angle_deg;
+        let reachable = report.reached_peak && reached >= desired - Self::TOLERANCE_DEG;
+        let scale = if !reachable && action == UnreachableAction::Scale && desired > 0.0 {
+            ((reached - Self::TOLERANCE_DEG) / desired).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        Self {
+            desired_peak_deg: desired,
+            reachable_deg: reached,
+            top_us: report.fit.top_us,
+            reachable,
+            action: if reachable {
+                "none".into()
+            } else {
+                action.to_string()
+            },
+            scale,
+        }
+    }
+
+    /// For the operator, with the numbers.
+    pub fn message(&self) -> String {
+        let head = format!(
+            "target out of reach: reached {:.1}° at {:.0} µs; target {:.0}°",
+            self.reachable_deg, self.top_us, self.desired_peak_deg
+        );
+        match self.action.as_str() {
+            "scale" => format!(
+                "{head}: trajectory scaled ×{:.2} (peak {:.1}°)",
+                self.scale,
+                self.scale * self.desired_peak_deg
+            ),
+            "keep" => format!("{head}: target kept (the trials will fall short of it)"),
+            "stop" => format!("{head}: stopped before trial 1 (the calibration is kept)"),
+            _ => format!(
+                "target {:.0}° within reach (reached {:.1}° at {:.0} µs)",
+                self.desired_peak_deg, self.reachable_deg, self.top_us
+            ),
+        }
+    }
 }
 
 /// Where the engine sends its events. Implementations must not block.

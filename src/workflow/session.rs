@@ -9,6 +9,7 @@ use crate::control::factory::{self, ControllerGains};
 use crate::control::from_below::FromBelow;
 use crate::profile::{LastSession, ModelRef, Profile};
 use crate::session::calibration::{CalibrationConfig, calibrate};
+use crate::session::events::{TargetCheck, UnreachableAction};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::rfc3339_utc;
 use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome, StopCause};
@@ -37,6 +38,8 @@ pub struct SessionPlan {
     pub person: Person,
     /// Overshoot guard margin above the desired angle (°, docs/SAFETY.md).
     pub overshoot_margin_deg: f64,
+    /// What to do when the calibration finds the desired peak out of reach.
+    pub unreachable: crate::session::events::UnreachableAction,
 }
 
 impl SessionPlan {
@@ -57,6 +60,7 @@ impl SessionPlan {
             calibrate: CalibratePolicy::Auto,
             person: Person::of_stimulator(&p.device.stimulator),
             overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
+            unreachable: Default::default(),
         })
     }
 
@@ -241,8 +245,37 @@ pub fn run_session(
             Some(Ok((m, report))) => {
                 controller = build(&m)?;
                 calibrated = Some((m, report.clone()));
-                engine.run(d, controller.as_mut()).map(|mut o| {
+                // The desired peak against what the arm reached, before trial 1.
+                let target = TargetCheck::of(&report, plan.unreachable);
+                engine.sink().emit(SessionEvent::TargetChecked {
+                    t_s: d.clock.now().as_secs_f64(),
+                    target: target.clone(),
+                });
+                let stop = !target.reachable && plan.unreachable == UnreachableAction::Stop;
+                if !target.reachable {
+                    match plan.unreachable {
+                        UnreachableAction::Scale => engine.scale_trajectory(target.scale),
+                        UnreachableAction::Keep => engine.target_unreachable(),
+                        UnreachableAction::Stop => {}
+                    }
+                }
+                let ran = if stop {
+                    let cause = StopCause::TargetUnreachable {
+                        desired_peak_deg: target.desired_peak_deg,
+                        reachable_deg: target.reachable_deg,
+                        top_us: target.top_us,
+                    };
+                    engine.sink().emit(SessionEvent::Stopped {
+                        t_s: d.clock.now().as_secs_f64(),
+                        cause: cause.clone(),
+                    });
+                    Ok(engine.stopped_before_trials(d, cause))
+                } else {
+                    engine.run(d, controller.as_mut())
+                };
+                ran.map(|mut o| {
                     o.calibration = Some(report);
+                    o.target = Some(target);
                     o
                 })
             }

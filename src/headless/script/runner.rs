@@ -29,6 +29,11 @@ pub struct ScriptArgs {
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
+    /// When a calibration finds a session's desired peak out of the arm's reach:
+    /// `stop` before its trial 1 (exit 2; the calibration is kept), `scale` the
+    /// trajectory to what the arm reached, or `keep` the target.
+    #[arg(long, value_enum, default_value_t = crate::session::events::UnreachableAction::Stop)]
+    pub unreachable: crate::session::events::UnreachableAction,
 }
 
 /// What `script` shows of the engine's events: iteration lines (or JSON lines), stops,
@@ -55,6 +60,15 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
         WorkflowEvent::Session(SessionEvent::RestLengthened { change, .. }) => {
             crate::headless::run::rest_line(rep, Some(step), change)
         }
+        WorkflowEvent::Session(SessionEvent::TargetChecked { target, .. }) if !target.reachable => {
+            rep.progress(json!({
+                "event": "target_unreachable", "step": step, "target": target,
+                "message": target.message(),
+            }));
+            if !rep.json {
+                println!("  ⚠ {}", target.message());
+            }
+        }
         WorkflowEvent::Session(SessionEvent::Stopped { t_s, cause }) => rep.progress(json!({
             "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
             "message": cause.to_string(),
@@ -67,6 +81,7 @@ struct Runner<'a> {
     script: &'a Script,
     rep: Reporter,
     bench: Bench,
+    unreachable: crate::session::events::UnreachableAction,
 }
 
 impl Runner<'_> {
@@ -182,6 +197,7 @@ impl Runner<'_> {
         plan.gains.online_update = s.online_update;
         plan.report = s.report;
         plan.calibrate = s.calibrate;
+        plan.unreachable = self.unreachable;
         self.bench.settings.seed = s.seed.unwrap_or(self.script.seed);
         let extra = &mut self.bench.settings.record_extra;
         extra.insert(
@@ -221,6 +237,7 @@ impl Runner<'_> {
         if let Some(c) = &out.stopped {
             anyhow::bail!("session stopped: {c}; record {}", dir.display());
         }
+        let target = out.target.clone();
         Ok(json!({
             "controller": plan.controller,
             "controller_description": done.controller_description,
@@ -237,6 +254,7 @@ impl Runner<'_> {
             "adapted_model": done.adapted,
             "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
             "rest_changes": out.rest_changes,
+            "target": target,
             "seconds": started.elapsed().as_secs_f64(),
         }))
     }
@@ -322,6 +340,7 @@ pub fn run(
         script: &script,
         rep,
         bench,
+        unreachable: args.unreachable,
     };
     let mut results = Vec::new();
     let mut failure = None;

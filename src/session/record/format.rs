@@ -145,6 +145,9 @@ pub struct RecordSummary {
     /// How often the overshoot guard cut the pulse width (calibration included).
     #[serde(default)]
     pub overshoot_guard_episodes: usize,
+    /// The desired peak checked against the calibration, where one ran.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<crate::session::events::TargetCheck>,
     /// Trials the overshoot guard ended (iteration numbers; the session went on).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub guard_ended_trials: Vec<usize>,

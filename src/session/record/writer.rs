@@ -109,6 +109,7 @@ impl RecordWriter {
             calibration: None,
             overshoot_guard_episodes: 0,
             guard_ended_trials: vec![],
+            target: None,
             fatigue: None,
             rest_changes: vec![],
         };
@@ -241,6 +242,12 @@ impl RecordWriter {
             }
             SessionEvent::FatigueSuspected { t_s, finding } => {
                 self.summary.fatigue = Some((*finding).into());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
+            SessionEvent::TargetChecked { t_s, target } => {
+                self.summary.target = Some(target.clone());
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();

@@ -103,7 +103,8 @@ impl App {
                 }
             }
             SessionEvent::OvershootGuard { t_s, .. }
-            | SessionEvent::GuardEndedTrial { t_s, .. } => s.t_s = *t_s,
+            | SessionEvent::GuardEndedTrial { t_s, .. }
+            | SessionEvent::TargetChecked { t_s, .. } => s.t_s = *t_s,
             SessionEvent::Calibrated { t_s, report } => {
                 s.calibration.report = Some(report.clone());
                 s.pulse_width_us = 0.0;
