@@ -49,6 +49,10 @@ pub struct SessionOutcome {
     pub fatigue: Option<super::fatigue::FatigueFinding>,
     /// Every lengthening of the rest, in order ([`super::rest::RestPlan`]).
     pub rest_changes: Vec<super::rest::RestChange>,
+    /// Trials the overshoot guard ended (iteration numbers; the session went on).
+    pub guard_ended_trials: Vec<usize>,
+    /// The desired peak checked against the calibration, where one ran.
+    pub target: Option<super::events::TargetCheck>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -95,6 +99,11 @@ pub trait TrialInput {
     fn finished(&self) -> bool {
         false
     }
+    /// What the input knows of the person's recruitment curve while it runs (the
+    /// calibration ramp's threshold), for the overshoot guard where no calibration is set.
+    fn recruitment_hint(&self) -> Option<super::overshoot::Recruitment> {
+        None
+    }
 }
 
 impl TrialInput for crate::control::ControlUpdate {
@@ -111,6 +120,8 @@ impl TrialInput for crate::control::ControlUpdate {
 pub struct TrialRecord {
     pub applied_us: Vec<f64>,
     pub measured_rad: Vec<f64>,
+    /// Samples the overshoot guard shaped (see [`TrialData::guarded`]).
+    pub guarded: Vec<bool>,
 }
 
 pub(crate) enum TrialEnd {
@@ -129,6 +140,10 @@ pub struct SessionEngine<'a> {
     /// The angle samples of the last [`crate::limits::RELAXED_WINDOW_S`] of the rest,
     /// so a trial after a rest knows at once whether the arm is at rest.
     rest_samples: std::collections::VecDeque<crate::device::AngleSample>,
+    /// Factor on the desired trajectory (a target scaled to the arm's reach).
+    trajectory_scale: f64,
+    /// The target is known to be out of reach: falling short is no fatigue.
+    target_unreachable: bool,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -142,6 +157,8 @@ impl<'a> SessionEngine<'a> {
             guard,
             device_watchdog: true,
             rest_samples: Default::default(),
+            trajectory_scale: 1.0,
+            target_unreachable: false,
         }
     }
 
@@ -167,6 +184,26 @@ impl<'a> SessionEngine<'a> {
         self.guard.episodes
     }
 
+    /// Scale the desired trajectory of [`Self::run`] by `f` (a target out of reach,
+    /// scaled to what the calibration reached).
+    pub fn scale_trajectory(&mut self, f: f64) {
+        if f.is_finite() && f > 0.0 {
+            self.trajectory_scale = f;
+        }
+    }
+
+    /// The target is out of the arm's reach (and kept): the session never reports the
+    /// shortfall as fatigue.
+    pub fn target_unreachable(&mut self) {
+        self.target_unreachable = true;
+    }
+
+    /// Give the overshoot guard what calibration found of the person's recruitment
+    /// curve (threshold and span): it cuts and limits the rise in those coordinates.
+    pub fn set_recruitment(&mut self, r: Option<super::overshoot::Recruitment>) {
+        self.guard.set_recruitment(r);
+    }
+
     /// Run one guarded trial (every stop path of [`Self::run`] in force) with iteration
     /// number `it` (0 = calibration) against `desired`; stimulation is stopped after it
     /// however it ends. The caller has connected the stimulator.
@@ -190,6 +227,7 @@ impl<'a> SessionEngine<'a> {
             input,
             &mut rec.applied_us,
             &mut rec.measured_rad,
+            &mut rec.guarded,
         );
         match end {
             TrialEnd::Completed => Ok(rec),
@@ -240,6 +278,8 @@ impl<'a> SessionEngine<'a> {
             calibration: None,
             fatigue: None,
             rest_changes: vec![],
+            guard_ended_trials: vec![],
+            target: None,
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -275,7 +315,15 @@ impl<'a> SessionEngine<'a> {
         controller: &mut dyn IterativeController,
     ) -> Result<SessionOutcome, SessionError> {
         let n = self.cfg.trial_samples;
-        let desired = std::sync::Arc::new(self.cfg.trajectory.sample(n, self.cfg.ts_s)?);
+        let scale = self.trajectory_scale;
+        let desired = std::sync::Arc::new(
+            self.cfg
+                .trajectory
+                .sample(n, self.cfg.ts_s)?
+                .into_iter()
+                .map(|d| d * scale)
+                .collect::<Vec<f64>>(),
+        );
         self.estop.add_handle(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
         self.device_watchdog = devices.stimulator.has_watchdog();
@@ -301,6 +349,8 @@ impl<'a> SessionEngine<'a> {
             calibration: None,
             fatigue: None,
             rest_changes: vec![],
+            guard_ended_trials: vec![],
+            target: None,
         };
         let max_pw = self.cfg.limiter.max_pw_us;
         let mut fatigue = super::fatigue::FatigueWatch::new(max_pw).with_adaptive_rest(
@@ -319,6 +369,8 @@ impl<'a> SessionEngine<'a> {
             });
             let mut applied = Vec::with_capacity(n);
             let mut measured = Vec::with_capacity(n);
+            let mut guarded = Vec::with_capacity(n);
+            let ended_before = self.guard.trials_ended;
             let end = self.trial(
                 it,
                 guard.0,
@@ -328,7 +380,11 @@ impl<'a> SessionEngine<'a> {
                 &mut update,
                 &mut applied,
                 &mut measured,
+                &mut guarded,
             );
+            if self.guard.trials_ended > ended_before {
+                outcome.guard_ended_trials.push(it);
+            }
             if let TrialEnd::Stopped(cause) = end {
                 let _ = guard.0.stop();
                 self.sink.emit(SessionEvent::Stopped {
@@ -348,7 +404,7 @@ impl<'a> SessionEngine<'a> {
             let load = super::fatigue::TrialLoad::of_trial(
                 it, &desired, &applied, &measured, max_pw, m.rmse_deg,
             );
-            if let Some(finding) = fatigue.observe(load) {
+            if let Some(finding) = fatigue.observe(load).filter(|_| !self.target_unreachable) {
                 let t_s = clock.now().as_secs_f64();
                 self.sink
                     .emit(SessionEvent::FatigueSuspected { t_s, finding });
@@ -370,6 +426,7 @@ impl<'a> SessionEngine<'a> {
                 desired_rad: &desired,
                 applied_us: &applied,
                 measured_rad: &measured,
+                guarded: &guarded,
             });
             let ms = started.elapsed().as_secs_f64() * 1e3;
             outcome.update_ms.push(ms);
@@ -447,6 +504,7 @@ impl<'a> SessionEngine<'a> {
         input: &mut dyn TrialInput,
         applied: &mut Vec<f64>,
         measured: &mut Vec<f64>,
+        guarded: &mut Vec<bool>,
     ) -> TrialEnd {
         let cfg = self.cfg.clone();
         let ts = Duration::from_secs_f64(cfg.ts_s);
@@ -492,10 +550,15 @@ impl<'a> SessionEngine<'a> {
             if let Some(cause) = self.check_stall(clock, t0 + ts * k as u32, backlog) {
                 return TrialEnd::Stopped(cause);
             }
-            let request = if in_trial {
-                self.guard.limit(input.request(k, last_y))
+            let (request, shaped) = if in_trial {
+                let asked = input.request(k, last_y);
+                self.guard.set_hint(input.recruitment_hint());
+                let allowed = self.guard.limit(asked, prev_pw);
+                // The guard's cap (not its rise limit, which is a limiter) shaped it.
+                let capped = self.guard.ended() || (self.guard.capping() && allowed < asked - 0.5);
+                (allowed, capped)
             } else {
-                0.0
+                (0.0, false)
             };
             let pw = cfg.limiter.next(prev_pw, request);
             if !in_trial && prev_pw == 0.0 {
@@ -554,7 +617,12 @@ impl<'a> SessionEngine<'a> {
             }
             if in_trial {
                 self.guard.release_above(cfg.limiter.max_pw_us);
-                if let Some(cap) = self.guard.observe(last_y, desired[k], f64::from(sent)) {
+                let ahead = desired[(k + super::overshoot::LOOKAHEAD_SAMPLES).min(n - 1)];
+                let was_ended = self.guard.ended();
+                if let Some(cap) = self
+                    .guard
+                    .observe(last_y, desired[k], ahead, f64::from(sent))
+                {
                     self.sink.emit(SessionEvent::OvershootGuard {
                         iteration: it,
                         k: k + 1,
@@ -564,6 +632,16 @@ impl<'a> SessionEngine<'a> {
                         cut_to_us: cap,
                     });
                 }
+                if self.guard.ended() && !was_ended {
+                    self.sink.emit(SessionEvent::GuardEndedTrial {
+                        iteration: it,
+                        k: k + 1,
+                        t_s: tick.as_secs_f64(),
+                        angle_rad: last_y,
+                        desired_rad: desired[k],
+                    });
+                }
+                guarded.push(shaped);
                 // What the stimulator was told, so the ILC learns from the real input.
                 applied.push(sent as f64);
                 measured.push(last_y);
@@ -576,6 +654,16 @@ impl<'a> SessionEngine<'a> {
                     pulse_width_us: f64::from(sent),
                     control_signal: input.control_signal(k),
                 });
+            }
+        }
+        // The arm answers a cut only after its lag: the samples after one are shaped too.
+        let lag = super::overshoot::LAG_SAMPLES;
+        let mut last_cut: Option<usize> = None;
+        for (i, g) in guarded.iter_mut().enumerate() {
+            if *g {
+                last_cut = Some(i);
+            } else if last_cut.is_some_and(|c| i - c <= lag) {
+                *g = true;
             }
         }
         if let Err(e) = stim.stop() {
