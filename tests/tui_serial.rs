@@ -132,3 +132,116 @@ fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
         .unwrap();
     let _ = r.wf.done.recv_timeout(Duration::from_secs(3));
 }
+
+/// Profile A on one board, B on another, then A again: the first board's port opens
+/// again (its writer was released with its devices), the stop holds only the board in
+/// use, and nothing of A's first visit (its live angle, its zeroing) is shown as B's.
+#[test]
+fn switching_serial_profiles_back_reopens_the_first_port() {
+    use fes_ilc::workflow::WorkflowCommand;
+    let _g = serial_lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir_a, dir_b) = (tmp.path().join("a"), tmp.path().join("b"));
+    std::fs::create_dir_all(&dir_a).unwrap();
+    std::fs::create_dir_all(&dir_b).unwrap();
+    let plugged = ["--stay-plugged"];
+    let (emu_a, emu_b) = (
+        spawn_emulator_with(&dir_a, &plugged),
+        spawn_emulator_with(&dir_b, &plugged),
+    );
+    let dev_a = format!("serial:{}", emu_a.path);
+    let dev_b = format!("serial:{}", emu_b.path);
+
+    let mut cfg = WorkflowConfig::new(SubjectParams::resolve("unimpaired-1").unwrap());
+    cfg.profiles = Some(ProfileStore::new(tmp.path().join("profiles")));
+    cfg.records = Some(tmp.path().join("records"));
+    cfg.models_dir = Some(tmp.path().join("models"));
+    cfg.speed = Some(1.0);
+    let estop = EmergencyStop::new();
+    let wf = workflow::spawn(cfg.clone(), estop.clone()).unwrap();
+    let mut app = App::new(Theme::monochrome(), false);
+    prepare_app(&mut app, &cfg);
+    let mut r = Rig {
+        app,
+        wf,
+        estop: estop.clone(),
+        events: Vec::new(),
+    };
+    let connected_to = |dev: String| {
+        move |a: &App| {
+            a.status.device.as_deref() == Some(dev.as_str())
+                && a.status.connection == Connection::Connected
+        }
+    };
+    let send = |r: &Rig, c: WorkflowCommand| r.wf.commands.send(c).unwrap();
+
+    send(
+        &r,
+        WorkflowCommand::CreateProfile {
+            id: "A-1".into(),
+            device: dev_a.clone(),
+        },
+    );
+    r.pump_until(
+        "board A",
+        Duration::from_secs(10),
+        connected_to(dev_a.clone()),
+    );
+    send(
+        &r,
+        WorkflowCommand::Start(fes_ilc::workflow::WorkflowStep::Zeroing),
+    );
+    r.pump_until("A zeroed", Duration::from_secs(15), |a| {
+        matches!(a.zeroing.result, Some(ZeroingResult::Accepted { .. }))
+    });
+    assert_eq!(estop.registered(), 1, "the stop holds board A");
+
+    send(
+        &r,
+        WorkflowCommand::CreateProfile {
+            id: "B-1".into(),
+            device: dev_b.clone(),
+        },
+    );
+    r.pump_until(
+        "board B",
+        Duration::from_secs(10),
+        connected_to(dev_b.clone()),
+    );
+    assert_eq!(r.app.status.subject_id.as_deref(), Some("B-1"));
+    assert!(
+        r.app.zeroing.result.is_none() && r.app.zeroing.live_angle_deg.is_none(),
+        "nothing of A's zeroing shown for B: {:?}",
+        r.app.zeroing
+    );
+    assert_eq!(
+        estop.registered(),
+        1,
+        "only board B: A's stop path left with A"
+    );
+
+    send(&r, WorkflowCommand::SelectProfile("A-1".into()));
+    r.pump_until(
+        "board A again",
+        Duration::from_secs(10),
+        connected_to(dev_a.clone()),
+    );
+    assert_eq!(r.app.status.subject_id.as_deref(), Some("A-1"));
+    assert!(
+        !r.events
+            .iter()
+            .any(|e| matches!(e, fes_ilc::workflow::WorkflowEvent::Error(_))),
+        "{:?}",
+        r.events
+    );
+    assert_eq!(estop.registered(), 1);
+
+    // The stop now reaches board A (it answers STOP: output 0, state stopped).
+    estop.trigger(fes_ilc::session::StopCause::Operator);
+    wait_status(&emu_a.status, Duration::from_secs(2), |pw, st| {
+        pw == 0 && st != "armed"
+    })
+    .expect("board A stopped");
+    send(&r, WorkflowCommand::Quit);
+    let _ = r.wf.done.recv_timeout(Duration::from_secs(3));
+}

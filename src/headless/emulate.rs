@@ -47,6 +47,10 @@ pub struct EmulateArgs {
     /// Quiet: no status lines on stderr.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Serve on after the host closes the port, like a board that stays plugged in
+    /// (FSP/1): a host that reconnects (the TUI switching profiles back) finds it again.
+    #[arg(long)]
+    pub stay_plugged: bool,
     /// Protocol: fsp1 (the fes-ilc board, default), sciencemode2 (a RehaStim2) or
     /// sciencemode4 (a RehaMove3). The ScienceMode devices print a second line, the
     /// goniometer stream's pty (`t_ms,angle_deg` lines, for `--angle serial:PATH`).
@@ -106,8 +110,9 @@ pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, stop.clone())
             .map_err(|e| anyhow::anyhow!("cannot install signal handler: {e}"))?;
     }
-    let pty =
+    let mut pty =
         EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pseudo-terminal: {e}"))?;
+    pty.stay_plugged = args.stay_plugged;
     {
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", pty.path)?;

@@ -214,7 +214,7 @@ impl<'a> SessionEngine<'a> {
         desired: &[f64],
         input: &mut dyn TrialInput,
     ) -> Result<TrialRecord, StopCause> {
-        self.estop.add_handle(devices.stimulator.stop_handle());
+        let _stop_path = self.estop.register(devices.stimulator.stop_handle());
         self.device_watchdog = devices.stimulator.has_watchdog();
         let guard = OutputGuard(devices.stimulator.as_mut());
         let mut rec = TrialRecord::default();
@@ -324,7 +324,8 @@ impl<'a> SessionEngine<'a> {
                 .map(|d| d * scale)
                 .collect::<Vec<f64>>(),
         );
-        self.estop.add_handle(devices.stimulator.stop_handle());
+        // The stop reaches this stimulator for as long as the session runs.
+        let _stop_path = self.estop.register(devices.stimulator.stop_handle());
         let info = devices.stimulator.connect()?;
         self.device_watchdog = devices.stimulator.has_watchdog();
         if f64::from(info.hard_max_pw_us) < self.cfg.limiter.max_pw_us {

@@ -14,9 +14,35 @@ use std::sync::{Arc, Mutex, OnceLock};
 pub struct EmergencyStop {
     flag: Arc<AtomicBool>,
     cause: Arc<Mutex<Option<StopCause>>>,
-    handles: Arc<Mutex<Vec<StopHandle>>>,
+    /// The stop paths of the devices in use, each under the id of its registration.
+    handles: Arc<Mutex<Vec<(u64, StopHandle)>>>,
+    next_id: Arc<std::sync::atomic::AtomicU64>,
     /// Set while a step that may stimulate runs (see [`EmergencyStop::stimulating`]).
     stimulating: Arc<AtomicBool>,
+}
+
+/// A device's stop path in an [`EmergencyStop`]; removed when dropped.
+pub struct StopRegistration {
+    id: u64,
+    handles: std::sync::Weak<Mutex<Vec<(u64, StopHandle)>>>,
+}
+
+impl Drop for StopRegistration {
+    fn drop(&mut self) {
+        if let Some(hs) = self.handles.upgrade() {
+            hs.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .retain(|(id, _)| *id != self.id);
+        }
+    }
+}
+
+impl std::fmt::Debug for StopRegistration {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StopRegistration")
+            .field("id", &self.id)
+            .finish()
+    }
 }
 
 /// Marks a stimulating step for as long as it lives (see [`EmergencyStop::stimulating`]).
@@ -40,12 +66,25 @@ impl EmergencyStop {
         Self::default()
     }
 
-    /// Register a device's stop path.
-    pub fn add_handle(&self, h: StopHandle) {
+    /// Register a device's stop path for as long as the returned registration lives:
+    /// held with the devices, dropped with them, so a stop reaches only the devices in
+    /// use and an old port's writer is not kept open by the stop.
+    #[must_use = "the stop path is removed when the registration is dropped"]
+    pub fn register(&self, h: StopHandle) -> StopRegistration {
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         self.handles
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .push(h);
+            .push((id, h));
+        StopRegistration {
+            id,
+            handles: Arc::downgrade(&self.handles),
+        }
+    }
+
+    /// How many device stop paths are registered now.
+    pub fn registered(&self) -> usize {
+        self.handles.lock().unwrap_or_else(|p| p.into_inner()).len()
     }
 
     /// Stop now: set the flag, remember the first cause, call every device stop handle.
@@ -64,7 +103,7 @@ impl EmergencyStop {
     pub fn call_handles(&self) {
         // try_lock: a panic while the list is being edited must not deadlock the hook.
         if let Ok(hs) = self.handles.try_lock() {
-            for h in hs.iter() {
+            for (_, h) in hs.iter() {
                 h();
             }
         }
@@ -885,7 +924,7 @@ mod tests {
         let e = EmergencyStop::new();
         let n = Arc::new(AtomicUsize::new(0));
         let n2 = n.clone();
-        e.add_handle(Arc::new(move || {
+        let reg = e.register(Arc::new(move || {
             n2.fetch_add(1, Ordering::SeqCst);
         }));
         e.trigger(StopCause::Operator);
@@ -897,5 +936,30 @@ mod tests {
         assert_eq!(n.load(Ordering::SeqCst), 2);
         e.acknowledge();
         assert!(!e.is_triggered());
+        drop(reg);
+    }
+
+    #[test]
+    fn a_dropped_registration_no_longer_receives_the_stop() {
+        let e = EmergencyStop::new();
+        let calls = |n: &Arc<AtomicUsize>| {
+            let n = n.clone();
+            Arc::new(move || {
+                n.fetch_add(1, Ordering::SeqCst);
+            }) as StopHandle
+        };
+        let (old, new) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
+        let old_reg = e.register(calls(&old));
+        let _new_reg = e.register(calls(&new));
+        assert_eq!(e.registered(), 2);
+        drop(old_reg);
+        assert_eq!(e.registered(), 1);
+        e.trigger(StopCause::Operator);
+        assert_eq!(
+            old.load(Ordering::SeqCst),
+            0,
+            "the old device is not in use"
+        );
+        assert_eq!(new.load(Ordering::SeqCst), 1);
     }
 }

@@ -135,6 +135,8 @@ pub struct Bench {
     /// `Some`: the profile lives in this store and every result is saved at once.
     pub store: Option<ProfileStore>,
     devices: Option<Devices>,
+    /// The devices' stop path in the process-wide stop, dropped with them.
+    stop_path: Option<crate::session::safety::StopRegistration>,
     device_name: String,
     device_max_pw_us: Option<u16>,
     device_record: toml::Table,
@@ -162,6 +164,7 @@ impl Bench {
             profile,
             store,
             devices: None,
+            stop_path: None,
             device_max_pw_us: None,
             device_record: toml::Table::new(),
             estop,
@@ -176,6 +179,7 @@ impl Bench {
     /// Use these (connected) devices from now on.
     pub fn attach(&mut self, opened: Opened) {
         self.devices = Some(opened.devices);
+        self.stop_path = Some(opened.stop_path);
         self.device_name = opened.name;
         self.device_max_pw_us = opened.device_max_pw_us;
         self.device_record = opened.record_extra;
@@ -197,6 +201,8 @@ impl Bench {
             let _ = d.stimulator.stop();
         }
         self.devices = None;
+        // The old devices leave the stop with their port (it can be opened again).
+        self.stop_path = None;
         self.device_max_pw_us = None;
         self.device_record = toml::Table::new();
     }
@@ -305,7 +311,7 @@ pub fn open_profile_devices(
         seed,
         fatigue,
     )?;
-    estop.add_handle(d.stimulator.stop_handle());
+    let stop_path = estop.register(d.stimulator.stop_handle());
     let info = d.stimulator.connect()?;
     let line = format!(
         "{name} ({} ch, max {} µs, {} Hz, firmware {})",
@@ -313,6 +319,7 @@ pub fn open_profile_devices(
     );
     Ok(Opened {
         devices: d,
+        stop_path,
         name,
         info: line,
         simulated: sim,
@@ -328,6 +335,8 @@ pub fn open_profile_devices(
 /// Devices [`open_profile_devices`] opened and connected.
 pub struct Opened {
     pub devices: Devices,
+    /// The devices' stop path in the process-wide stop (held as long as the devices).
+    pub stop_path: crate::session::safety::StopRegistration,
     /// "sim:stroke-1", "serial:/dev/ttyUSB0" …
     pub name: String,
     /// The device's description line (channels, pulse-width range, firmware).

@@ -48,6 +48,11 @@ pub struct EmulatorPty {
     /// hang-up before anyone has opened the path).
     pub slave: Option<TTYPort>,
     pub path: String,
+    /// Serve on after the host closes the port, like a board that stays plugged in
+    /// (`emulate --stay-plugged`): the next host that opens the path finds it again.
+    pub stay_plugged: bool,
+    /// The slave end as [`serve`] holds it between two hosts (see `stay_plugged`).
+    held: Option<std::fs::File>,
 }
 
 impl EmulatorPty {
@@ -66,7 +71,23 @@ impl EmulatorPty {
             master,
             slave: Some(slave),
             path,
+            stay_plugged: false,
+            held: None,
         })
+    }
+
+    /// Between two hosts: hold the slave end so the master sees no hang-up while the
+    /// path waits for the next host.
+    fn hold_slave(&mut self) -> io::Result<()> {
+        use std::os::unix::fs::OpenOptionsExt;
+        self.held = Some(
+            std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .custom_flags(libc::O_NOCTTY)
+                .open(&self.path)?,
+        );
+        Ok(())
     }
 }
 
@@ -95,7 +116,11 @@ pub fn serve(
         match pty.master.read(&mut buf) {
             Ok(0) => {
                 if host_seen {
-                    break ServeExit::PeerClosed;
+                    if !pty.stay_plugged {
+                        break ServeExit::PeerClosed;
+                    }
+                    pty.hold_slave()?;
+                    host_seen = false;
                 }
             }
             Ok(n) => {
@@ -104,6 +129,7 @@ pub fn serve(
                     host_seen = true;
                     // The host has the slave open now: drop ours so its close is a hang-up.
                     pty.slave = None;
+                    pty.held = None;
                 }
             }
             Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
@@ -111,9 +137,15 @@ pub fn serve(
             Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
             Err(e) => {
                 if host_seen {
-                    break ServeExit::PeerClosed;
+                    if !pty.stay_plugged {
+                        break ServeExit::PeerClosed;
+                    }
+                    // The host has gone; the board waits for the next one.
+                    pty.hold_slave()?;
+                    host_seen = false;
+                    continue;
                 }
-                if pty.slave.is_some() {
+                if pty.slave.is_some() || pty.held.is_some() {
                     // Spurious before connection; back off.
                     std::thread::sleep(Duration::from_millis(1));
                 } else {

@@ -97,6 +97,14 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             app.electrodes.result = None;
             app.electrodes.phase = RampPhase::Ready;
             app.model = Default::default();
+            // Nothing of the previous device's person stays on screen: no live angle
+            // of the old sensor, no session of the previous profile shown as this one's.
+            app.zeroing.live_angle_deg = None;
+            app.zeroing.rate_hz = None;
+            app.zeroing.spread_deg = None;
+            if !app.session.running() {
+                app.session = fresh_session(std::mem::take(&mut app.session));
+            }
             app.status.device = Some(name.clone());
             match connected {
                 Ok(info) => {
@@ -129,5 +137,18 @@ fn error_text(app: &mut App, msg: &str) {
             app.model.stage = format!("error: {msg}");
         }
         _ => app.subject.error = Some(msg.into()),
+    }
+}
+
+/// A session view with nothing of an earlier session: only what the next one runs.
+fn fresh_session(old: crate::tui::app::SessionView) -> crate::tui::app::SessionView {
+    crate::tui::app::SessionView {
+        controller: old.controller,
+        trajectory: old.trajectory,
+        sample_period_s: old.sample_period_s,
+        iterations: old.iterations,
+        plan: old.plan,
+        typed_controller: old.typed_controller,
+        ..Default::default()
     }
 }
