@@ -15,6 +15,17 @@ use fes_ilc::signal::Trajectory;
 
 const VERY_LOW: &str = include_str!("../assets/subjects/very-low-threshold-light.toml");
 
+/// The sensor zeroed on the relaxed arm, as every session begins (nothing stimulated).
+fn zero(dev: &mut Devices) -> f64 {
+    fes_ilc::session::zeroing::zero_sensor(
+        dev.sensor.as_mut(),
+        dev.clock.as_mut(),
+        &fes_ilc::session::zeroing::ZeroingConfig::default(),
+    )
+    .unwrap()
+    .offset_rad
+}
+
 fn devices(p: &SubjectParams, seed: u64) -> Devices {
     let rig = SimRig::new(
         p.clone(),
@@ -57,6 +68,7 @@ fn overshoot_session(margin_deg: f64) -> (Vec<SessionEvent>, usize) {
     let p = SubjectParams::builtin("unimpaired-1").unwrap();
     let mut dev = devices(&p, 3);
     let cfg = SessionConfig {
+        zero_offset_rad: zero(&mut dev),
         iterations: 2,
         trial_samples: 1200,
         rest_s: 1.0,
@@ -67,11 +79,27 @@ fn overshoot_session(margin_deg: f64) -> (Vec<SessionEvent>, usize) {
         ..SessionConfig::default()
     };
     let mut events = Vec::new();
-    let out = SessionEngine::new(cfg, EmergencyStop::new(), &mut events)
-        .run(&mut dev, &mut Overshooting(450.0))
-        .unwrap();
+    let mut engine = SessionEngine::new(cfg, EmergencyStop::new(), &mut events);
+    // As every session with a new person: the calibration first (the guard then works
+    // in this arm's recruitment coordinates).
+    dev.stimulator.connect().unwrap();
+    calibrate(
+        &mut engine,
+        &mut dev,
+        &prior(),
+        20f64.to_radians(),
+        &CalibrationConfig::default(),
+    )
+    .unwrap();
+    let out = engine.run(&mut dev, &mut Overshooting(450.0)).unwrap();
+    let episodes = out.overshoot_guard_episodes;
     assert!(out.completed(), "{:?}", out.stopped);
-    (events, out.overshoot_guard_episodes)
+    drop(engine);
+    let trials: Vec<SessionEvent> = events
+        .into_iter()
+        .skip_while(|e| !matches!(e, SessionEvent::Calibrated { .. }))
+        .collect();
+    (trials, episodes)
 }
 
 /// (iteration, desired, angle, width) of every trial sample.
@@ -99,7 +127,7 @@ fn samples(events: &[SessionEvent]) -> Vec<(usize, f64, f64, f64)> {
 #[test]
 fn overshoot_guard_cuts_an_overshooting_controller_back() {
     let (guarded, episodes) = overshoot_session(10.0);
-    let (unguarded, _) = overshoot_session(45.0);
+    let (unguarded, _) = overshoot_session(30.0);
     let worst = |s: &[(usize, f64, f64, f64)]| {
         s.iter()
             .map(|(_, d, y, _)| y - d)
@@ -113,8 +141,11 @@ fn overshoot_guard_cuts_an_overshooting_controller_back() {
         .filter(|e| matches!(e, SessionEvent::OvershootGuard { .. }))
         .count();
     assert_eq!(logged, episodes, "every episode is an event");
-    assert!(worst(&u) > 60.0, "the controller overshoots: {}", worst(&u));
-    assert!(worst(&g) < 25.0, "guarded excess {}", worst(&g));
+    // With the widest margin the guard allows, the controller shows how far it goes.
+    assert!(worst(&u) > 20.0, "the controller overshoots: {}", worst(&u));
+    assert!(worst(&u) <= 33.0, "within that margin + 3°: {}", worst(&u));
+    // The guard's bound (docs/SAFETY.md): never more than margin + 3° above desired.
+    assert!(worst(&g) <= 13.0, "guarded excess {}", worst(&g));
     // While over the margin the width never increases from one sample to the next.
     for w in g.windows(2) {
         let ((i0, d0, y0, u0), (i1, _, _, u1)) = (w[0], w[1]);
@@ -139,6 +170,7 @@ fn calibration_on_a_very_low_threshold_arm_stays_within_the_margin() {
     for (seed, peak_deg) in [(1, 50.0), (2, 30.0)] {
         let mut dev = devices(&p, seed);
         let cfg = SessionConfig {
+            zero_offset_rad: zero(&mut dev),
             limiter: Limiter::new(p.u_sat_us + 100.0, 20.0),
             rom_max_deg: p.theta_max_rad.to_degrees() - 5.0,
             ..SessionConfig::default()

@@ -46,7 +46,10 @@ fn summary_json(records: &TempDir) -> Value {
 
 #[test]
 fn a_fatiguing_session_says_so_once_with_advice_in_json_and_the_record() {
-    let (lines, records) = run_json("stroke-1", "sine:50", &[]);
+    // Rests fixed by the operator (the session cannot lengthen them): the arm tires and
+    // nothing answers it, so the session must say so. (With adaptive rests this arm
+    // recovers after a longer rest and ends at 0.6°: nothing to suspect.)
+    let (lines, records) = run_json("stroke-1", "sine:50", &["--max-rest-s", "15"]);
     let found: Vec<&Value> = lines
         .iter()
         .filter(|l| l["event"] == "fatigue_suspected")
@@ -117,6 +120,7 @@ fn the_text_output_prints_the_finding_and_its_advice() {
     let out = run_ok(
         bin()
             .args(["run", "--subject", "stroke-1", "--trajectory", "sine:50"])
+            .args(["--max-rest-s", "15"])
             .arg("--models")
             .arg(models()),
     );

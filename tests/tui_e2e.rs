@@ -71,11 +71,6 @@ struct Tmux {
 
 impl Tmux {
     fn start(records: &Path, extra: &[&str]) -> Tmux {
-        let socket = format!(
-            "fes-ilc-e2e-{}-{}",
-            std::process::id(),
-            Instant::now().elapsed().as_nanos() ^ rand_suffix()
-        );
         let mut cmd = format!(
             "env FES_ILC_MODELS='{}' TERM=xterm-256color '{}' demo --pretrain-signals {} --records '{}'",
             models_dir().display(),
@@ -87,6 +82,16 @@ impl Tmux {
             cmd.push(' ');
             cmd.push_str(e);
         }
+        Tmux::start_cmd(&cmd)
+    }
+
+    /// A tmux server of our own running the shell command `cmd` (then "fes-ilc exited N").
+    fn start_cmd(cmd: &str) -> Tmux {
+        let socket = format!(
+            "fes-ilc-e2e-{}-{}",
+            std::process::id(),
+            Instant::now().elapsed().as_nanos() ^ rand_suffix()
+        );
         let shell = format!("{cmd}; echo \"fes-ilc exited $?\"; sleep 600");
         let st = Command::new("tmux")
             .args(["-L", &socket, "-f", "/dev/null", "new-session", "-d"])
@@ -542,4 +547,172 @@ fn terminal_hang_up_stops_records_the_signal_and_exits() {
     let v = wait_record(rec.path(), Duration::from_secs(10), "stopped");
     assert_eq!(v["stops"][0]["cause"]["cause"], "signal", "{v}");
     assert_eq!(v["stops"][0]["cause"]["name"], "SIGHUP", "{v}");
+}
+
+/// The header follows the output: from the calibration's end through the rest after it
+/// (and every rest), nothing is sent and the header must not say STIMULATING.
+#[test]
+fn the_header_is_not_stimulating_in_the_rest_after_the_calibration() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "4", "--subject", "stroke-1"]);
+    let s = t.wait_for(
+        "the calibration trial stimulating",
+        Duration::from_secs(300),
+        |s| s.contains("STIMULATING"),
+    );
+    assert!(!s.contains("Calibrated — trial 1 follows"), "{s}");
+    let s = t.wait_for(
+        "the rest after the calibration",
+        Duration::from_secs(120),
+        |s| s.contains("Calibrated — trial 1 follows"),
+    );
+    assert!(!s.contains("STIMULATING"), "{s}");
+    assert!(s.contains("armed 0 µs"), "{s}");
+    // Every screen shows the same header.
+    for key in ["1", "3"] {
+        t.send(key);
+        std::thread::sleep(Duration::from_millis(300));
+        let s = t.capture();
+        if s.contains("Calibrated — trial 1 follows") || s.contains("· rest") {
+            assert!(!s.contains("STIMULATING"), "{s}");
+        }
+    }
+    t.send("Space");
+    t.wait_for("the STOPPED banner", Duration::from_secs(30), |s| {
+        s.contains("STOPPED 0 µs")
+    });
+}
+
+/// Two TUIs on one profiles folder: the second cannot take the profile the first has in
+/// use and is told which process holds it; nothing of the first's is overwritten.
+#[test]
+fn a_second_tui_is_refused_the_profile_the_first_has_in_use() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let profiles = tmp.path().join("profiles");
+    let st = Command::new(BIN)
+        .arg("--profiles")
+        .arg(&profiles)
+        .args(["profile", "new", "P-001", "--subject", "stroke-1"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let tui = || {
+        format!(
+            "env FES_ILC_MODELS='{}' TERM=xterm-256color '{}' --profiles '{}' --records '{}'",
+            models_dir().display(),
+            BIN,
+            profiles.display(),
+            tmp.path().join("records").display()
+        )
+    };
+    let first = Tmux::start_cmd(&tui());
+    first.wait_for("the profile list", Duration::from_secs(30), |s| {
+        s.contains("P-001")
+    });
+    first.send("Enter");
+    first.wait_for("the profile in use", Duration::from_secs(30), |s| {
+        s.contains("P-001 (left arm)")
+    });
+    let lock = std::fs::read_to_string(profiles.join(".P-001.lock")).unwrap();
+    let holder = lock.trim().to_string();
+
+    let second = Tmux::start_cmd(&tui());
+    second.wait_for("the profile list", Duration::from_secs(30), |s| {
+        s.contains("P-001")
+    });
+    second.send("Enter");
+    let s = second.wait_for("the refusal", Duration::from_secs(30), |s| {
+        s.contains("in use by another process")
+    });
+    assert!(s.contains(&format!("pid {holder}")), "{s}");
+    assert!(
+        !s.contains("P-001 (left arm)"),
+        "the second must not use it:\n{s}"
+    );
+
+    // Once the first quits, the profile is free for the second.
+    quit(&first);
+    second.send("Enter");
+    second.wait_for(
+        "the profile in use by the second",
+        Duration::from_secs(30),
+        |s| s.contains("P-001 (left arm)"),
+    );
+    quit(&second);
+}
+
+/// "trial 11.2 / 24.0 s" → 11.2 (the running trial's time on the Session screen).
+fn trial_time_s(screen: &str) -> Option<f64> {
+    let i = screen.find("· trial ")?;
+    let rest = &screen[i + "· trial ".len()..];
+    rest.split_once(" / ")?.0.trim().parse().ok()
+}
+
+/// Stopped with the arm up, a new session does not start in mid-air: it waits until the
+/// arm is back near its zero and still (shown, and in the record), then stimulates.
+#[test]
+fn a_new_session_after_a_stop_in_mid_air_waits_for_the_arm_to_relax() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "3"]);
+    // Near the bell's peak of trial 1: the arm is well up.
+    t.wait_for("trial 1 near its peak", Duration::from_secs(300), |s| {
+        running_iteration(s) == Some(1) && trial_time_s(s).is_some_and(|x| x >= 10.0)
+    });
+    t.send("Space");
+    t.wait_for("the STOPPED banner", Duration::from_secs(30), |s| {
+        s.contains("STOPPED 0 µs")
+    });
+    wait_record(rec.path(), Duration::from_secs(30), "stopped");
+    t.send("a");
+    t.send("r");
+    let s = t.wait_for("the session start screen", Duration::from_secs(30), |s| {
+        s.contains("Session — Enter starts")
+    });
+    assert!(!s.contains("STIMULATING"), "{s}");
+    t.send("Enter");
+    t.wait_for("the new session running", Duration::from_secs(120), |s| {
+        running_iteration(s).is_some()
+    });
+    // The new session's record: it waited for the arm (well above 5° at first), and its
+    // first sample was taken with the arm at rest.
+    let second = std::fs::read_dir(rec.path())
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .find(|p| {
+            std::fs::read_to_string(p.join("summary.json")).is_ok_and(|s| s.contains("running"))
+        })
+        .expect("the new session's record");
+    let events = std::fs::read_to_string(second.join("events.jsonl")).unwrap();
+    let waits: Vec<serde_json::Value> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .filter(|v: &serde_json::Value| v["event"] == "waiting_for_relax")
+        .collect();
+    let first = waits.first().unwrap_or_else(|| panic!("no wait: {events}"));
+    let angle = first["angle_rad"].as_f64().unwrap().to_degrees();
+    assert!(
+        angle > 5.0,
+        "the arm was up when the session began: {first}"
+    );
+    t.send("Space");
+    t.wait_for("the STOPPED banner", Duration::from_secs(30), |s| {
+        s.contains("STOPPED 0 µs")
+    });
 }

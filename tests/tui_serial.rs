@@ -245,3 +245,74 @@ fn switching_serial_profiles_back_reopens_the_first_port() {
     send(&r, WorkflowCommand::Quit);
     let _ = r.wf.done.recv_timeout(Duration::from_secs(3));
 }
+
+/// The header follows what is sent now, on every screen: a real session on the
+/// simulated arm (calibration, two trials, rests), its events folded into the app one by
+/// one as the TUI does. Whenever nothing is being sent (the rest after the calibration,
+/// every rest, waiting for the arm to relax) the header must not say STIMULATING.
+#[test]
+fn the_header_is_not_stimulating_while_the_output_is_off() {
+    use fes_ilc::session::SessionEvent;
+    use fes_ilc::tui::render::header::output_text;
+    use fes_ilc::tui::{Msg, update};
+    use fes_ilc::workflow::{WorkflowCommand, WorkflowEvent, WorkflowStep};
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = WorkflowConfig::new(SubjectParams::resolve("stroke-1").unwrap());
+    cfg.speed = None;
+    cfg.iterations = 2;
+    cfg.trial_s = 10.0;
+    cfg.rest_s = 2.0;
+    cfg.model_path = Some(small_model());
+    cfg.models_dir = Some(tmp.path().join("models"));
+    cfg.records = Some(tmp.path().join("records"));
+    let wf = workflow::spawn(cfg.clone(), EmergencyStop::new()).unwrap();
+    let mut app = App::new(Theme::monochrome(), false);
+    prepare_app(&mut app, &cfg);
+    let (mut calibrated, mut rests, mut stimulating) = (false, 0, false);
+    for step in [
+        WorkflowStep::Zeroing,
+        WorkflowStep::Model,
+        WorkflowStep::Session,
+    ] {
+        wf.commands.send(WorkflowCommand::Start(step)).unwrap();
+        loop {
+            let ev = wf.events.recv_timeout(Duration::from_secs(120)).unwrap();
+            update(&mut app, Msg::Workflow(ev.clone()));
+            let header = output_text(&app);
+            match &ev {
+                WorkflowEvent::Session(SessionEvent::Sample { pulse_width_us, .. })
+                    if *pulse_width_us > 0.0 =>
+                {
+                    stimulating = true;
+                    assert!(header.contains("STIMULATING"), "{header}");
+                }
+                WorkflowEvent::Session(
+                    e @ (SessionEvent::Calibrated { .. }
+                    | SessionEvent::Resting { .. }
+                    | SessionEvent::WaitingForRelax { .. }),
+                ) => {
+                    calibrated |= matches!(e, SessionEvent::Calibrated { .. });
+                    rests += usize::from(matches!(e, SessionEvent::Resting { .. }));
+                    assert!(!header.contains("STIMULATING"), "after {e:?}: {header}");
+                    for screen in [Step::Subject, Step::Zeroing, Step::Model, Step::Session] {
+                        app.goto(screen);
+                        let s = common::tui_rig::screen_of(&app);
+                        assert!(!s.contains("STIMULATING"), "{screen:?} after {e:?}:\n{s}");
+                    }
+                    app.goto(Step::Session);
+                }
+                WorkflowEvent::StepFinished { step: s, ok } if *s == step => {
+                    assert!(ok, "{step:?} failed");
+                    break;
+                }
+                WorkflowEvent::Error(e) => panic!("{step:?}: {e}"),
+                _ => {}
+            }
+        }
+    }
+    assert!(
+        calibrated && stimulating && rests >= 2,
+        "{calibrated} {stimulating} {rests}"
+    );
+    wf.commands.send(WorkflowCommand::Quit).unwrap();
+}

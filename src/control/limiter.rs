@@ -10,8 +10,8 @@ use crate::limits::hard_max_pw_us;
 /// residual forward (error diffusion). The arm low-passes at about 1 Hz, so what it
 /// feels is the average; on the steep part of a recruitment curve (≈ 1.6° per µs on
 /// unimpaired-1 near 50°) plain rounding alone would leave a degree of error no ILC
-/// can learn away. Never above the limiter's maximum, never a step larger than its
-/// rate limit (whole µs), and 0 stays exactly 0.
+/// can learn away. Never above the limiter's maximum, never a rise larger than its
+/// rate limit (whole µs), a fall at most as fast as asked, and 0 stays exactly 0.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PulseQuantizer {
     residual: f64,
@@ -30,7 +30,12 @@ impl PulseQuantizer {
         let mut cmd = (pw_us + self.residual).round().clamp(0.0, top);
         let step = limiter.max_step_us.floor();
         if step >= 1.0 {
-            cmd = cmd.clamp(self.last - step, self.last + step);
+            // Never a rise above the rate limit; a fall may be immediate (the limiter
+            // limits the controller's falls; the overshoot guard's cut acts at once).
+            cmd = cmd.min(self.last + step);
+            if pw_us >= self.last - step {
+                cmd = cmd.max(self.last - step);
+            }
         }
         self.residual = (pw_us + self.residual - cmd).clamp(-1.0, 1.0);
         self.last = cmd;

@@ -465,16 +465,17 @@ pub(crate) fn rest_line(rep: Reporter, step: Option<usize>, c: &crate::session::
 /// line of text.
 pub(crate) fn relax_line(rep: Reporter, step: Option<usize>, iteration: usize, angle_rad: f64) {
     let deg = angle_rad.to_degrees();
+    let message = crate::session::engine::relax_message(deg);
     let mut v = json!({
         "event": "waiting_for_relax", "iteration": iteration, "angle_deg": finite(deg),
-        "message": format!("waiting for the arm to relax: {deg:.0}°"),
+        "message": message,
     });
     if let Some(s) = step {
         v["step"] = json!(s);
     }
     rep.progress(v);
     if !rep.json {
-        println!("  … waiting for the arm to relax: {deg:.0}°");
+        println!("  … {message}");
     }
 }
 

@@ -512,18 +512,19 @@ impl<'a> SessionEngine<'a> {
         if self.estop.is_triggered() {
             return TrialEnd::Stopped(self.estop.cause().unwrap_or(StopCause::Operator));
         }
+        let mut watch = SensorWatch::new(cfg.frozen, cfg.ts_s);
+        // The latest reading of the relaxed arm starts the record. The wait comes before
+        // the stimulator is armed: nothing can be sent while the arm is still moving.
+        let mut last_y = match self.wait_relaxed(it, stim, sensor, clock, &mut watch) {
+            Ok(y) => y,
+            Err(cause) => return TrialEnd::Stopped(cause),
+        };
         if let Err(e) = stim.arm(ArmSettings {
             max_pw_us: cfg.limiter.max_pw_us as u16,
             watchdog_ms: cfg.watchdog_ms,
         }) {
             return TrialEnd::Stopped(device_cause(e));
         }
-        let mut watch = SensorWatch::new(cfg.frozen, cfg.ts_s);
-        // The latest reading of the relaxed arm starts the record.
-        let mut last_y = match self.wait_relaxed(it, stim, sensor, clock, &mut watch) {
-            Ok(y) => y,
-            Err(cause) => return TrialEnd::Stopped(cause),
-        };
         if !last_y.is_finite() {
             return TrialEnd::Stopped(StopCause::Sensor {
                 fault: super::safety::SensorFault::NotFinite {
@@ -561,7 +562,12 @@ impl<'a> SessionEngine<'a> {
             } else {
                 (0.0, false)
             };
-            let pw = cfg.limiter.next(prev_pw, request);
+            let mut pw = cfg.limiter.next(prev_pw, request);
+            if shaped {
+                // A guard cut or "off" acts at once: the activation lag already delays
+                // the arm's answer, so the cut does not also wait for the rate limit.
+                pw = pw.min(request.max(0.0));
+            }
             if !in_trial && prev_pw == 0.0 {
                 break; // ramped down
             }
@@ -831,6 +837,16 @@ impl<'a> SessionEngine<'a> {
             });
         }
         None
+    }
+}
+
+/// What the operator is told while a trial waits for the arm (zeroed angle `deg`):
+/// how far it still is from its zero, or that it is near it but still moving.
+pub fn relax_message(deg: f64) -> String {
+    if deg.abs() <= crate::limits::RELAXED_MAX_DEG {
+        format!("waiting for the arm to be still (at {deg:.1}°)")
+    } else {
+        format!("waiting for the arm to relax: {deg:.0}°")
     }
 }
 

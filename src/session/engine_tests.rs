@@ -89,6 +89,13 @@ fn limiter_holds_under_a_diverging_controller() {
     assert_eq!(out.iterations.len(), 3, "{:?}", out.stopped);
     let mut prev: Option<(usize, f64)> = None;
     let mut samples = 0;
+    let guarded: Vec<usize> = events
+        .iter()
+        .filter_map(|e| match e {
+            SessionEvent::OvershootGuard { iteration, .. } => Some(*iteration),
+            _ => None,
+        })
+        .collect();
     for ev in &events {
         if let SessionEvent::Sample {
             iteration,
@@ -102,7 +109,11 @@ fn limiter_holds_under_a_diverging_controller() {
                 Some((i, p)) if i == *iteration => p,
                 _ => 0.0,
             };
-            assert!((pulse_width_us - p).abs() <= c.limiter.max_step_us + 1e-9);
+            // Never a rise above the rate limit; a faster fall only as the guard's cut.
+            assert!(pulse_width_us - p <= c.limiter.max_step_us + 1e-9);
+            if p - pulse_width_us > c.limiter.max_step_us + 1e-9 {
+                assert!(guarded.contains(iteration), "fall without a guard cut");
+            }
             prev = Some((*iteration, *pulse_width_us));
         }
     }

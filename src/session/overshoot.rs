@@ -328,20 +328,21 @@ mod tests {
             assert_eq!(g.observe(d + deg(1.0), d, d, 250.0), None);
         }
         assert_eq!(g.limit(250.0, 250.0), 250.0);
-        // Rising at 25°/s from 2° over: predicted 9.5° over → cut half-way to threshold.
+        // Rising at 25°/s from 2° over: predicted 9.5° over → cut by a quarter span.
         let mut y = d + deg(2.0);
         let mut cap = None;
         for _ in 0..3 {
             y += deg(0.25);
             cap = cap.or(g.observe(y, d, d, 260.0));
         }
-        assert_eq!(cap, Some(230.0));
+        let cut = 260.0 - CUT_SPANS * 70.0;
+        assert_eq!(cap, Some(cut));
         assert_eq!(g.episodes, 1);
-        assert!(g.limit(400.0, 230.0) <= 230.0);
+        assert!(g.limit(400.0, cut) <= cut);
         // Faster still: predicted past the margin → off.
         for _ in 0..5 {
             y += deg(0.6);
-            g.observe(y, d, d, 230.0);
+            g.observe(y, d, d, cut);
         }
         assert_eq!(g.limit(400.0, 0.0), 0.0);
         assert_eq!(g.episodes, 1);

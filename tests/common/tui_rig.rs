@@ -67,3 +67,9 @@ impl Rig {
         buffer_to_string(&render_to_buffer(&self.app, 120, 40))
     }
 }
+
+/// An app's screen at 120×40, as text.
+pub fn screen_of(app: &App) -> String {
+    use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
+    buffer_to_string(&render_to_buffer(app, 120, 40))
+}

@@ -100,7 +100,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
     if let Some(deg) = s.waiting_for_relax_deg {
         title.push(Span::styled(
-            format!("· waiting for the arm to relax: {deg:.0}° "),
+            format!("· {} ", crate::session::engine::relax_message(deg)),
             t.warn(),
         ));
     }

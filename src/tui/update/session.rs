@@ -12,6 +12,21 @@ impl App {
         if !matches!(ev, SessionEvent::WaitingForRelax { .. }) {
             s.waiting_for_relax_deg = None;
         }
+        // Phases in which nothing is sent: the header says so on every screen (it
+        // follows what was last sent, not the last sample of the trial before).
+        let output_off = matches!(
+            ev,
+            SessionEvent::WaitingForRelax { .. }
+                | SessionEvent::Calibrated { .. }
+                | SessionEvent::TargetChecked { .. }
+                | SessionEvent::GuardEndedTrial { .. }
+                | SessionEvent::Resting { .. }
+                | SessionEvent::Paused { .. }
+        );
+        if output_off && self.stopped.is_none() && self.status.output != Output::Idle {
+            self.status.output = Output::Armed;
+            s.pulse_width_us = 0.0;
+        }
         match ev {
             SessionEvent::WaitingForRelax { t_s, angle_rad, .. } => {
                 s.waiting_for_relax_deg = Some(angle_rad.to_degrees());
