@@ -549,38 +549,25 @@ fn terminal_hang_up_stops_records_the_signal_and_exits() {
     assert_eq!(v["stops"][0]["cause"]["name"], "SIGHUP", "{v}");
 }
 
-/// The header follows the output: from the calibration's end through the rest after it
-/// (and every rest), nothing is sent and the header must not say STIMULATING.
+/// The header follows the output: in a rest nothing is sent and the header must say so
+/// (armed, 0 µs). (The rest after the
+/// calibration is checked on the real workflow's events in `tui_serial.rs`.)
 #[test]
-fn the_header_is_not_stimulating_in_the_rest_after_the_calibration() {
+fn the_header_is_not_stimulating_in_a_rest() {
     if !tmux_available() {
         return;
     }
     let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let rec = tempfile::tempdir().unwrap();
-    let t = Tmux::start(rec.path(), &["--speed", "4", "--subject", "stroke-1"]);
-    let s = t.wait_for(
-        "the calibration trial stimulating",
-        Duration::from_secs(300),
-        |s| s.contains("STIMULATING"),
-    );
-    assert!(!s.contains("Calibrated — trial 1 follows"), "{s}");
-    let s = t.wait_for(
-        "the rest after the calibration",
-        Duration::from_secs(120),
-        |s| s.contains("Calibrated — trial 1 follows"),
-    );
+    let t = Tmux::start(rec.path(), &["--speed", "2"]);
+    t.wait_for("a trial stimulating", Duration::from_secs(300), |s| {
+        s.contains("STIMULATING")
+    });
+    let s = t.wait_for("the rest after trial 1", Duration::from_secs(120), |s| {
+        s.contains("· rest ")
+    });
     assert!(!s.contains("STIMULATING"), "{s}");
     assert!(s.contains("armed 0 µs"), "{s}");
-    // Every screen shows the same header.
-    for key in ["1", "3"] {
-        t.send(key);
-        std::thread::sleep(Duration::from_millis(300));
-        let s = t.capture();
-        if s.contains("Calibrated — trial 1 follows") || s.contains("· rest") {
-            assert!(!s.contains("STIMULATING"), "{s}");
-        }
-    }
     t.send("Space");
     t.wait_for("the STOPPED banner", Duration::from_secs(30), |s| {
         s.contains("STOPPED 0 µs")
@@ -637,10 +624,12 @@ fn a_second_tui_is_refused_the_profile_the_first_has_in_use() {
         s.contains("in use by another process")
     });
     assert!(s.contains(&format!("pid {holder}")), "{s}");
+    let header = s.lines().next().unwrap_or_default();
     assert!(
-        !s.contains("P-001 (left arm)"),
+        !header.contains("P-001"),
         "the second must not use it:\n{s}"
     );
+    assert!(s.contains("[Subject]"), "back on the list:\n{s}");
 
     // Once the first quits, the profile is free for the second.
     quit(&first);

@@ -265,9 +265,25 @@ fn the_header_is_not_stimulating_while_the_output_is_off() {
     cfg.model_path = Some(small_model());
     cfg.models_dir = Some(tmp.path().join("models"));
     cfg.records = Some(tmp.path().join("records"));
+    cfg.profiles = Some(ProfileStore::new(tmp.path().join("profiles")));
     let wf = workflow::spawn(cfg.clone(), EmergencyStop::new()).unwrap();
     let mut app = App::new(Theme::monochrome(), false);
     prepare_app(&mut app, &cfg);
+    // A stored profile on the simulated stroke-1 arm: a person the model (of another
+    // arm) has not seen, so the session calibrates first.
+    wf.commands
+        .send(WorkflowCommand::CreateProfile {
+            id: "CAL-1".into(),
+            device: "sim:stroke-1".into(),
+        })
+        .unwrap();
+    loop {
+        let ev = wf.events.recv_timeout(Duration::from_secs(30)).unwrap();
+        update(&mut app, Msg::Workflow(ev.clone()));
+        if matches!(ev, WorkflowEvent::Device { .. }) {
+            break;
+        }
+    }
     let (mut calibrated, mut rests, mut stimulating) = (false, 0, false);
     for step in [
         WorkflowStep::Zeroing,

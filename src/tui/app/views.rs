@@ -104,6 +104,9 @@ pub struct SubjectView {
     pub error: Option<String>,
     /// Set once the operator has chosen (Enter).
     pub chosen: Option<String>,
+    /// A choice the workflow has not confirmed yet, with the header from before it (put
+    /// back if the workflow refuses, e.g. the profile is in use by another process).
+    pub pending: Option<(String, super::StatusBar)>,
     /// A profile just created here: highlighted when the list next brings it.
     pub created: Option<String>,
 }

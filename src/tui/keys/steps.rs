@@ -48,6 +48,7 @@ fn choose_profile(app: &mut App, out: &mut Vec<UiCommand>) {
         }) => app.subject.error = Some(format!("{id}: {e}")),
         Some(p) => {
             let id = p.id.clone();
+            let before = app.status.clone();
             // The header names the chosen profile at once (the workflow confirms it).
             app.status.subject_id = Some(id.clone());
             app.status.arm = Some(format!("{} arm", p.arm));
@@ -63,6 +64,7 @@ fn choose_profile(app: &mut App, out: &mut Vec<UiCommand>) {
                 app.status.max_pw_us = max;
             }
             app.subject.chosen = Some(id.clone());
+            app.subject.pending = Some((id.clone(), before));
             app.subject.error = None;
             out.push(UiCommand::SelectProfile(id));
             app.screen = Screen::Step(Step::Zeroing);

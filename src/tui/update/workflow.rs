@@ -60,6 +60,14 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             app.set_profiles(items);
         }
         WorkflowEvent::Profile { profile, saved } => {
+            if app
+                .subject
+                .pending
+                .as_ref()
+                .is_some_and(|(id, _)| *id == profile.id)
+            {
+                app.subject.pending = None;
+            }
             // The start screen shows what this profile runs (the workflow runs it).
             app.session.plan = Some(SessionPlan::of(
                 profile,
@@ -127,6 +135,14 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
 }
 
 fn error_text(app: &mut App, msg: &str) {
+    if let Some((_, before)) = app.subject.pending.take() {
+        // The workflow refused the choice: back to the list, the header as it was.
+        app.status = before;
+        app.subject.chosen = None;
+        app.subject.error = Some(msg.into());
+        app.screen = crate::tui::app::Screen::Step(Step::Subject);
+        return;
+    }
     match app.step() {
         Step::Zeroing => {
             app.zeroing.progress = None;
