@@ -416,3 +416,79 @@ fn a_switch_like_arm_at_70_degrees_never_goes_past_the_guard() {
         );
     }
 }
+
+/// `run` on an arm whose contracture stops flexion near 20°, asked for a 70° bell.
+fn run_contracture(extra: &[&str]) -> (std::process::Output, Vec<serde_json::Value>) {
+    let records = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["run", "--json", "--iterations", "3"])
+        .args(["--subject", "tests/fixtures/contracture.toml"])
+        .args(["--trajectory", "bell:70"])
+        .arg("--model")
+        .arg(small_model())
+        .arg("--record")
+        .arg(records.path())
+        .args(extra)
+        .output()
+        .unwrap();
+    let lines = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    (out, lines)
+}
+
+/// A target out of the arm's reach is found by the calibration and said before trial 1,
+/// with the numbers; by default nothing more is stimulated (exit 2). Kept, it is never
+/// called fatigue; scaled, the session tracks what the arm can do.
+#[test]
+fn an_unreachable_target_is_found_before_trial_1_and_never_called_fatigue() {
+    let (out, lines) = run_contracture(&[]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let said = lines
+        .iter()
+        .find(|l| l["event"] == "target_unreachable")
+        .unwrap_or_else(|| panic!("{lines:?}"));
+    let t = &said["target"];
+    assert_eq!(t["reachable"], false);
+    assert_eq!(t["action"], "stop");
+    let reached = t["reachable_deg"].as_f64().unwrap();
+    assert!(reached < 40.0, "{t}");
+    let msg = said["message"].as_str().unwrap();
+    assert!(
+        msg.contains("target 70°") && msg.contains("reached"),
+        "{msg}"
+    );
+    assert!(
+        !lines.iter().any(|l| l["event"] == "iteration"),
+        "no trial ran"
+    );
+
+    let (out, lines) = run_contracture(&["--unreachable", "keep"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = lines.last().unwrap();
+    assert_eq!(summary["target"]["action"], "keep", "{summary}");
+    assert!(summary["fatigue"].is_null(), "{summary}");
+    assert!(!lines.iter().any(|l| l["event"] == "fatigue_suspected"));
+
+    let (out, lines) = run_contracture(&["--unreachable", "scale"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = lines.last().unwrap();
+    let scale = summary["target"]["scale"].as_f64().unwrap();
+    assert!(scale > 0.1 && scale < 0.6, "{summary}");
+    let final_rmse = summary["final_rmse_deg"].as_f64().unwrap();
+    assert!(final_rmse < 2.0, "the scaled target is tracked: {summary}");
+}

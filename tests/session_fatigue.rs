@@ -46,10 +46,9 @@ fn summary_json(records: &TempDir) -> Value {
 
 #[test]
 fn a_fatiguing_session_says_so_once_with_advice_in_json_and_the_record() {
-    // Rests fixed by the operator (the session cannot lengthen them): the arm tires and
-    // nothing answers it, so the session must say so. (With adaptive rests this arm
-    // recovers after a longer rest and ends at 0.6°: nothing to suspect.)
-    let (lines, records) = run_json("stroke-1", "sine:50", &["--max-rest-s", "15"]);
+    // stroke-1 on a 60° sine tires faster than longer rests can answer (at 50° the
+    // lengthened rests let it recover and end at 0.6°: nothing to suspect there).
+    let (lines, records) = run_json("stroke-1", "sine:60", &[]);
     let found: Vec<&Value> = lines
         .iter()
         .filter(|l| l["event"] == "fatigue_suspected")

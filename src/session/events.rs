@@ -313,7 +313,9 @@ impl TargetCheck {
                 self.scale * self.desired_peak_deg
             ),
             "keep" => format!("{head}: target kept (the trials will fall short of it)"),
-            "stop" => format!("{head}: stopped before trial 1 (the calibration is kept)"),
+            "stop" => format!(
+                "{head}: stopped before trial 1 (the calibrated model is kept with the record and the profile)"
+            ),
             _ => format!(
                 "target {:.0}° within reach (reached {:.1}° at {:.0} µs)",
                 self.desired_peak_deg, self.reachable_deg, self.top_us
