@@ -9,7 +9,7 @@ use fes_ilc::device::fsp::{Frame, Msg};
 use fes_ilc::profile::{ArmSide, ElectrodeCheckEntry, Profile, ProfileStore, Verdict};
 use fes_ilc::session::events::StopCause;
 use fes_ilc::session::record::SessionRecord;
-use fes_ilc::session::safety::SensorFault;
+use fes_ilc::session::sensor_watch::SensorFault;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 

@@ -7,7 +7,7 @@ use fes_ilc::device::DeviceFault;
 use fes_ilc::device::fsp::{Frame, Msg, state_code};
 use fes_ilc::session::events::StopCause;
 use fes_ilc::session::record::{RecordStatus, SessionRecord};
-use fes_ilc::session::safety::SensorFault;
+use fes_ilc::session::sensor_watch::SensorFault;
 use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

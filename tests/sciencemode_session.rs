@@ -472,8 +472,8 @@ fn a_frozen_goniometer_in_the_calibration_stops_the_ramp_on_a_rehastim2() {
         matches!(
             cause,
             fes_ilc::session::events::StopCause::Sensor {
-                fault: fes_ilc::session::safety::SensorFault::Frozen { .. }
-                    | fes_ilc::session::safety::SensorFault::NoResponse { .. }
+                fault: fes_ilc::session::sensor_watch::SensorFault::Frozen { .. }
+                    | fes_ilc::session::sensor_watch::SensorFault::NoResponse { .. }
             }
         ),
         "{cause:?}"

@@ -1,7 +1,7 @@
 //! What a session runs with besides devices and the controller: lengths, trajectory,
 //! the limiter and the safety limits (docs/SAFETY.md).
 
-use super::safety::FrozenRule;
+use super::sensor_watch::FrozenRule;
 use crate::control::Limiter;
 use crate::limits::DEFAULT_OVERSHOOT_MARGIN_DEG;
 use crate::signal::Trajectory;

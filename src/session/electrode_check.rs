@@ -15,7 +15,7 @@
 //! checks ([`SensorWatch`]: finite samples, a clock that advances, no impossible jumps,
 //! the frozen-angle rules) stop at once too.
 
-use super::safety::{FrozenRule, SampleCheck, SensorFault, SensorWatch};
+use super::sensor_watch::{FrozenRule, SampleCheck, SensorFault, SensorWatch};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::profile::{ElectrodeCheckEntry, Verdict};
 use serde::{Deserialize, Serialize};

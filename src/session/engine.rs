@@ -7,7 +7,8 @@
 
 use super::events::{EventSink, SessionEvent, StopCause};
 use super::overshoot::OvershootGuard;
-use super::safety::{EmergencyStop, SampleCheck, SensorWatch};
+use super::safety::EmergencyStop;
+use super::sensor_watch::{SampleCheck, SensorWatch};
 use crate::control::{IterativeController, TrialData};
 use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
 use crate::signal::{IterationMetrics, SessionSummary};
@@ -527,7 +528,7 @@ impl<'a> SessionEngine<'a> {
         }
         if !last_y.is_finite() {
             return TrialEnd::Stopped(StopCause::Sensor {
-                fault: super::safety::SensorFault::NotFinite {
+                fault: super::sensor_watch::SensorFault::NotFinite {
                     what: "zeroed angle (check the zero offset)".into(),
                 },
             });

@@ -311,7 +311,7 @@ fn a_nan_angle_stops_before_the_range_of_motion_check() {
         matches!(
             out.stopped,
             Some(StopCause::Sensor {
-                fault: crate::session::safety::SensorFault::NotFinite { .. }
+                fault: crate::session::sensor_watch::SensorFault::NotFinite { .. }
             })
         ),
         "{:?}",

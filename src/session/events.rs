@@ -30,7 +30,7 @@ pub enum StopCause {
     /// The angle sensor's data cannot be trusted (not finite, clock stuck or running
     /// backwards, frozen while stimulation changes): see docs/SAFETY.md.
     Sensor {
-        fault: crate::session::safety::SensorFault,
+        fault: crate::session::sensor_watch::SensorFault,
     },
     /// The control loop missed its deadline by more than the board's watchdog (a
     /// suspended or starved host): nothing but STOP is sent after it.

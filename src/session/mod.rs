@@ -12,6 +12,7 @@ pub mod prior_check;
 pub mod record;
 pub mod rest;
 pub mod safety;
+pub mod sensor_watch;
 pub mod zeroing;
 
 pub use engine::{Devices, SessionConfig, SessionEngine, SessionError, SessionOutcome};

@@ -83,7 +83,7 @@ pub enum ZeroingError {
     #[error("zeroing: bad configuration: {0}")]
     Config(String),
     #[error("zeroing rejected: angle sensor: {0}: check the goniometer")]
-    Sensor(crate::session::safety::SensorFault),
+    Sensor(crate::session::sensor_watch::SensorFault),
 }
 
 /// Record the sensor with stimulation off and compute the zero offset.
@@ -111,7 +111,7 @@ pub fn zero_sensor(
     let mut last_arrival: Option<Duration> = None;
     let mut max_gap_ms = 0.0f64;
     let mut t = start;
-    let mut watch = crate::session::safety::SensorWatch::new(Default::default(), 0.01);
+    let mut watch = crate::session::sensor_watch::SensorWatch::new(Default::default(), 0.01);
     while t < start + total {
         t += tick;
         clock.wait_until(t);
@@ -124,7 +124,7 @@ pub fn zero_sensor(
             last_arrival = Some(now);
             for x in &batch {
                 let check = watch.sample(x, now).map_err(ZeroingError::Sensor)?;
-                if check == crate::session::safety::SampleCheck::Accepted {
+                if check == crate::session::sensor_watch::SampleCheck::Accepted {
                     samples.push(*x);
                 }
             }

@@ -49,7 +49,7 @@ pub fn electrode_check_step(
         cap_us: plan.cap_us.unwrap_or(max).min(max),
         max_angle_deg: 30.0f64.min(bench.profile.range_of_motion.max_deg),
         history: bench.profile.electrode_checks.clone(),
-        frozen: crate::session::safety::FrozenRule::for_electrode_check(&bench.profile),
+        frozen: crate::session::sensor_watch::FrozenRule::for_electrode_check(&bench.profile),
         ..CheckConfig::default()
     };
     sink(WorkflowEvent::Electrodes(ElectrodeEvent::Started {

@@ -80,7 +80,7 @@ impl SessionPlan {
             rom_min_deg: profile.range_of_motion.min_deg,
             rom_max_deg: profile.range_of_motion.max_deg,
             zero_offset_rad,
-            frozen: crate::session::safety::FrozenRule::for_profile(profile),
+            frozen: crate::session::sensor_watch::FrozenRule::for_profile(profile),
             overshoot_margin_deg: self.overshoot_margin_deg,
             ..SessionConfig::default()
         }
