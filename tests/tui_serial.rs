@@ -20,6 +20,17 @@ mod common;
 use common::tui_rig::Rig;
 use common::*;
 
+/// The workflow as the TUI runs it on hardware: profiles, records and models under
+/// `dir`, in real time.
+fn real_time_config(dir: &std::path::Path) -> WorkflowConfig {
+    let mut cfg = WorkflowConfig::new(SubjectParams::resolve("unimpaired-1").unwrap());
+    cfg.profiles = Some(ProfileStore::new(dir.join("profiles")));
+    cfg.records = Some(dir.join("records"));
+    cfg.models_dir = Some(dir.join("models"));
+    cfg.speed = Some(1.0);
+    cfg
+}
+
 #[test]
 fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
     let _g = serial_lock();
@@ -27,11 +38,7 @@ fn a_serial_profile_zeroes_and_stops_through_the_emulator() {
     let emu = spawn_emulator(tmp.path());
     let device = format!("serial:{}", emu.path);
 
-    let mut cfg = WorkflowConfig::new(SubjectParams::resolve("unimpaired-1").unwrap());
-    cfg.profiles = Some(ProfileStore::new(tmp.path().join("profiles")));
-    cfg.records = Some(tmp.path().join("records"));
-    cfg.models_dir = Some(tmp.path().join("models"));
-    cfg.speed = Some(1.0);
+    let cfg = real_time_config(tmp.path());
     let store = cfg.profiles.clone().unwrap();
     let estop = EmergencyStop::new();
     let wf = workflow::spawn(cfg.clone(), estop.clone()).unwrap();
@@ -152,11 +159,7 @@ fn switching_serial_profiles_back_reopens_the_first_port() {
     let dev_a = format!("serial:{}", emu_a.path);
     let dev_b = format!("serial:{}", emu_b.path);
 
-    let mut cfg = WorkflowConfig::new(SubjectParams::resolve("unimpaired-1").unwrap());
-    cfg.profiles = Some(ProfileStore::new(tmp.path().join("profiles")));
-    cfg.records = Some(tmp.path().join("records"));
-    cfg.models_dir = Some(tmp.path().join("models"));
-    cfg.speed = Some(1.0);
+    let cfg = real_time_config(tmp.path());
     let estop = EmergencyStop::new();
     let wf = workflow::spawn(cfg.clone(), estop.clone()).unwrap();
     let mut app = App::new(Theme::monochrome(), false);
@@ -174,14 +177,17 @@ fn switching_serial_profiles_back_reopens_the_first_port() {
         }
     };
     let send = |r: &Rig, c: WorkflowCommand| r.wf.commands.send(c).unwrap();
+    let create = |r: &Rig, id: &str, device: &str| {
+        send(
+            r,
+            WorkflowCommand::CreateProfile {
+                id: id.into(),
+                device: device.into(),
+            },
+        )
+    };
 
-    send(
-        &r,
-        WorkflowCommand::CreateProfile {
-            id: "A-1".into(),
-            device: dev_a.clone(),
-        },
-    );
+    create(&r, "A-1", &dev_a);
     r.pump_until(
         "board A",
         Duration::from_secs(10),
@@ -196,13 +202,7 @@ fn switching_serial_profiles_back_reopens_the_first_port() {
     });
     assert_eq!(estop.registered(), 1, "the stop holds board A");
 
-    send(
-        &r,
-        WorkflowCommand::CreateProfile {
-            id: "B-1".into(),
-            device: dev_b.clone(),
-        },
-    );
+    create(&r, "B-1", &dev_b);
     r.pump_until(
         "board B",
         Duration::from_secs(10),
