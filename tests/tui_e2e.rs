@@ -705,3 +705,122 @@ fn a_new_session_after_a_stop_in_mid_air_waits_for_the_arm_to_relax() {
         s.contains("STOPPED 0 µs")
     });
 }
+
+/// `fes-ilc emulate --stay-plugged` (an FSP/1 board that stays plugged in); killed on drop.
+struct Board {
+    child: std::process::Child,
+    path: String,
+}
+
+impl Board {
+    fn spawn() -> Board {
+        use std::io::BufRead;
+        let mut child = Command::new(BIN)
+            .args(["emulate", "--subject", "stroke-1", "--seed", "3", "-q"])
+            .arg("--stay-plugged")
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut path = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut path)
+            .unwrap();
+        Board {
+            child,
+            path: path.trim().to_string(),
+        }
+    }
+}
+
+impl Drop for Board {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// In the TUI, profile A on one board, B on another, then A again: A's board connects
+/// again (the old port was released when the TUI switched away from it).
+#[test]
+fn switching_serial_profiles_in_the_tui_and_back_reconnects_the_first_board() {
+    if !tmux_available() {
+        return;
+    }
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let profiles = tmp.path().join("profiles");
+    let (a, b) = (Board::spawn(), Board::spawn());
+    for (id, board) in [("A-1", &a), ("B-1", &b)] {
+        for args in [
+            vec!["profile", "new", id],
+            vec![
+                "profile",
+                "edit",
+                id,
+                "--set",
+                &format!("device.stimulator=serial:{}", board.path),
+            ],
+        ] {
+            let st = Command::new(BIN)
+                .arg("--profiles")
+                .arg(&profiles)
+                .args(&args)
+                .output()
+                .unwrap();
+            assert!(
+                st.status.success(),
+                "{}",
+                String::from_utf8_lossy(&st.stderr)
+            );
+        }
+    }
+    let t = Tmux::start_cmd(&format!(
+        "env FES_ILC_MODELS='{}' TERM=xterm-256color '{}' --profiles '{}' --records '{}'",
+        models_dir().display(),
+        BIN,
+        profiles.display(),
+        tmp.path().join("records").display()
+    ));
+    let on = |id: &'static str, path: String| {
+        move |s: &str| {
+            let header = s.lines().next().unwrap_or_default();
+            header.contains(&format!("{id} (left arm)"))
+                && header.contains(&path)
+                && header.contains("connected")
+        }
+    };
+    t.wait_for("the profile list", Duration::from_secs(30), |s| {
+        s.contains("A-1") && s.contains("B-1")
+    });
+    t.send("Enter");
+    t.wait_for(
+        "board A connected",
+        Duration::from_secs(30),
+        on("A-1", a.path.clone()),
+    );
+    t.send("BSpace");
+    t.wait_for("the list again", Duration::from_secs(10), |s| {
+        s.contains("[Subject]")
+    });
+    t.send("Down");
+    t.send("Enter");
+    t.wait_for(
+        "board B connected",
+        Duration::from_secs(30),
+        on("B-1", b.path.clone()),
+    );
+    t.send("BSpace");
+    t.wait_for("the list again", Duration::from_secs(10), |s| {
+        s.contains("[Subject]")
+    });
+    t.send("Up");
+    t.send("Enter");
+    let s = t.wait_for("board A connected again", Duration::from_secs(30), |s| {
+        on("A-1", a.path.clone())(s) || s.contains("LINK LOST")
+    });
+    assert!(
+        !s.contains("LINK LOST") && !s.contains("exclusive lock"),
+        "{s}"
+    );
+    quit(&t);
+}
