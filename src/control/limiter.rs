@@ -31,7 +31,7 @@ impl PulseQuantizer {
         let step = limiter.max_step_us.floor();
         if step >= 1.0 {
             // Never a rise above the rate limit; a fall may be immediate (the limiter
-            // limits the controller's falls; the overshoot guard's cut acts at once).
+            // limits the controller's falls; the overshoot guard's switch-off acts at once).
             cmd = cmd.min(self.last + step);
             if pw_us >= self.last - step {
                 cmd = cmd.max(self.last - step);

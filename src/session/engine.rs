@@ -564,10 +564,12 @@ impl<'a> SessionEngine<'a> {
                 (0.0, false)
             };
             let mut pw = cfg.limiter.next(prev_pw, request);
-            if shaped {
-                // A guard cut or "off" acts at once: the activation lag already delays
-                // the arm's answer, so the cut does not also wait for the rate limit.
-                pw = pw.min(request.max(0.0));
+            if shaped && request <= 0.0 {
+                // The guard's "off" acts at once: the activation lag already delays the
+                // arm's answer, so it does not also wait for the rate limit. (Its cuts
+                // pass the limiter: a cut on a prediction that drops the width at once
+                // drops a rested arm far below the trajectory.)
+                pw = 0.0;
             }
             if !in_trial && prev_pw == 0.0 {
                 break; // ramped down

@@ -109,7 +109,7 @@ fn limiter_holds_under_a_diverging_controller() {
                 Some((i, p)) if i == *iteration => p,
                 _ => 0.0,
             };
-            // Never a rise above the rate limit; a faster fall only as the guard's cut.
+            // Never a rise above the rate limit; a faster fall only as the guard's switch-off.
             assert!(pulse_width_us - p <= c.limiter.max_step_us + 1e-9);
             if p - pulse_width_us > c.limiter.max_step_us + 1e-9 {
                 assert!(guarded.contains(iteration), "fall without a guard cut");
