@@ -792,27 +792,19 @@ fn switching_serial_profiles_in_the_tui_and_back_reconnects_the_first_board() {
     t.wait_for("the profile list", Duration::from_secs(30), |s| {
         s.contains("A-1") && s.contains("B-1")
     });
-    t.send("Enter");
-    t.wait_for(
-        "board A connected",
-        Duration::from_secs(30),
-        on("A-1", a.path.clone()),
-    );
-    t.send("BSpace");
-    t.wait_for("the list again", Duration::from_secs(10), |s| {
-        s.contains("[Subject]")
-    });
-    t.send("Down");
-    t.send("Enter");
-    t.wait_for(
-        "board B connected",
-        Duration::from_secs(30),
-        on("B-1", b.path.clone()),
-    );
-    t.send("BSpace");
-    t.wait_for("the list again", Duration::from_secs(10), |s| {
-        s.contains("[Subject]")
-    });
+    // Keys on the profile list, then the header until it names the profile on its board.
+    let choose = |keys: &[&str], id: &'static str, board: &Board| {
+        for k in keys {
+            t.send(k);
+        }
+        t.wait_for(id, Duration::from_secs(30), on(id, board.path.clone()));
+        t.send("BSpace");
+        t.wait_for("the list again", Duration::from_secs(10), |s| {
+            s.contains("[Subject]")
+        });
+    };
+    choose(&["Enter"], "A-1", &a);
+    choose(&["Down", "Enter"], "B-1", &b);
     t.send("Up");
     t.send("Enter");
     let s = t.wait_for("board A connected again", Duration::from_secs(30), |s| {
