@@ -82,7 +82,7 @@ impl std::fmt::Display for StopCause {
                 top_us,
             } => write!(
                 f,
-                "target out of reach: reached {reachable_deg:.1}° at {top_us:.0} µs; target {desired_peak_deg:.0}° (nothing more was stimulated; lower the target, or choose --unreachable scale|keep)"
+                "target out of reach: reached {reachable_deg:.1}° at {top_us:.0} µs; target {desired_peak_deg:.0}° (nothing more was stimulated; lower the target, or scale or keep it: --unreachable scale|keep for run and script)"
             ),
             StopCause::RecordFailed { message } => {
                 write!(f, "the session record cannot be written: {message}")
