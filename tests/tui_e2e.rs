@@ -18,6 +18,12 @@ const SIGNALS: usize = 100;
 /// One demo at a time: the machine is small and shared.
 static SERIAL: Mutex<()> = Mutex::new(());
 
+/// The turn of one tmux test (one at a time), or `None` where tmux is missing and the
+/// test is skipped (outside CI; see [`tmux_available`]).
+fn one_tmux_test() -> Option<std::sync::MutexGuard<'static, ()>> {
+    tmux_available().then(|| SERIAL.lock().unwrap_or_else(|p| p.into_inner()))
+}
+
 fn tmux_available() -> bool {
     let ok = Command::new("tmux")
         .arg("-V")
@@ -261,10 +267,9 @@ fn quit(t: &Tmux) {
 
 #[test]
 fn space_during_iteration_3_stops_with_the_operator_cause() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "50"]);
     let s = t.wait_for("iteration 3 running", Duration::from_secs(300), |s| {
@@ -311,10 +316,9 @@ fn space_during_iteration_3_stops_with_the_operator_cause() {
 
 #[test]
 fn demo_runs_through_to_the_summary() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "50"]);
     let s = t.wait_for("the summary", Duration::from_secs(400), |s| {
@@ -347,10 +351,9 @@ fn demo_runs_through_to_the_summary() {
 /// stimulated and no new record is begun until Enter confirms it there.
 #[test]
 fn new_session_from_the_summary_waits_for_enter() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "50"]);
     t.wait_for("the summary", Duration::from_secs(400), |s| {
@@ -522,10 +525,9 @@ fn terminal_bytes_per_second_during_a_trial() {
 /// within a few seconds instead of spinning on a dead terminal.
 #[test]
 fn terminal_hang_up_stops_records_the_signal_and_exits() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "20"]);
     t.wait_for("a trial running", Duration::from_secs(300), |s| {
@@ -554,10 +556,9 @@ fn terminal_hang_up_stops_records_the_signal_and_exits() {
 /// calibration is checked on the real workflow's events in `tui_serial.rs`.)
 #[test]
 fn the_header_is_not_stimulating_in_a_rest() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "2"]);
     t.wait_for("a trial stimulating", Duration::from_secs(300), |s| {
@@ -578,10 +579,9 @@ fn the_header_is_not_stimulating_in_a_rest() {
 /// use and is told which process holds it; nothing of the first's is overwritten.
 #[test]
 fn a_second_tui_is_refused_the_profile_the_first_has_in_use() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let tmp = tempfile::tempdir().unwrap();
     let profiles = tmp.path().join("profiles");
     let st = Command::new(BIN)
@@ -653,10 +653,9 @@ fn trial_time_s(screen: &str) -> Option<f64> {
 /// arm is back near its zero and still (shown, and in the record), then stimulates.
 #[test]
 fn a_new_session_after_a_stop_in_mid_air_waits_for_the_arm_to_relax() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "3"]);
     // Near the bell's peak of trial 1: the arm is well up.
@@ -743,10 +742,9 @@ impl Drop for Board {
 /// again (the old port was released when the TUI switched away from it).
 #[test]
 fn switching_serial_profiles_in_the_tui_and_back_reconnects_the_first_board() {
-    if !tmux_available() {
+    let Some(_one) = one_tmux_test() else {
         return;
-    }
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    };
     let tmp = tempfile::tempdir().unwrap();
     let profiles = tmp.path().join("profiles");
     let (a, b) = (Board::spawn(), Board::spawn());

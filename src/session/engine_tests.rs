@@ -54,6 +54,13 @@ fn rig(seed: u64) -> (SimRig, Devices) {
 }
 
 /// The zero a zeroing would find: stroke-1's relaxed arm (offset-free goniometer).
+/// Whether any sample was recorded (a step that stopped before it stimulated has none).
+fn any_sample(events: &[SessionEvent]) -> bool {
+    events
+        .iter()
+        .any(|e| matches!(e, SessionEvent::Sample { .. }))
+}
+
 fn relaxed_zero() -> f64 {
     relaxed_zero_of("stroke-1")
 }
@@ -317,12 +324,7 @@ fn a_nan_angle_stops_before_the_range_of_motion_check() {
         "{:?}",
         out.stopped
     );
-    assert!(
-        !events
-            .iter()
-            .any(|e| matches!(e, SessionEvent::Sample { .. })),
-        "no sample recorded"
-    );
+    assert!(!any_sample(&events), "no sample recorded");
 }
 
 #[test]
@@ -493,10 +495,5 @@ fn an_arm_that_does_not_relax_stops_the_trial_without_stimulating() {
         "{:?}",
         out.stopped
     );
-    assert!(
-        !events
-            .iter()
-            .any(|e| matches!(e, SessionEvent::Sample { .. })),
-        "nothing was stimulated"
-    );
+    assert!(!any_sample(&events), "nothing was stimulated");
 }
