@@ -29,7 +29,8 @@ pub struct RunArgs {
     /// Controller: noilc (robustified NOILC), npoilc, npoilc-paper, ppoilc or pdilc.
     #[arg(long, default_value = factory::DEFAULT_CONTROLLER)]
     pub controller: String,
-    /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
+    /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG],
+    /// plateau[:A_DEG[:RISE_S[:HOLD_S]]], two-peaks[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
     pub trajectory: Trajectory,
     /// Iterations (trials) of the session, 1–100.

@@ -4,7 +4,9 @@ use crate::numfmt::Num;
 use serde::{Deserialize, Serialize};
 
 /// A desired trajectory. Textual form (command line, profiles): `bell[:A_DEG[:C_S[:SIGMA_S]]]`,
-/// `sine[:A_DEG]` (raised sine: one smooth rise and fall over the trial), `csv:PATH`.
+/// `sine[:A_DEG]` (raised sine: one smooth rise and fall over the trial),
+/// `plateau[:A_DEG[:RISE_S[:HOLD_S]]]` (rise, hold, fall, centred in the trial),
+/// `two-peaks[:A_DEG]` (two movements in one trial), `csv:PATH`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Trajectory {
@@ -16,6 +18,16 @@ pub enum Trajectory {
     },
     /// A·(1 − cos(2πt/T))/2 over the trial (T = trial length).
     RaisedSine { amplitude_deg: f64 },
+    /// A half-cosine rise over `rise_s`, a hold of `hold_s` at A, the mirrored fall,
+    /// centred in the trial: a hold asks the muscle for a sustained contraction.
+    Plateau {
+        amplitude_deg: f64,
+        rise_s: f64,
+        hold_s: f64,
+    },
+    /// Two bells of height A at a third and two thirds of the trial (σ = T/14), the
+    /// arm nearly down between them: two movements in one trial.
+    TwoPeaks { amplitude_deg: f64 },
     /// Degrees, one value per line (or `t_s,angle_deg` rows), resampled to the trial.
     Csv { path: String },
 }
@@ -23,7 +35,7 @@ pub enum Trajectory {
 #[derive(Debug, thiserror::Error)]
 pub enum TrajectoryError {
     #[error(
-        "bad trajectory '{0}': expected bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG] or csv:PATH"
+        "bad trajectory '{0}': expected bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], plateau[:A_DEG[:RISE_S[:HOLD_S]]], two-peaks[:A_DEG] or csv:PATH"
     )]
     Syntax(String),
     #[error("trajectory amplitude {}° is outside 0–150°", Num(*.0))]
@@ -92,6 +104,26 @@ impl std::str::FromStr for Trajectory {
                     amplitude_deg: n.first().copied().unwrap_or(50.0),
                 }
             }
+            "plateau" | "hold" => {
+                let n = nums(rest)?;
+                if n.len() > 3 {
+                    return Err(bad());
+                }
+                Trajectory::Plateau {
+                    amplitude_deg: n.first().copied().unwrap_or(50.0),
+                    rise_s: n.get(1).copied().unwrap_or(6.0),
+                    hold_s: n.get(2).copied().unwrap_or(6.0),
+                }
+            }
+            "two-peaks" | "twopeaks" => {
+                let n = nums(rest)?;
+                if n.len() > 1 {
+                    return Err(bad());
+                }
+                Trajectory::TwoPeaks {
+                    amplitude_deg: n.first().copied().unwrap_or(50.0),
+                }
+            }
             "csv" if !rest.is_empty() => Trajectory::Csv {
                 path: rest.to_string(),
             },
@@ -117,6 +149,18 @@ impl std::fmt::Display for Trajectory {
                 }
             }
             Trajectory::RaisedSine { amplitude_deg } => write!(f, "sine:{amplitude_deg}"),
+            Trajectory::Plateau {
+                amplitude_deg,
+                rise_s,
+                hold_s,
+            } => {
+                if (*rise_s, *hold_s) == (6.0, 6.0) {
+                    write!(f, "plateau:{amplitude_deg}")
+                } else {
+                    write!(f, "plateau:{amplitude_deg}:{rise_s}:{hold_s}")
+                }
+            }
+            Trajectory::TwoPeaks { amplitude_deg } => write!(f, "two-peaks:{amplitude_deg}"),
             Trajectory::Csv { path } => write!(f, "csv:{path}"),
         }
     }
@@ -156,7 +200,30 @@ impl Trajectory {
                     });
                 }
             }
-            Trajectory::RaisedSine { amplitude_deg } => amplitude(*amplitude_deg)?,
+            Trajectory::RaisedSine { amplitude_deg } | Trajectory::TwoPeaks { amplitude_deg } => {
+                amplitude(*amplitude_deg)?
+            }
+            Trajectory::Plateau {
+                amplitude_deg,
+                rise_s,
+                hold_s,
+            } => {
+                amplitude(*amplitude_deg)?;
+                if !(*rise_s > 0.0 && *rise_s <= 300.0) {
+                    return Err(TrajectoryError::Parameter {
+                        name: "rise",
+                        value: *rise_s,
+                        range: "(0, 300]",
+                    });
+                }
+                if !(0.0..=600.0).contains(hold_s) {
+                    return Err(TrajectoryError::Parameter {
+                        name: "hold",
+                        value: *hold_s,
+                        range: "0–600",
+                    });
+                }
+            }
             Trajectory::Csv { .. } => {}
         }
         Ok(())
@@ -178,9 +245,10 @@ impl Trajectory {
     pub fn extent_deg(&self) -> Result<(f64, f64), TrajectoryError> {
         self.check()?;
         Ok(match self {
-            Trajectory::Bell { amplitude_deg, .. } | Trajectory::RaisedSine { amplitude_deg } => {
-                (0.0, *amplitude_deg)
-            }
+            Trajectory::Bell { amplitude_deg, .. }
+            | Trajectory::RaisedSine { amplitude_deg }
+            | Trajectory::Plateau { amplitude_deg, .. }
+            | Trajectory::TwoPeaks { amplitude_deg } => (0.0, *amplitude_deg),
             Trajectory::Csv { path } => {
                 let v = read_csv_degrees(path)?;
                 v.iter()
@@ -241,6 +309,37 @@ impl Trajectory {
                         * (1.0 - (2.0 * std::f64::consts::PI * t / t_end).cos())
                 })
                 .collect(),
+            Trajectory::Plateau {
+                amplitude_deg,
+                rise_s,
+                hold_s,
+            } => {
+                let a = amplitude_deg.to_radians();
+                let start = ((t_end - (2.0 * rise_s + hold_s)) / 2.0).max(0.0);
+                let ramp = |x: f64| 0.5 * (1.0 - (std::f64::consts::PI * x.clamp(0.0, 1.0)).cos());
+                (1..=n)
+                    .map(|i| {
+                        let t = i as f64 * ts - start;
+                        let fall = t - rise_s - hold_s;
+                        a * if fall > 0.0 {
+                            1.0 - ramp(fall / rise_s)
+                        } else {
+                            ramp(t / rise_s)
+                        }
+                    })
+                    .collect()
+            }
+            Trajectory::TwoPeaks { amplitude_deg } => {
+                let a = amplitude_deg.to_radians();
+                let sigma = t_end / 14.0;
+                let bell = |t: f64, c: f64| (-(t - c).powi(2) / (2.0 * sigma * sigma)).exp();
+                (1..=n)
+                    .map(|i| {
+                        let t = i as f64 * ts;
+                        a * (bell(t, t_end / 3.0) + bell(t, 2.0 * t_end / 3.0))
+                    })
+                    .collect()
+            }
             Trajectory::Csv { path } => {
                 let values = read_csv_degrees(path)?;
                 resample(&values, n)
@@ -314,8 +413,45 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_plateau_holds_its_angle_and_two_peaks_come_down_between_them() {
+        let ts = 0.01;
+        let n = 2400;
+        let p: Trajectory = "plateau:60:6:6".parse().unwrap();
+        let y: Vec<f64> = p.sample(n, ts).unwrap().iter().map(|r| r.to_degrees()).collect();
+        // 3 s lead, 6 s rise, 6 s hold (9–15 s), 6 s fall, 3 s tail.
+        for (i, v) in y.iter().enumerate() {
+            let t = (i + 1) as f64 * ts;
+            if (9.05..=14.95).contains(&t) {
+                assert!((v - 60.0).abs() < 1e-6, "hold at {t} s: {v}");
+            }
+            if !(2.95..=21.05).contains(&t) {
+                assert!(v.abs() < 1e-6, "rest at {t} s: {v}");
+            }
+        }
+        assert!(y.windows(2).all(|w| (w[1] - w[0]).abs() < 0.2), "smooth");
+        let two: Trajectory = "two-peaks:45".parse().unwrap();
+        let y: Vec<f64> = two.sample(n, ts).unwrap().iter().map(|r| r.to_degrees()).collect();
+        let (first, second) = y.split_at(n / 2);
+        let max = |v: &[f64]| v.iter().cloned().fold(f64::MIN, f64::max);
+        assert!((max(first) - 45.0).abs() < 0.01 && (max(second) - 45.0).abs() < 0.01);
+        assert!(y[n / 2] < 0.2 * 45.0, "down between the peaks: {}", y[n / 2]);
+        assert_eq!(two.extent_deg().unwrap(), (0.0, 45.0));
+        assert!("plateau:60:0".parse::<Trajectory>().is_err());
+        assert!("plateau:60:6:-1".parse::<Trajectory>().is_err());
+        assert!("two-peaks:45:3".parse::<Trajectory>().is_err());
+    }
+
+    #[test]
     fn parses_and_prints() {
-        for s in ["bell:50", "bell:35", "sine:50", "bell:40:10:3"] {
+        for s in [
+            "bell:50",
+            "bell:35",
+            "sine:50",
+            "bell:40:10:3",
+            "plateau:60",
+            "plateau:60:4:8",
+            "two-peaks:45",
+        ] {
             let t: Trajectory = s.parse().unwrap();
             assert_eq!(t.to_string(), s);
         }

@@ -18,7 +18,8 @@ pub struct TuiArgs {
     /// Set by the parser: `--controller` was typed (not its default).
     #[arg(skip)]
     pub controller_given: bool,
-    /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
+    /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG],
+    /// plateau[:A_DEG[:RISE_S[:HOLD_S]]], two-peaks[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
     pub trajectory: crate::signal::Trajectory,
     /// Pretrained model file (default: the cached model, pretrained on first use).
