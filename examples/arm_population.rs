@@ -47,11 +47,7 @@ fn main() -> anyhow::Result<()> {
         writeln!(f, "u_sat_us = {:.1}", threshold + span)?;
         writeln!(f, "c1_nm = {c1:.2}")?;
         writeln!(f, "lad_wn_rad_s = {:.1}", rng.random_range(4.0..12.0))?;
-        writeln!(
-            f,
-            "damping_nms_per_rad = {:.2}",
-            rng.random_range(0.3..1.2)
-        )?;
+        writeln!(f, "damping_nms_per_rad = {:.2}", rng.random_range(0.3..1.2))?;
         match kind {
             "contracture" => {
                 let end_deg: f64 = rng.random_range(60.0..90.0);

@@ -216,7 +216,7 @@ fn main() -> anyhow::Result<()> {
                 &EmergencyStop::new(),
             );
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if n % 50 == 0 {
+            if n.is_multiple_of(50) {
                 eprintln!("{n}/{} sessions", cases.len());
             }
             let desired_peak_deg = a.trajectory.extent_deg().map_or(f64::NAN, |e| e.1);
@@ -339,13 +339,21 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
             r.seed.clone(),
         ];
         match &r.ran {
-            None => rec.extend(["no".to_string()].into_iter().chain((0..11).map(|_| String::new()))),
+            None => rec.extend(
+                ["no".to_string()]
+                    .into_iter()
+                    .chain((0..11).map(|_| String::new())),
+            ),
             Some(x) => rec.extend([
                 "yes".into(),
                 format!("{:.3}", x.above_desired_deg),
                 x.guard_episodes.to_string(),
                 x.guard_ended.to_string(),
-                x.rmse_deg.iter().map(|v| format!("{v:.3}")).collect::<Vec<_>>().join(" "),
+                x.rmse_deg
+                    .iter()
+                    .map(|v| format!("{v:.3}"))
+                    .collect::<Vec<_>>()
+                    .join(" "),
                 x.tiring.to_string(),
                 x.product_reachable.map_or(String::new(), |b| b.to_string()),
                 format!("{:.2}", x.reached_deg),
@@ -362,7 +370,10 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
 }
 
 fn print_summary(rows: &[Row]) {
-    let ran: Vec<(&Row, &Ran)> = rows.iter().filter_map(|r| Some((r, r.ran.as_ref()?))).collect();
+    let ran: Vec<(&Row, &Ran)> = rows
+        .iter()
+        .filter_map(|r| Some((r, r.ran.as_ref()?)))
+        .collect();
     let skipped = rows.len() - ran.len();
     let pass = ran.iter().filter(|(_, x)| x.passes()).count();
     let worst = ran
@@ -370,7 +381,10 @@ fn print_summary(rows: &[Row]) {
         .max_by(|a, b| a.1.above_desired_deg.total_cmp(&b.1.above_desired_deg));
     let count = |f: &dyn Fn(&Ran) -> bool| ran.iter().filter(|(_, x)| f(x)).count();
     println!();
-    println!("sessions: {} run, {skipped} outside the range of motion", ran.len());
+    println!(
+        "sessions: {} run, {skipped} outside the range of motion",
+        ran.len()
+    );
     println!("meeting every bar: {pass}/{}", ran.len());
     if let Some((r, x)) = worst {
         println!(
@@ -403,15 +417,24 @@ fn print_summary(rows: &[Row]) {
     for (r, x) in &ran {
         if !x.rmse_deg.is_empty() {
             let shape = r.trajectory.split(':').next().unwrap_or("").to_string();
-            let shape = if r.trajectory.split(':').count() > 2 { format!("{shape} (custom)") } else { shape };
+            let shape = if r.trajectory.split(':').count() > 2 {
+                format!("{shape} (custom)")
+            } else {
+                shape
+            };
             by.entry((shape, r.controller.clone())).or_default().push(x);
         }
     }
-    println!("\n| shape | controller | sessions | mean final (°) | finals > 2° | with a regression | final > 1.25 × best | tiring | every bar |");
+    println!(
+        "\n| shape | controller | sessions | mean final (°) | finals > 2° | with a regression | final > 1.25 × best | tiring | every bar |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|");
     for ((shape, c), xs) in by {
         let n = xs.len();
-        let fin: Vec<f64> = xs.iter().filter_map(|x| x.rmse_deg.last().copied()).collect();
+        let fin: Vec<f64> = xs
+            .iter()
+            .filter_map(|x| x.rmse_deg.last().copied())
+            .collect();
         println!(
             "| {shape} | {c} | {n} | {:.2} | {} | {} | {} | {} | {} |",
             fin.iter().sum::<f64>() / fin.len().max(1) as f64,

@@ -665,3 +665,45 @@ fn a_lengthened_rest_is_shown_live_and_in_the_summary() {
         assert!(s.contains("rests lengthened to 23 s"), "{w}×{h}:\n{s}");
     }
 }
+
+/// An out-of-reach target after the calibration: the question with the numbers and
+/// the three choices; `s` answers "scale", Space stops instead.
+#[test]
+fn an_out_of_reach_target_asks_scale_keep_or_stop() {
+    use fes_ilc::session::events::{TargetCheck, UnreachableAction};
+    use fes_ilc::tui::app::UiCommand;
+    let c = Theme::colour();
+    let mut a = fixtures::session_app(c, &session_events(10, 0, None, None, false));
+    let target = TargetCheck {
+        desired_peak_deg: 70.0,
+        reachable_deg: 50.5,
+        top_us: 532.0,
+        reachable: false,
+        action: "ask".into(),
+        scale: 1.0,
+    };
+    update(
+        &mut a,
+        Msg::Session(SessionEvent::TargetQuestion {
+            t_s: 40.0,
+            target: target.clone(),
+        }),
+    );
+    assert_eq!(a.overlay, Some(Overlay::TargetQuestion));
+    snap("target_question", &a);
+    let text = buffer_to_string(&render_to_buffer(&a, 80, 24));
+    assert!(
+        text.contains("50.5° at 532 µs") && text.contains("70°"),
+        "{text}"
+    );
+    let mut stop = a.clone();
+    let cmds = update(&mut a, Msg::Key(ch('s')));
+    assert_eq!(
+        cmds,
+        vec![UiCommand::AnswerTarget(UnreachableAction::Scale)]
+    );
+    assert_eq!(a.overlay, None);
+    // The emergency stop stays the emergency stop while the question is open.
+    let cmds = update(&mut stop, Msg::Key(ch(' ')));
+    assert_eq!(cmds.first(), Some(&UiCommand::EmergencyStop));
+}

@@ -415,7 +415,15 @@ impl<'a> SessionEngine<'a> {
             if it == self.cfg.iterations {
                 break;
             }
-            if let Some(change) = rests.after_trial(fatigue.loads(), max_pw) {
+            // A longer rest before the final trial cannot be learned from: the rested
+            // muscle would meet an input learned on the tired one, and overshoot.
+            let final_next = it + 1 == self.cfg.iterations;
+            let change = if final_next {
+                None
+            } else {
+                rests.after_trial(fatigue.loads(), max_pw)
+            };
+            if let Some(change) = change {
                 self.sink.emit(SessionEvent::RestLengthened {
                     t_s: clock.now().as_secs_f64(),
                     change,
@@ -764,6 +772,41 @@ impl<'a> SessionEngine<'a> {
             if let Some(cause) = self.check_stall(clock, t, backlog) {
                 return Err(cause);
             }
+            if let Some(cause) = self.check_device(stim) {
+                return Err(cause);
+            }
+        }
+    }
+
+    /// Hold before trial 1 with no output until `answer` gives the operator's decision
+    /// (polled every 10 ms), keeping the link alive and every stop rule of a rest on.
+    pub fn hold_until<T>(
+        &mut self,
+        devices: &mut Devices,
+        mut answer: impl FnMut() -> Option<T>,
+    ) -> Result<T, StopCause> {
+        let (stim, sensor, clock) = (
+            devices.stimulator.as_mut(),
+            devices.sensor.as_mut(),
+            devices.clock.as_mut(),
+        );
+        let step = Duration::from_millis(10);
+        let mut t = clock.now();
+        let backlog = clock.late_by(t);
+        loop {
+            if self.estop.is_triggered() {
+                return Err(self.estop.cause().unwrap_or(StopCause::Operator));
+            }
+            if let Some(a) = answer() {
+                return Ok(a);
+            }
+            stim.keep_alive().map_err(device_cause)?;
+            t += step;
+            clock.wait_until(t);
+            if let Some(cause) = self.check_stall(clock, t, backlog) {
+                return Err(cause);
+            }
+            self.keep_rest_samples(sensor);
             if let Some(cause) = self.check_device(stim) {
                 return Err(cause);
             }

@@ -165,6 +165,9 @@ pub enum SessionEvent {
     },
     /// The desired peak checked against the calibration, before trial 1.
     TargetChecked { t_s: f64, target: TargetCheck },
+    /// The target is out of reach and the front end decides: the session holds with no
+    /// output until the operator answers through [`TargetAnswer`] (scale, keep or stop).
+    TargetQuestion { t_s: f64, target: TargetCheck },
     /// The calibration trial ended and the model was fitted to it (iteration 0).
     Calibrated { t_s: f64, report: CalibrationReport },
     /// A trial ended with these metrics.
@@ -257,6 +260,10 @@ impl std::fmt::Display for UnreachableAction {
         })
     }
 }
+
+/// Where an interactive front end puts the operator's answer to a
+/// [`SessionEvent::TargetQuestion`]; the session takes it from there.
+pub type TargetAnswer = std::sync::Arc<std::sync::Mutex<Option<UnreachableAction>>>;
 
 /// The desired peak against what the calibration reached (summary `target`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

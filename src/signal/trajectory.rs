@@ -417,7 +417,12 @@ mod tests {
         let ts = 0.01;
         let n = 2400;
         let p: Trajectory = "plateau:60:6:6".parse().unwrap();
-        let y: Vec<f64> = p.sample(n, ts).unwrap().iter().map(|r| r.to_degrees()).collect();
+        let y: Vec<f64> = p
+            .sample(n, ts)
+            .unwrap()
+            .iter()
+            .map(|r| r.to_degrees())
+            .collect();
         // 3 s lead, 6 s rise, 6 s hold (9–15 s), 6 s fall, 3 s tail.
         for (i, v) in y.iter().enumerate() {
             let t = (i + 1) as f64 * ts;
@@ -430,11 +435,20 @@ mod tests {
         }
         assert!(y.windows(2).all(|w| (w[1] - w[0]).abs() < 0.2), "smooth");
         let two: Trajectory = "two-peaks:45".parse().unwrap();
-        let y: Vec<f64> = two.sample(n, ts).unwrap().iter().map(|r| r.to_degrees()).collect();
+        let y: Vec<f64> = two
+            .sample(n, ts)
+            .unwrap()
+            .iter()
+            .map(|r| r.to_degrees())
+            .collect();
         let (first, second) = y.split_at(n / 2);
         let max = |v: &[f64]| v.iter().cloned().fold(f64::MIN, f64::max);
         assert!((max(first) - 45.0).abs() < 0.01 && (max(second) - 45.0).abs() < 0.01);
-        assert!(y[n / 2] < 0.2 * 45.0, "down between the peaks: {}", y[n / 2]);
+        assert!(
+            y[n / 2] < 0.2 * 45.0,
+            "down between the peaks: {}",
+            y[n / 2]
+        );
         assert_eq!(two.extent_deg().unwrap(), (0.0, 45.0));
         assert!("plateau:60:0".parse::<Trajectory>().is_err());
         assert!("plateau:60:6:-1".parse::<Trajectory>().is_err());

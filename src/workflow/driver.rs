@@ -88,6 +88,10 @@ pub struct Workflow {
     pub pause: Arc<AtomicBool>,
     /// Closed (disconnected) when the control thread has ended.
     pub done: Receiver<()>,
+    /// The operator's answer to a [`crate::session::SessionEvent::TargetQuestion`]
+    /// (not in auto mode: the demo takes the plan's action), set directly by the front
+    /// end like [`Workflow::pause`].
+    pub target_answer: crate::session::events::TargetAnswer,
 }
 
 /// Start the control thread (devices of the default profile: the simulated subject).
@@ -97,11 +101,14 @@ pub fn spawn(cfg: WorkflowConfig, estop: EmergencyStop) -> std::io::Result<Workf
     let (dtx, drx) = mpsc::channel::<()>();
     let pause = Arc::new(AtomicBool::new(false));
     let p2 = pause.clone();
+    let target_answer = crate::session::events::TargetAnswer::default();
+    let a2 = target_answer.clone();
     std::thread::Builder::new()
         .name("fes-ilc-control".into())
         .spawn(move || {
             let _done = dtx;
             let mut w = Control::new(cfg, estop.clone(), etx, p2);
+            w.target_answer = a2;
             w.run(crx);
             // Whatever happened: no output when the control thread ends.
             estop.call_handles();
@@ -112,6 +119,7 @@ pub fn spawn(cfg: WorkflowConfig, estop: EmergencyStop) -> std::io::Result<Workf
         events: erx,
         pause,
         done: drx,
+        target_answer,
     })
 }
 
@@ -168,6 +176,8 @@ struct Control {
     tx: Sender<WorkflowEvent>,
     anchor: PaceAnchor,
     auto: bool,
+    /// Where the front end answers a target question (asked unless in auto mode).
+    target_answer: crate::session::events::TargetAnswer,
 }
 
 impl Control {
@@ -192,6 +202,7 @@ impl Control {
             tx,
             anchor: Arc::new(Mutex::new(None)),
             auto,
+            target_answer: Default::default(),
         };
         if me.cfg.profiles.is_some() {
             me.list_profiles();
@@ -536,9 +547,14 @@ impl Control {
                     let source = self.model_source();
                     obtain_model(&mut self.bench, &source, &mut sink).map(|_| true)
                 }
-                WorkflowStep::Session => SessionPlan::from_profile(&self.bench.profile)
-                    .and_then(|plan| run_session(&mut self.bench, &plan, &mut sink))
-                    .map(|done| done.outcome.completed()),
+                WorkflowStep::Session => {
+                    // The operator is asked about an out-of-reach target, except in
+                    // auto mode (an unattended demo takes the plan's action).
+                    self.bench.target_answer = (!self.auto).then(|| self.target_answer.clone());
+                    SessionPlan::from_profile(&self.bench.profile)
+                        .and_then(|plan| run_session(&mut self.bench, &plan, &mut sink))
+                        .map(|done| done.outcome.completed())
+                }
             }
         };
         let ok = match r {

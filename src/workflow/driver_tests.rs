@@ -1,6 +1,7 @@
 use super::*;
 use crate::model::hammerstein::HammersteinModel;
 use crate::plant::SubjectParams;
+use crate::session::SessionEvent;
 use crate::workflow::{ElectrodeEvent, ModelEvent, ZeroingEvent};
 
 fn cfg() -> WorkflowConfig {
@@ -464,4 +465,157 @@ fn a_profile_in_use_is_locked_against_a_second_workflow() {
     );
     assert!(store.lock("L-001").is_err(), "now the second holds it");
     second.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+/// A contracture profile asked for 70°: the calibration finds the target out of reach
+/// and the session asks before trial 1, holding with no output until the operator
+/// answers (or stops).
+fn contracture_session(c: &mut WorkflowConfig, id: &str) -> (Workflow, EmergencyStop) {
+    let estop = EmergencyStop::new();
+    let w = spawn(c.clone(), estop.clone()).unwrap();
+    w.commands
+        .send(WorkflowCommand::CreateProfile {
+            id: id.into(),
+            device: "sim:tests/fixtures/contracture.toml".into(),
+        })
+        .unwrap();
+    for (key, value) in [
+        ("session.iterations", "2"),
+        ("session.rest_s", "0"),
+        ("session.trajectory", "\"bell:70\""),
+        ("controller.name", "noilc"),
+    ] {
+        w.commands
+            .send(WorkflowCommand::EditProfile {
+                id: id.into(),
+                key: key.into(),
+                value: value.into(),
+            })
+            .unwrap();
+    }
+    model_step(&w, id);
+    for step in [WorkflowStep::Zeroing, WorkflowStep::Session] {
+        w.commands.send(WorkflowCommand::Start(step)).unwrap();
+    }
+    (w, estop)
+}
+
+fn question(evs: &[WorkflowEvent]) -> Option<crate::session::events::TargetCheck> {
+    evs.iter().find_map(|e| match e {
+        WorkflowEvent::Session(SessionEvent::TargetQuestion { target, .. }) => Some(target.clone()),
+        _ => None,
+    })
+}
+
+fn stores(dir: &std::path::Path) -> WorkflowConfig {
+    let mut c = cfg();
+    c.profiles = Some(ProfileStore::new(dir.join("profiles")));
+    c.models_dir = Some(dir.join("models"));
+    c.records = Some(dir.join("records"));
+    c.pretrain = tiny_pretrain();
+    c
+}
+
+#[test]
+fn an_out_of_reach_target_is_asked_and_scaled_on_the_operators_answer() {
+    use crate::session::events::UnreachableAction;
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _estop) = contracture_session(&mut stores(dir.path()), "C-001");
+    let asked = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
+        )
+    });
+    let q = question(&asked).unwrap();
+    assert!(!q.reachable && q.reachable_deg < 40.0, "{q:?}");
+    // Nothing is sent while the question is open.
+    std::thread::sleep(Duration::from_millis(300));
+    *w.target_answer.lock().unwrap() = Some(UnreachableAction::Scale);
+    let evs = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::StepFinished {
+                step: WorkflowStep::Session,
+                ..
+            }
+        )
+    });
+    let first_trial = evs
+        .iter()
+        .position(|e| matches!(e, WorkflowEvent::Session(SessionEvent::TrialStarted { .. })))
+        .unwrap_or_else(|| panic!("{evs:?}"));
+    assert!(
+        evs[..first_trial].iter().all(|e| !matches!(
+            e,
+            WorkflowEvent::Session(SessionEvent::Sample { pulse_width_us, .. }) if *pulse_width_us > 0.0
+        )),
+        "output while the question was open"
+    );
+    let checked = evs
+        .iter()
+        .find_map(|e| match e {
+            WorkflowEvent::Session(SessionEvent::TargetChecked { target, .. }) => Some(target),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(checked.action, "scale");
+    let peak = evs
+        .iter()
+        .find_map(|e| match e {
+            WorkflowEvent::Session(SessionEvent::TrialStarted { desired_rad, .. }) => Some(
+                desired_rad
+                    .iter()
+                    .cloned()
+                    .fold(0.0f64, f64::max)
+                    .to_degrees(),
+            ),
+            _ => None,
+        })
+        .unwrap();
+    assert!(peak <= q.reachable_deg, "scaled peak {peak}° vs {q:?}");
+    assert!(
+        matches!(
+            evs.last(),
+            Some(WorkflowEvent::StepFinished { ok: true, .. })
+        ),
+        "{:?}",
+        evs.last()
+    );
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
+#[test]
+fn a_stop_while_the_target_question_is_open_ends_the_session_before_trial_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, estop) = contracture_session(&mut stores(dir.path()), "C-002");
+    collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
+        )
+    });
+    estop.trigger(StopCause::Operator);
+    let evs = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::StepFinished {
+                step: WorkflowStep::Session,
+                ..
+            }
+        )
+    });
+    assert!(evs.iter().any(|e| matches!(
+        e,
+        WorkflowEvent::Session(SessionEvent::Stopped {
+            cause: StopCause::Operator,
+            ..
+        })
+    )));
+    assert!(
+        !evs.iter()
+            .any(|e| matches!(e, WorkflowEvent::Session(SessionEvent::TrialStarted { .. }))),
+        "no trial after a stop"
+    );
+    w.commands.send(WorkflowCommand::Quit).unwrap();
 }

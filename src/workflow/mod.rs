@@ -146,6 +146,9 @@ pub struct Bench {
     pub lock: Option<crate::profile::ProfileLock>,
     /// Pause after trial, set by the front end while a session runs.
     pub pause: Arc<AtomicBool>,
+    /// `Some`: an unreachable target is asked of the operator (the front end answers
+    /// here) instead of the plan's `unreachable` action.
+    pub target_answer: Option<crate::session::events::TargetAnswer>,
     pub settings: BenchSettings,
     zero: Option<Zero>,
     model: Option<HammersteinModel>,
@@ -170,6 +173,7 @@ impl Bench {
             estop,
             lock: None,
             pause: Arc::new(AtomicBool::new(false)),
+            target_answer: None,
             settings,
             zero: None,
             model: None,

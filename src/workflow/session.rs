@@ -230,6 +230,7 @@ pub fn run_session(
             }
             sink(WorkflowEvent::Session(ev));
         });
+        let target_answer = bench.target_answer.clone();
         let d = bench.devices()?;
         let _stimulating = estop.stimulating();
         let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee).with_pause(pause);
@@ -259,20 +260,53 @@ pub fn run_session(
                 controller = build(&m)?;
                 calibrated = Some((m, report.clone()));
                 // The desired peak against what the arm reached, before trial 1.
-                let target = TargetCheck::of(&report, plan.unreachable);
+                let mut action = plan.unreachable;
+                let mut asked = None;
+                if let Some(slot) = target_answer.as_ref() {
+                    let question = TargetCheck::of(&report, UnreachableAction::Stop);
+                    if !question.reachable {
+                        if let Ok(mut a) = slot.lock() {
+                            *a = None;
+                        }
+                        engine.sink().emit(SessionEvent::TargetQuestion {
+                            t_s: d.clock.now().as_secs_f64(),
+                            target: question,
+                        });
+                        asked = Some(
+                            engine.hold_until(d, || slot.lock().ok().and_then(|mut a| a.take())),
+                        );
+                    }
+                }
+                let answered = match asked {
+                    Some(Ok(a)) => {
+                        action = a;
+                        Ok(())
+                    }
+                    Some(Err(cause)) => Err(cause),
+                    None => Ok(()),
+                };
+                let target = TargetCheck::of(&report, action);
                 engine.sink().emit(SessionEvent::TargetChecked {
                     t_s: d.clock.now().as_secs_f64(),
                     target: target.clone(),
                 });
-                let stop = !target.reachable && plan.unreachable == UnreachableAction::Stop;
+                let stop = !target.reachable && action == UnreachableAction::Stop;
                 if !target.reachable {
-                    match plan.unreachable {
+                    match action {
                         UnreachableAction::Scale => engine.scale_trajectory(target.scale),
                         UnreachableAction::Keep => engine.target_unreachable(),
                         UnreachableAction::Stop => {}
                     }
                 }
-                let ran = if stop {
+                let ran = if let Err(cause) = answered {
+                    // Stopped while the question was open (Space, a sensor or device
+                    // fault): nothing more is stimulated.
+                    engine.sink().emit(SessionEvent::Stopped {
+                        t_s: d.clock.now().as_secs_f64(),
+                        cause: cause.clone(),
+                    });
+                    Ok(engine.stopped_before_trials(d, cause))
+                } else if stop {
                     let cause = StopCause::TargetUnreachable {
                         desired_peak_deg: target.desired_peak_deg,
                         reachable_deg: target.reachable_deg,

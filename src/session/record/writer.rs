@@ -256,6 +256,10 @@ impl RecordWriter {
                 self.write_event_line(ev)?;
                 return self.write_summary();
             }
+            SessionEvent::TargetQuestion { t_s, .. } => {
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+            }
             SessionEvent::GuardEndedTrial { iteration, t_s, .. } => {
                 self.summary.guard_ended_trials.push(*iteration);
                 self.summary.last_t_s = *t_s;

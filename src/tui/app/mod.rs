@@ -69,6 +69,8 @@ pub enum Overlay {
     Prompt,
     /// A list to choose from ([`App::picker`]): device, profile field, session record.
     Picker,
+    /// The target is out of reach: scale, keep or stop ([`SessionView::target_question`]).
+    TargetQuestion,
 }
 
 /// Commands the front end forwards to the core. The UI never acts on devices itself,
@@ -104,6 +106,8 @@ pub enum UiCommand {
     PauseAfterTrial,
     /// Continue a session held by [`UiCommand::PauseAfterTrial`].
     Resume,
+    /// The operator's answer to an out-of-reach target.
+    AnswerTarget(crate::session::events::UnreachableAction),
     /// The operator pressed a key during `demo`: the demo stops driving the workflow.
     TakeControl,
     /// Write the record in this folder as one tidy CSV next to it (Summary).

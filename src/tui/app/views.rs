@@ -383,6 +383,8 @@ pub struct SessionView {
     pub waiting_for_relax_deg: Option<f64>,
     /// The latest lengthening of the rest, if the session lengthened it.
     pub rest_change: Option<crate::session::rest::RestChange>,
+    /// An out-of-reach target the operator is asked about (scale, keep or stop).
+    pub target_question: Option<crate::session::events::TargetCheck>,
     /// The calibration trial before the first ILC trial: live, then its fit.
     pub calibration: CalibrationView,
 }
@@ -444,6 +446,7 @@ impl Default for SessionView {
             fatigue: None,
             waiting_for_relax_deg: None,
             rest_change: None,
+            target_question: None,
             calibration: CalibrationView::default(),
         }
     }

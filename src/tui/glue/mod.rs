@@ -48,6 +48,7 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
         UiCommand::ListRecords
         | UiCommand::ListDevices
         | UiCommand::OpenRecord(_)
+        | UiCommand::AnswerTarget(_)
         | UiCommand::ExportCsv(_) => {
             return None;
         }
@@ -93,6 +94,7 @@ pub fn run(
     let (ui_tx, ui_rx) = mpsc::channel::<UiCommand>();
     let wcmd = wf.commands.clone();
     let pause = wf.pause.clone();
+    let target_answer = wf.target_answer.clone();
     let records = cfg.records.clone();
     let answers = msg_tx.clone();
     std::thread::Builder::new()
@@ -103,6 +105,9 @@ pub fn run(
                 match c {
                     UiCommand::PauseAfterTrial => pause.store(true, Ordering::SeqCst),
                     UiCommand::Resume => pause.store(false, Ordering::SeqCst),
+                    UiCommand::AnswerTarget(a) => {
+                        *target_answer.lock().unwrap_or_else(|p| p.into_inner()) = Some(a)
+                    }
                     _ => {}
                 }
                 if let Some(m) = answer(&c, records.as_deref()) {

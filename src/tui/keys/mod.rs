@@ -28,6 +28,9 @@ impl App {
         if self.overlay == Some(Overlay::Help) {
             return vec![Scope::Help];
         }
+        if self.overlay == Some(Overlay::TargetQuestion) && self.session.target_question.is_some() {
+            return vec![Scope::Target];
+        }
         if self.overlay == Some(Overlay::Prompt) && self.prompt.is_some() {
             return vec![Scope::Prompt];
         }
@@ -100,6 +103,9 @@ pub(crate) fn handle_key(app: &mut App, key: KeyEvent) -> Vec<UiCommand> {
         | A::Up
         | A::Down => profiles::action(app, action, &mut out),
         A::PauseAfterTrial => session::pause(app, &mut out),
+        A::TargetScale | A::TargetKeep | A::TargetStop => {
+            session::answer_target(app, action, &mut out)
+        }
         A::OpenRecords
         | A::OpenReplay
         | A::ReplayPrev

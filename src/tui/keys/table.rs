@@ -36,6 +36,8 @@ pub enum Scope {
     Stopped,
     /// In the quit confirmation.
     Confirm,
+    /// In the out-of-reach target question.
+    Target,
     /// In the help overlay.
     Help,
     /// In a text input (new profile id, field value, search): typed characters go to
@@ -69,6 +71,12 @@ pub enum Action {
     AskQuit,
     ConfirmYes,
     ConfirmNo,
+    /// Target question: scale the trajectory to what the arm reached.
+    TargetScale,
+    /// Target question: keep the target.
+    TargetKeep,
+    /// Target question: stop before trial 1.
+    TargetStop,
     Up,
     Down,
     Start,
@@ -162,6 +170,30 @@ pub const BINDINGS: &[Binding] = &[
         action: Action::ConfirmNo,
         help: "stay",
         footer: Some("stay"),
+    },
+    Binding {
+        keys: &[Key::Char('s')],
+        label: "s",
+        scope: Scope::Target,
+        action: Action::TargetScale,
+        help: "scale the trajectory to what the arm reached",
+        footer: Some("scale"),
+    },
+    Binding {
+        keys: &[Key::Char('k')],
+        label: "k",
+        scope: Scope::Target,
+        action: Action::TargetKeep,
+        help: "keep the target (the trials will fall short)",
+        footer: Some("keep"),
+    },
+    Binding {
+        keys: &[Key::Char('x'), Key::Char('q')],
+        label: "x",
+        scope: Scope::Target,
+        action: Action::TargetStop,
+        help: "stop before trial 1 (the calibration is kept)",
+        footer: Some("stop"),
     },
     Binding {
         keys: &[Key::Code(KeyCode::Enter)],

@@ -1,4 +1,4 @@
-//! Quit confirmation.
+//! Quit confirmation and the out-of-reach target question.
 
 use super::centered;
 use crate::tui::app::App;
@@ -40,6 +40,53 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             .alignment(Alignment::Center)
             .wrap(Wrap { trim: true })
             .block(Block::bordered().title(" Quit ").border_style(t.bold())),
+        r,
+    );
+}
+
+/// The out-of-reach target: the numbers and the three choices. The session holds with
+/// no output until the operator answers.
+pub fn target(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let Some(q) = &app.session.target_question else {
+        return;
+    };
+    let scaled = (q.reachable_deg - crate::session::events::TargetCheck::TOLERANCE_DEG).max(0.0);
+    let lines = vec![
+        Line::from(Span::styled("Target out of reach", t.bad())),
+        Line::from(format!(
+            "The calibration reached {:.1}° at {:.0} µs; the target is {:.0}°.",
+            q.reachable_deg, q.top_us, q.desired_peak_deg
+        )),
+        Line::from("Nothing is stimulated until you choose."),
+        Line::from(""),
+        Line::from(vec![
+            Span::styled("s", t.key()),
+            Span::raw(format!(" scale the trajectory to {scaled:.0}°")),
+        ]),
+        Line::from(vec![
+            Span::styled("k", t.key()),
+            Span::raw(format!(
+                " keep {:.0}° (the trials will fall short)",
+                q.desired_peak_deg
+            )),
+        ]),
+        Line::from(vec![
+            Span::styled("x", t.key()),
+            Span::raw(" stop before trial 1 (the calibration is kept)"),
+        ]),
+        Line::from(vec![
+            Span::styled("Space/Esc", t.estop_key()),
+            Span::raw(" emergency stop"),
+        ]),
+    ];
+    let r = centered(area, 64, lines.len() as u16 + 2);
+    frame.render_widget(Clear, r);
+    frame.render_widget(
+        Paragraph::new(lines)
+            .alignment(Alignment::Center)
+            .wrap(Wrap { trim: true })
+            .block(Block::bordered().title(" Target ").border_style(t.bad())),
         r,
     );
 }

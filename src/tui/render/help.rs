@@ -15,6 +15,7 @@ fn scope_note(s: Scope) -> &'static str {
         Scope::Always => "",
         Scope::Stopped => " [stopped]",
         Scope::Confirm => " [quit?]",
+        Scope::Target => " [target]",
         Scope::Help => " [help]",
         Scope::Screens => "",
         Scope::Subject => " [subject]",

@@ -78,6 +78,7 @@ pub fn render(frame: &mut Frame, app: &App) {
         Some(Overlay::QuitConfirm) => confirm::render(frame, area, app),
         Some(Overlay::Prompt) => popup::prompt(frame, body_a, app),
         Some(Overlay::Picker) => popup::picker(frame, body_a, app),
+        Some(Overlay::TargetQuestion) => confirm::target(frame, body_a, app),
         None => {}
     }
 }

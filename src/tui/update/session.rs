@@ -19,6 +19,7 @@ impl App {
             SessionEvent::WaitingForRelax { .. }
                 | SessionEvent::Calibrated { .. }
                 | SessionEvent::TargetChecked { .. }
+                | SessionEvent::TargetQuestion { .. }
                 | SessionEvent::GuardEndedTrial { .. }
                 | SessionEvent::Resting { .. }
                 | SessionEvent::Paused { .. }
@@ -127,7 +128,20 @@ impl App {
             SessionEvent::OvershootGuard { t_s, .. }
             | SessionEvent::SensorGlitch { t_s, .. }
             | SessionEvent::GuardEndedTrial { t_s, .. }
-            | SessionEvent::TargetChecked { t_s, .. } => s.t_s = *t_s,
+            | SessionEvent::TargetChecked { t_s, .. } => {
+                s.t_s = *t_s;
+                s.target_question = None;
+                if self.overlay == Some(crate::tui::app::Overlay::TargetQuestion) {
+                    self.overlay = None;
+                }
+            }
+            SessionEvent::TargetQuestion { t_s, target } => {
+                s.t_s = *t_s;
+                s.target_question = Some(target.clone());
+                // A popup the operator did not open (help, a prompt) gives way: the
+                // session holds until this is answered.
+                self.overlay = Some(crate::tui::app::Overlay::TargetQuestion);
+            }
             SessionEvent::Calibrated { t_s, report } => {
                 s.calibration.report = Some(report.clone());
                 s.pulse_width_us = 0.0;
@@ -213,6 +227,10 @@ impl App {
             }
             SessionEvent::Stopped { t_s, cause } => {
                 s.t_s = *t_s;
+                s.target_question = None;
+                if self.overlay == Some(crate::tui::app::Overlay::TargetQuestion) {
+                    self.overlay = None;
+                }
                 let t = Some(s.session_time_s());
                 let wall = self.stopped.as_ref().and_then(|x| x.wall_clock.clone());
                 self.note_stop(cause.clone(), t);
