@@ -888,6 +888,17 @@ struct Sm4Dev {
     /// Replies held back until the given time (Ml_Init delay).
     later: Vec<(Instant, Vec<u8>)>,
     last_chatter: Instant,
+    /// The general layer, where this device answers it (None: UnknownCommand).
+    general: Option<Sm4General>,
+}
+
+/// What a device answering the general layer reports (ScienceMode 4 description:
+/// GetDeviceId 52/53, Reset 58/59, GetStimStatus 62/63, GetExtendedVersion 68/69).
+struct Sm4General {
+    /// Ten ASCII characters.
+    id: &'static [u8; 10],
+    firmware: [u8; 3],
+    sciencemode: [u8; 3],
 }
 
 impl Sm4Dev {
@@ -907,11 +918,63 @@ impl Sm4Dev {
             channel_error: 0,
             later: vec![],
             last_chatter: Instant::now(),
+            general: None,
         }
+    }
+
+    /// The same device answering the general layer, `left_running`: with the mid level
+    /// an earlier host initialised and left stimulating at 200 µs, 24 mA on channel 2.
+    fn with_general(mut self, g: Sm4General, left_running: bool) -> Self {
+        self.general = Some(g);
+        if left_running {
+            self.initialised = true;
+            self.running = true;
+            self.channel = Some(1);
+            self.out = (200, 24.0);
+        }
+        self
     }
 
     fn count(&self, command: u16) -> usize {
         self.got.iter().filter(|p| p.1 == command).count()
+    }
+
+    /// Position of the first packet with `command` received.
+    fn first(&self, command: u16) -> Option<usize> {
+        self.got.iter().position(|p| p.1 == command)
+    }
+
+    fn general_reply(&mut self, n: u8, c: u16) -> Vec<u8> {
+        let g = self.general.as_ref().unwrap();
+        match c {
+            52 => {
+                let mut p = vec![0];
+                p.extend(g.id);
+                sm4_frame(n, 53, &p)
+            }
+            68 => {
+                let mut p = vec![0];
+                p.extend(g.firmware);
+                p.extend(g.sciencemode);
+                p.extend([0, 0, 0, 0, 0, 0]); // no firmware hash
+                sm4_frame(n, 69, &p)
+            }
+            62 => {
+                let status = match (self.initialised, self.running) {
+                    (false, _) => 0,
+                    (true, false) => 2,
+                    (true, true) => 3,
+                };
+                // High voltage 150 V while the mid level is initialised, else off.
+                let hv = if self.initialised { 6 } else { 1 };
+                sm4_frame(n, 63, &[0, status, hv])
+            }
+            _ => {
+                self.off();
+                self.initialised = false;
+                sm4_frame(n, 59, &[0])
+            }
+        }
     }
 
     fn off(&mut self) {
@@ -1026,6 +1089,7 @@ impl Model for Sm4Dev {
                         sm4_frame(n, 37, &p)
                     }
                 }
+                52 | 58 | 62 | 68 if self.general.is_some() => self.general_reply(n, c),
                 _ => sm4_frame(n, 67, &[]),
             };
             out.push(reply);
@@ -1135,6 +1199,88 @@ fn sm4_stop_handle_puts_the_stop_on_the_wire() {
         d.count(34) > stops && !d.running
     });
     drop(stim);
+}
+
+const P24: Sm4General = Sm4General {
+    id: b"P24-000123",
+    firmware: [1, 3, 0],
+    sciencemode: [4, 0, 2],
+};
+
+#[test]
+fn sm4_general_layer_a_mid_level_left_running_is_stopped_before_init() {
+    let dev = Device::spawn(
+        Sm4Dev::new(Sm4Options::default()).with_general(P24, true),
+        Style {
+            delay: Duration::from_millis(60),
+            dribble: true,
+        },
+    );
+    let mut stim = RehaMove3::open(&dev.path, sm4_params()).unwrap();
+    let info = stim.connect().unwrap();
+    let id = |k: &str| {
+        info.identity
+            .iter()
+            .find(|(key, _)| key == k)
+            .map(|(_, v)| v.clone())
+    };
+    assert_eq!(id("device_id").as_deref(), Some("P24-000123"));
+    assert_eq!(id("firmware").as_deref(), Some("1.3.0"));
+    assert_eq!(id("sciencemode_version").as_deref(), Some("4.0.2"));
+    assert_eq!(
+        id("stim_status_at_connect").as_deref(),
+        Some("mid level running")
+    );
+    assert!(info.firmware.contains("P24-000123"), "{}", info.firmware);
+    assert!(
+        info.notes
+            .iter()
+            .any(|n| n.contains("mid level running") && n.contains("stopped it (Ml_Stop)")),
+        "{:?}",
+        info.notes
+    );
+    dev.with(|d| {
+        assert!(!d.running, "the earlier session's stimulation is off");
+        assert!(d.first(34).is_some() && d.first(30).is_none());
+        assert_eq!(d.first(62), Some(0), "the stim status is asked first");
+    });
+    stim.arm(arm()).unwrap();
+    dev.with(|d| assert!(d.first(34) < d.first(30), "Ml_Stop before Ml_Init"));
+    run_ramp(&mut stim, &[120, 300], &|pw| {
+        dev.with(|d| d.out == (pw, 24.0))
+    });
+    stim.stop().unwrap();
+    dev.wait_for("stopped", |d| !d.running && !d.initialised);
+    dev.with(|d| assert!(d.rejected.is_empty(), "{:?}", d.rejected));
+}
+
+#[test]
+fn sm4_general_layer_a_device_idle_is_not_stopped_and_another_protocol_is_refused() {
+    // Nothing initialised: no stop needed, the general answers prove the link.
+    let dev = Device::spawn(
+        Sm4Dev::new(Sm4Options::default()).with_general(P24, false),
+        Style::default(),
+    );
+    let mut stim = RehaMove3::open(&dev.path, sm4_params()).unwrap();
+    let info = stim.connect().unwrap();
+    assert!(info.notes.is_empty(), "{:?}", info.notes);
+    dev.with(|d| assert_eq!(d.count(34), 0));
+    drop(stim);
+
+    // A device that reports another ScienceMode version is not driven.
+    let other = Sm4General {
+        sciencemode: [3, 1, 0],
+        ..P24
+    };
+    let dev = Device::spawn(
+        Sm4Dev::new(Sm4Options::default()).with_general(other, false),
+        Style::default(),
+    );
+    let mut stim = RehaMove3::open(&dev.path, sm4_params()).unwrap();
+    let err = stim.connect().unwrap_err().to_string();
+    assert!(err.contains("ScienceMode 3.1.0"), "{err}");
+    assert!(stim.arm(arm()).is_err(), "no arm after a refused connect");
+    dev.with(|d| assert_eq!(d.count(30), 0, "never initialised"));
 }
 
 #[test]

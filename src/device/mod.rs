@@ -22,13 +22,21 @@ pub use sim::{SimAngleSensor, SimClock, SimRig, SimStimulator};
 pub use spec::{DeviceSpec, Devices, open_devices};
 
 /// What a stimulator reports about itself after the handshake (FSP/1 INFO).
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct DeviceInfo {
     pub protocol: u8,
     pub n_channels: u8,
     pub hard_max_pw_us: u16,
     pub pulse_hz: u8,
     pub firmware: String,
+    /// What the device said about itself, for the record (`device_id`, `firmware`, …;
+    /// "unknown" where it would not say).
+    #[serde(default)]
+    pub identity: Vec<(String, String)>,
+    /// What connecting found and did that the operator should know (a stimulation
+    /// left running by an earlier session and stopped, a device that kept its id).
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// Output state of a stimulator as the operator sees it.

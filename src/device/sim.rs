@@ -119,6 +119,7 @@ impl Stimulator for SimStimulator {
             hard_max_pw_us: 1000,
             pulse_hz: 40,
             firmware: "sim".into(),
+            ..DeviceInfo::default()
         })
     }
     fn arm(&mut self, settings: ArmSettings) -> Result<(), DeviceError> {

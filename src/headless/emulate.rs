@@ -47,8 +47,10 @@ pub struct EmulateArgs {
     /// Quiet: no status lines on stderr.
     #[arg(long, short)]
     pub quiet: bool,
-    /// Serve on after the host closes the port, like a board that stays plugged in
-    /// (FSP/1): a host that reconnects (the TUI switching profiles back) finds it again.
+    /// Serve on after the host closes the port, like a device that stays plugged in
+    /// and switched on: a host that reconnects (the TUI switching profiles back, a
+    /// second program after a first one exited) finds it again, in the state it was
+    /// left in.
     #[arg(long)]
     pub stay_plugged: bool,
     /// Protocol: fsp1 (the fes-ilc board, default), sciencemode2 (a RehaStim2) or
@@ -175,7 +177,8 @@ fn run_sciencemode(args: &EmulateArgs) -> anyhow::Result<()> {
         }
         .map_err(|e| anyhow::anyhow!("cannot install signal handler: {e}"))?;
     }
-    let stim = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
+    let mut stim = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
+    stim.stay_plugged = args.stay_plugged;
     let angle = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
     {
         let mut out = std::io::stdout().lock();

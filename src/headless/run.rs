@@ -356,6 +356,9 @@ pub fn attach_devices(
     params: &SubjectParams,
 ) -> anyhow::Result<()> {
     let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    for note in &opened.notes {
+        eprintln!("fes-ilc: note: {}: {note}", opened.name);
+    }
     // `run`'s limit comes from its flags, not from a clinician's profile: a board that
     // allows less lowers it, said up front (a profile is refused instead, docs/SAFETY.md).
     let device_max = opened.hard_max_pw_us;

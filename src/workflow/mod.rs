@@ -313,10 +313,23 @@ pub fn open_profile_devices(
     )?;
     let stop_path = estop.register(d.stimulator.stop_handle());
     let info = d.stimulator.connect()?;
-    let line = format!(
+    let mut line = format!(
         "{name} ({} ch, max {} µs, {} Hz, firmware {})",
         info.n_channels, info.hard_max_pw_us, info.pulse_hz, info.firmware
     );
+    for note in &info.notes {
+        line.push_str("; ");
+        line.push_str(note);
+    }
+    // Who the device said it is, and what connecting found, go into the record.
+    if let Some(toml::Value::Table(t)) = record_extra.get_mut("stimulation") {
+        for (k, v) in &info.identity {
+            t.insert(k.clone(), v.clone().into());
+        }
+        if !info.notes.is_empty() {
+            t.insert("connect_notes".into(), info.notes.clone().into());
+        }
+    }
     Ok(Opened {
         devices: d,
         stop_path,
@@ -329,6 +342,7 @@ pub fn open_profile_devices(
         device_max_pw_us: matches!(spec, DeviceSpec::ScienceMode(_)).then_some(info.hard_max_pw_us),
         hard_max_pw_us: info.hard_max_pw_us,
         record_extra,
+        notes: info.notes,
     })
 }
 
@@ -347,6 +361,9 @@ pub struct Opened {
     pub device_max_pw_us: Option<u16>,
     /// The device's reported hard maximum (any device; FSP/1: its INFO).
     pub hard_max_pw_us: u16,
-    /// What the record keeps about the device (current, frequency, channel).
+    /// What the record keeps about the device (current, frequency, channel, and what
+    /// it said about itself at connect).
     pub record_extra: toml::Table,
+    /// What connecting found and did that the operator should know.
+    pub notes: Vec<String>,
 }

@@ -76,9 +76,20 @@ impl EmulatorPty {
         })
     }
 
+    /// A host has opened the path: drop our ends of the slave so its close is a hang-up.
+    pub fn host_arrived(&mut self) {
+        self.slave = None;
+        self.held = None;
+    }
+
+    /// Whether the slave end is held open here (before the first host, or between two).
+    pub fn slave_held(&self) -> bool {
+        self.slave.is_some() || self.held.is_some()
+    }
+
     /// Between two hosts: hold the slave end so the master sees no hang-up while the
     /// path waits for the next host.
-    fn hold_slave(&mut self) -> io::Result<()> {
+    pub fn hold_slave(&mut self) -> io::Result<()> {
         use std::os::unix::fs::OpenOptionsExt;
         self.held = Some(
             std::fs::OpenOptions::new()

@@ -242,7 +242,9 @@ pub struct Control {
 }
 
 /// Run `rig` in real time on `stim` (the protocol) and `angle` (the goniometer text
-/// stream) until the host closes the stimulator port after connecting, or stop is set.
+/// stream) until the host closes the stimulator port after connecting (or, with
+/// `stim.stay_plugged`, only until stop is set: the device stays on between hosts, as a
+/// real one does when a host program exits).
 /// `on_status` sees every change of output, mode, stop count or connection.
 pub fn serve(
     rig: &mut EmulatedRig,
@@ -281,14 +283,19 @@ pub fn serve(
         match stim.master.read(&mut buf) {
             Ok(0) => {
                 if host_seen {
-                    break ServeExit::PeerClosed;
+                    if !stim.stay_plugged {
+                        break ServeExit::PeerClosed;
+                    }
+                    // The host has gone; the device stays on for the next one.
+                    stim.hold_slave()?;
+                    host_seen = false;
                 }
             }
             Ok(n) => {
                 rig.feed(&buf[..n], &mut out);
                 if !host_seen {
                     host_seen = true;
-                    stim.slave = None;
+                    stim.host_arrived();
                 }
             }
             Err(e)
@@ -300,9 +307,14 @@ pub fn serve(
                 ) => {}
             Err(e) => {
                 if host_seen {
-                    break ServeExit::PeerClosed;
+                    if !stim.stay_plugged {
+                        break ServeExit::PeerClosed;
+                    }
+                    stim.hold_slave()?;
+                    host_seen = false;
+                    continue;
                 }
-                if stim.slave.is_some() {
+                if stim.slave_held() {
                     std::thread::sleep(Duration::from_millis(1));
                 } else {
                     return Err(e);

@@ -15,6 +15,7 @@ mod sm2_idle;
 pub mod sm4_codec;
 pub mod sm4_driver;
 pub mod sm4_emulator;
+pub mod sm4_general;
 pub mod spec;
 
 /// Longest pulse (phase) width either driver commands (RehaStim2: protocol maximum).

@@ -118,6 +118,10 @@ pub struct RehaStim2 {
     lost_reported: bool,
     disconnect_reported: bool,
     device_version: Vec<u8>,
+    /// GetStimulationMode's answer at connect (None: not answered).
+    mode_at_connect: Option<u8>,
+    /// What connect found and did (a channel list left running, stopped).
+    connect_notes: Vec<String>,
     stats: Sm2Stats,
     idle: IdleKeepAlive,
     /// When the last StartChannelListMode went out and its pulse width (None: resend).
@@ -164,6 +168,8 @@ impl RehaStim2 {
             lost_reported: false,
             disconnect_reported: false,
             device_version: vec![],
+            mode_at_connect: None,
+            connect_notes: vec![],
             stats: Sm2Stats::default(),
             last_update: None,
             replies: VecDeque::new(),
@@ -413,6 +419,10 @@ impl RehaStim2 {
     }
 
     fn info_for(&self) -> DeviceInfo {
+        let mode = self
+            .mode_at_connect
+            .map(mode_name)
+            .unwrap_or_else(|| "unknown".into());
         DeviceInfo {
             protocol: 2,
             n_channels: 8,
@@ -425,7 +435,25 @@ impl RehaStim2 {
                 self.params.frequency_hz,
                 self.params.channel
             ),
+            identity: vec![
+                (
+                    "sciencemode_version".into(),
+                    format!("2 (Init version {:02X?})", self.device_version),
+                ),
+                ("stimulation_mode_at_connect".into(), mode),
+            ],
+            notes: self.connect_notes.clone(),
         }
+    }
+}
+
+/// The name of a GetStimulationMode answer.
+fn mode_name(m: u8) -> String {
+    match m {
+        codec::mode::START => "start".into(),
+        codec::mode::INITIALISED => "initialised".into(),
+        codec::mode::STARTED => "started".into(),
+        x => format!("{x}"),
     }
 }
 
@@ -446,6 +474,7 @@ impl Stimulator for RehaStim2 {
         }
         let deadline = Instant::now() + self.cfg.init_timeout;
         let mut asked = false;
+        let mut mode = None;
         loop {
             let got = self.link.wait(Duration::from_millis(50));
             self.link.check()?;
@@ -458,7 +487,8 @@ impl Stimulator for RehaStim2 {
             // GetStimulationMode instead.
             if !asked && Instant::now() + self.cfg.init_timeout / 2 > deadline {
                 asked = true;
-                if self.mode().is_some() {
+                mode = self.mode();
+                if mode.is_some() {
                     break;
                 }
             }
@@ -470,6 +500,28 @@ impl Stimulator for RehaStim2 {
                 )));
             }
         }
+        // A device that sent Init is in start mode; one a previous host linked may still
+        // run a channel list: ask (the protocol's GetStimulationMode) and stop it first.
+        if mode.is_none() {
+            mode = self.mode();
+        }
+        let mut notes = Vec::new();
+        if let Some(m) = mode
+            && m != codec::mode::START
+        {
+            self.request(
+                cmd::STOP_CHANNEL_LIST_MODE,
+                vec![],
+                cmd::STOP_CHANNEL_LIST_MODE_ACK,
+                "StopChannelListMode",
+            )?;
+            notes.push(format!(
+                "found the channel list mode {}, left by an earlier session: stopped it (StopChannelListMode) before starting",
+                mode_name(m)
+            ));
+        }
+        self.connect_notes = notes;
+        self.mode_at_connect = mode;
         let info = self.info_for();
         self.info = Some(info.clone());
         Ok(info)

@@ -22,8 +22,22 @@ pub mod cmd {
     pub const ML_STOP_ACK: u16 = 35;
     pub const ML_GET_CURRENT_DATA: u16 = 36;
     pub const ML_GET_CURRENT_DATA_ACK: u16 = 37;
+    pub const LL_STOP: u16 = 4;
+    pub const LL_STOP_ACK: u16 = 5;
     pub const GET_VERSION_MAIN: u16 = 50;
     pub const GET_VERSION_MAIN_ACK: u16 = 51;
+    pub const GET_DEVICE_ID: u16 = 52;
+    pub const GET_DEVICE_ID_ACK: u16 = 53;
+    pub const RESET: u16 = 58;
+    pub const RESET_ACK: u16 = 59;
+    pub const GET_STIM_STATUS: u16 = 62;
+    pub const GET_STIM_STATUS_ACK: u16 = 63;
+    /// Sent by the device on an error not tied to one command.
+    pub const GENERAL_ERROR: u16 = 66;
+    /// Sent by the device (packet number echoed) for a command number it does not know.
+    pub const UNKNOWN_COMMAND: u16 = 67;
+    pub const GET_EXTENDED_VERSION: u16 = 68;
+    pub const GET_EXTENDED_VERSION_ACK: u16 = 69;
 }
 
 /// Ack result codes (first payload byte).
@@ -32,9 +46,13 @@ pub mod result {
     pub const TRANSFER: u8 = 1;
     pub const PARAMETER: u8 = 2;
     pub const PROTOCOL_VERSION: u8 = 3;
+    pub const STIM_TIMEOUT: u8 = 4;
     pub const NOT_INITIALISED: u8 = 7;
+    pub const HIGH_VOLTAGE: u8 = 8;
     pub const ELECTRODE: u8 = 10;
+    pub const INVALID_COMMAND: u8 = 11;
     pub const PULSE_TIMEOUT: u8 = 16;
+    pub const BUSY: u8 = 21;
     pub const PULSE_LOW_CURRENT: u8 = 28;
 }
 
@@ -47,8 +65,12 @@ pub fn result_reason(code: u8) -> String {
         result::TRANSFER => "transfer error".into(),
         result::PARAMETER => "parameter error".into(),
         result::PROTOCOL_VERSION => "protocol version not supported".into(),
+        result::STIM_TIMEOUT => "internal stimulation timeout".into(),
         result::NOT_INITIALISED => "mid level not initialised".into(),
+        result::HIGH_VOLTAGE => "high-voltage error".into(),
         result::ELECTRODE => "electrode error (electrode fallen off)".into(),
+        result::INVALID_COMMAND => "invalid command".into(),
+        result::BUSY => "busy".into(),
         result::PULSE_TIMEOUT => "pulse timeout (period cannot be achieved)".into(),
         result::PULSE_LOW_CURRENT => "pulse low current (current cannot be reached)".into(),
         c => format!("result code {c}"),
@@ -509,6 +531,78 @@ mod tests {
         let back = parse_ml_update(&ml_update_payload(&[(0, three.clone())])).unwrap();
         assert_eq!(back, vec![(0, three.clone())]);
         assert_eq!(three.net_charge(), 0.0);
+    }
+
+    /// The general layer's golden frames of docs/STIMULATORS.md (as science_mode_4's
+    /// encoder builds them), byte for byte, and back.
+    #[test]
+    fn general_layer_golden_frames() {
+        use super::super::sm4_general::{
+            ExtendedVersion, HighVoltage, StimStatus, StimStatusReply, Version, device_id_payload,
+        };
+        let version = ExtendedVersion {
+            result: 0,
+            firmware: Version::new(1, 2, 3),
+            sciencemode: Version::new(4, 0, 1),
+            hash: 0x1234_ABCD,
+            hash_type: 1,
+            hash_valid: true,
+        };
+        let status = StimStatusReply {
+            result: 0,
+            status: StimStatus::MidLevelRunning,
+            high_voltage: HighVoltage::V150,
+        };
+        let cases = vec![
+            (
+                Packet::new(1, cmd::GET_DEVICE_ID, vec![]),
+                "F0 81 55 81 59 81 EF 81 46 04 34 0F",
+            ),
+            (
+                Packet::new(2, cmd::GET_EXTENDED_VERSION, vec![]),
+                "F0 81 55 81 59 81 D4 81 BC 08 44 0F",
+            ),
+            (
+                Packet::new(3, cmd::GET_STIM_STATUS, vec![]),
+                "F0 81 55 81 59 81 C7 81 A5 0C 3E 0F",
+            ),
+            (
+                Packet::new(4, cmd::RESET, vec![]),
+                "F0 81 55 81 59 81 C1 81 3F 10 3A 0F",
+            ),
+            (
+                Packet::new(
+                    1,
+                    cmd::GET_DEVICE_ID_ACK,
+                    device_id_payload(0, "FESILC-EMU"),
+                ),
+                "F0 81 55 81 42 81 CC 81 34 04 35 00 46 45 53 49 4C 43 2D 45 4D 55 0F",
+            ),
+            (
+                Packet::new(2, cmd::GET_EXTENDED_VERSION_ACK, version.payload()),
+                "F0 81 55 81 4C 81 4E 81 1F 08 45 00 01 02 03 04 00 01 12 34 AB CD 01 01 0F",
+            ),
+            (
+                Packet::new(3, cmd::GET_STIM_STATUS_ACK, status.payload()),
+                "F0 81 55 81 5A 81 13 81 EC 0C 3F 00 03 06 0F",
+            ),
+            (
+                Packet::new(4, cmd::RESET_ACK, vec![result::OK]),
+                "F0 81 55 81 58 81 CF 81 59 10 3B 00 0F",
+            ),
+            (
+                Packet::new(5, cmd::UNKNOWN_COMMAND, vec![result::INVALID_COMMAND]),
+                "F0 81 55 81 58 81 23 81 02 14 43 0B 0F",
+            ),
+            (
+                Packet::new(6, cmd::GENERAL_ERROR, vec![result::TRANSFER]),
+                "F0 81 55 81 58 81 C4 81 18 18 42 01 0F",
+            ),
+        ];
+        for (p, want) in cases {
+            assert_eq!(p.encode(), hex(want), "{p:?}");
+            assert_eq!(decode_one(&hex(want)), p);
+        }
     }
 
     #[test]

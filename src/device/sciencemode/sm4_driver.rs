@@ -1,7 +1,12 @@
 //! RehaMove3 / P24 host driver (ScienceMode 4, mid level) behind the [`Stimulator`]
 //! trait.
 //!
-//! `connect` is an Ml_Stop round trip (harmless, proves the link); each trial `arm`
+//! `connect` asks the general layer first: the stim status (a mid level an earlier
+//! session left initialised or running is stopped before anything else), the device id
+//! and the firmware / ScienceMode version. Each is asked once with a short bounded wait:
+//! a device that does not answer them (or answers UnknownCommand) is still driven, its
+//! id and firmware shown as unknown, with an Ml_Stop round trip proving the link; only
+//! a device that reports a ScienceMode version other than 4 is refused. Each trial `arm`
 //! sends Ml_Init (stop all channels on error), `set_pulse_width` an Ml_Update with a
 //! charge-balanced biphasic pulse (+I, 100 µs gap, −I) whenever the pulse width
 //! changes, and Ml_Get_Current_Data every 100 ms as the keep-alive and to read the
@@ -19,6 +24,7 @@ use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, WireDecoder
 use super::sm4_codec::{
     self as codec, ChannelConfig, ChannelState, ChannelStates, Decoder, Packet, cmd, result,
 };
+use super::sm4_general::{ExtendedVersion, StimStatus, StimStatusReply, parse_device_id};
 use super::{MAX_PW_US, Protocol, StimParams};
 use crate::device::{
     ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState, Stimulator, StopHandle,
@@ -38,6 +44,9 @@ pub struct Sm4Config {
     /// Channel-state read / keep-alive period while stimulating (device limit 2 s).
     pub current_data_every: Duration,
     pub write_timeout: Duration,
+    /// How long connect waits for each general-layer answer (asked once: a device
+    /// that does not answer is driven all the same).
+    pub general_timeout: Duration,
 }
 
 impl Default for Sm4Config {
@@ -49,6 +58,7 @@ impl Default for Sm4Config {
             attempts: 3,
             current_data_every: Duration::from_millis(100),
             write_timeout: Duration::from_millis(20),
+            general_timeout: Duration::from_millis(150),
         }
     }
 }
@@ -344,6 +354,85 @@ impl RehaMove3 {
         )))
     }
 
+    /// One general-layer request, asked once and waited for at most
+    /// `general_timeout`: the payload of its ack, or None when the device stays silent,
+    /// answers UnknownCommand or a GeneralError (the general layer is optional here; the
+    /// mid level is what stimulates).
+    fn general(&mut self, command: u16) -> Result<Option<Vec<u8>>, DeviceError> {
+        let n = self.send(command, vec![], None)?;
+        let ack = command + 1;
+        let deadline = Instant::now() + self.cfg.general_timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            let got = self.link.wait(left);
+            self.link.check()?;
+            let mut answer = None;
+            let mut others = Vec::new();
+            for p in got {
+                if p.number == n && p.command == ack {
+                    answer = Some(Some(p.data));
+                } else if (p.number == n && p.command == cmd::UNKNOWN_COMMAND)
+                    || p.command == cmd::GENERAL_ERROR
+                {
+                    answer = Some(None);
+                } else {
+                    others.push(p);
+                }
+            }
+            self.process(others);
+            if let Some(a) = answer {
+                return Ok(a);
+            }
+        }
+    }
+
+    /// The stim status, stopping a level an earlier session left behind; an Ml_Stop
+    /// round trip when the device will not say (it proves the link either way).
+    fn clean_start(&mut self, notes: &mut Vec<String>) -> Result<Option<StimStatus>, DeviceError> {
+        let status = self
+            .general(cmd::GET_STIM_STATUS)?
+            .and_then(|p| StimStatusReply::parse(&p))
+            .filter(|s| s.result == result::OK);
+        let (stop, what) = match status.map(|s| s.status) {
+            Some(StimStatus::Uninitialised) => return Ok(Some(StimStatus::Uninitialised)),
+            Some(StimStatus::LowLevelInitialised) => (cmd::LL_STOP, "Ll_Stop"),
+            _ => (cmd::ML_STOP, "Ml_Stop"),
+        };
+        self.request(stop, vec![], what)?;
+        if let Some(s) = status
+            && matches!(
+                s.status,
+                StimStatus::LowLevelInitialised
+                    | StimStatus::MidLevelInitialised
+                    | StimStatus::MidLevelRunning
+            )
+        {
+            let after = self
+                .general(cmd::GET_STIM_STATUS)?
+                .and_then(|p| StimStatusReply::parse(&p));
+            if let Some(a) = after
+                && a.status == StimStatus::MidLevelRunning
+            {
+                return Err(DeviceError::Protocol(format!(
+                    "{}: found {} ({}) and sent {what}, but the device still reports {}; switch it off and on",
+                    self.name,
+                    s.status.describe(),
+                    s.high_voltage.describe(),
+                    a.status.describe()
+                )));
+            }
+            notes.push(format!(
+                "found {} ({}), left by an earlier session: stopped it ({what}) before starting",
+                s.status.describe(),
+                s.high_voltage.describe()
+            ));
+        }
+        Ok(status.map(|s| s.status))
+    }
+
     fn send_current_data(&mut self) -> Result<(), DeviceError> {
         self.last_current_data = Instant::now();
         self.stats.current_data += 1;
@@ -361,16 +450,77 @@ impl Stimulator for RehaMove3 {
         if let Some(i) = &self.info {
             return Ok(i.clone());
         }
-        self.request(cmd::ML_STOP, vec![], "Ml_Stop")?;
+        self.poll();
+        let mut notes = Vec::new();
+        let status = self.clean_start(&mut notes)?;
+        let id = self
+            .general(cmd::GET_DEVICE_ID)?
+            .and_then(|p| parse_device_id(&p))
+            .filter(|(r, id)| *r == result::OK && !id.is_empty())
+            .map(|(_, id)| id);
+        let version = self
+            .general(cmd::GET_EXTENDED_VERSION)?
+            .and_then(|p| ExtendedVersion::parse(&p))
+            .filter(|v| v.result == result::OK);
+        if let Some(v) = version
+            && v.sciencemode.major != 4
+        {
+            return Err(DeviceError::Protocol(format!(
+                "{}: the device reports ScienceMode {} (firmware {}); fes-ilc drives ScienceMode 4 (RehaMove3, P24) only",
+                self.name, v.sciencemode, v.firmware
+            )));
+        }
+        let unknown = || "unknown".to_string();
+        if id.is_none() {
+            notes.push("device id unknown (the device did not answer GetDeviceId)".into());
+        }
+        if version.is_none() {
+            notes.push("firmware unknown (the device did not answer GetExtendedVersion)".into());
+        }
+        let mut identity = vec![
+            ("device_id".to_string(), id.clone().unwrap_or_else(unknown)),
+            (
+                "firmware".to_string(),
+                version
+                    .map(|v| v.firmware.to_string())
+                    .unwrap_or_else(unknown),
+            ),
+            (
+                "sciencemode_version".to_string(),
+                version
+                    .map(|v| v.sciencemode.to_string())
+                    .unwrap_or_else(unknown),
+            ),
+            (
+                "stim_status_at_connect".to_string(),
+                status.map(|s| s.describe()).unwrap_or_else(unknown),
+            ),
+        ];
+        if let Some(v) = version
+            && v.hash_valid
+        {
+            identity.push(("firmware_hash".into(), format!("{:08x}", v.hash)));
+        }
         let info = DeviceInfo {
             protocol: 4,
             n_channels: 8,
             hard_max_pw_us: MAX_PW_US,
             pulse_hz: self.params.frequency_hz.round() as u8,
             firmware: format!(
-                "RehaMove3 ScienceMode 4 mid level · {} mA · {} Hz · channel {}",
-                self.params.current_ma, self.params.frequency_hz, self.params.channel
+                "RehaMove3 id {} · firmware {} · ScienceMode {} mid level · {} mA · {} Hz · channel {}",
+                id.unwrap_or_else(unknown),
+                version
+                    .map(|v| v.firmware.to_string())
+                    .unwrap_or_else(unknown),
+                version
+                    .map(|v| v.sciencemode.to_string())
+                    .unwrap_or_else(|| "4".into()),
+                self.params.current_ma,
+                self.params.frequency_hz,
+                self.params.channel
             ),
+            identity,
+            notes,
         };
         self.info = Some(info.clone());
         Ok(info)

@@ -3,7 +3,10 @@
 //! Ml_Update before Ml_Init is refused (7); after an Ml_Update the host must send
 //! Ml_Get_Current_Data at least every 2 s or the device stops; a channel error
 //! (electrode — detectable only at ≥ 15 mA —, timeout, low current) stops pulse
-//! generation and shows in the channel states; Ml_Stop is always obeyed.
+//! generation and shows in the channel states; Ml_Stop is always obeyed. The general
+//! layer answers who it is (device id, firmware and ScienceMode version) and what it is
+//! doing (stim status); Reset stops everything; a command it does not know gets
+//! UnknownCommand with the packet number echoed.
 
 use std::time::Duration;
 
@@ -13,8 +16,18 @@ use super::sm4_codec::{
     ChannelState, ChannelStates, Corrupt, Decoder, Packet, SELECT_CHANNEL_STATES, cmd,
     parse_ml_update, result,
 };
+use super::sm4_general::{
+    ExtendedVersion, HighVoltage, StimStatus, StimStatusReply, Version, device_id_payload,
+};
 
 pub const KEEP_ALIVE: Duration = Duration::from_secs(2);
+/// What the emulated device reports as its id (ten characters, so no host mistakes it
+/// for a HASOMED serial number).
+pub const DEVICE_ID: &str = "FESILC-EMU";
+/// The firmware version it reports: fes-ilc's own.
+pub const FIRMWARE: Version = Version::new(0, 1, 0);
+/// The ScienceMode version it speaks.
+pub const SCIENCEMODE: Version = Version::new(4, 0, 0);
 
 pub struct Sm4Device {
     decoder: Decoder,
@@ -77,8 +90,32 @@ impl Sm4Device {
     }
 
     fn ack(&self, p: &Packet, payload: Vec<u8>, out: &mut Vec<u8>) {
+        self.send(p.number, p.command + 1, payload, out);
+    }
+
+    fn send(&self, number: u8, command: u16, payload: Vec<u8>, out: &mut Vec<u8>) {
         if !self.muted {
-            out.extend(Packet::new(p.number, p.command + 1, payload).encode());
+            out.extend(Packet::new(number, command, payload).encode());
+        }
+    }
+
+    fn stim_status(&self) -> StimStatusReply {
+        let status = if !self.initialised {
+            StimStatus::Uninitialised
+        } else if self.pulses.iter().any(|p| p.is_some()) {
+            StimStatus::MidLevelRunning
+        } else {
+            StimStatus::MidLevelInitialised
+        };
+        StimStatusReply {
+            result: result::OK,
+            status,
+            // Ml_Init switches the high voltage on, Ml_Stop off.
+            high_voltage: if self.initialised {
+                HighVoltage::V150
+            } else {
+                HighVoltage::OFF
+            },
         }
     }
 
@@ -161,8 +198,40 @@ impl Sm4Device {
                 self.initialised = false;
                 self.ack(&p, vec![result::OK], out);
             }
-            cmd::GET_VERSION_MAIN => self.ack(&p, vec![result::OK, 1, 0, 0], out),
-            _ => {}
+            cmd::GET_VERSION_MAIN => {
+                let (f, s) = (FIRMWARE, SCIENCEMODE);
+                let v = vec![
+                    0, f.major, f.minor, f.revision, s.major, s.minor, s.revision,
+                ];
+                self.ack(&p, v, out)
+            }
+            cmd::GET_DEVICE_ID => self.ack(&p, device_id_payload(result::OK, DEVICE_ID), out),
+            cmd::GET_EXTENDED_VERSION => {
+                let v = ExtendedVersion {
+                    result: result::OK,
+                    firmware: FIRMWARE,
+                    sciencemode: SCIENCEMODE,
+                    hash: 0,
+                    hash_type: 0,
+                    hash_valid: false,
+                };
+                self.ack(&p, v.payload(), out)
+            }
+            cmd::GET_STIM_STATUS => self.ack(&p, self.stim_status().payload(), out),
+            cmd::RESET => {
+                // Acknowledged, then the device restarts: output off, nothing initialised.
+                self.ack(&p, vec![result::OK], out);
+                self.off("reset");
+                self.initialised = false;
+                self.states = [ChannelState::Ok; 8];
+                self.pending = None;
+            }
+            _ => self.send(
+                p.number,
+                cmd::UNKNOWN_COMMAND,
+                vec![result::INVALID_COMMAND],
+                out,
+            ),
         }
     }
 
@@ -341,6 +410,58 @@ mod tests {
         assert_eq!(
             update(&mut dev, 3, 4, 20.0).result(),
             Some(result::ELECTRODE)
+        );
+    }
+
+    fn ask(dev: &mut Sm4Device, n: u8, command: u16, payload: Vec<u8>) -> Packet {
+        let mut out = vec![];
+        dev.feed(
+            Duration::ZERO,
+            &Packet::new(n, command, payload).encode(),
+            &mut out,
+        );
+        let mut r = replies(&out);
+        assert_eq!(r.len(), 1, "{r:?}");
+        r.remove(0)
+    }
+
+    #[test]
+    fn general_layer_says_who_it_is_and_what_it_is_doing() {
+        use super::super::sm4_general::{ExtendedVersion, StimStatusReply, parse_device_id};
+        let mut dev = Sm4Device::new();
+        let id = ask(&mut dev, 1, cmd::GET_DEVICE_ID, vec![]);
+        assert_eq!((id.number, id.command), (1, cmd::GET_DEVICE_ID_ACK));
+        assert_eq!(parse_device_id(&id.payload), Some((0, DEVICE_ID.into())));
+        let v = ask(&mut dev, 2, cmd::GET_EXTENDED_VERSION, vec![]);
+        let v = ExtendedVersion::parse(&v.payload).unwrap();
+        assert_eq!((v.firmware, v.sciencemode), (FIRMWARE, SCIENCEMODE));
+
+        let status = |dev: &mut Sm4Device| {
+            let r = ask(dev, 3, cmd::GET_STIM_STATUS, vec![]);
+            assert_eq!(r.command, cmd::GET_STIM_STATUS_ACK);
+            StimStatusReply::parse(&r.payload).unwrap()
+        };
+        let s = status(&mut dev);
+        assert_eq!(s.status, StimStatus::Uninitialised);
+        assert!(!s.high_voltage.is_on());
+        ask(&mut dev, 4, cmd::ML_INIT, vec![1]);
+        let s = status(&mut dev);
+        assert_eq!(s.status, StimStatus::MidLevelInitialised);
+        assert!(s.high_voltage.is_on());
+        update(&mut dev, 0, 5, 20.0);
+        assert_eq!(status(&mut dev).status, StimStatus::MidLevelRunning);
+
+        // Reset: acknowledged, then output off and nothing initialised.
+        let r = ask(&mut dev, 6, cmd::RESET, vec![]);
+        assert_eq!((r.command, r.result()), (cmd::RESET_ACK, Some(result::OK)));
+        assert!(!dev.status().stimulating);
+        assert_eq!(status(&mut dev).status, StimStatus::Uninitialised);
+
+        // A command it does not know: UnknownCommand, packet number echoed.
+        let r = ask(&mut dev, 7, 200, vec![]);
+        assert_eq!(
+            (r.number, r.command, r.result()),
+            (7, cmd::UNKNOWN_COMMAND, Some(result::INVALID_COMMAND))
         );
     }
 }

@@ -273,6 +273,7 @@ pub(super) fn handle_frame(l: &mut LinkState, f: Frame, cfg: &FspConfig) {
                     hard_max_pw_us,
                     pulse_hz,
                     firmware,
+                    ..DeviceInfo::default()
                 },
             ));
         }
