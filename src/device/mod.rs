@@ -37,6 +37,10 @@ pub struct DeviceInfo {
     /// left running by an earlier session and stopped, a device that kept its id).
     #[serde(default)]
     pub notes: Vec<String>,
+    /// Connecting found a stimulation an earlier session left on and stopped it: the
+    /// arm may still be moving.
+    #[serde(default)]
+    pub stopped_left_over: bool,
 }
 
 /// Output state of a stimulator as the operator sees it.

@@ -349,6 +349,10 @@ pub fn run_bench(
     ))
 }
 
+/// How long `run` waits after connecting stopped a stimulation an earlier session left
+/// on, before zeroing: the arm relaxes back to full extension.
+pub const LEFT_OVER_SETTLE: std::time::Duration = std::time::Duration::from_secs(3);
+
 /// Open and connect the profile's devices (the simulated subject behind `sim`).
 pub fn attach_devices(
     bench: &mut Bench,
@@ -358,6 +362,15 @@ pub fn attach_devices(
     let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
     for note in &opened.notes {
         eprintln!("fes-ilc: note: {}: {note}", opened.name);
+    }
+    if opened.stopped_left_over {
+        // An arm that was being stimulated falls back after the stop: zeroing would
+        // find it moving.
+        eprintln!(
+            "fes-ilc: note: waiting {} s for the arm to come to rest after that stop, then zeroing",
+            LEFT_OVER_SETTLE.as_secs()
+        );
+        std::thread::sleep(LEFT_OVER_SETTLE);
     }
     // `run`'s limit comes from its flags, not from a clinician's profile: a board that
     // allows less lowers it, said up front (a profile is refused instead, docs/SAFETY.md).

@@ -343,6 +343,7 @@ pub fn open_profile_devices(
         hard_max_pw_us: info.hard_max_pw_us,
         record_extra,
         notes: info.notes,
+        stopped_left_over: info.stopped_left_over,
     })
 }
 
@@ -366,4 +367,7 @@ pub struct Opened {
     pub record_extra: toml::Table,
     /// What connecting found and did that the operator should know.
     pub notes: Vec<String>,
+    /// Connecting stopped a stimulation an earlier session left on (the arm may still
+    /// be moving).
+    pub stopped_left_over: bool,
 }

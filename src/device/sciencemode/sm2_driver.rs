@@ -442,6 +442,7 @@ impl RehaStim2 {
                 ),
                 ("stimulation_mode_at_connect".into(), mode),
             ],
+            stopped_left_over: !self.connect_notes.is_empty(),
             notes: self.connect_notes.clone(),
         }
     }

@@ -453,6 +453,8 @@ impl Stimulator for RehaMove3 {
         self.poll();
         let mut notes = Vec::new();
         let status = self.clean_start(&mut notes)?;
+        // clean_start notes only what it stopped.
+        let stopped_left_over = !notes.is_empty();
         let id = self
             .general(cmd::GET_DEVICE_ID)?
             .and_then(|p| parse_device_id(&p))
@@ -519,6 +521,7 @@ impl Stimulator for RehaMove3 {
                 self.params.frequency_hz,
                 self.params.channel
             ),
+            stopped_left_over,
             identity,
             notes,
         };
