@@ -868,6 +868,8 @@ struct Sm4Options {
     init_delay_ms: u64,
     /// Unsolicited packets between replies (a Get_Battery_Status_Ack-like 55, ignored).
     chatter: bool,
+    /// A command it does not know gets no answer at all (instead of UnknownCommand).
+    silent_on_unknown: bool,
 }
 
 struct Sm4Dev {
@@ -1090,6 +1092,7 @@ impl Model for Sm4Dev {
                     }
                 }
                 52 | 58 | 62 | 68 if self.general.is_some() => self.general_reply(n, c),
+                _ if self.o.silent_on_unknown => continue,
                 _ => sm4_frame(n, 67, &[]),
             };
             out.push(reply);
@@ -1162,6 +1165,7 @@ fn sm4_late_dribbled_replies_slow_high_voltage_and_chatter() {
     let o = Sm4Options {
         init_delay_ms: 80,
         chatter: true,
+        ..Default::default()
     };
     let style = Style {
         delay: Duration::from_millis(60),
@@ -1199,6 +1203,50 @@ fn sm4_stop_handle_puts_the_stop_on_the_wire() {
         d.count(34) > stops && !d.running
     });
     drop(stim);
+}
+
+#[test]
+fn sm4_a_device_silent_on_the_general_layer_is_driven_with_its_id_unknown() {
+    // One device answers GetStimStatus, GetDeviceId and GetExtendedVersion with
+    // UnknownCommand, the other not at all: both are driven, their id shown as unknown.
+    for silent in [false, true] {
+        let o = Sm4Options {
+            silent_on_unknown: silent,
+            ..Default::default()
+        };
+        let style = Style {
+            delay: Duration::from_millis(60),
+            dribble: true,
+        };
+        let dev = Device::spawn(Sm4Dev::new(o), style);
+        let mut stim = RehaMove3::open(&dev.path, sm4_params()).unwrap();
+        let info = stim.connect().unwrap();
+        assert!(
+            info.identity
+                .contains(&("device_id".into(), "unknown".into())),
+            "{:?}",
+            info.identity
+        );
+        assert!(
+            info.notes
+                .iter()
+                .any(|n| n.starts_with("device id unknown")),
+            "{:?}",
+            info.notes
+        );
+        assert!(!info.stopped_left_over);
+        assert!(info.firmware.contains("id unknown"), "{}", info.firmware);
+        stim.arm(arm()).unwrap();
+        run_ramp(&mut stim, &[120, 300], &|pw| {
+            dev.with(|d| d.out == (pw, 24.0))
+        });
+        stim.stop().unwrap();
+        dev.wait_for("stopped", |d| !d.running && !d.initialised);
+        dev.with(|d| {
+            assert!(d.rejected.is_empty(), "{:?}", d.rejected);
+            assert_eq!(d.rx.bad, 0);
+        });
+    }
 }
 
 const P24: Sm4General = Sm4General {
@@ -1300,6 +1348,7 @@ fn sm4_slow_high_voltage_switch_on() {
     let o = Sm4Options {
         init_delay_ms: 250,
         chatter: false,
+        ..Default::default()
     };
     sm4_session(o, Style::default());
 }
