@@ -77,6 +77,18 @@ fn stop_during_the_ramp(
     r.pump_until(&format!("{name} connected"), Duration::from_secs(10), |a| {
         a.status.connection == Connection::Connected
     });
+    if scheme == "rehamove" {
+        // The device panel names the device and firmware it reported at connect.
+        r.pump_until(
+            "the RehaMove3's id and firmware",
+            Duration::from_secs(10),
+            |a| {
+                a.subject.devices.first().is_some_and(|l| {
+                    l.contains("RehaMove3 id FESILC-EMU · firmware 0.1.0 · ScienceMode 4.0.0")
+                })
+            },
+        );
+    }
     r.key(KeyCode::Enter);
     r.pump_until("the zeroing result", Duration::from_secs(15), |a| {
         a.zeroing.result.is_some()
