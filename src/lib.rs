@@ -15,6 +15,7 @@
 //! * [`session`] measurements (zeroing, electrode check), the real-time session engine,
 //!   stop paths and records (docs/DESIGN.md, docs/SAFETY.md)
 //! * [`report`]  SVG session reports
+//! * [`lab`]     a lab's tools: the Lab Streaming Layer out, BIDS and MATLAB exports (docs/FORMATS.md)
 //! * [`workflow`] the workflow engine: one implementation of each step for every front end
 
 pub mod cli;
@@ -22,6 +23,7 @@ pub mod control;
 pub mod device;
 pub mod files;
 pub mod headless;
+pub mod lab;
 pub mod limits;
 pub mod model;
 pub mod numfmt;

@@ -12,6 +12,7 @@ pub mod clock;
 pub mod emulator;
 pub mod fsp;
 pub mod goniometer_stream;
+pub mod lsl_angle;
 pub mod ports;
 pub mod sciencemode;
 pub mod serial;
@@ -194,6 +195,22 @@ pub trait AngleSensor: Send {
     /// All samples that arrived since the last call (oldest first); empty if none.
     fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError>;
     fn describe(&self) -> String;
+    /// How late samples arrive, for a sensor on a network stream (`lsl:`).
+    fn latency(&self) -> Option<lsl_angle::Latency> {
+        None
+    }
+}
+
+/// A separate angle sensor from its spec: `serial:PATH[,BAUD]` (a goniometer on its own
+/// serial link) or `lsl:STREAM_NAME[:CHANNEL]` (a Lab Streaming Layer stream).
+pub fn open_angle_sensor(spec: &str) -> Result<Box<dyn AngleSensor>, DeviceError> {
+    if spec.starts_with("lsl:") {
+        Ok(Box::new(lsl_angle::LslAngleSensor::open_spec(spec)?))
+    } else {
+        Ok(Box::new(goniometer_stream::GoniometerStream::open_spec(
+            spec,
+        )?))
+    }
 }
 
 /// The session's notion of time: simulated subjects advance instantly, hardware in

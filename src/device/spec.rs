@@ -3,7 +3,6 @@
 //! FSP/1 stimulator, docs/PROTOCOL.md), optionally with a separate goniometer stream.
 
 use super::clock::WallClock;
-use super::goniometer_stream::GoniometerStream;
 use super::serial::FspStimulator;
 use super::{AngleSensor, Clock, DeviceError, SimRig, Stimulator};
 use crate::plant::{SimConfig, SubjectParams};
@@ -51,7 +50,8 @@ impl std::str::FromStr for DeviceSpec {
 /// Open the devices for a spec and name them ("sim:stroke-1", "serial:/dev/ttyUSB0").
 /// A simulated subject runs with `params`, noise seed `seed` and fatigue on or off, as
 /// fast as the CPU allows; hardware runs on the wall clock. `angle` names a separate
-/// goniometer stream `serial:PATH[,BAUD]` (default: the stimulator's ANGLE frames).
+/// angle sensor, `serial:PATH[,BAUD]` or `lsl:STREAM[:CHANNEL]` (default: the
+/// stimulator's ANGLE frames).
 pub fn open_devices(
     spec: &DeviceSpec,
     params: &SubjectParams,
@@ -78,7 +78,7 @@ pub fn open_devices(
         DeviceSpec::Serial(path) => {
             let stim = FspStimulator::open(path)?;
             let sensor: Box<dyn AngleSensor> = match angle {
-                Some(a) => Box::new(GoniometerStream::open_spec(a)?),
+                Some(a) => super::open_angle_sensor(a)?,
                 None => Box::new(stim.angle_sensor()),
             };
             (

@@ -116,6 +116,7 @@ pub fn run_case(
         new_subject: false,
         overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
         json: true,
+        lsl: false,
         current_ma: None,
         frequency_hz: None,
         channel: None,

@@ -1,4 +1,5 @@
-//! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv` (docs/FORMATS.md).
+//! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv|--mat | export
+//! --bids DIR` (docs/FORMATS.md).
 
 use crate::files::atomic_write;
 use crate::session::record::{SessionRecord, list_records, records_dir};
@@ -27,17 +28,33 @@ pub enum RecordsCommand {
         #[arg(value_name = "RECORD")]
         dir: PathBuf,
     },
-    /// Export one record as a single tidy CSV (every sample with its iteration's metrics).
+    /// Export one record as a single tidy CSV (every sample with its iteration's metrics),
+    /// as a MATLAB file (`--mat`), or records as a BIDS motion dataset (`--bids DIR`).
+    #[command(group(clap::ArgGroup::new("lab_format").args(["bids", "mat"])))]
     Export {
-        /// A record name as `records list` prints it, or a record folder.
+        /// A record name as `records list` prints it, or a record folder (not with
+        /// `--bids`, nor with `--mat` into a folder).
         #[arg(value_name = "RECORD")]
-        dir: PathBuf,
-        /// The CSV file to write.
+        dir: Option<PathBuf>,
+        /// The file to write (FILE.csv; FILE.mat with `--mat` and a RECORD; with `--mat`
+        /// and no RECORD, the folder that gets one .mat per session).
         #[arg(long, value_name = "FILE.csv")]
-        out: PathBuf,
-        /// Overwrite FILE.csv if it exists (never a file inside the record).
+        out: Option<PathBuf>,
+        /// Overwrite FILE.csv if it exists (never a file inside the record); with
+        /// `--bids`, write into a folder that is not empty.
         #[arg(long)]
         force: bool,
+        /// Write the records as a BIDS motion dataset into DIR: one sub- per subject,
+        /// one ses- per session, one run- per trial (docs/FORMATS.md).
+        #[arg(long, value_name = "DIR")]
+        bids: Option<PathBuf>,
+        /// Write MATLAB files: one struct `session` per record with the samples,
+        /// per-iteration metrics, configuration and events (docs/FORMATS.md).
+        #[arg(long)]
+        mat: bool,
+        /// With `--bids` or `--mat` into a folder: only this profile's sessions.
+        #[arg(long, value_name = "ID")]
+        profile: Option<String>,
     },
     /// Write report.svg into the record folder (sessions write it when they end).
     Report {
@@ -150,13 +167,24 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 println!("STOP at {:.2} s: {}", s.t_s, s.message);
             }
         }
-        RecordsCommand::Export { dir, out, force } => {
-            let dir = find_record(dir, records_flag)?;
-            super::overwrite::check_output(out, &[], &[&dir], *force)?;
-            let r = load(&dir)?;
-            let n = export_csv(&r, out)?;
-            println!("wrote {} ({n} rows)", out.display());
-        }
+        RecordsCommand::Export {
+            dir,
+            out,
+            force,
+            bids,
+            mat,
+            profile,
+        } => export(
+            ExportRequest {
+                record: dir.as_deref(),
+                out: out.as_deref(),
+                force: *force,
+                bids: bids.as_deref(),
+                mat: *mat,
+                profile: profile.as_deref(),
+            },
+            records_flag,
+        )?,
         RecordsCommand::Report { dir } => {
             let dir = find_record(dir, records_flag)?;
             load(&dir)?;
@@ -165,6 +193,116 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         }
     }
     Ok(())
+}
+
+/// What `records export` was asked for.
+struct ExportRequest<'a> {
+    record: Option<&'a Path>,
+    out: Option<&'a Path>,
+    force: bool,
+    bids: Option<&'a Path>,
+    mat: bool,
+    profile: Option<&'a str>,
+}
+
+fn export(q: ExportRequest<'_>, records_flag: Option<&Path>) -> anyhow::Result<()> {
+    if let Some(root) = q.bids {
+        anyhow::ensure!(
+            q.record.is_none() && q.out.is_none(),
+            "--bids DIR exports every record (or one profile's, --profile ID): give no RECORD and no --out"
+        );
+        let non_empty = std::fs::read_dir(root).is_ok_and(|mut d| d.next().is_some());
+        anyhow::ensure!(
+            !non_empty || q.force,
+            "{} is not empty: choose a new folder, or --force to write into it",
+            root.display()
+        );
+        let recs = lab_records(records_flag, q.profile)?;
+        let s = crate::lab::bids::export(&recs, root)?;
+        println!(
+            "wrote the BIDS dataset {} ({} subject(s), {} session(s), {} run(s))",
+            root.display(),
+            s.subjects,
+            s.sessions,
+            s.runs
+        );
+        return Ok(());
+    }
+    let Some(out) = q.out else {
+        anyhow::bail!("give the file to write with --out (or --bids DIR)");
+    };
+    match (q.record, q.mat) {
+        (Some(given), mat) => {
+            anyhow::ensure!(
+                q.profile.is_none() || !mat,
+                "--profile selects records for a folder: give no RECORD with it"
+            );
+            let dir = find_record(given, records_flag)?;
+            super::overwrite::check_output(out, &[], &[&dir], q.force)?;
+            let r = load(&dir)?;
+            if mat {
+                crate::lab::mat::export(&r, out)?;
+                println!("wrote {} ({} samples)", out.display(), r.samples.len());
+            } else {
+                let n = export_csv(&r, out)?;
+                println!("wrote {} ({n} rows)", out.display());
+            }
+        }
+        (None, true) => {
+            let recs = lab_records(records_flag, q.profile)?;
+            std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+            for r in &recs {
+                let name = r.dir.file_name().unwrap_or_default().to_string_lossy();
+                let file = out.join(format!("{name}.mat"));
+                super::overwrite::check_output(&file, &[], &[&r.dir], q.force)?;
+                crate::lab::mat::export(r, &file)?;
+                println!("wrote {}", file.display());
+            }
+        }
+        (None, false) => anyhow::bail!("name the record to export (`fes-ilc records list`)"),
+    }
+    Ok(())
+}
+
+/// The records an export of many takes: every readable record with samples (only
+/// `profile`'s, if given), saying on stderr which it leaves out and why.
+fn lab_records(
+    records_flag: Option<&Path>,
+    profile: Option<&str>,
+) -> anyhow::Result<Vec<SessionRecord>> {
+    let root = records_dir(records_flag)?;
+    let mut out = Vec::new();
+    for d in list_records(&root).with_context(|| root.display().to_string())? {
+        let r = match load(&d) {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("fes-ilc: note: left out {}: {e}", d.display());
+                continue;
+            }
+        };
+        if profile.is_some_and(|p| p != r.config.subject_id) {
+            continue;
+        }
+        if r.status == crate::session::record::RecordStatus::Running {
+            eprintln!(
+                "fes-ilc: note: left out {}: its session is still running",
+                d.display()
+            );
+            continue;
+        }
+        if r.samples.is_empty() {
+            eprintln!("fes-ilc: note: left out {}: no trial sample", d.display());
+            continue;
+        }
+        out.push(r);
+    }
+    anyhow::ensure!(
+        !out.is_empty(),
+        "no session record to export in {}{}",
+        root.display(),
+        profile.map_or(String::new(), |p| format!(" for profile {p}"))
+    );
+    Ok(out)
 }
 
 /// Read a record, first taking over the stale lock of a writer that died (saying so on

@@ -68,7 +68,8 @@ pub struct RunArgs {
     /// FSP/1 stimulator, e.g. the fes-ilc firmware or `fes-ilc emulate`).
     #[arg(long, default_value = "sim")]
     pub device: String,
-    /// Separate goniometer stream `serial:PATH[,BAUD]` (default: ANGLE frames of the device).
+    /// Separate angle sensor: a goniometer stream `serial:PATH[,BAUD]` or a Lab Streaming
+    /// Layer stream `lsl:STREAM_NAME[:CHANNEL]` (default: ANGLE frames of the device).
     #[arg(long)]
     pub angle: Option<String>,
     /// Write the session record (samples, metrics, events, summary) under this folder.
@@ -112,6 +113,11 @@ pub struct RunArgs {
     /// Stimulator channel (1–8) on those devices (default 1).
     #[arg(long)]
     pub channel: Option<u8>,
+    /// Publish the session on the Lab Streaming Layer: a 100 Hz stream named after the
+    /// subject id (angles, pulse width, current, iteration) and its `-markers` stream
+    /// (docs/FORMATS.md). Stimulation never waits for a consumer.
+    #[arg(long)]
+    pub lsl: bool,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -341,6 +347,7 @@ pub fn run_bench(
 ) -> anyhow::Result<Bench> {
     let mut settings = BenchSettings::new("run", a.seed);
     settings.records = a.record.clone();
+    settings.lsl = a.lsl;
     Ok(Bench::new(
         run_profile(a, params)?,
         None,
@@ -367,6 +374,7 @@ pub fn attach_devices(
         bench.profile.stimulation.max_pw_us = device_max;
     }
     bench.attach(opened);
+    bench.ensure_lsl()?;
     Ok(())
 }
 
@@ -477,6 +485,14 @@ pub(crate) fn relax_line(rep: Reporter, step: Option<usize>, iteration: usize, a
     if !rep.json {
         println!("  … {message}");
     }
+}
+
+/// The angle sensor's latency in one line (`lsl:` angle streams).
+pub(crate) fn latency_text(l: &crate::device::lsl_angle::Latency) -> String {
+    format!(
+        "angle stream latency: mean {:.1} ms · max {:.1} ms · last {:.1} ms ({} samples)",
+        l.mean_ms, l.max_ms, l.last_ms, l.samples
+    )
 }
 
 /// The rests of a session in one phrase, when it lengthened them.
@@ -645,8 +661,18 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
+        "angle_latency": done.angle_latency,
+        "lsl_dropped": done.lsl_dropped,
         "seconds": started.elapsed().as_secs_f64(),
     });
+    if !a.json {
+        if let Some(l) = &done.angle_latency {
+            println!("{}", latency_text(l));
+        }
+        if let Some(d) = done.lsl_dropped.filter(|d| *d > 0) {
+            println!("Lab Streaming Layer: {d} item(s) dropped (the publisher fell behind)");
+        }
+    }
     if a.json {
         rep.summary(summary);
     } else if let Some(s) = s {

@@ -27,6 +27,7 @@
 //! trial_s = 24.0
 //! rest_s = 15.0
 //! max_rest_s = 45.0             # optional: rests lengthen up to this when the muscle tires
+//! lsl = true                    # optional: publish sessions on the Lab Streaming Layer
 //!
 //! [zero]                        # written by the zeroing step (optional)
 //! offset_deg = 7.1
@@ -176,6 +177,9 @@ pub struct SessionDefaults {
     /// `rest_s`: fixed rests.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_rest_s: Option<f64>,
+    /// Publish the session on the Lab Streaming Layer (docs/FORMATS.md), as `--lsl`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub lsl: bool,
 }
 
 impl SessionDefaults {
@@ -195,6 +199,7 @@ impl Default for SessionDefaults {
             trial_s: 24.0,
             rest_s: 15.0,
             max_rest_s: None,
+            lsl: false,
         }
     }
 }

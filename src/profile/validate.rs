@@ -203,7 +203,7 @@ fn check_device_spec(spec: &str) -> Result<(), String> {
     ))
 }
 
-/// A separate goniometer stream: `serial:PATH[,BAUD]`, and only with a device that is
+/// A separate angle sensor: `serial:PATH[,BAUD]` or `lsl:STREAM_NAME[:CHANNEL]`, and only with a device that is
 /// not the simulated subject (which measures its own arm: another sensor would be
 /// silently ignored).
 pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
@@ -212,10 +212,13 @@ pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
             "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
         ));
     }
+    if angle.starts_with("lsl:") {
+        return crate::device::lsl_angle::LslAngleSpec::parse(angle).map(|_| ());
+    }
     match angle.strip_prefix("serial:") {
         Some(rest) if !rest.split(',').next().unwrap_or("").is_empty() => Ok(()),
         _ => Err(format!(
-            "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream)"
+            "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream) or lsl:STREAM_NAME[:CHANNEL] (a Lab Streaming Layer stream)"
         )),
     }
 }

@@ -107,6 +107,8 @@ pub struct BenchSettings {
     pub front_end: String,
     /// More entries for the record's `config.toml` (e.g. the script and its step).
     pub record_extra: toml::Table,
+    /// Publish sessions on the Lab Streaming Layer (`--lsl`; a profile can ask too).
+    pub lsl: bool,
 }
 
 impl BenchSettings {
@@ -117,6 +119,7 @@ impl BenchSettings {
             seed,
             front_end: front_end.to_string(),
             record_extra: toml::Table::new(),
+            lsl: false,
         }
     }
 }
@@ -149,6 +152,8 @@ pub struct Bench {
     pub settings: BenchSettings,
     zero: Option<Zero>,
     model: Option<HammersteinModel>,
+    /// The profile's streams on the Lab Streaming Layer, while asked for.
+    lsl: Option<crate::lab::lsl_out::LslPublisher>,
 }
 
 impl Bench {
@@ -173,7 +178,43 @@ impl Bench {
             settings,
             zero: None,
             model: None,
+            lsl: None,
         }
+    }
+
+    /// Publish the profile's streams on the Lab Streaming Layer if the front end or the
+    /// profile asks for them (once per profile: consumers stay connected across its
+    /// sessions), so they are up before the first trial. Nothing stimulates meanwhile.
+    pub fn ensure_lsl(&mut self) -> Result<(), WorkflowError> {
+        if !(self.settings.lsl || self.profile.session.lsl) {
+            self.lsl = None;
+            return Ok(());
+        }
+        let meta = crate::lab::lsl_out::StreamMeta {
+            profile_id: self.profile.id.clone(),
+            device: self.device_name.clone(),
+            controller: self.profile.controller.name.clone(),
+            current_ma: self.profile.stimulation.current_ma.filter(|_| {
+                crate::device::sciencemode::spec::protocol_of(&self.profile.device.stimulator)
+                    .is_some()
+            }),
+        };
+        if self.lsl.as_ref().is_some_and(|p| {
+            p.meta().profile_id == meta.profile_id && p.meta().device == meta.device
+        }) {
+            return Ok(());
+        }
+        self.lsl = None;
+        let p = crate::lab::lsl_out::LslPublisher::open(meta).map_err(|e| {
+            WorkflowError::Invalid(format!("the Lab Streaming Layer outlet cannot open: {e}"))
+        })?;
+        self.lsl = Some(p);
+        Ok(())
+    }
+
+    /// The Lab Streaming Layer publisher, while one is open.
+    pub fn lsl(&mut self) -> Option<&mut crate::lab::lsl_out::LslPublisher> {
+        self.lsl.as_mut()
     }
 
     /// Use these (connected) devices from now on.

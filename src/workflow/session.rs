@@ -96,6 +96,10 @@ pub struct SessionDone {
     pub report: Option<PathBuf>,
     /// Whether the bench now holds the model as this session's online updates left it.
     pub adapted: bool,
+    /// How late the angle samples arrived, for a network angle sensor (`lsl:`).
+    pub angle_latency: Option<crate::device::lsl_angle::Latency>,
+    /// Items the Lab Streaming Layer queue dropped, when the session was published.
+    pub lsl_dropped: Option<u64>,
 }
 
 /// Run the session. A safety or emergency stop is part of the outcome
@@ -123,6 +127,8 @@ pub fn run_session(
             plan.max_rest_s, plan.rest_s
         )));
     }
+    let zero = zero.clone();
+    bench.ensure_lsl()?;
     let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
     // A trajectory beyond the range of motion would only end in a range stop: refused
     // before anything stimulates (the front ends make the same check up front).
@@ -199,6 +205,10 @@ pub fn run_session(
         }
         None => None,
     };
+    let mut lsl = bench.lsl.take();
+    if let Some(p) = lsl.as_mut() {
+        p.new_session(&plan.controller);
+    }
     sink(WorkflowEvent::SessionStarted {
         controller: controller.name().to_string(),
         trajectory: plan.trajectory.to_string(),
@@ -215,6 +225,10 @@ pub fn run_session(
         let mut tee = crate::session::events::FnSink(|ev: SessionEvent| {
             if let SessionEvent::Stopped { t_s, .. } = &ev {
                 stopped_t = Some(*t_s);
+            }
+            // Never waits: a full queue drops (and counts) the item.
+            if let Some(p) = lsl.as_mut() {
+                p.offer(&ev);
             }
             // A session that cannot be recorded stops at once, stimulation first (from
             // this thread, like any emergency stop); the engine ends the trial on its
@@ -305,9 +319,29 @@ pub fn run_session(
         }
     };
     bench.pause.store(false, Ordering::SeqCst);
+    bench.lsl = lsl;
     let outcome = out?;
+    let angle_latency = bench.devices().ok().and_then(|d| d.sensor.latency());
+    let lsl_dropped = bench.lsl.as_ref().map(|p| p.counts().2);
     let record_dir = match record {
-        Some(w) => {
+        Some(mut w) => {
+            let end_t = w.last_t_s();
+            if write_error.is_none()
+                && let Some(l) = angle_latency
+                && let Err(e) = w.log("angle_sensor_latency", end_t, serde_json::json!(l))
+            {
+                write_error = Some(e);
+            }
+            if write_error.is_none()
+                && let Some(d) = lsl_dropped
+                && let Err(e) = w.log(
+                    "lsl_published",
+                    end_t,
+                    serde_json::json!({"dropped_items": d}),
+                )
+            {
+                write_error = Some(e);
+            }
             let path = w.dir().to_path_buf();
             if let Some(source) = write_error {
                 // Stimulation is already off (the engine stopped on the trigger): leave
@@ -364,6 +398,8 @@ pub fn run_session(
         record_dir,
         report,
         adapted,
+        angle_latency,
+        lsl_dropped,
     })
 }
 

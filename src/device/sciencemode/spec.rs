@@ -59,12 +59,11 @@ impl ScienceModeSpec {
         })?;
         let angle = angle.ok_or_else(|| {
             crate::device::DeviceError::Protocol(format!(
-                "{} has no goniometer: give the angle stream with --angle serial:PATH (profile: device.angle)",
+                "{} has no goniometer: give the angle stream with --angle serial:PATH or lsl:STREAM (profile: device.angle)",
                 self.name()
             ))
         })?;
-        let sensor =
-            Box::new(crate::device::goniometer_stream::GoniometerStream::open_spec(angle)?);
+        let sensor = crate::device::open_angle_sensor(angle)?;
         let s: Box<dyn crate::device::Stimulator> = match self.protocol {
             Protocol::ScienceMode2 => {
                 Box::new(super::sm2_driver::RehaStim2::open(&self.path, stim)?)

@@ -34,6 +34,10 @@ pub struct ScriptArgs {
     /// trajectory to what the arm reached, or `keep` the target.
     #[arg(long, value_enum, default_value_t = crate::session::events::UnreachableAction::Stop)]
     pub unreachable: crate::session::events::UnreachableAction,
+    /// Publish the sessions on the Lab Streaming Layer: a 100 Hz stream named after the
+    /// profile id and its `-markers` stream (docs/FORMATS.md).
+    #[arg(long)]
+    pub lsl: bool,
 }
 
 /// What `script` shows of the engine's events: iteration lines (or JSON lines), stops,
@@ -238,6 +242,9 @@ impl Runner<'_> {
             if let Some(r) = crate::headless::run::rests_text(&out.rest_changes) {
                 println!("  {r}");
             }
+            if let Some(l) = &done.angle_latency {
+                println!("  {}", crate::headless::run::latency_text(l));
+            }
         }
         if let Some(c) = &out.stopped {
             anyhow::bail!("session stopped: {c}; record {}", dir.display());
@@ -260,6 +267,8 @@ impl Runner<'_> {
             "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
             "rest_changes": out.rest_changes,
             "target": target,
+            "angle_latency": done.angle_latency,
+            "lsl_dropped": done.lsl_dropped,
             "seconds": started.elapsed().as_secs_f64(),
         }))
     }
@@ -343,9 +352,11 @@ pub fn run(
     let device_name = opened.name.clone();
     let mut settings = BenchSettings::new("script", script.seed);
     settings.records = Some(records);
+    settings.lsl = args.lsl;
     let mut bench = Bench::new(profile, Some(store), estop, settings);
     bench.lock = Some(lock);
     bench.attach(opened);
+    bench.ensure_lsl()?;
     let started = std::time::Instant::now();
     if !args.json {
         println!(

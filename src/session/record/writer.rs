@@ -302,6 +302,11 @@ impl RecordWriter {
         Ok(())
     }
 
+    /// Session time of the last event written (s).
+    pub fn last_t_s(&self) -> f64 {
+        self.summary.last_t_s
+    }
+
     /// Log something that is not a [`SessionEvent`] (a device fault seen outside a trial,
     /// a note by the operator …) to `events.jsonl`, tagged `"event": kind`.
     pub fn log(&mut self, kind: &str, t_s: f64, fields: serde_json::Value) -> io::Result<()> {
