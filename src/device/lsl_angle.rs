@@ -159,7 +159,9 @@ impl LslAngleSensor {
             .recover(false)
             .open(RESOLVE_TIMEOUT)
             .map_err(io)?;
-        let (channel, to_rad) = s.locate(inlet.info()).map_err(DeviceError::Protocol)?;
+        // The full description (channel labels and units) is the source's own answer.
+        let full = found.fetch(RESOLVE_TIMEOUT).map_err(io)?;
+        let (channel, to_rad) = s.locate(&full).map_err(DeviceError::Protocol)?;
         let name = format!("{spec} ({})", found.hostname());
         let shared = Arc::new(Shared::default());
         let sh = shared.clone();
