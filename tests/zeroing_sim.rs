@@ -1,11 +1,15 @@
 //! Zeroing and the electrode check against the simulated subject.
 
-use fes_ilc::device::{Clock, SimRig, Stimulator};
+use fes_ilc::control::Limiter;
+use fes_ilc::device::{AngleSample, AngleSensor, Clock, DeviceError, Devices, SimRig};
 use fes_ilc::plant::{SimConfig, SubjectParams};
 use fes_ilc::profile::{ElectrodeCheckEntry, Verdict};
-use fes_ilc::session::electrode_check::{CheckConfig, ElectrodeCheckError, check_electrodes};
+use fes_ilc::session::electrode_check::{
+    CheckConfig, ElectrodeCheckError, ElectrodeCheckResult, check_electrodes,
+};
+use fes_ilc::session::sensor_watch::SensorFault;
 use fes_ilc::session::zeroing::{ZeroingConfig, ZeroingError, zero_sensor};
-use std::sync::atomic::AtomicBool;
+use fes_ilc::session::{EmergencyStop, SessionConfig, SessionEngine, SessionEvent, StopCause};
 use std::time::Duration;
 
 fn rig(subject: &str, seed: u64) -> SimRig {
@@ -94,26 +98,54 @@ fn zeroing_rejects_a_short_capture() {
     ));
 }
 
-/// Zero, then check; returns the result and the rig.
-fn check_on(
-    subject: &str,
-    q: f64,
-    seed: u64,
+/// The rig's devices, connected.
+fn devices(rig: &SimRig, sensor: Box<dyn AngleSensor>, clock: Box<dyn Clock>) -> Devices {
+    let mut d = Devices {
+        stimulator: Box::new(rig.stimulator()),
+        sensor,
+        clock,
+    };
+    d.stimulator.connect().unwrap();
+    d
+}
+
+/// The check as a trial of a session engine limited to its cap, with `zero_rad` and
+/// `estop`; returns the result and the engine's events.
+fn run_check(
+    d: &mut Devices,
     cfg: &CheckConfig,
+    zero_rad: f64,
+    estop: &EmergencyStop,
 ) -> (
-    fes_ilc::session::electrode_check::ElectrodeCheckResult,
-    SimRig,
+    Result<ElectrodeCheckResult, ElectrodeCheckError>,
+    Vec<SessionEvent>,
 ) {
+    let sc = SessionConfig {
+        limiter: Limiter::new(f64::from(cfg.cap_us), 20.0),
+        rom_min_deg: -10.0,
+        rom_max_deg: 90.0,
+        zero_offset_rad: zero_rad,
+        ..SessionConfig::default()
+    };
+    let mut events = Vec::new();
+    let r = check_electrodes(
+        &mut SessionEngine::new(sc, estop.clone(), &mut events),
+        d,
+        cfg,
+    );
+    (r, events)
+}
+
+/// Zero, then check; returns the result and the rig.
+fn check_on(subject: &str, q: f64, seed: u64, cfg: &CheckConfig) -> (ElectrodeCheckResult, SimRig) {
     let rig = rig(subject, seed);
     rig.with_arm(|a| a.set_electrode_quality(q));
     let mut clock = rig.clock(None);
     let mut sensor = rig.sensor();
     let z = zero_sensor(&mut sensor, &mut clock, &ZeroingConfig::default()).unwrap();
-    let mut stim = rig.stimulator();
-    stim.connect().unwrap();
-    let stop = AtomicBool::new(false);
-    let r = check_electrodes(&mut stim, &mut sensor, &mut clock, cfg, z.offset_rad, &stop).unwrap();
-    (r, rig)
+    let mut d = devices(&rig, Box::new(sensor), Box::new(clock));
+    let (r, _) = run_check(&mut d, cfg, z.offset_rad, &EmergencyStop::new());
+    (r.unwrap(), rig)
 }
 
 /// Pulse width at which the plant's static angle is `rise_deg` above relaxed.
@@ -206,54 +238,244 @@ fn history_flags_a_moved_electrode() {
     assert!(r.history.unwrap().warning.is_some());
 }
 
-/// A clock that raises the stop flag at a given time.
-struct StoppingClock<'a> {
+/// The rig's sensor with its samples spoiled from sensor time `from_s` on.
+#[derive(Debug, Clone, Copy)]
+enum Spoil {
+    Nan,
+    /// The angle keeps the value it had at `from_s`.
+    Frozen,
+    /// The timestamps keep the value they had at `from_s`.
+    StuckClock,
+    /// The angle sinks at this rate (°/s).
+    Sinking(f64),
+    /// Every angle this much higher (°): an arm held flexed.
+    Raised(f64),
+}
+
+struct Spoiled {
+    inner: Box<dyn AngleSensor>,
+    from_s: f64,
+    how: Spoil,
+    held: Option<AngleSample>,
+}
+
+impl AngleSensor for Spoiled {
+    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
+        let mut batch = self.inner.drain()?;
+        for s in batch.iter_mut().filter(|s| s.t_s >= self.from_s) {
+            let held = *self.held.get_or_insert(*s);
+            match self.how {
+                Spoil::Nan => s.angle_rad = f64::NAN,
+                Spoil::Frozen => s.angle_rad = held.angle_rad,
+                Spoil::StuckClock => s.t_s = held.t_s,
+                Spoil::Sinking(r) => s.angle_rad -= ((s.t_s - self.from_s) * r).to_radians(),
+                Spoil::Raised(d) => s.angle_rad += d.to_radians(),
+            }
+        }
+        Ok(batch)
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+/// What a spoiled check did: how it ended, the widths it sent (time s, µs) and the rig.
+struct Spoilt {
+    result: Result<ElectrodeCheckResult, ElectrodeCheckError>,
+    widths: Vec<(f64, f64)>,
+    rig: SimRig,
+    from_s: f64,
+}
+
+/// Zero stroke-1, then run the check with the sensor spoiled `after_s` into it.
+fn check_spoiled(how: Spoil, after_s: f64, estop: &EmergencyStop) -> Spoilt {
+    let rig = rig("stroke-1", 21);
+    let mut clock = rig.clock(None);
+    let mut sensor = rig.sensor();
+    let z = zero_sensor(&mut sensor, &mut clock, &ZeroingConfig::default()).unwrap();
+    let from_s = clock.now().as_secs_f64() + after_s;
+    let spoiled = Spoiled {
+        inner: Box::new(sensor),
+        from_s,
+        how,
+        held: None,
+    };
+    let mut d = devices(&rig, Box::new(spoiled), Box::new(clock));
+    let (result, events) = run_check(&mut d, &CheckConfig::default(), z.offset_rad, estop);
+    let widths = events
+        .iter()
+        .filter_map(|e| match e {
+            SessionEvent::Sample {
+                t_s,
+                pulse_width_us,
+                ..
+            } => Some((*t_s, *pulse_width_us)),
+            _ => None,
+        })
+        .collect();
+    Spoilt {
+        result,
+        widths,
+        rig,
+        from_s,
+    }
+}
+
+/// The stop a spoiled check ended with; the output is 0 afterwards.
+fn stop_of(s: &Spoilt) -> StopCause {
+    assert_eq!(s.rig.applied_pw_us(), 0.0, "output left on");
+    match &s.result {
+        Err(ElectrodeCheckError::Stopped(cause)) => cause.clone(),
+        other => panic!("the check must stop, not {other:?}"),
+    }
+}
+
+#[test]
+fn a_nan_angle_stops_the_check_at_once() {
+    let s = check_spoiled(Spoil::Nan, 3.0, &EmergencyStop::new());
+    let cause = stop_of(&s);
+    assert!(
+        matches!(
+            cause,
+            StopCause::Sensor {
+                fault: SensorFault::NotFinite { .. }
+            }
+        ),
+        "{cause:?}"
+    );
+    // Stimulating when it came (the ramp had begun), and nothing sent after it.
+    let last = s.widths.last().unwrap();
+    assert!(last.1 > 0.0 && last.1 < 60.0, "{last:?}");
+    assert!(
+        last.0 <= s.from_s + 0.02,
+        "a sample after the NaN: {last:?}"
+    );
+}
+
+#[test]
+fn a_frozen_angle_stops_the_check_before_its_cap() {
+    let s = check_spoiled(Spoil::Frozen, 3.0, &EmergencyStop::new());
+    let cause = stop_of(&s);
+    assert!(
+        matches!(
+            cause,
+            StopCause::Sensor {
+                fault: SensorFault::Frozen { .. }
+            }
+        ),
+        "{cause:?}"
+    );
+    // The assumed threshold (200 µs) + its margin, plus the second it must last.
+    let top = s.widths.iter().map(|w| w.1).fold(0.0, f64::max);
+    assert!(
+        top > 250.0 && top < 400.0,
+        "highest width {top} µs (cap 600)"
+    );
+}
+
+#[test]
+fn a_stuck_sensor_clock_stops_the_check() {
+    let s = check_spoiled(Spoil::StuckClock, 3.0, &EmergencyStop::new());
+    let cause = stop_of(&s);
+    assert!(
+        matches!(
+            cause,
+            StopCause::Sensor {
+                fault: SensorFault::ClockStuck { .. }
+            }
+        ),
+        "{cause:?}"
+    );
+    // Caught within the silence limit (50 ms) of the clock stopping.
+    let last = s.widths.last().unwrap();
+    assert!(last.0 - s.from_s < 0.08, "{last:?}");
+}
+
+#[test]
+fn an_angle_leaving_the_range_of_motion_stops_the_check() {
+    // The engine's range of motion (−10…90° here) holds in the check as in a trial.
+    let s = check_spoiled(Spoil::Sinking(5.0), 3.0, &EmergencyStop::new());
+    match stop_of(&s) {
+        StopCause::RangeOfMotion { angle_deg, .. } => {
+            assert!(angle_deg < -10.0 && angle_deg > -10.5, "{angle_deg}")
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn an_arm_not_at_rest_is_never_stimulated_by_the_check() {
+    // Held 20° above its zero from the start: the check waits, stimulating nothing.
+    let s = check_spoiled(Spoil::Raised(20.0), 0.0, &EmergencyStop::new());
+    match stop_of(&s) {
+        StopCause::NotRelaxed {
+            angle_deg,
+            waited_s,
+        } => {
+            assert!((angle_deg - 20.0).abs() < 2.0, "{angle_deg}");
+            assert!(waited_s >= 30.0, "{waited_s}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(s.widths.is_empty(), "stimulated: {:?}", s.widths.first());
+}
+
+/// A clock that triggers the emergency stop at a given time.
+struct StoppingClock {
     inner: fes_ilc::device::SimClock,
     at: Duration,
-    flag: &'a AtomicBool,
+    estop: EmergencyStop,
 }
-impl Clock for StoppingClock<'_> {
+impl Clock for StoppingClock {
     fn now(&self) -> Duration {
         self.inner.now()
     }
     fn wait_until(&mut self, t: Duration) {
         self.inner.wait_until(t);
-        if self.inner.now() >= self.at {
-            self.flag.store(true, std::sync::atomic::Ordering::SeqCst);
+        if self.inner.now() >= self.at && !self.estop.is_triggered() {
+            self.estop.trigger(StopCause::Operator);
         }
     }
 }
 
 #[test]
-fn stop_flag_stops_the_ramp_at_once() {
+fn the_emergency_stop_stops_the_ramp_at_once() {
     let rig = rig("stroke-1", 11);
+    let mut clock = rig.clock(None);
     let mut sensor = rig.sensor();
-    let mut stim = rig.stimulator();
-    stim.connect().unwrap();
-    let flag = AtomicBool::new(false);
-    // Baseline 1 s, then the ramp: at 5 s the pulse width is ~80 µs.
-    let mut clock = StoppingClock {
-        inner: rig.clock(None),
-        at: Duration::from_secs(5),
-        flag: &flag,
+    let z = zero_sensor(&mut sensor, &mut clock, &ZeroingConfig::default()).unwrap();
+    let estop = EmergencyStop::new();
+    // Baseline 1 s, then the ramp: 5 s in, the pulse width is ~80 µs.
+    let at = clock.now() + Duration::from_secs(5);
+    let stopping = StoppingClock {
+        inner: clock,
+        at,
+        estop: estop.clone(),
     };
-    let e = check_electrodes(
-        &mut stim,
-        &mut sensor,
-        &mut clock,
-        &CheckConfig::default(),
-        0.0,
-        &flag,
-    )
-    .unwrap_err();
-    match e {
-        ElectrodeCheckError::Stopped { pw_us } => assert!(pw_us > 50.0 && pw_us < 100.0, "{pw_us}"),
-        e => panic!("{e}"),
-    }
+    let mut d = devices(&rig, Box::new(sensor), Box::new(stopping));
+    let (r, events) = run_check(&mut d, &CheckConfig::default(), z.offset_rad, &estop);
+    assert!(
+        matches!(r, Err(ElectrodeCheckError::Stopped(StopCause::Operator))),
+        "{r:?}"
+    );
+    let last = events
+        .iter()
+        .rev()
+        .find_map(|e| match e {
+            SessionEvent::Sample {
+                t_s,
+                pulse_width_us,
+                ..
+            } => Some((*t_s, *pulse_width_us)),
+            _ => None,
+        })
+        .unwrap();
+    assert!(last.1 > 50.0 && last.1 < 100.0, "{last:?}");
+    assert!(last.0 <= at.as_secs_f64() + 0.011, "{last:?}");
     assert_eq!(rig.applied_pw_us(), 0.0);
-    assert_eq!(stim.applied_pw_us(), 0);
+    assert_eq!(d.stimulator.applied_pw_us(), 0);
     // Stays at 0 afterwards.
-    clock.inner.wait_until(Duration::from_secs(6));
+    d.clock.wait_until(at + Duration::from_secs(1));
     assert_eq!(rig.applied_pw_us(), 0.0);
 }
 
@@ -261,20 +483,21 @@ fn stop_flag_stops_the_ramp_at_once() {
 fn silent_sensor_stops_the_check() {
     let rig = rig("stroke-1", 12);
     rig.set_sensor_alive(false);
-    let mut stim = rig.stimulator();
-    let flag = AtomicBool::new(false);
-    let e = check_electrodes(
-        &mut stim,
-        &mut rig.sensor(),
-        &mut rig.clock(None),
-        &CheckConfig::default(),
-        0.0,
-        &flag,
-    )
-    .unwrap_err();
+    let mut d = devices(&rig, Box::new(rig.sensor()), Box::new(rig.clock(None)));
+    let (r, events) = run_check(&mut d, &CheckConfig::default(), 0.0, &EmergencyStop::new());
     assert!(
-        matches!(e, ElectrodeCheckError::SensorSilence { .. }),
-        "{e}"
+        matches!(
+            r,
+            Err(ElectrodeCheckError::Stopped(
+                StopCause::SensorSilence { .. }
+            ))
+        ),
+        "{r:?}"
+    );
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, SessionEvent::Sample { .. }))
     );
     assert_eq!(rig.applied_pw_us(), 0.0);
 }

@@ -356,17 +356,10 @@ pub fn attach_devices(
     params: &SubjectParams,
 ) -> anyhow::Result<()> {
     let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
-    // `run`'s limit comes from its flags, not from a clinician's profile: a board that
-    // allows less lowers it, said up front (a profile is refused instead, docs/SAFETY.md).
-    let device_max = opened.hard_max_pw_us;
-    if bench.profile.stimulation.max_pw_us > device_max {
-        eprintln!(
-            "fes-ilc: note: {} allows at most {device_max} µs: the session's maximum pulse width is lowered from {} µs to {device_max} µs",
-            opened.name, bench.profile.stimulation.max_pw_us
-        );
-        bench.profile.stimulation.max_pw_us = device_max;
+    // A stimulator that allows less than the limit lowers it, said up front.
+    if let Some(note) = bench.attach(opened) {
+        eprintln!("fes-ilc: note: {note}");
     }
-    bench.attach(opened);
     Ok(())
 }
 
@@ -589,7 +582,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             d if d.starts_with("sim:") => format!("subject {}", &d[4..]),
             d => format!(
                 "device {d} (new-person limits: max {} µs, ROM {:.0}…{:.0}°)",
-                bench.profile.stimulation.max_pw_us,
+                bench.max_pw_us(),
                 bench.profile.range_of_motion.min_deg,
                 bench.profile.range_of_motion.max_deg
             ),

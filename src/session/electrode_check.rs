@@ -10,18 +10,18 @@
 //! verdict and advice follow from the threshold and the gain; the profile's history tells
 //! whether the electrodes moved since the last check.
 //!
-//! Safety: the stop flag is checked every tick and stops output at once (no ramp down);
-//! sensor silence > 50 ms, device faults, a stalled loop and the session's sensor
-//! checks ([`SensorWatch`]: finite samples, a clock that advances, no impossible jumps,
-//! the frozen-angle rules) stop at once too.
+//! Safety: the ramp is a [`TrialInput`] of the session engine, so it has every stop
+//! path of a trial (docs/SAFETY.md): the emergency stop, a stalled loop, sensor silence,
+//! device faults, the sensor checks (finite samples, a clock that advances, no
+//! impossible jumps, the frozen-angle rules), the range of motion and the overshoot
+//! guard, and its widths pass the engine's [`super::output_chain::OutputChain`].
 
-use super::sensor_watch::{FrozenRule, SampleCheck, SensorFault, SensorWatch};
-use crate::device::{AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, Stimulator};
+use super::engine::{Devices, SessionEngine, TrialInput};
+use super::events::StopCause;
 use crate::profile::{ElectrodeCheckEntry, Verdict};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, SystemTime};
+use std::time::SystemTime;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -30,8 +30,6 @@ pub struct CheckConfig {
     pub ramp_us_per_s: f64,
     /// Ramp down at the end (µs per second).
     pub ramp_down_us_per_s: f64,
-    /// SET period (ms).
-    pub tick_ms: u64,
     /// Relaxed baseline at 0 µs before the ramp (s).
     pub baseline_s: f64,
     /// Angle rise over the baseline that defines the motor threshold (°).
@@ -43,7 +41,7 @@ pub struct CheckConfig {
     pub probe_above_us: f64,
     /// Moving average over this many samples (to beat the sensor noise).
     pub average_samples: usize,
-    /// Ramp cap (µs): the profile's `max_pw_us`.
+    /// Ramp cap (µs); the engine's ceiling caps it too.
     pub cap_us: u16,
     /// Stop the ramp if the zeroed angle exceeds this (°).
     pub max_angle_deg: f64,
@@ -53,19 +51,12 @@ pub struct CheckConfig {
     pub weak_threshold_us: f64,
     /// A response gain below this is "weak" (° per 100 µs).
     pub weak_gain_deg_per_100us: f64,
-    /// Sensor silence that stops the check (ms).
-    pub max_silence_ms: f64,
-    /// Device watchdog to arm with (ms).
-    pub watchdog_ms: u16,
     /// Earlier checks (the profile's history, oldest first) to compare against.
     pub history: Vec<ElectrodeCheckEntry>,
     /// A threshold change above this fraction … (0.25 = 25 %)
     pub moved_fraction: f64,
     /// … or above this many µs means the electrodes moved.
     pub moved_us: f64,
-    /// When the angle counts as frozen ([`FrozenRule::for_electrode_check`]).
-    #[serde(skip)]
-    pub frozen: FrozenRule,
 }
 
 impl Default for CheckConfig {
@@ -73,7 +64,6 @@ impl Default for CheckConfig {
         Self {
             ramp_us_per_s: 20.0,
             ramp_down_us_per_s: 100.0,
-            tick_ms: 10,
             baseline_s: 1.0,
             rise_deg: 3.0,
             probe_rise_deg: 15.0,
@@ -84,12 +74,9 @@ impl Default for CheckConfig {
             gain_window_us: 40.0,
             weak_threshold_us: 300.0,
             weak_gain_deg_per_100us: 5.0,
-            max_silence_ms: 50.0,
-            watchdog_ms: 100,
             history: Vec::new(),
             moved_fraction: 0.25,
             moved_us: 40.0,
-            frozen: FrozenRule::default(),
         }
     }
 }
@@ -159,20 +146,9 @@ pub struct HistoryComparison {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ElectrodeCheckError {
-    #[error("electrode check: {0}")]
-    Device(#[from] DeviceError),
-    #[error("electrode check stopped by the operator at {pw_us:.0} µs; output is 0")]
-    Stopped { pw_us: f64 },
-    #[error("electrode check stopped: angle sensor silent for {silent_ms:.0} ms; output is 0")]
-    SensorSilence { silent_ms: f64 },
+    /// A stop path of the engine ended the check; the output is 0.
     #[error("electrode check stopped: {0}; output is 0")]
-    Fault(DeviceFault),
-    #[error("electrode check stopped: angle sensor: {0}; output is 0")]
-    Sensor(SensorFault),
-    #[error(
-        "electrode check stopped: control loop stalled for {stalled_ms:.0} ms (limit {limit_ms:.0} ms); output is 0"
-    )]
-    Stalled { stalled_ms: f64, limit_ms: f64 },
+    Stopped(StopCause),
     #[error("electrode check: bad configuration: {0}")]
     Config(String),
 }
@@ -233,90 +209,167 @@ pub fn compare_with_history(
     Some(cmp)
 }
 
-struct Ramp<'a> {
-    stim: &'a mut dyn Stimulator,
-    sensor: &'a mut dyn AngleSensor,
-    clock: &'a mut dyn Clock,
-    stop_flag: &'a AtomicBool,
-    cfg: &'a CheckConfig,
-    zero: f64,
-    t: Duration,
-    last_sample: Duration,
-    window: VecDeque<f64>,
-    /// Averaged zeroed angle (°), once the window is full.
-    avg_deg: Option<f64>,
-    /// Latest zeroed angle (°).
-    last_deg: Option<f64>,
-    watch: SensorWatch,
-    /// Lateness at the start (not a stall) and the longest the loop may fall behind.
-    backlog: Duration,
-    stall_limit: Duration,
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// At 0 µs, until this many readings of the relaxed arm were taken.
+    Baseline,
+    Rise,
+    /// The smooth ramp down after the rise ended.
+    Down,
+    Done,
 }
 
-impl Ramp<'_> {
-    /// One tick: command `pw`, wait, read the sensor, run the safety checks.
-    fn tick(&mut self, pw: f64) -> Result<(), ElectrodeCheckError> {
-        if self.stop_flag.load(Ordering::SeqCst) {
-            return Err(ElectrodeCheckError::Stopped { pw_us: pw });
+/// The threshold ramp as the engine's trial input: every width it asks for is answered
+/// by the next zeroed angle.
+struct ThresholdRamp<'a> {
+    cfg: &'a CheckConfig,
+    /// Rise and fall per sample (µs) and the cap.
+    step_us: f64,
+    down_us: f64,
+    cap_us: f64,
+    baseline_samples: usize,
+    phase: Phase,
+    pw_us: f64,
+    base: Vec<f64>,
+    baseline_deg: f64,
+    window: VecDeque<f64>,
+    /// Latest zeroed angle (°).
+    last_deg: f64,
+    /// (width, averaged rise) over the rise.
+    trace: Vec<(f64, f64)>,
+    max_rise_deg: f64,
+    threshold_us: Option<f64>,
+    end: Option<RampEnd>,
+    peak_us: f64,
+}
+
+impl<'a> ThresholdRamp<'a> {
+    fn new(cfg: &'a CheckConfig, cap_us: f64, ts_s: f64) -> Self {
+        let step_us = cfg.ramp_us_per_s * ts_s;
+        Self {
+            cfg,
+            step_us,
+            down_us: cfg.ramp_down_us_per_s.max(cfg.ramp_us_per_s) * ts_s,
+            cap_us,
+            baseline_samples: (cfg.baseline_s.max(0.2) / ts_s).round() as usize,
+            phase: Phase::Baseline,
+            pw_us: 0.0,
+            base: Vec::new(),
+            baseline_deg: 0.0,
+            window: VecDeque::new(),
+            last_deg: 0.0,
+            trace: Vec::new(),
+            max_rise_deg: f64::NEG_INFINITY,
+            threshold_us: None,
+            end: None,
+            peak_us: 0.0,
         }
-        let pw_cmd = pw.clamp(0.0, self.cfg.cap_us as f64).round() as u16;
-        self.stim.set_pulse_width(pw_cmd)?;
-        self.t += Duration::from_millis(self.cfg.tick_ms);
-        self.clock.wait_until(self.t);
-        let late = self.clock.late_by(self.t).saturating_sub(self.backlog);
-        if late > self.stall_limit {
-            return Err(ElectrodeCheckError::Stalled {
-                stalled_ms: late.as_secs_f64() * 1e3,
-                limit_ms: self.stall_limit.as_secs_f64() * 1e3,
-            });
-        }
-        if let Some(f) = self.stim.take_fault() {
-            return Err(ElectrodeCheckError::Fault(f));
-        }
-        let batch = self.sensor.drain()?;
-        let now = self.clock.now();
-        for s in batch {
-            match self.watch.sample(&s, now) {
-                Ok(SampleCheck::Accepted) => {}
-                Ok(SampleCheck::Glitch { .. }) => continue,
-                Err(f) => return Err(ElectrodeCheckError::Sensor(f)),
+    }
+
+    /// Most samples the ramp can take: baseline, rise to the cap, fall from it.
+    fn max_samples(&self) -> usize {
+        let rise = (self.cap_us / self.step_us).ceil() as usize;
+        let fall = (self.cap_us / self.down_us).ceil() as usize;
+        self.baseline_samples + rise + fall + 2
+    }
+
+    /// The averaged angle (°), once the window is full.
+    fn averaged_deg(&self) -> Option<f64> {
+        (self.window.len() >= self.cfg.average_samples.max(1))
+            .then(|| self.window.iter().sum::<f64>() / self.window.len() as f64)
+    }
+
+    /// How the rise ends at the width just answered, if it does.
+    fn judge(&mut self) -> Option<RampEnd> {
+        let cfg = self.cfg;
+        let pw = self.pw_us;
+        if let Some(a) = self.averaged_deg() {
+            let rise = a - self.baseline_deg;
+            self.max_rise_deg = self.max_rise_deg.max(rise);
+            self.trace.push((pw, rise));
+            if self.threshold_us.is_none() && rise >= cfg.rise_deg {
+                self.threshold_us = Some(pw);
             }
-            self.last_sample = now;
-            let deg = (s.angle_rad - self.zero).to_degrees();
-            self.last_deg = Some(deg);
-            self.window.push_back(deg);
+            if rise >= cfg.probe_rise_deg {
+                return Some(RampEnd::Probed);
+            }
+            if a >= cfg.max_angle_deg {
+                return Some(RampEnd::AngleLimit);
+            }
+        }
+        if self.last_deg >= cfg.max_angle_deg {
+            return Some(RampEnd::AngleLimit);
+        }
+        if self
+            .threshold_us
+            .is_some_and(|t| pw >= t + cfg.probe_above_us)
+        {
+            return Some(RampEnd::ProbeLimit);
+        }
+        (pw >= self.cap_us).then_some(RampEnd::Cap)
+    }
+
+    fn ramp_down(&mut self) -> f64 {
+        self.pw_us = (self.pw_us - self.down_us).max(0.0);
+        if self.pw_us == 0.0 {
+            self.phase = Phase::Done;
+        }
+        self.pw_us
+    }
+}
+
+impl TrialInput for ThresholdRamp<'_> {
+    fn request(&mut self, k: usize, last_angle_rad: f64) -> f64 {
+        if k > 0 {
+            // The arm's answer to the width asked for at k − 1.
+            self.last_deg = last_angle_rad.to_degrees();
+            self.window.push_back(self.last_deg);
             if self.window.len() > self.cfg.average_samples.max(1) {
                 self.window.pop_front();
             }
         }
-        let silent_ms = (now.saturating_sub(self.last_sample)).as_secs_f64() * 1e3;
-        if silent_ms > self.cfg.max_silence_ms {
-            return Err(ElectrodeCheckError::SensorSilence { silent_ms });
+        match self.phase {
+            Phase::Baseline => {
+                if k > 0 {
+                    self.base.push(self.last_deg);
+                }
+                if self.base.len() < self.baseline_samples {
+                    return 0.0;
+                }
+                self.baseline_deg = self.base.iter().sum::<f64>() / self.base.len() as f64;
+                self.phase = Phase::Rise;
+                self.pw_us = self.step_us.min(self.cap_us);
+                self.pw_us
+            }
+            Phase::Rise => match self.judge() {
+                Some(end) => {
+                    self.end = Some(end);
+                    self.peak_us = self.pw_us;
+                    self.phase = Phase::Down;
+                    self.ramp_down()
+                }
+                None => {
+                    self.pw_us = (self.pw_us + self.step_us).min(self.cap_us);
+                    self.pw_us
+                }
+            },
+            Phase::Down => self.ramp_down(),
+            Phase::Done => 0.0,
         }
-        if let Some(d) = self.last_deg {
-            self.watch
-                .tick(d.to_radians(), f64::from(pw_cmd))
-                .map_err(ElectrodeCheckError::Sensor)?;
-        }
-        if self.window.len() >= self.cfg.average_samples.max(1) {
-            self.avg_deg = Some(self.window.iter().sum::<f64>() / self.window.len() as f64);
-        }
-        if self.stop_flag.load(Ordering::SeqCst) {
-            return Err(ElectrodeCheckError::Stopped { pw_us: pw });
-        }
-        Ok(())
+    }
+
+    fn finished(&self) -> bool {
+        self.phase == Phase::Done
     }
 }
 
-/// Run the electrode check. The stimulator must be connected; it is armed with
-/// `config.cap_us` and left stopped (output 0) on every return path.
+/// Run the electrode check as a trial of `engine` (its configuration: the ceiling, the
+/// range of motion, the zero, the frozen-angle rule for the check) on `devices`, whose
+/// stimulator is connected. Stimulation is stopped however it ends.
 pub fn check_electrodes(
-    stim: &mut dyn Stimulator,
-    sensor: &mut dyn AngleSensor,
-    clock: &mut dyn Clock,
+    engine: &mut SessionEngine<'_>,
+    devices: &mut Devices,
     config: &CheckConfig,
-    zero_offset_rad: f64,
-    stop_flag: &AtomicBool,
 ) -> Result<ElectrodeCheckResult, ElectrodeCheckError> {
     if !(config.ramp_us_per_s > 0.0 && config.ramp_us_per_s <= 200.0) {
         return Err(ElectrodeCheckError::Config(format!(
@@ -330,115 +383,29 @@ pub fn check_electrodes(
             config.cap_us
         )));
     }
-    if config.tick_ms == 0 || config.tick_ms > 20 {
-        return Err(ElectrodeCheckError::Config("tick must be 1…20 ms".into()));
-    }
-    let stop_handle = stim.stop_handle();
-    let result = run_check(stim, sensor, clock, config, zero_offset_rad, stop_flag);
-    // Output reads 0 on every path: an error stops at once, success after the ramp down.
-    (stop_handle)();
-    let _ = stim.stop();
-    result
+    let sc = engine.config();
+    let cap = f64::from(config.cap_us).min(sc.limiter.max_pw_us);
+    let mut ramp = ThresholdRamp::new(config, cap, sc.ts_s);
+    // The guard's reference: the check never aims past its angle limit.
+    let ceiling = vec![config.max_angle_deg.to_radians(); ramp.max_samples()];
+    engine
+        .guarded_trial(0, devices, &ceiling, &mut ramp)
+        .map_err(ElectrodeCheckError::Stopped)?;
+    Ok(verdict_of(&ramp))
 }
 
-fn run_check(
-    stim: &mut dyn Stimulator,
-    sensor: &mut dyn AngleSensor,
-    clock: &mut dyn Clock,
-    cfg: &CheckConfig,
-    zero: f64,
-    stop_flag: &AtomicBool,
-) -> Result<ElectrodeCheckResult, ElectrodeCheckError> {
-    if stop_flag.load(Ordering::SeqCst) {
-        return Err(ElectrodeCheckError::Stopped { pw_us: 0.0 });
-    }
-    sensor.drain()?;
-    stim.arm(ArmSettings {
-        max_pw_us: cfg.cap_us,
-        watchdog_ms: cfg.watchdog_ms,
-    })?;
-    let now = clock.now();
-    let backlog = clock.late_by(now);
-    let stall_limit = Duration::from_millis(u64::from(if stim.has_watchdog() {
-        cfg.watchdog_ms
+/// The verdict, advice and history comparison of a finished ramp.
+fn verdict_of(r: &ThresholdRamp<'_>) -> ElectrodeCheckResult {
+    let cfg = r.cfg;
+    let (threshold, peak, cap) = (r.threshold_us, r.peak_us, r.cap_us);
+    let end = r.end.unwrap_or(RampEnd::Cap);
+    let max_rise = if r.max_rise_deg.is_finite() {
+        r.max_rise_deg
     } else {
-        crate::limits::SIM_STALL_LIMIT_MS
-    }));
-    let mut r = Ramp {
-        stim,
-        sensor,
-        clock,
-        stop_flag,
-        cfg,
-        zero,
-        t: now,
-        last_sample: now,
-        window: VecDeque::new(),
-        avg_deg: None,
-        last_deg: None,
-        watch: SensorWatch::new(cfg.frozen, cfg.tick_ms as f64 / 1000.0),
-        backlog,
-        stall_limit,
-    };
-    let dt = cfg.tick_ms as f64 / 1000.0;
-    // Baseline at 0 µs.
-    let mut base = Vec::new();
-    let n_base = (cfg.baseline_s.max(0.2) / dt).round() as usize;
-    for _ in 0..n_base {
-        r.tick(0.0)?;
-        if let Some(d) = r.last_deg {
-            base.push(d);
-        }
-    }
-    let baseline = if base.is_empty() {
         0.0
-    } else {
-        base.iter().sum::<f64>() / base.len() as f64
     };
-    // Rising ramp.
-    let step = cfg.ramp_us_per_s * dt;
-    let cap = cfg.cap_us as f64;
-    let mut pw = 0.0f64;
-    let mut trace: Vec<(f64, f64)> = Vec::new(); // (pw, averaged rise)
-    let mut max_rise = f64::NEG_INFINITY;
-    let mut threshold: Option<f64> = None;
-    let end = loop {
-        pw = (pw + step).min(cap);
-        r.tick(pw)?;
-        if let Some(a) = r.avg_deg {
-            let rise = a - baseline;
-            max_rise = max_rise.max(rise);
-            trace.push((pw, rise));
-            if threshold.is_none() && rise >= cfg.rise_deg {
-                threshold = Some(pw);
-            }
-            if rise >= cfg.probe_rise_deg {
-                break RampEnd::Probed;
-            }
-            if a >= cfg.max_angle_deg {
-                break RampEnd::AngleLimit;
-            }
-        }
-        if r.last_deg.is_some_and(|d| d >= cfg.max_angle_deg) {
-            break RampEnd::AngleLimit;
-        }
-        if threshold.is_some_and(|t| pw >= t + cfg.probe_above_us) {
-            break RampEnd::ProbeLimit;
-        }
-        if pw >= cap {
-            break RampEnd::Cap;
-        }
-    };
-    let peak = pw;
-    // Smooth ramp down, then stop (in check_electrodes).
-    let down = cfg.ramp_down_us_per_s.max(step) * dt;
-    while pw > 0.0 {
-        pw = (pw - down).max(0.0);
-        r.tick(pw)?;
-    }
-    let max_rise = if max_rise.is_finite() { max_rise } else { 0.0 };
     let reached = max_rise >= cfg.probe_rise_deg;
-    let gain = fit_gain(&trace, peak - cfg.gain_window_us).map(|g| g * 100.0);
+    let gain = fit_gain(&r.trace, peak - cfg.gain_window_us).map(|g| g * 100.0);
     let verdict = match (threshold, gain) {
         (None, _) => Verdict::NoResponse,
         (Some(t), g)
@@ -475,19 +442,19 @@ fn run_check(
         cfg.moved_fraction,
         cfg.moved_us,
     );
-    Ok(ElectrodeCheckResult {
+    ElectrodeCheckResult {
         verdict,
         threshold_us: threshold,
         gain_deg_per_100us: gain,
         peak_pw_us: peak,
         max_rise_deg: max_rise,
         reached_probe_rise: reached,
-        baseline_deg: baseline,
+        baseline_deg: r.baseline_deg,
         ramp_end: end,
         advice,
         history,
         timestamp: super::zeroing::rfc3339_utc(SystemTime::now()),
-    })
+    }
 }
 
 /// Least-squares slope (° per µs) of rise over pulse width for points with pw ≥ `from_us`.

@@ -6,6 +6,7 @@
 //! as fast as the CPU allows (simulation) or in real time (hardware, demo).
 
 use super::events::{EventSink, SessionEvent, StopCause};
+use super::output_chain::OutputChain;
 use super::overshoot::OvershootGuard;
 use super::safety::EmergencyStop;
 use super::sensor_watch::{SampleCheck, SensorWatch};
@@ -28,9 +29,6 @@ pub enum SessionError {
     Trajectory(#[from] crate::signal::TrajectoryError),
     #[error("{0}")]
     Device(#[from] crate::device::DeviceError),
-    /// The session's maximum pulse width is above what the stimulator allows.
-    #[error("{0}")]
-    DeviceLimit(String),
 }
 
 /// Result of a session: per-iteration metrics, the summary, how it ended.
@@ -135,7 +133,8 @@ pub struct SessionEngine<'a> {
     estop: EmergencyStop,
     sink: &'a mut dyn EventSink,
     pause: Option<Arc<AtomicBool>>,
-    guard: OvershootGuard,
+    /// Guard → limiter → quantizer: the only way to the stimulator.
+    output: OutputChain,
     /// Whether the stimulator has its own watchdog (sets the stall limit).
     device_watchdog: bool,
     /// The angle samples of the last [`crate::limits::RELAXED_WINDOW_S`] of the rest,
@@ -149,13 +148,13 @@ pub struct SessionEngine<'a> {
 
 impl<'a> SessionEngine<'a> {
     pub fn new(cfg: SessionConfig, estop: EmergencyStop, sink: &'a mut dyn EventSink) -> Self {
-        let guard = OvershootGuard::new(cfg.overshoot_margin_deg);
+        let output = OutputChain::new(OvershootGuard::new(cfg.overshoot_margin_deg), cfg.limiter);
         Self {
             cfg,
             estop,
             sink,
             pause: None,
-            guard,
+            output,
             device_watchdog: true,
             rest_samples: Default::default(),
             trajectory_scale: 1.0,
@@ -182,7 +181,7 @@ impl<'a> SessionEngine<'a> {
 
     /// Overshoot-guard episodes so far (calibration and every trial of this engine).
     pub fn guard_episodes(&self) -> usize {
-        self.guard.episodes
+        self.output.guard().episodes
     }
 
     /// Scale the desired trajectory of [`Self::run`] by `f` (a target out of reach,
@@ -202,7 +201,7 @@ impl<'a> SessionEngine<'a> {
     /// Give the overshoot guard what calibration found of the person's recruitment
     /// curve (threshold and span): it cuts and limits the rise in those coordinates.
     pub fn set_recruitment(&mut self, r: Option<super::overshoot::Recruitment>) {
-        self.guard.set_recruitment(r);
+        self.output.guard_mut().set_recruitment(r);
     }
 
     /// Run one guarded trial (every stop path of [`Self::run`] in force) with iteration
@@ -275,7 +274,7 @@ impl<'a> SessionEngine<'a> {
             summary: None,
             stopped: Some(cause),
             update_ms: vec![],
-            overshoot_guard_episodes: self.guard.episodes,
+            overshoot_guard_episodes: self.output.guard().episodes,
             calibration: None,
             fatigue: None,
             rest_changes: vec![],
@@ -327,18 +326,8 @@ impl<'a> SessionEngine<'a> {
         );
         // The stop reaches this stimulator for as long as the session runs.
         let _stop_path = self.estop.register(devices.stimulator.stop_handle());
-        let info = devices.stimulator.connect()?;
+        devices.stimulator.connect()?;
         self.device_watchdog = devices.stimulator.has_watchdog();
-        if f64::from(info.hard_max_pw_us) < self.cfg.limiter.max_pw_us {
-            return Err(SessionError::DeviceLimit(format!(
-                "{} allows at most {} µs but the session's maximum pulse width is {} µs: \
-                 lower the profile's max_pw_us to {} µs or less (nothing was stimulated)",
-                devices.stimulator.describe(),
-                info.hard_max_pw_us,
-                self.cfg.limiter.max_pw_us,
-                info.hard_max_pw_us
-            )));
-        }
         let sensor = &mut devices.sensor;
         let clock = &mut devices.clock;
         let guard = OutputGuard(devices.stimulator.as_mut());
@@ -372,7 +361,7 @@ impl<'a> SessionEngine<'a> {
             let mut applied = Vec::with_capacity(n);
             let mut measured = Vec::with_capacity(n);
             let mut guarded = Vec::with_capacity(n);
-            let ended_before = self.guard.trials_ended;
+            let ended_before = self.output.guard().trials_ended;
             let end = self.trial(
                 it,
                 guard.0,
@@ -384,7 +373,7 @@ impl<'a> SessionEngine<'a> {
                 &mut measured,
                 &mut guarded,
             );
-            if self.guard.trials_ended > ended_before {
+            if self.output.guard().trials_ended > ended_before {
                 outcome.guard_ended_trials.push(it);
             }
             if let TrialEnd::Stopped(cause) = end {
@@ -451,7 +440,7 @@ impl<'a> SessionEngine<'a> {
             }
         }
         drop(guard);
-        outcome.overshoot_guard_episodes = self.guard.episodes;
+        outcome.overshoot_guard_episodes = self.output.guard().episodes;
         outcome.summary = SessionSummary::from_iterations(&outcome.iterations);
         self.sink.emit(SessionEvent::Finished {
             t_s: clock.now().as_secs_f64(),
@@ -536,9 +525,7 @@ impl<'a> SessionEngine<'a> {
         let t0 = clock.now();
         let backlog = clock.late_by(t0);
         let mut last_sample_t = t0;
-        let mut prev_pw = 0.0;
-        let mut quantizer = crate::control::limiter::PulseQuantizer::default();
-        self.guard.new_trial();
+        self.output.start_trial();
         let mut n = desired.len();
         #[allow(clippy::needless_range_loop)] // k runs past the trial into the ramp-down
         for k in 0..n + cfg.limiter.ramp_down(cfg.limiter.max_pw_us).len() {
@@ -553,29 +540,16 @@ impl<'a> SessionEngine<'a> {
             if let Some(cause) = self.check_stall(clock, t0 + ts * k as u32, backlog) {
                 return TrialEnd::Stopped(cause);
             }
-            let (request, shaped) = if in_trial {
+            let out = if in_trial {
                 let asked = input.request(k, last_y);
-                self.guard.set_hint(input.recruitment_hint());
-                let allowed = self.guard.limit(asked, prev_pw);
-                // The guard's cap (not its rise limit, which is a limiter) shaped it.
-                let capped = self.guard.ended() || (self.guard.capping() && allowed < asked - 0.5);
-                (allowed, capped)
+                self.output.trial_sample(asked, input.recruitment_hint())
             } else {
-                (0.0, false)
+                match self.output.ramp_down() {
+                    Some(out) => out,
+                    None => break, // ramped down
+                }
             };
-            let mut pw = cfg.limiter.next(prev_pw, request);
-            if shaped && request <= 0.0 {
-                // The guard's "off" acts at once: the activation lag already delays the
-                // arm's answer, so it does not also wait for the rate limit. (Its cuts
-                // pass the limiter: a cut on a prediction that drops the width at once
-                // drops a rested arm far below the trajectory.)
-                pw = 0.0;
-            }
-            if !in_trial && prev_pw == 0.0 {
-                break; // ramped down
-            }
-            prev_pw = pw;
-            let sent = quantizer.quantize(pw, &cfg.limiter);
+            let (sent, shaped) = (out.sent_us, out.guarded);
             if let Err(e) = stim.set_pulse_width(sent) {
                 return TrialEnd::Stopped(device_cause(e));
             }
@@ -589,7 +563,7 @@ impl<'a> SessionEngine<'a> {
                     for x in &samples {
                         match watch.sample(x, tick) {
                             Ok(SampleCheck::Accepted) => {
-                                last_y = x.angle_rad - cfg.zero_offset_rad;
+                                last_y = zeroed(x, cfg.zero_offset_rad).angle_rad;
                                 last_sample_t = tick;
                             }
                             Ok(SampleCheck::Glitch { jump_deg, dt_s }) => {
@@ -626,13 +600,11 @@ impl<'a> SessionEngine<'a> {
                 });
             }
             if in_trial {
-                self.guard.release_above(cfg.limiter.max_pw_us);
+                let guard = self.output.guard_mut();
+                guard.release_above(cfg.limiter.max_pw_us);
                 let ahead = desired[(k + super::overshoot::LOOKAHEAD_SAMPLES).min(n - 1)];
-                let was_ended = self.guard.ended();
-                if let Some(cap) = self
-                    .guard
-                    .observe(last_y, desired[k], ahead, f64::from(sent))
-                {
+                let was_ended = guard.ended();
+                if let Some(cap) = guard.observe(last_y, desired[k], ahead, f64::from(sent)) {
                     self.sink.emit(SessionEvent::OvershootGuard {
                         iteration: it,
                         k: k + 1,
@@ -642,7 +614,7 @@ impl<'a> SessionEngine<'a> {
                         cut_to_us: cap,
                     });
                 }
-                if self.guard.ended() && !was_ended {
+                if self.output.guard().ended() && !was_ended {
                     self.sink.emit(SessionEvent::GuardEndedTrial {
                         iteration: it,
                         k: k + 1,
@@ -686,9 +658,11 @@ impl<'a> SessionEngine<'a> {
     /// looks at them to know whether the arm is at rest when the next trial starts).
     fn keep_rest_samples(&mut self, sensor: &mut dyn AngleSensor) {
         let Ok(samples) = sensor.drain() else { return };
+        let zero = self.cfg.zero_offset_rad;
         let usable = samples
-            .into_iter()
-            .filter(|s| s.angle_rad.is_finite() && s.t_s.is_finite());
+            .iter()
+            .filter(|s| s.angle_rad.is_finite() && s.t_s.is_finite())
+            .map(|s| zeroed(s, zero));
         self.rest_samples.extend(usable);
         keep_window(&mut self.rest_samples);
     }
@@ -721,7 +695,7 @@ impl<'a> SessionEngine<'a> {
                 match watch.sample(&x, t) {
                     Ok(SampleCheck::Accepted) => {
                         last_sample_t = t;
-                        recent.push_back(x);
+                        recent.push_back(zeroed(&x, zero));
                     }
                     // An impossible jump is dropped (repeated ones are a fault).
                     Ok(SampleCheck::Glitch { .. }) => {}
@@ -731,8 +705,8 @@ impl<'a> SessionEngine<'a> {
             keep_window(&mut recent);
             let waited = t - start;
             if let Some(last) = recent.back() {
-                let y = last.angle_rad - zero;
-                if at_rest(&recent, zero) {
+                let y = last.angle_rad;
+                if at_rest(&recent) {
                     return Ok(y);
                 }
                 if waited.as_secs_f64() >= RELAX_TIMEOUT_S {
@@ -853,12 +827,12 @@ pub fn relax_message(deg: f64) -> String {
     }
 }
 
-/// Whether the samples of the last [`crate::limits::RELAXED_WINDOW_S`] show an arm at
-/// rest: the mean of the latest 0.1 s within [`crate::limits::RELAXED_MAX_DEG`] of the
-/// zero, and the means of the window's two halves less than
+/// Whether the zeroed samples of the last [`crate::limits::RELAXED_WINDOW_S`] show an
+/// arm at rest: the mean of the latest 0.1 s within [`crate::limits::RELAXED_MAX_DEG`]
+/// of the zero, and the means of the window's two halves less than
 /// [`crate::limits::RELAXED_STILL_DEG`] apart (means, so a goniometer's noise is not
 /// taken for movement). With less than 0.1 s of samples only the angle is judged.
-fn at_rest(samples: &std::collections::VecDeque<crate::device::AngleSample>, zero: f64) -> bool {
+fn at_rest(samples: &std::collections::VecDeque<crate::device::AngleSample>) -> bool {
     use crate::limits::{RELAXED_MAX_DEG, RELAXED_STILL_DEG};
     let mean = |xs: &[&crate::device::AngleSample]| {
         xs.iter().map(|s| s.angle_rad).sum::<f64>() / xs.len().max(1) as f64
@@ -872,7 +846,7 @@ fn at_rest(samples: &std::collections::VecDeque<crate::device::AngleSample>, zer
         .copied()
         .filter(|s| last_t - s.t_s < 0.1)
         .collect();
-    if (mean(&latest) - zero).to_degrees().abs() > RELAXED_MAX_DEG {
+    if mean(&latest).to_degrees().abs() > RELAXED_MAX_DEG {
         return false;
     }
     if all.len() < 2 * latest.len() {
@@ -880,6 +854,15 @@ fn at_rest(samples: &std::collections::VecDeque<crate::device::AngleSample>, zer
     }
     let (a, b) = all.split_at(all.len() / 2);
     (mean(b) - mean(a)).to_degrees().abs() <= RELAXED_STILL_DEG
+}
+
+/// The sample as the session sees it: the goniometer's zero offset removed (the one
+/// place it is subtracted).
+fn zeroed(s: &crate::device::AngleSample, zero_rad: f64) -> crate::device::AngleSample {
+    crate::device::AngleSample {
+        t_s: s.t_s,
+        angle_rad: s.angle_rad - zero_rad,
+    }
 }
 
 /// Keep only the samples of the last [`crate::limits::RELAXED_WINDOW_S`] (sensor time).

@@ -7,6 +7,7 @@ pub mod electrode_check;
 pub mod engine;
 pub mod events;
 pub mod fatigue;
+pub mod output_chain;
 pub mod overshoot;
 pub mod prior_check;
 pub mod record;

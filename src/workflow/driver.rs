@@ -295,8 +295,12 @@ impl Control {
             anchor: self.anchor.clone(),
         });
         let info = opened.info.clone();
-        self.bench.attach(opened);
-        Ok(info)
+        // A stimulator that allows less than the profile's maximum lowers it: said with
+        // the device, before anything stimulates.
+        Ok(match self.bench.attach(opened) {
+            Some(note) => format!("{info} · {note}"),
+            None => info,
+        })
     }
 
     fn store(&self) -> Result<&ProfileStore, WorkflowError> {

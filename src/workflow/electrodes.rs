@@ -1,25 +1,24 @@
-//! The electrode check step: the threshold ramp of [`check_electrodes`] on the bench's
-//! devices, stopped by the bench's emergency stop, compared with and appended to the
-//! profile's electrode-check history.
+//! The electrode check step: the threshold ramp of [`check_electrodes`] as a trial of
+//! the session engine on the bench's devices (every stop path of a trial, the bench's
+//! emergency stop), compared with and appended to the profile's electrode-check history.
 
 use super::{Bench, ElectrodeEvent, Sink, WorkflowError, WorkflowEvent};
+use crate::control::Limiter;
 use crate::device::sciencemode::SM4_ELECTRODE_DETECT_MIN_MA;
-use crate::device::{
-    AngleSample, AngleSensor, ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState,
-    Stimulator, StopHandle,
-};
 use crate::profile::Profile;
-use crate::session::StopCause;
 use crate::session::electrode_check::{
     CheckConfig, ElectrodeCheckError, ElectrodeCheckResult, check_electrodes,
 };
-use std::sync::{Arc, Mutex};
+use crate::session::events::FnSink;
+use crate::session::sensor_watch::FrozenRule;
+use crate::session::{SessionConfig, SessionEngine, SessionEvent};
 
 /// What a front end may choose about the check; the rest comes from the profile.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CheckPlan {
     pub ramp_us_per_s: f64,
-    /// Ramp cap (µs); never above the profile's maximum. `None`: the profile's maximum.
+    /// Ramp cap (µs); never above the bench's ceiling ([`Bench::max_pw_us`]). `None`:
+    /// the ceiling.
     pub cap_us: Option<u16>,
 }
 
@@ -32,9 +31,10 @@ impl Default for CheckPlan {
     }
 }
 
-/// Run the check. A check cut short (emergency stop, sensor silence, device fault) is
-/// reported as [`ElectrodeEvent::Stopped`] and returned as [`WorkflowError::Stopped`];
-/// a finished check (any verdict, "no response" included) is written into the profile.
+/// Run the check on the session engine (every stop path of a trial in force). A check
+/// cut short (emergency stop, sensor fault, device fault, range of motion) is reported
+/// as [`ElectrodeEvent::Stopped`] and returned as [`WorkflowError::Stopped`]; a finished
+/// check (any verdict, "no response" included) is written into the profile.
 pub fn electrode_check_step(
     bench: &mut Bench,
     plan: &CheckPlan,
@@ -43,69 +43,46 @@ pub fn electrode_check_step(
     let Some(zero) = bench.zero() else {
         return Err(WorkflowError::Order("zero the sensor first"));
     };
-    let max = bench.profile.stimulation.max_pw_us;
+    let max = bench.max_pw_us();
+    let p = &bench.profile;
     let cc = CheckConfig {
         ramp_us_per_s: plan.ramp_us_per_s,
         cap_us: plan.cap_us.unwrap_or(max).min(max),
-        max_angle_deg: 30.0f64.min(bench.profile.range_of_motion.max_deg),
-        history: bench.profile.electrode_checks.clone(),
-        frozen: crate::session::sensor_watch::FrozenRule::for_electrode_check(&bench.profile),
+        max_angle_deg: 30.0f64.min(p.range_of_motion.max_deg),
+        history: p.electrode_checks.clone(),
         ..CheckConfig::default()
+    };
+    let sc = SessionConfig {
+        limiter: Limiter::new(f64::from(cc.cap_us), p.stimulation.rate_limit_us_per_sample),
+        rom_min_deg: p.range_of_motion.min_deg,
+        rom_max_deg: p.range_of_motion.max_deg,
+        zero_offset_rad: zero.offset_rad,
+        frozen: FrozenRule::for_electrode_check(p),
+        ..SessionConfig::default()
     };
     sink(WorkflowEvent::Electrodes(ElectrodeEvent::Started {
         ramp_us_per_s: cc.ramp_us_per_s,
         cap_us: cc.cap_us as f64,
-        warning: detection_warning(&bench.profile),
+        warning: detection_warning(p),
     }));
     let estop = bench.estop.clone();
-    let state = Arc::new(Mutex::new(RampState::default()));
     let d = bench.devices()?;
+    let mut progress = RampProgress::default();
     let r = {
         let _stimulating = estop.stimulating();
-        let mut stim = StimTap {
-            inner: d.stimulator.as_mut(),
-            state: state.clone(),
-        };
-        let mut sensor = RampTap {
-            inner: d.sensor.as_mut(),
-            sink: &mut *sink,
-            state,
-            zero_rad: zero.offset_rad,
-        };
-        check_electrodes(
-            &mut stim,
-            &mut sensor,
-            d.clock.as_mut(),
-            &cc,
-            zero.offset_rad,
-            estop.flag(),
-        )
+        let mut events = FnSink(|ev: SessionEvent| progress.report(&ev, &mut *sink));
+        let mut engine = SessionEngine::new(sc, estop.clone(), &mut events);
+        check_electrodes(&mut engine, d, &cc)
     };
-    let _ = d.stimulator.stop();
     let r = match r {
         Ok(r) => r,
-        Err(e) => {
-            let cause = match e {
-                ElectrodeCheckError::Stopped { .. } => estop.cause().unwrap_or(StopCause::Operator),
-                ElectrodeCheckError::SensorSilence { silent_ms } => {
-                    StopCause::SensorSilence { silent_ms }
-                }
-                ElectrodeCheckError::Fault(fault) => StopCause::Device { fault },
-                ElectrodeCheckError::Sensor(fault) => StopCause::Sensor { fault },
-                ElectrodeCheckError::Stalled {
-                    stalled_ms,
-                    limit_ms,
-                } => StopCause::Stalled {
-                    stalled_ms,
-                    limit_ms,
-                },
-                other => return Err(other.into()),
-            };
+        Err(ElectrodeCheckError::Stopped(cause)) => {
             sink(WorkflowEvent::Electrodes(ElectrodeEvent::Stopped {
                 cause: cause.clone(),
             }));
             return Err(WorkflowError::Stopped(cause));
         }
+        Err(e) => return Err(e.into()),
     };
     let history = r.history.as_ref().map(|h| {
         h.warning.clone().unwrap_or_else(|| match h.change_us {
@@ -152,93 +129,43 @@ pub fn threshold_change_text(change_us: f64, previous: &str) -> String {
     }
 }
 
-/// The pulse width last commanded (shared by [`StimTap`] and [`RampTap`]).
+/// The ramp's progress for the front ends, from the engine's events: a sample (zeroed
+/// angle, width sent) every fifth tick (50 ms), and the wait for the arm to relax.
 #[derive(Default)]
-struct RampState {
-    pw_us: f64,
+struct RampProgress {
+    t0_s: Option<f64>,
     peak_us: f64,
-    t0: Option<f64>,
-    drains: usize,
 }
 
-/// Notes every commanded pulse width for the progress events; passes everything on.
-struct StimTap<'a> {
-    inner: &'a mut dyn Stimulator,
-    state: Arc<Mutex<RampState>>,
-}
-
-impl Stimulator for StimTap<'_> {
-    fn connect(&mut self) -> Result<DeviceInfo, DeviceError> {
-        self.inner.connect()
-    }
-    fn arm(&mut self, settings: ArmSettings) -> Result<(), DeviceError> {
-        self.inner.arm(settings)
-    }
-    fn set_pulse_width(&mut self, pw_us: u16) -> Result<(), DeviceError> {
-        {
-            let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
-            s.pw_us = pw_us as f64;
-            s.peak_us = s.peak_us.max(pw_us as f64);
-        }
-        self.inner.set_pulse_width(pw_us)
-    }
-    fn keep_alive(&mut self) -> Result<(), DeviceError> {
-        self.inner.keep_alive()
-    }
-    fn stop(&mut self) -> Result<(), DeviceError> {
-        self.state.lock().unwrap_or_else(|p| p.into_inner()).pw_us = 0.0;
-        self.inner.stop()
-    }
-    fn applied_pw_us(&self) -> u16 {
-        self.inner.applied_pw_us()
-    }
-    fn output_state(&self) -> OutputState {
-        self.inner.output_state()
-    }
-    fn take_fault(&mut self) -> Option<DeviceFault> {
-        self.inner.take_fault()
-    }
-    fn stop_handle(&self) -> StopHandle {
-        self.inner.stop_handle()
-    }
-    fn has_watchdog(&self) -> bool {
-        self.inner.has_watchdog()
-    }
-    fn describe(&self) -> String {
-        self.inner.describe()
-    }
-}
-
-/// Reports a sample of the ramp (zeroed angle, pulse width) every fifth drain (50 ms).
-struct RampTap<'a, 's> {
-    inner: &'a mut dyn AngleSensor,
-    sink: &'a mut (dyn FnMut(WorkflowEvent) + Send + 's),
-    state: Arc<Mutex<RampState>>,
-    zero_rad: f64,
-}
-
-impl AngleSensor for RampTap<'_, '_> {
-    fn drain(&mut self) -> Result<Vec<AngleSample>, DeviceError> {
-        let batch = self.inner.drain()?;
-        let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
-        s.drains += 1;
-        if let Some(last) = batch.last()
-            && s.drains > 1
-        {
-            let t0 = *s.t0.get_or_insert(last.t_s);
-            if s.drains.is_multiple_of(5) {
-                (self.sink)(WorkflowEvent::Electrodes(ElectrodeEvent::Sample {
-                    t_s: last.t_s - t0,
-                    angle_deg: (last.angle_rad - self.zero_rad).to_degrees(),
-                    pw_us: s.pw_us,
-                    ramping_up: s.pw_us >= s.peak_us,
-                }));
+impl RampProgress {
+    fn report(&mut self, ev: &SessionEvent, sink: Sink<'_>) {
+        match ev {
+            SessionEvent::Sample {
+                k,
+                t_s,
+                angle_rad,
+                pulse_width_us,
+                ..
+            } => {
+                let t0 = *self.t0_s.get_or_insert(*t_s);
+                self.peak_us = self.peak_us.max(*pulse_width_us);
+                if k % 5 == 0 {
+                    sink(WorkflowEvent::Electrodes(ElectrodeEvent::Sample {
+                        t_s: t_s - t0,
+                        angle_deg: angle_rad.to_degrees(),
+                        pw_us: *pulse_width_us,
+                        // Whole µs dither by 1 around the slow ramp.
+                        ramping_up: *pulse_width_us + 1.0 >= self.peak_us,
+                    }));
+                }
             }
+            SessionEvent::WaitingForRelax { angle_rad, .. } => {
+                sink(WorkflowEvent::Electrodes(ElectrodeEvent::WaitingForRelax {
+                    angle_deg: angle_rad.to_degrees(),
+                }))
+            }
+            _ => {}
         }
-        Ok(batch)
-    }
-    fn describe(&self) -> String {
-        self.inner.describe()
     }
 }
 

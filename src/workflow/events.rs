@@ -53,6 +53,9 @@ pub enum ElectrodeEvent {
         /// check; e.g. a RehaMove3 below 15 mA detects no electrode error).
         warning: Option<String>,
     },
+    /// Before the ramp: the arm is not at rest near its zero yet (zeroed angle), about
+    /// once a second; nothing is stimulated meanwhile.
+    WaitingForRelax { angle_deg: f64 },
     /// One sample of the ramp (zeroed angle), every 50 ms.
     Sample {
         t_s: f64,

@@ -138,6 +138,7 @@ pub struct Bench {
     /// The devices' stop path in the process-wide stop, dropped with them.
     stop_path: Option<crate::session::safety::StopRegistration>,
     device_name: String,
+    /// The connected stimulator's own maximum (its INFO, a ScienceMode device's range).
     device_max_pw_us: Option<u16>,
     device_record: toml::Table,
     pub estop: EmergencyStop,
@@ -176,18 +177,32 @@ impl Bench {
         }
     }
 
-    /// Use these (connected) devices from now on.
-    pub fn attach(&mut self, opened: Opened) {
+    /// Use these (connected) devices from now on. Returns what the front end must say
+    /// before anything stimulates: the stimulator lowers the ceiling
+    /// ([`Bench::max_pw_us`]) below the profile's maximum.
+    pub fn attach(&mut self, opened: Opened) -> Option<String> {
         self.devices = Some(opened.devices);
         self.stop_path = Some(opened.stop_path);
         self.device_name = opened.name;
-        self.device_max_pw_us = opened.device_max_pw_us;
+        self.device_max_pw_us = Some(opened.hard_max_pw_us);
         self.device_record = opened.record_extra;
+        let (profile_max, ceiling) = (self.profile.stimulation.max_pw_us, self.max_pw_us());
+        (ceiling < profile_max).then(|| {
+            format!(
+                "{} allows at most {ceiling} µs: the session's maximum pulse width is lowered from {profile_max} µs to {ceiling} µs",
+                self.device_name
+            )
+        })
     }
 
-    /// The stimulator's own pulse-width ceiling, once connected.
-    pub fn device_max_pw_us(&self) -> Option<u16> {
+    /// The pulse-width ceiling of every stimulating step (docs/SAFETY.md, "Board
+    /// maximum"): the profile's maximum, lowered to what the attached stimulator allows.
+    /// The one place it is decided; the limiter, the arming and the electrode check's
+    /// cap all take it from here.
+    pub fn max_pw_us(&self) -> u16 {
+        let profile_max = self.profile.stimulation.max_pw_us;
         self.device_max_pw_us
+            .map_or(profile_max, |d| profile_max.min(d))
     }
 
     /// What the record keeps about the connected device.
@@ -323,10 +338,6 @@ pub fn open_profile_devices(
         name,
         info: line,
         simulated: sim,
-        // A ScienceMode stimulator's pulse-width range is a property of the device
-        // (RehaStim2: 500 µs) and caps the session; an FSP/1 board below the profile's
-        // maximum is refused by the session engine instead (docs/SAFETY.md).
-        device_max_pw_us: matches!(spec, DeviceSpec::ScienceMode(_)).then_some(info.hard_max_pw_us),
         hard_max_pw_us: info.hard_max_pw_us,
         record_extra,
     })
@@ -342,10 +353,8 @@ pub struct Opened {
     /// The device's description line (channels, pulse-width range, firmware).
     pub info: String,
     pub simulated: bool,
-    /// The stimulator's own pulse-width ceiling where it caps the limiter (ScienceMode
-    /// devices; RehaStim2: 500 µs).
-    pub device_max_pw_us: Option<u16>,
-    /// The device's reported hard maximum (any device; FSP/1: its INFO).
+    /// The stimulator's own maximum (FSP/1: its INFO; RehaStim2: 500 µs): it lowers the
+    /// session's ceiling ([`Bench::max_pw_us`]).
     pub hard_max_pw_us: u16,
     /// What the record keeps about the device (current, frequency, channel).
     pub record_extra: toml::Table,

@@ -64,8 +64,14 @@ impl SessionPlan {
         })
     }
 
-    /// The engine's configuration for this plan on `profile`'s limits.
-    pub fn session_config(&self, profile: &Profile, zero_offset_rad: f64) -> SessionConfig {
+    /// The engine's configuration for this plan on `profile`'s limits, with the
+    /// pulse-width ceiling decided when the devices were attached ([`Bench::max_pw_us`]).
+    pub fn session_config(
+        &self,
+        profile: &Profile,
+        max_pw_us: u16,
+        zero_offset_rad: f64,
+    ) -> SessionConfig {
         SessionConfig {
             iterations: self.iterations,
             trial_samples: (self.trial_s / TS_S).round() as usize,
@@ -74,7 +80,7 @@ impl SessionPlan {
             max_rest_s: self.max_rest_s.max(self.rest_s),
             trajectory: self.trajectory.clone(),
             limiter: Limiter::new(
-                f64::from(profile.stimulation.max_pw_us),
+                f64::from(max_pw_us),
                 profile.stimulation.rate_limit_us_per_sample,
             ),
             rom_min_deg: profile.range_of_motion.min_deg,
@@ -123,16 +129,12 @@ pub fn run_session(
             plan.max_rest_s, plan.rest_s
         )));
     }
-    let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
+    let cfg = plan.session_config(&bench.profile, bench.max_pw_us(), zero.offset_rad);
     // A trajectory beyond the range of motion would only end in a range stop: refused
     // before anything stimulates (the front ends make the same check up front).
     plan.trajectory
         .check_within(cfg.rom_min_deg, cfg.rom_max_deg)
         .map_err(WorkflowError::Invalid)?;
-    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
-    if let Some(dmax) = bench.device_max_pw_us() {
-        cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(dmax));
-    }
     let limiter = cfg.limiter;
     // A model fitted to this person (now or in an earlier session) starts from below.
     let build = |m: &crate::model::HammersteinModel| -> Result<_, WorkflowError> {

@@ -65,6 +65,9 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
             angle_rad,
             ..
         }) => crate::headless::run::relax_line(rep, Some(step), *iteration, *angle_rad),
+        WorkflowEvent::Electrodes(crate::workflow::ElectrodeEvent::WaitingForRelax {
+            angle_deg,
+        }) => crate::headless::run::relax_line(rep, Some(step), 0, angle_deg.to_radians()),
         WorkflowEvent::Session(SessionEvent::TargetChecked { target, .. }) if !target.reachable => {
             rep.progress(json!({
                 "event": "target_unreachable", "step": step, "target": target,
@@ -345,7 +348,10 @@ pub fn run(
     settings.records = Some(records);
     let mut bench = Bench::new(profile, Some(store), estop, settings);
     bench.lock = Some(lock);
-    bench.attach(opened);
+    // A stimulator that allows less than the profile's maximum lowers it, said up front.
+    if let Some(note) = bench.attach(opened) {
+        eprintln!("fes-ilc: note: {note}");
+    }
     let started = std::time::Instant::now();
     if !args.json {
         println!(

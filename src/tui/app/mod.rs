@@ -269,7 +269,7 @@ impl App {
             || self.zeroing.progress.is_some()
             || matches!(
                 self.electrodes.phase,
-                RampPhase::RampUp | RampPhase::RampDown
+                RampPhase::WaitingForRelax | RampPhase::RampUp | RampPhase::RampDown
             )
             || self.model.progress.is_some()
     }

@@ -164,6 +164,8 @@ pub struct ZeroingView {
 pub enum RampPhase {
     #[default]
     Ready,
+    /// Before the ramp: nothing is stimulated until the arm is at rest near its zero.
+    WaitingForRelax,
     RampUp,
     RampDown,
     Done,
@@ -214,6 +216,8 @@ pub struct ElectrodeView {
     pub max_angle_deg: f64,
     /// What the stimulator cannot detect at the profile's current (shown in the panel).
     pub device_warning: Option<String>,
+    /// The zeroed angle while the check waits for the arm to relax (°).
+    pub relax_deg: f64,
     pub result: Option<ElectrodeResult>,
 }
 

@@ -66,10 +66,11 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     pulse::render(frame, gauge_a, app, pw_now, " pulse width");
 
     let phase = match e.phase {
-        RampPhase::Ready => "ready — Enter starts the ramp",
-        RampPhase::RampUp => "ramping up",
-        RampPhase::RampDown => "ramping down",
-        RampPhase::Done => "done",
+        RampPhase::Ready => "ready — Enter starts the ramp".into(),
+        RampPhase::WaitingForRelax => crate::session::engine::relax_message(e.relax_deg),
+        RampPhase::RampUp => "ramping up".into(),
+        RampPhase::RampDown => "ramping down".into(),
+        RampPhase::Done => "done".into(),
     };
     let mut lines = vec![
         Line::from("Arm relaxed, resting."),

@@ -97,6 +97,10 @@ pub(super) fn electrodes(app: &mut App, e: &ElectrodeEvent) {
             app.electrodes.device_warning = warning.clone();
             app.electrodes.phase = RampPhase::RampUp;
         }
+        ElectrodeEvent::WaitingForRelax { angle_deg } => {
+            app.electrodes.phase = RampPhase::WaitingForRelax;
+            app.electrodes.relax_deg = *angle_deg;
+        }
         ElectrodeEvent::Sample {
             t_s,
             angle_deg,
