@@ -4,6 +4,7 @@
 //! `$FES_ILC_BENCH_MODEL`.
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use fes_ilc::control::ControllerKind;
 use fes_ilc::control::factory::{self, ControllerGains, DEFAULT_CONTROLLER};
 use fes_ilc::control::{Limiter, TrialData};
 use fes_ilc::device::SimRig;
@@ -33,21 +34,21 @@ fn bench(c: &mut Criterion) {
     let n = 2400;
     let desired = Trajectory::default().sample(n, TS_S).unwrap();
     let limiter = Limiter::new((p.u_sat_us + 100.0).min(1000.0), 20.0);
-    let mut names = vec!["npoilc"];
-    if DEFAULT_CONTROLLER != "npoilc" {
+    let mut names = vec![ControllerKind::Npoilc];
+    if DEFAULT_CONTROLLER != ControllerKind::Npoilc {
         names.push(DEFAULT_CONTROLLER);
     }
     let mut g = c.benchmark_group("control");
     g.sample_size(20);
     for name in &names {
         // A realistic trial: the controller's first input through the simulated arm.
-        let mut ctl = factory::build(name, &model, &gains, TS_S).unwrap();
+        let mut ctl = factory::build(*name, &model, &gains, TS_S);
         let applied = limiter.limit_trial(&ctl.first(&desired).u_us);
         let trial = run_trial(&p, &SimConfig::default(), &applied, TS_S, 1);
         g.bench_function(format!("update_n2400_{name}"), |b| {
             b.iter_batched(
                 || {
-                    let mut c = factory::build(name, &model, &gains, TS_S).unwrap();
+                    let mut c = factory::build(*name, &model, &gains, TS_S);
                     c.first(&desired);
                     c
                 },
@@ -66,7 +67,7 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function(format!("session_10_iterations_{DEFAULT_CONTROLLER}"), |b| {
         b.iter(|| {
-            let mut ctl = factory::build(DEFAULT_CONTROLLER, &model, &gains, TS_S).unwrap();
+            let mut ctl = factory::build(DEFAULT_CONTROLLER, &model, &gains, TS_S);
             let rig = SimRig::new(p.clone(), SimConfig::default(), 1);
             let mut dev = Devices {
                 stimulator: Box::new(rig.stimulator()),

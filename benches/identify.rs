@@ -56,7 +56,7 @@ fn between_iteration_update(c: &mut Criterion) {
     let n = 2400;
     let desired = Trajectory::default().sample(n, TS_S).unwrap();
     let limiter = Limiter::new((p.u_sat_us + 100.0).min(1000.0), 20.0);
-    let build = || factory::build(DEFAULT_CONTROLLER, &model, &gains, TS_S).unwrap();
+    let build = || factory::build(DEFAULT_CONTROLLER, &model, &gains, TS_S);
     // The session's trials: each input through the simulated arm.
     let mut ctl = build();
     let mut u = limiter.limit_trial(&ctl.first(&desired).u_us);

@@ -93,7 +93,7 @@ fn main() -> anyhow::Result<()> {
             "--seed",
             &seed,
         ]);
-        w.run.controller = ctl.to_string();
+        w.run.controller = ctl.parse().expect("a controller");
         w.run.iterations = iterations;
         if let Some(r) = std::env::var("SWEEP_REST_S")
             .ok()

@@ -33,11 +33,14 @@ fn model() -> HammersteinModel {
 }
 
 /// The applied pulse widths of every trial of a simulated session (µs).
-fn session(model: &HammersteinModel, controller: &str) -> Vec<Vec<f64>> {
+fn session(
+    model: &HammersteinModel,
+    controller: fes_ilc::control::ControllerKind,
+) -> Vec<Vec<f64>> {
     let p = SubjectParams::builtin("stroke-1").unwrap();
     let desired = Trajectory::default().sample(N, TS_S).unwrap();
     let limiter = Limiter::new((p.u_sat_us + 100.0).min(1000.0), 20.0);
-    let mut ctl = factory::build(controller, model, &ControllerGains::default(), TS_S).unwrap();
+    let mut ctl = factory::build(controller, model, &ControllerGains::default(), TS_S);
     let mut u = limiter.limit_trial(&ctl.first(&desired).u_us);
     let mut trials = Vec::new();
     for k in 0..ITERATIONS {
@@ -89,14 +92,15 @@ fn close(a: f64, b: f64) -> bool {
 #[test]
 fn session_pulse_widths_match_the_recorded_ones_on_one_and_two_threads() {
     let m = model();
-    let controllers = ["noilc", "npoilc"];
+    use fes_ilc::control::ControllerKind;
+    let controllers = [ControllerKind::Noilc, ControllerKind::Npoilc];
     let two: Vec<Vec<Vec<f64>>> = controllers
         .iter()
-        .map(|c| on_threads(2, || session(&m, c)))
+        .map(|c| on_threads(2, || session(&m, *c)))
         .collect();
     let one: Vec<Vec<Vec<f64>>> = controllers
         .iter()
-        .map(|c| on_threads(1, || session(&m, c)))
+        .map(|c| on_threads(1, || session(&m, *c)))
         .collect();
     for (c, (a, b)) in controllers.iter().zip(one.iter().zip(&two)) {
         for (k, (ua, ub)) in a.iter().zip(b).enumerate() {

@@ -59,7 +59,11 @@ fn the_default_controller_is_stated_once_and_is_the_profiles_default() {
     }
     let p = fes_ilc::profile::Profile::new_sim("S-1", "stroke-1", fes_ilc::profile::ArmSide::Left)
         .unwrap();
-    assert_eq!(p.controller.name, d, "a new profile uses another default");
+    assert_eq!(
+        p.controller.name,
+        d.name(),
+        "a new profile uses another default"
+    );
 }
 
 #[test]

@@ -2,6 +2,7 @@
 //! a diverging controller reported as not converged.
 
 use clap::Parser;
+use fes_ilc::control::ControllerKind;
 use fes_ilc::headless::compare::{CaseResult, CompareArgs, TEXT_WIDTH, tables};
 use fes_ilc::signal::{IterationMetrics, SessionSummary};
 
@@ -12,7 +13,7 @@ struct W {
 }
 
 /// A case whose per-iteration RMSE is `rmse` (degrees), summarised like a session.
-fn case(controller: &str, subject: &str, trajectory: &str, rmse: &[f64]) -> CaseResult {
+fn case(controller: ControllerKind, subject: &str, trajectory: &str, rmse: &[f64]) -> CaseResult {
     let its: Vec<IterationMetrics> = rmse
         .iter()
         .enumerate()
@@ -20,7 +21,7 @@ fn case(controller: &str, subject: &str, trajectory: &str, rmse: &[f64]) -> Case
         .collect();
     let s = SessionSummary::from_iterations(&its).unwrap();
     CaseResult {
-        controller: controller.into(),
+        controller,
         subject: subject.into(),
         trajectory: trajectory.into(),
         iterations: its.len(),
@@ -41,13 +42,13 @@ fn all_cases(a: &CompareArgs) -> Vec<CaseResult> {
     for c in &a.controllers {
         for s in &a.subjects {
             for t in &a.trajectories {
-                let rmse: &[f64] = if c == "pdilc" {
+                let rmse: &[f64] = if *c == ControllerKind::Pdilc {
                     // Diverging: the error grows every trial (27° at the end).
                     &[6.0, 9.0, 14.0, 20.0, 27.0]
                 } else {
                     &[12.0, 5.0, 3.0, 2.5, 2.4]
                 };
-                v.push(case(c, s, &t.to_string(), rmse));
+                v.push(case(*c, s, &t.to_string(), rmse));
             }
         }
     }

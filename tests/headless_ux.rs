@@ -19,7 +19,10 @@ fn is_empty_dir(d: &Path) -> bool {
 #[test]
 fn bad_arguments_are_refused_before_any_pretraining() {
     let cases: [(&[&str], &str); 5] = [
-        (&["--controller", "npilc"], "unknown controller 'npilc'"),
+        (
+            &["--controller", "npilc"],
+            "invalid value 'npilc' for '--controller",
+        ),
         (&["--max-pw-us", "5000"], "--max-pw-us 5000"),
         (&["--iterations", "0"], "--iterations 0"),
         (&["--device", "bluetooth:x"], "bad device 'bluetooth:x'"),

@@ -8,8 +8,11 @@ use super::poilc::{Npoilc, Poilc, PoilcOptions, first_lad_input};
 use crate::model::IrcKind;
 use crate::model::hammerstein::HammersteinModel;
 
+use super::kind::ControllerKind;
+pub use super::kind::UnknownController;
+
 /// The controller `run`, the TUI and profiles use unless told otherwise.
-pub const DEFAULT_CONTROLLER: &str = "noilc";
+pub const DEFAULT_CONTROLLER: ControllerKind = ControllerKind::Noilc;
 
 /// Gains and options a profile may set.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -49,51 +52,46 @@ pub const GAIN_KEYS: [&str; 5] = [
     "noilc_weight",
 ];
 
-#[derive(Debug, thiserror::Error)]
-#[error("unknown controller '{0}' (choose from: {list})", list = super::CONTROLLERS.join(", "))]
-pub struct UnknownController(pub String);
-
-/// Build controller `name` on `model` for sample period `ts`.
+/// Build controller `kind` on `model` for sample period `ts`.
 pub fn build(
-    name: &str,
+    kind: ControllerKind,
     model: &HammersteinModel,
     gains: &ControllerGains,
     ts: f64,
-) -> Result<Box<dyn IterativeController>, UnknownController> {
+) -> Box<dyn IterativeController> {
     let robust = PoilcOptions {
         w_beta: gains.w_beta,
         q_cutoff_hz: Some(gains.q_cutoff_hz),
         ts,
         invert_first: true,
     };
-    Ok(match name {
-        "npoilc" => Box::new(Npoilc::new("npoilc", robust_map(model, gains), robust)),
-        "npoilc-paper" => Box::new(Poilc::new(
+    match kind {
+        ControllerKind::Npoilc => Box::new(Npoilc::new("npoilc", robust_map(model, gains), robust)),
+        ControllerKind::NpoilcPaper => Box::new(Poilc::new(
             "npoilc-paper",
             ModelMap::new(model.clone(), IrcKind::Nn, gains.online_update),
             PoilcOptions::paper(ts),
         )),
-        "ppoilc" => Box::new(Poilc::new(
+        ControllerKind::Ppoilc => Box::new(Poilc::new(
             "ppoilc",
             ModelMap::new(model.clone(), IrcKind::Poly, false),
             robust,
         )),
-        "noilc" => Box::new(Noilc::new(
+        ControllerKind::Noilc => Box::new(Noilc::new(
             "noilc",
             robust_map(model, gains),
             gains.noilc_weight,
             Some(gains.q_cutoff_hz),
             ts,
         )),
-        "pdilc" => {
+        ControllerKind::Pdilc => {
             let map = ModelMap::new(model.clone(), IrcKind::Nn, false);
             Box::new(PdilcFromModel {
                 inner: Pdilc::new(gains.kp_us_per_deg, gains.kd_us_per_deg, Vec::new()),
                 map,
             })
         }
-        other => return Err(UnknownController(other.to_string())),
-    })
+    }
 }
 
 /// NN1/NN2 with every robustification of [`Robust`] on.

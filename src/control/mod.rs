@@ -10,6 +10,7 @@
 pub mod factory;
 pub mod from_below;
 pub mod input_map;
+pub mod kind;
 pub mod lifted;
 pub mod limiter;
 pub mod noilc;
@@ -20,6 +21,7 @@ pub mod poilc;
 pub(crate) mod test_support;
 
 pub use input_map::{InputMap, ModelMap, Robust, RobustMap};
+pub use kind::ControllerKind;
 pub use lifted::ArxFilter;
 pub use limiter::Limiter;
 pub use noilc::Noilc;
@@ -100,6 +102,3 @@ pub trait IterativeController: Send {
         None
     }
 }
-
-/// Names of the controllers on the command line.
-pub const CONTROLLERS: [&str; 5] = ["npoilc", "npoilc-paper", "ppoilc", "pdilc", "noilc"];

@@ -4,7 +4,7 @@
 
 use super::output::Reporter;
 use super::run::{RunArgs, run_session_with};
-use crate::control::CONTROLLERS;
+use crate::control::ControllerKind;
 use crate::control::factory::{self, ControllerGains};
 use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
@@ -22,8 +22,8 @@ pub struct CompareArgs {
     #[arg(long, value_delimiter = ',', default_values_t = BUILTIN_SUBJECTS.map(String::from))]
     pub subjects: Vec<String>,
     /// Controllers (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = CONTROLLERS.map(String::from))]
-    pub controllers: Vec<String>,
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = ControllerKind::ALL)]
+    pub controllers: Vec<ControllerKind>,
     /// Desired trajectories (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "bell:50,bell:35,sine:50")]
     pub trajectories: Vec<Trajectory>,
@@ -55,7 +55,7 @@ pub struct CompareArgs {
 /// One controller × subject × trajectory session.
 #[derive(Debug, Clone, Serialize)]
 pub struct CaseResult {
-    pub controller: String,
+    pub controller: ControllerKind,
     pub subject: String,
     pub trajectory: String,
     pub iterations: usize,
@@ -72,19 +72,20 @@ pub struct CaseResult {
 }
 
 /// The paper's human results (5 healthy subjects): final RMSE (°), convergence iteration.
-pub fn paper_figures(controller: &str) -> Option<(f64, f64)> {
+pub fn paper_figures(controller: ControllerKind) -> Option<(f64, f64)> {
+    use ControllerKind::*;
     match controller {
-        "pdilc" => Some((8.02, 5.0)),
-        "ppoilc" => Some((9.74, 4.3)),
-        "npoilc" | "npoilc-paper" => Some((4.87, 3.4)),
-        _ => None,
+        Pdilc => Some((8.02, 5.0)),
+        Ppoilc => Some((9.74, 4.3)),
+        Npoilc | NpoilcPaper => Some((4.87, 3.4)),
+        Noilc => None,
     }
 }
 
 /// Run one case (never panics the whole comparison: errors become a stopped case).
 pub fn run_case(
     a: &CompareArgs,
-    controller: &str,
+    controller: ControllerKind,
     subject: &SubjectParams,
     trajectory: &Trajectory,
     model: &HammersteinModel,
@@ -94,7 +95,7 @@ pub fn run_case(
     let ra = RunArgs {
         unreachable: crate::session::events::UnreachableAction::Keep,
         subject: subject.name.clone(),
-        controller: controller.to_string(),
+        controller,
         trajectory: trajectory.clone(),
         iterations: a.iterations,
         trial_s: a.trial_s,
@@ -131,7 +132,7 @@ pub fn run_case(
         )
     }));
     let mut c = CaseResult {
-        controller: controller.to_string(),
+        controller,
         subject: subject.name.clone(),
         trajectory: trajectory.to_string(),
         iterations: 0,
@@ -175,13 +176,6 @@ pub fn compare(
     gains: &ControllerGains,
     on_case: &(dyn Fn(&CaseResult) + Sync),
 ) -> anyhow::Result<Vec<CaseResult>> {
-    for c in &a.controllers {
-        anyhow::ensure!(
-            CONTROLLERS.contains(&c.as_str()),
-            "unknown controller '{c}' (choose from: {})",
-            CONTROLLERS.join(", ")
-        );
-    }
     let subjects: Vec<SubjectParams> = a
         .subjects
         .iter()
@@ -197,7 +191,7 @@ pub fn compare(
     for c in &a.controllers {
         for (s, m) in subjects.iter().zip(models) {
             for t in &a.trajectories {
-                jobs.push((c.clone(), s, m, t));
+                jobs.push((*c, s, m, t));
             }
         }
     }
@@ -205,7 +199,7 @@ pub fn compare(
         .par_iter()
         .enumerate()
         .map(|(i, (c, s, m, t))| {
-            let r = run_case(a, c, s, t, m, gains);
+            let r = run_case(a, *c, s, t, m, gains);
             on_case(&r);
             (i, r)
         })
@@ -314,7 +308,7 @@ pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
                     let txt = format!("{}{}", cell(v, prec), if stopped { "*" } else { "" });
                     let _ = write!(s, " {txt:>8}");
                 }
-                let paper = match (paper_col, paper_figures(ctl)) {
+                let paper = match (paper_col, paper_figures(*ctl)) {
                     (1, Some((f, _))) => format!("{f:.2}"),
                     (2, Some((_, k))) => format!("{k:.1}"),
                     _ => "—".into(),
@@ -417,24 +411,27 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
     let descriptions: serde_json::Map<String, serde_json::Value> = a
         .controllers
         .iter()
-        .filter_map(|c| {
-            factory::build(c, model, &gains, crate::signal::TS_S)
-                .ok()
-                .map(|b| (c.clone(), json!(b.describe())))
+        .map(|c| {
+            let b = factory::build(*c, model, &gains, crate::signal::TS_S);
+            (c.to_string(), json!(b.describe()))
         })
         .collect();
     if a.json {
-        let paper: serde_json::Map<String, serde_json::Value> = ["pdilc", "ppoilc", "npoilc"]
-            .iter()
-            .filter_map(|c| {
-                paper_figures(c).map(|(f, k)| {
-                    (
-                        c.to_string(),
-                        json!({"final_rmse_deg": f, "convergence_iteration": k}),
-                    )
-                })
+        let paper: serde_json::Map<String, serde_json::Value> = [
+            ControllerKind::Pdilc,
+            ControllerKind::Ppoilc,
+            ControllerKind::Npoilc,
+        ]
+        .into_iter()
+        .filter_map(|c| {
+            paper_figures(c).map(|(f, k)| {
+                (
+                    c.to_string(),
+                    json!({"final_rmse_deg": f, "convergence_iteration": k}),
+                )
             })
-            .collect();
+        })
+        .collect();
         rep.summary(json!({
             "event": "summary",
             "default_controller": factory::DEFAULT_CONTROLLER,

@@ -26,9 +26,9 @@ pub struct RunArgs {
     /// or a subject TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: noilc (robustified NOILC), npoilc, npoilc-paper, ppoilc or pdilc.
-    #[arg(long, default_value = factory::DEFAULT_CONTROLLER)]
-    pub controller: String,
+    /// Controller (noilc: robustified NOILC).
+    #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
+    pub controller: crate::control::ControllerKind,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
     pub trajectory: Trajectory,
@@ -176,11 +176,6 @@ impl RunArgs {
 /// a minute), so a typo is reported at once.
 impl RunArgs {
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
-        anyhow::ensure!(
-            crate::control::CONTROLLERS.contains(&self.controller.as_str()),
-            "{}",
-            factory::UnknownController(self.controller.clone())
-        );
         let params = SubjectParams::resolve(&self.subject)?;
         let spec: DeviceSpec = self.device.parse()?;
         if let DeviceSpec::Sim(Some(name)) = &spec {
@@ -298,7 +293,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
         ),
         _ => {}
     }
-    prof.controller.name = a.controller.clone();
+    prof.controller.name = a.controller.to_string();
     prof.session.trajectory = a.trajectory.to_string();
     prof.session.iterations = a.iterations;
     prof.session.trial_s = a.trial_s;
@@ -310,7 +305,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
 /// The session `run` asks for on its profile.
 pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
     SessionPlan {
-        controller: a.controller.clone(),
+        controller: a.controller,
         trajectory: a.trajectory.clone(),
         iterations: a.iterations,
         trial_s: a.trial_s,

@@ -322,7 +322,7 @@ impl Profile {
                 max_deg,
             },
             controller: ControllerSettings {
-                name: crate::control::factory::DEFAULT_CONTROLLER.into(),
+                name: crate::control::factory::DEFAULT_CONTROLLER.to_string(),
                 gains: BTreeMap::new(),
             },
             session: SessionDefaults::default(),

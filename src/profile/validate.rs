@@ -74,12 +74,12 @@ impl Profile {
         if self.controller.name.trim().is_empty() {
             return bad("controller.name", "must not be empty".into());
         }
-        if !crate::control::CONTROLLERS.contains(&self.controller.name.as_str()) {
-            return bad(
-                "controller.name",
-                crate::control::factory::UnknownController(self.controller.name.clone())
-                    .to_string(),
-            );
+        if let Err(e) = self
+            .controller
+            .name
+            .parse::<crate::control::ControllerKind>()
+        {
+            return bad("controller.name", e.to_string());
         }
         for k in self.controller.gains.keys() {
             if !crate::control::factory::GAIN_KEYS.contains(&k.as_str()) {

@@ -40,7 +40,7 @@ impl WorkflowConfig {
     pub fn new(subject: SubjectParams) -> Self {
         Self {
             subject,
-            controller: factory::DEFAULT_CONTROLLER.into(),
+            controller: factory::DEFAULT_CONTROLLER.to_string(),
             trajectory: Trajectory::default(),
             iterations: 10,
             trial_s: 24.0,

@@ -21,7 +21,7 @@ use std::sync::atomic::Ordering;
 /// come from the profile.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionPlan {
-    pub controller: String,
+    pub controller: crate::control::ControllerKind,
     pub trajectory: Trajectory,
     pub iterations: usize,
     pub trial_s: f64,
@@ -46,7 +46,7 @@ impl SessionPlan {
     /// The profile's session defaults, controller and gains.
     pub fn from_profile(p: &Profile) -> Result<Self, WorkflowError> {
         Ok(Self {
-            controller: p.controller.name.clone(),
+            controller: p.controller.name.parse()?,
             trajectory: p.session.trajectory.parse()?,
             iterations: p.session.iterations,
             trial_s: p.session.trial_s,
@@ -138,7 +138,7 @@ pub fn run_session(
     let limiter = cfg.limiter;
     // A model fitted to this person (now or in an earlier session) starts from below.
     let build = |m: &crate::model::HammersteinModel| -> Result<_, WorkflowError> {
-        let inner = factory::build(&plan.controller, m, &plan.gains, TS_S)?;
+        let inner = factory::build(plan.controller, m, &plan.gains, TS_S);
         Ok(if calibrating || m.calibration.is_some() {
             Box::new(FromBelow::new(inner, m.clone(), limiter))
                 as Box<dyn crate::control::IterativeController>
@@ -157,7 +157,7 @@ pub fn run_session(
         Some(root) => {
             let mut rc = RecordConfig::from_profile(&bench.profile);
             rc.device = bench.device_name().to_string();
-            rc.controller = plan.controller.clone();
+            rc.controller = plan.controller.to_string();
             rc.trajectory = plan.trajectory.to_string();
             rc.iterations = plan.iterations;
             rc.trial_s = plan.trial_s;

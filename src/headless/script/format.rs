@@ -27,7 +27,7 @@ pub enum Step {
 
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SessionStep {
-    pub controller: Option<String>,
+    pub controller: Option<crate::control::ControllerKind>,
     pub trajectory: Option<String>,
     pub iterations: Option<usize>,
     pub trial_s: Option<f64>,

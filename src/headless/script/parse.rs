@@ -2,7 +2,7 @@
 //! and its range, and an error names the file, the line and the field.
 
 use super::format::{Script, SessionStep, Step, invalid};
-use crate::control::CONTROLLERS;
+use crate::control::ControllerKind;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
 use crate::profile::ArmSide;
@@ -332,20 +332,20 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
             }
         },
         _ => {
-            if let Some(c) = &s.controller
-                && !CONTROLLERS.contains(&c.get_ref().as_str())
-            {
-                return Err(invalid(
-                    origin,
-                    at(c.span()),
-                    Some("controller"),
-                    format!(
-                        "unknown controller '{}' (choose from: {})",
-                        c.get_ref(),
-                        CONTROLLERS.join(", ")
-                    ),
-                ));
-            }
+            let controller = match &s.controller {
+                Some(c) => match c.get_ref().parse::<ControllerKind>() {
+                    Ok(k) => Some(k),
+                    Err(e) => {
+                        return Err(invalid(
+                            origin,
+                            at(c.span()),
+                            Some("controller"),
+                            e.to_string(),
+                        ));
+                    }
+                },
+                None => None,
+            };
             if let Some(t) = &s.trajectory
                 && let Err(e) = t.get_ref().parse::<Trajectory>()
             {
@@ -395,7 +395,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
             }
             Step::Session(SessionStep {
                 calibrate,
-                controller: s.controller.as_ref().map(|c| c.get_ref().clone()),
+                controller,
                 trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),
                 iterations: s.iterations.as_ref().map(|c| *c.get_ref()),
                 trial_s: range(&s.trial_s, "trial_s", 1.0, 600.0)?,

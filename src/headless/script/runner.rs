@@ -185,7 +185,7 @@ impl Runner<'_> {
         }
         let mut plan = SessionPlan::from_profile(&self.bench.profile)?;
         if let Some(c) = &s.controller {
-            plan.controller = c.clone();
+            plan.controller = *c;
         }
         if let Some(t) = &s.trajectory {
             plan.trajectory = t.parse()?;

@@ -11,10 +11,10 @@ pub struct TuiArgs {
     /// Simulated subject: unimpaired-1, unimpaired-2, stroke-1, stroke-2 or a TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: noilc, npoilc, npoilc-paper, ppoilc or pdilc (a profile's own
-    /// controller, set in the profile, is what its sessions run).
-    #[arg(long, default_value = crate::control::factory::DEFAULT_CONTROLLER)]
-    pub controller: String,
+    /// Controller (a profile's own controller, set in the profile, is what its
+    /// sessions run).
+    #[arg(long, value_enum, default_value_t = crate::control::factory::DEFAULT_CONTROLLER)]
+    pub controller: crate::control::ControllerKind,
     /// Set by the parser: `--controller` was typed (not its default).
     #[arg(skip)]
     pub controller_given: bool,
@@ -42,9 +42,9 @@ pub struct DemoArgs {
     /// Simulated subject.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: noilc, npoilc, npoilc-paper, ppoilc or pdilc.
-    #[arg(long, default_value = crate::control::factory::DEFAULT_CONTROLLER)]
-    pub controller: String,
+    /// Controller.
+    #[arg(long, value_enum, default_value_t = crate::control::factory::DEFAULT_CONTROLLER)]
+    pub controller: crate::control::ControllerKind,
     /// Pretraining signals (one subject: the demo subject), cached after the first run.
     #[arg(long, default_value_t = 150)]
     pub pretrain_signals: usize,
@@ -75,8 +75,8 @@ pub fn run_interactive(
     records: Option<&Path>,
 ) -> anyhow::Result<()> {
     let mut cfg = base_config(&a.subject)?;
-    let typed = a.controller_given.then(|| a.controller.clone());
-    cfg.controller = a.controller;
+    let typed = a.controller_given.then(|| a.controller.to_string());
+    cfg.controller = a.controller.to_string();
     cfg.trajectory = a.trajectory;
     cfg.model_path = a.model;
     cfg.pretrain.signals = a.pretrain_signals;
@@ -95,7 +95,7 @@ pub fn run_demo(a: DemoArgs, records: Option<&std::path::Path>) -> anyhow::Resul
         "--speed must be in (0, 1000]"
     );
     let mut cfg = base_config(&a.subject)?;
-    cfg.controller = a.controller;
+    cfg.controller = a.controller.to_string();
     cfg.model_path = a.model;
     cfg.pretrain.signals = a.pretrain_signals;
     cfg.pretrain.subjects = vec![a.subject.clone()];
