@@ -345,6 +345,21 @@ impl Profile {
         self.session.trajectory.parse().unwrap_or_default()
     }
 
+    /// The stimulator the profile names, typed (validated on load).
+    pub fn device_spec(
+        &self,
+    ) -> Result<crate::device::DeviceSpec, crate::device::spec::BadDeviceSpec> {
+        self.device.stimulator.parse()
+    }
+
+    /// The ScienceMode protocol of the profile's stimulator, if it is one.
+    pub fn sciencemode_protocol(&self) -> Option<crate::device::sciencemode::Protocol> {
+        match self.device_spec() {
+            Ok(crate::device::DeviceSpec::ScienceMode(s)) => Some(s.protocol),
+            _ => None,
+        }
+    }
+
     /// Zero offset (rad); 0 before the first zeroing.
     pub fn zero_offset_rad(&self) -> f64 {
         self.zero.as_ref().map_or(0.0, ZeroOffset::offset_rad)

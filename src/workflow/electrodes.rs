@@ -110,7 +110,9 @@ pub fn electrode_check_step(
 /// electrode shows only as a missing angle response.
 pub fn detection_warning(profile: &Profile) -> Option<String> {
     let current = profile.stimulation.current_ma?;
-    (profile.device.stimulator.starts_with("rehamove:") && current < SM4_ELECTRODE_DETECT_MIN_MA)
+    let sm4 =
+        profile.sciencemode_protocol() == Some(crate::device::sciencemode::Protocol::ScienceMode4);
+    (sm4 && current < SM4_ELECTRODE_DETECT_MIN_MA)
         .then(|| {
             format!(
                 "at {current} mA the RehaMove3 cannot detect electrode errors (it needs at least {SM4_ELECTRODE_DETECT_MIN_MA} mA): a loose or detached electrode shows only as a weak or missing angle response"

@@ -298,7 +298,7 @@ pub fn open_profile_devices(
     fatigue: bool,
     estop: &EmergencyStop,
 ) -> Result<Opened, WorkflowError> {
-    let mut spec: DeviceSpec = profile.device.stimulator.parse()?;
+    let mut spec = profile.device_spec()?;
     let mut record_extra = toml::Table::new();
     if let DeviceSpec::ScienceMode(sm) = &mut spec {
         // Current, frequency and channel come from the profile (docs/STIMULATORS.md).

@@ -46,7 +46,7 @@ pub struct ModelReady {
 /// person the model has then never seen).
 pub fn profile_pretrain_config(profile: &Profile, base: &PretrainConfig) -> PretrainConfig {
     let mut pc = base.clone();
-    match profile.device.stimulator.parse::<DeviceSpec>() {
+    match profile.device_spec() {
         Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
         Ok(DeviceSpec::Sim(None)) => {}
         // A person on real hardware is new to every pretrained arm: the population

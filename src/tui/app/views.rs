@@ -306,8 +306,7 @@ impl SessionPlan {
     /// The plan of `p`; `typed` is a `--controller` from the command line, refused with a
     /// message when the profile runs another one.
     pub fn of(p: &crate::profile::Profile, typed: Option<&str>) -> Self {
-        let current = p.device.stimulator.starts_with("rehastim2:")
-            || p.device.stimulator.starts_with("rehamove:");
+        let current = p.sciencemode_protocol().is_some();
         Self {
             profile_id: p.id.clone(),
             controller: p.controller.name.clone(),
