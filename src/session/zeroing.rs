@@ -6,7 +6,7 @@
 
 use crate::device::{AngleSample, AngleSensor, Clock, DeviceError};
 use serde::{Deserialize, Serialize};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime};
 
 /// Limits of a zeroing capture.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -205,48 +205,27 @@ pub fn moving_average_spread(x: &[f64], w: usize) -> f64 {
     if hi >= lo { hi - lo } else { 0.0 }
 }
 
-/// `t` as RFC 3339 UTC with whole seconds, e.g. `2026-12-13T01:23:45Z` (std only).
+/// `t` as RFC 3339 UTC with whole seconds, e.g. `2026-12-13T01:23:45Z`.
 pub fn rfc3339_utc(t: SystemTime) -> String {
-    let (y, mo, d, h, mi, s) = civil_utc(t);
-    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}Z")
+    utc(t, "%Y-%m-%dT%H:%M:%SZ")
 }
 
 /// Like [`rfc3339_utc`] but safe in file names on every OS: `2026-12-13T01-23-45Z`.
 pub fn file_timestamp_utc(t: SystemTime) -> String {
-    let (y, mo, d, h, mi, s) = civil_utc(t);
-    format!("{y:04}-{mo:02}-{d:02}T{h:02}-{mi:02}-{s:02}Z")
+    utc(t, "%Y-%m-%dT%H-%M-%SZ")
 }
 
-fn civil_utc(t: SystemTime) -> (i64, u32, u32, u32, u32, u32) {
-    let secs = match t.duration_since(UNIX_EPOCH) {
-        Ok(d) => d.as_secs() as i64,
-        Err(e) => -(e.duration().as_secs() as i64),
-    };
-    let days = secs.div_euclid(86_400);
-    let sod = secs.rem_euclid(86_400);
-    // Howard Hinnant's civil_from_days.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
-    (
-        y,
-        m,
-        d,
-        (sod / 3600) as u32,
-        ((sod % 3600) / 60) as u32,
-        (sod % 60) as u32,
-    )
+fn utc(t: SystemTime, format: &str) -> String {
+    jiff::Timestamp::try_from(t)
+        .unwrap_or(jiff::Timestamp::UNIX_EPOCH)
+        .strftime(format)
+        .to_string()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::UNIX_EPOCH;
 
     #[test]
     fn timestamps() {

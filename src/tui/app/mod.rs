@@ -149,18 +149,11 @@ pub struct StopInfo {
 
 /// Local wall-clock time "HH:MM:SS" (for the STOPPED banner).
 pub fn wall_clock_now() -> String {
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs() as libc::time_t)
-        .unwrap_or(0);
-    // SAFETY: localtime_r writes into our zeroed struct; both pointers are valid.
-    let mut tm: libc::tm = unsafe { std::mem::zeroed() };
-    let ok = unsafe { !libc::localtime_r(&now, &mut tm).is_null() };
-    if ok {
-        format!("{:02}:{:02}:{:02}", tm.tm_hour, tm.tm_min, tm.tm_sec)
-    } else {
-        let s = now.rem_euclid(86_400);
-        format!("{:02}:{:02}:{:02} UTC", s / 3600, s / 60 % 60, s % 60)
+    let now = jiff::Timestamp::now();
+    match jiff::tz::TimeZone::try_system() {
+        Ok(tz) => now.to_zoned(tz).strftime("%H:%M:%S").to_string(),
+        // No local time zone known: say the time is UTC.
+        Err(_) => format!("{} UTC", now.strftime("%H:%M:%S")),
     }
 }
 
