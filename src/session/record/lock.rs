@@ -1,4 +1,4 @@
-//! The writer lock of a record (`.writer.lock`, held with flock while a writer lives),
+//! The writer lock of a record (`.writer.lock`, held with a file lock while a writer lives),
 //! and what is left behind by a writer that died (crash, kill -9, power loss): its
 //! `.writer.lock` and any half-written temporary files stay in the folder and its
 //! `summary.json` still says `running`. Whoever reads the record next takes the stale
@@ -10,24 +10,17 @@ use std::fs::File;
 use std::io;
 use std::path::Path;
 
-/// The lock file a live writer holds (flock) for the whole session.
+/// The lock file a live writer holds (a file lock) for the whole session.
 pub const LOCK_FILE: &str = ".writer.lock";
 
-#[cfg(unix)]
+/// Take the lock of `file` (the OS's advisory file lock, released when the file is
+/// closed): wait for it when `exclusive_wait`, else only if it is free now.
 pub(crate) fn try_lock(file: &File, exclusive_wait: bool) -> bool {
-    use std::os::unix::io::AsRawFd;
-    let op = if exclusive_wait {
-        libc::LOCK_EX
+    if exclusive_wait {
+        file.lock().is_ok()
     } else {
-        libc::LOCK_EX | libc::LOCK_NB
-    };
-    // SAFETY: flock on a file descriptor we own; no memory is touched.
-    unsafe { libc::flock(file.as_raw_fd(), op) == 0 }
-}
-
-#[cfg(not(unix))]
-pub(crate) fn try_lock(_file: &File, _exclusive_wait: bool) -> bool {
-    true
+        file.try_lock().is_ok()
+    }
 }
 
 /// What [`take_over_stale`] repaired.
