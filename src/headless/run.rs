@@ -26,9 +26,9 @@ pub struct RunArgs {
     /// or a subject TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller: noilc (robustified NOILC), npoilc, npoilc-paper, ppoilc or pdilc.
-    #[arg(long, default_value = factory::DEFAULT_CONTROLLER)]
-    pub controller: String,
+    /// Controller (noilc: robustified NOILC).
+    #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
+    pub controller: crate::control::ControllerKind,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG],
     /// plateau[:A_DEG[:RISE_S[:HOLD_S]]], two-peaks[:A_DEG], csv:PATH.
     #[arg(long, default_value = "bell:50")]
@@ -183,11 +183,6 @@ impl RunArgs {
 /// a minute), so a typo is reported at once.
 impl RunArgs {
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
-        anyhow::ensure!(
-            crate::control::CONTROLLERS.contains(&self.controller.as_str()),
-            "{}",
-            factory::UnknownController(self.controller.clone())
-        );
         let params = SubjectParams::resolve(&self.subject)?;
         let spec: DeviceSpec = self.device.parse()?;
         if let DeviceSpec::Sim(Some(name)) = &spec {
@@ -305,7 +300,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
         ),
         _ => {}
     }
-    prof.controller.name = a.controller.clone();
+    prof.controller.name = a.controller.to_string();
     prof.session.trajectory = a.trajectory.to_string();
     prof.session.iterations = a.iterations;
     prof.session.trial_s = a.trial_s;
@@ -317,7 +312,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
 /// The session `run` asks for on its profile.
 pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
     SessionPlan {
-        controller: a.controller.clone(),
+        controller: a.controller,
         trajectory: a.trajectory.clone(),
         iterations: a.iterations,
         trial_s: a.trial_s,
@@ -380,17 +375,10 @@ pub fn attach_devices(
         );
         std::thread::sleep(LEFT_OVER_SETTLE);
     }
-    // `run`'s limit comes from its flags, not from a clinician's profile: a board that
-    // allows less lowers it, said up front (a profile is refused instead, docs/SAFETY.md).
-    let device_max = opened.hard_max_pw_us;
-    if bench.profile.stimulation.max_pw_us > device_max {
-        eprintln!(
-            "fes-ilc: note: {} allows at most {device_max} µs: the session's maximum pulse width is lowered from {} µs to {device_max} µs",
-            opened.name, bench.profile.stimulation.max_pw_us
-        );
-        bench.profile.stimulation.max_pw_us = device_max;
+    // A stimulator that allows less than the limit lowers it, said up front.
+    if let Some(note) = bench.attach(opened) {
+        eprintln!("fes-ilc: note: {note}");
     }
-    bench.attach(opened);
     bench.ensure_lsl()?;
     Ok(())
 }
@@ -622,7 +610,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             d if d.starts_with("sim:") => format!("subject {}", &d[4..]),
             d => format!(
                 "device {d} (new-person limits: max {} µs, ROM {:.0}…{:.0}°)",
-                bench.profile.stimulation.max_pw_us,
+                bench.max_pw_us(),
                 bench.profile.range_of_motion.min_deg,
                 bench.profile.range_of_motion.max_deg
             ),

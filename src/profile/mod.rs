@@ -327,7 +327,7 @@ impl Profile {
                 max_deg,
             },
             controller: ControllerSettings {
-                name: crate::control::factory::DEFAULT_CONTROLLER.into(),
+                name: crate::control::factory::DEFAULT_CONTROLLER.to_string(),
                 gains: BTreeMap::new(),
             },
             session: SessionDefaults::default(),
@@ -348,6 +348,21 @@ impl Profile {
     /// The session trajectory (validated on load).
     pub fn trajectory(&self) -> Trajectory {
         self.session.trajectory.parse().unwrap_or_default()
+    }
+
+    /// The stimulator the profile names, typed (validated on load).
+    pub fn device_spec(
+        &self,
+    ) -> Result<crate::device::DeviceSpec, crate::device::spec::BadDeviceSpec> {
+        self.device.stimulator.parse()
+    }
+
+    /// The ScienceMode protocol of the profile's stimulator, if it is one.
+    pub fn sciencemode_protocol(&self) -> Option<crate::device::sciencemode::Protocol> {
+        match self.device_spec() {
+            Ok(crate::device::DeviceSpec::ScienceMode(s)) => Some(s.protocol),
+            _ => None,
+        }
     }
 
     /// Zero offset (rad); 0 before the first zeroing.

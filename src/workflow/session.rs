@@ -21,7 +21,7 @@ use std::sync::atomic::Ordering;
 /// come from the profile.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionPlan {
-    pub controller: String,
+    pub controller: crate::control::ControllerKind,
     pub trajectory: Trajectory,
     pub iterations: usize,
     pub trial_s: f64,
@@ -46,7 +46,7 @@ impl SessionPlan {
     /// The profile's session defaults, controller and gains.
     pub fn from_profile(p: &Profile) -> Result<Self, WorkflowError> {
         Ok(Self {
-            controller: p.controller.name.clone(),
+            controller: p.controller.name.parse()?,
             trajectory: p.session.trajectory.parse()?,
             iterations: p.session.iterations,
             trial_s: p.session.trial_s,
@@ -64,8 +64,14 @@ impl SessionPlan {
         })
     }
 
-    /// The engine's configuration for this plan on `profile`'s limits.
-    pub fn session_config(&self, profile: &Profile, zero_offset_rad: f64) -> SessionConfig {
+    /// The engine's configuration for this plan on `profile`'s limits, with the
+    /// pulse-width ceiling decided when the devices were attached ([`Bench::max_pw_us`]).
+    pub fn session_config(
+        &self,
+        profile: &Profile,
+        max_pw_us: u16,
+        zero_offset_rad: f64,
+    ) -> SessionConfig {
         SessionConfig {
             iterations: self.iterations,
             trial_samples: (self.trial_s / TS_S).round() as usize,
@@ -74,7 +80,7 @@ impl SessionPlan {
             max_rest_s: self.max_rest_s.max(self.rest_s),
             trajectory: self.trajectory.clone(),
             limiter: Limiter::new(
-                f64::from(profile.stimulation.max_pw_us),
+                f64::from(max_pw_us),
                 profile.stimulation.rate_limit_us_per_sample,
             ),
             rom_min_deg: profile.range_of_motion.min_deg,
@@ -129,20 +135,16 @@ pub fn run_session(
     }
     let zero = zero.clone();
     bench.ensure_lsl()?;
-    let mut cfg = plan.session_config(&bench.profile, zero.offset_rad);
+    let cfg = plan.session_config(&bench.profile, bench.max_pw_us(), zero.offset_rad);
     // A trajectory beyond the range of motion would only end in a range stop: refused
     // before anything stimulates (the front ends make the same check up front).
     plan.trajectory
         .check_within(cfg.rom_min_deg, cfg.rom_max_deg)
         .map_err(WorkflowError::Invalid)?;
-    // The device's pulse-width range caps the limiter (RehaStim2: 500 µs).
-    if let Some(dmax) = bench.device_max_pw_us() {
-        cfg.limiter.max_pw_us = cfg.limiter.max_pw_us.min(f64::from(dmax));
-    }
     let limiter = cfg.limiter;
     // A model fitted to this person (now or in an earlier session) starts from below.
     let build = |m: &crate::model::HammersteinModel| -> Result<_, WorkflowError> {
-        let inner = factory::build(&plan.controller, m, &plan.gains, TS_S)?;
+        let inner = factory::build(plan.controller, m, &plan.gains, TS_S);
         Ok(if calibrating || m.calibration.is_some() {
             Box::new(FromBelow::new(inner, m.clone(), limiter))
                 as Box<dyn crate::control::IterativeController>
@@ -161,7 +163,7 @@ pub fn run_session(
         Some(root) => {
             let mut rc = RecordConfig::from_profile(&bench.profile);
             rc.device = bench.device_name().to_string();
-            rc.controller = plan.controller.clone();
+            rc.controller = plan.controller.to_string();
             rc.trajectory = plan.trajectory.to_string();
             rc.iterations = plan.iterations;
             rc.trial_s = plan.trial_s;
@@ -207,7 +209,7 @@ pub fn run_session(
     };
     let mut lsl = bench.lsl.take();
     if let Some(p) = lsl.as_mut() {
-        p.new_session(&plan.controller);
+        p.new_session(plan.controller.name());
     }
     sink(WorkflowEvent::SessionStarted {
         controller: controller.name().to_string(),
