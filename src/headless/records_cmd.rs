@@ -1,6 +1,7 @@
 //! `fes-ilc records list [DIR] | show DIR | export DIR --out FILE.csv` (docs/FORMATS.md).
 
 use crate::files::atomic_write;
+use crate::session::record::history::HistoryRow;
 use crate::session::record::{SessionRecord, list_records, records_dir};
 use anyhow::Context;
 use clap::{Args, Subcommand};
@@ -27,15 +28,45 @@ pub enum RecordsCommand {
         #[arg(value_name = "RECORD")]
         dir: PathBuf,
     },
-    /// Export one record as a single tidy CSV (every sample with its iteration's metrics).
+    /// Export one record as a single tidy CSV (every sample with its iteration's metrics),
+    /// or with --profile a whole programme (one row per session).
     Export {
         /// A record name as `records list` prints it, or a record folder.
-        #[arg(value_name = "RECORD")]
-        dir: PathBuf,
-        /// The CSV file to write.
-        #[arg(long, value_name = "FILE.csv")]
-        out: PathBuf,
+        #[arg(value_name = "RECORD", required_unless_present = "profile")]
+        dir: Option<PathBuf>,
+        /// The CSV file to write (with --profile: default ID-sessions.csv in the records
+        /// directory, beside the records).
+        #[arg(long, value_name = "FILE.csv", required_unless_present = "profile")]
+        out: Option<PathBuf>,
         /// Overwrite FILE.csv if it exists (never a file inside the record).
+        #[arg(long)]
+        force: bool,
+        /// Every session of this profile as one session-level CSV: the columns of
+        /// `records history`.
+        #[arg(long, value_name = "ID", conflicts_with = "dir")]
+        profile: Option<String>,
+    },
+    /// A patient's history: one row per session of the profile, newest first, with the
+    /// stimulation dose.
+    History {
+        /// The profile (subject) id.
+        #[arg(value_name = "ID")]
+        id: String,
+        /// The rows as JSON (the field names of summary.json) instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a profile's progress across sessions as an SVG picture: error and dose per
+    /// session against the day of the programme.
+    Progress {
+        /// The profile (subject) id.
+        #[arg(value_name = "ID")]
+        id: String,
+        /// The SVG to write (default: ID-progress.svg in the records directory, replaced
+        /// each time).
+        #[arg(long, value_name = "FILE.svg")]
+        out: Option<PathBuf>,
+        /// Overwrite an --out file that exists.
         #[arg(long)]
         force: bool,
     },
@@ -150,12 +181,58 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 println!("STOP at {:.2} s: {}", s.t_s, s.message);
             }
         }
-        RecordsCommand::Export { dir, out, force } => {
+        RecordsCommand::Export {
+            profile: Some(id),
+            out,
+            force,
+            ..
+        } => {
+            let root = records_dir(records_flag)?;
+            let rows = subject_history(&root, id)?;
+            let out = match out {
+                Some(o) => {
+                    super::overwrite::check_output(o, &[], &[], *force)?;
+                    o.clone()
+                }
+                None => root.join(format!("{id}-sessions.csv")),
+            };
+            crate::session::record::history::write_csv(id, &rows, &out)
+                .with_context(|| out.display().to_string())?;
+            println!("wrote {} ({} sessions)", out.display(), rows.len());
+        }
+        RecordsCommand::Export {
+            dir, out, force, ..
+        } => {
+            let (Some(dir), Some(out)) = (dir, out) else {
+                anyhow::bail!("records export needs a RECORD and --out FILE.csv, or --profile ID");
+            };
             let dir = find_record(dir, records_flag)?;
             super::overwrite::check_output(out, &[], &[&dir], *force)?;
             let r = load(&dir)?;
             let n = export_csv(&r, out)?;
             println!("wrote {} ({n} rows)", out.display());
+        }
+        RecordsCommand::History { id, json } => {
+            let root = records_dir(records_flag)?;
+            let rows = subject_history(&root, id)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", history_table(id, &root, &rows));
+            }
+        }
+        RecordsCommand::Progress { id, out, force } => {
+            let root = records_dir(records_flag)?;
+            let rows = subject_history(&root, id)?;
+            let out = match out {
+                Some(o) => {
+                    super::overwrite::check_output(o, &[], &[], *force)?;
+                    o.clone()
+                }
+                None => root.join(format!("{id}-progress.svg")),
+            };
+            crate::report::progress::write_progress_svg(id, &rows, &out)?;
+            println!("wrote {} ({} sessions)", out.display(), rows.len());
         }
         RecordsCommand::Report { dir } => {
             let dir = find_record(dir, records_flag)?;
@@ -165,6 +242,86 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         }
     }
     Ok(())
+}
+
+/// The sessions of profile `id`, newest first; none is an error that says where it looked.
+fn subject_history(root: &Path, id: &str) -> anyhow::Result<Vec<HistoryRow>> {
+    crate::profile::check_id(id).map_err(|m| anyhow::anyhow!("profile id {m}"))?;
+    let rows = crate::session::record::history::history(root, id)?;
+    if rows.is_empty() {
+        anyhow::bail!(
+            "no sessions of '{id}' in {} (`fes-ilc records list` shows the records)",
+            root.display()
+        );
+    }
+    Ok(rows)
+}
+
+/// `records history` as a table, newest first.
+pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
+    use std::fmt::Write as _;
+    let opt = |x: Option<f64>, digits: usize| x.map_or("-".into(), |v| format!("{v:.digits$}"));
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "history of {id}: {} session(s) in {}, newest first",
+        rows.len(),
+        root.display()
+    );
+    let _ = writeln!(
+        s,
+        "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
+        "started (UTC)",
+        "day",
+        "trajectory",
+        "ctrl",
+        "tri.",
+        "status",
+        "model",
+        "final°",
+        "best°",
+        "‖e‖",
+        "conv",
+        "pulses",
+        "stim s",
+        "mean/max",
+        "µC",
+        "guard"
+    );
+    for r in rows {
+        let status = match &r.stop_cause {
+            Some(c) if r.status != crate::session::record::RecordStatus::Completed => {
+                format!("{} ({c})", r.status)
+            }
+            _ => r.status.to_string(),
+        };
+        let _ = writeln!(
+            s,
+            "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
+            r.started.get(..16).unwrap_or(&r.started).replace('T', " "),
+            r.programme_day,
+            r.trajectory,
+            r.controller,
+            format!("{}/{}", r.trials_completed, r.trials_planned),
+            status,
+            r.model.map_or("-".into(), |m| m.to_string()),
+            opt(r.final_rmse_deg, 2),
+            opt(r.best_rmse_deg, 2),
+            opt(r.final_normalised_error, 3),
+            r.convergence_iteration
+                .map_or("-".into(), |i| i.to_string()),
+            r.dose.pulses,
+            r.dose.stimulation_s,
+            format!(
+                "{:.0}/{:.0}",
+                r.dose.mean_pulse_width_us, r.dose.max_pulse_width_us
+            ),
+            opt(r.dose.charge_uc, 1),
+            r.guard_episodes,
+            r.fatigue.as_deref().unwrap_or("-")
+        );
+    }
+    s
 }
 
 /// Read a record, first taking over the stale lock of a writer that died (saying so on

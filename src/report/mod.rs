@@ -9,6 +9,8 @@
 //! └───────────────────────────────────────────────────┴──────────────────────────┘
 //! ```
 
+pub mod progress;
+
 use crate::session::record::{RecordError, SessionRecord};
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};

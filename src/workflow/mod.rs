@@ -313,6 +313,8 @@ pub fn open_profile_devices(
     )?;
     let stop_path = estop.register(d.stimulator.stop_handle());
     let info = d.stimulator.connect()?;
+    // The dose counts pulses at the rate the stimulator reports.
+    record_extra.insert("pulse_hz".into(), i64::from(info.pulse_hz).into());
     let line = format!(
         "{name} ({} ch, max {} µs, {} Hz, firmware {})",
         info.n_channels, info.hard_max_pw_us, info.pulse_hz, info.firmware

@@ -157,6 +157,44 @@ pub struct RecordSummary {
     /// Every lengthening of the rest (docs/METHOD.md, "Rest adaptation"), in order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rest_changes: Vec<crate::session::rest::RestChange>,
+    /// The session's controller and trajectory (as in `config.toml`), so that a
+    /// patient's history reads from `summary.json` alone; empty in older records.
+    #[serde(default)]
+    pub controller: String,
+    #[serde(default)]
+    pub trajectory: String,
+    /// Day of the programme the session started on: 1 on the day of the subject's
+    /// first session in the same records directory (UTC dates).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub programme_day: Option<i64>,
+    /// Whether the session calibrated its model to the person or reused a saved one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelSource>,
+    /// ‖e‖/‖y_d‖ of the last trial completed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_normalised_error: Option<f64>,
+    /// The stimulation delivered so far (calibration trial included).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dose: Option<super::dose::Dose>,
+}
+
+/// Where a session's model came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelSource {
+    /// Fitted to the person by the session's calibration trial.
+    Calibrated,
+    /// A saved or pretrained model, used as it was.
+    Reused,
+}
+
+impl std::fmt::Display for ModelSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ModelSource::Calibrated => "calibrated",
+            ModelSource::Reused => "reused",
+        })
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -16,14 +16,16 @@
 //! replaced atomically. A record whose summary still says `running` while no writer holds
 //! the lock was interrupted (crash, `kill -9`, power loss) and reads as such.
 
+pub mod dose;
 mod format;
+pub mod history;
 pub mod lock;
 mod reader;
 mod writer;
 
 pub use format::{
     CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, IterationRow,
-    MODEL_FILE, RECORDS_ENV, RecordConfig, RecordStatus, RecordSummary, RecordedStop,
+    MODEL_FILE, ModelSource, RECORDS_ENV, RecordConfig, RecordStatus, RecordSummary, RecordedStop,
     SAMPLES_HEADER, SampleRow, records_dir,
 };
 pub use reader::{RecordError, SessionRecord, list_records, writer_alive};

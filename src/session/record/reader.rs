@@ -133,7 +133,7 @@ fn complete_lines(text: &str) -> impl Iterator<Item = &str> {
     text[..end].lines()
 }
 
-fn read_csv<T: serde::de::DeserializeOwned>(
+pub(super) fn read_csv<T: serde::de::DeserializeOwned>(
     path: &Path,
     header: &str,
 ) -> Result<Vec<T>, RecordError> {

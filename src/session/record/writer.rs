@@ -1,6 +1,8 @@
 //! Writing a record as the session runs: whole lines only, samples flushed often,
 //! `summary.json` replaced atomically, the writer lock held until the end.
 
+use super::dose::{DoseCounter, PulseSettings};
+use super::format::ModelSource;
 use super::format::{
     CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, RecordConfig,
     RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER,
@@ -31,6 +33,7 @@ pub struct RecordWriter {
     metrics: Vec<IterationMetrics>,
     finished_event: Option<bool>,
     done: bool,
+    dose: DoseCounter,
     _lock: File,
 }
 
@@ -112,6 +115,12 @@ impl RecordWriter {
             target: None,
             fatigue: None,
             rest_changes: vec![],
+            controller: cfg.controller.clone(),
+            trajectory: cfg.trajectory.clone(),
+            programme_day: super::history::programme_day(root, &cfg.subject_id, &cfg.started),
+            model: None,
+            final_normalised_error: None,
+            dose: None,
         };
         let mut w = Self {
             dir,
@@ -125,6 +134,7 @@ impl RecordWriter {
             metrics: Vec::new(),
             finished_event: None,
             done: false,
+            dose: DoseCounter::new(PulseSettings::of(&cfg)),
             _lock: lock,
         };
         w.write_summary()?;
@@ -165,6 +175,7 @@ impl RecordWriter {
                     }
                 };
                 file.write_all(line.as_bytes())?;
+                self.dose.add(*pulse_width_us);
                 self.summary.last_t_s = *t_s;
                 return Ok(());
             }
@@ -188,6 +199,7 @@ impl RecordWriter {
                     num(*control_signal)
                 );
                 self.pending_rows += 1;
+                self.dose.add(*pulse_width_us);
                 self.summary.samples += 1;
                 self.summary.last_t_s = *t_s;
                 if self.pending_rows >= FLUSH_EVERY_SAMPLES {
@@ -222,6 +234,8 @@ impl RecordWriter {
                 )?;
                 self.metrics.push(*m);
                 self.summary.iterations_completed = self.metrics.len();
+                self.summary.final_normalised_error =
+                    Some(m.normalised_error).filter(|x| x.is_finite());
                 self.summary.summary = SessionSummary::from_iterations(&self.metrics);
                 self.summary.last_t_s = *t_s;
                 self.samples.sync_data()?;
@@ -347,12 +361,25 @@ impl RecordWriter {
     }
 
     fn write_summary(&mut self) -> io::Result<()> {
+        self.refresh_summary();
         let text = serde_json::to_string_pretty(&self.summary).map_err(io::Error::other)?;
         atomic_write(
             &self.dir.join("summary.json"),
             format!("{text}\n").as_bytes(),
             false,
         )
+    }
+
+    /// The dose so far, and the model's source once a trial has run on it.
+    fn refresh_summary(&mut self) {
+        self.summary.dose = Some(self.dose.dose());
+        self.summary.model = if self.summary.calibration.is_some() {
+            Some(ModelSource::Calibrated)
+        } else if self.summary.iterations_completed > 0 || self.done {
+            Some(ModelSource::Reused)
+        } else {
+            None
+        };
     }
 
     /// The summary as it stands.
@@ -415,6 +442,7 @@ impl RecordWriter {
         }
         self.summary.status = RecordStatus::Stopped;
         self.summary.ended = Some(rfc3339_utc(SystemTime::now()));
+        self.refresh_summary();
         let text = serde_json::to_string_pretty(&self.summary).map_err(io::Error::other)?;
         let path = self.dir.join("summary.json");
         let text = format!("{text}\n");
