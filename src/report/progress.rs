@@ -84,6 +84,8 @@ where
         .unwrap_or(1)
         .max(1);
     let x_range = 0.5..last_day as f64 + 0.5;
+    // A tick per day, up to 15 (whole days only).
+    let x_ticks = (last_day as usize).min(15) + 1;
 
     let (title, body) = root.split_vertically(TITLE_H);
     title.draw(&Text::new(
@@ -109,7 +111,7 @@ where
         .iter()
         .filter_map(|r| r.final_rmse_deg)
         .fold(1.0f64, f64::max)
-        * 1.15;
+        * 1.35;
     let mut ch = ChartBuilder::on(&panels[0])
         .caption(
             "Tracking error per session: final and best RMSE (°); × = stopped early",
@@ -117,10 +119,12 @@ where
         )
         .margin(12)
         .x_label_area_size(36)
-        .y_label_area_size(50)
+        .y_label_area_size(64)
         .build_cartesian_2d(x_range.clone(), 0.0..err_top)?;
     ch.configure_mesh()
         .x_desc("day of the programme")
+        .x_labels(x_ticks)
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("RMSE (°)")
         .light_line_style(RGBColor(235, 235, 235))
         .label_style(("sans-serif", 14))
@@ -176,10 +180,12 @@ where
         )
         .margin(12)
         .x_label_area_size(36)
-        .y_label_area_size(50)
+        .y_label_area_size(64)
         .build_cartesian_2d(x_range.clone(), 0.0..stim_top)?;
     ch.configure_mesh()
         .x_desc("day of the programme")
+        .x_labels(x_ticks)
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("stimulation (s)")
         .light_line_style(RGBColor(235, 235, 235))
         .label_style(("sans-serif", 14))
@@ -216,6 +222,8 @@ where
         .build_cartesian_2d(x_range, 0.0..pw_top)?;
     ch.configure_mesh()
         .x_desc("day of the programme")
+        .x_labels(x_ticks)
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("pulse width (µs)")
         .light_line_style(RGBColor(235, 235, 235))
         .label_style(("sans-serif", 14))
@@ -286,10 +294,7 @@ where
     }
     lines.push(("".into(), 10, BLACK));
     lines.push(head("Latest sessions"));
-    lines.push(row(format!(
-        "{:>3} {:<10} {:>7} {:>7}  {}",
-        "day", "trajectory", "final°", "stim s", "status"
-    )));
+    lines.push(row("day · trajectory · final RMSE · stimulation · status".into()));
     for r in rows.iter().rev().take(LISTED) {
         let col = if r.status == RecordStatus::Completed {
             RGBColor(40, 40, 40)
@@ -298,10 +303,10 @@ where
         };
         lines.push((
             format!(
-                "{:>3} {:<10} {:>7} {:>7.1}  {}{}",
+                "{} · {} · {} · {:.1} s · {}{}",
                 r.programme_day,
-                r.trajectory.get(..10).unwrap_or(&r.trajectory),
-                r.final_rmse_deg.map_or("-".into(), |v| format!("{v:.2}")),
+                r.trajectory,
+                r.final_rmse_deg.map_or("-".into(), |v| format!("{v:.2}°")),
                 r.dose.stimulation_s,
                 r.status,
                 r.stop_cause
