@@ -2,6 +2,7 @@
 //! --bids DIR` (docs/FORMATS.md).
 
 use crate::files::atomic_write;
+use crate::session::record::history::HistoryRow;
 use crate::session::record::{SessionRecord, list_records, records_dir};
 use anyhow::Context;
 use clap::{Args, Subcommand};
@@ -29,7 +30,8 @@ pub enum RecordsCommand {
         dir: PathBuf,
     },
     /// Export one record as a single tidy CSV (every sample with its iteration's metrics),
-    /// as a MATLAB file (`--mat`), or records as a BIDS motion dataset (`--bids DIR`).
+    /// as a MATLAB file (`--mat`), records as a BIDS motion dataset (`--bids DIR`), or
+    /// with `--profile ID` alone a whole programme as one CSV (one row per session).
     #[command(group(clap::ArgGroup::new("lab_format").args(["bids", "mat"])))]
     Export {
         /// A record name as `records list` prints it, or a record folder (not with
@@ -52,9 +54,35 @@ pub enum RecordsCommand {
         /// per-iteration metrics, configuration and events (docs/FORMATS.md).
         #[arg(long)]
         mat: bool,
-        /// With `--bids` or `--mat` into a folder: only this profile's sessions.
+        /// With `--bids` or `--mat` into a folder: only this profile's sessions; alone,
+        /// every session of this profile as one session-level CSV (the columns of
+        /// `records history`; default ID-sessions.csv in the records directory).
         #[arg(long, value_name = "ID")]
         profile: Option<String>,
+    },
+    /// A patient's history: one row per session of the profile, newest first, with the
+    /// stimulation dose.
+    History {
+        /// The profile (subject) id.
+        #[arg(value_name = "ID")]
+        id: String,
+        /// The rows as JSON (the field names of summary.json) instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a profile's progress across sessions as an SVG picture: error and dose per
+    /// session against the day of the programme.
+    Progress {
+        /// The profile (subject) id.
+        #[arg(value_name = "ID")]
+        id: String,
+        /// The SVG to write (default: ID-progress.svg in the records directory, replaced
+        /// each time).
+        #[arg(long, value_name = "FILE.svg")]
+        out: Option<PathBuf>,
+        /// Overwrite an --out file that exists.
+        #[arg(long)]
+        force: bool,
     },
     /// Write report.svg into the record folder (sessions write it when they end).
     Report {
@@ -168,6 +196,27 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             }
         }
         RecordsCommand::Export {
+            profile: Some(id),
+            out,
+            force,
+            bids: None,
+            mat: false,
+            dir: None,
+        } => {
+            let root = records_dir(records_flag)?;
+            let rows = subject_history(&root, id)?;
+            let out = match out {
+                Some(o) => {
+                    super::overwrite::check_output(o, &[], &[], *force)?;
+                    o.clone()
+                }
+                None => root.join(format!("{id}-sessions.csv")),
+            };
+            crate::session::record::history::write_csv(id, &rows, &out)
+                .with_context(|| out.display().to_string())?;
+            println!("wrote {} ({} sessions)", out.display(), rows.len());
+        }
+        RecordsCommand::Export {
             dir,
             out,
             force,
@@ -185,6 +234,28 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             },
             records_flag,
         )?,
+        RecordsCommand::History { id, json } => {
+            let root = records_dir(records_flag)?;
+            let rows = subject_history(&root, id)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", history_table(id, &root, &rows));
+            }
+        }
+        RecordsCommand::Progress { id, out, force } => {
+            let root = records_dir(records_flag)?;
+            let rows = subject_history(&root, id)?;
+            let out = match out {
+                Some(o) => {
+                    super::overwrite::check_output(o, &[], &[], *force)?;
+                    o.clone()
+                }
+                None => root.join(format!("{id}-progress.svg")),
+            };
+            crate::report::progress::write_progress_svg(id, &rows, &out)?;
+            println!("wrote {} ({} sessions)", out.display(), rows.len());
+        }
         RecordsCommand::Report { dir } => {
             let dir = find_record(dir, records_flag)?;
             load(&dir)?;
@@ -193,6 +264,86 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         }
     }
     Ok(())
+}
+
+/// The sessions of profile `id`, newest first; none is an error that says where it looked.
+fn subject_history(root: &Path, id: &str) -> anyhow::Result<Vec<HistoryRow>> {
+    crate::profile::check_id(id).map_err(|m| anyhow::anyhow!("profile id {m}"))?;
+    let rows = crate::session::record::history::history(root, id)?;
+    if rows.is_empty() {
+        anyhow::bail!(
+            "no sessions of '{id}' in {} (`fes-ilc records list` shows the records)",
+            root.display()
+        );
+    }
+    Ok(rows)
+}
+
+/// `records history` as a table, newest first.
+pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
+    use std::fmt::Write as _;
+    let opt = |x: Option<f64>, digits: usize| x.map_or("-".into(), |v| format!("{v:.digits$}"));
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "history of {id}: {} session(s) in {}, newest first",
+        rows.len(),
+        root.display()
+    );
+    let _ = writeln!(
+        s,
+        "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
+        "started (UTC)",
+        "day",
+        "trajectory",
+        "ctrl",
+        "tri.",
+        "status",
+        "model",
+        "final°",
+        "best°",
+        "‖e‖",
+        "conv",
+        "pulses",
+        "stim s",
+        "mean/max",
+        "µC",
+        "guard"
+    );
+    for r in rows {
+        let status = match &r.stop_cause {
+            Some(c) if r.status != crate::session::record::RecordStatus::Completed => {
+                format!("{} ({c})", r.status)
+            }
+            _ => r.status.to_string(),
+        };
+        let _ = writeln!(
+            s,
+            "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
+            r.started.get(..16).unwrap_or(&r.started).replace('T', " "),
+            r.programme_day,
+            r.trajectory,
+            r.controller,
+            format!("{}/{}", r.trials_completed, r.trials_planned),
+            status,
+            r.model.map_or("-".into(), |m| m.to_string()),
+            opt(r.final_rmse_deg, 2),
+            opt(r.best_rmse_deg, 2),
+            opt(r.final_normalised_error, 3),
+            r.convergence_iteration
+                .map_or("-".into(), |i| i.to_string()),
+            r.dose.pulses,
+            r.dose.stimulation_s,
+            format!(
+                "{:.0}/{:.0}",
+                r.dose.mean_pulse_width_us, r.dose.max_pulse_width_us
+            ),
+            opt(r.dose.charge_uc, 1),
+            r.guard_episodes,
+            r.fatigue.as_deref().unwrap_or("-")
+        );
+    }
+    s
 }
 
 /// What `records export` was asked for.
