@@ -176,7 +176,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "s",
         scope: Scope::Target,
         action: Action::TargetScale,
-        help: "scale the trajectory to what the arm reached",
+        help: "scale to the reach",
         footer: Some("scale"),
     },
     Binding {
@@ -184,7 +184,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "k",
         scope: Scope::Target,
         action: Action::TargetKeep,
-        help: "keep the target (the trials will fall short)",
+        help: "keep the target",
         footer: Some("keep"),
     },
     Binding {
@@ -192,7 +192,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "x",
         scope: Scope::Target,
         action: Action::TargetStop,
-        help: "stop before trial 1 (the calibration is kept)",
+        help: "stop, no trial",
         footer: Some("stop"),
     },
     Binding {
