@@ -205,13 +205,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         } => {
             let root = records_dir(records_flag)?;
             let rows = subject_history(&root, id)?;
-            let out = match out {
-                Some(o) => {
-                    super::overwrite::check_output(o, &[], &[], *force)?;
-                    o.clone()
-                }
-                None => root.join(format!("{id}-sessions.csv")),
-            };
+            let out = programme_output(out.as_deref(), *force, &root, id, "sessions.csv")?;
             crate::session::record::history::write_csv(id, &rows, &out)
                 .with_context(|| out.display().to_string())?;
             println!("wrote {} ({} sessions)", out.display(), rows.len());
@@ -246,13 +240,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         RecordsCommand::Progress { id, out, force } => {
             let root = records_dir(records_flag)?;
             let rows = subject_history(&root, id)?;
-            let out = match out {
-                Some(o) => {
-                    super::overwrite::check_output(o, &[], &[], *force)?;
-                    o.clone()
-                }
-                None => root.join(format!("{id}-progress.svg")),
-            };
+            let out = programme_output(out.as_deref(), *force, &root, id, "progress.svg")?;
             crate::report::progress::write_progress_svg(id, &rows, &out)?;
             println!("wrote {} ({} sessions)", out.display(), rows.len());
         }
@@ -264,6 +252,24 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
         }
     }
     Ok(())
+}
+
+/// Where a programme-wide file goes: `--out` (checked against overwriting), else
+/// `ID-SUFFIX` in the records directory (replaced each time).
+fn programme_output(
+    out: Option<&Path>,
+    force: bool,
+    root: &Path,
+    id: &str,
+    suffix: &str,
+) -> anyhow::Result<PathBuf> {
+    match out {
+        Some(o) => {
+            super::overwrite::check_output(o, &[], &[], force)?;
+            Ok(o.to_path_buf())
+        }
+        None => Ok(root.join(format!("{id}-{suffix}"))),
+    }
 }
 
 /// The sessions of profile `id`, newest first; none is an error that says where it looked.
