@@ -417,6 +417,70 @@ fn a_switch_like_arm_at_70_degrees_never_goes_past_the_guard() {
     }
 }
 
+/// Two steep, strong arms of the kind the guard has to catch (twitch to full force in
+/// 56 and 90 µs), not shipped.
+const STEEP_ARMS: [(&str, &str); 2] = [
+    (
+        "sine:70",
+        r#"
+name = "steep-56"
+base = "stroke-1"
+u_dead_us = 146.2
+u_sat_us = 202.1
+c1_nm = 11.64
+lad_wn_rad_s = 6.9
+damping_nms_per_rad = 1.19
+"#,
+    ),
+    (
+        "bell:70",
+        r#"
+name = "steep-90"
+base = "stroke-1"
+u_dead_us = 277.7
+u_sat_us = 367.9
+c1_nm = 12.66
+lad_wn_rad_s = 5.1
+damping_nms_per_rad = 0.93
+"#,
+    ),
+];
+
+#[test]
+fn guard_cuts_on_a_steep_arm_do_not_lock_the_learning_into_a_cycle() {
+    // A steep arm switched off near its peak falls tens of degrees and climbs back for
+    // seconds. The ILC used to read that fall as its own undershoot, push harder, be
+    // cut again: these sessions ended at 23.8° and 19.1° with 81 and 21 guard episodes.
+    let tmp = tempfile::tempdir().unwrap();
+    let models = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models-prior");
+    let margin = fes_ilc::limits::DEFAULT_OVERSHOOT_MARGIN_DEG;
+    for (i, (trajectory, arm)) in STEEP_ARMS.iter().enumerate() {
+        let subject = tmp.path().join(format!("steep-{i}.toml"));
+        std::fs::write(&subject, arm).unwrap();
+        let records = tmp.path().join(format!("records-{i}"));
+        let out = run_ok(
+            bin()
+                .env("FES_ILC_MODELS", &models)
+                .args(["run", "--subject"])
+                .arg(&subject)
+                .args(["--trajectory", trajectory, "--controller", "noilc"])
+                .args(["--iterations", "10", "--seed", "1", "--json", "--record"])
+                .arg(&records),
+        );
+        let text = String::from_utf8(out.stdout).unwrap();
+        let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        assert_eq!(v["completed"], true, "{trajectory}: {v}");
+        let last = v["final_rmse_deg"].as_f64().unwrap();
+        let best = v["best_rmse_deg"].as_f64().unwrap();
+        assert!(
+            last <= 2.0 && last <= 1.25 * best,
+            "{trajectory}: final {last:.2}°, best {best:.2}°: {v}"
+        );
+        let above = highest_above_desired(&common::only_record(&records));
+        assert!(above <= margin + 3.0, "{trajectory}: {above:.1}° above");
+    }
+}
+
 /// `run` on an arm whose contracture stops flexion near 20°, asked for a 70° bell.
 fn run_contracture(extra: &[&str]) -> (std::process::Output, Vec<serde_json::Value>) {
     let records = tempfile::tempdir().unwrap();

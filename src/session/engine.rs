@@ -646,16 +646,10 @@ impl<'a> SessionEngine<'a> {
                 });
             }
         }
-        // The arm answers a cut only after its lag: the samples after one are shaped too.
-        let lag = super::overshoot::LAG_SAMPLES;
-        let mut last_cut: Option<usize> = None;
-        for (i, g) in guarded.iter_mut().enumerate() {
-            if *g {
-                last_cut = Some(i);
-            } else if last_cut.is_some_and(|c| i - c <= lag) {
-                *g = true;
-            }
-        }
+        // The arm answers a cut only after its lag, and one dropped below the desired
+        // angle takes longer to catch up: those samples are the guard's, not the input's.
+        let shaped_n = guarded.len();
+        super::overshoot::mark_recovery(guarded, &desired[..shaped_n], measured);
         if let Err(e) = stim.stop() {
             return TrialEnd::Stopped(device_cause(e));
         }

@@ -36,6 +36,9 @@ pub const LOOKAHEAD_SAMPLES: usize = 30;
 pub const CUT_FRACTION: f64 = 0.8;
 /// The "off" level above the margin (°), for the prediction (the angle itself: the margin).
 pub const OFF_ABOVE_MARGIN_DEG: f64 = 1.0;
+/// Where the output comes back after an "off", as a share of the way from the motor
+/// threshold to the episode's cut level (halved again at every further "off").
+pub const CATCH_SHARE: f64 = 0.5;
 /// Depth of one cut, in recruitment spans (never below the threshold).
 pub const CUT_SPANS: f64 = 0.25;
 /// Samples between two cuts of one episode (0.25 s at 100 Hz: the arm's lag).
@@ -259,10 +262,15 @@ impl OvershootGuard {
         let off_pred = self.margin_rad + OFF_ABOVE_MARGIN_DEG.to_radians();
         if excess_now > self.margin_rad || excess_pred > off_pred {
             // Off: the activation still rising would carry the arm past the margin.
-            // Back from an "off" at the threshold only: returning near the width that
-            // drove the arm over makes it rebound and the guard chatter.
+            // Back from an "off" between the threshold and the cut: near the width that
+            // drove the arm over it rebounds and the guard chatters; at the threshold a
+            // lightly damped arm held at 60° falls to full extension.
             self.catch_us = match self.recruitment() {
-                Some(rc) => rc.threshold_us.min(self.catch_us),
+                // Once per switch-off: half-way from the threshold to the last catch.
+                Some(rc) if self.level != Level::Off => {
+                    rc.threshold_us + CATCH_SHARE * (self.catch_us - rc.threshold_us).max(0.0)
+                }
+                Some(_) => self.catch_us,
                 None => self.cut_from(self.catch_us.min(hold)),
             };
             self.level = Level::Off;
@@ -270,12 +278,18 @@ impl OvershootGuard {
             self.since_cut = 0;
             return starts.then_some(0.0);
         }
+        // What the cap may not rise above while the prediction stays over: the width
+        // sent, or, on the way back from an "off" (nothing sent), the catch level.
+        let mut hold = hold;
         if self.level == Level::Off {
             // Back under the margin and no longer heading over it: catch the falling
             // arm (a lightly damped arm dropped from high swings into extension).
             self.level = Level::Cut;
             self.cap_us = Some(self.catch_us);
             self.since_cut = 0;
+        }
+        if self.level == Level::Cut && hold < self.catch_us && self.cap_us == Some(self.catch_us) {
+            hold = self.catch_us;
         }
         if excess_pred > CUT_FRACTION * self.margin_rad {
             self.since_cut += 1;
@@ -309,6 +323,40 @@ impl OvershootGuard {
     pub fn release_above(&mut self, max_us: f64) {
         if self.cap_us.is_some_and(|c| c >= max_us) {
             self.cap_us = None;
+        }
+    }
+}
+
+/// Undershoot (°) below which an arm the guard dropped counts as caught up again.
+pub const RECOVERED_DEG: f64 = 2.0;
+/// Longest the catch-up after a guard cut is put down to the guard (samples, 3 s).
+pub const RECOVERY_SAMPLES: usize = 300;
+
+/// Mark as shaped by the guard, after each sample it shaped: the arm's lag
+/// ([`LAG_SAMPLES`]), and then, until the arm is first back within [`RECOVERED_DEG`]
+/// of the desired angle, its fall and catch-up (at most [`RECOVERY_SAMPLES`]). A steep arm
+/// switched off near the peak falls tens of degrees and climbs back for seconds; an
+/// ILC that took that undershoot as its own input's would push harder there next
+/// trial, overshoot again and learn a limit cycle with the guard.
+pub fn mark_recovery(guarded: &mut [bool], desired_rad: &[f64], measured_rad: &[f64]) {
+    let band = RECOVERED_DEG.to_radians();
+    let mut last_cut: Option<usize> = None;
+    let mut catching_up = false;
+    for (i, g) in guarded.iter_mut().enumerate() {
+        if *g {
+            last_cut = Some(i);
+            catching_up = true;
+            continue;
+        }
+        let Some(c) = last_cut else { continue };
+        let since = i - c;
+        let away = match (desired_rad.get(i), measured_rad.get(i)) {
+            (Some(d), Some(y)) => (d - y).abs() > band,
+            _ => false,
+        };
+        catching_up &= since <= LAG_SAMPLES || away;
+        if since <= LAG_SAMPLES || (catching_up && since <= LAG_SAMPLES + RECOVERY_SAMPLES) {
+            *g = true;
         }
     }
 }
@@ -355,6 +403,45 @@ mod tests {
         }
         let c = g.limit(400.0, 0.0);
         assert!(c > 180.0 && c < 200.0, "{c}");
+    }
+
+    #[test]
+    fn the_fall_after_a_cut_is_the_guards_until_the_arm_is_back_near_the_desired_angle() {
+        // Desired 70° throughout; a cut at sample 10; the arm falls to 20° and climbs
+        // back to 69° by sample 200; then it sags to 60° (the input's own error).
+        let n = 400;
+        let d = vec![70f64.to_radians(); n];
+        let y: Vec<f64> = (0..n)
+            .map(|i| {
+                let deg = match i {
+                    0..=10 => 75.0,
+                    11..=60 => 75.0 - (i - 10) as f64,
+                    61..=200 => 25.0 + 44.0 * (i - 60) as f64 / 140.0,
+                    _ => 60.0,
+                };
+                deg.to_radians()
+            })
+            .collect();
+        let mut g = vec![false; n];
+        g[10] = true;
+        mark_recovery(&mut g, &d, &y);
+        assert!(g[11..=LAG_SAMPLES + 10].iter().all(|&x| x), "the lag");
+        assert!(g[40..195].iter().all(|&x| x), "the fall and the catch-up");
+        assert!(
+            !g[201..].iter().any(|&x| x),
+            "the sag after the arm was back is the input's"
+        );
+        // Without a cut nothing is marked.
+        let mut none = vec![false; n];
+        mark_recovery(&mut none, &d, &y);
+        assert!(!none.iter().any(|&x| x));
+        // The catch-up is bounded: an arm that never comes back is the guard's for 3 s.
+        let low = vec![10f64.to_radians(); n];
+        let mut g = vec![false; n];
+        g[0] = true;
+        mark_recovery(&mut g, &d, &low);
+        assert!(g[LAG_SAMPLES + RECOVERY_SAMPLES]);
+        assert!(!g[LAG_SAMPLES + RECOVERY_SAMPLES + 1]);
     }
 
     #[test]
