@@ -17,7 +17,10 @@
 //! found the arm tiring within a trial); final within 25 % of the best; the target check
 //! against the arm's true reach (the simulated arm's static angle at the session's
 //! maximum pulse width with a fresh muscle, 3° tolerance): a false "reachable" is a
-//! failure. `SWEEP_CSV=FILE` writes every session as a CSV row too.
+//! failure. `SWEEP_CSV=FILE` writes every session as a CSV row too (with the highest
+//! angle the trials reached); `SWEEP_UNREACHABLE=keep` runs the trials of a target the
+//! product found out of reach anyway (default `stop`, as `run`), to see whether the arm
+//! reached it in a trial.
 
 use clap::Parser;
 use fes_ilc::headless::run::{RunArgs, run_profile, run_session_with};
@@ -88,6 +91,8 @@ struct Ran {
     product_reachable: Option<bool>,
     reached_deg: f64,
     true_reach_deg: f64,
+    /// Highest angle of the trials (after the calibration).
+    trials_peak_deg: f64,
     desired_peak_deg: f64,
     margin_deg: f64,
     last_rest_s: f64,
@@ -167,6 +172,10 @@ fn main() -> anyhow::Result<()> {
         ]);
         w.run.controller = ctl.parse().expect("a controller");
         w.run.iterations = iterations;
+        if let Ok(a) = std::env::var("SWEEP_UNREACHABLE") {
+            w.run.unreachable = clap::ValueEnum::from_str(&a, true)
+                .expect("SWEEP_UNREACHABLE: stop, keep or scale");
+        }
         if let Some(r) = std::env::var("SWEEP_REST_S")
             .ok()
             .and_then(|s| s.parse().ok())
@@ -235,6 +244,7 @@ fn main() -> anyhow::Result<()> {
                         product_reachable: out.target.as_ref().map(|t| t.reachable),
                         reached_deg: cal.map_or(f64::NAN, |c| c.fit.peak_angle_deg),
                         true_reach_deg,
+                        trials_peak_deg: peaks.trials_deg,
                         desired_peak_deg,
                         margin_deg: a.overshoot_margin_deg,
                         last_rest_s: out.rest_changes.last().map_or(a.rest_s, |r| r.to_s),
@@ -251,6 +261,7 @@ fn main() -> anyhow::Result<()> {
                     product_reachable: None,
                     reached_deg: f64::NAN,
                     true_reach_deg,
+                    trials_peak_deg: peaks.trials_deg,
                     desired_peak_deg,
                     margin_deg: a.overshoot_margin_deg,
                     last_rest_s: a.rest_s,
@@ -327,6 +338,7 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
         "product_reachable",
         "reached_deg",
         "true_reach_deg",
+        "trials_peak_deg",
         "desired_peak_deg",
         "passes",
         "stopped",
@@ -342,7 +354,7 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
             None => rec.extend(
                 ["no".to_string()]
                     .into_iter()
-                    .chain((0..11).map(|_| String::new())),
+                    .chain((0..12).map(|_| String::new())),
             ),
             Some(x) => rec.extend([
                 "yes".into(),
@@ -358,6 +370,7 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
                 x.product_reachable.map_or(String::new(), |b| b.to_string()),
                 format!("{:.2}", x.reached_deg),
                 format!("{:.2}", x.true_reach_deg),
+                format!("{:.2}", x.trials_peak_deg),
                 format!("{:.2}", x.desired_peak_deg),
                 x.passes().to_string(),
                 x.stopped.clone().unwrap_or_default(),
