@@ -46,9 +46,9 @@ fn summary_json(records: &TempDir) -> Value {
 
 #[test]
 fn a_fatiguing_session_says_so_once_with_advice_in_json_and_the_record() {
-    // stroke-1 on a 60° sine tires faster than longer rests can answer (at 50° the
+    // stroke-1 on a 65° sine tires faster than longer rests can answer (at 50° the
     // lengthened rests let it recover and end at 0.6°: nothing to suspect there).
-    let (lines, records) = run_json("stroke-1", "sine:60", &[]);
+    let (lines, records) = run_json("stroke-1", "sine:65", &[]);
     let found: Vec<&Value> = lines
         .iter()
         .filter(|l| l["event"] == "fatigue_suspected")

@@ -112,9 +112,12 @@ pub struct Robust {
     /// short for full recovery, so an ILC that corrects the last trial's error falls
     /// short again on the next one (a ramp in the iteration domain). A second
     /// iteration-domain (leaky) integrator on the tracking gain s = ⟨y, y_d⟩/⟨y_d, y_d⟩
-    /// removes most of that lag: from trial 2 on the expected muscle gain becomes
-    /// √(previous · s) and the next input asks for correspondingly more (within
+    /// removes much of that lag: from trial 2 on the expected muscle gain becomes
+    /// √(previous · √s) and the next input asks for correspondingly more (within
     /// [`DRIFT_RANGE`]); samples where the input sat at its maximum are left out.
+    /// Half strength (√s, not s): the ILC step already corrects the same trial's error,
+    /// and at full strength the two together over-corrected a steep arm, which then
+    /// overshot and undershot by turns.
     pub fatigue_drift: bool,
 }
 
@@ -226,7 +229,7 @@ impl RobustMap {
             v.push("exploration limit +100 µs past the largest input seen");
         }
         if self.robust.fatigue_drift {
-            v.push("fatigue drift compensation (leaky integrator on the tracking gain, 0.7–1.1)");
+            v.push("fatigue drift compensation (leaky half-strength integrator on the tracking gain, 0.7–1.1)");
         }
         if self.inner.online {
             v.push("NN1/NN2 online update");
@@ -356,8 +359,8 @@ impl RobustMap {
         let s = (yd / dd).clamp(0.5, 1.5);
         // Leaky: half of the old estimate is forgotten every trial, so a shortfall that
         // stops (fatigue reaching its steady state) lets the estimate return to 1
-        // instead of compounding.
-        self.drift = (self.drift.sqrt() * s.sqrt()).clamp(DRIFT_RANGE.0, DRIFT_RANGE.1);
+        // instead of compounding. Half strength: √s.
+        self.drift = (self.drift.sqrt() * s.powf(0.25)).clamp(DRIFT_RANGE.0, DRIFT_RANGE.1);
         Some(format!(
             "fatigue drift: tracking gain {s:.3}, expected muscle gain {:.3}",
             self.drift

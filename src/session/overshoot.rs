@@ -329,12 +329,16 @@ impl OvershootGuard {
 
 /// Undershoot (°) below which an arm the guard dropped counts as caught up again.
 pub const RECOVERED_DEG: f64 = 2.0;
+/// Samples in a row within [`RECOVERED_DEG`] that count as back (0.25 s).
+pub const SETTLED_SAMPLES: usize = 25;
 /// Longest the catch-up after a guard cut is put down to the guard (samples, 3 s).
 pub const RECOVERY_SAMPLES: usize = 300;
 
 /// Mark as shaped by the guard, after each sample it shaped: the arm's lag
-/// ([`LAG_SAMPLES`]), and then, until the arm is first back within [`RECOVERED_DEG`]
-/// of the desired angle, its fall and catch-up (at most [`RECOVERY_SAMPLES`]). A steep arm
+/// ([`LAG_SAMPLES`]), and then, until the arm has stayed within [`RECOVERED_DEG`] of
+/// the desired angle for [`SETTLED_SAMPLES`], its fall and catch-up (at most
+/// [`RECOVERY_SAMPLES`]): an arm cut above the trajectory passes through it on its way
+/// down, and the undershoot after is the cut's too. A steep arm
 /// switched off near the peak falls tens of degrees and climbs back for seconds; an
 /// ILC that took that undershoot as its own input's would push harder there next
 /// trial, overshoot again and learn a limit cycle with the guard.
@@ -342,10 +346,12 @@ pub fn mark_recovery(guarded: &mut [bool], desired_rad: &[f64], measured_rad: &[
     let band = RECOVERED_DEG.to_radians();
     let mut last_cut: Option<usize> = None;
     let mut catching_up = false;
+    let mut settled = 0usize;
     for (i, g) in guarded.iter_mut().enumerate() {
         if *g {
             last_cut = Some(i);
             catching_up = true;
+            settled = 0;
             continue;
         }
         let Some(c) = last_cut else { continue };
@@ -354,7 +360,10 @@ pub fn mark_recovery(guarded: &mut [bool], desired_rad: &[f64], measured_rad: &[
             (Some(d), Some(y)) => (d - y).abs() > band,
             _ => false,
         };
-        catching_up &= since <= LAG_SAMPLES || away;
+        // Back means settled near the desired angle, not passing through it on the
+        // way down from above.
+        settled = if away { 0 } else { settled + 1 };
+        catching_up &= since <= LAG_SAMPLES || settled < SETTLED_SAMPLES;
         if since <= LAG_SAMPLES || (catching_up && since <= LAG_SAMPLES + RECOVERY_SAMPLES) {
             *g = true;
         }
@@ -407,16 +416,19 @@ mod tests {
 
     #[test]
     fn the_fall_after_a_cut_is_the_guards_until_the_arm_is_back_near_the_desired_angle() {
-        // Desired 70° throughout; a cut at sample 10; the arm falls to 20° and climbs
-        // back to 69° by sample 200; then it sags to 60° (the input's own error).
+        // Desired 70° throughout; a cut at sample 10; the arm stays over until sample
+        // 40, falls to 25° passing through the desired angle on the way (samples
+        // 43–47, after the lag), climbs back to 69° by sample 200 and stays there; from
+        // sample 260 it sags to 60° (the input's own error).
         let n = 400;
         let d = vec![70f64.to_radians(); n];
         let y: Vec<f64> = (0..n)
             .map(|i| {
                 let deg = match i {
-                    0..=10 => 75.0,
-                    11..=60 => 75.0 - (i - 10) as f64,
-                    61..=200 => 25.0 + 44.0 * (i - 60) as f64 / 140.0,
+                    0..=40 => 75.0,
+                    41..=90 => 75.0 - (i - 40) as f64,
+                    91..=200 => 25.0 + 44.0 * (i - 90) as f64 / 110.0,
+                    201..=259 => 69.0,
                     _ => 60.0,
                 };
                 deg.to_radians()
@@ -426,9 +438,12 @@ mod tests {
         g[10] = true;
         mark_recovery(&mut g, &d, &y);
         assert!(g[11..=LAG_SAMPLES + 10].iter().all(|&x| x), "the lag");
-        assert!(g[40..195].iter().all(|&x| x), "the fall and the catch-up");
         assert!(
-            !g[201..].iter().any(|&x| x),
+            g[40..=200].iter().all(|&x| x),
+            "the fall through the desired angle and the catch-up"
+        );
+        assert!(
+            !g[260..].iter().any(|&x| x),
             "the sag after the arm was back is the input's"
         );
         // Without a cut nothing is marked.
