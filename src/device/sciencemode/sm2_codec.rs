@@ -48,19 +48,11 @@ pub fn stimulation_error_reason(code: i8) -> String {
 }
 
 /// CRC-8, polynomial 0x07, init 0, no reflection (CRC-8/SMBUS).
+const CRC8: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SMBUS);
+
+/// The frame's CRC-8/SMBUS.
 pub fn crc8(bytes: &[u8]) -> u8 {
-    let mut crc = 0u8;
-    for &b in bytes {
-        crc ^= b;
-        for _ in 0..8 {
-            crc = if crc & 0x80 != 0 {
-                (crc << 1) ^ 0x07
-            } else {
-                crc << 1
-            };
-        }
-    }
-    crc
+    CRC8.checksum(bytes)
 }
 
 fn is_special(b: u8) -> bool {

@@ -119,20 +119,12 @@ impl ChannelState {
     }
 }
 
-/// CRC-16/XMODEM (poly 0x1021, init 0).
+/// CRC-16/XMODEM (poly 0x1021, init 0, no reflection, no final XOR).
+const CRC16: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_XMODEM);
+
+/// The frame's CRC-16/XMODEM.
 pub fn crc16(bytes: &[u8]) -> u16 {
-    let mut crc = 0u16;
-    for &b in bytes {
-        crc ^= (b as u16) << 8;
-        for _ in 0..8 {
-            crc = if crc & 0x8000 != 0 {
-                (crc << 1) ^ 0x1021
-            } else {
-                crc << 1
-            };
-        }
-    }
-    crc
+    CRC16.checksum(bytes)
 }
 
 fn stuff_into(bytes: &[u8], out: &mut Vec<u8>) {
@@ -482,6 +474,12 @@ fn unstuff(body: &[u8]) -> Option<Vec<u8>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn crc_check_value() {
+        // The catalogue's check value of CRC-16/XMODEM.
+        assert_eq!(crc16(b"123456789"), 0x31C3);
+    }
 
     fn hex(s: &str) -> Vec<u8> {
         s.split_whitespace()
