@@ -442,10 +442,13 @@ fn dictionary<'a>(
 /// `acq_time` of a trial: the session's start (RFC 3339 UTC) plus the trial's first
 /// sample time, as BIDS writes it (`YYYY-MM-DDThh:mm:ss`).
 fn acq_time(started: &str, offset_s: f64) -> String {
-    chrono::DateTime::parse_from_rfc3339(started)
+    let offset = jiff::SignedDuration::from_millis((offset_s.max(0.0) * 1000.0) as i64);
+    started
+        .parse::<jiff::Timestamp>()
+        .and_then(|t| t.checked_add(offset))
         .map(|t| {
-            let t = t + chrono::Duration::milliseconds((offset_s.max(0.0) * 1000.0) as i64);
-            t.format("%Y-%m-%dT%H:%M:%S%.3f").to_string()
+            let t = t.to_zoned(jiff::tz::TimeZone::UTC);
+            format!("{}.{:03}", t.strftime("%Y-%m-%dT%H:%M:%S"), t.millisecond())
         })
         .unwrap_or_else(|_| "n/a".into())
 }
@@ -454,4 +457,20 @@ fn pretty(v: &serde_json::Value) -> String {
     let mut s = serde_json::to_string_pretty(v).unwrap_or_default();
     s.push('\n');
     s
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn acq_time_is_the_start_plus_the_offset_in_utc_to_the_millisecond() {
+        assert_eq!(
+            super::acq_time("2026-03-01T09:15:00Z", 12.345),
+            "2026-03-01T09:15:12.345"
+        );
+        assert_eq!(
+            super::acq_time("2026-03-01T23:59:59.5Z", 0.75),
+            "2026-03-02T00:00:00.250"
+        );
+        assert_eq!(super::acq_time("not a time", 1.0), "n/a");
+    }
 }
