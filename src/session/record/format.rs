@@ -209,10 +209,15 @@ pub struct RecordedStop {
 pub struct SampleRow {
     pub iteration: usize,
     pub k: usize,
+    #[serde(serialize_with = "csv_num")]
     pub t_s: f64,
+    #[serde(serialize_with = "csv_num")]
     pub desired_deg: f64,
+    #[serde(serialize_with = "csv_num")]
     pub angle_deg: f64,
+    #[serde(serialize_with = "csv_num")]
     pub pulse_width_us: f64,
+    #[serde(serialize_with = "csv_num")]
     pub control_signal: f64,
 }
 
@@ -220,18 +225,62 @@ pub struct SampleRow {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct IterationRow {
     pub iteration: usize,
+    #[serde(serialize_with = "csv_num")]
     pub t_s: f64,
+    #[serde(serialize_with = "csv_num")]
     pub mse_rad2: f64,
+    #[serde(serialize_with = "csv_num")]
     pub rmse_rad: f64,
+    #[serde(serialize_with = "csv_num")]
     pub rmse_deg: f64,
+    #[serde(serialize_with = "csv_num")]
     pub max_abs_error_rad: f64,
+    #[serde(serialize_with = "csv_num")]
     pub max_abs_error_deg: f64,
     /// ‖e‖/‖y_d‖; NaN (empty) in records written before the column existed.
     #[serde(
         default = "crate::signal::metrics::nan",
-        with = "crate::signal::metrics::nan_as_null"
+        deserialize_with = "crate::signal::metrics::nan_as_null::deserialize",
+        serialize_with = "csv_num"
     )]
     pub normalised_error: f64,
+}
+
+impl IterationRow {
+    /// The row of a finished trial that ended at session time `t_s`.
+    pub fn new(t_s: f64, m: &IterationMetrics) -> Self {
+        Self {
+            iteration: m.iteration,
+            t_s,
+            mse_rad2: m.mse_rad2,
+            rmse_rad: m.rmse_rad,
+            rmse_deg: m.rmse_deg,
+            max_abs_error_rad: m.max_abs_error_rad,
+            max_abs_error_deg: m.max_abs_error_deg,
+            normalised_error: m.normalised_error,
+        }
+    }
+}
+
+/// A number in a record's CSV files: the shortest decimal that reads back as the same
+/// number, `-0` as `0`, and an empty (missing) field when it is not finite.
+fn csv_num<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    if x.is_finite() {
+        // -0.0 == 0.0: written as 0.
+        s.collect_str(&if *x == 0.0 { 0.0 } else { *x })
+    } else {
+        s.serialize_str("")
+    }
+}
+
+/// One line of a record's CSV file (no header, `\n`-terminated).
+pub(super) fn csv_line(row: &impl Serialize) -> std::io::Result<Vec<u8>> {
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(Vec::with_capacity(96));
+    w.serialize(row).map_err(std::io::Error::other)?;
+    w.into_inner()
+        .map_err(|e| std::io::Error::other(e.to_string()))
 }
 
 impl IterationRow {
@@ -245,5 +294,110 @@ impl IterationRow {
             max_abs_error_deg: self.max_abs_error_deg,
             normalised_error: self.normalised_error,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The record files' numbers as they were always written: `{x}` (the shortest
+    /// decimal that reads back exactly), `-0` as `0`, empty when not finite.
+    fn by_hand(x: f64) -> String {
+        if x.is_finite() {
+            let s = format!("{x}");
+            if s == "-0" { "0".into() } else { s }
+        } else {
+            String::new()
+        }
+    }
+
+    #[test]
+    fn csv_rows_are_written_as_before_and_read_back_the_same() {
+        let xs = [
+            0.0,
+            -0.0,
+            1.0,
+            -2.5,
+            0.1 + 0.2,
+            1e-7,
+            123456789.125,
+            f64::MIN_POSITIVE,
+            1e300,
+            f64::NAN,
+            f64::INFINITY,
+        ];
+        for (i, &x) in xs.iter().enumerate() {
+            let row = SampleRow {
+                iteration: i,
+                k: i + 1,
+                t_s: x,
+                desired_deg: -x,
+                angle_deg: x * 3.0,
+                pulse_width_us: x,
+                control_signal: x / 7.0,
+            };
+            let line = String::from_utf8(csv_line(&row).unwrap()).unwrap();
+            let want = format!(
+                "{},{},{},{},{},{},{}\n",
+                i,
+                i + 1,
+                by_hand(x),
+                by_hand(-x),
+                by_hand(x * 3.0),
+                by_hand(x),
+                by_hand(x / 7.0)
+            );
+            assert_eq!(line, want, "{x}");
+            let m = IterationMetrics {
+                iteration: i,
+                mse_rad2: x,
+                rmse_rad: x.abs().sqrt(),
+                rmse_deg: -x,
+                max_abs_error_rad: x,
+                max_abs_error_deg: x * 2.0,
+                normalised_error: x,
+            };
+            let line = String::from_utf8(csv_line(&IterationRow::new(x, &m)).unwrap()).unwrap();
+            let want = format!(
+                "{i},{},{},{},{},{},{},{}\n",
+                by_hand(x),
+                by_hand(x),
+                by_hand(x.abs().sqrt()),
+                by_hand(-x),
+                by_hand(x),
+                by_hand(x * 2.0),
+                by_hand(x)
+            );
+            assert_eq!(line, want, "{x}");
+        }
+        // What was written reads back as the same numbers (missing ones as NaN).
+        let text = format!(
+            "{ITERATIONS_HEADER}\n{}",
+            String::from_utf8(
+                csv_line(&IterationRow::new(
+                    2.5,
+                    &IterationMetrics {
+                        iteration: 3,
+                        mse_rad2: 0.1 + 0.2,
+                        rmse_rad: 1e-7,
+                        rmse_deg: 2.0,
+                        max_abs_error_rad: 0.5,
+                        max_abs_error_deg: 28.6,
+                        normalised_error: f64::NAN,
+                    }
+                ))
+                .unwrap()
+            )
+            .unwrap()
+        );
+        let rows: Vec<IterationRow> = csv::Reader::from_reader(text.as_bytes())
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0].mse_rad2, 0.1 + 0.2);
+        assert_eq!(rows[0].rmse_rad, 1e-7);
+        assert!(rows[0].normalised_error.is_nan());
     }
 }

@@ -4,8 +4,8 @@
 use super::dose::{DoseCounter, PulseSettings};
 use super::format::ModelSource;
 use super::format::{
-    CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, RecordConfig,
-    RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER,
+    CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, IterationRow,
+    RecordConfig, RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER, SampleRow, csv_line,
 };
 use super::lock::try_lock;
 use crate::files::{atomic_write, ensure_private_dir};
@@ -27,7 +27,7 @@ pub struct RecordWriter {
     /// `calibration.csv`, opened with the first calibration sample.
     calibration: Option<File>,
     /// Complete sample lines not yet written.
-    pending: String,
+    pending: Vec<u8>,
     pending_rows: usize,
     summary: RecordSummary,
     metrics: Vec<IterationMetrics>,
@@ -128,7 +128,7 @@ impl RecordWriter {
             iterations,
             events,
             calibration: None,
-            pending: String::with_capacity(1024),
+            pending: Vec::with_capacity(1024),
             pending_rows: 0,
             summary,
             metrics: Vec::new(),
@@ -158,14 +158,15 @@ impl RecordWriter {
                 pulse_width_us,
                 control_signal,
             } if *iteration == CALIBRATION_ITERATION => {
-                let line = format!(
-                    "{iteration},{k},{},{},{},{},{}\n",
-                    num(*t_s),
-                    num(desired_rad.to_degrees()),
-                    num(angle_rad.to_degrees()),
-                    num(*pulse_width_us),
-                    num(*control_signal)
-                );
+                let line = csv_line(&SampleRow {
+                    iteration: *iteration,
+                    k: *k,
+                    t_s: *t_s,
+                    desired_deg: desired_rad.to_degrees(),
+                    angle_deg: angle_rad.to_degrees(),
+                    pulse_width_us: *pulse_width_us,
+                    control_signal: *control_signal,
+                })?;
                 let file = match &mut self.calibration {
                     Some(f) => f,
                     None => {
@@ -174,7 +175,7 @@ impl RecordWriter {
                         self.calibration.insert(f)
                     }
                 };
-                file.write_all(line.as_bytes())?;
+                file.write_all(&line)?;
                 self.dose.add(*pulse_width_us);
                 self.summary.last_t_s = *t_s;
                 return Ok(());
@@ -188,16 +189,15 @@ impl RecordWriter {
                 pulse_width_us,
                 control_signal,
             } => {
-                use std::fmt::Write as _;
-                let _ = writeln!(
-                    self.pending,
-                    "{iteration},{k},{},{},{},{},{}",
-                    num(*t_s),
-                    num(desired_rad.to_degrees()),
-                    num(angle_rad.to_degrees()),
-                    num(*pulse_width_us),
-                    num(*control_signal)
-                );
+                self.pending.extend(csv_line(&SampleRow {
+                    iteration: *iteration,
+                    k: *k,
+                    t_s: *t_s,
+                    desired_deg: desired_rad.to_degrees(),
+                    angle_deg: angle_rad.to_degrees(),
+                    pulse_width_us: *pulse_width_us,
+                    control_signal: *control_signal,
+                })?);
                 self.pending_rows += 1;
                 self.dose.add(*pulse_width_us);
                 self.summary.samples += 1;
@@ -218,20 +218,8 @@ impl RecordWriter {
             SessionEvent::TrialEnded { t_s, metrics, .. } => {
                 self.flush_samples()?;
                 let m = metrics;
-                self.iterations.write_all(
-                    format!(
-                        "{},{},{},{},{},{},{},{}\n",
-                        m.iteration,
-                        num(*t_s),
-                        num(m.mse_rad2),
-                        num(m.rmse_rad),
-                        num(m.rmse_deg),
-                        num(m.max_abs_error_rad),
-                        num(m.max_abs_error_deg),
-                        num(m.normalised_error)
-                    )
-                    .as_bytes(),
-                )?;
+                self.iterations
+                    .write_all(&csv_line(&IterationRow::new(*t_s, m))?)?;
                 self.metrics.push(*m);
                 self.summary.iterations_completed = self.metrics.len();
                 self.summary.final_normalised_error =
@@ -362,7 +350,7 @@ impl RecordWriter {
     /// Write buffered sample rows (whole lines, one write call).
     pub fn flush_samples(&mut self) -> io::Result<()> {
         if !self.pending.is_empty() {
-            self.samples.write_all(self.pending.as_bytes())?;
+            self.samples.write_all(&self.pending)?;
             self.pending.clear();
             self.pending_rows = 0;
         }
@@ -488,15 +476,5 @@ impl Drop for RecordWriter {
             // Best effort: keep what we have and say it was interrupted.
             let _ = self.close(RecordStatus::Interrupted);
         }
-    }
-}
-
-/// Shortest exact decimal for a finite number; `NaN` as empty (missing) field.
-fn num(x: f64) -> String {
-    if x.is_finite() {
-        let s = format!("{x}");
-        if s == "-0" { "0".into() } else { s }
-    } else {
-        String::new()
     }
 }
