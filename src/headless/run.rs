@@ -417,32 +417,6 @@ pub(crate) fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
 
-/// JSON lines for the iteration-level events; samples are left out (they go to records).
-/// Hidden fault injection for the tests of the panic path (docs/SAFETY.md, "Panics"):
-/// `engine` panics in the control loop's thread, `thread` in a thread of its own, at
-/// the 50th sample of the first trial. Harmless by construction: a panic only stops.
-const TEST_PANIC_ENV: &str = "FES_ILC_TEST_PANIC";
-
-fn test_panic(where_: &str, ev: &SessionEvent) {
-    if let SessionEvent::Sample {
-        iteration: 1,
-        k: 50,
-        ..
-    } = ev
-    {
-        match where_ {
-            "engine" => panic!("test panic in the control loop ({TEST_PANIC_ENV})"),
-            "thread" => {
-                let _ = std::thread::spawn(|| {
-                    panic!("test panic in a worker thread ({TEST_PANIC_ENV})")
-                })
-                .join();
-            }
-            _ => {}
-        }
-    }
-}
-
 /// The fatigue finding as a `fatigue_suspected` JSON line, or in text with its advice.
 pub(crate) fn fatigue_line(
     rep: Reporter,
@@ -512,6 +486,7 @@ pub(crate) fn rests_text(changes: &[crate::session::rest::RestChange]) -> Option
     ))
 }
 
+/// JSON lines for the iteration-level events; samples are left out (they go to records).
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
     fn emit(&mut self, ev: SessionEvent) {
@@ -622,12 +597,8 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     let mut progress = JsonProgress(rep);
-    let inject = std::env::var(TEST_PANIC_ENV).ok();
     let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
         if let WorkflowEvent::Session(e) = ev {
-            if let Some(where_) = inject.as_deref() {
-                test_panic(where_, &e);
-            }
             progress.emit(e);
         }
     })?;

@@ -294,6 +294,33 @@ mod tests {
     }
 
     #[test]
+    fn a_panic_stops_first_then_restores_the_terminal_then_reports() {
+        let order = Arc::new(Mutex::new(Vec::new()));
+        let me = std::thread::current().id();
+        let (o1, o2) = (order.clone(), order.clone());
+        let guard = install_panic_hook_with(
+            move |c| {
+                if std::thread::current().id() == me {
+                    o1.lock().unwrap().push(format!("stop {c}"));
+                }
+            },
+            move || {
+                if std::thread::current().id() == me {
+                    o2.lock().unwrap().push("restore".to_string());
+                }
+            },
+        );
+        let r = std::panic::catch_unwind(|| panic!("boom"));
+        drop(guard);
+        assert!(r.is_err());
+        let order = order.lock().unwrap().clone();
+        assert_eq!(order.len(), 2, "{order:?}");
+        assert!(order[0].starts_with("stop") && order[0].contains("boom"), "{order:?}");
+        assert_eq!(order[1], "restore");
+        assert!(panicked());
+    }
+
+    #[test]
     fn trigger_calls_handles_and_keeps_first_cause() {
         let e = EmergencyStop::new();
         let n = Arc::new(AtomicUsize::new(0));
