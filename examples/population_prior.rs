@@ -12,7 +12,7 @@
 use fes_ilc::model::HammersteinModel;
 use fes_ilc::model::population::draw_arms;
 use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
-use fes_ilc::session::prior_check::check_arm;
+use fes_ilc::research::prior_check::check_arm;
 use rayon::prelude::*;
 use std::time::Instant;
 

@@ -4,5 +4,5 @@ fn main() -> std::io::Result<()> {
     let out = std::env::args()
         .nth(1)
         .unwrap_or_else(|| "synthetic.csv".into());
-    fes_ilc::model::synthetic::SyntheticSet::default().write_csv(std::path::Path::new(&out))
+    fes_ilc::research::synthetic::SyntheticSet::default().write_csv(std::path::Path::new(&out))
 }

@@ -15,6 +15,8 @@
 //! * [`session`] measurements (zeroing, electrode check), the real-time session engine,
 //!   stop paths and records (docs/DESIGN.md, docs/SAFETY.md)
 //! * [`report`]  SVG session reports
+//! * [`research`] studies the product does not use: the oracle recruitment map, the
+//!   population-prior check, the synthetic identification set (tests, benchmarks, examples)
 //! * [`lab`]     a lab's tools: the Lab Streaming Layer out, BIDS and MATLAB exports (docs/FORMATS.md)
 //! * [`workflow`] the workflow engine: one implementation of each step for every front end
 
@@ -30,6 +32,7 @@ pub mod numfmt;
 pub mod plant;
 pub mod profile;
 pub mod report;
+pub mod research;
 pub mod session;
 pub mod signal;
 pub mod tui;

@@ -2,7 +2,7 @@
 //! threads: parallel sums use fixed chunks and are reduced in order.
 
 use fes_ilc::model::identify::{IdentifyConfig, IrcKind, identify};
-use fes_ilc::model::synthetic::SyntheticSet;
+use fes_ilc::research::synthetic::SyntheticSet;
 
 fn run(threads: usize) -> (Vec<f64>, Vec<f64>, f64) {
     let set = SyntheticSet {

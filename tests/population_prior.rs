@@ -6,7 +6,7 @@
 
 use fes_ilc::model::population::draw_arms;
 use fes_ilc::model::pretrain::{PretrainConfig, pretrain};
-use fes_ilc::session::prior_check::check_arm;
+use fes_ilc::research::prior_check::check_arm;
 
 #[test]
 fn calibration_fits_the_population_prior_to_held_out_arms() {

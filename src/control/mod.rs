@@ -14,7 +14,6 @@ pub mod kind;
 pub mod lifted;
 pub mod limiter;
 pub mod noilc;
-pub mod oracle;
 pub mod pdilc;
 pub mod poilc;
 #[cfg(test)]

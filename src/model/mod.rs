@@ -23,7 +23,6 @@ pub mod population;
 pub mod pretrain;
 pub mod pretrain_progress;
 pub mod refine;
-pub mod synthetic;
 mod validate;
 
 pub use hammerstein::{HammersteinModel, OnlineUpdate};

@@ -2,8 +2,8 @@
 //! noise-free simulated data. It shows what a model-based ILC can do with a perfect IRC,
 //! so the identified model's share of the remaining error can be seen.
 
-use super::ArxFilter;
-use super::input_map::InputMap;
+use crate::control::ArxFilter;
+use crate::control::input_map::InputMap;
 use crate::plant::{RecruitmentCurve, SimConfig, SimulatedArm, SubjectParams, simulate_trial};
 
 pub struct OracleMap {

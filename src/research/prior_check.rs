@@ -3,10 +3,10 @@
 //! a session, and the prediction error of the prior and of the calibrated model on an
 //! independent trial of the same arm. Used by the population-prior test and example.
 
-use super::calibration::{CalibrationConfig, CalibrationReport, calibrate};
-use super::engine::{Devices, SessionConfig, SessionEngine};
-use super::events::{SessionEvent, StopCause};
-use super::safety::EmergencyStop;
+use crate::session::calibration::{CalibrationConfig, CalibrationReport, calibrate};
+use crate::session::engine::{Devices, SessionConfig, SessionEngine};
+use crate::session::events::{SessionEvent, StopCause};
+use crate::session::safety::EmergencyStop;
 use crate::control::Limiter;
 use crate::device::SimRig;
 use crate::model::{HammersteinModel, mse};
@@ -60,16 +60,16 @@ pub fn check_arm(
     let mut dev = Devices {
         stimulator: Box::new(rig.stimulator()),
         sensor: Box::new(rig.sensor()),
-        clock: Box::new(rig.clock(None)),
+        clock: Box::new(rig.clock()),
     };
     dev.stimulator
         .connect()
-        .map_err(super::engine::device_cause)?;
+        .map_err(crate::session::engine::device_cause)?;
     // As in a session: the relaxed arm is zeroed first (no stimulation).
-    let zero = super::zeroing::zero_sensor(
+    let zero = crate::session::zeroing::zero_sensor(
         dev.sensor.as_mut(),
         dev.clock.as_mut(),
-        &super::zeroing::ZeroingConfig::default(),
+        &crate::session::zeroing::ZeroingConfig::default(),
     )
     .map_err(|e| StopCause::Panic {
         message: format!("zeroing failed: {e}"),

@@ -3,8 +3,8 @@
 //! reference set of `identify --data` tests and benchmarks (docs/METHOD.md): with the
 //! truth known, the fit can be judged against the noise floor σ² and the true poles.
 
-use super::Trial;
-use super::lad::Lad;
+use crate::model::Trial;
+use crate::model::lad::Lad;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};

@@ -9,7 +9,6 @@ pub mod events;
 pub mod fatigue;
 pub mod output_chain;
 pub mod overshoot;
-pub mod prior_check;
 pub mod record;
 pub mod rest;
 pub mod safety;
