@@ -72,7 +72,7 @@ fn bench(c: &mut Criterion) {
             let mut dev = Devices {
                 stimulator: Box::new(rig.stimulator()),
                 sensor: Box::new(rig.sensor()),
-                clock: Box::new(rig.clock(None)),
+                clock: Box::new(rig.clock()),
             };
             let cfg = SessionConfig {
                 zero_offset_rad: rig.with_arm(|a| a.true_angle() + a.goniometer_offset_rad()),

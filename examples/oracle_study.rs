@@ -1,6 +1,6 @@
 //! Research: robustified POILC / NOILC with a perfect recruitment curve on all subjects.
 use fes_ilc::control::noilc::Noilc;
-use fes_ilc::control::oracle::OracleMap;
+use fes_ilc::research::oracle::OracleMap;
 use fes_ilc::control::poilc::{Poilc, PoilcOptions};
 use fes_ilc::control::{IterativeController, Limiter};
 use fes_ilc::device::SimRig;
@@ -42,7 +42,7 @@ fn main() {
                 let mut dev = Devices {
                     stimulator: Box::new(rig.stimulator()),
                     sensor: Box::new(rig.sensor()),
-                    clock: Box::new(rig.clock(None)),
+                    clock: Box::new(rig.clock()),
                 };
                 let zero = rig.with_arm(|a| a.true_angle());
                 let cfg = SessionConfig {

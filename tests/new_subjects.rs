@@ -38,7 +38,7 @@ fn devices(p: &SubjectParams, seed: u64) -> Devices {
     Devices {
         stimulator: Box::new(rig.stimulator()),
         sensor: Box::new(rig.sensor()),
-        clock: Box::new(rig.clock(None)),
+        clock: Box::new(rig.clock()),
     }
 }
 

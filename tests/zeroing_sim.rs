@@ -24,7 +24,7 @@ fn rig(subject: &str, seed: u64) -> SimRig {
 fn zeroing_finds_the_offset() {
     for seed in 1..=5 {
         let rig = rig("stroke-1", seed);
-        let mut clock = rig.clock(None);
+        let mut clock = rig.clock();
         // Let the relaxed arm settle first.
         clock.wait_until(Duration::from_secs(1));
         let expected = rig.with_arm(|a| a.true_angle() + a.goniometer_offset_rad());
@@ -47,7 +47,7 @@ fn zeroing_rejects_a_silent_sensor() {
     rig.set_sensor_alive(false);
     let e = zero_sensor(
         &mut rig.sensor(),
-        &mut rig.clock(None),
+        &mut rig.clock(),
         &ZeroingConfig::default(),
     )
     .unwrap_err();
@@ -63,7 +63,7 @@ fn zeroing_rejects_a_nan_angle() {
     let rig = SimRig::new(params, SimConfig::ideal(), 1);
     let e = zero_sensor(
         &mut rig.sensor(),
-        &mut rig.clock(None),
+        &mut rig.clock(),
         &ZeroingConfig::default(),
     )
     .unwrap_err();
@@ -78,7 +78,7 @@ fn zeroing_rejects_a_moving_arm() {
     rig.with_arm(|a| a.command(300.0));
     let e = zero_sensor(
         &mut rig.sensor(),
-        &mut rig.clock(None),
+        &mut rig.clock(),
         &ZeroingConfig::default(),
     )
     .unwrap_err();
@@ -93,7 +93,7 @@ fn zeroing_rejects_a_short_capture() {
         ..ZeroingConfig::default()
     };
     assert!(matches!(
-        zero_sensor(&mut rig.sensor(), &mut rig.clock(None), &cfg),
+        zero_sensor(&mut rig.sensor(), &mut rig.clock(), &cfg),
         Err(ZeroingError::Config(_))
     ));
 }
@@ -140,7 +140,7 @@ fn run_check(
 fn check_on(subject: &str, q: f64, seed: u64, cfg: &CheckConfig) -> (ElectrodeCheckResult, SimRig) {
     let rig = rig(subject, seed);
     rig.with_arm(|a| a.set_electrode_quality(q));
-    let mut clock = rig.clock(None);
+    let mut clock = rig.clock();
     let mut sensor = rig.sensor();
     let z = zero_sensor(&mut sensor, &mut clock, &ZeroingConfig::default()).unwrap();
     let mut d = devices(&rig, Box::new(sensor), Box::new(clock));
@@ -290,7 +290,7 @@ struct Spoilt {
 /// Zero stroke-1, then run the check with the sensor spoiled `after_s` into it.
 fn check_spoiled(how: Spoil, after_s: f64, estop: &EmergencyStop) -> Spoilt {
     let rig = rig("stroke-1", 21);
-    let mut clock = rig.clock(None);
+    let mut clock = rig.clock();
     let mut sensor = rig.sensor();
     let z = zero_sensor(&mut sensor, &mut clock, &ZeroingConfig::default()).unwrap();
     let from_s = clock.now().as_secs_f64() + after_s;
@@ -441,7 +441,7 @@ impl Clock for StoppingClock {
 #[test]
 fn the_emergency_stop_stops_the_ramp_at_once() {
     let rig = rig("stroke-1", 11);
-    let mut clock = rig.clock(None);
+    let mut clock = rig.clock();
     let mut sensor = rig.sensor();
     let z = zero_sensor(&mut sensor, &mut clock, &ZeroingConfig::default()).unwrap();
     let estop = EmergencyStop::new();
@@ -483,7 +483,7 @@ fn the_emergency_stop_stops_the_ramp_at_once() {
 fn silent_sensor_stops_the_check() {
     let rig = rig("stroke-1", 12);
     rig.set_sensor_alive(false);
-    let mut d = devices(&rig, Box::new(rig.sensor()), Box::new(rig.clock(None)));
+    let mut d = devices(&rig, Box::new(rig.sensor()), Box::new(rig.clock()));
     let (r, events) = run_check(&mut d, &CheckConfig::default(), 0.0, &EmergencyStop::new());
     assert!(
         matches!(

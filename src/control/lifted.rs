@@ -101,8 +101,9 @@ impl ArxFilter {
         self.b.iter().sum::<f64>() / (1.0 + self.a.iter().sum::<f64>())
     }
 
-    /// The explicit lifted matrix (tests and small N only).
-    pub fn matrix(&self, n: usize) -> nalgebra::DMatrix<f64> {
+    /// The explicit lifted matrix (tests only).
+    #[cfg(test)]
+    pub(crate) fn matrix(&self, n: usize) -> nalgebra::DMatrix<f64> {
         let h = self.markov(n);
         nalgebra::DMatrix::from_fn(n, n, |i, j| if i >= j { h[i - j] } else { 0.0 })
     }

@@ -1,8 +1,9 @@
 //! The simulated subject as a device (docs/DESIGN.md: `sim[:SUBJECT]`, the default).
 //!
 //! One [`SimRig`] owns the simulated arm; it hands out a stimulator, an angle sensor
-//! and a clock that share it. The clock advances the arm: as fast as the CPU allows,
-//! or paced to the wall clock (`realtime`, optionally sped up for the demo).
+//! and a clock that share it. The clock advances the arm as fast as the CPU allows; a
+//! front end that shows the session in real time paces it from outside (the workflow's
+//! paced clock).
 
 use super::{
     AngleSample, AngleSensor, ArmSettings, Clock, DeviceError, DeviceFault, DeviceInfo,
@@ -10,7 +11,7 @@ use super::{
 };
 use crate::plant::{SimConfig, SimulatedArm, SubjectParams};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Goniometer sample period of the simulated sensor.
 const SAMPLE_PERIOD: Duration = Duration::from_millis(10);
@@ -63,13 +64,9 @@ impl SimRig {
     pub fn sensor(&self) -> SimAngleSensor {
         SimAngleSensor { rig: self.clone() }
     }
-    /// `speed`: `None` = as fast as possible; `Some(x)` = x times real time.
-    pub fn clock(&self, speed: Option<f64>) -> SimClock {
-        SimClock {
-            rig: self.clone(),
-            speed,
-            start: Instant::now(),
-        }
+    /// The rig's clock: session time advances the arm as fast as the CPU allows.
+    pub fn clock(&self) -> SimClock {
+        SimClock { rig: self.clone() }
     }
 
     /// Run `f` on the simulated arm (tests, electrode moves, fatigue inspection).
@@ -81,7 +78,8 @@ impl SimRig {
         lock(&self.inner).sensor_alive = alive;
     }
     /// Inject a device fault (tests of the supervisor).
-    pub fn inject_fault(&self, fault: DeviceFault) {
+    #[cfg(test)]
+    pub(crate) fn inject_fault(&self, fault: DeviceFault) {
         let mut g = lock(&self.inner);
         g.arm.cut_output();
         g.state = OutputState::Faulted;
@@ -199,8 +197,6 @@ impl AngleSensor for SimAngleSensor {
 
 pub struct SimClock {
     rig: SimRig,
-    speed: Option<f64>,
-    start: Instant,
 }
 
 impl Clock for SimClock {
@@ -208,25 +204,11 @@ impl Clock for SimClock {
         lock(&self.rig.inner).t
     }
     fn wait_until(&mut self, t: Duration) {
-        if let Some(speed) = self.speed {
-            let wall = self.start + t.div_f64(speed.max(1e-3));
-            let now = Instant::now();
-            if wall > now {
-                std::thread::sleep(wall - now);
-            }
-        }
         self.rig.advance_to(t);
     }
-    fn late_by(&self, deadline: Duration) -> Duration {
-        match self.speed {
-            // Paced: how far the wall clock is past the deadline, in real time (a
-            // 10 ms hiccup at 50× speed is 10 ms late, not 500 ms of session time).
-            Some(speed) => self
-                .start
-                .elapsed()
-                .saturating_sub(deadline.div_f64(speed.max(1e-3))),
-            None => Duration::ZERO,
-        }
+    /// Never late: session time is simulated, not real.
+    fn late_by(&self, _deadline: Duration) -> Duration {
+        Duration::ZERO
     }
 }
 
@@ -242,7 +224,7 @@ mod tests {
             1,
         );
         let mut stim = rig.stimulator();
-        let mut clock = rig.clock(None);
+        let mut clock = rig.clock();
         stim.set_pulse_width(300).unwrap();
         clock.wait_until(Duration::from_millis(50));
         assert_eq!(rig.applied_pw_us(), 0.0);

@@ -70,7 +70,7 @@ pub fn open_devices(
                 Devices {
                     stimulator: Box::new(rig.stimulator()),
                     sensor: Box::new(rig.sensor()),
-                    clock: Box::new(rig.clock(None)),
+                    clock: Box::new(rig.clock()),
                 },
                 format!("sim:{}", params.name),
             )

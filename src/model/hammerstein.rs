@@ -4,7 +4,6 @@
 //! LAD, so w is the static angle (rad) the input would hold and
 //! `lad().simulate(&irc(u))` predicts y(1..N) in rad.
 
-use super::identify::Irc;
 use super::lad::Lad;
 use super::mlp::Mlp;
 use super::poly::PolyIrc;
@@ -376,8 +375,4 @@ impl HammersteinModel {
             .collect()
     }
 
-    /// The NN model as an [`Irc`] (for test error computations).
-    pub fn nn_irc(&self) -> Irc {
-        Irc::Nn(self.nn1.clone())
-    }
 }

@@ -65,7 +65,7 @@ pub use validate::{check_angle_spec, check_id};
 use crate::signal::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The schema version this build writes and reads.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -548,10 +548,6 @@ pub fn migrate(table: toml::Table, from: i64) -> Result<toml::Table, String> {
     }
 }
 
-/// Where the repo's example profiles live, for tests and docs.
-pub fn examples_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("profiles")
-}
 
 #[cfg(test)]
 mod tests;

@@ -1,6 +1,6 @@
 //! The profile's stimulation parameters for current-set stimulators (RehaStim2,
 //! RehaMove3; docs/STIMULATORS.md): validation with the device's limits, and resolving the
-//! session's [`StimParams`] from profile + command line.
+//! session's [`StimParams`] from the profile (the command line's overrides are already in it).
 
 use super::StimulationLimits;
 use crate::device::sciencemode::spec::protocol_of;
@@ -57,25 +57,17 @@ pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, Stri
     Ok(())
 }
 
-/// The session's parameters: `--current-ma` over the profile's `current_ma`, both
-/// capped by the profile's `max_current_ma` and the device maximum.
-pub fn resolve(
-    protocol: Protocol,
-    limits: Option<&StimulationLimits>,
-    current_ma: Option<f64>,
-    frequency_hz: Option<f64>,
-    channel: Option<u8>,
-) -> Result<StimParams, String> {
+/// The session's parameters from the profile: its current (required), capped by its
+/// `max_current_ma` and the device maximum; frequency and channel default when unset.
+pub fn resolve(protocol: Protocol, limits: &StimulationLimits) -> Result<StimParams, String> {
     let d = StimParams::default();
-    let current = current_ma
-        .or(limits.and_then(|l| l.current_ma))
-        .ok_or_else(|| {
-            format!(
-                "a {} needs a current: give --current-ma MA or the profile's stimulation.current_ma",
-                protocol.device_name()
-            )
-        })?;
-    if let Some(max) = limits.and_then(|l| l.max_current_ma)
+    let current = limits.current_ma.ok_or_else(|| {
+        format!(
+            "a {} needs a current: give --current-ma MA or the profile's stimulation.current_ma",
+            protocol.device_name()
+        )
+    })?;
+    if let Some(max) = limits.max_current_ma
         && current > max
     {
         return Err(format!(
@@ -84,12 +76,8 @@ pub fn resolve(
     }
     let p = StimParams {
         current_ma: current,
-        frequency_hz: frequency_hz
-            .or(limits.and_then(|l| l.frequency_hz))
-            .unwrap_or(d.frequency_hz),
-        channel: channel
-            .or(limits.and_then(|l| l.channel))
-            .unwrap_or(d.channel),
+        frequency_hz: limits.frequency_hz.unwrap_or(d.frequency_hz),
+        channel: limits.channel.unwrap_or(d.channel),
     };
     p.validate(protocol).map_err(|(f, m)| format!("{f}: {m}"))?;
     Ok(p)
@@ -138,42 +126,25 @@ mod tests {
     }
 
     #[test]
-    fn command_line_current_over_profile_capped_by_profile_max() {
+    fn the_profile_current_capped_by_its_max_and_the_device() {
         let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
         p.stimulation.current_ma = Some(30.0);
         p.stimulation.max_current_ma = Some(45.0);
-        let s = resolve(
-            Protocol::ScienceMode2,
-            Some(&p.stimulation),
-            None,
-            None,
-            None,
-        )
-        .unwrap();
+        let s = resolve(Protocol::ScienceMode2, &p.stimulation).unwrap();
         assert_eq!((s.current_ma, s.frequency_hz, s.channel), (30.0, 40.0, 1));
-        let s = resolve(
-            Protocol::ScienceMode2,
-            Some(&p.stimulation),
-            Some(40.0),
-            None,
-            Some(3),
-        );
-        assert_eq!(s.unwrap().channel, 3);
+        p.stimulation.channel = Some(3);
+        assert_eq!(resolve(Protocol::ScienceMode2, &p.stimulation).unwrap().channel, 3);
+        p.stimulation.current_ma = Some(50.0);
+        assert!(resolve(Protocol::ScienceMode2, &p.stimulation).is_err());
+        let mut l = p.stimulation.clone();
+        l.current_ma = None;
+        l.max_current_ma = None;
         assert!(
-            resolve(
-                Protocol::ScienceMode2,
-                Some(&p.stimulation),
-                Some(50.0),
-                None,
-                None
-            )
-            .is_err()
-        );
-        assert!(
-            resolve(Protocol::ScienceMode2, None, None, None, None).is_err(),
+            resolve(Protocol::ScienceMode2, &l).is_err(),
             "a current is required"
         );
-        assert!(resolve(Protocol::ScienceMode2, None, Some(131.0), None, None).is_err());
-        assert!(resolve(Protocol::ScienceMode4, None, Some(131.0), None, None).is_ok());
+        l.current_ma = Some(131.0);
+        assert!(resolve(Protocol::ScienceMode2, &l).is_err());
+        assert!(resolve(Protocol::ScienceMode4, &l).is_ok());
     }
 }

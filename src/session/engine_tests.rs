@@ -48,7 +48,7 @@ fn rig(seed: u64) -> (SimRig, Devices) {
     let d = Devices {
         stimulator: Box::new(rig.stimulator()),
         sensor: Box::new(rig.sensor()),
-        clock: Box::new(rig.clock(None)),
+        clock: Box::new(rig.clock()),
     };
     (rig, d)
 }
@@ -308,7 +308,7 @@ fn a_nan_angle_stops_before_the_range_of_motion_check() {
     let mut dev = Devices {
         stimulator: Box::new(rig.stimulator()),
         sensor: Box::new(rig.sensor()),
-        clock: Box::new(rig.clock(None)),
+        clock: Box::new(rig.clock()),
     };
     let mut events = Vec::new();
     let out = SessionEngine::new(cfg(), EmergencyStop::new(), &mut events)
@@ -339,7 +339,7 @@ fn a_noiseless_healthy_arm_is_not_taken_for_a_frozen_sensor() {
     let mut dev = Devices {
         stimulator: Box::new(rig.stimulator()),
         sensor: Box::new(rig.sensor()),
-        clock: Box::new(rig.clock(None)),
+        clock: Box::new(rig.clock()),
     };
     let c = SessionConfig {
         zero_offset_rad: relaxed_zero_of("stroke-2"),

@@ -348,14 +348,8 @@ pub fn open_profile_devices(
     if let DeviceSpec::ScienceMode(sm) = &mut spec {
         // Current, frequency and channel come from the profile (docs/STIMULATORS.md).
         sm.stim = Some(
-            crate::profile::stimulation::resolve(
-                sm.protocol,
-                Some(&profile.stimulation),
-                None,
-                None,
-                None,
-            )
-            .map_err(WorkflowError::Invalid)?,
+            crate::profile::stimulation::resolve(sm.protocol, &profile.stimulation)
+                .map_err(WorkflowError::Invalid)?,
         );
         record_extra.insert("stimulation".into(), sm.record_table().into());
     }
