@@ -1,4 +1,4 @@
-//! Jitter of the 100 Hz real-time loop's clock (issue 4): 2400 ticks (one 24 s trial)
+//! Jitter of the 100 Hz real-time loop's clock: 2400 ticks (one 24 s trial)
 //! with the absolute-deadline `WallClock`; lateness of each wake-up after its deadline.
 //! Run: `cargo bench --bench loop_jitter` (takes 24 s; set FES_ILC_JITTER_TICKS to change).
 //!

@@ -1,4 +1,4 @@
-//! Help texts (issue 14, item 17): every argument described, one default controller
+//! Help texts: every argument described, one default controller
 //! stated once, examples, negative numbers reach the range checks.
 
 mod common;

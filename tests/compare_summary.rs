@@ -1,5 +1,5 @@
 //! `fes-ilc compare --json`: the summary has every controller × subject × trajectory case
-//! with the issue-7 fields (small model, short trials, so it stays fast).
+//! with the per-case fields (small model, short trials, so it stays fast).
 
 use serde_json::Value;
 mod common;

@@ -1,4 +1,4 @@
-//! `fes-ilc compare` text report (issue 14, item 18): 100 columns, integer convergence,
+//! `fes-ilc compare` text report: 100 columns, integer convergence,
 //! a diverging controller reported as not converged.
 
 use clap::Parser;

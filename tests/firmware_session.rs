@@ -1,4 +1,4 @@
-//! A whole headless session on the stimulator firmware (issue 5): `fes-ilc run --device
+//! A whole headless session on the stimulator firmware: `fes-ilc run --device
 //! serial:PTY` against the firmware running in simavr (`assets/firmware/build/fes_sim`),
 //! with the elbow angle closing the loop through the board itself.
 //!
@@ -103,10 +103,9 @@ fn host_frames(uart: &str) -> Vec<Msg> {
 }
 
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn headless_session_on_the_simulated_firmware_completes_and_is_recorded() {
-    let Some(build) = avr::build() else {
-        return;
-    };
+    let build = avr::build();
     let _g = serial_lock();
     let iterations = iterations();
     let model = small_model(); // pretrained (or cached) before the clock starts

@@ -1,4 +1,4 @@
-//! Headless commands as a new operator meets them (issue 14, items 13–16 and 19).
+//! Headless commands as a new operator meets them.
 
 mod common;
 use common::{bin, run_ok, tiny_model};

@@ -91,13 +91,13 @@ fn malformed_row_names_the_line() {
     assert!(e.contains("signal,u_us,y_rad"), "{e}");
 }
 
-/// Issue-sized reference set (300 × 1000 at 100 Hz, 240/60 by signal, sigmoid IRC,
+/// The full-sized reference set (300 × 1000 at 100 Hz, 240/60 by signal, sigmoid IRC,
 /// double pole 0.9704, σ = 5 mrad): the default `identify --data` (no ε: recurse while
 /// it gains, joint output-error refinement) reaches 1.4 σ² on the test signals and
 /// unbiased poles, and reports the fitted LAD and recruitment curve.
 #[test]
 fn default_identify_reaches_noise_floor_with_unbiased_poles() {
-    use fes_ilc::model::synthetic::{SyntheticSet, sigmoid_irc};
+    use fes_ilc::research::synthetic::{SyntheticSet, sigmoid_irc};
     let set = SyntheticSet::default();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("reference.csv");

@@ -1,5 +1,5 @@
 //! Outputs never replace inputs or record files, existing files only with `--force`, and
-//! model files are private (issue 11, items 6 and 13).
+//! model files are private.
 
 use std::path::Path;
 

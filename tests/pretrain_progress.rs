@@ -1,4 +1,4 @@
-//! Pretraining progress that moves with the work (issue 14 item 9): `run --json` streams
+//! Pretraining progress that moves with the work: `run --json` streams
 //! `{"event":"pretrain","stage":"progress","fraction":…}` lines while the model is
 //! pretrained — forward only, through the identification (not parked at 10 %), ending
 //! at 1 before the first trial. The same events drive the TUI's Model bar.

@@ -306,7 +306,7 @@ fn records_cli_list_show_export_report() {
     );
     let mut rdr = csv::Reader::from_path(&csv_path).unwrap();
     let headers = rdr.headers().unwrap().clone();
-    // 16 columns: trial_t_s and iteration_normalised_error joined in issue 14.
+    // 16 columns: trial_t_s and iteration_normalised_error joined later.
     assert_eq!(headers.len(), 16);
     assert_eq!(&headers[3], "iteration");
     let rows: Vec<csv::StringRecord> = rdr.records().map(Result::unwrap).collect();

@@ -1,5 +1,5 @@
 //! Faults injected on the wire between `fes-ilc run --device serial:…` and `fes-ilc
-//! emulate` by a rewriting pty proxy (issue 11, items 1, 2, 5, 11): the host must put a
+//! emulate` by a rewriting pty proxy: the host must put a
 //! STOP on the wire, record why and leave the board at zero. Each test prints the time
 //! from the fault to the STOP (`--nocapture`).
 

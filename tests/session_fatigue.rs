@@ -1,4 +1,4 @@
-//! Fatigue made visible (issue 14 item 8): the stroke-1 sine session, whose input
+//! Fatigue made visible: the stroke-1 sine session, whose input
 //! climbs to the maximum pulse width while the arm falls short, reports it once — in
 //! `run --json`, in the text output and in the record's summary — and a well-tracked
 //! session (unimpaired-1 bell:50) or the same arm without fatigue does not.

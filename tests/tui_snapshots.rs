@@ -140,7 +140,7 @@ fn states() -> Vec<(&'static str, App)> {
         update(&mut a, Msg::Key(ch(c)));
     }
     v.push(("subject_new_profile", a.clone()));
-    // Issue 14 item 11: the subject or device next, each with the limits it brings; then
+    // The subject or device next, each with the limits it brings; then
     // the arm; then the header names the new profile at once.
     update(&mut a, Msg::Key(key(KeyCode::Enter)));
     update(&mut a, Msg::Key(key(KeyCode::Down)));
@@ -217,7 +217,7 @@ fn states() -> Vec<(&'static str, App)> {
     a.goto(Step::Model);
     v.push(("model_ready", a.clone()));
 
-    // Issue 13 item 4: the Model step says the session calibrates first, then (after
+    // The Model step says the session calibrates first, then (after
     // the calibration) shows its fit and its cost in stimulation time.
     a.model.calibrates = true;
     v.push(("model_calibrates", a.clone()));
@@ -261,12 +261,12 @@ fn states() -> Vec<(&'static str, App)> {
     let a = fixtures::session_app(c, &session_events(10, 3, None, Some(12.0), false));
     v.push(("session_rest", a));
 
-    // Issue 14 item 12: "pause after trial" requested mid-trial, its title whole at 80×24.
+    // "Pause after trial" requested mid-trial, its title whole at 80×24.
     let mut a = fixtures::session_app(c, &session_events(10, 3, Some(0.55), None, false));
     update(&mut a, Msg::Key(ch('p')));
     v.push(("session_pause_requested", a));
 
-    // Issue 14 item 8: the fatigue finding with its advice, live and in the Summary.
+    // The fatigue finding with its advice, live and in the Summary.
     let mut evs = session_events(3, 3, None, None, false);
     evs.push(fatigue_event());
     let mut a = fixtures::session_app(c, &evs);
@@ -454,7 +454,7 @@ fn stopped_banner_names_cause_and_time_and_zero_output() {
     assert!(!text.contains("STIMULATING"));
 }
 
-/// Issue 14 item 12: at 80×24 titles, tabs, the pulse strip and the Summary's record
+/// At 80×24 titles, tabs, the pulse strip and the Summary's record
 /// and keys are whole on every screen that has them.
 #[test]
 fn the_80x24_screens_keep_what_an_operator_needs() {
@@ -491,7 +491,7 @@ fn the_80x24_screens_keep_what_an_operator_needs() {
     }
 }
 
-/// Issue 14 item 12: at 80×24 the help shows every entry whole (no "…").
+/// At 80×24 the help shows every entry whole (no "…").
 #[test]
 fn help_fits_80x24_uncut() {
     let (_, app) = states().into_iter().find(|(n, _)| *n == "help").unwrap();

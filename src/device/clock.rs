@@ -1,5 +1,5 @@
 //! Real time for hardware: absolute deadlines from a monotonic start, so sleep jitter
-//! never accumulates over a 24 s trial (docs/SAFETY.md, issue: real-time loop).
+//! never accumulates over a 24 s trial (docs/SAFETY.md).
 
 use super::Clock;
 use std::time::{Duration, Instant};

@@ -1,4 +1,4 @@
-//! `fes-ilc compare` (issue 7): every controller on every simulated subject for several
+//! `fes-ilc compare`: every controller on every simulated subject for several
 //! trajectories, fatigue and sensor noise on, in parallel; the paper's Tables 3–5 for
 //! this simulation next to the paper's human figures.
 
