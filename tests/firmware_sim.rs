@@ -1,14 +1,14 @@
 //! Firmware-in-the-loop tests for the stimulator firmware in `assets/firmware/`
-//! (issue 5, docs/SAFETY.md, docs/PROTOCOL.md).
+//! (docs/SAFETY.md, docs/PROTOCOL.md).
 //!
 //! Each test builds the firmware and the simavr harness with `make`, starts the
 //! harness (`assets/firmware/build/fes_sim`), talks FSP/1 to the simulated
 //! ATmega328P over the pseudo-terminal it prints, and checks the replies and the
 //! output-pin edges it records with cycle-accurate timestamps.
 //!
-//! Needs avr-gcc, avr-libc and libsimavr (`.ci/install-firmware-deps.sh`). When they
-//! are missing the tests print a skip message and pass, unless the `CI` environment
-//! variable is set, in which case they fail.
+//! Needs avr-gcc, avr-libc and libsimavr (`.ci/install-firmware-deps.sh`): those tests
+//! are `#[ignore = "needs avr-gcc and simavr"]`, run with `--include-ignored` (as CI
+//! does), and fail where the tools are missing.
 //!
 //! The framing (`tests/common/fsp_wire.rs`) is deliberately not the crate's: an
 //! independent implementation of docs/PROTOCOL.md, checked against the golden frames.
@@ -141,9 +141,8 @@ struct Sim {
 }
 
 impl Sim {
-    fn start(extra: &[&str]) -> Option<Sim> {
-        let build = build()?;
-        Some(Sim::start_elf(&build.join("fes_stim.elf"), extra))
+    fn start(extra: &[&str]) -> Sim {
+        Sim::start_elf(&build().join("fes_stim.elf"), extra)
     }
 
     /// Start the harness on a given firmware ELF.
@@ -480,10 +479,9 @@ fn local_codec_reproduces_the_spec_golden_frames() {
 /// byte; corrupt frames are dropped (and reported as FAULT 2 when many); ANGLE
 /// frames come at 100 Hz with the calibrated goniometer angle.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn firmware_answers_golden_frames_with_golden_replies() {
-    let Some(mut sim) = Sim::start(&["--adc-mv", "2000"]) else {
-        return;
-    };
+    let mut sim = Sim::start(&["--adc-mv", "2000"]);
 
     // HELLO seq 0 -> INFO golden bytes
     sim.send(&hex(G_HELLO));
@@ -560,10 +558,9 @@ fn firmware_answers_golden_frames_with_golden_replies() {
 }
 
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn set_300us_gives_charge_balanced_biphasic_pulses_at_40hz() {
-    let Some(mut sim) = Sim::start(&[]) else {
-        return;
-    };
+    let mut sim = Sim::start(&[]);
     let ack = sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     assert_eq!(ack.body, ack_body(1, 1, 0));
     let mut seq = 2;
@@ -619,10 +616,9 @@ fn set_300us_gives_charge_balanced_biphasic_pulses_at_40hz() {
 }
 
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn set_above_armed_max_is_clamped_with_fault_4() {
-    let Some(mut sim) = Sim::start(&[]) else {
-        return;
-    };
+    let mut sim = Sim::start(&[]);
     sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     let since = sim.frames.len();
     let ack = sim.request_ack(SET, 2, &600u16.to_le_bytes());
@@ -671,10 +667,9 @@ fn set_above_armed_max_is_clamped_with_fault_4() {
 /// Host silent while armed: output stops within watchdog_ms + one pulse period,
 /// FAULT 1 (detail = watchdog_ms), state 2 until the next ARM.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn silent_host_trips_the_watchdog_with_fault_1() {
-    let Some(mut sim) = Sim::start(&[]) else {
-        return;
-    };
+    let mut sim = Sim::start(&[]);
     sim.request_ack(ARM, 1, &arm_body(400, 100));
     let since = sim.frames.len();
     let mut seq = 2;
@@ -748,10 +743,9 @@ fn silent_host_trips_the_watchdog_with_fault_1() {
 
 /// STOP is obeyed at once: no pulse starts after it, output-stage enable drops.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn stop_command_ends_pulses_immediately() {
-    let Some(mut sim) = Sim::start(&[]) else {
-        return;
-    };
+    let mut sim = Sim::start(&[]);
     sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     let mut seq = 2;
     sim.stream_set(300, Duration::from_millis(300), &mut seq);
@@ -793,10 +787,9 @@ fn stop_command_ends_pulses_immediately() {
 /// The hardware stop button (PD2, active low) stops at once and latches FAULT 3
 /// until the next ARM.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn stop_button_stops_output_and_latches_fault_3() {
-    let Some(mut sim) = Sim::start(&["--button-hold-ms", "40"]) else {
-        return;
-    };
+    let mut sim = Sim::start(&["--button-hold-ms", "40"]);
     sim.request_ack(ARM, 1, &arm_body(400, WD_RELAXED));
     let mut seq = 2;
     sim.stream_set(300, Duration::from_millis(250), &mut seq);
@@ -852,10 +845,9 @@ fn stop_button_stops_output_and_latches_fault_3() {
 /// Power-up: no output until ARM (SET while idle is acknowledged with 0 us), and
 /// ARM is refused while the stop button is held.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn no_output_before_arm_and_arm_refused_while_button_held() {
-    let Some(mut sim) = Sim::start(&["--button-at-ms", "700", "--button-hold-ms", "400"]) else {
-        return;
-    };
+    let mut sim = Sim::start(&["--button-at-ms", "700", "--button-hold-ms", "400"]);
     let mut seq = 0;
     for _ in 0..10 {
         let a = sim.request_ack(SET, seq, &300u16.to_le_bytes());
@@ -891,8 +883,8 @@ fn no_output_before_arm_and_arm_refused_while_button_held() {
 /// Build the firmware with the TEST_SLOW_ISR hook (the UART receive handler
 /// hogs the CPU for `hog_us` per byte), run it with short pulses while the UART
 /// is kept busy, and return the pulses.
-fn pulses_with_slow_isr(hog_us: u32) -> Option<Vec<Pulse>> {
-    build()?;
+fn pulses_with_slow_isr(hog_us: u32) -> Vec<Pulse> {
+    build();
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new("make")
         .arg("-C")
@@ -927,7 +919,7 @@ fn pulses_with_slow_isr(hog_us: u32) -> Option<Vec<Pulse>> {
     let (edges, _) = sim.finish();
     let p = pulses(&edges);
     assert!(p.len() >= 8, "only {} pulses", p.len());
-    Some(p)
+    p
 }
 
 const SHORT_WIDTHS: [f64; 5] = [20.0, 25.0, 30.0, 40.0, 50.0];
@@ -935,10 +927,9 @@ const SHORT_WIDTHS: [f64; 5] = [20.0, 25.0, 30.0, 40.0, 50.0];
 /// Interrupt latency inside the design envelope (below the 20 us minimum pulse
 /// width): every phase is still exact and balanced, even the 20 us ones.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn interrupt_latency_below_min_width_keeps_pulses_exact() {
-    let Some(p) = pulses_with_slow_isr(12) else {
-        return;
-    };
+    let p = pulses_with_slow_isr(12);
     for q in &p {
         let wp = us(q.pos.1 - q.pos.0);
         let wn = us(q.neg.1 - q.neg.0);
@@ -955,10 +946,9 @@ fn interrupt_latency_below_min_width_keeps_pulses_exact() {
 /// timer wrap; the late-edge guard ends it as soon as the timer handler runs, so
 /// every phase lasts at most its width or the interrupt latency.
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn late_interrupts_never_stretch_a_phase() {
-    let Some(p) = pulses_with_slow_isr(60) else {
-        return;
-    };
+    let p = pulses_with_slow_isr(60);
     let mut forced = 0;
     for q in &p {
         let wp = us(q.pos.1 - q.pos.0);
@@ -1243,10 +1233,9 @@ fn run_script(board: &mut Sim, script: &[Step]) -> Vec<Vec<Reply>> {
 /// replies from the firmware in simavr as from `fes-ilc emulate`, and both are the
 /// replies docs/PROTOCOL.md asks for (see [`Reply`] for what is compared).
 #[test]
+#[ignore = "needs avr-gcc and simavr"]
 fn firmware_and_emulator_give_the_same_replies() {
-    let Some(mut fw) = Sim::start(&[]) else {
-        return;
-    };
+    let mut fw = Sim::start(&[]);
     let script = comparison_script();
     let t0 = Instant::now();
     let fw_replies = run_script(&mut fw, &script);

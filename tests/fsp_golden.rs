@@ -1,9 +1,8 @@
 //! Golden frames (docs/PROTOCOL.md) both ways through a real pty pair, and a fuzz of the host's
 //! and the board's decoders with random and mutated byte streams.
 //!
-//! Fuzz size: `FSP_FUZZ_STREAMS` (default 200 000 per decoder); the `#[ignore]`d
-//! `fuzz_one_million` runs 1 000 000 per decoder:
-//! `cargo test --release --test fsp_golden -- --ignored --nocapture`.
+//! Fuzz size: `FSP_FUZZ_STREAMS` (default 200 000 per decoder), e.g. a million per decoder:
+//! `FSP_FUZZ_STREAMS=1000000 cargo test --release --test fsp_golden fuzz -- --nocapture`.
 
 use std::io::{Read, Write};
 use std::time::Duration;
@@ -293,12 +292,6 @@ fn run_fuzz(n: u64) {
 #[test]
 fn fuzz_decoders_default() {
     run_fuzz(fuzz_n());
-}
-
-#[test]
-#[ignore = "1 000 000 streams per decoder; run with --ignored"]
-fn fuzz_one_million() {
-    run_fuzz(1_000_000);
 }
 
 #[test]

@@ -41,8 +41,9 @@ fn read_tsv(p: &Path) -> Vec<Vec<String>> {
         .collect()
 }
 
-#[test]
-fn a_profile_with_three_sessions_is_one_valid_bids_dataset() {
+/// Three sessions of one profile exported as one BIDS dataset, checked file by file;
+/// returns the folder and the dataset in it.
+fn bids_dataset_of_three_sessions() -> (tempfile::TempDir, std::path::PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     let records = tmp.path().join("records");
     for seed in ["1", "2", "3"] {
@@ -188,11 +189,19 @@ fn a_profile_with_three_sessions_is_one_valid_bids_dataset() {
         "{}",
         String::from_utf8_lossy(&again.stderr)
     );
+    (tmp, bids)
+}
 
-    // The official validator: no error.
-    let Some(validator) = lab_tools::bids_validator() else {
-        return;
-    };
+#[test]
+fn a_profile_with_three_sessions_is_one_bids_dataset() {
+    bids_dataset_of_three_sessions();
+}
+
+#[test]
+#[ignore = "needs bids-validator"]
+fn the_bids_validator_finds_no_error_in_the_dataset() {
+    let (_tmp, bids) = bids_dataset_of_three_sessions();
+    let validator = lab_tools::bids_validator();
     let v = Command::new(&validator)
         .arg(&bids)
         .args(["--json", "--ignoreNiftiHeaders"])
@@ -224,8 +233,9 @@ fn a_profile_with_three_sessions_is_one_valid_bids_dataset() {
     assert!(v.status.success(), "validator exit {:?}: {text}", v.status);
 }
 
-#[test]
-fn a_mat_file_loads_in_scipy_with_the_values_of_the_csv() {
+/// One session exported as a .mat file (and a folder of them), read back here;
+/// returns the folder, the file and the record.
+fn a_mat_file_of_one_session() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     let records = tmp.path().join("records");
     session(&records, "5", &[]);
@@ -255,10 +265,19 @@ fn a_mat_file_loads_in_scipy_with_the_values_of_the_csv() {
     let name = rec.file_name().unwrap().to_string_lossy().to_string();
     let one = matrw::load_matfile(folder.join(format!("{name}.mat")).to_str().unwrap()).unwrap();
     assert!(one.contains("session"), "the folder holds {name}.mat");
+    (tmp, mat, rec)
+}
 
-    let Some(py) = lab_tools::python_with("scipy.io") else {
-        return;
-    };
+#[test]
+fn a_mat_file_holds_the_session() {
+    a_mat_file_of_one_session();
+}
+
+#[test]
+#[ignore = "needs scipy"]
+fn a_mat_file_loads_in_scipy_with_the_values_of_the_csv() {
+    let (_tmp, mat, rec) = a_mat_file_of_one_session();
+    let py = lab_tools::python_with("scipy.io");
     let check = Command::new(py)
         .arg(lab_tools::script("mat_check.py"))
         .arg(&mat)

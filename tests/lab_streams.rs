@@ -64,10 +64,9 @@ fn expected_markers(rec: &SessionRecord) -> Vec<String> {
 }
 
 #[test]
+#[ignore = "needs pylsl"]
 fn a_pylsl_recorder_receives_the_whole_run() {
-    let Some(py) = python_with("pylsl") else {
-        return;
-    };
+    let py = python_with("pylsl");
     let _g = serial_lock();
     let tmp = tempfile::tempdir().unwrap();
     let name = unique("out");
@@ -205,10 +204,9 @@ fn a_pylsl_recorder_receives_the_whole_run() {
 }
 
 #[test]
+#[ignore = "needs pylsl"]
 fn a_pylsl_outlet_drives_the_angle() {
-    let Some(py) = python_with("pylsl") else {
-        return;
-    };
+    let py = python_with("pylsl");
     let _g = serial_lock();
     let tmp = tempfile::tempdir().unwrap();
     let name = unique("imu");

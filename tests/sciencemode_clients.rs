@@ -8,8 +8,8 @@
 //!
 //! Needs the Python environment `.ci/venv` with both packages
 //! (`.ci/install-python-tools.sh`, or `FES_ILC_PYTHON` naming a Python that has them).
-//! Without it the tests print a skip message and pass, unless the `CI` environment
-//! variable is set, in which case they fail.
+//! The tests are `#[ignore = "needs pysciencemode and science_mode_4"]`: run with
+//! `--include-ignored` (as CI does), they fail where the clients are missing.
 
 mod common;
 
@@ -24,9 +24,8 @@ use fes_ilc::device::sciencemode::sm4_general::{
 };
 use fes_ilc::session::record::SessionRecord;
 
-/// The venv's Python, if it has both clients; a skip message (or, in CI, a failure)
-/// otherwise.
-fn python(test: &str) -> Option<PathBuf> {
+/// The venv's Python with both clients (a failure where it is missing).
+fn python(test: &str) -> PathBuf {
     let py = std::env::var_os("FES_ILC_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/venv/bin/python"));
@@ -36,18 +35,12 @@ fn python(test: &str) -> Option<PathBuf> {
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
-    if ok {
-        return Some(py);
-    }
-    let why = format!(
-        "{}: no Python with pysciencemode and science_mode_4 (run .ci/install-python-tools.sh)",
+    assert!(
+        ok,
+        "{test}: {}: no Python with pysciencemode and science_mode_4 (run .ci/install-python-tools.sh)",
         py.display()
     );
-    if std::env::var_os("CI").is_some() {
-        panic!("{test}: {why}");
-    }
-    eprintln!("skipping {test}: {why}");
-    None
+    py
 }
 
 fn script(name: &str) -> PathBuf {
@@ -160,10 +153,9 @@ fn run_client(py: &Path, name: &str, args: &[&str], limit: Duration) -> serde_js
 }
 
 #[test]
+#[ignore = "needs pysciencemode and science_mode_4"]
 fn science_mode_4_drives_the_emulated_rehamove() {
-    let Some(py) = python("science_mode_4_drives_the_emulated_rehamove") else {
-        return;
-    };
+    let py = python("science_mode_4_drives_the_emulated_rehamove");
     let emu = Emulate::spawn("sciencemode4", &["--inject", "electrode@5"]);
     let r = run_client(
         &py,
@@ -204,10 +196,9 @@ fn science_mode_4_drives_the_emulated_rehamove() {
 }
 
 #[test]
+#[ignore = "needs pysciencemode and science_mode_4"]
 fn pysciencemode_drives_the_emulated_rehastim2() {
-    let Some(py) = python("pysciencemode_drives_the_emulated_rehastim2") else {
-        return;
-    };
+    let py = python("pysciencemode_drives_the_emulated_rehastim2");
     let emu = Emulate::spawn("sciencemode2", &["--inject", "electrode@4"]);
     let r = run_client(
         &py,
@@ -248,10 +239,9 @@ fn hex(b: &[u8]) -> String {
 /// The general layer's golden frames (docs/STIMULATORS.md): the host's requests as
 /// science_mode_4 encodes them, and the device's answers as science_mode_4 reads them.
 #[test]
+#[ignore = "needs pysciencemode and science_mode_4"]
 fn general_layer_golden_frames_agree_with_science_mode_4() {
-    let Some(py) = python("general_layer_golden_frames_agree_with_science_mode_4") else {
-        return;
-    };
+    let py = python("general_layer_golden_frames_agree_with_science_mode_4");
     let requests = [
         (
             1,
@@ -369,10 +359,9 @@ for h in {ack_hex:?}:
 /// would); `fes-ilc run --device rehamove:PTY` on the same, still switched-on device
 /// finds it, stops it before its own Ml_Init, says so and records it, then runs.
 #[test]
+#[ignore = "needs pysciencemode and science_mode_4"]
 fn run_after_a_client_left_a_mid_level_running_stops_it_then_runs() {
-    let Some(py) = python("run_after_a_client_left_a_mid_level_running_stops_it_then_runs") else {
-        return;
-    };
+    let py = python("run_after_a_client_left_a_mid_level_running_stops_it_then_runs");
     let _g = common::serial_lock();
     let emu = Emulate::spawn("sciencemode4", &["--stay-plugged"]);
     // Zeroing can refuse a goniometer stream that a loaded machine delays: that is not

@@ -1,4 +1,4 @@
-//! End-to-end tests of the real `fes-ilc` binary in tmux (issue 6): the demo is started
+//! End-to-end tests of the real `fes-ilc` binary in tmux: the demo is started
 //! in a detached 120×40 tmux session, the screen is read with `capture-pane`, keys are
 //! sent with `send-keys`. Skipped (with a message) when tmux is missing and `CI` is
 //! unset; `.ci/run` installs tmux.
@@ -18,24 +18,15 @@ const SIGNALS: usize = 100;
 /// One demo at a time: the machine is small and shared.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// The turn of one tmux test (one at a time), or `None` where tmux is missing and the
-/// test is skipped (outside CI; see [`tmux_available`]).
-fn one_tmux_test() -> Option<std::sync::MutexGuard<'static, ()>> {
-    tmux_available().then(|| SERIAL.lock().unwrap_or_else(|p| p.into_inner()))
-}
-
-fn tmux_available() -> bool {
+/// The turn of one tmux test (one at a time). These tests are `#[ignore = "needs tmux"]`:
+/// run with `--include-ignored` (as CI does), they fail where tmux is missing.
+fn one_tmux_test() -> std::sync::MutexGuard<'static, ()> {
     let ok = Command::new("tmux")
         .arg("-V")
         .output()
         .is_ok_and(|o| o.status.success());
-    if !ok {
-        if std::env::var_os("CI").is_some() {
-            panic!("tmux is required in CI (.ci/run installs it)");
-        }
-        eprintln!("SKIPPED: tmux is not installed (set CI=1 to make this a failure)");
-    }
-    ok
+    assert!(ok, "tmux is not installed (.ci/run installs it)");
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// The pre-seeded model cache directory (shared by the tests of this file).
@@ -266,10 +257,9 @@ fn quit(t: &Tmux) {
 }
 
 #[test]
+#[ignore = "needs tmux"]
 fn space_during_iteration_3_stops_with_the_operator_cause() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "50"]);
     let s = t.wait_for("iteration 3 running", Duration::from_secs(300), |s| {
@@ -315,10 +305,9 @@ fn space_during_iteration_3_stops_with_the_operator_cause() {
 }
 
 #[test]
+#[ignore = "needs tmux"]
 fn demo_runs_through_to_the_summary() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "50"]);
     let s = t.wait_for("the summary", Duration::from_secs(400), |s| {
@@ -347,13 +336,12 @@ fn demo_runs_through_to_the_summary() {
     quit(&t);
 }
 
-/// Issue 14, item 2: `r` on the Summary opens the session start screen; nothing is
+/// `r` on the Summary opens the session start screen; nothing is
 /// stimulated and no new record is begun until Enter confirms it there.
 #[test]
+#[ignore = "needs tmux"]
 fn new_session_from_the_summary_waits_for_enter() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "50"]);
     t.wait_for("the summary", Duration::from_secs(400), |s| {
@@ -524,10 +512,9 @@ fn terminal_bytes_per_second_during_a_trial() {
 /// terminal: fes-ilc must stop stimulation, record the signal as the cause and exit
 /// within a few seconds instead of spinning on a dead terminal.
 #[test]
+#[ignore = "needs tmux"]
 fn terminal_hang_up_stops_records_the_signal_and_exits() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "20"]);
     t.wait_for("a trial running", Duration::from_secs(300), |s| {
@@ -555,10 +542,9 @@ fn terminal_hang_up_stops_records_the_signal_and_exits() {
 /// (armed, 0 µs). (The rest after the
 /// calibration is checked on the real workflow's events in `tui_serial.rs`.)
 #[test]
+#[ignore = "needs tmux"]
 fn the_header_is_not_stimulating_in_a_rest() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "2"]);
     t.wait_for("a trial stimulating", Duration::from_secs(300), |s| {
@@ -578,10 +564,9 @@ fn the_header_is_not_stimulating_in_a_rest() {
 /// Two TUIs on one profiles folder: the second cannot take the profile the first has in
 /// use and is told which process holds it; nothing of the first's is overwritten.
 #[test]
+#[ignore = "needs tmux"]
 fn a_second_tui_is_refused_the_profile_the_first_has_in_use() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let tmp = tempfile::tempdir().unwrap();
     let profiles = tmp.path().join("profiles");
     let st = Command::new(BIN)
@@ -652,10 +637,9 @@ fn trial_time_s(screen: &str) -> Option<f64> {
 /// Stopped with the arm up, a new session does not start in mid-air: it waits until the
 /// arm is back near its zero and still (shown, and in the record), then stimulates.
 #[test]
+#[ignore = "needs tmux"]
 fn a_new_session_after_a_stop_in_mid_air_waits_for_the_arm_to_relax() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let rec = tempfile::tempdir().unwrap();
     let t = Tmux::start(rec.path(), &["--speed", "3"]);
     // Near the bell's peak of trial 1: the arm is well up.
@@ -741,10 +725,9 @@ impl Drop for Board {
 /// In the TUI, profile A on one board, B on another, then A again: A's board connects
 /// again (the old port was released when the TUI switched away from it).
 #[test]
+#[ignore = "needs tmux"]
 fn switching_serial_profiles_in_the_tui_and_back_reconnects_the_first_board() {
-    let Some(_one) = one_tmux_test() else {
-        return;
-    };
+    let _one = one_tmux_test();
     let tmp = tempfile::tempdir().unwrap();
     let profiles = tmp.path().join("profiles");
     let (a, b) = (Board::spawn(), Board::spawn());

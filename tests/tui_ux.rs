@@ -1,4 +1,4 @@
-//! What the app shows an operator must be true (issue 14, items 3–7): output 0 when
+//! What the app shows an operator must be true: output 0 when
 //! output is 0, no "zeroed" before zeroing, no "stimulation is on" at 0 µs, a session
 //! clock per session, stopped sessions shown as stopped.
 
@@ -178,7 +178,7 @@ fn new_session_from_the_summary_waits_on_the_start_screen() {
     );
 }
 
-/// Issue 14 item 1: the start screen shows what will run — the profile's controller (a
+/// The start screen shows what will run — the profile's controller (a
 /// typed `--controller` it does not run is refused with a message), trajectory, trials,
 /// duration, max pulse width, and current/frequency on stimulators that have them.
 #[test]
@@ -237,7 +237,7 @@ fn the_start_screen_shows_what_will_run() {
     assert!(small.contains("Enter starts stimulating"), "{small}");
 }
 
-/// Issue 14 item 10: the electrode check says what to watch for and when the ramp stops,
+/// The electrode check says what to watch for and when the ramp stops,
 /// and its cap is the profile's maximum before the start and after it.
 #[test]
 fn the_electrode_check_says_what_to_watch_and_keeps_its_cap() {
@@ -278,7 +278,7 @@ fn the_electrode_check_says_what_to_watch_and_keeps_its_cap() {
     assert!(during.contains("Space stops at once"), "{during}");
 }
 
-/// Issue 14 item 9: a loaded model shows its fit quality and where it came from.
+/// A loaded model shows its fit quality and where it came from.
 #[test]
 fn a_loaded_model_shows_its_fit_and_origin() {
     use fes_ilc::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
@@ -321,17 +321,14 @@ struct Tmux {
 }
 
 impl Tmux {
-    /// `None` (with a message) when tmux is missing outside CI.
-    fn start(args: &str) -> Option<Tmux> {
+    /// The app in a tmux session; fails where tmux is missing (the test is
+    /// `#[ignore = "needs tmux"]`, run with `--include-ignored`).
+    fn start(args: &str) -> Tmux {
         let ok = std::process::Command::new("tmux")
             .arg("-V")
             .output()
             .is_ok_and(|o| o.status.success());
-        if !ok {
-            assert!(std::env::var_os("CI").is_none(), "tmux is required in CI");
-            eprintln!("SKIPPED: tmux is not installed");
-            return None;
-        }
+        assert!(ok, "tmux is not installed (.ci/run installs it)");
         let socket = format!("fes-ilc-ux-{}", std::process::id());
         let shell = format!(
             "env TERM=xterm-256color '{}' {args}; sleep 600",
@@ -343,7 +340,7 @@ impl Tmux {
             .status()
             .unwrap();
         assert!(st.success());
-        Some(Tmux { socket })
+        Tmux { socket }
     }
 
     fn capture(&self) -> String {
@@ -393,20 +390,19 @@ fn profile_toml(dir: &std::path::Path, id: &str) -> fes_ilc::profile::Profile {
     fes_ilc::profile::Profile::load(&dir.join(format!("{id}.toml"))).unwrap()
 }
 
-/// Issue 14 item 11 in the real binary: a new profile chooses its subject and arm, its
+/// In the real binary: a new profile chooses its subject and arm, its
 /// limits follow the subject, the header shows it at once, and switching its device to
 /// stroke-1 does not keep unimpaired-1's 550 µs and range of motion.
 #[test]
+#[ignore = "needs tmux"]
 fn a_new_profile_chooses_subject_and_arm_and_its_limits_follow_the_device() {
     let profiles = tempfile::tempdir().unwrap();
     let records = tempfile::tempdir().unwrap();
-    let Some(t) = Tmux::start(&format!(
+    let t = Tmux::start(&format!(
         "--profiles '{}' --records '{}'",
         profiles.path().display(),
         records.path().display()
-    )) else {
-        return;
-    };
+    ));
     t.wait_for("the Subject screen", |s| s.contains("Subject"));
     t.send(&["n"]);
     t.wait_for("the id prompt", |s| s.contains("New profile"));

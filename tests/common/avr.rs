@@ -1,9 +1,8 @@
 //! Building the stimulator firmware and its simavr harness for the firmware-in-the-loop
 //! tests (`tests/firmware_sim.rs`, `tests/firmware_session.rs`), shared by `#[path]`.
 //!
-//! When avr-gcc, avr-libc or libsimavr are missing, [`build`] prints a skip message and
-//! returns `None` (the test passes), unless the `CI` environment variable is set, in
-//! which case it panics.
+//! The tests are `#[ignore = "needs avr-gcc and simavr"]`; run with `--include-ignored`
+//! (as CI does), [`build`] fails them where avr-gcc, avr-libc or libsimavr are missing.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -25,8 +24,8 @@ pub fn tools_available() -> bool {
     gcc && Path::new("/usr/include/simavr/sim_avr.h").exists()
 }
 
-/// Build firmware + harness once per test process. `None` = skip this test.
-pub fn build() -> Option<PathBuf> {
+/// Build firmware + harness once per test process (a failure where the tools are missing).
+pub fn build() -> PathBuf {
     static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     let res = BUILT.get_or_init(|| {
         if !tools_available() {
@@ -50,13 +49,7 @@ pub fn build() -> Option<PathBuf> {
         Ok(firmware_dir().join("build"))
     });
     match res {
-        Ok(p) => Some(p.clone()),
-        Err(msg) => {
-            if std::env::var_os("CI").is_some() {
-                panic!("firmware simulator tests cannot run in CI: {msg}");
-            }
-            eprintln!("SKIPPED firmware simulator test: {msg}");
-            None
-        }
+        Ok(p) => p.clone(),
+        Err(msg) => panic!("firmware simulator test: {msg}"),
     }
 }

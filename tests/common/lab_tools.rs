@@ -1,7 +1,7 @@
 //! The third-party tools the lab-interchange tests check fes-ilc against, installed by
 //! `.ci/install-lab-tools.sh`: pylsl (the reference liblsl) and scipy in `.ci/venv`,
-//! the BIDS validator in `.ci/node`. A missing tool skips the test with a message,
-//! unless `CI` is set: then the test fails.
+//! the BIDS validator in `.ci/node`. The tests that use them are `#[ignore = "needs …"]`;
+//! run with `--include-ignored` (as CI does), a missing tool fails the test.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -18,17 +18,12 @@ pub fn script(name: &str) -> PathBuf {
         .join(name)
 }
 
-fn missing(what: &str) -> Option<PathBuf> {
-    let msg = format!("{what} is not installed (run .ci/install-lab-tools.sh)");
-    if std::env::var_os("CI").is_some() {
-        panic!("lab tool test cannot run in CI: {msg}");
-    }
-    eprintln!("SKIPPED: {msg}");
-    None
+fn missing(what: &str) -> ! {
+    panic!("{what} is not installed (run .ci/install-lab-tools.sh)")
 }
 
 /// The venv's Python if it imports `module`.
-pub fn python_with(module: &str) -> Option<PathBuf> {
+pub fn python_with(module: &str) -> PathBuf {
     let py = ci_dir().join("venv/bin/python");
     let ok = Command::new(&py)
         .args(["-c", &format!("import {module}")])
@@ -36,14 +31,14 @@ pub fn python_with(module: &str) -> Option<PathBuf> {
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
-    if ok { Some(py) } else { missing(module) }
+    if ok { py } else { missing(module) }
 }
 
 /// The BIDS validator's command.
-pub fn bids_validator() -> Option<PathBuf> {
+pub fn bids_validator() -> PathBuf {
     let v = ci_dir().join("node/node_modules/.bin/bids-validator");
     if v.is_file() {
-        Some(v)
+        v
     } else {
         missing("bids-validator")
     }
