@@ -20,6 +20,15 @@ const ARM: ArmSettings = ArmSettings {
     watchdog_ms: 100,
 };
 
+/// `status()` until `pred` holds (that status) or `timeout` passes (`None`).
+fn poll_until<S>(
+    timeout: Duration,
+    status: impl FnMut() -> S,
+    mut pred: impl FnMut(&S) -> bool,
+) -> Option<S> {
+    fes_ilc::device::clock::poll_until(timeout, status, &mut pred)
+}
+
 fn emulator() -> PtyEmulator {
     let core = EmulatorCore::with_subject("stroke-1", 3, EmulatorConfig::default()).unwrap();
     PtyEmulator::spawn(core).unwrap()
@@ -82,8 +91,12 @@ fn handshake_arm_set_ack_and_angles() {
     // PING while idle keeps the link alive and is ACKed.
     let before = s.link_stats().acks_received;
     s.keep_alive().unwrap();
-    std::thread::sleep(Duration::from_millis(50));
-    assert_eq!(s.link_stats().acks_received, before + 1);
+    let acks = poll_until(
+        Duration::from_secs(1),
+        || s.link_stats().acks_received,
+        |&n| n > before,
+    );
+    assert_eq!(acks, Some(before + 1));
 }
 
 #[test]
@@ -106,8 +119,8 @@ fn watchdog_when_host_goes_silent() {
         waited < Duration::from_millis(200),
         "watchdog took {waited:?}"
     );
-    std::thread::sleep(Duration::from_millis(30));
-    assert_eq!(s.take_fault(), Some(DeviceFault::Watchdog { detail: 100 }));
+    let fault = poll_until(Duration::from_secs(1), || s.take_fault(), |f| f.is_some());
+    assert_eq!(fault.flatten(), Some(DeviceFault::Watchdog { detail: 100 }));
     assert_eq!(s.output_state(), OutputState::Faulted);
     assert_eq!(s.applied_pw_us(), 0);
     // After a silence longer than the watchdog the host sends STOP, never the SET.
@@ -136,9 +149,9 @@ fn over_limit_is_clamped_and_faulted() {
     s.arm(ARM).unwrap();
     s.set_pulse_width(900).unwrap();
     assert!(s.wait_for_ack_state(OutputState::Armed, 400, Duration::from_millis(200)));
-    std::thread::sleep(Duration::from_millis(20));
+    let fault = poll_until(Duration::from_secs(1), || s.take_fault(), |f| f.is_some());
     assert_eq!(
-        s.take_fault(),
+        fault.flatten(),
         Some(DeviceFault::OverLimit { requested_us: 900 })
     );
     assert_eq!(emu.status().applied_pw_us, 400);
@@ -153,8 +166,9 @@ fn closing_the_emulator_is_reported_as_disconnected() {
     let mut angle = s.angle_sensor();
     s.arm(ARM).unwrap();
     emu.shutdown().unwrap();
-    std::thread::sleep(Duration::from_millis(100));
-    let f = s.take_fault().expect("a fault");
+    let f = poll_until(Duration::from_secs(2), || s.take_fault(), |f| f.is_some())
+        .flatten()
+        .expect("a fault");
     let DeviceFault::Disconnected(why) = &f else {
         panic!("expected Disconnected, got {f:?}")
     };
@@ -297,9 +311,9 @@ fn golden_host_frames_on_the_wire() {
     std::thread::sleep(Duration::from_millis(30));
     s.stop().unwrap();
     s.keep_alive().unwrap();
-    std::thread::sleep(Duration::from_millis(30));
     let g = fes_ilc::device::fsp::golden_frames();
-    let got = board.frames();
+    let got = poll_until(Duration::from_secs(1), || board.frames(), |f| f.len() >= 5)
+        .expect("five frames on the wire");
     // The host's first five frames are exactly the golden HELLO, ARM, SET, STOP, PING.
     for i in 0..5 {
         assert_eq!(got[i], g[i].1, "frame {i}: {}", g[i].0);
@@ -325,11 +339,12 @@ fn stop_handle_from_another_thread_puts_stop_on_the_wire() {
     // Drop sends STOP too.
     let n_stops = board.frames().iter().filter(|f| f.msg == Msg::Stop).count();
     drop(s);
-    std::thread::sleep(Duration::from_millis(30));
-    assert_eq!(
-        board.frames().iter().filter(|f| f.msg == Msg::Stop).count(),
-        n_stops + 1
+    let stops = poll_until(
+        Duration::from_secs(1),
+        || board.frames().iter().filter(|f| f.msg == Msg::Stop).count(),
+        |&n| n > n_stops,
     );
+    assert_eq!(stops, Some(n_stops + 1));
 }
 
 #[test]
@@ -340,12 +355,15 @@ fn stop_handle_never_panics_after_disconnect() {
     s.connect().unwrap();
     let h = s.stop_handle();
     drop(board); // the master closes
-    std::thread::sleep(Duration::from_millis(30));
+    let fault = poll_until(Duration::from_secs(1), || s.take_fault(), |f| f.is_some());
+    assert!(
+        matches!(fault.flatten(), Some(DeviceFault::Disconnected(_))),
+        "the host saw the board go"
+    );
     let t0 = Instant::now();
     h();
     h();
     assert!(t0.elapsed() < Duration::from_millis(100));
-    assert!(matches!(s.take_fault(), Some(DeviceFault::Disconnected(_))));
 }
 
 #[test]
@@ -360,8 +378,10 @@ fn lost_acks_in_a_row_raise_a_fault() {
         s.set_pulse_width(100).unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    std::thread::sleep(Duration::from_millis(80));
-    let ls = s.link_stats();
+    let ls = poll_until(Duration::from_secs(1), || s.link_stats(), |ls| {
+        ls.acks_lost >= 10
+    })
+    .unwrap_or_else(|| s.link_stats());
     assert_eq!(ls.acks_lost, 10, "{ls:?}");
     assert_eq!(s.take_fault(), Some(DeviceFault::LostAcks { in_a_row: 5 }));
     assert!(s.take_fault().is_none(), "reported once per streak");
@@ -400,8 +420,10 @@ fn late_and_skipped_acks_are_counted() {
         s.set_pulse_width(200).unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    std::thread::sleep(Duration::from_millis(60));
-    let ls = s.link_stats();
+    let ls = poll_until(Duration::from_secs(1), || s.link_stats(), |ls| {
+        ls.acks_lost >= 2 && ls.acks_late >= 1
+    })
+    .unwrap_or_else(|| s.link_stats());
     assert_eq!(ls.acks_lost, 2, "{ls:?}");
     assert_eq!(ls.acks_late, 1, "{ls:?}");
     assert!(
@@ -458,11 +480,14 @@ fn goniometer_text_stream_over_pty() {
     assert!(st.longest_gap_ms >= 20.0, "{st:?}");
     assert_eq!(st.samples_per_s, 3.0);
     drop(master);
-    std::thread::sleep(Duration::from_millis(30));
-    assert!(matches!(
-        g.drain(),
-        Err(DeviceError::Fault(DeviceFault::Disconnected(_)))
-    ));
+    let gone = poll_until(Duration::from_secs(1), || g.drain(), |r| r.is_err());
+    assert!(
+        matches!(
+            gone,
+            Some(Err(DeviceError::Fault(DeviceFault::Disconnected(_))))
+        ),
+        "{gone:?}"
+    );
 }
 
 #[test]

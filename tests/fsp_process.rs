@@ -171,11 +171,18 @@ fn emulator_exits_cleanly_on_sigterm_and_when_host_closes() {
     let (pw, _, line) = read_status(&emu.status).unwrap();
     assert_eq!(pw, 0, "{line}");
     assert!(line.contains("running=0"), "{line}");
-    std::thread::sleep(Duration::from_millis(50));
-    assert!(matches!(
-        s.take_fault(),
-        Some(fes_ilc::device::DeviceFault::Disconnected(_))
-    ));
+    let fault = fes_ilc::device::clock::poll_until(
+        Duration::from_secs(1),
+        || s.take_fault(),
+        &mut |f: &Option<fes_ilc::device::DeviceFault>| f.is_some(),
+    );
+    assert!(
+        matches!(
+            fault.flatten(),
+            Some(fes_ilc::device::DeviceFault::Disconnected(_))
+        ),
+        "the host saw the emulator go"
+    );
 
     // The host closing the port ends the emulator.
     let mut emu = spawn_emulator(&[]);
