@@ -152,6 +152,22 @@ fn a_panic_in_another_thread_stops_the_session_and_exits_non_zero() {
     panic_stops_and_is_recorded(PanicIn::OtherThread);
 }
 
+/// The shipped binary has no switch that makes it panic: the variable an earlier
+/// version obeyed does nothing now, the session completes.
+#[test]
+fn no_environment_variable_makes_the_binary_panic() {
+    for where_ in ["engine", "thread"] {
+        let tmp = tempfile::tempdir().unwrap();
+        let records = tmp.path().join("records");
+        let out = run(&records, "2", &format!("FES_ILC_TEST_PANIC={where_}"));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{where_}: {err}");
+        assert!(!err.contains("panic"), "{where_}: {err}");
+        let rec = SessionRecord::load(&only_record(&records)).unwrap();
+        assert_eq!(rec.status, RecordStatus::Completed, "{where_}");
+    }
+}
+
 /// The record's files may grow to 24 KiB (dash's `ulimit -f` counts 512-byte blocks):
 /// a write past it fails (EFBIG) as on a full disk, also for root, who ignores a
 /// read-only folder. SIGXFSZ is ignored so the write fails instead of killing.
