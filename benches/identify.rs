@@ -17,8 +17,8 @@ use fes_ilc::control::{Limiter, TrialData};
 use fes_ilc::headless::identify::run_data;
 use fes_ilc::model::hammerstein::HammersteinModel;
 use fes_ilc::model::pretrain::{PretrainConfig, pretrain, run_trial};
-use fes_ilc::research::synthetic::SyntheticSet;
 use fes_ilc::plant::{SimConfig, SubjectParams};
+use fes_ilc::research::synthetic::SyntheticSet;
 use fes_ilc::signal::{TS_S, Trajectory};
 use std::time::Duration;
 

@@ -1,10 +1,10 @@
 //! Research: robustified POILC / NOILC with a perfect recruitment curve on all subjects.
 use fes_ilc::control::noilc::Noilc;
-use fes_ilc::research::oracle::OracleMap;
 use fes_ilc::control::poilc::{Poilc, PoilcOptions};
 use fes_ilc::control::{IterativeController, Limiter};
 use fes_ilc::device::SimRig;
 use fes_ilc::plant::{BUILTIN_SUBJECTS, SimConfig, SubjectParams};
+use fes_ilc::research::oracle::OracleMap;
 use fes_ilc::session::{Devices, EmergencyStop, NullSink, SessionConfig, SessionEngine};
 
 fn main() {

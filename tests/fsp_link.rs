@@ -378,9 +378,11 @@ fn lost_acks_in_a_row_raise_a_fault() {
         s.set_pulse_width(100).unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    let ls = poll_until(Duration::from_secs(1), || s.link_stats(), |ls| {
-        ls.acks_lost >= 10
-    })
+    let ls = poll_until(
+        Duration::from_secs(1),
+        || s.link_stats(),
+        |ls| ls.acks_lost >= 10,
+    )
     .unwrap_or_else(|| s.link_stats());
     assert_eq!(ls.acks_lost, 10, "{ls:?}");
     assert_eq!(s.take_fault(), Some(DeviceFault::LostAcks { in_a_row: 5 }));
@@ -420,9 +422,11 @@ fn late_and_skipped_acks_are_counted() {
         s.set_pulse_width(200).unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    let ls = poll_until(Duration::from_secs(1), || s.link_stats(), |ls| {
-        ls.acks_lost >= 2 && ls.acks_late >= 1
-    })
+    let ls = poll_until(
+        Duration::from_secs(1),
+        || s.link_stats(),
+        |ls| ls.acks_lost >= 2 && ls.acks_late >= 1,
+    )
     .unwrap_or_else(|| s.link_stats());
     assert_eq!(ls.acks_lost, 2, "{ls:?}");
     assert_eq!(ls.acks_late, 1, "{ls:?}");

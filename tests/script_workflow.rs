@@ -254,7 +254,8 @@ fn bad_scripts_fail_with_one_line_and_touch_nothing() {
     let profiles = tmp.path().join("profiles");
     let records = tmp.path().join("records");
     std::fs::create_dir_all(&profiles).unwrap();
-    let example = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/unimpaired-1.toml");
+    let example =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("profiles/unimpaired-1.toml");
     std::fs::copy(&example, profiles.join("SIM-U1.toml")).unwrap();
     let before = std::fs::read(profiles.join("SIM-U1.toml")).unwrap();
     for (i, (text, line, field, msg)) in BAD.iter().enumerate() {

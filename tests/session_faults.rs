@@ -111,7 +111,10 @@ fn panic_stops_and_is_recorded(at: PanicIn) {
     drop(hook);
     let stop = global().cause();
     global().acknowledge();
-    assert!(panicked(), "{at:?}: the binary's exit status comes from here");
+    assert!(
+        panicked(),
+        "{at:?}: the binary's exit status comes from here"
+    );
     match at {
         PanicIn::ControlLoop => assert!(ran.is_err(), "the panic unwinds out of the session"),
         PanicIn::OtherThread => {
@@ -137,8 +140,16 @@ fn panic_stops_and_is_recorded(at: PanicIn) {
         other => panic!("{at:?}: {other:?}"),
     }
     // Stopped in the first trial: nothing after the 50th sample's tick or two.
-    assert!(rec.iterations.is_empty(), "{at:?}: {:?}", rec.iterations.len());
-    assert!(rec.samples.len() < 60, "{at:?}: {} samples", rec.samples.len());
+    assert!(
+        rec.iterations.is_empty(),
+        "{at:?}: {:?}",
+        rec.iterations.len()
+    );
+    assert!(
+        rec.samples.len() < 60,
+        "{at:?}: {} samples",
+        rec.samples.len()
+    );
     assert!(rec.events.iter().any(|e| e["event"] == "stopped"));
 }
 

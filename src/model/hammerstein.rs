@@ -374,5 +374,4 @@ impl HammersteinModel {
             .map(|b| format!("{b:02x}"))
             .collect()
     }
-
 }

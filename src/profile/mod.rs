@@ -548,6 +548,5 @@ pub fn migrate(table: toml::Table, from: i64) -> Result<toml::Table, String> {
     }
 }
 
-
 #[cfg(test)]
 mod tests;

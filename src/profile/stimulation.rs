@@ -133,7 +133,12 @@ mod tests {
         let s = resolve(Protocol::ScienceMode2, &p.stimulation).unwrap();
         assert_eq!((s.current_ma, s.frequency_hz, s.channel), (30.0, 40.0, 1));
         p.stimulation.channel = Some(3);
-        assert_eq!(resolve(Protocol::ScienceMode2, &p.stimulation).unwrap().channel, 3);
+        assert_eq!(
+            resolve(Protocol::ScienceMode2, &p.stimulation)
+                .unwrap()
+                .channel,
+            3
+        );
         p.stimulation.current_ma = Some(50.0);
         assert!(resolve(Protocol::ScienceMode2, &p.stimulation).is_err());
         let mut l = p.stimulation.clone();

@@ -3,14 +3,14 @@
 //! a session, and the prediction error of the prior and of the calibrated model on an
 //! independent trial of the same arm. Used by the population-prior test and example.
 
-use crate::session::calibration::{CalibrationConfig, CalibrationReport, calibrate};
-use crate::session::engine::{Devices, SessionConfig, SessionEngine};
-use crate::session::events::{SessionEvent, StopCause};
-use crate::session::safety::EmergencyStop;
 use crate::control::Limiter;
 use crate::device::SimRig;
 use crate::model::{HammersteinModel, mse};
 use crate::plant::{SimConfig, SimulatedArm, SubjectParams, simulate_trial};
+use crate::session::calibration::{CalibrationConfig, CalibrationReport, calibrate};
+use crate::session::engine::{Devices, SessionConfig, SessionEngine};
+use crate::session::events::{SessionEvent, StopCause};
+use crate::session::safety::EmergencyStop;
 
 /// What one held-out arm showed.
 #[derive(Debug, Clone, PartialEq)]

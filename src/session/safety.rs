@@ -315,7 +315,10 @@ mod tests {
         assert!(r.is_err());
         let order = order.lock().unwrap().clone();
         assert_eq!(order.len(), 2, "{order:?}");
-        assert!(order[0].starts_with("stop") && order[0].contains("boom"), "{order:?}");
+        assert!(
+            order[0].starts_with("stop") && order[0].contains("boom"),
+            "{order:?}"
+        );
         assert_eq!(order[1], "restore");
         assert!(panicked());
     }
