@@ -94,6 +94,7 @@ pub fn run_case(
     let started = std::time::Instant::now();
     let ra = RunArgs {
         unreachable: crate::session::events::UnreachableAction::Keep,
+        no_day_check: false,
         subject: subject.name.clone(),
         controller,
         trajectory: trajectory.clone(),

@@ -298,7 +298,7 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
+        "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:<17} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
         "started (UTC)",
         "day",
         "trajectory",
@@ -306,6 +306,7 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         "tri.",
         "status",
         "model",
+        "new-day check",
         "final°",
         "best°",
         "‖e‖",
@@ -325,7 +326,7 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
+            "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:<17} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
             r.started.get(..16).unwrap_or(&r.started).replace('T', " "),
             r.programme_day,
             r.trajectory,
@@ -333,6 +334,7 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
             format!("{}/{}", r.trials_completed, r.trials_planned),
             status,
             r.model.map_or("-".into(), |m| m.to_string()),
+            day_check_cell(r.day_check.as_ref()),
             opt(r.final_rmse_deg, 2),
             opt(r.best_rmse_deg, 2),
             opt(r.final_normalised_error, 3),
@@ -350,6 +352,19 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         );
     }
     s
+}
+
+/// The new-day check in a few characters: decision, threshold and gain shift.
+pub fn day_check_cell(c: Option<&crate::session::day_check::DayCheck>) -> String {
+    let pc = |v: Option<f64>| v.map_or("?".into(), |v| format!("{:+.0}", 100.0 * v));
+    c.map_or("-".into(), |c| {
+        format!(
+            "{} {}/{}%",
+            c.decision,
+            pc(c.threshold_shift),
+            pc(c.gain_shift)
+        )
+    })
 }
 
 /// What `records export` was asked for.

@@ -105,6 +105,10 @@ pub struct RunArgs {
     /// the arm reached, or `keep` the target (never reported as fatigue).
     #[arg(long, value_enum, default_value_t = crate::session::events::UnreachableAction::Stop)]
     pub unreachable: crate::session::events::UnreachableAction,
+    /// Skip the new-day check: start from a model calibrated in an earlier session
+    /// without checking it on the arm first (docs/METHOD.md, "A new day").
+    #[arg(long)]
+    pub no_day_check: bool,
     /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
     #[arg(long)]
     pub current_ma: Option<f64>,
@@ -332,6 +336,7 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         },
         overshoot_margin_deg: a.overshoot_margin_deg,
         unreachable: a.unreachable,
+        day_check: !a.no_day_check,
     }
 }
 
@@ -474,6 +479,23 @@ pub(crate) fn rest_line(rep: Reporter, step: Option<usize>, c: &crate::session::
     }
 }
 
+/// The new-day check's decision as a `day_checked` JSON line (every number), or one
+/// line of text.
+pub(crate) fn day_check_line(
+    rep: Reporter,
+    step: Option<usize>,
+    c: &crate::session::day_check::DayCheck,
+) {
+    let mut v = json!({"event": "day_checked", "check": c, "message": c.message()});
+    if let Some(s) = step {
+        v["step"] = json!(s);
+    }
+    rep.progress(v);
+    if !rep.json {
+        println!("  ☀ {}", c.message());
+    }
+}
+
 /// A trial waiting for the arm to relax as a `waiting_for_relax` JSON line, or one
 /// line of text.
 pub(crate) fn relax_line(rep: Reporter, step: Option<usize>, iteration: usize, angle_rad: f64) {
@@ -533,6 +555,7 @@ impl EventSink for JsonProgress {
             })),
             SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
             SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
+            SessionEvent::DayChecked { check, .. } => day_check_line(self.0, None, check),
             SessionEvent::WaitingForRelax { iteration, angle_rad, .. } => {
                 relax_line(self.0, None, *iteration, *angle_rad)
             }
@@ -660,6 +683,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "overshoot_guard_episodes": out.overshoot_guard_episodes,
         "calibration": out.calibration,
+        "day_check": out.day_check,
         "target": out.target,
         "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
         "rest_changes": out.rest_changes,

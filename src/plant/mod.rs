@@ -7,10 +7,12 @@
 //! engineering estimates (docs/SUBJECT.md), not the identified values of Freeman et al. 2009.
 
 pub mod arm;
+pub mod day_change;
 pub mod goniometer;
 pub mod muscle;
 pub mod subject;
 
+pub use day_change::{DayChange, DayShift};
 pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
 pub use goniometer::Goniometer;
 pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};

@@ -190,13 +190,32 @@ impl SubjectParams {
         Self::parse(&text, &p)
     }
 
-    /// Parse subject TOML text; `origin` names the file in errors.
+    /// Parse subject TOML text; `origin` names the file in errors. A `[day_change]`
+    /// table is applied: the arm as it is on that day (docs/SUBJECT.md).
     pub fn parse(text: &str, origin: &str) -> Result<SubjectParams, SubjectError> {
+        Self::parse_day(text, origin).map(|(p, _)| p)
+    }
+
+    /// [`Self::parse`], with the day's change the file applied (zero without one).
+    pub fn parse_day(
+        text: &str,
+        origin: &str,
+    ) -> Result<(SubjectParams, super::DayShift), SubjectError> {
         let perr = |e: toml::de::Error| SubjectError::Parse {
             path: origin.to_string(),
             message: one_line(&e),
         };
         let mut table: toml::Table = text.parse().map_err(perr)?;
+        let day: super::DayChange = match table.remove("day_change") {
+            Some(v) => v.try_into().map_err(perr)?,
+            None => super::DayChange::default(),
+        };
+        day.validate()
+            .map_err(|(field, message)| SubjectError::Invalid {
+                path: origin.to_string(),
+                field,
+                message,
+            })?;
         if let Some(base) = table.remove("base") {
             let base_name = base.as_str().ok_or_else(|| SubjectError::Invalid {
                 path: origin.to_string(),
@@ -214,7 +233,9 @@ impl SubjectParams {
             }
             table = merged;
         }
-        let params: SubjectParams = toml::Value::Table(table).try_into().map_err(perr)?;
+        let mut params: SubjectParams = toml::Value::Table(table).try_into().map_err(perr)?;
+        let shift = day.shift();
+        shift.apply(&mut params);
         params
             .validate()
             .map_err(|(field, message)| SubjectError::Invalid {
@@ -222,7 +243,7 @@ impl SubjectParams {
                 field,
                 message,
             })?;
-        Ok(params)
+        Ok((params, shift))
     }
 
     /// Physical plausibility checks; returns (field, message) of the first failure.

@@ -52,6 +52,8 @@ pub struct SessionOutcome {
     pub guard_ended_trials: Vec<usize>,
     /// The desired peak checked against the calibration, where one ran.
     pub target: Option<super::events::TargetCheck>,
+    /// The new-day check before the first trial, where one ran.
+    pub day_check: Option<super::day_check::DayCheck>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -280,6 +282,7 @@ impl<'a> SessionEngine<'a> {
             rest_changes: vec![],
             guard_ended_trials: vec![],
             target: None,
+            day_check: None,
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -342,6 +345,7 @@ impl<'a> SessionEngine<'a> {
             rest_changes: vec![],
             guard_ended_trials: vec![],
             target: None,
+            day_check: None,
         };
         let max_pw = self.cfg.limiter.max_pw_us;
         let mut fatigue = super::fatigue::FatigueWatch::new(max_pw).with_adaptive_rest(

@@ -170,6 +170,13 @@ pub enum SessionEvent {
     TargetQuestion { t_s: f64, target: TargetCheck },
     /// The calibration trial ended and the model was fitted to it (iteration 0).
     Calibrated { t_s: f64, report: CalibrationReport },
+    /// The new-day check's ramp begins (iteration 0; its samples are the check's).
+    DayCheckStarted { t_s: f64 },
+    /// The new-day check compared the arm with the saved model and decided.
+    DayChecked {
+        t_s: f64,
+        check: crate::session::day_check::DayCheck,
+    },
     /// A trial ended with these metrics.
     TrialEnded {
         iteration: usize,

@@ -3,6 +3,7 @@
 
 pub mod calibration;
 pub mod config;
+pub mod day_check;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;

@@ -9,6 +9,7 @@ use crate::control::factory::{self, ControllerGains};
 use crate::control::from_below::FromBelow;
 use crate::profile::{LastSession, ModelRef, Profile};
 use crate::session::calibration::{CalibrationConfig, calibrate};
+use crate::session::day_check::{DayCheckConfig, DayDecision, day_check};
 use crate::session::events::{TargetCheck, UnreachableAction};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::rfc3339_utc;
@@ -40,6 +41,9 @@ pub struct SessionPlan {
     pub overshoot_margin_deg: f64,
     /// What to do when the calibration finds the desired peak out of reach.
     pub unreachable: crate::session::events::UnreachableAction,
+    /// Check a model calibrated in an earlier session on the arm before the first
+    /// trial ([`crate::session::day_check`]).
+    pub day_check: bool,
 }
 
 impl SessionPlan {
@@ -61,6 +65,7 @@ impl SessionPlan {
             person: Person::of_stimulator(&p.device.stimulator),
             overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
             unreachable: Default::default(),
+            day_check: true,
         })
     }
 
@@ -222,6 +227,13 @@ pub fn run_session(
     let estop = bench.estop.clone();
     let pause = bench.pause.clone();
     let mut calibrated = None;
+    // `--calibrate never` also means no check (it may decide to calibrate again).
+    let day_checking = !calibrating
+        && plan.day_check
+        && plan.calibrate != CalibratePolicy::Never
+        && model.calibration.is_some();
+    let mut day_checked = None;
+    let mut start_model = model.clone();
     let out = {
         let stop = estop.clone();
         let mut tee = crate::session::events::FnSink(|ev: SessionEvent| {
@@ -251,26 +263,52 @@ pub fn run_session(
         let _stimulating = estop.stimulating();
         let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee).with_pause(pause);
         // The calibration trial runs on the session's engine: every stop path, the
-        // overshoot guard and the record are the session's own.
-        let cal = if calibrating {
-            let r = d
-                .stimulator
+        // overshoot guard and the record are the session's own. A model calibrated in
+        // an earlier session is checked on the arm first (the electrodes were placed
+        // anew): used as it is, shifted, or calibrated again.
+        let connect = |d: &mut crate::device::Devices| {
+            d.stimulator
                 .connect()
+                .map(|_| ())
                 .map_err(crate::session::engine::device_cause)
-                .and_then(|_| {
-                    calibrate(
-                        &mut engine,
-                        d,
-                        &model,
-                        peak_rad,
-                        &CalibrationConfig::default(),
-                    )
-                });
-            Some(r)
+        };
+        let cal = if calibrating {
+            Some(connect(d).and_then(|_| {
+                calibrate(
+                    &mut engine,
+                    d,
+                    &model,
+                    peak_rad,
+                    &CalibrationConfig::default(),
+                )
+            }))
+        } else if day_checking {
+            match connect(d).and_then(|_| {
+                day_check(&mut engine, d, &model, peak_rad, &DayCheckConfig::default())
+            }) {
+                Err(cause) => Some(Err(cause)),
+                Ok((check, adapted)) => {
+                    let again = check.decision == DayDecision::Recalibrate;
+                    day_checked = Some(check);
+                    if let Some(m) = adapted {
+                        controller = build(&m)?;
+                        start_model = m;
+                    }
+                    again.then(|| {
+                        calibrate(
+                            &mut engine,
+                            d,
+                            &model,
+                            peak_rad,
+                            &CalibrationConfig::default(),
+                        )
+                    })
+                }
+            }
         } else {
             None
         };
-        match cal {
+        let ran = match cal {
             Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
             Some(Ok((m, report))) => {
                 controller = build(&m)?;
@@ -343,16 +381,24 @@ pub fn run_session(
                 })
             }
             None => {
-                // A model calibrated in an earlier session: the guard uses its curve.
-                engine.set_recruitment(model.calibration.as_ref().and_then(|f| {
+                // A model calibrated in an earlier session (shifted by today's check):
+                // the guard uses its curve.
+                engine.set_recruitment(start_model.calibration.as_ref().and_then(|f| {
                     crate::session::overshoot::Recruitment::from_calibration(
                         f.threshold_us,
                         f.top_us,
                     )
                 }));
+                if let Some(c) = &day_checked {
+                    engine.calibrated_motor_threshold(c.measured_threshold_us);
+                }
                 engine.run(d, controller.as_mut())
             }
-        }
+        };
+        ran.map(|mut o| {
+            o.day_check = day_checked.clone();
+            o
+        })
     };
     bench.pause.store(false, Ordering::SeqCst);
     bench.lsl = lsl;
@@ -413,11 +459,17 @@ pub fn run_session(
         }
         _ => None,
     };
-    // What the session learned, else (stopped before its first trial) the calibration.
+    // What the session learned, else (stopped before its first trial) the calibration
+    // or the model as today's check shifted it.
+    let shifted = day_checked
+        .as_ref()
+        .filter(|c| c.decision == DayDecision::Adapt)
+        .map(|_| start_model);
     let adapted = match controller
         .adapted_model()
         .filter(|_| !outcome.iterations.is_empty())
         .or(calibrated.map(|c| c.0))
+        .or(shifted)
     {
         Some(m) => {
             keep_adapted_model(bench, m, record_dir.as_deref())?;

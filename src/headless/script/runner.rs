@@ -64,6 +64,9 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
         WorkflowEvent::Session(SessionEvent::RestLengthened { change, .. }) => {
             crate::headless::run::rest_line(rep, Some(step), change)
         }
+        WorkflowEvent::Session(SessionEvent::DayChecked { check, .. }) => {
+            crate::headless::run::day_check_line(rep, Some(step), check)
+        }
         WorkflowEvent::Session(SessionEvent::WaitingForRelax {
             iteration,
             angle_rad,

@@ -22,6 +22,8 @@ pub(super) const ITERATIONS_HEADER_V1: &str =
     "iteration,t_s,mse_rad2,rmse_rad,rmse_deg,max_abs_error_rad,max_abs_error_deg";
 /// The calibration trial's samples (iteration 0), same columns as `samples.csv`.
 pub const CALIBRATION_FILE: &str = "calibration.csv";
+/// The new-day check's samples (iteration 0 too), same columns as `samples.csv`.
+pub const DAY_CHECK_FILE: &str = "day_check.csv";
 /// Iteration number of the calibration trial in events and `calibration.csv`.
 pub const CALIBRATION_ITERATION: usize = 0;
 /// Samples are written at least this often (10 samples = 100 ms of session time).
@@ -176,6 +178,9 @@ pub struct RecordSummary {
     /// The stimulation delivered so far (calibration trial included).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dose: Option<super::dose::Dose>,
+    /// The new-day check before the first trial, where one ran (docs/METHOD.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub day_check: Option<crate::session::day_check::DayCheck>,
 }
 
 /// Where a session's model came from.
@@ -186,6 +191,8 @@ pub enum ModelSource {
     Calibrated,
     /// A saved or pretrained model, used as it was.
     Reused,
+    /// A saved model with its recruitment warp shifted by the new-day check.
+    Adapted,
 }
 
 impl std::fmt::Display for ModelSource {
@@ -193,6 +200,7 @@ impl std::fmt::Display for ModelSource {
         f.write_str(match self {
             ModelSource::Calibrated => "calibrated",
             ModelSource::Reused => "reused",
+            ModelSource::Adapted => "adapted",
         })
     }
 }

@@ -36,6 +36,8 @@ pub struct HistoryRow {
     /// The fatigue finding shown during the session.
     pub fatigue: Option<String>,
     pub guard_episodes: usize,
+    /// The new-day check before the first trial, where one ran.
+    pub day_check: Option<crate::session::day_check::DayCheck>,
 }
 
 /// Every session of `subject_id` under `root`, newest first, with its programme day.
@@ -132,8 +134,10 @@ fn row(dir: &Path, s: RecordSummary) -> Result<HistoryRow, RecordError> {
             )
         } else {
             let rec = SessionRecord::load(dir)?;
-            let cal = read_calibration(dir)?;
-            let dose = dose_of_samples(&rec.config, cal.iter().chain(&rec.samples));
+            let cal = read_calibration(dir, super::format::CALIBRATION_FILE)?;
+            let check = read_calibration(dir, super::format::DAY_CHECK_FILE)?;
+            let dose =
+                dose_of_samples(&rec.config, check.iter().chain(&cal).chain(&rec.samples));
             let normalised = rec
                 .iterations
                 .last()
@@ -181,12 +185,14 @@ fn row(dir: &Path, s: RecordSummary) -> Result<HistoryRow, RecordError> {
         dose,
         fatigue: s.fatigue.as_ref().map(|f| f.message.clone()),
         guard_episodes: s.overshoot_guard_episodes,
+        day_check: s.day_check.clone(),
     })
 }
 
-/// The calibration trial's samples, if the session ran one.
-fn read_calibration(dir: &Path) -> Result<Vec<super::format::SampleRow>, RecordError> {
-    let path = dir.join(super::format::CALIBRATION_FILE);
+/// The samples of the calibration trial or the new-day check (`file`), if the session
+/// ran one.
+fn read_calibration(dir: &Path, file: &str) -> Result<Vec<super::format::SampleRow>, RecordError> {
+    let path = dir.join(file);
     if !path.is_file() {
         return Ok(Vec::new());
     }
@@ -194,7 +200,7 @@ fn read_calibration(dir: &Path) -> Result<Vec<super::format::SampleRow>, RecordE
 }
 
 /// Columns of the session-level CSV (`records export --profile`), one row per session.
-pub const HISTORY_CSV_HEADER: &str = "subject_id,record,started,programme_day,trajectory,controller,trials_completed,trials_planned,status,stop_cause,model,final_rmse_deg,best_rmse_deg,final_normalised_error,convergence_iteration,pulses,stimulation_s,mean_pulse_width_us,max_pulse_width_us,pulse_hz,current_ma,phases,charge_uc,fatigue,guard_episodes";
+pub const HISTORY_CSV_HEADER: &str = "subject_id,record,started,programme_day,trajectory,controller,trials_completed,trials_planned,status,stop_cause,model,final_rmse_deg,best_rmse_deg,final_normalised_error,convergence_iteration,pulses,stimulation_s,mean_pulse_width_us,max_pulse_width_us,pulse_hz,current_ma,phases,charge_uc,fatigue,guard_episodes,day_check,day_threshold_shift,day_gain_shift";
 
 /// Write `rows` (any order) oldest first as one tidy CSV: a missing value is an empty
 /// field, numbers are plain decimals, so pandas, R and MATLAB read it as it is.
@@ -236,6 +242,9 @@ pub fn write_csv(subject_id: &str, rows: &[HistoryRow], out: &Path) -> std::io::
             num(d.charge_uc),
             text(r.fatigue.clone()),
             r.guard_episodes.to_string(),
+            text(r.day_check.as_ref().map(|c| c.decision.to_string())),
+            num(r.day_check.as_ref().and_then(|c| c.threshold_shift)),
+            num(r.day_check.as_ref().and_then(|c| c.gain_shift)),
         ])?;
     }
     let bytes = w

@@ -24,7 +24,8 @@ mod reader;
 mod writer;
 
 pub use format::{
-    CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, IterationRow,
+    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER,
+    IterationRow,
     MODEL_FILE, ModelSource, RECORDS_ENV, RecordConfig, RecordStatus, RecordSummary, RecordedStop,
     SAMPLES_HEADER, SampleRow, records_dir,
 };

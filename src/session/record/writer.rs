@@ -4,7 +4,7 @@
 use super::dose::{DoseCounter, PulseSettings};
 use super::format::ModelSource;
 use super::format::{
-    CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, RecordConfig,
+    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, RecordConfig,
     RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER,
 };
 use super::lock::try_lock;
@@ -26,6 +26,9 @@ pub struct RecordWriter {
     events: File,
     /// `calibration.csv`, opened with the first calibration sample.
     calibration: Option<File>,
+    /// `day_check.csv`, and whether iteration-0 samples are the new-day check's.
+    day_check: Option<File>,
+    in_day_check: bool,
     /// Complete sample lines not yet written.
     pending: String,
     pending_rows: usize,
@@ -121,6 +124,7 @@ impl RecordWriter {
             model: None,
             final_normalised_error: None,
             dose: None,
+            day_check: None,
         };
         let mut w = Self {
             dir,
@@ -128,6 +132,8 @@ impl RecordWriter {
             iterations,
             events,
             calibration: None,
+            day_check: None,
+            in_day_check: false,
             pending: String::with_capacity(1024),
             pending_rows: 0,
             summary,
@@ -166,12 +172,17 @@ impl RecordWriter {
                     num(*pulse_width_us),
                     num(*control_signal)
                 );
-                let file = match &mut self.calibration {
+                let (slot, name) = if self.in_day_check {
+                    (&mut self.day_check, DAY_CHECK_FILE)
+                } else {
+                    (&mut self.calibration, CALIBRATION_FILE)
+                };
+                let file = match slot {
                     Some(f) => f,
                     None => {
-                        let mut f = private_file(&self.dir.join(CALIBRATION_FILE), true)?;
+                        let mut f = private_file(&self.dir.join(name), true)?;
                         f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
-                        self.calibration.insert(f)
+                        slot.insert(f)
                     }
                 };
                 file.write_all(line.as_bytes())?;
@@ -254,6 +265,20 @@ impl RecordWriter {
                     f.sync_data()?;
                 }
                 self.summary.calibration = Some(report.clone());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
+            SessionEvent::DayCheckStarted { t_s } => {
+                self.in_day_check = true;
+                self.summary.last_t_s = *t_s;
+            }
+            SessionEvent::DayChecked { t_s, check } => {
+                self.in_day_check = false;
+                if let Some(f) = &mut self.day_check {
+                    f.sync_data()?;
+                }
+                self.summary.day_check = Some(check.clone());
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();
@@ -382,8 +407,15 @@ impl RecordWriter {
     /// The dose so far, and the model's source once a trial has run on it.
     fn refresh_summary(&mut self) {
         self.summary.dose = Some(self.dose.dose());
+        let adapted = self
+            .summary
+            .day_check
+            .as_ref()
+            .is_some_and(|c| c.decision == crate::session::day_check::DayDecision::Adapt);
         self.summary.model = if self.summary.calibration.is_some() {
             Some(ModelSource::Calibrated)
+        } else if adapted && (self.summary.iterations_completed > 0 || self.done) {
+            Some(ModelSource::Adapted)
         } else if self.summary.iterations_completed > 0 || self.done {
             Some(ModelSource::Reused)
         } else {

@@ -390,6 +390,10 @@ pub struct SessionView {
     pub target_question: Option<crate::session::events::TargetCheck>,
     /// The calibration trial before the first ILC trial: live, then its fit.
     pub calibration: CalibrationView,
+    /// The new-day check before the first trial of a saved model: whether its ramp
+    /// runs (its samples fill `calibration`'s live panel), then its decision.
+    pub day_check_running: bool,
+    pub day_check: Option<crate::session::day_check::DayCheck>,
 }
 
 /// The calibration to the person (docs/METHOD.md) as the Session screen shows it.
@@ -451,6 +455,8 @@ impl Default for SessionView {
             rest_change: None,
             target_question: None,
             calibration: CalibrationView::default(),
+            day_check_running: false,
+            day_check: None,
         }
     }
 }

@@ -69,6 +69,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         t.title(),
     )];
     match s.phase {
+        SessionPhase::NotStarted if s.calibration.running() && s.day_check_running => {
+            title = vec![Span::styled(" New-day check — trial 1 follows ", t.title())]
+        }
         SessionPhase::NotStarted if s.calibration.running() => {
             title = vec![Span::styled(" Calibration — trial 1 follows ", t.title())]
         }
@@ -83,8 +86,12 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         ))),
         // The rest after the calibration: no trial has run yet (no "It. 0/0").
         SessionPhase::Rest { remaining_s } if s.iteration == 0 => {
+            let head = match (&s.calibration.report, &s.day_check) {
+                (None, Some(c)) => format!(" New-day check: {} — trial 1 follows ", c.decision),
+                _ => " Calibrated — trial 1 follows ".to_string(),
+            };
             title = vec![
-                Span::styled(" Calibrated — trial 1 follows ", t.title()),
+                Span::styled(head, t.title()),
                 Span::raw(format!("· rest {remaining_s:.0} s ")),
             ]
         }
@@ -219,6 +226,18 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
                 r.fit.stimulation_s,
                 sci(r.fit.prior_e_mse_rad2),
                 sci(r.fit.e_mse_rad2)
+            ),
+            t.dim(),
+        )));
+    }
+    if let Some(c) = &s.day_check {
+        // The new-day check: the arm today against the saved model.
+        extra.push(Line::from(Span::styled(
+            format!(
+                "new day: {} (thr. {}, gain {})",
+                c.decision,
+                pct(c.threshold_shift),
+                pct(c.gain_shift)
             ),
             t.dim(),
         )));
@@ -510,6 +529,11 @@ fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &SessionPlan) {
     );
 }
 
+/// "+12 %" (a shift as a percentage), "–" when unknown.
+pub fn pct(x: Option<f64>) -> String {
+    x.map_or("–".into(), |v| format!("{:+.0} %", 100.0 * v))
+}
+
 /// "1.2e-3": e_MSE values in few columns.
 pub fn sci(x: f64) -> String {
     format!("{x:.1e}")
@@ -523,9 +547,22 @@ fn calibration_panel(frame: &mut Frame, side: Rect, app: &App, guard_deg: Option
     let s = &app.session;
     let c = &s.calibration;
     let ts = s.sample_period_s;
+    let (what, how, name) = if s.day_check_running {
+        (
+            "checks the saved model on this arm today:",
+            "a short slow ramp below its reach",
+            " New-day check ",
+        )
+    } else {
+        (
+            "fits the model to this arm before trial 1:",
+            "a slow ramp, then short pulses",
+            " Calibration ",
+        )
+    };
     let mut text = vec![
-        "fits the model to this arm before trial 1:".to_string(),
-        "a slow ramp, then short pulses".to_string(),
+        what.to_string(),
+        how.to_string(),
         format!(
             "time {:.1} s · stimulating {:.1} s",
             c.samples as f64 * ts,
@@ -561,7 +598,7 @@ fn calibration_panel(frame: &mut Frame, side: Rect, app: &App, guard_deg: Option
     frame.render_widget(
         Paragraph::new(lines)
             .wrap(ratatui::widgets::Wrap { trim: true })
-            .block(Block::bordered().title(Span::styled(" Calibration ", t.title()))),
+            .block(Block::bordered().title(Span::styled(name, t.title()))),
         r,
     );
 }

@@ -157,6 +157,9 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             super::session::sci(r.fit.e_mse_rad2)
         )));
     }
+    if let Some(c) = &s.day_check {
+        lines.push(Line::from(c.message()));
+    }
     if let Some(c) = &s.rest_change {
         lines.push(Line::from(Span::styled(
             format!("rests lengthened to {:.0} s: the muscle tired", c.to_s),

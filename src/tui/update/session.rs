@@ -18,6 +18,7 @@ impl App {
             ev,
             SessionEvent::WaitingForRelax { .. }
                 | SessionEvent::Calibrated { .. }
+                | SessionEvent::DayChecked { .. }
                 | SessionEvent::TargetChecked { .. }
                 | SessionEvent::TargetQuestion { .. }
                 | SessionEvent::GuardEndedTrial { .. }
@@ -149,6 +150,20 @@ impl App {
                 // The Model step shows the model the session now starts from.
                 self.model.calibration = Some(report.fit.clone());
                 self.model.calibrates = false;
+            }
+            SessionEvent::DayCheckStarted { t_s } => {
+                s.calibration = Default::default();
+                s.day_check_running = true;
+                s.day_check = None;
+                s.t_s = *t_s;
+            }
+            SessionEvent::DayChecked { t_s, check } => {
+                // A calibration after it starts its own panel afresh.
+                s.calibration = Default::default();
+                s.day_check_running = false;
+                s.day_check = Some(check.clone());
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
             }
             SessionEvent::FatigueSuspected { t_s, finding } => {
                 s.fatigue = Some(*finding);
