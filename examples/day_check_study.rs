@@ -30,8 +30,8 @@ struct Wrap {
 /// The shifts every arm is tried with: (class, threshold, gain).
 const SHIFTS: [(DayDecision, f64, f64); 8] = [
     (DayDecision::Reuse, 0.0, 0.0),
-    (DayDecision::Adapt, 0.08, 0.0),
-    (DayDecision::Adapt, -0.08, 0.0),
+    (DayDecision::Adapt, 0.06, 0.0),
+    (DayDecision::Adapt, -0.06, 0.0),
     (DayDecision::Adapt, 0.0, -0.12),
     (DayDecision::Recalibrate, 0.20, 0.0),
     (DayDecision::Recalibrate, -0.20, 0.0),

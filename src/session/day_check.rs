@@ -52,9 +52,9 @@ impl Default for DayCheckConfig {
             reach_fraction: 0.5,
             max_ramp_s: 12.0,
             rise_deg: 3.0,
-            reuse_threshold: 0.06,
-            reuse_gain: 0.12,
-            adapt_threshold: 0.15,
+            reuse_threshold: 0.04,
+            reuse_gain: 0.10,
+            adapt_threshold: 0.12,
             adapt_gain: 0.25,
             adapt_rmse_deg: 2.5,
         }
@@ -236,40 +236,57 @@ impl TrialInput for DayRamp {
     }
 }
 
-/// Threshold (µs) and gain (° per 100 µs) of a ramp response: the width where the
-/// smoothed rise first reaches `rise_rad`, and the slope of the rise against the width
-/// from there to the end of the ramp.
-pub fn ramp_response(u: &[f64], y: &[f64], rise_rad: f64) -> (Option<f64>, Option<f64>) {
-    let n = u.len().min(y.len());
-    if n < 2 * SMOOTH {
-        return (None, None);
-    }
-    let baseline = y[..SMOOTH].iter().sum::<f64>() / SMOOTH as f64;
-    let s: Vec<f64> = (0..n)
+/// The smoothed rise of a ramp response above its first samples (rad).
+fn smoothed_rise(y: &[f64]) -> Vec<f64> {
+    let n = y.len();
+    let baseline = y[..SMOOTH.min(n)].iter().sum::<f64>() / SMOOTH.min(n).max(1) as f64;
+    (0..n)
         .map(|k| {
             let w = &y[(k + 1).saturating_sub(SMOOTH)..=k];
             w.iter().sum::<f64>() / w.len() as f64 - baseline
         })
-        .collect();
-    let Some(k0) = (SMOOTH..n).find(|&k| s[k] >= rise_rad) else {
+        .collect()
+}
+
+/// Width (µs) where the smoothed rise `s` first reaches `level` (rad) on the ramp `u`;
+/// the moving average lags by half its window.
+fn width_at(u: &[f64], s: &[f64], level: f64) -> Option<f64> {
+    (SMOOTH..s.len().min(u.len()))
+        .find(|&k| s[k] >= level)
+        .map(|k| u[k.saturating_sub(SMOOTH / 2)])
+}
+
+/// Threshold (µs) and gain (° per 100 µs) of a ramp response: the width where the
+/// smoothed rise first reaches `rise_rad`, and the rise from there to `band_top_rad`
+/// over the widths it took. Measured and predicted responses are compared over the
+/// same band of angles, so a curve shifted or stretched in width shows as such.
+pub fn ramp_response(
+    u: &[f64],
+    y: &[f64],
+    rise_rad: f64,
+    band_top_rad: f64,
+) -> (Option<f64>, Option<f64>) {
+    let n = u.len().min(y.len());
+    if n < 2 * SMOOTH {
         return (None, None);
+    }
+    let s = smoothed_rise(&y[..n]);
+    let thr = width_at(u, &s, rise_rad);
+    let gain = match (thr, width_at(u, &s, band_top_rad)) {
+        (Some(a), Some(b)) if band_top_rad > rise_rad && b - a > 1.0 => {
+            Some(100.0 * (band_top_rad - rise_rad).to_degrees() / (b - a))
+        }
+        _ => None,
     };
-    // The moving average lags by half its window.
-    let thr = u[k0.saturating_sub(SMOOTH / 2)];
-    let pts: Vec<(f64, f64)> = (k0..n).map(|k| (u[k], s[k].to_degrees())).collect();
-    let gain = (pts.len() >= 2 * SMOOTH)
-        .then(|| {
-            let m = pts.len() as f64;
-            let (mu, my) = pts
-                .iter()
-                .fold((0.0, 0.0), |a, p| (a.0 + p.0 / m, a.1 + p.1 / m));
-            let (sxy, sxx) = pts.iter().fold((0.0, 0.0), |a, p| {
-                (a.0 + (p.0 - mu) * (p.1 - my), a.1 + (p.0 - mu).powi(2))
-            });
-            (sxx > 1.0).then(|| 100.0 * sxy / sxx)
-        })
-        .flatten();
-    (Some(thr), gain)
+    (thr, gain)
+}
+
+/// Highest smoothed rise of a ramp response (rad).
+fn max_rise(y: &[f64]) -> f64 {
+    if y.is_empty() {
+        return 0.0;
+    }
+    smoothed_rise(y).into_iter().fold(0.0, f64::max)
 }
 
 fn rmse_deg(a: &[f64], b: &[f64]) -> f64 {
@@ -307,8 +324,16 @@ pub fn assess(
     let end = ramp_end.clamp(1, n.max(1));
     let rise = cfg.rise_deg.to_radians();
     let pred = model.predict(u);
-    let (mt, mg) = ramp_response(&u[..end.min(n)], &y[..end.min(n)], rise);
-    let (pt, pg) = ramp_response(&u[..end.min(n)], &pred[..end.min(pred.len())], rise);
+    let (um, ym, yp) = (
+        &u[..end.min(n)],
+        &y[..end.min(n)],
+        &pred[..end.min(pred.len())],
+    );
+    // The band of angles both responses cover on the ramp.
+    let top = 0.8 * max_rise(ym).min(max_rise(yp));
+    let top = top.max(rise + 4f64.to_radians());
+    let (mt, mg) = ramp_response(um, ym, rise, top);
+    let (pt, pg) = ramp_response(um, yp, rise, top);
     let ratio = |m: Option<f64>, p: Option<f64>| match (m, p) {
         (Some(m), Some(p)) if p.abs() > 1e-9 => Some(m / p - 1.0),
         _ => None,
@@ -477,7 +502,7 @@ mod tests {
             .iter()
             .map(|&u| (0.2 * (u - 150.0).max(0.0)).to_radians())
             .collect();
-        let (t, g) = ramp_response(&u, &y, 3f64.to_radians());
+        let (t, g) = ramp_response(&u, &y, 3f64.to_radians(), 20f64.to_radians());
         let (t, g) = (t.unwrap(), g.unwrap());
         assert!((t - 165.0).abs() < 3.0, "threshold {t}");
         assert!((g - 20.0).abs() < 0.5, "gain {g}");

@@ -58,6 +58,8 @@ pub enum Screen {
     Step(Step),
     /// Stepping through the iterations of a record ([`App::replay`]).
     Replay,
+    /// A patient's sessions, from the Subject screen ([`App::history`]).
+    History,
 }
 
 /// Popups; drawn last.
@@ -100,6 +102,9 @@ pub enum UiCommand {
     ListDevices,
     /// Load this record folder for the replay (answered by [`App::open_replay`]).
     OpenRecord(String),
+    /// Read the sessions of this profile for the History view (answered by
+    /// [`App::open_history`]).
+    OpenHistory(String),
     /// Start (or redo) the step: zeroing capture, electrode ramp, pretrain/load, session.
     StartStep(Step),
     /// Finish the running trial, then hold the session before the next one.
@@ -192,6 +197,8 @@ pub struct App {
     pub model: ModelView,
     pub session: SessionView,
     pub replay: Option<ReplayView>,
+    /// The History view's rows, once loaded.
+    pub history: Option<HistoryView>,
     pub prompt: Option<Prompt>,
     pub picker: Option<Picker>,
     /// The screen the replay returns to.
@@ -232,6 +239,7 @@ impl App {
             model: ModelView::default(),
             session: SessionView::default(),
             replay: None,
+            history: None,
             prompt: None,
             picker: None,
             replay_back: Step::Summary,
@@ -245,6 +253,7 @@ impl App {
         match self.screen {
             Screen::Step(s) => s,
             Screen::Replay => Step::Summary,
+            Screen::History => Step::Subject,
         }
     }
 
@@ -347,6 +356,13 @@ impl App {
             p.labels = choices.clone();
             p.values = choices;
         }
+    }
+
+    /// Show a patient's history (the History view).
+    pub fn open_history(&mut self, h: HistoryView) {
+        self.notice = None;
+        self.history = Some(h);
+        self.screen = Screen::History;
     }
 
     /// Open a replay of a loaded record.

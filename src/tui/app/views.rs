@@ -484,6 +484,16 @@ impl SessionView {
     }
 }
 
+/// A patient's history (the History view, from the Subject screen): one row per
+/// session of the profile, newest first, as `records history` reads them.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HistoryView {
+    pub profile: String,
+    pub rows: Vec<crate::session::record::history::HistoryRow>,
+    /// The highlighted row (its details are shown below the table).
+    pub selected: usize,
+}
+
 /// Replay of a loaded record (or of the session just run).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ReplayView {

@@ -48,6 +48,7 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
         UiCommand::ListRecords
         | UiCommand::ListDevices
         | UiCommand::OpenRecord(_)
+        | UiCommand::OpenHistory(_)
         | UiCommand::AnswerTarget(_)
         | UiCommand::ExportCsv(_) => {
             return None;

@@ -117,6 +117,17 @@ pub fn answer(c: &UiCommand, root: Option<&Path>) -> Option<Msg> {
             }
             Err(e) => Msg::Error(e.to_string()),
         }),
+        UiCommand::OpenHistory(id) => Some(match root {
+            None => Msg::Error("no records directory: no history to show".into()),
+            Some(root) => match crate::session::record::history::history(root, id) {
+                Ok(rows) => Msg::History(crate::tui::app::HistoryView {
+                    profile: id.clone(),
+                    rows,
+                    selected: 0,
+                }),
+                Err(e) => Msg::Error(e.to_string()),
+            },
+        }),
         UiCommand::ExportCsv(dir) => Some(Msg::Exported(
             export_record(Path::new(dir)).map(|p| p.display().to_string()),
         )),

@@ -7,6 +7,7 @@
 //! called the stop handle itself before the key reaches [`handle_key`]
 //! (docs/SAFETY.md); what happens here is the state change and the confirming command.
 
+mod history;
 mod profiles;
 mod session;
 mod steps;
@@ -44,6 +45,7 @@ impl App {
         use super::app::{Screen, Step};
         match self.screen {
             Screen::Replay => v.push(Scope::Replay),
+            Screen::History => v.push(Scope::History),
             Screen::Step(Step::Subject) => v.push(Scope::Subject),
             Screen::Step(Step::Session) => v.push(Scope::Session),
             Screen::Step(Step::Summary) => v.push(Scope::Summary),
@@ -91,6 +93,12 @@ pub(crate) fn handle_key(app: &mut App, key: KeyEvent) -> Vec<UiCommand> {
         A::Acknowledge | A::ToggleHelp | A::AskQuit | A::ConfirmNo | A::ConfirmYes => {
             stop::action(app, action, &mut out)
         }
+        A::HistoryMove => {
+            use ratatui::crossterm::event::KeyCode;
+            let up = matches!(key.code, KeyCode::Up | KeyCode::Char('k'));
+            history::action(app, if up { A::Up } else { A::Down }, &mut out)
+        }
+        A::OpenHistory | A::CloseHistory => history::action(app, action, &mut out),
         A::InputConfirm
         | A::InputBackspace
         | A::ClosePopup

@@ -15,7 +15,10 @@ pub(super) fn back(app: &mut App) {
 /// Enter (`redo` false) or `r` (`redo` true).
 pub(super) fn start(app: &mut App, redo: bool, out: &mut Vec<UiCommand>) {
     // Nothing starts while the STOPPED banner waits for acknowledgement.
-    if app.stopped.is_some() || app.screen == Screen::Replay || app.step_busy() {
+    if app.stopped.is_some()
+        || matches!(app.screen, Screen::Replay | Screen::History)
+        || app.step_busy()
+    {
         return;
     }
     let step = app.step();

@@ -55,6 +55,8 @@ pub enum Scope {
     Summary,
     /// In the replay view.
     Replay,
+    /// In the History view.
+    History,
 }
 
 /// What a key asks for. [`super::handle_key`] turns actions into state
@@ -106,6 +108,11 @@ pub enum Action {
     OpenRecords,
     /// Summary: write the session's record as one CSV.
     Export,
+    /// Subject: the highlighted profile's sessions (History view).
+    OpenHistory,
+    /// History: the newer (↑/k) or older (↓/j) session.
+    HistoryMove,
+    CloseHistory,
 }
 
 /// One row of the key table.
@@ -340,6 +347,35 @@ pub const BINDINGS: &[Binding] = &[
         action: Action::PickDevice,
         help: "device of profile",
         footer: Some("device"),
+    },
+    Binding {
+        keys: &[Key::Char('H')],
+        label: "H",
+        scope: Scope::Subject,
+        action: Action::OpenHistory,
+        help: "profile's history",
+        footer: Some("history"),
+    },
+    Binding {
+        keys: &[
+            Key::Code(KeyCode::Up),
+            Key::Char('k'),
+            Key::Code(KeyCode::Down),
+            Key::Char('j'),
+        ],
+        label: "↑/↓",
+        scope: Scope::History,
+        action: Action::HistoryMove,
+        help: "newer/older session",
+        footer: Some("session"),
+    },
+    Binding {
+        keys: &[Key::Char('x'), Key::Code(KeyCode::Backspace)],
+        label: "x",
+        scope: Scope::History,
+        action: Action::CloseHistory,
+        help: "close the history",
+        footer: Some("close"),
     },
     Binding {
         keys: &[Key::Char('o')],

@@ -22,6 +22,7 @@ fn scope_note(s: Scope) -> &'static str {
         Scope::Session => " [session]",
         Scope::Summary => " [summary]",
         Scope::Replay => " [replay]",
+        Scope::History => " [history]",
         Scope::Prompt => " [input]",
         Scope::Picker => " [list]",
     }

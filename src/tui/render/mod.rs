@@ -14,6 +14,7 @@ pub mod electrodes;
 pub mod footer;
 pub mod header;
 pub mod help;
+pub mod history;
 pub mod model;
 pub mod popup;
 pub mod pulse;
@@ -67,6 +68,7 @@ pub fn render(frame: &mut Frame, app: &App) {
         Screen::Step(Step::Session) => session::render(frame, body_a, app),
         Screen::Step(Step::Summary) => summary::render(frame, body_a, app),
         Screen::Replay => replay::render(frame, body_a, app),
+        Screen::History => history::render(frame, body_a, app),
     }
     footer::render(frame, footer_a, app);
     // Overlays last.

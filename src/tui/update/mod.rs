@@ -38,6 +38,8 @@ pub enum Msg {
     },
     /// A record read back for the replay.
     Replay(ReplayView),
+    /// A profile's sessions for the History view.
+    History(crate::tui::app::HistoryView),
     /// The device list after a refresh.
     Devices(Vec<String>),
     /// A CSV export finished: the file written, or why not.
@@ -57,6 +59,7 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<UiCommand> {
         Msg::Session(ev) => app.fold_session(&ev),
         Msg::Records { labels, values } => app.show_records(labels, values),
         Msg::Replay(r) => app.open_replay(r),
+        Msg::History(h) => app.open_history(h),
         Msg::Devices(d) => {
             app.notice = None;
             app.show_devices(d);

@@ -1,0 +1,157 @@
+//! The new-day check through `run`: a person calibrated on day 1 comes back with the
+//! electrodes placed anew. With the arm as it was, the saved model is reused; with a
+//! large shift of threshold and gain (the subject file's `[day_change]`), the session
+//! calibrates again before trial 1. The decision and its numbers are in the JSON
+//! output, in `summary.json` and in `records history`.
+
+mod common;
+use common::{bin, run_ok, small_model};
+use std::path::{Path, PathBuf};
+
+/// The shipped heavy-stiff arm, with the day's change appended.
+fn subject(dir: &Path, name: &str, day_change: &str) -> PathBuf {
+    let base = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/subjects/heavy-stiff.toml"
+    ))
+    .unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, format!("{base}\n{day_change}")).unwrap();
+    path
+}
+
+fn run(dir: &Path, subject: &Path, model: &Path, extra: &[&str]) -> serde_json::Value {
+    let out = run_ok(
+        bin()
+            .env("FES_ILC_MODELS", dir)
+            .arg("--records")
+            .arg(dir.join("records"))
+            .args(["run", "--json", "--seed", "2", "--subject-id", "P-day"])
+            .arg("--subject")
+            .arg(subject)
+            .arg("--model")
+            .arg(model)
+            .arg("--record")
+            .arg(dir.join("records"))
+            .args(extra),
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    serde_json::from_str(text.lines().last().unwrap()).unwrap()
+}
+
+fn summary(v: &serde_json::Value) -> serde_json::Value {
+    let dir = PathBuf::from(v["record"].as_str().unwrap());
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let saved = dir.join("person.json");
+    let day1 = subject(dir, "day1.toml", "");
+    let first = run(
+        dir,
+        &day1,
+        &small_model(),
+        &["--iterations", "3", "--save-model", saved.to_str().unwrap()],
+    );
+    assert!(first["calibration"].is_object(), "day 1 calibrates: {first}");
+    assert!(first["day_check"].is_null(), "no check before a calibration");
+
+    // Day 2, the arm as it was: the check runs, and the saved model is used as it is.
+    let same = run(dir, &day1, &saved, &["--iterations", "1"]);
+    let c = &same["day_check"];
+    assert_eq!(c["decision"], "reuse", "{c}");
+    assert!(same["calibration"].is_null(), "{same}");
+    let shift = c["threshold_shift"].as_f64().unwrap();
+    assert!(shift.abs() <= 0.04, "{c}");
+    let s = summary(&same);
+    assert_eq!(s["day_check"]["decision"], "reuse");
+    assert_eq!(s["model"], "reused");
+    // The check stimulated (its samples are in day_check.csv) and counts in the dose.
+    let rec = PathBuf::from(same["record"].as_str().unwrap());
+    let check_rows = std::fs::read_to_string(rec.join("day_check.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(check_rows > 300, "{check_rows} check samples");
+    assert!(!rec.join("calibration.csv").exists());
+    assert!(c["stimulation_s"].as_f64().unwrap() > 2.0, "{c}");
+
+    // Day 3: the electrodes 20 % higher in threshold and 25 % weaker.
+    let moved = subject(
+        dir,
+        "day3.toml",
+        "[day_change]\nthreshold_shift = 0.20\ngain_shift = -0.25\n",
+    );
+    let far = run(dir, &moved, &saved, &["--iterations", "1"]);
+    let c = &far["day_check"];
+    assert_eq!(c["decision"], "recalibrate", "{c}");
+    assert!(
+        c["measured_threshold_us"].as_f64().unwrap()
+            > 1.12 * c["predicted_threshold_us"].as_f64().unwrap(),
+        "{c}"
+    );
+    assert!(far["calibration"].is_object(), "calibrated again: {far}");
+    let s = summary(&far);
+    assert_eq!(s["day_check"]["decision"], "recalibrate");
+    assert_eq!(s["model"], "calibrated");
+
+    // The history shows each session's check.
+    let out = run_ok(
+        bin()
+            .arg("--records")
+            .arg(dir.join("records"))
+            .args(["records", "history", "P-day", "--json"]),
+    );
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let decisions: Vec<&serde_json::Value> = rows.iter().map(|r| &r["day_check"]["decision"]).collect();
+    assert_eq!(
+        decisions,
+        [
+            &serde_json::json!("recalibrate"),
+            &serde_json::json!("reuse"),
+            &serde_json::Value::Null
+        ]
+    );
+    let text = String::from_utf8(
+        run_ok(
+            bin()
+                .arg("--records")
+                .arg(dir.join("records"))
+                .args(["records", "history", "P-day"]),
+        )
+        .stdout,
+    )
+    .unwrap();
+    assert!(text.contains("recalibrate +"), "{text}");
+}
+
+#[test]
+fn a_subject_files_day_change_moves_threshold_and_gain() {
+    let p = |extra: &str| {
+        fes_ilc::plant::SubjectParams::parse(
+            &format!("base = \"stroke-1\"\n{extra}"),
+            "x.toml",
+        )
+        .unwrap()
+    };
+    let base = p("");
+    let moved = p("[day_change]\nthreshold_shift = 0.2\ngain_shift = -0.25\n");
+    assert!((moved.u_dead_us - 1.2 * base.u_dead_us).abs() < 1e-9);
+    assert!((moved.u_sat_us - 1.2 * base.u_sat_us).abs() < 1e-9);
+    assert!((moved.c1_nm - 0.75 * base.c1_nm).abs() < 1e-9);
+    // A seed draws the day within ±20 % / ±25 %, the same each time.
+    let a = p("[day_change]\nseed = 4\n");
+    assert_eq!(a, p("[day_change]\nseed = 4\n"));
+    assert_ne!(a, p("[day_change]\nseed = 5\n"));
+    let r = a.u_dead_us / base.u_dead_us - 1.0;
+    assert!(r.abs() <= 0.2 + 1e-12 && r != 0.0, "{r}");
+    let e = fes_ilc::plant::SubjectParams::parse(
+        "base = \"stroke-1\"\n[day_change]\nthreshold = 2.0\n",
+        "x.toml",
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("day_change.threshold"), "{e}");
+}
