@@ -81,11 +81,18 @@ fn main() -> anyhow::Result<()> {
             let name = f.display().to_string();
             let p = SubjectParams::resolve(&name).expect("subject file");
             let a = args_for(&name, 1, day1, true);
-            let m = run_session_with(&a, &p, &prior, &a.gains(), &mut |_| {}, &EmergencyStop::new())
-                .and_then(|d| {
-                    let dir = d.record_dir.ok_or_else(|| anyhow::anyhow!("no record"))?;
-                    Ok(HammersteinModel::load(dir.join("model.json"))?)
-                });
+            let m = run_session_with(
+                &a,
+                &p,
+                &prior,
+                &a.gains(),
+                &mut |_| {},
+                &EmergencyStop::new(),
+            )
+            .and_then(|d| {
+                let dir = d.record_dir.ok_or_else(|| anyhow::anyhow!("no record"))?;
+                Ok(HammersteinModel::load(dir.join("model.json"))?)
+            });
             (name, p, m)
         })
         .collect();
@@ -122,18 +129,32 @@ fn main() -> anyhow::Result<()> {
             let run = |check: bool| {
                 let mut a = args_for(name, 2, 1, false);
                 a.no_day_check = !check;
-                run_session_with(&a, &today, model, &a.gains(), &mut |_| {}, &EmergencyStop::new())
+                run_session_with(
+                    &a,
+                    &today,
+                    model,
+                    &a.gains(),
+                    &mut |_| {},
+                    &EmergencyStop::new(),
+                )
             };
             match run(true) {
                 Ok(d) => {
                     case.check = d.outcome.day_check.clone();
-                    case.first_rmse_deg = d.outcome.iterations.first().map_or(f64::NAN, |m| m.rmse_deg);
+                    case.first_rmse_deg = d
+                        .outcome
+                        .iterations
+                        .first()
+                        .map_or(f64::NAN, |m| m.rmse_deg);
                 }
                 Err(e) => case.error = Some(format!("{e:#}")),
             }
             if let Ok(d) = run(false) {
-                case.unchecked_rmse_deg =
-                    d.outcome.iterations.first().map_or(f64::NAN, |m| m.rmse_deg);
+                case.unchecked_rmse_deg = d
+                    .outcome
+                    .iterations
+                    .first()
+                    .map_or(f64::NAN, |m| m.rmse_deg);
             }
             case
         })
@@ -148,15 +169,26 @@ fn main() -> anyhow::Result<()> {
         let (dec, thr, gain, reason) = match &c.check {
             Some(k) => (
                 k.decision.to_string(),
-                format!("{}/{}", opt(k.measured_threshold_us), opt(k.predicted_threshold_us)),
                 format!(
                     "{}/{}",
-                    k.measured_gain_deg_per_100us.map_or("-".into(), |v| format!("{v:.1}")),
-                    k.predicted_gain_deg_per_100us.map_or("-".into(), |v| format!("{v:.1}"))
+                    opt(k.measured_threshold_us),
+                    opt(k.predicted_threshold_us)
+                ),
+                format!(
+                    "{}/{}",
+                    k.measured_gain_deg_per_100us
+                        .map_or("-".into(), |v| format!("{v:.1}")),
+                    k.predicted_gain_deg_per_100us
+                        .map_or("-".into(), |v| format!("{v:.1}"))
                 ),
                 k.reason.clone(),
             ),
-            None => ("-".into(), "-".into(), "-".into(), c.error.clone().unwrap_or_default()),
+            None => (
+                "-".into(),
+                "-".into(),
+                "-".into(),
+                c.error.clone().unwrap_or_default(),
+            ),
         };
         println!(
             "{:<26} {:>+5.0}% {:>+5.0}% {:<12} {:<12} {:>9} {:>9} {:>8.2} {:>8.2}  {reason}",
@@ -171,9 +203,16 @@ fn main() -> anyhow::Result<()> {
             c.unchecked_rmse_deg
         );
     }
-    let classes = [DayDecision::Reuse, DayDecision::Adapt, DayDecision::Recalibrate];
+    let classes = [
+        DayDecision::Reuse,
+        DayDecision::Adapt,
+        DayDecision::Recalibrate,
+    ];
     println!("\nconfusion (rows: the true shift, columns: the decision)");
-    println!("{:<14} {:>7} {:>7} {:>12}", "", "reuse", "adapt", "recalibrate");
+    println!(
+        "{:<14} {:>7} {:>7} {:>12}",
+        "", "reuse", "adapt", "recalibrate"
+    );
     let mut right = 0;
     for truth in classes {
         let n = |d: DayDecision| {

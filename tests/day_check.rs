@@ -56,8 +56,14 @@ fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
         &small_model(),
         &["--iterations", "3", "--save-model", saved.to_str().unwrap()],
     );
-    assert!(first["calibration"].is_object(), "day 1 calibrates: {first}");
-    assert!(first["day_check"].is_null(), "no check before a calibration");
+    assert!(
+        first["calibration"].is_object(),
+        "day 1 calibrates: {first}"
+    );
+    assert!(
+        first["day_check"].is_null(),
+        "no check before a calibration"
+    );
 
     // Day 2, the arm as it was: the check runs, and the saved model is used as it is.
     let same = run(dir, &day1, &saved, &["--iterations", "1"]);
@@ -106,7 +112,8 @@ fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
             .args(["records", "history", "P-day", "--json"]),
     );
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
-    let decisions: Vec<&serde_json::Value> = rows.iter().map(|r| &r["day_check"]["decision"]).collect();
+    let decisions: Vec<&serde_json::Value> =
+        rows.iter().map(|r| &r["day_check"]["decision"]).collect();
     assert_eq!(
         decisions,
         [
@@ -131,11 +138,8 @@ fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
 #[test]
 fn a_subject_files_day_change_moves_threshold_and_gain() {
     let p = |extra: &str| {
-        fes_ilc::plant::SubjectParams::parse(
-            &format!("base = \"stroke-1\"\n{extra}"),
-            "x.toml",
-        )
-        .unwrap()
+        fes_ilc::plant::SubjectParams::parse(&format!("base = \"stroke-1\"\n{extra}"), "x.toml")
+            .unwrap()
     };
     let base = p("");
     let moved = p("[day_change]\nthreshold_shift = 0.2\ngain_shift = -0.25\n");

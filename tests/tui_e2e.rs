@@ -814,3 +814,122 @@ fn switching_serial_profiles_in_the_tui_and_back_reconnects_the_first_board() {
     );
     quit(&t);
 }
+
+/// A finished session of `id` written by the record writer (no stimulation needed).
+fn write_session(records: &Path, id: &str, started: &str, rmse_deg: f64) {
+    use fes_ilc::session::SessionEvent;
+    use fes_ilc::session::record::{RecordConfig, RecordWriter};
+    let rc = RecordConfig {
+        subject_id: id.into(),
+        device: "sim:stroke-1".into(),
+        controller: "npoilc".into(),
+        trajectory: "bell:50".into(),
+        iterations: 1,
+        trial_s: 1.0,
+        rest_s: 15.0,
+        max_rest_s: None,
+        seed: None,
+        model_sha256: None,
+        software_version: "test".into(),
+        started: started.into(),
+        extra: toml::Table::new(),
+        profile: None,
+    };
+    let mut w = RecordWriter::create(records, &rc).unwrap();
+    w.on_event(&SessionEvent::TrialStarted {
+        iteration: 1,
+        iterations: 1,
+        t_s: 0.0,
+        samples: 100,
+        desired_rad: std::sync::Arc::new(vec![0.5; 100]),
+    })
+    .unwrap();
+    for k in 1..=100 {
+        w.on_event(&SessionEvent::Sample {
+            iteration: 1,
+            k,
+            t_s: k as f64 * 0.01,
+            desired_rad: 0.5,
+            angle_rad: 0.48,
+            pulse_width_us: 200.0,
+            control_signal: 0.0,
+        })
+        .unwrap();
+    }
+    let e = rmse_deg.to_radians();
+    w.on_event(&SessionEvent::TrialEnded {
+        iteration: 1,
+        t_s: 1.0,
+        metrics: fes_ilc::signal::IterationMetrics {
+            iteration: 1,
+            mse_rad2: e * e,
+            rmse_rad: e,
+            rmse_deg,
+            max_abs_error_rad: e,
+            max_abs_error_deg: rmse_deg,
+            normalised_error: e / 0.5,
+        },
+    })
+    .unwrap();
+    w.on_event(&SessionEvent::Finished {
+        t_s: 1.0,
+        completed: true,
+        summary: None,
+    })
+    .unwrap();
+    w.finish().unwrap();
+}
+
+#[test]
+fn the_history_view_opens_from_the_subject_screen() {
+    let Some(_one) = one_tmux_test() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let profiles = tmp.path().join("profiles");
+    let records = tmp.path().join("records");
+    let st = Command::new(BIN)
+        .arg("--profiles")
+        .arg(&profiles)
+        .args(["profile", "new", "P-001", "--subject", "stroke-1"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    write_session(&records, "P-001", "2026-03-02T09:00:00Z", 2.5);
+    write_session(&records, "P-001", "2026-03-05T09:00:00Z", 1.25);
+    let t = Tmux::start_cmd(&format!(
+        "env FES_ILC_MODELS='{}' TERM=xterm-256color '{}' --profiles '{}' --records '{}'",
+        models_dir().display(),
+        BIN,
+        profiles.display(),
+        records.display()
+    ));
+    t.wait_for("the profile list", Duration::from_secs(30), |s| {
+        s.contains("P-001")
+    });
+    t.send("H");
+    let s = t.wait_for("the history", Duration::from_secs(30), |s| {
+        s.contains("History · P-001 · 2 sessions")
+    });
+    // Newest first: day 4 above day 1, with their final errors and the charts.
+    let newest = s.find("03-05 09:00").expect("the newest session");
+    let oldest = s.find("03-02 09:00").expect("the oldest session");
+    assert!(newest < oldest, "{s}");
+    for want in [
+        "1.25",
+        "2.50",
+        "final error (°) by day",
+        "stimulation (s) per session",
+    ] {
+        assert!(s.contains(want), "lacks {want:?}:\n{s}");
+    }
+    t.send("x");
+    t.wait_for("the Subject screen", Duration::from_secs(30), |s| {
+        s.contains("[Subject]") && !s.contains("History ·")
+    });
+    quit(&t);
+}

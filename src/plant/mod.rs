@@ -12,8 +12,8 @@ pub mod goniometer;
 pub mod muscle;
 pub mod subject;
 
-pub use day_change::{DayChange, DayShift};
 pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
+pub use day_change::{DayChange, DayShift};
 pub use goniometer::Goniometer;
 pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};
 pub use subject::{BUILTIN_SUBJECTS, SubjectError, SubjectParams};

@@ -161,7 +161,13 @@ pub struct DayRamp {
 impl DayRamp {
     /// A ramp for a model whose predicted threshold is `threshold_us`, capped at the
     /// calibrated top `cap_us`, aimed at `reach_fraction` of `peak_rad`.
-    pub fn new(cfg: DayCheckConfig, ts_s: f64, peak_rad: f64, threshold_us: f64, cap_us: f64) -> Self {
+    pub fn new(
+        cfg: DayCheckConfig,
+        ts_s: f64,
+        peak_rad: f64,
+        threshold_us: f64,
+        cap_us: f64,
+    ) -> Self {
         let start_us = (cfg.start_fraction * threshold_us).clamp(0.0, cap_us);
         Self {
             cfg,
@@ -436,7 +442,11 @@ pub fn assess(
         rmse_deg: rmse,
         adapted_rmse_deg: adapted_rmse,
         top_us: u.iter().cloned().fold(0.0, f64::max),
-        peak_angle_deg: y.iter().cloned().fold(f64::NEG_INFINITY, f64::max).to_degrees(),
+        peak_angle_deg: y
+            .iter()
+            .cloned()
+            .fold(f64::NEG_INFINITY, f64::max)
+            .to_degrees(),
         stimulation_s: u.iter().filter(|&&v| v > 0.0).count() as f64 * ts_s,
         samples: n,
         reason,

@@ -136,8 +136,7 @@ fn row(dir: &Path, s: RecordSummary) -> Result<HistoryRow, RecordError> {
             let rec = SessionRecord::load(dir)?;
             let cal = read_calibration(dir, super::format::CALIBRATION_FILE)?;
             let check = read_calibration(dir, super::format::DAY_CHECK_FILE)?;
-            let dose =
-                dose_of_samples(&rec.config, check.iter().chain(&cal).chain(&rec.samples));
+            let dose = dose_of_samples(&rec.config, check.iter().chain(&cal).chain(&rec.samples));
             let normalised = rec
                 .iterations
                 .last()

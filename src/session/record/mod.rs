@@ -24,10 +24,9 @@ mod reader;
 mod writer;
 
 pub use format::{
-    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER,
-    IterationRow,
-    MODEL_FILE, ModelSource, RECORDS_ENV, RecordConfig, RecordStatus, RecordSummary, RecordedStop,
-    SAMPLES_HEADER, SampleRow, records_dir,
+    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES,
+    ITERATIONS_HEADER, IterationRow, MODEL_FILE, ModelSource, RECORDS_ENV, RecordConfig,
+    RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER, SampleRow, records_dir,
 };
 pub use reader::{RecordError, SessionRecord, list_records, writer_alive};
 pub use writer::RecordWriter;

@@ -4,8 +4,8 @@
 use super::dose::{DoseCounter, PulseSettings};
 use super::format::ModelSource;
 use super::format::{
-    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, RecordConfig,
-    RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER,
+    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES,
+    ITERATIONS_HEADER, RecordConfig, RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER,
 };
 use super::lock::try_lock;
 use crate::files::{atomic_write, ensure_private_dir};

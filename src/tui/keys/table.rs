@@ -363,7 +363,7 @@ pub const BINDINGS: &[Binding] = &[
             Key::Code(KeyCode::Down),
             Key::Char('j'),
         ],
-        label: "↑/↓",
+        label: "↓/↑",
         scope: Scope::History,
         action: Action::HistoryMove,
         help: "newer/older session",

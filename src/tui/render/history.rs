@@ -130,25 +130,23 @@ fn table(
         ("day", 3),
         ("trajectory", 10),
         ("trials", 6),
-        ("status", if wide { 22 } else { 11 }),
-        ("model", 10),
+        ("status", if wide { 20 } else { 19 }),
+        ("model", 9),
     ];
     if wide {
-        cols.extend([("ctrl", 7), ("new-day check", 17)]);
+        cols.extend([("ctrl", 7), ("new-day check", 20)]);
     }
-    cols.extend([("final°", 6), ("best°", 6), ("stim s", 7)]);
+    cols.push(("final°", 6));
     if wide {
-        cols.push(("guard", 5));
+        cols.push(("best°", 6));
     }
+    cols.push(("stim s", 6));
     // Keep the highlighted row in view.
     let visible = area.height.saturating_sub(3) as usize;
     let skip = selected.saturating_sub(visible.saturating_sub(1));
     let body = rows.iter().enumerate().skip(skip).map(|(i, r)| {
         let mut cells = vec![
-            r.started
-                .get(5..16)
-                .unwrap_or(&r.started)
-                .replace('T', " "),
+            r.started.get(5..16).unwrap_or(&r.started).replace('T', " "),
             r.programme_day.to_string(),
             r.trajectory.clone(),
             format!("{}/{}", r.trials_completed, r.trials_planned),
@@ -161,14 +159,11 @@ fn table(
                 r.day_check.as_ref(),
             ));
         }
-        cells.extend([
-            opt(r.final_rmse_deg, 2),
-            opt(r.best_rmse_deg, 2),
-            format!("{:.1}", r.dose.stimulation_s),
-        ]);
+        cells.push(opt(r.final_rmse_deg, 2));
         if wide {
-            cells.push(r.guard_episodes.to_string());
+            cells.push(opt(r.best_rmse_deg, 2));
         }
+        cells.push(format!("{:.1}", r.dose.stimulation_s));
         let row = Row::new(cells);
         if i == selected {
             row.style(t.selected().add_modifier(Modifier::BOLD))
@@ -258,10 +253,7 @@ fn dose_chart(frame: &mut Frame, area: Rect, app: &App, rows: &[HistoryRow]) {
         })
         .collect();
     let chart = BarChart::default()
-        .block(Block::bordered().title(Span::styled(
-            " stimulation (s) per session ",
-            t.title(),
-        )))
+        .block(Block::bordered().title(Span::styled(" stimulation (s) per session ", t.title())))
         .bar_width(bar_w)
         .bar_gap(1)
         .data(BarGroup::default().bars(&bars));
