@@ -191,6 +191,11 @@ pub trait Stimulator: Send {
     fn has_watchdog(&self) -> bool {
         true
     }
+    /// The target the person is shown from now on, to follow with their own effort:
+    /// `desired[k]` (zeroed angle, rad) is asked for `(k + 1)` samples from now; `None`
+    /// when nothing is shown. A stimulator ignores it (the operator's screen shows the
+    /// target); the simulated subject's voluntary effort follows it (docs/SUBJECT.md).
+    fn show_target(&mut self, _desired: Option<Arc<Vec<f64>>>) {}
 }
 
 /// One goniometer sample.

@@ -179,6 +179,11 @@ impl Stimulator for SimStimulator {
     fn has_watchdog(&self) -> bool {
         false
     }
+    fn show_target(&mut self, desired: Option<Arc<Vec<f64>>>) {
+        lock(&self.rig.inner)
+            .arm
+            .show_target(desired, SAMPLE_PERIOD.as_secs_f64());
+    }
     fn describe(&self) -> String {
         format!("sim:{}", self.rig.name)
     }

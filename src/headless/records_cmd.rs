@@ -298,10 +298,10 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
+        "{:<17} {:>3} {:<24} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>11} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
         "started (UTC)",
         "day",
-        "trajectory",
+        "protocol / trajectory",
         "ctrl",
         "tri.",
         "status",
@@ -310,6 +310,7 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         "best°",
         "‖e‖",
         "conv",
+        "probe b/a°",
         "pulses",
         "stim s",
         "mean/max",
@@ -325,10 +326,13 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
+            "{:<17} {:>3} {:<24} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>11} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
             r.started.get(..16).unwrap_or(&r.started).replace('T', " "),
             r.programme_day,
-            r.trajectory,
+            match &r.protocol {
+                Some(p) => format!("{p} / {}", r.trajectory),
+                None => r.trajectory.clone(),
+            },
             r.controller,
             format!("{}/{}", r.trials_completed, r.trials_planned),
             status,
@@ -338,6 +342,11 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
             opt(r.final_normalised_error, 3),
             r.convergence_iteration
                 .map_or("-".into(), |i| i.to_string()),
+            format!(
+                "{}/{}",
+                opt(r.probe_before_rmse_deg, 1),
+                opt(r.probe_after_rmse_deg, 1)
+            ),
             r.dose.pulses,
             r.dose.stimulation_s,
             format!(

@@ -89,6 +89,43 @@ pub struct SimulatedArm {
     next_pulse_t: f64,
     disturbance: f64,
     dist_rng: rand_chacha::ChaCha8Rng,
+    /// The target the person is shown now, if any (their voluntary effort follows it).
+    shown: Option<ShownTarget>,
+    /// Phase of the tremor (rad), drawn from the seed.
+    tremor_phase: f64,
+}
+
+/// A target shown to the person: `desired[k]` (zeroed, rad) is the angle asked for at
+/// `start_t + (k + 1)·ts`, relative to the relaxed arm at `base_rad`.
+#[derive(Debug, Clone)]
+struct ShownTarget {
+    start_t: f64,
+    ts: f64,
+    base_rad: f64,
+    desired: std::sync::Arc<Vec<f64>>,
+}
+
+impl ShownTarget {
+    /// The target angle (true joint angle, rad) at time `t`; `None` outside the target.
+    fn angle(&self, t: f64) -> Option<f64> {
+        let x = (t - self.start_t) / self.ts - 1.0;
+        let n = self.desired.len();
+        if n == 0 || x < -1.0 || x > (n - 1) as f64 {
+            return None;
+        }
+        // Before the first sample the target rises from the rest angle (0).
+        let at = |i: isize| -> f64 {
+            if i < 0 {
+                0.0
+            } else {
+                self.desired[(i as usize).min(n - 1)]
+            }
+        };
+        let i = x.floor();
+        let f = x - i;
+        let i = i as isize;
+        Some(self.base_rad + at(i) * (1.0 - f) + at(i + 1) * f)
+    }
 }
 
 impl SimulatedArm {
@@ -119,6 +156,8 @@ impl SimulatedArm {
             next_pulse_t: 0.0,
             disturbance: 0.0,
             dist_rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_add(0x5eed)),
+            shown: None,
+            tremor_phase: (seed % 6283) as f64 / 1000.0,
             params,
             config,
         };
@@ -136,6 +175,43 @@ impl SimulatedArm {
     /// Change electrode placement quality (the operator moved the electrodes).
     pub fn set_electrode_quality(&mut self, q: f64) {
         self.config.electrode_quality = q.clamp(0.01, 1.0);
+    }
+
+    /// Show the person a target from now on: `desired[k]` (zeroed angle, rad) is asked
+    /// for `(k + 1)·ts` seconds from now; `None` shows none. A person with voluntary
+    /// effort ([`SubjectParams::voluntary`]) tries to follow it (docs/SUBJECT.md).
+    pub fn show_target(&mut self, desired: Option<std::sync::Arc<Vec<f64>>>, ts: f64) {
+        self.shown = desired.map(|desired| ShownTarget {
+            start_t: self.t,
+            ts,
+            base_rad: self.relaxed_equilibrium(),
+            desired,
+        });
+    }
+
+    /// The person's own torque at time `t` (N·m): their fraction of the torque that
+    /// following the shown target `delay` earlier needs (inverse dynamics of the
+    /// passive arm along the target), plus their tremor while they try.
+    fn voluntary_torque(&self, t: f64) -> f64 {
+        let p = &self.params;
+        let Some(shown) = self.shown.as_ref().filter(|_| p.voluntary()) else {
+            return 0.0;
+        };
+        let s = t - p.voluntary_delay_s;
+        let h = shown.ts;
+        let (Some(a), Some(b), Some(c)) = (shown.angle(s - h), shown.angle(s), shown.angle(s + h))
+        else {
+            return 0.0;
+        };
+        let vel = (c - a) / (2.0 * h);
+        let acc = (c - 2.0 * b + a) / (h * h);
+        let need = p.inertia_kgm2 * acc - self.passive_torque(b, vel);
+        let tremor = if p.tremor_nm > 0.0 {
+            p.tremor_nm * (std::f64::consts::TAU * p.tremor_hz * t + self.tremor_phase).sin()
+        } else {
+            0.0
+        };
+        p.voluntary_fraction * need + tremor
     }
 
     /// Static angle where gravity, passive springs and the given muscle torque balance.
@@ -196,7 +272,7 @@ impl SimulatedArm {
         muscle + self.passive_torque(theta, 0.0)
     }
 
-    fn derivative(&self, s: &State, demand: f64) -> State {
+    fn derivative(&self, s: &State, demand: f64, voluntary: f64) -> State {
         let p = &self.params;
         let (dz, dzdot) = self.lad.derivative(s.z, s.z_dot, demand);
         let phi = if self.config.fatigue { s.phi } else { 1.0 };
@@ -204,7 +280,7 @@ impl SimulatedArm {
             * self.fm.factor(s.theta, s.theta_dot)
             * self.config.electrode_quality
             * s.z.max(0.0);
-        let acc = (muscle + self.passive_torque(s.theta, s.theta_dot) + self.disturbance)
+        let acc = (muscle + voluntary + self.passive_torque(s.theta, s.theta_dot) + self.disturbance)
             / p.inertia_kgm2;
         let dphi = if self.config.fatigue {
             self.fatigue.derivative(s.phi, s.z / p.c1_nm)
@@ -231,10 +307,19 @@ impl SimulatedArm {
             z_dot: a.z_dot + k * b.z_dot,
             phi: a.phi + k * b.phi,
         };
-        let k1 = self.derivative(&s, demand);
-        let k2 = self.derivative(&add(&s, &k1, h / 2.0), demand);
-        let k3 = self.derivative(&add(&s, &k2, h / 2.0), demand);
-        let k4 = self.derivative(&add(&s, &k3, h), demand);
+        let (v0, v1, v2) = if self.shown.is_some() {
+            (
+                self.voluntary_torque(self.t),
+                self.voluntary_torque(self.t + h / 2.0),
+                self.voluntary_torque(self.t + h),
+            )
+        } else {
+            (0.0, 0.0, 0.0)
+        };
+        let k1 = self.derivative(&s, demand, v0);
+        let k2 = self.derivative(&add(&s, &k1, h / 2.0), demand, v1);
+        let k3 = self.derivative(&add(&s, &k2, h / 2.0), demand, v1);
+        let k4 = self.derivative(&add(&s, &k3, h), demand, v2);
         let mut n = s;
         n.theta += h / 6.0 * (k1.theta + 2.0 * k2.theta + 2.0 * k3.theta + k4.theta);
         n.theta_dot +=

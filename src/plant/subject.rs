@@ -53,6 +53,28 @@ pub struct SubjectParams {
     pub t_fat_s: f64,
     pub t_rec_s: f64,
     pub phi_min: f64,
+    /// Voluntary effort (a simulation assumption, docs/SUBJECT.md): while the person is
+    /// shown a target, their own torque is this fraction of what following it needs
+    /// (0: no voluntary effort, the default; 1: they follow it unaided).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub voluntary_fraction: f64,
+    /// How long the person's own torque lags the target (s).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub voluntary_delay_s: f64,
+    /// Amplitude of the tremor on the person's own torque (N·m) while they try …
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub tremor_nm: f64,
+    /// … and its frequency (Hz).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub tremor_hz: f64,
+    /// Slow recovery (an assumption): the voluntary fraction grows by this much with
+    /// every earlier session of the profile, up to 1 ([`SubjectParams::after_sessions`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub voluntary_recovery_per_session: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +127,11 @@ impl SubjectParams {
             t_fat_s: 60.0,
             t_rec_s: 60.0,
             phi_min: 0.4,
+            voluntary_fraction: 0.0,
+            voluntary_delay_s: 0.0,
+            tremor_nm: 0.0,
+            tremor_hz: 0.0,
+            voluntary_recovery_per_session: 0.0,
         };
         Some(match name {
             "unimpaired-1" => base,
@@ -165,6 +192,23 @@ impl SubjectParams {
             },
             _ => return None,
         })
+    }
+
+    /// This person after `sessions` earlier sessions: the voluntary fraction grown by
+    /// the simulated recovery (never above 1). Without recovery, unchanged.
+    pub fn after_sessions(&self, sessions: usize) -> SubjectParams {
+        let mut p = self.clone();
+        if p.voluntary_recovery_per_session > 0.0 {
+            p.voluntary_fraction = (p.voluntary_fraction
+                + p.voluntary_recovery_per_session * sessions as f64)
+                .min(1.0);
+        }
+        p
+    }
+
+    /// Whether the person adds torque of their own when shown a target.
+    pub fn voluntary(&self) -> bool {
+        self.voluntary_fraction > 0.0 || self.tremor_nm > 0.0
     }
 
     /// A built-in name, or a path to a TOML subject file.
@@ -254,6 +298,14 @@ impl SubjectParams {
             ("t_fat_s", self.t_fat_s),
             ("t_rec_s", self.t_rec_s),
             ("phi_min", self.phi_min),
+            ("voluntary_fraction", self.voluntary_fraction),
+            ("voluntary_delay_s", self.voluntary_delay_s),
+            ("tremor_nm", self.tremor_nm),
+            ("tremor_hz", self.tremor_hz),
+            (
+                "voluntary_recovery_per_session",
+                self.voluntary_recovery_per_session,
+            ),
         ];
         for (f, v) in all {
             if !v.is_finite() {
@@ -288,6 +340,30 @@ impl SubjectParams {
             return Err((
                 "u_sat_us".into(),
                 format!("must be at most {} µs", crate::limits::HARD_MAX_PW_US),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.voluntary_fraction) {
+            return Err(("voluntary_fraction".into(), "must be in [0, 1]".into()));
+        }
+        if !(0.0..=2.0).contains(&self.voluntary_delay_s) {
+            return Err(("voluntary_delay_s".into(), "must be in [0, 2] s".into()));
+        }
+        if !(0.0..=0.5).contains(&self.voluntary_recovery_per_session) {
+            return Err((
+                "voluntary_recovery_per_session".into(),
+                "must be in [0, 0.5]".into(),
+            ));
+        }
+        if !(0.0..=self.c1_nm).contains(&self.tremor_nm) {
+            return Err((
+                "tremor_nm".into(),
+                "must be in [0, c1_nm] N·m".into(),
+            ));
+        }
+        if self.tremor_nm > 0.0 && !(self.tremor_hz > 0.0 && self.tremor_hz <= 20.0) {
+            return Err((
+                "tremor_hz".into(),
+                "must be in (0, 20] Hz when tremor_nm is set".into(),
             ));
         }
         if !(0.0..1.0).contains(&self.phi_min) {

@@ -32,6 +32,25 @@ pub struct SessionConfig {
     pub overshoot_margin_deg: f64,
     /// When the angle counts as frozen (docs/SAFETY.md).
     pub frozen: FrozenRule,
+    /// The profile's daily stimulation limit and what today's records already hold:
+    /// the session stops when its own stimulation would take the day past the limit.
+    pub daily_limit: Option<DailyLimit>,
+}
+
+/// A day's stimulation budget (docs/SAFETY.md, "Daily stimulation limit").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DailyLimit {
+    /// Stimulation time allowed per day (s of non-zero output).
+    pub limit_s: f64,
+    /// Stimulation time today's earlier records hold (s).
+    pub used_today_s: f64,
+}
+
+impl DailyLimit {
+    /// Samples of non-zero output this session may still send.
+    pub fn remaining_samples(&self, ts_s: f64) -> u64 {
+        ((self.limit_s - self.used_today_s).max(0.0) / ts_s).round() as u64
+    }
 }
 
 impl Default for SessionConfig {
@@ -51,6 +70,7 @@ impl Default for SessionConfig {
             watchdog_ms: crate::limits::WATCHDOG_MS,
             overshoot_margin_deg: DEFAULT_OVERSHOOT_MARGIN_DEG,
             frozen: FrozenRule::default(),
+            daily_limit: None,
         }
     }
 }

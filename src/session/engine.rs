@@ -144,6 +144,13 @@ pub struct SessionEngine<'a> {
     trajectory_scale: f64,
     /// The target is known to be out of reach: falling short is no fatigue.
     target_unreachable: bool,
+    /// The trial running now shows the person its target (ILC trials and probes; the
+    /// calibration asks the person to relax).
+    showing: bool,
+    /// The trial running now is this probe (output off, its own events).
+    probe: Option<super::probe::ProbeWhen>,
+    /// Samples with a non-zero output this engine sent (the daily limit counts them).
+    stimulated_samples: u64,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -159,6 +166,9 @@ impl<'a> SessionEngine<'a> {
             rest_samples: Default::default(),
             trajectory_scale: 1.0,
             target_unreachable: false,
+            showing: false,
+            probe: None,
+            stimulated_samples: 0,
         }
     }
 
@@ -240,6 +250,37 @@ impl<'a> SessionEngine<'a> {
                 Err(cause)
             }
         }
+    }
+
+    /// Run an unassisted probe trial ([`super::probe::run_probe`]): the target is shown,
+    /// `input` must ask for nothing (the output chain sends 0 throughout), every stop
+    /// path of a trial is in force, its samples go out as probe events.
+    pub fn probe_trial(
+        &mut self,
+        when: super::probe::ProbeWhen,
+        devices: &mut Devices,
+        desired: &[f64],
+        input: &mut dyn TrialInput,
+    ) -> Result<TrialRecord, StopCause> {
+        self.sink.emit(SessionEvent::ProbeStarted {
+            when,
+            t_s: devices.clock.now().as_secs_f64(),
+            samples: desired.len(),
+            desired_rad: Arc::new(desired.to_vec()),
+        });
+        self.showing = true;
+        self.probe = Some(when);
+        let r = self.guarded_trial(0, devices, desired, input);
+        self.showing = false;
+        self.probe = None;
+        let rec = r?;
+        let m = IterationMetrics::from_tracking(0, desired, &rec.measured_rad);
+        self.sink.emit(SessionEvent::ProbeEnded {
+            when,
+            t_s: devices.clock.now().as_secs_f64(),
+            metrics: m,
+        });
+        Ok(rec)
     }
 
     /// The rest between trials after a guarded trial (no stimulation, link kept alive,
@@ -362,6 +403,7 @@ impl<'a> SessionEngine<'a> {
             let mut measured = Vec::with_capacity(n);
             let mut guarded = Vec::with_capacity(n);
             let ended_before = self.output.guard().trials_ended;
+            self.showing = true;
             let end = self.trial(
                 it,
                 guard.0,
@@ -373,6 +415,7 @@ impl<'a> SessionEngine<'a> {
                 &mut measured,
                 &mut guarded,
             );
+            self.showing = false;
             if self.output.guard().trials_ended > ended_before {
                 outcome.guard_ended_trials.push(it);
             }
@@ -492,8 +535,31 @@ impl<'a> SessionEngine<'a> {
     }
 
     /// One trial at 100 Hz. Fills `applied` (u(0..N−1)) and `measured` (zeroed y(1..N)).
+    /// The person is shown `desired` while it runs if [`Self::showing`] says so.
     #[allow(clippy::too_many_arguments)]
     fn trial(
+        &mut self,
+        it: usize,
+        stim: &mut dyn Stimulator,
+        sensor: &mut dyn AngleSensor,
+        clock: &mut dyn Clock,
+        desired: &[f64],
+        input: &mut dyn TrialInput,
+        applied: &mut Vec<f64>,
+        measured: &mut Vec<f64>,
+        guarded: &mut Vec<bool>,
+    ) -> TrialEnd {
+        let end = self.trial_shown(
+            it, stim, sensor, clock, desired, input, applied, measured, guarded,
+        );
+        if self.showing {
+            stim.show_target(None);
+        }
+        end
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn trial_shown(
         &mut self,
         it: usize,
         stim: &mut dyn Stimulator,
@@ -534,11 +600,22 @@ impl<'a> SessionEngine<'a> {
         let backlog = clock.late_by(t0);
         let mut last_sample_t = t0;
         self.output.start_trial();
+        if self.showing {
+            stim.show_target(Some(Arc::new(desired.to_vec())));
+        }
+        let budget = cfg.daily_limit.map(|d| d.remaining_samples(cfg.ts_s));
+        let mut limit_reached = false;
         let mut n = desired.len();
         #[allow(clippy::needless_range_loop)] // k runs past the trial into the ramp-down
         for k in 0..n + cfg.limiter.ramp_down(cfg.limiter.max_pw_us).len() {
             if k < n && input.finished() {
                 n = k;
+            }
+            // The day's stimulation is used up: the output ramps down as at a trial's
+            // end, and the session stops after it.
+            if k < n && budget.is_some_and(|b| self.stimulated_samples >= b) {
+                n = k;
+                limit_reached = true;
             }
             let in_trial = k < n;
             if self.estop.is_triggered() {
@@ -560,6 +637,9 @@ impl<'a> SessionEngine<'a> {
             let (sent, shaped) = (out.sent_us, out.guarded);
             if let Err(e) = stim.set_pulse_width(sent) {
                 return TrialEnd::Stopped(device_cause(e));
+            }
+            if sent > 0 {
+                self.stimulated_samples += 1;
             }
             let tick = t0 + ts * (k as u32 + 1);
             clock.wait_until(tick);
@@ -607,7 +687,20 @@ impl<'a> SessionEngine<'a> {
                     max_deg: cfg.rom_max_deg,
                 });
             }
-            if in_trial {
+            if in_trial && let Some(when) = self.probe {
+                // No output to shape: the overshoot guard has nothing to cut.
+                applied.push(f64::from(sent));
+                measured.push(last_y);
+                guarded.push(false);
+                self.sink.emit(SessionEvent::ProbeSample {
+                    when,
+                    k: k + 1,
+                    t_s: tick.as_secs_f64(),
+                    desired_rad: desired[k],
+                    angle_rad: last_y,
+                    pulse_width_us: f64::from(sent),
+                });
+            } else if in_trial {
                 let guard = self.output.guard_mut();
                 guard.release_above(cfg.limiter.max_pw_us);
                 let ahead = desired[(k + super::overshoot::LOOKAHEAD_SAMPLES).min(n - 1)];
@@ -658,6 +751,12 @@ impl<'a> SessionEngine<'a> {
         }
         if let Err(e) = stim.stop() {
             return TrialEnd::Stopped(device_cause(e));
+        }
+        if limit_reached && let Some(d) = cfg.daily_limit {
+            return TrialEnd::Stopped(StopCause::DailyLimit {
+                limit_s: d.limit_s,
+                today_s: d.used_today_s + self.stimulated_samples as f64 * cfg.ts_s,
+            });
         }
         TrialEnd::Completed
     }

@@ -48,6 +48,13 @@ pub enum StopCause {
         reachable_deg: f64,
         top_us: f64,
     },
+    /// The day's stimulation reached the profile's daily limit (today's records
+    /// included): the output ramped down and the session ended; its record counts.
+    DailyLimit {
+        limit_s: f64,
+        /// Stimulation today, this session included (s).
+        today_s: f64,
+    },
 }
 
 impl std::fmt::Display for StopCause {
@@ -83,6 +90,10 @@ impl std::fmt::Display for StopCause {
             } => write!(
                 f,
                 "target out of reach: reached {reachable_deg:.1}° at {top_us:.0} µs; target {desired_peak_deg:.0}° (nothing more was stimulated; lower the target, or scale or keep it: --unreachable scale|keep for run and script)"
+            ),
+            StopCause::DailyLimit { limit_s, today_s } => write!(
+                f,
+                "daily stimulation limit reached: {today_s:.0} s of {limit_s:.0} s today (profile stimulation.daily_limit_s); output ramped down, the record is kept and counts in today's dose"
             ),
             StopCause::RecordFailed { message } => {
                 write!(f, "the session record cannot be written: {message}")
@@ -208,6 +219,29 @@ pub enum SessionEvent {
     Paused { iteration: usize, t_s: f64 },
     /// The held session continues with the next trial.
     Resumed { iteration: usize, t_s: f64 },
+    /// An unassisted probe trial begins: no output, the person follows `desired_rad`
+    /// on their own (docs/METHOD.md, "Probe trials").
+    ProbeStarted {
+        when: crate::session::probe::ProbeWhen,
+        t_s: f64,
+        samples: usize,
+        desired_rad: Arc<Vec<f64>>,
+    },
+    /// One 10 ms sample of the probe (k = 1 … N; the pulse width is 0).
+    ProbeSample {
+        when: crate::session::probe::ProbeWhen,
+        k: usize,
+        t_s: f64,
+        desired_rad: f64,
+        angle_rad: f64,
+        pulse_width_us: f64,
+    },
+    /// The probe ended with these tracking metrics.
+    ProbeEnded {
+        when: crate::session::probe::ProbeWhen,
+        t_s: f64,
+        metrics: IterationMetrics,
+    },
     /// Stimulation stopped by the safety supervisor.
     Stopped { t_s: f64, cause: StopCause },
     /// The session ended (completed or not).

@@ -10,6 +10,7 @@ pub mod fatigue;
 pub mod output_chain;
 pub mod overshoot;
 pub mod prior_check;
+pub mod probe;
 pub mod record;
 pub mod rest;
 pub mod safety;

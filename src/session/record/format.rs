@@ -176,6 +176,23 @@ pub struct RecordSummary {
     /// The stimulation delivered so far (calibration trial included).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dose: Option<super::dose::Dose>,
+    /// The unassisted probe trials that completed (before / after the trials, or one
+    /// on its own), each with its file and tracking error.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub probes: Vec<crate::session::probe::ProbeResult>,
+    /// The protocol the session ran (`extra.protocol` of `config.toml`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub protocol: Option<String>,
+}
+
+impl RecordSummary {
+    /// The RMSE of the probe `when` (°), if it completed.
+    pub fn probe_rmse_deg(&self, when: crate::session::probe::ProbeWhen) -> Option<f64> {
+        self.probes
+            .iter()
+            .find(|p| p.when == when)
+            .map(|p| p.rmse_deg)
+    }
 }
 
 /// Where a session's model came from.

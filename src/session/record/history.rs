@@ -6,6 +6,7 @@
 use super::dose::{Dose, dose_of_samples};
 use super::format::{ModelSource, RecordStatus, RecordSummary, SAMPLES_HEADER};
 use super::reader::{RecordError, SessionRecord, list_records, writer_alive};
+use crate::session::probe::ProbeWhen;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -36,6 +37,13 @@ pub struct HistoryRow {
     /// The fatigue finding shown during the session.
     pub fatigue: Option<String>,
     pub guard_episodes: usize,
+    /// The protocol the session ran, if it ran one (`paper`, `southampton`, a file).
+    pub protocol: Option<String>,
+    /// RMSE of the unassisted probe before the trials (°); a probe run on its own
+    /// counts here too.
+    pub probe_before_rmse_deg: Option<f64>,
+    /// RMSE of the unassisted probe after the trials (°).
+    pub probe_after_rmse_deg: Option<f64>,
 }
 
 /// Every session of `subject_id` under `root`, newest first, with its programme day.
@@ -181,6 +189,11 @@ fn row(dir: &Path, s: RecordSummary) -> Result<HistoryRow, RecordError> {
         dose,
         fatigue: s.fatigue.as_ref().map(|f| f.message.clone()),
         guard_episodes: s.overshoot_guard_episodes,
+        protocol: s.protocol.clone(),
+        probe_before_rmse_deg: s
+            .probe_rmse_deg(ProbeWhen::Before)
+            .or(s.probe_rmse_deg(ProbeWhen::Alone)),
+        probe_after_rmse_deg: s.probe_rmse_deg(ProbeWhen::After),
     })
 }
 
@@ -194,7 +207,7 @@ fn read_calibration(dir: &Path) -> Result<Vec<super::format::SampleRow>, RecordE
 }
 
 /// Columns of the session-level CSV (`records export --profile`), one row per session.
-pub const HISTORY_CSV_HEADER: &str = "subject_id,record,started,programme_day,trajectory,controller,trials_completed,trials_planned,status,stop_cause,model,final_rmse_deg,best_rmse_deg,final_normalised_error,convergence_iteration,pulses,stimulation_s,mean_pulse_width_us,max_pulse_width_us,pulse_hz,current_ma,phases,charge_uc,fatigue,guard_episodes";
+pub const HISTORY_CSV_HEADER: &str = "subject_id,record,started,programme_day,trajectory,controller,trials_completed,trials_planned,status,stop_cause,model,final_rmse_deg,best_rmse_deg,final_normalised_error,convergence_iteration,pulses,stimulation_s,mean_pulse_width_us,max_pulse_width_us,pulse_hz,current_ma,phases,charge_uc,fatigue,guard_episodes,protocol,probe_before_rmse_deg,probe_after_rmse_deg";
 
 /// Write `rows` (any order) oldest first as one tidy CSV: a missing value is an empty
 /// field, numbers are plain decimals, so pandas, R and MATLAB read it as it is.
@@ -236,6 +249,9 @@ pub fn write_csv(subject_id: &str, rows: &[HistoryRow], out: &Path) -> std::io::
             num(d.charge_uc),
             text(r.fatigue.clone()),
             r.guard_episodes.to_string(),
+            text(r.protocol.clone()),
+            num(r.probe_before_rmse_deg),
+            num(r.probe_after_rmse_deg),
         ])?;
     }
     let bytes = w

@@ -26,6 +26,8 @@ pub struct RecordWriter {
     events: File,
     /// `calibration.csv`, opened with the first calibration sample.
     calibration: Option<File>,
+    /// The probe file being written (`probe-before.csv` …), between its start and end.
+    probe: Option<File>,
     /// Complete sample lines not yet written.
     pending: String,
     pending_rows: usize,
@@ -121,6 +123,12 @@ impl RecordWriter {
             model: None,
             final_normalised_error: None,
             dose: None,
+            probes: vec![],
+            protocol: cfg
+                .extra
+                .get("protocol")
+                .and_then(|v| v.as_str())
+                .map(str::to_string),
         };
         let mut w = Self {
             dir,
@@ -128,6 +136,7 @@ impl RecordWriter {
             iterations,
             events,
             calibration: None,
+            probe: None,
             pending: String::with_capacity(1024),
             pending_rows: 0,
             summary,
@@ -210,6 +219,54 @@ impl RecordWriter {
             SessionEvent::Resting { .. } => {
                 // Countdown ticks carry nothing worth keeping.
                 return Ok(());
+            }
+            SessionEvent::ProbeSample {
+                when,
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+            } => {
+                let line = format!(
+                    "0,{k},{},{},{},{},0\n",
+                    num(*t_s),
+                    num(desired_rad.to_degrees()),
+                    num(angle_rad.to_degrees()),
+                    num(*pulse_width_us),
+                );
+                let file = match &mut self.probe {
+                    Some(f) => f,
+                    None => {
+                        let mut f = private_file(&self.dir.join(when.file()), false)?;
+                        f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                        self.probe.insert(f)
+                    }
+                };
+                file.write_all(line.as_bytes())?;
+                self.dose.add(*pulse_width_us);
+                self.summary.last_t_s = *t_s;
+                return Ok(());
+            }
+            SessionEvent::ProbeStarted { when, t_s, .. } => {
+                let mut f = private_file(&self.dir.join(when.file()), false)?;
+                f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                self.probe = Some(f);
+                self.summary.last_t_s = *t_s;
+            }
+            SessionEvent::ProbeEnded { when, t_s, metrics } => {
+                if let Some(f) = self.probe.take() {
+                    f.sync_all()?;
+                }
+                self.summary
+                    .probes
+                    .retain(|p: &crate::session::probe::ProbeResult| p.when != *when);
+                self.summary
+                    .probes
+                    .push(crate::session::probe::ProbeResult::of(*when, metrics));
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
             }
             SessionEvent::TrialStarted { t_s, .. } => {
                 self.flush_samples()?;
@@ -343,7 +400,11 @@ impl RecordWriter {
         if let serde_json::Value::Object(m) = &mut v {
             // y_d is in samples.csv; keep the event line short.
             if m.remove("desired_rad").is_some() {
-                m.insert("desired_in".into(), "samples.csv".into());
+                let file = match ev {
+                    SessionEvent::ProbeStarted { when, .. } => when.file(),
+                    _ => "samples.csv",
+                };
+                m.insert("desired_in".into(), file.into());
             }
             if let SessionEvent::Stopped { cause, .. } = ev {
                 m.insert("message".into(), cause.to_string().into());

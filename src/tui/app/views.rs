@@ -390,6 +390,32 @@ pub struct SessionView {
     pub target_question: Option<crate::session::events::TargetCheck>,
     /// The calibration trial before the first ILC trial: live, then its fit.
     pub calibration: CalibrationView,
+    /// The unassisted probe running now (or the last one, with its error).
+    pub probe: Option<ProbeView>,
+}
+
+/// An unassisted probe trial as the Session screen shows it: the target large.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ProbeView {
+    pub when: Option<crate::session::probe::ProbeWhen>,
+    /// The target (°), y_d(1) … y_d(N).
+    pub desired_deg: Arc<Vec<f64>>,
+    /// Samples so far.
+    pub k: usize,
+    /// The target now and the measured angle now (°).
+    pub target_deg: f64,
+    pub angle_deg: f64,
+    /// Measured angle so far (t s, °).
+    pub measured_deg: Vec<(f64, f64)>,
+    /// Its tracking error once it ended.
+    pub metrics: Option<IterationMetrics>,
+}
+
+impl ProbeView {
+    /// Whether the probe is still running.
+    pub fn running(&self) -> bool {
+        self.metrics.is_none()
+    }
 }
 
 /// The calibration to the person (docs/METHOD.md) as the Session screen shows it.
@@ -451,6 +477,7 @@ impl Default for SessionView {
             rest_change: None,
             target_question: None,
             calibration: CalibrationView::default(),
+            probe: None,
         }
     }
 }

@@ -225,6 +225,51 @@ impl App {
                 s.pause_requested = false;
                 s.t_s = *t_s;
             }
+            SessionEvent::ProbeStarted {
+                when,
+                t_s,
+                desired_rad,
+                ..
+            } => {
+                s.probe = Some(crate::tui::app::ProbeView {
+                    when: Some(*when),
+                    desired_deg: Arc::new(desired_rad.iter().map(|d| d.to_degrees()).collect()),
+                    ..Default::default()
+                });
+                s.t_s = *t_s;
+                if self.status.output == Output::Idle && self.stopped.is_none() {
+                    self.status.output = Output::Armed;
+                }
+                if matches!(
+                    self.screen,
+                    Screen::Step(Step::Model) | Screen::Step(Step::Summary)
+                ) {
+                    self.screen = Screen::Step(Step::Session);
+                }
+            }
+            SessionEvent::ProbeSample {
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                ..
+            } => {
+                if let Some(p) = s.probe.as_mut() {
+                    p.k = *k;
+                    p.target_deg = desired_rad.to_degrees();
+                    p.angle_deg = angle_rad.to_degrees();
+                    p.measured_deg
+                        .push((*k as f64 * s.sample_period_s, p.angle_deg));
+                }
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
+            }
+            SessionEvent::ProbeEnded { t_s, metrics, .. } => {
+                if let Some(p) = s.probe.as_mut() {
+                    p.metrics = Some(*metrics);
+                }
+                s.t_s = *t_s;
+            }
             SessionEvent::Stopped { t_s, cause } => {
                 s.t_s = *t_s;
                 s.target_question = None;
