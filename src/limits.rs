@@ -126,6 +126,12 @@ pub fn check_overshoot_margin_deg(margin_deg: f64) -> Result<(), String> {
     }
 }
 
+/// Stimulation a person receives in a day unless their profile sets
+/// `stimulation.daily_limit_s` (s of non-zero output over the day's session records):
+/// 30 minutes, several one-hour therapy sessions' worth (a 10-trial session of 24 s
+/// trials stimulates for at most 4 minutes, its calibration for under one).
+pub const DEFAULT_DAILY_LIMIT_S: f64 = 1800.0;
+
 /// The longest rest a session may lengthen its rests to when the muscle tires, as a
 /// multiple of its rest, unless the operator set it (docs/METHOD.md, "Rest adaptation").
 pub const DEFAULT_MAX_REST_FACTOR: f64 = 3.0;

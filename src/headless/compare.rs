@@ -121,6 +121,8 @@ pub fn run_case(
         current_ma: None,
         frequency_hz: None,
         channel: None,
+        protocol: None,
+        probes: crate::session::probe::ProbePolicy::None,
     };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         run_session_with(

@@ -119,6 +119,15 @@ pub struct RunArgs {
     /// (docs/FORMATS.md). Stimulation never waits for a consumer.
     #[arg(long)]
     pub lsl: bool,
+    /// A protocol (docs/FORMATS.md, "Protocols"): `paper`, `southampton` or a protocol
+    /// file. Its trajectory, repetitions, trial and rest lengths and probes replace
+    /// --trajectory, --iterations, --trial-s, --rest-s and --probes.
+    #[arg(long)]
+    pub protocol: Option<String>,
+    /// Unassisted probe trials (output off, the person follows the target alone):
+    /// before the first trial, after the last, both, or none.
+    #[arg(long, value_enum, default_value_t = crate::session::probe::ProbePolicy::None)]
+    pub probes: crate::session::probe::ProbePolicy,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -182,6 +191,22 @@ impl RunArgs {
 /// Every argument check that needs no model: done before pretraining (which can take
 /// a minute), so a typo is reported at once.
 impl RunArgs {
+    /// Take the protocol's session shape (`--protocol`) in place of the flags'.
+    pub fn apply_protocol(&mut self) -> anyhow::Result<()> {
+        let Some(spec) = &self.protocol else {
+            return Ok(());
+        };
+        let p = crate::profile::protocol::Protocol::resolve(spec, None)
+            .map_err(|m| anyhow::anyhow!("--protocol {m}"))?;
+        self.trajectory = p.trajectory.parse()?;
+        self.iterations = p.repetitions;
+        self.trial_s = p.trial_s;
+        self.rest_s = p.rest_s;
+        self.max_rest_s = Some(p.longest_rest_s());
+        self.probes = p.probes;
+        Ok(())
+    }
+
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
         let params = SubjectParams::resolve(&self.subject)?;
         let spec: DeviceSpec = self.device.parse()?;
@@ -332,6 +357,10 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         },
         overshoot_margin_deg: a.overshoot_margin_deg,
         unreachable: a.unreachable,
+        probes: a.probes,
+        protocol: a.protocol.as_ref().map(|p| {
+            crate::profile::protocol::Protocol::resolve(p, None).map_or(p.clone(), |p| p.name)
+        }),
     }
 }
 
@@ -362,7 +391,16 @@ pub fn attach_devices(
     a: &RunArgs,
     params: &SubjectParams,
 ) -> anyhow::Result<()> {
-    let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    let before =
+        crate::workflow::sessions_before(bench.settings.records.as_deref(), &bench.profile.id);
+    let opened = open_profile_devices(
+        &bench.profile,
+        params,
+        a.seed,
+        !a.no_fatigue,
+        &bench.estop,
+        before,
+    )?;
     for note in &opened.notes {
         eprintln!("fes-ilc: note: {}: {note}", opened.name);
     }
@@ -575,6 +613,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         a.record = records_flag.map(PathBuf::from);
     }
     let rep = Reporter::new(a.json);
+    a.apply_protocol()?;
     let (params, _) = a.validate()?;
     // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
     // from the signal thread); the engine then ends the session and the record says why.

@@ -52,6 +52,7 @@
 pub mod device_defaults;
 mod error;
 pub mod lock;
+pub mod protocol;
 pub mod stimulation;
 pub mod store;
 mod validate;
@@ -128,6 +129,19 @@ pub struct StimulationLimits {
     /// Stimulator channel, 1-based (default 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub channel: Option<u8>,
+    /// The most stimulation this person receives in a day: seconds of non-zero output
+    /// summed over today's session records (docs/SAFETY.md, "Daily stimulation
+    /// limit"); unset: [`crate::limits::DEFAULT_DAILY_LIMIT_S`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub daily_limit_s: Option<f64>,
+}
+
+impl StimulationLimits {
+    /// The daily stimulation limit in force (s).
+    pub fn daily_limit_s(&self) -> f64 {
+        self.daily_limit_s
+            .unwrap_or(crate::limits::DEFAULT_DAILY_LIMIT_S)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -180,6 +194,15 @@ pub struct SessionDefaults {
     /// Publish the session on the Lab Streaming Layer (docs/FORMATS.md), as `--lsl`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub lsl: bool,
+    /// The protocol this person's sessions follow (`paper`, `southampton`, a name in
+    /// the profiles folder's `protocols/`, or a file): its trajectory, trials, rests and
+    /// probes replace the values above (docs/FORMATS.md, "Protocols").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub protocol: Option<String>,
+    /// Unassisted probe trials without a protocol: `none` (default), `before`,
+    /// `after` or `both`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probes: Option<crate::session::probe::ProbePolicy>,
 }
 
 impl SessionDefaults {
@@ -200,6 +223,8 @@ impl Default for SessionDefaults {
             rest_s: 15.0,
             max_rest_s: None,
             lsl: false,
+            protocol: None,
+            probes: None,
         }
     }
 }
@@ -321,6 +346,7 @@ impl Profile {
                 max_current_ma: None,
                 frequency_hz: None,
                 channel: None,
+                daily_limit_s: None,
             },
             range_of_motion: RangeOfMotion {
                 min_deg: -10.0,

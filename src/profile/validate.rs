@@ -40,6 +40,14 @@ impl Profile {
         }
         stimulation::validate(s, &self.device.stimulator)
             .or_else(|(f, m)| bad(&format!("stimulation.{f}"), m))?;
+        if let Some(d) = s.daily_limit_s
+            && !(d.is_finite() && d > 0.0 && d <= 86_400.0)
+        {
+            return bad(
+                "stimulation.daily_limit_s",
+                format!("{d} must be in (0, 86400] s of stimulation a day"),
+            );
+        }
         if !(s.rate_limit_us_per_sample > 0.0 && s.rate_limit_us_per_sample <= 1000.0) {
             return bad(
                 "stimulation.rate_limit_us_per_sample",

@@ -52,6 +52,8 @@ pub struct SessionOutcome {
     pub guard_ended_trials: Vec<usize>,
     /// The desired peak checked against the calibration, where one ran.
     pub target: Option<super::events::TargetCheck>,
+    /// The unassisted probe trials that completed, in order.
+    pub probes: Vec<super::probe::ProbeResult>,
 }
 
 /// The stop cause for a failed device call (a host stall keeps its own cause).
@@ -151,6 +153,8 @@ pub struct SessionEngine<'a> {
     probe: Option<super::probe::ProbeWhen>,
     /// Samples with a non-zero output this engine sent (the daily limit counts them).
     stimulated_samples: u64,
+    /// The probe [`Self::run`] ends with once every trial completed, and its target.
+    probe_after: Option<Vec<f64>>,
 }
 
 impl<'a> SessionEngine<'a> {
@@ -169,7 +173,14 @@ impl<'a> SessionEngine<'a> {
             showing: false,
             probe: None,
             stimulated_samples: 0,
+            probe_after: None,
         }
+    }
+
+    /// End [`Self::run`] with an unassisted probe against `desired` (zeroed, rad) once
+    /// its last trial completed, before the session's `Finished` event.
+    pub fn probe_after(&mut self, desired: Vec<f64>) {
+        self.probe_after = Some(desired);
     }
 
     /// The session configuration.
@@ -321,6 +332,7 @@ impl<'a> SessionEngine<'a> {
             rest_changes: vec![],
             guard_ended_trials: vec![],
             target: None,
+            probes: vec![],
         };
         self.sink.emit(SessionEvent::Finished {
             t_s: devices.clock.now().as_secs_f64(),
@@ -383,6 +395,7 @@ impl<'a> SessionEngine<'a> {
             rest_changes: vec![],
             guard_ended_trials: vec![],
             target: None,
+            probes: vec![],
         };
         let max_pw = self.cfg.limiter.max_pw_us;
         let mut fatigue = super::fatigue::FatigueWatch::new(max_pw).with_adaptive_rest(
@@ -491,10 +504,19 @@ impl<'a> SessionEngine<'a> {
             }
         }
         drop(guard);
+        if outcome.stopped.is_none()
+            && let Some(target) = self.probe_after.take()
+        {
+            use super::probe::{ProbeResult, ProbeWhen, run_probe};
+            match run_probe(self, devices, &target, ProbeWhen::After) {
+                Ok(m) => outcome.probes.push(ProbeResult::of(ProbeWhen::After, &m)),
+                Err(cause) => outcome.stopped = Some(cause),
+            }
+        }
         outcome.overshoot_guard_episodes = self.output.guard().episodes;
         outcome.summary = SessionSummary::from_iterations(&outcome.iterations);
         self.sink.emit(SessionEvent::Finished {
-            t_s: clock.now().as_secs_f64(),
+            t_s: devices.clock.now().as_secs_f64(),
             completed: outcome.completed(),
             summary: outcome.summary.clone(),
         });

@@ -291,6 +291,10 @@ impl Control {
             self.cfg.seed,
             SimConfig::default().fatigue,
             &self.bench.estop,
+            crate::workflow::sessions_before(
+                self.bench.settings.records.as_deref(),
+                &self.bench.profile.id,
+            ),
         )?;
         let inner = std::mem::replace(
             &mut opened.devices.clock,

@@ -92,6 +92,12 @@ pub enum WorkflowError {
     Report { path: PathBuf, message: String },
     #[error("{0}")]
     Invalid(String),
+    /// Today's records already hold the profile's daily stimulation limit: nothing
+    /// was opened or stimulated.
+    #[error(
+        "daily stimulation limit reached: today's sessions stimulated for {used_s:.0} s of the {limit_s:.0} s allowed (profile stimulation.daily_limit_s); no session is started until tomorrow"
+    )]
+    DailyLimit { used_s: f64, limit_s: f64 },
 }
 
 /// Settings of a bench that come from the front end, not from the profile.
@@ -336,12 +342,16 @@ impl Bench {
 /// a bare `sim` is `fallback`, `serial:PATH` the stimulator there (with the profile's
 /// angle stream, if any). Registers the stimulator's stop path with `estop` before the
 /// handshake.
+///
+/// A simulated subject with a slow recovery (docs/SUBJECT.md) is the person after
+/// `sessions_before` earlier sessions ([`sessions_before`]).
 pub fn open_profile_devices(
     profile: &Profile,
     fallback: &SubjectParams,
     seed: u64,
     fatigue: bool,
     estop: &EmergencyStop,
+    sessions_before: usize,
 ) -> Result<Opened, WorkflowError> {
     let mut spec = profile.device_spec()?;
     let mut record_extra = toml::Table::new();
@@ -364,6 +374,20 @@ pub fn open_profile_devices(
         DeviceSpec::Sim(None) => (fallback.clone(), true),
         DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_) => (fallback.clone(), false),
     };
+    let params = if sim {
+        params.after_sessions(sessions_before)
+    } else {
+        params
+    };
+    if sim && params.voluntary() {
+        // A simulation assumption, kept with the record so a history can be read with it.
+        let mut t = toml::Table::new();
+        t.insert("fraction".into(), params.voluntary_fraction.into());
+        t.insert("delay_s".into(), params.voluntary_delay_s.into());
+        t.insert("tremor_nm".into(), params.tremor_nm.into());
+        t.insert("sessions_before".into(), (sessions_before as i64).into());
+        record_extra.insert("simulated_voluntary_effort".into(), t.into());
+    }
     let (mut d, name) = open_devices(
         &spec,
         &params,
@@ -403,6 +427,15 @@ pub fn open_profile_devices(
         notes: info.notes,
         stopped_left_over: info.stopped_left_over,
     })
+}
+
+/// How many sessions of profile `id` the records under `records` hold (0 without
+/// records): the simulated subject's session index.
+pub fn sessions_before(records: Option<&std::path::Path>, id: &str) -> usize {
+    records
+        .filter(|r| r.is_dir())
+        .and_then(|r| crate::session::record::history::history(r, id).ok())
+        .map_or(0, |rows| rows.len())
 }
 
 /// Devices [`open_profile_devices`] opened and connected.

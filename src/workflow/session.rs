@@ -14,7 +14,9 @@ use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::rfc3339_utc;
 use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome, StopCause};
 use crate::signal::{TS_S, Trajectory};
-use std::path::PathBuf;
+use crate::profile::protocol::Protocol;
+use crate::session::probe::{ProbePolicy, ProbeResult, ProbeWhen, run_probe};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
 /// What to run; the limits (maximum pulse width, rate limit, range of motion) always
@@ -40,10 +42,38 @@ pub struct SessionPlan {
     pub overshoot_margin_deg: f64,
     /// What to do when the calibration finds the desired peak out of reach.
     pub unreachable: crate::session::events::UnreachableAction,
+    /// Unassisted probe trials before the first / after the last stimulated trial.
+    pub probes: ProbePolicy,
+    /// The protocol this plan follows (recorded with the session), if any.
+    pub protocol: Option<String>,
 }
 
 impl SessionPlan {
-    /// The profile's session defaults, controller and gains.
+    /// The profile's session defaults, controller and gains; a profile that names a
+    /// protocol gets the protocol's shape (a user's protocol is looked up in the
+    /// profiles folder `profiles_dir`).
+    pub fn from_profile_in(p: &Profile, profiles_dir: Option<&Path>) -> Result<Self, WorkflowError> {
+        let mut plan = Self::from_profile(p)?;
+        if let Some(name) = &p.session.protocol {
+            let proto = Protocol::resolve(name, profiles_dir).map_err(WorkflowError::Invalid)?;
+            plan.apply_protocol(&proto)?;
+        }
+        Ok(plan)
+    }
+
+    /// Follow `proto`: its trajectory, repetitions, trial and rest lengths and probes.
+    pub fn apply_protocol(&mut self, proto: &Protocol) -> Result<(), WorkflowError> {
+        self.trajectory = proto.trajectory.parse()?;
+        self.iterations = proto.repetitions;
+        self.trial_s = proto.trial_s;
+        self.rest_s = proto.rest_s;
+        self.max_rest_s = proto.longest_rest_s();
+        self.probes = proto.probes;
+        self.protocol = Some(proto.name.clone());
+        Ok(())
+    }
+
+    /// The profile's session defaults, controller and gains (without its protocol).
     pub fn from_profile(p: &Profile) -> Result<Self, WorkflowError> {
         Ok(Self {
             controller: p.controller.name.parse()?,
@@ -61,6 +91,8 @@ impl SessionPlan {
             person: Person::of_stimulator(&p.device.stimulator),
             overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
             unreachable: Default::default(),
+            probes: p.session.probes.unwrap_or_default(),
+            protocol: None,
         })
     }
 
@@ -134,8 +166,33 @@ pub fn run_session(
         )));
     }
     let zero = zero.clone();
+    // The day's stimulation so far, from today's records (the source of truth): a
+    // session that would start at the limit is refused before anything is opened.
+    let daily_limit = match &bench.settings.records {
+        Some(root) => {
+            let limit_s = bench.profile.stimulation.daily_limit_s();
+            let used_today_s = crate::session::record::history::stimulation_on_day_s(
+                root,
+                &bench.profile.id,
+                jiff::Timestamp::now(),
+            )
+            .map_err(|e| WorkflowError::Invalid(format!("today's dose: {e}")))?;
+            if used_today_s + 1e-9 >= limit_s {
+                return Err(WorkflowError::DailyLimit {
+                    used_s: used_today_s,
+                    limit_s,
+                });
+            }
+            Some(crate::session::config::DailyLimit {
+                limit_s,
+                used_today_s,
+            })
+        }
+        None => None,
+    };
     bench.ensure_lsl()?;
-    let cfg = plan.session_config(&bench.profile, bench.max_pw_us(), zero.offset_rad);
+    let mut cfg = plan.session_config(&bench.profile, bench.max_pw_us(), zero.offset_rad);
+    cfg.daily_limit = daily_limit;
     // A trajectory beyond the range of motion would only end in a range stop: refused
     // before anything stimulates (the front ends make the same check up front).
     plan.trajectory
@@ -153,12 +210,9 @@ pub fn run_session(
         })
     };
     let mut controller = build(&model)?;
-    let peak_rad = cfg
-        .trajectory
-        .sample(cfg.trial_samples, cfg.ts_s)?
-        .iter()
-        .cloned()
-        .fold(0.0f64, f64::max);
+    // The probes' target: the session's trajectory as the protocol asks for it.
+    let probe_target = cfg.trajectory.sample(cfg.trial_samples, cfg.ts_s)?;
+    let peak_rad = probe_target.iter().cloned().fold(0.0f64, f64::max);
     let mut record = match &bench.settings.records {
         Some(root) => {
             let mut rc = RecordConfig::from_profile(&bench.profile);
@@ -171,6 +225,21 @@ pub fn run_session(
             rc.max_rest_s = Some(plan.max_rest_s);
             rc.seed = Some(bench.settings.seed);
             rc.model_sha256 = Some(model_sha256);
+            if let Some(p) = &plan.protocol {
+                rc.extra
+                    .insert("protocol".into(), toml::Value::String(p.clone()));
+            }
+            if plan.probes != ProbePolicy::None {
+                rc.extra.insert(
+                    "probes".into(),
+                    toml::Value::String(plan.probes.to_string()),
+                );
+            }
+            if let Some(d) = daily_limit {
+                rc.extra.insert("daily_limit_s".into(), d.limit_s.into());
+                rc.extra
+                    .insert("stimulation_today_before_s".into(), d.used_today_s.into());
+            }
             rc.extra.insert(
                 "front_end".into(),
                 toml::Value::String(bench.settings.front_end.clone()),
@@ -222,6 +291,7 @@ pub fn run_session(
     let estop = bench.estop.clone();
     let pause = bench.pause.clone();
     let mut calibrated = None;
+    let mut probe_before = None;
     let out = {
         let stop = estop.clone();
         let mut tee = crate::session::events::FnSink(|ev: SessionEvent| {
@@ -250,9 +320,31 @@ pub fn run_session(
         let d = bench.devices()?;
         let _stimulating = estop.stimulating();
         let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee).with_pause(pause);
+        if plan.probes.after() {
+            engine.probe_after(probe_target.clone());
+        }
+        // The probe before: the arm unassisted, before anything stimulates today.
+        let before_stop = if plan.probes.before() {
+            match d
+                .stimulator
+                .connect()
+                .map_err(crate::session::engine::device_cause)
+                .and_then(|_| run_probe(&mut engine, d, &probe_target, ProbeWhen::Before))
+            {
+                Ok(m) => {
+                    probe_before = Some(ProbeResult::of(ProbeWhen::Before, &m));
+                    None
+                }
+                Err(cause) => Some(cause),
+            }
+        } else {
+            None
+        };
         // The calibration trial runs on the session's engine: every stop path, the
         // overshoot guard and the record are the session's own.
-        let cal = if calibrating {
+        let cal = if let Some(cause) = before_stop {
+            Some(Err(cause))
+        } else if calibrating {
             let r = d
                 .stimulator
                 .connect()
@@ -356,7 +448,10 @@ pub fn run_session(
     };
     bench.pause.store(false, Ordering::SeqCst);
     bench.lsl = lsl;
-    let outcome = out?;
+    let mut outcome = out?;
+    if let Some(p) = probe_before {
+        outcome.probes.insert(0, p);
+    }
     let angle_latency = bench.devices().ok().and_then(|d| d.sensor.latency());
     let lsl_dropped = bench.lsl.as_ref().map(|p| p.counts().2);
     let record_dir = match record {

@@ -350,7 +350,8 @@ pub fn run(
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let fallback =
         SubjectParams::resolve(script.create_subject.as_deref().unwrap_or("unimpaired-1"))?;
-    let opened = open_profile_devices(&profile, &fallback, script.seed, true, &estop)
+    let before = crate::workflow::sessions_before(Some(&records), &profile.id);
+    let opened = open_profile_devices(&profile, &fallback, script.seed, true, &estop, before)
         .with_context(|| format!("connecting {}", profile.device.stimulator))?;
     let device_name = opened.name.clone();
     let mut settings = BenchSettings::new("script", script.seed);

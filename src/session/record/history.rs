@@ -259,3 +259,27 @@ pub fn write_csv(subject_id: &str, rows: &[HistoryRow], out: &Path) -> std::io::
         .map_err(|e| std::io::Error::other(e.to_string()))?;
     crate::files::atomic_write(out, &bytes, false)
 }
+
+/// Stimulation time (s of non-zero output) the records of `subject_id` under `root`
+/// hold for the local calendar day of `now`: every session that started that day,
+/// completed, stopped or interrupted (its samples count where its summary lags).
+pub fn stimulation_on_day_s(
+    root: &Path,
+    subject_id: &str,
+    now: jiff::Timestamp,
+) -> Result<f64, RecordError> {
+    let tz = jiff::tz::TimeZone::try_system().unwrap_or(jiff::tz::TimeZone::UTC);
+    let day = now.to_zoned(tz.clone()).date();
+    if !root.is_dir() {
+        return Ok(0.0);
+    }
+    Ok(history(root, subject_id)?
+        .iter()
+        .filter(|r| {
+            r.started
+                .parse::<jiff::Timestamp>()
+                .is_ok_and(|t| t.to_zoned(tz.clone()).date() == day)
+        })
+        .map(|r| r.dose.stimulation_s)
+        .sum())
+}
