@@ -702,6 +702,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "target": out.target,
         "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
         "rest_changes": out.rest_changes,
+        "probes": out.probes,
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
@@ -741,6 +742,12 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         }
         if let Some(r) = rests_text(&out.rest_changes) {
             println!("{r}");
+        }
+        for p in &out.probes {
+            println!(
+                "probe {} (output off): RMSE {:.2}° · max |e| {:.2}° · {}",
+                p.when, p.rmse_deg, p.max_abs_error_deg, p.file
+            );
         }
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · {}",

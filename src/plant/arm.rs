@@ -280,8 +280,9 @@ impl SimulatedArm {
             * self.fm.factor(s.theta, s.theta_dot)
             * self.config.electrode_quality
             * s.z.max(0.0);
-        let acc = (muscle + voluntary + self.passive_torque(s.theta, s.theta_dot) + self.disturbance)
-            / p.inertia_kgm2;
+        let acc =
+            (muscle + voluntary + self.passive_torque(s.theta, s.theta_dot) + self.disturbance)
+                / p.inertia_kgm2;
         let dphi = if self.config.fatigue {
             self.fatigue.derivative(s.phi, s.z / p.c1_nm)
         } else {

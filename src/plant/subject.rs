@@ -355,10 +355,7 @@ impl SubjectParams {
             ));
         }
         if !(0.0..=self.c1_nm).contains(&self.tremor_nm) {
-            return Err((
-                "tremor_nm".into(),
-                "must be in [0, c1_nm] N·m".into(),
-            ));
+            return Err(("tremor_nm".into(), "must be in [0, c1_nm] N·m".into()));
         }
         if self.tremor_nm > 0.0 && !(self.tremor_hz > 0.0 && self.tremor_hz <= 20.0) {
             return Err((

@@ -77,12 +77,13 @@ impl Protocol {
     /// Parse and check protocol TOML; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Protocol, String> {
         let p: Protocol = toml::from_str(text).map_err(|e| {
-            let line = e
-                .span()
-                .map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            let line = e.span().map_or(0, |s| {
+                text[..s.start.min(text.len())].matches('\n').count() + 1
+            });
             format!("{origin}:{line}: {}", e.message().trim())
         })?;
-        p.check().map_err(|(f, m)| format!("{origin}: field '{f}': {m}"))?;
+        p.check()
+            .map_err(|(f, m)| format!("{origin}: field '{f}': {m}"))?;
         Ok(p)
     }
 
@@ -131,7 +132,13 @@ mod tests {
     fn shipped_protocols_are_the_papers_and_southamptons() {
         let p = Protocol::shipped("paper").unwrap();
         assert_eq!(
-            (p.trajectory.as_str(), p.repetitions, p.trial_s, p.rest_s, p.probes),
+            (
+                p.trajectory.as_str(),
+                p.repetitions,
+                p.trial_s,
+                p.rest_s,
+                p.probes
+            ),
             ("bell:50", 10, 24.0, 15.0, ProbePolicy::None)
         );
         let s = Protocol::shipped("southampton").unwrap();

@@ -107,6 +107,15 @@ where
     let panels = left.split_evenly((3, 1));
 
     // Tracking error.
+    let any_probe = rows
+        .iter()
+        .any(|r| r.probe_before_rmse_deg.is_some() || r.probe_after_rmse_deg.is_some());
+    let probe_top = rows
+        .iter()
+        .flat_map(|r| [r.probe_before_rmse_deg, r.probe_after_rmse_deg])
+        .flatten()
+        .fold(1.0f64, f64::max)
+        * 1.35;
     let err_top = rows
         .iter()
         .filter_map(|r| r.final_rmse_deg)
@@ -114,13 +123,15 @@ where
         * 1.35;
     let mut ch = ChartBuilder::on(&panels[0])
         .caption(
-            "Tracking error per session: final and best RMSE (°); × = stopped early",
+            "Tracking error per session: final and best RMSE (°), unassisted probes; × = stopped early",
             ("sans-serif", 18),
         )
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(64)
-        .build_cartesian_2d(x_range.clone(), 0.0..err_top)?;
+        .right_y_label_area_size(if any_probe { 64 } else { 0 })
+        .build_cartesian_2d(x_range.clone(), 0.0..err_top)?
+        .set_secondary_coord(x_range.clone(), 0.0..probe_top);
     ch.configure_mesh()
         .x_desc("day of the programme")
         .x_labels(x_ticks)
@@ -129,6 +140,35 @@ where
         .light_line_style(RGBColor(235, 235, 235))
         .label_style(("sans-serif", 14))
         .draw()?;
+    if any_probe {
+        // The unassisted probes (output off) on their own scale, right.
+        ch.configure_secondary_axes()
+            .y_desc("unassisted probe RMSE (°)")
+            .label_style(("sans-serif", 14))
+            .draw()?;
+        let probe_series = |f: fn(&HistoryRow) -> Option<f64>| -> Vec<(f64, f64)> {
+            rows.iter()
+                .zip(&xs)
+                .filter_map(|(r, &x)| Some((x, f(r)?)))
+                .collect()
+        };
+        let before = probe_series(|r| r.probe_before_rmse_deg);
+        let after = probe_series(|r| r.probe_after_rmse_deg);
+        let orange = RGBColor(230, 120, 20);
+        let green = RGBColor(30, 150, 60);
+        ch.draw_secondary_series(LineSeries::new(before.clone(), orange.stroke_width(2)))?
+            .label("probe before (right axis)")
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], orange.stroke_width(3))
+            });
+        ch.draw_secondary_series(before.iter().map(|&p| Circle::new(p, 3, orange.filled())))?;
+        ch.draw_secondary_series(LineSeries::new(after.clone(), green.stroke_width(2)))?
+            .label("probe after (right axis)")
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], green.stroke_width(3))
+            });
+        ch.draw_secondary_series(after.iter().map(|&p| Circle::new(p, 3, green.filled())))?;
+    }
     let finals: Vec<(f64, f64)> = rows
         .iter()
         .zip(&xs)

@@ -43,9 +43,7 @@ impl std::fmt::Display for ProbeWhen {
 }
 
 /// When a session runs probes (a profile's or a protocol's `probes`).
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum ProbePolicy {
     #[default]

@@ -7,15 +7,15 @@ use super::{Bench, Sink, WorkflowError, WorkflowEvent};
 use crate::control::Limiter;
 use crate::control::factory::{self, ControllerGains};
 use crate::control::from_below::FromBelow;
+use crate::profile::protocol::Protocol;
 use crate::profile::{LastSession, ModelRef, Profile};
 use crate::session::calibration::{CalibrationConfig, calibrate};
 use crate::session::events::{TargetCheck, UnreachableAction};
+use crate::session::probe::{ProbePolicy, ProbeResult, ProbeWhen, run_probe};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
 use crate::session::zeroing::rfc3339_utc;
 use crate::session::{SessionConfig, SessionEngine, SessionEvent, SessionOutcome, StopCause};
 use crate::signal::{TS_S, Trajectory};
-use crate::profile::protocol::Protocol;
-use crate::session::probe::{ProbePolicy, ProbeResult, ProbeWhen, run_probe};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
@@ -52,7 +52,10 @@ impl SessionPlan {
     /// The profile's session defaults, controller and gains; a profile that names a
     /// protocol gets the protocol's shape (a user's protocol is looked up in the
     /// profiles folder `profiles_dir`).
-    pub fn from_profile_in(p: &Profile, profiles_dir: Option<&Path>) -> Result<Self, WorkflowError> {
+    pub fn from_profile_in(
+        p: &Profile,
+        profiles_dir: Option<&Path>,
+    ) -> Result<Self, WorkflowError> {
         let mut plan = Self::from_profile(p)?;
         if let Some(name) = &p.session.protocol {
             let proto = Protocol::resolve(name, profiles_dir).map_err(WorkflowError::Invalid)?;
@@ -155,7 +158,13 @@ pub fn run_session(
         return Err(WorkflowError::Order("load or pretrain the model first"));
     };
     let model = model.clone();
-    let calibrating = calibrates(plan.calibrate, &model, &plan.person);
+    // A plan without trials is one probe on its own: nothing to calibrate for.
+    let calibrating = plan.iterations > 0 && calibrates(plan.calibrate, &model, &plan.person);
+    let before_when = if plan.iterations == 0 {
+        ProbeWhen::Alone
+    } else {
+        ProbeWhen::Before
+    };
     let model_sha256 = model.content_hash();
     crate::limits::check_overshoot_margin_deg(plan.overshoot_margin_deg)
         .map_err(WorkflowError::Invalid)?;
@@ -320,7 +329,7 @@ pub fn run_session(
         let d = bench.devices()?;
         let _stimulating = estop.stimulating();
         let mut engine = SessionEngine::new(cfg, estop.clone(), &mut tee).with_pause(pause);
-        if plan.probes.after() {
+        if plan.probes.after() && plan.iterations > 0 {
             engine.probe_after(probe_target.clone());
         }
         // The probe before: the arm unassisted, before anything stimulates today.
@@ -329,10 +338,10 @@ pub fn run_session(
                 .stimulator
                 .connect()
                 .map_err(crate::session::engine::device_cause)
-                .and_then(|_| run_probe(&mut engine, d, &probe_target, ProbeWhen::Before))
+                .and_then(|_| run_probe(&mut engine, d, &probe_target, before_when))
             {
                 Ok(m) => {
-                    probe_before = Some(ProbeResult::of(ProbeWhen::Before, &m));
+                    probe_before = Some(ProbeResult::of(before_when, &m));
                     None
                 }
                 Err(cause) => Some(cause),

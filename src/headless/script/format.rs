@@ -43,6 +43,12 @@ pub struct SessionStep {
     pub trajectory_line: Option<usize>,
     /// Line of `max_rest_s`, likewise.
     pub max_rest_line: Option<usize>,
+    /// A protocol (name or file) whose shape replaces the profile's session defaults.
+    pub protocol: Option<String>,
+    /// Unassisted probe trials before / after the trials.
+    pub probes: Option<crate::session::probe::ProbePolicy>,
+    /// A `probe` step: one unassisted probe on its own (`probe.csv`), no trials.
+    pub probe_only: bool,
 }
 
 impl Step {
@@ -51,6 +57,7 @@ impl Step {
             Step::Zero { .. } => "zero",
             Step::ElectrodeCheck { .. } => "electrode_check",
             Step::ModelFile { .. } | Step::ModelPretrain { .. } => "model",
+            Step::Session(s) if s.probe_only => "probe",
             Step::Session(_) => "session",
         }
     }

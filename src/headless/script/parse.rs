@@ -52,10 +52,12 @@ struct RawStep {
     online_update: Option<Spanned<bool>>,
     report: Option<Spanned<bool>>,
     calibrate: Option<Spanned<String>>,
+    protocol: Option<Spanned<String>>,
+    probes: Option<Spanned<String>>,
 }
 
 /// Step kinds and the fields each accepts (besides `kind`).
-const KINDS: [(&str, &[&str]); 4] = [
+const KINDS: [(&str, &[&str]); 5] = [
     ("zero", &["duration_s"]),
     (
         "electrode_check",
@@ -75,8 +77,11 @@ const KINDS: [(&str, &[&str]); 4] = [
             "online_update",
             "report",
             "calibrate",
+            "protocol",
+            "probes",
         ],
     ),
+    ("probe", &["trajectory", "trial_s", "seed"]),
 ];
 fn line_of(text: &str, pos: usize) -> usize {
     text[..pos.min(text.len())].matches('\n').count() + 1
@@ -202,7 +207,9 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
         max_rest_s,
         online_update,
         report,
-        calibrate
+        calibrate,
+        protocol,
+        probes
     );
     for (f, line) in &present {
         if !allowed.contains(f) {
@@ -393,7 +400,36 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     format!("{} must not be below rest_s ({})", m.get_ref(), r.get_ref()),
                 ));
             }
+            let probes = match &s.probes {
+                Some(p) => Some(
+                    p.get_ref()
+                        .parse::<crate::session::probe::ProbePolicy>()
+                        .map_err(|m| invalid(origin, at(p.span()), Some("probes"), m))?,
+                ),
+                None => None,
+            };
+            // A shipped protocol or a file is checked now; a name is looked up in the
+            // profiles folder when the step runs.
+            if let Some(p) = &s.protocol {
+                let path = base.join(p.get_ref());
+                let checked = if path.is_file() || p.get_ref().ends_with(".toml") {
+                    crate::profile::protocol::Protocol::load(&path).map(|_| ())
+                } else {
+                    Ok(())
+                };
+                checked.map_err(|m| invalid(origin, at(p.span()), Some("protocol"), m))?;
+            }
             Step::Session(SessionStep {
+                probe_only: kind == "probe",
+                protocol: s.protocol.as_ref().map(|p| {
+                    let path = base.join(p.get_ref());
+                    if path.is_file() {
+                        path.display().to_string()
+                    } else {
+                        p.get_ref().clone()
+                    }
+                }),
+                probes,
                 calibrate,
                 controller,
                 trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),

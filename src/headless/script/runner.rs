@@ -187,7 +187,22 @@ impl Runner<'_> {
                 &mut *sink,
             )?;
         }
-        let mut plan = SessionPlan::from_profile(&self.bench.profile)?;
+        let profiles_dir = self.bench.store.as_ref().map(|st| st.dir().to_path_buf());
+        let mut plan = SessionPlan::from_profile_in(&self.bench.profile, profiles_dir.as_deref())?;
+        if let Some(p) = &s.protocol {
+            let proto = crate::profile::protocol::Protocol::resolve(p, profiles_dir.as_deref())
+                .map_err(|m| anyhow::anyhow!("step {}: protocol {m}", i + 1))?;
+            plan.apply_protocol(&proto)?;
+        }
+        if let Some(p) = s.probes {
+            plan.probes = p;
+        }
+        if s.probe_only {
+            // One probe on its own: no trials, nothing stimulated, no calibration.
+            plan.iterations = 0;
+            plan.probes = crate::session::probe::ProbePolicy::Before;
+            plan.calibrate = crate::workflow::calibrate::CalibratePolicy::Never;
+        }
         if let Some(c) = &s.controller {
             plan.controller = *c;
         }
@@ -207,8 +222,10 @@ impl Runner<'_> {
         }
         .max(plan.rest_s);
         plan.gains.online_update = s.online_update;
-        plan.report = s.report;
-        plan.calibrate = s.calibrate;
+        plan.report = s.report && !s.probe_only;
+        if !s.probe_only {
+            plan.calibrate = s.calibrate;
+        }
         plan.unreachable = self.unreachable;
         self.bench.settings.seed = s.seed.unwrap_or(self.script.seed);
         let extra = &mut self.bench.settings.record_extra;
@@ -249,6 +266,14 @@ impl Runner<'_> {
                 println!("  {}", crate::headless::run::latency_text(l));
             }
         }
+        if !self.rep.json {
+            for p in &out.probes {
+                println!(
+                    "  probe {} (output off): RMSE {:.2}° · max |e| {:.2}° · {}",
+                    p.when, p.rmse_deg, p.max_abs_error_deg, p.file
+                );
+            }
+        }
         if let Some(c) = &out.stopped {
             anyhow::bail!("session stopped: {c}; record {}", dir.display());
         }
@@ -270,6 +295,8 @@ impl Runner<'_> {
             "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
             "rest_changes": out.rest_changes,
             "target": target,
+            "protocol": plan.protocol,
+            "probes": out.probes,
             "angle_latency": done.angle_latency,
             "lsl_dropped": done.lsl_dropped,
             "seconds": started.elapsed().as_secs_f64(),

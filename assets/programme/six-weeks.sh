@@ -1,0 +1,31 @@
+#!/bin/sh
+# A simulated six-week programme: 18 sessions of the `southampton` protocol (probe trials
+# before and after) on one subject file, then the patient's history and progress chart.
+#
+#   assets/programme/six-weeks.sh [DIR]        (from the repository root; default DIR
+#                                               /tmp/fes-ilc-six-weeks, started afresh)
+#
+# The simulation runs the whole programme today, so the days are stood in for by the
+# session index: the simulated person's voluntary effort grows with every earlier session
+# in the records (voluntary_recovery_per_session, docs/SUBJECT.md — an assumption). For the
+# same reason the profile's daily stimulation limit is raised to a day's length: 18
+# sessions in one real day would pass the default 30 minutes (docs/SAFETY.md).
+set -eu
+DIR=${1:-/tmp/fes-ilc-six-weeks}
+BIN=${FES_ILC:-target/release/fes-ilc}
+rm -rf "$DIR"
+mkdir -p "$DIR"
+P="$DIR/profiles" R="$DIR/records"
+"$BIN" --profiles "$P" profile new PROG-1 --arm left \
+    --subject assets/subjects/voluntary/recovering-stroke.toml
+sed -i -e 's/^\[stimulation\]$/[stimulation]\ndaily_limit_s = 86400.0/' \
+       -e 's/^\[session\]$/[session]\nprotocol = "southampton"/' "$P/PROG-1.toml"
+echo "== session 1"
+"$BIN" --profiles "$P" --records "$R" script assets/programme/first-day.toml
+for day in $(seq 2 18); do
+    echo "== session $day"
+    "$BIN" --profiles "$P" --records "$R" script assets/programme/day.toml
+done
+"$BIN" --records "$R" records history PROG-1
+"$BIN" --records "$R" records progress PROG-1 --out "$DIR/progress.svg"
+"$BIN" --records "$R" records export --profile PROG-1 --out "$DIR/programme.csv"
