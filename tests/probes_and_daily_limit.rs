@@ -166,9 +166,10 @@ fn the_daily_limit_stops_a_session_at_it_counts_that_session_and_refuses_the_nex
     // At the limit, plus at most the ramp-down after it (0.3 s).
     assert!((25.0..=25.5).contains(&stim), "stimulated {stim} s");
     assert!(s["iterations_completed"].as_u64().unwrap() < 4);
-    // The samples up to the stop are kept, the output ends at 0.
+    // The samples up to the stop are kept: the dose counted is the one they hold.
     let (_, w) = widths(&recs[0].join("samples.csv"));
-    assert!(!w.is_empty() && *w.last().unwrap() == 0.0, "{:?}", w.last());
+    let on = w.iter().filter(|x| **x > 0.0).count() as f64 * 0.01;
+    assert!((on - stim).abs() < 1e-6, "samples {on} s vs dose {stim} s");
 
     // Today's records now hold the limit: the next session is refused before anything
     // opens, and no record is written.

@@ -555,6 +555,41 @@ mod tests {
     }
 
     #[test]
+    fn voluntary_effort_follows_the_shown_target_by_its_fraction() {
+        // bell-like target to 40° over 4 s, as the screen shows it.
+        let target: Vec<f64> = (1..=400)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                40f64.to_radians() * (-((t - 2.0) / 0.6).powi(2)).exp()
+            })
+            .collect();
+        let run = |fraction: f64, delay: f64| {
+            let p = SubjectParams {
+                voluntary_fraction: fraction,
+                voluntary_delay_s: delay,
+                ..SubjectParams::builtin("stroke-1").unwrap()
+            };
+            let mut a = SimulatedArm::new(p, SimConfig::ideal(), 1);
+            let rest = a.true_angle();
+            a.show_target(Some(std::sync::Arc::new(target.clone())), 0.01);
+            let mut sq = 0.0;
+            for d in &target {
+                a.advance(0.01);
+                sq += (a.true_angle() - rest - d).powi(2);
+            }
+            (sq / target.len() as f64).sqrt().to_degrees()
+        };
+        let rms_target = (target.iter().map(|d| d * d).sum::<f64>() / 400.0)
+            .sqrt()
+            .to_degrees();
+        let (none, half, full, late) = (run(0.0, 0.0), run(0.5, 0.0), run(1.0, 0.0), run(1.0, 0.3));
+        assert!((none - rms_target).abs() < 1e-6, "{none} vs {rms_target}");
+        assert!(full < 0.5, "all the torque it needs: follows ({full}°)");
+        assert!(half > 3.0 * full && half < none, "{half}");
+        assert!(late > full + 1.0, "a delay lags the target ({late}°)");
+    }
+
+    #[test]
     fn goniometer_offset_and_noise() {
         let p = SubjectParams::builtin("unimpaired-2").unwrap();
         let mut a = SimulatedArm::new(p, SimConfig::default(), 11);

@@ -559,7 +559,8 @@ impl Control {
                     // The operator is asked about an out-of-reach target, except in
                     // auto mode (an unattended demo takes the plan's action).
                     self.bench.target_answer = (!self.auto).then(|| self.target_answer.clone());
-                    SessionPlan::from_profile(&self.bench.profile)
+                    let dir = self.bench.store.as_ref().map(|s| s.dir().to_path_buf());
+                    SessionPlan::from_profile_in(&self.bench.profile, dir.as_deref())
                         .and_then(|plan| run_session(&mut self.bench, &plan, &mut sink))
                         .map(|done| done.outcome.completed())
                 }

@@ -307,14 +307,24 @@ impl SessionPlan {
     /// message when the profile runs another one.
     pub fn of(p: &crate::profile::Profile, typed: Option<&str>) -> Self {
         let current = p.sciencemode_protocol().is_some();
+        // A profile's protocol (a shipped one or a file) gives the session its shape.
+        let proto = p
+            .session
+            .protocol
+            .as_deref()
+            .and_then(|n| crate::profile::protocol::Protocol::resolve(n, None).ok());
         Self {
             profile_id: p.id.clone(),
             controller: p.controller.name.clone(),
-            trajectory: p.session.trajectory.clone(),
-            iterations: p.session.iterations,
-            trial_s: p.session.trial_s,
-            rest_s: p.session.rest_s,
-            max_rest_s: p.session.longest_rest_s(),
+            trajectory: proto
+                .as_ref()
+                .map_or(p.session.trajectory.clone(), |q| q.trajectory.clone()),
+            iterations: proto.as_ref().map_or(p.session.iterations, |q| q.repetitions),
+            trial_s: proto.as_ref().map_or(p.session.trial_s, |q| q.trial_s),
+            rest_s: proto.as_ref().map_or(p.session.rest_s, |q| q.rest_s),
+            max_rest_s: proto
+                .as_ref()
+                .map_or(p.session.longest_rest_s(), |q| q.longest_rest_s()),
             max_pw_us: p.stimulation.max_pw_us as f64,
             current_ma: p.stimulation.current_ma.filter(|_| current),
             frequency_hz: current.then(|| p.stimulation.frequency_hz.unwrap_or(40.0)),
