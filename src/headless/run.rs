@@ -123,6 +123,15 @@ pub struct RunArgs {
     /// (docs/FORMATS.md). Stimulation never waits for a consumer.
     #[arg(long)]
     pub lsl: bool,
+    /// A protocol (docs/FORMATS.md, "Protocols"): `paper`, `southampton` or a protocol
+    /// file. Its trajectory, repetitions, trial and rest lengths and probes replace
+    /// --trajectory, --iterations, --trial-s, --rest-s and --probes.
+    #[arg(long)]
+    pub protocol: Option<String>,
+    /// Unassisted probe trials (output off, the person follows the target alone):
+    /// before the first trial, after the last, both, or none.
+    #[arg(long, value_enum, default_value_t = crate::session::probe::ProbePolicy::None)]
+    pub probes: crate::session::probe::ProbePolicy,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -186,6 +195,22 @@ impl RunArgs {
 /// Every argument check that needs no model: done before pretraining (which can take
 /// a minute), so a typo is reported at once.
 impl RunArgs {
+    /// Take the protocol's session shape (`--protocol`) in place of the flags'.
+    pub fn apply_protocol(&mut self) -> anyhow::Result<()> {
+        let Some(spec) = &self.protocol else {
+            return Ok(());
+        };
+        let p = crate::profile::protocol::Protocol::resolve(spec, None)
+            .map_err(|m| anyhow::anyhow!("--protocol {m}"))?;
+        self.trajectory = p.trajectory.parse()?;
+        self.iterations = p.repetitions;
+        self.trial_s = p.trial_s;
+        self.rest_s = p.rest_s;
+        self.max_rest_s = Some(p.longest_rest_s());
+        self.probes = p.probes;
+        Ok(())
+    }
+
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
         let params = SubjectParams::resolve(&self.subject)?;
         let spec: DeviceSpec = self.device.parse()?;
@@ -337,6 +362,10 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         overshoot_margin_deg: a.overshoot_margin_deg,
         unreachable: a.unreachable,
         day_check: !a.no_day_check,
+        probes: a.probes,
+        protocol: a.protocol.as_ref().map(|p| {
+            crate::profile::protocol::Protocol::resolve(p, None).map_or(p.clone(), |p| p.name)
+        }),
     }
 }
 
@@ -367,7 +396,16 @@ pub fn attach_devices(
     a: &RunArgs,
     params: &SubjectParams,
 ) -> anyhow::Result<()> {
-    let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    let before =
+        crate::workflow::sessions_before(bench.settings.records.as_deref(), &bench.profile.id);
+    let opened = open_profile_devices(
+        &bench.profile,
+        params,
+        a.seed,
+        !a.no_fatigue,
+        &bench.estop,
+        before,
+    )?;
     for note in &opened.notes {
         eprintln!("fes-ilc: note: {}: {note}", opened.name);
     }
@@ -573,6 +611,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         a.record = records_flag.map(PathBuf::from);
     }
     let rep = Reporter::new(a.json);
+    a.apply_protocol()?;
     let (params, _) = a.validate()?;
     // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
     // from the signal thread); the engine then ends the session and the record says why.
@@ -658,6 +697,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "target": out.target,
         "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
         "rest_changes": out.rest_changes,
+        "probes": out.probes,
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
@@ -697,6 +737,12 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         }
         if let Some(r) = rests_text(&out.rest_changes) {
             println!("{r}");
+        }
+        for p in &out.probes {
+            println!(
+                "probe {} (output off): RMSE {:.2}° · max |e| {:.2}° · {}",
+                p.when, p.rmse_deg, p.max_abs_error_deg, p.file
+            );
         }
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · {}",

@@ -6,6 +6,7 @@
 use super::dose::{Dose, dose_of_samples};
 use super::format::{ModelSource, RecordStatus, RecordSummary, SAMPLES_HEADER};
 use super::reader::{RecordError, SessionRecord, list_records, writer_alive};
+use crate::session::probe::ProbeWhen;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -38,6 +39,13 @@ pub struct HistoryRow {
     pub guard_episodes: usize,
     /// The new-day check before the first trial, where one ran.
     pub day_check: Option<crate::session::day_check::DayCheck>,
+    /// The protocol the session ran, if it ran one (`paper`, `southampton`, a file).
+    pub protocol: Option<String>,
+    /// RMSE of the unassisted probe before the trials (°); a probe run on its own
+    /// counts here too.
+    pub probe_before_rmse_deg: Option<f64>,
+    /// RMSE of the unassisted probe after the trials (°).
+    pub probe_after_rmse_deg: Option<f64>,
 }
 
 /// Every session of `subject_id` under `root`, newest first, with its programme day.
@@ -185,6 +193,11 @@ fn row(dir: &Path, s: RecordSummary) -> Result<HistoryRow, RecordError> {
         fatigue: s.fatigue.as_ref().map(|f| f.message.clone()),
         guard_episodes: s.overshoot_guard_episodes,
         day_check: s.day_check.clone(),
+        protocol: s.protocol.clone(),
+        probe_before_rmse_deg: s
+            .probe_rmse_deg(ProbeWhen::Before)
+            .or(s.probe_rmse_deg(ProbeWhen::Alone)),
+        probe_after_rmse_deg: s.probe_rmse_deg(ProbeWhen::After),
     })
 }
 
@@ -199,7 +212,7 @@ fn read_calibration(dir: &Path, file: &str) -> Result<Vec<super::format::SampleR
 }
 
 /// Columns of the session-level CSV (`records export --profile`), one row per session.
-pub const HISTORY_CSV_HEADER: &str = "subject_id,record,started,programme_day,trajectory,controller,trials_completed,trials_planned,status,stop_cause,model,final_rmse_deg,best_rmse_deg,final_normalised_error,convergence_iteration,pulses,stimulation_s,mean_pulse_width_us,max_pulse_width_us,pulse_hz,current_ma,phases,charge_uc,fatigue,guard_episodes,day_check,day_threshold_shift,day_gain_shift";
+pub const HISTORY_CSV_HEADER: &str = "subject_id,record,started,programme_day,trajectory,controller,trials_completed,trials_planned,status,stop_cause,model,final_rmse_deg,best_rmse_deg,final_normalised_error,convergence_iteration,pulses,stimulation_s,mean_pulse_width_us,max_pulse_width_us,pulse_hz,current_ma,phases,charge_uc,fatigue,guard_episodes,day_check,day_threshold_shift,day_gain_shift,protocol,probe_before_rmse_deg,probe_after_rmse_deg";
 
 /// Write `rows` (any order) oldest first as one tidy CSV: a missing value is an empty
 /// field, numbers are plain decimals, so pandas, R and MATLAB read it as it is.
@@ -244,10 +257,37 @@ pub fn write_csv(subject_id: &str, rows: &[HistoryRow], out: &Path) -> std::io::
             text(r.day_check.as_ref().map(|c| c.decision.to_string())),
             num(r.day_check.as_ref().and_then(|c| c.threshold_shift)),
             num(r.day_check.as_ref().and_then(|c| c.gain_shift)),
+            text(r.protocol.clone()),
+            num(r.probe_before_rmse_deg),
+            num(r.probe_after_rmse_deg),
         ])?;
     }
     let bytes = w
         .into_inner()
         .map_err(|e| std::io::Error::other(e.to_string()))?;
     crate::files::atomic_write(out, &bytes, false)
+}
+
+/// Stimulation time (s of non-zero output) the records of `subject_id` under `root`
+/// hold for the local calendar day of `now`: every session that started that day,
+/// completed, stopped or interrupted (its samples count where its summary lags).
+pub fn stimulation_on_day_s(
+    root: &Path,
+    subject_id: &str,
+    now: jiff::Timestamp,
+) -> Result<f64, RecordError> {
+    let tz = jiff::tz::TimeZone::try_system().unwrap_or(jiff::tz::TimeZone::UTC);
+    let day = now.to_zoned(tz.clone()).date();
+    if !root.is_dir() {
+        return Ok(0.0);
+    }
+    Ok(history(root, subject_id)?
+        .iter()
+        .filter(|r| {
+            r.started
+                .parse::<jiff::Timestamp>()
+                .is_ok_and(|t| t.to_zoned(tz.clone()).date() == day)
+        })
+        .map(|r| r.dose.stimulation_s)
+        .sum())
 }

@@ -30,6 +30,8 @@ pub struct RecordWriter {
     /// `day_check.csv`, and whether iteration-0 samples are the new-day check's.
     day_check: Option<File>,
     in_day_check: bool,
+    /// The probe file being written (`probe-before.csv` …), between its start and end.
+    probe: Option<File>,
     /// Complete sample lines not yet written.
     pending: Vec<u8>,
     pending_rows: usize,
@@ -126,6 +128,12 @@ impl RecordWriter {
             final_normalised_error: None,
             dose: None,
             day_check: None,
+            probes: vec![],
+            protocol: cfg
+                .extra
+                .get("protocol")
+                .and_then(|v| v.as_str())
+                .map(str::to_string),
         };
         let mut w = Self {
             dir,
@@ -135,6 +143,7 @@ impl RecordWriter {
             calibration: None,
             day_check: None,
             in_day_check: false,
+            probe: None,
             pending: Vec::with_capacity(1024),
             pending_rows: 0,
             summary,
@@ -222,6 +231,56 @@ impl RecordWriter {
             SessionEvent::Resting { .. } => {
                 // Countdown ticks carry nothing worth keeping.
                 return Ok(());
+            }
+            SessionEvent::ProbeSample {
+                when,
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+            } => {
+                let line = csv_line(&SampleRow {
+                    iteration: 0,
+                    k: *k,
+                    t_s: *t_s,
+                    desired_deg: desired_rad.to_degrees(),
+                    angle_deg: angle_rad.to_degrees(),
+                    pulse_width_us: *pulse_width_us,
+                    control_signal: 0.0,
+                })?;
+                let file = match &mut self.probe {
+                    Some(f) => f,
+                    None => {
+                        let mut f = private_file(&self.dir.join(when.file()), false)?;
+                        f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                        self.probe.insert(f)
+                    }
+                };
+                file.write_all(&line)?;
+                self.dose.add(*pulse_width_us);
+                self.summary.last_t_s = *t_s;
+                return Ok(());
+            }
+            SessionEvent::ProbeStarted { when, t_s, .. } => {
+                let mut f = private_file(&self.dir.join(when.file()), false)?;
+                f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                self.probe = Some(f);
+                self.summary.last_t_s = *t_s;
+            }
+            SessionEvent::ProbeEnded { when, t_s, metrics } => {
+                if let Some(f) = self.probe.take() {
+                    f.sync_all()?;
+                }
+                self.summary
+                    .probes
+                    .retain(|p: &crate::session::probe::ProbeResult| p.when != *when);
+                self.summary
+                    .probes
+                    .push(crate::session::probe::ProbeResult::of(*when, metrics));
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
             }
             SessionEvent::TrialStarted { t_s, .. } => {
                 self.flush_samples()?;
@@ -357,7 +416,11 @@ impl RecordWriter {
         if let serde_json::Value::Object(m) = &mut v {
             // y_d is in samples.csv; keep the event line short.
             if m.remove("desired_rad").is_some() {
-                m.insert("desired_in".into(), "samples.csv".into());
+                let file = match ev {
+                    SessionEvent::ProbeStarted { when, .. } => when.file(),
+                    _ => "samples.csv",
+                };
+                m.insert("desired_in".into(), file.into());
             }
             if let SessionEvent::Stopped { cause, .. } = ev {
                 m.insert("message".into(), cause.to_string().into());

@@ -307,14 +307,24 @@ impl SessionPlan {
     /// message when the profile runs another one.
     pub fn of(p: &crate::profile::Profile, typed: Option<&str>) -> Self {
         let current = p.sciencemode_protocol().is_some();
+        // A profile's protocol (a shipped one or a file) gives the session its shape.
+        let proto = p
+            .session
+            .protocol
+            .as_deref()
+            .and_then(|n| crate::profile::protocol::Protocol::resolve(n, None).ok());
         Self {
             profile_id: p.id.clone(),
             controller: p.controller.name.clone(),
-            trajectory: p.session.trajectory.clone(),
-            iterations: p.session.iterations,
-            trial_s: p.session.trial_s,
-            rest_s: p.session.rest_s,
-            max_rest_s: p.session.longest_rest_s(),
+            trajectory: proto
+                .as_ref()
+                .map_or(p.session.trajectory.clone(), |q| q.trajectory.clone()),
+            iterations: proto.as_ref().map_or(p.session.iterations, |q| q.repetitions),
+            trial_s: proto.as_ref().map_or(p.session.trial_s, |q| q.trial_s),
+            rest_s: proto.as_ref().map_or(p.session.rest_s, |q| q.rest_s),
+            max_rest_s: proto
+                .as_ref()
+                .map_or(p.session.longest_rest_s(), |q| q.longest_rest_s()),
             max_pw_us: p.stimulation.max_pw_us as f64,
             current_ma: p.stimulation.current_ma.filter(|_| current),
             frequency_hz: current.then(|| p.stimulation.frequency_hz.unwrap_or(40.0)),
@@ -394,6 +404,32 @@ pub struct SessionView {
     /// runs (its samples fill `calibration`'s live panel), then its decision.
     pub day_check_running: bool,
     pub day_check: Option<crate::session::day_check::DayCheck>,
+    /// The unassisted probe running now (or the last one, with its error).
+    pub probe: Option<ProbeView>,
+}
+
+/// An unassisted probe trial as the Session screen shows it: the target large.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ProbeView {
+    pub when: Option<crate::session::probe::ProbeWhen>,
+    /// The target (°), y_d(1) … y_d(N).
+    pub desired_deg: Arc<Vec<f64>>,
+    /// Samples so far.
+    pub k: usize,
+    /// The target now and the measured angle now (°).
+    pub target_deg: f64,
+    pub angle_deg: f64,
+    /// Measured angle so far (t s, °).
+    pub measured_deg: Vec<(f64, f64)>,
+    /// Its tracking error once it ended.
+    pub metrics: Option<IterationMetrics>,
+}
+
+impl ProbeView {
+    /// Whether the probe is still running.
+    pub fn running(&self) -> bool {
+        self.metrics.is_none()
+    }
 }
 
 /// The calibration to the person (docs/METHOD.md) as the Session screen shows it.
@@ -457,6 +493,7 @@ impl Default for SessionView {
             calibration: CalibrationView::default(),
             day_check_running: false,
             day_check: None,
+            probe: None,
         }
     }
 }
