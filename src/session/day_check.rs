@@ -507,7 +507,7 @@ mod tests {
     #[test]
     fn a_ramp_response_gives_its_threshold_and_slope() {
         // Static: 0 below 150 µs, then 0.2°/µs (20° per 100 µs).
-        let u: Vec<f64> = (0..800).map(|k| k as f64 * 0.3).collect();
+        let u: Vec<f64> = (0..1000).map(|k| k as f64 * 0.3).collect();
         let y: Vec<f64> = u
             .iter()
             .map(|&u| (0.2 * (u - 150.0).max(0.0)).to_radians())

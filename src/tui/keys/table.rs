@@ -354,7 +354,7 @@ pub const BINDINGS: &[Binding] = &[
         scope: Scope::Subject,
         action: Action::OpenHistory,
         help: "profile's history",
-        footer: Some("history"),
+        footer: None,
     },
     Binding {
         keys: &[
@@ -366,7 +366,7 @@ pub const BINDINGS: &[Binding] = &[
         label: "↓/↑",
         scope: Scope::History,
         action: Action::HistoryMove,
-        help: "newer/older session",
+        help: "newer/older",
         footer: Some("session"),
     },
     Binding {
