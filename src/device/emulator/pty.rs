@@ -124,7 +124,17 @@ pub fn serve(
             break ServeExit::Stopped;
         }
         out.clear();
-        match pty.master.read(&mut buf) {
+        let read = pty.master.read(&mut buf);
+        // The clock catches up before the bytes are fed, so a frame is stamped when it
+        // arrived, not when the loop last ran: a late loop must not make the watchdog
+        // fire earlier than the host's own silence.
+        let now = Instant::now();
+        let dt = now - last_tick;
+        if dt >= Duration::from_micros(500) {
+            last_tick = now;
+            core.advance_into(dt, &mut out);
+        }
+        match read {
             Ok(0) => {
                 if host_seen {
                     if !pty.stay_plugged {
@@ -163,12 +173,6 @@ pub fn serve(
                     return Err(e);
                 }
             }
-        }
-        let now = Instant::now();
-        let dt = now - last_tick;
-        if dt >= Duration::from_micros(500) {
-            last_tick = now;
-            core.advance_into(dt, &mut out);
         }
         if !out.is_empty() {
             write_all_or_drop(&mut pty.master, &out);

@@ -280,7 +280,15 @@ pub fn serve(
         {
             rig.inject(what, &mut out);
         }
-        match stim.master.read(&mut buf) {
+        let read = stim.master.read(&mut buf);
+        // Catch the clock up before feeding: a frame is stamped when it arrived.
+        let now = Instant::now();
+        let dt = now - last_tick;
+        if dt >= Duration::from_micros(500) {
+            last_tick = now;
+            rig.advance(dt, &mut out, &mut angle_out);
+        }
+        match read {
             Ok(0) => {
                 if host_seen {
                     if !stim.stay_plugged {
@@ -320,12 +328,6 @@ pub fn serve(
                     return Err(e);
                 }
             }
-        }
-        let now = Instant::now();
-        let dt = now - last_tick;
-        if dt >= Duration::from_micros(500) {
-            last_tick = now;
-            rig.advance(dt, &mut out, &mut angle_out);
         }
         if !out.is_empty() {
             write_or_drop(&stim.master, &out);
