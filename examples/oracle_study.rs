@@ -27,6 +27,8 @@ fn main() {
                             q_cutoff_hz: Some(q),
                             ts: 0.01,
                             invert_first: true,
+                            adjoint: true,
+                            step_share: fes_ilc::control::poilc::ROBUST_STEP_SHARE,
                         },
                     )),
                     _ => Box::new(Noilc::new(ctl, map, nw, Some(q), 0.01)),

@@ -481,6 +481,41 @@ fn guard_cuts_on_a_steep_arm_do_not_lock_the_learning_into_a_cycle() {
     }
 }
 
+#[test]
+fn npoilc_converges_on_a_plateau_on_a_steep_arm() {
+    // A 6 s hold at 60° on the 90 µs arm. NPOILC stepped along the error itself, which
+    // is a descent direction only if the arm has no lag the model lacks: it diverged
+    // from 10.7° to 17.3° (NOILC on the same arm: 0.53°).
+    let tmp = tempfile::tempdir().unwrap();
+    let models = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("models-prior");
+    let subject = tmp.path().join("steep-90.toml");
+    std::fs::write(&subject, STEEP_ARMS[1].1).unwrap();
+    let records = tmp.path().join("records");
+    let out = run_ok(
+        bin()
+            .env("FES_ILC_MODELS", &models)
+            .args(["run", "--subject"])
+            .arg(&subject)
+            .args(["--trajectory", "plateau:60", "--controller", "npoilc"])
+            .args(["--iterations", "10", "--seed", "1", "--json", "--record"])
+            .arg(&records),
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(v["completed"], true, "{v}");
+    let last = v["final_rmse_deg"].as_f64().unwrap();
+    let best = v["best_rmse_deg"].as_f64().unwrap();
+    assert!(
+        last <= 2.0 && last <= 1.25 * best,
+        "final {last:.2}°, best {best:.2}°: {v}"
+    );
+    let above = highest_above_desired(&common::only_record(&records));
+    assert!(
+        above <= fes_ilc::limits::DEFAULT_OVERSHOOT_MARGIN_DEG + 3.0,
+        "{above:.1}° above"
+    );
+}
+
 /// `run` on an arm whose contracture stops flexion near 20°, asked for a 70° bell.
 fn run_contracture(extra: &[&str]) -> (std::process::Output, Vec<serde_json::Value>) {
     let records = tempfile::tempdir().unwrap();

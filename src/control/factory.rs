@@ -64,6 +64,8 @@ pub fn build(
         q_cutoff_hz: Some(gains.q_cutoff_hz),
         ts,
         invert_first: true,
+        adjoint: true,
+        step_share: super::poilc::ROBUST_STEP_SHARE,
     };
     match kind {
         ControllerKind::Npoilc => Box::new(Npoilc::new("npoilc", robust_map(model, gains), robust)),

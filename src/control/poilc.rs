@@ -21,6 +21,15 @@ pub struct PoilcOptions {
     /// Start from a regularized inversion of the LAD (true) or the paper's scaled
     /// trajectory (false).
     pub invert_first: bool,
+    /// Step along the model's adjoint, Γ = G_eᵀ (true), or the error itself, Γ = I (the
+    /// paper). Γ = I needs eᵀ·G·e > 0 on the real arm, which a lag the model does not
+    /// have breaks; the adjoint direction is a descent direction for any phase error
+    /// below 90°.
+    pub adjoint: bool,
+    /// The share of the model's optimal β taken (1 = the paper). β is optimal for the
+    /// model; an arm that differs from it in gain or shape is over-corrected by the full
+    /// step and the error zig-zags from trial to trial.
+    pub step_share: f64,
 }
 
 impl PoilcOptions {
@@ -30,9 +39,16 @@ impl PoilcOptions {
             q_cutoff_hz: None,
             ts,
             invert_first: false,
+            adjoint: false,
+            step_share: 1.0,
         }
     }
 }
+
+/// The share of the model's optimal step the robust NPOILC takes (docs/METHOD.md,
+/// "NPOILC's step"): on 756 sessions of unseen arms, 0.7 met every bar in 737 (1.0:
+/// 715, 0.5: 731) with the lowest mean finals.
+pub const ROBUST_STEP_SHARE: f64 = 0.7;
 
 /// NPOILC as fes-ilc runs it (`--controller npoilc`): POILC on NN2's inverse with the
 /// robustifications of [`RobustMap`]. `npoilc-paper` is `Poilc<ModelMap>` with
@@ -59,9 +75,14 @@ impl<M: InputMap> Poilc<M> {
 
     /// β_{k+1} for error e on LAD g (docs/METHOD.md), computed with O(N) products.
     pub fn beta(g: &super::ArxFilter, e: &[f64], w_beta: f64) -> f64 {
-        let ge = g.apply(e);
-        let den = w_beta + dot(&ge, &ge);
-        if den <= 0.0 { 0.0 } else { dot(e, &ge) / den }
+        Self::beta_along(g, e, e, w_beta)
+    }
+
+    /// The β minimising ‖e − β·G·d‖² + w_β·β² for the step direction d.
+    pub fn beta_along(g: &super::ArxFilter, e: &[f64], d: &[f64], w_beta: f64) -> f64 {
+        let gd = g.apply(d);
+        let den = w_beta + dot(&gd, &gd);
+        if den <= 0.0 { 0.0 } else { dot(e, &gd) / den }
     }
 
     fn output(&self, beta: Option<f64>, note: String) -> ControlUpdate {
@@ -126,7 +147,12 @@ impl<M: InputMap> IterativeController for Poilc<M> {
         let note = self.map.learn(trial).unwrap_or_default();
         let e = super::guarded_error(trial);
         let g = self.map.lad();
-        let beta = Self::beta(&g, &e, self.opts.w_beta);
+        let d = if self.opts.adjoint {
+            g.apply_transpose(&e)
+        } else {
+            e.clone()
+        };
+        let beta = self.opts.step_share * Self::beta_along(&g, &e, &d, self.opts.w_beta);
         // Anti-windup: learn from what was applied (after the limiter and saturation), not
         // from what was asked for, so p cannot grow where the arm cannot follow.
         let base = if self.opts.invert_first {
@@ -135,7 +161,7 @@ impl<M: InputMap> IterativeController for Poilc<M> {
         } else {
             self.p.clone()
         };
-        let mut p: Vec<f64> = base.iter().zip(&e).map(|(p, e)| p + beta * e).collect();
+        let mut p: Vec<f64> = base.iter().zip(&d).map(|(p, d)| p + beta * d).collect();
         if let Some(fc) = self.opts.q_cutoff_hz {
             p = zero_phase_lowpass(&p, fc, self.opts.ts);
         }
@@ -181,5 +207,71 @@ mod tests {
             });
             assert!((upd.beta.unwrap() - closed).abs() < 1e-9 * closed.abs().max(1.0));
         }
+    }
+
+    /// Ten trials of `opts` on a plant that is the model plus a lag of `lag` samples the
+    /// model does not know; the RMS error of each trial.
+    fn errors_with_unmodelled_lag(opts: PoilcOptions, lag: usize) -> Vec<f64> {
+        let g = lad();
+        let n = 800;
+        // A plateau: rise 2 s, hold 2 s, fall 2 s (smooth ends), 0.8 rad.
+        let yd: Vec<f64> = (0..n)
+            .map(|i| {
+                let t = i as f64 * 0.01;
+                let s = |x: f64| {
+                    let x = x.clamp(0.0, 1.0);
+                    x * x * (3.0 - 2.0 * x)
+                };
+                0.8 * (s((t - 0.5) / 2.0) - s((t - 4.5) / 2.0))
+            })
+            .collect();
+        let plant = |u: &[f64]| {
+            let y = g.apply(&Linear(g.clone()).forward(u));
+            (0..n)
+                .map(|i| if i >= lag { y[i - lag] } else { 0.0 })
+                .collect::<Vec<f64>>()
+        };
+        let mut c = Poilc::new("poilc", Linear(g.clone()), opts);
+        let mut u = c.first(&yd).u_us;
+        let mut rms = vec![];
+        for _ in 0..10 {
+            let y = plant(&u);
+            let e: f64 = yd.iter().zip(&y).map(|(d, y)| (d - y).powi(2)).sum();
+            rms.push((e / n as f64).sqrt());
+            u = c
+                .next(&TrialData {
+                    desired_rad: &yd,
+                    applied_us: &u.clone(),
+                    measured_rad: &y,
+                    guarded: &[],
+                })
+                .u_us;
+        }
+        rms
+    }
+
+    #[test]
+    fn the_adjoint_direction_converges_where_the_arm_lags_more_than_the_model() {
+        let robust = |adjoint| PoilcOptions {
+            w_beta: 0.0,
+            q_cutoff_hz: Some(1.0),
+            ts: 0.01,
+            invert_first: true,
+            adjoint,
+            step_share: ROBUST_STEP_SHARE,
+        };
+        let adj = errors_with_unmodelled_lag(robust(true), 25);
+        let best = adj.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(
+            adj[3..].iter().all(|&e| e <= 1.25 * best.max(1e-3)),
+            "adjoint: {adj:?}"
+        );
+        assert!(adj[9] < 0.5 * adj[0], "adjoint: {adj:?}");
+        // Γ = I on the same plant: eᵀ·G·e is not what the arm does, and the error grows.
+        let ident = errors_with_unmodelled_lag(robust(false), 25);
+        assert!(
+            ident[9] > 2.0 * adj[9],
+            "identity: {ident:?} adjoint: {adj:?}"
+        );
     }
 }
