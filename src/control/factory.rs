@@ -11,8 +11,9 @@ use crate::model::hammerstein::HammersteinModel;
 use super::kind::ControllerKind;
 pub use super::kind::UnknownController;
 
-/// The controller `run`, the TUI and profiles use unless told otherwise.
-pub const DEFAULT_CONTROLLER: ControllerKind = ControllerKind::Noilc;
+/// The controller `run`, the TUI, demo and new profiles use unless told otherwise: the
+/// paper's method, robustified (docs/METHOD.md, "Why NPOILC is the default").
+pub const DEFAULT_CONTROLLER: ControllerKind = ControllerKind::Npoilc;
 
 /// Gains and options a profile may set.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

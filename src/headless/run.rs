@@ -26,7 +26,7 @@ pub struct RunArgs {
     /// or a subject TOML file.
     #[arg(long, default_value = "unimpaired-1")]
     pub subject: String,
-    /// Controller (noilc: robustified NOILC).
+    /// Controller (npoilc: the paper's NPOILC, robustified; noilc: norm-optimal ILC).
     #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
     pub controller: crate::control::ControllerKind,
     /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG],
