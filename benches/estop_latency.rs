@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use fes_ilc::device::emulator::{EmulatorConfig, EmulatorCore, PtyEmulator};
-use fes_ilc::device::serial::FspStimulator;
+use fes_ilc::device::fsp::FspStimulator;
 use fes_ilc::device::{ArmSettings, OutputState, Stimulator};
 
 fn pct(v: &mut [f64], p: f64) -> f64 {

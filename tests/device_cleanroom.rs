@@ -14,10 +14,10 @@
 //! command is on the wire.
 
 use fes_ilc::device::emulator::EmulatorPty;
+use fes_ilc::device::fsp::FspStimulator;
 use fes_ilc::device::sciencemode::StimParams;
 use fes_ilc::device::sciencemode::sm2_driver::RehaStim2;
 use fes_ilc::device::sciencemode::sm4_driver::RehaMove3;
-use fes_ilc::device::serial::FspStimulator;
 use fes_ilc::device::{AngleSensor, ArmSettings, DeviceFault, OutputState, Stimulator};
 use std::collections::VecDeque;
 use std::io::{Read, Write};

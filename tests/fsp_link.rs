@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use fes_ilc::device::emulator::{BoardState, EmulatorConfig, EmulatorCore, PtyEmulator};
 use fes_ilc::device::fsp::{Accept, Frame, FrameDecoder, Msg};
+use fes_ilc::device::fsp::{FspConfig, FspStimulator};
 use fes_ilc::device::goniometer_stream::GoniometerStream;
-use fes_ilc::device::serial::{FspConfig, FspStimulator};
 use fes_ilc::device::{
     AngleSensor, ArmSettings, DeviceError, DeviceFault, OutputState, Stimulator,
 };

@@ -10,7 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use fes_ilc::device::emulator::EmulatorStatus;
-use fes_ilc::device::serial::FspStimulator;
+use fes_ilc::device::fsp::FspStimulator;
 use fes_ilc::device::{ArmSettings, Stimulator};
 
 struct Emu {

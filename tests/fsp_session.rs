@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use fes_ilc::control::pdilc::Pdilc;
 use fes_ilc::device::emulator::{BoardState, EmulatorConfig, EmulatorCore, PtyEmulator};
-use fes_ilc::device::serial::FspStimulator;
+use fes_ilc::device::fsp::FspStimulator;
 use fes_ilc::device::{AngleSensor, Clock, Stimulator};
 use fes_ilc::session::engine::{Devices, SessionConfig, SessionEngine};
 use fes_ilc::session::events::SessionEvent;

@@ -8,14 +8,12 @@
 //! gives the supervisor the sample rate and the longest gap between arrivals.
 
 use std::collections::VecDeque;
-use std::io::{self, Read};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use serialport::SerialPort;
 
+use super::ports::{PortSettings, ReadEvent, ReaderThread, open_port};
 use super::{AngleSample, AngleSensor, DeviceError, DeviceFault};
 
 /// Longest accepted line (bytes, without the newline).
@@ -225,14 +223,13 @@ impl LineParser {
 struct Inner {
     parser: Mutex<LineParser>,
     disconnected: Mutex<Option<String>>,
-    quit: AtomicBool,
 }
 
 /// A `t_ms,angle_deg` line stream on a serial port, as an [`AngleSensor`].
 pub struct GoniometerStream {
     name: String,
     inner: Arc<Inner>,
-    reader: Option<JoinHandle<()>>,
+    _reader: ReaderThread,
 }
 
 impl GoniometerStream {
@@ -243,7 +240,10 @@ impl GoniometerStream {
     }
 
     pub fn open(path: &str, baud: u32) -> Result<Self, DeviceError> {
-        let port = super::serial::open_port(path, baud)?;
+        let port = open_port(
+            path,
+            &PortSettings::eight_n_one(baud, Duration::from_millis(20)),
+        )?;
         Self::from_port(port, format!("serial:{path},{baud}"))
     }
 
@@ -252,53 +252,24 @@ impl GoniometerStream {
         name: impl Into<String>,
     ) -> Result<Self, DeviceError> {
         let name = name.into();
-        let mut port = port;
-        port.set_timeout(Duration::from_millis(5))
-            .map_err(|e| DeviceError::Io(io::Error::other(e)))?;
         let inner = Arc::new(Inner {
             parser: Mutex::new(LineParser::default()),
             disconnected: Mutex::new(None),
-            quit: AtomicBool::new(false),
         });
         let i2 = inner.clone();
-        let n2 = name.clone();
-        let reader = std::thread::Builder::new()
-            .name("goniometer".into())
-            .spawn(move || {
-                let mut buf = [0u8; 256];
-                while !i2.quit.load(Ordering::SeqCst) {
-                    match port.read(&mut buf) {
-                        Ok(0) => {
-                            set_disc(&i2, format!("{n2}: goniometer link closed (end of file)"));
-                            return;
-                        }
-                        Ok(n) => {
-                            let now = Instant::now();
-                            let mut p = i2.parser.lock().unwrap_or_else(|p| p.into_inner());
-                            p.push(&buf[..n], now);
-                        }
-                        Err(e)
-                            if matches!(
-                                e.kind(),
-                                io::ErrorKind::TimedOut
-                                    | io::ErrorKind::Interrupted
-                                    | io::ErrorKind::WouldBlock
-                            ) => {}
-                        Err(e) => {
-                            set_disc(
-                                &i2,
-                                format!("{n2}: goniometer link closed or unplugged ({e})"),
-                            );
-                            return;
-                        }
-                    }
-                }
-            })
-            .map_err(DeviceError::Io)?;
+        let reader = ReaderThread::spawn("goniometer", port, name.clone(), move |ev| match ev {
+            ReadEvent::Bytes(b) => {
+                let now = Instant::now();
+                let mut p = i2.parser.lock().unwrap_or_else(|p| p.into_inner());
+                p.push(b, now);
+            }
+            ReadEvent::Quiet => {}
+            ReadEvent::Hangup(why) => set_disc(&i2, why),
+        })?;
         Ok(Self {
             name,
             inner,
-            reader: Some(reader),
+            _reader: reader,
         })
     }
 
@@ -347,15 +318,6 @@ impl AngleSensor for GoniometerStream {
 
     fn describe(&self) -> String {
         self.name.clone()
-    }
-}
-
-impl Drop for GoniometerStream {
-    fn drop(&mut self) {
-        self.inner.quit.store(true, Ordering::SeqCst);
-        if let Some(t) = self.reader.take() {
-            let _ = t.join();
-        }
     }
 }
 

@@ -1,8 +1,10 @@
 //! Devices: the stimulator and the angle sensor (docs/DESIGN.md).
 //!
 //! The session engine, zeroing and the electrode check talk only to these traits, so
-//! they run unchanged on the simulated subject ([`sim`]) and on real hardware over
-//! FSP/1 ([`fsp`], [`serial`]). Time is a device concern too ([`Clock`]): the
+//! they run unchanged on the simulated subject ([`sim`]) and on real hardware: the
+//! fes-ilc board over FSP/1 ([`fsp`]), HASOMED stimulators over ScienceMode
+//! ([`sciencemode`]), goniometers on their own stream ([`goniometer_stream`],
+//! [`lsl_angle`]); every serial device's port is opened and read by [`ports`]. Time is a device concern too ([`Clock`]): the
 //! simulated subject advances as fast as the CPU allows, hardware in real time.
 
 use std::sync::Arc;
@@ -15,7 +17,6 @@ pub mod goniometer_stream;
 pub mod lsl_angle;
 pub mod ports;
 pub mod sciencemode;
-pub mod serial;
 pub mod sim;
 pub mod spec;
 

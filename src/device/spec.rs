@@ -3,7 +3,7 @@
 //! FSP/1 stimulator, docs/PROTOCOL.md), optionally with a separate goniometer stream.
 
 use super::clock::WallClock;
-use super::serial::FspStimulator;
+use super::fsp::FspStimulator;
 use super::{AngleSensor, Clock, DeviceError, SimRig, Stimulator};
 use crate::plant::{SimConfig, SubjectParams};
 

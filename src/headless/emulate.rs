@@ -18,10 +18,23 @@ use std::sync::atomic::AtomicBool;
 
 use std::time::Duration;
 
-use crate::device::emulator::{EmulatorConfig, EmulatorCore, EmulatorPty, EmulatorStatus, serve};
-use crate::device::sciencemode::emu::{self as sm_emu, Control, EmuStatus, EmulatedRig, Injection};
+use crate::device::emulator::{
+    EmulatedDevice, EmulatorConfig, EmulatorCore, EmulatorPty, EmulatorStatus, serve,
+};
+use crate::device::sciencemode::emu::{DeviceCore, EmuStatus, EmulatedRig, Injection};
 use crate::device::sciencemode::sm2_emulator::Sm2Device;
 use crate::device::sciencemode::sm4_emulator::Sm4Device;
+
+/// What `fes-ilc emulate` emulates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EmulatedProtocol {
+    /// The fes-ilc board (FSP/1) with its goniometer.
+    Fsp1,
+    /// A RehaStim2 (ScienceMode 2) and a goniometer stream.
+    Sciencemode2,
+    /// A RehaMove3 (ScienceMode 4) and a goniometer stream.
+    Sciencemode4,
+}
 
 /// Arguments of `fes-ilc emulate`.
 #[derive(Debug, Clone, clap::Args)]
@@ -53,11 +66,10 @@ pub struct EmulateArgs {
     /// left in.
     #[arg(long)]
     pub stay_plugged: bool,
-    /// Protocol: fsp1 (the fes-ilc board, default), sciencemode2 (a RehaStim2) or
-    /// sciencemode4 (a RehaMove3). The ScienceMode devices print a second line, the
-    /// goniometer stream's pty (`t_ms,angle_deg` lines, for `--angle serial:PATH`).
-    #[arg(long, default_value = "fsp1")]
-    pub protocol: String,
+    /// The device emulated. The ScienceMode devices print a second line, the goniometer
+    /// stream's pty (`t_ms,angle_deg` lines, for `--angle serial:PATH`).
+    #[arg(long, value_enum, default_value_t = EmulatedProtocol::Fsp1)]
+    pub protocol: EmulatedProtocol,
     /// ScienceMode devices: raise a device error once stimulation has run S seconds,
     /// `KIND@S` with KIND kill-switch, electrode, module, timeout, low-current or mute.
     #[arg(long)]
@@ -88,21 +100,44 @@ fn report_status(args: &EmulateArgs, line: &str, status_err: &mut Option<String>
 }
 
 pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
-    match args.protocol.as_str() {
-        "fsp1" => {}
-        "sciencemode2" | "sciencemode4" => {
-            return run_sciencemode(&args);
+    match args.protocol {
+        EmulatedProtocol::Fsp1 => {
+            let config = EmulatorConfig {
+                watchdog_ms: args.watchdog_ms,
+                hard_max_pw_us: args.hard_max_us,
+                angle_period_ms: if args.no_angle { 0 } else { 10 },
+                ..EmulatorConfig::default()
+            };
+            let core = EmulatorCore::with_subject(&args.subject, args.seed, config)
+                .map_err(anyhow::Error::msg)?;
+            serve_until_done(&args, core, false, |st: &EmulatorStatus| st.line())
         }
-        p => anyhow::bail!("unknown protocol '{p}': expected fsp1, sciencemode2 or sciencemode4"),
+        EmulatedProtocol::Sciencemode2 | EmulatedProtocol::Sciencemode4 => {
+            let core: Box<dyn DeviceCore> = if args.protocol == EmulatedProtocol::Sciencemode2 {
+                Box::new(Sm2Device::new().with_latency(Duration::from_millis(args.latency_ms)))
+            } else {
+                Box::new(Sm4Device::new())
+            };
+            let mut rig =
+                EmulatedRig::new(core, &args.subject, args.seed).map_err(anyhow::Error::msg)?;
+            if let Some(spec) = &args.inject {
+                let (what, after) = parse_inject(spec).map_err(anyhow::Error::msg)?;
+                rig.schedule(what, after);
+            }
+            serve_until_done(&args, rig, true, |st: &EmuStatus| st.line())
+        }
     }
-    let config = EmulatorConfig {
-        watchdog_ms: args.watchdog_ms,
-        hard_max_pw_us: args.hard_max_us,
-        angle_period_ms: if args.no_angle { 0 } else { 10 },
-        ..EmulatorConfig::default()
-    };
-    let mut core =
-        EmulatorCore::with_subject(&args.subject, args.seed, config).map_err(anyhow::Error::msg)?;
+}
+
+/// Serve `device` on a pty (and, with `side`, its goniometer stream on a second one)
+/// until the host closes the port or a SIGTERM/SIGINT/SIGHUP: stdout gets the pty paths,
+/// every status change goes to the status file and stderr.
+fn serve_until_done<D: EmulatedDevice>(
+    args: &EmulateArgs,
+    mut device: D,
+    side: bool,
+    line: impl Fn(&D::Status) -> String,
+) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [
         signal_hook::consts::SIGTERM,
@@ -112,17 +147,21 @@ pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, stop.clone())
             .map_err(|e| anyhow::anyhow!("cannot install signal handler: {e}"))?;
     }
-    let mut pty =
-        EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pseudo-terminal: {e}"))?;
+    let open = || EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"));
+    let mut pty = open()?;
     pty.stay_plugged = args.stay_plugged;
+    let side = if side { Some(open()?) } else { None };
     {
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", pty.path)?;
+        if let Some(s) = &side {
+            writeln!(out, "{}", s.path)?;
+        }
         out.flush()?;
     }
     let mut status_err = None;
-    let exit = serve(&mut core, pty, &stop, |st: &EmulatorStatus| {
-        report_status(&args, &st.line(), &mut status_err)
+    let exit = serve(&mut device, pty, side, &stop, |st| {
+        report_status(args, &line(st), &mut status_err)
     })
     .map_err(|e| anyhow::anyhow!("emulator I/O: {e}"))?;
     if let Some(e) = status_err {
@@ -145,57 +184,4 @@ pub fn parse_inject(s: &str) -> Result<(Injection, Duration), String> {
         .filter(|v: &f64| v.is_finite() && *v >= 0.0)
         .ok_or_else(|| format!("--inject '{s}': bad seconds '{at}'"))?;
     Ok((kind.parse()?, Duration::from_secs_f64(secs)))
-}
-
-/// `--protocol sciencemode2|sciencemode4`: a RehaStim2 or RehaMove3 with a simulated
-/// subject on a pty, the goniometer on a second pty (stdout: the device's pty, then the
-/// goniometer's; exits like the FSP/1 board).
-fn run_sciencemode(args: &EmulateArgs) -> anyhow::Result<()> {
-    let core: Box<dyn crate::device::sciencemode::emu::DeviceCore> = match args.protocol.as_str() {
-        "sciencemode2" => {
-            Box::new(Sm2Device::new().with_latency(Duration::from_millis(args.latency_ms)))
-        }
-        _ => Box::new(Sm4Device::new()),
-    };
-    let mut rig = EmulatedRig::new(core, &args.subject, args.seed).map_err(anyhow::Error::msg)?;
-    if let Some(spec) = &args.inject {
-        let (what, after) = parse_inject(spec).map_err(anyhow::Error::msg)?;
-        rig.schedule(what, after);
-    }
-    let control = Arc::new(Control::default());
-    for sig in [
-        signal_hook::consts::SIGTERM,
-        signal_hook::consts::SIGINT,
-        signal_hook::consts::SIGHUP,
-    ] {
-        // SAFETY: the handler only stores an atomic flag (async-signal-safe).
-        let c = control.clone();
-        unsafe {
-            signal_hook::low_level::register(sig, move || {
-                c.stop.store(true, std::sync::atomic::Ordering::SeqCst)
-            })
-        }
-        .map_err(|e| anyhow::anyhow!("cannot install signal handler: {e}"))?;
-    }
-    let mut stim = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
-    stim.stay_plugged = args.stay_plugged;
-    let angle = EmulatorPty::open().map_err(|e| anyhow::anyhow!("cannot open a pty: {e}"))?;
-    {
-        let mut out = std::io::stdout().lock();
-        writeln!(out, "{}", stim.path)?;
-        writeln!(out, "{}", angle.path)?;
-        out.flush()?;
-    }
-    let mut status_err = None;
-    let exit = sm_emu::serve(&mut rig, stim, angle, &control, |st: &EmuStatus| {
-        report_status(args, &st.line(), &mut status_err)
-    })
-    .map_err(|e| anyhow::anyhow!("emulator I/O: {e}"))?;
-    if let Some(e) = status_err {
-        anyhow::bail!(e);
-    }
-    if !args.quiet {
-        eprintln!("emulate: exit ({exit:?})");
-    }
-    Ok(())
 }

@@ -25,7 +25,9 @@ use std::time::Duration;
 
 mod pty;
 
-pub use pty::{EmulatorPty, PtyEmulator, ServeExit, serve, set_cloexec};
+pub use pty::{
+    EmulatedDevice, EmulatorPty, PtyEmulator, ServeExit, ThreadedRunner, serve, set_cloexec,
+};
 
 use super::fsp::{Accept, Frame, FrameDecoder, Msg, PROTOCOL_VERSION, fault_code, state_code};
 use crate::plant::arm::{SimConfig, SimulatedArm};

@@ -1,6 +1,6 @@
-//! The emulated board on a pseudo-terminal: [`serve`] runs an [`EmulatorCore`] on a pty
-//! master in real time (`fes-ilc emulate`); [`PtyEmulator`] runs one in a thread for
-//! tests and benchmarks.
+//! Emulated devices on pseudo-terminals: [`serve`] runs any [`EmulatedDevice`] (the
+//! FSP/1 board, a RehaStim2, a RehaMove3) on a pty master in real time (`fes-ilc
+//! emulate`); [`ThreadedRunner`] runs one in a thread for tests and benchmarks.
 
 use std::io::{self, Read};
 use std::os::fd::AsRawFd;
@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use serialport::{SerialPort, TTYPort};
 
 use super::{EmulatorCore, EmulatorStatus};
+
 /// Why [`serve`] returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ServeExit {
@@ -102,20 +103,68 @@ impl EmulatorPty {
     }
 }
 
-/// Run `core` on a pty master in real time until the host closes the port (after it
-/// connected) or `stop` is set. `on_status` is called whenever applied output, state
-/// or fault count change (and once at the start and the end, with `running=false`).
-/// Output that does not fit the pty buffer is dropped (a real UART does not wait for
-/// the host either).
-pub fn serve(
-    core: &mut EmulatorCore,
+/// A device an emulator serves on a pty: its logic, with no I/O. [`serve`] feeds it the
+/// host's bytes and the passing of real time and writes what it sends; FSP/1 boards
+/// ([`EmulatorCore`]) and the ScienceMode devices (`sciencemode::emu::EmulatedRig`,
+/// whose goniometer stream goes to a second pty) are served by the same loop.
+pub trait EmulatedDevice: Send + 'static {
+    type Status: Clone + Send + 'static;
+    /// Real time has passed by `dt` (always called before the bytes that arrived meanwhile
+    /// are fed): bytes for the host to `out`, bytes for the second pty to `side`.
+    fn advance(&mut self, dt: Duration, out: &mut Vec<u8>, side: &mut Vec<u8>);
+    /// Host bytes arrived now.
+    fn feed(&mut self, bytes: &[u8], out: &mut Vec<u8>);
+    /// A snapshot now (called once a loop turn, after the output went out).
+    fn status(&mut self) -> Self::Status;
+    /// Whether `now` differs from `before` in what the operator or a test watches.
+    fn changed(before: &Self::Status, now: &Self::Status) -> bool;
+    /// Power down (output off); the last status, marked not running.
+    fn shutdown(&mut self) -> Self::Status;
+}
+
+impl EmulatedDevice for EmulatorCore {
+    type Status = EmulatorStatus;
+    fn advance(&mut self, dt: Duration, out: &mut Vec<u8>, _side: &mut Vec<u8>) {
+        self.advance_into(dt, out);
+    }
+    fn feed(&mut self, bytes: &[u8], out: &mut Vec<u8>) {
+        self.feed_into(bytes, out);
+    }
+    fn status(&mut self) -> EmulatorStatus {
+        EmulatorCore::status(self)
+    }
+    fn changed(before: &EmulatorStatus, now: &EmulatorStatus) -> bool {
+        now.applied_pw_us != before.applied_pw_us
+            || now.state != before.state
+            || now.faults_sent != before.faults_sent
+            || now.connected != before.connected
+    }
+    fn shutdown(&mut self) -> EmulatorStatus {
+        EmulatorCore::shutdown(self);
+        let mut st = EmulatorCore::status(self);
+        st.running = false;
+        st
+    }
+}
+
+/// Run `device` on a pty master in real time until the host closes the port (after it
+/// connected; with `pty.stay_plugged` only when `stop` is set: the device stays on
+/// between hosts) or `stop` is set. `side`, if given, is the second pty the device's
+/// side stream goes to (its slave end stays open, so lines queue until a host reads).
+/// `on_status` is called whenever [`EmulatedDevice::changed`] says so (and once at the
+/// start and the end, with `running=false`). Output that does not fit a pty's buffer is
+/// dropped (a real UART does not wait for the host either).
+pub fn serve<D: EmulatedDevice>(
+    device: &mut D,
     mut pty: EmulatorPty,
+    side: Option<EmulatorPty>,
     stop: &AtomicBool,
-    mut on_status: impl FnMut(&EmulatorStatus),
+    mut on_status: impl FnMut(&D::Status),
 ) -> io::Result<ServeExit> {
-    let mut buf = [0u8; 512];
+    let mut buf = [0u8; 1024];
     let mut out = Vec::with_capacity(1024);
-    let mut last_status = core.status();
+    let mut side_out = Vec::with_capacity(256);
+    let mut last_status = device.status();
     on_status(&last_status);
     let mut last_tick = Instant::now();
     let mut host_seen = false;
@@ -124,6 +173,7 @@ pub fn serve(
             break ServeExit::Stopped;
         }
         out.clear();
+        side_out.clear();
         let read = pty.master.read(&mut buf);
         // The clock catches up before the bytes are fed, so a frame is stamped when it
         // arrived, not when the loop last ran: a late loop must not make the watchdog
@@ -132,69 +182,66 @@ pub fn serve(
         let dt = now - last_tick;
         if dt >= Duration::from_micros(500) {
             last_tick = now;
-            core.advance_into(dt, &mut out);
+            device.advance(dt, &mut out, &mut side_out);
         }
-        match read {
-            Ok(0) => {
-                if host_seen {
-                    if !pty.stay_plugged {
-                        break ServeExit::PeerClosed;
-                    }
-                    pty.hold_slave()?;
-                    host_seen = false;
-                }
-            }
+        let hung_up = match read {
+            Ok(0) => true,
             Ok(n) => {
-                core.feed_into(&buf[..n], &mut out);
+                device.feed(&buf[..n], &mut out);
                 if !host_seen {
                     host_seen = true;
                     // The host has the slave open now: drop ours so its close is a hang-up.
-                    pty.slave = None;
-                    pty.held = None;
+                    pty.host_arrived();
                 }
+                false
             }
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
-            Err(e) => {
-                if host_seen {
-                    if !pty.stay_plugged {
-                        break ServeExit::PeerClosed;
-                    }
-                    // The host has gone; the board waits for the next one.
-                    pty.hold_slave()?;
-                    host_seen = false;
-                    continue;
-                }
-                if pty.slave.is_some() || pty.held.is_some() {
-                    // Spurious before connection; back off.
-                    std::thread::sleep(Duration::from_millis(1));
-                } else {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::TimedOut
+                        | io::ErrorKind::WouldBlock
+                        | io::ErrorKind::Interrupted
+                ) =>
+            {
+                false
+            }
+            Err(e) if !host_seen => {
+                if !pty.slave_held() {
                     return Err(e);
                 }
+                // Spurious before connection; back off.
+                std::thread::sleep(Duration::from_millis(1));
+                false
             }
+            Err(_) => true,
+        };
+        if hung_up && host_seen {
+            if !pty.stay_plugged {
+                break ServeExit::PeerClosed;
+            }
+            // The host has gone; the device stays on for the next one.
+            pty.hold_slave()?;
+            host_seen = false;
         }
         if !out.is_empty() {
-            write_all_or_drop(&mut pty.master, &out);
+            write_all_or_drop(&pty.master, &out);
         }
-        let st = core.status();
-        if st.applied_pw_us != last_status.applied_pw_us
-            || st.state != last_status.state
-            || st.faults_sent != last_status.faults_sent
-            || st.connected != last_status.connected
+        if let Some(side) = &side
+            && !side_out.is_empty()
         {
+            write_all_or_drop(&side.master, &side_out);
+        }
+        let st = device.status();
+        if D::changed(&last_status, &st) {
             on_status(&st);
             last_status = st;
         }
     };
-    core.shutdown();
-    let mut st = core.status();
-    st.running = false;
-    on_status(&st);
+    on_status(&device.shutdown());
     Ok(exit)
 }
 
-fn write_all_or_drop(port: &mut TTYPort, mut data: &[u8]) {
+fn write_all_or_drop(port: &TTYPort, mut data: &[u8]) {
     let mut tries = 0;
     while !data.is_empty() && tries < 3 {
         // SAFETY: write(2) on our own descriptor with a valid buffer.
@@ -219,33 +266,52 @@ fn write_all_or_drop(port: &mut TTYPort, mut data: &[u8]) {
     }
 }
 
-/// An emulator served on a pty in a background thread (tests, benchmarks).
-pub struct PtyEmulator {
+/// An emulated device served on a pty (and a second one for its side stream) in a
+/// background thread: tests, benchmarks, the TUI demo.
+pub struct ThreadedRunner<D: EmulatedDevice> {
     path: String,
-    status: Arc<Mutex<EmulatorStatus>>,
+    side_path: Option<String>,
+    status: Arc<Mutex<D::Status>>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<io::Result<ServeExit>>>,
 }
 
+/// The FSP/1 board emulator in a thread.
+pub type PtyEmulator = ThreadedRunner<EmulatorCore>;
+
 impl PtyEmulator {
     /// Open a pty and serve `core` on it.
-    pub fn spawn(mut core: EmulatorCore) -> io::Result<PtyEmulator> {
+    pub fn spawn(core: EmulatorCore) -> io::Result<PtyEmulator> {
+        ThreadedRunner::start(core, false, "fsp-emulator")
+    }
+}
+
+impl<D: EmulatedDevice> ThreadedRunner<D> {
+    /// Open a pty (and, with `side`, a second one) and serve `device` on it.
+    pub fn start(mut device: D, side: bool, thread_name: &str) -> io::Result<Self> {
         let pty = EmulatorPty::open()?;
+        let side = if side {
+            Some(EmulatorPty::open()?)
+        } else {
+            None
+        };
         let path = pty.path.clone();
-        let status = Arc::new(Mutex::new(core.status()));
+        let side_path = side.as_ref().map(|s| s.path.clone());
+        let status = Arc::new(Mutex::new(device.status()));
         let stop = Arc::new(AtomicBool::new(false));
         let (s2, st2) = (status.clone(), stop.clone());
         let thread = std::thread::Builder::new()
-            .name("fsp-emulator".into())
+            .name(thread_name.into())
             .spawn(move || {
-                serve(&mut core, pty, &st2, |st| {
+                serve(&mut device, pty, side, &st2, |st| {
                     if let Ok(mut g) = s2.lock() {
                         *g = st.clone();
                     }
                 })
             })?;
-        Ok(PtyEmulator {
+        Ok(Self {
             path,
+            side_path,
             status,
             stop,
             thread: Some(thread),
@@ -257,7 +323,12 @@ impl PtyEmulator {
         &self.path
     }
 
-    pub fn status(&self) -> EmulatorStatus {
+    /// The second pty's slave path (the side stream), if there is one.
+    pub fn side_path(&self) -> Option<&str> {
+        self.side_path.as_deref()
+    }
+
+    pub fn status(&self) -> D::Status {
         self.status
             .lock()
             .map(|g| g.clone())
@@ -268,12 +339,12 @@ impl PtyEmulator {
     pub fn wait_for(
         &self,
         timeout: Duration,
-        mut pred: impl FnMut(&EmulatorStatus) -> bool,
-    ) -> Option<EmulatorStatus> {
+        mut pred: impl FnMut(&D::Status) -> bool,
+    ) -> Option<D::Status> {
         super::super::clock::poll_until(timeout, || self.status(), &mut pred)
     }
 
-    /// Stop serving and close the pty master (the host sees a hang-up).
+    /// Stop serving and close the ptys (the host sees the device unplugged).
     pub fn shutdown(mut self) -> io::Result<ServeExit> {
         self.stop.store(true, Ordering::SeqCst);
         match self.thread.take() {
@@ -285,7 +356,7 @@ impl PtyEmulator {
     }
 }
 
-impl Drop for PtyEmulator {
+impl<D: EmulatedDevice> Drop for ThreadedRunner<D> {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::SeqCst);
         if let Some(t) = self.thread.take() {

@@ -1,16 +1,14 @@
 //! What both ScienceMode emulators share: a simulated subject driven by pulse width ×
 //! current, the goniometer served as `t_ms,angle_deg` text lines on a second pty, the
-//! real-time serve loop and a threaded runner for tests.
+//! rig the emulator runner serves (`device::emulator::serve`) and its threaded runner
+//! for tests.
 
 use std::io;
-use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use serialport::TTYPort;
-
-use crate::device::emulator::EmulatorPty;
+use crate::device::emulator::{EmulatedDevice, ServeExit, ThreadedRunner};
 use crate::plant::arm::{SimConfig, SimulatedArm};
 use crate::plant::subject::SubjectParams;
 
@@ -128,6 +126,13 @@ pub struct EmulatedRig {
     /// Injection due once stimulation has run this long (emulator time).
     scheduled: Option<(Injection, Duration)>,
     stimulated_for: Duration,
+    requests: Arc<Requests>,
+    /// The goniometer's angle once frozen (`Requests::angle_frozen`).
+    frozen_deg: Option<String>,
+    /// Wall-clock marks the status carries (`last_stop_frame_at`, `last_output_off_at`).
+    last_seen: (u64, bool),
+    stop_at: Option<Instant>,
+    off_at: Option<Instant>,
 }
 
 impl EmulatedRig {
@@ -144,7 +149,17 @@ impl EmulatedRig {
             next_angle: Duration::ZERO,
             scheduled: None,
             stimulated_for: Duration::ZERO,
+            requests: Arc::new(Requests::default()),
+            frozen_deg: None,
+            last_seen: (0, false),
+            stop_at: None,
+            off_at: None,
         })
+    }
+
+    /// Where other threads ask this rig for errors and sensor faults.
+    pub fn requests(&self) -> Arc<Requests> {
+        self.requests.clone()
     }
 
     /// Raise `what` once stimulation has run for `after` in total.
@@ -200,39 +215,9 @@ impl EmulatedRig {
     }
 }
 
-fn write_or_drop(port: &TTYPort, mut data: &[u8]) {
-    let mut tries = 0;
-    while !data.is_empty() && tries < 3 {
-        // SAFETY: write(2) on our own descriptor with a valid buffer.
-        let n = unsafe {
-            libc::write(
-                port.as_raw_fd(),
-                data.as_ptr() as *const libc::c_void,
-                data.len(),
-            )
-        };
-        if n > 0 {
-            data = &data[n as usize..];
-        } else {
-            tries += 1;
-            if n < 0 && io::Error::last_os_error().kind() != io::ErrorKind::Interrupted {
-                return;
-            }
-        }
-    }
-}
-
-/// Why [`serve`] returned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ServeExit {
-    PeerClosed,
-    Stopped,
-}
-
-/// Requests from other threads to a running emulator.
+/// Requests from other threads to a running rig (tests, the TUI demo).
 #[derive(Default)]
-pub struct Control {
-    pub stop: AtomicBool,
+pub struct Requests {
     pub inject: Mutex<Vec<Injection>>,
     /// The goniometer stream stops (a sensor unplugged); the device goes on.
     pub angle_silent: AtomicBool,
@@ -241,217 +226,116 @@ pub struct Control {
     pub angle_frozen: AtomicBool,
 }
 
-/// Run `rig` in real time on `stim` (the protocol) and `angle` (the goniometer text
-/// stream) until the host closes the stimulator port after connecting (or, with
-/// `stim.stay_plugged`, only until stop is set: the device stays on between hosts, as a
-/// real one does when a host program exits).
-/// `on_status` sees every change of output, mode, stop count or connection.
-pub fn serve(
-    rig: &mut EmulatedRig,
-    mut stim: EmulatorPty,
-    angle: EmulatorPty,
-    control: &Control,
-    mut on_status: impl FnMut(&EmuStatus),
-) -> io::Result<ServeExit> {
-    use std::io::Read;
-    let mut buf = [0u8; 1024];
-    let mut out = Vec::with_capacity(1024);
-    let mut angle_out = Vec::with_capacity(256);
-    let mut last = rig.core.status();
-    on_status(&last);
-    let mut last_tick = Instant::now();
-    let mut host_seen = false;
-    let mut stop_at = None;
-    let mut frozen_deg: Option<String> = None;
-    let mut off_at = None;
-    // Keep the angle slave open: lines queue (up to the pty buffer) until a host reads.
-    let _angle_slave = angle.slave;
-    let exit = loop {
-        if control.stop.load(Ordering::SeqCst) {
-            break ServeExit::Stopped;
-        }
-        out.clear();
-        angle_out.clear();
-        for what in control
+/// The rig as [`serve`](crate::device::emulator::serve) runs it: device bytes on the
+/// first pty, the goniometer's `t_ms,angle_deg` lines on the second.
+impl EmulatedDevice for EmulatedRig {
+    type Status = EmuStatus;
+    fn advance(&mut self, dt: Duration, out: &mut Vec<u8>, angle: &mut Vec<u8>) {
+        let asked = self
+            .requests
             .inject
             .lock()
             .map(|mut v| std::mem::take(&mut *v))
-            .unwrap_or_default()
-        {
-            rig.inject(what, &mut out);
+            .unwrap_or_default();
+        for what in asked {
+            self.inject(what, out);
         }
-        let read = stim.master.read(&mut buf);
-        // Catch the clock up before feeding: a frame is stamped when it arrived.
-        let now = Instant::now();
-        let dt = now - last_tick;
-        if dt >= Duration::from_micros(500) {
-            last_tick = now;
-            rig.advance(dt, &mut out, &mut angle_out);
+        let from = angle.len();
+        EmulatedRig::advance(self, dt, out, angle);
+        if self.requests.angle_silent.load(Ordering::SeqCst) {
+            angle.truncate(from);
+        } else if self.requests.angle_frozen.load(Ordering::SeqCst) {
+            let frozen = freeze_lines(&angle[from..], &mut self.frozen_deg);
+            angle.truncate(from);
+            angle.extend(frozen);
         }
-        match read {
-            Ok(0) => {
-                if host_seen {
-                    if !stim.stay_plugged {
-                        break ServeExit::PeerClosed;
-                    }
-                    // The host has gone; the device stays on for the next one.
-                    stim.hold_slave()?;
-                    host_seen = false;
-                }
-            }
-            Ok(n) => {
-                rig.feed(&buf[..n], &mut out);
-                if !host_seen {
-                    host_seen = true;
-                    stim.host_arrived();
-                }
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut
-                        | io::ErrorKind::WouldBlock
-                        | io::ErrorKind::Interrupted
-                ) => {}
-            Err(e) => {
-                if host_seen {
-                    if !stim.stay_plugged {
-                        break ServeExit::PeerClosed;
-                    }
-                    stim.hold_slave()?;
-                    host_seen = false;
-                    continue;
-                }
-                if stim.slave_held() {
-                    std::thread::sleep(Duration::from_millis(1));
-                } else {
-                    return Err(e);
-                }
-            }
+    }
+    fn feed(&mut self, bytes: &[u8], out: &mut Vec<u8>) {
+        EmulatedRig::feed(self, bytes, out);
+    }
+    fn status(&mut self) -> EmuStatus {
+        let mut st = self.core.status();
+        let (stops, stimulating) = self.last_seen;
+        if st.stop_frames != stops {
+            self.stop_at = Some(Instant::now());
         }
-        if !out.is_empty() {
-            write_or_drop(&stim.master, &out);
+        if stimulating && !st.stimulating {
+            self.off_at = Some(Instant::now());
         }
-        if !angle_out.is_empty() && !control.angle_silent.load(Ordering::SeqCst) {
-            if control.angle_frozen.load(Ordering::SeqCst) {
-                angle_out = freeze_lines(&angle_out, &mut frozen_deg);
-            }
-            write_or_drop(&angle.master, &angle_out);
-        }
-        let mut st = rig.core.status();
-        if st.stop_frames != last.stop_frames {
-            stop_at = Some(Instant::now());
-        }
-        if last.stimulating && !st.stimulating {
-            off_at = Some(Instant::now());
-        }
-        st.last_stop_frame_at = stop_at;
-        st.last_output_off_at = off_at;
-        if st.pw_us != last.pw_us
-            || st.stimulating != last.stimulating
-            || st.mode != last.mode
-            || st.stop_frames != last.stop_frames
-            || st.errors_sent != last.errors_sent
-            || st.connected != last.connected
-        {
-            on_status(&st);
-        }
-        last = st;
-    };
-    rig.core.shutdown();
-    let mut st = rig.core.status();
-    st.running = false;
-    st.last_stop_frame_at = stop_at;
-    st.last_output_off_at = off_at;
-    on_status(&st);
-    Ok(exit)
+        self.last_seen = (st.stop_frames, st.stimulating);
+        st.last_stop_frame_at = self.stop_at;
+        st.last_output_off_at = self.off_at;
+        st
+    }
+    fn changed(before: &EmuStatus, now: &EmuStatus) -> bool {
+        now.pw_us != before.pw_us
+            || now.stimulating != before.stimulating
+            || now.mode != before.mode
+            || now.stop_frames != before.stop_frames
+            || now.errors_sent != before.errors_sent
+            || now.connected != before.connected
+    }
+    fn shutdown(&mut self) -> EmuStatus {
+        self.core.shutdown();
+        let mut st = EmulatedDevice::status(self);
+        st.running = false;
+        st
+    }
 }
 
-/// An emulator served on two ptys in a background thread (tests).
+/// A ScienceMode emulator served on two ptys in a background thread (tests): the
+/// device's (`stim_path`) and the goniometer stream's (`angle_path`).
 pub struct ThreadedEmulator {
     pub stim_path: String,
     pub angle_path: String,
-    status: Arc<Mutex<EmuStatus>>,
-    control: Arc<Control>,
-    thread: Option<std::thread::JoinHandle<io::Result<ServeExit>>>,
+    requests: Arc<Requests>,
+    runner: ThreadedRunner<EmulatedRig>,
 }
 
 impl ThreadedEmulator {
-    pub fn spawn(mut rig: EmulatedRig) -> io::Result<Self> {
-        let stim = EmulatorPty::open()?;
-        let angle = EmulatorPty::open()?;
-        let (stim_path, angle_path) = (stim.path.clone(), angle.path.clone());
-        let status = Arc::new(Mutex::new(rig.core.status()));
-        let control = Arc::new(Control::default());
-        let (s2, c2) = (status.clone(), control.clone());
-        let thread = std::thread::Builder::new()
-            .name("sciencemode-emulator".into())
-            .spawn(move || {
-                serve(&mut rig, stim, angle, &c2, |st| {
-                    if let Ok(mut g) = s2.lock() {
-                        *g = st.clone();
-                    }
-                })
-            })?;
+    pub fn spawn(rig: EmulatedRig) -> io::Result<Self> {
+        let requests = rig.requests();
+        let runner = ThreadedRunner::start(rig, true, "sciencemode-emulator")?;
         Ok(Self {
-            stim_path,
-            angle_path,
-            status,
-            control,
-            thread: Some(thread),
+            stim_path: runner.path().to_string(),
+            angle_path: runner.side_path().unwrap_or_default().to_string(),
+            requests,
+            runner,
         })
     }
 
     pub fn status(&self) -> EmuStatus {
-        self.status
-            .lock()
-            .map(|g| g.clone())
-            .unwrap_or_else(|p| p.into_inner().clone())
+        self.runner.status()
     }
 
     pub fn inject(&self, what: Injection) {
-        if let Ok(mut v) = self.control.inject.lock() {
+        if let Ok(mut v) = self.requests.inject.lock() {
             v.push(what);
         }
     }
 
     /// The goniometer stops sending (the device keeps going).
     pub fn silence_angle(&self) {
-        self.control.angle_silent.store(true, Ordering::SeqCst);
+        self.requests.angle_silent.store(true, Ordering::SeqCst);
     }
 
     /// The goniometer's angle freezes at its current value; its clock keeps running.
     pub fn freeze_angle(&self) {
-        self.control.angle_frozen.store(true, Ordering::SeqCst);
+        self.requests.angle_frozen.store(true, Ordering::SeqCst);
     }
 
     /// Poll until `pred` holds or `timeout` passes.
     pub fn wait_for(
         &self,
         timeout: Duration,
-        mut pred: impl FnMut(&EmuStatus) -> bool,
+        pred: impl FnMut(&EmuStatus) -> bool,
     ) -> Option<EmuStatus> {
-        crate::device::clock::poll_until(timeout, || self.status(), &mut pred)
+        self.runner.wait_for(timeout, pred)
     }
 
     /// Stop serving and close both ptys (the host sees the device unplugged).
-    pub fn shutdown(mut self) -> io::Result<ServeExit> {
-        self.control.stop.store(true, Ordering::SeqCst);
-        match self.thread.take() {
-            Some(t) => t
-                .join()
-                .map_err(|_| io::Error::other("emulator thread panicked"))?,
-            None => Ok(ServeExit::Stopped),
-        }
-    }
-}
-
-impl Drop for ThreadedEmulator {
-    fn drop(&mut self) {
-        self.control.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+    pub fn shutdown(self) -> io::Result<ServeExit> {
+        self.runner.shutdown()
     }
 }
 

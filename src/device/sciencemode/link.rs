@@ -5,14 +5,13 @@
 //! stalled control loop sends nothing (the device's own watchdog then stops output).
 
 use std::collections::VecDeque;
-use std::io::{self, Read, Write};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::io::{self, Write};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use serialport::SerialPort;
 
+use crate::device::ports::{ReadEvent, ReaderThread, open_port, split_port};
 use crate::device::{DeviceError, DeviceFault};
 
 /// A decoded packet from the device.
@@ -29,15 +28,7 @@ pub trait WireDecoder: Send + 'static {
     fn corrupt_frames(&self) -> u64;
 }
 
-/// Serial settings of a device.
-#[derive(Debug, Clone, Copy)]
-pub struct PortSettings {
-    pub baud: u32,
-    pub parity: serialport::Parity,
-    pub stop_bits: serialport::StopBits,
-    pub flow_control: serialport::FlowControl,
-    pub write_timeout: Duration,
-}
+pub use crate::device::ports::PortSettings;
 
 #[derive(Default)]
 struct Inbox {
@@ -50,7 +41,6 @@ struct Inbox {
 struct Shared {
     inbox: Mutex<Inbox>,
     cond: Condvar,
-    quit: AtomicBool,
 }
 
 impl Shared {
@@ -87,7 +77,7 @@ pub struct Link {
     name: String,
     writer: PortWriter,
     shared: Arc<Shared>,
-    reader: Option<JoinHandle<()>>,
+    _reader: ReaderThread,
 }
 
 /// At most this many undelivered packets are kept (oldest dropped).
@@ -100,55 +90,56 @@ impl Link {
         name: String,
         decoder: impl WireDecoder,
     ) -> Result<Self, DeviceError> {
-        let builder = serialport::new(path, settings.baud)
-            .data_bits(serialport::DataBits::Eight)
-            .parity(settings.parity)
-            .stop_bits(settings.stop_bits)
-            .flow_control(settings.flow_control)
-            .timeout(settings.write_timeout);
-        let open_err =
-            |e: serialport::Error| io::Error::other(format!("cannot open serial port {path}: {e}"));
-        #[cfg(unix)]
-        let port: Box<dyn SerialPort> = {
-            use std::os::fd::AsRawFd;
-            let p = builder.open_native().map_err(open_err)?;
-            crate::device::emulator::set_cloexec(p.as_raw_fd());
-            Box::new(p)
-        };
-        #[cfg(not(unix))]
-        let port: Box<dyn SerialPort> = builder.open().map_err(open_err)?;
+        let port = open_port(path, &settings)?;
         Self::from_port(port, name, settings.write_timeout, decoder)
     }
 
     pub fn from_port(
-        mut port: Box<dyn SerialPort>,
+        port: Box<dyn SerialPort>,
         name: String,
         write_timeout: Duration,
-        decoder: impl WireDecoder,
+        mut decoder: impl WireDecoder,
     ) -> Result<Self, DeviceError> {
-        let _ = port.clear(serialport::ClearBuffer::Input);
-        let to_io = |e: serialport::Error| DeviceError::Io(io::Error::other(e));
-        let mut reader_port = port.try_clone().map_err(to_io)?;
-        reader_port
-            .set_timeout(Duration::from_millis(5))
-            .map_err(to_io)?;
-        port.set_timeout(write_timeout).map_err(to_io)?;
+        let (port, reader_port) = split_port(port, write_timeout)?;
         let shared = Arc::new(Shared {
             inbox: Mutex::new(Inbox::default()),
             cond: Condvar::new(),
-            quit: AtomicBool::new(false),
         });
         let sh = shared.clone();
-        let pname = name.clone();
-        let reader = std::thread::Builder::new()
-            .name("sciencemode-reader".into())
-            .spawn(move || reader_loop(reader_port, decoder, sh, pname))
-            .map_err(DeviceError::Io)?;
+        let mut got = Vec::new();
+        let reader =
+            ReaderThread::spawn("sciencemode-reader", reader_port, name.clone(), move |ev| {
+                let hangup = match ev {
+                    ReadEvent::Bytes(b) => {
+                        decoder.feed(b, &mut got);
+                        None
+                    }
+                    ReadEvent::Quiet => None,
+                    ReadEvent::Hangup(why) => Some(why),
+                };
+                if got.is_empty() && hangup.is_none() {
+                    return;
+                }
+                let mut l = sh.lock();
+                l.corrupt_frames = decoder.corrupt_frames();
+                l.received += got.len() as u64;
+                for p in got.drain(..) {
+                    if l.packets.len() >= MAX_INBOX {
+                        l.packets.pop_front();
+                    }
+                    l.packets.push_back(p);
+                }
+                if let Some(why) = hangup {
+                    l.disconnected.get_or_insert(why);
+                }
+                drop(l);
+                sh.cond.notify_all();
+            })?;
         Ok(Self {
             name,
             writer: Arc::new(Mutex::new(port)),
             shared,
-            reader: Some(reader),
+            _reader: reader,
         })
     }
 
@@ -211,65 +202,6 @@ impl Link {
             };
         }
         l.packets.drain(..).collect()
-    }
-}
-
-impl Drop for Link {
-    fn drop(&mut self) {
-        self.shared.quit.store(true, Ordering::SeqCst);
-        if let Some(t) = self.reader.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-fn reader_loop(
-    mut port: Box<dyn SerialPort>,
-    mut decoder: impl WireDecoder,
-    shared: Arc<Shared>,
-    name: String,
-) {
-    let mut buf = [0u8; 1024];
-    let mut got = Vec::new();
-    while !shared.quit.load(Ordering::SeqCst) {
-        let mut hangup = None;
-        match port.read(&mut buf) {
-            Ok(0) => hangup = Some(format!("{name}: the device closed the connection")),
-            Ok(n) => decoder.feed(&buf[..n], &mut got),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                        | io::ErrorKind::WouldBlock
-                ) => {}
-            Err(e) => {
-                hangup = Some(format!(
-                    "{name}: the device closed the connection or was unplugged ({e})"
-                ))
-            }
-        }
-        if got.is_empty() && hangup.is_none() {
-            continue;
-        }
-        let mut l = shared.lock();
-        l.corrupt_frames = decoder.corrupt_frames();
-        l.received += got.len() as u64;
-        for p in got.drain(..) {
-            if l.packets.len() >= MAX_INBOX {
-                l.packets.pop_front();
-            }
-            l.packets.push_back(p);
-        }
-        let done = hangup.is_some();
-        if let Some(why) = hangup {
-            l.disconnected.get_or_insert(why);
-        }
-        drop(l);
-        shared.cond.notify_all();
-        if done {
-            return;
-        }
     }
 }
 

@@ -8,22 +8,19 @@
 //! path — never waits behind the control loop for more than one frame.
 
 use std::io;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::AtomicU8;
 use std::sync::{Arc, Condvar, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use serialport::SerialPort;
 
-mod link;
-
-use super::fsp::{Msg, PROTOCOL_VERSION, state_code};
-use super::{
+use super::codec::{Msg, PROTOCOL_VERSION, state_code};
+use super::link::{self, LinkState, LinkStats, Shared, Writer};
+use crate::device::ports::{PortSettings, ReaderThread, open_port, split_port};
+use crate::device::{
     AngleSample, AngleSensor, ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState,
     Stimulator, StopHandle,
 };
-use link::{LinkState, Shared, Writer, reader_loop};
-pub use link::{LinkStats, applied_matches};
 
 /// Tunables of the host driver.
 #[derive(Debug, Clone)]
@@ -65,9 +62,10 @@ pub struct FspStimulator {
     config: FspConfig,
     writer: Arc<Writer>,
     shared: Arc<Shared>,
-    reader: Option<JoinHandle<()>>,
     info: Option<DeviceInfo>,
     armed: Option<ArmSettings>,
+    /// Dropped last (after `Drop` sent STOP): joins the reader thread.
+    _reader: ReaderThread,
 }
 
 impl FspStimulator {
@@ -77,7 +75,10 @@ impl FspStimulator {
     }
 
     pub fn open_with(path: &str, config: FspConfig) -> Result<Self, DeviceError> {
-        let port = open_port(path, config.baud)?;
+        let port = open_port(
+            path,
+            &PortSettings::eight_n_one(config.baud, config.write_timeout),
+        )?;
         Self::from_port(port, format!("serial:{path}"), config)
     }
 
@@ -88,36 +89,23 @@ impl FspStimulator {
         config: FspConfig,
     ) -> Result<Self, DeviceError> {
         let name = name.into();
-        let _ = port.clear(serialport::ClearBuffer::Input);
-        let mut reader_port = port.try_clone().map_err(to_io)?;
-        reader_port
-            .set_timeout(Duration::from_millis(5))
-            .map_err(to_io)?;
-        let mut port = port;
-        port.set_timeout(config.write_timeout).map_err(to_io)?;
+        let (port, reader_port) = split_port(port, config.write_timeout)?;
         let shared = Arc::new(Shared {
             link: Mutex::new(LinkState::default()),
             cond: Condvar::new(),
-            quit: AtomicBool::new(false),
         });
         let writer = Arc::new(Writer {
             port: Mutex::new(port),
             seq: AtomicU8::new(0),
         });
-        let sh = shared.clone();
-        let cfg = config.clone();
-        let pname = name.clone();
-        let w2 = writer.clone();
-        let reader = std::thread::Builder::new()
-            .name("fsp-reader".into())
-            .spawn(move || reader_loop(reader_port, sh, w2, cfg, pname))
-            .map_err(DeviceError::Io)?;
+        let handler = link::reader(shared.clone(), writer.clone(), config.clone());
+        let reader = ReaderThread::spawn("fsp-reader", reader_port, name.clone(), handler)?;
         Ok(Self {
             name,
             config,
             writer,
             shared,
-            reader: Some(reader),
+            _reader: reader,
             info: None,
             armed: None,
         })
@@ -250,39 +238,6 @@ fn wait_on<T>(
             Ok((g, _)) => g,
             Err(p) => p.into_inner().0,
         };
-    }
-}
-
-fn to_io(e: serialport::Error) -> DeviceError {
-    DeviceError::Io(io::Error::other(e))
-}
-
-/// Open a serial port 8N1, no flow control, close-on-exec.
-pub fn open_port(path: &str, baud: u32) -> Result<Box<dyn SerialPort>, DeviceError> {
-    let builder = serialport::new(path, baud)
-        .data_bits(serialport::DataBits::Eight)
-        .parity(serialport::Parity::None)
-        .stop_bits(serialport::StopBits::One)
-        .flow_control(serialport::FlowControl::None)
-        .timeout(Duration::from_millis(20));
-    #[cfg(unix)]
-    {
-        use std::os::fd::AsRawFd;
-        let port = builder.open_native().map_err(|e| {
-            DeviceError::Io(io::Error::other(format!(
-                "cannot open serial port {path}: {e}"
-            )))
-        })?;
-        super::emulator::set_cloexec(port.as_raw_fd());
-        Ok(Box::new(port))
-    }
-    #[cfg(not(unix))]
-    {
-        builder.open().map_err(|e| {
-            DeviceError::Io(io::Error::other(format!(
-                "cannot open serial port {path}: {e}"
-            )))
-        })
     }
 }
 
@@ -478,10 +433,6 @@ impl Stimulator for FspStimulator {
 impl Drop for FspStimulator {
     fn drop(&mut self) {
         let _ = self.writer.send(Msg::Stop);
-        self.shared.quit.store(true, Ordering::SeqCst);
-        if let Some(t) = self.reader.take() {
-            let _ = t.join();
-        }
     }
 }
 

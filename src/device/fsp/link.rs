@@ -1,17 +1,18 @@
 //! The FSP/1 link state the reader thread keeps: which frames await an ACK and what
 //! each ACK must report (docs/SAFETY.md, "ACK checks"), faults, the board's INFO and
-//! the ANGLE samples, and the reader loop that fills it.
+//! the ANGLE samples, and the reader-thread handler that fills it.
 
 use std::collections::VecDeque;
-use std::io::{self, Read, Write};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::io::{self, Write};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Instant;
 
 use serialport::SerialPort;
 
-use super::FspConfig;
-use crate::device::fsp::{Accept, Frame, FrameDecoder, Msg, fault_code, state_code};
+use super::codec::{Accept, Frame, FrameDecoder, Msg, fault_code, state_code};
+use super::host::FspConfig;
+use crate::device::ports::ReadEvent;
 use crate::device::{AngleSample, DeviceFault, DeviceInfo};
 
 /// Link counters (for the session log and the supervisor).
@@ -167,7 +168,6 @@ impl LinkState {
 pub(super) struct Shared {
     pub(super) link: Mutex<LinkState>,
     pub(super) cond: Condvar,
-    pub(super) quit: AtomicBool,
 }
 
 impl Shared {
@@ -201,35 +201,22 @@ impl Writer {
     }
 }
 
-pub(super) fn reader_loop(
-    mut port: Box<dyn SerialPort>,
+/// The reader thread's handler: decode, track ACKs and samples, note a hang-up, and
+/// send STOP at once when an ACK check failed (without waiting for the control loop).
+pub(super) fn reader(
     shared: Arc<Shared>,
     writer: Arc<Writer>,
     cfg: FspConfig,
-    name: String,
-) {
+) -> impl FnMut(ReadEvent<'_>) + Send + 'static {
     let mut dec = FrameDecoder::new(Accept::FromDevice);
-    let mut buf = [0u8; 512];
     let mut frames = Vec::new();
-    while !shared.quit.load(Ordering::SeqCst) {
-        let r = port.read(&mut buf);
+    move |ev| {
         frames.clear();
         let mut hangup = None;
-        match r {
-            Ok(0) => {
-                hangup = Some(format!(
-                    "{name}: the device closed the connection (end of file)"
-                ))
-            }
-            Ok(n) => dec.push_with(&buf[..n], |f| frames.push(f)),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-            Err(e) => {
-                hangup = Some(format!(
-                    "{name}: the device closed the connection or was unplugged ({e})"
-                ))
-            }
+        match ev {
+            ReadEvent::Bytes(b) => dec.push_with(b, |f| frames.push(f)),
+            ReadEvent::Quiet => {}
+            ReadEvent::Hangup(why) => hangup = Some(why),
         }
         let now = Instant::now();
         let mut l = shared.lock();
@@ -250,7 +237,6 @@ pub(super) fn reader_loop(
         drop(l);
         shared.cond.notify_all();
         if stop_now {
-            // A failed ACK check: STOP from here, without waiting for the control loop.
             let _ = writer.send_with(Msg::Stop, |seq| shared.lock().register(seq, &Msg::Stop));
         }
     }

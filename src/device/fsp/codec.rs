@@ -1,5 +1,5 @@
-//! FSP/1 — the fes-ilc stimulator protocol (docs/PROTOCOL.md): typed frames, the wire
-//! encoding and a streaming decoder.
+//! The FSP/1 codec (docs/PROTOCOL.md): typed frames, the wire encoding and a streaming
+//! decoder.
 //!
 //! Wire format: each frame is `type:u8, seq:u8, body…, crc:u16` (CRC-16/CCITT-FALSE over
 //! type, seq and body, little-endian), COBS-encoded and terminated by one 0x00 byte.
@@ -551,5 +551,5 @@ pub fn golden_frames() -> Vec<(&'static str, Frame, Vec<u8>)> {
 }
 
 #[cfg(test)]
-#[path = "fsp_tests.rs"]
+#[path = "codec_tests.rs"]
 mod tests;
