@@ -1,12 +1,16 @@
-//! HASOMED stimulators: RehaStim2 over ScienceMode 2 ([`sm2_driver`]) and RehaMove3 /
-//! P24 over ScienceMode 4 mid level ([`sm4_driver`]), their frame codecs and emulators
-//! for tests (docs/STIMULATORS.md).
+//! HASOMED stimulators (docs/STIMULATORS.md), in layers: the serial link ([`link`]:
+//! the shared port and reader thread, ack tracking), one host state machine
+//! ([`host`]: arming, the armed maximum, updates, stop with retries, faults) with a
+//! dialect per protocol — RehaStim2 over ScienceMode 2 ([`sm2_driver`]) and RehaMove3 /
+//! P24 over ScienceMode 4 mid level ([`sm4_driver`]) — their frame codecs, and their
+//! emulators for tests and `fes-ilc emulate` ([`emu`], `sm2_emulator`, `sm4_emulator`).
 //!
 //! Both stimulate with a current the operator sets (the profile's, mA) and the pulse
 //! width the ILC chooses (µs, capped at [`MAX_PW_US`]); neither reads a goniometer,
 //! so the angle comes from a separate stream (`--angle serial:PATH`).
 
 pub mod emu;
+pub mod host;
 pub mod link;
 pub mod sm2_codec;
 pub mod sm2_driver;

@@ -11,14 +11,18 @@ use std::time::{Duration, Instant};
 /// sends while stimulating — then only the control loop's own updates keep the device
 /// alive.
 pub(super) struct IdleKeepAlive {
-    pub(super) stimulating: Arc<AtomicBool>,
     quit: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl IdleKeepAlive {
-    pub(super) fn spawn(writer: PortWriter, seq: Arc<AtomicU8>, every: Duration) -> Self {
-        let stimulating = Arc::new(AtomicBool::new(false));
+    /// Watchdogs on `writer` every `every` while `stimulating` is false.
+    pub(super) fn spawn(
+        writer: PortWriter,
+        seq: Arc<AtomicU8>,
+        stimulating: Arc<AtomicBool>,
+        every: Duration,
+    ) -> Self {
         let quit = Arc::new(AtomicBool::new(false));
         let (s, q) = (stimulating.clone(), quit.clone());
         let thread = std::thread::Builder::new()
@@ -40,11 +44,7 @@ impl IdleKeepAlive {
                 }
             })
             .ok();
-        Self {
-            stimulating,
-            quit,
-            thread,
-        }
+        Self { quit, thread }
     }
 }
 

@@ -1,5 +1,5 @@
-//! RehaMove3 / P24 host driver (ScienceMode 4, mid level) behind the [`Stimulator`]
-//! trait.
+//! RehaMove3 / P24 host driver: the ScienceMode 4 mid-level [`Dialect`] of the shared
+//! ScienceMode host (`host.rs`).
 //!
 //! `connect` asks the general layer first: the stim status (a mid level an earlier
 //! session left initialised or running is stopped before anything else), the device id
@@ -15,20 +15,18 @@
 //! so a stalled host lets the device stop after 2 s. `stop` and every stop handle send
 //! Ml_Stop.
 
-use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::{Duration, Instant};
 
-use super::link::{AckTracker, Incoming, Link, Pending, PortSettings, WireDecoder};
+use super::host::{Dialect, HostConfig, Reply, ScienceMode, UpdateAck};
+use super::link::{Incoming, Link, Pending, PortSettings, WireDecoder};
 use super::sm4_codec::{
     self as codec, ChannelConfig, ChannelState, ChannelStates, Decoder, Packet, cmd, result,
 };
 use super::sm4_general::{ExtendedVersion, StimStatus, StimStatusReply, parse_device_id};
 use super::{MAX_PW_US, Protocol, StimParams};
-use crate::device::{
-    ArmSettings, DeviceError, DeviceFault, DeviceInfo, OutputState, Stimulator, StopHandle,
-};
+use crate::device::{DeviceError, DeviceInfo};
 
 /// The zero-current gap between the two phases (µs).
 pub const INTER_PHASE_US: u16 = 100;
@@ -107,10 +105,6 @@ fn next_number(seq: &AtomicU8) -> u8 {
     n
 }
 
-fn stop_frame(seq: &AtomicU8) -> Vec<u8> {
-    Packet::new(next_number(seq), cmd::ML_STOP, vec![]).encode()
-}
-
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct Sm4Stats {
     pub sent: u64,
@@ -120,26 +114,15 @@ pub struct Sm4Stats {
     pub retries: u64,
 }
 
-pub struct RehaMove3 {
-    link: Link,
-    name: String,
+/// A RehaMove3 / P24 on a serial port.
+pub type RehaMove3 = ScienceMode<Sm4>;
+
+/// ScienceMode 4 mid level: what the RehaMove3 adds to the shared host.
+pub struct Sm4 {
     cfg: Sm4Config,
-    params: StimParams,
-    seq: Arc<AtomicU8>,
-    acks: AckTracker,
-    info: Option<DeviceInfo>,
-    initialised: bool,
-    armed_max_us: u16,
-    /// When the last Ml_Update went out and its pulse width (None: resend).
-    last_update: Option<(Instant, u16)>,
     last_current_data: Instant,
-    applied: u16,
-    state: OutputState,
-    faults: VecDeque<DeviceFault>,
-    lost_reported: bool,
-    disconnect_reported: bool,
-    transfer_in_a_row: u32,
-    stats: Sm4Stats,
+    updates: u64,
+    current_data: u64,
 }
 
 impl RehaMove3 {
@@ -151,37 +134,37 @@ impl RehaMove3 {
         params
             .validate(Protocol::ScienceMode4)
             .map_err(|(f, m)| DeviceError::Protocol(format!("{f}: {m}")))?;
-        let name = format!("rehamove:{path}");
         let link = Link::open(
             path,
             port_settings(cfg.write_timeout),
-            name.clone(),
+            format!("rehamove:{path}"),
             Sm4Wire(Decoder::new()),
         )?;
-        Ok(Self {
-            link,
-            name,
+        let host = HostConfig {
+            ack_timeout: cfg.ack_timeout,
+            max_lost_in_a_row: cfg.max_lost_in_a_row,
+            lost_after: cfg.lost_after,
+            attempts: cfg.attempts,
+        };
+        let dialect = Sm4 {
             cfg,
-            params,
-            seq: Arc::new(AtomicU8::new(0)),
-            acks: AckTracker::default(),
-            info: None,
-            initialised: false,
-            armed_max_us: 0,
-            last_update: None,
             last_current_data: Instant::now(),
-            applied: 0,
-            state: OutputState::Idle,
-            faults: VecDeque::new(),
-            lost_reported: false,
-            disconnect_reported: false,
-            transfer_in_a_row: 0,
-            stats: Sm4Stats::default(),
-        })
+            updates: 0,
+            current_data: 0,
+        };
+        let seq = Arc::new(AtomicU8::new(0));
+        let on = Arc::new(AtomicBool::new(false));
+        Ok(ScienceMode::new(link, params, host, seq, on, dialect))
     }
 
     pub fn stats(&self) -> Sm4Stats {
-        self.stats.clone()
+        Sm4Stats {
+            sent: self.sent,
+            updates: self.dialect.updates,
+            current_data: self.dialect.current_data,
+            transfer_errors: self.transfer_errors,
+            retries: self.retries,
+        }
     }
 
     /// The pulse for `pw_us` at the profile's current on the profile's channel.
@@ -199,161 +182,6 @@ impl RehaMove3 {
         )
     }
 
-    fn send(
-        &mut self,
-        command: u16,
-        payload: Vec<u8>,
-        ack: Option<(u16, Option<u16>)>,
-    ) -> Result<u8, DeviceError> {
-        let n = next_number(&self.seq);
-        self.link.send(&Packet::new(n, command, payload).encode())?;
-        self.stats.sent += 1;
-        if let Some((a, pw)) = ack {
-            self.acks.sent(Pending {
-                number: n,
-                ack: a,
-                sent: Instant::now(),
-                pw_us: pw,
-            });
-        }
-        Ok(n)
-    }
-
-    fn fault(&mut self, f: DeviceFault) {
-        if self.faults.len() < 64 {
-            self.faults.push_back(f);
-        }
-    }
-
-    fn stop_output(&mut self) {
-        self.initialised = false;
-        self.applied = 0;
-        self.state = OutputState::Faulted;
-    }
-
-    fn device_error(&mut self, what: String) {
-        self.stop_output();
-        self.fault(DeviceFault::Other(format!("RehaMove3 {what}")));
-    }
-
-    fn process(&mut self, packets: Vec<Incoming>) -> Vec<(u8, u16, Vec<u8>)> {
-        let mut matched = vec![];
-        for p in packets {
-            let Some(pend) = self.acks.matched(p.number, p.command) else {
-                continue;
-            };
-            let res = p.data.first().copied();
-            match p.command {
-                cmd::ML_UPDATE_ACK => match res {
-                    Some(result::OK) => {
-                        self.transfer_in_a_row = 0;
-                        if self.initialised {
-                            self.applied = pend.pw_us.unwrap_or(0);
-                        }
-                    }
-                    Some(result::TRANSFER) => {
-                        self.stats.transfer_errors += 1;
-                        self.transfer_in_a_row += 1;
-                        self.last_update = None; // resent on the next tick
-                        if self.transfer_in_a_row == self.cfg.max_lost_in_a_row {
-                            let n = self.transfer_in_a_row;
-                            self.fault(DeviceFault::Other(format!(
-                                "RehaMove3: {n} transfer errors in a row"
-                            )));
-                        }
-                    }
-                    Some(r) if self.initialised => {
-                        self.device_error(format!(
-                            "rejected the pulse update: {}",
-                            codec::result_reason(r)
-                        ));
-                    }
-                    _ => {}
-                },
-                cmd::ML_GET_CURRENT_DATA_ACK => {
-                    if let Some(s) = ChannelStates::parse(&p.data) {
-                        let ch = (self.params.channel - 1) as usize;
-                        let st = s.states[ch];
-                        if s.result == result::TRANSFER {
-                            self.stats.transfer_errors += 1;
-                        } else if st != ChannelState::Ok && self.initialised {
-                            self.device_error(format!(
-                                "channel {}: {}",
-                                self.params.channel,
-                                st.reason()
-                            ));
-                        } else if s.result != result::OK && self.initialised {
-                            self.device_error(format!(
-                                "channel data: {}",
-                                codec::result_reason(s.result)
-                            ));
-                        }
-                    } else if let Some(r) = res
-                        && r != result::OK
-                        && r != result::TRANSFER
-                        && self.initialised
-                    {
-                        self.device_error(format!("channel data: {}", codec::result_reason(r)));
-                    }
-                }
-                _ => {}
-            }
-            matched.push((p.number, p.command, p.data));
-        }
-        self.acks.sweep(Instant::now(), self.cfg.lost_after);
-        if self.acks.lost_in_a_row >= self.cfg.max_lost_in_a_row && !self.lost_reported {
-            self.lost_reported = true;
-            let n = self.acks.lost_in_a_row;
-            self.fault(DeviceFault::LostAcks { in_a_row: n });
-        }
-        matched
-    }
-
-    fn poll(&mut self) {
-        let got = self.link.take();
-        self.process(got);
-    }
-
-    fn request(&mut self, command: u16, payload: Vec<u8>, what: &str) -> Result<u8, DeviceError> {
-        let ack = command + 1;
-        let mut sent = Vec::new();
-        for attempt in 0..self.cfg.attempts.max(1) {
-            if attempt > 0 {
-                self.stats.retries += 1;
-            }
-            let n = self.send(command, payload.clone(), Some((ack, None)))?;
-            sent.push(n);
-            let deadline = Instant::now() + self.cfg.ack_timeout;
-            let mut reply = None;
-            while reply.is_none() && Instant::now() < deadline {
-                let got = self
-                    .link
-                    .wait(deadline.saturating_duration_since(Instant::now()));
-                self.link.check()?;
-                reply = self
-                    .process(got)
-                    .into_iter()
-                    .find(|(num, c, _)| sent.contains(num) && *c == ack)
-                    .map(|(_, _, d)| d.first().copied().unwrap_or(result::OK));
-            }
-            match reply {
-                Some(result::TRANSFER) => self.stats.transfer_errors += 1,
-                Some(r) => {
-                    self.acks.lost_in_a_row = 0;
-                    self.lost_reported = false;
-                    return Ok(r);
-                }
-                None => {}
-            }
-        }
-        Err(DeviceError::Timeout(format!(
-            "{}: no valid reply to {what} after {} attempts of {} ms; is it a RehaMove3/P24 (ScienceMode 4)?",
-            self.name,
-            self.cfg.attempts,
-            self.cfg.ack_timeout.as_millis()
-        )))
-    }
-
     /// One general-layer request, asked once and waited for at most
     /// `general_timeout`: the payload of its ack, or None when the device stays silent,
     /// answers UnknownCommand or a GeneralError (the general layer is optional here; the
@@ -361,7 +189,7 @@ impl RehaMove3 {
     fn general(&mut self, command: u16) -> Result<Option<Vec<u8>>, DeviceError> {
         let n = self.send(command, vec![], None)?;
         let ack = command + 1;
-        let deadline = Instant::now() + self.cfg.general_timeout;
+        let deadline = Instant::now() + self.dialect.cfg.general_timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -401,7 +229,7 @@ impl RehaMove3 {
             Some(StimStatus::LowLevelInitialised) => (cmd::LL_STOP, "Ll_Stop"),
             _ => (cmd::ML_STOP, "Ml_Stop"),
         };
-        self.request(stop, vec![], what)?;
+        self.request(stop, vec![], stop + 1, what)?;
         if let Some(s) = status
             && matches!(
                 s.status,
@@ -434,8 +262,8 @@ impl RehaMove3 {
     }
 
     fn send_current_data(&mut self) -> Result<(), DeviceError> {
-        self.last_current_data = Instant::now();
-        self.stats.current_data += 1;
+        self.dialect.last_current_data = Instant::now();
+        self.dialect.current_data += 1;
         self.send(
             cmd::ML_GET_CURRENT_DATA,
             vec![codec::SELECT_CHANNEL_STATES],
@@ -443,24 +271,87 @@ impl RehaMove3 {
         )
         .map(|_| ())
     }
+
+    /// The channel states (Ml_Get_Current_Data's ack): an electrode, timeout or
+    /// low-current error on the profile's channel stops the output.
+    fn on_channel_states(&mut self, data: &[u8]) {
+        let on = self.output_on();
+        if let Some(s) = ChannelStates::parse(data) {
+            let st = s.states[(self.params.channel - 1) as usize];
+            if s.result == result::TRANSFER {
+                self.transfer_errors += 1;
+            } else if st != ChannelState::Ok && on {
+                let ch = self.params.channel;
+                self.device_error(format!("channel {ch}: {}", st.reason()));
+            } else if s.result != result::OK && on {
+                self.device_error(format!("channel data: {}", codec::result_reason(s.result)));
+            }
+        } else if let Some(r) = data.first().copied()
+            && r != result::OK
+            && r != result::TRANSFER
+            && on
+        {
+            self.device_error(format!("channel data: {}", codec::result_reason(r)));
+        }
+    }
 }
 
-impl Stimulator for RehaMove3 {
-    fn connect(&mut self) -> Result<DeviceInfo, DeviceError> {
-        if let Some(i) = &self.info {
-            return Ok(i.clone());
+impl Dialect for Sm4 {
+    const DEVICE: &'static str = "RehaMove3";
+    const PROTOCOL: &'static str = "ScienceMode 4";
+    const STOP: (u16, u16, &'static str) = (cmd::ML_STOP, cmd::ML_STOP + 1, "Ml_Stop");
+
+    /// The channel-state reads keep the device alive; an unchanged width is not resent.
+    fn repeat(&self) -> Option<Duration> {
+        None
+    }
+
+    fn next_number(seq: &AtomicU8) -> u8 {
+        next_number(seq)
+    }
+
+    fn encode(number: u8, command: u16, data: Vec<u8>) -> Vec<u8> {
+        Packet::new(number, command, data).encode()
+    }
+
+    fn on_reply(d: &mut RehaMove3, p: &Incoming, pend: Pending) {
+        match p.command {
+            cmd::ML_UPDATE_ACK => {
+                let ack = match p.data.first().copied() {
+                    Some(result::OK) => UpdateAck::Applied,
+                    Some(result::TRANSFER) => UpdateAck::TransferError,
+                    Some(r) => UpdateAck::Refused(format!(
+                        "rejected the pulse update: {}",
+                        codec::result_reason(r)
+                    )),
+                    None => return,
+                };
+                d.on_update_ack(ack, pend);
+            }
+            cmd::ML_GET_CURRENT_DATA_ACK => d.on_channel_states(&p.data),
+            _ => {}
         }
-        self.poll();
+    }
+
+    fn reply(data: &[u8], _last: bool) -> Reply {
+        match data.first().copied() {
+            Some(result::TRANSFER) => Reply::TransferError,
+            _ => Reply::Answer,
+        }
+    }
+
+    fn connect(d: &mut RehaMove3) -> Result<DeviceInfo, DeviceError> {
+        d.poll();
         let mut notes = Vec::new();
-        let status = self.clean_start(&mut notes)?;
+        let status = d.clean_start(&mut notes)?;
         // clean_start notes only what it stopped.
         let stopped_left_over = !notes.is_empty();
-        let id = self
+        let id = d
             .general(cmd::GET_DEVICE_ID)?
             .and_then(|p| parse_device_id(&p))
             .filter(|(r, id)| *r == result::OK && !id.is_empty())
             .map(|(_, id)| id);
-        let version = self
+        let version = d
             .general(cmd::GET_EXTENDED_VERSION)?
             .and_then(|p| ExtendedVersion::parse(&p))
             .filter(|v| v.result == result::OK);
@@ -469,7 +360,7 @@ impl Stimulator for RehaMove3 {
         {
             return Err(DeviceError::Protocol(format!(
                 "{}: the device reports ScienceMode {} (firmware {}); fes-ilc drives ScienceMode 4 (RehaMove3, P24) only",
-                self.name, v.sciencemode, v.firmware
+                d.name, v.sciencemode, v.firmware
             )));
         }
         let unknown = || "unknown".to_string();
@@ -507,7 +398,7 @@ impl Stimulator for RehaMove3 {
             protocol: 4,
             n_channels: 8,
             hard_max_pw_us: MAX_PW_US,
-            pulse_hz: self.params.frequency_hz.round() as u8,
+            pulse_hz: d.params.frequency_hz.round() as u8,
             firmware: format!(
                 "RehaMove3 id {} · firmware {} · ScienceMode {} mid level · {} mA · {} Hz · channel {}",
                 id.unwrap_or_else(unknown),
@@ -517,135 +408,58 @@ impl Stimulator for RehaMove3 {
                 version
                     .map(|v| v.sciencemode.to_string())
                     .unwrap_or_else(|| "4".into()),
-                self.params.current_ma,
-                self.params.frequency_hz,
-                self.params.channel
+                d.params.current_ma,
+                d.params.frequency_hz,
+                d.params.channel
             ),
             stopped_left_over,
             identity,
             notes,
         };
-        self.info = Some(info.clone());
         Ok(info)
     }
 
-    fn arm(&mut self, settings: ArmSettings) -> Result<(), DeviceError> {
-        if self.info.is_none() {
-            return Err(DeviceError::Protocol(format!(
-                "{}: arm before connect",
-                self.name
-            )));
-        }
-        self.poll();
-        self.acks.clear();
-        self.lost_reported = false;
-        self.transfer_in_a_row = 0;
-        let r = self.request(cmd::ML_INIT, vec![1], "Ml_Init")?;
+    /// Ml_Init (stop all channels on error).
+    fn start_output(d: &mut RehaMove3) -> Result<(), DeviceError> {
+        let r = d.request(cmd::ML_INIT, vec![1], cmd::ML_INIT + 1, "Ml_Init")?;
+        let r = r.first().copied().unwrap_or(result::OK);
         if r != result::OK {
             return Err(DeviceError::Protocol(format!(
                 "{}: Ml_Init refused: {}",
-                self.name,
+                d.name,
                 codec::result_reason(r)
             )));
         }
-        self.initialised = true;
-        self.last_update = None;
-        self.armed_max_us = settings.max_pw_us.min(MAX_PW_US);
-        self.state = OutputState::Armed;
         Ok(())
     }
 
-    fn set_pulse_width(&mut self, pw_us: u16) -> Result<(), DeviceError> {
-        self.poll();
-        self.link.check()?;
-        if !self.initialised {
-            return Ok(());
-        }
-        let pw = pw_us.min(self.armed_max_us);
-        // A changed pulse width at most once per pulse period (≥ 25 ms), a drop to
-        // zero at once; the channel-state reads keep the device alive meanwhile.
-        let every = Duration::from_secs_f64((1.0 / self.params.frequency_hz).max(0.025));
-        let due = match self.last_update {
-            None => true,
-            Some((t, sent)) => (pw == 0 && sent != 0) || (pw != sent && t.elapsed() >= every),
-        };
-        if due {
-            let pulse = self.pulse(pw);
-            debug_assert!(pulse.net_charge().abs() < 1e-9);
-            let ch = self.params.channel - 1;
-            self.send(
-                cmd::ML_UPDATE,
-                codec::ml_update_payload(&[(ch, pulse)]),
-                Some((cmd::ML_UPDATE_ACK, Some(pw))),
-            )?;
-            self.stats.updates += 1;
-            self.last_update = Some((Instant::now(), pw));
-        }
-        if self.last_current_data.elapsed() >= self.cfg.current_data_every {
-            self.send_current_data()?;
+    /// Ml_Update with a charge-balanced biphasic pulse.
+    fn send_update(d: &mut RehaMove3, pw: u16) -> Result<(), DeviceError> {
+        let pulse = d.pulse(pw);
+        debug_assert!(pulse.net_charge().abs() < 1e-9);
+        let ch = d.params.channel - 1;
+        d.send(
+            cmd::ML_UPDATE,
+            codec::ml_update_payload(&[(ch, pulse)]),
+            Some((cmd::ML_UPDATE_ACK, Some(pw))),
+        )?;
+        d.dialect.updates += 1;
+        Ok(())
+    }
+
+    fn after_update(d: &mut RehaMove3) -> Result<(), DeviceError> {
+        if d.dialect.last_current_data.elapsed() >= d.dialect.cfg.current_data_every {
+            d.send_current_data()?;
         }
         Ok(())
     }
 
-    fn keep_alive(&mut self) -> Result<(), DeviceError> {
-        self.poll();
-        self.link.check()?;
-        if self.initialised && self.last_current_data.elapsed() >= self.cfg.current_data_every {
-            self.send_current_data()?;
+    /// Ml_Get_Current_Data every 100 ms while the mid level runs.
+    fn keep_alive(d: &mut RehaMove3) -> Result<(), DeviceError> {
+        if d.output_on() {
+            Self::after_update(d)?;
         }
         Ok(())
-    }
-
-    fn stop(&mut self) -> Result<(), DeviceError> {
-        self.initialised = false;
-        self.applied = 0;
-        self.last_update = None;
-        if self.state == OutputState::Armed {
-            self.state = OutputState::Idle;
-        }
-        self.poll();
-        self.request(cmd::ML_STOP, vec![], "Ml_Stop").map(|_| ())
-    }
-
-    fn applied_pw_us(&self) -> u16 {
-        self.applied
-    }
-
-    fn output_state(&self) -> OutputState {
-        self.state
-    }
-
-    fn take_fault(&mut self) -> Option<DeviceFault> {
-        self.poll();
-        if let Some(f) = self.faults.pop_front() {
-            return Some(f);
-        }
-        if let Some(why) = self.link.disconnected()
-            && !self.disconnect_reported
-        {
-            self.disconnect_reported = true;
-            self.initialised = false;
-            self.applied = 0;
-            return Some(DeviceFault::Disconnected(why));
-        }
-        None
-    }
-
-    fn stop_handle(&self) -> StopHandle {
-        super::link::stop_handle(self.link.writer(), self.seq.clone(), stop_frame)
-    }
-
-    fn describe(&self) -> String {
-        format!(
-            "{} (RehaMove3, ScienceMode 4, {} mA, {} Hz, channel {})",
-            self.name, self.params.current_ma, self.params.frequency_hz, self.params.channel
-        )
-    }
-}
-
-impl Drop for RehaMove3 {
-    fn drop(&mut self) {
-        let _ = self.link.send(&stop_frame(&self.seq));
     }
 }
 
