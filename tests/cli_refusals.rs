@@ -318,3 +318,17 @@ fn run_on_hardware_uses_the_new_person_limits() {
         (550, "SIM-unimpaired-1")
     );
 }
+
+/// `emulate --protocol` is checked by the argument parser: a wrong name is refused with
+/// the names it takes, before any pty is opened.
+#[test]
+fn emulate_refuses_an_unknown_protocol_with_the_ones_it_knows() {
+    let d = tempfile::tempdir().unwrap();
+    for p in ["sciencemode3", "FSP/1", ""] {
+        refused(
+            &["emulate", "--protocol", p],
+            d.path(),
+            &["--protocol", "fsp1", "sciencemode2", "sciencemode4"],
+        );
+    }
+}

@@ -114,12 +114,15 @@ pub fn open_port(path: &str, settings: &PortSettings) -> Result<Box<dyn SerialPo
     }
 }
 
+/// An open serial port.
+pub type Port = Box<dyn SerialPort>;
+
 /// Split an open port into its write side (writes bounded by `write_timeout`) and a
 /// clone for a [`ReaderThread`]; input queued before now is discarded.
 pub fn split_port(
     mut port: Box<dyn SerialPort>,
     write_timeout: Duration,
-) -> Result<(Box<dyn SerialPort>, Box<dyn SerialPort>), DeviceError> {
+) -> Result<(Port, Port), DeviceError> {
     let _ = port.clear(serialport::ClearBuffer::Input);
     let reader = port.try_clone().map_err(to_io)?;
     port.set_timeout(write_timeout).map_err(to_io)?;
