@@ -9,9 +9,11 @@
 pub mod arm;
 pub mod goniometer;
 pub mod muscle;
+pub mod shipped;
 pub mod subject;
 
 pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
 pub use goniometer::Goniometer;
 pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};
+pub use shipped::shipped_subject_files;
 pub use subject::{BUILTIN_SUBJECTS, SubjectError, SubjectParams};

@@ -172,9 +172,9 @@ impl SubjectParams {
         if let Some(p) = Self::builtin(spec) {
             return Ok(p);
         }
-        let path = Path::new(spec);
+        let path = super::shipped::locate(spec);
         if spec.ends_with(".toml") || path.exists() {
-            return Self::load(path);
+            return Self::load(&path);
         }
         Err(SubjectError::Unknown(spec.to_string()))
     }

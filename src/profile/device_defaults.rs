@@ -172,11 +172,34 @@ impl Profile {
                 p.set(k, v)?;
             }
         }
-        if p.device.stimulator != self.device.stimulator {
+        let current_cleared =
+            self.stimulation.current_ma.is_some() && p.stimulation.current_ma.is_none();
+        if p.device.stimulator != self.device.stimulator || current_cleared {
             p.check_current()?;
         }
         *self = p;
         Ok(changed)
+    }
+
+    /// What the profile still lacks to stimulate on its device, in the profile's own
+    /// words (the field to set, its range), or `Ok` when nothing is missing. The same
+    /// for every front end: no command-line flag is named.
+    pub fn check_ready(&self) -> Result<(), String> {
+        if let Ok(DeviceSpec::ScienceMode(sm)) = parse(&self.device.stimulator)
+            && self.stimulation.current_ma.is_none()
+        {
+            let max = self
+                .stimulation
+                .max_current_ma
+                .unwrap_or(sm.protocol.max_current_ma())
+                .min(sm.protocol.max_current_ma());
+            return Err(format!(
+                "a {} needs a current: set stimulation.current_ma in profile {} (mA, at most {max} mA)",
+                sm.protocol.device_name(),
+                self.id
+            ));
+        }
+        Ok(())
     }
 
     /// A current-set stimulator needs a current in the profile.

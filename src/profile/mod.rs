@@ -67,6 +67,59 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// The value that clears an optional field in [`Profile::set`] (`device.angle = none`).
+pub const UNSET: &str = "none";
+
+/// A profile field an operator sets by hand (the TUI's editor, `profile edit --set`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EditableField {
+    pub key: &'static str,
+    /// May be left unset ([`UNSET`] clears it).
+    pub optional: bool,
+    /// What it is, in a few words (shown with the value).
+    pub what: &'static str,
+}
+
+const fn field(key: &'static str, optional: bool, what: &'static str) -> EditableField {
+    EditableField {
+        key,
+        optional,
+        what,
+    }
+}
+
+/// Every field of `[device]`, `[stimulation]`, `[range_of_motion]`, `[controller]` and
+/// `[session]` that is set by hand, in file order (results such as the zero, the
+/// electrode checks and the model are written by the steps).
+pub const EDITABLE_FIELDS: &[EditableField] = &[
+    field("arm", false, "left | right"),
+    field(
+        "device.stimulator",
+        false,
+        "sim[:SUBJECT], serial:, rehastim2:, rehamove:",
+    ),
+    field("device.angle", true, "separate angle sensor"),
+    field("stimulation.max_pw_us", false, "µs, ≤ 1000"),
+    field(
+        "stimulation.rate_limit_us_per_sample",
+        false,
+        "µs per 10 ms",
+    ),
+    field("stimulation.current_ma", true, "mA, RehaStim2/RehaMove"),
+    field("stimulation.max_current_ma", true, "mA ceiling"),
+    field("stimulation.frequency_hz", true, "Hz, default 40"),
+    field("stimulation.channel", true, "1…8, default 1"),
+    field("range_of_motion.min_deg", false, "°, −30…30"),
+    field("range_of_motion.max_deg", false, "°, ≤ 160"),
+    field("controller.name", false, "noilc, npoilc, pdilc …"),
+    field("session.trajectory", false, "bell:50, sine:40 …"),
+    field("session.iterations", false, "1…100"),
+    field("session.trial_s", false, "s, 1…600"),
+    field("session.rest_s", false, "s, 0…3600"),
+    field("session.max_rest_s", true, "s, longest rest"),
+    field("session.lsl", false, "true | false"),
+];
+
 /// The schema version this build writes and reads.
 pub const SCHEMA_VERSION: u32 = 1;
 
@@ -475,7 +528,22 @@ impl Profile {
         self.set_value(key, value)
     }
 
+    /// The value of `key` as [`Self::set`] takes it (`None`: an optional field not set).
+    pub fn field_value(&self, key: &str) -> Option<String> {
+        let table = toml::Table::try_from(self).ok()?;
+        let mut cur = &table;
+        let parts: Vec<&str> = key.split('.').collect();
+        for p in &parts[..parts.len() - 1] {
+            cur = cur.get(*p)?.as_table()?;
+        }
+        Some(match cur.get(parts[parts.len() - 1])? {
+            toml::Value::String(s) => s.clone(),
+            v => v.to_string(),
+        })
+    }
+
     /// [`Self::set`] without the device-change rule (the rule itself uses it).
+    /// [`UNSET`] removes an optional field (one of [`EDITABLE_FIELDS`] marked optional).
     fn set_value(&mut self, key: &str, value: &str) -> Result<(), ProfileError> {
         let err = |m: String| ProfileError::Invalid {
             path: "--set".into(),
@@ -487,6 +555,30 @@ impl Profile {
         let parts: Vec<&str> = key.split('.').collect();
         if parts.iter().any(|p| p.is_empty()) {
             return Err(err("empty key segment".into()));
+        }
+        if value.trim() == UNSET {
+            if !EDITABLE_FIELDS.iter().any(|f| f.key == key && f.optional) {
+                return Err(err(format!(
+                    "is required: '{UNSET}' only clears an optional field"
+                )));
+            }
+            let mut cur = &mut table;
+            for p in &parts[..parts.len() - 1] {
+                match cur.get_mut(*p) {
+                    Some(toml::Value::Table(t)) => cur = t,
+                    _ => return Ok(()),
+                }
+            }
+            cur.remove(parts[parts.len() - 1]);
+            let p = Profile::deserialize(table).map_err(|e| err(e.message().to_string()))?;
+            p.validate().map_err(|(f, m)| ProfileError::Invalid {
+                path: "--set".into(),
+                line: 0,
+                field: Some(f),
+                message: m,
+            })?;
+            *self = p;
+            return Ok(());
         }
         let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
             .ok()

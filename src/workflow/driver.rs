@@ -255,7 +255,7 @@ impl Control {
     fn use_profile(&mut self, profile: Profile, lock: Option<ProfileLock>) {
         self.bench.detach();
         self.bench.start_over();
-        self.bench.profile = profile;
+        self.bench.set_profile(profile);
         self.bench.store = if lock.is_some() {
             self.cfg.profiles.clone()
         } else {
@@ -277,10 +277,17 @@ impl Control {
                 name: self.bench.device_name().to_string(),
                 connected: Ok(info),
             }),
-            Err(e) => self.emit(WorkflowEvent::Device {
-                name: spec,
-                connected: Err(e.to_string()),
-            }),
+            Err(WorkflowError::NotReady(reason)) => {
+                self.bench.set_device_problem(reason.clone());
+                self.emit(WorkflowEvent::DeviceNotReady { name: spec, reason })
+            }
+            Err(e) => {
+                self.bench.set_device_problem(e.to_string());
+                self.emit(WorkflowEvent::Device {
+                    name: spec,
+                    connected: Err(e.to_string()),
+                })
+            }
         }
     }
 
@@ -413,7 +420,14 @@ impl Control {
         };
         self.list_profiles();
         if self.stored() && self.bench.profile.id == id {
-            if p.device != self.bench.profile.device {
+            // A new device, a device that could not open yet (a setting was missing), or
+            // new pulse settings of a current-set stimulator: opened again with them.
+            let old = &self.bench.profile;
+            let pulse_changed = p.sciencemode_protocol().is_some()
+                && (p.stimulation.current_ma != old.stimulation.current_ma
+                    || p.stimulation.frequency_hz != old.stimulation.frequency_hz
+                    || p.stimulation.channel != old.stimulation.channel);
+            if p.device != old.device || pulse_changed || !self.bench.attached() {
                 self.use_profile(p, Some(lock));
             } else {
                 self.bench.lock = Some(lock);

@@ -155,6 +155,13 @@ pub enum WorkflowEvent {
         name: String,
         connected: Result<String, String>,
     },
+    /// The device of the profile in use cannot be opened until the profile says more
+    /// (e.g. a current-set stimulator without `stimulation.current_ma`): a setting to
+    /// make, not a lost link.
+    DeviceNotReady {
+        name: String,
+        reason: String,
+    },
     /// Auto mode ran every step (or was taken over).
     AutoFinished,
     Error(String),

@@ -63,6 +63,9 @@ pub enum WorkflowError {
     Order(&'static str),
     #[error("device {0} is not connected")]
     NotConnected(String),
+    /// The profile cannot drive its device yet (a setting is missing): say which.
+    #[error("{0}")]
+    NotReady(String),
     #[error(transparent)]
     DeviceSpec(#[from] BadDeviceSpec),
     #[error("{0}")]
@@ -141,6 +144,9 @@ pub struct Bench {
     /// The devices' stop path in the process-wide stop, dropped with them.
     stop_path: Option<crate::session::safety::StopRegistration>,
     device_name: String,
+    /// Why the profile's device could not be opened (a missing setting, a failed
+    /// link): what a step that needs the device says instead of stimulating.
+    device_problem: Option<String>,
     /// The connected stimulator's own maximum (its INFO, a ScienceMode device's range).
     device_max_pw_us: Option<u16>,
     device_record: toml::Table,
@@ -173,6 +179,7 @@ impl Bench {
             profile,
             store,
             devices: None,
+            device_problem: None,
             stop_path: None,
             device_max_pw_us: None,
             device_record: toml::Table::new(),
@@ -227,6 +234,7 @@ impl Bench {
     /// ([`Bench::max_pw_us`]) below the profile's maximum.
     pub fn attach(&mut self, opened: Opened) -> Option<String> {
         self.devices = Some(opened.devices);
+        self.device_problem = None;
         self.stop_path = Some(opened.stop_path);
         self.device_name = opened.name;
         self.device_max_pw_us = Some(opened.hard_max_pw_us);
@@ -274,9 +282,24 @@ impl Bench {
 
     pub fn devices(&mut self) -> Result<&mut Devices, WorkflowError> {
         let name = self.device_name.clone();
-        self.devices
-            .as_mut()
-            .ok_or(WorkflowError::NotConnected(name))
+        let problem = self.device_problem.clone();
+        self.devices.as_mut().ok_or(match problem {
+            Some(why) => WorkflowError::NotReady(format!("{name} is not connected: {why}")),
+            None => WorkflowError::NotConnected(name),
+        })
+    }
+
+    /// The profile in use is now `profile` (its devices not opened yet): steps that
+    /// need the device name this profile's device from here on.
+    pub fn set_profile(&mut self, profile: Profile) {
+        self.device_name = profile.device.stimulator.clone();
+        self.device_problem = None;
+        self.profile = profile;
+    }
+
+    /// The profile's device could not be opened: why (named by every step that needs it).
+    pub fn set_device_problem(&mut self, why: String) {
+        self.device_problem = Some(why);
     }
 
     pub fn device_name(&self) -> &str {
@@ -345,6 +368,7 @@ pub fn open_profile_devices(
 ) -> Result<Opened, WorkflowError> {
     let mut spec = profile.device_spec()?;
     let mut record_extra = toml::Table::new();
+    profile.check_ready().map_err(WorkflowError::NotReady)?;
     if let DeviceSpec::ScienceMode(sm) = &mut spec {
         // Current, frequency and channel come from the profile (docs/STIMULATORS.md).
         sm.stim = Some(

@@ -124,6 +124,8 @@ pub enum Connection {
     Connecting,
     Connected,
     Lost(String),
+    /// The profile cannot open its device until a setting is made (which one, and how).
+    NotReady(String),
 }
 
 /// Stimulator output as the status bar shows it.
@@ -251,7 +253,11 @@ impl App {
     /// Has this step been completed?
     pub fn step_done(&self, step: Step) -> bool {
         match step {
-            Step::Subject => self.subject.chosen.is_some(),
+            // Chosen, and its device connected: a profile that cannot open its device
+            // yet is not done.
+            Step::Subject => {
+                self.subject.chosen.is_some() && self.status.connection == Connection::Connected
+            }
             Step::Zeroing => matches!(self.zeroing.result, Some(ZeroingResult::Accepted { .. })),
             Step::Electrodes => self.electrodes.result.is_some(),
             Step::Model => self.model.ready,

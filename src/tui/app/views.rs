@@ -27,6 +27,8 @@ pub struct Prompt {
     pub input: String,
     /// One line of help under the input.
     pub hint: String,
+    /// Why the last Enter was refused (the prompt stays open to fix the input).
+    pub error: Option<String>,
 }
 
 /// What a [`Picker`] chooses.
@@ -42,6 +44,8 @@ pub enum PickerKind {
     NewDevice { id: String },
     /// The arm of new profile `id` on `device`.
     NewArm { id: String, device: String },
+    /// The subject file of new profile `id`: the shipped ones, or a path typed.
+    SubjectFile { id: String },
 }
 
 /// The device-list entry that asks for a subject file instead.
@@ -109,6 +113,8 @@ pub struct SubjectView {
     pub pending: Option<(String, super::StatusBar)>,
     /// A profile just created here: highlighted when the list next brings it.
     pub created: Option<String>,
+    /// The profile the workflow works on now (its devices are [`Self::devices`]).
+    pub in_use: Option<String>,
 }
 
 impl SubjectView {

@@ -137,6 +137,7 @@ impl App {
             title: title.into(),
             input,
             hint: hint.into(),
+            error: None,
         });
         self.overlay = Some(Overlay::Prompt);
     }
@@ -176,14 +177,32 @@ impl App {
         };
         self.overlay = None;
         let input = p.input.trim().to_string();
-        match p.kind {
+        match p.kind.clone() {
             PromptKind::Search => {
                 self.subject.filter = input;
                 self.subject.selected = 0;
             }
-            PromptKind::NewProfile if !input.is_empty() => self.pick_new_device(input),
+            PromptKind::NewProfile if !input.is_empty() => {
+                // Checked on Enter: a bad or taken id is said here, not after the arm.
+                let taken = self
+                    .subject
+                    .profiles
+                    .iter()
+                    .any(|x| x.id == input && !x.unsaved);
+                match crate::profile::check_id(&input) {
+                    Err(e) => self.refuse_prompt(p, e),
+                    Ok(()) if taken => {
+                        self.refuse_prompt(p, format!("a profile {input} exists already"))
+                    }
+                    Ok(()) => self.pick_new_device(input),
+                }
+            }
             PromptKind::SubjectFile { id } if !input.is_empty() => {
-                self.pick_new_arm(id, format!("sim:{input}"))
+                // Checked on Enter: a missing or invalid file is said here, at once.
+                match crate::plant::SubjectParams::resolve(&input) {
+                    Ok(_) => self.pick_new_arm(id, format!("sim:{input}")),
+                    Err(e) => self.refuse_prompt(p, e.to_string()),
+                }
             }
             PromptKind::Edit { id, key } if !input.is_empty() => {
                 self.notice = Some(format!("{id}: {key} = {input}"));
@@ -195,6 +214,13 @@ impl App {
             }
             _ => {}
         }
+    }
+
+    /// Keep prompt `p` open with its input and why Enter was refused.
+    fn refuse_prompt(&mut self, mut p: Prompt, why: String) {
+        p.error = Some(why);
+        self.prompt = Some(p);
+        self.overlay = Some(Overlay::Prompt);
     }
 
     pub(super) fn picker_pick(&mut self, out: &mut Vec<UiCommand>) {
@@ -223,6 +249,23 @@ impl App {
                     .and_then(|x| x.fields.iter().find(|(k, _)| *k == value))
                     .map(|(_, v)| v.clone())
                     .unwrap_or_default();
+                let hint = match crate::profile::EDITABLE_FIELDS
+                    .iter()
+                    .find(|f| f.key == value)
+                {
+                    Some(f) if f.optional => format!(
+                        "{} · {} clears · Enter saves · Tab cancels",
+                        f.what,
+                        crate::profile::UNSET
+                    ),
+                    Some(f) => format!("{} · Enter saves · Tab cancels", f.what),
+                    None => "Enter saves · Backspace on empty/Tab cancels".into(),
+                };
+                let current = if current == crate::profile::UNSET {
+                    String::new()
+                } else {
+                    current
+                };
                 self.open_prompt(
                     PromptKind::Edit {
                         id: id.clone(),
@@ -230,19 +273,23 @@ impl App {
                     },
                     &format!(" {id}: {value} "),
                     current,
-                    "Enter saves · Backspace on empty/Tab cancels",
+                    &hint,
                 );
             }
             PickerKind::Record => {
                 self.notice = Some("loading the record…".into());
                 out.push(UiCommand::OpenRecord(value));
             }
-            PickerKind::NewDevice { id } if value == SUBJECT_FILE_CHOICE => self.open_prompt(
+            PickerKind::NewDevice { id } if value == SUBJECT_FILE_CHOICE => {
+                self.pick_subject_file(id)
+            }
+            PickerKind::SubjectFile { id } if value == SUBJECT_FILE_CHOICE => self.open_prompt(
                 PromptKind::SubjectFile { id },
                 " Subject file ",
                 String::new(),
                 "path of a subject TOML file (docs/SUBJECT.md) · Enter continues · Tab cancels",
             ),
+            PickerKind::SubjectFile { id } => self.pick_new_arm(id, format!("sim:{value}")),
             PickerKind::NewDevice { id } => self.pick_new_arm(id, value),
             PickerKind::NewArm { id, device } => self.create_profile(id, device, &value, out),
         }
@@ -272,6 +319,33 @@ impl App {
         });
     }
 
+    /// New profile, step 2b: a shipped subject file, or one typed.
+    fn pick_subject_file(&mut self, id: String) {
+        let mut values: Vec<String> = crate::plant::shipped_subject_files()
+            .iter()
+            .map(|f| f.spec.clone())
+            .collect();
+        let mut labels: Vec<String> = values
+            .iter()
+            .map(
+                |v| match limits_for(&format!("sim:{v}"), crate::plant::BUILTIN_SUBJECTS[0]) {
+                    Ok(l) => format!("{v} · {}", l.describe()),
+                    Err(_) => v.clone(),
+                },
+            )
+            .collect();
+        labels.push("another file… (type its path)".into());
+        values.push(SUBJECT_FILE_CHOICE.into());
+        self.open_picker(Picker {
+            kind: PickerKind::SubjectFile { id: id.clone() },
+            title: format!(" {id}: subject file "),
+            labels,
+            values,
+            selected: 0,
+            empty: String::new(),
+        });
+    }
+
     /// New profile, step 3: the arm.
     fn pick_new_arm(&mut self, id: String, device: String) {
         self.open_picker(Picker {
@@ -296,13 +370,13 @@ impl App {
                     "creating {id} ({arm} arm) on {device}: {}",
                     l.describe()
                 ));
-                self.status.max_pw_us = f64::from(l.max_pw_us);
             }
             Err(e) => self.notice = Some(format!("creating {id} on {device}: {e}")),
         }
-        self.status.subject_id = Some(id.clone());
-        self.status.arm = Some(format!("{arm} arm"));
-        self.status.device = Some(device.clone());
+        // The header names the new profile once the workflow has created it (its
+        // Profile event); a refusal puts the header back as it was.
+        self.subject.pending = Some((id.clone(), self.status.clone()));
+        self.subject.error = None;
         self.subject.filter.clear();
         self.subject.created = Some(id.clone());
         out.push(UiCommand::CreateProfile {

@@ -29,6 +29,20 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let st = &app.status;
     let mut left = vec![Span::styled(" fes-ilc", t.header().patch(t.bold()))];
     let sep = || Span::styled(" │ ", t.header());
+    // Before a choice, a profile the list does not show (the built-in simulated subject
+    // behind a directory of profiles) is not named as if it were the subject.
+    let unlisted = app.subject.chosen.is_none()
+        && st
+            .subject_id
+            .as_ref()
+            .is_some_and(|id| !app.subject.profiles.iter().any(|p| p.id == *id));
+    if unlisted {
+        left.push(sep());
+        left.push(Span::styled("no profile chosen", t.header()));
+        frame.render_widget(Paragraph::new(Line::from(left)).style(t.header()), area);
+        render_output(frame, area, app);
+        return;
+    }
     if let Some(id) = &st.subject_id {
         left.push(sep());
         let arm = st
@@ -48,10 +62,17 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         Connection::Connecting => "connecting…".to_string(),
         Connection::Connected => "connected".to_string(),
         Connection::Lost(why) => format!("LINK LOST: {why}"),
+        Connection::NotReady(_) => "NOT READY: a setting is missing (Subject screen)".to_string(),
     };
     left.push(Span::styled(conn, t.header()));
     frame.render_widget(Paragraph::new(Line::from(left)).style(t.header()), area);
+    render_output(frame, area, app);
+}
 
+/// The output state on the right of the status bar.
+fn render_output(frame: &mut Frame, area: Rect, app: &App) {
+    let t = &app.theme;
+    let st = &app.status;
     let out = format!(" {} ", output_text(app));
     let style = if app.stopped.is_some() {
         t.stopped()

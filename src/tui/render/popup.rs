@@ -28,15 +28,19 @@ pub fn prompt(frame: &mut Frame, area: Rect, app: &App) {
     if p.kind == PromptKind::Search {
         return; // shown in the subject list's title
     }
-    let lines = vec![
-        Line::from(vec![
-            Span::styled("> ", t.key()),
-            Span::styled(p.input.clone(), t.bold()),
-            Span::styled("▏", t.key()),
-        ]),
-        Line::from(Span::styled(p.hint.clone(), t.dim())),
-        Line::from(Span::styled("Space/Esc still EMERGENCY STOP", t.dim())),
-    ];
+    let mut lines = vec![Line::from(vec![
+        Span::styled("> ", t.key()),
+        Span::styled(p.input.clone(), t.bold()),
+        Span::styled("▏", t.key()),
+    ])];
+    if let Some(e) = &p.error {
+        lines.push(Line::from(Span::styled(e.clone(), t.bad())));
+    }
+    lines.push(Line::from(Span::styled(p.hint.clone(), t.dim())));
+    lines.push(Line::from(Span::styled(
+        "Space/Esc still EMERGENCY STOP",
+        t.dim(),
+    )));
     let r = centered(area, POPUP_W, lines.len() as u16 + 2 + 1);
     frame.render_widget(Clear, r);
     frame.render_widget(

@@ -116,11 +116,22 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         }
     }
     lines.push(Line::from(Span::styled("Devices", t.bold())));
-    if v.devices.is_empty() {
-        lines.push(Line::from(Span::styled("none yet", t.dim())));
-    }
-    for d in &v.devices {
-        lines.push(Line::from(format!("• {d}")));
+    // The devices opened are the profile in use's: another highlighted profile shows
+    // its own device, opened when it is chosen.
+    match v.current() {
+        Some(p) if v.in_use.as_ref().is_some_and(|u| *u != p.id) => {
+            if !p.device.is_empty() {
+                lines.push(Line::from(format!("• {} · opens on Enter", p.device)));
+            }
+        }
+        _ => {
+            if v.devices.is_empty() {
+                lines.push(Line::from(Span::styled("none yet", t.dim())));
+            }
+            for d in &v.devices {
+                lines.push(Line::from(format!("• {d}")));
+            }
+        }
     }
     if let Some(e) = &v.error {
         lines.push(Line::from(Span::styled(e.clone(), t.bad())));

@@ -39,27 +39,20 @@ pub fn profile_item(p: &Profile, unsaved: bool) -> ProfileItem {
             p.session.trial_s
         ),
         device: p.device.stimulator.clone(),
-        fields: vec![
-            (
-                "stimulation.max_pw_us".into(),
-                p.stimulation.max_pw_us.to_string(),
-            ),
-            ("arm".into(), p.arm.to_string()),
-            (
-                "range_of_motion.max_deg".into(),
-                format!("{}", p.range_of_motion.max_deg),
-            ),
-            ("session.trajectory".into(), p.session.trajectory.clone()),
-            (
-                "session.iterations".into(),
-                p.session.iterations.to_string(),
-            ),
-            ("session.rest_s".into(), format!("{}", p.session.rest_s)),
-            ("controller.name".into(), p.controller.name.clone()),
-            // Typed by hand: a port the listing does not show (a /dev/serial/by-id
-            // link, an emulator's pseudo-terminal).
-            ("device.stimulator".into(), p.device.stimulator.clone()),
-        ],
+        // Every field set by hand, with the profile's own checks when saved.
+        fields: crate::profile::EDITABLE_FIELDS
+            .iter()
+            .map(|f| {
+                let v = p.field_value(f.key).unwrap_or_else(|| {
+                    if f.optional {
+                        crate::profile::UNSET.to_string()
+                    } else {
+                        "false".to_string()
+                    }
+                });
+                (f.key.to_string(), v)
+            })
+            .collect(),
         zero: p
             .zero
             .as_ref()

@@ -66,7 +66,10 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                 .as_ref()
                 .is_some_and(|(id, _)| *id == profile.id)
             {
+                // The choice (or the new profile) is confirmed: an error of an earlier
+                // attempt is over.
                 app.subject.pending = None;
+                app.subject.error = None;
             }
             // The start screen shows what this profile runs (the workflow runs it).
             app.session.plan = Some(SessionPlan::of(
@@ -91,10 +94,15 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                     .is_none_or(|p| p.unsaved);
             let item = profile_item(profile, unsaved);
             let mut items = app.subject.profiles.clone();
+            // The built-in simulated subject is listed only while the directory has no
+            // usable profile (as the directory listing does), never in and out.
+            let saved_ones = items.iter().any(|p| !p.unsaved && p.invalid.is_none());
             match items.iter_mut().find(|p| p.id == profile.id) {
                 Some(p) => *p = item,
+                None if unsaved && saved_ones => {}
                 None => items.push(item),
             }
+            app.subject.in_use = Some(profile.id.clone());
             app.set_profiles(items);
         }
         WorkflowEvent::Device { name, connected } => {
@@ -126,6 +134,31 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                     app.status.connection = Connection::Lost(e.clone());
                     app.subject.devices = vec![format!("{name}: not connected ({e})")];
                 }
+            }
+        }
+        WorkflowEvent::DeviceNotReady { name, reason } => {
+            app.zeroing.result = None;
+            app.zeroing.progress = None;
+            app.electrodes.result = None;
+            app.electrodes.phase = RampPhase::Ready;
+            app.model = Default::default();
+            app.zeroing.live_angle_deg = None;
+            app.zeroing.rate_hz = None;
+            app.zeroing.spread_deg = None;
+            if !app.session.running() {
+                app.session = fresh_session(std::mem::take(&mut app.session));
+            }
+            app.status.device = Some(name.clone());
+            app.status.connection = Connection::NotReady(reason.clone());
+            app.subject.devices = vec![
+                format!("{name}: not ready: {reason}"),
+                "e edits the profile (the device opens once it is set)".into(),
+            ];
+            // Back to the Subject screen, where the missing setting is made.
+            if matches!(app.screen, crate::tui::app::Screen::Step(s) if s != Step::Subject)
+                && !app.session.running()
+            {
+                app.goto(Step::Subject);
             }
         }
         WorkflowEvent::StepFinished { .. } => {}
