@@ -26,9 +26,9 @@ Examples:
 #[command(
     name = "fes-ilc",
     version,
-    about = "FES of the biceps with a Hammerstein model and iterative learning control (NPOILC)",
-    long_about = "FES of the biceps with a Hammerstein model and iterative learning control \
-(NPOILC).\n\n`fes-ilc` without a subcommand opens the app: the guided workflow (profile, \
+    about = "FES of the biceps with a Hammerstein model and iterative learning control (NOILC by default)",
+    long_about = "FES of the biceps with a Hammerstein model and iterative learning control: \
+norm-optimal ILC (NOILC) by default, the paper's NPOILC with `--controller npoilc`.\n\n`fes-ilc` without a subcommand opens the app: the guided workflow (profile, \
 zeroing, electrode check, model, sessions) in the terminal.",
     after_help = EXAMPLES
 )]
@@ -66,7 +66,8 @@ pub enum Commands {
     Compare(crate::headless::compare::CompareArgs),
     /// A headless workflow from a TOML script: zeroing, electrode check, model, sessions.
     Script(crate::headless::script::ScriptArgs),
-    /// An FSP/1 stimulator + goniometer emulator on a pseudo-terminal; prints the port path.
+    /// A stimulator + goniometer emulator on a pseudo-terminal (FSP/1, or a RehaStim2 /
+    /// RehaMove3 with --protocol); prints the port path.
     Emulate(crate::headless::emulate::EmulateArgs),
     /// List serial ports.
     Ports(crate::headless::ports::PortsArgs),

@@ -252,3 +252,36 @@ fn a_text_run_states_its_convergence_as_a_sentence() {
     );
     assert!(!s.contains("convergence not converged"), "{s}");
 }
+
+/// The script format in docs/FORMATS.md is one a newcomer can copy: its example passes
+/// `script --check` as written.
+#[test]
+fn the_documented_script_example_passes_the_check() {
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/FORMATS.md")).unwrap();
+    let section = &doc[doc.find("## Scripts").expect("a Scripts section")..];
+    let start = section.find("```toml\n").expect("a TOML example") + 8;
+    let example = &section[start..start + section[start..].find("```").unwrap()];
+    for kind in ["zero", "electrode_check", "model", "session"] {
+        assert!(example.contains(&format!("kind = \"{kind}\"")), "{kind}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("s.toml");
+    std::fs::write(&file, example).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .arg("--profiles")
+        .arg(tmp.path().join("p"))
+        .arg("--records")
+        .arg(tmp.path().join("r"))
+        .args(["script", "--check"])
+        .arg(&file)
+        .env("FES_ILC_MODELS", tmp.path().join("m"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -629,16 +629,34 @@ fn record_round_trip_replays_every_iteration() {
     assert_eq!(cmds, vec![UiCommand::ExportCsv(dir.display().to_string())]);
     let answer = fes_ilc::tui::glue::answer(&cmds[0], None).expect("answered");
     update(&mut a, answer);
-    let csv = dir.join(fes_ilc::tui::glue::EXPORT_FILE);
+    // Beside the record, never inside it (records are never modified).
+    let csv = dir.with_file_name(format!(
+        "{}.csv",
+        dir.file_name().unwrap().to_string_lossy()
+    ));
     assert_eq!(a.session.export_path.as_deref(), csv.to_str());
+    assert!(!dir.join("export.csv").exists());
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 1 + 3 * fixtures::N);
     assert!(text.starts_with("subject_id,controller,trajectory,iteration,k,t_s,trial_t_s"));
     let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
         &a, 120, 40,
     ));
-    assert!(screen.contains("CSV written: export.csv"), "{screen}");
-    assert!(screen.contains("export.csv"), "{screen}");
+    assert!(
+        screen.contains("CSV written beside the record: "),
+        "{screen}"
+    );
+    // A second export keeps the first.
+    let again = fes_ilc::tui::glue::answer(&cmds[0], None).expect("answered");
+    update(&mut a, again);
+    assert!(
+        a.session
+            .export_path
+            .as_deref()
+            .unwrap()
+            .ends_with("-2.csv")
+    );
+    assert!(csv.exists());
     // Without a record there is nothing to export: a notice, no command.
     a.session.record_path = None;
     assert!(update(&mut a, Msg::Key(ch('c'))).is_empty());

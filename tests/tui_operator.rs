@@ -301,3 +301,38 @@ fn the_subject_screen_shows_the_highlighted_profiles_device_and_no_phantom_profi
     );
     assert_eq!(r.app.subject.profiles.len(), 2, "{s}");
 }
+
+#[test]
+fn zeroing_a_profile_that_has_a_zero_subtracts_the_new_offset_once() {
+    use fes_ilc::tui::{Msg, update};
+    use fes_ilc::workflow::ZeroingEvent;
+    let mut a = App::new(Theme::monochrome(), false);
+    a.goto(Step::Zeroing);
+    // The arm lies straight: the sensor reads 17.6°, the profile's zero is 17.8°.
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Zeroing(ZeroingEvent::Progress {
+            live_angle_deg: 17.6 - 17.8,
+            offset_in_force_deg: 17.8,
+            spread_deg: 0.05,
+            rate_hz: 100.0,
+            fraction: 1.0,
+        })),
+    );
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
+            offset_deg: 17.6,
+            spread_deg: 0.05,
+            rate_hz: 100.0,
+            timestamp: "2026-12-24T00:00:00Z".into(),
+        })),
+    );
+    let live = a.zeroing.live_angle_deg.unwrap();
+    assert!(
+        live.abs() < 0.05,
+        "the straight arm reads 0° after zeroing, got {live}"
+    );
+    let s = common::tui_rig::screen_of(&a);
+    assert!(!s.contains("-17.6"), "{s}");
+}

@@ -333,7 +333,7 @@ fn states() -> Vec<(&'static str, App)> {
     update(
         &mut e,
         Msg::Exported(Ok(
-            "~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052/export.csv".into(),
+            "~/.local/share/fes-ilc/sessions/S-017-2026-03-09-1052.csv".into(),
         )),
     );
     v.push(("summary_exported", e));

@@ -63,3 +63,40 @@ pub fn poll_until<S>(
         std::thread::sleep(Duration::from_micros(200));
     }
 }
+
+/// The origin of a [`Rebased`] clock, shared with whoever restarts it.
+#[derive(Debug, Clone, Default)]
+pub struct ClockOrigin(std::sync::Arc<std::sync::Mutex<Duration>>);
+
+impl ClockOrigin {
+    /// From now on the rebased clock reads 0 at the moment it reads `now` (its own
+    /// reading now): e.g. a session's time starts at 0 whatever ran before on the device.
+    pub fn restart(&self, now: Duration) {
+        let mut o = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        *o += now;
+    }
+
+    fn get(&self) -> Duration {
+        *self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// A clock that reads the time since its [`ClockOrigin`] (the device's clock minus the
+/// origin); waits and lateness pass through to the device's clock unchanged in real time.
+pub struct Rebased {
+    pub inner: Box<dyn Clock>,
+    pub origin: ClockOrigin,
+}
+
+impl Clock for Rebased {
+    fn now(&self) -> Duration {
+        self.inner.now().saturating_sub(self.origin.get())
+    }
+    fn wait_until(&mut self, t: Duration) {
+        let o = self.origin.get();
+        self.inner.wait_until(t + o);
+    }
+    fn late_by(&self, deadline: Duration) -> Duration {
+        self.inner.late_by(deadline + self.origin.get())
+    }
+}

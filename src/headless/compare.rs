@@ -8,7 +8,7 @@ use crate::control::ControllerKind;
 use crate::control::factory::{self, ControllerGains};
 use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
-use crate::plant::{BUILTIN_SUBJECTS, SubjectParams};
+use crate::plant::SubjectParams;
 use crate::session::EmergencyStop;
 use crate::signal::Trajectory;
 use rayon::prelude::*;
@@ -16,13 +16,18 @@ use serde::Serialize;
 use serde_json::json;
 use std::path::PathBuf;
 
+/// The default `--subjects`, as it can be typed back (the built-in subjects).
+pub const DEFAULT_SUBJECTS: &str = "unimpaired-1,unimpaired-2,stroke-1,stroke-2";
+/// The default `--controllers`, as it can be typed back (every controller).
+pub const DEFAULT_CONTROLLERS: &str = "npoilc,npoilc-paper,ppoilc,pdilc,noilc";
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct CompareArgs {
     /// Subjects (comma-separated built-in names or subject files).
-    #[arg(long, value_delimiter = ',', default_values_t = BUILTIN_SUBJECTS.map(String::from))]
+    #[arg(long, value_delimiter = ',', default_value = DEFAULT_SUBJECTS)]
     pub subjects: Vec<String>,
     /// Controllers (comma-separated).
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = ControllerKind::ALL)]
+    #[arg(long, value_enum, value_delimiter = ',', default_value = DEFAULT_CONTROLLERS)]
     pub controllers: Vec<ControllerKind>,
     /// Desired trajectories (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "bell:50,bell:35,sine:50")]
@@ -37,8 +42,8 @@ pub struct CompareArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// One pretrained model file for every subject. Default: each case uses the model
-    /// `fes-ilc run --subject S` would (pretrained on that built-in subject, on all four
-    /// for a subject file; cached, pretrained on first use).
+    /// `fes-ilc run --subject S` would (pretrained on that built-in subject, the
+    /// population prior for a subject file; cached, pretrained on first use).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Signals per subject when a cached model has to be pretrained (as `run`).
@@ -463,7 +468,7 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
                 wrap(
                     &format!(
                         "model for {s}: pretrained on {} (e_MSE {:.2e} rad²{hash})",
-                        m.provenance.subjects.join(", "),
+                        crate::workflow::model::trained_on(&m.provenance.subjects),
                         m.provenance.e_mse_rad2,
                     ),
                     "  "
@@ -483,4 +488,17 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod default_list_tests {
+    use super::*;
+    use crate::plant::BUILTIN_SUBJECTS;
+
+    #[test]
+    fn the_default_lists_are_every_builtin_subject_and_controller() {
+        assert_eq!(DEFAULT_SUBJECTS, BUILTIN_SUBJECTS.join(","));
+        let all: Vec<&str> = ControllerKind::ALL.iter().map(|c| c.name()).collect();
+        assert_eq!(DEFAULT_CONTROLLERS, all.join(","));
+    }
 }

@@ -27,7 +27,7 @@ use crate::device::sciencemode::sm4_emulator::Sm4Device;
 #[derive(Debug, Clone, clap::Args)]
 pub struct EmulateArgs {
     /// Simulated subject behind the board: a built-in name or a subject TOML file.
-    #[arg(long, default_value = "stroke-1")]
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
     pub subject: String,
     /// Seed of the simulated subject's noise.
     #[arg(long, default_value_t = 1)]

@@ -20,7 +20,7 @@ pub struct IdentifyArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Simulated subject (built-in name or TOML file).
-    #[arg(long, default_value = "unimpaired-1")]
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
     pub subject: String,
     /// Signals per repeat.
     #[arg(long, default_value_t = 200)]

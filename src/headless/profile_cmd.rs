@@ -21,7 +21,7 @@ pub enum ProfileCommand {
         /// Pseudonymous id, e.g. S-017 (letters, digits, '-', '_').
         id: String,
         /// Built-in simulated subject (unimpaired-1, unimpaired-2, stroke-1, stroke-2) or a subject TOML file.
-        #[arg(long, default_value = "stroke-1")]
+        #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
         subject: String,
         /// The arm to stimulate: left or right.
         #[arg(long, default_value = "left")]
@@ -55,6 +55,14 @@ pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()
     let store = ProfileStore::resolve(profiles_dir)?;
     match &args.command {
         ProfileCommand::List => {
+            // A directory named on the command line that is not there is a typo more
+            // often than an empty directory: said, not listed as empty.
+            if profiles_dir.is_some() && !store.dir().exists() {
+                anyhow::bail!(
+                    "profiles directory {} does not exist (`fes-ilc profile new ID` creates it)",
+                    store.dir().display()
+                );
+            }
             let list = store.list()?;
             if list.is_empty() {
                 println!("no profiles in {}", store.dir().display());

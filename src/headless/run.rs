@@ -24,7 +24,7 @@ use std::path::PathBuf;
 pub struct RunArgs {
     /// Simulated subject: a built-in name (unimpaired-1, unimpaired-2, stroke-1, stroke-2)
     /// or a subject TOML file.
-    #[arg(long, default_value = "unimpaired-1")]
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
     pub subject: String,
     /// Controller (noilc: robustified NOILC).
     #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
@@ -65,8 +65,10 @@ pub struct RunArgs {
     /// Turn fatigue off in the simulated subject.
     #[arg(long)]
     pub no_fatigue: bool,
-    /// Device: `sim[:SUBJECT]` (the simulated subject, default) or `serial:PATH` (an
-    /// FSP/1 stimulator, e.g. the fes-ilc firmware or `fes-ilc emulate`).
+    /// Device: `sim[:SUBJECT]` (the simulated subject, default), `serial:PATH` (an
+    /// FSP/1 stimulator, e.g. the fes-ilc firmware or `fes-ilc emulate`),
+    /// `rehastim2:PATH` (a RehaStim2, ScienceMode 2) or `rehamove:PATH` (a RehaMove3,
+    /// ScienceMode 4); the last two need --current-ma.
     #[arg(long, default_value = "sim")]
     pub device: String,
     /// Separate angle sensor: a goniometer stream `serial:PATH[,BAUD]` or a Lab Streaming
@@ -146,8 +148,8 @@ impl RunArgs {
     /// Whether this session is for a person the model was not pretrained on.
     pub fn is_new_subject(&self) -> bool {
         self.new_subject
-            || SubjectParams::builtin(&self.subject).is_none()
-            || !matches!(self.device.parse(), Ok(DeviceSpec::Sim(_)))
+            || crate::workflow::calibrate::person_of(&self.device, &self.subject)
+                == crate::workflow::calibrate::Person::New
     }
 
     pub fn gains(&self) -> ControllerGains {
@@ -623,13 +625,15 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let mut progress = JsonProgress(rep);
     let inject = std::env::var(TEST_PANIC_ENV).ok();
-    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
-        if let WorkflowEvent::Session(e) = ev {
+    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| match ev {
+        WorkflowEvent::Session(e) => {
             if let Some(where_) = inject.as_deref() {
                 test_panic(where_, &e);
             }
+            step_line(rep, None, &WorkflowEvent::Session(e.clone()));
             progress.emit(e);
         }
+        other => step_line(rep, None, &other),
     })?;
     if let (Some(p), true) = (&a.save_model, done.adapted)
         && let Some(m) = bench.model()
@@ -724,15 +728,89 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     Ok(())
 }
 
+/// What a headless run says while it zeroes and calibrates (both before iteration 1):
+/// a JSON line each, and a text line; the calibration's progress every 5 s.
+pub fn step_line(rep: Reporter, step: Option<usize>, ev: &WorkflowEvent) {
+    use crate::workflow::ZeroingEvent;
+    let (mut v, text) = match ev {
+        WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
+            offset_deg,
+            spread_deg,
+            rate_hz,
+            ..
+        }) => (
+            json!({"event": "zeroing", "accepted": true, "offset_deg": offset_deg,
+                "spread_deg": spread_deg, "rate_hz": rate_hz}),
+            format!("zero set: offset {offset_deg:.2}° (spread {spread_deg:.2}°, {rate_hz:.0} Hz)"),
+        ),
+        WorkflowEvent::Zeroing(ZeroingEvent::Rejected { reason }) => (
+            json!({"event": "zeroing", "accepted": false, "message": reason}),
+            format!("zeroing rejected: {reason}"),
+        ),
+        WorkflowEvent::Session(SessionEvent::TrialStarted {
+            iteration: 0,
+            samples,
+            t_s,
+            ..
+        }) => {
+            let secs = *samples as f64 * crate::signal::TS_S;
+            (
+                json!({"event": "calibration", "stage": "started", "t_s": t_s, "duration_s": secs}),
+                format!(
+                    "calibration trial: {secs:.0} s of guarded stimulation to fit the model to this arm…"
+                ),
+            )
+        }
+        WorkflowEvent::Session(SessionEvent::Sample {
+            iteration: 0,
+            k,
+            t_s,
+            angle_rad,
+            pulse_width_us,
+            ..
+        }) if *k > 0 && *k % 500 == 0 => {
+            let (deg, secs) = (angle_rad.to_degrees(), *k as f64 * crate::signal::TS_S);
+            (
+                json!({"event": "calibration", "stage": "progress", "t_s": t_s,
+                    "trial_s": secs, "angle_deg": finite(deg), "pulse_width_us": pulse_width_us}),
+                format!("  calibration {secs:.0} s · {deg:.1}° · {pulse_width_us:.0} µs"),
+            )
+        }
+        WorkflowEvent::Session(SessionEvent::Calibrated { t_s, report }) => {
+            let f = &report.fit;
+            (
+                json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
+                    "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
+                    "prior_e_mse_rad2": f.prior_e_mse_rad2}),
+                format!(
+                    "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
+                    f.stimulation_s, f.prior_e_mse_rad2, f.e_mse_rad2
+                ),
+            )
+        }
+        _ => return,
+    };
+    if let Some(s) = step {
+        v["step"] = json!(s);
+    }
+    rep.progress(v);
+    if !rep.json {
+        println!("{text}");
+    }
+}
+
 /// The model step's human-readable lines and warnings as notes (stderr, or JSON lines).
 pub fn print_model_notes(rep: Reporter, ev: &WorkflowEvent) {
     match ev {
+        WorkflowEvent::Model(ModelEvent::Warning { message }) => {
+            rep.progress(json!({"event": "warning", "message": message}));
+            rep.note(message);
+        }
         WorkflowEvent::Model(ModelEvent::Progress {
             stage,
             fraction: None,
             ..
         }) => rep.note(stage),
-        WorkflowEvent::Model(ModelEvent::Warning { message }) => rep.note(message),
         WorkflowEvent::Model(ModelEvent::Pretrain(e)) => rep.progress(pretrain_progress(e)),
         _ => {}
     }

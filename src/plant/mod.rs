@@ -16,4 +16,8 @@ pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
 pub use goniometer::Goniometer;
 pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};
 pub use shipped::shipped_subject_files;
+
+/// The simulated subject every command starts from when none is given (`fes-ilc`,
+/// `demo`, `run`, `profile new`, `emulate`, `identify`).
+pub const DEFAULT_SUBJECT: &str = "unimpaired-1";
 pub use subject::{BUILTIN_SUBJECTS, SubjectError, SubjectParams};

@@ -314,6 +314,13 @@ where
         "stimulation time: {} (pulse width > 0)",
         crate::report::clock(stim_s)
     )));
+    // The safety events, as `records show` and the app's Summary list them.
+    for l in crate::headless::records_cmd::safety_lines(rec)
+        .into_iter()
+        .skip(1)
+    {
+        lines.push(row(l.split_whitespace().collect::<Vec<_>>().join(" ")));
+    }
     for s in &rec.summary.stops {
         lines.push((
             format!("STOP {:.1} s: {}", s.t_s, s.message),
@@ -384,7 +391,15 @@ pub fn session_times(rec: &SessionRecord) -> (f64, f64) {
         .filter(|s| s.pulse_width_us > 0.0)
         .count() as f64
         * crate::signal::TS_S;
+    // The record's dose counts the calibration trial's stimulation too.
+    let stim = rec.summary.dose.as_ref().map_or(stim, |d| d.stimulation_s);
     (rec.summary.last_t_s.max(last_sample), stim)
+}
+
+/// `m:ss`, the one way durations are written ("7:05"; "0:14").
+pub fn clock_short(s: f64) -> String {
+    let whole = s.max(0.0).round() as u64;
+    format!("{}:{:02}", whole / 60, whole % 60)
 }
 
 /// `m:ss` (and the seconds) for a report line: "7:05 (425.0 s)".

@@ -197,8 +197,12 @@ pub fn install_headless_stop_paths(estop: &EmergencyStop) -> std::io::Result<()>
     let (e, f) = (estop.clone(), estop.clone());
     let guard = install_stop_paths(
         move |c| e.trigger(c),
-        move |_| {
+        move |name| {
             if !f.is_stimulating() {
+                // Said, not only an exit status: e.g. Ctrl-C during pretraining.
+                eprintln!(
+                    "fes-ilc: {name}: stopped before stimulation (nothing was stimulating; pretraining, if it ran, is not cached)"
+                );
                 std::process::exit(130);
             }
         },

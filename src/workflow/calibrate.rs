@@ -48,6 +48,37 @@ impl Person {
     }
 }
 
+/// The one "new person" rule of every front end (the TUI, `run`, `script`): the person
+/// behind `stimulator` is known to a pretrained model only when it is a simulated
+/// built-in subject (`sim:NAME`; a bare `sim` is `fallback_subject`). A subject file, a
+/// person on hardware, or anyone the front end was told is new is [`Person::New`]: the
+/// model is the population prior, calibrated in the session
+/// ([`crate::workflow::model::profile_pretrain_config`], [`calibrates`]).
+pub fn person_of(stimulator: &str, fallback_subject: &str) -> Person {
+    match Person::of_stimulator(stimulator) {
+        Person::SomeBuiltin if crate::plant::SubjectParams::builtin(fallback_subject).is_some() => {
+            Person::Builtin(fallback_subject.to_string())
+        }
+        Person::SomeBuiltin => Person::New,
+        p => p,
+    }
+}
+
+/// The test error (rad²) above which a model is flagged to the operator: ten times
+/// the 1e-3 rad² a good identification reaches (docs/METHOD.md).
+pub const POOR_MODEL_E_MSE_RAD2: f64 = 1e-2;
+
+/// What to tell the operator about a model whose test error is far above what a good
+/// identification reaches (`None`: nothing to say).
+pub fn poor_model_warning(e_mse_rad2: Option<f64>) -> Option<String> {
+    let e = e_mse_rad2.filter(|e| e.is_finite())?;
+    (e > POOR_MODEL_E_MSE_RAD2).then(|| {
+        format!(
+            "the model's test e_MSE {e:.2e} rad² is far above 1e-3 rad²: it fits this arm poorly; the session calibrates it first, pretrain with more signals or check the subjects"
+        )
+    })
+}
+
 /// Whether a session on `model` for `person` calibrates first. `Auto` leaves a model
 /// alone that is already calibrated or was pretrained on exactly this simulated
 /// built-in subject (the paper's per-subject simulation).

@@ -29,6 +29,8 @@ pub enum ZeroingEvent {
     Progress {
         /// Angle with the offset in force before this capture removed.
         live_angle_deg: f64,
+        /// That offset (°; 0 without one): the raw reading is `live + offset`.
+        offset_in_force_deg: f64,
         spread_deg: f64,
         rate_hz: f64,
         fraction: f64,

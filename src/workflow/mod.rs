@@ -147,6 +147,8 @@ pub struct Bench {
     /// Why the profile's device could not be opened (a missing setting, a failed
     /// link): what a step that needs the device says instead of stimulating.
     device_problem: Option<String>,
+    /// The origin of the devices' clock: a session restarts it, so its times start at 0.
+    clock_origin: crate::device::clock::ClockOrigin,
     /// The connected stimulator's own maximum (its INFO, a ScienceMode device's range).
     device_max_pw_us: Option<u16>,
     device_record: toml::Table,
@@ -180,6 +182,7 @@ impl Bench {
             store,
             devices: None,
             device_problem: None,
+            clock_origin: Default::default(),
             stop_path: None,
             device_max_pw_us: None,
             device_record: toml::Table::new(),
@@ -233,7 +236,19 @@ impl Bench {
     /// before anything stimulates: the stimulator lowers the ceiling
     /// ([`Bench::max_pw_us`]) below the profile's maximum.
     pub fn attach(&mut self, opened: Opened) -> Option<String> {
-        self.devices = Some(opened.devices);
+        let mut devices = opened.devices;
+        // Session times count from each session's start (docs/FORMATS.md): the devices'
+        // clock reads from an origin the session step restarts.
+        self.clock_origin = Default::default();
+        let inner = std::mem::replace(
+            &mut devices.clock,
+            Box::new(crate::device::clock::WallClock::new()),
+        );
+        devices.clock = Box::new(crate::device::clock::Rebased {
+            inner,
+            origin: self.clock_origin.clone(),
+        });
+        self.devices = Some(devices);
         self.device_problem = None;
         self.stop_path = Some(opened.stop_path);
         self.device_name = opened.name;
@@ -287,6 +302,13 @@ impl Bench {
             Some(why) => WorkflowError::NotReady(format!("{name} is not connected: {why}")),
             None => WorkflowError::NotConnected(name),
         })
+    }
+
+    /// Restart the devices' clock at 0 now (a session's start).
+    pub fn restart_clock(&mut self) {
+        if let Some(d) = &self.devices {
+            self.clock_origin.restart(d.clock.now());
+        }
     }
 
     /// The profile in use is now `profile` (its devices not opened yet): steps that

@@ -46,12 +46,18 @@ pub struct ModelReady {
 /// person the model has then never seen).
 pub fn profile_pretrain_config(profile: &Profile, base: &PretrainConfig) -> PretrainConfig {
     let mut pc = base.clone();
-    match profile.device_spec() {
-        Ok(DeviceSpec::Sim(Some(name))) => pc.subjects = vec![name],
-        Ok(DeviceSpec::Sim(None)) => {}
-        // A person on real hardware is new to every pretrained arm: the population
-        // prior (as many signals in all as four subjects), calibrated in the session.
-        Ok(DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_)) | Err(_) => {
+    let fallback = base.subjects.first().map_or("", String::as_str);
+    let person = super::calibrate::person_of(&profile.device.stimulator, fallback);
+    match (profile.device_spec(), person) {
+        // A built-in simulated subject: its own model (the paper's per-subject case).
+        (Ok(DeviceSpec::Sim(Some(_))), super::calibrate::Person::Builtin(name)) => {
+            pc.subjects = vec![name]
+        }
+        (Ok(DeviceSpec::Sim(None)), super::calibrate::Person::Builtin(_)) => {}
+        // A new person (a subject file, real hardware) is new to every pretrained arm:
+        // the population prior (as many signals in all as four subjects), calibrated
+        // in the session.
+        _ => {
             let population = PretrainConfig::population_prior(4 * base.signals);
             pc.signals = population.signals;
             pc.subjects = population.subjects;
@@ -274,6 +280,9 @@ fn adopt(
     let calibration = m.calibration.clone();
     let person = super::calibrate::Person::of_stimulator(&bench.profile.device.stimulator);
     let calibrates = super::calibrate::calibrates(Default::default(), &m, &person);
+    if let Some(message) = super::calibrate::poor_model_warning(nn) {
+        sink(WorkflowEvent::Model(ModelEvent::Warning { message }));
+    }
     bench.use_model(m);
     sink(WorkflowEvent::Model(ModelEvent::Ready {
         source: source.clone(),
@@ -291,6 +300,28 @@ fn adopt(
     })
 }
 
+/// The arms a model was pretrained on, in a few words: the names of a few subjects, or
+/// "the population prior (48 arms)" for the population's generated arms.
+pub fn trained_on(subjects: &[String]) -> String {
+    let population = subjects
+        .iter()
+        .filter(|s| s.starts_with("population-"))
+        .count();
+    if population > 4 {
+        let others: Vec<&str> = subjects
+            .iter()
+            .filter(|s| !s.starts_with("population-"))
+            .map(String::as_str)
+            .collect();
+        let mut t = format!("the population prior ({population} arms)");
+        if !others.is_empty() {
+            t.push_str(&format!(" and {}", others.join(", ")));
+        }
+        return t;
+    }
+    subjects.join(", ")
+}
+
 /// One line on where a model came from, for the Model step:
 /// "pretrained on unimpaired-1 · 300 signals · seed 1 · fes-ilc 0.4.0 · 2 online updates".
 pub fn provenance_text(m: &HammersteinModel) -> String {
@@ -298,7 +329,7 @@ pub fn provenance_text(m: &HammersteinModel) -> String {
     let mut parts = vec![if pv.subjects.is_empty() {
         "pretrained".to_string()
     } else {
-        format!("pretrained on {}", pv.subjects.join(", "))
+        format!("pretrained on {}", trained_on(&pv.subjects))
     }];
     if let Some(n) = pv.config.get("signals").and_then(|v| v.as_u64()) {
         parts.push(format!("{n} signals"));

@@ -135,6 +135,8 @@ pub fn run_session(
     }
     let zero = zero.clone();
     bench.ensure_lsl()?;
+    // Session time: 0 at this session's start, whatever ran on the devices before.
+    bench.restart_clock();
     let cfg = plan.session_config(&bench.profile, bench.max_pw_us(), zero.offset_rad);
     // A trajectory beyond the range of motion would only end in a range stop: refused
     // before anything stimulates (the front ends make the same check up front).

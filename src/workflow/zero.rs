@@ -104,6 +104,7 @@ impl AngleSensor for ZeroTap<'_, '_> {
                 .collect();
             (self.sink)(WorkflowEvent::Zeroing(ZeroingEvent::Progress {
                 live_angle_deg: deg[n - 1] - self.prev_offset_deg,
+                offset_in_force_deg: self.prev_offset_deg,
                 spread_deg: moving_average_spread(&deg, 10),
                 rate_hz: (n - 1) as f64 / span.max(1e-9),
                 fraction: (span / self.duration_s).clamp(0.0, 1.0),

@@ -5,7 +5,7 @@
 //! profile = "SIM-U1"            # id in the profiles directory (--profiles DIR)
 //! subject = "unimpaired-1"      # optional: create the profile for this simulated
 //!                               # subject if it does not exist yet (else: an error)
-//! arm = "right"                 # optional, only used when creating (default right)
+//! arm = "right"                 # optional, only used when creating (default left)
 //! seed = 1                      # optional: seed of the simulated subject's noise
 //!
 //! [[step]]
@@ -18,7 +18,8 @@
 //! [[step]]
 //! kind = "model"                # path = "model.json" (relative to this file), or
 //! signals = 60                  # pretrain (cached under $FES_ILC_MODELS), with
-//! subjects = ["unimpaired-1"]   # subjects (default all four built-in) and seed
+//! subjects = ["unimpaired-1"]   # subjects (default: the profile's person — its
+//!                               # built-in subject, else the population prior) and seed
 //!
 //! [[step]]
 //! kind = "session"              # docs/DESIGN.md; every field defaults from the profile:

@@ -120,7 +120,8 @@ impl Script {
                 .get_ref()
                 .parse::<ArmSide>()
                 .map_err(|m| invalid(origin, at(a.span()), Some("arm"), m))?,
-            None => ArmSide::Right,
+            // The one default arm of every command that creates a profile.
+            None => ArmSide::Left,
         };
         if raw.step.is_empty() {
             return Err(invalid(
@@ -289,8 +290,11 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                         format!("{} must be 1…100000", n.get_ref()),
                     ));
                 }
+                // Without `subjects` the profile's person decides (the one "new
+                // person" rule): its built-in subject, else the population prior.
                 let mut config = PretrainConfig {
                     signals: *n.get_ref(),
+                    subjects: Vec::new(),
                     ..PretrainConfig::default()
                 };
                 if let Some(subj) = &s.subjects {

@@ -85,7 +85,10 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
             "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
             "message": cause.to_string(),
         })),
-        other => print_model_notes(rep, other),
+        other => {
+            crate::headless::run::step_line(rep, Some(step), other);
+            print_model_notes(rep, other)
+        }
     }
 }
 
@@ -163,7 +166,16 @@ impl Runner<'_> {
             }
             Step::ModelFile { path } => self.model(&ModelSource::File(path.clone()), &mut sink),
             Step::ModelPretrain { config } => {
-                self.model(&ModelSource::Pretrain(config.clone()), &mut sink)
+                let config = if config.subjects.is_empty() && config.population.is_none() {
+                    let base = PretrainConfig {
+                        subjects: PretrainConfig::default().subjects,
+                        ..config.clone()
+                    };
+                    profile_pretrain_config(&self.bench.profile, &base)
+                } else {
+                    config.clone()
+                };
+                self.model(&ModelSource::Pretrain(config), &mut sink)
             }
             Step::Session(s) => self.session(i, s, &mut sink),
         }

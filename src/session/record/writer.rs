@@ -284,10 +284,14 @@ impl RecordWriter {
                 self.write_event_line(ev)?;
                 return self.write_summary();
             }
-            SessionEvent::ModelUpdated { t_s, .. }
-            | SessionEvent::WaitingForRelax { t_s, .. }
-            | SessionEvent::Paused { t_s, .. }
-            | SessionEvent::Resumed { t_s, .. } => self.summary.last_t_s = *t_s,
+            SessionEvent::ModelUpdated { t_s, .. } | SessionEvent::WaitingForRelax { t_s, .. } => {
+                self.summary.last_t_s = *t_s
+            }
+            // Pauses are kept: the record shows when the operator held the session.
+            SessionEvent::Paused { t_s, .. } | SessionEvent::Resumed { t_s, .. } => {
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+            }
             SessionEvent::Stopped { t_s, cause } => {
                 self.flush_samples()?;
                 self.summary.stops.push(RecordedStop {

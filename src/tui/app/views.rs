@@ -153,6 +153,8 @@ pub enum ZeroingResult {
 pub struct ZeroingView {
     /// Zeroed live angle (with the current offset).
     pub live_angle_deg: Option<f64>,
+    /// The offset the live angle has removed (°): the profile's before a capture.
+    pub offset_in_force_deg: f64,
     /// Spread of the capture so far and its limit.
     pub spread_deg: Option<f64>,
     pub spread_limit_deg: f64,
@@ -347,6 +349,10 @@ impl SessionPlan {
     }
 }
 
+/// About how long a calibration trial runs (s): a guarded ramp and a few bumps, 24–38 s
+/// on the shipped subjects (docs/METHOD.md); the plan's estimate before it ends.
+pub const CALIBRATION_ESTIMATE_S: f64 = 30.0;
+
 /// Session screen, filled by [`App::apply`] (plus controller/trajectory names and the
 /// record path from the integration).
 #[derive(Debug, Clone, PartialEq)]
@@ -396,6 +402,11 @@ pub struct SessionView {
     pub target_question: Option<crate::session::events::TargetCheck>,
     /// The calibration trial before the first ILC trial: live, then its fit.
     pub calibration: CalibrationView,
+    /// Overshoot-guard episodes (calibration included) and trials the guard ended.
+    pub guard_episodes: usize,
+    pub guard_ended_trials: usize,
+    /// Times the session was held by "pause after trial".
+    pub pauses: usize,
 }
 
 /// The calibration to the person (docs/METHOD.md) as the Session screen shows it.
@@ -457,6 +468,9 @@ impl Default for SessionView {
             rest_change: None,
             target_question: None,
             calibration: CalibrationView::default(),
+            guard_episodes: 0,
+            guard_ended_trials: 0,
+            pauses: 0,
         }
     }
 }

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, clap::Args)]
 pub struct TuiArgs {
     /// Simulated subject: unimpaired-1, unimpaired-2, stroke-1, stroke-2 or a TOML file.
-    #[arg(long, default_value = "unimpaired-1")]
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
     pub subject: String,
     /// Controller (a profile's own controller, set in the profile, is what its
     /// sessions run).
@@ -41,7 +41,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 6.5)]
     pub speed: f64,
     /// Simulated subject.
-    #[arg(long, default_value = "unimpaired-1")]
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
     pub subject: String,
     /// Controller.
     #[arg(long, value_enum, default_value_t = crate::control::factory::DEFAULT_CONTROLLER)]

@@ -16,7 +16,7 @@ mod records;
 
 pub use args::{DemoArgs, TuiArgs, run_demo, run_interactive};
 pub use profiles::{device_choices, prepare_app, sim_devices};
-pub use records::{EXPORT_FILE, answer, export_record, record_label, replay_from_record};
+pub use records::{answer, export_path, export_record, record_label, replay_from_record};
 
 use super::app::{App, Step, UiCommand};
 use super::run::{EStop, run_tui};

@@ -70,14 +70,33 @@ pub fn record_label(dir: &Path) -> String {
     }
 }
 
-/// The CSV the Summary's export writes, inside the record folder.
-pub const EXPORT_FILE: &str = "export.csv";
+/// Where the Summary's export writes the CSV of the record in `dir`: beside the record,
+/// `NAME.csv` in the records folder (`NAME-2.csv` … when that exists) — records are
+/// never modified and an earlier export is never overwritten, the rule of
+/// `fes-ilc records export`, which writes to the `--out` chosen.
+pub fn export_path(dir: &Path) -> PathBuf {
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "record".into());
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    let mut out = parent.join(format!("{name}.csv"));
+    let mut n = 2;
+    while out.exists() {
+        out = parent.join(format!("{name}-{n}.csv"));
+        n += 1;
+    }
+    out
+}
 
-/// Write the record in `dir` as one tidy CSV ([`EXPORT_FILE`] in the same folder), as
-/// `fes-ilc records export` does.
+/// Write the record in `dir` as one tidy CSV at [`export_path`], as
+/// `fes-ilc records export RECORD --out FILE` does (the same refusal to write inside a
+/// record). Returns the file written.
 pub fn export_record(dir: &Path) -> Result<PathBuf, String> {
     let rec = SessionRecord::load(dir).map_err(|e| e.to_string())?;
-    let out = dir.join(EXPORT_FILE);
+    let out = export_path(dir);
+    crate::headless::overwrite::check_output(&out, &[], &[dir], false)
+        .map_err(|e| format!("{e:#}"))?;
     crate::headless::records_cmd::export_csv(&rec, &out).map_err(|e| format!("{e:#}"))?;
     Ok(out)
 }

@@ -283,10 +283,12 @@ fn calibration_chart(s: &crate::tui::app::SessionView) -> Option<CalibrationChar
     })
 }
 
-/// "session 3:05, ~9:40 left": elapsed session time and a remaining estimate
-/// from the pace so far (trials and rests alike).
+/// "session 3:05, ~9:40 left": elapsed session time and what is left of the plan —
+/// the running trial or rest, the trials and rests to come, and the calibration while
+/// it runs (its length is an estimate). Without a plan, from the pace so far.
 pub fn session_progress(s: &crate::tui::app::SessionView) -> Option<String> {
-    if s.iterations == 0 || s.phase == SessionPhase::NotStarted {
+    let calibrating = s.phase == SessionPhase::NotStarted && s.calibration.running();
+    if s.iterations == 0 || (s.phase == SessionPhase::NotStarted && !calibrating) {
         return None;
     }
     let elapsed = s.session_time_s();
@@ -296,6 +298,25 @@ pub fn session_progress(s: &crate::tui::app::SessionView) -> Option<String> {
     };
     if s.stop.is_some() || matches!(s.phase, SessionPhase::Finished { .. }) {
         return Some(format!("session {}", mm(elapsed)));
+    }
+    if let Some(p) = &s.plan {
+        let n = s.iterations;
+        let rest = s.rest_change.map_or(p.rest_s, |c| c.to_s);
+        let ts = s.sample_period_s;
+        // Trials after the running one (or after the rest), each with the rest before it.
+        let after = |i: usize| n.saturating_sub(i) as f64 * (p.trial_s + rest);
+        let left_s = match s.phase {
+            _ if calibrating => {
+                let t = s.calibration.samples as f64 * ts;
+                (crate::tui::app::CALIBRATION_ESTIMATE_S - t).max(5.0) + rest + p.trial_s + after(1)
+            }
+            SessionPhase::Trial => {
+                s.samples.saturating_sub(s.k) as f64 * ts + after(s.iteration.max(1))
+            }
+            SessionPhase::Rest { remaining_s } => remaining_s + p.trial_s + after(s.iteration + 1),
+            _ => p.trial_s + after(s.iteration + 1),
+        };
+        return Some(format!("session {}, ~{} left", mm(elapsed), mm(left_s)));
     }
     let trial_frac = if s.samples > 0 {
         s.k as f64 / s.samples as f64
@@ -462,7 +483,14 @@ fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &SessionPlan) {
         ]),
         Line::from(vec![
             Span::styled("duration    ", t.dim()),
-            Span::raw(format!("about {}", mm_ss(p.duration_s()))),
+            Span::raw(if app.model.calibrates {
+                format!(
+                    "about {}, a calibration trial first",
+                    mm_ss(p.duration_s() + crate::tui::app::CALIBRATION_ESTIMATE_S + p.rest_s)
+                )
+            } else {
+                format!("about {}", mm_ss(p.duration_s()))
+            }),
         ]),
         Line::from(vec![
             Span::styled("max pulse   ", t.dim()),

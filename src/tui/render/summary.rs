@@ -135,7 +135,8 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let mut lines = Vec::new();
     match s.phase {
         SessionPhase::Finished { completed: true } => {
-            lines.push(Line::from(Span::styled("session completed", t.ok())))
+            lines.push(Line::from(Span::styled("session completed", t.ok())));
+            lines.extend(time_lines(app));
         }
         SessionPhase::Finished { completed: false } => {
             lines.push(Line::from(Span::styled("■ session STOPPED early", t.bad())));
@@ -196,14 +197,15 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             match (&s.export_path, &s.export_error) {
                 (Some(csv), _) => {
                     // Beside the record (the usual case): the file name is enough.
-                    let name = csv
-                        .strip_prefix(p.as_str())
-                        .map(|n| n.trim_start_matches('/'))
-                        .unwrap_or(csv);
-                    lines.push(Line::from(Span::styled(
-                        format!("CSV written: {name}"),
-                        t.ok(),
-                    )))
+                    let parent = std::path::Path::new(p).parent();
+                    let csv_path = std::path::Path::new(csv);
+                    let text = match (parent, csv_path.parent(), csv_path.file_name()) {
+                        (Some(a), Some(b), Some(n)) if a == b => {
+                            format!("CSV written beside the record: {}", n.to_string_lossy())
+                        }
+                        _ => format!("CSV written: {csv}"),
+                    };
+                    lines.push(Line::from(Span::styled(text, t.ok())))
                 }
                 (None, Some(e)) => lines.push(Line::from(Span::styled(
                     format!("CSV export: {e}"),
@@ -250,6 +252,44 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
 /// What "converged" means, under the convergence line (dropped first when short of room).
 const CONVERGENCE_NOTE: &str = "(MSE ≤ 20 % of peak, after it)";
 
+/// How long the session ran (session time, from its first trial, the calibration's
+/// when one ran), how long it stimulated (calibration included) and how widely, and the
+/// safety events: overshoot-guard episodes and pauses. The same definitions as the
+/// record and its report.
+fn time_lines(app: &App) -> Vec<Line<'static>> {
+    let s = &app.session;
+    let pw = s.history.iter().flat_map(|h| h.pw_us.iter().map(|p| p.1));
+    let (peak, on) = pw.fold((0.0f64, 0usize), |(m, n), x| {
+        (m.max(x), n + usize::from(x > 0.0))
+    });
+    let cal = s.calibration.stimulating_samples;
+    let mut stim = format!(
+        "stimulation {}",
+        crate::report::clock_short((on + cal) as f64 * s.sample_period_s)
+    );
+    if cal > 0 {
+        stim.push_str(&format!(
+            " (calibration {:.0} s)",
+            cal as f64 * s.sample_period_s
+        ));
+    }
+    vec![
+        Line::from(format!(
+            "duration {} · peak {peak:.0} µs",
+            crate::report::clock_short(s.session_time_s())
+        )),
+        Line::from(stim),
+        Line::from(format!(
+            "overshoot guard {} · pauses {}",
+            match s.guard_ended_trials {
+                0 => format!("{} episode(s)", s.guard_episodes),
+                n => format!("{} episode(s), ended {n} trial(s)", s.guard_episodes),
+            },
+            s.pauses
+        )),
+    ]
+}
+
 /// What a stopped session did: cause, time, completed trials, duration, peak pulse
 /// width and total stimulation time (from the traces the app kept).
 fn stopped_lines(app: &App) -> Vec<Line<'static>> {
@@ -267,17 +307,7 @@ fn stopped_lines(app: &App) -> Vec<Line<'static>> {
         s.metrics.len(),
         s.iterations
     )));
-    let pw = s.history.iter().flat_map(|h| h.pw_us.iter().map(|p| p.1));
-    let (peak, on) = pw.fold((0.0f64, 0usize), |(m, n), x| {
-        (m.max(x), n + usize::from(x > 0.0))
-    });
-    v.push(Line::from(format!(
-        "duration {:.1} s · peak {peak:.0} µs",
-        s.session_time_s()
-    )));
-    v.push(Line::from(format!(
-        "stimulation time {:.1} s",
-        on as f64 * s.sample_period_s
-    )));
+    v.extend(time_lines(app));
+
     v
 }

@@ -28,6 +28,12 @@ impl App {
             self.status.output = Output::Armed;
             s.pulse_width_us = 0.0;
         }
+        // The Summary counts the guard's episodes (calibration included).
+        match ev {
+            SessionEvent::OvershootGuard { .. } => s.guard_episodes += 1,
+            SessionEvent::GuardEndedTrial { .. } => s.guard_ended_trials += 1,
+            _ => {}
+        }
         match ev {
             SessionEvent::WaitingForRelax { t_s, angle_rad, .. } => {
                 s.waiting_for_relax_deg = Some(angle_rad.to_degrees());
@@ -57,7 +63,11 @@ impl App {
                     s.beta = None;
                     s.update_ms = None;
                     s.pause_requested = false;
-                    s.t0_s = *t_s;
+                    // Session time from the session's first trial: the calibration's
+                    // when one ran (its trial 1 keeps that origin).
+                    if *iteration == 0 || s.calibration.samples == 0 {
+                        s.t0_s = *t_s;
+                    }
                     s.stop = None;
                     s.fatigue = None;
                     s.rest_change = None;
@@ -216,6 +226,7 @@ impl App {
                 s.t_s = *t_s;
             }
             SessionEvent::Paused { t_s, .. } => {
+                s.pauses += 1;
                 s.phase = SessionPhase::Paused;
                 s.pause_requested = true;
                 s.t_s = *t_s;

@@ -46,12 +46,14 @@ pub(super) fn zeroing(app: &mut App, z: &ZeroingEvent) {
     match z {
         ZeroingEvent::Progress {
             live_angle_deg,
+            offset_in_force_deg,
             spread_deg,
             rate_hz,
             fraction,
         } => {
             let v = &mut app.zeroing;
             v.live_angle_deg = Some(*live_angle_deg);
+            v.offset_in_force_deg = *offset_in_force_deg;
             v.spread_deg = Some(*spread_deg);
             v.rate_hz = Some(*rate_hz);
             v.progress = Some(*fraction);
@@ -63,11 +65,11 @@ pub(super) fn zeroing(app: &mut App, z: &ZeroingEvent) {
             ..
         } => {
             let v = &mut app.zeroing;
-            let prev = match &v.result {
-                Some(ZeroingResult::Accepted { offset_deg, .. }) => *offset_deg,
-                _ => 0.0,
-            };
+            // The live angle had the offset in force removed (the profile's, or an
+            // earlier capture's): now the new one instead, subtracted once.
+            let prev = v.offset_in_force_deg;
             v.live_angle_deg = v.live_angle_deg.map(|a| a + prev - offset_deg);
+            v.offset_in_force_deg = *offset_deg;
             v.spread_deg = Some(*spread_deg);
             v.rate_hz = Some(*rate_hz);
             v.progress = None;

@@ -25,6 +25,9 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             app.session.record_path = record_dir.as_ref().map(|p| p.display().to_string());
             // A new session: its calibration (if any) and findings come with it.
             app.session.calibration = Default::default();
+            app.session.guard_episodes = 0;
+            app.session.guard_ended_trials = 0;
+            app.session.pauses = 0;
             app.session.fatigue = None;
             app.session.rest_change = None;
             if app.demo {
