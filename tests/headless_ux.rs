@@ -285,3 +285,57 @@ fn the_documented_script_example_passes_the_check() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// A headless session on a new person says what it does before iteration 1: the
+/// zeroing, the calibration trial (start, progress, fit), and that the model fits this
+/// arm poorly before calibration (its test error far above 1e-3 rad²).
+#[test]
+fn run_json_reports_zeroing_calibration_and_a_poor_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .current_dir(root)
+        .args([
+            "run",
+            "--subject",
+            "assets/subjects/moderate-stroke.toml",
+            "--model",
+            "pretrained-model.json",
+            "--iterations",
+            "1",
+            "--json",
+            "--record",
+        ])
+        .arg(tmp.path().join("r"))
+        .env("FES_ILC_MODELS", tmp.path().join("m"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let has = |event: &str, stage: Option<&str>| {
+        lines
+            .iter()
+            .position(|v| v["event"] == event && stage.is_none_or(|s| v["stage"] == s))
+    };
+    let zero = has("zeroing", None).expect("a zeroing line");
+    let started = has("calibration", Some("started")).expect("calibration started");
+    let progress = has("calibration", Some("progress")).expect("calibration progress");
+    let fitted = has("calibration", Some("fitted")).expect("calibration fitted");
+    let first = has("iteration", None).expect("iteration 1");
+    assert!(zero < started && started < progress && progress < fitted && fitted < first);
+    let warning = has("warning", None).expect("a poor-model warning");
+    assert!(lines[warning]["message"].as_str().unwrap().contains("1e-3"));
+    // Session time starts at 0 with the session.
+    assert!(
+        lines[started]["t_s"].as_f64().unwrap() < 5.0,
+        "{}",
+        lines[started]
+    );
+}

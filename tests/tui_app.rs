@@ -404,10 +404,15 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
             device: "sim:unimpaired-1".into()
         }]
     );
-    // The header names it at once.
-    assert_eq!(a.status.subject_id.as_deref(), Some("S-019"));
-    assert_eq!(a.status.max_pw_us, 550.0);
-    // A subject file, right arm.
+    // The header names it once the workflow has created it (a refusal leaves the
+    // header as it was).
+    assert_eq!(a.status.subject_id.as_deref(), Some("S-017"));
+    assert_eq!(
+        a.subject.pending.as_ref().map(|p| p.0.as_str()),
+        Some("S-019")
+    );
+    a.subject.pending = None;
+    // A shipped subject file, right arm.
     update(&mut a, Msg::Key(ch('n')));
     for c in "S-020".chars() {
         update(&mut a, Msg::Key(ch(c)));
@@ -417,13 +422,8 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
         update(&mut a, Msg::Key(key(KeyCode::Down)));
     }
     update(&mut a, Msg::Key(key(KeyCode::Enter)));
-    assert_eq!(
-        a.prompt.as_ref().unwrap().kind,
-        PromptKind::SubjectFile { id: "S-020".into() }
-    );
-    for c in "arm.toml".chars() {
-        update(&mut a, Msg::Key(ch(c)));
-    }
+    let first = a.picker.as_ref().unwrap().values[0].clone();
+    assert!(first.starts_with("assets/subjects/"), "{first}");
     update(&mut a, Msg::Key(key(KeyCode::Enter)));
     update(&mut a, Msg::Key(key(KeyCode::Down)));
     assert_eq!(
@@ -431,7 +431,7 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
         vec![
             UiCommand::CreateProfile {
                 id: "S-020".into(),
-                device: "sim:arm.toml".into()
+                device: format!("sim:{first}")
             },
             UiCommand::EditProfile {
                 id: "S-020".into(),
@@ -440,7 +440,6 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
             }
         ]
     );
-    assert_eq!(a.status.arm.as_deref(), Some("right arm"));
     // Tab cancels; an empty Enter does nothing.
     update(&mut a, Msg::Key(ch('n')));
     update(&mut a, Msg::Key(key(KeyCode::Tab)));

@@ -160,7 +160,16 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 c.software_version,
                 c.seed.map_or("-".into(), |s| s.to_string())
             );
-            println!("samples     {}", r.samples.len());
+            // The calibration trial's samples are in their own file: counted too.
+            let cal = std::fs::read_to_string(r.dir.join(crate::session::record::CALIBRATION_FILE))
+                .map_or(0, |t| t.lines().count().saturating_sub(1));
+            match cal {
+                0 => println!("samples     {}", r.samples.len()),
+                n => println!(
+                    "samples     {} (and {n} of the calibration trial)",
+                    r.samples.len()
+                ),
+            }
             println!();
             println!(
                 "{:>4} {:>12} {:>10} {:>12} {:>11}",

@@ -747,20 +747,17 @@ pub fn step_line(rep: Reporter, step: Option<usize>, ev: &WorkflowEvent) {
             json!({"event": "zeroing", "accepted": false, "message": reason}),
             format!("zeroing rejected: {reason}"),
         ),
-        WorkflowEvent::Session(SessionEvent::TrialStarted {
+        // The calibration trial's first sample: it has no TrialStarted of its own.
+        WorkflowEvent::Session(SessionEvent::Sample {
             iteration: 0,
-            samples,
+            k: 1,
             t_s,
             ..
-        }) => {
-            let secs = *samples as f64 * crate::signal::TS_S;
-            (
-                json!({"event": "calibration", "stage": "started", "t_s": t_s, "duration_s": secs}),
-                format!(
-                    "calibration trial: {secs:.0} s of guarded stimulation to fit the model to this arm…"
-                ),
-            )
-        }
+        }) => (
+            json!({"event": "calibration", "stage": "started", "t_s": t_s}),
+            "calibration trial: a guarded ramp and short pulses fit the model to this arm…"
+                .to_string(),
+        ),
         WorkflowEvent::Session(SessionEvent::Sample {
             iteration: 0,
             k,

@@ -97,3 +97,50 @@ pub fn calibrates(policy: CalibratePolicy, model: &HammersteinModel, person: &Pe
         CalibratePolicy::Auto => model.calibration.is_none() && !own_model,
     }
 }
+
+#[cfg(test)]
+mod new_person_tests {
+    use super::*;
+    use crate::model::pretrain::PretrainConfig;
+    use crate::profile::{ArmSide, Profile};
+    use crate::workflow::model::profile_pretrain_config;
+
+    #[test]
+    fn only_a_builtin_subject_is_known_everyone_else_gets_the_population_prior() {
+        let base = PretrainConfig {
+            signals: 100,
+            subjects: vec!["unimpaired-1".into()],
+            ..PretrainConfig::default()
+        };
+        for (device, known) in [
+            ("sim:stroke-1", Some("stroke-1")),
+            ("sim", Some("unimpaired-1")),
+            ("sim:assets/subjects/moderate-stroke.toml", None),
+            ("serial:/dev/ttyUSB0", None),
+            ("rehastim2:/dev/ttyUSB0", None),
+        ] {
+            let mut p = Profile::new_sim("S-1", "stroke-1", ArmSide::Left).unwrap();
+            p.device.stimulator = device.into();
+            let pc = profile_pretrain_config(&p, &base);
+            match known {
+                Some(name) => {
+                    assert_eq!(
+                        person_of(device, "unimpaired-1"),
+                        Person::Builtin(name.into())
+                    );
+                    assert_eq!(pc.subjects, vec![name.to_string()], "{device}");
+                    assert!(pc.population.is_none(), "{device}");
+                }
+                None => {
+                    assert_eq!(person_of(device, "unimpaired-1"), Person::New, "{device}");
+                    // Never pretrained on the very arm it is then used on.
+                    assert!(pc.subjects.is_empty(), "{device}: {:?}", pc.subjects);
+                    assert!(pc.population.is_some(), "{device}");
+                }
+            }
+        }
+        assert!(poor_model_warning(Some(1.48e-1)).is_some());
+        assert!(poor_model_warning(Some(1.2e-3)).is_none());
+        assert!(poor_model_warning(None).is_none());
+    }
+}

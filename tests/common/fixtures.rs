@@ -153,6 +153,7 @@ fn fields(max_pw: u16, arm: &str) -> Vec<(String, String)> {
 pub fn fill_subject(a: &mut App) {
     a.subject = SubjectView {
         pending: None,
+        in_use: Some("S-017".into()),
         profiles: vec![
             ProfileItem {
                 id: "S-017".into(),
