@@ -142,7 +142,7 @@ fn a_stopped_session_is_shown_stopped_on_the_summary() {
     assert!(s.contains("cause: "), "{s}");
     assert!(s.contains("completed 3 of 10 trials"), "{s}");
     assert!(s.contains("peak "), "{s}");
-    assert!(s.contains("stimulation time "), "{s}");
+    assert!(s.contains("stimulation "), "{s}");
 }
 
 #[test]

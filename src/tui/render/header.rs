@@ -32,6 +32,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     // Before a choice, a profile the list does not show (the built-in simulated subject
     // behind a directory of profiles) is not named as if it were the subject.
     let unlisted = app.subject.chosen.is_none()
+        && !app.subject.profiles.is_empty()
         && st
             .subject_id
             .as_ref()
