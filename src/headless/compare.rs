@@ -1,4 +1,4 @@
-//! `fes-ilc compare` (issue 7): every controller on every simulated subject for several
+//! `fes-ilc compare`: every controller on every simulated subject for several
 //! trajectories, fatigue and sensor noise on, in parallel; the paper's Tables 3–5 for
 //! this simulation next to the paper's human figures.
 
@@ -99,6 +99,7 @@ pub fn run_case(
     let started = std::time::Instant::now();
     let ra = RunArgs {
         unreachable: crate::session::events::UnreachableAction::Keep,
+        no_day_check: false,
         subject: subject.name.clone(),
         controller,
         trajectory: trajectory.clone(),
@@ -126,6 +127,8 @@ pub fn run_case(
         current_ma: None,
         frequency_hz: None,
         channel: None,
+        protocol: None,
+        probes: crate::session::probe::ProbePolicy::None,
     };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         run_session_with(

@@ -316,18 +316,20 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
+        "{:<17} {:>3} {:<24} {:<8} {:>5} {:<22} {:<10} {:<17} {:>6} {:>6} {:>6} {:>4} {:>11} {:>7} {:>7} {:>9} {:>8} {:>5}  fatigue",
         "started (UTC)",
         "day",
-        "trajectory",
+        "protocol / trajectory",
         "ctrl",
         "tri.",
         "status",
         "model",
+        "new-day check",
         "final°",
         "best°",
         "‖e‖",
         "conv",
+        "probe b/a°",
         "pulses",
         "stim s",
         "mean/max",
@@ -343,19 +345,28 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<17} {:>3} {:<14} {:<8} {:>5} {:<22} {:<10} {:>6} {:>6} {:>6} {:>4} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
+            "{:<17} {:>3} {:<24} {:<8} {:>5} {:<22} {:<10} {:<17} {:>6} {:>6} {:>6} {:>4} {:>11} {:>7} {:>7.1} {:>9} {:>8} {:>5}  {}",
             r.started.get(..16).unwrap_or(&r.started).replace('T', " "),
             r.programme_day,
-            r.trajectory,
+            match &r.protocol {
+                Some(p) => format!("{p} / {}", r.trajectory),
+                None => r.trajectory.clone(),
+            },
             r.controller,
             format!("{}/{}", r.trials_completed, r.trials_planned),
             status,
             r.model.map_or("-".into(), |m| m.to_string()),
+            day_check_cell(r.day_check.as_ref()),
             opt(r.final_rmse_deg, 2),
             opt(r.best_rmse_deg, 2),
             opt(r.final_normalised_error, 3),
             r.convergence_iteration
                 .map_or("-".into(), |i| i.to_string()),
+            format!(
+                "{}/{}",
+                opt(r.probe_before_rmse_deg, 1),
+                opt(r.probe_after_rmse_deg, 1)
+            ),
             r.dose.pulses,
             r.dose.stimulation_s,
             format!(
@@ -368,6 +379,19 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
         );
     }
     s
+}
+
+/// The new-day check in a few characters: decision, threshold and gain shift.
+pub fn day_check_cell(c: Option<&crate::session::day_check::DayCheck>) -> String {
+    let pc = |v: Option<f64>| v.map_or("?".into(), |v| format!("{:+.0}", 100.0 * v));
+    c.map_or("-".into(), |c| {
+        format!(
+            "{} {}/{}%",
+            c.decision,
+            pc(c.threshold_shift),
+            pc(c.gain_shift)
+        )
+    })
 }
 
 /// What `records export` was asked for.

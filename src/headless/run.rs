@@ -107,6 +107,10 @@ pub struct RunArgs {
     /// the arm reached, or `keep` the target (never reported as fatigue).
     #[arg(long, value_enum, default_value_t = crate::session::events::UnreachableAction::Stop)]
     pub unreachable: crate::session::events::UnreachableAction,
+    /// Skip the new-day check: start from a model calibrated in an earlier session
+    /// without checking it on the arm first (docs/METHOD.md, "A new day").
+    #[arg(long)]
+    pub no_day_check: bool,
     /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
     #[arg(long)]
     pub current_ma: Option<f64>,
@@ -121,6 +125,15 @@ pub struct RunArgs {
     /// (docs/FORMATS.md). Stimulation never waits for a consumer.
     #[arg(long)]
     pub lsl: bool,
+    /// A protocol (docs/FORMATS.md, "Protocols"): `paper`, `southampton` or a protocol
+    /// file. Its trajectory, repetitions, trial and rest lengths and probes replace
+    /// --trajectory, --iterations, --trial-s, --rest-s and --probes.
+    #[arg(long)]
+    pub protocol: Option<String>,
+    /// Unassisted probe trials (output off, the person follows the target alone):
+    /// before the first trial, after the last, both, or none.
+    #[arg(long, value_enum, default_value_t = crate::session::probe::ProbePolicy::None)]
+    pub probes: crate::session::probe::ProbePolicy,
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
@@ -184,6 +197,22 @@ impl RunArgs {
 /// Every argument check that needs no model: done before pretraining (which can take
 /// a minute), so a typo is reported at once.
 impl RunArgs {
+    /// Take the protocol's session shape (`--protocol`) in place of the flags'.
+    pub fn apply_protocol(&mut self) -> anyhow::Result<()> {
+        let Some(spec) = &self.protocol else {
+            return Ok(());
+        };
+        let p = crate::profile::protocol::Protocol::resolve(spec, None)
+            .map_err(|m| anyhow::anyhow!("--protocol {m}"))?;
+        self.trajectory = p.trajectory.parse()?;
+        self.iterations = p.repetitions;
+        self.trial_s = p.trial_s;
+        self.rest_s = p.rest_s;
+        self.max_rest_s = Some(p.longest_rest_s());
+        self.probes = p.probes;
+        Ok(())
+    }
+
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
         let params = SubjectParams::resolve(&self.subject)?;
         let spec: DeviceSpec = self.device.parse()?;
@@ -334,6 +363,11 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         },
         overshoot_margin_deg: a.overshoot_margin_deg,
         unreachable: a.unreachable,
+        day_check: !a.no_day_check,
+        probes: a.probes,
+        protocol: a.protocol.as_ref().map(|p| {
+            crate::profile::protocol::Protocol::resolve(p, None).map_or(p.clone(), |p| p.name)
+        }),
     }
 }
 
@@ -364,7 +398,16 @@ pub fn attach_devices(
     a: &RunArgs,
     params: &SubjectParams,
 ) -> anyhow::Result<()> {
-    let opened = open_profile_devices(&bench.profile, params, a.seed, !a.no_fatigue, &bench.estop)?;
+    let before =
+        crate::workflow::sessions_before(bench.settings.records.as_deref(), &bench.profile.id);
+    let opened = open_profile_devices(
+        &bench.profile,
+        params,
+        a.seed,
+        !a.no_fatigue,
+        &bench.estop,
+        before,
+    )?;
     for note in &opened.notes {
         eprintln!("fes-ilc: note: {}: {note}", opened.name);
     }
@@ -419,32 +462,6 @@ pub(crate) fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
 
-/// JSON lines for the iteration-level events; samples are left out (they go to records).
-/// Hidden fault injection for the tests of the panic path (docs/SAFETY.md, "Panics"):
-/// `engine` panics in the control loop's thread, `thread` in a thread of its own, at
-/// the 50th sample of the first trial. Harmless by construction: a panic only stops.
-const TEST_PANIC_ENV: &str = "FES_ILC_TEST_PANIC";
-
-fn test_panic(where_: &str, ev: &SessionEvent) {
-    if let SessionEvent::Sample {
-        iteration: 1,
-        k: 50,
-        ..
-    } = ev
-    {
-        match where_ {
-            "engine" => panic!("test panic in the control loop ({TEST_PANIC_ENV})"),
-            "thread" => {
-                let _ = std::thread::spawn(|| {
-                    panic!("test panic in a worker thread ({TEST_PANIC_ENV})")
-                })
-                .join();
-            }
-            _ => {}
-        }
-    }
-}
-
 /// The fatigue finding as a `fatigue_suspected` JSON line, or in text with its advice.
 pub(crate) fn fatigue_line(
     rep: Reporter,
@@ -473,6 +490,23 @@ pub(crate) fn rest_line(rep: Reporter, step: Option<usize>, c: &crate::session::
     rep.progress(v);
     if !rep.json {
         println!("  ⏱ {c}");
+    }
+}
+
+/// The new-day check's decision as a `day_checked` JSON line (every number), or one
+/// line of text.
+pub(crate) fn day_check_line(
+    rep: Reporter,
+    step: Option<usize>,
+    c: &crate::session::day_check::DayCheck,
+) {
+    let mut v = json!({"event": "day_checked", "check": c, "message": c.message()});
+    if let Some(s) = step {
+        v["step"] = json!(s);
+    }
+    rep.progress(v);
+    if !rep.json {
+        println!("  ☀ {}", c.message());
     }
 }
 
@@ -514,6 +548,7 @@ pub(crate) fn rests_text(changes: &[crate::session::rest::RestChange]) -> Option
     ))
 }
 
+/// JSON lines for the iteration-level events; samples are left out (they go to records).
 struct JsonProgress(Reporter);
 impl EventSink for JsonProgress {
     fn emit(&mut self, ev: SessionEvent) {
@@ -535,6 +570,7 @@ impl EventSink for JsonProgress {
             })),
             SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
             SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
+            SessionEvent::DayChecked { check, .. } => day_check_line(self.0, None, check),
             SessionEvent::WaitingForRelax { iteration, angle_rad, .. } => {
                 relax_line(self.0, None, *iteration, *angle_rad)
             }
@@ -577,6 +613,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         a.record = records_flag.map(PathBuf::from);
     }
     let rep = Reporter::new(a.json);
+    a.apply_protocol()?;
     let (params, _) = a.validate()?;
     // SIGINT / SIGTERM / SIGHUP stop stimulation at once (the STOP goes to the device
     // from the signal thread); the engine then ends the session and the record says why.
@@ -624,12 +661,8 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     let mut progress = JsonProgress(rep);
-    let inject = std::env::var(TEST_PANIC_ENV).ok();
     let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| match ev {
         WorkflowEvent::Session(e) => {
-            if let Some(where_) = inject.as_deref() {
-                test_panic(where_, &e);
-            }
             step_line(rep, None, &WorkflowEvent::Session(e.clone()));
             progress.emit(e);
         }
@@ -664,9 +697,11 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         "update_ms_max": out.update_ms.iter().cloned().fold(0.0, f64::max),
         "overshoot_guard_episodes": out.overshoot_guard_episodes,
         "calibration": out.calibration,
+        "day_check": out.day_check,
         "target": out.target,
         "fatigue": out.fatigue.map(crate::session::fatigue::FatigueNote::from),
         "rest_changes": out.rest_changes,
+        "probes": out.probes,
         "model_hash": model_hash,
         "record": record_dir.as_ref().map(|d| d.display().to_string()),
         "report": done.report.as_ref().map(|d| d.display().to_string()),
@@ -706,6 +741,12 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         }
         if let Some(r) = rests_text(&out.rest_changes) {
             println!("{r}");
+        }
+        for p in &out.probes {
+            println!(
+                "probe {} (output off): RMSE {:.2}° · max |e| {:.2}° · {}",
+                p.when, p.rmse_deg, p.max_abs_error_deg, p.file
+            );
         }
         println!(
             "mean RMSE {:.2}° · final RMSE {:.2}° · best {:.2}° (iteration {}) · {}",

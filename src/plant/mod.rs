@@ -7,12 +7,14 @@
 //! engineering estimates (docs/SUBJECT.md), not the identified values of Freeman et al. 2009.
 
 pub mod arm;
+pub mod day_change;
 pub mod goniometer;
 pub mod muscle;
 pub mod shipped;
 pub mod subject;
 
 pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
+pub use day_change::{DayChange, DayShift};
 pub use goniometer::Goniometer;
 pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};
 pub use shipped::shipped_subject_files;

@@ -3,13 +3,14 @@
 
 pub mod calibration;
 pub mod config;
+pub mod day_check;
 pub mod electrode_check;
 pub mod engine;
 pub mod events;
 pub mod fatigue;
 pub mod output_chain;
 pub mod overshoot;
-pub mod prior_check;
+pub mod probe;
 pub mod record;
 pub mod rest;
 pub mod safety;

@@ -4,8 +4,9 @@
 use super::dose::{DoseCounter, PulseSettings};
 use super::format::ModelSource;
 use super::format::{
-    CALIBRATION_FILE, CALIBRATION_ITERATION, FLUSH_EVERY_SAMPLES, ITERATIONS_HEADER, RecordConfig,
-    RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER,
+    CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES,
+    ITERATIONS_HEADER, IterationRow, RecordConfig, RecordStatus, RecordSummary, RecordedStop,
+    SAMPLES_HEADER, SampleRow, csv_line,
 };
 use super::lock::try_lock;
 use crate::files::{atomic_write, ensure_private_dir};
@@ -26,8 +27,13 @@ pub struct RecordWriter {
     events: File,
     /// `calibration.csv`, opened with the first calibration sample.
     calibration: Option<File>,
+    /// `day_check.csv`, and whether iteration-0 samples are the new-day check's.
+    day_check: Option<File>,
+    in_day_check: bool,
+    /// The probe file being written (`probe-before.csv` …), between its start and end.
+    probe: Option<File>,
     /// Complete sample lines not yet written.
-    pending: String,
+    pending: Vec<u8>,
     pending_rows: usize,
     summary: RecordSummary,
     metrics: Vec<IterationMetrics>,
@@ -121,6 +127,13 @@ impl RecordWriter {
             model: None,
             final_normalised_error: None,
             dose: None,
+            day_check: None,
+            probes: vec![],
+            protocol: cfg
+                .extra
+                .get("protocol")
+                .and_then(|v| v.as_str())
+                .map(str::to_string),
         };
         let mut w = Self {
             dir,
@@ -128,7 +141,10 @@ impl RecordWriter {
             iterations,
             events,
             calibration: None,
-            pending: String::with_capacity(1024),
+            day_check: None,
+            in_day_check: false,
+            probe: None,
+            pending: Vec::with_capacity(1024),
             pending_rows: 0,
             summary,
             metrics: Vec::new(),
@@ -158,23 +174,29 @@ impl RecordWriter {
                 pulse_width_us,
                 control_signal,
             } if *iteration == CALIBRATION_ITERATION => {
-                let line = format!(
-                    "{iteration},{k},{},{},{},{},{}\n",
-                    num(*t_s),
-                    num(desired_rad.to_degrees()),
-                    num(angle_rad.to_degrees()),
-                    num(*pulse_width_us),
-                    num(*control_signal)
-                );
-                let file = match &mut self.calibration {
+                let line = csv_line(&SampleRow {
+                    iteration: *iteration,
+                    k: *k,
+                    t_s: *t_s,
+                    desired_deg: desired_rad.to_degrees(),
+                    angle_deg: angle_rad.to_degrees(),
+                    pulse_width_us: *pulse_width_us,
+                    control_signal: *control_signal,
+                })?;
+                let (slot, name) = if self.in_day_check {
+                    (&mut self.day_check, DAY_CHECK_FILE)
+                } else {
+                    (&mut self.calibration, CALIBRATION_FILE)
+                };
+                let file = match slot {
                     Some(f) => f,
                     None => {
-                        let mut f = private_file(&self.dir.join(CALIBRATION_FILE), true)?;
+                        let mut f = private_file(&self.dir.join(name), true)?;
                         f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
-                        self.calibration.insert(f)
+                        slot.insert(f)
                     }
                 };
-                file.write_all(line.as_bytes())?;
+                file.write_all(&line)?;
                 self.dose.add(*pulse_width_us);
                 self.summary.last_t_s = *t_s;
                 return Ok(());
@@ -188,16 +210,15 @@ impl RecordWriter {
                 pulse_width_us,
                 control_signal,
             } => {
-                use std::fmt::Write as _;
-                let _ = writeln!(
-                    self.pending,
-                    "{iteration},{k},{},{},{},{},{}",
-                    num(*t_s),
-                    num(desired_rad.to_degrees()),
-                    num(angle_rad.to_degrees()),
-                    num(*pulse_width_us),
-                    num(*control_signal)
-                );
+                self.pending.extend(csv_line(&SampleRow {
+                    iteration: *iteration,
+                    k: *k,
+                    t_s: *t_s,
+                    desired_deg: desired_rad.to_degrees(),
+                    angle_deg: angle_rad.to_degrees(),
+                    pulse_width_us: *pulse_width_us,
+                    control_signal: *control_signal,
+                })?);
                 self.pending_rows += 1;
                 self.dose.add(*pulse_width_us);
                 self.summary.samples += 1;
@@ -211,6 +232,56 @@ impl RecordWriter {
                 // Countdown ticks carry nothing worth keeping.
                 return Ok(());
             }
+            SessionEvent::ProbeSample {
+                when,
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                pulse_width_us,
+            } => {
+                let line = csv_line(&SampleRow {
+                    iteration: 0,
+                    k: *k,
+                    t_s: *t_s,
+                    desired_deg: desired_rad.to_degrees(),
+                    angle_deg: angle_rad.to_degrees(),
+                    pulse_width_us: *pulse_width_us,
+                    control_signal: 0.0,
+                })?;
+                let file = match &mut self.probe {
+                    Some(f) => f,
+                    None => {
+                        let mut f = private_file(&self.dir.join(when.file()), false)?;
+                        f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                        self.probe.insert(f)
+                    }
+                };
+                file.write_all(&line)?;
+                self.dose.add(*pulse_width_us);
+                self.summary.last_t_s = *t_s;
+                return Ok(());
+            }
+            SessionEvent::ProbeStarted { when, t_s, .. } => {
+                let mut f = private_file(&self.dir.join(when.file()), false)?;
+                f.write_all(format!("{SAMPLES_HEADER}\n").as_bytes())?;
+                self.probe = Some(f);
+                self.summary.last_t_s = *t_s;
+            }
+            SessionEvent::ProbeEnded { when, t_s, metrics } => {
+                if let Some(f) = self.probe.take() {
+                    f.sync_all()?;
+                }
+                self.summary
+                    .probes
+                    .retain(|p: &crate::session::probe::ProbeResult| p.when != *when);
+                self.summary
+                    .probes
+                    .push(crate::session::probe::ProbeResult::of(*when, metrics));
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
             SessionEvent::TrialStarted { t_s, .. } => {
                 self.flush_samples()?;
                 self.summary.last_t_s = *t_s;
@@ -218,20 +289,8 @@ impl RecordWriter {
             SessionEvent::TrialEnded { t_s, metrics, .. } => {
                 self.flush_samples()?;
                 let m = metrics;
-                self.iterations.write_all(
-                    format!(
-                        "{},{},{},{},{},{},{},{}\n",
-                        m.iteration,
-                        num(*t_s),
-                        num(m.mse_rad2),
-                        num(m.rmse_rad),
-                        num(m.rmse_deg),
-                        num(m.max_abs_error_rad),
-                        num(m.max_abs_error_deg),
-                        num(m.normalised_error)
-                    )
-                    .as_bytes(),
-                )?;
+                self.iterations
+                    .write_all(&csv_line(&IterationRow::new(*t_s, m))?)?;
                 self.metrics.push(*m);
                 self.summary.iterations_completed = self.metrics.len();
                 self.summary.final_normalised_error =
@@ -254,6 +313,20 @@ impl RecordWriter {
                     f.sync_data()?;
                 }
                 self.summary.calibration = Some(report.clone());
+                self.summary.last_t_s = *t_s;
+                self.write_event_line(ev)?;
+                return self.write_summary();
+            }
+            SessionEvent::DayCheckStarted { t_s } => {
+                self.in_day_check = true;
+                self.summary.last_t_s = *t_s;
+            }
+            SessionEvent::DayChecked { t_s, check } => {
+                self.in_day_check = false;
+                if let Some(f) = &mut self.day_check {
+                    f.sync_data()?;
+                }
+                self.summary.day_check = Some(check.clone());
                 self.summary.last_t_s = *t_s;
                 self.write_event_line(ev)?;
                 return self.write_summary();
@@ -347,7 +420,11 @@ impl RecordWriter {
         if let serde_json::Value::Object(m) = &mut v {
             // y_d is in samples.csv; keep the event line short.
             if m.remove("desired_rad").is_some() {
-                m.insert("desired_in".into(), "samples.csv".into());
+                let file = match ev {
+                    SessionEvent::ProbeStarted { when, .. } => when.file(),
+                    _ => "samples.csv",
+                };
+                m.insert("desired_in".into(), file.into());
             }
             if let SessionEvent::Stopped { cause, .. } = ev {
                 m.insert("message".into(), cause.to_string().into());
@@ -366,7 +443,7 @@ impl RecordWriter {
     /// Write buffered sample rows (whole lines, one write call).
     pub fn flush_samples(&mut self) -> io::Result<()> {
         if !self.pending.is_empty() {
-            self.samples.write_all(self.pending.as_bytes())?;
+            self.samples.write_all(&self.pending)?;
             self.pending.clear();
             self.pending_rows = 0;
         }
@@ -386,8 +463,15 @@ impl RecordWriter {
     /// The dose so far, and the model's source once a trial has run on it.
     fn refresh_summary(&mut self) {
         self.summary.dose = Some(self.dose.dose());
+        let adapted = self
+            .summary
+            .day_check
+            .as_ref()
+            .is_some_and(|c| c.decision == crate::session::day_check::DayDecision::Adapt);
         self.summary.model = if self.summary.calibration.is_some() {
             Some(ModelSource::Calibrated)
+        } else if adapted && (self.summary.iterations_completed > 0 || self.done) {
+            Some(ModelSource::Adapted)
         } else if self.summary.iterations_completed > 0 || self.done {
             Some(ModelSource::Reused)
         } else {
@@ -492,15 +576,5 @@ impl Drop for RecordWriter {
             // Best effort: keep what we have and say it was interrupted.
             let _ = self.close(RecordStatus::Interrupted);
         }
-    }
-}
-
-/// Shortest exact decimal for a finite number; `NaN` as empty (missing) field.
-fn num(x: f64) -> String {
-    if x.is_finite() {
-        let s = format!("{x}");
-        if s == "-0" { "0".into() } else { s }
-    } else {
-        String::new()
     }
 }

@@ -18,6 +18,7 @@ impl App {
             ev,
             SessionEvent::WaitingForRelax { .. }
                 | SessionEvent::Calibrated { .. }
+                | SessionEvent::DayChecked { .. }
                 | SessionEvent::TargetChecked { .. }
                 | SessionEvent::TargetQuestion { .. }
                 | SessionEvent::GuardEndedTrial { .. }
@@ -160,6 +161,20 @@ impl App {
                 self.model.calibration = Some(report.fit.clone());
                 self.model.calibrates = false;
             }
+            SessionEvent::DayCheckStarted { t_s } => {
+                s.calibration = Default::default();
+                s.day_check_running = true;
+                s.day_check = None;
+                s.t_s = *t_s;
+            }
+            SessionEvent::DayChecked { t_s, check } => {
+                // A calibration after it starts its own panel afresh.
+                s.calibration = Default::default();
+                s.day_check_running = false;
+                s.day_check = Some(check.clone());
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
+            }
             SessionEvent::FatigueSuspected { t_s, finding } => {
                 s.fatigue = Some(*finding);
                 s.t_s = *t_s;
@@ -234,6 +249,51 @@ impl App {
             SessionEvent::Resumed { t_s, .. } => {
                 s.phase = SessionPhase::Rest { remaining_s: 0.0 };
                 s.pause_requested = false;
+                s.t_s = *t_s;
+            }
+            SessionEvent::ProbeStarted {
+                when,
+                t_s,
+                desired_rad,
+                ..
+            } => {
+                s.probe = Some(crate::tui::app::ProbeView {
+                    when: Some(*when),
+                    desired_deg: Arc::new(desired_rad.iter().map(|d| d.to_degrees()).collect()),
+                    ..Default::default()
+                });
+                s.t_s = *t_s;
+                if self.status.output == Output::Idle && self.stopped.is_none() {
+                    self.status.output = Output::Armed;
+                }
+                if matches!(
+                    self.screen,
+                    Screen::Step(Step::Model) | Screen::Step(Step::Summary)
+                ) {
+                    self.screen = Screen::Step(Step::Session);
+                }
+            }
+            SessionEvent::ProbeSample {
+                k,
+                t_s,
+                desired_rad,
+                angle_rad,
+                ..
+            } => {
+                if let Some(p) = s.probe.as_mut() {
+                    p.k = *k;
+                    p.target_deg = desired_rad.to_degrees();
+                    p.angle_deg = angle_rad.to_degrees();
+                    p.measured_deg
+                        .push((*k as f64 * s.sample_period_s, p.angle_deg));
+                }
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
+            }
+            SessionEvent::ProbeEnded { t_s, metrics, .. } => {
+                if let Some(p) = s.probe.as_mut() {
+                    p.metrics = Some(*metrics);
+                }
                 s.t_s = *t_s;
             }
             SessionEvent::Stopped { t_s, cause } => {
