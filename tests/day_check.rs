@@ -21,6 +21,11 @@ fn subject(dir: &Path, name: &str, day_change: &str) -> PathBuf {
 }
 
 fn run(dir: &Path, subject: &Path, model: &Path, extra: &[&str]) -> serde_json::Value {
+    run_lines(dir, subject, model, extra).pop().unwrap()
+}
+
+/// Every JSON line of a run (the last is its summary).
+fn run_lines(dir: &Path, subject: &Path, model: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
     let out = run_ok(
         bin()
             .env("FES_ILC_MODELS", dir)
@@ -36,7 +41,9 @@ fn run(dir: &Path, subject: &Path, model: &Path, extra: &[&str]) -> serde_json::
             .args(extra),
     );
     let text = String::from_utf8(out.stdout).unwrap();
-    serde_json::from_str(text.lines().last().unwrap()).unwrap()
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
 }
 
 fn summary(v: &serde_json::Value) -> serde_json::Value {
@@ -91,7 +98,23 @@ fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
         "day3.toml",
         "[day_change]\nthreshold_shift = 0.20\ngain_shift = -0.25\n",
     );
-    let far = run(dir, &moved, &saved, &["--iterations", "1"]);
+    let lines = run_lines(dir, &moved, &saved, &["--iterations", "1"]);
+    // Before trial 1 the run says what stimulates: the check's ramp (not called a
+    // calibration), its decision, then the calibration it asked for.
+    let at = |event: &str, stage: Option<&str>| {
+        lines
+            .iter()
+            .position(|v| v["event"] == event && stage.is_none_or(|s| v["stage"] == s))
+            .unwrap_or_else(|| panic!("no {event} {stage:?} line"))
+    };
+    let check = at("day_check", Some("started"));
+    let decided = at("day_checked", None);
+    let calibration = at("calibration", Some("started"));
+    assert!(
+        check < decided && decided < calibration && calibration < at("iteration", None),
+        "{lines:?}"
+    );
+    let far = lines.last().unwrap().clone();
     let c = &far["day_check"];
     assert_eq!(c["decision"], "recalibrate", "{c}");
     assert!(

@@ -141,7 +141,8 @@ fn states() -> Vec<(&'static str, App)> {
     }
     v.push(("subject_new_profile", a.clone()));
     // The subject or device next, each with the limits it brings; then
-    // the arm; then the header names the new profile at once.
+    // the arm; then the profile is being created (the header names it once the
+    // profile store confirms it).
     update(&mut a, Msg::Key(key(KeyCode::Enter)));
     update(&mut a, Msg::Key(key(KeyCode::Down)));
     update(&mut a, Msg::Key(key(KeyCode::Down)));

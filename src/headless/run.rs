@@ -661,12 +661,13 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     let mut progress = JsonProgress(rep);
+    let mut lines = StepLines::default();
     let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| match ev {
         WorkflowEvent::Session(e) => {
-            step_line(rep, None, &WorkflowEvent::Session(e.clone()));
+            lines.line(rep, None, &WorkflowEvent::Session(e.clone()));
             progress.emit(e);
         }
-        other => step_line(rep, None, &other),
+        other => lines.line(rep, None, &other),
     })?;
     if let (Some(p), true) = (&a.save_model, done.adapted)
         && let Some(m) = bench.model()
@@ -769,71 +770,105 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     Ok(())
 }
 
-/// What a headless run says while it zeroes and calibrates (both before iteration 1):
-/// a JSON line each, and a text line; the calibration's progress every 5 s.
-pub fn step_line(rep: Reporter, step: Option<usize>, ev: &WorkflowEvent) {
-    use crate::workflow::ZeroingEvent;
-    let (mut v, text) = match ev {
-        WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
-            offset_deg,
-            spread_deg,
-            rate_hz,
-            ..
-        }) => (
-            json!({"event": "zeroing", "accepted": true, "offset_deg": offset_deg,
-                "spread_deg": spread_deg, "rate_hz": rate_hz}),
-            format!("zero set: offset {offset_deg:.2}° (spread {spread_deg:.2}°, {rate_hz:.0} Hz)"),
-        ),
-        WorkflowEvent::Zeroing(ZeroingEvent::Rejected { reason }) => (
-            json!({"event": "zeroing", "accepted": false, "message": reason}),
-            format!("zeroing rejected: {reason}"),
-        ),
-        // The calibration trial's first sample: it has no TrialStarted of its own.
-        WorkflowEvent::Session(SessionEvent::Sample {
-            iteration: 0,
-            k: 1,
-            t_s,
-            ..
-        }) => (
-            json!({"event": "calibration", "stage": "started", "t_s": t_s}),
-            "calibration trial: a guarded ramp and short pulses fit the model to this arm…"
-                .to_string(),
-        ),
-        WorkflowEvent::Session(SessionEvent::Sample {
-            iteration: 0,
-            k,
-            t_s,
-            angle_rad,
-            pulse_width_us,
-            ..
-        }) if *k > 0 && *k % 500 == 0 => {
-            let (deg, secs) = (angle_rad.to_degrees(), *k as f64 * crate::signal::TS_S);
-            (
-                json!({"event": "calibration", "stage": "progress", "t_s": t_s,
-                    "trial_s": secs, "angle_deg": finite(deg), "pulse_width_us": pulse_width_us}),
-                format!("  calibration {secs:.0} s · {deg:.1}° · {pulse_width_us:.0} µs"),
-            )
-        }
-        WorkflowEvent::Session(SessionEvent::Calibrated { t_s, report }) => {
-            let f = &report.fit;
-            (
-                json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
-                    "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
-                    "prior_e_mse_rad2": f.prior_e_mse_rad2}),
+/// What a headless run says while it zeroes, checks a saved model on the arm (the
+/// new-day check) and calibrates — all before iteration 1, all stimulating but the
+/// zeroing: a JSON line each, and a text line; the ramp's progress every 5 s. The
+/// check and the calibration both run as trial 0, so it remembers which one runs.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct StepLines {
+    day_check: bool,
+}
+
+impl StepLines {
+    pub fn line(&mut self, rep: Reporter, step: Option<usize>, ev: &WorkflowEvent) {
+        use crate::workflow::ZeroingEvent;
+        let what = if self.day_check {
+            "day_check"
+        } else {
+            "calibration"
+        };
+        let (mut v, text) = match ev {
+            WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
+                offset_deg,
+                spread_deg,
+                rate_hz,
+                ..
+            }) => (
+                json!({"event": "zeroing", "accepted": true, "offset_deg": offset_deg,
+                    "spread_deg": spread_deg, "rate_hz": rate_hz}),
                 format!(
-                    "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
-                    f.stimulation_s, f.prior_e_mse_rad2, f.e_mse_rad2
+                    "zero set: offset {offset_deg:.2}° (spread {spread_deg:.2}°, {rate_hz:.0} Hz)"
                 ),
-            )
+            ),
+            WorkflowEvent::Zeroing(ZeroingEvent::Rejected { reason }) => (
+                json!({"event": "zeroing", "accepted": false, "message": reason}),
+                format!("zeroing rejected: {reason}"),
+            ),
+            WorkflowEvent::Session(SessionEvent::DayCheckStarted { t_s }) => {
+                self.day_check = true;
+                (
+                    json!({"event": "day_check", "stage": "started", "t_s": t_s}),
+                    "new-day check: a guarded ramp below the calibrated reach compares the arm with the saved model…"
+                        .to_string(),
+                )
+            }
+            // Its decision is the `day_checked` line; a calibration may follow.
+            WorkflowEvent::Session(SessionEvent::DayChecked { .. }) => {
+                self.day_check = false;
+                return;
+            }
+            // The calibration trial's first sample: it has no TrialStarted of its own.
+            WorkflowEvent::Session(SessionEvent::Sample {
+                iteration: 0,
+                k: 1,
+                t_s,
+                ..
+            }) if !self.day_check => (
+                json!({"event": "calibration", "stage": "started", "t_s": t_s}),
+                "calibration trial: a guarded ramp and short pulses fit the model to this arm…"
+                    .to_string(),
+            ),
+            WorkflowEvent::Session(SessionEvent::Sample {
+                iteration: 0,
+                k,
+                t_s,
+                angle_rad,
+                pulse_width_us,
+                ..
+            }) if *k > 0 && *k % 500 == 0 => {
+                let (deg, secs) = (angle_rad.to_degrees(), *k as f64 * crate::signal::TS_S);
+                let label = if self.day_check {
+                    "new-day check"
+                } else {
+                    "calibration"
+                };
+                (
+                    json!({"event": what, "stage": "progress", "t_s": t_s,
+                        "trial_s": secs, "angle_deg": finite(deg), "pulse_width_us": pulse_width_us}),
+                    format!("  {label} {secs:.0} s · {deg:.1}° · {pulse_width_us:.0} µs"),
+                )
+            }
+            WorkflowEvent::Session(SessionEvent::Calibrated { t_s, report }) => {
+                let f = &report.fit;
+                (
+                    json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
+                        "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
+                        "prior_e_mse_rad2": f.prior_e_mse_rad2}),
+                    format!(
+                        "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
+                        f.stimulation_s, f.prior_e_mse_rad2, f.e_mse_rad2
+                    ),
+                )
+            }
+            _ => return,
+        };
+        if let Some(s) = step {
+            v["step"] = json!(s);
         }
-        _ => return,
-    };
-    if let Some(s) = step {
-        v["step"] = json!(s);
-    }
-    rep.progress(v);
-    if !rep.json {
-        println!("{text}");
+        rep.progress(v);
+        if !rep.json {
+            println!("{text}");
+        }
     }
 }
 

@@ -217,9 +217,15 @@ fn pretrained(evs: &[WorkflowEvent]) -> bool {
     })
 }
 
+/// The model step's first warning other than the poor-fit one (an 8-signal pretraining
+/// fits poorly on purpose: it keeps the tests fast).
 fn warning(evs: &[WorkflowEvent]) -> Option<String> {
     evs.iter().find_map(|e| match e {
-        WorkflowEvent::Model(ModelEvent::Warning { message }) => Some(message.clone()),
+        WorkflowEvent::Model(ModelEvent::Warning { message })
+            if !message.contains("fits this arm poorly") =>
+        {
+            Some(message.clone())
+        }
         _ => None,
     })
 }

@@ -43,6 +43,7 @@ pub struct ScriptArgs {
 /// What `script` shows of the engine's events: iteration lines (or JSON lines), stops,
 /// and the model step's notes.
 fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
+    let mut lines = crate::headless::run::StepLines::default();
     move |ev| match &ev {
         WorkflowEvent::Session(SessionEvent::TrialEnded { metrics: m, .. }) => {
             rep.progress(json!({
@@ -65,6 +66,7 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
             crate::headless::run::rest_line(rep, Some(step), change)
         }
         WorkflowEvent::Session(SessionEvent::DayChecked { check, .. }) => {
+            lines.line(rep, Some(step), &ev);
             crate::headless::run::day_check_line(rep, Some(step), check)
         }
         WorkflowEvent::Session(SessionEvent::WaitingForRelax {
@@ -89,7 +91,7 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
             "message": cause.to_string(),
         })),
         other => {
-            crate::headless::run::step_line(rep, Some(step), other);
+            lines.line(rep, Some(step), other);
             print_model_notes(rep, other)
         }
     }

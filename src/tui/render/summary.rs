@@ -130,8 +130,114 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         .style(t.bold()),
     )
     .block(Block::bordered().title(Span::styled(title, t.title())));
-    frame.render_widget(table, table_a);
+    let results = result_lines(app);
+    let mut lines = side_lines(app);
+    // The side panel holds everything when it has the room; a short terminal (80×24)
+    // first moves the results under the table (where the few rows of a short session
+    // leave room), then drops what repeats or explains, in order. The stop cause, the
+    // safety events, the record and the keys are never dropped.
+    let inner_w = usize::from(side.width.saturating_sub(2)).max(1);
+    let rows = |ls: &[Line]| -> usize {
+        ls.iter()
+            .map(|l| super::session::wrapped_rows(&l.to_string(), inner_w))
+            .sum()
+    };
+    let side_rows = usize::from(side.height.saturating_sub(2));
+    let results_at = |ls: &mut Vec<Line<'static>>| {
+        // After the status and its notes, before the record.
+        let at = ls
+            .iter()
+            .position(|l| l.to_string() == RECORD_GAP)
+            .unwrap_or(ls.len());
+        if !results.is_empty() {
+            let mut r = vec![Line::from("")];
+            r.extend(results.iter().cloned());
+            ls.splice(at..at, r);
+        }
+    };
+    let table_rows = (s.metrics.len() + 3) as u16;
+    let results_h = results.len() as u16 + 2;
+    let mut table_area = table_a;
+    let mut results_area = None;
+    let mut with_results = lines.clone();
+    results_at(&mut with_results);
+    if rows(&with_results) <= side_rows || results.is_empty() {
+        lines = with_results;
+    } else if table_a.height >= table_rows + results_h {
+        let [ta, ra] =
+            Layout::vertical([Constraint::Length(table_rows), Constraint::Fill(1)]).areas(table_a);
+        table_area = ta;
+        results_area = Some(ra);
+    } else {
+        lines = with_results;
+    }
+    for drop in DROP_ORDER {
+        if rows(&lines) <= side_rows {
+            break;
+        }
+        lines.retain(|l| !drop(&l.to_string()));
+    }
+    frame.render_widget(table, table_area);
+    if let Some(ra) = results_area {
+        let results: Vec<Line> = results
+            .into_iter()
+            .filter(|l| rows(std::slice::from_ref(l)) > 0)
+            .collect();
+        frame.render_widget(
+            Paragraph::new(results)
+                .wrap(Wrap { trim: false })
+                .block(Block::bordered().title(Span::styled(" Results ", t.title()))),
+            ra,
+        );
+    }
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(Wrap { trim: false })
+            .block(Block::bordered().title(Span::styled(" Session summary ", t.title()))),
+        side,
+    );
+}
 
+/// The blank line before the record: where the results go in the side panel.
+const RECORD_GAP: &str = "";
+
+/// What a short side panel drops, in this order, until the rest fits: blank lines and
+/// the convergence note, then the trajectory and the report's name, then the controller,
+/// the iteration count (the table shows it) and the export hint (the keys show it).
+const DROP_ORDER: [fn(&str) -> bool; 3] = [
+    |s| s.is_empty() || s == CONVERGENCE_NOTE,
+    |s| s.starts_with("trajectory ") || s.starts_with("with report.svg"),
+    |s| {
+        s.starts_with("controller ")
+            || s.starts_with("iterations ")
+            || s == "c exports it as one CSV"
+    },
+];
+
+/// The session's results: iterations, RMSE (mean, final, best) and convergence.
+fn result_lines(app: &App) -> Vec<Line<'static>> {
+    let t = &app.theme;
+    let Some(x) = &app.session.summary else {
+        return Vec::new();
+    };
+    vec![
+        Line::from(format!("iterations      {}", x.iterations)),
+        Line::from(format!("mean RMSE       {:.2}°", x.mean_rmse_deg)),
+        Line::from(format!("final RMSE      {:.2}°", x.final_rmse_deg)),
+        Line::from(format!(
+            "best RMSE       {:.2}° (it. {})",
+            x.best_rmse_deg, x.best_iteration
+        )),
+        Line::from(x.convergence_text()),
+        Line::from(Span::styled(CONVERGENCE_NOTE, t.dim())),
+    ]
+}
+
+/// The side panel without the results: status, times and safety events, the session's
+/// notes, the record and the keys.
+fn side_lines(app: &App) -> Vec<Line<'static>> {
+    let t = &app.theme;
+    let s = &app.session;
     let mut lines = Vec::new();
     match s.phase {
         SessionPhase::Finished { completed: true } => {
@@ -172,25 +278,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         lines.push(Line::from(Span::styled(what, t.warn())));
         lines.push(Line::from(Span::styled(advice, t.bold())));
     }
-    if let Some(x) = &s.summary {
-        lines.push(Line::from(""));
-        lines.push(Line::from(format!("iterations      {}", x.iterations)));
-        lines.push(Line::from(format!(
-            "mean RMSE       {:.2}°",
-            x.mean_rmse_deg
-        )));
-        lines.push(Line::from(format!(
-            "final RMSE      {:.2}°",
-            x.final_rmse_deg
-        )));
-        lines.push(Line::from(format!(
-            "best RMSE       {:.2}° (it. {})",
-            x.best_rmse_deg, x.best_iteration
-        )));
-        lines.push(Line::from(x.convergence_text()));
-        lines.push(Line::from(Span::styled(CONVERGENCE_NOTE, t.dim())));
-    }
-    lines.push(Line::from(""));
+    lines.push(Line::from(RECORD_GAP));
     match &s.record_path {
         Some(p) => {
             lines.push(Line::from(Span::styled("record saved in", t.bold())));
@@ -224,32 +312,7 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
         "v replay · c CSV · r new · q quit",
         t.dim(),
     )));
-    // A short terminal (80×24) drops the blank lines and the convergence note before
-    // anything an operator needs (record, keys) is cut.
-    let inner_w = usize::from(side.width.saturating_sub(2)).max(1);
-    let rows = |ls: &[Line]| -> usize {
-        ls.iter()
-            .map(|l| super::session::wrapped_rows(&l.to_string(), inner_w))
-            .sum()
-    };
-    if rows(&lines) > usize::from(side.height.saturating_sub(2)) {
-        lines.retain(|l| {
-            let s = l.to_string();
-            !s.is_empty() && s != CONVERGENCE_NOTE
-        });
-    }
-    if rows(&lines) > usize::from(side.height.saturating_sub(2)) {
-        lines.retain(|l| {
-            let s = l.to_string();
-            !s.starts_with("trajectory ") && !s.starts_with("with report.svg")
-        });
-    }
-    frame.render_widget(
-        Paragraph::new(lines)
-            .wrap(Wrap { trim: false })
-            .block(Block::bordered().title(Span::styled(" Session summary ", t.title()))),
-        side,
-    );
+    lines
 }
 
 /// What "converged" means, under the convergence line (dropped first when short of room).
@@ -282,11 +345,13 @@ fn time_lines(app: &App) -> Vec<Line<'static>> {
             crate::report::clock_short(s.session_time_s())
         )),
         Line::from(stim),
+        // One line at 80 columns: the overshoot guard's episodes, the trials it ended.
         Line::from(format!(
-            "overshoot guard {} · pauses {}",
+            "guard episodes {}{} · pauses {}",
+            s.guard_episodes,
             match s.guard_ended_trials {
-                0 => format!("{} episode(s)", s.guard_episodes),
-                n => format!("{} episode(s), ended {n} trial(s)", s.guard_episodes),
+                0 => String::new(),
+                n => format!(" ({n} trial(s) ended)"),
             },
             s.pauses
         )),
