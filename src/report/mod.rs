@@ -223,15 +223,18 @@ where
     }
 
     // MSE bars.
+    // One unit for the caption, the ticks and the bars' numbers.
+    let axis = MseAxis::of(rec.iterations.iter().map(|i| i.mse_rad2));
     let mse: Vec<(usize, f64)> = rec
         .iterations
         .iter()
-        .map(|i| (i.iteration, i.mse_rad2 * 1e4))
+        .map(|i| (i.iteration, axis.scaled(i.mse_rad2)))
         .collect();
     let m_max = mse.iter().map(|m| m.1).fold(1e-3, f64::max) * 1.15;
     let n_bars = mse.len().max(c.iterations).max(1);
+    let caption = format!("MSE per iteration ({})", axis.unit());
     let mut ch = ChartBuilder::on(&bars_area)
-        .caption("MSE per iteration (×10⁻⁴ rad²)", ("sans-serif", 18))
+        .caption(caption, ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(56)
@@ -239,6 +242,7 @@ where
     ch.configure_mesh()
         .disable_x_mesh()
         .x_desc("iteration")
+        .y_label_formatter(&|v| axis.tick(*v, m_max))
         .label_style(("sans-serif", 14))
         .draw()?;
     ch.draw_series(mse.iter().map(|&(it, v)| {
@@ -255,7 +259,7 @@ where
     }))?;
     ch.draw_series(mse.iter().map(|&(it, v)| {
         Text::new(
-            format!("{v:.1}"),
+            axis.value(v),
             (SegmentValue::CenterOf(it), v + 0.01 * m_max),
             ("sans-serif", 13).into_font().color(&BLACK).pos(
                 plotters::style::text_anchor::Pos::new(
@@ -302,7 +306,7 @@ where
     if !norms.is_empty() {
         lines.push(row("‖e‖/‖y_d‖ per iteration:".into()));
         for chunk in norms.chunks(5) {
-            lines.push(row(format!("  {}", chunk.join(" "))));
+            lines.push(row(format!("\u{a0}\u{a0}{}", chunk.join(" "))));
         }
     }
     let (duration_s, stim_s) = session_times(rec);
@@ -371,14 +375,160 @@ where
     }
     let mut y = 16;
     for (text, size, col) in lines {
-        text_area.draw(&Text::new(
-            text,
-            (16, y),
-            ("monospace", size as f64).into_font().color(&col),
-        ))?;
-        y += size as i32 + 9;
+        // Long lines (a calibration's numbers, a stop's message) wrap inside the column.
+        let max_chars = ((WIDTH - LEFT_W - 24) as f64 / (0.55 * size as f64)) as usize;
+        for part in wrap(&text, max_chars) {
+            text_area.draw(&Text::new(
+                part,
+                (16, y),
+                ("monospace", size as f64).into_font().color(&col),
+            ))?;
+            y += size as i32 + 6;
+        }
     }
     Ok(())
+}
+
+/// `text` in lines of at most `width` characters, broken between words; a continuation
+/// is indented by two no-break spaces (SVG keeps those).
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    const INDENT: &str = "\u{a0}\u{a0}";
+    let mut out: Vec<String> = Vec::new();
+    let mut line = String::new();
+    for word in text.split(' ') {
+        let len = line.chars().count();
+        if len > 0 && len + 1 + word.chars().count() > width {
+            out.push(std::mem::take(&mut line));
+            line.push_str(INDENT);
+        } else if !line.is_empty() && line != INDENT {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    out.push(line);
+    out
+}
+
+/// The MSE chart's unit: ×10⁻⁴ rad² (the app's unit) while the largest MSE reads
+/// between 1 and 5000 in it, else the power of ten of the largest MSE, so the ticks
+/// and the bars' numbers never all read "0.0" nor run to many digits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MseAxis {
+    /// The unit is 10^exponent rad².
+    pub exponent: i32,
+}
+
+impl MseAxis {
+    pub fn of(mse_rad2: impl Iterator<Item = f64>) -> Self {
+        let max = mse_rad2.filter(|v| v.is_finite()).fold(0.0f64, f64::max);
+        let exponent = if max <= 0.0 || (1e-4..5e-1).contains(&max) {
+            -4
+        } else {
+            max.log10().floor() as i32
+        };
+        Self { exponent }
+    }
+    /// An MSE (rad²) in this unit.
+    pub fn scaled(&self, mse_rad2: f64) -> f64 {
+        mse_rad2 / 10f64.powi(self.exponent)
+    }
+    /// "×10⁻⁴ rad²" (or "rad²" for 10⁰).
+    pub fn unit(&self) -> String {
+        if self.exponent == 0 {
+            return "rad²".into();
+        }
+        let sup: String = self
+            .exponent
+            .to_string()
+            .chars()
+            .map(|c| match c {
+                '-' => '⁻',
+                d => "⁰¹²³⁴⁵⁶⁷⁸⁹"
+                    .chars()
+                    .nth(d.to_digit(10).unwrap_or(0) as usize)
+                    .unwrap_or('?'),
+            })
+            .collect();
+        format!("×10{sup} rad²")
+    }
+    /// A tick label on an axis up to `top` (in this unit): as many decimals as the
+    /// tick steps (a tenth of the axis or so) need to differ.
+    pub fn tick(&self, v: f64, top: f64) -> String {
+        let step = (top / 10.0).max(1e-12);
+        let decimals = (-step.log10().floor()).clamp(0.0, 6.0) as usize;
+        format!("{v:.decimals$}")
+    }
+    /// A bar's number: three significant digits.
+    pub fn value(&self, v: f64) -> String {
+        let decimals = if v >= 100.0 {
+            0
+        } else if v >= 10.0 {
+            1
+        } else {
+            2
+        };
+        format!("{v:.decimals$}")
+    }
+}
+
+#[cfg(test)]
+mod axis_tests {
+    use super::*;
+
+    /// Plotters' tick steps are 1, 2 or 5 × 10^k, about ten of them on the axis.
+    fn ticks(top: f64) -> Vec<f64> {
+        let raw = top / 10.0;
+        let p = 10f64.powf(raw.log10().floor());
+        let step = [1.0, 2.0, 5.0, 10.0]
+            .iter()
+            .map(|m| m * p)
+            .find(|s| *s >= raw)
+            .unwrap();
+        (0..)
+            .map(|i| i as f64 * step)
+            .take_while(|v| *v <= top)
+            .collect()
+    }
+
+    #[test]
+    fn the_caption_ticks_and_bars_share_one_readable_unit() {
+        for (max, exponent) in [
+            (3.0e-3, -4),
+            (1.2e-4, -4),
+            (3.0e-7, -7),
+            (5.0e-5, -5),
+            (0.6, -1),
+            (2.5, 0),
+            (0.0, -4),
+        ] {
+            let a = MseAxis::of([max * 0.1, max].into_iter());
+            assert_eq!(a.exponent, exponent, "max {max}");
+            let top = a.scaled(max).max(1e-3) * 1.15;
+            // Every tick reads differently: no row of "0.0".
+            let labels: Vec<String> = ticks(top).iter().map(|v| a.tick(*v, top)).collect();
+            let mut unique = labels.clone();
+            unique.dedup();
+            assert_eq!(unique, labels, "max {max}: {labels:?}");
+            // The bars' number is the same value as the ticks (in the caption's unit).
+            let shown: f64 = a.value(a.scaled(max)).parse().unwrap();
+            assert!(
+                (shown * 10f64.powi(a.exponent) - max).abs() <= 0.01 * max.max(1e-12),
+                "max {max}: {shown} {}",
+                a.unit()
+            );
+        }
+        assert_eq!(MseAxis { exponent: -4 }.unit(), "×10⁻⁴ rad²");
+        assert_eq!(MseAxis { exponent: -12 }.unit(), "×10⁻¹² rad²");
+        assert_eq!(MseAxis { exponent: 0 }.unit(), "rad²");
+        assert_eq!(
+            wrap("calibration 27.2 s of stimulation · threshold 134 µs", 30),
+            [
+                "calibration 27.2 s of",
+                "\u{a0}\u{a0}stimulation · threshold 134",
+                "\u{a0}\u{a0}µs"
+            ]
+        );
+    }
 }
 
 /// Session duration (session clock at the last recorded event) and the total time the
