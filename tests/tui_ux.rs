@@ -329,7 +329,10 @@ impl Tmux {
             .output()
             .is_ok_and(|o| o.status.success());
         assert!(ok, "tmux is not installed (.ci/run installs it)");
-        let socket = format!("fes-ilc-ux-{}", std::process::id());
+        // One server per test: tests of this binary run in parallel.
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let socket = format!("fes-ilc-ux-{}-{n}", std::process::id());
         let shell = format!(
             "env TERM=xterm-256color '{}' {args}; sleep 600",
             env!("CARGO_BIN_EXE_fes-ilc")
@@ -467,4 +470,87 @@ fn t_wait_profile(
         );
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
+}
+
+/// In the real binary at 80×24: a RehaStim2 profile without a current says NOT READY
+/// with the setting to make (no lost link, no tick on Subject); the `e` editor reaches
+/// the current, refuses one above the device's limit, and with a good one the header
+/// says connected.
+#[test]
+#[ignore = "needs tmux"]
+fn a_rehastim2_profile_is_not_ready_until_the_editor_sets_its_current() {
+    use fes_ilc::device::sciencemode::emu::{EmulatedRig, ThreadedEmulator};
+    use fes_ilc::device::sciencemode::sm2_emulator::Sm2Device;
+    let profiles = tempfile::tempdir().unwrap();
+    let records = tempfile::tempdir().unwrap();
+    let emu = ThreadedEmulator::spawn(
+        EmulatedRig::new(Box::new(Sm2Device::new()), "stroke-1", 3).unwrap(),
+    )
+    .unwrap();
+    let mut p =
+        fes_ilc::profile::Profile::new_sim("RS-1", "stroke-1", fes_ilc::profile::ArmSide::Left)
+            .unwrap();
+    p.device.stimulator = format!("rehastim2:{}", emu.stim_path);
+    p.device.angle = Some(format!("serial:{}", emu.angle_path));
+    p.stimulation.max_pw_us = 300;
+    fes_ilc::profile::ProfileStore::new(profiles.path().to_path_buf())
+        .save(&p)
+        .unwrap();
+    let t = Tmux::start(&format!(
+        "--profiles '{}' --records '{}'",
+        profiles.path().display(),
+        records.path().display()
+    ));
+    t.wait_for("the Subject screen", |s| s.contains("RS-1"));
+    t.send(&["Enter"]);
+    let s = t.wait_for("NOT READY in the header", |s| {
+        s.lines().next().is_some_and(|h| h.contains("NOT READY"))
+    });
+    assert!(
+        !s.contains("LINK LOST") && !s.contains("--current-ma"),
+        "{s}"
+    );
+    assert!(s.contains("current_ma"), "the setting to make:\n{s}");
+    assert!(!s.contains("Subject ✓"), "{s}");
+    // The editor: move to the current, open it, type a value, save.
+    let edit = |value: &str| {
+        t.send(&["e"]);
+        t.wait_for("the editor", |s| s.contains("Edit RS-1"));
+        for _ in 0..fes_ilc::profile::EDITABLE_FIELDS.len() {
+            if t.capture().contains("> stimulation.current_ma") {
+                break;
+            }
+            let before = t.capture();
+            t.send(&["Down"]);
+            t.wait_for("the cursor to move", |s| s != before);
+        }
+        t.send(&["Enter"]);
+        t.wait_for("the value prompt", |s| {
+            s.contains("RS-1: stimulation.current_ma") && s.contains("Enter saves")
+        });
+        // The field is empty (no current yet, and the refused one was not kept).
+        t.send(&[value, "Enter"]);
+        t.wait_for("the prompt closed", |s| !s.contains("Enter saves"))
+    };
+    edit("140");
+    let s = t.wait_for("a current above the RehaStim2's 130 mA refused", |s| {
+        s.contains("140")
+    });
+    assert!(
+        s.lines().next().unwrap().contains("NOT READY"),
+        "still not ready:\n{s}"
+    );
+    assert_eq!(
+        profile_toml(profiles.path(), "RS-1").stimulation.current_ma,
+        None
+    );
+    edit("20");
+    let s = t.wait_for("the header connected", |s| {
+        s.lines()
+            .next()
+            .is_some_and(|h| h.contains("connected") && !h.contains("NOT READY"))
+    });
+    assert!(s.contains("20 mA"), "{s}");
+    let saved = profile_toml(profiles.path(), "RS-1");
+    assert_eq!(saved.stimulation.current_ma, Some(20.0));
 }
