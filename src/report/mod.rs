@@ -471,6 +471,33 @@ impl MseAxis {
     }
 }
 
+/// Session duration (session clock at the last recorded event) and the total time the
+/// stimulator was delivering pulses (samples with a pulse width > 0), in seconds.
+pub fn session_times(rec: &SessionRecord) -> (f64, f64) {
+    let last_sample = rec.samples.iter().map(|s| s.t_s).fold(0.0, f64::max);
+    let stim = rec
+        .samples
+        .iter()
+        .filter(|s| s.pulse_width_us > 0.0)
+        .count() as f64
+        * crate::signal::TS_S;
+    // The record's dose counts the calibration trial's stimulation too.
+    let stim = rec.summary.dose.as_ref().map_or(stim, |d| d.stimulation_s);
+    (rec.summary.last_t_s.max(last_sample), stim)
+}
+
+/// `m:ss`, the one way durations are written ("7:05"; "0:14").
+pub fn clock_short(s: f64) -> String {
+    let whole = s.max(0.0).round() as u64;
+    format!("{}:{:02}", whole / 60, whole % 60)
+}
+
+/// `m:ss` (and the seconds) for a report line: "7:05 (425.0 s)".
+pub fn clock(s: f64) -> String {
+    let whole = s.max(0.0).round() as u64;
+    format!("{}:{:02} ({s:.1} s)", whole / 60, whole % 60)
+}
+
 #[cfg(test)]
 mod axis_tests {
     use super::*;
@@ -529,31 +556,4 @@ mod axis_tests {
             ]
         );
     }
-}
-
-/// Session duration (session clock at the last recorded event) and the total time the
-/// stimulator was delivering pulses (samples with a pulse width > 0), in seconds.
-pub fn session_times(rec: &SessionRecord) -> (f64, f64) {
-    let last_sample = rec.samples.iter().map(|s| s.t_s).fold(0.0, f64::max);
-    let stim = rec
-        .samples
-        .iter()
-        .filter(|s| s.pulse_width_us > 0.0)
-        .count() as f64
-        * crate::signal::TS_S;
-    // The record's dose counts the calibration trial's stimulation too.
-    let stim = rec.summary.dose.as_ref().map_or(stim, |d| d.stimulation_s);
-    (rec.summary.last_t_s.max(last_sample), stim)
-}
-
-/// `m:ss`, the one way durations are written ("7:05"; "0:14").
-pub fn clock_short(s: f64) -> String {
-    let whole = s.max(0.0).round() as u64;
-    format!("{}:{:02}", whole / 60, whole % 60)
-}
-
-/// `m:ss` (and the seconds) for a report line: "7:05 (425.0 s)".
-pub fn clock(s: f64) -> String {
-    let whole = s.max(0.0).round() as u64;
-    format!("{}:{:02} ({s:.1} s)", whole / 60, whole % 60)
 }
