@@ -268,7 +268,7 @@ fn a_csv_trajectory_beyond_the_range_of_motion_is_refused() {
         &[
             "session.trajectory",
             "reaches 140°",
-            "range_of_motion.max_deg (111°)",
+            "range_of_motion.max_deg (120°)",
         ],
     );
 }
