@@ -404,10 +404,15 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
             device: "sim:unimpaired-1".into()
         }]
     );
-    // The header names it at once.
-    assert_eq!(a.status.subject_id.as_deref(), Some("S-019"));
-    assert_eq!(a.status.max_pw_us, 550.0);
-    // A subject file, right arm.
+    // The header names it once the workflow has created it (a refusal leaves the
+    // header as it was).
+    assert_eq!(a.status.subject_id.as_deref(), Some("S-017"));
+    assert_eq!(
+        a.subject.pending.as_ref().map(|p| p.0.as_str()),
+        Some("S-019")
+    );
+    a.subject.pending = None;
+    // A shipped subject file, right arm.
     update(&mut a, Msg::Key(ch('n')));
     for c in "S-020".chars() {
         update(&mut a, Msg::Key(ch(c)));
@@ -417,13 +422,8 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
         update(&mut a, Msg::Key(key(KeyCode::Down)));
     }
     update(&mut a, Msg::Key(key(KeyCode::Enter)));
-    assert_eq!(
-        a.prompt.as_ref().unwrap().kind,
-        PromptKind::SubjectFile { id: "S-020".into() }
-    );
-    for c in "arm.toml".chars() {
-        update(&mut a, Msg::Key(ch(c)));
-    }
+    let first = a.picker.as_ref().unwrap().values[0].clone();
+    assert!(first.starts_with("assets/subjects/"), "{first}");
     update(&mut a, Msg::Key(key(KeyCode::Enter)));
     update(&mut a, Msg::Key(key(KeyCode::Down)));
     assert_eq!(
@@ -431,7 +431,7 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
         vec![
             UiCommand::CreateProfile {
                 id: "S-020".into(),
-                device: "sim:arm.toml".into()
+                device: format!("sim:{first}")
             },
             UiCommand::EditProfile {
                 id: "S-020".into(),
@@ -440,7 +440,6 @@ fn new_profile_prompt_chooses_subject_and_arm_then_creates() {
             }
         ]
     );
-    assert_eq!(a.status.arm.as_deref(), Some("right arm"));
     // Tab cancels; an empty Enter does nothing.
     update(&mut a, Msg::Key(ch('n')));
     update(&mut a, Msg::Key(key(KeyCode::Tab)));
@@ -629,16 +628,34 @@ fn record_round_trip_replays_every_iteration() {
     assert_eq!(cmds, vec![UiCommand::ExportCsv(dir.display().to_string())]);
     let answer = fes_ilc::tui::glue::answer(&cmds[0], None).expect("answered");
     update(&mut a, answer);
-    let csv = dir.join(fes_ilc::tui::glue::EXPORT_FILE);
+    // Beside the record, never inside it (records are never modified).
+    let csv = dir.with_file_name(format!(
+        "{}.csv",
+        dir.file_name().unwrap().to_string_lossy()
+    ));
     assert_eq!(a.session.export_path.as_deref(), csv.to_str());
+    assert!(!dir.join("export.csv").exists());
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 1 + 3 * fixtures::N);
     assert!(text.starts_with("subject_id,controller,trajectory,iteration,k,t_s,trial_t_s"));
     let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
         &a, 120, 40,
     ));
-    assert!(screen.contains("CSV written: export.csv"), "{screen}");
-    assert!(screen.contains("export.csv"), "{screen}");
+    assert!(
+        screen.contains("CSV written beside the record: "),
+        "{screen}"
+    );
+    // A second export keeps the first.
+    let again = fes_ilc::tui::glue::answer(&cmds[0], None).expect("answered");
+    update(&mut a, again);
+    assert!(
+        a.session
+            .export_path
+            .as_deref()
+            .unwrap()
+            .ends_with("-2.csv")
+    );
+    assert!(csv.exists());
     // Without a record there is nothing to export: a notice, no command.
     a.session.record_path = None;
     assert!(update(&mut a, Msg::Key(ch('c'))).is_empty());

@@ -24,7 +24,7 @@ use std::path::PathBuf;
 pub struct RunArgs {
     /// Simulated subject: a built-in name (unimpaired-1, unimpaired-2, stroke-1, stroke-2)
     /// or a subject TOML file.
-    #[arg(long, default_value = "unimpaired-1")]
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
     pub subject: String,
     /// Controller (npoilc: the paper's NPOILC, robustified; noilc: norm-optimal ILC).
     #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
@@ -65,8 +65,10 @@ pub struct RunArgs {
     /// Turn fatigue off in the simulated subject.
     #[arg(long)]
     pub no_fatigue: bool,
-    /// Device: `sim[:SUBJECT]` (the simulated subject, default) or `serial:PATH` (an
-    /// FSP/1 stimulator, e.g. the fes-ilc firmware or `fes-ilc emulate`).
+    /// Device: `sim[:SUBJECT]` (the simulated subject, default), `serial:PATH` (an
+    /// FSP/1 stimulator, e.g. the fes-ilc firmware or `fes-ilc emulate`),
+    /// `rehastim2:PATH` (a RehaStim2, ScienceMode 2) or `rehamove:PATH` (a RehaMove3,
+    /// ScienceMode 4); the last two need --current-ma.
     #[arg(long, default_value = "sim")]
     pub device: String,
     /// Separate angle sensor: a goniometer stream `serial:PATH[,BAUD]` or a Lab Streaming
@@ -159,8 +161,8 @@ impl RunArgs {
     /// Whether this session is for a person the model was not pretrained on.
     pub fn is_new_subject(&self) -> bool {
         self.new_subject
-            || SubjectParams::builtin(&self.subject).is_none()
-            || !matches!(self.device.parse(), Ok(DeviceSpec::Sim(_)))
+            || crate::workflow::calibrate::person_of(&self.device, &self.subject)
+                == crate::workflow::calibrate::Person::New
     }
 
     pub fn gains(&self) -> ControllerGains {
@@ -659,10 +661,13 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
     let mut progress = JsonProgress(rep);
-    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| {
-        if let WorkflowEvent::Session(e) = ev {
+    let mut lines = StepLines::default();
+    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| match ev {
+        WorkflowEvent::Session(e) => {
+            lines.line(rep, None, &WorkflowEvent::Session(e.clone()));
             progress.emit(e);
         }
+        other => lines.line(rep, None, &other),
     })?;
     if let (Some(p), true) = (&a.save_model, done.adapted)
         && let Some(m) = bench.model()
@@ -765,15 +770,120 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     Ok(())
 }
 
+/// What a headless run says while it zeroes, checks a saved model on the arm (the
+/// new-day check) and calibrates — all before iteration 1, all stimulating but the
+/// zeroing: a JSON line each, and a text line; the ramp's progress every 5 s. The
+/// check and the calibration both run as trial 0, so it remembers which one runs.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct StepLines {
+    day_check: bool,
+}
+
+impl StepLines {
+    pub fn line(&mut self, rep: Reporter, step: Option<usize>, ev: &WorkflowEvent) {
+        use crate::workflow::ZeroingEvent;
+        let what = if self.day_check {
+            "day_check"
+        } else {
+            "calibration"
+        };
+        let (mut v, text) = match ev {
+            WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
+                offset_deg,
+                spread_deg,
+                rate_hz,
+                ..
+            }) => (
+                json!({"event": "zeroing", "accepted": true, "offset_deg": offset_deg,
+                    "spread_deg": spread_deg, "rate_hz": rate_hz}),
+                format!(
+                    "zero set: offset {offset_deg:.2}° (spread {spread_deg:.2}°, {rate_hz:.0} Hz)"
+                ),
+            ),
+            WorkflowEvent::Zeroing(ZeroingEvent::Rejected { reason }) => (
+                json!({"event": "zeroing", "accepted": false, "message": reason}),
+                format!("zeroing rejected: {reason}"),
+            ),
+            WorkflowEvent::Session(SessionEvent::DayCheckStarted { t_s }) => {
+                self.day_check = true;
+                (
+                    json!({"event": "day_check", "stage": "started", "t_s": t_s}),
+                    "new-day check: a guarded ramp below the calibrated reach compares the arm with the saved model…"
+                        .to_string(),
+                )
+            }
+            // Its decision is the `day_checked` line; a calibration may follow.
+            WorkflowEvent::Session(SessionEvent::DayChecked { .. }) => {
+                self.day_check = false;
+                return;
+            }
+            // The calibration trial's first sample: it has no TrialStarted of its own.
+            WorkflowEvent::Session(SessionEvent::Sample {
+                iteration: 0,
+                k: 1,
+                t_s,
+                ..
+            }) if !self.day_check => (
+                json!({"event": "calibration", "stage": "started", "t_s": t_s}),
+                "calibration trial: a guarded ramp and short pulses fit the model to this arm…"
+                    .to_string(),
+            ),
+            WorkflowEvent::Session(SessionEvent::Sample {
+                iteration: 0,
+                k,
+                t_s,
+                angle_rad,
+                pulse_width_us,
+                ..
+            }) if *k > 0 && *k % 500 == 0 => {
+                let (deg, secs) = (angle_rad.to_degrees(), *k as f64 * crate::signal::TS_S);
+                let label = if self.day_check {
+                    "new-day check"
+                } else {
+                    "calibration"
+                };
+                (
+                    json!({"event": what, "stage": "progress", "t_s": t_s,
+                        "trial_s": secs, "angle_deg": finite(deg), "pulse_width_us": pulse_width_us}),
+                    format!("  {label} {secs:.0} s · {deg:.1}° · {pulse_width_us:.0} µs"),
+                )
+            }
+            WorkflowEvent::Session(SessionEvent::Calibrated { t_s, report }) => {
+                let f = &report.fit;
+                (
+                    json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
+                        "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
+                        "prior_e_mse_rad2": f.prior_e_mse_rad2}),
+                    format!(
+                        "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
+                        f.stimulation_s, f.prior_e_mse_rad2, f.e_mse_rad2
+                    ),
+                )
+            }
+            _ => return,
+        };
+        if let Some(s) = step {
+            v["step"] = json!(s);
+        }
+        rep.progress(v);
+        if !rep.json {
+            println!("{text}");
+        }
+    }
+}
+
 /// The model step's human-readable lines and warnings as notes (stderr, or JSON lines).
 pub fn print_model_notes(rep: Reporter, ev: &WorkflowEvent) {
     match ev {
+        WorkflowEvent::Model(ModelEvent::Warning { message }) => {
+            rep.progress(json!({"event": "warning", "message": message}));
+            rep.note(message);
+        }
         WorkflowEvent::Model(ModelEvent::Progress {
             stage,
             fraction: None,
             ..
         }) => rep.note(stage),
-        WorkflowEvent::Model(ModelEvent::Warning { message }) => rep.note(message),
         WorkflowEvent::Model(ModelEvent::Pretrain(e)) => rep.progress(pretrain_progress(e)),
         _ => {}
     }

@@ -10,10 +10,16 @@ pub mod arm;
 pub mod day_change;
 pub mod goniometer;
 pub mod muscle;
+pub mod shipped;
 pub mod subject;
 
 pub use arm::{SimConfig, SimulatedArm, TrialOutput, simulate_trial};
 pub use day_change::{DayChange, DayShift};
 pub use goniometer::Goniometer;
 pub use muscle::{ActivationDynamics, Fatigue, MomentScaling, RecruitmentCurve};
+pub use shipped::shipped_subject_files;
+
+/// The simulated subject every command starts from when none is given (`fes-ilc`,
+/// `demo`, `run`, `profile new`, `emulate`, `identify`).
+pub const DEFAULT_SUBJECT: &str = "unimpaired-1";
 pub use subject::{BUILTIN_SUBJECTS, SubjectError, SubjectParams};

@@ -48,6 +48,37 @@ impl Person {
     }
 }
 
+/// The one "new person" rule of every front end (the TUI, `run`, `script`): the person
+/// behind `stimulator` is known to a pretrained model only when it is a simulated
+/// built-in subject (`sim:NAME`; a bare `sim` is `fallback_subject`). A subject file, a
+/// person on hardware, or anyone the front end was told is new is [`Person::New`]: the
+/// model is the population prior, calibrated in the session
+/// ([`crate::workflow::model::profile_pretrain_config`], [`calibrates`]).
+pub fn person_of(stimulator: &str, fallback_subject: &str) -> Person {
+    match Person::of_stimulator(stimulator) {
+        Person::SomeBuiltin if crate::plant::SubjectParams::builtin(fallback_subject).is_some() => {
+            Person::Builtin(fallback_subject.to_string())
+        }
+        Person::SomeBuiltin => Person::New,
+        p => p,
+    }
+}
+
+/// The test error (rad²) above which a model is flagged to the operator: ten times
+/// the 1e-3 rad² a good identification reaches (docs/METHOD.md).
+pub const POOR_MODEL_E_MSE_RAD2: f64 = 1e-2;
+
+/// What to tell the operator about a model whose test error is far above what a good
+/// identification reaches (`None`: nothing to say).
+pub fn poor_model_warning(e_mse_rad2: Option<f64>) -> Option<String> {
+    let e = e_mse_rad2.filter(|e| e.is_finite())?;
+    (e > POOR_MODEL_E_MSE_RAD2).then(|| {
+        format!(
+            "the model's test e_MSE {e:.2e} rad² is far above 1e-3 rad²: it fits this arm poorly; the session calibrates it first, pretrain with more signals or check the subjects"
+        )
+    })
+}
+
 /// Whether a session on `model` for `person` calibrates first. `Auto` leaves a model
 /// alone that is already calibrated or was pretrained on exactly this simulated
 /// built-in subject (the paper's per-subject simulation).
@@ -64,5 +95,52 @@ pub fn calibrates(policy: CalibratePolicy, model: &HammersteinModel, person: &Pe
         CalibratePolicy::Always => true,
         CalibratePolicy::Never => false,
         CalibratePolicy::Auto => model.calibration.is_none() && !own_model,
+    }
+}
+
+#[cfg(test)]
+mod new_person_tests {
+    use super::*;
+    use crate::model::pretrain::PretrainConfig;
+    use crate::profile::{ArmSide, Profile};
+    use crate::workflow::model::profile_pretrain_config;
+
+    #[test]
+    fn only_a_builtin_subject_is_known_everyone_else_gets_the_population_prior() {
+        let base = PretrainConfig {
+            signals: 100,
+            subjects: vec!["unimpaired-1".into()],
+            ..PretrainConfig::default()
+        };
+        for (device, known) in [
+            ("sim:stroke-1", Some("stroke-1")),
+            ("sim", Some("unimpaired-1")),
+            ("sim:assets/subjects/moderate-stroke.toml", None),
+            ("serial:/dev/ttyUSB0", None),
+            ("rehastim2:/dev/ttyUSB0", None),
+        ] {
+            let mut p = Profile::new_sim("S-1", "stroke-1", ArmSide::Left).unwrap();
+            p.device.stimulator = device.into();
+            let pc = profile_pretrain_config(&p, &base);
+            match known {
+                Some(name) => {
+                    assert_eq!(
+                        person_of(device, "unimpaired-1"),
+                        Person::Builtin(name.into())
+                    );
+                    assert_eq!(pc.subjects, vec![name.to_string()], "{device}");
+                    assert!(pc.population.is_none(), "{device}");
+                }
+                None => {
+                    assert_eq!(person_of(device, "unimpaired-1"), Person::New, "{device}");
+                    // Never pretrained on the very arm it is then used on.
+                    assert!(pc.subjects.is_empty(), "{device}: {:?}", pc.subjects);
+                    assert!(pc.population.is_some(), "{device}");
+                }
+            }
+        }
+        assert!(poor_model_warning(Some(1.48e-1)).is_some());
+        assert!(poor_model_warning(Some(1.2e-3)).is_none());
+        assert!(poor_model_warning(None).is_none());
     }
 }

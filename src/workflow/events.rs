@@ -29,6 +29,8 @@ pub enum ZeroingEvent {
     Progress {
         /// Angle with the offset in force before this capture removed.
         live_angle_deg: f64,
+        /// That offset (°; 0 without one): the raw reading is `live + offset`.
+        offset_in_force_deg: f64,
         spread_deg: f64,
         rate_hz: f64,
         fraction: f64,
@@ -154,6 +156,13 @@ pub enum WorkflowEvent {
     Device {
         name: String,
         connected: Result<String, String>,
+    },
+    /// The device of the profile in use cannot be opened until the profile says more
+    /// (e.g. a current-set stimulator without `stimulation.current_ma`): a setting to
+    /// make, not a lost link.
+    DeviceNotReady {
+        name: String,
+        reason: String,
     },
     /// Auto mode ran every step (or was taken over).
     AutoFinished,

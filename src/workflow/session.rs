@@ -205,6 +205,8 @@ pub fn run_session(
         None => None,
     };
     bench.ensure_lsl()?;
+    // Session time: 0 at this session's start, whatever ran on the devices before.
+    bench.restart_clock();
     let mut cfg = plan.session_config(&bench.profile, bench.max_pw_us(), zero.offset_rad);
     cfg.daily_limit = daily_limit;
     // A trajectory beyond the range of motion would only end in a range stop: refused

@@ -43,6 +43,7 @@ pub struct ScriptArgs {
 /// What `script` shows of the engine's events: iteration lines (or JSON lines), stops,
 /// and the model step's notes.
 fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
+    let mut lines = crate::headless::run::StepLines::default();
     move |ev| match &ev {
         WorkflowEvent::Session(SessionEvent::TrialEnded { metrics: m, .. }) => {
             rep.progress(json!({
@@ -65,6 +66,7 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
             crate::headless::run::rest_line(rep, Some(step), change)
         }
         WorkflowEvent::Session(SessionEvent::DayChecked { check, .. }) => {
+            lines.line(rep, Some(step), &ev);
             crate::headless::run::day_check_line(rep, Some(step), check)
         }
         WorkflowEvent::Session(SessionEvent::WaitingForRelax {
@@ -88,7 +90,10 @@ fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
             "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
             "message": cause.to_string(),
         })),
-        other => print_model_notes(rep, other),
+        other => {
+            lines.line(rep, Some(step), other);
+            print_model_notes(rep, other)
+        }
     }
 }
 
@@ -166,7 +171,16 @@ impl Runner<'_> {
             }
             Step::ModelFile { path } => self.model(&ModelSource::File(path.clone()), &mut sink),
             Step::ModelPretrain { config } => {
-                self.model(&ModelSource::Pretrain(config.clone()), &mut sink)
+                let config = if config.subjects.is_empty() && config.population.is_none() {
+                    let base = PretrainConfig {
+                        subjects: PretrainConfig::default().subjects,
+                        ..config.clone()
+                    };
+                    profile_pretrain_config(&self.bench.profile, &base)
+                } else {
+                    config.clone()
+                };
+                self.model(&ModelSource::Pretrain(config), &mut sink)
             }
             Step::Session(s) => self.session(i, s, &mut sink),
         }

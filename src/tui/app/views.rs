@@ -27,6 +27,8 @@ pub struct Prompt {
     pub input: String,
     /// One line of help under the input.
     pub hint: String,
+    /// Why the last Enter was refused (the prompt stays open to fix the input).
+    pub error: Option<String>,
 }
 
 /// What a [`Picker`] chooses.
@@ -42,6 +44,8 @@ pub enum PickerKind {
     NewDevice { id: String },
     /// The arm of new profile `id` on `device`.
     NewArm { id: String, device: String },
+    /// The subject file of new profile `id`: the shipped ones, or a path typed.
+    SubjectFile { id: String },
 }
 
 /// The device-list entry that asks for a subject file instead.
@@ -109,6 +113,8 @@ pub struct SubjectView {
     pub pending: Option<(String, super::StatusBar)>,
     /// A profile just created here: highlighted when the list next brings it.
     pub created: Option<String>,
+    /// The profile the workflow works on now (its devices are [`Self::devices`]).
+    pub in_use: Option<String>,
 }
 
 impl SubjectView {
@@ -147,6 +153,8 @@ pub enum ZeroingResult {
 pub struct ZeroingView {
     /// Zeroed live angle (with the current offset).
     pub live_angle_deg: Option<f64>,
+    /// The offset the live angle has removed (°): the profile's before a capture.
+    pub offset_in_force_deg: f64,
     /// Spread of the capture so far and its limit.
     pub spread_deg: Option<f64>,
     pub spread_limit_deg: f64,
@@ -351,6 +359,10 @@ impl SessionPlan {
     }
 }
 
+/// About how long a calibration trial runs (s): a guarded ramp and a few bumps, 24–38 s
+/// on the shipped subjects (docs/METHOD.md); the plan's estimate before it ends.
+pub const CALIBRATION_ESTIMATE_S: f64 = 30.0;
+
 /// Session screen, filled by [`App::apply`] (plus controller/trajectory names and the
 /// record path from the integration).
 #[derive(Debug, Clone, PartialEq)]
@@ -400,6 +412,11 @@ pub struct SessionView {
     pub target_question: Option<crate::session::events::TargetCheck>,
     /// The calibration trial before the first ILC trial: live, then its fit.
     pub calibration: CalibrationView,
+    /// Overshoot-guard episodes (calibration included) and trials the guard ended.
+    pub guard_episodes: usize,
+    pub guard_ended_trials: usize,
+    /// Times the session was held by "pause after trial".
+    pub pauses: usize,
     /// The new-day check before the first trial of a saved model: whether its ramp
     /// runs (its samples fill `calibration`'s live panel), then its decision.
     pub day_check_running: bool,
@@ -491,6 +508,9 @@ impl Default for SessionView {
             rest_change: None,
             target_question: None,
             calibration: CalibrationView::default(),
+            guard_episodes: 0,
+            guard_ended_trials: 0,
+            pauses: 0,
             day_check_running: false,
             day_check: None,
             probe: None,
