@@ -320,6 +320,17 @@ fn golden_host_frames_on_the_wire() {
 #[test]
 fn stop_handle_from_another_thread_puts_stop_on_the_wire() {
     let (master, slave) = TTYPort::pair().unwrap();
+    // A second handle on the slave keeps the pty from hanging up when the host drops
+    // its port: Linux may discard what a closing slave wrote last before the master
+    // reads it, and a late board thread would then miss the drop's STOP.
+    let _held = slave.name().map(|path| {
+        use std::os::unix::fs::OpenOptionsExt;
+        std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .custom_flags(libc::O_NOCTTY)
+            .open(path)
+    });
     let board = good_board(master, true);
     let mut s = host_on(slave);
     s.connect().unwrap();
