@@ -119,6 +119,12 @@ impl<M: InputMap> IterativeController for Poilc<M> {
             "{}: parameter-optimal ILC on the identified LAD, w_β = {}, {q}, inverse recruitment map",
             self.name, self.opts.w_beta
         );
+        if self.opts.adjoint {
+            d.push_str(&format!(
+                ", step along the model's adjoint Gᵀe, {:.0} % of the optimal β",
+                self.opts.step_share * 100.0
+            ));
+        }
         if self.opts.invert_first {
             d.push_str(", u₁ by regularized LAD inversion, anti-windup (p from the applied input)");
         }
