@@ -206,7 +206,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             if let Some(t) = super::run::rests_text(&r.summary.rest_changes) {
                 println!("{t}");
             }
-            for line in safety_lines(&r) {
+            for line in crate::report::safety_lines(&r) {
                 println!("{line}");
             }
             for s in &r.summary.stops {
@@ -541,56 +541,6 @@ pub fn find_record(given: &Path, records_flag: Option<&Path>) -> anyhow::Result<
         "{}: not a fes-ilc session record (no summary.json)",
         given.display()
     )
-}
-
-/// What a record says about the session's safety and length, one line each: the
-/// durations (session time, stimulation time with the calibration's part), the
-/// calibration, the overshoot guard's episodes and the trials it ended, the pauses.
-pub fn safety_lines(r: &SessionRecord) -> Vec<String> {
-    let s = &r.summary;
-    let mut out = Vec::new();
-    let mut d = format!(
-        "durations   session {}",
-        crate::report::clock_short(s.last_t_s)
-    );
-    if let Some(dose) = &s.dose {
-        d.push_str(&format!(
-            " · stimulation {} · peak {:.0} µs",
-            crate::report::clock_short(dose.stimulation_s),
-            dose.max_pulse_width_us
-        ));
-    }
-    if let Some(c) = &s.calibration {
-        d.push_str(&format!(
-            " · calibration {:.1} s of it",
-            c.fit.stimulation_s
-        ));
-    }
-    out.push(d);
-    if let Some(c) = &s.calibration {
-        out.push(format!(
-            "calibration {:.1} s of stimulation · threshold {:.0} µs · top {:.0} µs · peak {:.1}° · e_MSE {:.2e} → {:.2e} rad²",
-            c.fit.stimulation_s,
-            c.fit.threshold_us,
-            c.fit.top_us,
-            c.fit.peak_angle_deg,
-            c.fit.prior_e_mse_rad2,
-            c.fit.e_mse_rad2
-        ));
-    }
-    let mut g = format!("overshoot guard {} episode(s)", s.overshoot_guard_episodes);
-    if !s.guard_ended_trials.is_empty() {
-        let t: Vec<String> = s.guard_ended_trials.iter().map(|i| i.to_string()).collect();
-        g.push_str(&format!(" · ended trial(s) {}", t.join(", ")));
-    }
-    out.push(g);
-    let pauses = r
-        .events
-        .iter()
-        .filter(|e| e.get("event").and_then(|v| v.as_str()) == Some("paused"))
-        .count();
-    out.push(format!("pauses      {pauses}"));
-    out
 }
 
 /// Header of the tidy export.

@@ -319,10 +319,7 @@ where
         crate::report::clock(stim_s)
     )));
     // The safety events, as `records show` and the app's Summary list them.
-    for l in crate::headless::records_cmd::safety_lines(rec)
-        .into_iter()
-        .skip(1)
-    {
+    for l in safety_lines(rec).into_iter().skip(1) {
         lines.push(row(l.split_whitespace().collect::<Vec<_>>().join(" ")));
     }
     for s in &rec.summary.stops {
@@ -496,6 +493,53 @@ pub fn clock_short(s: f64) -> String {
 pub fn clock(s: f64) -> String {
     let whole = s.max(0.0).round() as u64;
     format!("{}:{:02} ({s:.1} s)", whole / 60, whole % 60)
+}
+
+/// What a record says about the session's safety and length, one line each: the
+/// durations (session time, stimulation time with the calibration's part), the
+/// calibration, the overshoot guard's episodes and the trials it ended, the pauses.
+pub fn safety_lines(r: &SessionRecord) -> Vec<String> {
+    let s = &r.summary;
+    let mut out = Vec::new();
+    let mut d = format!("durations   session {}", clock_short(s.last_t_s));
+    if let Some(dose) = &s.dose {
+        d.push_str(&format!(
+            " · stimulation {} · peak {:.0} µs",
+            clock_short(dose.stimulation_s),
+            dose.max_pulse_width_us
+        ));
+    }
+    if let Some(c) = &s.calibration {
+        d.push_str(&format!(
+            " · calibration {:.1} s of it",
+            c.fit.stimulation_s
+        ));
+    }
+    out.push(d);
+    if let Some(c) = &s.calibration {
+        out.push(format!(
+            "calibration {:.1} s of stimulation · threshold {:.0} µs · top {:.0} µs · peak {:.1}° · e_MSE {:.2e} → {:.2e} rad²",
+            c.fit.stimulation_s,
+            c.fit.threshold_us,
+            c.fit.top_us,
+            c.fit.peak_angle_deg,
+            c.fit.prior_e_mse_rad2,
+            c.fit.e_mse_rad2
+        ));
+    }
+    let mut g = format!("overshoot guard {} episode(s)", s.overshoot_guard_episodes);
+    if !s.guard_ended_trials.is_empty() {
+        let t: Vec<String> = s.guard_ended_trials.iter().map(|i| i.to_string()).collect();
+        g.push_str(&format!(" · ended trial(s) {}", t.join(", ")));
+    }
+    out.push(g);
+    let pauses = r
+        .events
+        .iter()
+        .filter(|e| e.get("event").and_then(|v| v.as_str()) == Some("paused"))
+        .count();
+    out.push(format!("pauses      {pauses}"));
+    out
 }
 
 #[cfg(test)]
