@@ -174,15 +174,15 @@ impl RecordWriter {
                 pulse_width_us,
                 control_signal,
             } if *iteration == CALIBRATION_ITERATION => {
-                let line = csv_line(&SampleRow {
-                    iteration: *iteration,
-                    k: *k,
-                    t_s: *t_s,
-                    desired_deg: desired_rad.to_degrees(),
-                    angle_deg: angle_rad.to_degrees(),
-                    pulse_width_us: *pulse_width_us,
-                    control_signal: *control_signal,
-                })?;
+                let line = csv_line(&sample_row(
+                    *iteration,
+                    *k,
+                    *t_s,
+                    *desired_rad,
+                    *angle_rad,
+                    *pulse_width_us,
+                    *control_signal,
+                ))?;
                 let (slot, name) = if self.in_day_check {
                     (&mut self.day_check, DAY_CHECK_FILE)
                 } else {
@@ -210,15 +210,15 @@ impl RecordWriter {
                 pulse_width_us,
                 control_signal,
             } => {
-                self.pending.extend(csv_line(&SampleRow {
-                    iteration: *iteration,
-                    k: *k,
-                    t_s: *t_s,
-                    desired_deg: desired_rad.to_degrees(),
-                    angle_deg: angle_rad.to_degrees(),
-                    pulse_width_us: *pulse_width_us,
-                    control_signal: *control_signal,
-                })?);
+                self.pending.extend(csv_line(&sample_row(
+                    *iteration,
+                    *k,
+                    *t_s,
+                    *desired_rad,
+                    *angle_rad,
+                    *pulse_width_us,
+                    *control_signal,
+                ))?);
                 self.pending_rows += 1;
                 self.dose.add(*pulse_width_us);
                 self.summary.samples += 1;
@@ -576,5 +576,26 @@ impl Drop for RecordWriter {
             // Best effort: keep what we have and say it was interrupted.
             let _ = self.close(RecordStatus::Interrupted);
         }
+    }
+}
+
+/// One `samples.csv`-shaped row from a sample event's fields (angles in degrees).
+fn sample_row(
+    iteration: usize,
+    k: usize,
+    t_s: f64,
+    desired_rad: f64,
+    angle_rad: f64,
+    pulse_width_us: f64,
+    control_signal: f64,
+) -> SampleRow {
+    SampleRow {
+        iteration,
+        k,
+        t_s,
+        desired_deg: desired_rad.to_degrees(),
+        angle_deg: angle_rad.to_degrees(),
+        pulse_width_us,
+        control_signal,
     }
 }
