@@ -16,7 +16,8 @@
 //! after trial 3 no trial more than 25 % above the best RMSE so far (unless the session
 //! found the arm tiring within a trial); final within 25 % of the best; the target check
 //! against the arm's true reach (the simulated arm's static angle at the session's
-//! maximum pulse width with a fresh muscle, 3° tolerance): a false "reachable" is a
+//! maximum pulse width with a fresh muscle, above its relaxed angle where the zero is
+//! set; 3° tolerance): a false "reachable" is a
 //! failure. `SWEEP_CSV=FILE` writes every session as a CSV row too (with the highest
 //! angle the trials reached); `SWEEP_UNREACHABLE=keep` runs the trials of a target the
 //! product found out of reach anyway (default `stop`, as `run`), to see whether the arm
@@ -205,9 +206,10 @@ fn main() -> anyhow::Result<()> {
                 return row(None);
             }
             let max_us = f64::from(prof.stimulation.max_pw_us);
-            let true_reach_deg = SimulatedArm::new(p.clone(), SimConfig::default(), 0)
-                .static_angle_for_pw(max_us)
-                .to_degrees();
+            // Angles are measured from the zero set at rest: the relaxed arm's angle.
+            let arm = SimulatedArm::new(p.clone(), SimConfig::default(), 0);
+            let true_reach_deg =
+                (arm.static_angle_for_pw(max_us) - arm.relaxed_equilibrium()).to_degrees();
             let mut peaks = Peaks {
                 above_desired_deg: f64::NEG_INFINITY,
                 ..Peaks::default()
