@@ -667,7 +667,10 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
             lines.line(rep, None, &WorkflowEvent::Session(e.clone()));
             progress.emit(e);
         }
-        other => lines.line(rep, None, &other),
+        other => {
+            lines.line(rep, None, &other);
+            print_model_notes(rep, &other);
+        }
     })?;
     if let (Some(p), true) = (&a.save_model, done.adapted)
         && let Some(m) = bench.model()

@@ -69,12 +69,14 @@ pub fn person_of(stimulator: &str, fallback_subject: &str) -> Person {
 pub const POOR_MODEL_E_MSE_RAD2: f64 = 1e-2;
 
 /// What to tell the operator about a model whose test error is far above what a good
-/// identification reaches (`None`: nothing to say).
-pub fn poor_model_warning(e_mse_rad2: Option<f64>) -> Option<String> {
+/// identification reaches (`None`: nothing to say). A session that calibrates first
+/// fits the model to the arm before the first trial (a population prior always fits a
+/// new arm poorly until then), so only a model used as it is gets the warning.
+pub fn poor_model_warning(e_mse_rad2: Option<f64>, calibrates: bool) -> Option<String> {
     let e = e_mse_rad2.filter(|e| e.is_finite())?;
-    (e > POOR_MODEL_E_MSE_RAD2).then(|| {
+    (e > POOR_MODEL_E_MSE_RAD2 && !calibrates).then(|| {
         format!(
-            "the model's test e_MSE {e:.2e} rad² is far above 1e-3 rad²: it fits this arm poorly; the session calibrates it first, pretrain with more signals or check the subjects"
+            "the model's test e_MSE {e:.2e} rad² is far above 1e-3 rad² and the session uses it without calibrating: it fits this arm poorly; calibrate (--calibrate always), pretrain with more signals or check the subject"
         )
     })
 }
@@ -139,8 +141,10 @@ mod new_person_tests {
                 }
             }
         }
-        assert!(poor_model_warning(Some(1.48e-1)).is_some());
-        assert!(poor_model_warning(Some(1.2e-3)).is_none());
-        assert!(poor_model_warning(None).is_none());
+        assert!(poor_model_warning(Some(1.48e-1), false).is_some());
+        assert!(poor_model_warning(Some(1.2e-3), false).is_none());
+        assert!(poor_model_warning(None, false).is_none());
+        // A prior the session calibrates first is expected to fit a new arm poorly.
+        assert!(poor_model_warning(Some(1.48e-1), true).is_none());
     }
 }

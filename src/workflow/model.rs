@@ -280,7 +280,7 @@ fn adopt(
     let calibration = m.calibration.clone();
     let person = super::calibrate::Person::of_stimulator(&bench.profile.device.stimulator);
     let calibrates = super::calibrate::calibrates(Default::default(), &m, &person);
-    if let Some(message) = super::calibrate::poor_model_warning(nn) {
+    if let Some(message) = super::calibrate::poor_model_warning(nn, calibrates) {
         sink(WorkflowEvent::Model(ModelEvent::Warning { message }));
     }
     bench.use_model(m);

@@ -165,6 +165,17 @@ pub fn run_session(
     let model = model.clone();
     // A plan without trials is one probe on its own: nothing to calibrate for.
     let calibrating = plan.iterations > 0 && calibrates(plan.calibrate, &model, &plan.person);
+    // The model step said nothing of a poor fit it expected this session to calibrate.
+    if plan.iterations > 0
+        && !calibrating
+        && calibrates(CalibratePolicy::Auto, &model, &plan.person)
+        && let Some(message) = super::calibrate::poor_model_warning(
+            Some(model.provenance.e_mse_rad2),
+            false,
+        )
+    {
+        sink(WorkflowEvent::Model(super::events::ModelEvent::Warning { message }));
+    }
     let before_when = if plan.iterations == 0 {
         ProbeWhen::Alone
     } else {
