@@ -37,6 +37,8 @@ fn check(decision: DayDecision, shift: f64) -> DayCheck {
         stimulation_s: 8.0,
         samples: 1100,
         reason: "test".into(),
+        reference_source: None,
+        reference_at: None,
     }
 }
 

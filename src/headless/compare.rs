@@ -100,6 +100,7 @@ pub fn run_case(
     let ra = RunArgs {
         unreachable: crate::session::events::UnreachableAction::Keep,
         no_day_check: false,
+        day_check: Default::default(),
         subject: subject.name.clone(),
         controller,
         trajectory: trajectory.clone(),

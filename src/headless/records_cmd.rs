@@ -385,6 +385,9 @@ pub fn history_table(id: &str, root: &Path, rows: &[HistoryRow]) -> String {
 pub fn day_check_cell(c: Option<&crate::session::day_check::DayCheck>) -> String {
     let pc = |v: Option<f64>| v.map_or("?".into(), |v| format!("{:+.0}", 100.0 * v));
     c.map_or("-".into(), |c| {
+        if c.decision == crate::session::day_check::DayDecision::SameDay {
+            return c.decision.to_string();
+        }
         format!(
             "{} {}/{}%",
             c.decision,

@@ -107,8 +107,12 @@ pub struct RunArgs {
     /// the arm reached, or `keep` the target (never reported as fatigue).
     #[arg(long, value_enum, default_value_t = crate::session::events::UnreachableAction::Stop)]
     pub unreachable: crate::session::events::UnreachableAction,
-    /// Skip the new-day check: start from a model calibrated in an earlier session
-    /// without checking it on the arm first (docs/METHOD.md, "A new day").
+    /// The new-day check of a model calibrated in an earlier session (docs/METHOD.md,
+    /// "A new day"): `new-day` unless it was calibrated or checked earlier today,
+    /// `always` (the electrodes were moved), `never`.
+    #[arg(long, value_enum, default_value_t)]
+    pub day_check: crate::session::day_check::DayCheckWhen,
+    /// The same as `--day-check never`.
     #[arg(long)]
     pub no_day_check: bool,
     /// Pulse current (mA) on a `rehastim2:` / `rehamove:` device (required there).
@@ -363,7 +367,11 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
         },
         overshoot_margin_deg: a.overshoot_margin_deg,
         unreachable: a.unreachable,
-        day_check: !a.no_day_check,
+        day_check: if a.no_day_check {
+            crate::session::day_check::DayCheckWhen::Never
+        } else {
+            a.day_check
+        },
         probes: a.probes,
         protocol: a.protocol.as_ref().map(|p| {
             crate::profile::protocol::Protocol::resolve(p, None).map_or(p.clone(), |p| p.name)

@@ -56,6 +56,47 @@ pub struct HammersteinModel {
     /// starting from it skips calibration (docs/METHOD.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<super::refine::CalibrationFit>,
+    /// The arm's passive response as the calibration saw it (or as the last new-day
+    /// check confirmed or shifted it), kept beside the networks the online updates go
+    /// on adapting: the new-day check compares the day's ramp with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub passive: Option<PassiveReference>,
+}
+
+/// What set a model's [`PassiveReference`] last.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceSource {
+    /// The calibration trial fitted it.
+    Calibrated,
+    /// A new-day check found the arm as it predicts.
+    Checked,
+    /// A new-day check shifted it (the recruitment warp).
+    Adapted,
+}
+
+impl std::fmt::Display for ReferenceSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ReferenceSource::Calibrated => "calibrated",
+            ReferenceSource::Checked => "checked",
+            ReferenceSource::Adapted => "adapted",
+        })
+    }
+}
+
+/// The passive reference (docs/METHOD.md, "A new day"). The calibration ramp shows the
+/// person no target, so the model it fits is the arm's response to stimulation alone;
+/// the trials show the target, and a person who helps makes the online updates learn a
+/// stronger arm. The check's ramp shows no target either: it is compared with this.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PassiveReference {
+    lad: Lad,
+    nn1: Mlp,
+    /// What set it last, and when (RFC 3339, UTC).
+    pub source: ReferenceSource,
+    pub at: String,
 }
 
 pub use super::refine::ONLINE_REFINE;
@@ -105,6 +146,7 @@ impl HammersteinModel {
             provenance,
             online_updates: 0,
             calibration: None,
+            passive: None,
         }
     }
 
@@ -127,6 +169,48 @@ impl HammersteinModel {
         m.nn2.out_offset = a * self.nn2.out_offset + b_us;
         m.nn2.out_scale = a * self.nn2.out_scale;
         m.u_max_us = (a * self.u_max_us + b_us).clamp(1.0, crate::limits::hard_max_pw_us());
+        if let (Some(r), Some(from)) = (m.passive.as_mut(), self.passive.as_ref()) {
+            r.nn1.in_offset = a * from.nn1.in_offset + b_us;
+            r.nn1.in_scale = a * from.nn1.in_scale;
+        }
+        m
+    }
+
+    /// This model's networks as the arm's passive reference, set by `source` at `at`
+    /// (RFC 3339): after a calibration, whose model is the passive arm.
+    pub fn with_passive_reference(mut self, source: ReferenceSource, at: String) -> Self {
+        self.passive = Some(PassiveReference {
+            lad: self.lad.clone(),
+            nn1: self.nn1.clone(),
+            source,
+            at,
+        });
+        self
+    }
+
+    /// The passive reference re-stamped: a new-day check confirmed (or shifted) it at
+    /// `at`. Without a reference, the model's own networks become it.
+    pub fn reference_checked(mut self, source: ReferenceSource, at: String) -> Self {
+        match self.passive.as_mut() {
+            Some(r) => {
+                r.source = source;
+                r.at = at;
+                self
+            }
+            None => self.with_passive_reference(source, at),
+        }
+    }
+
+    /// The model that predicts the passive arm: the reference's networks with this
+    /// model's calibration record and range (the model itself for a model without one,
+    /// e.g. a file from before references were kept). Its online updates are not in it.
+    pub fn passive_model(&self) -> HammersteinModel {
+        let mut m = self.clone();
+        if let Some(r) = self.passive.as_ref() {
+            m.lad = r.lad.clone();
+            m.nn1 = r.nn1.clone();
+        }
+        m.passive = None;
         m
     }
 

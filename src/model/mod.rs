@@ -25,7 +25,7 @@ pub mod pretrain_progress;
 pub mod refine;
 mod validate;
 
-pub use hammerstein::{HammersteinModel, OnlineUpdate};
+pub use hammerstein::{HammersteinModel, OnlineUpdate, PassiveReference, ReferenceSource};
 pub use identify::IrcKind;
 pub use lad::Lad;
 pub use mlp::Mlp;

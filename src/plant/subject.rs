@@ -213,12 +213,22 @@ impl SubjectParams {
 
     /// A built-in name, or a path to a TOML subject file.
     pub fn resolve(spec: &str) -> Result<SubjectParams, SubjectError> {
+        Self::resolve_day(spec).map(|(p, _)| p)
+    }
+
+    /// [`Self::resolve`], with the day's change a subject file applied (zero without one).
+    pub fn resolve_day(spec: &str) -> Result<(SubjectParams, super::DayShift), SubjectError> {
         if let Some(p) = Self::builtin(spec) {
-            return Ok(p);
+            return Ok((p, super::DayShift::default()));
         }
         let path = super::shipped::locate(spec);
         if spec.ends_with(".toml") || path.exists() {
-            return Self::load(&path);
+            let p = path.display().to_string();
+            let text = std::fs::read_to_string(&path).map_err(|source| SubjectError::Io {
+                path: p.clone(),
+                source,
+            })?;
+            return Self::parse_day(&text, &p);
         }
         Err(SubjectError::Unknown(spec.to_string()))
     }

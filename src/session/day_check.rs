@@ -11,10 +11,18 @@
 //!   map of the pulse width, fitted to the check) and the session starts from that;
 //! * **recalibrate** — a large shift, no response, or a shift the warp cannot explain:
 //!   the full calibration runs again.
+//!
+//! The ramp shows the person no target, so it measures the arm's passive response. It is
+//! compared with the model's passive reference ([`HammersteinModel::passive_model`]: the
+//! networks as the calibration fitted them, or as the last check shifted them), not with
+//! the networks the trials' online updates adapted while the person, seeing the target,
+//! helped. A model calibrated or checked earlier the same calendar day (the electrodes
+//! were not moved) is reused without a check ([`DayDecision::SameDay`]) unless the
+//! session asks for one ([`DayCheckWhen::Always`]).
 
 use super::engine::{Devices, SessionEngine, TrialInput};
 use super::events::{SessionEvent, StopCause};
-use crate::model::HammersteinModel;
+use crate::model::{HammersteinModel, ReferenceSource};
 use crate::model::calibrate::{THRESHOLD_RISE_RAD, static_threshold_us};
 use serde::{Deserialize, Serialize};
 
@@ -61,6 +69,32 @@ impl Default for DayCheckConfig {
     }
 }
 
+/// When a session runs the check (on a model calibrated in an earlier session).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum DayCheckWhen {
+    /// Unless the model was calibrated or checked earlier on the same calendar day.
+    #[default]
+    NewDay,
+    /// Every time (the electrodes were moved since).
+    Always,
+    Never,
+}
+
+impl std::str::FromStr for DayCheckWhen {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "new_day" | "new-day" => Ok(DayCheckWhen::NewDay),
+            "always" => Ok(DayCheckWhen::Always),
+            "never" => Ok(DayCheckWhen::Never),
+            _ => Err(format!(
+                "day_check '{s}': expected new_day, always or never"
+            )),
+        }
+    }
+}
+
 /// What the session does with the saved model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -68,6 +102,8 @@ pub enum DayDecision {
     Reuse,
     Adapt,
     Recalibrate,
+    /// Not checked: calibrated or checked earlier today, the electrodes not moved.
+    SameDay,
 }
 
 impl std::fmt::Display for DayDecision {
@@ -76,6 +112,7 @@ impl std::fmt::Display for DayDecision {
             DayDecision::Reuse => "reuse",
             DayDecision::Adapt => "adapt",
             DayDecision::Recalibrate => "recalibrate",
+            DayDecision::SameDay => "same day",
         })
     }
 }
@@ -109,11 +146,48 @@ pub struct DayCheck {
     pub samples: usize,
     /// Why, in words.
     pub reason: String,
+    /// The passive reference the check compared with: what set it and when (RFC 3339).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_source: Option<ReferenceSource>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_at: Option<String>,
 }
 
 impl DayCheck {
+    /// No check: the model's reference was set earlier today (`at`, RFC 3339, shown
+    /// as the local `clock` time), so the electrodes were not moved.
+    pub fn same_day(source: ReferenceSource, at: &str, clock: &str) -> Self {
+        let what = match source {
+            ReferenceSource::Calibrated => "calibrated",
+            ReferenceSource::Checked | ReferenceSource::Adapted => "checked",
+        };
+        DayCheck {
+            decision: DayDecision::SameDay,
+            measured_threshold_us: None,
+            predicted_threshold_us: None,
+            measured_gain_deg_per_100us: None,
+            predicted_gain_deg_per_100us: None,
+            threshold_shift: None,
+            gain_shift: None,
+            warp_a: 1.0,
+            warp_b_us: 0.0,
+            rmse_deg: 0.0,
+            adapted_rmse_deg: 0.0,
+            top_us: 0.0,
+            peak_angle_deg: 0.0,
+            stimulation_s: 0.0,
+            samples: 0,
+            reason: format!("model {what} today at {clock} — electrodes not moved; reused"),
+            reference_source: Some(source),
+            reference_at: Some(at.to_string()),
+        }
+    }
+
     /// One line for the operator, with the numbers.
     pub fn message(&self) -> String {
+        if self.decision == DayDecision::SameDay {
+            return format!("new-day check skipped: {}", self.reason);
+        }
         let us = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.0}"));
         let g = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.1}"));
         let pc = |v: Option<f64>| v.map_or(String::new(), |v| format!(" {:+.0} %", 100.0 * v));
@@ -450,12 +524,33 @@ pub fn assess(
         stimulation_s: u.iter().filter(|&&v| v > 0.0).count() as f64 * ts_s,
         samples: n,
         reason,
+        reference_source: None,
+        reference_at: None,
     }
 }
 
+/// The local clock time (HH:MM) of `at` (RFC 3339) when it falls on the same local
+/// calendar day as `now`, else None.
+pub fn earlier_today(at: &str, now: jiff::Timestamp) -> Option<String> {
+    let tz = jiff::tz::TimeZone::try_system().unwrap_or(jiff::tz::TimeZone::UTC);
+    let then = at.parse::<jiff::Timestamp>().ok()?.to_zoned(tz.clone());
+    (then.date() == now.to_zoned(tz).date() && then.timestamp() <= now)
+        .then(|| format!("{:02}:{:02}", then.hour(), then.minute()))
+}
+
+/// The check not run because `model`'s passive reference was set earlier on the same
+/// calendar day as `now`, if it was.
+pub fn skipped_same_day(model: &HammersteinModel, now: jiff::Timestamp) -> Option<DayCheck> {
+    let r = model.passive.as_ref()?;
+    let clock = earlier_today(&r.at, now)?;
+    Some(DayCheck::same_day(r.source, &r.at, &clock))
+}
+
 /// Run the check on `devices` before the first trial of a session on the calibrated
-/// `model` (iteration 0 of the engine's events; its samples go to `day_check.csv`).
-/// Returns the check and, when it adapted, the shifted model. The arm then rests as
+/// `model` (iteration 0 of the engine's events; its samples go to `day_check.csv`),
+/// against the model's passive reference. Returns the check and, unless it asks for a
+/// calibration, the model to start from: the saved one with its reference confirmed at
+/// `at` (RFC 3339), or — adapt — both shifted by the fitted warp. The arm then rests as
 /// between trials, unless the decision is to calibrate again (the calibration waits
 /// for the arm at rest itself). The stimulator must be connected.
 pub fn day_check(
@@ -464,12 +559,14 @@ pub fn day_check(
     model: &HammersteinModel,
     desired_peak_rad: f64,
     cfg: &DayCheckConfig,
+    at: &str,
 ) -> Result<(DayCheck, Option<HammersteinModel>), StopCause> {
     let sc = engine.config().clone();
+    let passive = model.passive_model();
     let fit = model.calibration.as_ref();
     let thr = fit.map(|f| f.threshold_us).unwrap_or_else(|| {
-        static_threshold_us(model, THRESHOLD_RISE_RAD, model.u_max_us.max(1.0))
-            .unwrap_or(0.5 * model.u_max_us)
+        static_threshold_us(&passive, THRESHOLD_RISE_RAD, passive.u_max_us.max(1.0))
+            .unwrap_or(0.5 * passive.u_max_us)
     });
     // Below the calibrated reach: never past the calibration's top.
     let cap = fit
@@ -487,17 +584,38 @@ pub fn day_check(
     let mut ramp = DayRamp::new(cfg.clone(), sc.ts_s, desired_peak_rad, thr, cap);
     let rec = engine.guarded_trial(0, devices, &ceiling, &mut ramp)?;
     let end = ramp.ramp_end.unwrap_or(rec.applied_us.len());
-    let check = assess(model, &rec.applied_us, &rec.measured_rad, end, sc.ts_s, cfg);
+    let mut check = assess(
+        &passive,
+        &rec.applied_us,
+        &rec.measured_rad,
+        end,
+        sc.ts_s,
+        cfg,
+    );
+    if let Some(r) = &model.passive {
+        check.reference_source = Some(r.source);
+        check.reference_at = Some(r.at.clone());
+    }
     engine.sink().emit(SessionEvent::DayChecked {
         t_s: devices.clock.now().as_secs_f64(),
         check: check.clone(),
     });
-    let adapted = (check.decision == DayDecision::Adapt)
-        .then(|| shifted(model, check.warp_a, check.warp_b_us));
+    let start = match check.decision {
+        DayDecision::Adapt => Some(
+            shifted(model, check.warp_a, check.warp_b_us)
+                .reference_checked(ReferenceSource::Adapted, at.to_string()),
+        ),
+        DayDecision::Reuse | DayDecision::SameDay => Some(
+            model
+                .clone()
+                .reference_checked(ReferenceSource::Checked, at.to_string()),
+        ),
+        DayDecision::Recalibrate => None,
+    };
     if check.decision != DayDecision::Recalibrate {
         engine.guarded_rest(0, devices)?;
     }
-    Ok((check, adapted))
+    Ok((check, start))
 }
 
 #[cfg(test)]

@@ -410,7 +410,18 @@ pub fn open_profile_devices(
         record_extra.insert("stimulation".into(), sm.record_table().into());
     }
     let (params, sim) = match &spec {
-        DeviceSpec::Sim(Some(name)) => (SubjectParams::resolve(name)?, true),
+        DeviceSpec::Sim(Some(name)) => {
+            let (p, day) = SubjectParams::resolve_day(name)?;
+            if day != crate::plant::DayShift::default() {
+                // The simulated electrode placement of the day (docs/SUBJECT.md), so a
+                // new-day check can be read against the true change.
+                let mut t = toml::Table::new();
+                t.insert("threshold_shift".into(), day.threshold.into());
+                t.insert("gain_shift".into(), day.gain.into());
+                record_extra.insert("simulated_day_change".into(), t.into());
+            }
+            (p, true)
+        }
         DeviceSpec::Sim(None) => (fallback.clone(), true),
         DeviceSpec::Serial(_) | DeviceSpec::ScienceMode(_) => (fallback.clone(), false),
     };

@@ -10,7 +10,9 @@ use crate::control::from_below::FromBelow;
 use crate::profile::protocol::Protocol;
 use crate::profile::{LastSession, ModelRef, Profile};
 use crate::session::calibration::{CalibrationConfig, calibrate};
-use crate::session::day_check::{DayCheckConfig, DayDecision, day_check};
+use crate::session::day_check::{
+    DayCheckConfig, DayCheckWhen, DayDecision, day_check, skipped_same_day,
+};
 use crate::session::events::{TargetCheck, UnreachableAction};
 use crate::session::probe::{ProbePolicy, ProbeResult, ProbeWhen, run_probe};
 use crate::session::record::{MODEL_FILE, RecordConfig, RecordWriter};
@@ -43,9 +45,9 @@ pub struct SessionPlan {
     pub overshoot_margin_deg: f64,
     /// What to do when the calibration finds the desired peak out of reach.
     pub unreachable: crate::session::events::UnreachableAction,
-    /// Check a model calibrated in an earlier session on the arm before the first
-    /// trial ([`crate::session::day_check`]).
-    pub day_check: bool,
+    /// When to check a model calibrated in an earlier session on the arm before the
+    /// first trial ([`crate::session::day_check`]).
+    pub day_check: DayCheckWhen,
     /// Unassisted probe trials before the first / after the last stimulated trial.
     pub probes: ProbePolicy,
     /// The protocol this plan follows (recorded with the session), if any.
@@ -98,7 +100,7 @@ impl SessionPlan {
             person: Person::of_stimulator(&p.device.stimulator),
             overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
             unreachable: Default::default(),
-            day_check: true,
+            day_check: DayCheckWhen::NewDay,
             probes: p.session.probes.unwrap_or_default(),
             protocol: None,
         })
@@ -309,9 +311,14 @@ pub fn run_session(
     let mut calibrated = None;
     // `--calibrate never` also means no check (it may decide to calibrate again).
     let day_checking = !calibrating
-        && plan.day_check
+        && plan.day_check != DayCheckWhen::Never
         && plan.calibrate != CalibratePolicy::Never
-        && model.calibration.is_some();
+        && model.calibration.is_some()
+        && plan.iterations > 0;
+    // Calibrated or checked earlier today: the electrodes were not moved.
+    let same_day = (day_checking && plan.day_check == DayCheckWhen::NewDay)
+        .then(|| skipped_same_day(&model, jiff::Timestamp::now()))
+        .flatten();
     let mut day_checked = None;
     let mut start_model = model.clone();
     let mut probe_before = None;
@@ -385,27 +392,44 @@ pub fn run_session(
                     &CalibrationConfig::default(),
                 )
             }))
+        } else if let Some(check) = same_day {
+            engine.sink().emit(SessionEvent::DayChecked {
+                t_s: d.clock.now().as_secs_f64(),
+                check: check.clone(),
+            });
+            day_checked = Some(check);
+            None
         } else if day_checking {
+            let at = rfc3339_utc(std::time::SystemTime::now());
             match connect(d).and_then(|_| {
-                day_check(&mut engine, d, &model, peak_rad, &DayCheckConfig::default())
+                day_check(
+                    &mut engine,
+                    d,
+                    &model,
+                    peak_rad,
+                    &DayCheckConfig::default(),
+                    &at,
+                )
             }) {
                 Err(cause) => Some(Err(cause)),
-                Ok((check, adapted)) => {
-                    let again = check.decision == DayDecision::Recalibrate;
+                Ok((check, start)) => {
                     day_checked = Some(check);
-                    if let Some(m) = adapted {
-                        controller = build(&m)?;
-                        start_model = m;
-                    }
-                    again.then(|| {
-                        calibrate(
+                    match start {
+                        Some(m) => {
+                            controller = build(&m)?;
+                            start_model = m;
+                            None
+                        }
+                        // Calibrated again from the passive reference: the calibration
+                        // ramp, like the check's, shows no target.
+                        None => Some(calibrate(
                             &mut engine,
                             d,
-                            &model,
+                            &model.passive_model(),
                             peak_rad,
                             &CalibrationConfig::default(),
-                        )
-                    })
+                        )),
+                    }
                 }
             }
         } else {
@@ -414,6 +438,11 @@ pub fn run_session(
         let ran = match cal {
             Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
             Some(Ok((m, report))) => {
+                // The calibration's model is the arm's passive reference from now on.
+                let m = m.with_passive_reference(
+                    crate::model::ReferenceSource::Calibrated,
+                    rfc3339_utc(std::time::SystemTime::now()),
+                );
                 controller = build(&m)?;
                 calibrated = Some((m, report.clone()));
                 // The desired peak against what the arm reached, before trial 1.

@@ -49,6 +49,8 @@ pub struct SessionStep {
     pub probes: Option<crate::session::probe::ProbePolicy>,
     /// A `probe` step: one unassisted probe on its own (`probe.csv`), no trials.
     pub probe_only: bool,
+    /// When the new-day check runs (`new_day` unless the script says `always`/`never`).
+    pub day_check: crate::session::day_check::DayCheckWhen,
 }
 
 impl Step {

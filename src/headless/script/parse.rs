@@ -54,6 +54,7 @@ struct RawStep {
     calibrate: Option<Spanned<String>>,
     protocol: Option<Spanned<String>>,
     probes: Option<Spanned<String>>,
+    day_check: Option<Spanned<String>>,
 }
 
 /// Step kinds and the fields each accepts (besides `kind`).
@@ -79,6 +80,7 @@ const KINDS: [(&str, &[&str]); 5] = [
             "calibrate",
             "protocol",
             "probes",
+            "day_check",
         ],
     ),
     ("probe", &["trajectory", "trial_s", "seed"]),
@@ -210,7 +212,8 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
         report,
         calibrate,
         protocol,
-        probes
+        probes,
+        day_check
     );
     for (f, line) in &present {
         if !allowed.contains(f) {
@@ -412,6 +415,13 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 ),
                 None => None,
             };
+            let day_check = match &s.day_check {
+                Some(p) => p
+                    .get_ref()
+                    .parse::<crate::session::day_check::DayCheckWhen>()
+                    .map_err(|m| invalid(origin, at(p.span()), Some("day_check"), m))?,
+                None => Default::default(),
+            };
             // A shipped protocol or a file is checked now; a name is looked up in the
             // profiles folder when the step runs.
             if let Some(p) = &s.protocol {
@@ -434,6 +444,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     }
                 }),
                 probes,
+                day_check,
                 calibrate,
                 controller,
                 trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),

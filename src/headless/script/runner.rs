@@ -243,6 +243,7 @@ impl Runner<'_> {
         if !s.probe_only {
             plan.calibrate = s.calibrate;
         }
+        plan.day_check = s.day_check;
         plan.unreachable = self.unreachable;
         self.bench.settings.seed = s.seed.unwrap_or(self.script.seed);
         let extra = &mut self.bench.settings.record_extra;
