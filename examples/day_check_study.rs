@@ -128,7 +128,12 @@ fn main() -> anyhow::Result<()> {
             };
             let run = |check: bool| {
                 let mut a = args_for(name, 2, 1, false);
-                a.no_day_check = !check;
+                // All of it runs today: the check is asked for (electrodes "moved").
+                a.day_check = if check {
+                    fes_ilc::session::day_check::DayCheckWhen::Always
+                } else {
+                    fes_ilc::session::day_check::DayCheckWhen::Never
+                };
                 run_session_with(
                     &a,
                     &today,

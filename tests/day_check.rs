@@ -73,7 +73,13 @@ fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
     );
 
     // Day 2, the arm as it was: the check runs, and the saved model is used as it is.
-    let same = run(dir, &day1, &saved, &["--iterations", "1"]);
+    // (All of it runs today: `always` stands in for the electrodes placed anew.)
+    let same = run(
+        dir,
+        &day1,
+        &saved,
+        &["--iterations", "1", "--day-check", "always"],
+    );
     let c = &same["day_check"];
     assert_eq!(c["decision"], "reuse", "{c}");
     assert!(same["calibration"].is_null(), "{same}");
@@ -98,7 +104,12 @@ fn a_new_day_reuses_an_unchanged_arm_and_recalibrates_after_a_large_shift() {
         "day3.toml",
         "[day_change]\nthreshold_shift = 0.20\ngain_shift = -0.25\n",
     );
-    let lines = run_lines(dir, &moved, &saved, &["--iterations", "1"]);
+    let lines = run_lines(
+        dir,
+        &moved,
+        &saved,
+        &["--iterations", "1", "--day-check", "always"],
+    );
     // Before trial 1 the run says what stimulates: the check's ramp (not called a
     // calibration), its decision, then the calibration it asked for.
     let at = |event: &str, stage: Option<&str>| {
@@ -181,4 +192,169 @@ fn a_subject_files_day_change_moves_threshold_and_gain() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("day_change.threshold"), "{e}");
+}
+
+/// The shipped stroke arm with voluntary effort (a simulation assumption, docs/SUBJECT.md):
+/// shown the target, the person adds a share of the torque the movement needs.
+fn helping(dir: &Path, name: &str, day_change: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(
+        &path,
+        format!(
+            "base = \"stroke-1\"\nname = \"helping\"\nvoluntary_fraction = 0.4\nvoluntary_delay_s = 0.1\n{day_change}"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+#[test]
+fn a_model_adapted_while_the_person_helped_is_checked_against_the_passive_arm() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let saved = dir.join("person.json");
+    let arm = helping(dir, "arm.toml", "");
+    let first = run(
+        dir,
+        &arm,
+        &small_model(),
+        &["--iterations", "4", "--save-model", saved.to_str().unwrap()],
+    );
+    assert!(first["calibration"].is_object(), "{first}");
+    // The saved model keeps the calibration's passive networks beside the adapted ones.
+    let m = fes_ilc::model::HammersteinModel::load(&saved).unwrap();
+    let r = m.passive.as_ref().expect("a passive reference");
+    assert_eq!(r.source, fes_ilc::model::ReferenceSource::Calibrated);
+    let u: Vec<f64> = (0..1500).map(|k| (k as f64 * 0.25).min(300.0)).collect();
+    let (adapted, passive) = (m.predict(&u), m.passive_model().predict(&u));
+    let gap = adapted
+        .iter()
+        .zip(&passive)
+        .map(|(a, p)| (a - p).abs())
+        .fold(0.0, f64::max)
+        .to_degrees();
+    assert!(
+        gap > 2.0,
+        "the trials' updates learnt the helped arm ({gap:.1}°)"
+    );
+
+    // The next day, electrodes where they were: the check's ramp (no target shown)
+    // meets the passive arm the reference predicts, so the model is not thrown away.
+    let next = run(
+        dir,
+        &arm,
+        &saved,
+        &["--iterations", "1", "--day-check", "always"],
+    );
+    let c = &next["day_check"];
+    assert_ne!(c["decision"], "recalibrate", "{c}");
+    assert!(next["calibration"].is_null(), "{next}");
+    for f in ["threshold_shift", "gain_shift"] {
+        let v = c[f].as_f64().unwrap();
+        assert!(v.abs() <= 0.10, "{f} {v}: {c}");
+    }
+    assert_eq!(c["reference_source"], "calibrated", "{c}");
+
+    // A real shift is still found on the same model: 20 % higher, 25 % weaker.
+    let moved = helping(
+        dir,
+        "moved.toml",
+        "[day_change]\nthreshold_shift = 0.20\ngain_shift = -0.25\n",
+    );
+    let far = run(
+        dir,
+        &moved,
+        &saved,
+        &[
+            "--iterations",
+            "1",
+            "--day-check",
+            "always",
+            "--unreachable",
+            "scale",
+        ],
+    );
+    assert_eq!(far["day_check"]["decision"], "recalibrate", "{far}");
+}
+
+#[test]
+fn a_second_session_the_same_day_skips_the_check_unless_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let saved = dir.join("person.json");
+    let arm = subject(dir, "arm.toml", "");
+    run(
+        dir,
+        &arm,
+        &small_model(),
+        &["--iterations", "2", "--save-model", saved.to_str().unwrap()],
+    );
+    // Calibrated earlier today: the electrodes were not moved, nothing is ramped.
+    let lines = run_lines(
+        dir,
+        &arm,
+        &saved,
+        &["--iterations", "1", "--save-model", saved.to_str().unwrap()],
+    );
+    assert!(
+        !lines
+            .iter()
+            .any(|v| v["event"] == "day_check" && v["stage"] == "started"),
+        "{lines:?}"
+    );
+    let line = lines
+        .iter()
+        .find(|v| v["event"] == "day_checked")
+        .expect("the decision is shown");
+    let message = line["message"].as_str().unwrap();
+    assert!(
+        message.contains("model calibrated today at") && message.contains("electrodes not moved"),
+        "{message}"
+    );
+    let out = lines.last().unwrap();
+    assert_eq!(out["day_check"]["decision"], "same_day", "{out}");
+    assert!(out["calibration"].is_null(), "{out}");
+    let rec = PathBuf::from(out["record"].as_str().unwrap());
+    assert!(!rec.join("day_check.csv").exists());
+    let s = summary(out);
+    assert_eq!(s["day_check"]["decision"], "same_day");
+    assert_eq!(s["model"], "reused");
+
+    // The operator moved the electrodes: asked for, the check runs …
+    let forced = run(
+        dir,
+        &arm,
+        &saved,
+        &[
+            "--iterations",
+            "1",
+            "--day-check",
+            "always",
+            "--save-model",
+            saved.to_str().unwrap(),
+        ],
+    );
+    let c = &forced["day_check"];
+    assert!(c["samples"].as_u64().unwrap() > 300, "{c}");
+    assert_ne!(c["decision"], "same_day");
+    // … and a session after it is skipped again, as checked.
+    let after = run(dir, &arm, &saved, &["--iterations", "1"]);
+    let c = &after["day_check"];
+    assert_eq!(c["decision"], "same_day", "{c}");
+    assert!(
+        c["reason"].as_str().unwrap().contains("today at"),
+        "{c}"
+    );
+    // The history says so too.
+    let text = String::from_utf8(
+        run_ok(
+            bin()
+                .arg("--records")
+                .arg(dir.join("records"))
+                .args(["records", "history", "P-day"]),
+        )
+        .stdout,
+    )
+    .unwrap();
+    assert!(text.contains("same day"), "{text}");
 }

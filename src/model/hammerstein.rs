@@ -446,6 +446,7 @@ impl HammersteinModel {
             nn1: &self.nn1,
             nn2: &self.nn2,
             poly: &self.poly,
+            passive: self.passive.as_ref().map(|r| (&r.lad, &r.nn1)),
         })
     }
 

@@ -17,6 +17,8 @@ pub struct ModelParts<'a> {
     pub nn1: &'a Mlp,
     pub nn2: &'a Mlp,
     pub poly: &'a PolyIrc,
+    /// The passive reference's LAD and NN1, when the model keeps one.
+    pub passive: Option<(&'a Lad, &'a Mlp)>,
 }
 
 /// The whole model: sample period, operating range, both LADs, both networks, the
@@ -40,6 +42,17 @@ pub fn model(m: &ModelParts<'_>) -> Result<(), String> {
     lad("poly_lad", m.poly_lad)?;
     mlp("nn1", m.nn1)?;
     mlp("nn2", m.nn2)?;
+    if let Some((l, n)) = m.passive {
+        lad("passive.lad", l)?;
+        mlp("passive.nn1", n)?;
+        if n.params.len() != m.nn1.params.len() {
+            return Err(format!(
+                "passive.nn1 has {} parameters, nn1 {}: not the same network",
+                n.params.len(),
+                m.nn1.params.len()
+            ));
+        }
+    }
     poly("poly", m.poly)
 }
 
