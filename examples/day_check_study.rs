@@ -230,6 +230,7 @@ fn main() -> anyhow::Result<()> {
             DayDecision::Reuse => "none",
             DayDecision::Adapt => "small",
             DayDecision::Recalibrate => "large",
+            DayDecision::SameDay => unreachable!("the study asks for every check"),
         };
         println!(
             "{label:<14} {:>7} {:>7} {:>12}",

@@ -341,10 +341,7 @@ fn a_second_session_the_same_day_skips_the_check_unless_asked() {
     let after = run(dir, &arm, &saved, &["--iterations", "1"]);
     let c = &after["day_check"];
     assert_eq!(c["decision"], "same_day", "{c}");
-    assert!(
-        c["reason"].as_str().unwrap().contains("today at"),
-        "{c}"
-    );
+    assert!(c["reason"].as_str().unwrap().contains("today at"), "{c}");
     // The history says so too.
     let text = String::from_utf8(
         run_ok(

@@ -915,3 +915,74 @@ fn the_history_view_opens_from_the_subject_screen() {
     });
     quit(&t);
 }
+
+/// `u` on the session start screen runs one unassisted probe in the real binary: the
+/// screen shows it with the target large, and a record of its own holds `probe.csv`
+/// with its error in `summary.json` (as a script's `probe` step writes it).
+#[test]
+#[ignore = "needs tmux"]
+fn the_probe_key_records_one_unassisted_probe() {
+    let _one = one_tmux_test();
+    let rec = tempfile::tempdir().unwrap();
+    let t = Tmux::start(rec.path(), &["--speed", "50"]);
+    t.wait_for("the summary", Duration::from_secs(400), |s| {
+        s.contains("[Summary]") && s.contains("session completed")
+    });
+    wait_record(rec.path(), Duration::from_secs(30), "completed");
+    let session = record_dir(rec.path()).unwrap();
+    t.send("r");
+    let s = t.wait_for("control taken", Duration::from_secs(30), |s| {
+        !s.contains("DEMO — any key")
+    });
+    if s.contains("[Summary]") {
+        t.send("r");
+    }
+    t.wait_for("the session start screen", Duration::from_secs(30), |s| {
+        s.contains("Session — Enter starts")
+    });
+    t.send("u");
+    let s = t.wait_for("the probe screen", Duration::from_secs(60), |s| {
+        s.contains("Probe (output off)")
+    });
+    assert!(s.contains("TARGET") && s.contains("YOUR ARM"), "{s}");
+    assert!(!s.contains("STIMULATING"), "{s}");
+    // Its own record, beside the session's.
+    let t0 = Instant::now();
+    let probe = loop {
+        let found = std::fs::read_dir(rec.path())
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .find(|p| *p != session && p.join("probe.csv").exists());
+        if let Some(p) = found
+            && let Ok(text) = std::fs::read_to_string(p.join("summary.json"))
+            && let Ok(v) = serde_json::from_str::<serde_json::Value>(&text)
+            && v["status"] == "completed"
+        {
+            break (p, v);
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no probe record");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let (dir, v) = probe;
+    let p = &v["probes"][0];
+    assert_eq!(p["when"], "alone", "{v}");
+    assert_eq!(p["file"], "probe.csv", "{v}");
+    assert!(p["rmse_deg"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(v["iterations_completed"], 0, "{v}");
+    // The output stayed off: every pulse width in the file is 0.
+    let csv = std::fs::read_to_string(dir.join("probe.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let pw = header.iter().position(|h| *h == "pulse_width_us").unwrap();
+    let rows: Vec<f64> = lines
+        .map(|l| l.split(',').nth(pw).unwrap().parse().unwrap())
+        .collect();
+    assert!(rows.len() > 1000 && rows.iter().all(|&u| u == 0.0));
+    let s = t.wait_for(
+        "the probe's error on screen",
+        Duration::from_secs(30),
+        |s| s.contains("RMSE") && s.contains("probe.csv"),
+    );
+    assert!(s.contains("Probe (output off) · done"), "{s}");
+    quit(&t);
+}

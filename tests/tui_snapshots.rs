@@ -708,3 +708,83 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
     let cmds = update(&mut stop, Msg::Key(ch(' ')));
     assert_eq!(cmds.first(), Some(&UiCommand::EmergencyStop));
 }
+
+/// A probe on its own, `done` of the way through (0…1), with its end when `done` is 1.
+fn probe_events(done: f64) -> Vec<SessionEvent> {
+    use fes_ilc::session::probe::ProbeWhen;
+    let yd = fixtures::desired(fixtures::N);
+    let n = (done * fixtures::N as f64) as usize;
+    // The person lags the target by 0.6 s and reaches 70 % of it on their own.
+    let y = |k: usize| 0.7 * yd[k.saturating_sub(60)];
+    let mut v = vec![SessionEvent::ProbeStarted {
+        when: ProbeWhen::Alone,
+        t_s: 0.0,
+        samples: fixtures::N,
+        desired_rad: yd.clone(),
+    }];
+    for k in 0..n {
+        v.push(SessionEvent::ProbeSample {
+            when: ProbeWhen::Alone,
+            k: k + 1,
+            t_s: (k + 1) as f64 * fixtures::TS,
+            desired_rad: yd[k],
+            angle_rad: y(k),
+            pulse_width_us: 0.0,
+        });
+    }
+    if n == fixtures::N {
+        let measured: Vec<f64> = (0..n).map(y).collect();
+        v.push(SessionEvent::ProbeEnded {
+            when: ProbeWhen::Alone,
+            t_s: n as f64 * fixtures::TS,
+            metrics: fes_ilc::signal::IterationMetrics::from_tracking(0, &yd, &measured),
+        });
+    }
+    v
+}
+
+#[test]
+fn a_probe_shows_the_target_large_and_its_error_after() {
+    let mut a = fixtures::session_app(Theme::colour(), &[]);
+    // `u` on the Session screen before the first trial asks the core for one probe.
+    let out = fes_ilc::tui::update(&mut a, Msg::Key(ch('u')));
+    assert!(
+        out.iter()
+            .any(|c| matches!(c, fes_ilc::tui::app::UiCommand::RunProbe)),
+        "{out:?}"
+    );
+    // A second `u` while it is asked for does not queue another.
+    let again = fes_ilc::tui::update(&mut a, Msg::Key(ch('u')));
+    assert!(
+        !again
+            .iter()
+            .any(|c| matches!(c, fes_ilc::tui::app::UiCommand::RunProbe))
+    );
+    let mut running = a.clone();
+    for e in probe_events(0.5) {
+        update(&mut running, Msg::Session(e));
+    }
+    snap("session_probe_running", &running);
+    let text = buffer_to_string(&render_to_buffer(&running, 80, 24));
+    assert!(text.contains("Probe (output off)"), "{text}");
+    assert!(
+        text.contains("TARGET") && text.contains("YOUR ARM"),
+        "{text}"
+    );
+    // The big digits of the target now (50° at 12 s).
+    assert!(text.contains("▀▀█") || text.contains("█▀▀"), "{text}");
+    for e in probe_events(1.0).into_iter().skip(1 + fixtures::N / 2) {
+        update(&mut running, Msg::Session(e));
+    }
+    snap("session_probe_done", &running);
+    let text = buffer_to_string(&render_to_buffer(&running, 80, 24));
+    assert!(
+        text.contains("RMSE") && text.contains("probe.csv"),
+        "{text}"
+    );
+    // The session did not start: its phase is as before the probe.
+    assert_eq!(
+        running.session.phase,
+        fes_ilc::tui::app::SessionPhase::NotStarted
+    );
+}

@@ -22,8 +22,8 @@
 
 use super::engine::{Devices, SessionEngine, TrialInput};
 use super::events::{SessionEvent, StopCause};
-use crate::model::{HammersteinModel, ReferenceSource};
 use crate::model::calibrate::{THRESHOLD_RISE_RAD, static_threshold_us};
+use crate::model::{HammersteinModel, ReferenceSource};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the check and of its decision.

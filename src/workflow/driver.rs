@@ -51,6 +51,9 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone, PartialEq)]
 pub enum WorkflowCommand {
     Start(WorkflowStep),
+    /// One unassisted probe on its own (output off, `probe.csv`), as a session step
+    /// without trials ([`super::session::SessionPlan::probe_alone`]).
+    Probe,
     /// Also a stop (the front end has normally triggered the shared stop already).
     EmergencyStop,
     /// Allow new starts after a stop.
@@ -458,6 +461,11 @@ impl Control {
                 self.start(step);
                 Ok(())
             }
+            WorkflowCommand::Probe => {
+                self.auto = false;
+                self.start_with(WorkflowStep::Session, true);
+                Ok(())
+            }
             WorkflowCommand::EmergencyStop => {
                 estop.trigger(StopCause::Operator);
                 Ok(())
@@ -543,6 +551,11 @@ impl Control {
     /// Run one step of the engine; true when it succeeded. A rejected zeroing or a
     /// stopped step has said so in its own events; anything else is an `Error` event.
     fn start(&mut self, step: WorkflowStep) -> bool {
+        self.start_with(step, false)
+    }
+
+    /// [`Self::start`]; the session step as one probe on its own when `probe_alone`.
+    fn start_with(&mut self, step: WorkflowStep, probe_alone: bool) -> bool {
         if self.bench.estop.is_triggered() {
             self.emit(WorkflowEvent::Error(
                 "stimulation was stopped: acknowledge the stop first".into(),
@@ -575,7 +588,12 @@ impl Control {
                     self.bench.target_answer = (!self.auto).then(|| self.target_answer.clone());
                     let dir = self.bench.store.as_ref().map(|s| s.dir().to_path_buf());
                     SessionPlan::from_profile_in(&self.bench.profile, dir.as_deref())
-                        .and_then(|plan| run_session(&mut self.bench, &plan, &mut sink))
+                        .and_then(|mut plan| {
+                            if probe_alone {
+                                plan.probe_alone();
+                            }
+                            run_session(&mut self.bench, &plan, &mut sink)
+                        })
                         .map(|done| done.outcome.completed())
                 }
             }

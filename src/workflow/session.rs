@@ -82,6 +82,15 @@ impl SessionPlan {
         Ok(())
     }
 
+    /// One unassisted probe on its own (`probe.csv`): no trials, nothing stimulated,
+    /// no calibration and no new-day check (a script's `probe` step, the TUI's key).
+    pub fn probe_alone(&mut self) {
+        self.iterations = 0;
+        self.probes = ProbePolicy::Before;
+        self.calibrate = CalibratePolicy::Never;
+        self.report = false;
+    }
+
     /// The profile's session defaults, controller and gains (without its protocol).
     pub fn from_profile(p: &Profile) -> Result<Self, WorkflowError> {
         Ok(Self {

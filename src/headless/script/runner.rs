@@ -215,10 +215,7 @@ impl Runner<'_> {
             plan.probes = p;
         }
         if s.probe_only {
-            // One probe on its own: no trials, nothing stimulated, no calibration.
-            plan.iterations = 0;
-            plan.probes = crate::session::probe::ProbePolicy::Before;
-            plan.calibrate = crate::workflow::calibrate::CalibratePolicy::Never;
+            plan.probe_alone();
         }
         if let Some(c) = &s.controller {
             plan.controller = *c;

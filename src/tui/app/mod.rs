@@ -107,6 +107,8 @@ pub enum UiCommand {
     OpenHistory(String),
     /// Start (or redo) the step: zeroing capture, electrode ramp, pretrain/load, session.
     StartStep(Step),
+    /// One unassisted probe on its own (output off, `probe.csv`), Session screen.
+    RunProbe,
     /// Finish the running trial, then hold the session before the next one.
     PauseAfterTrial,
     /// Continue a session held by [`UiCommand::PauseAfterTrial`].

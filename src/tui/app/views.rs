@@ -423,6 +423,17 @@ pub struct SessionView {
     pub day_check: Option<crate::session::day_check::DayCheck>,
     /// The unassisted probe running now (or the last one, with its error).
     pub probe: Option<ProbeView>,
+    /// A probe on its own asked for with the key: the session view to return to after
+    /// it (its own record is the probe's, not the session's).
+    pub probe_return: Option<ProbeReturn>,
+}
+
+/// What a probe on its own leaves as it was: the session's phase, summary and record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeReturn {
+    pub phase: SessionPhase,
+    pub summary: Option<SessionSummary>,
+    pub record_path: Option<String>,
 }
 
 /// An unassisted probe trial as the Session screen shows it: the target large.
@@ -440,6 +451,8 @@ pub struct ProbeView {
     pub measured_deg: Vec<(f64, f64)>,
     /// Its tracking error once it ended.
     pub metrics: Option<IterationMetrics>,
+    /// The record of a probe run on its own (`probe.csv` in it).
+    pub record_path: Option<String>,
 }
 
 impl ProbeView {
@@ -514,6 +527,7 @@ impl Default for SessionView {
             day_check_running: false,
             day_check: None,
             probe: None,
+            probe_return: None,
         }
     }
 }

@@ -60,6 +60,7 @@ pub fn to_workflow(c: &UiCommand) -> Option<WorkflowCommand> {
             Step::Session | Step::Summary => WorkflowStep::Session,
             Step::Subject => return None,
         }),
+        UiCommand::RunProbe => WorkflowCommand::Probe,
         UiCommand::PauseAfterTrial => WorkflowCommand::PauseAfterTrial,
         UiCommand::Resume => WorkflowCommand::Resume,
         UiCommand::TakeControl => WorkflowCommand::TakeControl,

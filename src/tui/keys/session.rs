@@ -2,7 +2,7 @@
 //! out-of-reach target. Starting goes through [`super::steps::start`] (the start screen,
 //! one deliberate Enter).
 
-use crate::tui::app::{App, UiCommand};
+use crate::tui::app::{App, ProbeReturn, SessionPhase, UiCommand};
 
 /// `p`: finish the running trial, then hold; again: resume.
 pub(super) fn pause(app: &mut App, out: &mut Vec<UiCommand>) {
@@ -16,6 +16,31 @@ pub(super) fn pause(app: &mut App, out: &mut Vec<UiCommand>) {
         app.session.pause_requested = true;
         out.push(UiCommand::PauseAfterTrial);
     }
+}
+
+/// `u`: one unassisted probe on its own (output off, `probe.csv`), before the first
+/// trial or after the last — never while a trial, calibration, check or step runs.
+pub(super) fn probe(app: &mut App, out: &mut Vec<UiCommand>) {
+    let s = &app.session;
+    if app.stopped.is_some()
+        || app.step_busy()
+        || s.calibration.running()
+        || s.day_check_running
+        || s.probe_return.is_some()
+        || s.probe.as_ref().is_some_and(|p| p.running())
+        || !matches!(
+            s.phase,
+            SessionPhase::NotStarted | SessionPhase::Finished { .. }
+        )
+    {
+        return;
+    }
+    app.session.probe_return = Some(ProbeReturn {
+        phase: s.phase,
+        summary: s.summary.clone(),
+        record_path: s.record_path.clone(),
+    });
+    out.push(UiCommand::RunProbe);
 }
 
 /// `s`/`k`/`x` in the out-of-reach question: the answer goes to the core, which holds

@@ -85,6 +85,8 @@ pub enum Action {
     Redo,
     Back,
     PauseAfterTrial,
+    /// Session screen, before the first trial or after the last: one unassisted probe.
+    RunProbe,
     OpenReplay,
     ReplayPrev,
     ReplayNext,
@@ -392,6 +394,14 @@ pub const BINDINGS: &[Binding] = &[
         action: Action::PauseAfterTrial,
         help: "pause/resume",
         footer: Some("pause after trial"),
+    },
+    Binding {
+        keys: &[Key::Char('u')],
+        label: "u",
+        scope: Scope::Session,
+        action: Action::RunProbe,
+        help: "probe, output off",
+        footer: Some("probe"),
     },
     Binding {
         keys: &[Key::Code(KeyCode::Left), Key::Char('[')],

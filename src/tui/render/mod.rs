@@ -17,6 +17,7 @@ pub mod help;
 pub mod history;
 pub mod model;
 pub mod popup;
+pub mod probe;
 pub mod pulse;
 pub mod replay;
 pub mod session;

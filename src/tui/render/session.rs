@@ -35,6 +35,11 @@ pub const FATIGUE_MAX_H: u16 = 4;
 pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     let t = &app.theme;
     let s = &app.session;
+    // An unassisted probe: the target, large, is what the person needs to see.
+    if let Some(p) = s.probe.as_ref().filter(|_| super::probe::showing(app)) {
+        super::probe::render(frame, area, app, p);
+        return;
+    }
     let side_w = if area.width >= 100 {
         SIDE_W_WIDE
     } else {
@@ -232,15 +237,17 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
     }
     if let Some(c) = &s.day_check {
         // The new-day check: the arm today against the saved model.
-        extra.push(Line::from(Span::styled(
+        let text = if c.decision == crate::session::day_check::DayDecision::SameDay {
+            "new day: checked today, reused".to_string()
+        } else {
             format!(
                 "new day: {} (thr. {}, gain {})",
                 c.decision,
                 pct(c.threshold_shift),
                 pct(c.gain_shift)
-            ),
-            t.dim(),
-        )));
+            )
+        };
+        extra.push(Line::from(Span::styled(text, t.dim())));
     }
     if let Some(c) = &s.rest_change {
         // The rests follow the muscle (docs/METHOD.md, "Rest adaptation").

@@ -311,6 +311,15 @@ impl App {
                 }
                 self.session.stop = self.stopped.clone();
             }
+            SessionEvent::Finished { t_s, .. } if s.probe_return.is_some() => {
+                // The end of a probe on its own: the session's phase and summary stay.
+                if let Some(back) = &s.probe_return {
+                    s.phase = back.phase;
+                    s.summary = back.summary.clone();
+                }
+                s.pulse_width_us = 0.0;
+                s.t_s = *t_s;
+            }
             SessionEvent::Finished {
                 t_s,
                 completed,

@@ -22,6 +22,10 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
         } => {
             app.session.controller = controller.clone();
             app.session.trajectory = trajectory.clone();
+            if app.session.probe_return.is_some() {
+                // A probe on its own: the session's view stays, the record is the probe's.
+                return;
+            }
             app.session.record_path = record_dir.as_ref().map(|p| p.display().to_string());
             // A new session: its calibration (if any) and findings come with it.
             app.session.calibration = Default::default();
@@ -47,7 +51,16 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
             }
         }
         WorkflowEvent::RecordSaved(dir) => {
-            app.session.record_path = Some(dir.display().to_string());
+            let path = Some(dir.display().to_string());
+            match app.session.probe_return.take() {
+                Some(back) => {
+                    if let Some(p) = app.session.probe.as_mut() {
+                        p.record_path = path;
+                    }
+                    app.session.record_path = back.record_path;
+                }
+                None => app.session.record_path = path,
+            }
         }
         // The report lies in the record folder the summary already names.
         WorkflowEvent::ReportSaved(_) => {}
@@ -164,7 +177,15 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                 app.goto(Step::Subject);
             }
         }
-        WorkflowEvent::StepFinished { .. } => {}
+        // A probe on its own that left no record (refused, stopped before it): the
+        // session's view as it was.
+        WorkflowEvent::StepFinished { .. } => {
+            if let Some(back) = app.session.probe_return.take() {
+                app.session.phase = back.phase;
+                app.session.summary = back.summary;
+                app.session.record_path = back.record_path;
+            }
+        }
         WorkflowEvent::AutoFinished => app.demo = false,
         WorkflowEvent::Error(msg) => error_text(app, msg),
     }
