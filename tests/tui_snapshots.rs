@@ -498,6 +498,11 @@ fn help_fits_80x24_uncut() {
     let (_, app) = states().into_iter().find(|(n, _)| *n == "help").unwrap();
     let text = buffer_to_string(&render_to_buffer(&app, 80, 24));
     assert!(!text.contains('…'), "{text}");
+    // The header (what is sent now) stays in view above it.
+    assert!(
+        text.lines().next().is_some_and(|l| l.contains("STIMULATING")),
+        "{text}"
+    );
     for b in fes_ilc::tui::keys::BINDINGS {
         if b.scope != fes_ilc::tui::keys::Scope::Help {
             assert!(text.contains(b.help), "help cuts {:?}:\n{text}", b.help);

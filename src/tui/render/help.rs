@@ -97,10 +97,13 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             }
         })
         .collect();
-    lines.push(Line::from(Span::styled(
-        fit(demo, w.saturating_sub(2) as usize),
-        t.dim(),
-    )));
+    // The demo's own rule, while a demo runs (the rows are needed for the keys at 80×24).
+    if app.demo {
+        lines.push(Line::from(Span::styled(
+            fit(demo, w.saturating_sub(2) as usize),
+            t.dim(),
+        )));
+    }
     let h = lines.len() as u16 + 2;
     let r = centered(area, w, h);
     frame.render_widget(Clear, r);
