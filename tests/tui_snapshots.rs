@@ -500,7 +500,9 @@ fn help_fits_80x24_uncut() {
     assert!(!text.contains('…'), "{text}");
     // The header (what is sent now) stays in view above it.
     assert!(
-        text.lines().next().is_some_and(|l| l.contains("STIMULATING")),
+        text.lines()
+            .next()
+            .is_some_and(|l| l.contains("STIMULATING")),
         "{text}"
     );
     for b in fes_ilc::tui::keys::BINDINGS {
