@@ -128,7 +128,12 @@ fn main() -> anyhow::Result<()> {
             };
             let run = |check: bool| {
                 let mut a = args_for(name, 2, 1, false);
-                a.no_day_check = !check;
+                // All of it runs today: the check is asked for (electrodes "moved").
+                a.day_check = if check {
+                    fes_ilc::session::day_check::DayCheckWhen::Always
+                } else {
+                    fes_ilc::session::day_check::DayCheckWhen::Never
+                };
                 run_session_with(
                     &a,
                     &today,
@@ -225,6 +230,7 @@ fn main() -> anyhow::Result<()> {
             DayDecision::Reuse => "none",
             DayDecision::Adapt => "small",
             DayDecision::Recalibrate => "large",
+            DayDecision::SameDay => unreachable!("the study asks for every check"),
         };
         println!(
             "{label:<14} {:>7} {:>7} {:>12}",

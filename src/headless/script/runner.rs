@@ -215,10 +215,7 @@ impl Runner<'_> {
             plan.probes = p;
         }
         if s.probe_only {
-            // One probe on its own: no trials, nothing stimulated, no calibration.
-            plan.iterations = 0;
-            plan.probes = crate::session::probe::ProbePolicy::Before;
-            plan.calibrate = crate::workflow::calibrate::CalibratePolicy::Never;
+            plan.probe_alone();
         }
         if let Some(c) = &s.controller {
             plan.controller = *c;
@@ -243,6 +240,7 @@ impl Runner<'_> {
         if !s.probe_only {
             plan.calibrate = s.calibrate;
         }
+        plan.day_check = s.day_check;
         plan.unreachable = self.unreachable;
         self.bench.settings.seed = s.seed.unwrap_or(self.script.seed);
         let extra = &mut self.bench.settings.record_extra;
