@@ -289,6 +289,8 @@ fn the_documented_script_example_passes_the_check() {
 /// A headless session on a new person says what it does before iteration 1: the
 /// zeroing, the calibration trial (start, progress, fit), and that the model fits this
 /// arm poorly before calibration (its test error far above 1e-3 rad²).
+/// A session that uses the poor model as it is gets the warning:
+/// [`a_poor_model_used_without_calibration_is_flagged`].
 #[test]
 fn run_json_reports_zeroing_calibration_and_a_poor_model() {
     let tmp = tempfile::tempdir().unwrap();
@@ -330,12 +332,63 @@ fn run_json_reports_zeroing_calibration_and_a_poor_model() {
     let fitted = has("calibration", Some("fitted")).expect("calibration fitted");
     let first = has("iteration", None).expect("iteration 1");
     assert!(zero < started && started < progress && progress < fitted && fitted < first);
-    let warning = has("warning", None).expect("a poor-model warning");
-    assert!(lines[warning]["message"].as_str().unwrap().contains("1e-3"));
+    // The prior fits this arm poorly, and the calibration says by how much; a session
+    // that calibrates is not warned about a fit it is about to correct.
+    let prior = lines[fitted]["prior_e_mse_rad2"].as_f64().unwrap();
+    let fit = lines[fitted]["e_mse_rad2"].as_f64().unwrap();
+    assert!(prior > 1e-2 && fit < prior, "{}", lines[fitted]);
+    assert_eq!(
+        has("warning", None),
+        None,
+        "{:?}",
+        has("warning", None).map(|i| &lines[i])
+    );
     // Session time starts at 0 with the session.
     assert!(
         lines[started]["t_s"].as_f64().unwrap() < 5.0,
         "{}",
         lines[started]
     );
+}
+
+/// `--calibrate never` on a model that fits the arm poorly: the operator is warned, with
+/// the number, before the first trial.
+#[test]
+fn a_poor_model_used_without_calibration_is_flagged() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
+        .current_dir(root)
+        .args([
+            "run",
+            "--subject",
+            "assets/subjects/moderate-stroke.toml",
+            "--model",
+            "pretrained-model.json",
+            "--iterations",
+            "1",
+            "--calibrate",
+            "never",
+            "--json",
+        ])
+        .env("FES_ILC_MODELS", tmp.path().join("m"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let at = |event: &str| lines.iter().position(|v| v["event"] == event);
+    let warning = at("warning").expect("a poor-model warning");
+    let message = lines[warning]["message"].as_str().unwrap();
+    assert!(
+        message.contains("1e-3") && message.contains("without calibrating"),
+        "{message}"
+    );
+    assert!(warning < at("iteration").expect("iteration 1"));
 }

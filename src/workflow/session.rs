@@ -180,12 +180,12 @@ pub fn run_session(
     if plan.iterations > 0
         && !calibrating
         && calibrates(CalibratePolicy::Auto, &model, &plan.person)
-        && let Some(message) = super::calibrate::poor_model_warning(
-            Some(model.provenance.e_mse_rad2),
-            false,
-        )
+        && let Some(message) =
+            super::calibrate::poor_model_warning(Some(model.provenance.e_mse_rad2), false)
     {
-        sink(WorkflowEvent::Model(super::events::ModelEvent::Warning { message }));
+        sink(WorkflowEvent::Model(super::events::ModelEvent::Warning {
+            message,
+        }));
     }
     let before_when = if plan.iterations == 0 {
         ProbeWhen::Alone
