@@ -291,12 +291,11 @@ fn the_documented_script_example_passes_the_check() {
 /// arm poorly before calibration (its test error far above 1e-3 rad²).
 /// A session that uses the poor model as it is gets the warning:
 /// [`a_poor_model_used_without_calibration_is_flagged`].
-#[test]
-fn run_json_reports_zeroing_calibration_and_a_poor_model() {
-    let tmp = tempfile::tempdir().unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
+/// `fes-ilc run --json` on moderate-stroke with the shipped pretrained model (a prior for
+/// this arm), one iteration, `extra` arguments; its JSON lines.
+fn run_moderate_stroke_json(models: &Path, extra: &[&str]) -> Vec<Value> {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
-        .current_dir(root)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args([
             "run",
             "--subject",
@@ -306,10 +305,9 @@ fn run_json_reports_zeroing_calibration_and_a_poor_model() {
             "--iterations",
             "1",
             "--json",
-            "--record",
         ])
-        .arg(tmp.path().join("r"))
-        .env("FES_ILC_MODELS", tmp.path().join("m"))
+        .args(extra)
+        .env("FES_ILC_MODELS", models)
         .output()
         .unwrap();
     assert!(
@@ -317,10 +315,17 @@ fn run_json_reports_zeroing_calibration_and_a_poor_model() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    json_lines(&out.stdout)
+}
+
+#[test]
+fn run_json_reports_zeroing_calibration_and_a_poor_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let record = tmp.path().join("r");
+    let lines = run_moderate_stroke_json(
+        &tmp.path().join("m"),
+        &["--record", record.to_str().unwrap()],
+    );
     let has = |event: &str, stage: Option<&str>| {
         lines
             .iter()
@@ -356,33 +361,7 @@ fn run_json_reports_zeroing_calibration_and_a_poor_model() {
 #[test]
 fn a_poor_model_used_without_calibration_is_flagged() {
     let tmp = tempfile::tempdir().unwrap();
-    let root = env!("CARGO_MANIFEST_DIR");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fes-ilc"))
-        .current_dir(root)
-        .args([
-            "run",
-            "--subject",
-            "assets/subjects/moderate-stroke.toml",
-            "--model",
-            "pretrained-model.json",
-            "--iterations",
-            "1",
-            "--calibrate",
-            "never",
-            "--json",
-        ])
-        .env("FES_ILC_MODELS", tmp.path().join("m"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = run_moderate_stroke_json(&tmp.path().join("m"), &["--calibrate", "never"]);
     let at = |event: &str| lines.iter().position(|v| v["event"] == event);
     let warning = at("warning").expect("a poor-model warning");
     let message = lines[warning]["message"].as_str().unwrap();
