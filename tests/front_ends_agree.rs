@@ -87,7 +87,7 @@ fn via_tui_workflow(tmp: &Path, model: &Path) -> PathBuf {
     let mut c = WorkflowConfig::new(SubjectParams::builtin("unimpaired-1").unwrap());
     c.speed = None;
     c.seed = SEED.parse().unwrap();
-    c.controller = CONTROLLER.into();
+    c.controller = CONTROLLER.parse().unwrap();
     c.trajectory = TRAJECTORY.parse().unwrap();
     c.iterations = ITERATIONS;
     c.trial_s = TRIAL_S;

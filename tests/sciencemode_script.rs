@@ -19,7 +19,7 @@ use common::*;
 /// A profile on `stimulator` with the emulator's goniometer stream and `current_ma`.
 fn profile(id: &str, stimulator: String, angle: &str, current_ma: f64) -> Profile {
     let mut p = Profile::new_sim(id, "stroke-1", ArmSide::Left).unwrap();
-    p.device.stimulator = stimulator;
+    p.device.stimulator = stimulator.parse().unwrap();
     p.device.angle = Some(format!("serial:{angle}"));
     p.stimulation.current_ma = Some(current_ma);
     // The RehaStim2's pulse-width range ends at 500 µs: a profile above it is refused.

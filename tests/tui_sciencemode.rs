@@ -39,7 +39,7 @@ fn stop_during_the_ramp(
     let emu = ThreadedEmulator::spawn(EmulatedRig::new(core, "stroke-1", 3).unwrap()).unwrap();
     let device = format!("{scheme}:{}", emu.stim_path);
     let mut p = Profile::new_sim("SM-1", "stroke-1", ArmSide::Left).unwrap();
-    p.device.stimulator = device.clone();
+    p.device.stimulator = device.parse().unwrap();
     p.device.angle = Some(format!("serial:{}", emu.angle_path));
     p.stimulation.current_ma = Some(40.0);
     p.stimulation.max_pw_us = p.stimulation.max_pw_us.min(500);

@@ -189,7 +189,7 @@ fn the_start_screen_shows_what_will_run() {
     a.session.typed_controller = Some("ppoilc".into());
     a.session.controller = "PPOILC".into();
     let mut p = Profile::new_sim("S-017", "stroke-1", ArmSide::Left).unwrap();
-    p.controller.name = "npoilc".into();
+    p.controller.name = "npoilc".parse().unwrap();
     p.session.iterations = 6;
     p.session.trial_s = 20.0;
     p.session.rest_s = 10.0;
@@ -219,7 +219,7 @@ fn the_start_screen_shows_what_will_run() {
     assert!(!s.contains(" mA"), "no current on a sim device:\n{s}");
     // A current-set stimulator: its current and frequency; the same controller typed:
     // nothing refused.
-    p.device.stimulator = "rehastim2:/dev/ttyUSB0".into();
+    p.device.stimulator = "rehastim2:/dev/ttyUSB0".parse().unwrap();
     p.stimulation.current_ma = Some(22.0);
     a.session.typed_controller = Some("npoilc".into());
     update(
@@ -490,7 +490,7 @@ fn a_rehastim2_profile_is_not_ready_until_the_editor_sets_its_current() {
     let mut p =
         fes_ilc::profile::Profile::new_sim("RS-1", "stroke-1", fes_ilc::profile::ArmSide::Left)
             .unwrap();
-    p.device.stimulator = format!("rehastim2:{}", emu.stim_path);
+    p.device.stimulator = format!("rehastim2:{}", emu.stim_path).parse().unwrap();
     p.device.angle = Some(format!("serial:{}", emu.angle_path));
     p.stimulation.max_pw_us = 300;
     fes_ilc::profile::ProfileStore::new(profiles.path().to_path_buf())

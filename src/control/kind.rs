@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
     Serialize,
     Deserialize,
 )]
-#[serde(rename_all = "kebab-case")]
+#[serde(try_from = "String", into = "&'static str")]
 #[clap(rename_all = "kebab-case")]
 pub enum ControllerKind {
     // Norm-optimal ILC, robustified.
@@ -61,6 +61,26 @@ impl ControllerKind {
 impl std::fmt::Display for ControllerKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.pad(self.name())
+    }
+}
+
+impl From<ControllerKind> for &'static str {
+    fn from(k: ControllerKind) -> &'static str {
+        k.name()
+    }
+}
+
+impl TryFrom<String> for ControllerKind {
+    type Error = UnknownController;
+    fn try_from(s: String) -> Result<Self, UnknownController> {
+        s.parse()
+    }
+}
+
+/// Compare with the name (`kind == "npoilc"`).
+impl PartialEq<&str> for ControllerKind {
+    fn eq(&self, other: &&str) -> bool {
+        self.name() == *other
     }
 }
 

@@ -14,8 +14,11 @@ pub struct Devices {
     pub clock: Box<dyn Clock>,
 }
 
-/// Where a session runs (docs/FORMATS.md, "Device spec").
-#[derive(Debug, Clone, PartialEq)]
+/// Where a session runs (docs/FORMATS.md, "Device spec"): the one parser of the
+/// device text (`--device`, a profile's `device.stimulator`, a record's device). A
+/// profile stores it typed and writes it back as the same text.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub enum DeviceSpec {
     /// The simulated subject; `Some(name)` names its subject (built-in or file).
     Sim(Option<String>),
@@ -32,6 +35,72 @@ pub enum DeviceSpec {
     "bad device '{0}': expected sim, sim:SUBJECT, serial:PATH, rehastim2:PATH or rehamove:PATH"
 )]
 pub struct BadDeviceSpec(pub String);
+
+impl DeviceSpec {
+    /// The simulated subject (`sim`, `sim:SUBJECT`): no person behind it.
+    pub fn is_sim(&self) -> bool {
+        matches!(self, DeviceSpec::Sim(_))
+    }
+
+    /// The subject a `sim:SUBJECT` names (`None` for a bare `sim` and for hardware).
+    pub fn sim_subject(&self) -> Option<&str> {
+        match self {
+            DeviceSpec::Sim(Some(name)) => Some(name),
+            _ => None,
+        }
+    }
+
+    /// The ScienceMode protocol of a `rehastim2:` / `rehamove:` stimulator.
+    pub fn sciencemode_protocol(&self) -> Option<super::sciencemode::Protocol> {
+        match self {
+            DeviceSpec::ScienceMode(sm) => Some(sm.protocol),
+            _ => None,
+        }
+    }
+}
+
+impl std::fmt::Display for DeviceSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(&match self {
+            DeviceSpec::Sim(None) => "sim".to_string(),
+            DeviceSpec::Sim(Some(name)) => format!("sim:{name}"),
+            DeviceSpec::Serial(path) => format!("serial:{path}"),
+            DeviceSpec::ScienceMode(sm) => sm.name(),
+        })
+    }
+}
+
+impl TryFrom<String> for DeviceSpec {
+    type Error = BadDeviceSpec;
+    fn try_from(s: String) -> Result<Self, BadDeviceSpec> {
+        s.parse()
+    }
+}
+
+impl From<DeviceSpec> for String {
+    fn from(d: DeviceSpec) -> String {
+        d.to_string()
+    }
+}
+
+/// Compare with the device's text (`spec == "sim:stroke-1"`).
+impl PartialEq<str> for DeviceSpec {
+    fn eq(&self, other: &str) -> bool {
+        self.to_string() == other
+    }
+}
+
+impl PartialEq<&str> for DeviceSpec {
+    fn eq(&self, other: &&str) -> bool {
+        self.to_string() == *other
+    }
+}
+
+impl PartialEq<String> for DeviceSpec {
+    fn eq(&self, other: &String) -> bool {
+        self.to_string() == *other
+    }
+}
 
 impl std::str::FromStr for DeviceSpec {
     type Err = BadDeviceSpec;
@@ -119,8 +188,42 @@ mod tests {
             "serial:/dev/ttyUSB0".parse(),
             Ok(DeviceSpec::Serial("/dev/ttyUSB0".into()))
         );
-        for bad in ["", "sim:", "serial:", "usb:x", "simulated"] {
+        for bad in [
+            "",
+            "sim:",
+            "serial:",
+            "usb:x",
+            "simulated",
+            "rehamove:",
+            "rehastim:/dev/x",
+        ] {
             assert_eq!(bad.parse::<DeviceSpec>(), Err(BadDeviceSpec(bad.into())));
         }
+    }
+
+    #[test]
+    fn the_text_round_trips_through_display_and_serde() {
+        #[derive(serde::Serialize, serde::Deserialize)]
+        struct T {
+            d: DeviceSpec,
+        }
+        for text in [
+            "sim",
+            "sim:stroke-1",
+            "sim:subjects/me.toml",
+            "serial:/dev/ttyUSB0",
+            "rehastim2:/dev/ttyUSB0",
+            "rehamove:COM3",
+        ] {
+            let d: DeviceSpec = text.parse().unwrap();
+            assert_eq!(d.to_string(), text);
+            assert_eq!(d, text);
+            let toml_text = format!("d = \"{text}\"\n");
+            let t: T = toml::from_str(&toml_text).unwrap();
+            assert_eq!(t.d, d);
+            assert_eq!(toml::to_string(&t).unwrap(), toml_text);
+        }
+        let e = toml::from_str::<T>("d = \"usb:x\"").err().unwrap();
+        assert!(e.message().contains("bad device 'usb:x'"), "{e}");
     }
 }

@@ -6,6 +6,7 @@ use super::output::Reporter;
 use super::run::{RunArgs, run_session_with};
 use crate::control::ControllerKind;
 use crate::control::factory::{self, ControllerGains};
+use crate::device::DeviceSpec;
 use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::plant::SubjectParams;
@@ -113,13 +114,13 @@ pub fn run_case(
         pretrain_signals: a.pretrain_signals,
         max_pw_us: None,
         no_fatigue: false,
-        device: "sim".into(),
+        device: DeviceSpec::Sim(None),
         angle: None,
         record: None,
         subject_id: None,
         no_online_update: !gains.online_update,
         save_model: None,
-        calibrate: super::run::CalibrateMode::Auto,
+        calibrate: crate::workflow::calibrate::CalibratePolicy::Auto,
         new_subject: false,
         overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
         json: true,

@@ -70,7 +70,7 @@ pub struct RunArgs {
     /// `rehastim2:PATH` (a RehaStim2, ScienceMode 2) or `rehamove:PATH` (a RehaMove3,
     /// ScienceMode 4); the last two need --current-ma.
     #[arg(long, default_value = "sim")]
-    pub device: String,
+    pub device: DeviceSpec,
     /// Separate angle sensor: a goniometer stream `serial:PATH[,BAUD]` or a Lab Streaming
     /// Layer stream `lsl:STREAM_NAME[:CHANNEL]` (default: ANGLE frames of the device).
     #[arg(long)]
@@ -92,8 +92,8 @@ pub struct RunArgs {
     /// Calibration to the person before the first trial (docs/METHOD.md): `auto` runs it
     /// for a person the model was not pretrained on (subject files, serial devices,
     /// `--new-subject`) unless the model is already calibrated; `always`; `never`.
-    #[arg(long, default_value = "auto")]
-    pub calibrate: CalibrateMode,
+    #[arg(long, value_enum, default_value_t = CalibratePolicy::Auto)]
+    pub calibrate: CalibratePolicy,
     /// Treat a built-in subject as a new person: start from the population prior and
     /// calibrate, instead of its own pretrained model.
     #[arg(long)]
@@ -137,24 +137,6 @@ pub struct RunArgs {
     /// One JSON object per line; the last line is the summary.
     #[arg(long)]
     pub json: bool,
-}
-
-/// When `run` calibrates the model to the person.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum CalibrateMode {
-    Auto,
-    Always,
-    Never,
-}
-
-impl From<CalibrateMode> for CalibratePolicy {
-    fn from(m: CalibrateMode) -> Self {
-        match m {
-            CalibrateMode::Auto => CalibratePolicy::Auto,
-            CalibrateMode::Always => CalibratePolicy::Always,
-            CalibrateMode::Never => CalibratePolicy::Never,
-        }
-    }
 }
 
 impl RunArgs {
@@ -215,8 +197,8 @@ impl RunArgs {
 
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
         let params = SubjectParams::resolve(&self.subject)?;
-        let spec: DeviceSpec = self.device.parse()?;
-        if let DeviceSpec::Sim(Some(name)) = &spec {
+        let spec = self.device.clone();
+        if let Some(name) = spec.sim_subject() {
             SubjectParams::resolve(name)?;
         }
         if let Some(a) = &self.angle {
@@ -290,10 +272,10 @@ pub const HARDWARE_SUBJECT_ID: &str = "new-person";
 /// `--max-pw-us`, −10…90°), subject id [`HARDWARE_SUBJECT_ID`]. Then the device,
 /// controller and session lengths of the flags.
 pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
-    let hardware = !matches!(a.device.parse::<DeviceSpec>()?, DeviceSpec::Sim(_));
+    let hardware = !a.device.is_sim();
     let mut prof = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)?;
     let max = if hardware {
-        let person = crate::profile::device_defaults::limits_for(&a.device, &p.name)?;
+        let person = crate::profile::device_defaults::limits_for_spec(&a.device, &p.name)?;
         prof.range_of_motion = person.range_of_motion;
         let flag = a.check_numbers(p)?;
         if a.max_pw_us.is_some() {
@@ -320,7 +302,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
     prof.stimulation.max_pw_us = max.round() as u16;
     prof.stimulation.rate_limit_us_per_sample = crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE;
     let current_set = a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some();
-    match a.device.parse::<DeviceSpec>()? {
+    match a.device {
         DeviceSpec::ScienceMode(_) => {
             prof.stimulation.current_ma = a.current_ma;
             prof.stimulation.frequency_hz = a.frequency_hz;
@@ -331,7 +313,7 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
         ),
         _ => {}
     }
-    prof.controller.name = a.controller.to_string();
+    prof.controller.name = a.controller;
     prof.session.trajectory = a.trajectory.to_string();
     prof.session.iterations = a.iterations;
     prof.session.trial_s = a.trial_s;
@@ -353,7 +335,7 @@ pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
             .unwrap_or(a.rest_s * crate::session::rest::DEFAULT_MAX_FACTOR),
         gains: *gains,
         report: true,
-        calibrate: a.calibrate.into(),
+        calibrate: a.calibrate,
         // A built-in subject on the simulator is no new person (unless `--new-subject`):
         // `auto` leaves its own pretrained model as it is.
         person: if a.is_new_subject() {
@@ -644,9 +626,9 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     let started = std::time::Instant::now();
     if !a.json {
         // Behind a real device is a person: the new-person limits, not `--subject`'s.
-        let who = match a.device.as_str() {
-            "sim" => format!("subject {}", params.name),
-            d if d.starts_with("sim:") => format!("subject {}", &d[4..]),
+        let who = match &a.device {
+            DeviceSpec::Sim(None) => format!("subject {}", params.name),
+            DeviceSpec::Sim(Some(name)) => format!("subject {name}"),
             d => format!(
                 "device {d} (new-person limits: max {} µs, ROM {:.0}…{:.0}°)",
                 bench.max_pw_us(),

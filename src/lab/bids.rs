@@ -80,7 +80,14 @@ fn tracksys(r: &SessionRecord) -> &'static str {
     match angle {
         Some(a) if a.starts_with("lsl:") => "lsl",
         Some(_) => "goniometer",
-        None if r.config.device.starts_with("sim") => "simulated",
+        None if r
+            .config
+            .device
+            .parse::<crate::device::DeviceSpec>()
+            .is_ok_and(|d| d.is_sim()) =>
+        {
+            "simulated"
+        }
         None => "goniometer",
     }
 }

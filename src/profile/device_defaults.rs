@@ -52,8 +52,15 @@ fn device_cap_us(device: &DeviceSpec) -> u16 {
 
 /// The starting limits for `device` (a bare `sim` stands for `fallback_subject`).
 pub fn limits_for(device: &str, fallback_subject: &str) -> Result<DeviceLimits, ProfileError> {
-    let spec = parse(device)?;
-    Ok(match sim_subject(&spec, fallback_subject) {
+    limits_for_spec(&parse(device)?, fallback_subject)
+}
+
+/// [`limits_for`] of a parsed device.
+pub fn limits_for_spec(
+    spec: &DeviceSpec,
+    fallback_subject: &str,
+) -> Result<DeviceLimits, ProfileError> {
+    Ok(match sim_subject(spec, fallback_subject) {
         Some(subject) => {
             let p = Profile::new_sim("x", subject, ArmSide::Left)?;
             DeviceLimits {
@@ -62,7 +69,7 @@ pub fn limits_for(device: &str, fallback_subject: &str) -> Result<DeviceLimits, 
             }
         }
         None => DeviceLimits {
-            max_pw_us: NEW_PERSON_MAX_PW_US.min(device_cap_us(&spec)),
+            max_pw_us: NEW_PERSON_MAX_PW_US.min(device_cap_us(spec)),
             range_of_motion: RangeOfMotion {
                 min_deg: NEW_PERSON_ROM_MIN_DEG,
                 max_deg: NEW_PERSON_ROM_MAX_DEG,
@@ -79,9 +86,10 @@ impl Profile {
         arm: ArmSide,
         fallback_subject: &str,
     ) -> Result<Profile, ProfileError> {
-        let limits = limits_for(device, fallback_subject)?;
+        let spec = parse(device)?;
+        let limits = limits_for_spec(&spec, fallback_subject)?;
         let mut p = Profile::new_sim(id, "unimpaired-1", arm)?;
-        p.device.stimulator = device.to_string();
+        p.device.stimulator = spec;
         p.stimulation.max_pw_us = limits.max_pw_us;
         p.range_of_motion = limits.range_of_motion.clone();
         p.validate().map_err(|(f, m)| ProfileError::Invalid {
@@ -104,8 +112,9 @@ impl Profile {
         device: &str,
         fallback_subject: &str,
     ) -> Result<Vec<String>, ProfileError> {
-        let was_sim = matches!(parse(&self.device.stimulator), Ok(DeviceSpec::Sim(_)));
-        let to_hardware = !matches!(parse(device)?, DeviceSpec::Sim(_));
+        let spec = parse(device)?;
+        let was_sim = self.device.stimulator.is_sim();
+        let to_hardware = !spec.is_sim();
         let old = if was_sim && to_hardware {
             // Every limit counts as the old device's default: all of them move.
             Some(DeviceLimits {
@@ -113,13 +122,13 @@ impl Profile {
                 range_of_motion: self.range_of_motion.clone(),
             })
         } else {
-            limits_for(&self.device.stimulator, fallback_subject).ok()
+            limits_for_spec(&self.device.stimulator, fallback_subject).ok()
         };
-        let new = limits_for(device, fallback_subject)?;
+        let new = limits_for_spec(&spec, fallback_subject)?;
         let before = self.clone();
         self.set_value("device.stimulator", device)?;
         let mut changed = Vec::new();
-        let cap = device_cap_us(&parse(device)?);
+        let cap = device_cap_us(&spec);
         let pw = self.stimulation.max_pw_us;
         let next_pw = match &old {
             Some(o) if o.max_pw_us == pw => new.max_pw_us,
@@ -185,17 +194,17 @@ impl Profile {
     /// words (the field to set, its range), or `Ok` when nothing is missing. The same
     /// for every front end: no command-line flag is named.
     pub fn check_ready(&self) -> Result<(), String> {
-        if let Ok(DeviceSpec::ScienceMode(sm)) = parse(&self.device.stimulator)
+        if let Some(protocol) = self.sciencemode_protocol()
             && self.stimulation.current_ma.is_none()
         {
             let max = self
                 .stimulation
                 .max_current_ma
-                .unwrap_or(sm.protocol.max_current_ma())
-                .min(sm.protocol.max_current_ma());
+                .unwrap_or(protocol.max_current_ma())
+                .min(protocol.max_current_ma());
             return Err(format!(
                 "a {} needs a current: set stimulation.current_ma in profile {} (mA, at most {max} mA)",
-                sm.protocol.device_name(),
+                protocol.device_name(),
                 self.id
             ));
         }
@@ -204,7 +213,7 @@ impl Profile {
 
     /// A current-set stimulator needs a current in the profile.
     pub fn check_current(&self) -> Result<(), ProfileError> {
-        if let Ok(DeviceSpec::ScienceMode(sm)) = parse(&self.device.stimulator)
+        if let Some(protocol) = self.sciencemode_protocol()
             && self.stimulation.current_ma.is_none()
         {
             return Err(ProfileError::Invalid {
@@ -213,8 +222,8 @@ impl Profile {
                 field: Some("stimulation.current_ma".into()),
                 message: format!(
                     "a {} needs a current: set stimulation.current_ma (mA, at most {} mA) in the same edit or before",
-                    sm.protocol.device_name(),
-                    sm.protocol.max_current_ma()
+                    protocol.device_name(),
+                    protocol.max_current_ma()
                 ),
             });
         }

@@ -6,7 +6,7 @@
 //! arm = "left"                  # left | right
 //!
 //! [device]
-//! stimulator = "sim:stroke-1"   # sim[:SUBJECT] or serial:PATH
+//! stimulator = "sim:stroke-1"   # sim[:SUBJECT], serial:PATH, rehastim2:PATH, rehamove:PATH
 //! # angle = "serial:/dev/ttyUSB1"   (optional; default: the stimulator's goniometer)
 //!
 //! [stimulation]
@@ -155,8 +155,9 @@ impl std::str::FromStr for ArmSide {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceSettings {
-    /// `sim[:SUBJECT]` or `serial:PATH` (docs/FORMATS.md).
-    pub stimulator: String,
+    /// `sim[:SUBJECT]`, `serial:PATH`, `rehastim2:PATH` or `rehamove:PATH`
+    /// (docs/FORMATS.md), parsed when the profile is read and written back as the same text.
+    pub stimulator: crate::device::DeviceSpec,
     /// A separate angle sensor (`serial:PATH`); `None` = the stimulator's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub angle: Option<String>,
@@ -207,8 +208,9 @@ pub struct RangeOfMotion {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSettings {
-    /// `npoilc`, `ppoilc`, `pdilc`, `poilc`, `noilc` … (checked by the controller factory).
-    pub name: String,
+    /// `npoilc`, `npoilc-paper`, `ppoilc`, `pdilc` or `noilc`, parsed when the profile
+    /// is read.
+    pub name: crate::control::ControllerKind,
     #[serde(default)]
     pub gains: BTreeMap<String, f64>,
 }
@@ -389,7 +391,7 @@ impl Profile {
             id: id.to_string(),
             arm,
             device: DeviceSettings {
-                stimulator: format!("sim:{sim_subject}"),
+                stimulator: crate::device::DeviceSpec::Sim(Some(sim_subject.to_string())),
                 angle: None,
             },
             stimulation: StimulationLimits {
@@ -406,7 +408,7 @@ impl Profile {
                 max_deg,
             },
             controller: ControllerSettings {
-                name: crate::control::factory::DEFAULT_CONTROLLER.to_string(),
+                name: crate::control::factory::DEFAULT_CONTROLLER,
                 gains: BTreeMap::new(),
             },
             session: SessionDefaults::default(),
@@ -429,19 +431,9 @@ impl Profile {
         self.session.trajectory.parse().unwrap_or_default()
     }
 
-    /// The stimulator the profile names, typed (validated on load).
-    pub fn device_spec(
-        &self,
-    ) -> Result<crate::device::DeviceSpec, crate::device::spec::BadDeviceSpec> {
-        self.device.stimulator.parse()
-    }
-
     /// The ScienceMode protocol of the profile's stimulator, if it is one.
     pub fn sciencemode_protocol(&self) -> Option<crate::device::sciencemode::Protocol> {
-        match self.device_spec() {
-            Ok(crate::device::DeviceSpec::ScienceMode(s)) => Some(s.protocol),
-            _ => None,
-        }
+        self.device.stimulator.sciencemode_protocol()
     }
 
     /// Zero offset (rad); 0 before the first zeroing.

@@ -3,13 +3,15 @@
 //! session's [`StimParams`] from the profile (the command line's overrides are already in it).
 
 use super::StimulationLimits;
-use crate::device::sciencemode::spec::protocol_of;
 use crate::device::sciencemode::{self as sm, Protocol, StimParams};
 
 /// Check the current / frequency / channel fields: `Err((field, message))`. The device
 /// limits apply when `device` names one of these stimulators, the widest otherwise.
-pub fn validate(s: &StimulationLimits, device: &str) -> Result<(), (String, String)> {
-    let protocol = protocol_of(device).map(|p| p.0);
+pub fn validate(
+    s: &StimulationLimits,
+    device: &crate::device::DeviceSpec,
+) -> Result<(), (String, String)> {
+    let protocol = device.sciencemode_protocol();
     let hard = protocol.map_or(sm::SM4_MAX_CURRENT_MA, Protocol::max_current_ma);
     let what = protocol.map_or("any supported stimulator", Protocol::device_name);
     let in_range = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
@@ -91,7 +93,7 @@ mod tests {
 
     fn profile_text(device: &str, extra: &str) -> String {
         let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
-        p.device.stimulator = device.into();
+        p.device.stimulator = device.parse().unwrap();
         p.device.angle = Some("serial:/dev/ttyUSB1".into());
         let text = toml::to_string(&p).unwrap();
         text.replace("[stimulation]\n", &format!("[stimulation]\n{extra}"))

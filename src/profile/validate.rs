@@ -21,7 +21,10 @@ impl Profile {
         if let Err(m) = check_id(&self.id) {
             return bad("id", m);
         }
-        check_device_spec(&self.device.stimulator).or_else(|m| bad("device.stimulator", m))?;
+        if let Some(name) = self.device.stimulator.sim_subject() {
+            crate::plant::SubjectParams::resolve(name)
+                .map_err(|e| ("device.stimulator".to_string(), e.to_string()))?;
+        }
         if let Some(a) = &self.device.angle {
             check_angle_spec(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
         }
@@ -78,16 +81,6 @@ impl Profile {
                     r.max_deg, r.min_deg
                 ),
             );
-        }
-        if self.controller.name.trim().is_empty() {
-            return bad("controller.name", "must not be empty".into());
-        }
-        if let Err(e) = self
-            .controller
-            .name
-            .parse::<crate::control::ControllerKind>()
-        {
-            return bad("controller.name", e.to_string());
         }
         for k in self.controller.gains.keys() {
             if !crate::control::factory::GAIN_KEYS.contains(&k.as_str()) {
@@ -189,33 +182,11 @@ pub fn check_id(id: &str) -> Result<(), String> {
     Ok(())
 }
 
-fn check_device_spec(spec: &str) -> Result<(), String> {
-    if spec == "sim" {
-        return Ok(());
-    }
-    if let Some(name) = spec.strip_prefix("sim:") {
-        return crate::plant::SubjectParams::resolve(name)
-            .map(|_| ())
-            .map_err(|e| e.to_string());
-    }
-    if let Some(path) = spec.strip_prefix("serial:")
-        && !path.is_empty()
-    {
-        return Ok(());
-    }
-    if crate::device::sciencemode::spec::protocol_of(spec).is_some() {
-        return Ok(());
-    }
-    Err(format!(
-        "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
-    ))
-}
-
 /// A separate angle sensor: `serial:PATH[,BAUD]` or `lsl:STREAM_NAME[:CHANNEL]`, and only with a device that is
 /// not the simulated subject (which measures its own arm: another sensor would be
 /// silently ignored).
-pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
-    if stimulator == "sim" || stimulator.starts_with("sim:") {
+pub fn check_angle_spec(stimulator: &crate::device::DeviceSpec, angle: &str) -> Result<(), String> {
+    if stimulator.is_sim() {
         return Err(format!(
             "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
         ));

@@ -8,8 +8,9 @@
 
 use crate::model::HammersteinModel;
 
-/// When the session step calibrates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// When the session step calibrates: `auto`, `always` or `never` (`run --calibrate`,
+/// a script's `calibrate`), parsed once where it is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum CalibratePolicy {
     /// Unless the model is already calibrated, or it was pretrained on exactly the
     /// simulated built-in subject the session runs on.
@@ -17,6 +18,15 @@ pub enum CalibratePolicy {
     Auto,
     Always,
     Never,
+}
+
+impl std::str::FromStr for CalibratePolicy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        use clap::ValueEnum;
+        <Self as ValueEnum>::from_str(s, false)
+            .map_err(|_| format!("'{s}' is not auto, always or never"))
+    }
 }
 
 /// Who is behind the session's device, as far as calibration is concerned.
@@ -35,14 +45,14 @@ pub enum Person {
 
 impl Person {
     /// The person behind a profile's stimulator (`sim:NAME`, `sim`, anything else).
-    pub fn of_stimulator(stimulator: &str) -> Self {
-        match stimulator.parse() {
-            Ok(crate::device::DeviceSpec::Sim(Some(name)))
-                if crate::plant::SubjectParams::builtin(&name).is_some() =>
+    pub fn of_stimulator(stimulator: &crate::device::DeviceSpec) -> Self {
+        match stimulator {
+            crate::device::DeviceSpec::Sim(Some(name))
+                if crate::plant::SubjectParams::builtin(name).is_some() =>
             {
-                Person::Builtin(name)
+                Person::Builtin(name.clone())
             }
-            Ok(crate::device::DeviceSpec::Sim(None)) => Person::SomeBuiltin,
+            crate::device::DeviceSpec::Sim(None) => Person::SomeBuiltin,
             _ => Person::New,
         }
     }
@@ -54,7 +64,7 @@ impl Person {
 /// person on hardware, or anyone the front end was told is new is [`Person::New`]: the
 /// model is the population prior, calibrated in the session
 /// ([`crate::workflow::model::profile_pretrain_config`], [`calibrates`]).
-pub fn person_of(stimulator: &str, fallback_subject: &str) -> Person {
+pub fn person_of(stimulator: &crate::device::DeviceSpec, fallback_subject: &str) -> Person {
     match Person::of_stimulator(stimulator) {
         Person::SomeBuiltin if crate::plant::SubjectParams::builtin(fallback_subject).is_some() => {
             Person::Builtin(fallback_subject.to_string())
@@ -120,19 +130,23 @@ mod new_person_tests {
             ("rehastim2:/dev/ttyUSB0", None),
         ] {
             let mut p = Profile::new_sim("S-1", "stroke-1", ArmSide::Left).unwrap();
-            p.device.stimulator = device.into();
+            p.device.stimulator = device.parse().unwrap();
             let pc = profile_pretrain_config(&p, &base);
             match known {
                 Some(name) => {
                     assert_eq!(
-                        person_of(device, "unimpaired-1"),
+                        person_of(&p.device.stimulator, "unimpaired-1"),
                         Person::Builtin(name.into())
                     );
                     assert_eq!(pc.subjects, vec![name.to_string()], "{device}");
                     assert!(pc.population.is_none(), "{device}");
                 }
                 None => {
-                    assert_eq!(person_of(device, "unimpaired-1"), Person::New, "{device}");
+                    assert_eq!(
+                        person_of(&p.device.stimulator, "unimpaired-1"),
+                        Person::New,
+                        "{device}"
+                    );
                     // Never pretrained on the very arm it is then used on.
                     assert!(pc.subjects.is_empty(), "{device}: {:?}", pc.subjects);
                     assert!(pc.population.is_some(), "{device}");

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 pub struct WorkflowConfig {
     /// The simulated subject behind `sim` devices (and of the default profile).
     pub subject: SubjectParams,
-    pub controller: String,
+    pub controller: crate::control::ControllerKind,
     pub trajectory: Trajectory,
     pub iterations: usize,
     pub trial_s: f64,
@@ -40,7 +40,7 @@ impl WorkflowConfig {
     pub fn new(subject: SubjectParams) -> Self {
         Self {
             subject,
-            controller: factory::DEFAULT_CONTROLLER.to_string(),
+            controller: factory::DEFAULT_CONTROLLER,
             trajectory: Trajectory::default(),
             iterations: 10,
             trial_s: 24.0,
@@ -85,13 +85,13 @@ impl WorkflowConfig {
             p.id = id;
         }
         // `sim`: the configured subject (which may come from a subject file).
-        p.device.stimulator = "sim".into();
+        p.device.stimulator = crate::device::DeviceSpec::Sim(None);
         p.stimulation.max_pw_us = self.max_pw_us().round() as u16;
         p.range_of_motion = RangeOfMotion {
             min_deg: -15.0,
             max_deg: self.subject.theta_max_rad.to_degrees() - 5.0,
         };
-        p.controller.name = self.controller.clone();
+        p.controller.name = self.controller;
         p.session.trajectory = self.trajectory.to_string();
         p.session.iterations = self.iterations;
         p.session.trial_s = self.trial_s;

@@ -271,7 +271,7 @@ impl Control {
             profile: Box::new(self.bench.profile.clone()),
             saved,
         });
-        let spec = self.bench.profile.device.stimulator.clone();
+        let spec = self.bench.profile.device.stimulator.to_string();
         match self.open() {
             Ok(info) => self.emit(WorkflowEvent::Device {
                 name: self.bench.device_name().to_string(),

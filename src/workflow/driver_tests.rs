@@ -386,13 +386,13 @@ fn serial_profiles_pretrain_the_population_prior() {
     c.pretrain = tiny_pretrain();
     let (tx, _rx) = mpsc::channel();
     let mut ctl = Control::new(c, EmergencyStop::new(), tx, Arc::default());
-    ctl.bench.profile.device.stimulator = "serial:/dev/null-port".into();
+    ctl.bench.profile.device.stimulator = "serial:/dev/null-port".parse().unwrap();
     let pc = ctl.profile_pretrain_config();
     assert!(pc.population.is_some() && pc.subjects.is_empty(), "{pc:?}");
     assert_eq!(pc.signals, 4 * tiny_pretrain().signals);
-    ctl.bench.profile.device.stimulator = "sim:stroke-1".into();
+    ctl.bench.profile.device.stimulator = "sim:stroke-1".parse().unwrap();
     assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-1"]);
-    ctl.bench.profile.device.stimulator = "sim".into();
+    ctl.bench.profile.device.stimulator = crate::device::DeviceSpec::Sim(None);
     assert_eq!(ctl.profile_pretrain_config().subjects, vec!["stroke-2"]);
 }
 

@@ -178,7 +178,7 @@ mod tests {
 
     fn profile(stimulator: &str, current_ma: Option<f64>) -> Profile {
         let mut p = Profile::new_sim("P-1", "stroke-1", crate::profile::ArmSide::Right).unwrap();
-        p.device.stimulator = stimulator.into();
+        p.device.stimulator = stimulator.parse().unwrap();
         p.stimulation.current_ma = current_ma;
         p
     }

@@ -183,7 +183,7 @@ impl Bench {
         settings: BenchSettings,
     ) -> Self {
         Self {
-            device_name: profile.device.stimulator.clone(),
+            device_name: profile.device.stimulator.to_string(),
             profile,
             store,
             devices: None,
@@ -214,11 +214,12 @@ impl Bench {
         let meta = crate::lab::lsl_out::StreamMeta {
             profile_id: self.profile.id.clone(),
             device: self.device_name.clone(),
-            controller: self.profile.controller.name.clone(),
-            current_ma: self.profile.stimulation.current_ma.filter(|_| {
-                crate::device::sciencemode::spec::protocol_of(&self.profile.device.stimulator)
-                    .is_some()
-            }),
+            controller: self.profile.controller.name.to_string(),
+            current_ma: self
+                .profile
+                .stimulation
+                .current_ma
+                .filter(|_| self.profile.sciencemode_protocol().is_some()),
         };
         if self.lsl.as_ref().is_some_and(|p| {
             p.meta().profile_id == meta.profile_id && p.meta().device == meta.device
@@ -320,7 +321,7 @@ impl Bench {
     /// The profile in use is now `profile` (its devices not opened yet): steps that
     /// need the device name this profile's device from here on.
     pub fn set_profile(&mut self, profile: Profile) {
-        self.device_name = profile.device.stimulator.clone();
+        self.device_name = profile.device.stimulator.to_string();
         self.device_problem = None;
         self.profile = profile;
     }
@@ -398,7 +399,7 @@ pub fn open_profile_devices(
     estop: &EmergencyStop,
     sessions_before: usize,
 ) -> Result<Opened, WorkflowError> {
-    let mut spec = profile.device_spec()?;
+    let mut spec = profile.device.stimulator.clone();
     let mut record_extra = toml::Table::new();
     profile.check_ready().map_err(WorkflowError::NotReady)?;
     if let DeviceSpec::ScienceMode(sm) = &mut spec {

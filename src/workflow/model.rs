@@ -48,12 +48,12 @@ pub fn profile_pretrain_config(profile: &Profile, base: &PretrainConfig) -> Pret
     let mut pc = base.clone();
     let fallback = base.subjects.first().map_or("", String::as_str);
     let person = super::calibrate::person_of(&profile.device.stimulator, fallback);
-    match (profile.device_spec(), person) {
+    match (&profile.device.stimulator, person) {
         // A built-in simulated subject: its own model (the paper's per-subject case).
-        (Ok(DeviceSpec::Sim(Some(_))), super::calibrate::Person::Builtin(name)) => {
+        (DeviceSpec::Sim(Some(_)), super::calibrate::Person::Builtin(name)) => {
             pc.subjects = vec![name]
         }
-        (Ok(DeviceSpec::Sim(None)), super::calibrate::Person::Builtin(_)) => {}
+        (DeviceSpec::Sim(None), super::calibrate::Person::Builtin(_)) => {}
         // A new person (a subject file, real hardware) is new to every pretrained arm:
         // the population prior (as many signals in all as four subjects), calibrated
         // in the session.

@@ -83,7 +83,7 @@ impl SessionPlan {
     /// The profile's session defaults, controller and gains (without its protocol).
     pub fn from_profile(p: &Profile) -> Result<Self, WorkflowError> {
         Ok(Self {
-            controller: p.controller.name.parse()?,
+            controller: p.controller.name,
             trajectory: p.session.trajectory.parse()?,
             iterations: p.session.iterations,
             trial_s: p.session.trial_s,

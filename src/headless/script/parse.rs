@@ -377,22 +377,12 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     format!("{} must be 1…100", n.get_ref()),
                 ));
             }
-            let calibrate = match s
-                .calibrate
-                .as_ref()
-                .map(|c| (c.get_ref().as_str(), c.span()))
-            {
-                None | Some(("auto", _)) => CalibratePolicy::Auto,
-                Some(("always", _)) => CalibratePolicy::Always,
-                Some(("never", _)) => CalibratePolicy::Never,
-                Some((other, span)) => {
-                    return Err(invalid(
-                        origin,
-                        at(span),
-                        Some("calibrate"),
-                        format!("'{other}' is not auto, always or never"),
-                    ));
-                }
+            let calibrate = match &s.calibrate {
+                None => CalibratePolicy::Auto,
+                Some(c) => c
+                    .get_ref()
+                    .parse::<CalibratePolicy>()
+                    .map_err(|m| invalid(origin, at(c.span()), Some("calibrate"), m))?,
             };
             if let (Some(m), Some(r)) = (&s.max_rest_s, &s.rest_s)
                 && m.get_ref() < r.get_ref()

@@ -76,8 +76,8 @@ impl RecordConfig {
     pub fn from_profile(profile: &Profile) -> Self {
         Self {
             subject_id: profile.id.clone(),
-            device: profile.device.stimulator.clone(),
-            controller: profile.controller.name.clone(),
+            device: profile.device.stimulator.to_string(),
+            controller: profile.controller.name.to_string(),
             trajectory: profile.session.trajectory.clone(),
             iterations: profile.session.iterations,
             trial_s: profile.session.trial_s,

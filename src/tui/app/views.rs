@@ -323,7 +323,7 @@ impl SessionPlan {
             .and_then(|n| crate::profile::protocol::Protocol::resolve(n, None).ok());
         Self {
             profile_id: p.id.clone(),
-            controller: p.controller.name.clone(),
+            controller: p.controller.name.to_string(),
             trajectory: proto
                 .as_ref()
                 .map_or(p.session.trajectory.clone(), |q| q.trajectory.clone()),
@@ -337,7 +337,7 @@ impl SessionPlan {
             current_ma: p.stimulation.current_ma.filter(|_| current),
             frequency_hz: current.then(|| p.stimulation.frequency_hz.unwrap_or(40.0)),
             refused: typed
-                .filter(|c| !c.eq_ignore_ascii_case(&p.controller.name))
+                .filter(|c| !c.eq_ignore_ascii_case(p.controller.name.name()))
                 .map(|c| {
                     format!(
                         "--controller {c} not applied: profile {} runs {} (e on the Subject screen edits controller.name)",

@@ -77,7 +77,7 @@ pub fn run_interactive(
 ) -> anyhow::Result<()> {
     let mut cfg = base_config(&a.subject)?;
     let typed = a.controller_given.then(|| a.controller.to_string());
-    cfg.controller = a.controller.to_string();
+    cfg.controller = a.controller;
     cfg.trajectory = a.trajectory;
     cfg.model_path = a.model;
     cfg.pretrain.signals = a.pretrain_signals;
@@ -96,7 +96,7 @@ pub fn run_demo(a: DemoArgs, records: Option<&std::path::Path>) -> anyhow::Resul
         "--speed must be in (0, 1000]"
     );
     let mut cfg = base_config(&a.subject)?;
-    cfg.controller = a.controller.to_string();
+    cfg.controller = a.controller;
     cfg.model_path = a.model;
     cfg.pretrain.signals = a.pretrain_signals;
     cfg.pretrain.subjects = vec![a.subject.clone()];

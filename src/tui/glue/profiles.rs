@@ -53,7 +53,7 @@ pub fn prepare_app(app: &mut App, cfg: &WorkflowConfig) {
     app.electrodes.ramp_us_per_s = check.ramp_us_per_s;
     app.electrodes.cap_us = p.stimulation.max_pw_us as f64;
     app.electrodes.max_angle_deg = check.max_angle_deg.min(p.range_of_motion.max_deg);
-    app.session.controller = cfg.controller.to_uppercase();
+    app.session.controller = cfg.controller.name().to_uppercase();
     app.session.plan = Some(SessionPlan::of(&p, app.session.typed_controller.as_deref()));
     app.session.trajectory = cfg.trajectory.to_string();
     app.session.sample_period_s = crate::signal::TS_S;

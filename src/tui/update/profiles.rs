@@ -38,7 +38,7 @@ pub fn profile_item(p: &Profile, unsaved: bool) -> ProfileItem {
             p.session.iterations,
             p.session.trial_s
         ),
-        device: p.device.stimulator.clone(),
+        device: p.device.stimulator.to_string(),
         // Every field set by hand, with the profile's own checks when saved.
         fields: crate::profile::EDITABLE_FIELDS
             .iter()

@@ -79,7 +79,7 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                 profile,
                 app.session.typed_controller.as_deref(),
             ));
-            app.session.controller = profile.controller.name.to_uppercase();
+            app.session.controller = profile.controller.name.name().to_uppercase();
             // The electrode check ramps up to the profile's maximum, within 30° or the ROM.
             app.electrodes.cap_us = profile.stimulation.max_pw_us as f64;
             app.electrodes.max_angle_deg = CheckConfig::default()
