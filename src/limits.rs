@@ -158,3 +158,76 @@ mod tests {
         }
     }
 }
+
+/// The shape of every session, whoever asks for it (profile, `run` flags, script step,
+/// protocol): 1–100 trials of 1–600 s each. The TUI and every command check it here.
+pub const ITERATIONS_RANGE: (usize, usize) = (1, 100);
+pub const TRIAL_S_RANGE: (f64, f64) = (1.0, 600.0);
+/// Any rest between two trials, also the longest a rest may lengthen to (s): an hour.
+/// A rest never stimulates, so this only keeps a typo (minutes for seconds) from
+/// leaving a session idle for hours.
+pub const MAX_REST_S: f64 = 3600.0;
+
+/// `n` trials: "0 is outside 1–100" (the caller names the field).
+pub fn check_iterations(n: usize) -> Result<(), String> {
+    let (lo, hi) = ITERATIONS_RANGE;
+    if (lo..=hi).contains(&n) {
+        Ok(())
+    } else {
+        Err(format!("{n} is outside {lo}–{hi}"))
+    }
+}
+
+/// A trial of `s` seconds: "0.5 is outside 1–600 s".
+pub fn check_trial_s(s: f64) -> Result<(), String> {
+    let (lo, hi) = TRIAL_S_RANGE;
+    if s.is_finite() && (lo..=hi).contains(&s) {
+        Ok(())
+    } else {
+        Err(format!("{s} is outside {lo}–{hi} s"))
+    }
+}
+
+/// A rest of `s` seconds: "-5 is outside 0–3600 s".
+pub fn check_rest_s(s: f64) -> Result<(), String> {
+    if s.is_finite() && (0.0..=MAX_REST_S).contains(&s) {
+        Ok(())
+    } else {
+        Err(format!("{s} is outside 0–{MAX_REST_S} s"))
+    }
+}
+
+/// The longest rest `m` of a session whose rest is `rest_s` (named `rest_name` in the
+/// caller's words: `rest_s`, `--rest-s`): "10 must be from rest_s (15 s) to 3600 s".
+pub fn check_max_rest_s(m: f64, rest_s: f64, rest_name: &str) -> Result<(), String> {
+    if m.is_finite() && m >= rest_s && m <= MAX_REST_S {
+        Ok(())
+    } else {
+        Err(format!(
+            "{m} must be from {rest_name} ({rest_s} s) to {MAX_REST_S} s"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod session_shape_tests {
+    use super::*;
+
+    #[test]
+    fn one_range_for_every_session_number() {
+        assert!(check_iterations(1).is_ok() && check_iterations(100).is_ok());
+        assert_eq!(check_iterations(0).unwrap_err(), "0 is outside 1–100");
+        assert!(check_trial_s(600.0).is_ok());
+        assert_eq!(check_trial_s(0.5).unwrap_err(), "0.5 is outside 1–600 s");
+        assert!(check_trial_s(f64::NAN).is_err());
+        assert!(check_rest_s(0.0).is_ok() && check_rest_s(MAX_REST_S).is_ok());
+        assert_eq!(check_rest_s(-5.0).unwrap_err(), "-5 is outside 0–3600 s");
+        assert!(check_rest_s(f64::INFINITY).is_err());
+        assert!(check_max_rest_s(45.0, 15.0, "rest_s").is_ok());
+        assert_eq!(
+            check_max_rest_s(10.0, 15.0, "rest_s").unwrap_err(),
+            "10 must be from rest_s (15 s) to 3600 s"
+        );
+        assert!(check_max_rest_s(3601.0, 15.0, "rest_s").is_err());
+    }
+}

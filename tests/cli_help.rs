@@ -91,6 +91,6 @@ fn a_negative_number_gets_the_range_message() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("--rest-s -5 is outside 0–600 s"), "{err}");
+    assert!(err.contains("--rest-s -5 is outside 0–3600 s"), "{err}");
     assert!(!err.contains("unexpected argument"), "{err}");
 }

@@ -332,3 +332,52 @@ fn emulate_refuses_an_unknown_protocol_with_the_ones_it_knows() {
         );
     }
 }
+
+/// A rest of 20 minutes is one a profile, `run`, a script step and a protocol all take;
+/// one of more than an hour all refuse, in the same words (they had three limits: 600 s
+/// for `run`, scripts and protocols, 3600 s for profiles).
+#[test]
+fn every_front_end_takes_the_same_session_bounds() {
+    use clap::Parser;
+    use fes_ilc::headless::run::RunArgs;
+    use fes_ilc::headless::script::Script;
+    use fes_ilc::profile::Profile;
+    use fes_ilc::profile::protocol::Protocol;
+    #[derive(Parser)]
+    struct W {
+        #[command(flatten)]
+        a: RunArgs,
+    }
+    let profile = |rest: &str| {
+        let mut p = Profile::new_sim("S-1", "stroke-1", fes_ilc::profile::ArmSide::Left).unwrap();
+        p.set("session.rest_s", rest)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    };
+    let run = |rest: &str| {
+        let a = W::parse_from(["run", "--rest-s", rest]).a;
+        a.validate().map(|_| ()).map_err(|e| e.to_string())
+    };
+    let script = |rest: &str| {
+        let text = format!("profile = \"S-1\"\n[[step]]\nkind = \"session\"\nrest_s = {rest}\n");
+        Script::parse(&text, "s.toml", Path::new("."))
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    };
+    let protocol = |rest: &str| {
+        let text = format!(
+            "name = \"long\"\ntrajectory = \"bell:50\"\nrepetitions = 3\ntrial_s = 24.0\nrest_s = {rest}\n"
+        );
+        Protocol::parse(&text, "long.toml").map(|_| ())
+    };
+    for (what, check) in [
+        ("profile", &profile as &dyn Fn(&str) -> Result<(), String>),
+        ("run", &run),
+        ("script", &script),
+        ("protocol", &protocol),
+    ] {
+        assert_eq!(check("1200.0"), Ok(()), "{what}: a 20-minute rest");
+        let e = check("4000.0").expect_err(what);
+        assert!(e.contains("4000 is outside 0–3600 s"), "{what}: {e}");
+    }
+}

@@ -194,7 +194,7 @@ const BAD: &[(&str, usize, &str, &str)] = &[
         "profile = \"SIM-U1\"\n[[step]]\nkind = \"session\"\niterations = 0\n",
         4,
         "iterations",
-        "must be 1…100",
+        "0 is outside 1–100",
     ),
     (
         "profile = \"SIM-U1\"\n[[step]]\nkind = \"session\"\nrest_s = 20.0\nmax_rest_s = 10.0\n",

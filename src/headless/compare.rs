@@ -3,15 +3,17 @@
 //! this simulation next to the paper's human figures.
 
 use super::output::Reporter;
-use super::run::{RunArgs, run_session_with};
+use super::run::{RunArgs, run_planned};
 use crate::control::ControllerKind;
 use crate::control::factory::{self, ControllerGains};
-use crate::device::DeviceSpec;
 use crate::model::cache;
 use crate::model::hammerstein::HammersteinModel;
 use crate::plant::SubjectParams;
+use crate::profile::Profile;
 use crate::session::EmergencyStop;
 use crate::signal::Trajectory;
+use crate::workflow::calibrate::{CalibratePolicy, person_of};
+use crate::workflow::session::SessionPlan;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::json;
@@ -88,6 +90,48 @@ pub fn paper_figures(controller: ControllerKind) -> Option<(f64, f64)> {
     }
 }
 
+/// The profile and plan of one case: the simulated subject's in-memory profile (as
+/// `run --subject S` has it), the paper's protocol (fixed 15 s rests), a target out of
+/// reach kept (compared, never stopped), fatigue and noise on.
+pub fn case_plan(
+    a: &CompareArgs,
+    controller: ControllerKind,
+    subject: &SubjectParams,
+    trajectory: &Trajectory,
+    gains: &ControllerGains,
+) -> (Profile, SessionPlan) {
+    let max_pw_us = crate::limits::default_max_pw_us(subject.u_sat_us);
+    let mut profile = Profile::in_memory_sim(&format!("SIM-{}", subject.name), subject, max_pw_us);
+    profile.controller.name = controller;
+    profile.session.trajectory = trajectory.to_string();
+    profile.session.iterations = a.iterations;
+    profile.session.trial_s = a.trial_s;
+    profile.session.rest_s = COMPARE_REST_S;
+    profile.session.max_rest_s = Some(COMPARE_REST_S);
+    let plan = SessionPlan {
+        controller,
+        trajectory: trajectory.clone(),
+        iterations: a.iterations,
+        trial_s: a.trial_s,
+        rest_s: COMPARE_REST_S,
+        max_rest_s: COMPARE_REST_S,
+        gains: *gains,
+        report: true,
+        calibrate: CalibratePolicy::Auto,
+        // A built-in subject is known to its own model; a subject file is a new person.
+        person: person_of(&profile.device.stimulator, &subject.name),
+        overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
+        unreachable: crate::session::events::UnreachableAction::Keep,
+        day_check: true,
+        probes: crate::session::probe::ProbePolicy::None,
+        protocol: None,
+    };
+    (profile, plan)
+}
+
+/// The paper's rest between trials (s), fixed.
+pub const COMPARE_REST_S: f64 = 15.0;
+
 /// Run one case (never panics the whole comparison: errors become a stopped case).
 pub fn run_case(
     a: &CompareArgs,
@@ -98,45 +142,15 @@ pub fn run_case(
     gains: &ControllerGains,
 ) -> CaseResult {
     let started = std::time::Instant::now();
-    let ra = RunArgs {
-        unreachable: crate::session::events::UnreachableAction::Keep,
-        no_day_check: false,
-        subject: subject.name.clone(),
-        controller,
-        trajectory: trajectory.clone(),
-        iterations: a.iterations,
-        trial_s: a.trial_s,
-        rest_s: 15.0,
-        // The paper's protocol: fixed 15 s rests.
-        max_rest_s: Some(15.0),
-        seed: a.seed,
-        model: None,
-        pretrain_signals: a.pretrain_signals,
-        max_pw_us: None,
-        no_fatigue: false,
-        device: DeviceSpec::Sim(None),
-        angle: None,
-        record: None,
-        subject_id: None,
-        no_online_update: !gains.online_update,
-        save_model: None,
-        calibrate: crate::workflow::calibrate::CalibratePolicy::Auto,
-        new_subject: false,
-        overshoot_margin_deg: crate::session::engine::DEFAULT_OVERSHOOT_MARGIN_DEG,
-        json: true,
-        lsl: false,
-        current_ma: None,
-        frequency_hz: None,
-        channel: None,
-        protocol: None,
-        probes: crate::session::probe::ProbePolicy::None,
-    };
     let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run_session_with(
-            &ra,
+        let (profile, plan) = case_plan(a, controller, subject, trajectory, gains);
+        run_planned(
+            profile,
+            &plan,
             subject,
             model,
-            gains,
+            a.seed,
+            true,
             &mut |_| {},
             &EmergencyStop::new(),
         )

@@ -6,7 +6,7 @@ use crate::device::DeviceSpec;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
-use crate::profile::{ArmSide, Profile, RangeOfMotion};
+use crate::profile::Profile;
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, EventSink, SessionEvent};
 use crate::signal::Trajectory;
@@ -228,27 +228,15 @@ impl RunArgs {
             max >= 1.0 && max <= crate::limits::hard_max_pw_us(),
             "--max-pw-us {max} is outside 1–1000 µs"
         );
-        anyhow::ensure!(
-            (1..=100).contains(&self.iterations),
-            "--iterations {} is outside 1–100",
-            self.iterations
-        );
-        anyhow::ensure!(
-            (1.0..=600.0).contains(&self.trial_s),
-            "--trial-s {} is outside 1–600 s",
-            self.trial_s
-        );
-        anyhow::ensure!(
-            (0.0..=600.0).contains(&self.rest_s),
-            "--rest-s {} is outside 0–600 s",
-            self.rest_s
-        );
+        use crate::limits::{check_iterations, check_max_rest_s, check_rest_s, check_trial_s};
+        fn flag(f: &'static str) -> impl Fn(String) -> anyhow::Error {
+            move |m| anyhow::anyhow!("--{f} {m}")
+        }
+        check_iterations(self.iterations).map_err(flag("iterations"))?;
+        check_trial_s(self.trial_s).map_err(flag("trial-s"))?;
+        check_rest_s(self.rest_s).map_err(flag("rest-s"))?;
         if let Some(m) = self.max_rest_s {
-            anyhow::ensure!(
-                m >= self.rest_s && m <= 3600.0,
-                "--max-rest-s {m} must be from --rest-s ({} s) to 3600 s",
-                self.rest_s
-            );
+            check_max_rest_s(m, self.rest_s, "--rest-s").map_err(flag("max-rest-s"))?;
         }
         crate::limits::check_overshoot_margin_deg(self.overshoot_margin_deg)
             .map_err(|m| anyhow::anyhow!("--overshoot-margin-deg: {m}"))?;
@@ -273,34 +261,23 @@ pub const HARDWARE_SUBJECT_ID: &str = "new-person";
 /// controller and session lengths of the flags.
 pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
     let hardware = !a.device.is_sim();
-    let mut prof = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)?;
-    let max = if hardware {
-        let person = crate::profile::device_defaults::limits_for_spec(&a.device, &p.name)?;
-        prof.range_of_motion = person.range_of_motion;
-        let flag = a.check_numbers(p)?;
-        if a.max_pw_us.is_some() {
-            flag
-        } else {
-            f64::from(person.max_pw_us)
-        }
-    } else {
-        prof.range_of_motion = RangeOfMotion {
-            min_deg: -15.0,
-            max_deg: p.theta_max_rad.to_degrees() - 5.0,
-        };
-        a.check_numbers(p)?
-    };
-    prof.id = a.subject_id.clone().unwrap_or_else(|| {
+    let id = a.subject_id.clone().unwrap_or_else(|| {
         if hardware {
             HARDWARE_SUBJECT_ID.to_string()
         } else {
             format!("SIM-{}", p.name)
         }
     });
+    let mut prof = Profile::in_memory_sim(&id, p, a.check_numbers(p)?);
+    if hardware {
+        let person = crate::profile::device_defaults::limits_for_spec(&a.device, &p.name)?;
+        prof.range_of_motion = person.range_of_motion;
+        if a.max_pw_us.is_none() {
+            prof.stimulation.max_pw_us = person.max_pw_us;
+        }
+    }
     prof.device.stimulator = a.device.clone();
     prof.device.angle = a.angle.clone();
-    prof.stimulation.max_pw_us = max.round() as u16;
-    prof.stimulation.rate_limit_us_per_sample = crate::limits::DEFAULT_RATE_LIMIT_US_PER_SAMPLE;
     let current_set = a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some();
     match a.device {
         DeviceSpec::ScienceMode(_) => {
@@ -374,22 +351,17 @@ pub fn run_bench(
 /// on, before zeroing: the arm relaxes back to full extension.
 pub const LEFT_OVER_SETTLE: std::time::Duration = std::time::Duration::from_secs(3);
 
-/// Open and connect the profile's devices (the simulated subject behind `sim`).
+/// Open and connect the profile's devices (the simulated subject behind `sim`, its
+/// noise from `seed`, fatigue on or off).
 pub fn attach_devices(
     bench: &mut Bench,
-    a: &RunArgs,
     params: &SubjectParams,
+    seed: u64,
+    fatigue: bool,
 ) -> anyhow::Result<()> {
     let before =
         crate::workflow::sessions_before(bench.settings.records.as_deref(), &bench.profile.id);
-    let opened = open_profile_devices(
-        &bench.profile,
-        params,
-        a.seed,
-        !a.no_fatigue,
-        &bench.estop,
-        before,
-    )?;
+    let opened = open_profile_devices(&bench.profile, params, seed, fatigue, &bench.estop, before)?;
     for note in &opened.notes {
         eprintln!("fes-ilc: note: {}: {note}", opened.name);
     }
@@ -414,17 +386,42 @@ pub fn attach_devices(
 /// every event. The adapted model stays in the bench (and the record).
 pub fn zero_and_run(
     bench: &mut Bench,
-    a: &RunArgs,
-    gains: &ControllerGains,
+    plan: &SessionPlan,
     sink: Sink<'_>,
 ) -> anyhow::Result<SessionDone> {
     zero_sensor_step(bench, &ZeroingConfig::default(), &mut *sink)
         .map_err(|e| anyhow::anyhow!("sensor zeroing failed: {e}"))?;
-    Ok(run_session(bench, &session_plan(a, gains), sink)?)
+    Ok(run_session(bench, plan, sink)?)
 }
 
-/// One whole session on a model the caller already has (`compare`): the bench, zeroing,
-/// then the session; `estop` can stop it from any thread.
+/// One whole session of `plan` on `profile` with a model the caller already has
+/// (`compare`, studies): the bench (no records), its devices (the simulated subject
+/// `params` with noise `seed`), zeroing, then the session; `estop` can stop it from
+/// any thread.
+#[allow(clippy::too_many_arguments)]
+pub fn run_planned(
+    profile: Profile,
+    plan: &SessionPlan,
+    params: &SubjectParams,
+    model: &HammersteinModel,
+    seed: u64,
+    fatigue: bool,
+    sink: Sink<'_>,
+    estop: &EmergencyStop,
+) -> anyhow::Result<SessionDone> {
+    let mut bench = Bench::new(
+        profile,
+        None,
+        estop.clone(),
+        BenchSettings::new("run", seed),
+    );
+    bench.use_model(model.clone());
+    attach_devices(&mut bench, params, seed, fatigue)?;
+    zero_and_run(&mut bench, plan, sink)
+}
+
+/// [`run_planned`] for `run`'s flags (their profile and plan; records under
+/// `--record`).
 pub fn run_session_with(
     a: &RunArgs,
     params: &SubjectParams,
@@ -435,8 +432,8 @@ pub fn run_session_with(
 ) -> anyhow::Result<SessionDone> {
     let mut bench = run_bench(a, params, estop)?;
     bench.use_model(model.clone());
-    attach_devices(&mut bench, a, params)?;
-    zero_and_run(&mut bench, a, gains, sink)
+    attach_devices(&mut bench, params, a.seed, !a.no_fatigue)?;
+    zero_and_run(&mut bench, &session_plan(a, gains), sink)
 }
 
 /// A number for JSON (`null` when not finite).
@@ -621,7 +618,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     // The model first: a stimulator is connected only when the session is about to run
     // (an idle link during a long pretraining would only trip the board's watchdog).
     obtain_model(&mut bench, &source, &mut |ev| print_model_notes(rep, &ev))?;
-    attach_devices(&mut bench, &a, &params)?;
+    attach_devices(&mut bench, &params, a.seed, !a.no_fatigue)?;
     let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {
@@ -644,13 +641,17 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let mut progress = JsonProgress(rep);
     let mut lines = StepLines::default();
-    let done = zero_and_run(&mut bench, &a, &a.gains(), &mut |ev| match ev {
-        WorkflowEvent::Session(e) => {
-            lines.line(rep, None, &WorkflowEvent::Session(e.clone()));
-            progress.emit(e);
-        }
-        other => lines.line(rep, None, &other),
-    })?;
+    let done = zero_and_run(
+        &mut bench,
+        &session_plan(&a, &a.gains()),
+        &mut |ev| match ev {
+            WorkflowEvent::Session(e) => {
+                lines.line(rep, None, &WorkflowEvent::Session(e.clone()));
+                progress.emit(e);
+            }
+            other => lines.line(rep, None, &other),
+        },
+    )?;
     if let (Some(p), true) = (&a.save_model, done.adapted)
         && let Some(m) = bench.model()
     {

@@ -426,6 +426,30 @@ impl Profile {
         Ok(p)
     }
 
+    /// The in-memory profile of a simulated subject a session runs on without a stored
+    /// profile (`run`, `compare`, the TUI before a profile is chosen, the demo): device
+    /// `sim` (the subject `params`), pulse-width ceiling `max_pw_us` (clamped to the hard
+    /// limit), range of motion −15° … θ_max − 5°, the default rate limit, controller and
+    /// session. Not validated: the caller's own checks ran on the numbers it sets.
+    pub fn in_memory_sim(
+        id: &str,
+        params: &crate::plant::SubjectParams,
+        max_pw_us: f64,
+    ) -> Profile {
+        let mut p = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)
+            .expect("the built-in subject makes a valid profile");
+        p.id = id.to_string();
+        p.device.stimulator = crate::device::DeviceSpec::Sim(None);
+        p.stimulation.max_pw_us = max_pw_us
+            .clamp(0.0, crate::limits::hard_max_pw_us())
+            .round() as u16;
+        p.range_of_motion = RangeOfMotion {
+            min_deg: -15.0,
+            max_deg: params.theta_max_rad.to_degrees() - 5.0,
+        };
+        p
+    }
+
     /// The session trajectory (validated on load).
     pub fn trajectory(&self) -> Trajectory {
         self.session.trajectory.parse().unwrap_or_default()

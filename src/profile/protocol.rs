@@ -94,19 +94,12 @@ impl Protocol {
         self.trajectory
             .parse::<Trajectory>()
             .map_err(|e| ("trajectory", e.to_string()))?;
-        if !(1..=100).contains(&self.repetitions) {
-            return Err(("repetitions", "must be 1 … 100".into()));
-        }
-        if !(self.trial_s.is_finite() && self.trial_s >= 1.0 && self.trial_s <= 120.0) {
-            return Err(("trial_s", "must be 1 … 120 s".into()));
-        }
-        if !(self.rest_s.is_finite() && self.rest_s >= 0.0 && self.rest_s <= 600.0) {
-            return Err(("rest_s", "must be 0 … 600 s".into()));
-        }
-        if let Some(m) = self.max_rest_s
-            && !(m.is_finite() && m >= self.rest_s && m <= 1800.0)
-        {
-            return Err(("max_rest_s", "must be rest_s … 1800 s".into()));
+        use crate::limits::{check_iterations, check_max_rest_s, check_rest_s, check_trial_s};
+        check_iterations(self.repetitions).map_err(|m| ("repetitions", m))?;
+        check_trial_s(self.trial_s).map_err(|m| ("trial_s", m))?;
+        check_rest_s(self.rest_s).map_err(|m| ("rest_s", m))?;
+        if let Some(m) = self.max_rest_s {
+            check_max_rest_s(m, self.rest_s, "rest_s").map_err(|m| ("max_rest_s", m))?;
         }
         Ok(())
     }

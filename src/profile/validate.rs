@@ -110,25 +110,12 @@ impl Profile {
                 .or_else(|m| bad("session.trajectory", m))?,
             Err(e) => return bad("session.trajectory", e.to_string()),
         }
-        if !(1..=100).contains(&se.iterations) {
-            return bad(
-                "session.iterations",
-                format!("{} must be 1…100", se.iterations),
-            );
-        }
-        if !(se.trial_s >= 1.0 && se.trial_s <= 600.0) {
-            return bad("session.trial_s", format!("{} must be 1…600 s", se.trial_s));
-        }
-        if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
-            return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
-        }
-        if let Some(m) = se.max_rest_s
-            && !(m >= se.rest_s && m <= 3600.0)
-        {
-            return bad(
-                "session.max_rest_s",
-                format!("{m} must be from rest_s ({} s) to 3600 s", se.rest_s),
-            );
+        use crate::limits::{check_iterations, check_max_rest_s, check_rest_s, check_trial_s};
+        check_iterations(se.iterations).or_else(|m| bad("session.iterations", m))?;
+        check_trial_s(se.trial_s).or_else(|m| bad("session.trial_s", m))?;
+        check_rest_s(se.rest_s).or_else(|m| bad("session.rest_s", m))?;
+        if let Some(m) = se.max_rest_s {
+            check_max_rest_s(m, se.rest_s, "rest_s").or_else(|m| bad("session.max_rest_s", m))?;
         }
         if let Some(z) = &self.zero
             && !(z.offset_deg.is_finite() && z.offset_deg.abs() <= 90.0)

@@ -4,7 +4,7 @@
 use crate::control::factory;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
-use crate::profile::{ArmSide, Profile, ProfileStore, RangeOfMotion};
+use crate::profile::{Profile, ProfileStore};
 use crate::signal::Trajectory;
 use std::path::PathBuf;
 
@@ -66,8 +66,6 @@ impl WorkflowConfig {
     /// The in-memory profile of the simulated subject, with this configuration's
     /// controller, trajectory, session lengths and limits (id = subject name).
     pub fn default_profile(&self) -> Profile {
-        let mut p = Profile::new_sim("SIM", "unimpaired-1", ArmSide::Left)
-            .expect("the built-in subject makes a valid profile");
         let id: String = self
             .subject
             .name
@@ -81,16 +79,13 @@ impl WorkflowConfig {
             })
             .take(64)
             .collect();
-        if crate::profile::check_id(&id).is_ok() {
-            p.id = id;
-        }
-        // `sim`: the configured subject (which may come from a subject file).
-        p.device.stimulator = crate::device::DeviceSpec::Sim(None);
-        p.stimulation.max_pw_us = self.max_pw_us().round() as u16;
-        p.range_of_motion = RangeOfMotion {
-            min_deg: -15.0,
-            max_deg: self.subject.theta_max_rad.to_degrees() - 5.0,
+        let id = if crate::profile::check_id(&id).is_ok() {
+            id
+        } else {
+            "SIM".to_string()
         };
+        // `sim`: the configured subject (which may come from a subject file).
+        let mut p = Profile::in_memory_sim(&id, &self.subject, self.max_pw_us());
         p.controller.name = self.controller;
         p.session.trajectory = self.trajectory.to_string();
         p.session.iterations = self.iterations;

@@ -64,12 +64,13 @@ impl Script {
                             s.max_rest_line.unwrap_or(*line),
                             Some("max_rest_s"),
                             format!(
-                                "{m} must be from rest_s ({rest_s} s{}) to 3600 s",
+                                "{m} must be from rest_s ({rest_s} s{}) to {} s",
                                 if s.rest_s.is_none() {
                                     ", the profile's"
                                 } else {
                                     ""
-                                }
+                                },
+                                crate::limits::MAX_REST_S
                             ),
                         ));
                     }

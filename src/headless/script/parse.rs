@@ -240,6 +240,17 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 None => Ok(None),
             }
         };
+    let checked = |v: &Option<Spanned<f64>>,
+                   f: &str,
+                   check: fn(f64) -> Result<(), String>|
+     -> anyhow::Result<Option<f64>> {
+        match v {
+            Some(x) => check(*x.get_ref())
+                .map(|()| Some(*x.get_ref()))
+                .map_err(|m| invalid(origin, at(x.span()), Some(f), m)),
+            None => Ok(None),
+        }
+    };
     Ok(match kind {
         "zero" => Step::Zero {
             duration_s: range(&s.duration_s, "duration_s", 2.0, 60.0)?.unwrap_or(2.0),
@@ -368,14 +379,9 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 ));
             }
             if let Some(n) = &s.iterations
-                && !(1..=100).contains(n.get_ref())
+                && let Err(m) = crate::limits::check_iterations(*n.get_ref())
             {
-                return Err(invalid(
-                    origin,
-                    at(n.span()),
-                    Some("iterations"),
-                    format!("{} must be 1…100", n.get_ref()),
-                ));
+                return Err(invalid(origin, at(n.span()), Some("iterations"), m));
             }
             let calibrate = match &s.calibrate {
                 None => CalibratePolicy::Auto,
@@ -428,9 +434,9 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 controller,
                 trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),
                 iterations: s.iterations.as_ref().map(|c| *c.get_ref()),
-                trial_s: range(&s.trial_s, "trial_s", 1.0, 600.0)?,
-                rest_s: range(&s.rest_s, "rest_s", 0.0, 600.0)?,
-                max_rest_s: range(&s.max_rest_s, "max_rest_s", 0.0, 3600.0)?,
+                trial_s: checked(&s.trial_s, "trial_s", crate::limits::check_trial_s)?,
+                rest_s: checked(&s.rest_s, "rest_s", crate::limits::check_rest_s)?,
+                max_rest_s: checked(&s.max_rest_s, "max_rest_s", crate::limits::check_rest_s)?,
                 seed: s.seed.as_ref().map(|c| *c.get_ref()),
                 online_update: s.online_update.as_ref().is_none_or(|b| *b.get_ref()),
                 report: s.report.as_ref().is_none_or(|b| *b.get_ref()),
