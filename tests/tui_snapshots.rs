@@ -228,7 +228,7 @@ fn states() -> Vec<(&'static str, App)> {
 
     // The calibration trial live on the Session screen, then its result beside trial 1.
     let mut a = fixtures::session_app(c, &calibration_samples(1800));
-    a.session.plan = Some(fes_ilc::tui::app::SessionPlan::of(
+    a.session.plan = Some(fes_ilc::tui::app::PlanSummary::of(
         &fes_ilc::profile::Profile::new_sim("S-017", "stroke-1", fes_ilc::profile::ArmSide::Left)
             .unwrap(),
         None,
@@ -323,7 +323,7 @@ fn states() -> Vec<(&'static str, App)> {
     v.push(("summary", a.clone()));
     // `r`: the start screen of the next session, with what it will run.
     let mut n = a.clone();
-    n.session.plan = Some(fes_ilc::tui::app::SessionPlan::of(
+    n.session.plan = Some(fes_ilc::tui::app::PlanSummary::of(
         &fes_ilc::profile::Profile::new_sim("S-017", "stroke-1", fes_ilc::profile::ArmSide::Left)
             .unwrap(),
         Some("ppoilc"),

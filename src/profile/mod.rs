@@ -313,6 +313,17 @@ pub enum Verdict {
     NoResponse,
 }
 
+impl Verdict {
+    /// The verdict as a screen shows it ("GOOD", "NO RESPONSE").
+    pub fn label(self) -> &'static str {
+        match self {
+            Verdict::Good => "GOOD",
+            Verdict::Weak => "WEAK",
+            Verdict::NoResponse => "NO RESPONSE",
+        }
+    }
+}
+
 impl std::fmt::Display for Verdict {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {

@@ -39,7 +39,7 @@ impl Default for ZeroingConfig {
 
 /// An accepted zeroing capture.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ZeroingResult {
+pub struct ZeroCapture {
     /// Mean raw reading: subtract it from every raw angle (rad).
     pub offset_rad: f64,
     pub offset_deg: f64,
@@ -94,7 +94,7 @@ pub fn zero_sensor(
     sensor: &mut dyn AngleSensor,
     clock: &mut dyn Clock,
     config: &ZeroingConfig,
-) -> Result<ZeroingResult, ZeroingError> {
+) -> Result<ZeroCapture, ZeroingError> {
     if config.duration_s.is_nan() || config.duration_s < 2.0 || !config.duration_s.is_finite() {
         return Err(ZeroingError::Config(format!(
             "duration {} s: zeroing needs at least 2 s",
@@ -175,7 +175,7 @@ pub fn zero_sensor(
             limit_deg: config.max_std_deg,
         });
     }
-    Ok(ZeroingResult {
+    Ok(ZeroCapture {
         offset_rad: mean,
         offset_deg: mean.to_degrees(),
         spread_deg,

@@ -6,11 +6,11 @@ use super::{Bench, Sink, WorkflowError, WorkflowEvent, Zero, ZeroingEvent};
 use crate::device::{AngleSample, AngleSensor, DeviceError};
 use crate::profile::ZeroOffset;
 use crate::session::zeroing::{
-    ZeroingConfig, ZeroingError, ZeroingResult, moving_average_spread, zero_sensor,
+    ZeroCapture, ZeroingConfig, ZeroingError, moving_average_spread, zero_sensor,
 };
 
 /// Rounding of what the profile stores (the session uses the exact offset of this run).
-fn profile_entry(z: &ZeroingResult) -> ZeroOffset {
+fn profile_entry(z: &ZeroCapture) -> ZeroOffset {
     ZeroOffset {
         offset_deg: (z.offset_deg * 1000.0).round() / 1000.0,
         timestamp: z.timestamp.clone(),
@@ -25,7 +25,7 @@ pub fn zero_sensor_step(
     bench: &mut Bench,
     cfg: &ZeroingConfig,
     sink: Sink<'_>,
-) -> Result<ZeroingResult, WorkflowError> {
+) -> Result<ZeroCapture, WorkflowError> {
     let prev_offset_deg = bench.zero().map_or(0.0, |z| z.offset_rad.to_degrees());
     let d = bench.devices()?;
     let _ = d.stimulator.stop();

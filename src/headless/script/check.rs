@@ -2,7 +2,7 @@
 //! runs: every session has a model and a zero offset, its trajectory fits the profile's
 //! range of motion and its longest rest is not below its rest.
 
-use super::format::{Script, Step, invalid};
+use super::format::{Script, ScriptStep, invalid};
 use crate::profile::Profile;
 use crate::signal::Trajectory;
 
@@ -13,9 +13,11 @@ impl Script {
         let mut have_zero = profile.zero.is_some();
         for (step, line) in &self.steps {
             match step {
-                Step::Zero { .. } => have_zero = true,
-                Step::ModelFile { .. } | Step::ModelPretrain { .. } => have_model = true,
-                Step::Session(s) => {
+                ScriptStep::Zero { .. } => have_zero = true,
+                ScriptStep::ModelFile { .. } | ScriptStep::ModelPretrain { .. } => {
+                    have_model = true
+                }
+                ScriptStep::Session(s) => {
                     if !have_model {
                         return Err(invalid(
                             &self.origin,
@@ -86,7 +88,7 @@ impl Script {
                         ));
                     }
                 }
-                Step::ElectrodeCheck { .. } => {}
+                ScriptStep::ElectrodeCheck { .. } => {}
             }
         }
         Ok(())

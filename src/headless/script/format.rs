@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 /// A checked step.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Step {
+pub enum ScriptStep {
     Zero {
         duration_s: f64,
     },
@@ -51,14 +51,14 @@ pub struct SessionStep {
     pub probe_only: bool,
 }
 
-impl Step {
+impl ScriptStep {
     pub fn kind(&self) -> &'static str {
         match self {
-            Step::Zero { .. } => "zero",
-            Step::ElectrodeCheck { .. } => "electrode_check",
-            Step::ModelFile { .. } | Step::ModelPretrain { .. } => "model",
-            Step::Session(s) if s.probe_only => "probe",
-            Step::Session(_) => "session",
+            ScriptStep::Zero { .. } => "zero",
+            ScriptStep::ElectrodeCheck { .. } => "electrode_check",
+            ScriptStep::ModelFile { .. } | ScriptStep::ModelPretrain { .. } => "model",
+            ScriptStep::Session(s) if s.probe_only => "probe",
+            ScriptStep::Session(_) => "session",
         }
     }
 }
@@ -73,7 +73,7 @@ pub struct Script {
     pub arm: ArmSide,
     pub seed: u64,
     /// Steps with the 1-based line of their `kind`.
-    pub steps: Vec<(Step, usize)>,
+    pub steps: Vec<(ScriptStep, usize)>,
     /// Lines of `profile`, for errors found against the profile.
     pub(super) profile_line: usize,
 }

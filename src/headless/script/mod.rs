@@ -53,5 +53,5 @@ mod format;
 mod parse;
 mod runner;
 
-pub use format::{Script, SessionStep, Step};
+pub use format::{Script, ScriptStep, SessionStep};
 pub use runner::{ScriptArgs, run};

@@ -1,7 +1,7 @@
 //! The script's TOML form and its parser: every field is checked against its step kind
 //! and its range, and an error names the file, the line and the field.
 
-use super::format::{Script, SessionStep, Step, invalid};
+use super::format::{Script, ScriptStep, SessionStep, invalid};
 use crate::control::ControllerKind;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
@@ -170,7 +170,7 @@ fn io_message(e: &std::io::Error) -> String {
     }
 }
 
-fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Result<Step> {
+fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Result<ScriptStep> {
     let at = |sp: std::ops::Range<usize>| line_of(text, sp.start);
     let kind = s.kind.get_ref().as_str();
     let Some((_, allowed)) = KINDS.iter().find(|(k, _)| *k == kind) else {
@@ -252,7 +252,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
         }
     };
     Ok(match kind {
-        "zero" => Step::Zero {
+        "zero" => ScriptStep::Zero {
             duration_s: range(&s.duration_s, "duration_s", 2.0, 60.0)?.unwrap_or(2.0),
         },
         "electrode_check" => {
@@ -266,7 +266,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     format!("{} must be 1…1000 µs", c.get_ref()),
                 ));
             }
-            Step::ElectrodeCheck {
+            ScriptStep::ElectrodeCheck {
                 ramp_us_per_s: range(&s.ramp_us_per_s, "ramp_us_per_s", 1.0, 200.0)?
                     .unwrap_or(20.0),
                 cap_us: s.cap_us.as_ref().map(|c| *c.get_ref()),
@@ -297,7 +297,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                         format!("model file {} not found", path.display()),
                     ));
                 }
-                Step::ModelFile { path }
+                ScriptStep::ModelFile { path }
             }
             (None, Some(n)) => {
                 if !(1..=100_000).contains(n.get_ref()) {
@@ -334,7 +334,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 if let Some(seed) = &s.seed {
                     config.seed = *seed.get_ref();
                 }
-                Step::ModelPretrain { config }
+                ScriptStep::ModelPretrain { config }
             }
             (Some(p), Some(_)) => {
                 return Err(invalid(
@@ -419,7 +419,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 };
                 checked.map_err(|m| invalid(origin, at(p.span()), Some("protocol"), m))?;
             }
-            Step::Session(SessionStep {
+            ScriptStep::Session(SessionStep {
                 probe_only: kind == "probe",
                 protocol: s.protocol.as_ref().map(|p| {
                     let path = base.join(p.get_ref());

@@ -1,7 +1,7 @@
 //! Running a checked script: one set of devices for all steps, each step's result
 //! written back to the profile, progress as text or JSON lines, and a final summary.
 
-use super::format::{Script, SessionStep, Step, invalid};
+use super::format::{Script, ScriptStep, SessionStep, invalid};
 use crate::headless::output::Reporter;
 use crate::headless::run::print_model_notes;
 use crate::model::pretrain::PretrainConfig;
@@ -112,10 +112,10 @@ impl Runner<'_> {
         Ok(())
     }
 
-    fn run_step(&mut self, i: usize, step: &Step) -> anyhow::Result<Value> {
+    fn run_step(&mut self, i: usize, step: &ScriptStep) -> anyhow::Result<Value> {
         let mut sink = script_sink(self.rep, i + 1);
         match step {
-            Step::Zero { duration_s } => {
+            ScriptStep::Zero { duration_s } => {
                 let cfg = ZeroingConfig {
                     duration_s: *duration_s,
                     ..ZeroingConfig::default()
@@ -132,7 +132,7 @@ impl Runner<'_> {
                     "rate_hz": z.rate_hz, "timestamp": z.timestamp}),
                 )
             }
-            Step::ElectrodeCheck {
+            ScriptStep::ElectrodeCheck {
                 ramp_us_per_s,
                 cap_us,
                 allow_no_response,
@@ -169,8 +169,10 @@ impl Runner<'_> {
                 }
                 Ok(v)
             }
-            Step::ModelFile { path } => self.model(&ModelSource::File(path.clone()), &mut sink),
-            Step::ModelPretrain { config } => {
+            ScriptStep::ModelFile { path } => {
+                self.model(&ModelSource::File(path.clone()), &mut sink)
+            }
+            ScriptStep::ModelPretrain { config } => {
                 let config = if config.subjects.is_empty() && config.population.is_none() {
                     let base = PretrainConfig {
                         subjects: PretrainConfig::default().subjects,
@@ -182,7 +184,7 @@ impl Runner<'_> {
                 };
                 self.model(&ModelSource::Pretrain(config), &mut sink)
             }
-            Step::Session(s) => self.session(i, s, &mut sink),
+            ScriptStep::Session(s) => self.session(i, s, &mut sink),
         }
     }
 
@@ -353,7 +355,7 @@ pub fn run(
     if script
         .steps
         .iter()
-        .any(|(s, _)| matches!(s, Step::Session(x) if x.trajectory.is_none()))
+        .any(|(s, _)| matches!(s, ScriptStep::Session(x) if x.trajectory.is_none()))
     {
         profile.check_files()?;
     }

@@ -179,22 +179,8 @@ pub enum RampPhase {
     Done,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verdict {
-    Good,
-    Weak,
-    NoResponse,
-}
-
-impl Verdict {
-    pub fn label(self) -> &'static str {
-        match self {
-            Verdict::Good => "GOOD",
-            Verdict::Weak => "WEAK",
-            Verdict::NoResponse => "NO RESPONSE",
-        }
-    }
-}
+/// The electrode check's verdict: the one the profile stores.
+pub use crate::profile::Verdict;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ElectrodeResult {
@@ -290,7 +276,7 @@ pub struct TrialTrace {
 /// What the next session will run, shown on the start screen before Enter: the
 /// profile's settings, which are what the workflow runs.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct SessionPlan {
+pub struct PlanSummary {
     pub profile_id: String,
     pub controller: String,
     pub trajectory: String,
@@ -310,7 +296,7 @@ pub struct SessionPlan {
     pub overshoot_margin_deg: f64,
 }
 
-impl SessionPlan {
+impl PlanSummary {
     /// The plan of `p`; `typed` is a `--controller` from the command line, refused with a
     /// message when the profile runs another one.
     pub fn of(p: &crate::profile::Profile, typed: Option<&str>) -> Self {
@@ -391,7 +377,7 @@ pub struct SessionView {
     /// The CSV written by the Summary's export (`x`), or why it failed.
     pub export_path: Option<String>,
     /// What the next session runs (the start screen).
-    pub plan: Option<SessionPlan>,
+    pub plan: Option<PlanSummary>,
     /// `--controller` as typed on the command line (`None`: not typed).
     pub typed_controller: Option<String>,
     pub export_error: Option<String>,

@@ -3,7 +3,7 @@
 
 use crate::session::electrode_check::CheckConfig;
 use crate::session::zeroing::ZeroingConfig;
-use crate::tui::app::{App, Connection, SessionPlan, Step};
+use crate::tui::app::{App, Connection, PlanSummary, Step};
 use crate::tui::update::profiles::profile_item;
 use crate::workflow::WorkflowConfig;
 
@@ -54,7 +54,7 @@ pub fn prepare_app(app: &mut App, cfg: &WorkflowConfig) {
     app.electrodes.cap_us = p.stimulation.max_pw_us as f64;
     app.electrodes.max_angle_deg = check.max_angle_deg.min(p.range_of_motion.max_deg);
     app.session.controller = cfg.controller.name().to_uppercase();
-    app.session.plan = Some(SessionPlan::of(&p, app.session.typed_controller.as_deref()));
+    app.session.plan = Some(PlanSummary::of(&p, app.session.typed_controller.as_deref()));
     app.session.trajectory = cfg.trajectory.to_string();
     app.session.sample_period_s = crate::signal::TS_S;
     if app.demo {

@@ -6,7 +6,7 @@ use super::bars::{self, BarsData};
 use super::chart::{self, ChartData};
 use super::{bigtext, centered, pulse};
 use crate::session::fatigue::{FatigueFinding, FatigueSign};
-use crate::tui::app::{App, SessionPhase, SessionPlan};
+use crate::tui::app::{App, PlanSummary, SessionPhase};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::text::{Line, Span};
@@ -473,7 +473,7 @@ fn countdown(frame: &mut Frame, chart: Rect, app: &App, remaining_s: f64) {
 }
 
 /// The start screen: what Enter will run, from the profile the workflow runs.
-fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &SessionPlan) {
+fn start_panel(frame: &mut Frame, chart: Rect, app: &App, p: &PlanSummary) {
     let t = &app.theme;
     let mut lines = vec![
         Line::from(vec![

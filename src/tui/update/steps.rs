@@ -2,7 +2,7 @@
 
 use crate::tui::app::wall_clock_now;
 use crate::tui::app::{
-    App, ElectrodeResult, ModelCandidate, Output, RampPhase, Step, Verdict, ZeroingResult,
+    App, ElectrodeResult, ModelCandidate, Output, RampPhase, Step, ZeroingResult,
 };
 use crate::workflow::{ElectrodeEvent, ModelEvent, WorkflowStep, ZeroingEvent};
 
@@ -136,11 +136,7 @@ pub(super) fn electrodes(app: &mut App, e: &ElectrodeEvent) {
             app.electrodes.result = Some(ElectrodeResult {
                 threshold_us: *threshold_us,
                 gain_deg_per_100us: *gain_deg_per_100us,
-                verdict: match verdict {
-                    crate::profile::Verdict::Good => Verdict::Good,
-                    crate::profile::Verdict::Weak => Verdict::Weak,
-                    crate::profile::Verdict::NoResponse => Verdict::NoResponse,
-                },
+                verdict: *verdict,
                 advice: vec![advice.clone()],
                 history: history.clone(),
             });

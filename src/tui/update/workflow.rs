@@ -5,7 +5,7 @@ use super::profiles::{entry_item, profile_item};
 use super::steps;
 use crate::session::SessionEvent;
 use crate::session::electrode_check::CheckConfig;
-use crate::tui::app::{App, Connection, ProfileItem, RampPhase, SessionPlan, Step, ZeroingResult};
+use crate::tui::app::{App, Connection, PlanSummary, ProfileItem, RampPhase, Step, ZeroingResult};
 use crate::workflow::WorkflowEvent;
 
 /// Fold one workflow event into the view models.
@@ -75,7 +75,7 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                 app.subject.error = None;
             }
             // The start screen shows what this profile runs (the workflow runs it).
-            app.session.plan = Some(SessionPlan::of(
+            app.session.plan = Some(PlanSummary::of(
                 profile,
                 app.session.typed_controller.as_deref(),
             ));
