@@ -83,22 +83,22 @@ impl From<DeviceSpec> for String {
     }
 }
 
-/// Compare with the device's text (`spec == "sim:stroke-1"`).
+/// Compare with a device text (`spec == "sim:stroke-1"`), parsed.
 impl PartialEq<str> for DeviceSpec {
     fn eq(&self, other: &str) -> bool {
-        self.to_string() == other
+        other.parse::<DeviceSpec>().is_ok_and(|o| o == *self)
     }
 }
 
 impl PartialEq<&str> for DeviceSpec {
     fn eq(&self, other: &&str) -> bool {
-        self.to_string() == *other
+        *self == **other
     }
 }
 
 impl PartialEq<String> for DeviceSpec {
     fn eq(&self, other: &String) -> bool {
-        self.to_string() == *other
+        *self == **other
     }
 }
 
