@@ -21,7 +21,10 @@ impl Profile {
         if let Err(m) = check_id(&self.id) {
             return bad("id", m);
         }
-        check_device_spec(&self.device.stimulator).or_else(|m| bad("device.stimulator", m))?;
+        if let Some(name) = self.device.stimulator.sim_subject() {
+            crate::plant::SubjectParams::resolve(name)
+                .map_err(|e| ("device.stimulator".to_string(), e.to_string()))?;
+        }
         if let Some(a) = &self.device.angle {
             check_angle_spec(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
         }
@@ -79,16 +82,6 @@ impl Profile {
                 ),
             );
         }
-        if self.controller.name.trim().is_empty() {
-            return bad("controller.name", "must not be empty".into());
-        }
-        if let Err(e) = self
-            .controller
-            .name
-            .parse::<crate::control::ControllerKind>()
-        {
-            return bad("controller.name", e.to_string());
-        }
         for k in self.controller.gains.keys() {
             if !crate::control::factory::GAIN_KEYS.contains(&k.as_str()) {
                 return bad(
@@ -117,25 +110,12 @@ impl Profile {
                 .or_else(|m| bad("session.trajectory", m))?,
             Err(e) => return bad("session.trajectory", e.to_string()),
         }
-        if !(1..=100).contains(&se.iterations) {
-            return bad(
-                "session.iterations",
-                format!("{} must be 1…100", se.iterations),
-            );
-        }
-        if !(se.trial_s >= 1.0 && se.trial_s <= 600.0) {
-            return bad("session.trial_s", format!("{} must be 1…600 s", se.trial_s));
-        }
-        if !(se.rest_s >= 0.0 && se.rest_s <= 3600.0) {
-            return bad("session.rest_s", format!("{} must be 0…3600 s", se.rest_s));
-        }
-        if let Some(m) = se.max_rest_s
-            && !(m >= se.rest_s && m <= 3600.0)
-        {
-            return bad(
-                "session.max_rest_s",
-                format!("{m} must be from rest_s ({} s) to 3600 s", se.rest_s),
-            );
+        use crate::limits::{check_iterations, check_max_rest_s, check_rest_s, check_trial_s};
+        check_iterations(se.iterations).or_else(|m| bad("session.iterations", m))?;
+        check_trial_s(se.trial_s).or_else(|m| bad("session.trial_s", m))?;
+        check_rest_s(se.rest_s).or_else(|m| bad("session.rest_s", m))?;
+        if let Some(m) = se.max_rest_s {
+            check_max_rest_s(m, se.rest_s, "rest_s").or_else(|m| bad("session.max_rest_s", m))?;
         }
         if let Some(z) = &self.zero
             && !(z.offset_deg.is_finite() && z.offset_deg.abs() <= 90.0)
@@ -189,33 +169,11 @@ pub fn check_id(id: &str) -> Result<(), String> {
     Ok(())
 }
 
-fn check_device_spec(spec: &str) -> Result<(), String> {
-    if spec == "sim" {
-        return Ok(());
-    }
-    if let Some(name) = spec.strip_prefix("sim:") {
-        return crate::plant::SubjectParams::resolve(name)
-            .map(|_| ())
-            .map_err(|e| e.to_string());
-    }
-    if let Some(path) = spec.strip_prefix("serial:")
-        && !path.is_empty()
-    {
-        return Ok(());
-    }
-    if crate::device::sciencemode::spec::protocol_of(spec).is_some() {
-        return Ok(());
-    }
-    Err(format!(
-        "'{spec}': expected sim[:SUBJECT], serial:PATH, rehastim2:PATH or rehamove:PATH"
-    ))
-}
-
 /// A separate angle sensor: `serial:PATH[,BAUD]` or `lsl:STREAM_NAME[:CHANNEL]`, and only with a device that is
 /// not the simulated subject (which measures its own arm: another sensor would be
 /// silently ignored).
-pub fn check_angle_spec(stimulator: &str, angle: &str) -> Result<(), String> {
-    if stimulator == "sim" || stimulator.starts_with("sim:") {
+pub fn check_angle_spec(stimulator: &crate::device::DeviceSpec, angle: &str) -> Result<(), String> {
+    if stimulator.is_sim() {
         return Err(format!(
             "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
         ));

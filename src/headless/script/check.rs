@@ -2,7 +2,7 @@
 //! runs: every session has a model and a zero offset, its trajectory fits the profile's
 //! range of motion and its longest rest is not below its rest.
 
-use super::format::{Script, Step, invalid};
+use super::format::{Script, ScriptStep, invalid};
 use crate::profile::Profile;
 use crate::signal::Trajectory;
 
@@ -13,9 +13,11 @@ impl Script {
         let mut have_zero = profile.zero.is_some();
         for (step, line) in &self.steps {
             match step {
-                Step::Zero { .. } => have_zero = true,
-                Step::ModelFile { .. } | Step::ModelPretrain { .. } => have_model = true,
-                Step::Session(s) => {
+                ScriptStep::Zero { .. } => have_zero = true,
+                ScriptStep::ModelFile { .. } | ScriptStep::ModelPretrain { .. } => {
+                    have_model = true
+                }
+                ScriptStep::Session(s) => {
                     if !have_model {
                         return Err(invalid(
                             &self.origin,
@@ -64,12 +66,13 @@ impl Script {
                             s.max_rest_line.unwrap_or(*line),
                             Some("max_rest_s"),
                             format!(
-                                "{m} must be from rest_s ({rest_s} s{}) to 3600 s",
+                                "{m} must be from rest_s ({rest_s} s{}) to {} s",
                                 if s.rest_s.is_none() {
                                     ", the profile's"
                                 } else {
                                     ""
-                                }
+                                },
+                                crate::limits::MAX_REST_S
                             ),
                         ));
                     }
@@ -85,7 +88,7 @@ impl Script {
                         ));
                     }
                 }
-                Step::ElectrodeCheck { .. } => {}
+                ScriptStep::ElectrodeCheck { .. } => {}
             }
         }
         Ok(())

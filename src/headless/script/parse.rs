@@ -1,7 +1,7 @@
 //! The script's TOML form and its parser: every field is checked against its step kind
 //! and its range, and an error names the file, the line and the field.
 
-use super::format::{Script, SessionStep, Step, invalid};
+use super::format::{Script, ScriptStep, SessionStep, invalid};
 use crate::control::ControllerKind;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
@@ -172,7 +172,7 @@ fn io_message(e: &std::io::Error) -> String {
     }
 }
 
-fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Result<Step> {
+fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Result<ScriptStep> {
     let at = |sp: std::ops::Range<usize>| line_of(text, sp.start);
     let kind = s.kind.get_ref().as_str();
     let Some((_, allowed)) = KINDS.iter().find(|(k, _)| *k == kind) else {
@@ -243,8 +243,19 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 None => Ok(None),
             }
         };
+    let checked = |v: &Option<Spanned<f64>>,
+                   f: &str,
+                   check: fn(f64) -> Result<(), String>|
+     -> anyhow::Result<Option<f64>> {
+        match v {
+            Some(x) => check(*x.get_ref())
+                .map(|()| Some(*x.get_ref()))
+                .map_err(|m| invalid(origin, at(x.span()), Some(f), m)),
+            None => Ok(None),
+        }
+    };
     Ok(match kind {
-        "zero" => Step::Zero {
+        "zero" => ScriptStep::Zero {
             duration_s: range(&s.duration_s, "duration_s", 2.0, 60.0)?.unwrap_or(2.0),
         },
         "electrode_check" => {
@@ -258,7 +269,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                     format!("{} must be 1…1000 µs", c.get_ref()),
                 ));
             }
-            Step::ElectrodeCheck {
+            ScriptStep::ElectrodeCheck {
                 ramp_us_per_s: range(&s.ramp_us_per_s, "ramp_us_per_s", 1.0, 200.0)?
                     .unwrap_or(20.0),
                 cap_us: s.cap_us.as_ref().map(|c| *c.get_ref()),
@@ -289,7 +300,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                         format!("model file {} not found", path.display()),
                     ));
                 }
-                Step::ModelFile { path }
+                ScriptStep::ModelFile { path }
             }
             (None, Some(n)) => {
                 if !(1..=100_000).contains(n.get_ref()) {
@@ -326,7 +337,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 if let Some(seed) = &s.seed {
                     config.seed = *seed.get_ref();
                 }
-                Step::ModelPretrain { config }
+                ScriptStep::ModelPretrain { config }
             }
             (Some(p), Some(_)) => {
                 return Err(invalid(
@@ -371,31 +382,16 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 ));
             }
             if let Some(n) = &s.iterations
-                && !(1..=100).contains(n.get_ref())
+                && let Err(m) = crate::limits::check_iterations(*n.get_ref())
             {
-                return Err(invalid(
-                    origin,
-                    at(n.span()),
-                    Some("iterations"),
-                    format!("{} must be 1…100", n.get_ref()),
-                ));
+                return Err(invalid(origin, at(n.span()), Some("iterations"), m));
             }
-            let calibrate = match s
-                .calibrate
-                .as_ref()
-                .map(|c| (c.get_ref().as_str(), c.span()))
-            {
-                None | Some(("auto", _)) => CalibratePolicy::Auto,
-                Some(("always", _)) => CalibratePolicy::Always,
-                Some(("never", _)) => CalibratePolicy::Never,
-                Some((other, span)) => {
-                    return Err(invalid(
-                        origin,
-                        at(span),
-                        Some("calibrate"),
-                        format!("'{other}' is not auto, always or never"),
-                    ));
-                }
+            let calibrate = match &s.calibrate {
+                None => CalibratePolicy::Auto,
+                Some(c) => c
+                    .get_ref()
+                    .parse::<CalibratePolicy>()
+                    .map_err(|m| invalid(origin, at(c.span()), Some("calibrate"), m))?,
             };
             if let (Some(m), Some(r)) = (&s.max_rest_s, &s.rest_s)
                 && m.get_ref() < r.get_ref()
@@ -433,7 +429,7 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 };
                 checked.map_err(|m| invalid(origin, at(p.span()), Some("protocol"), m))?;
             }
-            Step::Session(SessionStep {
+            ScriptStep::Session(SessionStep {
                 probe_only: kind == "probe",
                 protocol: s.protocol.as_ref().map(|p| {
                     let path = base.join(p.get_ref());
@@ -449,9 +445,9 @@ fn check_step(s: &RawStep, text: &str, origin: &str, base: &Path) -> anyhow::Res
                 controller,
                 trajectory: s.trajectory.as_ref().map(|c| c.get_ref().clone()),
                 iterations: s.iterations.as_ref().map(|c| *c.get_ref()),
-                trial_s: range(&s.trial_s, "trial_s", 1.0, 600.0)?,
-                rest_s: range(&s.rest_s, "rest_s", 0.0, 600.0)?,
-                max_rest_s: range(&s.max_rest_s, "max_rest_s", 0.0, 3600.0)?,
+                trial_s: checked(&s.trial_s, "trial_s", crate::limits::check_trial_s)?,
+                rest_s: checked(&s.rest_s, "rest_s", crate::limits::check_rest_s)?,
+                max_rest_s: checked(&s.max_rest_s, "max_rest_s", crate::limits::check_rest_s)?,
                 seed: s.seed.as_ref().map(|c| *c.get_ref()),
                 online_update: s.online_update.as_ref().is_none_or(|b| *b.get_ref()),
                 report: s.report.as_ref().is_none_or(|b| *b.get_ref()),

@@ -179,22 +179,8 @@ pub enum RampPhase {
     Done,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verdict {
-    Good,
-    Weak,
-    NoResponse,
-}
-
-impl Verdict {
-    pub fn label(self) -> &'static str {
-        match self {
-            Verdict::Good => "GOOD",
-            Verdict::Weak => "WEAK",
-            Verdict::NoResponse => "NO RESPONSE",
-        }
-    }
-}
+/// The electrode check's verdict: the one the profile stores.
+pub use crate::profile::Verdict;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ElectrodeResult {
@@ -290,7 +276,7 @@ pub struct TrialTrace {
 /// What the next session will run, shown on the start screen before Enter: the
 /// profile's settings, which are what the workflow runs.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct SessionPlan {
+pub struct PlanSummary {
     pub profile_id: String,
     pub controller: String,
     pub trajectory: String,
@@ -310,7 +296,7 @@ pub struct SessionPlan {
     pub overshoot_margin_deg: f64,
 }
 
-impl SessionPlan {
+impl PlanSummary {
     /// The plan of `p`; `typed` is a `--controller` from the command line, refused with a
     /// message when the profile runs another one.
     pub fn of(p: &crate::profile::Profile, typed: Option<&str>) -> Self {
@@ -323,7 +309,7 @@ impl SessionPlan {
             .and_then(|n| crate::profile::protocol::Protocol::resolve(n, None).ok());
         Self {
             profile_id: p.id.clone(),
-            controller: p.controller.name.clone(),
+            controller: p.controller.name.to_string(),
             trajectory: proto
                 .as_ref()
                 .map_or(p.session.trajectory.clone(), |q| q.trajectory.clone()),
@@ -337,7 +323,7 @@ impl SessionPlan {
             current_ma: p.stimulation.current_ma.filter(|_| current),
             frequency_hz: current.then(|| p.stimulation.frequency_hz.unwrap_or(40.0)),
             refused: typed
-                .filter(|c| !c.eq_ignore_ascii_case(&p.controller.name))
+                .filter(|c| !c.eq_ignore_ascii_case(p.controller.name.name()))
                 .map(|c| {
                     format!(
                         "--controller {c} not applied: profile {} runs {} (e on the Subject screen edits controller.name)",
@@ -391,7 +377,7 @@ pub struct SessionView {
     /// The CSV written by the Summary's export (`x`), or why it failed.
     pub export_path: Option<String>,
     /// What the next session runs (the start screen).
-    pub plan: Option<SessionPlan>,
+    pub plan: Option<PlanSummary>,
     /// `--controller` as typed on the command line (`None`: not typed).
     pub typed_controller: Option<String>,
     pub export_error: Option<String>,

@@ -5,7 +5,7 @@ use super::profiles::{entry_item, profile_item};
 use super::steps;
 use crate::session::SessionEvent;
 use crate::session::electrode_check::CheckConfig;
-use crate::tui::app::{App, Connection, ProfileItem, RampPhase, SessionPlan, Step, ZeroingResult};
+use crate::tui::app::{App, Connection, PlanSummary, ProfileItem, RampPhase, Step, ZeroingResult};
 use crate::workflow::WorkflowEvent;
 
 /// Fold one workflow event into the view models.
@@ -88,11 +88,11 @@ pub(super) fn fold(app: &mut App, ev: &WorkflowEvent) {
                 app.subject.error = None;
             }
             // The start screen shows what this profile runs (the workflow runs it).
-            app.session.plan = Some(SessionPlan::of(
+            app.session.plan = Some(PlanSummary::of(
                 profile,
                 app.session.typed_controller.as_deref(),
             ));
-            app.session.controller = profile.controller.name.to_uppercase();
+            app.session.controller = profile.controller.name.name().to_uppercase();
             // The electrode check ramps up to the profile's maximum, within 30° or the ROM.
             app.electrodes.cap_us = profile.stimulation.max_pw_us as f64;
             app.electrodes.max_angle_deg = CheckConfig::default()
