@@ -686,6 +686,7 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
         desired_peak_deg: 70.0,
         reachable_deg: 50.5,
         top_us: 532.0,
+        max_pw_us: 660.0,
         reachable: false,
         action: "ask".into(),
         scale: 1.0,

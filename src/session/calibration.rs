@@ -341,6 +341,7 @@ pub fn calibrate(
         margin_deg: sc.overshoot_margin_deg,
         guard_episodes,
         reached_peak: ex.reached_peak,
+        max_pw_us: sc.limiter.max_pw_us,
     };
     engine.sink().emit(SessionEvent::Calibrated {
         t_s: devices.clock.now().as_secs_f64(),

@@ -273,6 +273,9 @@ pub struct CalibrationReport {
     /// (else it ended at the maximum pulse width, where the arm stalled, or its time).
     #[serde(default = "yes")]
     pub reached_peak: bool,
+    /// The session's maximum pulse width (µs; 0 in records written before it was kept).
+    #[serde(default)]
+    pub max_pw_us: f64,
 }
 
 fn yes() -> bool {
@@ -313,6 +316,9 @@ pub struct TargetCheck {
     /// Highest angle the calibration reached (°), at `top_us`.
     pub reachable_deg: f64,
     pub top_us: f64,
+    /// The session's maximum pulse width (µs; 0 when not known).
+    #[serde(default)]
+    pub max_pw_us: f64,
     pub reachable: bool,
     /// `none` when reachable, else the action taken.
     pub action: String,
@@ -323,6 +329,8 @@ pub struct TargetCheck {
 impl TargetCheck {
     /// Tolerance below the desired peak that still counts as reached (°).
     pub const TOLERANCE_DEG: f64 = 3.0;
+    /// Pulse width left below the maximum that the message names (µs).
+    const HEADROOM_US: f64 = 20.0;
 
     /// From a calibration and the action for an unreachable target.
     pub fn of(report: &CalibrationReport, action: UnreachableAction) -> Self {
@@ -338,6 +346,7 @@ impl TargetCheck {
             desired_peak_deg: desired,
             reachable_deg: reached,
             top_us: report.fit.top_us,
+            max_pw_us: report.max_pw_us,
             reachable,
             action: if reachable {
                 "none".into()
@@ -350,10 +359,19 @@ impl TargetCheck {
 
     /// For the operator, with the numbers.
     pub fn message(&self) -> String {
-        let head = format!(
+        let mut head = format!(
             "target out of reach: reached {:.1}° at {:.0} µs; target {:.0}°",
             self.reachable_deg, self.top_us, self.desired_peak_deg
         );
+        // A ramp that stopped rising below the maximum: the arm saturated or tired on the
+        // slow ramp; a trial's faster movement sometimes reaches further.
+        let headroom = self.max_pw_us - self.top_us;
+        if headroom >= Self::HEADROOM_US {
+            head.push_str(&format!(
+                " (the angle stopped rising {headroom:.0} µs below the {:.0} µs maximum: the arm saturated or tired)",
+                self.max_pw_us
+            ));
+        }
         match self.action.as_str() {
             "scale" => format!(
                 "{head}: trajectory scaled ×{:.2} (peak {:.1}°)",
@@ -401,5 +419,35 @@ pub struct FnSink<F: FnMut(SessionEvent)>(pub F);
 impl<F: FnMut(SessionEvent)> EventSink for FnSink<F> {
     fn emit(&mut self, ev: SessionEvent) {
         (self.0)(ev)
+    }
+}
+
+#[cfg(test)]
+mod target_tests {
+    use super::*;
+
+    fn check(top_us: f64, max_pw_us: f64) -> TargetCheck {
+        TargetCheck {
+            desired_peak_deg: 50.0,
+            reachable_deg: 42.5,
+            top_us,
+            max_pw_us,
+            reachable: false,
+            action: "stop".into(),
+            scale: 1.0,
+        }
+    }
+
+    #[test]
+    fn an_out_of_reach_message_names_the_width_left_below_the_maximum() {
+        let m = check(566.0, 745.0).message();
+        assert!(
+            m.starts_with("target out of reach: reached 42.5° at 566 µs; target 50°"),
+            "{m}"
+        );
+        assert!(m.contains("179 µs below the 745 µs maximum"), "{m}");
+        // At the maximum, or in a record written before the maximum was kept: no claim.
+        assert!(!check(745.0, 745.0).message().contains("below the"));
+        assert!(!check(566.0, 0.0).message().contains("below the"));
     }
 }
