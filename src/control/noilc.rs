@@ -98,7 +98,7 @@ impl<M: InputMap> IterativeController for Noilc<M> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::test_support::{Linear, lad};
+    use crate::control::test_support::{Linear, lad, trial_error_energies};
 
     #[test]
     fn cg_solves_the_regularized_normal_equations() {
@@ -126,21 +126,8 @@ mod tests {
             .map(|i| 0.8 * (-((i as f64 - 150.0) / 35.0).powi(2) / 2.0).exp())
             .collect();
         let mut c = Noilc::new("noilc", Linear(g.clone()), 1e-4, None, 0.01);
-        let mut u = c.first(&yd).u_us;
-        let mut norms = vec![];
-        for _ in 0..5 {
-            let y = g.apply(&Linear(g.clone()).forward(&u));
-            let e: f64 = yd.iter().zip(&y).map(|(d, y)| (d - y).powi(2)).sum();
-            norms.push(e);
-            u = c
-                .next(&TrialData {
-                    desired_rad: &yd,
-                    applied_us: &u.clone(),
-                    measured_rad: &y,
-                    guarded: &[],
-                })
-                .u_us;
-        }
+        let plant = |u: &[f64]| g.apply(&Linear(g.clone()).forward(u));
+        let norms = trial_error_energies(&mut c, &yd, plant, 5);
         // The first input already inverts the model; learning then removes what the
         // regularization left, monotonically, to a small fraction of the reference.
         let reference: f64 = yd.iter().map(|y| y * y).sum();

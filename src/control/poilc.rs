@@ -179,7 +179,7 @@ impl<M: InputMap> IterativeController for Poilc<M> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::test_support::{Linear, lad};
+    use crate::control::test_support::{Linear, lad, trial_error_energies};
 
     #[test]
     fn beta_matches_closed_form_and_error_falls_monotonically() {
@@ -238,22 +238,10 @@ mod tests {
                 .collect::<Vec<f64>>()
         };
         let mut c = Poilc::new("poilc", Linear(g.clone()), opts);
-        let mut u = c.first(&yd).u_us;
-        let mut rms = vec![];
-        for _ in 0..10 {
-            let y = plant(&u);
-            let e: f64 = yd.iter().zip(&y).map(|(d, y)| (d - y).powi(2)).sum();
-            rms.push((e / n as f64).sqrt());
-            u = c
-                .next(&TrialData {
-                    desired_rad: &yd,
-                    applied_us: &u.clone(),
-                    measured_rad: &y,
-                    guarded: &[],
-                })
-                .u_us;
-        }
-        rms
+        trial_error_energies(&mut c, &yd, plant, 10)
+            .into_iter()
+            .map(|e| (e / n as f64).sqrt())
+            .collect()
     }
 
     #[test]
