@@ -381,3 +381,26 @@ fn every_front_end_takes_the_same_session_bounds() {
         assert!(e.contains("4000 is outside 0–3600 s"), "{what}: {e}");
     }
 }
+
+/// `run`, the app and `demo` share their session options: each refuses a bad one in
+/// the same words, before a terminal, a model or a device is touched.
+#[test]
+fn run_the_app_and_demo_refuse_a_bad_session_option_in_the_same_words() {
+    let d = tempfile::tempdir().unwrap();
+    for (flag, value, words) in [
+        ("--iterations", "0", "1–100"),
+        ("--trial-s", "0", "s"),
+        ("--rest-s", "4000", "0–3600 s"),
+        ("--trajectory", "csv:missing.csv", "missing.csv"),
+    ] {
+        let said: Vec<String> = [&["run"][..], &["demo"], &[]]
+            .iter()
+            .map(|front| {
+                let args: Vec<&str> = front.iter().copied().chain([flag, value]).collect();
+                refused(&args, d.path(), &[flag, words])
+            })
+            .collect();
+        assert_eq!(said[0], said[1], "run and demo, {flag} {value}");
+        assert_eq!(said[0], said[2], "run and the app, {flag} {value}");
+    }
+}

@@ -1,7 +1,7 @@
 //! `fes-ilc run`: one headless session (docs/FORMATS.md) on the simulated subject.
 
 use super::output::Reporter;
-use crate::control::factory::{self, ControllerGains};
+use crate::control::factory::ControllerGains;
 use crate::device::DeviceSpec;
 use crate::model::hammerstein::HammersteinModel;
 use crate::model::pretrain::PretrainConfig;
@@ -9,8 +9,8 @@ use crate::plant::SubjectParams;
 use crate::profile::Profile;
 use crate::session::zeroing::ZeroingConfig;
 use crate::session::{EmergencyStop, EventSink, SessionEvent};
-use crate::signal::Trajectory;
 use crate::workflow::calibrate::{CalibratePolicy, Person};
+use crate::workflow::config::SessionArgs;
 use crate::workflow::model::{ModelSource, obtain_model};
 use crate::workflow::session::{SessionDone, SessionPlan, run_session};
 use crate::workflow::zero::zero_sensor_step;
@@ -22,37 +22,9 @@ use std::path::PathBuf;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
-    /// Simulated subject: a built-in name (unimpaired-1, unimpaired-2, stroke-1, stroke-2)
-    /// or a subject TOML file.
-    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
-    pub subject: String,
-    /// Controller (npoilc: the paper's NPOILC, robustified; noilc: norm-optimal ILC).
-    #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
-    pub controller: crate::control::ControllerKind,
-    /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG],
-    /// plateau[:A_DEG[:RISE_S[:HOLD_S]]], two-peaks[:A_DEG], csv:PATH.
-    #[arg(long, default_value = "bell:50")]
-    pub trajectory: Trajectory,
-    /// Iterations (trials) of the session, 1–100.
-    #[arg(long, default_value_t = 10)]
-    pub iterations: usize,
-    /// Trial length (s).
-    #[arg(long, default_value_t = 24.0)]
-    pub trial_s: f64,
-    /// Rest between trials (s).
-    #[arg(long, default_value_t = 15.0)]
-    pub rest_s: f64,
-    /// Longest rest (s) the session may lengthen its rests to when the pulse width nears
-    /// its maximum (docs/METHOD.md, "Rest adaptation"). Default: 3 × --rest-s; equal to
-    /// --rest-s keeps every rest fixed.
-    #[arg(long)]
-    pub max_rest_s: Option<f64>,
-    /// Seed of the simulated subject (noise) — the session is reproducible from it.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Pretrained model file (default: the cached model, pretrained on first use).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    // The options `run` shares with the app and `demo`.
+    #[command(flatten)]
+    pub session: SessionArgs,
     /// Signals when the cached model has to be pretrained: on the built-in subject
     /// itself, or (four times as many in all) the population prior for a person the
     /// model has never seen (a subject file, a serial device, `--new-subject`).
@@ -143,6 +115,20 @@ pub struct RunArgs {
     pub json: bool,
 }
 
+/// `run`'s shared options read as its own (`a.trajectory`, `a.iterations`).
+impl std::ops::Deref for RunArgs {
+    type Target = SessionArgs;
+    fn deref(&self) -> &SessionArgs {
+        &self.session
+    }
+}
+
+impl std::ops::DerefMut for RunArgs {
+    fn deref_mut(&mut self) -> &mut SessionArgs {
+        &mut self.session
+    }
+}
+
 impl RunArgs {
     /// Whether this session is for a person the model was not pretrained on.
     pub fn is_new_subject(&self) -> bool {
@@ -190,17 +176,13 @@ impl RunArgs {
         };
         let p = crate::profile::protocol::Protocol::resolve(spec, None)
             .map_err(|m| anyhow::anyhow!("--protocol {m}"))?;
-        self.trajectory = p.trajectory.parse()?;
-        self.iterations = p.repetitions;
-        self.trial_s = p.trial_s;
-        self.rest_s = p.rest_s;
-        self.max_rest_s = Some(p.longest_rest_s());
+        self.session.follow(&p)?;
         self.probes = p.probes;
         Ok(())
     }
 
     pub fn validate(&self) -> anyhow::Result<(SubjectParams, DeviceSpec)> {
-        let params = SubjectParams::resolve(&self.subject)?;
+        let params = self.session.check()?;
         let spec = self.device.clone();
         if let Some(name) = spec.sim_subject() {
             SubjectParams::resolve(name)?;
@@ -209,9 +191,6 @@ impl RunArgs {
             crate::profile::check_angle_spec(&self.device, a)
                 .map_err(|m| anyhow::anyhow!("--angle {m}"))?;
         }
-        self.trajectory
-            .check_readable()
-            .map_err(|e| anyhow::anyhow!("--trajectory {}: {e}", self.trajectory))?;
         self.check_numbers(&params)?;
         // The limits the session will run within, so a trajectory beyond them is
         // refused now, not by a range stop.
@@ -232,16 +211,7 @@ impl RunArgs {
             max >= 1.0 && max <= crate::limits::hard_max_pw_us(),
             "--max-pw-us {max} is outside 1–1000 µs"
         );
-        use crate::limits::{check_iterations, check_max_rest_s, check_rest_s, check_trial_s};
-        fn flag(f: &'static str) -> impl Fn(String) -> anyhow::Error {
-            move |m| anyhow::anyhow!("--{f} {m}")
-        }
-        check_iterations(self.iterations).map_err(flag("iterations"))?;
-        check_trial_s(self.trial_s).map_err(flag("trial-s"))?;
-        check_rest_s(self.rest_s).map_err(flag("rest-s"))?;
-        if let Some(m) = self.max_rest_s {
-            check_max_rest_s(m, self.rest_s, "--rest-s").map_err(flag("max-rest-s"))?;
-        }
+        self.session.check_numbers()?;
         crate::limits::check_overshoot_margin_deg(self.overshoot_margin_deg)
             .map_err(|m| anyhow::anyhow!("--overshoot-margin-deg: {m}"))?;
         anyhow::ensure!(
@@ -294,48 +264,39 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
         ),
         _ => {}
     }
-    prof.controller.name = a.controller;
-    prof.session.trajectory = a.trajectory.to_string();
-    prof.session.iterations = a.iterations;
-    prof.session.trial_s = a.trial_s;
-    prof.session.rest_s = a.rest_s;
-    prof.session.max_rest_s = a.max_rest_s;
+    a.session.apply_to(&mut prof);
     Ok(prof)
 }
 
-/// The session `run` asks for on its profile.
-pub fn session_plan(a: &RunArgs, gains: &ControllerGains) -> SessionPlan {
-    SessionPlan {
-        controller: a.controller,
-        trajectory: a.trajectory.clone(),
-        iterations: a.iterations,
-        trial_s: a.trial_s,
-        rest_s: a.rest_s,
-        max_rest_s: a
-            .max_rest_s
-            .unwrap_or(a.rest_s * crate::session::rest::DEFAULT_MAX_FACTOR),
-        gains: *gains,
-        report: true,
-        calibrate: a.calibrate,
-        // A built-in subject on the simulator is no new person (unless `--new-subject`):
-        // `auto` leaves its own pretrained model as it is.
-        person: if a.is_new_subject() {
-            Person::New
-        } else {
-            Person::Builtin(a.subject.clone())
-        },
-        overshoot_margin_deg: a.overshoot_margin_deg,
-        unreachable: a.unreachable,
-        day_check: if a.no_day_check {
-            crate::session::day_check::DayCheckWhen::Never
-        } else {
-            a.day_check
-        },
-        probes: a.probes,
-        protocol: a.protocol.as_ref().map(|p| {
-            crate::profile::protocol::Protocol::resolve(p, None).map_or(p.clone(), |p| p.name)
-        }),
-    }
+/// The session `run` asks for: the plan of its profile (which holds the shared
+/// options, [`SessionArgs::apply_to`]) with `run`'s own options over it.
+pub fn session_plan(
+    a: &RunArgs,
+    profile: &Profile,
+    gains: &ControllerGains,
+) -> anyhow::Result<SessionPlan> {
+    let mut plan = SessionPlan::from_profile(profile)?;
+    plan.gains = *gains;
+    plan.calibrate = a.calibrate;
+    // A built-in subject on the simulator is no new person (unless `--new-subject`):
+    // `auto` leaves its own pretrained model as it is.
+    plan.person = if a.is_new_subject() {
+        Person::New
+    } else {
+        Person::Builtin(a.subject.clone())
+    };
+    plan.overshoot_margin_deg = a.overshoot_margin_deg;
+    plan.unreachable = a.unreachable;
+    plan.day_check = if a.no_day_check {
+        crate::session::day_check::DayCheckWhen::Never
+    } else {
+        a.day_check
+    };
+    plan.probes = a.probes;
+    plan.protocol = a.protocol.as_ref().map(|p| {
+        crate::profile::protocol::Protocol::resolve(p, None).map_or(p.clone(), |p| p.name)
+    });
+    Ok(plan)
 }
 
 /// The bench of `run`: its profile, records under `--record`, no devices yet.
@@ -441,7 +402,8 @@ pub fn run_session_with(
     let mut bench = run_bench(a, params, estop)?;
     bench.use_model(model.clone());
     attach_devices(&mut bench, params, a.seed, !a.no_fatigue)?;
-    zero_and_run(&mut bench, &session_plan(a, gains), sink)
+    let plan = session_plan(a, &bench.profile, gains)?;
+    zero_and_run(&mut bench, &plan, sink)
 }
 
 /// A number for JSON (`null` when not finite).
@@ -649,9 +611,10 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     }
     let mut progress = JsonProgress(rep);
     let mut lines = StepLines::default();
+    let plan = session_plan(&a, &bench.profile, &a.gains())?;
     let done = zero_and_run(
         &mut bench,
-        &session_plan(&a, &a.gains()),
+        &plan,
         &mut |ev| match ev {
             WorkflowEvent::Session(e) => {
                 lines.line(rep, None, &WorkflowEvent::Session(e.clone()));

@@ -18,6 +18,8 @@ pub struct WorkflowConfig {
     pub iterations: usize,
     pub trial_s: f64,
     pub rest_s: f64,
+    /// The longest rest of the default profile; `None`: 3 × `rest_s`.
+    pub max_rest_s: Option<f64>,
     pub seed: u64,
     /// x times real time for simulated devices; `None` = as fast as possible.
     pub speed: Option<f64>,
@@ -45,6 +47,7 @@ impl WorkflowConfig {
             iterations: 10,
             trial_s: 24.0,
             rest_s: 15.0,
+            max_rest_s: None,
             seed: 1,
             speed: Some(1.0),
             pretrain: PretrainConfig::default(),
@@ -91,7 +94,114 @@ impl WorkflowConfig {
         p.session.iterations = self.iterations;
         p.session.trial_s = self.trial_s;
         p.session.rest_s = self.rest_s;
+        p.session.max_rest_s = self.max_rest_s;
         p
+    }
+}
+
+/// The session options of `fes-ilc run`, the app (`fes-ilc`) and `fes-ilc demo`,
+/// declared once: the simulated subject, the controller, the session's shape, the seed
+/// and the model. [`SessionArgs::check`] refuses a bad value in the same words in every
+/// front end; [`SessionArgs::apply_to`] writes them into the profile a session's plan
+/// is built from ([`crate::workflow::session::SessionPlan::from_profile`]).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SessionArgs {
+    /// Simulated subject: a built-in name (unimpaired-1, unimpaired-2, stroke-1, stroke-2)
+    /// or a subject TOML file.
+    #[arg(long, default_value = crate::plant::DEFAULT_SUBJECT)]
+    pub subject: String,
+    /// Controller (npoilc: the paper's NPOILC, robustified; noilc: norm-optimal ILC); a
+    /// saved profile in the app keeps its own.
+    #[arg(long, value_enum, default_value_t = factory::DEFAULT_CONTROLLER)]
+    pub controller: crate::control::ControllerKind,
+    /// Desired trajectory: bell[:A_DEG[:C_S[:SIGMA_S]]], sine[:A_DEG],
+    /// plateau[:A_DEG[:RISE_S[:HOLD_S]]], two-peaks[:A_DEG], csv:PATH.
+    #[arg(long, default_value = "bell:50")]
+    pub trajectory: Trajectory,
+    /// Iterations (trials) of the session, 1–100.
+    #[arg(long, default_value_t = 10)]
+    pub iterations: usize,
+    /// Trial length (s).
+    #[arg(long, default_value_t = 24.0)]
+    pub trial_s: f64,
+    /// Rest between trials (s).
+    #[arg(long, default_value_t = 15.0)]
+    pub rest_s: f64,
+    /// Longest rest (s) the session may lengthen its rests to when the pulse width nears
+    /// its maximum (docs/METHOD.md, "Rest adaptation"). Default: 3 × --rest-s; equal to
+    /// --rest-s keeps every rest fixed.
+    #[arg(long)]
+    pub max_rest_s: Option<f64>,
+    /// Seed of the simulated subject (noise) — the session is reproducible from it.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Pretrained model file (default: the cached model, pretrained on first use).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+impl SessionArgs {
+    /// Every check of these options, each message naming its flag: the subject, a
+    /// readable trajectory and the session bounds of [`crate::limits`].
+    pub fn check(&self) -> anyhow::Result<SubjectParams> {
+        let params = SubjectParams::resolve(&self.subject)?;
+        self.trajectory
+            .check_readable()
+            .map_err(|e| anyhow::anyhow!("--trajectory {}: {e}", self.trajectory))?;
+        self.check_numbers()?;
+        Ok(params)
+    }
+
+    /// The session bounds (iterations, trial and rest lengths) alone.
+    pub fn check_numbers(&self) -> anyhow::Result<()> {
+        use crate::limits::{check_iterations, check_max_rest_s, check_rest_s, check_trial_s};
+        fn flag(f: &'static str) -> impl Fn(String) -> anyhow::Error {
+            move |m| anyhow::anyhow!("--{f} {m}")
+        }
+        check_iterations(self.iterations).map_err(flag("iterations"))?;
+        check_trial_s(self.trial_s).map_err(flag("trial-s"))?;
+        check_rest_s(self.rest_s).map_err(flag("rest-s"))?;
+        if let Some(m) = self.max_rest_s {
+            check_max_rest_s(m, self.rest_s, "--rest-s").map_err(flag("max-rest-s"))?;
+        }
+        Ok(())
+    }
+
+    /// Take `--protocol`'s session shape in place of the flags'.
+    pub fn follow(&mut self, p: &crate::profile::protocol::Protocol) -> anyhow::Result<()> {
+        self.trajectory = p.trajectory.parse()?;
+        self.iterations = p.repetitions;
+        self.trial_s = p.trial_s;
+        self.rest_s = p.rest_s;
+        self.max_rest_s = Some(p.longest_rest_s());
+        Ok(())
+    }
+
+    /// Write the controller and the session's shape into `p` (its plan then follows).
+    pub fn apply_to(&self, p: &mut Profile) {
+        p.controller.name = self.controller;
+        p.session.trajectory = self.trajectory.to_string();
+        p.session.iterations = self.iterations;
+        p.session.trial_s = self.trial_s;
+        p.session.rest_s = self.rest_s;
+        p.session.max_rest_s = self.max_rest_s;
+    }
+
+    /// The app's and the demo's workflow on these options (checked first); the
+    /// pretraining's one subject is `--subject`.
+    pub fn workflow_config(&self, pretrain_signals: usize) -> anyhow::Result<WorkflowConfig> {
+        let mut cfg = WorkflowConfig::new(self.check()?);
+        cfg.controller = self.controller;
+        cfg.trajectory = self.trajectory.clone();
+        cfg.iterations = self.iterations;
+        cfg.trial_s = self.trial_s;
+        cfg.rest_s = self.rest_s;
+        cfg.max_rest_s = self.max_rest_s;
+        cfg.seed = self.seed;
+        cfg.model_path = self.model.clone();
+        cfg.pretrain.signals = pretrain_signals;
+        cfg.pretrain.subjects = vec![self.subject.clone()];
+        Ok(cfg)
     }
 }
 
