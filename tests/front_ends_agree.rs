@@ -216,3 +216,70 @@ fn run_script_and_the_tui_workflow_write_the_same_session() {
     let p = fes_ilc::profile::Profile::load(&tmp.path().join("profiles/SIM-U1.toml")).unwrap();
     assert_eq!(p.model.unwrap().sha256, kept[1].content_hash());
 }
+
+/// The JSON lines of a session's events, as (event, field names) in order; the lines a
+/// script adds around its steps and the model step's notes left out, a script line's
+/// `step` too.
+fn event_lines(out: &std::process::Output) -> Vec<(String, Vec<String>)> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| {
+            !["step_started", "step_done", "summary", "pretrain", "warning"]
+                .contains(&v["event"].as_str().unwrap_or("?"))
+        })
+        .map(|v| {
+            let o = v.as_object().unwrap();
+            let keys = o.keys().filter(|k| *k != "step").cloned().collect();
+            (o["event"].as_str().unwrap().to_string(), keys)
+        })
+        .collect()
+}
+
+/// `run --json` and `script --json` print the same lines for the same session (the
+/// script's with their step): the zeroing, every iteration and every model update.
+#[test]
+fn run_and_script_print_the_same_event_lines() {
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tiny_model(tmp.path(), "unimpaired-1");
+    let it = ITERATIONS.to_string();
+    let trial = TRIAL_S.to_string();
+    let run = run_ok(
+        bin()
+            .env("FES_ILC_MODELS", tmp.path().join("models"))
+            .args(["run", "--subject", "unimpaired-1", "--controller", CONTROLLER])
+            .args(["--trajectory", TRAJECTORY, "--iterations", &it])
+            .args(["--trial-s", &trial, "--rest-s", "0", "--seed", SEED, "--json"])
+            .arg("--model")
+            .arg(&model),
+    );
+    let file = tmp.path().join("lines.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "profile = \"SIM-U1\"\nsubject = \"unimpaired-1\"\nseed = {SEED}\n\
+             [[step]]\nkind = \"zero\"\n\
+             [[step]]\nkind = \"model\"\npath = {model:?}\n\
+             [[step]]\nkind = \"session\"\ncontroller = \"{CONTROLLER}\"\n\
+             trajectory = \"{TRAJECTORY}\"\niterations = {ITERATIONS}\ntrial_s = {TRIAL_S}\n\
+             rest_s = 0.0\n"
+        ),
+    )
+    .unwrap();
+    let script = run_ok(
+        bin()
+            .env("FES_ILC_MODELS", tmp.path().join("models"))
+            .arg("--profiles")
+            .arg(tmp.path().join("profiles"))
+            .arg("--records")
+            .arg(tmp.path().join("script-records"))
+            .arg("script")
+            .arg(&file)
+            .arg("--json"),
+    );
+    let (r, s) = (event_lines(&run), event_lines(&script));
+    for kind in ["zeroing", "iteration", "model_updated"] {
+        assert!(r.iter().any(|(k, _)| k == kind), "run: no {kind} in {r:?}");
+    }
+    assert_eq!(r, s, "run's lines, then the script's");
+}

@@ -4,6 +4,7 @@
 
 pub mod compare;
 pub mod emulate;
+pub mod events;
 pub mod identify;
 pub mod output;
 pub mod overwrite;

@@ -188,7 +188,7 @@ impl Progress {
         match self {
             Self::Json => {
                 let mut out = std::io::stdout().lock();
-                let _ = writeln!(out, "{}", super::run::pretrain_progress(e));
+                let _ = writeln!(out, "{}", super::events::pretrain_progress(e));
                 let _ = out.flush();
             }
             Self::Bar { bar, text } => {

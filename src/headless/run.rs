@@ -1,5 +1,6 @@
 //! `fes-ilc run`: one headless session (docs/FORMATS.md) on the simulated subject.
 
+use super::events::{EventLines, finite, print_model_notes};
 use super::output::Reporter;
 use crate::control::factory::ControllerGains;
 use crate::device::DeviceSpec;
@@ -8,7 +9,7 @@ use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
 use crate::profile::Profile;
 use crate::session::zeroing::ZeroingConfig;
-use crate::session::{EmergencyStop, EventSink, SessionEvent};
+use crate::session::{EmergencyStop, SessionEvent};
 use crate::workflow::calibrate::{CalibratePolicy, Person};
 use crate::workflow::config::SessionArgs;
 use crate::workflow::model::{ModelSource, obtain_model};
@@ -406,77 +407,6 @@ pub fn run_session_with(
     zero_and_run(&mut bench, &plan, sink)
 }
 
-/// A number for JSON (`null` when not finite).
-pub(crate) fn finite(x: f64) -> Option<f64> {
-    x.is_finite().then_some(x)
-}
-
-/// The fatigue finding as a `fatigue_suspected` JSON line, or in text with its advice.
-pub(crate) fn fatigue_line(
-    rep: Reporter,
-    step: Option<usize>,
-    f: &crate::session::fatigue::FatigueFinding,
-) {
-    let mut v = json!(crate::session::fatigue::FatigueNote::from(*f));
-    v["event"] = json!("fatigue_suspected");
-    if let Some(s) = step {
-        v["step"] = json!(s);
-    }
-    rep.progress(v);
-    if !rep.json {
-        println!("  ⚠ {} — {}", f.message(), f.advice());
-    }
-}
-
-/// A lengthened rest as a `rest_lengthened` JSON line, or one line of text.
-pub(crate) fn rest_line(rep: Reporter, step: Option<usize>, c: &crate::session::rest::RestChange) {
-    let mut v = json!(c);
-    v["event"] = json!("rest_lengthened");
-    v["message"] = json!(c.message());
-    if let Some(s) = step {
-        v["step"] = json!(s);
-    }
-    rep.progress(v);
-    if !rep.json {
-        println!("  ⏱ {c}");
-    }
-}
-
-/// The new-day check's decision as a `day_checked` JSON line (every number), or one
-/// line of text.
-pub(crate) fn day_check_line(
-    rep: Reporter,
-    step: Option<usize>,
-    c: &crate::session::day_check::DayCheck,
-) {
-    let mut v = json!({"event": "day_checked", "check": c, "message": c.message()});
-    if let Some(s) = step {
-        v["step"] = json!(s);
-    }
-    rep.progress(v);
-    if !rep.json {
-        println!("  ☀ {}", c.message());
-    }
-}
-
-/// A trial waiting for the arm to relax as a `waiting_for_relax` JSON line, or one
-/// line of text.
-pub(crate) fn relax_line(rep: Reporter, step: Option<usize>, iteration: usize, angle_rad: f64) {
-    let deg = angle_rad.to_degrees();
-    let message = crate::session::engine::relax_message(deg);
-    let mut v = json!({
-        "event": "waiting_for_relax", "iteration": iteration, "angle_deg": finite(deg),
-        "message": message,
-    });
-    if let Some(s) = step {
-        v["step"] = json!(s);
-    }
-    rep.progress(v);
-    if !rep.json {
-        println!("  … {message}");
-    }
-}
-
 /// The angle sensor's latency in one line (`lsl:` angle streams).
 pub(crate) fn latency_text(l: &crate::device::lsl_angle::Latency) -> String {
     format!(
@@ -495,66 +425,6 @@ pub(crate) fn rests_text(changes: &[crate::session::rest::RestChange]) -> Option
         last.to_s,
         after.join(", ")
     ))
-}
-
-/// JSON lines for the iteration-level events; samples are left out (they go to records).
-struct JsonProgress(Reporter);
-impl EventSink for JsonProgress {
-    fn emit(&mut self, ev: SessionEvent) {
-        match &ev {
-            SessionEvent::TrialEnded { metrics, .. } => self.0.progress(json!({
-                "event": "iteration",
-                "iteration": metrics.iteration,
-                "mse_rad2": metrics.mse_rad2,
-                "rmse_rad": metrics.rmse_rad,
-                "rmse_deg": metrics.rmse_deg,
-                "max_abs_error_deg": metrics.max_abs_error_deg,
-                "normalised_error": finite(metrics.normalised_error),
-            })),
-            SessionEvent::ModelUpdated { iteration, update_ms, beta, note, .. } => self.0.progress(json!({
-                "event": "model_updated", "iteration": iteration, "update_ms": update_ms, "beta": beta, "note": note,
-            })),
-            SessionEvent::Stopped { t_s, cause } => self.0.progress(json!({
-                "event": "stopped", "t_s": t_s, "cause": cause, "message": cause.to_string(),
-            })),
-            SessionEvent::FatigueSuspected { finding, .. } => fatigue_line(self.0, None, finding),
-            SessionEvent::RestLengthened { change, .. } => rest_line(self.0, None, change),
-            SessionEvent::DayChecked { check, .. } => day_check_line(self.0, None, check),
-            SessionEvent::WaitingForRelax { iteration, angle_rad, .. } => {
-                relax_line(self.0, None, *iteration, *angle_rad)
-            }
-            SessionEvent::SensorGlitch { iteration, t_s, jump_deg, dt_s, count } => {
-                let message = format!(
-                    "angle sample dropped: a jump of {jump_deg:.1}° in {:.0} ms is faster than an elbow moves (glitch {count} of this trial)",
-                    dt_s * 1e3
-                );
-                self.0.progress(json!({
-                    "event": "sensor_glitch", "iteration": iteration, "t_s": t_s,
-                    "jump_deg": jump_deg, "dt_s": dt_s, "count": count, "message": message,
-                }));
-                if !self.0.json {
-                    println!("  ⚠ {message}");
-                }
-            }
-            SessionEvent::TargetChecked { target, .. } if !target.reachable => {
-                self.0.progress(json!({
-                    "event": "target_unreachable", "target": target, "message": target.message(),
-                }));
-                if !self.0.json {
-                    println!("  ⚠ {}", target.message());
-                }
-            }
-            _ => {}
-        }
-        if !self.0.json
-            && let SessionEvent::TrialEnded { metrics: m, .. } = &ev
-        {
-            println!(
-                "{:>9} {:>12.3e} {:>9.2} {:>11.2} {:>9.3}",
-                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg, m.normalised_error
-            );
-        }
-    }
 }
 
 pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Result<()> {
@@ -609,23 +479,19 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         );
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
-    let mut progress = JsonProgress(rep);
-    let mut lines = StepLines::default();
+    let mut lines = EventLines::default();
     let plan = session_plan(&a, &bench.profile, &a.gains())?;
-    let done = zero_and_run(
-        &mut bench,
-        &plan,
-        &mut |ev| match ev {
-            WorkflowEvent::Session(e) => {
-                lines.line(rep, None, &WorkflowEvent::Session(e.clone()));
-                progress.emit(e);
-            }
-            other => {
-                lines.line(rep, None, &other);
-                print_model_notes(rep, &other);
-            }
-        },
-    )?;
+    let done = zero_and_run(&mut bench, &plan, &mut |ev| {
+        lines.show(rep, &ev);
+        if !rep.json
+            && let WorkflowEvent::Session(SessionEvent::TrialEnded { metrics: m, .. }) = &ev
+        {
+            println!(
+                "{:>9} {:>12.3e} {:>9.2} {:>11.2} {:>9.3}",
+                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg, m.normalised_error
+            );
+        }
+    })?;
     if let (Some(p), true) = (&a.save_model, done.adapted)
         && let Some(m) = bench.model()
     {
@@ -725,134 +591,4 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
         anyhow::bail!("session stopped: {c}");
     }
     Ok(())
-}
-
-/// What a headless run says while it zeroes, checks a saved model on the arm (the
-/// new-day check) and calibrates — all before iteration 1, all stimulating but the
-/// zeroing: a JSON line each, and a text line; the ramp's progress every 5 s. The
-/// check and the calibration both run as trial 0, so it remembers which one runs.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct StepLines {
-    day_check: bool,
-}
-
-impl StepLines {
-    pub fn line(&mut self, rep: Reporter, step: Option<usize>, ev: &WorkflowEvent) {
-        use crate::workflow::ZeroingEvent;
-        let what = if self.day_check {
-            "day_check"
-        } else {
-            "calibration"
-        };
-        let (mut v, text) = match ev {
-            WorkflowEvent::Zeroing(ZeroingEvent::Accepted {
-                offset_deg,
-                spread_deg,
-                rate_hz,
-                ..
-            }) => (
-                json!({"event": "zeroing", "accepted": true, "offset_deg": offset_deg,
-                    "spread_deg": spread_deg, "rate_hz": rate_hz}),
-                format!(
-                    "zero set: offset {offset_deg:.2}° (spread {spread_deg:.2}°, {rate_hz:.0} Hz)"
-                ),
-            ),
-            WorkflowEvent::Zeroing(ZeroingEvent::Rejected { reason }) => (
-                json!({"event": "zeroing", "accepted": false, "message": reason}),
-                format!("zeroing rejected: {reason}"),
-            ),
-            WorkflowEvent::Session(SessionEvent::DayCheckStarted { t_s }) => {
-                self.day_check = true;
-                (
-                    json!({"event": "day_check", "stage": "started", "t_s": t_s}),
-                    "new-day check: a guarded ramp below the calibrated reach compares the arm with the saved model…"
-                        .to_string(),
-                )
-            }
-            // Its decision is the `day_checked` line; a calibration may follow.
-            WorkflowEvent::Session(SessionEvent::DayChecked { .. }) => {
-                self.day_check = false;
-                return;
-            }
-            // The calibration trial's first sample: it has no TrialStarted of its own.
-            WorkflowEvent::Session(SessionEvent::Sample {
-                iteration: 0,
-                k: 1,
-                t_s,
-                ..
-            }) if !self.day_check => (
-                json!({"event": "calibration", "stage": "started", "t_s": t_s}),
-                "calibration trial: a guarded ramp and short pulses fit the model to this arm…"
-                    .to_string(),
-            ),
-            WorkflowEvent::Session(SessionEvent::Sample {
-                iteration: 0,
-                k,
-                t_s,
-                angle_rad,
-                pulse_width_us,
-                ..
-            }) if *k > 0 && *k % 500 == 0 => {
-                let (deg, secs) = (angle_rad.to_degrees(), *k as f64 * crate::signal::TS_S);
-                let label = if self.day_check {
-                    "new-day check"
-                } else {
-                    "calibration"
-                };
-                (
-                    json!({"event": what, "stage": "progress", "t_s": t_s,
-                        "trial_s": secs, "angle_deg": finite(deg), "pulse_width_us": pulse_width_us}),
-                    format!("  {label} {secs:.0} s · {deg:.1}° · {pulse_width_us:.0} µs"),
-                )
-            }
-            WorkflowEvent::Session(SessionEvent::Calibrated { t_s, report }) => {
-                let f = &report.fit;
-                (
-                    json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
-                        "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
-                        "prior_e_mse_rad2": f.prior_e_mse_rad2}),
-                    format!(
-                        "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
-                        f.stimulation_s, f.prior_e_mse_rad2, f.e_mse_rad2
-                    ),
-                )
-            }
-            _ => return,
-        };
-        if let Some(s) = step {
-            v["step"] = json!(s);
-        }
-        rep.progress(v);
-        if !rep.json {
-            println!("{text}");
-        }
-    }
-}
-
-/// The model step's human-readable lines and warnings as notes (stderr, or JSON lines).
-pub fn print_model_notes(rep: Reporter, ev: &WorkflowEvent) {
-    match ev {
-        WorkflowEvent::Model(ModelEvent::Warning { message }) => {
-            rep.progress(json!({"event": "warning", "message": message}));
-            rep.note(message);
-        }
-        WorkflowEvent::Model(ModelEvent::Progress {
-            stage,
-            fraction: None,
-            ..
-        }) => rep.note(stage),
-        WorkflowEvent::Model(ModelEvent::Pretrain(e)) => rep.progress(pretrain_progress(e)),
-        _ => {}
-    }
-}
-
-/// A pretraining event as a `--json` progress line: `{"event": "pretrain", "stage": …}`.
-pub fn pretrain_progress(e: &crate::model::pretrain::PretrainEvent) -> serde_json::Value {
-    let mut v = serde_json::to_value(e).unwrap_or_default();
-    if let serde_json::Value::Object(m) = &mut v {
-        let stage = m.remove("event").unwrap_or_default();
-        m.insert("stage".into(), stage);
-        m.insert("event".into(), "pretrain".into());
-    }
-    v
 }

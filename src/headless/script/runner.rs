@@ -3,7 +3,7 @@
 
 use super::format::{Script, ScriptStep, SessionStep, invalid};
 use crate::headless::output::Reporter;
-use crate::headless::run::print_model_notes;
+use crate::headless::events::{EventLines, finite};
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
 use crate::profile::{Profile, ProfileStore};
@@ -40,59 +40,19 @@ pub struct ScriptArgs {
     pub lsl: bool,
 }
 
-/// What `script` shows of the engine's events: iteration lines (or JSON lines), stops,
-/// and the model step's notes.
+/// What `script` shows of the engine's events: the lines `run` shows, each with the
+/// step, and its own table of iterations in text.
 fn script_sink(rep: Reporter, step: usize) -> impl FnMut(WorkflowEvent) + Send {
-    let mut lines = crate::headless::run::StepLines::default();
-    move |ev| match &ev {
-        WorkflowEvent::Session(SessionEvent::TrialEnded { metrics: m, .. }) => {
-            rep.progress(json!({
-                "event": "iteration", "step": step, "iteration": m.iteration,
-                "mse_rad2": m.mse_rad2, "rmse_rad": m.rmse_rad, "rmse_deg": m.rmse_deg,
-                "max_abs_error_deg": m.max_abs_error_deg,
-                "normalised_error": crate::headless::run::finite(m.normalised_error),
-            }));
-            if !rep.json {
-                println!(
-                    "  {:>9} {:>12.3e} {:>9.2} {:>11.2}",
-                    m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg
-                );
-            }
-        }
-        WorkflowEvent::Session(SessionEvent::FatigueSuspected { finding, .. }) => {
-            crate::headless::run::fatigue_line(rep, Some(step), finding)
-        }
-        WorkflowEvent::Session(SessionEvent::RestLengthened { change, .. }) => {
-            crate::headless::run::rest_line(rep, Some(step), change)
-        }
-        WorkflowEvent::Session(SessionEvent::DayChecked { check, .. }) => {
-            lines.line(rep, Some(step), &ev);
-            crate::headless::run::day_check_line(rep, Some(step), check)
-        }
-        WorkflowEvent::Session(SessionEvent::WaitingForRelax {
-            iteration,
-            angle_rad,
-            ..
-        }) => crate::headless::run::relax_line(rep, Some(step), *iteration, *angle_rad),
-        WorkflowEvent::Electrodes(crate::workflow::ElectrodeEvent::WaitingForRelax {
-            angle_deg,
-        }) => crate::headless::run::relax_line(rep, Some(step), 0, angle_deg.to_radians()),
-        WorkflowEvent::Session(SessionEvent::TargetChecked { target, .. }) if !target.reachable => {
-            rep.progress(json!({
-                "event": "target_unreachable", "step": step, "target": target,
-                "message": target.message(),
-            }));
-            if !rep.json {
-                println!("  ⚠ {}", target.message());
-            }
-        }
-        WorkflowEvent::Session(SessionEvent::Stopped { t_s, cause }) => rep.progress(json!({
-            "event": "stopped", "step": step, "t_s": t_s, "cause": cause,
-            "message": cause.to_string(),
-        })),
-        other => {
-            lines.line(rep, Some(step), other);
-            print_model_notes(rep, other)
+    let mut lines = EventLines::of_step(step);
+    move |ev| {
+        lines.show(rep, &ev);
+        if !rep.json
+            && let WorkflowEvent::Session(SessionEvent::TrialEnded { metrics: m, .. }) = &ev
+        {
+            println!(
+                "  {:>9} {:>12.3e} {:>9.2} {:>11.2}",
+                m.iteration, m.mse_rad2, m.rmse_deg, m.max_abs_error_deg
+            );
         }
     }
 }
@@ -305,7 +265,7 @@ impl Runner<'_> {
             "mean_rmse_deg": sum.as_ref().map(|s| s.mean_rmse_deg),
             "convergence_iteration": sum.as_ref().and_then(|s| s.convergence_iteration),
             "mse_rad2": out.iterations.iter().map(|m| m.mse_rad2).collect::<Vec<_>>(),
-            "normalised_error": out.iterations.iter().map(|m| crate::headless::run::finite(m.normalised_error)).collect::<Vec<_>>(),
+            "normalised_error": out.iterations.iter().map(|m| finite(m.normalised_error)).collect::<Vec<_>>(),
             "record": dir.display().to_string(),
             "report": done.report.as_ref().map(|p| p.display().to_string()),
             "adapted_model": done.adapted,
