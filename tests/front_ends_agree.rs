@@ -225,8 +225,14 @@ fn event_lines(out: &std::process::Output) -> Vec<(String, Vec<String>)> {
         .lines()
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
         .filter(|v| {
-            !["step_started", "step_done", "summary", "pretrain", "warning"]
-                .contains(&v["event"].as_str().unwrap_or("?"))
+            ![
+                "step_started",
+                "step_done",
+                "summary",
+                "pretrain",
+                "warning",
+            ]
+            .contains(&v["event"].as_str().unwrap_or("?"))
         })
         .map(|v| {
             let o = v.as_object().unwrap();
@@ -247,9 +253,23 @@ fn run_and_script_print_the_same_event_lines() {
     let run = run_ok(
         bin()
             .env("FES_ILC_MODELS", tmp.path().join("models"))
-            .args(["run", "--subject", "unimpaired-1", "--controller", CONTROLLER])
+            .args([
+                "run",
+                "--subject",
+                "unimpaired-1",
+                "--controller",
+                CONTROLLER,
+            ])
             .args(["--trajectory", TRAJECTORY, "--iterations", &it])
-            .args(["--trial-s", &trial, "--rest-s", "0", "--seed", SEED, "--json"])
+            .args([
+                "--trial-s",
+                &trial,
+                "--rest-s",
+                "0",
+                "--seed",
+                SEED,
+                "--json",
+            ])
             .arg("--model")
             .arg(&model),
     );

@@ -387,7 +387,7 @@ pub fn tables(a: &CompareArgs, cases: &[CaseResult]) -> String {
     s
 }
 
-pub fn run(a: CompareArgs) -> anyhow::Result<()> {
+pub fn run(a: CompareArgs, folders: &crate::workflow::Folders) -> anyhow::Result<()> {
     let rep = Reporter::new(a.json);
     anyhow::ensure!(
         (1..=100).contains(&a.iterations),
@@ -400,7 +400,13 @@ pub fn run(a: CompareArgs) -> anyhow::Result<()> {
             .iter()
             .map(|s| {
                 let cfg = RunArgs::model_config_for(s, a.pretrain_signals);
-                cache::obtain(None, &cfg, &mut |l| rep.note(&l))
+                cache::obtain_in(
+                    &folders.models,
+                    None,
+                    &cfg,
+                    &mut |l| rep.note(&l),
+                    &mut |_| {},
+                )
             })
             .collect::<Result<_, _>>()?,
     };

@@ -4,7 +4,6 @@ use crate::profile::{ArmSide, Profile, ProfileStore};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use std::io::IsTerminal;
-use std::path::Path;
 
 #[derive(Debug, Args)]
 pub struct ProfileArgs {
@@ -50,9 +49,10 @@ pub enum ProfileCommand {
     },
 }
 
-/// Run a `profile` subcommand. `profiles_dir` is the global `--profiles DIR`.
-pub fn run(args: &ProfileArgs, profiles_dir: Option<&Path>) -> anyhow::Result<()> {
-    let store = ProfileStore::resolve(profiles_dir)?;
+/// Run a `profile` subcommand in the profiles folder (`--profiles DIR`, resolved).
+pub fn run(args: &ProfileArgs, profiles: &crate::workflow::Folder) -> anyhow::Result<()> {
+    let store = ProfileStore::new(profiles.dir()?);
+    let profiles_dir = profiles.flag.as_deref();
     match &args.command {
         ProfileCommand::List => {
             // A directory named on the command line that is not there is a typo more

@@ -3,7 +3,8 @@
 
 use crate::files::atomic_write;
 use crate::session::record::history::HistoryRow;
-use crate::session::record::{SessionRecord, list_records, records_dir};
+use crate::session::record::{SessionRecord, list_records};
+use crate::workflow::Folder;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::collections::HashMap;
@@ -92,13 +93,13 @@ pub enum RecordsCommand {
     },
 }
 
-/// Run a `records` subcommand. `records_flag` is the global `--records DIR`.
-pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()> {
+/// Run a `records` subcommand in the records folder (`--records DIR`, resolved).
+pub fn run(args: &RecordsArgs, records: &Folder) -> anyhow::Result<()> {
     match &args.command {
         RecordsCommand::List { dir } => {
             let root = match dir {
                 Some(d) => d.clone(),
-                None => records_dir(records_flag)?,
+                None => records.dir()?.to_path_buf(),
             };
             let recs = list_records(&root).with_context(|| root.display().to_string())?;
             if recs.is_empty() {
@@ -137,7 +138,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             println!("one record in full: {show}");
         }
         RecordsCommand::Show { dir } => {
-            let r = load(&find_record(dir, records_flag)?)?;
+            let r = load(&find_record(dir, records)?)?;
             let c = &r.config;
             println!("record      {}", r.dir.display());
             println!("status      {}", r.status);
@@ -221,7 +222,7 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             mat: false,
             dir: None,
         } => {
-            let root = records_dir(records_flag)?;
+            let root = records.dir()?.to_path_buf();
             let rows = subject_history(&root, id)?;
             let out = programme_output(out.as_deref(), *force, &root, id, "sessions.csv")?;
             crate::session::record::history::write_csv(id, &rows, &out)
@@ -244,10 +245,10 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
                 mat: *mat,
                 profile: profile.as_deref(),
             },
-            records_flag,
+            records,
         )?,
         RecordsCommand::History { id, json } => {
-            let root = records_dir(records_flag)?;
+            let root = records.dir()?.to_path_buf();
             let rows = subject_history(&root, id)?;
             if *json {
                 println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -256,14 +257,14 @@ pub fn run(args: &RecordsArgs, records_flag: Option<&Path>) -> anyhow::Result<()
             }
         }
         RecordsCommand::Progress { id, out, force } => {
-            let root = records_dir(records_flag)?;
+            let root = records.dir()?.to_path_buf();
             let rows = subject_history(&root, id)?;
             let out = programme_output(out.as_deref(), *force, &root, id, "progress.svg")?;
             crate::report::progress::write_progress_svg(id, &rows, &out)?;
             println!("wrote {} ({} sessions)", out.display(), rows.len());
         }
         RecordsCommand::Report { dir } => {
-            let dir = find_record(dir, records_flag)?;
+            let dir = find_record(dir, records)?;
             load(&dir)?;
             let p = crate::report::write_svg_report(&dir)?;
             println!("wrote {}", p.display());
@@ -407,7 +408,7 @@ struct ExportRequest<'a> {
     profile: Option<&'a str>,
 }
 
-fn export(q: ExportRequest<'_>, records_flag: Option<&Path>) -> anyhow::Result<()> {
+fn export(q: ExportRequest<'_>, records: &Folder) -> anyhow::Result<()> {
     if let Some(root) = q.bids {
         anyhow::ensure!(
             q.record.is_none() && q.out.is_none(),
@@ -419,7 +420,7 @@ fn export(q: ExportRequest<'_>, records_flag: Option<&Path>) -> anyhow::Result<(
             "{} is not empty: choose a new folder, or --force to write into it",
             root.display()
         );
-        let recs = lab_records(records_flag, q.profile)?;
+        let recs = lab_records(records, q.profile)?;
         let s = crate::lab::bids::export(&recs, root)?;
         println!(
             "wrote the BIDS dataset {} ({} subject(s), {} session(s), {} run(s))",
@@ -439,7 +440,7 @@ fn export(q: ExportRequest<'_>, records_flag: Option<&Path>) -> anyhow::Result<(
                 q.profile.is_none() || !mat,
                 "--profile selects records for a folder: give no RECORD with it"
             );
-            let dir = find_record(given, records_flag)?;
+            let dir = find_record(given, records)?;
             super::overwrite::check_output(out, &[], &[&dir], q.force)?;
             let r = load(&dir)?;
             if mat {
@@ -451,7 +452,7 @@ fn export(q: ExportRequest<'_>, records_flag: Option<&Path>) -> anyhow::Result<(
             }
         }
         (None, true) => {
-            let recs = lab_records(records_flag, q.profile)?;
+            let recs = lab_records(records, q.profile)?;
             std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
             for r in &recs {
                 let name = r.dir.file_name().unwrap_or_default().to_string_lossy();
@@ -468,11 +469,8 @@ fn export(q: ExportRequest<'_>, records_flag: Option<&Path>) -> anyhow::Result<(
 
 /// The records an export of many takes: every readable record with samples (only
 /// `profile`'s, if given), saying on stderr which it leaves out and why.
-fn lab_records(
-    records_flag: Option<&Path>,
-    profile: Option<&str>,
-) -> anyhow::Result<Vec<SessionRecord>> {
-    let root = records_dir(records_flag)?;
+fn lab_records(records: &Folder, profile: Option<&str>) -> anyhow::Result<Vec<SessionRecord>> {
+    let root = records.dir()?.to_path_buf();
     let mut out = Vec::new();
     for d in list_records(&root).with_context(|| root.display().to_string())? {
         let r = match load(&d) {
@@ -523,13 +521,13 @@ fn load(dir: &Path) -> Result<SessionRecord, crate::session::record::RecordError
 
 /// A record folder from what the operator typed: a path to a record, or a name as
 /// `records list` prints it (looked up in the records directory).
-pub fn find_record(given: &Path, records_flag: Option<&Path>) -> anyhow::Result<PathBuf> {
+pub fn find_record(given: &Path, records: &Folder) -> anyhow::Result<PathBuf> {
     if given.join("summary.json").is_file() {
         return Ok(given.to_path_buf());
     }
     let is_name = given.components().count() == 1 && !given.is_absolute();
     if is_name {
-        let root = records_dir(records_flag)?;
+        let root = records.dir()?.to_path_buf();
         let p = root.join(given);
         if p.join("summary.json").is_file() {
             return Ok(p);

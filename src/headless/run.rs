@@ -15,9 +15,7 @@ use crate::workflow::config::SessionArgs;
 use crate::workflow::model::{ModelSource, obtain_model};
 use crate::workflow::session::{SessionDone, SessionPlan, run_session};
 use crate::workflow::zero::zero_sensor_step;
-use crate::workflow::{
-    Bench, BenchSettings, ModelEvent, Sink, WorkflowEvent, open_profile_devices,
-};
+use crate::workflow::{Bench, BenchSettings, Sink, WorkflowEvent, open_profile_devices};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -427,9 +425,10 @@ pub(crate) fn rests_text(changes: &[crate::session::rest::RestChange]) -> Option
     ))
 }
 
-pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Result<()> {
+pub fn run(mut a: RunArgs, folders: &crate::workflow::Folders) -> anyhow::Result<()> {
+    // A record only when asked for: `--record DIR`, else the global `--records DIR`.
     if a.record.is_none() {
-        a.record = records_flag.map(PathBuf::from);
+        a.record = folders.records.flag.clone();
     }
     let rep = Reporter::new(a.json);
     a.apply_protocol()?;
@@ -441,6 +440,7 @@ pub fn run(mut a: RunArgs, records_flag: Option<&std::path::Path>) -> anyhow::Re
     let estop = crate::session::safety::global().clone();
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let mut bench = run_bench(&a, &params, &estop)?;
+    bench.settings.models_dir = folders.models.clone();
     let source = match &a.model {
         Some(p) => ModelSource::File(p.clone()),
         None => {

@@ -11,18 +11,9 @@ use std::path::{Path, PathBuf};
 /// Environment variable naming the model folder (`--models DIR` wins over it).
 pub const MODELS_ENV: &str = "FES_ILC_MODELS";
 
-static MODELS_FLAG: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-
-/// The global `--models DIR`: set once at start-up, before any model is looked up.
-pub fn set_models_dir(dir: &Path) {
-    let _ = MODELS_FLAG.set(dir.to_path_buf());
-}
-
-/// Model folder: `--models DIR`, else `$FES_ILC_MODELS`, else the user's data directory.
+/// Model folder without `--models DIR` (which `main` puts over it,
+/// [`crate::workflow::Folders`]): `$FES_ILC_MODELS`, else the user's data directory.
 pub fn cache_dir() -> PathBuf {
-    if let Some(d) = MODELS_FLAG.get() {
-        return d.clone();
-    }
     if let Some(d) = std::env::var_os(MODELS_ENV).filter(|v| !v.is_empty()) {
         return PathBuf::from(d);
     }
@@ -136,10 +127,21 @@ pub fn obtain_with_events(
     progress: &mut dyn FnMut(String),
     events: &mut dyn FnMut(&PretrainEvent),
 ) -> Result<HammersteinModel, ModelError> {
+    obtain_in(&cache_dir(), explicit, cfg, progress, events)
+}
+
+/// [`obtain_with_events`] with the cache in `dir`.
+pub fn obtain_in(
+    dir: &Path,
+    explicit: Option<&Path>,
+    cfg: &PretrainConfig,
+    progress: &mut dyn FnMut(String),
+    events: &mut dyn FnMut(&PretrainEvent),
+) -> Result<HammersteinModel, ModelError> {
     if let Some(p) = explicit {
         return HammersteinModel::load(p);
     }
-    let path = cache_path(cfg);
+    let path = cache_path_in(dir, cfg);
     if path.exists() {
         match HammersteinModel::load(&path) {
             Ok(m) => return Ok(m),

@@ -6,7 +6,7 @@ use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
 use crate::profile::{Profile, ProfileStore};
 use crate::signal::Trajectory;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// What the workflow runs on.
 #[derive(Debug, Clone)]
@@ -208,6 +208,69 @@ impl SessionArgs {
 /// Default folder of session records: `$FES_ILC_RECORDS`, else the user's data
 /// directory (`…/fes-ilc/records`, as `fes-ilc run` and `fes-ilc records`).
 pub fn default_records_dir() -> PathBuf {
-    crate::session::record::records_dir(None)
-        .unwrap_or_else(|_| std::env::temp_dir().join("fes-ilc").join("records"))
+    Folders::resolve(None, None, None).records_or_temp()
+}
+
+/// The folders one run of `fes-ilc` works in, resolved once (in `main`) and handed to
+/// the front end: the global `--profiles`, `--records` and `--models` flags, else
+/// `$FES_ILC_PROFILES`, `$FES_ILC_RECORDS` and `$FES_ILC_MODELS`, else the user's data
+/// directory (`…/fes-ilc/profiles`, `records`, `models`).
+#[derive(Debug, Clone)]
+pub struct Folders {
+    pub profiles: Folder,
+    pub records: Folder,
+    /// The model cache and the home of adapted per-profile models.
+    pub models: PathBuf,
+}
+
+/// A folder of [`Folders`]: where it is, and whether the command line named it.
+#[derive(Debug, Clone)]
+pub struct Folder {
+    /// The flag as typed (`profile list` says when a named folder is missing; `run`
+    /// writes a record only when asked for one).
+    pub flag: Option<PathBuf>,
+    /// `Err`: no flag, no environment variable and no user data directory (the message
+    /// says what to pass).
+    dir: Result<PathBuf, String>,
+}
+
+impl Folder {
+    fn resolve(flag: Option<&Path>, env_var: &str, leaf: &str) -> Self {
+        Self {
+            flag: flag.map(Path::to_path_buf),
+            dir: crate::profile::store::resolve_dir(flag, env_var, leaf).map_err(|e| e.to_string()),
+        }
+    }
+
+    /// The folder, or why there is none.
+    pub fn dir(&self) -> Result<&Path, crate::profile::ProfileError> {
+        self.dir
+            .as_deref()
+            .map_err(|m| crate::profile::ProfileError::Other(m.clone()))
+    }
+}
+
+impl Folders {
+    /// The global flags over the environment over the user's data directory.
+    pub fn resolve(profiles: Option<&Path>, records: Option<&Path>, models: Option<&Path>) -> Self {
+        Self {
+            profiles: Folder::resolve(profiles, crate::profile::store::PROFILES_ENV, "profiles"),
+            records: Folder::resolve(records, crate::session::record::RECORDS_ENV, "records"),
+            models: models.map_or_else(crate::model::cache::cache_dir, Path::to_path_buf),
+        }
+    }
+
+    /// The profiles folder's store.
+    pub fn profile_store(&self) -> Result<ProfileStore, crate::profile::ProfileError> {
+        Ok(ProfileStore::new(self.profiles.dir()?))
+    }
+
+    /// The records folder; without a user data directory a folder under the system's
+    /// temporary directory (the app and the demo always keep their records).
+    pub fn records_or_temp(&self) -> PathBuf {
+        self.records.dir().map_or_else(
+            |_| std::env::temp_dir().join("fes-ilc").join("records"),
+            Path::to_path_buf,
+        )
+    }
 }

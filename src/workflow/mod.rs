@@ -30,6 +30,7 @@ pub mod model;
 pub mod session;
 pub mod zero;
 
+pub use config::{Folder, Folders};
 pub use driver::{Workflow, WorkflowCommand, WorkflowConfig, default_records_dir, spawn};
 pub use events::{
     ElectrodeEvent, ModelEvent, ProfileEntry, WorkflowEvent, WorkflowStep, ZeroingEvent,

@@ -2,13 +2,12 @@
 //! written back to the profile, progress as text or JSON lines, and a final summary.
 
 use super::format::{Script, ScriptStep, SessionStep, invalid};
-use crate::headless::output::Reporter;
 use crate::headless::events::{EventLines, finite};
+use crate::headless::output::Reporter;
 use crate::model::pretrain::PretrainConfig;
 use crate::plant::SubjectParams;
-use crate::profile::{Profile, ProfileStore};
+use crate::profile::Profile;
 use crate::session::SessionEvent;
-use crate::session::record::records_dir;
 use crate::session::zeroing::ZeroingConfig;
 use crate::workflow::electrodes::{CheckPlan, detection_warning, electrode_check_step};
 use crate::workflow::model::{ModelSource, obtain_model, profile_pretrain_config};
@@ -17,7 +16,7 @@ use crate::workflow::zero::zero_sensor_step;
 use crate::workflow::{Bench, BenchSettings, Sink, WorkflowEvent, open_profile_devices};
 use anyhow::Context;
 use serde_json::{Value, json};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ScriptArgs {
@@ -281,15 +280,11 @@ impl Runner<'_> {
     }
 }
 
-/// Run `fes-ilc script`. `profiles_flag` / `records_flag` are the global flags.
-pub fn run(
-    args: ScriptArgs,
-    profiles_flag: Option<&Path>,
-    records_flag: Option<&Path>,
-) -> anyhow::Result<()> {
+/// Run `fes-ilc script` in `folders` (the global flags, resolved).
+pub fn run(args: ScriptArgs, folders: &crate::workflow::Folders) -> anyhow::Result<()> {
     let rep = Reporter::new(args.json);
     let script = Script::load(&args.file)?;
-    let store = ProfileStore::resolve(profiles_flag)?;
+    let store = folders.profile_store()?;
     let (profile, existing) = match store.find(&script.profile)? {
         Some(path) => (Profile::load(&path)?, Some(path)),
         None => match &script.create_subject {
@@ -317,7 +312,7 @@ pub fn run(
     {
         profile.check_files()?;
     }
-    let records = records_dir(records_flag)?;
+    let records = folders.records.dir()?.to_path_buf();
     if args.check {
         let v = json!({"event": "summary", "script": script.origin, "profile": profile.id,
             "steps": script.steps.iter().map(|(s, _)| s.kind()).collect::<Vec<_>>(),
@@ -359,6 +354,7 @@ pub fn run(
         .with_context(|| format!("connecting {}", profile.device.stimulator))?;
     let device_name = opened.name.clone();
     let mut settings = BenchSettings::new("script", script.seed);
+    settings.models_dir = folders.models.clone();
     settings.records = Some(records);
     settings.lsl = args.lsl;
     let mut bench = Bench::new(profile, Some(store), estop, settings);

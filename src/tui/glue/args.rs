@@ -1,10 +1,8 @@
 //! The TUI's command lines: `fes-ilc` (the app) and `fes-ilc demo`.
 
 use super::run;
-use crate::profile::ProfileStore;
+use crate::workflow::Folders;
 use crate::workflow::config::SessionArgs;
-use crate::workflow;
-use std::path::{Path, PathBuf};
 
 /// `fes-ilc` (no subcommand): the TUI on the simulated subject.
 #[derive(Debug, Clone, clap::Args)]
@@ -35,36 +33,27 @@ pub struct DemoArgs {
     pub pretrain_signals: usize,
 }
 
-fn records_root(flag: Option<&Path>) -> PathBuf {
-    flag.map(PathBuf::from)
-        .unwrap_or_else(workflow::default_records_dir)
-}
-
-/// `fes-ilc`: profiles from `--profiles DIR` (else `$FES_ILC_PROFILES`, else the user
-/// data directory); the simulated subject of `--subject` until a profile is chosen.
-pub fn run_interactive(
-    a: TuiArgs,
-    profiles: Option<&Path>,
-    records: Option<&Path>,
-) -> anyhow::Result<()> {
+/// `fes-ilc`: the profiles, records and models of `folders`; the simulated subject of
+/// `--subject` until a profile is chosen.
+pub fn run_interactive(a: TuiArgs, folders: &Folders) -> anyhow::Result<()> {
     let mut cfg = a.session.workflow_config(a.pretrain_signals)?;
-    let typed = a
-        .controller_given
-        .then(|| a.session.controller.to_string());
-    cfg.records = Some(records_root(records));
-    cfg.profiles = Some(ProfileStore::resolve(profiles)?);
+    let typed = a.controller_given.then(|| a.session.controller.to_string());
+    cfg.records = Some(folders.records_or_temp());
+    cfg.models_dir = Some(folders.models.clone());
+    cfg.profiles = Some(folders.profile_store()?);
     cfg.speed = Some(1.0);
     run(cfg, false, typed)
 }
 
 /// `fes-ilc demo`.
-pub fn run_demo(a: DemoArgs, records: Option<&std::path::Path>) -> anyhow::Result<()> {
+pub fn run_demo(a: DemoArgs, folders: &Folders) -> anyhow::Result<()> {
     anyhow::ensure!(
         a.speed > 0.0 && a.speed <= 1000.0,
         "--speed must be in (0, 1000]"
     );
     let mut cfg = a.session.workflow_config(a.pretrain_signals)?;
-    cfg.records = Some(records_root(records));
+    cfg.records = Some(folders.records_or_temp());
+    cfg.models_dir = Some(folders.models.clone());
     cfg.speed = Some(a.speed);
     run(cfg, true, None)
 }
