@@ -404,3 +404,82 @@ fn run_the_app_and_demo_refuse_a_bad_session_option_in_the_same_words() {
         assert_eq!(said[0], said[2], "run and the app, {flag} {value}");
     }
 }
+
+/// A bad angle sensor reads the same in a profile as with `--angle`: one parser of the
+/// text, which also checks the baud rate (before, a baud rate that was no number passed
+/// both and failed only when the port opened, after the model was ready).
+#[test]
+fn a_bad_angle_spec_reads_the_same_in_a_profile_and_with_angle() {
+    let d = tempfile::tempdir().unwrap();
+    assert!(fes(&["profile", "new", "S-1"], d.path()).status.success());
+    let out = fes(
+        &[
+            "profile",
+            "edit",
+            "S-1",
+            "--set",
+            "device.stimulator=serial:/dev/ttyUSB0",
+        ],
+        d.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let file = d.path().join("profiles/S-1.toml");
+    let saved = std::fs::read_to_string(&file).unwrap();
+    for (angle, says) in [
+        ("serial:/dev/ttyUSB1,fast", "bad baud rate 'fast'"),
+        ("usb:/dev/ttyUSB1", "expected serial:PATH[,BAUD]"),
+        ("lsl:imu:0", "channels are numbered from 1"),
+    ] {
+        let words = format!("'{angle}': {says}");
+        refused(
+            &["run", "--device", "serial:/dev/null", "--angle", angle],
+            d.path(),
+            &["--angle", &words],
+        );
+        refused(
+            &[
+                "profile",
+                "edit",
+                "S-1",
+                "--set",
+                &format!("device.angle={angle}"),
+            ],
+            d.path(),
+            &["device.angle", &words],
+        );
+        // The same text written into the file by hand.
+        let text = saved.replace(
+            "stimulator = \"serial:/dev/ttyUSB0\"",
+            &format!("stimulator = \"serial:/dev/ttyUSB0\"\nangle = \"{angle}\""),
+        );
+        assert_ne!(text, saved);
+        std::fs::write(&file, text).unwrap();
+        refused(&["profile", "show", "S-1"], d.path(), &["angle", &words]);
+        std::fs::write(&file, &saved).unwrap();
+    }
+    // A good one is kept as typed.
+    let out = fes(
+        &[
+            "profile",
+            "edit",
+            "S-1",
+            "--set",
+            "device.angle=serial:/dev/ttyUSB1,9600",
+        ],
+        d.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(
+        text.contains("angle = \"serial:/dev/ttyUSB1,9600\""),
+        "{text}"
+    );
+}

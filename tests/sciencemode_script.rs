@@ -20,7 +20,7 @@ use common::*;
 fn profile(id: &str, stimulator: String, angle: &str, current_ma: f64) -> Profile {
     let mut p = Profile::new_sim(id, "stroke-1", ArmSide::Left).unwrap();
     p.device.stimulator = stimulator.parse().unwrap();
-    p.device.angle = Some(format!("serial:{angle}"));
+    p.device.angle = Some(format!("serial:{angle}").parse().unwrap());
     p.stimulation.current_ma = Some(current_ma);
     // The RehaStim2's pulse-width range ends at 500 µs: a profile above it is refused.
     p.stimulation.max_pw_us = p.stimulation.max_pw_us.min(500);

@@ -86,7 +86,7 @@ fn a_rehastim2_profile_without_a_current_is_not_ready_until_the_editor_sets_it()
     .unwrap();
     let mut p = Profile::new_sim("RS-1", "stroke-1", ArmSide::Left).unwrap();
     p.device.stimulator = format!("rehastim2:{}", emu.stim_path).parse().unwrap();
-    p.device.angle = Some(format!("serial:{}", emu.angle_path));
+    p.device.angle = Some(format!("serial:{}", emu.angle_path).parse().unwrap());
     p.stimulation.max_pw_us = 300;
     // No current: what a profile made by hand or moved to a RehaStim2 elsewhere has.
     let store = ProfileStore::new(tmp.path().join("profiles"));

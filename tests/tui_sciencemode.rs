@@ -40,7 +40,7 @@ fn stop_during_the_ramp(
     let device = format!("{scheme}:{}", emu.stim_path);
     let mut p = Profile::new_sim("SM-1", "stroke-1", ArmSide::Left).unwrap();
     p.device.stimulator = device.parse().unwrap();
-    p.device.angle = Some(format!("serial:{}", emu.angle_path));
+    p.device.angle = Some(format!("serial:{}", emu.angle_path).parse().unwrap());
     p.stimulation.current_ma = Some(40.0);
     p.stimulation.max_pw_us = p.stimulation.max_pw_us.min(500);
     let store = ProfileStore::new(tmp.path().join("profiles"));

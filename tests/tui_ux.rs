@@ -491,7 +491,7 @@ fn a_rehastim2_profile_is_not_ready_until_the_editor_sets_its_current() {
         fes_ilc::profile::Profile::new_sim("RS-1", "stroke-1", fes_ilc::profile::ArmSide::Left)
             .unwrap();
     p.device.stimulator = format!("rehastim2:{}", emu.stim_path).parse().unwrap();
-    p.device.angle = Some(format!("serial:{}", emu.angle_path));
+    p.device.angle = Some(format!("serial:{}", emu.angle_path).parse().unwrap());
     p.stimulation.max_pw_us = 300;
     fes_ilc::profile::ProfileStore::new(profiles.path().to_path_buf())
         .save(&p)

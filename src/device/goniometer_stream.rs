@@ -25,24 +25,10 @@ pub const UNUSABLE_LINES_STOP: u64 = 3;
 
 /// Parse `serial:PATH[,BAUD]` into (path, baud).
 pub fn parse_spec(spec: &str) -> Result<(String, u32), String> {
-    let rest = spec
-        .strip_prefix("serial:")
-        .ok_or_else(|| format!("angle sensor spec '{spec}' must look like serial:PATH[,BAUD]"))?;
-    let (path, baud) = match rest.rsplit_once(',') {
-        Some((p, b)) => (
-            p,
-            b.trim()
-                .parse::<u32>()
-                .ok()
-                .filter(|b| *b > 0)
-                .ok_or_else(|| format!("bad baud rate '{b}' in '{spec}'"))?,
-        ),
-        None => (rest, 115_200),
-    };
-    if path.is_empty() {
-        return Err(format!("no port path in '{spec}'"));
-    }
-    Ok((path.to_string(), baud))
+    let a: super::AngleSpec = spec.parse()?;
+    a.serial()
+        .map(|(path, baud)| (path.to_string(), baud))
+        .ok_or_else(|| format!("angle sensor spec '{spec}' must look like serial:PATH[,BAUD]"))
 }
 
 /// Parse one line `t_ms,angle_deg` (whitespace around fields allowed).

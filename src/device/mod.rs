@@ -10,6 +10,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+pub mod angle_spec;
 pub mod clock;
 pub mod emulator;
 pub mod fsp;
@@ -20,6 +21,7 @@ pub mod sciencemode;
 pub mod sim;
 pub mod spec;
 
+pub use angle_spec::AngleSpec;
 pub use sim::{SimAngleSensor, SimClock, SimRig, SimStimulator};
 pub use spec::{DeviceSpec, Devices, open_devices};
 
@@ -221,14 +223,11 @@ pub trait AngleSensor: Send {
 
 /// A separate angle sensor from its spec: `serial:PATH[,BAUD]` (a goniometer on its own
 /// serial link) or `lsl:STREAM_NAME[:CHANNEL]` (a Lab Streaming Layer stream).
-pub fn open_angle_sensor(spec: &str) -> Result<Box<dyn AngleSensor>, DeviceError> {
-    if spec.starts_with("lsl:") {
-        Ok(Box::new(lsl_angle::LslAngleSensor::open_spec(spec)?))
-    } else {
-        Ok(Box::new(goniometer_stream::GoniometerStream::open_spec(
-            spec,
-        )?))
-    }
+pub fn open_angle_sensor(spec: &AngleSpec) -> Result<Box<dyn AngleSensor>, DeviceError> {
+    Ok(match spec.serial() {
+        Some((path, baud)) => Box::new(goniometer_stream::GoniometerStream::open(path, baud)?),
+        None => Box::new(lsl_angle::LslAngleSensor::open_spec(&spec.to_string())?),
+    })
 }
 
 /// The session's notion of time: simulated subjects advance instantly, hardware in

@@ -124,7 +124,7 @@ impl std::str::FromStr for DeviceSpec {
 pub fn open_devices(
     spec: &DeviceSpec,
     params: &SubjectParams,
-    angle: Option<&str>,
+    angle: Option<&super::AngleSpec>,
     seed: u64,
     fatigue: bool,
 ) -> Result<(Devices, String), DeviceError> {

@@ -250,7 +250,12 @@ pub fn run_profile(a: &RunArgs, p: &SubjectParams) -> anyhow::Result<Profile> {
         }
     }
     prof.device.stimulator = a.device.clone();
-    prof.device.angle = a.angle.clone();
+    prof.device.angle = a
+        .angle
+        .as_deref()
+        .map(str::parse)
+        .transpose()
+        .map_err(|m: String| anyhow::anyhow!("--angle {m}"))?;
     let current_set = a.current_ma.is_some() || a.frequency_hz.is_some() || a.channel.is_some();
     match a.device {
         DeviceSpec::ScienceMode(_) => {

@@ -76,9 +76,9 @@ fn tracksys(r: &SessionRecord) -> &'static str {
         .config
         .profile
         .as_ref()
-        .and_then(|p| p.device.angle.as_deref());
+        .and_then(|p| p.device.angle.as_ref());
     match angle {
-        Some(a) if a.starts_with("lsl:") => "lsl",
+        Some(crate::device::AngleSpec::Lsl { .. }) => "lsl",
         Some(_) => "goniometer",
         None if r
             .config

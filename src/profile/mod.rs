@@ -158,9 +158,10 @@ pub struct DeviceSettings {
     /// `sim[:SUBJECT]`, `serial:PATH`, `rehastim2:PATH` or `rehamove:PATH`
     /// (docs/FORMATS.md), parsed when the profile is read and written back as the same text.
     pub stimulator: crate::device::DeviceSpec,
-    /// A separate angle sensor (`serial:PATH`); `None` = the stimulator's own.
+    /// A separate angle sensor (`serial:PATH[,BAUD]`, `lsl:STREAM[:CHANNEL]`), parsed when
+    /// the profile is read and written back as the same text; `None` = the stimulator's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub angle: Option<String>,
+    pub angle: Option<crate::device::AngleSpec>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -94,7 +94,7 @@ mod tests {
     fn profile_text(device: &str, extra: &str) -> String {
         let mut p = Profile::new_sim("S-01", "stroke-1", crate::profile::ArmSide::Left).unwrap();
         p.device.stimulator = device.parse().unwrap();
-        p.device.angle = Some("serial:/dev/ttyUSB1".into());
+        p.device.angle = Some("serial:/dev/ttyUSB1".parse().unwrap());
         let text = toml::to_string(&p).unwrap();
         text.replace("[stimulation]\n", &format!("[stimulation]\n{extra}"))
     }

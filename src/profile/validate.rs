@@ -26,7 +26,7 @@ impl Profile {
                 .map_err(|e| ("device.stimulator".to_string(), e.to_string()))?;
         }
         if let Some(a) = &self.device.angle {
-            check_angle_spec(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
+            separate_sensor(&self.device.stimulator, a).or_else(|m| bad("device.angle", m))?;
         }
         let s = &self.stimulation;
         if s.max_pw_us > HARD_MAX_PW_US {
@@ -172,21 +172,25 @@ pub fn check_id(id: &str) -> Result<(), String> {
 /// A separate angle sensor: `serial:PATH[,BAUD]` or `lsl:STREAM_NAME[:CHANNEL]`, and only with a device that is
 /// not the simulated subject (which measures its own arm: another sensor would be
 /// silently ignored).
-pub fn check_angle_spec(stimulator: &crate::device::DeviceSpec, angle: &str) -> Result<(), String> {
+pub fn check_angle_spec(
+    stimulator: &crate::device::DeviceSpec,
+    angle: &str,
+) -> Result<crate::device::AngleSpec, String> {
+    separate_sensor(stimulator, angle)?;
+    angle.parse()
+}
+
+/// The rule of [`check_angle_spec`] on the device: no separate sensor with `sim`.
+fn separate_sensor(
+    stimulator: &crate::device::DeviceSpec,
+    angle: &(impl std::fmt::Display + ?Sized),
+) -> Result<(), String> {
     if stimulator.is_sim() {
         return Err(format!(
             "'{angle}': the simulated device ({stimulator}) has its own angle sensor; a separate one cannot be used with it"
         ));
     }
-    if angle.starts_with("lsl:") {
-        return crate::device::lsl_angle::LslAngleSpec::parse(angle).map(|_| ());
-    }
-    match angle.strip_prefix("serial:") {
-        Some(rest) if !rest.split(',').next().unwrap_or("").is_empty() => Ok(()),
-        _ => Err(format!(
-            "'{angle}': expected serial:PATH[,BAUD] (a separate goniometer stream) or lsl:STREAM_NAME[:CHANNEL] (a Lab Streaming Layer stream)"
-        )),
-    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -441,13 +441,7 @@ pub fn open_profile_devices(
         t.insert("sessions_before".into(), (sessions_before as i64).into());
         record_extra.insert("simulated_voluntary_effort".into(), t.into());
     }
-    let (mut d, name) = open_devices(
-        &spec,
-        &params,
-        profile.device.angle.as_deref(),
-        seed,
-        fatigue,
-    )?;
+    let (mut d, name) = open_devices(&spec, &params, profile.device.angle.as_ref(), seed, fatigue)?;
     let stop_path = estop.register(d.stimulator.stop_handle());
     let info = d.stimulator.connect()?;
     // The dose counts pulses at the rate the stimulator reports.

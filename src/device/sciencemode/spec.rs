@@ -50,7 +50,10 @@ impl ScienceModeSpec {
     }
 
     /// Open the stimulator and the separate goniometer stream it needs.
-    pub fn open(&self, angle: Option<&str>) -> Result<OpenedDevice, crate::device::DeviceError> {
+    pub fn open(
+        &self,
+        angle: Option<&crate::device::AngleSpec>,
+    ) -> Result<OpenedDevice, crate::device::DeviceError> {
         let stim = self.stim.ok_or_else(|| {
             crate::device::DeviceError::Protocol(format!(
                 "{} needs a current (--current-ma MA or the profile's stimulation.current_ma)",
