@@ -43,10 +43,9 @@ impl AngleSpec {
 impl std::str::FromStr for AngleSpec {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        if s.starts_with("lsl:") {
+        if let Some(rest) = s.strip_prefix("lsl:") {
             // The stream's own checks (a name, a channel from 1, …), then its parts as typed.
             LslAngleSpec::parse(s)?;
-            let rest = &s["lsl:".len()..];
             let (stream, channel) = match rest.rsplit_once(':') {
                 Some((st, ch)) => (st, Some(ch.to_string())),
                 None => (rest, None),
