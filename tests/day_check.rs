@@ -355,3 +355,141 @@ fn a_second_session_the_same_day_skips_the_check_unless_asked() {
     .unwrap();
     assert!(text.contains("same day"), "{text}");
 }
+
+/// The built-in stroke arm (fatigue on: the calibration's 20–40 s of stimulation tire
+/// it), with the day's change appended.
+fn tiring(dir: &Path, name: &str, day_change: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(
+        &path,
+        format!("base = \"stroke-1\"\nname = \"tiring\"\n{day_change}"),
+    )
+    .unwrap();
+    path
+}
+
+fn shifts(c: &serde_json::Value) -> (f64, f64) {
+    (
+        c["threshold_shift"].as_f64().unwrap(),
+        c["gain_shift"].as_f64().unwrap(),
+    )
+}
+
+#[test]
+fn the_check_measures_the_rested_arm_against_a_rested_reference() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let (saved, again) = (dir.join("person.json"), dir.join("again.json"));
+    let with = |a: &[&str], b: &[&str]| -> Vec<String> {
+        a.iter().chain(b).map(|s| s.to_string()).collect()
+    };
+    let scale = ["--unreachable", "scale", "--day-check", "always"];
+    let run = |subject: &Path, model: &Path, extra: Vec<String>| {
+        let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+        run(dir, subject, model, &extra)
+    };
+    let day1 = tiring(dir, "day1.toml", "");
+    let first = run(
+        &day1,
+        &small_model(),
+        with(&["--iterations", "1", "--save-model", saved.to_str().unwrap()], &scale[..2]),
+    );
+    assert!(first["calibration"].is_object(), "{first}");
+
+    // The next day, the electrodes where they were: next to no change is read (the
+    // ramp's noise and the model's dynamics leave a few per cent).
+    let same = run(&day1, &saved, with(&["--iterations", "1"], &scale));
+    let c = &same["day_check"];
+    let (t, g) = shifts(c);
+    assert_ne!(c["decision"], "recalibrate", "{c}");
+    assert!(t.abs() <= 0.05 && g.abs() <= 0.08, "unchanged arm read {t:+.3} / {g:+.3}: {c}");
+
+    // Moved far: calibrated again, after the check's ramp has tired the arm. The day
+    // after, on the same placement, that calibration's reference reads no change.
+    let moved = tiring(
+        dir,
+        "moved.toml",
+        "[day_change]\nthreshold_shift = 0.175\ngain_shift = -0.24\n",
+    );
+    let far = run(
+        &moved,
+        &saved,
+        with(&["--iterations", "1", "--save-model", again.to_str().unwrap()], &scale),
+    );
+    assert_eq!(far["day_check"]["decision"], "recalibrate", "{far}");
+    let next = run(&moved, &again, with(&["--iterations", "1"], &scale));
+    let c = &next["day_check"];
+    let (t, g) = shifts(c);
+    assert_eq!(c["decision"], "reuse", "{c}");
+    assert!(t.abs() <= 0.03 && g.abs() <= 0.05, "after a recalibration: {t:+.3} / {g:+.3}: {c}");
+}
+
+#[test]
+fn a_reuse_decided_before_a_stop_is_kept_with_the_model() {
+    use clap::Parser;
+    use fes_ilc::session::{EmergencyStop, SessionEvent, StopCause};
+    use fes_ilc::workflow::WorkflowEvent;
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        run: fes_ilc::headless::run::RunArgs,
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let saved = dir.join("person.json");
+    let arm = subject(dir, "arm.toml", "");
+    run(
+        dir,
+        &arm,
+        &small_model(),
+        &["--iterations", "1", "--save-model", saved.to_str().unwrap()],
+    );
+    let model = fes_ilc::model::HammersteinModel::load(&saved).unwrap();
+    let calibrated_at = model.passive.as_ref().unwrap().at.clone();
+    // The check decides; the operator stops in the rest before trial 1.
+    let records = dir.join("stopped");
+    let w = Wrap::parse_from([
+        "x",
+        "--subject",
+        arm.to_str().unwrap(),
+        "--day-check",
+        "always",
+        "--iterations",
+        "2",
+        "--seed",
+        "2",
+        "--record",
+        records.to_str().unwrap(),
+    ]);
+    let params = fes_ilc::plant::SubjectParams::resolve(arm.to_str().unwrap()).unwrap();
+    let estop = EmergencyStop::new();
+    let stopper = estop.clone();
+    let done = fes_ilc::headless::run::run_session_with(
+        &w.run,
+        &params,
+        &model,
+        &w.run.gains(),
+        &mut move |ev| {
+            if let WorkflowEvent::Session(SessionEvent::DayChecked { .. }) = ev {
+                stopper.trigger(StopCause::Operator);
+            }
+        },
+        &estop,
+    )
+    .unwrap();
+    assert!(done.outcome.iterations.is_empty(), "stopped before trial 1");
+    let c = done.outcome.day_check.as_ref().expect("the decision is kept");
+    assert_eq!(c.decision, fes_ilc::session::day_check::DayDecision::Reuse, "{c:?}");
+    assert!(done.adapted, "the confirmed model is kept");
+    // The record's model carries the reference as checked, stamped at the check: a
+    // later session today is not checked again.
+    let kept = fes_ilc::model::HammersteinModel::load(
+        done.record_dir.as_ref().unwrap().join("model.json"),
+    )
+    .unwrap();
+    let r = kept.passive.as_ref().unwrap();
+    assert_eq!(r.source, fes_ilc::model::ReferenceSource::Checked);
+    assert!(r.at >= calibrated_at, "{} vs {calibrated_at}", r.at);
+    let s = summary(&serde_json::json!({"record": done.record_dir.unwrap()}));
+    assert_eq!(s["day_check"]["decision"], "reuse", "{s}");
+}

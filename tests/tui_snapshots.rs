@@ -488,6 +488,11 @@ fn the_80x24_screens_keep_what_an_operator_needs() {
         {
             let s = buffer_to_string(&render_to_buffer(&app, 80, 24));
             assert!(s.contains("pulse width ▕"), "{name}: no pulse strip\n{s}");
+            // Every Session key of the footer, the probe too (help lists the same).
+            let footer = s.lines().last().unwrap_or_default();
+            for hint in ["EMERGENCY STOP", "p pause", "u probe", "Enter start/continue"] {
+                assert!(footer.contains(hint), "{name}: no '{hint}' in\n{footer}");
+            }
         }
     }
 }

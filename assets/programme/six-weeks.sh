@@ -12,28 +12,31 @@
 # sessions in one real day would pass the default 30 minutes (docs/SAFETY.md). Each day
 # the electrodes are placed anew: the profile's simulated arm is a copy of the subject file
 # with that day's `[day_change]` seed (threshold ±20 %, gain ±25 %, docs/SUBJECT.md), so
-# every later session meets a shifted arm and starts with the new-day check.
+# every later session meets a shifted arm and starts with the new-day check;
+# `python3 assets/programme/score-day-checks.py DIR/records` scores those checks against
+# the true shifts. Profiles, records and models (the pretrained prior, pretrained once
+# per DIR, and the profile's model files) all stay under DIR.
 set -eu
 DIR=${1:-/tmp/fes-ilc-six-weeks}
 BIN=${FES_ILC:-target/release/fes-ilc}
 rm -rf "$DIR"
 mkdir -p "$DIR"
-P="$DIR/profiles" R="$DIR/records"
+P="$DIR/profiles" R="$DIR/records" M="$DIR/models"
 SUBJECT="$DIR/recovering-stroke.toml"
 place_electrodes() {
     { cat assets/subjects/voluntary/recovering-stroke.toml
       printf '\n[day_change]\nseed = %d\n' "$1"; } > "$SUBJECT"
 }
 place_electrodes 1
-"$BIN" --profiles "$P" profile new PROG-1 --arm left --subject "$SUBJECT"
+"$BIN" --profiles "$P" --models "$M" profile new PROG-1 --arm left --subject "$SUBJECT"
 sed -i -e 's/^\[stimulation\]$/[stimulation]\ndaily_limit_s = 86400.0/' \
        -e 's/^\[session\]$/[session]\nprotocol = "southampton"/' "$P/PROG-1.toml"
 echo "== session 1"
-"$BIN" --profiles "$P" --records "$R" script --unreachable scale assets/programme/first-day.toml
+"$BIN" --profiles "$P" --records "$R" --models "$M" script --unreachable scale assets/programme/first-day.toml
 for day in $(seq 2 18); do
     echo "== session $day"
     place_electrodes "$day"
-    "$BIN" --profiles "$P" --records "$R" script --unreachable scale assets/programme/day.toml
+    "$BIN" --profiles "$P" --records "$R" --models "$M" script --unreachable scale assets/programme/day.toml
 done
 "$BIN" --records "$R" records history PROG-1
 "$BIN" --records "$R" records progress PROG-1 --out "$DIR/progress.svg"

@@ -188,6 +188,31 @@ impl HammersteinModel {
         self
     }
 
+    /// `reference`'s networks (LAD and NN1) as this model's passive reference, set by
+    /// `source` at `at` (RFC 3339): a calibrated model whose reference was fitted to
+    /// the rested arm's ramp.
+    pub fn with_passive_reference_of(
+        mut self,
+        reference: &HammersteinModel,
+        source: ReferenceSource,
+        at: String,
+    ) -> Self {
+        self.passive = Some(PassiveReference {
+            lad: reference.lad.clone(),
+            nn1: reference.nn1.clone(),
+            source,
+            at,
+        });
+        self
+    }
+
+    /// This model without its passive reference (its own networks only).
+    pub fn passive_free(&self) -> HammersteinModel {
+        let mut m = self.clone();
+        m.passive = None;
+        m
+    }
+
     /// The passive reference re-stamped: a new-day check confirmed (or shifted) it at
     /// `at`. Without a reference, the model's own networks become it.
     pub fn reference_checked(mut self, source: ReferenceSource, at: String) -> Self {

@@ -389,39 +389,18 @@ pub fn shifted(model: &HammersteinModel, a: f64, b: f64) -> HammersteinModel {
     m
 }
 
-/// Compare the check (applied u, zeroed y; the ramp ended at sample `ramp_end`) with
-/// `model`'s prediction and decide. Deterministic.
-pub fn assess(
+/// The recruitment warp u = a·u_model + b that best predicts `y` from `u` (by RMSE,
+/// on a grid: the threshold 0.65–1.35 × where the model has it — `thr` if known — and
+/// a 0.6–1.7, then finer), with its RMSE; no warp (1, 0) unless one beats `rmse`, the
+/// model's own error.
+fn fit_warp(
     model: &HammersteinModel,
     u: &[f64],
     y: &[f64],
-    ramp_end: usize,
-    ts_s: f64,
-    cfg: &DayCheckConfig,
-) -> DayCheck {
-    let n = u.len().min(y.len());
-    let (u, y) = (&u[..n], &y[..n]);
-    let end = ramp_end.clamp(1, n.max(1));
-    let rise = cfg.rise_deg.to_radians();
-    let pred = model.predict(u);
-    let (um, ym, yp) = (
-        &u[..end.min(n)],
-        &y[..end.min(n)],
-        &pred[..end.min(pred.len())],
-    );
-    // The band of angles both responses cover on the ramp.
-    let top = 0.8 * max_rise(ym).min(max_rise(yp));
-    let top = top.max(rise + 4f64.to_radians());
-    let (mt, mg) = ramp_response(um, ym, rise, top);
-    let (pt, pg) = ramp_response(um, yp, rise, top);
-    let ratio = |m: Option<f64>, p: Option<f64>| match (m, p) {
-        (Some(m), Some(p)) if p.abs() > 1e-9 => Some(m / p - 1.0),
-        _ => None,
-    };
-    let (ts, gs) = (ratio(mt, pt), ratio(mg, pg));
-    let rmse = rmse_deg(&pred, y);
-    // The warp: the threshold where the model has it (fixed point t·thr), slope a.
-    let thr_p = pt.unwrap_or_else(|| {
+    thr: Option<f64>,
+    rmse: f64,
+) -> (f64, f64, f64) {
+    let thr_p = thr.unwrap_or_else(|| {
         static_threshold_us(model, THRESHOLD_RISE_RAD, model.u_max_us.max(1.0))
             .unwrap_or(0.5 * model.u_max_us)
     });
@@ -452,8 +431,125 @@ pub fn assess(
             }
         }
     }
-    let (adapted_rmse, a, r) = best;
-    let b = (r - a) * thr_p;
+    let (e, a, r) = best;
+    (e, a, (r - a) * thr_p)
+}
+
+/// The band of angles a ramp and its prediction both cover: 3° (`rise`) up to 80 % of
+/// the smaller of their highest rises, at least 4° above `rise`.
+fn band_top(measured: &[f64], predicted: &[f64], rise: f64) -> f64 {
+    (0.8 * max_rise(measured).min(max_rise(predicted))).max(rise + 4f64.to_radians())
+}
+
+/// A ramp on the rested arm: applied widths (µs), zeroed angles (rad), and the sample
+/// where the ramp ended (what follows it brings the width down).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RestedRamp {
+    pub u: Vec<f64>,
+    pub y: Vec<f64>,
+    pub ramp_end: usize,
+}
+
+/// `model` with its passive reference fitted to `ramp`, a ramp on the rested arm: its
+/// networks shifted by the recruitment warp u = a·u_model + b until they give the
+/// ramp's own threshold and gain as [`assess`] measures them (else by the warp that
+/// predicts the ramp best), set by `source` at `at` (RFC 3339). A calibration fits its
+/// model to a whole trial of 20–40 s of stimulation, in which the muscle tires; after a
+/// new-day check its ramp met an arm the check had tired further, while the next day's
+/// check meets a rested arm: this gives that check a reference for the rested arm.
+pub fn rested_reference(
+    model: &HammersteinModel,
+    ramp: &RestedRamp,
+    source: ReferenceSource,
+    at: String,
+) -> HammersteinModel {
+    reference_fitted(model, &model.passive_free(), ramp, source, at)
+}
+
+/// `model` with the passive reference `base` (a model's networks) shifted to `ramp`,
+/// as [`rested_reference`] does.
+fn reference_fitted(
+    model: &HammersteinModel,
+    base: &HammersteinModel,
+    ramp: &RestedRamp,
+    source: ReferenceSource,
+    at: String,
+) -> HammersteinModel {
+    let own = base.clone();
+    let n = ramp.u.len().min(ramp.y.len());
+    let (u, y) = (&ramp.u[..n], &ramp.y[..n]);
+    if n < 2 * SMOOTH {
+        return own.with_passive_reference(source, at);
+    }
+    let end = ramp.ramp_end.clamp(1, n);
+    let rise = THRESHOLD_RISE_RAD;
+    let pred = own.predict(u);
+    let top = band_top(&y[..end], &pred[..end], rise);
+    // The reference shifted to give the rested ramp its own threshold and gain, as the
+    // check measures them: the warp u = a·u_model + b moves the threshold to a·thr + b
+    // and the gain to gain / a; a few rounds, as the dynamics make that approximate.
+    // Else (no threshold or gain on the ramp) the warp that predicts the ramp best.
+    let mut rested = None;
+    if let (Some(mt), Some(mg)) = ramp_response(&u[..end], &y[..end], rise, top) {
+        let mut m = own.clone();
+        for _ in 0..4 {
+            let p = m.predict(&u[..end]);
+            let (Some(pt), Some(pg)) = ramp_response(&u[..end], &p, rise, top) else {
+                break;
+            };
+            rested = Some(m.clone());
+            if (pt / mt - 1.0).abs() < 0.002 && (pg / mg - 1.0).abs() < 0.005 {
+                break;
+            }
+            let a = (pg / mg).clamp(0.8, 1.25);
+            let next = m.warped_input(a, mt - a * pt);
+            if !next.predict(&u[..end]).iter().all(|v| v.is_finite()) {
+                break;
+            }
+            m = next;
+            rested = Some(m.clone());
+        }
+    }
+    let rested = rested.unwrap_or_else(|| {
+        let (pt, _) = ramp_response(&u[..end], &pred[..end], rise, top);
+        let (_, a, b) = fit_warp(&own, u, y, pt, rmse_deg(&pred, y));
+        own.warped_input(a, b)
+    });
+    model.clone().with_passive_reference_of(&rested, source, at)
+}
+
+/// Compare the check (applied u, zeroed y; the ramp ended at sample `ramp_end`) with
+/// `model`'s prediction and decide. Deterministic.
+pub fn assess(
+    model: &HammersteinModel,
+    u: &[f64],
+    y: &[f64],
+    ramp_end: usize,
+    ts_s: f64,
+    cfg: &DayCheckConfig,
+) -> DayCheck {
+    let n = u.len().min(y.len());
+    let (u, y) = (&u[..n], &y[..n]);
+    let end = ramp_end.clamp(1, n.max(1));
+    let rise = cfg.rise_deg.to_radians();
+    let pred = model.predict(u);
+    let (um, ym, yp) = (
+        &u[..end.min(n)],
+        &y[..end.min(n)],
+        &pred[..end.min(pred.len())],
+    );
+    // The band of angles both responses cover on the ramp.
+    let top = band_top(ym, yp, rise);
+    let (mt, mg) = ramp_response(um, ym, rise, top);
+    let (pt, pg) = ramp_response(um, yp, rise, top);
+    let ratio = |m: Option<f64>, p: Option<f64>| match (m, p) {
+        (Some(m), Some(p)) if p.abs() > 1e-9 => Some(m / p - 1.0),
+        _ => None,
+    };
+    let rmse = rmse_deg(&pred, y);
+    let (ts, gs) = (ratio(mt, pt), ratio(mg, pg));
+    // The warp: the threshold where the model has it (fixed point t·thr), slope a.
+    let (adapted_rmse, a, b) = fit_warp(model, u, y, pt, rmse);
     let pct = |v: f64| format!("{:.0} %", 100.0 * v);
     let (decision, reason) = match (mt, pt, ts, gs) {
         (None, _, _, _) => (
@@ -550,9 +646,10 @@ pub fn skipped_same_day(model: &HammersteinModel, now: jiff::Timestamp) -> Optio
 /// `model` (iteration 0 of the engine's events; its samples go to `day_check.csv`),
 /// against the model's passive reference. Returns the check and, unless it asks for a
 /// calibration, the model to start from: the saved one with its reference confirmed at
-/// `at` (RFC 3339), or — adapt — both shifted by the fitted warp. The arm then rests as
-/// between trials, unless the decision is to calibrate again (the calibration waits
-/// for the arm at rest itself). The stimulator must be connected.
+/// `at` (RFC 3339), or — adapt — both shifted by the fitted warp; and the check's
+/// samples (a ramp on the rested arm). The caller lets the arm rest as between trials
+/// before trial 1 (a calibration waits for the arm at rest itself), so a stop in that
+/// rest keeps the decision. The stimulator must be connected.
 pub fn day_check(
     engine: &mut SessionEngine<'_>,
     devices: &mut Devices,
@@ -560,7 +657,7 @@ pub fn day_check(
     desired_peak_rad: f64,
     cfg: &DayCheckConfig,
     at: &str,
-) -> Result<(DayCheck, Option<HammersteinModel>), StopCause> {
+) -> Result<(DayCheck, Option<HammersteinModel>, RestedRamp), StopCause> {
     let sc = engine.config().clone();
     let passive = model.passive_model();
     let fit = model.calibration.as_ref();
@@ -600,11 +697,25 @@ pub fn day_check(
         t_s: devices.clock.now().as_secs_f64(),
         check: check.clone(),
     });
+    let ramp = RestedRamp {
+        u: rec.applied_us,
+        y: rec.measured_rad,
+        ramp_end: end,
+    };
     let start = match check.decision {
-        DayDecision::Adapt => Some(
-            shifted(model, check.warp_a, check.warp_b_us)
-                .reference_checked(ReferenceSource::Adapted, at.to_string()),
-        ),
+        // The networks shifted by the warp; the reference too, then matched to the
+        // ramp's own threshold and gain (so the next check compares like with like).
+        DayDecision::Adapt => {
+            let m = shifted(model, check.warp_a, check.warp_b_us);
+            let base = m.passive_model();
+            Some(reference_fitted(
+                &m,
+                &base,
+                &ramp,
+                ReferenceSource::Adapted,
+                at.to_string(),
+            ))
+        }
         DayDecision::Reuse | DayDecision::SameDay => Some(
             model
                 .clone()
@@ -612,10 +723,7 @@ pub fn day_check(
         ),
         DayDecision::Recalibrate => None,
     };
-    if check.decision != DayDecision::Recalibrate {
-        engine.guarded_rest(0, devices)?;
-    }
-    Ok((check, start))
+    Ok((check, start, ramp))
 }
 
 #[cfg(test)]

@@ -341,6 +341,7 @@ pub fn run_session(
         .flatten();
     let mut day_checked = None;
     let mut start_model = model.clone();
+    let mut check_ramp = None;
     let mut probe_before = None;
     let out = {
         let stop = estop.clone();
@@ -432,13 +433,16 @@ pub fn run_session(
                 )
             }) {
                 Err(cause) => Some(Err(cause)),
-                Ok((check, start)) => {
+                Ok((check, start, ramp)) => {
                     day_checked = Some(check);
+                    check_ramp = Some(ramp);
                     match start {
                         Some(m) => {
                             controller = build(&m)?;
                             start_model = m;
-                            None
+                            // The arm rests as between trials; a stop in it keeps the
+                            // decision (and the model it confirmed or shifted).
+                            engine.guarded_rest(0, d).err().map(Err)
                         }
                         // Calibrated again from the passive reference: the calibration
                         // ramp, like the check's, shows no target.
@@ -458,11 +462,21 @@ pub fn run_session(
         let ran = match cal {
             Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
             Some(Ok((m, report))) => {
-                // The calibration's model is the arm's passive reference from now on.
-                let m = m.with_passive_reference(
-                    crate::model::ReferenceSource::Calibrated,
-                    rfc3339_utc(std::time::SystemTime::now()),
-                );
+                // The calibration's model is the arm's passive reference from now on;
+                // after today's check it is fitted to the check's ramp, which met the
+                // arm rested (the calibration after it met an arm the ramp had tired).
+                let m = match check_ramp.as_ref() {
+                    Some(ramp) => crate::session::day_check::rested_reference(
+                        &m,
+                        ramp,
+                        crate::model::ReferenceSource::Calibrated,
+                        rfc3339_utc(std::time::SystemTime::now()),
+                    ),
+                    None => m.with_passive_reference(
+                        crate::model::ReferenceSource::Calibrated,
+                        rfc3339_utc(std::time::SystemTime::now()),
+                    ),
+                };
                 controller = build(&m)?;
                 calibrated = Some((m, report.clone()));
                 // The desired peak against what the arm reached, before trial 1.
@@ -615,10 +629,11 @@ pub fn run_session(
         _ => None,
     };
     // What the session learned, else (stopped before its first trial) the calibration
-    // or the model as today's check shifted it.
+    // or the model as today's check shifted or confirmed it (its reference stamped
+    // checked today, so a later session today is not checked again).
     let shifted = day_checked
         .as_ref()
-        .filter(|c| c.decision == DayDecision::Adapt)
+        .filter(|c| matches!(c.decision, DayDecision::Adapt | DayDecision::Reuse))
         .map(|_| start_model);
     let adapted = match controller
         .adapted_model()

@@ -393,7 +393,7 @@ pub const BINDINGS: &[Binding] = &[
         scope: Scope::Session,
         action: Action::PauseAfterTrial,
         help: "pause/resume",
-        footer: Some("pause after trial"),
+        footer: Some("pause"),
     },
     Binding {
         keys: &[Key::Char('u')],
