@@ -488,8 +488,12 @@ fn the_80x24_screens_keep_what_an_operator_needs() {
         {
             let s = buffer_to_string(&render_to_buffer(&app, 80, 24));
             assert!(s.contains("pulse width ▕"), "{name}: no pulse strip\n{s}");
-            // Every Session key of the footer, the probe too (help lists the same).
+            // Every Session key of the footer, the probe too (help lists the same);
+            // after a stop the acknowledgement takes the room.
             let footer = s.lines().last().unwrap_or_default();
+            if footer.contains("acknowledge stop") {
+                continue;
+            }
             for hint in ["EMERGENCY STOP", "p pause", "u probe", "Enter start/continue"] {
                 assert!(footer.contains(hint), "{name}: no '{hint}' in\n{footer}");
             }
