@@ -392,7 +392,10 @@ fn the_check_measures_the_rested_arm_against_a_rested_reference() {
     let first = run(
         &day1,
         &small_model(),
-        with(&["--iterations", "1", "--save-model", saved.to_str().unwrap()], &scale[..2]),
+        with(
+            &["--iterations", "1", "--save-model", saved.to_str().unwrap()],
+            &scale[..2],
+        ),
     );
     assert!(first["calibration"].is_object(), "{first}");
 
@@ -402,7 +405,10 @@ fn the_check_measures_the_rested_arm_against_a_rested_reference() {
     let c = &same["day_check"];
     let (t, g) = shifts(c);
     assert_ne!(c["decision"], "recalibrate", "{c}");
-    assert!(t.abs() <= 0.05 && g.abs() <= 0.08, "unchanged arm read {t:+.3} / {g:+.3}: {c}");
+    assert!(
+        t.abs() <= 0.05 && g.abs() <= 0.08,
+        "unchanged arm read {t:+.3} / {g:+.3}: {c}"
+    );
 
     // Moved far: calibrated again, after the check's ramp has tired the arm. The day
     // after, on the same placement, that calibration's reference reads no change.
@@ -414,14 +420,20 @@ fn the_check_measures_the_rested_arm_against_a_rested_reference() {
     let far = run(
         &moved,
         &saved,
-        with(&["--iterations", "1", "--save-model", again.to_str().unwrap()], &scale),
+        with(
+            &["--iterations", "1", "--save-model", again.to_str().unwrap()],
+            &scale,
+        ),
     );
     assert_eq!(far["day_check"]["decision"], "recalibrate", "{far}");
     let next = run(&moved, &again, with(&["--iterations", "1"], &scale));
     let c = &next["day_check"];
     let (t, g) = shifts(c);
     assert_eq!(c["decision"], "reuse", "{c}");
-    assert!(t.abs() <= 0.03 && g.abs() <= 0.05, "after a recalibration: {t:+.3} / {g:+.3}: {c}");
+    assert!(
+        t.abs() <= 0.03 && g.abs() <= 0.05,
+        "after a recalibration: {t:+.3} / {g:+.3}: {c}"
+    );
 }
 
 #[test]
@@ -478,8 +490,16 @@ fn a_reuse_decided_before_a_stop_is_kept_with_the_model() {
     )
     .unwrap();
     assert!(done.outcome.iterations.is_empty(), "stopped before trial 1");
-    let c = done.outcome.day_check.as_ref().expect("the decision is kept");
-    assert_eq!(c.decision, fes_ilc::session::day_check::DayDecision::Reuse, "{c:?}");
+    let c = done
+        .outcome
+        .day_check
+        .as_ref()
+        .expect("the decision is kept");
+    assert_eq!(
+        c.decision,
+        fes_ilc::session::day_check::DayDecision::Reuse,
+        "{c:?}"
+    );
     assert!(done.adapted, "the confirmed model is kept");
     // The record's model carries the reference as checked, stamped at the check: a
     // later session today is not checked again.

@@ -494,7 +494,12 @@ fn the_80x24_screens_keep_what_an_operator_needs() {
             if footer.contains("acknowledge stop") {
                 continue;
             }
-            for hint in ["EMERGENCY STOP", "p pause", "u probe", "Enter start/continue"] {
+            for hint in [
+                "EMERGENCY STOP",
+                "p pause",
+                "u probe",
+                "Enter start/continue",
+            ] {
                 assert!(footer.contains(hint), "{name}: no '{hint}' in\n{footer}");
             }
         }
