@@ -479,7 +479,7 @@ fn reference_fitted(
     let n = ramp.u.len().min(ramp.y.len());
     let (u, y) = (&ramp.u[..n], &ramp.y[..n]);
     if n < 2 * SMOOTH {
-        return own.with_passive_reference(source, at);
+        return model.clone().with_passive_reference_of(&own, source, at);
     }
     let end = ramp.ramp_end.clamp(1, n);
     let rise = THRESHOLD_RISE_RAD;
