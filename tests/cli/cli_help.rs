@@ -1,7 +1,7 @@
 //! Help texts: every argument described, one default controller
 //! stated once, examples, negative numbers reach the range checks.
 
-mod common;
+use crate::common;
 use common::bin;
 
 fn walk(cmd: &clap::Command, path: &str, out: &mut Vec<String>) {

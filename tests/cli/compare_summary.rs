@@ -2,7 +2,7 @@
 //! with the per-case fields (small model, short trials, so it stays fast).
 
 use serde_json::Value;
-mod common;
+use crate::common;
 use common::{bin, run_ok, tiny_model};
 
 #[test]

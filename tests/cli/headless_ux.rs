@@ -1,6 +1,6 @@
 //! Headless commands as a new operator meets them.
 
-mod common;
+use crate::common;
 use common::{bin, run_ok, tiny_model};
 use serde_json::Value;
 use std::path::Path;

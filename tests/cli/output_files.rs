@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-mod common;
+use crate::common;
 use common::*;
 
 fn stderr_of(cmd: &mut std::process::Command) -> (bool, String) {

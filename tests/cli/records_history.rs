@@ -2,7 +2,7 @@
 //! `records export --profile` over a completed and a stopped session of one person, with
 //! the dose checked by hand against the samples.
 
-mod common;
+use crate::common;
 use common::{bin, run_ok, small_model};
 use std::path::Path;
 

@@ -9,7 +9,7 @@ use fes_ilc::signal::{IterationMetrics, SessionSummary};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-mod common;
+use crate::common;
 use common::run_ok;
 use std::sync::Arc;
 

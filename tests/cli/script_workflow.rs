@@ -7,7 +7,7 @@ use fes_ilc::session::record::{RecordStatus, SessionRecord};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-mod common;
+use crate::common;
 use common::*;
 
 fn scripts_dir() -> PathBuf {

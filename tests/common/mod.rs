@@ -3,7 +3,10 @@
 //! `fes-ilc run` children, records.
 #![allow(dead_code)]
 
+pub mod avr;
+pub mod fixtures;
 pub mod fsp_wire;
+pub mod lab_tools;
 pub mod proxy;
 pub mod tui_rig;
 

@@ -28,11 +28,10 @@ use std::io::Read;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::*;
 
-#[path = "common/avr.rs"]
-mod avr;
+use crate::common::avr;
 
 /// Iterations of the session: 2 (the shortest that runs an update between trials),
 /// or `FES_FW_SESSION_ITERATIONS` (1–100) for a longer run by hand.

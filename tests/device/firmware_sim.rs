@@ -13,7 +13,7 @@
 //! The framing (`tests/common/fsp_wire.rs`) is deliberately not the crate's: an
 //! independent implementation of docs/PROTOCOL.md, checked against the golden frames.
 
-mod common;
+use crate::common;
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -109,8 +109,7 @@ const G_INFO: &str = "02 81 0B 01 01 E8 03 28 31 2E 30 F0 AE 00";
 // ---------------------------------------------------------------------------
 // Building and running the simulated board
 
-#[path = "common/avr.rs"]
-mod avr;
+use crate::common::avr;
 use avr::{build, firmware_dir};
 
 #[derive(Debug, Clone)]

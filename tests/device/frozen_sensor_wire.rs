@@ -13,7 +13,7 @@ use fes_ilc::session::sensor_watch::SensorFault;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-mod common;
+use crate::common;
 use common::proxy::{Proxy, ProxyLog, Rewrite};
 use common::*;
 

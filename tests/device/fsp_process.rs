@@ -122,8 +122,11 @@ fn kill9_host_leaves_emulator_at_zero() {
         .write(true)
         .open(&emu.path)
         .unwrap();
+    // The helper's name in this test binary: its module path without the crate's name.
+    let helper = concat!(module_path!(), "::host_child");
+    let helper = helper.split_once("::").map_or(helper, |(_, name)| name);
     let mut host = Command::new(std::env::current_exe().unwrap())
-        .args(["--ignored", "--exact", "host_child", "--nocapture"])
+        .args(["--ignored", "--exact", helper, "--nocapture"])
         .env("FSP_HOST_CHILD_PORT", &emu.path)
         .stdout(Stdio::null())
         .spawn()

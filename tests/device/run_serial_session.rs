@@ -6,7 +6,7 @@ use fes_ilc::session::events::StopCause;
 use fes_ilc::session::record::{RecordStatus, SessionRecord};
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::*;
 
 #[test]

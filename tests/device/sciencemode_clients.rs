@@ -11,7 +11,7 @@
 //! The tests are `#[ignore = "needs pysciencemode and science_mode_4"]`: run with
 //! `--include-ignored` (as CI does), they fail where the clients are missing.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};

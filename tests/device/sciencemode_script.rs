@@ -13,7 +13,7 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 
 /// A profile on `stimulator` with the emulator's goniometer stream and `current_ma`.

@@ -6,9 +6,8 @@ use fes_ilc::session::record::{SessionRecord, list_records};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-mod common;
-#[path = "common/lab_tools.rs"]
-mod lab_tools;
+use crate::common;
+use crate::common::lab_tools;
 use common::*;
 
 /// One short simulated session (2 trials of 1 s) recorded under `records`.

@@ -14,9 +14,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::Duration;
 
-mod common;
-#[path = "common/lab_tools.rs"]
-mod lab_tools;
+use crate::common;
+use crate::common::lab_tools;
 use common::*;
 use lab_tools::{python_with, script};
 

@@ -3,7 +3,7 @@
 //! pretrained — forward only, through the identification (not parked at 10 %), ending
 //! at 1 before the first trial. The same events drive the TUI's Model bar.
 
-mod common;
+use crate::common;
 use common::{bin, run_ok};
 use serde_json::Value;
 

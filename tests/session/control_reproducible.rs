@@ -1,7 +1,7 @@
 //! A headless session is reproducible from its seed: the same JSON twice (timings aside).
 
 use serde_json::Value;
-mod common;
+use crate::common;
 use common::{bin, run_ok, tiny_model};
 
 /// The session's JSON lines without the wall-clock fields.

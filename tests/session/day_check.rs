@@ -4,7 +4,7 @@
 //! calibrates again before trial 1. The decision and its numbers are in the JSON
 //! output, in `summary.json` and in `records history`.
 
-mod common;
+use crate::common;
 use common::{bin, run_ok, small_model};
 use std::path::{Path, PathBuf};
 

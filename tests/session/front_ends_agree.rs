@@ -11,7 +11,7 @@ use fes_ilc::workflow::{self, WorkflowCommand, WorkflowConfig, WorkflowEvent, Wo
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 
 const SEED: &str = "7";

@@ -2,7 +2,7 @@
 //! that overshoots on purpose, calibration on a very-low-threshold arm, and a second
 //! session that starts from the calibrated model without calibrating again.
 
-mod common;
+use crate::common;
 
 use common::{bin, run_ok, small_model};
 use fes_ilc::control::{ControlUpdate, IterativeController, Limiter, TrialData};
@@ -13,7 +13,7 @@ use fes_ilc::session::calibration::{CalibrationConfig, calibrate};
 use fes_ilc::session::{Devices, EmergencyStop, SessionConfig, SessionEngine, SessionEvent};
 use fes_ilc::signal::Trajectory;
 
-const VERY_LOW: &str = include_str!("../assets/subjects/very-low-threshold-light.toml");
+const VERY_LOW: &str = include_str!("../../assets/subjects/very-low-threshold-light.toml");
 
 /// The sensor zeroed on the relaxed arm, as every session begins (nothing stimulated).
 fn zero(dev: &mut Devices) -> f64 {

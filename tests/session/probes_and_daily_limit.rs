@@ -1,7 +1,7 @@
 //! Unassisted probe trials (output off, the person follows the target alone) and the
 //! daily stimulation limit counted from today's records.
 
-mod common;
+use crate::common;
 use common::{bin, run_ok, small_model};
 use std::path::{Path, PathBuf};
 

@@ -4,7 +4,7 @@
 //! (calibration, first trial from below, fatigue and noise on): the session lengthens
 //! its rests and the final trials track; with the rests held fixed they do not.
 
-mod common;
+use crate::common;
 
 use common::{bin, only_record, run_ok};
 use std::path::PathBuf;

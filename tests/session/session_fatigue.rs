@@ -3,7 +3,7 @@
 //! `run --json`, in the text output and in the record's summary — and a well-tracked
 //! session (unimpaired-1 bell:50) or the same arm without fatigue does not.
 
-mod common;
+use crate::common;
 use common::{bin, only_record, run_ok};
 use serde_json::Value;
 use std::path::PathBuf;

@@ -5,8 +5,7 @@ use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{
     Output, Overlay, PickerKind, PromptKind, Screen, SessionPhase, Step, UiCommand,
 };
-#[path = "common/fixtures.rs"]
-mod fixtures;
+use crate::common::fixtures;
 use fes_ilc::tui::{App, Theme};
 use fes_ilc::tui::{Msg, update};
 use fixtures::session_events;

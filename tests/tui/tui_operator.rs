@@ -16,7 +16,7 @@ use fes_ilc::workflow::{self, WorkflowConfig, WorkflowEvent};
 use ratatui::crossterm::event::KeyCode;
 use std::time::Duration;
 
-mod common;
+use crate::common;
 use common::tui_rig::Rig;
 
 fn rig(store: ProfileStore, tmp: &std::path::Path) -> Rig {

@@ -17,7 +17,7 @@ use fes_ilc::workflow::{self, WorkflowCommand, WorkflowConfig};
 use ratatui::crossterm::event::KeyCode;
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::tui_rig::Rig;
 use common::*;
 

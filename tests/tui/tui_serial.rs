@@ -16,7 +16,7 @@ use fes_ilc::workflow::{self, WorkflowConfig};
 use ratatui::crossterm::event::KeyCode;
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::tui_rig::Rig;
 use common::*;
 

@@ -4,8 +4,7 @@
 
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
-#[path = "common/fixtures.rs"]
-mod fixtures;
+use crate::common::fixtures;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};
 use fes_ilc::tui::{Msg, update};
