@@ -1,6 +1,6 @@
 #!/bin/sh
 # Install the AVR toolchain and simavr needed to build the stimulator firmware
-# (assets/firmware) and run its simulator tests (tests/firmware_sim.rs).
+# (assets/firmware) and run its simulator tests (tests/device/firmware_sim.rs).
 # Non-interactive and idempotent: safe to run repeatedly. Needs root (or sudo).
 set -eu
 export DEBIAN_FRONTEND=noninteractive

@@ -1,6 +1,6 @@
 #!/bin/sh
 # The independent ScienceMode hosts the client tests drive the emulators with
-# (tests/sciencemode_clients.rs): pysciencemode (RehaStim2) and science_mode_4 (P24),
+# (tests/device/sciencemode_clients.rs): pysciencemode (RehaStim2) and science_mode_4 (P24),
 # pinned, in a virtual environment under the repository (.ci/venv).
 # Idempotent: an existing venv with both packages is kept.
 set -eu
