@@ -1,9 +1,9 @@
 //! `fes-ilc compare --json`: the summary has every controller × subject × trajectory case
 //! with the per-case fields (small model, short trials, so it stays fast).
 
-use serde_json::Value;
 use crate::common;
 use common::{bin, run_ok, tiny_model};
+use serde_json::Value;
 
 #[test]
 fn compare_summary_has_all_60_cases() {

@@ -1,5 +1,5 @@
 //! Building the stimulator firmware and its simavr harness for the firmware-in-the-loop
-//! tests (`tests/firmware_sim.rs`, `tests/firmware_session.rs`), shared by `#[path]`.
+//! tests (`tests/device/firmware_sim.rs`, `tests/device/firmware_session.rs`), as `common::avr`.
 //!
 //! The tests are `#[ignore = "needs avr-gcc and simavr"]`; run with `--include-ignored`
 //! (as CI does), [`build`] fails them where avr-gcc, avr-libc or libsimavr are missing.

@@ -1,6 +1,6 @@
 //! Synthetic data for the TUI tests, snapshots and the render benchmark: a fake session as
-//! a [`SessionEvent`] stream and filled view models. Not part of the library: included by
-//! path (`#[path = "common/fixtures.rs"] mod fixtures;`).
+//! a [`SessionEvent`] stream and filled view models. Not part of the library: a module of
+//! the tests' `common`, included by `#[path]` in the render benchmark.
 #![allow(dead_code)]
 
 use fes_ilc::session::SessionEvent;

@@ -2,7 +2,7 @@
 //! and the board's decoders with random and mutated byte streams.
 //!
 //! Fuzz size: `FSP_FUZZ_STREAMS` (default 200 000 per decoder), e.g. a million per decoder:
-//! `FSP_FUZZ_STREAMS=1000000 cargo test --release --test fsp_golden fuzz -- --nocapture`.
+//! `FSP_FUZZ_STREAMS=1000000 cargo test --release --test device fsp_golden::fuzz -- --nocapture`.
 
 use std::io::{Read, Write};
 use std::time::Duration;

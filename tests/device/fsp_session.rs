@@ -26,6 +26,8 @@ impl Clock for WallClock {
 
 #[test]
 fn ten_iteration_session_through_the_emulator() {
+    // A real-time session: not beside this binary's other real-time rigs.
+    let _g = crate::common::serial_lock();
     let core = EmulatorCore::with_subject("stroke-1", 11, EmulatorConfig::default()).unwrap();
     let emu = PtyEmulator::spawn(core).unwrap();
     let mut stim = FspStimulator::open(emu.path()).unwrap();

@@ -5,7 +5,7 @@
 //! (every sequential path) and on two (the parallel ones).
 //!
 //! Regenerate the fixture (only when the method changes on purpose):
-//! `FES_ILC_WRITE_FIXTURE=1 cargo test --release --test between_update`.
+//! `FES_ILC_WRITE_FIXTURE=1 cargo test --release --test model -- between_update::`.
 
 use fes_ilc::control::factory::{self, ControllerGains};
 use fes_ilc::control::{Limiter, TrialData};

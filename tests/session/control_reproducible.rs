@@ -1,8 +1,8 @@
 //! A headless session is reproducible from its seed: the same JSON twice (timings aside).
 
-use serde_json::Value;
 use crate::common;
 use common::{bin, run_ok, tiny_model};
+use serde_json::Value;
 
 /// The session's JSON lines without the wall-clock fields.
 fn session(model: &std::path::Path, controller: &str, seed: &str) -> Vec<Value> {

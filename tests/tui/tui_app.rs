@@ -1,11 +1,11 @@
 //! `update` with keys and events: emergency stop from every screen and popup, quit
 //! safety, acknowledgement, and a synthetic 3-iteration session.
 
+use crate::common::fixtures;
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{
     Output, Overlay, PickerKind, PromptKind, Screen, SessionPhase, Step, UiCommand,
 };
-use crate::common::fixtures;
 use fes_ilc::tui::{App, Theme};
 use fes_ilc::tui::{Msg, update};
 use fixtures::session_events;

@@ -1,7 +1,7 @@
 //! End-to-end tests of the real `fes-ilc` binary in tmux: the demo is started
 //! in a detached 120×40 tmux session, the screen is read with `capture-pane`, keys are
-//! sent with `send-keys`. Skipped (with a message) when tmux is missing and `CI` is
-//! unset; `.ci/run` installs tmux.
+//! sent with `send-keys`. The tests are `#[ignore = "needs tmux"]`: `--include-ignored`
+//! (as `.ci/run`, which installs tmux) runs them, and they fail where tmux is missing.
 //!
 //! The model cache is an isolated temp dir, pre-seeded once with
 //! `fes-ilc pretrain --subjects unimpaired-1 --signals 100 --out DIR/<cache name>` so the
@@ -9,14 +9,11 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::{Mutex, OnceLock};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_fes-ilc");
 const SIGNALS: usize = 100;
-
-/// One demo at a time: the machine is small and shared.
-static SERIAL: Mutex<()> = Mutex::new(());
 
 /// The turn of one tmux test (one at a time). These tests are `#[ignore = "needs tmux"]`:
 /// run with `--include-ignored` (as CI does), they fail where tmux is missing.
@@ -26,7 +23,9 @@ fn one_tmux_test() -> std::sync::MutexGuard<'static, ()> {
         .output()
         .is_ok_and(|o| o.status.success());
     assert!(ok, "tmux is not installed (.ci/run installs it)");
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+    // One demo at a time, and none beside this binary's other real-time rigs: the
+    // machine is small and shared.
+    crate::common::serial_lock()
 }
 
 /// The pre-seeded model cache directory (shared by the tests of this file).
@@ -382,7 +381,7 @@ fn new_session_from_the_summary_waits_for_enter() {
 }
 
 /// Bytes written to the terminal per second during a running trial (target ≤ 20 KB/s).
-/// `cargo test --release --test tui_e2e -- --ignored --nocapture terminal_bytes`
+/// `cargo test --release --test tui -- --ignored --nocapture tui_e2e::terminal_bytes`
 /// (`FES_ILC_E2E_SPEED` sets the demo speed, default 1).
 #[test]
 #[ignore = "measurement: prints bytes/s through a pty"]
@@ -390,7 +389,7 @@ fn terminal_bytes_per_second_during_a_trial() {
     use std::io::Read;
     use std::os::fd::{FromRawFd, OwnedFd};
     use std::os::unix::process::CommandExt;
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _one = crate::common::serial_lock();
     let speed = std::env::var("FES_ILC_E2E_SPEED").unwrap_or_else(|_| "1".into());
     let rec = tempfile::tempdir().unwrap();
     let ws = libc::winsize {

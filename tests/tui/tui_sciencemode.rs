@@ -1,5 +1,5 @@
 //! The TUI on a RehaStim2 and a RehaMove3 profile against the ScienceMode emulators, in
-//! real time (as `tests/tui_serial.rs` does for FSP/1: keys through [`update`],
+//! real time (as `tui_serial.rs` does for FSP/1: keys through [`update`],
 //! the real workflow thread, only the terminal left out): during the electrode check's
 //! ramp, Space and a panic each put the protocol's stop command on the wire. Each case
 //! prints the time from the key (or the panic) to the stop frame (`--nocapture`).

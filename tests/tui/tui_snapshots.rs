@@ -2,9 +2,9 @@
 //! STOPPED banner, help, quit confirmation, demo banner and NO_COLOR rendering, and
 //! resize safety down to tiny sizes.
 
+use crate::common::fixtures;
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
-use crate::common::fixtures;
 use fes_ilc::tui::glue::replay_from_record;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};

@@ -2,9 +2,9 @@
 //! output is 0, no "zeroed" before zeroing, no "stimulation is on" at 0 µs, a session
 //! clock per session, stopped sessions shown as stopped.
 
+use crate::common::fixtures;
 use fes_ilc::session::{SessionEvent, StopCause};
 use fes_ilc::tui::app::{Overlay, Step, ZeroingResult};
-use crate::common::fixtures;
 use fes_ilc::tui::render::{buffer_to_string, render_to_buffer};
 use fes_ilc::tui::{App, Theme};
 use fes_ilc::tui::{Msg, update};
