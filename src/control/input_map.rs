@@ -124,6 +124,11 @@ pub struct Robust {
 /// Range of the expected muscle gain the drift compensation may assume.
 pub const DRIFT_RANGE: (f64, f64) = (0.7, 1.1);
 
+/// The share of the desired movement (by ⟨y_d, y_d⟩) that must be free of the overshoot
+/// guard and of the input's maximum for a trial the guard cut to update the drift
+/// estimate.
+pub const DRIFT_MIN_SHARE: f64 = 0.5;
+
 /// How far past the largest pulse width seen so far an input may go (µs per trial).
 pub const EXPLORE_US: f64 = 100.0;
 
@@ -319,12 +324,8 @@ impl RobustMap {
     }
 
     /// The drift integrator of [`Robust::fatigue_drift`].
-    fn track_drift(
-        &mut self,
-        desired: &[f64],
-        applied: &[f64],
-        measured: &[f64],
-    ) -> Option<String> {
+    fn track_drift(&mut self, t: &TrialData<'_>) -> Option<String> {
+        let (desired, applied, measured) = (t.desired_rad, t.applied_us, t.measured_rad);
         // From trial 2 on: the first trial's shortfall is the model's, which the ILC
         // step itself corrects (`history` holds the trials before this one).
         if !self.robust.fatigue_drift || self.history.is_empty() {
@@ -346,12 +347,31 @@ impl RobustMap {
                 usable[lo.min(hi)..hi].iter_mut().for_each(|u| *u = false);
             }
         }
-        let (mut dd, mut yd) = (0.0, 0.0);
+        // Where the overshoot guard shaped the input (and while the arm recovered from the
+        // cut) the shortfall is the guard's, not the muscle's: counted as fatigue it asks
+        // for more input, which the guard cuts again (a steep, lightly damped arm the guard
+        // cut in every trial read tracking gains of 0.58–0.74, and its expected muscle gain
+        // fell to 0.80 while the guard's episodes grew).
+        let guarded = |k: usize| t.guarded.get(k).copied().unwrap_or(false);
+        let (mut all, mut dd, mut yd) = (0.0, 0.0, 0.0);
         for (k, ok) in usable.iter().enumerate() {
-            if *ok {
+            all += desired[k] * desired[k];
+            if *ok && !guarded(k) {
                 dd += desired[k] * desired[k];
                 yd += desired[k] * measured[k];
             }
+        }
+        let cut = (0..usable.len()).any(guarded);
+        if cut && dd < DRIFT_MIN_SHARE * all {
+            // Too little of the movement says anything about the muscle: no new shortfall,
+            // so the estimate leaks back towards 1 (a held estimate below 1 would go on
+            // raising every next input through the anti-windup base).
+            self.drift = self.drift.sqrt().clamp(DRIFT_RANGE.0, DRIFT_RANGE.1);
+            return Some(format!(
+                "fatigue drift: {:.0} % of the movement free of the guard and the maximum, no new estimate; expected muscle gain {:.3}",
+                100.0 * dd / all.max(1e-12),
+                self.drift
+            ));
         }
         if dd <= 1e-9 || !yd.is_finite() {
             return None;
@@ -373,7 +393,7 @@ impl InputMap for RobustMap {
         self.inner.model()
     }
     fn learn(&mut self, t: &TrialData<'_>) -> Option<String> {
-        let drift = self.track_drift(t.desired_rad, t.applied_us, t.measured_rad);
+        let drift = self.track_drift(t);
         let rest = self.learn_model(t);
         match (drift, rest) {
             (Some(a), Some(b)) => Some(format!("{b}; {a}")),
@@ -489,5 +509,45 @@ mod tests {
         for (a, b) in u.iter().zip(&back) {
             assert!((a - b).abs() < 1e-6, "{a} µs → {b} µs");
         }
+    }
+
+    fn trial_with<'a>(d: &'a [f64], u: &'a [f64], y: &'a [f64], g: &'a [bool]) -> TrialData<'a> {
+        TrialData {
+            desired_rad: d,
+            applied_us: u,
+            measured_rad: y,
+            guarded: g,
+        }
+    }
+
+    #[test]
+    fn a_shortfall_the_guard_caused_is_not_taken_for_fatigue() {
+        // Two trials of a bell the arm follows at 0.7 of the desired angle. Where that
+        // shortfall is the muscle's the drift estimate falls; where the guard shaped most
+        // of the movement (and the arm fell after its cut) it is left as it was.
+        let d: Vec<f64> = (0..400)
+            .map(|k| 0.8 * (-((k as f64 - 200.0) / 60.0).powi(2)).exp())
+            .collect();
+        let y: Vec<f64> = d.iter().map(|v| 0.7 * v).collect();
+        // Not on a plateau at its maximum (the limiter's samples are left out anyway).
+        let u: Vec<f64> = (0..d.len()).map(|k| 150.0 + 0.5 * k as f64).collect();
+        let free = vec![false; d.len()];
+        let mut guarded = free.clone();
+        guarded[120..300].iter_mut().for_each(|g| *g = true);
+
+        let mut tiring = map();
+        tiring.robust.fatigue_drift = true;
+        let mut cut = map();
+        cut.robust.fatigue_drift = true;
+        for _ in 0..2 {
+            tiring.learn(&trial_with(&d, &u, &y, &free));
+            cut.learn(&trial_with(&d, &u, &y, &guarded));
+        }
+        assert!(
+            tiring.drift < 0.95,
+            "a muscle shortfall: drift {}",
+            tiring.drift
+        );
+        assert_eq!(cut.drift, 1.0, "a guard's shortfall");
     }
 }

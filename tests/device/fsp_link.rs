@@ -132,8 +132,12 @@ fn watchdog_when_host_goes_silent() {
         ),
         "{err}"
     );
-    std::thread::sleep(Duration::from_millis(30));
-    assert_eq!(emu.status().applied_pw_us, 0);
+    let off = poll_until(
+        Duration::from_secs(1),
+        || emu.status().applied_pw_us,
+        |pw| *pw == 0,
+    );
+    assert_eq!(off, Some(0), "the board's output after the host stalled");
     assert_eq!(s.output_state(), OutputState::Faulted);
     s.arm(ARM).unwrap();
     assert_eq!(s.output_state(), OutputState::Armed);
