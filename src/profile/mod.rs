@@ -258,7 +258,7 @@ pub struct SessionDefaults {
     /// Unassisted probe trials without a protocol: `none` (default), `before`,
     /// `after` or `both`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub probes: Option<crate::session::probe::ProbePolicy>,
+    pub probes: Option<protocol::ProbePolicy>,
 }
 
 impl SessionDefaults {

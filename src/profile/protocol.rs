@@ -3,10 +3,55 @@
 //! probe trials run. Two ship with fes-ilc (`paper`, `southampton`); a user's own live
 //! in the profiles folder's `protocols/NAME.toml` or in any file.
 
-use crate::session::probe::ProbePolicy;
 use crate::signal::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+
+/// When a session runs probes (a profile's or a protocol's `probes`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ProbePolicy {
+    #[default]
+    None,
+    Before,
+    After,
+    Both,
+}
+
+impl ProbePolicy {
+    pub fn before(self) -> bool {
+        matches!(self, ProbePolicy::Before | ProbePolicy::Both)
+    }
+    pub fn after(self) -> bool {
+        matches!(self, ProbePolicy::After | ProbePolicy::Both)
+    }
+}
+
+impl std::fmt::Display for ProbePolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ProbePolicy::None => "none",
+            ProbePolicy::Before => "before",
+            ProbePolicy::After => "after",
+            ProbePolicy::Both => "both",
+        })
+    }
+}
+
+impl std::str::FromStr for ProbePolicy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(ProbePolicy::None),
+            "before" => Ok(ProbePolicy::Before),
+            "after" => Ok(ProbePolicy::After),
+            "both" => Ok(ProbePolicy::Both),
+            _ => Err(format!(
+                "probes '{s}': expected none, before, after or both"
+            )),
+        }
+    }
+}
 
 /// The protocols that ship with fes-ilc (name, TOML text).
 pub const SHIPPED: [(&str, &str); 2] = [
