@@ -65,8 +65,8 @@ fn main() -> anyhow::Result<()> {
     let tmp = std::env::temp_dir().join(format!("day-check-study-{}", std::process::id()));
     let args_for = |subject: &str, seed: u64, iterations: usize, record: bool| {
         let mut w = Wrap::parse_from(["x", "--subject", subject, "--trajectory", &trajectory]);
-        w.run.seed = seed;
-        w.run.iterations = iterations;
+        w.run.session.seed = seed;
+        w.run.session.iterations = iterations;
         if record {
             w.run.record = Some(tmp.join(format!("{seed}-{}", subject.replace('/', "_"))));
         }

@@ -171,8 +171,8 @@ fn main() -> anyhow::Result<()> {
             "--seed",
             seed,
         ]);
-        w.run.controller = ctl.parse().expect("a controller");
-        w.run.iterations = iterations;
+        w.run.session.controller = ctl.parse().expect("a controller");
+        w.run.session.iterations = iterations;
         if let Ok(a) = std::env::var("SWEEP_UNREACHABLE") {
             w.run.unreachable = clap::ValueEnum::from_str(&a, true)
                 .expect("SWEEP_UNREACHABLE: stop, keep or scale");
@@ -181,7 +181,7 @@ fn main() -> anyhow::Result<()> {
             .ok()
             .and_then(|s| s.parse().ok())
         {
-            w.run.rest_s = r;
+            w.run.session.rest_s = r;
         }
         w.run
     };
@@ -202,7 +202,11 @@ fn main() -> anyhow::Result<()> {
             };
             let prof = run_profile(&a, &p).expect("profile");
             let r = &prof.range_of_motion;
-            if a.trajectory.check_within(r.min_deg, r.max_deg).is_err() {
+            if a.session
+                .trajectory
+                .check_within(r.min_deg, r.max_deg)
+                .is_err()
+            {
                 return row(None);
             }
             let max_us = f64::from(prof.stimulation.max_pw_us);
@@ -230,7 +234,7 @@ fn main() -> anyhow::Result<()> {
             if n.is_multiple_of(50) {
                 eprintln!("{n}/{} sessions", cases.len());
             }
-            let desired_peak_deg = a.trajectory.extent_deg().map_or(f64::NAN, |e| e.1);
+            let desired_peak_deg = a.session.trajectory.extent_deg().map_or(f64::NAN, |e| e.1);
             match res {
                 Ok(done) => {
                     let out = done.outcome;
@@ -249,7 +253,7 @@ fn main() -> anyhow::Result<()> {
                         trials_peak_deg: peaks.trials_deg,
                         desired_peak_deg,
                         margin_deg: a.overshoot_margin_deg,
-                        last_rest_s: out.rest_changes.last().map_or(a.rest_s, |r| r.to_s),
+                        last_rest_s: out.rest_changes.last().map_or(a.session.rest_s, |r| r.to_s),
                     }))
                 }
                 Err(e) => row(Some(Ran {
@@ -266,7 +270,7 @@ fn main() -> anyhow::Result<()> {
                     trials_peak_deg: peaks.trials_deg,
                     desired_peak_deg,
                     margin_deg: a.overshoot_margin_deg,
-                    last_rest_s: a.rest_s,
+                    last_rest_s: a.session.rest_s,
                 })),
             }
         })

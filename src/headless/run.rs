@@ -115,24 +115,11 @@ pub struct RunArgs {
 }
 
 /// `run`'s shared options read as its own (`a.trajectory`, `a.iterations`).
-impl std::ops::Deref for RunArgs {
-    type Target = SessionArgs;
-    fn deref(&self) -> &SessionArgs {
-        &self.session
-    }
-}
-
-impl std::ops::DerefMut for RunArgs {
-    fn deref_mut(&mut self) -> &mut SessionArgs {
-        &mut self.session
-    }
-}
-
 impl RunArgs {
     /// Whether this session is for a person the model was not pretrained on.
     pub fn is_new_subject(&self) -> bool {
         self.new_subject
-            || crate::workflow::calibrate::person_of(&self.device, &self.subject)
+            || crate::workflow::calibrate::person_of(&self.device, &self.session.subject)
                 == crate::workflow::calibrate::Person::New
     }
 
@@ -147,7 +134,7 @@ impl RunArgs {
         if self.is_new_subject() {
             return Self::model_config_for("", self.pretrain_signals);
         }
-        Self::model_config_for(&self.subject, self.pretrain_signals)
+        Self::model_config_for(&self.session.subject, self.pretrain_signals)
     }
 
     /// The pretraining `run --subject SUBJECT` uses when no `--model` is given: the
@@ -195,7 +182,8 @@ impl RunArgs {
         // refused now, not by a range stop.
         let prof = run_profile(self, &params)?;
         let r = &prof.range_of_motion;
-        self.trajectory
+        self.session
+            .trajectory
             .check_within(r.min_deg, r.max_deg)
             .map_err(|m| anyhow::anyhow!("--{m}"))?;
         Ok((params, spec))
@@ -287,7 +275,7 @@ pub fn session_plan(
     plan.person = if a.is_new_subject() {
         Person::New
     } else {
-        Person::Builtin(a.subject.clone())
+        Person::Builtin(a.session.subject.clone())
     };
     plan.overshoot_margin_deg = a.overshoot_margin_deg;
     plan.unreachable = a.unreachable;
@@ -309,7 +297,7 @@ pub fn run_bench(
     params: &SubjectParams,
     estop: &EmergencyStop,
 ) -> anyhow::Result<Bench> {
-    let mut settings = BenchSettings::new("run", a.seed);
+    let mut settings = BenchSettings::new("run", a.session.seed);
     settings.records = a.record.clone();
     settings.lsl = a.lsl;
     Ok(Bench::new(
@@ -405,7 +393,7 @@ pub fn run_session_with(
 ) -> anyhow::Result<SessionDone> {
     let mut bench = run_bench(a, params, estop)?;
     bench.use_model(model.clone());
-    attach_devices(&mut bench, params, a.seed, !a.no_fatigue)?;
+    attach_devices(&mut bench, params, a.session.seed, !a.no_fatigue)?;
     let plan = session_plan(a, &bench.profile, gains)?;
     zero_and_run(&mut bench, &plan, sink)
 }
@@ -446,7 +434,7 @@ pub fn run(mut a: RunArgs, folders: &crate::workflow::Folders) -> anyhow::Result
     crate::session::safety::install_headless_stop_paths(&estop)?;
     let mut bench = run_bench(&a, &params, &estop)?;
     bench.settings.models_dir = folders.models.clone();
-    let source = match &a.model {
+    let source = match &a.session.model {
         Some(p) => ModelSource::File(p.clone()),
         None => {
             let cfg = a.pretrain_config();
@@ -463,7 +451,7 @@ pub fn run(mut a: RunArgs, folders: &crate::workflow::Folders) -> anyhow::Result
     // The model first: a stimulator is connected only when the session is about to run
     // (an idle link during a long pretraining would only trip the board's watchdog).
     obtain_model(&mut bench, &source, &mut |ev| print_model_notes(rep, &ev))?;
-    attach_devices(&mut bench, &params, a.seed, !a.no_fatigue)?;
+    attach_devices(&mut bench, &params, a.session.seed, !a.no_fatigue)?;
     let model_hash = bench.model().map(|m| m.content_hash());
     let started = std::time::Instant::now();
     if !a.json {
@@ -480,7 +468,7 @@ pub fn run(mut a: RunArgs, folders: &crate::workflow::Folders) -> anyhow::Result
         };
         println!(
             "{who} · controller {} · trajectory {} · {} iterations · seed {}",
-            a.controller, a.trajectory, a.iterations, a.seed
+            a.session.controller, a.session.trajectory, a.session.iterations, a.session.seed
         );
         println!("iteration     MSE rad²  RMSE (°)  max |e| (°)  ‖e‖/‖y_d‖");
     }
@@ -509,10 +497,10 @@ pub fn run(mut a: RunArgs, folders: &crate::workflow::Folders) -> anyhow::Result
     let summary = json!({
         "event": "summary",
         "subject": params.name,
-        "controller": a.controller,
+        "controller": a.session.controller,
         "controller_description": description,
-        "trajectory": a.trajectory.to_string(),
-        "seed": a.seed,
+        "trajectory": a.session.trajectory.to_string(),
+        "seed": a.session.seed,
         "iterations": out.iterations.len(),
         "completed": out.completed(),
         "stopped": out.stopped.as_ref().map(|c| c.to_string()),
