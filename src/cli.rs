@@ -26,9 +26,9 @@ Examples:
 #[command(
     name = "fes-ilc",
     version,
-    about = "FES of the biceps with a Hammerstein model and iterative learning control (NOILC by default)",
+    about = "FES of the biceps with a Hammerstein model and iterative learning control (NPOILC by default)",
     long_about = "FES of the biceps with a Hammerstein model and iterative learning control: \
-norm-optimal ILC (NOILC) by default, the paper's NPOILC with `--controller npoilc`.\n\n`fes-ilc` without a subcommand opens the app: the guided workflow (profile, \
+NPOILC by default (the paper's method, made robust), norm-optimal ILC (NOILC) with `--controller noilc`.\n\n`fes-ilc` without a subcommand opens the app: the guided workflow (profile, \
 zeroing, electrode check, model, sessions) in the terminal.",
     after_help = EXAMPLES
 )]

@@ -57,6 +57,23 @@ fn the_default_controller_is_stated_once_and_is_the_profiles_default() {
             "{args:?}: {line}"
         );
     }
+    // The prose of the top-level help names the same default.
+    let top = help(&[]);
+    let default_named = format!("{} by default", d.name().to_uppercase());
+    let default_named_paren = format!("{}) by default", d.name().to_uppercase());
+    assert!(
+        top.contains(&default_named) || top.contains(&default_named_paren),
+        "the top-level help does not say {default_named}:\n{top}"
+    );
+    for other in ["NOILC", "NPOILC", "PPOILC", "PDILC"] {
+        if other != d.name().to_uppercase() {
+            assert!(
+                !top.contains(&format!("{other} by default"))
+                    && !top.contains(&format!("({other}) by default")),
+                "the top-level help names {other} as the default:\n{top}"
+            );
+        }
+    }
     let p = fes_ilc::profile::Profile::new_sim("S-1", "stroke-1", fes_ilc::profile::ArmSide::Left)
         .unwrap();
     assert_eq!(
