@@ -8,8 +8,8 @@
 //! slope over the last [`SLOPE_SAMPLES`], robust to the goniometer's noise), against
 //! the higher of the desired angle now and [`LOOKAHEAD_S`] ahead. Two levels:
 //!
-//! * **Cut** when the predicted angle is more than [`CUT_FRACTION`] × margin above
-//!   desired: the width is capped half-way down to the motor threshold the calibration
+//! * **Cut** when the predicted angle has been more than [`CUT_FRACTION`] × margin above
+//!   desired for [`CUT_PERSIST_SAMPLES`] in a row: the width is capped half-way down to the motor threshold the calibration
 //!   measured (on a steep recruitment curve a 10 % cut is still nearly full force), and
 //!   cut the same way again every [`LAG_SAMPLES`] while the prediction stays over and
 //!   the arm still rises.
@@ -44,6 +44,8 @@ pub const CATCH_SHARE: f64 = 0.5;
 pub const CUT_SPANS: f64 = 0.25;
 /// Samples between two cuts of one episode (0.25 s at 100 Hz: the arm's lag).
 pub const LAG_SAMPLES: usize = 25;
+/// Samples the prediction must stay over the cut level before a cut (30 ms at 100 Hz).
+pub const CUT_PERSIST_SAMPLES: usize = 3;
 /// Samples the angle may stay over the margin before the guard ends the trial.
 pub const END_SAMPLES: usize = 30;
 /// Cap growth once back, in recruitment spans per second.
@@ -107,6 +109,8 @@ pub struct OvershootGuard {
     catch_us: f64,
     /// Switch-offs in the running episode.
     offs: usize,
+    /// Samples in a row the prediction has been over the cut level (not yet an episode).
+    pending: usize,
     recent: std::collections::VecDeque<f64>,
     /// Guard episodes so far (one per crossing of the cut level).
     pub episodes: usize,
@@ -137,6 +141,7 @@ impl OvershootGuard {
             episode_start_us: 0.0,
             catch_us: 0.0,
             offs: 0,
+            pending: 0,
             recent: Default::default(),
             episodes: 0,
             samples_over: 0,
@@ -166,6 +171,7 @@ impl OvershootGuard {
         self.since_cut = 0;
         self.over_run = 0;
         self.ended = false;
+        self.pending = 0;
         self.hint = None;
         self.recent.clear();
     }
@@ -257,6 +263,19 @@ impl OvershootGuard {
             self.over_run = 0;
         }
         let starts = self.level == Level::Free;
+        let off_pred = self.margin_rad + OFF_ABOVE_MARGIN_DEG.to_radians();
+        if starts {
+            // A cut on the prediction alone waits until it has held for
+            // [`CUT_PERSIST_SAMPLES`]: one noisy sample near a peak, with the slope it
+            // lends, is no reason to drop the output. A switch-off never waits.
+            let cut_only = excess_pred > CUT_FRACTION * self.margin_rad
+                && excess_pred <= off_pred
+                && excess_now <= self.margin_rad;
+            self.pending = if cut_only { self.pending + 1 } else { 0 };
+            if cut_only && self.pending < CUT_PERSIST_SAMPLES {
+                return None;
+            }
+        }
         let hold = sent_us.max(0.0);
         if starts && excess_pred > CUT_FRACTION * self.margin_rad {
             self.episode_start_us = hold;
@@ -264,7 +283,6 @@ impl OvershootGuard {
             self.offs = 0;
             self.episodes += 1;
         }
-        let off_pred = self.margin_rad + OFF_ABOVE_MARGIN_DEG.to_radians();
         if excess_now > self.margin_rad || excess_pred > off_pred {
             // Off: the activation still rising would carry the arm past the margin.
             // Back from an "off" between the threshold and the cut: near the width that
@@ -389,18 +407,29 @@ mod tests {
         g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
         let d = 0.5;
         let deg = |x: f64| x.to_radians();
-        // Settled near desired: nothing.
+        // Settled 3° over desired: nothing.
         for _ in 0..12 {
-            assert_eq!(g.observe(d + deg(1.0), d, d, 250.0), None);
+            assert_eq!(g.observe(d + deg(3.0), d, d, 250.0), None);
         }
         assert_eq!(g.limit(250.0, 250.0), 250.0);
-        // Rising at 25°/s from 2° over: predicted 9.5° over → cut by a quarter span.
-        let mut y = d + deg(2.0);
+        // Rising at 10°/s from 3° over: the prediction (3° ahead) passes the cut level,
+        // 8° over, at 5°; once it has stayed over for the persistence time, a cut by a
+        // quarter span.
+        let mut y = d + deg(3.0);
         let mut cap = None;
-        for _ in 0..3 {
-            y += deg(0.25);
-            cap = cap.or(g.observe(y, d, d, 260.0));
+        let mut waited = 0;
+        while cap.is_none() && y < d + deg(7.0) {
+            y += deg(0.1);
+            cap = g.observe(y, d, d, 260.0);
+            if cap.is_none() {
+                waited = waited.max(g.pending);
+            }
         }
+        assert_eq!(
+            waited,
+            CUT_PERSIST_SAMPLES - 1,
+            "cut after the persistence time"
+        );
         let cut = 260.0 - CUT_SPANS * 70.0;
         assert_eq!(cap, Some(cut));
         assert_eq!(g.episodes, 1);
@@ -481,6 +510,32 @@ mod tests {
         g.new_trial();
         assert!(!g.ended());
         assert_eq!(g.limit(300.0, 0.0), 300.0);
+    }
+
+    #[test]
+    fn one_noisy_sample_over_the_cut_level_does_not_cut_a_prediction_that_holds_does() {
+        // Near a peak, 4° over and rising slowly; one goniometer sample 0.6° high lends
+        // the slope enough to put the prediction just over the cut level.
+        let mut g = OvershootGuard::new(10.0);
+        g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
+        let d = 1.0;
+        let deg = |x: f64| x.to_radians();
+        let mut y = d + deg(3.0);
+        for _ in 0..SLOPE_SAMPLES {
+            y += deg(0.1);
+            assert_eq!(g.observe(y, d, d, 260.0), None);
+        }
+        assert_eq!(g.observe(y + deg(0.6), d, d, 260.0), None, "one sample");
+        assert_eq!(g.episodes, 0);
+        assert_eq!(g.limit(260.0, 260.0), 260.0);
+        // A prediction that stays over for the persistence time is cut.
+        let mut cut = None;
+        for _ in 0..CUT_PERSIST_SAMPLES {
+            y += deg(0.3);
+            cut = cut.or(g.observe(y, d, d, 260.0));
+        }
+        assert_eq!(cut, Some(260.0 - CUT_SPANS * 70.0));
+        assert_eq!(g.episodes, 1);
     }
 
     #[test]
