@@ -9,10 +9,11 @@
 //! the higher of the desired angle now and [`LOOKAHEAD_S`] ahead. Two levels:
 //!
 //! * **Cut** when the predicted angle has been more than [`CUT_FRACTION`] × margin above
-//!   desired for [`CUT_PERSIST_SAMPLES`] in a row: the width is capped half-way down to the motor threshold the calibration
-//!   measured (on a steep recruitment curve a 10 % cut is still nearly full force), and
-//!   cut the same way again every [`LAG_SAMPLES`] while the prediction stays over and
-//!   the arm still rises.
+//!   desired for [`CUT_PERSIST_SAMPLES`] in a row: the width is capped [`CUT_SPANS`] of
+//!   the recruitment span lower, never below the threshold the calibration measured (on
+//!   a steep recruitment curve a 10 % cut is still nearly full force), and cut the same
+//!   way again every [`LAG_SAMPLES`] while the prediction stays over and the arm still
+//!   rises.
 //! * **Off** when the predicted angle is more than the margin above desired, or the
 //!   angle itself is: the output is switched off (0 µs) until the arm is back.
 //!
