@@ -5,8 +5,9 @@
 #   assets/programme/six-weeks.sh [DIR]        (from the repository root; default DIR
 #                                               /tmp/fes-ilc-six-weeks, started afresh)
 #
-# The simulation runs the whole programme today, so the days are stood in for by the
-# session index: the simulated person's voluntary effort grows with every earlier session
+# The simulation runs the whole programme today; each session's subject file names the
+# programme day it stands for (`[day_change] day`), which the records and the history show
+# as its day of the programme (docs/SUBJECT.md). The simulated person's voluntary effort grows with every earlier session
 # in the records (voluntary_recovery_per_session, docs/SUBJECT.md — an assumption). For the
 # same reason the profile's daily stimulation limit is raised to a day's length: 18
 # sessions in one real day would pass the default 30 minutes (docs/SAFETY.md). Each day
@@ -23,9 +24,12 @@ rm -rf "$DIR"
 mkdir -p "$DIR"
 P="$DIR/profiles" R="$DIR/records" M="$DIR/models"
 SUBJECT="$DIR/recovering-stroke.toml"
+# Session N's placement (seed N) on its programme day: three sessions a week, Monday,
+# Wednesday and Friday (days 1, 3, 5, 8, … 40); the records keep the real date they ran on.
 place_electrodes() {
+    day=$(( ($1 - 1) / 3 * 7 + ($1 - 1) % 3 * 2 + 1 ))
     { cat assets/subjects/voluntary/recovering-stroke.toml
-      printf '\n[day_change]\nseed = %d\n' "$1"; } > "$SUBJECT"
+      printf '\n[day_change]\nseed = %d\nday = %d\n' "$1" "$day"; } > "$SUBJECT"
 }
 place_electrodes 1
 "$BIN" --profiles "$P" --models "$M" profile new PROG-1 --arm left --subject "$SUBJECT"

@@ -22,6 +22,9 @@ pub struct DayChange {
     pub threshold_shift: Option<f64>,
     /// A fixed gain shift (fraction), instead of the seed's draw.
     pub gain_shift: Option<f64>,
+    /// The day of the programme this placement stands for (1 = the first day), when a
+    /// simulated programme runs its days on one real day: the record's programme day.
+    pub day: Option<u32>,
 }
 
 impl Default for DayChange {
@@ -32,6 +35,7 @@ impl Default for DayChange {
             gain: 0.25,
             threshold_shift: None,
             gain_shift: None,
+            day: None,
         }
     }
 }
@@ -43,6 +47,9 @@ pub struct DayShift {
     pub threshold: f64,
     /// Relative change of the maximum torque (gain).
     pub gain: f64,
+    /// The simulated programme day the file stands for (`[day_change] day`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub day: Option<u32>,
 }
 
 impl DayChange {
@@ -61,7 +68,11 @@ impl DayChange {
         };
         let threshold = pick(self.threshold_shift, self.threshold);
         let gain = pick(self.gain_shift, self.gain);
-        DayShift { threshold, gain }
+        DayShift {
+            threshold,
+            gain,
+            day: self.day,
+        }
     }
 
     /// Checks of the table: (field, problem).
@@ -80,6 +91,9 @@ impl DayChange {
             {
                 return Err((format!("day_change.{f}"), "must be in (-0.9, 2)".into()));
             }
+        }
+        if self.day == Some(0) {
+            return Err(("day_change.day".into(), "must be 1 or more".into()));
         }
         Ok(())
     }

@@ -420,6 +420,11 @@ pub fn open_profile_devices(
                 let mut t = toml::Table::new();
                 t.insert("threshold_shift".into(), day.threshold.into());
                 t.insert("gain_shift".into(), day.gain.into());
+                if let Some(d) = day.day {
+                    // The programme day the simulated session stands for (its records
+                    // keep the real date they ran on).
+                    t.insert("day".into(), i64::from(d).into());
+                }
                 record_extra.insert("simulated_day_change".into(), t.into());
             }
             (p, true)

@@ -169,6 +169,11 @@ pub struct RecordSummary {
     /// first session in the same records directory (UTC dates).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub programme_day: Option<i64>,
+    /// The programme day a simulated session stands for (its subject file's
+    /// `[day_change] day`, `extra.simulated_day_change.day` of `config.toml`): a
+    /// simulated programme runs its days on one real day. Then `programme_day` is this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulated_day: Option<i64>,
     /// Whether the session calibrated its model to the person or reused a saved one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<ModelSource>,

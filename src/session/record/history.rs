@@ -17,8 +17,12 @@ pub struct HistoryRow {
     pub record: String,
     /// RFC 3339 UTC.
     pub started: String,
-    /// 1 on the day of the first session listed, counted in calendar days (UTC).
+    /// 1 on the day of the first session listed, counted in calendar days (UTC); for
+    /// a simulated programme's session the day it stands for.
     pub programme_day: i64,
+    /// The programme day a simulated session stands for (it ran on another real day).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub simulated_day: Option<i64>,
     pub trajectory: String,
     pub controller: String,
     pub trials_completed: usize,
@@ -66,7 +70,9 @@ pub fn history(root: &Path, subject_id: &str) -> Result<Vec<HistoryRow>, RecordE
     rows.sort_by(|a, b| b.started.cmp(&a.started).then(b.record.cmp(&a.record)));
     if let Some(first) = rows.iter().filter_map(|r| date(&r.started)).min() {
         for r in &mut rows {
-            r.programme_day = date(&r.started).map_or(0, |d| (d - first).whole_days() + 1);
+            r.programme_day = r
+                .simulated_day
+                .unwrap_or_else(|| date(&r.started).map_or(0, |d| (d - first).whole_days() + 1));
         }
     }
     Ok(rows)
@@ -173,6 +179,7 @@ fn row(dir: &Path, s: RecordSummary) -> Result<HistoryRow, RecordError> {
             .into_owned(),
         started: s.started.clone(),
         programme_day: s.programme_day.unwrap_or(0),
+        simulated_day: s.simulated_day,
         trajectory,
         controller,
         trials_completed: s.iterations_completed,

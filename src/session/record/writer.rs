@@ -102,6 +102,12 @@ impl RecordWriter {
         let mut iterations = private_file(&dir.join("iterations.csv"), true)?;
         iterations.write_all(format!("{ITERATIONS_HEADER}\n").as_bytes())?;
         let events = private_file(&dir.join("events.jsonl"), true)?;
+        // A simulated programme's day (docs/SUBJECT.md, "Day-to-day change").
+        let simulated_day = cfg
+            .extra
+            .get("simulated_day_change")
+            .and_then(|t| t.get("day"))
+            .and_then(|d| d.as_integer());
         let summary = RecordSummary {
             status: RecordStatus::Running,
             subject_id: cfg.subject_id.clone(),
@@ -123,7 +129,9 @@ impl RecordWriter {
             rest_changes: vec![],
             controller: cfg.controller.clone(),
             trajectory: cfg.trajectory.clone(),
-            programme_day: super::history::programme_day(root, &cfg.subject_id, &cfg.started),
+            programme_day: simulated_day
+                .or_else(|| super::history::programme_day(root, &cfg.subject_id, &cfg.started)),
+            simulated_day,
             model: None,
             final_normalised_error: None,
             dose: None,
