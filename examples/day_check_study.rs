@@ -28,11 +28,13 @@ struct Wrap {
 }
 
 /// The shifts every arm is tried with: (class, threshold, gain).
-const SHIFTS: [(DayDecision, f64, f64); 8] = [
+const SHIFTS: [(DayDecision, f64, f64); 10] = [
     (DayDecision::Reuse, 0.0, 0.0),
     (DayDecision::Adapt, 0.06, 0.0),
     (DayDecision::Adapt, -0.06, 0.0),
+    (DayDecision::Adapt, 0.10, 0.0),
     (DayDecision::Adapt, 0.0, -0.12),
+    (DayDecision::Adapt, 0.0, 0.15),
     (DayDecision::Recalibrate, 0.20, 0.0),
     (DayDecision::Recalibrate, -0.20, 0.0),
     (DayDecision::Recalibrate, 0.20, -0.25),
@@ -107,6 +109,7 @@ fn main() -> anyhow::Result<()> {
             let shift = DayShift {
                 threshold: t,
                 gain: g,
+                day: None,
             };
             let mut today = p.clone();
             shift.apply(&mut today);
@@ -240,6 +243,33 @@ fn main() -> anyhow::Result<()> {
         );
     }
     println!("right: {right}/{}", rows.len());
+    println!("\nshifts read per true shift (mean, lowest–highest; %)");
+    for &(_, t, g) in &SHIFTS {
+        let read: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|c| c.shift.threshold == t && c.shift.gain == g)
+            .filter_map(|c| c.check.as_ref())
+            .filter_map(|k| Some((k.threshold_shift?, k.gain_shift?)))
+            .collect();
+        let stat = |f: &dyn Fn(&(f64, f64)) -> f64| {
+            let v: Vec<f64> = read.iter().map(f).collect();
+            let n = v.len().max(1) as f64;
+            format!(
+                "{:+5.1} ({:+.0}…{:+.0})",
+                100.0 * v.iter().sum::<f64>() / n,
+                100.0 * v.iter().cloned().fold(f64::INFINITY, f64::min),
+                100.0 * v.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+            )
+        };
+        println!(
+            "thr {:+4.0} gain {:+4.0}: thr read {}  gain read {}  (n={})",
+            100.0 * t,
+            100.0 * g,
+            stat(&|r| r.0),
+            stat(&|r| r.1),
+            read.len()
+        );
+    }
     println!("\nfirst-trial RMSE after each decision (mean °; the same case without the check)");
     for d in classes {
         let sel: Vec<&Case> = rows

@@ -176,22 +176,6 @@ impl HammersteinModel {
         m
     }
 
-    /// The same model with its response scaled by `c`: NN1's static angle (and its
-    /// passive reference's) times `c`, NN2 reading the scaled angle. A stronger or
-    /// weaker muscle on the same recruitment curve (a new-day check's gain).
-    pub fn with_response_scale(&self, c: f64) -> Self {
-        let mut m = self.clone();
-        m.nn1.out_offset *= c;
-        m.nn1.out_scale *= c;
-        m.nn2.in_offset *= c;
-        m.nn2.in_scale *= c;
-        if let Some(r) = m.passive.as_mut() {
-            r.nn1.out_offset *= c;
-            r.nn1.out_scale *= c;
-        }
-        m
-    }
-
     /// This model's networks as the arm's passive reference, set by `source` at `at`
     /// (RFC 3339): after a calibration, whose model is the passive arm.
     pub fn with_passive_reference(mut self, source: ReferenceSource, at: String) -> Self {

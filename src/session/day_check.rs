@@ -57,7 +57,7 @@ impl Default for DayCheckConfig {
             lead_in_s: 1.0,
             start_fraction: 0.5,
             ramp_us_per_s: 30.0,
-            reach_fraction: 0.75,
+            reach_fraction: 0.5,
             max_ramp_s: 12.0,
             rise_deg: 3.0,
             reuse_threshold: 0.04,
@@ -136,10 +136,6 @@ pub struct DayCheck {
     /// u = a·u_model + b (applied when the decision is `adapt`).
     pub warp_a: f64,
     pub warp_b_us: f64,
-    /// The response scale fitted with the warp: the arm's angle rise is this times the
-    /// model's for the warped widths (the gain shift + 1).
-    #[serde(default = "one")]
-    pub response_scale: f64,
     /// The saved model's prediction error on the check, and the shifted model's (°).
     pub rmse_deg: f64,
     pub adapted_rmse_deg: f64,
@@ -175,7 +171,6 @@ impl DayCheck {
             gain_shift: None,
             warp_a: 1.0,
             warp_b_us: 0.0,
-            response_scale: 1.0,
             rmse_deg: 0.0,
             adapted_rmse_deg: 0.0,
             top_us: 0.0,
@@ -208,10 +203,6 @@ impl DayCheck {
             self.reason
         )
     }
-}
-
-fn one() -> f64 {
-    1.0
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -398,90 +389,50 @@ pub fn shifted(model: &HammersteinModel, a: f64, b: f64) -> HammersteinModel {
     m
 }
 
-/// The day's shift read from a ramp: the arm's widths are `s` times the model's (a
-/// threshold moved by s − 1, the recruitment curve stretched with it) and its angles
-/// `c` times the model's rise (a gain moved by c − 1), with the RMSE of that fit (°).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ShiftFit {
-    pub s: f64,
-    pub c: f64,
-    pub rmse_deg: f64,
-}
-
-/// Least rise of a ramp a reference is fitted to (°).
-const REFERENCE_MIN_RISE_DEG: f64 = 10.0;
-/// Range of the width scale the fit searches (the threshold 0.6–1.6 × the model's).
-const FIT_S: (f64, f64) = (0.6, 1.6);
-/// Range of the response scale (gain 0.4–2.5 × the model's).
-const FIT_C: (f64, f64) = (0.4, 2.5);
-
-/// Fit [`ShiftFit`] to a ramp (applied `u`, zeroed `y`): for each width scale s the
-/// model's prediction for the widths u/s, its rise scaled by the least-squares c; s on
-/// a log grid, then a golden-section search around the best point. The ramp runs from
-/// below the threshold well up the steep part of the curve, so a width scale (which
-/// moves where the arm starts to move) and a response scale (which sets how far it
-/// goes) are told apart. None without a predicted response.
-pub fn fit_shift(model: &HammersteinModel, u: &[f64], y: &[f64]) -> Option<ShiftFit> {
-    let n = u.len().min(y.len());
-    if n < 2 * SMOOTH {
-        return None;
-    }
-    let (u, y) = (&u[..n], &y[..n]);
-    let err = |s: f64| -> Option<(f64, f64)> {
-        let p = model.warped_input(s, 0.0).predict(u);
-        let p0 = p.first().copied().unwrap_or(0.0);
-        let p: Vec<f64> = p.iter().map(|v| v - p0).collect();
-        let pp: f64 = p.iter().map(|v| v * v).sum();
-        if !(pp.is_finite() && pp > 1e-12) {
-            return None;
-        }
-        let c = (p.iter().zip(y).map(|(a, b)| a * b).sum::<f64>() / pp).clamp(FIT_C.0, FIT_C.1);
-        let e = rmse_deg(&p.iter().map(|v| c * v).collect::<Vec<_>>(), y);
-        e.is_finite().then_some((e, c))
+/// The recruitment warp u = a·u_model + b that best predicts `y` from `u` (by RMSE,
+/// on a grid: the threshold 0.65–1.35 × where the model has it — `thr` if known — and
+/// a 0.6–1.7, then finer), with its RMSE; no warp (1, 0) unless one beats `rmse`, the
+/// model's own error.
+fn fit_warp(
+    model: &HammersteinModel,
+    u: &[f64],
+    y: &[f64],
+    thr: Option<f64>,
+    rmse: f64,
+) -> (f64, f64, f64) {
+    let thr_p = thr.unwrap_or_else(|| {
+        static_threshold_us(model, THRESHOLD_RISE_RAD, model.u_max_us.max(1.0))
+            .unwrap_or(0.5 * model.u_max_us)
+    });
+    let err = |a: f64, r: f64| {
+        let b = (r - a) * thr_p;
+        let e = rmse_deg(&model.warped_input(a, b).predict(u), y);
+        if e.is_finite() { e } else { f64::INFINITY }
     };
-    let steps = 48;
-    let ratio = (FIT_S.1 / FIT_S.0).ln() / steps as f64;
-    let mut best: Option<(f64, f64, f64)> = None;
-    for i in 0..=steps {
-        let s = FIT_S.0 * (ratio * i as f64).exp();
-        if let Some((e, c)) = err(s)
-            && best.is_none_or(|b| e < b.0)
-        {
-            best = Some((e, s, c));
+    let mut best = (rmse, 1.0, 1.0);
+    for i in 0..=24 {
+        let r = 0.65 + 0.7 * i as f64 / 24.0;
+        for j in 0..=16 {
+            let a = (0.6f64.ln() + (1.7f64 / 0.6).ln() * j as f64 / 16.0).exp();
+            let e = err(a, r);
+            if e < best.0 {
+                best = (e, a, r);
+            }
         }
     }
-    let (_, s0, _) = best?;
-    // Golden section on ln s within one grid step either side.
-    let (mut lo, mut hi) = (s0.ln() - ratio, s0.ln() + ratio);
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let f = |x: f64| err(x.exp()).map_or(f64::INFINITY, |(e, _)| e);
-    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
-    let (mut f1, mut f2) = (f(x1), f(x2));
-    for _ in 0..20 {
-        if f1 < f2 {
-            hi = x2;
-            (x2, f2) = (x1, f1);
-            x1 = hi - g * (hi - lo);
-            f1 = f(x1);
-        } else {
-            lo = x1;
-            (x1, f1) = (x2, f2);
-            x2 = lo + g * (hi - lo);
-            f2 = f(x2);
+    let (_, a0, r0) = best;
+    for i in 0..=8 {
+        let r = r0 * (0.98 + 0.04 * i as f64 / 8.0);
+        for j in 0..=8 {
+            let a = a0 * (0.94 + 0.12 * j as f64 / 8.0);
+            let e = err(a, r);
+            if e < best.0 {
+                best = (e, a, r);
+            }
         }
     }
-    let x = 0.5 * (lo + hi);
-    let (e, s, c) = match err(x.exp()) {
-        Some((e, c)) if e <= best?.0 => (e, x.exp(), c),
-        _ => best?,
-    };
-    Some(ShiftFit { s, c, rmse_deg: e })
-}
-
-/// `model` shifted by a fitted day shift: widths times `s` (its calibration record
-/// too), response times `c`.
-pub fn shifted_by(model: &HammersteinModel, fit: &ShiftFit) -> HammersteinModel {
-    shifted(model, fit.s, 0.0).with_response_scale(fit.c)
+    let (e, a, r) = best;
+    (e, a, (r - a) * thr_p)
 }
 
 /// The band of angles a ramp and its prediction both cover: 3° (`rise`) up to 80 % of
@@ -524,28 +475,46 @@ fn reference_fitted(
     source: ReferenceSource,
     at: String,
 ) -> HammersteinModel {
+    let own = base.clone();
     let n = ramp.u.len().min(ramp.y.len());
-    let end = ramp.ramp_end.clamp(1, n.max(1)).min(n);
-    let (u, y) = (&ramp.u[..end], &ramp.y[..end]);
-    // The reference shifted by the day shift [`assess`] reads from this ramp, so the
-    // next check of the same arm reads none — only from a ramp that rose well above
-    // the threshold (one that stopped in the curve's toe, say because the threshold
-    // had moved past the old calibration's top, cannot place the curve), and only a
-    // fit inside its bounds that predicts the ramp better than the model itself.
-    let own = rmse_deg(&base.predict(u), y);
-    let risen = ramp_response(u, y, THRESHOLD_RISE_RAD, THRESHOLD_RISE_RAD)
-        .0
-        .is_some()
-        && max_rise(y) >= REFERENCE_MIN_RISE_DEG.to_radians();
-    let inside = |f: &ShiftFit| {
-        f.s > FIT_S.0 * 1.01 && f.s < FIT_S.1 / 1.01 && f.c > FIT_C.0 * 1.01 && f.c < FIT_C.1 / 1.01
-    };
-    let rested = match fit_shift(base, u, y) {
-        Some(f) if risen && inside(&f) && f.rmse_deg < own => {
-            base.warped_input(f.s, 0.0).with_response_scale(f.c)
+    let (u, y) = (&ramp.u[..n], &ramp.y[..n]);
+    if n < 2 * SMOOTH {
+        return model.clone().with_passive_reference_of(&own, source, at);
+    }
+    let end = ramp.ramp_end.clamp(1, n);
+    let rise = THRESHOLD_RISE_RAD;
+    let pred = own.predict(u);
+    let top = band_top(&y[..end], &pred[..end], rise);
+    // The reference shifted to give the rested ramp its own threshold and gain, as the
+    // check measures them: the warp u = a·u_model + b moves the threshold to a·thr + b
+    // and the gain to gain / a; a few rounds, as the dynamics make that approximate.
+    // Else (no threshold or gain on the ramp) the warp that predicts the ramp best.
+    let mut rested = None;
+    if let (Some(mt), Some(mg)) = ramp_response(&u[..end], &y[..end], rise, top) {
+        let mut m = own.clone();
+        for _ in 0..4 {
+            let p = m.predict(&u[..end]);
+            let (Some(pt), Some(pg)) = ramp_response(&u[..end], &p, rise, top) else {
+                break;
+            };
+            rested = Some(m.clone());
+            if (pt / mt - 1.0).abs() < 0.002 && (pg / mg - 1.0).abs() < 0.005 {
+                break;
+            }
+            let a = (pg / mg).clamp(0.8, 1.25);
+            let next = m.warped_input(a, mt - a * pt);
+            if !next.predict(&u[..end]).iter().all(|v| v.is_finite()) {
+                break;
+            }
+            m = next;
+            rested = Some(m.clone());
         }
-        _ => base.clone(),
-    };
+    }
+    let rested = rested.unwrap_or_else(|| {
+        let (pt, _) = ramp_response(&u[..end], &pred[..end], rise, top);
+        let (_, a, b) = fit_warp(&own, u, y, pt, rmse_deg(&pred, y));
+        own.warped_input(a, b)
+    });
     model.clone().with_passive_reference_of(&rested, source, at)
 }
 
@@ -573,22 +542,14 @@ pub fn assess(
     let top = band_top(ym, yp, rise);
     let (mt, mg) = ramp_response(um, ym, rise, top);
     let (pt, pg) = ramp_response(um, yp, rise, top);
+    let ratio = |m: Option<f64>, p: Option<f64>| match (m, p) {
+        (Some(m), Some(p)) if p.abs() > 1e-9 => Some(m / p - 1.0),
+        _ => None,
+    };
     let rmse = rmse_deg(&pred, y);
-    // The shift: the arm's widths s × the model's, its rise c × the model's, fitted to
-    // the ramp. The 3° point and the slope above it move with both (a stronger muscle
-    // rises 3° at a smaller width), so they are kept only as the model's own numbers
-    // and moved by the fit.
-    let fit = if mt.is_some() {
-        fit_shift(model, um, ym)
-    } else {
-        None
-    };
-    let (ts, gs) = match fit {
-        Some(f) => (Some(f.s - 1.0), Some(f.c - 1.0)),
-        None => (None, None),
-    };
-    let (a, b, c) = fit.map_or((1.0, 0.0, 1.0), |f| (f.s, 0.0, f.c));
-    let adapted_rmse = fit.map_or(rmse, |f| rmse_deg(&shifted_by(model, &f).predict(u), y));
+    let (ts, gs) = (ratio(mt, pt), ratio(mg, pg));
+    // The warp: the threshold where the model has it (fixed point t·thr), slope a.
+    let (adapted_rmse, a, b) = fit_warp(model, u, y, pt, rmse);
     let pct = |v: f64| format!("{:.0} %", 100.0 * v);
     let (decision, reason) = match (mt, pt, ts, gs) {
         (None, _, _, _) => (
@@ -628,7 +589,7 @@ pub fn assess(
                 (
                     DayDecision::Adapt,
                     format!(
-                        "recruitment warp shifted: u = {a:.2}·u, response ×{c:.2} (check error {rmse:.1}° → {adapted_rmse:.1}°)"
+                        "recruitment warp shifted: u = {a:.2}·u + {b:+.0} µs (check error {rmse:.1}° → {adapted_rmse:.1}°)"
                     ),
                 )
             }
@@ -640,21 +601,14 @@ pub fn assess(
     };
     DayCheck {
         decision,
-        measured_threshold_us: match (fit, pt) {
-            (Some(f), Some(p)) => Some(f.s * p),
-            _ => mt,
-        },
+        measured_threshold_us: mt,
         predicted_threshold_us: pt,
-        measured_gain_deg_per_100us: match (fit, pg) {
-            (Some(f), Some(p)) => Some(f.c * p),
-            _ => mg,
-        },
+        measured_gain_deg_per_100us: mg,
         predicted_gain_deg_per_100us: pg,
         threshold_shift: ts,
         gain_shift: gs,
         warp_a: a,
         warp_b_us: b,
-        response_scale: c,
         rmse_deg: rmse,
         adapted_rmse_deg: adapted_rmse,
         top_us: u.iter().cloned().fold(0.0, f64::max),
@@ -752,8 +706,7 @@ pub fn day_check(
         // The networks shifted by the warp; the reference too, then matched to the
         // ramp's own threshold and gain (so the next check compares like with like).
         DayDecision::Adapt => {
-            let m = shifted(model, check.warp_a, check.warp_b_us)
-                .with_response_scale(check.response_scale);
+            let m = shifted(model, check.warp_a, check.warp_b_us);
             let base = m.passive_model();
             Some(reference_fitted(
                 &m,

@@ -30,7 +30,6 @@ fn check(decision: DayDecision, shift: f64) -> DayCheck {
         gain_shift: Some(-0.04),
         warp_a: 1.0 + shift,
         warp_b_us: 0.0,
-        response_scale: 1.0,
         rmse_deg: 2.0,
         adapted_rmse_deg: 0.8,
         top_us: 240.0,
