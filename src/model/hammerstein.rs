@@ -97,11 +97,6 @@ pub struct PassiveReference {
     /// What set it last, and when (RFC 3339, UTC).
     pub source: ReferenceSource,
     pub at: String,
-    /// The new-day check's ramp on the arm this reference stands for, as (width µs,
-    /// smoothed angle rise rad) pairs: the next check compares its own ramp with it.
-    /// Empty until a check's ramp has set it.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub ramp: Vec<[f64; 2]>,
 }
 
 pub use super::refine::ONLINE_REFINE;
@@ -189,7 +184,6 @@ impl HammersteinModel {
             nn1: self.nn1.clone(),
             source,
             at,
-            ramp: Vec::new(),
         });
         self
     }
@@ -208,26 +202,8 @@ impl HammersteinModel {
             nn1: reference.nn1.clone(),
             source,
             at,
-            ramp: Vec::new(),
         });
         self
-    }
-
-    /// The passive reference's ramp set to `ramp` ((width µs, rise rad) pairs); no-op
-    /// without a reference.
-    pub fn with_reference_ramp(mut self, ramp: Vec<[f64; 2]>) -> Self {
-        if let Some(r) = self.passive.as_mut() {
-            r.ramp = ramp;
-        }
-        self
-    }
-
-    /// The passive reference's ramp, if a check has set one.
-    pub fn reference_ramp(&self) -> Option<&[[f64; 2]]> {
-        self.passive
-            .as_ref()
-            .map(|r| r.ramp.as_slice())
-            .filter(|r| !r.is_empty())
     }
 
     /// This model without its passive reference (its own networks only).

@@ -57,7 +57,7 @@ impl Default for DayCheckConfig {
             lead_in_s: 1.0,
             start_fraction: 0.5,
             ramp_us_per_s: 30.0,
-            reach_fraction: 0.75,
+            reach_fraction: 0.5,
             max_ramp_s: 12.0,
             rise_deg: 3.0,
             reuse_threshold: 0.04,
@@ -361,26 +361,6 @@ pub fn ramp_response(
     (thr, gain)
 }
 
-/// [`ramp_response`] of a ramp's curve ([`ramp_curve`]: already smoothed, lag taken
-/// off): the first width where the rise reaches `rise_rad`, and the rise from there to
-/// `band_top_rad` per 100 µs.
-fn ramp_response_curve(
-    u: &[f64],
-    s: &[f64],
-    rise_rad: f64,
-    band_top_rad: f64,
-) -> (Option<f64>, Option<f64>) {
-    let at = |level: f64| s.iter().position(|&v| v >= level).map(|k| u[k]);
-    let thr = at(rise_rad);
-    let gain = match (thr, at(band_top_rad)) {
-        (Some(a), Some(b)) if band_top_rad > rise_rad && b - a > 1.0 => {
-            Some(100.0 * (band_top_rad - rise_rad).to_degrees() / (b - a))
-        }
-        _ => None,
-    };
-    (thr, gain)
-}
-
 /// Highest smoothed rise of a ramp response (rad).
 fn max_rise(y: &[f64]) -> f64 {
     if y.is_empty() {
@@ -455,88 +435,6 @@ fn fit_warp(
     (e, a, (r - a) * thr_p)
 }
 
-/// Every how many samples a ramp's curve is kept with the reference.
-const CURVE_STRIDE: usize = 4;
-/// The band of the rise (°) over which a ramp is compared with the reference's: above
-/// the noise of the first degrees, below the angles where the arm's angle stops
-/// following its torque in proportion.
-const CURVE_BAND_DEG: (f64, f64) = (2.5, 30.0);
-
-/// A ramp's curve, (width µs, smoothed rise rad) pairs every [`CURVE_STRIDE`] samples
-/// up to `end` (the moving average's lag taken off, as [`width_at`] does).
-pub fn ramp_curve(u: &[f64], y: &[f64], end: usize) -> Vec<[f64; 2]> {
-    let n = u.len().min(y.len()).min(end);
-    if n < 2 * SMOOTH {
-        return Vec::new();
-    }
-    let s = smoothed_rise(&y[..n]);
-    (SMOOTH..n)
-        .step_by(CURVE_STRIDE)
-        .map(|k| [u[k - SMOOTH / 2], s[k]])
-        .collect()
-}
-
-/// The rise of `curve` at width `w` (linear between its points; None outside them).
-fn curve_at(curve: &[[f64; 2]], w: f64) -> Option<f64> {
-    let i = curve.partition_point(|p| p[0] < w);
-    if i == 0 || i >= curve.len() {
-        return (i < curve.len() && curve[i][0] == w).then(|| curve[i][1]);
-    }
-    let ([u0, y0], [u1, y1]) = (curve[i - 1], curve[i]);
-    Some(if u1 > u0 {
-        y0 + (y1 - y0) * (w - u0) / (u1 - u0)
-    } else {
-        y1
-    })
-}
-
-/// Today's ramp against the reference's own (both (width, rise) curves of the same
-/// ramp on the same kind of arm at rest): the widths today are `s` times the
-/// reference's and the rise `c` times, fitted in the logarithm of the rise over
-/// [`CURVE_BAND_DEG`] (a log grid of s, c in closed form). Comparing ramp with ramp
-/// leaves the model's own shape out, which confounds a stronger muscle with a lower
-/// threshold. Returns (s, c, RMSE of ln rise).
-pub fn fit_to_ramp(reference: &[[f64; 2]], today: &[[f64; 2]]) -> Option<(f64, f64, f64)> {
-    let (lo, hi) = (CURVE_BAND_DEG.0.to_radians(), CURVE_BAND_DEG.1.to_radians());
-    // The reference's width range as it rose (a monotone part of its curve).
-    let mut mono: Vec<[f64; 2]> = Vec::with_capacity(reference.len());
-    for &p in reference {
-        if mono.last().is_none_or(|l: &[f64; 2]| p[0] > l[0]) {
-            mono.push(p);
-        }
-    }
-    let ref_top = mono.iter().map(|p| p[1]).fold(0.0, f64::max);
-    let pts: Vec<[f64; 2]> = today
-        .iter()
-        .copied()
-        .filter(|p| p[1] >= lo && p[1] <= hi.min(0.95 * ref_top))
-        .collect();
-    if pts.len() < 20 {
-        return None;
-    }
-    let mut best: Option<(f64, f64, f64)> = None;
-    for i in 0..=150 {
-        let s = 0.7 * (i as f64 * (1.5f64 / 0.7).ln() / 150.0).exp();
-        let pairs: Vec<(f64, f64)> = pts
-            .iter()
-            .filter_map(|p| {
-                let r = curve_at(&mono, p[0] / s)?;
-                (r >= 0.5 * lo).then(|| (r.ln(), p[1].ln()))
-            })
-            .collect();
-        if pairs.len() < 20 || pairs.len() * 10 < pts.len() * 8 {
-            continue;
-        }
-        let lc = pairs.iter().map(|(a, b)| b - a).sum::<f64>() / pairs.len() as f64;
-        let e = (pairs.iter().map(|(a, b)| (lc + a - b).powi(2)).sum::<f64>() / pairs.len() as f64)
-            .sqrt();
-        if best.is_none_or(|b| e < b.2) {
-            best = Some((s, lc.exp(), e));
-        }
-    }
-    best
-}
-
 /// The band of angles a ramp and its prediction both cover: 3° (`rise`) up to 80 % of
 /// the smaller of their highest rises, at least 4° above `rise`.
 fn band_top(measured: &[f64], predicted: &[f64], rise: f64) -> f64 {
@@ -566,20 +464,6 @@ pub fn rested_reference(
     at: String,
 ) -> HammersteinModel {
     reference_fitted(model, &model.passive_free(), ramp, source, at)
-        .with_reference_ramp(kept_curve(ramp))
-}
-
-/// The curve of a check's ramp kept with the reference, if the ramp rose far enough
-/// into [`CURVE_BAND_DEG`] to compare the next one with (else none: the next check
-/// compares with the model).
-fn kept_curve(ramp: &RestedRamp) -> Vec<[f64; 2]> {
-    let curve = ramp_curve(&ramp.u, &ramp.y, ramp.ramp_end);
-    let top = curve.iter().map(|p| p[1]).fold(0.0, f64::max);
-    if top >= (CURVE_BAND_DEG.0 + 5.0).to_radians() {
-        curve
-    } else {
-        Vec::new()
-    }
 }
 
 /// `model` with the passive reference `base` (a model's networks) shifted to `ramp`,
@@ -643,7 +527,6 @@ pub fn assess(
     ramp_end: usize,
     ts_s: f64,
     cfg: &DayCheckConfig,
-    reference_ramp: Option<&[[f64; 2]]>,
 ) -> DayCheck {
     let n = u.len().min(y.len());
     let (u, y) = (&u[..n], &y[..n]);
@@ -664,25 +547,9 @@ pub fn assess(
         _ => None,
     };
     let rmse = rmse_deg(&pred, y);
-    let (mut ts, mut gs) = (ratio(mt, pt), ratio(mg, pg));
-    let model_pt = pt;
-    let (mut mt, mut pt, mut mg, mut pg) = (mt, pt, mg, pg);
-    // With the reference's own ramp: the shifts from ramp against ramp, and the
-    // threshold and gain as that ramp had them, moved by the fit.
-    if let (Some(_), Some(r)) = (mt, reference_ramp)
-        && let Some((s, c, _)) = fit_to_ramp(r, &ramp_curve(u, y, end))
-    {
-        let (ru, ry): (Vec<f64>, Vec<f64>) = r.iter().map(|p| (p[0], p[1])).unzip();
-        let (rt, rg) = ramp_response_curve(&ru, &ry, rise, top);
-        ts = Some(s - 1.0);
-        gs = Some(c - 1.0);
-        pt = rt.or(pt);
-        pg = rg.or(pg);
-        mt = pt.map(|p| s * p).or(mt);
-        mg = pg.map(|p| c * p).or(mg);
-    }
+    let (ts, gs) = (ratio(mt, pt), ratio(mg, pg));
     // The warp: the threshold where the model has it (fixed point t·thr), slope a.
-    let (adapted_rmse, a, b) = fit_warp(model, u, y, model_pt, rmse);
+    let (adapted_rmse, a, b) = fit_warp(model, u, y, pt, rmse);
     let pct = |v: f64| format!("{:.0} %", 100.0 * v);
     let (decision, reason) = match (mt, pt, ts, gs) {
         (None, _, _, _) => (
@@ -821,7 +688,6 @@ pub fn day_check(
         end,
         sc.ts_s,
         cfg,
-        model.reference_ramp(),
     );
     if let Some(r) = &model.passive {
         check.reference_source = Some(r.source);
@@ -836,29 +702,25 @@ pub fn day_check(
         y: rec.measured_rad,
         ramp_end: end,
     };
-    let curve = kept_curve(&ramp);
     let start = match check.decision {
         // The networks shifted by the warp; the reference too, then matched to the
         // ramp's own threshold and gain (so the next check compares like with like).
         DayDecision::Adapt => {
             let m = shifted(model, check.warp_a, check.warp_b_us);
             let base = m.passive_model();
-            Some(
-                reference_fitted(&m, &base, &ramp, ReferenceSource::Adapted, at.to_string())
-                    .with_reference_ramp(curve),
-            )
+            Some(reference_fitted(
+                &m,
+                &base,
+                &ramp,
+                ReferenceSource::Adapted,
+                at.to_string(),
+            ))
         }
-        // The reference's ramp kept (the arm as it was); today's if it had none.
-        DayDecision::Reuse | DayDecision::SameDay => {
-            let m = model
+        DayDecision::Reuse | DayDecision::SameDay => Some(
+            model
                 .clone()
-                .reference_checked(ReferenceSource::Checked, at.to_string());
-            Some(if m.reference_ramp().is_some() {
-                m
-            } else {
-                m.with_reference_ramp(curve)
-            })
-        }
+                .reference_checked(ReferenceSource::Checked, at.to_string()),
+        ),
         DayDecision::Recalibrate => None,
     };
     Ok((check, start, ramp))
