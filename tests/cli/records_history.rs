@@ -140,3 +140,91 @@ fn a_patients_sessions_are_listed_newest_first_with_the_dose_they_received() {
     assert!(!none.status.success());
     assert!(String::from_utf8_lossy(&none.stderr).contains("no sessions of 'nobody'"));
 }
+
+/// A simulated programme runs all its days on one real day: each session's subject file
+/// names the programme day it stands for (`[day_change] day`), and the records and the
+/// history show that day, not "day 1" for every session.
+#[test]
+fn a_simulated_programmes_sessions_carry_their_programme_days() {
+    let dir = tempfile::tempdir().unwrap();
+    let (profiles, records) = (dir.path().join("profiles"), dir.path().join("records"));
+    std::fs::create_dir_all(&profiles).unwrap();
+    let arm = dir.path().join("arm.toml");
+    let place = |day: u32| {
+        std::fs::write(
+            &arm,
+            format!("base = \"unimpaired-1\"\n[day_change]\nseed = {day}\nday = {day}\n"),
+        )
+        .unwrap();
+    };
+    place(1);
+    let p = fes_ilc::profile::Profile::new_sim(
+        "DAYS-1",
+        arm.to_str().unwrap(),
+        fes_ilc::profile::ArmSide::Right,
+    )
+    .unwrap();
+    fes_ilc::profile::ProfileStore::new(&profiles)
+        .save(&p)
+        .unwrap();
+    let script = dir.path().join("day.toml");
+    std::fs::write(
+        &script,
+        format!(
+            "profile = \"DAYS-1\"\n\
+             [[step]]\nkind = \"zero\"\n\
+             [[step]]\nkind = \"model\"\npath = {:?}\n\
+             [[step]]\nkind = \"session\"\ntrajectory = \"bell:30\"\niterations = 1\n\
+             trial_s = 8.0\nrest_s = 1.0\ncalibrate = \"never\"\n",
+            small_model()
+        ),
+    )
+    .unwrap();
+    // Monday, Wednesday and the next Monday of the programme.
+    for day in [1, 3, 8] {
+        place(day);
+        run_ok(
+            bin()
+                .arg("--profiles")
+                .arg(&profiles)
+                .arg("--records")
+                .arg(&records)
+                .arg("script")
+                .arg(&script),
+        );
+    }
+    let out = run_ok(
+        bin()
+            .arg("--records")
+            .arg(&records)
+            .args(["records", "history", "DAYS-1", "--json"]),
+    );
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let days: Vec<i64> = rows
+        .iter()
+        .map(|r| r["programme_day"].as_i64().unwrap())
+        .collect();
+    assert_eq!(days, [8, 3, 1], "newest first: {rows:?}");
+    // The summary keeps the day too, and the real start time stays the real one.
+    let rec = records.join(rows[0]["record"].as_str().unwrap());
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["programme_day"], 8, "{s}");
+    assert_eq!(s["simulated_day"], 8, "{s}");
+    let started = rows[0]["started"].as_str().unwrap();
+    assert_eq!(&started[..10], &rows[2]["started"].as_str().unwrap()[..10]);
+    // The table shows the days (its day column).
+    let table = run_ok(
+        bin()
+            .arg("--records")
+            .arg(&records)
+            .args(["records", "history", "DAYS-1"]),
+    );
+    let text = String::from_utf8_lossy(&table.stdout);
+    let day_col: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("bell:30"))
+        .map(|l| l.split_whitespace().nth(2).unwrap())
+        .collect();
+    assert_eq!(day_col, ["8", "3", "1"], "{text}");
+}
