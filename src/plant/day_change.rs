@@ -129,4 +129,20 @@ mod tests {
         assert!(seen_t.0 < -0.15 && seen_t.1 > 0.15, "{seen_t:?}");
         assert_eq!(DayChange::default().shift(), DayShift::default());
     }
+
+    #[test]
+    fn a_programme_day_is_carried_and_day_zero_refused() {
+        let c = DayChange {
+            seed: Some(4),
+            day: Some(10),
+            ..DayChange::default()
+        };
+        assert_eq!(c.shift().day, Some(10));
+        assert!(c.validate().is_ok());
+        let zero = DayChange {
+            day: Some(0),
+            ..DayChange::default()
+        };
+        assert_eq!(zero.validate().unwrap_err().0, "day_change.day");
+    }
 }
