@@ -6,11 +6,12 @@
 #                                               /tmp/fes-ilc-six-weeks, started afresh)
 #
 # The simulation runs the whole programme today; each session's subject file names the
-# programme day it stands for (`[day_change] day`), which the records and the history show
-# as its day of the programme (docs/SUBJECT.md). The simulated person's voluntary effort grows with every earlier session
-# in the records (voluntary_recovery_per_session, docs/SUBJECT.md — an assumption). For the
-# same reason the profile's daily stimulation limit is raised to a day's length: 18
-# sessions in one real day would pass the default 30 minutes (docs/SAFETY.md). Each day
+# programme day it stands for (`[day_change] day`), which the records and the history
+# show as its day of the programme (docs/SUBJECT.md). The simulated person's voluntary
+# effort grows with every earlier session in the records (voluntary_recovery_per_session,
+# docs/SUBJECT.md — an assumption). As all of it runs on one real day, the profile's
+# daily stimulation limit is raised to a day's length: 18 sessions in one real day would
+# pass the default 30 minutes (docs/SAFETY.md). Each day
 # the electrodes are placed anew: the profile's simulated arm is a copy of the subject file
 # with that day's `[day_change]` seed (threshold ±20 %, gain ±25 %, docs/SUBJECT.md), so
 # every later session meets a shifted arm and starts with the new-day check;
