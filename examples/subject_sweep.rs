@@ -91,6 +91,10 @@ struct Ran {
     /// Target check: the product's (reachable?, reached °) and the truth (°).
     product_reachable: Option<bool>,
     reached_deg: f64,
+    /// The calibration ran the reach probe (its ramp stalled with width left), and
+    /// where the target check's reach came from (`ramp` or `reach_probe`).
+    probed: bool,
+    reach_source: String,
     true_reach_deg: f64,
     /// Highest angle of the trials (after the calibration).
     trials_peak_deg: f64,
@@ -248,7 +252,15 @@ fn main() -> anyhow::Result<()> {
                         tiring: out.fatigue.is_some(),
                         stopped: out.stopped.as_ref().map(|s| format!("{s:?}")),
                         product_reachable: out.target.as_ref().map(|t| t.reachable),
-                        reached_deg: cal.map_or(f64::NAN, |c| c.fit.peak_angle_deg),
+                        reached_deg: out.target.as_ref().map_or(
+                            cal.map_or(f64::NAN, |c| c.fit.peak_angle_deg),
+                            |t| t.reachable_deg,
+                        ),
+                        probed: cal.is_some_and(|c| c.reach_probe.is_some()),
+                        reach_source: out
+                            .target
+                            .as_ref()
+                            .map_or(String::new(), |t| t.source.clone()),
                         true_reach_deg,
                         trials_peak_deg: peaks.trials_deg,
                         desired_peak_deg,
@@ -266,6 +278,8 @@ fn main() -> anyhow::Result<()> {
                     stopped: Some(format!("error: {e}")),
                     product_reachable: None,
                     reached_deg: f64::NAN,
+                    probed: false,
+                    reach_source: String::new(),
                     true_reach_deg,
                     trials_peak_deg: peaks.trials_deg,
                     desired_peak_deg,
@@ -343,6 +357,7 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
         "tiring",
         "product_reachable",
         "reached_deg",
+        "reach_source",
         "true_reach_deg",
         "trials_peak_deg",
         "desired_peak_deg",
@@ -360,7 +375,7 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
             None => rec.extend(
                 ["no".to_string()]
                     .into_iter()
-                    .chain((0..12).map(|_| String::new())),
+                    .chain((0..13).map(|_| String::new())),
             ),
             Some(x) => rec.extend([
                 "yes".into(),
@@ -375,6 +390,7 @@ fn write_csv(path: &str, rows: &[Row]) -> anyhow::Result<()> {
                 x.tiring.to_string(),
                 x.product_reachable.map_or(String::new(), |b| b.to_string()),
                 format!("{:.2}", x.reached_deg),
+                x.reach_source.clone(),
                 format!("{:.2}", x.true_reach_deg),
                 format!("{:.2}", x.trials_peak_deg),
                 format!("{:.2}", x.desired_peak_deg),
@@ -427,6 +443,17 @@ fn print_summary(rows: &[Row]) {
         count(&|x| !x.truly_reachable()),
         count(&|x| x.false_reachable()),
         count(&|x| x.product_reachable == Some(false) && x.truly_reachable()),
+    );
+    println!(
+        "reach probe: {} run, {} found the target reachable ({} of them truly reachable)",
+        count(&|x| x.probed),
+        count(&|x| x.probed && x.reach_source == "reach_probe" && x.product_reachable == Some(true)),
+        count(&|x| {
+            x.probed
+                && x.reach_source == "reach_probe"
+                && x.product_reachable == Some(true)
+                && x.truly_reachable()
+        }),
     );
     println!(
         "stopped for another cause: {}",

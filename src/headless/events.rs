@@ -139,12 +139,23 @@ impl EventLines {
             SessionEvent::Calibrated { t_s, report } => {
                 let f = &report.fit;
                 (
-                    json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
-                        "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
-                        "prior_e_mse_rad2": f.prior_e_mse_rad2}),
+                    {
+                        let mut v = json!({"event": "calibration", "stage": "fitted", "t_s": t_s,
+                            "stimulation_s": f.stimulation_s, "e_mse_rad2": f.e_mse_rad2,
+                            "prior_e_mse_rad2": f.prior_e_mse_rad2});
+                        if let Some(p) = &report.reach_probe {
+                            v["reach_probe"] = json!(p);
+                        }
+                        v
+                    },
                     Some(format!(
-                        "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted)",
-                        f.stimulation_s, f.prior_e_mse_rad2, f.e_mse_rad2
+                        "calibrated: {:.1} s of stimulation · e_MSE {:.2e} → {:.2e} rad² (prior → fitted){}",
+                        f.stimulation_s,
+                        f.prior_e_mse_rad2,
+                        f.e_mse_rad2,
+                        report
+                            .reach_probe
+                            .map_or(String::new(), |p| format!(" · {}", p.message()))
                     )),
                 )
             }

@@ -548,6 +548,9 @@ pub fn run(mut a: RunArgs, folders: &crate::workflow::Folders) -> anyhow::Result
                 c.fit.prior_e_mse_rad2,
                 c.fit.e_mse_rad2
             );
+            if let Some(p) = &c.reach_probe {
+                println!("{}", p.message());
+            }
         }
         println!(
             "overshoot guard: {} episode(s)",

@@ -16,8 +16,17 @@
 //!    fractions of the top, of different lengths, so the fit sees the recruitment curve
 //!    and the dynamics across the range the session will use.
 //!
+//! 4. **Reach probe**, only after a ramp that stalled below the desired peak with width
+//!    left (at least 20 µs below the session's maximum): the slow ramp tires the arm
+//!    near its top, so it may stall below what the arm reaches. After a rest with no
+//!    output (the arm recovers), a brief fast ramp toward the maximum that holds while
+//!    the predicted angle is at the peak and ends as soon as the arm holds within the
+//!    tolerance of the peak (then it is reachable), or after a short hold at the
+//!    maximum. Its highest held angle is what the target check uses; the model is
+//!    fitted to the samples before it.
+//!
 //! Every second of it stimulates and tires the arm before the first trial, so it is
-//! kept short (about 20–40 s of stimulation).
+//! kept short (about 20–40 s of stimulation, a few seconds more with a reach probe).
 //!
 //! Throughout, while the angle is above the desired peak (plus a small allowance) the
 //! amplitude shrinks every sample, and the top is lowered to what was sent: the
@@ -26,8 +35,8 @@
 //! stops the trial as in every session.
 
 use super::engine::{Devices, SessionEngine, TrialInput};
-pub use super::events::CalibrationReport;
-use super::events::{SessionEvent, StopCause};
+pub use super::events::{CalibrationReport, ReachProbe};
+use super::events::{SessionEvent, StopCause, TargetCheck};
 use crate::model::HammersteinModel;
 use crate::model::calibrate::{CalibrationHint, fit_to_trial};
 use serde::{Deserialize, Serialize};
@@ -64,6 +73,12 @@ pub struct CalibrationConfig {
     /// extrapolates and overshoots).
     pub reach_deg: f64,
     pub settled_deg_per_s: f64,
+    /// The reach probe after a ramp that stalled with width left: the rest before it
+    /// (s), the time its ramp takes from below the threshold to the maximum (s) and how
+    /// long it holds the maximum at most (s).
+    pub probe_rest_s: f64,
+    pub probe_ramp_s: f64,
+    pub probe_hold_s: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -80,6 +95,9 @@ impl Default for CalibrationConfig {
             stall_rise_deg: 1.0,
             reach_deg: 3.0,
             settled_deg_per_s: 2.0,
+            probe_rest_s: 30.0,
+            probe_ramp_s: 1.5,
+            probe_hold_s: 2.5,
             // Four bumps (14 s): the top, two levels between and one short one for the
             // fast dynamics. Six (25.5 s) fitted no better and tired the arm more.
             bumps: vec![(3.0, 0.55), (5.0, 1.0), (2.0, 0.4), (4.0, 0.8)],
@@ -92,9 +110,24 @@ impl CalibrationConfig {
     pub fn max_samples(&self, ts_s: f64) -> usize {
         let gaps = self.bumps.len() as f64 * BUMP_GAP_S + 2.0 * BUMP_GAP_S + DESCENT_S;
         let bumps: f64 = self.bumps.iter().map(|b| b.0).sum();
-        ((self.max_ramp_s + bumps + gaps) / ts_s).ceil() as usize
+        let probe = self.probe_rest_s + PROBE_RELAX_S + self.probe_limit_s() + DESCENT_S;
+        ((self.max_ramp_s + bumps + gaps + probe) / ts_s).ceil() as usize
+    }
+
+    /// Longest the reach probe's ramp and hold may take (s).
+    fn probe_limit_s(&self) -> f64 {
+        2.0 * self.probe_ramp_s + self.probe_hold_s + 1.0
     }
 }
+
+/// Width left below the maximum (µs) at which a stalled ramp is followed by the reach
+/// probe (the same width the out-of-reach message names).
+pub const PROBE_HEADROOM_US: f64 = 20.0;
+/// Longest wait after the probe's rest for the arm to be at rest (s); the probe is
+/// left out when it is not.
+const PROBE_RELAX_S: f64 = 10.0;
+/// Shortest hold of the maximum before the probe may end because the arm settled (s).
+const PROBE_MIN_HOLD_S: f64 = 0.5;
 
 /// Time at the base between bumps (s).
 const BUMP_GAP_S: f64 = 0.5;
@@ -117,6 +150,19 @@ enum Phase {
     Bump {
         i: usize,
         start: usize,
+    },
+    /// The rest before the reach probe, from sample `start`.
+    ProbeRest {
+        start: usize,
+    },
+    /// The reach probe's fast ramp (and hold), from sample `start`.
+    ProbeRamp {
+        start: usize,
+    },
+    /// From the probe's width down to 0.
+    ProbeDescent {
+        start: usize,
+        from_us: f64,
     },
     Done,
 }
@@ -141,6 +187,16 @@ pub struct Excitation {
     ramp_best: (f64, usize),
     /// Whether the ramp ended near the desired peak (or above it).
     pub reached_peak: bool,
+    /// The ramp stalled below the peak with width left: the reach probe follows the bumps.
+    probe_wanted: bool,
+    /// Sample where the reach probe's rest began (the fit uses the samples before it).
+    pub probe_from: Option<usize>,
+    /// Smoothed angles of the probe's latest [`ReachProbe::HOLD_S`].
+    probe_window: std::collections::VecDeque<f64>,
+    /// Samples the probe has held the maximum.
+    probe_at_max: usize,
+    /// What the reach probe found, once it ran.
+    pub probe: Option<ReachProbe>,
 }
 
 impl Excitation {
@@ -160,6 +216,11 @@ impl Excitation {
             done_at: None,
             ramp_best: (f64::NEG_INFINITY, 0),
             reached_peak: false,
+            probe_wanted: false,
+            probe_from: None,
+            probe_window: Default::default(),
+            probe_at_max: 0,
+            probe: None,
         }
     }
 
@@ -227,6 +288,9 @@ impl TrialInput for Excitation {
                 let settled = slope < self.cfg.settled_deg_per_s.to_radians();
                 if over > 0.0 || self.u >= self.max_us || ramp_over || reached {
                     self.reached_peak = over > 0.0 || reached;
+                    self.probe_wanted = !self.reached_peak
+                        && self.threshold_us.is_some()
+                        && self.u <= self.max_us - PROBE_HEADROOM_US;
                     self.start_bumps(k);
                 } else if predicted >= self.peak_rad && !settled {
                     // Hold: the arm is still on its way to what this width gives; back
@@ -261,8 +325,14 @@ impl TrialInput for Excitation {
                     self.top_us = self.top_us.min(self.u);
                 }
                 let Some(&(len_s, frac)) = self.cfg.bumps.get(i) else {
-                    self.phase = Phase::Done;
-                    self.done_at = Some(k);
+                    if self.probe_wanted {
+                        self.probe_from = Some(k);
+                        self.phase = Phase::ProbeRest { start: k };
+                    } else {
+                        self.phase = Phase::Done;
+                        self.done_at = Some(k);
+                    }
+                    self.u = 0.0;
                     return 0.0;
                 };
                 let t = (k - start) as f64 * self.ts;
@@ -278,6 +348,97 @@ impl TrialInput for Excitation {
                     self.base_us
                 };
                 self.u = u.min(self.max_us);
+                self.u
+            }
+            Phase::ProbeRest { start } => {
+                self.u = 0.0;
+                let waited = (k - start) as f64 * self.ts;
+                if waited >= self.cfg.probe_rest_s {
+                    // As before every trial: only from rest near the zero (the means of
+                    // the latest 0.1 s within 5°, still).
+                    let still = slope.abs() < 0.5f64.to_radians();
+                    let near = (ys - baseline).abs() < crate::limits::RELAXED_MAX_DEG.to_radians();
+                    if still && near {
+                        self.phase = Phase::ProbeRamp { start: k };
+                        self.u = self.base_us;
+                    } else if waited >= self.cfg.probe_rest_s + PROBE_RELAX_S {
+                        self.phase = Phase::Done;
+                        self.done_at = Some(k);
+                    }
+                }
+                self.u
+            }
+            Phase::ProbeRamp { start } => {
+                let hold = (ReachProbe::HOLD_S / self.ts).round().max(1.0) as usize;
+                self.probe_window.push_back(ys);
+                while self.probe_window.len() > hold {
+                    self.probe_window.pop_front();
+                }
+                let held = if self.probe_window.len() == hold {
+                    self.probe_window.iter().cloned().fold(f64::INFINITY, f64::min)
+                } else {
+                    f64::NEG_INFINITY
+                };
+                let p = self.probe.get_or_insert(ReachProbe {
+                    reached_deg: f64::NEG_INFINITY,
+                    top_us: 0.0,
+                    reached_target: false,
+                    rest_s: self.cfg.probe_rest_s,
+                    stimulation_s: 0.0,
+                });
+                p.top_us = p.top_us.max(self.u);
+                p.stimulation_s += self.ts;
+                if held.to_degrees() > p.reached_deg {
+                    p.reached_deg = held.to_degrees();
+                }
+                let tolerance = TargetCheck::TOLERANCE_DEG.to_radians();
+                let reached = held >= self.peak_rad - tolerance;
+                p.reached_target |= reached;
+                if self.u >= self.max_us {
+                    self.probe_at_max += 1;
+                }
+                // At the maximum the arm still climbs for a while (its lag, and a slow
+                // arm's rise): held until it settles, at most `probe_hold_s`.
+                let at_max_s = self.probe_at_max as f64 * self.ts;
+                let settled_at_max = at_max_s >= PROBE_MIN_HOLD_S
+                    && slope < self.cfg.settled_deg_per_s.to_radians();
+                let elapsed = (k - start) as f64 * self.ts;
+                if reached
+                    || settled_at_max
+                    || at_max_s >= self.cfg.probe_hold_s
+                    || elapsed >= self.cfg.probe_limit_s()
+                {
+                    self.phase = Phase::ProbeDescent {
+                        start: k,
+                        from_us: self.u,
+                    };
+                } else if predicted >= self.peak_rad {
+                    // Hold while the arm is heading for the peak; back off where it is
+                    // heading past the allowance (never aims past the peak).
+                    if predicted > self.peak_rad + self.cfg.allowance_deg.to_radians() {
+                        self.u = (self.u - self.cfg.mid_ramp_us_per_s * self.ts).max(0.0);
+                    }
+                } else {
+                    let rate = (self.max_us - self.base_us).max(0.0) / self.cfg.probe_ramp_s.max(self.ts);
+                    self.u = (self.u + rate * self.ts).min(self.max_us);
+                }
+                if over > 0.0 {
+                    // Above the peak and its allowance: lower at once, as on the ramp.
+                    self.u *= 0.97;
+                }
+                self.u
+            }
+            Phase::ProbeDescent { start, from_us } => {
+                let x = ((k - start) as f64 * self.ts / DESCENT_S).min(1.0);
+                let shape = 0.5 * (1.0 + (std::f64::consts::PI * x).cos());
+                if x >= 1.0 {
+                    self.phase = Phase::Done;
+                    self.done_at = Some(k);
+                }
+                self.u = (shape * from_us).min(self.u).max(0.0);
+                if let Some(p) = self.probe.as_mut().filter(|_| self.u > 0.0) {
+                    p.stimulation_s += self.ts;
+                }
                 self.u
             }
             Phase::Done => {
@@ -321,10 +482,12 @@ pub fn calibrate(
     let rec = engine.guarded_trial(0, devices, &ceiling, &mut ex)?;
     engine.calibrated_motor_threshold(ex.threshold_us);
     let guard_episodes = engine.guard_episodes() - before;
+    // The model is fitted to the ramp and the bumps (the reach probe only measures reach).
+    let fitted = ex.probe_from.unwrap_or(rec.applied_us.len());
     let (model, fit) = fit_to_trial(
         prior,
-        &rec.applied_us,
-        &rec.measured_rad,
+        &rec.applied_us[..fitted.min(rec.applied_us.len())],
+        &rec.measured_rad[..fitted.min(rec.measured_rad.len())],
         CalibrationHint {
             threshold_us: ex.threshold_us,
             ts_s: sc.ts_s,
@@ -342,6 +505,7 @@ pub fn calibrate(
         guard_episodes,
         reached_peak: ex.reached_peak,
         max_pw_us: sc.limiter.max_pw_us,
+        reach_probe: ex.probe,
     };
     engine.sink().emit(SessionEvent::Calibrated {
         t_s: devices.clock.now().as_secs_f64(),
@@ -381,6 +545,107 @@ mod tests {
             }
         }
         (ex, us, ys)
+    }
+
+    /// Run the whole excitation on a toy arm that tires: a first-order lag (τ 0.2 s)
+    /// behind `sat_deg` × fitness × a recruitment rising linearly from 100 to 500 µs,
+    /// the fitness falling while stimulated (time constant 10 s, to 0.3) and recovering
+    /// at rest (20 s). The maximum is 800 µs, the peak 50°. Returns the excitation, the
+    /// angles and the widths.
+    fn run_tiring(sat_deg: f64) -> (Excitation, Vec<f64>, Vec<f64>) {
+        let ts = 0.01;
+        let cfg = CalibrationConfig::default();
+        let n = cfg.max_samples(ts);
+        let mut ex = Excitation::new(cfg, ts, 50f64.to_radians(), 800.0);
+        let (mut y, mut phi, mut ys, mut us) = (0.0, 1.0f64, vec![], vec![]);
+        for k in 0..n {
+            let u = ex.request(k, y);
+            us.push(u);
+            let x = ((u - 100.0) / 400.0).clamp(0.0, 1.0);
+            y += (sat_deg.to_radians() * phi * x - y) * ts / 0.2;
+            phi += ((0.3 - phi) * x / 10.0 + (1.0 - phi) * (1.0 - x) / 20.0) * ts;
+            ys.push(y);
+            if ex.finished() {
+                break;
+            }
+        }
+        (ex, ys, us)
+    }
+
+    fn target_of(ex: &Excitation, ys: &[f64], us: &[f64]) -> TargetCheck {
+        let n = ex.probe_from.unwrap_or(ys.len());
+        let peak = ys[..n].iter().cloned().fold(f64::MIN, f64::max).to_degrees();
+        let fit = crate::model::calibrate::CalibrationFit {
+            prior_e_mse_rad2: 0.0,
+            warped_e_mse_rad2: 0.0,
+            e_mse_rad2: 0.0,
+            warp_a: 1.0,
+            warp_b_us: 0.0,
+            dynamics_refit: false,
+            samples: n,
+            stimulation_s: 0.0,
+            threshold_us: ex.threshold_us.unwrap_or(0.0),
+            top_us: us[..n].iter().cloned().fold(0.0, f64::max),
+            peak_angle_deg: peak,
+            fit_ms: 0.0,
+        };
+        let report = CalibrationReport {
+            fit,
+            desired_peak_deg: 50.0,
+            margin_deg: 10.0,
+            guard_episodes: 0,
+            reached_peak: ex.reached_peak,
+            max_pw_us: 800.0,
+            reach_probe: ex.probe,
+        };
+        TargetCheck::of(&report, super::super::events::UnreachableAction::Stop)
+    }
+
+    #[test]
+    fn an_arm_that_tires_on_the_slow_ramp_reaches_the_peak_in_the_reach_probe() {
+        // Fresh, this arm reaches 80° at the maximum; the slow ramp tires it near its
+        // top until the angle stops rising near 38° at about 370 µs, far below the
+        // maximum. After a rest, the short fast probe holds it within 3° of the peak:
+        // the target is reachable, and the probe never aims past the peak.
+        let (ex, ys, us) = run_tiring(80.0);
+        assert!(ex.finished());
+        assert!(!ex.reached_peak, "the slow ramp stalls below the peak");
+        let from = ex.probe_from.expect("the reach probe ran");
+        let ramp_top = us[..from].iter().cloned().fold(0.0, f64::max);
+        assert!(ramp_top < 500.0, "ramp top {ramp_top} µs");
+        let p = ex.probe.expect("the reach probe ran");
+        assert!(p.reached_target && p.reached_deg >= 47.0, "{p:?}");
+        // Rested first: nothing sent for the probe's rest.
+        let rest = (CalibrationConfig::default().probe_rest_s / 0.01) as usize;
+        assert!(us[from..from + rest].iter().all(|&u| u == 0.0));
+        let probe_peak = ys[from..].iter().cloned().fold(f64::MIN, f64::max).to_degrees();
+        assert!(probe_peak <= 53.0, "the probe went to {probe_peak:.1}°");
+        let probe_stim = us[from..].iter().filter(|&&u| u > 0.0).count() as f64 * 0.01;
+        assert!(probe_stim < 6.0, "{probe_stim} s of stimulation in the probe");
+        let t = target_of(&ex, &ys, &us);
+        assert!(t.reachable, "{t:?}");
+        assert_eq!(t.source, "reach_probe");
+        assert!(t.message().contains("in the reach probe"), "{}", t.message());
+    }
+
+    #[test]
+    fn a_weak_arm_stays_out_of_reach_after_the_reach_probe() {
+        // Fresh, at the maximum, this arm reaches 40°: the probe runs to the maximum,
+        // holds it briefly and the 50° target stays out of reach.
+        let (ex, ys, us) = run_tiring(40.0);
+        let p = ex.probe.expect("the reach probe ran");
+        assert!(!p.reached_target && p.reached_deg < 40.0, "{p:?}");
+        assert!(p.top_us >= 799.0, "{p:?}");
+        let t = target_of(&ex, &ys, &us);
+        assert!(!t.reachable, "{t:?}");
+        assert!(t.reachable_deg < 40.0, "{t:?}");
+    }
+
+    #[test]
+    fn no_reach_probe_after_a_ramp_that_reached_the_peak() {
+        let (ex, _) = run_toy(80f64.to_radians());
+        assert!(ex.reached_peak);
+        assert!(ex.probe_from.is_none() && ex.probe.is_none());
     }
 
     #[test]

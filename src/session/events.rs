@@ -276,6 +276,47 @@ pub struct CalibrationReport {
     /// The session's maximum pulse width (µs; 0 in records written before it was kept).
     #[serde(default)]
     pub max_pw_us: f64,
+    /// The short reach probe after a ramp that stalled with width left below the desired
+    /// peak (none when the ramp reached the peak or the maximum).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reach_probe: Option<ReachProbe>,
+}
+
+/// What the reach probe found (docs/METHOD.md, "A target out of reach"): after a rest,
+/// a brief fast ramp toward the maximum that ends once the arm holds within the
+/// tolerance of the desired peak.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReachProbe {
+    /// Highest angle the arm held for [`ReachProbe::HOLD_S`] (smoothed, °).
+    pub reached_deg: f64,
+    /// Highest width the probe asked for up to then (µs).
+    pub top_us: f64,
+    /// Whether it held within the tolerance of the desired peak.
+    pub reached_target: bool,
+    /// Rest before it (s) and its stimulation (s).
+    pub rest_s: f64,
+    pub stimulation_s: f64,
+}
+
+impl ReachProbe {
+    /// How long an angle must be held to count as reached (s): a swing past the arm's
+    /// static angle does not count.
+    pub const HOLD_S: f64 = 0.3;
+
+    /// One line for the operator.
+    pub fn message(&self) -> String {
+        format!(
+            "reach probe after a {:.0} s rest: held {:.1}° at {:.0} µs{}",
+            self.rest_s,
+            self.reached_deg,
+            self.top_us,
+            if self.reached_target {
+                " (the desired peak)"
+            } else {
+                ""
+            }
+        )
+    }
 }
 
 fn yes() -> bool {
@@ -324,6 +365,14 @@ pub struct TargetCheck {
     pub action: String,
     /// The trajectory's scale when the action is `scale` (1 otherwise).
     pub scale: f64,
+    /// Where `reachable_deg` comes from: `ramp` (the calibration ramp) or `reach_probe`
+    /// (the short probe after a ramp that stalled with width left).
+    #[serde(default = "ramp")]
+    pub source: String,
+}
+
+fn ramp() -> String {
+    "ramp".into()
 }
 
 impl TargetCheck {
@@ -335,8 +384,17 @@ impl TargetCheck {
     /// From a calibration and the action for an unreachable target.
     pub fn of(report: &CalibrationReport, action: UnreachableAction) -> Self {
         let desired = report.desired_peak_deg;
-        let reached = report.fit.peak_angle_deg;
-        let reachable = report.reached_peak && reached >= desired - Self::TOLERANCE_DEG;
+        let (mut reached, mut top_us) = (report.fit.peak_angle_deg, report.fit.top_us);
+        let mut reachable = report.reached_peak && reached >= desired - Self::TOLERANCE_DEG;
+        let mut source = "ramp";
+        // The probe only ever adds reach it held (never a swing past the static angle),
+        // with the same tolerance.
+        if let Some(p) = report.reach_probe.filter(|_| !reachable)
+            && (p.reached_target || p.reached_deg > reached)
+        {
+            reachable = p.reached_target && p.reached_deg >= desired - Self::TOLERANCE_DEG;
+            (reached, top_us, source) = (p.reached_deg, p.top_us, "reach_probe");
+        }
         let scale = if !reachable && action == UnreachableAction::Scale && desired > 0.0 {
             ((reached - Self::TOLERANCE_DEG) / desired).clamp(0.0, 1.0)
         } else {
@@ -345,7 +403,7 @@ impl TargetCheck {
         Self {
             desired_peak_deg: desired,
             reachable_deg: reached,
-            top_us: report.fit.top_us,
+            top_us,
             max_pw_us: report.max_pw_us,
             reachable,
             action: if reachable {
@@ -354,13 +412,19 @@ impl TargetCheck {
                 action.to_string()
             },
             scale,
+            source: source.into(),
         }
     }
 
     /// For the operator, with the numbers.
     pub fn message(&self) -> String {
+        let probe = if self.source == "reach_probe" {
+            " in the reach probe"
+        } else {
+            ""
+        };
         let mut head = format!(
-            "target out of reach: reached {:.1}° at {:.0} µs; target {:.0}°",
+            "target out of reach: reached {:.1}° at {:.0} µs{probe}; target {:.0}°",
             self.reachable_deg, self.top_us, self.desired_peak_deg
         );
         // A ramp that stopped rising below the maximum: the arm saturated or tired on the
@@ -383,7 +447,7 @@ impl TargetCheck {
                 "{head}: stopped before trial 1 (the calibrated model is kept with the record and the profile)"
             ),
             _ => format!(
-                "target {:.0}° within reach (reached {:.1}° at {:.0} µs)",
+                "target {:.0}° within reach (reached {:.1}° at {:.0} µs{probe})",
                 self.desired_peak_deg, self.reachable_deg, self.top_us
             ),
         }
@@ -435,6 +499,7 @@ mod target_tests {
             reachable: false,
             action: "stop".into(),
             scale: 1.0,
+            source: "ramp".into(),
         }
     }
 

@@ -234,6 +234,13 @@ pub fn render(frame: &mut Frame, area: Rect, app: &App) {
             ),
             t.dim(),
         )));
+        if let Some(p) = &r.reach_probe {
+            // The short probe after a ramp that stalled with width left.
+            extra.push(Line::from(Span::styled(
+                format!("reach probe {:.1}° at {:.0} µs", p.reached_deg, p.top_us),
+                t.dim(),
+            )));
+        }
     }
     if let Some(c) = &s.day_check {
         // The new-day check: the arm today against the saved model.
