@@ -568,6 +568,13 @@ fn an_unreachable_target_is_found_before_trial_1_and_never_called_fatigue() {
         "no trial ran"
     );
 
+    // The ramp stalled with width left: the reach probe ran, up to the maximum, and
+    // found no more reach (a truly weak arm stays out of reach).
+    let summary = lines.last().unwrap();
+    let probe = &summary["calibration"]["reach_probe"];
+    assert_eq!(probe["reached_target"], false, "{summary}");
+    assert!(probe["reached_deg"].as_f64().unwrap() < 40.0, "{summary}");
+
     let (out, lines) = run_contracture(&["--unreachable", "keep"]);
     assert!(
         out.status.success(),
@@ -590,4 +597,59 @@ fn an_unreachable_target_is_found_before_trial_1_and_never_called_fatigue() {
     assert!(scale > 0.1 && scale < 0.6, "{summary}");
     let final_rmse = summary["final_rmse_deg"].as_f64().unwrap();
     assert!(final_rmse < 2.0, "the scaled target is tracked: {summary}");
+}
+
+/// An arm that tires on the calibration's slow ramp stalls there with width left, far
+/// below a peak it can reach: the short reach probe after a rest finds the target within
+/// reach, so the session runs its trials instead of stopping as out of reach.
+#[test]
+fn a_ramp_that_stalls_from_fatigue_is_followed_by_a_reach_probe_that_finds_the_target() {
+    let records = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["run", "--json", "--iterations", "1"])
+        .args(["--subject", "tests/fixtures/tiring-near-top.toml"])
+        .args(["--trajectory", "bell:50"])
+        .arg("--model")
+        .arg(small_model())
+        .arg("--record")
+        .arg(records.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let summary = lines.last().unwrap();
+    let cal = &summary["calibration"];
+    assert_eq!(cal["reached_peak"], false, "the ramp stalls: {summary}");
+    assert!(cal["peak_angle_deg"].as_f64().unwrap() < 45.0, "{summary}");
+    let max = cal["max_pw_us"].as_f64().unwrap();
+    assert!(cal["top_us"].as_f64().unwrap() < max - 100.0, "{summary}");
+    let probe = &cal["reach_probe"];
+    assert_eq!(probe["reached_target"], true, "{summary}");
+    let t = &summary["target"];
+    assert_eq!(t["reachable"], true, "{summary}");
+    assert_eq!(t["source"], "reach_probe", "{summary}");
+    assert!(t["reachable_deg"].as_f64().unwrap() >= 47.0, "{summary}");
+    assert_eq!(summary["iterations"], 1, "{summary}");
+    assert_eq!(summary["completed"], true, "{summary}");
+    // The probe stays under the guard: nothing far past the peak in the calibration.
+    let cal_csv = std::fs::read_dir(records.path())
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
+        .join("calibration.csv");
+    let mut r = csv::Reader::from_path(cal_csv).unwrap();
+    let highest = r
+        .records()
+        .map(|x| x.unwrap()[4].parse::<f64>().unwrap())
+        .fold(f64::MIN, f64::max);
+    assert!(highest <= 53.0, "calibration reached {highest:.1}°");
 }
