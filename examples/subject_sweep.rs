@@ -252,10 +252,12 @@ fn main() -> anyhow::Result<()> {
                         tiring: out.fatigue.is_some(),
                         stopped: out.stopped.as_ref().map(|s| format!("{s:?}")),
                         product_reachable: out.target.as_ref().map(|t| t.reachable),
-                        reached_deg: out.target.as_ref().map_or(
-                            cal.map_or(f64::NAN, |c| c.fit.peak_angle_deg),
-                            |t| t.reachable_deg,
-                        ),
+                        reached_deg: out
+                            .target
+                            .as_ref()
+                            .map_or(cal.map_or(f64::NAN, |c| c.fit.peak_angle_deg), |t| {
+                                t.reachable_deg
+                            }),
                         probed: cal.is_some_and(|c| c.reach_probe.is_some()),
                         reach_source: out
                             .target
@@ -447,7 +449,9 @@ fn print_summary(rows: &[Row]) {
     println!(
         "reach probe: {} run, {} found the target reachable ({} of them truly reachable)",
         count(&|x| x.probed),
-        count(&|x| x.probed && x.reach_source == "reach_probe" && x.product_reachable == Some(true)),
+        count(&|x| x.probed
+            && x.reach_source == "reach_probe"
+            && x.product_reachable == Some(true)),
         count(&|x| {
             x.probed
                 && x.reach_source == "reach_probe"

@@ -375,7 +375,10 @@ impl TrialInput for Excitation {
                     self.probe_window.pop_front();
                 }
                 let held = if self.probe_window.len() == hold {
-                    self.probe_window.iter().cloned().fold(f64::INFINITY, f64::min)
+                    self.probe_window
+                        .iter()
+                        .cloned()
+                        .fold(f64::INFINITY, f64::min)
                 } else {
                     f64::NEG_INFINITY
                 };
@@ -400,8 +403,8 @@ impl TrialInput for Excitation {
                 // At the maximum the arm still climbs for a while (its lag, and a slow
                 // arm's rise): held until it settles, at most `probe_hold_s`.
                 let at_max_s = self.probe_at_max as f64 * self.ts;
-                let settled_at_max = at_max_s >= PROBE_MIN_HOLD_S
-                    && slope < self.cfg.settled_deg_per_s.to_radians();
+                let settled_at_max =
+                    at_max_s >= PROBE_MIN_HOLD_S && slope < self.cfg.settled_deg_per_s.to_radians();
                 let elapsed = (k - start) as f64 * self.ts;
                 if reached
                     || settled_at_max
@@ -419,7 +422,8 @@ impl TrialInput for Excitation {
                         self.u = (self.u - self.cfg.mid_ramp_us_per_s * self.ts).max(0.0);
                     }
                 } else {
-                    let rate = (self.max_us - self.base_us).max(0.0) / self.cfg.probe_ramp_s.max(self.ts);
+                    let rate =
+                        (self.max_us - self.base_us).max(0.0) / self.cfg.probe_ramp_s.max(self.ts);
                     self.u = (self.u + rate * self.ts).min(self.max_us);
                 }
                 if over > 0.0 {
@@ -574,7 +578,11 @@ mod tests {
 
     fn target_of(ex: &Excitation, ys: &[f64], us: &[f64]) -> TargetCheck {
         let n = ex.probe_from.unwrap_or(ys.len());
-        let peak = ys[..n].iter().cloned().fold(f64::MIN, f64::max).to_degrees();
+        let peak = ys[..n]
+            .iter()
+            .cloned()
+            .fold(f64::MIN, f64::max)
+            .to_degrees();
         let fit = crate::model::calibrate::CalibrationFit {
             prior_e_mse_rad2: 0.0,
             warped_e_mse_rad2: 0.0,
@@ -618,14 +626,25 @@ mod tests {
         // Rested first: nothing sent for the probe's rest.
         let rest = (CalibrationConfig::default().probe_rest_s / 0.01) as usize;
         assert!(us[from..from + rest].iter().all(|&u| u == 0.0));
-        let probe_peak = ys[from..].iter().cloned().fold(f64::MIN, f64::max).to_degrees();
+        let probe_peak = ys[from..]
+            .iter()
+            .cloned()
+            .fold(f64::MIN, f64::max)
+            .to_degrees();
         assert!(probe_peak <= 53.0, "the probe went to {probe_peak:.1}°");
         let probe_stim = us[from..].iter().filter(|&&u| u > 0.0).count() as f64 * 0.01;
-        assert!(probe_stim < 6.0, "{probe_stim} s of stimulation in the probe");
+        assert!(
+            probe_stim < 6.0,
+            "{probe_stim} s of stimulation in the probe"
+        );
         let t = target_of(&ex, &ys, &us);
         assert!(t.reachable, "{t:?}");
         assert_eq!(t.source, "reach_probe");
-        assert!(t.message().contains("in the reach probe"), "{}", t.message());
+        assert!(
+            t.message().contains("in the reach probe"),
+            "{}",
+            t.message()
+        );
     }
 
     #[test]
