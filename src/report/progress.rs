@@ -95,11 +95,21 @@ where
     ))?;
     let first = rows.first().map_or("", |r| r.started.as_str());
     let last = rows.last().map_or("", |r| r.started.as_str());
-    title.draw(&Text::new(
+    // A simulated programme numbers its own days; its sessions ran on real dates.
+    let subtitle = if rows.iter().any(|r| r.simulated_day.is_some()) {
+        format!(
+            "simulated programme days 1–{last_day} · sessions run {} … {} · UTC dates",
+            &first[..first.len().min(10)],
+            &last[..last.len().min(10)]
+        )
+    } else {
         format!(
             "day 1 = {} · last session day {last_day} ({last}) · UTC dates",
             &first[..first.len().min(10)]
-        ),
+        )
+    };
+    title.draw(&Text::new(
+        subtitle,
         (20, 46),
         ("sans-serif", 16).into_font().color(&GREY),
     ))?;
