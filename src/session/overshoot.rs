@@ -37,9 +37,8 @@ pub const LOOKAHEAD_SAMPLES: usize = 30;
 pub const CUT_FRACTION: f64 = 0.8;
 /// The "off" level above the margin (°), for the prediction (the angle itself: the margin).
 pub const OFF_ABOVE_MARGIN_DEG: f64 = 1.0;
-/// Where the output comes back after a second "off" of an episode, as a share of the
-/// way from the motor threshold to the last catch level (the first "off" comes back at
-/// the episode's cut level; halved again at every further "off").
+/// Where the output comes back after an "off", as a share of the way from the motor
+/// threshold to the episode's cut level (halved again at every further "off").
 pub const CATCH_SHARE: f64 = 0.5;
 /// Depth of one cut, in recruitment spans (never below the threshold).
 pub const CUT_SPANS: f64 = 0.25;
@@ -108,8 +107,6 @@ pub struct OvershootGuard {
     /// Width the output returns to once the arm is back under the margin after an
     /// "off": lowered at every new "off" of the episode.
     catch_us: f64,
-    /// Switch-offs in the running episode.
-    offs: usize,
     /// Samples in a row the prediction has been over the cut level (not yet an episode).
     pending: usize,
     recent: std::collections::VecDeque<f64>,
@@ -141,7 +138,6 @@ impl OvershootGuard {
             ended: false,
             episode_start_us: 0.0,
             catch_us: 0.0,
-            offs: 0,
             pending: 0,
             recent: Default::default(),
             episodes: 0,
@@ -281,7 +277,6 @@ impl OvershootGuard {
         if starts && excess_pred > CUT_FRACTION * self.margin_rad {
             self.episode_start_us = hold;
             self.catch_us = self.cut_from(hold);
-            self.offs = 0;
             self.episodes += 1;
         }
         if excess_now > self.margin_rad || excess_pred > off_pred {
@@ -290,17 +285,13 @@ impl OvershootGuard {
             // drove the arm over it rebounds and the guard chatters; at the threshold a
             // lightly damped arm held at 60° falls to full extension.
             self.catch_us = match self.recruitment() {
-                // The first switch-off of an episode comes back at the cut level; every
-                // further one half-way from the threshold to the last catch.
-                Some(rc) if self.level != Level::Off && self.offs > 0 => {
+                // Once per switch-off: half-way from the threshold to the last catch.
+                Some(rc) if self.level != Level::Off => {
                     rc.threshold_us + CATCH_SHARE * (self.catch_us - rc.threshold_us).max(0.0)
                 }
                 Some(_) => self.catch_us,
                 None => self.cut_from(self.catch_us.min(hold)),
             };
-            if self.level != Level::Off {
-                self.offs += 1;
-            }
             self.level = Level::Off;
             self.cap_us = Some(0.0);
             self.since_cut = 0;
@@ -536,46 +527,6 @@ mod tests {
             cut = cut.or(g.observe(y, d, d, 260.0));
         }
         assert_eq!(cut, Some(260.0 - CUT_SPANS * 70.0));
-        assert_eq!(g.episodes, 1);
-    }
-
-    #[test]
-    fn the_first_switch_off_comes_back_at_the_cut_level_and_later_ones_lower() {
-        // A steep arm held at 60° needs nearly the width that drove it over: coming back
-        // half-way to the threshold after the first "off" dropped it 30° below a hold.
-        let mut g = OvershootGuard::new(10.0);
-        g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
-        let d = 1.0;
-        let deg = |x: f64| x.to_radians();
-        for _ in 0..12 {
-            g.observe(d + deg(1.0), d, d, 260.0);
-        }
-        // Rising at 60°/s: predicted past the margin → off at once.
-        let mut y = d + deg(1.0);
-        for _ in 0..6 {
-            y += deg(0.6);
-            g.observe(y, d, d, 260.0);
-        }
-        assert_eq!(g.limit(400.0, 0.0), 0.0);
-        let cut = 260.0 - CUT_SPANS * 70.0;
-        // Falling back under the cut level: the output comes back at the cut level.
-        for _ in 0..SLOPE_SAMPLES {
-            y -= deg(0.3);
-            g.observe(y.max(d + deg(6.0)), d, d, 0.0);
-        }
-        assert_eq!(g.limit(400.0, cut), cut, "first catch");
-        // Over again in the same episode: the next catch is half-way to the threshold.
-        for _ in 0..6 {
-            y = y.max(d + deg(6.0)) + deg(0.8);
-            g.observe(y, d, d, cut);
-        }
-        assert_eq!(g.limit(400.0, 0.0), 0.0);
-        for _ in 0..SLOPE_SAMPLES {
-            y -= deg(0.3);
-            g.observe(y.max(d + deg(6.0)), d, d, 0.0);
-        }
-        let second = 200.0 + CATCH_SHARE * (cut - 200.0);
-        assert_eq!(g.limit(400.0, second), second, "second catch");
         assert_eq!(g.episodes, 1);
     }
 
