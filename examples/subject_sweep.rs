@@ -262,7 +262,7 @@ fn main() -> anyhow::Result<()> {
                         reach_source: out
                             .target
                             .as_ref()
-                            .map_or(String::new(), |t| t.source.clone()),
+                            .map_or(String::new(), |t| t.source.to_string()),
                         true_reach_deg,
                         trials_peak_deg: peaks.trials_deg,
                         desired_peak_deg,

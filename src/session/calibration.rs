@@ -120,9 +120,6 @@ impl CalibrationConfig {
     }
 }
 
-/// Width left below the maximum (µs) at which a stalled ramp is followed by the reach
-/// probe (the same width the out-of-reach message names).
-pub const PROBE_HEADROOM_US: f64 = 20.0;
 /// Longest wait after the probe's rest for the arm to be at rest (s); the probe is
 /// left out when it is not.
 const PROBE_RELAX_S: f64 = 10.0;
@@ -290,7 +287,7 @@ impl TrialInput for Excitation {
                     self.reached_peak = over > 0.0 || reached;
                     self.probe_wanted = !self.reached_peak
                         && self.threshold_us.is_some()
-                        && self.u <= self.max_us - PROBE_HEADROOM_US;
+                        && self.u <= self.max_us - TargetCheck::HEADROOM_US;
                     self.start_bumps(k);
                 } else if predicted >= self.peak_rad && !settled {
                     // Hold: the arm is still on its way to what this width gives; back
@@ -639,7 +636,7 @@ mod tests {
         );
         let t = target_of(&ex, &ys, &us);
         assert!(t.reachable, "{t:?}");
-        assert_eq!(t.source, "reach_probe");
+        assert_eq!(t.source, super::super::events::ReachSource::ReachProbe);
         assert!(
             t.message().contains("in the reach probe"),
             "{}",

@@ -365,35 +365,51 @@ pub struct TargetCheck {
     pub action: String,
     /// The trajectory's scale when the action is `scale` (1 otherwise).
     pub scale: f64,
-    /// Where `reachable_deg` comes from: `ramp` (the calibration ramp) or `reach_probe`
-    /// (the short probe after a ramp that stalled with width left).
-    #[serde(default = "ramp")]
-    pub source: String,
+    /// Where `reachable_deg` comes from (`ramp` in records written before the probe).
+    #[serde(default)]
+    pub source: ReachSource,
 }
 
-fn ramp() -> String {
-    "ramp".into()
+/// What measured the reach the target check uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReachSource {
+    /// The calibration ramp.
+    #[default]
+    Ramp,
+    /// The short probe after a ramp that stalled with width left.
+    ReachProbe,
+}
+
+impl std::fmt::Display for ReachSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ReachSource::Ramp => "ramp",
+            ReachSource::ReachProbe => "reach_probe",
+        })
+    }
 }
 
 impl TargetCheck {
     /// Tolerance below the desired peak that still counts as reached (°).
     pub const TOLERANCE_DEG: f64 = 3.0;
-    /// Pulse width left below the maximum that the message names (µs).
-    const HEADROOM_US: f64 = 20.0;
+    /// Pulse width left below the maximum that the message names (µs), and below which
+    /// a stalled calibration ramp is followed by the reach probe.
+    pub const HEADROOM_US: f64 = 20.0;
 
     /// From a calibration and the action for an unreachable target.
     pub fn of(report: &CalibrationReport, action: UnreachableAction) -> Self {
         let desired = report.desired_peak_deg;
         let (mut reached, mut top_us) = (report.fit.peak_angle_deg, report.fit.top_us);
         let mut reachable = report.reached_peak && reached >= desired - Self::TOLERANCE_DEG;
-        let mut source = "ramp";
+        let mut source = ReachSource::Ramp;
         // The probe only ever adds reach it held (never a swing past the static angle),
         // with the same tolerance.
         if let Some(p) = report.reach_probe.filter(|_| !reachable)
             && (p.reached_target || p.reached_deg > reached)
         {
             reachable = p.reached_target && p.reached_deg >= desired - Self::TOLERANCE_DEG;
-            (reached, top_us, source) = (p.reached_deg, p.top_us, "reach_probe");
+            (reached, top_us, source) = (p.reached_deg, p.top_us, ReachSource::ReachProbe);
         }
         let scale = if !reachable && action == UnreachableAction::Scale && desired > 0.0 {
             ((reached - Self::TOLERANCE_DEG) / desired).clamp(0.0, 1.0)
@@ -412,13 +428,13 @@ impl TargetCheck {
                 action.to_string()
             },
             scale,
-            source: source.into(),
+            source,
         }
     }
 
     /// For the operator, with the numbers.
     pub fn message(&self) -> String {
-        let probe = if self.source == "reach_probe" {
+        let probe = if self.source == ReachSource::ReachProbe {
             " in the reach probe"
         } else {
             ""
@@ -499,7 +515,7 @@ mod target_tests {
             reachable: false,
             action: "stop".into(),
             scale: 1.0,
-            source: "ramp".into(),
+            source: ReachSource::Ramp,
         }
     }
 

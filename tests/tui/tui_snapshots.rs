@@ -703,7 +703,7 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
         reachable: false,
         action: "ask".into(),
         scale: 1.0,
-        source: "ramp".into(),
+        source: fes_ilc::session::events::ReachSource::Ramp,
     };
     update(
         &mut a,
