@@ -425,7 +425,10 @@ pub fn open_profile_devices(
                     // keep the real date they ran on).
                     t.insert("day".into(), i64::from(d).into());
                 }
-                record_extra.insert("simulated_day_change".into(), t.into());
+                record_extra.insert(
+                    crate::session::record::SIMULATED_DAY_CHANGE_KEY.into(),
+                    t.into(),
+                );
             }
             (p, true)
         }

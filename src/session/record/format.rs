@@ -34,6 +34,10 @@ pub fn records_dir(flag: Option<&Path>) -> Result<PathBuf, crate::profile::Profi
     resolve_dir(flag, RECORDS_ENV, "records")
 }
 
+/// Key of `config.toml`'s `extra` table under which a simulated subject's electrode
+/// placement of the day is kept (threshold and gain shift, and the programme day).
+pub const SIMULATED_DAY_CHANGE_KEY: &str = "simulated_day_change";
+
 /// What a session was run with: `config.toml` of the record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -26,7 +26,8 @@ mod writer;
 pub use format::{
     CALIBRATION_FILE, CALIBRATION_ITERATION, DAY_CHECK_FILE, FLUSH_EVERY_SAMPLES,
     ITERATIONS_HEADER, IterationRow, MODEL_FILE, ModelSource, RECORDS_ENV, RecordConfig,
-    RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER, SampleRow, records_dir,
+    RecordStatus, RecordSummary, RecordedStop, SAMPLES_HEADER, SIMULATED_DAY_CHANGE_KEY, SampleRow,
+    records_dir,
 };
 pub use reader::{RecordError, SessionRecord, list_records, writer_alive};
 pub use writer::RecordWriter;

@@ -105,7 +105,7 @@ impl RecordWriter {
         // A simulated programme's day (docs/SUBJECT.md, "Day-to-day change").
         let simulated_day = cfg
             .extra
-            .get("simulated_day_change")
+            .get(super::format::SIMULATED_DAY_CHANGE_KEY)
             .and_then(|t| t.get("day"))
             .and_then(|d| d.as_integer());
         let summary = RecordSummary {
