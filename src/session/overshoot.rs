@@ -14,8 +14,10 @@
 //!   a steep recruitment curve a 10 % cut is still nearly full force), and cut the same
 //!   way again every [`LAG_SAMPLES`] while the prediction stays over and the arm still
 //!   rises.
-//! * **Off** when the predicted angle is more than the margin above desired, or the
-//!   angle itself is: the output is switched off (0 µs) until the arm is back.
+//! * **Off** when the predicted angle is more than the margin above desired (after
+//!   [`CUT_PERSIST_SAMPLES`] in a row when the arm rises slower than
+//!   [`SLOW_RISE_DEG_PER_S`]), or the angle itself is: the output is switched off
+//!   (0 µs) until the arm is back.
 //!
 //! While the angle stays more than the margin above desired for [`END_SAMPLES`] the
 //! guard **ends the trial**: no output for the rest of it (the session goes on; the
@@ -46,6 +48,10 @@ pub const CUT_SPANS: f64 = 0.25;
 pub const LAG_SAMPLES: usize = 25;
 /// Samples the prediction must stay over the cut level before a cut (30 ms at 100 Hz).
 pub const CUT_PERSIST_SAMPLES: usize = 3;
+/// A rise slower than this (°/s) switches off on the prediction only once it has held
+/// for [`CUT_PERSIST_SAMPLES`]: six times the noise of the slope of 0.3° goniometer
+/// noise, well under an arm driven hard from rest.
+pub const SLOW_RISE_DEG_PER_S: f64 = 20.0;
 /// Samples the angle may stay over the margin before the guard ends the trial.
 pub const END_SAMPLES: usize = 30;
 /// Cap growth once back, in recruitment spans per second.
@@ -109,6 +115,8 @@ pub struct OvershootGuard {
     catch_us: f64,
     /// Samples in a row the prediction has been over the cut level (not yet an episode).
     pending: usize,
+    /// Samples in a row the prediction alone has been over the "off" level.
+    off_pending: usize,
     recent: std::collections::VecDeque<f64>,
     /// Guard episodes so far (one per crossing of the cut level).
     pub episodes: usize,
@@ -139,6 +147,7 @@ impl OvershootGuard {
             episode_start_us: 0.0,
             catch_us: 0.0,
             pending: 0,
+            off_pending: 0,
             recent: Default::default(),
             episodes: 0,
             samples_over: 0,
@@ -169,6 +178,7 @@ impl OvershootGuard {
         self.over_run = 0;
         self.ended = false;
         self.pending = 0;
+        self.off_pending = 0;
         self.hint = None;
         self.recent.clear();
     }
@@ -264,7 +274,8 @@ impl OvershootGuard {
         if starts {
             // A cut on the prediction alone waits until it has held for
             // [`CUT_PERSIST_SAMPLES`]: one noisy sample near a peak, with the slope it
-            // lends, is no reason to drop the output. A switch-off never waits.
+            // lends, is no reason to drop the output. A prediction already over the
+            // "off" level cuts at once (and switches off once it has held).
             let cut_only = excess_pred > CUT_FRACTION * self.margin_rad
                 && excess_pred <= off_pred
                 && excess_now <= self.margin_rad;
@@ -279,7 +290,16 @@ impl OvershootGuard {
             self.catch_us = self.cut_from(hold);
             self.episodes += 1;
         }
-        if excess_now > self.margin_rad || excess_pred > off_pred {
+        // A prediction made of a slow rise switches off only once it has held over the
+        // "off" level for [`CUT_PERSIST_SAMPLES`]: the noise of a 10-sample slope lends
+        // an arm held a few degrees over ±1° of look-ahead, and an "off" drops a tiring
+        // arm tens of degrees. A fast rise (an arm driven hard) and the angle itself
+        // over the margin switch off at once.
+        let off_on_pred = excess_pred > off_pred && excess_now <= self.margin_rad;
+        self.off_pending = if off_on_pred { self.off_pending + 1 } else { 0 };
+        let slow = v < SLOW_RISE_DEG_PER_S.to_radians();
+        let off_pred_now = off_on_pred && (!slow || self.off_pending >= CUT_PERSIST_SAMPLES);
+        if excess_now > self.margin_rad || off_pred_now {
             // Off: the activation still rising would carry the arm past the margin.
             // Back from an "off" between the threshold and the cut: near the width that
             // drove the arm over it rebounds and the guard chatters; at the threshold a
@@ -528,6 +548,42 @@ mod tests {
         }
         assert_eq!(cut, Some(260.0 - CUT_SPANS * 70.0));
         assert_eq!(g.episodes, 1);
+    }
+
+    #[test]
+    fn one_noisy_sample_over_the_off_level_cuts_a_prediction_that_holds_switches_off() {
+        // A tiring arm held 7° over a plateau: one goniometer sample 2.5° high lends the
+        // slope a prediction over margin + 1°. Switching off there dropped such an arm
+        // 30° below the plateau; a cut is enough.
+        let deg = |x: f64| x.to_radians();
+        let d = 1.0;
+        let held = |g: &mut OvershootGuard| {
+            g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
+            for _ in 0..SLOPE_SAMPLES {
+                assert_eq!(g.observe(d + deg(7.0), d, d, 260.0), None);
+            }
+        };
+        let mut g = OvershootGuard::new(10.0);
+        held(&mut g);
+        let cut = g.observe(d + deg(9.5), d, d, 260.0);
+        assert_eq!(cut, Some(260.0 - CUT_SPANS * 70.0), "cut, not off");
+        for _ in 0..5 {
+            g.observe(d + deg(7.0), d, d, 260.0);
+        }
+        assert!(g.limit(260.0, 260.0) > 200.0, "still on");
+        // Rising fast below the margin: once the prediction has held over margin + 1°
+        // for the persistence time the output is off.
+        let mut g = OvershootGuard::new(10.0);
+        held(&mut g);
+        for i in 1..=5 {
+            g.observe(d + deg(7.0 + 0.5 * i as f64), d, d, 260.0);
+        }
+        assert_eq!(g.limit(260.0, 260.0), 0.0, "off");
+        // The angle itself over the margin switches off at once.
+        let mut g = OvershootGuard::new(10.0);
+        held(&mut g);
+        g.observe(d + deg(10.5), d, d, 260.0);
+        assert_eq!(g.limit(260.0, 260.0), 0.0, "over the margin");
     }
 
     #[test]
