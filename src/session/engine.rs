@@ -464,10 +464,11 @@ impl<'a> SessionEngine<'a> {
             if it == self.cfg.iterations {
                 break;
             }
-            // A longer rest before the final trial cannot be learned from: the rested
-            // muscle would meet an input learned on the tired one, and overshoot.
-            let final_next = it + 1 == self.cfg.iterations;
-            let change = if final_next {
+            // A longer rest before the last trials cannot be learned from: the rested
+            // muscle meets an input learned on the tired one, overshoots, and the
+            // controller needs [`RELEARN_TRIALS`] to follow it.
+            let too_late = it + super::rest::RELEARN_TRIALS >= self.cfg.iterations;
+            let change = if too_late {
                 None
             } else {
                 rests.after_trial(fatigue.loads(), max_pw)

@@ -403,18 +403,29 @@ fn a_trial_at_the_limit_lengthens_the_following_rests_up_to_the_longest() {
     // A 50° desired peak the stroke-1 arm cannot follow at 120 µs: every trial sits at
     // the maximum with the arm short.
     let c = SessionConfig {
-        iterations: 5,
+        iterations: 6,
         trial_samples: 2400,
         rest_s: 10.0,
-        max_rest_s: 25.0,
+        max_rest_s: 30.0,
         limiter: crate::control::Limiter::new(120.0, 40.0),
         ..cfg()
     };
     let (rests, changes) = rests_of(c.clone());
     let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 0.05);
-    // +5 s (half the rest, at least 5 s) after every trial at the limit, capped at 25 s.
-    assert!(close(&rests, &[15.0, 20.0, 25.0, 25.0]), "{rests:?}");
+    // +5 s (half the rest, at least 5 s) after every trial at the limit, but none before
+    // the last two trials (nothing left to learn the rested muscle with).
+    assert!(close(&rests, &[15.0, 20.0, 25.0, 25.0, 25.0]), "{rests:?}");
     assert_eq!(changes.len(), 3, "{changes:?}");
+    assert_eq!(changes.last().map(|c| c.iteration), Some(3), "{changes:?}");
+    // Capped at the longest rest.
+    let (capped, _) = rests_of(SessionConfig {
+        max_rest_s: 20.0,
+        ..c.clone()
+    });
+    assert!(
+        close(&capped, &[15.0, 20.0, 20.0, 20.0, 20.0]),
+        "{capped:?}"
+    );
     assert!(matches!(
         changes[0].reason,
         crate::session::rest::RestReason::AtLimit { .. }
@@ -424,7 +435,7 @@ fn a_trial_at_the_limit_lengthens_the_following_rests_up_to_the_longest() {
         max_rest_s: 10.0,
         ..c
     });
-    assert!(close(&fixed, &[10.0; 4]), "{fixed:?}");
+    assert!(close(&fixed, &[10.0; 5]), "{fixed:?}");
     assert!(none.is_empty());
 }
 

@@ -28,6 +28,10 @@ pub const PEAK_SHORT_DEG: f64 = 1.0;
 /// An input climbing over [`CLIMB_RISES`] trials while the shortfall at the peak fell
 /// by less than this fraction is not answered by the muscle.
 pub const UNANSWERED_FALL: f64 = 0.25;
+/// Trials the controller needs to follow a muscle rested longer: no rest is lengthened
+/// before the last this many trials of a session (a lengthening before trial 9 of 10
+/// took a tracked arm from 0.71° to 1.51°, and the final trial still ended 0.91°).
+pub const RELEARN_TRIALS: usize = 2;
 /// One lengthening adds this fraction of the session's nominal rest (whole seconds) ...
 pub const STEP_FRACTION: f64 = 0.5;
 /// ... but at least this much (s).
