@@ -571,14 +571,27 @@ mod tests {
             g.observe(d + deg(7.0), d, d, 260.0);
         }
         assert!(g.limit(260.0, 260.0) > 200.0, "still on");
-        // Rising fast below the margin: once the prediction has held over margin + 1°
-        // for the persistence time the output is off.
+        // Rising fast (50°/s) below the margin: off on the prediction.
         let mut g = OvershootGuard::new(10.0);
         held(&mut g);
         for i in 1..=5 {
             g.observe(d + deg(7.0 + 0.5 * i as f64), d, d, 260.0);
         }
         assert_eq!(g.limit(260.0, 260.0), 0.0, "off");
+        // Rising slowly (15°/s) and staying predicted over margin + 1°: off as well,
+        // before the angle itself reaches the margin.
+        let mut g = OvershootGuard::new(10.0);
+        g.set_recruitment(Recruitment::from_calibration(200.0, 270.0));
+        let mut y = 5.0;
+        for _ in 0..SLOPE_SAMPLES {
+            assert_eq!(g.observe(d + deg(y), d, d, 260.0), None);
+        }
+        for _ in 0..30 {
+            y += 0.15;
+            g.observe(d + deg(y), d, d, 260.0);
+        }
+        assert!(y < 10.0);
+        assert_eq!(g.limit(260.0, 260.0), 0.0, "a slow rise held over");
         // The angle itself over the margin switches off at once.
         let mut g = OvershootGuard::new(10.0);
         held(&mut g);
