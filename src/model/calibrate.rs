@@ -27,6 +27,8 @@ pub struct CalibrationHint {
     /// Pulse width where the angle first rose clearly (µs); None if it never did.
     pub threshold_us: Option<f64>,
     pub ts_s: f64,
+    /// The peak the calibration was asked for (°), kept with the fit.
+    pub asked_peak_deg: Option<f64>,
 }
 
 /// Angle (rad) that defines the threshold on the prior's static curve, as on the ramp.
@@ -122,6 +124,7 @@ pub fn fit_to_trial(
         threshold_us: meas_thr,
         top_us: top,
         peak_angle_deg: peak.to_degrees(),
+        asked_peak_deg: hint.asked_peak_deg,
         fit_ms: t0.elapsed().as_secs_f64() * 1e3,
     };
     model.calibration = Some(fit.clone());

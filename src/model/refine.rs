@@ -29,6 +29,10 @@ pub struct CalibrationFit {
     /// Widest pulse of the calibration (µs) and the highest angle it reached (°).
     pub top_us: f64,
     pub peak_angle_deg: f64,
+    /// The peak the calibration was asked for (°): its ramp stops there, so the arm's
+    /// reach above it is unknown. `None` in model files from before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub asked_peak_deg: Option<f64>,
     /// Wall time of the fit (ms).
     pub fit_ms: f64,
 }

@@ -492,6 +492,7 @@ pub fn calibrate(
         CalibrationHint {
             threshold_us: ex.threshold_us,
             ts_s: sc.ts_s,
+            asked_peak_deg: Some(desired_peak_rad.to_degrees()),
         },
     );
     // From now on the guard cuts and limits the rise in this person's coordinates.
@@ -592,6 +593,7 @@ mod tests {
             threshold_us: ex.threshold_us.unwrap_or(0.0),
             top_us: us[..n].iter().cloned().fold(0.0, f64::max),
             peak_angle_deg: peak,
+            asked_peak_deg: Some(50.0),
             fit_ms: 0.0,
         };
         let report = CalibrationReport {

@@ -280,7 +280,13 @@ fn adopt(
     let calibration = m.calibration.clone();
     let person = super::calibrate::Person::of_stimulator(&bench.profile.device.stimulator);
     let calibrates = super::calibrate::calibrates(Default::default(), &m, &person);
-    if let Some(message) = super::calibrate::poor_model_warning(nn, calibrates) {
+    // A calibrated model's fit to this person is its calibration's, not the test error
+    // of the prior it came from (a population prior's is high by design).
+    let fit_e = match &calibration {
+        Some(c) => finite(c.e_mse_rad2),
+        None => nn,
+    };
+    if let Some(message) = super::calibrate::poor_model_warning(fit_e, calibrates) {
         sink(WorkflowEvent::Model(ModelEvent::Warning { message }));
     }
     bench.use_model(m);

@@ -237,6 +237,18 @@ pub fn run_session(
         .check_within(cfg.rom_min_deg, cfg.rom_max_deg)
         .map_err(WorkflowError::Invalid)?;
     let limiter = cfg.limiter;
+    // The probes' target: the session's trajectory as the protocol asks for it.
+    let probe_target = cfg.trajectory.sample(cfg.trial_samples, cfg.ts_s)?;
+    let peak_rad = probe_target.iter().cloned().fold(0.0f64, f64::max);
+    let beyond = (plan.iterations > 0 && !calibrating)
+        .then(|| beyond_calibrated_reach(plan.calibrate, &model, peak_rad.to_degrees()))
+        .flatten();
+    if let Some(message) = &beyond {
+        sink(WorkflowEvent::Model(super::events::ModelEvent::Warning {
+            message: message.clone(),
+        }));
+    }
+    let calibrating = calibrating || beyond.is_some();
     // A model fitted to this person (now or in an earlier session) starts from below.
     let build = |m: &crate::model::HammersteinModel| -> Result<_, WorkflowError> {
         let inner = factory::build(plan.controller, m, &plan.gains, TS_S);
@@ -248,9 +260,6 @@ pub fn run_session(
         })
     };
     let mut controller = build(&model)?;
-    // The probes' target: the session's trajectory as the protocol asks for it.
-    let probe_target = cfg.trajectory.sample(cfg.trial_samples, cfg.ts_s)?;
-    let peak_rad = probe_target.iter().cloned().fold(0.0f64, f64::max);
     let mut record = match &bench.settings.records {
         Some(root) => {
             let mut rc = RecordConfig::from_profile(&bench.profile);
@@ -658,6 +667,35 @@ pub fn run_session(
         adapted,
         angle_latency,
         lsl_dropped,
+    })
+}
+
+/// Why a model calibrated in an earlier session must be calibrated again for a session
+/// whose trial peaks at `peak_deg`: its calibration ramp stopped at the peak it was asked
+/// for, so the arm's reach above that is unknown, and without the calibration's target
+/// check a target out of reach would run its trials at the maximum and be reported as
+/// fatigue. `None` for the other policies, or up to the earlier peak (+ the tolerance).
+fn beyond_calibrated_reach(
+    policy: CalibratePolicy,
+    model: &crate::model::HammersteinModel,
+    peak_deg: f64,
+) -> Option<String> {
+    let fit = model.calibration.as_ref()?;
+    if policy != CalibratePolicy::Auto {
+        return None;
+    }
+    // Older model files do not say what their calibration was asked for: the highest
+    // angle it reached stands in.
+    let known_deg = fit.asked_peak_deg.unwrap_or(fit.peak_angle_deg);
+    (peak_deg > known_deg + TargetCheck::TOLERANCE_DEG).then(|| {
+        let asked = fit
+            .asked_peak_deg
+            .map(|d| format!("for a {d:.1}° peak "))
+            .unwrap_or_default();
+        format!(
+            "the model was calibrated {asked}(reached {:.1}° at {:.0} µs); this session asks for {:.1}°, so it calibrates again to find the arm's reach",
+            fit.peak_angle_deg, fit.top_us, peak_deg
+        )
     })
 }
 

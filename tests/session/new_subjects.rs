@@ -599,6 +599,143 @@ fn an_unreachable_target_is_found_before_trial_1_and_never_called_fatigue() {
     assert!(final_rmse < 2.0, "the scaled target is tracked: {summary}");
 }
 
+/// A patient comes back and the therapist raises the target. The model calibrated on the
+/// first day only saw the arm up to that day's peak, so the second session calibrates
+/// again: the target out of reach is said before trial 1 with the numbers, instead of ten
+/// trials at the maximum reported as fatigue. The first day's target again reuses the
+/// model.
+#[test]
+fn a_raised_target_on_a_calibrated_model_is_checked_for_reach_before_trial_1() {
+    let tmp = tempfile::tempdir().unwrap();
+    let saved = tmp.path().join("day-1.json");
+    let session = |trajectory: &str, model: &std::path::Path, save: bool| {
+        let mut cmd = bin();
+        cmd.args(["run", "--json", "--iterations", "1"])
+            .args(["--subject", "tests/fixtures/contracture.toml"])
+            .args(["--trajectory", trajectory])
+            .arg("--model")
+            .arg(model)
+            .arg("--record")
+            .arg(tmp.path().join("records"));
+        if save {
+            cmd.arg("--save-model").arg(&saved);
+        }
+        let out = cmd.output().unwrap();
+        let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
+        (out, lines)
+    };
+    let calibrations = |lines: &[serde_json::Value]| {
+        lines
+            .iter()
+            .filter(|l| l["event"] == "calibration" && l["stage"] == "started")
+            .count()
+    };
+
+    let (out, lines) = session("bell:15", &small_model(), true);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(calibrations(&lines), 1);
+    let day_1 = lines.last().unwrap()["calibration"]["peak_angle_deg"]
+        .as_f64()
+        .unwrap();
+    assert!(day_1 < 16.0, "the ramp stops at the day's peak: {day_1}");
+
+    let (out, lines) = session("bell:70", &saved, false);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let why = lines
+        .iter()
+        .find(|l| l["event"] == "warning")
+        .unwrap_or_else(|| panic!("the operator is told why: {lines:?}"));
+    let why = why["message"].as_str().unwrap();
+    assert!(
+        why.contains("calibrates again") && why.contains("70.0°"),
+        "{why}"
+    );
+    assert_eq!(calibrations(&lines), 1, "calibrated again");
+    let said = lines
+        .iter()
+        .find(|l| l["event"] == "target_unreachable")
+        .unwrap_or_else(|| panic!("{lines:?}"));
+    assert!(
+        said["target"]["reachable_deg"].as_f64().unwrap() < 40.0,
+        "{said}"
+    );
+    assert!(
+        !lines.iter().any(|l| l["event"] == "iteration"),
+        "no trial ran"
+    );
+    assert!(!lines.iter().any(|l| l["event"] == "fatigue_suspected"));
+
+    let (out, lines) = session("bell:15", &saved, false);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        calibrations(&lines),
+        0,
+        "the first day's target reuses the model"
+    );
+}
+
+/// A calibrated model is judged by its fit to the person, not by the test error of the
+/// prior it came from (a population prior's is high by design): reused, it raises no
+/// "fits this arm poorly" warning that the operator would learn to ignore.
+#[test]
+fn a_calibrated_model_is_reused_without_the_priors_poor_fit_warning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let saved = tmp.path().join("day-1.json");
+    let session = |model: &std::path::Path, save: bool| {
+        let mut cmd = bin();
+        cmd.args(["run", "--json", "--iterations", "1"])
+            .args(["--subject", "assets/subjects/moderate-stroke.toml"])
+            .arg("--model")
+            .arg(model);
+        if save {
+            cmd.arg("--save-model").arg(&saved);
+        }
+        let out = cmd.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect::<Vec<serde_json::Value>>()
+    };
+    session(&small_model(), true);
+    // The prior's own test error, as a population prior over diverse arms has it.
+    let mut m = fes_ilc::model::HammersteinModel::load(&saved).unwrap();
+    m.provenance.e_mse_rad2 = 0.05;
+    m.save(&saved).unwrap();
+
+    let lines = session(&saved, false);
+    assert!(
+        !lines.iter().any(|l| l["event"] == "calibration"),
+        "the calibrated model is reused"
+    );
+    let poor: Vec<_> = lines
+        .iter()
+        .filter(|l| l["event"] == "warning")
+        .filter(|l| l["message"].as_str().unwrap_or("").contains("poorly"))
+        .collect();
+    assert!(poor.is_empty(), "{poor:?}");
+}
+
 /// An arm that tires on the calibration's slow ramp stalls there with width left, far
 /// below a peak it can reach: the short reach probe after a rest finds the target within
 /// reach, so the session runs its trials instead of stopping as out of reach.

@@ -177,6 +177,9 @@ pub(super) fn model(app: &mut App, m: &ModelEvent) {
         }
         ModelEvent::Warning { message } => {
             app.model.warning = Some(message.clone());
+            // Also on the footer: a warning at a session's start (a raised target
+            // calibrates again) arrives while the Session screen is shown.
+            app.notice = Some(message.clone());
         }
         // The same stages arrive as `Progress` lines; the structured form is for `--json`.
         ModelEvent::Pretrain(_) => {}
