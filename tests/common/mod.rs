@@ -217,3 +217,11 @@ pub fn output_of(mut child: Child) -> (String, String) {
     let _ = child.wait();
     (o, e)
 }
+
+/// The JSON lines a `--json` command printed (other lines are skipped).
+pub fn json_lines(out: &std::process::Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}

@@ -4,7 +4,7 @@
 
 use crate::common;
 
-use common::{bin, run_ok, small_model};
+use common::{bin, json_lines, run_ok, small_model};
 use fes_ilc::control::{ControlUpdate, IterativeController, Limiter, TrialData};
 use fes_ilc::device::SimRig;
 use fes_ilc::model::hammerstein::HammersteinModel;
@@ -530,10 +530,7 @@ fn run_contracture(extra: &[&str]) -> (std::process::Output, Vec<serde_json::Val
         .args(extra)
         .output()
         .unwrap();
-    let lines = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
+    let lines = json_lines(&out);
     (out, lines)
 }
 
@@ -621,10 +618,7 @@ fn a_raised_target_on_a_calibrated_model_is_checked_for_reach_before_trial_1() {
             cmd.arg("--save-model").arg(&saved);
         }
         let out = cmd.output().unwrap();
-        let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .collect();
+        let lines = json_lines(&out);
         (out, lines)
     };
     let calibrations = |lines: &[serde_json::Value]| {
@@ -712,14 +706,11 @@ fn a_calibrated_model_is_reused_without_the_priors_poor_fit_warning() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        String::from_utf8_lossy(&out.stdout)
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .collect::<Vec<serde_json::Value>>()
+        json_lines(&out)
     };
     session(&small_model(), true);
     // The prior's own test error, as a population prior over diverse arms has it.
-    let mut m = fes_ilc::model::HammersteinModel::load(&saved).unwrap();
+    let mut m = HammersteinModel::load(&saved).unwrap();
     m.provenance.e_mse_rad2 = 0.05;
     m.save(&saved).unwrap();
 
@@ -757,10 +748,7 @@ fn a_ramp_that_stalls_from_fatigue_is_followed_by_a_reach_probe_that_finds_the_t
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
+    let lines = json_lines(&out);
     let summary = lines.last().unwrap();
     let cal = &summary["calibration"];
     assert_eq!(cal["reached_peak"], false, "the ramp stalls: {summary}");
