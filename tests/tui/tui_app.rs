@@ -722,6 +722,31 @@ fn workflow_profile_events_fill_the_subject_screen() {
     );
 }
 
+/// A session that calibrates again because the target was raised says so where the
+/// operator is looking: on the Session screen's footer.
+#[test]
+fn the_session_screen_says_why_a_saved_model_is_calibrated_again() {
+    use fes_ilc::workflow::{ModelEvent, WorkflowEvent};
+    let mut a = fixtures::app(Theme::monochrome());
+    fixtures::fill_model(&mut a, true);
+    a.goto(Step::Session);
+    update(
+        &mut a,
+        Msg::Workflow(WorkflowEvent::Model(ModelEvent::Warning {
+            message: "the model was calibrated for a 50.0° peak (reached 48.8° at 380 µs); \
+                      this session asks for 75.0°, so it calibrates again"
+                .into(),
+        })),
+    );
+    let screen = fes_ilc::tui::render::buffer_to_string(&fes_ilc::tui::render::render_to_buffer(
+        &a, 120, 40,
+    ));
+    assert!(
+        screen.contains("the model was calibrated for a 50.0° peak"),
+        "why on the Session screen:\n{screen}"
+    );
+}
+
 #[test]
 fn the_model_screen_says_why_the_profile_model_was_not_used() {
     use fes_ilc::workflow::{ModelEvent, WorkflowEvent, WorkflowStep};
