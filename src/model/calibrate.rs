@@ -17,7 +17,7 @@
 
 use super::hammerstein::HammersteinModel;
 use super::mse;
-pub use super::refine::{CALIBRATION_REFINE, CalibrationFit, RefineOptions};
+pub use super::refine::{CALIBRATION_REFINE, CalibrationFit, ReachLimit, RefineOptions};
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -125,6 +125,7 @@ pub fn fit_to_trial(
         top_us: top,
         peak_angle_deg: peak.to_degrees(),
         asked_peak_deg: hint.asked_peak_deg,
+        reach_limit: None,
         fit_ms: t0.elapsed().as_secs_f64() * 1e3,
     };
     model.calibration = Some(fit.clone());

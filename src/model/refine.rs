@@ -33,8 +33,24 @@ pub struct CalibrationFit {
     /// reach above it is unknown. `None` in model files from before it was kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub asked_peak_deg: Option<f64>,
+    /// The arm's reach when the target the calibration was asked for was out of it: a
+    /// later session's target is checked against it before trial 1, with nothing
+    /// stimulated. `None` when the target was within reach (or in older files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reach_limit: Option<ReachLimit>,
     /// Wall time of the fit (ms).
     pub fit_ms: f64,
+}
+
+/// The highest angle the arm reached in a calibration whose target was out of reach,
+/// and the pulse width it took (the ramp's, or the reach probe's when that reached more).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReachLimit {
+    pub reached_deg: f64,
+    pub top_us: f64,
+    /// Measured by the reach probe after a stalled ramp (else by the ramp).
+    #[serde(default)]
+    pub by_reach_probe: bool,
 }
 
 /// Refinement settings of the calibration: more epochs and a looser anchor than the

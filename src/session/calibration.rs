@@ -594,6 +594,7 @@ mod tests {
             top_us: us[..n].iter().cloned().fold(0.0, f64::max),
             peak_angle_deg: peak,
             asked_peak_deg: Some(50.0),
+            reach_limit: None,
             fit_ms: 0.0,
         };
         let report = CalibrationReport {

@@ -368,6 +368,10 @@ pub struct TargetCheck {
     /// Where `reachable_deg` comes from (`ramp` in records written before the probe).
     #[serde(default)]
     pub source: ReachSource,
+    /// The reach is the saved model's, from the calibration of an earlier session
+    /// (nothing was stimulated for this check).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub from_saved_model: bool,
 }
 
 /// What measured the reach the target check uses.
@@ -411,6 +415,51 @@ impl TargetCheck {
             reachable = p.reached_target && p.reached_deg >= desired - Self::TOLERANCE_DEG;
             (reached, top_us, source) = (p.reached_deg, p.top_us, ReachSource::ReachProbe);
         }
+        let mut check = Self::verdict(desired, reached, top_us, reachable, action);
+        (check.max_pw_us, check.source) = (report.max_pw_us, source);
+        check
+    }
+
+    /// A session's desired peak against the reach a saved model's calibration found out
+    /// of reach for its own target: the arm is not stimulated again to learn it.
+    pub fn of_saved(
+        limit: &crate::model::calibrate::ReachLimit,
+        desired_peak_deg: f64,
+        max_pw_us: f64,
+        action: UnreachableAction,
+    ) -> Self {
+        let reachable = limit.reached_deg >= desired_peak_deg - Self::TOLERANCE_DEG;
+        let mut check = Self::verdict(
+            desired_peak_deg,
+            limit.reached_deg,
+            limit.top_us,
+            reachable,
+            action,
+        );
+        check.max_pw_us = max_pw_us;
+        check.from_saved_model = true;
+        if limit.by_reach_probe {
+            check.source = ReachSource::ReachProbe;
+        }
+        check
+    }
+
+    /// The saved form of an out-of-reach verdict (`None` when the target was reached).
+    pub fn reach_limit(&self) -> Option<crate::model::calibrate::ReachLimit> {
+        (!self.reachable).then_some(crate::model::calibrate::ReachLimit {
+            reached_deg: self.reachable_deg,
+            top_us: self.top_us,
+            by_reach_probe: self.source == ReachSource::ReachProbe,
+        })
+    }
+
+    fn verdict(
+        desired: f64,
+        reached: f64,
+        top_us: f64,
+        reachable: bool,
+        action: UnreachableAction,
+    ) -> Self {
         let scale = if !reachable && action == UnreachableAction::Scale && desired > 0.0 {
             ((reached - Self::TOLERANCE_DEG) / desired).clamp(0.0, 1.0)
         } else {
@@ -420,7 +469,7 @@ impl TargetCheck {
             desired_peak_deg: desired,
             reachable_deg: reached,
             top_us,
-            max_pw_us: report.max_pw_us,
+            max_pw_us: 0.0,
             reachable,
             action: if reachable {
                 "none".into()
@@ -428,17 +477,22 @@ impl TargetCheck {
                 action.to_string()
             },
             scale,
-            source,
+            source: ReachSource::Ramp,
+            from_saved_model: false,
         }
     }
 
     /// For the operator, with the numbers.
     pub fn message(&self) -> String {
-        let probe = if self.source == ReachSource::ReachProbe {
+        let mut probe = if self.source == ReachSource::ReachProbe {
             " in the reach probe"
         } else {
             ""
-        };
+        }
+        .to_string();
+        if self.from_saved_model {
+            probe.push_str(" at the saved model's calibration");
+        }
         let mut head = format!(
             "target out of reach: reached {:.1}° at {:.0} µs{probe}; target {:.0}°",
             self.reachable_deg, self.top_us, self.desired_peak_deg
@@ -459,6 +513,9 @@ impl TargetCheck {
                 self.scale * self.desired_peak_deg
             ),
             "keep" => format!("{head}: target kept (the trials will fall short of it)"),
+            "stop" if self.from_saved_model => format!(
+                "{head}: stopped before trial 1, with nothing stimulated (lower the target, or scale or keep it; `--calibrate always` measures the reach again)"
+            ),
             "stop" => format!(
                 "{head}: stopped before trial 1 (the calibrated model is kept with the record and the profile)"
             ),
@@ -516,6 +573,7 @@ mod target_tests {
             action: "stop".into(),
             scale: 1.0,
             source: ReachSource::Ramp,
+            from_saved_model: false,
         }
     }
 

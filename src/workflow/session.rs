@@ -486,68 +486,30 @@ pub fn run_session(
                         rfc3339_utc(std::time::SystemTime::now()),
                     ),
                 };
+                // An out-of-reach verdict travels with the model: a later session asking
+                // as much is told before trial 1 without another calibration.
+                let mut m = m;
+                let mut report = report;
+                let limit = TargetCheck::of(&report, UnreachableAction::Stop).reach_limit();
+                for fit in [m.calibration.as_mut(), Some(&mut report.fit)]
+                    .into_iter()
+                    .flatten()
+                {
+                    fit.reach_limit = limit;
+                }
                 controller = build(&m)?;
                 calibrated = Some((m, report.clone()));
                 // The desired peak against what the arm reached, before trial 1.
-                let mut action = plan.unreachable;
-                let mut asked = None;
-                if let Some(slot) = target_answer.as_ref() {
-                    let question = TargetCheck::of(&report, UnreachableAction::Stop);
-                    if !question.reachable {
-                        if let Ok(mut a) = slot.lock() {
-                            *a = None;
-                        }
-                        engine.sink().emit(SessionEvent::TargetQuestion {
-                            t_s: d.clock.now().as_secs_f64(),
-                            target: question,
-                        });
-                        asked = Some(
-                            engine.hold_until(d, || slot.lock().ok().and_then(|mut a| a.take())),
-                        );
-                    }
-                }
-                let answered = match asked {
-                    Some(Ok(a)) => {
-                        action = a;
-                        Ok(())
-                    }
-                    Some(Err(cause)) => Err(cause),
-                    None => Ok(()),
-                };
-                let target = TargetCheck::of(&report, action);
-                engine.sink().emit(SessionEvent::TargetChecked {
-                    t_s: d.clock.now().as_secs_f64(),
-                    target: target.clone(),
-                });
-                let stop = !target.reachable && action == UnreachableAction::Stop;
-                if !target.reachable {
-                    match action {
-                        UnreachableAction::Scale => engine.scale_trajectory(target.scale),
-                        UnreachableAction::Keep => engine.target_unreachable(),
-                        UnreachableAction::Stop => {}
-                    }
-                }
-                let ran = if let Err(cause) = answered {
-                    // Stopped while the question was open (Space, a sensor or device
-                    // fault): nothing more is stimulated.
-                    engine.sink().emit(SessionEvent::Stopped {
-                        t_s: d.clock.now().as_secs_f64(),
-                        cause: cause.clone(),
-                    });
-                    Ok(engine.stopped_before_trials(d, cause))
-                } else if stop {
-                    let cause = StopCause::TargetUnreachable {
-                        desired_peak_deg: target.desired_peak_deg,
-                        reachable_deg: target.reachable_deg,
-                        top_us: target.top_us,
-                    };
-                    engine.sink().emit(SessionEvent::Stopped {
-                        t_s: d.clock.now().as_secs_f64(),
-                        cause: cause.clone(),
-                    });
-                    Ok(engine.stopped_before_trials(d, cause))
-                } else {
-                    engine.run(d, controller.as_mut())
+                let (target, ended) = settle_target(
+                    &mut engine,
+                    d,
+                    target_answer.as_ref(),
+                    plan.unreachable,
+                    |action| TargetCheck::of(&report, action),
+                );
+                let ran = match ended {
+                    Some(o) => Ok(o),
+                    None => engine.run(d, controller.as_mut()),
                 };
                 ran.map(|mut o| {
                     o.calibration = Some(report);
@@ -567,7 +529,41 @@ pub fn run_session(
                 if let Some(c) = &day_checked {
                     engine.calibrated_motor_threshold(c.measured_threshold_us);
                 }
-                engine.run(d, controller.as_mut())
+                // Its calibration found its own target out of reach: this session's
+                // target is checked against that reach.
+                match start_model
+                    .calibration
+                    .as_ref()
+                    .and_then(|f| f.reach_limit)
+                    .filter(|_| plan.iterations > 0)
+                {
+                    Some(limit) => {
+                        let desired_deg = peak_rad.to_degrees();
+                        let (target, ended) = settle_target(
+                            &mut engine,
+                            d,
+                            target_answer.as_ref(),
+                            plan.unreachable,
+                            |action| {
+                                TargetCheck::of_saved(
+                                    &limit,
+                                    desired_deg,
+                                    limiter.max_pw_us,
+                                    action,
+                                )
+                            },
+                        );
+                        match ended {
+                            Some(o) => Ok(o),
+                            None => engine.run(d, controller.as_mut()),
+                        }
+                        .map(|mut o| {
+                            o.target = Some(target);
+                            o
+                        })
+                    }
+                    None => engine.run(d, controller.as_mut()),
+                }
             }
         };
         ran.map(|mut o| {
@@ -670,6 +666,71 @@ pub fn run_session(
     })
 }
 
+/// The desired peak against the arm's reach, before trial 1 (`check` gives the verdict
+/// for an action): out of reach, the operator is asked when a front end can answer;
+/// then the trajectory is scaled, the target kept, or the session stopped with nothing
+/// more stimulated. The verdict, and the session's outcome when it ends here.
+fn settle_target(
+    engine: &mut SessionEngine<'_>,
+    d: &mut crate::device::Devices,
+    answer: Option<&crate::session::events::TargetAnswer>,
+    mut action: UnreachableAction,
+    check: impl Fn(UnreachableAction) -> TargetCheck,
+) -> (TargetCheck, Option<SessionOutcome>) {
+    let question = check(UnreachableAction::Stop);
+    let mut answered = Ok(());
+    if let Some(slot) = answer.filter(|_| !question.reachable) {
+        if let Ok(mut a) = slot.lock() {
+            *a = None;
+        }
+        engine.sink().emit(SessionEvent::TargetQuestion {
+            t_s: d.clock.now().as_secs_f64(),
+            target: question,
+        });
+        match engine.hold_until(d, || slot.lock().ok().and_then(|mut a| a.take())) {
+            Ok(a) => action = a,
+            Err(cause) => answered = Err(cause),
+        }
+    }
+    let target = check(action);
+    engine.sink().emit(SessionEvent::TargetChecked {
+        t_s: d.clock.now().as_secs_f64(),
+        target: target.clone(),
+    });
+    if !target.reachable {
+        match action {
+            UnreachableAction::Scale => engine.scale_trajectory(target.scale),
+            UnreachableAction::Keep => engine.target_unreachable(),
+            UnreachableAction::Stop => {}
+        }
+    }
+    let cause = match answered {
+        // Stopped while the question was open (Space, a sensor or device fault).
+        Err(cause) => {
+            engine.sink().emit(SessionEvent::Stopped {
+                t_s: d.clock.now().as_secs_f64(),
+                cause: cause.clone(),
+            });
+            Some(cause)
+        }
+        Ok(()) if !target.reachable && action == UnreachableAction::Stop => {
+            let cause = StopCause::TargetUnreachable {
+                desired_peak_deg: target.desired_peak_deg,
+                reachable_deg: target.reachable_deg,
+                top_us: target.top_us,
+            };
+            engine.sink().emit(SessionEvent::Stopped {
+                t_s: d.clock.now().as_secs_f64(),
+                cause: cause.clone(),
+            });
+            Some(cause)
+        }
+        Ok(()) => None,
+    };
+    let ended = cause.map(|c| engine.stopped_before_trials(d, c));
+    (target, ended)
+}
+
 /// Why a model calibrated in an earlier session must be calibrated again for a session
 /// whose trial peaks at `peak_deg`: its calibration ramp stopped at the peak it was asked
 /// for, so the arm's reach above that is unknown, and without the calibration's target
@@ -681,7 +742,9 @@ fn beyond_calibrated_reach(
     peak_deg: f64,
 ) -> Option<String> {
     let fit = model.calibration.as_ref()?;
-    if policy != CalibratePolicy::Auto {
+    // A calibration that found its target out of reach knows the arm's reach: the
+    // session's target is checked against it instead.
+    if policy != CalibratePolicy::Auto || fit.reach_limit.is_some() {
         return None;
     }
     // Older model files do not say what their calibration was asked for: the highest

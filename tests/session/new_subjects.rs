@@ -684,6 +684,89 @@ fn a_raised_target_on_a_calibrated_model_is_checked_for_reach_before_trial_1() {
     );
 }
 
+/// A target the calibration found out of reach stays out of reach with the saved model:
+/// the next session asking for it is told before trial 1 from the saved reach, with
+/// nothing stimulated, and the operator's `scale` scales it as the first day did,
+/// instead of ten trials at the maximum reported as fatigue.
+#[test]
+fn an_out_of_reach_target_is_said_again_from_the_saved_model_without_stimulating() {
+    let tmp = tempfile::tempdir().unwrap();
+    let saved = tmp.path().join("day-1.json");
+    let session = |model: &std::path::Path, extra: &[&str]| {
+        let out = bin()
+            .args(["run", "--json", "--iterations", "1"])
+            .args(["--subject", "tests/fixtures/contracture.toml"])
+            .args(["--trajectory", "bell:70"])
+            .arg("--model")
+            .arg(model)
+            .arg("--record")
+            .arg(tmp.path().join("records"))
+            .args(extra)
+            .output()
+            .unwrap();
+        let lines = json_lines(&out);
+        (out, lines)
+    };
+    let said = |lines: &[serde_json::Value]| {
+        lines
+            .iter()
+            .find(|l| l["event"] == "target_unreachable")
+            .unwrap_or_else(|| panic!("the operator is told: {lines:?}"))["target"]
+            .clone()
+    };
+    let saved_arg = saved.to_str().unwrap();
+    let (out, lines) = session(
+        &small_model(),
+        &["--unreachable", "scale", "--save-model", saved_arg],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let day_1 = said(&lines);
+    assert_eq!(
+        day_1["from_saved_model"],
+        serde_json::Value::Null,
+        "{day_1}"
+    );
+
+    let (out, lines) = session(&saved, &[]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let again = said(&lines);
+    assert_eq!(again["from_saved_model"], true, "{again}");
+    assert_eq!(again["reachable_deg"], day_1["reachable_deg"], "{again}");
+    assert!(
+        !lines
+            .iter()
+            .any(|l| l["event"] == "calibration" || l["event"] == "iteration"),
+        "nothing stimulated: {lines:?}"
+    );
+    let record = std::path::Path::new(lines.last().unwrap()["record"].as_str().unwrap());
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(record.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["dose"]["pulses"], 0, "{summary}");
+
+    let (out, lines) = session(&saved, &["--unreachable", "scale"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = lines.last().unwrap();
+    assert_eq!(summary["target"]["scale"], day_1["scale"], "{summary}");
+    assert!(summary["fatigue"].is_null(), "{summary}");
+    assert!(
+        summary["final_rmse_deg"].as_f64().unwrap() < 3.0,
+        "the scaled target is tracked: {summary}"
+    );
+}
+
 /// A calibrated model is judged by its fit to the person, not by the test error of the
 /// prior it came from (a population prior's is high by design): reused, it raises no
 /// "fits this arm poorly" warning that the operator would learn to ignore.

@@ -704,6 +704,7 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
         action: "ask".into(),
         scale: 1.0,
         source: fes_ilc::session::events::ReachSource::Ramp,
+        from_saved_model: false,
     };
     update(
         &mut a,

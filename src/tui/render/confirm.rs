@@ -55,8 +55,15 @@ pub fn target(frame: &mut Frame, area: Rect, app: &App) {
     let lines = vec![
         Line::from(Span::styled("Target out of reach", t.bad())),
         Line::from(format!(
-            "The calibration reached {:.1}° at {:.0} µs; the target is {:.0}°.",
-            q.reachable_deg, q.top_us, q.desired_peak_deg
+            "The {} reached {:.1}° at {:.0} µs; the target is {:.0}°.",
+            if q.from_saved_model {
+                "saved model's calibration"
+            } else {
+                "calibration"
+            },
+            q.reachable_deg,
+            q.top_us,
+            q.desired_peak_deg
         )),
         Line::from("Nothing is stimulated until you choose."),
         Line::from(""),
