@@ -11,7 +11,8 @@
 //! * **Cut** when the predicted angle has been more than [`CUT_FRACTION`] × margin above
 //!   desired for [`CUT_PERSIST_SAMPLES`] in a row: the width is capped [`CUT_SPANS`] of
 //!   the recruitment span lower, never below the threshold the calibration measured (on
-//!   a steep recruitment curve a 10 % cut is still nearly full force), and cut the same
+//!   a steep recruitment curve a 10 % cut is still nearly full force; without a
+//!   calibration, by the share desired ÷ predicted within [`NO_CURVE_CUT`]), and cut the same
 //!   way again every [`LAG_SAMPLES`] while the prediction stays over and the arm still
 //!   rises.
 //! * **Off** when the predicted angle is more than the margin above desired (after
@@ -58,6 +59,8 @@ pub const END_SAMPLES: usize = 30;
 pub const RELEASE_SPANS_PER_S: f64 = 0.5;
 /// Largest rise of the width above the threshold, in recruitment spans per second.
 pub const RISE_SPANS_PER_S: f64 = 4.0;
+/// The share of the width a cut keeps without a calibration (deepest, shallowest).
+pub const NO_CURVE_CUT: (f64, f64) = (0.7, 0.9);
 /// Cap growth per sample once back, without a calibration (µs).
 pub const RELEASE_US_PER_SAMPLE: f64 = 1.0;
 /// Samples of the least-squares slope.
@@ -229,14 +232,18 @@ impl OvershootGuard {
         sxy / sxx / TS_S
     }
 
-    /// The width a cut leaves from `sent_us`.
-    fn cut_from(&self, sent_us: f64) -> f64 {
+    /// The width a cut leaves from `sent_us`, `ratio` the reference over the predicted
+    /// angle. Without a curve the width is scaled by that ratio (within
+    /// [`NO_CURVE_CUT`]): the angle rises at least in proportion to the width above any
+    /// threshold, so the cut is at least as deep as the one a straight recruitment line
+    /// through the threshold would need.
+    fn cut_from(&self, sent_us: f64, ratio: f64) -> f64 {
         match self.recruitment() {
             Some(rc) if sent_us > rc.threshold_us => {
                 (sent_us - CUT_SPANS * rc.span_us).max(rc.threshold_us)
             }
             Some(_) => sent_us,
-            None => 0.7 * sent_us,
+            None => ratio.clamp(NO_CURVE_CUT.0, NO_CURVE_CUT.1) * sent_us,
         }
     }
 
@@ -259,6 +266,11 @@ impl OvershootGuard {
         let reference = desired_rad.max(desired_ahead_rad);
         let excess_now = y_rad - desired_rad;
         let excess_pred = predicted - reference;
+        let ratio = if predicted > 0.0 {
+            reference.max(0.0) / predicted
+        } else {
+            1.0
+        };
         if excess_now > self.margin_rad {
             self.samples_over += 1;
             self.over_run += 1;
@@ -287,7 +299,7 @@ impl OvershootGuard {
         let hold = sent_us.max(0.0);
         if starts && excess_pred > CUT_FRACTION * self.margin_rad {
             self.episode_start_us = hold;
-            self.catch_us = self.cut_from(hold);
+            self.catch_us = self.cut_from(hold, ratio);
             self.episodes += 1;
         }
         // A prediction made of a slow rise switches off only once it has held over the
@@ -310,7 +322,7 @@ impl OvershootGuard {
                     rc.threshold_us + CATCH_SHARE * (self.catch_us - rc.threshold_us).max(0.0)
                 }
                 Some(_) => self.catch_us,
-                None => self.cut_from(self.catch_us.min(hold)),
+                None => self.cut_from(self.catch_us.min(hold), ratio),
             };
             self.level = Level::Off;
             self.cap_us = Some(0.0);
@@ -337,7 +349,7 @@ impl OvershootGuard {
             self.level = Level::Cut;
             let c = if cut {
                 self.since_cut = 0;
-                self.cut_from(hold)
+                self.cut_from(hold, ratio)
             } else {
                 hold
             };
@@ -462,6 +474,37 @@ mod tests {
         }
         let c = g.limit(400.0, 0.0);
         assert!(c > 180.0 && c < 200.0, "{c}");
+    }
+
+    /// Without a calibration the cut is in proportion to how far the prediction is over:
+    /// an arm predicted 8–9° over a 50° peak keeps about 85 % of its width (a fixed 30 %
+    /// cut dropped such an arm 20° below the trajectory), and one predicted far over
+    /// loses at most 30 % in one cut.
+    #[test]
+    fn without_a_curve_a_cut_is_in_proportion_to_the_prediction() {
+        let deg = |x: f64| x.to_radians();
+        let first_cut = |rise_deg_per_sample: f64| {
+            let mut g = OvershootGuard::new(10.0);
+            let d = deg(50.0);
+            let mut y = d + deg(5.0);
+            for _ in 0..SLOPE_SAMPLES {
+                g.observe(y, d, d, 600.0);
+            }
+            loop {
+                y += deg(rise_deg_per_sample);
+                if let Some(c) = g.observe(y, d, d, 600.0) {
+                    return (c, (y - d).to_degrees());
+                }
+            }
+        };
+        let (slow, over) = first_cut(0.02);
+        assert!(over < 10.0, "cut before the margin: {over}°");
+        assert!(slow > 0.8 * 600.0 && slow < 0.9 * 600.0, "{slow}");
+        // Held 8.5° over a 10° trajectory (18.5° for 10°): the deepest cut, 30 %.
+        let mut g = OvershootGuard::new(10.0);
+        let d = deg(10.0);
+        let cap = (0..CUT_PERSIST_SAMPLES).find_map(|_| g.observe(d + deg(8.5), d, d, 400.0));
+        assert_eq!(cap, Some(NO_CURVE_CUT.0 * 400.0), "{cap:?}");
     }
 
     #[test]
