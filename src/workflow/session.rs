@@ -176,16 +176,22 @@ pub fn run_session(
     let model = model.clone();
     // A plan without trials is one probe on its own: nothing to calibrate for.
     let calibrating = plan.iterations > 0 && calibrates(plan.calibrate, &model, &plan.person);
-    // The model step said nothing of a poor fit it expected this session to calibrate.
+    // A calibration skipped that `auto` would run: the model step said nothing of a
+    // poor fit it expected this session to calibrate, and the overshoot guard knows no
+    // recruitment curve of this person (docs/SAFETY.md, "The bound").
     if plan.iterations > 0
         && !calibrating
         && calibrates(CalibratePolicy::Auto, &model, &plan.person)
-        && let Some(message) =
-            super::calibrate::poor_model_warning(Some(model.provenance.e_mse_rad2), false)
     {
-        sink(WorkflowEvent::Model(super::events::ModelEvent::Warning {
-            message,
-        }));
+        let poor = super::calibrate::poor_model_warning(Some(model.provenance.e_mse_rad2), false);
+        for message in poor
+            .into_iter()
+            .chain([UNCALIBRATED_GUARD_WARNING.to_string()])
+        {
+            sink(WorkflowEvent::Model(super::events::ModelEvent::Warning {
+                message,
+            }));
+        }
     }
     let before_when = if plan.iterations == 0 {
         ProbeWhen::Alone
@@ -730,6 +736,10 @@ fn settle_target(
     let ended = cause.map(|c| engine.stopped_before_trials(d, c));
     (target, ended)
 }
+
+/// Said before a session that skips the calibration of a person its model was not
+/// fitted to: the guard's bound holds with a calibration only.
+pub const UNCALIBRATED_GUARD_WARNING: &str = "calibration is off and the model was not fitted to this person: the overshoot guard knows no recruitment curve, so it cannot limit the rise in the person's coordinates, and a steep, strong arm can swing more than the margin + 3° above the desired angle (docs/SAFETY.md); leave calibration on for a new person";
 
 /// Why a model calibrated in an earlier session must be calibrated again for a session
 /// whose trial peaks at `peak_deg`: its calibration ramp stopped at the peak it was asked

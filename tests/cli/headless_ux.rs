@@ -357,7 +357,8 @@ fn run_json_reports_zeroing_calibration_and_a_poor_model() {
 }
 
 /// `--calibrate never` on a model that fits the arm poorly: the operator is warned, with
-/// the number, before the first trial.
+/// the number, before the first trial, and told that the overshoot guard then knows no
+/// recruitment curve of the person.
 #[test]
 fn a_poor_model_used_without_calibration_is_flagged() {
     let tmp = tempfile::tempdir().unwrap();
@@ -369,5 +370,16 @@ fn a_poor_model_used_without_calibration_is_flagged() {
         message.contains("1e-3") && message.contains("without calibrating"),
         "{message}"
     );
-    assert!(warning < at("iteration").expect("iteration 1"));
+    let first = at("iteration").expect("iteration 1");
+    assert!(warning < first);
+    let guard = lines[..first]
+        .iter()
+        .filter(|l| l["event"] == "warning")
+        .filter_map(|l| l["message"].as_str())
+        .find(|m| m.contains("overshoot guard"));
+    assert!(
+        guard.is_some_and(|m| m.contains("margin + 3°")),
+        "{:?}",
+        &lines[..first]
+    );
 }
