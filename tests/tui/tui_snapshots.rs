@@ -720,6 +720,24 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
         text.contains("50.5° at 532 µs") && text.contains("70°"),
         "{text}"
     );
+    assert!(text.contains("The calibration reached"), "{text}");
+    // The same question from a saved model's reach names where the numbers come from.
+    let mut saved = a.clone();
+    update(
+        &mut saved,
+        Msg::Session(SessionEvent::TargetQuestion {
+            t_s: 40.0,
+            target: TargetCheck {
+                from_saved_model: true,
+                ..target.clone()
+            },
+        }),
+    );
+    let text = buffer_to_string(&render_to_buffer(&saved, 80, 24));
+    assert!(
+        text.contains("saved model's calibration") && text.contains("50.5°"),
+        "{text}"
+    );
     let mut stop = a.clone();
     let cmds = update(&mut a, Msg::Key(ch('s')));
     assert_eq!(
