@@ -476,11 +476,11 @@ pub fn run_session(
         };
         let ran = match cal {
             Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
-            Some(Ok((m, report))) => {
+            Some(Ok((m, mut report))) => {
                 // The calibration's model is the arm's passive reference from now on;
                 // after today's check it is fitted to the check's ramp, which met the
                 // arm rested (the calibration after it met an arm the ramp had tired).
-                let m = match check_ramp.as_ref() {
+                let mut m = match check_ramp.as_ref() {
                     Some(ramp) => crate::session::day_check::rested_reference(
                         &m,
                         ramp,
@@ -494,8 +494,6 @@ pub fn run_session(
                 };
                 // An out-of-reach verdict travels with the model: a later session asking
                 // as much is told before trial 1 without another calibration.
-                let mut m = m;
-                let mut report = report;
                 let limit = TargetCheck::of(&report, UnreachableAction::Stop).reach_limit();
                 for fit in [m.calibration.as_mut(), Some(&mut report.fit)]
                     .into_iter()
