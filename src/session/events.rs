@@ -589,4 +589,32 @@ mod target_tests {
         assert!(!check(745.0, 745.0).message().contains("below the"));
         assert!(!check(566.0, 0.0).message().contains("below the"));
     }
+
+    /// What a calibration found out of reach is kept, and a later target is judged
+    /// against it with the same tolerance and scaling as after a calibration.
+    #[test]
+    fn a_saved_reach_judges_a_later_target_as_the_calibration_did() {
+        let limit = check(566.0, 745.0)
+            .reach_limit()
+            .expect("out of reach: kept");
+        assert_eq!((limit.reached_deg, limit.top_us), (42.5, 566.0));
+        let within = TargetCheck {
+            reachable: true,
+            ..check(566.0, 745.0)
+        };
+        assert_eq!(within.reach_limit(), None, "a reached target keeps nothing");
+
+        let later =
+            |desired| TargetCheck::of_saved(&limit, desired, 745.0, UnreachableAction::Scale);
+        let t = later(45.0);
+        assert!(t.reachable && t.action == "none" && t.scale == 1.0, "{t:?}");
+        let t = later(60.0);
+        assert!(!t.reachable && t.from_saved_model, "{t:?}");
+        assert!((t.scale * 60.0 - (42.5 - TargetCheck::TOLERANCE_DEG)).abs() < 1e-9);
+        assert!(
+            t.message().contains("at the saved model's calibration"),
+            "{}",
+            t.message()
+        );
+    }
 }
