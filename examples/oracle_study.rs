@@ -27,7 +27,7 @@ fn main() {
                             q_cutoff_hz: Some(q),
                             ts: 0.01,
                             invert_first: true,
-                            adjoint: true,
+                            direction: fes_ilc::control::poilc::ROBUST_DIRECTION,
                             step_share: fes_ilc::control::poilc::ROBUST_STEP_SHARE,
                         },
                     )),

@@ -65,7 +65,7 @@ pub fn build(
         q_cutoff_hz: Some(gains.q_cutoff_hz),
         ts,
         invert_first: true,
-        adjoint: true,
+        direction: super::poilc::ROBUST_DIRECTION,
         step_share: super::poilc::ROBUST_STEP_SHARE,
     };
     match kind {

@@ -96,6 +96,12 @@ impl ArxFilter {
         self.apply(&imp)
     }
 
+    /// ‖G‖: the sum of the first `n` |Markov parameters|, a bound of the gain at every
+    /// frequency over `n` samples. NOILC's input weight is relative to ‖G‖².
+    pub fn gain_bound(&self, n: usize) -> f64 {
+        self.markov(n).iter().map(|h| h.abs()).sum()
+    }
+
     /// Steady-state gain G(1).
     pub fn dc_gain(&self) -> f64 {
         self.b.iter().sum::<f64>() / (1.0 + self.a.iter().sum::<f64>())

@@ -60,15 +60,8 @@ impl<M: InputMap> IterativeController for Noilc<M> {
     fn next(&mut self, t: &TrialData<'_>) -> ControlUpdate {
         let e = super::guarded_error(t);
         let weight = self.weight;
-        let step = |g: &ArxFilter| {
-            let gain2 = g
-                .markov(e.len())
-                .iter()
-                .map(|h| h.abs())
-                .sum::<f64>()
-                .powi(2);
-            solve_regularized(g, &e, weight * gain2, 60)
-        };
+        let step =
+            |g: &ArxFilter| solve_regularized(g, &e, weight * g.gain_bound(e.len()).powi(2), 60);
         // The step needs the LAD after the model update, which leaves it as it is unless
         // the map refits it: solve with the current LAD while the update runs, and again
         // only if the LAD did change.

@@ -7,7 +7,7 @@
 //! second-order LAD cannot describe (the real arm is fourth order or more).
 
 use super::input_map::RobustMap;
-use super::lifted::{dot, inverse_lad_input, zero_phase_lowpass};
+use super::lifted::{dot, inverse_lad_input, solve_regularized, zero_phase_lowpass};
 use super::{ControlUpdate, InputMap, IterativeController, TrialData};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,14 +21,11 @@ pub struct PoilcOptions {
     /// Start from a regularized inversion of the LAD (true) or the paper's scaled
     /// trajectory (false).
     pub invert_first: bool,
-    /// Step along the model's adjoint, Γ = G_eᵀ (true), or the error itself, Γ = I (the
-    /// paper). Γ = I needs eᵀ·G·e > 0 on the real arm, which a lag the model does not
-    /// have breaks; the adjoint direction is a descent direction for any phase error
-    /// below 90°.
-    pub adjoint: bool,
-    /// The share of the model's optimal β taken (1 = the paper). β is optimal for the
-    /// model; an arm that differs from it in gain or shape is over-corrected by the full
-    /// step and the error zig-zags from trial to trial.
+    /// The direction of the step (the paper: the error itself).
+    pub direction: StepDirection,
+    /// The share of the optimal β along that direction taken (1 = the paper). β is
+    /// optimal for the model; an arm that differs from it in gain or shape is
+    /// over-corrected by the full step and the error zig-zags from trial to trial.
     pub step_share: f64,
 }
 
@@ -39,16 +36,47 @@ impl PoilcOptions {
             q_cutoff_hz: None,
             ts,
             invert_first: false,
-            adjoint: false,
+            direction: StepDirection::Error,
             step_share: 1.0,
         }
     }
 }
 
-/// The share of the model's optimal step the robust NPOILC takes (docs/METHOD.md,
-/// "NPOILC's step"): on 756 sessions of unseen arms, 0.7 met every bar in 737 (1.0:
-/// 715, 0.5: 731) with the lowest mean finals.
-pub const ROBUST_STEP_SHARE: f64 = 0.7;
+/// The direction d of POILC's step p_{k+1} = p_k + β·d, with β the optimum along d.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepDirection {
+    /// d = e (the paper, Γ = I). It lowers the error only while eᵀ·G·e > 0 on the real
+    /// arm, which a lag the model does not have breaks.
+    Error,
+    /// d = Gᵀe, the model's adjoint: a descent direction for any phase error below 90°.
+    Adjoint,
+    /// d = (GᵀG + w·‖G‖²·I)⁻¹·Gᵀe, NOILC's direction with relative input weight w
+    /// (‖G‖ the sum of the model's |Markov parameters|, an upper bound of its gain). With
+    /// w ≥ 1 every frequency's |G|² is at most w‖G‖², so d is the adjoint reweighted by
+    /// a factor within 2 : 1 — the same phase, still a descent direction — that is
+    /// smallest where the model's gain is largest: the slow part of the error no longer
+    /// crowds out the faster turns of a sine or a fast bell.
+    Regularized { weight: f64 },
+}
+
+impl StepDirection {
+    fn of(self, g: &super::ArxFilter, e: &[f64]) -> Vec<f64> {
+        match self {
+            StepDirection::Error => e.to_vec(),
+            StepDirection::Adjoint => g.apply_transpose(e),
+            StepDirection::Regularized { weight } => {
+                solve_regularized(g, e, weight * g.gain_bound(e.len()).powi(2), 60)
+            }
+        }
+    }
+}
+
+/// The direction the robust NPOILC steps along (docs/METHOD.md, "NPOILC's step").
+pub const ROBUST_DIRECTION: StepDirection = StepDirection::Regularized { weight: 1.0 };
+
+/// The share of the optimal step the robust NPOILC takes (docs/METHOD.md, "NPOILC's
+/// step"), chosen with [`ROBUST_DIRECTION`] on two populations of unseen arms × two seeds.
+pub const ROBUST_STEP_SHARE: f64 = 0.8;
 
 /// NPOILC as fes-ilc runs it (`--controller npoilc`): POILC on NN2's inverse with the
 /// robustifications of [`RobustMap`]. `npoilc-paper` is `Poilc<ModelMap>` with
@@ -119,11 +147,16 @@ impl<M: InputMap> IterativeController for Poilc<M> {
             "{}: parameter-optimal ILC on the identified LAD, w_β = {}, {q}, inverse recruitment map",
             self.name, self.opts.w_beta
         );
-        if self.opts.adjoint {
-            d.push_str(&format!(
+        match self.opts.direction {
+            StepDirection::Error => {}
+            StepDirection::Adjoint => d.push_str(&format!(
                 ", step along the model's adjoint Gᵀe, {:.0} % of the optimal β",
                 self.opts.step_share * 100.0
-            ));
+            )),
+            StepDirection::Regularized { weight } => d.push_str(&format!(
+                ", step along (GᵀG + {weight}‖G‖²I)⁻¹Gᵀe, {:.0} % of the optimal β",
+                self.opts.step_share * 100.0
+            )),
         }
         if self.opts.invert_first {
             d.push_str(", u₁ by regularized LAD inversion, anti-windup (p from the applied input)");
@@ -153,11 +186,7 @@ impl<M: InputMap> IterativeController for Poilc<M> {
         let note = self.map.learn(trial).unwrap_or_default();
         let e = super::guarded_error(trial);
         let g = self.map.lad();
-        let d = if self.opts.adjoint {
-            g.apply_transpose(&e)
-        } else {
-            e.clone()
-        };
+        let d = self.opts.direction.of(&g, &e);
         let beta = self.opts.step_share * Self::beta_along(&g, &e, &d, self.opts.w_beta);
         // Anti-windup: learn from what was applied (after the limiter and saturation), not
         // from what was asked for, so p cannot grow where the arm cannot follow.
@@ -245,27 +274,31 @@ mod tests {
     }
 
     #[test]
-    fn the_adjoint_direction_converges_where_the_arm_lags_more_than_the_model() {
-        let robust = |adjoint| PoilcOptions {
+    fn the_adjoint_directions_converge_where_the_arm_lags_more_than_the_model() {
+        let robust = |direction| PoilcOptions {
             w_beta: 0.0,
             q_cutoff_hz: Some(1.0),
             ts: 0.01,
             invert_first: true,
-            adjoint,
+            direction,
             step_share: ROBUST_STEP_SHARE,
         };
-        let adj = errors_with_unmodelled_lag(robust(true), 25);
-        let best = adj.iter().copied().fold(f64::INFINITY, f64::min);
-        assert!(
-            adj[3..].iter().all(|&e| e <= 1.25 * best.max(1e-3)),
-            "adjoint: {adj:?}"
-        );
-        assert!(adj[9] < 0.5 * adj[0], "adjoint: {adj:?}");
+        let mut finals = vec![];
+        for direction in [StepDirection::Adjoint, ROBUST_DIRECTION] {
+            let errs = errors_with_unmodelled_lag(robust(direction), 25);
+            let best = errs.iter().copied().fold(f64::INFINITY, f64::min);
+            assert!(
+                errs[3..].iter().all(|&e| e <= 1.25 * best.max(1e-3)),
+                "{direction:?}: {errs:?}"
+            );
+            assert!(errs[9] < 0.5 * errs[0], "{direction:?}: {errs:?}");
+            finals.push(errs[9]);
+        }
         // Γ = I on the same plant: eᵀ·G·e is not what the arm does, and the error grows.
-        let ident = errors_with_unmodelled_lag(robust(false), 25);
+        let ident = errors_with_unmodelled_lag(robust(StepDirection::Error), 25);
         assert!(
-            ident[9] > 2.0 * adj[9],
-            "identity: {ident:?} adjoint: {adj:?}"
+            finals.iter().all(|&f| ident[9] > 2.0 * f),
+            "identity: {ident:?}, adjoint and regularized finals: {finals:?}"
         );
     }
 }
