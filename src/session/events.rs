@@ -334,6 +334,11 @@ pub enum UnreachableAction {
     /// Stop before trial 1 (the calibration is kept).
     #[default]
     Stop,
+    /// Calibrate again and check the target against the fresh reach. Offered where the
+    /// reach is a saved model's (the TUI's question; `run` and `script` have
+    /// `--calibrate always`); after a fresh calibration it stops, as `stop`.
+    #[value(skip)]
+    Recalibrate,
 }
 
 impl std::fmt::Display for UnreachableAction {
@@ -342,6 +347,7 @@ impl std::fmt::Display for UnreachableAction {
             UnreachableAction::Scale => "scale",
             UnreachableAction::Keep => "keep",
             UnreachableAction::Stop => "stop",
+            UnreachableAction::Recalibrate => "recalibrate",
         })
     }
 }

@@ -591,6 +591,84 @@ fn an_out_of_reach_target_is_asked_and_scaled_on_the_operators_answer() {
     w.commands.send(WorkflowCommand::Quit).unwrap();
 }
 
+/// Until the operator answers, then until the Session step ends.
+fn answer_and_finish(
+    w: &Workflow,
+    answer: crate::session::events::UnreachableAction,
+) -> Vec<WorkflowEvent> {
+    *w.target_answer.lock().unwrap() = Some(answer);
+    collect_until(w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::StepFinished {
+                step: WorkflowStep::Session,
+                ..
+            } | WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
+        )
+    })
+}
+
+#[test]
+fn at_a_saved_reach_the_operator_can_calibrate_again_before_trial_1() {
+    use crate::session::events::UnreachableAction;
+    let dir = tempfile::tempdir().unwrap();
+    let (w, _estop) = contracture_session(&mut stores(dir.path()), "C-003");
+    let asked = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
+        )
+    });
+    assert!(!question(&asked).unwrap().from_saved_model);
+    // Stopped before trial 1: the calibration, and the reach it found, are kept.
+    let first = answer_and_finish(&w, UnreachableAction::Stop);
+    assert!(matches!(
+        first.last(),
+        Some(WorkflowEvent::StepFinished { .. })
+    ));
+    // The next session asks again from the saved reach, with nothing stimulated.
+    w.commands
+        .send(WorkflowCommand::Start(WorkflowStep::Session))
+        .unwrap();
+    let asked = collect_until(&w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
+        )
+    });
+    let saved = question(&asked).unwrap();
+    assert!(saved.from_saved_model, "{saved:?}");
+    assert!(
+        !asked
+            .iter()
+            .any(|e| matches!(e, WorkflowEvent::Session(SessionEvent::Calibrated { .. }))),
+        "calibrated before the saved reach was asked"
+    );
+    // "Calibrate again": a fresh calibration, then its own question.
+    let again = answer_and_finish(&w, UnreachableAction::Recalibrate);
+    assert!(
+        again
+            .iter()
+            .any(|e| matches!(e, WorkflowEvent::Session(SessionEvent::Calibrated { .. }))),
+        "no calibration after the answer: {:?}",
+        again.last()
+    );
+    let fresh = question(&again).unwrap_or_else(|| panic!("{:?}", again.last()));
+    assert!(!fresh.from_saved_model && !fresh.reachable, "{fresh:?}");
+    // At a fresh calibration's question there is nothing to measure again: it stops.
+    let end = answer_and_finish(&w, UnreachableAction::Recalibrate);
+    assert!(
+        !end.iter()
+            .any(|e| matches!(e, WorkflowEvent::Session(SessionEvent::TrialStarted { .. }))),
+        "a trial ran"
+    );
+    assert!(matches!(
+        end.last(),
+        Some(WorkflowEvent::StepFinished { .. })
+    ));
+    w.commands.send(WorkflowCommand::Quit).unwrap();
+}
+
 #[test]
 fn a_stop_while_the_target_question_is_open_ends_the_session_before_trial_1() {
     let dir = tempfile::tempdir().unwrap();

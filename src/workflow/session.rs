@@ -474,101 +474,119 @@ pub fn run_session(
         } else {
             None
         };
-        let ran = match cal {
-            Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
-            Some(Ok((m, mut report))) => {
-                // The calibration's model is the arm's passive reference from now on;
-                // after today's check it is fitted to the check's ramp, which met the
-                // arm rested (the calibration after it met an arm the ramp had tired).
-                let mut m = match check_ramp.as_ref() {
-                    Some(ramp) => crate::session::day_check::rested_reference(
-                        &m,
-                        ramp,
-                        crate::model::ReferenceSource::Calibrated,
-                        rfc3339_utc(std::time::SystemTime::now()),
-                    ),
-                    None => m.with_passive_reference(
-                        crate::model::ReferenceSource::Calibrated,
-                        rfc3339_utc(std::time::SystemTime::now()),
-                    ),
-                };
-                // An out-of-reach verdict travels with the model: a later session asking
-                // as much is told before trial 1 without another calibration.
-                let limit = TargetCheck::of(&report, UnreachableAction::Stop).reach_limit();
-                for fit in [m.calibration.as_mut(), Some(&mut report.fit)]
-                    .into_iter()
-                    .flatten()
-                {
-                    fit.reach_limit = limit;
-                }
-                controller = build(&m)?;
-                calibrated = Some((m, report.clone()));
-                // The desired peak against what the arm reached, before trial 1.
-                let (target, ended) = settle_target(
-                    &mut engine,
-                    d,
-                    target_answer.as_ref(),
-                    plan.unreachable,
-                    |action| TargetCheck::of(&report, action),
-                );
-                let ran = match ended {
-                    Some(o) => Ok(o),
-                    None => engine.run(d, controller.as_mut()),
-                };
-                ran.map(|mut o| {
-                    o.calibration = Some(report);
-                    o.target = Some(target);
-                    o
-                })
-            }
-            None => {
-                // A model calibrated in an earlier session (shifted by today's check):
-                // the guard uses its curve.
-                engine.set_recruitment(start_model.calibration.as_ref().and_then(|f| {
-                    crate::session::overshoot::Recruitment::from_calibration(
-                        f.threshold_us,
-                        f.top_us,
-                    )
-                }));
-                if let Some(c) = &day_checked {
-                    engine.calibrated_motor_threshold(c.measured_threshold_us);
-                }
-                // Its calibration found its own target out of reach: this session's
-                // target is checked against that reach.
-                match start_model
-                    .calibration
-                    .as_ref()
-                    .and_then(|f| f.reach_limit)
-                    .filter(|_| plan.iterations > 0)
-                {
-                    Some(limit) => {
-                        let desired_deg = peak_rad.to_degrees();
-                        let (target, ended) = settle_target(
-                            &mut engine,
-                            d,
-                            target_answer.as_ref(),
-                            plan.unreachable,
-                            |action| {
-                                TargetCheck::of_saved(
-                                    &limit,
-                                    desired_deg,
-                                    limiter.max_pw_us,
-                                    action,
-                                )
-                            },
-                        );
-                        match ended {
-                            Some(o) => Ok(o),
-                            None => engine.run(d, controller.as_mut()),
-                        }
-                        .map(|mut o| {
-                            o.target = Some(target);
-                            o
-                        })
+        let mut cal = cal;
+        // Once more only when the operator asks to calibrate again at a saved reach.
+        let ran = loop {
+            break match cal.take() {
+                Some(Err(cause)) => Ok(engine.stopped_before_trials(d, cause)),
+                Some(Ok((m, mut report))) => {
+                    // The calibration's model is the arm's passive reference from now on;
+                    // after today's check it is fitted to the check's ramp, which met the
+                    // arm rested (the calibration after it met an arm the ramp had tired).
+                    let mut m = match check_ramp.as_ref() {
+                        Some(ramp) => crate::session::day_check::rested_reference(
+                            &m,
+                            ramp,
+                            crate::model::ReferenceSource::Calibrated,
+                            rfc3339_utc(std::time::SystemTime::now()),
+                        ),
+                        None => m.with_passive_reference(
+                            crate::model::ReferenceSource::Calibrated,
+                            rfc3339_utc(std::time::SystemTime::now()),
+                        ),
+                    };
+                    // An out-of-reach verdict travels with the model: a later session asking
+                    // as much is told before trial 1 without another calibration.
+                    let limit = TargetCheck::of(&report, UnreachableAction::Stop).reach_limit();
+                    for fit in [m.calibration.as_mut(), Some(&mut report.fit)]
+                        .into_iter()
+                        .flatten()
+                    {
+                        fit.reach_limit = limit;
                     }
-                    None => engine.run(d, controller.as_mut()),
+                    controller = build(&m)?;
+                    calibrated = Some((m, report.clone()));
+                    // The desired peak against what the arm reached, before trial 1.
+                    let (target, ended, _) = settle_target(
+                        &mut engine,
+                        d,
+                        target_answer.as_ref(),
+                        plan.unreachable,
+                        |action| TargetCheck::of(&report, action),
+                    );
+                    let ran = match ended {
+                        Some(o) => Ok(o),
+                        None => engine.run(d, controller.as_mut()),
+                    };
+                    ran.map(|mut o| {
+                        o.calibration = Some(report);
+                        o.target = Some(target);
+                        o
+                    })
                 }
-            }
+                None => {
+                    // A model calibrated in an earlier session (shifted by today's check):
+                    // the guard uses its curve.
+                    engine.set_recruitment(start_model.calibration.as_ref().and_then(|f| {
+                        crate::session::overshoot::Recruitment::from_calibration(
+                            f.threshold_us,
+                            f.top_us,
+                        )
+                    }));
+                    if let Some(c) = &day_checked {
+                        engine.calibrated_motor_threshold(c.measured_threshold_us);
+                    }
+                    // Its calibration found its own target out of reach: this session's
+                    // target is checked against that reach.
+                    match start_model
+                        .calibration
+                        .as_ref()
+                        .and_then(|f| f.reach_limit)
+                        .filter(|_| plan.iterations > 0)
+                    {
+                        Some(limit) => {
+                            let desired_deg = peak_rad.to_degrees();
+                            let (target, ended, action) = settle_target(
+                                &mut engine,
+                                d,
+                                target_answer.as_ref(),
+                                plan.unreachable,
+                                |action| {
+                                    TargetCheck::of_saved(
+                                        &limit,
+                                        desired_deg,
+                                        limiter.max_pw_us,
+                                        action,
+                                    )
+                                },
+                            );
+                            if action == UnreachableAction::Recalibrate && ended.is_none() {
+                                // The operator asked for today's reach: calibrate from the
+                                // passive reference, as a new day's check that recalibrates.
+                                cal = Some(connect(d).and_then(|_| {
+                                    calibrate(
+                                        &mut engine,
+                                        d,
+                                        &model.passive_model(),
+                                        peak_rad,
+                                        &CalibrationConfig::default(),
+                                    )
+                                }));
+                                continue;
+                            }
+                            match ended {
+                                Some(o) => Ok(o),
+                                None => engine.run(d, controller.as_mut()),
+                            }
+                            .map(|mut o| {
+                                o.target = Some(target);
+                                o
+                            })
+                        }
+                        None => engine.run(d, controller.as_mut()),
+                    }
+                }
+            };
         };
         ran.map(|mut o| {
             o.day_check = day_checked.clone();
@@ -673,15 +691,17 @@ pub fn run_session(
 /// The desired peak against the arm's reach, before trial 1 (`check` gives the verdict
 /// for an action): out of reach, the operator is asked when a front end can answer;
 /// then the trajectory is scaled, the target kept, or the session stopped with nothing
-/// more stimulated. The verdict, and the session's outcome when it ends here.
+/// more stimulated. The verdict, the session's outcome when it ends here, and the
+/// action taken ([`UnreachableAction::Recalibrate`]: the caller calibrates again).
 fn settle_target(
     engine: &mut SessionEngine<'_>,
     d: &mut crate::device::Devices,
     answer: Option<&crate::session::events::TargetAnswer>,
     mut action: UnreachableAction,
     check: impl Fn(UnreachableAction) -> TargetCheck,
-) -> (TargetCheck, Option<SessionOutcome>) {
+) -> (TargetCheck, Option<SessionOutcome>, UnreachableAction) {
     let question = check(UnreachableAction::Stop);
+    let saved_reach = question.from_saved_model;
     let mut answered = Ok(());
     if let Some(slot) = answer.filter(|_| !question.reachable) {
         if let Ok(mut a) = slot.lock() {
@@ -696,6 +716,10 @@ fn settle_target(
             Err(cause) => answered = Err(cause),
         }
     }
+    if action == UnreachableAction::Recalibrate && !saved_reach {
+        // A fresh calibration's reach is today's: nothing to measure again.
+        action = UnreachableAction::Stop;
+    }
     let target = check(action);
     engine.sink().emit(SessionEvent::TargetChecked {
         t_s: d.clock.now().as_secs_f64(),
@@ -705,7 +729,7 @@ fn settle_target(
         match action {
             UnreachableAction::Scale => engine.scale_trajectory(target.scale),
             UnreachableAction::Keep => engine.target_unreachable(),
-            UnreachableAction::Stop => {}
+            UnreachableAction::Stop | UnreachableAction::Recalibrate => {}
         }
     }
     let cause = match answered {
@@ -732,7 +756,7 @@ fn settle_target(
         Ok(()) => None,
     };
     let ended = cause.map(|c| engine.stopped_before_trials(d, c));
-    (target, ended)
+    (target, ended, action)
 }
 
 /// Said before a session that skips the calibration of a person its model was not

@@ -721,6 +721,9 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
         "{text}"
     );
     assert!(text.contains("The calibration reached"), "{text}");
+    // Today's calibration cannot be measured again: no `c`, and `c` answers nothing.
+    assert!(!text.contains("calibrate again"), "{text}");
+    assert!(update(&mut a.clone(), Msg::Key(ch('c'))).is_empty());
     // The same question from a saved model's reach names where the numbers come from.
     let mut saved = a.clone();
     update(
@@ -738,6 +741,13 @@ fn an_out_of_reach_target_asks_scale_keep_or_stop() {
         text.contains("saved model's calibration") && text.contains("50.5°"),
         "{text}"
     );
+    // ...and offers to measure the reach again.
+    assert!(text.contains("c calibrate again"), "{text}");
+    assert_eq!(
+        update(&mut saved, Msg::Key(ch('c'))),
+        vec![UiCommand::AnswerTarget(UnreachableAction::Recalibrate)]
+    );
+    assert_eq!(saved.overlay, None);
     let mut stop = a.clone();
     let cmds = update(&mut a, Msg::Key(ch('s')));
     assert_eq!(

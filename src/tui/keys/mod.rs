@@ -112,7 +112,7 @@ pub(crate) fn handle_key(app: &mut App, key: KeyEvent) -> Vec<UiCommand> {
         | A::Down => profiles::action(app, action, &mut out),
         A::PauseAfterTrial => session::pause(app, &mut out),
         A::RunProbe => session::probe(app, &mut out),
-        A::TargetScale | A::TargetKeep | A::TargetStop => {
+        A::TargetScale | A::TargetKeep | A::TargetStop | A::TargetRecalibrate => {
             session::answer_target(app, action, &mut out)
         }
         A::OpenRecords

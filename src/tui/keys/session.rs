@@ -43,13 +43,22 @@ pub(super) fn probe(app: &mut App, out: &mut Vec<UiCommand>) {
     out.push(UiCommand::RunProbe);
 }
 
-/// `s`/`k`/`x` in the out-of-reach question: the answer goes to the core, which holds
-/// the session (no output) until it comes.
+/// `s`/`k`/`x` in the out-of-reach question (and `c` where the reach is a saved
+/// model's): the answer goes to the core, which holds the session (no output) until it
+/// comes.
 pub(super) fn answer_target(app: &mut App, action: super::Action, out: &mut Vec<UiCommand>) {
     use crate::session::events::UnreachableAction as U;
+    let from_saved = app
+        .session
+        .target_question
+        .as_ref()
+        .is_some_and(|q| q.from_saved_model);
     let answer = match action {
         super::Action::TargetScale => U::Scale,
         super::Action::TargetKeep => U::Keep,
+        super::Action::TargetRecalibrate if from_saved => U::Recalibrate,
+        // Only a saved reach can be measured again: the question stays open.
+        super::Action::TargetRecalibrate => return,
         _ => U::Stop,
     };
     app.overlay = None;

@@ -79,6 +79,8 @@ pub enum Action {
     TargetKeep,
     /// Target question: stop before trial 1.
     TargetStop,
+    /// Target question (a saved model's reach): calibrate again.
+    TargetRecalibrate,
     Up,
     Down,
     Start,
@@ -203,6 +205,14 @@ pub const BINDINGS: &[Binding] = &[
         action: Action::TargetStop,
         help: "stop, no trial",
         footer: Some("stop"),
+    },
+    Binding {
+        keys: &[Key::Char('c')],
+        label: "c",
+        scope: Scope::Target,
+        action: Action::TargetRecalibrate,
+        help: "calibrate again",
+        footer: None,
     },
     Binding {
         keys: &[Key::Code(KeyCode::Enter)],

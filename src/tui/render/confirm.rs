@@ -52,7 +52,7 @@ pub fn target(frame: &mut Frame, area: Rect, app: &App) {
         return;
     };
     let scaled = (q.reachable_deg - crate::session::events::TargetCheck::TOLERANCE_DEG).max(0.0);
-    let lines = vec![
+    let mut lines = vec![
         Line::from(Span::styled("Target out of reach", t.bad())),
         Line::from(format!(
             "The {} reached {:.1}° at {:.0} µs; the target is {:.0}°.",
@@ -82,11 +82,17 @@ pub fn target(frame: &mut Frame, area: Rect, app: &App) {
             Span::styled("x", t.key()),
             Span::raw(" stop before trial 1 (the calibration is kept)"),
         ]),
-        Line::from(vec![
-            Span::styled("Space/Esc", t.estop_key()),
-            Span::raw(" emergency stop"),
-        ]),
     ];
+    if q.from_saved_model {
+        lines.push(Line::from(vec![
+            Span::styled("c", t.key()),
+            Span::raw(" calibrate again (the arm may reach further today)"),
+        ]));
+    }
+    lines.push(Line::from(vec![
+        Span::styled("Space/Esc", t.estop_key()),
+        Span::raw(" emergency stop"),
+    ]));
     let r = centered(area, 64, lines.len() as u16 + 2);
     frame.render_widget(Clear, r);
     frame.render_widget(
