@@ -506,6 +506,16 @@ fn contracture_session(c: &mut WorkflowConfig, id: &str) -> (Workflow, Emergency
     (w, estop)
 }
 
+/// Events until the out-of-reach question comes.
+fn until_question(w: &Workflow) -> Vec<WorkflowEvent> {
+    collect_until(w, |e| {
+        matches!(
+            e,
+            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
+        )
+    })
+}
+
 fn question(evs: &[WorkflowEvent]) -> Option<crate::session::events::TargetCheck> {
     evs.iter().find_map(|e| match e {
         WorkflowEvent::Session(SessionEvent::TargetQuestion { target, .. }) => Some(target.clone()),
@@ -527,12 +537,7 @@ fn an_out_of_reach_target_is_asked_and_scaled_on_the_operators_answer() {
     use crate::session::events::UnreachableAction;
     let dir = tempfile::tempdir().unwrap();
     let (w, _estop) = contracture_session(&mut stores(dir.path()), "C-001");
-    let asked = collect_until(&w, |e| {
-        matches!(
-            e,
-            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
-        )
-    });
+    let asked = until_question(&w);
     let q = question(&asked).unwrap();
     assert!(!q.reachable && q.reachable_deg < 40.0, "{q:?}");
     // Nothing is sent while the question is open.
@@ -613,12 +618,7 @@ fn at_a_saved_reach_the_operator_can_calibrate_again_before_trial_1() {
     use crate::session::events::UnreachableAction;
     let dir = tempfile::tempdir().unwrap();
     let (w, _estop) = contracture_session(&mut stores(dir.path()), "C-003");
-    let asked = collect_until(&w, |e| {
-        matches!(
-            e,
-            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
-        )
-    });
+    let asked = until_question(&w);
     assert!(!question(&asked).unwrap().from_saved_model);
     // Stopped before trial 1: the calibration, and the reach it found, are kept.
     let first = answer_and_finish(&w, UnreachableAction::Stop);
@@ -630,12 +630,7 @@ fn at_a_saved_reach_the_operator_can_calibrate_again_before_trial_1() {
     w.commands
         .send(WorkflowCommand::Start(WorkflowStep::Session))
         .unwrap();
-    let asked = collect_until(&w, |e| {
-        matches!(
-            e,
-            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
-        )
-    });
+    let asked = until_question(&w);
     let saved = question(&asked).unwrap();
     assert!(saved.from_saved_model, "{saved:?}");
     assert!(
@@ -673,12 +668,7 @@ fn at_a_saved_reach_the_operator_can_calibrate_again_before_trial_1() {
 fn a_stop_while_the_target_question_is_open_ends_the_session_before_trial_1() {
     let dir = tempfile::tempdir().unwrap();
     let (w, estop) = contracture_session(&mut stores(dir.path()), "C-002");
-    collect_until(&w, |e| {
-        matches!(
-            e,
-            WorkflowEvent::Session(SessionEvent::TargetQuestion { .. })
-        )
-    });
+    until_question(&w);
     estop.trigger(StopCause::Operator);
     let evs = collect_until(&w, |e| {
         matches!(
