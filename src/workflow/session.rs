@@ -416,18 +416,16 @@ pub fn run_session(
                 .map(|_| ())
                 .map_err(crate::session::engine::device_cause)
         };
+        // The calibration trial toward this session's peak, from `m`.
+        let calibrate_from = |engine: &mut SessionEngine<'_>,
+                              d: &mut crate::device::Devices,
+                              m: &crate::model::HammersteinModel| {
+            calibrate(engine, d, m, peak_rad, &CalibrationConfig::default())
+        };
         let cal = if let Some(cause) = before_stop {
             Some(Err(cause))
         } else if calibrating {
-            Some(connect(d).and_then(|_| {
-                calibrate(
-                    &mut engine,
-                    d,
-                    &model,
-                    peak_rad,
-                    &CalibrationConfig::default(),
-                )
-            }))
+            Some(connect(d).and_then(|_| calibrate_from(&mut engine, d, &model)))
         } else if let Some(check) = same_day {
             engine.sink().emit(SessionEvent::DayChecked {
                 t_s: d.clock.now().as_secs_f64(),
@@ -461,13 +459,7 @@ pub fn run_session(
                         }
                         // Calibrated again from the passive reference: the calibration
                         // ramp, like the check's, shows no target.
-                        None => Some(calibrate(
-                            &mut engine,
-                            d,
-                            &model.passive_model(),
-                            peak_rad,
-                            &CalibrationConfig::default(),
-                        )),
+                        None => Some(calibrate_from(&mut engine, d, &model.passive_model())),
                     }
                 }
             }
@@ -564,13 +556,7 @@ pub fn run_session(
                                 // The operator asked for today's reach: calibrate from the
                                 // passive reference, as a new day's check that recalibrates.
                                 cal = Some(connect(d).and_then(|_| {
-                                    calibrate(
-                                        &mut engine,
-                                        d,
-                                        &model.passive_model(),
-                                        peak_rad,
-                                        &CalibrationConfig::default(),
-                                    )
+                                    calibrate_from(&mut engine, d, &model.passive_model())
                                 }));
                                 continue;
                             }
